@@ -1,0 +1,91 @@
+"""Build the TorchRL environments the recipes use."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+_NAMES = {
+    "PointMassPush": "trl_staterep/PointMassPush-v0",
+    "KukaGrasp": "trl_staterep/KukaGrasp-v0",
+    "BoxStacking": "trl_staterep/BoxStacking-v0",
+}
+
+
+def resolve_env_id(name: str) -> str:
+    """Map a short name (``"KukaGrasp"``) or a full id to the registered gymnasium id."""
+    if name in _NAMES:
+        return _NAMES[name]
+    if name in _NAMES.values():
+        return name
+    raise ValueError(
+        f"make_env: unknown env name {name!r}; expected one of {sorted(_NAMES)} "
+        f"or a full id in {sorted(_NAMES.values())}"
+    )
+
+
+def _gym_env_factory(
+    env_id: str, pixels: bool, image_size: int | None, device: str | torch.device, env_kwargs: dict
+) -> Callable[[], Any]:
+    def factory():
+        # Imported inside the factory so spawned ParallelEnv workers register our ids.
+        import trl_staterep  # noqa: F401
+        from torchrl.envs import GymEnv
+
+        kwargs = dict(env_kwargs)
+        if image_size is not None:
+            kwargs["image_size"] = image_size
+        if pixels:
+            kwargs.setdefault("render_mode", "rgb_array")
+        return GymEnv(env_id, from_pixels=pixels, pixels_only=False, device=device, **kwargs)
+
+    return factory
+
+
+def make_env(
+    name: str,
+    *,
+    pixels: bool = True,
+    image_size: int | None = None,
+    num_workers: int = 1,
+    parallel: bool = True,
+    device: str | torch.device = "cpu",
+    **env_kwargs: Any,
+):
+    """Build a TorchRL env for one of our gymnasium environments.
+
+    Args:
+        name: ``"PointMassPush"``, ``"KukaGrasp"``, ``"BoxStacking"`` or a full registered id.
+        pixels: add the rendered image under ``"pixels"`` (uint8, HWC) beside the state keys.
+        image_size: side of the square image; ``None`` keeps the env's default.
+        num_workers: number of env copies; more than one gives a batched env.
+        parallel: with ``num_workers > 1``, ``ParallelEnv`` (one process each) if True,
+            else ``SerialEnv``.
+        device: device of the returned tensordicts.
+        **env_kwargs: forwarded to the gymnasium constructor (e.g. ``max_steps=20``).
+
+    Returns:
+        A TorchRL ``EnvBase`` (``GymEnv``, ``SerialEnv`` or ``ParallelEnv``).
+
+    Example:
+        >>> from trl_staterep.envs import make_env
+        >>> env = make_env("PointMassPush", image_size=32)
+        >>> td = env.rollout(3)
+        >>> td["next", "pixels"].shape
+        torch.Size([3, 32, 32, 3])
+    """
+    from torchrl.envs import EnvCreator, ParallelEnv, SerialEnv
+
+    env_id = resolve_env_id(name)
+    if not isinstance(num_workers, int) or num_workers < 1:
+        raise ValueError(f"make_env: num_workers must be an int >= 1, got {num_workers!r}")
+    if image_size is not None and (not isinstance(image_size, int) or image_size < 8):
+        raise ValueError(f"make_env: image_size must be an int >= 8 or None, got {image_size!r}")
+    factory = _gym_env_factory(env_id, pixels, image_size, device, env_kwargs)
+    if num_workers == 1:
+        return factory()
+    if parallel:
+        return ParallelEnv(num_workers, EnvCreator(factory), device=device)
+    return SerialEnv(num_workers, factory, device=device)
