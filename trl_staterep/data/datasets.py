@@ -1,0 +1,335 @@
+"""On-disk datasets: append-only memmap TensorDicts read through TorchRL replay buffers.
+
+Frames, expert trajectories and weak-supervision pairs all live in one format: a
+tensordict memmap folder (``TensorDict.memmap_``) plus a small ``dataset.json`` holding the
+number of valid rows. Rows are written in place, so a 100k-frame dataset never sits in
+memory, and a killed collection resumes from the last flushed row.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+_META = "dataset.json"
+_DATA = "data"
+
+
+def _write_json_atomic(path: Path, payload: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+
+
+class MemmapDataset:
+    """An append-only dataset of TensorDict rows stored as memory-mapped files.
+
+    The first :meth:`extend` fixes the schema (keys, per-row shapes and dtypes) and
+    preallocates ``max_size`` rows on disk. :meth:`as_replay_buffer` wraps the valid rows in a
+    ``TensorDictReplayBuffer`` over a ``TensorStorage`` whose tensors stay memory-mapped, so
+    sampling reads only the sampled rows.
+
+    A folder written by ``TensorDict.memmap_`` without ``dataset.json`` (e.g. a pair
+    dataset) opens too, with every row valid.
+
+    Args:
+        path: folder of the dataset (created if missing).
+        max_size: capacity in rows; needed to create a dataset, ignored when opening one.
+        metadata: JSON-serialisable facts kept beside the data (env, seed, image size...).
+
+    Example:
+        >>> import tempfile, torch
+        >>> from tensordict import TensorDict
+        >>> ds = MemmapDataset(tempfile.mkdtemp(), max_size=100)
+        >>> ds.extend(TensorDict({"pixels": torch.zeros(10, 8, 8, 3, dtype=torch.uint8)}, [10]))
+        >>> len(ds)
+        10
+        >>> ds.as_replay_buffer(batch_size=4).sample()["pixels"].shape
+        torch.Size([4, 8, 8, 3])
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        max_size: int | None = None,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self._data: TensorDictBase | None = None
+        self._len = 0
+        self.metadata: dict[str, Any] = dict(metadata or {})
+        meta_file = self.path / _META
+        if meta_file.exists():
+            info = json.loads(meta_file.read_text())
+            self._len = int(info["len"])
+            self.max_size = int(info["max_size"])
+            self.metadata = {**info.get("metadata", {}), **self.metadata}
+            if (self.path / _DATA).exists():
+                self._data = TensorDict.load_memmap(self.path / _DATA)
+        elif (self.path / "meta.json").exists():
+            # A plain tensordict memmap folder: every row is valid, read-only use.
+            self._data = TensorDict.load_memmap(self.path)
+            self._len = self.max_size = self._data.shape[0]
+        else:
+            if max_size is None or not isinstance(max_size, int) or max_size < 1:
+                raise ValueError(
+                    f"MemmapDataset: creating a dataset at {str(self.path)!r} needs "
+                    f"max_size, an int >= 1; got {max_size!r}"
+                )
+            self.max_size = max_size
+            self.path.mkdir(parents=True, exist_ok=True)
+            self._flush()
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> MemmapDataset:
+        """Open an existing dataset folder; raise if there is none."""
+        p = Path(path)
+        if not (p / _META).exists() and not (p / "meta.json").exists():
+            raise FileNotFoundError(
+                f"MemmapDataset.open: no dataset at {str(p)!r} (expected {_META} or a "
+                "tensordict memmap folder)"
+            )
+        return cls(p)
+
+    def __len__(self) -> int:
+        return self._len
+
+    @property
+    def data(self) -> TensorDictBase:
+        """The valid rows, memory-mapped (no copy)."""
+        if self._data is None:
+            raise RuntimeError(f"MemmapDataset at {str(self.path)!r} is empty: extend it first")
+        return self._data[: self._len]
+
+    def _flush(self) -> None:
+        _write_json_atomic(
+            self.path / _META,
+            {"len": self._len, "max_size": self.max_size, "metadata": self.metadata},
+        )
+
+    def extend(self, rows: TensorDictBase) -> None:
+        """Append rows (a TensorDict with one batch dimension) and flush the row count.
+
+        Raises:
+            ValueError: if the rows do not match the dataset's keys, shapes or dtypes, or
+                if they would exceed ``max_size``.
+        """
+        if not isinstance(rows, TensorDictBase) or rows.batch_dims != 1:
+            raise ValueError(
+                "MemmapDataset.extend: expected a TensorDict with exactly one batch "
+                f"dimension, got {type(rows).__name__} with batch size "
+                f"{getattr(rows, 'batch_size', None)}"
+            )
+        n = rows.shape[0]
+        if self._len + n > self.max_size:
+            raise ValueError(
+                f"MemmapDataset.extend: {n} rows would exceed max_size={self.max_size} "
+                f"(already {self._len})"
+            )
+        rows = rows.cpu()
+        if self._data is None:
+            self._data = rows[:1].expand(self.max_size).memmap_like(prefix=self.path / _DATA)
+        else:
+            self._check_schema(rows)
+        self._data[self._len : self._len + n] = rows
+        self._len += n
+        self._flush()
+
+    def _check_schema(self, rows: TensorDictBase) -> None:
+        assert self._data is not None
+        want = set(self._data.keys(True, True))
+        got = set(rows.keys(True, True))
+        if want != got:
+            raise ValueError(
+                f"MemmapDataset.extend: keys differ from the dataset's: missing "
+                f"{sorted(map(str, want - got))}, unexpected {sorted(map(str, got - want))}"
+            )
+        for key in want:
+            a, b = self._data.get(key), rows.get(key)
+            if a.shape[1:] != b.shape[1:] or a.dtype != b.dtype:
+                raise ValueError(
+                    f"MemmapDataset.extend: key {key!r} expected per-row shape "
+                    f"{tuple(a.shape[1:])} and dtype {a.dtype}, got {tuple(b.shape[1:])} "
+                    f"and {b.dtype}"
+                )
+
+    def as_replay_buffer(
+        self,
+        batch_size: int,
+        *,
+        shuffle: bool = True,
+        without_replacement: bool = True,
+        transform=None,
+        prefetch: int | None = None,
+    ):
+        """A ``TensorDictReplayBuffer`` reading the valid rows in place.
+
+        Args:
+            batch_size: rows per ``sample()``.
+            shuffle: sample randomly; False reads rows in order (with ``without_replacement``).
+            without_replacement: one epoch visits every row once (``SamplerWithoutReplacement``);
+                False samples with replacement (``RandomSampler``).
+            transform: a TorchRL transform applied on ``sample`` (e.g. an ``EncoderTransform``).
+            prefetch: number of batches prefetched in a background thread.
+        """
+        from torchrl.data import TensorDictReplayBuffer, TensorStorage
+        from torchrl.data.replay_buffers import RandomSampler, SamplerWithoutReplacement
+
+        sampler = (
+            SamplerWithoutReplacement(shuffle=shuffle) if without_replacement else RandomSampler()
+        )
+        return TensorDictReplayBuffer(
+            storage=TensorStorage(self.data),
+            sampler=sampler,
+            batch_size=batch_size,
+            transform=transform,
+            prefetch=prefetch,
+        )
+
+
+def window_indices(
+    lengths: torch.Tensor,
+    batch_size: int,
+    num_intermediate: int,
+    endpoint_window: int = 5,
+    generator: torch.Generator | None = None,
+) -> dict[str, torch.Tensor]:
+    """Sample start / goal / intermediate frame indices for the linearised loss.
+
+    Follows write-up 000's Algorithm 1: a trajectory is drawn uniformly; the start frame
+    ``t_i`` lies within ``endpoint_window`` frames of its beginning, the goal ``t_g`` within
+    ``endpoint_window`` of its end, and ``num_intermediate`` frames ``t_n`` strictly between
+    them (drawn with replacement), with progress ``c_n = (t_n - t_i) / (t_g - t_i)``.
+
+    Args:
+        lengths: number of valid frames per trajectory, shape ``[n]``; each must be >= 3.
+        batch_size: number of windows B.
+        num_intermediate: frames N per window.
+        endpoint_window: how far (in frames) the endpoints may lie from the ends.
+        generator: a seeded ``torch.Generator`` for reproducible draws.
+
+    Returns:
+        ``trajectory`` [B], ``start`` [B], ``goal`` [B], ``intermediate`` [B, N] (frame
+        indices) and ``progress`` [B, N] (float32 in (0, 1)).
+    """
+    lengths = torch.as_tensor(lengths, dtype=torch.long)
+    if lengths.ndim != 1 or lengths.numel() == 0:
+        raise ValueError(f"window_indices: lengths must be a non-empty 1-D tensor, got {lengths}")
+    if int(lengths.min()) < 3:
+        raise ValueError(
+            "window_indices: every trajectory needs >= 3 valid frames (start, one frame "
+            f"between, goal); the shortest has {int(lengths.min())}"
+        )
+    if batch_size < 1 or num_intermediate < 1 or endpoint_window < 0:
+        raise ValueError(
+            "window_indices: batch_size and num_intermediate must be >= 1 and endpoint_window "
+            f">= 0, got {batch_size}, {num_intermediate}, {endpoint_window}"
+        )
+    traj = torch.randint(len(lengths), (batch_size,), generator=generator)
+    last = lengths[traj] - 1
+    # Keep the endpoints at least two frames apart so a frame lies strictly between them.
+    max_start = torch.clamp(torch.minimum(torch.full_like(last, endpoint_window), last - 2), 0)
+    start = (torch.rand(batch_size, generator=generator) * (max_start + 1)).long()
+    lo_goal = torch.maximum(last - endpoint_window, start + 2)
+    goal = lo_goal + (torch.rand(batch_size, generator=generator) * (last - lo_goal + 1)).long()
+    span = goal - start - 1  # number of frames strictly between
+    u = torch.rand(batch_size, num_intermediate, generator=generator)
+    inter = start[:, None] + 1 + (u * span[:, None]).long()
+    progress = (inter - start[:, None]).float() / (goal - start)[:, None].float()
+    return {
+        "trajectory": traj,
+        "start": start,
+        "goal": goal,
+        "intermediate": inter,
+        "progress": progress,
+    }
+
+
+class TrajectoryWindowSampler:
+    """Draw linearised-VAE training windows from a padded trajectory TensorDict.
+
+    The trajectories are a TensorDict of batch ``[n, T]`` (e.g. from
+    ``collect_expert_trajectories``) with a boolean ``mask`` key marking the valid frames
+    of each trajectory (a prefix). Frames are gathered by advanced indexing, so a
+    memory-mapped dataset only reads the frames it returns.
+
+    Args:
+        trajectories: TensorDict ``[n, T]`` or a folder readable by :class:`MemmapDataset`.
+        frame_key: the key of the frames (``"observation"`` for states, ``"pixels"``).
+        num_intermediate: frames N between start and goal.
+        endpoint_window: endpoints lie within this many frames of the trajectory's ends.
+        mask_key: key of the validity mask ``[n, T]``.
+        seed: seed of the sampler's generator.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> traj = TensorDict({"observation": torch.randn(4, 30, 8),
+        ...                    "mask": torch.ones(4, 30, dtype=torch.bool)}, [4, 30])
+        >>> batch = TrajectoryWindowSampler(traj, num_intermediate=6).sample(16)
+        >>> batch["intermediate"].shape, batch["progress"].shape
+        (torch.Size([16, 6, 8]), torch.Size([16, 6]))
+    """
+
+    def __init__(
+        self,
+        trajectories: TensorDictBase | str | os.PathLike,
+        frame_key: str = "observation",
+        num_intermediate: int = 8,
+        endpoint_window: int = 5,
+        mask_key: str = "mask",
+        seed: int = 0,
+    ) -> None:
+        if not isinstance(trajectories, TensorDictBase):
+            trajectories = MemmapDataset.open(trajectories).data
+        if trajectories.batch_dims != 2:
+            raise ValueError(
+                "TrajectoryWindowSampler: trajectories must have batch dims [n, T], got "
+                f"{tuple(trajectories.batch_size)}"
+            )
+        for key in (frame_key, mask_key):
+            if key not in trajectories.keys():
+                raise KeyError(
+                    f"TrajectoryWindowSampler: key {key!r} missing; trajectories have "
+                    f"{sorted(trajectories.keys())}"
+                )
+        mask = trajectories.get(mask_key).bool()
+        self.lengths = mask.sum(-1)
+        valid_prefix = torch.arange(mask.shape[1])[None] < self.lengths[:, None]
+        if not torch.equal(mask, valid_prefix):
+            raise ValueError(
+                f"TrajectoryWindowSampler: {mask_key!r} must mark a prefix of valid frames "
+                "in every trajectory"
+            )
+        self.frames = trajectories.get(frame_key)
+        self.frame_key = frame_key
+        self.num_intermediate = num_intermediate
+        self.endpoint_window = endpoint_window
+        self.generator = torch.Generator().manual_seed(seed)
+        # Fail now, not at the first sample, on too-short trajectories.
+        window_indices(self.lengths, 1, 1, endpoint_window, torch.Generator().manual_seed(0))
+
+    def sample(self, batch_size: int) -> TensorDict:
+        """Return a TensorDict ``[B]`` with ``start``, ``goal``, ``intermediate`` [B, N, ...],
+        ``progress`` [B, N] and the frame indices under ``frame_index``."""
+        idx = window_indices(
+            self.lengths, batch_size, self.num_intermediate, self.endpoint_window, self.generator
+        )
+        traj = idx["trajectory"]
+        frames = self.frames
+        out = TensorDict(
+            {
+                "start": frames[traj, idx["start"]],
+                "goal": frames[traj, idx["goal"]],
+                "intermediate": frames[traj[:, None], idx["intermediate"]],
+                "progress": idx["progress"],
+                "frame_index": TensorDict(idx, [batch_size]),
+            },
+            [batch_size],
+        )
+        return out
