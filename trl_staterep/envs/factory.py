@@ -31,8 +31,9 @@ def _gym_env_factory(
 ) -> Callable[[], Any]:
     def factory():
         # Imported inside the factory so spawned ParallelEnv workers register our ids.
-        import trl_staterep  # noqa: F401
         from torchrl.envs import GymEnv
+
+        import trl_staterep  # noqa: F401
 
         kwargs = dict(env_kwargs)
         if image_size is not None:
