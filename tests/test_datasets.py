@@ -129,3 +129,14 @@ def test_trajectory_window_sampler_validates_input():
     td["mask"] = bad_mask
     with pytest.raises(ValueError, match="prefix"):
         TrajectoryWindowSampler(td)
+
+
+def test_window_sampler_reads_expert_dataset(tmp_path):
+    from trl_staterep.data.expert import collect_expert_trajectories
+
+    path = tmp_path / "expert"
+    collect_expert_trajectories(3, seed=0, image_size=16, path=path, progress=False)
+    sampler = TrajectoryWindowSampler(path, frame_key="pixels", num_intermediate=3)
+    batch = sampler.sample(5)
+    assert batch["start"].shape == (5, 16, 16, 3) and batch["start"].dtype == torch.uint8
+    assert batch["intermediate"].shape == (5, 3, 16, 16, 3)

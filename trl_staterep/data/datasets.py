@@ -253,13 +253,13 @@ def window_indices(
 class TrajectoryWindowSampler:
     """Draw linearised-VAE training windows from a padded trajectory TensorDict.
 
-    The trajectories are a TensorDict of batch ``[n, T]`` (e.g. from
-    ``collect_expert_trajectories``) with a boolean ``mask`` key marking the valid frames
-    of each trajectory (a prefix). Frames are gathered by advanced indexing, so a
+    The trajectories are a TensorDict (batch ``[n]`` or ``[n, T]``, e.g. from
+    ``collect_expert_trajectories``) whose frame entry has shape ``[n, T, ...]`` and whose
+    boolean ``mask`` ``[n, T]`` marks the valid frames of each trajectory (a prefix). Frames are gathered by advanced indexing, so a
     memory-mapped dataset only reads the frames it returns.
 
     Args:
-        trajectories: TensorDict ``[n, T]`` or a folder readable by :class:`MemmapDataset`.
+        trajectories: a TensorDict as above, or a folder readable by :class:`MemmapDataset`.
         frame_key: the key of the frames (``"observation"`` for states, ``"pixels"``).
         num_intermediate: frames N between start and goal.
         endpoint_window: endpoints lie within this many frames of the trajectory's ends.
@@ -287,11 +287,6 @@ class TrajectoryWindowSampler:
     ) -> None:
         if not isinstance(trajectories, TensorDictBase):
             trajectories = MemmapDataset.open(trajectories).data
-        if trajectories.batch_dims != 2:
-            raise ValueError(
-                "TrajectoryWindowSampler: trajectories must have batch dims [n, T], got "
-                f"{tuple(trajectories.batch_size)}"
-            )
         for key in (frame_key, mask_key):
             if key not in trajectories.keys():
                 raise KeyError(
@@ -299,6 +294,13 @@ class TrajectoryWindowSampler:
                     f"{sorted(trajectories.keys())}"
                 )
         mask = trajectories.get(mask_key).bool()
+        frames = trajectories.get(frame_key)
+        if mask.ndim != 2 or frames.shape[:2] != mask.shape:
+            raise ValueError(
+                f"TrajectoryWindowSampler: {mask_key!r} must have shape [n, T] and "
+                f"{frame_key!r} shape [n, T, ...]; got {tuple(mask.shape)} and "
+                f"{tuple(frames.shape)}"
+            )
         self.lengths = mask.sum(-1)
         valid_prefix = torch.arange(mask.shape[1])[None] < self.lengths[:, None]
         if not torch.equal(mask, valid_prefix):
@@ -306,7 +308,7 @@ class TrajectoryWindowSampler:
                 f"TrajectoryWindowSampler: {mask_key!r} must mark a prefix of valid frames "
                 "in every trajectory"
             )
-        self.frames = trajectories.get(frame_key)
+        self.frames = frames
         self.frame_key = frame_key
         self.num_intermediate = num_intermediate
         self.endpoint_window = endpoint_window
