@@ -1,1 +1,46 @@
-"""trl_staterep.objectives."""
+"""Representation losses as TorchRL ``LossModule``s, and their schedules.
+
+:class:`VAELoss` (AE through beta-VAE), :class:`LinearisedVAELoss` (write-up 000),
+:class:`ActionContrastiveLoss` (VAE-A, write-up 002), :class:`ContrastiveLoss` (Siamese).
+Each returns ``loss_*`` terms to sum plus diagnostics, and samples latents itself where the
+method needs samples (TorchRL losses are deterministic by default).
+"""
+
+from trl_staterep.objectives.action import ActionContrastiveLoss, estimate_margin, latent_distance
+from trl_staterep.objectives.common import (
+    ReconstructionTerm,
+    RepresentationLoss,
+    check_finite,
+    gaussian_kl,
+)
+from trl_staterep.objectives.contrastive import ContrastiveLoss
+from trl_staterep.objectives.linearised import LinearisedVAELoss
+from trl_staterep.objectives.schedules import (
+    ConstantSchedule,
+    CyclicSchedule,
+    LinearSchedule,
+    Schedule,
+    make_schedule,
+)
+from trl_staterep.objectives.ssim import RandomFeatureNet, ssim
+from trl_staterep.objectives.vae import VAELoss
+
+__all__ = [
+    "ActionContrastiveLoss",
+    "ConstantSchedule",
+    "ContrastiveLoss",
+    "CyclicSchedule",
+    "LinearSchedule",
+    "LinearisedVAELoss",
+    "RandomFeatureNet",
+    "ReconstructionTerm",
+    "RepresentationLoss",
+    "Schedule",
+    "VAELoss",
+    "check_finite",
+    "estimate_margin",
+    "gaussian_kl",
+    "latent_distance",
+    "make_schedule",
+    "ssim",
+]

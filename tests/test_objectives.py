@@ -1,0 +1,482 @@
+"""Representation losses (trl_staterep.objectives): known answers, sampling, keys, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import LossModule
+
+from trl_staterep.modules.builder import build_decoder, build_encoder
+from trl_staterep.objectives.action import ActionContrastiveLoss, estimate_margin, latent_distance
+from trl_staterep.objectives.common import ReconstructionTerm, check_finite, gaussian_kl
+from trl_staterep.objectives.contrastive import ContrastiveLoss
+from trl_staterep.objectives.linearised import LinearisedVAELoss
+from trl_staterep.objectives.schedules import (
+    ConstantSchedule,
+    CyclicSchedule,
+    LinearSchedule,
+    make_schedule,
+)
+from trl_staterep.objectives.ssim import ssim
+from trl_staterep.objectives.vae import VAELoss
+
+IMG = {"family": "conv", "latent_dim": 4, "image_size": 32, "width": 4}
+VEC = {"family": "mlp", "latent_dim": 3, "input_dim": 5, "width": 16}
+
+
+def _losses(out: TensorDict) -> torch.Tensor:
+    return sum(v for k, v in out.items() if k.startswith("loss_"))
+
+
+class Recording(nn.Module):
+    """Wraps a decoder and keeps the codes it was given."""
+
+    def __init__(self, inner: nn.Module) -> None:
+        super().__init__()
+        self.inner = inner
+        self.output_type = getattr(inner, "output_type", None)
+        self.seen: list[torch.Tensor] = []
+
+    def forward(self, z):
+        self.seen.append(z.detach().clone())
+        return self.inner(z)
+
+
+def _pairs(x1, x2, a):
+    return TensorDict({"image1": x1, "image2": x2, "action": torch.as_tensor(a)}, [len(x1)])
+
+
+# ----------------------------------------------------------------------------- KL
+def test_kl_of_standard_normal_is_zero():
+    assert torch.equal(gaussian_kl(torch.zeros(3, 7), torch.ones(3, 7)), torch.zeros(3))
+
+
+def test_kl_matches_torch_distributions():
+    loc, scale = torch.randn(6, 4), torch.rand(6, 4) + 0.1
+    q = torch.distributions.Normal(loc, scale)
+    p = torch.distributions.Normal(torch.zeros(4), torch.ones(4))
+    expected = torch.distributions.kl_divergence(q, p).sum(-1)
+    assert torch.allclose(gaussian_kl(loc, scale), expected, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- likelihoods, SSIM
+def test_gaussian_nll_matches_log_prob_and_bernoulli_matches_bce():
+    mu, x = torch.randn(3, 5), torch.randn(3, 5)
+    term = ReconstructionTerm("gaussian", variance=0.05)
+    expected = -torch.distributions.Normal(mu, math.sqrt(0.05)).log_prob(x).sum(-1)
+    assert torch.allclose(term(mu, x)["nll"], expected, atol=1e-4)
+    logits, target = torch.zeros(2, 3, 4, 4), torch.rand(2, 3, 4, 4)
+    nll = ReconstructionTerm("bernoulli")(logits, target, event_ndim=3)["nll"]
+    assert torch.allclose(nll, torch.full((2,), 48 * math.log(2.0)), atol=1e-4)
+
+
+def test_ssim_known_answers():
+    x = torch.rand(2, 3, 32, 32)
+    assert torch.allclose(ssim(x, x), torch.ones(2), atol=1e-5)
+    # Constant images: SSIM reduces to the luminance term (2ab + C1) / (a^2 + b^2 + C1).
+    a, b, c1 = 0.2, 0.6, 0.01**2
+    got = ssim(torch.full((1, 1, 16, 16), a), torch.full((1, 1, 16, 16), b))
+    # (float32 round-off in E[x^2] - mu^2 perturbs the contrast term by ~1e-4)
+    assert torch.allclose(got, torch.tensor([(2 * a * b + c1) / (a * a + b * b + c1)]), atol=5e-4)
+    noisy = (x + 0.2 * torch.randn_like(x)).clamp(0, 1)
+    very_noisy = (x + 0.5 * torch.randn_like(x)).clamp(0, 1)
+    assert (ssim(x, very_noisy) < ssim(x, noisy)).all() and (ssim(x, noisy) < 1).all()
+
+
+@pytest.mark.parametrize("content", ["ssim", "features"])
+def test_content_term_is_zero_for_a_perfect_reconstruction(content):
+    target = torch.rand(2, 3, 32, 32).clamp(0.01, 0.99)
+    term = ReconstructionTerm("bernoulli", content_weight=1.0, content=content)
+    perfect = term(torch.logit(target), target, event_ndim=3)["content"]
+    assert torch.allclose(perfect, torch.zeros(2), atol=1e-2 * 3 * 32 * 32 * 1e-3)
+    worse = term(torch.zeros_like(target), target, event_ndim=3)["content"]
+    assert (worse > perfect + 1).all()
+
+
+# ----------------------------------------------------------------------------- VAELoss
+def test_vae_loss_decodes_a_sample_not_the_mean_even_under_deterministic_mode():
+    enc = build_encoder(IMG)
+    dec = Recording(build_decoder(IMG))
+    loss = VAELoss(enc, dec, beta=1.0)
+    assert isinstance(loss, LossModule)
+    x = torch.rand(8, 3, 32, 32)
+    td = TensorDict({"pixels": x}, [8])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        loss(td)
+    loss(td)
+    mean = enc(x).detach()
+    assert not torch.allclose(dec.seen[0], mean, atol=1e-3)
+    assert not torch.allclose(dec.seen[0], dec.seen[1])
+    # The sample's spread matches the encoder's scale.
+    _, scale = enc.encode(x)
+    z_std = ((dec.seen[0] - mean) / scale.detach()).std()
+    assert 0.6 < z_std < 1.4
+
+
+def test_autoencoder_mode_is_deterministic():
+    enc, dec = build_encoder(IMG), Recording(build_decoder(IMG))
+    loss = VAELoss(enc, dec, beta=0.0, deterministic=True)
+    td = TensorDict({"pixels": torch.rand(4, 3, 32, 32)}, [4])
+    a, b = loss(td), loss(td)
+    assert torch.equal(a["loss_reconstruction"], b["loss_reconstruction"])
+    assert torch.equal(dec.seen[0], enc(td["pixels"]).detach())
+    assert a["loss_kl"] == 0
+    # A deterministic encoder is an autoencoder too, and refuses a KL term.
+    det = build_encoder({**IMG, "stochastic": False})
+    assert VAELoss(det, build_decoder(IMG), beta=0.0)(td)["loss_kl"] == 0
+    with pytest.raises(ValueError, match="stochastic encoder"):
+        VAELoss(det, build_decoder(IMG), beta=1.0)(td)
+
+
+def test_vae_gradients_reach_encoder_and_decoder():
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    loss = VAELoss(enc, dec, beta=0.5, content_weight=0.1)
+    out = loss(TensorDict({"pixels": torch.rand(4, 3, 32, 32)}, [4]))
+    assert {"loss_reconstruction", "loss_kl", "loss_content", "kl", "beta", "mse", "ssim"} <= set(
+        out.keys()
+    )
+    _losses(out).backward()
+    for name, module in (("encoder", enc), ("decoder", dec)):
+        grads = [p.grad for p in module.parameters()]
+        assert all(g is not None for g in grads), name
+        assert sum(g.abs().sum() for g in grads) > 0, name
+    assert {n for n, _ in loss.named_parameters()} >= {
+        f"encoder.{n}" for n, _ in enc.named_parameters()
+    }
+
+
+def test_vae_beta_schedule_and_global_step():
+    enc, dec = build_encoder(VEC), build_decoder(VEC)
+    loss = VAELoss(enc, dec, beta=LinearSchedule(0.0, 1.0, steps=10))
+    loss.set_keys(pixels="observation")
+    td = TensorDict({"observation": torch.randn(16, 5)}, [16])
+    assert loss(td)["loss_kl"] == 0 and loss(td)["beta"] == 0
+    loss.step(5)
+    out = loss(td)
+    assert out["beta"] == 0.5
+    assert torch.allclose(out["loss_kl"], 0.5 * out["kl"])
+    state = loss.state_dict()
+    fresh = VAELoss(build_encoder(VEC), build_decoder(VEC), beta=LinearSchedule(0.0, 1.0, steps=10))
+    fresh.load_state_dict(state)
+    assert fresh.global_step == 5 and fresh.beta == 0.5
+
+
+def test_vae_state_vector_gaussian_likelihood():
+    enc, dec = build_encoder(VEC), build_decoder(VEC)
+    loss = VAELoss(enc, dec)
+    assert loss.likelihood == "gaussian"  # from the decoder's output type
+    loss.set_keys(pixels=("next", "observation"))
+    td = TensorDict(
+        {"next": {"observation": torch.randn(4, 5) * 3}}, [4]
+    )  # no [0, 1] range for states
+    assert torch.isfinite(loss(td)["loss_reconstruction"])
+    with pytest.raises(ValueError, match="needs a decoder that outputs logits"):
+        VAELoss(enc, dec, likelihood="bernoulli")
+
+
+def test_vae_bad_input_errors_name_the_key():
+    loss = VAELoss(build_encoder(IMG), build_decoder(IMG))
+    with pytest.raises(TypeError, match="'pixels'.*uint8"):
+        loss(TensorDict({"pixels": torch.zeros(2, 3, 32, 32, dtype=torch.uint8)}, [2]))
+    with pytest.raises(ValueError, match=r"'pixels' must lie in \[0.0, 1.0\].*divide by 255"):
+        loss(TensorDict({"pixels": torch.rand(2, 3, 32, 32) * 255}, [2]))
+    with pytest.raises(ValueError, match="'pixels' must have shape"):
+        loss(TensorDict({"pixels": torch.rand(2, 32, 32, 3)}, [2]))
+    bad = torch.rand(2, 3, 32, 32)
+    bad[0, 0, 0, 0] = math.nan
+    with pytest.raises(ValueError, match="'pixels' contains NaN"):
+        loss(TensorDict({"pixels": bad}, [2]))
+    with pytest.raises(KeyError, match="'pixels' not found"):
+        loss(TensorDict({"image": torch.rand(2, 3, 32, 32)}, [2]))
+    with pytest.raises(ValueError, match="likelihood"):
+        VAELoss(build_encoder(IMG), build_decoder(IMG), likelihood="poisson")
+    with pytest.raises(ValueError, match="beta"):
+        VAELoss(build_encoder(IMG), build_decoder(IMG), beta="high")
+
+
+def test_set_keys_validation():
+    loss = VAELoss(build_encoder(IMG), build_decoder(IMG))
+    loss.set_keys(pixels="frames")
+    assert loss.tensor_keys.pixels == "frames" and loss.in_keys == ["frames"]
+    assert loss(TensorDict({"frames": torch.rand(2, 3, 32, 32)}, [2]))["loss_reconstruction"] > 0
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(image1="x")
+    with pytest.raises(ValueError, match="NestedKey"):
+        loss.set_keys(pixels=3)
+    loss.set_keys(pixels=None)  # back to the default
+    assert loss.tensor_keys.pixels == "pixels"
+    assert VAELoss.default_keys().pixels == "pixels"
+
+
+# ----------------------------------------------------------------------------- LinearisedVAELoss
+def _window(start, goal, progress):
+    c = progress.reshape(*progress.shape, *([1] * (start.ndim - 1)))
+    inter = start[:, None] + c * (goal - start)[:, None]
+    return TensorDict(
+        {"start": start, "goal": goal, "intermediate": inter, "progress": progress}, [len(start)]
+    )
+
+
+def test_linearised_known_answer_with_identity_networks():
+    # Identity encoder/decoder on frames that lie exactly on the line: zero error, so the
+    # Gaussian NLL is its constant 0.5 * D * log(2 pi var).
+    ident = nn.Identity()
+    loss = LinearisedVAELoss(
+        ident, nn.Identity(), likelihood="gaussian", variance=0.05, include_endpoints=True
+    )
+    start, goal = torch.randn(3, 5), torch.randn(3, 5)
+    td = _window(start, goal, torch.tensor([[0.2, 0.5, 0.9]]).expand(3, 3))
+    out = loss(td)
+    assert torch.allclose(
+        out["loss_reconstruction"], torch.tensor(0.5 * 5 * math.log(2 * math.pi * 0.05)), atol=1e-5
+    )
+    assert out["mse_intermediate"] < 1e-10 and out["mse_endpoints"] < 1e-10
+    td["intermediate"] = td["intermediate"] + 0.1
+    assert loss(td)["mse_intermediate"] > 1e-3
+
+
+def test_linearised_interpolates_codes_at_the_progress_coefficients():
+    enc = build_encoder({**VEC, "stochastic": False})
+    dec = Recording(build_decoder(VEC))
+    loss = LinearisedVAELoss(enc, dec)
+    start, goal = torch.randn(2, 5), torch.randn(2, 5)
+    progress = torch.tensor([[0.0, 0.25, 1.0]]).expand(2, 3)
+    loss(_window(start, goal, progress))
+    codes = dec.seen[0].reshape(2, 3, 3)
+    z_i, z_g = enc(start).detach(), enc(goal).detach()
+    assert torch.allclose(codes[:, 0], z_i, atol=1e-6) and torch.allclose(
+        codes[:, 2], z_g, atol=1e-6
+    )
+    assert torch.allclose(codes[:, 1], z_i + 0.25 * (z_g - z_i), atol=1e-6)
+
+
+def test_linearised_samples_endpoints_and_trains_both_networks_on_images():
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    rec = Recording(dec)
+    loss = LinearisedVAELoss(enc, rec, method="slerp", beta=0.1, content_weight=0.5)
+    s, g = torch.rand(2, 3, 32, 32), torch.rand(2, 3, 32, 32)
+    td = _window(s, g, torch.tensor([[0.0, 0.5]]).expand(2, 2))
+    out = loss(td)
+    assert {"loss_reconstruction", "loss_kl", "loss_content", "kl", "latent_scale"} <= set(
+        out.keys()
+    )
+    assert not torch.allclose(
+        rec.seen[0].reshape(2, 2, 4)[:, 0], enc(s).detach(), atol=1e-3
+    )  # a sample
+    _losses(out).backward()
+    assert all(p.grad is not None for p in enc.parameters())
+    assert all(p.grad is not None for p in dec.parameters())
+
+
+def test_linearised_mask_ignores_padding_frames():
+    loss = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")
+    start, goal = torch.randn(2, 5), torch.randn(2, 5)
+    td = _window(start, goal, torch.tensor([[0.3, 0.6]]).expand(2, 2))
+    td["intermediate"][:, 1] += 1.0
+    td["mask"] = torch.tensor([[True, False], [True, False]])
+    masked = loss(td)
+    reference = loss(_window(start, goal, torch.tensor([[0.3]]).expand(2, 1)))
+    assert torch.allclose(
+        masked["loss_reconstruction"], reference["loss_reconstruction"], atol=1e-5
+    )
+    assert masked["mse_intermediate"] < 1e-10
+
+
+def test_linearised_bad_input():
+    loss = LinearisedVAELoss(build_encoder(VEC), build_decoder(VEC))
+    start, goal = torch.randn(2, 5), torch.randn(2, 5)
+    td = _window(start, goal, torch.tensor([[0.3, 0.6]]).expand(2, 2))
+    with pytest.raises(ValueError, match="'progress' must lie in"):
+        loss(td.clone().set("progress", td["progress"] + 1))
+    with pytest.raises(ValueError, match="'progress' must have shape"):
+        loss(td.clone().set("progress", torch.rand(2, 3)))
+    with pytest.raises(ValueError, match="'intermediate' must have shape"):
+        loss(td.clone().set("intermediate", torch.randn(2, 2, 4)))
+    with pytest.raises(ValueError, match="'mask' must be a bool"):
+        loss(td.clone().set("mask", torch.ones(2, 2)))
+    with pytest.raises(ValueError, match="method"):
+        LinearisedVAELoss(build_encoder(VEC), build_decoder(VEC), method="cubic")
+    loss.set_keys(start="s_i", goal="s_g")
+    assert loss.in_keys[:2] == ["s_i", "s_g"]
+
+
+# ----------------------------------------------------------------------------- VAE-A
+def _identity_vae_a(**kw):
+    return ActionContrastiveLoss(
+        nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.0, **kw
+    )
+
+
+def test_action_loss_known_answers():
+    loss = _identity_vae_a(margin=2.0, gamma=1.0)
+    x = torch.zeros(4, 3)
+    y = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.5, 0.5], [1.0, 0.0, 0.0], [0.5, 0.5, 0.0]])
+    # pair 0: identical no-action -> 0; pair 1: action exactly at the margin (L1 = 2) -> 0;
+    # pair 2: action at L1 = 1 -> 2 - 1 = 1; pair 3: no-action at L1 = 1 -> 1.
+    out = loss(_pairs(x, y, [0, 1, 1, 0]))
+    assert torch.allclose(out["loss_action"], torch.tensor((0 + 0 + 1 + 1) / 4))
+    assert torch.allclose(out["distance_action"], torch.tensor(1.5))
+    assert torch.allclose(out["distance_no_action"], torch.tensor(0.5))
+    assert loss(_pairs(x[:1], x[:1], [0]))["loss_action"] == 0
+    assert loss(_pairs(x[1:2], y[1:2], [1]))["loss_action"] == 0
+    assert torch.isnan(loss(_pairs(x[1:2], y[1:2], [1]))["distance_no_action"])  # none in batch
+
+
+def test_action_loss_distances_and_gamma_schedule():
+    z1, z2 = torch.zeros(1, 2), torch.tensor([[3.0, 4.0]])
+    assert latent_distance(z1, z2, "l1") == 7 and latent_distance(z1, z2, "l1_squared") == 49
+    assert latent_distance(z1, z2, "l2") == 5 and latent_distance(z1, z2, "l2_squared") == 25
+    gamma = LinearSchedule(40.0, 100.0, steps=10, delay=5, before=0.0)
+    loss = _identity_vae_a(margin=1.0, gamma=gamma, distance="l2")
+    td = _pairs(z1, z2, [0])
+    assert loss(td)["loss_action"] == 0 and loss(td)["gamma"] == 0
+    loss.step(5)
+    assert torch.allclose(loss(td)["loss_action"], torch.tensor(40.0 * 5))
+    loss.step(10)
+    assert torch.allclose(loss(td)["loss_action"], torch.tensor(100.0 * 5))
+    with pytest.raises(ValueError, match="distance"):
+        _identity_vae_a(margin=1.0, distance="cosine")
+    with pytest.raises(ValueError, match="margin"):
+        _identity_vae_a(margin=-1.0)
+
+
+def test_action_loss_on_means_by_default_and_on_samples_as_option():
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    x = torch.rand(4, 3, 32, 32)
+    td = _pairs(x, x.clone(), [0, 0, 0, 0])  # identical no-action pairs
+    assert ActionContrastiveLoss(enc, dec, margin=1.0)(td)["loss_action"] == 0  # means coincide
+    assert (
+        ActionContrastiveLoss(enc, dec, margin=1.0, on="sample")(td)["loss_action"] > 0
+    )  # samples differ
+
+
+def test_vae_a_vae_part_averages_both_images_and_trains_everything():
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    loss = ActionContrastiveLoss(enc, dec, margin=5.0, gamma=40.0, beta=1.0, deterministic=True)
+    x1, x2 = torch.rand(3, 3, 32, 32), torch.rand(3, 3, 32, 32)
+    out = loss(_pairs(x1, x2, [1, 0, 1]))
+    vae = VAELoss(enc, dec, beta=1.0, deterministic=True)
+    r1 = vae(TensorDict({"pixels": x1}, [3]))["loss_reconstruction"]
+    r2 = vae(TensorDict({"pixels": x2}, [3]))["loss_reconstruction"]
+    assert torch.allclose(out["loss_reconstruction"], 0.5 * (r1 + r2), rtol=1e-5)
+    _losses(out).backward()
+    assert all(p.grad is not None for p in enc.parameters()) and all(
+        p.grad is not None for p in dec.parameters()
+    )
+    with pytest.raises(ValueError, match="'action' must hold 0"):
+        loss(_pairs(x1, x2, [2, 0, 1]))
+    with pytest.raises(ValueError, match="'action' must have shape"):
+        loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([1, 0])}, []))
+
+
+def test_estimate_margin_is_the_mean_action_pair_distance():
+    x = torch.zeros(4, 2)
+    y = torch.tensor([[1.0, 1.0], [3.0, 0.0], [9.0, 9.0], [0.0, 0.0]])
+    pairs = _pairs(x, y, [1, 1, 0, 0])
+    assert estimate_margin(nn.Identity(), pairs, batch_size=3) == pytest.approx(2.5)
+    assert estimate_margin(nn.Identity(), [pairs[:2], pairs[2:]], distance="l2") == pytest.approx(
+        (math.sqrt(2) + 3) / 2
+    )
+    with pytest.raises(ValueError, match="no action pair"):
+        estimate_margin(nn.Identity(), pairs[2:])
+
+
+# ----------------------------------------------------------------------------- Siamese
+def test_contrastive_writeup_form_known_answers():
+    loss = ContrastiveLoss(nn.Identity())
+    assert loss.margin == 0.5 and not loss.normalize
+    x = torch.zeros(1, 2)
+    at_margin = torch.tensor([[0.5, 0.5]])  # ||d||^2 = 0.5 = m
+    assert loss(_pairs(x, at_margin, [1]))["loss_contrastive"] == 0
+    assert loss(_pairs(x, x, [0]))["loss_contrastive"] == 0
+    near = torch.tensor([[0.5, 0.0]])  # ||d||^2 = 0.25
+    assert torch.allclose(
+        loss(_pairs(x, near, [1]))["loss_contrastive"], torch.tensor(0.5 * (0.5 - 0.25))
+    )
+    assert torch.allclose(loss(_pairs(x, near, [0]))["loss_contrastive"], torch.tensor(0.5 * 0.25))
+
+
+def test_contrastive_hadsell_form_normalises():
+    loss = ContrastiveLoss(nn.Identity(), form="hadsell")
+    assert loss.margin == 1.0 and loss.normalize
+    e0 = torch.tensor([[2.0, 0.0]])
+    e60 = (
+        torch.tensor([[math.cos(math.pi / 3), math.sin(math.pi / 3)]]) * 5
+    )  # unit distance after normalising
+    assert loss(_pairs(e0, e60, [1]))["loss_contrastive"].abs() < 1e-6
+    assert loss(_pairs(e0, e0 * 3, [0]))["loss_contrastive"].abs() < 1e-6
+    e90 = torch.tensor([[0.0, 1.0]])  # distance sqrt(2) after normalising
+    assert torch.allclose(
+        loss(_pairs(e0, e90, [0]))["loss_contrastive"], torch.tensor(0.5 * 2.0), atol=1e-5
+    )
+    e30 = torch.tensor([[math.cos(math.pi / 6), math.sin(math.pi / 6)]])
+    d = 2 * math.sin(math.pi / 12)
+    assert torch.allclose(
+        loss(_pairs(e0, e30, [1]))["loss_contrastive"], torch.tensor(0.5 * (1 - d) ** 2), atol=1e-5
+    )
+
+
+def test_contrastive_trains_siamese_encoder():
+    enc = build_encoder(
+        {
+            "family": "siamese",
+            "latent_dim": 12,
+            "image_size": 32,
+            "width": 4,
+            "output_activation": "none",
+        }
+    )
+    loss = ContrastiveLoss(enc)
+    out = loss(_pairs(torch.rand(4, 3, 32, 32), torch.rand(4, 3, 32, 32), [1, 0, 1, 0]))
+    out["loss_contrastive"].backward()
+    assert all(p.grad is not None for p in enc.parameters())
+    with pytest.raises(ValueError, match="form"):
+        ContrastiveLoss(enc, form="triplet")
+
+
+# ----------------------------------------------------------------------------- schedules
+def test_schedules():
+    assert ConstantSchedule(0.3)(10**6) == 0.3
+    beta = LinearSchedule(0.0, 1.5, steps=500)
+    assert (beta(0), beta(250), beta(500), beta(900)) == (0.0, 0.75, 1.5, 1.5)
+    gamma = LinearSchedule(40.0, 100.0, steps=100, delay=50, before=0.0)
+    assert (gamma(0), gamma(49), gamma(50), gamma(100), gamma(150), gamma(10**4)) == (
+        0.0,
+        0.0,
+        40.0,
+        70.0,
+        100.0,
+        100.0,
+    )
+    cyc = CyclicSchedule(0.0, 1.0, period=4, ratio=0.5, cycles=2)
+    assert [cyc(i) for i in range(10)] == [0.0, 0.5, 1.0, 1.0, 0.0, 0.5, 1.0, 1.0, 1.0, 1.0]
+    for s in (ConstantSchedule(2.0), beta, gamma, cyc):
+        rebuilt = make_schedule(s.to_dict())
+        assert [rebuilt(i) for i in range(0, 300, 7)] == [s(i) for i in range(0, 300, 7)]
+    assert make_schedule(0.5)(3) == 0.5
+    with pytest.raises(ValueError, match="kind"):
+        make_schedule({"kind": "cosine"})
+    with pytest.raises(ValueError, match="steps"):
+        LinearSchedule(0.0, 1.0, steps=-1)
+    with pytest.raises(ValueError, match="ratio"):
+        CyclicSchedule(0.0, 1.0, period=4, ratio=0.0)
+
+
+# ----------------------------------------------------------------------------- NaN handling
+def test_check_finite_names_term_step_and_checkpoint():
+    good = TensorDict(
+        {"loss_kl": torch.tensor(1.0), "distance_action": torch.tensor(float("nan"))}, []
+    )
+    check_finite(good, step=3)  # diagnostics may be NaN
+    bad = TensorDict(
+        {"loss_kl": torch.tensor(1.0), "loss_reconstruction": torch.tensor(float("inf"))}, []
+    )
+    with pytest.raises(
+        FloatingPointError, match=r"step 12: loss_reconstruction=inf.*ckpt/epoch_3\.pt"
+    ):
+        check_finite(bad, step=12, checkpoint="ckpt/epoch_3.pt")

@@ -1,0 +1,71 @@
+"""Latent interpolation and path decoding (trl_staterep.planning.interpolation)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from trl_staterep.modules.builder import build_decoder
+from trl_staterep.planning.interpolation import decode_path, interpolate, interpolate_at, slerp
+
+
+@pytest.mark.parametrize("method", ["lerp", "slerp"])
+def test_interpolate_hits_both_endpoints(method):
+    z0, z1 = torch.randn(3, 2, 6), torch.randn(3, 2, 6)
+    path = interpolate(z0, z1, num=7, method=method)
+    assert path.shape == (3, 2, 7, 6)
+    assert torch.allclose(path[..., 0, :], z0, atol=1e-5)
+    assert torch.allclose(path[..., -1, :], z1, atol=1e-5)
+    assert torch.allclose(interpolate_at(z0, z1, 0.0, method), z0, atol=1e-5)
+    assert torch.allclose(interpolate_at(z0, z1, 1.0, method), z1, atol=1e-5)
+
+
+def test_lerp_is_evenly_spaced():
+    path = interpolate(torch.zeros(2), torch.tensor([4.0, -4.0]), num=5)
+    assert torch.allclose(
+        path, torch.tensor([[0.0, 0.0], [1.0, -1.0], [2.0, -2.0], [3.0, -3.0], [4.0, -4.0]])
+    )
+
+
+def test_slerp_preserves_norm_for_equal_norm_endpoints():
+    z0 = torch.nn.functional.normalize(torch.randn(10, 8), dim=-1) * 3.0
+    z1 = torch.nn.functional.normalize(torch.randn(10, 8), dim=-1) * 3.0
+    path = interpolate(z0, z1, num=9, method="slerp")
+    assert torch.allclose(path.norm(dim=-1), torch.full((10, 9), 3.0), atol=1e-4)
+    # The midpoint of a quarter turn is at 45 degrees.
+    mid = slerp(torch.tensor([1.0, 0.0]), torch.tensor([0.0, 1.0]), 0.5)
+    assert torch.allclose(mid, torch.tensor([math.sqrt(0.5), math.sqrt(0.5)]), atol=1e-6)
+    # lerp does not preserve it.
+    assert (interpolate(z0, z1, num=9).norm(dim=-1)[:, 4] < 3.0 - 1e-3).all()
+
+
+def test_slerp_degenerate_pairs_are_finite_with_finite_gradients():
+    z0 = torch.tensor([[1.0, 2.0], [1.0, 0.0], [0.0, 0.0]], requires_grad=True)
+    z1 = torch.tensor([[2.0, 4.0], [-1.0, 0.0], [1.0, 1.0]])  # parallel, antipodal, from zero
+    out = slerp(z0, z1, torch.tensor([0.3, 0.3, 0.3]))
+    assert torch.isfinite(out).all()
+    assert torch.allclose(out[0], z0[0] + 0.3 * (z1[0] - z0[0]))  # parallel: falls back to lerp
+    out.sum().backward()
+    assert torch.isfinite(z0.grad).all()
+
+
+def test_interpolate_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="num"):
+        interpolate(torch.zeros(3), torch.ones(3), num=1)
+    with pytest.raises(ValueError, match="method"):
+        interpolate(torch.zeros(3), torch.ones(3), num=3, method="cubic")
+    with pytest.raises(ValueError, match="same shape"):
+        interpolate(torch.zeros(3), torch.ones(4), num=3)
+
+
+def test_decode_path_returns_images_in_unit_range():
+    dec = build_decoder({"family": "conv", "latent_dim": 4, "image_size": 32, "width": 4})
+    frames = decode_path(dec, torch.zeros(2, 4), torch.ones(2, 4), num=5, method="slerp")
+    assert frames.shape == (2, 5, 3, 32, 32)
+    assert frames.min() >= 0 and frames.max() <= 1  # sigmoid of the logits
+    with torch.no_grad():
+        assert torch.allclose(frames[:, 0], torch.sigmoid(dec(torch.zeros(2, 4))), atol=1e-6)
+    # Any callable works too.
+    assert decode_path(lambda z: z * 2, torch.zeros(3), torch.ones(3), num=3).shape == (3, 3)

@@ -1,0 +1,82 @@
+"""Small building blocks shared by the encoder and decoder families."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def make_activation(name: str) -> nn.Module:
+    """Returns a fresh activation module by name.
+
+    Args:
+        name: ``"relu"``, ``"elu"``, ``"leaky_relu"``, ``"silu"`` or ``"tanh"``.
+
+    Example:
+        >>> make_activation("elu")
+        ELU(alpha=1.0)
+    """
+    table = {
+        "relu": nn.ReLU,
+        "elu": nn.ELU,
+        "leaky_relu": lambda: nn.LeakyReLU(0.2),
+        "silu": nn.SiLU,
+        "tanh": nn.Tanh,
+    }
+    if name not in table:
+        raise ValueError(f"activation must be one of {sorted(table)}, got {name!r}.")
+    return table[name]()
+
+
+def make_norm2d(kind: str, channels: int) -> nn.Module:
+    """``nn.BatchNorm2d`` for ``"batch"``, identity for ``"none"``."""
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "none":
+        return nn.Identity()
+    raise ValueError(f"norm must be 'batch' or 'none', got {kind!r}.")
+
+
+@torch.no_grad()
+def output_shape(module: nn.Module, input_shape: list[int] | tuple[int, ...]) -> tuple[int, ...]:
+    """Shape of ``module``'s output for one sample of ``input_shape`` (a dry run on zeros).
+
+    The module is run in eval mode so that batch-norm statistics are not touched.
+    """
+    was_training = module.training
+    module.eval()
+    try:
+        out = module(torch.zeros(1, *input_shape))
+    finally:
+        module.train(was_training)
+    return tuple(out.shape[1:])
+
+
+def flatten_batch(x: torch.Tensor, event_dims: int) -> tuple[torch.Tensor, torch.Size]:
+    """Folds every leading batch dimension into one.
+
+    Args:
+        x: tensor of shape ``[*batch, *event]``.
+        event_dims: number of trailing (per-sample) dimensions.
+
+    Returns:
+        ``(x_flat, batch_shape)`` with ``x_flat`` of shape ``[prod(batch), *event]``.
+    """
+    batch_shape = x.shape[: x.ndim - event_dims]
+    return x.reshape(-1, *x.shape[x.ndim - event_dims :]), batch_shape
+
+
+def center_crop(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Crops the last two dims of ``x`` to ``size`` x ``size`` around the centre."""
+    h, w = x.shape[-2:]
+    if h == size and w == size:
+        return x
+    top, left = (h - size) // 2, (w - size) // 2
+    return x[..., top : top + size, left : left + size]
+
+
+def auto_conv_depth(image_size: int, target: int = 4) -> int:
+    """Number of stride-2 halvings that bring ``image_size`` down to ``target`` or below."""
+    return max(1, math.ceil(math.log2(image_size / target)))

@@ -1,0 +1,65 @@
+"""Write-up 002's Siamese encoder.
+
+Appendix 5.1: ``MaxPool(2x2) -> Conv(4x4, relu) -> Conv(4x4, relu) -> MaxPool(7x7) ->
+FC(12, relu)`` on 256x256 images. The write-up gives no channel counts or strides; here the
+convolutions are stride 1 without padding and have ``width`` and ``2 * width`` channels
+(32 and 64 by default), so a 256 image gives a 64x17x17 map before the FC layer. The
+pooling sizes are the write-up's and every size from 32 up works: at 32 the 7x7 pool
+leaves a 1x1 map. The FC layer itself is the latent head
+(:class:`~trl_staterep.modules.gaussian.DeterministicHead` with ``activation="relu"``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from trl_staterep.modules.common import make_activation, make_norm2d, output_shape
+
+
+class SiameseEncoder(nn.Module):
+    """The write-up-002 contrastive trunk: ``[N, C, H, W]`` -> ``[N, out_features]``.
+
+    Args:
+        image_size: side of the square input (>= 32).
+        channels: input channels.
+        width: channels of the first convolution (the second has ``2 * width``).
+        activation: activation after each convolution (the write-up: relu).
+        norm: ``"none"`` (the write-up) or ``"batch"``.
+
+    Example:
+        >>> trunk = SiameseEncoder(image_size=256)
+        >>> trunk.out_features  # 64 x 17 x 17
+        18496
+    """
+
+    def __init__(
+        self,
+        image_size: int,
+        channels: int = 3,
+        width: int = 32,
+        activation: str = "relu",
+        norm: str = "none",
+    ) -> None:
+        super().__init__()
+        if image_size < 32:
+            raise ValueError(f"SiameseEncoder needs image_size >= 32, got {image_size}.")
+        self.net = nn.Sequential(
+            nn.MaxPool2d(2),
+            nn.Conv2d(channels, width, 4),
+            make_norm2d(norm, width),
+            make_activation(activation),
+            nn.Conv2d(width, 2 * width, 4),
+            make_norm2d(norm, 2 * width),
+            make_activation(activation),
+            nn.MaxPool2d(7),
+            nn.Flatten(),
+        )
+        self.out_features = int(
+            math.prod(output_shape(self.net, [channels, image_size, image_size]))
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)

@@ -1,0 +1,437 @@
+"""Shared machinery of the representation losses.
+
+* :class:`RepresentationLoss` - the TorchRL ``LossModule`` base: a ``global_step`` that
+  drives coefficient schedules (saved in ``state_dict``), ``set_keys`` validation, input
+  checks that name the offending key, and encoding/decoding over any batch dims.
+* :class:`ReconstructionTerm` - Bernoulli or fixed-variance Gaussian negative
+  log-likelihood, plus the optional SSIM / feature content term.
+* :func:`gaussian_kl` - closed-form KL(N(loc, scale^2) || N(0, I)).
+* :func:`check_finite` - what a training loop calls on a loss output to stop on NaN/inf
+  with a message naming the term, the step and the last good checkpoint.
+
+Conventions shared by every loss: per-sample terms are *summed* over data dimensions
+(pixels, state entries) and latent dimensions, then averaged over the batch
+(``reduction="mean"``, or summed with ``"sum"``), so ``beta`` has its usual meaning
+relative to a per-sample log-likelihood. Outputs are a TensorDict of scalars: ``loss_*``
+entries (to be summed by the caller) and detached diagnostics without the prefix.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.envs.utils import ExplorationType
+from torchrl.objectives import LossModule
+
+from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
+from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
+
+LIKELIHOODS = ("bernoulli", "gaussian")
+CONTENTS = ("ssim", "features")
+REDUCTIONS = ("mean", "sum")
+
+
+def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``KL(N(loc, diag(scale^2)) || N(0, I))`` summed over the last dim.
+
+    Example:
+        >>> gaussian_kl(torch.zeros(2, 4), torch.ones(2, 4))
+        tensor([0., 0.])
+    """
+    var = scale**2
+    return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
+
+
+def check_finite(
+    losses: TensorDictBase | Mapping[str, torch.Tensor],
+    step: int | None = None,
+    checkpoint: str | None = None,
+) -> None:
+    """Raises ``FloatingPointError`` if any ``loss*`` entry is NaN or infinite.
+
+    Call it on each loss output before ``backward`` (one device sync per call). Diagnostics
+    (entries without the ``loss`` prefix) are not checked: some are NaN by design when a
+    batch lacks a pair type.
+
+    Args:
+        losses: a loss module's output.
+        step: the training step, for the message.
+        checkpoint: the last good checkpoint, for the message.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> check_finite(TensorDict({"loss_kl": torch.tensor(float("nan"))}, []), step=3)
+        Traceback (most recent call last):
+        ...
+        FloatingPointError: Non-finite loss at step 3: loss_kl=nan. ...
+    """
+    keys = losses.keys() if isinstance(losses, TensorDictBase) else losses
+    bad = {}
+    for key in keys:
+        name = key if isinstance(key, str) else ".".join(key)
+        if not name.startswith("loss"):
+            continue
+        value = losses[key]
+        if not bool(torch.isfinite(value).all()):
+            bad[name] = value.detach().float().cpu()
+    if bad:
+        terms = ", ".join(
+            f"{k}={v.item() if v.numel() == 1 else v.tolist()}" for k, v in bad.items()
+        )
+        where = f" at step {step}" if step is not None else ""
+        last = (
+            f" Last good checkpoint: {checkpoint}."
+            if checkpoint
+            else " No checkpoint was written after it."
+        )
+        raise FloatingPointError(
+            f"Non-finite loss{where}: {terms}. Training stopped before the update, so no "
+            f"weights were changed.{last} Lower the learning rate or the loss weights, or "
+            "check the inputs for NaN."
+        )
+
+
+def _key_name(key: NestedKey) -> str:
+    return key if isinstance(key, str) else ".".join(key)
+
+
+def _check_key_value(name: str, value: Any) -> None:
+    ok = isinstance(value, str) or (
+        isinstance(value, tuple) and len(value) > 0 and all(isinstance(v, str) for v in value)
+    )
+    if not ok:
+        raise ValueError(
+            f"set_keys({name}=...) needs a str or a tuple of str (a NestedKey), got {value!r}."
+        )
+
+
+class RepresentationLoss(LossModule):
+    """Base class of the representation losses (a TorchRL ``LossModule``).
+
+    Subclasses define a nested ``_AcceptedKeys`` dataclass and ``default_keys``; this base
+    adds the global step for schedules, validation helpers and batch handling.
+
+    ``LossModule.forward`` runs under ``set_exploration_type(self.deterministic_sampling_mode)``;
+    here that mode is RANDOM, and the losses draw their samples themselves with the
+    reparameterisation trick, so they sample whether or not the caller set a mode.
+    """
+
+    deterministic_sampling_mode = ExplorationType.RANDOM
+
+    def __init__(self, *, reduction: str = "mean", validate_inputs: bool = True) -> None:
+        super().__init__()
+        if reduction not in REDUCTIONS:
+            raise ValueError(f"reduction must be one of {list(REDUCTIONS)}, got {reduction!r}.")
+        self.reduction = reduction
+        self.validate_inputs = bool(validate_inputs)
+        self._global_step = 0
+
+    # ---------------------------------------------------------------- step / schedules
+    @property
+    def global_step(self) -> int:
+        """The step that schedules are evaluated at (saved in ``state_dict``)."""
+        return self._global_step
+
+    @global_step.setter
+    def global_step(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"global_step must be an int >= 0, got {value!r}.")
+        self._global_step = value
+
+    def step(self, n: int = 1) -> int:
+        """Advances ``global_step`` by ``n`` (per batch or per epoch: the loop decides)."""
+        self.global_step = self._global_step + int(n)
+        return self._global_step
+
+    def get_extra_state(self) -> dict[str, Any]:
+        return {"global_step": self._global_step}
+
+    def set_extra_state(self, state: Any) -> None:
+        if isinstance(state, Mapping) and "global_step" in state:
+            self.global_step = int(state["global_step"])
+
+    @staticmethod
+    def _make_schedule(spec: ScheduleLike, name: str) -> Callable[[int], float]:
+        return make_schedule(spec, name)
+
+    def _value(self, schedule: Callable[[int], float], name: str) -> float:
+        value = float(schedule(self._global_step))
+        if not math.isfinite(value):
+            raise ValueError(f"{name} schedule gave {value} at step {self._global_step}.")
+        return value
+
+    # ---------------------------------------------------------------- keys
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # No value estimator: nothing to forward.
+        pass
+
+    def set_keys(self, **kwargs) -> None:
+        """Renames input keys; unknown names or non-key values raise ``ValueError``."""
+        for name, value in kwargs.items():
+            if value is not None:
+                _check_key_value(name, value)
+        super().set_keys(**kwargs)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        return [
+            getattr(keys, f)
+            for f in type(keys).__dataclass_fields__
+            if getattr(keys, f) is not None
+        ]
+
+    # ---------------------------------------------------------------- inputs
+    def _read(
+        self,
+        td: TensorDictBase,
+        key: NestedKey,
+        spec: Mapping[str, Any] | None,
+        value_range: tuple[float, float] | None = None,
+    ) -> torch.Tensor:
+        x = td.get(key, None)
+        name = _key_name(key)
+        if x is None:
+            raise KeyError(
+                f"{type(self).__name__}: key {name!r} not found in the input tensordict "
+                f"(keys: {[_key_name(k) for k in td.keys(True, True)]}); rename with set_keys()."
+            )
+        expected = (
+            "float CHW in [0, 1]" if (spec and spec.get("kind") == "image") else "a float tensor"
+        )
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(
+                f"{type(self).__name__}: {name!r} must be a tensor ({expected}), got {type(x).__name__}."
+            )
+        if not x.is_floating_point():
+            raise TypeError(
+                f"{type(self).__name__}: {name!r} must be {expected}, got dtype {x.dtype}"
+                + (
+                    " (convert uint8 HWC pixels: x.permute(..., 2, 0, 1).float() / 255)."
+                    if x.dtype == torch.uint8
+                    else "."
+                )
+            )
+        if spec is not None:
+            shape = tuple(spec["shape"])
+            n = len(shape)
+            if x.ndim < n + 1 or tuple(x.shape[x.ndim - n :]) != shape:
+                raise ValueError(
+                    f"{type(self).__name__}: {name!r} must have shape [batch, ..., "
+                    f"{', '.join(map(str, shape))}], got {list(x.shape)}."
+                )
+            if value_range is None and spec.get("value_range") is not None:
+                value_range = tuple(spec["value_range"])
+        if self.validate_inputs:
+            if not bool(torch.isfinite(x).all()):
+                raise ValueError(f"{type(self).__name__}: {name!r} contains NaN or inf values.")
+            if value_range is not None and x.numel():
+                lo, hi = float(x.min()), float(x.max())
+                if lo < value_range[0] - 1e-6 or hi > value_range[1] + 1e-6:
+                    hint = " (0-255 values? divide by 255)" if hi > 1.5 else ""
+                    raise ValueError(
+                        f"{type(self).__name__}: {name!r} must lie in [{value_range[0]}, {value_range[1]}], "
+                        f"got values in [{lo:.4g}, {hi:.4g}]{hint}."
+                    )
+        return x
+
+    def _read_action(
+        self, td: TensorDictBase, key: NestedKey, batch_shape: torch.Size
+    ) -> torch.Tensor:
+        a = td.get(key, None)
+        name = _key_name(key)
+        if a is None:
+            raise KeyError(
+                f"{type(self).__name__}: key {name!r} (1 = an action separates the pair) not found."
+            )
+        if not isinstance(a, torch.Tensor):
+            raise TypeError(
+                f"{type(self).__name__}: {name!r} must be a tensor, got {type(a).__name__}."
+            )
+        if a.shape != batch_shape and a.shape == (*batch_shape, 1):
+            a = a.squeeze(-1)
+        if a.shape != batch_shape:
+            raise ValueError(
+                f"{type(self).__name__}: {name!r} must have shape {list(batch_shape)} (or with a trailing 1), "
+                f"got {list(a.shape)}."
+            )
+        a = a.float()
+        if self.validate_inputs and not bool(((a == 0) | (a == 1)).all()):
+            raise ValueError(
+                f"{type(self).__name__}: {name!r} must hold 0 (no action) or 1 (action) only."
+            )
+        return a
+
+    @staticmethod
+    def _event_ndim(module: nn.Module, x: torch.Tensor, default_batch_ndim: int = 1) -> int:
+        spec = getattr(module, "input_spec", None)
+        if spec is not None:
+            return len(spec["shape"])
+        return x.ndim - default_batch_ndim
+
+    def _reduce(
+        self, per_sample: torch.Tensor, weights: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if weights is None:
+            return per_sample.mean() if self.reduction == "mean" else per_sample.sum()
+        total = (per_sample * weights).sum()
+        return total / weights.sum().clamp_min(1e-12) if self.reduction == "mean" else total
+
+
+def encode(
+    encoder: nn.Module, x: torch.Tensor, event_ndim: int
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``(loc, scale | None)`` for ``x`` of shape ``[*batch, *event]`` with any encoder.
+
+    A :class:`~trl_staterep.modules.StateEncoder` (anything with ``encode``) gives both;
+    a plain ``nn.Module`` (tensor -> tensor) is treated as deterministic.
+    """
+    batch = x.shape[: x.ndim - event_ndim]
+    flat = x.reshape(-1, *x.shape[x.ndim - event_ndim :])
+    if hasattr(encoder, "encode"):
+        loc, scale = encoder.encode(flat)
+    else:
+        loc, scale = encoder(flat), None
+    loc = loc.reshape(*batch, loc.shape[-1])
+    if scale is not None:
+        scale = scale.reshape(*batch, scale.shape[-1])
+    return loc, scale
+
+
+def decode(decoder: nn.Module, z: torch.Tensor) -> torch.Tensor:
+    """Decodes ``[*batch, d]`` codes with any decoder that accepts ``[N, d]``."""
+    batch = z.shape[:-1]
+    out = decoder(z.reshape(-1, z.shape[-1]))
+    return out.reshape(*batch, *out.shape[1:])
+
+
+class ReconstructionTerm(nn.Module):
+    """Per-sample reconstruction loss: negative log-likelihood plus an optional content term.
+
+    Args:
+        likelihood: ``"bernoulli"`` (decoder outputs logits; targets in [0, 1]; binary
+            cross-entropy summed over elements) or ``"gaussian"`` (decoder outputs means;
+            fixed variance; the full NLL ``0.5 * sum((x - mu)^2 / var + log(2 pi var))``).
+        variance: the Gaussian's fixed variance (write-up 000: 0.05 on states).
+        content_weight: weight of the content term (0 disables it). The term is
+            ``content_weight * D * (1 - SSIM)`` or ``content_weight * D * feature_distance``
+            with ``D`` the number of elements per sample, so a weight of 1 puts it on the
+            scale of the summed per-element NLL.
+        content: ``"ssim"`` or ``"features"`` (images only).
+        feature_net: network for ``"features"`` (default: a frozen
+            :class:`~trl_staterep.objectives.ssim.RandomFeatureNet`).
+        channels: image channels (for the default feature net).
+
+    Example:
+        >>> term = ReconstructionTerm("gaussian", variance=0.05)
+        >>> out = term(torch.zeros(4, 8), torch.zeros(4, 8))
+        >>> out["nll"].shape
+        torch.Size([4])
+    """
+
+    def __init__(
+        self,
+        likelihood: str = "bernoulli",
+        variance: float = 0.05,
+        content_weight: float = 0.0,
+        content: str = "ssim",
+        feature_net: nn.Module | None = None,
+        channels: int = 3,
+    ) -> None:
+        super().__init__()
+        if likelihood not in LIKELIHOODS:
+            raise ValueError(f"likelihood must be one of {list(LIKELIHOODS)}, got {likelihood!r}.")
+        if content not in CONTENTS:
+            raise ValueError(f"content must be one of {list(CONTENTS)}, got {content!r}.")
+        if isinstance(variance, bool) or not isinstance(variance, (int, float)) or not variance > 0:
+            raise ValueError(f"variance must be a number > 0, got {variance!r}.")
+        if (
+            isinstance(content_weight, bool)
+            or not isinstance(content_weight, (int, float))
+            or content_weight < 0
+        ):
+            raise ValueError(f"content_weight must be a number >= 0, got {content_weight!r}.")
+        self.likelihood = likelihood
+        self.variance = float(variance)
+        self.content_weight = float(content_weight)
+        self.content = content
+        self.feature_net = None
+        if self.content_weight > 0 and content == "features":
+            self.feature_net = (
+                feature_net if feature_net is not None else RandomFeatureNet(channels)
+            )
+
+    def data_mean(self, output: torch.Tensor) -> torch.Tensor:
+        """The reconstruction in data space (``sigmoid`` of Bernoulli logits)."""
+        return torch.sigmoid(output) if self.likelihood == "bernoulli" else output
+
+    def forward(
+        self, output: torch.Tensor, target: torch.Tensor, event_ndim: int | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Per-sample terms for ``output``/``target`` of shape ``[*batch, *event]``.
+
+        Returns:
+            ``{"nll": [*batch], "content": [*batch] (0 when disabled), "mse": [*batch],
+            "ssim": [*batch] (only for the ssim content term)}``.
+        """
+        if output.shape != target.shape:
+            raise ValueError(
+                f"decoder output shape {list(output.shape)} does not match the target's {list(target.shape)}."
+            )
+        event_ndim = target.ndim - 1 if event_ndim is None else event_ndim
+        dims = tuple(range(target.ndim - event_ndim, target.ndim))
+        n_elem = math.prod(target.shape[target.ndim - event_ndim :])
+        if self.likelihood == "bernoulli":
+            nll = F.binary_cross_entropy_with_logits(output, target, reduction="none").sum(dims)
+        else:
+            nll = 0.5 * (
+                ((target - output) ** 2) / self.variance + math.log(2 * math.pi * self.variance)
+            ).sum(dims)
+        mean = self.data_mean(output)
+        out = {"nll": nll, "mse": ((mean - target) ** 2).detach().mean(dims)}
+        content = torch.zeros_like(nll)
+        if self.content_weight > 0:
+            if event_ndim != 3:
+                raise ValueError(
+                    f"content term {self.content!r} needs images [*batch, C, H, W], got {list(target.shape)}."
+                )
+            if self.content == "ssim":
+                s = ssim(mean, target)
+                content = self.content_weight * n_elem * (1.0 - s)
+                out["ssim"] = s.detach()
+            else:
+                content = (
+                    self.content_weight * n_elem * feature_distance(self.feature_net, mean, target)
+                )
+        out["content"] = content
+        return out
+
+
+def likelihood_for(decoder: nn.Module, likelihood: str | None) -> str:
+    """Resolves the likelihood from the decoder's ``output_type`` and checks they agree."""
+    output_type = getattr(decoder, "output_type", None)
+    if likelihood is None:
+        if output_type is None:
+            raise ValueError(
+                "likelihood=None needs a decoder with output_type ('logits' or 'mean'); pass "
+                "likelihood='bernoulli' or 'gaussian'."
+            )
+        return "bernoulli" if output_type == "logits" else "gaussian"
+    if likelihood not in LIKELIHOODS:
+        raise ValueError(
+            f"likelihood must be one of {list(LIKELIHOODS)} or None, got {likelihood!r}."
+        )
+    expected = {"bernoulli": "logits", "gaussian": "mean"}[likelihood]
+    if output_type is not None and output_type != expected:
+        raise ValueError(
+            f"likelihood={likelihood!r} needs a decoder that outputs {expected}, but this decoder "
+            f"outputs {output_type} (set decoder_output={expected!r} in its config)."
+        )
+    return likelihood

@@ -1,0 +1,122 @@
+"""Siamese contrastive loss (write-up 002, eq. 5) and the Hadsell et al. (2006) form."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from trl_staterep.objectives.action import _pair_distances, latent_distance
+from trl_staterep.objectives.common import RepresentationLoss, encode
+
+FORMS = ("writeup", "hadsell")
+
+
+class ContrastiveLoss(RepresentationLoss):
+    """Pairwise margin loss on encoder outputs; no decoder.
+
+    ``form="writeup"`` (eq. 5, margin ``m = 0.5``)::
+
+        L = 1/2 * max(0, m - ||z_i - z_j||^2)   if a = 1 (action pair: dissimilar)
+        L = 1/2 * ||z_i - z_j||^2               if a = 0 (no-action pair: similar)
+
+    ``form="hadsell"`` (the follow-up code: L2-normalised embeddings, margin 1)::
+
+        L = 1/2 * max(0, m - ||z_i - z_j||)^2   if a = 1
+        L = 1/2 * ||z_i - z_j||^2               if a = 0
+
+    The codes are the encoder's deterministic output (the mean of a Gaussian head).
+
+    Args:
+        encoder: a :class:`~trl_staterep.modules.StateEncoder` (e.g. family ``"siamese"``)
+            or any module ``[N, *x] -> [N, d]``.
+        form: ``"writeup"`` or ``"hadsell"``.
+        margin: ``m``; ``None`` gives 0.5 (writeup) or 1.0 (hadsell).
+        normalize: L2-normalise the codes first; ``None`` gives False (writeup) or True
+            (hadsell).
+        reduction: ``"mean"`` or ``"sum"`` over pairs.
+        validate_inputs: check inputs for NaN and range.
+
+    Returns (``forward``):
+        ``loss_contrastive`` and diagnostics ``distance_action`` / ``distance_no_action``
+        (mean Euclidean distance per pair type, NaN if absent) and ``margin``.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from trl_staterep.modules import build_encoder
+        >>> enc = build_encoder({"family": "siamese", "latent_dim": 12, "image_size": 32})
+        >>> loss = ContrastiveLoss(enc)
+        >>> td = TensorDict({"image1": torch.rand(4, 3, 32, 32), "image2": torch.rand(4, 3, 32, 32),
+        ...     "action": torch.tensor([1, 0, 1, 0])}, [4])
+        >>> loss(td)["loss_contrastive"].backward()
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Input keys.
+
+        Attributes:
+            image1: first observation of each pair.
+            image2: second observation of each pair.
+            action: 1 if an action separates the two (dissimilar), 0 if not (similar).
+        """
+
+        image1: NestedKey = "image1"
+        image2: NestedKey = "image2"
+        action: NestedKey = "action"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        encoder: nn.Module,
+        *,
+        form: str = "writeup",
+        margin: float | None = None,
+        normalize: bool | None = None,
+        reduction: str = "mean",
+        validate_inputs: bool = True,
+    ) -> None:
+        super().__init__(reduction=reduction, validate_inputs=validate_inputs)
+        if form not in FORMS:
+            raise ValueError(f"form must be one of {list(FORMS)}, got {form!r}.")
+        if margin is None:
+            margin = 0.5 if form == "writeup" else 1.0
+        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not margin > 0:
+            raise ValueError(f"margin must be a number > 0, got {margin!r}.")
+        self.encoder = encoder
+        self.form = form
+        self.margin = float(margin)
+        self.normalize = (form == "hadsell") if normalize is None else bool(normalize)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self.tensor_keys
+        spec = getattr(self.encoder, "input_spec", None)
+        x1 = self._read(tensordict, keys.image1, spec)
+        x2 = self._read(tensordict, keys.image2, spec)
+        if x1.shape != x2.shape:
+            raise ValueError(
+                f"ContrastiveLoss: {keys.image1!r} {list(x1.shape)} and {keys.image2!r} "
+                f"{list(x2.shape)} differ in shape."
+            )
+        event_ndim = self._event_ndim(self.encoder, x1)
+        batch = x1.shape[: x1.ndim - event_ndim]
+        a = self._read_action(tensordict, keys.action, batch)
+        z, _ = encode(self.encoder, torch.stack([x1, x2], 0), event_ndim)
+        if self.normalize:
+            z = F.normalize(z, dim=-1)
+        sq = latent_distance(z[0], z[1], "l2_squared")
+        if self.form == "writeup":
+            dissimilar = torch.relu(self.margin - sq)
+        else:
+            dissimilar = torch.relu(self.margin - latent_distance(z[0], z[1], "l2")) ** 2
+        per_pair = 0.5 * (a * dissimilar + (1 - a) * sq)
+        out = {"loss_contrastive": self._reduce(per_pair)}
+        out.update(_pair_distances(sq.detach().sqrt(), a))
+        out["margin"] = torch.tensor(self.margin, device=sq.device)
+        return TensorDict(out, batch_size=[])

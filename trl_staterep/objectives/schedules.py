@@ -1,0 +1,214 @@
+"""Weight schedules for loss coefficients (beta for the KL term, gamma for the action term).
+
+A schedule maps the loss's ``global_step`` (advanced by ``loss.step()``; the training loop
+decides whether a step is a batch or an epoch) to a float. Three kinds:
+
+* :class:`ConstantSchedule` - a fixed value.
+* :class:`LinearSchedule` - ``before`` until ``delay``, then linear from ``start`` to
+  ``end`` over ``steps``, then ``end``: a beta warm-up (write-up 002: beta 0 -> 1.5) and
+  write-up 002's gamma (0 for a 50-epoch warm-up, then 40 -> 100) are both this.
+* :class:`CyclicSchedule` - cyclical annealing (Fu et al. 2019): each cycle ramps from
+  ``low`` to ``high`` over the first ``ratio`` of the cycle, then holds ``high``.
+
+:func:`make_schedule` builds one from a float or a config mapping (Hydra-friendly).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}.")
+    return float(value)
+
+
+def _count(name: str, value: Any, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}.")
+    return value
+
+
+class Schedule:
+    """Base class: ``schedule(step) -> float``."""
+
+    def __call__(self, step: int) -> float:
+        raise NotImplementedError
+
+    def to_dict(self) -> dict[str, Any]:
+        """A config mapping that :func:`make_schedule` turns back into this schedule."""
+        raise NotImplementedError
+
+
+class ConstantSchedule(Schedule):
+    """A fixed value.
+
+    Example:
+        >>> ConstantSchedule(0.5)(1000)
+        0.5
+    """
+
+    def __init__(self, value: float) -> None:
+        self.value = _number("value", value)
+
+    def __call__(self, step: int) -> float:
+        return self.value
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": "constant", "value": self.value}
+
+    def __repr__(self) -> str:
+        return f"ConstantSchedule({self.value})"
+
+
+class LinearSchedule(Schedule):
+    """``before`` for ``step < delay``, then ``start -> end`` linearly over ``steps``, then ``end``.
+
+    Args:
+        start: value at ``step == delay``.
+        end: value from ``step >= delay + steps`` on.
+        steps: length of the ramp (0 jumps straight to ``end`` at ``delay``).
+        delay: number of warm-up steps before the ramp.
+        before: value during the warm-up (default ``start``).
+
+    Example:
+        >>> beta = LinearSchedule(0.0, 1.5, steps=100)          # write-up 002's beta
+        >>> beta(0), beta(50), beta(500)
+        (0.0, 0.75, 1.5)
+        >>> gamma = LinearSchedule(40.0, 100.0, steps=450, delay=50, before=0.0)
+        >>> gamma(49), gamma(50), gamma(500)
+        (0.0, 40.0, 100.0)
+    """
+
+    def __init__(
+        self, start: float, end: float, steps: int, delay: int = 0, before: float | None = None
+    ) -> None:
+        self.start = _number("start", start)
+        self.end = _number("end", end)
+        self.steps = _count("steps", steps)
+        self.delay = _count("delay", delay)
+        self.before = self.start if before is None else _number("before", before)
+
+    def __call__(self, step: int) -> float:
+        if step < self.delay:
+            return self.before
+        if self.steps == 0:
+            return self.end
+        frac = min(1.0, (step - self.delay) / self.steps)
+        return self.start + frac * (self.end - self.start)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": "linear",
+            "start": self.start,
+            "end": self.end,
+            "steps": self.steps,
+            "delay": self.delay,
+            "before": self.before,
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"LinearSchedule(start={self.start}, end={self.end}, steps={self.steps}, "
+            f"delay={self.delay}, before={self.before})"
+        )
+
+
+class CyclicSchedule(Schedule):
+    """Cyclical annealing: within each ``period``, ramp ``low -> high`` over ``ratio * period``.
+
+    Args:
+        low: value at the start of each cycle.
+        high: value held for the rest of the cycle.
+        period: cycle length in steps (>= 1).
+        ratio: fraction of the cycle spent ramping, in (0, 1].
+        cycles: number of cycles; after them the value stays ``high`` (None: forever).
+
+    Example:
+        >>> s = CyclicSchedule(0.0, 1.0, period=10, ratio=0.5)
+        >>> [s(i) for i in (0, 1, 5, 9, 10)]
+        [0.0, 0.2, 1.0, 1.0, 0.0]
+    """
+
+    def __init__(
+        self, low: float, high: float, period: int, ratio: float = 0.5, cycles: int | None = None
+    ) -> None:
+        self.low = _number("low", low)
+        self.high = _number("high", high)
+        self.period = _count("period", period, minimum=1)
+        self.ratio = _number("ratio", ratio)
+        if not 0.0 < self.ratio <= 1.0:
+            raise ValueError(f"ratio must be in (0, 1], got {ratio!r}.")
+        self.cycles = None if cycles is None else _count("cycles", cycles, minimum=1)
+
+    def __call__(self, step: int) -> float:
+        if self.cycles is not None and step >= self.cycles * self.period:
+            return self.high
+        pos = (step % self.period) / (self.period * self.ratio)
+        return self.low + min(1.0, pos) * (self.high - self.low)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": "cyclic",
+            "low": self.low,
+            "high": self.high,
+            "period": self.period,
+            "ratio": self.ratio,
+            "cycles": self.cycles,
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"CyclicSchedule(low={self.low}, high={self.high}, period={self.period}, "
+            f"ratio={self.ratio}, cycles={self.cycles})"
+        )
+
+
+_KINDS: dict[str, type[Schedule]] = {
+    "constant": ConstantSchedule,
+    "linear": LinearSchedule,
+    "cyclic": CyclicSchedule,
+}
+
+ScheduleLike = float | int | Schedule | Mapping[str, Any] | Callable[[int], float]
+
+
+def make_schedule(spec: ScheduleLike, name: str = "schedule") -> Schedule | Callable[[int], float]:
+    """Builds a schedule from a number, a schedule, a callable, or a mapping with ``kind``.
+
+    Args:
+        spec: ``0.5``; a :class:`Schedule`; any ``callable(step) -> float``; or
+            ``{"kind": "constant"|"linear"|"cyclic", **kwargs}`` (the class's arguments).
+        name: the coefficient's name, for error messages (``"beta"``, ``"gamma"``).
+
+    Example:
+        >>> make_schedule({"kind": "linear", "start": 0.0, "end": 1.0, "steps": 10})(5)
+        0.5
+        >>> make_schedule(2.0)(7)
+        2.0
+    """
+    if isinstance(spec, Schedule):
+        return spec
+    if isinstance(spec, bool):
+        raise ValueError(
+            f"{name} must be a number, a schedule or a mapping with 'kind', got {spec!r}."
+        )
+    if isinstance(spec, (int, float)):
+        return ConstantSchedule(_number(name, spec))
+    if isinstance(spec, Mapping):
+        kwargs = dict(spec)
+        kind = kwargs.pop("kind", None)
+        if kind not in _KINDS:
+            raise ValueError(
+                f"{name} schedule 'kind' must be one of {sorted(_KINDS)}, got {kind!r}."
+            )
+        try:
+            return _KINDS[kind](**kwargs)
+        except TypeError as err:
+            raise ValueError(f"{name} schedule {dict(spec)!r}: {err}") from err
+    if callable(spec):
+        return spec
+    raise ValueError(f"{name} must be a number, a schedule or a mapping with 'kind', got {spec!r}.")

@@ -1,0 +1,140 @@
+"""Latent interpolation (lerp / slerp) and decoding of a latent path.
+
+Write-up 000 plans by encoding a start and a goal frame, interpolating between their codes
+and decoding each point; its training loss (``LinearisedVAELoss``) uses the same
+:func:`interpolate_at`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+METHODS = ("lerp", "slerp")
+# Below this angle (radians) slerp's sin(omega) denominator loses precision; the two
+# interpolants agree to O(omega^2) there, so lerp is used instead.
+_SLERP_EPS = 1e-4
+
+
+def lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
+    """Linear interpolation ``z0 + t (z1 - z0)``; ``t`` broadcasts against ``z0[..., :1]``."""
+    return _lerp(z0, z1, _as_t(t, z0))
+
+
+def _lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    return z0 + t * (z1 - z0)
+
+
+def slerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
+    """Spherical interpolation (Shoemake; White 2016) along the great circle from ``z0`` to ``z1``.
+
+    ``sin((1-t) w) / sin(w) * z0 + sin(t w) / sin(w) * z1`` with ``w`` the angle between
+    them: the norm is preserved when ``|z0| == |z1|``. Nearly parallel (and antipodal,
+    where the great circle is undefined) pairs fall back to :func:`lerp`; gradients stay
+    finite in every case.
+    """
+    t = _as_t(t, z0)
+    n0 = z0.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    n1 = z1.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    cos = ((z0 / n0) * (z1 / n1)).sum(-1, keepdim=True).clamp(-1 + 1e-7, 1 - 1e-7)
+    omega = torch.acos(cos)
+    sin = torch.sin(omega)
+    degenerate = (sin < _SLERP_EPS) | (n0 <= 1e-12) | (n1 <= 1e-12)
+    safe_sin = torch.where(degenerate, torch.ones_like(sin), sin)
+    spherical = (torch.sin((1 - t) * omega) * z0 + torch.sin(t * omega) * z1) / safe_sin
+    return torch.where(degenerate, _lerp(z0, z1, t), spherical)
+
+
+def _as_t(t: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor:
+    t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
+    return t.unsqueeze(-1) if t.ndim > 0 else t
+
+
+def interpolate_at(
+    z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float, method: str = "lerp"
+) -> torch.Tensor:
+    """Interpolates at given coefficients.
+
+    Args:
+        z0: start codes ``[*batch, d]``.
+        z1: end codes ``[*batch, d]``.
+        t: coefficients, a float or a tensor ``[*batch]`` (one per code) that broadcasts
+            against ``z0.shape[:-1]``; 0 gives ``z0``, 1 gives ``z1``.
+        method: ``"lerp"`` or ``"slerp"``.
+
+    Returns:
+        ``[*broadcast(batch, t.shape), d]``.
+
+    Example:
+        >>> z0, z1 = torch.zeros(2, 1, 3), torch.ones(2, 1, 3)
+        >>> interpolate_at(z0, z1, torch.tensor([[0.0, 0.5, 1.0]]).expand(2, 3)).shape
+        torch.Size([2, 3, 3])
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}.")
+    if z0.shape[-1] != z1.shape[-1]:
+        raise ValueError(
+            f"z0 and z1 must have the same latent size, got {list(z0.shape)} and {list(z1.shape)}."
+        )
+    return (lerp if method == "lerp" else slerp)(z0, z1, t)
+
+
+def interpolate(z0: torch.Tensor, z1: torch.Tensor, num: int, method: str = "lerp") -> torch.Tensor:
+    """``num`` evenly spaced codes from ``z0`` to ``z1``, both ends included.
+
+    Args:
+        z0: start code(s) ``[*batch, d]``.
+        z1: goal code(s) ``[*batch, d]`` (same shape).
+        num: number of points (>= 2).
+        method: ``"lerp"`` or ``"slerp"``.
+
+    Returns:
+        ``[*batch, num, d]``; ``[..., 0, :] == z0`` and ``[..., -1, :] == z1``.
+
+    Example:
+        >>> path = interpolate(torch.zeros(4), torch.ones(4), num=5)
+        >>> path.shape, path[2]
+        (torch.Size([5, 4]), tensor([0.5000, 0.5000, 0.5000, 0.5000]))
+    """
+    if isinstance(num, bool) or not isinstance(num, int) or num < 2:
+        raise ValueError(f"num must be an int >= 2 (the path includes both ends), got {num!r}.")
+    if z0.shape != z1.shape:
+        raise ValueError(
+            f"z0 and z1 must have the same shape, got {list(z0.shape)} and {list(z1.shape)}."
+        )
+    t = torch.linspace(0.0, 1.0, num, dtype=z0.dtype, device=z0.device)
+    return interpolate_at(z0.unsqueeze(-2), z1.unsqueeze(-2), t.expand(*z0.shape[:-1], num), method)
+
+
+def decode_path(
+    decoder: Callable[[torch.Tensor], torch.Tensor],
+    z0: torch.Tensor,
+    z1: torch.Tensor,
+    num: int,
+    method: str = "lerp",
+) -> torch.Tensor:
+    """Decodes the interpolated path between two codes (write-up 000's planning).
+
+    Args:
+        decoder: a :class:`~trl_staterep.modules.StateDecoder` (its ``reconstruct`` is
+            used, so logits become images in [0, 1]) or any callable on ``[N, d]`` codes.
+        z0: start code(s) ``[*batch, d]``.
+        z1: goal code(s) ``[*batch, d]``.
+        num: number of points (>= 2), both ends included.
+        method: ``"lerp"`` or ``"slerp"``.
+
+    Returns:
+        ``[*batch, num, *output_shape]`` decoded frames.
+
+    Example:
+        >>> from trl_staterep.modules import build_decoder
+        >>> dec = build_decoder({"family": "conv", "latent_dim": 8, "image_size": 32})
+        >>> decode_path(dec, torch.zeros(8), torch.ones(8), num=6).shape
+        torch.Size([6, 3, 32, 32])
+    """
+    path = interpolate(z0, z1, num, method)
+    fn = getattr(decoder, "reconstruct", decoder)
+    flat = path.reshape(-1, path.shape[-1])
+    out = fn(flat)
+    return out.reshape(*path.shape[:-1], *out.shape[1:])
