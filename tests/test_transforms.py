@@ -1,0 +1,688 @@
+"""EncoderTransform, LatentDistanceReward and Resize, following TorchRL's transform checklist.
+
+The env is a tiny gymnasium env defined here (a dot moving towards a goal dot, 16x16 pixels,
+with its goal image), so batched-env workers can import it and no renderer is needed.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import (
+    Compose,
+    EnvCreator,
+    GymWrapper,
+    ParallelEnv,
+    SerialEnv,
+    StepCounter,
+    ToTensorImage,
+    TransformedEnv,
+    check_env_specs,
+)
+from torchrl.envs.utils import RandomPolicy, step_mdp
+
+from trl_staterep.transforms.encoder import EncoderTransform
+from trl_staterep.transforms.image import Resize, to_float_chw
+from trl_staterep.transforms.latent_reward import LatentDistanceReward
+
+SIZE = 16
+
+
+class TinyDotEnv(gym.Env):
+    """A red dot moved by 2-D velocity actions towards a goal dot; pixels and goal pixels."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, size: int = SIZE, max_steps: int = 6, goal_image: bool = True):
+        self.size, self.max_steps, self.goal_image = size, max_steps, goal_image
+        spaces = {
+            "observation": gym.spaces.Box(0.0, 1.0, (4,), np.float32),
+            "pixels": gym.spaces.Box(0, 255, (size, size, 3), np.uint8),
+        }
+        if goal_image:
+            spaces["goal_pixels"] = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        grid = (np.arange(size) + 0.5) / size
+        self._gx, self._gy = grid[None, :], grid[:, None]
+
+    def _render(self, p: np.ndarray) -> np.ndarray:
+        blob = np.exp(-((self._gx - p[0]) ** 2 + (self._gy - p[1]) ** 2) / 0.02)
+        img = np.zeros((self.size, self.size, 3), np.uint8)
+        img[..., 0] = np.round(255 * blob).astype(np.uint8)
+        img[..., 2] = 40
+        return img
+
+    def _obs(self) -> dict:
+        obs = {
+            "observation": np.concatenate([self.pos, self.goal]).astype(np.float32),
+            "pixels": self._render(self.pos),
+        }
+        if self.goal_image:
+            obs["goal_pixels"] = self._render(self.goal)
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos = self.np_random.uniform(0.1, 0.9, 2)
+        self.goal = self.np_random.uniform(0.1, 0.9, 2)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.pos = np.clip(self.pos + 0.2 * np.asarray(action, dtype=np.float64), 0.0, 1.0)
+        self.t += 1
+        dist = float(np.linalg.norm(self.pos - self.goal))
+        return self._obs(), -dist, dist < 0.05, self.t >= self.max_steps, {}
+
+
+class TinyConv(nn.Module):
+    """Conv encoder following the StateEncoder contract (latent_dim, input_spec)."""
+
+    def __init__(self, size: int = SIZE, latent_dim: int = 4, batch_norm: bool = False):
+        super().__init__()
+        layers = [nn.Conv2d(3, 4, 3, stride=2)]
+        if batch_norm:
+            layers.append(nn.BatchNorm2d(4))
+        layers += [nn.ReLU(), nn.Flatten(), nn.Linear(4 * ((size - 3) // 2 + 1) ** 2, latent_dim)]
+        self.net = nn.Sequential(*layers)
+        self.latent_dim = latent_dim
+        self.input_spec = {"kind": "image", "shape": [3, size, size], "value_range": [0.0, 1.0]}
+
+    def forward(self, x):
+        return self.net(x)
+
+
+class ChannelMean(nn.Module):
+    """Parameter-free known-answer encoder: the mean of each channel."""
+
+    def forward(self, x):
+        return x.mean(dim=(-2, -1))
+
+
+class CallCounter(nn.Module):
+    def __init__(self, inner: nn.Module):
+        super().__init__()
+        self.inner, self.calls = inner, 0
+
+    def forward(self, x):
+        self.calls += 1
+        return self.inner(x)
+
+
+def make_base_env(goal_image: bool = True, max_steps: int = 6):
+    return GymWrapper(TinyDotEnv(goal_image=goal_image, max_steps=max_steps))
+
+
+def make_encoded_env(encoder: nn.Module | None = None):
+    """Factory for batched-env workers and collectors: the transforms live in each worker."""
+    encoder = ChannelMean() if encoder is None else encoder
+    return TransformedEnv(
+        make_base_env(),
+        Compose(EncoderTransform(encoder), LatentDistanceReward(encoder)),
+    )
+
+
+def manual(encoder: nn.Module, pixels: torch.Tensor) -> torch.Tensor:
+    """Reference encoding: one image at a time, no batching tricks."""
+    flat = pixels.reshape(-1, *pixels.shape[-3:])
+    with torch.no_grad():
+        out = torch.stack([encoder(to_float_chw(p)[None])[0] for p in flat])
+    return out.reshape(*pixels.shape[:-3], -1)
+
+
+def uint8_images(*batch: int, size: int = SIZE) -> torch.Tensor:
+    return torch.randint(0, 256, (*batch, size, size, 3), dtype=torch.uint8)
+
+
+# --------------------------------------------------------------------------- EncoderTransform
+def test_uint8_hwc_and_float_chw_agree_for_any_batch_shape():
+    enc = TinyConv()
+    t = EncoderTransform(enc)
+    pixels = uint8_images(2, 3)
+    out = t(TensorDict(pixels=pixels, batch_size=[2, 3]))["latent"]
+    assert out.shape == (2, 3, 4) and out.dtype == torch.float32
+    torch.testing.assert_close(out, manual(enc, pixels))
+    as_float = pixels.permute(0, 1, 4, 2, 3).float() / 255
+    out_f = t(TensorDict(pixels=as_float, batch_size=[2, 3]))["latent"]
+    torch.testing.assert_close(out_f, out)
+    single = t(TensorDict(pixels=pixels[0, 0], batch_size=[]))["latent"]
+    torch.testing.assert_close(single, out[0, 0])
+
+
+def test_channel_mean_known_answer_and_one_encoder_call():
+    counter = CallCounter(ChannelMean())
+    t = EncoderTransform(counter)
+    pixels = torch.zeros(4, 5, SIZE, SIZE, 3, dtype=torch.uint8)
+    pixels[..., 0] = 255
+    pixels[..., 2] = 51
+    out = t(TensorDict(pixels=pixels, batch_size=[4, 5]))["latent"]
+    assert counter.calls == 1
+    torch.testing.assert_close(out, torch.tensor([1.0, 0.0, 0.2]).expand(4, 5, 3))
+
+
+@pytest.mark.parametrize(
+    "pixels, match",
+    [
+        (torch.rand(2, SIZE, SIZE, 3), "HWC"),  # float HWC
+        (torch.zeros(2, 3, SIZE, SIZE, dtype=torch.uint8), "CHW"),  # uint8 CHW
+        (torch.rand(SIZE, SIZE), "shape"),  # too few dims
+        (torch.rand(2, 3, SIZE, SIZE) * 2, r"\[0, 1\]"),  # out of range
+        (torch.full((2, 3, SIZE, SIZE), float("nan")), "NaN"),
+        (torch.zeros(2, SIZE, SIZE, 3, dtype=torch.int32), "dtype"),
+        (uint8_images(2, size=8), r"\(3, 16, 16\)"),  # not the encoder's input_spec
+    ],
+)
+def test_bad_images_raise_naming_the_key(pixels, match):
+    t = EncoderTransform(TinyConv(), in_keys=["cam"], out_keys=["z"])
+    with pytest.raises((ValueError, TypeError), match=match) as info:
+        t(TensorDict(cam=pixels, batch_size=[]))
+    assert "'cam'" in str(info.value)
+
+
+def test_bad_arguments_and_missing_key():
+    t = EncoderTransform(TinyConv())
+    with pytest.raises(KeyError, match="'pixels'"):
+        t(TensorDict(other=uint8_images(2), batch_size=[2]))
+    with pytest.raises(TypeError, match="nn.Module"):
+        EncoderTransform(lambda x: x)
+    with pytest.raises(ValueError, match="same length|equal length"):
+        EncoderTransform(TinyConv(), in_keys=["a", "b"], out_keys=["z"])
+    with pytest.raises(ValueError, match="input_kind"):
+        EncoderTransform(TinyConv(), input_kind="audio")
+    with pytest.raises(ValueError, match="lazy"):
+        EncoderTransform(nn.LazyLinear(3), input_kind="vector")
+    bad_out = EncoderTransform(nn.Flatten(0), input_kind="vector")
+    with pytest.raises(ValueError, match="latent_dim"):
+        bad_out(TensorDict(x=torch.zeros(2, 3), batch_size=[2]).rename_key_("x", "pixels"))
+
+
+def test_vector_input_kind_in_env():
+    enc = nn.Linear(4, 3)
+    t = EncoderTransform(enc, in_keys=["observation"], out_keys=["z"], input_kind="vector")
+    env = TransformedEnv(make_base_env(), t)
+    check_env_specs(env)
+    td = env.rollout(4)
+    with torch.no_grad():
+        torch.testing.assert_close(td["z"], enc(td["observation"]))
+    with pytest.raises(TypeError, match="floating"):
+        t(TensorDict(observation=torch.zeros(2, 4, dtype=torch.long), batch_size=[2]))
+
+
+def test_single_env_specs_and_every_observation_encoded():
+    enc = TinyConv()
+    env = TransformedEnv(make_base_env(max_steps=3), EncoderTransform(enc))
+    check_env_specs(env)
+    spec = env.observation_spec["latent"]
+    assert spec.shape == (4,) and spec.dtype == torch.float32
+    assert "pixels" in env.observation_spec.keys()
+    td = env.rollout(7, break_when_any_done=False)  # crosses two automatic resets
+    torch.testing.assert_close(td["latent"], manual(enc, td["pixels"]))
+    torch.testing.assert_close(td["next", "latent"], manual(enc, td["next", "pixels"]))
+    first = env.reset()
+    torch.testing.assert_close(first["latent"], manual(enc, first["pixels"]))
+
+
+def test_keep_input_false_drops_pixels_from_specs_and_data():
+    env = TransformedEnv(make_base_env(), EncoderTransform(TinyConv(), keep_input=False))
+    check_env_specs(env)
+    assert "pixels" not in env.observation_spec.keys()
+    td = env.rollout(3)
+    assert "pixels" not in td.keys() and "pixels" not in td["next"].keys()
+    assert td["next", "latent"].shape == (3, 4)
+
+
+def test_latent_dim_inferred_without_touching_batchnorm_stats():
+    enc = nn.Sequential(
+        nn.Conv2d(3, 2, 3), nn.BatchNorm2d(2), nn.Flatten(), nn.Linear(2 * 14 * 14, 5)
+    )
+    t = EncoderTransform(enc, trainable=True)
+    assert t.latent_dim is None
+    env = TransformedEnv(make_base_env(), t)
+    assert env.observation_spec["latent"].shape == (5,) and t.latent_dim == 5
+    assert enc.training
+    assert int(enc[1].num_batches_tracked) == 0
+
+
+def test_serial_env_outside():
+    enc = TinyConv()
+    env = TransformedEnv(SerialEnv(2, make_base_env), EncoderTransform(enc))
+    check_env_specs(env)
+    assert env.observation_spec["latent"].shape == (2, 4)
+    td = env.rollout(3)
+    torch.testing.assert_close(td["next", "latent"], manual(enc, td["next", "pixels"]))
+
+
+def test_parallel_env_outside_with_both_transforms():
+    enc = TinyConv()
+    env = TransformedEnv(
+        ParallelEnv(2, EnvCreator(make_base_env)),
+        Compose(EncoderTransform(enc), LatentDistanceReward(enc)),
+    )
+    try:
+        check_env_specs(env)
+        td = env.rollout(3)
+        torch.testing.assert_close(td["latent"], manual(enc, td["pixels"]))
+        torch.testing.assert_close(td["goal_latent"], manual(enc, td["goal_pixels"]))
+    finally:
+        env.close()
+
+
+def test_transforms_inside_serial_env():
+    env = SerialEnv(2, make_encoded_env)
+    check_env_specs(env)
+    td = env.rollout(3)
+    torch.testing.assert_close(td["latent"], manual(ChannelMean(), td["pixels"]))
+
+
+def test_transforms_inside_parallel_env():
+    env = ParallelEnv(2, EnvCreator(make_encoded_env))
+    try:
+        check_env_specs(env)
+        td = env.rollout(3)
+        torch.testing.assert_close(
+            td["next", "latent"], manual(ChannelMean(), td["next", "pixels"])
+        )
+    finally:
+        env.close()
+
+
+def test_in_compose_after_to_tensor_image_and_resize():
+    enc = TinyConv(size=8)
+    env = TransformedEnv(
+        make_base_env(),
+        Compose(
+            ToTensorImage(in_keys=["pixels"], out_keys=["image"]),
+            Resize(8, in_keys=["image"]),
+            EncoderTransform(enc, in_keys=["image"]),
+            StepCounter(),
+        ),
+    )
+    check_env_specs(env)
+    td = env.rollout(3)
+    assert td["image"].shape == (3, 3, 8, 8) and td["image"].dtype == torch.float32
+    with torch.no_grad():
+        torch.testing.assert_close(td["next", "latent"], enc(td["next", "image"]))
+
+
+def test_encoder_mismatching_env_spec_is_reported_on_attach():
+    env = TransformedEnv(make_base_env(), EncoderTransform(TinyConv(size=32)))
+    with pytest.raises(ValueError, match=r"\(3, 32, 32\).*\(3, 16, 16\)"):
+        _ = env.observation_spec
+
+
+def test_called_without_env_and_as_model():
+    enc = TinyConv()
+    t = EncoderTransform(enc)
+    head = TensorDictModule(nn.Linear(4, 1), in_keys=["latent"], out_keys=["value"])
+    model = TensorDictSequential(t, head)
+    td = TensorDict(
+        pixels=uint8_images(5),
+        next=TensorDict(pixels=uint8_images(5), batch_size=[5]),
+        batch_size=[5],
+    )
+    out = model(td)
+    assert out["value"].shape == (5, 1)
+    torch.testing.assert_close(out["next", "latent"], manual(enc, td["next", "pixels"]))
+    only_next = TensorDict(next=TensorDict(pixels=uint8_images(2), batch_size=[2]), batch_size=[2])
+    assert t(only_next)["next", "latent"].shape == (2, 4)
+
+
+def collect_rollout(n: int = 12):
+    return make_base_env().rollout(n, break_when_any_done=False)
+
+
+def test_replay_buffer_transform_encodes_samples():
+    enc = TinyConv()
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50), transform=EncoderTransform(enc))
+    data = collect_rollout()
+    rb.extend(data)
+    assert "latent" not in rb.storage[: len(rb)].keys()  # stored raw, encoded on sample only
+    sample = rb.sample(6)
+    assert sample["latent"].shape == (6, 4)
+    torch.testing.assert_close(sample["latent"], manual(enc, sample["pixels"]))
+    torch.testing.assert_close(sample["next", "latent"], manual(enc, sample["next", "pixels"]))
+
+
+def test_frozen_gives_no_gradients():
+    enc = TinyConv()
+    t = EncoderTransform(enc)
+    assert not any(p.requires_grad for p in enc.parameters()) and not enc.training
+    t.train()
+    assert not enc.training  # frozen encoders stay in eval mode
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50), transform=t)
+    rb.extend(collect_rollout())
+    assert not rb.sample(4)["latent"].requires_grad
+
+
+def test_trainable_gets_gradients_through_replay_buffer_despite_eval():
+    enc = TinyConv(batch_norm=True)
+    enc.train()
+    t = EncoderTransform(enc, trainable=True)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50), transform=t)
+    assert not t.training  # the buffer called eval() on its transform ...
+    assert enc.training  # ... which leaves the trainer's mode alone
+    rb.extend(collect_rollout())
+    sample = rb.sample(6)
+    loss = sample["latent"].pow(2).mean() + sample["next", "latent"].pow(2).mean()
+    loss.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+    enc.eval()
+    t.train()
+    assert not enc.training
+
+
+def test_partial_reset_in_batched_env_encodes_new_first_observation():
+    enc = TinyConv()
+    env = TransformedEnv(SerialEnv(2, make_base_env), EncoderTransform(enc))
+    env.set_seed(0)
+    td = step_mdp(env.rand_step(env.reset()))
+    td["_reset"] = torch.tensor([[True], [False]])
+    out = env.reset(td.clone())  # reset updates its input in place
+    torch.testing.assert_close(out["latent"], manual(enc, out["pixels"]))
+    assert torch.equal(out["pixels"][1], td["pixels"][1])
+    assert not torch.equal(out["pixels"][0], td["pixels"][0])
+
+
+def test_collector_with_policy_reading_latents():
+    enc = TinyConv()
+    env = TransformedEnv(make_base_env(max_steps=4), EncoderTransform(enc))
+    policy = TensorDictModule(
+        nn.Sequential(nn.Linear(4, 2), nn.Tanh()), in_keys=["latent"], out_keys=["action"]
+    )
+    collector = Collector(
+        env, policy, frames_per_batch=10, total_frames=20, auto_register_policy_transforms=False
+    )
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    assert len(batches) == 2
+    for data in batches:
+        assert not data["latent"].requires_grad
+        torch.testing.assert_close(data["latent"], manual(enc, data["pixels"]))
+        assert data["next", "done"].any()  # episodes of 4 steps: resets happened in the batch
+
+
+def test_multi_sync_collector_two_workers():
+    enc = TinyConv()  # its weights travel to the spawned workers with the factory
+    factory = functools.partial(make_encoded_env, enc)
+    policy = RandomPolicy(make_base_env().action_spec)
+    threads = torch.get_num_threads()
+    collector = MultiSyncCollector([factory, factory], policy, frames_per_batch=16, total_frames=32)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+        torch.set_num_threads(threads)  # shutdown() resets the thread count of this process
+    assert sum(b.numel() for b in batches) == 32
+    for data in batches:
+        torch.testing.assert_close(data["latent"], manual(enc, data["pixels"]))
+        torch.testing.assert_close(data["goal_latent"], manual(enc, data["goal_pixels"]))
+
+
+def test_explicit_device_moves_encoder():
+    enc = TinyConv().double()
+    t = EncoderTransform(enc, device="cpu")
+    out = t(TensorDict(pixels=uint8_images(3), batch_size=[3]))["latent"]
+    assert out.dtype == torch.float32 and out.device.type == "cpu"
+
+
+# --------------------------------------------------------------------------- LatentDistanceReward
+def vector_transition(obs, nxt, goal, reward=0.0):
+    return TensorDict(
+        obs=torch.tensor([obs]),
+        goal=torch.tensor([goal]),
+        next=TensorDict(obs=torch.tensor([nxt]), reward=torch.tensor([[reward]]), batch_size=[1]),
+        batch_size=[1],
+    )
+
+
+@pytest.mark.parametrize(
+    "kwargs, expected",
+    [
+        ({}, 0.5 + (5.0 - 3.0)),  # potential: d_t - d_{t+1}, added to the env reward
+        ({"scale": 2.0}, 0.5 + 2 * (5.0 - 3.0)),
+        ({"mode": "distance"}, 0.5 - 3.0),
+        ({"replace_reward": True}, 5.0 - 3.0),
+        ({"distance": "l1"}, 0.5 + (7.0 - 3.0)),
+        ({"distance": "cosine", "mode": "distance"}, 0.5 - (1 - 0.6)),
+    ],
+)
+def test_reward_known_answers(kwargs, expected):
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", **kwargs
+    )
+    # |(3,4)-0| = 5, |(3,0)-0| = 3; l1: 7 and 3; cosine((3,0), (1,1.333)) = 0.6
+    goal = [1.0, 4.0 / 3.0] if kwargs.get("distance") == "cosine" else [0.0, 0.0]
+    td = t(vector_transition([3.0, 4.0], [3.0, 0.0], goal, reward=0.5))
+    assert td["next", "reward"].item() == pytest.approx(expected, abs=1e-5)
+    assert td["next", "latent_reward"].item() == pytest.approx(
+        expected - (0 if kwargs.get("replace_reward") else 0.5), abs=1e-5
+    )
+
+
+def test_reward_bad_arguments():
+    with pytest.raises(ValueError, match="mode"):
+        LatentDistanceReward(ChannelMean(), mode="sparse")
+    with pytest.raises(ValueError, match="distance"):
+        LatentDistanceReward(ChannelMean(), distance="l3")
+    with pytest.raises(ValueError, match="scale"):
+        LatentDistanceReward(ChannelMean(), scale=float("nan"))
+    with pytest.raises(ValueError, match="distinct"):
+        LatentDistanceReward(ChannelMean(), goal_key="pixels")
+
+
+def test_reward_with_env_goal_image_matches_definition():
+    enc = TinyConv()
+    env = TransformedEnv(make_base_env(max_steps=3), LatentDistanceReward(enc, scale=3.0))
+    check_env_specs(env)
+    for key in ("goal_latent", "latent_distance", "latent_reward"):
+        assert key in env.observation_spec.keys()
+    assert {"goal_latent", "latent_distance"} <= set(env.state_spec.keys())
+    base = make_base_env(max_steps=3)
+    env.set_seed(3)
+    base.set_seed(3)
+    policy = RandomPolicy(env.action_spec)
+    torch.manual_seed(1)
+    td = env.rollout(7, policy, break_when_any_done=False)
+    torch.manual_seed(1)
+    raw = base.rollout(7, policy, break_when_any_done=False)
+    z_goal = manual(enc, td["goal_pixels"])
+    torch.testing.assert_close(td["goal_latent"], z_goal)
+    d_t = (manual(enc, td["pixels"]) - z_goal).norm(dim=-1, keepdim=True)
+    d_next = (manual(enc, td["next", "pixels"]) - z_goal).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(td["latent_distance"], d_t)
+    torch.testing.assert_close(td["next", "latent_reward"], 3.0 * (d_t - d_next))
+    torch.testing.assert_close(td["next", "reward"], raw["next", "reward"] + 3.0 * (d_t - d_next))
+
+
+def test_goal_given_at_reset():
+    enc = TinyConv()
+    env = TransformedEnv(
+        make_base_env(goal_image=False), LatentDistanceReward(enc, mode="distance")
+    )
+    assert "goal_pixels" in env.state_spec.keys()
+    goal = uint8_images()
+    reset_td = env.reset(TensorDict(goal_pixels=goal))
+    torch.testing.assert_close(reset_td["goal_latent"], manual(enc, goal))
+    check_env_specs(env, tensordict=reset_td)
+    td = env.rollout(3, tensordict=reset_td, auto_reset=False)
+    d_next = (manual(enc, td["next", "pixels"]) - manual(enc, goal)).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(td["next", "latent_reward"], -d_next)
+    with pytest.raises(KeyError, match="goal_pixels"):
+        env.reset()
+
+
+def test_per_env_goals_and_partial_reset():
+    enc = TinyConv()
+    env = TransformedEnv(SerialEnv(2, make_base_env), LatentDistanceReward(enc))
+    check_env_specs(env)
+    env.set_seed(0)
+    td = env.reset()
+    assert not torch.allclose(td["goal_latent"][0], td["goal_latent"][1])
+    td = step_mdp(env.rand_step(td))
+    td["_reset"] = torch.tensor([[False], [True]])
+    out = env.reset(td.clone())  # reset updates its input in place
+    torch.testing.assert_close(out["goal_latent"][0], td["goal_latent"][0])
+    torch.testing.assert_close(out["latent_distance"][0], td["latent_distance"][0])
+    torch.testing.assert_close(out["goal_latent"][1], manual(enc, out["goal_pixels"][1]))
+    assert not torch.allclose(out["goal_latent"][1], td["goal_latent"][1])
+
+
+def test_reward_in_collector_across_automatic_resets():
+    enc = TinyConv()
+    env = TransformedEnv(
+        make_base_env(max_steps=3), Compose(EncoderTransform(enc), LatentDistanceReward(enc))
+    )
+    collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=9, total_frames=9)
+    try:
+        (data,) = list(collector)
+    finally:
+        collector.shutdown()
+    assert data["next", "done"].sum() >= 2
+    z_goal = manual(enc, data["goal_pixels"])
+    torch.testing.assert_close(data["goal_latent"], z_goal)
+    d_t = (data["latent"] - z_goal).norm(dim=-1, keepdim=True)
+    d_next = (data["next", "latent"] - z_goal).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(data["next", "latent_reward"], d_t - d_next)
+
+
+def test_reward_relabels_replay_buffer_samples():
+    enc = TinyConv()
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(50), transform=LatentDistanceReward(enc, replace_reward=True)
+    )
+    rb.extend(collect_rollout())
+    sample = rb.sample(5)
+    z_goal = manual(enc, sample["goal_pixels"])
+    d_t = (manual(enc, sample["pixels"]) - z_goal).norm(dim=-1, keepdim=True)
+    d_next = (manual(enc, sample["next", "pixels"]) - z_goal).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(sample["next", "reward"], d_t - d_next)
+
+
+def test_reward_encoder_mode_and_flags_untouched():
+    enc = TinyConv(batch_norm=True)
+    enc.train()
+    t = LatentDistanceReward(enc)
+    td = TensorDict(
+        pixels=uint8_images(3),
+        goal_pixels=uint8_images(3),
+        next=TensorDict(pixels=uint8_images(3), reward=torch.zeros(3, 1), batch_size=[3]),
+        batch_size=[3],
+    )
+    t(td)
+    assert enc.training and all(p.requires_grad for p in enc.parameters())
+    assert int(enc.net[1].num_batches_tracked) == 0
+
+
+# --------------------------------------------------------------------------- Resize
+def test_resize_keeps_layout_dtype_and_constant_images():
+    t = Resize(8)
+    img = torch.full((2, 3, SIZE, SIZE, 3), 77, dtype=torch.uint8)
+    out = t(TensorDict(pixels=img, batch_size=[2, 3]))["pixels"]
+    assert out.shape == (2, 3, 8, 8, 3) and out.dtype == torch.uint8 and (out == 77).all()
+    f = torch.full((4, 3, SIZE, SIZE), 0.25)
+    out_f = Resize(4, 6, in_keys=["x"])(TensorDict(x=f, batch_size=[4]))["x"]
+    assert out_f.shape == (4, 3, 6, 4)
+    torch.testing.assert_close(out_f, torch.full_like(out_f, 0.25))
+
+
+def test_resize_in_env_specs():
+    env = TransformedEnv(make_base_env(), Resize(8, in_keys=["pixels", "goal_pixels"]))
+    check_env_specs(env)
+    assert env.observation_spec["pixels"].shape == (8, 8, 3)
+    assert env.rollout(2)["next", "goal_pixels"].shape == (2, 8, 8, 3)
+
+
+def test_resize_bad_arguments():
+    with pytest.raises(ValueError, match="interpolation"):
+        Resize(8, interpolation="lanczos")
+    with pytest.raises(ValueError, match="w must be"):
+        Resize(0)
+    with pytest.raises(ValueError, match="'pixels'"):
+        Resize(8)(TensorDict(pixels=torch.zeros(SIZE, SIZE), batch_size=[]))
+
+
+# --------------------------------------------------------------------------- project modules/envs
+def test_state_encoder_and_from_checkpoint(tmp_path):
+    from trl_staterep.modules.builder import build_encoder
+    from trl_staterep.modules.checkpoint import save_encoder
+
+    enc = build_encoder({"family": "conv", "latent_dim": 6, "image_size": SIZE, "stochastic": True})
+    path = save_encoder(tmp_path / "enc.pt", enc, step=3)
+    t = EncoderTransform.from_checkpoint(
+        path, in_keys=["pixels", "goal_pixels"], out_keys=["z", "zg"]
+    )
+    assert t.latent_dim == 6 and not t.trainable
+    env = TransformedEnv(make_base_env(), t)
+    check_env_specs(env)
+    td = env.rollout(3)
+    torch.testing.assert_close(td["z"], manual(enc.eval(), td["pixels"]))  # the mean
+    torch.testing.assert_close(td["zg"], manual(enc, td["goal_pixels"]))
+    with pytest.raises(ValueError, match="latent_dim"):
+        EncoderTransform.from_checkpoint(path, expected_config={"latent_dim": 5})
+    mlp = build_encoder({"family": "mlp", "latent_dim": 3, "input_dim": 4})
+    vec = EncoderTransform(mlp, in_keys=["observation"], out_keys=["zs"])  # kind from input_spec
+    assert vec.input_kind == "vector"
+    env = TransformedEnv(make_base_env(), vec)
+    check_env_specs(env)
+    with torch.no_grad():
+        obs = env.rollout(2)["observation"]
+        torch.testing.assert_close(vec(TensorDict(observation=obs, batch_size=[2]))["zs"], mlp(obs))
+    big = save_encoder(
+        tmp_path / "big.pt", build_encoder({"family": "conv", "latent_dim": 6, "image_size": 32})
+    )
+    with pytest.raises(ValueError, match=r"\(3, 32, 32\)"):
+        _ = TransformedEnv(make_base_env(), EncoderTransform.from_checkpoint(big)).observation_spec
+
+
+def test_point_mass_push_goal_image_reward():
+    from trl_staterep.envs import make_env
+    from trl_staterep.modules.builder import build_encoder
+
+    enc = build_encoder({"family": "conv", "latent_dim": 8, "image_size": 32, "stochastic": False})
+    env = TransformedEnv(
+        make_env("PointMassPush", image_size=32),
+        Compose(EncoderTransform(enc), LatentDistanceReward(enc)),
+    )
+    push = env.base_env._env.unwrapped
+    env.base_env.set_seed(0)
+    env.base_env.reset()  # the goal image is known once the episode's goal is drawn
+    goal = torch.from_numpy(push.render_goal())
+    env.set_seed(0)
+    td = env.reset(TensorDict(goal_pixels=goal))
+    assert torch.equal(torch.from_numpy(push.render_goal()), goal)  # same episode, same goal
+    torch.testing.assert_close(td["goal_latent"], manual(enc, goal))
+    check_env_specs(env, tensordict=td.clone())
+    out = env.rollout(5, tensordict=td, auto_reset=False)
+    z_goal = manual(enc, goal)
+    d_t = (out["latent"] - z_goal).norm(dim=-1, keepdim=True)
+    d_next = (out["next", "latent"] - z_goal).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(out["next", "latent_reward"], d_t - d_next)
+
+
+def test_reward_on_latents_encoded_once_upstream():
+    enc = TinyConv()
+    encode = EncoderTransform(
+        enc, in_keys=["pixels", "goal_pixels"], out_keys=["latent", "goal_z"], keep_input=False
+    )
+    reward = LatentDistanceReward(
+        nn.Identity(), in_key="latent", goal_key="goal_z", input_kind="vector"
+    )
+    env = TransformedEnv(make_base_env(), Compose(encode, reward))
+    check_env_specs(env)
+    td = env.rollout(4)
+    assert "pixels" not in td.keys()
+    d_t = (td["latent"] - td["goal_z"]).norm(dim=-1, keepdim=True)
+    d_next = (td["next", "latent"] - td["goal_z"]).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(td["next", "latent_reward"], d_t - d_next)

@@ -1,0 +1,329 @@
+"""Representation metrics: how well encodings reflect ground-truth states and task progress.
+
+All functions accept numpy arrays or torch tensors (any float or int dtype) and compute in
+float64. Definitions follow ``shared/reference/methods.md`` and the S-RL toolbox's metrics
+(with its GTC flaw fixed: only learned-vs-true correlations count).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.stats import rankdata
+
+__all__ = [
+    "ground_truth_correlation",
+    "knn_mse",
+    "linear_probe_r2",
+    "progress_correlation",
+]
+
+
+def _as_tensor(x: Any, name: str) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        t = x.detach().cpu()
+    elif isinstance(x, (np.ndarray, list, tuple)):
+        try:
+            t = torch.as_tensor(np.asarray(x))
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"{name}: expected a numeric array or tensor ({err})") from None
+    else:
+        raise TypeError(f"{name}: expected a numpy array or torch tensor, got {type(x).__name__}")
+    if t.dtype == torch.bool or t.is_complex():
+        raise TypeError(f"{name}: expected a real numeric array, got dtype {t.dtype}")
+    t = t.to(torch.float64)
+    if t.numel() and not torch.isfinite(t).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return t
+
+
+def _as_matrix(x: Any, name: str) -> torch.Tensor:
+    t = _as_tensor(x, name)
+    if t.ndim == 1:
+        t = t[:, None]
+    if t.ndim != 2:
+        raise ValueError(
+            f"{name}: expected shape [N, D] (or [N]), got {list(t.shape)}; "
+            f"flatten trajectories first, e.g. x.reshape(-1, x.shape[-1])"
+        )
+    if t.shape[0] < 2 or t.shape[1] < 1:
+        raise ValueError(f"{name}: need at least 2 samples and 1 dimension, got {list(t.shape)}")
+    return t
+
+
+def _paired(latents: Any, states: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    z = _as_matrix(latents, "latents")
+    s = _as_matrix(states, "states")
+    if z.shape[0] != s.shape[0]:
+        raise ValueError(
+            f"latents and states must have the same number of samples, got "
+            f"{z.shape[0]} and {s.shape[0]}"
+        )
+    return z, s
+
+
+# ----------------------------------------------------------------------------- progress
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra, rb = rankdata(a), rankdata(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denom = np.sqrt((ra**2).sum() * (rb**2).sum())
+    return float((ra * rb).sum() / denom) if denom > 0 else float("nan")
+
+
+def progress_correlation(
+    latents: Any,
+    goal: Any | None = None,
+    mask: Any | None = None,
+) -> dict[str, Any]:
+    """Does the latent distance to the goal fall steadily along each trajectory?
+
+    For trajectory ``i`` with valid steps ``t = 0..T_i-1``, ``d_t = ||z_t - z_goal||_2`` is
+    compared with the number of remaining steps ``T_i - 1 - t``:
+
+    - ``spearman``: Spearman rank correlation of ``d_t`` with the remaining steps (1 means
+      the distance shrinks monotonically towards the goal; NaN when ``d`` is constant up to
+      rounding);
+    - ``falling_fraction``: fraction of the ``T_i - 1`` transitions with ``d_{t+1} < d_t``.
+
+    Args:
+        latents: ``[T, D]`` (one trajectory), ``[N, T, D]`` (padded batch), or a list of
+            ``[T_i, D]`` arrays.
+        goal: the goal latent, ``[D]`` or ``[N, D]``; by default each trajectory's last
+            valid latent.
+        mask: ``[N, T]`` (or ``[T]``) bool, True on valid steps, for padded batches; the
+            valid steps of a trajectory are taken in order.
+
+    Returns:
+        ``{"spearman": ndarray[N], "falling_fraction": ndarray[N], "spearman_mean": float,
+        "falling_fraction_mean": float}``; the means ignore NaN entries.
+
+    Raises:
+        ValueError: wrong shapes, a trajectory with fewer than 2 valid steps, NaN inputs.
+
+    Example:
+        >>> import numpy as np
+        >>> z = np.linspace(0, 1, 10)[:, None] * np.ones((1, 3))  # a straight line
+        >>> out = progress_correlation(z)
+        >>> round(out["spearman_mean"], 6), out["falling_fraction_mean"]
+        (1.0, 1.0)
+    """
+    if isinstance(latents, (list, tuple)) and all(
+        isinstance(z, (np.ndarray, torch.Tensor)) for z in latents
+    ):
+        if mask is not None:
+            raise ValueError("progress_correlation: mask is only for padded [N, T, D] latents")
+        trajs = [_as_tensor(z, f"latents[{i}]") for i, z in enumerate(latents)]
+        for i, z in enumerate(trajs):
+            if z.ndim != 2:
+                raise ValueError(
+                    f"progress_correlation: latents[{i}] must be [T_i, D], got {list(z.shape)}"
+                )
+    else:
+        z = _as_tensor(latents, "latents")
+        if z.ndim == 2:
+            z = z[None]
+        if z.ndim != 3:
+            raise ValueError(
+                f"progress_correlation: latents must be [T, D], [N, T, D] or a list of "
+                f"[T_i, D], got shape {list(z.shape)}"
+            )
+        if mask is None:
+            trajs = list(z)
+        else:
+            m = torch.as_tensor(np.asarray(mask) if not isinstance(mask, torch.Tensor) else mask)
+            m = m.cpu()
+            if m.ndim == 1:
+                m = m[None]
+            if m.shape != z.shape[:2]:
+                raise ValueError(
+                    f"progress_correlation: mask must have shape [N, T] = {list(z.shape[:2])}, "
+                    f"got {list(m.shape)}"
+                )
+            if m.dtype != torch.bool:
+                raise TypeError(f"progress_correlation: mask must be bool, got {m.dtype}")
+            trajs = [zi[mi] for zi, mi in zip(z, m, strict=True)]
+    if not trajs:
+        raise ValueError("progress_correlation: no trajectories given")
+    dims = {t.shape[-1] for t in trajs}
+    if len(dims) != 1:
+        raise ValueError(f"progress_correlation: all trajectories need the same D, got {dims}")
+    (dim,) = dims
+    n = len(trajs)
+    if goal is not None:
+        g = _as_tensor(goal, "goal")
+        if g.ndim == 1:
+            g = g[None].expand(n, -1)
+        if g.shape != (n, dim):
+            raise ValueError(
+                f"progress_correlation: goal must be [D] = [{dim}] or [N, D] = [{n}, {dim}], "
+                f"got {list(g.shape)}"
+            )
+    spearman = np.empty(n)
+    falling = np.empty(n)
+    for i, zi in enumerate(trajs):
+        if zi.shape[0] < 2:
+            raise ValueError(
+                f"progress_correlation: trajectory {i} has {zi.shape[0]} valid step(s); need >= 2"
+            )
+        gi = zi[-1] if goal is None else g[i]
+        d = torch.linalg.vector_norm(zi - gi, dim=-1).numpy()
+        remaining = np.arange(len(d) - 1, -1, -1, dtype=np.float64)
+        # distances equal up to rounding carry no ranking information
+        flat = np.ptp(d) <= 1e-9 * max(1.0, float(np.abs(d).max()))
+        spearman[i] = float("nan") if flat else _spearman(d, remaining)
+        falling[i] = float(np.mean(np.diff(d) < 0))
+    return {
+        "spearman": spearman,
+        "falling_fraction": falling,
+        "spearman_mean": float(np.nanmean(spearman))
+        if np.isfinite(spearman).any()
+        else float("nan"),
+        "falling_fraction_mean": float(falling.mean()),
+    }
+
+
+# ----------------------------------------------------------------------------- GTC
+def ground_truth_correlation(latents: Any, states: Any) -> dict[str, Any]:
+    """For each true state dimension, the largest |Pearson correlation| with a learned one.
+
+    Only latent-vs-state correlations are considered (the S-RL toolbox's GTC also counted
+    state-vs-state correlations, which inflates the score). A constant latent dimension
+    correlates 0 with everything; a constant state dimension gets NaN and is left out of
+    the mean.
+
+    Args:
+        latents: ``[N, D_latent]`` encodings.
+        states: ``[N, D_state]`` ground-truth states (``[N]`` for one dimension).
+
+    Returns:
+        ``{"per_dim": ndarray[D_state], "mean": float, "argmax": ndarray[D_state]}`` where
+        ``argmax`` is the best-matching latent dimension for each state dimension.
+
+    Example:
+        >>> import numpy as np
+        >>> s = np.random.default_rng(0).normal(size=(200, 2))
+        >>> round(ground_truth_correlation(3 * s + 1, s)["mean"], 6)
+        1.0
+    """
+    z, s = _paired(latents, states)
+    zc = z - z.mean(0)
+    sc = s - s.mean(0)
+    zn = zc.norm(dim=0)
+    sn = sc.norm(dim=0)
+    tiny = 1e-12
+    corr = (zc.T @ sc) / (zn[:, None] * sn[None, :]).clamp_min(tiny)
+    corr[zn <= tiny * max(1.0, float(zn.max())), :] = 0.0
+    best, arg = corr.abs().max(0)
+    per_dim = best.clamp(max=1.0).numpy().copy()
+    per_dim[(sn <= tiny * max(1.0, float(sn.max()))).numpy()] = np.nan
+    mean = float(np.nanmean(per_dim)) if np.isfinite(per_dim).any() else float("nan")
+    return {"per_dim": per_dim, "mean": mean, "argmax": arg.numpy()}
+
+
+# ----------------------------------------------------------------------------- KNN-MSE
+def knn_mse(latents: Any, states: Any, k: int = 5, chunk_size: int = 2048) -> float:
+    """Mean squared ground-truth distance between each point and its k nearest latent neighbours.
+
+    Neighbours are found with Euclidean distance in latent space, excluding the point itself;
+    the error is ``mean_i mean_{j in kNN(i)} ||s_i - s_j||^2``. Lower is better; the identity
+    encoding (latents = states) attains the minimum over all encoders. Memory is
+    ``O(chunk_size * N)``.
+
+    Args:
+        latents: ``[N, D_latent]`` encodings.
+        states: ``[N, D_state]`` ground-truth states.
+        k: number of neighbours, ``1 <= k < N``.
+        chunk_size: rows of the distance matrix computed at once.
+
+    Returns:
+        The KNN-MSE as a float.
+
+    Example:
+        >>> import numpy as np
+        >>> s = np.arange(10.0)[:, None]  # neighbours at distance 1 (2.5 at the two ends)
+        >>> knn_mse(s, s, k=2)
+        1.3
+    """
+    z, s = _paired(latents, states)
+    n = z.shape[0]
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k < n:
+        raise ValueError(f"knn_mse: k must be an int with 1 <= k < N = {n}, got {k!r}")
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"knn_mse: chunk_size must be a positive int, got {chunk_size!r}")
+    total = 0.0
+    for start in range(0, n, chunk_size):
+        stop = min(start + chunk_size, n)
+        d = torch.cdist(z[start:stop], z)
+        rows = torch.arange(stop - start)
+        d[rows, rows + start] = float("inf")
+        idx = d.topk(k, dim=1, largest=False).indices
+        err = (s[start:stop, None, :] - s[idx]).pow(2).sum(-1)
+        total += float(err.mean(1).sum())
+    return total / n
+
+
+# ----------------------------------------------------------------------------- linear probe
+def linear_probe_r2(
+    latents: Any,
+    states: Any,
+    train_fraction: float = 0.8,
+    seed: int = 0,
+    ridge: float = 1e-6,
+) -> dict[str, Any]:
+    """Test-set R^2 of a linear (ridge) regression from latents to ground-truth states.
+
+    The samples are split at random (``seed``) into ``train_fraction`` for fitting and the
+    rest for testing. The fit is closed-form ridge with an unpenalised intercept; ``R^2`` is
+    ``1 - SS_res / SS_tot`` per state dimension on the test split (it can be negative).
+
+    Args:
+        latents: ``[N, D_latent]`` encodings.
+        states: ``[N, D_state]`` ground-truth states.
+        train_fraction: share of samples used for fitting, in ``(0, 1)``.
+        seed: seed of the split.
+        ridge: L2 penalty (relative to the mean feature variance); 0 gives least squares.
+
+    Returns:
+        ``{"r2": float (mean over state dims), "r2_per_dim": ndarray[D_state],
+        "n_train": int, "n_test": int}``; a state dim constant on the test split gets NaN.
+
+    Example:
+        >>> import numpy as np
+        >>> rng = np.random.default_rng(0)
+        >>> s = rng.normal(size=(100, 3))
+        >>> z = s @ rng.normal(size=(3, 8)) + 2.0  # an invertible linear encoding
+        >>> round(linear_probe_r2(z, s)["r2"], 6)
+        1.0
+    """
+    z, s = _paired(latents, states)
+    if not isinstance(train_fraction, (int, float)) or not 0.0 < train_fraction < 1.0:
+        raise ValueError(
+            f"linear_probe_r2: train_fraction must be in (0, 1), got {train_fraction!r}"
+        )
+    if not isinstance(ridge, (int, float)) or ridge < 0:
+        raise ValueError(f"linear_probe_r2: ridge must be >= 0, got {ridge!r}")
+    n = z.shape[0]
+    n_train = int(round(train_fraction * n))
+    if n_train < 2 or n - n_train < 2:
+        raise ValueError(
+            f"linear_probe_r2: N = {n} with train_fraction = {train_fraction} leaves "
+            f"{n_train} train / {n - n_train} test samples; need at least 2 of each"
+        )
+    gen = torch.Generator().manual_seed(int(seed))
+    perm = torch.randperm(n, generator=gen)
+    tr, te = perm[:n_train], perm[n_train:]
+    mu_z, mu_s = z[tr].mean(0), s[tr].mean(0)
+    x, y = z[tr] - mu_z, s[tr] - mu_s
+    gram = x.T @ x
+    scale = float(torch.diagonal(gram).mean()) if gram.numel() else 1.0
+    gram = gram + ridge * max(scale, 1e-12) * torch.eye(gram.shape[0], dtype=gram.dtype)
+    w = torch.linalg.lstsq(gram, x.T @ y).solution
+    pred = (z[te] - mu_z) @ w + mu_s
+    ss_res = (s[te] - pred).pow(2).sum(0)
+    ss_tot = (s[te] - s[te].mean(0)).pow(2).sum(0)
+    r2 = (1.0 - ss_res / ss_tot.clamp_min(1e-300)).numpy()
+    r2[(ss_tot <= 1e-300).numpy()] = np.nan
+    mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
+    return {"r2": mean, "r2_per_dim": r2, "n_train": int(n_train), "n_test": int(n - n_train)}

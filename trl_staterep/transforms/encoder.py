@@ -1,0 +1,427 @@
+"""``EncoderTransform``: run a state encoder on observations inside TorchRL pipelines."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data import Composite, TensorSpec, Unbounded
+from torchrl.envs.transforms import Transform
+
+from trl_staterep.transforms.image import _key_str, image_event_shape, to_float_chw
+
+__all__ = ["EncoderTransform"]
+
+_KINDS = ("image", "vector")
+
+
+def _module_device(module: nn.Module) -> torch.device | None:
+    for t in module.parameters():
+        return t.device
+    for t in module.buffers():
+        return t.device
+    return None
+
+
+def _module_float_dtype(module: nn.Module) -> torch.dtype:
+    for t in module.parameters():
+        if t.dtype.is_floating_point:
+            return t.dtype
+    return torch.float32
+
+
+class _EncoderCaller:
+    """Validation, batch flattening and the encoder call shared by the encoder transforms.
+
+    Not a module: the owning transform registers the encoder itself, so it is moved, saved and
+    pickled with the transform.
+    """
+
+    def __init__(
+        self,
+        encoder: nn.Module,
+        owner: str,
+        input_kind: str | None = None,
+        latent_dim: int | None = None,
+    ):
+        if not isinstance(encoder, nn.Module):
+            raise TypeError(
+                f"{owner}: encoder must be a torch.nn.Module mapping a float tensor "
+                f"[*batch, C, H, W] (or [*batch, D]) to [*batch, latent_dim], "
+                f"got {type(encoder).__name__}"
+            )
+        if any(nn.parameter.is_lazy(p) for p in encoder.parameters()):
+            raise ValueError(
+                f"{owner}: the encoder has uninitialised (lazy) parameters; run one forward "
+                f"pass on a dummy batch before wrapping it"
+            )
+        input_spec = getattr(encoder, "input_spec", None)
+        input_spec = input_spec if isinstance(input_spec, dict) else {}
+        kind = input_kind if input_kind is not None else input_spec.get("kind", "image")
+        if kind not in _KINDS:
+            raise ValueError(f"{owner}: input_kind must be one of {_KINDS}, got {kind!r}")
+        self.owner = owner
+        self.kind = kind
+        shape = input_spec.get("shape")
+        self.expected_shape = tuple(int(s) for s in shape) if shape is not None else None
+        if latent_dim is None:
+            latent_dim = getattr(encoder, "latent_dim", None)
+        if latent_dim is not None and (
+            not isinstance(latent_dim, int) or isinstance(latent_dim, bool) or latent_dim < 1
+        ):
+            raise ValueError(f"{owner}: latent_dim must be a positive int, got {latent_dim!r}")
+        self.latent_dim: int | None = latent_dim
+
+    @property
+    def event_ndim(self) -> int:
+        return 3 if self.kind == "image" else 1
+
+    def event_shape(self, shape: Sequence[int], dtype: torch.dtype, key: NestedKey) -> tuple:
+        """The input's event shape in the encoder's layout ((C, H, W) or (D,)), validated."""
+        if self.kind == "image":
+            try:
+                event = image_event_shape(shape, dtype, key=key)
+            except (TypeError, ValueError) as err:
+                raise type(err)(f"{self.owner}: {err}") from None
+        else:
+            if not dtype.is_floating_point:
+                raise TypeError(
+                    f"{self.owner}: vector input {_key_str(key)} must be a floating tensor "
+                    f"[*batch, D], got dtype {dtype}"
+                )
+            if len(shape) < 1:
+                raise ValueError(
+                    f"{self.owner}: vector input {_key_str(key)} must have shape [*batch, D], "
+                    f"got a scalar"
+                )
+            event = (int(shape[-1]),)
+        if self.expected_shape is not None and event != self.expected_shape:
+            layout = "(C, H, W)" if self.kind == "image" else "(D,)"
+            raise ValueError(
+                f"{self.owner}: the encoder expects {self.kind} input {layout} = "
+                f"{self.expected_shape} (its input_spec), but {_key_str(key)} has {layout} = "
+                f"{event} (a {dtype} tensor/spec of shape {list(shape)})"
+            )
+        return event
+
+    def prepare(self, value: Any, key: NestedKey, encoder: nn.Module) -> torch.Tensor:
+        """Validate ``value`` and return it as a float tensor in the encoder's layout."""
+        if not isinstance(value, torch.Tensor):
+            raise TypeError(
+                f"{self.owner}: {_key_str(key)} must be a torch.Tensor, got {type(value).__name__}"
+            )
+        self.event_shape(value.shape, value.dtype, key)
+        device = _module_device(encoder)
+        if device is not None and value.device != device:
+            value = value.to(device, non_blocking=True)
+        dtype = _module_float_dtype(encoder)
+        if self.kind == "image":
+            try:
+                return to_float_chw(value, key=key, dtype=dtype)
+            except ValueError as err:
+                raise ValueError(f"{self.owner}: {err}") from None
+        if value.numel() and torch.isnan(value).any():
+            raise ValueError(f"{self.owner}: vector input {_key_str(key)} contains NaN")
+        return value.to(dtype)
+
+    def encode(self, encoder: nn.Module, value: Any, key: NestedKey, *, grad: bool) -> torch.Tensor:
+        """Encode ``value`` (any batch shape) with one encoder call; returns [*batch, D]."""
+        x = self.prepare(value, key, encoder)
+        event_ndim = self.event_ndim
+        batch = x.shape[: x.ndim - event_ndim]
+        flat = x.reshape(-1, *x.shape[x.ndim - event_ndim :])
+        ctx = contextlib.nullcontext() if grad else torch.no_grad()
+        with ctx:
+            out = encoder(flat)
+        if not isinstance(out, torch.Tensor):
+            raise TypeError(
+                f"{self.owner}: the encoder must return a tensor [N, latent_dim], "
+                f"got {type(out).__name__}"
+            )
+        if out.ndim != 2 or out.shape[0] != flat.shape[0]:
+            raise ValueError(
+                f"{self.owner}: the encoder must map [N, *event] to [N, latent_dim]; "
+                f"given {list(flat.shape)} it returned {list(out.shape)}"
+            )
+        if self.latent_dim is not None and out.shape[-1] != self.latent_dim:
+            raise ValueError(
+                f"{self.owner}: the encoder returned latents of size {out.shape[-1]}, "
+                f"but latent_dim is {self.latent_dim}"
+            )
+        if out.dtype != torch.float32:
+            out = out.float()
+        out = out.reshape(*batch, out.shape[-1])
+        if out.device != value.device:
+            out = out.to(value.device, non_blocking=True)
+        return out
+
+    def infer_latent_dim(self, encoder: nn.Module, spec: TensorSpec, key: NestedKey) -> int:
+        """``latent_dim`` from the encoder's attribute, else from one dummy forward in eval mode."""
+        if self.latent_dim is None:
+            batch_ndim = len(spec.shape) - self.event_ndim
+            dummy = spec.zero()[(0,) * batch_ndim]
+            was_training = encoder.training
+            # eval so the dummy input never updates batch-norm statistics
+            encoder.eval()
+            try:
+                out = self.encode(encoder, dummy, key, grad=False)
+            finally:
+                encoder.train(was_training)
+            self.latent_dim = int(out.shape[-1])
+        return self.latent_dim
+
+    def latent_spec(self, encoder: nn.Module, spec: TensorSpec, key: NestedKey) -> Unbounded:
+        """The float32 ``[*batch, latent_dim]`` spec of the encoding of ``spec``."""
+        self.event_shape(spec.shape, spec.dtype, key)
+        batch = spec.shape[: len(spec.shape) - self.event_ndim]
+        dim = self.infer_latent_dim(encoder, spec, key)
+        return Unbounded(shape=(*batch, dim), dtype=torch.float32, device=spec.device)
+
+
+class EncoderTransform(Transform):
+    """Encode observations (images or state vectors) into latents with any ``nn.Module``.
+
+    One object serves environments, collectors and replay buffers:
+
+    - in a ``TransformedEnv`` it encodes after every ``reset`` (so the first observation of
+      each episode has a latent) and every ``step``, and registers a float32
+      ``[*batch, latent_dim]`` ``Unbounded`` spec per output key;
+    - called on a tensordict (``transform(td)``, or by a replay buffer on ``sample``) it
+      encodes the root entries and, when present, the ``("next", ...)`` entries.
+
+    Images may be uint8 ``[*batch, H, W, C]`` (converted to float CHW in ``[0, 1]``) or float
+    ``[*batch, C, H, W]`` in ``[0, 1]``; all batch dimensions are flattened into one encoder
+    call. Vectors (``input_kind="vector"`` or an encoder whose ``input_spec["kind"]`` is
+    ``"vector"``) are float ``[*batch, D]``. Anything else raises an error naming the key and
+    the expected shape and dtype. When the encoder has an ``input_spec`` with a ``shape``, the
+    env's spec is checked against it when the transform is attached.
+
+    Gradients and train/eval mode:
+
+    - ``trainable=False`` (default): the encoder is frozen: ``requires_grad_(False)``, eval
+      mode, and encoding under ``torch.no_grad()``. ``train()`` on the transform (or on its
+      env / replay buffer) keeps the encoder in eval mode.
+    - ``trainable=True``: encoding runs with autograd on, so latents computed on replay-buffer
+      samples carry gradients to the encoder. The transform then **never changes the encoder's
+      train/eval mode**: a replay buffer calls ``transform.eval()`` when it is built, and
+      letting that switch batch-norm/dropout off behind the trainer's back would be a silent
+      change. Whoever trains the encoder sets its mode (``encoder.train()`` / ``.eval()``).
+      Collectors roll out under ``no_grad``, so latents written during collection are detached
+      either way.
+
+    Device: with ``device=None`` the encoder stays where it is; inputs are moved to the
+    encoder's device and latents back to the input's device. ``device=...`` (or
+    ``transform.to(device)``) moves the encoder.
+
+    Args:
+        encoder: module mapping float ``[N, C, H, W]`` in ``[0, 1]`` (or ``[N, D]``) to
+            ``[N, latent_dim]``; e.g. a ``trl_staterep.modules`` ``StateEncoder``.
+        in_keys: observation keys to encode; ``["pixels"]`` by default.
+        out_keys: latent keys, one per in_key; ``["latent"]`` by default.
+        trainable: let gradients reach the encoder (see above).
+        keep_input: keep the input entries (and their specs); ``False`` removes them.
+        device: move the encoder to this device.
+        input_kind: ``"image"`` or ``"vector"``; by default the encoder's
+            ``input_spec["kind"]``, else ``"image"``.
+        latent_dim: latent size; by default ``encoder.latent_dim``, else found with one
+            dummy forward when the specs are built.
+
+    Example:
+        >>> import torch
+        >>> from torch import nn
+        >>> from tensordict import TensorDict
+        >>> encoder = nn.Sequential(nn.Flatten(), nn.Linear(3 * 8 * 8, 4))
+        >>> t = EncoderTransform(encoder)
+        >>> td = TensorDict(pixels=torch.zeros(2, 5, 8, 8, 3, dtype=torch.uint8), batch_size=[2, 5])
+        >>> t(td)["latent"].shape
+        torch.Size([2, 5, 4])
+    """
+
+    def __init__(
+        self,
+        encoder: nn.Module,
+        in_keys: Sequence[NestedKey] | NestedKey | None = None,
+        out_keys: Sequence[NestedKey] | NestedKey | None = None,
+        *,
+        trainable: bool = False,
+        keep_input: bool = True,
+        device: torch.device | str | None = None,
+        input_kind: str | None = None,
+        latent_dim: int | None = None,
+    ):
+        in_keys = ["pixels"] if in_keys is None else in_keys
+        out_keys = ["latent"] if out_keys is None else out_keys
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        if len(self.in_keys) != len(self.out_keys) or not self.in_keys:
+            raise ValueError(
+                f"EncoderTransform: in_keys and out_keys must be non-empty and of equal length, "
+                f"got in_keys={self.in_keys}, out_keys={self.out_keys}"
+            )
+        if len(set(self.out_keys)) != len(self.out_keys):
+            raise ValueError(f"EncoderTransform: out_keys must be distinct, got {self.out_keys}")
+        if not isinstance(trainable, bool) or not isinstance(keep_input, bool):
+            raise TypeError(
+                f"EncoderTransform: trainable and keep_input must be bools, got "
+                f"trainable={trainable!r}, keep_input={keep_input!r}"
+            )
+        self._caller = _EncoderCaller(encoder, "EncoderTransform", input_kind, latent_dim)
+        self.trainable = trainable
+        self.keep_input = keep_input
+        if device is not None:
+            encoder = encoder.to(device)
+        self.encoder = encoder
+        if not trainable:
+            self.encoder.requires_grad_(False)
+            self.encoder.eval()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | os.PathLike,
+        *,
+        expected_config: dict | None = None,
+        map_location: str | torch.device = "cpu",
+        **kwargs: Any,
+    ) -> EncoderTransform:
+        """Build the transform from an encoder checkpoint written by ``save_encoder``.
+
+        The checkpoint's ``input_spec`` is checked against the env's observation spec when
+        the transform is attached (a mismatch raises a ``ValueError`` saying what differs).
+
+        Args:
+            path: checkpoint file.
+            expected_config: forwarded to ``trl_staterep.modules.load_encoder``, which raises
+                if the file's config differs.
+            map_location: where to load the weights.
+            **kwargs: forwarded to ``EncoderTransform`` (``in_keys``, ``trainable``, ...).
+
+        Example:
+            >>> import tempfile
+            >>> from trl_staterep.modules.builder import build_encoder
+            >>> from trl_staterep.modules.checkpoint import save_encoder
+            >>> enc = build_encoder({"family": "conv", "latent_dim": 8, "image_size": 32})
+            >>> path = save_encoder(tempfile.mkdtemp() + "/enc.pt", enc)
+            >>> EncoderTransform.from_checkpoint(path, out_keys=["z"]).latent_dim
+            8
+        """
+        from trl_staterep.modules.checkpoint import load_encoder
+
+        encoder = load_encoder(path, expected_config=expected_config, map_location=map_location)
+        return cls(encoder, **kwargs)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def latent_dim(self) -> int | None:
+        """Latent size (``None`` until known from the encoder or from the specs)."""
+        return self._caller.latent_dim
+
+    @property
+    def input_kind(self) -> str:
+        """``"image"`` or ``"vector"``."""
+        return self._caller.kind
+
+    def train(self, mode: bool = True) -> EncoderTransform:
+        """Set the transform's mode; a frozen encoder stays in eval mode, a trainable one
+        keeps whatever mode its trainer gave it (see the class docstring)."""
+        self.training = mode
+        if not self.trainable:
+            self.encoder.eval()
+        return self
+
+    # ------------------------------------------------------------------ encoding
+    def encode(self, value: torch.Tensor, key: NestedKey = "pixels") -> torch.Tensor:
+        """Encode one tensor of any batch shape; ``key`` is only used in error messages.
+
+        Example:
+            >>> import torch
+            >>> from torch import nn
+            >>> t = EncoderTransform(nn.Linear(3, 2), input_kind="vector")
+            >>> t.encode(torch.zeros(4, 7, 3)).shape
+            torch.Size([4, 7, 2])
+        """
+        return self._caller.encode(self.encoder, value, key, grad=self.trainable)
+
+    def _encode_td(self, tensordict: TensorDictBase, strict: bool) -> list[NestedKey]:
+        found = []
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
+            value = tensordict.get(in_key, None)
+            if value is None:
+                if strict and not self.missing_tolerance:
+                    raise KeyError(
+                        f"EncoderTransform: key {_key_str(in_key)} not found in the tensordict "
+                        f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
+                    )
+                continue
+            tensordict.set(out_key, self.encode(value, in_key))
+            found.append(in_key)
+        if not self.keep_input:
+            for in_key in found:
+                if in_key not in self.out_keys:
+                    del tensordict[in_key]
+        return found
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        self._encode_td(next_tensordict, strict=True)
+        return next_tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        # TorchRL's default _reset leaves the reset observation untransformed.
+        return self._call(tensordict_reset)
+
+    def _reset_on_native_autoreset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Encode the root entries and the ``("next", ...)`` ones (replay-buffer samples).
+
+        Each in_key must be found at the root or under ``"next"``.
+        """
+        found = set(self._encode_td(tensordict, strict=False))
+        nxt = tensordict.get("next", None)
+        if isinstance(nxt, TensorDictBase):
+            found.update(self._encode_td(nxt, strict=False))
+        missing = [k for k in self.in_keys if k not in found]
+        if missing and not self.missing_tolerance:
+            raise KeyError(
+                f"EncoderTransform: key(s) {', '.join(_key_str(k) for k in missing)} not found "
+                f"in the tensordict, at the root or under 'next' "
+                f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
+            )
+        return tensordict
+
+    # ------------------------------------------------------------------ specs
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        keys = set(observation_spec.keys(True, True))
+        for in_key in self.in_keys:
+            if in_key not in keys:
+                raise KeyError(
+                    f"EncoderTransform: key {_key_str(in_key)} is not in the env's observation "
+                    f"spec (keys: {sorted(map(str, keys))})"
+                )
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
+            observation_spec[out_key] = self._caller.latent_spec(
+                self.encoder, observation_spec[in_key], in_key
+            )
+        if not self.keep_input:
+            for in_key in self.in_keys:
+                if in_key not in self.out_keys:
+                    del observation_spec[in_key]
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(in_keys={self.in_keys}, out_keys={self.out_keys}, "
+            f"latent_dim={self.latent_dim}, trainable={self.trainable}, "
+            f"keep_input={self.keep_input}, input_kind={self.input_kind!r})"
+        )

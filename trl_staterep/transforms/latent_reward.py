@@ -1,0 +1,339 @@
+"""``LatentDistanceReward``: dense reward from the latent distance to a goal observation."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from trl_staterep.transforms.encoder import _EncoderCaller
+from trl_staterep.transforms.image import _key_str
+
+__all__ = ["LatentDistanceReward"]
+
+_MODES = ("potential", "distance")
+_DISTANCES = ("l2", "l1", "cosine")
+
+
+@contextlib.contextmanager
+def _eval_mode(module: nn.Module) -> Iterator[None]:
+    # The reward must not depend on (or update) batch-norm/dropout state, and the encoder may
+    # be shared with a trainer that owns its mode: switch to eval only for our own calls.
+    was_training = module.training
+    if was_training:
+        module.eval()
+    try:
+        yield
+    finally:
+        if was_training:
+            module.train()
+
+
+class LatentDistanceReward(Transform):
+    """Dense reward from the distance between the encoded observation and an encoded goal.
+
+    With ``d_t = dist(enc(o_t), enc(o_goal))``:
+
+    - ``mode="potential"`` (default): ``r_shaping = scale * (d_t - d_{t+1})``, potential-based
+      shaping, which leaves the optimal policy unchanged;
+    - ``mode="distance"``: ``r_shaping = -scale * d_{t+1}``.
+
+    The shaping term is added to the env reward (or replaces it with ``replace_reward=True``)
+    and is also written under ``out_key``.
+
+    Where the goal comes from, checked in this order at every reset:
+
+    1. ``goal_key`` in the tensordict given to ``reset`` (``env.reset(TensorDict(goal_pixels=
+       img))``). When the env does not produce ``goal_key`` itself, the transform registers it
+       in the state spec, so it reaches ``reset`` and is carried from step to step (a collector
+       keeps reusing the same goal after automatic resets);
+    2. ``goal_key`` in the env's reset output (an env that exposes a goal image, such as
+       PointMassPush);
+    3. ``goal_latent_key`` in the tensordict given to ``reset`` (a goal already encoded).
+
+    The goal is encoded once per reset. Its latent (``goal_latent_key``) and the current
+    distance (``distance_key``) are registered in the observation and state specs, so batched
+    envs hold one goal per env, and a partial reset (``"_reset"`` mask) only updates the envs
+    that are reset. The encoder runs frozen: under ``no_grad`` and temporarily in eval mode
+    (its own mode and ``requires_grad`` flags are left as they were).
+
+    Called on a tensordict outside an env (``transform(td)``, e.g. to relabel replay-buffer
+    samples), it reads the goal (latent or image) at the root, ``in_key`` at the root (for
+    ``"potential"``) and under ``"next"``, and writes ``("next", out_key)``,
+    ``("next", distance_key)`` and ``("next", reward_key)``. Do not do this on data collected
+    with the transform already in the env: the shaping would be added twice.
+
+    Args:
+        encoder: module mapping float ``[N, C, H, W]`` in ``[0, 1]`` (or ``[N, D]``) to
+            ``[N, latent_dim]``; ``nn.Identity()`` with ``input_kind="vector"`` measures
+            distances between latents that an ``EncoderTransform`` already computed.
+        in_key: observation to encode.
+        goal_key: goal observation, of the same form as ``in_key``.
+        mode: ``"potential"`` or ``"distance"``.
+        scale: multiplies the shaping term.
+        replace_reward: replace the env reward by the shaping term instead of adding it.
+        distance: ``"l2"``, ``"l1"`` or ``"cosine"`` (``1 - cosine similarity``).
+        out_key: key of the shaping term.
+        goal_latent_key: key of the encoded goal.
+        distance_key: key of the current latent distance ``d_t`` (shape ``[*batch, 1]``).
+        reward_key: the env's reward key.
+        input_kind: ``"image"`` or ``"vector"``; by default the encoder's
+            ``input_spec["kind"]``, else ``"image"``.
+        latent_dim: latent size; by default ``encoder.latent_dim`` or one dummy forward.
+
+    Example:
+        >>> import torch
+        >>> from torch import nn
+        >>> from tensordict import TensorDict
+        >>> t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal",
+        ...                          input_kind="vector")
+        >>> td = TensorDict(obs=torch.tensor([[3.0, 0.0]]), goal=torch.zeros(1, 2),
+        ...                 next=TensorDict(obs=torch.tensor([[1.0, 0.0]]),
+        ...                                 reward=torch.zeros(1, 1), batch_size=[1]),
+        ...                 batch_size=[1])
+        >>> t(td)["next", "reward"]  # potential: d_t - d_{t+1} = 3 - 1
+        tensor([[2.]])
+    """
+
+    def __init__(
+        self,
+        encoder: nn.Module,
+        in_key: NestedKey = "pixels",
+        goal_key: NestedKey = "goal_pixels",
+        *,
+        mode: str = "potential",
+        scale: float = 1.0,
+        replace_reward: bool = False,
+        distance: str = "l2",
+        out_key: NestedKey = "latent_reward",
+        goal_latent_key: NestedKey = "goal_latent",
+        distance_key: NestedKey = "latent_distance",
+        reward_key: NestedKey = "reward",
+        input_kind: str | None = None,
+        latent_dim: int | None = None,
+    ):
+        if mode not in _MODES:
+            raise ValueError(f"LatentDistanceReward: mode must be one of {_MODES}, got {mode!r}")
+        if distance not in _DISTANCES:
+            raise ValueError(
+                f"LatentDistanceReward: distance must be one of {_DISTANCES}, got {distance!r}"
+            )
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or scale != scale:
+            raise ValueError(f"LatentDistanceReward: scale must be a finite number, got {scale!r}")
+        if not isinstance(replace_reward, bool):
+            raise TypeError(
+                f"LatentDistanceReward: replace_reward must be a bool, got {replace_reward!r}"
+            )
+        super().__init__(
+            in_keys=[in_key, goal_key],
+            out_keys=[out_key, goal_latent_key, distance_key, reward_key],
+        )
+        keys = [*self.in_keys, *self.out_keys]
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"LatentDistanceReward: all keys must be distinct, got {keys}")
+        self.in_key, self.goal_key = self.in_keys
+        self.out_key, self.goal_latent_key, self.distance_key, self.reward_key = self.out_keys
+        self._caller = _EncoderCaller(encoder, "LatentDistanceReward", input_kind, latent_dim)
+        self.encoder = encoder
+        self.mode = mode
+        self.scale = float(scale)
+        self.replace_reward = replace_reward
+        self.distance = distance
+
+    @property
+    def latent_dim(self) -> int | None:
+        """Latent size (``None`` until known from the encoder or from the specs)."""
+        return self._caller.latent_dim
+
+    # ------------------------------------------------------------------ maths
+    def encode(self, value: torch.Tensor, key: NestedKey) -> torch.Tensor:
+        """Encode a tensor of any batch shape (frozen, eval mode) to ``[*batch, latent_dim]``."""
+        with _eval_mode(self.encoder):
+            return self._caller.encode(self.encoder, value, key, grad=False)
+
+    def latent_distance(self, z: torch.Tensor, z_goal: torch.Tensor) -> torch.Tensor:
+        """Distance between latents ``[*batch, D]``, returned as ``[*batch, 1]``."""
+        if self.distance == "l2":
+            return torch.linalg.vector_norm(z - z_goal, dim=-1, keepdim=True)
+        if self.distance == "l1":
+            return (z - z_goal).abs().sum(-1, keepdim=True)
+        cos = torch.nn.functional.cosine_similarity(z, z_goal, dim=-1, eps=1e-8)
+        return (1.0 - cos).unsqueeze(-1)
+
+    def _shaping(self, d_prev: torch.Tensor | None, d_next: torch.Tensor) -> torch.Tensor:
+        if self.mode == "potential":
+            return self.scale * (d_prev - d_next)
+        return -self.scale * d_next
+
+    def _get(self, td: TensorDictBase, key: NestedKey, what: str) -> torch.Tensor:
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"LatentDistanceReward: {what} {_key_str(key)} not found in the tensordict "
+                f"(keys: {sorted(map(str, td.keys(True, True)))})"
+            )
+        return value
+
+    def _goal_latent(self, *sources: TensorDictBase) -> torch.Tensor:
+        for td in sources:
+            goal = td.get(self.goal_key, None)
+            if goal is not None:
+                return self.encode(goal, self.goal_key)
+        for td in sources:
+            z_goal = td.get(self.goal_latent_key, None)
+            if z_goal is not None:
+                return z_goal
+        raise KeyError(
+            f"LatentDistanceReward: no goal found: pass the goal observation to reset under "
+            f"{_key_str(self.goal_key)} (or its latent under {_key_str(self.goal_latent_key)}), "
+            f"or use an env that outputs {_key_str(self.goal_key)}"
+        )
+
+    @staticmethod
+    def _like(value: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        if value.shape != ref.shape and value.numel() == ref.numel():
+            value = value.reshape(ref.shape)
+        return value.to(ref.dtype)
+
+    def _write_rewards(self, next_td: TensorDictBase, shaping: torch.Tensor) -> None:
+        reward = next_td.get(self.reward_key, None)
+        if reward is None:
+            if not self.replace_reward:
+                raise KeyError(
+                    f"LatentDistanceReward: reward {_key_str(self.reward_key)} not found in the "
+                    f"tensordict (set replace_reward=True to write the shaping term alone)"
+                )
+            reward = shaping
+        shaping = self._like(shaping, reward)
+        next_td.set(self.out_key, shaping)
+        next_td.set(self.reward_key, shaping if self.replace_reward else reward + shaping)
+
+    # ------------------------------------------------------------------ env hooks
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        z_goal = self._goal_latent(tensordict, tensordict_reset)
+        z = self.encode(self._get(tensordict_reset, self.in_key, "observation"), self.in_key)
+        d = self.latent_distance(z, z_goal)
+        reset = tensordict.get("_reset", None)
+        if reset is not None and tensordict_reset.batch_dims:
+            mask = reset.reshape(*tensordict_reset.batch_size, -1).any(-1).unsqueeze(-1)
+            if not bool(mask.all()):
+                # keep the goal and distance of the envs that are not being reset
+                old_goal = tensordict.get(self.goal_latent_key, None)
+                old_d = tensordict.get(self.distance_key, None)
+                if old_goal is not None:
+                    z_goal = torch.where(mask, z_goal, old_goal.to(z_goal.device))
+                if old_d is not None:
+                    d = torch.where(mask, d, old_d.to(d.device))
+        goal = tensordict.get(self.goal_key, None)
+        if goal is not None and self.goal_key not in tensordict_reset.keys(True, True):
+            tensordict_reset.set(self.goal_key, goal)
+        tensordict_reset.set(self.goal_latent_key, z_goal)
+        tensordict_reset.set(self.distance_key, d)
+        tensordict_reset.set(self.out_key, torch.zeros_like(d))
+        return tensordict_reset
+
+    def _reset_on_native_autoreset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._reset(tensordict, tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        z_goal = tensordict.get(self.goal_latent_key, None)
+        if z_goal is None:
+            z_goal = self._goal_latent(tensordict)
+        d_prev = tensordict.get(self.distance_key, None)
+        if d_prev is None and self.mode == "potential":
+            obs = self._get(tensordict, self.in_key, "observation")
+            d_prev = self.latent_distance(self.encode(obs, self.in_key), z_goal)
+        obs_next = self._get(next_tensordict, self.in_key, "observation")
+        d_next = self.latent_distance(self.encode(obs_next, self.in_key), z_goal)
+        self._write_rewards(next_tensordict, self._shaping(d_prev, d_next))
+        next_tensordict.set(self.goal_latent_key, z_goal)
+        next_tensordict.set(self.distance_key, d_next)
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError(
+            "LatentDistanceReward needs the tensordicts at t and t+1: it runs in env.step / "
+            "env.reset, or as transform(td) on a tensordict holding a 'next' entry"
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Relabel transitions ``(o_t, o_{t+1})`` held in ``tensordict`` and ``"next"``."""
+        next_td = self._get(tensordict, "next", "sub-tensordict")
+        z_goal = self._goal_latent(tensordict)
+        obs_next = self._get(next_td, self.in_key, "observation")
+        d_next = self.latent_distance(self.encode(obs_next, self.in_key), z_goal)
+        d_prev = None
+        if self.mode == "potential":
+            obs = self._get(tensordict, self.in_key, "observation")
+            d_prev = self.latent_distance(self.encode(obs, self.in_key), z_goal)
+        self._write_rewards(next_td, self._shaping(d_prev, d_next))
+        next_td.set(self.distance_key, d_next)
+        return tensordict
+
+    # ------------------------------------------------------------------ specs
+    def _parent_observation_spec(self) -> Composite:
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("LatentDistanceReward: specs need a parent env")
+        return parent.full_observation_spec
+
+    def _new_specs(self, observation_spec: Composite) -> dict:
+        keys = set(observation_spec.keys(True, True))
+        if self.in_key not in keys:
+            raise KeyError(
+                f"LatentDistanceReward: key {_key_str(self.in_key)} is not in the env's "
+                f"observation spec (keys: {sorted(map(str, keys))})"
+            )
+        in_spec = observation_spec[self.in_key]
+        latent = self._caller.latent_spec(self.encoder, in_spec, self.in_key)
+        batch = latent.shape[:-1]
+        reward_spec = self.parent.full_reward_spec[self.reward_key]
+        specs = {
+            self.goal_latent_key: latent,
+            self.distance_key: Unbounded(
+                shape=(*batch, 1), dtype=torch.float32, device=latent.device
+            ),
+            self.out_key: Unbounded(
+                shape=reward_spec.shape, dtype=reward_spec.dtype, device=reward_spec.device
+            ),
+        }
+        if self.goal_key in keys:
+            goal_spec = observation_spec[self.goal_key]
+            self._caller.event_shape(goal_spec.shape, goal_spec.dtype, self.goal_key)
+        return specs
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for key, spec in self._new_specs(self._parent_observation_spec()).items():
+            observation_spec[key] = spec
+        return observation_spec
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        parent_obs = self._parent_observation_spec()
+        specs = self._new_specs(parent_obs)
+        state_spec = input_spec.get("full_state_spec", None)
+        if state_spec is None:
+            state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
+        state_spec[self.goal_latent_key] = specs[self.goal_latent_key]
+        state_spec[self.distance_key] = specs[self.distance_key]
+        if self.goal_key not in parent_obs.keys(True, True):
+            # the goal is given at reset: declare it so reset receives it
+            state_spec[self.goal_key] = parent_obs[self.in_key].clone()
+        input_spec["full_state_spec"] = state_spec
+        return input_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(in_key={self.in_key!r}, goal_key={self.goal_key!r}, "
+            f"mode={self.mode!r}, scale={self.scale}, distance={self.distance!r}, "
+            f"replace_reward={self.replace_reward}, out_key={self.out_key!r})"
+        )
