@@ -495,3 +495,43 @@ def test_collect_expert_in_memory_and_bad_args(tmp_path):
         collect_expert_trajectories(2, max_steps=2, max_attempts=3, progress=False)
     with pytest.raises(FileNotFoundError):
         load_expert_trajectories(tmp_path / "missing")
+
+
+def test_goal_pixels_observation_matches_render_goal_and_is_fixed_per_episode():
+    from gymnasium.utils.env_checker import check_env
+
+    from trl_staterep.envs.point_mass import PointMassPushEnv
+
+    env = PointMassPushEnv(image_size=16, goal_pixels=True)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    assert obs["goal_pixels"].shape == (16, 16, 3) and obs["goal_pixels"].dtype == np.uint8
+    np.testing.assert_array_equal(obs["goal_pixels"], env.render_goal())
+    obs2, *_ = env.step(np.array([1.0, 0.0], dtype=np.float32))
+    np.testing.assert_array_equal(obs2["goal_pixels"], obs["goal_pixels"])
+    obs3, _ = env.reset(seed=4)
+    assert not np.array_equal(obs3["goal_pixels"], obs["goal_pixels"])
+
+
+def test_goal_pixels_reach_torchrl_and_latent_distance_reward():
+    import torch
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from trl_staterep.envs import make_env
+    from trl_staterep.transforms import LatentDistanceReward
+
+    class MeanColour(torch.nn.Module):
+        latent_dim = 3
+
+        def forward(self, x):
+            return x.mean(dim=(-1, -2))
+
+    env = TransformedEnv(
+        make_env("PointMassPush", image_size=16, goal_pixels=True),
+        LatentDistanceReward(MeanColour(), in_key="pixels", goal_key="goal_pixels"),
+    )
+    check_env_specs(env, seed=0)
+    td = env.rollout(4)
+    assert td["next", "goal_pixels"].shape == (4, 16, 16, 3)
+    assert torch.isfinite(td["next", "latent_reward"]).all()

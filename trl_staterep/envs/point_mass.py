@@ -345,6 +345,9 @@ class PointMassPushEnv(gym.Env):
             original never ends by itself.
         dense_reward_scale: factor on the dense reward (the original's dense variant used
             1000; 1.0 keeps the reference's ``-(change of distance)``).
+        goal_pixels: add the goal image (:meth:`render_goal`, uint8 HWC) to the
+            observation under ``goal_pixels``, so goal-conditioned transforms such as
+            ``LatentDistanceReward`` read it from the env. Rendered once per reset.
 
     Reset ``options`` may fix the start: ``goal``, ``mass_pos``, ``block_pos`` (x, y pairs)
     and ``block_angle`` (radians); the others are sampled as usual.
@@ -373,6 +376,7 @@ class PointMassPushEnv(gym.Env):
         reward_type: str = "sparse",
         terminate_on_success: bool = False,
         dense_reward_scale: float = 1.0,
+        goal_pixels: bool = False,
     ) -> None:
         if render_mode not in _RENDER_MODES:
             raise ValueError(
@@ -398,6 +402,10 @@ class PointMassPushEnv(gym.Env):
         self.reward_type = reward_type
         self.terminate_on_success = bool(terminate_on_success)
         self.dense_reward_scale = float(dense_reward_scale)
+        if not isinstance(goal_pixels, (bool, np.bool_)):
+            raise TypeError(f"PointMassPushEnv: goal_pixels must be a bool, got {goal_pixels!r}")
+        self.goal_pixels = bool(goal_pixels)
+        self._goal_image: np.ndarray | None = None
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         # Positions stay inside the walls; speeds stay far below VELOCITY_BOUND (the
@@ -412,6 +420,10 @@ class PointMassPushEnv(gym.Env):
                 "desired_goal": goal_box,
             }
         )
+        if self.goal_pixels:
+            self.observation_space["goal_pixels"] = spaces.Box(
+                0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8
+            )
         self._renderer = _renderer(self.image_size)
         self._goal = (0.0, 0.0)
         self._goal_mass_xy = (0.0, 0.0)
@@ -563,6 +575,7 @@ class PointMassPushEnv(gym.Env):
             min(max(goal[0] - back * dx / norm, -lim), lim),
             min(max(goal[1] - back * dy / norm, -lim), lim),
         )
+        self._goal_image = None  # the new episode's goal image is rendered on first use
 
         obs = self._get_obs()
         self._prev_distance = self._distance()
@@ -601,11 +614,16 @@ class PointMassPushEnv(gym.Env):
         mvx, mvy = self._mass.velocity
         bx, by = self._block.position
         bvx, bvy = self._block.velocity
-        return {
+        obs = {
             "observation": np.array([mx, my, mvx, mvy, bx, by, bvx, bvy], dtype=np.float32),
             "achieved_goal": np.array([bx, by], dtype=np.float32),
             "desired_goal": np.array(self._goal, dtype=np.float32),
         }
+        if self.goal_pixels:
+            if self._goal_image is None:
+                self._goal_image = self.render_goal()
+            obs["goal_pixels"] = self._goal_image.copy()  # callers may keep or mutate it
+        return obs
 
     def _info(self, distance: float, previous_achieved_goal: np.ndarray) -> dict[str, Any]:
         return {
