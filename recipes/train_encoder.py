@@ -1,0 +1,171 @@
+"""Train a state encoder on a dataset from our environments.
+
+Models (``model=``): ``ae`` (autoencoder), ``vae`` (VAE / beta-VAE, write-ups 001-002),
+``linearised`` (write-up 000's linearised latent space), ``vae_a`` (write-up 002's VAE with
+action loss) and ``siamese`` (write-up 002's contrastive encoder). Data (``data=``):
+``point_mass_frames``, ``kuka_frames``, ``point_mass_trajectories``, ``box_stacking``; each is
+generated from our envs into ``datasets/`` the first time and reused afterwards.
+
+Examples::
+
+    python recipes/train_encoder.py model=vae data=point_mass_frames
+    python recipes/train_encoder.py model=linearised data=point_mass_trajectories
+    python recipes/train_encoder.py model=vae data=box_stacking model.encoder.latent_dim=12
+    python recipes/train_encoder.py model=vae_a data=box_stacking \\
+        model.margin_reference=runs/train_encoder/vae-box_stacking-seed0
+    python recipes/train_encoder.py model=siamese data=box_stacking data.variant=D_m
+    python recipes/train_encoder.py model=ae data=kuka_frames preset=quick
+    python recipes/train_encoder.py model=vae data=point_mass_frames resume=true   # continue
+
+Outputs (in ``runs/train_encoder/<run_name>``, the Hydra run folder, which also holds
+``.hydra/config.yaml``): ``checkpoints/epoch_XXXX.pt`` + ``.yaml`` (resumable),
+``encoder.pt`` (final encoder + decoder, for ``EncoderTransform.from_checkpoint``),
+``media/*.png``, ``csv/``, ``wandb/`` (offline) and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from trl_staterep.loggers import RunLogger
+from trl_staterep.modules import build_decoder, build_encoder
+from trl_staterep.training import (
+    PairData,
+    describe,
+    encoder_config,
+    make_loss,
+    make_training_data,
+    train_encoder,
+)
+from trl_staterep.training.visuals import epoch_figures, latent_scatter_figure, loss_curve_figure
+
+
+def representation_metrics(latents: torch.Tensor, states: torch.Tensor | None) -> dict:
+    """Ground-truth metrics of the final codes (trl_staterep.eval), where states are known."""
+    if states is None or len(states) < 10:
+        return {}
+    from trl_staterep.eval.representation import (
+        ground_truth_correlation,
+        knn_mse,
+        linear_probe_r2,
+    )
+
+    return {
+        "eval/ground_truth_correlation": ground_truth_correlation(latents, states)["mean"],
+        "eval/knn_mse": knn_mse(latents, states, k=5),
+        "eval/linear_probe_r2": linear_probe_r2(latents, states)["r2"],
+    }
+
+
+def run(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """The recipe on a composed config, writing into ``run_dir``; returns the summary."""
+    run_dir = Path(run_dir)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    if cfg.num_threads:
+        torch.set_num_threads(int(cfg.num_threads))
+    torch.manual_seed(cfg.seed)
+    t0 = time.perf_counter()
+
+    # 1. Data: generated from our envs on first use, loss-ready batches per epoch.
+    data = make_training_data(
+        resolved["data"], loss=cfg.model.loss, batch_size=cfg.train.batch_size, seed=cfg.seed
+    )
+
+    # 2. Model: the encoder family from the model config, its input size from the data.
+    enc_cfg = encoder_config(resolved["model"]["encoder"], data.input_fields())
+    encoder = build_encoder(enc_cfg)
+    decoder = None if cfg.model.loss == "contrastive" else build_decoder(enc_cfg)
+
+    # 3. Loss: VAELoss / LinearisedVAELoss / ActionContrastiveLoss / ContrastiveLoss.
+    loss = make_loss(
+        resolved["model"],
+        encoder,
+        decoder,
+        frame_key=data.frame_key,
+        margin_pairs=data.pair_batches() if isinstance(data, PairData) else None,
+    )
+
+    # 4. Train: progress bar, csv + wandb scalars, pictures and a checkpoint each epoch.
+    logger = RunLogger(
+        run_dir,
+        cfg.run_name,
+        backends=list(cfg.logger.backends),
+        project=cfg.logger.project,
+        mode=cfg.logger.mode,
+        config=resolved,
+        group=cfg.logger.group,
+    )
+    train = cfg.train
+    result = train_encoder(
+        loss,
+        data,
+        run_dir=run_dir,
+        epochs=train.epochs,
+        steps=train.steps,
+        optimizer=resolved["train"]["optimizer"],
+        logger=logger,
+        log_every=train.log_every,
+        checkpoint_every=train.checkpoint_every,
+        keep_checkpoints=train.keep_checkpoints,
+        resume=cfg.resume,
+        schedule_unit=train.schedule_unit,
+        grad_clip=train.grad_clip,
+        device=cfg.device,
+        config=resolved,
+        progress=train.progress,
+    )
+
+    # 5. Final pictures and summary: codes of held-out observations against ground truth.
+    encoder.eval()
+    ev = data.eval_set(cfg.eval.samples)
+    with torch.no_grad():
+        latents = encoder(ev["frames"].to(cfg.device)).cpu()
+    states = ev["states"]
+    logger.log_image("final/loss_curve", loss_curve_figure(result.history, cfg.run_name))
+    logger.log_image(
+        "final/latent",
+        latent_scatter_figure(
+            latents,
+            labels=ev["labels"],
+            values=None if states is None else states[:, 0],
+            label_name=ev["label_name"] or ("state[0]" if states is not None else ""),
+            title=f"{cfg.model.name} codes, {data.info.get('name')}",
+        ),
+    )
+    for name, fig in epoch_figures(loss, data.preview()).items():
+        logger.log_image(name.replace("encoder/", "final/"), fig)
+    metrics = representation_metrics(latents, states)
+    summary = {
+        "run_name": cfg.run_name,
+        "model": cfg.model.name,
+        "loss": type(loss).__name__,
+        "encoder": enc_cfg.to_dict(),
+        "data": describe(data),
+        **result.summary(),
+        **metrics,
+        "total_time_s": time.perf_counter() - t0,
+    }
+    if hasattr(loss, "margin"):
+        summary["margin"] = float(loss.margin)
+    logger.log_summary(summary)
+    logger.finish()
+    print(
+        f"{cfg.run_name}: {result.steps} steps, loss {result.first_loss:.4g} -> "
+        f"{result.final_loss:.4g}; encoder at {result.encoder_path}"
+    )
+    return summary
+
+
+@hydra.main(config_path="configs/train_encoder", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> dict:
+    return run(cfg, HydraConfig.get().runtime.output_dir)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,528 @@
+"""The encoder training loop, its data and pictures, and recipes/train_encoder.py.
+
+Tiny sizes throughout: 16-32 px frames rendered by our envs, a few dozen samples, 1-3 epochs.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from trl_staterep.loggers import RunLogger
+from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
+from trl_staterep.modules.checkpoint import read_checkpoint
+from trl_staterep.objectives import (
+    ActionContrastiveLoss,
+    ContrastiveLoss,
+    LinearisedVAELoss,
+    VAELoss,
+    estimate_margin,
+)
+from trl_staterep.training import (
+    FrameData,
+    PairData,
+    WindowData,
+    box_stacking_pairs,
+    collect_frames,
+    encoder_config,
+    find_checkpoints,
+    make_loss,
+    make_training_data,
+    point_mass_trajectories,
+    train_encoder,
+)
+from trl_staterep.training.visuals import (
+    interpolation_figure,
+    latent_scatter_figure,
+    loss_curve_figure,
+    reconstruction_figure,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+RECIPE = REPO / "recipes" / "train_encoder.py"
+CONFIG_DIR = REPO / "recipes" / "configs" / "train_encoder"
+ENC16 = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
+
+
+# ----------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    """48 PointMassPush frames at 16 px from random rollouts (a MemmapDataset)."""
+    path = tmp_path_factory.mktemp("data") / "pm_frames"
+    return collect_frames(
+        path, "PointMassPush", 48, image_size=16, episode_steps=12, progress=False
+    )
+
+
+@pytest.fixture(scope="module")
+def trajectories(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "pm_traj"
+    return point_mass_trajectories(path, 4, image_size=16, progress=False)
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "box"
+    return box_stacking_pairs(path, "D_f", 40, image_size=32, progress=False)
+
+
+def vae_loss(latent_dim: int = 4, **kwargs) -> VAELoss:
+    cfg = {**ENC16, "latent_dim": latent_dim}
+    return VAELoss(build_encoder(cfg), build_decoder(cfg), **kwargs)
+
+
+def params(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {
+        k: v.detach().clone() for k, v in module.state_dict().items() if isinstance(v, torch.Tensor)
+    }
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def test_collect_frames_rows_and_resume_check(frames, tmp_path):
+    rows = frames.data
+    assert len(frames) == 48
+    assert rows["pixels"].shape[1:] == (16, 16, 3) and rows["pixels"].dtype == torch.uint8
+    assert rows["state"].shape[1:] == (8,)
+    # Episodes of at most 12 actions = 13 frames, numbered from 0 within each.
+    assert int(rows["step"].max()) <= 12 and int(rows["step"][0]) == 0
+    assert frames.metadata["complete"] is True
+    # Reopening with the same parameters returns the data; other parameters are refused.
+    again = collect_frames(
+        frames.path, "PointMassPush", 48, image_size=16, episode_steps=12, progress=False
+    )
+    assert torch.equal(torch.as_tensor(again.data["pixels"]), torch.as_tensor(rows["pixels"]))
+    with pytest.raises(ValueError, match="image_size: on disk 16, asked for 32"):
+        collect_frames(
+            frames.path, "PointMassPush", 48, image_size=32, episode_steps=12, progress=False
+        )
+    with pytest.raises(ValueError, match="policy"):
+        collect_frames(tmp_path / "x", "KukaGrasp", 4, policy="expert", progress=False)
+
+
+def test_frame_batches_are_loss_ready_and_fixed_per_epoch(frames):
+    data = FrameData(frames, batch_size=10, seed=3)
+    b0 = list(data.batches(0))
+    assert [b["pixels"].shape[0] for b in b0] == [10, 10, 10, 10, 8] == [10] * 4 + [8]
+    assert data.steps_per_epoch == 5
+    x = b0[0]["pixels"]
+    assert x.dtype == torch.float32 and x.shape[1:] == (3, 16, 16) and 0 <= x.min() <= x.max() <= 1
+    # One epoch visits every frame once; the order is a function of (seed, epoch).
+    allx = torch.cat([b["pixels"] for b in b0])
+    ref = torch.as_tensor(frames.data["pixels"]).permute(0, 3, 1, 2).float() / 255
+    assert sorted(allx.flatten(1).sum(1).tolist()) == pytest.approx(
+        sorted(ref.flatten(1).sum(1).tolist())
+    )
+    again = torch.cat([b["pixels"] for b in data.batches(0)])
+    other = torch.cat([b["pixels"] for b in data.batches(1)])
+    assert torch.equal(allx, again) and not torch.equal(allx, other)
+    assert data.input_fields() == {"image_size": 16, "channels": 3}
+    ev = data.eval_set(20)
+    assert ev["frames"].shape == (20, 3, 16, 16) and ev["states"].shape == (20, 8)
+
+
+def test_window_and_pair_batches(trajectories, pairs):
+    win = WindowData(trajectories, "observation", batch_size=5, num_intermediate=3, seed=0)
+    b = next(win.batches(0))
+    assert b["start"].shape == (5, 8) and b["intermediate"].shape == (5, 3, 8)
+    assert bool(((b["progress"] > 0) & (b["progress"] < 1)).all())
+    pix = WindowData(trajectories, "pixels", batch_size=2, num_intermediate=3)
+    bp = next(pix.batches(0))
+    assert (
+        bp["intermediate"].shape == (2, 3, 3, 16, 16) and bp["intermediate"].dtype == torch.float32
+    )
+    assert pix.preview()["path"]["truth"].shape == (8, 3, 16, 16)
+
+    pd = PairData(pairs, batch_size=16)
+    bb = next(pd.batches(0))
+    assert bb["image1"].shape == (16, 3, 32, 32) and set(bb["action"].unique().tolist()) <= {0, 1}
+    as_frames = PairData(pairs, batch_size=16, as_frames=True)
+    assert next(as_frames.batches(0))["pixels"].shape == (16, 3, 32, 32)  # 8 pairs, both images
+    ev = pd.eval_set(40)
+    assert ev["labels"] is not None and int(ev["labels"].max()) < 12
+
+
+def test_make_training_data_errors(tmp_path):
+    base = {"path": str(tmp_path / "f"), "size": 8, "image_size": 16, "episode_steps": 4}
+    with pytest.raises(ValueError, match="data.name must be one of"):
+        make_training_data({**base, "name": "mnist"}, loss="vae", batch_size=4)
+    with pytest.raises(ValueError, match="point_mass_trajectories"):
+        make_training_data({**base, "name": "point_mass_frames"}, loss="linearised", batch_size=4)
+    with pytest.raises(ValueError, match="box_stacking"):
+        make_training_data({**base, "name": "point_mass_frames"}, loss="vae_a", batch_size=4)
+    with pytest.raises(ValueError, match="data.size must be an int >= 1"):
+        make_training_data(
+            {**base, "name": "point_mass_frames", "size": 0}, loss="vae", batch_size=4
+        )
+
+
+def test_encoder_config_reads_the_input_from_the_data():
+    cfg = encoder_config({"family": "auto", "latent_dim": 5}, {"input_dim": 8})
+    assert (cfg.family, cfg.input_dim, cfg.latent_dim) == ("mlp", 8, 5)
+    with pytest.raises(ValueError, match="contradicts the data"):
+        encoder_config({"latent_dim": 5, "image_size": 64}, {"image_size": 32, "channels": 3})
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def test_training_lowers_the_loss_and_writes_everything(frames, tmp_path):
+    torch.manual_seed(0)
+    loss = vae_loss()
+    data = FrameData(frames, batch_size=8)
+    logger = RunLogger(tmp_path, "tiny", backends=("csv", "wandb"), mode="offline")
+    res = train_encoder(
+        loss,
+        data,
+        run_dir=tmp_path,
+        epochs=3,
+        logger=logger,
+        log_every=2,
+        optimizer={"name": "adam", "lr": 3e-3},
+        config={"note": "test"},
+        progress=False,
+    )
+    logger.finish()
+    assert res.steps == 18 and res.epochs == 3 and loss.global_step == 18
+    # A real decrease: the last epoch's mean loss is well below the first step's loss.
+    assert res.final_loss < 0.9 * res.first_loss
+    assert res.history[-1]["loss"] < res.history[0]["loss"]
+
+    ckpts = find_checkpoints(tmp_path / "checkpoints")
+    assert [p.name for p in ckpts] == ["epoch_0002.pt", "epoch_0003.pt"]  # keep_checkpoints=2
+    payload = read_checkpoint(ckpts[-1])
+    extra = payload["extra"]
+    assert payload["step"] == 18 and extra["epoch"] == 3 and extra["global_step"] == 18
+    assert extra["optimizer_class"] == "Adam" and extra["optimizer"]["state"]
+    assert extra["config"] == {"note": "test"}
+    yaml = ckpts[-1].with_suffix(".yaml").read_text()
+    assert "note: test" in yaml and "latent_dim: 4" in yaml
+    enc = load_encoder(res.encoder_path, expected_config={"latent_dim": 4})
+    assert torch.equal(
+        enc.state_dict()["head.loc.weight"], loss.encoder.state_dict()["head.loc.weight"]
+    )
+    assert load_decoder(res.encoder_path).output_type == "logits"
+
+    media = sorted(p.name for p in (tmp_path / "media").glob("*.png"))
+    assert sum(n.startswith("encoder_reconstruction_") for n in media) == 3
+    assert sum(n.startswith("encoder_interpolation_") for n in media) == 3
+    rows = (tmp_path / "csv" / "tiny" / "scalars" / "encoder" / "loss.csv").read_text().splitlines()
+    assert len(rows) == 9 and rows[-1].startswith("18,")
+    assert (tmp_path / "csv" / "tiny" / "scalars" / "encoder" / "kl.csv").exists()
+    assert list((tmp_path / "wandb").glob("offline-run-*/run-*.wandb"))
+
+
+def test_resume_continues_a_killed_run_exactly(frames, tmp_path):
+    data = FrameData(frames, batch_size=8)  # 6 steps per epoch
+    beta = {"kind": "linear", "start": 0.0, "end": 1.0, "steps": 12}
+
+    torch.manual_seed(0)
+    straight = vae_loss(beta=beta)
+    ref = train_encoder(
+        straight, data, run_dir=tmp_path / "a", epochs=2, visuals=False, progress=False
+    )
+
+    def kill_after_first_epoch(info):
+        if info["epoch"] == 1:
+            raise KeyboardInterrupt
+
+    torch.manual_seed(0)
+    killed = vae_loss(beta=beta)
+    with pytest.raises(KeyboardInterrupt):
+        train_encoder(
+            killed,
+            data,
+            run_dir=tmp_path / "b",
+            epochs=2,
+            visuals=False,
+            progress=False,
+            on_epoch_end=kill_after_first_epoch,
+        )
+    assert [p.name for p in find_checkpoints(tmp_path / "b" / "checkpoints")] == ["epoch_0001.pt"]
+    with pytest.raises(FileExistsError, match="resume=True"):
+        train_encoder(vae_loss(beta=beta), data, run_dir=tmp_path / "b", epochs=2, progress=False)
+
+    torch.manual_seed(123)  # a different initialisation: everything must come from the checkpoint
+    resumed = vae_loss(beta=beta)
+    res = train_encoder(
+        resumed, data, run_dir=tmp_path / "b", epochs=2, visuals=False, progress=False, resume=True
+    )
+    assert res.resumed_from.name == "epoch_0001.pt"
+    assert res.steps == ref.steps == 12 and res.epochs == 2 and resumed.global_step == 12
+    assert resumed.beta == straight.beta == 1.0
+    assert res.first_loss == ref.first_loss and len(res.history) == 2
+    a, b = params(straight), params(resumed)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # Resuming a finished run trains nothing more.
+    again = train_encoder(
+        resumed, data, run_dir=tmp_path / "b", epochs=2, visuals=False, progress=False, resume=True
+    )
+    assert again.steps == 12
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(frames, tmp_path):
+    data = FrameData(frames, batch_size=8)
+    batches0 = list(data.batches(0))
+    bad = [b.clone() for b in data.batches(1)]
+    bad[1]["pixels"][0, 0, 0, 0] = float("nan")
+    loss = vae_loss(validate_inputs=False)  # let the NaN reach the loss value
+    with pytest.raises(FloatingPointError) as err:
+        train_encoder(
+            loss,
+            lambda epoch: batches0 if epoch == 0 else bad,
+            run_dir=tmp_path,
+            epochs=3,
+            visuals=False,
+            progress=False,
+        )
+    msg = str(err.value)
+    good = tmp_path / "checkpoints" / "epoch_0001.pt"
+    assert "step 8" in msg and str(good) in msg and "loss_reconstruction=nan" in msg
+    assert [p.name for p in find_checkpoints(tmp_path / "checkpoints")] == ["epoch_0001.pt"]
+    payload = read_checkpoint(good)
+    assert payload["step"] == 6
+    assert all(bool(torch.isfinite(v).all()) for v in payload["state_dict"].values())
+    assert not (tmp_path / "encoder.pt").exists()
+    # The in-memory weights were not updated by the NaN step either.
+    assert all(bool(torch.isfinite(p).all()) for p in loss.parameters())
+
+
+def test_resume_with_another_architecture_is_refused(frames, tmp_path):
+    data = FrameData(frames, batch_size=16)
+    train_encoder(vae_loss(4), data, run_dir=tmp_path, epochs=1, visuals=False, progress=False)
+    good = tmp_path / "checkpoints" / "epoch_0001.pt"
+    before = good.read_bytes()
+    with pytest.raises(ValueError, match=r"encoder.latent_dim: checkpoint 4, requested 3"):
+        train_encoder(vae_loss(3), data, run_dir=tmp_path, epochs=2, resume=True, progress=False)
+    other_loss = ActionContrastiveLoss(vae_loss().encoder, vae_loss().decoder, margin=1.0)
+    with pytest.raises(
+        ValueError, match="loss: checkpoint 'VAELoss', requested 'ActionContrastiveLoss'"
+    ):
+        train_encoder(other_loss, data, run_dir=tmp_path, epochs=2, resume=True, progress=False)
+    with pytest.raises(ValueError, match="optimizer: checkpoint 'Adam', requested 'SGD'"):
+        train_encoder(
+            vae_loss(4),
+            data,
+            run_dir=tmp_path,
+            epochs=2,
+            resume=True,
+            progress=False,
+            optimizer={"name": "sgd", "lr": 0.1},
+        )
+    assert good.read_bytes() == before
+
+
+def test_bad_arguments(frames, tmp_path):
+    data = FrameData(frames, batch_size=16)
+    with pytest.raises(ValueError, match="needs epochs or steps"):
+        train_encoder(vae_loss(), data, run_dir=tmp_path)
+    with pytest.raises(ValueError, match="schedule_unit"):
+        train_encoder(vae_loss(), data, run_dir=tmp_path, epochs=1, schedule_unit="batch")
+    with pytest.raises(ValueError, match="optimizer name"):
+        train_encoder(vae_loss(), data, run_dir=tmp_path, epochs=1, optimizer={"name": "lbfgs2"})
+    plain = VAELoss(torch.nn.Linear(3, 2), torch.nn.Linear(2, 3), beta=0.0, likelihood="gaussian")
+    with pytest.raises(TypeError, match="StateEncoder"):
+        train_encoder(plain, data, run_dir=tmp_path, epochs=1)
+
+
+def test_a_torchrl_replay_buffer_is_data_too(frames, tmp_path):
+    from torchrl.envs import ToTensorImage
+
+    rb = frames.as_replay_buffer(16, transform=ToTensorImage(in_keys=["pixels"]))
+    res = train_encoder(vae_loss(), rb, run_dir=tmp_path, epochs=2, visuals=False, progress=False)
+    assert res.steps == 6 and res.epochs == 2  # 48 frames / 16 per batch, two epochs
+
+
+def test_steps_limit_and_epoch_schedule(frames, tmp_path):
+    data = FrameData(frames, batch_size=8)
+    loss = vae_loss(beta={"kind": "linear", "start": 0.0, "end": 1.0, "steps": 4})
+    res = train_encoder(
+        loss,
+        data,
+        run_dir=tmp_path,
+        epochs=5,
+        steps=9,
+        schedule_unit="epoch",
+        visuals=False,
+        progress=False,
+    )
+    assert res.steps == 9 and res.epochs == 2 and loss.global_step == 2
+    assert read_checkpoint(res.checkpoint)["step"] == 9
+
+
+def test_linearised_states_and_siamese_pairs_train(trajectories, pairs, tmp_path):
+    win = WindowData(
+        trajectories, "observation", batch_size=8, num_intermediate=4, steps_per_epoch=5
+    )
+    enc_cfg = encoder_config({"latent_dim": 4, "stochastic": False}, win.input_fields())
+    lin = LinearisedVAELoss(build_encoder(enc_cfg), build_decoder(enc_cfg), deterministic=True)
+    res = train_encoder(lin, win, run_dir=tmp_path / "lin", epochs=2, progress=False)
+    assert res.final_loss < res.first_loss
+    assert len(list((tmp_path / "lin" / "media").glob("encoder_interpolation_*.png"))) == 2
+
+    pd = PairData(pairs, batch_size=20)
+    sia_cfg = encoder_config({"family": "siamese", "latent_dim": 6}, pd.input_fields())
+    sia = ContrastiveLoss(build_encoder(sia_cfg))
+    res = train_encoder(sia, pd, run_dir=tmp_path / "sia", epochs=1, progress=False)
+    assert res.steps == 2 and "loss_contrastive" in res.history[0]
+    assert len(list((tmp_path / "sia" / "media").glob("encoder_latent_*.png"))) == 1
+    assert load_encoder(res.encoder_path).config["family"] == "siamese"
+
+
+def test_make_loss_and_auto_margin(pairs, tmp_path):
+    pd = PairData(pairs, batch_size=20)
+    cfg = encoder_config({"latent_dim": 6}, pd.input_fields())
+    enc, dec = build_encoder(cfg), build_decoder(cfg)
+    with pytest.raises(ValueError, match="margin_reference"):
+        make_loss({"loss": "vae_a", "margin": "auto"}, enc, dec, margin_pairs=pd.pair_batches())
+    ref = train_encoder(
+        VAELoss(build_encoder(cfg), build_decoder(cfg)),
+        PairData(pairs, 20, as_frames=True),
+        run_dir=tmp_path / "ref",
+        epochs=1,
+        visuals=False,
+        progress=False,
+    )
+    loss = make_loss(
+        {
+            "loss": "vae_a",
+            "margin": "auto",
+            "margin_reference": str(tmp_path / "ref"),
+            "gamma": 40.0,
+        },
+        enc,
+        dec,
+        margin_pairs=pd.pair_batches(),
+    )
+    expected = estimate_margin(load_encoder(ref.encoder_path), pd.pair_batches())
+    assert isinstance(loss, ActionContrastiveLoss) and loss.margin == pytest.approx(expected)
+    assert loss.margin > 0
+    with pytest.raises(ValueError, match="do not apply to loss 'contrastive'"):
+        make_loss({"loss": "contrastive", "beta": 1.0}, enc)
+    with pytest.raises(ValueError, match="model.loss must be one of"):
+        make_loss({"loss": "gan"}, enc, dec)
+
+
+def test_figures():
+    x = torch.rand(4, 3, 16, 16)
+    assert len(reconstruction_figure(x, x).axes) == 8
+    v = torch.randn(4, 8)
+    assert reconstruction_figure(v, v + 0.1).axes[0].get_xlabel() == "true entry"
+    assert len(interpolation_figure(torch.rand(5, 8), torch.rand(5, 8)).axes) == 1
+    fig = latent_scatter_figure(torch.randn(30, 3), labels=torch.arange(30) % 4, label_name="s")
+    assert "PC1" in fig.axes[0].get_xlabel()
+    loss_curve_figure([{"epoch": 1, "loss": 3.0, "loss_kl": 1.0}, {"epoch": 2, "loss": 2.0}])
+    with pytest.raises(ValueError, match="differ"):
+        reconstruction_figure(x, x[:2])
+
+
+# ----------------------------------------------------------------------------- the recipe
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("train_encoder_recipe", RECIPE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return compose(config_name="config", overrides=overrides)
+
+
+def _tiny(tmp_path: Path, data: str, size: int, image_size: int) -> list[str]:
+    return [
+        f"data={data}",
+        f"data.size={size}",
+        f"data.image_size={image_size}",
+        f"data.path={tmp_path / 'data' / data}",
+        "logger=csv",
+        "train.epochs=1",
+        "train.batch_size=16",
+        "train.progress=false",
+        "eval.samples=32",
+        "model.encoder.latent_dim=4",
+    ]
+
+
+def test_recipe_smoke_through_hydra_main(tmp_path):
+    """The real entry point: Hydra run folder with .hydra/config.yaml, outputs, resume."""
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "model=vae",
+        f"hydra.run.dir={run_dir}",
+        *_tiny(tmp_path, "point_mass_frames", 40, 16),
+        "data.episode_steps=10",
+        "model.encoder.width=8",
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (run_dir / ".hydra" / "config.yaml").exists()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert (
+        summary["steps"] == 3
+        and summary["model"] == "vae"
+        and summary["encoder"]["image_size"] == 16
+    )
+    assert summary["final_loss"] < summary["first_loss"]
+    assert (run_dir / "checkpoints" / "epoch_0001.yaml").exists()
+    for name in ("final_reconstruction", "final_interpolation", "final_latent", "final_loss_curve"):
+        assert (run_dir / "media" / f"{name}.png").exists()
+    # resume=true continues the same run to more epochs.
+    out = subprocess.run(
+        [*cmd, "resume=true", "train.epochs=2"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["steps"] == 6 and summary["resumed_from"].endswith("epoch_0001.pt")
+    # Without resume=true an existing run is not overwritten.
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode != 0 and "resume=True" in out.stderr
+
+
+FAMILIES = [
+    ("ae", "kuka_frames", 24, 32, []),
+    ("linearised", "point_mass_trajectories", 4, 16, ["data.steps_per_epoch=3"]),
+    ("vae", "box_stacking", 32, 32, []),
+    ("vae_a", "box_stacking", 32, 32, ["model.margin=2.0", "model.gamma=10.0"]),
+    ("siamese", "box_stacking", 32, 32, []),
+]
+
+
+@pytest.mark.parametrize(("model", "data", "size", "image_size", "extra"), FAMILIES)
+def test_recipe_each_family(tmp_path, model, data, size, image_size, extra):
+    cfg = _compose([f"model={model}", *_tiny(tmp_path, data, size, image_size), *extra])
+    summary = _recipe().run(cfg, tmp_path / "run")
+    assert summary["model"] == model and summary["steps"] >= 1
+    assert (tmp_path / "run" / "checkpoints" / "epoch_0001.pt").exists()
+    assert (tmp_path / "run" / "media" / "final_latent.png").exists()
+    enc = load_encoder(tmp_path / "run" / "encoder.pt")
+    assert enc.latent_dim == 4
+
+
+def test_preset_quick_composes_each_dataset_size():
+    for data, quick in (("point_mass_frames", 2000), ("box_stacking", 300), ("kuka_frames", 600)):
+        cfg = _compose([f"data={data}", "preset=quick"])
+        assert cfg.data.size == quick and cfg.train.epochs == 2
+        assert str(quick) in cfg.data.path
+    cfg = _compose(["model=vae_a", "data=box_stacking"])
+    assert cfg.train.schedule_unit == "epoch" and cfg.model.on == "mean"
+    assert _compose([]).train.schedule_unit == "step"

@@ -1,0 +1,946 @@
+"""The encoder training loop: any representation ``LossModule``, checkpointed and resumable.
+
+:func:`train_encoder` is the one loop behind ``recipes/train_encoder.py`` and the encoder
+stage of the other recipes. Per step: the loss's ``loss_*`` terms are summed, checked for
+NaN/inf (:func:`~trl_staterep.objectives.check_finite`, before any update), back-propagated
+and applied; the loss's schedule step advances. Every ``log_every`` steps the interval means
+of the loss terms and diagnostics go to the logger under ``encoder/...``. After each epoch:
+pictures (reconstructions, interpolation, or latent codes) and a checkpoint
+``run_dir/checkpoints/epoch_XXXX.pt`` holding encoder, decoder, optimiser state, loss state
+(schedule step), RNG state, epoch/step counters and the resolved config, written atomically
+(``save_encoder``), with the same config as YAML beside it. ``resume=True`` continues from
+the newest checkpoint exactly where the uninterrupted run would have been.
+
+:func:`make_loss` and :func:`encoder_config` turn the recipe's ``model`` config into a
+loss module; :func:`make_optimizer` builds an optimiser from a small mapping.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from tqdm.auto import tqdm
+
+from trl_staterep.modules import (
+    EncoderConfig,
+    StateDecoder,
+    StateEncoder,
+    load_encoder,
+    read_checkpoint,
+    save_encoder,
+)
+from trl_staterep.objectives import (
+    ActionContrastiveLoss,
+    ContrastiveLoss,
+    LinearisedVAELoss,
+    VAELoss,
+    check_finite,
+    estimate_margin,
+)
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "TrainResult",
+    "encoder_config",
+    "find_checkpoints",
+    "make_loss",
+    "make_optimizer",
+    "train_encoder",
+    "train_step",
+]
+
+CHECKPOINT_FORMAT = "trl_staterep.train_encoder"
+_CKPT_GLOB = "epoch_*.pt"
+_OPTIMIZERS = {
+    "adam": torch.optim.Adam,
+    "adamw": torch.optim.AdamW,
+    "sgd": torch.optim.SGD,
+    "rmsprop": torch.optim.RMSprop,
+}
+SCHEDULE_UNITS = ("step", "epoch")
+# Keys of a model config that describe the run, not the loss's keyword arguments.
+_NOT_LOSS_OPTIONS = ("loss", "name", "encoder", "margin_reference", "schedule_unit")
+
+
+# ============================================================================ building
+
+
+def make_optimizer(
+    spec: torch.optim.Optimizer | Mapping[str, Any] | None, params: Iterable[nn.Parameter]
+) -> torch.optim.Optimizer:
+    """An optimiser from ``{"name": "adam" | "adamw" | "sgd" | "rmsprop", "lr": ..., **kwargs}``.
+
+    Args:
+        spec: a mapping as above (``None``: Adam, lr 1e-3, write-up 001's setting), or an
+            optimiser, returned as it is.
+        params: the parameters to optimise.
+
+    Example:
+        >>> opt = make_optimizer({"name": "adam", "lr": 3e-4}, nn.Linear(2, 2).parameters())
+        >>> type(opt).__name__, opt.param_groups[0]["lr"]
+        ('Adam', 0.0003)
+    """
+    if isinstance(spec, torch.optim.Optimizer):
+        return spec
+    kwargs = dict(spec or {"name": "adam", "lr": 1e-3})
+    name = str(kwargs.pop("name", "adam")).lower()
+    if name not in _OPTIMIZERS:
+        raise ValueError(f"optimizer name must be one of {sorted(_OPTIMIZERS)}, got {name!r}.")
+    lr = kwargs.pop("lr", 1e-3)
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
+        raise ValueError(f"optimizer lr must be a number > 0, got {lr!r}.")
+    if "betas" in kwargs:
+        kwargs["betas"] = tuple(kwargs["betas"])
+    params = [p for p in params if p.requires_grad]
+    if not params:
+        raise ValueError("make_optimizer: no trainable parameters.")
+    return _OPTIMIZERS[name](params, lr=float(lr), **kwargs)
+
+
+def encoder_config(spec: Mapping[str, Any], input_fields: Mapping[str, int]) -> EncoderConfig:
+    """An :class:`EncoderConfig` from a model's ``encoder`` mapping plus the data's input fields.
+
+    ``family: auto`` (or missing) picks ``conv`` for images and ``mlp`` for vectors; the
+    input description (``image_size`` + ``channels``, or ``input_dim``) comes from the data,
+    so one model config serves every dataset.
+
+    Example:
+        >>> encoder_config({"family": "auto", "latent_dim": 8}, {"input_dim": 8}).family
+        'mlp'
+        >>> encoder_config({"latent_dim": 8}, {"image_size": 32, "channels": 3}).family
+        'conv'
+    """
+    cfg = {k: v for k, v in dict(spec).items() if v is not None or k == "stochastic"}
+    for k in ("image_size", "channels", "input_dim"):
+        if k in cfg and k in input_fields and cfg[k] != input_fields[k]:
+            raise ValueError(
+                f"model.encoder.{k}={cfg[k]!r} contradicts the data ({k}={input_fields[k]!r}); "
+                "leave it out: it is read from the data."
+            )
+        cfg.pop(k, None)
+    if cfg.get("family", "auto") == "auto":
+        cfg["family"] = "conv" if "image_size" in input_fields else "mlp"
+    cfg.update(input_fields)
+    return EncoderConfig.from_dict(cfg)
+
+
+def make_loss(
+    model: Mapping[str, Any],
+    encoder: StateEncoder,
+    decoder: StateDecoder | None = None,
+    *,
+    frame_key: str = "pixels",
+    margin_pairs: Iterable[TensorDictBase] | None = None,
+) -> nn.Module:
+    """The representation loss a ``model`` config names, around ``encoder`` (and ``decoder``).
+
+    Args:
+        model: ``loss`` (``"vae"``, ``"linearised"``, ``"vae_a"`` or ``"contrastive"``) and the
+            loss's keyword arguments (``beta``, ``deterministic``, ``likelihood``,
+            ``variance``, ``content_weight``, ``content``; ``method``, ``include_endpoints``;
+            ``margin``, ``gamma``, ``distance``, ``on``; ``form``, ``normalize``).
+            ``model.margin`` for ``vae_a`` is a number, or ``"auto"``: write-up 002's d_m,
+            the mean action-pair L1 distance under the reference encoder stored at
+            ``model.margin_reference`` (a checkpoint file or a train_encoder run folder).
+            Other keys (``name``, ``encoder``, ``margin_reference``, ``schedule_unit``) are
+            ignored here.
+        encoder: the encoder.
+        decoder: the decoder (every loss but ``contrastive`` needs one).
+        frame_key: the observation key of frame batches (``vae``).
+        margin_pairs: loss-ready pair batches to estimate ``margin="auto"`` on.
+
+    Returns:
+        The loss module.
+
+    Example:
+        >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> enc_cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
+        >>> loss = make_loss({"loss": "vae", "beta": 0.5}, build_encoder(enc_cfg),
+        ...                  build_decoder(enc_cfg), frame_key="state")
+        >>> type(loss).__name__, loss.tensor_keys.pixels
+        ('VAELoss', 'state')
+    """
+    kind = model.get("loss")
+    kw = {k: _plain(v) for k, v in model.items() if k not in _NOT_LOSS_OPTIONS}
+    common = (
+        "beta",
+        "likelihood",
+        "variance",
+        "deterministic",
+        "content_weight",
+        "content",
+        "validate_inputs",
+        "reduction",
+    )
+    allowed = {
+        "vae": common,
+        "linearised": (*common, "method", "include_endpoints"),
+        "vae_a": (*common, "margin", "gamma", "distance", "on"),
+        "contrastive": ("form", "margin", "normalize", "reduction", "validate_inputs"),
+    }
+    if kind not in allowed:
+        raise ValueError(f"model.loss must be one of {sorted(allowed)}, got {kind!r}.")
+    unknown = sorted(set(kw) - set(allowed[kind]))
+    if unknown:
+        raise ValueError(
+            f"model options {unknown} do not apply to loss {kind!r}; accepted: {sorted(allowed[kind])}."
+        )
+    margin = kw.pop("margin", None)
+    # None means "the loss's default" for every option (margin: see vae_a below).
+    kw = {k: v for k, v in kw.items() if v is not None}
+    if kind != "contrastive" and decoder is None:
+        raise ValueError(f"loss {kind!r} needs a decoder.")
+    if kind == "vae":
+        loss = VAELoss(encoder, decoder, **kw)
+        loss.set_keys(pixels=frame_key)
+        return loss
+    if kind == "linearised":
+        return LinearisedVAELoss(encoder, decoder, **kw)
+    if kind == "contrastive":
+        return ContrastiveLoss(encoder, margin=margin, **kw)
+    if margin is None or margin == "auto":
+        margin = _auto_margin(model, encoder, margin_pairs, kw.get("distance", "l1"))
+    elif isinstance(margin, str):
+        raise ValueError(f"model.margin must be a number or 'auto', got {margin!r}.")
+    return ActionContrastiveLoss(encoder, decoder, margin=float(margin), **kw)
+
+
+def _plain(value: Any) -> Any:
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(value, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(value, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra-core
+        pass
+    return value
+
+
+def _auto_margin(
+    model: Mapping[str, Any],
+    encoder: StateEncoder,
+    pairs: Iterable[TensorDictBase] | None,
+    distance: str,
+) -> float:
+    ref = model.get("margin_reference")
+    if not ref:
+        raise ValueError(
+            "model.margin=auto estimates d_m (write-up 002) on a reference beta-VAE: set "
+            "model.margin_reference=<encoder checkpoint or train_encoder run folder> (e.g. the "
+            "run of `model=vae data=box_stacking`), or give model.margin=<number>."
+        )
+    path = Path(str(ref))
+    if path.is_dir():
+        path = path / "encoder.pt" if (path / "encoder.pt").exists() else _newest(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model.margin_reference: no encoder checkpoint at {str(path)!r}.")
+    reference = load_encoder(path)
+    if reference.input_spec != encoder.input_spec:
+        raise ValueError(
+            f"model.margin_reference {str(path)!r} expects input {reference.input_spec['shape']}, "
+            f"but this run's data is {encoder.input_spec['shape']}."
+        )
+    if pairs is None:
+        raise ValueError("model.margin=auto needs the training pairs (margin_pairs).")
+    return float(estimate_margin(reference, pairs, distance=distance))
+
+
+def _newest(run_dir: Path) -> Path:
+    found = find_checkpoints(run_dir / "checkpoints")
+    if not found:
+        raise FileNotFoundError(f"{str(run_dir)!r} holds neither encoder.pt nor checkpoints/.")
+    return found[-1]
+
+
+# ============================================================================ the loop
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_encoder` returns.
+
+    Attributes:
+        run_dir: the run folder.
+        checkpoint: the newest training checkpoint (with optimiser state), or None.
+        encoder_path: ``run_dir/encoder.pt``: the final encoder (+ decoder), no optimiser state.
+        epochs: epochs completed.
+        steps: optimiser steps completed.
+        history: one dict per epoch: ``epoch``, ``step``, ``loss`` and every ``loss_*`` term
+            and diagnostic (epoch means), ``time_s``.
+        first_loss: total loss of the run's first step (kept across resumes).
+        final_loss: mean total loss of the last epoch.
+        wall_time_s: time spent in this call.
+        resumed_from: the checkpoint this call resumed from, or None.
+    """
+
+    run_dir: Path
+    checkpoint: Path | None
+    encoder_path: Path | None
+    epochs: int
+    steps: int
+    history: list[dict[str, float]] = field(default_factory=list)
+    first_loss: float | None = None
+    final_loss: float | None = None
+    wall_time_s: float = 0.0
+    resumed_from: Path | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-serialisable figures for a run summary."""
+        last = self.history[-1] if self.history else {}
+        return {
+            "epochs": self.epochs,
+            "steps": self.steps,
+            "first_loss": self.first_loss,
+            "final_loss": self.final_loss,
+            "final": {k: v for k, v in last.items() if k not in ("epoch", "step")},
+            "wall_time_s": self.wall_time_s,
+            "checkpoint": str(self.checkpoint) if self.checkpoint else None,
+            "encoder_path": str(self.encoder_path) if self.encoder_path else None,
+            "resumed_from": str(self.resumed_from) if self.resumed_from else None,
+        }
+
+
+class _Meter:
+    """Cumulative sums of the loss outputs (finite values only), read between marks.
+
+    A step only appends its (detached) vector of values; they are folded into the running
+    sums when a mean is read, so there is no device sync and almost no work per step.
+    Interval and epoch means are differences between the sums and a mark taken when the
+    interval or epoch began.
+    """
+
+    def __init__(self) -> None:
+        self.keys: list[str] | None = None
+        self.sum: torch.Tensor | None = None
+        self.count: torch.Tensor | None = None
+        self._pending: list[torch.Tensor] = []
+
+    def add(self, values: torch.Tensor, keys: list[str]) -> None:
+        if self.keys is None:
+            self.keys = keys
+        self._pending.append(values)
+
+    def _fold(self) -> None:
+        if not self._pending:
+            return
+        v = torch.stack(self._pending)
+        self._pending = []
+        finite = torch.isfinite(v)
+        s, c = v.masked_fill(~finite, 0.0).sum(0), finite.sum(0).to(v.dtype)
+        if self.sum is None:
+            self.sum, self.count = s, c
+        else:
+            self.sum, self.count = self.sum + s, self.count + c
+
+    def mark(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        self._fold()
+        return None if self.sum is None else (self.sum, self.count)
+
+    def means_since(self, mark: tuple[torch.Tensor, torch.Tensor] | None) -> dict[str, float]:
+        self._fold()
+        if self.sum is None:
+            return {}
+        s, c = self.sum, self.count
+        if mark is not None:
+            s, c = s - mark[0], c - mark[1]
+        s, c = s.cpu().tolist(), c.cpu().tolist()
+        return {k: s[i] / c[i] for i, k in enumerate(self.keys) if c[i] > 0}
+
+
+def find_checkpoints(ckpt_dir: str | os.PathLike) -> list[Path]:
+    """The training checkpoints ``epoch_XXXX.pt`` in ``ckpt_dir``, oldest first.
+
+    Example:
+        >>> import tempfile
+        >>> find_checkpoints(tempfile.mkdtemp())
+        []
+    """
+    ckpt_dir = Path(ckpt_dir)
+    if not ckpt_dir.is_dir():
+        return []
+    return sorted(p for p in ckpt_dir.glob(_CKPT_GLOB) if p.is_file())
+
+
+def train_step(
+    loss_module: nn.Module,
+    batch: TensorDictBase,
+    optimizer: torch.optim.Optimizer,
+    *,
+    step: int,
+    grad_clip: float | None = None,
+    last_checkpoint: str | None = None,
+) -> tuple[TensorDictBase, torch.Tensor]:
+    """One optimiser step on ``batch``: loss terms, NaN check, backward, update.
+
+    Args:
+        loss_module: a representation loss (``loss_*`` outputs).
+        batch: the loss's input.
+        optimizer: the optimiser.
+        step: the number this step gets (1-based), for the NaN message.
+        grad_clip: clip the gradient norm to this value (``None``: no clipping).
+        last_checkpoint: named in the NaN message.
+
+    Returns:
+        ``(loss outputs, total loss)``.
+
+    Raises:
+        FloatingPointError: a ``loss_*`` term is NaN or inf; nothing was updated.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
+        >>> loss = VAELoss(build_encoder(cfg), build_decoder(cfg)); loss.set_keys(pixels="x")
+        >>> opt = torch.optim.Adam(loss.parameters(), 1e-3)
+        >>> out, total = train_step(loss, TensorDict({"x": torch.randn(8, 4)}, [8]), opt, step=1)
+        >>> total.ndim
+        0
+    """
+    out = loss_module(batch)
+    total = sum(out.get(k) for k in out.keys() if isinstance(k, str) and k.startswith("loss_"))
+    # The sum is finite iff every term is: one check per step; the per-term message on failure.
+    if not bool(torch.isfinite(total)):
+        check_finite(out, step=step, checkpoint=last_checkpoint)
+        raise FloatingPointError(f"Non-finite total loss at step {step}: {float(total)}.")
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(
+            [p for g in optimizer.param_groups for p in g["params"]], grad_clip
+        )
+    optimizer.step()
+    return out, total
+
+
+def _epoch_batches(data: Any) -> tuple[Callable[[int], Iterable[TensorDictBase]], int | None]:
+    if hasattr(data, "batches") and callable(data.batches):
+        return data.batches, getattr(data, "steps_per_epoch", None)
+    if callable(data) and not hasattr(data, "__iter__"):
+        return data, getattr(data, "steps_per_epoch", None)
+    if isinstance(data, Iterable):
+        n = len(data) if isinstance(data, (list, tuple)) else getattr(data, "steps_per_epoch", None)
+        return (lambda epoch: data), n
+    raise TypeError(
+        "data must be an EncoderData (trl_staterep.training.datasets), a callable "
+        f"epoch -> iterable of TensorDicts, or an iterable of TensorDicts; got {type(data).__name__}."
+    )
+
+
+def _write_yaml_atomic(path: Path, payload: Mapping[str, Any]) -> None:
+    from omegaconf import OmegaConf
+
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp.write_text(OmegaConf.to_yaml(OmegaConf.create(dict(payload))))
+    os.replace(tmp, path)
+
+
+def _rng_state() -> dict[str, Any]:
+    state: dict[str, Any] = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = list(torch.cuda.get_rng_state_all())
+    return state
+
+
+def _set_rng_state(state: Mapping[str, Any]) -> None:
+    if "torch" in state:
+        torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(list(state["cuda"]))
+
+
+def _loss_state(loss_module: nn.Module) -> dict[str, Any]:
+    # The weights are stored once, as the checkpoint's encoder / decoder.
+    return {
+        k: v
+        for k, v in loss_module.state_dict().items()
+        if not k.startswith(("encoder.", "decoder."))
+    }
+
+
+def _config_diff(found: Mapping[str, Any], wanted: Mapping[str, Any]) -> dict[str, tuple]:
+    a, b = EncoderConfig.from_dict(found), EncoderConfig.from_dict(wanted)
+    return a.diff(b)
+
+
+def _restore(
+    path: Path,
+    loss_module: nn.Module,
+    encoder: StateEncoder,
+    decoder: StateDecoder | None,
+    optimizer: torch.optim.Optimizer,
+    schedule_unit: str,
+) -> dict[str, Any]:
+    payload = read_checkpoint(path)
+    extra = payload.get("extra") or {}
+    if extra.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f"resume: {path} is an encoder checkpoint but not a train_encoder one (no optimiser "
+            "state); start a new run (its encoder can initialise it) instead of resuming."
+        )
+    yaml = path.with_suffix(".yaml")
+    hint = f"Resume with the run's own config (saved in {yaml}) or use another run folder."
+    problems = []
+    for k, (have, want) in _config_diff(payload["config"], encoder.config).items():
+        problems.append(f"encoder.{k}: checkpoint {have!r}, requested {want!r}")
+    stored_dec = payload.get("decoder")
+    if (stored_dec is None) != (decoder is None):
+        problems.append(
+            f"decoder: checkpoint {'has none' if stored_dec is None else 'has one'}, "
+            f"requested {'none' if decoder is None else 'one'}"
+        )
+    elif decoder is not None:
+        for k, (have, want) in _config_diff(stored_dec["config"], decoder.config).items():
+            problems.append(f"decoder.{k}: checkpoint {have!r}, requested {want!r}")
+    if extra.get("loss_class") != type(loss_module).__name__:
+        problems.append(
+            f"loss: checkpoint {extra.get('loss_class')!r}, requested {type(loss_module).__name__!r}"
+        )
+    if extra.get("optimizer_class") != type(optimizer).__name__:
+        problems.append(
+            f"optimizer: checkpoint {extra.get('optimizer_class')!r}, "
+            f"requested {type(optimizer).__name__!r}"
+        )
+    if extra.get("schedule_unit", schedule_unit) != schedule_unit:
+        problems.append(
+            f"schedule_unit: checkpoint {extra.get('schedule_unit')!r}, requested {schedule_unit!r}"
+        )
+    if problems:
+        raise ValueError(
+            f"resume: the checkpoint {path} does not match the requested model "
+            f"({'; '.join(problems)}). {hint}"
+        )
+    try:
+        encoder.load_state_dict(payload["state_dict"])
+        if decoder is not None:
+            decoder.load_state_dict(stored_dec["state_dict"])
+        loss_module.load_state_dict(extra.get("loss_state", {}), strict=False)
+        optimizer.load_state_dict(extra["optimizer"])
+    except (RuntimeError, ValueError, KeyError) as err:
+        raise ValueError(
+            f"resume: the state in {path} does not fit the requested model: {err}. {hint}"
+        ) from err
+    if hasattr(loss_module, "global_step") and "global_step" in extra:
+        loss_module.global_step = int(extra["global_step"])
+    _set_rng_state(extra.get("rng", {}))
+    return extra
+
+
+def train_encoder(
+    loss_module: nn.Module,
+    data: Any,
+    *,
+    run_dir: str | os.PathLike,
+    epochs: int | None = None,
+    steps: int | None = None,
+    optimizer: torch.optim.Optimizer | Mapping[str, Any] | None = None,
+    logger: Any = None,
+    log_every: int = 10,
+    checkpoint_every: int = 1,
+    keep_checkpoints: int | None = 2,
+    resume: bool = False,
+    schedule_unit: str = "step",
+    grad_clip: float | None = None,
+    device: str | torch.device | None = None,
+    visuals: bool | Callable[[nn.Module, int], Mapping[str, Any]] = True,
+    config: Mapping[str, Any] | None = None,
+    on_epoch_end: Callable[[dict[str, Any]], bool | None] | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Trains the encoder (and decoder) of a representation loss, with checkpoints and resume.
+
+    Args:
+        loss_module: a representation loss with an ``encoder`` attribute (a
+            :class:`~trl_staterep.modules.StateEncoder`) and optionally a ``decoder``
+            (:class:`~trl_staterep.modules.StateDecoder`): ``VAELoss``,
+            ``LinearisedVAELoss``, ``ActionContrastiveLoss``, ``ContrastiveLoss``.
+        data: an :class:`~trl_staterep.training.EncoderData` (``batches(epoch)``,
+            ``preview()``, ``eval_set()``), a callable ``epoch -> iterable of TensorDicts``,
+            or an iterable of TensorDicts re-iterated each epoch (a list, a TorchRL replay
+            buffer with ``SamplerWithoutReplacement``...). Batches must be loss-ready.
+        run_dir: the run folder: ``checkpoints/``, ``media/`` (when no logger) and
+            ``encoder.pt`` go there.
+        epochs: number of epochs to reach (counting those of a resumed run).
+        steps: number of optimiser steps to reach; with ``epochs`` too, whichever comes first.
+        optimizer: an optimiser over the loss's parameters, or a mapping for
+            :func:`make_optimizer` (default Adam, lr 1e-3).
+        logger: a :class:`~trl_staterep.loggers.RunLogger` (scalars and images), or None.
+        log_every: steps between scalar logs (interval means).
+        checkpoint_every: epochs between checkpoints (the last epoch is always saved).
+        keep_checkpoints: how many epoch checkpoints to keep (``None``: all).
+        resume: continue from the newest checkpoint in ``run_dir/checkpoints`` (a fresh
+            start, with a warning, when there is none). Without it, a run folder that already
+            holds checkpoints is refused, so nothing is overwritten by accident.
+        schedule_unit: advance the loss's schedules (beta, gamma) per ``"step"`` or per
+            ``"epoch"``.
+        grad_clip: gradient-norm clipping (``None``: off).
+        device: where to train (default: where the loss's parameters are).
+        visuals: ``True``: the pictures of :func:`~trl_staterep.training.visuals.epoch_figures`
+            from ``data.preview()`` after each epoch; ``False``: none; or a callable
+            ``(loss_module, epoch) -> {name: figure}``.
+        config: the resolved run config, stored in every checkpoint and in the YAML beside it.
+        on_epoch_end: called after each epoch's checkpoint with ``{"epoch", "step", "loss",
+            "checkpoint", "loss_module"}``; returning True stops training there.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        FloatingPointError: a loss term became NaN/inf (the message names the step and the last
+            good checkpoint, which is left untouched), or the weights did.
+        FileExistsError: ``run_dir`` holds checkpoints and ``resume`` is False.
+        ValueError: bad arguments, or (resume) a checkpoint that does not match the model.
+
+    Example:
+        >>> import tempfile
+        >>> from tensordict import TensorDict
+        >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
+        >>> loss = VAELoss(build_encoder(cfg), build_decoder(cfg)); loss.set_keys(pixels="x")
+        >>> batches = [TensorDict({"x": torch.randn(16, 4)}, [16]) for _ in range(4)]
+        >>> res = train_encoder(loss, batches, run_dir=tempfile.mkdtemp(), epochs=2,
+        ...                     visuals=False, progress=False)
+        >>> res.steps, res.checkpoint.name
+        (8, 'epoch_0002.pt')
+    """
+    start_time = time.perf_counter()
+    encoder = getattr(loss_module, "encoder", None)
+    decoder = getattr(loss_module, "decoder", None)
+    if not isinstance(encoder, StateEncoder):
+        raise TypeError(
+            "train_encoder needs loss_module.encoder to be a StateEncoder (build_encoder), got "
+            f"{type(encoder).__name__}: only those can be checkpointed with their config."
+        )
+    if decoder is not None and not isinstance(decoder, StateDecoder):
+        raise TypeError(
+            f"loss_module.decoder must be a StateDecoder (build_decoder), got {type(decoder).__name__}."
+        )
+    for name, value in (("epochs", epochs), ("steps", steps)):
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or value < 1
+        ):
+            raise ValueError(f"{name} must be an int >= 1 or None, got {value!r}.")
+    if epochs is None and steps is None:
+        raise ValueError("train_encoder needs epochs or steps (or both).")
+    for name, value in (("log_every", log_every), ("checkpoint_every", checkpoint_every)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+    if keep_checkpoints is not None and (
+        isinstance(keep_checkpoints, bool)
+        or not isinstance(keep_checkpoints, int)
+        or keep_checkpoints < 1
+    ):
+        raise ValueError(f"keep_checkpoints must be an int >= 1 or None, got {keep_checkpoints!r}.")
+    if schedule_unit not in SCHEDULE_UNITS:
+        raise ValueError(
+            f"schedule_unit must be one of {list(SCHEDULE_UNITS)}, got {schedule_unit!r}."
+        )
+    if grad_clip is not None and not grad_clip > 0:
+        raise ValueError(f"grad_clip must be > 0 or None, got {grad_clip!r}.")
+
+    if device is not None:
+        loss_module.to(device)
+    opt = make_optimizer(optimizer, loss_module.parameters())
+    batches_for, steps_per_epoch = _epoch_batches(data)
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    existing = find_checkpoints(ckpt_dir)
+    if existing and not resume:
+        raise FileExistsError(
+            f"{run_dir} already holds checkpoints (newest {existing[-1].name}); pass resume=True "
+            "to continue that run, or choose another run folder."
+        )
+    run_config = None if config is None else _plain(config)
+
+    epoch, step = 0, 0
+    history: list[dict[str, float]] = []
+    first_loss: float | None = None
+    last_ckpt: Path | None = None
+    saved_step = -1  # the step of the newest checkpoint
+    resumed_from: Path | None = None
+    if resume and existing:
+        extra = _restore(existing[-1], loss_module, encoder, decoder, opt, schedule_unit)
+        epoch, step = int(extra["epoch"]), int(extra["step"])
+        history = list(extra.get("history") or [])
+        first_loss = extra.get("first_loss")
+        last_ckpt = resumed_from = existing[-1]
+        saved_step = step
+    elif resume:
+        warnings.warn(
+            f"resume=True but {ckpt_dir} holds no checkpoint: starting from scratch.", stacklevel=2
+        )
+
+    total_steps = None
+    if steps_per_epoch:
+        total_steps = epochs * steps_per_epoch if epochs is not None else None
+        if steps is not None:
+            total_steps = steps if total_steps is None else min(total_steps, steps)
+    else:
+        total_steps = steps
+
+    def done() -> bool:
+        return (epochs is not None and epoch >= epochs) or (steps is not None and step >= steps)
+
+    preview = eval_set = None
+    if visuals is True and hasattr(data, "preview"):
+        preview = data.preview()
+        if decoder is None and hasattr(data, "eval_set"):
+            eval_set = data.eval_set(256)
+
+    meter = _Meter()
+    log_mark = None
+    stack_outputs = True  # loss outputs are 0-d: one stack per step
+    keys: list[str] | None = None
+    bar = tqdm(
+        total=total_steps,
+        initial=min(step, total_steps) if total_steps else step,
+        desc=f"train {type(loss_module).__name__}",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    try:
+        while not done():
+            loss_module.train()
+            epoch_start = time.perf_counter()
+            epoch_steps = 0
+            epoch_mark = meter.mark()
+            for batch in batches_for(epoch):
+                if steps is not None and step >= steps:
+                    break
+                if device is not None:
+                    batch = batch.to(device)
+                out, total = train_step(
+                    loss_module,
+                    batch,
+                    opt,
+                    step=step + 1,
+                    grad_clip=grad_clip,
+                    last_checkpoint=None if last_ckpt is None else str(last_ckpt),
+                )
+                step += 1
+                epoch_steps += 1
+                if schedule_unit == "step" and hasattr(loss_module, "step"):
+                    loss_module.step()
+                if keys is None:
+                    keys = ["loss", *(k for k in out.keys() if isinstance(k, str))]
+                    stack_outputs = all(
+                        out.get(k).ndim == 0 and out.get(k).dtype == total.dtype for k in keys[1:]
+                    )
+                if stack_outputs:
+                    values = torch.stack([total, *(out.get(k) for k in keys[1:])]).detach()
+                else:
+                    values = torch.stack(
+                        [total.detach().float()]
+                        + [out.get(k).detach().float().mean() for k in keys[1:]]
+                    )
+                meter.add(values, keys)
+                if first_loss is None:
+                    first_loss = float(total.detach())
+                if step % log_every == 0:
+                    means = meter.means_since(log_mark)
+                    log_mark = meter.mark()
+                    if logger is not None:
+                        metrics = {f"encoder/{k}": v for k, v in means.items()}
+                        metrics["encoder/lr"] = opt.param_groups[0]["lr"]
+                        metrics["encoder/epoch"] = epoch + 1
+                        logger.log_scalars(metrics, step=step)
+                    bar.set_postfix(loss=f"{means.get('loss', float('nan')):.4g}", epoch=epoch + 1)
+                bar.update(1)
+            if epoch_steps == 0:
+                if steps is not None and step >= steps:
+                    break
+                raise ValueError(f"data yielded no batch in epoch {epoch + 1}.")
+            epoch += 1
+            if schedule_unit == "epoch" and hasattr(loss_module, "step"):
+                loss_module.step()
+            elapsed = time.perf_counter() - epoch_start
+            row = {"epoch": epoch, "step": step, **meter.means_since(epoch_mark), "time_s": elapsed}
+            history.append(row)
+            if logger is not None:
+                logger.log_scalars(
+                    {"time/epoch_s": elapsed, "time/steps_per_s": epoch_steps / max(elapsed, 1e-9)},
+                    step=step,
+                )
+            _log_figures(loss_module, epoch, step, visuals, preview, eval_set, logger, run_dir)
+            if epoch % checkpoint_every == 0 or done():
+                last_ckpt = _save_checkpoint(
+                    ckpt_dir,
+                    loss_module,
+                    encoder,
+                    decoder,
+                    opt,
+                    epoch,
+                    step,
+                    history,
+                    first_loss,
+                    run_config,
+                    schedule_unit,
+                    keep_checkpoints,
+                    last_ckpt,
+                )
+                saved_step = step
+            if on_epoch_end is not None:
+                stop = on_epoch_end(
+                    {
+                        "epoch": epoch,
+                        "step": step,
+                        "loss": row.get("loss"),
+                        "checkpoint": last_ckpt,
+                        "loss_module": loss_module,
+                    }
+                )
+                if stop:
+                    break
+    finally:
+        bar.close()
+
+    if saved_step != step:
+        # Stopped between checkpoints (checkpoint_every > 1 and a callback or `steps` ended it).
+        last_ckpt = _save_checkpoint(
+            ckpt_dir,
+            loss_module,
+            encoder,
+            decoder,
+            opt,
+            epoch,
+            step,
+            history,
+            first_loss,
+            run_config,
+            schedule_unit,
+            keep_checkpoints,
+            last_ckpt,
+        )
+    encoder_path = run_dir / "encoder.pt"
+    final_extra = {
+        "epoch": epoch,
+        "history": history,
+        "config": run_config,
+        "loss_class": type(loss_module).__name__,
+    }
+    save_encoder(encoder_path, encoder, step, extra=final_extra, decoder=decoder)
+    _write_yaml_atomic(
+        encoder_path.with_suffix(".yaml"),
+        _yaml_payload(encoder, decoder, run_config, epoch, step, loss_module),
+    )
+    encoder.eval()
+    return TrainResult(
+        run_dir=run_dir,
+        checkpoint=last_ckpt,
+        encoder_path=encoder_path,
+        epochs=epoch,
+        steps=step,
+        history=history,
+        first_loss=first_loss,
+        final_loss=history[-1].get("loss") if history else None,
+        wall_time_s=time.perf_counter() - start_time,
+        resumed_from=resumed_from,
+    )
+
+
+def _yaml_payload(
+    encoder: StateEncoder,
+    decoder: StateDecoder | None,
+    run_config: Any,
+    epoch: int,
+    step: int,
+    loss_module: nn.Module,
+) -> dict[str, Any]:
+    return {
+        "checkpoint": {"epoch": epoch, "step": step, "loss": type(loss_module).__name__},
+        "encoder": dict(encoder.config),
+        "decoder": None if decoder is None else dict(decoder.config),
+        "config": run_config,
+    }
+
+
+def _save_checkpoint(
+    ckpt_dir: Path,
+    loss_module: nn.Module,
+    encoder: StateEncoder,
+    decoder: StateDecoder | None,
+    opt: torch.optim.Optimizer,
+    epoch: int,
+    step: int,
+    history: list[dict[str, float]],
+    first_loss: float | None,
+    run_config: Any,
+    schedule_unit: str,
+    keep: int | None,
+    last_good: Path | None,
+) -> Path:
+    path = ckpt_dir / f"epoch_{epoch:04d}.pt"
+    extra = {
+        "format": CHECKPOINT_FORMAT,
+        "epoch": epoch,
+        "step": step,
+        "global_step": int(getattr(loss_module, "global_step", 0)),
+        "schedule_unit": schedule_unit,
+        "loss_class": type(loss_module).__name__,
+        "loss_state": _loss_state(loss_module),
+        "optimizer_class": type(opt).__name__,
+        "optimizer": opt.state_dict(),
+        "rng": _rng_state(),
+        "history": history,
+        "first_loss": first_loss,
+        "config": run_config,
+    }
+    try:
+        save_encoder(path, encoder, step, extra=extra, decoder=decoder)
+    except ValueError as err:
+        if "non-finite" not in str(err):
+            raise
+        raise FloatingPointError(
+            f"The weights became non-finite by step {step} (epoch {epoch}); nothing was saved. "
+            f"Last good checkpoint: {last_good if last_good else 'none'}. ({err})"
+        ) from err
+    _write_yaml_atomic(
+        path.with_suffix(".yaml"),
+        _yaml_payload(encoder, decoder, run_config, epoch, step, loss_module),
+    )
+    if keep is not None:
+        for old in find_checkpoints(ckpt_dir)[:-keep]:
+            old.unlink(missing_ok=True)
+            old.with_suffix(".yaml").unlink(missing_ok=True)
+    return path
+
+
+def _log_figures(
+    loss_module: nn.Module,
+    epoch: int,
+    step: int,
+    visuals: Any,
+    preview: Mapping[str, Any] | None,
+    eval_set: Mapping[str, Any] | None,
+    logger: Any,
+    run_dir: Path,
+) -> None:
+    if visuals is False or visuals is None:
+        return
+    if callable(visuals):
+        figs = visuals(loss_module, epoch)
+    elif preview is not None:
+        from trl_staterep.training.visuals import epoch_figures
+
+        figs = epoch_figures(loss_module, preview, eval_set)
+    else:
+        return
+    for name, fig in dict(figs).items():
+        if logger is not None:
+            logger.log_image(name, fig, step=step)
+        else:
+            media = run_dir / "media"
+            media.mkdir(parents=True, exist_ok=True)
+            fig.savefig(
+                media / f"{name.replace('/', '_')}_{step:08d}.png", dpi=100, bbox_inches="tight"
+            )
