@@ -1,0 +1,238 @@
+"""Frames/s of our whole PPO loop (collect + update) with a frozen encoder vs Stable-Baselines3.
+
+Same env, same frozen encoder (the project's conv VAE encoder, latent 10), same step budget
+and PPO settings (n_steps 2048, minibatch 1024, 10 epochs, lr 1e-4, [64, 64] tanh heads),
+run one after the other in this process. Three loops:
+
+- ``ours``: ``train_ppo`` with an ``EncoderTransform`` on the env (the latent mean is
+  computed once per env step by TorchRL and stored in the batch);
+- ``sb3-policy``: SB3 PPO with the frozen encoder as its features extractor (the issue's
+  reference setup): the encoder re-runs on every minibatch of every epoch;
+- ``sb3-env``: SB3 PPO with the encoder in a gymnasium observation wrapper (write-up 001's
+  own code: ``get_observation`` returns the latent), MlpPolicy on latents.
+
+Each loop runs ``--repeats`` times, interleaved, and the best frames/s is kept (other
+processes share the cores). Envs: ``synthetic`` (zero cost: a bank of random 48x48 images, 20-step episodes -- framework
+overhead alone) and ``kuka`` (KukaGrasp-v0 with write-up 001's settings). Ratios printed:
+ours / sb3-policy and ours / sb3-env (> 1: ours is faster).
+
+Run: ``python benchmarks/bench_ppo_sb3.py --envs synthetic kuka --frames 4096 --num-envs 1 4``
+(needs ``pip install stable-baselines3 torch==2.13.0``, the project's ``bench`` extra).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from trl_staterep.modules import build_encoder
+
+IMAGE = 48
+LATENT = 10
+
+
+class SyntheticPixelEnv(gym.Env):
+    """Zero-cost pixel env: cycles through precomputed uint8 images; 20-step episodes.
+
+    Args:
+        dict_obs: observation ``{"pixels": image}`` (TorchRL's key) instead of the bare image
+            (what SB3's image pipeline expects).
+        image_size: image side.
+        episode_steps: steps before truncation.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, dict_obs: bool = False, image_size: int = IMAGE, episode_steps: int = 20):
+        box = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = gym.spaces.Dict({"pixels": box}) if dict_obs else box
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.dict_obs = dict_obs
+        self.episode_steps = episode_steps
+        self._bank = np.random.default_rng(0).integers(0, 256, (64, image_size, image_size, 3), np.uint8)
+        self._i = 0
+        self._t = 0
+
+    def _obs(self):
+        self._i = (self._i + 1) % len(self._bank)
+        img = self._bank[self._i]
+        return {"pixels": img} if self.dict_obs else img
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self._t += 1
+        truncated = self._t >= self.episode_steps
+        reward = float(truncated and self._i % 3 == 0)
+        return self._obs(), reward, False, truncated, {}
+
+
+def _synthetic_torchrl():
+    from torchrl.envs import GymWrapper
+
+    return GymWrapper(SyntheticPixelEnv(dict_obs=True))
+
+
+class TorchRLEnvFn:
+    """Picklable env factory for our loop (``env``: ``"synthetic"`` or ``"kuka"``).
+
+    With ``num_envs > 1`` the copies form a ``SerialEnv`` and the ``EncoderTransform`` sits
+    outside it, so one encoder call serves every copy (TorchRL's advice for batched
+    transforms).
+    """
+
+    def __init__(self, env: str, encoder: nn.Module, num_envs: int = 1):
+        self.env, self.encoder, self.num_envs = env, encoder, num_envs
+
+    def __call__(self):
+        from torchrl.envs import SerialEnv, TransformedEnv
+
+        from trl_staterep.rl.envs import PPOEnvFactory
+        from trl_staterep.transforms.encoder import EncoderTransform
+
+        if self.env == "kuka":
+            return PPOEnvFactory("KukaGrasp", image_size=IMAGE, encoder=self.encoder,
+                                 num_workers=self.num_envs, env_kwargs={"max_steps": 20})()
+        base = _synthetic_torchrl() if self.num_envs == 1 else SerialEnv(self.num_envs, _synthetic_torchrl)
+        return TransformedEnv(base, EncoderTransform(self.encoder))
+
+
+def make_gym_env(env: str) -> gym.Env:
+    if env == "kuka":
+        import trl_staterep  # noqa: F401
+
+        return gym.make("trl_staterep/KukaGrasp-v0", image_size=IMAGE, max_steps=20)
+    return SyntheticPixelEnv()
+
+
+def frozen_encoder(seed: int = 0) -> nn.Module:
+    torch.manual_seed(seed)
+    enc = build_encoder({"family": "conv", "latent_dim": LATENT, "image_size": IMAGE})
+    return enc.eval().requires_grad_(False)
+
+
+def run_ours(env: str, frames: int, args, num_envs: int) -> float:
+    from trl_staterep.rl.models import make_ppo_models
+    from trl_staterep.rl.ppo import train_ppo
+
+    env_fn = TorchRLEnvFn(env, frozen_encoder(), num_envs)
+    models = make_ppo_models(env_fn(), "latent")
+    cfg = {"total_frames": frames, "frames_per_batch": args.n_steps, "minibatch_size": args.batch_size,
+           "epochs": args.epochs, "lr": 1e-4, "seed": 0, "success_threshold": None}
+    t0 = time.perf_counter()
+    train_ppo(env_fn, models.actor, models.critic, cfg, progress=False)
+    return frames / (time.perf_counter() - t0)
+
+
+def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    class FrozenEncoderExtractor(BaseFeaturesExtractor):
+        """SB3 features extractor around a frozen encoder (obs: float CHW in [0, 1])."""
+
+        def __init__(self, observation_space, encoder: nn.Module):
+            super().__init__(observation_space, features_dim=encoder.latent_dim)
+            self.encoder = encoder
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            with torch.no_grad():
+                return self.encoder(obs)
+
+    class EncodeObservation(gym.ObservationWrapper):
+        """Write-up 001's setup: the env returns the latent mean of its camera image."""
+
+        def __init__(self, base: gym.Env, encoder: nn.Module):
+            super().__init__(base)
+            self.encoder = encoder
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, (encoder.latent_dim,), np.float32)
+
+        def observation(self, obs):
+            x = torch.as_tensor(obs).permute(2, 0, 1).float().div_(255)[None]
+            with torch.no_grad():
+                return self.encoder(x)[0].numpy()
+
+    encoder = frozen_encoder()
+    arch = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": nn.Tanh}
+    if where == "policy":
+        kwargs = {"features_extractor_class": FrozenEncoderExtractor,
+                  "features_extractor_kwargs": {"encoder": encoder}, **arch}
+
+        def make():
+            return make_gym_env(env)
+    else:
+        kwargs = arch
+
+        def make():
+            return EncodeObservation(make_gym_env(env), encoder)
+    gym_env = DummyVecEnv([make] * num_envs)
+    # SB3's n_steps is per env: the same 2048-frame batch whatever the env count.
+    model = PPO("MlpPolicy", gym_env, n_steps=args.n_steps // num_envs, batch_size=args.batch_size,
+                n_epochs=args.epochs, learning_rate=1e-4, seed=0, device="cpu", verbose=0,
+                policy_kwargs=kwargs)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=frames)
+    fps = frames / (time.perf_counter() - t0)
+    gym_env.close()
+    return fps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", nargs="+", default=["synthetic", "kuka"], choices=["synthetic", "kuka"])
+    parser.add_argument("--frames", type=int, default=4096, help="env steps per loop")
+    parser.add_argument("--kuka-frames", type=int, default=None, help="override --frames on kuka")
+    parser.add_argument("--n-steps", type=int, default=2048)
+    parser.add_argument("--batch-size", type=int, default=1024)
+    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1],
+                        help="env copies per loop (SerialEnv / DummyVecEnv); one run per value")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for every loop")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="runs per loop, best kept (the machine is shared: best-of is the least noisy)")
+    parser.add_argument("--json", default=None, help="also write the figures to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    results = {}
+    for env in args.envs:
+        frames = args.kuka_frames if (env == "kuka" and args.kuka_frames) else args.frames
+        for n in args.num_envs:
+            tag = f"{env}/{n}env"
+            row = {"frames": frames, "num_envs": n}
+            loops = {
+                "ours": lambda e=env, f=frames, k=n: run_ours(e, f, args, k),
+                "sb3-policy": lambda e=env, f=frames, k=n: run_sb3(e, f, args, "policy", k),
+                "sb3-env": lambda e=env, f=frames, k=n: run_sb3(e, f, args, "env", k),
+            }
+            runs: dict[str, list[float]] = {name: [] for name in loops}
+            # Interleaved repeats, so a load spike from other processes hits every loop alike.
+            for _ in range(args.repeats):
+                for name, loop in loops.items():
+                    runs[name].append(loop())
+                    print(f"{tag:14s} {name:10s} {runs[name][-1]:8.1f} frames/s", flush=True)
+            for name, values in runs.items():
+                row[name] = max(values)
+                row[f"{name}_all"] = values
+            row["ratio_vs_sb3_policy"] = row["ours"] / row["sb3-policy"]
+            row["ratio_vs_sb3_env"] = row["ours"] / row["sb3-env"]
+            print(f"{tag:14s} ratio ours/sb3-policy {row['ratio_vs_sb3_policy']:.2f}x, "
+                  f"ours/sb3-env {row['ratio_vs_sb3_env']:.2f}x", flush=True)
+            results[tag] = row
+    print(json.dumps(results, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

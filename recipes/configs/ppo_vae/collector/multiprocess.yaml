@@ -1,0 +1,8 @@
+# Several collector processes (TorchRL MultiSyncCollector via Collector(num_collectors=N));
+# policy weights, a fine-tuned encoder included, are synced after every batch.
+backend: process
+num_collectors: 2
+sync: true
+num_envs: 1
+parallel_envs: false
+encoder_device: null

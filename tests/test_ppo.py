@@ -1,0 +1,463 @@
+"""PPO library (trl_staterep.rl) and the ppo_vae recipe, on tiny PointMassPush images."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
+
+from trl_staterep.modules import build_decoder, build_encoder, save_encoder
+from trl_staterep.objectives.vae import VAELoss
+from trl_staterep.rl.envs import PPOEnvFactory
+from trl_staterep.rl.evaluation import (
+    bootstrap_interval,
+    evaluate_policy,
+    image_strip,
+    t_interval,
+    wilson_interval,
+)
+from trl_staterep.rl.frames import FrameSink
+from trl_staterep.rl.models import NatureCNN, make_ppo_models
+from trl_staterep.rl.ppo import (
+    PPOConfig,
+    RepresentationAuxLoss,
+    add_episode_stats,
+    load_ppo_checkpoint,
+    make_ppo_loss,
+    train_ppo,
+)
+from trl_staterep.transforms.encoder import EncoderTransform
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZE = 32
+SMALL_CNN = {"channels": [8, 8, 8], "kernels": [4, 3, 3], "strides": [2, 2, 1], "features_dim": 32}
+ENV_KW = {"reward_type": "dense", "terminate_on_success": True, "max_episode_steps": 16}
+TINY = {"total_frames": 64, "frames_per_batch": 32, "minibatch_size": 16, "epochs": 2}
+
+
+def env_fn():
+    return PPOEnvFactory("PointMassPush", image_size=SIZE, env_kwargs=ENV_KW)()
+
+
+def tiny_encoder(latent: int = 4):
+    return build_encoder({"family": "conv", "latent_dim": latent, "image_size": SIZE, "width": 4})
+
+
+def params(module: nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def changed(before: list[torch.Tensor], module: nn.Module) -> bool:
+    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
+
+
+def collected_batch(models, env, n: int = 32):
+    """A rollout with GAE applied, as train_ppo's minibatches look."""
+    with torch.no_grad():  # as collectors roll out
+        td = add_episode_stats(env).rollout(n, models.actor, break_when_any_done=False)
+    loss, gae = make_ppo_loss(models.actor, models.critic, PPOConfig(frames_per_batch=n, minibatch_size=n))
+    with torch.no_grad():
+        gae(td)
+    return td, loss
+
+
+# ------------------------------------------------------------------------------- models
+@pytest.mark.parametrize("arch", ["cnn", "mlp_pixels", "latent", "finetune"])
+def test_models_output_shapes_and_bounds(arch):
+    env = env_fn()
+    kwargs = {}
+    if arch == "latent":
+        env = TransformedEnv(env, EncoderTransform(tiny_encoder()))
+    elif arch == "finetune":
+        kwargs["encoder"] = tiny_encoder()
+    elif arch == "cnn":
+        kwargs["cnn"] = SMALL_CNN
+    m = make_ppo_models(env, arch, **kwargs)
+    td = env.rollout(5, m.actor, break_when_any_done=False)
+    assert td["action"].shape == (5, 2)
+    assert td["action_log_prob"].shape == (5,)
+    assert bool((td["action"].abs() <= 1).all())
+    assert m.critic(td)["state_value"].shape == (5, 1)
+    assert (m.operator is not None) == (arch in ("cnn", "finetune"))
+    if arch == "finetune":
+        assert td["latent"].shape == (5, 4)
+    # The deterministic action is tanh(loc) rescaled to the box ([-1, 1] here).
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = m.actor(td[:1].clone())
+    torch.testing.assert_close(out["action"], torch.tanh(out["loc"]))
+
+
+def test_finetune_latent_is_the_encoder_mean():
+    enc = tiny_encoder()
+    env = env_fn()
+    m = make_ppo_models(env, "finetune", encoder=enc)
+    td = env.reset()
+    with set_exploration_type(ExplorationType.RANDOM):
+        out = m.actor(td.clone())
+    x = td["pixels"].permute(2, 0, 1).float()[None] / 255
+    torch.testing.assert_close(out["latent"], enc.encode(x)[0][0])
+
+
+def test_mlp_pixels_scaling_flag():
+    env = env_fn()
+    frame = env.reset()
+    for scale, top in ((True, 1.0), (False, 255.0)):
+        m = make_ppo_models(env, "mlp_pixels", scale_pixels=scale)
+        flat = m.critic.module[0](frame["pixels"])
+        assert float(flat.max()) <= top and float(flat.max()) > top / 10
+
+
+def test_models_bad_input():
+    env = env_fn()
+    with pytest.raises(ValueError, match="architecture must be one of"):
+        make_ppo_models(env, "transformer")
+    with pytest.raises(ValueError, match="needs an encoder"):
+        make_ppo_models(env, "finetune")
+    with pytest.raises(ValueError, match="only used with architecture='finetune'"):
+        make_ppo_models(env, "cnn", encoder=tiny_encoder())
+    with pytest.raises(KeyError, match="latent"):
+        make_ppo_models(env, "latent")
+    with pytest.raises(ValueError, match="too small"):
+        make_ppo_models(env, "cnn")  # NatureCNN's default kernels need >= 36 px
+    with pytest.raises(ValueError, match="activation"):
+        make_ppo_models(env, "mlp_pixels", activation="sigmoid")
+    assert NatureCNN((3, 36, 36))(torch.rand(2, 3, 36, 36)).shape == (2, 512)
+
+
+# ------------------------------------------------------------------------------- config
+def test_ppo_config_defaults_and_validation():
+    cfg = PPOConfig()
+    assert (cfg.total_frames, cfg.frames_per_batch, cfg.minibatch_size, cfg.epochs) == (100_000, 2048, 1024, 10)
+    assert (cfg.lr, cfg.gamma, cfg.gae_lambda, cfg.clip_epsilon) == (1e-4, 0.99, 0.95, 0.2)
+    assert cfg.num_batches == 49 and cfg.updates_per_batch == 20
+    with pytest.raises(ValueError, match="unknown key"):
+        PPOConfig.from_dict({"learning_rate": 1e-3})
+    with pytest.raises(ValueError, match="minibatch_size"):
+        PPOConfig(frames_per_batch=64, minibatch_size=128)
+    with pytest.raises(ValueError, match="backend"):
+        PPOConfig(backend="slurm")
+    with pytest.raises(ValueError, match="num_collectors"):
+        PPOConfig(num_collectors=2)
+    with pytest.raises(ValueError, match="gamma"):
+        PPOConfig(gamma=1.5)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
+def test_ray_backend_without_ray_is_a_clear_error():
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    with pytest.raises(ImportError, match="needs the ray package"):
+        train_ppo(env_fn, m.actor, m.critic, {**TINY, "backend": "ray", "num_collectors": 2},
+                  progress=False)
+
+
+# ------------------------------------------------------------------------------- training
+class ListLogger:
+    def __init__(self):
+        self.rows: list[tuple[int, dict]] = []
+
+    def log_scalars(self, metrics, step):
+        self.rows.append((step, dict(metrics)))
+
+
+def test_ppo_iterations_change_weights_and_log(tmp_path):
+    m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+    before_actor, before_critic = params(m.actor), params(m.critic)
+    log = ListLogger()
+    res = train_ppo(env_fn, m.actor, m.critic, TINY, log, checkpoint_dir=tmp_path, progress=False)
+    assert (res.frames, res.batches, res.updates) == (64, 2, 8)
+    assert changed(before_actor, m.actor) and changed(before_critic, m.critic)
+    assert [step for step, _ in log.rows] == [32, 64]
+    last = log.rows[-1][1]
+    for key in ("train/loss_objective", "train/loss_critic", "train/loss_entropy", "train/kl_approx",
+                "train/clip_fraction", "train/entropy", "time/frames_per_s", "train/lr"):
+        assert key in last and math.isfinite(last[key]), key
+    assert Path(res.checkpoint).is_file()
+
+
+def test_lr_and_clip_annealing():
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    log = ListLogger()
+    train_ppo(env_fn, m.actor, m.critic, {**TINY, "anneal_lr": True, "anneal_clip_epsilon": True},
+              log, progress=False)
+    first, last = log.rows[0][1], log.rows[-1][1]
+    # 8 updates in all: after the last one alpha = 1 - 7/8.
+    assert last["train/lr"] == pytest.approx(1e-4 / 8)
+    assert last["train/clip_epsilon"] == pytest.approx(0.2 / 8, rel=1e-5)
+    assert first["train/lr"] == pytest.approx(1e-4 * 5 / 8)
+
+
+@pytest.mark.slow
+def test_process_backend_trains_with_two_collectors():
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    before = params(m.actor)
+    res = train_ppo(env_fn, m.actor, m.critic, {**TINY, "backend": "process", "num_collectors": 2},
+                    progress=False)
+    assert res.frames == 64 and changed(before, m.actor)
+
+
+def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():
+    for detach in (False, True):
+        enc = tiny_encoder()
+        env = env_fn()
+        m = make_ppo_models(env, "finetune", encoder=enc)
+        td, _ = collected_batch(m, env)
+        loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(separate_losses=detach))
+        out = loss(td)
+        out["loss_critic"].backward(retain_graph=True)
+        critic_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
+        assert (critic_grad == 0.0) == detach
+        enc.zero_grad()
+        out["loss_objective"].backward()
+        policy_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
+        assert policy_grad > 0.0
+
+
+def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    enc, dec = build_encoder(cfg), build_decoder(cfg)
+    m = make_ppo_models(env_fn(), "finetune", encoder=enc)
+    aux = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1))
+    e0, d0 = params(enc), params(dec)
+    log = ListLogger()
+    train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 1e-3, "encoder_lr": 1e-3,
+              "separate_losses": True}, log, aux, encoder=enc, progress=False)
+    assert changed(e0, enc) and changed(d0, dec)
+    assert "train/aux_loss_reconstruction" in log.rows[-1][1]
+
+
+class CountingAux(nn.Module):
+    """An auxiliary loss with its own parameter: (w - 3)^2, counting its calls."""
+
+    def __init__(self, value: float = 0.0):
+        super().__init__()
+        self.w = nn.Parameter(torch.tensor(value))
+        self.calls = 0
+        self.steps = 0
+
+    def forward(self, batch):
+        self.calls += 1
+        assert "pixels" in batch.keys() and "advantage" in batch.keys()
+        return TensorDict({"loss_aux": (self.w - 3.0) ** 2, "diag": self.w.detach()}, [])
+
+    def step(self, n=1):
+        self.steps += n
+
+
+def test_aux_loss_hook_is_applied_on_each_minibatch():
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    aux = CountingAux()
+    log = ListLogger()
+    res = train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 2.0, "encoder_lr": 0.05},
+                    log, aux, progress=False)
+    assert aux.calls == res.updates == aux.steps == 8
+    assert 0.0 < float(aux.w.detach()) < 3.0  # trained towards 3 by its own loss
+    last = log.rows[-1][1]
+    assert "train/aux_loss_aux" in last and "train/aux_diag" in last
+
+
+def test_nan_loss_raises_naming_step_and_checkpoint(tmp_path):
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+
+    class NaNAux(CountingAux):
+        def forward(self, batch):
+            self.calls += 1
+            bad = self.calls > 4  # the second batch
+            return TensorDict({"loss_aux": self.w * (float("nan") if bad else 0.0)}, [])
+
+    cfg = {**TINY, "checkpoint_every": 1}
+    with pytest.raises(FloatingPointError) as err:
+        train_ppo(env_fn, m.actor, m.critic, cfg, None, NaNAux(), checkpoint_dir=tmp_path,
+                  progress=False, on_batch=lambda d: None)
+    msg = str(err.value)
+    assert "step 64" in msg and "batch 2" in msg and "loss_aux" in msg
+    assert str(tmp_path / "ppo_last.pt") in msg
+    state = load_ppo_checkpoint(tmp_path / "ppo_last.pt")
+    assert state["frames"] == 32
+
+
+def test_resume_continues_frame_count_and_weights(tmp_path):
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    first = train_ppo(env_fn, m.actor, m.critic, TINY, checkpoint_dir=tmp_path, progress=False)
+    assert first.frames == 64
+    with pytest.raises(FileExistsError, match="resume=True"):
+        train_ppo(env_fn, m.actor, m.critic, TINY, checkpoint_dir=tmp_path, progress=False)
+    saved = {k: v.clone() for k, v in m.actor.state_dict().items()}
+    fresh = make_ppo_models(env_fn(), "mlp_pixels")
+    log = ListLogger()
+    # Zero epochs beyond the checkpoint: the resumed run only loads.
+    done = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
+                     resume=True, progress=False)
+    assert done.frames == 64 and not log.rows
+    more = train_ppo(env_fn, fresh.actor, fresh.critic, {**TINY, "total_frames": 128}, log,
+                     checkpoint_dir=tmp_path, resume=True, progress=False)
+    assert (more.frames, more.batches, more.updates) == (128, 4, 16)
+    assert [s for s, _ in log.rows] == [96, 128]
+    assert load_ppo_checkpoint(tmp_path / "ppo_last.pt")["frames"] == 128
+    assert any(not torch.equal(saved[k], v) for k, v in fresh.actor.state_dict().items())
+    # A checkpoint from other models is refused with a clear message.
+    other = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+    with pytest.raises(ValueError, match="does not fit this run's actor"):
+        train_ppo(env_fn, other.actor, other.critic, {**TINY, "total_frames": 192},
+                  checkpoint_dir=tmp_path, resume=True, progress=False)
+
+
+def test_frame_sink_collects_ppo_frames(tmp_path):
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    sink = FrameSink(tmp_path / "frames", max_frames=50)
+    train_ppo(env_fn, m.actor, m.critic, TINY, on_batch=sink, progress=False)
+    ds = sink.dataset
+    assert len(ds) == 50 and ds.metadata["complete"]
+    assert ds.data["pixels"].shape[1:] == (SIZE, SIZE, 3) and ds.data["pixels"].dtype == torch.uint8
+
+
+# ------------------------------------------------------------------------------- evaluation
+def test_confidence_intervals_known_values():
+    lo, hi = wilson_interval(42, 100)
+    assert lo == pytest.approx(0.3280, abs=1e-3) and hi == pytest.approx(0.5179, abs=1e-3)
+    assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 1.0
+    assert 0 < wilson_interval(0, 20)[1] < 0.2
+    lo, hi = t_interval([0.4, 0.5, 0.6])  # mean 0.5, sd 0.1, t(0.975, 2) = 4.303
+    assert lo == pytest.approx(0.5 - 4.303 * 0.1 / math.sqrt(3), abs=1e-3)
+    lo, hi = bootstrap_interval([0.1, 0.9, 0.5, 0.3, 0.7])
+    assert lo < 0.5 < hi
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(5, 4)
+    with pytest.raises(ValueError, match="confidence"):
+        t_interval([1.0, 2.0], confidence=95)
+
+
+def test_evaluate_policy_returns_ci_containing_mean(tmp_path):
+    env = add_episode_stats(env_fn())
+    res = evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=6, seed=3,
+                          success_threshold=-0.05)
+    assert res.num_episodes == 6 and len(res.rewards) == 6
+    assert res.reward_ci[0] <= res.mean_reward <= res.reward_ci[1]
+    assert res.success_ci[0] <= res.success_rate <= res.success_ci[1]
+    assert 1 <= res.mean_length <= 16
+    again = evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=6, seed=3,
+                            success_threshold=None)
+    assert again.success_rate is None
+    m = make_ppo_models(env, "mlp_pixels")
+
+    class ImageLog:
+        images = {}
+
+        def log_image(self, name, image, step=None):
+            self.images[name] = image
+
+    log = ImageLog()
+    det = evaluate_policy(env, m.actor, num_episodes=2, seed=0, logger=log, image_name="eval/strip")
+    assert evaluate_policy(env, m.actor, num_episodes=2, seed=0).rewards == det.rewards
+    strip = log.images["eval/strip"]
+    assert strip.shape[0] == SIZE and strip.shape[1] % SIZE == 0
+    with pytest.raises(ValueError, match="num_episodes"):
+        evaluate_policy(env, m.actor, num_episodes=0)
+    assert image_strip(torch.zeros(3, 4, 4, 3, dtype=torch.uint8)).shape == (4, 12, 3)
+
+
+# ------------------------------------------------------------------------------- recipe
+def _recipe():
+    spec = importlib.util.spec_from_file_location("ppo_vae_recipe", ROOT / "recipes" / "ppo_vae.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["ppo_vae_recipe"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _compose(tmp_path, *overrides):
+    from hydra import compose, initialize_config_dir
+
+    base = [
+        "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false",
+        "device=cpu", "ppo.total_frames=64", "ppo.frames_per_batch=32", "ppo.minibatch_size=16",
+        "ppo.epochs=1", "eval.episodes=2", f"frames.path={tmp_path}/frames", "frames.size=64",
+        "vae.family=conv", "vae.width=4", "vae.epochs=1", "vae.batch_size=32", "vae.latent_dim=4",
+        "vae.log_every=1",
+    ]
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / "ppo_vae"), version_base=None):
+        return compose("config", overrides=[*base, *overrides])
+
+
+def test_recipe_pixel_baseline_end_to_end(tmp_path):
+    cfg = _compose(tmp_path, "encoder=none", "encoder.pixel_policy=mlp")
+    summary = _recipe().run(cfg, tmp_path / "run")
+    assert summary["ppo"]["frames"] == 64
+    assert summary["eval"]["train"]["num_episodes"] == 2
+    run = tmp_path / "run"
+    for name in ("summary.json", "report.md", "checkpoints/ppo_last.pt", "checkpoints/config.yaml"):
+        assert (run / name).is_file(), name
+    assert list((run / "media").glob("eval_episode_train*.png"))
+
+
+def test_recipe_bad_encoder_inputs(tmp_path):
+    recipe = _recipe()
+    with pytest.raises(FileNotFoundError, match="encoder.checkpoint"):
+        recipe.run(_compose(tmp_path, "encoder=frozen", "encoder.checkpoint=/nonexistent/enc.pt"),
+                   tmp_path / "a")
+    path = save_encoder(tmp_path / "enc.pt", tiny_encoder(latent=3))
+    with pytest.raises(ValueError, match="vae.latent_dim"):
+        recipe.run(_compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={path}"), tmp_path / "b")
+    with pytest.raises(ValueError, match="needs the decoder"):
+        recipe.run(_compose(tmp_path, "encoder=finetune", "vae.latent_dim=3",
+                            f"encoder.checkpoint={path}"), tmp_path / "c")
+    with pytest.raises(ValueError, match="encoder.mode"):
+        recipe.run(_compose(tmp_path, "encoder.mode=partial"), tmp_path / "d")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["frozen", "finetune"])
+def test_recipe_frames_vae_ppo_eval_and_resume(tmp_path, mode):
+    recipe = _recipe()
+    cfg = _compose(tmp_path, f"encoder={mode}")
+    summary = recipe.run(cfg, tmp_path / "run")
+    assert summary["frames"]["frames"] == 64
+    assert summary["encoder"]["source"] == "trained"
+    assert (tmp_path / "run" / "encoder" / "encoder.pt").is_file()
+    assert summary["ppo"]["frames"] == 64
+    # Resume with a larger budget: frames and encoder are reused, PPO continues.
+    more = _compose(tmp_path, f"encoder={mode}", "resume=true", "ppo.total_frames=96")
+    summary = recipe.run(more, tmp_path / "run")
+    assert summary["ppo"]["frames"] == 96 and summary["ppo"]["batches"] == 3
+
+
+def test_summarise_sweep_heatmap_and_table(tmp_path):
+    spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rates = {(2, 0.1): [0.4, 0.5, 0.6], (2, 1.0): [0.2, 0.2, 0.2], (10, 0.1): [0.5, 0.7, 0.6]}
+    for (latent, beta), values in rates.items():
+        for seed, rate in enumerate(values):
+            wins = int(rate * 100)
+            run = tmp_path / f"frozen-lat{latent}-beta{beta}-seed{seed}"
+            run.mkdir()
+            ev = {"num_episodes": 100, "success_rate": rate, "success_ci": list(wilson_interval(wins, 100)),
+                  "mean_reward": rate, "reward_ci": [rate - 0.1, rate + 0.1], "mean_length": 12.0}
+            (run / "summary.json").write_text(json.dumps({
+                "config": {"mode": "frozen", "latent_dim": latent, "beta": beta, "seed": seed,
+                           "pixel_policy": None},
+                "eval": {"train": ev, "test": {**ev, "success_rate": rate / 2}},
+            }))
+    result = mod.summarise(tmp_path)
+    rows = {(r["latent_dim"], r["beta"]): r for r in result["rows"]}
+    assert rows[(2, 0.1)]["mean"] == pytest.approx(0.5) and rows[(2, 0.1)]["n"] == 3
+    lo, hi = rows[(2, 0.1)]["ci"]
+    assert lo < 0.5 < hi and (lo, hi) == pytest.approx(t_interval([0.4, 0.5, 0.6]))
+    assert rows[(10, 0.1)]["test_mean"] == pytest.approx(0.3)
+    assert rows[(10, 0.1)]["writeup_001"] == 0.54
+    assert (tmp_path / "heatmap_frozen_train.png").is_file()
+    md = (tmp_path / "summary.md").read_text()
+    assert "| frozen | 2 | 0.1 | 3 | 0.500 |" in md
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no ppo_vae summary.json"):
+        mod.summarise(tmp_path / "empty")
+    with pytest.raises(ValueError, match="split"):
+        mod.summarise(tmp_path, split="validation")

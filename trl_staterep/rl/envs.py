@@ -1,0 +1,100 @@
+"""Picklable env factories for PPO: our envs, optionally with a frozen ``EncoderTransform``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import nn
+
+__all__ = ["PPOEnvFactory"]
+
+
+class PPOEnvFactory:
+    """``env_fn`` for :func:`~trl_staterep.rl.ppo.train_ppo` and evaluation.
+
+    Builds ``make_env(name, pixels=True, image_size=..., **env_kwargs)`` and, with an
+    ``encoder``, appends a frozen :class:`~trl_staterep.transforms.encoder.EncoderTransform`
+    writing ``latent_key`` (the encoder's deterministic output: a Gaussian head's mean) after
+    every reset and step. The object pickles with its encoder, so collector processes each
+    get a copy (a frozen encoder never needs syncing).
+
+    Args:
+        name: env name for :func:`~trl_staterep.envs.make_env` (``"KukaGrasp"``...).
+        image_size: camera image side (None: the env's default).
+        encoder: a frozen encoder (module: float ``[N, C, H, W]`` in [0, 1] -> ``[N, d]``).
+        pixels_key: image key.
+        latent_key: latent key written by the transform.
+        keep_pixels: keep the images beside the latents (frame datasets, image strips).
+        encoder_device: where the transform runs the encoder (None: where it is).
+        num_workers: env copies per collector (``SerialEnv``/``ParallelEnv`` when > 1).
+        parallel: ``ParallelEnv`` (one process per copy) rather than ``SerialEnv``.
+        env_kwargs: constructor arguments of the gymnasium env.
+
+    Example:
+        >>> from torch import nn
+        >>> enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 16 * 16, 4))
+        >>> env = PPOEnvFactory("PointMassPush", image_size=16, encoder=enc)()
+        >>> env.reset()["latent"].shape
+        torch.Size([4])
+    """
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        image_size: int | None = None,
+        encoder: nn.Module | None = None,
+        pixels_key: str = "pixels",
+        latent_key: str = "latent",
+        keep_pixels: bool = True,
+        encoder_device: str | torch.device | None = None,
+        num_workers: int = 1,
+        parallel: bool = False,
+        env_kwargs: Mapping[str, Any] | None = None,
+    ):
+        self.name = name
+        self.image_size = image_size
+        self.encoder = encoder
+        self.pixels_key = pixels_key
+        self.latent_key = latent_key
+        self.keep_pixels = keep_pixels
+        self.encoder_device = encoder_device
+        self.num_workers = num_workers
+        self.parallel = parallel
+        self.env_kwargs = dict(env_kwargs or {})
+
+    def with_kwargs(self, **env_kwargs: Any) -> PPOEnvFactory:
+        """A copy with more env arguments (e.g. ``is_test=True`` for the test split)."""
+        new = PPOEnvFactory.__new__(PPOEnvFactory)
+        new.__dict__.update(self.__dict__)
+        new.env_kwargs = {**self.env_kwargs, **env_kwargs}
+        return new
+
+    def __call__(self):
+        from torchrl.envs import TransformedEnv
+
+        from trl_staterep.envs import make_env
+        from trl_staterep.transforms.encoder import EncoderTransform
+
+        env = make_env(
+            self.name,
+            pixels=True,
+            image_size=self.image_size,
+            num_workers=self.num_workers,
+            parallel=self.parallel,
+            **self.env_kwargs,
+        )
+        if self.encoder is not None:
+            env = TransformedEnv(
+                env,
+                EncoderTransform(
+                    self.encoder,
+                    in_keys=[self.pixels_key],
+                    out_keys=[self.latent_key],
+                    keep_input=self.keep_pixels,
+                    device=self.encoder_device,
+                ),
+            )
+        return env

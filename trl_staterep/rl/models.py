@@ -1,0 +1,439 @@
+"""Actor-critic builders for PPO on pixels or latents (continuous Box actions).
+
+Four architectures, one builder (:func:`make_ppo_models`):
+
+- ``"cnn"`` -- the pixel baseline: a NatureCNN trunk on ``pixels`` (uint8 HWC converted to
+  float CHW in ``[0, 1]`` inside the model), shared by the actor and critic through an
+  ``ActorValueOperator`` (as TorchRL's Atari PPO and SB3's ``CnnPolicy`` do), with linear
+  policy and value heads.
+- ``"mlp_pixels"`` -- write-up 001's literal baseline: SB3's ``MlpPolicy`` (separate
+  ``[64, 64]`` tanh MLPs for policy and value) on the flattened image. ``scale_pixels=True``
+  divides by 255; ``False`` feeds raw 0-255 values, as the original did by mistake.
+- ``"latent"`` -- frozen encoder: the same ``MlpPolicy`` heads on a ``latent`` key written by
+  an ``EncoderTransform`` on the env.
+- ``"finetune"`` -- joint fine-tuning: the encoder is the *shared module* of an
+  ``ActorValueOperator`` reading ``pixels`` and writing ``latent`` (its deterministic output,
+  the mean of a Gaussian head, never a sample), followed by the same MLP heads. Whether the
+  critic loss reaches the encoder is a loss option (``ClipPPOLoss(separate_losses=True)``
+  detaches it), see :func:`trl_staterep.rl.ppo.train_ppo`.
+
+The policy is a ``TanhNormal`` over the action box: the MLP outputs the pre-tanh location
+and a state-independent scale (``exp`` of a learned log-std, initialised at 1 like SB3's
+``log_std_init=0``) is appended by ``AddStateIndependentNormalScale``. Samples always lie in
+the box, so no clipping is needed and the stored action is the one the log-probability was
+computed for (a clipped Normal stores one action and scores another). The deterministic
+action (evaluation, ``ExplorationType.DETERMINISTIC``) is ``tanh(loc)`` rescaled to the box.
+Weights use SB3's orthogonal initialisation (gain sqrt(2) in hidden layers, 0.01 on the
+policy output, 1 on the value output).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, ValueOperator
+
+from trl_staterep.transforms.image import image_event_shape, to_float_chw
+
+__all__ = [
+    "ARCHITECTURES",
+    "EncoderMean",
+    "FlattenPixels",
+    "NatureCNN",
+    "PixelsToFloat",
+    "PPOModels",
+    "make_ppo_models",
+]
+
+ARCHITECTURES = ("cnn", "mlp_pixels", "latent", "finetune")
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+
+
+# ---------------------------------------------------------------------- input modules
+class PixelsToFloat(nn.Module):
+    """uint8 ``[*batch, H, W, C]`` (or float CHW in [0, 1]) -> float ``[*batch, C, H, W]``.
+
+    Uses the project's :func:`~trl_staterep.transforms.image.to_float_chw`, so a wrong layout
+    or dtype fails with a message naming the key.
+
+    Args:
+        key: the tensordict key the images come from (for error messages).
+        expected_shape: the ``(C, H, W)`` the next module needs, or None.
+
+    Example:
+        >>> PixelsToFloat()(torch.zeros(2, 8, 8, 3, dtype=torch.uint8)).shape
+        torch.Size([2, 3, 8, 8])
+    """
+
+    def __init__(self, key: NestedKey = "pixels", expected_shape: Sequence[int] | None = None):
+        super().__init__()
+        self.key = key
+        self.expected_shape = None if expected_shape is None else tuple(expected_shape)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # Range checks would cost a device sync per call; uint8 input cannot be out of range.
+        return to_float_chw(x, key=self.key, expected_shape=self.expected_shape, check_range=False)
+
+
+class FlattenPixels(nn.Module):
+    """Images ``[*batch, H, W, C]`` -> ``[*batch, H * W * C]`` floats.
+
+    Args:
+        scale: divide uint8 values by 255 (``False`` keeps 0-255, write-up 001's literal input).
+
+    Example:
+        >>> FlattenPixels()(torch.full((2, 4, 4, 3), 255, dtype=torch.uint8)).max()
+        tensor(1.)
+    """
+
+    def __init__(self, scale: bool = True):
+        super().__init__()
+        self.scale = bool(scale)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        is_uint8 = x.dtype == torch.uint8
+        out = x.flatten(-3).float()
+        return out / 255.0 if (self.scale and is_uint8) else out
+
+
+class NatureCNN(nn.Module):
+    """The DQN/SB3 "NatureCNN": three convolutions, a flatten and a ReLU linear layer.
+
+    Maps float ``[*batch, C, H, W]`` in ``[0, 1]`` to ``[*batch, features_dim]``. The default
+    kernels (8, 4, 3) and strides (4, 2, 1) need images of at least 36 pixels; pass smaller
+    ones for tiny test images.
+
+    Args:
+        in_shape: ``(C, H, W)``.
+        channels: output channels of each convolution.
+        kernels: kernel sizes.
+        strides: strides.
+        features_dim: width of the final linear layer.
+
+    Raises:
+        ValueError: if the convolutions shrink the image below one pixel.
+
+    Example:
+        >>> net = NatureCNN((3, 48, 48))
+        >>> net(torch.rand(5, 3, 48, 48)).shape
+        torch.Size([5, 512])
+    """
+
+    def __init__(
+        self,
+        in_shape: Sequence[int],
+        channels: Sequence[int] = (32, 64, 64),
+        kernels: Sequence[int] = (8, 4, 3),
+        strides: Sequence[int] = (4, 2, 1),
+        features_dim: int = 512,
+    ):
+        super().__init__()
+        if not (len(channels) == len(kernels) == len(strides) >= 1):
+            raise ValueError(
+                "NatureCNN: channels, kernels and strides must be non-empty lists of equal "
+                f"length, got {list(channels)}, {list(kernels)}, {list(strides)}"
+            )
+        c, h, w = (int(s) for s in in_shape)
+        layers: list[nn.Module] = []
+        size_h, size_w = h, w
+        for c_out, k, s in zip(channels, kernels, strides, strict=True):
+            size_h, size_w = (size_h - k) // s + 1, (size_w - k) // s + 1
+            if size_h < 1 or size_w < 1:
+                raise ValueError(
+                    f"NatureCNN: a {h}x{w} image is too small for kernels {list(kernels)} and "
+                    f"strides {list(strides)} (the default needs >= 36 pixels); pass smaller "
+                    "kernels/strides (cnn: {kernels: [4, 3, 3], strides: [2, 2, 1]})"
+                )
+            layers += [nn.Conv2d(c, int(c_out), int(k), stride=int(s)), nn.ReLU()]
+            c = int(c_out)
+        layers.append(nn.Flatten())
+        self.convs = nn.Sequential(*layers)
+        n_flat = c * size_h * size_w
+        self.linear = nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
+        self.in_shape = (int(in_shape[0]), h, w)
+        self.features_dim = int(features_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch = x.shape[:-3]
+        out = self.linear(self.convs(x.reshape(-1, *x.shape[-3:])))
+        return out.reshape(*batch, self.features_dim)
+
+
+class EncoderMean(nn.Module):
+    """Wraps a state encoder for fine-tuning inside a policy: ``pixels -> latent`` (the mean).
+
+    The encoder follows the project's contract: ``encoder(x)`` with float ``[*batch, C, H, W]``
+    in ``[0, 1]`` returns the deterministic latent (a Gaussian head's mean). uint8 HWC pixels
+    are converted first.
+
+    Args:
+        encoder: the encoder (e.g. a ``trl_staterep.modules.StateEncoder``).
+        key: input key, for error messages.
+        freeze_batchnorm: keep batch-norm layers in eval mode (running statistics from
+            pre-training) even when the policy is put in train mode. Collection runs the
+            encoder on one frame per env while updates use whole minibatches; frozen
+            statistics make both normalise alike and keep rollouts from moving them.
+
+    Example:
+        >>> enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 8 * 8, 4))
+        >>> EncoderMean(enc)(torch.zeros(2, 8, 8, 3, dtype=torch.uint8)).shape
+        torch.Size([2, 4])
+    """
+
+    def __init__(self, encoder: nn.Module, key: NestedKey = "pixels", freeze_batchnorm: bool = True):
+        super().__init__()
+        spec = getattr(encoder, "input_spec", None)
+        shape = spec.get("shape") if isinstance(spec, Mapping) else None
+        self.to_float = PixelsToFloat(key, shape)
+        self.encoder = encoder
+        self.freeze_batchnorm = bool(freeze_batchnorm)
+
+    def train(self, mode: bool = True) -> EncoderMean:
+        super().train(mode)
+        if self.freeze_batchnorm:
+            for m in self.encoder.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.to_float(x)
+        batch = x.shape[:-3]
+        out = self.encoder(x.reshape(-1, *x.shape[-3:]))
+        return out.reshape(*batch, out.shape[-1])
+
+
+# ---------------------------------------------------------------------- helpers
+def _mlp(in_features: int, hidden: Sequence[int], activation: str) -> tuple[nn.Module, int]:
+    act = _ACTIVATIONS[activation]
+    layers: list[nn.Module] = []
+    n = in_features
+    for h in hidden:
+        layers += [nn.Linear(n, int(h)), act()]
+        n = int(h)
+    return nn.Sequential(*layers), n
+
+
+def _orthogonal_(module: nn.Module, gain: float) -> None:
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d)):
+            nn.init.orthogonal_(m.weight, gain)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
+def _head(in_features: int, hidden: Sequence[int], activation: str, out: int, gain: float) -> nn.Module:
+    body, n = _mlp(in_features, hidden, activation)
+    _orthogonal_(body, math.sqrt(2))
+    last = nn.Linear(n, out)
+    _orthogonal_(last, gain)
+    return nn.Sequential(body, last)
+
+
+def _action_spec(env) -> Any:
+    spec = getattr(env, "action_spec_unbatched", None)
+    if spec is None:
+        spec = env.action_spec
+    if not spec.dtype.is_floating_point or not hasattr(spec, "space") or not hasattr(spec.space, "low"):
+        raise TypeError(
+            "make_ppo_models: the env needs a continuous bounded (Box) action spec; got "
+            f"{type(spec).__name__} with dtype {spec.dtype}"
+        )
+    if len(spec.shape) != 1:
+        raise ValueError(
+            f"make_ppo_models: expected a 1-D action of shape [n], got {tuple(spec.shape)}"
+        )
+    low, high = spec.space.low, spec.space.high
+    if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
+        raise ValueError("make_ppo_models: the action box must have finite bounds for TanhNormal")
+    return spec
+
+
+def _obs_spec(env, key: NestedKey, what: str):
+    spec = env.observation_spec_unbatched if hasattr(env, "observation_spec_unbatched") else None
+    if spec is None:
+        spec = env.observation_spec
+    keys = set(spec.keys(True, True))
+    if key not in keys:
+        raise KeyError(
+            f"make_ppo_models: {what} needs the observation key {key!r}; the env has "
+            f"{sorted(map(str, keys))}"
+        )
+    return spec[key]
+
+
+@dataclass
+class PPOModels:
+    """What :func:`make_ppo_models` returns.
+
+    Attributes:
+        actor: ``ProbabilisticActor`` writing ``action`` and ``action_log_prob`` (the policy
+            the collector runs; for shared-trunk architectures it includes the trunk).
+        critic: ``ValueOperator`` (or the critic view of the ``ActorValueOperator``) writing
+            ``state_value``.
+        operator: the ``ActorValueOperator`` for shared-trunk architectures, else None.
+        encoder: the fine-tuned encoder (``"finetune"``), else None; its parameters get the
+            encoder learning rate in :func:`~trl_staterep.rl.ppo.train_ppo`.
+        architecture: one of :data:`ARCHITECTURES`.
+        in_key: the observation key the models read.
+    """
+
+    actor: ProbabilisticActor
+    critic: TensorDictModule
+    operator: ActorValueOperator | None
+    encoder: nn.Module | None
+    architecture: str
+    in_key: NestedKey
+
+
+def make_ppo_models(
+    env,
+    architecture: str,
+    *,
+    encoder: nn.Module | None = None,
+    pixels_key: NestedKey = "pixels",
+    latent_key: NestedKey = "latent",
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    scale_pixels: bool = True,
+    cnn: Mapping[str, Any] | None = None,
+    freeze_batchnorm: bool = True,
+    init_scale: float = 1.0,
+    device: torch.device | str = "cpu",
+) -> PPOModels:
+    """Build the PPO actor and critic for one of :data:`ARCHITECTURES`.
+
+    Args:
+        env: a TorchRL env (used only for its specs): continuous Box action; ``pixels_key``
+            (uint8 HWC) for ``cnn``/``mlp_pixels``/``finetune``, ``latent_key`` (float
+            ``[d]``) for ``latent``.
+        architecture: ``"cnn"``, ``"mlp_pixels"``, ``"latent"`` or ``"finetune"``.
+        encoder: the encoder to fine-tune (``"finetune"`` only); any module mapping float
+            ``[N, C, H, W]`` in [0, 1] to ``[N, d]`` (the latent mean).
+        pixels_key: key of the images.
+        latent_key: key of the latent (read in ``latent``; written by the shared module in
+            ``finetune``).
+        hidden_sizes: hidden widths of the MLP heads (SB3 ``MlpPolicy``: ``[64, 64]``).
+            ``cnn`` uses linear heads on the 512 CNN features, as SB3's ``CnnPolicy``.
+        activation: ``"tanh"`` (SB3 default), ``"relu"``, ``"elu"`` or ``"silu"``.
+        scale_pixels: ``mlp_pixels`` only: divide by 255 (False: write-up 001's raw input).
+        cnn: ``NatureCNN`` options (``channels``, ``kernels``, ``strides``, ``features_dim``).
+        freeze_batchnorm: ``finetune`` only, see :class:`EncoderMean`.
+        init_scale: initial standard deviation of the pre-tanh Gaussian.
+        device: where to build the modules.
+
+    Returns:
+        A :class:`PPOModels`.
+
+    Raises:
+        ValueError / KeyError / TypeError: unknown architecture or activation, a missing
+            observation key, a non-Box action, an encoder missing for ``finetune``.
+
+    Example:
+        >>> from trl_staterep.envs import make_env
+        >>> env = make_env("PointMassPush", image_size=36)
+        >>> m = make_ppo_models(env, "cnn")
+        >>> td = m.actor(env.reset())
+        >>> td["action"].shape, "action_log_prob" in td.keys()
+        (torch.Size([2]), True)
+    """
+    if architecture not in ARCHITECTURES:
+        raise ValueError(
+            f"make_ppo_models: architecture must be one of {ARCHITECTURES}, got {architecture!r}"
+        )
+    if activation not in _ACTIVATIONS:
+        raise ValueError(
+            f"make_ppo_models: activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}"
+        )
+    if not (isinstance(init_scale, (int, float)) and init_scale > 0):
+        raise ValueError(f"make_ppo_models: init_scale must be a number > 0, got {init_scale!r}")
+    if architecture == "finetune" and encoder is None:
+        raise ValueError("make_ppo_models: architecture='finetune' needs an encoder module")
+    if architecture != "finetune" and encoder is not None:
+        raise ValueError(
+            f"make_ppo_models: encoder is only used with architecture='finetune' (got "
+            f"{architecture!r}); frozen encoders belong on the env as an EncoderTransform"
+        )
+    action_spec = _action_spec(env)
+    n_act = int(action_spec.shape[-1])
+    hidden_sizes = [int(h) for h in hidden_sizes]
+    dist_kwargs = {
+        "low": action_spec.space.low.to(device),
+        "high": action_spec.space.high.to(device),
+        "tanh_loc": False,
+    }
+    init_value = math.log(float(init_scale))
+
+    def policy_head(
+        in_features: int, hidden: Sequence[int], in_key: NestedKey, pre: nn.Module | None = None
+    ) -> ProbabilisticActor:
+        layers = [] if pre is None else [pre]
+        layers += [
+            _head(in_features, hidden, activation, n_act, 0.01),
+            AddStateIndependentNormalScale(n_act, init_value=init_value, scale_lb=1e-4),
+        ]
+        return ProbabilisticActor(
+            TensorDictModule(nn.Sequential(*layers), in_keys=[in_key], out_keys=["loc", "scale"]),
+            in_keys=["loc", "scale"],
+            spec=action_spec.to(device),
+            distribution_class=TanhNormal,
+            distribution_kwargs=dist_kwargs,
+            return_log_prob=True,
+            default_interaction_type=ExplorationType.RANDOM,
+        )
+
+    operator = None
+    fine_encoder = None
+    if architecture in ("mlp_pixels", "latent"):
+        if architecture == "mlp_pixels":
+            spec = _obs_spec(env, pixels_key, "architecture='mlp_pixels'")
+            c, h, w = image_event_shape(spec.shape, spec.dtype, key=pixels_key)
+            n_in, pre, in_key = c * h * w, FlattenPixels(scale_pixels), pixels_key
+        else:
+            spec = _obs_spec(env, latent_key, "architecture='latent' (add an EncoderTransform)")
+            if not spec.dtype.is_floating_point or len(spec.shape) < 1:
+                raise TypeError(
+                    f"make_ppo_models: latent key {latent_key!r} must be a float vector, got "
+                    f"{spec.dtype} of shape {tuple(spec.shape)}"
+                )
+            n_in, pre, in_key = int(spec.shape[-1]), nn.Identity(), latent_key
+        # SB3's MlpPolicy: a parameter-free feature extractor, separate pi and vf MLPs.
+        actor = policy_head(n_in, hidden_sizes, in_key, pre)
+        critic = ValueOperator(
+            nn.Sequential(pre, _head(n_in, hidden_sizes, activation, 1, 1.0)), in_keys=[in_key]
+        )
+    else:
+        spec = _obs_spec(env, pixels_key, f"architecture={architecture!r}")
+        in_shape = image_event_shape(spec.shape, spec.dtype, key=pixels_key)
+        if architecture == "cnn":
+            trunk = NatureCNN(in_shape, **dict(cnn or {}))
+            _orthogonal_(trunk, math.sqrt(2))
+            common_net: nn.Module = nn.Sequential(PixelsToFloat(pixels_key, in_shape), trunk)
+            hidden_key, n_feat, head_hidden = "cnn_features", trunk.features_dim, []
+        else:
+            common_net = EncoderMean(encoder, pixels_key, freeze_batchnorm)
+            fine_encoder = encoder
+            with torch.no_grad():
+                dev = next((p.device for p in encoder.parameters()), torch.device("cpu"))
+                probe = spec.zero().to(dev)
+                was = encoder.training
+                encoder.eval()
+                n_feat = int(common_net(probe[None]).shape[-1])
+                encoder.train(was)
+            hidden_key, head_hidden = latent_key, hidden_sizes
+        common = TensorDictModule(common_net, in_keys=[pixels_key], out_keys=[hidden_key])
+        policy = policy_head(n_feat, head_hidden, hidden_key)
+        value = ValueOperator(_head(n_feat, head_hidden, activation, 1, 1.0), in_keys=[hidden_key])
+        operator = ActorValueOperator(common, policy, value).to(device)
+        actor, critic = operator.get_policy_operator(), operator.get_value_operator()
+    actor, critic = actor.to(device), critic.to(device)
+    in_key = latent_key if architecture == "latent" else pixels_key
+    return PPOModels(actor, critic, operator, fine_encoder, architecture, in_key)
