@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.trl_staterep-installed
 .PHONY: test demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" --doctest-modules tests trl_staterep
 
 demo: $(STAMP)
 	$(PY) recipes/ppo_vae.py preset=quick

@@ -1,0 +1,345 @@
+"""KukaGrasp-v0: spaces, seeding, several instances, task semantics, errors, TorchRL fit."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+from gymnasium import spaces
+from gymnasium.utils.env_checker import check_env
+
+from trl_staterep.envs.kuka import KukaGraspEnv, object_files
+from trl_staterep.envs.kuka_scripted import ScriptedGraspPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = dict(image_size=32, num_objects=1)
+
+
+def _rollout(env: KukaGraspEnv, seed: int, n: int = 4) -> list[np.ndarray]:
+    """Observations, object poses and rewards of a short scripted rollout."""
+    policy = ScriptedGraspPolicy()
+    obs, info = env.reset(seed=seed)
+    out = [obs, info["object_positions"], info["object_orientations"]]
+    for _ in range(n):
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        out += [obs, info["object_positions"], np.array([reward])]
+        if terminated or truncated:
+            break
+    return out
+
+
+def _same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
+    return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = KukaGraspEnv(**SMALL)
+    yield e
+    e.close()
+
+
+def test_default_spaces_are_the_writeup_configuration():
+    e = KukaGraspEnv()
+    try:
+        assert e.action_space == spaces.Box(-1.0, 1.0, (4,), np.float32)
+        assert e.observation_space.shape == (48, 48, 3)
+        assert e.observation_space.dtype == np.uint8
+        assert e._max_steps == 20 and e._num_objects == 5 and not e._is_test
+    finally:
+        e.close()
+
+
+def test_reset_and_step_outputs(env):
+    obs, info = env.reset(seed=0)
+    assert (
+        obs.shape == (32, 32, 3) and obs.dtype == np.uint8 and env.observation_space.contains(obs)
+    )
+    assert obs.std() > 5  # a real image, not a blank buffer
+    assert info["object_positions"].shape == (1, 3)
+    assert info["object_orientations"].shape == (1, 4)
+    assert info["ee_position"].shape == (3,) and info["ee_target"].shape == (3,)
+    assert info["grasp_success"] is False and info["attempted_grasp"] is False
+    assert -0.3 < info["object_positions"][0, 2] < 0.0  # resting in the tray
+    obs, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+    assert env.observation_space.contains(obs) and reward == 0.0
+    assert not terminated and not truncated and info["step"] == 1
+
+
+def test_height_hack_and_discrete_action_spaces():
+    cases = [
+        (dict(remove_height_hack=False), spaces.Box(-1.0, 1.0, (3,), np.float32)),
+        (dict(is_discrete=True), spaces.Discrete(9)),
+        (dict(is_discrete=True, remove_height_hack=False), spaces.Discrete(7)),
+    ]
+    for kwargs, expected in cases:
+        e = KukaGraspEnv(**SMALL, **kwargs)
+        try:
+            assert e.action_space == expected
+            e.reset(seed=1)
+            z0 = e.unwrapped._arm.ee_target[2]
+            _, _, _, _, info = e.step(e.action_space.sample())
+            if not kwargs.get("remove_height_hack", True):
+                # the height hack lowers the target by dv on every step
+                assert info["ee_target"][2] == pytest.approx(z0 - 0.06)
+        finally:
+            e.close()
+
+
+def test_gymnasium_check_env_both_obs_modes():
+    for kwargs in (dict(render_mode="rgb_array"), dict(obs_mode="state", render_mode="rgb_array")):
+        e = KukaGraspEnv(**SMALL, **kwargs)
+        try:
+            check_env(e, skip_render_check=False)
+        finally:
+            e.close()
+
+
+def test_state_observation():
+    e = KukaGraspEnv(**SMALL, obs_mode="state")
+    try:
+        obs, info = e.reset(seed=2)
+        assert obs.shape == (6,) and obs.dtype == np.float32
+        np.testing.assert_allclose(obs[:3], info["ee_position"], atol=1e-6)
+        assert obs[5] == 1.0  # all steps left
+        assert e.render() is None  # no render_mode: nothing is rendered
+    finally:
+        e.close()
+
+
+def test_same_seed_same_episode_regardless_of_history(env):
+    a = _rollout(env, 7)
+    _rollout(env, 3)
+    _rollout(env, 11)
+    b = _rollout(env, 7)
+    assert _same(a, b)
+    c = _rollout(env, 8)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_two_instances_interleaved_match_running_alone(env):
+    alone = _rollout(env, 5)
+    e1, e2 = KukaGraspEnv(**SMALL), KukaGraspEnv(**SMALL)
+    try:
+        assert e1.client != e2.client
+        p1, p2 = ScriptedGraspPolicy(), ScriptedGraspPolicy()
+        o1, i1 = e1.reset(seed=5)
+        o2, i2 = e2.reset(seed=9)
+        seq = [o1, i1["object_positions"], i1["object_orientations"]]
+        for _ in range(4):
+            o1, r1, t1, u1, i1 = e1.step(p1(o1, i1))
+            seq += [o1, i1["object_positions"], np.array([r1])]
+            o2, _, t2, u2, i2 = e2.step(p2(o2, i2))
+            if t2 or u2:
+                o2, i2 = e2.reset(seed=10)
+            if t1 or u1:
+                break
+        assert _same(alone, seq)
+    finally:
+        e1.close()
+        e2.close()
+
+
+def test_object_splits():
+    train, test = object_files(is_test=False), object_files(is_test=True)
+    assert len(train) == 900 and len(test) == 100
+    assert all(Path(f).parent.name.endswith("0") for f in test)
+    assert not any(Path(f).parent.name.endswith("0") for f in train)
+    e = KukaGraspEnv(image_size=32, num_objects=3, is_test=True)
+    try:
+        e.reset(seed=0)
+        assert len(e.scene_files) == 3 and set(e.scene_files) <= set(test)
+    finally:
+        e.close()
+
+
+def test_scripted_grasp_lifts_an_object(env):
+    successes = 0
+    for seed in range(4):
+        policy = ScriptedGraspPolicy()
+        obs, info = env.reset(seed=seed)
+        for _ in range(20):
+            obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+            if terminated or truncated:
+                break
+        assert terminated and not truncated and info["attempted_grasp"]
+        assert reward == float(info["grasp_success"])
+        if reward == 1.0:
+            assert info["object_positions"][:, 2].max() > 0.2
+            successes += 1
+            break
+    assert successes >= 1
+
+
+def test_max_steps_truncates_and_needs_reset():
+    e = KukaGraspEnv(**SMALL, max_steps=3)
+    try:
+        e.reset(seed=0)
+        up = np.array([0.0, 0.0, 1.0, 0.0], np.float32)  # away from the tray: no grasp
+        flags = [e.step(up)[2:4] for _ in range(3)]
+        assert flags == [(False, False), (False, False), (False, True)]
+        with pytest.raises(RuntimeError, match="reset"):
+            e.step(up)
+    finally:
+        e.close()
+
+
+def test_bad_actions(env):
+    env.reset(seed=0)
+    for bad, pattern in [
+        (np.zeros(3), "shape"),
+        (np.zeros((2, 2)), "shape"),
+        (np.array([0.0, np.nan, 0.0, 0.0]), "finite"),
+        (np.array([0.0, 0.0, np.inf, 0.0]), "finite"),
+        (np.array([0.0, 1.5, 0.0, 0.0]), r"\[-1, 1\]"),
+        ("up", "action"),
+    ]:
+        with pytest.raises(ValueError, match=pattern) as err:
+            env.step(bad)
+        assert "action" in str(err.value)
+    d = KukaGraspEnv(**SMALL, is_discrete=True)
+    try:
+        d.reset(seed=0)
+        for bad in (9, -1, 1.5, np.array([1, 2])):
+            with pytest.raises(ValueError, match=r"range\(9\)"):
+                d.step(bad)
+        d.step(np.int64(3))  # numpy ints are fine
+    finally:
+        d.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, exc, pattern",
+    [
+        (dict(frameskip=2), TypeError, "unexpected keyword argument 'frameskip'"),
+        (dict(num_objects=0), ValueError, "num_objects"),
+        (dict(image_size=4), ValueError, "image_size"),
+        (dict(max_steps=1.5), ValueError, "max_steps"),
+        (dict(block_random=2.0), ValueError, "block_random"),
+        (dict(dv=0.0), ValueError, "dv"),
+        (dict(render_mode="video"), ValueError, "render_mode"),
+        (dict(obs_mode="depth"), ValueError, "obs_mode"),
+        (dict(urdf_root="/nonexistent"), ValueError, "urdf_root"),
+    ],
+)
+def test_bad_options(kwargs, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        KukaGraspEnv(**kwargs)
+
+
+def test_camelcase_aliases_of_the_original():
+    e = KukaGraspEnv(image_size=32, numObjects=2, maxSteps=7, removeHeightHack=False)
+    try:
+        assert e._num_objects == 2 and e._max_steps == 7 and e.action_space.shape == (3,)
+    finally:
+        e.close()
+
+
+def test_layered_render_equals_full_render():
+    e = KukaGraspEnv(image_size=32, num_objects=3, render_mode="rgb_array")
+    try:
+        rng = np.random.default_rng(0)
+        for seed in (0, 1):
+            obs, info = e.reset(seed=seed)
+            policy = ScriptedGraspPolicy()
+            frames = 0
+            done = False
+            while not done:
+                full = e._layers.full_render(e._view_matrix, e._proj_matrix)
+                assert (obs != full).any(-1).sum() <= 1
+                np.testing.assert_array_equal(e.render(), obs)
+                action = policy(obs, info) if seed else rng.uniform(-1, 1, 4).astype(np.float32)
+                obs, _, terminated, truncated, info = e.step(action)
+                done = terminated or truncated
+                frames += 1
+            assert frames >= 3
+    finally:
+        e.close()
+
+
+def test_original_physics_path_runs():
+    e = KukaGraspEnv(**SMALL, physics_shortcuts=False)
+    try:
+        obs, info = e.reset(seed=0)
+        assert obs.shape == (32, 32, 3) and -0.3 < info["object_positions"][0, 2] < 0.0
+        e.step(np.zeros(4, np.float32))
+    finally:
+        e.close()
+
+
+def test_close_disconnects():
+    e = KukaGraspEnv(**SMALL)
+    clients = [e.client, e._settle_client]
+    assert all(p.isConnected(c) for c in clients)
+    e.close()
+    assert not any(p.isConnected(c) for c in clients)
+    e.close()  # idempotent
+
+
+def test_torchrl_gymenv_and_check_env_specs():
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    import trl_staterep  # noqa: F401  (registers the ids)
+
+    for kwargs, keys in ((dict(), {"pixels"}), (dict(obs_mode="state"), {"pixels", "observation"})):
+        env = GymEnv(
+            "trl_staterep/KukaGrasp-v0",
+            from_pixels=True,
+            pixels_only=False,
+            render_mode="rgb_array",
+            **SMALL,
+            **kwargs,
+        )
+        try:
+            check_env_specs(env, seed=0)
+            td = env.rollout(3)
+            assert keys <= set(td["next"].keys())
+            assert td["next", "pixels"].shape[-3:] == (32, 32, 3)
+        finally:
+            env.close()
+
+
+def test_make_env_serial_rollout():
+    from trl_staterep.envs import make_env
+
+    env = make_env("KukaGrasp", image_size=32, num_objects=1, num_workers=2, parallel=False)
+    try:
+        td = env.rollout(3)
+        assert td["next", "pixels"].shape == (2, 3, 32, 32, 3)
+        assert td["next", "reward"].shape == (2, 3, 1)
+    finally:
+        env.close()
+
+
+def test_original_env_through_the_shim_in_a_fresh_process():
+    # The original uses pybullet's client 0, so it gets a process of its own here.
+    code = (
+        "import numpy as np\n"
+        "from benchmarks._original_kuka import OriginalKukaEnv\n"
+        "from trl_staterep.envs.kuka_scripted import ScriptedGraspPolicy\n"
+        "env = OriginalKukaEnv(numObjects=1, maxSteps=3)\n"
+        "obs, info = env.reset(seed=0)\n"
+        "assert obs.shape == (48, 48, 3) and obs.dtype == np.uint8\n"
+        "assert info['object_positions'].shape == (1, 3)\n"
+        "assert env.action_space.shape == (4,)\n"
+        "out = env.step(ScriptedGraspPolicy()(obs, info))\n"
+        "assert len(out) == 5 and out[4]['step'] == 1\n"
+        "env.close()\n"
+        "print('ok')\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().endswith("ok")
