@@ -327,7 +327,8 @@ def cmd_report(args: argparse.Namespace) -> None:
             f"{settle['resets']} resets, {settle['objects']} objects, seeds from "
             f"{settle['seed0']}; `{settle['command']}`.",
             "",
-            "| | mean x, y, z | std x, y, z | in gripper workspace | out of tray |",
+            "| | mean x, y, z (in tray) | std x, y, z (in tray) | in gripper workspace | "
+            "out of tray |",
             "|---|---|---|---|---|",
         ]
         for name, v in (("ours", so), ("original path", sp)):
@@ -370,9 +371,10 @@ def cmd_settle(args: argparse.Namespace) -> dict:
     for name, chunks in poses.items():
         x = np.concatenate(chunks)
         in_ws = (x[:, 0] >= 0.50) & (x[:, 0] <= 0.65) & (x[:, 1] >= -0.17) & (x[:, 1] <= 0.22)
+        tray = x[x[:, 2] >= -0.3]  # the few that fell off the tray would swamp the spread
         stats[name] = {
-            "mean": x.mean(0).tolist(),
-            "std": x.std(0).tolist(),
+            "mean": tray.mean(0).tolist(),
+            "std": tray.std(0).tolist(),
             "in_workspace": float(in_ws.mean()),
             "out_of_tray": float((x[:, 2] < -0.3).mean()),
         }

@@ -35,18 +35,21 @@ settling steps per object, full renders -- for A/B checks):
   The object file list is globbed once and sorted, so a seed picks the same objects on
   every machine.
 - Objects fall and settle one after the other in a second, arm-free pybullet world (the
-  arm's motors cost more per physics step than a falling object), then are loaded into
-  the arm's world at their settled poses. An object whose drop pose could touch the arm
-  (bounding boxes, then the exact shape test in the arm's world; rare) makes that reset
-  drop everything beside the arm instead, as the original does. The next object is
-  dropped once the others have nearly come to rest (at most the original's 500 steps
-  later); it falls ~55 steps before it can touch them, while they finish settling.
+  arm's motors cost more per physics step than a falling object), each with the
+  original's 500 physics steps before the next is dropped, then are loaded into the arm's
+  world at their settled poses. An object whose drop pose could touch the arm (bounding
+  boxes, then the exact shape test in the arm's world; rare) makes that reset drop
+  everything beside the arm instead, as the original does.
 - Objects and static bodies are single rigid bodies (``useMaximalCoordinates``), so Bullet
-  can put them to sleep: an object whose pose stayed within 2 mm / 0.05 rad over 50 steps
-  is frozen and asleep until something touches it (rolling objects stay awake and roll on;
-  they are put to sleep once they stop). Arm motion above the tray then costs what the
-  arm alone costs. pybullet damps a multibody base by ``0.04 v (1 + |v|)``, a rigid body
-  not at all, so the objects' rigid-body damping is set from their speed every 10 steps.
+  can put them to sleep: an object whose pose stayed within 0.5 mm / 0.01 rad over 50
+  steps is frozen and asleep until something touches it; one still rocking, creeping or
+  rolling stays awake (and is put to sleep once it stops). When every object sleeps, the
+  rest of a 500-step settling period would change nothing and is skipped; arm motion above
+  the tray costs what the arm alone costs. pybullet damps a multibody base by
+  ``0.04 v (1 + |v|)`` and a rigid body not at all, so the objects' rigid-body damping is
+  set from their speed every 10 steps. (A looser rest test -- 2 mm / 0.05 rad, next object
+  dropped early -- was 12 % faster but froze objects that were still tipping over and cost
+  the scripted policy ~4 points of success, so it is not used.)
 - While the end effector is more than 0.35 m above the tray and every object (so nothing
   can touch the arm during that action) and no object is awake, the solver runs 25
   iterations instead of 150: the only constraints are the joint motors (the end effector
@@ -103,11 +106,10 @@ SETTLE_STEPS = 500  # the original's settling steps per object (our upper bound)
 FINGER_OPEN = 0.3
 _CAM_LOOK = (0.23, 0.2, 0.54)
 # Rest test for settling: over the last _WINDOW steps, moved < _REST_MOVE and turned < _REST_TURN.
-_REST_MOVE = 2e-3  # m
-_REST_TURN = 5e-2  # rad
+_REST_MOVE = 5e-4  # m
+_REST_TURN = 1e-2  # rad
 _WINDOW = 50
 _CHECK_EVERY = 10
-_LANDED_SCALE = 3.0
 _MB_DAMPING = 0.04  # btMultiBody's default linear and angular damping
 _ARM_PRESETTLE_STEPS = 200
 _SPAWN_MARGIN = 0.01  # m, spawn box vs arm link boxes
@@ -151,12 +153,12 @@ def object_files(urdf_root: str = DEFAULT_URDF_ROOT, is_test: bool = False) -> l
     return sorted(glob.glob(os.path.join(urdf_root, pattern)))
 
 
-def _at_rest(old: tuple, new: tuple, scale: float = 1.0) -> bool:
+def _at_rest(old: tuple, new: tuple) -> bool:
     (p0, q0), (p1, q1) = old, new
-    if max(abs(p1[k] - p0[k]) for k in range(3)) >= _REST_MOVE * scale:
+    if max(abs(p1[k] - p0[k]) for k in range(3)) >= _REST_MOVE:
         return False
     dot = abs(sum(q0[k] * q1[k] for k in range(4)))
-    return 2.0 * math.acos(min(dot, 1.0)) < _REST_TURN * scale
+    return 2.0 * math.acos(min(dot, 1.0)) < _REST_TURN
 
 
 def _put_to_sleep(c: int, uid: int) -> None:
@@ -637,7 +639,7 @@ class KukaGraspEnv(gym.Env):
                 self._settle_beside_arm(files, poses)
                 return
             _damp_like_multibody(sc, [suid], initial=True)
-            self._settle(sc, self._settle_uids, last=len(self._settle_uids) == len(files))
+            self._settle(sc, self._settle_uids)
         for path, suid in zip(files, self._settle_uids, strict=True):
             pos, orn = p.getBasePositionAndOrientation(suid, physicsClientId=sc)
             uid = p.loadURDF(path, pos, orn, useMaximalCoordinates=True, physicsClientId=c)
@@ -707,25 +709,23 @@ class KukaGraspEnv(gym.Env):
         for uid in uids:
             p.changeDynamics(uid, -1, activationState=p.ACTIVATION_STATE_SLEEP, physicsClientId=c)
 
-    def _settle(self, c: int, uids: list[int], last: bool = True) -> None:
-        """Step until the objects are at rest (at most SETTLE_STEPS); sleep those at rest.
+    def _settle(self, c: int, uids: list[int]) -> None:
+        """The original's 500 physics steps after an object is dropped, cheaper.
 
-        "At rest": at every check of the last ``_WINDOW`` steps the base was within
-        ``_REST_MOVE`` and ``_REST_TURN`` of its current pose, so an object that only rocks in
-        place counts as at rest and one that slides or rolls does not. Before another object
-        is dropped (``last=False``) it is enough that every object has nearly come to rest
-        (``_LANDED_SCALE`` times looser): the next one falls for ~55 steps before it can
-        touch them, while they finish settling. One that still rolls stays awake and keeps
-        rolling, as in the original.
+        An object at rest sleeps at once (so the ones still falling or sliding are simulated
+        alone) and wakes when something touches it. "At rest": at every check of the last
+        ``_WINDOW`` steps its base was within ``_REST_MOVE`` and ``_REST_TURN`` of its
+        current pose -- tight enough that an object still tipping over or creeping keeps
+        being simulated, as it is in the original. Once every object sleeps, the remaining
+        steps would change nothing and are skipped. ``self._calm`` holds who is at rest.
         """
         history = []
         calm = [False] * len(uids)
         asleep = [False] * len(uids)
         back = _WINDOW // _CHECK_EVERY
-        scale = 1.0 if last else _LANDED_SCALE
         for i in range(1, SETTLE_STEPS + 1):
             p.stepSimulation(physicsClientId=c)
-            if i % _CHECK_EVERY and i != SETTLE_STEPS:
+            if i % _CHECK_EVERY:
                 continue
             now = [p.getBasePositionAndOrientation(u, physicsClientId=c) for u in uids]
             history.append(now)
@@ -734,17 +734,12 @@ class KukaGraspEnv(gym.Env):
                 continue
             window = history[-1 - back : -1]
             calm = [all(_at_rest(old[k], now[k]) for old in window) for k in range(len(uids))]
-            # An object at rest sleeps at once, so the others fall and slide alone; one that
-            # is knocked awake moves again and is watched like any other.
             for k, uid in enumerate(uids):
                 if calm[k] and not (asleep[k] and now[k] == window[-1][k]):
                     _put_to_sleep(c, uid)
                 asleep[k] = calm[k]
-            if all(calm) or (
-                scale != 1.0
-                and all(_at_rest(old[k], now[k], scale) for old in window for k in range(len(uids)))
-            ):
-                break
+            if all(asleep):
+                break  # nothing awake: the rest of the 500 steps would change nothing
         self._calm = calm
 
     def step(self, action: Any):
