@@ -155,6 +155,17 @@ def save_encoder(
         },
         "extra": None if extra is None else dict(extra),
     }
+    atomic_torch_save(payload, path)
+    return path
+
+
+def atomic_torch_save(payload: Any, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file in the same folder, fsync, then rename.
+
+    A kill mid-write leaves the previous file at ``path`` intact (``os.replace`` is atomic on
+    POSIX); the temporary file is removed on any error.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:

@@ -28,7 +28,6 @@ import importlib.util
 import math
 import os
 import time
-import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from trl_staterep.modules.checkpoint import atomic_torch_save
 from trl_staterep.transforms.image import to_float_chw
 
 __all__ = [
@@ -147,8 +147,13 @@ class PPOConfig:
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 raise ValueError(f"PPOConfig.{name} must lie in [{lo}, {hi}], got {v!r}")
 
-        for name in ("total_frames", "frames_per_batch", "minibatch_size", "epochs",
-                     "num_collectors"):
+        for name in (
+            "total_frames",
+            "frames_per_batch",
+            "minibatch_size",
+            "epochs",
+            "num_collectors",
+        ):
             pos_int(name)
         pos_int("checkpoint_every", 0)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
@@ -183,8 +188,13 @@ class PPOConfig:
                 f"PPOConfig: backend='direct' collects in this process; num_collectors must be "
                 f"1 (got {self.num_collectors}); use backend='process' for several"
             )
-        for name in ("normalize_advantage", "anneal_lr", "anneal_clip_epsilon",
-                     "separate_losses", "sync"):
+        for name in (
+            "normalize_advantage",
+            "anneal_lr",
+            "anneal_clip_epsilon",
+            "separate_losses",
+            "sync",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PPOConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not isinstance(self.device, str):
@@ -290,7 +300,9 @@ class RepresentationAuxLoss(nn.Module):
         ['loss_kl', 'loss_reconstruction']
     """
 
-    def __init__(self, loss: nn.Module, in_key: NestedKey = "pixels", loss_key: NestedKey = "pixels"):
+    def __init__(
+        self, loss: nn.Module, in_key: NestedKey = "pixels", loss_key: NestedKey = "pixels"
+    ):
         super().__init__()
         self.loss = loss
         self.in_key = in_key
@@ -334,17 +346,7 @@ class PPOResult:
 
 
 def _atomic_save(payload: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_torch_save(payload, path)
 
 
 def _cpu_state(module: nn.Module) -> dict[str, Any]:
@@ -374,9 +376,7 @@ def load_ppo_checkpoint(path: str | os.PathLike, map_location: str | torch.devic
     except Exception as err:  # torch raises several types for a corrupt file
         raise ValueError(f"load_ppo_checkpoint: {str(path)!r} is not readable: {err}") from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(
-            f"load_ppo_checkpoint: {str(path)!r} is not a trl_staterep PPO checkpoint"
-        )
+        raise ValueError(f"load_ppo_checkpoint: {str(path)!r} is not a trl_staterep PPO checkpoint")
     return payload
 
 
@@ -411,7 +411,11 @@ def _make_collector(env_fn: Callable, actor, cfg: PPOConfig, device: torch.devic
             "(or use backend='process')"
         )
     return Collector(
-        env_fn, actor, backend=cfg.backend, num_collectors=cfg.num_collectors, sync=cfg.sync,
+        env_fn,
+        actor,
+        backend=cfg.backend,
+        num_collectors=cfg.num_collectors,
+        sync=cfg.sync,
         **kwargs,
     )
 
@@ -467,15 +471,23 @@ def _total_loss(
 
 
 def _check_finite(
-    terms: TensorDictBase, frames: int, batch: int, epoch: int, minibatch: int, update: int,
+    terms: TensorDictBase,
+    frames: int,
+    batch: int,
+    epoch: int,
+    minibatch: int,
+    update: int,
     checkpoint: str | None,
 ) -> None:
     """Stop before the update if any loss term is NaN/inf (one sync for all terms)."""
     values = torch.stack([v.detach().float().reshape(()) for v in terms.values()])
     if bool(torch.isfinite(values).all()):
         return
-    bad = ", ".join(f"{k}={float(v):.4g}" for k, v in zip(terms.keys(), values, strict=True)
-                    if not math.isfinite(float(v)))
+    bad = ", ".join(
+        f"{k}={float(v):.4g}"
+        for k, v in zip(terms.keys(), values, strict=True)
+        if not math.isfinite(float(v))
+    )
     last = f"last good checkpoint: {checkpoint}" if checkpoint else "no checkpoint was written yet"
     raise FloatingPointError(
         f"train_ppo: non-finite loss at step {frames} (frames collected; PPO batch {batch}, "
@@ -519,8 +531,12 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any]):
         clip_value=cfg.clip_value,
     )
     advantage = GAE(
-        gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=False,
-        skip_existing=False, device=resolve_device(cfg.device),
+        gamma=cfg.gamma,
+        lmbda=cfg.gae_lambda,
+        value_network=critic,
+        average_gae=False,
+        skip_existing=False,
+        device=resolve_device(cfg.device),
     )
     return loss_module, advantage
 
@@ -622,7 +638,11 @@ def train_ppo(
                 f"train_ppo: the optimiser state in {str(ckpt_path)!r} does not fit this run's "
                 f"parameter groups: {err}"
             ) from err
-        frames, batches, updates = int(state["frames"]), int(state["batches"]), int(state["updates"])
+        frames, batches, updates = (
+            int(state["frames"]),
+            int(state["batches"]),
+            int(state["updates"]),
+        )
         torch.set_rng_state(state["rng"])
     elif resume and ckpt_path is None:
         raise ValueError("train_ppo: resume=True needs a checkpoint_dir")
@@ -631,7 +651,9 @@ def train_ppo(
             f"train_ppo: {str(ckpt_path)!r} already exists; pass resume=True to continue that "
             "run, or choose another checkpoint_dir"
         )
-    last_ckpt: str | None = str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
+    last_ckpt: str | None = (
+        str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
+    )
 
     total_updates = cfg.num_batches * cfg.updates_per_batch
     remaining = cfg.total_frames - frames
@@ -660,7 +682,9 @@ def train_ppo(
         _atomic_save(payload, ckpt_path)
         return str(ckpt_path)
 
-    env_factory = env_fn if isinstance(env_fn, EpisodeStatsEnvFactory) else EpisodeStatsEnvFactory(env_fn)
+    env_factory = (
+        env_fn if isinstance(env_fn, EpisodeStatsEnvFactory) else EpisodeStatsEnvFactory(env_fn)
+    )
     collector = _make_collector(env_factory, actor, cfg, device, remaining)
     # A resumed run must not replay the episodes of the first batches.
     collector.set_seed(cfg.seed + 1_000_003 * batches)
@@ -670,8 +694,14 @@ def train_ppo(
         batch_size=cfg.minibatch_size,
     )
     params_by_group = [g["params"] for g in optim.param_groups]
-    bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", desc="PPO",
-               disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.total_frames,
+        initial=frames,
+        unit="frame",
+        desc="PPO",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     start = time.perf_counter()
     new_frames = 0
     metrics: dict[str, float] = {}
@@ -702,13 +732,17 @@ def train_ppo(
                     loss_td = loss_module(batch)
                     aux_td = aux_loss(batch) if aux_loss is not None else None
                     total, terms = _total_loss(loss_td, aux_td, cfg.aux_loss_weight)
-                    _check_finite(terms, frames, batches + 1, epoch + 1, k + 1, updates + 1, last_ckpt)
+                    _check_finite(
+                        terms, frames, batches + 1, epoch + 1, k + 1, updates + 1, last_ckpt
+                    )
                     optim.zero_grad(set_to_none=True)
                     total.backward()
                     gnorm = 0.0
                     for params in params_by_group:
                         if cfg.max_grad_norm is not None:
-                            gnorm += float(torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm))
+                            gnorm += float(
+                                torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                            )
                     optim.step()
                     if hasattr(aux_loss, "step"):
                         aux_loss.step()
@@ -726,7 +760,9 @@ def train_ppo(
                             if isinstance(key, str) and not key.startswith("loss_"):
                                 v = aux_td[key]
                                 if isinstance(v, torch.Tensor) and v.numel() == 1:
-                                    sums[f"train/aux_{key}"] = sums.get(f"train/aux_{key}", 0.0) + float(v)
+                                    sums[f"train/aux_{key}"] = sums.get(
+                                        f"train/aux_{key}", 0.0
+                                    ) + float(v)
                     sums["train/grad_norm"] = sums.get("train/grad_norm", 0.0) + gnorm
             collector.update_policy_weights_()
             batches += 1
@@ -752,8 +788,11 @@ def train_ppo(
             if cfg.checkpoint_every and batches % cfg.checkpoint_every == 0:
                 last_ckpt = save()
             bar.update(n)
-            shown = {k.split("/")[-1]: f"{v:.3g}" for k, v in metrics.items()
-                     if k in ("train/reward", "train/success_rate", "time/frames_per_s")}
+            shown = {
+                k.split("/")[-1]: f"{v:.3g}"
+                for k, v in metrics.items()
+                if k in ("train/reward", "train/success_rate", "time/frames_per_s")
+            }
             bar.set_postfix(shown, refresh=False)
             t_collect0 = time.perf_counter()
     finally:
@@ -762,4 +801,3 @@ def train_ppo(
     last_ckpt = save() or last_ckpt
     elapsed = time.perf_counter() - start
     return PPOResult(frames, batches, updates, last_ckpt, metrics, new_frames / max(elapsed, 1e-9))
-
