@@ -57,7 +57,7 @@ from trl_staterep.modules import build_decoder, build_encoder, load_decoder, loa
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import evaluate_policy
-from trl_staterep.rl.frames import FrameSink, collect_scripted_frames, open_complete_dataset
+from trl_staterep.rl.frames import FrameSink, open_complete_dataset
 from trl_staterep.rl.models import make_ppo_models
 from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, resolve_device, train_ppo
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
@@ -79,7 +79,9 @@ def check_config(cfg: DictConfig) -> None:
             f"{cfg.encoder.pixel_policy!r}"
         )
     if cfg.frames.policy not in FRAME_POLICIES:
-        raise ValueError(f"frames.policy must be one of {FRAME_POLICIES}, got {cfg.frames.policy!r}")
+        raise ValueError(
+            f"frames.policy must be one of {FRAME_POLICIES}, got {cfg.frames.policy!r}"
+        )
     if cfg.frames.policy == "expert" and cfg.env.name != "PointMassPush":
         raise ValueError("frames.policy=expert exists for PointMassPush; KukaGrasp has 'scripted'")
     if not isinstance(cfg.vae.latent_dim, int) or cfg.vae.latent_dim < 1:
@@ -110,7 +112,9 @@ class _Prefixed:
         self.logger, self.prefix = logger, prefix
 
     def log_scalars(self, metrics: dict, step: int) -> None:
-        self.logger.log_scalars({f"{self.prefix}/{k.split('/', 1)[-1]}": v for k, v in metrics.items()}, step)
+        self.logger.log_scalars(
+            {f"{self.prefix}/{k.split('/', 1)[-1]}": v for k, v in metrics.items()}, step
+        )
 
 
 def env_factory(cfg: DictConfig, encoder: torch.nn.Module | None = None) -> PPOEnvFactory:
@@ -128,7 +132,11 @@ def env_factory(cfg: DictConfig, encoder: torch.nn.Module | None = None) -> PPOE
 
 def ppo_config(cfg: DictConfig, **overrides: Any) -> PPOConfig:
     """The PPO stage's settings, gathered from the ppo, encoder, collector and env nodes."""
-    ppo = {k: v for k, v in OmegaConf.to_container(cfg.ppo, resolve=True).items() if k not in _MODEL_KEYS}
+    ppo = {
+        k: v
+        for k, v in OmegaConf.to_container(cfg.ppo, resolve=True).items()
+        if k not in _MODEL_KEYS
+    }
     ppo.update(
         separate_losses=bool(cfg.encoder.critic_detach),
         aux_loss_weight=float(cfg.encoder.aux_weight),
@@ -154,28 +162,40 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
         print(f"[frames] reusing {len(ds)} frames at {path}")
         return ds
     env_kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
-    policy = "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
-    if policy in ("random", "expert"):
+    # PointMassPush's scripted policy is its expert pusher.
+    policy = (
+        "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
+    )
+    if policy in ("random", "expert", "scripted"):
         steps = env_kwargs.get("max_steps") or env_kwargs.get("max_episode_steps") or 200
         return collect_frames(
-            path, cfg.env.name, fr.size, policy=policy, image_size=cfg.env.image_size,
-            seed=fr.seed, episode_steps=int(steps), env_kwargs=env_kwargs, progress=cfg.progress,
-        )
-    if policy == "scripted":
-        return collect_scripted_frames(
-            path, fr.size, image_size=cfg.env.image_size, seed=fr.seed, env_kwargs=env_kwargs,
+            path,
+            cfg.env.name,
+            fr.size,
+            policy=policy,
+            image_size=cfg.env.image_size,
+            seed=fr.seed,
+            episode_steps=int(steps),
+            env_kwargs=env_kwargs,
             progress=cfg.progress,
         )
     # policy == "ppo": the frames a pixel-baseline PPO run trains on (write-up 001's dataset).
-    sink = FrameSink(path, fr.size, metadata={"env": cfg.env.name, "image_size": cfg.env.image_size})
+    sink = FrameSink(
+        path, fr.size, metadata={"env": cfg.env.name, "image_size": cfg.env.image_size}
+    )
     factory = env_factory(cfg)
     models = make_ppo_models(factory(), "cnn", device=resolve_device(cfg.device))
     logger = make_logger(cfg, run_dir, f"{cfg.run_name}-frames", resolved)
     train_ppo(
-        factory, models.actor, models.critic,
+        factory,
+        models.actor,
+        models.critic,
         ppo_config(cfg, total_frames=int(fr.size), separate_losses=False, aux_loss_weight=0.0),
-        _Prefixed(logger, "frames_ppo"), checkpoint_dir=run_dir / "frames_ppo",
-        resume=cfg.resume, on_batch=sink, progress=cfg.progress,
+        _Prefixed(logger, "frames_ppo"),
+        checkpoint_dir=run_dir / "frames_ppo",
+        resume=cfg.resume,
+        on_batch=sink,
+        progress=cfg.progress,
     )
     logger.finish()
     sink.dataset.metadata["complete"] = True
@@ -214,18 +234,32 @@ def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
     device = resolve_device(cfg.device)
     data = FrameData(frames, key="pixels", batch_size=v.batch_size, seed=cfg.seed, state_key=None)
     spec = {
-        "family": v.family, "latent_dim": v.latent_dim, "stochastic": True, "width": v.width,
-        "depth": v.depth, "norm": v.norm, "decoder_family": v.decoder_family,
-        "decoder_width": v.decoder_width, "decoder_depth": v.decoder_depth,
+        "family": v.family,
+        "latent_dim": v.latent_dim,
+        "stochastic": True,
+        "width": v.width,
+        "depth": v.depth,
+        "norm": v.norm,
+        "decoder_family": v.decoder_family,
+        "decoder_width": v.decoder_width,
+        "decoder_depth": v.decoder_depth,
     }
     enc_cfg = encoder_config(spec, data.input_fields())
     encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
     loss = make_loss({"loss": "vae", "beta": float(v.beta)}, encoder, decoder, frame_key="pixels")
     logger = make_logger(cfg, run_dir, f"{cfg.run_name}-encoder", resolved)
     result = train_encoder(
-        loss, data, run_dir=run_dir / "encoder", epochs=int(v.epochs),
-        optimizer={"name": "adam", "lr": float(v.lr)}, logger=logger, log_every=int(v.log_every),
-        resume=bool(cfg.resume), device=device, config=resolved, progress=cfg.progress,
+        loss,
+        data,
+        run_dir=run_dir / "encoder",
+        epochs=int(v.epochs),
+        optimizer={"name": "adam", "lr": float(v.lr)},
+        logger=logger,
+        log_every=int(v.log_every),
+        resume=bool(cfg.resume),
+        device=device,
+        config=resolved,
+        progress=cfg.progress,
     )
     logger.finish()
     info = {"source": "trained", "path": str(result.encoder_path), **result.summary()}
@@ -250,44 +284,80 @@ def stage_ppo(cfg: DictConfig, run_dir: Path, logger: RunLogger, encoder, decode
         factory = env_factory(cfg)
         encoder.train().requires_grad_(True)
         models = make_ppo_models(
-            factory(), "finetune", encoder=encoder.to(device),
-            freeze_batchnorm=cfg.encoder.freeze_batchnorm, device=device, **heads,
+            factory(),
+            "finetune",
+            encoder=encoder.to(device),
+            freeze_batchnorm=cfg.encoder.freeze_batchnorm,
+            device=device,
+            **heads,
         )
         if cfg.encoder.aux_weight > 0:
-            aux = RepresentationAuxLoss(VAELoss(encoder, decoder.to(device), beta=float(cfg.vae.beta)))
+            aux = RepresentationAuxLoss(
+                VAELoss(encoder, decoder.to(device), beta=float(cfg.vae.beta))
+            )
     else:
         factory = env_factory(cfg)
         models = make_ppo_models(
-            factory(), PIXEL_POLICIES[cfg.encoder.pixel_policy],
-            scale_pixels=cfg.encoder.scale_pixels, device=device, **heads,
+            factory(),
+            PIXEL_POLICIES[cfg.encoder.pixel_policy],
+            scale_pixels=cfg.encoder.scale_pixels,
+            device=device,
+            **heads,
         )
     ppo = ppo_config(cfg)
     every = int(cfg.eval.during_training_every)
     evaluate = None
     if every:
+
         def evaluate(frames: int) -> dict:
             res = run_episodes(cfg, factory, models.actor, int(cfg.eval.during_training_episodes))
             return res.scalars("eval/during/")
+
     result = train_ppo(
-        factory, models.actor, models.critic, ppo, logger, aux, encoder=models.encoder,
-        checkpoint_dir=run_dir / "checkpoints", resume=bool(cfg.resume), evaluate=evaluate,
-        eval_every=every, progress=cfg.progress,
+        factory,
+        models.actor,
+        models.critic,
+        ppo,
+        logger,
+        aux,
+        encoder=models.encoder,
+        checkpoint_dir=run_dir / "checkpoints",
+        resume=bool(cfg.resume),
+        evaluate=evaluate,
+        eval_every=every,
+        progress=cfg.progress,
         extra_checkpoint={"mode": mode, "architecture": models.architecture},
     )
     return models, factory, result
 
 
 # ============================================================================ 4. evaluation
-def run_episodes(cfg, factory: PPOEnvFactory, policy, episodes: int, split: str = "train",
-                 logger: RunLogger | None = None, step: int | None = None):
-    test_kwargs = OmegaConf.to_container(cfg.env.test_kwargs, resolve=True) if split == "test" else {}
+def run_episodes(
+    cfg,
+    factory: PPOEnvFactory,
+    policy,
+    episodes: int,
+    split: str = "train",
+    logger: RunLogger | None = None,
+    step: int | None = None,
+):
+    test_kwargs = (
+        OmegaConf.to_container(cfg.env.test_kwargs, resolve=True) if split == "test" else {}
+    )
     env = factory.with_kwargs(**test_kwargs)() if test_kwargs else factory()
     try:
         return evaluate_policy(
-            env, policy, num_episodes=episodes, seed=int(cfg.eval.seed),
-            success_threshold=cfg.env.success_threshold, logger=logger,
-            image_name=f"eval/episode_{split}" if (logger is not None and cfg.eval.image_strips) else None,
-            step=step, progress=cfg.progress,
+            env,
+            policy,
+            num_episodes=episodes,
+            seed=int(cfg.eval.seed),
+            success_threshold=cfg.env.success_threshold,
+            logger=logger,
+            image_name=f"eval/episode_{split}"
+            if (logger is not None and cfg.eval.image_strips)
+            else None,
+            step=step,
+            progress=cfg.progress,
         )
     finally:
         env.close()
@@ -298,13 +368,17 @@ def stage_evaluation(cfg: DictConfig, logger: RunLogger, models, factory, frames
     splits = ["train"] + (["test"] if (cfg.eval.test_split and cfg.env.test_kwargs) else [])
     out = {}
     for split in splits:
-        res = run_episodes(cfg, factory, models.actor, int(cfg.eval.episodes), split, logger, frames)
+        res = run_episodes(
+            cfg, factory, models.actor, int(cfg.eval.episodes), split, logger, frames
+        )
         logger.log_scalars(res.scalars(f"eval/{split}/"), step=frames)
         out[split] = {k: v for k, v in res.to_dict().items() if k not in ("rewards", "lengths")}
         ci = res.success_ci or res.reward_ci
         rate = res.success_rate if res.success_rate is not None else res.mean_reward
-        print(f"[eval] {split}: success/mean reward {rate:.3f} (95% CI {ci[0]:.3f}-{ci[1]:.3f}) "
-              f"over {res.num_episodes} episodes, mean length {res.mean_length:.1f}")
+        print(
+            f"[eval] {split}: success/mean reward {rate:.3f} (95% CI {ci[0]:.3f}-{ci[1]:.3f}) "
+            f"over {res.num_episodes} episodes, mean length {res.mean_length:.1f}"
+        )
     return out
 
 
@@ -323,7 +397,11 @@ def stage_report(cfg: DictConfig, run_dir: Path, logger: RunLogger, summary: dic
         f"# {cfg.run_name}",
         "",
         f"PPO on {cfg.env.name}, encoder mode `{cfg.encoder.mode}`"
-        + (f", latent {cfg.vae.latent_dim}, beta {cfg.vae.beta}" if cfg.encoder.mode != "none" else "")
+        + (
+            f", latent {cfg.vae.latent_dim}, beta {cfg.vae.beta}"
+            if cfg.encoder.mode != "none"
+            else ""
+        )
         + f", seed {cfg.seed}, {summary['ppo']['frames']} env steps.",
         "",
         "| split | episodes | success rate | 95% CI | mean reward | mean length |",
@@ -385,16 +463,22 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     summary = {
         "run_name": cfg.run_name,
         "config": {
-            "mode": mode, "env": cfg.env.name, "latent_dim": int(cfg.vae.latent_dim),
-            "beta": float(cfg.vae.beta), "seed": int(cfg.seed),
+            "mode": mode,
+            "env": cfg.env.name,
+            "latent_dim": int(cfg.vae.latent_dim),
+            "beta": float(cfg.vae.beta),
+            "seed": int(cfg.seed),
             "pixel_policy": cfg.encoder.pixel_policy if mode == "none" else None,
             "critic_detach": bool(cfg.encoder.critic_detach) if mode == "finetune" else None,
         },
         "frames": frames_info,
         "encoder": encoder_info,
         "ppo": {
-            "frames": result.frames, "batches": result.batches, "updates": result.updates,
-            "checkpoint": result.checkpoint, "frames_per_second": result.frames_per_second,
+            "frames": result.frames,
+            "batches": result.batches,
+            "updates": result.updates,
+            "checkpoint": result.checkpoint,
+            "frames_per_second": result.frames_per_second,
             "last": result.last_metrics,
         },
         "eval": evaluation,

@@ -34,17 +34,33 @@ from trl_staterep.rl.evaluation import t_interval
 
 # Write-up 001, figure 8 (single seed, 100 episodes; read off the figure, about +-0.01).
 WRITEUP_001 = {
-    (1, 0.1): 0.39, (1, 1.0): 0.31, (1, 10.0): 0.41,
-    (2, 0.1): 0.51, (2, 1.0): 0.51, (2, 10.0): 0.38,
-    (3, 0.1): 0.44, (3, 1.0): 0.42, (3, 10.0): 0.47,
-    (4, 0.1): 0.44, (4, 1.0): 0.35,
-    (5, 0.1): 0.32, (5, 1.0): 0.37, (5, 10.0): 0.52,
-    (7, 0.1): 0.44, (7, 10.0): 0.44,
-    (10, 0.1): 0.54, (10, 1.0): 0.11, (10, 10.0): 0.01,
-    (25, 0.1): 0.47, (25, 1.0): 0.02,
-    (50, 0.1): 0.38, (50, 1.0): 0.00,
-    (100, 0.1): 0.23, (100, 1.0): 0.00,
-    (1000, 0.1): 0.35, (1000, 1.0): 0.00,
+    (1, 0.1): 0.39,
+    (1, 1.0): 0.31,
+    (1, 10.0): 0.41,
+    (2, 0.1): 0.51,
+    (2, 1.0): 0.51,
+    (2, 10.0): 0.38,
+    (3, 0.1): 0.44,
+    (3, 1.0): 0.42,
+    (3, 10.0): 0.47,
+    (4, 0.1): 0.44,
+    (4, 1.0): 0.35,
+    (5, 0.1): 0.32,
+    (5, 1.0): 0.37,
+    (5, 10.0): 0.52,
+    (7, 0.1): 0.44,
+    (7, 10.0): 0.44,
+    (10, 0.1): 0.54,
+    (10, 1.0): 0.11,
+    (10, 10.0): 0.01,
+    (25, 0.1): 0.47,
+    (25, 1.0): 0.02,
+    (50, 0.1): 0.38,
+    (50, 1.0): 0.00,
+    (100, 0.1): 0.23,
+    (100, 1.0): 0.00,
+    (1000, 0.1): 0.35,
+    (1000, 1.0): 0.00,
 }
 WRITEUP_001_BASELINE = 0.42
 
@@ -64,7 +80,9 @@ def load_runs(sweep_dir: Path) -> list[dict[str, Any]]:
     return runs
 
 
-def run_value(summary: dict, split: str, metric: str) -> tuple[float, tuple[float, float] | None] | None:
+def run_value(
+    summary: dict, split: str, metric: str
+) -> tuple[float, tuple[float, float] | None] | None:
     """``(value, per-run CI)`` of one run, or None if the split was not evaluated."""
     ev = summary["eval"].get(split)
     if ev is None:
@@ -87,8 +105,12 @@ def aggregate(runs: list[dict], split: str, metric: str) -> list[dict[str, Any]]
     for s in runs:
         c = s["config"]
         latent = c["mode"] != "none"
-        key = (c["mode"], c.get("pixel_policy"), c["latent_dim"] if latent else None,
-               float(c["beta"]) if latent else None)
+        key = (
+            c["mode"],
+            c.get("pixel_policy"),
+            c["latent_dim"] if latent else None,
+            float(c["beta"]) if latent else None,
+        )
         v = run_value(s, split, metric)
         if v is not None:
             groups[key].append((v[0], v[1], int(c["seed"])))
@@ -104,14 +126,23 @@ def aggregate(runs: list[dict], split: str, metric: str) -> list[dict[str, Any]]
         else:
             ci = vals[0][1] or (float("nan"), float("nan"))
         ref = WRITEUP_001.get((latent, beta)) if latent is not None else WRITEUP_001_BASELINE
-        rows.append({
-            "mode": mode, "pixel_policy": pixel_policy, "latent_dim": latent, "beta": beta,
-            "seeds": sorted(seed for _, _, seed in vals), "n": len(xs),
-            "mean": float(np.mean(xs)), "ci": [float(ci[0]), float(ci[1])],
-            "test_mean": float(np.mean(tests[key])) if tests.get(key) else None,
-            "writeup_001": ref,
-        })
-    rows.sort(key=lambda r: (r["latent_dim"] is not None, r["mode"], r["latent_dim"] or 0, r["beta"] or 0))
+        rows.append(
+            {
+                "mode": mode,
+                "pixel_policy": pixel_policy,
+                "latent_dim": latent,
+                "beta": beta,
+                "seeds": sorted(seed for _, _, seed in vals),
+                "n": len(xs),
+                "mean": float(np.mean(xs)),
+                "ci": [float(ci[0]), float(ci[1])],
+                "test_mean": float(np.mean(tests[key])) if tests.get(key) else None,
+                "writeup_001": ref,
+            }
+        )
+    rows.sort(
+        key=lambda r: (r["latent_dim"] is not None, r["mode"], r["latent_dim"] or 0, r["beta"] or 0)
+    )
     return rows
 
 
@@ -133,13 +164,22 @@ def heatmap(rows: list[dict], path: Path, title: str, mode: str = "frozen") -> P
         i, j = latents.index(r["latent_dim"]), betas.index(r["beta"])
         grid[i, j], counts[i, j] = r["mean"], r["n"]
     fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(betas), 1.2 + 0.5 * len(latents)))
-    im = ax.imshow(grid, cmap="viridis", vmin=0.0, vmax=max(1e-6, float(np.nanmax(grid))), aspect="auto")
+    im = ax.imshow(
+        grid, cmap="viridis", vmin=0.0, vmax=max(1e-6, float(np.nanmax(grid))), aspect="auto"
+    )
     for i in range(len(latents)):
         for j in range(len(betas)):
             if not np.isnan(grid[i, j]):
                 light = grid[i, j] < 0.6 * np.nanmax(grid)
-                ax.text(j, i, f"{grid[i, j]:.2f}\n(n={counts[i, j]})", ha="center", va="center",
-                        fontsize=8, color="white" if light else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{grid[i, j]:.2f}\n(n={counts[i, j]})",
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="white" if light else "black",
+                )
     ax.set_xticks(range(len(betas)), [f"{b:g}" for b in betas])
     ax.set_yticks(range(len(latents)), [str(v) for v in latents])
     ax.set_xlabel("beta")
@@ -174,8 +214,12 @@ def markdown(rows: list[dict], split: str, metric: str, n_runs: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summarise(sweep_dir: str | Path, out: str | Path | None = None, split: str = "train",
-              metric: str = "success_rate") -> dict[str, Any]:
+def summarise(
+    sweep_dir: str | Path,
+    out: str | Path | None = None,
+    split: str = "train",
+    metric: str = "success_rate",
+) -> dict[str, Any]:
     """Write the heat map(s), ``summary.md`` and ``summary.json``; returns the figures.
 
     Raises:
@@ -200,15 +244,24 @@ def summarise(sweep_dir: str | Path, out: str | Path | None = None, split: str =
     rows = aggregate(runs, split, metric)
     images = []
     for mode in ("frozen", "finetune"):
-        img = heatmap(rows, out / f"heatmap_{mode}_{split}.png",
-                      f"PPO {metric.replace('_', ' ')} ({split} objects), {mode} encoder, mean over seeds",
-                      mode)
+        img = heatmap(
+            rows,
+            out / f"heatmap_{mode}_{split}.png",
+            f"PPO {metric.replace('_', ' ')} ({split} objects), {mode} encoder, mean over seeds",
+            mode,
+        )
         if img is not None:
             images.append(str(img))
     md = markdown(rows, split, metric, len(runs))
     (out / "summary.md").write_text(md)
-    result = {"sweep_dir": str(sweep_dir), "split": split, "metric": metric, "runs": len(runs),
-              "rows": rows, "heatmaps": images}
+    result = {
+        "sweep_dir": str(sweep_dir),
+        "split": split,
+        "metric": metric,
+        "runs": len(runs),
+        "rows": rows,
+        "heatmaps": images,
+    }
     (out / "summary.json").write_text(json.dumps(result, indent=2))
     return result
 

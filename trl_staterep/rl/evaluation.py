@@ -65,7 +65,9 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"wilson_interval: n must be an int >= 1, got {n!r}")
     if not isinstance(successes, (int, np.integer)) or not 0 <= successes <= n:
-        raise ValueError(f"wilson_interval: successes must be an int in [0, {n}], got {successes!r}")
+        raise ValueError(
+            f"wilson_interval: successes must be an int in [0, {n}], got {successes!r}"
+        )
     z = _normal_quantile(0.5 + _check_confidence(confidence) / 2)
     p = successes / n
     denom = 1 + z * z / n
@@ -89,7 +91,9 @@ def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float
 
     x = np.asarray(values, dtype=float)
     if x.ndim != 1 or x.size == 0 or not np.isfinite(x).all():
-        raise ValueError(f"t_interval: values must be a non-empty 1-D list of finite numbers, got {values!r}")
+        raise ValueError(
+            f"t_interval: values must be a non-empty 1-D list of finite numbers, got {values!r}"
+        )
     conf = _check_confidence(confidence)
     if x.size == 1:
         return float("nan"), float("nan")
@@ -114,7 +118,9 @@ def bootstrap_interval(
             f"bootstrap_interval: values must be a non-empty 1-D list of finite numbers, got {values!r}"
         )
     if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 1:
-        raise ValueError(f"bootstrap_interval: n_resamples must be an int >= 1, got {n_resamples!r}")
+        raise ValueError(
+            f"bootstrap_interval: n_resamples must be an int >= 1, got {n_resamples!r}"
+        )
     conf = _check_confidence(confidence)
     rng = np.random.default_rng(seed)
     means = x[rng.integers(0, x.size, size=(n_resamples, x.size))].mean(axis=1)
@@ -255,7 +261,9 @@ def evaluate_policy(
     try:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             for ep in tqdm(range(num_episodes), desc="eval", disable=not progress, leave=False):
-                td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+                td = env.rollout(
+                    max_steps, policy, break_when_any_done=True, auto_cast_to_device=True
+                )
                 done = td.get(("next", "done")).reshape(-1)
                 if not bool(done[-1]):
                     raise ValueError(

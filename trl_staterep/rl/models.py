@@ -188,7 +188,9 @@ class EncoderMean(nn.Module):
         torch.Size([2, 4])
     """
 
-    def __init__(self, encoder: nn.Module, key: NestedKey = "pixels", freeze_batchnorm: bool = True):
+    def __init__(
+        self, encoder: nn.Module, key: NestedKey = "pixels", freeze_batchnorm: bool = True
+    ):
         super().__init__()
         spec = getattr(encoder, "input_spec", None)
         shape = spec.get("shape") if isinstance(spec, Mapping) else None
@@ -230,7 +232,9 @@ def _orthogonal_(module: nn.Module, gain: float) -> None:
                 nn.init.zeros_(m.bias)
 
 
-def _head(in_features: int, hidden: Sequence[int], activation: str, out: int, gain: float) -> nn.Module:
+def _head(
+    in_features: int, hidden: Sequence[int], activation: str, out: int, gain: float
+) -> nn.Module:
     body, n = _mlp(in_features, hidden, activation)
     _orthogonal_(body, math.sqrt(2))
     last = nn.Linear(n, out)
@@ -242,7 +246,11 @@ def _action_spec(env) -> Any:
     spec = getattr(env, "action_spec_unbatched", None)
     if spec is None:
         spec = env.action_spec
-    if not spec.dtype.is_floating_point or not hasattr(spec, "space") or not hasattr(spec.space, "low"):
+    if (
+        not spec.dtype.is_floating_point
+        or not hasattr(spec, "space")
+        or not hasattr(spec.space, "low")
+    ):
         raise TypeError(
             "make_ppo_models: the env needs a continuous bounded (Box) action spec; got "
             f"{type(spec).__name__} with dtype {spec.dtype}"

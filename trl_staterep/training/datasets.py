@@ -114,17 +114,27 @@ def _images_to_float(x: torch.Tensor) -> torch.Tensor:
 # ============================================================================ generation
 
 
-def _frame_policy(name: str, env, seed: int):
+def _frame_policy(name: str, env_name: str, env, seed: int, env_kwargs: Mapping[str, Any]):
+    """A callable ``(obs, info) -> action`` for one episode."""
     if name == "random":
         env.action_space.seed(seed)
-        return lambda obs: env.action_space.sample()
+        return lambda obs, info: env.action_space.sample()
     if name == "expert":
         from trl_staterep.data.expert import ScriptedPusher
 
         pusher = ScriptedPusher()
         pusher.reset()
-        return pusher
-    raise ValueError(f"policy must be 'random' or 'expert', got {name!r}.")
+        return lambda obs, info: pusher(obs)
+    if name == "scripted":
+        from trl_staterep.envs.kuka_scripted import ScriptedGraspPolicy
+
+        grasp = ScriptedGraspPolicy(
+            dv=float(env_kwargs.get("dv", 0.06)),
+            remove_height_hack=bool(env_kwargs.get("remove_height_hack", True)),
+        )
+        grasp.reset()
+        return grasp
+    raise ValueError(f"policy must be 'random', 'expert' or 'scripted', got {name!r}.")
 
 
 def _frame_row(env_name: str, env, obs: Any, info: Mapping[str, Any], image: np.ndarray) -> dict:
@@ -167,7 +177,8 @@ def collect_frames(
         path: dataset folder (created, or opened and completed).
         env: ``"PointMassPush"`` or ``"KukaGrasp"``.
         n_frames: number of frames (rows).
-        policy: ``"random"`` (uniform actions) or ``"expert"`` (PointMassPush's scripted pusher).
+        policy: ``"random"`` (uniform actions), ``"expert"`` (PointMassPush's scripted
+            pusher) or ``"scripted"`` (KukaGrasp's grasp script on privileged object poses).
         image_size: side of the square images.
         seed: seed of the first episode.
         episode_steps: most actions per episode.
@@ -190,10 +201,12 @@ def collect_frames(
 
     if env not in _ENV_IDS:
         raise ValueError(f"env must be one of {sorted(_ENV_IDS)}, got {env!r}.")
-    if policy not in ("random", "expert"):
-        raise ValueError(f"policy must be 'random' or 'expert', got {policy!r}.")
+    if policy not in ("random", "expert", "scripted"):
+        raise ValueError(f"policy must be 'random', 'expert' or 'scripted', got {policy!r}.")
     if policy == "expert" and env != "PointMassPush":
         raise ValueError(f"policy='expert' exists for PointMassPush only, not {env!r}.")
+    if policy == "scripted" and env != "KukaGrasp":
+        raise ValueError(f"policy='scripted' exists for KukaGrasp only, not {env!r}.")
     n_frames = _check_int("n_frames", n_frames, 1)
     image_size = _check_int("image_size", image_size, 8)
     seed = _check_int("seed", seed, 0)
@@ -226,12 +239,13 @@ def collect_frames(
             while len(ds) < n_frames:
                 ep_seed = seed + episode
                 obs, info = gym_env.reset(seed=ep_seed)
-                act = _frame_policy(policy, gym_env, ep_seed)
+                act = _frame_policy(policy, env, gym_env, ep_seed, kwargs)
                 rows = [_frame_row(env, gym_env, obs, info, gym_env.render())]
                 for _ in range(episode_steps):
-                    obs, _, terminated, truncated, info = gym_env.step(act(obs))
+                    obs, _, terminated, truncated, info = gym_env.step(act(obs, info))
                     rows.append(_frame_row(env, gym_env, obs, info, gym_env.render()))
-                    done = terminated or truncated or (policy == "expert" and info["is_success"])
+                    success = info.get("is_success", False)  # PointMassPush's expert stops there
+                    done = terminated or truncated or (policy == "expert" and success)
                     if done or len(ds) + len(rows) >= n_frames:
                         break
                 rows = rows[: n_frames - len(ds)]

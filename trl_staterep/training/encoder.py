@@ -701,6 +701,25 @@ def train_encoder(
     log_mark = None
     stack_outputs = True  # loss outputs are 0-d: one stack per step
     keys: list[str] | None = None
+
+    def save():
+        # Everything a resume needs, read from the loop's current state.
+        return _save_checkpoint(
+            ckpt_dir,
+            loss_module,
+            encoder,
+            decoder,
+            opt,
+            epoch,
+            step,
+            history,
+            first_loss,
+            run_config,
+            schedule_unit,
+            keep_checkpoints,
+            last_ckpt,
+        )
+
     bar = tqdm(
         total=total_steps,
         initial=min(step, total_steps) if total_steps else step,
@@ -773,21 +792,7 @@ def train_encoder(
                 )
             _log_figures(loss_module, epoch, step, visuals, preview, eval_set, logger, run_dir)
             if epoch % checkpoint_every == 0 or done():
-                last_ckpt = _save_checkpoint(
-                    ckpt_dir,
-                    loss_module,
-                    encoder,
-                    decoder,
-                    opt,
-                    epoch,
-                    step,
-                    history,
-                    first_loss,
-                    run_config,
-                    schedule_unit,
-                    keep_checkpoints,
-                    last_ckpt,
-                )
+                last_ckpt = save()
                 saved_step = step
             if on_epoch_end is not None:
                 stop = on_epoch_end(
@@ -806,21 +811,7 @@ def train_encoder(
 
     if saved_step != step:
         # Stopped between checkpoints (checkpoint_every > 1 and a callback or `steps` ended it).
-        last_ckpt = _save_checkpoint(
-            ckpt_dir,
-            loss_module,
-            encoder,
-            decoder,
-            opt,
-            epoch,
-            step,
-            history,
-            first_loss,
-            run_config,
-            schedule_unit,
-            keep_checkpoints,
-            last_ckpt,
-        )
+        last_ckpt = save()
     encoder_path = run_dir / "encoder.pt"
     final_extra = {
         "epoch": epoch,
