@@ -20,8 +20,10 @@ from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import (
     bootstrap_interval,
+    evaluate_gym_policy,
     evaluate_policy,
     image_strip,
+    summarise_episodes,
     t_interval,
     wilson_interval,
 )
@@ -333,6 +335,35 @@ def test_confidence_intervals_known_values():
         wilson_interval(5, 4)
     with pytest.raises(ValueError, match="confidence"):
         t_interval([1.0, 2.0], confidence=95)
+
+
+def test_summarise_episodes_known_answer_and_bad_input():
+    res = summarise_episodes([1.0, 0.0, 1.0, 1.0], [3, 20, 5, 4], success_threshold=0.5)
+    assert res.success_rate == 0.75 and res.mean_length == 8.0 and res.mean_reward == 0.75
+    assert res.success_ci == pytest.approx(wilson_interval(3, 4))
+    assert summarise_episodes([0.0, 0.0], [20, 20]).reward_ci == (0.0, 0.0)
+    with pytest.raises(ValueError, match="equally long"):
+        summarise_episodes([1.0], [3, 4])
+
+
+def test_evaluate_gym_policy_reference_policies_on_kuka():
+    """The scripted grasp reads privileged poses from ``info``; reruns are reproducible."""
+    import gymnasium as gym
+
+    from trl_staterep.envs.kuka_scripted import ScriptedGraspPolicy
+
+    env = gym.make("trl_staterep/KukaGrasp-v0", image_size=32, num_objects=2, max_steps=8)
+    try:
+        res = evaluate_gym_policy(env, ScriptedGraspPolicy(), num_episodes=3, seed=5)
+        again = evaluate_gym_policy(env, ScriptedGraspPolicy(), num_episodes=3, seed=5)
+        assert res.rewards == again.rewards and res.lengths == again.lengths
+        assert all(1 <= n <= 8 for n in res.lengths) and res.mean_length < 8  # it grasps early
+        rnd = evaluate_gym_policy(env, lambda o, i: env.action_space.sample(), 2, seed=5)
+        assert rnd.num_episodes == 2 and set(rnd.rewards) <= {0.0, 1.0}
+        with pytest.raises(ValueError, match="num_episodes"):
+            evaluate_gym_policy(env, ScriptedGraspPolicy(), num_episodes=0)
+    finally:
+        env.close()
 
 
 def test_evaluate_policy_returns_ci_containing_mean(tmp_path):

@@ -4,8 +4,9 @@
   MLP / fine-tuned shared encoder (``ActorValueOperator``), TanhNormal policies.
 - :mod:`~trl_staterep.rl.ppo` -- ``PPOConfig`` and ``train_ppo``: TorchRL ``Collector``, GAE
   each epoch, ``ClipPPOLoss``, auxiliary-loss hook, atomic checkpoints and resume.
-- :mod:`~trl_staterep.rl.evaluation` -- ``evaluate_policy`` (deterministic) and Wilson / t /
-  bootstrap intervals.
+- :mod:`~trl_staterep.rl.evaluation` -- ``evaluate_policy`` (deterministic),
+  ``evaluate_gym_policy`` (reference policies on gymnasium envs) and Wilson / t / bootstrap
+  intervals.
 - :mod:`~trl_staterep.rl.envs` -- ``PPOEnvFactory``: picklable env (+ frozen encoder) factory.
 - :mod:`~trl_staterep.rl.frames` -- frame datasets from scripted or PPO behaviour.
 """
@@ -14,7 +15,9 @@ from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import (
     EvalResult,
     bootstrap_interval,
+    evaluate_gym_policy,
     evaluate_policy,
+    summarise_episodes,
     t_interval,
     wilson_interval,
 )
@@ -37,10 +40,12 @@ __all__ = [
     "PPOResult",
     "RepresentationAuxLoss",
     "bootstrap_interval",
+    "evaluate_gym_policy",
     "evaluate_policy",
     "load_ppo_checkpoint",
     "make_ppo_loss",
     "make_ppo_models",
+    "summarise_episodes",
     "t_interval",
     "train_ppo",
     "wilson_interval",

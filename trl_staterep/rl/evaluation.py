@@ -14,7 +14,7 @@ seeds it is too narrow -- prefer the t-interval there).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -25,8 +25,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 __all__ = [
     "EvalResult",
     "bootstrap_interval",
+    "evaluate_gym_policy",
     "evaluate_policy",
     "image_strip",
+    "summarise_episodes",
     "t_interval",
     "wilson_interval",
 ]
@@ -282,7 +284,28 @@ def evaluate_policy(
             policy.train(was_training)
     if strip is not None:
         logger.log_image(image_name, strip, step=step)
-    r = np.asarray(rewards)
+    return summarise_episodes(rewards, lengths, success_threshold, confidence)
+
+
+def summarise_episodes(
+    rewards: Sequence[float],
+    lengths: Sequence[int],
+    success_threshold: float | None = 0.5,
+    confidence: float = 0.95,
+) -> EvalResult:
+    """Per-episode rewards and lengths -> :class:`EvalResult` (t and Wilson intervals).
+
+    Example:
+        >>> res = summarise_episodes([1.0, 0.0, 1.0, 1.0], [3, 20, 5, 4])
+        >>> res.success_rate, res.mean_length
+        (0.75, 8.0)
+    """
+    if len(rewards) != len(lengths) or not len(rewards):
+        raise ValueError(
+            f"summarise_episodes: rewards and lengths must be non-empty and equally long, "
+            f"got {len(rewards)} and {len(lengths)}"
+        )
+    r = np.asarray(rewards, dtype=np.float64)
     reward_ci = t_interval(r, confidence) if r.size > 1 else (float("nan"), float("nan"))
     if r.size > 1 and r.std() == 0:
         reward_ci = (float(r.mean()), float(r.mean()))
@@ -300,5 +323,59 @@ def evaluate_policy(
         success_ci=success_ci,
         confidence=confidence,
         rewards=[float(v) for v in r],
-        lengths=lengths,
+        lengths=[int(n) for n in lengths],
     )
+
+
+def evaluate_gym_policy(
+    env,
+    policy: Callable[[Any, dict], Any],
+    num_episodes: int = 100,
+    seed: int | None = 0,
+    *,
+    success_threshold: float | None = 0.5,
+    max_steps: int = 10_000,
+    confidence: float = 0.95,
+    progress: bool = False,
+) -> EvalResult:
+    """:func:`evaluate_policy` for a gymnasium env and a policy that reads ``info``.
+
+    Reference policies -- uniform random actions, KukaGrasp's scripted grasp, which needs the
+    privileged object poses in ``info`` -- are plain callables ``policy(obs, info) ->
+    action`` on the gymnasium env; a ``reset()`` method, if any, is called before each
+    episode. As in :func:`evaluate_policy`, the env is seeded once, before the first episode.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> import trl_staterep.envs  # registers the ids
+        >>> env = gym.make("trl_staterep/PointMassPush-v0", max_episode_steps=5)
+        >>> res = evaluate_gym_policy(env, lambda obs, info: env.action_space.sample(),
+        ...                           num_episodes=2, success_threshold=None)
+        >>> res.num_episodes, res.mean_length
+        (2, 5.0)
+    """
+    from tqdm.auto import tqdm
+
+    if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
+        raise ValueError(
+            f"evaluate_gym_policy: num_episodes must be an int >= 1, got {num_episodes!r}"
+        )
+    rewards: list[float] = []
+    lengths: list[int] = []
+    for ep in tqdm(range(num_episodes), desc="eval", disable=not progress, leave=False):
+        obs, info = env.reset(seed=None if (seed is None or ep) else int(seed))
+        if hasattr(policy, "reset"):
+            policy.reset()
+        total, steps, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+            total += float(reward)
+            steps += 1
+            done = terminated or truncated
+            if steps >= max_steps and not done:
+                raise ValueError(
+                    f"evaluate_gym_policy: episode {ep} did not end within max_steps={max_steps}"
+                )
+        rewards.append(total)
+        lengths.append(steps)
+    return summarise_episodes(rewards, lengths, success_threshold, confidence)
