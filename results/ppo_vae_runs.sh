@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The runs behind results/ppo_vae.md. Usage: results/ppo_vae_runs.sh A|B  (two queues, one core each)
+# The runs behind results/ppo_vae.md. Usage: results/ppo_vae_runs.sh A|B  (two queues, one core each:
+#   taskset -c 0 nice -n 5 results/ppo_vae_runs.sh A & taskset -c 1 nice -n 5 results/ppo_vae_runs.sh B &)
 # Every run: write-up 001 PPO defaults (100k frames, 2048/batch, 10 epochs, minibatch 1024,
 # lr 1e-4), 100 deterministic evaluation episodes per object split, one torch thread.
 # Frozen / finetune share one encoder: a conv VAE (latent 10, beta 0.1) trained in frozen-s0
@@ -25,7 +26,6 @@ case "$1" in
     run finetune-s0 encoder=finetune seed=0 encoder.checkpoint=$ENC
     run frozen-s1 encoder=frozen seed=1 encoder.checkpoint=$ENC
     run finetune-s1 encoder=finetune seed=1 encoder.checkpoint=$ENC
-    run finetune-s2 encoder=finetune seed=2 encoder.checkpoint=$ENC
     ;;
   B)
     run none-s0 encoder=none seed=0
@@ -33,5 +33,6 @@ case "$1" in
     run none-s2 encoder=none seed=2
     wait_for_encoder
     run frozen-s2 encoder=frozen seed=2 encoder.checkpoint=$ENC
+    run finetune-s2 encoder=finetune seed=2 encoder.checkpoint=$ENC
     ;;
 esac

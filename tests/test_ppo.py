@@ -197,13 +197,39 @@ def test_lr_and_clip_annealing():
     assert first["train/lr"] == pytest.approx(1e-4 * 5 / 8)
 
 
-@pytest.mark.slow
-def test_process_backend_trains_with_two_collectors():
+def _check_batches_come_from_current_weights(backend: str):
+    """Every batch's stored log-probs are the learner's current policy: weights were synced."""
     m = make_ppo_models(env_fn(), "mlp_pixels")
     before = params(m.actor)
-    res = train_ppo(env_fn, m.actor, m.critic, {**TINY, "backend": "process", "num_collectors": 2},
-                    progress=False)
-    assert res.frames == 64 and changed(before, m.actor)
+    gaps: list[float] = []
+
+    def on_batch(batch):
+        with torch.no_grad():
+            dist = m.actor.get_dist(batch.copy())
+            lp = dist.log_prob(batch["action"]).reshape(-1)
+        gaps.append(float((lp - batch["action_log_prob"].reshape(-1)).abs().max()))
+
+    cfg = {**TINY, "total_frames": 96, "backend": backend, "num_collectors": 2}
+    res = train_ppo(env_fn, m.actor, m.critic, cfg, on_batch=on_batch, progress=False)
+    assert res.frames == 96 and res.batches == 3 and changed(before, m.actor)
+    # Measured: < 1e-6 when synced; with the weight push disabled, 0.07 and 0.14 after 1 and 2 updates.
+    assert len(gaps) == 3 and max(gaps) < 1e-3, gaps
+
+
+@pytest.mark.slow
+def test_process_backend_trains_with_two_collectors_and_synced_weights():
+    _check_batches_come_from_current_weights("process")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the distributed extra")
+def test_ray_backend_trains_with_two_collectors_and_synced_weights():
+    import ray
+
+    try:
+        _check_batches_come_from_current_weights("ray")
+    finally:
+        ray.shutdown()
 
 
 def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():

@@ -405,11 +405,13 @@ def _make_collector(env_fn: Callable, actor, cfg: PPOConfig, device: torch.devic
     )
     if cfg.backend == "direct":
         return Collector(env_fn, actor, **kwargs)
-    if cfg.backend == "ray" and importlib.util.find_spec("ray") is None:
-        raise ImportError(
-            "PPOConfig.backend='ray' needs the ray package: pip install 'trl_staterep[distributed]' "
-            "(or use backend='process')"
-        )
+    if cfg.backend == "ray":
+        if importlib.util.find_spec("ray") is None:
+            raise ImportError(
+                "PPOConfig.backend='ray' needs the ray package: pip install "
+                "'trl_staterep[distributed]' (or use backend='process')"
+            )
+        return _make_ray_collector(env_fn, actor, cfg, kwargs)
     return Collector(
         env_fn,
         actor,
@@ -418,6 +420,39 @@ def _make_collector(env_fn: Callable, actor, cfg: PPOConfig, device: torch.devic
         sync=cfg.sync,
         **kwargs,
     )
+
+
+def _make_ray_collector(env_fn: Callable, actor, cfg: PPOConfig, kwargs: dict):
+    """TorchRL's ``RayCollector`` with weights pushed through Ray's object store.
+
+    torchrl 0.14's default Ray scheme (``RayWeightSyncScheme``) opens a gloo process group
+    that did not form here (its store wait timed out after 60 s with two collectors on one
+    machine); the ``RayWeightUpdater`` path puts the learner's weights in the object store
+    and has every actor load them before its next batch (calls on one actor run in order).
+    """
+    from tensordict import TensorDict
+    from torchrl.collectors import Collector
+    from torchrl.collectors.weight_update import RayWeightUpdater
+
+    # RayCollector hands per-worker options to the collectors it starts on its actors.
+    kwargs["collector_kwargs"] = {
+        "auto_register_policy_transforms": kwargs.pop("auto_register_policy_transforms")
+    }
+    # A view of the actor's parameters: the optimiser's in-place steps are what gets sent.
+    updater = RayWeightUpdater(TensorDict.from_module(actor).data, remote_collectors=[])
+    collector = Collector(
+        env_fn,
+        actor,
+        backend="ray",
+        num_collectors=cfg.num_collectors,
+        sync=cfg.sync,
+        weight_updater=updater,
+        **kwargs,
+    )
+    # The actors exist only once the collector does.
+    updater.remote_collectors = list(collector.remote_collectors)
+    updater._batches_since_weight_update = [0] * len(updater.remote_collectors)
+    return collector
 
 
 def _param_groups(loss_module: nn.Module, aux_loss, encoder: nn.Module | None, cfg: PPOConfig):
