@@ -10,7 +10,9 @@ reward) over seeds and writes, into ``SWEEP_DIR`` (or ``--out``):
   seeds (a single seed gets its run's 95 % Wilson interval over episodes), the test-split
   mean and the write-up's single-seed figure; pixel-baseline runs (``encoder.mode=none``)
   get their own rows;
-- ``summary.json``: the same figures.
+- ``summary.json``: the same figures;
+- ``curves_train_success_rate.png``: the training success rate (csv logs) against frames,
+  mean over seeds per group.
 
 Usage::
 
@@ -191,6 +193,51 @@ def heatmap(rows: list[dict], path: Path, title: str, mode: str = "frozen") -> P
     return path
 
 
+def _group_label(config: dict) -> str:
+    if config["mode"] == "none":
+        return f"pixels ({config.get('pixel_policy')})"
+    return f"{config['mode']} lat{config['latent_dim']} beta{float(config['beta']):g}"
+
+
+def learning_curves(runs: list[dict], path: Path, scalar: str = "train/success_rate") -> Path | None:
+    """Mean (over seeds) of a csv scalar against frames, one line per group, seeds shaded.
+
+    Reads ``<run>/csv/<run_name>/scalars/<scalar>.csv`` (``frames,value`` rows, as
+    ``RunLogger`` writes them); runs without that file are skipped.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves: dict[str, list[np.ndarray]] = defaultdict(list)
+    for s in runs:
+        files = sorted(Path(s["_path"]).glob(f"csv/*/scalars/{scalar}.csv"))
+        if not files:
+            continue
+        data = np.loadtxt(files[0], delimiter=",", ndmin=2)
+        if data.size:
+            curves[_group_label(s["config"])].append(data)
+    if not curves:
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for label, series in sorted(curves.items()):
+        n = min(len(d) for d in series)
+        x = series[0][:n, 0]
+        ys = np.stack([d[:n, 1] for d in series])
+        (line,) = ax.plot(x, ys.mean(0), label=f"{label} (n={len(series)})")
+        if len(series) > 1:
+            ax.fill_between(x, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("environment frames")
+    ax.set_ylabel(scalar)
+    ax.set_title(f"{scalar}: mean over seeds (band: min-max)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def markdown(rows: list[dict], split: str, metric: str, n_runs: int) -> str:
     def fmt(x):
         return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.3f}"
@@ -252,6 +299,9 @@ def summarise(
         )
         if img is not None:
             images.append(str(img))
+    curves = learning_curves(runs, out / "curves_train_success_rate.png")
+    if curves is not None:
+        images.append(str(curves))
     md = markdown(rows, split, metric, len(runs))
     (out / "summary.md").write_text(md)
     result = {
@@ -276,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     result = summarise(args.sweep_dir, args.out, args.split, args.metric)
     sys.stdout.write((Path(args.out or args.sweep_dir) / "summary.md").read_text())
     for img in result["heatmaps"]:
-        print(f"heat map: {img}")
+        print(f"figure: {img}")
     return 0
 
 

@@ -498,6 +498,10 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
             run.mkdir()
             ev = {"num_episodes": 100, "success_rate": rate, "success_ci": list(wilson_interval(wins, 100)),
                   "mean_reward": rate, "reward_ci": [rate - 0.1, rate + 0.1], "mean_length": 12.0}
+            if latent == 2:  # training curves as RunLogger's csv writes them
+                csv = run / "csv" / run.name / "scalars" / "train"
+                csv.mkdir(parents=True)
+                (csv / "success_rate.csv").write_text(f"2048,0.0\n4096,{rate}\n")
             (run / "summary.json").write_text(json.dumps({
                 "config": {"mode": "frozen", "latent_dim": latent, "beta": beta, "seed": seed,
                            "pixel_policy": None},
@@ -511,6 +515,9 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
     assert rows[(10, 0.1)]["test_mean"] == pytest.approx(0.3)
     assert rows[(10, 0.1)]["writeup_001"] == 0.54
     assert (tmp_path / "heatmap_frozen_train.png").is_file()
+    assert str(tmp_path / "curves_train_success_rate.png") in result["heatmaps"]
+    assert mod.learning_curves(mod.load_runs(tmp_path / "frozen-lat10-beta0.1-seed0"),
+                               tmp_path / "none.png") is None  # no csv: no figure
     md = (tmp_path / "summary.md").read_text()
     assert "| frozen | 2 | 0.1 | 3 | 0.500 |" in md
     (tmp_path / "empty").mkdir()
