@@ -3,6 +3,7 @@
 #   taskset -c 0 nice -n 5 results/ppo_vae_runs.sh A & taskset -c 1 nice -n 5 results/ppo_vae_runs.sh B &)
 # Every run: write-up 001 PPO defaults (100k frames, 2048/batch, 10 epochs, minibatch 1024,
 # lr 1e-4), 100 deterministic evaluation episodes per object split, one torch thread.
+# A run that was stopped continues where it stopped: add resume=true to its line.
 # Frozen / finetune share one encoder: a conv VAE (latent 10, beta 0.1) trained in frozen-s0
 # on 15k frames of the scripted grasp policy (write-up 001: ResNet-18 on ~111k frames).
 set -u
@@ -23,16 +24,16 @@ mkdir -p runs/logs
 case "$1" in
   A)
     run frozen-s0 encoder=frozen seed=0 $VAE
-    run finetune-s0 encoder=finetune seed=0 encoder.checkpoint=$ENC
     run frozen-s1 encoder=frozen seed=1 encoder.checkpoint=$ENC
+    run finetune-s0 encoder=finetune seed=0 encoder.checkpoint=$ENC
     run finetune-s1 encoder=finetune seed=1 encoder.checkpoint=$ENC
     ;;
   B)
     run none-s0 encoder=none seed=0
-    run none-s1 encoder=none seed=1
-    run none-s2 encoder=none seed=2
     wait_for_encoder
     run frozen-s2 encoder=frozen seed=2 encoder.checkpoint=$ENC
+    run none-s1 encoder=none seed=1
+    run none-s2 encoder=none seed=2
     run finetune-s2 encoder=finetune seed=2 encoder.checkpoint=$ENC
     ;;
 esac

@@ -486,6 +486,38 @@ def test_recipe_frames_vae_ppo_eval_and_resume(tmp_path, mode):
     assert summary["ppo"]["frames"] == 96 and summary["ppo"]["batches"] == 3
 
 
+@pytest.mark.slow
+def test_recipe_multirun_sweep_then_summarise(tmp_path):
+    """``ppo_vae.py -m`` (Hydra's basic launcher) runs the grid; the summariser reads it."""
+    import subprocess
+
+    sweep = tmp_path / "sweep"
+    args = [
+        "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false", "device=cpu",
+        "ppo.total_frames=64", "ppo.frames_per_batch=32", "ppo.minibatch_size=16", "ppo.epochs=1",
+        "eval.episodes=2", f"frames.path={tmp_path}/frames", "frames.size=64", "vae.family=conv",
+        "vae.width=4", "vae.epochs=1", "vae.batch_size=32", "num_threads=1",
+        f"hydra.sweep.dir={sweep}", "vae.latent_dim=2,4", "vae.beta=0.1,1",
+    ]
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "ppo_vae.py"), "-m", *args],
+        capture_output=True, text=True, timeout=900, cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted(p.parent.name for p in sweep.rglob("summary.json"))
+    assert len(runs) == 4 and all(r.startswith("frozen-PointMassPush-lat") for r in runs), runs
+    assert (sweep / "multirun.yaml").is_file()
+    for run in (p for p in sweep.iterdir() if p.is_dir()):  # resolved config beside outputs
+        assert (run / "checkpoints" / "config.yaml").is_file(), run
+    spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    result = mod.summarise(sweep)
+    cells = {(r["latent_dim"], r["beta"]) for r in result["rows"]}
+    assert cells == {(2, 0.1), (2, 1.0), (4, 0.1), (4, 1.0)}
+    assert (sweep / "heatmap_frozen_train.png").is_file() and (sweep / "summary.md").is_file()
+
+
 def test_summarise_sweep_heatmap_and_table(tmp_path):
     spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
     mod = importlib.util.module_from_spec(spec)
