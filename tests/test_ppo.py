@@ -430,6 +430,13 @@ def _recipe():
     return module
 
 
+def _summarise_sweep():
+    spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def _compose(tmp_path, *overrides):
     from hydra import compose, initialize_config_dir
 
@@ -509,9 +516,7 @@ def test_recipe_multirun_sweep_then_summarise(tmp_path):
     assert (sweep / "multirun.yaml").is_file()
     for run in (p for p in sweep.iterdir() if p.is_dir()):  # resolved config beside outputs
         assert (run / "checkpoints" / "config.yaml").is_file(), run
-    spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _summarise_sweep()
     result = mod.summarise(sweep)
     cells = {(r["latent_dim"], r["beta"]) for r in result["rows"]}
     assert cells == {(2, 0.1), (2, 1.0), (4, 0.1), (4, 1.0)}
@@ -519,9 +524,7 @@ def test_recipe_multirun_sweep_then_summarise(tmp_path):
 
 
 def test_summarise_sweep_heatmap_and_table(tmp_path):
-    spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _summarise_sweep()
     rates = {(2, 0.1): [0.4, 0.5, 0.6], (2, 1.0): [0.2, 0.2, 0.2], (10, 0.1): [0.5, 0.7, 0.6]}
     for (latent, beta), values in rates.items():
         for seed, rate in enumerate(values):

@@ -915,34 +915,33 @@ class KukaGraspEnv(gym.Env):
         s = np.array([x, y, z, math.cos(a), math.sin(a), left], dtype=np.float32)
         return np.clip(s, self.observation_space.low, self.observation_space.high)
 
+    def object_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """Base positions ``(n, 3)`` and orientations ``(n, 4)``, xyzw, of the objects (one query each)."""
+        poses = [
+            p.getBasePositionAndOrientation(u, physicsClientId=self._client)
+            for u in self._object_uids
+        ]
+        pos = np.array([q[0] for q in poses], dtype=np.float64).reshape(-1, 3)
+        orn = np.array([q[1] for q in poses], dtype=np.float64).reshape(-1, 4)
+        return pos, orn
+
     def object_positions(self) -> np.ndarray:
         """Base positions of the objects in the tray, shape ``(num_objects, 3)``."""
-        return np.array(
-            [
-                p.getBasePositionAndOrientation(u, physicsClientId=self._client)[0]
-                for u in self._object_uids
-            ],
-            dtype=np.float64,
-        ).reshape(-1, 3)
+        return self.object_poses()[0]
 
     def object_orientations(self) -> np.ndarray:
         """Base orientations (xyzw quaternions) of the objects, shape ``(num_objects, 4)``."""
-        return np.array(
-            [
-                p.getBasePositionAndOrientation(u, physicsClientId=self._client)[1]
-                for u in self._object_uids
-            ],
-            dtype=np.float64,
-        ).reshape(-1, 4)
+        return self.object_poses()[1]
 
     def _info(self, success: bool) -> dict[str, Any]:
         pos, orn = self._arm.ee_pose()
+        obj_pos, obj_orn = self.object_poses()
         return {
             "grasp_success": bool(success),
             "attempted_grasp": bool(self._attempted_grasp),
             "step": self._env_step,
-            "object_positions": self.object_positions(),
-            "object_orientations": self.object_orientations(),
+            "object_positions": obj_pos,
+            "object_orientations": obj_orn,
             "ee_position": np.array(pos, dtype=np.float64),
             "ee_orientation": np.array(orn, dtype=np.float64),
             "ee_target": np.array(self._arm.ee_target, dtype=np.float64),

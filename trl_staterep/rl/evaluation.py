@@ -40,6 +40,11 @@ def _check_confidence(confidence: float) -> float:
     return float(confidence)
 
 
+def _check_num_episodes(caller: str, num_episodes: Any) -> None:
+    if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
+        raise ValueError(f"{caller}: num_episodes must be an int >= 1, got {num_episodes!r}")
+
+
 def _normal_quantile(p: float) -> float:
     from scipy.stats import norm
 
@@ -246,8 +251,7 @@ def evaluate_policy(
     """
     from tqdm.auto import tqdm
 
-    if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
-        raise ValueError(f"evaluate_policy: num_episodes must be an int >= 1, got {num_episodes!r}")
+    _check_num_episodes("evaluate_policy", num_episodes)
     if tuple(env.batch_size) != ():
         raise ValueError(
             f"evaluate_policy: expected an unbatched env (batch size ()), got {tuple(env.batch_size)}"
@@ -356,10 +360,7 @@ def evaluate_gym_policy(
     """
     from tqdm.auto import tqdm
 
-    if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
-        raise ValueError(
-            f"evaluate_gym_policy: num_episodes must be an int >= 1, got {num_episodes!r}"
-        )
+    _check_num_episodes("evaluate_gym_policy", num_episodes)
     rewards: list[float] = []
     lengths: list[int] = []
     for ep in tqdm(range(num_episodes), desc="eval", disable=not progress, leave=False):
