@@ -916,7 +916,7 @@ class KukaGraspEnv(gym.Env):
         return np.clip(s, self.observation_space.low, self.observation_space.high)
 
     def object_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Base positions ``(n, 3)`` and orientations ``(n, 4)``, xyzw, of the objects (one query each)."""
+        """Base positions ``(n, 3)`` and xyzw orientations ``(n, 4)`` of the objects."""
         poses = [
             p.getBasePositionAndOrientation(u, physicsClientId=self._client)
             for u in self._object_uids
