@@ -12,7 +12,10 @@ Stages, top to bottom (each skippable by pointing at an existing artifact):
 3. **PPO** -- TorchRL ``Collector`` + GAE + ``ClipPPOLoss``; ``encoder.mode``:
    ``none`` (pixel baseline: CNN on pixels in [0, 1], or the write-up's raw-pixel MLP),
    ``frozen`` (an ``EncoderTransform`` on the env writes the latent mean), ``finetune``
-   (the encoder is the actor-critic's shared module, trained by PPO + the VAE loss).
+   (the encoder is the actor-critic's shared module, trained by PPO + the VAE loss). A
+   fine-tuned encoder is saved as ``encoder/encoder_finetuned.pt`` (with its decoder), so it
+   can serve later runs as a frozen ``EncoderTransform``, and its reconstructions after PPO
+   are pictured (``encoder/reconstruction_finetuned``).
 4. **Evaluation** -- the deterministic policy over ``eval.episodes`` episodes on the
    training objects and on the test split, success rate with a 95 % Wilson interval.
 5. **Report** -- ``summary.json`` and ``report.md`` in the run folder; metrics in csv and
@@ -51,9 +54,16 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from trl_staterep.loggers import RunLogger
-from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
+from trl_staterep.modules import (
+    build_decoder,
+    build_encoder,
+    load_decoder,
+    load_encoder,
+    save_encoder,
+)
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import evaluate_policy
@@ -62,6 +72,8 @@ from trl_staterep.rl.models import make_ppo_models
 from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, resolve_device, train_ppo
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
 from trl_staterep.training.datasets import collect_frames
+from trl_staterep.training.visuals import reconstruct, reconstruction_figure
+from trl_staterep.transforms.image import to_float_chw
 
 MODES = ("none", "frozen", "finetune")
 PIXEL_POLICIES = {"cnn": "cnn", "mlp": "mlp_pixels"}
@@ -331,6 +343,40 @@ def stage_ppo(cfg: DictConfig, run_dir: Path, logger: RunLogger, encoder, decode
     return models, factory, result
 
 
+@torch.no_grad()
+def save_finetuned_encoder(
+    cfg: DictConfig, run_dir: Path, logger: RunLogger, models, factory, decoder, frames: int
+) -> dict:
+    """Write the jointly trained encoder (and decoder) and picture its reconstructions.
+
+    The frames are a short rollout of the trained policy (deterministic), so they show the
+    states the fine-tuned encoder now has to represent.
+    """
+    encoder = models.encoder
+    path = save_encoder(
+        run_dir / "encoder" / "encoder_finetuned.pt",
+        encoder,
+        step=frames,
+        decoder=decoder,
+        extra={"source": "ppo_finetune", "run_name": str(cfg.run_name), "frames": frames},
+    )
+    info = {"finetuned_path": str(path)}
+    if decoder is not None:
+        env = factory()
+        try:
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                td = env.rollout(int(cfg.eval.reconstruction_frames), models.actor)
+        finally:
+            env.close()
+        device = next(encoder.parameters()).device
+        x = to_float_chw(td["pixels"], key="pixels").to(device)
+        recon = reconstruct(encoder, decoder, x)
+        info["finetuned_reconstruction_mse"] = float(((recon - x) ** 2).mean())
+        fig = reconstruction_figure(x.cpu(), recon.cpu(), title="after PPO fine-tuning")
+        logger.log_image("encoder/reconstruction_finetuned", fig, step=frames)
+    return info
+
+
 # ============================================================================ 4. evaluation
 def run_episodes(
     cfg,
@@ -455,6 +501,10 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     # 3. PPO.
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)
     models, factory, result = stage_ppo(cfg, run_dir, logger, encoder, decoder)
+    if mode == "finetune":
+        encoder_info.update(
+            save_finetuned_encoder(cfg, run_dir, logger, models, factory, decoder, result.frames)
+        )
 
     # 4. Evaluation.
     evaluation = stage_evaluation(cfg, logger, models, factory, result.frames)

@@ -477,6 +477,29 @@ def test_recipe_bad_encoder_inputs(tmp_path):
         recipe.run(_compose(tmp_path, "encoder.mode=partial"), tmp_path / "d")
 
 
+def test_recipe_finetune_saves_the_tuned_encoder_and_its_reconstructions(tmp_path):
+    from trl_staterep.modules import load_decoder, load_encoder
+
+    cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    torch.manual_seed(0)
+    enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
+    path = save_encoder(tmp_path / "pre.pt", enc, decoder=dec)
+    cfg = _compose(tmp_path, "encoder=finetune", f"encoder.checkpoint={path}",
+                   "eval.reconstruction_frames=5")
+    summary = _recipe().run(cfg, tmp_path / "run")
+    tuned = summary["encoder"]["finetuned_path"]
+    assert tuned == str(tmp_path / "run" / "encoder" / "encoder_finetuned.pt")
+    tuned_enc, tuned_dec = load_encoder(tuned), load_decoder(tuned)
+    assert tuned_enc.latent_dim == 4 and tuned_dec is not None
+    # PPO + the VAE loss moved the encoder and the decoder away from the checkpoint.
+    assert changed(params(enc), tuned_enc) and changed(params(dec), tuned_dec)
+    assert math.isfinite(summary["encoder"]["finetuned_reconstruction_mse"])
+    assert list((tmp_path / "run" / "media").glob("encoder_reconstruction_finetuned*.png"))
+    # The saved encoder serves a later run as a frozen encoder.
+    frozen = _compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={tuned}")
+    assert _recipe().run(frozen, tmp_path / "frozen")["ppo"]["frames"] == 64
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["frozen", "finetune"])
 def test_recipe_frames_vae_ppo_eval_and_resume(tmp_path, mode):

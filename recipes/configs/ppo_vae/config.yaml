@@ -58,6 +58,7 @@ eval:
   image_strips: true         # the first episode of each split as a PNG strip
   during_training_every: 0   # batches between evaluations while training (0: only at the end)
   during_training_episodes: 10
+  reconstruction_frames: 8   # finetune: frames of a policy rollout pictured after PPO
 
 hydra:
   run:
