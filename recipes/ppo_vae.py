@@ -28,6 +28,7 @@ Examples::
     python recipes/ppo_vae.py encoder=finetune encoder.critic_detach=true
     python recipes/ppo_vae.py preset=quick              # make demo
     python recipes/ppo_vae.py encoder.checkpoint=runs/ppo_vae/<run>/encoder/encoder.pt
+    python recipes/ppo_vae.py run_name=vae stop_after=encoder   # frames + VAE only, for reuse
     python recipes/ppo_vae.py -m vae.latent_dim=1,2,3,4,5,7,10,25,100,1000 vae.beta=0.1,1,10 seed=0,1,2
     python recipes/summarise_sweep.py multirun/ppo_vae/<date>
 
@@ -45,6 +46,7 @@ its last batch checkpoint (``runs/ppo_vae/<run_name>/checkpoints/ppo_last.pt``).
 
 from __future__ import annotations
 
+import json
 import shutil
 import time
 from pathlib import Path
@@ -78,6 +80,7 @@ from trl_staterep.transforms.image import to_float_chw
 MODES = ("none", "frozen", "finetune")
 PIXEL_POLICIES = {"cnn": "cnn", "mlp": "mlp_pixels"}
 FRAME_POLICIES = ("random", "scripted", "expert", "ppo")
+STOP_STAGES = ("frames", "encoder")
 _MODEL_KEYS = ("hidden_sizes", "activation")
 
 
@@ -99,6 +102,15 @@ def check_config(cfg: DictConfig) -> None:
     if not isinstance(cfg.vae.latent_dim, int) or cfg.vae.latent_dim < 1:
         raise ValueError(f"vae.latent_dim must be an int >= 1, got {cfg.vae.latent_dim!r}")
     ckpt = cfg.encoder.checkpoint
+    stop = cfg.get("stop_after")
+    if stop is not None:
+        if stop not in STOP_STAGES:
+            raise ValueError(f"stop_after must be null or one of {STOP_STAGES}, got {stop!r}")
+        if cfg.encoder.mode == "none" or ckpt:
+            raise ValueError(
+                f"stop_after={stop} ends the run after a stage this run skips: it needs "
+                "encoder.mode=frozen|finetune and no encoder.checkpoint"
+            )
     if ckpt and cfg.encoder.mode == "none":
         raise ValueError("encoder.checkpoint is set but encoder.mode=none uses no encoder")
     if ckpt and not Path(str(ckpt)).is_file():
@@ -474,6 +486,22 @@ def stage_report(cfg: DictConfig, run_dir: Path, logger: RunLogger, summary: dic
     return path
 
 
+def stop_early(cfg: DictConfig, run_dir: Path, t0: float, **stages: dict) -> dict:
+    """``stop_after``: a summary of the stages that ran (no ``eval``, so sweeps skip it)."""
+    summary = {
+        "run_name": cfg.run_name,
+        "stopped_after": cfg.stop_after,
+        **stages,
+        "time_s": time.perf_counter() - t0,
+        "run_dir": str(run_dir),
+    }
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    where = stages.get("encoder", stages["frames"])["path"]
+    print(f"[report] stopped after stage {cfg.stop_after!r}: {where}")
+    return summary
+
+
 def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     """The whole recipe on a composed config, writing into ``run_dir``; returns the summary."""
     t0 = time.perf_counter()
@@ -496,7 +524,11 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         else:
             frames = stage_frames(cfg, run_dir, resolved)
             frames_info = {"path": str(frames.path), "frames": len(frames), **frames.metadata}
+            if cfg.stop_after == "frames":
+                return stop_early(cfg, run_dir, t0, frames=frames_info)
             encoder, decoder, encoder_info = stage_encoder(cfg, run_dir, frames, resolved)
+            if cfg.stop_after == "encoder":
+                return stop_early(cfg, run_dir, t0, frames=frames_info, encoder=encoder_info)
 
     # 3. PPO.
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)

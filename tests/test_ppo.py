@@ -500,6 +500,29 @@ def test_recipe_finetune_saves_the_tuned_encoder_and_its_reconstructions(tmp_pat
     assert _recipe().run(frozen, tmp_path / "frozen")["ppo"]["frames"] == 64
 
 
+def test_recipe_stop_after_encoder_then_reuse_it(tmp_path):
+    """``stop_after=encoder`` trains the shared encoder once; later runs load it."""
+    import json
+
+    recipe = _recipe()
+    summary = recipe.run(_compose(tmp_path, "stop_after=encoder"), tmp_path / "vae")
+    enc_path = tmp_path / "vae" / "encoder" / "encoder.pt"
+    assert summary["stopped_after"] == "encoder" and summary["encoder"]["path"] == str(enc_path)
+    assert summary["frames"]["frames"] == 64 and "ppo" not in summary
+    on_disk = json.loads((tmp_path / "vae" / "summary.json").read_text())
+    assert on_disk["stopped_after"] == "encoder" and "eval" not in on_disk  # sweeps skip it
+    assert not (tmp_path / "vae" / "checkpoints" / "ppo_last.pt").exists()
+    frames_only = recipe.run(_compose(tmp_path, "stop_after=frames"), tmp_path / "frames_only")
+    assert "encoder" not in frames_only and frames_only["frames"]["frames"] == 64
+    reused = recipe.run(_compose(tmp_path, "encoder=finetune", f"encoder.checkpoint={enc_path}"),
+                        tmp_path / "ft")
+    assert reused["encoder"]["source"] == "checkpoint" and reused["ppo"]["frames"] == 64
+    with pytest.raises(ValueError, match="stop_after"):
+        recipe.run(_compose(tmp_path, "stop_after=ppo"), tmp_path / "bad")
+    with pytest.raises(ValueError, match="stop_after"):
+        recipe.run(_compose(tmp_path, "encoder=none", "stop_after=encoder"), tmp_path / "bad2")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["frozen", "finetune"])
 def test_recipe_frames_vae_ppo_eval_and_resume(tmp_path, mode):

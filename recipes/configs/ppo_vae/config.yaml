@@ -23,6 +23,9 @@ device: auto                 # auto: a GPU when present
 num_threads: null            # torch intra-op threads (null: torch's default)
 progress: true
 run_name: ${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed}
+# End the run after a stage: `frames` (collect the dataset only) or `encoder` (frames + VAE, the
+# encoder then serves other runs through encoder.checkpoint=<run>/encoder/encoder.pt).
+stop_after: null
 
 # Stage 1: the frame dataset the VAE trains on (skipped when encoder.checkpoint is set or
 # encoder.mode=none). An existing complete dataset at `path` is reused as it is.
