@@ -280,6 +280,42 @@ class CountingAux(nn.Module):
         self.steps += n
 
 
+def test_gae_matches_the_per_step_recursion():
+    """The vectorised GAE train_ppo uses gives the textbook recursion's answer."""
+    from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+    env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
+    m = make_ppo_models(env, "latent")
+    td, _ = collected_batch(m, env, n=48)  # 16-step episodes: several dones in the batch
+    assert td["next", "done"].sum() >= 2
+    with torch.no_grad():
+        value, next_value = m.critic(td.clone())["state_value"], m.critic(td["next"].clone())["state_value"]
+    adv, target = generalized_advantage_estimate(
+        0.99, 0.95, value, next_value, td["next", "reward"], done=td["next", "done"],
+        terminated=td["next", "terminated"], time_dim=0,
+    )
+    torch.testing.assert_close(td["advantage"], adv, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(td["value_target"], target, atol=1e-5, rtol=1e-5)
+
+
+def test_updates_keep_only_the_keys_the_losses_read():
+    """Frozen latents: the frames are dropped before the replay buffer; finetune keeps them."""
+    from trl_staterep.rl.ppo import _update_keys
+
+    env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
+    m = make_ppo_models(env, "latent")
+    loss, gae = make_ppo_loss(m.actor, m.critic, PPOConfig())
+    keys = _update_keys(loss, gae, None)
+    assert "latent" in keys and ("next", "latent") in keys and "action_log_prob" in keys
+    assert "pixels" not in keys and ("next", "pixels") not in keys
+    cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
+    ft = make_ppo_models(env_fn(), "finetune", encoder=enc)
+    loss, gae = make_ppo_loss(ft.actor, ft.critic, PPOConfig())
+    assert "pixels" in _update_keys(loss, gae, RepresentationAuxLoss(VAELoss(enc, dec)))
+    assert _update_keys(loss, gae, lambda batch: TensorDict()) is None  # opaque: keep all
+
+
 def test_aux_loss_hook_is_applied_on_each_minibatch():
     m = make_ppo_models(env_fn(), "mlp_pixels")
     aux = CountingAux()

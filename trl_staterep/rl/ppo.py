@@ -308,6 +308,11 @@ class RepresentationAuxLoss(nn.Module):
         self.in_key = in_key
         self.loss_key = loss_key
 
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The minibatch keys this loss reads (``train_ppo`` keeps them for the updates)."""
+        return [self.in_key]
+
     def forward(self, batch: TensorDictBase) -> TensorDictBase:
         x = batch.get(self.in_key, None)
         if x is None:
@@ -321,6 +326,22 @@ class RepresentationAuxLoss(nn.Module):
     def step(self, n: int = 1) -> None:
         if hasattr(self.loss, "step"):
             self.loss.step(n)
+
+
+def _update_keys(loss_module: nn.Module, advantage: nn.Module, aux_loss) -> list | None:
+    """The batch entries the PPO updates read, or None (keep all) for an opaque aux loss.
+
+    A frozen-encoder batch also carries the frames (``pixels`` and ``("next", "pixels")``,
+    ~14 kB a step at 48x48) that no update reads; copying them into the replay buffer every
+    epoch and out of it every minibatch is ~5 % of a frame's cost.
+    """
+    keys = {*loss_module.in_keys, *advantage.in_keys}
+    if aux_loss is not None:
+        aux_keys = getattr(aux_loss, "in_keys", None)
+        if aux_keys is None:
+            return None
+        keys.update(aux_keys)
+    return sorted(keys, key=str)
 
 
 # ---------------------------------------------------------------------- results / checkpoints
@@ -570,6 +591,9 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any]):
         lmbda=cfg.gae_lambda,
         value_network=critic,
         average_gae=False,
+        # torchrl 0.14 defaults to the per-step Python loop: 15 ms per 2048-step batch
+        # against 0.5 ms vectorised (same values to 3e-6), paid every epoch.
+        vectorized=True,
         skip_existing=False,
         device=resolve_device(cfg.device),
     )
@@ -723,6 +747,7 @@ def train_ppo(
     collector = _make_collector(env_factory, actor, cfg, device, remaining)
     # A resumed run must not replay the episodes of the first batches.
     collector.set_seed(cfg.seed + 1_000_003 * batches)
+    update_keys = _update_keys(loss_module, advantage, aux_loss)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
         sampler=SamplerWithoutReplacement(),
@@ -750,6 +775,8 @@ def train_ppo(
             if on_batch is not None:
                 on_batch(data)
             metrics = _episode_metrics(data, cfg.success_threshold)
+            if update_keys is not None:
+                data = data.select(*update_keys, strict=False)
             t_update0 = time.perf_counter()
             sums: dict[str, float] = {}
             count = 0
