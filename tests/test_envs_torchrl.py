@@ -61,7 +61,7 @@ def test_parallel_env_point_mass():
     env = make_env("PointMassPush", image_size=16, num_workers=2)
     try:
         check_env_specs(env, seed=0)
-        td = env.rollout(3)
+        td = env.rollout(3, break_when_any_done=False)
         assert td["next", "pixels"].shape == (2, 3, 16, 16, 3)
         # Different seeds per worker: the two copies start in different places.
         assert not torch.equal(td["observation"][0, 0], td["observation"][1, 0])

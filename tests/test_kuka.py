@@ -310,7 +310,7 @@ def test_make_env_serial_rollout():
 
     env = make_env("KukaGrasp", image_size=32, num_objects=1, num_workers=2, parallel=False)
     try:
-        td = env.rollout(3)
+        td = env.rollout(3, break_when_any_done=False)
         assert td["next", "pixels"].shape == (2, 3, 32, 32, 3)
         assert td["next", "reward"].shape == (2, 3, 1)
     finally:

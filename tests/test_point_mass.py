@@ -375,7 +375,7 @@ def test_torchrl_gymenv_check_env_specs():
 
     env = GymEnv(ENV_ID, from_pixels=True, pixels_only=False)
     check_env_specs(env)
-    td = env.rollout(5)
+    td = env.rollout(5, break_when_any_done=False)
     assert td["next", "pixels"].shape == (5, 64, 64, 3)
     assert td["next", "pixels"].dtype == torch.uint8
     assert td["next", "observation"].dtype == torch.float32
@@ -390,7 +390,7 @@ def test_make_env_serial_two_workers():
 
     env = make_env("PointMassPush", image_size=32, num_workers=2, parallel=False)
     check_env_specs(env)
-    td = env.rollout(4)
+    td = env.rollout(4, break_when_any_done=False)
     assert td["next", "pixels"].shape == (2, 4, 32, 32, 3)
     assert td["next", "observation"].shape == (2, 4, 8)
     env.close()
@@ -532,6 +532,6 @@ def test_goal_pixels_reach_torchrl_and_latent_distance_reward():
         LatentDistanceReward(MeanColour(), in_key="pixels", goal_key="goal_pixels"),
     )
     check_env_specs(env, seed=0)
-    td = env.rollout(4)
+    td = env.rollout(4, break_when_any_done=False)
     assert td["next", "goal_pixels"].shape == (4, 16, 16, 3)
     assert torch.isfinite(td["next", "latent_reward"]).all()

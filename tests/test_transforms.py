@@ -211,7 +211,7 @@ def test_vector_input_kind_in_env():
     t = EncoderTransform(enc, in_keys=["observation"], out_keys=["z"], input_kind="vector")
     env = TransformedEnv(make_base_env(), t)
     check_env_specs(env)
-    td = env.rollout(4)
+    td = env.rollout(4, break_when_any_done=False)
     with torch.no_grad():
         torch.testing.assert_close(td["z"], enc(td["observation"]))
     with pytest.raises(TypeError, match="floating"):
@@ -236,7 +236,7 @@ def test_keep_input_false_drops_pixels_from_specs_and_data():
     env = TransformedEnv(make_base_env(), EncoderTransform(TinyConv(), keep_input=False))
     check_env_specs(env)
     assert "pixels" not in env.observation_spec.keys()
-    td = env.rollout(3)
+    td = env.rollout(3, break_when_any_done=False)
     assert "pixels" not in td.keys() and "pixels" not in td["next"].keys()
     assert td["next", "latent"].shape == (3, 4)
 
@@ -258,7 +258,7 @@ def test_serial_env_outside():
     env = TransformedEnv(SerialEnv(2, make_base_env), EncoderTransform(enc))
     check_env_specs(env)
     assert env.observation_spec["latent"].shape == (2, 4)
-    td = env.rollout(3)
+    td = env.rollout(3, break_when_any_done=False)
     torch.testing.assert_close(td["next", "latent"], manual(enc, td["next", "pixels"]))
 
 
@@ -270,7 +270,7 @@ def test_parallel_env_outside_with_both_transforms():
     )
     try:
         check_env_specs(env)
-        td = env.rollout(3)
+        td = env.rollout(3, break_when_any_done=False)
         torch.testing.assert_close(td["latent"], manual(enc, td["pixels"]))
         torch.testing.assert_close(td["goal_latent"], manual(enc, td["goal_pixels"]))
     finally:
@@ -280,7 +280,7 @@ def test_parallel_env_outside_with_both_transforms():
 def test_transforms_inside_serial_env():
     env = SerialEnv(2, make_encoded_env)
     check_env_specs(env)
-    td = env.rollout(3)
+    td = env.rollout(3, break_when_any_done=False)
     torch.testing.assert_close(td["latent"], manual(ChannelMean(), td["pixels"]))
 
 
@@ -288,7 +288,7 @@ def test_transforms_inside_parallel_env():
     env = ParallelEnv(2, EnvCreator(make_encoded_env))
     try:
         check_env_specs(env)
-        td = env.rollout(3)
+        td = env.rollout(3, break_when_any_done=False)
         torch.testing.assert_close(
             td["next", "latent"], manual(ChannelMean(), td["next", "pixels"])
         )
@@ -308,7 +308,7 @@ def test_in_compose_after_to_tensor_image_and_resize():
         ),
     )
     check_env_specs(env)
-    td = env.rollout(3)
+    td = env.rollout(3, break_when_any_done=False)
     assert td["image"].shape == (3, 3, 8, 8) and td["image"].dtype == torch.float32
     with torch.no_grad():
         torch.testing.assert_close(td["next", "latent"], enc(td["next", "image"]))
@@ -601,7 +601,7 @@ def test_resize_in_env_specs():
     env = TransformedEnv(make_base_env(), Resize(8, in_keys=["pixels", "goal_pixels"]))
     check_env_specs(env)
     assert env.observation_spec["pixels"].shape == (8, 8, 3)
-    assert env.rollout(2)["next", "goal_pixels"].shape == (2, 8, 8, 3)
+    assert env.rollout(2, break_when_any_done=False)["next", "goal_pixels"].shape == (2, 8, 8, 3)
 
 
 def test_resize_bad_arguments():
@@ -626,7 +626,7 @@ def test_state_encoder_and_from_checkpoint(tmp_path):
     assert t.latent_dim == 6 and not t.trainable
     env = TransformedEnv(make_base_env(), t)
     check_env_specs(env)
-    td = env.rollout(3)
+    td = env.rollout(3, break_when_any_done=False)
     torch.testing.assert_close(td["z"], manual(enc.eval(), td["pixels"]))  # the mean
     torch.testing.assert_close(td["zg"], manual(enc, td["goal_pixels"]))
     with pytest.raises(ValueError, match="latent_dim"):
@@ -637,7 +637,7 @@ def test_state_encoder_and_from_checkpoint(tmp_path):
     env = TransformedEnv(make_base_env(), vec)
     check_env_specs(env)
     with torch.no_grad():
-        obs = env.rollout(2)["observation"]
+        obs = env.rollout(2, break_when_any_done=False)["observation"]
         torch.testing.assert_close(vec(TensorDict(observation=obs, batch_size=[2]))["zs"], mlp(obs))
     big = save_encoder(
         tmp_path / "big.pt", build_encoder({"family": "conv", "latent_dim": 6, "image_size": 32})
@@ -681,7 +681,7 @@ def test_reward_on_latents_encoded_once_upstream():
     )
     env = TransformedEnv(make_base_env(), Compose(encode, reward))
     check_env_specs(env)
-    td = env.rollout(4)
+    td = env.rollout(4, break_when_any_done=False)
     assert "pixels" not in td.keys()
     d_t = (td["latent"] - td["goal_z"]).norm(dim=-1, keepdim=True)
     d_next = (td["next", "latent"] - td["goal_z"]).norm(dim=-1, keepdim=True)
