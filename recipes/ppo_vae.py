@@ -46,7 +46,6 @@ its last batch checkpoint (``runs/ppo_vae/<run_name>/checkpoints/ppo_last.pt``).
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from pathlib import Path
@@ -58,7 +57,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_staterep.loggers import RunLogger
+from trl_staterep.loggers import RunLogger, write_summary
 from trl_staterep.modules import (
     build_decoder,
     build_encoder,
@@ -102,7 +101,7 @@ def check_config(cfg: DictConfig) -> None:
     if not isinstance(cfg.vae.latent_dim, int) or cfg.vae.latent_dim < 1:
         raise ValueError(f"vae.latent_dim must be an int >= 1, got {cfg.vae.latent_dim!r}")
     ckpt = cfg.encoder.checkpoint
-    stop = cfg.get("stop_after")
+    stop = cfg.stop_after
     if stop is not None:
         if stop not in STOP_STAGES:
             raise ValueError(f"stop_after must be null or one of {STOP_STAGES}, got {stop!r}")
@@ -495,8 +494,7 @@ def stop_early(cfg: DictConfig, run_dir: Path, t0: float, **stages: dict) -> dic
         "time_s": time.perf_counter() - t0,
         "run_dir": str(run_dir),
     }
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    write_summary(run_dir, summary)
     where = stages.get("encoder", stages["frames"])["path"]
     print(f"[report] stopped after stage {cfg.stop_after!r}: {where}")
     return summary

@@ -25,6 +25,14 @@ def _to_float(value: Any) -> float:
     return float(value)
 
 
+def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
+    """Write ``summary`` as ``<run_dir>/summary.json`` (the file sweeps and run queues read)."""
+    path = Path(run_dir) / "summary.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(dict(summary), indent=2, sort_keys=True, default=str))
+    return path
+
+
 class RunLogger:
     """Log scalars, images and a summary for one run to csv and wandb.
 
@@ -156,8 +164,7 @@ class RunLogger:
 
     def log_summary(self, summary: Mapping[str, Any]) -> Path:
         """Write ``summary.json`` in the run folder and set the wandb run summary."""
-        path = self.run_dir / "summary.json"
-        path.write_text(json.dumps(dict(summary), indent=2, sort_keys=True, default=str))
+        path = write_summary(self.run_dir, summary)
         run = self.wandb_run
         if run is not None:
             for key, value in summary.items():
