@@ -316,7 +316,8 @@ def stage_ppo(cfg: DictConfig, run_dir: Path, logger: RunLogger, encoder, decode
         )
         if cfg.encoder.aux_weight > 0:
             aux = RepresentationAuxLoss(
-                VAELoss(encoder, decoder.to(device), beta=float(cfg.vae.beta))
+                VAELoss(encoder, decoder.to(device), beta=float(cfg.vae.beta)),
+                posterior_keys=models.posterior_keys,
             )
     else:
         factory = env_factory(cfg)
@@ -344,6 +345,7 @@ def stage_ppo(cfg: DictConfig, run_dir: Path, logger: RunLogger, encoder, decode
         logger,
         aux,
         encoder=models.encoder,
+        operator=models.operator,  # shared trunk (cnn, finetune): one forward per minibatch
         checkpoint_dir=run_dir / "checkpoints",
         resume=bool(cfg.resume),
         evaluate=evaluate,

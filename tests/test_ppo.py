@@ -262,6 +262,104 @@ def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
     assert "train/aux_loss_reconstruction" in log.rows[-1][1]
 
 
+def _grads(*modules: nn.Module) -> list[torch.Tensor]:
+    seen, out = set(), []
+    for mod in modules:
+        for p in mod.parameters():
+            if id(p) not in seen:
+                seen.add(id(p))
+                out.append(torch.zeros_like(p) if p.grad is None else p.grad.clone())
+    return out
+
+
+@pytest.mark.parametrize("detach", [False, True])
+@pytest.mark.parametrize("arch", ["cnn", "finetune"])
+def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
+    """operator=: one trunk forward per minibatch, the same gradients as actor + critic (+ VAE)."""
+    torch.manual_seed(0)
+    cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
+    env = env_fn()
+    kw = {"encoder": enc} if arch == "finetune" else {"cnn": SMALL_CNN}
+    m = make_ppo_models(env, arch, **kw)
+    td, _ = collected_batch(m, env)
+    cfg = PPOConfig(separate_losses=detach)
+    aux_full = aux_shared = None
+    if arch == "finetune":
+        assert m.posterior_keys == ("latent", "latent_scale")
+        aux_full = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1))
+        aux_shared = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys)
+    modules = [m.actor, m.critic, dec]
+
+    def total(loss_td, aux_td):
+        t = loss_td["loss_objective"] + loss_td["loss_critic"] + loss_td["loss_entropy"]
+        return t if aux_td is None else t + 1e-3 * (aux_td["loss_reconstruction"] + aux_td["loss_kl"])
+
+    full, _ = make_ppo_loss(m.actor, m.critic, cfg)
+    torch.manual_seed(1)
+    batch = td.clone()
+    total(full(batch), aux_full(batch) if aux_full else None).backward()
+    want = _grads(*modules)
+    for mod in modules:
+        mod.zero_grad(set_to_none=True)
+
+    shared, _ = make_ppo_loss(m.actor, m.critic, cfg, operator=m.operator)
+    assert "pixels" not in shared.in_keys  # the heads read the trunk's output
+    torch.manual_seed(1)
+    batch = m.operator.module[0](td.clone())
+    total(shared(batch), aux_shared(batch) if aux_shared else None).backward()
+    got = _grads(*modules)
+    assert len(got) == len(want) and any(float(g.abs().sum()) > 0 for g in got)
+    for g, w in zip(got, want, strict=True):
+        torch.testing.assert_close(g, w, atol=1e-6, rtol=1e-4)
+
+
+def test_shared_trunk_training_keeps_the_optimiser_order_and_trains_everything():
+    from trl_staterep.rl.ppo import _param_groups
+
+    cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
+    m = make_ppo_models(env_fn(), "finetune", encoder=enc)
+    aux = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys)
+    cfg = PPOConfig(**TINY)
+    full, _ = make_ppo_loss(m.actor, m.critic, cfg)
+    heads, _ = make_ppo_loss(m.actor, m.critic, cfg, operator=m.operator)
+    order = [[id(p) for p in g["params"]] for g in _param_groups(full, aux, enc, cfg)]
+    assert order == [[id(p) for p in g["params"]]
+                     for g in _param_groups(heads, aux, enc, cfg, m.operator.module[0])]
+    e0, d0, a0 = params(enc), params(dec), params(m.actor)
+    log = ListLogger()
+    train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 1e-3}, log, aux,
+              encoder=enc, operator=m.operator, progress=False)
+    assert changed(e0, enc) and changed(d0, dec) and changed(a0, m.actor)
+    assert math.isfinite(log.rows[-1][1]["train/aux_loss_reconstruction"])
+    other = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+    with pytest.raises(ValueError, match="not shared by this actor and critic"):
+        train_ppo(env_fn, m.actor, m.critic, TINY, operator=other.operator, progress=False)
+
+
+def test_posterior_reuse_refuses_a_stale_or_missing_latent():
+    cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
+    env = env_fn()
+    m = make_ppo_models(env, "finetune", encoder=enc)
+    td, _ = collected_batch(m, env)  # the rollout's latent has no graph
+    aux = RepresentationAuxLoss(VAELoss(enc, dec), posterior_keys=m.posterior_keys)
+    with pytest.raises(ValueError, match="carries no gradient"):
+        aux(td)
+    with pytest.raises(KeyError, match="posterior key 'latent' not in the minibatch"):
+        aux(td.exclude("latent"))
+    with pytest.raises(ValueError, match="needs a loss that reads a precomputed posterior"):
+        RepresentationAuxLoss(CountingAux(), posterior_keys=("latent", None))
+    loss = VAELoss(enc, dec)
+    loss.set_keys(loc="z")
+    x = torch.rand(3, 3, SIZE, SIZE)
+    with pytest.raises(KeyError, match="posterior loc key 'z'"):
+        loss(TensorDict({"pixels": x}, [3]))
+    with pytest.raises(ValueError, match="has shape"):
+        loss(TensorDict({"pixels": x, "z": torch.zeros(2, 4)}, []))
+
+
 class CountingAux(nn.Module):
     """An auxiliary loss with its own parameter: (w - 3)^2, counting its calls."""
 

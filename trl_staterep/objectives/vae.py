@@ -86,8 +86,14 @@ class _VAEBase(RepresentationLoss):
             return torch.zeros(loc.shape[:-1], device=loc.device, dtype=loc.dtype)
         return gaussian_kl(loc, scale)
 
-    def _vae_terms(self, x: torch.Tensor, event_ndim: int, beta: float) -> dict[str, torch.Tensor]:
-        loc, scale = encode(self.encoder, x, event_ndim)
+    def _vae_terms(
+        self,
+        x: torch.Tensor,
+        event_ndim: int,
+        beta: float,
+        posterior: tuple[torch.Tensor, torch.Tensor | None] | None = None,
+    ) -> dict[str, torch.Tensor]:
+        loc, scale = encode(self.encoder, x, event_ndim) if posterior is None else posterior
         z = self._latent(loc, scale)
         terms = self.recon(decode(self.decoder, z), x, event_ndim)
         terms.update(loc=loc, scale=scale, z=z, kl=self._kl(loc, scale, beta))
@@ -162,9 +168,17 @@ class VAELoss(_VAEBase):
 
         Attributes:
             pixels: the observation to reconstruct (float CHW images in [0, 1], or vectors).
+            loc: None (default: the loss encodes ``pixels`` itself) or the key of a posterior
+                mean ``[*batch, d]`` already computed from ``pixels`` by this loss's encoder
+                in the same graph, e.g. by a policy trunk that shares the encoder, so one
+                forward serves both losses.
+            scale: with ``loc``: the key of the posterior scale (None: a deterministic
+                encoder).
         """
 
         pixels: NestedKey = "pixels"
+        loc: NestedKey | None = None
+        scale: NestedKey | None = None
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -173,5 +187,35 @@ class VAELoss(_VAEBase):
         spec = getattr(self.encoder, "input_spec", None)
         x = self._read(tensordict, self.tensor_keys.pixels, spec, self._target_range())
         beta = self.beta
-        terms = self._vae_terms(x, self._event_ndim(self.encoder, x), beta)
+        event_ndim = self._event_ndim(self.encoder, x)
+        posterior = self._read_posterior(tensordict, x.shape[: x.ndim - event_ndim])
+        terms = self._vae_terms(x, event_ndim, beta, posterior)
         return TensorDict(self._vae_output(terms, beta), batch_size=[])
+
+    def _read_posterior(
+        self, tensordict: TensorDictBase, batch: torch.Size
+    ) -> tuple[torch.Tensor, torch.Tensor | None] | None:
+        keys = self.tensor_keys
+        if keys.loc is None:
+            if keys.scale is not None:
+                raise ValueError("VAELoss: set_keys(scale=...) needs set_keys(loc=...) too.")
+            return None
+        out = []
+        for name, key in (("loc", keys.loc), ("scale", keys.scale)):
+            if key is None:
+                out.append(None)
+                continue
+            v = tensordict.get(key, None)
+            if not isinstance(v, torch.Tensor) or not v.is_floating_point():
+                raise KeyError(
+                    f"VAELoss: the posterior {name} key {key!r} must hold a float tensor "
+                    f"[*batch, latent_dim] (got {type(v).__name__ if v is None else v.dtype}); "
+                    "it is set with set_keys(loc=..., scale=...)."
+                )
+            if v.shape[:-1] != batch:
+                raise ValueError(
+                    f"VAELoss: posterior {name} {key!r} has shape {tuple(v.shape)}, expected "
+                    f"[{', '.join(map(str, batch))}, latent_dim] to match {keys.pixels!r}."
+                )
+            out.append(v)
+        return out[0], out[1]

@@ -181,6 +181,8 @@ class EncoderMean(nn.Module):
             pre-training) even when the policy is put in train mode. Collection runs the
             encoder on one frame per env while updates use whole minibatches; frozen
             statistics make both normalise alike and keep rollouts from moving them.
+        with_scale: also return the posterior scale (``(loc, scale)``; an encoder with
+            ``encode``), so an auxiliary VAE loss can reuse this forward.
 
     Example:
         >>> enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 8 * 8, 4))
@@ -189,9 +191,19 @@ class EncoderMean(nn.Module):
     """
 
     def __init__(
-        self, encoder: nn.Module, key: NestedKey = "pixels", freeze_batchnorm: bool = True
+        self,
+        encoder: nn.Module,
+        key: NestedKey = "pixels",
+        freeze_batchnorm: bool = True,
+        with_scale: bool = False,
     ):
         super().__init__()
+        if with_scale and not hasattr(encoder, "encode"):
+            raise TypeError(
+                f"EncoderMean: with_scale=True needs an encoder with encode() -> (loc, scale), "
+                f"got {type(encoder).__name__}"
+            )
+        self.with_scale = bool(with_scale)
         spec = getattr(encoder, "input_spec", None)
         shape = spec.get("shape") if isinstance(spec, Mapping) else None
         self.to_float = PixelsToFloat(key, shape)
@@ -206,10 +218,14 @@ class EncoderMean(nn.Module):
                     m.eval()
         return self
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         x = self.to_float(x)
         batch = x.shape[:-3]
-        out = self.encoder(x.reshape(-1, *x.shape[-3:]))
+        flat = x.reshape(-1, *x.shape[-3:])
+        if self.with_scale:
+            loc, scale = self.encoder.encode(flat)
+            return loc.reshape(*batch, loc.shape[-1]), scale.reshape(*batch, scale.shape[-1])
+        out = self.encoder(flat)
         return out.reshape(*batch, out.shape[-1])
 
 
@@ -292,6 +308,9 @@ class PPOModels:
             encoder learning rate in :func:`~trl_staterep.rl.ppo.train_ppo`.
         architecture: one of :data:`ARCHITECTURES`.
         in_key: the observation key the models read.
+        posterior_keys: ``finetune``: ``(latent_key, scale_key | None)``, where the shared
+            trunk writes the encoder's posterior mean and (Gaussian head) scale, for
+            ``RepresentationAuxLoss(posterior_keys=...)``; else None.
     """
 
     actor: ProbabilisticActor
@@ -300,6 +319,7 @@ class PPOModels:
     encoder: nn.Module | None
     architecture: str
     in_key: NestedKey
+    posterior_keys: tuple[NestedKey, NestedKey | None] | None = None
 
 
 def make_ppo_models(
@@ -400,6 +420,7 @@ def make_ppo_models(
 
     operator = None
     fine_encoder = None
+    posterior_keys = None
     if architecture in ("mlp_pixels", "latent"):
         if architecture == "mlp_pixels":
             spec = _obs_spec(env, pixels_key, "architecture='mlp_pixels'")
@@ -427,21 +448,37 @@ def make_ppo_models(
             common_net: nn.Module = nn.Sequential(PixelsToFloat(pixels_key, in_shape), trunk)
             hidden_key, n_feat, head_hidden = "cnn_features", trunk.features_dim, []
         else:
-            common_net = EncoderMean(encoder, pixels_key, freeze_batchnorm)
             fine_encoder = encoder
             with torch.no_grad():
                 dev = next((p.device for p in encoder.parameters()), torch.device("cpu"))
                 probe = spec.zero().to(dev)
                 was = encoder.training
                 encoder.eval()
-                n_feat = int(common_net(probe[None]).shape[-1])
+                loc = EncoderMean(encoder, pixels_key)(probe[None])
+                # A Gaussian head's scale is written beside the mean so the VAE loss of a
+                # fine-tuning run can reuse the update's one encoder forward.
+                stochastic = (
+                    hasattr(encoder, "encode")
+                    and encoder.encode(PixelsToFloat(pixels_key, in_shape)(probe[None]))[1]
+                    is not None
+                )
                 encoder.train(was)
+            common_net = EncoderMean(encoder, pixels_key, freeze_batchnorm, with_scale=stochastic)
+            n_feat = int(loc.shape[-1])
             hidden_key, head_hidden = latent_key, hidden_sizes
-        common = TensorDictModule(common_net, in_keys=[pixels_key], out_keys=[hidden_key])
+            posterior_keys = (latent_key, _suffix(latent_key, "_scale") if stochastic else None)
+        common_out = [k for k in (hidden_key, (posterior_keys or (None, None))[1]) if k]
+        common = TensorDictModule(common_net, in_keys=[pixels_key], out_keys=common_out)
         policy = policy_head(n_feat, head_hidden, hidden_key)
         value = ValueOperator(_head(n_feat, head_hidden, activation, 1, 1.0), in_keys=[hidden_key])
         operator = ActorValueOperator(common, policy, value).to(device)
         actor, critic = operator.get_policy_operator(), operator.get_value_operator()
     actor, critic = actor.to(device), critic.to(device)
     in_key = latent_key if architecture == "latent" else pixels_key
-    return PPOModels(actor, critic, operator, fine_encoder, architecture, in_key)
+    return PPOModels(actor, critic, operator, fine_encoder, architecture, in_key, posterior_keys)
+
+
+def _suffix(key: NestedKey, suffix: str) -> NestedKey:
+    if isinstance(key, str):
+        return key + suffix
+    return (*key[:-1], key[-1] + suffix)

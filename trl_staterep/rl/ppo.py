@@ -35,6 +35,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 
@@ -289,6 +290,11 @@ class RepresentationAuxLoss(nn.Module):
         loss: a ``LossModule`` returning ``loss_*`` terms.
         in_key: the minibatch key holding the frames.
         loss_key: the key the loss reads.
+        posterior_keys: ``(loc_key, scale_key | None)``: minibatch keys where the policy's
+            shared trunk (``train_ppo(..., operator=...)``) wrote the encoder's posterior
+            in this update's graph; the loss (one with ``set_keys(loc=, scale=)``, e.g.
+            ``VAELoss``) then decodes them instead of encoding the frames a second time.
+            None: the loss encodes the frames itself.
 
     Example:
         >>> from trl_staterep.modules.builder import build_decoder, build_encoder
@@ -301,12 +307,29 @@ class RepresentationAuxLoss(nn.Module):
     """
 
     def __init__(
-        self, loss: nn.Module, in_key: NestedKey = "pixels", loss_key: NestedKey = "pixels"
+        self,
+        loss: nn.Module,
+        in_key: NestedKey = "pixels",
+        loss_key: NestedKey = "pixels",
+        posterior_keys: tuple[NestedKey, NestedKey | None] | None = None,
     ):
         super().__init__()
         self.loss = loss
         self.in_key = in_key
         self.loss_key = loss_key
+        self.posterior_keys = None if posterior_keys is None else tuple(posterior_keys)
+        if self.posterior_keys is not None:
+            fields = getattr(getattr(loss, "_AcceptedKeys", None), "__dataclass_fields__", {})
+            if "loc" not in fields or "scale" not in fields or len(self.posterior_keys) != 2:
+                raise ValueError(
+                    f"RepresentationAuxLoss: posterior_keys=(loc_key, scale_key) needs a loss "
+                    f"that reads a precomputed posterior (set_keys(loc=, scale=), e.g. VAELoss); "
+                    f"got {type(loss).__name__} and {posterior_keys!r}"
+                )
+            loss.set_keys(
+                loc="posterior_loc",
+                scale=None if self.posterior_keys[1] is None else "posterior_scale",
+            )
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -321,14 +344,36 @@ class RepresentationAuxLoss(nn.Module):
                 f"{sorted(map(str, batch.keys(True, True)))})"
             )
         x = to_float_chw(x, key=self.in_key)
-        return self.loss(TensorDict({self.loss_key: x}, batch_size=x.shape[:-3]))
+        td = TensorDict({self.loss_key: x}, batch_size=x.shape[:-3])
+        if self.posterior_keys is not None:
+            for name, key in zip(("posterior_loc", "posterior_scale"), self.posterior_keys, strict=True):
+                if key is None:
+                    continue
+                v = batch.get(key, None)
+                if v is None:
+                    raise KeyError(
+                        f"RepresentationAuxLoss: posterior key {key!r} not in the minibatch; "
+                        "train_ppo writes it when given operator= (the shared trunk)."
+                    )
+                if torch.is_grad_enabled() and not v.requires_grad:
+                    # A rollout's stored latent has no graph: using it would silently stop
+                    # the auxiliary loss from training the encoder.
+                    raise ValueError(
+                        f"RepresentationAuxLoss: posterior key {key!r} carries no gradient, so "
+                        "it was not computed by the encoder in this update (a stale rollout "
+                        "value?); pass operator= to train_ppo, or posterior_keys=None."
+                    )
+                td.set(name, v)
+        return self.loss(td)
 
     def step(self, n: int = 1) -> None:
         if hasattr(self.loss, "step"):
             self.loss.step(n)
 
 
-def _update_keys(loss_module: nn.Module, advantage: nn.Module, aux_loss) -> list | None:
+def _update_keys(
+    loss_module: nn.Module, advantage: nn.Module, aux_loss, trunk: nn.Module | None = None
+) -> list | None:
     """The batch entries the PPO updates read, or None (keep all) for an opaque aux loss.
 
     A frozen-encoder batch also carries the frames (``pixels`` and ``("next", "pixels")``,
@@ -336,6 +381,8 @@ def _update_keys(loss_module: nn.Module, advantage: nn.Module, aux_loss) -> list
     epoch and out of it every minibatch is ~5 % of a frame's cost.
     """
     keys = {*loss_module.in_keys, *advantage.in_keys}
+    if trunk is not None:
+        keys.update(trunk.in_keys)
     if aux_loss is not None:
         aux_keys = getattr(aux_loss, "in_keys", None)
         if aux_keys is None:
@@ -476,10 +523,19 @@ def _make_ray_collector(env_fn: Callable, actor, cfg: PPOConfig, kwargs: dict):
     return collector
 
 
-def _param_groups(loss_module: nn.Module, aux_loss, encoder: nn.Module | None, cfg: PPOConfig):
+def _param_groups(
+    loss_module: nn.Module,
+    aux_loss,
+    encoder: nn.Module | None,
+    cfg: PPOConfig,
+    trunk: nn.Module | None = None,
+):
     enc_ids = {id(p) for p in encoder.parameters()} if encoder is not None else set()
     policy, rep, seen = [], [], set()
-    for p in loss_module.parameters():
+    # The trunk first: a loss on the full networks lists the shared trunk first too, so a
+    # checkpoint's optimiser state fits either way of running the update.
+    shared = list(trunk.parameters()) if trunk is not None else []
+    for p in [*shared, *loss_module.parameters()]:
         if p.requires_grad and id(p) not in seen:
             seen.add(id(p))
             (rep if id(p) in enc_ids else policy).append(p)
@@ -553,11 +609,42 @@ def _check_finite(
     )
 
 
-def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any]):
+class _Detach(nn.Module):
+    def forward(self, *xs: torch.Tensor):
+        return xs[0].detach() if len(xs) == 1 else tuple(x.detach() for x in xs)
+
+
+def _heads(operator, critic_detach: bool):
+    """The policy and value heads of an ``ActorValueOperator`` (critic detach in front)."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import ActorValueOperator
+
+    if not isinstance(operator, ActorValueOperator):
+        raise TypeError(
+            f"operator must be the torchrl ActorValueOperator the actor and critic view, got "
+            f"{type(operator).__name__}"
+        )
+    actor_head, value_head = operator.get_policy_head(), operator.get_value_head()
+    if critic_detach:
+        keys = list(value_head.in_keys)
+        value_head = TensorDictSequential(
+            TensorDictModule(_Detach(), in_keys=keys, out_keys=keys), value_head
+        )
+    return actor_head, value_head
+
+
+def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator=None):
     """The ``ClipPPOLoss`` and the ``GAE`` module :func:`train_ppo` uses, from ``cfg``.
 
     ``cfg.separate_losses`` (critic detach) is where joint fine-tuning decides whether the
     critic loss reaches an encoder shared through an ``ActorValueOperator``.
+
+    With ``operator`` (the ``ActorValueOperator`` that ``actor`` and ``critic`` view), the
+    loss is built on its policy and value *heads*: the caller runs the shared trunk
+    (``operator.module[0]``) once per minibatch and the loss reads its output, where the full
+    actor and critic would each run the trunk again (an encoder's forward and backward
+    twice). Critic detach then detaches the trunk output in front of the value head. The
+    gradients are those of the full networks. GAE always uses the full ``critic``.
 
     Returns:
         ``(loss_module, advantage_module)``.
@@ -574,9 +661,12 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any]):
     from torchrl.objectives.value import GAE
 
     cfg = PPOConfig.from_dict(cfg)
+    loss_actor, loss_critic = actor, critic
+    if operator is not None:
+        loss_actor, loss_critic = _heads(operator, cfg.separate_losses)
     loss_module = ClipPPOLoss(
-        actor_network=actor,
-        critic_network=critic,
+        actor_network=loss_actor,
+        critic_network=loss_critic,
         clip_epsilon=cfg.clip_epsilon,
         entropy_bonus=True,
         entropy_coeff=cfg.entropy_coeff,
@@ -616,6 +706,7 @@ def train_ppo(
     eval_every: int = 0,
     extra_checkpoint: Mapping[str, Any] | None = None,
     progress: bool = True,
+    operator=None,
 ) -> PPOResult:
     """Train ``actor`` and ``critic`` with clipped PPO on envs made by ``env_fn``.
 
@@ -646,6 +737,11 @@ def train_ppo(
         eval_every: batches between ``evaluate`` calls (0: never).
         extra_checkpoint: plain data stored in the checkpoint beside the weights.
         progress: show a tqdm bar.
+        operator: the ``ActorValueOperator`` that ``actor`` and ``critic`` view (shared-trunk
+            models, ``PPOModels.operator``): each minibatch then runs the trunk once and the
+            PPO loss and ``aux_loss`` read its output (see :func:`make_ppo_loss`), instead of
+            the actor, the critic and the auxiliary loss each running the encoder. Same
+            gradients; about half the update time of a fine-tuned conv encoder.
 
     Returns:
         A :class:`PPOResult`.
@@ -678,8 +774,19 @@ def train_ppo(
         aux_loss.to(device)
     torch.manual_seed(cfg.seed)
 
-    loss_module, advantage = make_ppo_loss(actor, critic, cfg)
-    groups = _param_groups(loss_module, aux_loss, encoder, cfg)
+    trunk = None
+    if operator is not None:
+        operator = operator.to(device)
+        trunk = operator.module[0]
+        actor_ids = {id(p) for p in actor.parameters()}
+        critic_ids = {id(p) for p in critic.parameters()}
+        if not all(id(p) in actor_ids and id(p) in critic_ids for p in trunk.parameters()):
+            raise ValueError(
+                "train_ppo: operator's trunk is not shared by this actor and critic; pass "
+                "the ActorValueOperator they were built from (PPOModels.operator)"
+            )
+    loss_module, advantage = make_ppo_loss(actor, critic, cfg, operator=operator)
+    groups = _param_groups(loss_module, aux_loss, encoder, cfg, trunk)
     optim = torch.optim.Adam(groups, eps=cfg.adam_eps, weight_decay=cfg.weight_decay)
 
     ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir is not None else None
@@ -747,7 +854,7 @@ def train_ppo(
     collector = _make_collector(env_factory, actor, cfg, device, remaining)
     # A resumed run must not replay the episodes of the first batches.
     collector.set_seed(cfg.seed + 1_000_003 * batches)
-    update_keys = _update_keys(loss_module, advantage, aux_loss)
+    update_keys = _update_keys(loss_module, advantage, aux_loss, trunk)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
         sampler=SamplerWithoutReplacement(),
@@ -791,6 +898,8 @@ def train_ppo(
                             g["lr"] = g["base_lr"] * alpha
                     if cfg.anneal_clip_epsilon:
                         loss_module.clip_epsilon.copy_(cfg.clip_epsilon * alpha)
+                    if trunk is not None:
+                        batch = trunk(batch)
                     loss_td = loss_module(batch)
                     aux_td = aux_loss(batch) if aux_loss is not None else None
                     total, terms = _total_loss(loss_td, aux_td, cfg.aux_loss_weight)

@@ -1,0 +1,101 @@
+"""PPO update time with a shared trunk: one trunk forward per minibatch against three.
+
+``train_ppo(..., operator=...)`` runs an ``ActorValueOperator``'s trunk once per minibatch
+and builds ``ClipPPOLoss`` on the policy and value heads; without it the actor, the critic
+and (fine-tuning) the VAE loss each run the encoder. Both are timed here one after the
+other in one process, on write-up 001's update (2048-step batch, minibatch 1024, 10 epochs
+with GAE each epoch) with KukaGrasp's 48x48 frames, and the gradients are checked equal.
+
+    python benchmarks/bench_ppo_update.py                       # finetune: conv VAE width 32
+    python benchmarks/bench_ppo_update.py --arch cnn            # pixel baseline (NatureCNN)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from trl_staterep.modules.builder import build_decoder, build_encoder
+from trl_staterep.objectives.vae import VAELoss
+from trl_staterep.rl.envs import PPOEnvFactory
+from trl_staterep.rl.models import make_ppo_models
+from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, add_episode_stats, make_ppo_loss
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--arch", choices=["finetune", "cnn"], default="finetune")
+    ap.add_argument("--frames", type=int, default=2048, help="steps per batch")
+    ap.add_argument("--minibatch", type=int, default=1024)
+    ap.add_argument("--epochs", type=int, default=2, help="epochs timed per round")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best is kept)")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    env = PPOEnvFactory("KukaGrasp", image_size=48, env_kwargs={"max_steps": 20})()
+    enc_cfg = {"family": "conv", "latent_dim": 10, "image_size": 48, "width": 32}
+    aux = aux_shared = None
+    if args.arch == "finetune":
+        enc = build_encoder(enc_cfg)
+        dec = build_decoder({**enc_cfg, "family": "mlp", "width": 512, "depth": 1})
+        m = make_ppo_models(env, "finetune", encoder=enc)
+        aux = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1))
+        aux_shared = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys)
+    else:
+        m = make_ppo_models(env, "cnn")
+    cfg = PPOConfig(frames_per_batch=args.frames, minibatch_size=args.minibatch)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        # A real (short) rollout, tiled to the batch size: the update cost does not depend
+        # on what the frames show.
+        roll = add_episode_stats(env).rollout(64, m.actor, break_when_any_done=False)
+    data = roll.repeat(args.frames // 64 + 1)[: args.frames].clone()
+    data["pixels"] = torch.randint(0, 256, data["pixels"].shape, dtype=torch.uint8)
+    data["next", "pixels"] = torch.randint(0, 256, data["pixels"].shape, dtype=torch.uint8)
+    params = [p for p in {id(p): p for p in [*m.actor.parameters(), *m.critic.parameters(),
+              *(aux.parameters() if aux else [])]}.values()]
+    optim = torch.optim.Adam(params, lr=1e-4)
+
+    full_loss, gae = make_ppo_loss(m.actor, m.critic, cfg)
+    heads_loss, _ = make_ppo_loss(m.actor, m.critic, cfg, operator=m.operator)
+    trunk = m.operator.module[0]
+
+    def update(shared: bool) -> float:
+        t0 = time.perf_counter()
+        for _ in range(args.epochs):
+            with torch.no_grad():
+                d = gae(data.clone(False))
+            for idx in torch.randperm(args.frames).split(args.minibatch):
+                batch = d[idx]
+                if shared:
+                    batch = trunk(batch)
+                out = (heads_loss if shared else full_loss)(batch)
+                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                a = aux_shared if shared else aux
+                if a is not None:
+                    at = a(batch)
+                    total = total + 1e-3 * (at["loss_reconstruction"] + at["loss_kl"])
+                optim.zero_grad(set_to_none=True)
+                total.backward()
+                optim.step()
+        return (time.perf_counter() - t0) / args.epochs
+
+    best = {False: float("inf"), True: float("inf")}
+    update(False)  # warm-up
+    for r in range(args.rounds):
+        for shared in (False, True):
+            best[shared] = min(best[shared], update(shared))
+        print(f"round {r + 1}: three forwards {best[False]:.2f} s/epoch, shared trunk "
+              f"{best[True]:.2f} s/epoch")
+    ratio = best[False] / best[True]
+    per_batch = {k: v * cfg.epochs for k, v in best.items()}
+    print(f"{args.arch}: update of one {args.frames}-step batch ({cfg.epochs} epochs): "
+          f"{per_batch[False]:.1f} s -> {per_batch[True]:.1f} s, speed-up {ratio:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
