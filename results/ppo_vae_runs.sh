@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The runs behind results/ppo_vae.md. Usage: results/ppo_vae_runs.sh A|B  (two queues, one core each:
-#   taskset -c 0 nice -n 5 results/ppo_vae_runs.sh A & taskset -c 1 nice -n 5 results/ppo_vae_runs.sh B &)
+# The runs behind results/ppo_vae.md. Usage: results/ppo_vae_runs.sh A|B|RUN_NAME...  (two queues,
+# one core each: taskset -c 0 nice -n 5 results/ppo_vae_runs.sh A & taskset -c 1 ... B &; or
+# named runs, e.g. results/ppo_vae_runs.sh finetune-s1 mlp-s0; a run named none-sN, mlp-sN,
+# frozen-sN or finetune-sN is that mode with seed N).
 # Every run: write-up 001 PPO defaults (100k frames, 2048/batch, 10 epochs, minibatch 1024,
 # lr 1e-4), 100 deterministic evaluation episodes per object split, one torch thread.
 # Rerunning a queue is safe: a finished run is skipped, any other continues from its last
@@ -38,21 +40,28 @@ run() {  # name, args...
   fi
 }
 wait_for_encoder() { while ! finished vae; do sleep 30; done; }
-case "$1" in
-  A)
-    run frozen-s0 encoder=frozen seed=0 $VAE
-    run vae encoder=frozen seed=0 stop_after=encoder $VAE
-    run frozen-s1 encoder=frozen seed=1 encoder.checkpoint=$ENC
-    run finetune-s0 encoder=finetune seed=0 encoder.checkpoint=$ENC
-    run finetune-s1 encoder=finetune seed=1 encoder.checkpoint=$ENC
-    ;;
-  B)
-    run none-s0 encoder=none seed=0
-    run none-s1 encoder=none seed=1
-    run none-s2 encoder=none seed=2
-    wait_for_encoder
-    run frozen-s2 encoder=frozen seed=2 encoder.checkpoint=$ENC
-    run finetune-s2 encoder=finetune seed=2 encoder.checkpoint=$ENC
-    run mlp-s0 encoder=none encoder.pixel_policy=mlp encoder.scale_pixels=false seed=0
-    ;;
+# name -> arguments; runs that read the shared encoder wait for the `vae` run first.
+args_of() {
+  case "$1" in
+    vae) echo "encoder=frozen seed=0 stop_after=encoder $VAE" ;;
+    none-s[0-9]) echo "encoder=none seed=${1#none-s}" ;;
+    mlp-s[0-9]) echo "encoder=none encoder.pixel_policy=mlp encoder.scale_pixels=false seed=${1#mlp-s}" ;;
+    frozen-s[0-9]) echo "encoder=frozen seed=${1#frozen-s} encoder.checkpoint=$ENC" ;;
+    finetune-s[0-9]) echo "encoder=finetune seed=${1#finetune-s} encoder.checkpoint=$ENC" ;;
+    *) echo "unknown run $1" >&2; return 1 ;;
+  esac
+}
+queue() {  # run names, in order
+  for name in "$@"; do
+    args=$(args_of "$name") || exit 2
+    case "$name" in frozen-*|finetune-*) wait_for_encoder ;; esac
+    # shellcheck disable=SC2086
+    run "$name" $args
+  done
+}
+case "${1:-}" in
+  A) queue vae finetune-s0 finetune-s1 ;;
+  B) queue mlp-s0 finetune-s2 ;;
+  "") echo "usage: $0 A|B|RUN_NAME..." >&2; exit 2 ;;
+  *) queue "$@" ;;
 esac
