@@ -1,10 +1,16 @@
-"""PPO update time with a shared trunk: one trunk forward per minibatch against three.
+"""PPO update time with a shared trunk: what train_ppo does against the plain TorchRL way.
 
-``train_ppo(..., operator=...)`` runs an ``ActorValueOperator``'s trunk once per minibatch
-and builds ``ClipPPOLoss`` on the policy and value heads; without it the actor, the critic
-and (fine-tuning) the VAE loss each run the encoder. Both are timed here one after the
-other in one process, on write-up 001's update (2048-step batch, minibatch 1024, 10 epochs
-with GAE each epoch) with KukaGrasp's 48x48 frames, and the gradients are checked equal.
+Three ways to run write-up 001's update (2048-step batch, minibatch 1024, 10 epochs, GAE
+each epoch) on KukaGrasp's 48x48 frames, timed one after the other in one process:
+
+- ``plain``: ``ClipPPOLoss`` on the full actor and critic, so the actor, the critic and
+  (fine-tuning) the VAE loss each run the encoder, and GAE runs the critic on every state
+  and every next state (TorchRL's defaults; train_ppo before session 5);
+- ``shared``: ``train_ppo(..., operator=...)``: the trunk runs once per minibatch, the loss
+  is built on the heads and the VAE loss reuses the trunk's posterior;
+- ``shared+values``: also :class:`~trl_staterep.rl.ppo.StepValues`, which gives GAE the
+  next-state values by shifting the state values (the critic runs only on the next states
+  that end an episode or the batch).
 
     python benchmarks/bench_ppo_update.py                       # finetune: conv VAE width 32
     python benchmarks/bench_ppo_update.py --arch cnn            # pixel baseline (NatureCNN)
@@ -22,7 +28,14 @@ from trl_staterep.modules.builder import build_decoder, build_encoder
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.models import make_ppo_models
-from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, add_episode_stats, make_ppo_loss
+from trl_staterep.rl.ppo import (
+    PPOConfig,
+    RepresentationAuxLoss,
+    StepValues,
+    _gae,
+    add_episode_stats,
+    make_ppo_loss,
+)
 
 
 def main() -> None:
@@ -54,8 +67,12 @@ def main() -> None:
         # on what the frames show.
         roll = add_episode_stats(env).rollout(64, m.actor, break_when_any_done=False)
     data = roll.repeat(args.frames // 64 + 1)[: args.frames].clone()
-    data["pixels"] = torch.randint(0, 256, data["pixels"].shape, dtype=torch.uint8)
-    data["next", "pixels"] = torch.randint(0, 256, data["pixels"].shape, dtype=torch.uint8)
+    # Frames along the trajectory: next[t] is root[t + 1] except where an episode ends.
+    frames = torch.randint(0, 256, (args.frames + 1, *data["pixels"].shape[1:]), dtype=torch.uint8)
+    data["pixels"], data["next", "pixels"] = frames[:-1], frames[1:].clone()
+    ends = data["next", "done"].reshape(-1)
+    data["next", "pixels"][ends] = torch.randint_like(data["next", "pixels"][ends], 0, 256)
+    data.refine_names(..., "time")
     params = [p for p in {id(p): p for p in [*m.actor.parameters(), *m.critic.parameters(),
               *(aux.parameters() if aux else [])]}.values()]
     optim = torch.optim.Adam(params, lr=1e-4)
@@ -64,11 +81,16 @@ def main() -> None:
     heads_loss, _ = make_ppo_loss(m.actor, m.critic, cfg, operator=m.operator)
     trunk = m.operator.module[0]
 
-    def update(shared: bool) -> float:
+    step_values, gae_on_values = StepValues(m.critic), _gae(cfg, None)
+    assert step_values.plan(data), "the synthetic trajectory should allow next-value reuse"
+
+    def update(way: str) -> float:
+        shared = way != "plain"
         t0 = time.perf_counter()
         for _ in range(args.epochs):
             with torch.no_grad():
-                d = gae(data.clone(False))
+                d = data.clone(False)
+                d = gae_on_values(step_values(d)) if way == "shared+values" else gae(d)
             for idx in torch.randperm(args.frames).split(args.minibatch):
                 batch = d[idx]
                 if shared:
@@ -84,17 +106,17 @@ def main() -> None:
                 optim.step()
         return (time.perf_counter() - t0) / args.epochs
 
-    best = {False: float("inf"), True: float("inf")}
-    update(False)  # warm-up
+    ways = ("plain", "shared", "shared+values")
+    best = dict.fromkeys(ways, float("inf"))
+    update("plain")  # warm-up
     for r in range(args.rounds):
-        for shared in (False, True):
-            best[shared] = min(best[shared], update(shared))
-        print(f"round {r + 1}: three forwards {best[False]:.2f} s/epoch, shared trunk "
-              f"{best[True]:.2f} s/epoch")
-    ratio = best[False] / best[True]
-    per_batch = {k: v * cfg.epochs for k, v in best.items()}
-    print(f"{args.arch}: update of one {args.frames}-step batch ({cfg.epochs} epochs): "
-          f"{per_batch[False]:.1f} s -> {per_batch[True]:.1f} s, speed-up {ratio:.2f}x")
+        for way in ways:
+            best[way] = min(best[way], update(way))
+        print(f"round {r + 1}: " + ", ".join(f"{w} {best[w]:.2f} s/epoch" for w in ways))
+    print(f"{args.arch}: update of one {args.frames}-step batch ({cfg.epochs} epochs), critic on "
+          f"{step_values.critic_rows} instead of {2 * args.frames} frames for GAE:")
+    for way in ways:
+        print(f"  {way:14s} {best[way] * cfg.epochs:6.1f} s  speed-up {best['plain'] / best[way]:.2f}x")
 
 
 if __name__ == "__main__":

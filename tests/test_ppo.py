@@ -396,6 +396,31 @@ def test_gae_matches_the_per_step_recursion():
     torch.testing.assert_close(td["value_target"], target, atol=1e-5, rtol=1e-5)
 
 
+def test_step_values_reuse_the_next_frames_and_give_gae_the_same_answer():
+    """GAE on StepValues (one critic pass over distinct frames) = GAE running the critic."""
+    from trl_staterep.rl.ppo import StepValues, _gae
+
+    m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+    td, _ = collected_batch(m, env_fn(), n=48)
+    td.refine_names(..., "time")  # as collectors name it
+    ends = int(td["next", "done"].sum())
+    assert ends >= 2
+    want = td.clone()
+    sv = StepValues(m.critic)
+    assert sv.plan(td) and sv.critic_rows == 48 + ends + (0 if td["next", "done"][-1] else 1)
+    with torch.no_grad():
+        got = _gae(PPOConfig(), None)(sv(td.exclude("advantage", "value_target")))
+    for key in ("state_value", ("next", "state_value"), "advantage", "value_target"):
+        torch.testing.assert_close(got[key], want[key], atol=1e-5, rtol=1e-5)
+    # A batch whose next frames are not the following root frames is not reused.
+    bad = td.clone()
+    bad["next", "pixels"][0] = 255 - bad["next", "pixels"][0]
+    assert not bad["next", "done"][0] and not StepValues(m.critic).plan(bad)
+    assert not StepValues(m.critic).plan(td.clone().rename(None))  # no time dimension
+    two = torch.stack([td, td], 0)  # [env, time]: reuse per row
+    assert StepValues(m.critic).plan(two)
+
+
 def test_updates_keep_only_the_keys_the_losses_read():
     """Frozen latents: the frames are dropped before the replay buffer; finetune keeps them."""
     from trl_staterep.rl.ppo import _update_keys

@@ -36,7 +36,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 
 from trl_staterep.modules.checkpoint import atomic_torch_save
@@ -609,6 +609,88 @@ def _check_finite(
     )
 
 
+class StepValues:
+    """``V(s_t)`` and ``V(s_{t+1})`` for GAE with one critic pass over the distinct frames.
+
+    Along a collected trajectory ``("next", obs)`` at step ``t`` is the root ``obs`` at
+    ``t + 1`` unless the episode ended at ``t`` (or ``t`` is the batch's last step), so the
+    next-state values are the state values shifted by one step, and the critic only runs on
+    the few next states that are not also root states: ~1.05 instead of 2 critic passes per
+    step, which matters when the critic is a pixel encoder (fine-tuning, the CNN baseline),
+    evaluated again every epoch. :meth:`plan` checks, once per batch, that the shifted
+    frames really are equal and that the last dimension is time; when not, ``__call__``
+    runs the critic on both (TorchRL's GAE does the same).
+
+    Args:
+        critic: the value module (reads ``critic.in_keys``, writes ``value_key``).
+        value_key: the critic's output key.
+        done_key: the end-of-episode flag under ``"next"``.
+
+    Example:
+        >>> from tensordict.nn import TensorDictModule
+        >>> critic = TensorDictModule(nn.Linear(2, 1), ["obs"], ["state_value"])
+        >>> obs = torch.randn(6, 2)
+        >>> done = torch.tensor([0, 0, 1, 0, 0, 0], dtype=torch.bool)[:, None]
+        >>> nxt = torch.cat([obs[1:], torch.randn(1, 2)]); nxt[2] = torch.randn(2)
+        >>> td = TensorDict({"obs": obs, "next": {"obs": nxt, "done": done}}, [6], names=["time"])
+        >>> sv = StepValues(critic)
+        >>> sv.plan(td), sv.critic_rows  # every root frame + 2 next frames (episode end, last)
+        (True, 8)
+        >>> td = sv(td)
+        >>> torch.allclose(td["next", "state_value"], critic(td["next"].clone())["state_value"])
+        True
+    """
+
+    def __init__(
+        self, critic, value_key: NestedKey = "state_value", done_key: NestedKey = "done"
+    ) -> None:
+        self.critic = critic
+        self.value_key = value_key
+        self.done_key = done_key
+        self._need: torch.Tensor | None = None
+        self.critic_rows = 0
+
+    def plan(self, data: TensorDictBase) -> bool:
+        """Find the next states to evaluate; False (no reuse) unless the layout allows it."""
+        self._need = None
+        names = data.names if data.batch_dims else None
+        if not names or names[-1] != "time" or data.shape[-1] < 2:
+            return False
+        done = data.get(("next", self.done_key), None)
+        if done is None:
+            return False
+        done = done.reshape(data.shape)
+        same = ~done[..., :-1]
+        keys = list(self.critic.in_keys)
+        present = set(data.keys(True))
+        if any(k not in present or unravel_key(("next", k)) not in present for k in keys):
+            return False
+        later = data.select(*keys)[..., 1:]  # root states from t + 1 on
+        nexts = data.get("next").select(*keys)[..., :-1]
+        if not all(torch.equal(later.get(k)[same], nexts.get(k)[same]) for k in keys):
+            return False
+        need = done.clone()
+        need[..., -1] = True
+        self._need = need
+        self.critic_rows = int(data.numel() + need.sum())
+        return True
+
+    def __call__(self, data: TensorDictBase) -> TensorDictBase:
+        keys = list(self.critic.in_keys)
+        values = self.critic(data.select(*keys).clone(False)).get(self.value_key)
+        if self._need is None or self._need.shape != data.shape:
+            nxt = self.critic(data.get("next").select(*keys).clone(False)).get(self.value_key)
+        else:
+            nxt = torch.empty_like(values)
+            nxt[..., :-1, :] = values[..., 1:, :]
+            idx = self._need.nonzero(as_tuple=True)
+            sub = data.get("next").select(*keys)[idx]
+            nxt[idx] = self.critic(sub.clone(False)).get(self.value_key)
+        data.set(self.value_key, values)
+        data.set(("next", self.value_key), nxt)
+        return data
+
+
 class _Detach(nn.Module):
     def forward(self, *xs: torch.Tensor):
         return xs[0].detach() if len(xs) == 1 else tuple(x.detach() for x in xs)
@@ -658,7 +740,6 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator
         ('ClipPPOLoss', 'action_log_prob')
     """
     from torchrl.objectives import ClipPPOLoss
-    from torchrl.objectives.value import GAE
 
     cfg = PPOConfig.from_dict(cfg)
     loss_actor, loss_critic = actor, critic
@@ -676,7 +757,14 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator
         separate_losses=cfg.separate_losses,
         clip_value=cfg.clip_value,
     )
-    advantage = GAE(
+    return loss_module, _gae(cfg, critic)
+
+
+def _gae(cfg: PPOConfig, critic):
+    """GAE from ``cfg``; ``critic=None`` reads ``state_value`` / ``("next", "state_value")``."""
+    from torchrl.objectives.value import GAE
+
+    return GAE(
         gamma=cfg.gamma,
         lmbda=cfg.gae_lambda,
         value_network=critic,
@@ -687,7 +775,6 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator
         skip_existing=False,
         device=resolve_device(cfg.device),
     )
-    return loss_module, advantage
 
 
 def train_ppo(
@@ -855,6 +942,10 @@ def train_ppo(
     # A resumed run must not replay the episodes of the first batches.
     collector.set_seed(cfg.seed + 1_000_003 * batches)
     update_keys = _update_keys(loss_module, advantage, aux_loss, trunk)
+    # GAE reads the values StepValues computes (one critic pass over the distinct frames)
+    # when the batch's layout allows it, else runs the critic itself.
+    step_values = StepValues(critic)
+    gae_on_values = _gae(cfg, None)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
         sampler=SamplerWithoutReplacement(),
@@ -882,6 +973,7 @@ def train_ppo(
             if on_batch is not None:
                 on_batch(data)
             metrics = _episode_metrics(data, cfg.success_threshold)
+            reuse = step_values.plan(data)
             if update_keys is not None:
                 data = data.select(*update_keys, strict=False)
             t_update0 = time.perf_counter()
@@ -889,7 +981,7 @@ def train_ppo(
             count = 0
             for epoch in range(cfg.epochs):
                 with torch.no_grad():
-                    data = advantage(data)
+                    data = gae_on_values(step_values(data)) if reuse else advantage(data)
                 buffer.extend(data.reshape(-1))
                 for k, batch in enumerate(buffer):
                     alpha = 1.0 - updates / total_updates
