@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +58,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_staterep.loggers import RunLogger, write_summary
+from trl_staterep.loggers import RunLogger, code_version, write_summary
 from trl_staterep.modules import (
     build_decoder,
     build_encoder,
@@ -487,13 +488,14 @@ def stage_report(cfg: DictConfig, run_dir: Path, logger: RunLogger, summary: dic
     return path
 
 
-def stop_early(cfg: DictConfig, run_dir: Path, t0: float, **stages: dict) -> dict:
+def stop_early(cfg: DictConfig, run_dir: Path, t0: float, **stages: Any) -> dict:
     """``stop_after``: a summary of the stages that ran (no ``eval``, so sweeps skip it)."""
     summary = {
         "run_name": cfg.run_name,
         "stopped_after": cfg.stop_after,
         **stages,
         "time_s": time.perf_counter() - t0,
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "run_dir": str(run_dir),
     }
     write_summary(run_dir, summary)
@@ -505,6 +507,8 @@ def stop_early(cfg: DictConfig, run_dir: Path, t0: float, **stages: dict) -> dic
 def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     """The whole recipe on a composed config, writing into ``run_dir``; returns the summary."""
     t0 = time.perf_counter()
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    code = code_version()  # the code this run imported, before anyone edits the checkout
     run_dir = Path(run_dir)
     check_config(cfg)
     if cfg.num_threads:
@@ -524,11 +528,14 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         else:
             frames = stage_frames(cfg, run_dir, resolved)
             frames_info = {"path": str(frames.path), "frames": len(frames), **frames.metadata}
+            provenance = {"code": code, "started": started}
             if cfg.stop_after == "frames":
-                return stop_early(cfg, run_dir, t0, frames=frames_info)
+                return stop_early(cfg, run_dir, t0, frames=frames_info, **provenance)
             encoder, decoder, encoder_info = stage_encoder(cfg, run_dir, frames, resolved)
             if cfg.stop_after == "encoder":
-                return stop_early(cfg, run_dir, t0, frames=frames_info, encoder=encoder_info)
+                return stop_early(
+                    cfg, run_dir, t0, frames=frames_info, encoder=encoder_info, **provenance
+                )
 
     # 3. PPO.
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)
@@ -565,6 +572,9 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         },
         "eval": evaluation,
         "time_s": time.perf_counter() - t0,
+        "code": code,
+        "started": started,
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "run_dir": str(run_dir),
         "wandb_dir": logger.wandb_dir,
     }

@@ -615,6 +615,9 @@ def test_recipe_pixel_baseline_end_to_end(tmp_path):
     summary = _recipe().run(cfg, tmp_path / "run")
     assert summary["ppo"]["frames"] == 64
     assert summary["eval"]["train"]["num_episodes"] == 2
+    # Provenance: the commit of the code the run imported (this checkout), and when.
+    assert len(summary["code"]["commit"]) == 40 and isinstance(summary["code"]["dirty"], bool)
+    assert summary["started"] <= summary["finished"]
     run = tmp_path / "run"
     for name in ("summary.json", "report.md", "checkpoints/ppo_last.pt", "checkpoints/config.yaml"):
         assert (run / name).is_file(), name
@@ -670,6 +673,7 @@ def test_recipe_stop_after_encoder_then_reuse_it(tmp_path):
     assert summary["frames"]["frames"] == 64 and "ppo" not in summary
     on_disk = json.loads((tmp_path / "vae" / "summary.json").read_text())
     assert on_disk["stopped_after"] == "encoder" and "eval" not in on_disk  # sweeps skip it
+    assert len(on_disk["code"]["commit"]) == 40 and on_disk["started"] <= on_disk["finished"]
     assert not (tmp_path / "vae" / "checkpoints" / "ppo_last.pt").exists()
     frames_only = recipe.run(_compose(tmp_path, "stop_after=frames"), tmp_path / "frames_only")
     assert "encoder" not in frames_only and frames_only["frames"]["frames"] == 64

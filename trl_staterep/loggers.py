@@ -25,6 +25,34 @@ def _to_float(value: Any) -> float:
     return float(value)
 
 
+def code_version(path: str | Path | None = None) -> dict[str, Any]:
+    """The git commit of the code at ``path`` (default: this package) and whether it is dirty.
+
+    Run summaries carry it so a result names the code that produced it. Outside a git
+    checkout (an installed wheel) or without git, ``commit`` is None.
+
+    Example:
+        >>> sorted(code_version())
+        ['commit', 'dirty']
+    """
+    import subprocess
+
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(
+                ["git", "-C", str(where), *args], capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    return {"commit": commit, "dirty": bool(status) if status is not None else None}
+
+
 def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
     """Write ``summary`` as ``<run_dir>/summary.json`` (the file sweeps and run queues read)."""
     path = Path(run_dir) / "summary.json"
