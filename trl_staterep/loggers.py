@@ -29,28 +29,15 @@ def code_version(path: str | Path | None = None) -> dict[str, Any]:
     """The git commit of the code at ``path`` (default: this package) and whether it is dirty.
 
     Run summaries carry it so a result names the code that produced it. Outside a git
-    checkout (an installed wheel) or without git, ``commit`` is None.
+    checkout (an installed wheel) or without git, both are None.
 
     Example:
         >>> sorted(code_version())
         ['commit', 'dirty']
     """
-    import subprocess
+    from trl_staterep.modules.checkpoint import git_commit, git_dirty
 
-    where = Path(path) if path is not None else Path(__file__).resolve().parent
-
-    def git(*args: str) -> str | None:
-        try:
-            out = subprocess.run(
-                ["git", "-C", str(where), *args], capture_output=True, text=True, timeout=10
-            )
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return out.stdout.strip() if out.returncode == 0 else None
-
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
-    return {"commit": commit, "dirty": bool(status) if status is not None else None}
+    return {"commit": git_commit(path), "dirty": git_dirty(path)}
 
 
 def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:

@@ -34,21 +34,26 @@ VERSION = 1
 _REQUIRED = ("config", "input_spec", "state_dict", "step")
 
 
-def git_commit(path: str | os.PathLike | None = None) -> str | None:
-    """The ``HEAD`` commit of the repository holding ``path`` (default: this package), or None."""
+def _git(path: str | os.PathLike | None, *args: str) -> str | None:
     cwd = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=cwd,
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
+            ["git", *args], cwd=cwd, capture_output=True, text=True, timeout=5, check=True
         )
     except (OSError, subprocess.SubprocessError):
         return None
-    return out.stdout.strip() or None
+    return out.stdout.strip()
+
+
+def git_commit(path: str | os.PathLike | None = None) -> str | None:
+    """The ``HEAD`` commit of the repository holding ``path`` (default: this package), or None."""
+    return _git(path, "rev-parse", "HEAD") or None
+
+
+def git_dirty(path: str | os.PathLike | None = None) -> bool | None:
+    """Whether tracked files differ from ``HEAD`` there (None outside a git checkout)."""
+    status = _git(path, "status", "--porcelain", "--untracked-files=no")
+    return None if status is None else bool(status)
 
 
 def _nonfinite(module: nn.Module) -> list[str]:
