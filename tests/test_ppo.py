@@ -589,6 +589,43 @@ def _recipe():
     return module
 
 
+def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys):
+    """recipes/compare_encoders.py: an encoder against itself has no drift; a moved one has."""
+    from trl_staterep.data.datasets import MemmapDataset
+
+    torch.manual_seed(0)
+    n = 40
+    ds = MemmapDataset(tmp_path / "frames", max_size=n, metadata={"complete": True})
+    ds.extend(TensorDict({
+        "pixels": torch.randint(0, 256, (n, SIZE, SIZE, 3), dtype=torch.uint8),
+        "state": torch.randn(n, 4), "object_positions": torch.randn(n, 2, 3)}, [n]))
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
+    enc, dec = build_encoder(cfg), build_decoder(cfg)
+    save_encoder(tmp_path / "a.pt", enc, decoder=dec)
+    with torch.no_grad():
+        for p in enc.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    save_encoder(tmp_path / "b.pt", enc)  # no decoder: no mse
+    spec = importlib.util.spec_from_file_location("compare_encoders", ROOT / "recipes" / "compare_encoders.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "cmp.json"
+    monkeypatch.setattr(sys, "argv", ["x", "--frames", str(tmp_path / "frames"), "--encoders",
+                        f"a={tmp_path / 'a.pt'}", f"b={tmp_path / 'b.pt'}", "--reference", "a",
+                        "--out", str(out)])
+    module.main()
+    rows = json.loads(out.read_text())["encoders"]
+    assert rows["a"]["shift"] == 0.0 and rows["a"]["r2_from_reference"] == pytest.approx(1.0)
+    assert rows["b"]["shift"] > 0.1 and rows["b"]["r2_from_reference"] < 0.999
+    assert 0.0 < rows["a"]["mse"] < 1.0 and rows["b"]["mse"] is None
+    assert "r2_state" in rows["a"] and "r2_objects" in rows["b"]
+    assert "| a |" in capsys.readouterr().out
+    monkeypatch.setattr(sys, "argv", ["x", "--frames", str(tmp_path / "frames"), "--encoders",
+                        f"a={tmp_path / 'a.pt'}", "--reference", "c"])
+    with pytest.raises(SystemExit, match="not one of"):
+        module.main()
+
+
 def _summarise_sweep():
     spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
     mod = importlib.util.module_from_spec(spec)
