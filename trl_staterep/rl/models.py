@@ -224,7 +224,8 @@ class EncoderMean(nn.Module):
         flat = x.reshape(-1, *x.shape[-3:])
         if self.with_scale:
             loc, scale = self.encoder.encode(flat)
-            return loc.reshape(*batch, loc.shape[-1]), scale.reshape(*batch, scale.shape[-1])
+            loc = loc.reshape(*batch, loc.shape[-1])
+            return loc, None if scale is None else scale.reshape(*batch, scale.shape[-1])
         out = self.encoder(flat)
         return out.reshape(*batch, out.shape[-1])
 
@@ -454,14 +455,12 @@ def make_ppo_models(
                 probe = spec.zero().to(dev)
                 was = encoder.training
                 encoder.eval()
-                loc = EncoderMean(encoder, pixels_key)(probe[None])
                 # A Gaussian head's scale is written beside the mean so the VAE loss of a
                 # fine-tuning run can reuse the update's one encoder forward.
-                stochastic = (
-                    hasattr(encoder, "encode")
-                    and encoder.encode(PixelsToFloat(pixels_key, in_shape)(probe[None]))[1]
-                    is not None
-                )
+                has_encode = hasattr(encoder, "encode")
+                out = EncoderMean(encoder, pixels_key, with_scale=has_encode)(probe[None])
+                loc, scale = out if has_encode else (out, None)
+                stochastic = scale is not None
                 encoder.train(was)
             common_net = EncoderMean(encoder, pixels_key, freeze_batchnorm, with_scale=stochastic)
             n_feat = int(loc.shape[-1])
