@@ -24,6 +24,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import statistics
+import sys
 import time
 
 import gymnasium as gym
@@ -187,6 +190,23 @@ def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
     return fps
 
 
+def _meta(args) -> dict:
+    """What produced the figures: versions, commit, CPU affinity and load."""
+    from importlib.metadata import version
+
+    from trl_staterep.modules.checkpoint import git_commit, git_dirty
+
+    return {
+        "argv": sys.argv[1:],
+        "commit": git_commit(), "dirty": git_dirty(),
+        "versions": {p: version(p) for p in ("torch", "torchrl", "tensordict", "stable-baselines3",
+                                             "pybullet", "gymnasium")},
+        "cpus": sorted(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads(),
+        "loadavg_at_end": os.getloadavg(),
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", nargs="+", default=["synthetic", "kuka"], choices=["synthetic", "kuka"])
@@ -223,11 +243,18 @@ def main() -> None:
             for name, values in runs.items():
                 row[name] = max(values)
                 row[f"{name}_all"] = values
-            row["ratio_vs_sb3_policy"] = row["ours"] / row["sb3-policy"]
-            row["ratio_vs_sb3_env"] = row["ours"] / row["sb3-env"]
-            print(f"{tag:14s} ratio ours/sb3-policy {row['ratio_vs_sb3_policy']:.2f}x, "
+            for ref in ("sb3-policy", "sb3-env"):
+                name = ref.replace("-", "_")
+                row[f"ratio_vs_{name}"] = row["ours"] / row[ref]
+                # Per-round ratios pair loops that ran minutes apart under the same load.
+                per_round = [o / r for o, r in zip(runs["ours"], runs[ref], strict=True)]
+                row[f"ratio_vs_{name}_per_round"] = per_round
+                row[f"ratio_vs_{name}_median_round"] = statistics.median(per_round)
+            print(f"{tag:14s} ratio ours/sb3-policy {row['ratio_vs_sb3_policy']:.2f}x "
+                  f"(median round {row['ratio_vs_sb3_policy_median_round']:.2f}x), "
                   f"ours/sb3-env {row['ratio_vs_sb3_env']:.2f}x", flush=True)
             results[tag] = row
+    results["meta"] = _meta(args)
     print(json.dumps(results, indent=2))
     if args.json:
         with open(args.json, "w") as f:
