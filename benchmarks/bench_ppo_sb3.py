@@ -191,16 +191,12 @@ def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
 
 
 def _meta(args) -> dict:
-    """What produced the figures: versions, commit, CPU affinity and load."""
-    from importlib.metadata import version
-
-    from trl_staterep.modules.checkpoint import git_commit, git_dirty
+    """What produced the figures: commit, package versions, CPU affinity and load."""
+    from trl_staterep.loggers import code_version
 
     return {
         "argv": sys.argv[1:],
-        "commit": git_commit(), "dirty": git_dirty(),
-        "versions": {p: version(p) for p in ("torch", "torchrl", "tensordict", "stable-baselines3",
-                                             "pybullet", "gymnasium")},
+        **code_version(packages=("stable-baselines3",)),
         "cpus": sorted(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads(),
         "loadavg_at_end": os.getloadavg(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.util
 import json
 import math
@@ -654,6 +655,7 @@ def test_recipe_pixel_baseline_end_to_end(tmp_path):
     assert summary["eval"]["train"]["num_episodes"] == 2
     # Provenance: the commit of the code the run imported (this checkout), and when.
     assert len(summary["code"]["commit"]) == 40 and isinstance(summary["code"]["dirty"], bool)
+    assert summary["code"]["packages"]["torchrl"] == importlib.metadata.version("torchrl")
     assert summary["started"] <= summary["finished"]
     run = tmp_path / "run"
     for name in ("summary.json", "report.md", "checkpoints/ppo_last.pt", "checkpoints/config.yaml"):

@@ -25,19 +25,44 @@ def _to_float(value: Any) -> float:
     return float(value)
 
 
-def code_version(path: str | Path | None = None) -> dict[str, Any]:
-    """The git commit of the code at ``path`` (default: this package) and whether it is dirty.
+_PACKAGES = ("torch", "torchrl", "tensordict", "gymnasium", "pybullet", "numpy")
 
-    Run summaries carry it so a result names the code that produced it. Outside a git
-    checkout (an installed wheel) or without git, both are None.
+
+def code_version(path: str | Path | None = None, packages: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The git commit of the code at ``path`` (default: this package), whether it is dirty, and
+    the versions of the packages the numbers depend on.
+
+    Run summaries and benchmark files carry it so a result names the code that produced it.
+    Outside a git checkout (an installed wheel) or without git, commit and dirty are None; a
+    package that is not installed has version None.
+
+    Args:
+        path: a file or folder inside the checkout.
+        packages: distributions to record beside torch, torchrl, tensordict, gymnasium,
+            pybullet and numpy.
 
     Example:
-        >>> sorted(code_version())
-        ['commit', 'dirty']
+        >>> info = code_version(packages=("pytest",))
+        >>> sorted(info), "torchrl" in info["packages"], "pytest" in info["packages"]
+        (['commit', 'dirty', 'packages', 'python'], True, True)
     """
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
     from trl_staterep.modules.checkpoint import git_commit, git_dirty
 
-    return {"commit": git_commit(path), "dirty": git_dirty(path)}
+    versions: dict[str, str | None] = {}
+    for name in (*_PACKAGES, *packages):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
+    return {
+        "commit": git_commit(path),
+        "dirty": git_dirty(path),
+        "python": platform.python_version(),
+        "packages": versions,
+    }
 
 
 def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
