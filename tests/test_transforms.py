@@ -646,6 +646,45 @@ def test_state_encoder_and_from_checkpoint(tmp_path):
         _ = TransformedEnv(make_base_env(), EncoderTransform.from_checkpoint(big)).observation_spec
 
 
+def test_frozen_conv_encoder_runs_channels_last_with_the_same_latents():
+    import copy
+    import pickle
+
+    from trl_staterep.modules.builder import build_encoder
+
+    def conv_weights(module):
+        return [p for p in module.parameters() if p.ndim == 4]
+
+    enc = build_encoder({"family": "conv", "latent_dim": 6, "image_size": SIZE, "width": 4})
+    reference = copy.deepcopy(enc).eval()
+    assert enc.inference_memory_format == torch.channels_last
+    t = EncoderTransform(enc)
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(enc))
+    assert not all(p.is_contiguous() for p in conv_weights(enc))
+    images = uint8_images(5)
+    torch.testing.assert_close(t.encode(images), manual(reference, images))
+    # The layout survives pickling (collector workers get the transform this way) and is
+    # invisible in the state_dict: a contiguous encoder loads it unchanged.
+    clone = pickle.loads(pickle.dumps(t))
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(clone.encoder))
+    fresh = copy.deepcopy(reference)
+    fresh.load_state_dict(enc.state_dict())
+    assert all(p.is_contiguous() for p in conv_weights(fresh))
+    torch.testing.assert_close(manual(fresh, images), manual(reference, images))
+    # Trainable encoders keep their trainer's layout; ResNet-18 is faster contiguous.
+    trainable = build_encoder({"family": "conv", "latent_dim": 6, "image_size": SIZE, "width": 4})
+    EncoderTransform(trainable, trainable=True)
+    assert all(p.is_contiguous() for p in conv_weights(trainable))
+    with pytest.raises(ValueError, match="frozen"):
+        EncoderTransform(trainable, trainable=True, memory_format=torch.channels_last)
+    resnet = build_encoder({"family": "resnet18", "latent_dim": 6, "image_size": 32})
+    EncoderTransform(resnet)
+    assert all(p.is_contiguous() for p in conv_weights(resnet))
+    plain = TinyConv()
+    EncoderTransform(plain, memory_format=torch.channels_last)  # by hand, any module
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(plain))
+
+
 def test_point_mass_push_goal_image_reward():
     from trl_staterep.envs import make_env
     from trl_staterep.modules.builder import build_encoder

@@ -37,11 +37,18 @@ class ConvEncoder(nn.Module):
         activation: hidden activation name.
         norm: ``"batch"`` or ``"none"``.
 
+    Attributes:
+        inference_memory_format: the weight layout a frozen copy runs fastest in on CPU:
+            channels-last (1.16-1.25x over contiguous weights at batch 1-1024 with one
+            thread, ``benchmarks/bench_memory_format.py``); ``EncoderTransform`` applies it.
+
     Example:
         >>> trunk = ConvEncoder(image_size=48, channels=3, width=16)
         >>> trunk(torch.rand(2, 3, 48, 48)).shape == (2, trunk.out_features)
         True
     """
+
+    inference_memory_format = torch.channels_last
 
     def __init__(
         self,

@@ -79,6 +79,8 @@ class StateEncoder(nn.Module):
     Attributes:
         latent_dim (int): size of the code.
         stochastic (bool): whether the head is Gaussian.
+        inference_memory_format (torch.memory_format): the trunk's preferred weight layout
+            for frozen inference on CPU (its ``inference_memory_format``, else contiguous).
 
     Example:
         >>> from trl_staterep.modules import build_encoder
@@ -105,6 +107,10 @@ class StateEncoder(nn.Module):
         self.latent_dim = int(head.latent_dim)
         self.stochastic = isinstance(head, GaussianHead)
         self._event_dims = len(self.input_spec["shape"])
+
+    @property
+    def inference_memory_format(self) -> torch.memory_format:
+        return getattr(self.trunk, "inference_memory_format", torch.contiguous_format)
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(loc, scale)`` of the latent, each ``[*batch, latent_dim]`` (scale None if deterministic)."""

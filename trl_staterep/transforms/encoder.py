@@ -219,6 +219,13 @@ class EncoderTransform(Transform):
     encoder's device and latents back to the input's device. ``device=...`` (or
     ``transform.to(device)``) moves the encoder.
 
+    Weight layout: a frozen encoder on CPU gets the 4-D weights in the layout it declares
+    fastest for inference (``encoder.inference_memory_format``: channels-last for the
+    ``conv`` family, 1.16-1.25x at batch 1-1024; contiguous otherwise: ResNet-18 is slower
+    channels-last from batch 2).
+    Only the layout changes, not the values or the ``state_dict``; ``memory_format=`` picks
+    one by hand.
+
     Args:
         encoder: module mapping float ``[N, C, H, W]`` in ``[0, 1]`` (or ``[N, D]``) to
             ``[N, latent_dim]``; e.g. a ``trl_staterep.modules`` ``StateEncoder``.
@@ -231,6 +238,8 @@ class EncoderTransform(Transform):
             ``input_spec["kind"]``, else ``"image"``.
         latent_dim: latent size; by default ``encoder.latent_dim``, else found with one
             dummy forward when the specs are built.
+        memory_format: weight layout for a frozen encoder (see above); ``None``: the
+            encoder's ``inference_memory_format`` on CPU, else unchanged.
 
     Example:
         >>> import torch
@@ -254,6 +263,7 @@ class EncoderTransform(Transform):
         device: torch.device | str | None = None,
         input_kind: str | None = None,
         latent_dim: int | None = None,
+        memory_format: torch.memory_format | None = None,
     ):
         in_keys = ["pixels"] if in_keys is None else in_keys
         out_keys = ["latent"] if out_keys is None else out_keys
@@ -279,6 +289,16 @@ class EncoderTransform(Transform):
         if not trainable:
             self.encoder.requires_grad_(False)
             self.encoder.eval()
+            if memory_format is None and _module_device(encoder) == torch.device("cpu"):
+                memory_format = getattr(encoder, "inference_memory_format", None)
+            if memory_format is not None:
+                # Module.to only re-lays 4-D (and 5-D) tensors: the conv weights.
+                self.encoder.to(memory_format=memory_format)
+        elif memory_format is not None:
+            raise ValueError(
+                "EncoderTransform: memory_format applies to a frozen encoder; a trainable one "
+                "keeps the layout its trainer chose"
+            )
 
     # ------------------------------------------------------------------ construction
     @classmethod
