@@ -219,12 +219,11 @@ class EncoderTransform(Transform):
     encoder's device and latents back to the input's device. ``device=...`` (or
     ``transform.to(device)``) moves the encoder.
 
-    Weight layout: a frozen encoder on CPU gets the 4-D weights in the layout it declares
+    Weight layout: a frozen encoder on CPU gets its 4-D weights in the layout it declares
     fastest for inference (``encoder.inference_memory_format``: channels-last for the
-    ``conv`` family, 1.16-1.25x at batch 1-1024; contiguous otherwise: ResNet-18 is slower
-    channels-last from batch 2).
-    Only the layout changes, not the values or the ``state_dict``; ``memory_format=`` picks
-    one by hand.
+    ``conv`` family, see :class:`~trl_staterep.modules.conv.ConvEncoder`; contiguous
+    otherwise). Only the layout changes, not the values or the ``state_dict``;
+    ``memory_format=`` picks one by hand.
 
     Args:
         encoder: module mapping float ``[N, C, H, W]`` in ``[0, 1]`` (or ``[N, D]``) to
