@@ -1,0 +1,125 @@
+"""Argument checks shared by the whole package: one place for "must be an int >= 1" and kin.
+
+Each check returns the value in its canonical Python type (``int``, ``float``, ``bool``) so a
+caller can write ``self.n = check_int("n", n, minimum=1, owner="KukaGraspEnv")``. Messages
+name the owner, the argument and the accepted form, and show the offending value.
+
+Booleans are refused where a number is expected (``True`` is an ``int`` in Python) and
+strings are refused where a boolean is expected (``shadows='no'`` is truthy).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Iterable
+from typing import Any
+
+__all__ = ["check_bool", "check_choice", "check_int", "check_number"]
+
+
+def _prefix(owner: str | None, name: str) -> str:
+    return f"{owner}: {name}" if owner else name
+
+
+def _bounds(minimum: Any, maximum: Any) -> str:
+    if minimum is not None and maximum is not None:
+        return f" in [{minimum}, {maximum}]"
+    if minimum is not None:
+        return f" >= {minimum}"
+    if maximum is not None:
+        return f" <= {maximum}"
+    return ""
+
+
+def check_int(
+    name: str,
+    value: Any,
+    minimum: int | None = None,
+    maximum: int | None = None,
+    *,
+    owner: str | None = None,
+    allow_none: bool = False,
+) -> int | None:
+    """``value`` as an ``int`` (numpy integers accepted), or ``ValueError``.
+
+    Example:
+        >>> check_int("num_objects", 3, 1, 10, owner="KukaGraspEnv")
+        3
+        >>> check_int("num_objects", True, 1)
+        Traceback (most recent call last):
+        ...
+        ValueError: num_objects must be an int >= 1, got True
+    """
+    if value is None and allow_none:
+        return None
+    ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not ok or (minimum is not None and value < minimum) or (
+        maximum is not None and value > maximum
+    ):
+        none = " or None" if allow_none else ""
+        raise ValueError(
+            f"{_prefix(owner, name)} must be an int{_bounds(minimum, maximum)}{none}, "
+            f"got {value!r}"
+        )
+    return int(value)
+
+
+def check_number(
+    name: str,
+    value: Any,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    *,
+    owner: str | None = None,
+    allow_none: bool = False,
+) -> float | None:
+    """``value`` as a finite ``float`` within the bounds (inclusive), or ``ValueError``.
+
+    Example:
+        >>> check_number("beta", 0.1, 0.0)
+        0.1
+        >>> check_number("beta", -1, 0.0, owner="VAELoss")
+        Traceback (most recent call last):
+        ...
+        ValueError: VAELoss: beta must be a finite number >= 0.0, got -1
+    """
+    if value is None and allow_none:
+        return None
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if not ok or not math.isfinite(value) or (minimum is not None and value < minimum) or (
+        maximum is not None and value > maximum
+    ):
+        none = " or None" if allow_none else ""
+        raise ValueError(
+            f"{_prefix(owner, name)} must be a finite number{_bounds(minimum, maximum)}{none}, "
+            f"got {value!r}"
+        )
+    return float(value)
+
+
+def check_bool(name: str, value: Any, *, owner: str | None = None) -> bool:
+    """``value`` if it is a ``bool`` (numpy bools accepted), else ``ValueError``.
+
+    Example:
+        >>> check_bool("shadows", "no", owner="BoxStackingEnv")
+        Traceback (most recent call last):
+        ...
+        ValueError: BoxStackingEnv: shadows must be a bool (True or False), got 'no'
+    """
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return bool(value)
+    raise ValueError(f"{_prefix(owner, name)} must be a bool (True or False), got {value!r}")
+
+
+def check_choice(name: str, value: Any, choices: Iterable[Any], *, owner: str | None = None):
+    """``value`` if it is one of ``choices``, else ``ValueError`` listing them.
+
+    Example:
+        >>> check_choice("mode", "frozen", ("none", "frozen", "finetune"))
+        'frozen'
+    """
+    choices = tuple(choices)
+    if value not in choices:
+        raise ValueError(f"{_prefix(owner, name)} must be one of {choices}, got {value!r}")
+    return value
