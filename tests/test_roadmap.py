@@ -7,6 +7,7 @@ Hand-built embeddings with known answers: one tight point cloud per true box-sta
 
 from __future__ import annotations
 
+import networkx as nx
 import numpy as np
 import pytest
 
@@ -223,6 +224,26 @@ def test_plan_returns_all_shortest_paths_and_only_those():
     assert many[0] == plans and many[1] == lsr.plan(pts["E"], pts["F"])
 
 
+def test_paths_equal_networkx_all_shortest_paths_on_every_node_pair():
+    # A fragmented roadmap: 40 blobs joined by random pairs (cycles, dead ends, two parts).
+    rng = np.random.default_rng(3)
+    z = _blobs([tuple(p) for p in rng.uniform(0, 200, size=(40, 2))], n=5, seed=3)
+    pairs = rng.integers(0, 200, size=(70, 2))
+    lsr = LatentSpaceRoadmap.build(z, pairs)
+    assert lsr.n_nodes == 40 and nx.number_connected_components(lsr.graph) > 1
+    n_multi = 0
+    for s in lsr.graph:
+        for t in lsr.graph:
+            try:
+                want = sorted(tuple(p) for p in nx.all_shortest_paths(lsr.graph, s, t))
+            except nx.NetworkXNoPath:
+                want = []
+            got = [p.nodes for p in lsr.paths_between(s, t)]
+            assert got == want, (s, t)
+            n_multi += len(want) > 1
+    assert n_multi > 0  # the case "all shortest paths" is about did occur
+
+
 def test_hop_action_is_the_most_observed_one():
     z = _blobs([(0, 0), (5, 0)])
     pairs = [(0, 6), (1, 7), (2, 8), (3, 9)]
@@ -252,6 +273,23 @@ def test_execute_plan_counts_unmapped_and_illegal_hops():
     assert (bad.n_illegal, bad.n_unmapped, bad.n_no_legal_move) == (1, 1, 2)
     # Action indices into ACTIONS are moves too: ACTIONS[1] = (0, 2).
     assert execute_plan(RoadmapPlan((0, 1), (1,)), (3, 1, 0), (2, 1, 1)).reached
+
+
+def test_execute_plan_runs_in_the_registered_env():
+    import gymnasium as gym
+
+    import trl_staterep.envs  # noqa: F401  (registers the ids)
+
+    env = gym.make("trl_staterep/BoxStacking-v0")
+    plan = RoadmapPlan((0, 1, 2), ((0, 2), (0, 1)))
+    try:
+        for _ in range(2):  # the env is reset to the start state each time
+            run = execute_plan(plan, (3, 1, 0), (1, 2, 1), env)
+            assert run.reached and run.final_state == (1, 2, 1)
+        # The goal reached half-way and walked past is a failure.
+        assert not execute_plan(plan, (3, 1, 0), (2, 1, 1), env).reached
+    finally:
+        env.close()
 
 
 def test_wrong_edge_actions_fail_in_the_env_but_not_in_the_path_scores():

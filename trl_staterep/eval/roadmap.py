@@ -322,8 +322,10 @@ def execute_plan(
             ``ACTIONS`` indices).
         start_state: true column heights of the start observation.
         goal_state: true column heights of the goal observation.
-        env: a state-only ``BoxStackingEnv`` to reuse; ``None`` makes one (no rendering, no
-            ``TimeLimit``: long plans of fragmented roadmaps are not truncated).
+        env: a BoxStacking env to reuse: the class, or ``gym.make("trl_staterep/BoxStacking-v0")``
+            (whose ``TimeLimit`` of 50 steps a plan never needs to reach to be judged, since
+            the final state is read after every step); ``None`` makes a state-only
+            ``BoxStackingEnv`` (no rendering, no ``TimeLimit``).
 
     Example:
         >>> plan = RoadmapPlan((4, 1, 9), ((0, 2), (0, 1)))
@@ -333,7 +335,10 @@ def execute_plan(
     own = env is None
     env = BoxStackingEnv() if own else env
     try:
-        env.reset(options={"state": start_state, "goal_state": goal_state})
+        # Read states from info, not env attributes: gym.make's wrappers do not forward them.
+        _, info = env.reset(options={"state": start_state, "goal_state": goal_state})
+        goal = tuple(int(h) for h in info["goal_state"])
+        final = tuple(int(h) for h in info["state"])
         unmapped = illegal = 0
         for move in plan_moves(plan):
             if move is None:
@@ -341,9 +346,9 @@ def execute_plan(
                 continue
             _, _, _, _, info = env.step(ACTIONS.index(move))
             illegal += not info["legal"]
-        final = tuple(int(h) for h in env.state)
+            final = tuple(int(h) for h in info["state"])
         return PlanExecution(
-            reached=final == tuple(int(h) for h in env.goal_state),
+            reached=final == goal,
             final_state=final,  # type: ignore[arg-type]
             n_hops=len(plan),
             n_unmapped=unmapped,

@@ -193,6 +193,10 @@ class LatentSpaceRoadmap:
         self.graph: nx.Graph | None = None
         self._center_sq: np.ndarray | None = None
         self._path_cache: dict[tuple[int, int], list[RoadmapPlan]] = {}
+        self._hops_cache: dict[int, np.ndarray] = {}
+        self._hop_cache: dict[tuple[int, int], Action | None] = {}
+        self._adjacency = None
+        self._neighbours: list[list[int]] = []
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -311,6 +315,17 @@ class LatentSpaceRoadmap:
             if actions is not None:
                 data["actions"].setdefault((u, v), Counter())[self._action(actions[idx])] += 1
         self.graph = g
+        self._hops_cache, self._hop_cache = {}, {}
+        from scipy.sparse import csr_matrix
+
+        edge_ends = np.array(list(g.edges), np.int64).reshape(-1, 2)
+        both = np.concatenate([edge_ends, edge_ends[:, ::-1]])
+        self._adjacency = csr_matrix(
+            (np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(k, k)
+        )
+        self._adjacency.sort_indices()
+        ptr, idx = self._adjacency.indptr, self._adjacency.indices.tolist()
+        self._neighbours = [idx[ptr[u] : ptr[u + 1]] for u in range(k)]
 
     @staticmethod
     def _action(row: np.ndarray) -> Action:
@@ -360,11 +375,12 @@ class LatentSpaceRoadmap:
 
     def hop_action(self, u: int, v: int) -> Action | None:
         """The most often observed action from ``u`` to ``v`` (ties: the smallest), or None."""
-        counts = self.edge_actions(u, v)
-        if not counts:
-            return None
-        best = max(counts.values())
-        return min(a for a, c in counts.items() if c == best)
+        key = (int(u), int(v))
+        if key not in self._hop_cache:
+            counts = self.edge_actions(u, v)
+            best = max(counts.values(), default=0)
+            self._hop_cache[key] = min((a for a, c in counts.items() if c == best), default=None)
+        return self._hop_cache[key]
 
     def nearest_nodes(self, z: Any) -> np.ndarray:
         """Node id nearest (Euclidean, to the centroid) to each code of ``z`` ``[M, d]`` or ``[d]``.
@@ -399,7 +415,15 @@ class LatentSpaceRoadmap:
     def paths_between(self, start: int, goal: int) -> list[RoadmapPlan]:
         """All shortest paths (fewest hops) from node ``start`` to node ``goal``.
 
-        An empty list when no path joins them. Results are cached per node pair.
+        The paths are those of ``networkx.all_shortest_paths(self.graph, start, goal)``, in
+        sorted order (``tests/test_roadmap.py`` checks this on every node pair of a
+        fragmented roadmap). They are enumerated from one breadth-first search per goal node
+        (``scipy.sparse.csgraph``, cached), which walks only the nodes one hop closer to the
+        goal, instead of networkx's full search from the start on every query: 1000 plans on a
+        roadmap of hundreds of nodes take a fraction of a second (``benchmarks/bench_roadmap.py``).
+
+        Returns:
+            An empty list when no path joins them. Results are cached per node pair.
         """
         g = self._require_fit()
         for name, node in (("start", start), ("goal", goal)):
@@ -409,18 +433,40 @@ class LatentSpaceRoadmap:
                 )
         key = (int(start), int(goal))
         if key not in self._path_cache:
-            try:
-                paths = sorted(nx.all_shortest_paths(g, key[0], key[1]))
-            except nx.NetworkXNoPath:
-                paths = []
             self._path_cache[key] = [
-                RoadmapPlan(
-                    tuple(int(n) for n in p),
-                    tuple(self.hop_action(u, v) for u, v in zip(p[:-1], p[1:], strict=True)),
-                )
-                for p in paths
+                RoadmapPlan(p, tuple(self.hop_action(u, v) for u, v in zip(p[:-1], p[1:], strict=True)))
+                for p in self._shortest_paths(*key)
             ]
         return list(self._path_cache[key])
+
+    def _hops_to(self, goal: int) -> np.ndarray:
+        if goal not in self._hops_cache:
+            from scipy.sparse.csgraph import shortest_path
+
+            d = shortest_path(self._adjacency, unweighted=True, indices=goal)
+            self._hops_cache[goal] = np.where(np.isfinite(d), d, -1).astype(np.int64)
+        return self._hops_cache[goal]
+
+    def _shortest_paths(self, start: int, goal: int) -> list[tuple[int, ...]]:
+        hops = self._hops_to(goal)
+        if hops[start] < 0:
+            return []
+        # Python lists: per-node numpy indexing costs more than the few neighbours it reads.
+        hops, nbrs = hops.tolist(), self._neighbours
+        out: list[tuple[int, ...]] = []
+        # Depth-first over the nodes one hop closer to the goal; neighbours are pushed in
+        # reverse so paths come out in sorted order. A stack, not recursion: paths in a
+        # fragmented roadmap can be longer than Python's recursion limit.
+        stack: list[tuple[int, ...]] = [(start,)]
+        while stack:
+            path = stack.pop()
+            u = path[-1]
+            if u == goal:
+                out.append(path)
+                continue
+            closer = hops[u] - 1
+            stack.extend(path + (n,) for n in reversed(nbrs[u]) if hops[n] == closer)
+        return out
 
     def plan(self, z_start: Any, z_goal: Any) -> list[RoadmapPlan]:
         """All shortest paths from the node nearest ``z_start`` to the node nearest ``z_goal``.
