@@ -11,8 +11,9 @@ Building it takes three steps, as the write-up and ``shared/reference/methods.md
    of the pairs that made it, per direction.
 
 Planning encodes nothing itself: :meth:`LatentSpaceRoadmap.plan` takes a start and a goal code,
-picks the nearest node of each and returns **all** shortest paths between them
-(``networkx.all_shortest_paths``), each with the action sequence read off its edges.
+picks the nearest node of each and returns **all** shortest paths between them (the paths
+``networkx.all_shortest_paths`` gives on :attr:`~LatentSpaceRoadmap.graph`, enumerated from a
+cached breadth-first search per goal node), each with the action sequence read off its edges.
 
 Choices made where the write-up is silent (all documented on the class):
 
@@ -40,6 +41,7 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from trl_staterep.validation import check_choice, check_int
 
@@ -316,8 +318,6 @@ class LatentSpaceRoadmap:
                 data["actions"].setdefault((u, v), Counter())[self._action(actions[idx])] += 1
         self.graph = g
         self._hops_cache, self._hop_cache = {}, {}
-        from scipy.sparse import csr_matrix
-
         edge_ends = np.array(list(g.edges), np.int64).reshape(-1, 2)
         both = np.concatenate([edge_ends, edge_ends[:, ::-1]])
         self._adjacency = csr_matrix(
