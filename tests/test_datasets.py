@@ -140,3 +140,105 @@ def test_window_sampler_reads_expert_dataset(tmp_path):
     batch = sampler.sample(5)
     assert batch["start"].shape == (5, 16, 16, 3) and batch["start"].dtype == torch.uint8
     assert batch["intermediate"].shape == (5, 3, 16, 16, 3)
+
+
+# ------------------------------------------------------------- corrupt and half-made datasets
+def _files(root):
+    return {p: (p.stat().st_size, p.read_bytes()) for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_truncated_memmap_raises_naming_the_file_and_opening_never_writes(tmp_path):
+    ds = MemmapDataset(tmp_path, max_size=10)
+    ds.extend(_rows(10))
+    pixels = tmp_path / "data" / "pixels.memmap"
+    with open(pixels, "r+b") as f:
+        f.truncate(100)
+    before = _files(tmp_path)
+    with pytest.raises(ValueError, match="pixels.memmap"):
+        MemmapDataset.open(tmp_path)
+    assert _files(tmp_path) == before  # the truncated file is not grown back
+
+
+def test_opening_a_sound_dataset_writes_nothing(tmp_path):
+    MemmapDataset(tmp_path, max_size=10, metadata={"a": 1}).extend(_rows(4))
+    before = _files(tmp_path)
+    stamps = {p: p.stat().st_mtime_ns for p in before}
+    ds = MemmapDataset.open(tmp_path)
+    assert len(ds) == 4 and torch.equal(ds.data["step"], torch.arange(4))
+    assert _files(tmp_path) == before
+    assert {p: p.stat().st_mtime_ns for p in before} == stamps
+
+
+def test_row_count_beyond_the_data_raises(tmp_path):
+    import json
+
+    MemmapDataset(tmp_path, max_size=10).extend(_rows(4))
+    meta = tmp_path / "dataset.json"
+    info = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**info, "len": 11}))
+    with pytest.raises(ValueError, match="dataset.json.*11 rows"):
+        MemmapDataset.open(tmp_path)
+    meta.write_text(json.dumps({**info, "len": 4, "max_size": 20}))
+    with pytest.raises(ValueError, match="dataset.json"):
+        MemmapDataset.open(tmp_path)
+
+
+@pytest.mark.parametrize("state", ["no_data_meta", "empty_data_meta", "garbage_data_meta"])
+def test_kill_during_the_first_write_resumes_as_empty(tmp_path, state):
+    """A kill inside the first extend (data files made, row count still 0) is resumable."""
+    ds = MemmapDataset(tmp_path, max_size=6, metadata={"k": 1})
+    ds.extend(_rows(6))
+    # Rewind to the state of a kill during the first write: dataset.json says 0 rows.
+    import json
+
+    info = json.loads((tmp_path / "dataset.json").read_text())
+    (tmp_path / "dataset.json").write_text(json.dumps({**info, "len": 0}))
+    data_meta = tmp_path / "data" / "meta.json"
+    if state == "no_data_meta":
+        data_meta.unlink()
+    elif state == "empty_data_meta":
+        data_meta.write_text("")
+    else:
+        data_meta.write_text("{not json")
+    del ds
+    again = MemmapDataset.open(tmp_path)
+    assert len(again) == 0 and again.metadata == {"k": 1}
+    rows = _rows(6)
+    again.extend(rows)
+    assert torch.equal(MemmapDataset.open(tmp_path).data["pixels"], rows["pixels"])
+
+
+@pytest.mark.parametrize("content", ["", "{\"len\": 3", "[]", "{\"len\": \"x\", \"max_size\": 4}"])
+def test_garbage_dataset_json_is_a_clear_error(tmp_path, content):
+    MemmapDataset(tmp_path, max_size=4).extend(_rows(3))
+    (tmp_path / "dataset.json").write_text(content)
+    with pytest.raises(ValueError, match="dataset.json"):
+        MemmapDataset.open(tmp_path)
+
+
+def test_rows_without_their_data_are_a_clear_error(tmp_path):
+    import shutil
+
+    MemmapDataset(tmp_path, max_size=4).extend(_rows(3))
+    shutil.rmtree(tmp_path / "data")
+    with pytest.raises(ValueError, match="3 rows"):
+        MemmapDataset.open(tmp_path)
+
+
+def test_metadata_writes_are_atomic(tmp_path, monkeypatch):
+    """A kill while dataset.json is written leaves the previous, complete file."""
+    import os
+
+    ds = MemmapDataset(tmp_path, max_size=10, metadata={"k": 1})
+    ds.extend(_rows(2))
+    good = (tmp_path / "dataset.json").read_text()
+
+    def killed(src, dst):
+        raise KeyboardInterrupt("killed between the temporary write and the rename")
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        ds.extend(_rows(2, start=2))
+    monkeypatch.undo()
+    assert (tmp_path / "dataset.json").read_text() == good
+    assert len(MemmapDataset.open(tmp_path)) == 2

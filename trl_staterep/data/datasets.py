@@ -8,22 +8,18 @@ memory, and a killed collection resumes from the last flushed row.
 
 from __future__ import annotations
 
-import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from trl_staterep.data.store import DatasetError, load_memmap, read_json, write_json_atomic
+
 _META = "dataset.json"
 _DATA = "data"
-
-
-def _write_json_atomic(path: Path, payload: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True))
-    os.replace(tmp, path)
 
 
 class MemmapDataset:
@@ -36,6 +32,12 @@ class MemmapDataset:
 
     A folder written by ``TensorDict.memmap_`` without ``dataset.json`` (e.g. a pair
     dataset) opens too, with every row valid.
+
+    Opening never writes. A ``.memmap`` file whose size differs from what ``meta.json``
+    says, a ``dataset.json`` that is not readable or claims more rows than the data holds,
+    are :class:`~trl_staterep.data.store.DatasetError` (a ``ValueError``) naming the file.
+    A kill inside the first :meth:`extend` (data files half made, no row committed) opens
+    as an empty dataset that the next :meth:`extend` writes again.
 
     Args:
         path: folder of the dataset (created if missing).
@@ -65,15 +67,10 @@ class MemmapDataset:
         self.metadata: dict[str, Any] = dict(metadata or {})
         meta_file = self.path / _META
         if meta_file.exists():
-            info = json.loads(meta_file.read_text())
-            self._len = int(info["len"])
-            self.max_size = int(info["max_size"])
-            self.metadata = {**info.get("metadata", {}), **self.metadata}
-            if (self.path / _DATA).exists():
-                self._data = TensorDict.load_memmap(self.path / _DATA)
+            self._open(meta_file)
         elif (self.path / "meta.json").exists():
             # A plain tensordict memmap folder: every row is valid, read-only use.
-            self._data = TensorDict.load_memmap(self.path)
+            self._data = load_memmap(self.path)
             self._len = self.max_size = self._data.shape[0]
         else:
             if max_size is None or not isinstance(max_size, int) or max_size < 1:
@@ -84,6 +81,50 @@ class MemmapDataset:
             self.max_size = max_size
             self.path.mkdir(parents=True, exist_ok=True)
             self._flush()
+
+    def _open(self, meta_file: Path) -> None:
+        info = read_json(meta_file, owner="MemmapDataset")
+        ok = (
+            isinstance(info, dict)
+            and all(type(info.get(k)) is int for k in ("len", "max_size"))
+            and info["len"] >= 0
+            and isinstance(info.get("metadata", {}), dict)
+        )
+        if not ok:
+            raise DatasetError(
+                f"MemmapDataset: {str(meta_file)!r} must hold ints 'len' <= 'max_size' and a "
+                f"'metadata' dict; it holds {info!r}"
+            )
+        if info["len"] > info["max_size"]:
+            raise DatasetError(
+                f"MemmapDataset: {str(meta_file)!r} claims {info['len']} rows, more than its "
+                f"capacity of {info['max_size']} rows"
+            )
+        self._len = info["len"]
+        self.max_size = info["max_size"]
+        self.metadata = {**info.get("metadata", {}), **self.metadata}
+        data_dir = self.path / _DATA
+        try:
+            self._data = load_memmap(data_dir) if data_dir.exists() else None
+        except DatasetError as err:
+            if self._len:
+                raise DatasetError(
+                    f"MemmapDataset: {str(meta_file)!r} counts {self._len} rows but the data is "
+                    f"unusable: {err}"
+                ) from err
+            # Killed inside the first extend: nothing was committed, so nothing is lost;
+            # the next extend writes the data folder again.
+            self._data = None
+        if self._data is None and self._len:
+            raise DatasetError(
+                f"MemmapDataset: {str(meta_file)!r} counts {self._len} rows but "
+                f"{str(data_dir)!r} is missing; delete the folder to rebuild it"
+            )
+        if self._data is not None and self._data.shape[0] != self.max_size:
+            raise DatasetError(
+                f"MemmapDataset: {str(meta_file)!r} says max_size={self.max_size} but "
+                f"{str(data_dir)!r} holds {self._data.shape[0]} rows"
+            )
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> MemmapDataset:
@@ -106,11 +147,33 @@ class MemmapDataset:
             raise RuntimeError(f"MemmapDataset at {str(self.path)!r} is empty: extend it first")
         return self._data[: self._len]
 
-    def _flush(self) -> None:
-        _write_json_atomic(
+    def flush(self) -> None:
+        """Write the row count and :attr:`metadata` (atomically) to ``dataset.json``."""
+        write_json_atomic(
             self.path / _META,
             {"len": self._len, "max_size": self.max_size, "metadata": self.metadata},
         )
+
+    _flush = flush  # the name older callers used
+
+    def truncate(self, n_rows: int) -> None:
+        """Keep the first ``n_rows`` rows (the later ones become free space) and flush.
+
+        Example:
+            >>> import tempfile, torch
+            >>> from tensordict import TensorDict
+            >>> ds = MemmapDataset(tempfile.mkdtemp(), max_size=10)
+            >>> ds.extend(TensorDict({"x": torch.arange(6)}, [6]))
+            >>> ds.truncate(4)
+            >>> ds.data["x"].tolist()
+            [0, 1, 2, 3]
+        """
+        if type(n_rows) is not int or not 0 <= n_rows <= self._len:
+            raise ValueError(
+                f"MemmapDataset.truncate: n_rows must be an int in [0, {self._len}], got {n_rows!r}"
+            )
+        self._len = n_rows
+        self.flush()
 
     def extend(self, rows: TensorDictBase) -> None:
         """Append rows (a TensorDict with one batch dimension) and flush the row count.
@@ -133,12 +196,14 @@ class MemmapDataset:
             )
         rows = rows.cpu()
         if self._data is None:
+            if (self.path / _DATA).exists():
+                shutil.rmtree(self.path / _DATA)  # the remains of a first write that was killed
             self._data = rows[:1].expand(self.max_size).memmap_like(prefix=self.path / _DATA)
         else:
             self._check_schema(rows)
         self._data[self._len : self._len + n] = rows
         self._len += n
-        self._flush()
+        self.flush()
 
     def _check_schema(self, rows: TensorDictBase) -> None:
         assert self._data is not None
