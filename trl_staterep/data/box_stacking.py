@@ -45,7 +45,6 @@ Command line::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import sys
@@ -57,8 +56,10 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from trl_staterep.data.store import load_memmap, open_or_build, read_json, write_json_atomic
 from trl_staterep.envs.box_render import VIEWS, BoxStackingRenderer, validate_image_size
 from trl_staterep.envs.box_stacking import STATES, apply_move, legal_moves
+from trl_staterep.validation import check_int
 
 #: View ids used in ``view1`` / ``view2``.
 VIEW_IDS: dict[str, int] = {name: i for i, name in enumerate(VIEWS)}
@@ -82,6 +83,7 @@ __all__ = [
     "VARIANTS",
     "VIEW_IDS",
     "box_stacking_dataset_info",
+    "box_stacking_pairs",
     "default_n_action_pairs",
     "load_box_stacking_dataset",
     "main",
@@ -108,16 +110,6 @@ def default_n_action_pairs(n_pairs: int) -> int:
     return int(round(n_pairs * PAPER_N_ACTION_PAIRS / PAPER_N_PAIRS))
 
 
-def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an int, got {value!r}")
-    value = int(value)
-    if value < low or (high is not None and value > high):
-        bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
-        raise ValueError(f"{name} must be an int {bound}, got {value}")
-    return value
-
-
 def _validate(
     variant: Any, n_pairs: Any, n_action_pairs: Any, seed: Any, split: Any
 ) -> tuple[str, int, int, int, str]:
@@ -125,13 +117,13 @@ def _validate(
         raise ValueError(f"variant must be one of {list(VARIANTS)}, got {variant!r}")
     if split not in SPLITS:
         raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
-    n_pairs = _check_int("n_pairs", n_pairs, 1)
+    n_pairs = check_int("n_pairs", n_pairs, 1)
     if n_action_pairs is None:
         n_action_pairs = default_n_action_pairs(n_pairs)
-    n_action_pairs = _check_int("n_action_pairs", n_action_pairs, 0)
+    n_action_pairs = check_int("n_action_pairs", n_action_pairs, 0)
     if n_action_pairs > n_pairs:
         raise ValueError(f"n_action_pairs must be <= n_pairs ({n_pairs}), got {n_action_pairs}")
-    seed = _check_int("seed", seed, 0)
+    seed = check_int("seed", seed, 0)
     return variant, n_pairs, n_action_pairs, seed, split
 
 
@@ -216,9 +208,7 @@ def _prepare_dir(path: Path, overwrite: bool) -> None:
 
 
 def _write_info(path: Path, info: dict) -> None:
-    tmp = path / (INFO_FILE + ".tmp")
-    tmp.write_text(json.dumps(info, indent=2, sort_keys=True))
-    os.replace(tmp, path / INFO_FILE)
+    write_json_atomic(path / INFO_FILE, info)
 
 
 def make_box_stacking_dataset(
@@ -269,7 +259,7 @@ def make_box_stacking_dataset(
         variant, n_pairs, n_action_pairs, seed, split
     )
     image_size = validate_image_size(image_size)
-    chunk_size = _check_int("chunk_size", chunk_size, 1)
+    chunk_size = check_int("chunk_size", chunk_size, 1)
     pair_rng, render_rng = _streams(variant, seed, split)
     pairs = sample_pairs(variant, n_pairs, n_action_pairs, pair_rng)
 
@@ -367,10 +357,11 @@ def box_stacking_dataset_info(path: str | os.PathLike) -> dict[str, Any]:
         raise FileNotFoundError(
             f"no box stacking dataset at {str(path)!r} (expected {INFO_FILE} there)"
         )
-    info = json.loads(file.read_text())
-    if info.get("format") != _FORMAT:
+    info = read_json(file, owner="box stacking dataset")
+    if not isinstance(info, dict) or info.get("format") != _FORMAT:
         raise ValueError(
-            f"{str(file)!r} is not a box stacking dataset (format {info.get('format')!r})"
+            f"{str(file)!r} is not a box stacking dataset (format "
+            f"{info.get('format') if isinstance(info, dict) else info!r})"
         )
     return info
 
@@ -396,12 +387,72 @@ def load_box_stacking_dataset(path: str | os.PathLike) -> TensorDict:
             f"dataset at {str(path)!r} is incomplete (its generation was interrupted); "
             "generate it again with overwrite=True"
         )
-    td = TensorDict.load_memmap(Path(path))
+    td = load_memmap(path)
     if td.shape[0] != info["n_pairs"]:
         raise ValueError(
             f"dataset at {str(path)!r} has {td.shape[0]} rows, its metadata says {info['n_pairs']}"
         )
     return td
+
+
+def box_stacking_pairs(
+    path: str | os.PathLike,
+    variant: str,
+    n_pairs: int,
+    *,
+    image_size: int = 64,
+    seed: int = 0,
+    split: str = "train",
+    progress: bool = True,
+) -> TensorDict:
+    """BoxStacking pair dataset (write-up 002), rendered once and reused.
+
+    :func:`make_box_stacking_dataset` through the one open-or-build
+    (:func:`~trl_staterep.data.store.open_or_build`: temporary folder + rename), checking an
+    existing dataset's variant, split, size, seed and image size; a half-made one (an
+    interrupted direct generation) is rendered again with a message.
+
+    Args:
+        path: dataset folder.
+        variant: ``"D_f"``, ``"D_l"``, ``"D_r"`` or ``"D_m"``.
+        n_pairs: number of pairs.
+        image_size: side of the images.
+        seed: dataset seed.
+        split: ``"train"`` or ``"holdout"``.
+        progress: show a tqdm bar.
+
+    Returns:
+        The memory-mapped pair TensorDict (batch ``[n_pairs]``).
+
+    Example:
+        >>> import tempfile
+        >>> td = box_stacking_pairs(tempfile.mkdtemp() + "/p", "D_f", 6, image_size=16,
+        ...                         progress=False)
+        >>> td["image1"].shape
+        torch.Size([6, 16, 16, 3])
+    """
+    wanted = {
+        "variant": variant,
+        "n_pairs": check_int("n_pairs", n_pairs, 1, owner="box_stacking_pairs"),
+        "image_size": check_int("image_size", image_size, 8, owner="box_stacking_pairs"),
+        "seed": check_int("seed", seed, 0, owner="box_stacking_pairs"),
+        "split": split,
+    }
+
+    def build(folder: Path) -> None:
+        make_box_stacking_dataset(
+            variant,
+            wanted["n_pairs"],
+            seed=wanted["seed"],
+            image_size=wanted["image_size"],
+            path=folder,
+            split=split,
+            progress=progress,
+        )
+
+    return open_or_build(
+        path, wanted, build=build, load=load_box_stacking_dataset, owner="box_stacking_pairs"
+    )
 
 
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:

@@ -32,6 +32,7 @@ has ``length`` frames and ``length - 1`` actions; padding (``t >= length``) is z
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -40,20 +41,26 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from trl_staterep.data.store import load_memmap, open_or_build, write_json_atomic
 from trl_staterep.envs.point_mass import (
     BLOCK_HALF_EXTENT,
     MASS_RADIUS,
     TARGET_LIMIT,
     PointMassPushEnv,
 )
+from trl_staterep.validation import check_int
 
 __all__ = [
     "FRAME_KEYS",
     "ScriptedPusher",
     "collect_expert_trajectories",
     "load_expert_trajectories",
+    "point_mass_trajectories",
     "trajectory_frames",
 ]
+
+#: The sidecar written as a generated trajectory dataset is renamed into place.
+MARKER = "trl_staterep_dataset.json"
 
 #: Per-frame keys of an expert dataset (shape ``[n, T, ...]``).
 FRAME_KEYS = (
@@ -216,14 +223,6 @@ class ScriptedPusher:
         return self._move_to(mass, np.clip(waypoint, -lim, lim)).astype(np.float32)
 
 
-def _check_positive_int(value: Any, name: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(
-            f"collect_expert_trajectories: {name} must be an int >= {minimum}, got {value!r}"
-        )
-    return int(value)
-
-
 def _run_episode(
     env: PointMassPushEnv, policy: ScriptedPusher, seed: int, max_steps: int, render: bool
 ):
@@ -294,21 +293,14 @@ def collect_expert_trajectories(
         >>> td["pixels"].shape[0], td["pixels"].shape[2:], bool(td["mask"][:, 0].all())
         (2, torch.Size([16, 16, 3]), True)
     """
-    n = _check_positive_int(n, "n")
-    max_steps = _check_positive_int(max_steps, "max_steps")
-    if (
-        isinstance(image_size, bool)
-        or not isinstance(image_size, (int, np.integer))
-        or image_size < 8
-    ):
-        raise ValueError(
-            f"collect_expert_trajectories: image_size must be an int >= 8, got {image_size!r}"
-        )
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"collect_expert_trajectories: seed must be an int >= 0, got {seed!r}")
+    owner = "collect_expert_trajectories"
+    n = check_int("n", n, 1, owner=owner)
+    max_steps = check_int("max_steps", max_steps, 1, owner=owner)
+    image_size = check_int("image_size", image_size, 8, owner=owner)
+    seed = check_int("seed", seed, 0, owner=owner)
     if max_attempts is None:
         max_attempts = 10 * n + 100
-    max_attempts = _check_positive_int(max_attempts, "max_attempts", minimum=n)
+    max_attempts = check_int("max_attempts", max_attempts, n, owner=owner)
     if path is not None:
         path = Path(path)
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
@@ -414,7 +406,7 @@ def load_expert_trajectories(path: str | Path) -> TensorDict:
         raise FileNotFoundError(
             f"load_expert_trajectories: {str(path)!r} holds no memmap TensorDict (no meta.json)"
         )
-    td = TensorDict.load_memmap(str(path))
+    td = load_memmap(path)
     missing = {"observation", "pixels", "action", "mask", "length"} - set(td.keys())
     if missing:
         raise ValueError(
@@ -450,4 +442,74 @@ def trajectory_frames(trajectories: TensorDict) -> TensorDict:
     return TensorDict(
         {k: trajectories.get(k) for k in FRAME_KEYS if k in trajectories.keys()},
         batch_size=batch,
+    )
+
+
+def point_mass_trajectories(
+    path: str | os.PathLike,
+    n_trajectories: int,
+    *,
+    image_size: int = 64,
+    seed: int = 0,
+    max_steps: int = 200,
+    progress: bool = True,
+) -> TensorDict:
+    """Expert trajectories of PointMassPush (write-up 000), generated once and reused.
+
+    :func:`collect_expert_trajectories` through the one open-or-build
+    (:func:`~trl_staterep.data.store.open_or_build`): written to a temporary folder and
+    renamed when complete, with the parameters checked when the dataset exists.
+
+    Args:
+        path: dataset folder.
+        n_trajectories: number of successful expert trajectories.
+        image_size: side of the images.
+        seed: seed of the first episode.
+        max_steps: action limit per episode.
+        progress: show tqdm bars.
+
+    Returns:
+        The memory-mapped trajectory TensorDict (batch ``[n]``).
+
+    Example:
+        >>> import tempfile
+        >>> td = point_mass_trajectories(tempfile.mkdtemp() + "/t", 2, image_size=16,
+        ...                              progress=False)
+        >>> td["observation"].shape[0]
+        2
+    """
+    owner = "point_mass_trajectories"
+    params = {
+        "kind": "trajectories",
+        "n_trajectories": check_int("n_trajectories", n_trajectories, 1, owner=owner),
+        "image_size": check_int("image_size", image_size, 8, owner=owner),
+        "seed": check_int("seed", seed, 0, owner=owner),
+        "max_steps": check_int("max_steps", max_steps, 1, owner=owner),
+    }
+
+    def build(folder: Path) -> None:
+        collect_expert_trajectories(
+            params["n_trajectories"],
+            seed=params["seed"],
+            image_size=params["image_size"],
+            path=folder,
+            max_steps=params["max_steps"],
+            progress=progress,
+        )
+        write_json_atomic(folder / MARKER, params)
+
+    def found_params(folder: Path, recorded: dict[str, Any]) -> dict[str, Any]:
+        if recorded:
+            return recorded
+        # Made elsewhere, without our sidecar: check what the data itself shows.
+        td = load_expert_trajectories(folder)
+        return {**params, "n_trajectories": td.shape[0], "image_size": td["pixels"].shape[-2]}
+
+    return open_or_build(
+        path,
+        params,
+        build=build,
+        load=load_expert_trajectories,
+        found_params=found_params,
+        owner=owner,
     )

@@ -291,10 +291,17 @@ def open_or_build(
             "(a generation was interrupted); removing it and generating it again"
         )
         shutil.rmtree(path)
+    if status == "missing" and path.is_dir() and any(path.iterdir()):
+        raise ValueError(
+            f"{owner}: {str(path)!r} is not empty and holds no dataset; point the path "
+            "elsewhere or empty the folder"
+        )
     if resumable:
         build(path)
         return load(path)
     tmp = fresh_tmp(path)
     build(tmp)
+    if path.is_dir():
+        path.rmdir()  # an empty folder made for the dataset
     os.replace(tmp, path)
     return load(path)

@@ -2,8 +2,8 @@
 
 - :func:`train_encoder` - the checkpointed, resumable training loop for any representation
   loss (``VAELoss``, ``LinearisedVAELoss``, ``ActionContrastiveLoss``, ``ContrastiveLoss``).
-- :func:`make_training_data` - builds (from our envs) or opens a dataset and serves
-  loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`).
+- :func:`make_training_data` - builds (by :mod:`trl_staterep.data`'s collectors) or opens a
+  dataset and serves loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`).
 - :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules.
 - :mod:`trl_staterep.training.visuals` - reconstruction, interpolation and latent PNGs.
 """
@@ -14,11 +14,8 @@ from trl_staterep.training.datasets import (
     FrameData,
     PairData,
     WindowData,
-    box_stacking_pairs,
-    collect_frames,
     describe,
     make_training_data,
-    point_mass_trajectories,
 )
 from trl_staterep.training.encoder import (
     TrainResult,
@@ -49,3 +46,18 @@ __all__ = [
     "train_encoder",
     "train_step",
 ]
+
+# Collectors moved to trl_staterep.data; kept importable from here (loaded on first use).
+_FROM_DATA = {
+    "collect_frames": "trl_staterep.data.frames",
+    "point_mass_trajectories": "trl_staterep.data.expert",
+    "box_stacking_pairs": "trl_staterep.data.box_stacking",
+}
+
+
+def __getattr__(name):
+    if name in _FROM_DATA:
+        import importlib
+
+        return getattr(importlib.import_module(_FROM_DATA[name]), name)
+    raise AttributeError(f"module 'trl_staterep.training' has no attribute {name!r}")

@@ -1,7 +1,9 @@
 """Training data for the encoder stage: build (or open) a dataset, then serve loss-ready batches.
 
 Every dataset choice of ``recipes/train_encoder.py`` is generated from our environments when
-its folder does not exist yet, and opened (with its parameters checked) when it does:
+its folder does not exist yet, and opened (with its parameters checked) when it does, by the
+collectors of :mod:`trl_staterep.data` (which owns everything on disk; ``collect_frames``,
+``point_mass_trajectories`` and ``box_stacking_pairs`` stay importable from here):
 
 ==========================  ==============================================  ====================
 name                        what                                            losses
@@ -27,21 +29,16 @@ TorchRL's ``ToTensorImage`` as a replay-buffer transform; only the sampled rows 
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import shutil
-import uuid
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tqdm.auto import tqdm
 
 from trl_staterep.data.datasets import MemmapDataset, TrajectoryWindowSampler
+from trl_staterep.validation import check_int
 
 __all__ = [
     "DATASETS",
@@ -49,24 +46,35 @@ __all__ = [
     "FrameData",
     "PairData",
     "WindowData",
-    "collect_frames",
     "epoch_generator",
     "make_training_data",
-    "point_mass_trajectories",
-    "box_stacking_pairs",
     "describe",
 ]
+
+# The collectors live in trl_staterep.data (which owns everything on disk); these names stay
+# importable from here, loaded on first use so that importing training loads no simulator.
+_FROM_DATA = {
+    "collect_frames": "trl_staterep.data.frames",
+    "point_mass_trajectories": "trl_staterep.data.expert",
+    "box_stacking_pairs": "trl_staterep.data.box_stacking",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_DATA:
+        import importlib
+
+        return getattr(importlib.import_module(_FROM_DATA[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ += list(_FROM_DATA)
+
 
 #: Dataset names understood by :func:`make_training_data`.
 DATASETS = ("point_mass_frames", "kuka_frames", "point_mass_trajectories", "box_stacking")
 #: Loss names understood by :func:`make_training_data` (``model.loss`` in the recipe).
 LOSSES = ("vae", "linearised", "vae_a", "contrastive")
-
-_MARKER = "trl_staterep_dataset.json"
-_ENV_IDS = {
-    "PointMassPush": "trl_staterep/PointMassPush-v0",
-    "KukaGrasp": "trl_staterep/KukaGrasp-v0",
-}
 
 
 def epoch_generator(seed: int, epoch: int) -> torch.Generator:
@@ -80,320 +88,10 @@ def epoch_generator(seed: int, epoch: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(seed) * 1_000_003 + int(epoch))
 
 
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}.")
-    return int(value)
-
-
-def _check_params(path: Path, found: Mapping[str, Any], wanted: Mapping[str, Any]) -> None:
-    diff = {k: (found.get(k), v) for k, v in wanted.items() if found.get(k) != v}
-    if diff:
-        fields = "; ".join(f"{k}: on disk {a!r}, asked for {b!r}" for k, (a, b) in diff.items())
-        raise ValueError(
-            f"The dataset at {str(path)!r} was generated with other parameters ({fields}). "
-            "Point the path elsewhere (the default path names these parameters) or delete it."
-        )
-
-
-def _fresh_tmp(path: Path) -> Path:
-    # Generate beside the target and rename when complete: a killed generation leaves a
-    # temporary folder (removed by the next attempt), never a half dataset at `path`.
-    path.parent.mkdir(parents=True, exist_ok=True)
-    for old in path.parent.glob(f".{path.name}.tmp-*"):
-        shutil.rmtree(old, ignore_errors=True)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-
-
 def _images_to_float(x: torch.Tensor) -> torch.Tensor:
     from trl_staterep.transforms.image import to_float_chw
 
     return to_float_chw(x, check_range=False)
-
-
-# ============================================================================ generation
-
-
-def _frame_policy(name: str, env_name: str, env, seed: int, env_kwargs: Mapping[str, Any]):
-    """A callable ``(obs, info) -> action`` for one episode."""
-    if name == "random":
-        env.action_space.seed(seed)
-        return lambda obs, info: env.action_space.sample()
-    if name == "expert":
-        from trl_staterep.data.expert import ScriptedPusher
-
-        pusher = ScriptedPusher()
-        pusher.reset()
-        return lambda obs, info: pusher(obs)
-    if name == "scripted":
-        from trl_staterep.envs.kuka_scripted import ScriptedGraspPolicy
-
-        grasp = ScriptedGraspPolicy(
-            dv=float(env_kwargs.get("dv", 0.06)),
-            remove_height_hack=bool(env_kwargs.get("remove_height_hack", True)),
-        )
-        grasp.reset()
-        return grasp
-    raise ValueError(f"policy must be 'random', 'expert' or 'scripted', got {name!r}.")
-
-
-def _frame_row(env_name: str, env, obs: Any, info: Mapping[str, Any], image: np.ndarray) -> dict:
-    if env_name == "PointMassPush":
-        return {"pixels": image, "state": np.asarray(obs["observation"], np.float32)}
-    # KukaGrasp: privileged ground truth from `info` (end effector, object positions).
-    state = np.concatenate(
-        [np.asarray(info["ee_position"], np.float32), [np.float32(info["ee_angle"])]]
-    )
-    return {
-        "pixels": image,
-        "state": state.astype(np.float32),
-        "object_positions": np.asarray(info["object_positions"], np.float32),
-    }
-
-
-def collect_frames(
-    path: str | os.PathLike,
-    env: str,
-    n_frames: int,
-    *,
-    policy: str = "random",
-    image_size: int = 64,
-    seed: int = 0,
-    episode_steps: int = 100,
-    env_kwargs: Mapping[str, Any] | None = None,
-    progress: bool = True,
-) -> MemmapDataset:
-    """Roll out ``env`` and store every frame in an append-only :class:`MemmapDataset`.
-
-    Episode ``k`` is reset with seed ``seed + k``; frame ``t`` is the image before action
-    ``t`` (the reset image included), and an episode ends when the env terminates or
-    truncates, the expert succeeds, or after ``episode_steps`` actions. Rows: ``pixels``
-    uint8 ``[H, W, 3]``, ``state`` float32 (PointMassPush: the 8-D observation; KukaGrasp:
-    end-effector xyz and angle), ``object_positions`` (KukaGrasp), ``episode`` and ``step``
-    int64. Each episode is flushed as it ends, so a killed collection resumes from the last
-    complete episode; asking for an existing dataset with other parameters is an error.
-
-    Args:
-        path: dataset folder (created, or opened and completed).
-        env: ``"PointMassPush"`` or ``"KukaGrasp"``.
-        n_frames: number of frames (rows).
-        policy: ``"random"`` (uniform actions), ``"expert"`` (PointMassPush's scripted
-            pusher) or ``"scripted"`` (KukaGrasp's grasp script on privileged object poses).
-        image_size: side of the square images.
-        seed: seed of the first episode.
-        episode_steps: most actions per episode.
-        env_kwargs: extra constructor arguments of the env.
-        progress: show a tqdm bar.
-
-    Returns:
-        The complete dataset.
-
-    Example:
-        >>> import tempfile
-        >>> ds = collect_frames(tempfile.mkdtemp() + "/f", "PointMassPush", 30, image_size=16,
-        ...                     episode_steps=10, progress=False)
-        >>> len(ds), ds.data["pixels"].shape[1:]
-        (30, torch.Size([16, 16, 3]))
-    """
-    import gymnasium as gym
-
-    import trl_staterep.envs  # noqa: F401  (registers the ids)
-
-    if env not in _ENV_IDS:
-        raise ValueError(f"env must be one of {sorted(_ENV_IDS)}, got {env!r}.")
-    if policy not in ("random", "expert", "scripted"):
-        raise ValueError(f"policy must be 'random', 'expert' or 'scripted', got {policy!r}.")
-    if policy == "expert" and env != "PointMassPush":
-        raise ValueError(f"policy='expert' exists for PointMassPush only, not {env!r}.")
-    if policy == "scripted" and env != "KukaGrasp":
-        raise ValueError(f"policy='scripted' exists for KukaGrasp only, not {env!r}.")
-    n_frames = _check_int("n_frames", n_frames, 1)
-    image_size = _check_int("image_size", image_size, 8)
-    seed = _check_int("seed", seed, 0)
-    episode_steps = _check_int("episode_steps", episode_steps, 1)
-    params = {
-        "kind": "frames",
-        "env": env,
-        "policy": policy,
-        "image_size": image_size,
-        "seed": seed,
-        "episode_steps": episode_steps,
-        "n_frames": n_frames,
-        "env_kwargs": dict(env_kwargs or {}),
-    }
-    path = Path(path)
-    if (path / "dataset.json").exists():
-        ds = MemmapDataset(path)
-        _check_params(path, ds.metadata, params)
-        if ds.metadata.get("complete"):
-            return ds
-    else:
-        ds = MemmapDataset(path, max_size=n_frames, metadata={**params, "episodes": 0})
-    episode = int(ds.metadata.get("episodes", 0))
-    kwargs = dict(env_kwargs or {})
-    gym_env = gym.make(_ENV_IDS[env], render_mode="rgb_array", image_size=image_size, **kwargs)
-    try:
-        with tqdm(
-            total=n_frames, initial=len(ds), desc=f"{env} frames ({policy})", disable=not progress
-        ) as bar:
-            while len(ds) < n_frames:
-                ep_seed = seed + episode
-                obs, info = gym_env.reset(seed=ep_seed)
-                act = _frame_policy(policy, env, gym_env, ep_seed, kwargs)
-                rows = [_frame_row(env, gym_env, obs, info, gym_env.render())]
-                for _ in range(episode_steps):
-                    obs, _, terminated, truncated, info = gym_env.step(act(obs, info))
-                    rows.append(_frame_row(env, gym_env, obs, info, gym_env.render()))
-                    success = info.get("is_success", False)  # PointMassPush's expert stops there
-                    done = terminated or truncated or (policy == "expert" and success)
-                    if done or len(ds) + len(rows) >= n_frames:
-                        break
-                rows = rows[: n_frames - len(ds)]
-                td = TensorDict(
-                    {k: torch.as_tensor(np.stack([r[k] for r in rows])) for k in rows[0]},
-                    batch_size=[len(rows)],
-                )
-                td["episode"] = torch.full((len(rows),), episode, dtype=torch.int64)
-                td["step"] = torch.arange(len(rows), dtype=torch.int64)
-                episode += 1
-                ds.metadata["episodes"] = episode
-                ds.metadata["complete"] = len(ds) + len(rows) >= n_frames
-                ds.extend(td)  # writes the rows, then the row count and metadata
-                bar.update(len(rows))
-    finally:
-        gym_env.close()
-    return ds
-
-
-def point_mass_trajectories(
-    path: str | os.PathLike,
-    n_trajectories: int,
-    *,
-    image_size: int = 64,
-    seed: int = 0,
-    max_steps: int = 200,
-    progress: bool = True,
-) -> TensorDict:
-    """Expert trajectories of PointMassPush (write-up 000), generated once and reused.
-
-    A thin wrapper of :func:`trl_staterep.data.collect_expert_trajectories` that writes to a
-    temporary folder and renames it when complete, and checks the parameters of an existing
-    dataset.
-
-    Args:
-        path: dataset folder.
-        n_trajectories: number of successful expert trajectories.
-        image_size: side of the images.
-        seed: seed of the first episode.
-        max_steps: action limit per episode.
-        progress: show tqdm bars.
-
-    Returns:
-        The memory-mapped trajectory TensorDict (batch ``[n]``).
-
-    Example:
-        >>> import tempfile
-        >>> td = point_mass_trajectories(tempfile.mkdtemp() + "/t", 2, image_size=16,
-        ...                              progress=False)
-        >>> td["observation"].shape[0]
-        2
-    """
-    from trl_staterep.data.expert import collect_expert_trajectories, load_expert_trajectories
-
-    params = {
-        "kind": "trajectories",
-        "n_trajectories": _check_int("n_trajectories", n_trajectories, 1),
-        "image_size": _check_int("image_size", image_size, 8),
-        "seed": _check_int("seed", seed, 0),
-        "max_steps": _check_int("max_steps", max_steps, 1),
-    }
-    path = Path(path)
-    if path.exists():
-        marker = path / _MARKER
-        if marker.exists():
-            _check_params(path, json.loads(marker.read_text()), params)
-        td = load_expert_trajectories(path)
-        if not marker.exists():  # made elsewhere: check what the data itself shows
-            found = {"n_trajectories": td.shape[0], "image_size": td["pixels"].shape[-2]}
-            _check_params(path, found, {k: params[k] for k in found})
-        return td
-    tmp = _fresh_tmp(path)
-    collect_expert_trajectories(
-        params["n_trajectories"],
-        seed=params["seed"],
-        image_size=params["image_size"],
-        path=tmp,
-        max_steps=params["max_steps"],
-        progress=progress,
-    )
-    (tmp / _MARKER).write_text(json.dumps(params, indent=2, sort_keys=True))
-    os.replace(tmp, path)
-    return load_expert_trajectories(path)
-
-
-def box_stacking_pairs(
-    path: str | os.PathLike,
-    variant: str,
-    n_pairs: int,
-    *,
-    image_size: int = 64,
-    seed: int = 0,
-    split: str = "train",
-    progress: bool = True,
-) -> TensorDict:
-    """BoxStacking pair dataset (write-up 002), rendered once and reused.
-
-    Wraps :func:`trl_staterep.data.make_box_stacking_dataset` (temporary folder + rename) and
-    checks an existing dataset's variant, split, size, seed and image size.
-
-    Args:
-        path: dataset folder.
-        variant: ``"D_f"``, ``"D_l"``, ``"D_r"`` or ``"D_m"``.
-        n_pairs: number of pairs.
-        image_size: side of the images.
-        seed: dataset seed.
-        split: ``"train"`` or ``"holdout"``.
-        progress: show a tqdm bar.
-
-    Returns:
-        The memory-mapped pair TensorDict (batch ``[n_pairs]``).
-
-    Example:
-        >>> import tempfile
-        >>> td = box_stacking_pairs(tempfile.mkdtemp() + "/p", "D_f", 6, image_size=16,
-        ...                         progress=False)
-        >>> td["image1"].shape
-        torch.Size([6, 16, 16, 3])
-    """
-    from trl_staterep.data.box_stacking import (
-        box_stacking_dataset_info,
-        load_box_stacking_dataset,
-        make_box_stacking_dataset,
-    )
-
-    wanted = {
-        "variant": variant,
-        "n_pairs": _check_int("n_pairs", n_pairs, 1),
-        "image_size": _check_int("image_size", image_size, 8),
-        "seed": _check_int("seed", seed, 0),
-        "split": split,
-    }
-    path = Path(path)
-    if path.exists():
-        _check_params(path, box_stacking_dataset_info(path), wanted)
-        return load_box_stacking_dataset(path)
-    tmp = _fresh_tmp(path)
-    make_box_stacking_dataset(
-        variant,
-        wanted["n_pairs"],
-        seed=wanted["seed"],
-        image_size=wanted["image_size"],
-        path=tmp,
-        split=split,
-        progress=progress,
-    )
-    os.replace(tmp, path)
-    return load_box_stacking_dataset(path)
 
 
 # ============================================================================ batches
@@ -544,7 +242,7 @@ class FrameData(EncoderData):
         self.source = source
         self.frame_key = key
         self.keys = (key,)
-        self.batch_size = _check_int("batch_size", batch_size, 1)
+        self.batch_size = check_int("batch_size", batch_size, 1)
         self.seed = int(seed)
         self.state_key = state_key if (state_key and state_key in rows.keys()) else None
         self.drop_last = bool(drop_last)
@@ -639,7 +337,7 @@ class PairData(EncoderData):
             )
         self.source = source
         self.as_frames = bool(as_frames)
-        batch_size = _check_int("batch_size", batch_size, 2 if as_frames else 1)
+        batch_size = check_int("batch_size", batch_size, 2 if as_frames else 1)
         self.batch_size = batch_size
         self.pair_batch = batch_size // 2 if as_frames else batch_size
         self.seed = int(seed)
@@ -762,8 +460,8 @@ class WindowData(EncoderData):
         self.sampler = TrajectoryWindowSampler(
             trajectories, frame_key, num_intermediate, endpoint_window, seed=seed
         )
-        self.batch_size = _check_int("batch_size", batch_size, 1)
-        self.num_intermediate = _check_int("num_intermediate", num_intermediate, 1)
+        self.batch_size = check_int("batch_size", batch_size, 1)
+        self.num_intermediate = check_int("num_intermediate", num_intermediate, 1)
         self.seed = int(seed)
         self.image = _is_image(self.sampler.frames, batch_dims=2)
         n_frames = int(self.sampler.lengths.sum())
@@ -771,8 +469,8 @@ class WindowData(EncoderData):
             steps_per_epoch = max(
                 1, math.ceil(n_frames / (self.batch_size * self.num_intermediate))
             )
-        self.steps_per_epoch = _check_int("steps_per_epoch", steps_per_epoch, 1)
-        self.eval_trajectories = _check_int("eval_trajectories", eval_trajectories, 1)
+        self.steps_per_epoch = check_int("steps_per_epoch", steps_per_epoch, 1)
+        self.eval_trajectories = check_int("eval_trajectories", eval_trajectories, 1)
         self.info = {
             "kind": "windows",
             "trajectories": int(self.sampler.lengths.numel()),
@@ -869,6 +567,8 @@ def make_training_data(
         >>> data.kind, data.steps_per_epoch, data.input_fields()
         ('frames', 3, {'image_size': 16, 'channels': 3})
     """
+    from trl_staterep.data import box_stacking_pairs, collect_frames, point_mass_trajectories
+
     name = cfg.get("name")
     if name not in DATASETS:
         raise ValueError(f"data.name must be one of {list(DATASETS)}, got {name!r}.")
@@ -877,9 +577,9 @@ def make_training_data(
     if "path" not in cfg or not cfg["path"]:
         raise ValueError(f"data.path is required (the folder of the {name} dataset).")
     path = Path(str(cfg["path"]))
-    size = _check_int("data.size", cfg.get("size"), 1)
-    image_size = _check_int("data.image_size", cfg.get("image_size"), 8)
-    data_seed = _check_int("data.seed", _cfg_get(cfg, "seed", 0), 0)
+    size = check_int("data.size", cfg.get("size"), 1)
+    image_size = check_int("data.image_size", cfg.get("image_size"), 8)
+    data_seed = check_int("data.seed", _cfg_get(cfg, "seed", 0), 0)
     info = {"name": name, "path": str(path)}
 
     if name in ("point_mass_frames", "kuka_frames"):
