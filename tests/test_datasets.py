@@ -242,3 +242,173 @@ def test_metadata_writes_are_atomic(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert (tmp_path / "dataset.json").read_text() == good
     assert len(MemmapDataset.open(tmp_path)) == 2
+
+
+# ------------------------------------------------------------------ collectors: open or build
+def test_collect_frames_rebuilds_a_corrupt_dataset_with_a_message(tmp_path, capsys):
+    from trl_staterep.data import collect_frames
+
+    kw = dict(image_size=16, episode_steps=5, progress=False)
+    ref = collect_frames(tmp_path / "ref", "PointMassPush", 12, **kw)
+    for state in ("garbage_sidecar", "rows_without_data_meta"):
+        path = tmp_path / state
+        collect_frames(path, "PointMassPush", 12, **kw)
+        if state == "garbage_sidecar":
+            (path / "dataset.json").write_text("")
+        else:
+            (path / "data" / "meta.json").unlink()
+        capsys.readouterr()
+        ds = collect_frames(path, "PointMassPush", 12, **kw)
+        assert "generating it again" in capsys.readouterr().err
+        assert torch.equal(ds.data["pixels"], ref.data["pixels"]) and ds.metadata["complete"]
+
+
+def test_collect_frames_resumes_a_kill_inside_the_first_write(tmp_path):
+    import json
+
+    from trl_staterep.data import collect_frames
+
+    kw = dict(image_size=16, episode_steps=5, progress=False)
+    ref = collect_frames(tmp_path / "ref", "PointMassPush", 12, **kw)
+    path = tmp_path / "killed"
+    collect_frames(path, "PointMassPush", 12, **kw)
+    info = json.loads((path / "dataset.json").read_text())
+    info["len"], info["metadata"]["episodes"], info["metadata"]["complete"] = 0, 0, False
+    (path / "dataset.json").write_text(json.dumps(info))
+    (path / "data" / "meta.json").write_text("")  # killed while tensordict wrote it
+    ds = collect_frames(path, "PointMassPush", 12, **kw)
+    assert len(ds) == 12 and torch.equal(ds.data["pixels"], ref.data["pixels"])
+
+
+def test_half_made_pair_dataset_is_rendered_again(tmp_path, capsys):
+    import json
+
+    from trl_staterep.data import box_stacking_pairs
+
+    ref = box_stacking_pairs(tmp_path / "ref", "D_f", 4, image_size=16, progress=False)
+    path = tmp_path / "p"
+    box_stacking_pairs(path, "D_f", 4, image_size=16, progress=False)
+    info = json.loads((path / "box_stacking.json").read_text())
+    (path / "box_stacking.json").write_text(json.dumps({**info, "complete": False}))
+    (path / "image1.memmap").write_bytes(b"")
+    capsys.readouterr()
+    td = box_stacking_pairs(path, "D_f", 4, image_size=16, progress=False)
+    assert "half-made" in capsys.readouterr().err
+    assert torch.equal(td["image1"], ref["image1"])
+
+
+def test_truncated_trajectory_and_pair_files_are_errors_naming_the_file(tmp_path):
+    from trl_staterep.data import point_mass_trajectories
+    from trl_staterep.data.box_stacking import box_stacking_pairs, load_box_stacking_dataset
+    from trl_staterep.data.expert import load_expert_trajectories
+
+    point_mass_trajectories(tmp_path / "t", 1, image_size=8, progress=False)
+    box_stacking_pairs(tmp_path / "p", "D_f", 3, image_size=16, progress=False)
+    for folder, name, load in (
+        ("t", "pixels.memmap", load_expert_trajectories),
+        ("p", "image2.memmap", load_box_stacking_dataset),
+    ):
+        file = tmp_path / folder / name
+        with open(file, "r+b") as f:
+            f.truncate(10)
+        with pytest.raises(ValueError, match=name):
+            load(tmp_path / folder)
+        assert file.stat().st_size == 10
+
+
+def test_datasets_written_by_old_code_still_open(tmp_path):
+    """Formats are unchanged: a dataset laid out as older code wrote it (no new files) opens."""
+    import json
+
+    from trl_staterep.data import collect_frames, open_complete_dataset
+
+    path = tmp_path / "old"
+    ds = MemmapDataset(path, max_size=4, metadata={"kind": "frames", "policy": "ppo"})
+    ds.extend(_rows(4))
+    ds.metadata["complete"] = True
+    # Exactly the bytes of the old writer (json.dumps(indent=2, sort_keys=True)).
+    old = {"len": 4, "max_size": 4, "metadata": {"complete": True, "kind": "frames", "policy": "ppo"}}
+    (path / "dataset.json").write_text(json.dumps(old, indent=2, sort_keys=True))
+    assert len(open_complete_dataset(path)) == 4
+    with pytest.raises(ValueError, match="other parameters"):
+        collect_frames(path, "PointMassPush", 4, progress=False)
+
+
+# -------------------------------------------------------------- PPO frames: resume after a kill
+class _Killed(Exception):
+    pass
+
+
+def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
+    """A kill after the sink flushed batch 3 but before its checkpoint (every 2 batches)."""
+    from trl_staterep.data import FrameSink
+    from trl_staterep.rl.envs import PPOEnvFactory
+    from trl_staterep.rl.models import make_ppo_models
+    from trl_staterep.rl.ppo import load_ppo_checkpoint, train_ppo
+
+    def env_fn():
+        return PPOEnvFactory(
+            "PointMassPush", image_size=16, env_kwargs={"max_episode_steps": 8}
+        )()
+
+    cfg = {"total_frames": 128, "frames_per_batch": 32, "minibatch_size": 32, "epochs": 1,
+           "checkpoint_every": 2}
+    ckpt_dir = tmp_path / "frames_ppo"
+    ckpt = ckpt_dir / "ppo_last.pt"
+    frames = tmp_path / "frames"
+    seen: list[torch.Tensor] = []
+
+    sink = FrameSink(frames, max_frames=128, checkpoint=ckpt)
+
+    def killed_after_third_flush(batch):
+        sink(batch)
+        seen.append(batch["pixels"].reshape(-1, 16, 16, 3).clone())
+        if len(seen) == 3:
+            raise _Killed
+
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    with pytest.raises(_Killed):
+        train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir,
+                  on_batch=killed_after_third_flush, progress=False)
+    assert len(MemmapDataset.open(frames)) == 96 and load_ppo_checkpoint(ckpt)["frames"] == 64
+
+    resumed = FrameSink(frames, max_frames=128, checkpoint=ckpt)
+    assert len(resumed.dataset) == 64  # the batch the checkpoint never saw is dropped
+    again: list[torch.Tensor] = []
+
+    def record(batch):
+        resumed(batch)
+        again.append(batch["pixels"].reshape(-1, 16, 16, 3).clone())
+
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir, resume=True,
+              on_batch=record, progress=False)
+    ds = resumed.finish()
+    assert len(again) == 2 and len(ds) == 128 and ds.metadata["complete"]
+    # Every stored frame comes from exactly one batch the final checkpoint counts.
+    assert torch.equal(ds.data["pixels"][:64], torch.cat(seen[:2]))
+    assert torch.equal(ds.data["pixels"][64:], torch.cat(again))
+    assert load_ppo_checkpoint(ckpt)["frames"] == 128
+
+
+def test_frame_sink_without_a_checkpoint_starts_afresh_and_refuses_a_short_dataset(tmp_path):
+    from trl_staterep.data import FrameSink
+    from trl_staterep.data.store import DatasetError
+
+    batch = TensorDict({"pixels": torch.ones(2, 4, 8, 8, 3, dtype=torch.uint8)}, [2, 4])
+    sink = FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt")
+    sink(batch)
+    # No PPO checkpoint yet: the PPO run starts from frame 0, so must the frames.
+    assert len(FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt").dataset) == 0
+
+    import trl_staterep.data.frames as frames_mod
+
+    sink = FrameSink(tmp_path / "g", max_frames=20)
+    sink(batch)
+    original = frames_mod._checkpoint_frames
+    try:
+        frames_mod._checkpoint_frames = lambda path: 16
+        with pytest.raises(DatasetError, match="counts 16 frames"):
+            FrameSink(tmp_path / "g", max_frames=20, checkpoint=tmp_path / "x.pt")
+    finally:
+        frames_mod._checkpoint_frames = original
