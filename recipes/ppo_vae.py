@@ -58,6 +58,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from trl_staterep.data import FrameSink, collect_frames, open_complete_dataset
 from trl_staterep.loggers import RunLogger, code_version, write_summary
 from trl_staterep.modules import (
     build_decoder,
@@ -69,11 +70,9 @@ from trl_staterep.modules import (
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import evaluate_policy
-from trl_staterep.rl.frames import FrameSink, open_complete_dataset
 from trl_staterep.rl.models import make_ppo_models
 from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, resolve_device, train_ppo
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
-from trl_staterep.training.datasets import collect_frames
 from trl_staterep.training.visuals import reconstruct, reconstruction_figure
 from trl_staterep.transforms.image import to_float_chw
 
@@ -204,8 +203,12 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
             progress=cfg.progress,
         )
     # policy == "ppo": the frames a pixel-baseline PPO run trains on (write-up 001's dataset).
+    # Only frames of batches the PPO checkpoint counts are kept, so a resume repeats none.
     sink = FrameSink(
-        path, fr.size, metadata={"env": cfg.env.name, "image_size": cfg.env.image_size}
+        path,
+        fr.size,
+        metadata={"env": cfg.env.name, "image_size": cfg.env.image_size},
+        checkpoint=run_dir / "frames_ppo" / "ppo_last.pt",
     )
     factory = env_factory(cfg)
     models = make_ppo_models(factory(), "cnn", device=resolve_device(cfg.device))
@@ -222,9 +225,7 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
         progress=cfg.progress,
     )
     logger.finish()
-    sink.dataset.metadata["complete"] = True
-    sink.dataset._flush()
-    return sink.dataset
+    return sink.finish()
 
 
 # ============================================================================ 2. encoder
