@@ -412,3 +412,16 @@ def test_frame_sink_without_a_checkpoint_starts_afresh_and_refuses_a_short_datas
             FrameSink(tmp_path / "g", max_frames=20, checkpoint=tmp_path / "x.pt")
     finally:
         frames_mod._checkpoint_frames = original
+
+
+def test_old_import_paths_re_export_the_data_collectors():
+    import trl_staterep.data as data
+    import trl_staterep.rl.frames as rl_frames
+    import trl_staterep.training as training
+    import trl_staterep.training.datasets as training_datasets
+
+    for name in ("collect_frames", "point_mass_trajectories", "box_stacking_pairs"):
+        assert getattr(training, name) is getattr(data, name)
+        assert getattr(training_datasets, name) is getattr(data, name)
+    for name in ("FrameSink", "open_complete_dataset", "collect_frames"):
+        assert getattr(rl_frames, name) is getattr(data, name)

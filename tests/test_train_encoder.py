@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from trl_staterep.data import box_stacking_pairs, collect_frames, point_mass_trajectories
 from trl_staterep.loggers import RunLogger
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.modules.checkpoint import read_checkpoint
@@ -28,13 +29,10 @@ from trl_staterep.training import (
     FrameData,
     PairData,
     WindowData,
-    box_stacking_pairs,
-    collect_frames,
     encoder_config,
     find_checkpoints,
     make_loss,
     make_training_data,
-    point_mass_trajectories,
     train_encoder,
 )
 from trl_staterep.training.visuals import (
