@@ -246,21 +246,33 @@ def test_metadata_writes_are_atomic(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ collectors: open or build
 def test_collect_frames_rebuilds_a_corrupt_dataset_with_a_message(tmp_path, capsys):
+    import json
+
     from trl_staterep.data import collect_frames
 
     kw = dict(image_size=16, episode_steps=5, progress=False)
     ref = collect_frames(tmp_path / "ref", "PointMassPush", 12, **kw)
-    for state in ("garbage_sidecar", "rows_without_data_meta"):
+    for state in ("garbage_sidecar", "partial_rows_without_data_meta"):
         path = tmp_path / state
         collect_frames(path, "PointMassPush", 12, **kw)
         if state == "garbage_sidecar":
             (path / "dataset.json").write_text("")
         else:
+            info = json.loads((path / "dataset.json").read_text())
+            info["len"], info["metadata"]["complete"] = 6, False
+            (path / "dataset.json").write_text(json.dumps(info))
             (path / "data" / "meta.json").unlink()
         capsys.readouterr()
         ds = collect_frames(path, "PointMassPush", 12, **kw)
         assert "generating it again" in capsys.readouterr().err
         assert torch.equal(ds.data["pixels"], ref.data["pixels"]) and ds.metadata["complete"]
+    # A complete dataset with a damaged file is an error naming it, never replaced silently.
+    path = tmp_path / "damaged"
+    collect_frames(path, "PointMassPush", 12, **kw)
+    with open(path / "data" / "state.memmap", "r+b") as f:
+        f.truncate(8)
+    with pytest.raises(ValueError, match="state.memmap"):
+        collect_frames(path, "PointMassPush", 12, **kw)
 
 
 def test_collect_frames_resumes_a_kill_inside_the_first_write(tmp_path):

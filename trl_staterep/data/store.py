@@ -232,11 +232,11 @@ def open_or_build(
     """The one open-or-build of every dataset: open it if complete, else resume or build it.
 
     - complete at ``path``: its recorded parameters are checked against ``params`` (a
-      mismatch is an error), then ``load(path)``;
+      mismatch is an error), then ``load(path)`` (damaged files are a :class:`DatasetError`);
     - partial and ``resumable``: ``build(path)`` continues the collection in place (the
-      builder reads how far it got);
-    - partial and not resumable, or corrupt: a message, the folder is removed, and it is
-      built again;
+      builder reads how far it got); if what it finds is unusable, as below;
+    - partial and not resumable, or with an unreadable sidecar: a message, the folder is
+      removed, and it is built again;
     - missing: ``build`` writes it in place (``resumable``), or into a temporary folder that
       is renamed to ``path`` once complete (so ``path`` never holds half a dataset).
 
@@ -271,13 +271,9 @@ def open_or_build(
     if status in ("complete", "partial") and (found or found_params is not None):
         check_params(path, found_params(path, found) if found_params else found, params)
     if status == "complete":
-        try:
-            return load(path)
-        except DatasetError as err:
-            if not resumable:
-                raise
-            status = "corrupt"
-            _say(f"{owner}: {err}")
+        # A complete dataset whose files are damaged is an error, never silently replaced:
+        # it may hold hours of collection, and the message names the damaged file.
+        return load(path)
     if status == "partial" and resumable:
         try:
             build(path)
