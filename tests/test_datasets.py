@@ -140,3 +140,300 @@ def test_window_sampler_reads_expert_dataset(tmp_path):
     batch = sampler.sample(5)
     assert batch["start"].shape == (5, 16, 16, 3) and batch["start"].dtype == torch.uint8
     assert batch["intermediate"].shape == (5, 3, 16, 16, 3)
+
+
+# ------------------------------------------------------------- corrupt and half-made datasets
+def _files(root):
+    return {p: (p.stat().st_size, p.read_bytes()) for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_truncated_memmap_raises_naming_the_file_and_opening_never_writes(tmp_path):
+    ds = MemmapDataset(tmp_path, max_size=10)
+    ds.extend(_rows(10))
+    pixels = tmp_path / "data" / "pixels.memmap"
+    with open(pixels, "r+b") as f:
+        f.truncate(100)
+    before = _files(tmp_path)
+    with pytest.raises(ValueError, match="pixels.memmap"):
+        MemmapDataset.open(tmp_path)
+    assert _files(tmp_path) == before  # the truncated file is not grown back
+
+
+def test_opening_a_sound_dataset_writes_nothing(tmp_path):
+    MemmapDataset(tmp_path, max_size=10, metadata={"a": 1}).extend(_rows(4))
+    before = _files(tmp_path)
+    stamps = {p: p.stat().st_mtime_ns for p in before}
+    ds = MemmapDataset.open(tmp_path)
+    assert len(ds) == 4 and torch.equal(ds.data["step"], torch.arange(4))
+    assert _files(tmp_path) == before
+    assert {p: p.stat().st_mtime_ns for p in before} == stamps
+
+
+def test_row_count_beyond_the_data_raises(tmp_path):
+    import json
+
+    MemmapDataset(tmp_path, max_size=10).extend(_rows(4))
+    meta = tmp_path / "dataset.json"
+    info = json.loads(meta.read_text())
+    meta.write_text(json.dumps({**info, "len": 11}))
+    with pytest.raises(ValueError, match="dataset.json.*11 rows"):
+        MemmapDataset.open(tmp_path)
+    meta.write_text(json.dumps({**info, "len": 4, "max_size": 20}))
+    with pytest.raises(ValueError, match="dataset.json"):
+        MemmapDataset.open(tmp_path)
+
+
+@pytest.mark.parametrize("state", ["no_data_meta", "empty_data_meta", "garbage_data_meta"])
+def test_kill_during_the_first_write_resumes_as_empty(tmp_path, state):
+    """A kill inside the first extend (data files made, row count still 0) is resumable."""
+    ds = MemmapDataset(tmp_path, max_size=6, metadata={"k": 1})
+    ds.extend(_rows(6))
+    # Rewind to the state of a kill during the first write: dataset.json says 0 rows.
+    import json
+
+    info = json.loads((tmp_path / "dataset.json").read_text())
+    (tmp_path / "dataset.json").write_text(json.dumps({**info, "len": 0}))
+    data_meta = tmp_path / "data" / "meta.json"
+    if state == "no_data_meta":
+        data_meta.unlink()
+    elif state == "empty_data_meta":
+        data_meta.write_text("")
+    else:
+        data_meta.write_text("{not json")
+    del ds
+    again = MemmapDataset.open(tmp_path)
+    assert len(again) == 0 and again.metadata == {"k": 1}
+    rows = _rows(6)
+    again.extend(rows)
+    assert torch.equal(MemmapDataset.open(tmp_path).data["pixels"], rows["pixels"])
+
+
+@pytest.mark.parametrize("content", ["", "{\"len\": 3", "[]", "{\"len\": \"x\", \"max_size\": 4}"])
+def test_garbage_dataset_json_is_a_clear_error(tmp_path, content):
+    MemmapDataset(tmp_path, max_size=4).extend(_rows(3))
+    (tmp_path / "dataset.json").write_text(content)
+    with pytest.raises(ValueError, match="dataset.json"):
+        MemmapDataset.open(tmp_path)
+
+
+def test_rows_without_their_data_are_a_clear_error(tmp_path):
+    import shutil
+
+    MemmapDataset(tmp_path, max_size=4).extend(_rows(3))
+    shutil.rmtree(tmp_path / "data")
+    with pytest.raises(ValueError, match="3 rows"):
+        MemmapDataset.open(tmp_path)
+
+
+def test_metadata_writes_are_atomic(tmp_path, monkeypatch):
+    """A kill while dataset.json is written leaves the previous, complete file."""
+    import os
+
+    ds = MemmapDataset(tmp_path, max_size=10, metadata={"k": 1})
+    ds.extend(_rows(2))
+    good = (tmp_path / "dataset.json").read_text()
+
+    def killed(src, dst):
+        raise KeyboardInterrupt("killed between the temporary write and the rename")
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        ds.extend(_rows(2, start=2))
+    monkeypatch.undo()
+    assert (tmp_path / "dataset.json").read_text() == good
+    assert len(MemmapDataset.open(tmp_path)) == 2
+
+
+# ------------------------------------------------------------------ collectors: open or build
+def test_collect_frames_rebuilds_a_corrupt_dataset_with_a_message(tmp_path, capsys):
+    import json
+
+    from trl_staterep.data import collect_frames
+
+    kw = dict(image_size=16, episode_steps=5, progress=False)
+    ref = collect_frames(tmp_path / "ref", "PointMassPush", 12, **kw)
+    for state in ("garbage_sidecar", "partial_rows_without_data_meta"):
+        path = tmp_path / state
+        collect_frames(path, "PointMassPush", 12, **kw)
+        if state == "garbage_sidecar":
+            (path / "dataset.json").write_text("")
+        else:
+            info = json.loads((path / "dataset.json").read_text())
+            info["len"], info["metadata"]["complete"] = 6, False
+            (path / "dataset.json").write_text(json.dumps(info))
+            (path / "data" / "meta.json").unlink()
+        capsys.readouterr()
+        ds = collect_frames(path, "PointMassPush", 12, **kw)
+        assert "generating it again" in capsys.readouterr().err
+        assert torch.equal(ds.data["pixels"], ref.data["pixels"]) and ds.metadata["complete"]
+    # A complete dataset with a damaged file is an error naming it, never replaced silently.
+    path = tmp_path / "damaged"
+    collect_frames(path, "PointMassPush", 12, **kw)
+    with open(path / "data" / "state.memmap", "r+b") as f:
+        f.truncate(8)
+    with pytest.raises(ValueError, match="state.memmap"):
+        collect_frames(path, "PointMassPush", 12, **kw)
+
+
+def test_collect_frames_resumes_a_kill_inside_the_first_write(tmp_path):
+    import json
+
+    from trl_staterep.data import collect_frames
+
+    kw = dict(image_size=16, episode_steps=5, progress=False)
+    ref = collect_frames(tmp_path / "ref", "PointMassPush", 12, **kw)
+    path = tmp_path / "killed"
+    collect_frames(path, "PointMassPush", 12, **kw)
+    info = json.loads((path / "dataset.json").read_text())
+    info["len"], info["metadata"]["episodes"], info["metadata"]["complete"] = 0, 0, False
+    (path / "dataset.json").write_text(json.dumps(info))
+    (path / "data" / "meta.json").write_text("")  # killed while tensordict wrote it
+    ds = collect_frames(path, "PointMassPush", 12, **kw)
+    assert len(ds) == 12 and torch.equal(ds.data["pixels"], ref.data["pixels"])
+
+
+def test_half_made_pair_dataset_is_rendered_again(tmp_path, capsys):
+    import json
+
+    from trl_staterep.data import box_stacking_pairs
+
+    ref = box_stacking_pairs(tmp_path / "ref", "D_f", 4, image_size=16, progress=False)
+    path = tmp_path / "p"
+    box_stacking_pairs(path, "D_f", 4, image_size=16, progress=False)
+    info = json.loads((path / "box_stacking.json").read_text())
+    (path / "box_stacking.json").write_text(json.dumps({**info, "complete": False}))
+    (path / "image1.memmap").write_bytes(b"")
+    capsys.readouterr()
+    td = box_stacking_pairs(path, "D_f", 4, image_size=16, progress=False)
+    assert "half-made" in capsys.readouterr().err
+    assert torch.equal(td["image1"], ref["image1"])
+
+
+def test_truncated_trajectory_and_pair_files_are_errors_naming_the_file(tmp_path):
+    from trl_staterep.data import point_mass_trajectories
+    from trl_staterep.data.box_stacking import box_stacking_pairs, load_box_stacking_dataset
+    from trl_staterep.data.expert import load_expert_trajectories
+
+    point_mass_trajectories(tmp_path / "t", 1, image_size=8, progress=False)
+    box_stacking_pairs(tmp_path / "p", "D_f", 3, image_size=16, progress=False)
+    for folder, name, load in (
+        ("t", "pixels.memmap", load_expert_trajectories),
+        ("p", "image2.memmap", load_box_stacking_dataset),
+    ):
+        file = tmp_path / folder / name
+        with open(file, "r+b") as f:
+            f.truncate(10)
+        with pytest.raises(ValueError, match=name):
+            load(tmp_path / folder)
+        assert file.stat().st_size == 10
+
+
+def test_datasets_written_by_old_code_still_open(tmp_path):
+    """Formats are unchanged: a dataset laid out as older code wrote it (no new files) opens."""
+    import json
+
+    from trl_staterep.data import collect_frames, open_complete_dataset
+
+    path = tmp_path / "old"
+    ds = MemmapDataset(path, max_size=4, metadata={"kind": "frames", "policy": "ppo"})
+    ds.extend(_rows(4))
+    ds.metadata["complete"] = True
+    # Exactly the bytes of the old writer (json.dumps(indent=2, sort_keys=True)).
+    old = {"len": 4, "max_size": 4, "metadata": {"complete": True, "kind": "frames", "policy": "ppo"}}
+    (path / "dataset.json").write_text(json.dumps(old, indent=2, sort_keys=True))
+    assert len(open_complete_dataset(path)) == 4
+    with pytest.raises(ValueError, match="other parameters"):
+        collect_frames(path, "PointMassPush", 4, progress=False)
+
+
+# -------------------------------------------------------------- PPO frames: resume after a kill
+class _Killed(Exception):
+    pass
+
+
+def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
+    """A kill after the sink flushed batch 3 but before its checkpoint (every 2 batches)."""
+    from trl_staterep.data import FrameSink
+    from trl_staterep.rl.envs import PPOEnvFactory
+    from trl_staterep.rl.models import make_ppo_models
+    from trl_staterep.rl.ppo import load_ppo_checkpoint, train_ppo
+
+    def env_fn():
+        return PPOEnvFactory(
+            "PointMassPush", image_size=16, env_kwargs={"max_episode_steps": 8}
+        )()
+
+    cfg = {"total_frames": 128, "frames_per_batch": 32, "minibatch_size": 32, "epochs": 1,
+           "checkpoint_every": 2}
+    ckpt_dir = tmp_path / "frames_ppo"
+    ckpt = ckpt_dir / "ppo_last.pt"
+    frames = tmp_path / "frames"
+    seen: list[torch.Tensor] = []
+
+    sink = FrameSink(frames, max_frames=128, checkpoint=ckpt)
+
+    def killed_after_third_flush(batch):
+        sink(batch)
+        seen.append(batch["pixels"].reshape(-1, 16, 16, 3).clone())
+        if len(seen) == 3:
+            raise _Killed
+
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    with pytest.raises(_Killed):
+        train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir,
+                  on_batch=killed_after_third_flush, progress=False)
+    assert len(MemmapDataset.open(frames)) == 96 and load_ppo_checkpoint(ckpt)["frames"] == 64
+
+    resumed = FrameSink(frames, max_frames=128, checkpoint=ckpt)
+    assert len(resumed.dataset) == 64  # the batch the checkpoint never saw is dropped
+    again: list[torch.Tensor] = []
+
+    def record(batch):
+        resumed(batch)
+        again.append(batch["pixels"].reshape(-1, 16, 16, 3).clone())
+
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir, resume=True,
+              on_batch=record, progress=False)
+    ds = resumed.finish()
+    assert len(again) == 2 and len(ds) == 128 and ds.metadata["complete"]
+    # Every stored frame comes from exactly one batch the final checkpoint counts.
+    assert torch.equal(ds.data["pixels"][:64], torch.cat(seen[:2]))
+    assert torch.equal(ds.data["pixels"][64:], torch.cat(again))
+    assert load_ppo_checkpoint(ckpt)["frames"] == 128
+
+
+def test_frame_sink_without_a_checkpoint_starts_afresh_and_refuses_a_short_dataset(tmp_path):
+    from trl_staterep.data import FrameSink
+    from trl_staterep.data.store import DatasetError
+
+    batch = TensorDict({"pixels": torch.ones(2, 4, 8, 8, 3, dtype=torch.uint8)}, [2, 4])
+    sink = FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt")
+    sink(batch)
+    # No PPO checkpoint yet: the PPO run starts from frame 0, so must the frames.
+    assert len(FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt").dataset) == 0
+
+    import trl_staterep.data.frames as frames_mod
+
+    sink = FrameSink(tmp_path / "g", max_frames=20)
+    sink(batch)
+    original = frames_mod._checkpoint_frames
+    try:
+        frames_mod._checkpoint_frames = lambda path: 16
+        with pytest.raises(DatasetError, match="counts 16 frames"):
+            FrameSink(tmp_path / "g", max_frames=20, checkpoint=tmp_path / "x.pt")
+    finally:
+        frames_mod._checkpoint_frames = original
+
+
+def test_old_import_paths_re_export_the_data_collectors():
+    import trl_staterep.data as data
+    import trl_staterep.rl.frames as rl_frames
+    import trl_staterep.training as training
+    import trl_staterep.training.datasets as training_datasets
+
+    for name in ("collect_frames", "point_mass_trajectories", "box_stacking_pairs"):
+        assert getattr(training, name) is getattr(data, name)
+        assert getattr(training_datasets, name) is getattr(data, name)
+    for name in ("FrameSink", "open_complete_dataset", "collect_frames"):
+        assert getattr(rl_frames, name) is getattr(data, name)
