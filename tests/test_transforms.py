@@ -166,7 +166,7 @@ def test_channel_mean_known_answer_and_one_encoder_call():
     pixels[..., 0] = 255
     pixels[..., 2] = 51
     out = t(TensorDict(pixels=pixels, batch_size=[4, 5]))["latent"]
-    assert counter.calls == 1
+    assert t.encoder.calls == 1  # the frozen transform encodes with its own copy
     torch.testing.assert_close(out, torch.tensor([1.0, 0.0, 0.2]).expand(4, 5, 3))
 
 
@@ -315,9 +315,14 @@ def test_in_compose_after_to_tensor_image_and_resize():
 
 
 def test_encoder_mismatching_env_spec_is_reported_on_attach():
-    env = TransformedEnv(make_base_env(), EncoderTransform(TinyConv(size=32)))
+    # Issue 12 item 16: when the transform is attached, not at the first rollout/spec read.
     with pytest.raises(ValueError, match=r"\(3, 32, 32\).*\(3, 16, 16\)"):
-        _ = env.observation_spec
+        TransformedEnv(make_base_env(), EncoderTransform(TinyConv(size=32)))
+    env = make_base_env()
+    with pytest.raises(KeyError, match="'image'.*observation spec"):
+        env.append_transform(EncoderTransform(TinyConv(), in_keys=["image"]))
+    with pytest.raises(ValueError, match=r"\(3, 32, 32\)"):
+        TransformedEnv(make_base_env(), Compose(Resize(24), EncoderTransform(TinyConv(size=32))))
 
 
 def test_called_without_env_and_as_model():
@@ -356,9 +361,10 @@ def test_replay_buffer_transform_encodes_samples():
 def test_frozen_gives_no_gradients():
     enc = TinyConv()
     t = EncoderTransform(enc)
-    assert not any(p.requires_grad for p in enc.parameters()) and not enc.training
+    frozen = t.encoder
+    assert not any(p.requires_grad for p in frozen.parameters()) and not frozen.training
     t.train()
-    assert not enc.training  # frozen encoders stay in eval mode
+    assert not frozen.training  # frozen encoders stay in eval mode
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50), transform=t)
     rb.extend(collect_rollout())
     assert not rb.sample(4)["latent"].requires_grad
@@ -659,8 +665,9 @@ def test_frozen_conv_encoder_runs_channels_last_with_the_same_latents():
     reference = copy.deepcopy(enc).eval()
     assert enc.inference_memory_format == torch.channels_last
     t = EncoderTransform(enc)
-    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(enc))
-    assert not all(p.is_contiguous() for p in conv_weights(enc))
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(t.encoder))
+    assert not all(p.is_contiguous() for p in conv_weights(t.encoder))
+    assert all(p.is_contiguous() for p in conv_weights(enc))  # the caller's module: untouched
     images = uint8_images(5)
     torch.testing.assert_close(t.encode(images), manual(reference, images))
     # The layout survives pickling (collector workers get the transform this way) and is
@@ -668,7 +675,7 @@ def test_frozen_conv_encoder_runs_channels_last_with_the_same_latents():
     clone = pickle.loads(pickle.dumps(t))
     assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(clone.encoder))
     fresh = copy.deepcopy(reference)
-    fresh.load_state_dict(enc.state_dict())
+    fresh.load_state_dict(t.encoder.state_dict())
     assert all(p.is_contiguous() for p in conv_weights(fresh))
     torch.testing.assert_close(manual(fresh, images), manual(reference, images))
     # Trainable encoders keep their trainer's layout; ResNet-18 is faster contiguous.
@@ -678,11 +685,10 @@ def test_frozen_conv_encoder_runs_channels_last_with_the_same_latents():
     with pytest.raises(ValueError, match="frozen"):
         EncoderTransform(trainable, trainable=True, memory_format=torch.channels_last)
     resnet = build_encoder({"family": "resnet18", "latent_dim": 6, "image_size": 32})
-    EncoderTransform(resnet)
-    assert all(p.is_contiguous() for p in conv_weights(resnet))
+    assert all(p.is_contiguous() for p in conv_weights(EncoderTransform(resnet).encoder))
     plain = TinyConv()
-    EncoderTransform(plain, memory_format=torch.channels_last)  # by hand, any module
-    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(plain))
+    by_hand = EncoderTransform(plain, memory_format=torch.channels_last).encoder  # any module
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(by_hand))
 
 
 def test_point_mass_push_goal_image_reward():
@@ -725,3 +731,61 @@ def test_reward_on_latents_encoded_once_upstream():
     d_t = (td["latent"] - td["goal_z"]).norm(dim=-1, keepdim=True)
     d_next = (td["next", "latent"] - td["goal_z"]).norm(dim=-1, keepdim=True)
     torch.testing.assert_close(td["next", "latent_reward"], d_t - d_next)
+
+
+# ----------------------------------------------------------------------------- ownership, workers
+def make_trainable_encoded_env(encoder: nn.Module):
+    return TransformedEnv(make_base_env(), EncoderTransform(encoder, trainable=True))
+
+
+def test_frozen_transform_leaves_the_callers_encoder_trainable():
+    # Issue 12 item 13: freezing used to flip requires_grad, eval mode and the layout in place.
+    enc = build_conv_encoder()
+    enc.train()
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    t = EncoderTransform(enc)
+    assert all(p.requires_grad for p in enc.parameters()) and enc.training
+    assert all(p.is_contiguous() for p in enc.parameters())
+    assert t.encoder is not enc and not any(p.requires_grad for p in t.encoder.parameters())
+    opt = torch.optim.Adam(enc.parameters(), 1e-2)
+    loc, scale = enc.encode(torch.rand(4, 3, SIZE, SIZE))
+    (loc.square().sum() + scale.sum()).backward()
+    opt.step()
+    assert all(not torch.equal(before[k], v) for k, v in enc.state_dict().items())
+    # A trainable transform on the same module still trains it.
+    trainable = EncoderTransform(enc, trainable=True)
+    assert trainable.encoder is enc
+    trainable.encode(uint8_images(3)).sum().backward()
+    assert all(p.grad is not None for p in enc.parameters())
+
+
+def build_conv_encoder():
+    from trl_staterep.modules.builder import build_encoder
+
+    return build_encoder({"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4})
+
+
+def test_trainable_transform_in_a_worker_process_is_refused():
+    # Issue 12 item 15: in a worker the encoder is a copy the trainer's updates never reach.
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        message = pool.apply(_attach_trainable_in_worker)
+    assert "worker process" in message and "replay buffer" in message
+    # In the trainer's process, on top of a ParallelEnv, it is allowed (and stays in sync).
+    enc = TinyConv()
+    env = TransformedEnv(ParallelEnv(2, make_base_env), EncoderTransform(enc, trainable=True))
+    try:
+        td = env.reset()
+        torch.testing.assert_close(td["latent"], manual(enc, td["pixels"]))
+    finally:
+        env.close()
+
+
+def _attach_trainable_in_worker() -> str:
+    try:
+        make_trainable_encoded_env(TinyConv())
+    except RuntimeError as err:
+        return str(err)
+    return "no error"

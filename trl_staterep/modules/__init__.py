@@ -1,7 +1,9 @@
 """Encoders and decoders as TensorDict modules, built from one config, saved as one checkpoint.
 
 Families: ``conv`` (square images 32-256), ``resnet18`` (basic blocks, no torchvision),
-``siamese`` (write-up 002's net), ``mlp`` (state vectors). :func:`build_encoder` and
+``siamese`` (write-up 002's net), ``mlp`` (state vectors). Encoders take env frames (uint8
+HWC) or float CHW images in ``[0, 1]`` and are TensorDict modules; :class:`EncoderModule` is
+their one TensorDict view. :func:`build_encoder` and
 :func:`build_decoder` take an :class:`EncoderConfig`; :func:`save_encoder` /
 :func:`load_encoder` keep weights, config and input spec together.
 """
@@ -15,8 +17,14 @@ from trl_staterep.modules.checkpoint import (
 )
 from trl_staterep.modules.config import EncoderConfig
 from trl_staterep.modules.conv import ConvDecoder, ConvEncoder
-from trl_staterep.modules.encoder import LatentModule, StateDecoder, StateEncoder, check_input
+from trl_staterep.modules.encoder import (
+    EncoderModule,
+    StateDecoder,
+    StateEncoder,
+    encode_posterior,
+)
 from trl_staterep.modules.gaussian import DeterministicHead, GaussianHead
+from trl_staterep.modules.inputs import encoder_input, image_event_shape, to_float_chw
 from trl_staterep.modules.mlp import MLPDecoder, MLPEncoder
 from trl_staterep.modules.resnet import BasicBlock, ResNetDecoder, ResNetEncoder
 from trl_staterep.modules.siamese import SiameseEncoder
@@ -27,8 +35,8 @@ __all__ = [
     "ConvEncoder",
     "DeterministicHead",
     "EncoderConfig",
+    "EncoderModule",
     "GaussianHead",
-    "LatentModule",
     "MLPDecoder",
     "MLPEncoder",
     "ResNetDecoder",
@@ -38,9 +46,12 @@ __all__ = [
     "StateEncoder",
     "build_decoder",
     "build_encoder",
-    "check_input",
+    "encode_posterior",
+    "encoder_input",
+    "image_event_shape",
     "load_decoder",
     "load_encoder",
     "read_checkpoint",
     "save_encoder",
+    "to_float_chw",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from typing import Any
 
@@ -17,13 +18,21 @@ class PPOEnvFactory:
     Builds ``make_env(name, pixels=True, image_size=..., **env_kwargs)`` and, with an
     ``encoder``, appends a frozen :class:`~trl_staterep.transforms.encoder.EncoderTransform`
     writing ``latent_key`` (the encoder's deterministic output: a Gaussian head's mean) after
-    every reset and step. The object pickles with its encoder, so collector processes each
-    get a copy (a frozen encoder never needs syncing).
+    every reset and step.
+
+    The factory keeps a frozen *snapshot* of the encoder, taken when it is built: every env
+    it makes, in this process or in a collector's worker processes (the factory pickles with
+    the snapshot), encodes with the same weights, and later changes to the module passed in
+    (e.g. a fine-tuning run) reach none of them, so nothing can go stale in one process and
+    not in another. The module passed in is not modified. Build a new factory to encode with
+    new weights; an encoder that trains during PPO belongs in the policy
+    (``make_ppo_models(..., "finetune")``), not on the env.
 
     Args:
         name: env name for :func:`~trl_staterep.envs.make_env` (``"KukaGrasp"``...).
         image_size: camera image side (None: the env's default).
-        encoder: a frozen encoder (module: float ``[N, C, H, W]`` in [0, 1] -> ``[N, d]``).
+        encoder: the encoder to encode with, frozen (module: float ``[N, C, H, W]`` in [0, 1]
+            -> ``[N, d]``); the factory keeps a snapshot of it.
         pixels_key: image key.
         latent_key: latent key written by the transform.
         keep_pixels: keep the images beside the latents (frame datasets, image strips).
@@ -56,7 +65,8 @@ class PPOEnvFactory:
     ):
         self.name = name
         self.image_size = image_size
-        self.encoder = encoder
+        # A snapshot (see the class docstring); the transforms copy it again and freeze it.
+        self.encoder = None if encoder is None else copy.deepcopy(encoder).requires_grad_(False)
         self.pixels_key = pixels_key
         self.latent_key = latent_key
         self.keep_pixels = keep_pixels

@@ -11,9 +11,11 @@ Four architectures, one builder (:func:`make_ppo_models`):
   divides by 255; ``False`` feeds raw 0-255 values, as the original did by mistake.
 - ``"latent"`` -- frozen encoder: the same ``MlpPolicy`` heads on a ``latent`` key written by
   an ``EncoderTransform`` on the env.
-- ``"finetune"`` -- joint fine-tuning: the encoder is the *shared module* of an
-  ``ActorValueOperator`` reading ``pixels`` and writing ``latent`` (its deterministic output,
-  the mean of a Gaussian head, never a sample), followed by the same MLP heads. Whether the
+- ``"finetune"`` -- joint fine-tuning: the encoder's TensorDict view
+  (:class:`~trl_staterep.modules.EncoderModule`, the one ``EncoderTransform`` uses too) is
+  the *shared module* of an ``ActorValueOperator`` reading ``pixels`` and writing ``latent``
+  (its deterministic output, the mean of a Gaussian head, never a sample) and, for a
+  Gaussian head, ``latent_scale``, followed by the same MLP heads. Whether the
   critic loss reaches the encoder is a loss option (``ClipPPOLoss(separate_losses=True)``
   detaches it), see :func:`trl_staterep.rl.ppo.train_ppo`.
 
@@ -41,14 +43,13 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, ValueOperator
 
-from trl_staterep.transforms.image import image_event_shape, to_float_chw
+from trl_staterep.modules.encoder import EncoderModule
+from trl_staterep.modules.inputs import image_event_shape, to_float_chw
 
 __all__ = [
     "ARCHITECTURES",
-    "EncoderMean",
     "FlattenPixels",
     "NatureCNN",
-    "PixelsToFloat",
     "PPOModels",
     "make_ppo_models",
 ]
@@ -58,50 +59,30 @@ _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU
 
 
 # ---------------------------------------------------------------------- input modules
-class PixelsToFloat(nn.Module):
-    """uint8 ``[*batch, H, W, C]`` (or float CHW in [0, 1]) -> float ``[*batch, C, H, W]``.
-
-    Uses the project's :func:`~trl_staterep.transforms.image.to_float_chw`, so a wrong layout
-    or dtype fails with a message naming the key.
-
-    Args:
-        key: the tensordict key the images come from (for error messages).
-        expected_shape: the ``(C, H, W)`` the next module needs, or None.
-
-    Example:
-        >>> PixelsToFloat()(torch.zeros(2, 8, 8, 3, dtype=torch.uint8)).shape
-        torch.Size([2, 3, 8, 8])
-    """
-
-    def __init__(self, key: NestedKey = "pixels", expected_shape: Sequence[int] | None = None):
-        super().__init__()
-        self.key = key
-        self.expected_shape = None if expected_shape is None else tuple(expected_shape)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # Range checks would cost a device sync per call; uint8 input cannot be out of range.
-        return to_float_chw(x, key=self.key, expected_shape=self.expected_shape, check_range=False)
-
-
 class FlattenPixels(nn.Module):
-    """Images ``[*batch, H, W, C]`` -> ``[*batch, H * W * C]`` floats.
+    """Images -> ``[*batch, H * W * C]`` floats in HWC order (SB3's ``MlpPolicy`` input).
+
+    Takes uint8 ``[*batch, H, W, C]`` or float ``[*batch, C, H, W]`` in ``[0, 1]``, converted
+    by the package's one image conversion (:func:`~trl_staterep.modules.to_float_chw`).
 
     Args:
         scale: divide uint8 values by 255 (``False`` keeps 0-255, write-up 001's literal input).
+        key: the tensordict key the images come from (for error messages).
 
     Example:
         >>> FlattenPixels()(torch.full((2, 4, 4, 3), 255, dtype=torch.uint8)).max()
         tensor(1.)
     """
 
-    def __init__(self, scale: bool = True):
+    def __init__(self, scale: bool = True, key: NestedKey = "pixels"):
         super().__init__()
         self.scale = bool(scale)
+        self.key = key
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        is_uint8 = x.dtype == torch.uint8
-        out = x.flatten(-3).float()
-        return out / 255.0 if (self.scale and is_uint8) else out
+        # Range checks would cost a device sync per call; uint8 input cannot be out of range.
+        chw = to_float_chw(x, key=self.key, check_range=False, scale=self.scale)
+        return chw.movedim(-3, -1).flatten(-3)
 
 
 class NatureCNN(nn.Module):
@@ -160,74 +141,14 @@ class NatureCNN(nn.Module):
         self.linear = nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
         self.in_shape = (int(in_shape[0]), h, w)
         self.features_dim = int(features_dim)
+        # What the encoder view checks its input against (as a StateEncoder's).
+        self.input_spec = {"kind": "image", "shape": list(self.in_shape)}
+        self.latent_dim = self.features_dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch = x.shape[:-3]
         out = self.linear(self.convs(x.reshape(-1, *x.shape[-3:])))
         return out.reshape(*batch, self.features_dim)
-
-
-class EncoderMean(nn.Module):
-    """Wraps a state encoder for fine-tuning inside a policy: ``pixels -> latent`` (the mean).
-
-    The encoder follows the project's contract: ``encoder(x)`` with float ``[*batch, C, H, W]``
-    in ``[0, 1]`` returns the deterministic latent (a Gaussian head's mean). uint8 HWC pixels
-    are converted first.
-
-    Args:
-        encoder: the encoder (e.g. a ``trl_staterep.modules.StateEncoder``).
-        key: input key, for error messages.
-        freeze_batchnorm: keep batch-norm layers in eval mode (running statistics from
-            pre-training) even when the policy is put in train mode. Collection runs the
-            encoder on one frame per env while updates use whole minibatches; frozen
-            statistics make both normalise alike and keep rollouts from moving them.
-        with_scale: also return the posterior scale (``(loc, scale)``; an encoder with
-            ``encode``), so an auxiliary VAE loss can reuse this forward.
-
-    Example:
-        >>> enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 8 * 8, 4))
-        >>> EncoderMean(enc)(torch.zeros(2, 8, 8, 3, dtype=torch.uint8)).shape
-        torch.Size([2, 4])
-    """
-
-    def __init__(
-        self,
-        encoder: nn.Module,
-        key: NestedKey = "pixels",
-        freeze_batchnorm: bool = True,
-        with_scale: bool = False,
-    ):
-        super().__init__()
-        if with_scale and not hasattr(encoder, "encode"):
-            raise TypeError(
-                f"EncoderMean: with_scale=True needs an encoder with encode() -> (loc, scale), "
-                f"got {type(encoder).__name__}"
-            )
-        self.with_scale = bool(with_scale)
-        spec = getattr(encoder, "input_spec", None)
-        shape = spec.get("shape") if isinstance(spec, Mapping) else None
-        self.to_float = PixelsToFloat(key, shape)
-        self.encoder = encoder
-        self.freeze_batchnorm = bool(freeze_batchnorm)
-
-    def train(self, mode: bool = True) -> EncoderMean:
-        super().train(mode)
-        if self.freeze_batchnorm:
-            for m in self.encoder.modules():
-                if isinstance(m, nn.modules.batchnorm._BatchNorm):
-                    m.eval()
-        return self
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-        x = self.to_float(x)
-        batch = x.shape[:-3]
-        flat = x.reshape(-1, *x.shape[-3:])
-        if self.with_scale:
-            loc, scale = self.encoder.encode(flat)
-            loc = loc.reshape(*batch, loc.shape[-1])
-            return loc, None if scale is None else scale.reshape(*batch, scale.shape[-1])
-        out = self.encoder(flat)
-        return out.reshape(*batch, out.shape[-1])
 
 
 # ---------------------------------------------------------------------- helpers
@@ -355,7 +276,9 @@ def make_ppo_models(
         activation: ``"tanh"`` (SB3 default), ``"relu"``, ``"elu"`` or ``"silu"``.
         scale_pixels: ``mlp_pixels`` only: divide by 255 (False: write-up 001's raw input).
         cnn: ``NatureCNN`` options (``channels``, ``kernels``, ``strides``, ``features_dim``).
-        freeze_batchnorm: ``finetune`` only, see :class:`EncoderMean`.
+        freeze_batchnorm: ``finetune`` only: keep the encoder's batch-norm layers in eval
+            mode (pre-training statistics) from the moment the models are built, see
+            :class:`~trl_staterep.modules.EncoderModule`.
         init_scale: initial standard deviation of the pre-tanh Gaussian.
         device: where to build the modules.
 
@@ -446,28 +369,26 @@ def make_ppo_models(
         if architecture == "cnn":
             trunk = NatureCNN(in_shape, **dict(cnn or {}))
             _orthogonal_(trunk, math.sqrt(2))
-            common_net: nn.Module = nn.Sequential(PixelsToFloat(pixels_key, in_shape), trunk)
-            hidden_key, n_feat, head_hidden = "cnn_features", trunk.features_dim, []
+            hidden_key, head_hidden = "cnn_features", []
+            common = EncoderModule(
+                trunk, pixels_key, hidden_key, check_range=False, owner="make_ppo_models"
+            )
         else:
             fine_encoder = encoder
-            with torch.no_grad():
-                dev = next((p.device for p in encoder.parameters()), torch.device("cpu"))
-                probe = spec.zero().to(dev)
-                was = encoder.training
-                encoder.eval()
-                # A Gaussian head's scale is written beside the mean so the VAE loss of a
-                # fine-tuning run can reuse the update's one encoder forward.
-                has_encode = hasattr(encoder, "encode")
-                out = EncoderMean(encoder, pixels_key, with_scale=has_encode)(probe[None])
-                loc, scale = out if has_encode else (out, None)
-                stochastic = scale is not None
-                encoder.train(was)
-            common_net = EncoderMean(encoder, pixels_key, freeze_batchnorm, with_scale=stochastic)
-            n_feat = int(loc.shape[-1])
             hidden_key, head_hidden = latent_key, hidden_sizes
-            posterior_keys = (latent_key, _suffix(latent_key, "_scale") if stochastic else None)
-        common_out = [k for k in (hidden_key, (posterior_keys or (None, None))[1]) if k]
-        common = TensorDictModule(common_net, in_keys=[pixels_key], out_keys=common_out)
+            # The same view as EncoderTransform; with a Gaussian head it also writes the
+            # scale, so the VAE loss of a fine-tuning run can reuse the update's forward.
+            common = EncoderModule(
+                encoder,
+                pixels_key,
+                latent_key,
+                freeze_batchnorm=freeze_batchnorm,
+                check_range=False,
+                owner="make_ppo_models",
+            )
+            posterior_keys = (latent_key, common.scale_key)
+        # Checks the env's images against the trunk's input and finds the latent size.
+        n_feat = int(common.latent_spec(spec, pixels_key).shape[-1])
         policy = policy_head(n_feat, head_hidden, hidden_key)
         value = ValueOperator(_head(n_feat, head_hidden, activation, 1, 1.0), in_keys=[hidden_key])
         operator = ActorValueOperator(common, policy, value).to(device)
@@ -476,8 +397,3 @@ def make_ppo_models(
     in_key = latent_key if architecture == "latent" else pixels_key
     return PPOModels(actor, critic, operator, fine_encoder, architecture, in_key, posterior_keys)
 
-
-def _suffix(key: NestedKey, suffix: str) -> NestedKey:
-    if isinstance(key, str):
-        return key + suffix
-    return (*key[:-1], key[-1] + suffix)

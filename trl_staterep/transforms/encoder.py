@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -14,33 +15,18 @@ from torch import nn
 from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
-from trl_staterep.transforms.image import _key_str, image_event_shape, to_float_chw
+from trl_staterep.modules.encoder import EncoderModule, _module_device
+from trl_staterep.modules.inputs import _key_str
 
 __all__ = ["EncoderTransform"]
 
-_KINDS = ("image", "vector")
-
-
-def _module_device(module: nn.Module) -> torch.device | None:
-    for t in module.parameters():
-        return t.device
-    for t in module.buffers():
-        return t.device
-    return None
-
-
-def _module_float_dtype(module: nn.Module) -> torch.dtype:
-    for t in module.parameters():
-        if t.dtype.is_floating_point:
-            return t.dtype
-    return torch.float32
-
 
 class _EncoderCaller:
-    """Validation, batch flattening and the encoder call shared by the encoder transforms.
+    """The encoder transforms' handle on the one view, :class:`~trl_staterep.modules.EncoderModule`.
 
     Not a module: the owning transform registers the encoder itself, so it is moved, saved and
-    pickled with the transform.
+    pickled with the transform (and its ``state_dict`` keys stay ``encoder.*``). Adds the
+    grad switch: frozen encoders run under ``torch.no_grad()``.
     """
 
     def __init__(
@@ -50,138 +36,44 @@ class _EncoderCaller:
         input_kind: str | None = None,
         latent_dim: int | None = None,
     ):
-        if not isinstance(encoder, nn.Module):
-            raise TypeError(
-                f"{owner}: encoder must be a torch.nn.Module mapping a float tensor "
-                f"[*batch, C, H, W] (or [*batch, D]) to [*batch, latent_dim], "
-                f"got {type(encoder).__name__}"
-            )
-        if any(nn.parameter.is_lazy(p) for p in encoder.parameters()):
-            raise ValueError(
-                f"{owner}: the encoder has uninitialised (lazy) parameters; run one forward "
-                f"pass on a dummy batch before wrapping it"
-            )
-        input_spec = getattr(encoder, "input_spec", None)
-        input_spec = input_spec if isinstance(input_spec, dict) else {}
-        kind = input_kind if input_kind is not None else input_spec.get("kind", "image")
-        if kind not in _KINDS:
-            raise ValueError(f"{owner}: input_kind must be one of {_KINDS}, got {kind!r}")
-        self.owner = owner
-        self.kind = kind
-        shape = input_spec.get("shape")
-        self.expected_shape = tuple(int(s) for s in shape) if shape is not None else None
-        if latent_dim is None:
-            latent_dim = getattr(encoder, "latent_dim", None)
-        if latent_dim is not None and (
-            not isinstance(latent_dim, int) or isinstance(latent_dim, bool) or latent_dim < 1
-        ):
-            raise ValueError(f"{owner}: latent_dim must be a positive int, got {latent_dim!r}")
-        self.latent_dim: int | None = latent_dim
+        self.view = EncoderModule(encoder, input_kind=input_kind, latent_dim=latent_dim, owner=owner)
+
+    @property
+    def latent_dim(self) -> int | None:
+        return self.view.latent_dim
+
+    @property
+    def kind(self) -> str:
+        return self.view.kind
 
     @property
     def event_ndim(self) -> int:
-        return 3 if self.kind == "image" else 1
+        return self.view.event_ndim
+
+    def _bind(self, encoder: nn.Module) -> EncoderModule:
+        if self.view.encoder is not encoder:
+            self.view.encoder = encoder
+        return self.view
 
     def event_shape(self, shape: Sequence[int], dtype: torch.dtype, key: NestedKey) -> tuple:
         """The input's event shape in the encoder's layout ((C, H, W) or (D,)), validated."""
-        if self.kind == "image":
-            try:
-                event = image_event_shape(shape, dtype, key=key)
-            except (TypeError, ValueError) as err:
-                raise type(err)(f"{self.owner}: {err}") from None
-        else:
-            if not dtype.is_floating_point:
-                raise TypeError(
-                    f"{self.owner}: vector input {_key_str(key)} must be a floating tensor "
-                    f"[*batch, D], got dtype {dtype}"
-                )
-            if len(shape) < 1:
-                raise ValueError(
-                    f"{self.owner}: vector input {_key_str(key)} must have shape [*batch, D], "
-                    f"got a scalar"
-                )
-            event = (int(shape[-1]),)
-        if self.expected_shape is not None and event != self.expected_shape:
-            layout = "(C, H, W)" if self.kind == "image" else "(D,)"
-            raise ValueError(
-                f"{self.owner}: the encoder expects {self.kind} input {layout} = "
-                f"{self.expected_shape} (its input_spec), but {_key_str(key)} has {layout} = "
-                f"{event} (a {dtype} tensor/spec of shape {list(shape)})"
-            )
-        return event
-
-    def prepare(self, value: Any, key: NestedKey, encoder: nn.Module) -> torch.Tensor:
-        """Validate ``value`` and return it as a float tensor in the encoder's layout."""
-        if not isinstance(value, torch.Tensor):
-            raise TypeError(
-                f"{self.owner}: {_key_str(key)} must be a torch.Tensor, got {type(value).__name__}"
-            )
-        self.event_shape(value.shape, value.dtype, key)
-        device = _module_device(encoder)
-        if device is not None and value.device != device:
-            value = value.to(device, non_blocking=True)
-        dtype = _module_float_dtype(encoder)
-        if self.kind == "image":
-            try:
-                return to_float_chw(value, key=key, dtype=dtype)
-            except ValueError as err:
-                raise ValueError(f"{self.owner}: {err}") from None
-        if value.numel() and torch.isnan(value).any():
-            raise ValueError(f"{self.owner}: vector input {_key_str(key)} contains NaN")
-        return value.to(dtype)
+        return self.view.event_shape(shape, dtype, key)
 
     def encode(self, encoder: nn.Module, value: Any, key: NestedKey, *, grad: bool) -> torch.Tensor:
         """Encode ``value`` (any batch shape) with one encoder call; returns [*batch, D]."""
-        x = self.prepare(value, key, encoder)
-        event_ndim = self.event_ndim
-        batch = x.shape[: x.ndim - event_ndim]
-        flat = x.reshape(-1, *x.shape[x.ndim - event_ndim :])
-        ctx = contextlib.nullcontext() if grad else torch.no_grad()
-        with ctx:
-            out = encoder(flat)
-        if not isinstance(out, torch.Tensor):
-            raise TypeError(
-                f"{self.owner}: the encoder must return a tensor [N, latent_dim], "
-                f"got {type(out).__name__}"
-            )
-        if out.ndim != 2 or out.shape[0] != flat.shape[0]:
-            raise ValueError(
-                f"{self.owner}: the encoder must map [N, *event] to [N, latent_dim]; "
-                f"given {list(flat.shape)} it returned {list(out.shape)}"
-            )
-        if self.latent_dim is not None and out.shape[-1] != self.latent_dim:
-            raise ValueError(
-                f"{self.owner}: the encoder returned latents of size {out.shape[-1]}, "
-                f"but latent_dim is {self.latent_dim}"
-            )
-        if out.dtype != torch.float32:
-            out = out.float()
-        out = out.reshape(*batch, out.shape[-1])
-        if out.device != value.device:
-            out = out.to(value.device, non_blocking=True)
-        return out
-
-    def infer_latent_dim(self, encoder: nn.Module, spec: TensorSpec, key: NestedKey) -> int:
-        """``latent_dim`` from the encoder's attribute, else from one dummy forward in eval mode."""
-        if self.latent_dim is None:
-            batch_ndim = len(spec.shape) - self.event_ndim
-            dummy = spec.zero()[(0,) * batch_ndim]
-            was_training = encoder.training
-            # eval so the dummy input never updates batch-norm statistics
-            encoder.eval()
-            try:
-                out = self.encode(encoder, dummy, key, grad=False)
-            finally:
-                encoder.train(was_training)
-            self.latent_dim = int(out.shape[-1])
-        return self.latent_dim
+        view = self._bind(encoder)
+        with contextlib.nullcontext() if grad else torch.no_grad():
+            return view.posterior(value, key)[0]
 
     def latent_spec(self, encoder: nn.Module, spec: TensorSpec, key: NestedKey) -> Unbounded:
         """The float32 ``[*batch, latent_dim]`` spec of the encoding of ``spec``."""
-        self.event_shape(spec.shape, spec.dtype, key)
-        batch = spec.shape[: len(spec.shape) - self.event_ndim]
-        dim = self.infer_latent_dim(encoder, spec, key)
-        return Unbounded(shape=(*batch, dim), dtype=torch.float32, device=spec.device)
+        return self._bind(encoder).latent_spec(spec, key)
+
+
+def _in_worker_process() -> bool:
+    import multiprocessing
+
+    return multiprocessing.parent_process() is not None
 
 
 class EncoderTransform(Transform):
@@ -195,35 +87,50 @@ class EncoderTransform(Transform):
     - called on a tensordict (``transform(td)``, or by a replay buffer on ``sample``) it
       encodes the root entries and, when present, the ``("next", ...)`` entries.
 
-    Images may be uint8 ``[*batch, H, W, C]`` (converted to float CHW in ``[0, 1]``) or float
-    ``[*batch, C, H, W]`` in ``[0, 1]``; all batch dimensions are flattened into one encoder
-    call. Vectors (``input_kind="vector"`` or an encoder whose ``input_spec["kind"]`` is
-    ``"vector"``) are float ``[*batch, D]``. Anything else raises an error naming the key and
-    the expected shape and dtype. When the encoder has an ``input_spec`` with a ``shape``, the
-    env's spec is checked against it when the transform is attached.
+    Encoding goes through the package's one TensorDict view of an encoder,
+    :class:`~trl_staterep.modules.EncoderModule` (the latent is the deterministic output, a
+    Gaussian head's mean). Images may be uint8 ``[*batch, H, W, C]`` (converted to float CHW
+    in ``[0, 1]``) or float ``[*batch, C, H, W]`` in ``[0, 1]``; all batch dimensions are
+    flattened into one encoder call. Vectors (``input_kind="vector"`` or an encoder whose
+    ``input_spec["kind"]`` is ``"vector"``) are float ``[*batch, D]``. Anything else raises
+    an error naming the key and the expected shape and dtype.
 
-    Gradients and train/eval mode:
+    Gradients, train/eval mode and ownership:
 
-    - ``trainable=False`` (default): the encoder is frozen: ``requires_grad_(False)``, eval
-      mode, and encoding under ``torch.no_grad()``. ``train()`` on the transform (or on its
-      env / replay buffer) keeps the encoder in eval mode.
-    - ``trainable=True``: encoding runs with autograd on, so latents computed on replay-buffer
-      samples carry gradients to the encoder. The transform then **never changes the encoder's
-      train/eval mode**: a replay buffer calls ``transform.eval()`` when it is built, and
-      letting that switch batch-norm/dropout off behind the trainer's back would be a silent
-      change. Whoever trains the encoder sets its mode (``encoder.train()`` / ``.eval()``).
-      Collectors roll out under ``no_grad``, so latents written during collection are detached
-      either way.
+    - ``trainable=False`` (default): the transform encodes with **its own frozen copy** of the
+      encoder (``transform.encoder``): ``requires_grad_(False)``, eval mode, encoding under
+      ``torch.no_grad()``. The module passed in is never changed (its flags, mode and weight
+      layout stay as they were, so it can still be trained elsewhere), and later updates to
+      it do not reach the copy. ``train()`` on the transform (or on its env / replay buffer)
+      keeps the copy in eval mode.
+    - ``trainable=True``: the transform uses the module itself and encoding runs with
+      autograd on, so latents computed on replay-buffer samples carry gradients to the
+      encoder. The transform then **never changes the encoder's train/eval mode**: a replay
+      buffer calls ``transform.eval()`` when it is built, and letting that switch
+      batch-norm/dropout off behind the trainer's back would be a silent change. Whoever
+      trains the encoder sets its mode (``encoder.train()`` / ``.eval()``). Collectors roll
+      out under ``no_grad``, so latents written during collection are detached either way.
+      A trainable transform must live in the trainer's process: attached to an env in a
+      worker process (inside a ``ParallelEnv`` or a multi-process collector) it would
+      encode with a copy that the trainer's updates never reach (``update_policy_weights_``
+      does not sync env transforms), so that raises a ``RuntimeError``. Put it on the
+      replay buffer, or on the env in the main process
+      (``TransformedEnv(ParallelEnv(...), EncoderTransform(...))``).
 
     Device: with ``device=None`` the encoder stays where it is; inputs are moved to the
     encoder's device and latents back to the input's device. ``device=...`` (or
-    ``transform.to(device)``) moves the encoder.
+    ``transform.to(device)``) moves the encoder (the frozen copy, or the trainable module).
 
-    Weight layout: a frozen encoder on CPU gets its 4-D weights in the layout it declares
+    Weight layout: a frozen copy on CPU gets its 4-D weights in the layout it declares
     fastest for inference (``encoder.inference_memory_format``: channels-last for the
     ``conv`` family, see :class:`~trl_staterep.modules.conv.ConvEncoder`; contiguous
     otherwise). Only the layout changes, not the values or the ``state_dict``;
     ``memory_format=`` picks one by hand.
+
+    Checks: the in_keys, the image layout and the encoder's ``input_spec`` shape are checked
+    against the env's observation spec as soon as the transform is attached to an env
+    (``TransformedEnv(env, transform)`` or ``env.append_transform``), not at the first
+    rollout.
 
     Args:
         encoder: module mapping float ``[N, C, H, W]`` in ``[0, 1]`` (or ``[N, D]``) to
@@ -279,6 +186,21 @@ class EncoderTransform(Transform):
                 f"EncoderTransform: trainable and keep_input must be bools, got "
                 f"trainable={trainable!r}, keep_input={keep_input!r}"
             )
+        if not isinstance(encoder, nn.Module):
+            _EncoderCaller(encoder, "EncoderTransform")  # raises the TypeError naming the form
+        if not trainable:
+            if memory_format is None and _module_device(encoder) == torch.device("cpu") and (
+                device is None or torch.device(device) == torch.device("cpu")
+            ):
+                memory_format = getattr(encoder, "inference_memory_format", None)
+            # The frozen transform owns a copy: freezing, eval mode and the weight layout
+            # must not change a module its caller may still train.
+            encoder = copy.deepcopy(encoder)
+        elif memory_format is not None:
+            raise ValueError(
+                "EncoderTransform: memory_format applies to a frozen encoder; a trainable one "
+                "keeps the layout its trainer chose"
+            )
         self._caller = _EncoderCaller(encoder, "EncoderTransform", input_kind, latent_dim)
         self.trainable = trainable
         self.keep_input = keep_input
@@ -288,16 +210,9 @@ class EncoderTransform(Transform):
         if not trainable:
             self.encoder.requires_grad_(False)
             self.encoder.eval()
-            if memory_format is None and _module_device(encoder) == torch.device("cpu"):
-                memory_format = getattr(encoder, "inference_memory_format", None)
             if memory_format is not None:
                 # Module.to only re-lays 4-D (and 5-D) tensors: the conv weights.
                 self.encoder.to(memory_format=memory_format)
-        elif memory_format is not None:
-            raise ValueError(
-                "EncoderTransform: memory_format applies to a frozen encoder; a trainable one "
-                "keeps the layout its trainer chose"
-            )
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -418,6 +333,34 @@ class EncoderTransform(Transform):
                 f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
             )
         return tensordict
+
+    # ------------------------------------------------------------------ attaching
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        parent = self.parent
+        if parent is None:
+            return
+        if self.trainable and _in_worker_process():
+            raise RuntimeError(
+                "EncoderTransform(trainable=True) is attached to an env in a worker process "
+                "(a ParallelEnv or multi-process collector worker): it would encode with a "
+                "copy of the encoder that the trainer's updates never reach. Put the "
+                "transform on the replay buffer, or on the env in the main process "
+                "(TransformedEnv(ParallelEnv(...), EncoderTransform(...))), or make it frozen."
+            )
+        # The key, layout and size checks, now rather than at the first rollout.
+        self._check_specs(parent.output_spec["full_observation_spec"].clone())
+
+    def _check_specs(self, observation_spec: Composite) -> None:
+        keys = set(observation_spec.keys(True, True))
+        for in_key in self.in_keys:
+            if in_key not in keys:
+                raise KeyError(
+                    f"EncoderTransform: key {_key_str(in_key)} is not in the env's observation "
+                    f"spec (keys: {sorted(map(str, keys))})"
+                )
+        for in_key in self.in_keys:
+            self._caller.latent_spec(self.encoder, observation_spec[in_key], in_key)
 
     # ------------------------------------------------------------------ specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
