@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 from tensordict import TensorDict
+from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from trl_staterep.modules.builder import build_decoder, build_encoder
@@ -17,6 +18,7 @@ from trl_staterep.modules.checkpoint import (
     save_encoder,
 )
 from trl_staterep.modules.config import EncoderConfig
+from trl_staterep.modules.encoder import EncoderModule
 from trl_staterep.modules.gaussian import LOG_VAR_RANGE, DeterministicHead, GaussianHead
 from trl_staterep.modules.resnet import BasicBlock, ResNetEncoder
 from trl_staterep.modules.siamese import SiameseEncoder
@@ -172,47 +174,64 @@ def test_deterministic_head_normalize():
 
 
 # ----------------------------------------------------------------------------- TensorDict view
-def test_tensordict_module_mean_in_deterministic_and_eval_sample_under_random_train():
+def test_tensordict_view_writes_the_mean_and_scale_for_any_batch_dims():
     enc = build_encoder({"family": "mlp", "latent_dim": 4, "input_dim": 3, "width": 8})
-    mod = enc.as_tensordict_module(in_key="observation", out_prefix="z")
-    assert mod.in_keys == ["observation"]
-    assert mod.out_keys == ["z_loc", "z_scale", "z_sample", "z"]
+    mod = enc.as_tensordict_module(in_key="observation", out_key="z")
+    assert isinstance(mod, EncoderModule)
+    assert mod.in_keys == ["observation"] and mod.out_keys == ["z", "z_scale"]
     td = TensorDict({"observation": torch.randn(2, 5, 3)}, [2, 5])
-    out = mod(td.clone())
-    assert out["z"].shape == (2, 5, 4)
-    assert torch.equal(out["z"], out["z_loc"])  # no exploration context: the mean
-    assert not torch.equal(out["z_sample"], out["z_loc"])
-    assert (out["z_scale"] > 0).all()
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        assert torch.equal(mod(td.clone())["z"], mod(td.clone())["z_loc"])
-    enc.train()
-    with set_exploration_type(ExplorationType.RANDOM):
-        out = mod(td.clone())
-        assert torch.equal(out["z"], out["z_sample"]) and not torch.equal(out["z"], out["z_loc"])
-    enc.eval()  # a frozen encoder never feeds samples to a policy, even under RANDOM
-    with set_exploration_type(ExplorationType.RANDOM):
-        out = mod(td.clone())
-        assert torch.equal(out["z"], out["z_loc"])
+    loc, scale = enc.encode(td["observation"])
+    for mode in (ExplorationType.DETERMINISTIC, ExplorationType.RANDOM):
+        enc.train()
+        with set_exploration_type(mode):  # the latent is the mean, whatever the mode
+            out = mod(td.clone())
+        assert torch.equal(out["z"], loc) and torch.equal(out["z_scale"], scale)
     with pytest.raises(KeyError, match="observation"):
         mod(TensorDict({"pixels": torch.zeros(2, 3)}, [2]))
 
 
-def test_tensordict_module_deterministic_encoder():
+def test_tensordict_view_of_a_deterministic_encoder_writes_no_scale():
     enc = build_encoder({"family": "siamese", "latent_dim": 3, "image_size": 32, "width": 4})
-    out = enc.as_tensordict_module()(TensorDict({"pixels": torch.rand(2, 3, 32, 32)}, [2]))
-    assert torch.equal(out["latent_sample"], out["latent_loc"])
-    assert torch.equal(out["latent_scale"], torch.zeros(2, 3))
+    assert enc.out_keys == ["latent"]
+    out = enc(TensorDict({"pixels": torch.rand(2, 3, 32, 32)}, [2]))
+    assert set(out.keys()) == {"pixels", "latent"}
+    assert torch.equal(out["latent"], enc(out["pixels"]))
+
+
+def test_state_encoder_is_a_tensordict_module_on_raw_env_pixels():
+    # Issue 12 item 14: env frames (uint8 HWC) go straight in, as in a policy.
+    from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+
+    from trl_staterep.envs import make_env
+
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 32, "width": 4})
+    assert isinstance(enc, TensorDictModuleBase)
+    assert enc.in_keys == ["pixels"] and enc.out_keys == ["latent", "latent_scale"]
+    env = make_env("PointMassPush", image_size=32)
+    policy = TensorDictSequential(
+        enc, TensorDictModule(nn.Linear(4, 2), in_keys=["latent"], out_keys=["action"])
+    )
+    td = env.rollout(3, policy)
+    frames = td["pixels"]
+    assert frames.dtype == torch.uint8 and frames.shape == (3, 32, 32, 3)
+    floats = frames.permute(0, 3, 1, 2).float() / 255
+    torch.testing.assert_close(td["latent"], enc(floats))
+    assert torch.equal(enc(frames), enc(floats))  # one conversion, bit for bit
 
 
 # ----------------------------------------------------------------------------- bad input
 def test_encoder_rejects_bad_input_with_clear_errors():
     enc = build_encoder(_cfg("conv", 32))
-    with pytest.raises(TypeError, match="uint8.*CHW"):
+    with pytest.raises(ValueError, match="looks like CHW: uint8 images must be HWC"):
         enc(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
-    with pytest.raises(ValueError, match="HWC"):
+    with pytest.raises(ValueError, match="looks like HWC"):
         enc(torch.rand(2, 32, 32, 3))
-    with pytest.raises(ValueError, match=r"\[\*batch, 3, 32, 32\]"):
+    with pytest.raises(ValueError, match=r"expected \(C, H, W\) = \(3, 32, 32\), got \(3, 48, 48\)"):
         enc(torch.rand(2, 3, 48, 48))
+    with pytest.raises(ValueError, match=r"\[0, 1\].*uint8 images should stay uint8 HWC"):
+        enc(torch.rand(2, 3, 32, 32) * 255)
+    with pytest.raises(TypeError, match="expected uint8 .* or float"):
+        enc(torch.zeros(2, 3, 32, 32, dtype=torch.int64))
     with pytest.raises(ValueError, match="latent_dim|6"):
         build_decoder(_cfg("conv", 32))(torch.zeros(2, 5))
 
@@ -315,3 +334,22 @@ def test_checkpoint_refuses_nan_weights_and_keeps_good_file(tmp_path):
         save_encoder(tmp_path / "x.pt", build_encoder(_cfg("conv", 32)), extra={"obj": object()})
     with pytest.raises(TypeError, match="StateEncoder"):
         save_encoder(tmp_path / "y.pt", torch.nn.Linear(2, 2))
+
+
+def test_finetune_trunk_freezes_batchnorm_from_the_start():
+    # freeze_batchnorm used to act only on a later .train() call, which no recipe made:
+    # rollouts moved the pre-training statistics of a ResNet encoder.
+    from trl_staterep.envs import make_env
+    from trl_staterep.rl.models import make_ppo_models
+
+    enc = build_encoder({"family": "resnet18", "latent_dim": 4, "image_size": 32, "width": 8})
+    enc.train()
+    stats = {k: v.clone() for k, v in enc.state_dict().items() if "running" in k}
+    env = make_env("PointMassPush", image_size=32)
+    m = make_ppo_models(env, "finetune", encoder=enc)
+    assert m.posterior_keys == ("latent", "latent_scale")
+    m.actor(env.reset().expand(2).clone())
+    assert all(torch.equal(stats[k], v) for k, v in enc.state_dict().items() if k in stats)
+    assert enc.trunk.training  # the rest still trains
+    m.operator.train()
+    assert not any(b.training for b in enc.modules() if isinstance(b, nn.BatchNorm2d))

@@ -181,8 +181,10 @@ def test_vae_state_vector_gaussian_likelihood():
 
 def test_vae_bad_input_errors_name_the_key():
     loss = VAELoss(build_encoder(IMG), build_decoder(IMG))
-    with pytest.raises(TypeError, match="'pixels'.*uint8"):
+    with pytest.raises(ValueError, match="VAELoss: image 'pixels'.*uint8 images must be HWC"):
         loss(TensorDict({"pixels": torch.zeros(2, 3, 32, 32, dtype=torch.uint8)}, [2]))
+    with pytest.raises(TypeError, match="'pixels' must be uint8 HWC .* or float CHW"):
+        loss(TensorDict({"pixels": torch.zeros(2, 3, 32, 32, dtype=torch.int32)}, [2]))
     with pytest.raises(ValueError, match=r"'pixels' must lie in \[0.0, 1.0\].*divide by 255"):
         loss(TensorDict({"pixels": torch.rand(2, 3, 32, 32) * 255}, [2]))
     with pytest.raises(ValueError, match="'pixels' must have shape"):
@@ -480,3 +482,63 @@ def test_check_finite_names_term_step_and_checkpoint():
         FloatingPointError, match=r"step 12: loss_reconstruction=inf.*ckpt/epoch_3\.pt"
     ):
         check_finite(bad, step=12, checkpoint="ckpt/epoch_3.pt")
+
+
+def test_collector_frames_go_straight_into_the_losses():
+    # Issue 12 item 14: uint8 HWC frames from a collector, no conversion by the caller.
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import RandomPolicy
+
+    from trl_staterep.envs import make_env
+
+    env = make_env("PointMassPush", image_size=32)
+    collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=6, total_frames=6)
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    frames = batch["pixels"]
+    assert frames.dtype == torch.uint8 and frames.shape == (6, 32, 32, 3)
+    floats = frames.permute(0, 3, 1, 2).float() / 255
+    torch.manual_seed(0)
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    loss = VAELoss(enc, dec, beta=0.5)
+    torch.manual_seed(1)
+    raw = loss(batch)
+    torch.manual_seed(1)
+    ref = loss(TensorDict({"pixels": floats}, [6]))
+    for k in ("loss_reconstruction", "loss_kl"):
+        assert torch.equal(raw[k], ref[k])
+    (raw["loss_reconstruction"] + raw["loss_kl"]).backward()
+    assert all(p.grad is not None for p in enc.parameters())
+    pairs = TensorDict({"image1": frames[:3], "image2": frames[3:], "action": torch.ones(3)}, [3])
+    siamese = build_encoder({**IMG, "family": "siamese"})
+    assert torch.isfinite(ContrastiveLoss(siamese)(pairs)["loss_contrastive"])
+
+
+def test_negative_loss_weights_are_refused():
+    # Issue 12 item 10: vae.beta=-1 / model.beta=-1 used to train silently.
+    from trl_staterep.objectives.schedules import LinearSchedule
+
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    with pytest.raises(ValueError, match="VAELoss: beta must be a finite number >= 0.0, got -1"):
+        VAELoss(enc, dec, beta=-1)
+    with pytest.raises(ValueError, match="VAELoss: beta .*end=-0.5"):
+        VAELoss(enc, dec, beta={"kind": "linear", "start": 0.0, "end": -0.5, "steps": 10})
+    with pytest.raises(ValueError, match="LinearisedVAELoss: beta must be a finite number"):
+        LinearisedVAELoss(enc, dec, beta=float("nan"))
+    with pytest.raises(ValueError, match="ActionContrastiveLoss: gamma .*start=-40"):
+        ActionContrastiveLoss(enc, dec, margin=1.0, gamma=LinearSchedule(-40.0, 100.0, steps=5))
+    with pytest.raises(ValueError, match="margin"):
+        ActionContrastiveLoss(enc, dec, margin=-1.0)
+    with pytest.raises(ValueError, match="margin"):
+        ContrastiveLoss(enc, margin=-0.5)
+    loss = VAELoss(enc, dec, beta=lambda step: 1.0 - step)  # a callable: checked when used
+    assert loss.beta == 1.0
+    loss.step(2)
+    with pytest.raises(ValueError, match="beta schedule gave -1.0 at step 2"):
+        _ = loss.beta
+    from trl_staterep.training.encoder import make_loss
+
+    with pytest.raises(ValueError, match="beta must be a finite number >= 0.0, got -1"):
+        make_loss({"loss": "vae", "beta": -1}, enc, dec)

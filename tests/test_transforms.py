@@ -7,6 +7,7 @@ with its goal image), so batched-env workers can import it and no renderer is ne
 from __future__ import annotations
 
 import functools
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -789,3 +790,27 @@ def _attach_trainable_in_worker() -> str:
     except RuntimeError as err:
         return str(err)
     return "no error"
+
+
+def test_ppo_env_factory_encodes_with_a_frozen_snapshot():
+    # Issue 12 item 15: the same weights in this process and in collector workers, and the
+    # caller's module is left trainable.
+    import copy
+
+    from trl_staterep.rl.envs import PPOEnvFactory
+
+    enc = build_conv_encoder()
+    reference = copy.deepcopy(enc).eval()
+    factory = PPOEnvFactory("PointMassPush", image_size=SIZE, encoder=enc)
+
+    def check(env):
+        td = env.reset()
+        torch.testing.assert_close(td["latent"], reference(td["pixels"]).detach())
+
+    check(factory())
+    with torch.no_grad():
+        for p in enc.parameters():
+            p.add_(1.0)  # a trainer's update after the factory was built
+    assert all(p.requires_grad for p in enc.parameters()) and enc.training
+    check(factory())
+    check(pickle.loads(pickle.dumps(factory))())  # what a worker process gets

@@ -10,6 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.common import RepresentationLoss, encode
 from trl_staterep.objectives.schedules import ScheduleLike
 from trl_staterep.objectives.vae import _VAEBase
@@ -255,7 +256,11 @@ def estimate_margin(
                     raise KeyError(
                         f"estimate_margin: key {k!r} not found in the pairs (keys: {list(td.keys())})."
                     )
-            x1, x2 = td.get(k1), td.get(k2)
+            # Env frames (uint8 HWC) as the losses take them: one conversion for both forms.
+            x1, x2 = (
+                to_float_chw(v, key=k) if v.dtype == torch.uint8 else v
+                for k, v in ((k1, td.get(k1)), (k2, td.get(k2)))
+            )
             event_ndim = RepresentationLoss._event_ndim(encoder, x1)
             loc1, _ = encode(encoder, x1, event_ndim)
             loc2, _ = encode(encoder, x2, event_ndim)

@@ -30,6 +30,8 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
 
+from trl_staterep.modules.encoder import encode_posterior
+from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
 
@@ -157,14 +159,21 @@ class RepresentationLoss(LossModule):
         if isinstance(state, Mapping) and "global_step" in state:
             self.global_step = int(state["global_step"])
 
-    @staticmethod
-    def _make_schedule(spec: ScheduleLike, name: str) -> Callable[[int], float]:
-        return make_schedule(spec, name)
+    def _make_schedule(self, spec: ScheduleLike, name: str) -> Callable[[int], float]:
+        # Loss weights are never negative: a negative beta or gamma rewards the very term
+        # it should penalise, and training runs silently the wrong way.
+        try:
+            return make_schedule(spec, name, minimum=0.0)
+        except ValueError as err:
+            raise ValueError(f"{type(self).__name__}: {err}") from None
 
     def _value(self, schedule: Callable[[int], float], name: str) -> float:
         value = float(schedule(self._global_step))
-        if not math.isfinite(value):
-            raise ValueError(f"{name} schedule gave {value} at step {self._global_step}.")
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(
+                f"{type(self).__name__}: {name} schedule gave {value} at step "
+                f"{self._global_step}; {name} must be a finite number >= 0."
+            )
         return value
 
     # ---------------------------------------------------------------- keys
@@ -203,21 +212,26 @@ class RepresentationLoss(LossModule):
                 f"{type(self).__name__}: key {name!r} not found in the input tensordict "
                 f"(keys: {[_key_name(k) for k in td.keys(True, True)]}); rename with set_keys()."
             )
+        is_image = spec is None or spec.get("kind") == "image"
         expected = (
-            "float CHW in [0, 1]" if (spec and spec.get("kind") == "image") else "a float tensor"
+            "uint8 HWC [*batch, H, W, C] or float CHW [*batch, C, H, W] in [0, 1]"
+            if (spec and spec.get("kind") == "image")
+            else "a float tensor"
         )
         if not isinstance(x, torch.Tensor):
             raise TypeError(
                 f"{type(self).__name__}: {name!r} must be a tensor ({expected}), got {type(x).__name__}."
             )
+        if x.dtype == torch.uint8 and is_image:
+            # Env / collector frames: the package's one conversion (as EncoderTransform's).
+            shape = None if spec is None else tuple(spec["shape"])
+            try:
+                x = to_float_chw(x, key=key, expected_shape=shape, check_range=False)
+            except ValueError as err:
+                raise ValueError(f"{type(self).__name__}: {err}") from None
         if not x.is_floating_point():
             raise TypeError(
-                f"{type(self).__name__}: {name!r} must be {expected}, got dtype {x.dtype}"
-                + (
-                    " (convert uint8 HWC pixels: x.permute(..., 2, 0, 1).float() / 255)."
-                    if x.dtype == torch.uint8
-                    else "."
-                )
+                f"{type(self).__name__}: {name!r} must be {expected}, got dtype {x.dtype}."
             )
         if spec is not None:
             shape = tuple(spec["shape"])
@@ -291,18 +305,11 @@ def encode(
     """``(loc, scale | None)`` for ``x`` of shape ``[*batch, *event]`` with any encoder.
 
     A :class:`~trl_staterep.modules.StateEncoder` (anything with ``encode``) gives both;
-    a plain ``nn.Module`` (tensor -> tensor) is treated as deterministic.
+    a plain ``nn.Module`` (tensor -> tensor) is treated as deterministic. ``x`` is already
+    checked (:meth:`RepresentationLoss._read`); the call is the encoder view's,
+    :func:`~trl_staterep.modules.encode_posterior`.
     """
-    batch = x.shape[: x.ndim - event_ndim]
-    flat = x.reshape(-1, *x.shape[x.ndim - event_ndim :])
-    if hasattr(encoder, "encode"):
-        loc, scale = encoder.encode(flat)
-    else:
-        loc, scale = encoder(flat), None
-    loc = loc.reshape(*batch, loc.shape[-1])
-    if scale is not None:
-        scale = scale.reshape(*batch, scale.shape[-1])
-    return loc, scale
+    return encode_posterior(encoder, x, event_ndim)
 
 
 def decode(decoder: nn.Module, z: torch.Tensor) -> torch.Tensor:

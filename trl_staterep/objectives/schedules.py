@@ -176,20 +176,51 @@ _KINDS: dict[str, type[Schedule]] = {
 ScheduleLike = float | int | Schedule | Mapping[str, Any] | Callable[[int], float]
 
 
-def make_schedule(spec: ScheduleLike, name: str = "schedule") -> Schedule | Callable[[int], float]:
+# The values a built-in schedule takes lie between these attributes (piecewise linear).
+_EXTREMES = {
+    "ConstantSchedule": ("value",),
+    "LinearSchedule": ("start", "end", "before"),
+    "CyclicSchedule": ("low", "high"),
+}
+
+
+def make_schedule(
+    spec: ScheduleLike, name: str = "schedule", *, minimum: float | None = None
+) -> Schedule | Callable[[int], float]:
     """Builds a schedule from a number, a schedule, a callable, or a mapping with ``kind``.
 
     Args:
         spec: ``0.5``; a :class:`Schedule`; any ``callable(step) -> float``; or
             ``{"kind": "constant"|"linear"|"cyclic", **kwargs}`` (the class's arguments).
         name: the coefficient's name, for error messages (``"beta"``, ``"gamma"``).
+        minimum: the smallest value the coefficient may take (e.g. 0 for a loss weight):
+            numbers and built-in schedules are checked here, other callables when evaluated
+            by the loss.
+
+    Raises:
+        ValueError: a malformed spec, or a value below ``minimum`` (naming ``name``).
 
     Example:
         >>> make_schedule({"kind": "linear", "start": 0.0, "end": 1.0, "steps": 10})(5)
         0.5
         >>> make_schedule(2.0)(7)
         2.0
+        >>> make_schedule(-1, "beta", minimum=0.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: beta must be a finite number >= 0.0, got -1
     """
+    schedule = _make_schedule(spec, name)
+    if minimum is not None:
+        for attr in _EXTREMES.get(type(schedule).__name__, ()):
+            value = getattr(schedule, attr, None)
+            if value is not None and value < minimum:
+                shown = spec if isinstance(spec, (int, float)) else f"{schedule!r} ({attr}={value})"
+                raise ValueError(f"{name} must be a finite number >= {minimum}, got {shown}")
+    return schedule
+
+
+def _make_schedule(spec: ScheduleLike, name: str) -> Schedule | Callable[[int], float]:
     if isinstance(spec, Schedule):
         return spec
     if isinstance(spec, bool):

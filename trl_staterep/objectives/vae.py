@@ -124,9 +124,11 @@ class VAELoss(_VAEBase):
     * Autoencoder: ``beta=0, deterministic=True`` (the mean is decoded; no noise), or any
       deterministic encoder with ``beta=0``.
 
-    Inputs are float tensors ``[*batch, *input_shape]``: images CHW in [0, 1] (checked),
-    state vectors for the Gaussian likelihood. Rename the key for states with
-    ``loss.set_keys(pixels="observation")``.
+    Inputs are ``[*batch, *input_shape]``: images as the env gives them (uint8
+    ``[*batch, H, W, C]``, e.g. a collector's frames) or float CHW in [0, 1] (checked), state
+    vectors (float) for the Gaussian likelihood. Rename the key for states with
+    ``loss.set_keys(pixels="observation")``. ``beta`` (a number or every value of a
+    schedule) must be >= 0.
 
     Args:
         encoder: a :class:`~trl_staterep.modules.StateEncoder` (or any module
@@ -167,11 +169,15 @@ class VAELoss(_VAEBase):
         """Input keys.
 
         Attributes:
-            pixels: the observation to reconstruct (float CHW images in [0, 1], or vectors).
+            pixels: the observation to reconstruct (uint8 HWC or float CHW images in [0, 1],
+                or vectors).
             loc: None (default: the loss encodes ``pixels`` itself) or the key of a posterior
                 mean ``[*batch, d]`` already computed from ``pixels`` by this loss's encoder
                 in the same graph, e.g. by a policy trunk that shares the encoder, so one
-                forward serves both losses.
+                forward serves both losses: the encoder's TensorDict view
+                (:class:`~trl_staterep.modules.EncoderModule`) writes it at ``"latent"``
+                and the scale at ``"latent_scale"``, so ``set_keys(loc="latent",
+                scale="latent_scale")`` reads them as they are.
             scale: with ``loc``: the key of the posterior scale (None: a deterministic
                 encoder).
         """

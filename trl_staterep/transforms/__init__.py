@@ -1,7 +1,9 @@
 """TorchRL transforms: encoders on env outputs and replay-buffer samples, latent rewards.
 
 - :class:`EncoderTransform`: pixels (uint8 HWC or float CHW) or vectors -> ``latent``, on
-  reset and step, frozen by default, trainable on replay-buffer samples.
+  reset and step, frozen by default (with its own copy of the encoder), trainable on
+  replay-buffer samples; it runs the encoder's one TensorDict view,
+  :class:`~trl_staterep.modules.EncoderModule`.
 - :class:`LatentDistanceReward`: dense reward from the latent distance to a goal
   observation, potential-based by default, added to the env reward.
 - :class:`Resize`: torchvision-free resize for uint8 HWC and float CHW images.

@@ -1,11 +1,10 @@
-"""Image helpers: validation of pixel tensors and a torchvision-free ``Resize`` transform.
+"""A torchvision-free ``Resize`` transform, and the image helpers it shares with the encoders.
 
-Two layouts are accepted everywhere in the package, following TorchRL's conventions:
-
-- ``uint8`` images in HWC layout (``[*batch, H, W, C]``, values 0-255), as produced by
-  ``GymEnv(..., from_pixels=True)``;
-- floating images in CHW layout (``[*batch, C, H, W]``, values in ``[0, 1]``), as produced by
-  ``torchrl.envs.ToTensorImage``.
+Two layouts are accepted everywhere in the package, following TorchRL's conventions: uint8
+HWC frames (``GymEnv(..., from_pixels=True)``) and float CHW images in ``[0, 1]``
+(``torchrl.envs.ToTensorImage``). :func:`to_float_chw` (the one conversion between them)
+and :func:`image_event_shape` are defined in :mod:`trl_staterep.modules.inputs` and
+re-exported here.
 """
 
 from __future__ import annotations
