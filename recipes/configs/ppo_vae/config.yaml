@@ -9,6 +9,7 @@
 #   python recipes/summarise_sweep.py multirun/ppo_vae/<date>   # figure-8 heat map + table
 # A run lives in runs/ppo_vae/<run_name>; `resume=true` continues every stage of it.
 defaults:
+  - ppo_vae_schema
   - _self_
   - env: kuka
   - encoder: frozen
@@ -17,51 +18,14 @@ defaults:
   - logger: default
   - preset: null
 
-seed: 0
-resume: false
-device: auto                 # auto: a GPU when present
-num_threads: null            # torch intra-op threads (null: torch's default)
-progress: true
-run_name: ${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed}
-# End the run after a stage: `frames` (collect the dataset only) or `encoder` (frames + VAE, the
-# encoder then serves other runs through encoder.checkpoint=<run>/encoder/encoder.pt).
-stop_after: null
-
-# Stage 1: the frame dataset the VAE trains on (skipped when encoder.checkpoint is set or
-# encoder.mode=none). An existing complete dataset at `path` is reused as it is.
-frames:
-  policy: random             # random | scripted (KukaGrasp grasp script) | expert (PointMassPush) | ppo
-  size: 100000               # write-up 001: about 111k frames of its pixel-baseline PPO run
-  seed: 0
-  path: datasets/ppo_vae_frames/${env.name}_${frames.policy}_${env.image_size}px_${frames.size}_seed${frames.seed}
-
-# Stage 2: the VAE / beta-VAE (write-up 001: ResNet-18 trunk without avgpool/fc, two linear
-# heads; decoder Linear(d, 512)-ReLU-Linear(512, 6912); BCE + beta KL; Adam 1e-3, batch 64,
-# 10 epochs). Skipped when encoder.checkpoint points at an existing encoder.
-vae:
-  family: resnet18           # conv | resnet18 (trl_staterep.modules.build_encoder families)
-  latent_dim: 10
-  beta: 0.1
-  width: null                # null: the family's default
-  depth: null
-  norm: null                 # null: the family's default (batch for resnet18)
-  decoder_family: mlp
-  decoder_width: 512
-  decoder_depth: 1
-  epochs: 10
-  batch_size: 64
-  lr: 1.0e-3
-  log_every: 50
-
-# Stage 4: deterministic evaluation on the training objects and on the test split.
-eval:
-  episodes: 100
-  seed: 1000000              # evaluation episodes never reuse training seeds
-  test_split: true           # also evaluate with env.test_kwargs (KukaGrasp: is_test=true)
-  image_strips: true         # the first episode of each split as a PNG strip
-  during_training_every: 0   # batches between evaluations while training (0: only at the end)
-  during_training_episodes: 10
-  reconstruction_frames: 8   # finetune: frames of a policy rollout pictured after PPO
+# Every key's type and default is a dataclass in trl_staterep/configs.py (PPOVAEConfig and the
+# nodes it holds), so Hydra checks each value's type as it composes, and the range checks run
+# before any stage: seed, resume, device, num_threads, progress, run_name, stop_after, and the
+# nodes frames (stage 1: the VAE's frame dataset), vae (stage 2), ppo (stage 3, a PPOConfig),
+# eval (stage 4). Override any of them on the command line, e.g. vae.latent_dim=25.
+# run_name defaults to ${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed};
+# stop_after=frames|encoder ends the run after that stage (the encoder then serves other runs
+# through encoder.checkpoint=<run>/encoder/encoder.pt).
 
 hydra:
   run:

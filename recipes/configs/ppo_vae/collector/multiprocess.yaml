@@ -2,7 +2,3 @@
 # policy weights, a fine-tuned encoder included, are synced after every batch.
 backend: process
 num_collectors: 2
-sync: true
-num_envs: 1
-parallel_envs: false
-encoder_device: null

@@ -1,13 +1,9 @@
 # Joint fine-tuning: the (pre-trained) encoder is the shared module of the actor and critic
 # (ActorValueOperator) and is trained by the PPO loss plus the VAE loss on the same minibatch.
-mode: finetune
-checkpoint: null             # an existing encoder.pt with its decoder (skips stages 1-2)
-pixel_policy: cnn            # unused in this mode
-scale_pixels: true           # unused in this mode
-critic_detach: false         # true: only the policy and VAE losses train the encoder
-# The VAE loss is a per-image sum over 48x48x3 Bernoulli NLLs (about 10^3 nats) while the
-# PPO terms are O(1): 1e-3 puts them on one scale. 0 trains the encoder by PPO alone.
-aux_weight: 1.0e-3
-lr: null                     # encoder (and decoder) learning rate; null: ppo.lr
-freeze_batchnorm: true       # keep batch-norm statistics from pre-training
-keep_pixels: true
+# Keys and defaults: trl_staterep.configs.FinetuneEncoder (checkpoint: an encoder.pt with its
+# decoder; critic_detach: only the policy and VAE losses train the encoder; aux_weight 1e-3:
+# the VAE loss is a per-image sum of ~10^3 nats, the PPO terms O(1); lr: null = ppo.lr;
+# freeze_batchnorm; keep_pixels).
+defaults:
+  - schema_finetune
+  - _self_

@@ -19,7 +19,6 @@ ppo:
   checkpoint_every: 1
 eval:
   episodes: 10
-# A fresh folder per demo, so `make demo` can run again (other runs resume by name).
-hydra:
-  run:
-    dir: runs/ppo_vae/quick/${now:%Y-%m-%d_%H-%M-%S}
+# A fresh run per demo, so `make demo` can run again: the default run name gets the time. An
+# explicit run_name=X is used as it is, so `preset=quick run_name=X resume=true` resumes X.
+run_name: quick-${encoder.mode}-${env.name}-${now:%Y-%m-%d_%H-%M-%S}

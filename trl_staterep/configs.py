@@ -1,0 +1,514 @@
+"""The recipes' Hydra structured configs: one dataclass per config node, one source of defaults.
+
+Every node of ``recipes/configs/ppo_vae`` has its schema here, registered in Hydra's
+``ConfigStore`` by :func:`register_configs` (the recipes call it before ``hydra.main``). The
+yaml files then hold only what differs from these defaults, and Hydra checks every value's
+type when it composes the config (``ppo.total_frames=abc`` fails there, naming the key).
+Range checks that types cannot express (``ppo.total_frames=0``) are done by
+:func:`check_ppo_vae_config` before any stage runs.
+
+- The ``ppo`` node *is* a :class:`~trl_staterep.rl.ppo.PPOConfig` (:class:`PPONode`), with the
+  two actor-critic head keys added; the PPO settings that live in other nodes
+  (``encoder.critic_detach``, ``collector.backend``, ``seed``...) are interpolations written
+  once, in :data:`PPO_KEYS_ELSEWHERE`.
+- The ``encoder`` group has one dataclass per mode (:class:`NoEncoder`,
+  :class:`FrozenEncoder`, :class:`FinetuneEncoder`), so a mode's yaml holds only its keys.
+- The encoder modes and the policy architectures share one vocabulary: a mode (plus, for
+  ``none``, its ``pixel_policy``) names one architecture of
+  :func:`~trl_staterep.rl.models.make_ppo_models` (:func:`policy_architecture`).
+
+Example:
+    >>> from omegaconf import OmegaConf
+    >>> node = OmegaConf.structured(FinetuneEncoder)
+    >>> sorted(node)  # the finetune mode's keys, and only them
+    ['aux_weight', 'checkpoint', 'critic_detach', 'freeze_batchnorm', 'keep_pixels', 'lr', 'mode']
+    >>> policy_architecture(OmegaConf.structured(NoEncoder(pixel_policy="mlp")))
+    'mlp_pixels'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+from trl_staterep.rl.envs import PPOEnvFactory
+from trl_staterep.rl.ppo import PPOConfig
+from trl_staterep.validation import check_bool, check_choice, check_int, check_number
+
+__all__ = [
+    "ENCODER_MODES",
+    "FRAME_POLICIES",
+    "PIXEL_POLICIES",
+    "PPO_KEYS_ELSEWHERE",
+    "STOP_STAGES",
+    "CollectorConfig",
+    "EnvConfig",
+    "EvalConfig",
+    "FinetuneEncoder",
+    "FramesConfig",
+    "FrozenEncoder",
+    "LoggerConfig",
+    "NoEncoder",
+    "PPONode",
+    "PPOVAEConfig",
+    "VAEConfig",
+    "check_ppo_vae_config",
+    "make_env_factory",
+    "policy_architecture",
+    "ppo_config",
+    "register_configs",
+]
+
+ENCODER_MODES = ("none", "frozen", "finetune")
+# encoder.mode=none: pixel_policy -> make_ppo_models' architecture; the other modes name theirs.
+PIXEL_POLICIES = {"cnn": "cnn", "mlp": "mlp_pixels"}
+_MODE_ARCHITECTURES = {"frozen": "latent", "finetune": "finetune"}
+FRAME_POLICIES = ("random", "scripted", "expert", "ppo")
+STOP_STAGES = ("frames", "encoder")
+
+# PPOConfig fields whose value the recipe takes from another node: field -> that node's key.
+# A mode without the key (e.g. no aux_weight in encoder=frozen) gives the second value.
+PPO_KEYS_ELSEWHERE: dict[str, tuple[str, Any]] = {
+    "separate_losses": ("encoder.critic_detach", False),
+    "aux_loss_weight": ("encoder.aux_weight", 0.0),
+    "encoder_lr": ("encoder.lr", None),
+    "backend": ("collector.backend", None),
+    "num_collectors": ("collector.num_collectors", None),
+    "sync": ("collector.sync", None),
+    "device": ("device", None),
+    "seed": ("seed", None),
+    "success_threshold": ("env.success_threshold", None),
+}
+
+
+def _elsewhere(name: str) -> Any:
+    key, fallback = PPO_KEYS_ELSEWHERE[name]
+    if key.startswith("encoder."):
+        default = "null" if fallback is None else str(fallback).lower()
+        return field(default=f"${{oc.select:{key},{default}}}")
+    return field(default=f"${{{key}}}")
+
+
+# ------------------------------------------------------------------------------------ ppo
+@dataclass
+class PPONode(PPOConfig):
+    """The ``ppo`` node: :class:`PPOConfig`'s fields and defaults, plus the MLP heads.
+
+    The fields in :data:`PPO_KEYS_ELSEWHERE` default to interpolations of the node that owns
+    them (``encoder.critic_detach``, ``collector.*``, ``seed``, ``device``,
+    ``env.success_threshold``), so the CLI keeps setting them there.
+
+    Args:
+        hidden_sizes: hidden layer widths of the actor and critic MLP heads (SB3 MlpPolicy).
+        activation: their activation (``tanh``, ``relu``...).
+    """
+
+    separate_losses: bool = _elsewhere("separate_losses")
+    aux_loss_weight: float = _elsewhere("aux_loss_weight")
+    encoder_lr: float | None = _elsewhere("encoder_lr")
+    backend: str = _elsewhere("backend")
+    num_collectors: int = _elsewhere("num_collectors")
+    sync: bool = _elsewhere("sync")
+    device: str = _elsewhere("device")
+    seed: int = _elsewhere("seed")
+    success_threshold: float | None = _elsewhere("success_threshold")
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"
+
+
+_HEAD_KEYS = ("hidden_sizes", "activation")
+_PPO_FIELDS = tuple(f.name for f in dataclasses.fields(PPOConfig))
+
+
+def _ppo_key(name: str) -> str:
+    return PPO_KEYS_ELSEWHERE[name][0] if name in PPO_KEYS_ELSEWHERE else f"ppo.{name}"
+
+
+def ppo_config(cfg: DictConfig, **overrides: Any) -> PPOConfig:
+    """The :class:`PPOConfig` of a composed recipe config's ``ppo`` node (plus ``overrides``).
+
+    A range error names the key to set, e.g. ``ppo.total_frames`` or ``encoder.critic_detach``.
+
+    Example:
+        >>> cfg = OmegaConf.create({"seed": 3, "device": "cpu", "encoder": {"mode": "frozen"},
+        ...     "collector": {"backend": "direct", "num_collectors": 1, "sync": True},
+        ...     "env": {"success_threshold": None}, "ppo": PPONode})
+        >>> ppo_config(cfg, total_frames=64).seed, ppo_config(cfg).separate_losses
+        (3, False)
+    """
+    node = OmegaConf.to_container(cfg.ppo, resolve=True)
+    values = {k: node[k] for k in _PPO_FIELDS}
+    values.update(overrides)
+    try:
+        return PPOConfig(**values)
+    except ValueError as err:
+        # PPOConfig names its own field; the user sets it under another key.
+        msg = re.sub(r"PPOConfig\.(\w+)", lambda m: _ppo_key(m.group(1)), str(err))
+        raise ValueError(msg.replace("PPOConfig: ", "ppo: ")) from err
+
+
+# -------------------------------------------------------------------------------- encoder
+@dataclass
+class NoEncoder:
+    """``encoder=none``: the pixel baseline, no encoder stage.
+
+    Args:
+        pixel_policy: ``cnn`` (SB3 CnnPolicy: NatureCNN shared by actor and critic, pixels in
+            [0, 1]) or ``mlp`` (write-up 001's literal baseline: SB3 MlpPolicy on the
+            flattened image).
+        scale_pixels: feed pixels in [0, 1]; ``false`` feeds raw 0-255 values (the write-up).
+        critic_detach: ``cnn``: stop the critic loss at the shared CNN.
+    """
+
+    mode: str = "none"
+    pixel_policy: str = "cnn"
+    scale_pixels: bool = True
+    critic_detach: bool = False
+
+
+@dataclass
+class FrozenEncoder:
+    """``encoder=frozen``: PPO on a fixed encoder's latent mean (an ``EncoderTransform``).
+
+    Args:
+        checkpoint: an existing ``encoder.pt`` (skips the frames and VAE stages).
+        keep_pixels: keep the images beside the latents (image strips).
+    """
+
+    mode: str = "frozen"
+    checkpoint: str | None = None
+    keep_pixels: bool = True
+
+
+@dataclass
+class FinetuneEncoder:
+    """``encoder=finetune``: the encoder is the actor-critic's shared trunk, trained by PPO + VAE.
+
+    Args:
+        checkpoint: an existing ``encoder.pt`` with its decoder (skips the frames and VAE
+            stages).
+        critic_detach: only the policy and VAE losses train the encoder.
+        aux_weight: weight of the VAE loss (a per-image sum of about 10^3 nats, while the PPO
+            terms are O(1): 1e-3 puts them on one scale); 0 trains the encoder by PPO alone.
+        lr: encoder (and decoder) learning rate; ``None``: ``ppo.lr``.
+        freeze_batchnorm: keep the batch-norm statistics from pre-training.
+        keep_pixels: keep the images beside the latents.
+    """
+
+    mode: str = "finetune"
+    checkpoint: str | None = None
+    critic_detach: bool = False
+    aux_weight: float = 1.0e-3
+    lr: float | None = None
+    freeze_batchnorm: bool = True
+    keep_pixels: bool = True
+
+
+_ENCODER_SCHEMAS = {"none": NoEncoder, "frozen": FrozenEncoder, "finetune": FinetuneEncoder}
+
+
+def policy_architecture(encoder: DictConfig) -> str:
+    """The :func:`~trl_staterep.rl.models.make_ppo_models` architecture of an ``encoder`` node.
+
+    Example:
+        >>> policy_architecture(OmegaConf.structured(FrozenEncoder))
+        'latent'
+    """
+    if encoder.mode == "none":
+        return PIXEL_POLICIES[encoder.pixel_policy]
+    return _MODE_ARCHITECTURES[encoder.mode]
+
+
+def make_env_factory(cfg: DictConfig, encoder: Any = None) -> PPOEnvFactory:
+    """The :class:`~trl_staterep.rl.envs.PPOEnvFactory` of a config's ``env`` and ``collector``
+    nodes, with a frozen ``encoder`` as an ``EncoderTransform`` when given.
+
+    Example:
+        >>> cfg = OmegaConf.structured(PPOVAEConfig(encoder=NoEncoder()))
+        >>> cfg.env.name, cfg.env.image_size = "PointMassPush", 16
+        >>> make_env_factory(cfg).num_workers
+        1
+    """
+    return PPOEnvFactory(
+        cfg.env.name,
+        image_size=cfg.env.image_size,
+        encoder=encoder,
+        keep_pixels=cfg.encoder.get("keep_pixels", True),
+        encoder_device=cfg.collector.encoder_device,
+        num_workers=cfg.collector.num_envs,
+        parallel=cfg.collector.parallel_envs,
+        env_kwargs=OmegaConf.to_container(cfg.env.kwargs, resolve=True),
+    )
+
+
+# ---------------------------------------------------------------------------- other nodes
+@dataclass
+class EnvConfig:
+    """``env``: the environment (``env/kuka.yaml``, ``env/point_mass.yaml``).
+
+    Args:
+        name: ``KukaGrasp`` or ``PointMassPush``.
+        image_size: square camera images, in pixels.
+        kwargs: the env's constructor arguments.
+        test_kwargs: arguments of the test split (``None``: no test split).
+        success_threshold: an episode succeeds when its summed reward exceeds this.
+    """
+
+    name: str = MISSING
+    image_size: int = MISSING
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    test_kwargs: dict[str, Any] | None = None
+    success_threshold: float | None = None
+
+
+@dataclass
+class CollectorConfig:
+    """``collector``: where and how the frames are collected.
+
+    Args:
+        backend: ``direct`` (this process), ``process`` (``num_collectors`` processes) or
+            ``ray`` (TorchRL's ``RayCollector``).
+        num_collectors: collector processes.
+        sync: with several collectors, wait for all of them each batch.
+        num_envs: env copies per collector (``SerialEnv``/``ParallelEnv`` when > 1).
+        parallel_envs: ``ParallelEnv`` instead of ``SerialEnv``.
+        encoder_device: where the frozen ``EncoderTransform`` runs (``None``: cpu).
+    """
+
+    backend: str = "direct"
+    num_collectors: int = 1
+    sync: bool = True
+    num_envs: int = 1
+    parallel_envs: bool = False
+    encoder_device: str | None = None
+
+
+@dataclass
+class LoggerConfig:
+    """``logger``: scalar backends (PNGs always go to ``<run>/media``).
+
+    Args:
+        backends: ``csv`` and/or ``wandb``.
+        project: the wandb project.
+        mode: wandb mode (``None``: ``$WANDB_MODE``, else offline).
+        group: the wandb group, e.g. a sweep's name (``None``: the run name).
+    """
+
+    backends: list[str] = field(default_factory=lambda: ["csv", "wandb"])
+    project: str = "trl_staterep"
+    mode: str | None = None
+    group: str | None = None
+
+
+@dataclass
+class FramesConfig:
+    """``frames``, stage 1: the frame dataset the VAE trains on (reused when complete).
+
+    Args:
+        policy: ``random``, ``scripted`` (KukaGrasp's grasp script), ``expert``
+            (PointMassPush) or ``ppo`` (the frames a pixel-baseline PPO run sees, as the
+            write-up did).
+        size: frames (write-up 001: about 111k frames of its pixel-baseline PPO run).
+        seed: seed of the collection.
+        path: where the dataset lives.
+    """
+
+    policy: str = "random"
+    size: int = 100_000
+    seed: int = 0
+    path: str = (
+        "datasets/ppo_vae_frames/${env.name}_${frames.policy}_${env.image_size}px_"
+        "${frames.size}_seed${frames.seed}"
+    )
+
+
+@dataclass
+class VAEConfig:
+    """``vae``, stage 2: the VAE / beta-VAE (write-up 001: ResNet-18 trunk without avgpool/fc,
+    two linear heads; decoder Linear(d, 512)-ReLU-Linear(512, 6912); BCE + beta KL; Adam 1e-3,
+    batch 64, 10 epochs).
+
+    ``beta`` is untyped so that ``vae.beta=1`` stays ``1`` in run names (``...-beta1-...``,
+    as before structured configs); :func:`check_ppo_vae_config` checks it is a number >= 0.
+
+    Args:
+        family: ``conv`` or ``resnet18`` (:func:`trl_staterep.modules.build_encoder` families).
+        latent_dim: latent size.
+        beta: KL weight.
+        width: trunk width (``None``: the family's default).
+        depth: trunk depth (``None``: the family's default).
+        norm: normalisation (``None``: the family's default, batch for resnet18).
+        decoder_family: the decoder family.
+        decoder_width: its width.
+        decoder_depth: its depth.
+        epochs: training epochs.
+        batch_size: frames per step.
+        lr: Adam learning rate.
+        log_every: steps between scalar logs.
+    """
+
+    family: str = "resnet18"
+    latent_dim: int = 10
+    beta: Any = 0.1
+    width: int | None = None
+    depth: int | None = None
+    norm: str | None = None
+    decoder_family: str = "mlp"
+    decoder_width: int = 512
+    decoder_depth: int = 1
+    epochs: int = 10
+    batch_size: int = 64
+    lr: float = 1.0e-3
+    log_every: int = 50
+
+
+@dataclass
+class EvalConfig:
+    """``eval``, stage 4: deterministic evaluation on the training objects and the test split.
+
+    Args:
+        episodes: episodes per split.
+        seed: first episode seed (evaluation never reuses training seeds).
+        test_split: also evaluate with ``env.test_kwargs``.
+        image_strips: the first episode of each split as a PNG strip.
+        during_training_every: batches between evaluations while training (0: only at the end).
+        during_training_episodes: episodes of each of those.
+        reconstruction_frames: finetune: frames of a policy rollout pictured after PPO.
+    """
+
+    episodes: int = 100
+    seed: int = 1_000_000
+    test_split: bool = True
+    image_strips: bool = True
+    during_training_every: int = 0
+    during_training_episodes: int = 10
+    reconstruction_frames: int = 8
+
+
+@dataclass
+class PPOVAEConfig:
+    """The whole ``recipes/ppo_vae.py`` config (``recipes/configs/ppo_vae/config.yaml``).
+
+    Args:
+        seed: seed of torch, the VAE's batches and PPO.
+        resume: continue the run ``run_name`` (it must exist).
+        device: ``auto`` (a GPU when present), ``cpu``, ``cuda``...
+        num_threads: torch intra-op threads (``None``: torch's default).
+        progress: progress bars.
+        run_name: the run's folder name under ``runs/ppo_vae``.
+        stop_after: end the run after ``frames`` or ``encoder`` (``None``: run every stage).
+    """
+
+    seed: int = 0
+    resume: bool = False
+    device: str = "auto"
+    num_threads: int | None = None
+    progress: bool = True
+    run_name: str = "${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed}"
+    stop_after: str | None = None
+    env: EnvConfig = field(default_factory=EnvConfig)
+    encoder: Any = MISSING
+    ppo: PPONode = MISSING  # PPONode() would validate its interpolations
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+def register_configs() -> None:
+    """Put the schemas in Hydra's ``ConfigStore`` (idempotent; the recipes call it).
+
+    ``ppo_vae/config.yaml`` extends ``ppo_vae_schema``; each ``encoder/<mode>.yaml`` extends
+    ``schema_<mode>`` of the ``encoder`` group.
+
+    Example:
+        >>> from hydra.core.config_store import ConfigStore
+        >>> register_configs()
+        >>> "ppo_vae_schema.yaml" in ConfigStore.instance().list("")
+        True
+    """
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="ppo_vae_schema", node=PPOVAEConfig)
+    for mode, schema in _ENCODER_SCHEMAS.items():
+        cs.store(group="encoder", name=f"schema_{mode}", node=schema)
+
+
+# ----------------------------------------------------------------------------- validation
+def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
+    """Check every value of a composed ``ppo_vae`` config before any stage runs.
+
+    Types were checked by Hydra; this checks choices, ranges and combinations, each message
+    naming the key. Returns the PPO stage's :class:`PPOConfig`.
+
+    Example:
+        >>> cfg = OmegaConf.structured(PPOVAEConfig(encoder=FrozenEncoder()))
+        >>> cfg.env.name, cfg.env.image_size = "PointMassPush", 0
+        >>> check_ppo_vae_config(cfg)
+        Traceback (most recent call last):
+        ...
+        ValueError: env.image_size must be an int >= 1, got 0
+    """
+    enc = cfg.encoder
+    mode = check_choice("encoder.mode", enc.mode, ENCODER_MODES)
+    schema = OmegaConf.get_type(enc)
+    if schema is not _ENCODER_SCHEMAS[mode]:
+        raise ValueError(
+            f"encoder.mode={mode} is set on the {getattr(schema, '__name__', schema)} node: pick "
+            f"a mode with encoder={mode} (each mode's keys are in its encoder/<mode>.yaml)"
+        )
+    if mode == "none":
+        check_choice("encoder.pixel_policy", enc.pixel_policy, tuple(PIXEL_POLICIES))
+    if mode == "finetune":
+        check_number("encoder.aux_weight", enc.aux_weight, 0.0)
+        check_number("encoder.lr", enc.lr, 0.0, allow_none=True)
+    check_int("seed", cfg.seed)
+    check_int("num_threads", cfg.num_threads, 1, allow_none=True)
+    check_int("env.image_size", cfg.env.image_size, 1)
+    check_number("env.success_threshold", cfg.env.success_threshold, allow_none=True)
+    c = cfg.collector
+    check_int("collector.num_envs", c.num_envs, 1)
+    check_int("collector.num_collectors", c.num_collectors, 1)
+    e = cfg.eval
+    check_int("eval.episodes", e.episodes, 1)
+    check_int("eval.seed", e.seed, 0)
+    check_int("eval.during_training_every", e.during_training_every, 0)
+    if e.during_training_every:
+        check_int("eval.during_training_episodes", e.during_training_episodes, 1)
+    if mode == "finetune":
+        check_int("eval.reconstruction_frames", e.reconstruction_frames, 1)
+    ckpt = enc.get("checkpoint")
+    stop = cfg.stop_after
+    if stop is not None:
+        check_choice("stop_after", stop, STOP_STAGES)
+        if mode == "none" or ckpt:
+            raise ValueError(
+                f"stop_after={stop} ends the run after a stage this run skips: it needs "
+                "encoder=frozen|finetune and no encoder.checkpoint"
+            )
+    if mode != "none":
+        check_int("vae.latent_dim", cfg.vae.latent_dim, 1)
+        check_number("vae.beta", cfg.vae.beta, 0.0)
+    if mode != "none" and not ckpt:
+        fr, v = cfg.frames, cfg.vae
+        check_choice("frames.policy", fr.policy, FRAME_POLICIES)
+        if fr.policy == "expert" and cfg.env.name != "PointMassPush":
+            raise ValueError(
+                "frames.policy=expert exists for PointMassPush; KukaGrasp has 'scripted'"
+            )
+        check_int("frames.size", fr.size, 1)
+        check_int("frames.seed", fr.seed)
+        for key in ("epochs", "batch_size", "log_every", "decoder_width", "decoder_depth"):
+            check_int(f"vae.{key}", v[key], 1)
+        check_number("vae.lr", v.lr, 0.0)
+        if fr.policy == "ppo":  # stage 1's own PPO run, on fr.size frames
+            ppo_config(cfg, total_frames=fr.size, separate_losses=False, aux_loss_weight=0.0)
+    for key in ("progress", "resume"):
+        check_bool(key, cfg[key])
+    return ppo_config(cfg)
