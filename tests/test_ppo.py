@@ -637,6 +637,9 @@ def _summarise_sweep():
 def _compose(tmp_path, *overrides):
     from hydra import compose, initialize_config_dir
 
+    from trl_staterep.configs import register_configs
+
+    register_configs()  # the schemas the recipe's yaml extends (the recipe registers them too)
     base = [
         "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false",
         "device=cpu", "ppo.total_frames=64", "ppo.frames_per_batch=32", "ppo.minibatch_size=16",

@@ -1,0 +1,165 @@
+"""recipes/ppo_vae.py's structured configs (trl_staterep.configs), its early checks and resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+from trl_staterep.configs import (
+    FinetuneEncoder,
+    FrozenEncoder,
+    NoEncoder,
+    PPONode,
+    check_ppo_vae_config,
+    ppo_config,
+    register_configs,
+)
+from trl_staterep.rl.ppo import PPOConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "recipes" / "configs" / "ppo_vae"
+SIZE = 16
+
+
+def _tiny(tmp_path: Path) -> list[str]:
+    return [
+        "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false",
+        "device=cpu", "ppo.total_frames=32", "ppo.frames_per_batch=32", "ppo.minibatch_size=16",
+        "ppo.epochs=1", "eval.episodes=1", f"frames.path={tmp_path}/frames", "frames.size=64",
+        "vae.family=conv", "vae.width=4", "vae.epochs=1", "vae.batch_size=32", "vae.latent_dim=4",
+    ]
+
+
+def _compose(*overrides: str, hydra_node: bool = False):
+    register_configs()
+    with initialize_config_dir(str(CONFIGS), version_base=None):
+        return compose("config", overrides=list(overrides), return_hydra_config=hydra_node)
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("ppo_vae_recipe", ROOT / "recipes" / "ppo_vae.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["ppo_vae_recipe"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+# -------------------------------------------------------------------- one source of defaults
+@pytest.mark.parametrize(
+    ("mode", "schema", "keys"),
+    [
+        ("none", NoEncoder, {"mode", "pixel_policy", "scale_pixels", "critic_detach"}),
+        ("frozen", FrozenEncoder, {"mode", "checkpoint", "keep_pixels"}),
+        ("finetune", FinetuneEncoder, {"mode", "checkpoint", "critic_detach", "aux_weight", "lr",
+                                       "freeze_batchnorm", "keep_pixels"}),
+    ],
+)
+def test_a_mode_yaml_holds_only_its_keys(mode, schema, keys):
+    cfg = _compose(f"encoder={mode}")
+    assert set(cfg.encoder) == keys and OmegaConf.get_type(cfg.encoder) is schema
+    assert cfg.encoder.mode == mode
+    # A key of another mode is refused by Hydra as it composes, naming the key.
+    other = "checkpoint" if mode == "none" else "pixel_policy"
+    with pytest.raises(ConfigCompositionException, match=other):
+        _compose(f"encoder={mode}", f"encoder.{other}=x")
+
+
+def test_the_ppo_node_is_a_ppo_config_with_its_defaults():
+    cfg = _compose()
+    assert OmegaConf.get_type(cfg.ppo) is PPONode and issubclass(PPONode, PPOConfig)
+    ppo, default = ppo_config(cfg), PPOConfig()
+    differs = {f.name for f in dataclasses.fields(PPOConfig)
+               if getattr(ppo, f.name) != getattr(default, f.name)}
+    # Only the recipe's own choices differ from PPOConfig's defaults: the checkpoint interval
+    # (writeup001.yaml) and the values owned by other nodes.
+    assert differs == {"checkpoint_every", "aux_loss_weight", "device"}
+    assert (ppo.checkpoint_every, ppo.aux_loss_weight, ppo.device) == (5, 0.0, "auto")
+    assert cfg.ppo.hidden_sizes == [64, 64] and cfg.ppo.activation == "tanh"
+    # The PPO settings of other nodes reach it under their own keys.
+    cfg = _compose("encoder=finetune", "encoder.critic_detach=true", "encoder.lr=3e-4",
+                   "collector=multiprocess", "seed=7", "env=point_mass")
+    ppo = ppo_config(cfg)
+    assert (ppo.separate_losses, ppo.aux_loss_weight, ppo.encoder_lr) == (True, 1e-3, 3e-4)
+    assert (ppo.backend, ppo.num_collectors, ppo.seed, ppo.success_threshold) == (
+        "process", 2, 7, None)
+    assert ppo_config(_compose("encoder=none", "encoder.critic_detach=true")).separate_losses
+
+
+def test_types_are_checked_by_hydra_and_run_names_keep_their_form():
+    with pytest.raises(ConfigCompositionException, match="total_frames"):
+        _compose("ppo.total_frames=abc")
+    with pytest.raises(ConfigCompositionException, match="scale_pixels"):
+        _compose("encoder=none", "encoder.scale_pixels=maybe")
+    # vae.beta=1 stays 1 in the run name (runs made before structured configs resume by name).
+    assert _compose("vae.beta=1").run_name == "frozen-KukaGrasp-lat10-beta1-seed0"
+
+
+# ------------------------------------------------------------- every value checked up front
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("ppo.total_frames=0", "ppo.total_frames"),
+        ("ppo.total_frames=-5", "ppo.total_frames"),
+        ("ppo.frames_per_batch=0", "ppo.frames_per_batch"),
+        ("ppo.minibatch_size=64", "minibatch_size"),
+        ("ppo.gamma=1.5", "ppo.gamma"),
+        ("env.image_size=0", "env.image_size"),
+        ("collector.num_envs=0", "collector.num_envs"),
+        ("collector.num_collectors=2", "num_collectors"),
+        ("eval.episodes=0", "eval.episodes"),
+        ("frames.size=0", "frames.size"),
+        ("frames.policy=human", "frames.policy"),
+        ("vae.beta=-1", "vae.beta"),
+        ("vae.epochs=0", "vae.epochs"),
+        ("vae.latent_dim=0", "vae.latent_dim"),
+        ("encoder.aux_weight=-1", "encoder.aux_weight"),
+        ("stop_after=ppo", "stop_after"),
+    ],
+)
+def test_bad_values_are_refused_before_any_stage(tmp_path, override, key):
+    mode = "encoder=finetune" if override.startswith("encoder.") else "encoder=frozen"
+    cfg = _compose(*_tiny(tmp_path), mode, override)
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        _recipe().run(cfg, tmp_path / "run")
+    # Nothing ran: no frames collected, no run folder written.
+    assert not (tmp_path / "frames").exists() and not (tmp_path / "run").exists()
+
+
+def test_mode_must_match_its_group():
+    with pytest.raises(ValueError, match="encoder=none"):
+        check_ppo_vae_config(_compose("env=point_mass", "encoder.mode=none"))
+    with pytest.raises(ValueError, match="encoder.mode must be one of"):
+        check_ppo_vae_config(_compose("env=point_mass", "encoder.mode=partial"))
+
+
+# ---------------------------------------------------------------------- resume under presets
+def test_quick_preset_names_a_fresh_run_but_keeps_an_explicit_run_name():
+    cfg = _compose("preset=quick", hydra_node=True)
+    assert cfg.run_name.startswith("quick-frozen-KukaGrasp-")
+    assert cfg.hydra.run.dir == f"runs/ppo_vae/{cfg.run_name}"
+    cfg = _compose("preset=quick", "run_name=demo1", "resume=true", hydra_node=True)
+    assert cfg.run_name == "demo1" and cfg.hydra.run.dir == "runs/ppo_vae/demo1"
+
+
+def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
+    """Issue 12.1: ``preset=quick run_name=X resume=true`` resumes X; a missing run is an error."""
+    recipe = _recipe()
+    base = [*_tiny(tmp_path), "preset=quick", "encoder=none", "encoder.pixel_policy=mlp",
+            "run_name=demo", "ppo.checkpoint_every=1"]
+    run_dir = tmp_path / _compose(*base, hydra_node=True).hydra.run.dir
+    assert run_dir.name == "demo"
+    first = recipe.run(_compose(*base), run_dir)
+    assert first["ppo"]["frames"] == 32 and first["ppo"]["batches"] == 1
+    more = recipe.run(_compose(*base, "resume=true", "ppo.total_frames=64"), run_dir)
+    assert more["ppo"]["frames"] == 64 and more["ppo"]["batches"] == 2  # continued, not restarted
+    assert json.loads((run_dir / "run.json").read_text())["resumes"] == 1
+    with pytest.raises(FileNotFoundError, match="no run 'demo2' to resume"):
+        recipe.run(_compose(*base, "run_name=demo2", "resume=true"), tmp_path / "runs" / "demo2")
