@@ -33,6 +33,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from trl_staterep.configs import register_configs
 from trl_staterep.loggers import RunLogger
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.training import (
@@ -44,6 +45,8 @@ from trl_staterep.training import (
     train_encoder,
 )
 from trl_staterep.training.visuals import epoch_figures, latent_scatter_figure, loss_curve_figure
+
+register_configs()  # the dataclass schemas recipes/configs/train_encoder extends
 
 
 def representation_metrics(latents: torch.Tensor, states: torch.Tensor | None) -> dict:

@@ -1,6 +1,7 @@
 """The recipes' Hydra structured configs: one dataclass per config node, one source of defaults.
 
-Every node of ``recipes/configs/ppo_vae`` has its schema here, registered in Hydra's
+Every node of ``recipes/configs/ppo_vae`` (and the top level and ``model`` group of
+``recipes/configs/train_encoder``) has its schema here, registered in Hydra's
 ``ConfigStore`` by :func:`register_configs` (the recipes call it before ``hydra.main``). The
 yaml files then hold only what differs from these defaults, and Hydra checks every value's
 type when it composes the config (``ppo.total_frames=abc`` fails there, naming the key).
@@ -13,6 +14,9 @@ Range checks that types cannot express (``ppo.total_frames=0``) are done by
   once, in :data:`PPO_KEYS_ELSEWHERE`.
 - The ``encoder`` group has one dataclass per mode (:class:`NoEncoder`,
   :class:`FrozenEncoder`, :class:`FinetuneEncoder`), so a mode's yaml holds only its keys.
+- ``train_encoder``'s ``model`` group has one dataclass per loss family (:class:`VAEModel`,
+  :class:`LinearisedModel`, :class:`VAEAModel`, :class:`ContrastiveModel`), each holding the
+  defaults its yamls used to repeat (the encoder node, likelihood, variance, content terms).
 - The encoder modes and the policy architectures share one vocabulary: a mode (plus, for
   ``none``, its ``pixel_policy``) names one architecture of
   :func:`~trl_staterep.rl.models.make_ppo_models` (:func:`policy_architecture`).
@@ -56,6 +60,12 @@ __all__ = [
     "PPONode",
     "PPOVAEConfig",
     "VAEConfig",
+    "ContrastiveModel",
+    "LinearisedModel",
+    "TrainConfig",
+    "TrainEncoderConfig",
+    "VAEAModel",
+    "VAEModel",
     "check_ppo_vae_config",
     "make_env_factory",
     "policy_architecture",
@@ -420,11 +430,198 @@ class PPOVAEConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
 
+# -------------------------------------------------------------------------- train_encoder
+def _encoder_node(latent_dim: int, stochastic: bool, family: str = "auto") -> Any:
+    # An open mapping, not a dataclass: `+model.encoder.norm=batch` (any EncoderConfig field)
+    # keeps working; trl_staterep.modules.EncoderConfig checks the values.
+    return field(
+        default_factory=lambda: {
+            "family": family,
+            "latent_dim": latent_dim,
+            "stochastic": stochastic,
+            "width": None,
+            "depth": None,
+        }
+    )
+
+
+@dataclass
+class VAEModel:
+    """``model=vae`` (and ``ae``): reconstruction + beta * KL on a Gaussian code (``VAELoss``).
+
+    Args:
+        name: the model's name (run names, summaries).
+        loss: the loss family of :func:`trl_staterep.training.make_loss`.
+        encoder: the encoder (``family: auto``: conv for images, mlp for state vectors; width
+            and depth ``None``: the family's default); any ``EncoderConfig`` field.
+        beta: a number, or a schedule such as write-up 002's warm-up
+            ``{kind: linear, start: 0.0, end: 1.5, steps: 2000}``.
+        deterministic: encode the mean (an autoencoder) instead of sampling.
+        likelihood: ``None``: from the decoder (bernoulli for images, gaussian for vectors).
+        variance: the gaussian likelihood's fixed variance (states).
+        content_weight: > 0 adds an SSIM / feature content term (images).
+        content: that term.
+    """
+
+    name: str = "vae"
+    loss: str = "vae"
+    encoder: dict[str, Any] = _encoder_node(32, True)
+    beta: Any = 1.0
+    deterministic: bool = False
+    likelihood: str | None = None
+    variance: float = 0.05
+    content_weight: float = 0.0
+    content: str = "ssim"
+
+
+@dataclass
+class LinearisedModel(VAEModel):
+    """``model=linearised`` (write-up 000, Algorithm 1): encode start and goal, interpolate,
+    decode every intermediate frame.
+
+    Args:
+        method: ``lerp`` or ``slerp``.
+        include_endpoints: also reconstruct the start and goal frames (Algorithm 1 does not).
+    """
+
+    name: str = "linearised"
+    loss: str = "linearised"
+    encoder: dict[str, Any] = _encoder_node(8, False)
+    beta: Any = 0.0
+    deterministic: bool = True
+    method: str = "lerp"
+    include_endpoints: bool = False
+
+
+@dataclass
+class VAEAModel(VAEModel):
+    """``model=vae_a`` (write-up 002, eq. 3-4): beta-VAE on both images of a pair + gamma times
+    the action loss.
+
+    Args:
+        margin: d_m, a number or ``auto`` (the mean action-pair L1 distance under a reference
+            beta-VAE, read from ``margin_reference``).
+        margin_reference: an ``encoder.pt`` or a train_encoder run folder.
+        gamma: a number or a schedule (write-up 002: 0 for 50 epochs, then 40 -> 100).
+        schedule_unit: ``epoch`` or ``step``: how beta and gamma advance.
+        distance: ``l1`` (write-up: on the means) or ``l1_squared``.
+        on: ``mean`` or ``sample``.
+    """
+
+    name: str = "vae_a"
+    loss: str = "vae_a"
+    encoder: dict[str, Any] = _encoder_node(12, True)
+    margin: Any = "auto"
+    margin_reference: str | None = None
+    gamma: Any = field(
+        default_factory=lambda: {
+            "kind": "linear", "start": 40.0, "end": 100.0, "steps": 50, "delay": 50,
+            "before": 0.0,
+        }
+    )
+    schedule_unit: str = "epoch"
+    distance: str = "l1"
+    on: str = "mean"
+
+
+@dataclass
+class ContrastiveModel:
+    """``model=siamese`` (write-up 002, eq. 5): a contrastive encoder, no decoder.
+
+    Args:
+        name: the model's name.
+        loss: ``contrastive``.
+        encoder: the encoder (``siamese``: MaxPool -> 2 conv 4x4 -> MaxPool -> FC(12, relu)).
+        form: ``writeup`` (eq. 5, margin 0.5) or ``hadsell`` (normalised, margin 1).
+        margin: ``None``: the form's default.
+        normalize: ``None``: the form's default.
+    """
+
+    name: str = "siamese"
+    loss: str = "contrastive"
+    encoder: dict[str, Any] = _encoder_node(12, False, family="siamese")
+    form: str = "writeup"
+    margin: float | None = None
+    normalize: bool | None = None
+
+
+_MODEL_SCHEMAS = {
+    "vae": VAEModel,
+    "linearised": LinearisedModel,
+    "vae_a": VAEAModel,
+    "contrastive": ContrastiveModel,
+}
+
+
+@dataclass
+class TrainConfig:
+    """``train``: the encoder training loop (:func:`trl_staterep.training.train_encoder`).
+
+    Args:
+        epochs: passes over the data.
+        steps: stop at this many optimiser steps instead (or as well).
+        batch_size: samples per step.
+        optimizer: ``name`` and the optimiser's arguments (``lr``...).
+        grad_clip: gradient-norm clip (``None``: none).
+        schedule_unit: beta/gamma schedules advance per ``step`` or ``epoch`` (the model's).
+        log_every: steps between scalar logs (interval means).
+        checkpoint_every: epochs between checkpoints.
+        keep_checkpoints: newest epoch checkpoints kept (``None``: all).
+        progress: progress bars.
+    """
+
+    epochs: int = 20
+    steps: int | None = None
+    batch_size: int = 64
+    optimizer: dict[str, Any] = field(default_factory=lambda: {"name": "adam", "lr": 1.0e-3})
+    grad_clip: float | None = None
+    schedule_unit: str = "${oc.select:model.schedule_unit,step}"
+    log_every: int = 10
+    checkpoint_every: int = 1
+    keep_checkpoints: int | None = 2
+    progress: bool = True
+
+
+@dataclass
+class TrainEncoderEval:
+    """``eval``: observations for the final latent plot and metrics."""
+
+    samples: int = 512
+
+
+@dataclass
+class TrainEncoderConfig:
+    """The whole ``recipes/train_encoder.py`` config (``recipes/configs/train_encoder``).
+
+    ``data`` stays an open node: each dataset yaml holds its own keys, checked by
+    :func:`trl_staterep.training.make_training_data`.
+
+    Args:
+        seed: seed of torch and of the batches.
+        run_name: the run's folder name under ``runs/train_encoder``.
+        resume: continue the run from its newest checkpoint.
+        device: ``cpu``, ``cuda``...
+        num_threads: torch intra-op threads (``None``: torch's default).
+    """
+
+    seed: int = 0
+    run_name: str = "${model.name}-${data.name}-seed${seed}"
+    resume: bool = False
+    device: str = "cpu"
+    num_threads: int | None = None
+    model: Any = MISSING
+    data: Any = MISSING
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: TrainEncoderEval = field(default_factory=TrainEncoderEval)
+
+
 def register_configs() -> None:
     """Put the schemas in Hydra's ``ConfigStore`` (idempotent; the recipes call it).
 
     ``ppo_vae/config.yaml`` extends ``ppo_vae_schema``; each ``encoder/<mode>.yaml`` extends
-    ``schema_<mode>`` of the ``encoder`` group.
+    ``schema_<mode>`` of the ``encoder`` group; ``train_encoder/config.yaml`` extends
+    ``train_encoder_schema`` and each ``model/<name>.yaml`` a ``schema_<loss>`` of ``model``.
 
     Example:
         >>> from hydra.core.config_store import ConfigStore
@@ -438,6 +635,9 @@ def register_configs() -> None:
     cs.store(name="ppo_vae_schema", node=PPOVAEConfig)
     for mode, schema in _ENCODER_SCHEMAS.items():
         cs.store(group="encoder", name=f"schema_{mode}", node=schema)
+    cs.store(name="train_encoder_schema", node=TrainEncoderConfig)
+    for name, schema in _MODEL_SCHEMAS.items():
+        cs.store(group="model", name=f"schema_{name}", node=schema)
 
 
 # ----------------------------------------------------------------------------- validation

@@ -5,34 +5,18 @@
 # A run lives in runs/train_encoder/<run_name>; `resume=true` continues it from its newest
 # checkpoint (same command, same run_name).
 defaults:
+  - train_encoder_schema
   - _self_
   - model: vae
   - data: point_mass_frames
   - logger: default
   - preset: null
 
-seed: 0
-run_name: ${model.name}-${data.name}-seed${seed}
-resume: false
-device: cpu
-num_threads: null            # torch intra-op threads (null: torch's default)
-
-train:
-  epochs: 20
-  steps: null                # stop at this many optimiser steps instead (or as well)
-  batch_size: 64
-  optimizer:
-    name: adam
-    lr: 1.0e-3
-  grad_clip: null
-  schedule_unit: ${oc.select:model.schedule_unit,step}   # beta/gamma advance per step or epoch
-  log_every: 10              # steps between scalar logs (interval means)
-  checkpoint_every: 1        # epochs between checkpoints
-  keep_checkpoints: 2        # newest epoch checkpoints kept (null: all)
-  progress: true
-
-eval:
-  samples: 512               # observations for the final latent plot and metrics
+# Every key's type and default is a dataclass in trl_staterep/configs.py (TrainEncoderConfig:
+# seed, run_name = ${model.name}-${data.name}-seed${seed}, resume, device = cpu, num_threads;
+# train = TrainConfig: epochs 20, steps, batch_size 64, optimizer {name: adam, lr: 1e-3},
+# grad_clip, schedule_unit (the model's, else step), log_every 10, checkpoint_every 1,
+# keep_checkpoints 2, progress; eval.samples 512). Override any of them, e.g. train.epochs=5.
 
 hydra:
   run:

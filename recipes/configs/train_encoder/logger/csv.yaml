@@ -1,4 +1,1 @@
 backends: [csv]
-project: trl_staterep
-mode: null
-group: null
