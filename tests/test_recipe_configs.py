@@ -163,3 +163,39 @@ def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
     assert json.loads((run_dir / "run.json").read_text())["resumes"] == 1
     with pytest.raises(FileNotFoundError, match="no run 'demo2' to resume"):
         recipe.run(_compose(*base, "run_name=demo2", "resume=true"), tmp_path / "runs" / "demo2")
+
+
+# ------------------------------------------------------------------------- train_encoder
+def _compose_te(*overrides: str):
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / "train_encoder"),
+                               version_base=None):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize(
+    ("model", "schema", "encoder"),
+    [
+        ("vae", "VAEModel", {"family": "auto", "latent_dim": 32, "stochastic": True}),
+        ("ae", "VAEModel", {"family": "auto", "latent_dim": 32, "stochastic": False}),
+        ("linearised", "LinearisedModel", {"family": "auto", "latent_dim": 8, "stochastic": False}),
+        ("vae_a", "VAEAModel", {"family": "auto", "latent_dim": 12, "stochastic": True}),
+        ("siamese", "ContrastiveModel", {"family": "siamese", "latent_dim": 12,
+                                         "stochastic": False}),
+    ],
+)
+def test_train_encoder_model_yamls_extend_one_schema_per_loss(model, schema, encoder):
+    cfg = _compose_te(f"model={model}")
+    assert OmegaConf.get_type(cfg.model).__name__ == schema and cfg.model.name == model
+    assert {k: cfg.model.encoder[k] for k in encoder} == encoder
+    assert cfg.model.encoder.width is None and cfg.model.encoder.depth is None
+    # Any EncoderConfig field can still be added to the encoder node.
+    assert _compose_te(f"model={model}", "+model.encoder.norm=batch").model.encoder.norm == "batch"
+
+
+def test_train_encoder_types_are_checked_by_hydra():
+    with pytest.raises(ConfigCompositionException, match="variance"):
+        _compose_te("model=vae", "model.variance=wide")
+    with pytest.raises(ConfigCompositionException, match="epochs"):
+        _compose_te("train.epochs=many")
+    assert _compose_te("model=vae_a", "data=box_stacking").train.schedule_unit == "epoch"

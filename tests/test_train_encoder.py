@@ -438,6 +438,9 @@ def _recipe():
 def _compose(overrides: list[str]):
     from hydra import compose, initialize_config_dir
 
+    from trl_staterep.configs import register_configs
+
+    register_configs()  # the schemas the recipe's yaml extends (the recipe registers them too)
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
         return compose(config_name="config", overrides=overrides)
 
