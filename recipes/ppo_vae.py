@@ -63,7 +63,7 @@ from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, resolve_device
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
 from trl_staterep.training.datasets import collect_frames
 
-configs.register_configs()  # the dataclass schemas recipes/configs/ppo_vae extends
+configs.register_configs("ppo_vae")  # the dataclass schemas recipes/configs/ppo_vae extends
 
 
 # ============================================================================ 1. frames

@@ -46,7 +46,7 @@ from trl_staterep.training import (
 )
 from trl_staterep.training.visuals import epoch_figures, latent_scatter_figure, loss_curve_figure
 
-register_configs()  # the dataclass schemas recipes/configs/train_encoder extends
+register_configs("train_encoder")  # the dataclass schemas recipes/configs/train_encoder extends
 
 
 def representation_metrics(latents: torch.Tensor, states: torch.Tensor | None) -> dict:

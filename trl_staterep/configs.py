@@ -616,8 +616,9 @@ class TrainEncoderConfig:
     eval: TrainEncoderEval = field(default_factory=TrainEncoderEval)
 
 
-def register_configs() -> None:
-    """Put the schemas in Hydra's ``ConfigStore`` (idempotent; the recipes call it).
+def register_configs(recipe: str | None = None) -> None:
+    """Put the schemas of ``recipe`` (``ppo_vae``, ``train_encoder``; ``None``: both) in
+    Hydra's ``ConfigStore`` (idempotent; the recipes call it, so ``--help`` lists only theirs).
 
     ``ppo_vae/config.yaml`` extends ``ppo_vae_schema``; each ``encoder/<mode>.yaml`` extends
     ``schema_<mode>`` of the ``encoder`` group; ``train_encoder/config.yaml`` extends
@@ -631,13 +632,16 @@ def register_configs() -> None:
     """
     from hydra.core.config_store import ConfigStore
 
+    check_choice("recipe", recipe, ("ppo_vae", "train_encoder", None), owner="register_configs")
     cs = ConfigStore.instance()
-    cs.store(name="ppo_vae_schema", node=PPOVAEConfig)
-    for mode, schema in _ENCODER_SCHEMAS.items():
-        cs.store(group="encoder", name=f"schema_{mode}", node=schema)
-    cs.store(name="train_encoder_schema", node=TrainEncoderConfig)
-    for name, schema in _MODEL_SCHEMAS.items():
-        cs.store(group="model", name=f"schema_{name}", node=schema)
+    if recipe in ("ppo_vae", None):
+        cs.store(name="ppo_vae_schema", node=PPOVAEConfig)
+        for mode, schema in _ENCODER_SCHEMAS.items():
+            cs.store(group="encoder", name=f"schema_{mode}", node=schema)
+    if recipe in ("train_encoder", None):
+        cs.store(name="train_encoder_schema", node=TrainEncoderConfig)
+        for name, schema in _MODEL_SCHEMAS.items():
+            cs.store(group="model", name=f"schema_{name}", node=schema)
 
 
 # ----------------------------------------------------------------------------- validation
