@@ -241,7 +241,8 @@ def stage_evaluation(cfg: DictConfig, logger: RunLogger, models, factory, frames
 def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     """The whole recipe on a composed config, writing into ``run_dir``; returns the summary."""
     t0 = time.perf_counter()
-    provenance = {"code": code_version(), "started": report.now()}  # before anyone edits the checkout
+    # The code this run imported, before anyone edits the checkout.
+    provenance = {"code": code_version(), "started": report.now()}
     run_dir = Path(run_dir)
     ppo = configs.check_ppo_vae_config(cfg)  # every value, before any stage runs
     report.open_run(run_dir, cfg.run_name, resume=cfg.resume)
@@ -266,24 +267,26 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             return report.stop_early(cfg, run_dir, t0, frames=frames_info, **provenance)
         encoder, decoder, encoder_info = stage_encoder(cfg, run_dir, frames, resolved)
         if cfg.stop_after == "encoder":
-            return report.stop_early(cfg, run_dir, t0, frames=frames_info, encoder=encoder_info,
-                              **provenance)
+            return report.stop_early(
+                cfg, run_dir, t0, frames=frames_info, encoder=encoder_info, **provenance
+            )
 
     # 3. PPO.
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)
     models, factory, result = stage_ppo(cfg, ppo, run_dir, logger, encoder, decoder)
     if mode == "finetune":
-        encoder_info.update(
-            report.save_finetuned_encoder(cfg, run_dir, logger, models, factory, decoder, result.frames)
-        )
+        encoder_info.update(report.save_finetuned_encoder(
+            cfg, run_dir, logger, models, factory, decoder, result.frames
+        ))
 
     # 4. Evaluation.
     evaluation = stage_evaluation(cfg, logger, models, factory, result.frames)
 
     # 5. Report.
     wandb_dir = logger.wandb_dir
-    summary = report.ppo_vae_summary(cfg, run_dir, frames_info, encoder_info, result, evaluation, t0,
-                              provenance, wandb_dir)
+    summary = report.ppo_vae_summary(
+        cfg, run_dir, frames_info, encoder_info, result, evaluation, t0, provenance, wandb_dir
+    )
     report_path = report.write_report(cfg, run_dir, logger, summary)
     logger.finish()
     print(f"[report] {report_path}\n[report] summary: {run_dir / 'summary.json'}")

@@ -673,7 +673,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         check_number("encoder.aux_weight", enc.aux_weight, 0.0)
         check_number("encoder.lr", enc.lr, 0.0, allow_none=True)
     check_int("seed", cfg.seed)
-    check_int("num_threads", cfg.num_threads, 1, allow_none=True)
+    check_int("num_threads", cfg.num_threads, 0, allow_none=True)  # 0, None: torch's default
     check_int("env.image_size", cfg.env.image_size, 1)
     check_number("env.success_threshold", cfg.env.success_threshold, allow_none=True)
     c = cfg.collector
