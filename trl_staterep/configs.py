@@ -64,6 +64,7 @@ __all__ = [
     "LinearisedModel",
     "TrainConfig",
     "TrainEncoderConfig",
+    "TrainEncoderEval",
     "VAEAModel",
     "VAEModel",
     "check_ppo_vae_config",
@@ -93,6 +94,11 @@ PPO_KEYS_ELSEWHERE: dict[str, tuple[str, Any]] = {
     "seed": ("seed", None),
     "success_threshold": ("env.success_threshold", None),
 }
+
+
+_missing = sorted(set(PPO_KEYS_ELSEWHERE) - {f.name for f in dataclasses.fields(PPOConfig)})
+if _missing:  # a renamed PPOConfig field would otherwise be dropped without a word
+    raise ImportError(f"PPO_KEYS_ELSEWHERE names {_missing}, which PPOConfig no longer has")
 
 
 def _elsewhere(name: str) -> Any:
