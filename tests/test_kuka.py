@@ -225,6 +225,26 @@ def test_bad_actions(env):
         (dict(render_mode="video"), ValueError, "render_mode"),
         (dict(obs_mode="depth"), ValueError, "obs_mode"),
         (dict(urdf_root="/nonexistent"), ValueError, "urdf_root"),
+        # flags take bools: is_test="no" used to select the test split
+        (dict(is_test="no"), ValueError, "is_test must be a bool"),
+        (dict(isTest=1), ValueError, "is_test must be a bool"),
+        (dict(is_discrete="False"), ValueError, "is_discrete must be a bool"),
+        (dict(remove_height_hack=0), ValueError, "remove_height_hack must be a bool"),
+        (dict(renders="yes"), ValueError, "renders must be a bool"),
+        (dict(physics_shortcuts=None), ValueError, "physics_shortcuts must be a bool"),
+        (dict(is_enable_self_collision="1"), ValueError, "is_enable_self_collision"),
+        # ranges: num_objects=100 used to take > 90 s per reset
+        (dict(num_objects=100), ValueError, r"num_objects must be an int in \[1, 20\]"),
+        (dict(num_objects=True), ValueError, "num_objects"),
+        (dict(action_repeat=0), ValueError, "action_repeat"),
+        (dict(max_steps=0), ValueError, "max_steps"),
+        (dict(camera_random=-0.1), ValueError, "camera_random"),
+        (dict(block_random=float("nan")), ValueError, "block_random"),
+        (dict(dv=1.5), ValueError, "dv"),
+        (dict(dv="0.06"), ValueError, "dv"),
+        (dict(width=4096), ValueError, "width"),
+        (dict(height=7), ValueError, "height"),
+        (dict(urdf_root=3), ValueError, "urdf_root"),
     ],
 )
 def test_bad_options(kwargs, exc, pattern):
@@ -343,3 +363,114 @@ def test_original_env_through_the_shim_in_a_fresh_process():
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip().endswith("ok")
+
+
+def test_numpy_flags_and_bounds_accepted():
+    e = KukaGraspEnv(image_size=16, num_objects=20, is_test=np.bool_(True), dv=1)
+    try:
+        assert e._is_test is True and e._num_objects == 20 and e._dv == 1.0
+        assert e._files == object_files(is_test=True)
+    finally:
+        e.close()
+
+
+# --------------------------------------------------------------------------- memory (issue 12)
+def _num_bodies(env: KukaGraspEnv) -> tuple[int, int]:
+    return (
+        p.getNumBodies(physicsClientId=env.client),
+        p.getNumBodies(physicsClientId=env._settle_client),
+    )
+
+
+def test_worlds_are_rebuilt_before_removed_meshes_pile_up(monkeypatch):
+    """pybullet keeps a removed body's collision meshes until resetSimulation: the env builds
+    its worlds afresh every few loads, which changes no frame or statistic."""
+    import trl_staterep.envs.kuka as kuka
+
+    fresh = KukaGraspEnv(image_size=16, num_objects=2)
+    try:
+        expected = {s: _rollout(fresh, s, n=3) for s in (0, 1)}
+    finally:
+        fresh.close()
+    monkeypatch.setattr(kuka, "_MAX_WORLD_LOADS", 5)
+    env = KukaGraspEnv(image_size=16, num_objects=2)
+    try:
+        counts = set()
+        for k in range(8):
+            seed = k % 2
+            assert _same(_rollout(env, seed, n=3), expected[seed]), f"reset {k} differs"
+            counts.add(_num_bodies(env))
+            assert env._arm_world_loads <= 5 + 2 and env._settle_world_loads <= 5 + 2
+        assert env.world_rebuilds >= 4
+        assert counts == {(4 + 2, 3 + 2)}  # plane, table, arm, tray (+ tray, no arm) + objects
+    finally:
+        env.close()
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads RSS from /proc")
+def test_rss_flat_over_1000_resets():
+    env = KukaGraspEnv()  # the default configuration, fast-reset path
+    try:
+        env.reset(seed=0)
+        start = _rss_mb()
+        peak = start
+        for _ in range(1000):
+            env.reset(seed=0)
+            peak = max(peak, _rss_mb())
+        # was +0.6 to 0.9 MB per reset (~600 MB over 1,000)
+        assert peak - start < 20.0, f"RSS grew from {start:.0f} MB to {peak:.0f} MB"
+    finally:
+        env.close()
+
+
+# --------------------------------------------------------------------------- human mode (issue 12)
+def _run_headless(code: str, display: str | None = None, timeout: float = 120) -> str:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    if display is not None:
+        env["DISPLAY"] = display
+    env["PYTHONPATH"] = str(ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,  # before the fix the GUI client hung for ever
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+_HUMAN = """
+import gymnasium as gym
+import trl_staterep
+from trl_staterep.envs._display import NoDisplayError
+from trl_staterep.envs.kuka import KukaGraspEnv
+for make in (lambda: KukaGraspEnv(render_mode="human"), lambda: KukaGraspEnv(renders=True),
+             lambda: gym.make("trl_staterep/KukaGrasp-v0", render_mode="human")):
+    try:
+        make()
+    except NoDisplayError as err:
+        print("ERR", err)
+    else:
+        raise SystemExit("no error")
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="display check is Linux-only")
+@pytest.mark.parametrize("display", [None, ":987"])
+def test_human_mode_without_display_is_a_clear_error(display):
+    out = _run_headless(_HUMAN, display)
+    lines = [line for line in out.splitlines() if line.startswith("ERR")]
+    assert len(lines) == 3, out
+    want = "DISPLAY (an X server) is not set" if display is None else "cannot open the X display"
+    for line in lines:
+        assert "render_mode='human'" in line and want in line, line

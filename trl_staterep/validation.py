@@ -107,7 +107,10 @@ def check_bool(name: str, value: Any, *, owner: str | None = None) -> bool:
         ...
         ValueError: BoxStackingEnv: shadows must be a bool (True or False), got 'no'
     """
-    if isinstance(value, bool) or type(value).__name__ == "bool_":
+    # numpy's bool is named "bool_" before numpy 2 and "bool" from numpy 2 on
+    if isinstance(value, bool) or (
+        type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_")
+    ):
         return bool(value)
     raise ValueError(f"{_prefix(owner, name)} must be a bool (True or False), got {value!r}")
 

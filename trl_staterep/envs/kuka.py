@@ -91,9 +91,11 @@ import pybullet as p
 import pybullet_data
 from gymnasium import spaces
 
+from trl_staterep.envs._display import render_modes, require_display
 from trl_staterep.envs._kuka_robot import KukaArm
+from trl_staterep.validation import check_bool, check_choice, check_int, check_number
 
-__all__ = ["KukaGraspEnv", "object_files", "DEFAULT_URDF_ROOT"]
+__all__ = ["KukaGraspEnv", "object_files", "DEFAULT_URDF_ROOT", "MAX_NUM_OBJECTS"]
 
 DEFAULT_URDF_ROOT = pybullet_data.getDataPath()
 TIME_STEP = 1.0 / 240.0
@@ -113,6 +115,16 @@ _CHECK_EVERY = 10
 _MB_DAMPING = 0.04  # btMultiBody's default linear and angular damping
 _ARM_PRESETTLE_STEPS = 200
 _SPAWN_MARGIN = 0.01  # m, spawn box vs arm link boxes
+#: Most objects per tray. Objects settle one after the other, each against all before it,
+#: so a reset costs more than linearly in their number: ~0.3 s at 5 (the original's
+#: default), ~1.5 s at 10 and ~6 s at 20 on one busy core; 100 takes over 90 s.
+MAX_NUM_OBJECTS = 20
+MAX_IMAGE_SIZE = 1024
+_RENDER_MODES = (None, "rgb_array", "human")
+_RENDER_MODES_LISTED = ("rgb_array", "human")
+# Object loads after which a world is built afresh (see KukaGraspEnv._rebuild_if_grown):
+# ~8 MB of meshes at most per world; a rebuild costs ~0.15 s, about one reset, every 20.
+_MAX_WORLD_LOADS = 200
 
 _DISCRETE_HH = (  # height hack: dz = -dv always
     (0, -1, 1, 0, 0, 0, 0),
@@ -190,18 +202,6 @@ def _damp_like_multibody(c: int, uids: list[int], initial: bool = False) -> None
             angularDamping=1.0 - math.exp(-_MB_DAMPING * (1.0 + sw)),
             physicsClientId=c,
         )
-
-
-def _check_int(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"KukaGraspEnv: {name} must be an int >= {low}, got {value!r}")
-    return int(value)
-
-
-def _check_unit(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ValueError(f"KukaGraspEnv: {name} must be a float in [0, 1], got {value!r}")
-    return float(value)
 
 
 class _LayeredCamera:
@@ -329,14 +329,23 @@ class KukaGraspEnv(gym.Env):
         camera_random: camera jitter in [0, 1] (0: fixed camera).
         width: image width in pixels.
         height: image height in pixels.
-        num_objects: objects put in the tray (drawn with replacement).
+        num_objects: objects put in the tray (drawn with replacement), 1 to
+            :data:`MAX_NUM_OBJECTS` (20: a reset's cost grows faster than the count).
         is_test: use the test split of objects.
-        image_size: square image side; overrides ``width`` and ``height``.
-        render_mode: ``None``, ``"rgb_array"`` (camera image) or ``"human"`` (GUI).
+        image_size: square image side; overrides ``width`` and ``height`` (sides are ints
+            in [8, 1024]).
+        render_mode: ``None``, ``"rgb_array"`` (camera image) or ``"human"`` (pybullet GUI;
+            needs an X display, else :class:`~trl_staterep.envs._display.NoDisplayError`
+            before anything connects, and an instance's ``metadata`` lists ``"human"`` only
+            where a display is found).
         obs_mode: ``"pixels"`` (uint8 HxWx3 image) or ``"state"`` (float32 6-vector).
         physics_shortcuts: the speed-ups described in the module docstring; ``False`` runs
             the original's physics path (slow; for checking that statistics agree).
         **aliases: the original's camelCase names (``maxSteps=20`` ...).
+
+    Flags (``is_test``, ``is_discrete``, ``renders`` ...) must be ``bool``s (``is_test="no"``
+    is refused, not read as true) and numbers must lie in their ranges; a wrong option
+    raises ``ValueError`` naming it.
 
     Example:
         >>> env = KukaGraspEnv(image_size=32, num_objects=1)
@@ -349,7 +358,7 @@ class KukaGraspEnv(gym.Env):
         >>> env.close()
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 3}
+    metadata = {"render_modes": list(_RENDER_MODES_LISTED), "render_fps": 3}
 
     def __init__(
         self,
@@ -408,36 +417,54 @@ class KukaGraspEnv(gym.Env):
                     f"{sorted(_ALIASES)})"
                 )
             given[_ALIASES[key]] = value
-        if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(
-                f"KukaGraspEnv: render_mode must be None, 'rgb_array' or 'human', got {render_mode!r}"
-            )
-        if obs_mode not in ("pixels", "state"):
-            raise ValueError(
-                f"KukaGraspEnv: obs_mode must be 'pixels' or 'state', got {obs_mode!r}"
-            )
+
+        def check(fn, name, value, *args):
+            return fn(name, value, *args, owner="KukaGraspEnv")
+
+        render_mode = check(check_choice, "render_mode", render_mode, _RENDER_MODES)
+        obs_mode = check(check_choice, "obs_mode", obs_mode, ("pixels", "state"))
         if image_size is not None:
-            width = height = _check_int("image_size", image_size, 8)
-        self._width = _check_int("width", width, 8)
-        self._height = _check_int("height", height, 8)
-        self._action_repeat = _check_int("action_repeat", given["action_repeat"], 1)
-        self._max_steps = _check_int("max_steps", given["max_steps"], 1)
-        self._num_objects = _check_int("num_objects", given["num_objects"], 1)
-        self._block_random = _check_unit("block_random", given["block_random"])
-        self._camera_random = _check_unit("camera_random", given["camera_random"])
-        if isinstance(dv, bool) or not isinstance(dv, int | float) or not 0 < dv <= 1:
-            raise ValueError(f"KukaGraspEnv: dv must be a float in (0, 1] metres, got {dv!r}")
-        self._dv = float(dv)
-        self._is_discrete = bool(given["is_discrete"])
-        self._remove_height_hack = bool(given["remove_height_hack"])
-        self._is_test = bool(given["is_test"])
-        self._is_enable_self_collision = bool(given["is_enable_self_collision"])
-        self._urdf_root = str(given["urdf_root"])
-        self._shortcuts = bool(physics_shortcuts)
+            width = height = check(check_int, "image_size", image_size, 8, MAX_IMAGE_SIZE)
+        self._width = check(check_int, "width", width, 8, MAX_IMAGE_SIZE)
+        self._height = check(check_int, "height", height, 8, MAX_IMAGE_SIZE)
+        self._action_repeat = check(check_int, "action_repeat", given["action_repeat"], 1)
+        self._max_steps = check(check_int, "max_steps", given["max_steps"], 1)
+        self._num_objects = check(
+            check_int, "num_objects", given["num_objects"], 1, MAX_NUM_OBJECTS
+        )
+        self._block_random = check(check_number, "block_random", given["block_random"], 0, 1)
+        self._camera_random = check(
+            check_number, "camera_random", given["camera_random"], 0, 1
+        )
+        self._dv = check(check_number, "dv", dv, 0, 1)
+        if self._dv == 0:
+            raise ValueError(f"KukaGraspEnv: dv must be a number in (0, 1] metres, got {dv!r}")
+        for name in ("is_discrete", "remove_height_hack", "is_test", "is_enable_self_collision"):
+            given[name] = check(check_bool, name, given[name])
+        self._is_discrete = given["is_discrete"]
+        self._remove_height_hack = given["remove_height_hack"]
+        self._is_test = given["is_test"]
+        self._is_enable_self_collision = given["is_enable_self_collision"]
+        self._shortcuts = check(check_bool, "physics_shortcuts", physics_shortcuts)
+        given["renders"] = check(check_bool, "renders", given["renders"])
+        if not isinstance(given["urdf_root"], str | os.PathLike):
+            raise ValueError(
+                f"KukaGraspEnv: urdf_root must be a folder path (str), got {given['urdf_root']!r}"
+            )
+        self._urdf_root = os.fspath(given["urdf_root"])
         if given["renders"] and render_mode not in (None, "human"):
             raise ValueError("KukaGraspEnv: renders=True opens the GUI; use render_mode='human'")
         self.render_mode = "human" if given["renders"] else render_mode
         self.obs_mode = obs_mode
+        if self.render_mode == "human":
+            # Before connecting: without an X server pybullet's GUI client hangs for ever.
+            require_display("KukaGraspEnv", x11=True)
+        # "human" is listed only where a window can open (gymnasium's check_env makes the
+        # env once per listed mode); the class keeps it so gym.make passes it through.
+        self.metadata = {
+            **self.metadata,
+            "render_modes": render_modes(list(_RENDER_MODES_LISTED), x11=True),
+        }
         self._files = object_files(self._urdf_root, self._is_test)
         if not self._files:
             raise ValueError(
@@ -461,6 +488,7 @@ class KukaGraspEnv(gym.Env):
         self._client = self._settle_client = -1
         self._layers: _LayeredCamera | None = None
         self.settled_with_arm = 0  # resets that had to drop the objects beside the arm
+        self.world_rebuilds = 0  # pybullet worlds built again to free removed objects' meshes
         self._connect()
         self._build_world()
         self._view_matrix = self._proj_matrix = None
@@ -503,6 +531,7 @@ class KukaGraspEnv(gym.Env):
         )
         self._static_uids = [*static, self._tray]
         p.stepSimulation(physicsClientId=c)
+        self._arm_world_loads = 0
         if not self._shortcuts:
             return
         # The arm reaches its rest pose under its motors within ~100 steps (joints move by
@@ -516,13 +545,18 @@ class KukaGraspEnv(gym.Env):
         ]
         # Objects fall and settle in a second world without the arm (which cannot touch them
         # there, see _reset_fast): the arm's motors cost more per step than the drop.
-        sc = p.connect(p.DIRECT)
-        if sc < 0:
-            raise RuntimeError("KukaGraspEnv: could not connect a pybullet settling client")
-        self._settle_client = sc
+        if self._settle_client < 0:  # first build (a rebuild leaves the settling world be)
+            sc = p.connect(p.DIRECT)
+            if sc < 0:
+                raise RuntimeError("KukaGraspEnv: could not connect a pybullet settling client")
+            self._settle_client = sc
+            self._build_settle_world()
+
+    def _build_settle_world(self) -> None:
+        sc = self._settle_client
         static = self._build_static(sc)
         tray = p.loadURDF(
-            os.path.join(root, "tray/tray.urdf"),
+            os.path.join(self._urdf_root, "tray/tray.urdf"),
             [0.64, 0.075, -0.19],
             [0, 0, 1, 0],
             useMaximalCoordinates=True,
@@ -531,6 +565,28 @@ class KukaGraspEnv(gym.Env):
         self._settle_static_uids = [*static, tray]
         self._settle_state = p.saveState(physicsClientId=sc)
         self._settle_uids: list[int] = []
+        self._settle_world_loads = 0
+
+    def _rebuild_if_grown(self) -> None:
+        """Build a world afresh once it has loaded enough objects (the leak fix).
+
+        pybullet frees a body's collision meshes only in ``resetSimulation``, not in
+        ``removeBody`` (bullet3 issues 1807, 3319), so every object loaded and removed costs
+        its meshes (~40 kB for a random_urdfs object): ~0.6 MB per reset of 5 objects in two
+        worlds. After ``_MAX_WORLD_LOADS`` loads a world is reset and built again the way
+        the constructor built it, which releases them; the static bodies, the saved start
+        state and so every later frame are the same as in a fresh env.
+        """
+        if self._settle_world_loads >= _MAX_WORLD_LOADS:
+            p.resetSimulation(physicsClientId=self._settle_client)
+            self._build_settle_world()
+            self.world_rebuilds += 1
+        if self._arm_world_loads >= _MAX_WORLD_LOADS:
+            p.resetSimulation(physicsClientId=self._client)
+            self._object_uids = []
+            self._layers = None  # body colours and layers belong to the old world
+            self._build_world()
+            self.world_rebuilds += 1
 
     def _build_static(self, c: int) -> list[int]:
         root, mc = self._urdf_root, self._shortcuts
@@ -610,6 +666,7 @@ class KukaGraspEnv(gym.Env):
         return self._observation(), self._info(False)
 
     def _reset_fast(self, files: list[str], poses: list) -> None:
+        self._rebuild_if_grown()
         c, sc = self._client, self._settle_client
         for uid in self._object_uids:
             p.removeBody(uid, physicsClientId=c)
@@ -634,6 +691,7 @@ class KukaGraspEnv(gym.Env):
                 flags=p.URDF_IGNORE_VISUAL_SHAPES,
                 physicsClientId=sc,
             )
+            self._settle_world_loads += 1
             self._settle_uids.append(suid)
             if self._may_touch_arm(path, pos, orn, p.getAABB(suid, physicsClientId=sc)):
                 self._settle_beside_arm(files, poses)
@@ -643,6 +701,7 @@ class KukaGraspEnv(gym.Env):
         for path, suid in zip(files, self._settle_uids, strict=True):
             pos, orn = p.getBasePositionAndOrientation(suid, physicsClientId=sc)
             uid = p.loadURDF(path, pos, orn, useMaximalCoordinates=True, physicsClientId=c)
+            self._arm_world_loads += 1
             self._object_uids.append(uid)
             lin, ang = p.getBaseVelocity(suid, physicsClientId=sc)
             p.resetBaseVelocity(uid, lin, ang, physicsClientId=c)
@@ -683,6 +742,7 @@ class KukaGraspEnv(gym.Env):
             return False
         c = self._client
         probe = p.loadURDF(path, pos, orn, useMaximalCoordinates=True, physicsClientId=c)
+        self._arm_world_loads += 1
         touch = bool(p.getClosestPoints(probe, self._arm.uid, m, physicsClientId=c))
         p.removeBody(probe, physicsClientId=c)
         return touch
@@ -697,6 +757,7 @@ class KukaGraspEnv(gym.Env):
         self._object_uids = []
         for path, (pos, orn) in zip(files, poses, strict=True):
             uid = p.loadURDF(path, pos, orn, useMaximalCoordinates=True, physicsClientId=c)
+            self._arm_world_loads += 1
             self._object_uids.append(uid)
             _damp_like_multibody(c, [uid], initial=True)
             self._settle(c, self._object_uids)
