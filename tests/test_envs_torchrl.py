@@ -1,5 +1,11 @@
 """Every env through TorchRL: GymEnv with pixels, SerialEnv, ParallelEnv, check_env_specs."""
 
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import pytest
 import torch
@@ -7,7 +13,10 @@ from torchrl.envs.utils import check_env_specs
 
 import trl_staterep  # noqa: F401
 from trl_staterep.envs import make_env
+from trl_staterep.envs._display import NoDisplayError
 from trl_staterep.envs.factory import resolve_env_id
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # Tiny settings so the whole module stays fast.
 SMALL = {
@@ -88,3 +97,57 @@ def test_make_env_bad_input():
         make_env("PointMassPush", num_workers=0)
     with pytest.raises(ValueError, match="image_size"):
         make_env("PointMassPush", image_size=3)
+
+
+# --------------------------------------------------------------------------- headless (issue 12)
+_CHECK_ENV = """
+import warnings
+import gymnasium as gym
+from gymnasium.utils.env_checker import check_env
+import trl_staterep
+SMALL = {small!r}
+for name, kwargs in sorted(SMALL.items()):
+    env = gym.make("trl_staterep/%s-v0" % name, render_mode="rgb_array", **kwargs)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)  # with its render check: makes the env once per listed mode
+    env.close()
+    print("OK", name, env.unwrapped.metadata["render_modes"], len(caught))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="display check is Linux-only")
+def test_gymnasium_check_env_with_render_check_passes_headless():
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHECK_ENV.format(small=SMALL)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,  # KukaGrasp's GUI client used to hang here
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    oks = [line for line in out.stdout.splitlines() if line.startswith("OK")]
+    assert len(oks) == 3 and all("['rgb_array']" in line for line in oks), out.stdout
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="display check is Linux-only")
+@pytest.mark.parametrize("name", ["PointMassPush", "BoxStacking"])
+def test_human_mode_without_display_names_the_display(name, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env_id = resolve_env_id(name)
+    # gym.make reaches the env (no HumanRendering wrapper asking for pygame)
+    with pytest.raises(NoDisplayError, match="DISPLAY or WAYLAND_DISPLAY is not set"):
+        gym.make(env_id, render_mode="human")
+    cls = gym.spec(env_id).entry_point.split(":")
+    module = __import__(cls[0], fromlist=[cls[1]])
+    assert "human" in getattr(module, cls[1]).metadata["render_modes"]
+    env = gym.make(env_id, render_mode="rgb_array", image_size=16)
+    assert env.unwrapped.metadata["render_modes"] == ["rgb_array"]
+    env.close()
+    if importlib.util.find_spec("pygame") is None:
+        monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-0")  # pygame may draw on Wayland
+        with pytest.raises(ImportError, match="pip install pygame"):
+            gym.make(env_id, render_mode="human")

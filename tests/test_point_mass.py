@@ -340,12 +340,16 @@ def test_action_boundary_accepted():
 @pytest.mark.parametrize(
     "kwargs, exc, match",
     [
-        ({"render_mode": "human"}, ValueError, "render_mode"),
+        ({"render_mode": "video"}, ValueError, "render_mode"),
         ({"reward_type": "shaped"}, ValueError, "reward_type"),
         ({"image_size": 4}, ValueError, "image_size"),
-        ({"image_size": "64"}, TypeError, "image_size"),
-        ({"terminate_on_success": "yes"}, TypeError, "terminate_on_success"),
+        ({"image_size": 4096}, ValueError, "image_size"),
+        ({"image_size": "64"}, ValueError, "image_size"),
+        ({"terminate_on_success": "yes"}, ValueError, "terminate_on_success must be a bool"),
+        ({"terminate_on_success": 1}, ValueError, "terminate_on_success must be a bool"),
+        ({"goal_pixels": "no"}, ValueError, "goal_pixels must be a bool"),
         ({"dense_reward_scale": float("nan")}, ValueError, "dense_reward_scale"),
+        ({"dense_reward_scale": True}, ValueError, "dense_reward_scale"),
     ],
 )
 def test_bad_constructor_args(kwargs, exc, match):

@@ -25,7 +25,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from trl_staterep.envs._display import HumanWindow, render_modes
 from trl_staterep.envs.box_render import VIEWS, validate_image_size, view_index
+from trl_staterep.validation import check_bool, check_choice, check_int
 
 State = tuple[int, int, int]
 
@@ -39,6 +41,7 @@ ACTIONS: list[tuple[int, int]] = [
 ]
 
 OBS_MODES = ("state", "pixels")
+RENDER_MODES = (None, "rgb_array", "human")
 
 
 def enumerate_states() -> list[State]:
@@ -260,7 +263,9 @@ class BoxStackingEnv(gym.Env):
     ``info`` holds ``state``, ``goal_state`` (tuples), ``legal`` and ``move``.
 
     Args:
-        render_mode: ``None`` or ``"rgb_array"``.
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"`` (a pygame window drawn at every
+            reset and step; needs a display, else
+            :class:`~trl_staterep.envs._display.NoDisplayError`, and pygame).
         image_size: side of the square image in pixels (default 64; 128 and 256 are the
             write-up-sized options).
         view: camera view, ``"front"``, ``"left"`` or ``"right"`` (or 0, 1, 2).
@@ -268,11 +273,11 @@ class BoxStackingEnv(gym.Env):
             start) at each reset. Overridden by ``reset(options={"goal_state": ...})``.
         start_state: fixed start state; ``None`` samples one uniformly at each reset.
             Overridden by ``reset(options={"state": ...})``.
-        max_steps: truncate after this many steps; ``None`` leaves it to the ``TimeLimit``
-            registered with the id (50 steps).
+        max_steps: truncate after this many steps (an int >= 1); ``None`` leaves it to the
+            ``TimeLimit`` registered with the id (50 steps).
         obs_mode: ``"state"`` or ``"pixels"`` (adds the image to the observation).
-        shadows: render TinyRenderer shadows (slower, and the shadow map shows artefacts on
-            the large wall and table).
+        shadows: render TinyRenderer shadows (a ``bool``; slower, and the shadow map shows
+            artefacts on the large wall and table).
 
     Example:
         >>> env = BoxStackingEnv(render_mode="rgb_array", image_size=32)
@@ -285,7 +290,7 @@ class BoxStackingEnv(gym.Env):
         >>> env.close()
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
 
     def __init__(
         self,
@@ -298,14 +303,11 @@ class BoxStackingEnv(gym.Env):
         obs_mode: str = "state",
         shadows: bool = False,
     ) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
-        if max_steps is not None and (
-            isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1
-        ):
-            raise ValueError(f"max_steps must be an int >= 1 or None, got {max_steps!r}")
+        owner = "BoxStackingEnv"
+        render_mode = check_choice("render_mode", render_mode, RENDER_MODES, owner=owner)
+        obs_mode = check_choice("obs_mode", obs_mode, OBS_MODES, owner=owner)
+        max_steps = check_int("max_steps", max_steps, 1, owner=owner, allow_none=True)
+        shadows = check_bool("shadows", shadows, owner=owner)
         self.image_size = validate_image_size(image_size)
         self.render_mode = render_mode
         self.view = _validate_view(view)
@@ -317,7 +319,13 @@ class BoxStackingEnv(gym.Env):
         )
         self.max_steps = max_steps
         self.obs_mode = obs_mode
-        self.shadows = bool(shadows)
+        self.shadows = shadows
+        # "human" is listed only where a window can open (gymnasium's check_env makes the
+        # env once per listed mode); the class keeps it so gym.make passes it through.
+        self.metadata = {**self.metadata, "render_modes": render_modes(["rgb_array", "human"])}
+        self._window = None
+        if render_mode == "human":
+            self._window = HumanWindow(owner, self.metadata["render_fps"])
 
         self.action_space = spaces.Discrete(len(ACTIONS))
         # An int Box, not MultiDiscrete: TorchRL would turn MultiDiscrete into one-hot [3, 4].
@@ -391,7 +399,9 @@ class BoxStackingEnv(gym.Env):
             others = [s for s in STATES if s != start]
             goal = others[int(self.np_random.integers(len(others)))]
         self._state, self._goal, self._steps = start, goal, 0
-        return self._obs(), self._info(True, None)
+        obs = self._obs()
+        self._show()
+        return obs, self._info(True, None)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         a = _validate_action(action)
@@ -403,12 +413,23 @@ class BoxStackingEnv(gym.Env):
         terminated = self._state == self._goal
         reward = 1.0 if terminated else 0.0
         truncated = not terminated and self.max_steps is not None and self._steps >= self.max_steps
-        return self._obs(), reward, terminated, truncated, self._info(legal, move)
+        obs = self._obs()
+        self._show()
+        return obs, reward, terminated, truncated, self._info(legal, move)
+
+    def _show(self) -> None:
+        if self._window is not None:
+            self._window.show(self.render_state(self._state))
 
     def render(self) -> np.ndarray | None:
-        """The current state from the env's view with fresh nuisance (uint8 ``[H, W, 3]``)."""
+        """The current state from the env's view with fresh nuisance (uint8 ``[H, W, 3]``).
+
+        ``None`` with ``render_mode="human"`` (the window is drawn at every reset and step).
+        """
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        if self.render_mode == "human":
             return None
         return self.render_state(self._state)
 
@@ -427,6 +448,9 @@ class BoxStackingEnv(gym.Env):
         return self.render_state(self._goal, view)
 
     def close(self) -> None:
+        if getattr(self, "_window", None) is not None:
+            self._window.close()
+            self._window = None
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

@@ -42,6 +42,9 @@ import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from trl_staterep.envs._display import HumanWindow, render_modes
+from trl_staterep.validation import check_bool, check_choice, check_int, check_number
+
 __all__ = [
     "PointMassPushEnv",
     "PointMassRenderer",
@@ -89,7 +92,8 @@ _WALL_THICKNESS = 1.0  # thick static walls so nothing tunnels; only the inner f
 
 _ACTION_TOL = 1e-6
 _REWARD_TYPES = ("sparse", "dense")
-_RENDER_MODES = (None, "rgb_array")
+_RENDER_MODES = (None, "rgb_array", "human")
+_MAX_IMAGE_SIZE = 1024
 _RESET_OPTION_KEYS = ("goal", "mass_pos", "block_pos", "block_angle")
 
 # --- colours (RGB, 0-255) ----------------------------------------------------------------
@@ -292,10 +296,7 @@ def render_state(
 
 
 def _check_image_size(image_size: Any, who: str) -> None:
-    if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)):
-        raise TypeError(f"{who}: image_size must be an int >= 8, got {image_size!r}")
-    if image_size < 8:
-        raise ValueError(f"{who}: image_size must be an int >= 8, got {image_size!r}")
+    check_int("image_size", image_size, 8, _MAX_IMAGE_SIZE, owner=who)
 
 
 def _crop(v: float) -> float:
@@ -337,8 +338,10 @@ class PointMassPushEnv(gym.Env):
     the dense :meth:`compute_reward` needs).
 
     Args:
-        render_mode: ``None`` or ``"rgb_array"`` (``render()`` then returns a uint8 image).
-        image_size: side of the square rendered image (>= 8).
+        render_mode: ``None``, ``"rgb_array"`` (``render()`` then returns a uint8 image) or
+            ``"human"`` (a pygame window drawn at every reset and step; needs a display,
+            else :class:`~trl_staterep.envs._display.NoDisplayError`, and pygame).
+        image_size: side of the square rendered image (an int in [8, 1024]).
         reward_type: ``"sparse"`` (0 on success, else -1) or ``"dense"`` (minus the change
             of the block-goal L1 distance).
         terminate_on_success: end the episode (``terminated=True``) at success; the
@@ -365,7 +368,7 @@ class PointMassPushEnv(gym.Env):
     """
 
     metadata = {
-        "render_modes": ["rgb_array"],
+        "render_modes": ["rgb_array", "human"],
         "render_fps": int(round(1.0 / (SUBSTEPS * PHYSICS_DT))),
     }
 
@@ -378,33 +381,23 @@ class PointMassPushEnv(gym.Env):
         dense_reward_scale: float = 1.0,
         goal_pixels: bool = False,
     ) -> None:
-        if render_mode not in _RENDER_MODES:
-            raise ValueError(
-                f"PointMassPushEnv: render_mode must be one of {_RENDER_MODES}, got {render_mode!r}"
-            )
-        _check_image_size(image_size, "PointMassPushEnv")
-        if reward_type not in _REWARD_TYPES:
-            raise ValueError(
-                f"PointMassPushEnv: reward_type must be one of {_REWARD_TYPES}, got {reward_type!r}"
-            )
-        if not isinstance(terminate_on_success, (bool, np.bool_)):
-            raise TypeError(
-                "PointMassPushEnv: terminate_on_success must be a bool, "
-                f"got {terminate_on_success!r}"
-            )
-        if not (isinstance(dense_reward_scale, (int, float)) and math.isfinite(dense_reward_scale)):
-            raise ValueError(
-                "PointMassPushEnv: dense_reward_scale must be a finite number, "
-                f"got {dense_reward_scale!r}"
-            )
-        self.render_mode = render_mode
-        self.image_size = int(image_size)
-        self.reward_type = reward_type
-        self.terminate_on_success = bool(terminate_on_success)
-        self.dense_reward_scale = float(dense_reward_scale)
-        if not isinstance(goal_pixels, (bool, np.bool_)):
-            raise TypeError(f"PointMassPushEnv: goal_pixels must be a bool, got {goal_pixels!r}")
-        self.goal_pixels = bool(goal_pixels)
+        owner = "PointMassPushEnv"
+        self.render_mode = check_choice("render_mode", render_mode, _RENDER_MODES, owner=owner)
+        self.image_size = check_int("image_size", image_size, 8, _MAX_IMAGE_SIZE, owner=owner)
+        self.reward_type = check_choice("reward_type", reward_type, _REWARD_TYPES, owner=owner)
+        self.terminate_on_success = check_bool(
+            "terminate_on_success", terminate_on_success, owner=owner
+        )
+        self.dense_reward_scale = check_number(
+            "dense_reward_scale", dense_reward_scale, owner=owner
+        )
+        self.goal_pixels = check_bool("goal_pixels", goal_pixels, owner=owner)
+        # "human" is listed only where a window can open (gymnasium's check_env makes the
+        # env once per listed mode); the class keeps it so gym.make passes it through.
+        self.metadata = {**self.metadata, "render_modes": render_modes(["rgb_array", "human"])}
+        self._window = None
+        if render_mode == "human":
+            self._window = HumanWindow(owner, self.metadata["render_fps"])
         self._goal_image: np.ndarray | None = None
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -580,6 +573,7 @@ class PointMassPushEnv(gym.Env):
         obs = self._get_obs()
         self._prev_distance = self._distance()
         info = self._info(self._prev_distance, obs["achieved_goal"].copy())
+        self._show()
         return obs, info
 
     def step(self, action: Any):
@@ -603,7 +597,12 @@ class PointMassPushEnv(gym.Env):
             reward = -(d - self._prev_distance) * self.dense_reward_scale
         self._prev_distance = d
         terminated = bool(success and self.terminate_on_success)
+        self._show()
         return obs, float(reward), terminated, False, self._info(d, prev_block)
+
+    def _show(self) -> None:
+        if self._window is not None:
+            self._window.show(self._frame())
 
     def _distance(self) -> float:
         bx, by = self._block.position
@@ -688,17 +687,25 @@ class PointMassPushEnv(gym.Env):
         block's start (fixed for the episode)."""
         return self._goal_mass_xy
 
+    def _frame(self) -> np.ndarray:
+        return self._renderer.render(
+            self._mass.position, self._block.position, self._block.angle, self._goal
+        )
+
     def render(self) -> np.ndarray | None:
-        """Top-down uint8 ``[image_size, image_size, 3]`` image (``render_mode="rgb_array"``)."""
+        """Top-down uint8 ``[image_size, image_size, 3]`` image (``render_mode="rgb_array"``).
+
+        ``None`` with ``render_mode="human"`` (the window is drawn at every reset and step).
+        """
         if self.render_mode is None:
             gym.logger.warn(
                 "PointMassPushEnv.render() called with render_mode=None; "
                 "construct the env with render_mode='rgb_array' to get images."
             )
             return None
-        return self._renderer.render(
-            self._mass.position, self._block.position, self._block.angle, self._goal
-        )
+        if self.render_mode == "human":
+            return None
+        return self._frame()
 
     def render_goal(self, *, show_mass: bool = True, block_angle: float = 0.0) -> np.ndarray:
         """The goal image: the scene with the block (unrotated) centred on the goal.
@@ -721,4 +728,7 @@ class PointMassPushEnv(gym.Env):
 
     def close(self) -> None:
         self._space = None
+        if getattr(self, "_window", None) is not None:
+            self._window.close()
+            self._window = None
         super().close()
