@@ -151,3 +151,136 @@ def test_human_mode_without_display_names_the_display(name, monkeypatch):
         monkeypatch.setenv("WAYLAND_DISPLAY", "wayland-0")  # pygame may draw on Wayland
         with pytest.raises(ImportError, match="pip install pygame"):
             gym.make(env_id, render_mode="human")
+
+
+# --------------------------------------------------------------------------- goals (issue 12)
+def _goal_env(max_steps: int = 2, **kwargs):
+    from torchrl.envs import TransformedEnv
+
+    from tests.test_transforms import TinyConv, make_base_env
+    from trl_staterep.transforms import LatentDistanceReward
+
+    enc = kwargs.pop("encoder", None) or TinyConv()
+    base = make_base_env(goal_image=False, max_steps=max_steps)
+    return TransformedEnv(base, LatentDistanceReward(enc, **kwargs)), enc
+
+
+def _goal_images(n: int | None = None, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    shape = (16, 16, 3) if n is None else (n, 16, 16, 3)
+    return torch.randint(0, 256, shape, dtype=torch.uint8, generator=g)
+
+
+def _check_rewards(data, enc, goal):
+    """Every step, across the automatic resets, is rewarded against ``goal``."""
+    from tests.test_transforms import manual
+
+    z_goal = manual(enc, goal).expand_as(data["goal_latent"])
+    torch.testing.assert_close(data["goal_latent"], z_goal)
+    d_t = (manual(enc, data["pixels"]) - z_goal).norm(dim=-1, keepdim=True)
+    d_next = (manual(enc, data["next", "pixels"]) - z_goal).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(data["next", "latent_reward"], d_t - d_next)
+
+
+def test_goal_given_at_reset_survives_automatic_resets():
+    from tensordict import TensorDict
+
+    env, enc = _goal_env()
+    goal = _goal_images()
+    td = env.reset(TensorDict(goal_pixels=goal))
+    data = env.rollout(9, tensordict=td, auto_reset=False, break_when_any_done=False)
+    assert data["next", "done"].sum() >= 4  # max_steps=2: several automatic resets
+    _check_rewards(data, enc, goal)
+    assert (data["goal_pixels"] == goal).all()
+    check_env_specs(env, tensordict=td, break_when_any_done="both")
+    check_env_specs(env)  # reset() without a goal keeps the one given before
+    td = env.reset(TensorDict(goal_pixels=_goal_images(seed=1)))  # a new goal replaces it
+    data = env.rollout(5, tensordict=td, auto_reset=False, break_when_any_done=False)
+    _check_rewards(data, enc, _goal_images(seed=1))
+
+
+def test_goal_given_at_reset_in_collector():
+    from tensordict import TensorDict
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import RandomPolicy
+
+    env, enc = _goal_env()
+    goal = _goal_images()
+    env.reset(TensorDict(goal_pixels=goal))
+    collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=6, total_frames=12)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    data = torch.cat(batches)
+    assert data["next", "done"].sum() >= 5
+    _check_rewards(data, enc, goal)
+
+
+@pytest.mark.parametrize("kind", ["goal", "goal_latent"])
+def test_fixed_goal_option_in_collector_and_check_env_specs(kind):
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import RandomPolicy
+
+    from tests.test_transforms import TinyConv, manual
+
+    enc, goal = TinyConv(), _goal_images()
+    fixed = {"goal": goal.numpy()} if kind == "goal" else {"goal_latent": manual(enc, goal)}
+    env, _ = _goal_env(encoder=enc, **fixed)
+    check_env_specs(env, break_when_any_done="both")
+    collector = Collector(env, RandomPolicy(env.action_spec), frames_per_batch=8, total_frames=8)
+    try:
+        (data,) = list(collector)
+    finally:
+        collector.shutdown()
+    assert data["next", "done"].sum() >= 3
+    _check_rewards(data, enc, goal)
+
+
+def test_goals_given_at_reset_in_serial_envs():
+    from tensordict import TensorDict
+    from torchrl.envs import SerialEnv, TransformedEnv
+
+    from tests.test_transforms import TinyConv, make_base_env
+    from trl_staterep.transforms import LatentDistanceReward
+
+    enc, goals = TinyConv(), _goal_images(2)
+    # the transform over a SerialEnv: one goal per env, kept across partial automatic resets
+    env = TransformedEnv(
+        SerialEnv(2, lambda: make_base_env(goal_image=False, max_steps=2)),
+        LatentDistanceReward(enc),
+    )
+    td = env.reset(TensorDict(goal_pixels=goals, batch_size=[2]))
+    data = env.rollout(7, tensordict=td, auto_reset=False, break_when_any_done=False)
+    assert data["next", "done"].sum() >= 6
+    for i in range(2):
+        _check_rewards(data[i], enc, goals[i])
+    check_env_specs(env, tensordict=td)
+
+    # a SerialEnv of transformed envs: each worker keeps its own goal
+    def worker():
+        return TransformedEnv(
+            make_base_env(goal_image=False, max_steps=2), LatentDistanceReward(enc)
+        )
+
+    env = SerialEnv(2, worker)
+    td = env.reset(TensorDict(goal_pixels=goals, batch_size=[2]))
+    data = env.rollout(7, tensordict=td, auto_reset=False, break_when_any_done=False)
+    for i in range(2):
+        _check_rewards(data[i], enc, goals[i])
+    check_env_specs(env, tensordict=td)
+
+
+def test_fixed_goal_bad_input():
+    from tests.test_transforms import TinyConv
+    from trl_staterep.transforms import LatentDistanceReward
+
+    enc = TinyConv()
+    with pytest.raises(ValueError, match="not both"):
+        LatentDistanceReward(enc, goal=_goal_images(), goal_latent=torch.zeros(4))
+    with pytest.raises(ValueError, match="goal_latent must be a float tensor"):
+        LatentDistanceReward(enc, goal_latent=torch.zeros(5))
+    with pytest.raises(TypeError, match="goal must be a torch.Tensor"):
+        LatentDistanceReward(enc, goal=[[0, 1]])
+    with pytest.raises(ValueError, match="goal"):
+        LatentDistanceReward(enc, goal=torch.zeros(16, 16, 5, dtype=torch.uint8))

@@ -519,8 +519,10 @@ def test_goal_given_at_reset():
     td = env.rollout(3, tensordict=reset_td, auto_reset=False)
     d_next = (manual(enc, td["next", "pixels"]) - manual(enc, goal)).norm(dim=-1, keepdim=True)
     torch.testing.assert_close(td["next", "latent_reward"], -d_next)
+    # a goal given at reset stays the goal of later resets (issue 12); none ever given: error
+    fresh = TransformedEnv(make_base_env(goal_image=False), LatentDistanceReward(enc))
     with pytest.raises(KeyError, match="goal_pixels"):
-        env.reset()
+        fresh.reset()
 
 
 def test_per_env_goals_and_partial_reset():

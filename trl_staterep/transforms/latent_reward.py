@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -49,13 +50,18 @@ class LatentDistanceReward(Transform):
 
     Where the goal comes from, checked in this order at every reset:
 
-    1. ``goal_key`` in the tensordict given to ``reset`` (``env.reset(TensorDict(goal_pixels=
-       img))``). When the env does not produce ``goal_key`` itself, the transform registers it
-       in the state spec, so it reaches ``reset`` and is carried from step to step (a collector
-       keeps reusing the same goal after automatic resets);
-    2. ``goal_key`` in the env's reset output (an env that exposes a goal image, such as
-       PointMassPush);
-    3. ``goal_latent_key`` in the tensordict given to ``reset`` (a goal already encoded).
+    1. ``goal_key`` (an observation) or ``goal_latent_key`` (a latent) in the tensordict
+       given to ``reset`` (``env.reset(TensorDict(goal_pixels=img))``). When the env does not
+       produce ``goal_key`` itself, the transform registers it in the state spec, so it
+       reaches ``reset`` and is carried from step to step;
+    2. when the env does not produce ``goal_key``: the goal last given at a reset (1.). It
+       stays the goal of every later reset that gives none, so it survives the automatic
+       resets of ``rollout``, ``Collector``, ``SerialEnv`` / ``ParallelEnv`` and
+       ``check_env_specs`` (TorchRL's ``maybe_reset`` strips the tensordict given to
+       ``reset`` down to the ``"_reset"`` signals). Each transform instance keeps its own;
+    3. the fixed goal of the constructor (``goal=`` or ``goal_latent=``);
+    4. ``goal_key`` in the env's reset output (an env that exposes a goal image, such as
+       PointMassPush with ``goal_pixels=True``).
 
     The goal is encoded once per reset. Its latent (``goal_latent_key``) and the current
     distance (``distance_key``) are registered in the observation and state specs, so batched
@@ -86,6 +92,12 @@ class LatentDistanceReward(Transform):
         input_kind: ``"image"`` or ``"vector"``; by default the encoder's
             ``input_spec["kind"]``, else ``"image"``.
         latent_dim: latent size; by default ``encoder.latent_dim`` or one dummy forward.
+        goal: a fixed goal observation of ``in_key``'s form (e.g. a uint8 ``[H, W, C]``
+            image), encoded at each reset (so a trained encoder sees it anew); with a
+            batch shape it gives one goal per env. Also written under ``goal_key`` when the
+            env does not produce it.
+        goal_latent: a fixed goal latent ``[latent_dim]`` (or ``[*batch, latent_dim]``)
+            instead of ``goal``.
 
     Example:
         >>> import torch
@@ -117,6 +129,8 @@ class LatentDistanceReward(Transform):
         reward_key: NestedKey = "reward",
         input_kind: str | None = None,
         latent_dim: int | None = None,
+        goal: torch.Tensor | np.ndarray | None = None,
+        goal_latent: torch.Tensor | np.ndarray | None = None,
     ):
         if mode not in _MODES:
             raise ValueError(f"LatentDistanceReward: mode must be one of {_MODES}, got {mode!r}")
@@ -145,6 +159,40 @@ class LatentDistanceReward(Transform):
         self.scale = float(scale)
         self.replace_reward = replace_reward
         self.distance = distance
+        self._fixed_goal, self._fixed_latent = self._check_fixed_goal(goal, goal_latent)
+        # (goal observation or None, goal latent) last given at a reset, for later resets
+        self._given: tuple[torch.Tensor | None, torch.Tensor] | None = None
+
+    def _check_fixed_goal(self, goal, goal_latent):
+        if goal is not None and goal_latent is not None:
+            raise ValueError("LatentDistanceReward: give goal= or goal_latent=, not both")
+        out = []
+        for name, value in (("goal", goal), ("goal_latent", goal_latent)):
+            if value is None:
+                out.append(None)
+                continue
+            if isinstance(value, np.ndarray):
+                value = torch.from_numpy(np.ascontiguousarray(value))
+            if not isinstance(value, torch.Tensor):
+                raise TypeError(
+                    f"LatentDistanceReward: {name} must be a torch.Tensor or numpy array, "
+                    f"got {type(value).__name__}"
+                )
+            if name == "goal":
+                self._caller.event_shape(value.shape, value.dtype, "goal")
+            else:
+                dim = self._caller.latent_dim
+                if not value.dtype.is_floating_point or value.ndim < 1 or (
+                    dim is not None and value.shape[-1] != dim
+                ):
+                    raise ValueError(
+                        f"LatentDistanceReward: goal_latent must be a float tensor "
+                        f"[*batch, latent_dim]{f' with latent_dim={dim}' if dim else ''}, "
+                        f"got {value.dtype} of shape {list(value.shape)}"
+                    )
+                value = value.float()
+            out.append(value.detach().clone())
+        return tuple(out)
 
     @property
     def latent_dim(self) -> int | None:
@@ -180,7 +228,22 @@ class LatentDistanceReward(Transform):
             )
         return value
 
-    def _goal_latent(self, *sources: TensorDictBase) -> torch.Tensor:
+    def _fixed_goal_latent(self) -> torch.Tensor | None:
+        if self._fixed_latent is not None:
+            return self._fixed_latent
+        if self._fixed_goal is not None:
+            return self.encode(self._fixed_goal, "goal")
+        return None
+
+    def _no_goal(self) -> KeyError:
+        return KeyError(
+            f"LatentDistanceReward: no goal found: pass the goal observation to reset under "
+            f"{_key_str(self.goal_key)} (or its latent under {_key_str(self.goal_latent_key)}), "
+            f"give a fixed goal (LatentDistanceReward(..., goal=image) or goal_latent=z), "
+            f"or use an env that outputs {_key_str(self.goal_key)}"
+        )
+
+    def _goal_latent(self, *sources: TensorDictBase, remembered: bool = False) -> torch.Tensor:
         for td in sources:
             goal = td.get(self.goal_key, None)
             if goal is not None:
@@ -189,11 +252,42 @@ class LatentDistanceReward(Transform):
             z_goal = td.get(self.goal_latent_key, None)
             if z_goal is not None:
                 return z_goal
-        raise KeyError(
-            f"LatentDistanceReward: no goal found: pass the goal observation to reset under "
-            f"{_key_str(self.goal_key)} (or its latent under {_key_str(self.goal_latent_key)}), "
-            f"or use an env that outputs {_key_str(self.goal_key)}"
-        )
+        fixed = self._fixed_goal_latent()
+        if fixed is not None:
+            return fixed
+        if remembered and self._given is not None:
+            return self._given[1]
+        raise self._no_goal()
+
+    def _reset_goal(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> tuple[torch.Tensor | None, torch.Tensor, bool]:
+        """``(goal observation or None, goal latent, whether it was given to this reset)``."""
+        env_goal = tensordict_reset.get(self.goal_key, None)
+        goal = tensordict.get(self.goal_key, None)
+        if goal is not None:
+            return goal, self.encode(goal, self.goal_key), True
+        if env_goal is None:
+            z_goal = tensordict.get(self.goal_latent_key, None)
+            if z_goal is not None:
+                return None, z_goal, True
+            if self._given is not None:
+                return (*self._given, False)
+        fixed = self._fixed_goal_latent()
+        if fixed is not None:
+            return self._fixed_goal, fixed, False
+        if env_goal is not None:
+            return env_goal, self.encode(env_goal, self.goal_key), False
+        raise self._no_goal()
+
+    def _batched(self, value: torch.Tensor, shape: torch.Size, what: str) -> torch.Tensor:
+        try:
+            return torch.broadcast_to(value, shape)
+        except RuntimeError as err:
+            raise ValueError(
+                f"LatentDistanceReward: the {what} of shape {list(value.shape)} does not fit "
+                f"the env's batch (needs {list(shape)})"
+            ) from err
 
     @staticmethod
     def _like(value: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
@@ -218,8 +312,10 @@ class LatentDistanceReward(Transform):
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        z_goal = self._goal_latent(tensordict, tensordict_reset)
+        env_has_goal = self.goal_key in tensordict_reset.keys(True, True)
+        goal, z_goal, given = self._reset_goal(tensordict, tensordict_reset)
         z = self.encode(self._get(tensordict_reset, self.in_key, "observation"), self.in_key)
+        z_goal = self._batched(z_goal.to(z.device), z.shape, "goal latent")
         d = self.latent_distance(z, z_goal)
         reset = tensordict.get("_reset", None)
         if reset is not None and tensordict_reset.batch_dims:
@@ -232,9 +328,13 @@ class LatentDistanceReward(Transform):
                     z_goal = torch.where(mask, z_goal, old_goal.to(z_goal.device))
                 if old_d is not None:
                     d = torch.where(mask, d, old_d.to(d.device))
-        goal = tensordict.get(self.goal_key, None)
-        if goal is not None and self.goal_key not in tensordict_reset.keys(True, True):
+        if goal is not None and not env_has_goal:
+            event = goal.shape[goal.ndim - self._caller.event_ndim :]
+            goal = self._batched(goal, (*tensordict_reset.batch_size, *event), "goal")
             tensordict_reset.set(self.goal_key, goal)
+        if given:
+            # kept for the resets that give no goal (TorchRL's automatic resets strip it)
+            self._given = (None if goal is None else goal.clone(), z_goal.detach().clone())
         tensordict_reset.set(self.goal_latent_key, z_goal)
         tensordict_reset.set(self.distance_key, d)
         tensordict_reset.set(self.out_key, torch.zeros_like(d))
@@ -248,7 +348,7 @@ class LatentDistanceReward(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         z_goal = tensordict.get(self.goal_latent_key, None)
         if z_goal is None:
-            z_goal = self._goal_latent(tensordict)
+            z_goal = self._goal_latent(tensordict, remembered=True)
         d_prev = tensordict.get(self.distance_key, None)
         if d_prev is None and self.mode == "potential":
             obs = self._get(tensordict, self.in_key, "observation")
@@ -325,7 +425,7 @@ class LatentDistanceReward(Transform):
             state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
         state_spec[self.goal_latent_key] = specs[self.goal_latent_key]
         state_spec[self.distance_key] = specs[self.distance_key]
-        if self.goal_key not in parent_obs.keys(True, True):
+        if self.goal_key not in parent_obs.keys(True, True) and self._fixed_latent is None:
             # the goal is given at reset: declare it so reset receives it
             state_spec[self.goal_key] = parent_obs[self.in_key].clone()
         input_spec["full_state_spec"] = state_spec
