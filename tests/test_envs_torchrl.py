@@ -284,3 +284,20 @@ def test_fixed_goal_bad_input():
         LatentDistanceReward(enc, goal=[[0, 1]])
     with pytest.raises(ValueError, match="goal"):
         LatentDistanceReward(enc, goal=torch.zeros(16, 16, 5, dtype=torch.uint8))
+
+
+def test_torch_stack_versions_are_bounded_to_tested_releases():
+    """torchrl / tensordict / torch ranges have upper bounds and hold what is installed."""
+    tomllib = pytest.importorskip("tomllib")
+    from importlib.metadata import version
+
+    from packaging.requirements import Requirement
+
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        deps = {
+            r.name: r for r in map(Requirement, tomllib.load(f)["project"]["dependencies"])
+        }
+    for name in ("torch", "torchrl", "tensordict"):
+        spec = deps[name].specifier
+        assert any(s.operator == "<" for s in spec), f"{name} has no upper bound: {spec}"
+        assert spec.contains(version(name), prereleases=True), (name, version(name), spec)
