@@ -63,6 +63,10 @@ settling steps per object, full renders -- for A/B checks):
   colour level in 82 frames at 128x128). Frames are rendered only when needed.
 - Each instance owns its pybullet clients (several envs per process work) and all
   randomness comes from ``reset(seed=...)`` (``self.np_random``), none from global state.
+- pybullet frees a removed body's collision meshes only in ``resetSimulation``, so a world
+  that has loaded ``_MAX_WORLD_LOADS`` objects is reset and built again as the constructor
+  built it (``world_rebuilds`` counts them): memory stays flat over thousands of resets
+  and the frames are those of a fresh env.
 
 Observation (``obs_mode``): ``"pixels"`` (default, as the original) is the uint8 HxWx3
 camera image; ``"state"`` is a float32 proprioceptive vector ``[ee_x, ee_y, ee_z,
@@ -79,9 +83,12 @@ rendering twice: with the default mode the TorchRL env has just ``pixels``; with
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import glob
 import math
 import os
+import sys
 import time
 from typing import Any
 
@@ -123,8 +130,9 @@ MAX_IMAGE_SIZE = 1024
 _RENDER_MODES = (None, "rgb_array", "human")
 _RENDER_MODES_LISTED = ("rgb_array", "human")
 # Object loads after which a world is built afresh (see KukaGraspEnv._rebuild_if_grown):
-# ~8 MB of meshes at most per world; a rebuild costs ~0.15 s, about one reset, every 20.
-_MAX_WORLD_LOADS = 200
+# every 20 resets of 5 objects; the arm world's rebuild costs ~0.15 s (about half a reset),
+# and RSS then saws between +2 and +11 MB (200 loads: up to +23 MB).
+_MAX_WORLD_LOADS = 100
 
 _DISCRETE_HH = (  # height hack: dz = -dv always
     (0, -1, 1, 0, 0, 0, 0),
@@ -163,6 +171,27 @@ def object_files(urdf_root: str = DEFAULT_URDF_ROOT, is_test: bool = False) -> l
     """
     pattern = "random_urdfs/*0/*.urdf" if is_test else "random_urdfs/*[1-9]/*.urdf"
     return sorted(glob.glob(os.path.join(urdf_root, pattern)))
+
+
+def _release_freed_memory() -> None:
+    # glibc keeps the many small blocks a world rebuild frees in its heap, where later loads
+    # reuse them only in part; malloc_trim hands the free pages back to the system.
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+def _load_libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim  # noqa: B018 - glibc only (not musl)
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+_LIBC = _load_libc()
 
 
 def _at_rest(old: tuple, new: tuple) -> bool:
@@ -574,19 +603,25 @@ class KukaGraspEnv(gym.Env):
         ``removeBody`` (bullet3 issues 1807, 3319), so every object loaded and removed costs
         its meshes (~40 kB for a random_urdfs object): ~0.6 MB per reset of 5 objects in two
         worlds. After ``_MAX_WORLD_LOADS`` loads a world is reset and built again the way
-        the constructor built it, which releases them; the static bodies, the saved start
-        state and so every later frame are the same as in a fresh env.
+        the constructor built it, which releases them (and glibc is asked to hand the freed
+        pages back); the static bodies, the saved start state and so every later frame are
+        the same as in a fresh env.
         """
+        rebuilt = False
         if self._settle_world_loads >= _MAX_WORLD_LOADS:
             p.resetSimulation(physicsClientId=self._settle_client)
             self._build_settle_world()
             self.world_rebuilds += 1
+            rebuilt = True
         if self._arm_world_loads >= _MAX_WORLD_LOADS:
             p.resetSimulation(physicsClientId=self._client)
             self._object_uids = []
             self._layers = None  # body colours and layers belong to the old world
             self._build_world()
             self.world_rebuilds += 1
+            rebuilt = True
+        if rebuilt:
+            _release_freed_memory()
 
     def _build_static(self, c: int) -> list[int]:
         root, mc = self._urdf_root, self._shortcuts
