@@ -186,6 +186,38 @@ def test_ppo_iterations_change_weights_and_log(tmp_path):
     assert Path(res.checkpoint).is_file()
 
 
+def _seeded_run(seed: int, **extra):
+    """A tiny pixel-CNN run: its final weights and every logged loss."""
+    torch.manual_seed(seed)  # the models' initial weights
+    m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+    log = ListLogger()
+    train_ppo(env_fn, m.actor, m.critic, {**TINY, "seed": seed, **extra}, log, progress=False)
+    losses = [(step, {k: v for k, v in row.items() if k.startswith("train/")}) for step, row in log.rows]
+    return params(m.actor) + params(m.critic), losses
+
+
+def _same_weights(a, b) -> bool:
+    return len(a) == len(b) and all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_same_seed_gives_bit_identical_runs():
+    """Issue 12.7: the first episode was unseeded (the collector reset before set_seed)."""
+    w0, l0 = _seeded_run(0)
+    w1, l1 = _seeded_run(0)
+    assert _same_weights(w0, w1)
+    assert l0 == l1 and l0[-1][1]["train/loss_critic"] > 0
+    w2, l2 = _seeded_run(1)
+    assert not _same_weights(w0, w2) and l0 != l2
+
+
+@pytest.mark.slow
+def test_same_seed_gives_bit_identical_runs_with_collector_processes():
+    extra = {"backend": "process", "num_collectors": 2}
+    w0, l0 = _seeded_run(0, **extra)
+    w1, l1 = _seeded_run(0, **extra)
+    assert _same_weights(w0, w1) and l0 == l1
+
+
 def test_lr_and_clip_annealing():
     m = make_ppo_models(env_fn(), "mlp_pixels")
     log = ListLogger()

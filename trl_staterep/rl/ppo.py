@@ -941,6 +941,11 @@ def train_ppo(
     collector = _make_collector(env_factory, actor, cfg, device, remaining)
     # A resumed run must not replay the episodes of the first batches.
     collector.set_seed(cfg.seed + 1_000_003 * batches)
+    if cfg.backend == "direct":
+        # The collector reset its env when it was built, before it had a seed, so the first
+        # episode would start from an unseeded state (two same-seed runs then differ); reset
+        # it again from the seeded env. Multi-process collectors reset after seeding.
+        collector.reset()
     update_keys = _update_keys(loss_module, advantage, aux_loss, trunk)
     # GAE reads the values StepValues computes (one critic pass over the distinct frames)
     # when the batch's layout allows it, else runs the critic itself.
