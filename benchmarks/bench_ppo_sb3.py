@@ -124,8 +124,8 @@ def frozen_encoder(seed: int = 0) -> nn.Module:
 
 
 def run_ours(env: str, frames: int, args, num_envs: int) -> float:
+    from trl_staterep.rl.loop import train_ppo
     from trl_staterep.rl.models import make_ppo_models
-    from trl_staterep.rl.ppo import train_ppo
 
     env_fn = TorchRLEnvFn(env, frozen_encoder(), num_envs)
     models = make_ppo_models(env_fn(), "latent")

@@ -8,7 +8,7 @@ each epoch) on KukaGrasp's 48x48 frames, timed one after the other in one proces
   and every next state (TorchRL's defaults; train_ppo before session 5);
 - ``shared``: ``train_ppo(..., operator=...)``: the trunk runs once per minibatch, the loss
   is built on the heads and the VAE loss reuses the trunk's posterior;
-- ``shared+values``: also :class:`~trl_staterep.rl.ppo.StepValues`, which gives GAE the
+- ``shared+values``: also :class:`~trl_staterep.rl.advantage.StepValues`, which gives GAE the
   next-state values by shifting the state values (the critic runs only on the next states
   that end an episode or the batch).
 
@@ -26,16 +26,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from trl_staterep.modules.builder import build_decoder, build_encoder
 from trl_staterep.objectives.vae import VAELoss
+from trl_staterep.rl.advantage import StepValues
+from trl_staterep.rl.advantage import make_gae as _gae
+from trl_staterep.rl.collection import add_episode_stats
+from trl_staterep.rl.config import PPOConfig
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.models import make_ppo_models
-from trl_staterep.rl.ppo import (
-    PPOConfig,
-    RepresentationAuxLoss,
-    StepValues,
-    _gae,
-    add_episode_stats,
-    make_ppo_loss,
-)
+from trl_staterep.rl.update import RepresentationAuxLoss, make_ppo_loss
 
 
 def main() -> None:

@@ -67,11 +67,13 @@ from trl_staterep.modules import (
     save_encoder,
 )
 from trl_staterep.objectives.vae import VAELoss
+from trl_staterep.rl.config import PPOConfig, resolve_device
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import evaluate_policy
 from trl_staterep.rl.frames import FrameSink, open_complete_dataset
+from trl_staterep.rl.loop import train_ppo
 from trl_staterep.rl.models import make_ppo_models
-from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, resolve_device, train_ppo
+from trl_staterep.rl.update import RepresentationAuxLoss
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
 from trl_staterep.training.datasets import collect_frames
 from trl_staterep.training.visuals import reconstruct, reconstruction_figure

@@ -15,9 +15,12 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
+from torchrl.objectives import ClipPPOLoss
 
 from trl_staterep.modules import build_decoder, build_encoder, save_encoder
 from trl_staterep.objectives.vae import VAELoss
+from trl_staterep.rl.collection import add_episode_stats
+from trl_staterep.rl.config import PPOConfig
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import (
     bootstrap_interval,
@@ -29,15 +32,9 @@ from trl_staterep.rl.evaluation import (
     wilson_interval,
 )
 from trl_staterep.rl.frames import FrameSink
+from trl_staterep.rl.loop import load_ppo_checkpoint, train_ppo
 from trl_staterep.rl.models import NatureCNN, make_ppo_models
-from trl_staterep.rl.ppo import (
-    PPOConfig,
-    RepresentationAuxLoss,
-    add_episode_stats,
-    load_ppo_checkpoint,
-    make_ppo_loss,
-    train_ppo,
-)
+from trl_staterep.rl.update import RepresentationAuxLoss, make_ppo_loss
 from trl_staterep.transforms.encoder import EncoderTransform
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -271,8 +268,8 @@ def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():
         env = env_fn()
         m = make_ppo_models(env, "finetune", encoder=enc)
         td, _ = collected_batch(m, env)
-        loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(separate_losses=detach))
-        out = loss(td)
+        loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=detach), operator=m.operator)
+        out = loss(m.operator.module[0](td))
         out["loss_critic"].backward(retain_graph=True)
         critic_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
         assert (critic_grad == 0.0) == detach
@@ -280,6 +277,29 @@ def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():
         out["loss_objective"].backward()
         policy_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
         assert policy_grad > 0.0
+
+
+def test_old_ppo_module_still_exports_the_public_names():
+    import trl_staterep.rl.ppo as old
+
+    assert old.train_ppo is train_ppo and old.PPOConfig is PPOConfig
+    assert old.RepresentationAuxLoss is RepresentationAuxLoss and old.make_ppo_loss is make_ppo_loss
+    for name in old.__all__:
+        assert getattr(old, name) is not None
+
+
+def test_critic_detach_is_one_key_and_needs_the_shared_trunk():
+    """critic_detach is the one name; the old separate_losses key is read as it."""
+    with pytest.warns(DeprecationWarning, match="separate_losses"):
+        assert PPOConfig.from_dict({"separate_losses": True}).critic_detach is True
+    with pytest.raises(ValueError, match="disagree"):
+        PPOConfig.from_dict({"separate_losses": True, "critic_detach": False})
+    assert "separate_losses" not in PPOConfig().to_dict()
+    m = make_ppo_models(env_fn(), "finetune", encoder=tiny_encoder())
+    with pytest.raises(ValueError, match="needs operator="):
+        make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=True))
+    loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=True), operator=m.operator)
+    assert loss.separate_losses is False  # one mechanism: the detach in front of the value head
 
 
 def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
@@ -290,7 +310,8 @@ def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
     e0, d0 = params(enc), params(dec)
     log = ListLogger()
     train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 1e-3, "encoder_lr": 1e-3,
-              "separate_losses": True}, log, aux, encoder=enc, progress=False)
+              "critic_detach": True}, log, aux, encoder=enc, operator=m.operator,
+              progress=False)
     assert changed(e0, enc) and changed(d0, dec)
     assert "train/aux_loss_reconstruction" in log.rows[-1][1]
 
@@ -316,7 +337,7 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
     kw = {"encoder": enc} if arch == "finetune" else {"cnn": SMALL_CNN}
     m = make_ppo_models(env, arch, **kw)
     td, _ = collected_batch(m, env)
-    cfg = PPOConfig(separate_losses=detach)
+    cfg = PPOConfig(critic_detach=detach)
     aux_full = aux_shared = None
     if arch == "finetune":
         assert m.posterior_keys == ("latent", "latent_scale")
@@ -328,7 +349,10 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
         t = loss_td["loss_objective"] + loss_td["loss_critic"] + loss_td["loss_entropy"]
         return t if aux_td is None else t + 1e-3 * (aux_td["loss_reconstruction"] + aux_td["loss_kl"])
 
-    full, _ = make_ppo_loss(m.actor, m.critic, cfg)
+    # The reference: TorchRL's own loss on the full networks (its separate_losses stops the
+    # critic term at the parameters the critic shares with the actor).
+    full = ClipPPOLoss(m.actor, m.critic, clip_epsilon=0.2, entropy_coeff=0.0, critic_coeff=0.5,
+                       loss_critic_type="l2", normalize_advantage=True, separate_losses=detach)
     torch.manual_seed(1)
     batch = td.clone()
     total(full(batch), aux_full(batch) if aux_full else None).backward()
@@ -348,7 +372,7 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
 
 
 def test_shared_trunk_training_keeps_the_optimiser_order_and_trains_everything():
-    from trl_staterep.rl.ppo import _param_groups
+    from trl_staterep.rl.update import param_groups as _param_groups
 
     cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
     enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
@@ -431,7 +455,8 @@ def test_gae_matches_the_per_step_recursion():
 
 def test_step_values_reuse_the_next_frames_and_give_gae_the_same_answer():
     """GAE on StepValues (one critic pass over distinct frames) = GAE running the critic."""
-    from trl_staterep.rl.ppo import StepValues, _gae
+    from trl_staterep.rl.advantage import StepValues
+    from trl_staterep.rl.advantage import make_gae as _gae
 
     m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
     td, _ = collected_batch(m, env_fn(), n=48)
@@ -456,7 +481,7 @@ def test_step_values_reuse_the_next_frames_and_give_gae_the_same_answer():
 
 def test_updates_keep_only_the_keys_the_losses_read():
     """Frozen latents: the frames are dropped before the replay buffer; finetune keeps them."""
-    from trl_staterep.rl.ppo import _update_keys
+    from trl_staterep.rl.update import update_keys as _update_keys
 
     env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
     m = make_ppo_models(env, "latent")

@@ -2,7 +2,9 @@
 
 - :mod:`~trl_staterep.rl.models` -- ``make_ppo_models``: pixel CNN / raw-pixel MLP / latent
   MLP / fine-tuned shared encoder (``ActorValueOperator``), TanhNormal policies.
-- :mod:`~trl_staterep.rl.ppo` -- ``PPOConfig`` and ``train_ppo``: TorchRL ``Collector``, GAE
+- :mod:`~trl_staterep.rl.config` (``PPOConfig``), :mod:`~trl_staterep.rl.collection`,
+  :mod:`~trl_staterep.rl.advantage`, :mod:`~trl_staterep.rl.update` (``PPOUpdate``) and
+  :mod:`~trl_staterep.rl.loop` (``train_ppo``): TorchRL ``Collector``, GAE
   each epoch, ``ClipPPOLoss``, auxiliary-loss hook, atomic checkpoints and resume.
 - :mod:`~trl_staterep.rl.evaluation` -- ``evaluate_policy`` (deterministic),
   ``evaluate_gym_policy`` (reference policies on gymnasium envs) and Wilson / t / bootstrap

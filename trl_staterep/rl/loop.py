@@ -1,0 +1,333 @@
+"""``train_ppo``: the TorchRL PPO loop (collector -> GAE each epoch -> replay buffer ->
+:class:`~trl_staterep.rl.update.PPOUpdate` per minibatch) with checkpoints and resume.
+
+The loop follows TorchRL's ``sota-implementations/ppo`` recipes: a ``Collector`` gathers
+``frames_per_batch`` frames, then for each of ``epochs`` epochs GAE is recomputed with the
+current critic, the batch goes into a ``TensorDictReplayBuffer(LazyTensorStorage,
+SamplerWithoutReplacement)`` and every minibatch takes one update step. Where the gradients
+go is decided by the update object alone (:mod:`trl_staterep.rl.update`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from trl_staterep.modules.checkpoint import atomic_torch_save
+from trl_staterep.rl.advantage import StepValues, make_gae
+from trl_staterep.rl.collection import EpisodeStatsEnvFactory, episode_metrics, make_collector
+from trl_staterep.rl.config import PPOConfig, resolve_device
+from trl_staterep.rl.update import PPOUpdate, add_metrics
+
+__all__ = ["CHECKPOINT_NAME", "PPOResult", "load_ppo_checkpoint", "train_ppo"]
+
+CHECKPOINT_FORMAT = "trl_staterep.ppo"
+CHECKPOINT_NAME = "ppo_last.pt"
+
+
+@dataclass
+class PPOResult:
+    """What :func:`train_ppo` returns.
+
+    Attributes:
+        frames: env frames collected in total (resumed runs included).
+        batches: PPO batches done.
+        updates: gradient steps done.
+        checkpoint: path of the last checkpoint, or None.
+        last_metrics: the metrics logged for the last batch.
+        frames_per_second: frames / wall-clock seconds of this call (collect + update).
+    """
+
+    frames: int
+    batches: int
+    updates: int
+    checkpoint: str | None
+    last_metrics: dict[str, float] = field(default_factory=dict)
+    frames_per_second: float = float("nan")
+
+
+def _cpu_state(module: nn.Module) -> dict[str, Any]:
+    # Extra state (e.g. a loss's schedule step) is plain data and stays as it is.
+    return {
+        k: v.detach().cpu() if isinstance(v, torch.Tensor) else v
+        for k, v in module.state_dict().items()
+    }
+
+
+def load_ppo_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """Read a checkpoint written by :func:`train_ppo`.
+
+    Returns:
+        The payload: ``actor``, ``critic``, ``aux`` and ``optimizer`` state dicts, ``frames``,
+        ``batches``, ``updates``, ``logger_step``, ``config``, ``rng``.
+
+    Raises:
+        FileNotFoundError: no file.
+        ValueError: an unreadable file or one that is not a PPO checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"load_ppo_checkpoint: no PPO checkpoint at {str(path)!r}")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises several types for a corrupt file
+        raise ValueError(f"load_ppo_checkpoint: {str(path)!r} is not readable: {err}") from err
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"load_ppo_checkpoint: {str(path)!r} is not a trl_staterep PPO checkpoint")
+    return payload
+
+
+def _load_module(module: nn.Module, state: Mapping[str, Any], what: str, path: Path) -> None:
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        raise ValueError(
+            f"train_ppo: the checkpoint {str(path)!r} does not fit this run's {what} (were the "
+            f"models built with another architecture, encoder or latent size?): {err}"
+        ) from err
+
+
+def train_ppo(
+    env_fn: Callable[[], Any],
+    actor,
+    critic,
+    cfg: PPOConfig | Mapping[str, Any],
+    logger=None,
+    aux_loss: Callable[[TensorDictBase], TensorDictBase] | None = None,
+    *,
+    encoder: nn.Module | None = None,
+    checkpoint_dir: str | os.PathLike | None = None,
+    resume: bool = False,
+    on_batch: Callable[[TensorDictBase], None] | None = None,
+    evaluate: Callable[[int], Mapping[str, float]] | None = None,
+    eval_every: int = 0,
+    extra_checkpoint: Mapping[str, Any] | None = None,
+    progress: bool = True,
+    operator=None,
+) -> PPOResult:
+    """Train ``actor`` and ``critic`` with clipped PPO on envs made by ``env_fn``.
+
+    Args:
+        env_fn: picklable callable returning a TorchRL env whose observations the actor reads
+            (e.g. with an ``EncoderTransform`` for frozen latents). ``episode_reward`` and
+            ``step_count`` are added when missing.
+        actor: a ``ProbabilisticActor`` writing ``action`` and ``action_log_prob``.
+        critic: a value module writing ``state_value``.
+        cfg: a :class:`~trl_staterep.rl.config.PPOConfig` or a mapping of its fields.
+        logger: anything with ``log_scalars(metrics, step)`` (a ``RunLogger``), or None.
+            Metrics: ``train/...`` (reward, episode_length, success_rate, episodes,
+            loss_objective, loss_critic, loss_entropy, entropy, kl_approx, clip_fraction,
+            explained_variance, aux_loss_*, lr, clip_epsilon, grad_norm, frames) and
+            ``time/...`` (collect, update, frames_per_s, elapsed), at step = frames.
+        aux_loss: callable ``minibatch -> TensorDict`` whose ``loss_*`` entries are added to
+            the PPO loss (times ``cfg.aux_loss_weight``) on the same minibatch; an
+            ``nn.Module``'s own parameters are trained too (at ``cfg.encoder_lr``).
+        encoder: the fine-tuned encoder (its parameters use ``cfg.encoder_lr``).
+        checkpoint_dir: folder for ``ppo_last.pt`` (written atomically every
+            ``cfg.checkpoint_every`` batches and at the end); None writes none.
+        resume: continue from ``checkpoint_dir/ppo_last.pt`` when it exists (weights,
+            optimiser, frame/update counters, RNG), collecting only the remaining frames.
+        on_batch: called with every collected batch before the updates (e.g. to append the
+            frames to a dataset).
+        evaluate: called as ``evaluate(frames)`` every ``eval_every`` batches (and after the
+            last one); the returned scalars (e.g. ``eval/mean_reward``) are logged at that step.
+        eval_every: batches between ``evaluate`` calls (0: never).
+        extra_checkpoint: plain data stored in the checkpoint beside the weights.
+        progress: show a tqdm bar.
+        operator: the ``ActorValueOperator`` that ``actor`` and ``critic`` view (shared-trunk
+            models, ``PPOModels.operator``): each minibatch then runs the trunk once and the
+            PPO loss and ``aux_loss`` read its output (see
+            :class:`~trl_staterep.rl.update.PPOUpdate`), instead of the actor, the critic and
+            the auxiliary loss each running the encoder. Same gradients; about half the
+            update time of a fine-tuned conv encoder. ``critic_detach`` with shared models
+            needs it.
+
+    Returns:
+        A :class:`PPOResult`.
+
+    Raises:
+        FloatingPointError: a NaN/inf loss; the message names the step (frames collected),
+            the batch/epoch/update and the last good checkpoint. No update is applied.
+        ValueError: a bad config, or a checkpoint that does not fit the models.
+        FileExistsError: a checkpoint exists in ``checkpoint_dir`` and ``resume`` is False.
+        ImportError: ``backend="ray"`` without ray installed.
+
+    Example:
+        >>> from trl_staterep.envs import make_env
+        >>> from trl_staterep.rl.models import make_ppo_models
+        >>> env_fn = lambda: make_env("PointMassPush", image_size=36)
+        >>> m = make_ppo_models(env_fn(), "cnn")
+        >>> res = train_ppo(env_fn, m.actor, m.critic, {"total_frames": 64,
+        ...     "frames_per_batch": 32, "minibatch_size": 16, "epochs": 1}, progress=False)
+        >>> res.frames
+        64
+    """
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+    from tqdm.auto import tqdm
+
+    cfg = PPOConfig.from_dict(cfg)
+    device = resolve_device(cfg.device)
+    actor, critic = actor.to(device), critic.to(device)
+    if isinstance(aux_loss, nn.Module):
+        aux_loss.to(device)
+    torch.manual_seed(cfg.seed)
+    operator = operator.to(device) if operator is not None else None
+    update = PPOUpdate(actor, critic, cfg, operator=operator, aux_loss=aux_loss, encoder=encoder)
+    aux_module = aux_loss if isinstance(aux_loss, nn.Module) else None
+    modules = {"actor": actor, "critic": critic, "aux": aux_module}
+
+    ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir is not None else None
+    frames, batches, updates = _resume(ckpt_path, resume, modules, update.optimizer, device)
+    last_ckpt = str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
+    total_updates = cfg.num_batches * cfg.updates_per_batch
+    remaining = cfg.total_frames - frames
+    if remaining <= 0:
+        return PPOResult(frames, batches, updates, last_ckpt)
+
+    def save() -> str | None:
+        if ckpt_path is None:
+            return None
+        counters = {"frames": frames, "batches": batches, "updates": updates}
+        _save(ckpt_path, modules, update.optimizer, counters, cfg, extra_checkpoint)
+        return str(ckpt_path)
+
+    if not isinstance(env_fn, EpisodeStatsEnvFactory):
+        env_fn = EpisodeStatsEnvFactory(env_fn)
+    collector = make_collector(env_fn, actor, cfg, device, remaining)
+    # A resumed run must not replay the episodes of the first batches.
+    collector.set_seed(cfg.seed + 1_000_003 * batches)
+    if cfg.backend == "direct":
+        # The collector reset its env when it was built, before it had a seed, so the first
+        # episode would start from an unseeded state (two same-seed runs then differ); reset
+        # it again from the seeded env. Multi-process collectors reset after seeding.
+        collector.reset()
+    keep = update.update_keys()
+    # GAE reads the values StepValues computes (one critic pass over the distinct frames)
+    # when the batch's layout allows it, else runs the critic itself.
+    step_values, gae_on_values = StepValues(critic), make_gae(cfg, None)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=cfg.minibatch_size,
+    )
+    bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", desc="PPO",
+               disable=not progress, dynamic_ncols=True)
+    start = t_collect0 = time.perf_counter()
+    new_frames = 0
+    metrics: dict[str, float] = {}
+    try:
+        for data in collector:
+            t_collect = time.perf_counter() - t_collect0
+            n = data.numel()
+            frames += n
+            new_frames += n
+            if on_batch is not None:
+                on_batch(data)
+            metrics = episode_metrics(data, cfg.success_threshold)
+            reuse = step_values.plan(data)
+            if keep is not None:
+                data = data.select(*keep, strict=False)
+            t_update0 = time.perf_counter()
+            sums: dict[str, float] = {}
+            count = 0
+            for epoch in range(cfg.epochs):
+                with torch.no_grad():
+                    data = gae_on_values(step_values(data)) if reuse else update.advantage(data)
+                buffer.extend(data.reshape(-1))
+                for k, batch in enumerate(buffer):
+                    update.anneal(1.0 - updates / total_updates)
+                    where = {"frames": frames, "batch": batches + 1, "epoch": epoch + 1,
+                             "minibatch": k + 1, "update": updates + 1, "checkpoint": last_ckpt}
+                    add_metrics(sums, update.step(batch, where))
+                    updates += 1
+                    count += 1
+            collector.update_policy_weights_()
+            batches += 1
+            t_update = time.perf_counter() - t_update0
+            metrics.update({k: v / max(count, 1) for k, v in sums.items()})
+            metrics.update({
+                "train/lr": update.optimizer.param_groups[0]["lr"],
+                "train/clip_epsilon": float(update.loss.clip_epsilon),
+                "train/frames": float(frames),
+                "time/collect": t_collect,
+                "time/update": t_update,
+                "time/frames_per_s": n / max(t_collect + t_update, 1e-9),
+                "time/elapsed": time.perf_counter() - start,
+            })
+            last_batch = frames >= cfg.total_frames
+            if evaluate is not None and eval_every and (batches % eval_every == 0 or last_batch):
+                metrics.update({k: float(v) for k, v in evaluate(frames).items()})
+            if logger is not None:
+                metrics = {k: v for k, v in metrics.items() if math.isfinite(v)}
+                logger.log_scalars(metrics, step=frames)
+            if cfg.checkpoint_every and batches % cfg.checkpoint_every == 0:
+                last_ckpt = save()
+            bar.update(n)
+            shown = ("train/reward", "train/success_rate", "time/frames_per_s")
+            bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in metrics.items()
+                             if k in shown}, refresh=False)
+            t_collect0 = time.perf_counter()
+    finally:
+        bar.close()
+        collector.shutdown()
+    last_ckpt = save() or last_ckpt
+    elapsed = time.perf_counter() - start
+    return PPOResult(frames, batches, updates, last_ckpt, metrics, new_frames / max(elapsed, 1e-9))
+
+
+def _resume(
+    path: Path | None, resume: bool, modules: Mapping[str, nn.Module | None], optimizer,
+    device: torch.device,
+) -> tuple[int, int, int]:
+    """Load ``path`` into the modules and optimiser when resuming: ``(frames, batches, updates)``."""
+    if resume and path is None:
+        raise ValueError("train_ppo: resume=True needs a checkpoint_dir")
+    if path is None or not path.exists():
+        return 0, 0, 0
+    if not resume:
+        raise FileExistsError(
+            f"train_ppo: {str(path)!r} already exists; pass resume=True to continue that "
+            "run, or choose another checkpoint_dir"
+        )
+    state = load_ppo_checkpoint(path, map_location=device)
+    what = {"actor": "actor", "critic": "critic", "aux": "auxiliary loss"}
+    for key, module in modules.items():
+        if module is not None and (key != "aux" or state.get("aux") is not None):
+            _load_module(module, state[key], what[key], path)
+    try:
+        optimizer.load_state_dict(state["optimizer"])
+    except ValueError as err:
+        raise ValueError(
+            f"train_ppo: the optimiser state in {str(path)!r} does not fit this run's "
+            f"parameter groups: {err}"
+        ) from err
+    torch.set_rng_state(state["rng"])
+    return int(state["frames"]), int(state["batches"]), int(state["updates"])
+
+
+def _save(
+    path: Path, modules: Mapping[str, nn.Module | None], optimizer, counters: Mapping[str, int],
+    cfg: PPOConfig, extra: Mapping[str, Any] | None,
+) -> None:
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": 1,
+        **{k: (_cpu_state(m) if m is not None else None) for k, m in modules.items()},
+        "optimizer": optimizer.state_dict(),
+        **counters,
+        "logger_step": counters["frames"],
+        "config": cfg.to_dict(),
+        "rng": torch.get_rng_state(),
+        "extra": dict(extra) if extra is not None else None,
+    }
+    atomic_torch_save(payload, path)
