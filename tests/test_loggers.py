@@ -33,3 +33,51 @@ def test_run_logger_rejects_nan_and_unknown_backends(tmp_path):
         log.log_scalars({"train/loss": float("nan")}, step=7)
     with pytest.raises(ValueError, match="unknown backends"):
         RunLogger(tmp_path, "x", backends=("mlflowz",))
+
+
+def _rows(tmp_path, name="train/loss.csv"):
+    return [tuple(r) for r in csv.reader(open(next((tmp_path / "csv").rglob(name))))]
+
+
+def test_resumed_logger_drops_the_rows_after_the_checkpoint(tmp_path):
+    """Issue 12.8: a run killed after its checkpoint logs those steps again; each appears once."""
+    log = RunLogger(tmp_path, "run", backends=("csv",))
+    for step in (1, 2, 3, 4):
+        log.log_scalars({"train/loss": step / 10, "train/kl": 1.0}, step=step)
+    again = RunLogger(tmp_path, "run", backends=("csv",))  # the resumed process, same folder
+    assert again.resume_at(2) == 4
+    for step in (3, 4):
+        again.log_scalars({"train/loss": step / 100, "train/kl": 2.0}, step=step)
+    assert _rows(tmp_path) == [("1", "0.1"), ("2", "0.2"), ("3", "0.03"), ("4", "0.04")]
+    assert [r[0] for r in _rows(tmp_path, "train/kl.csv")] == ["1", "2", "3", "4"]
+
+
+def test_resumed_logger_continues_the_same_wandb_run_quietly(tmp_path, monkeypatch, capfd):
+    """Issue 12.8 and 19: one wandb run id per run folder; wandb's chatter goes to a file."""
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    ids = []
+    for _ in range(2):
+        log = RunLogger(tmp_path, "run", backends=("csv", "wandb"))
+        log.log_scalars({"train/loss": 0.5}, step=1)
+        log.log_summary({"eval/success_rate": 0.5})
+        ids.append(log.wandb_run.id)
+        log.finish()
+    assert ids[0] == ids[1] and (tmp_path / "wandb" / "run.id").read_text().strip() == ids[0]
+    runs = [p.name for p in (tmp_path / "wandb").iterdir() if p.name.startswith("offline-run")]
+    assert len(runs) == 2 and all(ids[0] in r for r in runs)  # `wandb sync` joins them by id
+    out = capfd.readouterr()
+    assert "wandb" not in out.out and "wandb:" not in out.err, (out.out, out.err)
+    assert (tmp_path / "wandb" / "run.console.log").is_file()  # what wandb printed, if anything
+
+
+def test_interval_means_are_float64_sums():
+    """Issue 12.8: float32 running sums drop small terms once the sum is large."""
+    from trl_staterep.training.encoder import _Meter
+
+    meter = _Meter()
+    meter.add(torch.tensor([2.0**24]), ["loss"])
+    mark = meter.mark()
+    for _ in range(3):  # 2**24 + 3 is not a float32
+        meter.add(torch.tensor([1.0]), ["loss"])
+    assert meter.means_since(mark) == {"loss": 1.0}
+    assert meter.means_since(None) == {"loss": (2.0**24 + 3) / 4}

@@ -865,3 +865,107 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
         mod.summarise(tmp_path / "empty")
     with pytest.raises(ValueError, match="split"):
         mod.summarise(tmp_path, split="validation")
+
+
+# ------------------------------------------------------------------------------- checkpoints
+def test_resume_reads_a_version_1_checkpoint(tmp_path):
+    """The first PPO format (everything at the top level, a bare torch RNG state) still loads."""
+    from trl_staterep.rl.update import PPOUpdate
+
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    upd = PPOUpdate(m.actor, m.critic, PPOConfig(**TINY))
+    with torch.no_grad():
+        for p in m.actor.parameters():
+            p.add_(0.5)
+    old = {  # as train_ppo wrote it before the shared checkpoint module
+        "format": "trl_staterep.ppo", "version": 1,
+        "actor": {k: v.clone() for k, v in m.actor.state_dict().items()},
+        "critic": {k: v.clone() for k, v in m.critic.state_dict().items()},
+        "aux": None, "optimizer": upd.optimizer.state_dict(), "frames": 32, "batches": 1,
+        "updates": 4, "logger_step": 32, "config": {**PPOConfig(**TINY).to_dict(), "separate_losses": False},
+        "rng": torch.get_rng_state(), "extra": None,
+    }
+    torch.save(old, tmp_path / "ppo_last.pt")
+    state = load_ppo_checkpoint(tmp_path / "ppo_last.pt")
+    assert (state["frames"], state["counters"]["updates"], state["version"]) == (32, 4, 1)
+    fresh = make_ppo_models(env_fn(), "mlp_pixels")
+    log = ListLogger()
+    res = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
+                    resume=True, progress=False)
+    assert (res.frames, res.batches, res.updates) == (64, 2, 8) and [s for s, _ in log.rows] == [64]
+    assert load_ppo_checkpoint(tmp_path / "ppo_last.pt")["version"] == 2
+
+
+def test_training_checkpoint_restores_torch_numpy_and_python_rngs(tmp_path):
+    import random
+
+    import numpy as np
+
+    from trl_staterep.modules.checkpoint import (
+        load_training_checkpoint,
+        restore_training_state,
+        save_training_checkpoint,
+    )
+
+    net = nn.Linear(3, 2)
+    opt = torch.optim.Adam(net.parameters())
+    net(torch.ones(3)).sum().backward()
+    opt.step()
+    path = save_training_checkpoint(tmp_path / "c.pt", "demo", modules={"net": net, "none": None},
+                                    optimizers={"adam": opt}, counters={"steps": 7})
+    want = (torch.rand(3), np.random.rand(3), random.random())
+    other = nn.Linear(3, 2)
+    other_opt = torch.optim.Adam(other.parameters())
+    payload = load_training_checkpoint(path, "demo")
+    assert restore_training_state(payload, {"net": other, "none": None}, {"adam": other_opt}, path) == {"steps": 7}
+    got = (torch.rand(3), np.random.rand(3), random.random())
+    assert torch.equal(want[0], got[0]) and np.array_equal(want[1], got[1]) and want[2] == got[2]
+    assert torch.equal(other.weight, net.weight)
+    assert other_opt.state_dict()["state"][0]["step"] == 1
+    with pytest.raises(ValueError, match="is not a other checkpoint"):
+        load_training_checkpoint(path, "other")
+    with pytest.raises(ValueError, match="does not fit this run's net"):
+        restore_training_state(payload, {"net": nn.Linear(4, 2)}, {}, path)
+
+
+def test_one_finiteness_check_for_both_loops():
+    from trl_staterep.objectives.common import check_finite as objectives_check
+    from trl_staterep.validation import check_finite
+
+    assert objectives_check is check_finite
+    terms = TensorDict({"loss_critic": torch.tensor(1.0), "aux_loss_kl": torch.tensor(float("inf")),
+                        "kl_approx": torch.tensor(float("nan"))}, [])
+    check_finite(terms)  # only loss_* by default: diagnostics may be NaN
+    with pytest.raises(FloatingPointError, match=r"train_ppo: Non-finite loss at step 5 \(batch 2\): aux_loss_kl=inf"):
+        check_finite(terms, step=5, owner="train_ppo", where="batch 2", prefixes=("loss", "aux_loss"))
+
+
+def test_resume_after_a_kill_logs_each_step_once_and_removes_orphaned_tmp(tmp_path):
+    """Issue 12.8: the csv kept the killed run's rows after the checkpoint and the resumed ones."""
+    import csv
+
+    from trl_staterep.loggers import RunLogger
+
+    cfg = {**TINY, "total_frames": 128, "checkpoint_every": 2}
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    calls = []
+
+    def kill_at_batch_4(batch):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt  # after batches 1-3 were logged, batch 2 checkpointed
+
+    log = RunLogger(tmp_path / "run", "ppo", backends=("csv",))
+    with pytest.raises(KeyboardInterrupt):
+        train_ppo(env_fn, m.actor, m.critic, cfg, log, checkpoint_dir=tmp_path / "ckpt",
+                  on_batch=kill_at_batch_4, progress=False)
+    assert load_ppo_checkpoint(tmp_path / "ckpt" / "ppo_last.pt")["frames"] == 64
+    orphan = tmp_path / "ckpt" / ".ppo_last.pt.tmp-999999999-0a1b2c3d"  # a kill mid-write
+    orphan.write_bytes(b"partial")
+    log = RunLogger(tmp_path / "run", "ppo", backends=("csv",))
+    res = train_ppo(env_fn, m.actor, m.critic, cfg, log, checkpoint_dir=tmp_path / "ckpt",
+                    resume=True, progress=False)
+    assert res.frames == 128 and not orphan.exists()
+    path = next((tmp_path / "run" / "csv").rglob("train/loss_critic.csv"))
+    steps = [int(row[0]) for row in csv.reader(open(path))]
+    assert steps == [32, 64, 96, 128]

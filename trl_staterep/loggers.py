@@ -8,9 +8,11 @@ or ``mode="online"``): our machines have no network.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import uuid
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,23 @@ def _to_float(value: Any) -> float:
     if isinstance(value, torch.Tensor):
         return float(value.detach().float().mean())
     return float(value)
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+@contextlib.contextmanager
+def _quiet(log_file: Path):
+    """Send what is printed to stdout/stderr inside to ``log_file`` (wandb's chatter).
+
+    wandb prints its banner and its history/summary tables through Python's streams (with
+    ``console="off"`` it does not capture the process output): redirected here, they go to
+    the run folder, and the progress bars, result table and paths stay on the terminal.
+    """
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_file, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        yield
 
 
 _PACKAGES = ("torch", "torchrl", "tensordict", "gymnasium", "pybullet", "numpy")
@@ -123,23 +142,80 @@ class RunLogger:
                 exp_name, log_dir=str(self.run_dir / "tb")
             )
         if "wandb" in backends:
-            from torchrl.record.loggers import WandbLogger
-
-            mode = mode or os.environ.get("WANDB_MODE") or "offline"
-            os.environ["WANDB_MODE"] = mode
-            self.loggers["wandb"] = WandbLogger(
-                exp_name,
-                offline=mode in ("offline", "dryrun"),
-                save_dir=str(self.run_dir),
-                project=project,
-                group=group,
-                config=dict(config) if config is not None else None,
-                log_env_packages=False,
-            )
+            self.loggers["wandb"] = self._wandb(exp_name, project, mode, config, group)
         if config is not None:
             for name, logger in self.loggers.items():
                 if name != "wandb":
                     logger.log_hparams(dict(config))
+
+    def _wandb(self, exp_name: str, project: str, mode: str | None, config, group):
+        """TorchRL's ``WandbLogger``, resuming this run folder's wandb run when there is one.
+
+        The run id is kept in ``run_dir/wandb/<exp_name>.id``: a resumed run (same folder) logs
+        to the same wandb run instead of opening a new one. wandb's console output (banner,
+        history and summary tables) goes to its own log file in the run folder, not to the
+        terminal: ``wandb/<exp_name>.console.log``.
+        """
+        import wandb
+        from torchrl.record.loggers import WandbLogger
+
+        mode = mode or os.environ.get("WANDB_MODE") or "offline"
+        os.environ["WANDB_MODE"] = mode
+        wandb_dir = self.run_dir / "wandb"
+        wandb_dir.mkdir(parents=True, exist_ok=True)
+        id_file = wandb_dir / f"{_safe(exp_name)}.id"
+        run_id = id_file.read_text().strip() if id_file.is_file() else uuid.uuid4().hex[:8]
+        id_file.write_text(run_id + "\n")
+        self._wandb_console = wandb_dir / f"{_safe(exp_name)}.console.log"
+        with _quiet(self._wandb_console):
+            return WandbLogger(
+                exp_name,
+                offline=mode in ("offline", "dryrun"),
+                save_dir=str(self.run_dir),
+                id=run_id,
+                resume="allow",
+                project=project,
+                group=group,
+                config=dict(config) if config is not None else None,
+                log_env_packages=False,
+                settings=wandb.Settings(console="off", quiet=True),
+            )
+
+    def resume_at(self, step: int) -> int:
+        """Forget what was logged after ``step`` before a resumed run logs it again.
+
+        A run killed after its last checkpoint has already logged the steps it will redo;
+        their csv rows are dropped (each file rewritten atomically), so every step appears
+        once and holds the resumed run's value. Returns the number of rows dropped.
+
+        Example:
+            >>> import tempfile
+            >>> d = tempfile.mkdtemp()
+            >>> log = RunLogger(d, "demo", backends=("csv",))
+            >>> for step in (1, 2, 3):
+            ...     log.log_scalars({"train/loss": step / 10}, step=step)
+            >>> RunLogger(d, "demo", backends=("csv",)).resume_at(1)
+            2
+        """
+        csv = self.loggers.get("csv")
+        if csv is None:
+            return 0
+        exp = csv.experiment
+        for fd in exp.files.values():  # appending handles: reopened on the next write
+            fd.close()
+        exp.files.clear()
+        dropped = 0
+        for path in Path(exp.log_dir, "scalars").rglob("*.csv"):
+            lines = path.read_text().splitlines()
+            keep = [ln for ln in lines if ln.strip() and int(ln.split(",", 1)[0]) <= step]
+            if len(keep) != len([ln for ln in lines if ln.strip()]):
+                dropped += len([ln for ln in lines if ln.strip()]) - len(keep)
+                tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+                tmp.write_text("".join(ln + "\n" for ln in keep))
+                os.replace(tmp, path)
+        for rows in exp.scalars.values():
+            rows[:] = [r for r in rows if r[0] <= step]
+        return dropped
 
     @property
     def wandb_run(self):
@@ -215,4 +291,5 @@ class RunLogger:
         """Close the wandb run (flushes offline files)."""
         run = self.wandb_run
         if run is not None:
-            run.finish()
+            with _quiet(self._wandb_console):
+                run.finish()

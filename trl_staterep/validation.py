@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["check_bool", "check_choice", "check_int", "check_number"]
+__all__ = ["check_bool", "check_choice", "check_finite", "check_int", "check_number"]
 
 
 def _prefix(owner: str | None, name: str) -> str:
@@ -123,3 +123,63 @@ def check_choice(name: str, value: Any, choices: Iterable[Any], *, owner: str | 
     if value not in choices:
         raise ValueError(f"{_prefix(owner, name)} must be one of {choices}, got {value!r}")
     return value
+
+
+def check_finite(
+    losses: Mapping[Any, Any],
+    step: int | None = None,
+    checkpoint: str | None = None,
+    *,
+    owner: str | None = None,
+    where: str | None = None,
+    prefixes: tuple[str, ...] = ("loss",),
+) -> None:
+    """Raise ``FloatingPointError`` if a loss term is NaN or infinite (the one finiteness check).
+
+    Both training loops call it on their loss terms before ``backward``; one device sync for
+    all terms. Only entries whose name starts with one of ``prefixes`` are checked:
+    diagnostics (other names) may be NaN by design, e.g. when a batch lacks a pair type.
+
+    Args:
+        losses: a loss output (``TensorDict`` or mapping of tensors).
+        step: the training step, for the message.
+        checkpoint: the last good checkpoint, for the message.
+        owner: the caller, prefixed to the message (e.g. ``"train_ppo"``).
+        where: more about the step (e.g. ``"PPO batch 2, epoch 1"``), for the message.
+        prefixes: the name prefixes of the entries to check.
+
+    Example:
+        >>> import torch
+        >>> check_finite({"loss_kl": torch.tensor(1.0), "distance": torch.tensor(float("nan"))})
+        >>> check_finite({"loss_kl": torch.tensor(float("nan"))}, step=3)
+        Traceback (most recent call last):
+        ...
+        FloatingPointError: Non-finite loss at step 3: loss_kl=nan. ...
+    """
+    import torch
+
+    names, values = [], []
+    for key in losses.keys():
+        name = key if isinstance(key, str) else ".".join(key)
+        if name.startswith(prefixes):
+            names.append(name)
+            values.append(losses[key])
+    if not values:
+        return
+    finite = torch.stack([torch.isfinite(v.detach()).all() for v in values])
+    if bool(finite.all()):
+        return
+    bad = []
+    for name, value, ok in zip(names, values, finite.tolist(), strict=True):
+        if not ok:
+            v = value.detach().float().cpu()
+            bad.append(f"{name}={v.item() if v.numel() == 1 else v.tolist()}")
+    at = f" at step {step}" if step is not None else ""
+    if where:
+        at += f" ({where})"
+    last = f" Last good checkpoint: {checkpoint}." if checkpoint else " No checkpoint was written after it."
+    raise FloatingPointError(
+        f"{_prefix(owner, 'Non-finite')} loss{at}: {', '.join(bad)}. Training stopped before the "
+        f"update, so no weights were changed.{last} Lower the learning rate or the loss weights, "
+        "or check the inputs for NaN."
+    )

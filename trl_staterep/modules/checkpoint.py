@@ -1,4 +1,11 @@
-"""One-file encoder checkpoints: weights + config + input spec + step + git commit.
+"""Checkpoints: one-file encoder checkpoints, and the training state both loops resume from.
+
+Training state (:func:`save_training_checkpoint` / :func:`load_training_checkpoint` /
+:func:`restore_training_state`, used by ``train_ppo``; ``train_encoder`` stores the same
+:func:`rng_state` and optimiser state inside its encoder checkpoints): modules, optimisers,
+counters, and the torch, CUDA, numpy and Python RNG states, written atomically.
+
+Encoder checkpoints: weights + config + input spec + step + git commit.
 
 The file is a ``torch.save`` dict loadable with ``weights_only=True`` (no pickled code):
 
@@ -16,12 +23,14 @@ from __future__ import annotations
 
 import os
 import pickle
+import random
 import subprocess
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -64,6 +73,50 @@ def _nonfinite(module: nn.Module) -> list[str]:
         and t.is_floating_point()
         and not bool(torch.isfinite(t).all())
     ]
+
+
+def weights_checksum(state: Mapping[str, Any]) -> str:
+    """sha256 over a state dict's tensors (names, dtypes, shapes, bytes), in name order.
+
+    Stored by :func:`save_encoder` and verified on load, so flipped bytes in a weight file are
+    an error naming the file instead of NaN latents much later.
+
+    Example:
+        >>> weights_checksum({"w": torch.zeros(2)}) == weights_checksum({"w": torch.zeros(2)})
+        True
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(state):
+        t = state[name]
+        if not isinstance(t, torch.Tensor):
+            continue
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _verify_weights(state: Mapping[str, Any], expected: str | None, path: Path, what: str) -> None:
+    """The stored checksum (checkpoints from before it have none) and finiteness on load."""
+    if expected is not None and weights_checksum(state) != expected:
+        raise ValueError(
+            f"{path}: the {what} weights do not match the checksum stored when the file was "
+            "written: the file is corrupted (a partial copy, a disk or transfer error); use "
+            "another copy or the previous checkpoint."
+        )
+    bad = [
+        k
+        for k, t in state.items()
+        if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all())
+    ]
+    if bad:
+        raise ValueError(
+            f"{path}: the {what} weights hold NaN or infinite values ({', '.join(bad[:5])}); "
+            "the file is corrupted or was written by a diverged run."
+        )
 
 
 def _check_plain(obj: Any, where: str) -> None:
@@ -142,12 +195,17 @@ def save_encoder(
         )
     if extra is not None:
         _check_plain(dict(extra), "extra")
+    state = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
+    dec_state = (
+        None if decoder is None else {k: v.detach().cpu() for k, v in decoder.state_dict().items()}
+    )
     payload = {
         "format": FORMAT,
         "version": VERSION,
         "config": dict(encoder.config),
         "input_spec": dict(encoder.input_spec),
-        "state_dict": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
+        "state_dict": state,
+        "checksum": weights_checksum(state),
         "step": int(step),
         "commit": git_commit(),
         "torch_version": str(torch.__version__),
@@ -156,7 +214,8 @@ def save_encoder(
         else {
             "config": dict(decoder.config),
             "output_type": decoder.output_type,
-            "state_dict": {k: v.detach().cpu() for k, v in decoder.state_dict().items()},
+            "state_dict": dec_state,
+            "checksum": weights_checksum(dec_state),
         },
         "extra": None if extra is None else dict(extra),
     }
@@ -185,6 +244,47 @@ def atomic_torch_save(payload: Any, path: str | os.PathLike) -> Path:
     return path
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_orphaned_tmp(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files that killed atomic writes left in ``folder``.
+
+    :func:`atomic_torch_save` writes ``.<name>.tmp-<pid>-<hex>`` and renames it; a kill
+    between the two leaves it behind. Files of processes still alive (another run writing
+    now) are kept. The training loops call this when they start.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp()); _ = (d / ".ppo_last.pt.tmp-999999999-abcd").write_text("x")
+        >>> [p.name for p in remove_orphaned_tmp(d)]
+        ['.ppo_last.pt.tmp-999999999-abcd']
+    """
+    import re
+
+    folder = Path(folder)
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for path in folder.glob(".*.tmp-*"):
+        m = re.search(r"\.tmp-(\d+)-[0-9a-f]+$", path.name)
+        if m is None or not path.is_file():
+            continue
+        pid = int(m.group(1))
+        if pid != os.getpid() and _alive(pid):
+            continue
+        path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
+
+
 def read_checkpoint(
     path: str | os.PathLike, map_location: str | torch.device = "cpu"
 ) -> dict[str, Any]:
@@ -192,17 +292,14 @@ def read_checkpoint(
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is corrupt, not a trl_staterep encoder checkpoint, or lacks fields.
+        ValueError: the file is unreadable or corrupt (weights that fail the checksum stored
+            at save, or hold NaN/inf), not a trl_staterep encoder checkpoint, or lacks fields;
+            the message names the file.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"No encoder checkpoint at {path}.")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError) as err:
-        raise ValueError(
-            f"{path} is not a readable trl_staterep encoder checkpoint: {err}"
-        ) from err
+    payload = _torch_load(path, map_location, "encoder checkpoint")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(
@@ -215,6 +312,12 @@ def read_checkpoint(
         raise ValueError(
             f"{path}: checkpoint version {payload['version']} is newer than this code ({VERSION})."
         )
+    if not isinstance(payload["state_dict"], Mapping):
+        raise ValueError(f"{path}: encoder checkpoint's state_dict is not a mapping.")
+    _verify_weights(payload["state_dict"], payload.get("checksum"), path, "encoder")
+    dec = payload.get("decoder")
+    if isinstance(dec, Mapping) and isinstance(dec.get("state_dict"), Mapping):
+        _verify_weights(dec["state_dict"], dec.get("checksum"), path, "decoder")
     return payload
 
 
@@ -343,3 +446,188 @@ def load_decoder(path: str | os.PathLike, map_location: str | torch.device = "cp
         raise ValueError(f"{path}: stored decoder config is invalid: {err}") from err
     _load_state(decoder, dec["state_dict"], path, "decoder")
     return decoder.to(map_location).eval()
+
+
+# ============================================================================ training state
+TRAINING_VERSION = 2
+
+
+def rng_state() -> dict[str, Any]:
+    """The torch (and CUDA), numpy and Python RNG states, in a form ``weights_only`` loads.
+
+    Example:
+        >>> import random
+        >>> state = rng_state(); a = random.random(); set_rng_state(state)
+        >>> random.random() == a
+        True
+    """
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "kind": str(kind),
+            "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        },
+        "python": {"version": int(version), "internal": list(internal), "gauss_next": gauss_next},
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = list(torch.cuda.get_rng_state_all())
+    return state
+
+
+def set_rng_state(state: Any) -> None:
+    """Restore what :func:`rng_state` returned; older checkpoints' forms are accepted too (a
+    bare torch state tensor, or ``{"torch", "cuda"}``), restoring what they hold."""
+    if isinstance(state, torch.Tensor):
+        torch.set_rng_state(state)
+        return
+    if not isinstance(state, Mapping):
+        raise ValueError(f"set_rng_state: expected a mapping of RNG states, got {type(state).__name__}")
+    if "torch" in state:
+        torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(list(state["cuda"]))
+    if "numpy" in state:
+        n = state["numpy"]
+        keys = n["keys"].numpy().astype(np.uint32)
+        np.random.set_state((n["kind"], keys, n["pos"], n["has_gauss"], n["cached_gaussian"]))
+    if "python" in state:
+        p = state["python"]
+        random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
+
+
+def module_state(module: nn.Module) -> dict[str, Any]:
+    """``module.state_dict()`` on the CPU; extra state (e.g. a schedule's step) kept as is."""
+    return {
+        k: v.detach().cpu() if isinstance(v, torch.Tensor) else v
+        for k, v in module.state_dict().items()
+    }
+
+
+def save_training_checkpoint(
+    path: str | os.PathLike,
+    fmt: str,
+    *,
+    modules: Mapping[str, nn.Module | None],
+    optimizers: Mapping[str, torch.optim.Optimizer],
+    counters: Mapping[str, int],
+    config: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a training checkpoint atomically (see :func:`load_training_checkpoint`).
+
+    Args:
+        path: the file.
+        fmt: the loop's format name (e.g. ``"trl_staterep.ppo"``), checked on load.
+        modules: named modules (None entries are stored as None).
+        optimizers: named optimisers.
+        counters: named integer counters (frames, steps, ...).
+        config: the run's plain-data config.
+        extra: plain data stored beside.
+
+    Example:
+        >>> import tempfile
+        >>> net = nn.Linear(2, 1); opt = torch.optim.Adam(net.parameters())
+        >>> p = save_training_checkpoint(tempfile.mkdtemp() + "/c.pt", "demo", modules={"net": net},
+        ...                              optimizers={"adam": opt}, counters={"steps": 3})
+        >>> net2 = nn.Linear(2, 1); opt2 = torch.optim.Adam(net2.parameters())
+        >>> restore_training_state(load_training_checkpoint(p, "demo"), {"net": net2}, {"adam": opt2}, p)
+        {'steps': 3}
+        >>> torch.equal(net.weight, net2.weight)
+        True
+    """
+    payload = {
+        "format": fmt,
+        "version": TRAINING_VERSION,
+        "modules": {k: (module_state(m) if m is not None else None) for k, m in modules.items()},
+        "optimizers": {k: o.state_dict() for k, o in optimizers.items()},
+        "counters": {k: int(v) for k, v in counters.items()},
+        "rng": rng_state(),
+        "config": None if config is None else dict(config),
+        "extra": None if extra is None else dict(extra),
+    }
+    return atomic_torch_save(payload, path)
+
+
+def _torch_load(path: Path, map_location, what: str) -> Any:
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, KeyError,
+            AttributeError, TypeError) as err:
+        # torch's message suggests weights_only=False, i.e. running pickled code from the file.
+        # so it is not quoted: no file of ours needs it.
+        first = str(err).strip().splitlines()[0][:200] if str(err).strip() else ""
+        detail = type(err).__name__ + ("" if not first or "weights_only" in first else f": {first}")
+        raise ValueError(
+            f"{path} is not a readable trl_staterep {what} (truncated, corrupted or another "
+            f"kind of file; {detail})"
+        ) from None
+
+
+def load_training_checkpoint(
+    path: str | os.PathLike, fmt: str, map_location: str | torch.device = "cpu"
+) -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_training_checkpoint` with format ``fmt``.
+
+    Returns:
+        The payload: ``modules``, ``optimizers``, ``counters``, ``rng``, ``config``, ``extra``.
+
+    Raises:
+        FileNotFoundError: no file.
+        ValueError: an unreadable file, another format, or a newer version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"No {fmt} checkpoint at {str(path)!r}")
+    payload = _torch_load(path, map_location, f"{fmt} checkpoint")
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{str(path)!r} is not a {fmt} checkpoint (format {found!r})")
+    if int(payload.get("version", 0)) > TRAINING_VERSION:
+        raise ValueError(
+            f"{path}: checkpoint version {payload['version']} is newer than this code "
+            f"({TRAINING_VERSION})"
+        )
+    return payload
+
+
+def restore_training_state(
+    payload: Mapping[str, Any],
+    modules: Mapping[str, nn.Module | None],
+    optimizers: Mapping[str, torch.optim.Optimizer],
+    path: str | os.PathLike,
+    owner: str = "resume",
+) -> dict[str, int]:
+    """Load a training checkpoint's modules, optimisers and RNG states; returns its counters.
+
+    A module that is None here, or stored as None, is skipped.
+
+    Raises:
+        ValueError: weights or optimiser state that do not fit (the message names the module
+            and the file).
+    """
+    for name, module in modules.items():
+        state = payload["modules"].get(name)
+        if module is None or state is None:
+            continue
+        try:
+            module.load_state_dict(state, strict=True)
+        except RuntimeError as err:
+            raise ValueError(
+                f"{owner}: the checkpoint {str(path)!r} does not fit this run's {name} (were the "
+                f"models built with another architecture, encoder or latent size?): {err}"
+            ) from err
+    for name, optimizer in optimizers.items():
+        try:
+            optimizer.load_state_dict(payload["optimizers"][name])
+        except (ValueError, KeyError) as err:
+            raise ValueError(
+                f"{owner}: the optimiser state {name!r} in {str(path)!r} does not fit this "
+                f"run's parameter groups: {err}"
+            ) from err
+    set_rng_state(payload["rng"])
+    return {k: int(v) for k, v in payload["counters"].items()}

@@ -6,7 +6,7 @@
 * :class:`ReconstructionTerm` - Bernoulli or fixed-variance Gaussian negative
   log-likelihood, plus the optional SSIM / feature content term.
 * :func:`gaussian_kl` - closed-form KL(N(loc, scale^2) || N(0, I)).
-* :func:`check_finite` - what a training loop calls on a loss output to stop on NaN/inf
+* :func:`check_finite` (from :mod:`trl_staterep.validation`) - what a training loop calls on a loss output to stop on NaN/inf
   with a message naming the term, the step and the last good checkpoint.
 
 Conventions shared by every loss: per-sample terms are *summed* over data dimensions
@@ -32,6 +32,7 @@ from torchrl.objectives import LossModule
 
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
+from trl_staterep.validation import check_finite  # noqa: F401  (the one finiteness check, re-exported)
 
 LIKELIHOODS = ("bernoulli", "gaussian")
 CONTENTS = ("ssim", "features")
@@ -49,53 +50,6 @@ def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
 
 
-def check_finite(
-    losses: TensorDictBase | Mapping[str, torch.Tensor],
-    step: int | None = None,
-    checkpoint: str | None = None,
-) -> None:
-    """Raises ``FloatingPointError`` if any ``loss*`` entry is NaN or infinite.
-
-    Call it on each loss output before ``backward`` (one device sync per call). Diagnostics
-    (entries without the ``loss`` prefix) are not checked: some are NaN by design when a
-    batch lacks a pair type.
-
-    Args:
-        losses: a loss module's output.
-        step: the training step, for the message.
-        checkpoint: the last good checkpoint, for the message.
-
-    Example:
-        >>> from tensordict import TensorDict
-        >>> check_finite(TensorDict({"loss_kl": torch.tensor(float("nan"))}, []), step=3)
-        Traceback (most recent call last):
-        ...
-        FloatingPointError: Non-finite loss at step 3: loss_kl=nan. ...
-    """
-    keys = losses.keys() if isinstance(losses, TensorDictBase) else losses
-    bad = {}
-    for key in keys:
-        name = key if isinstance(key, str) else ".".join(key)
-        if not name.startswith("loss"):
-            continue
-        value = losses[key]
-        if not bool(torch.isfinite(value).all()):
-            bad[name] = value.detach().float().cpu()
-    if bad:
-        terms = ", ".join(
-            f"{k}={v.item() if v.numel() == 1 else v.tolist()}" for k, v in bad.items()
-        )
-        where = f" at step {step}" if step is not None else ""
-        last = (
-            f" Last good checkpoint: {checkpoint}."
-            if checkpoint
-            else " No checkpoint was written after it."
-        )
-        raise FloatingPointError(
-            f"Non-finite loss{where}: {terms}. Training stopped before the update, so no "
-            f"weights were changed.{last} Lower the learning rate or the loss weights, or "
-            "check the inputs for NaN."
-        )
 
 
 def _key_name(key: NestedKey) -> str:

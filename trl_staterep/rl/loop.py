@@ -22,7 +22,12 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from trl_staterep.modules.checkpoint import atomic_torch_save
+from trl_staterep.modules.checkpoint import (
+    load_training_checkpoint,
+    remove_orphaned_tmp,
+    restore_training_state,
+    save_training_checkpoint,
+)
 from trl_staterep.rl.advantage import StepValues, make_gae
 from trl_staterep.rl.collection import EpisodeStatsEnvFactory, episode_metrics, make_collector
 from trl_staterep.rl.config import PPOConfig, resolve_device
@@ -55,45 +60,39 @@ class PPOResult:
     frames_per_second: float = float("nan")
 
 
-def _cpu_state(module: nn.Module) -> dict[str, Any]:
-    # Extra state (e.g. a loss's schedule step) is plain data and stays as it is.
-    return {
-        k: v.detach().cpu() if isinstance(v, torch.Tensor) else v
-        for k, v in module.state_dict().items()
-    }
-
-
 def load_ppo_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Read a checkpoint written by :func:`train_ppo`.
+    """Read a checkpoint written by :func:`train_ppo` (this version's or the older flat one).
 
     Returns:
-        The payload: ``actor``, ``critic``, ``aux`` and ``optimizer`` state dicts, ``frames``,
-        ``batches``, ``updates``, ``logger_step``, ``config``, ``rng``.
+        The training-checkpoint payload (``modules``, ``optimizers``, ``counters``, ``rng``,
+        ``config``, ``extra``; :func:`~trl_staterep.modules.checkpoint.load_training_checkpoint`)
+        plus the flat keys of the first format: ``actor``, ``critic``, ``aux`` and
+        ``optimizer`` state dicts, ``frames``, ``batches``, ``updates``, ``logger_step``.
 
     Raises:
         FileNotFoundError: no file.
         ValueError: an unreadable file or one that is not a PPO checkpoint.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"load_ppo_checkpoint: no PPO checkpoint at {str(path)!r}")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # torch raises several types for a corrupt file
-        raise ValueError(f"load_ppo_checkpoint: {str(path)!r} is not readable: {err}") from err
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"load_ppo_checkpoint: {str(path)!r} is not a trl_staterep PPO checkpoint")
-    return payload
-
-
-def _load_module(module: nn.Module, state: Mapping[str, Any], what: str, path: Path) -> None:
-    try:
-        module.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        raise ValueError(
-            f"train_ppo: the checkpoint {str(path)!r} does not fit this run's {what} (were the "
-            f"models built with another architecture, encoder or latent size?): {err}"
-        ) from err
+        payload = load_training_checkpoint(path, CHECKPOINT_FORMAT, map_location)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"load_ppo_checkpoint: {err}") from None
+    except ValueError as err:
+        raise ValueError(f"load_ppo_checkpoint: {err}") from None
+    if int(payload.get("version", 1)) < 2:  # version 1 stored everything at the top level
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "version": 1,
+            "modules": {k: payload.get(k) for k in ("actor", "critic", "aux")},
+            "optimizers": {"ppo": payload["optimizer"]},
+            "counters": {k: int(payload[k]) for k in ("frames", "batches", "updates")},
+            "rng": payload["rng"],
+            "config": payload.get("config"),
+            "extra": payload.get("extra"),
+        }
+    counters = payload["counters"]
+    flat = {**payload["modules"], "optimizer": payload["optimizers"]["ppo"], **counters}
+    return {**payload, **flat, "logger_step": counters["frames"]}
 
 
 def train_ppo(
@@ -187,7 +186,11 @@ def train_ppo(
     modules = {"actor": actor, "critic": critic, "aux": aux_module}
 
     ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir is not None else None
+    if ckpt_path is not None:
+        remove_orphaned_tmp(ckpt_path.parent)  # left by a run killed mid-write
     frames, batches, updates = _resume(ckpt_path, resume, modules, update.optimizer, device)
+    if frames and hasattr(logger, "resume_at"):
+        logger.resume_at(frames)  # rows logged after the checkpoint are logged again
     last_ckpt = str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
     total_updates = cfg.num_batches * cfg.updates_per_batch
     remaining = cfg.total_frames - frames
@@ -197,8 +200,11 @@ def train_ppo(
     def save() -> str | None:
         if ckpt_path is None:
             return None
-        counters = {"frames": frames, "batches": batches, "updates": updates}
-        _save(ckpt_path, modules, update.optimizer, counters, cfg, extra_checkpoint)
+        save_training_checkpoint(
+            ckpt_path, CHECKPOINT_FORMAT, modules=modules, optimizers={"ppo": update.optimizer},
+            counters={"frames": frames, "batches": batches, "updates": updates},
+            config=cfg.to_dict(), extra=extra_checkpoint,
+        )
         return str(ckpt_path)
 
     if not isinstance(env_fn, EpisodeStatsEnvFactory):
@@ -300,34 +306,5 @@ def _resume(
             "run, or choose another checkpoint_dir"
         )
     state = load_ppo_checkpoint(path, map_location=device)
-    what = {"actor": "actor", "critic": "critic", "aux": "auxiliary loss"}
-    for key, module in modules.items():
-        if module is not None and (key != "aux" or state.get("aux") is not None):
-            _load_module(module, state[key], what[key], path)
-    try:
-        optimizer.load_state_dict(state["optimizer"])
-    except ValueError as err:
-        raise ValueError(
-            f"train_ppo: the optimiser state in {str(path)!r} does not fit this run's "
-            f"parameter groups: {err}"
-        ) from err
-    torch.set_rng_state(state["rng"])
-    return int(state["frames"]), int(state["batches"]), int(state["updates"])
-
-
-def _save(
-    path: Path, modules: Mapping[str, nn.Module | None], optimizer, counters: Mapping[str, int],
-    cfg: PPOConfig, extra: Mapping[str, Any] | None,
-) -> None:
-    payload = {
-        "format": CHECKPOINT_FORMAT,
-        "version": 1,
-        **{k: (_cpu_state(m) if m is not None else None) for k, m in modules.items()},
-        "optimizer": optimizer.state_dict(),
-        **counters,
-        "logger_step": counters["frames"],
-        "config": cfg.to_dict(),
-        "rng": torch.get_rng_state(),
-        "extra": dict(extra) if extra is not None else None,
-    }
-    atomic_torch_save(payload, path)
+    counters = restore_training_state(state, modules, {"ppo": optimizer}, path, "train_ppo")
+    return counters["frames"], counters["batches"], counters["updates"]

@@ -17,7 +17,6 @@ frozen latents, fine-tuned encoder with or without critic detach):
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +30,7 @@ from torch import nn
 from trl_staterep.rl.advantage import make_gae
 from trl_staterep.rl.config import PPOConfig
 from trl_staterep.transforms.image import to_float_chw
+from trl_staterep.validation import check_finite
 
 __all__ = [
     "PPOUpdate",
@@ -298,27 +298,6 @@ def total_loss(
     return total, terms
 
 
-def _check_finite(terms: TensorDictBase, where: Mapping[str, Any]) -> None:
-    """Stop before the update if any loss term is NaN/inf (one sync for all terms)."""
-    values = torch.stack([v.detach().float().reshape(()) for v in terms.values()])
-    if bool(torch.isfinite(values).all()):
-        return
-    bad = ", ".join(
-        f"{k}={float(v):.4g}"
-        for k, v in zip(terms.keys(), values, strict=True)
-        if not math.isfinite(float(v))
-    )
-    ckpt = where.get("checkpoint")
-    last = f"last good checkpoint: {ckpt}" if ckpt else "no checkpoint was written yet"
-    raise FloatingPointError(
-        f"train_ppo: non-finite loss at step {where.get('frames')} (frames collected; PPO batch "
-        f"{where.get('batch')}, epoch {where.get('epoch')}, minibatch {where.get('minibatch')}, "
-        f"update {where.get('update')}): {bad}. Training stopped before this update, so no "
-        f"weights were changed; {last}. Lower the learning rate or the auxiliary loss weight, "
-        "or check the observations for NaN."
-    )
-
-
 @dataclass
 class UpdateOutput:
     """What one :meth:`PPOUpdate.step` returns (for logging).
@@ -416,7 +395,7 @@ class PPOUpdate:
         ppo = self.loss(batch)  # 2. heads (value head on the detached latent: critic_detach)
         aux = self.aux_loss(batch) if self.aux_loss is not None else None  # 3. same forward
         total, terms = total_loss(ppo, aux, self.aux_weight)
-        _check_finite(terms, where or {})
+        _check_finite(terms, where or {})  # before anything changes
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()  # 4.
         grad_norm = self.clip_gradients()  # 5. per parameter group
@@ -445,6 +424,20 @@ class PPOUpdate:
     def update_keys(self) -> list | None:
         """The batch entries the updates read (see :func:`update_keys`)."""
         return update_keys(self.loss, self.advantage, self.aux_loss, self.trunk)
+
+
+def _check_finite(terms: TensorDictBase, where: Mapping[str, Any]) -> None:
+    detail = ", ".join(
+        f"{k} {where[k]}" for k in ("batch", "epoch", "minibatch", "update") if k in where
+    )
+    check_finite(
+        terms,
+        step=where.get("frames"),
+        checkpoint=where.get("checkpoint"),
+        owner="train_ppo",
+        where=f"frames collected; PPO {detail}" if detail else None,
+        prefixes=("loss", "aux_loss"),
+    )
 
 
 def add_metrics(sums: dict[str, float], out: UpdateOutput) -> None:

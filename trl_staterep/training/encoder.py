@@ -2,12 +2,12 @@
 
 :func:`train_encoder` is the one loop behind ``recipes/train_encoder.py`` and the encoder
 stage of the other recipes. Per step: the loss's ``loss_*`` terms are summed, checked for
-NaN/inf (:func:`~trl_staterep.objectives.check_finite`, before any update), back-propagated
+NaN/inf (:func:`~trl_staterep.validation.check_finite`, before any update), back-propagated
 and applied; the loss's schedule step advances. Every ``log_every`` steps the interval means
 of the loss terms and diagnostics go to the logger under ``encoder/...``. After each epoch:
 pictures (reconstructions, interpolation, or latent codes) and a checkpoint
 ``run_dir/checkpoints/epoch_XXXX.pt`` holding encoder, decoder, optimiser state, loss state
-(schedule step), RNG state, epoch/step counters and the resolved config, written atomically
+(schedule step), the torch/numpy/Python RNG states (:func:`~trl_staterep.modules.checkpoint.rng_state`), epoch/step counters and the resolved config, written atomically
 (``save_encoder``), with the same config as YAML beside it. ``resume=True`` continues from
 the newest checkpoint exactly where the uninterrupted run would have been.
 
@@ -39,14 +39,15 @@ from trl_staterep.modules import (
     read_checkpoint,
     save_encoder,
 )
+from trl_staterep.modules.checkpoint import remove_orphaned_tmp, rng_state, set_rng_state
 from trl_staterep.objectives import (
     ActionContrastiveLoss,
     ContrastiveLoss,
     LinearisedVAELoss,
     VAELoss,
-    check_finite,
     estimate_margin,
 )
+from trl_staterep.validation import check_finite
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -333,7 +334,8 @@ class _Meter:
     def _fold(self) -> None:
         if not self._pending:
             return
-        v = torch.stack(self._pending)
+        # float64 sums: float32 running sums drop small terms once the sum is large.
+        v = torch.stack(self._pending).double()
         self._pending = []
         finite = torch.isfinite(v)
         s, c = v.masked_fill(~finite, 0.0).sum(0), finite.sum(0).to(v.dtype)
@@ -439,23 +441,9 @@ def _epoch_batches(data: Any) -> tuple[Callable[[int], Iterable[TensorDictBase]]
 def _write_yaml_atomic(path: Path, payload: Mapping[str, Any]) -> None:
     from omegaconf import OmegaConf
 
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     tmp.write_text(OmegaConf.to_yaml(OmegaConf.create(dict(payload))))
     os.replace(tmp, path)
-
-
-def _rng_state() -> dict[str, Any]:
-    state: dict[str, Any] = {"torch": torch.get_rng_state()}
-    if torch.cuda.is_available():
-        state["cuda"] = list(torch.cuda.get_rng_state_all())
-    return state
-
-
-def _set_rng_state(state: Mapping[str, Any]) -> None:
-    if "torch" in state:
-        torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(list(state["cuda"]))
 
 
 def _loss_state(loss_module: nn.Module) -> dict[str, Any]:
@@ -531,7 +519,7 @@ def _restore(
         ) from err
     if hasattr(loss_module, "global_step") and "global_step" in extra:
         loss_module.global_step = int(extra["global_step"])
-    _set_rng_state(extra.get("rng", {}))
+    set_rng_state(extra.get("rng", {}))
     return extra
 
 
@@ -668,9 +656,13 @@ def train_encoder(
     last_ckpt: Path | None = None
     saved_step = -1  # the step of the newest checkpoint
     resumed_from: Path | None = None
+    remove_orphaned_tmp(ckpt_dir)  # left by a run killed mid-write
+    remove_orphaned_tmp(run_dir)
     if resume and existing:
         extra = _restore(existing[-1], loss_module, encoder, decoder, opt, schedule_unit)
         epoch, step = int(extra["epoch"]), int(extra["step"])
+        if hasattr(logger, "resume_at"):
+            logger.resume_at(step)  # rows logged after the checkpoint are logged again
         history = list(extra.get("history") or [])
         first_loss = extra.get("first_loss")
         last_ckpt = resumed_from = existing[-1]
@@ -881,7 +873,7 @@ def _save_checkpoint(
         "loss_state": _loss_state(loss_module),
         "optimizer_class": type(opt).__name__,
         "optimizer": opt.state_dict(),
-        "rng": _rng_state(),
+        "rng": rng_state(),
         "history": history,
         "first_loss": first_loss,
         "config": run_config,

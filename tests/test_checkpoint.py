@@ -1,0 +1,77 @@
+"""Encoder checkpoints that were damaged on disk fail on load with our message (issue 12.6, 16b)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from trl_staterep.modules import (
+    build_decoder,
+    build_encoder,
+    load_decoder,
+    load_encoder,
+    save_encoder,
+)
+from trl_staterep.modules.checkpoint import read_checkpoint
+
+CFG = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+
+
+def _flip_bytes_of(path, tensor: torch.Tensor) -> None:
+    """Flip one byte inside ``tensor``'s stored data (the zip entry's CRC is not checked)."""
+    raw = bytearray(path.read_bytes())
+    data = tensor.detach().contiguous().view(torch.uint8).numpy().tobytes()
+    at = raw.find(data)
+    assert at > 0, "the tensor's bytes are stored verbatim"
+    raw[at + 5] ^= 0x10
+    path.write_bytes(bytes(raw))
+
+
+def _largest(module) -> torch.Tensor:
+    return max(module.state_dict().values(), key=lambda t: t.numel())
+
+
+def test_flipped_weight_bytes_fail_on_load_naming_the_file(tmp_path):
+    torch.manual_seed(0)
+    enc, dec = build_encoder(CFG), build_decoder(CFG)
+    path = save_encoder(tmp_path / "enc.pt", enc, decoder=dec)
+    assert load_encoder(path).latent_dim == 4 and load_decoder(path) is not None
+    _flip_bytes_of(path, _largest(enc))
+    with pytest.raises(ValueError, match=r"enc\.pt: the encoder weights do not match the checksum"):
+        load_encoder(path)
+    path = save_encoder(tmp_path / "dec.pt", enc, decoder=dec)
+    _flip_bytes_of(path, _largest(dec))
+    with pytest.raises(ValueError, match=r"dec\.pt: the decoder weights do not match the checksum"):
+        load_decoder(path)
+
+
+def test_nonfinite_weights_without_a_checksum_fail_on_load(tmp_path):
+    """A checkpoint written before the checksum (none stored) is still checked for NaN/inf."""
+    enc = build_encoder(CFG)
+    path = save_encoder(tmp_path / "old.pt", enc)
+    payload = torch.load(path, weights_only=True)
+    del payload["checksum"]
+    assert load_encoder_from(payload, tmp_path / "old_ok.pt").latent_dim == 4
+    key = next(k for k, v in payload["state_dict"].items() if v.is_floating_point())
+    payload["state_dict"][key][0] = float("nan")
+    torch.save(payload, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match=rf"old\.pt: the encoder weights hold NaN.*{key}"):
+        load_encoder(tmp_path / "old.pt")
+
+
+def load_encoder_from(payload, path):
+    torch.save(payload, path)
+    return load_encoder(path)
+
+
+@pytest.mark.parametrize("content", [b"garbage" * 10, b"", None])
+def test_garbage_checkpoint_gives_our_message(tmp_path, content):
+    path = tmp_path / "enc.pt"
+    if content is None:  # a truncated real checkpoint
+        save_encoder(path, build_encoder(CFG))
+        path.write_bytes(path.read_bytes()[:200])
+    else:
+        path.write_bytes(content)
+    with pytest.raises(ValueError, match=r"enc\.pt is not a readable trl_staterep encoder checkpoint") as err:
+        read_checkpoint(path)
+    assert "weights_only" not in str(err.value)
