@@ -57,9 +57,11 @@ from trl_staterep.modules import build_decoder, build_encoder, load_decoder, loa
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.report import PrefixedLogger as _Prefixed
 from trl_staterep.report import make_logger
+from trl_staterep.rl.config import PPOConfig, resolve_device
 from trl_staterep.rl.evaluation import evaluate_policy
+from trl_staterep.rl.loop import train_ppo
 from trl_staterep.rl.models import make_ppo_models
-from trl_staterep.rl.ppo import PPOConfig, RepresentationAuxLoss, resolve_device, train_ppo
+from trl_staterep.rl.update import RepresentationAuxLoss
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
 
 configs.register_configs("ppo_vae")  # the dataclass schemas recipes/configs/ppo_vae extends
@@ -107,7 +109,7 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
         factory,
         models.actor,
         models.critic,
-        ppo_config(cfg, total_frames=int(fr.size), separate_losses=False, aux_loss_weight=0.0),
+        ppo_config(cfg, total_frames=int(fr.size), critic_detach=False, aux_loss_weight=0.0),
         _Prefixed(logger, "frames_ppo"),
         checkpoint_dir=run_dir / "frames_ppo",
         resume=cfg.resume,

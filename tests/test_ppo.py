@@ -15,9 +15,12 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
+from torchrl.objectives import ClipPPOLoss
 
 from trl_staterep.modules import build_decoder, build_encoder, save_encoder
 from trl_staterep.objectives.vae import VAELoss
+from trl_staterep.rl.collection import add_episode_stats
+from trl_staterep.rl.config import PPOConfig
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.evaluation import (
     bootstrap_interval,
@@ -29,15 +32,9 @@ from trl_staterep.rl.evaluation import (
     wilson_interval,
 )
 from trl_staterep.rl.frames import FrameSink
+from trl_staterep.rl.loop import load_ppo_checkpoint, train_ppo
 from trl_staterep.rl.models import NatureCNN, make_ppo_models
-from trl_staterep.rl.ppo import (
-    PPOConfig,
-    RepresentationAuxLoss,
-    add_episode_stats,
-    load_ppo_checkpoint,
-    make_ppo_loss,
-    train_ppo,
-)
+from trl_staterep.rl.update import RepresentationAuxLoss, make_ppo_loss
 from trl_staterep.transforms.encoder import EncoderTransform
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -186,6 +183,38 @@ def test_ppo_iterations_change_weights_and_log(tmp_path):
     assert Path(res.checkpoint).is_file()
 
 
+def _seeded_run(seed: int, **extra):
+    """A tiny pixel-CNN run: its final weights and every logged loss."""
+    torch.manual_seed(seed)  # the models' initial weights
+    m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+    log = ListLogger()
+    train_ppo(env_fn, m.actor, m.critic, {**TINY, "seed": seed, **extra}, log, progress=False)
+    losses = [(step, {k: v for k, v in row.items() if k.startswith("train/")}) for step, row in log.rows]
+    return params(m.actor) + params(m.critic), losses
+
+
+def _same_weights(a, b) -> bool:
+    return len(a) == len(b) and all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_same_seed_gives_bit_identical_runs():
+    """Issue 12.7: the first episode was unseeded (the collector reset before set_seed)."""
+    w0, l0 = _seeded_run(0)
+    w1, l1 = _seeded_run(0)
+    assert _same_weights(w0, w1)
+    assert l0 == l1 and l0[-1][1]["train/loss_critic"] > 0
+    w2, l2 = _seeded_run(1)
+    assert not _same_weights(w0, w2) and l0 != l2
+
+
+@pytest.mark.slow
+def test_same_seed_gives_bit_identical_runs_with_collector_processes():
+    extra = {"backend": "process", "num_collectors": 2}
+    w0, l0 = _seeded_run(0, **extra)
+    w1, l1 = _seeded_run(0, **extra)
+    assert _same_weights(w0, w1) and l0 == l1
+
+
 def test_lr_and_clip_annealing():
     m = make_ppo_models(env_fn(), "mlp_pixels")
     log = ListLogger()
@@ -239,8 +268,8 @@ def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():
         env = env_fn()
         m = make_ppo_models(env, "finetune", encoder=enc)
         td, _ = collected_batch(m, env)
-        loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(separate_losses=detach))
-        out = loss(td)
+        loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=detach), operator=m.operator)
+        out = loss(m.operator.module[0](td))
         out["loss_critic"].backward(retain_graph=True)
         critic_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
         assert (critic_grad == 0.0) == detach
@@ -248,6 +277,29 @@ def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():
         out["loss_objective"].backward()
         policy_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
         assert policy_grad > 0.0
+
+
+def test_old_ppo_module_still_exports_the_public_names():
+    import trl_staterep.rl.ppo as old
+
+    assert old.train_ppo is train_ppo and old.PPOConfig is PPOConfig
+    assert old.RepresentationAuxLoss is RepresentationAuxLoss and old.make_ppo_loss is make_ppo_loss
+    for name in old.__all__:
+        assert getattr(old, name) is not None
+
+
+def test_critic_detach_is_one_key_and_needs_the_shared_trunk():
+    """critic_detach is the one name; the old separate_losses key is read as it."""
+    with pytest.warns(DeprecationWarning, match="separate_losses"):
+        assert PPOConfig.from_dict({"separate_losses": True}).critic_detach is True
+    with pytest.raises(ValueError, match="disagree"):
+        PPOConfig.from_dict({"separate_losses": True, "critic_detach": False})
+    assert "separate_losses" not in PPOConfig().to_dict()
+    m = make_ppo_models(env_fn(), "finetune", encoder=tiny_encoder())
+    with pytest.raises(ValueError, match="needs operator="):
+        make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=True))
+    loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=True), operator=m.operator)
+    assert loss.separate_losses is False  # one mechanism: the detach in front of the value head
 
 
 def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
@@ -258,7 +310,8 @@ def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
     e0, d0 = params(enc), params(dec)
     log = ListLogger()
     train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 1e-3, "encoder_lr": 1e-3,
-              "separate_losses": True}, log, aux, encoder=enc, progress=False)
+              "critic_detach": True}, log, aux, encoder=enc, operator=m.operator,
+              progress=False)
     assert changed(e0, enc) and changed(d0, dec)
     assert "train/aux_loss_reconstruction" in log.rows[-1][1]
 
@@ -284,7 +337,7 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
     kw = {"encoder": enc} if arch == "finetune" else {"cnn": SMALL_CNN}
     m = make_ppo_models(env, arch, **kw)
     td, _ = collected_batch(m, env)
-    cfg = PPOConfig(separate_losses=detach)
+    cfg = PPOConfig(critic_detach=detach)
     aux_full = aux_shared = None
     if arch == "finetune":
         assert m.posterior_keys == ("latent", "latent_scale")
@@ -296,7 +349,10 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
         t = loss_td["loss_objective"] + loss_td["loss_critic"] + loss_td["loss_entropy"]
         return t if aux_td is None else t + 1e-3 * (aux_td["loss_reconstruction"] + aux_td["loss_kl"])
 
-    full, _ = make_ppo_loss(m.actor, m.critic, cfg)
+    # The reference: TorchRL's own loss on the full networks (its separate_losses stops the
+    # critic term at the parameters the critic shares with the actor).
+    full = ClipPPOLoss(m.actor, m.critic, clip_epsilon=0.2, entropy_coeff=0.0, critic_coeff=0.5,
+                       loss_critic_type="l2", normalize_advantage=True, separate_losses=detach)
     torch.manual_seed(1)
     batch = td.clone()
     total(full(batch), aux_full(batch) if aux_full else None).backward()
@@ -316,7 +372,7 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
 
 
 def test_shared_trunk_training_keeps_the_optimiser_order_and_trains_everything():
-    from trl_staterep.rl.ppo import _param_groups
+    from trl_staterep.rl.update import param_groups as _param_groups
 
     cfg_enc = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
     enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
@@ -399,7 +455,8 @@ def test_gae_matches_the_per_step_recursion():
 
 def test_step_values_reuse_the_next_frames_and_give_gae_the_same_answer():
     """GAE on StepValues (one critic pass over distinct frames) = GAE running the critic."""
-    from trl_staterep.rl.ppo import StepValues, _gae
+    from trl_staterep.rl.advantage import StepValues
+    from trl_staterep.rl.advantage import make_gae as _gae
 
     m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
     td, _ = collected_batch(m, env_fn(), n=48)
@@ -424,7 +481,7 @@ def test_step_values_reuse_the_next_frames_and_give_gae_the_same_answer():
 
 def test_updates_keep_only_the_keys_the_losses_read():
     """Frozen latents: the frames are dropped before the replay buffer; finetune keeps them."""
-    from trl_staterep.rl.ppo import _update_keys
+    from trl_staterep.rl.update import update_keys as _update_keys
 
     env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
     m = make_ppo_models(env, "latent")
@@ -811,3 +868,107 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
         mod.summarise(tmp_path / "empty")
     with pytest.raises(ValueError, match="split"):
         mod.summarise(tmp_path, split="validation")
+
+
+# ------------------------------------------------------------------------------- checkpoints
+def test_resume_reads_a_version_1_checkpoint(tmp_path):
+    """The first PPO format (everything at the top level, a bare torch RNG state) still loads."""
+    from trl_staterep.rl.update import PPOUpdate
+
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    upd = PPOUpdate(m.actor, m.critic, PPOConfig(**TINY))
+    with torch.no_grad():
+        for p in m.actor.parameters():
+            p.add_(0.5)
+    old = {  # as train_ppo wrote it before the shared checkpoint module
+        "format": "trl_staterep.ppo", "version": 1,
+        "actor": {k: v.clone() for k, v in m.actor.state_dict().items()},
+        "critic": {k: v.clone() for k, v in m.critic.state_dict().items()},
+        "aux": None, "optimizer": upd.optimizer.state_dict(), "frames": 32, "batches": 1,
+        "updates": 4, "logger_step": 32, "config": {**PPOConfig(**TINY).to_dict(), "separate_losses": False},
+        "rng": torch.get_rng_state(), "extra": None,
+    }
+    torch.save(old, tmp_path / "ppo_last.pt")
+    state = load_ppo_checkpoint(tmp_path / "ppo_last.pt")
+    assert (state["frames"], state["counters"]["updates"], state["version"]) == (32, 4, 1)
+    fresh = make_ppo_models(env_fn(), "mlp_pixels")
+    log = ListLogger()
+    res = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
+                    resume=True, progress=False)
+    assert (res.frames, res.batches, res.updates) == (64, 2, 8) and [s for s, _ in log.rows] == [64]
+    assert load_ppo_checkpoint(tmp_path / "ppo_last.pt")["version"] == 2
+
+
+def test_training_checkpoint_restores_torch_numpy_and_python_rngs(tmp_path):
+    import random
+
+    import numpy as np
+
+    from trl_staterep.modules.checkpoint import (
+        load_training_checkpoint,
+        restore_training_state,
+        save_training_checkpoint,
+    )
+
+    net = nn.Linear(3, 2)
+    opt = torch.optim.Adam(net.parameters())
+    net(torch.ones(3)).sum().backward()
+    opt.step()
+    path = save_training_checkpoint(tmp_path / "c.pt", "demo", modules={"net": net, "none": None},
+                                    optimizers={"adam": opt}, counters={"steps": 7})
+    want = (torch.rand(3), np.random.rand(3), random.random())
+    other = nn.Linear(3, 2)
+    other_opt = torch.optim.Adam(other.parameters())
+    payload = load_training_checkpoint(path, "demo")
+    assert restore_training_state(payload, {"net": other, "none": None}, {"adam": other_opt}, path) == {"steps": 7}
+    got = (torch.rand(3), np.random.rand(3), random.random())
+    assert torch.equal(want[0], got[0]) and np.array_equal(want[1], got[1]) and want[2] == got[2]
+    assert torch.equal(other.weight, net.weight)
+    assert other_opt.state_dict()["state"][0]["step"] == 1
+    with pytest.raises(ValueError, match="is not a other checkpoint"):
+        load_training_checkpoint(path, "other")
+    with pytest.raises(ValueError, match="does not fit this run's net"):
+        restore_training_state(payload, {"net": nn.Linear(4, 2)}, {}, path)
+
+
+def test_one_finiteness_check_for_both_loops():
+    from trl_staterep.objectives.common import check_finite as objectives_check
+    from trl_staterep.validation import check_finite
+
+    assert objectives_check is check_finite
+    terms = TensorDict({"loss_critic": torch.tensor(1.0), "aux_loss_kl": torch.tensor(float("inf")),
+                        "kl_approx": torch.tensor(float("nan"))}, [])
+    check_finite(terms)  # only loss_* by default: diagnostics may be NaN
+    with pytest.raises(FloatingPointError, match=r"train_ppo: Non-finite loss at step 5 \(batch 2\): aux_loss_kl=inf"):
+        check_finite(terms, step=5, owner="train_ppo", where="batch 2", prefixes=("loss", "aux_loss"))
+
+
+def test_resume_after_a_kill_logs_each_step_once_and_removes_orphaned_tmp(tmp_path):
+    """Issue 12.8: the csv kept the killed run's rows after the checkpoint and the resumed ones."""
+    import csv
+
+    from trl_staterep.loggers import RunLogger
+
+    cfg = {**TINY, "total_frames": 128, "checkpoint_every": 2}
+    m = make_ppo_models(env_fn(), "mlp_pixels")
+    calls = []
+
+    def kill_at_batch_4(batch):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt  # after batches 1-3 were logged, batch 2 checkpointed
+
+    log = RunLogger(tmp_path / "run", "ppo", backends=("csv",))
+    with pytest.raises(KeyboardInterrupt):
+        train_ppo(env_fn, m.actor, m.critic, cfg, log, checkpoint_dir=tmp_path / "ckpt",
+                  on_batch=kill_at_batch_4, progress=False)
+    assert load_ppo_checkpoint(tmp_path / "ckpt" / "ppo_last.pt")["frames"] == 64
+    orphan = tmp_path / "ckpt" / ".ppo_last.pt.tmp-999999999-0a1b2c3d"  # a kill mid-write
+    orphan.write_bytes(b"partial")
+    log = RunLogger(tmp_path / "run", "ppo", backends=("csv",))
+    res = train_ppo(env_fn, m.actor, m.critic, cfg, log, checkpoint_dir=tmp_path / "ckpt",
+                    resume=True, progress=False)
+    assert res.frames == 128 and not orphan.exists()
+    path = next((tmp_path / "run" / "csv").rglob("train/loss_critic.csv"))
+    steps = [int(row[0]) for row in csv.reader(open(path))]
+    assert steps == [32, 64, 96, 128]

@@ -87,10 +87,10 @@ def test_the_ppo_node_is_a_ppo_config_with_its_defaults():
     cfg = _compose("encoder=finetune", "encoder.critic_detach=true", "encoder.lr=3e-4",
                    "collector=multiprocess", "seed=7", "env=point_mass")
     ppo = ppo_config(cfg)
-    assert (ppo.separate_losses, ppo.aux_loss_weight, ppo.encoder_lr) == (True, 1e-3, 3e-4)
+    assert (ppo.critic_detach, ppo.aux_loss_weight, ppo.encoder_lr) == (True, 1e-3, 3e-4)
     assert (ppo.backend, ppo.num_collectors, ppo.seed, ppo.success_threshold) == (
         "process", 2, 7, None)
-    assert ppo_config(_compose("encoder=none", "encoder.critic_detach=true")).separate_losses
+    assert ppo_config(_compose("encoder=none", "encoder.critic_detach=true")).critic_detach
 
 
 def test_types_are_checked_by_hydra_and_run_names_keep_their_form():

@@ -84,7 +84,7 @@ STOP_STAGES = ("frames", "encoder")
 # PPOConfig fields whose value the recipe takes from another node: field -> that node's key.
 # A mode without the key (e.g. no aux_weight in encoder=frozen) gives the second value.
 PPO_KEYS_ELSEWHERE: dict[str, tuple[str, Any]] = {
-    "separate_losses": ("encoder.critic_detach", False),
+    "critic_detach": ("encoder.critic_detach", False),
     "aux_loss_weight": ("encoder.aux_weight", 0.0),
     "encoder_lr": ("encoder.lr", None),
     "backend": ("collector.backend", None),
@@ -123,7 +123,7 @@ class PPONode(PPOConfig):
         activation: their activation (``tanh``, ``relu``...).
     """
 
-    separate_losses: bool = _elsewhere("separate_losses")
+    critic_detach: bool = _elsewhere("critic_detach")
     aux_loss_weight: float = _elsewhere("aux_loss_weight")
     encoder_lr: float | None = _elsewhere("encoder_lr")
     backend: str = _elsewhere("backend")
@@ -153,7 +153,7 @@ def ppo_config(cfg: DictConfig, **overrides: Any) -> PPOConfig:
         >>> cfg = OmegaConf.create({"seed": 3, "device": "cpu", "encoder": {"mode": "frozen"},
         ...     "collector": {"backend": "direct", "num_collectors": 1, "sync": True},
         ...     "env": {"success_threshold": None}, "ppo": PPONode})
-        >>> ppo_config(cfg, total_frames=64).seed, ppo_config(cfg).separate_losses
+        >>> ppo_config(cfg, total_frames=64).seed, ppo_config(cfg).critic_detach
         (3, False)
     """
     node = OmegaConf.to_container(cfg.ppo, resolve=True)
@@ -718,7 +718,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
             check_int(f"vae.{key}", v[key], 1)
         check_number("vae.lr", v.lr, 0.0)
         if fr.policy == "ppo":  # stage 1's own PPO run, on fr.size frames
-            ppo_config(cfg, total_frames=fr.size, separate_losses=False, aux_loss_weight=0.0)
+            ppo_config(cfg, total_frames=fr.size, critic_detach=False, aux_loss_weight=0.0)
     for key in ("progress", "resume"):
         check_bool(key, cfg[key])
     return ppo_config(cfg)

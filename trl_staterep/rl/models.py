@@ -16,8 +16,8 @@ Four architectures, one builder (:func:`make_ppo_models`):
   the *shared module* of an ``ActorValueOperator`` reading ``pixels`` and writing ``latent``
   (its deterministic output, the mean of a Gaussian head, never a sample) and, for a
   Gaussian head, ``latent_scale``, followed by the same MLP heads. Whether the
-  critic loss reaches the encoder is a loss option (``ClipPPOLoss(separate_losses=True)``
-  detaches it), see :func:`trl_staterep.rl.ppo.train_ppo`.
+  critic loss reaches the encoder is ``PPOConfig.critic_detach`` (a detach in front of the
+  value head), decided in :class:`trl_staterep.rl.update.PPOUpdate`.
 
 The policy is a ``TanhNormal`` over the action box: the MLP outputs the pre-tanh location
 and a state-independent scale (``exp`` of a learned log-std, initialised at 1 like SB3's
