@@ -29,7 +29,6 @@ from torch import nn
 
 from trl_staterep.rl.advantage import make_gae
 from trl_staterep.rl.config import PPOConfig
-from trl_staterep.transforms.image import to_float_chw
 from trl_staterep.validation import check_finite
 
 __all__ = [
@@ -49,21 +48,23 @@ DIAGNOSTICS = ("entropy", "kl_approx", "clip_fraction", "explained_variance", "E
 class RepresentationAuxLoss(nn.Module):
     """Adapt a representation loss (e.g. ``VAELoss``) to PPO minibatches.
 
-    PPO minibatches hold uint8 HWC ``pixels``; the representation losses take float CHW in
-    ``[0, 1]``. This converts the frames and calls the loss on ``TensorDict({loss_key: x})``.
-    Its parameters (the decoder; the encoder is shared with the policy) are trained by
+    The loss reads the minibatch as it is: the representation losses take the env's uint8
+    HWC ``pixels`` (or float CHW), so there is nothing to convert, and with the shared trunk
+    the encoder's posterior is read under the names the encoder's TensorDict view wrote
+    (``latent``, ``latent_scale``): one tensor, one name, from the env to the loss. Its
+    parameters (the decoder; the encoder is shared with the policy) are trained by
     :func:`train_ppo` at the encoder learning rate, and ``step()`` advances the loss's
     schedules (e.g. a beta ramp) once per update.
 
     Args:
-        loss: a ``LossModule`` returning ``loss_*`` terms.
+        loss: a ``LossModule`` returning ``loss_*`` terms, with a ``pixels`` tensor key
+            (``set_keys(pixels=...)``) when ``in_key`` is not ``"pixels"``.
         in_key: the minibatch key holding the frames.
-        loss_key: the key the loss reads.
         posterior_keys: ``(loc_key, scale_key | None)``: minibatch keys where the policy's
             shared trunk (``train_ppo(..., operator=...)``) wrote the encoder's posterior
-            in this update's graph; the loss (one with ``set_keys(loc=, scale=)``, e.g.
-            ``VAELoss``) then decodes them instead of encoding the frames a second time.
-            None: the loss encodes the frames itself.
+            in this update's graph (``PPOModels.posterior_keys``); the loss (one with
+            ``set_keys(loc=, scale=)``, e.g. ``VAELoss``) then decodes them instead of
+            encoding the frames a second time. None: the loss encodes the frames itself.
 
     Example:
         >>> from trl_staterep.modules.builder import build_decoder, build_encoder
@@ -79,26 +80,28 @@ class RepresentationAuxLoss(nn.Module):
         self,
         loss: nn.Module,
         in_key: NestedKey = "pixels",
-        loss_key: NestedKey = "pixels",
         posterior_keys: tuple[NestedKey, NestedKey | None] | None = None,
     ):
         super().__init__()
         self.loss = loss
         self.in_key = in_key
-        self.loss_key = loss_key
         self.posterior_keys = None if posterior_keys is None else tuple(posterior_keys)
+        fields = getattr(getattr(loss, "_AcceptedKeys", None), "__dataclass_fields__", {})
+        if in_key != "pixels":
+            if "pixels" not in fields:
+                raise ValueError(
+                    f"RepresentationAuxLoss: in_key={in_key!r} needs a loss with a 'pixels' "
+                    f"tensor key (set_keys(pixels=...)); {type(loss).__name__} has none"
+                )
+            loss.set_keys(pixels=in_key)
         if self.posterior_keys is not None:
-            fields = getattr(getattr(loss, "_AcceptedKeys", None), "__dataclass_fields__", {})
             if "loc" not in fields or "scale" not in fields or len(self.posterior_keys) != 2:
                 raise ValueError(
                     f"RepresentationAuxLoss: posterior_keys=(loc_key, scale_key) needs a loss "
                     f"that reads a precomputed posterior (set_keys(loc=, scale=), e.g. VAELoss); "
                     f"got {type(loss).__name__} and {posterior_keys!r}"
                 )
-            loss.set_keys(
-                loc="posterior_loc",
-                scale=None if self.posterior_keys[1] is None else "posterior_scale",
-            )
+            loss.set_keys(loc=self.posterior_keys[0], scale=self.posterior_keys[1])
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -106,34 +109,29 @@ class RepresentationAuxLoss(nn.Module):
         return [self.in_key]
 
     def forward(self, batch: TensorDictBase) -> TensorDictBase:
-        x = batch.get(self.in_key, None)
-        if x is None:
+        if batch.get(self.in_key, None) is None:
             raise KeyError(
                 f"RepresentationAuxLoss: key {self.in_key!r} not in the PPO minibatch (keys: "
                 f"{sorted(map(str, batch.keys(True, True)))})"
             )
-        x = to_float_chw(x, key=self.in_key)
-        td = TensorDict({self.loss_key: x}, batch_size=x.shape[:-3])
-        if self.posterior_keys is not None:
-            for name, key in zip(("posterior_loc", "posterior_scale"), self.posterior_keys, strict=True):
-                if key is None:
-                    continue
-                v = batch.get(key, None)
-                if v is None:
-                    raise KeyError(
-                        f"RepresentationAuxLoss: posterior key {key!r} not in the minibatch; "
-                        "train_ppo writes it when given operator= (the shared trunk)."
-                    )
-                if torch.is_grad_enabled() and not v.requires_grad:
-                    # A rollout's stored latent has no graph: using it would silently stop
-                    # the auxiliary loss from training the encoder.
-                    raise ValueError(
-                        f"RepresentationAuxLoss: posterior key {key!r} carries no gradient, so "
-                        "it was not computed by the encoder in this update (a stale rollout "
-                        "value?); pass operator= to train_ppo, or posterior_keys=None."
-                    )
-                td.set(name, v)
-        return self.loss(td)
+        for key in self.posterior_keys or ():
+            if key is None:
+                continue
+            v = batch.get(key, None)
+            if v is None:
+                raise KeyError(
+                    f"RepresentationAuxLoss: posterior key {key!r} not in the minibatch; "
+                    "train_ppo writes it when given operator= (the shared trunk)."
+                )
+            if torch.is_grad_enabled() and not v.requires_grad:
+                # A rollout's stored latent has no graph: using it would silently stop
+                # the auxiliary loss from training the encoder.
+                raise ValueError(
+                    f"RepresentationAuxLoss: posterior key {key!r} carries no gradient, so "
+                    "it was not computed by the encoder in this update (a stale rollout "
+                    "value?); pass operator= to train_ppo, or posterior_keys=None."
+                )
+        return self.loss(batch)
 
     def step(self, n: int = 1) -> None:
         if hasattr(self.loss, "step"):
