@@ -203,3 +203,43 @@ def test_probe_bad_arguments(states, kwargs, match):
 def test_probe_too_few_samples():
     with pytest.raises(ValueError, match="at least 2"):
         linear_probe_r2(np.zeros((4, 2)), np.zeros((4, 1)), train_fraction=0.8)
+
+
+def test_probe_noise_with_more_dimensions_than_samples_scores_below_zero():
+    # 200 noise dimensions for 40 training samples fit the training states perfectly; only a
+    # held-out score exposes that nothing was learned (kills "score on the fitting data").
+    rng = np.random.default_rng(1)
+    states, noise = rng.normal(size=(50, 2)), rng.normal(size=(50, 200))
+    out = linear_probe_r2(noise, states)
+    assert (out["n_train"], out["n_test"]) == (40, 10)
+    assert out["r2"] < 0
+    assert (out["r2_per_dim"] < 0).all()
+
+
+def _sklearn_probe(z, s, train_fraction=0.8, seed=0, ridge=1e-6):
+    """The probe's documented recipe, rebuilt from the same split with scikit-learn."""
+    from sklearn.linear_model import Ridge
+    from sklearn.metrics import r2_score
+
+    n = len(z)
+    n_train = int(round(train_fraction * n))
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).numpy()
+    tr, te = perm[:n_train], perm[n_train:]
+    xc = z[tr] - z[tr].mean(0)
+    alpha = ridge * max(float(np.mean(np.sum(xc**2, axis=0))), 1e-12)
+    model = Ridge(alpha=alpha, fit_intercept=True, solver="svd").fit(z[tr], s[tr])
+    return r2_score(s[te], model.predict(z[te]), multioutput="raw_values")
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{}, {"ridge": 0.5}, {"train_fraction": 0.6, "seed": 3}, {"ridge": 0.0}]
+)
+def test_probe_matches_sklearn_ridge_on_a_noisy_linear_encoding(kwargs):
+    rng = np.random.default_rng(2)
+    s = rng.normal(size=(80, 3)) * np.array([1.0, 3.0, 0.2]) + np.array([0.0, 5.0, -1.0])
+    z = s @ rng.normal(size=(3, 5)) + 0.7 * rng.normal(size=(80, 5)) + 2.0
+    out = linear_probe_r2(z, s, **kwargs)
+    expected = _sklearn_probe(z, s, **kwargs)
+    np.testing.assert_allclose(out["r2_per_dim"], expected, rtol=1e-6, atol=1e-8)
+    assert out["r2"] == pytest.approx(float(expected.mean()), rel=1e-6)
+    assert 0 < out["r2"] < 1

@@ -47,6 +47,33 @@ class Recording(nn.Module):
         return self.inner(z)
 
 
+def _assert_every_parameter_learns(module: nn.Module, name: str = "") -> None:
+    """Each parameter got a gradient that is not all zeros (``is not None`` is not enough)."""
+    for pname, p in module.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, f"{name}.{pname}"
+
+
+class FixedPosterior(nn.Module):
+    """A Gaussian encoder with a known posterior: ``loc = x[..., :d] * w``, ``scale`` fixed.
+
+    ``w`` is a parameter so gradients can be checked; the scale does not depend on the input,
+    so any scale (e.g. 2, where the variance and the standard deviation differ) can be set.
+    """
+
+    def __init__(self, scale: torch.Tensor) -> None:
+        super().__init__()
+        self.w = nn.Parameter(torch.ones(()))
+        self.fixed_scale = scale
+        self.output_type = None
+
+    def encode(self, x):
+        loc = x[..., : len(self.fixed_scale)] * self.w
+        return loc, self.fixed_scale.expand_as(loc)
+
+    def forward(self, x):
+        return self.encode(x)[0]
+
+
 def _pairs(x1, x2, a):
     return TensorDict({"image1": x1, "image2": x2, "action": torch.as_tensor(a)}, [len(x1)])
 
@@ -118,6 +145,43 @@ def test_vae_loss_decodes_a_sample_not_the_mean_even_under_deterministic_mode():
     assert 0.6 < z_std < 1.4
 
 
+def test_vae_sample_is_loc_plus_scale_times_noise_for_scale_two():
+    # Kills "variance where the standard deviation belongs": with scale 2, loc + 4 eps != loc + 2 eps.
+    scale = torch.full((3,), 2.0)
+    enc, dec = FixedPosterior(scale), Recording(nn.Identity())
+    loss = VAELoss(enc, dec, beta=1.0, likelihood="gaussian")
+    x = torch.randn(4, 5)
+    torch.manual_seed(7)
+    loss(TensorDict({"pixels": x[:, :3]}, [4]))
+    torch.manual_seed(7)
+    eps = torch.randn(4, 3)
+    assert torch.allclose(dec.seen[0], x[:, :3] + 2.0 * eps, atol=1e-6)
+    # The same through the sample statistics: 4000 draws of a zero-mean, scale-2 posterior.
+    loss(TensorDict({"pixels": torch.zeros(4000, 3)}, [4000]))
+    std = dec.seen[1].std(0)
+    assert torch.allclose(std, torch.full((3,), 2.0), rtol=0.06), std
+
+
+def test_vae_loss_known_answer_against_torch_distributions():
+    # Gaussian likelihood with an identity decoder and a fixed posterior: both terms in closed form.
+    scale = torch.tensor([0.5, 2.0, 3.0])
+    enc, dec = FixedPosterior(scale), Recording(nn.Identity())
+    loss = VAELoss(enc, dec, beta=0.3, likelihood="gaussian", variance=0.05)
+    x = torch.randn(6, 3)
+    out = loss(TensorDict({"pixels": x}, [6]))
+    q = torch.distributions.Normal(x, scale)
+    kl = torch.distributions.kl_divergence(q, torch.distributions.Normal(0.0, 1.0)).sum(-1)
+    assert torch.allclose(out["loss_kl"], 0.3 * kl.mean(), atol=1e-5)
+    assert torch.allclose(out["kl"], kl.mean(), atol=1e-5)
+    nll = -torch.distributions.Normal(dec.seen[0], math.sqrt(0.05)).log_prob(x).sum(-1)
+    assert torch.allclose(out["loss_reconstruction"], nll.mean(), rtol=1e-5)
+    assert torch.allclose(out["latent_scale"], scale.mean())
+    assert torch.allclose(out["mse"], (dec.seen[0] - x).pow(2).mean(-1).mean(), rtol=1e-5)
+    assert out["beta"] == pytest.approx(0.3)
+    summed = VAELoss(enc, Recording(nn.Identity()), beta=0.3, likelihood="gaussian", reduction="sum")
+    assert torch.allclose(summed(TensorDict({"pixels": x}, [6]))["loss_kl"], 0.3 * kl.sum(), atol=1e-4)
+
+
 def test_autoencoder_mode_is_deterministic():
     enc, dec = build_encoder(IMG), Recording(build_decoder(IMG))
     loss = VAELoss(enc, dec, beta=0.0, deterministic=True)
@@ -141,10 +205,8 @@ def test_vae_gradients_reach_encoder_and_decoder():
         out.keys()
     )
     _losses(out).backward()
-    for name, module in (("encoder", enc), ("decoder", dec)):
-        grads = [p.grad for p in module.parameters()]
-        assert all(g is not None for g in grads), name
-        assert sum(g.abs().sum() for g in grads) > 0, name
+    _assert_every_parameter_learns(enc, "encoder")
+    _assert_every_parameter_learns(dec, "decoder")
     assert {n for n, _ in loss.named_parameters()} >= {
         f"encoder.{n}" for n, _ in enc.named_parameters()
     }
@@ -269,8 +331,35 @@ def test_linearised_samples_endpoints_and_trains_both_networks_on_images():
         rec.seen[0].reshape(2, 2, 4)[:, 0], enc(s).detach(), atol=1e-3
     )  # a sample
     _losses(out).backward()
-    assert all(p.grad is not None for p in enc.parameters())
-    assert all(p.grad is not None for p in dec.parameters())
+    _assert_every_parameter_learns(enc, "encoder")
+    _assert_every_parameter_learns(dec, "decoder")
+
+
+def test_linearised_kl_is_beta_times_the_endpoint_kl():
+    # Kills a flipped (or missing) KL sign: loss_kl must equal +beta * mean KL of both ends.
+    scale = torch.tensor([0.5, 2.0, 3.0])
+    enc, dec = FixedPosterior(scale), Recording(nn.Identity())
+    loss = LinearisedVAELoss(enc, dec, beta=0.25, likelihood="gaussian")
+    start, goal = torch.randn(4, 3), torch.randn(4, 3)
+    torch.manual_seed(3)
+    out = loss(_window(start, goal, torch.tensor([[0.25, 0.5]]).expand(4, 2)))
+    p = torch.distributions.Normal(0.0, 1.0)
+    kl = torch.stack(
+        [
+            torch.distributions.kl_divergence(torch.distributions.Normal(end, scale), p).sum(-1)
+            for end in (start, goal)
+        ]
+    )
+    assert out["loss_kl"] > 0
+    assert torch.allclose(out["loss_kl"], 0.25 * kl.mean(), atol=1e-5)
+    assert torch.allclose(out["kl"], kl.mean(), atol=1e-5)
+    assert torch.allclose(out["latent_scale"], scale.mean())
+    # The endpoint codes are samples loc + scale * eps (one draw for start and goal together).
+    torch.manual_seed(3)
+    eps = torch.randn(2, 4, 3)
+    z_i, z_g = start + scale * eps[0], goal + scale * eps[1]
+    expected = z_i[:, None] + torch.tensor([0.25, 0.5])[None, :, None] * (z_g - z_i)[:, None]
+    assert torch.allclose(dec.seen[0].reshape(4, 2, 3), expected, atol=1e-5)
 
 
 def test_linearised_mask_ignores_padding_frames():
@@ -360,14 +449,20 @@ def test_vae_a_vae_part_averages_both_images_and_trains_everything():
     loss = ActionContrastiveLoss(enc, dec, margin=5.0, gamma=40.0, beta=1.0, deterministic=True)
     x1, x2 = torch.rand(3, 3, 32, 32), torch.rand(3, 3, 32, 32)
     out = loss(_pairs(x1, x2, [1, 0, 1]))
-    vae = VAELoss(enc, dec, beta=1.0, deterministic=True)
-    r1 = vae(TensorDict({"pixels": x1}, [3]))["loss_reconstruction"]
-    r2 = vae(TensorDict({"pixels": x2}, [3]))["loss_reconstruction"]
+    with torch.no_grad():
+        # Bernoulli NLL of each image given the decoded mean code, computed without VAELoss.
+        r1, r2 = (
+            torch.nn.functional.binary_cross_entropy_with_logits(
+                dec(enc.encode(x)[0]), x, reduction="none"
+            )
+            .sum((1, 2, 3))
+            .mean()
+            for x in (x1, x2)
+        )
     assert torch.allclose(out["loss_reconstruction"], 0.5 * (r1 + r2), rtol=1e-5)
     _losses(out).backward()
-    assert all(p.grad is not None for p in enc.parameters()) and all(
-        p.grad is not None for p in dec.parameters()
-    )
+    _assert_every_parameter_learns(enc, "encoder")
+    _assert_every_parameter_learns(dec, "decoder")
     with pytest.raises(ValueError, match="'action' must hold 0"):
         loss(_pairs(x1, x2, [2, 0, 1]))
     with pytest.raises(ValueError, match="'action' must have shape"):
@@ -434,7 +529,13 @@ def test_contrastive_trains_siamese_encoder():
     loss = ContrastiveLoss(enc)
     out = loss(_pairs(torch.rand(4, 3, 32, 32), torch.rand(4, 3, 32, 32), [1, 0, 1, 0]))
     out["loss_contrastive"].backward()
-    assert all(p.grad is not None for p in enc.parameters())
+    # The loss sees only differences of codes, so the last layer's bias cancels exactly.
+    bias = enc.head.fc.bias
+    assert torch.equal(bias.grad, torch.zeros_like(bias))
+    bias.grad = None
+    for pname, p in enc.named_parameters():
+        if pname != "head.fc.bias":
+            assert p.grad is not None and p.grad.abs().sum() > 0, pname
     with pytest.raises(ValueError, match="form"):
         ContrastiveLoss(enc, form="triplet")
 
