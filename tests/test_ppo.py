@@ -381,18 +381,20 @@ class CountingAux(nn.Module):
 
 def test_gae_matches_the_per_step_recursion():
     """The vectorised GAE train_ppo uses gives the textbook recursion's answer."""
-    from torchrl.objectives.value.functional import generalized_advantage_estimate
-
     env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
     m = make_ppo_models(env, "latent")
     td, _ = collected_batch(m, env, n=48)  # 16-step episodes: several dones in the batch
     assert td["next", "done"].sum() >= 2
     with torch.no_grad():
         value, next_value = m.critic(td.clone())["state_value"], m.critic(td["next"].clone())["state_value"]
-    adv, target = generalized_advantage_estimate(
-        0.99, 0.95, value, next_value, td["next", "reward"], done=td["next", "done"],
-        terminated=td["next", "terminated"], time_dim=0,
-    )
+    # The recursion in plain Python (not torchrl's): terminated drops the bootstrap, done the trace.
+    reward, done, term = td["next", "reward"], td["next", "done"], td["next", "terminated"]
+    adv, running = torch.zeros_like(value), 0.0
+    for t in reversed(range(len(value))):
+        delta = float(reward[t]) + (0.0 if term[t] else 0.99 * float(next_value[t])) - float(value[t])
+        running = delta + (0.0 if done[t] else 0.99 * 0.95 * running)
+        adv[t] = running
+    target = adv + value
     torch.testing.assert_close(td["advantage"], adv, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(td["value_target"], target, atol=1e-5, rtol=1e-5)
 

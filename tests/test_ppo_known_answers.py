@@ -1,0 +1,257 @@
+"""PPO known answers on a one-step TorchRL bandit built here: learning, coefficients, GAE.
+
+Only the public names of ``trl_staterep.rl.ppo`` are used (``PPOConfig``, ``train_ppo``,
+``make_ppo_loss``); every expected value is computed by hand or with ``torch.distributions``.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import Composite, OneHot, Unbounded
+from torchrl.envs import EnvBase
+from torchrl.modules import OneHotCategorical, ProbabilisticActor, ValueOperator
+
+from trl_staterep.rl.ppo import PPOConfig, make_ppo_loss, train_ppo
+
+
+class SignBandit(EnvBase):
+    """One-step contextual bandit: observe ``s`` in {-1, +1}, reward 1 for action ``(s + 1) / 2``.
+
+    Every episode ends after one step, so the optimal policy's reward is 1 per step and a
+    uniform policy's 0.5; the policy must read the observation to beat 0.5.
+    """
+
+    def __init__(self, seed: int = 0) -> None:
+        super().__init__(batch_size=torch.Size([]))
+        self.observation_spec = Composite(observation=Unbounded(shape=(1,)))
+        self.action_spec = OneHot(2)
+        self.reward_spec = Unbounded(shape=(1,))
+        self._gen = torch.Generator().manual_seed(seed)
+
+    def _reset(self, tensordict=None):
+        sign = 1.0 if torch.rand((), generator=self._gen) < 0.5 else -1.0
+        return TensorDict({"observation": torch.tensor([sign])}, [])
+
+    def _step(self, tensordict):
+        right = int(tensordict["observation"].item() > 0)
+        reward = float(tensordict["action"].argmax(-1).item() == right)
+        return TensorDict(
+            {
+                "observation": tensordict["observation"].clone(),
+                "reward": torch.tensor([reward]),
+                "done": torch.tensor([True]),
+                "terminated": torch.tensor([True]),
+            },
+            [],
+        )
+
+    def _set_seed(self, seed):
+        if seed is not None:
+            self._gen.manual_seed(int(seed))
+
+
+def make_bandit():
+    return SignBandit()
+
+
+def bandit_models(seed: int = 0):
+    """A linear softmax policy and a linear critic on the 1-D observation."""
+    torch.manual_seed(seed)
+    env = SignBandit()
+    policy_net = nn.Linear(1, 2)
+    nn.init.zeros_(policy_net.weight)
+    nn.init.zeros_(policy_net.bias)  # uniform policy: reward 0.5 before training
+    actor = ProbabilisticActor(
+        TensorDictModule(policy_net, in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"],
+        spec=env.action_spec,
+        distribution_class=OneHotCategorical,
+        return_log_prob=True,
+    )
+    critic = ValueOperator(nn.Linear(1, 1), in_keys=["observation"])
+    return actor, critic
+
+
+def p_right(actor) -> torch.Tensor:
+    """The policy's probability of the rewarded action for s = -1 and s = +1."""
+    logits = actor.module[0].module(torch.tensor([[-1.0], [1.0]]))
+    probs = logits.softmax(-1)
+    return torch.stack([probs[0, 0], probs[1, 1]])
+
+
+# ------------------------------------------------------------------------------- learning
+def test_train_ppo_solves_the_one_step_bandit():
+    actor, critic = bandit_models()
+    assert torch.allclose(p_right(actor), torch.full((2,), 0.5))
+    cfg = {
+        "total_frames": 384,
+        "frames_per_batch": 64,
+        "minibatch_size": 32,
+        "epochs": 4,
+        "lr": 0.05,
+        "seed": 0,
+    }
+    res = train_ppo(make_bandit, actor, critic, cfg, progress=False)
+    assert res.frames == 384 and res.batches == 6 and res.updates == 6 * 4 * 2
+    with torch.no_grad():
+        assert (p_right(actor) > 0.9).all(), p_right(actor)
+        # The critic learns E[reward | s] = P(right action | s), which is near 1 by now.
+        values = critic.module(torch.tensor([[-1.0], [1.0]])).squeeze(-1)
+    assert (values > 0.6).all(), values
+    assert res.last_metrics["train/reward"] > 0.8
+
+
+# ------------------------------------------------------------------------------- coefficients
+def on_policy_batch(actor, n: int = 8, seed: int = 0) -> TensorDict:
+    """A batch whose stored log-probs are the current policy's (PPO ratio exactly 1)."""
+    gen = torch.Generator().manual_seed(seed)
+    obs = torch.where(torch.rand(n, 1, generator=gen) < 0.5, -1.0, 1.0)
+    action = nn.functional.one_hot(torch.randint(2, (n,), generator=gen), 2)
+    logits = actor.module[0].module(obs).detach()
+    log_prob = torch.distributions.Categorical(logits=logits).log_prob(action.argmax(-1))
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": action,
+            "action_log_prob": log_prob,
+            "advantage": torch.randn(n, 1, generator=gen) + 0.5,
+            "value_target": torch.randn(n, 1, generator=gen) * 3,
+            "state_value": torch.randn(n, 1, generator=gen),
+        },
+        [n],
+    )
+
+
+@pytest.fixture
+def models():
+    actor, critic = bandit_models()
+    with torch.no_grad():  # a non-uniform policy, so the entropy is not log 2 by symmetry
+        actor.module[0].module.weight.copy_(torch.tensor([[0.7], [-0.4]]))
+        actor.module[0].module.bias.copy_(torch.tensor([0.3, -0.2]))
+    return actor, critic
+
+
+def _loss(models, batch, **cfg):
+    loss, _ = make_ppo_loss(*models, PPOConfig(**cfg))
+    return loss(batch.clone())
+
+
+def test_entropy_coeff_scales_the_entropy_term(models):
+    batch = on_policy_batch(models[0])
+    logits = models[0].module[0].module(batch["observation"]).detach()
+    entropy = torch.distributions.Categorical(logits=logits).entropy().mean()
+    for coeff in (0.0, 0.01, 0.3):
+        out = _loss(models, batch, entropy_coeff=coeff)
+        torch.testing.assert_close(out["loss_entropy"], -coeff * entropy, rtol=1e-5, atol=1e-7)
+
+
+def test_critic_coeff_scales_the_squared_value_error(models):
+    batch = on_policy_batch(models[0])
+    with torch.no_grad():
+        value = models[1].module(batch["observation"])
+    mse = (value - batch["value_target"]).pow(2).mean()
+    for coeff in (0.5, 2.0):
+        out = _loss(models, batch, critic_coeff=coeff)
+        torch.testing.assert_close(out["loss_critic"], coeff * mse, rtol=1e-5, atol=1e-6)
+
+
+def test_normalize_advantage_reaches_the_objective(models):
+    # With ratio 1 the clipped objective is -mean(A): normalised advantages have mean 0.
+    batch = on_policy_batch(models[0])
+    raw = _loss(models, batch, normalize_advantage=False)["loss_objective"]
+    torch.testing.assert_close(raw, -batch["advantage"].mean(), rtol=1e-5, atol=1e-6)
+    normalised = _loss(models, batch, normalize_advantage=True)["loss_objective"]
+    assert abs(float(normalised.detach())) < 1e-5 < abs(float(raw.detach()))
+
+
+def test_clip_value_clips_the_value_step_around_the_stored_value(models):
+    batch = on_policy_batch(models[0])
+    with torch.no_grad():
+        value = models[1].module(batch["observation"])
+    old, target, c = batch["state_value"], batch["value_target"], 0.1
+    clipped = old + (value - old).clamp(-c, c)
+    expected = 0.5 * torch.maximum((value - target) ** 2, (clipped - target) ** 2).mean()
+    got = _loss(models, batch, critic_coeff=0.5, clip_value=c)["loss_critic"]
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+    unclipped = _loss(models, batch, critic_coeff=0.5)["loss_critic"]
+    assert float(got) > float(unclipped) + 1e-3  # the clipped branch is the larger one here
+
+
+def test_max_grad_norm_reaches_the_update():
+    # Adam's first step is lr * g / (|g| + eps): clipping the gradient norm far below eps
+    # (1e-5) shrinks it by orders of magnitude, while any norm >> eps leaves it at ~lr.
+    def displacement(max_grad_norm):
+        actor, critic = bandit_models()
+        before = [p.detach().clone() for p in (*actor.parameters(), *critic.parameters())]
+        cfg = {
+            "total_frames": 16,
+            "frames_per_batch": 16,
+            "minibatch_size": 16,
+            "epochs": 1,
+            "lr": 0.01,
+            "max_grad_norm": max_grad_norm,
+        }
+        train_ppo(make_bandit, actor, critic, cfg, progress=False)
+        after = [*actor.parameters(), *critic.parameters()]
+        return max(float((a - b).abs().max()) for a, b in zip(after, before, strict=True))
+
+    free, clipped = displacement(None), displacement(1e-10)
+    assert free == pytest.approx(0.01, rel=0.05)
+    assert clipped < 1e-6
+
+
+# ------------------------------------------------------------------------------- GAE
+def gae_reference(gamma, lmbda, value, next_value, reward, done, terminated):
+    """GAE by its definition, one step at a time in plain Python (no torchrl)."""
+    advantages = [0.0] * len(reward)
+    running = 0.0
+    for t in reversed(range(len(reward))):
+        bootstrap = 0.0 if terminated[t] else gamma * next_value[t]
+        delta = reward[t] + bootstrap - value[t]
+        # A truncated or terminated step starts a new trace.
+        running = delta + (0.0 if done[t] else gamma * lmbda * running)
+        advantages[t] = running
+    return advantages, [a + v for a, v in zip(advantages, value, strict=True)]
+
+
+def test_gae_from_make_ppo_loss_matches_the_definition():
+    # Two episodes in one time-ordered batch: one terminated at t=2, one truncated at t=5.
+    value = [0.5, -0.2, 1.0, 0.3, 0.0, 2.0]
+    next_value = [-0.2, 1.0, 9.0, 0.0, 2.0, 4.0]  # 9.0 follows a terminal: must be ignored
+    reward = [1.0, 0.0, 2.0, -1.0, 0.5, 1.0]
+    done = [False, False, True, False, False, True]
+    terminated = [False, False, True, False, False, False]
+    adv, target = gae_reference(0.9, 0.8, value, next_value, reward, done, terminated)
+    # Hand check of the last, truncated step: r + gamma * V(next) - V = 1 + 0.9 * 4 - 2.
+    assert adv[5] == pytest.approx(2.6)
+
+    def col(xs, dtype=torch.float32):
+        return torch.tensor(xs, dtype=dtype).unsqueeze(-1)
+
+    td = TensorDict(
+        {
+            "observation": col(value),
+            "next": {
+                "observation": col(next_value),
+                "reward": col(reward),
+                "done": col(done, torch.bool),
+                "terminated": col(terminated, torch.bool),
+            },
+        },
+        [6],
+    )
+    identity = nn.Linear(1, 1)
+    with torch.no_grad():  # the critic returns its input: V(s) = s
+        identity.weight.fill_(1.0)
+        identity.bias.zero_()
+    critic = ValueOperator(identity, in_keys=["observation"])
+    actor, _ = bandit_models()
+    _, gae = make_ppo_loss(actor, critic, PPOConfig(gamma=0.9, gae_lambda=0.8))
+    with torch.no_grad():
+        gae(td)
+    torch.testing.assert_close(td["advantage"], col(adv), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(td["value_target"], col(target), rtol=1e-5, atol=1e-6)
