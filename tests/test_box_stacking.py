@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import networkx as nx
@@ -503,6 +505,9 @@ def test_cli(tmp_path, capsys):
     assert rc == 2 and "n_pairs" in capsys.readouterr().err
 
 
+ROOT = str(Path(__file__).resolve().parents[1])
+
+
 def test_python_dash_m(tmp_path):
     out = tmp_path / "m"
     proc = subprocess.run(
@@ -523,6 +528,8 @@ def test_python_dash_m(tmp_path):
         capture_output=True,
         text=True,
         timeout=120,
+        # This checkout's trl_staterep, not whichever one is installed.
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")]))},
     )
     assert proc.returncode == 0, proc.stderr
     assert load_box_stacking_dataset(out).batch_size == (3,)

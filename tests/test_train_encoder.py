@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +23,6 @@ from trl_staterep.objectives import (
     ContrastiveLoss,
     LinearisedVAELoss,
     VAELoss,
-    estimate_margin,
 )
 from trl_staterep.training import (
     FrameData,
@@ -46,6 +46,8 @@ from trl_staterep.training.visuals import (
 
 REPO = Path(__file__).resolve().parents[1]
 RECIPE = REPO / "recipes" / "train_encoder.py"
+# Subprocesses import this checkout's trl_staterep, not whichever one is installed.
+CHECKOUT_ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
 CONFIG_DIR = REPO / "recipes" / "configs" / "train_encoder"
 ENC16 = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
 
@@ -403,7 +405,17 @@ def test_make_loss_and_auto_margin(pairs, tmp_path):
         dec,
         margin_pairs=pd.pair_batches(),
     )
-    expected = estimate_margin(load_encoder(ref.encoder_path), pd.pair_batches())
+    # d_m by hand (not with estimate_margin, which make_loss calls): the mean L1 distance
+    # between the reference encoder's posterior means over the action pairs.
+    ref_enc = load_encoder(ref.encoder_path).eval()
+    with torch.no_grad():
+        dists = [
+            (ref_enc.encode(b["image1"])[0] - ref_enc.encode(b["image2"])[0]).abs().sum(-1)[
+                b["action"].reshape(-1) == 1
+            ]
+            for b in pd.pair_batches()
+        ]
+    expected = float(torch.cat(dists).mean())
     assert isinstance(loss, ActionContrastiveLoss) and loss.margin == pytest.approx(expected)
     assert loss.margin > 0
     with pytest.raises(ValueError, match="do not apply to loss 'contrastive'"):
@@ -469,7 +481,7 @@ def test_recipe_smoke_through_hydra_main(tmp_path):
         "data.episode_steps=10",
         "model.encoder.width=8",
     ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV)
     assert out.returncode == 0, out.stderr[-3000:]
     assert (run_dir / ".hydra" / "config.yaml").exists()
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -489,12 +501,13 @@ def test_recipe_smoke_through_hydra_main(tmp_path):
         text=True,
         timeout=300,
         cwd=tmp_path,
+        env=CHECKOUT_ENV,
     )
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["steps"] == 6 and summary["resumed_from"].endswith("epoch_0001.pt")
     # Without resume=true an existing run is not overwritten.
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV)
     assert out.returncode != 0 and "resume=True" in out.stderr
 
 
