@@ -430,10 +430,33 @@ def test_multi_sync_collector_two_workers():
         torch.testing.assert_close(data["goal_latent"], manual(enc, data["goal_pixels"]))
 
 
+class DeviceSpy(TinyConv):
+    """Records the device its input arrives on and answers with CPU zeros."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen: list[torch.device] = []
+
+    def forward(self, x):
+        self.seen.append(x.device)
+        return torch.zeros(x.shape[0], self.latent_dim)
+
+
 def test_explicit_device_moves_encoder():
-    enc = TinyConv().double()
-    t = EncoderTransform(enc, device="cpu")
-    out = t(TensorDict(pixels=uint8_images(3), batch_size=[3]))["latent"]
+    # The meta device makes the moves observable on a CPU-only machine.
+    assert {p.device.type for p in EncoderTransform(TinyConv()).encoder.parameters()} == {"cpu"}
+    t = EncoderTransform(TinyConv(), device="meta")
+    assert {p.device.type for p in t.encoder.parameters()} == {"meta"}
+    later = EncoderTransform(TinyConv()).to("meta")
+    assert {p.device.type for p in later.encoder.parameters()} == {"meta"}
+    # Inputs go to the encoder's device, latents come back to the input's.
+    spy = EncoderTransform(DeviceSpy(), device="meta")
+    out = spy(TensorDict(pixels=uint8_images(3), batch_size=[3]))["latent"]
+    assert spy.encoder.seen[-1].type == "meta" and out.device.type == "cpu"
+    # A float64 encoder still gives float32 latents.
+    out = EncoderTransform(TinyConv().double(), device="cpu")(
+        TensorDict(pixels=uint8_images(3), batch_size=[3])
+    )["latent"]
     assert out.dtype == torch.float32 and out.device.type == "cpu"
 
 
