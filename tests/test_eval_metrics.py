@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -243,3 +244,146 @@ def test_probe_matches_sklearn_ridge_on_a_noisy_linear_encoding(kwargs):
     np.testing.assert_allclose(out["r2_per_dim"], expected, rtol=1e-6, atol=1e-8)
     assert out["r2"] == pytest.approx(float(expected.mean()), rel=1e-6)
     assert 0 < out["r2"] < 1
+
+
+def test_probe_ridge_is_relative_to_the_feature_scale():
+    # The same data at 1e-3 scale: a ridge relative to the features' variance gives the same
+    # fit; an absolute penalty (or a floor of 1 under the scale) would swamp the tiny gram.
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(60, 2))
+    z = s @ rng.normal(size=(2, 4)) + 0.3 * rng.normal(size=(60, 4))
+    big, small = linear_probe_r2(z, s, ridge=0.5), linear_probe_r2(1e-3 * z, s, ridge=0.5)
+    np.testing.assert_allclose(small["r2_per_dim"], big["r2_per_dim"], rtol=1e-9)
+    np.testing.assert_allclose(small["r2_per_dim"], _sklearn_probe(1e-3 * z, s, ridge=0.5), rtol=1e-6)
+
+
+def test_probe_smallest_split_and_its_error_message():
+    rng = np.random.default_rng(6)
+    z, s = rng.normal(size=(4, 1)), rng.normal(size=(4, 1))
+    out = linear_probe_r2(z, s, train_fraction=0.5)  # 2 + 2 is the smallest split allowed
+    assert (out["n_train"], out["n_test"]) == (2, 2)
+    with pytest.raises(ValueError, match="leaves 2 train / 1 test samples"):
+        linear_probe_r2(z[:3], s[:3], train_fraction=0.5)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1.0, 1.5, "0.5", -0.2])
+def test_probe_train_fraction_outside_the_open_interval(fraction):
+    z = np.random.default_rng(0).normal(size=(50, 2))
+    with pytest.raises(ValueError, match=r"train_fraction must be in \(0, 1\)"):
+        linear_probe_r2(z, z, train_fraction=fraction)
+
+
+def test_probe_constant_test_states_give_nan_without_warnings():
+    z = np.random.default_rng(7).normal(size=(20, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice" on the all-NaN path
+        out = linear_probe_r2(z, np.ones((20, 2)))
+    assert math.isnan(out["r2"]) and np.isnan(out["r2_per_dim"]).all()
+
+
+# --------------------------------------------------------------------------- input checks
+def test_inputs_named_in_errors_and_their_limits():
+    ok = np.random.default_rng(8).normal(size=(2, 3))  # 2 samples is the minimum
+    assert ground_truth_correlation(ok, ok)["mean"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"states: need at least 2 samples and 1 dimension, got \[1, 3\]"):
+        ground_truth_correlation(ok, ok[:1])
+    with pytest.raises(ValueError, match=r"latents: need at least 2 samples and 1 dimension, got \[5, 0\]"):
+        ground_truth_correlation(np.zeros((5, 0)), np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="same number of samples, got 3 and 4"):
+        knn_mse(np.zeros((3, 7)), np.zeros((4, 2)), k=1)
+    with pytest.raises(ValueError, match="states: contains NaN"):
+        knn_mse(ok, np.full((2, 3), np.nan), k=1)
+    with pytest.raises(TypeError, match="latents: expected a real numeric array, got dtype torch.bool"):
+        knn_mse(np.ones((3, 2), bool), ok[:, :2].repeat(2, 0)[:3], k=1)
+    with pytest.raises(TypeError, match="latents: expected a real numeric array, got dtype torch.complex"):
+        knn_mse(np.ones((3, 2), complex), np.ones((3, 2)), k=1)
+    with pytest.raises(TypeError, match="latents: expected a numeric array or tensor"):
+        knn_mse([["a", "b"], ["c", "d"]], np.ones((2, 2)), k=1)
+    with pytest.raises(TypeError, match="got str"):
+        knn_mse("latents", np.ones((2, 2)), k=1)
+    # A [N] vector is one dimension.
+    line = np.arange(6.0)
+    assert knn_mse(line, line, k=1) == pytest.approx(1.0)
+
+
+def test_knn_default_k_and_chunk_size_checks(states):
+    assert knn_mse(states, states) == pytest.approx(brute_knn_mse(states, states, 5))
+    assert knn_mse(states, states, k=3, chunk_size=1) == pytest.approx(brute_knn_mse(states, states, 3))
+    for bad in (0, "8", 2.0):
+        with pytest.raises(ValueError, match="chunk_size must be a positive int"):
+            knn_mse(states, states, chunk_size=bad)
+
+
+# --------------------------------------------------------------------------- GTC edge cases
+def test_gtc_constant_latent_dim_is_zero_relative_to_the_other_dims_scale():
+    # A constant column carries rounding noise (0.1 has no exact mean); next to a column of
+    # scale 1e8 the relative tolerance must still call it constant, so it cannot win.
+    rng = np.random.default_rng(9)
+    s = rng.normal(size=(300, 1))
+    z = np.concatenate([1e8 * (s + 0.5 * rng.normal(size=(300, 1))), np.full((300, 1), 0.1)], 1)
+    out = ground_truth_correlation(z, s)
+    assert out["argmax"][0] == 0 and 0.5 < out["per_dim"][0] < 0.99
+    expected = abs(np.corrcoef(z[:, 0], s[:, 0])[0, 1])
+    assert out["per_dim"][0] == pytest.approx(expected, rel=1e-9)
+
+
+def test_gtc_constant_state_dims_relative_to_scale_and_all_nan_without_warnings():
+    rng = np.random.default_rng(10)
+    big = 1e8 * rng.normal(size=(300, 1))
+    s = np.concatenate([big, np.full((300, 1), 0.1)], 1)  # the second is constant
+    out = ground_truth_correlation(big, s)
+    assert out["per_dim"][0] == pytest.approx(1.0) and math.isnan(out["per_dim"][1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = ground_truth_correlation(rng.normal(size=(20, 2)), np.ones((20, 2)))
+    assert math.isnan(out["mean"]) and np.isnan(out["per_dim"]).all()
+
+
+# --------------------------------------------------------------------------- progress edge cases
+def test_progress_two_steps_plateaus_and_single_trajectory_mask():
+    two = progress_correlation(np.array([[2.0], [0.0]]), goal=np.zeros(1))  # the minimum length
+    assert two["spearman"][0] == pytest.approx(1.0) and two["falling_fraction"][0] == 1.0
+    plateau = progress_correlation(np.array([3.0, 2.0, 2.0, 1.0])[:, None], goal=np.zeros(1))
+    assert plateau["falling_fraction"][0] == pytest.approx(2 / 3)  # a flat step is not falling
+    z = np.array([4.0, 3.0, 9.0, 1.0, 0.0])[:, None]
+    masked = progress_correlation(z, mask=np.array([True, True, False, True, True]))  # a [T] mask
+    np.testing.assert_allclose(masked["falling_fraction"], 1.0)
+
+
+def test_progress_flat_tolerance_is_relative_to_the_distance():
+    # Distances 1e4 +- 1e-7 are constant up to rounding at that scale: NaN, not a ranking.
+    far = np.array([1e4, 1e4 + 1e-7, 1e4 - 1e-7, 1e4])[:, None]
+    assert math.isnan(progress_correlation(far, goal=np.zeros(1))["spearman"][0])
+    # Near 1, a spread of 1.5e-9 is above the tolerance of 1e-9 and still ranks.
+    near = np.array([1.0 + 1.5e-9, 1.0 + 1e-9, 1.0])[:, None]
+    assert progress_correlation(near, goal=np.zeros(1))["spearman"][0] == pytest.approx(1.0)
+
+
+def test_progress_all_nan_mean_without_warnings():
+    circle = np.stack([np.cos(np.linspace(0, 3, 6)), np.sin(np.linspace(0, 3, 6))], -1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = progress_correlation(circle, goal=np.zeros(2))
+    assert math.isnan(out["spearman_mean"]) and np.isnan(out["spearman"]).all()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"latents": [np.zeros((3, 2)), np.zeros(3)]}, r"latents\[1\] must be \[T_i, D\], got \[3\]"),
+        ({"latents": [np.zeros((3, 2)), np.zeros((3, 4))]}, "need the same D"),
+        ({"latents": [np.zeros((3, 2))], "mask": np.ones(3, bool)}, "mask is only for padded"),
+        ({"latents": [np.zeros((3, 2)), np.full((3, 2), np.nan)]}, r"latents\[1\]: contains NaN"),
+        ({"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 5), bool)}, r"= \[2, 4\], got \[2, 5\]"),
+        ({"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 4))}, "mask must be bool"),
+        ({"latents": np.zeros((2, 4, 3)), "goal": np.full(3, np.nan)}, "goal: contains NaN"),
+        ({"latents": np.zeros((1, 1, 3))}, "trajectory 0 has 1 valid step"),
+        ({"latents": np.zeros((2, 4, 0))}, None),
+    ],
+)
+def test_progress_errors_name_the_input(kwargs, match):
+    if match is None:  # D = 0 is legal: every distance is 0, so each trajectory is flat
+        assert math.isnan(progress_correlation(**kwargs)["spearman_mean"])
+        return
+    with pytest.raises((ValueError, TypeError), match=match):
+        progress_correlation(**kwargs)
