@@ -1,16 +1,24 @@
-# Two commands: `make test` and `make demo`. Both create .venv and install into it when missing.
+# `make test` and `make demo` create .venv and install into it when missing; `make mutation`
+# (slow, not part of `make test`) installs the `mutation` extra (mutmut) when it is missing.
 VENV   ?= .venv
 PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.trl_staterep-installed
 
-.PHONY: test demo
+.PHONY: test demo mutation
+
+# Packages for `make mutation` (default: all four); e.g. `make mutation PACKAGES=eval`.
+PACKAGES ?=
 
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" --doctest-modules tests trl_staterep
 
 demo: $(STAMP)
 	$(PY) recipes/ppo_vae.py preset=quick
+
+mutation: $(STAMP)
+	$(PY) -c "import mutmut" 2>/dev/null || $(PY) -m pip install -q -e ".[mutation]"
+	nice -n 19 $(PY) tools/mutation.py $(PACKAGES)
 
 # torch is pinned first so pip takes the local CPU wheel instead of a multi-GB CUDA build.
 $(STAMP): pyproject.toml
