@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # package -> the test files that exercise it (add a module's tests here when it lands).
 PACKAGES: dict[str, list[str]] = {
-    "objectives": ["tests/test_objectives.py"],
+    "objectives": ["tests/test_objectives.py", "tests/test_objectives_known_answers.py"],
     "eval": ["tests/test_eval_metrics.py"],
     "transforms": ["tests/test_transforms.py"],
     "planning": ["tests/test_planning.py", "tests/test_objectives.py"],

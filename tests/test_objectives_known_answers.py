@@ -1,0 +1,396 @@
+"""Known answers for trl_staterep.objectives that the mutation run (tools/mutation.py) asked for.
+
+Each test pins a number, a boundary or an error message that a one-line change in the library
+would alter; results/mutation.md names the mutants each one kills. Expected values are hand
+computed or come from ``torch.distributions`` / ``torch.nn.functional``, never from the loss
+under test.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torch import nn
+
+from trl_staterep.objectives.linearised import LinearisedVAELoss
+from trl_staterep.objectives.schedules import (
+    ConstantSchedule,
+    CyclicSchedule,
+    LinearSchedule,
+    make_schedule,
+)
+from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
+
+
+# ----------------------------------------------------------------------------- schedules
+@pytest.mark.parametrize(
+    "build, name",
+    [
+        (lambda: LinearSchedule("0", 1.0, steps=1), "start"),
+        (lambda: LinearSchedule(0.0, math.inf, steps=1), "end"),
+        (lambda: LinearSchedule(0.0, 1.0, steps=-1), "steps"),
+        (lambda: LinearSchedule(0.0, 1.0, steps=1, delay=True), "delay"),
+        (lambda: LinearSchedule(0.0, 1.0, steps=1, before="x"), "before"),
+        (lambda: CyclicSchedule(None, 1.0, period=2), "low"),
+        (lambda: CyclicSchedule(0.0, math.nan, period=2), "high"),
+        (lambda: CyclicSchedule(0.0, 1.0, period=0), "period"),
+        (lambda: CyclicSchedule(0.0, 1.0, period=2, ratio="a"), "ratio"),
+        (lambda: CyclicSchedule(0.0, 1.0, period=2, cycles=0), "cycles"),
+        (lambda: ConstantSchedule(True), "value"),
+    ],
+)
+def test_schedule_errors_name_the_argument(build, name):
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
+        build()
+
+
+def test_schedule_boundaries():
+    assert LinearSchedule(0.0, 1.0, steps=0)(0) == 1.0  # no ramp: straight to the end
+    one = LinearSchedule(2.0, 4.0, steps=1)
+    assert (one(0), one(1), one(5)) == (2.0, 4.0, 4.0)
+    with pytest.raises(ValueError, match="steps must be an int >= 0, got 2.5"):
+        LinearSchedule(0.0, 1.0, steps=2.5)
+    with pytest.raises(ValueError, match="steps must be an int >= 0, got True"):
+        LinearSchedule(0.0, 1.0, steps=True)
+    # period 1 and a single cycle are the smallest legal values; ratio 1 ramps the whole cycle.
+    assert CyclicSchedule(1.0, 3.0, period=1)(7) == 1.0
+    single = CyclicSchedule(1.0, 3.0, period=4, ratio=1.0, cycles=1)
+    assert [single(i) for i in range(6)] == [1.0, 1.5, 2.0, 2.5, 3.0, 3.0]
+    for bad in (0.0, 1.5, -0.5):
+        with pytest.raises(ValueError, match=r"ratio must be in \(0, 1\]"):
+            CyclicSchedule(0.0, 1.0, period=2, ratio=bad)
+
+
+def test_cyclic_schedule_known_values_with_nonzero_low():
+    s = CyclicSchedule(2.0, 5.0, period=4, ratio=0.5)  # ramps 2 -> 5 over 2 steps, then holds
+    assert [s(i) for i in range(9)] == [2.0, 3.5, 5.0, 5.0, 2.0, 3.5, 5.0, 5.0, 2.0]
+    down = CyclicSchedule(4.0, 1.0, period=2, ratio=1.0)
+    assert [down(i) for i in range(3)] == [4.0, 2.5, 4.0]
+    assert CyclicSchedule(0.0, 1.0, period=2).ratio == 0.5  # the default ratio
+
+
+def test_make_schedule_messages_name_the_coefficient():
+    with pytest.raises(ValueError, match="^beta must be a number"):
+        make_schedule(True, "beta")
+    with pytest.raises(ValueError, match="^gamma must be a number"):
+        make_schedule("x", "gamma")
+    with pytest.raises(ValueError, match=r"^beta schedule 'kind' must be one of \['constant', 'cyclic', 'linear'\]"):
+        make_schedule({"kind": "exp"}, "beta")
+    with pytest.raises(ValueError, match=r"^beta schedule \{'kind': 'linear', 'start': 0\}: "):
+        make_schedule({"kind": "linear", "start": 0}, "beta")
+    with pytest.raises(ValueError, match="^beta must be a finite number"):
+        make_schedule(math.inf, "beta")
+    rebuilt = make_schedule(LinearSchedule(1.0, 2.0, steps=3, delay=2, before=0.5).to_dict())
+    assert [rebuilt(i) for i in (0, 2, 5)] == [0.5, 1.0, 2.0]
+
+
+# ----------------------------------------------------------------------------- feature net
+def test_random_feature_net_architecture_and_he_init():
+    net = RandomFeatureNet(3, width=4, seed=0)
+    shapes = [tuple(f.shape) for f in net(torch.rand(2, 3, 16, 16))]
+    assert shapes == [(2, 4, 16, 16), (2, 8, 8, 8), (2, 16, 4, 4)]  # 3x3, pad 1, stride 1/2/2
+    for conv, c_in in zip(net.stages, (3, 4, 8), strict=True):
+        assert conv.kernel_size == (3, 3) and conv.padding == (1, 1) and conv.in_channels == c_in
+        assert torch.equal(conv.bias, torch.zeros_like(conv.bias))
+        assert not conv.weight.requires_grad
+    # He init: N(0, 2 / fan_in), fan_in = c_in * 9; checked on a wide net for the statistics.
+    wide = RandomFeatureNet(8, width=64, seed=1)
+    for conv, c_in in zip(wide.stages, (8, 64, 128), strict=True):
+        assert conv.weight.std().item() == pytest.approx(math.sqrt(2.0 / (c_in * 9)), rel=0.05)
+    # The seed fixes the weights; the global RNG does not.
+    torch.manual_seed(123)
+    a = RandomFeatureNet(3, width=4, seed=5)
+    torch.manual_seed(456)
+    b = RandomFeatureNet(3, width=4, seed=5)
+    assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
+    assert not torch.equal(a.stages[0].weight, RandomFeatureNet(3, width=4, seed=6).stages[0].weight)
+    assert not net.train().training  # always frozen
+
+
+def test_feature_distance_known_answer():
+    net = RandomFeatureNet(3, width=4)
+    x, y = torch.rand(2, 3, 8, 8), torch.rand(2, 3, 8, 8)
+    fx, fy = net(x), net(y)
+    expected = sum(((a - b) ** 2).flatten(1).mean(1) for a, b in zip(fx, fy, strict=True)) / 3
+    torch.testing.assert_close(feature_distance(net, x, y), expected)
+    # A net returning one tensor is one layer.
+    single = nn.Conv2d(3, 2, 1)
+    with torch.no_grad():
+        want = ((single(x) - single(y)) ** 2).flatten(1).mean(1)
+        torch.testing.assert_close(feature_distance(single, x, y), want)
+
+
+# ----------------------------------------------------------------------------- linearised options
+class ImageIdentity(nn.Module):
+    """An identity 'encoder' on 1x2x2 images with an image input spec (flattens to 4 codes)."""
+
+    input_spec = {"kind": "image", "shape": [1, 2, 2], "value_range": [0.0, 1.0]}
+
+    def forward(self, x):
+        return x.flatten(1)
+
+
+class Unflatten(nn.Module):
+    output_type = "logits"
+
+    def forward(self, z):
+        return z.reshape(-1, 1, 2, 2)
+
+
+def _window(start, goal, progress):
+    c = progress.reshape(*progress.shape, *([1] * (start.ndim - 1)))
+    inter = start[:, None] + c * (goal - start)[:, None]
+    return TensorDict(
+        {"start": start, "goal": goal, "intermediate": inter, "progress": progress}, [len(start)]
+    )
+
+
+def _unbatched(td, **replace):
+    """The same entries (some replaced) in a tensordict without a batch size, so any shape fits."""
+    return TensorDict({**{k: td[k] for k in td.keys()}, **replace}, [])
+
+
+def test_linearised_default_variance_and_options_reach_the_loss():
+    start, goal = torch.randn(3, 4), torch.randn(3, 4)
+    td = _window(start, goal, torch.tensor([[0.5]]).expand(3, 1))
+    td["intermediate"] = td["intermediate"] + 0.2  # a known error of 0.2 per coordinate
+    default = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")(td)
+    expected = -torch.distributions.Normal(0.0, math.sqrt(0.05)).log_prob(torch.tensor(0.2)) * 4
+    torch.testing.assert_close(default["loss_reconstruction"], expected)
+    wide = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", variance=0.5)(td)
+    expected = -torch.distributions.Normal(0.0, math.sqrt(0.5)).log_prob(torch.tensor(0.2)) * 4
+    torch.testing.assert_close(wide["loss_reconstruction"], expected)
+    summed = LinearisedVAELoss(
+        nn.Identity(), nn.Identity(), likelihood="gaussian", reduction="sum"
+    )(td)
+    torch.testing.assert_close(summed["loss_reconstruction"], 3 * default["loss_reconstruction"])
+    # validate_inputs=False lets a NaN through; the default refuses it, naming the key.
+    bad = td.clone()
+    bad["goal"][0, 0] = math.nan
+    with pytest.raises(ValueError, match="'goal'"):
+        LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")(bad)
+    unchecked = LinearisedVAELoss(
+        nn.Identity(), nn.Identity(), likelihood="gaussian", validate_inputs=False
+    )(bad)
+    assert unchecked["loss_reconstruction"].isnan()
+
+
+def test_linearised_image_inputs_are_checked_against_the_encoder_spec():
+    loss = LinearisedVAELoss(ImageIdentity(), Unflatten())
+    assert loss.likelihood == "bernoulli"
+    x = torch.rand(2, 1, 2, 2)
+    td = _window(x, torch.rand(2, 1, 2, 2), torch.tensor([[0.5]]).expand(2, 1))
+    out = loss(td)
+    logits = x[:, None] + 0.5 * (td["goal"] - x)[:, None]
+    nll = F.binary_cross_entropy_with_logits(logits, td["intermediate"], reduction="none")
+    torch.testing.assert_close(out["loss_reconstruction"], nll.sum((1, 2, 3, 4)).mean())
+    for key in ("start", "goal", "intermediate"):
+        out_of_range = td.clone()
+        out_of_range[key] = out_of_range[key] + 2.0
+        with pytest.raises(ValueError, match=f"'{key}'"):
+            loss(out_of_range)
+    wrong = td.clone()
+    wrong["goal"] = torch.rand(2, 1, 2, 3)
+    with pytest.raises(ValueError, match=r"'goal' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+        loss(wrong)
+    wrong = _unbatched(td, intermediate=torch.rand(2, 1, 1, 3, 2))
+    with pytest.raises(ValueError, match=r"'intermediate' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+        loss(wrong)
+
+
+def test_linearised_shape_errors_spell_out_the_expected_shapes():
+    loss = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")
+    start, goal = torch.randn(2, 5), torch.randn(2, 5)
+    td = _window(start, goal, torch.tensor([[0.3, 0.6]]).expand(2, 2))
+    with pytest.raises(ValueError, match=r"'goal' shape \[2, 4\] must equal 'start''s \[2, 5\]"):
+        loss(td.clone().set("goal", torch.randn(2, 4)))
+    with pytest.raises(ValueError, match=r"must have shape \[2, N, 5\], got \[2, 2, 4\]"):
+        loss(td.clone().set("intermediate", torch.randn(2, 2, 4)))
+    with pytest.raises(ValueError, match=r"must have shape \[2, N, 5\], got \[3, 2, 5\]"):
+        loss(_unbatched(td, intermediate=torch.randn(3, 2, 5)))
+    with pytest.raises(ValueError, match=r"must have shape \[2, N, 5\], got \[2, 5\]"):
+        loss(_unbatched(td, intermediate=torch.randn(2, 5)))
+    with pytest.raises(ValueError, match=r"'progress' must have shape \[2, 2\]"):
+        loss(td.clone().set("progress", torch.rand(2, 3)))
+    with pytest.raises(ValueError, match=r"'mask' must be a bool tensor of shape \[2, 2\], got torch.float32 \[2, 2\]"):
+        loss(td.clone().set("mask", torch.ones(2, 2)))
+    with pytest.raises(ValueError, match=r"got torch.bool \[2, 1\]"):
+        loss(_unbatched(td, mask=torch.ones(2, 1, dtype=torch.bool)))
+
+
+def test_linearised_slerp_codes_and_float64_mask():
+    # Unit codes a quarter turn apart: the slerp midpoint is at 45 degrees, the lerp one is not.
+    start = torch.tensor([[1.0, 0.0]], dtype=torch.float64)
+    goal = torch.tensor([[0.0, 1.0]], dtype=torch.float64)
+    progress = torch.tensor([[0.5, 0.5]], dtype=torch.float64)
+    inter = torch.full((1, 2, 2), math.sqrt(0.5), dtype=torch.float64)
+    td = TensorDict(
+        {"start": start, "goal": goal, "intermediate": inter, "progress": progress,
+         "mask": torch.tensor([[True, False]])},
+        [1],
+    )
+    slerp = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", method="slerp")
+    out = slerp(td)
+    assert out["mse_intermediate"] < 1e-20 and out["loss_reconstruction"].dtype == torch.float64
+    lerp = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")(td)
+    assert lerp["mse_intermediate"] == pytest.approx((math.sqrt(0.5) - 0.5) ** 2)
+
+
+def test_linearised_endpoint_mse_and_masked_endpoints():
+    loss = LinearisedVAELoss(
+        nn.Identity(), nn.Identity(), likelihood="gaussian", include_endpoints=True
+    )
+    start, goal = torch.zeros(2, 3), torch.ones(2, 3)
+    td = _window(start, goal, torch.tensor([[0.5, 0.5]]).expand(2, 2))
+    td["intermediate"] = td["intermediate"] + 1.0  # error 1 on the intermediate frames only
+    td["mask"] = torch.tensor([[True, False], [True, True]])
+    out = loss(td)
+    assert out["mse_intermediate"] == pytest.approx(1.0) and out["mse_endpoints"] == pytest.approx(0.0)
+    # Reconstruction averages the 3 valid intermediates and the 4 always-valid endpoints.
+    nll0 = -torch.distributions.Normal(0.0, math.sqrt(0.05)).log_prob(torch.tensor(0.0)) * 3
+    nll1 = -torch.distributions.Normal(0.0, math.sqrt(0.05)).log_prob(torch.tensor(1.0)) * 3
+    torch.testing.assert_close(out["loss_reconstruction"], (3 * nll1 + 4 * nll0) / 7)
+
+
+# ----------------------------------------------------------------------------- SSIM
+def ssim_reference(x: torch.Tensor, y: torch.Tensor, size: int, sigma=1.5, data_range=1.0):
+    """Wang et al.'s SSIM per image, with scipy's Gaussian window and valid correlation."""
+    import numpy as np
+    from scipy.signal import correlate2d
+    from scipy.signal.windows import gaussian
+
+    g = gaussian(size, std=sigma)
+    win = np.outer(g, g) / np.outer(g, g).sum()
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    out = []
+    for a, b in zip(x.double().numpy(), y.double().numpy(), strict=True):
+        maps = []
+        for ca, cb in zip(a, b, strict=True):
+            def blur(t):
+                return correlate2d(t, win, mode="valid")
+
+            mx, my = blur(ca), blur(cb)
+            vx, vy, cov = blur(ca * ca) - mx**2, blur(cb * cb) - my**2, blur(ca * cb) - mx * my
+            maps.append(
+                (2 * mx * my + c1) * (2 * cov + c2) / ((mx**2 + my**2 + c1) * (vx + vy + c2))
+            )
+        out.append(np.mean(maps))
+    return torch.tensor(out)
+
+
+@pytest.mark.parametrize("hw, size", [(16, 11), (8, 7), (6, 5)])
+def test_ssim_matches_an_independent_reference(hw, size):
+    # Window 11 by default, shrunk to the largest odd size that fits a small image.
+    gen = torch.Generator().manual_seed(hw)
+    x = torch.rand(2, 3, hw, hw, generator=gen, dtype=torch.float64)
+    y = (x + 0.3 * torch.randn(x.shape, generator=gen, dtype=torch.float64)).clamp(0, 1)
+    got = ssim(x, y)
+    assert got.dtype == torch.float64
+    torch.testing.assert_close(got, ssim_reference(x, y, size), rtol=1e-9, atol=1e-12)
+    # data_range scales the constants: images in [0, 255] with data_range=255 give the same.
+    torch.testing.assert_close(ssim(255 * x, 255 * y, data_range=255.0), got, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(
+        ssim(x, y, sigma=3.0), ssim_reference(x, y, size, sigma=3.0), rtol=1e-9, atol=1e-12
+    )
+
+
+def test_ssim_batch_shapes_and_errors():
+    x = torch.rand(2, 4, 3, 8, 8)
+    assert ssim(x, x.flip(-1)).shape == (2, 4)
+    with pytest.raises(ValueError, match=r"got \[3, 8, 8\] and \[3, 8, 7\]"):
+        ssim(torch.rand(3, 8, 8), torch.rand(3, 8, 7))
+    with pytest.raises(ValueError, match=r"got \[8, 8\] and \[8, 8\]"):
+        ssim(torch.rand(8, 8), torch.rand(8, 8))
+
+
+# ----------------------------------------------------------------------------- contrastive
+def test_contrastive_options_and_messages():
+    from trl_staterep.objectives.contrastive import ContrastiveLoss
+
+    x, y = torch.zeros(2, 2), torch.tensor([[3.0, 4.0], [0.3, 0.4]])
+    td = TensorDict({"image1": x, "image2": y, "action": torch.tensor([0, 1])}, [2])
+    # writeup form: a = 0 -> 0.5 * 25, a = 1 -> 0.5 * relu(0.5 - 0.25)
+    out = ContrastiveLoss(nn.Identity())(td)
+    torch.testing.assert_close(out["loss_contrastive"], torch.tensor((12.5 + 0.125) / 2))
+    torch.testing.assert_close(
+        ContrastiveLoss(nn.Identity(), reduction="sum")(td)["loss_contrastive"],
+        torch.tensor(12.5 + 0.125),
+    )
+    assert out["margin"] == 0.5 and out.batch_size == torch.Size([])
+    # normalize=False in the hadsell form keeps the raw codes: a = 0 -> 0.5 * 25.
+    raw = ContrastiveLoss(nn.Identity(), form="hadsell", normalize=False)(td[:1])
+    torch.testing.assert_close(raw["loss_contrastive"], torch.tensor(12.5))
+    assert ContrastiveLoss(nn.Identity(), normalize=True).normalize
+    # Inputs are validated by default (NaN named), not with validate_inputs=False.
+    nan = td.clone()
+    nan["image1"][0, 0] = math.nan
+    with pytest.raises(ValueError, match="'image1'"):
+        ContrastiveLoss(nn.Identity())(nan)
+    assert ContrastiveLoss(nn.Identity(), validate_inputs=False)(nan)["loss_contrastive"].isnan()
+    for bad in (0, -1.0, True, "1"):
+        with pytest.raises(ValueError, match=f"margin must be a number > 0, got {bad!r}"):
+            ContrastiveLoss(nn.Identity(), margin=bad)
+    with pytest.raises(ValueError, match=r"'image1' \[2, 2\] and 'image2' \[2, 3\] differ in shape"):
+        ContrastiveLoss(nn.Identity())(TensorDict({"image1": x, "image2": torch.zeros(2, 3),
+                                                   "action": torch.tensor([0, 1])}, [2]))
+
+
+def test_contrastive_checks_images_against_the_encoder_spec():
+    from trl_staterep.objectives.contrastive import ContrastiveLoss
+
+    loss = ContrastiveLoss(ImageIdentity())
+    ok = torch.rand(2, 1, 2, 2)
+    td = TensorDict({"image1": ok, "image2": ok.clone(), "action": torch.tensor([0, 0])}, [2])
+    assert loss(td)["loss_contrastive"] == 0
+    for key in ("image1", "image2"):
+        wrong = _unbatched(td, **{key: torch.rand(2, 1, 3, 3)})
+        with pytest.raises(ValueError, match=rf"'{key}' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+            loss(wrong)
+        outside = td.clone()
+        outside[key] = outside[key] + 1.5  # the spec's value range is [0, 1]
+        with pytest.raises(ValueError, match=f"'{key}'"):
+            loss(outside)
+
+
+# ----------------------------------------------------------------------------- common
+def test_check_finite_messages():
+    from trl_staterep.objectives.common import check_finite
+
+    nan = torch.tensor(math.nan)
+    with pytest.raises(FloatingPointError, match=r"^Non-finite loss: loss_a=nan\.") as info:
+        check_finite({"loss_a": nan, "kl": nan, "loss_b": torch.tensor(1.0)})
+    assert "No checkpoint was written" in str(info.value) and "step" not in str(info.value)
+    with pytest.raises(FloatingPointError, match=r"loss_v=\[1\.0, inf\]"):
+        check_finite({"loss_v": torch.tensor([1.0, math.inf])})
+    with pytest.raises(FloatingPointError, match=r"at step 4: .*loss_z=nan.* Last good checkpoint: c\.pt\."):
+        check_finite({"diag": nan, "loss_z": nan}, step=4, checkpoint="c.pt")
+    # Tuple keys are joined with dots; entries after a non-loss one are still checked.
+    with pytest.raises(FloatingPointError, match=r"loss_x\.y=nan"):
+        check_finite({"kl": nan, ("loss_x", "y"): nan})
+    with pytest.raises(FloatingPointError, match="loss_t=nan"):
+        check_finite(TensorDict({"kl": nan, "loss_t": nan}, []))
+    check_finite({"kl": nan, "loss_ok": torch.tensor(0.0)})  # diagnostics may be NaN
+
+
+def test_set_keys_and_global_step_state():
+    from trl_staterep.objectives.vae import VAELoss
+
+    loss = VAELoss(nn.Identity(), nn.Identity(), beta=0.0, likelihood="gaussian")
+    loss.set_keys(pixels=("obs", "x"))  # a nested key
+    assert loss.tensor_keys.pixels == ("obs", "x")
+    for bad in ((), ("a", 1), 3):
+        with pytest.raises(ValueError, match=r"set_keys\(pixels=\.\.\.\) needs a str or a tuple of str"):
+            loss.set_keys(pixels=bad)
+    assert loss.step() == 1 and loss.step(3) == 4
+    state = loss.state_dict()
+    fresh = VAELoss(nn.Identity(), nn.Identity(), beta=0.0, likelihood="gaussian")
+    fresh.load_state_dict(state)
+    assert fresh.global_step == 4
+    fresh.set_extra_state({"other": 1})  # a mapping without the step changes nothing
+    assert fresh.global_step == 4
+    fresh.set_extra_state(None)
+    assert fresh.global_step == 4
