@@ -394,3 +394,70 @@ def test_set_keys_and_global_step_state():
     assert fresh.global_step == 4
     fresh.set_extra_state(None)
     assert fresh.global_step == 4
+
+
+# ----------------------------------------------------------------------------- VAE-A
+def test_action_contrastive_defaults_and_options_reach_the_loss():
+    from trl_staterep.objectives.action import ActionContrastiveLoss
+
+    x, y = torch.zeros(2, 3), torch.tensor([[0.2, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    td = TensorDict({"image1": x, "image2": y, "action": torch.tensor([0, 1])}, [2])
+    defaults = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian")
+    assert defaults.gamma == 1.0 and defaults.beta == 1.0
+    loss = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian",
+                                 beta=0.0)
+    out = loss(td)
+    # pair 0: no action, L1 0.2; pair 1: action, relu(3 - 2) = 1 -> mean 0.6 (gamma 1).
+    torch.testing.assert_close(out["loss_action"], torch.tensor(0.6))
+    torch.testing.assert_close(out["action_loss"], torch.tensor(0.6))
+    assert (float(out["gamma"]), float(out["margin"])) == (1.0, 3.0)
+    # Identity decoder: reconstruction is exact, so the NLL is the default variance's constant.
+    const = 0.5 * 3 * math.log(2 * math.pi * 0.05)
+    torch.testing.assert_close(out["loss_reconstruction"], torch.tensor(const))
+    wide = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian",
+                                 beta=0.0, variance=0.5)(td)
+    torch.testing.assert_close(wide["loss_reconstruction"], torch.tensor(0.5 * 3 * math.log(math.pi)))
+    summed = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, beta=0.0,
+                                   likelihood="gaussian", reduction="sum")(td)
+    torch.testing.assert_close(summed["loss_action"], torch.tensor(1.2))
+    nan = td.clone()
+    nan["image2"][0, 0] = math.nan
+    with pytest.raises(ValueError, match="'image2'"):
+        ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, beta=0.0,
+                              likelihood="gaussian")(nan)
+    unchecked = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, beta=0.0,
+                                      likelihood="gaussian", validate_inputs=False)(nan)
+    assert unchecked["loss_reconstruction"].isnan()
+    with pytest.raises(ValueError, match=r"^on must be one of \['mean', 'sample'\], got 'codes'"):
+        ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, on="codes",
+                              likelihood="gaussian")
+    with pytest.raises(ValueError, match="^gamma must be a number"):
+        ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, gamma="big",
+                              likelihood="gaussian")
+    with pytest.raises(ValueError, match=r"'image1' \[2, 3\] and 'image2' \[2, 4\] differ in shape"):
+        loss(TensorDict({"image1": x, "image2": torch.zeros(2, 4),
+                         "action": torch.tensor([0, 1])}, [2]))
+
+
+def test_action_contrastive_checks_images_and_passes_content_options():
+    from trl_staterep.objectives.action import ActionContrastiveLoss
+
+    net = RandomFeatureNet(1, width=2)
+    loss = ActionContrastiveLoss(ImageIdentity(), Unflatten(), margin=1.0, beta=0.0,
+                                 content_weight=0.5, content="features", feature_net=net)
+    assert loss.recon.feature_net is net and loss.recon.content == "features"
+    x1, x2 = torch.rand(2, 1, 2, 2), torch.rand(2, 1, 2, 2)
+    td = TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([0, 1])}, [2])
+    out = loss(td)
+    both = torch.cat([x1, x2])
+    expected = feature_distance(net, torch.sigmoid(both), both).mean()
+    # weight * pixels per image (4) * the feature distance, averaged over both images.
+    torch.testing.assert_close(out["loss_content"], 0.5 * 4 * expected, rtol=1e-5, atol=1e-7)
+    for key in ("image1", "image2"):
+        wrong = _unbatched(td, **{key: torch.rand(2, 1, 3, 3)})
+        with pytest.raises(ValueError, match=rf"'{key}' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+            loss(wrong)
+        outside = td.clone()
+        outside[key] = outside[key] - 1.0  # below the Bernoulli targets' range [0, 1]
+        with pytest.raises(ValueError, match=f"'{key}'"):
+            loss(outside)
