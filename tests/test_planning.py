@@ -69,3 +69,62 @@ def test_decode_path_returns_images_in_unit_range():
         assert torch.allclose(frames[:, 0], torch.sigmoid(dec(torch.zeros(2, 4))), atol=1e-6)
     # Any callable works too.
     assert decode_path(lambda z: z * 2, torch.zeros(3), torch.ones(3), num=3).shape == (3, 3)
+
+
+def test_slerp_of_short_vectors_normalises_by_their_true_norm():
+    # Norms below 1 must not be floored at 1: a quarter turn of radius 0.1 keeps radius 0.1.
+    mid = slerp(torch.tensor([0.1, 0.0]), torch.tensor([0.0, 0.1]), 0.5)
+    assert torch.allclose(mid, 0.1 * torch.tensor([math.sqrt(0.5), math.sqrt(0.5)]), atol=1e-7)
+    mid = slerp(torch.tensor([0.1, 0.0]), torch.tensor([0.0, 2.0]), 0.5)
+    assert torch.allclose(mid, torch.tensor([0.1, 2.0]) * math.sqrt(0.5), atol=1e-6)
+
+
+def test_slerp_of_parallel_pairs_is_finite_although_their_cosine_rounds_above_one():
+    torch.manual_seed(0)
+    z0 = torch.randn(2000, 5)
+    z1 = 3.0 * z0
+    raw = (z0 / z0.norm(dim=-1, keepdim=True) * (z1 / z1.norm(dim=-1, keepdim=True))).sum(-1)
+    assert (raw > 1).any()  # float32 rounding: acos would be NaN without the clamp
+    z0.requires_grad_(True)
+    out = slerp(z0, z1, 0.3)
+    assert torch.isfinite(out).all()
+    assert torch.allclose(out, z0 + 0.3 * (z1 - z0), rtol=1e-4, atol=1e-5)
+    out.sum().backward()
+    assert torch.isfinite(z0.grad).all()
+
+
+def test_slerp_from_a_zero_code_is_lerp():
+    z0, z1 = torch.zeros(2, 3), torch.tensor([[1.0, 1.0, 0.0], [0.0, 2.0, 1.0]])
+    for a, b in ((z0, z1), (z1, z0)):
+        out = slerp(a, b, torch.tensor([0.3, 0.6]))
+        assert torch.allclose(out, a + torch.tensor([[0.3], [0.6]]) * (b - a), atol=1e-7)
+
+
+def test_float64_paths_stay_float64_exactly():
+    z0 = torch.tensor([0.0, 1.0], dtype=torch.float64)
+    z1 = torch.tensor([1.0, -2.0], dtype=torch.float64)
+    out = interpolate_at(z0, z1, 0.1)  # a Python float coefficient
+    assert out.dtype == torch.float64
+    assert torch.equal(out, z0 + torch.tensor(0.1, dtype=torch.float64) * (z1 - z0))
+    path = interpolate(z0, z1, num=4)
+    t = torch.linspace(0.0, 1.0, 4, dtype=torch.float64)[:, None]
+    assert torch.equal(path, z0 + t * (z1 - z0))
+
+
+def test_interpolate_smallest_path_and_messages():
+    path = interpolate(torch.zeros(3), torch.ones(3), num=2)  # the minimum: both ends
+    assert torch.equal(path, torch.stack([torch.zeros(3), torch.ones(3)]))
+    for bad in (2.5, True, "3"):
+        with pytest.raises(ValueError, match=f"num must be an int >= 2 .*got {bad!r}"):
+            interpolate(torch.zeros(3), torch.ones(3), num=bad)
+    with pytest.raises(ValueError, match=r"same latent size, got \[2, 3\] and \[2, 4\]"):
+        interpolate_at(torch.zeros(2, 3), torch.ones(2, 4), 0.5)
+    with pytest.raises(ValueError, match=r"same shape, got \[3\] and \[4\]"):
+        interpolate(torch.zeros(3), torch.ones(4), num=3)
+
+
+def test_decode_path_passes_the_method_on():
+    e0, e1 = torch.tensor([1.0, 0.0]), torch.tensor([0.0, 1.0])
+    path = decode_path(lambda z: z, e0, e1, num=3, method="slerp")
+    assert torch.allclose(path[1], torch.tensor([math.sqrt(0.5), math.sqrt(0.5)]), atol=1e-6)
+    assert torch.allclose(decode_path(lambda z: z, e0, e1, num=3)[1], torch.tensor([0.5, 0.5]))
