@@ -461,3 +461,127 @@ def test_action_contrastive_checks_images_and_passes_content_options():
         outside[key] = outside[key] - 1.0  # below the Bernoulli targets' range [0, 1]
         with pytest.raises(ValueError, match=f"'{key}'"):
             loss(outside)
+
+
+# ----------------------------------------------------------------------------- VAE: posterior keys, outputs
+class FixedPosterior(nn.Module):
+    """A Gaussian 'encoder' with ``loc = x`` and a fixed scale."""
+
+    def __init__(self, scale: torch.Tensor) -> None:
+        super().__init__()
+        self.fixed_scale = scale
+
+    def encode(self, x):
+        return x, self.fixed_scale.expand_as(x)
+
+
+def test_vae_reads_a_given_posterior_instead_of_encoding():
+    from trl_staterep.objectives.vae import VAELoss
+
+    enc = FixedPosterior(torch.full((2,), 5.0))  # would give KL with scale 5 if it were used
+    loss = VAELoss(enc, nn.Identity(), beta=1.0, likelihood="gaussian")
+    loss.set_keys(loc="mu", scale="sigma")
+    x = torch.randn(3, 2)
+    mu, sigma = torch.randn(3, 2), torch.full((3, 2), 0.5)
+    out = loss(TensorDict({"pixels": x, "mu": mu, "sigma": sigma}, [3]))
+    kl = torch.distributions.kl_divergence(
+        torch.distributions.Normal(mu, sigma), torch.distributions.Normal(0.0, 1.0)
+    ).sum(-1)
+    torch.testing.assert_close(out["loss_kl"], kl.mean())
+    torch.testing.assert_close(out["latent_scale"], torch.tensor(0.5))
+    # loc alone: a deterministic posterior, decoded as is.
+    det = VAELoss(enc, nn.Identity(), beta=0.0, likelihood="gaussian")
+    det.set_keys(loc="mu")
+    out = det(TensorDict({"pixels": x, "mu": x.clone()}, [3]))
+    assert out["mse"] == 0 and "latent_scale" not in out.keys()
+    bad = VAELoss(enc, nn.Identity(), likelihood="gaussian")
+    bad.set_keys(scale="sigma")
+    with pytest.raises(ValueError, match=r"set_keys\(scale=\.\.\.\) needs set_keys\(loc=\.\.\.\) too"):
+        bad(TensorDict({"pixels": x, "sigma": sigma}, [3]))
+    with pytest.raises(KeyError, match=r"posterior scale key 'sigma' must hold a float tensor .*got NoneType"):
+        loss(TensorDict({"pixels": x, "mu": mu}, [3]))
+    with pytest.raises(KeyError, match=r"posterior loc key 'mu' must hold a float tensor .*got torch.int64"):
+        loss(TensorDict({"pixels": x, "mu": torch.ones(3, 2, dtype=torch.long), "sigma": sigma}, [3]))
+    with pytest.raises(ValueError, match=r"posterior loc 'mu' has shape \(3, 1, 2\), expected \[3, latent_dim\] to match 'pixels'"):
+        loss(TensorDict({"pixels": x, "mu": torch.randn(3, 1, 2), "sigma": sigma}, [3]))
+
+
+def test_vae_outputs_on_images_with_two_batch_dims():
+    from trl_staterep.objectives.vae import VAELoss
+
+    loss = VAELoss(ImageIdentity(), Unflatten(), beta=0.0, content_weight=0.2)
+    x = torch.rand(2, 3, 1, 2, 2)
+    out = loss(TensorDict({"pixels": x}, [2, 3]))
+    nll = F.binary_cross_entropy_with_logits(x, x, reduction="none").sum((2, 3, 4))
+    torch.testing.assert_close(out["loss_reconstruction"], nll.mean())
+    s = ssim(torch.sigmoid(x), x)
+    torch.testing.assert_close(out["ssim"], s.mean())
+    torch.testing.assert_close(out["loss_content"], (0.2 * 4 * (1 - s)).mean())
+    torch.testing.assert_close(out["mse"], (torch.sigmoid(x) - x).pow(2).mean())
+    plain = VAELoss(ImageIdentity(), Unflatten(), beta=0.0)(TensorDict({"pixels": x}, [2, 3]))
+    assert "loss_content" not in plain.keys() and "ssim" not in plain.keys()
+    with pytest.raises(ValueError, match="'pixels'"):
+        loss(TensorDict({"pixels": x + 1.0}, [2, 3]))  # Bernoulli targets must lie in [0, 1]
+
+
+# ----------------------------------------------------------------------------- distances, actions
+@pytest.mark.parametrize(
+    "distance, fn",
+    [
+        ("l1", lambda d: d.abs().sum(-1)),
+        ("l1_squared", lambda d: d.abs().sum(-1) ** 2),
+        ("l2", lambda d: d.pow(2).sum(-1).sqrt()),
+        ("l2_squared", lambda d: d.pow(2).sum(-1)),
+    ],
+)
+def test_latent_distance_over_the_last_dim_of_batched_codes(distance, fn):
+    from trl_staterep.objectives.action import latent_distance
+
+    z1, z2 = torch.randn(2, 3, 4), torch.randn(2, 3, 4)
+    got = latent_distance(z1, z2, distance)
+    assert got.shape == (2, 3)
+    torch.testing.assert_close(got, fn(z1 - z2))
+
+
+def test_l2_distance_has_a_zero_gradient_at_zero_and_bad_names_are_listed():
+    from trl_staterep.objectives.action import latent_distance
+
+    z = torch.zeros(2, 3, requires_grad=True)
+    latent_distance(z, torch.zeros(2, 3), "l2").sum().backward()
+    assert torch.equal(z.grad, torch.zeros(2, 3))
+    with pytest.raises(ValueError, match=r"^distance must be one of \['l1', 'l1_squared', 'l2', 'l2_squared'\], got 'cos'"):
+        latent_distance(z, z, "cos")
+
+
+def test_action_key_shapes_messages_and_single_pair_means():
+    from trl_staterep.objectives.action import ActionContrastiveLoss
+
+    loss = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=5.0, beta=0.0,
+                                 likelihood="gaussian")
+    x, y = torch.zeros(2, 2), torch.tensor([[1.0, 2.0], [3.0, 1.0]])
+    # One action pair (L1 3) and one no-action pair (L1 4): each mean is over a single pair.
+    out = loss(TensorDict({"image1": x, "image2": y, "action": torch.tensor([[1], [0]])}, [2]))
+    torch.testing.assert_close(out["distance_action"], torch.tensor(3.0))
+    torch.testing.assert_close(out["distance_no_action"], torch.tensor(4.0))
+    torch.testing.assert_close(out["loss_action"], torch.tensor((2.0 + 4.0) / 2))
+    with pytest.raises(KeyError, match=r"^\"ActionContrastiveLoss: key 'action' \(1 = an action separates the pair\) not found"):
+        loss(TensorDict({"image1": x, "image2": y}, [2]))
+    with pytest.raises(TypeError, match="ActionContrastiveLoss: 'action' must be a tensor, got NonTensorData"):
+        loss(TensorDict({"image1": x, "image2": y, "action": [1, 0]}, [2]).set_non_tensor("action", [1, 0]))
+    with pytest.raises(ValueError, match=r"^ActionContrastiveLoss: 'action' must have shape \[2\] \(or with a trailing 1\)"):
+        loss(_unbatched(TensorDict({"image1": x, "image2": y}, [2]), action=torch.ones(2, 2)))
+    with pytest.raises(ValueError, match=r"^ActionContrastiveLoss: 'action' must hold 0 \(no action\) or 1"):
+        loss(TensorDict({"image1": x, "image2": y, "action": torch.tensor([2, 0])}, [2]))
+
+
+def test_ssim_window_fits_rectangular_images_and_a_single_image():
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 3, 6, 9, generator=gen, dtype=torch.float64)
+    y = torch.rand(2, 3, 6, 9, generator=gen, dtype=torch.float64)
+    torch.testing.assert_close(ssim(x, y), ssim_reference(x, y, 5), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(ssim(x.mT, y.mT), ssim_reference(x.mT, y.mT, 5), rtol=1e-9, atol=1e-12)
+    x, y = x[..., :6, :6].repeat(1, 1, 3, 3), y[..., :6, :6].repeat(1, 1, 3, 3)  # 18 x 18
+    torch.testing.assert_close(ssim(x, y, window_size=7), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(ssim(x, y, window_size=8), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12)
+    single = ssim(x[0], y[0])
+    assert single.shape == () and single == pytest.approx(float(ssim(x, y)[0]))
