@@ -316,15 +316,30 @@ def test_knn_default_k_and_chunk_size_checks(states):
 
 # --------------------------------------------------------------------------- GTC edge cases
 def test_gtc_constant_latent_dim_is_zero_relative_to_the_other_dims_scale():
-    # A constant column carries rounding noise (0.1 has no exact mean); next to a column of
-    # scale 1e8 the relative tolerance must still call it constant, so it cannot win.
+    # A column at 1e8 that moves by one float64 step (1.5e-8) is constant up to rounding next
+    # to a column of scale 1e8: the relative tolerance must zero it, even though its jitter
+    # follows the state's sign and would otherwise correlate better than the real column.
     rng = np.random.default_rng(9)
     s = rng.normal(size=(300, 1))
-    z = np.concatenate([1e8 * (s + 0.5 * rng.normal(size=(300, 1))), np.full((300, 1), 0.1)], 1)
+    jitter = 1e8 + 1.49e-8 * (s > 0)
+    z = np.concatenate([1e8 * (s + 1.5 * rng.normal(size=(300, 1))), jitter], 1)
+    assert np.ptp(jitter) > 0
     out = ground_truth_correlation(z, s)
-    assert out["argmax"][0] == 0 and 0.5 < out["per_dim"][0] < 0.99
+    assert out["argmax"][0] == 0
     expected = abs(np.corrcoef(z[:, 0], s[:, 0])[0, 1])
     assert out["per_dim"][0] == pytest.approx(expected, rel=1e-9)
+    # The same jitter as a state dimension is constant: NaN, left out of the mean.
+    states = np.concatenate([z[:, :1], jitter], 1)
+    out = ground_truth_correlation(z[:, :1], states)
+    assert out["per_dim"][0] == pytest.approx(1.0) and math.isnan(out["per_dim"][1])
+
+
+def test_gtc_never_exceeds_one_despite_rounding():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        s = rng.normal(size=(50, 3))
+        out = ground_truth_correlation(s * rng.uniform(0.1, 10) + rng.normal(), s)
+        assert (out["per_dim"] <= 1.0).all()
 
 
 def test_gtc_constant_state_dims_relative_to_scale_and_all_nan_without_warnings():
@@ -374,6 +389,7 @@ def test_progress_all_nan_mean_without_warnings():
         ({"latents": [np.zeros((3, 2)), np.zeros((3, 4))]}, "need the same D"),
         ({"latents": [np.zeros((3, 2))], "mask": np.ones(3, bool)}, "mask is only for padded"),
         ({"latents": [np.zeros((3, 2)), np.full((3, 2), np.nan)]}, r"latents\[1\]: contains NaN"),
+        ({"latents": np.full((3, 2), np.nan)}, "^latents: contains NaN"),
         ({"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 5), bool)}, r"= \[2, 4\], got \[2, 5\]"),
         ({"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 4))}, "mask must be bool"),
         ({"latents": np.zeros((2, 4, 3)), "goal": np.full(3, np.nan)}, "goal: contains NaN"),
