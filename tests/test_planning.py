@@ -128,3 +128,11 @@ def test_decode_path_passes_the_method_on():
     path = decode_path(lambda z: z, e0, e1, num=3, method="slerp")
     assert torch.allclose(path[1], torch.tensor([math.sqrt(0.5), math.sqrt(0.5)]), atol=1e-6)
     assert torch.allclose(decode_path(lambda z: z, e0, e1, num=3)[1], torch.tensor([0.5, 0.5]))
+
+
+def test_paths_stay_on_the_codes_device():
+    # The meta device stands in for a GPU: coefficients made on the CPU would not mix with it.
+    z0, z1 = torch.zeros(2, 3, device="meta"), torch.ones(2, 3, device="meta")
+    assert interpolate(z0, z1, num=4).device.type == "meta"
+    assert interpolate(z0, z1, num=4, method="slerp").shape == (2, 4, 3)
+    assert interpolate_at(z0, z1, [0.2, 0.5]).device.type == "meta"
