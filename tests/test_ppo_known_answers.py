@@ -178,7 +178,7 @@ def test_clip_value_clips_the_value_step_around_the_stored_value(models):
     got = _loss(models, batch, critic_coeff=0.5, clip_value=c)["loss_critic"]
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
     unclipped = _loss(models, batch, critic_coeff=0.5)["loss_critic"]
-    assert float(got) > float(unclipped) + 1e-3  # the clipped branch is the larger one here
+    assert float(got.detach()) > float(unclipped.detach()) + 1e-3  # the clipped branch is larger here
 
 
 def test_max_grad_norm_reaches_the_update():
@@ -197,7 +197,7 @@ def test_max_grad_norm_reaches_the_update():
         }
         train_ppo(make_bandit, actor, critic, cfg, progress=False)
         after = [*actor.parameters(), *critic.parameters()]
-        return max(float((a - b).abs().max()) for a, b in zip(after, before, strict=True))
+        return max(float((a.detach() - b).abs().max()) for a, b in zip(after, before, strict=True))
 
     free, clipped = displacement(None), displacement(1e-10)
     assert free == pytest.approx(0.01, rel=0.05)
