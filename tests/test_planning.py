@@ -136,3 +136,16 @@ def test_paths_stay_on_the_codes_device():
     assert interpolate(z0, z1, num=4).device.type == "meta"
     assert interpolate(z0, z1, num=4, method="slerp").shape == (2, 4, 3)
     assert interpolate_at(z0, z1, [0.2, 0.5]).device.type == "meta"
+
+
+def test_slerp_falls_back_to_lerp_for_antipodal_and_parallel_float32_pairs():
+    # The cosine clamp leaves sin(omega) ~ 4.9e-4 in float32 at both ends; the documented
+    # lerp fallback must fire there, not the ill-conditioned spherical formula.
+    from trl_staterep.planning.interpolation import lerp, slerp
+
+    z0 = torch.tensor([[3.0, 4.0, 0.0]])
+    for z1 in (-z0, 2.0 * z0):
+        t = torch.tensor([0.0, 0.25, 0.5, 1.0])
+        expected = lerp(z0.expand(4, 3), z1.expand(4, 3), t)
+        assert torch.equal(slerp(z0.expand(4, 3), z1.expand(4, 3), t), expected)
+    assert torch.equal(slerp(z0, -z0, 0.5), torch.zeros(1, 3))

@@ -12,9 +12,11 @@ from collections.abc import Callable
 import torch
 
 METHODS = ("lerp", "slerp")
-# Below this angle (radians) slerp's sin(omega) denominator loses precision; the two
-# interpolants agree to O(omega^2) there, so lerp is used instead.
-_SLERP_EPS = 1e-4
+# Below this sin(angle) slerp's sin(omega) denominator loses precision; the two
+# interpolants agree to O(omega^2) there, so lerp is used instead. It must exceed the
+# sin(acos(1 - 1.2e-7)) ~ 4.9e-4 that the float32 clamp of the cosine leaves, or the
+# fallback never fires (antipodal pairs then took the spherical formula).
+_SLERP_EPS = 1e-3
 
 
 def lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
