@@ -24,7 +24,7 @@ run would have seen.
 
 Frame and pair batches come from TorchRL replay buffers over the memory-mapped storage
 (``MemmapDataset.as_replay_buffer`` with ``SamplerWithoutReplacement``), converted by
-TorchRL's ``ToTensorImage`` as a replay-buffer transform; only the sampled rows are read.
+:func:`~trl_staterep.modules.to_float_chw` as a replay-buffer transform; only the sampled rows are read.
 """
 
 from __future__ import annotations
@@ -182,9 +182,14 @@ def _is_image(x: torch.Tensor, batch_dims: int = 1) -> bool:
 def _replay_buffer(source, batch_size: int, image_keys: list[str], drop_last: bool):
     from torchrl.data import TensorDictReplayBuffer, TensorStorage
     from torchrl.data.replay_buffers import SamplerWithoutReplacement
-    from torchrl.envs import ToTensorImage
+    from torchrl.envs.transforms import UnaryTransform
 
-    transform = ToTensorImage(in_keys=image_keys) if image_keys else None
+    # The package's one image conversion (the values and strides ToTensorImage gives).
+    transform = (
+        UnaryTransform(in_keys=image_keys, out_keys=image_keys, fn=_images_to_float)
+        if image_keys
+        else None
+    )
     if isinstance(source, MemmapDataset) and not drop_last:
         return source.as_replay_buffer(batch_size, transform=transform)
     return TensorDictReplayBuffer(
