@@ -431,7 +431,7 @@ def test_action_contrastive_defaults_and_options_reach_the_loss():
     with pytest.raises(ValueError, match=r"^on must be one of \['mean', 'sample'\], got 'codes'"):
         ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, on="codes",
                               likelihood="gaussian")
-    with pytest.raises(ValueError, match="^gamma must be a number"):
+    with pytest.raises(ValueError, match="^ActionContrastiveLoss: gamma must be a number"):
         ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, gamma="big",
                               likelihood="gaussian")
     with pytest.raises(ValueError, match=r"'image1' \[2, 3\] and 'image2' \[2, 4\] differ in shape"):

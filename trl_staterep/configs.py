@@ -163,7 +163,7 @@ def ppo_config(cfg: DictConfig, **overrides: Any) -> PPOConfig:
         return PPOConfig(**values)
     except ValueError as err:
         # PPOConfig names its own field; the user sets it under another key.
-        msg = re.sub(r"PPOConfig\.(\w+)", lambda m: _ppo_key(m.group(1)), str(err))
+        msg = re.sub(r"PPOConfig(?:\.|: )(\w+)", lambda m: _ppo_key(m.group(1)), str(err))
         raise ValueError(msg.replace("PPOConfig: ", "ppo: ")) from err
 
 
