@@ -1,0 +1,252 @@
+"""recipes/lsr_box_stacking.py: write-up 002's study from data to the results table.
+
+Tiny sizes: 40 training / 30 holdout pairs at 32 px (the Siamese net's smallest input), one
+epoch, 30 holdout plans. The figures of such runs mean nothing; the tests check what the
+recipe promises: every stage's files, the table's arithmetic, reuse of finished cells, an
+exact resume after a kill, and refusals with a message naming what to change.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+RECIPE = REPO / "recipes" / "lsr_box_stacking.py"
+CONFIG_DIR = REPO / "recipes" / "configs" / "lsr_box_stacking"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("lsr_box_stacking_recipe", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+lsr = _recipe()
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return compose(config_name="config", overrides=overrides)
+
+
+def _tiny(out: Path, data_root: Path, *extra: str):
+    return _compose([
+        "preset=quick",
+        "logger=csv",
+        f"out_dir={out}",
+        f"data.root={data_root}",
+        "data.size=40",
+        "data.holdout_size=30",
+        "datasets=D_f",
+        "seeds=0",
+        "models=[pca,vae_a,siamese]",
+        "model.vae.epochs=2",
+        "model.vae_a.epochs=2",
+        "model.siamese.epochs=1",
+        "train.batch_size=16",
+        "train.keep_checkpoints=2",
+        "eval.n_pairs=30",
+        "eval.tsne_points=40",
+        "eval.tsne_iter=250",
+        "eval.silhouette_sample_size=60",
+        "progress=false",
+        *extra,
+    ])
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """One tiny run (pca, vae, vae_a, siamese on D_f, seed 0) and its config."""
+    root = tmp_path_factory.mktemp("lsr")
+    cfg = _tiny(root / "run", root / "datasets")
+    summary = lsr.run(cfg, root / "run")
+    return root, summary
+
+
+# ----------------------------------------------------------------------------- the summariser
+
+
+def _cell(model, dataset, seed, **metrics):
+    return {"spec": {"model": model, "dataset": dataset, "seed": seed}, "metrics": metrics}
+
+
+def test_summarise_mean_and_sample_spread_over_seeds():
+    vals = [100.0, 90.0, 95.5]
+    cells = [_cell("siamese", "D_m", s, paths_all_pct=v, n_clusters=12.0 + s)
+             for s, v in zip((2, 0, 1), vals, strict=True)]
+    cells.append(_cell("vae_a", "D_f", 0, paths_all_pct=50.0, n_clusters=float("nan")))
+    rows = lsr.summarise(cells)
+    # Datasets in D_f, D_l, D_r, D_m order, models in the recipe's order.
+    assert [(r["model"], r["dataset"]) for r in rows] == [("vae_a", "D_f"), ("siamese", "D_m")]
+    sia = rows[1]
+    assert sia["seeds"] == [0, 1, 2]
+    assert sia["mean"]["paths_all_pct"] == pytest.approx(np.mean(vals))
+    assert sia["std"]["paths_all_pct"] == pytest.approx(np.std(vals, ddof=1))
+    assert sia["mean"]["n_clusters"] == pytest.approx(13.0)
+    assert sia["writeup"] == {
+        "n_clusters": 25, "homogeneity": 0.95, "n_edges": 64, "edge_correctness": 0.88,
+        "paths_all_pct": 49.47, "paths_any_pct": 52.6,
+    }
+    # One seed: no spread; a NaN-only metric stays NaN rather than failing.
+    assert math.isnan(rows[0]["std"]["paths_all_pct"])
+    assert math.isnan(rows[0]["mean"]["n_clusters"])
+
+
+def test_format_table_puts_the_writeup_row_under_ours():
+    rows = lsr.summarise([
+        _cell("vae", "D_l", 0, n_clusters=40.0, paths_all_pct=10.0),
+        _cell("vae", "D_l", 1, n_clusters=44.0, paths_all_pct=14.0),
+        _cell("pixels", "D_l", 0, n_clusters=3.0),
+    ])
+    cols = (lsr.TABLE_COLUMNS[0], lsr.TABLE_COLUMNS[4])
+    lines = lsr.format_table(rows, columns=cols).splitlines()
+    assert lines[0] == "| model | dataset | seeds | clusters | % all |"
+    assert lines[2] == "| pixels | D_l | 0 | 3.0 | - |"
+    spread = np.std([40.0, 44.0], ddof=1)
+    assert lines[3] == f"| vae | D_l | 0,1 | 42.0 ± {spread:.1f} | 12.0 ± {np.std([10, 14], ddof=1):.1f} |"
+    assert lines[4] == "| *write-up beta-VAE* | D_l | 1 | 41 | 10.1 |"
+    assert len(lines) == 5  # no write-up row for a baseline
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_scaled_objective_lays_the_writeup_schedules_over_the_epochs():
+    cfg = _compose([])
+    obj = lsr.scaled_objective(cfg.model.vae_a)
+    assert cfg.model.vae_a.epochs == 10
+    assert obj["beta"] == {"kind": "linear", "start": 0.0, "end": 1.5, "steps": 10}
+    # 10 % warm-up at gamma 0 (write-up: 50 of 500 epochs), then 40 -> 100 over the rest.
+    assert (obj["gamma"]["delay"], obj["gamma"]["steps"]) == (1, 9)
+    assert (obj["gamma"]["start"], obj["gamma"]["end"], obj["gamma"]["before"]) == (40, 100, 0)
+    assert obj["margin"] == "auto" and obj["distance"] == "l1" and obj["on"] == "mean"
+    assert obj["encoder"]["latent_dim"] == 12
+    explicit = lsr.scaled_objective({"epochs": 4, "objective": {"gamma": {"delay": 3, "steps": 7}}})
+    assert explicit["gamma"] == {"delay": 3, "steps": 7}
+    sia = lsr.scaled_objective(_compose([]).model.siamese)
+    assert (sia["loss"], sia["form"], sia["margin"]) == ("contrastive", "writeup", 0.5)
+
+
+def test_selection_orders_models_and_adds_the_beta_vae_for_d_m(capsys):
+    cfg = _compose(["models=[siamese,vae_a,pixels]", "datasets=D_m", "seeds=[2,0]"])
+    models, datasets, seeds = lsr.selection(cfg)
+    assert models == ["pixels", "vae", "vae_a", "siamese"]
+    assert "adding model vae" in capsys.readouterr().out
+    assert (datasets, seeds) == (["D_m"], [2, 0])
+    assert lsr.selection(_compose(["models=vae_a", "model.vae_a.objective.margin=14.7"]))[0] == [
+        "vae_a"
+    ]
+    with pytest.raises(ValueError, match="models"):
+        lsr.selection(_compose(["models=[vae,beta_vae]"]))
+    with pytest.raises(ValueError, match="datasets"):
+        lsr.selection(_compose(["datasets=[D_x]"]))
+    with pytest.raises(ValueError, match="seeds"):
+        lsr.selection(_compose(["seeds=[-1]"]))
+
+
+def test_default_config_is_the_writeup_study():
+    cfg = _compose([])
+    assert list(cfg.models) == ["pixels", "pca", "ae", "vae", "vae_a", "siamese"]
+    assert list(cfg.datasets) == ["D_f", "D_l", "D_r", "D_m"]
+    assert list(cfg.seeds) == [0, 1, 2]
+    assert (cfg.data.size, cfg.data.holdout_size) == (2500, 2500)
+    assert cfg.roadmap.min_cluster_size == 5 and cfg.eval.n_pairs == 1000
+    for m in ("ae", "vae", "vae_a", "siamese"):
+        assert cfg.model[m].objective.encoder.latent_dim == 12
+    assert cfg.model.pca.latent_dim == 12
+
+
+# ----------------------------------------------------------------------------- end to end
+
+
+def test_tiny_run_writes_every_stage(tiny_run):
+    root, summary = tiny_run
+    cells = root / "run" / "cells"
+    names = ["pca-D_f-seed0", "vae-D_f-seed0", "vae_a-D_f-seed0", "siamese-D_f-seed0"]
+    assert sorted(summary["ran"]) == sorted(names) and summary["reused"] == []
+    for name in names:
+        cell = json.loads((cells / name / "metrics.json").read_text())
+        m = cell["metrics"]
+        assert cell["spec"]["model"] == name.split("-")[0]
+        assert float(m["n_clusters"]).is_integer() and float(m["n_edges"]).is_integer()
+        for k in ("paths_all_pct", "paths_any_pct", "exec_all_pct", "exec_any_pct"):
+            assert 0.0 <= m[k] <= 100.0
+        assert m["paths_all_pct"] <= m["paths_any_pct"] and m["exec_all_pct"] <= m["exec_any_pct"]
+        for png in ("tsne.png", "roadmap.png"):
+            assert (cells / name / png).read_bytes()[:8] == PNG_MAGIC
+        assert (cells / name / "roadmap.npz").exists()
+    assert m["latent_dim"] == 12.0
+    # VAE-A's d_m was measured on the beta-VAE cell of the same dataset and seed.
+    vae_a = json.loads((cells / "vae_a-D_f-seed0" / "metrics.json").read_text())
+    assert vae_a["train"]["margin"] > 0 and vae_a["train"]["epochs"] == 2
+    assert (cells / "vae-D_f-seed0" / "train" / "encoder.pt").exists()
+    # The report: one row per model, the write-up's rows beside ours; PNGs in the run's media.
+    report = (root / "run" / "report.md").read_text()
+    assert "| vae_a | D_f | 0 |" in report and "*write-up VAE-A* | D_f | 1 | 12 | 1 | 24" in report
+    assert [r["model"] for r in summary["table"]] == ["pca", "vae", "vae_a", "siamese"]
+    media = {p.name.rsplit("_", 1)[0] for p in (root / "run" / "media").glob("*.png")}
+    assert {"tsne_siamese-D_f-seed0", "roadmap_pca-D_f-seed0"} <= media
+    assert (root / "datasets" / "box_stacking_D_f_32px_30_seed0_holdout").is_dir()
+
+
+def test_finished_cells_are_reused_and_other_settings_refused(tiny_run):
+    root, first = tiny_run
+    again = lsr.run(_tiny(root / "run", root / "datasets"), root / "run")
+    assert again["ran"] == [] and len(again["reused"]) == 4
+    assert again["cells"] == first["cells"]
+    with pytest.raises(ValueError, match=r"eval\.n_pairs: cell 30, requested 31.*run_name"):
+        lsr.run(_tiny(root / "run", root / "datasets", "eval.n_pairs=31"), root / "run")
+
+
+def test_a_killed_cell_resumes_to_the_same_figures(tiny_run):
+    root, first = tiny_run
+    cell = root / "run" / "cells" / "vae_a-D_f-seed0"
+    # A kill after epoch 1 of 2: no metrics.json, no final encoder, only the epoch-1 checkpoint.
+    (cell / "metrics.json").unlink()
+    (cell / "train" / "encoder.pt").unlink()
+    for f in (cell / "train" / "checkpoints").glob("epoch_0002.*"):
+        f.unlink()
+    cfg = _tiny(root / "run", root / "datasets")
+    with pytest.raises(FileExistsError, match="resume=true"):
+        lsr.run(cfg, root / "run")
+    resumed = lsr.run(_tiny(root / "run", root / "datasets", "resume=true"), root / "run")
+    assert resumed["ran"] == ["vae_a-D_f-seed0"]
+    train = json.loads((cell / "metrics.json").read_text())["train"]
+    assert train["resumed_from"].endswith("epoch_0001.pt") and train["epochs"] == 2
+    keys = [k for k in first["cells"]["vae_a-D_f-seed0"] if not k.startswith("time_")]
+    for k in keys:
+        a, b = first["cells"]["vae_a-D_f-seed0"][k], resumed["cells"]["vae_a-D_f-seed0"][k]
+        assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, rel=1e-6), k
+
+
+def test_empty_roadmap_scores_no_path():
+    m = lsr.empty_roadmap_metrics(100, execute=True)
+    assert (m["n_clusters"], m["n_edges"], m["paths_any_pct"], m["no_path_pct"]) == (0, 0, 0, 100)
+    assert "exec_all_pct" not in lsr.empty_roadmap_metrics(100, execute=False)
+
+
+@pytest.mark.slow
+def test_quick_preset_end_to_end(tmp_path):
+    """``preset=quick`` as a user runs it: all six models on all four datasets."""
+    out = tmp_path / "quick"
+    proc = subprocess.run(
+        [sys.executable, str(RECIPE), "preset=quick", "logger=csv", "progress=false",
+         f"out_dir={out}", f"data.root={tmp_path / 'datasets'}"],
+        cwd=REPO, capture_output=True, text=True, timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["ran"]) == 24 and len(summary["table"]) == 24
+    assert "*write-up Siamese* | D_m" in (out / "report.md").read_text()
