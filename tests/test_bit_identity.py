@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -11,15 +10,14 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.helpers import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 RECORD = ROOT / "results" / "bit_identity.json"
 
 
 def _harness():
-    spec = importlib.util.spec_from_file_location("bit_identity", ROOT / "benchmarks" / "bit_identity.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/bit_identity.py", "bit_identity")
 
 
 def test_weight_hashes_ignore_names_but_not_values_dtypes_or_shapes():

@@ -8,7 +8,6 @@ exact resume after a kill, and refusals with a message naming what to change.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -18,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers import load_script
+
 REPO = Path(__file__).resolve().parents[1]
 RECIPE = REPO / "recipes" / "lsr_box_stacking.py"
 CONFIG_DIR = REPO / "recipes" / "configs" / "lsr_box_stacking"
@@ -25,10 +26,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("lsr_box_stacking_recipe", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("recipes/lsr_box_stacking.py", "lsr_box_stacking_recipe")
 
 
 lsr = _recipe()

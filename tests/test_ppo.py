@@ -17,6 +17,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
+from tests.helpers import load_script
 from trl_staterep.modules import build_decoder, build_encoder, save_encoder
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.rl.collection import add_episode_stats
@@ -642,11 +643,7 @@ def test_evaluate_policy_returns_ci_containing_mean(tmp_path):
 
 # ------------------------------------------------------------------------------- recipe
 def _recipe():
-    spec = importlib.util.spec_from_file_location("ppo_vae_recipe", ROOT / "recipes" / "ppo_vae.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["ppo_vae_recipe"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script("recipes/ppo_vae.py", "ppo_vae_recipe")
 
 
 def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys):
@@ -666,9 +663,7 @@ def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys
         for p in enc.parameters():
             p.add_(0.5 * torch.randn_like(p))
     save_encoder(tmp_path / "b.pt", enc)  # no decoder: no mse
-    spec = importlib.util.spec_from_file_location("compare_encoders", ROOT / "recipes" / "compare_encoders.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_script("recipes/compare_encoders.py", "compare_encoders")
     out = tmp_path / "cmp.json"
     monkeypatch.setattr(sys, "argv", ["x", "--frames", str(tmp_path / "frames"), "--encoders",
                         f"a={tmp_path / 'a.pt'}", f"b={tmp_path / 'b.pt'}", "--reference", "a",
@@ -687,10 +682,7 @@ def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys
 
 
 def _summarise_sweep():
-    spec = importlib.util.spec_from_file_location("summarise_sweep", ROOT / "recipes" / "summarise_sweep.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("recipes/summarise_sweep.py", "summarise_sweep")
 
 
 def _compose(tmp_path, *overrides):

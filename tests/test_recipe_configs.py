@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +11,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
+from tests.helpers import load_script
 from trl_staterep.configs import (
     FinetuneEncoder,
     FrozenEncoder,
@@ -45,11 +44,7 @@ def _compose(*overrides: str, hydra_node: bool = False):
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("ppo_vae_recipe", ROOT / "recipes" / "ppo_vae.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["ppo_vae_recipe"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script("recipes/ppo_vae.py", "ppo_vae_recipe")
 
 
 # -------------------------------------------------------------------- one source of defaults

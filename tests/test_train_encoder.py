@@ -5,7 +5,6 @@ Tiny sizes throughout: 16-32 px frames rendered by our envs, a few dozen samples
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -15,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from tests.helpers import load_script
 from trl_staterep.data import box_stacking_pairs, collect_frames, point_mass_trajectories
 from trl_staterep.loggers import RunLogger
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
@@ -439,10 +439,7 @@ def test_figures():
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("train_encoder_recipe", RECIPE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("recipes/train_encoder.py", "train_encoder_recipe")
 
 
 def _compose(overrides: list[str]):
