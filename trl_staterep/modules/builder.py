@@ -1,4 +1,9 @@
-"""``build_encoder`` / ``build_decoder``: any family from one config."""
+"""``build_encoder`` / ``build_decoder``: any registered family from one config.
+
+The trunk and the decoder come from the family's entry in
+:mod:`trl_staterep.modules.registry` (each family file registers its own); the latent head
+(:class:`GaussianHead` or :class:`DeterministicHead`) is the same for every family.
+"""
 
 from __future__ import annotations
 
@@ -8,41 +13,11 @@ from typing import Any
 from torch import nn
 
 from trl_staterep.modules.config import EncoderConfig
-from trl_staterep.modules.conv import ConvDecoder, ConvEncoder
 from trl_staterep.modules.encoder import StateDecoder, StateEncoder
 from trl_staterep.modules.gaussian import DeterministicHead, GaussianHead
-from trl_staterep.modules.mlp import MLPDecoder, MLPEncoder
-from trl_staterep.modules.resnet import ResNetDecoder, ResNetEncoder
-from trl_staterep.modules.siamese import SiameseEncoder
+from trl_staterep.modules.registry import decoder_family_names, encoder_family
 
 ConfigLike = EncoderConfig | Mapping[str, Any]
-
-
-def _trunk(cfg: EncoderConfig) -> nn.Module:
-    if cfg.family == "conv":
-        return ConvEncoder(
-            cfg.image_size,
-            cfg.channels,
-            cfg.width,
-            cfg.depth,
-            cfg.max_width,
-            cfg.activation,
-            cfg.norm,
-        )
-    if cfg.family == "resnet18":
-        return ResNetEncoder(
-            cfg.image_size,
-            cfg.channels,
-            cfg.width,
-            cfg.depth,
-            cfg.blocks_per_stage,
-            cfg.norm,
-            cfg.activation,
-            cfg.pool,
-        )
-    if cfg.family == "siamese":
-        return SiameseEncoder(cfg.image_size, cfg.channels, cfg.width, cfg.activation, cfg.norm)
-    return MLPEncoder(cfg.input_shape(), cfg.width, cfg.depth, cfg.activation)
 
 
 def build_encoder(cfg: ConfigLike) -> StateEncoder:
@@ -63,7 +38,7 @@ def build_encoder(cfg: ConfigLike) -> StateEncoder:
         >>> enc = build_encoder({"family": "mlp", "latent_dim": 5, "input_dim": 8, "stochastic": False})
     """
     cfg = EncoderConfig.from_dict(cfg)
-    trunk = _trunk(cfg)
+    trunk = encoder_family(cfg.family).trunk(cfg)
     if cfg.stochastic:
         head: nn.Module = GaussianHead(trunk.out_features, cfg.latent_dim, cfg.scale_mapping)
     else:
@@ -77,7 +52,7 @@ def build_decoder(cfg: ConfigLike) -> StateDecoder:
     """Builds the decoder that mirrors the encoder of the same config.
 
     The decoder family is ``cfg.decoder_family`` (default: the encoder's; conv for
-    siamese; mlp for vectors), sized by ``decoder_width`` / ``decoder_depth``; it outputs
+    siamese), sized by ``decoder_width`` / ``decoder_depth``; it outputs
     logits (``decoder_output="logits"``, images by default) or means (``"mean"``, vectors).
 
     Args:
@@ -93,29 +68,11 @@ def build_decoder(cfg: ConfigLike) -> StateDecoder:
         'mean'
     """
     cfg = EncoderConfig.from_dict(cfg)
-    family, width, depth = cfg.decoder_family, cfg.decoder_width, cfg.decoder_depth
-    if family == "conv":
-        net: nn.Module = ConvDecoder(
-            cfg.latent_dim,
-            cfg.image_size,
-            cfg.channels,
-            width,
-            depth,
-            cfg.max_width,
-            cfg.activation,
-            cfg.norm,
+    family = encoder_family(cfg.decoder_family)
+    if family.decoder is None:
+        raise ValueError(
+            f"EncoderConfig.decoder_family={cfg.decoder_family!r} has no decoder; set "
+            f"decoder_family to one of {list(decoder_family_names())}."
         )
-    elif family == "resnet18":
-        net = ResNetDecoder(
-            cfg.latent_dim,
-            cfg.image_size,
-            cfg.channels,
-            width,
-            depth,
-            cfg.blocks_per_stage,
-            cfg.norm,
-            cfg.activation,
-        )
-    else:
-        net = MLPDecoder(cfg.latent_dim, cfg.input_shape(), width, depth, cfg.activation)
+    net = family.decoder(cfg)
     return StateDecoder(net, cfg.to_dict(), cfg.input_spec(), cfg.decoder_output, cfg.latent_dim)

@@ -3,6 +3,11 @@
 A single flat dataclass keeps Hydra configs, checkpoints and error messages simple:
 ``EncoderConfig(family="conv", latent_dim=32, image_size=64)`` builds a convolutional
 VAE encoder, and the same config builds its mirrored decoder.
+
+The family-specific parts (defaults for the fields left at ``None``, accepted inputs, the
+smallest image, extra checks) come from each family's entry in
+:mod:`trl_staterep.modules.registry`; this module names no family. A new family adds no
+field here: it reads the shared ones (``width``, ``depth``, ``activation``, ``norm``...).
 """
 
 from __future__ import annotations
@@ -12,10 +17,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from trl_staterep.modules.common import auto_conv_depth
+from trl_staterep.modules.registry import (
+    decoder_family_names,
+    encoder_family,
+    encoder_family_names,
+    is_registered,
+)
 
-FAMILIES = ("conv", "resnet18", "siamese", "mlp")
-DECODER_FAMILIES = ("conv", "resnet18", "mlp")
 ACTIVATIONS = ("relu", "elu", "leaky_relu", "silu", "tanh")
 NORMS = ("none", "batch")
 SCALE_MAPPINGS = ("exp", "softplus")
@@ -23,14 +31,14 @@ OUTPUT_ACTIVATIONS = ("none", "relu", "tanh")
 DECODER_OUTPUTS = ("logits", "mean")
 POOLS = ("flatten", "avg")
 
-# Family defaults for the size fields left at None: (width, depth).
-_DEFAULT_SIZES: dict[str, tuple[int, int | None]] = {
-    "conv": (32, None),  # depth None: halve until the feature map is <= 4 pixels (auto_conv_depth)
-    "resnet18": (64, 4),  # 4 stages of `blocks_per_stage` basic blocks: ResNet-18
-    "siamese": (32, 2),  # the write-up's two 4x4 convolutions
-    "mlp": (256, 2),
-}
-_DEFAULT_NORM = {"conv": "none", "resnet18": "batch", "siamese": "none", "mlp": "none"}
+
+def __getattr__(name: str) -> Any:
+    # FAMILIES / DECODER_FAMILIES stay importable, read from the registry when asked for.
+    if name == "FAMILIES":
+        return encoder_family_names()
+    if name == "DECODER_FAMILIES":
+        return decoder_family_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
@@ -38,8 +46,10 @@ class EncoderConfig:
     """Architecture of an encoder (and of the decoder that mirrors it).
 
     Args:
-        family: ``"conv"`` (strided convolutions), ``"resnet18"`` (ResNet-18-style basic
-            blocks), ``"siamese"`` (write-up 002's small contrastive net) or ``"mlp"``.
+        family: a registered family (:func:`~trl_staterep.modules.registry.
+            encoder_family_names`): ``"conv"`` (strided convolutions), ``"resnet18"``
+            (ResNet-18-style basic blocks), ``"siamese"`` (write-up 002's small contrastive
+            net), ``"mlp"``, or one a module registered.
         latent_dim: size of the latent code.
         stochastic: ``True`` for a Gaussian latent head (mean and scale), ``False`` for a
             deterministic code. ``None``: deterministic for siamese, Gaussian otherwise.
@@ -102,8 +112,8 @@ class EncoderConfig:
     decoder_output: str | None = None
 
     def __post_init__(self) -> None:
-        if self.stochastic is None and self.family in FAMILIES:
-            self.stochastic = self.family != "siamese"
+        if self.stochastic is None and is_registered(self.family):
+            self.stochastic = encoder_family(self.family).stochastic
         self._validate()
         self._resolve()
 
@@ -127,13 +137,17 @@ class EncoderConfig:
                     f"EncoderConfig.{name} must be an int >= {minimum}, got {value!r}."
                 )
 
-        choice("family", FAMILIES)
+        choice("family", encoder_family_names())
+        fam = encoder_family(self.family)
+        decoders = decoder_family_names()
+        if fam.decoder is None and fam.default_decoder is None:
+            decoders = (*decoders, self.family)  # an encoder-only family: build_decoder says so
         choice("activation", ACTIVATIONS)
         choice("norm", NORMS, allow_none=True)
         choice("pool", POOLS)
         choice("scale_mapping", SCALE_MAPPINGS)
         choice("output_activation", OUTPUT_ACTIVATIONS, allow_none=True)
-        choice("decoder_family", DECODER_FAMILIES, allow_none=True)
+        choice("decoder_family", decoders, allow_none=True)
         choice("decoder_output", DECODER_OUTPUTS, allow_none=True)
         positive_int("latent_dim")
         positive_int("channels")
@@ -156,18 +170,20 @@ class EncoderConfig:
                 f"side, with channels) or input_dim (vector length); got image_size="
                 f"{self.image_size!r}, input_dim={self.input_dim!r}."
             )
-        if self.input_dim is not None and self.family != "mlp":
+        if self.input_dim is not None and "vector" not in fam.inputs:
             raise ValueError(
                 f"EncoderConfig.family={self.family!r} needs image input (image_size); vector "
-                "input (input_dim) works with family='mlp' only."
+                f"input (input_dim) works with family={_vector_families()} only."
             )
-        if self.family == "resnet18" and self.image_size is not None and self.image_size < 32:
+        if self.image_size is not None and "image" not in fam.inputs:
             raise ValueError(
-                f"EncoderConfig.image_size={self.image_size} is too small for resnet18 (needs >= 32)."
+                f"EncoderConfig.family={self.family!r} needs vector input (input_dim), got "
+                f"image_size={self.image_size!r}."
             )
-        if self.family == "siamese" and self.image_size is not None and self.image_size < 32:
+        if self.image_size is not None and self.image_size < fam.min_image_size:
             raise ValueError(
-                f"EncoderConfig.image_size={self.image_size} is too small for siamese (needs >= 32)."
+                f"EncoderConfig.image_size={self.image_size} is too small for {self.family} "
+                f"(needs >= {fam.min_image_size})."
             )
         if self.stochastic and (self.normalize or self.output_activation not in (None, "none")):
             raise ValueError(
@@ -177,46 +193,41 @@ class EncoderConfig:
         if (
             self.decoder_family is not None
             and self.input_dim is not None
-            and self.decoder_family != "mlp"
+            and "vector" not in encoder_family(self.decoder_family).inputs
         ):
             raise ValueError(
                 f"EncoderConfig.decoder_family={self.decoder_family!r} needs image output; vector "
-                "input decodes with decoder_family='mlp'."
+                f"input decodes with decoder_family={_vector_families(decoders=True)}."
             )
+        if fam.validate is not None:
+            fam.validate(self)
 
     def _resolve(self) -> None:
         # Fill family defaults (idempotent: only None fields change), so that a config and its
         # round-trip compare equal and a checkpoint records the sizes actually built.
-        width, depth = _DEFAULT_SIZES[self.family]
+        fam = encoder_family(self.family)
         if self.width is None:
-            self.width = width
+            self.width = fam.width
         if self.depth is None:
-            self.depth = auto_conv_depth(self.image_size) if self.family == "conv" else depth
-        if self.family == "siamese":
-            self.depth = 2
+            self.depth = fam.default_depth(self)
         if self.norm is None:
-            self.norm = _DEFAULT_NORM[self.family]
+            self.norm = fam.norm
         if self.output_activation is None:
-            self.output_activation = (
-                "relu" if (self.family == "siamese" and not self.stochastic) else "none"
-            )
+            self.output_activation = "none" if self.stochastic else fam.output_activation
+        if fam.resolve is not None:
+            fam.resolve(self)
         if self.decoder_family is None:
-            self.decoder_family = "conv" if self.family == "siamese" else self.family
-            if self.input_dim is not None:
-                self.decoder_family = "mlp"
+            self.decoder_family = fam.default_decoder or self.family
+        if self.decoder_family == self.family:
+            dec = fam
+            dec_width, dec_depth = self.width, self.depth
+        else:
+            dec = encoder_family(self.decoder_family)
+            dec_width, dec_depth = dec.width, dec.default_depth(self)
         if self.decoder_width is None:
-            self.decoder_width = (
-                self.width
-                if self.decoder_family == self.family
-                else _DEFAULT_SIZES[self.decoder_family][0]
-            )
+            self.decoder_width = dec_width
         if self.decoder_depth is None:
-            if self.decoder_family == self.family:
-                self.decoder_depth = self.depth
-            elif self.decoder_family == "conv":
-                self.decoder_depth = auto_conv_depth(self.image_size)
-            else:
-                self.decoder_depth = _DEFAULT_SIZES[self.decoder_family][1]
+            self.decoder_depth = dec_depth
         if self.decoder_output is None:
             self.decoder_output = "logits" if self.image_size is not None else "mean"
 
@@ -284,3 +295,8 @@ class EncoderConfig:
         other = EncoderConfig.from_dict(other)
         mine, theirs = self.to_dict(), other.to_dict()
         return {k: (mine[k], theirs[k]) for k in mine if mine[k] != theirs[k]}
+
+
+def _vector_families(decoders: bool = False) -> list[str]:
+    names = decoder_family_names() if decoders else encoder_family_names()
+    return [n for n in names if "vector" in encoder_family(n).inputs]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
@@ -15,6 +16,10 @@ from trl_staterep.modules.common import (
     make_norm2d,
     output_shape,
 )
+from trl_staterep.modules.registry import register_encoder_family
+
+if TYPE_CHECKING:
+    from trl_staterep.modules.config import EncoderConfig
 
 
 def _widths(width: int, depth: int, max_width: int) -> list[int]:
@@ -143,3 +148,33 @@ class ConvDecoder(nn.Module):
         h = self.fc(z).view(-1, self.start_channels, self.start_size, self.start_size)
         out = center_crop(self.net(h), self.image_size)
         return out.reshape(*batch, *out.shape[1:])
+
+
+def _conv_trunk(cfg: EncoderConfig) -> nn.Module:
+    return ConvEncoder(
+        cfg.image_size, cfg.channels, cfg.width, cfg.depth, cfg.max_width, cfg.activation, cfg.norm
+    )
+
+
+def _conv_decoder(cfg: EncoderConfig) -> nn.Module:
+    return ConvDecoder(
+        cfg.latent_dim,
+        cfg.image_size,
+        cfg.channels,
+        cfg.decoder_width,
+        cfg.decoder_depth,
+        cfg.max_width,
+        cfg.activation,
+        cfg.norm,
+    )
+
+
+register_encoder_family(
+    "conv",
+    _conv_trunk,
+    _conv_decoder,
+    width=32,
+    # Halve until the feature map is <= 4 pixels.
+    depth=lambda cfg: auto_conv_depth(cfg.image_size),
+    norm="none",
+)

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from trl_staterep.modules.common import flatten_batch, make_activation
+from trl_staterep.modules.registry import register_encoder_family
+
+if TYPE_CHECKING:
+    from trl_staterep.modules.config import EncoderConfig
 
 
 def _mlp(sizes: Sequence[int], activation: str, last_activation: bool) -> nn.Sequential:
@@ -91,3 +96,18 @@ class MLPDecoder(nn.Module):
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         z, batch = flatten_batch(z, 1)
         return self.net(z).reshape(*batch, *self.output_shape)
+
+
+def _mlp_trunk(cfg: EncoderConfig) -> nn.Module:
+    return MLPEncoder(cfg.input_shape(), cfg.width, cfg.depth, cfg.activation)
+
+
+def _mlp_decoder(cfg: EncoderConfig) -> nn.Module:
+    return MLPDecoder(
+        cfg.latent_dim, cfg.input_shape(), cfg.decoder_width, cfg.decoder_depth, cfg.activation
+    )
+
+
+register_encoder_family(
+    "mlp", _mlp_trunk, _mlp_decoder, width=256, depth=2, norm="none", inputs=("image", "vector")
+)

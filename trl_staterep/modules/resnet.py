@@ -9,6 +9,7 @@ max-pool, then stages of basic blocks with widths ``w, 2w, 4w, 8w`` and strides
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
@@ -20,6 +21,10 @@ from trl_staterep.modules.common import (
     make_norm2d,
     output_shape,
 )
+from trl_staterep.modules.registry import register_encoder_family
+
+if TYPE_CHECKING:
+    from trl_staterep.modules.config import EncoderConfig
 
 
 class BasicBlock(nn.Module):
@@ -213,3 +218,35 @@ class ResNetDecoder(nn.Module):
         h = self.fc(z).view(-1, self.start_channels, self.start_size, self.start_size)
         out = center_crop(self.head(self.stages(h)), self.image_size)
         return out.reshape(*batch, *out.shape[1:])
+
+
+def _resnet_trunk(cfg: EncoderConfig) -> nn.Module:
+    return ResNetEncoder(
+        cfg.image_size,
+        cfg.channels,
+        cfg.width,
+        cfg.depth,
+        cfg.blocks_per_stage,
+        cfg.norm,
+        cfg.activation,
+        cfg.pool,
+    )
+
+
+def _resnet_decoder(cfg: EncoderConfig) -> nn.Module:
+    return ResNetDecoder(
+        cfg.latent_dim,
+        cfg.image_size,
+        cfg.channels,
+        cfg.decoder_width,
+        cfg.decoder_depth,
+        cfg.blocks_per_stage,
+        cfg.norm,
+        cfg.activation,
+    )
+
+
+# 4 stages of `blocks_per_stage` basic blocks: ResNet-18.
+register_encoder_family(
+    "resnet18", _resnet_trunk, _resnet_decoder, width=64, depth=4, norm="batch", min_image_size=32
+)

@@ -12,11 +12,16 @@ leaves a 1x1 map. The FC layer itself is the latent head
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from trl_staterep.modules.common import make_activation, make_norm2d, output_shape
+from trl_staterep.modules.registry import register_encoder_family
+
+if TYPE_CHECKING:
+    from trl_staterep.modules.config import EncoderConfig
 
 
 class SiameseEncoder(nn.Module):
@@ -63,3 +68,26 @@ class SiameseEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
+
+
+def _siamese_trunk(cfg: EncoderConfig) -> nn.Module:
+    return SiameseEncoder(cfg.image_size, cfg.channels, cfg.width, cfg.activation, cfg.norm)
+
+
+def _two_convolutions(cfg: EncoderConfig) -> None:
+    cfg.depth = 2  # the write-up's two 4x4 convolutions, whatever depth says
+
+
+register_encoder_family(
+    "siamese",
+    _siamese_trunk,
+    decoder=None,
+    width=32,
+    depth=2,
+    norm="none",
+    stochastic=False,
+    output_activation="relu",  # the write-up's FC(12, relu)
+    default_decoder="conv",
+    min_image_size=32,
+    resolve=_two_convolutions,
+)
