@@ -17,6 +17,9 @@ Range checks that types cannot express (``ppo.total_frames=0``) are done by
 - ``train_encoder``'s ``model`` group has one dataclass per loss family (:class:`VAEModel`,
   :class:`LinearisedModel`, :class:`VAEAModel`, :class:`ContrastiveModel`), each holding the
   defaults its yamls used to repeat (the encoder node, likelihood, variance, content terms).
+  Each loss family names its schema where it registers itself
+  (:func:`~trl_staterep.objectives.registry.register_loss_family`); ``register_configs``
+  stores ``schema_<loss>`` for every registered family that has one.
 - The encoder modes and the policy architectures share one vocabulary: a mode (plus, for
   ``none``, its ``pixel_policy``) names one architecture of
   :func:`~trl_staterep.rl.models.make_ppo_models` (:func:`policy_architecture`).
@@ -551,12 +554,13 @@ class ContrastiveModel:
     normalize: bool | None = None
 
 
-_MODEL_SCHEMAS = {
-    "vae": VAEModel,
-    "linearised": LinearisedModel,
-    "vae_a": VAEAModel,
-    "contrastive": ContrastiveModel,
-}
+def _model_schemas() -> dict[str, type]:
+    # One schema per registered loss family that has one (trl_staterep.objectives.registry):
+    # the model group lists no loss names here.
+    from trl_staterep.objectives.registry import loss_family, loss_family_names
+
+    schemas = {name: loss_family(name).schema_class() for name in loss_family_names()}
+    return {name: schema for name, schema in schemas.items() if schema is not None}
 
 
 @dataclass
@@ -646,7 +650,7 @@ def register_configs(recipe: str | None = None) -> None:
             cs.store(group="encoder", name=f"schema_{mode}", node=schema)
     if recipe in ("train_encoder", None):
         cs.store(name="train_encoder_schema", node=TrainEncoderConfig)
-        for name, schema in _MODEL_SCHEMAS.items():
+        for name, schema in _model_schemas().items():
             cs.store(group="model", name=f"schema_{name}", node=schema)
 
 

@@ -297,6 +297,8 @@ class EncoderConfig:
         return {k: (mine[k], theirs[k]) for k in mine if mine[k] != theirs[k]}
 
 
-def _vector_families(decoders: bool = False) -> list[str]:
+def _vector_families(decoders: bool = False) -> str:
+    # "'mlp'" while mlp is the one vector family (the message as it always read), else a list.
     names = decoder_family_names() if decoders else encoder_family_names()
-    return [n for n in names if "vector" in encoder_family(n).inputs]
+    found = [n for n in names if "vector" in encoder_family(n).inputs]
+    return repr(found[0]) if len(found) == 1 else f"one of {found}"

@@ -4,6 +4,11 @@
 :class:`ActionContrastiveLoss` (VAE-A, write-up 002), :class:`ContrastiveLoss` (Siamese).
 Each returns ``loss_*`` terms to sum plus diagnostics, and samples latents itself where the
 method needs samples (TorchRL losses are deterministic by default).
+
+Each loss file registers its family (name, accepted options, the batches it trains on, how
+it is built from a ``model`` config node) in :mod:`trl_staterep.objectives.registry`;
+importing this package imports them all. Adding a loss is one file calling
+:func:`register_loss_family` (see the registry's docstring).
 """
 
 from trl_staterep.objectives.action import ActionContrastiveLoss, estimate_margin, latent_distance
@@ -15,6 +20,14 @@ from trl_staterep.objectives.common import (
 )
 from trl_staterep.objectives.contrastive import ContrastiveLoss
 from trl_staterep.objectives.linearised import LinearisedVAELoss
+from trl_staterep.objectives.registry import (
+    LossFamily,
+    LossRequest,
+    loss_family,
+    loss_family_names,
+    register_loss_family,
+    unregister_loss_family,
+)
 from trl_staterep.objectives.schedules import (
     ConstantSchedule,
     CyclicSchedule,
@@ -32,6 +45,8 @@ __all__ = [
     "CyclicSchedule",
     "LinearSchedule",
     "LinearisedVAELoss",
+    "LossFamily",
+    "LossRequest",
     "RandomFeatureNet",
     "ReconstructionTerm",
     "RepresentationLoss",
@@ -41,6 +56,10 @@ __all__ = [
     "estimate_margin",
     "gaussian_kl",
     "latent_distance",
+    "loss_family",
+    "loss_family_names",
     "make_schedule",
+    "register_loss_family",
     "ssim",
+    "unregister_loss_family",
 ]

@@ -12,8 +12,9 @@ from torch import nn
 
 from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.common import RepresentationLoss, encode
+from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
-from trl_staterep.objectives.vae import _VAEBase
+from trl_staterep.objectives.vae import VAE_OPTIONS, _VAEBase
 
 DISTANCES = ("l1", "l1_squared", "l2", "l2_squared")
 ON = ("mean", "sample")
@@ -273,3 +274,24 @@ def estimate_margin(
     if count == 0:
         raise ValueError("estimate_margin: the pairs hold no action pair (action == 1).")
     return total / count
+
+
+def _build_vae_a(req: LossRequest) -> ActionContrastiveLoss:
+    options = dict(req.options)
+    margin = options.pop("margin", None)
+    if margin is None or margin == "auto":
+        if req.auto_margin is None:
+            raise ValueError("vae_a: margin='auto' needs make_loss's reference-encoder estimate.")
+        margin = req.auto_margin(options.get("distance", "l1"))
+    elif isinstance(margin, str):
+        raise ValueError(f"model.margin must be a number or 'auto', got {margin!r}.")
+    return ActionContrastiveLoss(req.encoder, req.decoder, margin=float(margin), **options)
+
+
+register_loss_family(
+    "vae_a",
+    _build_vae_a,
+    options=(*VAE_OPTIONS, "margin", "gamma", "distance", "on"),
+    data="pairs",
+    schema="trl_staterep.configs:VAEAModel",
+)

@@ -12,6 +12,7 @@ from torch import nn
 
 from trl_staterep.objectives.action import _pair_distances, latent_distance
 from trl_staterep.objectives.common import RepresentationLoss, encode
+from trl_staterep.objectives.registry import LossRequest, register_loss_family
 
 FORMS = ("writeup", "hadsell")
 
@@ -120,3 +121,18 @@ class ContrastiveLoss(RepresentationLoss):
         out.update(_pair_distances(sq.detach().sqrt(), a))
         out["margin"] = torch.tensor(self.margin, device=sq.device)
         return TensorDict(out, batch_size=[])
+
+
+def _build_contrastive(req: LossRequest) -> ContrastiveLoss:
+    options = dict(req.options)
+    return ContrastiveLoss(req.encoder, margin=options.pop("margin", None), **options)
+
+
+register_loss_family(
+    "contrastive",
+    _build_contrastive,
+    options=("form", "margin", "normalize", "reduction", "validate_inputs"),
+    data="pairs",
+    needs_decoder=False,
+    schema="trl_staterep.configs:ContrastiveModel",
+)

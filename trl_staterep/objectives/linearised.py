@@ -10,8 +10,9 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from trl_staterep.objectives.common import decode, encode
+from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
-from trl_staterep.objectives.vae import _VAEBase
+from trl_staterep.objectives.vae import VAE_OPTIONS, _VAEBase
 from trl_staterep.planning.interpolation import METHODS, interpolate_at
 
 
@@ -211,3 +212,16 @@ class LinearisedVAELoss(_VAEBase):
         if scale is not None:
             out["latent_scale"] = scale.detach().mean()
         return TensorDict(out, batch_size=[])
+
+
+def _build_linearised(req: LossRequest) -> LinearisedVAELoss:
+    return LinearisedVAELoss(req.encoder, req.decoder, **req.options)
+
+
+register_loss_family(
+    "linearised",
+    _build_linearised,
+    options=(*VAE_OPTIONS, "method", "include_endpoints"),
+    data="windows",
+    schema="trl_staterep.configs:LinearisedModel",
+)

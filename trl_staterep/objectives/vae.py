@@ -18,6 +18,7 @@ from trl_staterep.objectives.common import (
     gaussian_kl,
     likelihood_for,
 )
+from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
 
 
@@ -225,3 +226,27 @@ class VAELoss(_VAEBase):
                 )
             out.append(v)
         return out[0], out[1]
+
+
+#: The model-node options every VAE-family loss (``vae``, ``linearised``, ``vae_a``) takes.
+VAE_OPTIONS = (
+    "beta",
+    "likelihood",
+    "variance",
+    "deterministic",
+    "content_weight",
+    "content",
+    "validate_inputs",
+    "reduction",
+)
+
+
+def _build_vae(req: LossRequest) -> VAELoss:
+    loss = VAELoss(req.encoder, req.decoder, **req.options)
+    loss.set_keys(pixels=req.frame_key)
+    return loss
+
+
+register_loss_family(
+    "vae", _build_vae, options=VAE_OPTIONS, data="frames", schema="trl_staterep.configs:VAEModel"
+)

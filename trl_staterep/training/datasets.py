@@ -38,6 +38,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from trl_staterep.data.datasets import MemmapDataset, TrajectoryWindowSampler
+from trl_staterep.objectives.registry import loss_family, loss_family_names
 from trl_staterep.validation import check_int
 
 __all__ = [
@@ -61,6 +62,8 @@ _FROM_DATA = {
 
 
 def __getattr__(name: str) -> Any:
+    if name == "LOSSES":  # the registered loss families (trl_staterep.objectives.registry)
+        return loss_family_names()
     if name in _FROM_DATA:
         import importlib
 
@@ -73,8 +76,8 @@ __all__ += list(_FROM_DATA)
 
 #: Dataset names understood by :func:`make_training_data`.
 DATASETS = ("point_mass_frames", "kuka_frames", "point_mass_trajectories", "box_stacking")
-#: Loss names understood by :func:`make_training_data` (``model.loss`` in the recipe).
-LOSSES = ("vae", "linearised", "vae_a", "contrastive")
+# LOSSES (module __getattr__): the loss names make_training_data understands, i.e. every
+# registered loss family; each family's `data` says which batches it trains on.
 
 
 def epoch_generator(seed: int, epoch: int) -> torch.Generator:
@@ -547,7 +550,8 @@ def make_training_data(
             :data:`DATASETS`), ``path``, ``size`` (frames / trajectories / pairs),
             ``image_size``, ``seed`` and the dataset's own fields (``policy``, ``variant``,
             ``frame_key``, ``num_intermediate``...).
-        loss: ``"vae"``, ``"linearised"``, ``"vae_a"`` or ``"contrastive"``: which batches.
+        loss: a registered loss family (``"vae"``, ``"linearised"``, ``"vae_a"``,
+            ``"contrastive"``...); its ``data`` (frames, windows or pairs) picks the batches.
         batch_size: rows (frames, windows or pairs) per batch.
         seed: seed of the batch order.
         progress: show tqdm bars while generating.
@@ -572,8 +576,7 @@ def make_training_data(
     name = cfg.get("name")
     if name not in DATASETS:
         raise ValueError(f"data.name must be one of {list(DATASETS)}, got {name!r}.")
-    if loss not in LOSSES:
-        raise ValueError(f"loss must be one of {list(LOSSES)}, got {loss!r}.")
+    needs = loss_family(loss, owner="loss").data
     if "path" not in cfg or not cfg["path"]:
         raise ValueError(f"data.path is required (the folder of the {name} dataset).")
     path = Path(str(cfg["path"]))
@@ -583,12 +586,12 @@ def make_training_data(
     info = {"name": name, "path": str(path)}
 
     if name in ("point_mass_frames", "kuka_frames"):
-        if loss != "vae":
+        if needs != "frames":
             raise ValueError(
                 f"data={name} holds single frames, which feed model=vae/ae only; loss {loss!r} "
                 + (
                     "needs trajectories: use data=point_mass_trajectories."
-                    if loss == "linearised"
+                    if needs == "windows"
                     else "needs pairs: use data=box_stacking."
                 )
             )
@@ -610,7 +613,7 @@ def make_training_data(
         )
 
     if name == "point_mass_trajectories":
-        if loss != "linearised":
+        if needs != "windows":
             raise ValueError(
                 f"data=point_mass_trajectories feeds model=linearised; for loss {loss!r} on expert "
                 "frames use data=point_mass_frames data.policy=expert (the same episodes, as frames)."
@@ -635,8 +638,10 @@ def make_training_data(
         )
 
     # box_stacking
-    if loss == "linearised":
-        raise ValueError("model=linearised needs trajectories: use data=point_mass_trajectories.")
+    if needs == "windows":
+        raise ValueError(
+            f"model={loss} needs trajectories: use data=point_mass_trajectories."
+        )
     variant = _cfg_get(cfg, "variant", "D_f")
     td = box_stacking_pairs(
         path,
@@ -651,7 +656,7 @@ def make_training_data(
         td,
         batch_size=batch_size,
         seed=seed,
-        as_frames=loss == "vae",
+        as_frames=needs == "frames",
         info={**info, "variant": variant},
     )
 

@@ -12,7 +12,8 @@ pictures (reconstructions, interpolation, or latent codes) and a checkpoint
 the newest checkpoint exactly where the uninterrupted run would have been.
 
 :func:`make_loss` and :func:`encoder_config` turn the recipe's ``model`` config into a
-loss module; :func:`make_optimizer` builds an optimiser from a small mapping.
+loss module (the loss family's builder, from :mod:`trl_staterep.objectives.registry`: this
+module names no loss); :func:`make_optimizer` builds an optimiser from a small mapping.
 """
 
 from __future__ import annotations
@@ -40,13 +41,8 @@ from trl_staterep.modules import (
     save_encoder,
 )
 from trl_staterep.modules.checkpoint import remove_orphaned_tmp, rng_state, set_rng_state
-from trl_staterep.objectives import (
-    ActionContrastiveLoss,
-    ContrastiveLoss,
-    LinearisedVAELoss,
-    VAELoss,
-    estimate_margin,
-)
+from trl_staterep.objectives import estimate_margin
+from trl_staterep.objectives.registry import LossRequest, loss_family
 from trl_staterep.validation import check_finite
 
 __all__ = [
@@ -146,17 +142,21 @@ def make_loss(
     """The representation loss a ``model`` config names, around ``encoder`` (and ``decoder``).
 
     Args:
-        model: ``loss`` (``"vae"``, ``"linearised"``, ``"vae_a"`` or ``"contrastive"``) and the
-            loss's keyword arguments (``beta``, ``deterministic``, ``likelihood``,
-            ``variance``, ``content_weight``, ``content``; ``method``, ``include_endpoints``;
-            ``margin``, ``gamma``, ``distance``, ``on``; ``form``, ``normalize``).
+        model: ``loss`` (a registered loss family,
+            :func:`~trl_staterep.objectives.registry.loss_family_names`: ``"vae"``,
+            ``"linearised"``, ``"vae_a"``, ``"contrastive"``, or one a module registered) and
+            the loss's keyword arguments, its family's ``options`` (``beta``,
+            ``deterministic``, ``likelihood``, ``variance``, ``content_weight``, ``content``;
+            ``method``, ``include_endpoints``; ``margin``, ``gamma``, ``distance``, ``on``;
+            ``form``, ``normalize``).
             ``model.margin`` for ``vae_a`` is a number, or ``"auto"``: write-up 002's d_m,
             the mean action-pair L1 distance under the reference encoder stored at
             ``model.margin_reference`` (a checkpoint file or a train_encoder run folder).
             Other keys (``name``, ``encoder``, ``margin_reference``, ``schedule_unit``) are
             ignored here.
         encoder: the encoder.
-        decoder: the decoder (every loss but ``contrastive`` needs one).
+        decoder: the decoder (every loss family with ``needs_decoder``: all but
+            ``contrastive``).
         frame_key: the observation key of frame batches (``vae``).
         margin_pairs: loss-ready pair batches to estimate ``margin="auto"`` on.
 
@@ -172,48 +172,26 @@ def make_loss(
         ('VAELoss', 'state')
     """
     kind = model.get("loss")
+    family = loss_family(kind)
     kw = {k: _plain(v) for k, v in model.items() if k not in _NOT_LOSS_OPTIONS}
-    common = (
-        "beta",
-        "likelihood",
-        "variance",
-        "deterministic",
-        "content_weight",
-        "content",
-        "validate_inputs",
-        "reduction",
-    )
-    allowed = {
-        "vae": common,
-        "linearised": (*common, "method", "include_endpoints"),
-        "vae_a": (*common, "margin", "gamma", "distance", "on"),
-        "contrastive": ("form", "margin", "normalize", "reduction", "validate_inputs"),
-    }
-    if kind not in allowed:
-        raise ValueError(f"model.loss must be one of {sorted(allowed)}, got {kind!r}.")
-    unknown = sorted(set(kw) - set(allowed[kind]))
+    unknown = sorted(set(kw) - set(family.options))
     if unknown:
         raise ValueError(
-            f"model options {unknown} do not apply to loss {kind!r}; accepted: {sorted(allowed[kind])}."
+            f"model options {unknown} do not apply to loss {kind!r}; accepted: {sorted(family.options)}."
         )
-    margin = kw.pop("margin", None)
-    # None means "the loss's default" for every option (margin: see vae_a below).
-    kw = {k: v for k, v in kw.items() if v is not None}
-    if kind != "contrastive" and decoder is None:
+    if family.needs_decoder and decoder is None:
         raise ValueError(f"loss {kind!r} needs a decoder.")
-    if kind == "vae":
-        loss = VAELoss(encoder, decoder, **kw)
-        loss.set_keys(pixels=frame_key)
-        return loss
-    if kind == "linearised":
-        return LinearisedVAELoss(encoder, decoder, **kw)
-    if kind == "contrastive":
-        return ContrastiveLoss(encoder, margin=margin, **kw)
-    if margin is None or margin == "auto":
-        margin = _auto_margin(model, encoder, margin_pairs, kw.get("distance", "l1"))
-    elif isinstance(margin, str):
-        raise ValueError(f"model.margin must be a number or 'auto', got {margin!r}.")
-    return ActionContrastiveLoss(encoder, decoder, margin=float(margin), **kw)
+    # None means "the loss's default" for every option (vae_a's margin: estimate it).
+    request = LossRequest(
+        encoder,
+        decoder,
+        {k: v for k, v in kw.items() if v is not None},
+        model=model,
+        frame_key=frame_key,
+        margin_pairs=margin_pairs,
+        auto_margin=lambda distance: _auto_margin(model, encoder, margin_pairs, distance),
+    )
+    return family.build(request)
 
 
 def _plain(value: Any) -> Any:
