@@ -379,6 +379,7 @@ def train_step(
     Example:
         >>> from tensordict import TensorDict
         >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> from trl_staterep.objectives import VAELoss
         >>> cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
         >>> loss = VAELoss(build_encoder(cfg), build_decoder(cfg)); loss.set_keys(pixels="x")
         >>> opt = torch.optim.Adam(loss.parameters(), 1e-3)
@@ -571,6 +572,7 @@ def train_encoder(
         >>> import tempfile
         >>> from tensordict import TensorDict
         >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> from trl_staterep.objectives import VAELoss
         >>> cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
         >>> loss = VAELoss(build_encoder(cfg), build_decoder(cfg)); loss.set_keys(pixels="x")
         >>> batches = [TensorDict({"x": torch.randn(16, 4)}, [16]) for _ in range(4)]
