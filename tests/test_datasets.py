@@ -437,3 +437,28 @@ def test_old_import_paths_re_export_the_data_collectors():
         assert getattr(training_datasets, name) is getattr(data, name)
     for name in ("FrameSink", "open_complete_dataset", "collect_frames"):
         assert getattr(rl_frames, name) is getattr(data, name)
+
+
+def test_killed_expert_collection_does_not_load_as_trajectories(tmp_path, monkeypatch):
+    # A collection that dies after preallocating its files leaves zero-filled rows; loading
+    # them must be an error naming the folder, not a dataset of blank trajectories.
+    import trl_staterep.data.expert as expert
+    from trl_staterep.data.store import DatasetError
+
+    run_episode = expert._run_episode
+
+    def dies_in_the_pixel_pass(env, policy, seed, max_steps, render=False):
+        if render and seed > 0:  # the second rendered episode: files exist, row 1 unwritten
+            raise KeyboardInterrupt
+        return run_episode(env, policy, seed, max_steps, render=render)
+
+    monkeypatch.setattr(expert, "_run_episode", dies_in_the_pixel_pass)
+    with pytest.raises(KeyboardInterrupt):
+        expert.collect_expert_trajectories(2, image_size=8, path=tmp_path / "d", progress=False)
+    assert (tmp_path / "d" / expert.INCOMPLETE).exists()
+    with pytest.raises(DatasetError, match=r"did not finish.*Delete the folder"):
+        expert.load_expert_trajectories(tmp_path / "d")
+    monkeypatch.setattr(expert, "_run_episode", run_episode)
+    expert.collect_expert_trajectories(1, image_size=8, path=tmp_path / "ok", progress=False)
+    assert not (tmp_path / "ok" / expert.INCOMPLETE).exists()
+    assert expert.load_expert_trajectories(tmp_path / "ok")["length"].shape == (1,)

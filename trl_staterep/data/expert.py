@@ -41,7 +41,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from trl_staterep.data.store import load_memmap, open_or_build, write_json_atomic
+from trl_staterep.data.store import DatasetError, load_memmap, open_or_build, write_json_atomic
 from trl_staterep.envs.point_mass import (
     BLOCK_HALF_EXTENT,
     MASS_RADIUS,
@@ -61,6 +61,9 @@ __all__ = [
 
 #: The sidecar written as a generated trajectory dataset is renamed into place.
 MARKER = "trl_staterep_dataset.json"
+#: Present while :func:`collect_expert_trajectories` writes into ``path``: the preallocated
+#: (zero-filled) files of a killed collection must not load as trajectories.
+INCOMPLETE = ".incomplete"
 
 #: Per-frame keys of an expert dataset (shape ``[n, T, ...]``).
 FRAME_KEYS = (
@@ -356,6 +359,7 @@ def collect_expert_trajectories(
             batch_size=[n],
         )
         path.mkdir(parents=True, exist_ok=True)
+        (path / INCOMPLETE).write_text("collect_expert_trajectories has not finished\n")
         td = template.memmap_like(prefix=str(path))
 
     # Pass 2: replay the kept seeds with rendering and write them episode by episode.
@@ -382,6 +386,8 @@ def collect_expert_trajectories(
         td["goal_pixels"][i] = torch.from_numpy(env.render_goal())
         td["seed"][i] = ep_seed
     env.close()
+    if path is not None:
+        (path / INCOMPLETE).unlink()
     return td
 
 
@@ -405,6 +411,12 @@ def load_expert_trajectories(path: str | Path) -> TensorDict:
     if not (path / "meta.json").exists():
         raise FileNotFoundError(
             f"load_expert_trajectories: {str(path)!r} holds no memmap TensorDict (no meta.json)"
+        )
+    if (path / INCOMPLETE).exists():
+        raise DatasetError(
+            f"load_expert_trajectories: {str(path)!r} is a collection that did not finish (its "
+            f"{INCOMPLETE!r} marker is there: killed while collecting?); its unwritten rows are "
+            "zeros. Delete the folder and collect again."
         )
     td = load_memmap(path)
     missing = {"observation", "pixels", "action", "mask", "length"} - set(td.keys())
