@@ -1,0 +1,97 @@
+# recipes/linearised.py: write-up 000's study on PointMassPush (linearised latent spaces).
+#   python recipes/linearised.py                    # the default run (about an hour on 2 cores)
+#   python recipes/linearised.py preset=quick       # the whole study in a few minutes (smoke test)
+#   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
+# A run lives in runs/linearised/<run_name>; the same command continues a killed run: finished
+# stages and cells are read back from their JSON files, encoders resume from their checkpoints.
+defaults:
+  - _self_
+  - preset: null
+
+seed: 0                      # seed of the models that are not swept (progress, plans, RL reward)
+run_name: pointmass-seed${seed}
+device: cpu
+num_threads: null            # torch intra-op threads (null: torch's default)
+progress: false              # tqdm bars
+# Stages to run, in this order (a later stage trains or loads the models it needs).
+stages: [data, sweep, models, progress, interpolation, plans, rl, report]
+
+data:
+  image_size: 32             # pixels of the frames (write-up 000: 48; 64 on a faster machine)
+  train_trajectories: 300
+  test_trajectories: 50
+  train_seed: 0              # reset seed of the first training episode
+  test_seed: 1000000         # held-out trajectories: seeds never used for training
+  max_steps: 200
+  root: datasets/linearised   # datasets are generated once and reused by every run
+
+# Training of every encoder (train_encoder): windows of Algorithm 1 for the linearised models,
+# single frames (the same frames per step) for the plain VAEs.
+train:
+  steps_state: 2000          # optimiser steps of a state model (write-up: 30k)
+  steps_pixels: 1200         # optimiser steps of an image model
+  batch_size: 32             # windows per batch, state models (a plain VAE: batch_size * num_intermediate frames)
+  pixel_batch_size: 16       # windows per batch, image models
+  num_intermediate: 8
+  endpoint_window: 5
+  lr: 1.0e-3
+  state_width: 256           # MLP width (encoder and decoder)
+  pixel_width: 16            # conv width (encoder and decoder)
+  vae_beta: 1.0              # the plain VAE's KL weight
+
+# 1. Dimension sweep of the interpolation-reconstruction loss (state models, lerp).
+sweep:
+  latent_dims: [2, 4, 5, 6, 8, 12, 16]
+  seeds: [0, 1, 2]
+  eval_windows: 512          # held-out windows the loss is measured on
+
+# 2-4. Models of the progress, interpolation and plan stages.
+latent:
+  state: 8                   # latent size of the state models
+  pixels: 64                 # latent size of the image models (write-up 000: 64)
+slerp_pixels: false          # also train an image model with slerp (a state slerp model is always trained)
+
+progress_eval:
+  trajectories: 50           # held-out trajectories measured (all of data.test_trajectories)
+  curves: 10                 # trajectories drawn per panel
+plans:
+  trajectories: 50           # held-out start/goal pairs scored
+  strips: 3                  # of them shown as strips
+  strip_frames: 10           # frames per strip
+  move_tolerance: 0.02       # block displacement per step that counts as a move
+  contact_margin: 0.1        # distance beyond contact still counted as contact
+
+# 5. PPO on PointMassPush under four rewards (policy input: state + goal, 10-D).
+rl:
+  rewards: [latent_potential, latent_distance, sparse, dense]
+  seeds: [0, 1, 2]
+  latent_scale: 1.0          # factor on the latent reward terms
+  max_episode_steps: 100
+  eval_every: 2              # batches between evaluations (the curves)
+  eval_episodes: 10
+  final_episodes: 30
+  strip_episodes: 2          # episodes per reward shown as strips (seed 0)
+  strip_frames: 12
+  ppo:
+    total_frames: 30000
+    frames_per_batch: 2000
+    minibatch_size: 500
+    epochs: 10
+    lr: 3.0e-4
+    gamma: 0.99
+    gae_lambda: 0.95
+    entropy_coeff: 0.0
+    checkpoint_every: 1
+  hidden_sizes: [64, 64]
+
+logger:
+  backends: [csv, wandb]
+  project: trl_staterep
+  mode: null                 # null: $WANDB_MODE, else offline
+  group: null
+
+hydra:
+  run:
+    dir: runs/linearised/${run_name}
+  job:
+    chdir: false

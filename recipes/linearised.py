@@ -1,0 +1,1065 @@
+"""Write-up 000's study on PointMassPush: linearised latent spaces, measured.
+
+Stages (``stages=[...]`` picks a subset; each later stage trains or loads what it needs):
+
+1. **data** -- scripted-expert trajectories (8-D states and ``data.image_size`` pixels), a
+   training set and a held-out set reset from disjoint seeds, generated once under
+   ``data.root`` and reused.
+2. **sweep** -- held-out interpolation-reconstruction error of linearised state models over
+   ``sweep.latent_dims`` x ``sweep.seeds`` (write-up: 5+ latents needed for intrinsic dim 4).
+3. **models** -- the encoders the evaluations share, each trained by ``train_encoder`` in
+   ``<run>/models/<name>``: the linearised VAE (``LinearisedVAELoss``, Algorithm 1) and a
+   plain VAE of the same architecture, on states (MLP) and on pixels (conv), plus the slerp
+   variants. A model is named ``<input>-<loss>-lat<d>-<method>-seed<s>``.
+4. **progress** -- distance to the goal along held-out expert trajectories for the
+   linearised and plain models, raw pixels and the true positions: Spearman correlation
+   with the remaining steps and the share of falling steps, with the curves.
+5. **interpolation** -- lerp against slerp (models trained with either, decoded with
+   either) and the distribution of latent norms (the thin-shell argument).
+6. **plans** -- decoded interpolations between held-out start and goal frames beside the
+   expert's frames; position error against the expert path and the share of block moves
+   without contact, for state and image models and a raw state-space lerp.
+7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal as policy input
+   under four rewards: ``LatentDistanceReward`` potential-based, its negative-distance form,
+   the sparse reward and the true dense distance; success and return curves, latent against
+   true progress per episode (is the latent reward exploited?) and episode strips.
+8. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
+   logged to wandb (offline by default) through ``RunLogger``.
+
+Examples::
+
+    python recipes/linearised.py                    # the default run
+    python recipes/linearised.py preset=quick       # minutes, end to end (a smoke test)
+    python recipes/linearised.py stages=[data,models,sweep] sweep.seeds=[0,1,2,3,4]
+
+Resume: run the same command again. Finished stages are read from ``<run>/stages/*.json``,
+finished sweep and RL cells from their own JSON, half-trained encoders continue from their
+``train_encoder`` checkpoints and PPO runs from ``ppo_last.pt``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import uuid
+import warnings
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+
+from trl_staterep.data import point_mass_trajectories
+from trl_staterep.eval import progress_correlation
+from trl_staterep.eval.linearised import (
+    contact_free_moves,
+    distance_curves,
+    locate_objects,
+    norm_statistics,
+    plan_state_error,
+    positions,
+)
+from trl_staterep.loggers import RunLogger, code_version
+from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
+from trl_staterep.objectives import LinearisedVAELoss
+from trl_staterep.planning.interpolation import decode_path, interpolate
+from trl_staterep.training import FrameData, WindowData, encoder_config, make_loss, train_encoder
+from trl_staterep.transforms.image import to_float_chw
+
+STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "report")
+REWARDS = ("latent_potential", "latent_distance", "sparse", "dense")
+REWARD_LABELS = {
+    "latent_potential": "latent, potential-based",
+    "latent_distance": "latent, -distance",
+    "sparse": "sparse",
+    "dense": "true dense distance",
+}
+# Write-up 000's reconstruction loss through the interpolation by latent size (read off its
+# figure, ../shared/reference/results.md); its units are not stated.
+WRITEUP_SWEEP = {2: 0.066, 4: 0.040, 5: 0.033, 6: 0.033, 8: 0.033, 12: 0.0285, 16: 0.0285}
+# The policy's input: the 8-D state and the goal.
+POLICY_KEY = "policy_obs"
+
+
+# ============================================================================ helpers
+def _write_json(path: Path, payload: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp.write_text(json.dumps(payload, indent=2, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _nanmean(values: list[float]) -> float:
+    v = np.asarray(values, dtype=float)
+    return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Refuse unknown stages and rewards, and sizes the stages cannot use, before anything runs."""
+    unknown = [s for s in cfg.stages if s not in STAGES]
+    if unknown:
+        raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")
+    bad = [r for r in cfg.rl.rewards if r not in REWARDS]
+    if bad:
+        raise ValueError(f"rl.rewards: unknown {bad}; choose from {list(REWARDS)}")
+    for key in ("progress_eval.trajectories", "plans.trajectories"):
+        n = OmegaConf.select(cfg, key)
+        if not isinstance(n, int) or n < 1:
+            raise ValueError(f"{key} must be an int >= 1, got {n!r}")
+    if not list(cfg.sweep.latent_dims) or not list(cfg.sweep.seeds):
+        raise ValueError("sweep.latent_dims and sweep.seeds must not be empty")
+    if not list(cfg.rl.seeds):
+        raise ValueError("rl.seeds must not be empty")
+
+
+class Study:
+    """The run's shared state: config, folders, datasets, logger and the models trained so far."""
+
+    def __init__(self, cfg: DictConfig, run_dir: Path) -> None:
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.stage_dir = run_dir / "stages"
+        self.stage_dir.mkdir(parents=True, exist_ok=True)
+        self.resolved = OmegaConf.to_container(cfg, resolve=True)
+        self.logger = RunLogger(
+            run_dir,
+            cfg.run_name,
+            backends=list(cfg.logger.backends),
+            project=cfg.logger.project,
+            mode=cfg.logger.mode,
+            config=self.resolved,
+            group=cfg.logger.group or cfg.run_name,
+        )
+        self._models: dict[str, tuple] = {}
+        self._data: dict[str, TensorDict] | None = None
+        self.timings: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ data
+    def dataset_path(self, split: str) -> Path:
+        d = self.cfg.data
+        n = d.train_trajectories if split == "train" else d.test_trajectories
+        seed = d.train_seed if split == "train" else d.test_seed
+        return Path(str(d.root)) / f"{split}_{d.image_size}px_{n}_seed{seed}_max{d.max_steps}"
+
+    def data(self) -> dict[str, TensorDict]:
+        if self._data is None:
+            d = self.cfg.data
+            out = {}
+            for split in ("train", "test"):
+                n = d.train_trajectories if split == "train" else d.test_trajectories
+                seed = d.train_seed if split == "train" else d.test_seed
+                out[split] = point_mass_trajectories(
+                    self.dataset_path(split),
+                    int(n),
+                    image_size=int(d.image_size),
+                    seed=int(seed),
+                    max_steps=int(d.max_steps),
+                    progress=bool(self.cfg.progress),
+                )
+            overlap = set(out["train"]["seed"].tolist()) & set(out["test"]["seed"].tolist())
+            if overlap:
+                raise ValueError(
+                    f"data.test_seed={d.test_seed}: held-out episodes reuse training reset seeds "
+                    f"{sorted(overlap)[:5]}; choose a test_seed beyond the training seeds"
+                )
+            self._data = out
+        return self._data
+
+    def trajectories(self, split: str, n: int | None = None) -> list[dict[str, torch.Tensor]]:
+        """Valid frames of the first ``n`` trajectories: states [L, 8], uint8 pixels [L, H, W, 3]."""
+        td = self.data()[split]
+        lengths = td["length"].tolist()
+        n = len(lengths) if n is None else min(n, len(lengths))
+        return [
+            {
+                "states": td["observation"][i, : lengths[i]].float(),
+                "pixels": torch.as_tensor(td["pixels"][i, : lengths[i]]),
+            }
+            for i in range(n)
+        ]
+
+    # ------------------------------------------------------------------ models
+    def model(self, spec: ModelSpec) -> tuple[torch.nn.Module, torch.nn.Module, dict]:
+        """The encoder and decoder of ``spec``: loaded when trained, else trained (resumably)."""
+        if spec.name in self._models:
+            return self._models[spec.name]
+        folder = self.run_dir / "models" / spec.name
+        info_path = folder / "model.json"
+        info = _read_json(info_path)
+        if info is not None and (folder / "encoder.pt").is_file():
+            enc, dec = load_encoder(folder / "encoder.pt"), load_decoder(folder / "encoder.pt")
+        else:
+            enc, dec, info = self._train(spec, folder)
+            _write_json(info_path, info)
+        enc.eval().requires_grad_(False)
+        dec.eval().requires_grad_(False)
+        self._models[spec.name] = (enc, dec, info)
+        return self._models[spec.name]
+
+    def _train(self, spec: ModelSpec, folder: Path):
+        cfg, tr = self.cfg, self.cfg.train
+        train = self.data()["train"]
+        key = spec.key
+        torch.manual_seed(spec.seed)
+        batch = int(tr.batch_size if spec.input == "state" else tr.pixel_batch_size)
+        if spec.loss == "linearised":
+            data = WindowData(
+                train,
+                frame_key=key,
+                batch_size=batch,
+                num_intermediate=int(tr.num_intermediate),
+                endpoint_window=int(tr.endpoint_window),
+                seed=spec.seed,
+            )
+            model = {"loss": "linearised", "method": spec.method, "deterministic": True}
+        else:
+            mask = train["mask"].bool()
+            frames = TensorDict(
+                {
+                    "observation": train["observation"][mask].float(),
+                    "pixels": torch.as_tensor(train["pixels"][mask]),
+                },
+                batch_size=[int(mask.sum())],
+            )
+            data = FrameData(
+                frames,
+                key=key,
+                batch_size=batch * int(tr.num_intermediate),
+                seed=spec.seed,
+                state_key="observation",
+            )
+            model = {"loss": "vae", "beta": float(tr.vae_beta)}
+        width = int(tr.state_width if spec.input == "state" else tr.pixel_width)
+        enc_cfg = encoder_config(
+            {
+                "family": "auto",
+                "latent_dim": spec.latent,
+                "stochastic": spec.loss == "vae",
+                "width": width,
+                "decoder_width": width,
+            },
+            data.input_fields(),
+        )
+        enc, dec = build_encoder(enc_cfg), build_decoder(enc_cfg)
+        loss = make_loss(model, enc, dec, frame_key=key)
+        steps = int(tr.steps_state if spec.input == "state" else tr.steps_pixels)
+        # Models are also trained on first use inside evaluations that run under no_grad.
+        with warnings.catch_warnings(), torch.enable_grad():
+            warnings.filterwarnings("ignore", message="resume=True but")
+            result = train_encoder(
+                loss,
+                data,
+                run_dir=folder,
+                steps=steps,
+                optimizer={"name": "adam", "lr": float(tr.lr)},
+                logger=None,
+                log_every=50,
+                keep_checkpoints=1,
+                resume=True,
+                visuals=False,
+                device=cfg.device,
+                config={"spec": spec.__dict__, "model": model, "encoder": enc_cfg.to_dict()},
+                progress=bool(cfg.progress),
+            )
+        print(
+            f"[models] {spec.name}: {result.steps} steps, loss {result.first_loss:.4g} -> "
+            f"{result.final_loss:.4g} ({result.wall_time_s:.0f} s)"
+        )
+        info = {"spec": spec.__dict__, **result.summary()}
+        return enc.cpu(), dec.cpu(), info
+
+    # ------------------------------------------------------------------ figures
+    def figure(self, name: str, fig) -> str:
+        return str(self.logger.log_image(f"linearised/{name}", fig))
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """One encoder of the study: ``input`` state|pixels, ``loss`` linearised|vae, latent, method, seed."""
+
+    input: str
+    loss: str
+    latent: int
+    method: str = "lerp"
+    seed: int = 0
+
+    @property
+    def key(self) -> str:
+        return "observation" if self.input == "state" else "pixels"
+
+    @property
+    def name(self) -> str:
+        loss = "lin" if self.loss == "linearised" else "vae"
+        return f"{self.input}-{loss}-lat{self.latent}-{self.method}-seed{self.seed}"
+
+
+def core_models(cfg: DictConfig) -> dict[str, ModelSpec]:
+    """The models the progress, interpolation, plan and RL stages use."""
+    s, p, seed = int(cfg.latent.state), int(cfg.latent.pixels), int(cfg.seed)
+    out = {
+        "lin_state": ModelSpec("state", "linearised", s, "lerp", seed),
+        "vae_state": ModelSpec("state", "vae", s, "lerp", seed),
+        "lin_state_slerp": ModelSpec("state", "linearised", s, "slerp", seed),
+        "lin_pixels": ModelSpec("pixels", "linearised", p, "lerp", seed),
+        "vae_pixels": ModelSpec("pixels", "vae", p, "lerp", seed),
+    }
+    if cfg.slerp_pixels:
+        out["lin_pixels_slerp"] = ModelSpec("pixels", "linearised", p, "slerp", seed)
+    return out
+
+
+def as_input(x: torch.Tensor, spec_input: str) -> torch.Tensor:
+    """Loss-ready observations: states as float, uint8 HWC images as float CHW in [0, 1]."""
+    if spec_input == "state":
+        return x.float()
+    return to_float_chw(x, key="pixels")
+
+
+@torch.no_grad()
+def encode(encoder: torch.nn.Module, frames: torch.Tensor, spec_input: str, chunk: int = 512):
+    return torch.cat(
+        [encoder(as_input(frames[i : i + chunk], spec_input)) for i in range(0, len(frames), chunk)]
+    )
+
+
+@torch.no_grad()
+def heldout_interpolation(study: Study, spec: ModelSpec, method: str, windows: int) -> dict:
+    """Interpolation-reconstruction error of ``spec`` on fixed held-out windows (Algorithm 1)."""
+    enc, dec, _ = study.model(spec)
+    tr = study.cfg.train
+    data = WindowData(
+        study.data()["test"],
+        frame_key=spec.key,
+        batch_size=int(windows),
+        num_intermediate=int(tr.num_intermediate),
+        endpoint_window=int(tr.endpoint_window),
+        seed=12345,  # the same windows for every model
+    )
+    loss = LinearisedVAELoss(enc, dec, method=method, deterministic=True)
+    out = loss(next(data.batches(0)))
+    return {
+        "mse": float(out["mse_intermediate"]),
+        "nll": float(out["loss_reconstruction"]),
+        "windows": int(windows),
+    }
+
+
+# ============================================================================ 1. data
+def stage_data(study: Study) -> dict:
+    out = {}
+    for split, td in study.data().items():
+        lengths = td["length"].float()
+        out[split] = {
+            "path": str(study.dataset_path(split)),
+            "trajectories": int(td.shape[0]),
+            "frames": int(lengths.sum()),
+            "length_mean": float(lengths.mean()),
+            "length_min": int(lengths.min()),
+            "length_max": int(lengths.max()),
+            "success_rate": float(td["success"].float().mean()),
+            "seeds": [int(td["seed"].min()), int(td["seed"].max())],
+        }
+        print(
+            f"[data] {split}: {out[split]['trajectories']} trajectories, "
+            f"{out[split]['frames']} frames, length {out[split]['length_mean']:.1f}"
+        )
+    return out
+
+
+# ============================================================================ 2. models
+def stage_models(study: Study) -> dict:
+    out = {}
+    for role, spec in core_models(study.cfg).items():
+        _, _, info = study.model(spec)
+        out[role] = {"name": spec.name, "steps": info.get("steps"), "final_loss": info.get("final_loss")}
+    return out
+
+
+# ============================================================================ 3. sweep
+def stage_sweep(study: Study) -> dict:
+    cfg = study.cfg
+    cells_path = study.stage_dir / "sweep_cells.json"
+    cells = _read_json(cells_path) or {}
+    for d in cfg.sweep.latent_dims:
+        for seed in cfg.sweep.seeds:
+            spec = ModelSpec("state", "linearised", int(d), "lerp", int(seed))
+            if spec.name in cells:
+                continue
+            res = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows))
+            res.update({"latent": int(d), "seed": int(seed)})
+            cells[spec.name] = res
+            _write_json(cells_path, cells)
+            print(f"[sweep] latent {d} seed {seed}: held-out mse {res['mse']:.4f}")
+    table = []
+    for d in cfg.sweep.latent_dims:
+        vals = [c["mse"] for c in cells.values() if c["latent"] == int(d)]
+        table.append(
+            {
+                "latent": int(d),
+                "mean": float(np.mean(vals)),
+                "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0,
+                "min": float(np.min(vals)),
+                "max": float(np.max(vals)),
+                "seeds": len(vals),
+                "writeup": WRITEUP_SWEEP.get(int(d)),
+            }
+        )
+    fig = sweep_figure(table, cells)
+    return {"table": table, "cells": cells, "figure": study.figure("dimension_sweep", fig)}
+
+
+def sweep_figure(table: list[dict], cells: dict):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    dims = [r["latent"] for r in table]
+    ax[0].errorbar(dims, [r["mean"] for r in table], yerr=[r["std"] for r in table], fmt="o-",
+                   capsize=3, label="ours: mean +- sd over seeds")
+    for c in cells.values():
+        ax[0].plot(c["latent"], c["mse"], ".", color="gray", alpha=0.6)
+    ax[0].axvline(4, color="k", ls=":", lw=1, label="intrinsic dim 4")
+    ax[0].set(xlabel="latent size", ylabel="held-out interpolation MSE (state)", yscale="log",
+              title="ours: PointMassPush states")
+    ax[0].legend(fontsize=8)
+    wd = sorted(WRITEUP_SWEEP)
+    ax[1].plot(wd, [WRITEUP_SWEEP[d] for d in wd], "s-", color="tab:orange")
+    ax[1].axhline(0.035, color="k", ls="--", lw=1, label='"works" threshold ~0.035')
+    ax[1].axvline(4, color="k", ls=":", lw=1)
+    ax[1].set(xlabel="latent size", ylabel="reconstruction loss (write-up units)",
+              title="write-up 000 (read off its figure)")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+# ============================================================================ 4. progress
+def stage_progress(study: Study) -> dict:
+    cfg = study.cfg
+    trajs = study.trajectories("test", int(cfg.progress_eval.trajectories))
+    models = core_models(cfg)
+    series: dict[str, list[torch.Tensor]] = {}
+    for role in ("lin_pixels", "vae_pixels", "lin_state", "vae_state"):
+        spec = models[role]
+        enc, _, _ = study.model(spec)
+        series[f"{role} ({spec.name})"] = [encode(enc, t[_frames(spec)], spec.input) for t in trajs]
+    series["pixel distance"] = [as_input(t["pixels"], "pixels").flatten(1) for t in trajs]
+    series["true positions"] = [torch.as_tensor(positions(t["states"])) for t in trajs]
+    results, curves = {}, {}
+    for name, zs in series.items():
+        pc = progress_correlation(zs)
+        results[name] = {
+            "spearman_mean": pc["spearman_mean"],
+            "spearman_min": float(np.nanmin(pc["spearman"])),
+            "falling_fraction_mean": pc["falling_fraction_mean"],
+            "spearman": pc["spearman"].tolist(),
+            "falling_fraction": pc["falling_fraction"].tolist(),
+        }
+        curves[name] = distance_curves(zs[: int(cfg.progress_eval.curves)])
+        print(
+            f"[progress] {name}: spearman {pc['spearman_mean']:.3f}, falling "
+            f"{pc['falling_fraction_mean']:.3f}"
+        )
+    fig = progress_figure(curves, results)
+    return {
+        "trajectories": len(trajs),
+        "models": results,
+        "figure": study.figure("progress_curves", fig),
+    }
+
+
+def _frames(spec: ModelSpec) -> str:
+    return "states" if spec.input == "state" else "pixels"
+
+
+def progress_figure(curves: dict[str, list[np.ndarray]], results: dict):
+    import matplotlib.pyplot as plt
+
+    n = len(curves)
+    cols = 3
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for ax, (name, cs) in zip(axes.flat, curves.items(), strict=False):
+        for c in cs:
+            ax.plot(np.arange(len(c)), c / max(c[0], 1e-12), lw=1)
+        r = results[name]
+        ax.set_title(
+            f"{name.split(' (')[0]}\nSpearman {r['spearman_mean']:.2f}, falling "
+            f"{r['falling_fraction_mean']:.2f}",
+            fontsize=9,
+        )
+        ax.set(xlabel="step", ylabel="distance to goal / distance at start")
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.suptitle("Distance to the goal along held-out expert trajectories", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+# ============================================================================ 5. interpolation
+def stage_interpolation(study: Study) -> dict:
+    cfg = study.cfg
+    models = core_models(cfg)
+    windows = {"state": int(cfg.sweep.eval_windows), "pixels": min(128, int(cfg.sweep.eval_windows))}
+    table = []
+    for spec in models.values():
+        if spec.loss != "linearised":
+            continue
+        for method in ("lerp", "slerp"):
+            res = heldout_interpolation(study, spec, method, windows[spec.input])
+            table.append({"model": spec.name, "input": spec.input, "trained": spec.method,
+                          "decoded": method, **res})
+            print(f"[interp] {spec.name} decoded with {method}: mse {res['mse']:.4f}")
+    trajs = study.trajectories("test", int(cfg.progress_eval.trajectories))
+    norms, samples = {}, {}
+    for spec in models.values():
+        enc, _, _ = study.model(spec)
+        z = torch.cat([encode(enc, t[_frames(spec)], spec.input) for t in trajs])
+        norms[spec.name] = norm_statistics(z)
+        samples[spec.name] = z.norm(dim=1).numpy()
+    fig = norms_figure(samples, norms)
+    return {"table": table, "norms": norms, "figure": study.figure("latent_norms", fig)}
+
+
+def norms_figure(samples: dict[str, np.ndarray], stats: dict):
+    import matplotlib.pyplot as plt
+
+    n = len(samples)
+    cols = 3
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.0 * rows), squeeze=False)
+    for ax, (name, v) in zip(axes.flat, samples.items(), strict=False):
+        c = v - v.mean()
+        ax.hist(c, bins=40, density=True, alpha=0.7)
+        sd = max(float(v.std()), 1e-12)
+        x = np.linspace(c.min(), c.max(), 200)
+        ax.plot(x, np.exp(-0.5 * (x / sd) ** 2) / (sd * math.sqrt(2 * math.pi)), "k-", lw=1)
+        s = stats[name]
+        ax.set_title(
+            f"{name}\nrel. spread {s['relative_spread']:.2f} (N(0,I): "
+            f"{s['gaussian_relative_spread']:.2f})",
+            fontsize=8,
+        )
+        ax.set(xlabel="|z| - mean |z|")
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.suptitle("Latent norms of held-out frames, centred (black: normal fit)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+# ============================================================================ 6. plans
+@torch.no_grad()
+def stage_plans(study: Study) -> dict:
+    cfg, pc = study.cfg, study.cfg.plans
+    models = core_models(cfg)
+    trajs = study.trajectories("test", int(pc.trajectories))
+    kw = {"move_tolerance": float(pc.move_tolerance), "contact_margin": float(pc.contact_margin)}
+    rows: dict[str, list[dict]] = {}
+
+    def add(name: str, plan: np.ndarray, expert: torch.Tensor) -> None:
+        err = plan_state_error(plan, expert)
+        moves = contact_free_moves(plan, **kw)
+        rows.setdefault(name, []).append({**err, **moves})
+
+    strips = []
+    for i, t in enumerate(trajs):
+        states, pixels = t["states"], t["pixels"]
+        length = len(states)
+        add("expert (true states)", positions(states), states)
+        located = locate_objects(pixels)
+        add("expert frames, objects located in the image", located, states)
+        lerp_states = interpolate(states[0], states[-1], length).numpy()
+        add("lerp in state space", lerp_states, states)
+        for role in ("lin_state", "vae_state", "lin_state_slerp"):
+            spec = models[role]
+            enc, dec, _ = study.model(spec)
+            z = encode(enc, states[[0, -1]], "state")
+            plan = decode_path(dec, z[0], z[1], length, spec.method).numpy()
+            add(f"{spec.name} (decoded states)", plan, states)
+        decoded = {}
+        for role in ("lin_pixels", "vae_pixels", "lin_pixels_slerp"):
+            if role not in models:
+                continue
+            spec = models[role]
+            enc, dec, _ = study.model(spec)
+            z = encode(enc, pixels[[0, -1]], "pixels")
+            imgs = decode_path(dec, z[0], z[1], length, spec.method)
+            decoded[spec.name] = imgs
+            add(f"{spec.name} (objects located in decoded images)", locate_objects(imgs), states)
+        if i < int(pc.strips):
+            strips.append((i, pixels, decoded))
+    table = []
+    for name, rs in rows.items():
+        moves = sum(r["moves"] for r in rs)
+        invalid = sum(r["invalid"] for r in rs)
+        table.append(
+            {
+                "plan": name,
+                "mass_error": _nanmean([r["mass"] for r in rs]),
+                "block_error": _nanmean([r["block"] for r in rs]),
+                "valid_points": _nanmean([r["valid"] for r in rs]),
+                "block_moves": moves,
+                "moves_without_contact": invalid,
+                "without_contact_fraction": invalid / moves if moves else 0.0,
+                "plans_with_invalid_move": float(np.mean([r["invalid"] > 0 for r in rs])),
+            }
+        )
+        print(
+            f"[plans] {name}: mass err {table[-1]['mass_error']:.3f}, block err "
+            f"{table[-1]['block_error']:.3f}, moves without contact "
+            f"{table[-1]['without_contact_fraction']:.3f}"
+        )
+    figs = [
+        study.figure(f"plan_strip_{i}", plan_strip_figure(i, pixels, decoded, int(pc.strip_frames)))
+        for i, pixels, decoded in strips
+    ]
+    return {"trajectories": len(trajs), "table": table, "figures": figs}
+
+
+def plan_strip_figure(index: int, pixels: torch.Tensor, decoded: dict, frames: int):
+    import matplotlib.pyplot as plt
+
+    pick = np.linspace(0, len(pixels) - 1, frames).round().astype(int)
+    rows = [("expert frames", pixels[pick].numpy())]
+    for name, imgs in decoded.items():
+        rows.append((name, imgs[pick].clamp(0, 1).permute(0, 2, 3, 1).numpy()))
+    fig, axes = plt.subplots(len(rows), frames, figsize=(1.2 * frames, 1.35 * len(rows)),
+                             squeeze=False)
+    for r, (name, imgs) in enumerate(rows):
+        for c in range(frames):
+            ax = axes[r, c]
+            ax.imshow(imgs[c])
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c == 0:
+                ax.set_ylabel(name.replace("-seed", "\nseed"), fontsize=6, rotation=0, ha="right",
+                              va="center")
+            if r == 0:
+                ax.set_title(f"t={pick[c]}", fontsize=7)
+    fig.suptitle(f"held-out trajectory {index}: expert vs decoded interpolation start -> goal",
+                 fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+# ============================================================================ 7. RL
+class RewardEnvFactory:
+    """PointMassPush for PPO under one of :data:`REWARDS`, with the state + goal as ``policy_obs``.
+
+    The env always renders ``pixels`` and ``goal_pixels`` (the evaluation measures latent
+    progress and draws strips for every reward); the latent rewards replace the env's
+    (sparse) reward by :class:`~trl_staterep.transforms.LatentDistanceReward`'s term.
+    """
+
+    def __init__(self, reward: str, encoder: torch.nn.Module, image_size: int, max_steps: int,
+                 scale: float = 1.0) -> None:
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
+        self.reward, self.encoder = reward, encoder
+        self.image_size, self.max_steps, self.scale = int(image_size), int(max_steps), float(scale)
+
+    def __call__(self):
+        from torchrl.envs import CatTensors, Compose, TransformedEnv
+
+        from trl_staterep.envs import make_env
+        from trl_staterep.transforms import LatentDistanceReward
+
+        env = make_env(
+            "PointMassPush",
+            pixels=True,
+            image_size=self.image_size,
+            goal_pixels=True,
+            reward_type="dense" if self.reward == "dense" else "sparse",
+            terminate_on_success=True,
+            max_episode_steps=self.max_steps,
+        )
+        ts = [CatTensors(in_keys=["observation", "desired_goal"], out_key=POLICY_KEY,
+                         del_keys=False)]
+        if self.reward.startswith("latent"):
+            ts.append(
+                LatentDistanceReward(
+                    self.encoder,
+                    in_key="pixels",
+                    goal_key="goal_pixels",
+                    mode="potential" if self.reward == "latent_potential" else "distance",
+                    scale=self.scale,
+                    replace_reward=True,
+                )
+            )
+        return TransformedEnv(env, Compose(*ts))
+
+
+@torch.no_grad()
+def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int = 0) -> dict:
+    """Deterministic episodes: success, own return, true and latent progress, frames."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    env.set_seed(int(seed))
+    out = {k: [] for k in ("success", "return", "length", "true_progress", "latent_progress",
+                           "exploited")}
+    frames = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for ep in range(episodes):
+            td = env.rollout(10_000, actor, break_when_any_done=True)
+            goal = td["desired_goal"][0]
+            d0 = float((td["achieved_goal"][0] - goal).abs().sum())
+            d_end = (td["next", "achieved_goal"] - goal).abs().sum(-1)
+            dT = float(d_end[-1])
+            success = bool((d_end < 0.5).any())
+            imgs = torch.cat([td["pixels"][:1], td["next", "pixels"][-1:], td["goal_pixels"][:1]])
+            z = encoder(to_float_chw(imgs, key="pixels"))
+            l0, lT = float((z[0] - z[2]).norm()), float((z[1] - z[2]).norm())
+            true_p = (d0 - dT) / max(d0, 1e-9)
+            lat_p = (l0 - lT) / max(l0, 1e-9)
+            out["success"].append(success)
+            out["return"].append(float(td["next", "reward"].sum()))
+            out["length"].append(int(td.shape[0]))
+            out["true_progress"].append(true_p)
+            out["latent_progress"].append(lat_p)
+            # The latent distance fell by a quarter or more while the block came no closer.
+            out["exploited"].append(bool(lat_p >= 0.25 and true_p <= 0.0))
+            if ep < keep_frames:
+                frames.append(
+                    (torch.cat([td["pixels"], td["next", "pixels"][-1:]]), td["goal_pixels"][0],
+                     true_p, lat_p, success)
+                )
+    summary = {
+        "episodes": episodes,
+        "success_rate": float(np.mean(out["success"])),
+        "return_mean": float(np.mean(out["return"])),
+        "length_mean": float(np.mean(out["length"])),
+        "true_progress_mean": float(np.mean(out["true_progress"])),
+        "latent_progress_mean": float(np.mean(out["latent_progress"])),
+        "exploited_fraction": float(np.mean(out["exploited"])),
+    }
+    return {"summary": summary, "episodes": out, "frames": frames}
+
+
+def rl_cell(study: Study, reward: str, seed: int, encoder) -> dict:
+    """One PPO run (resumable); its result JSON makes it skippable."""
+    from trl_staterep.rl.models import make_ppo_models
+    from trl_staterep.rl.ppo import PPOConfig, train_ppo
+
+    cfg, rc = study.cfg, study.cfg.rl
+    cell_dir = study.run_dir / "rl" / f"{reward}-seed{seed}"
+    done = _read_json(cell_dir / "result.json")
+    if done is not None:
+        return done
+    t0 = time.perf_counter()
+    factory = RewardEnvFactory(reward, encoder, int(cfg.data.image_size), int(rc.max_episode_steps),
+                               float(rc.latent_scale))
+    torch.manual_seed(seed)
+    models = make_ppo_models(factory(), "latent", latent_key=POLICY_KEY,
+                             hidden_sizes=list(rc.hidden_sizes))
+    ppo = {**OmegaConf.to_container(rc.ppo, resolve=True), "seed": int(seed),
+           "success_threshold": None, "device": str(cfg.device)}
+    curve_path = cell_dir / "curve.jsonl"
+    curve = {}
+    if curve_path.is_file():
+        for line in curve_path.read_text().splitlines():
+            if line.strip():
+                p = json.loads(line)
+                curve[p["frames"]] = p
+    eval_env = factory()
+
+    def evaluate(frames: int) -> dict:
+        res = run_episodes(eval_env, models.actor, encoder, int(rc.eval_episodes), 10_000 + seed)
+        point = {"frames": int(frames), **res["summary"]}
+        curve[int(frames)] = point
+        with curve_path.open("a") as f:
+            f.write(json.dumps(point) + "\n")
+        return {f"eval/{k}": v for k, v in res["summary"].items()}
+
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    # PPO scalars go to the cell's csv: one process holds one wandb run (the study's), which
+    # gets the curves and strips as figures.
+    logger = RunLogger(cell_dir, f"{cfg.run_name}-{reward}-seed{seed}",
+                       backends=[b for b in cfg.logger.backends if b != "wandb"],
+                       config={"reward": reward, "seed": seed, "ppo": ppo})
+    result = train_ppo(factory, models.actor, models.critic, PPOConfig.from_dict(ppo), logger,
+                       checkpoint_dir=cell_dir / "ppo", resume=True, evaluate=evaluate,
+                       eval_every=int(rc.eval_every), progress=bool(cfg.progress))
+    logger.finish()
+    keep = int(rc.strip_episodes) if seed == int(rc.seeds[0]) else 0
+    final = run_episodes(eval_env, models.actor, encoder, int(rc.final_episodes), 20_000 + seed, keep)
+    eval_env.close()
+    strips = [
+        study.figure(f"rl_episode_{reward}_seed{seed}_{k}",
+                     episode_strip_figure(reward, k, *f, int(rc.strip_frames)))
+        for k, f in enumerate(final["frames"])
+    ]
+    out = {
+        "reward": reward,
+        "seed": int(seed),
+        "frames": result.frames,
+        "final": final["summary"],
+        "final_episodes": final["episodes"],
+        "curve": [curve[k] for k in sorted(curve)],
+        "strips": strips,
+        "frames_per_second": result.frames_per_second,
+        "time_s": time.perf_counter() - t0,
+    }
+    _write_json(cell_dir / "result.json", out)
+    print(
+        f"[rl] {reward} seed {seed}: success {out['final']['success_rate']:.2f}, true progress "
+        f"{out['final']['true_progress_mean']:.2f}, latent progress "
+        f"{out['final']['latent_progress_mean']:.2f}, exploited {out['final']['exploited_fraction']:.2f}"
+    )
+    return out
+
+
+def episode_strip_figure(reward, k, frames, goal, true_p, lat_p, success, n_frames):
+    import matplotlib.pyplot as plt
+
+    pick = np.linspace(0, len(frames) - 1, min(n_frames, len(frames))).round().astype(int)
+    imgs = [frames[i].numpy() for i in pick] + [goal.numpy()]
+    fig, axes = plt.subplots(1, len(imgs), figsize=(1.2 * len(imgs), 1.6), squeeze=False)
+    for c, (ax, img) in enumerate(zip(axes[0], imgs, strict=True)):
+        ax.imshow(img)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title("goal" if c == len(imgs) - 1 else f"t={pick[c]}", fontsize=7)
+    fig.suptitle(
+        f"PPO, {REWARD_LABELS[reward]}, episode {k}: success {success}, true progress "
+        f"{true_p:.2f}, latent progress {lat_p:.2f}",
+        fontsize=8,
+    )
+    fig.tight_layout()
+    return fig
+
+
+def stage_rl(study: Study) -> dict:
+    cfg = study.cfg
+    enc, _, _ = study.model(core_models(cfg)["lin_pixels"])
+    cells = {}
+    for reward in cfg.rl.rewards:
+        for seed in cfg.rl.seeds:
+            cells[f"{reward}-seed{seed}"] = rl_cell(study, reward, int(seed), enc)
+    table = []
+    for reward in cfg.rl.rewards:
+        rs = [c for c in cells.values() if c["reward"] == reward]
+        row = {"reward": reward, "seeds": len(rs)}
+        for k in ("success_rate", "return_mean", "true_progress_mean", "latent_progress_mean",
+                  "exploited_fraction"):
+            v = [c["final"][k] for c in rs]
+            row[k] = float(np.mean(v))
+            row[k + "_sd"] = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+        table.append(row)
+    figs = {
+        "curves": study.figure("rl_curves", rl_curves_figure(cells, list(cfg.rl.rewards))),
+        "progress_scatter": study.figure("rl_latent_vs_true", rl_scatter_figure(cells)),
+    }
+    return {
+        "table": table,
+        "cells": {k: {kk: v for kk, v in c.items() if kk != "final_episodes"} for k, c in cells.items()},
+        "figures": figs,
+        "strips": [s for c in cells.values() for s in c["strips"]],
+        "reward_model": core_models(cfg)["lin_pixels"].name,
+    }
+
+
+def rl_curves_figure(cells: dict, rewards: list[str]):
+    import matplotlib.pyplot as plt
+
+    metrics = [("success_rate", "success rate"), ("true_progress_mean", "true progress"),
+               ("latent_progress_mean", "latent progress"), ("return_mean", "own return")]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.0 * len(metrics), 3.2))
+    for reward in rewards:
+        rs = [c for c in cells.values() if c["reward"] == reward and c["curve"]]
+        if not rs:
+            continue
+        frames = sorted({p["frames"] for c in rs for p in c["curve"]})
+        for ax, (key, label) in zip(axes, metrics, strict=True):
+            vals = np.array(
+                [[next((p[key] for p in c["curve"] if p["frames"] == f), np.nan) for f in frames]
+                 for c in rs]
+            )
+            m = np.nanmean(vals, 0)
+            ax.plot(frames, m, label=REWARD_LABELS[reward])
+            if len(rs) > 1:
+                ax.fill_between(frames, np.nanmin(vals, 0), np.nanmax(vals, 0), alpha=0.15)
+            ax.set(xlabel="env steps", title=label)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("PPO on PointMassPush: evaluation during training (mean, range over seeds)",
+                 fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def rl_scatter_figure(cells: dict):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for reward in REWARDS:
+        rs = [c for c in cells.values() if c["reward"] == reward]
+        if not rs:
+            continue
+        x = [v for c in rs for v in c["final_episodes"]["true_progress"]]
+        y = [v for c in rs for v in c["final_episodes"]["latent_progress"]]
+        ax.scatter(x, y, s=10, alpha=0.6, label=REWARD_LABELS[reward])
+    ax.axvline(0, color="k", lw=0.7)
+    ax.axhline(0.25, color="k", lw=0.7, ls=":")
+    ax.set(xlabel="true progress (block-goal distance reduction)",
+           ylabel="latent progress (latent distance reduction)",
+           title="final policies, one point per episode\nupper left = latent reward exploited")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+# ============================================================================ 8. report
+def _fmt(x: Any, nd: int = 3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return "nan" if math.isnan(x) else f"{x:.{nd}f}"
+    return str(x)
+
+
+def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
+    lines = [f"# {cfg.run_name}: write-up 000 on PointMassPush", "",
+             f"Commit {meta['code'].get('commit')} (dirty: {meta['code'].get('dirty')}); "
+             f"started {meta['started']}; stage time {sum(meta['stage_times'].values()):.0f} s "
+             f"(stages: {', '.join(f'{k} {v:.0f} s' for k, v in meta['stage_times'].items())}).", ""]
+    if "data" in results:
+        lines += ["## Data", "", "| split | trajectories | frames | mean length | reset seeds |",
+                  "|---|---|---|---|---|"]
+        for split, r in results["data"].items():
+            lines.append(f"| {split} | {r['trajectories']} | {r['frames']} | "
+                         f"{r['length_mean']:.1f} | {r['seeds'][0]}-{r['seeds'][1]} |")
+        lines.append("")
+    if "sweep" in results:
+        lines += ["## 1. Dimension sweep (linearised VAE on the 8-D state, held-out windows)", "",
+                  "| latent | mean MSE | sd | min | max | seeds | write-up loss |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in results["sweep"]["table"]:
+            lines.append(f"| {r['latent']} | {_fmt(r['mean'], 4)} | {_fmt(r['std'], 4)} | "
+                         f"{_fmt(r['min'], 4)} | {_fmt(r['max'], 4)} | {r['seeds']} | "
+                         f"{_fmt(r['writeup'], 3)} |")
+        lines += ["", f"Figure: `{results['sweep']['figure']}`", ""]
+    if "progress" in results:
+        lines += ["## 2. Progress along held-out expert trajectories", "",
+                  "| distance | Spearman (mean) | Spearman (min) | falling steps |", "|---|---|---|---|"]
+        for name, r in results["progress"]["models"].items():
+            lines.append(f"| {name} | {_fmt(r['spearman_mean'])} | {_fmt(r['spearman_min'])} | "
+                         f"{_fmt(r['falling_fraction_mean'])} |")
+        lines += ["", f"Figure: `{results['progress']['figure']}`", ""]
+    if "interpolation" in results:
+        lines += ["## 3. lerp vs slerp (held-out interpolation MSE) and latent norms", "",
+                  "| model | trained with | decoded with | MSE |", "|---|---|---|---|"]
+        for r in results["interpolation"]["table"]:
+            lines.append(f"| {r['model']} | {r['trained']} | {r['decoded']} | {_fmt(r['mse'], 4)} |")
+        lines += ["", "| model | mean norm | relative spread | N(0,I) relative spread | skew | "
+                  "excess kurtosis |", "|---|---|---|---|---|---|"]
+        for name, s in results["interpolation"]["norms"].items():
+            lines.append(f"| {name} | {_fmt(s['mean'])} | {_fmt(s['relative_spread'])} | "
+                         f"{_fmt(s['gaussian_relative_spread'])} | {_fmt(s['skew'], 2)} | "
+                         f"{_fmt(s['excess_kurtosis'], 2)} |")
+        lines += ["", f"Figure: `{results['interpolation']['figure']}`", ""]
+    if "plans" in results:
+        lines += ["## 4. Plan quality (held-out start -> goal)", "",
+                  "| plan | mass error | block error | block moves | without contact | "
+                  "plans with an invalid move |", "|---|---|---|---|---|---|"]
+        for r in results["plans"]["table"]:
+            lines.append(f"| {r['plan']} | {_fmt(r['mass_error'])} | {_fmt(r['block_error'])} | "
+                         f"{r['block_moves']} | {_fmt(r['without_contact_fraction'])} | "
+                         f"{_fmt(r['plans_with_invalid_move'])} |")
+        lines += ["", "Strips: " + ", ".join(f"`{f}`" for f in results["plans"]["figures"]), ""]
+    if "rl" in results:
+        lines += ["## 5. PPO under four rewards (final deterministic policy)", "",
+                  f"Latent reward model: `{results['rl']['reward_model']}`.", "",
+                  "| reward | seeds | success | true progress | latent progress | exploited "
+                  "episodes | own return |", "|---|---|---|---|---|---|---|"]
+        for r in results["rl"]["table"]:
+            lines.append(
+                f"| {REWARD_LABELS[r['reward']]} | {r['seeds']} | {_fmt(r['success_rate'], 2)} +- "
+                f"{_fmt(r['success_rate_sd'], 2)} | {_fmt(r['true_progress_mean'], 2)} | "
+                f"{_fmt(r['latent_progress_mean'], 2)} | {_fmt(r['exploited_fraction'], 2)} | "
+                f"{_fmt(r['return_mean'], 2)} |")
+        lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in results["rl"]["figures"].values()),
+                  "Strips: " + ", ".join(f"`{f}`" for f in results["rl"]["strips"]), ""]
+    return "\n".join(lines) + "\n"
+
+
+# ============================================================================ main
+STAGE_FUNCS = {
+    "data": stage_data,
+    "models": stage_models,
+    "sweep": stage_sweep,
+    "progress": stage_progress,
+    "interpolation": stage_interpolation,
+    "plans": stage_plans,
+    "rl": stage_rl,
+}
+
+
+def run(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """The study on a composed config, writing into ``run_dir``; returns the summary."""
+    t0 = time.perf_counter()
+    check_config(cfg)
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    code = code_version()
+    if cfg.num_threads:
+        torch.set_num_threads(int(cfg.num_threads))
+    run_dir = Path(run_dir)
+    study = Study(cfg, run_dir)
+    results, times = {}, {}
+    for name in STAGES:
+        if name == "report" or name not in cfg.stages:
+            continue
+        path = study.stage_dir / f"{name}.json"
+        stored = _read_json(path)
+        if stored is not None:
+            print(f"[{name}] done before: {path}")
+            results[name], times[name] = stored["result"], stored["time_s"]
+            continue
+        ts = time.perf_counter()
+        res = STAGE_FUNCS[name](study)
+        times[name] = time.perf_counter() - ts
+        _write_json(path, {"result": res, "time_s": times[name]})
+        results[name] = res
+    meta = {
+        "code": code,
+        "started": started,
+        "stage_times": times,
+        "time_s": time.perf_counter() - t0,
+    }
+    summary = {"run_name": cfg.run_name, "run_dir": str(run_dir), **meta, "results": results,
+               "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    if "report" in cfg.stages:
+        study.logger.log_summary(summary)
+        (run_dir / "report.md").write_text(report_markdown(cfg, results, meta))
+        print(f"[report] {run_dir / 'report.md'}")
+    study.logger.finish()
+    return summary
+
+
+@hydra.main(config_path="configs/linearised", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> dict:
+    return run(cfg, HydraConfig.get().runtime.output_dir)
+
+
+if __name__ == "__main__":
+    main()
