@@ -696,7 +696,7 @@ class RewardEnvFactory:
             max_episode_steps=self.max_steps,
         )
         ts = [CatTensors(in_keys=["observation", "desired_goal"], out_key=POLICY_KEY,
-                         del_keys=False)]
+                         del_keys=False, sort=False)]
         if self.reward.startswith("latent"):
             ts.append(
                 LatentDistanceReward(

@@ -11,7 +11,7 @@ defaults:
 seed: 0                      # seed of the models that are not swept (progress, plans, RL reward)
 run_name: pointmass-seed${seed}
 device: cpu
-num_threads: null            # torch intra-op threads (null: torch's default)
+num_threads: 1               # torch intra-op threads: 1 avoids oversubscribing a busy 2-core machine (null: torch default)
 progress: false              # tqdm bars
 # Stages to run, in this order (a later stage trains or loads the models it needs).
 stages: [data, sweep, models, progress, interpolation, plans, rl, report]

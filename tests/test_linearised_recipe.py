@@ -1,0 +1,154 @@
+"""recipes/linearised.py: config checks, the RL env of each reward, and the quick preset end to end."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "linearised.py"
+CONFIG_DIR = ROOT / "recipes" / "configs" / "linearised"
+
+
+def _recipe():
+    if "linearised_recipe" in sys.modules:
+        return sys.modules["linearised_recipe"]
+    spec = importlib.util.spec_from_file_location("linearised_recipe", RECIPE)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["linearised_recipe"] = mod  # its dataclass looks its module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _compose(overrides: list[str]):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        return compose(config_name="config", overrides=overrides)
+
+
+def test_configs_compose_and_bad_choices_are_refused():
+    rec = _recipe()
+    cfg = _compose([])
+    rec.check_config(cfg)
+    assert list(cfg.sweep.latent_dims) == [2, 4, 5, 6, 8, 12, 16] and len(cfg.sweep.seeds) >= 3
+    assert list(cfg.rl.rewards) == list(rec.REWARDS) and len(cfg.rl.seeds) >= 3
+    quick = _compose(["preset=quick"])
+    rec.check_config(quick)
+    assert quick.data.train_trajectories < cfg.data.train_trajectories
+    with pytest.raises(ValueError, match="stages"):
+        rec.check_config(_compose(["stages=[data,fly]"]))
+    with pytest.raises(ValueError, match="rl.rewards"):
+        rec.check_config(_compose(["rl.rewards=[sparse,shiny]"]))
+    with pytest.raises(ValueError, match="plans.trajectories"):
+        rec.check_config(_compose(["plans.trajectories=0"]))
+
+
+def test_model_names_and_core_models():
+    rec = _recipe()
+    spec = rec.ModelSpec("pixels", "linearised", 64, "slerp", 2)
+    assert spec.name == "pixels-lin-lat64-slerp-seed2" and spec.key == "pixels"
+    core = rec.core_models(_compose([]))
+    assert core["lin_pixels"].latent == 64 and core["vae_state"].loss == "vae"
+    assert core["lin_state"].input == core["vae_state"].input == "state"
+
+
+class _MeanColour(nn.Module):
+    """A fixed 'encoder': the mean colour of an image (3-D latent)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.mean((-2, -1))
+
+
+@pytest.mark.parametrize("reward", ["latent_potential", "latent_distance", "sparse", "dense"])
+def test_reward_env_factory_rewards(reward):
+    rec = _recipe()
+    env = rec.RewardEnvFactory(reward, _MeanColour(), image_size=16, max_steps=6)()
+    td = env.rollout(6, break_when_any_done=False)
+    assert td[rec.POLICY_KEY].shape == (6, 10)
+    torch.testing.assert_close(td[rec.POLICY_KEY][:, 8:], td["desired_goal"])
+    r = td["next", "reward"].squeeze(-1)
+    if reward.startswith("latent"):
+        d = td["next", "latent_distance"].squeeze(-1)
+        if reward == "latent_potential":
+            d_prev = torch.cat([td["latent_distance"][:1].squeeze(-1), d[:-1]])
+            torch.testing.assert_close(r, d_prev - d)
+        else:
+            torch.testing.assert_close(r, -d)
+    elif reward == "sparse":
+        assert set(r.tolist()) <= {0.0, -1.0}
+    with pytest.raises(ValueError, match="reward"):
+        rec.RewardEnvFactory("shiny", _MeanColour(), 16, 6)
+
+
+def test_run_episodes_measures_true_and_latent_progress():
+    from torchrl.envs.utils import RandomPolicy
+
+    rec = _recipe()
+    env = rec.RewardEnvFactory("sparse", _MeanColour(), image_size=16, max_steps=5)()
+    res = rec.run_episodes(env, RandomPolicy(env.action_spec), _MeanColour(), 3, seed=0,
+                           keep_frames=1)
+    s = res["summary"]
+    assert s["episodes"] == 3 and s["length_mean"] == 5.0 and s["success_rate"] == 0.0
+    # Sparse reward: -1 per step without success.
+    assert s["return_mean"] == -5.0
+    frames, goal, *_ = res["frames"][0]
+    assert frames.shape == (6, 16, 16, 3) and goal.shape == (16, 16, 3)
+
+
+@pytest.mark.slow
+def test_quick_preset_end_to_end_and_resume(tmp_path):
+    """The real entry point with preset=quick: every stage, figure and table; then a resume."""
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "preset=quick",
+        f"data.root={tmp_path / 'datasets'}",
+        f"hydra.run.dir={run_dir}",
+    ]
+    # A kill after the sweep: only the first stages ran.
+    first = subprocess.run([*cmd, "stages=[data,sweep]"], capture_output=True, text=True,
+                           timeout=600, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    sweep_json = run_dir / "stages" / "sweep.json"
+    stamp = sweep_json.stat().st_mtime_ns
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    print(f"quick preset after the sweep: {time.perf_counter() - t0:.0f} s")
+    assert "[sweep] done before" in out.stdout and sweep_json.stat().st_mtime_ns == stamp
+    summary = json.loads((run_dir / "summary.json").read_text())
+    res = summary["results"]
+    assert set(res) == {"data", "sweep", "models", "progress", "interpolation", "plans", "rl"}
+    assert [r["latent"] for r in res["sweep"]["table"]] == [2, 5]
+    assert all(r["seeds"] == 2 for r in res["sweep"]["table"])
+    prog = res["progress"]["models"]
+    assert {"pixel distance", "true positions"} <= set(prog)
+    assert all(-1.0 <= v["spearman_mean"] <= 1.0 for v in prog.values())
+    plans = {r["plan"]: r for r in res["plans"]["table"]}
+    assert plans["expert (true states)"]["mass_error"] == 0.0
+    assert plans["lerp in state space"]["without_contact_fraction"] > 0.3
+    rl = {r["reward"]: r for r in res["rl"]["table"]}
+    assert set(rl) == {"latent_potential", "latent_distance", "sparse", "dense"}
+    assert rl["sparse"]["return_mean"] < 0
+    report = (run_dir / "report.md").read_text()
+    for heading in ("Dimension sweep", "Progress", "lerp vs slerp", "Plan quality", "PPO"):
+        assert heading in report
+    media = {p.name for p in (run_dir / "media").glob("*.png")}
+    for name in ("dimension_sweep", "progress_curves", "latent_norms", "plan_strip_0",
+                 "rl_curves", "rl_latent_vs_true", "rl_episode_sparse_seed0_0"):
+        assert f"linearised_{name}.png" in media
+    assert list((run_dir / "wandb").glob("offline-run-*"))
+    # Everything finished: a second run reads every stage back and trains nothing.
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "[models] state" not in again.stdout and "[rl] " not in again.stdout
