@@ -854,8 +854,9 @@ def stage_rl(study: Study) -> dict:
     cfg = study.cfg
     enc, _, _ = study.model(core_models(cfg)["lin_pixels"])
     cells = {}
-    for reward in cfg.rl.rewards:
-        for seed in cfg.rl.seeds:
+    # Seed-major: a run stopped part-way has every reward at the first seeds.
+    for seed in cfg.rl.seeds:
+        for reward in cfg.rl.rewards:
             cells[f"{reward}-seed{seed}"] = rl_cell(study, reward, int(seed), enc)
     table = []
     for reward in cfg.rl.rewards:
