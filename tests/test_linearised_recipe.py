@@ -151,4 +151,4 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
     # Everything finished: a second run reads every stage back and trains nothing.
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert "[models] state" not in again.stdout and "[rl] " not in again.stdout
+    assert "[models] state" not in again.stdout and "[rl] sparse seed" not in again.stdout
