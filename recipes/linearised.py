@@ -345,12 +345,17 @@ def encode(encoder: torch.nn.Module, frames: torch.Tensor, spec_input: str, chun
 
 
 @torch.no_grad()
-def heldout_interpolation(study: Study, spec: ModelSpec, method: str, windows: int) -> dict:
-    """Interpolation-reconstruction error of ``spec`` on fixed held-out windows (Algorithm 1)."""
+def heldout_interpolation(
+    study: Study, spec: ModelSpec, method: str, windows: int, split: str = "test"
+) -> dict:
+    """Interpolation-reconstruction error of ``spec`` on fixed windows (Algorithm 1).
+
+    ``split="test"``: windows of the held-out trajectories; ``"train"``: of the training ones.
+    """
     enc, dec, _ = study.model(spec)
     tr = study.cfg.train
     data = WindowData(
-        study.data()["test"],
+        study.data()[split],
         frame_key=spec.key,
         batch_size=int(windows),
         num_intermediate=int(tr.num_intermediate),
@@ -408,16 +413,20 @@ def stage_sweep(study: Study) -> dict:
             if spec.name in cells:
                 continue
             res = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows))
-            res.update({"latent": int(d), "seed": int(seed)})
+            train = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows), "train")
+            res.update({"latent": int(d), "seed": int(seed), "train_mse": train["mse"]})
             cells[spec.name] = res
             _write_json(cells_path, cells)
             print(f"[sweep] latent {d} seed {seed}: held-out mse {res['mse']:.4f}")
     table = []
     for d in cfg.sweep.latent_dims:
         vals = [c["mse"] for c in cells.values() if c["latent"] == int(d)]
+        train_vals = [c["train_mse"] for c in cells.values() if c["latent"] == int(d)]
         table.append(
             {
                 "latent": int(d),
+                "train_mean": float(np.mean(train_vals)),
+                "train_std": float(np.std(train_vals, ddof=1)) if len(train_vals) > 1 else 0.0,
                 "mean": float(np.mean(vals)),
                 "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0,
                 "min": float(np.min(vals)),
@@ -436,7 +445,9 @@ def sweep_figure(table: list[dict], cells: dict):
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     dims = [r["latent"] for r in table]
     ax[0].errorbar(dims, [r["mean"] for r in table], yerr=[r["std"] for r in table], fmt="o-",
-                   capsize=3, label="ours: mean +- sd over seeds")
+                   capsize=3, label="held-out trajectories (mean +- sd over seeds)")
+    ax[0].errorbar(dims, [r["train_mean"] for r in table], yerr=[r["train_std"] for r in table],
+                   fmt="s--", capsize=3, label="training trajectories")
     for c in cells.values():
         ax[0].plot(c["latent"], c["mse"], ".", color="gray", alpha=0.6)
     ax[0].axvline(4, color="k", ls=":", lw=1, label="intrinsic dim 4")
@@ -953,12 +964,13 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
         lines.append("")
     if "sweep" in results:
         lines += ["## 1. Dimension sweep (linearised VAE on the 8-D state, held-out windows)", "",
-                  "| latent | mean MSE | sd | min | max | seeds | write-up loss |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| latent | held-out MSE | sd | min | max | training MSE | sd | seeds | "
+                  "write-up loss |", "|---|---|---|---|---|---|---|---|---|"]
         for r in results["sweep"]["table"]:
             lines.append(f"| {r['latent']} | {_fmt(r['mean'], 4)} | {_fmt(r['std'], 4)} | "
-                         f"{_fmt(r['min'], 4)} | {_fmt(r['max'], 4)} | {r['seeds']} | "
-                         f"{_fmt(r['writeup'], 3)} |")
+                         f"{_fmt(r['min'], 4)} | {_fmt(r['max'], 4)} | "
+                         f"{_fmt(r['train_mean'], 4)} | {_fmt(r['train_std'], 4)} | "
+                         f"{r['seeds']} | {_fmt(r['writeup'], 3)} |")
         lines += ["", f"Figure: `{results['sweep']['figure']}`", ""]
     if "progress" in results:
         lines += ["## 2. Progress along held-out expert trajectories", "",
