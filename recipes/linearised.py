@@ -451,7 +451,7 @@ def sweep_figure(table: list[dict], cells: dict):
     for c in cells.values():
         ax[0].plot(c["latent"], c["mse"], ".", color="gray", alpha=0.6)
     ax[0].axvline(4, color="k", ls=":", lw=1, label="intrinsic dim 4")
-    ax[0].set(xlabel="latent size", ylabel="held-out interpolation MSE (state)", yscale="log",
+    ax[0].set(xlabel="latent size", ylabel="interpolation MSE (8-D state)", yscale="log",
               title="ours: PointMassPush states")
     ax[0].legend(fontsize=8)
     wd = sorted(WRITEUP_SWEEP)
