@@ -130,6 +130,8 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(f"{key} must be an int >= 1, got {n!r}")
     if not list(cfg.sweep.latent_dims) or not list(cfg.sweep.seeds):
         raise ValueError("sweep.latent_dims and sweep.seeds must not be empty")
+    if cfg.rl.reward_model not in ("state", "pixels"):
+        raise ValueError(f"rl.reward_model must be 'state' or 'pixels', got {cfg.rl.reward_model!r}")
     if not list(cfg.rl.seeds):
         raise ValueError("rl.seeds must not be empty")
 
@@ -676,55 +678,94 @@ def plan_strip_figure(index: int, pixels: torch.Tensor, decoded: dict, frames: i
 
 
 # ============================================================================ 7. RL
+def goal_state_wrapper(env):
+    """A gymnasium wrapper adding ``goal_state`` (8-D): the state the goal image shows.
+
+    Mass at the env's ``goal_mass_position`` (behind the goal, where ``goal_pixels`` draws
+    it), block on the goal, both at rest: the goal of a state encoder's latent reward.
+    """
+    import gymnasium as gym
+
+    class GoalState(gym.ObservationWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            space = env.observation_space["observation"]
+            self.observation_space = gym.spaces.Dict(
+                {**env.observation_space.spaces, "goal_state": space}
+            )
+
+        def observation(self, obs):
+            gm = self.env.unwrapped.goal_mass_position
+            g = obs["desired_goal"]
+            goal = np.array([gm[0], gm[1], 0.0, 0.0, g[0], g[1], 0.0, 0.0], dtype=np.float32)
+            return {**obs, "goal_state": goal}
+
+    return GoalState(env)
+
+
 class RewardEnvFactory:
     """PointMassPush for PPO under one of :data:`REWARDS`, with the state + goal as ``policy_obs``.
 
-    The env always renders ``pixels`` and ``goal_pixels`` (the evaluation measures latent
-    progress and draws strips for every reward); the latent rewards replace the env's
-    (sparse) reward by :class:`~trl_staterep.transforms.LatentDistanceReward`'s term.
+    The env always renders ``pixels`` and ``goal_pixels`` and carries ``goal_state`` (the
+    evaluation measures latent progress and draws strips for every reward); the latent
+    rewards replace the env's (sparse) reward by
+    :class:`~trl_staterep.transforms.LatentDistanceReward`'s term, computed by ``encoder``
+    on ``pixels`` against ``goal_pixels`` (``reward_input="pixels"``) or on the 8-D
+    ``observation`` against ``goal_state`` (``reward_input="state"``).
     """
 
     def __init__(self, reward: str, encoder: torch.nn.Module, image_size: int, max_steps: int,
-                 scale: float = 1.0) -> None:
+                 scale: float = 1.0, reward_input: str = "pixels") -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
-        self.reward, self.encoder = reward, encoder
+        if reward_input not in ("pixels", "state"):
+            raise ValueError(f"reward_input must be 'pixels' or 'state', got {reward_input!r}")
+        self.reward, self.encoder, self.reward_input = reward, encoder, reward_input
         self.image_size, self.max_steps, self.scale = int(image_size), int(max_steps), float(scale)
 
     def __call__(self):
-        from torchrl.envs import CatTensors, Compose, TransformedEnv
+        import gymnasium as gym
+        from torchrl.envs import CatTensors, Compose, GymWrapper, TransformedEnv
 
-        from trl_staterep.envs import make_env
+        from trl_staterep.envs import ENV_IDS
         from trl_staterep.transforms import LatentDistanceReward
 
-        env = make_env(
-            "PointMassPush",
-            pixels=True,
+        base = gym.make(
+            ENV_IDS["PointMassPush"],
+            render_mode="rgb_array",
             image_size=self.image_size,
             goal_pixels=True,
             reward_type="dense" if self.reward == "dense" else "sparse",
             terminate_on_success=True,
             max_episode_steps=self.max_steps,
         )
+        env = GymWrapper(goal_state_wrapper(base), from_pixels=True, pixels_only=False)
         ts = [CatTensors(in_keys=["observation", "desired_goal"], out_key=POLICY_KEY,
                          del_keys=False, sort=False)]
         if self.reward.startswith("latent"):
+            state = self.reward_input == "state"
             ts.append(
                 LatentDistanceReward(
                     self.encoder,
-                    in_key="pixels",
-                    goal_key="goal_pixels",
+                    in_key="observation" if state else "pixels",
+                    goal_key="goal_state" if state else "goal_pixels",
                     mode="potential" if self.reward == "latent_potential" else "distance",
                     scale=self.scale,
                     replace_reward=True,
+                    input_kind="vector" if state else None,
                 )
             )
         return TransformedEnv(env, Compose(*ts))
 
 
 @torch.no_grad()
-def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int = 0) -> dict:
-    """Deterministic episodes: success, own return, true and latent progress, frames."""
+def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int = 0,
+                 reward_input: str = "pixels") -> dict:
+    """Deterministic episodes: success, own return, true and latent progress, frames.
+
+    Latent progress is measured by ``encoder`` on ``reward_input`` (``"pixels"`` against
+    ``goal_pixels``, ``"state"`` against ``goal_state``), whatever reward trained the policy.
+    """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     env.set_seed(int(seed))
@@ -739,8 +780,13 @@ def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int
             d_end = (td["next", "achieved_goal"] - goal).abs().sum(-1)
             dT = float(d_end[-1])
             success = bool((d_end < 0.5).any())
-            imgs = torch.cat([td["pixels"][:1], td["next", "pixels"][-1:], td["goal_pixels"][:1]])
-            z = encoder(to_float_chw(imgs, key="pixels"))
+            if reward_input == "state":
+                z = encoder(torch.cat([td["observation"][:1], td["next", "observation"][-1:],
+                                       td["goal_state"][:1]]).float())
+            else:
+                imgs = torch.cat([td["pixels"][:1], td["next", "pixels"][-1:],
+                                  td["goal_pixels"][:1]])
+                z = encoder(to_float_chw(imgs, key="pixels"))
             l0, lT = float((z[0] - z[2]).norm()), float((z[1] - z[2]).norm())
             true_p = (d0 - dT) / max(d0, 1e-9)
             lat_p = (l0 - lT) / max(l0, 1e-9)
@@ -768,19 +814,20 @@ def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int
     return {"summary": summary, "episodes": out, "frames": frames}
 
 
-def rl_cell(study: Study, reward: str, seed: int, encoder) -> dict:
+def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> dict:
     """One PPO run (resumable); its result JSON makes it skippable."""
     from trl_staterep.rl.models import make_ppo_models
     from trl_staterep.rl.ppo import PPOConfig, train_ppo
 
     cfg, rc = study.cfg, study.cfg.rl
-    cell_dir = study.run_dir / "rl" / f"{reward}-seed{seed}"
+    reward_input = str(rc.reward_model)
+    cell_dir = study.run_dir / "rl" / model_name / f"{reward}-seed{seed}"
     done = _read_json(cell_dir / "result.json")
     if done is not None:
         return done
     t0 = time.perf_counter()
     factory = RewardEnvFactory(reward, encoder, int(cfg.data.image_size), int(rc.max_episode_steps),
-                               float(rc.latent_scale))
+                               float(rc.latent_scale), reward_input)
     torch.manual_seed(seed)
     models = make_ppo_models(factory(), "latent", latent_key=POLICY_KEY,
                              hidden_sizes=list(rc.hidden_sizes))
@@ -796,7 +843,8 @@ def rl_cell(study: Study, reward: str, seed: int, encoder) -> dict:
     eval_env = factory()
 
     def evaluate(frames: int) -> dict:
-        res = run_episodes(eval_env, models.actor, encoder, int(rc.eval_episodes), 10_000 + seed)
+        res = run_episodes(eval_env, models.actor, encoder, int(rc.eval_episodes), 10_000 + seed,
+                           reward_input=reward_input)
         point = {"frames": int(frames), **res["summary"]}
         curve[int(frames)] = point
         with curve_path.open("a") as f:
@@ -814,7 +862,8 @@ def rl_cell(study: Study, reward: str, seed: int, encoder) -> dict:
                        eval_every=int(rc.eval_every), progress=bool(cfg.progress))
     logger.finish()
     keep = int(rc.strip_episodes) if seed == int(rc.seeds[0]) else 0
-    final = run_episodes(eval_env, models.actor, encoder, int(rc.final_episodes), 20_000 + seed, keep)
+    final = run_episodes(eval_env, models.actor, encoder, int(rc.final_episodes), 20_000 + seed,
+                         keep, reward_input)
     eval_env.close()
     strips = [
         study.figure(f"rl_episode_{reward}_seed{seed}_{k}",
@@ -863,12 +912,13 @@ def episode_strip_figure(reward, k, frames, goal, true_p, lat_p, success, n_fram
 
 def stage_rl(study: Study) -> dict:
     cfg = study.cfg
-    enc, _, _ = study.model(core_models(cfg)["lin_pixels"])
+    spec = core_models(cfg)["lin_state" if cfg.rl.reward_model == "state" else "lin_pixels"]
+    enc, _, _ = study.model(spec)
     cells = {}
     # Seed-major: a run stopped part-way has every reward at the first seeds.
     for seed in cfg.rl.seeds:
         for reward in cfg.rl.rewards:
-            cells[f"{reward}-seed{seed}"] = rl_cell(study, reward, int(seed), enc)
+            cells[f"{reward}-seed{seed}"] = rl_cell(study, reward, int(seed), enc, spec.name)
     table = []
     for reward in cfg.rl.rewards:
         rs = [c for c in cells.values() if c["reward"] == reward]
@@ -888,7 +938,7 @@ def stage_rl(study: Study) -> dict:
         "cells": {k: {kk: v for kk, v in c.items() if kk != "final_episodes"} for k, c in cells.items()},
         "figures": figs,
         "strips": [s for c in cells.values() for s in c["strips"]],
-        "reward_model": core_models(cfg)["lin_pixels"].name,
+        "reward_model": spec.name,
     }
 
 

@@ -89,6 +89,27 @@ def test_reward_env_factory_rewards(reward):
         rec.RewardEnvFactory("shiny", _MeanColour(), 16, 6)
 
 
+def test_state_latent_reward_measures_the_distance_to_the_goal_state():
+    rec = _recipe()
+    env = rec.RewardEnvFactory("latent_distance", nn.Identity(), image_size=16, max_steps=4,
+                               reward_input="state")()
+    td = env.rollout(4, break_when_any_done=False)
+    goal = td["goal_state"][0]
+    # Block on the goal, both at rest: the goal state agrees with the goal the env reports.
+    torch.testing.assert_close(goal[4:6], td["desired_goal"][0])
+    assert goal[[2, 3, 6, 7]].abs().sum() == 0
+    d = (td["next", "observation"] - goal).norm(dim=-1)
+    torch.testing.assert_close(td["next", "reward"].squeeze(-1), -d)
+    res = rec.run_episodes(env, _ZeroPolicy(), nn.Identity(), 1, seed=0, reward_input="state")
+    assert res["summary"]["episodes"] == 1
+
+
+class _ZeroPolicy(nn.Module):
+    def forward(self, td):
+        td["action"] = torch.zeros(2)
+        return td
+
+
 def test_run_episodes_measures_true_and_latent_progress():
     from torchrl.envs.utils import RandomPolicy
 

@@ -64,6 +64,11 @@ plans:
 # 5. PPO on PointMassPush under four rewards (policy input: state + goal, 10-D).
 rl:
   rewards: [latent_potential, latent_distance, sparse, dense]
+  # Which linearised model computes the latent reward: `state` (the 8-D state against the goal
+  # state) or `pixels` (the frame against the goal image, the write-up's setting). The image
+  # models of this CPU budget do not yet draw the small mass and block (see results), so the
+  # state model is the default.
+  reward_model: state
   seeds: [0, 1, 2]
   latent_scale: 1.0          # factor on the latent reward terms
   max_episode_steps: 100
