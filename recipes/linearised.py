@@ -22,7 +22,10 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
 7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal as policy input
    under four rewards: ``LatentDistanceReward`` potential-based, its negative-distance form,
    the sparse reward and the true dense distance; success and return curves, latent against
-   true progress per episode (is the latent reward exploited?) and episode strips.
+   true progress per episode (is the latent reward exploited?) and episode strips. The
+   latent reward comes from the linearised state model (``rl.reward_model=state``: the
+   8-D state against the goal state) or the image model (``pixels``: the frame against the
+   goal image).
 8. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
    logged to wandb (offline by default) through ``RunLogger``.
 
