@@ -76,44 +76,35 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
     if ds is not None:
         print(f"[frames] reusing {len(ds)} frames at {path}")
         return ds
+    if fr.policy == "ppo":
+        return stage_frames_ppo(cfg, run_dir, resolved, path)
     env_kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     # PointMassPush's scripted policy is its expert pusher.
-    policy = (
-        "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
+    policy = "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
+    steps = env_kwargs.get("max_steps") or env_kwargs.get("max_episode_steps") or 200
+    return collect_frames(
+        path, cfg.env.name, fr.size, policy=policy, image_size=cfg.env.image_size, seed=fr.seed,
+        episode_steps=int(steps), env_kwargs=env_kwargs, progress=cfg.progress,
     )
-    if policy in ("random", "expert", "scripted"):
-        steps = env_kwargs.get("max_steps") or env_kwargs.get("max_episode_steps") or 200
-        return collect_frames(
-            path,
-            cfg.env.name,
-            fr.size,
-            policy=policy,
-            image_size=cfg.env.image_size,
-            seed=fr.seed,
-            episode_steps=int(steps),
-            env_kwargs=env_kwargs,
-            progress=cfg.progress,
-        )
-    # policy == "ppo": the frames a pixel-baseline PPO run trains on (write-up 001's dataset).
-    # Only frames of batches the PPO checkpoint counts are kept, so a resume repeats none.
+
+
+def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path):
+    """``frames.policy=ppo``: the frames a pixel-baseline PPO run trains on (write-up 001's
+    dataset), kept batch by batch. Only frames of batches the PPO checkpoint counts are kept,
+    so a resume repeats none; its metrics are logged as ``frames_ppo/*``."""
     sink = FrameSink(
         path,
-        fr.size,
+        cfg.frames.size,
         metadata={"env": cfg.env.name, "image_size": cfg.env.image_size},
         checkpoint=run_dir / "frames_ppo" / "ppo_last.pt",
     )
     factory = env_factory(cfg)
     models = make_ppo_models(factory(), "cnn", device=resolve_device(cfg.device))
     logger = make_logger(cfg, run_dir, f"{cfg.run_name}-frames", resolved)
+    ppo = ppo_config(cfg, total_frames=int(cfg.frames.size), critic_detach=False, aux_loss_weight=0.0)
     train_ppo(
-        factory,
-        models.actor,
-        models.critic,
-        ppo_config(cfg, total_frames=int(fr.size), critic_detach=False, aux_loss_weight=0.0),
-        _Prefixed(logger, "frames_ppo"),
-        checkpoint_dir=run_dir / "frames_ppo",
-        resume=cfg.resume,
-        on_batch=sink,
+        factory, models.actor, models.critic, ppo, _Prefixed(logger, "frames_ppo"),
+        checkpoint_dir=run_dir / "frames_ppo", resume=cfg.resume, on_batch=sink,
         progress=cfg.progress,
     )
     logger.finish()

@@ -755,6 +755,20 @@ def test_recipe_finetune_saves_the_tuned_encoder_and_its_reconstructions(tmp_pat
     assert _recipe().run(frozen, tmp_path / "frozen")["ppo"]["frames"] == 64
 
 
+def test_recipe_ppo_frames_stage_keeps_the_pixel_ppo_frames(tmp_path):
+    """``frames.policy=ppo``: a pixel PPO run's frames become the dataset, and are reused."""
+    recipe = _recipe()
+    cfg = _compose(tmp_path, "frames.policy=ppo", "frames.size=64", "stop_after=frames", "env.image_size=36",
+                   f"frames.path={tmp_path}/ppo_frames")
+    summary = recipe.run(cfg, tmp_path / "run")
+    assert summary["frames"]["frames"] == 64 and summary["frames"]["complete"] is True
+    assert (tmp_path / "run" / "frames_ppo" / "ppo_last.pt").exists()  # the PPO stage ran
+    csv_dir = tmp_path / "run" / "csv"
+    assert any(p.parent.name == "frames_ppo" for p in csv_dir.rglob("*.csv"))  # its metrics
+    again = recipe.run(cfg, tmp_path / "run2")  # complete: reused, no second PPO run
+    assert again["frames"]["frames"] == 64 and not (tmp_path / "run2" / "frames_ppo").exists()
+
+
 def test_recipe_stop_after_encoder_then_reuse_it(tmp_path):
     """``stop_after=encoder`` trains the shared encoder once; later runs load it."""
     import json
