@@ -72,7 +72,7 @@ PPO_COMMON = [
 ]
 PPO_RUNS = {
     "ppo_vae_frozen": [
-        "encoder=frozen", "frames.policy=random", "frames.size=1024", "ppo.total_frames=1536",
+        "encoder=frozen", "frames.policy=random", "frames.size=2048", "ppo.total_frames=1536",
         "vae.family=conv", "vae.width=8", "vae.latent_dim=4", "vae.epochs=4",
         "vae.batch_size=128", "vae.log_every=1",
     ],
@@ -339,53 +339,17 @@ def _fail(name: str, what: str, log: Path) -> RuntimeError:
     return RuntimeError(f"fault_injection: {name}: {what} (log {log}):\n{tail}")
 
 
-def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
-    """Reference run, then ``kills`` kills with resumes, then the comparison."""
-    ref_dir, fault_dir = work / name / "reference", work / name / "faulted"
-    for d in (ref_dir, fault_dir):
-        d.mkdir(parents=True, exist_ok=False)
-    ref = launch(name, ref_dir, False, ref_dir / "log.txt")
-    if ref["exit"] != 0:
-        raise _fail(name, f"the reference run failed (exit {ref['exit']})", ref_dir / "log.txt")
-    durations = stage_durations(name, ref["marks"])
-    startup = ref["marks"].get(stages(name)[0], 0.0)
-    plan = kill_plan(name, kills, durations, seed)
+def _target(name: str, work: Path, target: str) -> str:
+    """``target``, or the next stage after it not yet done in ``work`` (wrapping round)."""
+    _, finished = stage_state(name, work)
+    names = stages(name)
+    start = names.index(target)
+    return next((names[(start + i) % len(names)] for i in range(len(names))
+                 if names[(start + i) % len(names)] not in finished), target)
 
-    t0 = time.perf_counter()
-    launches: list[dict[str, Any]] = []
-    kept: list[list[str]] = []
-    done = False
-    for k, (target, delay) in enumerate(plan):
-        _, finished = stage_state(name, fault_dir)
-        names = stages(name)
-        start = names.index(target)
-        # The target stage is done: the next one not yet done (wrapping round).
-        target = next(names[(start + i) % len(names)] for i in range(len(names))
-                      if names[(start + i) % len(names)] not in finished)
-        if target != plan[k][0]:
-            delay = random.Random(f"{seed}-{name}-{k}").uniform(0.0, durations.get(target, 1.0))
-        log = fault_dir / f"log_{k}.txt"
-        res = launch(name, fault_dir, k > 0, log, target=target, delay=delay, startup=startup)
-        launches.append({k2: v for k2, v in res.items() if k2 != "marks"})
-        if res["killed"]:
-            # Where the next launch resumes PPO from (frames its checkpoint counts), and the
-            # frame-sink rows that checkpoint counts, which every later launch must keep.
-            launches[-1]["ppo_checkpoint_frames"] = ckpt = ppo_checkpoint_frames(name, fault_dir)
-            if name == "ppo_vae_ppo_frames" and ckpt:
-                kept.append(row_hashes(load_rows(dataset_path(name, fault_dir)))[:ckpt])
-        if not res["killed"]:
-            if res["exit"] != 0:
-                raise _fail(name, f"launch {k} exited {res['exit']} without a kill", log)
-            done = True  # finished before its kill
-            break
-    if not done:
-        log = fault_dir / "log_final.txt"
-        res = launch(name, fault_dir, bool(launches), log)
-        launches.append({k2: v for k2, v in res.items() if k2 != "marks"})
-        if res["exit"] != 0:
-            raise _fail(name, f"the final resume exited {res['exit']}", log)
-    wall = time.perf_counter() - t0
 
+def compare_round(name: str, ref_dir: Path, fault_dir: Path, kept: Sequence[Sequence[str]]):
+    """The finished faulted run in ``fault_dir`` against the reference in ``ref_dir``."""
     final_rows = row_hashes(load_rows(dataset_path(name, fault_dir)))
     rows = compare_rows(row_hashes(load_rows(dataset_path(name, ref_dir))), final_rows)
     # Rows a checkpoint counted at a kill that the finished dataset no longer holds there.
@@ -394,25 +358,95 @@ def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
         + max(len(prefix) - len(final_rows), 0) for prefix in kept
     )
     rows["checkpointed_rows_checked"] = sum(len(p) for p in kept)
-    want, got = result_hashes(ref_dir), result_hashes(fault_dir)
-    diffs = bit_identity.compare(want, got)
-    steps = compare_steps(csv_steps(ref_dir / "run"), csv_steps(fault_dir / "run"))
-    resumes = [x for x in launches[1:]]
+    got = result_hashes(fault_dir)
+    return {"frames": rows, "csv_steps": compare_steps(csv_steps(ref_dir / "run"),
+                                                       csv_steps(fault_dir / "run")),
+            "differences": bit_identity.compare(result_hashes(ref_dir), got), "hashes": got}
+
+
+def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
+    """Reference run, then rounds of kills and resumes until ``kills`` kills, each compared.
+
+    A round starts the command afresh in a new folder and kills and resumes it until a
+    launch finishes before its kill; the next round starts again, until ``kills`` kills are
+    delivered (or ``3 * kills`` attempts made), and the last one runs to the end.
+    """
+    ref_dir = work / name / "reference"
+    ref_dir.mkdir(parents=True, exist_ok=False)
+    ref = launch(name, ref_dir, False, ref_dir / "log.txt")
+    if ref["exit"] != 0:
+        raise _fail(name, f"the reference run failed (exit {ref['exit']})", ref_dir / "log.txt")
+    durations = stage_durations(name, ref["marks"])
+    startup = ref["marks"].get(stages(name)[0], 0.0)
+    plan = kill_plan(name, 3 * kills, durations, seed)
+
+    t0 = time.perf_counter()
+    rounds: list[dict[str, Any]] = []
+    delivered = attempt = 0
+    while not rounds or (delivered < kills and attempt < len(plan)):
+        fault_dir = work / name / f"faulted_{len(rounds)}"
+        fault_dir.mkdir(parents=True, exist_ok=False)
+        launches: list[dict[str, Any]] = []
+        kept: list[list[str]] = []
+        finished = False
+        while delivered < kills and attempt < len(plan):
+            target, delay = plan[attempt]
+            if _target(name, fault_dir, target) != target:
+                target = _target(name, fault_dir, target)
+                delay = random.Random(f"{seed}-{name}-{attempt}").uniform(
+                    0.0, durations.get(target, 1.0))
+            log = fault_dir / f"log_{len(launches)}.txt"
+            res = launch(name, fault_dir, bool(launches), log, target=target, delay=delay,
+                         startup=startup)
+            attempt += 1
+            launches.append({k: v for k, v in res.items() if k != "marks"})
+            if not res["killed"]:
+                if res["exit"] != 0:
+                    raise _fail(name, f"launch {len(launches) - 1} exited {res['exit']} "
+                                "without a kill", log)
+                finished = True  # it finished before its kill: the round is complete
+                break
+            delivered += 1
+            # Where the next launch resumes PPO from (frames its checkpoint counts), and the
+            # frame-sink rows that checkpoint counts, which every later launch must keep.
+            launches[-1]["ppo_checkpoint_frames"] = ckpt = ppo_checkpoint_frames(name, fault_dir)
+            if name == "ppo_vae_ppo_frames" and ckpt:
+                kept.append(row_hashes(load_rows(dataset_path(name, fault_dir)))[:ckpt])
+        if not finished:
+            log = fault_dir / f"log_{len(launches)}.txt"
+            res = launch(name, fault_dir, bool(launches), log)
+            launches.append({k: v for k, v in res.items() if k != "marks"})
+            if res["exit"] != 0:
+                raise _fail(name, f"the final resume exited {res['exit']}", log)
+        rounds.append({"launches": launches, **compare_round(name, ref_dir, fault_dir, kept)})
+    wall = time.perf_counter() - t0
+
+    launches = [x for r in rounds for x in r["launches"]]
+    resumes = [x for r in rounds for x in r["launches"][1:]]
+
+    def total(group: str, key: str) -> int:
+        return sum(r[group][key] for r in rounds)
+
+    frames = {k: total("frames", k) for k in ("lost", "duplicated", "foreign",
+                                              "checkpointed_rows_changed",
+                                              "checkpointed_rows_checked")}
+    frames["rows_reference"] = rounds[0]["frames"]["rows_reference"]
+    frames["same"] = all(r["frames"]["same"] for r in rounds)
     return {
         "command": " ".join(command(name, Path("<work>"))),
-        "kills": sum(x["killed"] for x in launches),
+        "rounds": len(rounds),
+        "kills": delivered,
         "kill_stages": [x["stage"] for x in launches if x["killed"]],
         "resumes": len(resumes),
         "resumes_completed": sum(x["killed"] or x["exit"] == 0 for x in resumes),
-        "frames": rows,
-        "csv_steps": steps,
-        "bit_identical": not diffs,
-        "differences": diffs,
+        "frames": frames,
+        "csv_steps": {k: total("csv_steps", k) for k in rounds[0]["csv_steps"]},
+        "bit_identical": not any(r["differences"] for r in rounds),
+        "differences": sorted({d for r in rounds for d in r["differences"]}),
         "reference": {"seconds": ref["seconds"],
                       "stage_seconds": {k: round(v, 2) for k, v in durations.items()},
-                      **want},
-        "faulted": got,
-        "launches": launches,
+                      **result_hashes(ref_dir)},
+        "round_results": rounds,
         "seconds": round(wall, 1),
     }
 
@@ -435,14 +469,14 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="fault_injection_") as tmp:
         work = args.workdir or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        print(f"{'run':20s} {'kills':>5s} {'resumes ok':>10s} {'lost':>5s} {'dup':>5s} "
+        print(f"{'run':20s} {'rounds':>6s} {'kills':>5s} {'resumes ok':>10s} {'lost':>5s} {'dup':>5s} "
               f"{'foreign':>7s} {'ckpt rows chg':>13s} {'csv rep':>7s} {'bit-identical':>13s} "
               f"{'wall s':>7s}  kill stages", flush=True)
         for name in names:
             res = fault_run(name, args.kills, args.seed, work)
             results[name] = res
             f = res["frames"]
-            print(f"{name:20s} {res['kills']:5d} {res['resumes_completed']:4d} of {res['resumes']:<3d}"
+            print(f"{name:20s} {res['rounds']:6d} {res['kills']:5d} {res['resumes_completed']:4d} of {res['resumes']:<3d}"
                   f" {f['lost']:5d} {f['duplicated']:5d} {f['foreign']:7d} "
                   f"{f['checkpointed_rows_changed']:6d} of {f['checkpointed_rows_checked']:<5d}"
                   f"{res['csv_steps']['repeated']:7d} "
