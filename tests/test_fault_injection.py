@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -164,3 +165,88 @@ def test_killed_and_resumed_train_encoder_matches_its_reference(tmp_path):
     assert run["kills"] >= 1 and run["resumes_completed"] == run["resumes"] == run["kills"]
     assert (run["frames"]["lost"], run["frames"]["duplicated"], run["frames"]["foreign"]) == (0, 0, 0)
     assert run["frames"]["same"] and run["bit_identical"]
+
+
+# ------------------------------------------------------------------ resume bugs the harness found
+ENC16 = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
+PPO_TINY = {"total_frames": 96, "frames_per_batch": 32, "minibatch_size": 16, "epochs": 1,
+            "checkpoint_every": 5}
+
+
+def _csv_steps(run: Path, name: str) -> list[int]:
+    path = next((run / "csv").rglob(name))
+    return [int(line.split(",")[0]) for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_train_encoder_resumed_before_its_first_checkpoint_logs_each_step_once(tmp_path):
+    """A kill inside the first epoch left its rows; the resume started afresh and logged them again."""
+    from trl_staterep.data import collect_frames
+    from trl_staterep.loggers import RunLogger
+    from trl_staterep.modules import build_decoder, build_encoder
+    from trl_staterep.objectives import VAELoss
+    from trl_staterep.training import FrameData, find_checkpoints, train_encoder
+
+    frames = collect_frames(tmp_path / "f", "PointMassPush", 32, image_size=16, episode_steps=8,
+                            progress=False)
+    batches = list(FrameData(frames, batch_size=8).batches(0))  # 4 steps per epoch
+
+    def killed(epoch):
+        yield from batches[:3]
+        raise KeyboardInterrupt  # steps 1-3 logged, no checkpoint yet
+
+    def loss():
+        torch.manual_seed(0)
+        return VAELoss(build_encoder(ENC16), build_decoder(ENC16))
+
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train_encoder(loss(), killed, run_dir=run, epochs=1, log_every=1, visuals=False,
+                      progress=False, logger=RunLogger(run, "enc", backends=("csv",)))
+    assert find_checkpoints(run / "checkpoints") == []
+    assert _csv_steps(run, "loss.csv") == [1, 2, 3]
+    with pytest.warns(UserWarning, match="starting from scratch"):
+        train_encoder(loss(), lambda epoch: batches, run_dir=run, epochs=1, log_every=1,
+                      visuals=False, progress=False, resume=True,
+                      logger=RunLogger(run, "enc", backends=("csv",)))
+    assert _csv_steps(run, "loss.csv") == [1, 2, 3, 4]
+
+
+def _ppo_killed_then_resumed(tmp_path, wrap):
+    from trl_staterep.loggers import RunLogger
+    from trl_staterep.rl.envs import PPOEnvFactory
+    from trl_staterep.rl.loop import train_ppo
+    from trl_staterep.rl.models import make_ppo_models
+
+    env_fn = PPOEnvFactory("PointMassPush", image_size=32,
+                           env_kwargs={"reward_type": "dense", "max_episode_steps": 16})
+    models = make_ppo_models(env_fn(), "mlp_pixels")
+    calls = []
+
+    def kill_at_batch_3(batch):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # batches 1-2 logged, no checkpoint (every 5 batches)
+
+    run, ckpt = tmp_path / "run", tmp_path / "ckpt"
+    with pytest.raises(KeyboardInterrupt):
+        train_ppo(env_fn, models.actor, models.critic, PPO_TINY,
+                  wrap(RunLogger(run, "ppo", backends=("csv",))), checkpoint_dir=ckpt,
+                  on_batch=kill_at_batch_3, progress=False)
+    assert not (ckpt / "ppo_last.pt").exists()
+    train_ppo(env_fn, models.actor, models.critic, PPO_TINY,
+              wrap(RunLogger(run, "ppo", backends=("csv",))), checkpoint_dir=ckpt, resume=True,
+              progress=False)
+    return run
+
+
+def test_train_ppo_resumed_before_its_first_checkpoint_logs_each_step_once(tmp_path):
+    run = _ppo_killed_then_resumed(tmp_path, lambda log: log)
+    assert _csv_steps(run, "loss_critic.csv") == [32, 64, 96]
+
+
+def test_frames_ppo_logger_drops_the_killed_attempts_rows_on_resume(tmp_path):
+    """ppo_vae's frames.policy=ppo logs through PrefixedLogger, which had no resume_at."""
+    from trl_staterep.report import PrefixedLogger
+
+    run = _ppo_killed_then_resumed(tmp_path, lambda log: PrefixedLogger(log, "frames_ppo"))
+    assert _csv_steps(run, "loss_critic.csv") == [32, 64, 96]

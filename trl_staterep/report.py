@@ -129,6 +129,11 @@ class PrefixedLogger:
             {f"{self.prefix}/{k.split('/', 1)[-1]}": v for k, v in metrics.items()}, step
         )
 
+    def resume_at(self, step: int) -> int:
+        """The wrapped logger's ``resume_at`` (a resumed run's rows after ``step`` dropped)."""
+        resume_at = getattr(self.logger, "resume_at", None)
+        return 0 if resume_at is None else resume_at(step)
+
 
 def print_evaluation(split: str, res: Any) -> None:
     """One console line for an :class:`~trl_staterep.rl.evaluation.EvaluationResult`."""

@@ -189,8 +189,10 @@ def train_ppo(
     if ckpt_path is not None:
         remove_orphaned_tmp(ckpt_path.parent)  # left by a run killed mid-write
     frames, batches, updates = _resume(ckpt_path, resume, modules, update.optimizer, device)
-    if frames and hasattr(logger, "resume_at"):
-        logger.resume_at(frames)  # rows logged after the checkpoint are logged again
+    if resume and hasattr(logger, "resume_at"):
+        # Rows logged after the checkpoint (all of them if the run was killed before its
+        # first one) are logged again.
+        logger.resume_at(frames)
     last_ckpt = str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
     total_updates = cfg.num_batches * cfg.updates_per_batch
     remaining = cfg.total_frames - frames

@@ -671,6 +671,8 @@ def train_encoder(
         warnings.warn(
             f"resume=True but {ckpt_dir} holds no checkpoint: starting from scratch.", stacklevel=2
         )
+        if hasattr(logger, "resume_at"):
+            logger.resume_at(0)  # a run killed before its first checkpoint logged rows already
 
     total_steps = None
     if steps_per_epoch:
