@@ -171,8 +171,8 @@ def launch(name: str, work: Path, resume: bool, log: Path, target: str | None = 
     """Run the command once; with ``target``, SIGKILL its process group ``delay`` s into that stage.
 
     A resumed command finds its stage's files from the start, before it has imported
-    anything; ``startup`` (the reference's seconds before its first stage began) is the
-    earliest a stage counts as started.
+    anything; a stage seen at launch counts as started at ``startup`` (the reference's
+    seconds before its first stage began).
 
     Returns ``{"exit", "killed", "stage" (where the kill landed), "seconds", "marks"}``;
     ``marks`` are the seconds since launch at which each stage was first seen current
@@ -191,7 +191,9 @@ def launch(name: str, work: Path, resume: bool, log: Path, target: str | None = 
             if current is not None and current not in marks:
                 marks[current] = now
             if target is not None and kill_at is None and target in marks:
-                kill_at = max(marks[target], startup) + float(delay or 0.0)
+                # Seen at once: a resumed command's files, not yet its work (see above).
+                begun = max(marks[target], startup) if marks[target] < 4 * poll else marks[target]
+                kill_at = begun + float(delay or 0.0)
             if kill_at is not None and now >= kill_at:
                 landed, _ = stage_state(name, work)
                 os.killpg(proc.pid, signal.SIGKILL)
