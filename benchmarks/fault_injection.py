@@ -7,17 +7,20 @@ whether the result is bit-identical. For each run below (tiny fixed-seed CPU con
 
 1. runs the command once uninterrupted (the *reference*), noting when each stage starts and
    ends by watching the run's files (frame dataset complete, ``encoder.pt`` written, ...);
-2. runs it again in a fresh folder, and ``--kills N`` times SIGKILLs its process group, then
-   starts the same command with ``resume=true``; kill ``k`` targets stage ``k mod stages``
-   (the next stage not yet done, if that one is), at a delay after the stage starts drawn
-   uniformly over the reference's duration of that stage from a ``random.Random`` seeded by
-   ``--seed`` and the run name, so kills land in every stage; after the N-th kill the resumed
-   command runs to the end;
-3. compares the two: the frame dataset row by row (each row hashed over all its fields; a
-   multiset comparison counts reference rows *lost*, rows *duplicated* beyond the
-   reference's count, and *foreign* rows the reference never had), and the logged losses and
+2. runs it again in a fresh folder, SIGKILLs its process group, and starts the same command
+   with ``resume=true``, again and again; kill ``k`` targets stage ``k mod stages`` (the next
+   stage not yet done, if that one is), at a delay after the stage starts drawn uniformly
+   over the reference's duration of that stage from a ``random.Random`` seeded by ``--seed``
+   and the run name, so kills land in every stage. A launch that finishes before its kill
+   ends a *round*, and a fresh round continues until ``--kills N`` kills are delivered; the
+   last resume runs to the end;
+3. compares each round's finished run with the reference: the frame dataset row by row (each
+   row hashed over all its fields; a multiset comparison counts reference rows *lost*, rows
+   *duplicated* beyond the reference's count, and *foreign* rows the reference never had;
+   for ``frames.policy=ppo`` also whether the rows each kill's PPO checkpoint counted are
+   still in place), every metric csv's steps (none logged twice), and the logged losses and
    final weights with :mod:`bit_identity`'s hashes (every loss csv parsed and hashed; the
-   weights as sorted per-tensor hashes).
+   weights as sorted per-tensor hashes). Exits 1 if any of these differ.
 
 Runs: ``ppo_vae_frozen`` (frames.policy=random, then the VAE, then frozen-latent PPO),
 ``ppo_vae_ppo_frames`` (frames.policy=ppo stop_after=frames: the pixel PPO whose frames the
