@@ -431,7 +431,7 @@ def test_action_contrastive_defaults_and_options_reach_the_loss():
     with pytest.raises(ValueError, match=r"^on must be one of \['mean', 'sample'\], got 'codes'"):
         ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, on="codes",
                               likelihood="gaussian")
-    with pytest.raises(ValueError, match="^gamma must be a number"):
+    with pytest.raises(ValueError, match="^ActionContrastiveLoss: gamma must be a number"):
         ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, gamma="big",
                               likelihood="gaussian")
     with pytest.raises(ValueError, match=r"'image1' \[2, 3\] and 'image2' \[2, 4\] differ in shape"):
@@ -585,3 +585,364 @@ def test_ssim_window_fits_rectangular_images_and_a_single_image():
     torch.testing.assert_close(ssim(x, y, window_size=8), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12)
     single = ssim(x[0], y[0])
     assert single.shape == () and single == pytest.approx(float(ssim(x, y)[0]))
+
+
+# ----------------------------------------------------------------------------- input messages
+class SignedImageIdentity(ImageIdentity):
+    """ImageIdentity whose spec allows [-1, 1]: a loss's own range must win over the spec's."""
+
+    input_spec = {"kind": "image", "shape": [1, 2, 2], "value_range": [-1.0, 1.0]}
+
+
+class VectorSpecIdentity(nn.Module):
+    """An identity encoder on 3-vectors with a (non-image) input spec and no value range."""
+
+    input_spec = {"kind": "vector", "shape": [3]}
+
+    def forward(self, x):
+        return x
+
+
+def test_read_messages_name_the_loss_the_key_and_the_expected_form():
+    from trl_staterep.objectives.vae import VAELoss
+
+    vec = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.0)
+    with pytest.raises(
+        KeyError,
+        match=r"^\"VAELoss: key 'pixels' not found in the input tensordict \(keys: \['x'\]\); "
+        r"rename with set_keys\(\)\.\"$",
+    ):
+        vec(TensorDict({"x": torch.zeros(2, 3)}, [2]))
+    nested = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.0)
+    nested.set_keys(pixels=("obs", "state"))
+    with pytest.raises(KeyError, match=r"key 'obs\.state' not found .*\(keys: \['obs\.other'\]\)"):
+        nested(TensorDict({"obs": {"other": torch.zeros(2, 3)}}, [2]))
+    torch.testing.assert_close(  # the nested key itself is read
+        nested(TensorDict({"obs": {"state": torch.zeros(2, 3)}}, [2]))["mse"], torch.tensor(0.0)
+    )
+    with pytest.raises(
+        TypeError, match=r"^VAELoss: 'pixels' must be a tensor \(a float tensor\), got NonTensorData\.$"
+    ):
+        vec(TensorDict({"pixels": "abc"}, []))
+    with pytest.raises(
+        TypeError, match=r"^VAELoss: 'pixels' must be a float tensor, got dtype torch\.int64\.$"
+    ):
+        vec(TensorDict({"pixels": torch.zeros(2, 3, dtype=torch.long)}, [2]))
+    img = VAELoss(ImageIdentity(), Unflatten(), beta=0.0)
+    with pytest.raises(
+        TypeError,
+        match=r"^VAELoss: 'pixels' must be uint8 HWC \[\*batch, H, W, C\] or float CHW "
+        r"\[\*batch, C, H, W\] in \[0, 1\], got dtype torch\.int64\.$",
+    ):
+        img(TensorDict({"pixels": torch.zeros(2, 1, 2, 2, dtype=torch.long)}, [2]))
+    with pytest.raises(
+        TypeError, match=r"^VAELoss: 'pixels' must be a tensor \(uint8 HWC .* in \[0, 1\]\), got NonTensorData\.$"
+    ):
+        img(TensorDict({"pixels": "abc"}, []))
+    with pytest.raises(
+        ValueError, match=r"^VAELoss: 'pixels' must have shape \[batch, \.\.\., 1, 2, 2\], got \[1, 2, 2\]\.$"
+    ):
+        img(TensorDict({"pixels": torch.rand(1, 2, 2)}, []))  # the event alone: no batch dim
+    with pytest.raises(ValueError, match=r"^VAELoss: 'pixels' contains NaN or inf values\.$"):
+        vec(TensorDict({"pixels": torch.tensor([[0.0, math.inf, 0.0]])}, [1]))
+    with pytest.raises(
+        ValueError,
+        match=r"^VAELoss: 'pixels' must lie in \[0\.0, 1\.0\], got values in \[0, 2\] "
+        r"\(0-255 values\? divide by 255\)\.$",
+    ):
+        img(TensorDict({"pixels": torch.tensor([0.0, 2.0, 1.0, 0.5]).reshape(1, 1, 2, 2)}, [1]))
+    with pytest.raises(
+        ValueError, match=r"^VAELoss: 'pixels' must lie in \[0\.0, 1\.0\], got values in \[-0\.5, 1\]\.$"
+    ):
+        img(TensorDict({"pixels": torch.tensor([-0.5, 1.0, 1.0, 0.5]).reshape(1, 1, 2, 2)}, [1]))
+
+
+def test_read_range_tolerance_is_one_millionth_on_both_sides():
+    from trl_staterep.objectives.vae import VAELoss
+
+    loss = VAELoss(ImageIdentity(), Unflatten(), beta=0.0)
+    inside = torch.tensor([-5e-7, 1.0 + 5e-7, 0.5, 0.5], dtype=torch.float64).reshape(1, 1, 2, 2)
+    assert torch.isfinite(loss(TensorDict({"pixels": inside}, [1]))["loss_reconstruction"])
+    for bad in (-2e-6, 1.0 + 2e-6):
+        outside = torch.tensor([bad, 0.5, 0.5, 0.5], dtype=torch.float64).reshape(1, 1, 2, 2)
+        with pytest.raises(ValueError, match=r"'pixels' must lie in \[0\.0, 1\.0\]"):
+            loss(TensorDict({"pixels": outside}, [1]))
+
+
+def test_loss_argument_messages():
+    from trl_staterep.objectives.common import likelihood_for
+    from trl_staterep.objectives.vae import VAELoss
+
+    with pytest.raises(ValueError, match=r"^reduction must be one of \['mean', 'sum'\], got 'max'\.$"):
+        VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", reduction="max")
+    with pytest.raises(TypeError, match=r"^encoder and decoder must be nn\.Modules\.$"):
+        VAELoss(nn.Identity(), lambda z: z, likelihood="gaussian")
+    with pytest.raises(TypeError, match=r"^encoder and decoder must be nn\.Modules\.$"):
+        VAELoss(lambda x: x, nn.Identity(), likelihood="gaussian")
+    loss = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=lambda step: -step)
+    loss.global_step = 2
+    with pytest.raises(
+        ValueError, match=r"^VAELoss: beta schedule gave -2\.0 at step 2; beta must be a finite number >= 0\.$"
+    ):
+        loss.beta
+    with pytest.raises(
+        ValueError,
+        match=r"^likelihood=None needs a decoder with output_type \('logits' or 'mean'\); pass "
+        r"likelihood='bernoulli' or 'gaussian'\.$",
+    ):
+        likelihood_for(nn.Identity(), None)
+    with pytest.raises(
+        ValueError, match=r"^likelihood must be one of \['bernoulli', 'gaussian'\] or None, got 'poisson'\.$"
+    ):
+        likelihood_for(nn.Identity(), "poisson")
+    with pytest.raises(
+        ValueError,
+        match=r"^likelihood='gaussian' needs a decoder that outputs mean, but this decoder outputs "
+        r"logits \(set decoder_output='mean' in its config\)\.$",
+    ):
+        likelihood_for(Unflatten(), "gaussian")
+    enc = FixedPosterior(torch.ones(2))
+    vae = VAELoss(enc, nn.Identity(), likelihood="gaussian")
+    vae.set_keys(loc="mu", scale="sigma")
+    with pytest.raises(
+        ValueError,
+        match=r"^VAELoss: posterior scale 'sigma' has shape \(3, 1, 2\), expected \[3, latent_dim\] "
+        r"to match 'pixels'\.$",
+    ):
+        vae(TensorDict({"pixels": torch.zeros(3, 2), "mu": torch.zeros(3, 2),
+                        "sigma": torch.ones(3, 1, 2)}, [3]))
+    with pytest.raises(
+        KeyError,
+        match=r"VAELoss: the posterior loc key 'mu' must hold a float tensor \[\*batch, latent_dim\] "
+        r"\(got NoneType\); it is set with set_keys\(loc=\.\.\., scale=\.\.\.\)\.",
+    ):
+        vae(TensorDict({"pixels": torch.zeros(3, 2)}, [3]))
+
+
+# ----------------------------------------------------------------------------- ReconstructionTerm
+def test_reconstruction_term_checks_and_messages():
+    from trl_staterep.objectives.common import ReconstructionTerm
+
+    assert ReconstructionTerm().likelihood == "bernoulli"  # the default
+    assert ReconstructionTerm().variance == 0.05 and ReconstructionTerm().content_weight == 0.0
+    with pytest.raises(
+        ValueError, match=r"^likelihood must be one of \['bernoulli', 'gaussian'\], got 'laplace'\.$"
+    ):
+        ReconstructionTerm("laplace")
+    with pytest.raises(ValueError, match=r"^content must be one of \['ssim', 'features'\], got 'lpips'\.$"):
+        ReconstructionTerm("gaussian", content="lpips")
+    for bad in (True, "1", 0, -0.5, math.nan):
+        with pytest.raises(ValueError, match=rf"^variance must be a number > 0, got {re_escape(bad)}\.$"):
+            ReconstructionTerm("gaussian", variance=bad)
+    assert ReconstructionTerm("gaussian", variance=2).variance == 2.0  # an int is a number
+    for bad in (True, "1", -0.5):
+        with pytest.raises(ValueError, match=rf"^content_weight must be a number >= 0, got {re_escape(bad)}\.$"):
+            ReconstructionTerm("gaussian", content_weight=bad)
+    assert ReconstructionTerm("gaussian", content_weight=0).content_weight == 0.0
+    assert ReconstructionTerm("gaussian", content_weight=2).content_weight == 2.0
+    term = ReconstructionTerm("gaussian", variance=0.5, content_weight=1.0, content="ssim")
+    with pytest.raises(
+        ValueError, match=r"^decoder output shape \[2, 3\] does not match the target's \[2, 4\]\.$"
+    ):
+        term(torch.zeros(2, 3), torch.zeros(2, 4))
+    with pytest.raises(
+        ValueError, match=r"^content term 'ssim' needs images \[\*batch, C, H, W\], got \[2, 4\]\.$"
+    ):
+        term(torch.zeros(2, 4), torch.zeros(2, 4))
+
+
+def re_escape(value) -> str:
+    import re
+
+    return re.escape(repr(value))
+
+
+def test_reconstruction_term_known_outputs_and_default_feature_net():
+    from trl_staterep.objectives.common import ReconstructionTerm
+
+    out = ReconstructionTerm("gaussian", variance=0.5)(torch.ones(2, 3), torch.zeros(2, 3))
+    # Per sample: 3 * (0.5 * (1 / 0.5 + log(2 pi 0.5))); event_ndim defaults to all but dim 0.
+    torch.testing.assert_close(out["nll"], torch.full((2,), 1.5 * (2.0 + math.log(math.pi))))
+    torch.testing.assert_close(out["mse"], torch.ones(2))
+    torch.testing.assert_close(out["content"], torch.zeros(2))
+    assert set(out) == {"nll", "mse", "content"}
+    off = ReconstructionTerm("bernoulli", content="features")  # weight 0: no net is built
+    assert off.feature_net is None
+    term = ReconstructionTerm("bernoulli", content_weight=1.0, content="features", channels=2)
+    assert isinstance(term.feature_net, RandomFeatureNet)
+    assert term.feature_net.stages[0].in_channels == 2
+    torch.testing.assert_close(term.feature_net.stages[0].weight, RandomFeatureNet(2).stages[0].weight)
+    assert ReconstructionTerm("bernoulli", content_weight=1.0, content="features").feature_net.stages[
+        0
+    ].in_channels == 3
+
+
+def test_random_feature_net_defaults_and_train_mode():
+    net = RandomFeatureNet()
+    assert [s.in_channels for s in net.stages] == [3, 16, 32]
+    assert [s.out_channels for s in net.stages] == [16, 32, 64]
+    torch.testing.assert_close(net.stages[0].weight, RandomFeatureNet(3, 16, 0).stages[0].weight)
+    assert not torch.equal(net.stages[0].weight, RandomFeatureNet(3, 16, 1).stages[0].weight)
+    assert net.train() is net and not net.training  # frozen whatever mode is asked for
+    assert not net.train(True).training
+
+
+# ----------------------------------------------------------------------------- VAE base wiring
+def test_vae_base_defaults_and_channel_wiring():
+    from trl_staterep.objectives.vae import VAELoss
+
+    loss = VAELoss(nn.Identity(), Unflatten())
+    assert loss.likelihood == "bernoulli"  # likelihood=None follows the decoder's output_type
+    assert loss.beta == 1.0 and loss.recon.variance == 0.05 and loss.recon.content_weight == 0.0
+    assert loss.recon.content == "ssim" and loss.deterministic is False
+    assert loss.reduction == "mean" and loss.validate_inputs is True
+    assert loss._target_range() == (0.0, 1.0)
+    gauss = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", variance=0.3)
+    assert gauss._target_range() is None and gauss.recon.variance == 0.3
+
+    class TwoChannel(ImageIdentity):
+        input_spec = {"kind": "image", "shape": [2, 2, 2], "value_range": [0.0, 1.0]}
+
+    feats = VAELoss(TwoChannel(), Unflatten(), content_weight=0.5, content="features")
+    assert feats.recon.content_weight == 0.5 and feats.recon.content == "features"
+    assert feats.recon.feature_net.stages[0].in_channels == 2  # the spec's channel count
+    states = VAELoss(VectorSpecIdentity(), nn.Identity(), likelihood="gaussian",
+                     content_weight=0.5, content="features")
+    assert states.recon.feature_net.stages[0].in_channels == 3  # not an image spec: the default
+    net = RandomFeatureNet(2, width=2)
+    given = VAELoss(TwoChannel(), Unflatten(), content_weight=0.5, content="features", feature_net=net)
+    assert given.recon.feature_net is net
+    det = VAELoss(FixedPosterior(torch.full((3,), 5.0)), nn.Identity(), likelihood="gaussian",
+                  deterministic=True, beta=0.0)
+    assert det(TensorDict({"pixels": torch.zeros(4, 3)}, [4]))["mse"] == 0  # the mean is decoded
+    with pytest.raises(ValueError, match=r"^beta=0\.5 needs a stochastic encoder \(a Gaussian head\); "
+                       r"this encoder is deterministic: use beta=0 for a plain autoencoder\.$"):
+        VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.5)(
+            TensorDict({"pixels": torch.zeros(4, 3)}, [4])
+        )
+    ae = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.0)
+    out = ae(TensorDict({"pixels": torch.zeros(4, 3, dtype=torch.float64)}, [4]))
+    assert out["kl"] == 0 and out["kl"].dtype == torch.float64
+
+
+# ----------------------------------------------------------------------------- loss ranges win over spec ranges
+def test_bernoulli_range_is_enforced_even_when_the_spec_allows_more():
+    from trl_staterep.objectives.action import ActionContrastiveLoss
+    from trl_staterep.objectives.vae import VAELoss
+
+    neg = torch.full((2, 1, 2, 2), -0.5)  # inside the spec's [-1, 1], outside Bernoulli's [0, 1]
+    ok = torch.rand(2, 1, 2, 2)
+    msg = r"must lie in \[0\.0, 1\.0\], got values in \[-0\.5, -0\.5\]"
+    with pytest.raises(ValueError, match=rf"^VAELoss: 'pixels' {msg}"):
+        VAELoss(SignedImageIdentity(), Unflatten(), beta=0.0)(TensorDict({"pixels": neg}, [2]))
+    act = ActionContrastiveLoss(SignedImageIdentity(), Unflatten(), margin=1.0, beta=0.0)
+    for key in ("image1", "image2"):
+        td = TensorDict({"image1": ok, "image2": ok, "action": torch.tensor([0, 1])}, [2])
+        td[key] = neg
+        with pytest.raises(ValueError, match=rf"^ActionContrastiveLoss: '{key}' {msg}"):
+            act(td)
+    lin = LinearisedVAELoss(SignedImageIdentity(), Unflatten())
+    window = _window(ok, torch.rand(2, 1, 2, 2), torch.tensor([[0.5]]).expand(2, 1))
+    for key, value in (("start", neg), ("goal", neg), ("intermediate", neg[:, None])):
+        with pytest.raises(ValueError, match=rf"^LinearisedVAELoss: '{key}' {msg}"):
+            lin(window.clone().set(key, value))
+    for bad in (-0.25, 1.25):
+        with pytest.raises(ValueError, match=r"^LinearisedVAELoss: 'progress' must lie in \[0\.0, 1\.0\]"):
+            lin(window.clone().set("progress", torch.full((2, 1), bad)))
+    # Gaussian losses take the spec's range: -0.5 is fine, -1.5 is not.
+    gauss = VAELoss(SignedImageIdentity(), nn.Identity(), likelihood="gaussian", beta=0.0)
+    assert gauss._target_range() is None
+    lin_g = LinearisedVAELoss(SignedImageIdentity(), Unflatten(), likelihood="bernoulli")
+    assert lin_g._target_range() == (0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------- two batch dims with a spec
+def test_pair_losses_and_linearised_take_two_batch_dims_with_a_spec_encoder():
+    from trl_staterep.objectives.action import ActionContrastiveLoss
+    from trl_staterep.objectives.contrastive import ContrastiveLoss
+
+    x1, x2 = torch.rand(2, 3, 1, 2, 2), torch.rand(2, 3, 1, 2, 2)
+    a = torch.tensor([[0, 1, 0], [1, 1, 0]])
+    td = TensorDict({"image1": x1, "image2": x2, "action": a}, [2, 3])
+    sq = (x1 - x2).flatten(2).pow(2).sum(-1)
+    out = ContrastiveLoss(ImageIdentity(), margin=2.0)(td)
+    per = 0.5 * (a * torch.relu(2.0 - sq) + (1 - a) * sq)
+    torch.testing.assert_close(out["loss_contrastive"], per.mean())
+    act = ActionContrastiveLoss(ImageIdentity(), Unflatten(), margin=3.0, beta=0.0)(td)
+    d = (x1 - x2).flatten(2).abs().sum(-1)
+    torch.testing.assert_close(act["action_loss"], (a * torch.relu(3.0 - d) + (1 - a) * d).mean())
+    start, goal = torch.rand(2, 3, 1, 2, 2), torch.rand(2, 3, 1, 2, 2)
+    progress = torch.full((2, 3, 1), 0.25)
+    inter = (start + 0.25 * (goal - start))[:, :, None]
+    lin = LinearisedVAELoss(ImageIdentity(), Unflatten())(
+        TensorDict({"start": start, "goal": goal, "intermediate": inter, "progress": progress}, [2, 3])
+    )
+    nll = F.binary_cross_entropy_with_logits(inter, inter, reduction="none").sum((3, 4, 5))
+    torch.testing.assert_close(lin["loss_reconstruction"], nll.mean())
+
+
+# ----------------------------------------------------------------------------- linearised options
+def test_linearised_sum_with_a_mask_adds_only_the_valid_frames():
+    start, goal = torch.zeros(1, 2), torch.zeros(1, 2)
+    inter = torch.tensor([[[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]])
+    td = TensorDict({"start": start, "goal": goal, "intermediate": inter,
+                     "progress": torch.full((1, 3), 0.5), "mask": torch.tensor([[True, False, True]])}, [1])
+    loss = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", variance=0.5,
+                             reduction="sum")
+    normal = torch.distributions.Normal(0.0, math.sqrt(0.5))
+    expected = -(normal.log_prob(torch.tensor(1.0)) + normal.log_prob(torch.tensor(3.0))) * 2
+    torch.testing.assert_close(loss(td)["loss_reconstruction"], expected)
+
+
+def test_linearised_deterministic_and_content_options_reach_the_loss():
+    enc = FixedPosterior(torch.full((4,), 3.0))  # huge noise unless the means are used
+    x, g = torch.zeros(2, 4), torch.ones(2, 4)
+    td = _window(x, g, torch.tensor([[0.5, 0.25]]).expand(2, 2))
+    det = LinearisedVAELoss(enc, nn.Identity(), likelihood="gaussian", deterministic=True)
+    assert det.deterministic is True
+    assert det(td)["mse_intermediate"] == 0
+    assert LinearisedVAELoss(enc, nn.Identity(), likelihood="gaussian").deterministic is False
+
+    net = RandomFeatureNet(1, width=2)
+    loss = LinearisedVAELoss(ImageIdentity(), Unflatten(), content_weight=0.5, content="features",
+                             feature_net=net, include_endpoints=True)
+    assert loss.recon.feature_net is net and loss.recon.content == "features"
+    assert loss.recon.content_weight == 0.5
+    start, goal = torch.rand(2, 1, 2, 2), torch.rand(2, 1, 2, 2)
+    win = _window(start, goal, torch.tensor([[0.5, 0.5]]).expand(2, 2))
+    win["intermediate"] = torch.rand(2, 2, 1, 2, 2)
+    win["mask"] = torch.tensor([[True, False], [False, False]])
+    out = loss(win)
+    codes = torch.cat([(start + 0.5 * (goal - start))[:, None].expand(2, 2, 1, 2, 2),
+                       start[:, None], goal[:, None]], 1)
+    targets = torch.cat([win["intermediate"], start[:, None], goal[:, None]], 1)
+    dist = feature_distance(net, torch.sigmoid(codes), targets)  # [2, 4]
+    w = torch.tensor([[1.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]])
+    torch.testing.assert_close(out["loss_content"], 0.5 * 4 * (dist * w).sum() / w.sum(),
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_pair_distance_diagnostics_are_nan_without_a_pair_of_that_kind():
+    from trl_staterep.objectives.action import _pair_distances
+
+    d = torch.tensor([1.0, 3.0])
+    none = _pair_distances(d, torch.zeros(2))
+    assert none["distance_action"].isnan() and none["distance_no_action"] == 2.0
+    both = _pair_distances(d, torch.ones(2))
+    assert both["distance_no_action"].isnan() and both["distance_action"] == 2.0
+
+
+def test_action_of_shape_batch_by_one_is_squeezed_on_its_last_axis():
+    from trl_staterep.objectives.contrastive import ContrastiveLoss
+
+    loss = ContrastiveLoss(nn.Identity(), margin=2.0)
+    x1, x2 = torch.zeros(2, 3), torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    flat = loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([0, 1])}, [2]))
+    col = loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([[0], [1]])}, [2]))
+    torch.testing.assert_close(col["loss_contrastive"], flat["loss_contrastive"])
+    torch.testing.assert_close(flat["loss_contrastive"], torch.tensor(0.5 * (0.5 * 1.0 + 0.5 * 2.0)))
+    with pytest.raises(
+        ValueError,
+        match=r"^ContrastiveLoss: 'action' must have shape \[2\] \(or with a trailing 1\), got \[1, 2\]\.$",
+    ):
+        loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([[0, 1]])}, []))
