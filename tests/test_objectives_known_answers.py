@@ -684,7 +684,7 @@ def test_loss_argument_messages():
     with pytest.raises(
         ValueError, match=r"^VAELoss: beta schedule gave -2\.0 at step 2; beta must be a finite number >= 0\.$"
     ):
-        loss.beta
+        _ = loss.beta
     with pytest.raises(
         ValueError,
         match=r"^likelihood=None needs a decoder with output_type \('logits' or 'mean'\); pass "
