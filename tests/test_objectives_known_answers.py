@@ -946,3 +946,90 @@ def test_action_of_shape_batch_by_one_is_squeezed_on_its_last_axis():
         match=r"^ContrastiveLoss: 'action' must have shape \[2\] \(or with a trailing 1\), got \[1, 2\]\.$",
     ):
         loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([[0, 1]])}, []))
+
+
+# ----------------------------------------------------------------------------- second round (re-run survivors)
+class NoSpecImage(nn.Module):
+    """A flattening 'encoder' without an input spec: uint8 frames are still taken as images."""
+
+    def forward(self, x):
+        return x.flatten(1)
+
+
+def test_uint8_frames_are_converted_with_the_spec_shape_or_without_a_spec():
+    from trl_staterep.objectives.vae import VAELoss
+
+    frames = torch.tensor([[0, 255], [51, 102]], dtype=torch.uint8).reshape(1, 2, 2, 1).expand(2, 2, 2, 1)
+    as_float = frames.movedim(-1, -3).double() / 255
+    expected = F.binary_cross_entropy_with_logits(as_float, as_float, reduction="none").sum((1, 2, 3)).mean()
+    for enc in (ImageIdentity(), NoSpecImage()):
+        out = VAELoss(enc, Unflatten(), beta=0.0)(TensorDict({"pixels": frames}, [2]))
+        torch.testing.assert_close(out["loss_reconstruction"].double(), expected)
+    loss = VAELoss(ImageIdentity(), Unflatten(), beta=0.0)
+    loss.set_keys(pixels="frame")
+    with pytest.raises(
+        ValueError,
+        match=r"^VAELoss: image 'frame': expected \(C, H, W\) = \(1, 2, 2\), got \(1, 3, 3\) "
+        r"from a torch\.uint8 tensor of shape \[2, 3, 3, 1\]$",
+    ):
+        loss(TensorDict({"frame": torch.zeros(2, 3, 3, 1, dtype=torch.uint8)}, [2]))
+
+
+def test_range_check_boundaries_are_exact():
+    from trl_staterep.objectives.vae import VAELoss
+
+    loss = VAELoss(ImageIdentity(), Unflatten(), beta=0.0)
+    # Exactly at the tolerance (float64, so the bound is the same double): accepted.
+    at = torch.tensor([0.0 - 1e-6, 1.0 + 1e-6, 0.5, 0.5], dtype=torch.float64).reshape(1, 1, 2, 2)
+    assert torch.isfinite(loss(TensorDict({"pixels": at}, [1]))["loss_reconstruction"])
+    # hi == 1.5 is not taken for 0-255 data: no hint.
+    with pytest.raises(ValueError, match=r"got values in \[0, 1\.5\]\.$"):
+        loss(TensorDict({"pixels": torch.tensor([0.0, 1.5, 0.5, 0.5]).reshape(1, 1, 2, 2)}, [1]))
+
+
+def test_action_shape_messages_keep_the_given_shape_and_squeeze_only_a_trailing_one():
+    from trl_staterep.objectives.contrastive import ContrastiveLoss
+
+    loss = ContrastiveLoss(nn.Identity(), margin=2.0)
+    x1, x2 = torch.zeros(2, 3), torch.ones(2, 3)
+    with pytest.raises(ValueError, match=r"'action' must have shape \[2\] \(or with a trailing 1\), got \[3, 1\]\.$"):
+        loss(TensorDict({"image1": x1, "image2": x2, "action": torch.zeros(3, 1)}, []))
+    # Two batch dims: [2, 3, 1] is squeezed on its last axis to [2, 3].
+    y1, y2 = torch.zeros(2, 3, 1, 2, 2), torch.full((2, 3, 1, 2, 2), 0.5)
+    a = torch.tensor([[0, 1, 0], [1, 1, 0]])
+    spec_loss = ContrastiveLoss(ImageIdentity(), margin=2.0)
+    flat = spec_loss(TensorDict({"image1": y1, "image2": y2, "action": a}, [2, 3]))
+    col = spec_loss(TensorDict({"image1": y1, "image2": y2, "action": a[..., None]}, [2, 3]))
+    torch.testing.assert_close(col["loss_contrastive"], flat["loss_contrastive"])
+
+
+def test_linearised_mask_with_one_valid_frame_divides_by_exactly_one():
+    start, goal = torch.zeros(1, 2, dtype=torch.float64), torch.ones(1, 2, dtype=torch.float64)
+    inter = torch.tensor([[[0.3, 0.9], [0.1, 0.2]]], dtype=torch.float64)
+    progress = torch.tensor([[0.5, 0.25]], dtype=torch.float64)
+    loss = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")
+    masked = loss(TensorDict({"start": start, "goal": goal, "intermediate": inter,
+                              "progress": progress, "mask": torch.tensor([[True, False]])}, [1]))
+    alone = loss(TensorDict({"start": start, "goal": goal, "intermediate": inter[:, :1],
+                             "progress": progress[:, :1]}, [1]))
+    assert masked["loss_reconstruction"].item() == alone["loss_reconstruction"].item()
+
+
+def test_linearised_outputs_and_start_spec_check():
+    loss = LinearisedVAELoss(ImageIdentity(), Unflatten(), beta=0.0)
+    td = _window(torch.rand(2, 1, 2, 2), torch.rand(2, 1, 2, 2), torch.tensor([[0.5]]).expand(2, 1))
+    out = loss(td)
+    assert "loss_content" not in out.keys()  # content weight 0: no content term at all
+    assert out["beta"] == 0.0 and out["beta"].shape == ()
+    with pytest.raises(ValueError, match=r"^LinearisedVAELoss: 'start' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+        loss(_unbatched(td, start=torch.rand(2, 1, 2, 3)))
+
+
+def test_vae_base_reads_the_channel_count_from_the_first_spec_dim():
+    from trl_staterep.objectives.vae import VAELoss
+
+    class ThreeByFour(ImageIdentity):
+        input_spec = {"kind": "image", "shape": [2, 3, 4], "value_range": [0.0, 1.0]}
+
+    loss = VAELoss(ThreeByFour(), Unflatten(), content_weight=0.5, content="features")
+    assert loss.recon.feature_net.stages[0].in_channels == 2
