@@ -12,6 +12,13 @@ Usage (from the repository root; ``make mutation`` runs all four packages)::
     python tools/mutation.py objectives eval      # selected packages
     python tools/mutation.py planning --show      # also print each survivor's diff
     python tools/mutation.py --list               # the package -> tests map
+    python tools/mutation.py transforms --sample 40 --seed 0   # a random sample of mutants
+
+``--sample N`` runs N mutants drawn at random (``--seed``) instead of all: for a package
+whose covering tests are too slow for a full run; the score printed is the sample's.
+``--deselect TEST`` (repeatable, pytest's node-id syntax) drops a test from every mutant's
+run, e.g. multi-process tests whose workers mutmut cannot see anyway; a score measured so is
+a lower bound.
 
 The results of a run stay in ``build/mutation/<package>/mutants/``; ``mutmut show NAME`` or
 ``mutmut browse`` in that folder inspects them. Equivalent mutants and the tests that kill
@@ -23,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -46,7 +54,7 @@ def _toml_value(value: object) -> str:
     return json.dumps(value)
 
 
-def stage(package: str, build: Path) -> Path:
+def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     """Copy the checkout's package sources and tests into a fresh folder with narrowed config."""
     base = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"].get("mutmut", {})
     work = build / package
@@ -62,6 +70,9 @@ def stage(package: str, build: Path) -> Path:
         "only_mutate": [f"trl_staterep/{package}/*"],
         "pytest_add_cli_args_test_selection": PACKAGES[package],
     }
+    if deselect:
+        extra = [arg for test in deselect for arg in ("--deselect", test)]
+        config["pytest_add_cli_args"] = [*base.get("pytest_add_cli_args", []), *extra]
     lines = ["[tool.mutmut]"] + [f"{k} = {_toml_value(v)}" for k, v in config.items()]
     # pytest's own settings (markers, warning filters) come along unchanged.
     pytest_ini = (ROOT / "pyproject.toml").read_text().split("[tool.pytest.ini_options]", 1)
@@ -72,21 +83,49 @@ def stage(package: str, build: Path) -> Path:
     return work
 
 
-def run(package: str, build: Path, jobs: int, show: bool) -> dict[str, int]:
+def _mutant_names(work: Path) -> list[str]:
+    """Every generated mutant's name, from mutmut's per-file ``.meta`` records."""
+    names: list[str] = []
+    for meta in sorted((work / "mutants").rglob("*.py.meta")):
+        names.extend(json.loads(meta.read_text()).get("exit_code_by_key", {}))
+    return names
+
+
+def run(
+    package: str,
+    build: Path,
+    jobs: int,
+    show: bool,
+    sample: int | None = None,
+    seed: int = 0,
+    deselect: list[str] | None = None,
+) -> dict[str, int]:
     """Run mutmut for one package; returns its counts and prints the survivors."""
-    work = stage(package, build)
+    work = stage(package, build, deselect)
     env = {**os.environ, "PYTHONPATH": str(work), "WANDB_MODE": "offline"}
     mutmut = [sys.executable, "-m", "mutmut"]
+    selected: list[str] = []
     # mutmut's progress bar redraws in place; keep it in a log rather than on the terminal.
     with open(work / "mutmut-run.log", "w") as log:
+        if sample is not None:
+            # A name that matches nothing: mutmut generates the mutants and collects the
+            # test stats (both cached for the next call), then stops without running any.
+            subprocess.run(
+                [*mutmut, "run", "--max-children", str(jobs), "no-such-mutant"],
+                cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False,
+            )
+            names = _mutant_names(work)
+            selected = sorted(random.Random(seed).sample(names, min(sample, len(names))))
         subprocess.run(
-            [*mutmut, "run", "--max-children", str(jobs)],
+            [*mutmut, "run", "--max-children", str(jobs), *selected],
             cwd=work,
             env=env,
             stdout=log,
             stderr=subprocess.STDOUT,
             check=False,
         )
+    if selected:
+        return _report_sample(package, work, env, mutmut, selected, show)
     subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, check=True)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
     listing = subprocess.run(
@@ -107,12 +146,46 @@ def run(package: str, build: Path, jobs: int, show: bool) -> dict[str, int]:
     return stats
 
 
+def _report_sample(
+    package: str, work: Path, env: dict[str, str], mutmut: list[str], selected: list[str], show: bool
+) -> dict[str, int]:
+    listing = subprocess.run(
+        [*mutmut, "results", "--all", "True"], cwd=work, env=env, check=True,
+        capture_output=True, text=True,
+    ).stdout
+    status = dict(
+        (part.strip() for part in line.rsplit(":", 1)) for line in listing.splitlines() if ":" in line
+    )
+    counts: dict[str, int] = {}
+    for name in selected:
+        counts[status.get(name, "not checked")] = counts.get(status.get(name, "not checked"), 0) + 1
+    killed = counts.get("killed", 0) + counts.get("timeout", 0)
+    print(
+        f"\n== {package} (sample of {len(selected)}): {killed}/{len(selected)} killed "
+        f"({100.0 * killed / len(selected):.1f} %), counts {counts}"
+    )
+    for name in selected:
+        if status.get(name) not in ("killed", "timeout"):
+            print(f"   {status.get(name, 'not checked')}: {name}")
+            if show:
+                diff = subprocess.run(
+                    [*mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True
+                ).stdout
+                print("      " + diff.replace("\n", "\n      "))
+    return counts
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("packages", nargs="*", help=f"default: all of {sorted(PACKAGES)}")
     parser.add_argument("--jobs", type=int, default=1, help="parallel mutants (default 1)")
     parser.add_argument("--show", action="store_true", help="print each survivor's diff")
     parser.add_argument("--list", action="store_true", help="print the package -> tests map")
+    parser.add_argument("--sample", type=int, default=None, help="run N random mutants only")
+    parser.add_argument("--seed", type=int, default=0, help="seed of --sample (default 0)")
+    parser.add_argument(
+        "--deselect", action="append", default=[], help="a test to leave out (pytest node id)"
+    )
     parser.add_argument("--build", type=Path, default=ROOT / "build" / "mutation")
     args = parser.parse_args(argv)
     if args.list:
@@ -123,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown package(s) {unknown}; choose from {sorted(PACKAGES)}")
     for package in args.packages or list(PACKAGES):
-        run(package, args.build, args.jobs, args.show)
+        run(package, args.build, args.jobs, args.show, args.sample, args.seed, args.deselect)
     return 0
 
 
