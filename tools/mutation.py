@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES: dict[str, list[str]] = {
     "objectives": ["tests/test_objectives.py", "tests/test_objectives_known_answers.py"],
     "eval": ["tests/test_eval_metrics.py"],
-    "transforms": ["tests/test_transforms.py"],
+    "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
     "planning": ["tests/test_planning.py", "tests/test_objectives.py"],
 }
 
