@@ -1033,3 +1033,16 @@ def test_vae_base_reads_the_channel_count_from_the_first_spec_dim():
 
     loss = VAELoss(ThreeByFour(), Unflatten(), content_weight=0.5, content="features")
     assert loss.recon.feature_net.stages[0].in_channels == 2
+
+
+def test_a_one_element_tuple_is_a_key_and_a_mapping_needs_a_kind():
+    from trl_staterep.objectives.vae import VAELoss
+
+    loss = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.0)
+    loss.set_keys(pixels=("obs",))  # a NestedKey of one part
+    assert loss.tensor_keys.pixels == ("obs",)
+    with pytest.raises(
+        ValueError,
+        match=r"^beta schedule 'kind' must be one of \['constant', 'cyclic', 'linear'\], got None\.$",
+    ):
+        make_schedule({"start": 0.0, "end": 1.0}, "beta")
