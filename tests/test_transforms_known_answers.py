@@ -85,3 +85,71 @@ def test_a_goal_given_at_reset_is_remembered_by_a_step_without_a_goal_latent():
     with pytest.raises(KeyError, match="no goal found"):
         fresh._step(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
                     TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]))
+
+
+def _transition(obs, nxt, reward: torch.Tensor) -> TensorDict:
+    return TensorDict(
+        obs=torch.tensor([obs]),
+        next=TensorDict(obs=torch.tensor([nxt]), reward=reward, batch_size=[1]),
+        batch_size=[1],
+    )
+
+
+def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             distance="l1", goal_latent=torch.zeros(2))
+    assert t.latent_distance(torch.tensor([[3.0, -1.0]]), torch.zeros(1, 2)).shape == (1, 1)
+    # A flat float64 reward [1]: the shaping term is reshaped and cast to it.
+    td = t(_transition([3.0, 1.0], [1.0, 0.0], torch.tensor([0.5], dtype=torch.float64)))
+    reward = td["next", "reward"]
+    assert reward.shape == (1,) and reward.dtype == torch.float64
+    assert reward.item() == pytest.approx(0.5 + (4.0 - 1.0))
+    assert td["next", "latent_reward"].shape == (1,)
+
+
+def test_a_step_without_the_previous_distance_encodes_the_previous_observation():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    nxt = t._step(TensorDict(obs=torch.tensor([[3.0, 4.0]]), goal_latent=torch.zeros(1, 2), batch_size=[1]),
+                  TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[5.0 - 1.0]]))
+
+
+def test_latent_reward_missing_key_message_lists_only_leaves():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    td = TensorDict(goal=torch.zeros(1, 2), obs=torch.zeros(1, 2),
+                    next=TensorDict(inner={"x": torch.zeros(1, 2)}, batch_size=[1]), batch_size=[1])
+    with pytest.raises(KeyError) as err:
+        t(td)
+    assert err.value.args[0].endswith("(keys: [\"('inner', 'x')\"])")
+
+
+def test_constructor_messages_name_the_transform_and_the_argument():
+    with pytest.raises(TypeError, match=r"^EncoderTransform: trainable and keep_input must be bools, "
+                       r"got trainable=False, keep_input='yes'$"):
+        EncoderTransform(nn.Identity(), keep_input="yes", input_kind="vector")
+    with pytest.raises(TypeError, match=r"^EncoderTransform: encoder must be a torch\.nn\.Module mapping "
+                       r"a float tensor .* got str$"):
+        EncoderTransform("abc")
+    with pytest.raises(TypeError, match=r"^LatentDistanceReward: image 'goal': expected uint8"):
+        LatentDistanceReward(nn.Identity(), input_kind="image", goal=torch.zeros(2, 3, dtype=torch.long))
+    from trl_staterep.transforms.image import Resize
+
+    for bad in (2.5, True, 0):
+        with pytest.raises(ValueError, match=rf"^Resize: w must be a positive int, got {bad!r}$"):
+            Resize(bad, 4)
+
+
+def test_resized_bounded_spec_keeps_uniform_bounds_and_the_new_shape():
+    from torchrl.data import Bounded, Unbounded
+
+    from trl_staterep.transforms.image import Resize
+
+    r = Resize(4, 2)
+    spec = Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8)
+    out = r._resized_spec(spec, "pixels")
+    assert isinstance(out, Bounded) and out.shape == (2, 4, 3)
+    assert int(out.space.low.min()) == 0 and int(out.space.high.max()) == 255
+    low = torch.zeros(3, 8, 8)
+    low[0, 0, 0] = 0.5  # non-uniform low, uniform high: no single bound survives resizing
+    ragged = Bounded(low=low, high=torch.ones(3, 8, 8), shape=(3, 8, 8), dtype=torch.float32)
+    assert isinstance(r._resized_spec(ragged, "pixels"), Unbounded)
