@@ -6,6 +6,8 @@ library would alter; results/mutation.md names the mutants each one kills.
 
 from __future__ import annotations
 
+import ast
+
 import numpy as np
 import pytest
 import torch
@@ -105,6 +107,7 @@ def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
     assert reward.shape == (1,) and reward.dtype == torch.float64
     assert reward.item() == pytest.approx(0.5 + (4.0 - 1.0))
     assert td["next", "latent_reward"].shape == (1,)
+    assert td["next", "latent_reward"].dtype == torch.float64
 
 
 def test_a_step_without_the_previous_distance_encodes_the_previous_observation():
@@ -153,3 +156,50 @@ def test_resized_bounded_spec_keeps_uniform_bounds_and_the_new_shape():
     low[0, 0, 0] = 0.5  # non-uniform low, uniform high: no single bound survives resizing
     ragged = Bounded(low=low, high=torch.ones(3, 8, 8), shape=(3, 8, 8), dtype=torch.float32)
     assert isinstance(r._resized_spec(ragged, "pixels"), Unbounded)
+
+
+def test_spec_errors_name_the_missing_key_and_list_the_spec_keys():
+    from torchrl.envs import TransformedEnv
+
+    from tests.test_transforms import ChannelMean, make_base_env
+    from trl_staterep.transforms.image import Resize
+
+    keys = ["goal_pixels", "observation", "pixels"]
+    for transform, start in (
+        (EncoderTransform(ChannelMean(), in_keys=["nope"]), "EncoderTransform: key 'nope' is not in"),
+        (LatentDistanceReward(ChannelMean(), in_key="nope"), "LatentDistanceReward: key 'nope' is not in"),
+        (Resize(8, in_keys=["nope"]), "Resize: key 'nope' is not in the observation spec"),
+    ):
+        with pytest.raises(KeyError) as err:
+            TransformedEnv(make_base_env(), transform).observation_spec  # noqa: B018
+        message = err.value.args[0]
+        assert message.startswith(start), message
+        listed = ast.literal_eval(message.rsplit("(keys: ", 1)[1].rstrip(")"))
+        assert sorted(listed) == keys, message
+
+
+def test_latent_reward_keeps_the_parent_state_spec_and_declares_the_reset_goal():
+    from torchrl.envs import Compose, StepCounter, TransformedEnv
+
+    from tests.test_transforms import ChannelMean, make_base_env
+
+    env = TransformedEnv(
+        make_base_env(goal_image=False), Compose(StepCounter(), LatentDistanceReward(ChannelMean()))
+    )
+    state = set(env.state_spec.keys())
+    assert {"step_count", "goal_pixels", "goal_latent", "latent_distance"} <= state
+
+
+def test_transform_hooks_train_mode_and_the_native_autoreset_path():
+    t = EncoderTransform(nn.Identity(), input_kind="vector")
+    t.eval()
+    assert t.train() is t and t.training  # train() with no argument means train mode
+    r = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             mode="distance")
+    with pytest.raises(RuntimeError, match=r"^LatentDistanceReward needs the tensordicts at t and t\+1"):
+        r._call(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]))
+    out = r._reset_on_native_autoreset(
+        TensorDict(goal=torch.tensor([[0.0, 0.0]]), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[3.0, 4.0]]), batch_size=[1]),
+    )
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
