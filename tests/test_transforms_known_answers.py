@@ -203,3 +203,25 @@ def test_transform_hooks_train_mode_and_the_native_autoreset_path():
         TensorDict(obs=torch.tensor([[3.0, 4.0]]), batch_size=[1]),
     )
     torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
+
+
+def test_resize_keeps_float64_and_clamps_bicubic_overshoot():
+    import torch.nn.functional as F
+
+    from trl_staterep.transforms.image import Resize
+
+    x = torch.rand(1, 1, 3, 3, dtype=torch.float64)
+    out = Resize(5, interpolation="bilinear")._resize(x, "pixels")
+    expected = F.interpolate(x, size=(5, 5), mode="bilinear", align_corners=False, antialias=True)
+    assert out.dtype == torch.float64 and torch.equal(out, expected)  # no float32 round trip
+    # A 0/1 step overshoots under bicubic interpolation: the result is clamped to [0, 1] ...
+    step = torch.zeros(1, 1, 4, 4)
+    step[..., 2:] = 1.0
+    raw = F.interpolate(step, size=(4, 9), mode="bicubic", align_corners=False, antialias=True)
+    assert raw.max() > 1.0  # the premise: bicubic overshoots here
+    out = Resize(9, 4, interpolation="bicubic")._resize(step, "pixels")
+    torch.testing.assert_close(out, raw.clamp(0, 1))
+    # ... and a uint8 HWC step to [0, 255], not wrapped around past 255.
+    frames = (step * 255).to(torch.uint8).movedim(-3, -1)
+    out8 = Resize(9, 4, interpolation="bicubic")._resize(frames, "pixels")
+    torch.testing.assert_close(out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1))
