@@ -225,3 +225,15 @@ def test_resize_keeps_float64_and_clamps_bicubic_overshoot():
     frames = (step * 255).to(torch.uint8).movedim(-3, -1)
     out8 = Resize(9, 4, interpolation="bicubic")._resize(frames, "pixels")
     torch.testing.assert_close(out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1))
+
+
+def test_encoder_transform_spec_check_without_a_parent_lists_the_spec_keys():
+    from torchrl.data import Composite, Unbounded
+
+    t = EncoderTransform(nn.Identity(), in_keys=["nope"], input_kind="vector")
+    spec = Composite(obs=Composite(a=Unbounded(shape=(3,))))
+    with pytest.raises(KeyError) as err:
+        t.transform_observation_spec(spec)
+    assert err.value.args[0] == (
+        "EncoderTransform: key 'nope' is not in the env's observation spec (keys: [\"('obs', 'a')\"])"
+    )
