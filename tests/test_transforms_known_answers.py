@@ -237,3 +237,21 @@ def test_encoder_transform_spec_check_without_a_parent_lists_the_spec_keys():
     assert err.value.args[0] == (
         "EncoderTransform: key 'nope' is not in the env's observation spec (keys: [\"('obs', 'a')\"])"
     )
+
+
+def test_resize_spec_check_takes_nested_leaves_only():
+    from torchrl.data import Bounded, Composite
+
+    from trl_staterep.transforms.image import Resize
+
+    def spec():
+        return Composite(obs=Composite(px=Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8)))
+
+    out = Resize(4, in_keys=[("obs", "px")]).transform_observation_spec(spec())
+    assert out["obs", "px"].shape == (4, 4, 3)
+    for in_key, name in ((["obs"], "'obs'"), (["nope"], "'nope'")):  # a sub-spec is no image key
+        with pytest.raises(KeyError) as err:
+            Resize(4, in_keys=in_key).transform_observation_spec(spec())
+        assert err.value.args[0] == (
+            f"Resize: key {name} is not in the observation spec (keys: [('obs', 'px')])"
+        )
