@@ -1,0 +1,257 @@
+"""Known answers for trl_staterep.transforms that the mutation run (tools/mutation.py) asked for.
+
+Each test pins a message, an option's wiring or a fallback that a one-line change in the
+library would alter; results/mutation.md names the mutants each one kills.
+"""
+
+from __future__ import annotations
+
+import ast
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from trl_staterep.transforms.encoder import EncoderTransform
+from trl_staterep.transforms.latent_reward import LatentDistanceReward
+
+
+def _nested_td() -> TensorDict:
+    return TensorDict({"obs": {"a": torch.zeros(1, 3)}}, [1])
+
+
+def test_encoder_transform_missing_key_messages_list_the_nested_leaves():
+    t = EncoderTransform(nn.Identity(), in_keys=["pixels"], input_kind="vector")
+    # forward (replay-buffer samples): neither at the root nor under "next".
+    with pytest.raises(KeyError) as err:
+        t(_nested_td())
+    assert err.value.args[0] == (
+        "EncoderTransform: key(s) 'pixels' not found in the tensordict, at the root or under 'next' "
+        "(keys: [\"('obs', 'a')\"])"
+    )
+    # _call is what env.step / env.reset run on the new observation: strict, one key.
+    with pytest.raises(KeyError) as err:
+        t._call(_nested_td())
+    assert err.value.args[0] == (
+        "EncoderTransform: key 'pixels' not found in the tensordict (keys: [\"('obs', 'a')\"])"
+    )
+
+
+def test_latent_reward_missing_observation_message_lists_the_keys():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    td = TensorDict(
+        goal=torch.zeros(1, 2),
+        obs=torch.zeros(1, 2),
+        next=TensorDict(other=torch.zeros(1, 2), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(KeyError) as err:
+        t(td)
+    assert err.value.args[0] == (
+        "LatentDistanceReward: observation 'obs' not found in the tensordict (keys: ['other'])"
+    )
+
+
+def test_latent_reward_latent_dim_and_a_numpy_goal_latent_are_used():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             latent_dim=2)
+    assert t.latent_dim == 2
+    with pytest.raises(ValueError, match=r"goal_latent must be a float tensor \[\*batch, latent_dim\] "
+                       r"with latent_dim=2, got torch\.float32 of shape \[3\]"):
+        LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             latent_dim=2, goal_latent=torch.zeros(3))
+    fixed = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                                 mode="distance", goal_latent=np.array([0.0, 1.0]))
+    td = TensorDict(
+        obs=torch.tensor([[3.0, 1.0]]),
+        next=TensorDict(obs=torch.tensor([[0.0, 5.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = fixed(td)  # no goal in the tensordict: the fixed numpy goal latent (0, 1) is used
+    assert out["next", "latent_reward"].item() == pytest.approx(-4.0)
+
+
+def test_a_goal_given_at_reset_is_remembered_by_a_step_without_a_goal_latent():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             mode="distance")
+    reset = t._reset(TensorDict(goal=torch.tensor([[1.0, 1.0]]), batch_size=[1]),
+                     TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]))
+    torch.testing.assert_close(reset["latent_distance"], torch.tensor([[3.0]]))
+    # A step whose tensordict lost the goal latent (e.g. a hand-made one) falls back to it.
+    nxt = t._step(TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
+                  TensorDict(obs=torch.tensor([[5.0, 4.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[-5.0]]))
+    fresh = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    with pytest.raises(KeyError, match="no goal found"):
+        fresh._step(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
+                    TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]))
+
+
+def _transition(obs, nxt, reward: torch.Tensor) -> TensorDict:
+    return TensorDict(
+        obs=torch.tensor([obs]),
+        next=TensorDict(obs=torch.tensor([nxt]), reward=reward, batch_size=[1]),
+        batch_size=[1],
+    )
+
+
+def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             distance="l1", goal_latent=torch.zeros(2))
+    assert t.latent_distance(torch.tensor([[3.0, -1.0]]), torch.zeros(1, 2)).shape == (1, 1)
+    # A flat float64 reward [1]: the shaping term is reshaped and cast to it.
+    td = t(_transition([3.0, 1.0], [1.0, 0.0], torch.tensor([0.5], dtype=torch.float64)))
+    reward = td["next", "reward"]
+    assert reward.shape == (1,) and reward.dtype == torch.float64
+    assert reward.item() == pytest.approx(0.5 + (4.0 - 1.0))
+    assert td["next", "latent_reward"].shape == (1,)
+    assert td["next", "latent_reward"].dtype == torch.float64
+
+
+def test_a_step_without_the_previous_distance_encodes_the_previous_observation():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    nxt = t._step(TensorDict(obs=torch.tensor([[3.0, 4.0]]), goal_latent=torch.zeros(1, 2), batch_size=[1]),
+                  TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[5.0 - 1.0]]))
+
+
+def test_latent_reward_missing_key_message_lists_only_leaves():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    td = TensorDict(goal=torch.zeros(1, 2), obs=torch.zeros(1, 2),
+                    next=TensorDict(inner={"x": torch.zeros(1, 2)}, batch_size=[1]), batch_size=[1])
+    with pytest.raises(KeyError) as err:
+        t(td)
+    assert err.value.args[0].endswith("(keys: [\"('inner', 'x')\"])")
+
+
+def test_constructor_messages_name_the_transform_and_the_argument():
+    with pytest.raises(TypeError, match=r"^EncoderTransform: trainable and keep_input must be bools, "
+                       r"got trainable=False, keep_input='yes'$"):
+        EncoderTransform(nn.Identity(), keep_input="yes", input_kind="vector")
+    with pytest.raises(TypeError, match=r"^EncoderTransform: encoder must be a torch\.nn\.Module mapping "
+                       r"a float tensor .* got str$"):
+        EncoderTransform("abc")
+    with pytest.raises(TypeError, match=r"^LatentDistanceReward: image 'goal': expected uint8"):
+        LatentDistanceReward(nn.Identity(), input_kind="image", goal=torch.zeros(2, 3, dtype=torch.long))
+    from trl_staterep.transforms.image import Resize
+
+    for bad in (2.5, True, 0):
+        with pytest.raises(ValueError, match=rf"^Resize: w must be a positive int, got {bad!r}$"):
+            Resize(bad, 4)
+
+
+def test_resized_bounded_spec_keeps_uniform_bounds_and_the_new_shape():
+    from torchrl.data import Bounded, Unbounded
+
+    from trl_staterep.transforms.image import Resize
+
+    r = Resize(4, 2)
+    spec = Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8)
+    out = r._resized_spec(spec, "pixels")
+    assert isinstance(out, Bounded) and out.shape == (2, 4, 3)
+    assert int(out.space.low.min()) == 0 and int(out.space.high.max()) == 255
+    low = torch.zeros(3, 8, 8)
+    low[0, 0, 0] = 0.5  # non-uniform low, uniform high: no single bound survives resizing
+    ragged = Bounded(low=low, high=torch.ones(3, 8, 8), shape=(3, 8, 8), dtype=torch.float32)
+    assert isinstance(r._resized_spec(ragged, "pixels"), Unbounded)
+
+
+def test_spec_errors_name_the_missing_key_and_list_the_spec_keys():
+    from torchrl.envs import TransformedEnv
+
+    from tests.test_transforms import ChannelMean, make_base_env
+    from trl_staterep.transforms.image import Resize
+
+    keys = ["goal_pixels", "observation", "pixels"]
+    for transform, start in (
+        (EncoderTransform(ChannelMean(), in_keys=["nope"]), "EncoderTransform: key 'nope' is not in"),
+        (LatentDistanceReward(ChannelMean(), in_key="nope"), "LatentDistanceReward: key 'nope' is not in"),
+        (Resize(8, in_keys=["nope"]), "Resize: key 'nope' is not in the observation spec"),
+    ):
+        with pytest.raises(KeyError) as err:
+            TransformedEnv(make_base_env(), transform).observation_spec  # noqa: B018
+        message = err.value.args[0]
+        assert message.startswith(start), message
+        listed = ast.literal_eval(message.rsplit("(keys: ", 1)[1].rstrip(")"))
+        assert sorted(listed) == keys, message
+
+
+def test_latent_reward_keeps_the_parent_state_spec_and_declares_the_reset_goal():
+    from torchrl.envs import Compose, StepCounter, TransformedEnv
+
+    from tests.test_transforms import ChannelMean, make_base_env
+
+    env = TransformedEnv(
+        make_base_env(goal_image=False), Compose(StepCounter(), LatentDistanceReward(ChannelMean()))
+    )
+    state = set(env.state_spec.keys())
+    assert {"step_count", "goal_pixels", "goal_latent", "latent_distance"} <= state
+
+
+def test_transform_hooks_train_mode_and_the_native_autoreset_path():
+    t = EncoderTransform(nn.Identity(), input_kind="vector")
+    t.eval()
+    assert t.train() is t and t.training  # train() with no argument means train mode
+    r = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
+                             mode="distance")
+    with pytest.raises(RuntimeError, match=r"^LatentDistanceReward needs the tensordicts at t and t\+1"):
+        r._call(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]))
+    out = r._reset_on_native_autoreset(
+        TensorDict(goal=torch.tensor([[0.0, 0.0]]), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[3.0, 4.0]]), batch_size=[1]),
+    )
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
+
+
+def test_resize_keeps_float64_and_clamps_bicubic_overshoot():
+    import torch.nn.functional as F
+
+    from trl_staterep.transforms.image import Resize
+
+    x = torch.rand(1, 1, 3, 3, dtype=torch.float64)
+    out = Resize(5, interpolation="bilinear")._resize(x, "pixels")
+    expected = F.interpolate(x, size=(5, 5), mode="bilinear", align_corners=False, antialias=True)
+    assert out.dtype == torch.float64 and torch.equal(out, expected)  # no float32 round trip
+    # A 0/1 step overshoots under bicubic interpolation: the result is clamped to [0, 1] ...
+    step = torch.zeros(1, 1, 4, 4)
+    step[..., 2:] = 1.0
+    raw = F.interpolate(step, size=(4, 9), mode="bicubic", align_corners=False, antialias=True)
+    assert raw.max() > 1.0  # the premise: bicubic overshoots here
+    out = Resize(9, 4, interpolation="bicubic")._resize(step, "pixels")
+    torch.testing.assert_close(out, raw.clamp(0, 1))
+    # ... and a uint8 HWC step to [0, 255], not wrapped around past 255.
+    frames = (step * 255).to(torch.uint8).movedim(-3, -1)
+    out8 = Resize(9, 4, interpolation="bicubic")._resize(frames, "pixels")
+    torch.testing.assert_close(out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1))
+
+
+def test_encoder_transform_spec_check_without_a_parent_lists_the_spec_keys():
+    from torchrl.data import Composite, Unbounded
+
+    t = EncoderTransform(nn.Identity(), in_keys=["nope"], input_kind="vector")
+    spec = Composite(obs=Composite(a=Unbounded(shape=(3,))))
+    with pytest.raises(KeyError) as err:
+        t.transform_observation_spec(spec)
+    assert err.value.args[0] == (
+        "EncoderTransform: key 'nope' is not in the env's observation spec (keys: [\"('obs', 'a')\"])"
+    )
+
+
+def test_resize_spec_check_takes_nested_leaves_only():
+    from torchrl.data import Bounded, Composite
+
+    from trl_staterep.transforms.image import Resize
+
+    def spec():
+        return Composite(obs=Composite(px=Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8)))
+
+    out = Resize(4, in_keys=[("obs", "px")]).transform_observation_spec(spec())
+    assert out["obs", "px"].shape == (4, 4, 3)
+    for in_key, name in ((["obs"], "'obs'"), (["nope"], "'nope'")):  # a sub-spec is no image key
+        with pytest.raises(KeyError) as err:
+            Resize(4, in_keys=in_key).transform_observation_spec(spec())
+        assert err.value.args[0] == (
+            f"Resize: key {name} is not in the observation spec (keys: [('obs', 'px')])"
+        )
