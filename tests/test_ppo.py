@@ -208,6 +208,33 @@ def test_same_seed_gives_bit_identical_runs():
     assert not _same_weights(w0, w2) and l0 != l2
 
 
+def test_killed_and_resumed_run_is_the_uninterrupted_run_bit_for_bit(tmp_path):
+    """A checkpoint holds no env state; both runs restart their episodes at each checkpoint."""
+    cfg = {**TINY, "total_frames": 128, "frames_per_batch": 32, "checkpoint_every": 1}
+
+    def run(folder, kill_at=None, resume=False):
+        torch.manual_seed(0)
+        m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
+        seen = []
+
+        def on_batch(data):
+            seen.append(data["pixels"].clone())
+            if kill_at is not None and len(seen) == kill_at:
+                raise KeyboardInterrupt  # killed after batch kill_at - 1 was checkpointed
+
+        train_ppo(env_fn, m.actor, m.critic, cfg, progress=False, on_batch=on_batch,
+                  checkpoint_dir=folder, resume=resume)
+        return params(m.actor) + params(m.critic), seen
+
+    whole, frames = run(tmp_path / "whole")
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "killed", kill_at=3)
+    resumed, later = run(tmp_path / "killed", resume=True)
+    assert len(later) == 2  # batches 3 and 4, collected again
+    assert all(torch.equal(a, b) for a, b in zip(frames[2:], later, strict=True))
+    assert _same_weights(whole, resumed)
+
+
 @pytest.mark.slow
 def test_same_seed_gives_bit_identical_runs_with_collector_processes():
     extra = {"backend": "process", "num_collectors": 2}

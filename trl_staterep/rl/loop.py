@@ -26,7 +26,9 @@ from trl_staterep.modules.checkpoint import (
     load_training_checkpoint,
     remove_orphaned_tmp,
     restore_training_state,
+    rng_state,
     save_training_checkpoint,
+    set_rng_state,
 )
 from trl_staterep.rl.advantage import StepValues, make_gae
 from trl_staterep.rl.collection import EpisodeStatsEnvFactory, episode_metrics, make_collector
@@ -211,23 +213,38 @@ def train_ppo(
 
     if not isinstance(env_fn, EpisodeStatsEnvFactory):
         env_fn = EpisodeStatsEnvFactory(env_fn)
+    # A checkpoint holds no env state, so a resumed run starts fresh episodes, seeded by the
+    # batch count. With the direct backend the uninterrupted run restarts its episodes the
+    # same way at every checkpoint, and both go on from the checkpoint's RNG states, so a
+    # killed and resumed run is the run it interrupted, bit for bit
+    # (benchmarks/fault_injection.py). A fresh run starts as it always did.
+    at_checkpoint = rng_state() if batches else None
     collector = make_collector(env_fn, actor, cfg, device, remaining)
-    # A resumed run must not replay the episodes of the first batches.
-    collector.set_seed(cfg.seed + 1_000_003 * batches)
-    if cfg.backend == "direct":
-        # The collector reset its env when it was built, before it had a seed, so the first
-        # episode would start from an unseeded state (two same-seed runs then differ); reset
-        # it again from the seeded env. Multi-process collectors reset after seeding.
-        collector.reset()
+
+    def restart_episodes(rng: dict | None) -> None:
+        collector.set_seed(cfg.seed + 1_000_003 * batches)  # no replay of earlier episodes
+        if cfg.backend == "direct":
+            # The collector reset its env when it was built, before it had a seed, so the
+            # first episode would start from an unseeded state (two same-seed runs then
+            # differ). Multi-process collectors reset after seeding.
+            collector.reset()
+        if rng is not None:
+            set_rng_state(rng)
+
+    def new_buffer() -> TensorDictReplayBuffer:
+        # Made again at each restart: its sampler's state is not in the checkpoint either.
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
+            sampler=SamplerWithoutReplacement(),
+            batch_size=cfg.minibatch_size,
+        )
+
+    restart_episodes(at_checkpoint)
     keep = update.update_keys()
     # GAE reads the values StepValues computes (one critic pass over the distinct frames)
     # when the batch's layout allows it, else runs the critic itself.
     step_values, gae_on_values = StepValues(critic), make_gae(cfg, None)
-    buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
-        sampler=SamplerWithoutReplacement(),
-        batch_size=cfg.minibatch_size,
-    )
+    buffer = new_buffer()
     bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", desc="PPO",
                disable=not progress, dynamic_ncols=True)
     start = t_collect0 = time.perf_counter()
@@ -280,6 +297,9 @@ def train_ppo(
                 logger.log_scalars(metrics, step=frames)
             if cfg.checkpoint_every and batches % cfg.checkpoint_every == 0:
                 last_ckpt = save()
+                if cfg.backend == "direct" and frames < cfg.total_frames:
+                    restart_episodes(rng_state())
+                    buffer = new_buffer()
             bar.update(n)
             shown = ("train/reward", "train/success_rate", "time/frames_per_s")
             bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in metrics.items()
