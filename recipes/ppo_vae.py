@@ -222,6 +222,8 @@ def run_episodes(cfg, factory, policy, episodes: int, split="train", logger=None
 def stage_evaluation(cfg: DictConfig, logger: RunLogger, models, factory, frames: int) -> dict:
     """Deterministic evaluation on the training split and, if any, the test split."""
     splits = ["train"] + (["test"] if (cfg.eval.test_split and cfg.env.test_kwargs) else [])
+    if cfg.resume:  # a kill during the evaluation: its rows are logged again below
+        logger.forget("eval/", frames)
     out = {}
     for split in splits:
         res = run_episodes(cfg, factory, models.actor, int(cfg.eval.episodes), split, logger, frames)

@@ -782,6 +782,18 @@ def test_recipe_finetune_saves_the_tuned_encoder_and_its_reconstructions(tmp_pat
     assert _recipe().run(frozen, tmp_path / "frozen")["ppo"]["frames"] == 64
 
 
+def test_recipe_resumed_evaluation_logs_each_step_once(tmp_path):
+    """A resume after PPO's last checkpoint repeats the evaluation: its rows are not doubled."""
+    recipe = _recipe()
+    recipe.run(_compose(tmp_path, "encoder=none", "env.image_size=36"), tmp_path / "run")
+    recipe.run(_compose(tmp_path, "encoder=none", "env.image_size=36", "resume=true"),
+               tmp_path / "run")
+    evals = list((tmp_path / "run" / "csv").rglob("eval/train/*.csv"))
+    assert evals and all(len(p.read_text().splitlines()) == 1 for p in evals)
+    losses = [p for p in (tmp_path / "run" / "csv").rglob("*.csv") if p.name == "loss_critic.csv"]
+    assert losses and all(len(p.read_text().splitlines()) == 2 for p in losses)  # 2 batches
+
+
 def test_recipe_ppo_frames_stage_keeps_the_pixel_ppo_frames(tmp_path):
     """``frames.policy=ppo``: a pixel PPO run's frames become the dataset, and are reused."""
     recipe = _recipe()

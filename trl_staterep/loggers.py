@@ -197,6 +197,26 @@ class RunLogger:
             >>> RunLogger(d, "demo", backends=("csv",)).resume_at(1)
             2
         """
+        return self._drop_rows(lambda key, s: s > step)
+
+    def forget(self, prefix: str, from_step: int) -> int:
+        """Drop the rows of metrics under ``prefix`` (e.g. ``"eval/"``) at ``from_step`` or later.
+
+        For a stage that a resumed run repeats whole at the same step (the final evaluation,
+        after a kill during it): its rows are logged again, so the killed attempt's go.
+        Returns the number of rows dropped.
+
+        Example:
+            >>> import tempfile
+            >>> d = tempfile.mkdtemp()
+            >>> log = RunLogger(d, "demo", backends=("csv",))
+            >>> log.log_scalars({"train/loss": 0.1, "eval/reward": 1.0}, step=5)
+            >>> RunLogger(d, "demo", backends=("csv",)).forget("eval/", 5)
+            1
+        """
+        return self._drop_rows(lambda key, s: key.startswith(prefix) and s >= from_step)
+
+    def _drop_rows(self, drop) -> int:
         csv = self.loggers.get("csv")
         if csv is None:
             return 0
@@ -205,16 +225,18 @@ class RunLogger:
             fd.close()
         exp.files.clear()
         dropped = 0
-        for path in Path(exp.log_dir, "scalars").rglob("*.csv"):
-            lines = path.read_text().splitlines()
-            keep = [ln for ln in lines if ln.strip() and int(ln.split(",", 1)[0]) <= step]
-            if len(keep) != len([ln for ln in lines if ln.strip()]):
-                dropped += len([ln for ln in lines if ln.strip()]) - len(keep)
+        root = Path(exp.log_dir, "scalars")
+        for path in root.rglob("*.csv"):
+            key = path.relative_to(root).with_suffix("").as_posix()
+            lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+            keep = [ln for ln in lines if not drop(key, int(ln.split(",", 1)[0]))]
+            if len(keep) != len(lines):
+                dropped += len(lines) - len(keep)
                 tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
                 tmp.write_text("".join(ln + "\n" for ln in keep))
                 os.replace(tmp, path)
-        for rows in exp.scalars.values():
-            rows[:] = [r for r in rows if r[0] <= step]
+        for key, rows in exp.scalars.items():
+            rows[:] = [r for r in rows if not drop(str(key), r[0])]
         return dropped
 
     @property
