@@ -435,10 +435,13 @@ def test_dataset_memmap_roundtrip(tmp_path):
     td = make_box_stacking_dataset(
         "D_r", n_pairs=9, seed=1, image_size=16, path=out, chunk_size=4, progress=False
     )
-    info = json.loads((out / INFO_FILE).read_text())
-    assert info["complete"] and info["variant"] == "D_r" and info["n_pairs"] == 9
+    on_disk = json.loads((out / INFO_FILE).read_text())  # the one dataset sidecar
+    assert on_disk["format"] == "trl_staterep.dataset" and on_disk["complete"] is True
+    info = on_disk["metadata"]
+    assert info["kind"] == "box_stacking_pairs" and "complete" not in info
+    assert info["variant"] == "D_r" and info["n_pairs"] == 9
     assert info["image_size"] == 16 and info["seed"] == 1 and info["views"]["right"] == 2
-    assert box_stacking_dataset_info(out) == info
+    assert box_stacking_dataset_info(out) == {**info, "complete": True}
     loaded = load_box_stacking_dataset(out)
     from tensordict import MemoryMappedTensor
 

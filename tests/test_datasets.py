@@ -192,7 +192,7 @@ def test_kill_during_the_first_write_resumes_as_empty(tmp_path, state):
     import json
 
     info = json.loads((tmp_path / "dataset.json").read_text())
-    (tmp_path / "dataset.json").write_text(json.dumps({**info, "len": 0}))
+    (tmp_path / "dataset.json").write_text(json.dumps({**info, "len": 0, "complete": False}))
     data_meta = tmp_path / "data" / "meta.json"
     if state == "no_data_meta":
         data_meta.unlink()
@@ -259,7 +259,7 @@ def test_collect_frames_rebuilds_a_corrupt_dataset_with_a_message(tmp_path, caps
             (path / "dataset.json").write_text("")
         else:
             info = json.loads((path / "dataset.json").read_text())
-            info["len"], info["metadata"]["complete"] = 6, False
+            info["len"], info["complete"] = 6, False
             (path / "dataset.json").write_text(json.dumps(info))
             (path / "data" / "meta.json").unlink()
         capsys.readouterr()
@@ -285,7 +285,7 @@ def test_collect_frames_resumes_a_kill_inside_the_first_write(tmp_path):
     path = tmp_path / "killed"
     collect_frames(path, "PointMassPush", 12, **kw)
     info = json.loads((path / "dataset.json").read_text())
-    info["len"], info["metadata"]["episodes"], info["metadata"]["complete"] = 0, 0, False
+    info["len"], info["metadata"]["episodes"], info["complete"] = 0, 0, False
     (path / "dataset.json").write_text(json.dumps(info))
     (path / "data" / "meta.json").write_text("")  # killed while tensordict wrote it
     ds = collect_frames(path, "PointMassPush", 12, **kw)
@@ -300,8 +300,8 @@ def test_half_made_pair_dataset_is_rendered_again(tmp_path, capsys):
     ref = box_stacking_pairs(tmp_path / "ref", "D_f", 4, image_size=16, progress=False)
     path = tmp_path / "p"
     box_stacking_pairs(path, "D_f", 4, image_size=16, progress=False)
-    info = json.loads((path / "box_stacking.json").read_text())
-    (path / "box_stacking.json").write_text(json.dumps({**info, "complete": False}))
+    info = json.loads((path / "dataset.json").read_text())
+    (path / "dataset.json").write_text(json.dumps({**info, "complete": False}))
     (path / "image1.memmap").write_bytes(b"")
     capsys.readouterr()
     td = box_stacking_pairs(path, "D_f", 4, image_size=16, progress=False)
@@ -443,7 +443,7 @@ def test_killed_expert_collection_does_not_load_as_trajectories(tmp_path, monkey
     # A collection that dies after preallocating its files leaves zero-filled rows; loading
     # them must be an error naming the folder, not a dataset of blank trajectories.
     import trl_staterep.data.expert as expert
-    from trl_staterep.data.store import DatasetError
+    from trl_staterep.data.store import DatasetError, read_sidecar
 
     run_episode = expert._run_episode
 
@@ -455,10 +455,10 @@ def test_killed_expert_collection_does_not_load_as_trajectories(tmp_path, monkey
     monkeypatch.setattr(expert, "_run_episode", dies_in_the_pixel_pass)
     with pytest.raises(KeyboardInterrupt):
         expert.collect_expert_trajectories(2, image_size=8, path=tmp_path / "d", progress=False)
-    assert (tmp_path / "d" / expert.INCOMPLETE).exists()
+    assert read_sidecar(tmp_path / "d").complete is False
     with pytest.raises(DatasetError, match=r"did not finish.*Delete the folder"):
         expert.load_expert_trajectories(tmp_path / "d")
     monkeypatch.setattr(expert, "_run_episode", run_episode)
     expert.collect_expert_trajectories(1, image_size=8, path=tmp_path / "ok", progress=False)
-    assert not (tmp_path / "ok" / expert.INCOMPLETE).exists()
+    assert read_sidecar(tmp_path / "ok").complete is True
     assert expert.load_expert_trajectories(tmp_path / "ok")["length"].shape == (1,)

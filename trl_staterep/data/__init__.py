@@ -3,7 +3,8 @@ open-or-build.
 
 - :mod:`~trl_staterep.data.store`: checked reads (a truncated file or a bad sidecar is an
   error naming the file; opening never writes), atomic sidecar writes, :func:`open_or_build`
-  and :func:`dataset_status` (the ``complete`` marker).
+  and :func:`dataset_status`; the one sidecar, ``dataset.json`` (:func:`write_sidecar`: the
+  ``complete`` marker and the generation parameters), for every dataset.
 - :class:`MemmapDataset`: append-only, resumable, read through a ``TensorDictReplayBuffer``.
 - :class:`TrajectoryWindowSampler`: start/goal/intermediate windows for the linearised loss.
 - :func:`collect_frames` / :class:`FrameSink`: frame datasets from random, scripted or expert

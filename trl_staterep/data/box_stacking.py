@@ -33,7 +33,10 @@ key            dtype / shape             meaning
 =============  ========================  ===============================================
 
 On disk a dataset is a tensordict memmap folder (``TensorDict.load_memmap`` opens it)
-plus ``box_stacking.json`` with its metadata. Images are rendered chunk by chunk straight
+plus the one dataset sidecar, ``dataset.json``
+(:func:`~trl_staterep.data.store.write_sidecar`: ``kind`` ``"box_stacking_pairs"``, the
+generation parameters, the ``complete`` marker); pair datasets of older code, with
+``box_stacking.json``, open as they are. Images are rendered chunk by chunk straight
 into the preallocated memory-mapped files, so a dataset never sits in memory.
 
 Command line::
@@ -56,7 +59,15 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from trl_staterep.data.store import load_memmap, open_or_build, read_json, write_json_atomic
+from trl_staterep.data.store import (
+    LEGACY_SIDECARS,
+    SIDECAR,
+    DatasetError,
+    load_memmap,
+    open_or_build,
+    read_sidecar,
+    write_sidecar,
+)
 from trl_staterep.envs.box_render import VIEWS, BoxStackingRenderer, validate_image_size
 from trl_staterep.envs.box_stacking import STATES, apply_move, legal_moves
 from trl_staterep.validation import check_int
@@ -92,9 +103,9 @@ __all__ = [
     "sample_pairs",
 ]
 
-INFO_FILE = "box_stacking.json"
-_FORMAT = "trl_staterep.box_stacking_pairs"
-_VERSION = 1
+INFO_FILE = SIDECAR
+#: The sidecar's ``metadata.kind`` of a pair dataset.
+KIND = "box_stacking_pairs"
 
 # The legal (from_col, to_col) moves of each state, in STATES order.
 _LEGAL = [legal_moves(s) for s in STATES]
@@ -192,7 +203,7 @@ def _prepare_dir(path: Path, overwrite: bool) -> None:
         if not path.is_dir():
             raise ValueError(f"path must be a directory (or not exist yet), got file {str(path)!r}")
         if any(path.iterdir()):
-            ours = (path / INFO_FILE).exists() or (path / "meta.json").exists()
+            ours = any((path / n).exists() for n in (INFO_FILE, *LEGACY_SIDECARS, "meta.json"))
             if not overwrite:
                 raise FileExistsError(
                     f"path {str(path)!r} is not empty; pass overwrite=True (--overwrite) to "
@@ -208,7 +219,7 @@ def _prepare_dir(path: Path, overwrite: bool) -> None:
 
 
 def _write_info(path: Path, info: dict) -> None:
-    write_json_atomic(path / INFO_FILE, info)
+    write_sidecar(path, complete=info["complete"], metadata=info)
 
 
 def make_box_stacking_dataset(
@@ -264,8 +275,7 @@ def make_box_stacking_dataset(
     pairs = sample_pairs(variant, n_pairs, n_action_pairs, pair_rng)
 
     info = {
-        "format": _FORMAT,
-        "version": _VERSION,
+        "kind": KIND,
         "variant": variant,
         "split": split,
         "seed": seed,
@@ -351,19 +361,29 @@ def make_box_stacking_holdout(
 
 
 def box_stacking_dataset_info(path: str | os.PathLike) -> dict[str, Any]:
-    """The metadata written beside a dataset (variant, split, seed, image size, sizes...)."""
-    file = Path(path) / INFO_FILE
-    if not file.exists():
+    """The metadata written beside a dataset (variant, split, seed, image size, sizes...),
+    with its ``complete`` marker; a pair dataset of older code (``box_stacking.json``) too.
+
+    Example:
+        >>> import tempfile
+        >>> d = tempfile.mkdtemp()
+        >>> _ = make_box_stacking_dataset("D_f", 2, image_size=16, path=d, progress=False,
+        ...                               overwrite=True)
+        >>> info = box_stacking_dataset_info(d)
+        >>> info["kind"], info["variant"], info["complete"]
+        ('box_stacking_pairs', 'D_f', True)
+    """
+    sidecar = read_sidecar(path)
+    if sidecar is None:
         raise FileNotFoundError(
             f"no box stacking dataset at {str(path)!r} (expected {INFO_FILE} there)"
         )
-    info = read_json(file, owner="box stacking dataset")
-    if not isinstance(info, dict) or info.get("format") != _FORMAT:
-        raise ValueError(
-            f"{str(file)!r} is not a box stacking dataset (format "
-            f"{info.get('format') if isinstance(info, dict) else info!r})"
+    if sidecar.metadata.get("kind") != KIND:
+        raise DatasetError(
+            f"{str(Path(path) / INFO_FILE)!r} is not a box stacking dataset (kind "
+            f"{sidecar.metadata.get('kind')!r}, expected {KIND!r})"
         )
-    return info
+    return {**sidecar.metadata, "complete": sidecar.complete}
 
 
 def load_box_stacking_dataset(path: str | os.PathLike) -> TensorDict:

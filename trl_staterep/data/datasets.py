@@ -1,8 +1,9 @@
 """On-disk datasets: append-only memmap TensorDicts read through TorchRL replay buffers.
 
 Frames, expert trajectories and weak-supervision pairs all live in one format: a
-tensordict memmap folder (``TensorDict.memmap_``) plus a small ``dataset.json`` holding the
-number of valid rows. Rows are written in place, so a 100k-frame dataset never sits in
+tensordict memmap folder (``TensorDict.memmap_``) plus the one sidecar, ``dataset.json``
+(:func:`~trl_staterep.data.store.write_sidecar`), holding the number of valid rows and the
+completeness marker. Rows are written in place, so a 100k-frame dataset never sits in
 memory, and a killed collection resumes from the last flushed row.
 """
 
@@ -16,9 +17,15 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from trl_staterep.data.store import DatasetError, load_memmap, read_json, write_json_atomic
+from trl_staterep.data.store import (
+    SIDECAR,
+    DatasetError,
+    load_memmap,
+    read_sidecar,
+    write_sidecar,
+)
 
-_META = "dataset.json"
+_META = SIDECAR
 _DATA = "data"
 
 
@@ -30,8 +37,12 @@ class MemmapDataset:
     ``TensorDictReplayBuffer`` over a ``TensorStorage`` whose tensors stay memory-mapped, so
     sampling reads only the sampled rows.
 
-    A folder written by ``TensorDict.memmap_`` without ``dataset.json`` (e.g. a pair
-    dataset) opens too, with every row valid.
+    A folder written by ``TensorDict.memmap_`` without ``dataset.json``, or whose sidecar
+    counts no rows (a pair or trajectory dataset), opens too, with every row valid.
+
+    ``metadata["complete"]`` is the completeness marker (the sidecar's ``complete``): set
+    it before a write; unset, a dataset is complete when full. A complete dataset opens
+    with ``metadata["complete"] = True``.
 
     Opening never writes. A ``.memmap`` file whose size differs from what ``meta.json``
     says, a ``dataset.json`` that is not readable or claims more rows than the data holds,
@@ -66,8 +77,9 @@ class MemmapDataset:
         self._len = 0
         self.metadata: dict[str, Any] = dict(metadata or {})
         meta_file = self.path / _META
-        if meta_file.exists():
-            self._open(meta_file)
+        sidecar = read_sidecar(self.path) if meta_file.exists() else None
+        if sidecar is not None and "len" in sidecar.extra:
+            self._open(meta_file, sidecar)
         elif (self.path / "meta.json").exists():
             # A plain tensordict memmap folder: every row is valid, read-only use.
             self._data = load_memmap(self.path)
@@ -82,14 +94,9 @@ class MemmapDataset:
             self.path.mkdir(parents=True, exist_ok=True)
             self._flush()
 
-    def _open(self, meta_file: Path) -> None:
-        info = read_json(meta_file, owner="MemmapDataset")
-        ok = (
-            isinstance(info, dict)
-            and all(type(info.get(k)) is int for k in ("len", "max_size"))
-            and info["len"] >= 0
-            and isinstance(info.get("metadata", {}), dict)
-        )
+    def _open(self, meta_file: Path, sidecar) -> None:
+        info = {**sidecar.extra, "metadata": sidecar.metadata}
+        ok = all(type(info.get(k)) is int for k in ("len", "max_size")) and info["len"] >= 0
         if not ok:
             raise DatasetError(
                 f"MemmapDataset: {str(meta_file)!r} must hold ints 'len' <= 'max_size' and a "
@@ -102,7 +109,8 @@ class MemmapDataset:
             )
         self._len = info["len"]
         self.max_size = info["max_size"]
-        self.metadata = {**info.get("metadata", {}), **self.metadata}
+        marker = {"complete": True} if sidecar.complete else {}
+        self.metadata = {**info["metadata"], **marker, **self.metadata}
         data_dir = self.path / _DATA
         try:
             self._data = load_memmap(data_dir) if data_dir.exists() else None
@@ -148,10 +156,14 @@ class MemmapDataset:
         return self._data[: self._len]
 
     def flush(self) -> None:
-        """Write the row count and :attr:`metadata` (atomically) to ``dataset.json``."""
-        write_json_atomic(
-            self.path / _META,
-            {"len": self._len, "max_size": self.max_size, "metadata": self.metadata},
+        """Write the row count, :attr:`metadata` and the marker (atomically) to ``dataset.json``."""
+        complete = self.metadata.get("complete", self._len == self.max_size)
+        write_sidecar(
+            self.path,
+            complete=bool(complete),
+            metadata=self.metadata,
+            len=self._len,
+            max_size=self.max_size,
         )
 
     _flush = flush  # the name older callers used

@@ -41,7 +41,13 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from trl_staterep.data.store import DatasetError, load_memmap, open_or_build, write_json_atomic
+from trl_staterep.data.store import (
+    DatasetError,
+    load_memmap,
+    open_or_build,
+    read_sidecar,
+    write_sidecar,
+)
 from trl_staterep.envs.point_mass import (
     BLOCK_HALF_EXTENT,
     MASS_RADIUS,
@@ -59,11 +65,11 @@ __all__ = [
     "trajectory_frames",
 ]
 
-#: The sidecar written as a generated trajectory dataset is renamed into place.
-MARKER = "trl_staterep_dataset.json"
-#: Present while :func:`collect_expert_trajectories` writes into ``path``: the preallocated
-#: (zero-filled) files of a killed collection must not load as trajectories.
-INCOMPLETE = ".incomplete"
+#: The sidecar's ``metadata.kind`` of an expert trajectory dataset. The sidecar
+#: (:func:`~trl_staterep.data.store.write_sidecar`) says ``complete: false`` while
+#: :func:`collect_expert_trajectories` writes into ``path``: the preallocated (zero-filled)
+#: files of a killed collection must not load as trajectories.
+KIND = "trajectories"
 
 #: Per-frame keys of an expert dataset (shape ``[n, T, ...]``).
 FRAME_KEYS = (
@@ -359,7 +365,15 @@ def collect_expert_trajectories(
             batch_size=[n],
         )
         path.mkdir(parents=True, exist_ok=True)
-        (path / INCOMPLETE).write_text("collect_expert_trajectories has not finished\n")
+        params = {
+            "kind": KIND,
+            "n_trajectories": n,
+            "image_size": int(image_size),
+            "seed": int(seed),
+            "max_steps": max_steps,
+            "only_successful": bool(only_successful),
+        }
+        write_sidecar(path, complete=False, metadata=params)
         td = template.memmap_like(prefix=str(path))
 
     # Pass 2: replay the kept seeds with rendering and write them episode by episode.
@@ -387,7 +401,7 @@ def collect_expert_trajectories(
         td["seed"][i] = ep_seed
     env.close()
     if path is not None:
-        (path / INCOMPLETE).unlink()
+        write_sidecar(path, complete=True, metadata=params)
     return td
 
 
@@ -412,11 +426,12 @@ def load_expert_trajectories(path: str | Path) -> TensorDict:
         raise FileNotFoundError(
             f"load_expert_trajectories: {str(path)!r} holds no memmap TensorDict (no meta.json)"
         )
-    if (path / INCOMPLETE).exists():
+    sidecar = read_sidecar(path)  # None: made elsewhere, without our sidecar
+    if sidecar is not None and not sidecar.complete:
         raise DatasetError(
             f"load_expert_trajectories: {str(path)!r} is a collection that did not finish (its "
-            f"{INCOMPLETE!r} marker is there: killed while collecting?); its unwritten rows are "
-            "zeros. Delete the folder and collect again."
+            "sidecar says it is not complete: killed while collecting?); its unwritten rows "
+            "are zeros. Delete the folder and collect again."
         )
     td = load_memmap(path)
     missing = {"observation", "pixels", "action", "mask", "length"} - set(td.keys())
@@ -507,8 +522,7 @@ def point_mass_trajectories(
             path=folder,
             max_steps=params["max_steps"],
             progress=progress,
-        )
-        write_json_atomic(folder / MARKER, params)
+        )  # writes the sidecar, with these parameters, once complete
 
     def found_params(folder: Path, recorded: dict[str, Any]) -> dict[str, Any]:
         if recorded:

@@ -27,7 +27,7 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 from trl_staterep.data.datasets import MemmapDataset
-from trl_staterep.data.store import DatasetError, dataset_status, open_or_build
+from trl_staterep.data.store import SIDECAR, DatasetError, dataset_status, open_or_build
 from trl_staterep.validation import check_int
 
 __all__ = ["FrameSink", "collect_frames", "open_complete_dataset"]
@@ -147,7 +147,7 @@ def collect_frames(
     kwargs = dict(env_kwargs or {})
 
     def build(folder: Path) -> None:
-        if (folder / "dataset.json").exists():
+        if (folder / SIDECAR).exists():
             ds = MemmapDataset(folder)  # a killed collection: continue after its last episode
         else:
             ds = MemmapDataset(folder, max_size=n_frames, metadata={**params, "episodes": 0})
@@ -280,7 +280,7 @@ class FrameSink:
         meta = {"kind": "frames", "policy": "ppo", **dict(metadata or {})}
 
         def build(folder: Path) -> None:
-            if not (folder / "dataset.json").exists():
+            if not (folder / SIDECAR).exists():
                 MemmapDataset(folder, max_size=max_frames, metadata={**meta, "complete": False})
 
         self.dataset = open_or_build(

@@ -1,12 +1,22 @@
 """Everything that touches a dataset folder: checked reads, atomic writes, one open-or-build.
 
-Every dataset on disk is a tensordict memmap folder (``TensorDict.memmap_``: one ``meta.json``
-with the shapes and dtypes, one ``<key>.memmap`` file per entry) plus a JSON sidecar of ours
-that carries ``"complete"``, the one completeness marker (``dataset.json`` of a
-:class:`~trl_staterep.data.MemmapDataset`, ``box_stacking.json`` of a pair dataset, and
-``trl_staterep_dataset.json`` of a trajectory dataset, written as its folder is renamed into
-place). :func:`dataset_status` reads it; :func:`open_or_build` is the one "open it if
-complete, else resume or build it" used by every collector.
+Every dataset on disk (frames, PPO frames of a :class:`~trl_staterep.data.FrameSink`, expert
+trajectories, box-stacking pairs) is a tensordict memmap folder (``TensorDict.memmap_``: one
+``meta.json`` with the shapes and dtypes, one ``<key>.memmap`` file per entry) plus one
+sidecar of ours, ``dataset.json``, in one format that only this module writes
+(:func:`write_sidecar`) and reads (:func:`read_sidecar`)::
+
+    {"format": "trl_staterep.dataset", "version": 1,
+     "complete": true,            # the one completeness marker
+     "metadata": {"kind": "frames", ...},   # generation parameters and facts
+     "len": 100, "max_size": 100}           # append-only datasets only (MemmapDataset)
+
+:func:`dataset_status` reads it; :func:`open_or_build` is the one "open it if complete, else
+resume or build it" used by every collector. Folders written before this format (a
+``dataset.json`` without ``"format"``, ``box_stacking.json``, ``trl_staterep_dataset.json``
+with an ``.incomplete`` file while collecting) are read as they are: opening never writes.
+``python -m trl_staterep.data.store PATH...`` rewrites such a folder's sidecar into the
+current format (:func:`upgrade_sidecar`).
 
 Reads never write: :func:`load_memmap` checks every file's size against ``meta.json``
 before mapping it (``torch.from_file`` would otherwise silently grow a truncated file back
@@ -17,13 +27,15 @@ file, not a raw ``JSONDecodeError``. Every sidecar write is atomic (temporary fi
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
 import shutil
 import sys
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -31,17 +43,28 @@ import torch
 from tensordict import TensorDict
 
 __all__ = [
+    "SIDECAR",
     "DatasetError",
+    "Sidecar",
     "check_params",
     "dataset_status",
     "load_memmap",
     "open_or_build",
     "read_json",
+    "read_sidecar",
+    "upgrade_sidecar",
     "write_json_atomic",
+    "write_sidecar",
 ]
 
-#: Sidecars that mark a folder as one of our datasets, with where they keep ``complete``.
-SIDECARS = ("dataset.json", "box_stacking.json", "trl_staterep_dataset.json")
+#: The one sidecar of every dataset folder.
+SIDECAR = "dataset.json"
+FORMAT = "trl_staterep.dataset"
+VERSION = 1
+#: Sidecar names of older code, read (never written): pair and trajectory datasets.
+LEGACY_SIDECARS = ("box_stacking.json", "trl_staterep_dataset.json")
+#: Beside a legacy trajectory dataset while it was being collected.
+LEGACY_INCOMPLETE = ".incomplete"
 _TD_META = "meta.json"
 
 T = TypeVar("T")
@@ -165,13 +188,124 @@ def check_params(path: str | os.PathLike, found: Mapping[str, Any], wanted: Mapp
         )
 
 
+@dataclass
+class Sidecar:
+    """What a dataset folder's sidecar says (see the module docstring for the file).
+
+    Attributes:
+        complete: the completeness marker.
+        metadata: generation parameters and facts (``kind`` among them).
+        extra: the format's other entries (``len`` and ``max_size`` of an append-only
+            dataset).
+        legacy: the file name of an older format it was read from, ``None`` if current.
+    """
+
+    complete: bool
+    metadata: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+    legacy: str | None = None
+
+
+def write_sidecar(
+    folder: str | os.PathLike, *, complete: bool, metadata: Mapping[str, Any], **extra: Any
+) -> None:
+    """Write ``folder/dataset.json`` (atomically) in the one sidecar format.
+
+    Args:
+        folder: the dataset folder.
+        complete: whether the dataset is complete.
+        metadata: JSON-serialisable generation parameters and facts (``complete`` is not
+            one of them: it is the marker).
+        **extra: the format's other entries (``len``, ``max_size``).
+
+    Example:
+        >>> import tempfile
+        >>> d = tempfile.mkdtemp()
+        >>> write_sidecar(d, complete=False, metadata={"kind": "frames"}, len=0, max_size=4)
+        >>> s = read_sidecar(d)
+        >>> s.complete, s.metadata, s.extra
+        (False, {'kind': 'frames'}, {'len': 0, 'max_size': 4})
+    """
+    bad = {"format", "version", "complete", "metadata"} & set(extra)
+    if bad:
+        raise ValueError(f"write_sidecar: {sorted(bad)} are the format's own keys, not extras")
+    meta = {k: v for k, v in metadata.items() if k != "complete"}
+    payload = {"format": FORMAT, "version": VERSION, "complete": bool(complete)}
+    write_json_atomic(Path(folder) / SIDECAR, {**payload, "metadata": meta, **extra})
+
+
+def _as_dict(info: Any, file: Path) -> dict[str, Any]:
+    if not isinstance(info, dict):
+        raise DatasetError(f"dataset: {str(file)!r} holds {info!r}, not a JSON object")
+    return info
+
+
+def read_sidecar(folder: str | os.PathLike) -> Sidecar | None:
+    """The sidecar of ``folder``, in the current format or an older one; ``None`` if none.
+
+    Never writes. Older formats: a ``dataset.json`` without ``"format"`` (complete if its
+    ``metadata.complete`` says so, or, without it, if ``len == max_size``), a pair dataset's
+    ``box_stacking.json`` (``complete`` among its entries) and a trajectory dataset's
+    ``trl_staterep_dataset.json`` (written once complete; an ``.incomplete`` file beside it,
+    or beside a ``meta.json`` with no sidecar, marks a collection that did not finish).
+
+    Raises:
+        DatasetError: a sidecar that is empty, not JSON, or of an unknown format or version
+            (naming the file).
+
+    Example:
+        >>> import tempfile
+        >>> read_sidecar(tempfile.mkdtemp()) is None
+        True
+    """
+    p = Path(folder)
+    file = p / SIDECAR
+    if file.exists():
+        info = _as_dict(read_json(file), file)
+        if "format" not in info:  # MemmapDataset before the one format
+            meta = info.get("metadata", {})
+            meta = dict(meta) if isinstance(meta, dict) else {}
+            flag = meta.pop("complete", None)
+            complete = bool(flag) if flag is not None else info.get("len") == info.get("max_size")
+            extra = {k: v for k, v in info.items() if k != "metadata"}
+            return Sidecar(complete, meta, extra, legacy=SIDECAR)
+        if info["format"] != FORMAT or info.get("version") != VERSION:
+            raise DatasetError(
+                f"dataset: {str(file)!r} is format {info['format']!r} version "
+                f"{info.get('version')!r}; this code reads {FORMAT!r} version {VERSION}"
+            )
+        meta = info.get("metadata", {})
+        if not isinstance(meta, dict) or not isinstance(info.get("complete"), bool):
+            raise DatasetError(
+                f"dataset: {str(file)!r} must hold a bool 'complete' and a 'metadata' object"
+            )
+        extra = {
+            k: v for k, v in info.items() if k not in ("format", "version", "complete", "metadata")
+        }
+        return Sidecar(info["complete"], dict(meta), extra)
+    killed = (p / LEGACY_INCOMPLETE).exists()
+    for name in LEGACY_SIDECARS:
+        file = p / name
+        if file.exists():
+            info = dict(_as_dict(read_json(file), file))
+            flag = info.pop("complete", None)
+            if name == "box_stacking.json":
+                info.pop("format", None), info.pop("version", None)
+                info["kind"] = "box_stacking_pairs"
+            complete = (bool(flag) if flag is not None else True) and not killed
+            return Sidecar(complete, info, legacy=name)
+    if killed:
+        return Sidecar(False, legacy=LEGACY_INCOMPLETE)
+    return None
+
+
 def dataset_status(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
     """``(status, params)`` of a dataset folder, reading its sidecar and nothing else.
 
     ``status`` is ``"missing"`` (no folder, or a folder with none of our files),
     ``"complete"``, ``"partial"`` (a collection to resume or rebuild) or ``"corrupt"`` (a
-    sidecar that is not readable JSON, e.g. from a kill in a non-atomic write of older
-    code). ``params`` are the generation parameters the sidecar records (``{}`` if none).
+    sidecar that is not readable, e.g. from a kill in a non-atomic write of older code).
+    ``params`` are the generation parameters the sidecar records (``{}`` if none).
 
     Example:
         >>> import tempfile
@@ -179,32 +313,59 @@ def dataset_status(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
         ('missing', {})
     """
     p = Path(path)
-    for name in SIDECARS:
-        file = p / name
-        if not file.exists():
-            continue
-        try:
-            info = read_json(file)
-        except DatasetError:
-            return "corrupt", {}
-        if not isinstance(info, dict):
-            return "corrupt", {}
-        if name == "dataset.json":
-            params = info.get("metadata", {})
-            params = params if isinstance(params, dict) else {}
-            complete = bool(params.get("complete")) or (
-                "complete" not in params and info.get("len") == info.get("max_size")
-            )
-        elif name == "box_stacking.json":
-            params, complete = info, bool(info.get("complete"))
-        else:  # written just before the atomic rename into place
-            params, complete = info, bool(info.get("complete", True))
-        return ("complete" if complete else "partial"), params
+    try:
+        sidecar = read_sidecar(p)
+    except DatasetError:
+        return "corrupt", {}
+    if sidecar is not None:
+        return ("complete" if sidecar.complete else "partial"), sidecar.metadata
     if (p / _TD_META).exists():
         return "complete", {}  # a plain tensordict memmap folder (made elsewhere)
     if p.is_dir() and (p / "data").exists():
         return "partial", {}  # a kill before the first sidecar write
     return "missing", {}
+
+
+def upgrade_sidecar(path: str | os.PathLike) -> bool:
+    """Rewrite an older sidecar of ``path`` in the current format; ``True`` if it did.
+
+    The data files are not touched. The older file is removed after the new one is in
+    place (a kill in between leaves both; the new one is read first).
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> write_json_atomic(d / "trl_staterep_dataset.json", {"kind": "trajectories"})
+        >>> upgrade_sidecar(d), read_sidecar(d).legacy, (d / "trl_staterep_dataset.json").exists()
+        (True, None, False)
+    """
+    p = Path(path)
+    sidecar = read_sidecar(p)
+    if sidecar is None:
+        raise DatasetError(f"upgrade_sidecar: {str(p)!r} holds no dataset sidecar")
+    if sidecar.legacy is None:
+        return False
+    write_sidecar(p, complete=sidecar.complete, metadata=sidecar.metadata, **sidecar.extra)
+    for name in (*LEGACY_SIDECARS, LEGACY_INCOMPLETE):
+        if (p / name).exists():
+            (p / name).unlink()
+    return True
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m trl_staterep.data.store PATH...``: upgrade older sidecars in place."""
+    parser = argparse.ArgumentParser(
+        prog="python -m trl_staterep.data.store",
+        description="Rewrite the sidecar of dataset folders written by older code "
+        "(box_stacking.json, trl_staterep_dataset.json, dataset.json without 'format') as "
+        "the one dataset.json format. The data files are not touched.",
+    )
+    parser.add_argument("paths", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    for path in args.paths:
+        done = upgrade_sidecar(path)
+        print(f"{path}: {'upgraded' if done else 'already current'}")
+    return 0
 
 
 def fresh_tmp(path: Path) -> Path:
@@ -258,7 +419,7 @@ def open_or_build(
         >>> d = Path(tempfile.mkdtemp()) / "ds"
         >>> def build(p):
         ...     TensorDict({"x": torch.arange(3)}, [3]).memmap_(p)
-        ...     write_json_atomic(p / "trl_staterep_dataset.json", {"n": 3})
+        ...     write_sidecar(p, complete=True, metadata={"n": 3})
         >>> open_or_build(d, {"n": 3}, build=build, load=load_memmap)["x"].tolist()
         [0, 1, 2]
         >>> open_or_build(d, {"n": 4}, build=build, load=load_memmap)
@@ -301,3 +462,7 @@ def open_or_build(
         path.rmdir()  # an empty folder made for the dataset
     os.replace(tmp, path)
     return load(path)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
