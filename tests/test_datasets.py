@@ -378,7 +378,7 @@ def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
         if len(seen) == 3:
             raise _Killed
 
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     with pytest.raises(_Killed):
         train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir,
                   on_batch=killed_after_third_flush, progress=False)
@@ -392,7 +392,7 @@ def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
         resumed(batch)
         again.append(batch["pixels"].reshape(-1, 16, 16, 3).clone())
 
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir, resume=True,
               on_batch=record, progress=False)
     ds = resumed.finish()

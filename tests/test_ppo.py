@@ -72,11 +72,11 @@ def collected_batch(models, env, n: int = 32):
 
 
 # ------------------------------------------------------------------------------- models
-@pytest.mark.parametrize("arch", ["cnn", "mlp_pixels", "latent", "finetune"])
+@pytest.mark.parametrize("arch", ["cnn", "mlp", "frozen", "finetune"])
 def test_models_output_shapes_and_bounds(arch):
     env = env_fn()
     kwargs = {}
-    if arch == "latent":
+    if arch == "frozen":
         env = TransformedEnv(env, EncoderTransform(tiny_encoder()))
     elif arch == "finetune":
         kwargs["encoder"] = tiny_encoder()
@@ -112,7 +112,7 @@ def test_mlp_pixels_scaling_flag():
     env = env_fn()
     frame = env.reset()
     for scale, top in ((True, 1.0), (False, 255.0)):
-        m = make_ppo_models(env, "mlp_pixels", scale_pixels=scale)
+        m = make_ppo_models(env, "mlp", scale_pixels=scale)
         flat = m.critic.module[0](frame["pixels"])
         assert float(flat.max()) <= top and float(flat.max()) > top / 10
 
@@ -126,12 +126,30 @@ def test_models_bad_input():
     with pytest.raises(ValueError, match="only used with architecture='finetune'"):
         make_ppo_models(env, "cnn", encoder=tiny_encoder())
     with pytest.raises(KeyError, match="latent"):
-        make_ppo_models(env, "latent")
+        make_ppo_models(env, "frozen")
     with pytest.raises(ValueError, match="too small"):
         make_ppo_models(env, "cnn")  # NatureCNN's default kernels need >= 36 px
     with pytest.raises(ValueError, match="activation"):
-        make_ppo_models(env, "mlp_pixels", activation="sigmoid")
+        make_ppo_models(env, "mlp", activation="sigmoid")
     assert NatureCNN((3, 36, 36))(torch.rand(2, 3, 36, 36)).shape == (2, 512)
+
+
+@pytest.mark.parametrize("old, new", [("mlp_pixels", "mlp"), ("latent", "frozen")])
+def test_old_architecture_spellings_warn_and_build_the_same_models(old, new):
+    """One vocabulary: the older names still work, with a DeprecationWarning, and build the
+    same modules (same parameter names and, from one seed, the same weights)."""
+    env = env_fn()
+    if new == "frozen":
+        env = TransformedEnv(env, EncoderTransform(tiny_encoder()))
+    torch.manual_seed(0)
+    ref = make_ppo_models(env, new)
+    torch.manual_seed(0)
+    with pytest.warns(DeprecationWarning, match=f"{old!r} is now spelled {new!r}"):
+        m = make_ppo_models(env, old)
+    assert m.architecture == ref.architecture == new
+    for a, b in ((m.actor, ref.actor), (m.critic, ref.critic)):
+        sa, sb = a.state_dict(), b.state_dict()
+        assert list(sa) == list(sb) and all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
 # ------------------------------------------------------------------------------- config
@@ -154,7 +172,7 @@ def test_ppo_config_defaults_and_validation():
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
 def test_ray_backend_without_ray_is_a_clear_error():
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     with pytest.raises(ImportError, match="needs the ray package"):
         train_ppo(env_fn, m.actor, m.critic, {**TINY, "backend": "ray", "num_collectors": 2},
                   progress=False)
@@ -244,7 +262,7 @@ def test_same_seed_gives_bit_identical_runs_with_collector_processes():
 
 
 def test_lr_and_clip_annealing():
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     log = ListLogger()
     train_ppo(env_fn, m.actor, m.critic, {**TINY, "anneal_lr": True, "anneal_clip_epsilon": True},
               log, progress=False)
@@ -257,7 +275,7 @@ def test_lr_and_clip_annealing():
 
 def _check_batches_come_from_current_weights(backend: str):
     """Every batch's stored log-probs are the learner's current policy: weights were synced."""
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     before = params(m.actor)
     gaps: list[float] = []
 
@@ -466,7 +484,7 @@ class CountingAux(nn.Module):
 def test_gae_matches_the_per_step_recursion():
     """The vectorised GAE train_ppo uses gives the textbook recursion's answer."""
     env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
-    m = make_ppo_models(env, "latent")
+    m = make_ppo_models(env, "frozen")
     td, _ = collected_batch(m, env, n=48)  # 16-step episodes: several dones in the batch
     assert td["next", "done"].sum() >= 2
     with torch.no_grad():
@@ -514,7 +532,7 @@ def test_updates_keep_only_the_keys_the_losses_read():
     from trl_staterep.rl.update import update_keys as _update_keys
 
     env = TransformedEnv(env_fn(), EncoderTransform(tiny_encoder(), in_keys=["pixels"]))
-    m = make_ppo_models(env, "latent")
+    m = make_ppo_models(env, "frozen")
     loss, gae = make_ppo_loss(m.actor, m.critic, PPOConfig())
     keys = _update_keys(loss, gae, None)
     assert "latent" in keys and ("next", "latent") in keys and "action_log_prob" in keys
@@ -528,7 +546,7 @@ def test_updates_keep_only_the_keys_the_losses_read():
 
 
 def test_aux_loss_hook_is_applied_on_each_minibatch():
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     aux = CountingAux()
     log = ListLogger()
     res = train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 2.0, "encoder_lr": 0.05},
@@ -540,7 +558,7 @@ def test_aux_loss_hook_is_applied_on_each_minibatch():
 
 
 def test_nan_loss_raises_naming_step_and_checkpoint(tmp_path):
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
 
     class NaNAux(CountingAux):
         def forward(self, batch):
@@ -560,13 +578,13 @@ def test_nan_loss_raises_naming_step_and_checkpoint(tmp_path):
 
 
 def test_resume_continues_frame_count_and_weights(tmp_path):
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     first = train_ppo(env_fn, m.actor, m.critic, TINY, checkpoint_dir=tmp_path, progress=False)
     assert first.frames == 64
     with pytest.raises(FileExistsError, match="resume=True"):
         train_ppo(env_fn, m.actor, m.critic, TINY, checkpoint_dir=tmp_path, progress=False)
     saved = {k: v.clone() for k, v in m.actor.state_dict().items()}
-    fresh = make_ppo_models(env_fn(), "mlp_pixels")
+    fresh = make_ppo_models(env_fn(), "mlp")
     log = ListLogger()
     # Zero epochs beyond the checkpoint: the resumed run only loads.
     done = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
@@ -586,7 +604,7 @@ def test_resume_continues_frame_count_and_weights(tmp_path):
 
 
 def test_frame_sink_collects_ppo_frames(tmp_path):
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     sink = FrameSink(tmp_path / "frames", max_frames=50)
     train_ppo(env_fn, m.actor, m.critic, TINY, on_batch=sink, progress=False)
     ds = sink.dataset
@@ -650,7 +668,7 @@ def test_evaluate_policy_returns_ci_containing_mean(tmp_path):
     again = evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=6, seed=3,
                             success_threshold=None)
     assert again.success_rate is None
-    m = make_ppo_models(env, "mlp_pixels")
+    m = make_ppo_models(env, "mlp")
 
     class ImageLog:
         images = {}
@@ -922,7 +940,7 @@ def test_resume_reads_a_version_1_checkpoint(tmp_path):
     """The first PPO format (everything at the top level, a bare torch RNG state) still loads."""
     from trl_staterep.rl.update import PPOUpdate
 
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     upd = PPOUpdate(m.actor, m.critic, PPOConfig(**TINY))
     with torch.no_grad():
         for p in m.actor.parameters():
@@ -938,7 +956,7 @@ def test_resume_reads_a_version_1_checkpoint(tmp_path):
     torch.save(old, tmp_path / "ppo_last.pt")
     state = load_ppo_checkpoint(tmp_path / "ppo_last.pt")
     assert (state["frames"], state["counters"]["updates"], state["version"]) == (32, 4, 1)
-    fresh = make_ppo_models(env_fn(), "mlp_pixels")
+    fresh = make_ppo_models(env_fn(), "mlp")
     log = ListLogger()
     res = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
                     resume=True, progress=False)
@@ -997,7 +1015,7 @@ def test_resume_after_a_kill_logs_each_step_once_and_removes_orphaned_tmp(tmp_pa
     from trl_staterep.loggers import RunLogger
 
     cfg = {**TINY, "total_frames": 128, "checkpoint_every": 2}
-    m = make_ppo_models(env_fn(), "mlp_pixels")
+    m = make_ppo_models(env_fn(), "mlp")
     calls = []
 
     def kill_at_batch_4(batch):

@@ -194,3 +194,31 @@ def test_train_encoder_types_are_checked_by_hydra():
     with pytest.raises(ConfigCompositionException, match="epochs"):
         _compose_te("train.epochs=many")
     assert _compose_te("model=vae_a", "data=box_stacking").train.schedule_unit == "epoch"
+
+
+# ------------------------------------------------------------------------ one vocabulary
+@pytest.mark.parametrize(
+    "overrides, policy",
+    [
+        (["encoder=none"], "cnn"),
+        (["encoder=none", "encoder.pixel_policy=mlp"], "mlp"),
+        (["encoder=frozen"], "frozen"),
+        (["encoder=finetune"], "finetune"),
+    ],
+)
+def test_encoder_modes_and_policy_architectures_share_one_vocabulary(overrides, policy):
+    from trl_staterep.configs import ENCODER_MODES, PIXEL_POLICIES, policy_architecture
+    from trl_staterep.rl.models import ARCHITECTURES
+
+    cfg = _compose(*overrides)
+    assert policy_architecture(cfg.encoder) == policy
+    # The architecture word is the mode's own name, or (encoder=none) its pixel_policy.
+    assert policy in (cfg.encoder.mode, cfg.encoder.get("pixel_policy"))
+    assert set(ARCHITECTURES) == (set(ENCODER_MODES) - {"none"}) | set(PIXEL_POLICIES)
+
+
+def test_policy_architecture_rejects_an_unknown_pixel_policy():
+    from trl_staterep.configs import policy_architecture
+
+    with pytest.raises(ValueError, match=r"encoder.pixel_policy must be one of \('cnn', 'mlp'\)"):
+        policy_architecture(OmegaConf.structured(NoEncoder(pixel_policy="frozen")))

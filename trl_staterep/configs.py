@@ -20,9 +20,11 @@ Range checks that types cannot express (``ppo.total_frames=0``) are done by
   Each loss family names its schema where it registers itself
   (:func:`~trl_staterep.objectives.registry.register_loss_family`); ``register_configs``
   stores ``schema_<loss>`` for every registered family that has one.
-- The encoder modes and the policy architectures share one vocabulary: a mode (plus, for
-  ``none``, its ``pixel_policy``) names one architecture of
-  :func:`~trl_staterep.rl.models.make_ppo_models` (:func:`policy_architecture`).
+- The encoder modes and the policy architectures share one vocabulary: ``encoder=none`` with
+  ``encoder.pixel_policy`` ``cnn`` or ``mlp``, ``encoder=frozen``, ``encoder=finetune``; the
+  policy word (``cnn``, ``mlp``, ``frozen``, ``finetune``) is the
+  :func:`~trl_staterep.rl.models.make_ppo_models` architecture (:func:`policy_architecture`),
+  the same in the yaml, the CLI, ``summary.json`` and the PPO checkpoint.
 
 Example:
     >>> from omegaconf import OmegaConf
@@ -30,7 +32,7 @@ Example:
     >>> sorted(node)  # the finetune mode's keys, and only them
     ['aux_weight', 'checkpoint', 'critic_detach', 'freeze_batchnorm', 'keep_pixels', 'lr', 'mode']
     >>> policy_architecture(OmegaConf.structured(NoEncoder(pixel_policy="mlp")))
-    'mlp_pixels'
+    'mlp'
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from typing import Any
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from trl_staterep.rl.envs import PPOEnvFactory
+from trl_staterep.rl.models import ARCHITECTURES, canonical_architecture
 from trl_staterep.rl.ppo import PPOConfig
 from trl_staterep.validation import check_bool, check_choice, check_int, check_number
 
@@ -77,10 +80,12 @@ __all__ = [
     "register_configs",
 ]
 
+# One vocabulary (rl/models.py:ARCHITECTURES): encoder=none runs a pixel policy, cnn or mlp;
+# the other modes run the architecture of their name.
 ENCODER_MODES = ("none", "frozen", "finetune")
-# encoder.mode=none: pixel_policy -> make_ppo_models' architecture; the other modes name theirs.
-PIXEL_POLICIES = {"cnn": "cnn", "mlp": "mlp_pixels"}
-_MODE_ARCHITECTURES = {"frozen": "latent", "finetune": "finetune"}
+PIXEL_POLICIES = tuple(a for a in ARCHITECTURES if a not in ENCODER_MODES)
+if set(ENCODER_MODES) - {"none"} | set(PIXEL_POLICIES) != set(ARCHITECTURES):
+    raise ImportError("configs.ENCODER_MODES and rl.models.ARCHITECTURES no longer match")
 FRAME_POLICIES = ("random", "scripted", "expert", "ppo")
 STOP_STAGES = ("frames", "encoder")
 
@@ -231,15 +236,16 @@ _ENCODER_SCHEMAS = {"none": NoEncoder, "frozen": FrozenEncoder, "finetune": Fine
 
 
 def policy_architecture(encoder: DictConfig) -> str:
-    """The :func:`~trl_staterep.rl.models.make_ppo_models` architecture of an ``encoder`` node.
+    """The :func:`~trl_staterep.rl.models.make_ppo_models` architecture of an ``encoder`` node:
+    its ``pixel_policy`` for ``mode=none``, else its mode.
 
     Example:
         >>> policy_architecture(OmegaConf.structured(FrozenEncoder))
-        'latent'
+        'frozen'
     """
     if encoder.mode == "none":
-        return PIXEL_POLICIES[encoder.pixel_policy]
-    return _MODE_ARCHITECTURES[encoder.mode]
+        return check_choice("encoder.pixel_policy", encoder.pixel_policy, PIXEL_POLICIES)
+    return canonical_architecture(check_choice("encoder.mode", encoder.mode, ENCODER_MODES))
 
 
 def make_env_factory(cfg: DictConfig, encoder: Any = None) -> PPOEnvFactory:
@@ -678,7 +684,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
             f"a mode with encoder={mode} (each mode's keys are in its encoder/<mode>.yaml)"
         )
     if mode == "none":
-        check_choice("encoder.pixel_policy", enc.pixel_policy, tuple(PIXEL_POLICIES))
+        check_choice("encoder.pixel_policy", enc.pixel_policy, PIXEL_POLICIES)
     if mode == "finetune":
         check_number("encoder.aux_weight", enc.aux_weight, 0.0)
         check_number("encoder.lr", enc.lr, 0.0, allow_none=True)

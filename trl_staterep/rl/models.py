@@ -1,16 +1,20 @@
 """Actor-critic builders for PPO on pixels or latents (continuous Box actions).
 
-Four architectures, one builder (:func:`make_ppo_models`):
+Four architectures, one builder (:func:`make_ppo_models`), named with the words a user sees
+in the recipe's yaml, CLI and results: ``encoder=none`` runs ``encoder.pixel_policy`` ``cnn``
+or ``mlp``; ``encoder=frozen`` and ``encoder=finetune`` run ``frozen`` and ``finetune``
+(:func:`~trl_staterep.configs.policy_architecture`). The older spellings ``"mlp_pixels"``
+and ``"latent"`` still work, with a ``DeprecationWarning`` (:func:`canonical_architecture`).
 
 - ``"cnn"`` -- the pixel baseline: a NatureCNN trunk on ``pixels`` (uint8 HWC converted to
   float CHW in ``[0, 1]`` inside the model), shared by the actor and critic through an
   ``ActorValueOperator`` (as TorchRL's Atari PPO and SB3's ``CnnPolicy`` do), with linear
   policy and value heads.
-- ``"mlp_pixels"`` -- write-up 001's literal baseline: SB3's ``MlpPolicy`` (separate
+- ``"mlp"`` -- write-up 001's literal baseline: SB3's ``MlpPolicy`` (separate
   ``[64, 64]`` tanh MLPs for policy and value) on the flattened image. ``scale_pixels=True``
   divides by 255; ``False`` feeds raw 0-255 values, as the original did by mistake.
-- ``"latent"`` -- frozen encoder: the same ``MlpPolicy`` heads on a ``latent`` key written by
-  an ``EncoderTransform`` on the env.
+- ``"frozen"`` -- frozen encoder: the same ``MlpPolicy`` heads on a ``latent`` key written
+  by an ``EncoderTransform`` on the env (or any float vector under ``latent_key``).
 - ``"finetune"`` -- joint fine-tuning: the encoder's TensorDict view
   (:class:`~trl_staterep.modules.EncoderModule`, the one ``EncoderTransform`` uses too) is
   the *shared module* of an ``ActorValueOperator`` reading ``pixels`` and writing ``latent``
@@ -32,6 +36,7 @@ policy output, 1 on the value output).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -48,13 +53,19 @@ from trl_staterep.modules.inputs import image_event_shape, to_float_chw
 
 __all__ = [
     "ARCHITECTURES",
+    "DEPRECATED_ARCHITECTURES",
     "FlattenPixels",
     "NatureCNN",
     "PPOModels",
+    "canonical_architecture",
     "make_ppo_models",
 ]
 
-ARCHITECTURES = ("cnn", "mlp_pixels", "latent", "finetune")
+#: The policy architectures: the pixel baseline's two (``encoder=none``,
+#: ``encoder.pixel_policy=cnn|mlp``), then one per encoder mode (``encoder=frozen|finetune``).
+ARCHITECTURES = ("cnn", "mlp", "frozen", "finetune")
+#: Spellings of older code -> the name in :data:`ARCHITECTURES` (read with a warning).
+DEPRECATED_ARCHITECTURES = {"mlp_pixels": "mlp", "latent": "frozen"}
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
 
 
@@ -244,6 +255,33 @@ class PPOModels:
     posterior_keys: tuple[NestedKey, NestedKey | None] | None = None
 
 
+def canonical_architecture(architecture: str, owner: str = "make_ppo_models") -> str:
+    """The name in :data:`ARCHITECTURES` of ``architecture`` (an older spelling warns).
+
+    Example:
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     canonical_architecture("latent"), canonical_architecture("cnn")
+        ('frozen', 'cnn')
+        >>> [str(w.message) for w in caught]
+        ["make_ppo_models: architecture 'latent' is now spelled 'frozen'"]
+    """
+    if architecture in DEPRECATED_ARCHITECTURES:
+        new = DEPRECATED_ARCHITECTURES[architecture]
+        warnings.warn(
+            f"{owner}: architecture {architecture!r} is now spelled {new!r}",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        return new
+    if architecture not in ARCHITECTURES:
+        raise ValueError(
+            f"{owner}: architecture must be one of {ARCHITECTURES}, got {architecture!r}"
+        )
+    return architecture
+
+
 def make_ppo_models(
     env,
     architecture: str,
@@ -263,18 +301,19 @@ def make_ppo_models(
 
     Args:
         env: a TorchRL env (used only for its specs): continuous Box action; ``pixels_key``
-            (uint8 HWC) for ``cnn``/``mlp_pixels``/``finetune``, ``latent_key`` (float
-            ``[d]``) for ``latent``.
-        architecture: ``"cnn"``, ``"mlp_pixels"``, ``"latent"`` or ``"finetune"``.
+            (uint8 HWC) for ``cnn``/``mlp``/``finetune``, ``latent_key`` (float
+            ``[d]``) for ``frozen``.
+        architecture: ``"cnn"``, ``"mlp"``, ``"frozen"`` or ``"finetune"`` (older
+            spellings: ``"mlp_pixels"``, ``"latent"``, with a ``DeprecationWarning``).
         encoder: the encoder to fine-tune (``"finetune"`` only); any module mapping float
             ``[N, C, H, W]`` in [0, 1] to ``[N, d]`` (the latent mean).
         pixels_key: key of the images.
-        latent_key: key of the latent (read in ``latent``; written by the shared module in
+        latent_key: key of the latent (read in ``frozen``; written by the shared module in
             ``finetune``).
         hidden_sizes: hidden widths of the MLP heads (SB3 ``MlpPolicy``: ``[64, 64]``).
             ``cnn`` uses linear heads on the 512 CNN features, as SB3's ``CnnPolicy``.
         activation: ``"tanh"`` (SB3 default), ``"relu"``, ``"elu"`` or ``"silu"``.
-        scale_pixels: ``mlp_pixels`` only: divide by 255 (False: write-up 001's raw input).
+        scale_pixels: ``mlp`` only: divide by 255 (False: write-up 001's raw input).
         cnn: ``NatureCNN`` options (``channels``, ``kernels``, ``strides``, ``features_dim``).
         freeze_batchnorm: ``finetune`` only: keep the encoder's batch-norm layers in eval
             mode (pre-training statistics) from the moment the models are built, see
@@ -297,10 +336,7 @@ def make_ppo_models(
         >>> td["action"].shape, "action_log_prob" in td.keys()
         (torch.Size([2]), True)
     """
-    if architecture not in ARCHITECTURES:
-        raise ValueError(
-            f"make_ppo_models: architecture must be one of {ARCHITECTURES}, got {architecture!r}"
-        )
+    architecture = canonical_architecture(architecture)
     if activation not in _ACTIVATIONS:
         raise ValueError(
             f"make_ppo_models: activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}"
@@ -345,13 +381,13 @@ def make_ppo_models(
     operator = None
     fine_encoder = None
     posterior_keys = None
-    if architecture in ("mlp_pixels", "latent"):
-        if architecture == "mlp_pixels":
-            spec = _obs_spec(env, pixels_key, "architecture='mlp_pixels'")
+    if architecture in ("mlp", "frozen"):
+        if architecture == "mlp":
+            spec = _obs_spec(env, pixels_key, "architecture='mlp'")
             c, h, w = image_event_shape(spec.shape, spec.dtype, key=pixels_key)
             n_in, pre, in_key = c * h * w, FlattenPixels(scale_pixels), pixels_key
         else:
-            spec = _obs_spec(env, latent_key, "architecture='latent' (add an EncoderTransform)")
+            spec = _obs_spec(env, latent_key, "architecture='frozen' (add an EncoderTransform)")
             if not spec.dtype.is_floating_point or len(spec.shape) < 1:
                 raise TypeError(
                     f"make_ppo_models: latent key {latent_key!r} must be a float vector, got "
@@ -394,6 +430,6 @@ def make_ppo_models(
         operator = ActorValueOperator(common, policy, value).to(device)
         actor, critic = operator.get_policy_operator(), operator.get_value_operator()
     actor, critic = actor.to(device), critic.to(device)
-    in_key = latent_key if architecture == "latent" else pixels_key
+    in_key = latent_key if architecture == "frozen" else pixels_key
     return PPOModels(actor, critic, operator, fine_encoder, architecture, in_key, posterior_keys)
 
