@@ -134,6 +134,63 @@ def test_models_bad_input():
     assert NatureCNN((3, 36, 36))(torch.rand(2, 3, 36, 36)).shape == (2, 512)
 
 
+def test_torchrl_convnet_and_mlp_keep_the_hand_written_layers_names_and_numbers():
+    """Issue 11.7: NatureCNN and the heads are TorchRL's ConvNet / MLP; checkpoints of the
+    hand-written layers they replaced load strictly and give the same outputs, and one seed
+    gives the same initial weights."""
+    from torchrl.modules import MLP, ConvNet
+
+    from trl_staterep.rl.models import _head, _orthogonal_
+
+    def old_cnn():  # the layers of NatureCNN before it used TorchRL's pieces
+        net = nn.Module()
+        net.convs = nn.Sequential(
+            nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(),
+        )
+        net.linear = nn.Sequential(nn.Linear(64 * 2 * 2, 512), nn.ReLU())
+        return net
+
+    torch.manual_seed(0)
+    old = old_cnn()
+    torch.manual_seed(0)
+    new = NatureCNN((3, 48, 48))
+    assert isinstance(new.convs, ConvNet) and isinstance(new.linear, MLP)
+    assert {k: v.shape for k, v in new.state_dict().items()} == {
+        k: v.shape for k, v in old.state_dict().items()
+    }
+    assert all(torch.equal(v, old.state_dict()[k]) for k, v in new.state_dict().items())
+    torch.manual_seed(1)
+    other = old_cnn()
+    new.load_state_dict(other.state_dict(), strict=True)
+    x = torch.rand(2, 5, 3, 48, 48)
+    want = other.linear(other.convs(x.reshape(-1, 3, 48, 48))).reshape(2, 5, 512)
+    assert torch.equal(new(x), want)
+
+    for hidden in ((64, 64), (32,), ()):
+        torch.manual_seed(0)
+        head = _head(10, hidden, "tanh", 2, 0.01)
+        assert isinstance(head[0], MLP) == bool(hidden)
+        torch.manual_seed(0)
+        layers, n = [], 10
+        for h in hidden:
+            layers += [nn.Linear(n, h), nn.Tanh()]
+            n = h
+        body = nn.Sequential(*layers)
+        _orthogonal_(body, math.sqrt(2))  # as _head initialises them, in its order
+        last = nn.Linear(n, 2)
+        _orthogonal_(last, 0.01)
+        ref = nn.Sequential(body, last)
+        ref_sd = ref.state_dict()
+        assert list(head.state_dict()) == list(ref_sd)
+        assert all(torch.equal(v, ref_sd[k]) for k, v in head.state_dict().items())
+        torch.manual_seed(1)
+        ref = nn.Sequential(nn.Sequential(*layers), nn.Linear(n, 2))
+        head.load_state_dict(ref.state_dict(), strict=True)
+        z = torch.randn(7, 10)
+        assert torch.equal(head(z), ref(z))
+
+
 @pytest.mark.parametrize("old, new", [("mlp_pixels", "mlp"), ("latent", "frozen")])
 def test_old_architecture_spellings_warn_and_build_the_same_models(old, new):
     """One vocabulary: the older names still work, with a DeprecationWarning, and build the

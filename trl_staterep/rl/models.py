@@ -46,7 +46,14 @@ from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs.utils import ExplorationType
-from torchrl.modules import ActorValueOperator, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import (
+    MLP,
+    ActorValueOperator,
+    ConvNet,
+    ProbabilisticActor,
+    TanhNormal,
+    ValueOperator,
+)
 
 from trl_staterep.modules.encoder import EncoderModule
 from trl_staterep.modules.inputs import image_event_shape, to_float_chw
@@ -99,6 +106,12 @@ class FlattenPixels(nn.Module):
 class NatureCNN(nn.Module):
     """The DQN/SB3 "NatureCNN": three convolutions, a flatten and a ReLU linear layer.
 
+    Built from TorchRL's pieces: ``convs`` is a ``torchrl.modules.ConvNet`` (ReLU
+    convolutions, then ``SquashDims``), ``linear`` a one-layer ``torchrl.modules.MLP``
+    with its activation. Their parameter names and their initial values from one seed are
+    those of the hand-written layers they replace (``convs.0/2/4``, ``linear.0``), so PPO
+    checkpoints of older code load as they are.
+
     Maps float ``[*batch, C, H, W]`` in ``[0, 1]`` to ``[*batch, features_dim]``. The default
     kernels (8, 4, 3) and strides (4, 2, 1) need images of at least 36 pixels; pass smaller
     ones for tiny test images.
@@ -134,9 +147,8 @@ class NatureCNN(nn.Module):
                 f"length, got {list(channels)}, {list(kernels)}, {list(strides)}"
             )
         c, h, w = (int(s) for s in in_shape)
-        layers: list[nn.Module] = []
         size_h, size_w = h, w
-        for c_out, k, s in zip(channels, kernels, strides, strict=True):
+        for k, s in zip(kernels, strides, strict=True):
             size_h, size_w = (size_h - k) // s + 1, (size_w - k) // s + 1
             if size_h < 1 or size_w < 1:
                 raise ValueError(
@@ -144,12 +156,21 @@ class NatureCNN(nn.Module):
                     f"strides {list(strides)} (the default needs >= 36 pixels); pass smaller "
                     "kernels/strides (cnn: {kernels: [4, 3, 3], strides: [2, 2, 1]})"
                 )
-            layers += [nn.Conv2d(c, int(c_out), int(k), stride=int(s)), nn.ReLU()]
-            c = int(c_out)
-        layers.append(nn.Flatten())
-        self.convs = nn.Sequential(*layers)
-        n_flat = c * size_h * size_w
-        self.linear = nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
+        self.convs = ConvNet(
+            in_features=c,
+            num_cells=[int(x) for x in channels],
+            kernel_sizes=[int(k) for k in kernels],
+            strides=[int(s) for s in strides],
+            activation_class=nn.ReLU,
+        )
+        n_flat = int(channels[-1]) * size_h * size_w
+        self.linear = MLP(
+            in_features=n_flat,
+            out_features=int(features_dim),
+            num_cells=[],
+            activation_class=nn.ReLU,
+            activate_last_layer=True,
+        )
         self.in_shape = (int(in_shape[0]), h, w)
         self.features_dim = int(features_dim)
         # What the encoder view checks its input against (as a StateEncoder's).
@@ -164,13 +185,22 @@ class NatureCNN(nn.Module):
 
 # ---------------------------------------------------------------------- helpers
 def _mlp(in_features: int, hidden: Sequence[int], activation: str) -> tuple[nn.Module, int]:
-    act = _ACTIVATIONS[activation]
-    layers: list[nn.Module] = []
-    n = in_features
-    for h in hidden:
-        layers += [nn.Linear(n, int(h)), act()]
-        n = int(h)
-    return nn.Sequential(*layers), n
+    """The hidden layers of a head (TorchRL's ``MLP``, activated last layer), and their width.
+
+    ``Linear, act, Linear, act...``: the indices, so the parameter names, and (one seed) the
+    initial values of the hand-written ``nn.Sequential`` this replaced.
+    """
+    hidden = [int(h) for h in hidden]
+    if not hidden:
+        return nn.Sequential(), in_features
+    body = MLP(
+        in_features=in_features,
+        out_features=hidden[-1],
+        num_cells=hidden[:-1],
+        activation_class=_ACTIVATIONS[activation],
+        activate_last_layer=True,
+    )
+    return body, hidden[-1]
 
 
 def _orthogonal_(module: nn.Module, gain: float) -> None:
@@ -432,4 +462,3 @@ def make_ppo_models(
     actor, critic = actor.to(device), critic.to(device)
     in_key = latent_key if architecture == "frozen" else pixels_key
     return PPOModels(actor, critic, operator, fine_encoder, architecture, in_key, posterior_keys)
-
