@@ -19,6 +19,7 @@ The env-specific builders import pymunk / pybullet lazily (on first use).
 
 from trl_staterep.data.datasets import MemmapDataset, TrajectoryWindowSampler, window_indices
 from trl_staterep.data.store import DatasetError, dataset_status, open_or_build
+from trl_staterep.lazy import lazy_exports
 
 _LAZY = {
     "collect_frames": "trl_staterep.data.frames",
@@ -36,12 +37,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'trl_staterep.data' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _LAZY)
 
 
 __all__ = [

@@ -8,6 +8,7 @@
 - :mod:`trl_staterep.training.visuals` - reconstruction, interpolation and latent PNGs.
 """
 
+from trl_staterep.lazy import lazy_exports
 from trl_staterep.training.datasets import (
     DATASETS,
     EncoderData,
@@ -55,9 +56,4 @@ _FROM_DATA = {
 }
 
 
-def __getattr__(name):
-    if name in _FROM_DATA:
-        import importlib
-
-        return getattr(importlib.import_module(_FROM_DATA[name]), name)
-    raise AttributeError(f"module 'trl_staterep.training' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _FROM_DATA)

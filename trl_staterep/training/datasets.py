@@ -38,6 +38,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from trl_staterep.data.datasets import MemmapDataset, TrajectoryWindowSampler
+from trl_staterep.lazy import lazy_exports
 from trl_staterep.objectives.registry import loss_family, loss_family_names
 from trl_staterep.validation import check_int
 
@@ -61,14 +62,8 @@ _FROM_DATA = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name == "LOSSES":  # the registered loss families (trl_staterep.objectives.registry)
-        return loss_family_names()
-    if name in _FROM_DATA:
-        import importlib
-
-        return getattr(importlib.import_module(_FROM_DATA[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# LOSSES: the registered loss families (trl_staterep.objectives.registry), read when asked for.
+__getattr__ = lazy_exports(__name__, _FROM_DATA, {"LOSSES": loss_family_names})
 
 
 __all__ += list(_FROM_DATA)
