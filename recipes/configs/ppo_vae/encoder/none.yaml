@@ -3,6 +3,8 @@
 # MlpPolicy on the flattened image (scale_pixels=false feeds raw 0-255 values, as it did).
 # Keys and defaults: trl_staterep.configs.NoEncoder (pixel_policy: cnn | mlp, scale_pixels,
 # critic_detach: cnn only, stop the critic loss at the shared CNN).
+# pixel_policy is the policy's one name everywhere: the make_ppo_models architecture, and
+# summary.json's config.pixel_policy (docs/architecture.md, "One vocabulary").
 defaults:
   - schema_none
   - _self_
