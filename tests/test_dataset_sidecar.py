@@ -19,11 +19,11 @@ from trl_staterep.data.store import (
     LEGACY_SIDECARS,
     SIDECAR,
     DatasetError,
-    main,
     read_sidecar,
     upgrade_sidecar,
     write_sidecar,
 )
+from trl_staterep.data.upgrade import main
 
 
 def _files(folder):

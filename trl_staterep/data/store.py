@@ -15,7 +15,7 @@ sidecar of ours, ``dataset.json``, in one format that only this module writes
 resume or build it" used by every collector. Folders written before this format (a
 ``dataset.json`` without ``"format"``, ``box_stacking.json``, ``trl_staterep_dataset.json``
 with an ``.incomplete`` file while collecting) are read as they are: opening never writes.
-``python -m trl_staterep.data.store PATH...`` rewrites such a folder's sidecar into the
+``python -m trl_staterep.data.upgrade PATH...`` rewrites such a folder's sidecar into the
 current format (:func:`upgrade_sidecar`).
 
 Reads never write: :func:`load_memmap` checks every file's size against ``meta.json``
@@ -27,14 +27,13 @@ file, not a raw ``JSONDecodeError``. Every sidecar write is atomic (temporary fi
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import shutil
 import sys
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -352,22 +351,6 @@ def upgrade_sidecar(path: str | os.PathLike) -> bool:
     return True
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m trl_staterep.data.store PATH...``: upgrade older sidecars in place."""
-    parser = argparse.ArgumentParser(
-        prog="python -m trl_staterep.data.store",
-        description="Rewrite the sidecar of dataset folders written by older code "
-        "(box_stacking.json, trl_staterep_dataset.json, dataset.json without 'format') as "
-        "the one dataset.json format. The data files are not touched.",
-    )
-    parser.add_argument("paths", nargs="+", type=Path)
-    args = parser.parse_args(argv)
-    for path in args.paths:
-        done = upgrade_sidecar(path)
-        print(f"{path}: {'upgraded' if done else 'already current'}")
-    return 0
-
-
 def fresh_tmp(path: Path) -> Path:
     """A new temporary folder beside ``path`` (older ones of killed attempts removed)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -462,7 +445,3 @@ def open_or_build(
         path.rmdir()  # an empty folder made for the dataset
     os.replace(tmp, path)
     return load(path)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
