@@ -3,7 +3,8 @@ open-or-build.
 
 - :mod:`~trl_staterep.data.store`: checked reads (a truncated file or a bad sidecar is an
   error naming the file; opening never writes), atomic sidecar writes, :func:`open_or_build`
-  and :func:`dataset_status` (the ``complete`` marker).
+  and :func:`dataset_status`; the one sidecar, ``dataset.json`` (:func:`write_sidecar`: the
+  ``complete`` marker and the generation parameters), for every dataset.
 - :class:`MemmapDataset`: append-only, resumable, read through a ``TensorDictReplayBuffer``.
 - :class:`TrajectoryWindowSampler`: start/goal/intermediate windows for the linearised loss.
 - :func:`collect_frames` / :class:`FrameSink`: frame datasets from random, scripted or expert
@@ -18,6 +19,7 @@ The env-specific builders import pymunk / pybullet lazily (on first use).
 
 from trl_staterep.data.datasets import MemmapDataset, TrajectoryWindowSampler, window_indices
 from trl_staterep.data.store import DatasetError, dataset_status, open_or_build
+from trl_staterep.lazy import lazy_exports
 
 _LAZY = {
     "collect_frames": "trl_staterep.data.frames",
@@ -35,12 +37,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'trl_staterep.data' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _LAZY)
 
 
 __all__ = [
