@@ -474,3 +474,71 @@ def test_human_mode_without_display_is_a_clear_error(display):
     want = "DISPLAY (an X server) is not set" if display is None else "cannot open the X display"
     for line in lines:
         assert "render_mode='human'" in line and want in line, line
+
+
+# ---------------------------------------------------------------- extra cameras (views)
+THREE = ["left_shoulder", "right_shoulder", "gripper"]
+
+
+def _scripted(env: KukaGraspEnv, seed: int, n: int = 8) -> list:
+    """Observations, rewards and info (without views) of a scripted episode, plus the views."""
+    policy = ScriptedGraspPolicy()
+    obs, info = env.reset(seed=seed)
+    steps = [(obs, 0.0, info)]
+    for _ in range(n):
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        steps.append((obs, reward, info))
+        if terminated or truncated:
+            break
+    return steps
+
+
+def test_views_leave_the_default_episode_unchanged():
+    # Same seeds, with and without the extra cameras: observations, rewards, info and the
+    # next episode's random draws (objects, poses) are bit-identical.
+    plain, viewed = KukaGraspEnv(**SMALL), KukaGraspEnv(**SMALL, views=THREE)
+    try:
+        for seed in (3, 4):
+            a, b = _scripted(plain, seed), _scripted(viewed, seed)
+            assert len(a) == len(b) > 2
+            for (oa, ra, ia), (ob, rb, ib) in zip(a, b, strict=True):
+                assert np.array_equal(oa, ob) and ra == rb
+                assert "views" not in ia and set(ib) == set(ia) | {"views"}
+                for k in ia:
+                    assert np.array_equal(np.asarray(ia[k]), np.asarray(ib[k])), k
+        assert plain.observation_space == viewed.observation_space
+    finally:
+        plain.close()
+        viewed.close()
+
+
+def test_views_images_and_what_they_see():
+    env = KukaGraspEnv(**SMALL, views=[*THREE, "default"])
+    try:
+        steps = _scripted(env, 3)
+        first, last = steps[0][2]["views"], steps[-2][2]["views"]
+        assert list(first) == [*THREE, "default"]
+        for img in first.values():
+            assert img.shape == (32, 32, 3) and img.dtype == np.uint8
+        assert np.array_equal(first["default"], steps[0][0])  # the observation's camera
+        # Three different cameras, not one image three times.
+        assert not np.array_equal(first["left_shoulder"], first["right_shoulder"])
+        assert not np.array_equal(first["left_shoulder"], first["gripper"])
+        # The gripper camera moves with the arm; a fixed camera sees the same still scene
+        # again after a reset with the same seed.
+        assert np.abs(first["gripper"].astype(int) - last["gripper"].astype(int)).mean() > 5
+        obs, info = env.reset(seed=3)
+        assert np.array_equal(info["views"]["left_shoulder"], first["left_shoulder"])
+        # render_views renders any subset on demand; after the extra renders the default
+        # camera's layered frame still equals a full render.
+        assert list(env.render_views(["gripper"])) == ["gripper"]
+        obs = env.step(ScriptedGraspPolicy()(obs, info))[0]
+        assert np.array_equal(obs, env._layers.full_render(env._view_matrix, env._proj_matrix))
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("views", ["gripper", ["wrist"], ["gripper", "gripper"], [3], None])
+def test_bad_views_name_the_option(views):
+    with pytest.raises(ValueError, match="views"):
+        KukaGraspEnv(**SMALL, views=views)

@@ -102,7 +102,7 @@ from trl_staterep.envs._display import render_modes, require_display
 from trl_staterep.envs._kuka_robot import KukaArm
 from trl_staterep.validation import check_bool, check_choice, check_int, check_number
 
-__all__ = ["KukaGraspEnv", "object_files", "DEFAULT_URDF_ROOT", "MAX_NUM_OBJECTS"]
+__all__ = ["KukaGraspEnv", "object_files", "DEFAULT_URDF_ROOT", "MAX_NUM_OBJECTS", "VIEWS"]
 
 DEFAULT_URDF_ROOT = pybullet_data.getDataPath()
 TIME_STEP = 1.0 / 240.0
@@ -114,6 +114,19 @@ LIFT_HEIGHT = 0.2  # an object base above this counts as lifted
 SETTLE_STEPS = 500  # the original's settling steps per object (our upper bound)
 FINGER_OPEN = 0.3
 _CAM_LOOK = (0.23, 0.2, 0.54)
+#: The extra cameras of the ``views`` option (write-up 000's RLBench setting: two fixed
+#: over-the-shoulder cameras and one on the gripper), beside ``"default"``, the env's own
+#: camera (the observation's).
+VIEWS = ("default", "left_shoulder", "right_shoulder", "gripper")
+# Shoulder cameras: above and beside the arm's base (at (-0.1, 0, 0.07)), looking down at
+# the tray; 45 degree field of view, so the whole tray and the descending gripper show.
+_SHOULDER_EYES = {"left_shoulder": (0.05, 0.5, 0.45), "right_shoulder": (0.05, -0.4, 0.45)}
+_SHOULDER_LOOK = (0.62, 0.07, -0.2)
+_SHOULDER_FOV = 45.0
+# Gripper camera: 5 cm along the end-effector link's z axis (which points down, between the
+# fingers), looking along it with the link's x axis up; 70 degrees shows both fingers.
+_GRIPPER_OFFSET = 0.05
+_GRIPPER_FOV = 70.0
 # Rest test for settling: over the last _WINDOW steps, moved < _REST_MOVE and turned < _REST_TURN.
 _REST_MOVE = 5e-4  # m
 _REST_TURN = 1e-2  # rad
@@ -160,6 +173,28 @@ _ALIASES = {
     "numObjects": "num_objects",
     "isTest": "is_test",
 }
+
+
+def _check_views(views: Any, where: str) -> tuple[str, ...]:
+    """``views`` as a tuple of distinct names from :data:`VIEWS`, else a ValueError."""
+    names = None
+    if not isinstance(views, str):
+        try:
+            names = list(views)
+        except TypeError:
+            names = None
+    if names is None or not all(isinstance(v, str) for v in names):
+        raise ValueError(
+            f"{where} must be a list of camera names from {list(VIEWS)} "
+            f"(e.g. ['left_shoulder', 'right_shoulder', 'gripper']), got {views!r}"
+        )
+    unknown = [v for v in names if v not in VIEWS]
+    if unknown or len(set(names)) != len(names):
+        raise ValueError(
+            f"{where} {names!r}: each must be one of {list(VIEWS)} and appear once "
+            f"(unknown: {unknown})"
+        )
+    return tuple(names)
 
 
 def object_files(urdf_root: str = DEFAULT_URDF_ROOT, is_test: bool = False) -> list[str]:
@@ -368,6 +403,14 @@ class KukaGraspEnv(gym.Env):
             before anything connects, and an instance's ``metadata`` lists ``"human"`` only
             where a display is found).
         obs_mode: ``"pixels"`` (uint8 HxWx3 image) or ``"state"`` (float32 6-vector).
+        views: extra cameras, names from :data:`VIEWS`: ``"left_shoulder"`` and
+            ``"right_shoulder"`` (fixed, above and beside the arm's base, looking at the
+            tray), ``"gripper"`` (on the end effector, looking down between the fingers) and
+            ``"default"`` (the env's own camera). Each step's ``info["views"]`` then maps
+            every name to its uint8 HxWx3 image (:meth:`render_views`), rendered at the
+            observation's size. The default ``()`` renders nothing extra: the observation,
+            the action and reward streams, ``info`` and the random draws are those of an
+            env without the option (extra renders change no physics and draw no numbers).
         physics_shortcuts: the speed-ups described in the module docstring; ``False`` runs
             the original's physics path (slow; for checking that statistics agree).
         **aliases: the original's camelCase names (``maxSteps=20`` ...).
@@ -409,6 +452,7 @@ class KukaGraspEnv(gym.Env):
         image_size: int | None = None,
         render_mode: str | None = None,
         obs_mode: str = "pixels",
+        views: Any = (),
         physics_shortcuts: bool = True,
         **aliases: Any,
     ) -> None:
@@ -436,6 +480,7 @@ class KukaGraspEnv(gym.Env):
                         "image_size",
                         "render_mode",
                         "obs_mode",
+                        "views",
                         "physics_shortcuts",
                     }
                 )
@@ -452,6 +497,7 @@ class KukaGraspEnv(gym.Env):
 
         render_mode = check(check_choice, "render_mode", render_mode, _RENDER_MODES)
         obs_mode = check(check_choice, "obs_mode", obs_mode, ("pixels", "state"))
+        self.views: tuple[str, ...] = _check_views(views, "KukaGraspEnv: views")
         if image_size is not None:
             width = height = check(check_int, "image_size", image_size, 8, MAX_IMAGE_SIZE)
         self._width = check(check_int, "width", width, 8, MAX_IMAGE_SIZE)
@@ -646,6 +692,79 @@ class KukaGraspEnv(gym.Env):
         )
         p.setGravity(0, 0, -10, physicsClientId=c)
         return [plane, table]
+
+    def _fixed_view_matrices(self) -> dict[str, tuple]:
+        aspect = self._width / self._height
+        c = self._client
+        proj = p.computeProjectionMatrixFOV(_SHOULDER_FOV, aspect, 0.01, 10, physicsClientId=c)
+        return {
+            name: (p.computeViewMatrix(eye, _SHOULDER_LOOK, [0, 0, 1], physicsClientId=c), proj)
+            for name, eye in _SHOULDER_EYES.items()
+        }
+
+    def _gripper_view_matrix(self) -> tuple:
+        pos, orn = self._arm.ee_pose()
+        rot = np.asarray(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        forward, up = rot[:, 2], rot[:, 0]
+        eye = np.asarray(pos) + _GRIPPER_OFFSET * forward
+        c = self._client
+        view = p.computeViewMatrix(
+            eye.tolist(), (eye + forward).tolist(), up.tolist(), physicsClientId=c
+        )
+        proj = p.computeProjectionMatrixFOV(
+            _GRIPPER_FOV, self._width / self._height, 0.01, 10, physicsClientId=c
+        )
+        return view, proj
+
+    def _full_image(self, view, proj) -> np.ndarray:
+        # The still layer of _LayeredCamera belongs to the default camera: another camera
+        # draws the whole scene in one pass (and leaves the layers as they were).
+        if self._layers is not None:
+            return np.ascontiguousarray(self._layers.full_render(view, proj))
+        _, _, rgba, _, _ = p.getCameraImage(
+            self._width,
+            self._height,
+            viewMatrix=view,
+            projectionMatrix=proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self._client,
+        )
+        return np.ascontiguousarray(
+            np.asarray(rgba, dtype=np.uint8).reshape(self._height, self._width, 4)[:, :, :3]
+        )
+
+    def render_views(self, views: Any = None) -> dict[str, np.ndarray]:
+        """Images of the current step from the cameras ``views`` (default: the env's option).
+
+        Args:
+            views: names from :data:`VIEWS`; ``None`` renders the constructor's ``views``.
+
+        Returns:
+            ``{name: uint8 HxWx3 image}`` (a copy each; the observation's size).
+
+        Example:
+            >>> env = KukaGraspEnv(image_size=16, num_objects=1)
+            >>> _ = env.reset(seed=0)
+            >>> {k: v.shape for k, v in env.render_views(["gripper", "left_shoulder"]).items()}
+            {'gripper': (16, 16, 3), 'left_shoulder': (16, 16, 3)}
+            >>> env.close()
+        """
+        names = self.views if views is None else _check_views(views, "KukaGraspEnv.render_views")
+        if not self._object_uids:
+            raise RuntimeError("KukaGraspEnv: call reset() before render_views()")
+        out = {}
+        fixed = None
+        for name in names:
+            if name == "default":
+                out[name] = self._camera_image().copy()
+            elif name == "gripper":
+                out[name] = self._full_image(*self._gripper_view_matrix())
+            else:
+                if fixed is None:
+                    fixed = self._fixed_view_matrices()
+                out[name] = self._full_image(*fixed[name])
+        return out
 
     def _set_camera(self, dpitch: float, dyaw: float, dfov: float) -> None:
         self._view_matrix = p.computeViewMatrixFromYawPitchRoll(
@@ -1042,6 +1161,7 @@ class KukaGraspEnv(gym.Env):
             "ee_orientation": np.array(orn, dtype=np.float64),
             "ee_target": np.array(self._arm.ee_target, dtype=np.float64),
             "ee_angle": float(self._arm.ee_angle),
+            **({"views": self.render_views()} if self.views else {}),
         }
 
     def render(self) -> np.ndarray | None:

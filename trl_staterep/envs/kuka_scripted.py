@@ -31,7 +31,7 @@ import numpy as np
 
 from trl_staterep.envs._kuka_robot import X_LIMITS, Y_LIMITS
 
-__all__ = ["ScriptedGraspPolicy"]
+__all__ = ["ScriptedGraspPolicy", "record_scripted_episode"]
 
 _TRAY_FLOOR = -0.3  # objects below this fell out of the tray
 
@@ -126,3 +126,59 @@ class ScriptedGraspPolicy:
         if self.remove_height_hack:
             return np.array([ax, ay, az, aa], dtype=np.float32)
         return np.array([ax, ay, aa], dtype=np.float32)
+
+
+def record_scripted_episode(
+    env: Any, seed: int, views: Any = None, policy: ScriptedGraspPolicy | None = None
+) -> dict[str, Any]:
+    """One scripted-grasp episode of ``env`` with every step's images from ``views``.
+
+    Args:
+        env: a :class:`~trl_staterep.envs.kuka.KukaGraspEnv` (or a wrapper around one).
+        seed: the reset seed (fixes the objects and their poses).
+        views: camera names (:data:`~trl_staterep.envs.kuka.VIEWS`); ``None``: the env's
+            ``views`` option, else ``("default",)``.
+        policy: the policy (a fresh :class:`ScriptedGraspPolicy` by default).
+
+    Returns:
+        ``{"frames": {view: uint8 [T, H, W, 3]}, "ee_position": [T, 3],
+        "object_positions": [T, n, 3], "success": bool, "seed": int}``, ``T`` = actions + 1
+        (the reset frame, then one frame after every action; the last shows the lift).
+
+    Example:
+        >>> from trl_staterep.envs.kuka import KukaGraspEnv
+        >>> env = KukaGraspEnv(image_size=16, num_objects=1)
+        >>> ep = record_scripted_episode(env, 1, ["gripper", "left_shoulder"])
+        >>> ep["frames"]["gripper"].shape[1:], len(ep["ee_position"]) == len(ep["frames"]["gripper"])
+        ((16, 16, 3), True)
+        >>> env.close()
+    """
+    base = getattr(env, "unwrapped", env)
+    names = tuple(views) if views is not None else (base.views or ("default",))
+    policy = policy or ScriptedGraspPolicy(
+        dv=getattr(base, "_dv", 0.06), remove_height_hack=getattr(base, "_remove_height_hack", True)
+    )
+    policy.reset()
+    obs, info = env.reset(seed=int(seed))
+    frames: dict[str, list[np.ndarray]] = {v: [] for v in names}
+    ee, objects = [], []
+    reward, done = 0.0, False
+
+    def record(info: dict) -> None:
+        for v, img in base.render_views(names).items():
+            frames[v].append(img)
+        ee.append(np.asarray(info["ee_position"], dtype=np.float32))
+        objects.append(np.asarray(info["object_positions"], dtype=np.float32))
+
+    record(info)
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+        done = terminated or truncated
+        record(info)
+    return {
+        "frames": {v: np.stack(f) for v, f in frames.items()},
+        "ee_position": np.stack(ee),
+        "object_positions": np.stack(objects),
+        "success": bool(reward > 0),
+        "seed": int(seed),
+    }
