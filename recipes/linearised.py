@@ -77,7 +77,8 @@ from trl_staterep.planning.interpolation import decode_path, interpolate
 from trl_staterep.training import FrameData, WindowData, encoder_config, make_loss, train_encoder
 from trl_staterep.transforms.image import to_float_chw
 
-STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "report")
+STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "kuka",
+          "report")
 REWARDS = ("latent_potential", "latent_distance", "sparse", "dense")
 REWARD_LABELS = {
     "latent_potential": "latent, potential-based",
@@ -137,6 +138,12 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"rl.reward_model must be 'state' or 'pixels', got {cfg.rl.reward_model!r}")
     if not list(cfg.rl.seeds):
         raise ValueError("rl.seeds must not be empty")
+    if "kuka" in cfg.stages:
+        from trl_staterep.envs.kuka import VIEWS
+
+        views = list(cfg.kuka.views)
+        if not views or any(v not in VIEWS for v in views) or len(set(views)) != len(views):
+            raise ValueError(f"kuka.views must be distinct names from {list(VIEWS)}, got {views}")
 
 
 class Study:
@@ -159,6 +166,7 @@ class Study:
         )
         self._models: dict[str, tuple] = {}
         self._data: dict[str, TensorDict] | None = None
+        self._kuka: dict[str, dict] | None = None
         self.timings: dict[str, float] = {}
 
     # ------------------------------------------------------------------ data
@@ -225,10 +233,18 @@ class Study:
 
     def _train(self, spec: ModelSpec, folder: Path):
         cfg, tr = self.cfg, self.cfg.train
-        train = self.data()["train"]
+        if spec.task == "kuka":
+            # Part 2: the shared (all views) KukaGrasp image models, sized by ``kuka.*``.
+            train, tr = kuka_training_trajectories(self), self.cfg.kuka
+            batch, width, steps = int(tr.batch_size), int(tr.width), int(tr.steps)
+        else:
+            train = self.data()["train"]
+            batch = int(tr.batch_size if spec.input == "state" else tr.pixel_batch_size)
+            width = int(tr.state_width if spec.input == "state" else tr.pixel_width)
+            steps = int(tr.steps_state if spec.input == "state" else tr.steps_pixels)
         key = spec.key
         torch.manual_seed(spec.seed)
-        batch = int(tr.batch_size if spec.input == "state" else tr.pixel_batch_size)
+        pixel_loss = pixel_loss_options(tr) if spec.input == "pixels" else {}
         if spec.loss == "linearised":
             data = WindowData(
                 train,
@@ -238,7 +254,8 @@ class Study:
                 endpoint_window=int(tr.endpoint_window),
                 seed=spec.seed,
             )
-            model = {"loss": "linearised", "method": spec.method, "deterministic": True}
+            model = {"loss": "linearised", "method": spec.method, "deterministic": True,
+                     **pixel_loss}
         else:
             mask = train["mask"].bool()
             frames = TensorDict(
@@ -255,8 +272,7 @@ class Study:
                 seed=spec.seed,
                 state_key="observation",
             )
-            model = {"loss": "vae", "beta": float(tr.vae_beta)}
-        width = int(tr.state_width if spec.input == "state" else tr.pixel_width)
+            model = {"loss": "vae", "beta": float(tr.vae_beta), **pixel_loss}
         enc_cfg = encoder_config(
             {
                 "family": "auto",
@@ -269,7 +285,6 @@ class Study:
         )
         enc, dec = build_encoder(enc_cfg), build_decoder(enc_cfg)
         loss = make_loss(model, enc, dec, frame_key=key)
-        steps = int(tr.steps_state if spec.input == "state" else tr.steps_pixels)
         # Models are also trained on first use inside evaluations that run under no_grad.
         with warnings.catch_warnings(), torch.enable_grad():
             warnings.filterwarnings("ignore", message="resume=True but")
@@ -302,13 +317,14 @@ class Study:
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """One encoder of the study: ``input`` state|pixels, ``loss`` linearised|vae, latent, method, seed."""
+    """One encoder of the study: ``input`` state|pixels, ``loss`` linearised|vae, latent, method, seed, task."""
 
     input: str
     loss: str
     latent: int
     method: str = "lerp"
     seed: int = 0
+    task: str = "pointmass"  # whose training data: "pointmass" or "kuka" (Part 2)
 
     @property
     def key(self) -> str:
@@ -317,7 +333,8 @@ class ModelSpec:
     @property
     def name(self) -> str:
         loss = "lin" if self.loss == "linearised" else "vae"
-        return f"{self.input}-{loss}-lat{self.latent}-{self.method}-seed{self.seed}"
+        prefix = "" if self.task == "pointmass" else f"{self.task}-"
+        return f"{prefix}{self.input}-{loss}-lat{self.latent}-{self.method}-seed{self.seed}"
 
 
 def core_models(cfg: DictConfig) -> dict[str, ModelSpec]:
@@ -994,6 +1011,218 @@ def rl_scatter_figure(cells: dict):
     return fig
 
 
+# ============================================================================ Part 2: KukaGrasp
+def pixel_loss_options(tr: DictConfig) -> dict:
+    """The image-loss options a ``train`` or ``kuka`` config sets (none: the loss defaults)."""
+    out = {}
+    for key, option in (("pixel_likelihood", "likelihood"), ("content_weight", "content_weight"),
+                        ("content", "content")):
+        value = tr.get(key)
+        if value is not None:
+            out[option] = value
+    return out
+
+
+def kuka_dataset_path(cfg: DictConfig, split: str) -> Path:
+    k = cfg.kuka
+    n = k.train_episodes if split == "train" else k.test_episodes
+    seed = k.train_seed if split == "train" else k.test_seed
+    views = "-".join(k.views)
+    return (Path(str(k.root)) / f"{split}_{k.image_size}px_{n}_seed{seed}_obj{k.num_objects}_"
+            f"{views}.pt")
+
+
+def kuka_episodes(cfg: DictConfig, split: str) -> dict:
+    """Successful scripted grasps of KukaGrasp from ``kuka.views``, generated once and reused.
+
+    Reset seeds run from the split's seed upwards and failed grasps are skipped, so a split
+    holds the first ``n`` successful episodes; train and held-out seeds never meet (checked).
+    Returns ``{"frames": {view: [uint8 [T_i, H, W, 3]]}, "ee_position": [[T_i, 3]],
+    "object_positions": [...], "seeds": [...], "tried": int}``.
+    """
+    k = cfg.kuka
+    path = kuka_dataset_path(cfg, split)
+    if path.is_file():
+        return torch.load(path, weights_only=False)
+    from trl_staterep.envs.kuka import KukaGraspEnv
+    from trl_staterep.envs.kuka_scripted import record_scripted_episode
+
+    n = int(k.train_episodes if split == "train" else k.test_episodes)
+    seed = int(k.train_seed if split == "train" else k.test_seed)
+    env = KukaGraspEnv(image_size=int(k.image_size), num_objects=int(k.num_objects),
+                       views=list(k.views))
+    out: dict[str, Any] = {"frames": {v: [] for v in k.views}, "ee_position": [],
+                           "object_positions": [], "seeds": [], "tried": 0}
+    t0 = time.perf_counter()
+    try:
+        while len(out["seeds"]) < n:
+            if out["tried"] > 4 * n + 20:
+                raise RuntimeError(f"kuka: only {len(out['seeds'])} of {out['tried']} scripted "
+                                   f"grasps succeeded; lower kuka.num_objects")
+            ep = record_scripted_episode(env, seed + out["tried"])
+            out["tried"] += 1
+            if not ep["success"]:
+                continue
+            for v in k.views:
+                out["frames"][v].append(torch.from_numpy(ep["frames"][v]))
+            out["ee_position"].append(torch.from_numpy(ep["ee_position"]))
+            out["object_positions"].append(torch.from_numpy(ep["object_positions"]))
+            out["seeds"].append(ep["seed"])
+    finally:
+        env.close()
+    out["time_s"] = time.perf_counter() - t0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    torch.save(out, tmp)
+    os.replace(tmp, path)
+    print(f"[kuka] {split}: {n} successful grasps of {out['tried']} ({out['time_s']:.0f} s)")
+    return out
+
+
+def kuka_data(study: Study) -> dict[str, dict]:
+    if study._kuka is None:
+        data = {split: kuka_episodes(study.cfg, split) for split in ("train", "test")}
+        overlap = set(data["train"]["seeds"]) & set(
+            range(int(study.cfg.kuka.test_seed),
+                  int(study.cfg.kuka.test_seed) + data["test"]["tried"]))
+        if overlap:
+            raise ValueError(f"kuka.test_seed={study.cfg.kuka.test_seed}: held-out episodes reuse "
+                             f"training reset seeds {sorted(overlap)[:5]}")
+        study._kuka = data
+    return study._kuka
+
+
+def padded_trajectories(frames: list[torch.Tensor], states: list[torch.Tensor]) -> TensorDict:
+    """Trajectories of different lengths as one padded TensorDict (``mask`` marks the frames)."""
+    n, t_max = len(frames), max(len(f) for f in frames)
+    pixels = torch.zeros(n, t_max, *frames[0].shape[1:], dtype=frames[0].dtype)
+    obs = torch.zeros(n, t_max, states[0].shape[-1])
+    mask = torch.zeros(n, t_max, dtype=torch.bool)
+    for i, (f, s) in enumerate(zip(frames, states, strict=True)):
+        pixels[i, : len(f)], obs[i, : len(s)], mask[i, : len(f)] = f, s, True
+    return TensorDict({"pixels": pixels, "observation": obs, "mask": mask,
+                       "length": mask.sum(-1)}, batch_size=[n])
+
+
+def kuka_training_trajectories(study: Study) -> TensorDict:
+    """The training episodes of every view, one trajectory per (episode, view): one shared model."""
+    train = kuka_data(study)["train"]
+    frames = [f for v in study.cfg.kuka.views for f in train["frames"][v]]
+    states = [s for _ in study.cfg.kuka.views for s in train["ee_position"]]
+    return padded_trajectories(frames, states)
+
+
+def kuka_models(cfg: DictConfig) -> dict[str, ModelSpec]:
+    lat, seed = int(cfg.kuka.latent), int(cfg.seed)
+    return {"lin": ModelSpec("pixels", "linearised", lat, "lerp", seed, "kuka"),
+            "vae": ModelSpec("pixels", "vae", lat, "lerp", seed, "kuka")}
+
+
+@torch.no_grad()
+def stage_kuka(study: Study) -> dict:
+    """Part 2, item 6: KukaGrasp from three cameras, one linearised model for every view.
+
+    Scripted grasps rendered from ``kuka.views``; the linearised VAE and a plain VAE of the
+    same conv net trained on the frames of all views (a view is a trajectory of its own);
+    on held-out episodes (unseen object arrangements) per view: the progress correlation
+    of each model and of pixel distance, the interpolation error of the decoded lerp plan
+    against the real frames at the same progress, and strips of the decoded plans.
+    """
+    cfg, k = study.cfg, study.cfg.kuka
+    data = kuka_data(study)
+    test = data["test"]
+    models = {role: (spec, *study.model(spec)[:2]) for role, spec in kuka_models(cfg).items()}
+    table, curves, strips = [], {}, []
+    for view in k.views:
+        trajs = [as_input(f, "pixels") for f in test["frames"][view]]
+        series = {role: [enc(t) for t in trajs] for role, (_, enc, _) in models.items()}
+        series["pixel distance"] = [t.flatten(1) for t in trajs]
+        row: dict[str, Any] = {"view": view, "episodes": len(trajs)}
+        for name, zs in series.items():
+            pc = progress_correlation(zs)
+            row[f"{name}_spearman"] = pc["spearman_mean"]
+            row[f"{name}_falling"] = pc["falling_fraction_mean"]
+            curves[f"{view}: {name}"] = (distance_curves(zs[: int(k.curves)]), pc)
+        for role, (_, enc, dec) in models.items():
+            errs = []
+            for t in trajs:
+                z = enc(t[[0, -1]])
+                plan = study_decode(dec, z, len(t))
+                errs.append(float(((plan - t) ** 2)[1:-1].mean()) if len(t) > 2 else float("nan"))
+            row[f"{role}_plan_mse"] = _nanmean(errs)
+        table.append(row)
+        print(f"[kuka] {view}: " + ", ".join(
+            f"{n} {row[f'{n}_spearman']:.3f}" for n in series))
+    for i in range(min(int(k.strips), len(test["seeds"]))):
+        rows = []
+        for view in k.views:
+            t = as_input(test["frames"][view][i], "pixels")
+            rows.append((f"{view}\nreal", t))
+            for spec, enc, dec in models.values():
+                plan = study_decode(dec, enc(t[[0, -1]]), len(t))
+                rows.append((f"{view}\n{spec.loss} plan", plan))
+        strips.append(study.figure(f"kuka_plan_strip_{i}",
+                                   kuka_strip_figure(i, test["seeds"][i], rows)))
+    fig = kuka_progress_figure(curves, list(k.views))
+    return {"table": table, "views": list(k.views),
+            "data": {s: {"episodes": len(d["seeds"]), "tried": d["tried"],
+                         "frames": int(sum(len(f) for f in d["ee_position"])),
+                         "length_mean": float(np.mean([len(f) for f in d["ee_position"]])),
+                         "seeds": [min(d["seeds"]), max(d["seeds"])]} for s, d in data.items()},
+            "models": {r: m[0].name for r, m in models.items()},
+            "figure": study.figure("kuka_progress_curves", fig), "strips": strips}
+
+
+def study_decode(dec: torch.nn.Module, z: torch.Tensor, length: int) -> torch.Tensor:
+    """The decoded lerp plan ``[length, C, H, W]`` (in [0, 1]) between codes ``z[0]`` and ``z[1]``."""
+    return decode_path(dec, z[0], z[1], length, "lerp").clamp(0, 1)
+
+
+def kuka_strip_figure(index: int, seed: int, rows: list[tuple[str, torch.Tensor]]):
+    import matplotlib.pyplot as plt
+
+    frames = max(len(t) for _, t in rows)
+    fig, axes = plt.subplots(len(rows), frames, figsize=(1.0 * frames + 0.8, 1.0 * len(rows)),
+                             squeeze=False)
+    for r, (name, imgs) in enumerate(rows):
+        for c in range(frames):
+            ax = axes[r, c]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c < len(imgs):
+                ax.imshow(imgs[c].permute(1, 2, 0).numpy())
+            else:
+                ax.axis("off")
+            if c == 0:
+                ax.set_ylabel(name, fontsize=6, rotation=0, ha="right", va="center")
+    fig.suptitle(f"KukaGrasp held-out episode {index} (reset seed {seed}): real frames and the "
+                 "decoded lerp between its first and last frame", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def kuka_progress_figure(curves: dict, views: list[str]):
+    import matplotlib.pyplot as plt
+
+    names = sorted({key.split(": ", 1)[1] for key in curves}, key=["lin", "vae",
+                                                                    "pixel distance"].index)
+    fig, axes = plt.subplots(len(views), len(names), figsize=(3.6 * len(names), 2.7 * len(views)),
+                             squeeze=False)
+    for r, view in enumerate(views):
+        for c, name in enumerate(names):
+            cs, pc = curves[f"{view}: {name}"]
+            ax = axes[r, c]
+            for d in cs:
+                ax.plot(np.arange(len(d)), d / max(d[0], 1e-12), lw=1)
+            label = {"lin": "linearised VAE", "vae": "plain VAE"}.get(name, name)
+            ax.set_title(f"{view}: {label}\nSpearman {pc['spearman_mean']:.2f}, falling "
+                         f"{pc['falling_fraction_mean']:.2f}", fontsize=8)
+            ax.set(xlabel="step", ylabel="distance / at start")
+    fig.suptitle("KukaGrasp: distance to the goal frame along held-out scripted grasps", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
 # ============================================================================ 8. report
 def _fmt(x: Any, nd: int = 3) -> str:
     if x is None:
@@ -1066,6 +1295,23 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
                 f"{_fmt(r['return_mean'], 2)} |")
         lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in results["rl"]["figures"].values()),
                   "Strips: " + ", ".join(f"`{f}`" for f in results["rl"]["strips"]), ""]
+    if "kuka" in results:
+        r = results["kuka"]
+        lines += ["## 6. KukaGrasp from three cameras (held-out scripted grasps)", "",
+                  f"Models (shared by the views): {', '.join(r['models'].values())}. Data: "
+                  + "; ".join(f"{s} {d['episodes']} episodes ({d['tried']} tried), "
+                              f"{d['length_mean']:.1f} frames" for s, d in r["data"].items()),
+                  "", "| view | linearised Spearman | falling | plain VAE Spearman | falling | "
+                  "pixel distance Spearman | falling | linearised plan MSE | plain VAE plan MSE |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for row in r["table"]:
+            lines.append(
+                f"| {row['view']} | {_fmt(row['lin_spearman'])} | {_fmt(row['lin_falling'])} | "
+                f"{_fmt(row['vae_spearman'])} | {_fmt(row['vae_falling'])} | "
+                f"{_fmt(row['pixel distance_spearman'])} | {_fmt(row['pixel distance_falling'])} | "
+                f"{_fmt(row['lin_plan_mse'], 4)} | {_fmt(row['vae_plan_mse'], 4)} |")
+        lines += ["", f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]),
+                  ""]
     return "\n".join(lines) + "\n"
 
 
@@ -1078,6 +1324,7 @@ STAGE_FUNCS = {
     "interpolation": stage_interpolation,
     "plans": stage_plans,
     "rl": stage_rl,
+    "kuka": stage_kuka,
 }
 
 

@@ -173,3 +173,59 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "[models] state" not in again.stdout and "[rl] sparse seed" not in again.stdout
+
+
+def test_kuka_preset_model_names_and_view_checks():
+    rec = _recipe()
+    cfg = _compose(["preset=kuka"])
+    rec.check_config(cfg)
+    assert list(cfg.stages) == ["kuka", "report"]
+    assert list(cfg.kuka.views) == ["left_shoulder", "right_shoulder", "gripper"]
+    # Part 1's model names (and so its run folders) are unchanged; Kuka models are prefixed.
+    assert rec.ModelSpec("pixels", "linearised", 64).name == "pixels-lin-lat64-lerp-seed0"
+    specs = rec.kuka_models(cfg)
+    assert specs["lin"].name == "kuka-pixels-lin-lat64-lerp-seed0"
+    assert specs["vae"].loss == "vae" and specs["vae"].task == "kuka"
+    for views in ("[left_shoulder,wrist]", "[gripper,gripper]", "[]"):
+        with pytest.raises(ValueError, match="kuka.views"):
+            rec.check_config(_compose(["preset=kuka", f"kuka.views={views}"]))
+
+
+def test_padded_trajectories_mark_a_prefix():
+    rec = _recipe()
+    frames = [torch.full((3, 4, 4, 3), 7, dtype=torch.uint8), torch.ones(5, 4, 4, 3, dtype=torch.uint8)]
+    states = [torch.zeros(3, 3), torch.ones(5, 3)]
+    td = rec.padded_trajectories(frames, states)
+    assert td["pixels"].shape == (2, 5, 4, 4, 3) and td["length"].tolist() == [3, 5]
+    assert td["mask"].tolist() == [[True] * 3 + [False] * 2, [True] * 5]
+    assert td["pixels"][0, :3].eq(7).all() and td["pixels"][0, 3:].eq(0).all()
+    from trl_staterep.training import WindowData
+
+    batch = next(WindowData(td, "pixels", batch_size=4, num_intermediate=1,
+                            endpoint_window=1).batches(0))
+    assert batch["intermediate"].shape == (4, 1, 3, 4, 4)
+
+
+@pytest.mark.slow
+def test_kuka_stage_end_to_end(tmp_path):
+    """preset=kuka at toy sizes: scripted grasps from three cameras, both models, per-view tables."""
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(RECIPE), "preset=kuka", f"kuka.root={tmp_path / 'data'}",
+           f"hydra.run.dir={run_dir}", "kuka.train_episodes=3", "kuka.test_episodes=2",
+           "kuka.steps=4", "kuka.image_size=16", "kuka.num_objects=1", "kuka.strips=1",
+           "logger.backends=[csv]"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads((run_dir / "summary.json").read_text())["results"]["kuka"]
+    assert [r["view"] for r in res["table"]] == ["left_shoulder", "right_shoulder", "gripper"]
+    for row in res["table"]:
+        assert row["episodes"] == 2
+        for name in ("lin", "vae", "pixel distance"):
+            assert -1.0 <= row[f"{name}_spearman"] <= 1.0
+        assert row["lin_plan_mse"] > 0 and row["vae_plan_mse"] > 0
+    assert res["data"]["train"]["episodes"] == 3 and res["data"]["test"]["episodes"] == 2
+    media = {p.name for p in (run_dir / "media").glob("*.png")}
+    assert {"linearised_kuka_progress_curves.png", "linearised_kuka_plan_strip_0.png"} <= media
+    assert "KukaGrasp from three cameras" in (run_dir / "report.md").read_text()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 0 and "[kuka] done before" in again.stdout

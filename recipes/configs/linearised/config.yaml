@@ -2,6 +2,7 @@
 #   python recipes/linearised.py                    # the default run (about an hour on 2 cores)
 #   python recipes/linearised.py preset=quick       # the whole study in a few minutes (smoke test)
 #   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
+#   python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
 # A run lives in runs/linearised/<run_name>; the same command continues a killed run: finished
 # stages and cells are read back from their JSON files, encoders resume from their checkpoints.
 defaults:
@@ -13,7 +14,8 @@ run_name: pointmass-seed${seed}
 device: cpu
 num_threads: 1               # torch intra-op threads: 1 avoids oversubscribing a busy 2-core machine (null: torch default)
 progress: false              # tqdm bars
-# Stages to run, in this order (a later stage trains or loads the models it needs).
+# Stages to run, in this order (a later stage trains or loads the models it needs). `kuka`
+# (Part 2) is not in the default list: `preset=kuka` runs it, or add it here.
 stages: [data, sweep, models, progress, interpolation, plans, rl, report]
 
 data:
@@ -38,6 +40,11 @@ train:
   state_width: 256           # MLP width (encoder and decoder)
   pixel_width: 16            # conv width (encoder and decoder)
   vae_beta: 1.0              # the plain VAE's KL weight
+  # Image loss of the pixel models (null: LinearisedVAELoss/VAELoss defaults, Bernoulli
+  # without a content term): pixel_likelihood bernoulli|gaussian, content_weight, content ssim|features.
+  pixel_likelihood: null
+  content_weight: null
+  content: null
 
 # 1. Dimension sweep of the interpolation-reconstruction loss (state models, lerp).
 sweep:
@@ -88,6 +95,31 @@ rl:
     entropy_coeff: 0.0
     checkpoint_every: 1
   hidden_sizes: [64, 64]
+
+# Part 2, item 6 (stage `kuka`): KukaGrasp scripted grasps from three cameras (the env's
+# `views` option), one linearised and one plain VAE shared by the views; CPU-sized defaults.
+kuka:
+  views: [left_shoulder, right_shoulder, gripper]
+  image_size: 32
+  num_objects: 3
+  train_episodes: 60         # successful scripted grasps (failed ones are skipped)
+  test_episodes: 12          # held-out: other reset seeds, so unseen object arrangements
+  train_seed: 0
+  test_seed: 1000000
+  root: datasets/linearised_kuka
+  latent: 64
+  steps: 1500
+  batch_size: 16             # windows per batch (a plain VAE: batch_size * num_intermediate frames)
+  num_intermediate: 4        # episodes are 6-10 frames long
+  endpoint_window: 1
+  lr: 1.0e-3
+  width: 16
+  vae_beta: 1.0
+  pixel_likelihood: null
+  content_weight: null
+  content: null
+  curves: 12                 # held-out episodes drawn per panel
+  strips: 2                  # held-out episodes shown as strips
 
 logger:
   backends: [csv, wandb]
