@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing as mp
 import os
 import time
 import uuid
@@ -280,6 +281,10 @@ class Study:
                 "stochastic": spec.loss == "vae",
                 "width": width,
                 "decoder_width": width,
+                # Batch norm in the conv nets: without it the image models stay at the mean
+                # frame for thousands of steps and never draw the small mass and block.
+                **({"norm": str(tr.pixel_norm)} if spec.input == "pixels" and tr.get("pixel_norm")
+                   else {}),
             },
             data.input_fields(),
         )
@@ -1044,32 +1049,34 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
     path = kuka_dataset_path(cfg, split)
     if path.is_file():
         return torch.load(path, weights_only=False)
-    from trl_staterep.envs.kuka import KukaGraspEnv
-    from trl_staterep.envs.kuka_scripted import record_scripted_episode
-
     n = int(k.train_episodes if split == "train" else k.test_episodes)
     seed = int(k.train_seed if split == "train" else k.test_seed)
-    env = KukaGraspEnv(image_size=int(k.image_size), num_objects=int(k.num_objects),
-                       views=list(k.views))
+    env_kwargs = {"image_size": int(k.image_size), "num_objects": int(k.num_objects),
+                  "views": list(k.views)}
+    workers = max(1, int(k.workers))
     out: dict[str, Any] = {"frames": {v: [] for v in k.views}, "ee_position": [],
                            "object_positions": [], "seeds": [], "tried": 0}
     t0 = time.perf_counter()
-    try:
+    # Seeds are tried in rounds of ``workers``, each in its own process (pybullet is
+    # single-threaded), and kept in seed order: the split is the same for any worker count.
+    ctx = mp.get_context("fork")
+    with ctx.Pool(workers, initializer=_kuka_worker_init, initargs=(env_kwargs,)) as pool:
         while len(out["seeds"]) < n:
             if out["tried"] > 4 * n + 20:
                 raise RuntimeError(f"kuka: only {len(out['seeds'])} of {out['tried']} scripted "
                                    f"grasps succeeded; lower kuka.num_objects")
-            ep = record_scripted_episode(env, seed + out["tried"])
-            out["tried"] += 1
-            if not ep["success"]:
-                continue
-            for v in k.views:
-                out["frames"][v].append(torch.from_numpy(ep["frames"][v]))
-            out["ee_position"].append(torch.from_numpy(ep["ee_position"]))
-            out["object_positions"].append(torch.from_numpy(ep["object_positions"]))
-            out["seeds"].append(ep["seed"])
-    finally:
-        env.close()
+            seeds = range(seed + out["tried"], seed + out["tried"] + workers)
+            for ep in pool.map(_kuka_worker_episode, seeds):
+                if len(out["seeds"]) == n:
+                    break
+                out["tried"] += 1
+                if not ep["success"]:
+                    continue
+                for v in k.views:
+                    out["frames"][v].append(torch.from_numpy(ep["frames"][v]))
+                out["ee_position"].append(torch.from_numpy(ep["ee_position"]))
+                out["object_positions"].append(torch.from_numpy(ep["object_positions"]))
+                out["seeds"].append(ep["seed"])
     out["time_s"] = time.perf_counter() - t0
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
@@ -1077,6 +1084,22 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
     os.replace(tmp, path)
     print(f"[kuka] {split}: {n} successful grasps of {out['tried']} ({out['time_s']:.0f} s)")
     return out
+
+
+_KUKA_ENV = None  # one env per data worker process
+
+
+def _kuka_worker_init(env_kwargs: dict) -> None:
+    global _KUKA_ENV
+    from trl_staterep.envs.kuka import KukaGraspEnv
+
+    _KUKA_ENV = KukaGraspEnv(**env_kwargs)
+
+
+def _kuka_worker_episode(seed: int) -> dict:
+    from trl_staterep.envs.kuka_scripted import record_scripted_episode
+
+    return record_scripted_episode(_KUKA_ENV, seed)
 
 
 def kuka_data(study: Study) -> dict[str, dict]:

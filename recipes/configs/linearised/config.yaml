@@ -31,7 +31,7 @@ data:
 # single frames (the same frames per step) for the plain VAEs.
 train:
   steps_state: 2000          # optimiser steps of a state model (write-up: 30k)
-  steps_pixels: 1200         # optimiser steps of an image model
+  steps_pixels: 2000         # optimiser steps of an image model (batch-norm conv nets: Spearman 0.80 after 250, 0.86-0.89 after 750-1000)
   batch_size: 32             # windows per batch, state models (a plain VAE: batch_size * num_intermediate frames)
   pixel_batch_size: 16       # windows per batch, image models
   num_intermediate: 8
@@ -39,6 +39,7 @@ train:
   lr: 1.0e-3
   state_width: 256           # MLP width (encoder and decoder)
   pixel_width: 16            # conv width (encoder and decoder)
+  pixel_norm: batch          # conv nets' normalisation, batch|none (none: the image models never left the mean frame)
   vae_beta: 1.0              # the plain VAE's KL weight
   # Image loss of the pixel models (null: LinearisedVAELoss/VAELoss defaults, Bernoulli
   # without a content term): pixel_likelihood bernoulli|gaussian, content_weight, content ssim|features.
@@ -107,6 +108,7 @@ kuka:
   train_seed: 0
   test_seed: 1000000
   root: datasets/linearised_kuka
+  workers: 2                 # processes recording episodes (the split does not depend on it)
   latent: 64
   steps: 1500
   batch_size: 16             # windows per batch (a plain VAE: batch_size * num_intermediate frames)
@@ -114,6 +116,7 @@ kuka:
   endpoint_window: 1
   lr: 1.0e-3
   width: 16
+  pixel_norm: batch
   vae_beta: 1.0
   pixel_likelihood: null
   content_weight: null
