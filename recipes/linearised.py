@@ -1,4 +1,4 @@
-"""Write-up 000's study on PointMassPush: linearised latent spaces, measured.
+"""Write-up 000's study on PointMassPush (and KukaGrasp from three cameras): linearised latents.
 
 Stages (``stages=[...]`` picks a subset; each later stage trains or loads what it needs):
 
@@ -26,7 +26,12 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    latent reward comes from the linearised state model (``rl.reward_model=state``: the
    8-D state against the goal state) or the image model (``pixels``: the frame against the
    goal image).
-8. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
+8. **kuka** (Part 2, not in the default list; ``preset=kuka``) -- KukaGrasp scripted grasps
+   rendered from the env's ``views`` (two fixed shoulder cameras and one on the gripper),
+   a linearised VAE and a plain VAE shared by the views, and per view on held-out episodes
+   (unseen object arrangements): progress correlation of each model and of pixel distance,
+   the decoded lerp plan's error against the real frames, and plan strips.
+9. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
    logged to wandb (offline by default) through ``RunLogger``.
 
 Examples::
@@ -34,6 +39,7 @@ Examples::
     python recipes/linearised.py                    # the default run
     python recipes/linearised.py preset=quick       # minutes, end to end (a smoke test)
     python recipes/linearised.py stages=[data,models,sweep] sweep.seeds=[0,1,2,3,4]
+    python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
 
 Resume: run the same command again. Finished stages are read from ``<run>/stages/*.json``,
 finished sweep and RL cells from their own JSON, half-trained encoders continue from their

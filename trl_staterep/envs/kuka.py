@@ -76,6 +76,14 @@ pixels_only=False)`` (gymnasium's ``AddRenderObservation``) adds ``pixels`` with
 rendering twice: with the default mode the TorchRL env has just ``pixels``; with
 ``obs_mode="state"`` it has ``observation`` (the 6-vector) beside ``pixels``.
 
+Extra cameras (``views``, off by default; write-up 000's RLBench setting): ``"left_shoulder"``
+and ``"right_shoulder"`` look at the tray from above and beside the arm's base, ``"gripper"``
+rides on the end effector looking down between the fingers. With the option every step's
+``info["views"]`` holds their images (the observation's size), and :meth:`render_views`
+renders any of them on demand. They are single full renders that leave the default camera's
+layers, the physics and the random draws as they were, so the observation stream of a seed
+is bit-identical with and without the option (``tests/test_kuka.py`` checks it).
+
 ``info`` carries ``grasp_success`` (bool), ``attempted_grasp``, ``step`` and privileged state:
 ``object_positions`` (n, 3), ``object_orientations`` (n, 4, xyzw), ``ee_position``,
 ``ee_orientation``, ``ee_target`` (commanded end-effector position) and ``ee_angle``.
