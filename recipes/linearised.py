@@ -76,6 +76,7 @@ from trl_staterep.eval.linearised import (
     norm_statistics,
     plan_state_error,
     positions,
+    push_count,
 )
 from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
@@ -511,13 +512,22 @@ def stage_progress(study: Study) -> dict:
     series["pixel distance"] = [as_input(t["pixels"], "pixels").flatten(1) for t in trajs]
     series["true positions"] = [torch.as_tensor(positions(t["states"])) for t in trajs]
     results, curves = {}, {}
+    # One straight push, or a detour round the block and a second push: the expert's two kinds
+    # of trajectory, whose progress the latents measure very differently (see results).
+    single = np.array([push_count(t["states"], float(cfg.plans.move_tolerance)) <= 1
+                       for t in trajs])
     for name, zs in series.items():
         pc = progress_correlation(zs)
+        sp = pc["spearman"]
         results[name] = {
             "spearman_mean": pc["spearman_mean"],
-            "spearman_min": float(np.nanmin(pc["spearman"])),
+            "spearman_min": float(np.nanmin(sp)),
+            "spearman_median": float(np.nanmedian(sp)),
+            "spearman_single_push": _nanmean(sp[single].tolist()),
+            "spearman_several_pushes": _nanmean(sp[~single].tolist()),
+            "single_push_trajectories": int(single.sum()),
             "falling_fraction_mean": pc["falling_fraction_mean"],
-            "spearman": pc["spearman"].tolist(),
+            "spearman": sp.tolist(),
             "falling_fraction": pc["falling_fraction"].tolist(),
         }
         curves[name] = distance_curves(zs[: int(cfg.progress_eval.curves)])
@@ -1285,9 +1295,13 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
         lines += ["", f"Figure: `{results['sweep']['figure']}`", ""]
     if "progress" in results:
         lines += ["## 2. Progress along held-out expert trajectories", "",
-                  "| distance | Spearman (mean) | Spearman (min) | falling steps |", "|---|---|---|---|"]
+                  "| distance | Spearman (mean) | median | min | one push | several pushes | "
+                  "falling steps |", "|---|---|---|---|---|---|---|"]
         for name, r in results["progress"]["models"].items():
-            lines.append(f"| {name} | {_fmt(r['spearman_mean'])} | {_fmt(r['spearman_min'])} | "
+            lines.append(f"| {name} | {_fmt(r['spearman_mean'])} | "
+                         f"{_fmt(r.get('spearman_median'))} | {_fmt(r['spearman_min'])} | "
+                         f"{_fmt(r.get('spearman_single_push'))} | "
+                         f"{_fmt(r.get('spearman_several_pushes'))} | "
                          f"{_fmt(r['falling_fraction_mean'])} |")
         lines += ["", f"Figure: `{results['progress']['figure']}`", ""]
     if "interpolation" in results:

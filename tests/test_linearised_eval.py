@@ -134,3 +134,21 @@ def test_contact_free_moves_known_answers():
         contact_free_moves(push, move_tolerance=float("nan"))
     with pytest.raises(ValueError, match=r"\[K, 8\] or \[K, 4\]"):
         contact_free_moves(np.zeros((4, 3)))
+
+
+def test_push_count_counts_runs_of_block_motion():
+    from trl_staterep.eval.linearised import push_count
+
+    def path(block_x):
+        return np.array([[5.0, 5.0, x, 0.0] for x in block_x])
+
+    assert push_count(path([0.0, 0.0, 0.0])) == 0
+    assert push_count(path([0.0, 0.1, 0.2, 0.3])) == 1  # moving from the first step
+    assert push_count(path([0.0, 0.0, 0.1, 0.2, 0.2, 0.3, 0.3, 0.4])) == 3
+    assert push_count(path([0.0, 0.01, 0.02])) == 0  # below the tolerance
+    assert push_count(path([0.0, 0.01, 0.02]), move_tolerance=0.005) == 1
+    states = np.zeros((4, 8))
+    states[2:, 5] = 1.0  # 8-D states: block y jumps once
+    assert push_count(states) == 1
+    with pytest.raises(ValueError, match="states"):
+        push_count(np.zeros((3, 5)))

@@ -10,7 +10,9 @@ Everything ``recipes/linearised.py`` measures beyond :func:`progress_correlation
   from their colours, so decoded image plans can be scored in state space;
 - :func:`plan_state_error` and :func:`contact_free_moves`: how far a plan's positions are
   from the expert path at the same progress, and how often the block moves while the mass
-  does not touch it (a physically invalid plan).
+  does not touch it (a physically invalid plan);
+- :func:`push_count`: how many separate pushes an expert trajectory makes (more than one:
+  the expert walked round the block to push again), to split the progress correlation.
 
 States are PointMassPush observations ``[..., 8]`` (mass x, y, vx, vy, block x, y, vx, vy);
 only the positions (columns 0, 1, 4, 5) are used here.
@@ -41,6 +43,7 @@ __all__ = [
     "norm_statistics",
     "plan_state_error",
     "positions",
+    "push_count",
     "resample_path",
 ]
 
@@ -312,3 +315,30 @@ def contact_free_moves(
         "invalid_fraction": n_invalid / n_moves if n_moves else 0.0,
         "steps": int(step_ok.sum()),
     }
+
+
+def push_count(states: Any, move_tolerance: float = 0.02) -> int:
+    """Number of separate pushes along a trajectory: maximal runs of steps that move the block.
+
+    A step moves the block when its centre shifts by more than ``move_tolerance`` (as in
+    :func:`contact_free_moves`). One push is a straight approach-and-push; two or more mean
+    the expert lost the block and walked round it to push again.
+
+    Args:
+        states: ``[T, 8]`` states or ``[T, 4]`` positions of one trajectory.
+        move_tolerance: block displacement that counts as a move.
+
+    Returns:
+        The number of runs (0 when the block never moves).
+
+    Example:
+        >>> block_x = [0.0, 0.0, 0.1, 0.2, 0.2, 0.2, 0.3, 0.3]  # pushed, paused, pushed again
+        >>> push_count(np.array([[5.0, 5.0, x, 0.0] for x in block_x]))
+        2
+    """
+    move_tolerance = check_number("move_tolerance", move_tolerance, 0.0, owner="push_count")
+    p = positions(states)
+    if p.ndim != 2 or p.shape[0] < 1:
+        raise ValueError(f"push_count: states must be [T >= 1, 8] or [T, 4], got {list(p.shape)}")
+    moved = np.linalg.norm(np.diff(p[:, 2:], axis=0), axis=1) > move_tolerance
+    return int(moved[0]) + int(np.sum(moved[1:] & ~moved[:-1])) if moved.size else 0
