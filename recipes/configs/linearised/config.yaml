@@ -31,7 +31,7 @@ data:
 # single frames (the same frames per step) for the plain VAEs.
 train:
   steps_state: 2000          # optimiser steps of a state model (write-up: 30k)
-  steps_pixels: 1500         # optimiser steps of an image model (batch-norm conv nets: Spearman 0.80 after 250, 0.86-0.89 after 750-1250)
+  steps_pixels: 1000         # optimiser steps of an image model (batch-norm conv nets: Spearman 0.80 after 250, 0.86-0.89 after 750-1250)
   batch_size: 32             # windows per batch, state models (a plain VAE: batch_size * num_intermediate frames)
   pixel_batch_size: 16       # windows per batch, image models
   num_intermediate: 8
