@@ -152,6 +152,27 @@ class RepresentationLoss(LossModule):
         ]
 
     # ---------------------------------------------------------------- inputs
+    def _get_tensor(
+        self, td: TensorDictBase, key: NestedKey, expected: str, missing: str | None = None
+    ) -> tuple[torch.Tensor, str]:
+        """``td[key]`` and its printable name; a missing key or a non-tensor is an error
+        naming the key (``missing``: what the KeyError says after it; default: the keys
+        there are and how to rename)."""
+        x = td.get(key, None)
+        name = _key_name(key)
+        if x is None:
+            if missing is None:
+                missing = (
+                    f"not found in the input tensordict (keys: "
+                    f"{[_key_name(k) for k in td.keys(True, True)]}); rename with set_keys()."
+                )
+            raise KeyError(f"{type(self).__name__}: key {name!r} {missing}")
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(
+                f"{type(self).__name__}: {name!r} must be a tensor{expected}, got {type(x).__name__}."
+            )
+        return x, name
+
     def _read(
         self,
         td: TensorDictBase,
@@ -159,23 +180,13 @@ class RepresentationLoss(LossModule):
         spec: Mapping[str, Any] | None,
         value_range: tuple[float, float] | None = None,
     ) -> torch.Tensor:
-        x = td.get(key, None)
-        name = _key_name(key)
-        if x is None:
-            raise KeyError(
-                f"{type(self).__name__}: key {name!r} not found in the input tensordict "
-                f"(keys: {[_key_name(k) for k in td.keys(True, True)]}); rename with set_keys()."
-            )
         is_image = spec is None or spec.get("kind") == "image"
         expected = (
             "uint8 HWC [*batch, H, W, C] or float CHW [*batch, C, H, W] in [0, 1]"
             if (spec and spec.get("kind") == "image")
             else "a float tensor"
         )
-        if not isinstance(x, torch.Tensor):
-            raise TypeError(
-                f"{type(self).__name__}: {name!r} must be a tensor ({expected}), got {type(x).__name__}."
-            )
+        x, name = self._get_tensor(td, key, f" ({expected})")
         if x.dtype == torch.uint8 and is_image:
             # Env / collector frames: the package's one conversion (as EncoderTransform's).
             shape = None if spec is None else tuple(spec["shape"])
@@ -213,16 +224,9 @@ class RepresentationLoss(LossModule):
     def _read_action(
         self, td: TensorDictBase, key: NestedKey, batch_shape: torch.Size
     ) -> torch.Tensor:
-        a = td.get(key, None)
-        name = _key_name(key)
-        if a is None:
-            raise KeyError(
-                f"{type(self).__name__}: key {name!r} (1 = an action separates the pair) not found."
-            )
-        if not isinstance(a, torch.Tensor):
-            raise TypeError(
-                f"{type(self).__name__}: {name!r} must be a tensor, got {type(a).__name__}."
-            )
+        a, name = self._get_tensor(
+            td, key, "", missing="(1 = an action separates the pair) not found."
+        )
         if a.shape != batch_shape and a.shape == (*batch_shape, 1):
             a = a.squeeze(-1)
         if a.shape != batch_shape:
