@@ -870,7 +870,7 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     factory = RewardEnvFactory(reward, encoder, int(cfg.data.image_size), int(rc.max_episode_steps),
                                float(rc.latent_scale), reward_input)
     torch.manual_seed(seed)
-    models = make_ppo_models(factory(), "latent", latent_key=POLICY_KEY,
+    models = make_ppo_models(factory(), "frozen", latent_key=POLICY_KEY,
                              hidden_sizes=list(rc.hidden_sizes))
     ppo = {**OmegaConf.to_container(rc.ppo, resolve=True), "seed": int(seed),
            "success_threshold": None, "device": str(cfg.device)}

@@ -219,7 +219,7 @@ def _ppo_killed_then_resumed(tmp_path, wrap):
 
     env_fn = PPOEnvFactory("PointMassPush", image_size=32,
                            env_kwargs={"reward_type": "dense", "max_episode_steps": 16})
-    models = make_ppo_models(env_fn(), "mlp_pixels")
+    models = make_ppo_models(env_fn(), "mlp")
     calls = []
 
     def kill_at_batch_3(batch):
