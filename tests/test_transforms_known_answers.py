@@ -55,15 +55,31 @@ def test_latent_reward_missing_observation_message_lists_the_keys():
 
 
 def test_latent_reward_latent_dim_and_a_numpy_goal_latent_are_used():
-    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             latent_dim=2)
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", latent_dim=2
+    )
     assert t.latent_dim == 2
-    with pytest.raises(ValueError, match=r"goal_latent must be a float tensor \[\*batch, latent_dim\] "
-                       r"with latent_dim=2, got torch\.float32 of shape \[3\]"):
-        LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             latent_dim=2, goal_latent=torch.zeros(3))
-    fixed = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                                 mode="distance", goal_latent=np.array([0.0, 1.0]))
+    with pytest.raises(
+        ValueError,
+        match=r"goal_latent must be a float tensor \[\*batch, latent_dim\] "
+        r"with latent_dim=2, got torch\.float32 of shape \[3\]",
+    ):
+        LatentDistanceReward(
+            nn.Identity(),
+            in_key="obs",
+            goal_key="goal",
+            input_kind="vector",
+            latent_dim=2,
+            goal_latent=torch.zeros(3),
+        )
+    fixed = LatentDistanceReward(
+        nn.Identity(),
+        in_key="obs",
+        goal_key="goal",
+        input_kind="vector",
+        mode="distance",
+        goal_latent=np.array([0.0, 1.0]),
+    )
     td = TensorDict(
         obs=torch.tensor([[3.0, 1.0]]),
         next=TensorDict(obs=torch.tensor([[0.0, 5.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
@@ -74,19 +90,26 @@ def test_latent_reward_latent_dim_and_a_numpy_goal_latent_are_used():
 
 
 def test_a_goal_given_at_reset_is_remembered_by_a_step_without_a_goal_latent():
-    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             mode="distance")
-    reset = t._reset(TensorDict(goal=torch.tensor([[1.0, 1.0]]), batch_size=[1]),
-                     TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]))
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", mode="distance"
+    )
+    reset = t._reset(
+        TensorDict(goal=torch.tensor([[1.0, 1.0]]), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
+    )
     torch.testing.assert_close(reset["latent_distance"], torch.tensor([[3.0]]))
     # A step whose tensordict lost the goal latent (e.g. a hand-made one) falls back to it.
-    nxt = t._step(TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
-                  TensorDict(obs=torch.tensor([[5.0, 4.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    nxt = t._step(
+        TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[5.0, 4.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+    )
     torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[-5.0]]))
     fresh = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
     with pytest.raises(KeyError, match="no goal found"):
-        fresh._step(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
-                    TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]))
+        fresh._step(
+            TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
+            TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        )
 
 
 def _transition(obs, nxt, reward: torch.Tensor) -> TensorDict:
@@ -98,8 +121,14 @@ def _transition(obs, nxt, reward: torch.Tensor) -> TensorDict:
 
 
 def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
-    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             distance="l1", goal_latent=torch.zeros(2))
+    t = LatentDistanceReward(
+        nn.Identity(),
+        in_key="obs",
+        goal_key="goal",
+        input_kind="vector",
+        distance="l1",
+        goal_latent=torch.zeros(2),
+    )
     assert t.latent_distance(torch.tensor([[3.0, -1.0]]), torch.zeros(1, 2)).shape == (1, 1)
     # A flat float64 reward [1]: the shaping term is reshaped and cast to it.
     td = t(_transition([3.0, 1.0], [1.0, 0.0], torch.tensor([0.5], dtype=torch.float64)))
@@ -112,29 +141,43 @@ def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
 
 def test_a_step_without_the_previous_distance_encodes_the_previous_observation():
     t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
-    nxt = t._step(TensorDict(obs=torch.tensor([[3.0, 4.0]]), goal_latent=torch.zeros(1, 2), batch_size=[1]),
-                  TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    nxt = t._step(
+        TensorDict(obs=torch.tensor([[3.0, 4.0]]), goal_latent=torch.zeros(1, 2), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+    )
     torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[5.0 - 1.0]]))
 
 
 def test_latent_reward_missing_key_message_lists_only_leaves():
     t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
-    td = TensorDict(goal=torch.zeros(1, 2), obs=torch.zeros(1, 2),
-                    next=TensorDict(inner={"x": torch.zeros(1, 2)}, batch_size=[1]), batch_size=[1])
+    td = TensorDict(
+        goal=torch.zeros(1, 2),
+        obs=torch.zeros(1, 2),
+        next=TensorDict(inner={"x": torch.zeros(1, 2)}, batch_size=[1]),
+        batch_size=[1],
+    )
     with pytest.raises(KeyError) as err:
         t(td)
     assert err.value.args[0].endswith("(keys: [\"('inner', 'x')\"])")
 
 
 def test_constructor_messages_name_the_transform_and_the_argument():
-    with pytest.raises(TypeError, match=r"^EncoderTransform: trainable and keep_input must be bools, "
-                       r"got trainable=False, keep_input='yes'$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^EncoderTransform: trainable and keep_input must be bools, "
+        r"got trainable=False, keep_input='yes'$",
+    ):
         EncoderTransform(nn.Identity(), keep_input="yes", input_kind="vector")
-    with pytest.raises(TypeError, match=r"^EncoderTransform: encoder must be a torch\.nn\.Module mapping "
-                       r"a float tensor .* got str$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^EncoderTransform: encoder must be a torch\.nn\.Module mapping "
+        r"a float tensor .* got str$",
+    ):
         EncoderTransform("abc")
     with pytest.raises(TypeError, match=r"^LatentDistanceReward: image 'goal': expected uint8"):
-        LatentDistanceReward(nn.Identity(), input_kind="image", goal=torch.zeros(2, 3, dtype=torch.long))
+        LatentDistanceReward(
+            nn.Identity(), input_kind="image", goal=torch.zeros(2, 3, dtype=torch.long)
+        )
     from trl_staterep.transforms.image import Resize
 
     for bad in (2.5, True, 0):
@@ -166,8 +209,14 @@ def test_spec_errors_name_the_missing_key_and_list_the_spec_keys():
 
     keys = ["goal_pixels", "observation", "pixels"]
     for transform, start in (
-        (EncoderTransform(ChannelMean(), in_keys=["nope"]), "EncoderTransform: key 'nope' is not in"),
-        (LatentDistanceReward(ChannelMean(), in_key="nope"), "LatentDistanceReward: key 'nope' is not in"),
+        (
+            EncoderTransform(ChannelMean(), in_keys=["nope"]),
+            "EncoderTransform: key 'nope' is not in",
+        ),
+        (
+            LatentDistanceReward(ChannelMean(), in_key="nope"),
+            "LatentDistanceReward: key 'nope' is not in",
+        ),
         (Resize(8, in_keys=["nope"]), "Resize: key 'nope' is not in the observation spec"),
     ):
         with pytest.raises(KeyError) as err:
@@ -194,9 +243,12 @@ def test_transform_hooks_train_mode_and_the_native_autoreset_path():
     t = EncoderTransform(nn.Identity(), input_kind="vector")
     t.eval()
     assert t.train() is t and t.training  # train() with no argument means train mode
-    r = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             mode="distance")
-    with pytest.raises(RuntimeError, match=r"^LatentDistanceReward needs the tensordicts at t and t\+1"):
+    r = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", mode="distance"
+    )
+    with pytest.raises(
+        RuntimeError, match=r"^LatentDistanceReward needs the tensordicts at t and t\+1"
+    ):
         r._call(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]))
     out = r._reset_on_native_autoreset(
         TensorDict(goal=torch.tensor([[0.0, 0.0]]), batch_size=[1]),
@@ -224,7 +276,9 @@ def test_resize_keeps_float64_and_clamps_bicubic_overshoot():
     # ... and a uint8 HWC step to [0, 255], not wrapped around past 255.
     frames = (step * 255).to(torch.uint8).movedim(-3, -1)
     out8 = Resize(9, 4, interpolation="bicubic")._resize(frames, "pixels")
-    torch.testing.assert_close(out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1))
+    torch.testing.assert_close(
+        out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1)
+    )
 
 
 def test_encoder_transform_spec_check_without_a_parent_lists_the_spec_keys():
@@ -245,7 +299,9 @@ def test_resize_spec_check_takes_nested_leaves_only():
     from trl_staterep.transforms.image import Resize
 
     def spec():
-        return Composite(obs=Composite(px=Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8)))
+        return Composite(
+            obs=Composite(px=Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8))
+        )
 
     out = Resize(4, in_keys=[("obs", "px")]).transform_observation_spec(spec())
     assert out["obs", "px"].shape == (4, 4, 3)
@@ -255,3 +311,171 @@ def test_resize_spec_check_takes_nested_leaves_only():
         assert err.value.args[0] == (
             f"Resize: key {name} is not in the observation spec (keys: [('obs', 'px')])"
         )
+
+
+class _VecEncoder(nn.Module):
+    """Identity on 2-D vectors that declares its input (so a wrongly shaped input is refused)."""
+
+    latent_dim = 2
+    input_spec = {"kind": "vector", "shape": [2]}
+
+    def forward(self, x):
+        return x
+
+
+def _nested_vector_env(x_dim: int = 2, goal_dim: int = 2, goal_dtype=torch.float32):
+    """A torchrl env whose observation and goal are nested: ("nest", "x") and ("nest", "goal").
+
+    ``x`` moves by the action; the goal stays where it is. No renderer, no gymnasium.
+    """
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class NestedVectorEnv(EnvBase):
+        def __init__(self):
+            super().__init__(batch_size=[])
+            self.observation_spec = Composite(
+                nest=Composite(
+                    x=Unbounded(shape=(x_dim,)), goal=Unbounded(shape=(goal_dim,), dtype=goal_dtype)
+                )
+            )
+            self.action_spec = Unbounded(shape=(x_dim,))
+            self.reward_spec = Unbounded(shape=(1,))
+
+        def _obs(self):
+            return TensorDict(
+                nest=TensorDict(
+                    x=self.x.clone(),
+                    goal=torch.full((goal_dim,), 3.0).to(goal_dtype),
+                    batch_size=[],
+                ),
+                batch_size=[],
+            )
+
+        def _reset(self, tensordict):
+            self.x = torch.zeros(x_dim)
+            return self._obs()
+
+        def _step(self, tensordict):
+            self.x = self.x + tensordict["action"]
+            out = self._obs()
+            out.set("reward", torch.zeros(1))
+            out.set("done", torch.zeros(1, dtype=torch.bool))
+            out.set("terminated", torch.zeros(1, dtype=torch.bool))
+            return out
+
+        def _set_seed(self, seed):
+            return seed
+
+    return NestedVectorEnv()
+
+
+def test_latent_reward_with_nested_observation_and_goal_keys():
+    from torchrl.envs import TransformedEnv, check_env_specs
+
+    env = TransformedEnv(
+        _nested_vector_env(),
+        LatentDistanceReward(
+            nn.Identity(),
+            in_key=("nest", "x"),
+            goal_key=("nest", "goal"),
+            input_kind="vector",
+            mode="distance",
+        ),
+    )
+    check_env_specs(env)
+    # The env produces the nested goal: the transform must not declare it as state to carry.
+    assert ("nest", "goal") not in env.state_spec.keys(True, True)
+    assert {"goal_latent", "latent_distance"} <= set(env.state_spec.keys())
+    td = env.reset()
+    torch.testing.assert_close(td["latent_distance"], torch.tensor([3.0 * 2**0.5]))
+    td["action"] = torch.tensor([3.0, -1.0])
+    nxt = env.step(td)["next"]
+    torch.testing.assert_close(nxt["latent_reward"], torch.tensor([-4.0]))  # -|(3,-1) - (3,3)|
+
+
+def test_latent_reward_keys_must_name_leaves_of_the_observation_spec():
+    from torchrl.envs import TransformedEnv
+
+    leaves = "[\"('nest', 'goal')\", \"('nest', 'x')\"]"
+    bad_in = LatentDistanceReward(
+        nn.Identity(), in_key="nest", goal_key="goal", input_kind="vector"
+    )
+    with pytest.raises(KeyError) as err:
+        TransformedEnv(_nested_vector_env(), bad_in).observation_spec  # noqa: B018
+    assert err.value.args[0] == (
+        f"LatentDistanceReward: key 'nest' is not in the env's observation spec (keys: {leaves})"
+    )
+    # A goal_key naming a sub-spec is no goal observation: refused rather than shadowed by a
+    # goal of the observation's form in the state spec.
+    bad_goal = LatentDistanceReward(
+        nn.Identity(), in_key=("nest", "x"), goal_key="nest", input_kind="vector"
+    )
+    for spec in ("observation_spec", "state_spec"):
+        with pytest.raises(KeyError) as err:
+            getattr(TransformedEnv(_nested_vector_env(), bad_goal), spec)
+        assert err.value.args[0] == (
+            "LatentDistanceReward: goal_key 'nest' names a sub-spec of the env's observation "
+            f"spec, not an observation (leaf keys: {leaves})"
+        )
+
+
+def test_latent_reward_spec_errors_name_the_observation_or_the_goal_key():
+    from torchrl.envs import TransformedEnv
+
+    for env, key in (
+        (_nested_vector_env(x_dim=3, goal_dim=3), "('nest', 'x')"),
+        (_nested_vector_env(goal_dim=3), "('nest', 'goal')"),
+    ):
+        t = LatentDistanceReward(_VecEncoder(), in_key=("nest", "x"), goal_key=("nest", "goal"))
+        with pytest.raises(ValueError) as err:
+            TransformedEnv(env, t).observation_spec  # noqa: B018
+        assert err.value.args[0] == (
+            "LatentDistanceReward: the encoder expects vector input (D,) = (2,) (its input_spec), "
+            f"but {key} has (D,) = (3,) (a torch.float32 tensor/spec of shape [3])"
+        )
+    t = LatentDistanceReward(
+        nn.Identity(), in_key=("nest", "x"), goal_key=("nest", "goal"), input_kind="vector"
+    )
+    with pytest.raises(
+        TypeError,
+        match=r"^LatentDistanceReward: vector input \('nest', 'goal'\) "
+        r"must be a floating tensor",
+    ):
+        TransformedEnv(_nested_vector_env(goal_dtype=torch.long), t).observation_spec  # noqa: B018
+
+
+def test_latent_reward_forward_errors_name_the_observation_key():
+    t = LatentDistanceReward(
+        _VecEncoder(), in_key="obs", goal_key="goal", goal_latent=torch.zeros(2)
+    )
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.zeros(1, 3), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(ValueError, match=r"but 'obs' has \(D,\) = \(3,\)"):
+        t(td)  # the next observation is encoded first, and named
+    td["next", "obs"] = torch.zeros(1, 2)
+    td["obs"] = torch.zeros(1, 3)
+    with pytest.raises(ValueError, match=r"but 'obs' has \(D,\) = \(3,\)"):
+        t(td)
+
+
+def test_partial_reset_with_two_batch_dims_keeps_the_goals_of_the_others():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    old_goal = torch.full((2, 2, 2), 7.0)
+    old_d = torch.full((2, 2, 1), -1.0)
+    reset = torch.tensor([[True, False], [False, True]]).unsqueeze(-1)
+    given = TensorDict(
+        goal=torch.zeros(2, 2, 2),
+        goal_latent=old_goal,
+        latent_distance=old_d,
+        _reset=reset,
+        batch_size=[2, 2],
+    )
+    obs = torch.tensor([3.0, 4.0]).expand(2, 2, 2).clone()
+    out = t._reset(given, TensorDict(obs=obs, batch_size=[2, 2]))
+    mask = reset.expand(2, 2, 2)
+    torch.testing.assert_close(out["goal_latent"], torch.where(mask, 0.0, 7.0))
+    torch.testing.assert_close(out["latent_distance"], torch.where(reset, 5.0, -1.0))

@@ -43,9 +43,17 @@ ROOT = Path(__file__).resolve().parent.parent
 # package -> the test files that exercise it (add a module's tests here when it lands).
 PACKAGES: dict[str, list[str]] = {
     "objectives": ["tests/test_objectives.py", "tests/test_objectives_known_answers.py"],
-    "eval": ["tests/test_eval_metrics.py"],
+    "eval": [
+        "tests/test_eval_metrics.py",
+        "tests/test_roadmap.py",  # eval/roadmap.py: the roadmap's metrics
+        "tests/test_linearised_eval.py",  # eval/linearised.py: the linearised study's metrics
+    ],
     "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
-    "planning": ["tests/test_planning.py", "tests/test_objectives.py"],
+    "planning": [
+        "tests/test_planning.py",
+        "tests/test_objectives.py",
+        "tests/test_roadmap.py",  # planning/roadmap.py: LatentSpaceRoadmap
+    ],
 }
 
 
@@ -112,7 +120,11 @@ def run(
             # test stats (both cached for the next call), then stops without running any.
             subprocess.run(
                 [*mutmut, "run", "--max-children", str(jobs), "no-such-mutant"],
-                cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False,
+                cwd=work,
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                check=False,
             )
             names = _mutant_names(work)
             selected = sorted(random.Random(seed).sample(names, min(sample, len(names))))
@@ -131,7 +143,9 @@ def run(
     listing = subprocess.run(
         [*mutmut, "results"], cwd=work, env=env, check=True, capture_output=True, text=True
     ).stdout
-    survivors = [line.split(":")[0].strip() for line in listing.splitlines() if ": survived" in line]
+    survivors = [
+        line.split(":")[0].strip() for line in listing.splitlines() if ": survived" in line
+    ]
     tested = stats["total"] - stats["skipped"]
     killed = stats["killed"] + stats["timeout"]
     score = 100.0 * killed / tested if tested else float("nan")
@@ -147,14 +161,25 @@ def run(
 
 
 def _report_sample(
-    package: str, work: Path, env: dict[str, str], mutmut: list[str], selected: list[str], show: bool
+    package: str,
+    work: Path,
+    env: dict[str, str],
+    mutmut: list[str],
+    selected: list[str],
+    show: bool,
 ) -> dict[str, int]:
     listing = subprocess.run(
-        [*mutmut, "results", "--all", "True"], cwd=work, env=env, check=True,
-        capture_output=True, text=True,
+        [*mutmut, "results", "--all", "True"],
+        cwd=work,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
     ).stdout
     status = dict(
-        (part.strip() for part in line.rsplit(":", 1)) for line in listing.splitlines() if ":" in line
+        (part.strip() for part in line.rsplit(":", 1))
+        for line in listing.splitlines()
+        if ":" in line
     )
     counts: dict[str, int] = {}
     for name in selected:

@@ -182,8 +182,10 @@ class LatentDistanceReward(Transform):
                 self._caller.event_shape(value.shape, value.dtype, "goal")
             else:
                 dim = self._caller.latent_dim
-                if not value.dtype.is_floating_point or value.ndim < 1 or (
-                    dim is not None and value.shape[-1] != dim
+                if (
+                    not value.dtype.is_floating_point
+                    or value.ndim < 1
+                    or (dim is not None and value.shape[-1] != dim)
                 ):
                     raise ValueError(
                         f"LatentDistanceReward: goal_latent must be a float tensor "
@@ -393,6 +395,13 @@ class LatentDistanceReward(Transform):
             raise KeyError(
                 f"LatentDistanceReward: key {_key_str(self.in_key)} is not in the env's "
                 f"observation spec (keys: {sorted(map(str, keys))})"
+            )
+        if self.goal_key not in keys and self.goal_key in observation_spec.keys(True):
+            # else the goal would be declared in the state spec over the env's own sub-spec
+            raise KeyError(
+                f"LatentDistanceReward: goal_key {_key_str(self.goal_key)} names a sub-spec of "
+                f"the env's observation spec, not an observation "
+                f"(leaf keys: {sorted(map(str, keys))})"
             )
         in_spec = observation_spec[self.in_key]
         latent = self._caller.latent_spec(self.encoder, in_spec, self.in_key)
