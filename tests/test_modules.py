@@ -163,7 +163,9 @@ def test_gaussian_sample_is_reparameterised():
     z = GaussianHead.sample(loc, scale)
     assert abs(z.std().item() - 2.0) < 0.15
     z.sum().backward()
-    assert loc.grad is not None and scale.grad is not None
+    # z = loc + scale * eps: dz/dloc = 1 and dz/dscale = eps = (z - loc) / scale.
+    torch.testing.assert_close(loc.grad, torch.ones_like(loc))
+    torch.testing.assert_close(scale.grad, z.detach() / 2.0)
 
 
 def test_deterministic_head_normalize():

@@ -611,7 +611,7 @@ def test_collector_frames_go_straight_into_the_losses():
     for k in ("loss_reconstruction", "loss_kl"):
         assert torch.equal(raw[k], ref[k])
     (raw["loss_reconstruction"] + raw["loss_kl"]).backward()
-    assert all(p.grad is not None for p in enc.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
     pairs = TensorDict({"image1": frames[:3], "image2": frames[3:], "action": torch.ones(3)}, [3])
     siamese = build_encoder({**IMG, "family": "siamese"})
     assert torch.isfinite(ContrastiveLoss(siamese)(pairs)["loss_contrastive"])

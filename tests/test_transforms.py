@@ -782,7 +782,7 @@ def test_frozen_transform_leaves_the_callers_encoder_trainable():
     trainable = EncoderTransform(enc, trainable=True)
     assert trainable.encoder is enc
     trainable.encode(uint8_images(3)).sum().backward()
-    assert all(p.grad is not None for p in enc.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
 
 
 def build_conv_encoder():
