@@ -16,6 +16,9 @@ Usage (from the repository root; ``make mutation`` runs all four packages)::
 
 ``--sample N`` runs N mutants drawn at random (``--seed``) instead of all: for a package
 whose covering tests are too slow for a full run; the score printed is the sample's.
+``--only NAME`` (repeatable; fnmatch patterns such as ``'trl_staterep.eval.linearised.*'``)
+and ``--only-file FILE`` (one name or pattern a line) run just those mutants, e.g. the
+survivors of a full run once new tests are written; the score printed is theirs.
 ``--deselect TEST`` (repeatable, pytest's node-id syntax) drops a test from every mutant's
 run, e.g. multi-process tests whose workers mutmut cannot see anyway; a score measured so is
 a lower bound.
@@ -28,6 +31,7 @@ the others are recorded in ``results/mutation.md``.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import random
@@ -47,6 +51,7 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_eval_metrics.py",
         "tests/test_roadmap.py",  # eval/roadmap.py: the roadmap's metrics
         "tests/test_linearised_eval.py",  # eval/linearised.py: the linearised study's metrics
+        "tests/test_linearised_eval_known_answers.py",
     ],
     "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
     "planning": [
@@ -107,6 +112,7 @@ def run(
     sample: int | None = None,
     seed: int = 0,
     deselect: list[str] | None = None,
+    only: list[str] | None = None,
 ) -> dict[str, int]:
     """Run mutmut for one package; returns its counts and prints the survivors."""
     work = stage(package, build, deselect)
@@ -128,6 +134,8 @@ def run(
             )
             names = _mutant_names(work)
             selected = sorted(random.Random(seed).sample(names, min(sample, len(names))))
+        if only:
+            selected = list(only)
         subprocess.run(
             [*mutmut, "run", "--max-children", str(jobs), *selected],
             cwd=work,
@@ -136,6 +144,9 @@ def run(
             stderr=subprocess.STDOUT,
             check=False,
         )
+    if only:
+        names = _mutant_names(work)
+        selected = sorted(n for n in names if any(fnmatch.fnmatchcase(n, pat) for pat in only))
     if selected:
         return _report_sample(package, work, env, mutmut, selected, show)
     subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, check=True)
@@ -211,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--deselect", action="append", default=[], help="a test to leave out (pytest node id)"
     )
+    parser.add_argument(
+        "--only", action="append", default=[], help="run this mutant (name or fnmatch pattern)"
+    )
+    parser.add_argument("--only-file", type=Path, help="run the mutants named in FILE (one a line)")
     parser.add_argument("--build", type=Path, default=ROOT / "build" / "mutation")
     args = parser.parse_args(argv)
     if args.list:
@@ -220,8 +235,22 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [p for p in args.packages if p not in PACKAGES]
     if unknown:
         parser.error(f"unknown package(s) {unknown}; choose from {sorted(PACKAGES)}")
+    only = list(args.only)
+    if args.only_file:
+        only += [line.strip() for line in args.only_file.read_text().splitlines() if line.strip()]
+    if only and args.sample is not None:
+        parser.error("--only/--only-file and --sample exclude each other")
     for package in args.packages or list(PACKAGES):
-        run(package, args.build, args.jobs, args.show, args.sample, args.seed, args.deselect)
+        run(
+            package,
+            args.build,
+            args.jobs,
+            args.show,
+            args.sample,
+            args.seed,
+            args.deselect,
+            only or None,
+        )
     return 0
 
 
