@@ -8,6 +8,7 @@ by hand in the comments, not with the module's own helpers.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -287,7 +288,9 @@ def test_locate_objects_weights_pixels_by_closeness_and_default_tolerance():
     img[3, 3] = off
     x0, y0 = _pixel_centre(0, 0, size)
     x1, y1 = _pixel_centre(3, 3, size)
-    found = locate_objects(img)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the missing block is NaN without a 0 / 0 warning
+        found = locate_objects(img)
     np.testing.assert_allclose(found[:2], [(x0 + 0.5 * x1) / 1.5, (y0 + 0.5 * y1) / 1.5])
     assert np.isnan(found[2:]).all()  # no red pixel: NaN
     # tolerance 30: the off pixel is at the limit (weight 0), only the exact one counts.
@@ -324,3 +327,26 @@ def test_locate_objects_shape_errors():
     with pytest.raises(ValueError) as err:
         locate_objects(np.zeros((1, 4, 4, 4), dtype=np.uint8))
     assert err.value.args[0] == "locate_objects: images must be square RGB, got (1, 4, 4, 4)"
+
+
+def test_distance_curves_of_scalar_steps_and_of_a_single_step():
+    # [T] trajectories are T scalar steps; a single step is its own goal.
+    assert distance_curves([np.array([3.0, 1.0, 0.5])])[0].tolist() == [2.5, 0.5, 0.0]
+    assert distance_curves([np.ones((1, 2))])[0].tolist() == [0.0]
+    assert distance_curves(np.array([[1.0], [4.0]]), goal=[np.zeros(1)])[0].tolist() == [1.0, 4.0]
+
+
+def test_locate_objects_fractional_colour_distances_of_float_images():
+    # Float (decoder) images give colour distances below 1: the tolerance is used as given
+    # (only floored at 1e-9). One exact mass pixel (weight 1), one 0.5 away (weight
+    # 1 - 0.5 / 0.8 = 0.375 at tolerance 0.8).
+    size = 4
+    rgb = np.tile(np.array(FLOOR, dtype=np.float64), (size, size, 1))
+    rgb[0, 0] = MASS_COLOR
+    rgb[3, 3] = np.array(MASS_COLOR, dtype=np.float64) + (0.5, 0.0, 0.0)
+    chw = torch.from_numpy(rgb / 255.0).permute(2, 0, 1)[None].requires_grad_()
+    x0, y0 = _pixel_centre(0, 0, size)
+    x1, y1 = _pixel_centre(3, 3, size)
+    found = locate_objects(chw, tolerance=0.8)[0]
+    w = 1.0 - 0.5 / 0.8
+    np.testing.assert_allclose(found[:2], [(x0 + w * x1) / (1 + w), (y0 + w * y1) / (1 + w)])

@@ -1,0 +1,339 @@
+"""Known answers for the Latent Space Roadmap and its metrics that the mutation run asked for.
+
+tools/mutation.py mutates trl_staterep/planning/roadmap.py and trl_staterep/eval/roadmap.py;
+each test here pins a value, a boundary, a default or a message that a one-line change would
+alter (results/mutation.md names the mutants). References are independent of the module:
+networkx on the true state graph, hand-counted clusters, exact messages.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import networkx as nx
+import numpy as np
+import pytest
+import torch
+
+from tests.test_roadmap import _blobs, _holdout, _perfect
+from trl_staterep.envs.box_stacking import ACTIONS, STATES, enumerate_transitions
+from trl_staterep.eval import (
+    PlanExecution,
+    cluster_homogeneity,
+    edge_correctness,
+    execute_plan,
+    node_states,
+    plan_moves,
+    roadmap_cluster_metrics,
+    roadmap_metrics,
+    roadmap_path_scores,
+    sample_start_goal_pairs,
+    state_labels,
+)
+from trl_staterep.planning import LatentSpaceRoadmap, RoadmapPlan
+
+
+def _msg(err: pytest.ExceptionInfo) -> str:
+    return err.value.args[0]
+
+
+# ----------------------------------------------------------------------------- state_labels
+def test_state_labels_heights_indices_tensors_and_messages():
+    assert state_labels([[0, 1, 3], [3, 1, 0]]).tolist() == [0, 11]
+    idx = state_labels(np.array([11, 0], dtype=np.int8))
+    assert idx.tolist() == [11, 0] and idx.dtype == np.int64
+    assert state_labels(torch.tensor([[2, 1, 1]])).tolist() == [STATES.index((2, 1, 1))]
+    with pytest.raises(ValueError) as err:
+        state_labels(np.array([True, False]))
+    assert (
+        _msg(err) == "states must be integer column heights [N, 3] or indices [N], got dtype bool"
+    )
+    with pytest.raises(ValueError) as err:
+        state_labels(np.zeros((2, 3)), "goal_states")
+    assert _msg(err) == (
+        "goal_states must be integer column heights [N, 3] or indices [N], got dtype float64"
+    )
+    with pytest.raises(ValueError) as err:
+        state_labels([3, 12, -1, 11, 0, 13, 14, 15, 16], "s")
+    assert _msg(err) == "s: state indices must be in [0, 12), got [12, -1, 13, 14, 15]"
+    for bad in (np.zeros((2, 2), int), np.zeros((2, 3, 1), int)):
+        with pytest.raises(ValueError) as err:
+            state_labels(bad)
+        assert _msg(err) == (
+            f"states must be column heights [N, 3] or state indices [N], got shape {list(bad.shape)}"
+        )
+    with pytest.raises(ValueError) as err:
+        state_labels([[0, 1, 3], [4, 0, 1]], "h")
+    assert _msg(err) == "h[1] = (4, 0, 1) is not a box-stacking state (heights 0..3 summing to 4)"
+
+
+# ----------------------------------------------------------------------------- clusters
+def _three_blobs() -> LatentSpaceRoadmap:
+    # Three clusters of 6 on a line, joined 0-1 and 1-2 (nodes sorted by HDBSCAN's labels).
+    return LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0), (10, 0)]), [(0, 6), (7, 12)])
+
+
+def test_node_states_majority_ties_go_to_the_lowest_state():
+    lsr = _three_blobs()
+    node = {int(lsr.labels[6 * i]): i for i in range(3)}  # node id -> blob
+    states = np.empty(18, np.int64)
+    per_blob = {0: [5] * 4 + [2] * 2, 1: [7, 7, 3, 3, 9, 9], 2: [1] * 6}  # blob 1: a 3-way tie
+    for blob, lab in per_blob.items():
+        states[6 * blob : 6 * blob + 6] = lab
+    ns = node_states(lsr, states)
+    assert ns.dtype == np.int64
+    assert {blob: int(ns[n]) for n, blob in node.items()} == {0: 5, 1: 3, 2: 1}
+    with pytest.raises(ValueError) as err:
+        node_states(lsr, states[:-1])
+    assert _msg(err) == "states must give one true state per roadmap encoding (18), got 17"
+
+
+def test_cluster_homogeneity_skips_noise_and_unused_cluster_ids():
+    # Cluster 0: 2 of 3 agree; cluster 2: 1 of 1; cluster id 1 unused; noise ignored.
+    h = cluster_homogeneity([0, 0, 0, 2, -1, -1], [4, 4, 5, 7, 1, 2])
+    assert h == pytest.approx((2 / 3 + 1.0) / 2)
+    assert math.isnan(cluster_homogeneity([], np.zeros(0, int)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NaN without a mean-of-empty warning
+        assert math.isnan(cluster_homogeneity([-1, -1], [0, 1]))
+    assert cluster_homogeneity(np.array([[1], [1]]), [3, 3]) == 1.0  # clusters are flattened
+    with pytest.raises(ValueError) as err:
+        cluster_homogeneity([0, 0, 1], [0, 1])
+    assert _msg(err) == "clusters and states must have the same length, got 3 and 2"
+
+
+def test_cluster_metrics_values_and_silhouette_rules():
+    from sklearn.metrics import homogeneity_completeness_v_measure, silhouette_score
+
+    lsr = _three_blobs()
+    states = np.repeat([0, 1, 1], 6)  # blobs 1 and 2 share a state
+    m = roadmap_cluster_metrics(lsr, states)
+    assert m["n_clusters"] == 3.0 and m["noise_fraction"] == 0.0 and m["homogeneity"] == 1.0
+    h, c, v = homogeneity_completeness_v_measure(states, lsr.labels)
+    assert (m["v_homogeneity"], m["v_completeness"], m["v_measure"]) == (h, c, v)
+    assert c < 1.0
+    assert m["silhouette"] == pytest.approx(silhouette_score(lsr.encodings, lsr.labels))
+    # A sample of 5 of the 18 points, seeded: scikit-learn's own sampled score.
+    sub = roadmap_cluster_metrics(lsr, states, silhouette_sample_size=5, seed=3)
+    want = silhouette_score(lsr.encodings, lsr.labels, sample_size=5, random_state=3)
+    assert sub["silhouette"] == pytest.approx(want) and sub["silhouette"] != m["silhouette"]
+    # A sample larger than the clustered points uses them all.
+    big = roadmap_cluster_metrics(lsr, states, silhouette_sample_size=1000)
+    assert big["silhouette"] == pytest.approx(m["silhouette"])
+    with pytest.raises(ValueError) as err:
+        roadmap_cluster_metrics(lsr, states, silhouette_sample_size=1)
+    assert _msg(err) == "silhouette_sample_size must be an int >= 2, got 1"
+
+
+def test_silhouette_needs_two_clusters_and_fewer_clusters_than_points():
+    two = LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0)], n=5), [(0, 5)])
+    assert two.n_nodes == 2
+    m = roadmap_cluster_metrics(two, np.repeat([0, 1], 5))
+    assert m["silhouette"] == pytest.approx(silhouette_score_of(two))
+    # HDBSCAN never returns a single cluster; labels set by hand (as load() does) can.
+    one = _assembled(_blobs([(0, 0)], n=6), np.zeros(6, np.int64))
+    assert one.n_nodes == 1 and math.isnan(
+        roadmap_cluster_metrics(one, np.zeros(6, int))["silhouette"]
+    )
+    # As many clusters as clustered points: no silhouette either.
+    pairs = _assembled(np.array([[0.0], [1.0], [9.0]]), np.array([0, 1, -1]))
+    assert math.isnan(roadmap_cluster_metrics(pairs, np.zeros(3, int))["silhouette"])
+    three = _assembled(np.array([[0.0], [0.1], [1.0], [9.0]]), np.array([0, 0, 1, -1]))
+    assert np.isfinite(roadmap_cluster_metrics(three, np.zeros(4, int))["silhouette"])
+    # All noise: no cluster, every clustered-point score NaN, noise fraction 1.
+    noise = LatentSpaceRoadmap.build(np.arange(8, dtype=float)[:, None] ** 3, [(0, 1)])
+    m = roadmap_cluster_metrics(noise, np.zeros(8, int))
+    assert m["n_clusters"] == 0.0 and m["noise_fraction"] == 1.0
+    for k in ("homogeneity", "v_homogeneity", "v_completeness", "v_measure", "silhouette"):
+        assert math.isnan(m[k]), k
+
+
+def _assembled(z: np.ndarray, labels: np.ndarray) -> LatentSpaceRoadmap:
+    lsr = LatentSpaceRoadmap()
+    lsr._assemble(z.astype(np.float64), labels.astype(np.int64), np.zeros((0, 2), np.int64), None)
+    return lsr
+
+
+def silhouette_score_of(lsr: LatentSpaceRoadmap) -> float:
+    from sklearn.metrics import silhouette_score
+
+    keep = lsr.labels >= 0
+    return float(silhouette_score(lsr.encodings[keep], lsr.labels[keep]))
+
+
+def test_noise_fraction_counts_the_noise_share():
+    z, lab, pairs, moves = _perfect()
+    far = np.concatenate([z, 100.0 * np.random.default_rng(7).normal(size=(4, 12))])
+    lsr = LatentSpaceRoadmap.build(far, pairs, moves)
+    m = roadmap_cluster_metrics(lsr, np.concatenate([lab, [0, 0, 0, 0]]))
+    assert m["noise_fraction"] == pytest.approx(4 / 100)
+
+
+# ----------------------------------------------------------------------------- edges
+def test_edge_correctness_without_edges_and_node_state_checks():
+    lonely = LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0)], n=5), np.zeros((0, 2), int))
+    assert lonely.n_edges == 0 and math.isnan(edge_correctness(lonely, [0, 1]))
+    lsr = _three_blobs()
+    with pytest.raises(ValueError) as err:
+        edge_correctness(lsr, [0, 1])
+    assert _msg(err) == "node_state must hold one state per node (3), got 2"
+    # A [K, 1] column is flattened; any int dtype is taken.
+    ns = np.array([[STATES.index((3, 1, 0))], [STATES.index((2, 1, 1))], [STATES.index((1, 2, 1))]])
+    left, mid, right = (int(lsr.nearest_nodes(p)[0]) for p in ((0, 0), (5, 0), (10, 0)))
+    col = np.zeros((3, 1), np.int32)
+    col[[left, mid, right]] = ns
+    assert edge_correctness(lsr, col) == 1.0
+
+
+# ----------------------------------------------------------------------------- sampling
+def test_sample_start_goal_pairs_is_numpy_default_rng_integers():
+    got = sample_start_goal_pairs(10, 3, seed=0)
+    assert got.tolist() == [[8, 6], [5, 2], [3, 0]] and got.dtype == np.int64
+    want = np.random.default_rng(5).integers(7, size=(1000, 2))
+    np.testing.assert_array_equal(sample_start_goal_pairs(7, seed=5), want)  # default 1000 pairs
+    np.testing.assert_array_equal(
+        sample_start_goal_pairs(7), np.random.default_rng(0).integers(7, size=(1000, 2))
+    )
+    assert sample_start_goal_pairs(1, 2).tolist() == [[0, 0], [0, 0]]
+    for kwargs, text in (
+        ({"n_obs": 0}, "n_obs must be an int >= 1, got 0"),
+        ({"n_obs": 5, "n_pairs": 0}, "n_pairs must be an int >= 1, got 0"),
+        ({"n_obs": 5, "seed": -1}, "seed must be an int >= 0, got -1"),
+    ):
+        with pytest.raises(ValueError) as err:
+            sample_start_goal_pairs(**kwargs)
+        assert _msg(err) == text
+
+
+# ----------------------------------------------------------------------------- execution
+def test_plan_moves_maps_indices_and_pairs_only():
+    plan = RoadmapPlan(
+        tuple(range(10)),
+        (0, np.int64(5), -1, 6, True, (0, 2), (np.int64(2), np.int64(1)), [0, 1], (1, 1)),
+    )
+    got = plan_moves(plan)
+    assert got == [ACTIONS[0], ACTIONS[5], None, None, None, (0, 2), (2, 1), None, None]
+    assert all(type(x) is int for m in got if m is not None for x in m)
+
+
+def test_execute_plan_known_outcomes():
+    run = execute_plan(RoadmapPlan((0, 1, 2), ((0, 2), None)), (3, 1, 0), (2, 1, 1))
+    assert run == PlanExecution(True, (2, 1, 1), 2, 1, 0)
+    assert run.n_no_legal_move == 1
+    # Every mapped move is stepped, even after an illegal one.
+    run = execute_plan(RoadmapPlan((0, 1, 2), ((2, 0), (0, 2))), (3, 1, 0), (2, 1, 1))
+    assert run == PlanExecution(True, (2, 1, 1), 2, 0, 1)
+    # No hops: reached iff start == goal.
+    assert execute_plan(RoadmapPlan((0,), ()), (3, 1, 0), (3, 1, 0)).reached
+    assert not execute_plan(RoadmapPlan((0,), ()), (3, 1, 0), (2, 1, 1)).reached
+
+
+# ----------------------------------------------------------------------------- path scores
+def _state_graph() -> nx.Graph:
+    g = nx.Graph()
+    g.add_edges_from((STATES.index(a), STATES.index(b)) for a, b in enumerate_transitions())
+    return g
+
+
+def test_path_scores_match_networkx_on_the_state_graph():
+    z, lab, pairs, moves = _perfect()
+    lsr = LatentSpaceRoadmap.build(z, pairs, moves, inverse_action="swap")
+    ns = node_states(lsr, lab)
+    hz, hstates = _holdout(48)
+    hlab = state_labels(hstates)
+    n = 37  # not a divisor of 100: the percentages are counts * 100 / n
+    out = roadmap_path_scores(lsr, ns, torch.tensor(hz), hstates, n_pairs=n, seed=4)
+    idx = np.random.default_rng(4).integers(48, size=(n, 2))
+    g = _state_graph()
+    n_paths = sum(len(list(nx.all_shortest_paths(g, hlab[i], hlab[j]))) for i, j in idx)
+    assert out["n_pairs"] == 37.0
+    assert out["mean_paths"] == pytest.approx(n_paths / n)
+    assert out["paths_all_pct"] == out["paths_any_pct"] == pytest.approx(100.0)
+    assert (
+        out["exec_first_pct"] == out["exec_all_pct"] == out["exec_any_pct"] == pytest.approx(100.0)
+    )
+    assert out["no_path_pct"] == 0.0 and out["no_legal_move_pct"] == 0.0
+    # Without execution the executed-plan keys are absent.
+    plain = roadmap_path_scores(lsr, ns, hz, hstates, n_pairs=n, seed=4, execute=False)
+    assert set(plain) == {"n_pairs", "paths_all_pct", "paths_any_pct", "no_path_pct", "mean_paths"}
+    with pytest.raises(ValueError) as err:
+        roadmap_path_scores(lsr, ns, hz, hstates, n_pairs=n, execute="yes")
+    assert _msg(err) == "execute must be a bool (True or False), got 'yes'"
+    with pytest.raises(ValueError) as err:
+        roadmap_path_scores(lsr, ns, hz[:, 0], hstates)
+    assert _msg(err) == (
+        "holdout_encodings must be [M, d] with one row per holdout state (48), got [48]"
+    )
+    with pytest.raises(ValueError) as err:
+        roadmap_path_scores(lsr, ns, hz, [[4, 0, 0]])
+    assert _msg(err).startswith("holdout_states[0] = (4, 0, 0)")
+
+
+def test_path_scores_count_wrong_first_paths_unmapped_hops_and_missing_paths():
+    # Three blobs joined 0-1, 1-2; a fourth blob cut off. States along a line of moves.
+    z = _blobs([(0, 0), (5, 0), (10, 0), (30, 0)])
+    s0, s1, s2, s3 = (STATES.index(s) for s in ((3, 1, 0), (2, 1, 1), (1, 2, 1), (0, 1, 3)))
+    lsr = LatentSpaceRoadmap.build(z, [(0, 6), (7, 12)], [(0, 2), (0, 1)], inverse_action="swap")
+    blob_state = {0: s0, 1: s1, 2: s2, 3: s3}
+    ns = np.empty(4, np.int64)
+    for blob, p in enumerate(((0, 0), (5, 0), (10, 0), (30, 0))):
+        ns[int(lsr.nearest_nodes(p)[0])] = blob_state[blob]
+    # Holdout: one code per blob, pairs drawn over 4 observations.
+    hz = np.array([[0.0, 0.0], [5.0, 0.0], [10.0, 0.0], [30.0, 0.0]])
+    hstates = [STATES[blob_state[b]] for b in range(4)]
+    n = 50
+    out = roadmap_path_scores(lsr, ns, hz, hstates, n_pairs=n, seed=2)
+    idx = np.random.default_rng(2).integers(4, size=(n, 2))
+    cut = (idx == 3).any(1) & (idx[:, 0] != idx[:, 1])  # to or from the cut-off blob
+    assert out["no_path_pct"] == pytest.approx(100.0 * cut.sum() / n)
+    assert out["paths_all_pct"] == out["paths_any_pct"] == pytest.approx(100.0 * (~cut).sum() / n)
+    assert out["mean_paths"] == pytest.approx((~cut).sum() / n)  # one path per connected pair
+    assert out["exec_first_pct"] == pytest.approx(100.0 * (~cut).sum() / n)
+    assert out["no_legal_move_pct"] == 0.0 and out["plans_with_no_legal_move_pct"] == 0.0
+
+    # Node states that disagree with the holdout states: start right, goal wrong.
+    wrong = ns.copy()
+    wrong[int(lsr.nearest_nodes((10, 0))[0])] = s3
+    out = roadmap_path_scores(lsr, wrong, hz, hstates, n_pairs=n, seed=2, execute=False)
+    bad = ((idx == 2).any(1)) & ~cut  # any path that starts or ends in blob 2 reads wrong
+    assert out["paths_any_pct"] == pytest.approx(100.0 * ((~cut) & ~bad).sum() / n)
+
+
+def test_path_scores_without_actions_count_every_hop_as_no_legal_move():
+    z = _blobs([(0, 0), (5, 0)])
+    lsr = LatentSpaceRoadmap.build(z, [(0, 6)])  # no actions
+    s0, s1 = STATES.index((3, 1, 0)), STATES.index((2, 1, 1))
+    ns = np.empty(2, np.int64)
+    ns[int(lsr.nearest_nodes((0, 0))[0])], ns[int(lsr.nearest_nodes((5, 0))[0])] = s0, s1
+    hz = np.array([[0.0, 0.0], [5.0, 0.0]])
+    n = 40
+    out = roadmap_path_scores(lsr, ns, hz, [STATES[s0], STATES[s1]], n_pairs=n, seed=1)
+    idx = np.random.default_rng(1).integers(2, size=(n, 2))
+    moving = idx[:, 0] != idx[:, 1]
+    assert out["paths_all_pct"] == pytest.approx(100.0)
+    assert out["exec_any_pct"] == pytest.approx(100.0 * (~moving).sum() / n)
+    assert out["no_legal_move_pct"] == 100.0  # every executed hop is unmapped
+    assert out["plans_with_no_legal_move_pct"] == pytest.approx(100.0 * moving.sum() / n)
+    # Only same-node pairs: no hop at all, the hop shares are 0, not NaN.
+    same = roadmap_path_scores(lsr, ns, hz[:1], [STATES[s0]], n_pairs=5)
+    assert same["no_legal_move_pct"] == 0.0 and same["plans_with_no_legal_move_pct"] == 0.0
+
+
+def test_roadmap_metrics_passes_its_options_on():
+    lsr = _three_blobs()
+    states = np.repeat(
+        [STATES.index((3, 1, 0)), STATES.index((2, 1, 1)), STATES.index((1, 2, 1))], 6
+    )
+    hz = lsr.encodings
+    m = roadmap_metrics(
+        lsr, states, hz, states, n_pairs=9, seed=3, execute=False, silhouette_sample_size=4
+    )
+    assert m["n_pairs"] == 9.0 and "exec_all_pct" not in m
+    assert m["n_edges"] == 2.0 and m["edge_correctness"] == 1.0
+    want = roadmap_cluster_metrics(lsr, states, 4, 3)
+    assert m["silhouette"] == want["silhouette"]
+    scores = roadmap_path_scores(lsr, node_states(lsr, states), hz, states, 9, 3, False)
+    assert all(m[k] == v for k, v in scores.items())
+    assert "exec_all_pct" in roadmap_metrics(lsr, states, hz, states, n_pairs=3)
+    assert roadmap_metrics(lsr, states, hz, states)["n_pairs"] == 1000.0
