@@ -337,3 +337,292 @@ def test_roadmap_metrics_passes_its_options_on():
     assert all(m[k] == v for k, v in scores.items())
     assert "exec_all_pct" in roadmap_metrics(lsr, states, hz, states, n_pairs=3)
     assert roadmap_metrics(lsr, states, hz, states)["n_pairs"] == 1000.0
+
+
+# ============================================================================= planning/roadmap.py
+OWNER = "LatentSpaceRoadmap: "
+
+
+def test_constructor_defaults_and_messages():
+    lsr = LatentSpaceRoadmap()
+    assert (lsr.min_cluster_size, lsr.min_samples, lsr.inverse_action) == (5, None, None)
+    assert repr(lsr) == "LatentSpaceRoadmap(min_cluster_size=5, unfitted)"
+    assert LatentSpaceRoadmap(2, 1, "swap").min_samples == 1
+    for kwargs, text in (
+        ({"min_cluster_size": 1}, "min_cluster_size must be an int >= 2, got 1"),
+        ({"min_samples": 0}, "min_samples must be an int >= 1 or None, got 0"),
+        ({"inverse_action": "x"}, "inverse_action must be one of (None, 'swap'), got 'x'"),
+    ):
+        with pytest.raises(ValueError) as err:
+            LatentSpaceRoadmap(**kwargs)
+        assert _msg(err) == OWNER + text
+    with pytest.raises(RuntimeError) as err:
+        _ = lsr.n_nodes
+    assert _msg(err) == OWNER + "call fit() or build() before using the roadmap"
+    for unfitted in (lambda: lsr.noise_mask, lambda: lsr.save("x.npz"), lambda: lsr.project_2d()):
+        with pytest.raises(RuntimeError):
+            unfitted()
+
+
+def test_hdbscan_gets_min_cluster_size_and_min_samples():
+    from sklearn.cluster import HDBSCAN
+
+    rng = np.random.default_rng(0)
+    z = np.concatenate(
+        [rng.normal(size=(30, 2)), rng.normal(size=(12, 2)) + 6.0, rng.uniform(-8, 14, (15, 2))]
+    )
+    for mcs, ms in ((5, None), (5, 2), (8, None), (3, 9)):
+        lsr = LatentSpaceRoadmap.build(z, [(0, 1)], min_cluster_size=mcs, min_samples=ms)
+        want = HDBSCAN(min_cluster_size=mcs, min_samples=ms, copy=True).fit_predict(z)
+        np.testing.assert_array_equal(lsr.labels, want)
+    a = LatentSpaceRoadmap.build(z, [(0, 1)], min_cluster_size=5, min_samples=2).labels
+    b = LatentSpaceRoadmap.build(z, [(0, 1)], min_cluster_size=5).labels
+    assert not np.array_equal(a, b)  # the premise: min_samples changes this clustering
+
+
+def test_build_input_messages_are_exact():
+    z = np.zeros((10, 2))
+    cases = [
+        (
+            (np.zeros(10), [(0, 1)], None),
+            "encodings must have shape [N, d] with N >= 2 and d >= 1, got [10]",
+        ),
+        (
+            (np.zeros((1, 2)), [], None),
+            "encodings must have shape [N, d] with N >= 2 and d >= 1, got [1, 2]",
+        ),
+        (
+            (np.zeros((3, 0)), [], None),
+            "encodings must have shape [N, d] with N >= 2 and d >= 1, got [3, 0]",
+        ),
+        (
+            (np.array([[True, False]] * 3), [], None),
+            "encodings must be a real-valued [N, d] array, got dtype bool",
+        ),
+        (
+            (np.array([["a", "b"]] * 3), [], None),
+            "encodings must be a real-valued [N, d] array, got dtype <U1",
+        ),
+        (
+            (z, [(0, 1, 2)], None),
+            "pairs must be an int array of shape [P, 2] (indices (i, j) of action pairs into encodings), got shape [1, 3]",
+        ),
+        (
+            (z, [0, 1], None),
+            "pairs must be an int array of shape [P, 2] (indices (i, j) of action pairs into encodings), got shape [2]",
+        ),
+        ((z, [(True, False)], None), "pairs must hold integer indices, got dtype bool"),
+        ((z, [(0.0, 1.0)], None), "pairs must hold integer indices, got dtype float64"),
+        (
+            (z, [(0, 1), (3, 10), (-1, 2)], None),
+            "pairs must index encodings in [0, 10), got 2 pair(s) out of range, e.g. pairs[1] = [3, 10]",
+        ),
+        (
+            (z, [(0, 1)], [[[0]]]),
+            "actions must have shape [P] or [P, k] with P = len(pairs) = 1, got [1, 1, 1]",
+        ),
+        (
+            (z, [(0, 1)], [1, 2]),
+            "actions must have shape [P] or [P, k] with P = len(pairs) = 1, got [2]",
+        ),
+        ((z, [(0, 1)], [True]), "actions must be integers, got dtype bool"),
+        ((z, [(0, 1)], [0.5]), "actions must be integers, got dtype float64"),
+    ]
+    for args, text in cases:
+        with pytest.raises(ValueError) as err:
+            LatentSpaceRoadmap.build(*args)
+        assert _msg(err) == OWNER + text, args
+    bad = np.zeros((10, 2))
+    bad[[3, 7], 1] = [np.nan, np.inf]
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.build(bad, [])
+    assert _msg(err) == OWNER + "encodings contains NaN or inf in 2 row(s), first rows [3, 7]"
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.build([[1.0, 2.0], [3.0]], [])
+    assert _msg(err).startswith(OWNER + "encodings must be a numeric array (")
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.build(z, [(0, 1)], [1], inverse_action="swap")
+    assert _msg(err) == OWNER + "inverse_action='swap' needs actions of shape [P, 2], got [1]"
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.build(z, [(0, 1)], [[1, 2, 3]], inverse_action="swap")
+    assert _msg(err) == OWNER + "inverse_action='swap' needs actions of shape [P, 2], got [1, 3]"
+
+
+def test_empty_pairs_and_actions_and_integer_encodings():
+    z = _blobs([(0, 0), (5, 0)], n=5)
+    for pairs in ([], np.zeros((0, 2), np.int64)):
+        lsr = LatentSpaceRoadmap.build(z, pairs, [] if isinstance(pairs, list) else None)
+        assert lsr.pairs.shape == (0, 2) and lsr.pairs.dtype == np.int64 and lsr.n_edges == 0
+    ints = LatentSpaceRoadmap.build(np.repeat([[0], [50]], 5, axis=0), [(0, 9)], [np.int8(3)])
+    assert ints.encodings.dtype == np.float64 and ints.actions.dtype == np.int64
+    assert ints.hop_action(*sorted(ints.graph.nodes)) == 3 and type(ints.hop_action(0, 1)) is int
+    t = LatentSpaceRoadmap.build(torch.tensor(z), torch.tensor([[0, 5]]), torch.tensor([[0, 2]]))
+    assert t.n_edges == 1 and t.edge_actions(*(int(t.labels[i]) for i in (0, 5))) == {(0, 2): 1}
+
+
+def test_edges_skip_noise_ends_and_self_loops_and_count_pairs_per_direction():
+    z = np.concatenate([_blobs([(0, 0), (5, 0)], n=6), [[100.0, 100.0]]])  # 12 is noise
+    pairs = [(0, 6), (7, 1), (2, 8), (0, 1), (12, 3), (4, 12)]
+    acts = [(0, 1), (1, 0), (0, 1), (2, 2), (1, 1), (1, 2)]
+    lsr = LatentSpaceRoadmap.build(z, pairs, acts)
+    u, v = int(lsr.labels[0]), int(lsr.labels[6])
+    assert lsr.labels[12] == -1 and lsr.n_edges == 1
+    assert lsr.graph.edges[u, v]["n_pairs"] == 3
+    assert lsr.graph.edges[u, v]["actions"] == {(u, v): {(0, 1): 2}, (v, u): {(1, 0): 1}}
+    assert lsr.graph.nodes[u]["size"] == 6 and lsr.graph.nodes[v]["size"] == 6
+    np.testing.assert_allclose(lsr.graph.nodes[u]["center"], z[:6].mean(0))
+    assert lsr.noise_mask.tolist() == [False] * 12 + [True]
+    assert repr(lsr) == (
+        "LatentSpaceRoadmap(min_cluster_size=5, nodes=2, edges=1, encodings=13, noise=1)"
+    )
+
+
+def test_edge_and_hop_actions_per_direction_with_and_without_swap():
+    z = _blobs([(0, 0), (5, 0)], n=6)
+    pairs = [(0, 6), (1, 7), (8, 2), (9, 3), (10, 4)]
+    acts = [(0, 1), (0, 2), (1, 0), (2, 0), (2, 0)]
+    for inverse, forward, back in (
+        (None, {(0, 1): 1, (0, 2): 1}, {(1, 0): 1, (2, 0): 2}),
+        ("swap", {(0, 1): 2, (0, 2): 3}, {(1, 0): 2, (2, 0): 3}),
+    ):
+        lsr = LatentSpaceRoadmap.build(z, pairs, acts, inverse_action=inverse)
+        u, v = int(lsr.labels[0]), int(lsr.labels[6])
+        assert lsr.edge_actions(u, v) == forward and lsr.edge_actions(v, u) == back
+        # Ties go to the smallest action; the most observed wins otherwise.
+        assert lsr.hop_action(u, v) == ((0, 1) if inverse is None else (0, 2))
+        assert lsr.hop_action(v, u) == (2, 0)
+    only_fwd = LatentSpaceRoadmap.build(z, [(0, 6)], [(1, 2)])
+    u, v = int(only_fwd.labels[0]), int(only_fwd.labels[6])
+    assert only_fwd.edge_actions(v, u) == {} and only_fwd.hop_action(v, u) is None
+    with pytest.raises(KeyError) as err:
+        only_fwd.edge_actions(u, u)
+    assert _msg(err) == OWNER + f"no edge between nodes {u} and {u}"
+
+
+def test_nearest_nodes_ties_shapes_and_messages():
+    lsr = _assembled(np.array([[-0.5], [0.5], [1.5], [2.5]]), np.array([0, 0, 1, 1]))
+    np.testing.assert_allclose(lsr.centers, [[0.0], [2.0]])
+    assert lsr.nearest_nodes([1.0]).tolist() == [0]  # a tie (exact here) goes to the lower id
+    assert lsr.nearest_nodes(np.array([[1.2], [-5.0], [0.9]])).tolist() == [1, 0, 0]
+    assert lsr.nearest_nodes(np.array([[0], [3]], np.int32)).tolist() == [0, 1]
+    many = np.linspace(-1.0, 3.0, 9000)[:, None]  # more codes than one 4096 chunk
+    want = (np.abs(many - 2.0) < np.abs(many - 0.0)).astype(int).ravel()
+    np.testing.assert_array_equal(lsr.nearest_nodes(many), want)
+    for bad, text in (
+        (np.zeros(2), "codes must have shape [M, 1] or [1], got [1, 2]"),
+        (np.zeros((1, 1, 1)), "codes must have shape [M, 1] or [1], got [1, 1, 1]"),
+        (np.array([True]), "codes must be real numbers, got dtype bool"),
+        (np.array([np.nan]), "codes contain NaN or inf"),
+    ):
+        with pytest.raises(ValueError) as err:
+            lsr.nearest_nodes(bad)
+        assert _msg(err) == OWNER + text
+    empty = _assembled(np.zeros((3, 1)), np.array([-1, -1, -1]))
+    with pytest.raises(ValueError) as err:
+        empty.nearest_nodes([0.0])
+    assert _msg(err) == OWNER + "the roadmap has no nodes (HDBSCAN found only noise)"
+
+
+def test_paths_between_and_plan_messages_and_caching():
+    lsr = _three_blobs()
+    with pytest.raises(ValueError) as err:
+        lsr.paths_between(0, 3)
+    assert _msg(err) == OWNER + "goal must be a node id in [0, 3), got 3"
+    with pytest.raises(ValueError) as err:
+        lsr.paths_between(-1, 0)
+    assert _msg(err) == OWNER + "start must be a node id in [0, 3), got -1"
+    first = lsr.paths_between(0, 2)
+    first.clear()  # the caller's list is a copy of the cached one
+    assert len(lsr.paths_between(0, 2)) == 1
+    assert len(lsr.paths_between(np.int64(0), np.int64(2))) == 1
+    for args, name in (
+        ((np.zeros((2, 2)), [0.0, 0.0]), "z_start"),
+        (([0.0, 0.0], np.zeros((2, 2))), "z_goal"),
+    ):
+        with pytest.raises(ValueError) as err:
+            lsr.plan(*args)
+        assert _msg(err) == OWNER + f"{name} must be one code [d]; use plan_many for [M, d] codes"
+    with pytest.raises(ValueError) as err:
+        lsr.plan_many(np.zeros((2, 2)), np.zeros((3, 2)))
+    assert _msg(err) == OWNER + "z_start and z_goal must hold as many codes, got 2 and 3"
+    plan = lsr.plan([0.0, 0.0], [10.0, 0.0])[0]
+    assert len(plan) == 2 and plan.actions == (None, None)
+
+
+def test_a_long_chain_plans_without_recursion():
+    # 1200 blobs in a chain: a path longer than Python's default recursion limit.
+    n = 1200
+    labels = np.repeat(np.arange(n), 2)
+    z = np.repeat(np.arange(n, dtype=float) * 10.0, 2)[:, None]
+    lsr = LatentSpaceRoadmap()
+    pairs = np.stack([np.arange(0, 2 * n - 2, 2), np.arange(3, 2 * n, 2)], 1)
+    lsr._assemble(z, labels, pairs, None)
+    [plan] = lsr.paths_between(0, n - 1)
+    assert plan.nodes == tuple(range(n))
+
+
+def test_save_writes_plain_arrays_and_load_checks_the_format(tmp_path):
+    import json
+
+    lsr = LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0)], n=5), [(0, 5)], [(0, 1)], min_samples=3)
+    out = lsr.save(str(tmp_path / "r.npz"))
+    assert out == tmp_path / "r.npz" and not (tmp_path / "r.npz.tmp").exists()
+    with np.load(out, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+        assert meta == {
+            "format": "trl_staterep.latent_space_roadmap",
+            "version": 1,
+            "min_cluster_size": 5,
+            "min_samples": 3,
+            "inverse_action": None,
+            "has_actions": True,
+        }
+        np.testing.assert_array_equal(data["actions"], [[0, 1]])
+    back = LatentSpaceRoadmap.load(out)
+    assert back.min_samples == 3 and back.hop_action(int(lsr.labels[0]), int(lsr.labels[5])) == (
+        0,
+        1,
+    )
+    plain = LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0)], n=5), [(0, 5)])
+    with np.load(plain.save(tmp_path / "p.npz")) as data:
+        assert data["actions"].shape == (0,) and data["actions"].dtype == np.int64
+    for meta, text in (
+        ({"format": "other", "version": 1}, "format 'other', version 1"),
+        (
+            {"format": "trl_staterep.latent_space_roadmap", "version": 2},
+            "format 'trl_staterep.latent_space_roadmap', version 2",
+        ),
+        ({}, "format None, version None"),
+    ):
+        f = tmp_path / "bad.npz"
+        np.savez(f, meta=np.array(json.dumps(meta)))
+        with pytest.raises(ValueError) as err:
+            LatentSpaceRoadmap.load(f)
+        assert _msg(err) == OWNER + f"{str(f)!r} is not a version-1 roadmap file ({text})"
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.load(tmp_path / "x.npz")
+    assert _msg(err) == OWNER + f"{str(tmp_path / 'x.npz')!r} holds no roadmap (no 'meta')"
+
+
+def test_project_2d_known_projections():
+    one = LatentSpaceRoadmap.build(np.repeat([[0.0], [6.0]], 5, axis=0), [(0, 9)])
+    xy = one.project_2d()
+    np.testing.assert_allclose(xy, np.stack([np.repeat([-3.0, 3.0], 5), np.zeros(10)], 1))
+    z2 = _blobs([(0, 0), (5, 1)], n=5)
+    two = LatentSpaceRoadmap.build(z2, [(0, 5)])
+    np.testing.assert_allclose(two.project_2d("pca"), z2 - z2.mean(0))
+    z3 = (
+        np.concatenate([z2, np.zeros((10, 1))], 1)
+        @ np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]
+    )
+    three = LatentSpaceRoadmap.build(z3, [(0, 5)])
+    p = three.project_2d("pca")
+    # A rotation of 2-D data into 3-D: PCA recovers it up to a rotation/reflection.
+    np.testing.assert_allclose(
+        np.linalg.norm(p, axis=1), np.linalg.norm(z2 - z2.mean(0), axis=1), atol=1e-9
+    )
+    assert three.project_2d("tsne").shape == (10, 2)
+    with pytest.raises(ValueError) as err:
+        two.project_2d("umap")
+    assert _msg(err) == OWNER + "method must be one of ('pca', 'tsne'), got 'umap'"

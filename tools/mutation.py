@@ -52,12 +52,14 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_roadmap.py",  # eval/roadmap.py: the roadmap's metrics
         "tests/test_linearised_eval.py",  # eval/linearised.py: the linearised study's metrics
         "tests/test_linearised_eval_known_answers.py",
+        "tests/test_roadmap_known_answers.py",
     ],
     "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
     "planning": [
         "tests/test_planning.py",
         "tests/test_objectives.py",
         "tests/test_roadmap.py",  # planning/roadmap.py: LatentSpaceRoadmap
+        "tests/test_roadmap_known_answers.py",
     ],
 }
 
