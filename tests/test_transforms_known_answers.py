@@ -7,6 +7,7 @@ library would alter; results/mutation.md names the mutants each one kills.
 from __future__ import annotations
 
 import ast
+import re
 
 import numpy as np
 import pytest
@@ -479,3 +480,245 @@ def test_partial_reset_with_two_batch_dims_keeps_the_goals_of_the_others():
     mask = reset.expand(2, 2, 2)
     torch.testing.assert_close(out["goal_latent"], torch.where(mask, 0.0, 7.0))
     torch.testing.assert_close(out["latent_distance"], torch.where(reset, 5.0, -1.0))
+
+
+# --------------------------------------------------------------------------- Resize
+def test_resize_sizes_keys_and_constructor_messages():
+    from trl_staterep.transforms.image import Resize
+
+    r = Resize((8, 4))  # (w, h) as one tuple
+    assert (r.w, r.h) == (8, 4)
+    frames = torch.zeros(2, 6, 6, 3, dtype=torch.uint8)
+    assert r(TensorDict(pixels=frames, batch_size=[2]))["pixels"].shape == (2, 4, 8, 3)
+    one = Resize(1)(TensorDict(pixels=frames, batch_size=[2]))["pixels"]  # 1x1 is allowed
+    assert one.shape == (2, 1, 1, 3)
+    # out_keys given: the resized image goes there, the input stays.
+    td = Resize(3, in_keys=["a"], out_keys=["b"])(TensorDict(a=frames, batch_size=[2]))
+    assert td["a"].shape == (2, 6, 6, 3) and td["b"].shape == (2, 3, 3, 3)
+    with pytest.raises(ValueError) as err:
+        Resize(3, in_keys=["a", "b"], out_keys=["c"])
+    assert err.value.args[0] == (
+        "Resize: in_keys and out_keys must have the same length, got ['a', 'b'] and ['c']"
+    )
+
+
+def test_resize_area_and_nearest_on_uint8_frames():
+    from trl_staterep.transforms.image import Resize
+
+    x = torch.arange(16, dtype=torch.uint8).reshape(4, 4)
+    frames = torch.stack([x * 10, x * 5, x], -1)[None]  # [1, 4, 4, 3]
+    area = Resize(2, interpolation="area")(TensorDict(pixels=frames, batch_size=[1]))["pixels"]
+    # Each output pixel is the mean of a 2x2 block, rounded half to even: e.g. (0+1+4+5)/4.
+    block = torch.tensor([[2.5, 4.5], [10.5, 12.5]])
+    want = torch.stack([block * 10, block * 5, block], -1).round().to(torch.uint8)[None]
+    assert area.dtype == torch.uint8 and torch.equal(area, want)
+    near = Resize(2, interpolation="nearest")(TensorDict(pixels=frames, batch_size=[1]))["pixels"]
+    assert torch.equal(near, frames[:, ::2, ::2])
+
+
+def test_resize_leaves_frames_of_the_target_size_untouched():
+    from trl_staterep.transforms.image import Resize
+
+    frames = torch.randint(0, 256, (2, 5, 7, 3), dtype=torch.uint8)
+    out = Resize(7, 5, interpolation="bicubic")._resize(frames, "pixels")
+    assert torch.equal(out, frames) and out.data_ptr() == frames.data_ptr()  # no interpolation
+    img = torch.rand(3, 5, 7, dtype=torch.float64)
+    out = Resize(7, 5)._resize(img, "pixels")
+    assert out.data_ptr() == img.data_ptr()
+
+
+def test_resize_skips_a_missing_key_only_with_missing_tolerance_and_names_the_leaves():
+    from trl_staterep.transforms.image import Resize
+
+    frames = torch.zeros(1, 6, 6, 3, dtype=torch.uint8)
+    t = Resize(3, in_keys=["a", "b"])
+    t.set_missing_tolerance(True)
+    out = t(TensorDict(b=frames, batch_size=[1]))  # "a" missing: skipped, "b" still resized
+    assert out["b"].shape == (1, 3, 3, 3) and "a" not in out.keys()
+    td = TensorDict({"x": {"y": frames}, "z": frames}, batch_size=[1])
+    with pytest.raises(KeyError) as err:
+        Resize(3, in_keys=["a"])(td)
+    assert err.value.args[0] == (
+        "Resize: key 'a' not found in the tensordict (keys: [('x', 'y'), 'z'])"
+    )
+
+
+def test_resize_errors_name_the_image_key():
+    from torchrl.data import Bounded, Composite
+
+    from trl_staterep.transforms.image import Resize
+
+    bad = torch.zeros(1, 6, 6, 5, dtype=torch.uint8)  # 5 channels
+    with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
+        Resize(3, in_keys=["obs"])(TensorDict(obs=bad, batch_size=[1]))
+    spec = Composite(obs=Bounded(low=0, high=255, shape=(6, 6, 5), dtype=torch.uint8))
+    with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
+        Resize(3, in_keys=["obs"]).transform_observation_spec(spec)
+    with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
+        Resize(3)._resized_spec(spec["obs"], "obs")
+
+
+def test_resized_spec_keeps_dtype_and_batch_dims():
+    from torchrl.data import Bounded, Unbounded
+
+    from trl_staterep.transforms.image import Resize
+
+    r = Resize(4, 2)
+    u8 = r._resized_spec(Bounded(low=0, high=255, shape=(5, 8, 8, 3), dtype=torch.uint8), "p")
+    assert isinstance(u8, Bounded) and u8.shape == (5, 2, 4, 3) and u8.dtype == torch.uint8
+    f64 = r._resized_spec(Unbounded(shape=(5, 3, 8, 8), dtype=torch.float64), "p")
+    assert isinstance(f64, Unbounded) and f64.shape == (5, 3, 2, 4) and f64.dtype == torch.float64
+    bf = r._resized_spec(Bounded(low=0.0, high=1.0, shape=(3, 8, 8), dtype=torch.float64), "p")
+    assert bf.dtype == torch.float64 and float(bf.space.high.max()) == 1.0
+
+
+# --------------------------------------------------------------------------- LatentDistanceReward
+def _vec_reward(**kwargs) -> LatentDistanceReward:
+    return LatentDistanceReward(_VecEncoder(), in_key="obs", goal_key="goal", **kwargs)
+
+
+def _step_pair(**root):
+    td = TensorDict({k: torch.tensor([v]) for k, v in root.items()}, batch_size=[1])
+    nxt = TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1])
+    return td, nxt
+
+
+def test_a_fixed_goal_observation_is_encoded_when_the_tensordict_has_none():
+    calls = []
+
+    class Recording(_VecEncoder):
+        def forward(self, x):
+            calls.append(x.clone())
+            return x
+
+    t = LatentDistanceReward(
+        Recording(), in_key="obs", goal_key="goal", mode="distance", goal=torch.tensor([3.0, 5.0])
+    )
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = t(td)
+    torch.testing.assert_close(out["next", "latent_reward"], torch.tensor([[-5.0]]))  # |(3, 4)|
+    assert any(torch.equal(c.reshape(-1), torch.tensor([3.0, 5.0])) for c in calls)
+
+
+def test_relabelling_uses_a_goal_latent_and_writes_the_distance():
+    t = _vec_reward()
+    td = TensorDict(
+        obs=torch.tensor([[3.0, 4.0]]),
+        goal_latent=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = t(td)
+    torch.testing.assert_close(out["next", "latent_reward"], torch.tensor([[5.0 - 1.0]]))
+    torch.testing.assert_close(out["next", "latent_distance"], torch.tensor([[1.0]]))
+
+
+def test_step_uses_the_goal_latent_and_distance_carried_from_reset():
+    t = _vec_reward()
+    # The carried goal latent (0, 0) wins over re-encoding the goal image (9, 9), and the
+    # carried distance 10 over re-encoding the previous observation (|(3, 4)| = 5).
+    td, nxt = _step_pair(
+        obs=[3.0, 4.0], goal=[9.0, 9.0], goal_latent=[0.0, 0.0], latent_distance=[10.0]
+    )
+    out = t._step(td, nxt)
+    torch.testing.assert_close(out["latent_reward"], torch.tensor([[10.0 - 1.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.zeros(1, 2))
+
+
+def test_step_without_a_goal_latent_encodes_the_goal_in_the_tensordict():
+    t = _vec_reward(mode="distance")
+    td, nxt = _step_pair(goal=[0.0, 4.0])  # distance mode: no previous observation needed
+    out = t._step(td, nxt)
+    torch.testing.assert_close(out["latent_reward"], torch.tensor([[-3.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[0.0, 4.0]]))
+
+
+def test_missing_keys_are_named_with_what_they_are():
+    t = _vec_reward()
+    with pytest.raises(KeyError) as err:
+        t(TensorDict(obs=torch.zeros(1, 2), goal=torch.zeros(1, 2), batch_size=[1]))
+    assert err.value.args[0].startswith("LatentDistanceReward: sub-tensordict 'next' not found")
+    td = TensorDict(
+        goal=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(KeyError) as err:
+        t(td)  # potential mode reads the previous observation at the root
+    assert err.value.args[0].startswith("LatentDistanceReward: observation 'obs' not found")
+    for root, nxt in (
+        ({"goal_latent": [0.0, 0.0]}, {"obs": [0.0, 1.0]}),
+        ({"goal_latent": [0.0, 0.0], "latent_distance": [1.0]}, {}),
+    ):
+        td = TensorDict({k: torch.tensor([v]) for k, v in root.items()}, batch_size=[1])
+        nd = TensorDict({k: torch.tensor([v]) for k, v in nxt.items()}, batch_size=[1])
+        nd["reward"] = torch.zeros(1, 1)
+        with pytest.raises(KeyError) as err:
+            t._step(td, nd)
+        assert err.value.args[0].startswith("LatentDistanceReward: observation 'obs' not found")
+
+
+def test_wrongly_shaped_goals_and_observations_are_named():
+    wrong = "has (D,) = (3,)"
+    t = _vec_reward()
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        goal=torch.zeros(1, 3),
+        next=TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(ValueError, match=rf"but 'goal' {re.escape(wrong)}"):
+        t(td)
+    with pytest.raises(ValueError, match=rf"but 'goal' {re.escape(wrong)}"):
+        t._reset(
+            TensorDict(goal=torch.zeros(1, 3), batch_size=[1]),
+            TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
+        )
+    td, nxt = _step_pair(obs=[0.0, 0.0, 0.0], goal_latent=[0.0, 0.0])  # previous obs, 3 values
+    with pytest.raises(ValueError, match=rf"but 'obs' {re.escape(wrong)}"):
+        t._step(td, nxt)
+    td, _ = _step_pair(goal_latent=[0.0, 0.0], latent_distance=[1.0])
+    nxt = TensorDict(obs=torch.zeros(1, 3), reward=torch.zeros(1, 1), batch_size=[1])
+    with pytest.raises(ValueError, match=rf"but 'obs' {re.escape(wrong)}"):
+        t._step(td, nxt)
+
+
+def test_reprs_name_the_class_and_settings():
+    assert repr(_vec_reward(scale=2)) == (
+        "LatentDistanceReward(in_key='obs', goal_key='goal', mode='potential', scale=2.0, "
+        "distance='l2', replace_reward=False, out_key='latent_reward')"
+    )
+    assert repr(EncoderTransform(_VecEncoder(), in_keys=["obs"])) == (
+        "EncoderTransform(in_keys=['obs'], out_keys=['latent'], latent_dim=2, trainable=False, "
+        "keep_input=True, input_kind='vector')"
+    )
+
+
+def test_from_checkpoint_forwards_map_location_and_expected_config(tmp_path, monkeypatch):
+    # On a CPU-only machine every location gives the same weights: check the call itself.
+    from trl_staterep.modules import checkpoint
+    from trl_staterep.modules.builder import build_encoder
+
+    enc = build_encoder({"family": "mlp", "latent_dim": 3, "input_dim": 4})
+    path = checkpoint.save_encoder(tmp_path / "e.pt", enc)
+    real, seen = checkpoint.load_encoder, []
+
+    def spy(*args, **kwargs):
+        seen.append((args, kwargs))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "load_encoder", spy)
+    t = EncoderTransform.from_checkpoint(
+        path,
+        in_keys=["observation"],
+        map_location=torch.device("cpu"),
+        expected_config={"latent_dim": 3},
+    )
+    assert seen == [
+        ((path,), {"expected_config": {"latent_dim": 3}, "map_location": torch.device("cpu")})
+    ]
+    assert t.latent_dim == 3
