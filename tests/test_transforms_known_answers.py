@@ -722,3 +722,118 @@ def test_from_checkpoint_forwards_map_location_and_expected_config(tmp_path, mon
         ((path,), {"expected_config": {"latent_dim": 3}, "map_location": torch.device("cpu")})
     ]
     assert t.latent_dim == 3
+
+
+# --------------------------------------------------------------------------- reset paths
+def _td(batch=(1,), **values):
+    return TensorDict(
+        {k: torch.as_tensor(v, dtype=torch.float32) for k, v in values.items()},
+        batch_size=list(batch),
+    )
+
+
+def test_a_goal_latent_given_at_reset_is_used_and_remembered():
+    t = _vec_reward(mode="distance")
+    out = t._reset(_td(goal_latent=[[1.0, 1.0]]), _td(obs=[[4.0, 5.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[1.0, 1.0]]))
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
+    assert "goal" not in out.keys()  # no goal observation to write
+    # A later reset that gives nothing (TorchRL's automatic resets) keeps that goal.
+    again = t._reset(_td(), _td(obs=[[1.0, 1.0]]))
+    torch.testing.assert_close(again["goal_latent"], torch.tensor([[1.0, 1.0]]))
+
+
+def test_a_goal_image_given_at_reset_is_carried_to_later_resets():
+    t = _vec_reward()
+    out = t._reset(_td(goal=[[0.0, 3.0]]), _td(obs=[[4.0, 0.0]]))
+    torch.testing.assert_close(out["goal"], torch.tensor([[0.0, 3.0]]))
+    again = t._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(again["goal"], torch.tensor([[0.0, 3.0]]))
+    torch.testing.assert_close(again["latent_distance"], torch.tensor([[3.0]]))
+
+
+def test_a_goal_given_at_reset_does_not_overwrite_the_envs_goal_output():
+    t = _vec_reward()
+    out = t._reset(_td(goal=[[1.0, 1.0]]), _td(obs=[[1.0, 4.0]], goal=[[5.0, 5.0]]))
+    torch.testing.assert_close(out["goal"], torch.tensor([[5.0, 5.0]]))  # the env's own
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[1.0, 1.0]]))  # the given one
+    nested = LatentDistanceReward(_VecEncoder(), in_key="obs", goal_key=("g", "x"))
+    reset = TensorDict(
+        {"obs": torch.tensor([[1.0, 4.0]]), "g": {"x": torch.tensor([[5.0, 5.0]])}}, [1]
+    )
+    given = TensorDict({"g": {"x": torch.tensor([[1.0, 1.0]])}}, [1])
+    out = nested._reset(given, reset)
+    torch.testing.assert_close(out["g", "x"], torch.tensor([[5.0, 5.0]]))
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[3.0]]))
+
+
+def test_a_fixed_goal_image_is_encoded_anew_at_every_reset():
+    class Scale(nn.Module):
+        latent_dim = 2
+        input_spec = {"kind": "vector", "shape": [2]}
+
+        def __init__(self):
+            super().__init__()
+            self.s = nn.Parameter(torch.ones(()))
+
+        def forward(self, x):
+            return self.s * x
+
+    enc = Scale()
+    t = LatentDistanceReward(enc, in_key="obs", goal_key="goal", goal=torch.tensor([1.0, 2.0]))
+    first = t._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(first["goal_latent"], torch.tensor([[1.0, 2.0]]))
+    torch.testing.assert_close(first["goal"], torch.tensor([[1.0, 2.0]]))  # written: env has none
+    with torch.no_grad():
+        enc.s.fill_(3.0)  # the encoder trained on meanwhile
+    second = t._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(second["goal_latent"], torch.tensor([[3.0, 6.0]]))
+    fixed = LatentDistanceReward(enc, in_key="obs", goal_key="goal", goal_latent=torch.ones(2))
+    out = fixed._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.ones(1, 2))
+
+
+def test_reset_messages_name_the_key_and_what_does_not_fit():
+    t = _vec_reward()
+    with pytest.raises(ValueError, match=r"but 'obs' has \(D,\) = \(3,\)"):
+        t._reset(_td(goal=[[0.0, 0.0]]), _td(obs=[[0.0, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match=r"but 'goal' has \(D,\) = \(3,\)"):
+        t._reset(_td(), _td(obs=[[0.0, 0.0]], goal=[[0.0, 0.0, 0.0]]))  # the env's goal
+    with pytest.raises(KeyError) as err:
+        t._reset(_td(goal=[[0.0, 0.0]]), _td(other=[[0.0]]))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: observation 'obs' not found in the tensordict (keys: ['other'])"
+    )
+    wide = _vec_reward(goal_latent=torch.zeros(3, 2))
+    with pytest.raises(ValueError) as err:
+        wide._reset(_td((2,)), _td((2,), obs=torch.zeros(2, 2)))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: the goal latent of shape [3, 2] does not fit the env's batch "
+        "(needs [2, 2])"
+    )
+    goals = _vec_reward(goal=torch.zeros(3, 2))
+    with pytest.raises(ValueError) as err:
+        goals._reset(_td((2,)), _td((2,), obs=torch.zeros(2, 2)))
+    assert err.value.args[0].startswith("LatentDistanceReward: the goal")
+    assert "of shape [3, 2] does not fit the env's batch (needs [2, 2])" in err.value.args[0]
+
+
+def test_a_reset_mask_with_trailing_dims_is_reduced_per_env():
+    t = _vec_reward()
+    reset = torch.tensor([[[False], [False]], [[True], [False]]])  # [2, 2, 1]: env 1 resets
+    given = TensorDict(
+        goal=torch.zeros(2, 2),
+        goal_latent=torch.full((2, 2), 7.0),
+        latent_distance=torch.full((2, 1), -1.0),
+        _reset=reset,
+        batch_size=[2],
+    )
+    out = t._reset(given, _td((2,), obs=torch.tensor([[3.0, 4.0], [3.0, 4.0]])))
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[7.0, 7.0], [0.0, 0.0]]))
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[-1.0], [5.0]]))
+
+
+def test_encoder_transform_native_autoreset_encodes_the_reset_output():
+    t = EncoderTransform(_VecEncoder(), in_keys=["obs"])
+    out = t._reset_on_native_autoreset(_td(), _td(obs=[[1.0, 2.0]]))
+    torch.testing.assert_close(out["latent"], torch.tensor([[1.0, 2.0]]))
