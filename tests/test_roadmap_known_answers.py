@@ -626,3 +626,96 @@ def test_project_2d_known_projections():
     with pytest.raises(ValueError) as err:
         two.project_2d("umap")
     assert _msg(err) == OWNER + "method must be one of ('pca', 'tsne'), got 'umap'"
+
+
+# ----------------------------------------------------------------------------- second round
+def test_sample_start_goal_pairs_smallest_arguments():
+    assert sample_start_goal_pairs(1, 1, seed=0).tolist() == [[0, 0]]
+    assert sample_start_goal_pairs(3, 1, seed=7).tolist() == (
+        np.random.default_rng(7).integers(3, size=(1, 2)).tolist()
+    )
+
+
+def test_a_path_with_an_illegal_hop_is_wrong_even_with_the_right_ends():
+    # Two nodes whose states are two moves apart, joined by an edge (a bad roadmap).
+    z = _blobs([(0, 0), (5, 0)])
+    lsr = LatentSpaceRoadmap.build(z, [(0, 6)], [(0, 2)])
+    a, b = STATES.index((3, 1, 0)), STATES.index((1, 2, 1))
+    ns = np.empty(2, np.int64)
+    ns[int(lsr.nearest_nodes((0, 0))[0])], ns[int(lsr.nearest_nodes((5, 0))[0])] = a, b
+    hz = np.array([[0.0, 0.0], [5.0, 0.0]])
+    out = roadmap_path_scores(
+        lsr, ns, hz, [STATES[a], STATES[b]], n_pairs=30, seed=0, execute=False
+    )
+    idx = np.random.default_rng(0).integers(2, size=(30, 2))
+    same = (idx[:, 0] == idx[:, 1]).sum()  # a one-node path is correct; the 2-node one is not
+    assert 0 < same < 30 and out["paths_all_pct"] == pytest.approx(100.0 * same / 30)
+    # Three nodes, the last hop illegal: a longer path is checked hop by hop.
+    z3 = _blobs([(0, 0), (5, 0), (10, 0)])
+    lsr3 = LatentSpaceRoadmap.build(z3, [(0, 6), (7, 12)])
+    s0, s1, s2 = STATES.index((3, 1, 0)), STATES.index((2, 1, 1)), STATES.index((0, 1, 3))
+    ns3 = np.empty(3, np.int64)
+    for p, s in (((0, 0), s0), ((5, 0), s1), ((10, 0), s2)):
+        ns3[int(lsr3.nearest_nodes(p)[0])] = s
+    out = roadmap_path_scores(
+        lsr3,
+        ns3,
+        np.array([[0.0, 0.0], [10.0, 0.0]]),
+        [STATES[s0], STATES[s2]],
+        n_pairs=20,
+        seed=1,
+        execute=False,
+    )
+    idx = np.random.default_rng(1).integers(2, size=(20, 2))
+    assert out["paths_all_pct"] == pytest.approx(100.0 * (idx[:, 0] == idx[:, 1]).sum() / 20)
+
+
+def test_path_score_defaults_are_1000_pairs_seed_0_and_execution():
+    lsr = _three_blobs()
+    states = np.repeat(
+        [STATES.index((3, 1, 0)), STATES.index((2, 1, 1)), STATES.index((1, 2, 1))], 6
+    )
+    ns = node_states(lsr, states)
+    out = roadmap_path_scores(lsr, ns, lsr.encodings, states)
+    assert out["n_pairs"] == 1000.0 and "exec_all_pct" in out
+    assert out == roadmap_path_scores(lsr, ns, lsr.encodings, states, 1000, 0, True)
+
+
+def test_execute_plan_steps_the_env_it_is_given():
+    from trl_staterep.envs.box_stacking import BoxStackingEnv
+
+    class Counting(BoxStackingEnv):
+        steps = 0
+
+        def step(self, action):
+            type(self).steps += 1
+            return super().step(action)
+
+    env = Counting()
+    run = execute_plan(RoadmapPlan((0, 1, 2), ((0, 2), (0, 1))), (3, 1, 0), (1, 2, 1), env)
+    assert run.reached and Counting.steps == 2
+
+
+def test_load_refuses_pickled_arrays(tmp_path):
+    import json
+
+    meta = {
+        "format": "trl_staterep.latent_space_roadmap",
+        "version": 1,
+        "min_cluster_size": 5,
+        "min_samples": None,
+        "inverse_action": None,
+        "has_actions": False,
+    }
+    z = _blobs([(0, 0), (5, 0)], n=5)
+    f = tmp_path / "pickled.npz"
+    np.savez(
+        f,
+        encodings=z,
+        labels=np.repeat([0, 1], 5),
+        pairs=np.zeros((0, 2), np.int64),
+        actions=np.zeros(0, np.int64),
+        meta=np.array([json.dumps(meta)], dtype=object),
+    )
+    with pytest.raises(ValueError, match="allow_pickle"):
+        LatentSpaceRoadmap.load(f)
