@@ -719,3 +719,63 @@ def test_load_refuses_pickled_arrays(tmp_path):
     )
     with pytest.raises(ValueError, match="allow_pickle"):
         LatentSpaceRoadmap.load(f)
+
+
+def test_from_pair_encodings_shapes_and_messages():
+    z1 = np.repeat([[0.0], [5.0]], 6, axis=0)
+    z2 = z1[::-1].copy()
+    row = LatentSpaceRoadmap.from_pair_encodings(z1, z2, np.ones((1, 12), int))  # [1, N] flags
+    assert row.pairs.shape == (12, 2) and row.n_edges == 1
+    for args, text in (
+        ((z1, np.zeros((12, 2)), np.ones(12, int)), "[12, 1], [12, 2] and [12]"),
+        ((z1, z2, np.ones(11, int)), "[12, 1], [12, 1] and [11]"),
+        ((z1[:, 0], z2[:, 0], np.ones(12, int)), "[12], [12] and [12]"),
+    ):
+        with pytest.raises(ValueError) as err:
+            LatentSpaceRoadmap.from_pair_encodings(*args)
+        assert _msg(err) == OWNER + f"z1 and z2 must both be [N, d] and action [N], got {text}"
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.from_pair_encodings(z1, z2, np.ones(12, int), np.zeros((5, 2), int))
+    assert _msg(err) == OWNER + "moves must have N = 12 rows, got [5, 2]"
+    for kwargs, name in (({"z2": [[0.0], [1.0, 2.0]]}, "z2"), ({"moves": [[0], [1, 2]]}, "moves")):
+        args = {"z1": z1[:2], "z2": z2[:2], "action": np.ones(2, int), **kwargs}
+        with pytest.raises(ValueError) as err:
+            LatentSpaceRoadmap.from_pair_encodings(**args)
+        assert _msg(err).startswith(OWNER + f"{name} must be a numeric array (")
+
+
+def test_draw_shows_noise_as_grey_crosses_edges_nodes_and_the_plan_in_red(tmp_path):
+    from matplotlib.collections import LineCollection, PathCollection
+    from matplotlib.colors import to_rgba
+
+    z = np.concatenate([_blobs([(0, 0), (5, 0), (10, 0)], n=6), [[5.0, 40.0]]])  # 18: noise
+    lsr = LatentSpaceRoadmap.build(z, [(0, 6), (7, 12)])
+    [plan] = lsr.plan((0, 0), (10, 0))
+    fig = lsr.draw(tmp_path / "lsr.out", plan=plan)  # any name: the format is PNG
+    assert (tmp_path / "lsr.out").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ax = fig.axes[0]
+    xy = z - z.mean(0)  # 2-D codes: the PCA projection is the centring
+    noise, members, nodes = [c for c in ax.collections if isinstance(c, PathCollection)]
+    np.testing.assert_allclose(noise.get_offsets(), xy[18:])
+    assert noise.get_label() == "noise"
+    np.testing.assert_allclose(noise.get_facecolor()[0], to_rgba("0.7"))
+    np.testing.assert_allclose(members.get_offsets(), xy[:18])
+    node_xy = np.stack([xy[:18][lsr.labels[:18] == k].mean(0) for k in range(3)])
+    np.testing.assert_allclose(nodes.get_offsets(), node_xy)
+    [edges] = [c for c in ax.collections if isinstance(c, LineCollection)]
+    segs = sorted(tuple(map(tuple, np.round(s, 9))) for s in edges.get_segments())
+    want = sorted(tuple(map(tuple, np.round(node_xy[[u, v]], 9))) for u, v in lsr.graph.edges)
+    assert segs == want
+    np.testing.assert_allclose(edges.get_colors()[0][:3], to_rgba("k")[:3])  # black
+    [line] = ax.lines
+    np.testing.assert_allclose(np.stack(line.get_data(), 1), node_xy[list(plan.nodes)])
+    assert line.get_color() == "r" and line.get_marker() == "o"
+    assert ax.get_title() == "Latent Space Roadmap: 3 nodes, 2 edges"
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("pca 1", "pca 2")
+    # Colours by cluster by default, by the given labels otherwise.
+    np.testing.assert_array_equal(members.get_array(), lsr.labels[:18])
+    labelled = lsr.draw(point_labels=np.arange(19) % 4).axes[0]
+    np.testing.assert_array_equal(labelled.collections[1].get_array(), (np.arange(19) % 4)[:18])
+    with pytest.raises(ValueError) as err:
+        lsr.draw(point_labels=[1, 2])
+    assert _msg(err) == OWNER + "point_labels must have one entry per encoding (19), got 2"
