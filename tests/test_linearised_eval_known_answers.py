@@ -350,3 +350,30 @@ def test_locate_objects_fractional_colour_distances_of_float_images():
     found = locate_objects(chw, tolerance=0.8)[0]
     w = 1.0 - 0.5 / 0.8
     np.testing.assert_allclose(found[:2], [(x0 + w * x1) / (1 + w), (y0 + w * y1) / (1 + w)])
+
+
+def test_inputs_become_float64_and_degenerate_norms_give_nan_without_warnings():
+    assert positions(list(range(8))).dtype == np.float64
+    assert resample_path([[0], [3]], 4).tolist() == [[0.0], [1.0], [2.0], [3.0]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # std 0: NaN moments, not 0 / 0
+        same = norm_statistics(np.array([[3.0, 4.0], [0.0, 5.0]]))
+    assert math.isnan(same["skew"]) and math.isnan(same["excess_kurtosis"])
+
+
+def test_norm_statistics_moments_are_scale_free_below_one():
+    # Norms 0.1, 0.1, 0.4 (the 1, 1, 4 case scaled by 0.1): std 0.14 and mean 0.2, both < 1.
+    s = norm_statistics(np.array([[0.1], [-0.1], [0.4]]))
+    assert s["mean"] == pytest.approx(0.2) and s["std"] == pytest.approx(0.1 * math.sqrt(2.0))
+    assert s["relative_spread"] == pytest.approx(math.sqrt(2.0) / 2.0)
+    assert s["skew"] == pytest.approx(2.0 / 2.0**1.5)
+    assert s["excess_kurtosis"] == pytest.approx(-1.5)
+
+
+def test_plan_state_error_block_error_against_a_moving_expert_block():
+    # Expert: the block goes from (1, 2) to (3, 6); the plan's block sits at (1, 2) throughout.
+    expert = np.array([[0.0, 0.0, 1.0, 2.0], [0.0, 0.0, 3.0, 6.0]])
+    plan = np.array([[0.0, 0.0, 1.0, 2.0], [0.0, 0.0, 1.0, 2.0]])
+    # Errors 0 and |(2, 4)| = sqrt(20): mean sqrt(20) / 2.
+    res = plan_state_error(plan, expert)
+    assert res["block"] == pytest.approx(math.sqrt(20.0) / 2) and res["mass"] == 0.0
