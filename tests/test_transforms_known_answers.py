@@ -837,3 +837,11 @@ def test_encoder_transform_native_autoreset_encodes_the_reset_output():
     t = EncoderTransform(_VecEncoder(), in_keys=["obs"])
     out = t._reset_on_native_autoreset(_td(), _td(obs=[[1.0, 2.0]]))
     torch.testing.assert_close(out["latent"], torch.tensor([[1.0, 2.0]]))
+
+
+def test_resize_repr():
+    from trl_staterep.transforms.image import Resize
+
+    assert repr(Resize(8, 4, interpolation="area", in_keys=["a"])) == (
+        "Resize(w=8, h=4, interpolation='area', in_keys=['a'])"
+    )
