@@ -779,3 +779,21 @@ def test_draw_shows_noise_as_grey_crosses_edges_nodes_and_the_plan_in_red(tmp_pa
     with pytest.raises(ValueError) as err:
         lsr.draw(point_labels=[1, 2])
     assert _msg(err) == OWNER + "point_labels must have one entry per encoding (19), got 2"
+
+
+def test_cluster_metrics_default_seed_is_0_codes_must_be_numbers_and_tsne_perplexity():
+    from sklearn.manifold import TSNE
+
+    lsr = _three_blobs()
+    states = np.repeat([0, 1, 2], 6)
+    assert roadmap_cluster_metrics(lsr, states, 5) == roadmap_cluster_metrics(lsr, states, 5, 0)
+    with pytest.raises(ValueError) as err:
+        lsr.nearest_nodes(np.array(["1.0", "2.0"]))
+    assert _msg(err) == OWNER + "codes must be real numbers, got dtype <U3"
+    # t-SNE's perplexity: (N - 1) / 3, within [2, 30]: 3 for 10 points, 2 for 7.
+    for n, perplexity in ((10, 3.0), (7, 2.0)):
+        z = np.random.default_rng(n).normal(size=(n, 3))
+        small = LatentSpaceRoadmap()
+        small._assemble(z, np.zeros(n, np.int64), np.zeros((0, 2), np.int64), None)
+        want = TSNE(2, perplexity=perplexity, random_state=0, init="pca").fit_transform(z)
+        np.testing.assert_allclose(small.project_2d("tsne"), want)
