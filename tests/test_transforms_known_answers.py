@@ -845,3 +845,68 @@ def test_resize_repr():
     assert repr(Resize(8, 4, interpolation="area", in_keys=["a"])) == (
         "Resize(w=8, h=4, interpolation='area', in_keys=['a'])"
     )
+
+
+# --------------------------------------------------------------------------- third round
+def test_latent_distances_over_the_last_dim_of_batched_codes():
+    z = torch.tensor([[[1.0, 2.0], [0.3, 0.4]], [[-1.0, 0.0], [0.0, 0.1]]])  # [2, 2, 2]
+    g = torch.tensor([[[0.0, 1.0], [0.1, 0.1]], [[1.0, 1.0], [0.0, 0.2]]])
+    l1 = _vec_reward(distance="l1").latent_distance(z, g)
+    torch.testing.assert_close(l1, (z - g).abs().sum(-1, keepdim=True))
+    torch.testing.assert_close(l1[0, 0], torch.tensor([2.0]))
+    cos = _vec_reward(distance="cosine").latent_distance(z, g)
+    assert cos.shape == (2, 2, 1)
+    # Small codes (norms < 1): 1 - z.g / (|z| |g|), no eps in play.
+    want = 1.0 - (z * g).sum(-1) / (z.norm(dim=-1) * g.norm(dim=-1))
+    torch.testing.assert_close(cos[..., 0], want)
+    flat = _vec_reward(distance="cosine").latent_distance(z[0], g[0])
+    assert flat.shape == (2, 1)
+
+
+def test_reward_encoding_is_frozen_and_scale_must_be_a_number():
+    enc = nn.Linear(2, 2)
+    t = LatentDistanceReward(enc, in_key="obs", goal_key="goal", input_kind="vector")
+    assert not t.encode(torch.ones(1, 2), "obs").requires_grad
+    for bad in (True, "x", float("nan")):
+        with pytest.raises(ValueError) as err:
+            _vec_reward(scale=bad)
+        assert (
+            err.value.args[0] == f"LatentDistanceReward: scale must be a finite number, got {bad!r}"
+        )
+
+
+def test_rewards_with_replace_reward_or_several_heads():
+    td = TensorDict(
+        obs=torch.tensor([[3.0, 4.0]]),
+        goal_latent=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.tensor([[0.0, 1.0]]), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = _vec_reward(replace_reward=True)(td.clone())
+    torch.testing.assert_close(out["next", "reward"], torch.tensor([[4.0]]))  # 5 - 1
+    with pytest.raises(KeyError) as err:
+        _vec_reward()(td.clone())
+    assert err.value.args[0] == (
+        "LatentDistanceReward: reward 'reward' not found in the tensordict "
+        "(set replace_reward=True to write the shaping term alone)"
+    )
+    two = td.clone()
+    two["next", "reward"] = torch.tensor([[1.0, 2.0]])  # two reward heads: shaping added to both
+    out = _vec_reward()(two)
+    torch.testing.assert_close(out["next", "reward"], torch.tensor([[5.0, 6.0]]))
+    torch.testing.assert_close(out["next", "latent_reward"], torch.tensor([[4.0]]))
+
+
+def test_encoder_transform_messages_name_it_and_need_leaf_keys():
+    from torchrl.envs import TransformedEnv
+
+    t = EncoderTransform(_VecEncoder(), in_keys=["obs"])
+    with pytest.raises(ValueError, match=r"^EncoderTransform: the encoder expects vector input"):
+        t(TensorDict(obs=torch.zeros(1, 3), batch_size=[1]))
+    sub = EncoderTransform(nn.Identity(), in_keys=["nest"], input_kind="vector")
+    with pytest.raises(KeyError) as err:
+        TransformedEnv(_nested_vector_env(), sub).observation_spec  # noqa: B018
+    assert err.value.args[0] == (
+        "EncoderTransform: key 'nest' is not in the env's observation spec "
+        "(keys: [\"('nest', 'goal')\", \"('nest', 'x')\"])"
+    )
