@@ -910,3 +910,15 @@ def test_encoder_transform_messages_name_it_and_need_leaf_keys():
         "EncoderTransform: key 'nest' is not in the env's observation spec "
         "(keys: [\"('nest', 'goal')\", \"('nest', 'x')\"])"
     )
+
+
+def test_relabelling_never_falls_back_to_a_goal_remembered_from_a_reset():
+    t = _vec_reward()
+    t._reset(_td(goal=[[0.0, 3.0]]), _td(obs=[[4.0, 0.0]]))  # remembered for later resets
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(KeyError, match="no goal found"):
+        t(td)  # a replay-buffer sample must carry its own goal
