@@ -799,13 +799,11 @@ def test_cluster_metrics_default_seed_is_0_codes_must_be_numbers_and_tsne_perple
         np.testing.assert_allclose(small.project_2d("tsne"), want)
 
 
-def test_two_encodings_are_enough_to_build_and_tsne_uses_seed_0_and_noise_is_crosses():
+def test_two_encodings_are_enough_to_build_and_noise_is_drawn_as_crosses():
     from matplotlib.markers import MarkerStyle
 
     two = LatentSpaceRoadmap.build(np.array([[0.0, 0.0], [1.0, 1.0]]), [(0, 1)], min_cluster_size=2)
     assert two.encodings.shape == (2, 2) and two.n_nodes == 0  # HDBSCAN: both noise
-    lsr = _three_blobs()
-    np.testing.assert_allclose(lsr.project_2d("tsne"), lsr.project_2d("tsne", seed=0))
     z = np.concatenate([_blobs([(0, 0), (5, 0)], n=6), [[5.0, 40.0]]])
     noise = LatentSpaceRoadmap.build(z, [(0, 6)]).draw().axes[0].collections[0]
     want = MarkerStyle("x").get_path().transformed(MarkerStyle("x").get_transform())
