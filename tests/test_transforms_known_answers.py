@@ -7,6 +7,7 @@ library would alter; results/mutation.md names the mutants each one kills.
 from __future__ import annotations
 
 import ast
+import re
 
 import numpy as np
 import pytest
@@ -55,15 +56,31 @@ def test_latent_reward_missing_observation_message_lists_the_keys():
 
 
 def test_latent_reward_latent_dim_and_a_numpy_goal_latent_are_used():
-    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             latent_dim=2)
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", latent_dim=2
+    )
     assert t.latent_dim == 2
-    with pytest.raises(ValueError, match=r"goal_latent must be a float tensor \[\*batch, latent_dim\] "
-                       r"with latent_dim=2, got torch\.float32 of shape \[3\]"):
-        LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             latent_dim=2, goal_latent=torch.zeros(3))
-    fixed = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                                 mode="distance", goal_latent=np.array([0.0, 1.0]))
+    with pytest.raises(
+        ValueError,
+        match=r"goal_latent must be a float tensor \[\*batch, latent_dim\] "
+        r"with latent_dim=2, got torch\.float32 of shape \[3\]",
+    ):
+        LatentDistanceReward(
+            nn.Identity(),
+            in_key="obs",
+            goal_key="goal",
+            input_kind="vector",
+            latent_dim=2,
+            goal_latent=torch.zeros(3),
+        )
+    fixed = LatentDistanceReward(
+        nn.Identity(),
+        in_key="obs",
+        goal_key="goal",
+        input_kind="vector",
+        mode="distance",
+        goal_latent=np.array([0.0, 1.0]),
+    )
     td = TensorDict(
         obs=torch.tensor([[3.0, 1.0]]),
         next=TensorDict(obs=torch.tensor([[0.0, 5.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
@@ -74,19 +91,26 @@ def test_latent_reward_latent_dim_and_a_numpy_goal_latent_are_used():
 
 
 def test_a_goal_given_at_reset_is_remembered_by_a_step_without_a_goal_latent():
-    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             mode="distance")
-    reset = t._reset(TensorDict(goal=torch.tensor([[1.0, 1.0]]), batch_size=[1]),
-                     TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]))
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", mode="distance"
+    )
+    reset = t._reset(
+        TensorDict(goal=torch.tensor([[1.0, 1.0]]), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
+    )
     torch.testing.assert_close(reset["latent_distance"], torch.tensor([[3.0]]))
     # A step whose tensordict lost the goal latent (e.g. a hand-made one) falls back to it.
-    nxt = t._step(TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
-                  TensorDict(obs=torch.tensor([[5.0, 4.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    nxt = t._step(
+        TensorDict(obs=torch.tensor([[1.0, 4.0]]), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[5.0, 4.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+    )
     torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[-5.0]]))
     fresh = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
     with pytest.raises(KeyError, match="no goal found"):
-        fresh._step(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
-                    TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]))
+        fresh._step(
+            TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
+            TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        )
 
 
 def _transition(obs, nxt, reward: torch.Tensor) -> TensorDict:
@@ -98,8 +122,14 @@ def _transition(obs, nxt, reward: torch.Tensor) -> TensorDict:
 
 
 def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
-    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             distance="l1", goal_latent=torch.zeros(2))
+    t = LatentDistanceReward(
+        nn.Identity(),
+        in_key="obs",
+        goal_key="goal",
+        input_kind="vector",
+        distance="l1",
+        goal_latent=torch.zeros(2),
+    )
     assert t.latent_distance(torch.tensor([[3.0, -1.0]]), torch.zeros(1, 2)).shape == (1, 1)
     # A flat float64 reward [1]: the shaping term is reshaped and cast to it.
     td = t(_transition([3.0, 1.0], [1.0, 0.0], torch.tensor([0.5], dtype=torch.float64)))
@@ -112,29 +142,43 @@ def test_latent_reward_shapes_follow_the_env_reward_and_l1_keeps_its_last_dim():
 
 def test_a_step_without_the_previous_distance_encodes_the_previous_observation():
     t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
-    nxt = t._step(TensorDict(obs=torch.tensor([[3.0, 4.0]]), goal_latent=torch.zeros(1, 2), batch_size=[1]),
-                  TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]))
+    nxt = t._step(
+        TensorDict(obs=torch.tensor([[3.0, 4.0]]), goal_latent=torch.zeros(1, 2), batch_size=[1]),
+        TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+    )
     torch.testing.assert_close(nxt["latent_reward"], torch.tensor([[5.0 - 1.0]]))
 
 
 def test_latent_reward_missing_key_message_lists_only_leaves():
     t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
-    td = TensorDict(goal=torch.zeros(1, 2), obs=torch.zeros(1, 2),
-                    next=TensorDict(inner={"x": torch.zeros(1, 2)}, batch_size=[1]), batch_size=[1])
+    td = TensorDict(
+        goal=torch.zeros(1, 2),
+        obs=torch.zeros(1, 2),
+        next=TensorDict(inner={"x": torch.zeros(1, 2)}, batch_size=[1]),
+        batch_size=[1],
+    )
     with pytest.raises(KeyError) as err:
         t(td)
     assert err.value.args[0].endswith("(keys: [\"('inner', 'x')\"])")
 
 
 def test_constructor_messages_name_the_transform_and_the_argument():
-    with pytest.raises(TypeError, match=r"^EncoderTransform: trainable and keep_input must be bools, "
-                       r"got trainable=False, keep_input='yes'$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^EncoderTransform: trainable and keep_input must be bools, "
+        r"got trainable=False, keep_input='yes'$",
+    ):
         EncoderTransform(nn.Identity(), keep_input="yes", input_kind="vector")
-    with pytest.raises(TypeError, match=r"^EncoderTransform: encoder must be a torch\.nn\.Module mapping "
-                       r"a float tensor .* got str$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^EncoderTransform: encoder must be a torch\.nn\.Module mapping "
+        r"a float tensor .* got str$",
+    ):
         EncoderTransform("abc")
     with pytest.raises(TypeError, match=r"^LatentDistanceReward: image 'goal': expected uint8"):
-        LatentDistanceReward(nn.Identity(), input_kind="image", goal=torch.zeros(2, 3, dtype=torch.long))
+        LatentDistanceReward(
+            nn.Identity(), input_kind="image", goal=torch.zeros(2, 3, dtype=torch.long)
+        )
     from trl_staterep.transforms.image import Resize
 
     for bad in (2.5, True, 0):
@@ -166,8 +210,14 @@ def test_spec_errors_name_the_missing_key_and_list_the_spec_keys():
 
     keys = ["goal_pixels", "observation", "pixels"]
     for transform, start in (
-        (EncoderTransform(ChannelMean(), in_keys=["nope"]), "EncoderTransform: key 'nope' is not in"),
-        (LatentDistanceReward(ChannelMean(), in_key="nope"), "LatentDistanceReward: key 'nope' is not in"),
+        (
+            EncoderTransform(ChannelMean(), in_keys=["nope"]),
+            "EncoderTransform: key 'nope' is not in",
+        ),
+        (
+            LatentDistanceReward(ChannelMean(), in_key="nope"),
+            "LatentDistanceReward: key 'nope' is not in",
+        ),
         (Resize(8, in_keys=["nope"]), "Resize: key 'nope' is not in the observation spec"),
     ):
         with pytest.raises(KeyError) as err:
@@ -194,9 +244,12 @@ def test_transform_hooks_train_mode_and_the_native_autoreset_path():
     t = EncoderTransform(nn.Identity(), input_kind="vector")
     t.eval()
     assert t.train() is t and t.training  # train() with no argument means train mode
-    r = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector",
-                             mode="distance")
-    with pytest.raises(RuntimeError, match=r"^LatentDistanceReward needs the tensordicts at t and t\+1"):
+    r = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", mode="distance"
+    )
+    with pytest.raises(
+        RuntimeError, match=r"^LatentDistanceReward needs the tensordicts at t and t\+1"
+    ):
         r._call(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]))
     out = r._reset_on_native_autoreset(
         TensorDict(goal=torch.tensor([[0.0, 0.0]]), batch_size=[1]),
@@ -224,7 +277,9 @@ def test_resize_keeps_float64_and_clamps_bicubic_overshoot():
     # ... and a uint8 HWC step to [0, 255], not wrapped around past 255.
     frames = (step * 255).to(torch.uint8).movedim(-3, -1)
     out8 = Resize(9, 4, interpolation="bicubic")._resize(frames, "pixels")
-    torch.testing.assert_close(out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1))
+    torch.testing.assert_close(
+        out8, (raw * 255).round().clamp(0, 255).to(torch.uint8).movedim(-3, -1)
+    )
 
 
 def test_encoder_transform_spec_check_without_a_parent_lists_the_spec_keys():
@@ -245,7 +300,9 @@ def test_resize_spec_check_takes_nested_leaves_only():
     from trl_staterep.transforms.image import Resize
 
     def spec():
-        return Composite(obs=Composite(px=Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8)))
+        return Composite(
+            obs=Composite(px=Bounded(low=0, high=255, shape=(8, 8, 3), dtype=torch.uint8))
+        )
 
     out = Resize(4, in_keys=[("obs", "px")]).transform_observation_spec(spec())
     assert out["obs", "px"].shape == (4, 4, 3)
@@ -255,3 +312,613 @@ def test_resize_spec_check_takes_nested_leaves_only():
         assert err.value.args[0] == (
             f"Resize: key {name} is not in the observation spec (keys: [('obs', 'px')])"
         )
+
+
+class _VecEncoder(nn.Module):
+    """Identity on 2-D vectors that declares its input (so a wrongly shaped input is refused)."""
+
+    latent_dim = 2
+    input_spec = {"kind": "vector", "shape": [2]}
+
+    def forward(self, x):
+        return x
+
+
+def _nested_vector_env(x_dim: int = 2, goal_dim: int = 2, goal_dtype=torch.float32):
+    """A torchrl env whose observation and goal are nested: ("nest", "x") and ("nest", "goal").
+
+    ``x`` moves by the action; the goal stays where it is. No renderer, no gymnasium.
+    """
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class NestedVectorEnv(EnvBase):
+        def __init__(self):
+            super().__init__(batch_size=[])
+            self.observation_spec = Composite(
+                nest=Composite(
+                    x=Unbounded(shape=(x_dim,)), goal=Unbounded(shape=(goal_dim,), dtype=goal_dtype)
+                )
+            )
+            self.action_spec = Unbounded(shape=(x_dim,))
+            self.reward_spec = Unbounded(shape=(1,))
+
+        def _obs(self):
+            return TensorDict(
+                nest=TensorDict(
+                    x=self.x.clone(),
+                    goal=torch.full((goal_dim,), 3.0).to(goal_dtype),
+                    batch_size=[],
+                ),
+                batch_size=[],
+            )
+
+        def _reset(self, tensordict):
+            self.x = torch.zeros(x_dim)
+            return self._obs()
+
+        def _step(self, tensordict):
+            self.x = self.x + tensordict["action"]
+            out = self._obs()
+            out.set("reward", torch.zeros(1))
+            out.set("done", torch.zeros(1, dtype=torch.bool))
+            out.set("terminated", torch.zeros(1, dtype=torch.bool))
+            return out
+
+        def _set_seed(self, seed):
+            return seed
+
+    return NestedVectorEnv()
+
+
+def test_latent_reward_with_nested_observation_and_goal_keys():
+    from torchrl.envs import TransformedEnv, check_env_specs
+
+    env = TransformedEnv(
+        _nested_vector_env(),
+        LatentDistanceReward(
+            nn.Identity(),
+            in_key=("nest", "x"),
+            goal_key=("nest", "goal"),
+            input_kind="vector",
+            mode="distance",
+        ),
+    )
+    check_env_specs(env)
+    # The env produces the nested goal: the transform must not declare it as state to carry.
+    assert ("nest", "goal") not in env.state_spec.keys(True, True)
+    assert {"goal_latent", "latent_distance"} <= set(env.state_spec.keys())
+    td = env.reset()
+    torch.testing.assert_close(td["latent_distance"], torch.tensor([3.0 * 2**0.5]))
+    td["action"] = torch.tensor([3.0, -1.0])
+    nxt = env.step(td)["next"]
+    torch.testing.assert_close(nxt["latent_reward"], torch.tensor([-4.0]))  # -|(3,-1) - (3,3)|
+
+
+def test_latent_reward_keys_must_name_leaves_of_the_observation_spec():
+    from torchrl.envs import TransformedEnv
+
+    leaves = "[\"('nest', 'goal')\", \"('nest', 'x')\"]"
+    bad_in = LatentDistanceReward(
+        nn.Identity(), in_key="nest", goal_key="goal", input_kind="vector"
+    )
+    with pytest.raises(KeyError) as err:
+        TransformedEnv(_nested_vector_env(), bad_in).observation_spec  # noqa: B018
+    assert err.value.args[0] == (
+        f"LatentDistanceReward: key 'nest' is not in the env's observation spec (keys: {leaves})"
+    )
+    # A goal_key naming a sub-spec is no goal observation: refused rather than shadowed by a
+    # goal of the observation's form in the state spec.
+    bad_goal = LatentDistanceReward(
+        nn.Identity(), in_key=("nest", "x"), goal_key="nest", input_kind="vector"
+    )
+    for spec in ("observation_spec", "state_spec"):
+        with pytest.raises(KeyError) as err:
+            getattr(TransformedEnv(_nested_vector_env(), bad_goal), spec)
+        assert err.value.args[0] == (
+            "LatentDistanceReward: goal_key 'nest' names a sub-spec of the env's observation "
+            f"spec, not an observation (leaf keys: {leaves})"
+        )
+
+
+def test_latent_reward_spec_errors_name_the_observation_or_the_goal_key():
+    from torchrl.envs import TransformedEnv
+
+    for env, key in (
+        (_nested_vector_env(x_dim=3, goal_dim=3), "('nest', 'x')"),
+        (_nested_vector_env(goal_dim=3), "('nest', 'goal')"),
+    ):
+        t = LatentDistanceReward(_VecEncoder(), in_key=("nest", "x"), goal_key=("nest", "goal"))
+        with pytest.raises(ValueError) as err:
+            TransformedEnv(env, t).observation_spec  # noqa: B018
+        assert err.value.args[0] == (
+            "LatentDistanceReward: the encoder expects vector input (D,) = (2,) (its input_spec), "
+            f"but {key} has (D,) = (3,) (a torch.float32 tensor/spec of shape [3])"
+        )
+    t = LatentDistanceReward(
+        nn.Identity(), in_key=("nest", "x"), goal_key=("nest", "goal"), input_kind="vector"
+    )
+    with pytest.raises(
+        TypeError,
+        match=r"^LatentDistanceReward: vector input \('nest', 'goal'\) "
+        r"must be a floating tensor",
+    ):
+        TransformedEnv(_nested_vector_env(goal_dtype=torch.long), t).observation_spec  # noqa: B018
+
+
+def test_latent_reward_forward_errors_name_the_observation_key():
+    t = LatentDistanceReward(
+        _VecEncoder(), in_key="obs", goal_key="goal", goal_latent=torch.zeros(2)
+    )
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.zeros(1, 3), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(ValueError, match=r"but 'obs' has \(D,\) = \(3,\)"):
+        t(td)  # the next observation is encoded first, and named
+    td["next", "obs"] = torch.zeros(1, 2)
+    td["obs"] = torch.zeros(1, 3)
+    with pytest.raises(ValueError, match=r"but 'obs' has \(D,\) = \(3,\)"):
+        t(td)
+
+
+def test_partial_reset_with_two_batch_dims_keeps_the_goals_of_the_others():
+    t = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector")
+    old_goal = torch.full((2, 2, 2), 7.0)
+    old_d = torch.full((2, 2, 1), -1.0)
+    reset = torch.tensor([[True, False], [False, True]]).unsqueeze(-1)
+    given = TensorDict(
+        goal=torch.zeros(2, 2, 2),
+        goal_latent=old_goal,
+        latent_distance=old_d,
+        _reset=reset,
+        batch_size=[2, 2],
+    )
+    obs = torch.tensor([3.0, 4.0]).expand(2, 2, 2).clone()
+    out = t._reset(given, TensorDict(obs=obs, batch_size=[2, 2]))
+    mask = reset.expand(2, 2, 2)
+    torch.testing.assert_close(out["goal_latent"], torch.where(mask, 0.0, 7.0))
+    torch.testing.assert_close(out["latent_distance"], torch.where(reset, 5.0, -1.0))
+
+
+# --------------------------------------------------------------------------- Resize
+def test_resize_sizes_keys_and_constructor_messages():
+    from trl_staterep.transforms.image import Resize
+
+    r = Resize((8, 4))  # (w, h) as one tuple
+    assert (r.w, r.h) == (8, 4)
+    frames = torch.zeros(2, 6, 6, 3, dtype=torch.uint8)
+    assert r(TensorDict(pixels=frames, batch_size=[2]))["pixels"].shape == (2, 4, 8, 3)
+    one = Resize(1)(TensorDict(pixels=frames, batch_size=[2]))["pixels"]  # 1x1 is allowed
+    assert one.shape == (2, 1, 1, 3)
+    # out_keys given: the resized image goes there, the input stays.
+    td = Resize(3, in_keys=["a"], out_keys=["b"])(TensorDict(a=frames, batch_size=[2]))
+    assert td["a"].shape == (2, 6, 6, 3) and td["b"].shape == (2, 3, 3, 3)
+    with pytest.raises(ValueError) as err:
+        Resize(3, in_keys=["a", "b"], out_keys=["c"])
+    assert err.value.args[0] == (
+        "Resize: in_keys and out_keys must have the same length, got ['a', 'b'] and ['c']"
+    )
+
+
+def test_resize_area_and_nearest_on_uint8_frames():
+    from trl_staterep.transforms.image import Resize
+
+    x = torch.arange(16, dtype=torch.uint8).reshape(4, 4)
+    frames = torch.stack([x * 10, x * 5, x], -1)[None]  # [1, 4, 4, 3]
+    area = Resize(2, interpolation="area")(TensorDict(pixels=frames, batch_size=[1]))["pixels"]
+    # Each output pixel is the mean of a 2x2 block, rounded half to even: e.g. (0+1+4+5)/4.
+    block = torch.tensor([[2.5, 4.5], [10.5, 12.5]])
+    want = torch.stack([block * 10, block * 5, block], -1).round().to(torch.uint8)[None]
+    assert area.dtype == torch.uint8 and torch.equal(area, want)
+    near = Resize(2, interpolation="nearest")(TensorDict(pixels=frames, batch_size=[1]))["pixels"]
+    assert torch.equal(near, frames[:, ::2, ::2])
+
+
+def test_resize_leaves_frames_of_the_target_size_untouched():
+    from trl_staterep.transforms.image import Resize
+
+    frames = torch.randint(0, 256, (2, 5, 7, 3), dtype=torch.uint8)
+    out = Resize(7, 5, interpolation="bicubic")._resize(frames, "pixels")
+    assert torch.equal(out, frames) and out.data_ptr() == frames.data_ptr()  # no interpolation
+    img = torch.rand(3, 5, 7, dtype=torch.float64)
+    out = Resize(7, 5)._resize(img, "pixels")
+    assert out.data_ptr() == img.data_ptr()
+
+
+def test_resize_skips_a_missing_key_only_with_missing_tolerance_and_names_the_leaves():
+    from trl_staterep.transforms.image import Resize
+
+    frames = torch.zeros(1, 6, 6, 3, dtype=torch.uint8)
+    t = Resize(3, in_keys=["a", "b"])
+    t.set_missing_tolerance(True)
+    out = t(TensorDict(b=frames, batch_size=[1]))  # "a" missing: skipped, "b" still resized
+    assert out["b"].shape == (1, 3, 3, 3) and "a" not in out.keys()
+    td = TensorDict({"x": {"y": frames}, "z": frames}, batch_size=[1])
+    with pytest.raises(KeyError) as err:
+        Resize(3, in_keys=["a"])(td)
+    assert err.value.args[0] == (
+        "Resize: key 'a' not found in the tensordict (keys: [('x', 'y'), 'z'])"
+    )
+
+
+def test_resize_errors_name_the_image_key():
+    from torchrl.data import Bounded, Composite
+
+    from trl_staterep.transforms.image import Resize
+
+    bad = torch.zeros(1, 6, 6, 5, dtype=torch.uint8)  # 5 channels
+    with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
+        Resize(3, in_keys=["obs"])(TensorDict(obs=bad, batch_size=[1]))
+    spec = Composite(obs=Bounded(low=0, high=255, shape=(6, 6, 5), dtype=torch.uint8))
+    with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
+        Resize(3, in_keys=["obs"]).transform_observation_spec(spec)
+    with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
+        Resize(3)._resized_spec(spec["obs"], "obs")
+
+
+def test_resized_spec_keeps_dtype_and_batch_dims():
+    from torchrl.data import Bounded, Unbounded
+
+    from trl_staterep.transforms.image import Resize
+
+    r = Resize(4, 2)
+    u8 = r._resized_spec(Bounded(low=0, high=255, shape=(5, 8, 8, 3), dtype=torch.uint8), "p")
+    assert isinstance(u8, Bounded) and u8.shape == (5, 2, 4, 3) and u8.dtype == torch.uint8
+    f64 = r._resized_spec(Unbounded(shape=(5, 3, 8, 8), dtype=torch.float64), "p")
+    assert isinstance(f64, Unbounded) and f64.shape == (5, 3, 2, 4) and f64.dtype == torch.float64
+    bf = r._resized_spec(Bounded(low=0.0, high=1.0, shape=(3, 8, 8), dtype=torch.float64), "p")
+    assert bf.dtype == torch.float64 and float(bf.space.high.max()) == 1.0
+
+
+# --------------------------------------------------------------------------- LatentDistanceReward
+def _vec_reward(**kwargs) -> LatentDistanceReward:
+    return LatentDistanceReward(_VecEncoder(), in_key="obs", goal_key="goal", **kwargs)
+
+
+def _step_pair(**root):
+    td = TensorDict({k: torch.tensor([v]) for k, v in root.items()}, batch_size=[1])
+    nxt = TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1])
+    return td, nxt
+
+
+def test_a_fixed_goal_observation_is_encoded_when_the_tensordict_has_none():
+    calls = []
+
+    class Recording(_VecEncoder):
+        def forward(self, x):
+            calls.append(x.clone())
+            return x
+
+    t = LatentDistanceReward(
+        Recording(), in_key="obs", goal_key="goal", mode="distance", goal=torch.tensor([3.0, 5.0])
+    )
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = t(td)
+    torch.testing.assert_close(out["next", "latent_reward"], torch.tensor([[-5.0]]))  # |(3, 4)|
+    assert any(torch.equal(c.reshape(-1), torch.tensor([3.0, 5.0])) for c in calls)
+
+
+def test_relabelling_uses_a_goal_latent_and_writes_the_distance():
+    t = _vec_reward()
+    td = TensorDict(
+        obs=torch.tensor([[3.0, 4.0]]),
+        goal_latent=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.tensor([[0.0, 1.0]]), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = t(td)
+    torch.testing.assert_close(out["next", "latent_reward"], torch.tensor([[5.0 - 1.0]]))
+    torch.testing.assert_close(out["next", "latent_distance"], torch.tensor([[1.0]]))
+
+
+def test_step_uses_the_goal_latent_and_distance_carried_from_reset():
+    t = _vec_reward()
+    # The carried goal latent (0, 0) wins over re-encoding the goal image (9, 9), and the
+    # carried distance 10 over re-encoding the previous observation (|(3, 4)| = 5).
+    td, nxt = _step_pair(
+        obs=[3.0, 4.0], goal=[9.0, 9.0], goal_latent=[0.0, 0.0], latent_distance=[10.0]
+    )
+    out = t._step(td, nxt)
+    torch.testing.assert_close(out["latent_reward"], torch.tensor([[10.0 - 1.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.zeros(1, 2))
+
+
+def test_step_without_a_goal_latent_encodes_the_goal_in_the_tensordict():
+    t = _vec_reward(mode="distance")
+    td, nxt = _step_pair(goal=[0.0, 4.0])  # distance mode: no previous observation needed
+    out = t._step(td, nxt)
+    torch.testing.assert_close(out["latent_reward"], torch.tensor([[-3.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[0.0, 4.0]]))
+
+
+def test_missing_keys_are_named_with_what_they_are():
+    t = _vec_reward()
+    with pytest.raises(KeyError) as err:
+        t(TensorDict(obs=torch.zeros(1, 2), goal=torch.zeros(1, 2), batch_size=[1]))
+    assert err.value.args[0].startswith("LatentDistanceReward: sub-tensordict 'next' not found")
+    td = TensorDict(
+        goal=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(KeyError) as err:
+        t(td)  # potential mode reads the previous observation at the root
+    assert err.value.args[0].startswith("LatentDistanceReward: observation 'obs' not found")
+    for root, nxt in (
+        ({"goal_latent": [0.0, 0.0]}, {"obs": [0.0, 1.0]}),
+        ({"goal_latent": [0.0, 0.0], "latent_distance": [1.0]}, {}),
+    ):
+        td = TensorDict({k: torch.tensor([v]) for k, v in root.items()}, batch_size=[1])
+        nd = TensorDict({k: torch.tensor([v]) for k, v in nxt.items()}, batch_size=[1])
+        nd["reward"] = torch.zeros(1, 1)
+        with pytest.raises(KeyError) as err:
+            t._step(td, nd)
+        assert err.value.args[0].startswith("LatentDistanceReward: observation 'obs' not found")
+
+
+def test_wrongly_shaped_goals_and_observations_are_named():
+    wrong = "has (D,) = (3,)"
+    t = _vec_reward()
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        goal=torch.zeros(1, 3),
+        next=TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(ValueError, match=rf"but 'goal' {re.escape(wrong)}"):
+        t(td)
+    with pytest.raises(ValueError, match=rf"but 'goal' {re.escape(wrong)}"):
+        t._reset(
+            TensorDict(goal=torch.zeros(1, 3), batch_size=[1]),
+            TensorDict(obs=torch.zeros(1, 2), batch_size=[1]),
+        )
+    td, nxt = _step_pair(obs=[0.0, 0.0, 0.0], goal_latent=[0.0, 0.0])  # previous obs, 3 values
+    with pytest.raises(ValueError, match=rf"but 'obs' {re.escape(wrong)}"):
+        t._step(td, nxt)
+    td, _ = _step_pair(goal_latent=[0.0, 0.0], latent_distance=[1.0])
+    nxt = TensorDict(obs=torch.zeros(1, 3), reward=torch.zeros(1, 1), batch_size=[1])
+    with pytest.raises(ValueError, match=rf"but 'obs' {re.escape(wrong)}"):
+        t._step(td, nxt)
+
+
+def test_reprs_name_the_class_and_settings():
+    assert repr(_vec_reward(scale=2)) == (
+        "LatentDistanceReward(in_key='obs', goal_key='goal', mode='potential', scale=2.0, "
+        "distance='l2', replace_reward=False, out_key='latent_reward')"
+    )
+    assert repr(EncoderTransform(_VecEncoder(), in_keys=["obs"])) == (
+        "EncoderTransform(in_keys=['obs'], out_keys=['latent'], latent_dim=2, trainable=False, "
+        "keep_input=True, input_kind='vector')"
+    )
+
+
+def test_from_checkpoint_forwards_map_location_and_expected_config(tmp_path, monkeypatch):
+    # On a CPU-only machine every location gives the same weights: check the call itself.
+    from trl_staterep.modules import checkpoint
+    from trl_staterep.modules.builder import build_encoder
+
+    enc = build_encoder({"family": "mlp", "latent_dim": 3, "input_dim": 4})
+    path = checkpoint.save_encoder(tmp_path / "e.pt", enc)
+    real, seen = checkpoint.load_encoder, []
+
+    def spy(*args, **kwargs):
+        seen.append((args, kwargs))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "load_encoder", spy)
+    t = EncoderTransform.from_checkpoint(
+        path,
+        in_keys=["observation"],
+        map_location=torch.device("cpu"),
+        expected_config={"latent_dim": 3},
+    )
+    assert seen == [
+        ((path,), {"expected_config": {"latent_dim": 3}, "map_location": torch.device("cpu")})
+    ]
+    assert t.latent_dim == 3
+
+
+# --------------------------------------------------------------------------- reset paths
+def _td(batch=(1,), **values):
+    return TensorDict(
+        {k: torch.as_tensor(v, dtype=torch.float32) for k, v in values.items()},
+        batch_size=list(batch),
+    )
+
+
+def test_a_goal_latent_given_at_reset_is_used_and_remembered():
+    t = _vec_reward(mode="distance")
+    out = t._reset(_td(goal_latent=[[1.0, 1.0]]), _td(obs=[[4.0, 5.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[1.0, 1.0]]))
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
+    assert "goal" not in out.keys()  # no goal observation to write
+    # A later reset that gives nothing (TorchRL's automatic resets) keeps that goal.
+    again = t._reset(_td(), _td(obs=[[1.0, 1.0]]))
+    torch.testing.assert_close(again["goal_latent"], torch.tensor([[1.0, 1.0]]))
+
+
+def test_a_goal_image_given_at_reset_is_carried_to_later_resets():
+    t = _vec_reward()
+    out = t._reset(_td(goal=[[0.0, 3.0]]), _td(obs=[[4.0, 0.0]]))
+    torch.testing.assert_close(out["goal"], torch.tensor([[0.0, 3.0]]))
+    again = t._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(again["goal"], torch.tensor([[0.0, 3.0]]))
+    torch.testing.assert_close(again["latent_distance"], torch.tensor([[3.0]]))
+
+
+def test_a_goal_given_at_reset_does_not_overwrite_the_envs_goal_output():
+    t = _vec_reward()
+    out = t._reset(_td(goal=[[1.0, 1.0]]), _td(obs=[[1.0, 4.0]], goal=[[5.0, 5.0]]))
+    torch.testing.assert_close(out["goal"], torch.tensor([[5.0, 5.0]]))  # the env's own
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[1.0, 1.0]]))  # the given one
+    nested = LatentDistanceReward(_VecEncoder(), in_key="obs", goal_key=("g", "x"))
+    reset = TensorDict(
+        {"obs": torch.tensor([[1.0, 4.0]]), "g": {"x": torch.tensor([[5.0, 5.0]])}}, [1]
+    )
+    given = TensorDict({"g": {"x": torch.tensor([[1.0, 1.0]])}}, [1])
+    out = nested._reset(given, reset)
+    torch.testing.assert_close(out["g", "x"], torch.tensor([[5.0, 5.0]]))
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[3.0]]))
+
+
+def test_a_fixed_goal_image_is_encoded_anew_at_every_reset():
+    class Scale(nn.Module):
+        latent_dim = 2
+        input_spec = {"kind": "vector", "shape": [2]}
+
+        def __init__(self):
+            super().__init__()
+            self.s = nn.Parameter(torch.ones(()))
+
+        def forward(self, x):
+            return self.s * x
+
+    enc = Scale()
+    t = LatentDistanceReward(enc, in_key="obs", goal_key="goal", goal=torch.tensor([1.0, 2.0]))
+    first = t._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(first["goal_latent"], torch.tensor([[1.0, 2.0]]))
+    torch.testing.assert_close(first["goal"], torch.tensor([[1.0, 2.0]]))  # written: env has none
+    with torch.no_grad():
+        enc.s.fill_(3.0)  # the encoder trained on meanwhile
+    second = t._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(second["goal_latent"], torch.tensor([[3.0, 6.0]]))
+    fixed = LatentDistanceReward(enc, in_key="obs", goal_key="goal", goal_latent=torch.ones(2))
+    out = fixed._reset(_td(), _td(obs=[[0.0, 0.0]]))
+    torch.testing.assert_close(out["goal_latent"], torch.ones(1, 2))
+
+
+def test_reset_messages_name_the_key_and_what_does_not_fit():
+    t = _vec_reward()
+    with pytest.raises(ValueError, match=r"but 'obs' has \(D,\) = \(3,\)"):
+        t._reset(_td(goal=[[0.0, 0.0]]), _td(obs=[[0.0, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match=r"but 'goal' has \(D,\) = \(3,\)"):
+        t._reset(_td(), _td(obs=[[0.0, 0.0]], goal=[[0.0, 0.0, 0.0]]))  # the env's goal
+    with pytest.raises(KeyError) as err:
+        t._reset(_td(goal=[[0.0, 0.0]]), _td(other=[[0.0]]))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: observation 'obs' not found in the tensordict (keys: ['other'])"
+    )
+    wide = _vec_reward(goal_latent=torch.zeros(3, 2))
+    with pytest.raises(ValueError) as err:
+        wide._reset(_td((2,)), _td((2,), obs=torch.zeros(2, 2)))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: the goal latent of shape [3, 2] does not fit the env's batch "
+        "(needs [2, 2])"
+    )
+    goals = _vec_reward(goal=torch.zeros(3, 2))
+    with pytest.raises(ValueError) as err:
+        goals._reset(_td((2,)), _td((2,), obs=torch.zeros(2, 2)))
+    assert err.value.args[0].startswith("LatentDistanceReward: the goal")
+    assert "of shape [3, 2] does not fit the env's batch (needs [2, 2])" in err.value.args[0]
+
+
+def test_a_reset_mask_with_trailing_dims_is_reduced_per_env():
+    t = _vec_reward()
+    reset = torch.tensor([[[False], [False]], [[True], [False]]])  # [2, 2, 1]: env 1 resets
+    given = TensorDict(
+        goal=torch.zeros(2, 2),
+        goal_latent=torch.full((2, 2), 7.0),
+        latent_distance=torch.full((2, 1), -1.0),
+        _reset=reset,
+        batch_size=[2],
+    )
+    out = t._reset(given, _td((2,), obs=torch.tensor([[3.0, 4.0], [3.0, 4.0]])))
+    torch.testing.assert_close(out["goal_latent"], torch.tensor([[7.0, 7.0], [0.0, 0.0]]))
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[-1.0], [5.0]]))
+
+
+def test_encoder_transform_native_autoreset_encodes_the_reset_output():
+    t = EncoderTransform(_VecEncoder(), in_keys=["obs"])
+    out = t._reset_on_native_autoreset(_td(), _td(obs=[[1.0, 2.0]]))
+    torch.testing.assert_close(out["latent"], torch.tensor([[1.0, 2.0]]))
+
+
+def test_resize_repr():
+    from trl_staterep.transforms.image import Resize
+
+    assert repr(Resize(8, 4, interpolation="area", in_keys=["a"])) == (
+        "Resize(w=8, h=4, interpolation='area', in_keys=['a'])"
+    )
+
+
+# --------------------------------------------------------------------------- third round
+def test_latent_distances_over_the_last_dim_of_batched_codes():
+    z = torch.tensor([[[1.0, 2.0], [0.3, 0.4]], [[-1.0, 0.0], [0.0, 0.1]]])  # [2, 2, 2]
+    g = torch.tensor([[[0.0, 1.0], [0.1, 0.1]], [[1.0, 1.0], [0.0, 0.2]]])
+    l1 = _vec_reward(distance="l1").latent_distance(z, g)
+    torch.testing.assert_close(l1, (z - g).abs().sum(-1, keepdim=True))
+    torch.testing.assert_close(l1[0, 0], torch.tensor([2.0]))
+    cos = _vec_reward(distance="cosine").latent_distance(z, g)
+    assert cos.shape == (2, 2, 1)
+    # Small codes (norms < 1): 1 - z.g / (|z| |g|), no eps in play.
+    want = 1.0 - (z * g).sum(-1) / (z.norm(dim=-1) * g.norm(dim=-1))
+    torch.testing.assert_close(cos[..., 0], want)
+    flat = _vec_reward(distance="cosine").latent_distance(z[0], g[0])
+    assert flat.shape == (2, 1)
+
+
+def test_reward_encoding_is_frozen_and_scale_must_be_a_number():
+    enc = nn.Linear(2, 2)
+    t = LatentDistanceReward(enc, in_key="obs", goal_key="goal", input_kind="vector")
+    assert not t.encode(torch.ones(1, 2), "obs").requires_grad
+    for bad in (True, "x", float("nan")):
+        with pytest.raises(ValueError) as err:
+            _vec_reward(scale=bad)
+        assert (
+            err.value.args[0] == f"LatentDistanceReward: scale must be a finite number, got {bad!r}"
+        )
+
+
+def test_rewards_with_replace_reward_or_several_heads():
+    td = TensorDict(
+        obs=torch.tensor([[3.0, 4.0]]),
+        goal_latent=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.tensor([[0.0, 1.0]]), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = _vec_reward(replace_reward=True)(td.clone())
+    torch.testing.assert_close(out["next", "reward"], torch.tensor([[4.0]]))  # 5 - 1
+    with pytest.raises(KeyError) as err:
+        _vec_reward()(td.clone())
+    assert err.value.args[0] == (
+        "LatentDistanceReward: reward 'reward' not found in the tensordict "
+        "(set replace_reward=True to write the shaping term alone)"
+    )
+    two = td.clone()
+    two["next", "reward"] = torch.tensor([[1.0, 2.0]])  # two reward heads: shaping added to both
+    out = _vec_reward()(two)
+    torch.testing.assert_close(out["next", "reward"], torch.tensor([[5.0, 6.0]]))
+    torch.testing.assert_close(out["next", "latent_reward"], torch.tensor([[4.0]]))
+
+
+def test_encoder_transform_messages_name_it_and_need_leaf_keys():
+    from torchrl.envs import TransformedEnv
+
+    t = EncoderTransform(_VecEncoder(), in_keys=["obs"])
+    with pytest.raises(ValueError, match=r"^EncoderTransform: the encoder expects vector input"):
+        t(TensorDict(obs=torch.zeros(1, 3), batch_size=[1]))
+    sub = EncoderTransform(nn.Identity(), in_keys=["nest"], input_kind="vector")
+    with pytest.raises(KeyError) as err:
+        TransformedEnv(_nested_vector_env(), sub).observation_spec  # noqa: B018
+    assert err.value.args[0] == (
+        "EncoderTransform: key 'nest' is not in the env's observation spec "
+        "(keys: [\"('nest', 'goal')\", \"('nest', 'x')\"])"
+    )
+
+
+def test_relabelling_never_falls_back_to_a_goal_remembered_from_a_reset():
+    t = _vec_reward()
+    t._reset(_td(goal=[[0.0, 3.0]]), _td(obs=[[4.0, 0.0]]))  # remembered for later resets
+    td = TensorDict(
+        obs=torch.zeros(1, 2),
+        next=TensorDict(obs=torch.zeros(1, 2), reward=torch.zeros(1, 1), batch_size=[1]),
+        batch_size=[1],
+    )
+    with pytest.raises(KeyError, match="no goal found"):
+        t(td)  # a replay-buffer sample must carry its own goal
