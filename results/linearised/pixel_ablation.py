@@ -3,7 +3,8 @@
 Why did the linearised image model not learn PointMassPush's objects? Trains one linearised
 model (LinearisedVAELoss, Algorithm 1 windows, the recipe's conv net and datasets) with a plain
 Adam loop and prints the held-out progress Spearman every `every` steps. Run from the repo root
-after `python recipes/linearised.py "stages=[data]"` (the datasets under datasets/linearised):
+after `python recipes/linearised.py "stages=[data]"` (the datasets under datasets/linearised;
+add `data.image_size=64` for `size=64`):
 
     python results/linearised/pixel_ablation.py NAME norm=batch steps=2000
     keys: size width lik(bernoulli|gaussian) fg(foreground weight) steps batch lr every latent
