@@ -808,3 +808,15 @@ def test_two_encodings_are_enough_to_build_and_noise_is_drawn_as_crosses():
     noise = LatentSpaceRoadmap.build(z, [(0, 6)]).draw().axes[0].collections[0]
     want = MarkerStyle("x").get_path().transformed(MarkerStyle("x").get_transform())
     np.testing.assert_allclose(noise.get_paths()[0].vertices, want.vertices)
+
+
+def test_draw_keeps_its_styling_noise_small_edges_thin():
+    """Noise crosses (size 8) stay smaller than the nodes (18) and edges thin (0.6) under the plan."""
+    from matplotlib.collections import LineCollection, PathCollection
+
+    z = np.concatenate([_blobs([(0, 0), (5, 0)], n=6), [[5.0, 40.0]]])
+    ax = LatentSpaceRoadmap.build(z, [(0, 6)]).draw().axes[0]
+    noise, _, nodes = [c for c in ax.collections if isinstance(c, PathCollection)]
+    [edges] = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert noise.get_sizes().tolist() == [8] and nodes.get_sizes().tolist() == [18]
+    np.testing.assert_allclose(edges.get_linewidths(), [0.6])
