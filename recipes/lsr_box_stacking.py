@@ -37,6 +37,7 @@ Examples::
     python recipes/lsr_box_stacking.py -m seeds=0,1,2        # one job per seed, then:
     python recipes/lsr_box_stacking.py 'seeds=[0,1,2]'       # reuses the cells, writes the table
     python recipes/lsr_box_stacking.py resume=true           # after a kill
+    python recipes/lsr_box_stacking.py report_only=true      # the table of the cells done so far
 """
 
 from __future__ import annotations
@@ -116,6 +117,7 @@ EXTRA_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("mean_paths", "paths/pair", 2),
     ("exec_first_pct", "exec first %", 1),
     ("plans_with_no_legal_move_pct", "plans w/ illegal hop %", 1),
+    ("time_cell_s", "cell time (s)", 0),
 )
 
 
@@ -333,7 +335,9 @@ def train_cell(
             optimizer=OmegaConf.to_container(cfg.train.optimizer, resolve=True),
             logger=logger,
             log_every=int(cfg.train.log_every),
-            keep_checkpoints=int(cfg.train.keep_checkpoints),
+            keep_checkpoints=(
+                None if cfg.train.keep_checkpoints is None else int(cfg.train.keep_checkpoints)
+            ),
             resume=bool(cfg.resume),
             schedule_unit=objective.get("schedule_unit", "step"),
             device=cfg.device,
@@ -464,6 +468,39 @@ def evaluate_cell(
         time_plots_s=t_plots,
     )
     return metrics
+
+
+def finished_cells(
+    cfg: DictConfig, models: Sequence[str], datasets: Sequence[str], seeds: Sequence[int],
+    cells_dir: Path,
+) -> tuple[list[dict[str, Any]], list[str], dict[str, list[str]]]:
+    """The selection's finished cells as they are, without running or checking any.
+
+    For ``report_only=true``: a run still filling ``cells_dir`` (or one killed half-way) can be
+    tabulated at any time. Unlike :func:`run_cell`, a cell made with other settings than
+    ``cfg`` is not refused but kept and named, with what differs.
+
+    Returns:
+        ``(cells, missing, stale)``: the finished cells (status ``"reused"``), the names of
+        the selected cells without ``metrics.json``, and ``{name: [differences]}`` for the
+        finished cells whose settings differ from ``cfg``'s.
+    """
+    cells, missing, stale = [], [], {}
+    for seed in seeds:
+        for variant in datasets:
+            for model in models:
+                name = cell_name(model, variant, seed)
+                done = cells_dir / name / "metrics.json"
+                if not done.exists():
+                    missing.append(name)
+                    continue
+                cell = json.loads(done.read_text())
+                diff = _spec_diff(cell["spec"], cell_spec(cfg, model, variant, seed))
+                if diff:
+                    stale[name] = diff
+                cell["status"] = "reused"
+                cells.append(cell)
+    return cells, missing, stale
 
 
 def run_cell(
@@ -606,9 +643,21 @@ def format_table(rows: Sequence[Mapping[str, Any]], columns=TABLE_COLUMNS, write
 
 
 def stage_report(
-    cfg: DictConfig, run_dir: Path, logger: RunLogger, cells: list[dict], t_total: float
+    cfg: DictConfig,
+    run_dir: Path,
+    logger: RunLogger,
+    cells: list[dict],
+    t_total: float,
+    missing: Sequence[str] = (),
+    stale: Mapping[str, Sequence[str]] | None = None,
 ) -> Path:
-    """report.md and summary.json in the run folder (the wandb summary too)."""
+    """report.md and summary.json in the run folder (the wandb summary too).
+
+    ``missing`` / ``stale`` (from :func:`finished_cells`, ``report_only=true``): the selected
+    cells not finished yet, and the finished ones made with other settings, named in the
+    report so a partial table says what it stands on.
+    """
+    stale = dict(stale or {})
     rows = summarise(cells)
     ran = [c["name"] for c in cells if c.get("status") == "ran"]
     summary = {
@@ -618,6 +667,8 @@ def stage_report(
         "cells": {c["name"]: c["metrics"] for c in cells},
         "ran": ran,
         "reused": [c["name"] for c in cells if c.get("status") == "reused"],
+        "missing": list(missing),
+        "stale": stale,
         "time_s": t_total,
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "code": code_version(),
@@ -643,10 +694,16 @@ def stage_report(
         "",
         format_table(rows, EXTRA_COLUMNS, writeup=False),
         "",
-        f"Cells ran this time: {len(ran)} of {len(cells)}; total time {t_total:.0f} s. "
+        f"Cells ran this time: {len(ran)} of {len(cells)}; total time {t_total:.0f} s; "
+        f"the cells' own wall time: {sum(c['metrics'].get('time_cell_s', 0.0) for c in cells):.0f} s. "
         f"Per cell: {summary['cells_dir']}/<model>-<dataset>-seed<seed>/ "
         "(metrics.json, roadmap.png, tsne.png, roadmap.npz, train/).",
     ]
+    if missing:
+        lines += ["", f"Not finished ({len(missing)}, left out of the table): {', '.join(missing)}."]
+    if stale:
+        lines += ["", f"Made with other settings than this config ({len(stale)}, in the table):"]
+        lines += [f"- {name}: {'; '.join(diff)}" for name, diff in stale.items()]
     path = run_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -680,6 +737,8 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         torch.set_num_threads(int(cfg.num_threads))
     models, datasets, seeds = selection(cfg)
     cells_dir = Path(cfg.out_dir) / "cells"
+    if cfg.get("report_only", False):
+        return report_only(cfg, run_dir, models, datasets, seeds, cells_dir, t0)
 
     data = stage_data(cfg, datasets)  # 1. data
 
@@ -710,6 +769,34 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         bar.close()
         logger.finish()
     print(f"[report] {report}\n[report] summary: {run_dir / 'summary.json'}")
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+def report_only(
+    cfg: DictConfig, run_dir: Path, models: Sequence[str], datasets: Sequence[str],
+    seeds: Sequence[int], cells_dir: Path, t0: float,
+) -> dict:
+    """Stage 5 alone over the cells finished so far: nothing rendered, trained or checked."""
+    cells, missing, stale = finished_cells(cfg, models, datasets, seeds, cells_dir)
+    if not cells:
+        raise FileNotFoundError(
+            f"report_only=true: no finished cell (metrics.json) of this selection in {cells_dir}."
+        )
+    logger = RunLogger(
+        run_dir, f"lsr_box_stacking-{cfg.run_name}-report", backends=list(cfg.logger.backends),
+        project=cfg.logger.project, mode=cfg.logger.mode, group=cfg.logger.group,
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )
+    try:
+        report = stage_report(
+            cfg, run_dir, logger, cells, time.perf_counter() - t0, missing=missing, stale=stale
+        )
+    finally:
+        logger.finish()
+    print(
+        f"[report] {len(cells)} finished cells, {len(missing)} not finished, "
+        f"{len(stale)} with other settings\n[report] {report}"
+    )
     return json.loads((run_dir / "summary.json").read_text())
 
 

@@ -208,6 +208,28 @@ def test_finished_cells_are_reused_and_other_settings_refused(tiny_run):
         lsr.run(_tiny(root / "run", root / "datasets", "eval.n_pairs=31"), root / "run")
 
 
+def test_report_only_tabulates_finished_cells_and_names_the_rest(tiny_run):
+    root, first = tiny_run
+    # Seed 1 was never run; the Siamese cell was made with 1 epoch, this config asks for 3.
+    cfg = _tiny(
+        root / "run", root / "datasets", "report_only=true", "seeds=[0,1]",
+        "model.siamese.epochs=3", "logger=none",
+    )
+    summary = lsr.run(cfg, root / "report")
+    assert summary["ran"] == [] and sorted(summary["cells"]) == sorted(first["cells"])
+    assert summary["cells"] == first["cells"]
+    assert summary["missing"] == [f"{m}-D_f-seed1" for m in ("pca", "vae", "vae_a", "siamese")]
+    assert list(summary["stale"]) == ["siamese-D_f-seed0"]
+    assert summary["stale"]["siamese-D_f-seed0"] == ["config.epochs: cell 1, requested 3"]
+    report = (root / "report" / "report.md").read_text()
+    assert "| siamese | D_f | 0 |" in report and "Not finished (4" in report
+    assert "- siamese-D_f-seed0: config.epochs: cell 1, requested 3" in report
+    # Nothing was rendered or trained: no seed-1 cell folder appeared.
+    assert not (root / "run" / "cells" / "pca-D_f-seed1").exists()
+    with pytest.raises(FileNotFoundError, match="report_only=true: no finished cell"):
+        lsr.run(_tiny(root / "run", root / "datasets", "report_only=true", "seeds=7"), root / "r2")
+
+
 def test_a_killed_cell_resumes_to_the_same_figures(tiny_run):
     root, first = tiny_run
     cell = root / "run" / "cells" / "vae_a-D_f-seed0"

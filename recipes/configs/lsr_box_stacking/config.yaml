@@ -5,6 +5,7 @@
 #   python recipes/lsr_box_stacking.py 'models=[vae,vae_a,siamese]' 'datasets=[D_f]' 'seeds=[0]'
 #   python recipes/lsr_box_stacking.py -m seeds=0,1,2                   # one job per seed, shared cells
 #   python recipes/lsr_box_stacking.py resume=true                      # after a kill
+#   python recipes/lsr_box_stacking.py report_only=true logger=none     # table of the cells done so far
 # One cell = (model, dataset, seed), kept in runs/lsr_box_stacking/<run_name>/cells/<cell>:
 # train/ (the train_encoder run folder), roadmap.npz, roadmap.png, tsne.png and metrics.json.
 # A cell with metrics.json is finished and reused by any later run of the same run_name.
@@ -25,6 +26,7 @@ seeds: [0, 1, 2]                                   # model seeds (init, batch or
 run_name: default
 out_dir: runs/lsr_box_stacking/${run_name}
 resume: false               # continue half-trained cells from their newest checkpoint
+report_only: false          # only tabulate the finished cells (any settings; none run)
 device: cpu
 num_threads: 1              # torch intra-op threads (null: torch's default; 1 on a shared 2-core box)
 progress: true
