@@ -239,8 +239,13 @@ def stage_data(cfg: DictConfig, datasets: Iterable[str]) -> dict[str, dict[str, 
         ):
             path = Path(str(pattern).format(variant=variant))
             sets[split] = box_stacking_pairs(
-                path, variant, int(size), image_size=int(d.image_size), seed=int(d.seed),
-                split=split, progress=bool(cfg.progress),
+                path,
+                variant,
+                int(size),
+                image_size=int(d.image_size),
+                seed=int(d.seed),
+                split=split,
+                progress=bool(cfg.progress),
             )
             sets[f"{split}_path"] = str(path)
         out[variant] = sets
@@ -310,7 +315,10 @@ def train_cell(
         "path": str(cfg.data.train_path).format(variant=variant),
     }
     data = make_training_data(
-        data_cfg, loss=objective["loss"], batch_size=int(cfg.train.batch_size), seed=seed,
+        data_cfg,
+        loss=objective["loss"],
+        batch_size=int(cfg.train.batch_size),
+        seed=seed,
         progress=bool(cfg.progress),
     )
     torch.manual_seed(seed)
@@ -321,7 +329,10 @@ def train_cell(
         ref = cell_dir.parent / cell_name("vae", variant, seed) / "train"
         objective = {**objective, "margin_reference": str(ref)}
     loss = make_loss(
-        objective, encoder, decoder, frame_key=data.frame_key,
+        objective,
+        encoder,
+        decoder,
+        frame_key=data.frame_key,
         margin_pairs=data.pair_batches() if objective["loss"] == "vae_a" else None,
     )
     run_dir = cell_dir / "train"
@@ -385,8 +396,14 @@ def tsne_figure(
         sel = labels == k
         if sel.any():
             ax.scatter(xy[sel, 0], xy[sel, 1], s=5, c=colours[k], label=str(state), alpha=0.7)
-    ax.legend(fontsize=6, markerscale=2, loc="center left", bbox_to_anchor=(1.0, 0.5),
-              title="heights", title_fontsize=7)
+    ax.legend(
+        fontsize=6,
+        markerscale=2,
+        loc="center left",
+        bbox_to_anchor=(1.0, 0.5),
+        title="heights",
+        title_fontsize=7,
+    )
     ax.set_title(title, fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -404,14 +421,29 @@ def empty_roadmap_metrics(n_pairs: int, execute: bool) -> dict[str, float]:
     """
     nan = float("nan")
     out = {
-        "n_clusters": 0.0, "noise_fraction": 1.0, "homogeneity": nan, "v_homogeneity": nan,
-        "v_completeness": nan, "v_measure": nan, "silhouette": nan, "n_edges": 0.0,
-        "edge_correctness": nan, "n_pairs": float(n_pairs), "paths_all_pct": 0.0,
-        "paths_any_pct": 0.0, "no_path_pct": 100.0, "mean_paths": 0.0,
+        "n_clusters": 0.0,
+        "noise_fraction": 1.0,
+        "homogeneity": nan,
+        "v_homogeneity": nan,
+        "v_completeness": nan,
+        "v_measure": nan,
+        "silhouette": nan,
+        "n_edges": 0.0,
+        "edge_correctness": nan,
+        "n_pairs": float(n_pairs),
+        "paths_all_pct": 0.0,
+        "paths_any_pct": 0.0,
+        "no_path_pct": 100.0,
+        "mean_paths": 0.0,
     }
     if execute:
-        out.update(exec_first_pct=0.0, exec_all_pct=0.0, exec_any_pct=0.0,
-                   no_legal_move_pct=nan, plans_with_no_legal_move_pct=nan)
+        out.update(
+            exec_first_pct=0.0,
+            exec_all_pct=0.0,
+            exec_any_pct=0.0,
+            no_legal_move_pct=nan,
+            plans_with_no_legal_move_pct=nan,
+        )
     return out
 
 
@@ -430,9 +462,13 @@ def evaluate_cell(
 
     t0 = time.perf_counter()
     lsr = LatentSpaceRoadmap.from_pair_encodings(
-        z[:n], z[n:], np.asarray(train["action"]), np.asarray(train["move"]),
+        z[:n],
+        z[n:],
+        np.asarray(train["action"]),
+        np.asarray(train["move"]),
         min_cluster_size=int(cfg.roadmap.min_cluster_size),
-        min_samples=cfg.roadmap.min_samples, inverse_action="swap",
+        min_samples=cfg.roadmap.min_samples,
+        inverse_action="swap",
     )
     lsr.save(cell_dir / "roadmap.npz")
     t_roadmap = time.perf_counter() - t0
@@ -441,8 +477,14 @@ def evaluate_cell(
     ev = cfg.eval
     if lsr.n_nodes:
         metrics = roadmap_metrics(
-            lsr, train_states, z_hold, hold_states, n_pairs=int(ev.n_pairs), seed=int(ev.seed),
-            execute=bool(ev.execute), silhouette_sample_size=ev.silhouette_sample_size,
+            lsr,
+            train_states,
+            z_hold,
+            hold_states,
+            n_pairs=int(ev.n_pairs),
+            seed=int(ev.seed),
+            execute=bool(ev.execute),
+            silhouette_sample_size=ev.silhouette_sample_size,
         )
     else:
         metrics = empty_roadmap_metrics(int(ev.n_pairs), bool(ev.execute))
@@ -450,28 +492,40 @@ def evaluate_cell(
 
     t0 = time.perf_counter()
     lsr.draw(
-        cell_dir / "roadmap.png", point_labels=train_states, projection="pca",
+        cell_dir / "roadmap.png",
+        point_labels=train_states,
+        projection="pca",
         title=f"{title}: roadmap, {lsr.n_nodes} nodes, {lsr.n_edges} edges (colour: true state)",
     )
     rng = np.random.default_rng(int(ev.seed))
-    pick = np.sort(rng.choice(z_hold.shape[0], min(int(ev.tsne_points), z_hold.shape[0]),
-                              replace=False))
+    pick = np.sort(
+        rng.choice(z_hold.shape[0], min(int(ev.tsne_points), z_hold.shape[0]), replace=False)
+    )
     fig = tsne_figure(
-        z_hold[pick], hold_states[pick], f"{title}: t-SNE of {pick.size} holdout codes",
-        int(ev.seed), int(ev.tsne_pca_dims), int(ev.tsne_iter),
+        z_hold[pick],
+        hold_states[pick],
+        f"{title}: t-SNE of {pick.size} holdout codes",
+        int(ev.seed),
+        int(ev.tsne_pca_dims),
+        int(ev.tsne_iter),
     )
     fig.savefig(cell_dir / "tsne.png", dpi=110)
     t_plots = time.perf_counter() - t0
     metrics.update(
         latent_dim=float(z.shape[1]),
-        time_encode_s=t_encode, time_roadmap_s=t_roadmap, time_metrics_s=t_metrics,
+        time_encode_s=t_encode,
+        time_roadmap_s=t_roadmap,
+        time_metrics_s=t_metrics,
         time_plots_s=t_plots,
     )
     return metrics
 
 
 def finished_cells(
-    cfg: DictConfig, models: Sequence[str], datasets: Sequence[str], seeds: Sequence[int],
+    cfg: DictConfig,
+    models: Sequence[str],
+    datasets: Sequence[str],
+    seeds: Sequence[int],
     cells_dir: Path,
 ) -> tuple[list[dict[str, Any]], list[str], dict[str, list[str]]]:
     """The selection's finished cells as they are, without running or checking any.
@@ -594,16 +648,18 @@ def summarise(cells: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
         for k in keys:
             mean[k], std[k] = _mean_std([c["metrics"].get(k) for c in group])
         paper = WRITEUP.get((model, variant))
-        rows.append({
-            "model": model,
-            "dataset": variant,
-            "seeds": sorted(int(c["spec"]["seed"]) for c in group),
-            "mean": mean,
-            "std": std,
-            "writeup": None if paper is None else dict(
-                zip((k for k, _, _ in TABLE_COLUMNS[:6]), paper, strict=True)
-            ),
-        })
+        rows.append(
+            {
+                "model": model,
+                "dataset": variant,
+                "seeds": sorted(int(c["spec"]["seed"]) for c in group),
+                "mean": mean,
+                "std": std,
+                "writeup": None
+                if paper is None
+                else dict(zip((k for k, _, _ in TABLE_COLUMNS[:6]), paper, strict=True)),
+            }
+        )
     return rows
 
 
@@ -632,12 +688,11 @@ def format_table(rows: Sequence[Mapping[str, Any]], columns=TABLE_COLUMNS, write
         seeds = ",".join(str(s) for s in r["seeds"])
         lines.append(f"| {r['model']} | {r['dataset']} | {seeds} | " + " | ".join(cells) + " |")
         if writeup and r.get("writeup"):
-            paper = [
-                f"{r['writeup'][k]:g}" if k in r["writeup"] else "" for k, _, _ in columns
-            ]
+            paper = [f"{r['writeup'][k]:g}" if k in r["writeup"] else "" for k, _, _ in columns]
             lines.append(
                 f"| *write-up {WRITEUP_NAMES[r['model']]}* | {r['dataset']} | 1 | "
-                + " | ".join(paper) + " |"
+                + " | ".join(paper)
+                + " |"
             )
     return "\n".join(lines)
 
@@ -700,7 +755,10 @@ def stage_report(
         "(metrics.json, roadmap.png, tsne.png, roadmap.npz, train/).",
     ]
     if missing:
-        lines += ["", f"Not finished ({len(missing)}, left out of the table): {', '.join(missing)}."]
+        lines += [
+            "",
+            f"Not finished ({len(missing)}, left out of the table): {', '.join(missing)}.",
+        ]
     if stale:
         lines += ["", f"Made with other settings than this config ({len(stale)}, in the table):"]
         lines += [f"- {name}: {'; '.join(diff)}" for name, diff in stale.items()]
@@ -714,7 +772,8 @@ def _log_cell(logger: RunLogger, cell: Mapping[str, Any], cells_dir: Path, step:
     spec = cell["spec"]
     prefix = f"lsr/{spec['model']}/{spec['dataset']}"
     scalars = {
-        f"{prefix}/{k}": v for k, v in cell["metrics"].items()
+        f"{prefix}/{k}": v
+        for k, v in cell["metrics"].items()
         if isinstance(v, (int, float)) and math.isfinite(v)
     }
     scalars["lsr/seed"] = spec["seed"]
@@ -743,8 +802,12 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     data = stage_data(cfg, datasets)  # 1. data
 
     logger = RunLogger(
-        run_dir, f"lsr_box_stacking-{cfg.run_name}", backends=list(cfg.logger.backends),
-        project=cfg.logger.project, mode=cfg.logger.mode, group=cfg.logger.group,
+        run_dir,
+        f"lsr_box_stacking-{cfg.run_name}",
+        backends=list(cfg.logger.backends),
+        project=cfg.logger.project,
+        mode=cfg.logger.mode,
+        group=cfg.logger.group,
         config=OmegaConf.to_container(cfg, resolve=True),
     )
     plan = [(s, v, m) for s in seeds for v in datasets for m in models]
@@ -773,8 +836,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
 
 
 def report_only(
-    cfg: DictConfig, run_dir: Path, models: Sequence[str], datasets: Sequence[str],
-    seeds: Sequence[int], cells_dir: Path, t0: float,
+    cfg: DictConfig,
+    run_dir: Path,
+    models: Sequence[str],
+    datasets: Sequence[str],
+    seeds: Sequence[int],
+    cells_dir: Path,
+    t0: float,
 ) -> dict:
     """Stage 5 alone over the cells finished so far: nothing rendered, trained or checked."""
     cells, missing, stale = finished_cells(cfg, models, datasets, seeds, cells_dir)
@@ -783,8 +851,12 @@ def report_only(
             f"report_only=true: no finished cell (metrics.json) of this selection in {cells_dir}."
         )
     logger = RunLogger(
-        run_dir, f"lsr_box_stacking-{cfg.run_name}-report", backends=list(cfg.logger.backends),
-        project=cfg.logger.project, mode=cfg.logger.mode, group=cfg.logger.group,
+        run_dir,
+        f"lsr_box_stacking-{cfg.run_name}-report",
+        backends=list(cfg.logger.backends),
+        project=cfg.logger.project,
+        mode=cfg.logger.mode,
+        group=cfg.logger.group,
         config=OmegaConf.to_container(cfg, resolve=True),
     )
     try:

@@ -40,28 +40,30 @@ def _compose(overrides: list[str]):
 
 
 def _tiny(out: Path, data_root: Path, *extra: str):
-    return _compose([
-        "preset=quick",
-        "logger=csv",
-        f"out_dir={out}",
-        f"data.root={data_root}",
-        "data.size=40",
-        "data.holdout_size=30",
-        "datasets=D_f",
-        "seeds=0",
-        "models=[pca,vae_a,siamese]",
-        "model.vae.epochs=2",
-        "model.vae_a.epochs=2",
-        "model.siamese.epochs=1",
-        "train.batch_size=16",
-        "train.keep_checkpoints=2",
-        "eval.n_pairs=30",
-        "eval.tsne_points=40",
-        "eval.tsne_iter=250",
-        "eval.silhouette_sample_size=60",
-        "progress=false",
-        *extra,
-    ])
+    return _compose(
+        [
+            "preset=quick",
+            "logger=csv",
+            f"out_dir={out}",
+            f"data.root={data_root}",
+            "data.size=40",
+            "data.holdout_size=30",
+            "datasets=D_f",
+            "seeds=0",
+            "models=[pca,vae_a,siamese]",
+            "model.vae.epochs=2",
+            "model.vae_a.epochs=2",
+            "model.siamese.epochs=1",
+            "train.batch_size=16",
+            "train.keep_checkpoints=2",
+            "eval.n_pairs=30",
+            "eval.tsne_points=40",
+            "eval.tsne_iter=250",
+            "eval.silhouette_sample_size=60",
+            "progress=false",
+            *extra,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +84,10 @@ def _cell(model, dataset, seed, **metrics):
 
 def test_summarise_mean_and_sample_spread_over_seeds():
     vals = [100.0, 90.0, 95.5]
-    cells = [_cell("siamese", "D_m", s, paths_all_pct=v, n_clusters=12.0 + s)
-             for s, v in zip((2, 0, 1), vals, strict=True)]
+    cells = [
+        _cell("siamese", "D_m", s, paths_all_pct=v, n_clusters=12.0 + s)
+        for s, v in zip((2, 0, 1), vals, strict=True)
+    ]
     cells.append(_cell("vae_a", "D_f", 0, paths_all_pct=50.0, n_clusters=float("nan")))
     rows = lsr.summarise(cells)
     # Datasets in D_f, D_l, D_r, D_m order, models in the recipe's order.
@@ -94,8 +98,12 @@ def test_summarise_mean_and_sample_spread_over_seeds():
     assert sia["std"]["paths_all_pct"] == pytest.approx(np.std(vals, ddof=1))
     assert sia["mean"]["n_clusters"] == pytest.approx(13.0)
     assert sia["writeup"] == {
-        "n_clusters": 25, "homogeneity": 0.95, "n_edges": 64, "edge_correctness": 0.88,
-        "paths_all_pct": 49.47, "paths_any_pct": 52.6,
+        "n_clusters": 25,
+        "homogeneity": 0.95,
+        "n_edges": 64,
+        "edge_correctness": 0.88,
+        "paths_all_pct": 49.47,
+        "paths_any_pct": 52.6,
     }
     # One seed: no spread; a NaN-only metric stays NaN rather than failing.
     assert math.isnan(rows[0]["std"]["paths_all_pct"])
@@ -103,17 +111,22 @@ def test_summarise_mean_and_sample_spread_over_seeds():
 
 
 def test_format_table_puts_the_writeup_row_under_ours():
-    rows = lsr.summarise([
-        _cell("vae", "D_l", 0, n_clusters=40.0, paths_all_pct=10.0),
-        _cell("vae", "D_l", 1, n_clusters=44.0, paths_all_pct=14.0),
-        _cell("pixels", "D_l", 0, n_clusters=3.0),
-    ])
+    rows = lsr.summarise(
+        [
+            _cell("vae", "D_l", 0, n_clusters=40.0, paths_all_pct=10.0),
+            _cell("vae", "D_l", 1, n_clusters=44.0, paths_all_pct=14.0),
+            _cell("pixels", "D_l", 0, n_clusters=3.0),
+        ]
+    )
     cols = (lsr.TABLE_COLUMNS[0], lsr.TABLE_COLUMNS[4])
     lines = lsr.format_table(rows, columns=cols).splitlines()
     assert lines[0] == "| model | dataset | seeds | clusters | % all |"
     assert lines[2] == "| pixels | D_l | 0 | 3.0 | - |"
     spread = np.std([40.0, 44.0], ddof=1)
-    assert lines[3] == f"| vae | D_l | 0,1 | 42.0 ± {spread:.1f} | 12.0 ± {np.std([10, 14], ddof=1):.1f} |"
+    assert (
+        lines[3]
+        == f"| vae | D_l | 0,1 | 42.0 ± {spread:.1f} | 12.0 ± {np.std([10, 14], ddof=1):.1f} |"
+    )
     assert lines[4] == "| *write-up beta-VAE* | D_l | 1 | 41 | 10.1 |"
     assert len(lines) == 5  # no write-up row for a baseline
 
@@ -212,8 +225,12 @@ def test_report_only_tabulates_finished_cells_and_names_the_rest(tiny_run):
     root, first = tiny_run
     # Seed 1 was never run; the Siamese cell was made with 1 epoch, this config asks for 3.
     cfg = _tiny(
-        root / "run", root / "datasets", "report_only=true", "seeds=[0,1]",
-        "model.siamese.epochs=3", "logger=none",
+        root / "run",
+        root / "datasets",
+        "report_only=true",
+        "seeds=[0,1]",
+        "model.siamese.epochs=3",
+        "logger=none",
     )
     summary = lsr.run(cfg, root / "report")
     assert summary["ran"] == [] and sorted(summary["cells"]) == sorted(first["cells"])
@@ -262,9 +279,19 @@ def test_quick_preset_end_to_end(tmp_path):
     """``preset=quick`` as a user runs it: all six models on all four datasets."""
     out = tmp_path / "quick"
     proc = subprocess.run(
-        [sys.executable, str(RECIPE), "preset=quick", "logger=csv", "progress=false",
-         f"out_dir={out}", f"data.root={tmp_path / 'datasets'}"],
-        cwd=REPO, capture_output=True, text=True, timeout=900,
+        [
+            sys.executable,
+            str(RECIPE),
+            "preset=quick",
+            "logger=csv",
+            "progress=false",
+            f"out_dir={out}",
+            f"data.root={tmp_path / 'datasets'}",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
