@@ -544,6 +544,7 @@ class ContrastiveModel:
         form: ``writeup`` (eq. 5, margin 0.5) or ``hadsell`` (normalised, margin 1).
         margin: ``None``: the form's default.
         normalize: ``None``: the form's default.
+        batch_negatives: weight of the rolled-batch dissimilar term (0: the write-up).
     """
 
     name: str = "siamese"
@@ -552,6 +553,7 @@ class ContrastiveModel:
     form: str = "writeup"
     margin: float | None = None
     normalize: bool | None = None
+    batch_negatives: float = 0.0
 
 
 def _model_schemas() -> dict[str, type]:

@@ -32,6 +32,14 @@ class ContrastiveLoss(RepresentationLoss):
 
     The codes are the encoder's deterministic output (the mean of a Gaussian head).
 
+    ``batch_negatives = w > 0`` (not in the write-up) adds ``w`` times the dissimilar term for
+    each ``image1`` against the *next* row's ``image2`` (the batch rolled by one). Eq. 5 only
+    pushes apart states one action apart; nothing keeps two states two actions apart from
+    drifting together, and HDBSCAN then merges them (measured on D_f: ``(0, 1, 3)`` and
+    ``(0, 3, 1)``, results/lsr_box_stacking.md). Rows of a shuffled pair batch mostly show
+    different states, so the rolled pairs are treated as dissimilar; the few that share a
+    state (about 1 in 12 on box stacking) are wrongly pushed apart, which ``w`` trades off.
+
     Args:
         encoder: a :class:`~trl_staterep.modules.StateEncoder` (e.g. family ``"siamese"``)
             or any module ``[N, *x] -> [N, d]``.
@@ -39,12 +47,15 @@ class ContrastiveLoss(RepresentationLoss):
         margin: ``m``; ``None`` gives 0.5 (writeup) or 1.0 (hadsell).
         normalize: L2-normalise the codes first; ``None`` gives False (writeup) or True
             (hadsell).
+        batch_negatives: weight ``w >= 0`` of the rolled-batch dissimilar term (0: eq. 5
+            alone, the write-up).
         reduction: ``"mean"`` or ``"sum"`` over pairs.
         validate_inputs: check inputs for NaN and range.
 
     Returns (``forward``):
         ``loss_contrastive`` and diagnostics ``distance_action`` / ``distance_no_action``
-        (mean Euclidean distance per pair type, NaN if absent) and ``margin``.
+        (mean Euclidean distance per pair type, NaN if absent) and ``margin``; with
+        ``batch_negatives > 0`` also ``distance_batch_negative`` (mean over rolled pairs).
 
     Example:
         >>> from tensordict import TensorDict
@@ -80,6 +91,7 @@ class ContrastiveLoss(RepresentationLoss):
         form: str = "writeup",
         margin: float | None = None,
         normalize: bool | None = None,
+        batch_negatives: float = 0.0,
         reduction: str = "mean",
         validate_inputs: bool = True,
     ) -> None:
@@ -90,7 +102,14 @@ class ContrastiveLoss(RepresentationLoss):
             margin = 0.5 if form == "writeup" else 1.0
         if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not margin > 0:
             raise ValueError(f"margin must be a number > 0, got {margin!r}.")
+        if (
+            isinstance(batch_negatives, bool)
+            or not isinstance(batch_negatives, (int, float))
+            or not batch_negatives >= 0
+        ):
+            raise ValueError(f"batch_negatives must be a number >= 0, got {batch_negatives!r}.")
         self.encoder = encoder
+        self.batch_negatives = float(batch_negatives)
         self.form = form
         self.margin = float(margin)
         self.normalize = (form == "hadsell") if normalize is None else bool(normalize)
@@ -112,15 +131,24 @@ class ContrastiveLoss(RepresentationLoss):
         if self.normalize:
             z = F.normalize(z, dim=-1)
         sq = latent_distance(z[0], z[1], "l2_squared")
-        if self.form == "writeup":
-            dissimilar = torch.relu(self.margin - sq)
-        else:
-            dissimilar = torch.relu(self.margin - latent_distance(z[0], z[1], "l2")) ** 2
-        per_pair = 0.5 * (a * dissimilar + (1 - a) * sq)
+        per_pair = 0.5 * (a * self._dissimilar(z[0], z[1], sq) + (1 - a) * sq)
+        extra = {}
+        if self.batch_negatives > 0 and z.shape[-2] > 1 and len(batch) == 1:
+            other = torch.roll(z[1], 1, dims=0)
+            rolled = latent_distance(z[0], other, "l2_squared")
+            per_pair = per_pair + self.batch_negatives * 0.5 * self._dissimilar(z[0], other, rolled)
+            extra["distance_batch_negative"] = rolled.detach().sqrt().mean()
         out = {"loss_contrastive": self._reduce(per_pair)}
         out.update(_pair_distances(sq.detach().sqrt(), a))
+        out.update(extra)
         out["margin"] = torch.tensor(self.margin, device=sq.device)
         return TensorDict(out, batch_size=[])
+
+    def _dissimilar(self, za: torch.Tensor, zb: torch.Tensor, sq: torch.Tensor) -> torch.Tensor:
+        # The form's dissimilar-pair term (sq: the squared distance, already computed).
+        if self.form == "writeup":
+            return torch.relu(self.margin - sq)
+        return torch.relu(self.margin - latent_distance(za, zb, "l2")) ** 2
 
 
 def _build_contrastive(req: LossRequest) -> ContrastiveLoss:
@@ -131,7 +159,7 @@ def _build_contrastive(req: LossRequest) -> ContrastiveLoss:
 register_loss_family(
     "contrastive",
     _build_contrastive,
-    options=("form", "margin", "normalize", "reduction", "validate_inputs"),
+    options=("form", "margin", "normalize", "batch_negatives", "reduction", "validate_inputs"),
     data="pairs",
     needs_decoder=False,
     schema="trl_staterep.configs:ContrastiveModel",
