@@ -48,7 +48,7 @@ class ContrastiveLoss(RepresentationLoss):
         normalize: L2-normalise the codes first; ``None`` gives False (writeup) or True
             (hadsell).
         batch_negatives: weight ``w >= 0`` of the rolled-batch dissimilar term (0: eq. 5
-            alone, the write-up).
+            alone, the write-up). Applied to batches with one batch dimension of >= 2 rows.
         reduction: ``"mean"`` or ``"sum"`` over pairs.
         validate_inputs: check inputs for NaN and range.
 
