@@ -8,6 +8,11 @@ runs), on the same frames:
 - ``r2_state`` / ``r2_objects``: test-set R^2 of a linear probe from the latent mean to the
   dataset's ground truth (KukaGrasp: end-effector xyz + angle; the objects' xyz), the
   median over the ground truth's dimensions;
+- KukaGrasp, the grasp targets of :func:`~trl_staterep.eval.representation.grasp_targets`
+  (mean test R^2 over each target's dimensions): ``r2_ee_xy``, ``r2_gripper_height``,
+  ``r2_nearest_object`` (the nearest object's xy relative to the gripper) and
+  ``r2_under_gripper`` (the 0/1 "an object lies under the gripper"; ``under_rate`` is its
+  base rate among the frames);
 - against the reference encoder (``--reference``): ``r2_from_reference``, how well a linear
   map of the reference latent predicts this latent (1: the same information, linearly
   re-coded), and ``shift``, the mean distance between the two latents of a frame in units of
@@ -17,23 +22,48 @@ runs), on the same frames:
         --encoders vae=runs/ppo_vae/results-vae/encoder/encoder.pt \\
                    ft0=runs/ppo_vae/results-finetune-s0/encoder/encoder_finetuned.pt \\
         --reference vae --out results/compare.json
+
+The encoder screen (issue 15): ``--train candidates.yaml`` first trains each candidate VAE
+(resumably, in ``--runs/<name>``; a finished one is reused) on the frames of the episodes
+that ``--holdout`` leaves, then probes every candidate on the held-out episodes' frames and
+draws a reconstruction grid of them per candidate (``--figures``). Several ``--frames``
+datasets are pooled (each split by its own episodes).
+
+    python recipes/compare_encoders.py --frames datasets/enc/<scripted> datasets/enc/<random> \\
+        --train recipes/configs/ppo_vae/encoder/screen_candidates.yaml --holdout 0.2 \\
+        --runs runs/compare_encoders --figures results/ppo_vae_encoders --out results/x.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+import yaml
+from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from trl_staterep.eval import linear_probe_r2
-from trl_staterep.modules import load_decoder, load_encoder
+from trl_staterep.eval.representation import grasp_targets
+from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.rl.frames import open_complete_dataset
 from trl_staterep.training.visuals import reconstruct
 from trl_staterep.transforms.image import to_float_chw
+
+#: The probes of the grasp targets: row label -> grasp_targets key.
+GRASP_PROBES = {
+    "r2_ee_xy": "ee_xy",
+    "r2_gripper_height": "gripper_height",
+    "r2_nearest_object": "nearest_object_xy",
+    "r2_under_gripper": "object_under_gripper",
+}
+#: What a candidate may set, with the screen's defaults (``defaults:`` in the file overrides).
+CANDIDATE_DEFAULTS = {"epochs": 5, "batch_size": 64, "lr": 1e-3, "seed": 0}
 
 
 def parse_named(items: list[str]) -> dict[str, Path]:
@@ -59,27 +89,199 @@ def encode_all(encoder, decoder, pixels: torch.Tensor, batch: int = 256):
     return torch.cat(latents).numpy(), mse
 
 
+def split_episodes(td: TensorDict, holdout: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row indices ``(train, held_out)``: the held-out rows are those of the last ``holdout``
+    share of the episodes (all rows are both when ``holdout`` is 0, the probe-only use)."""
+    rows = torch.arange(td.batch_size[0])
+    if holdout == 0:
+        return rows, rows
+    if "episode" not in td.keys():
+        raise SystemExit("--holdout needs a dataset with an 'episode' entry (collect_frames')")
+    episode = td["episode"].reshape(-1)
+    episodes = torch.unique(episode)
+    n_out = max(1, int(round(holdout * len(episodes))))
+    if n_out >= len(episodes):
+        raise SystemExit(f"--holdout {holdout} leaves no training episode of {len(episodes)}")
+    cut = episodes[-n_out]
+    return rows[episode < cut], rows[episode >= cut]
+
+
+def load_frames(paths: list[Path], holdout: float) -> tuple[TensorDict, TensorDict]:
+    """``(train, held_out)`` frames pooled over the datasets (pixels + ground truth)."""
+    parts: dict[str, list[TensorDict]] = {"train": [], "test": []}
+    keys = None
+    for path in paths:
+        data = open_complete_dataset(path)
+        if data is None:
+            raise SystemExit(f"{path}: no complete frame dataset there")
+        td = data.data[: len(data)]
+        own = [k for k in ("pixels", "state", "object_positions") if k in td.keys()]
+        keys = own if keys is None else [k for k in keys if k in own]
+        tr, te = split_episodes(td, holdout)
+        parts["train"].append(td[tr])
+        parts["test"].append(td[te])
+    out = []
+    for name in ("train", "test"):
+        tds = [t.select(*keys) for t in parts[name]]
+        out.append(torch.cat([t.to_tensordict() for t in tds], 0))
+    return out[0], out[1]
+
+
+def probe_rows(z: np.ndarray, truth: dict[str, np.ndarray], grasp: dict | None) -> dict:
+    """Every probe's test R^2 for the latents ``z`` of the probe frames."""
+    row: dict[str, Any] = {}
+    for key, label in (("state", "r2_state"), ("object_positions", "r2_objects")):
+        if key in truth:
+            # The median over dimensions: an object coordinate that hardly varies
+            # among the test frames gives a large negative R^2 that swamps a mean.
+            row[label] = float(np.nanmedian(linear_probe_r2(z, truth[key])["r2_per_dim"]))
+    if grasp is not None:
+        for label, key in GRASP_PROBES.items():
+            y = grasp[key].reshape(len(z), -1)
+            ok = np.isfinite(y).all(1)  # frames whose objects all fell have no nearest one
+            row[label] = float(linear_probe_r2(z[ok], y[ok])["r2"])
+        row["under_rate"] = float(grasp["object_under_gripper"].mean())
+    return row
+
+
+def load_candidates(path: Path) -> dict[str, dict]:
+    """Candidates ``{name: {encoder, loss, epochs, batch_size, lr, seed}}`` from a YAML file."""
+    spec = yaml.safe_load(path.read_text())
+    if not isinstance(spec, dict) or not isinstance(spec.get("candidates"), dict):
+        raise SystemExit(f"{path}: expected a mapping with 'candidates: {{name: {{...}}}}'")
+    defaults = {**CANDIDATE_DEFAULTS, **(spec.get("defaults") or {})}
+    out = {}
+    for name, cand in spec["candidates"].items():
+        cand = {**defaults, **(cand or {})}
+        unknown = set(cand) - {"encoder", "loss", *CANDIDATE_DEFAULTS}
+        if unknown or not isinstance(cand.get("encoder"), dict):
+            raise SystemExit(
+                f"{path}: candidate {name!r} needs an 'encoder' mapping and may set 'loss', "
+                f"{sorted(CANDIDATE_DEFAULTS)}; got unknown keys {sorted(unknown)}"
+            )
+        out[str(name)] = cand
+    return out
+
+
+def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> tuple[Path, float]:
+    """Train (or reuse) one candidate VAE on uint8 HWC ``pixels``; ``(encoder.pt, seconds)``."""
+    from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
+
+    run_dir = runs / name
+    done = run_dir / "screen.json"
+    if done.exists():
+        info = json.loads(done.read_text())
+        if info.get("candidate") == cand:
+            print(f"[{name}] reusing {info['encoder_path']}")
+            return Path(info["encoder_path"]), float(info["train_time_s"])
+        raise SystemExit(f"{run_dir} was trained with another spec; delete it or rename {name!r}")
+    torch.manual_seed(int(cand["seed"]))
+    data = FrameData(
+        TensorDict({"pixels": pixels}, [len(pixels)]),
+        key="pixels",
+        batch_size=int(cand["batch_size"]),
+        seed=int(cand["seed"]),
+        state_key=None,
+    )
+    enc_cfg = encoder_config({**cand["encoder"], "stochastic": True}, data.input_fields())
+    encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
+    loss = make_loss({"loss": "vae", **(cand.get("loss") or {})}, encoder, decoder)
+    t0 = time.perf_counter()
+    result = train_encoder(
+        loss,
+        data,
+        run_dir=run_dir,
+        epochs=int(cand["epochs"]),
+        optimizer={"name": "adam", "lr": float(cand["lr"])},
+        resume=True,
+        visuals=False,
+        config={"candidate": cand, "frames": len(pixels)},
+        progress=False,
+    )
+    seconds = time.perf_counter() - t0
+    info = {
+        "candidate": cand,
+        "encoder_path": str(result.encoder_path),
+        "train_time_s": seconds,
+        "frames": len(pixels),
+        **result.summary(),
+    }
+    done.write_text(json.dumps(info, indent=2))
+    return Path(result.encoder_path), seconds
+
+
+@torch.no_grad()
+def save_grid(encoder, decoder, pixels: torch.Tensor, path: Path, title: str) -> None:
+    """Input frames above their mean-latent reconstructions, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from trl_staterep.training.visuals import reconstruction_figure
+
+    x = to_float_chw(pixels)
+    fig = reconstruction_figure(x, reconstruct(encoder, decoder, x), title=title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", required=True, help="a frame dataset (MemmapDataset folder)")
-    ap.add_argument("--encoders", nargs="+", required=True, help="name=path/to/encoder.pt")
+    ap.add_argument("--frames", nargs="+", type=Path, required=True, help="frame dataset(s)")
+    ap.add_argument("--encoders", nargs="*", default=[], help="name=path/to/encoder.pt")
     ap.add_argument("--reference", help="the encoder the others are compared to")
-    ap.add_argument("--n", type=int, default=4000, help="frames used (evenly spaced)")
+    ap.add_argument("--n", type=int, default=4000, help="probe frames used (evenly spaced)")
     ap.add_argument("--out", type=Path, help="write the figures as JSON")
+    ap.add_argument("--train", type=Path, help="a YAML of candidate VAEs to train first")
+    ap.add_argument("--only", nargs="+", help="train/probe only these candidates")
+    ap.add_argument("--runs", type=Path, default=Path("runs/compare_encoders"))
+    ap.add_argument(
+        "--holdout",
+        type=float,
+        default=0.0,
+        help="probe on the last share of each dataset's episodes, train on the rest",
+    )
+    ap.add_argument("--figures", type=Path, help="write a reconstruction grid per encoder here")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if not 0.0 <= args.holdout < 1.0:
+        raise SystemExit(f"--holdout must be in [0, 1), got {args.holdout}")
 
     encoders = parse_named(args.encoders)
+    train_td, test_td = load_frames(args.frames, args.holdout)
+    times: dict[str, float] = {}
+    if args.train is not None:
+        cands = load_candidates(args.train)
+        if args.only:
+            missing = sorted(set(args.only) - set(cands))
+            if missing:
+                raise SystemExit(f"--only {missing}: not in {args.train} ({sorted(cands)})")
+            cands = {k: v for k, v in cands.items() if k in args.only}
+        for name, cand in cands.items():
+            print(f"[{name}] training on {len(train_td)} frames: {cand}", flush=True)
+            encoders[name], times[name] = train_candidate(name, cand, train_td["pixels"], args.runs)
+    if not encoders:
+        raise SystemExit("nothing to compare: give --encoders and/or --train")
     if args.reference is not None and args.reference not in encoders:
         raise SystemExit(f"--reference {args.reference!r} is not one of {sorted(encoders)}")
-    data = open_complete_dataset(args.frames)
-    if data is None:
-        raise SystemExit(f"{args.frames}: no complete frame dataset there")
-    td = data.data
-    idx = torch.linspace(0, len(data) - 1, min(args.n, len(data))).long()
-    pixels = td["pixels"][idx].clone()
-    truth = {k: td[k][idx].reshape(len(idx), -1).float().numpy()
-             for k in ("state", "object_positions") if k in td.keys()}
+
+    idx = torch.linspace(0, len(test_td) - 1, min(args.n, len(test_td))).long()
+    pixels = test_td["pixels"][idx].clone()
+    truth = {
+        k: test_td[k][idx].reshape(len(idx), -1).float().numpy()
+        for k in ("state", "object_positions")
+        if k in test_td.keys()
+    }
+    grasp = None
+    if "state" in truth and "object_positions" in truth and truth["state"].shape[1] == 4:
+        grasp = grasp_targets(truth["state"], truth["object_positions"])  # KukaGrasp rows
+        # The grid: the probe frames with the gripper lowest (near the objects) and a spread.
+        order = np.argsort(grasp["gripper_height"])
+        grid_idx = torch.as_tensor(np.r_[order[:5], order[:: max(1, len(order) // 5)][:5]])
+    else:
+        grid_idx = torch.linspace(0, len(idx) - 1, min(10, len(idx))).long()
 
     latents, rows = {}, {}
     for name, path in encoders.items():
@@ -90,12 +292,13 @@ def main() -> None:
             dec = None
         z, mse = encode_all(enc, dec, pixels)
         latents[name] = z
-        row = {"path": str(path), "mse": mse}
-        for key, label in (("state", "r2_state"), ("object_positions", "r2_objects")):
-            if key in truth:
-                # The median over dimensions: an object coordinate that hardly varies
-                # among the test frames gives a large negative R^2 that swamps a mean.
-                row[label] = float(np.nanmedian(linear_probe_r2(z, truth[key])["r2_per_dim"]))
+        row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp)}
+        if name in times:
+            row["train_time_s"] = times[name]
+        if args.figures is not None and dec is not None:
+            png = args.figures / f"{name}_reconstruction.png"
+            save_grid(enc, dec, pixels[grid_idx], png, name)
+            row["grid"] = str(png)
         rows[name] = row
     if args.reference is not None:
         ref = latents[args.reference]
@@ -104,17 +307,35 @@ def main() -> None:
             rows[name]["r2_from_reference"] = linear_probe_r2(ref, z)["r2"]
             rows[name]["shift"] = float(np.linalg.norm((z - ref) / sd, axis=1).mean())
 
-    cols = ["mse", "r2_state", "r2_objects", "r2_from_reference", "shift"]
+    cols = [
+        "mse",
+        "r2_state",
+        "r2_objects",
+        *GRASP_PROBES,
+        "under_rate",
+        "r2_from_reference",
+        "shift",
+        "train_time_s",
+    ]
     cols = [c for c in cols if any(c in r for r in rows.values())]
-    print(f"{len(idx)} frames of {args.frames}")
+    frames = " + ".join(map(str, args.frames))
+    print(f"{len(idx)} probe frames of {frames} (train frames: {len(train_td)})")
     print("| encoder | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols))
     for name, r in rows.items():
         cells = ["-" if r.get(c) is None else f"{r[c]:.4f}" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        result = {"frames": str(args.frames), "n": int(len(idx)), "reference": args.reference,
-                  "encoders": rows}
+        result = {
+            "frames": [str(p) for p in args.frames]
+            if len(args.frames) > 1
+            else str(args.frames[0]),
+            "n": int(len(idx)),
+            "reference": args.reference,
+            "holdout": args.holdout,
+            "train_frames": int(len(train_td)),
+            "encoders": rows,
+        }
         args.out.write_text(json.dumps(result, indent=2))
         print(f"wrote {args.out}")
 

@@ -14,6 +14,8 @@ import torch
 from scipy.stats import rankdata
 
 __all__ = [
+    "KUKA_TRAY_FLOOR",
+    "grasp_targets",
     "ground_truth_correlation",
     "knn_mse",
     "linear_probe_r2",
@@ -327,3 +329,92 @@ def linear_probe_r2(
     r2[(ss_tot <= 1e-300).numpy()] = np.nan
     mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
     return {"r2": mean, "r2_per_dim": r2, "n_train": int(n_train), "n_test": int(n - n_train)}
+
+
+# ----------------------------------------------------------------------------- grasp targets
+#: Objects whose base lies below this height fell out of KukaGrasp's tray (the scripted
+#: policy's threshold): they are neither the nearest object nor "under the gripper".
+KUKA_TRAY_FLOOR = -0.3
+
+
+def grasp_targets(
+    ee_position: Any,
+    object_positions: Any,
+    radius: float = 0.03,
+    tray_floor: float = KUKA_TRAY_FLOOR,
+) -> dict[str, np.ndarray]:
+    """Probe targets that matter for grasping, from KukaGrasp's privileged state.
+
+    For each frame, from the end-effector position ``(x, y, z)`` and the base positions of
+    the ``n`` objects:
+
+    - ``ee_xy`` ``[N, 2]``: the end effector's xy;
+    - ``gripper_height`` ``[N]``: its z (the grasp fires at z <= 0.1);
+    - ``nearest_object_xy`` ``[N, 2]``: the xy of the object nearest the gripper *in xy*,
+      minus the gripper's xy (where the policy must move to grasp it);
+    - ``nearest_object_distance`` ``[N]``: that object's xy distance;
+    - ``object_under_gripper`` ``[N]`` (0.0 / 1.0): whether any object lies within
+      ``radius`` of the gripper in xy (then a straight descent can grasp it).
+
+    Objects below ``tray_floor`` (fallen out of the tray) are ignored; a frame whose objects
+    have all fallen gets NaN for the nearest object and 0 under the gripper.
+
+    Args:
+        ee_position: ``[N, >=3]`` (a frame dataset's ``state``, ``[x, y, z, angle]``, works
+            as it is: only the first three columns are read).
+        object_positions: ``[N, n, 3]`` or flattened ``[N, 3 n]``.
+        radius: xy distance (m) under which an object counts as under the gripper.
+        tray_floor: objects with base z below this are ignored.
+
+    Returns:
+        The targets above as float64 arrays.
+
+    Raises:
+        ValueError: shapes that are not ``[N, >=3]`` and ``[N, n, 3]`` / ``[N, 3 n]`` with the
+            same ``N``, or a ``radius`` that is not > 0.
+
+    Example:
+        >>> import numpy as np
+        >>> ee = np.array([[0.5, 0.0, 0.3, 0.0]])
+        >>> objs = np.array([[[0.52, 0.0, -0.15], [0.5, 0.2, -0.15]]])
+        >>> t = grasp_targets(ee, objs)
+        >>> t["nearest_object_xy"].round(3).tolist(), t["object_under_gripper"].tolist()
+        ([[0.02, 0.0]], [1.0])
+    """
+    ee = _as_tensor(ee_position, "ee_position").numpy()
+    obj = _as_tensor(object_positions, "object_positions").numpy()
+    if ee.ndim != 2 or ee.shape[1] < 3:
+        raise ValueError(
+            f"grasp_targets: ee_position must be [N, >=3] (x, y, z first), got {list(ee.shape)}"
+        )
+    if obj.ndim == 2 and obj.shape[1] % 3 == 0 and obj.shape[1] > 0:
+        obj = obj.reshape(len(obj), -1, 3)
+    if obj.ndim != 3 or obj.shape[2] != 3 or obj.shape[1] < 1:
+        raise ValueError(
+            f"grasp_targets: object_positions must be [N, n, 3] or [N, 3 n], got "
+            f"{list(_as_tensor(object_positions, 'object_positions').shape)}"
+        )
+    if obj.shape[0] != ee.shape[0]:
+        raise ValueError(
+            f"grasp_targets: ee_position has {ee.shape[0]} frames but object_positions "
+            f"{obj.shape[0]}"
+        )
+    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not radius > 0:
+        raise ValueError(f"grasp_targets: radius must be a number > 0, got {radius!r}")
+    rel = obj[:, :, :2] - ee[:, None, :2]
+    dist = np.linalg.norm(rel, axis=-1)
+    dist = np.where(obj[:, :, 2] >= tray_floor, dist, np.inf)
+    nearest = dist.argmin(1)
+    rows = np.arange(len(ee))
+    near_xy = rel[rows, nearest]
+    near_d = dist[rows, nearest]
+    fallen = ~np.isfinite(near_d)
+    near_xy[fallen] = np.nan
+    near_d = np.where(fallen, np.nan, near_d)
+    return {
+        "ee_xy": ee[:, :2].copy(),
+        "gripper_height": ee[:, 2].copy(),
+        "nearest_object_xy": near_xy,
+        "nearest_object_distance": near_d,
+        "object_under_gripper": (dist.min(1) < radius).astype(np.float64),
+    }

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
@@ -96,8 +98,9 @@ class _VAEBase(RepresentationLoss):
     ) -> dict[str, torch.Tensor]:
         loc, scale = encode(self.encoder, x, event_ndim) if posterior is None else posterior
         z = self._latent(loc, scale)
-        terms = self.recon(decode(self.decoder, z), x, event_ndim)
-        terms.update(loc=loc, scale=scale, z=z, kl=self._kl(loc, scale, beta))
+        output = decode(self.decoder, z)
+        terms = self.recon(output, x, event_ndim)
+        terms.update(loc=loc, scale=scale, z=z, kl=self._kl(loc, scale, beta), output=output)
         return terms
 
     def _vae_output(self, terms: dict[str, torch.Tensor], beta: float) -> dict[str, Any]:
@@ -115,6 +118,64 @@ class _VAEBase(RepresentationLoss):
         if terms["scale"] is not None:
             out["latent_scale"] = terms["scale"].detach().mean()
         return out
+
+
+#: ``VAELoss(recon_weighting=...)``: which pixels an extra, weighted reconstruction term
+#: stresses (see :func:`pixel_weights`).
+RECON_WEIGHTINGS = ("none", "foreground", "edges")
+
+_SOBEL = torch.tensor([[1.0, 0.0, -1.0], [2.0, 0.0, -2.0], [1.0, 0.0, -1.0]])
+
+
+def _kl_per_dim(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    # gaussian_kl before its sum over the latent dimensions.
+    var = scale**2
+    return 0.5 * (loc**2 + var - 1.0 - torch.log(var))
+
+
+def pixel_weights(x: torch.Tensor, kind: str, threshold: float = 0.1) -> torch.Tensor:
+    """A weight in [0, 1] per element of images ``x`` ``[*batch, C, H, W]`` (no gradient).
+
+    Args:
+        x: images in [0, 1].
+        kind: ``"foreground"``: 1 where some channel differs by more than ``threshold`` from
+            the per-pixel median over the whole batch (what moves between the frames), else
+            0; ``"edges"``: Sobel gradient magnitude, max over channels, over its per-image
+            maximum (0 for a flat image); ``"none"``: ones.
+        threshold: the foreground's colour difference.
+
+    Returns:
+        Weights of ``x``'s shape (the same for every channel of a pixel).
+
+    Example:
+        >>> x = torch.zeros(3, 3, 8, 8)
+        >>> x[0, :, 2:4, 2:4] = 1.0  # one frame has a white square the others lack
+        >>> w = pixel_weights(x, "foreground")
+        >>> float(w[0].sum() / 3), float(w[1:].sum())
+        (4.0, 0.0)
+    """
+    if kind not in RECON_WEIGHTINGS:
+        raise ValueError(
+            f"pixel_weights: kind must be one of {list(RECON_WEIGHTINGS)}, got {kind!r}"
+        )
+    if x.ndim < 3:
+        raise ValueError(f"pixel_weights: expected images [*batch, C, H, W], got {list(x.shape)}")
+    x = x.detach()
+    if kind == "none":
+        return torch.ones_like(x)
+    flat = x.reshape(-1, *x.shape[-3:])
+    if kind == "foreground":
+        background = flat.median(0).values
+        m = ((flat - background).abs().amax(-3, keepdim=True) > threshold).to(x.dtype)
+    else:
+        c = flat.shape[-3]
+        kx = _SOBEL.to(x)[None, None].expand(c, 1, 3, 3)
+        pad = F.pad(flat, (1, 1, 1, 1), mode="replicate")
+        gx = F.conv2d(pad, kx, groups=c)
+        gy = F.conv2d(pad, kx.transpose(-1, -2), groups=c)
+        mag = (gx**2 + gy**2).sqrt().amax(-3, keepdim=True)
+        m = mag / mag.amax((-2, -1), keepdim=True).clamp_min(1e-12)
+    return m.expand_as(flat).reshape(x.shape)
 
 
 class VAELoss(_VAEBase):
@@ -148,10 +209,26 @@ class VAELoss(_VAEBase):
         feature_net: feature network for ``content="features"``.
         reduction: ``"mean"`` or ``"sum"`` over the batch.
         validate_inputs: check inputs for NaN and range (one sync per call).
+        free_bits: nats per latent dimension the KL term does not charge for (0: off):
+            ``loss_kl = beta * sum_d max(KL_d, free_bits)`` per sample, so a dimension
+            below the floor gets no pull towards the prior and stays in use (Kingma et al.
+            2016's free bits, per sample rather than per minibatch group).
+        recon_weighting: ``"none"`` (default), ``"foreground"`` or ``"edges"``: adds
+            ``loss_weighted_reconstruction = recon_weight * sum(m * nll_elementwise)``,
+            the likelihood's per-element NLL weighted by a mask ``m`` in [0, 1] of the
+            pixels that matter. ``"foreground"``: pixels that differ (by more than 0.1 in
+            some channel) from the per-pixel median of the batch, i.e. what moves between
+            frames (objects, arm) against the static tray and table -- needs batches of
+            several frames from different episodes (a batch of one has no foreground);
+            ``"edges"``: the Sobel gradient magnitude of the target, max over channels,
+            divided by its per-image maximum. Small objects take a few dozen of the
+            6912 outputs of a 48x48 image, so the plain NLL hardly notices them.
+        recon_weight: weight of that term (>= 0; ignored with ``recon_weighting="none"``).
 
     Returns (``forward``):
-        TensorDict with ``loss_reconstruction``, ``loss_kl`` (beta-weighted),
-        ``loss_content`` (if enabled) and diagnostics ``kl`` (unweighted), ``beta``,
+        TensorDict with ``loss_reconstruction``, ``loss_kl`` (beta-weighted, with the free
+        bits floor if any), ``loss_content`` (if enabled), ``loss_weighted_reconstruction``
+        (with a ``recon_weighting``) and diagnostics ``kl`` (unweighted, no floor), ``beta``,
         ``mse``, ``latent_scale`` (stochastic encoders), ``ssim`` (ssim content).
 
     Example:
@@ -190,6 +267,34 @@ class VAELoss(_VAEBase):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
 
+    def __init__(
+        self,
+        encoder: nn.Module,
+        decoder: nn.Module,
+        *,
+        free_bits: float = 0.0,
+        recon_weighting: str = "none",
+        recon_weight: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(encoder, decoder, **kwargs)
+        for name, value in (("free_bits", free_bits), ("recon_weight", recon_weight)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value < 0
+            ):
+                raise ValueError(f"VAELoss: {name} must be a finite number >= 0, got {value!r}.")
+        if recon_weighting not in RECON_WEIGHTINGS:
+            raise ValueError(
+                f"VAELoss: recon_weighting must be one of {list(RECON_WEIGHTINGS)}, got "
+                f"{recon_weighting!r}."
+            )
+        self.free_bits = float(free_bits)
+        self.recon_weighting = recon_weighting
+        self.recon_weight = float(recon_weight) if recon_weighting != "none" else 0.0
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         spec = getattr(self.encoder, "input_spec", None)
         x = self._read(tensordict, self.tensor_keys.pixels, spec, self._target_range())
@@ -197,7 +302,29 @@ class VAELoss(_VAEBase):
         event_ndim = self._event_ndim(self.encoder, x)
         posterior = self._read_posterior(tensordict, x.shape[: x.ndim - event_ndim])
         terms = self._vae_terms(x, event_ndim, beta, posterior)
-        return TensorDict(self._vae_output(terms, beta), batch_size=[])
+        out = self._vae_output(terms, beta)
+        # The options only add to the default path, so with them off the loss (and every
+        # same-seed run) is exactly what it was.
+        if self.free_bits > 0 and terms["scale"] is not None:
+            kl_dims = _kl_per_dim(terms["loc"], terms["scale"])
+            out["loss_kl"] = beta * self._reduce(kl_dims.clamp_min(self.free_bits).sum(-1))
+        if self.recon_weight > 0:
+            weighted = self._weighted_nll(terms["output"], x, event_ndim)
+            out["loss_weighted_reconstruction"] = self.recon_weight * self._reduce(weighted)
+        return TensorDict(out, batch_size=[])
+
+    def _weighted_nll(self, output: torch.Tensor, x: torch.Tensor, event_ndim: int) -> torch.Tensor:
+        if event_ndim != 3:
+            raise ValueError(
+                f"VAELoss: recon_weighting={self.recon_weighting!r} needs images [*batch, C, H, "
+                f"W], got {list(x.shape)}."
+            )
+        if self.likelihood == "bernoulli":
+            nll = F.binary_cross_entropy_with_logits(output, x, reduction="none")
+        else:
+            nll = 0.5 * (x - output) ** 2 / self.recon.variance
+        mask = pixel_weights(x, self.recon_weighting)
+        return (mask * nll).sum((-3, -2, -1))
 
     def _read_posterior(
         self, tensordict: TensorDictBase, batch: torch.Size
@@ -247,6 +374,13 @@ def _build_vae(req: LossRequest) -> VAELoss:
     return loss
 
 
+#: ``vae``'s own options beside :data:`VAE_OPTIONS` (the other VAE-family losses lack them).
+VAE_LOSS_OPTIONS = ("free_bits", "recon_weighting", "recon_weight")
+
 register_loss_family(
-    "vae", _build_vae, options=VAE_OPTIONS, data="frames", schema="trl_staterep.configs:VAEModel"
+    "vae",
+    _build_vae,
+    options=(*VAE_OPTIONS, *VAE_LOSS_OPTIONS),
+    data="frames",
+    schema="trl_staterep.configs:VAEModel",
 )

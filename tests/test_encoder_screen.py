@@ -1,0 +1,184 @@
+"""Issue 15's encoder screen: grasp probe targets, VAELoss's free bits and weighted terms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from trl_staterep.eval.representation import grasp_targets, linear_probe_r2
+from trl_staterep.modules import build_decoder, build_encoder
+from trl_staterep.objectives.vae import VAELoss, pixel_weights
+from trl_staterep.training import make_loss
+
+
+# --------------------------------------------------------------------------- grasp targets
+def test_grasp_targets_known_answer():
+    # Frame 0: objects at +2 cm x and +20 cm y of the gripper; the first is nearest and under
+    # it. Frame 1: the nearest lies 5 cm away (outside the 3 cm radius); a third object
+    # fell out of the tray and is ignored although it is nearest in xy.
+    ee = np.array([[0.50, 0.00, 0.30, 0.7], [0.60, 0.10, 0.05, -0.2]])
+    objs = np.array(
+        [
+            [[0.52, 0.00, -0.15], [0.50, 0.20, -0.15], [0.9, 0.9, -0.15]],
+            [[0.60, 0.15, -0.15], [0.40, 0.10, -0.14], [0.60, 0.10, -0.50]],
+        ]
+    )
+    t = grasp_targets(ee, objs)
+    np.testing.assert_allclose(t["ee_xy"], [[0.5, 0.0], [0.6, 0.1]])
+    np.testing.assert_allclose(t["gripper_height"], [0.30, 0.05])
+    np.testing.assert_allclose(t["nearest_object_xy"], [[0.02, 0.0], [0.0, 0.05]], atol=1e-12)
+    np.testing.assert_allclose(t["nearest_object_distance"], [0.02, 0.05], atol=1e-12)
+    np.testing.assert_array_equal(t["object_under_gripper"], [1.0, 0.0])
+    # The flattened [N, 3n] layout of a frame dataset's rows gives the same, and a larger
+    # radius puts frame 1's object under the gripper.
+    flat = grasp_targets(torch.tensor(ee), torch.tensor(objs.reshape(2, -1)), radius=0.06)
+    np.testing.assert_allclose(flat["nearest_object_xy"], t["nearest_object_xy"])
+    np.testing.assert_array_equal(flat["object_under_gripper"], [1.0, 1.0])
+
+
+def test_grasp_targets_all_fallen_gives_nan_and_nothing_under():
+    t = grasp_targets(np.array([[0.5, 0.0, 0.3]]), np.array([[[0.5, 0.0, -0.6]]]))
+    assert np.isnan(t["nearest_object_xy"]).all() and np.isnan(t["nearest_object_distance"]).all()
+    assert t["object_under_gripper"].tolist() == [0.0]
+
+
+@pytest.mark.parametrize(
+    ("ee", "objs", "kwargs", "match"),
+    [
+        (np.zeros((2, 2)), np.zeros((2, 1, 3)), {}, "ee_position must be"),
+        (np.zeros((2, 3)), np.zeros((2, 4)), {}, "object_positions must be"),
+        (np.zeros((2, 3)), np.zeros((3, 1, 3)), {}, "2 frames but object_positions 3"),
+        (np.zeros((2, 3)), np.zeros((2, 1, 3)), {"radius": 0}, "radius must be"),
+    ],
+)
+def test_grasp_targets_bad_input(ee, objs, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        grasp_targets(ee, objs, **kwargs)
+
+
+def test_probe_recovers_relative_position_only_when_the_latent_holds_both():
+    # A latent with gripper and object positions linearly mixed predicts the relative xy
+    # (a difference); one with the gripper alone does not, while both predict the height.
+    rng = np.random.default_rng(0)
+    n = 600
+    ee = np.column_stack(
+        [rng.uniform(0.4, 0.7, n), rng.uniform(-0.2, 0.2, n), rng.uniform(0, 0.5, n)]
+    )
+    objs = np.stack([ee[:, :2] + rng.uniform(-0.1, 0.1, (n, 2))], 1)
+    objs = np.concatenate([objs, np.full((n, 1, 1), -0.15)], -1)
+    t = grasp_targets(ee, objs)
+    mix = rng.normal(size=(5, 5))
+    z_both = np.column_stack([ee, objs[:, 0, :2]]) @ mix
+    z_ee = np.column_stack([ee, rng.normal(size=(n, 2))]) @ mix
+    assert linear_probe_r2(z_both, t["nearest_object_xy"])["r2"] > 0.999
+    assert linear_probe_r2(z_ee, t["nearest_object_xy"])["r2"] < 0.6
+    for z in (z_both, z_ee):
+        assert linear_probe_r2(z, t["gripper_height"])["r2"] > 0.999
+
+
+# --------------------------------------------------------------------------- VAELoss options
+def _loss(**kw):
+    torch.manual_seed(0)
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
+    return VAELoss(build_encoder(cfg), build_decoder(cfg), beta=0.5, **kw)
+
+
+def _batch():
+    return TensorDict(
+        {"pixels": torch.rand(6, 3, 16, 16, generator=torch.Generator().manual_seed(1))}, [6]
+    )
+
+
+def test_options_off_give_the_default_loss_exactly():
+    torch.manual_seed(3)
+    a = _loss()(_batch())
+    torch.manual_seed(3)
+    b = _loss(free_bits=0.0, recon_weighting="edges", recon_weight=0.0)(_batch())
+    assert set(a.keys()) == set(b.keys())
+    for k in a.keys():
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_free_bits_floor_known_answer():
+    loss = _loss(free_bits=0.25)
+    loc = torch.tensor([[0.0, 1.0, 0.0, 0.0]])
+    scale = torch.ones(1, 4)
+    # KL per dim: 0, 0.5, 0, 0 -> floored: 0.25, 0.5, 0.25, 0.25 = 1.25 nats; beta 0.5.
+    loss.set_keys(loc="loc", scale="scale")
+    td = TensorDict({"pixels": torch.rand(1, 3, 16, 16), "loc": loc, "scale": scale}, [1])
+    out = loss(td)
+    assert math.isclose(float(out["loss_kl"]), 0.5 * 1.25, rel_tol=1e-6)
+    assert math.isclose(float(out["kl"]), 0.5, rel_tol=1e-6)  # the diagnostic has no floor
+    # Below the floor a dimension gets no gradient from the KL term.
+    loc = loc.clone().requires_grad_(True)
+    td = TensorDict({"pixels": torch.rand(1, 3, 16, 16), "loc": loc, "scale": scale}, [1])
+    loss(td)["loss_kl"].backward()
+    assert loc.grad[0, 0] == 0 and loc.grad[0, 1] > 0
+
+
+def test_foreground_and_edge_weights_known_answer():
+    x = torch.zeros(3, 3, 8, 8)
+    x[0, :, 2:4, 2:4] = 1.0
+    fg = pixel_weights(x, "foreground")
+    assert fg.shape == x.shape and fg[0, :, 2:4, 2:4].eq(1).all() and fg.sum() == 3 * 4
+    edges = pixel_weights(x, "edges")
+    assert edges[0].amax() == 1.0 and edges[0, :, 0, 0].eq(0).all() and edges[1:].eq(0).all()
+    assert edges[0, 0, 2, 2] > 0 and edges[0, 0, 6, 6] == 0
+    with pytest.raises(ValueError, match="kind must be one of"):
+        pixel_weights(x, "sky")
+
+
+def test_weighted_reconstruction_term_sums_masked_nll_and_trains():
+    loss = _loss(recon_weighting="foreground", recon_weight=2.0)
+    pixels = torch.zeros(4, 3, 16, 16)
+    pixels[0, :, 4:8, 4:8] = 1.0
+    out = loss(TensorDict({"pixels": pixels}, [4]))
+    assert "loss_weighted_reconstruction" in out.keys()
+    assert out["loss_weighted_reconstruction"] > 0
+    total = sum(v for k, v in out.items() if k.startswith("loss_"))
+    total.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.decoder.parameters())
+
+
+def test_weighted_term_value_matches_a_hand_computation():
+    loss = _loss(recon_weighting="edges", recon_weight=1.5).eval()
+    loss.deterministic = True
+    pixels = torch.rand(2, 3, 16, 16, generator=torch.Generator().manual_seed(2))
+    out = loss(TensorDict({"pixels": pixels}, [2]))
+    logits = loss.decoder(loss.encoder(pixels))
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, pixels, reduction="none")
+    expect = 1.5 * (pixel_weights(pixels, "edges") * bce).sum((1, 2, 3)).mean()
+    assert torch.allclose(out["loss_weighted_reconstruction"], expect, rtol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"free_bits": -1.0}, "free_bits must be"),
+        ({"recon_weight": float("nan")}, "recon_weight must be"),
+        ({"recon_weighting": "sky"}, "recon_weighting must be one of"),
+    ],
+)
+def test_bad_options(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _loss(**kw)
+
+
+def test_make_loss_passes_the_new_options():
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
+    loss = make_loss(
+        {
+            "loss": "vae",
+            "beta": 0.1,
+            "free_bits": 0.5,
+            "recon_weighting": "edges",
+            "recon_weight": 1.0,
+        },
+        build_encoder(cfg),
+        build_decoder(cfg),
+    )
+    assert (loss.free_bits, loss.recon_weighting, loss.recon_weight) == (0.5, "edges", 1.0)
