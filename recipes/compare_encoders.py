@@ -163,6 +163,89 @@ def load_candidates(path: Path) -> dict[str, dict]:
     return out
 
 
+#: Write-up 001's latent x beta grid (figure 8).
+GRID_LATENTS = (1, 2, 3, 4, 5, 7, 10, 25, 100, 1000)
+GRID_BETAS = (0.1, 1.0, 10.0)
+
+
+def grid_name(latent: int, beta: float) -> str:
+    """The candidate name of one grid cell, e.g. ``grid_lat10_beta0.1``."""
+    return f"grid_lat{latent}_beta{beta:g}"
+
+
+def grid_candidates(
+    base: dict, latents: list[int], betas: list[float], order: str = "informative"
+) -> dict[str, dict]:
+    """The grid's cells as candidates: ``base`` with ``latent_dim`` and ``beta`` replaced.
+
+    ``order="informative"`` trains latent 10 first, then the ends and the middle of the
+    latent axis, so a grid stopped early still spans it.
+    """
+    if order == "informative":
+        rank = {v: i for i, v in enumerate((10, 2, 100, 25, 1000, 1, 5, 3, 4, 7))}
+        latents = sorted(latents, key=lambda v: (rank.get(v, len(rank)), v))
+    out = {}
+    for latent in latents:
+        for beta in betas:
+            cand = json.loads(json.dumps(base))  # a deep copy
+            cand["encoder"] = {**cand["encoder"], "latent_dim": int(latent)}
+            cand["loss"] = {**(cand.get("loss") or {}), "beta": float(beta)}
+            out[grid_name(latent, beta)] = cand
+    return out
+
+
+def writeup_figure8() -> dict[tuple[int, float], float]:
+    """Write-up 001's figure-8 rewards, from ``recipes/summarise_sweep.py`` (one place)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "summarise_sweep", Path(__file__).with_name("summarise_sweep.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return dict(module.WRITEUP_001)
+
+
+def grid_heatmap(rows: dict[str, dict], path: Path, metrics: tuple[str, ...]) -> Path:
+    """Figure 8's reward grid beside one probe-R^2 heat map per metric (latent x beta)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ref = writeup_figure8()
+    latents = sorted({k[0] for k in ref} | set(GRID_LATENTS))
+    betas = list(GRID_BETAS)
+    panels = [("write-up 001 fig. 8: PPO reward", lambda lat, b: ref.get((lat, b)), 0.6)]
+    for m in metrics:
+        panels.append(
+            (f"probe {m[3:]} R^2", lambda lat, b, m=m: rows.get(grid_name(lat, b), {}).get(m), 1.0)
+        )
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 5.2))
+    for ax, (title, value, vmax) in zip(np.atleast_1d(axes), panels, strict=True):
+        grid = np.full((len(latents), len(betas)), np.nan)
+        for i, lat in enumerate(latents):
+            for j, b in enumerate(betas):
+                v = value(lat, b)
+                grid[i, j] = np.nan if v is None else v
+        im = ax.imshow(np.clip(grid, 0, None), cmap="viridis", vmin=0.0, vmax=vmax, aspect="auto")
+        for i in range(len(latents)):
+            for j in range(len(betas)):
+                text = "-" if np.isnan(grid[i, j]) else f"{grid[i, j]:.2f}"
+                ax.text(j, i, text, ha="center", va="center", fontsize=8, color="w")
+        ax.set_xticks(range(len(betas)), [f"{b:g}" for b in betas])
+        ax.set_yticks(range(len(latents)), [str(v) for v in latents])
+        ax.set_xlabel("beta")
+        ax.set_ylabel("latent dimension")
+        ax.set_title(title, fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> tuple[Path, float]:
     """Train (or reuse) one candidate VAE on uint8 HWC ``pixels``; ``(encoder.pt, seconds)``."""
     from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
@@ -244,6 +327,14 @@ def main() -> None:
         help="probe on the last share of each dataset's episodes, train on the rest",
     )
     ap.add_argument("--figures", type=Path, help="write a reconstruction grid per encoder here")
+    ap.add_argument(
+        "--grid",
+        help="a candidate of --train: train write-up 001's latent x beta grid with its recipe",
+    )
+    ap.add_argument("--latents", nargs="+", type=int, default=list(GRID_LATENTS))
+    ap.add_argument("--betas", nargs="+", type=float, default=list(GRID_BETAS))
+    ap.add_argument("--grid-epochs", type=int, help="epochs per grid cell (default: the base's)")
+    ap.add_argument("--heatmap", type=Path, help="--grid: the heat map PNG beside figure 8")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if not 0.0 <= args.holdout < 1.0:
@@ -259,6 +350,14 @@ def main() -> None:
             if missing:
                 raise SystemExit(f"--only {missing}: not in {args.train} ({sorted(cands)})")
             cands = {k: v for k, v in cands.items() if k in args.only}
+        if args.grid is not None:
+            base = load_candidates(args.train).get(args.grid)
+            if base is None:
+                raise SystemExit(f"--grid {args.grid!r} is not a candidate of {args.train}")
+            if args.grid_epochs is not None:
+                base = {**base, "epochs": int(args.grid_epochs)}
+            grid = grid_candidates(base, args.latents, args.betas)
+            cands = {**(cands if args.only else {}), **grid}
         for name, cand in cands.items():
             print(f"[{name}] training on {len(train_td)} frames: {cand}", flush=True)
             encoders[name], times[name] = train_candidate(name, cand, train_td["pixels"], args.runs)
@@ -324,6 +423,9 @@ def main() -> None:
     for name, r in rows.items():
         cells = ["-" if r.get(c) is None else f"{r[c]:.4f}" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")
+    if args.heatmap is not None:
+        probes = ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object")
+        print(f"wrote {grid_heatmap(rows, args.heatmap, probes)}")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         result = {

@@ -182,3 +182,96 @@ def test_make_loss_passes_the_new_options():
         build_decoder(cfg),
     )
     assert (loss.free_bits, loss.recon_weighting, loss.recon_weight) == (0.5, "edges", 1.0)
+
+
+# --------------------------------------------------------------------------- the screen recipe
+@pytest.fixture(scope="module")
+def screen():
+    from tests.helpers import load_script
+
+    return load_script("recipes/compare_encoders.py", "compare_encoders_recipe")
+
+
+def test_grid_candidates_replace_latent_and_beta_only(screen):
+    base = {
+        "encoder": {"family": "conv", "latent_dim": 10, "width": 32},
+        "loss": {"beta": 0.1, "recon_weighting": "foreground", "recon_weight": 10.0},
+        "epochs": 3,
+    }
+    grid = screen.grid_candidates(base, [1, 10, 1000], [0.1, 10.0])
+    # Latent 10 comes first, so a grid stopped early still has the target cell.
+    assert list(grid)[:2] == ["grid_lat10_beta0.1", "grid_lat10_beta10"]
+    assert len(grid) == 6
+    cell = grid["grid_lat1000_beta10"]
+    assert cell["encoder"] == {"family": "conv", "latent_dim": 1000, "width": 32}
+    assert cell["loss"] == {"beta": 10.0, "recon_weighting": "foreground", "recon_weight": 10.0}
+    assert base["encoder"]["latent_dim"] == 10 and base["loss"]["beta"] == 0.1  # not mutated
+    assert screen.writeup_figure8()[(10, 0.1)] == 0.54
+
+
+def test_split_episodes_holds_out_the_last_episodes(screen):
+    td = TensorDict({"episode": torch.tensor([0, 0, 1, 1, 1, 2, 3, 3, 4, 4])}, [10])
+    train, test = screen.split_episodes(td, 0.4)  # 2 of the 5 episodes
+    assert train.tolist() == [0, 1, 2, 3, 4, 5] and test.tolist() == [6, 7, 8, 9]
+    both = screen.split_episodes(td, 0.0)
+    assert both[0].tolist() == both[1].tolist() == list(range(10))
+
+
+def test_candidates_file_errors_name_the_candidate(screen, tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("candidates:\n  bad:\n    encoder: {latent_dim: 4}\n    epoch: 3\n")
+    with pytest.raises(SystemExit, match="'bad'.*unknown keys \\['epoch'\\]"):
+        screen.load_candidates(path)
+
+
+@pytest.mark.slow
+def test_screen_trains_probes_and_reuses_a_candidate(screen, tmp_path, monkeypatch):
+    # End to end on real KukaGrasp frames: one tiny candidate is trained on the first
+    # episodes, probed on the held-out ones, its grid drawn; a second call reuses it.
+    import json
+    import sys
+
+    from trl_staterep.data import collect_frames
+
+    collect_frames(
+        tmp_path / "f",
+        "KukaGrasp",
+        60,
+        image_size=32,
+        episode_steps=10,
+        env_kwargs={"num_objects": 2},
+        progress=False,
+    )
+    cands = tmp_path / "c.yaml"
+    cands.write_text(
+        "defaults: {epochs: 1, batch_size: 16}\ncandidates:\n  tiny:\n"
+        "    encoder: {family: conv, latent_dim: 3, width: 8}\n"
+        "    loss: {beta: 0.1, recon_weighting: edges, recon_weight: 1.0}\n"
+    )
+    argv = [
+        "compare_encoders.py",
+        "--frames",
+        str(tmp_path / "f"),
+        "--train",
+        str(cands),
+        "--holdout",
+        "0.34",
+        "--runs",
+        str(tmp_path / "runs"),
+        "--figures",
+        str(tmp_path / "fig"),
+        "--out",
+        str(tmp_path / "out.json"),
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    screen.main()
+    out = json.loads((tmp_path / "out.json").read_text())
+    row = out["encoders"]["tiny"]
+    assert out["train_frames"] + out["n"] == 60 and 0 < out["n"] < 30  # the last 2 episodes
+    for key in ("mse", "r2_state", "r2_ee_xy", "r2_gripper_height", "r2_nearest_object"):
+        assert math.isfinite(row[key]), key
+    assert (tmp_path / "fig" / "tiny_reconstruction.png").stat().st_size > 0
+    first = json.loads((tmp_path / "runs" / "tiny" / "screen.json").read_text())
+    screen.main()  # reused: same encoder, same figures
+    again = json.loads((tmp_path / "out.json").read_text())["encoders"]["tiny"]
+    assert again["train_time_s"] == first["train_time_s"] and again["mse"] == row["mse"]
