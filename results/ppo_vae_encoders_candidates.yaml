@@ -24,6 +24,9 @@ candidates:
   conv32_lat32_fg10:           # a larger latent, with the foreground term
     encoder: {family: conv, latent_dim: 32, width: 32}
     loss: {beta: 0.1, recon_weighting: foreground, recon_weight: 10.0}
+  conv32_beta0.01:             # a lower beta (off the target cell: what beta 0.1 costs)
+    encoder: {family: conv, latent_dim: 10, width: 32}
+    loss: {beta: 0.01}
   resnet18:                    # the write-up's family (not run on this CPU, see above)
     encoder: {family: resnet18, latent_dim: 10}
     loss: {beta: 0.1}
