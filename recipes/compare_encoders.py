@@ -345,19 +345,20 @@ def main() -> None:
     times: dict[str, float] = {}
     if args.train is not None:
         cands = load_candidates(args.train)
+        if args.grid is not None:
+            if args.grid not in cands:
+                raise SystemExit(f"--grid {args.grid!r} is not a candidate of {args.train}")
+            base = cands[args.grid]
+            if args.grid_epochs is not None:
+                base = {**base, "epochs": int(args.grid_epochs)}
+            grid = grid_candidates(base, args.latents, args.betas)
+            # With --grid the grid's cells are the candidates (and --only picks among them).
+            cands = {**grid, **{k: v for k, v in cands.items() if k in (args.only or [])}}
         if args.only:
             missing = sorted(set(args.only) - set(cands))
             if missing:
                 raise SystemExit(f"--only {missing}: not in {args.train} ({sorted(cands)})")
             cands = {k: v for k, v in cands.items() if k in args.only}
-        if args.grid is not None:
-            base = load_candidates(args.train).get(args.grid)
-            if base is None:
-                raise SystemExit(f"--grid {args.grid!r} is not a candidate of {args.train}")
-            if args.grid_epochs is not None:
-                base = {**base, "epochs": int(args.grid_epochs)}
-            grid = grid_candidates(base, args.latents, args.betas)
-            cands = {**(cands if args.only else {}), **grid}
         for name, cand in cands.items():
             print(f"[{name}] training on {len(train_td)} frames: {cand}", flush=True)
             encoders[name], times[name] = train_candidate(name, cand, train_td["pixels"], args.runs)
