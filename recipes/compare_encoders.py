@@ -110,36 +110,48 @@ def load_frames(paths: list[Path], holdout: float) -> tuple[TensorDict, TensorDi
     """``(train, held_out)`` frames pooled over the datasets (pixels + ground truth)."""
     parts: dict[str, list[TensorDict]] = {"train": [], "test": []}
     keys = None
+    offset = 0  # episode ids made unique over the pooled datasets (the probe's groups)
     for path in paths:
         data = open_complete_dataset(path)
         if data is None:
             raise SystemExit(f"{path}: no complete frame dataset there")
-        td = data.data[: len(data)]
-        own = [k for k in ("pixels", "state", "object_positions") if k in td.keys()]
+        td = data.data[: len(data)].to_tensordict()
+        own = [k for k in ("pixels", "state", "object_positions", "episode") if k in td.keys()]
         keys = own if keys is None else [k for k in keys if k in own]
+        if "episode" in td.keys():
+            td["episode"] = td["episode"] + offset
+            offset = int(td["episode"].max()) + 1
         tr, te = split_episodes(td, holdout)
         parts["train"].append(td[tr])
         parts["test"].append(td[te])
     out = []
     for name in ("train", "test"):
         tds = [t.select(*keys) for t in parts[name]]
-        out.append(torch.cat([t.to_tensordict() for t in tds], 0))
+        out.append(torch.cat(tds, 0))
     return out[0], out[1]
 
 
-def probe_rows(z: np.ndarray, truth: dict[str, np.ndarray], grasp: dict | None) -> dict:
-    """Every probe's test R^2 for the latents ``z`` of the probe frames."""
+def probe_rows(
+    z: np.ndarray,
+    truth: dict[str, np.ndarray],
+    grasp: dict | None,
+    groups: np.ndarray | None = None,
+) -> dict:
+    """Every probe's test R^2 for the latents ``z`` of the probe frames (split by ``groups``,
+    the frames' episodes, when given: the probe then never sees a test frame's layout)."""
     row: dict[str, Any] = {}
     for key, label in (("state", "r2_state"), ("object_positions", "r2_objects")):
         if key in truth:
             # The median over dimensions: an object coordinate that hardly varies
             # among the test frames gives a large negative R^2 that swamps a mean.
-            row[label] = float(np.nanmedian(linear_probe_r2(z, truth[key])["r2_per_dim"]))
+            r2 = linear_probe_r2(z, truth[key], groups=groups)["r2_per_dim"]
+            row[label] = float(np.nanmedian(r2))
     if grasp is not None:
         for label, key in GRASP_PROBES.items():
             y = grasp[key].reshape(len(z), -1)
             ok = np.isfinite(y).all(1)  # frames whose objects all fell have no nearest one
-            row[label] = float(linear_probe_r2(z[ok], y[ok])["r2"])
+            g = None if groups is None else groups[ok]
+            row[label] = float(linear_probe_r2(z[ok], y[ok], groups=g)["r2"])
         row["under_rate"] = float(grasp["object_under_gripper"].mean())
     return row
 
@@ -374,6 +386,13 @@ def main() -> None:
         for k in ("state", "object_positions")
         if k in test_td.keys()
     }
+    # --holdout: the probe's own split is by episode too (frames of one object layout would
+    # otherwise sit on both sides of it); without it the probe splits frames, as before.
+    groups = (
+        test_td["episode"][idx].numpy()
+        if args.holdout > 0 and "episode" in test_td.keys()
+        else None
+    )
     grasp = None
     if "state" in truth and "object_positions" in truth and truth["state"].shape[1] == 4:
         grasp = grasp_targets(truth["state"], truth["object_positions"])  # KukaGrasp rows
@@ -392,7 +411,7 @@ def main() -> None:
             dec = None
         z, mse = encode_all(enc, dec, pixels)
         latents[name] = z
-        row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp)}
+        row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp, groups)}
         if name in times:
             row["train_time_s"] = times[name]
         if args.figures is not None and dec is not None:

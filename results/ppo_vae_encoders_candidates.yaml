@@ -24,9 +24,9 @@ candidates:
   conv32_lat32_fg10:           # a larger latent, with the foreground term
     encoder: {family: conv, latent_dim: 32, width: 32}
     loss: {beta: 0.1, recon_weighting: foreground, recon_weight: 10.0}
-  conv32_fg10_e12:             # more epochs: is training time the lever? (12 instead of 5)
+  conv32_edges5_e12:           # more epochs: is training time the lever? (12 instead of 5)
     encoder: {family: conv, latent_dim: 10, width: 32}
-    loss: {beta: 0.1, recon_weighting: foreground, recon_weight: 10.0}
+    loss: {beta: 0.1, recon_weighting: edges, recon_weight: 5.0}
     epochs: 12
   resnet18:                    # the write-up's family (not run on this CPU, see above)
     encoder: {family: resnet18, latent_dim: 10}

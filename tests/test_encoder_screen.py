@@ -275,3 +275,23 @@ def test_screen_trains_probes_and_reuses_a_candidate(screen, tmp_path, monkeypat
     screen.main()  # reused: same encoder, same figures
     again = json.loads((tmp_path / "out.json").read_text())["encoders"]["tiny"]
     assert again["train_time_s"] == first["train_time_s"] and again["mse"] == row["mse"]
+
+
+def test_probe_grouped_split_keeps_episodes_whole_and_stops_memorising():
+    # Each episode has its own constant target (an object layout); a latent that only
+    # identifies the episode (one-hot) predicts it on a frame split, not on an episode split.
+    rng = np.random.default_rng(0)
+    episodes = np.repeat(np.arange(40), 10)
+    target = rng.normal(size=40)[episodes]
+    z = np.eye(40)[episodes] + 1e-3 * rng.normal(size=(400, 40))
+    assert linear_probe_r2(z, target)["r2"] > 0.99
+    grouped = linear_probe_r2(z, target, groups=episodes)
+    assert grouped["r2"] < 0.1
+    assert grouped["n_train"] % 10 == 0 and grouped["n_train"] >= 0.8 * 400
+    # Without groups the result is what it always was.
+    assert (
+        linear_probe_r2(z, target, seed=3)["r2"]
+        == linear_probe_r2(z, target, seed=3, groups=None)["r2"]
+    )
+    with pytest.raises(ValueError, match="groups must have N = 400"):
+        linear_probe_r2(z, target, groups=episodes[:-1])

@@ -273,11 +273,13 @@ def linear_probe_r2(
     train_fraction: float = 0.8,
     seed: int = 0,
     ridge: float = 1e-6,
+    groups: Any | None = None,
 ) -> dict[str, Any]:
     """Test-set R^2 of a linear (ridge) regression from latents to ground-truth states.
 
     The samples are split at random (``seed``) into ``train_fraction`` for fitting and the
-    rest for testing. The fit is closed-form ridge with an unpenalised intercept; ``R^2`` is
+    rest for testing; with ``groups`` (e.g. episode ids) whole groups are split, so frames of
+    one episode (one object layout) are never on both sides. The fit is closed-form ridge with an unpenalised intercept; ``R^2`` is
     ``1 - SS_res / SS_tot`` per state dimension on the test split (it can be negative).
 
     Args:
@@ -286,6 +288,9 @@ def linear_probe_r2(
         train_fraction: share of samples used for fitting, in ``(0, 1)``.
         seed: seed of the split.
         ridge: L2 penalty (relative to the mean feature variance); 0 gives least squares.
+        groups: ``[N]`` group labels (None: split the samples). Groups are drawn in a
+            random order into the training split until it holds ``train_fraction`` of the
+            samples (at most all groups but one).
 
     Returns:
         ``{"r2": float (mean over state dims), "r2_per_dim": ndarray[D_state],
@@ -307,14 +312,27 @@ def linear_probe_r2(
     if not isinstance(ridge, (int, float)) or ridge < 0:
         raise ValueError(f"linear_probe_r2: ridge must be >= 0, got {ridge!r}")
     n = z.shape[0]
-    n_train = int(round(train_fraction * n))
+    gen = torch.Generator().manual_seed(int(seed))
+    if groups is not None:
+        g = np.asarray(groups).reshape(-1)
+        if g.shape[0] != n:
+            raise ValueError(f"linear_probe_r2: groups must have N = {n} labels, got {g.shape[0]}")
+        labels, inverse = np.unique(g, return_inverse=True)
+        order = torch.randperm(len(labels), generator=gen).numpy()
+        sizes = np.bincount(inverse)[order]
+        n_groups = int(np.searchsorted(np.cumsum(sizes), train_fraction * n) + 1)
+        n_groups = min(n_groups, len(labels) - 1)  # at least one group to test on
+        in_train = np.isin(inverse, order[:n_groups])
+        perm = torch.as_tensor(np.r_[np.flatnonzero(in_train), np.flatnonzero(~in_train)])
+        n_train = int(in_train.sum())
+    else:
+        perm = torch.randperm(n, generator=gen)
+        n_train = int(round(train_fraction * n))
     if n_train < 2 or n - n_train < 2:
         raise ValueError(
             f"linear_probe_r2: N = {n} with train_fraction = {train_fraction} leaves "
             f"{n_train} train / {n - n_train} test samples; need at least 2 of each"
         )
-    gen = torch.Generator().manual_seed(int(seed))
-    perm = torch.randperm(n, generator=gen)
     tr, te = perm[:n_train], perm[n_train:]
     mu_z, mu_s = z[tr].mean(0), s[tr].mean(0)
     x, y = z[tr] - mu_z, s[tr] - mu_s
