@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import yaml
 from tensordict import TensorDict
 
 from trl_staterep.eval.representation import grasp_targets, linear_probe_r2
@@ -295,3 +297,23 @@ def test_probe_grouped_split_keeps_episodes_whole_and_stops_memorising():
     )
     with pytest.raises(ValueError, match="groups must have N = 400"):
         linear_probe_r2(z, target, groups=episodes[:-1])
+
+
+@pytest.mark.parametrize(
+    ("group", "mode"), [("frozen_screen", "frozen"), ("finetune_screen", "finetune")]
+)
+def test_screen_encoder_configs_compose_with_the_screen_checkpoint(group, mode):
+    # Step 3's configs: the mode's schema, and the checkpoint the screen's candidate writes.
+    from hydra import compose, initialize_config_dir
+
+    from trl_staterep.configs import register_configs
+
+    root = Path(__file__).resolve().parents[1]
+    register_configs()
+    with initialize_config_dir(str(root / "recipes" / "configs" / "ppo_vae"), version_base=None):
+        cfg = compose("config", overrides=[f"encoder={group}"])
+    assert cfg.encoder.mode == mode and cfg.vae.latent_dim == 10
+    name = Path(cfg.encoder.checkpoint).parent.name
+    cands = yaml.safe_load((root / "results" / "ppo_vae_encoders_candidates.yaml").read_text())
+    spec = cands["candidates"][name]
+    assert spec["encoder"]["latent_dim"] == 10 and spec["loss"]["beta"] == 0.1
