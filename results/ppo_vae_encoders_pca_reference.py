@@ -1,0 +1,27 @@
+"""Reference rows for the screen: linear probes on the top-k principal components of the raw
+pixels (PCA fitted on the training episodes' frames), on the same held-out probe frames."""
+import json, sys, time
+import numpy as np, torch
+from sklearn.decomposition import PCA
+sys.argv = ["x"]
+from tests.helpers import load_script
+m = load_script("recipes/compare_encoders.py", "ce")
+from trl_staterep.eval.representation import grasp_targets
+torch.set_num_threads(1)
+F = ["datasets/enc/KukaGrasp_scripted_48px_2000_seed0", "datasets/enc/KukaGrasp_random_48px_10000_seed0"]
+from pathlib import Path
+tr, te = m.load_frames([Path(f) for f in F], 0.2)
+idx = torch.linspace(0, len(te) - 1, min(4000, len(te))).long()
+x_tr = tr["pixels"].reshape(len(tr), -1).float().numpy() / 255
+x_te = te["pixels"][idx].reshape(len(idx), -1).float().numpy() / 255
+truth = {k: te[k][idx].reshape(len(idx), -1).float().numpy() for k in ("state", "object_positions")}
+grasp = grasp_targets(truth["state"], truth["object_positions"])
+groups = te["episode"][idx].numpy()
+out = {}
+for k in (10, 100):
+    t = time.time()
+    pca = PCA(k, svd_solver="randomized", random_state=0).fit(x_tr)
+    z = pca.transform(x_te)
+    out[f"pixels_pca{k}"] = {**m.probe_rows(z, truth, grasp, groups), "fit_s": time.time() - t}
+    print(k, {a: round(b, 3) for a, b in out[f"pixels_pca{k}"].items()}, flush=True)
+Path("runs/compare_encoders/pca_reference.json").write_text(json.dumps(out, indent=2))
