@@ -30,8 +30,14 @@ draws a reconstruction grid of them per candidate (``--figures``). Several ``--f
 datasets are pooled (each split by its own episodes).
 
     python recipes/compare_encoders.py --frames datasets/enc/<scripted> datasets/enc/<random> \\
-        --train recipes/configs/ppo_vae/encoder/screen_candidates.yaml --holdout 0.2 \\
+        --train results/ppo_vae_encoders_candidates.yaml --holdout 0.2 \\
         --runs runs/compare_encoders --figures results/ppo_vae_encoders --out results/x.json
+
+With ``--holdout`` the probes' own train/test split keeps whole episodes apart too (frames
+of one episode share the object layout). ``--grid NAME`` makes write-up 001's latent x beta
+grid of candidate ``NAME``'s recipe the candidates (``--latents``, ``--betas``,
+``--grid-epochs``; ``--only grid_lat10_beta0.1 ...`` trains cell by cell) and ``--heatmap``
+draws the probes' R^2 beside figure 8's rewards.
 """
 
 from __future__ import annotations
