@@ -1,15 +1,22 @@
 """Reference rows for the screen: linear probes on the top-k principal components of the raw
 pixels (PCA fitted on the training episodes' frames), on the same held-out probe frames."""
-import json, sys, time
-import numpy as np, torch
-from sklearn.decomposition import PCA
-sys.argv = ["x"]
-from tests.helpers import load_script
-m = load_script("recipes/compare_encoders.py", "ce")
-from trl_staterep.eval.representation import grasp_targets
-torch.set_num_threads(1)
-F = ["datasets/enc/KukaGrasp_scripted_48px_2000_seed0", "datasets/enc/KukaGrasp_random_48px_10000_seed0"]
+
+import json
+import time
 from pathlib import Path
+
+import torch
+from sklearn.decomposition import PCA
+
+from tests.helpers import load_script
+from trl_staterep.eval.representation import grasp_targets
+
+m = load_script("recipes/compare_encoders.py", "ce")  # its frame loading and probes
+torch.set_num_threads(1)
+F = [
+    "datasets/enc/KukaGrasp_scripted_48px_2000_seed0",
+    "datasets/enc/KukaGrasp_random_48px_10000_seed0",
+]
 tr, te = m.load_frames([Path(f) for f in F], 0.2)
 idx = torch.linspace(0, len(te) - 1, min(4000, len(te))).long()
 x_tr = tr["pixels"].reshape(len(tr), -1).float().numpy() / 255
