@@ -8,6 +8,11 @@ runs), on the same frames:
 - ``r2_state`` / ``r2_objects``: test-set R^2 of a linear probe from the latent mean to the
   dataset's ground truth (KukaGrasp: end-effector xyz + angle; the objects' xyz), the
   median over the ground truth's dimensions;
+- KukaGrasp, the grasp targets of :func:`~trl_staterep.eval.representation.grasp_targets`
+  (mean test R^2 over each target's dimensions): ``r2_ee_xy``, ``r2_gripper_height``,
+  ``r2_nearest_object`` (the nearest object's xy relative to the gripper) and
+  ``r2_under_gripper`` (the 0/1 "an object lies under the gripper"; ``under_rate`` is its
+  base rate among the frames);
 - against the reference encoder (``--reference``): ``r2_from_reference``, how well a linear
   map of the reference latent predicts this latent (1: the same information, linearly
   re-coded), and ``shift``, the mean distance between the two latents of a frame in units of
@@ -17,23 +22,54 @@ runs), on the same frames:
         --encoders vae=runs/ppo_vae/results-vae/encoder/encoder.pt \\
                    ft0=runs/ppo_vae/results-finetune-s0/encoder/encoder_finetuned.pt \\
         --reference vae --out results/compare.json
+
+The encoder screen (issue 15): ``--train candidates.yaml`` first trains each candidate VAE
+(resumably, in ``--runs/<name>``; a finished one is reused) on the frames of the episodes
+that ``--holdout`` leaves, then probes every candidate on the held-out episodes' frames and
+draws a reconstruction grid of them per candidate (``--figures``). Several ``--frames``
+datasets are pooled (each split by its own episodes).
+
+    python recipes/compare_encoders.py --frames datasets/enc/<scripted> datasets/enc/<random> \\
+        --train results/ppo_vae_encoders_candidates.yaml --holdout 0.2 \\
+        --runs runs/compare_encoders --figures results/ppo_vae_encoders --out results/x.json
+
+With ``--holdout`` the probes' own train/test split keeps whole episodes apart too (frames
+of one episode share the object layout). ``--grid NAME`` makes write-up 001's latent x beta
+grid of candidate ``NAME``'s recipe the candidates (``--latents``, ``--betas``,
+``--grid-epochs``; ``--only grid_lat10_beta0.1 ...`` trains cell by cell) and ``--heatmap``
+draws the probes' R^2 beside figure 8's rewards.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+import yaml
+from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from trl_staterep.eval import linear_probe_r2
-from trl_staterep.modules import load_decoder, load_encoder
+from trl_staterep.eval.representation import grasp_targets
+from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.rl.frames import open_complete_dataset
 from trl_staterep.training.visuals import reconstruct
 from trl_staterep.transforms.image import to_float_chw
+
+#: The probes of the grasp targets: row label -> grasp_targets key.
+GRASP_PROBES = {
+    "r2_ee_xy": "ee_xy",
+    "r2_gripper_height": "gripper_height",
+    "r2_nearest_object": "nearest_object_xy",
+    "r2_under_gripper": "object_under_gripper",
+}
+#: What a candidate may set, with the screen's defaults (``defaults:`` in the file overrides).
+CANDIDATE_DEFAULTS = {"epochs": 5, "batch_size": 64, "lr": 1e-3, "seed": 0}
 
 
 def parse_named(items: list[str]) -> dict[str, Path]:
@@ -59,27 +95,318 @@ def encode_all(encoder, decoder, pixels: torch.Tensor, batch: int = 256):
     return torch.cat(latents).numpy(), mse
 
 
+def split_episodes(td: TensorDict, holdout: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row indices ``(train, held_out)``: the held-out rows are those of the last ``holdout``
+    share of the episodes (all rows are both when ``holdout`` is 0, the probe-only use)."""
+    rows = torch.arange(td.batch_size[0])
+    if holdout == 0:
+        return rows, rows
+    if "episode" not in td.keys():
+        raise SystemExit("--holdout needs a dataset with an 'episode' entry (collect_frames')")
+    episode = td["episode"].reshape(-1)
+    episodes = torch.unique(episode)
+    n_out = max(1, int(round(holdout * len(episodes))))
+    if n_out >= len(episodes):
+        raise SystemExit(f"--holdout {holdout} leaves no training episode of {len(episodes)}")
+    cut = episodes[-n_out]
+    return rows[episode < cut], rows[episode >= cut]
+
+
+def load_frames(paths: list[Path], holdout: float) -> tuple[TensorDict, TensorDict]:
+    """``(train, held_out)`` frames pooled over the datasets (pixels + ground truth)."""
+    parts: dict[str, list[TensorDict]] = {"train": [], "test": []}
+    keys = None
+    offset = 0  # episode ids made unique over the pooled datasets (the probe's groups)
+    for path in paths:
+        data = open_complete_dataset(path)
+        if data is None:
+            raise SystemExit(f"{path}: no complete frame dataset there")
+        td = data.data[: len(data)].to_tensordict()
+        own = [k for k in ("pixels", "state", "object_positions", "episode") if k in td.keys()]
+        keys = own if keys is None else [k for k in keys if k in own]
+        if "episode" in td.keys():
+            td["episode"] = td["episode"] + offset
+            offset = int(td["episode"].max()) + 1
+        tr, te = split_episodes(td, holdout)
+        parts["train"].append(td[tr])
+        parts["test"].append(td[te])
+    out = []
+    for name in ("train", "test"):
+        tds = [t.select(*keys) for t in parts[name]]
+        out.append(torch.cat(tds, 0))
+    return out[0], out[1]
+
+
+def probe_rows(
+    z: np.ndarray,
+    truth: dict[str, np.ndarray],
+    grasp: dict | None,
+    groups: np.ndarray | None = None,
+) -> dict:
+    """Every probe's test R^2 for the latents ``z`` of the probe frames (split by ``groups``,
+    the frames' episodes, when given: the probe then never sees a test frame's layout)."""
+    row: dict[str, Any] = {}
+    for key, label in (("state", "r2_state"), ("object_positions", "r2_objects")):
+        if key in truth:
+            # The median over dimensions: an object coordinate that hardly varies
+            # among the test frames gives a large negative R^2 that swamps a mean.
+            r2 = linear_probe_r2(z, truth[key], groups=groups)["r2_per_dim"]
+            row[label] = float(np.nanmedian(r2))
+    if grasp is not None:
+        for label, key in GRASP_PROBES.items():
+            y = grasp[key].reshape(len(z), -1)
+            ok = np.isfinite(y).all(1)  # frames whose objects all fell have no nearest one
+            g = None if groups is None else groups[ok]
+            row[label] = float(linear_probe_r2(z[ok], y[ok], groups=g)["r2"])
+        row["under_rate"] = float(grasp["object_under_gripper"].mean())
+    return row
+
+
+def load_candidates(path: Path) -> dict[str, dict]:
+    """Candidates ``{name: {encoder, loss, epochs, batch_size, lr, seed}}`` from a YAML file."""
+    spec = yaml.safe_load(path.read_text())
+    if not isinstance(spec, dict) or not isinstance(spec.get("candidates"), dict):
+        raise SystemExit(f"{path}: expected a mapping with 'candidates: {{name: {{...}}}}'")
+    defaults = {**CANDIDATE_DEFAULTS, **(spec.get("defaults") or {})}
+    out = {}
+    for name, cand in spec["candidates"].items():
+        cand = {**defaults, **(cand or {})}
+        unknown = set(cand) - {"encoder", "loss", *CANDIDATE_DEFAULTS}
+        if unknown or not isinstance(cand.get("encoder"), dict):
+            raise SystemExit(
+                f"{path}: candidate {name!r} needs an 'encoder' mapping and may set 'loss', "
+                f"{sorted(CANDIDATE_DEFAULTS)}; got unknown keys {sorted(unknown)}"
+            )
+        out[str(name)] = cand
+    return out
+
+
+#: Write-up 001's latent x beta grid (figure 8).
+GRID_LATENTS = (1, 2, 3, 4, 5, 7, 10, 25, 100, 1000)
+GRID_BETAS = (0.1, 1.0, 10.0)
+
+
+def grid_name(latent: int, beta: float) -> str:
+    """The candidate name of one grid cell, e.g. ``grid_lat10_beta0.1``."""
+    return f"grid_lat{latent}_beta{beta:g}"
+
+
+def grid_candidates(
+    base: dict, latents: list[int], betas: list[float], order: str = "informative"
+) -> dict[str, dict]:
+    """The grid's cells as candidates: ``base`` with ``latent_dim`` and ``beta`` replaced.
+
+    ``order="informative"`` trains latent 10 first, then the ends and the middle of the
+    latent axis, so a grid stopped early still spans it.
+    """
+    if order == "informative":
+        rank = {v: i for i, v in enumerate((10, 2, 100, 25, 1000, 1, 5, 3, 4, 7))}
+        latents = sorted(latents, key=lambda v: (rank.get(v, len(rank)), v))
+    out = {}
+    for latent in latents:
+        for beta in betas:
+            cand = json.loads(json.dumps(base))  # a deep copy
+            cand["encoder"] = {**cand["encoder"], "latent_dim": int(latent)}
+            cand["loss"] = {**(cand.get("loss") or {}), "beta": float(beta)}
+            out[grid_name(latent, beta)] = cand
+    return out
+
+
+def writeup_figure8() -> dict[tuple[int, float], float]:
+    """Write-up 001's figure-8 rewards, from ``recipes/summarise_sweep.py`` (one place)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "summarise_sweep", Path(__file__).with_name("summarise_sweep.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return dict(module.WRITEUP_001)
+
+
+def grid_heatmap(rows: dict[str, dict], path: Path, metrics: tuple[str, ...]) -> Path:
+    """Figure 8's reward grid beside one probe-R^2 heat map per metric (latent x beta)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ref = writeup_figure8()
+    latents = sorted({k[0] for k in ref} | set(GRID_LATENTS))
+    betas = list(GRID_BETAS)
+    panels = [("write-up 001 fig. 8: PPO reward", lambda lat, b: ref.get((lat, b)), 0.6)]
+    for m in metrics:
+        panels.append(
+            (f"probe {m[3:]} R^2", lambda lat, b, m=m: rows.get(grid_name(lat, b), {}).get(m), 1.0)
+        )
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 5.2))
+    for ax, (title, value, vmax) in zip(np.atleast_1d(axes), panels, strict=True):
+        grid = np.full((len(latents), len(betas)), np.nan)
+        for i, lat in enumerate(latents):
+            for j, b in enumerate(betas):
+                v = value(lat, b)
+                grid[i, j] = np.nan if v is None else v
+        im = ax.imshow(np.clip(grid, 0, None), cmap="viridis", vmin=0.0, vmax=vmax, aspect="auto")
+        for i in range(len(latents)):
+            for j in range(len(betas)):
+                text = "-" if np.isnan(grid[i, j]) else f"{grid[i, j]:.2f}"
+                ax.text(j, i, text, ha="center", va="center", fontsize=8, color="w")
+        ax.set_xticks(range(len(betas)), [f"{b:g}" for b in betas])
+        ax.set_yticks(range(len(latents)), [str(v) for v in latents])
+        ax.set_xlabel("beta")
+        ax.set_ylabel("latent dimension")
+        ax.set_title(title, fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> tuple[Path, float]:
+    """Train (or reuse) one candidate VAE on uint8 HWC ``pixels``; ``(encoder.pt, seconds)``."""
+    from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
+
+    run_dir = runs / name
+    done = run_dir / "screen.json"
+    if done.exists():
+        info = json.loads(done.read_text())
+        if info.get("candidate") == cand:
+            print(f"[{name}] reusing {info['encoder_path']}")
+            return Path(info["encoder_path"]), float(info["train_time_s"])
+        raise SystemExit(f"{run_dir} was trained with another spec; delete it or rename {name!r}")
+    torch.manual_seed(int(cand["seed"]))
+    data = FrameData(
+        TensorDict({"pixels": pixels}, [len(pixels)]),
+        key="pixels",
+        batch_size=int(cand["batch_size"]),
+        seed=int(cand["seed"]),
+        state_key=None,
+    )
+    enc_cfg = encoder_config({**cand["encoder"], "stochastic": True}, data.input_fields())
+    encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
+    loss = make_loss({"loss": "vae", **(cand.get("loss") or {})}, encoder, decoder)
+    t0 = time.perf_counter()
+    result = train_encoder(
+        loss,
+        data,
+        run_dir=run_dir,
+        epochs=int(cand["epochs"]),
+        optimizer={"name": "adam", "lr": float(cand["lr"])},
+        resume=True,
+        visuals=False,
+        config={"candidate": cand, "frames": len(pixels)},
+        progress=False,
+    )
+    seconds = time.perf_counter() - t0
+    info = {
+        "candidate": cand,
+        "encoder_path": str(result.encoder_path),
+        "train_time_s": seconds,
+        "frames": len(pixels),
+        **result.summary(),
+    }
+    done.write_text(json.dumps(info, indent=2))
+    return Path(result.encoder_path), seconds
+
+
+@torch.no_grad()
+def save_grid(encoder, decoder, pixels: torch.Tensor, path: Path, title: str) -> None:
+    """Input frames above their mean-latent reconstructions, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from trl_staterep.training.visuals import reconstruction_figure
+
+    x = to_float_chw(pixels)
+    fig = reconstruction_figure(x, reconstruct(encoder, decoder, x), title=title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", required=True, help="a frame dataset (MemmapDataset folder)")
-    ap.add_argument("--encoders", nargs="+", required=True, help="name=path/to/encoder.pt")
+    ap.add_argument("--frames", nargs="+", type=Path, required=True, help="frame dataset(s)")
+    ap.add_argument("--encoders", nargs="*", default=[], help="name=path/to/encoder.pt")
     ap.add_argument("--reference", help="the encoder the others are compared to")
-    ap.add_argument("--n", type=int, default=4000, help="frames used (evenly spaced)")
+    ap.add_argument("--n", type=int, default=4000, help="probe frames used (evenly spaced)")
     ap.add_argument("--out", type=Path, help="write the figures as JSON")
+    ap.add_argument("--train", type=Path, help="a YAML of candidate VAEs to train first")
+    ap.add_argument("--only", nargs="+", help="train/probe only these candidates")
+    ap.add_argument("--runs", type=Path, default=Path("runs/compare_encoders"))
+    ap.add_argument(
+        "--holdout",
+        type=float,
+        default=0.0,
+        help="probe on the last share of each dataset's episodes, train on the rest",
+    )
+    ap.add_argument("--figures", type=Path, help="write a reconstruction grid per encoder here")
+    ap.add_argument(
+        "--grid",
+        help="a candidate of --train: train write-up 001's latent x beta grid with its recipe",
+    )
+    ap.add_argument("--latents", nargs="+", type=int, default=list(GRID_LATENTS))
+    ap.add_argument("--betas", nargs="+", type=float, default=list(GRID_BETAS))
+    ap.add_argument("--grid-epochs", type=int, help="epochs per grid cell (default: the base's)")
+    ap.add_argument("--heatmap", type=Path, help="--grid: the heat map PNG beside figure 8")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if not 0.0 <= args.holdout < 1.0:
+        raise SystemExit(f"--holdout must be in [0, 1), got {args.holdout}")
 
     encoders = parse_named(args.encoders)
+    train_td, test_td = load_frames(args.frames, args.holdout)
+    times: dict[str, float] = {}
+    if args.train is not None:
+        cands = load_candidates(args.train)
+        if args.grid is not None:
+            if args.grid not in cands:
+                raise SystemExit(f"--grid {args.grid!r} is not a candidate of {args.train}")
+            base = cands[args.grid]
+            if args.grid_epochs is not None:
+                base = {**base, "epochs": int(args.grid_epochs)}
+            grid = grid_candidates(base, args.latents, args.betas)
+            # With --grid the grid's cells are the candidates (and --only picks among them).
+            cands = {**grid, **{k: v for k, v in cands.items() if k in (args.only or [])}}
+        if args.only:
+            missing = sorted(set(args.only) - set(cands))
+            if missing:
+                raise SystemExit(f"--only {missing}: not in {args.train} ({sorted(cands)})")
+            cands = {k: v for k, v in cands.items() if k in args.only}
+        for name, cand in cands.items():
+            print(f"[{name}] training on {len(train_td)} frames: {cand}", flush=True)
+            encoders[name], times[name] = train_candidate(name, cand, train_td["pixels"], args.runs)
+    if not encoders:
+        raise SystemExit("nothing to compare: give --encoders and/or --train")
     if args.reference is not None and args.reference not in encoders:
         raise SystemExit(f"--reference {args.reference!r} is not one of {sorted(encoders)}")
-    data = open_complete_dataset(args.frames)
-    if data is None:
-        raise SystemExit(f"{args.frames}: no complete frame dataset there")
-    td = data.data
-    idx = torch.linspace(0, len(data) - 1, min(args.n, len(data))).long()
-    pixels = td["pixels"][idx].clone()
-    truth = {k: td[k][idx].reshape(len(idx), -1).float().numpy()
-             for k in ("state", "object_positions") if k in td.keys()}
+
+    idx = torch.linspace(0, len(test_td) - 1, min(args.n, len(test_td))).long()
+    pixels = test_td["pixels"][idx].clone()
+    truth = {
+        k: test_td[k][idx].reshape(len(idx), -1).float().numpy()
+        for k in ("state", "object_positions")
+        if k in test_td.keys()
+    }
+    # --holdout: the probe's own split is by episode too (frames of one object layout would
+    # otherwise sit on both sides of it); without it the probe splits frames, as before.
+    groups = (
+        test_td["episode"][idx].numpy()
+        if args.holdout > 0 and "episode" in test_td.keys()
+        else None
+    )
+    grasp = None
+    if "state" in truth and "object_positions" in truth and truth["state"].shape[1] == 4:
+        grasp = grasp_targets(truth["state"], truth["object_positions"])  # KukaGrasp rows
+        # The grid: the probe frames with the gripper lowest (near the objects) and a spread.
+        order = np.argsort(grasp["gripper_height"])
+        grid_idx = torch.as_tensor(np.r_[order[:5], order[:: max(1, len(order) // 5)][:5]])
+    else:
+        grid_idx = torch.linspace(0, len(idx) - 1, min(10, len(idx))).long()
 
     latents, rows = {}, {}
     for name, path in encoders.items():
@@ -90,12 +417,13 @@ def main() -> None:
             dec = None
         z, mse = encode_all(enc, dec, pixels)
         latents[name] = z
-        row = {"path": str(path), "mse": mse}
-        for key, label in (("state", "r2_state"), ("object_positions", "r2_objects")):
-            if key in truth:
-                # The median over dimensions: an object coordinate that hardly varies
-                # among the test frames gives a large negative R^2 that swamps a mean.
-                row[label] = float(np.nanmedian(linear_probe_r2(z, truth[key])["r2_per_dim"]))
+        row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp, groups)}
+        if name in times:
+            row["train_time_s"] = times[name]
+        if args.figures is not None and dec is not None:
+            png = args.figures / f"{name}_reconstruction.png"
+            save_grid(enc, dec, pixels[grid_idx], png, name)
+            row["grid"] = str(png)
         rows[name] = row
     if args.reference is not None:
         ref = latents[args.reference]
@@ -104,17 +432,38 @@ def main() -> None:
             rows[name]["r2_from_reference"] = linear_probe_r2(ref, z)["r2"]
             rows[name]["shift"] = float(np.linalg.norm((z - ref) / sd, axis=1).mean())
 
-    cols = ["mse", "r2_state", "r2_objects", "r2_from_reference", "shift"]
+    cols = [
+        "mse",
+        "r2_state",
+        "r2_objects",
+        *GRASP_PROBES,
+        "under_rate",
+        "r2_from_reference",
+        "shift",
+        "train_time_s",
+    ]
     cols = [c for c in cols if any(c in r for r in rows.values())]
-    print(f"{len(idx)} frames of {args.frames}")
+    frames = " + ".join(map(str, args.frames))
+    print(f"{len(idx)} probe frames of {frames} (train frames: {len(train_td)})")
     print("| encoder | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols))
     for name, r in rows.items():
         cells = ["-" if r.get(c) is None else f"{r[c]:.4f}" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")
+    if args.heatmap is not None:
+        probes = ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object")
+        print(f"wrote {grid_heatmap(rows, args.heatmap, probes)}")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        result = {"frames": str(args.frames), "n": int(len(idx)), "reference": args.reference,
-                  "encoders": rows}
+        result = {
+            "frames": [str(p) for p in args.frames]
+            if len(args.frames) > 1
+            else str(args.frames[0]),
+            "n": int(len(idx)),
+            "reference": args.reference,
+            "holdout": args.holdout,
+            "train_frames": int(len(train_td)),
+            "encoders": rows,
+        }
         args.out.write_text(json.dumps(result, indent=2))
         print(f"wrote {args.out}")
 
