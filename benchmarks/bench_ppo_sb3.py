@@ -12,11 +12,20 @@ run one after the other in this process. Three loops:
   own code: ``get_observation`` returns the latent), MlpPolicy on latents.
 
 Each loop runs ``--repeats`` times, interleaved, and the best frames/s is kept (other
-processes share the cores). Envs: ``synthetic`` (zero cost: a bank of random 48x48 images, 20-step episodes -- framework
-overhead alone) and ``kuka`` (KukaGrasp-v0 with write-up 001's settings). Ratios printed:
-ours / sb3-policy and ours / sb3-env (> 1: ours is faster).
+processes share the cores); the ratios are also given per round (loops of one round ran
+under the same load) with their median. Envs:
 
-Run: ``python benchmarks/bench_ppo_sb3.py --envs synthetic kuka --frames 4096 --num-envs 1 4``
+- ``synthetic``: zero cost, a bank of random 48x48 images, 20-step episodes (framework
+  overhead alone);
+- ``kuka``: KukaGrasp-v0 with write-up 001's settings (48 px, 20-step episodes);
+- ``pointmass``: PointMassPush-v0 on its 8-D state vector (``observation``), no encoder,
+  so ``sb3-policy`` and ``sb3-env`` are one loop (``sb3-env``: MlpPolicy on the vector);
+- ``pointmass_pixels``: PointMassPush-v0 rendered at 64 px with the frozen conv encoder.
+
+Ratios printed: ours / sb3-policy and ours / sb3-env (> 1: ours is faster).
+
+Run: ``python benchmarks/bench_ppo_sb3.py --envs synthetic kuka pointmass pointmass_pixels
+--frames 4096 --num-envs 1 4 --repeats 3``
 (needs ``pip install stable-baselines3 torch==2.13.0``, the project's ``bench`` extra).
 """
 
@@ -37,7 +46,18 @@ from torch import nn
 from trl_staterep.modules import build_encoder
 
 IMAGE = 48
+POINTMASS_IMAGE = 64
 LATENT = 10
+ENVS = ("synthetic", "kuka", "pointmass", "pointmass_pixels")
+POINTMASS_ID = "trl_staterep/PointMassPush-v0"
+
+
+def image_size(env: str) -> int:
+    return POINTMASS_IMAGE if env == "pointmass_pixels" else IMAGE
+
+
+def has_encoder(env: str) -> bool:
+    return env != "pointmass"
 
 
 class SyntheticPixelEnv(gym.Env):
@@ -58,7 +78,9 @@ class SyntheticPixelEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         self.dict_obs = dict_obs
         self.episode_steps = episode_steps
-        self._bank = np.random.default_rng(0).integers(0, 256, (64, image_size, image_size, 3), np.uint8)
+        self._bank = np.random.default_rng(0).integers(
+            0, 256, (64, image_size, image_size, 3), np.uint8
+        )
         self._i = 0
         self._t = 0
 
@@ -86,7 +108,7 @@ def _synthetic_torchrl():
 
 
 class TorchRLEnvFn:
-    """Picklable env factory for our loop (``env``: ``"synthetic"`` or ``"kuka"``).
+    """Picklable env factory for our loop (``env``: one of :data:`ENVS`).
 
     With ``num_envs > 1`` the copies form a ``SerialEnv`` and the ``EncoderTransform`` sits
     outside it, so one encoder call serves every copy (TorchRL's advice for batched
@@ -103,23 +125,74 @@ class TorchRLEnvFn:
         from trl_staterep.transforms.encoder import EncoderTransform
 
         if self.env == "kuka":
-            return PPOEnvFactory("KukaGrasp", image_size=IMAGE, encoder=self.encoder,
-                                 num_workers=self.num_envs, env_kwargs={"max_steps": 20})()
-        base = _synthetic_torchrl() if self.num_envs == 1 else SerialEnv(self.num_envs, _synthetic_torchrl)
+            return PPOEnvFactory(
+                "KukaGrasp",
+                image_size=IMAGE,
+                encoder=self.encoder,
+                num_workers=self.num_envs,
+                env_kwargs={"max_steps": 20},
+            )()
+        if self.env == "pointmass":
+            from trl_staterep.envs import make_env
+
+            return make_env(
+                "PointMassPush", pixels=False, num_workers=self.num_envs, parallel=False
+            )
+        if self.env == "pointmass_pixels":
+            return PPOEnvFactory(
+                "PointMassPush",
+                image_size=POINTMASS_IMAGE,
+                encoder=self.encoder,
+                num_workers=self.num_envs,
+            )()
+        base = (
+            _synthetic_torchrl()
+            if self.num_envs == 1
+            else SerialEnv(self.num_envs, _synthetic_torchrl)
+        )
         return TransformedEnv(base, EncoderTransform(self.encoder))
 
 
+class StateObservation(gym.ObservationWrapper):
+    """PointMassPush's 8-D ``observation`` entry as the whole observation (SB3's MlpPolicy)."""
+
+    def __init__(self, base: gym.Env):
+        super().__init__(base)
+        self.observation_space = base.observation_space["observation"]
+
+    def observation(self, obs):
+        return obs["observation"]
+
+
+class RenderObservation(gym.ObservationWrapper):
+    """The env's rendered uint8 HWC image as the observation (what TorchRL's ``from_pixels``
+    reads: one ``render()`` per reset and step)."""
+
+    def __init__(self, base: gym.Env, size: int):
+        super().__init__(base)
+        self.observation_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
+
+    def observation(self, obs):
+        return self.env.render()
+
+
 def make_gym_env(env: str) -> gym.Env:
+    if env == "synthetic":
+        return SyntheticPixelEnv()
+    import trl_staterep  # noqa: F401
+
     if env == "kuka":
-        import trl_staterep  # noqa: F401
-
         return gym.make("trl_staterep/KukaGrasp-v0", image_size=IMAGE, max_steps=20)
-    return SyntheticPixelEnv()
+    if env == "pointmass":
+        return StateObservation(gym.make(POINTMASS_ID))
+    return RenderObservation(
+        gym.make(POINTMASS_ID, image_size=POINTMASS_IMAGE, render_mode="rgb_array"), POINTMASS_IMAGE
+    )
 
 
-def frozen_encoder(seed: int = 0) -> nn.Module:
+def frozen_encoder(seed: int = 0, size: int = IMAGE) -> nn.Module:
     torch.manual_seed(seed)
-    enc = build_encoder({"family": "conv", "latent_dim": LATENT, "image_size": IMAGE})
+    enc = build_encoder({"family": "conv", "latent_dim": LATENT, "image_size": size})
     return enc.eval().requires_grad_(False)
 
 
@@ -127,10 +200,18 @@ def run_ours(env: str, frames: int, args, num_envs: int) -> float:
     from trl_staterep.rl.loop import train_ppo
     from trl_staterep.rl.models import make_ppo_models
 
-    env_fn = TorchRLEnvFn(env, frozen_encoder(), num_envs)
-    models = make_ppo_models(env_fn(), "latent")
-    cfg = {"total_frames": frames, "frames_per_batch": args.n_steps, "minibatch_size": args.batch_size,
-           "epochs": args.epochs, "lr": 1e-4, "seed": 0, "success_threshold": None}
+    env_fn = TorchRLEnvFn(env, frozen_encoder(size=image_size(env)), num_envs)
+    key = "latent" if has_encoder(env) else "observation"
+    models = make_ppo_models(env_fn(), "latent", latent_key=key)
+    cfg = {
+        "total_frames": frames,
+        "frames_per_batch": args.n_steps,
+        "minibatch_size": args.batch_size,
+        "epochs": args.epochs,
+        "lr": 1e-4,
+        "seed": 0,
+        "success_threshold": None,
+    }
     t0 = time.perf_counter()
     train_ppo(env_fn, models.actor, models.critic, cfg, progress=False)
     return frames / (time.perf_counter() - t0)
@@ -158,18 +239,28 @@ def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
         def __init__(self, base: gym.Env, encoder: nn.Module):
             super().__init__(base)
             self.encoder = encoder
-            self.observation_space = gym.spaces.Box(-np.inf, np.inf, (encoder.latent_dim,), np.float32)
+            self.observation_space = gym.spaces.Box(
+                -np.inf, np.inf, (encoder.latent_dim,), np.float32
+            )
 
         def observation(self, obs):
             x = torch.as_tensor(obs).permute(2, 0, 1).float().div_(255)[None]
             with torch.no_grad():
                 return self.encoder(x)[0].numpy()
 
-    encoder = frozen_encoder()
+    encoder = frozen_encoder(size=image_size(env))
     arch = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": nn.Tanh}
-    if where == "policy":
-        kwargs = {"features_extractor_class": FrozenEncoderExtractor,
-                  "features_extractor_kwargs": {"encoder": encoder}, **arch}
+    if where == "policy" and has_encoder(env):
+        kwargs = {
+            "features_extractor_class": FrozenEncoderExtractor,
+            "features_extractor_kwargs": {"encoder": encoder},
+            **arch,
+        }
+
+        def make():
+            return make_gym_env(env)
+    elif not has_encoder(env):
+        kwargs = arch
 
         def make():
             return make_gym_env(env)
@@ -178,11 +269,21 @@ def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
 
         def make():
             return EncodeObservation(make_gym_env(env), encoder)
+
     gym_env = DummyVecEnv([make] * num_envs)
     # SB3's n_steps is per env: the same 2048-frame batch whatever the env count.
-    model = PPO("MlpPolicy", gym_env, n_steps=args.n_steps // num_envs, batch_size=args.batch_size,
-                n_epochs=args.epochs, learning_rate=1e-4, seed=0, device="cpu", verbose=0,
-                policy_kwargs=kwargs)
+    model = PPO(
+        "MlpPolicy",
+        gym_env,
+        n_steps=args.n_steps // num_envs,
+        batch_size=args.batch_size,
+        n_epochs=args.epochs,
+        learning_rate=1e-4,
+        seed=0,
+        device="cpu",
+        verbose=0,
+        policy_kwargs=kwargs,
+    )
     t0 = time.perf_counter()
     model.learn(total_timesteps=frames)
     fps = frames / (time.perf_counter() - t0)
@@ -197,7 +298,8 @@ def _meta(args) -> dict:
     return {
         "argv": sys.argv[1:],
         **code_version(packages=("stable-baselines3",)),
-        "cpus": sorted(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads(),
+        "cpus": sorted(os.sched_getaffinity(0)),
+        "torch_threads": torch.get_num_threads(),
         "loadavg_at_end": os.getloadavg(),
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -205,17 +307,26 @@ def _meta(args) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--envs", nargs="+", default=["synthetic", "kuka"], choices=["synthetic", "kuka"])
+    parser.add_argument("--envs", nargs="+", default=["synthetic", "kuka"], choices=ENVS)
     parser.add_argument("--frames", type=int, default=4096, help="env steps per loop")
     parser.add_argument("--kuka-frames", type=int, default=None, help="override --frames on kuka")
     parser.add_argument("--n-steps", type=int, default=2048)
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--epochs", type=int, default=10)
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1],
-                        help="env copies per loop (SerialEnv / DummyVecEnv); one run per value")
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="env copies per loop (SerialEnv / DummyVecEnv); one run per value",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads for every loop")
-    parser.add_argument("--repeats", type=int, default=2,
-                        help="runs per loop, best kept (the machine is shared: best-of is the least noisy)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=2,
+        help="runs per loop, best kept (the machine is shared: best-of is the least noisy)",
+    )
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -230,6 +341,8 @@ def main() -> None:
                 "sb3-policy": lambda e=env, f=frames, k=n: run_sb3(e, f, args, "policy", k),
                 "sb3-env": lambda e=env, f=frames, k=n: run_sb3(e, f, args, "env", k),
             }
+            if not has_encoder(env):
+                del loops["sb3-policy"]  # no encoder: both SB3 forms are the same MlpPolicy loop
             runs: dict[str, list[float]] = {name: [] for name in loops}
             # Interleaved repeats, so a load spike from other processes hits every loop alike.
             for _ in range(args.repeats):
@@ -239,16 +352,20 @@ def main() -> None:
             for name, values in runs.items():
                 row[name] = max(values)
                 row[f"{name}_all"] = values
-            for ref in ("sb3-policy", "sb3-env"):
+            for ref in [r for r in ("sb3-policy", "sb3-env") if r in runs]:
                 name = ref.replace("-", "_")
                 row[f"ratio_vs_{name}"] = row["ours"] / row[ref]
                 # Per-round ratios pair loops that ran minutes apart under the same load.
                 per_round = [o / r for o, r in zip(runs["ours"], runs[ref], strict=True)]
                 row[f"ratio_vs_{name}_per_round"] = per_round
                 row[f"ratio_vs_{name}_median_round"] = statistics.median(per_round)
-            print(f"{tag:14s} ratio ours/sb3-policy {row['ratio_vs_sb3_policy']:.2f}x "
-                  f"(median round {row['ratio_vs_sb3_policy_median_round']:.2f}x), "
-                  f"ours/sb3-env {row['ratio_vs_sb3_env']:.2f}x", flush=True)
+            summary = ", ".join(
+                f"ours/{ref} {row[f'ratio_vs_{ref}']:.2f}x best-of, "
+                f"{row[f'ratio_vs_{ref}_median_round']:.2f}x median round"
+                for ref in ("sb3_policy", "sb3_env")
+                if f"ratio_vs_{ref}" in row
+            )
+            print(f"{tag:14s} {summary}", flush=True)
             results[tag] = row
     results["meta"] = _meta(args)
     print(json.dumps(results, indent=2))
