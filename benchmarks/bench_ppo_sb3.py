@@ -35,6 +35,7 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import sys
 import time
 
@@ -50,6 +51,7 @@ POINTMASS_IMAGE = 64
 LATENT = 10
 ENVS = ("synthetic", "kuka", "pointmass", "pointmass_pixels")
 POINTMASS_ID = "trl_staterep/PointMassPush-v0"
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def image_size(env: str) -> int:
@@ -217,6 +219,34 @@ def run_ours(env: str, frames: int, args, num_envs: int) -> float:
     return frames / (time.perf_counter() - t0)
 
 
+def run_ours_in(tree: str, env: str, frames: int, args, num_envs: int) -> float:
+    """``run_ours`` in a fresh Python process on the code in ``tree`` (a checkout of this
+    repository): the same loop before and after a change, timed in one benchmark's rounds."""
+    root = os.path.abspath(tree)
+    code = (
+        "import json, sys, types, torch\n"
+        f"torch.set_num_threads({args.threads})\n"
+        f"sys.path.insert(0, {os.path.join(root, 'benchmarks')!r})\n"
+        "import bench_ppo_sb3 as b\n"
+        f"a = types.SimpleNamespace(n_steps={args.n_steps}, batch_size={args.batch_size}, "
+        f"epochs={args.epochs})\n"
+        f"print('FPS', json.dumps(b.run_ours({env!r}, {frames}, a, {num_envs})))\n"
+    )
+    # The tree's package first, no other checkout of it (the rest, e.g. SB3, kept); run in
+    # the tree, since ``python -c`` puts the working directory first on sys.path.
+    rest = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    rest = [p for p in rest if not os.path.isdir(os.path.join(p, "trl_staterep"))]
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join([root, *rest])},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return float(next(line for line in out.splitlines() if line.startswith("FPS ")).split()[1])
+
+
 def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -327,6 +357,19 @@ def main() -> None:
         default=2,
         help="runs per loop, best kept (the machine is shared: best-of is the least noisy)",
     )
+    parser.add_argument(
+        "--loops",
+        nargs="+",
+        default=["ours", "sb3-policy", "sb3-env"],
+        choices=["ours", "ours-base", "sb3-policy", "sb3-env"],
+        help="loops to run each round (ours-base needs --baseline-tree)",
+    )
+    parser.add_argument(
+        "--baseline-tree",
+        default=None,
+        help="a checkout of this repository at the baseline commit: 'ours-base' runs our loop "
+        "on that code; then 'ours' and 'ours-base' each run in a fresh process (both cold)",
+    )
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -337,12 +380,20 @@ def main() -> None:
             tag = f"{env}/{n}env"
             row = {"frames": frames, "num_envs": n}
             loops = {
-                "ours": lambda e=env, f=frames, k=n: run_ours(e, f, args, k),
+                "ours": (
+                    (lambda e=env, f=frames, k=n: run_ours_in(ROOT, e, f, args, k))
+                    if args.baseline_tree
+                    else (lambda e=env, f=frames, k=n: run_ours(e, f, args, k))
+                ),
+                "ours-base": lambda e=env, f=frames, k=n: run_ours_in(
+                    args.baseline_tree, e, f, args, k
+                ),
                 "sb3-policy": lambda e=env, f=frames, k=n: run_sb3(e, f, args, "policy", k),
                 "sb3-env": lambda e=env, f=frames, k=n: run_sb3(e, f, args, "env", k),
             }
             if not has_encoder(env):
                 del loops["sb3-policy"]  # no encoder: both SB3 forms are the same MlpPolicy loop
+            loops = {k: v for k, v in loops.items() if k in args.loops}
             runs: dict[str, list[float]] = {name: [] for name in loops}
             # Interleaved repeats, so a load spike from other processes hits every loop alike.
             for _ in range(args.repeats):
@@ -352,7 +403,7 @@ def main() -> None:
             for name, values in runs.items():
                 row[name] = max(values)
                 row[f"{name}_all"] = values
-            for ref in [r for r in ("sb3-policy", "sb3-env") if r in runs]:
+            for ref in [r for r in ("ours-base", "sb3-policy", "sb3-env") if r in runs]:
                 name = ref.replace("-", "_")
                 row[f"ratio_vs_{name}"] = row["ours"] / row[ref]
                 # Per-round ratios pair loops that ran minutes apart under the same load.
@@ -362,7 +413,7 @@ def main() -> None:
             summary = ", ".join(
                 f"ours/{ref} {row[f'ratio_vs_{ref}']:.2f}x best-of, "
                 f"{row[f'ratio_vs_{ref}_median_round']:.2f}x median round"
-                for ref in ("sb3_policy", "sb3_env")
+                for ref in ("ours_base", "sb3_policy", "sb3_env")
                 if f"ratio_vs_{ref}" in row
             )
             print(f"{tag:14s} {summary}", flush=True)

@@ -60,11 +60,19 @@ class EpisodeStatsEnvFactory:
         return add_episode_stats(self.env_fn())
 
 
-def make_collector(env_fn: Callable, actor, cfg: PPOConfig, device: torch.device, frames: int):
+def make_collector(
+    env_fn: Callable,
+    actor,
+    cfg: PPOConfig,
+    device: torch.device,
+    frames: int,
+    **collector_kwargs: Any,
+):
     """The TorchRL collector of ``cfg.backend`` gathering ``frames`` frames with ``actor``.
 
     The collector is seeded by the caller (``collector.set_seed``); the direct backend also
     needs a ``collector.reset()`` after it (see :func:`~trl_staterep.rl.loop.train_ppo`).
+    ``collector_kwargs`` go to TorchRL's ``Collector`` as they are (benchmarks of its options).
     """
     from torchrl.collectors import Collector
 
@@ -76,6 +84,7 @@ def make_collector(env_fn: Callable, actor, cfg: PPOConfig, device: torch.device
         env_device="cpu",
         # Our policies are not recurrent: nothing to register, and no FutureWarning.
         auto_register_policy_transforms=False,
+        **collector_kwargs,
     )
     if cfg.backend == "direct":
         return Collector(env_fn, actor, **kwargs)
