@@ -64,11 +64,14 @@ def same(a, b) -> bool:
     return all(torch.equal(a.get(k), b.get(k)) for k in common), sorted(map(str, ka ^ kb))
 
 
+# ``base`` is the collector before issue 16 (the ProbabilisticActor itself); each other
+# variant adds one lever to it.
 VARIANTS = {
-    "base": {},
-    "trust_policy": {"trust_policy": True},
-    "no_traj_ids": {"track_traj_ids": False},
-    "compile_policy": {"compile_policy": True},
+    "base": {"fast_policy": False},
+    "fast_policy": {"fast_policy": True},
+    "trust_policy": {"fast_policy": False, "trust_policy": True},
+    "no_traj_ids": {"fast_policy": False, "track_traj_ids": False},
+    "compile_policy": {"fast_policy": False, "compile_policy": True},
 }
 
 
