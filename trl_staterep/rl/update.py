@@ -380,6 +380,9 @@ class PPOUpdate:
             param_groups(self.loss, aux_loss, encoder, cfg, self.trunk),
             eps=cfg.adam_eps,
             weight_decay=cfg.weight_decay,
+            # On CPU torch picks the per-tensor loop; the multi-tensor kernels give the same
+            # values bit for bit (benchmarks/bit_identity.py) in fewer Python-level ops.
+            foreach=True,
         )
 
     def step(self, batch: TensorDictBase, where: Mapping[str, Any] | None = None) -> UpdateOutput:

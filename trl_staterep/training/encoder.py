@@ -101,6 +101,11 @@ def make_optimizer(
     params = [p for p in params if p.requires_grad]
     if not params:
         raise ValueError("make_optimizer: no trainable parameters.")
+    if name in ("adam", "adamw"):
+        # torch runs Adam's per-tensor loop on CPU unless asked; the multi-tensor kernels give
+        # the same values bit for bit (benchmarks/bit_identity.py), in fewer Python-level ops
+        # (1.1x a whole step of the 8-D MLP VAE, benchmarks/bench_train_step.py).
+        kwargs.setdefault("foreach", True)
     return _OPTIMIZERS[name](params, lr=float(lr), **kwargs)
 
 
