@@ -7,14 +7,20 @@ optimiser settings, run one after the other in one process, interleaved ``--repe
 
 - ``bare``: a hand-written step: trunk -> Gaussian head -> reparameterised sample -> decoder
   -> BCE(sum) (images) or fixed-variance Gaussian NLL(sum) (vectors) + KL(sum), batch mean,
-  ``zero_grad`` / ``backward`` / ``Adam.step``;
+  ``zero_grad`` / ``backward`` / ``Adam.step`` with ``torch.optim.Adam(params, lr)`` as it
+  comes (on CPU: torch's per-tensor loop);
+- ``bare_foreach``: the same with ``Adam(..., foreach=True)`` (the multi-tensor kernels: the
+  same numbers, what the framework's ``make_optimizer`` builds);
 - ``train_step``: :func:`trl_staterep.training.train_step` on ``VAELoss`` (the loss's input
-  checks, the NaN check, summing the ``loss_*`` terms);
+  checks, the NaN check, summing the ``loss_*`` terms), with the optimiser ``train_encoder``
+  builds by default (:func:`~trl_staterep.training.make_optimizer`, Adam; ``--bare-optimizer``:
+  the bare loop's ``torch.optim.Adam`` instead);
 - ``train_encoder``: the whole loop of :func:`trl_staterep.training.train_encoder` (also the
   loss schedule step, running means of every term, csv logging every ``--log-every`` steps),
   timed from its first batch to its last, so the end-of-run checkpoint is not counted.
 
-Prints samples/s of each and the ratios framework / bare (target >= 0.9).
+Prints samples/s of each and the ratios framework / bare and framework / bare_foreach
+(issue 16's target: >= 0.95 against ``bare`` on the 8-D MLP VAE).
 
 Run: ``python benchmarks/bench_train_step.py [--image-size 64 --batch-size 64 --steps 20]``
 and ``python benchmarks/bench_train_step.py --family mlp --steps 2000``
@@ -25,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import tempfile
 import time
 
@@ -36,6 +43,7 @@ from trl_staterep.loggers import RunLogger
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.objectives import VAELoss
 from trl_staterep.training import train_encoder, train_step
+from trl_staterep.training.encoder import make_optimizer
 
 
 def main() -> None:
@@ -52,6 +60,11 @@ def main() -> None:
     parser.add_argument("--log-every", type=int, default=10)
     parser.add_argument(
         "--no-validate-inputs", action="store_true", help="VAELoss(validate_inputs=False)"
+    )
+    parser.add_argument(
+        "--bare-optimizer",
+        action="store_true",
+        help="the framework loops use the bare loop's torch.optim.Adam, not make_optimizer's",
     )
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--json", help="also write the figures to this file")
@@ -75,13 +88,18 @@ def main() -> None:
     params = list(enc.parameters()) + list(dec.parameters())
     loss = VAELoss(enc, dec, beta=1.0, validate_inputs=not args.no_validate_inputs)
     opt_bare = torch.optim.Adam(params, lr=1e-4)
-    opt_fw = torch.optim.Adam(params, lr=1e-4)
+    opt_bare_foreach = torch.optim.Adam(params, lr=1e-4, foreach=True)
+    opt_fw = (
+        torch.optim.Adam(params, lr=1e-4)
+        if args.bare_optimizer
+        else make_optimizer({"name": "adam", "lr": 1e-4}, params)
+    )
 
     def sync() -> None:
         if dev.type == "cuda":
             torch.cuda.synchronize()
 
-    def bare_step() -> None:
+    def bare_step(opt: torch.optim.Optimizer) -> None:
         h = enc.trunk(x)
         loc, scale = enc.head(h)
         z = loc + scale * torch.randn_like(loc)
@@ -93,15 +111,15 @@ def main() -> None:
         var = scale**2
         kl = 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
         total = rec.mean() + kl.mean()
-        opt_bare.zero_grad(set_to_none=True)
+        opt.zero_grad(set_to_none=True)
         total.backward()
-        opt_bare.step()
+        opt.step()
 
-    def run_bare() -> float:
+    def run_bare(opt: torch.optim.Optimizer = opt_bare) -> float:
         sync()
         t = time.perf_counter()
         for _ in range(args.steps):
-            bare_step()
+            bare_step(opt)
         sync()
         return time.perf_counter() - t
 
@@ -140,14 +158,25 @@ def main() -> None:
             )
         return stamps["end"] - stamps["start"]
 
-    runs = {"bare": run_bare, "train_step": run_train_step, "train_encoder": run_train_encoder}
+    runs = {
+        "bare": run_bare,
+        "bare_foreach": lambda: run_bare(opt_bare_foreach),
+        "train_step": run_train_step,
+        "train_encoder": run_train_encoder,
+    }
     for fn in runs.values():  # warm-up (allocator, first-call costs)
         fn()
-    best = {k: float("inf") for k in runs}
+    times: dict[str, list[float]] = {k: [] for k in runs}
     for _ in range(args.repeats):
         for name, fn in runs.items():
-            best[name] = min(best[name], fn())
-    ips = {k: args.steps * args.batch_size / v for k, v in best.items()}
+            times[name].append(fn())
+    ips = {k: args.steps * args.batch_size / min(v) for k, v in times.items()}
+    # Per round: loops of one round ran seconds apart, under the same load.
+    per_round = {
+        f"{fw}/{ref}": [r / f for f, r in zip(times[fw], times[ref], strict=True)]
+        for fw in ("train_step", "train_encoder")
+        for ref in ("bare", "bare_foreach")
+    }
     result = {
         "family": args.family,
         "device": str(dev),
@@ -156,7 +185,11 @@ def main() -> None:
         "batch_size": args.batch_size,
         "steps": args.steps,
         "validate_inputs": not args.no_validate_inputs,
+        "framework_optimizer": "torch.optim.Adam" if args.bare_optimizer else "make_optimizer",
         "samples_per_s": ips,
+        "seconds_per_round": times,
+        "ratio_per_round": per_round,
+        "ratio_median_round": {k: statistics.median(v) for k, v in per_round.items()},
         "ratio_train_step": ips["train_step"] / ips["bare"],
         "ratio_train_encoder": ips["train_encoder"] / ips["bare"],
     }
@@ -165,9 +198,14 @@ def main() -> None:
         f"{what}, batch {args.batch_size}, {args.threads} thread(s), {dev}, "
         f"validate_inputs={not args.no_validate_inputs}\n"
         f"  bare PyTorch loop : {ips['bare']:10.1f} samples/s\n"
+        f"  bare, foreach Adam: {ips['bare_foreach']:10.1f} samples/s\n"
         f"  train_step        : {ips['train_step']:10.1f} samples/s  ratio {result['ratio_train_step']:.3f}\n"
         f"  train_encoder     : {ips['train_encoder']:10.1f} samples/s  ratio {result['ratio_train_encoder']:.3f}"
     )
+    for k, v in result["ratio_median_round"].items():
+        print(
+            f"  median round {k:26s} {v:.3f}  (rounds {', '.join(f'{r:.3f}' for r in per_round[k])})"
+        )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=2)
