@@ -183,8 +183,7 @@ def collection_policy(actor):
         and list(getattr(prob, "dist_keys", ())) == ["loc", "scale"]
         and not getattr(prob, "safe", False)
         and len(prob.dist_sample_keys) == 1
-        and list(actor.out_keys)
-        == [*params.out_keys, prob.dist_sample_keys[0], prob.log_prob_key]
+        and list(actor.out_keys) == [*params.out_keys, prob.dist_sample_keys[0], prob.log_prob_key]
         and not actor._forward_hooks
         and not prob._forward_hooks
         and not params._forward_hooks
