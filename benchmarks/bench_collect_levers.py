@@ -57,11 +57,12 @@ def collect(env: str, num_envs: int, frames: int, fpb: int, collector_kwargs: di
     return fps, first
 
 
-def same(a, b) -> bool:
+def same(a, b) -> tuple[bool, list[str], list[str]]:
+    """(every common tensor equal, keys on one side only, common keys whose values differ)."""
     ka = set(a.keys(True, True))
     kb = set(b.keys(True, True))
-    common = ka & kb
-    return all(torch.equal(a.get(k), b.get(k)) for k in common), sorted(map(str, ka ^ kb))
+    differ = sorted(str(k) for k in ka & kb if not torch.equal(a.get(k), b.get(k)))
+    return not differ, sorted(map(str, ka ^ kb)), differ
 
 
 # ``base`` is the collector before issue 16 (the ProbabilisticActor itself); each other
@@ -99,17 +100,18 @@ def main() -> None:
     out = {}
     for v in args.variants:
         ratios = [a / b for a, b in zip(fps[v], fps["base"], strict=True)]
-        ident, diff_keys = same(firsts[v], firsts["base"])
+        ident, diff_keys, differ = same(firsts[v], firsts["base"])
         out[v] = {
             "fps": fps[v],
             "ratio_per_round": ratios,
             "ratio_median": statistics.median(ratios),
             "identical": ident,
             "keys_differing": diff_keys,
+            "values_differing": differ,
         }
         print(
             f"{v:16s} median ratio {out[v]['ratio_median']:.3f}x  identical={ident} "
-            f"keys only on one side: {diff_keys}"
+            f"keys only on one side: {diff_keys}; values differ: {differ}"
         )
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "variants": out}, indent=2))
