@@ -65,8 +65,8 @@ def same(a, b) -> tuple[bool, list[str], list[str]]:
     return not differ, sorted(map(str, ka ^ kb)), differ
 
 
-# ``base`` is the collector before issue 16 (the ProbabilisticActor itself); each other
-# variant adds one lever to it.
+# ``base`` is the default collector (the ProbabilisticActor itself); each other variant
+# adds one lever to it.
 VARIANTS = {
     "base": {"fast_policy": False},
     "fast_policy": {"fast_policy": True},

@@ -198,16 +198,19 @@ def make_collector(
     device: torch.device,
     frames: int,
     *,
-    fast_policy: bool = True,
+    fast_policy: bool = False,
     **collector_kwargs: Any,
 ):
     """The TorchRL collector of ``cfg.backend`` gathering ``frames`` frames with ``actor``.
 
     The collector is seeded by the caller (``collector.set_seed``); the direct backend also
     needs a ``collector.reset()`` after it (see :func:`~trl_staterep.rl.loop.train_ppo`).
-    With ``fast_policy`` the direct backend collects with :func:`collection_policy` (same
-    samples, bit for bit, fewer TensorDict operations); ``collector_kwargs`` go to TorchRL's
-    ``Collector`` as they are (benchmarks of its options).
+    ``fast_policy=True`` (opt-in, experimental) has the direct backend collect with
+    :func:`collection_policy`. With one env it gave the same batches bit for bit
+    (``benchmarks/bit_identity.py``) and 1.07x collection frames/s under load. With a 4-env
+    ``SerialEnv``, though, ``benchmarks/bench_collect_levers.py`` found different batches and
+    5-10x slower collection, still unexplained, so it is off by default.
+    ``collector_kwargs`` go to TorchRL's ``Collector`` as they are (benchmarks of its options).
     """
     from torchrl.collectors import Collector
 
