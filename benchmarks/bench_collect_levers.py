@@ -68,11 +68,10 @@ def same(a, b) -> tuple[bool, list[str], list[str]]:
 # ``base`` is the default collector (the ProbabilisticActor itself); each other variant
 # adds one lever to it.
 VARIANTS = {
-    "base": {"fast_policy": False},
-    "fast_policy": {"fast_policy": True},
-    "trust_policy": {"fast_policy": False, "trust_policy": True},
-    "no_traj_ids": {"fast_policy": False, "track_traj_ids": False},
-    "compile_policy": {"fast_policy": False, "compile_policy": True},
+    "base": {},
+    "trust_policy": {"trust_policy": True},
+    "no_traj_ids": {"track_traj_ids": False},
+    "compile_policy": {"compile_policy": True},
 }
 
 

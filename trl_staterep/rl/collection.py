@@ -5,21 +5,17 @@ the episode statistics of a collected batch.
 from __future__ import annotations
 
 import importlib.util
-import warnings
 from collections.abc import Callable
 from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
 from trl_staterep.rl.config import PPOConfig
 
 __all__ = [
-    "CollectionPolicy",
     "EpisodeStatsEnvFactory",
     "add_episode_stats",
-    "collection_policy",
     "episode_metrics",
     "make_collector",
 ]
@@ -69,147 +65,18 @@ class EpisodeStatsEnvFactory:
         return add_episode_stats(self.env_fn())
 
 
-class CollectionPolicy(TensorDictModuleBase):
-    """What the collector runs for a ``TanhNormal`` ``ProbabilisticActor``: the same modules
-    and the same distribution calls, without the TensorDict machinery around them.
-
-    Under exploration ``RANDOM`` (what collectors use) the actor's forward is: its parameter
-    module writes ``loc`` and ``scale``, a ``TanhNormal(loc, scale, **distribution_kwargs)``
-    is built and ``rsample_and_log_prob()`` draws the action and its log-probability. This
-    policy makes exactly those calls, in that order, on the same parameters (it holds the
-    actor, so optimiser steps and ``update_policy_weights_`` reach it), and writes the same
-    four entries; it skips TensorDict's dispatch, ``get_dist_params`` / ``get_dist`` and key
-    bookkeeping, about a third of a batch-1 actor call (``benchmarks/bench_collect_levers.py``).
-    Any other interaction type goes to the actor itself.
-
-    The first call checks the claim: it runs the actor and this path from the same RNG state
-    on the same input and compares every output bit for bit; on any difference it warns and
-    hands every later call to the actor. Build it with :func:`collection_policy`, which
-    returns the actor unchanged when its structure is not the one above.
-
-    Args:
-        actor: a ``ProbabilisticActor`` as :func:`~trl_staterep.rl.models.make_ppo_models`
-            builds it (see :func:`collection_policy` for the checks).
-
-    Example:
-        >>> from trl_staterep.envs import make_env
-        >>> from trl_staterep.rl.models import make_ppo_models
-        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
-        >>> env = make_env("PointMassPush", pixels=False)
-        >>> actor = make_ppo_models(env, "latent", latent_key="observation").actor
-        >>> policy = collection_policy(actor)
-        >>> with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        ...     td = policy(env.reset())
-        >>> type(policy).__name__, td["action"].shape, policy.checked
-        ('CollectionPolicy', torch.Size([2]), True)
-    """
-
-    def __init__(self, actor):
-        super().__init__()
-        params, prob = actor.module[0], actor.module[-1]
-        self.actor = actor
-        self.in_keys = list(actor.in_keys)
-        self.out_keys = list(actor.out_keys)
-        self._net = params.module
-        self._param_keys = list(params.out_keys)
-        self._dist_class = prob.distribution_class
-        self._dist_kwargs = dict(prob.distribution_kwargs)
-        self._sample_key = prob.dist_sample_keys[0]
-        self._log_prob_key = prob.log_prob_key
-        self._default_interaction = prob.default_interaction_type
-        self.checked = False
-        self.fallback = False
-
-    def _fast(self, tensordict: TensorDictBase) -> TensorDictBase:
-        loc, scale = self._net(*(tensordict.get(k) for k in self.in_keys))
-        dist = self._dist_class(loc=loc, scale=scale, **self._dist_kwargs)
-        sample, log_prob = dist.rsample_and_log_prob(torch.Size())
-        tensordict.set(self._param_keys[0], loc)
-        tensordict.set(self._param_keys[1], scale)
-        tensordict.set(self._sample_key, sample)
-        tensordict.set(self._log_prob_key, log_prob)
-        return tensordict
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        from tensordict.nn import InteractionType, interaction_type
-
-        mode = interaction_type() or self._default_interaction
-        if self.fallback or mode is not InteractionType.RANDOM:
-            return self.actor(tensordict)
-        if self.checked:
-            return self._fast(tensordict)
-        rng = torch.get_rng_state()
-        mine = self._fast(tensordict.copy())
-        torch.set_rng_state(rng)
-        theirs = self.actor(tensordict)
-        self.checked = True
-        keys = set(self.out_keys)
-        if not all(
-            torch.equal(mine.get(k), theirs.get(k)) and mine.get(k).dtype == theirs.get(k).dtype
-            for k in keys
-        ):
-            warnings.warn(
-                "CollectionPolicy: the fast path's outputs differ from the actor's; "
-                "collecting with the actor itself",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            self.fallback = True
-        return theirs
-
-
-def collection_policy(actor):
-    """:class:`CollectionPolicy` for a ``TanhNormal`` ``ProbabilisticActor`` of the form
-    ``ProbabilisticActor(TensorDictModule(net, in_keys, ["loc", "scale"]), ...)`` (one
-    action key, ``return_log_prob=True``, no sample count, generator or safe projection),
-    else ``actor`` itself. Example: see :class:`CollectionPolicy`.
-    """
-    from tensordict.nn import TensorDictModule
-    from torchrl.modules import ProbabilisticActor, TanhNormal
-
-    if type(actor) is not ProbabilisticActor or len(actor.module) != 2:
-        return actor
-    params, prob = actor.module[0], actor.module[1]
-    fits = (
-        type(params) is TensorDictModule
-        and list(params.out_keys) == list(prob.in_keys) == ["loc", "scale"]
-        and list(params.in_keys) == list(actor.in_keys)
-        and prob.distribution_class is TanhNormal
-        and getattr(prob, "return_log_prob", False)
-        and getattr(prob, "num_samples", None) is None
-        and getattr(prob, "_generator", None) is None
-        and getattr(prob, "_generator_key", None) is None
-        and not getattr(prob, "cache_dist", False)
-        and list(getattr(prob, "dist_keys", ())) == ["loc", "scale"]
-        and not getattr(prob, "safe", False)
-        and len(prob.dist_sample_keys) == 1
-        and list(actor.out_keys) == [*params.out_keys, prob.dist_sample_keys[0], prob.log_prob_key]
-        and not actor._forward_hooks
-        and not prob._forward_hooks
-        and not params._forward_hooks
-    )
-    return CollectionPolicy(actor) if fits else actor
-
-
 def make_collector(
     env_fn: Callable,
     actor,
     cfg: PPOConfig,
     device: torch.device,
     frames: int,
-    *,
-    fast_policy: bool = False,
     **collector_kwargs: Any,
 ):
     """The TorchRL collector of ``cfg.backend`` gathering ``frames`` frames with ``actor``.
 
     The collector is seeded by the caller (``collector.set_seed``); the direct backend also
     needs a ``collector.reset()`` after it (see :func:`~trl_staterep.rl.loop.train_ppo`).
-    ``fast_policy=True`` (opt-in, experimental) has the direct backend collect with
-    :func:`collection_policy`. With one env it gave the same batches bit for bit
-    (``benchmarks/bit_identity.py``) and 1.07x collection frames/s under load. With a 4-env
-    ``SerialEnv``, though, ``benchmarks/bench_collect_levers.py`` found different batches and
-    5-10x slower collection, still unexplained, so it is off by default.
     ``collector_kwargs`` go to TorchRL's ``Collector`` as they are (benchmarks of its options).
     """
     from torchrl.collectors import Collector
@@ -225,7 +92,7 @@ def make_collector(
         **collector_kwargs,
     )
     if cfg.backend == "direct":
-        return Collector(env_fn, collection_policy(actor) if fast_policy else actor, **kwargs)
+        return Collector(env_fn, actor, **kwargs)
     if cfg.backend == "ray":
         if importlib.util.find_spec("ray") is None:
             raise ImportError(
