@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The runs behind results/ppo_vae.md. Usage: results/ppo_vae_runs.sh A|B|RUN_NAME...  (two queues,
-# one core each: taskset -c 0 nice -n 5 results/ppo_vae_runs.sh A & taskset -c 1 ... B &; or
-# named runs, e.g. results/ppo_vae_runs.sh finetune-s1 mlp-s0; a run named none-sN, mlp-sN,
+# The runs behind results/ppo_vae.md. Usage: tools/studies/ppo_vae/runs.sh A|B|RUN_NAME...  (two queues,
+# one core each: taskset -c 0 nice -n 5 tools/studies/ppo_vae/runs.sh A & taskset -c 1 ... B &; or
+# named runs, e.g. tools/studies/ppo_vae/runs.sh finetune-s1 mlp-s0; a run named none-sN, mlp-sN,
 # frozen-sN or finetune-sN is that mode with seed N).
 # Every run: write-up 001 PPO defaults (100k frames, 2048/batch, 10 epochs, minibatch 1024,
 # lr 1e-4), 100 deterministic evaluation episodes per object split, one torch thread.

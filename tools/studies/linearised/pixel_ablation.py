@@ -6,7 +6,7 @@ Adam loop and prints the held-out progress Spearman every `every` steps. Run fro
 after `python recipes/linearised.py "stages=[data]"` (the datasets under datasets/linearised;
 add `data.image_size=64` for `size=64`):
 
-    python results/linearised/pixel_ablation.py NAME norm=batch steps=2000
+    python tools/studies/linearised/pixel_ablation.py NAME norm=batch steps=2000
     keys: size width lik(bernoulli|gaussian) fg(foreground weight) steps batch lr every latent
           ends(0|1: also reconstruct the endpoints) norm(none|batch) content(SSIM weight)
           ew(endpoint window; 200 = any two frames) key(pixels|observation)
