@@ -46,13 +46,19 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # package -> the test files that exercise it (add a module's tests here when it lands).
 PACKAGES: dict[str, list[str]] = {
-    "objectives": ["tests/test_objectives.py", "tests/test_objectives_known_answers.py"],
+    "objectives": [
+        "tests/test_objectives.py",
+        "tests/test_objectives_known_answers.py",
+        "tests/test_encoder_screen.py",  # VAELoss free bits and weighted reconstruction
+        "tests/test_lsr_contrastive.py",  # ContrastiveLoss(batch_negatives=)
+    ],
     "eval": [
         "tests/test_eval_metrics.py",
         "tests/test_roadmap.py",  # eval/roadmap.py: the roadmap's metrics
         "tests/test_linearised_eval.py",  # eval/linearised.py: the linearised study's metrics
         "tests/test_linearised_eval_known_answers.py",
         "tests/test_roadmap_known_answers.py",
+        "tests/test_encoder_screen.py",  # eval/representation.py: grasp_targets, episode splits
     ],
     "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
     "planning": [
