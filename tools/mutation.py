@@ -85,9 +85,13 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     shutil.copytree(ROOT / "trl_staterep", work / "trl_staterep", ignore=ignore)
     shutil.copytree(ROOT / "tests", work / "tests", ignore=ignore)
+    # Some covering tests load a recipe script (tests/helpers.load_script), so mutmut copies
+    # recipes/ (and its configs) into its mutants folder too.
+    shutil.copytree(ROOT / "recipes", work / "recipes", ignore=ignore)
     config = {
         **base,
         "source_paths": ["trl_staterep"],
+        "also_copy": ["recipes"],
         "only_mutate": [f"trl_staterep/{package}/*"],
         "pytest_add_cli_args_test_selection": PACKAGES[package],
     }
