@@ -88,10 +88,14 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     # Some covering tests load a recipe script (tests/helpers.load_script), so mutmut copies
     # recipes/ (and its configs) into its mutants folder too.
     shutil.copytree(ROOT / "recipes", work / "recipes", ignore=ignore)
+    # ... and the encoder screen's candidates file, which its config test reads.
+    candidates = Path("results") / "ppo_vae_encoders_candidates.yaml"
+    (work / candidates).parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(ROOT / candidates, work / candidates)
     config = {
         **base,
         "source_paths": ["trl_staterep"],
-        "also_copy": ["recipes"],
+        "also_copy": ["recipes", str(candidates)],
         "only_mutate": [f"trl_staterep/{package}/*"],
         "pytest_add_cli_args_test_selection": PACKAGES[package],
     }
