@@ -820,3 +820,89 @@ def test_draw_keeps_its_styling_noise_small_edges_thin():
     [edges] = [c for c in ax.collections if isinstance(c, LineCollection)]
     assert noise.get_sizes().tolist() == [8] and nodes.get_sizes().tolist() == [18]
     np.testing.assert_allclose(edges.get_linewidths(), [0.6])
+
+
+# --------------------------------------------------------------- full planning run (session 8)
+def test_an_unfitted_roadmap_holds_none_and_tensors_that_need_grad_are_read():
+    """``__init__`` leaves every fitted attribute None; a grad-tracking tensor is detached."""
+    lsr = LatentSpaceRoadmap()
+    fitted = ("encodings", "labels", "centers", "pairs", "actions", "graph", "_center_sq")
+    for name in (*fitted, "_adjacency"):
+        assert getattr(lsr, name) is None, name
+    # np.asarray on a tensor that requires grad raises RuntimeError: only the detach path reads it.
+    z = torch.tensor(_blobs([(0, 0), (5, 0)], n=6), requires_grad=True)
+    built = LatentSpaceRoadmap.build(z, [(0, 6)])
+    np.testing.assert_array_equal(built.encodings, z.detach().numpy())
+    assert built.n_nodes == 2 and built.nearest_nodes(z[:1]).tolist() == [built.labels[0]]
+
+
+def test_inputs_numpy_cannot_read_are_refused_by_name():
+    z = _blobs([(0, 0), (5, 0)], n=6)
+    ragged = [[0, 1], [2]]  # np.asarray raises ValueError on ragged nested lists
+    lsr = LatentSpaceRoadmap.build(z, [(0, 6)])
+    cases = [
+        ("pairs", lambda: LatentSpaceRoadmap.build(z, ragged)),
+        ("actions", lambda: LatentSpaceRoadmap.build(z, [(0, 6), (1, 7)], ragged)),
+        ("z1", lambda: LatentSpaceRoadmap.from_pair_encodings(ragged, z[:2], [1, 1])),
+        ("action", lambda: LatentSpaceRoadmap.from_pair_encodings(z[:2], z[:2], ragged)),
+        ("z", lambda: lsr.nearest_nodes([[0.0, 0.0], [1.0]])),
+    ]
+    for name, call in cases:
+        with pytest.raises(ValueError) as err:
+            call()
+        assert _msg(err).startswith(f"{OWNER}{name} must be a numeric array ("), name
+
+
+def test_non_finite_encodings_message_names_the_first_five_rows():
+    z = np.zeros((9, 2))
+    z[[1, 2, 3, 5, 7, 8], 0] = np.nan  # six bad rows: the message shows the first five
+    with pytest.raises(ValueError) as err:
+        LatentSpaceRoadmap.build(z, [(0, 4)])
+    want = "encodings contains NaN or inf in 6 row(s), first rows [1, 2, 3, 5, 7]"
+    assert _msg(err) == OWNER + want
+
+
+def test_a_one_member_cluster_sits_on_its_member_in_centers_and_drawing():
+    """Labels set by hand (as load() reads them) may make a one-member node: its centre is it."""
+    lsr = _assembled(np.array([[0.0], [1.0], [7.0]]), np.array([0, 0, 1]))
+    np.testing.assert_allclose(lsr.centers, [[0.5], [7.0]])  # means by hand
+    nodes = lsr.draw().axes[0].collections[1]  # no noise: members, then nodes
+    mean = 8.0 / 3.0  # a 1-D latent is drawn centred, on a zero second axis
+    np.testing.assert_allclose(nodes.get_offsets(), [[0.5 - mean, 0.0], [7.0 - mean, 0.0]])
+
+
+def test_nearest_nodes_are_integer_ids_that_index_the_centres():
+    lsr = LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0)], n=6), [(0, 6)])
+    ids = lsr.nearest_nodes([[0.1, 0.0], [4.9, 0.0]])
+    assert ids.dtype == np.int64
+    np.testing.assert_allclose(lsr.centers[ids], lsr.centers[[lsr.labels[0], lsr.labels[6]]])
+
+
+def test_projections_get_the_seed_and_the_capped_perplexity(monkeypatch):
+    """The seed reaches PCA and t-SNE (and draw passes its own on); perplexity is capped at 30."""
+    import sklearn.decomposition
+    import sklearn.manifold
+
+    made = []
+
+    def spy(real):
+        def make(*args, **kwargs):
+            made.append(real(*args, **kwargs))
+            return made[-1]
+
+        return make
+
+    monkeypatch.setattr(sklearn.decomposition, "PCA", spy(sklearn.decomposition.PCA))
+    monkeypatch.setattr(sklearn.manifold, "TSNE", spy(sklearn.manifold.TSNE))
+    z = np.random.default_rng(0).normal(size=(100, 3))
+    lsr = _assembled(z, np.zeros(100, np.int64))
+    lsr.project_2d("pca", seed=7)
+    lsr.project_2d("tsne", seed=7)
+    lsr.draw(seed=5)
+    lsr.draw()
+    pca, tsne, drawn, default = (m.get_params() for m in made)
+    assert (pca["n_components"], pca["random_state"]) == (2, 7)
+    # (100 - 1) / 3 = 33 points of perplexity, capped at 30.
+    got = (tsne["n_components"], tsne["perplexity"], tsne["random_state"], tsne["init"])
+    assert got == (2, 30.0, 7, "pca")
+    assert (drawn["random_state"], default["random_state"]) == (5, 0)
