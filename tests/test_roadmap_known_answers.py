@@ -906,3 +906,12 @@ def test_projections_get_the_seed_and_the_capped_perplexity(monkeypatch):
     got = (tsne["n_components"], tsne["perplexity"], tsne["random_state"], tsne["init"])
     assert got == (2, 30.0, 7, "pca")
     assert (drawn["random_state"], default["random_state"]) == (5, 0)
+
+
+def test_fitting_raises_no_warning():
+    """``copy=True`` is passed on purpose: without it scikit-learn 1.9's HDBSCAN warns (FutureWarning,
+    its default changes in 1.10) on every fit."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lsr = LatentSpaceRoadmap.build(_blobs([(0, 0), (5, 0)], n=6), [(0, 6)])
+    assert lsr.n_nodes == 2
