@@ -95,7 +95,7 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     config = {
         **base,
         "source_paths": ["trl_staterep"],
-        "also_copy": ["recipes", str(candidates)],
+        "also_copy": ["recipes", "results"],  # results/: only the candidates file (above)
         "only_mutate": [f"trl_staterep/{package}/*"],
         "pytest_add_cli_args_test_selection": PACKAGES[package],
     }
