@@ -317,3 +317,64 @@ def test_screen_encoder_configs_compose_with_the_screen_checkpoint(group, mode):
     cands = yaml.safe_load((root / "results" / "ppo_vae_encoders_candidates.yaml").read_text())
     spec = cands["candidates"][name]
     assert spec["encoder"]["latent_dim"] == 10 and spec["loss"]["beta"] == 0.1
+
+
+# --- known answers for the session-8 mutation survivors of grasp_targets / linear_probe_r2 ---
+
+
+def test_grasp_targets_boundaries_radius_strict_and_the_tray_floor_inclusive():
+    from trl_staterep.eval.representation import KUKA_TRAY_FLOOR, grasp_targets
+
+    ee = np.array([[0.0, 0.0, 0.2]])
+    at_radius = np.array([[[3.0, 4.0, 0.0]]])  # xy distance exactly 5
+    out = grasp_targets(ee, at_radius, radius=5)
+    assert out["nearest_object_distance"].tolist() == [5.0]
+    assert out["object_under_gripper"].tolist() == [0.0]  # "under" is strictly inside
+    on_floor = np.array([[[3.0, 4.0, 0.0], [1.0, 0.0, KUKA_TRAY_FLOOR]]])
+    out = grasp_targets(ee, on_floor, radius=5)  # an object on the floor height is in the tray
+    assert out["nearest_object_xy"].tolist() == [[1.0, 0.0]]
+    assert out["object_under_gripper"].tolist() == [1.0]
+
+
+def test_grasp_targets_bad_inputs_name_the_argument():
+    from trl_staterep.eval.representation import grasp_targets
+
+    ee, obj = np.zeros((1, 3)), np.zeros((1, 2, 3))
+    with pytest.raises(TypeError, match="ee_position"):
+        grasp_targets("x", obj)
+    with pytest.raises(TypeError, match="object_positions"):
+        grasp_targets(ee, "x")
+    for shape in [(1, 2, 2), (1, 0, 3)]:
+        with pytest.raises(ValueError, match="object_positions must be"):
+            grasp_targets(ee, np.zeros(shape))
+    with pytest.raises(ValueError, match="radius"):
+        grasp_targets(ee, obj, radius=True)
+
+
+def test_linear_probe_groups_split_counts_and_seeding():
+    from trl_staterep.eval.representation import linear_probe_r2
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(40, 3))
+    s = z @ rng.normal(size=(3, 2)) + 0.1 * rng.normal(size=(40, 2))
+    groups = np.repeat(np.arange(4), 10)  # 4 equal groups of 10
+    # half the samples: the second group completes them (2 groups, 20 frames)
+    assert linear_probe_r2(z, s, train_fraction=0.5, groups=groups)["n_train"] == 20
+    # 95 %: all four would be needed, but one group is always kept for the test split
+    out = linear_probe_r2(z, s, train_fraction=0.95, groups=groups)
+    assert (out["n_train"], out["n_test"]) == (30, 10)
+    # a column of labels is the same labels
+    col = linear_probe_r2(z, s, train_fraction=0.5, groups=groups[:, None])
+    np.testing.assert_array_equal(
+        col["r2_per_dim"], linear_probe_r2(z, s, 0.5, groups=groups)["r2_per_dim"]
+    )
+    # the split depends on `seed` only, not on torch's global RNG
+    uneven = np.repeat(np.arange(8), np.arange(1, 9))[:36]
+    zz, ss = z[:36], s[:36]
+    results = []
+    for global_seed in (1, 2, 3):
+        torch.manual_seed(global_seed)
+        results.append(linear_probe_r2(zz, ss, train_fraction=0.5, seed=7, groups=uneven))
+    for r in results[1:]:
+        assert r["n_train"] == results[0]["n_train"]
+        np.testing.assert_array_equal(r["r2_per_dim"], results[0]["r2_per_dim"])
