@@ -112,6 +112,16 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     return work
 
 
+def _report_mutant(state: str, name: str, show: bool, mutmut: list[str], work: Path, env) -> None:
+    """Print a mutant that was not killed, with its diff when ``show``."""
+    print(f"   {state}: {name}")
+    if show:
+        diff = subprocess.run(
+            [*mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True
+        ).stdout
+        print("      " + diff.replace("\n", "\n      "))
+
+
 def _mutant_names(work: Path) -> list[str]:
     """Every generated mutant's name, from mutmut's per-file ``.meta`` records."""
     names: list[str] = []
@@ -178,12 +188,7 @@ def run(
     score = 100.0 * killed / tested if tested else float("nan")
     print(f"\n== {package}: {killed}/{tested} killed ({score:.1f} %), counts {stats}")
     for name in survivors:
-        print(f"   survived: {name}")
-        if show:
-            diff = subprocess.run(
-                [*mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True
-            ).stdout
-            print("      " + diff.replace("\n", "\n      "))
+        _report_mutant("survived", name, show, mutmut, work, env)
     return stats
 
 
@@ -218,12 +223,7 @@ def _report_sample(
     )
     for name in selected:
         if status.get(name) not in ("killed", "timeout"):
-            print(f"   {status.get(name, 'not checked')}: {name}")
-            if show:
-                diff = subprocess.run(
-                    [*mutmut, "show", name], cwd=work, env=env, capture_output=True, text=True
-                ).stdout
-                print("      " + diff.replace("\n", "\n      "))
+            _report_mutant(status.get(name, "not checked"), name, show, mutmut, work, env)
     return counts
 
 
