@@ -10,7 +10,14 @@ encoder (``build_encoder(family="conv")``). Four numbers per env count:
   ``--batch-size`` outside any pipeline;
 - ``overhead ratio`` (each figure is the best of ``--repeats`` interleaved runs): extra seconds per frame the transform adds to the collector, divided
   by seconds per frame of batched encoding (1.0 = encoding in the loop is as cheap as in
-  one batch).
+  one batch);
+- ``bare b=N``: frames/s of a bare ``encoder(x)`` call at batch N = the env count (what
+  encoding one batched step costs at the least, outside any pipeline).
+
+Several envs form ``trl_staterep.envs.batched.KeepThreadsSerialEnv`` (what ``make_env``
+builds); ``--torchrl-serial-env`` uses TorchRL's own ``SerialEnv``, whose ``close`` raises
+torch's thread count (see that module): run it without ``OMP_NUM_THREADS=1`` to see the
+defect (``threads after`` then reads 2 on a 2-core machine).
 
 Run: ``python benchmarks/bench_encoder_transform.py --frames 2000 --num-envs 1 4``
 """
@@ -19,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import gymnasium as gym
@@ -29,6 +37,8 @@ from torchrl.envs import GymWrapper, SerialEnv, TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 from tqdm import tqdm
 
+from trl_staterep.envs.batched import KeepThreadsSerialEnv
+from trl_staterep.loggers import code_version
 from trl_staterep.modules.builder import build_encoder
 from trl_staterep.transforms.encoder import EncoderTransform
 from trl_staterep.transforms.image import to_float_chw
@@ -59,11 +69,13 @@ class NoisePixelEnv(gym.Env):
         return obs, 0.0, False, self.t >= 100, {}
 
 
-def make_env(num_envs: int, image_size: int):
+def make_env(num_envs: int, image_size: int, torchrl_serial_env: bool = False):
     def single():
         return GymWrapper(NoisePixelEnv(image_size))
 
-    return single() if num_envs == 1 else SerialEnv(num_envs, single)
+    if num_envs == 1:
+        return single()
+    return (SerialEnv if torchrl_serial_env else KeepThreadsSerialEnv)(num_envs, single)
 
 
 def run_collector(env, frames: int, frames_per_batch: int) -> tuple[float, torch.Tensor]:
@@ -95,6 +107,19 @@ def batch_encode(encoder: torch.nn.Module, pixels: torch.Tensor, batch_size: int
     return len(pixels) / elapsed
 
 
+def bare_encode(encoder: torch.nn.Module, pixels: torch.Tensor, batch: int) -> float:
+    """frames/s of ``encoder(to_float_chw(x))`` at batch ``batch``, 200 calls after warm-up."""
+    x = pixels[:batch]
+    with torch.no_grad():
+        for _ in range(5):
+            encoder(to_float_chw(x))
+        start = time.perf_counter()
+        for _ in range(200):
+            encoder(to_float_chw(x))
+        elapsed = time.perf_counter() - start
+    return 200 * batch / elapsed
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=2000)
@@ -104,6 +129,11 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=1000, help="batched-encoding chunk")
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
+    parser.add_argument(
+        "--torchrl-serial-env",
+        action="store_true",
+        help="TorchRL's own SerialEnv (its close raises torch's thread count)",
+    )
     parser.add_argument("--json", type=str, default=None, help="also write the results here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -115,16 +145,28 @@ def main() -> None:
     for num_envs in tqdm(args.num_envs, desc="env counts"):
         fpb = 50 * num_envs
         frames = max(fpb, args.frames // fpb * fpb)
-        base_env = make_env(num_envs, args.image_size)
-        env = TransformedEnv(make_env(num_envs, args.image_size), EncoderTransform(encoder))
-        base_fps = enc_fps = batch_fps = 0.0
+        base_env = make_env(num_envs, args.image_size, args.torchrl_serial_env)
+        env = TransformedEnv(
+            make_env(num_envs, args.image_size, args.torchrl_serial_env),
+            EncoderTransform(encoder),
+        )
+        # The transform's own frozen copy (channels-last weights), for the batch figures.
+        frozen = env.transform.encoder
+        rounds = []
         # best of --repeats, interleaved: the machine is shared, so the fastest run is the
         # least disturbed one
         for _ in range(args.repeats):
             fps, pixels = run_collector(base_env, frames, fpb)
-            base_fps = max(base_fps, fps)
-            enc_fps = max(enc_fps, run_collector(env, frames, fpb)[0])
-            batch_fps = max(batch_fps, batch_encode(encoder, pixels, args.batch_size))
+            rnd = {"collect_fps": fps, "collect_encode_fps": run_collector(env, frames, fpb)[0]}
+            rnd["batch_encode_fps"] = batch_encode(frozen, pixels, args.batch_size)
+            rnd["bare_encode_fps"] = bare_encode(frozen, pixels, num_envs)
+            rnd["torch_threads_after"] = torch.get_num_threads()
+            rounds.append(rnd)
+            print(num_envs, {k: round(v, 1) for k, v in rnd.items()}, flush=True)
+        base_fps = max(r["collect_fps"] for r in rounds)
+        enc_fps = max(r["collect_encode_fps"] for r in rounds)
+        batch_fps = max(r["batch_encode_fps"] for r in rounds)
+        bare_fps = max(r["bare_encode_fps"] for r in rounds)
         extra = 1.0 / enc_fps - 1.0 / base_fps
         results.append(
             {
@@ -137,6 +179,10 @@ def main() -> None:
                 "batch_encode_ms_per_frame": 1e3 / batch_fps,
                 "overhead_ratio": extra * batch_fps,
                 "throughput_ratio": enc_fps / base_fps,
+                "bare_encode_fps": bare_fps,
+                "bare_encode_ms_per_frame": 1e3 / bare_fps,
+                "torch_threads_after": torch.get_num_threads(),
+                "rounds": rounds,
             }
         )
     print(
@@ -145,7 +191,8 @@ def main() -> None:
     )
     header = (
         f"{'envs':>4} {'frames':>6} {'collect':>9} {'coll+enc':>9} {'batch enc':>10} "
-        f"{'enc ms/f in':>11} {'enc ms/f batch':>14} {'overhead':>9} {'coll+enc/coll':>13}"
+        f"{'enc ms/f in':>11} {'enc ms/f batch':>14} {'overhead':>9} {'coll+enc/coll':>13} "
+        f"{'bare ms/f b=envs':>16} {'threads after':>13}"
     )
     print(header)
     for r in results:
@@ -153,11 +200,13 @@ def main() -> None:
             f"{r['num_envs']:>4} {r['frames']:>6} {r['collect_fps']:>9.0f} "
             f"{r['collect_encode_fps']:>9.0f} {r['batch_encode_fps']:>10.0f} "
             f"{r['transform_ms_per_frame']:>11.3f} {r['batch_encode_ms_per_frame']:>14.3f} "
-            f"{r['overhead_ratio']:>8.2f}x {r['throughput_ratio']:>13.2f}"
+            f"{r['overhead_ratio']:>8.2f}x {r['throughput_ratio']:>13.2f} "
+            f"{r['bare_encode_ms_per_frame']:>16.3f} {r['torch_threads_after']:>13}"
         )
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"args": vars(args), "results": results}, f, indent=2)
+            meta = {**code_version(), "loadavg_at_end": os.getloadavg()}
+            json.dump({"args": vars(args), "results": results, "meta": meta}, f, indent=2)
 
 
 if __name__ == "__main__":

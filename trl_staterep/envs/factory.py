@@ -68,7 +68,10 @@ def make_env(
         **env_kwargs: forwarded to the gymnasium constructor (e.g. ``max_steps=20``).
 
     Returns:
-        A TorchRL ``EnvBase`` (``GymEnv``, ``SerialEnv`` or ``ParallelEnv``).
+        A TorchRL ``EnvBase``: ``GymEnv``, or with ``num_workers > 1`` a ``SerialEnv`` /
+        ``ParallelEnv`` whose ``close`` keeps torch's thread count
+        (:mod:`trl_staterep.envs.batched`: TorchRL's own raises it, which made 4-env
+        collection ~17x slower on a loaded machine).
 
     Example:
         >>> from trl_staterep.envs import make_env
@@ -77,7 +80,9 @@ def make_env(
         >>> td["next", "pixels"].shape
         torch.Size([3, 32, 32, 3])
     """
-    from torchrl.envs import EnvCreator, ParallelEnv, SerialEnv
+    from torchrl.envs import EnvCreator
+
+    from trl_staterep.envs.batched import KeepThreadsParallelEnv, KeepThreadsSerialEnv
 
     env_id = resolve_env_id(name)
     if not isinstance(num_workers, int) or num_workers < 1:
@@ -88,5 +93,5 @@ def make_env(
     if num_workers == 1:
         return factory()
     if parallel:
-        return ParallelEnv(num_workers, EnvCreator(factory), device=device)
-    return SerialEnv(num_workers, factory, device=device)
+        return KeepThreadsParallelEnv(num_workers, EnvCreator(factory), device=device)
+    return KeepThreadsSerialEnv(num_workers, factory, device=device)
