@@ -112,7 +112,8 @@ def _synthetic_torchrl():
 class TorchRLEnvFn:
     """Picklable env factory for our loop (``env``: one of :data:`ENVS`).
 
-    With ``num_envs > 1`` the copies form a ``SerialEnv`` and the ``EncoderTransform`` sits
+    With ``num_envs > 1`` the copies form a ``SerialEnv`` (``make_env``'s, which keeps
+    torch's thread count on close: ``trl_staterep.envs.batched``) and the ``EncoderTransform`` sits
     outside it, so one encoder call serves every copy (TorchRL's advice for batched
     transforms).
     """
@@ -121,8 +122,9 @@ class TorchRLEnvFn:
         self.env, self.encoder, self.num_envs = env, encoder, num_envs
 
     def __call__(self):
-        from torchrl.envs import SerialEnv, TransformedEnv
+        from torchrl.envs import TransformedEnv
 
+        from trl_staterep.envs.batched import KeepThreadsSerialEnv
         from trl_staterep.rl.envs import PPOEnvFactory
         from trl_staterep.transforms.encoder import EncoderTransform
 
@@ -150,7 +152,7 @@ class TorchRLEnvFn:
         base = (
             _synthetic_torchrl()
             if self.num_envs == 1
-            else SerialEnv(self.num_envs, _synthetic_torchrl)
+            else KeepThreadsSerialEnv(self.num_envs, _synthetic_torchrl)
         )
         return TransformedEnv(base, EncoderTransform(self.encoder))
 

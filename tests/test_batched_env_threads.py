@@ -95,3 +95,27 @@ def test_make_env_parallel_restores_threads(high_thread_pool):
     assert torch.get_num_threads() == 1  # TorchRL leaves cores to the workers meanwhile
     env.close()
     assert torch.get_num_threads() == 3
+
+
+def test_train_ppo_keeps_threads_with_torchrl_serial_env(high_thread_pool):
+    # An env_fn of the user's own with TorchRL's SerialEnv: the direct collector closes it
+    # after collecting the last batch, before that batch's update.
+    from trl_staterep.rl.loop import train_ppo
+    from trl_staterep.rl.models import make_ppo_models
+
+    def env_fn():
+        return SerialEnv(2, _single)
+
+    models = make_ppo_models(env_fn(), "frozen", latent_key="observation")
+    seen = []
+    cfg = {"total_frames": 32, "frames_per_batch": 16, "minibatch_size": 8, "epochs": 1}
+    train_ppo(
+        env_fn,
+        models.actor,
+        models.critic,
+        cfg,
+        progress=False,
+        on_batch=lambda data: seen.append(torch.get_num_threads()),
+    )
+    assert seen == [1, 1]
+    assert torch.get_num_threads() == 1

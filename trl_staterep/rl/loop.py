@@ -219,6 +219,11 @@ def train_ppo(
     # killed and resumed run is the run it interrupted, bit for bit
     # (benchmarks/fault_injection.py). A fresh run starts as it always did.
     at_checkpoint = rng_state() if batches else None
+    # TorchRL's batched envs and multi-process collectors raise torch's thread count when
+    # they close (to the count at torchrl's import; trl_staterep.envs.batched): the
+    # caller's count is restored after each batch (direct backend: the env closes itself
+    # after the last one) and at the end.
+    threads = torch.get_num_threads()
     collector = make_collector(env_fn, actor, cfg, device, remaining)
 
     def restart_episodes(rng: dict | None) -> None:
@@ -253,6 +258,8 @@ def train_ppo(
     try:
         for data in collector:
             t_collect = time.perf_counter() - t_collect0
+            if cfg.backend == "direct" and torch.get_num_threads() != threads:
+                torch.set_num_threads(threads)
             n = data.numel()
             frames += n
             new_frames += n
@@ -308,6 +315,8 @@ def train_ppo(
     finally:
         bar.close()
         collector.shutdown()
+        if torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)
     last_ckpt = save() or last_ckpt
     elapsed = time.perf_counter() - start
     return PPOResult(frames, batches, updates, last_ckpt, metrics, new_frames / max(elapsed, 1e-9))
