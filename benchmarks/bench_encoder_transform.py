@@ -14,10 +14,11 @@ encoder (``build_encoder(family="conv")``). Four numbers per env count:
 - ``bare b=N``: frames/s of a bare ``encoder(x)`` call at batch N = the env count (what
   encoding one batched step costs at the least, outside any pipeline).
 
-Several envs form ``trl_staterep.envs.batched.KeepThreadsSerialEnv`` (what ``make_env``
-builds); ``--torchrl-serial-env`` uses TorchRL's own ``SerialEnv``, whose ``close`` raises
-torch's thread count (see that module): run it without ``OMP_NUM_THREADS=1`` to see the
-defect (``threads after`` then reads 2 on a 2-core machine).
+Several envs form ``--batched``: ``vector`` (default, what ``make_env`` builds:
+``trl_staterep.envs.batched.SyncVectorGymEnv``), ``serial`` (``KeepThreadsSerialEnv``,
+``make_env(vector=False)``) or ``torchrl-serial`` (TorchRL's own ``SerialEnv``, whose
+``close`` raises torch's thread count, see that module: run it without
+``OMP_NUM_THREADS=1`` to see the defect; ``threads after`` then reads 2 on a 2-core machine).
 
 Run: ``python benchmarks/bench_encoder_transform.py --frames 2000 --num-envs 1 4``
 """
@@ -37,7 +38,7 @@ from torchrl.envs import GymWrapper, SerialEnv, TransformedEnv
 from torchrl.envs.utils import RandomPolicy
 from tqdm import tqdm
 
-from trl_staterep.envs.batched import KeepThreadsSerialEnv
+from trl_staterep.envs.batched import KeepThreadsSerialEnv, SyncVectorGymEnv
 from trl_staterep.loggers import code_version
 from trl_staterep.modules.builder import build_encoder
 from trl_staterep.transforms.encoder import EncoderTransform
@@ -69,13 +70,15 @@ class NoisePixelEnv(gym.Env):
         return obs, 0.0, False, self.t >= 100, {}
 
 
-def make_env(num_envs: int, image_size: int, torchrl_serial_env: bool = False):
+def make_env(num_envs: int, image_size: int, batched: str = "vector"):
     def single():
         return GymWrapper(NoisePixelEnv(image_size))
 
     if num_envs == 1:
         return single()
-    return (SerialEnv if torchrl_serial_env else KeepThreadsSerialEnv)(num_envs, single)
+    if batched == "vector":
+        return SyncVectorGymEnv([lambda: NoisePixelEnv(image_size)] * num_envs)
+    return {"serial": KeepThreadsSerialEnv, "torchrl-serial": SerialEnv}[batched](num_envs, single)
 
 
 def run_collector(env, frames: int, frames_per_batch: int) -> tuple[float, torch.Tensor]:
@@ -130,9 +133,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     parser.add_argument(
-        "--torchrl-serial-env",
-        action="store_true",
-        help="TorchRL's own SerialEnv (its close raises torch's thread count)",
+        "--batched",
+        choices=["vector", "serial", "torchrl-serial"],
+        default="vector",
+        help="form of the batched env (torchrl-serial: its close raises torch's thread count)",
     )
     parser.add_argument("--json", type=str, default=None, help="also write the results here")
     args = parser.parse_args()
@@ -145,9 +149,9 @@ def main() -> None:
     for num_envs in tqdm(args.num_envs, desc="env counts"):
         fpb = 50 * num_envs
         frames = max(fpb, args.frames // fpb * fpb)
-        base_env = make_env(num_envs, args.image_size, args.torchrl_serial_env)
+        base_env = make_env(num_envs, args.image_size, args.batched)
         env = TransformedEnv(
-            make_env(num_envs, args.image_size, args.torchrl_serial_env),
+            make_env(num_envs, args.image_size, args.batched),
             EncoderTransform(encoder),
         )
         # The transform's own frozen copy (channels-last weights), for the batch figures.

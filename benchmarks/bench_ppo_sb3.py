@@ -103,17 +103,22 @@ class SyntheticPixelEnv(gym.Env):
         return self._obs(), reward, False, truncated, {}
 
 
+def _synthetic_gym():
+    return SyntheticPixelEnv(dict_obs=True)
+
+
 def _synthetic_torchrl():
     from torchrl.envs import GymWrapper
 
-    return GymWrapper(SyntheticPixelEnv(dict_obs=True))
+    return GymWrapper(_synthetic_gym())
 
 
 class TorchRLEnvFn:
     """Picklable env factory for our loop (``env``: one of :data:`ENVS`).
 
-    With ``num_envs > 1`` the copies form a ``SerialEnv`` (``make_env``'s, which keeps
-    torch's thread count on close: ``trl_staterep.envs.batched``) and the ``EncoderTransform`` sits
+    With ``num_envs > 1`` the copies form ``make_env``'s default batched env (a gymnasium
+    ``SyncVectorEnv`` behind one ``GymWrapper``, equal to a ``SerialEnv`` of the copies:
+    ``trl_staterep.envs.batched.SyncVectorGymEnv``) and the ``EncoderTransform`` sits
     outside it, so one encoder call serves every copy (TorchRL's advice for batched
     transforms).
     """
@@ -124,7 +129,7 @@ class TorchRLEnvFn:
     def __call__(self):
         from torchrl.envs import TransformedEnv
 
-        from trl_staterep.envs.batched import KeepThreadsSerialEnv
+        from trl_staterep.envs.batched import SyncVectorGymEnv
         from trl_staterep.rl.envs import PPOEnvFactory
         from trl_staterep.transforms.encoder import EncoderTransform
 
@@ -152,7 +157,7 @@ class TorchRLEnvFn:
         base = (
             _synthetic_torchrl()
             if self.num_envs == 1
-            else KeepThreadsSerialEnv(self.num_envs, _synthetic_torchrl)
+            else SyncVectorGymEnv([_synthetic_gym] * self.num_envs)
         )
         return TransformedEnv(base, EncoderTransform(self.encoder))
 

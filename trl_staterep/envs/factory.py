@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import torch
 
 _NAMES = {
@@ -45,6 +46,45 @@ def _gym_env_factory(
     return factory
 
 
+def _vector_copy_factory(
+    env_id: str, pixels: bool, image_size: int | None, env_kwargs: dict
+) -> Callable[[], Any]:
+    """One gymnasium copy for :class:`~trl_staterep.envs.batched.SyncVectorGymEnv`: what
+    ``_gym_env_factory``'s ``GymEnv`` wraps (gymnasium >= 1.1: ``AddRenderObservation``)."""
+
+    def factory():
+        from torchrl.envs.libs.gym import _is_from_pixels
+
+        import trl_staterep  # noqa: F401
+
+        kwargs = dict(env_kwargs)
+        if image_size is not None:
+            kwargs["image_size"] = image_size
+        if pixels:
+            kwargs.setdefault("render_mode", "rgb_array")
+        env = gym.make(env_id, **kwargs)
+
+        if isinstance(env.observation_space, gym.spaces.Box) and _is_from_pixels(env):
+            # GymEnv names an image observation (KukaGrasp's) "pixels" and renders nothing
+            return _PixelsEntry(env)
+        if pixels and not _is_from_pixels(env):
+            return gym.wrappers.AddRenderObservation(env, render_only=False)
+        return env
+
+    return factory
+
+
+class _PixelsEntry(gym.ObservationWrapper):
+    """An image observation as ``{"pixels": image}``, the key ``GymEnv`` gives it."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation_space = gym.spaces.Dict({"pixels": env.observation_space})
+
+    def observation(self, observation):
+        return {"pixels": observation}
+
+
 def make_env(
     name: str,
     *,
@@ -52,6 +92,7 @@ def make_env(
     image_size: int | None = None,
     num_workers: int = 1,
     parallel: bool = True,
+    vector: bool = True,
     device: str | torch.device = "cpu",
     **env_kwargs: Any,
 ):
@@ -63,15 +104,19 @@ def make_env(
         image_size: side of the square image; ``None`` keeps the env's default.
         num_workers: number of env copies; more than one gives a batched env.
         parallel: with ``num_workers > 1``, ``ParallelEnv`` (one process each) if True,
-            else ``SerialEnv``.
+            else a serial batched env (next argument).
+        vector: the serial form: a gymnasium ``SyncVectorEnv`` behind one ``GymWrapper``
+            (:class:`~trl_staterep.envs.batched.SyncVectorGymEnv`: the same specs, rollouts
+            and seeds as a ``SerialEnv`` of the copies, ~2x faster to step) if True, else
+            TorchRL's ``SerialEnv`` of ``GymEnv`` copies.
         device: device of the returned tensordicts.
         **env_kwargs: forwarded to the gymnasium constructor (e.g. ``max_steps=20``).
 
     Returns:
-        A TorchRL ``EnvBase``: ``GymEnv``, or with ``num_workers > 1`` a ``SerialEnv`` /
-        ``ParallelEnv`` whose ``close`` keeps torch's thread count
-        (:mod:`trl_staterep.envs.batched`: TorchRL's own raises it, which made 4-env
-        collection ~17x slower on a loaded machine).
+        A TorchRL ``EnvBase``: ``GymEnv``, or with ``num_workers > 1`` a
+        ``SyncVectorGymEnv``, ``SerialEnv`` or ``ParallelEnv``; the last two close without
+        raising torch's thread count (:mod:`trl_staterep.envs.batched`: TorchRL's own do,
+        which made 4-env collection ~12x slower on a loaded machine).
 
     Example:
         >>> from trl_staterep.envs import make_env
@@ -82,11 +127,17 @@ def make_env(
     """
     from torchrl.envs import EnvCreator
 
-    from trl_staterep.envs.batched import KeepThreadsParallelEnv, KeepThreadsSerialEnv
+    from trl_staterep.envs.batched import (
+        KeepThreadsParallelEnv,
+        KeepThreadsSerialEnv,
+        SyncVectorGymEnv,
+    )
 
     env_id = resolve_env_id(name)
     if not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"make_env: num_workers must be an int >= 1, got {num_workers!r}")
+    if not isinstance(vector, bool):
+        raise ValueError(f"make_env: vector must be a bool, got {vector!r}")
     if image_size is not None and (not isinstance(image_size, int) or image_size < 8):
         raise ValueError(f"make_env: image_size must be an int >= 8 or None, got {image_size!r}")
     factory = _gym_env_factory(env_id, pixels, image_size, device, env_kwargs)
@@ -94,4 +145,7 @@ def make_env(
         return factory()
     if parallel:
         return KeepThreadsParallelEnv(num_workers, EnvCreator(factory), device=device)
+    if vector:
+        copy = _vector_copy_factory(env_id, pixels, image_size, env_kwargs)
+        return SyncVectorGymEnv([copy] * num_workers, device=device)
     return KeepThreadsSerialEnv(num_workers, factory, device=device)

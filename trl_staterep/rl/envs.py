@@ -38,7 +38,10 @@ class PPOEnvFactory:
         keep_pixels: keep the images beside the latents (frame datasets, image strips).
         encoder_device: where the transform runs the encoder (None: where it is).
         num_workers: env copies per collector (``SerialEnv``/``ParallelEnv`` when > 1).
-        parallel: ``ParallelEnv`` (one process per copy) rather than ``SerialEnv``.
+        parallel: ``ParallelEnv`` (one process per copy) rather than a serial batched env.
+        vector: the serial form (``make_env``'s ``vector``): a gymnasium ``SyncVectorEnv``
+            (:class:`~trl_staterep.envs.batched.SyncVectorGymEnv`, the default: the same
+            rollouts and seeds as ``SerialEnv``, faster) or TorchRL's ``SerialEnv``.
         env_kwargs: constructor arguments of the gymnasium env.
 
     Example:
@@ -61,6 +64,7 @@ class PPOEnvFactory:
         encoder_device: str | torch.device | None = None,
         num_workers: int = 1,
         parallel: bool = False,
+        vector: bool = True,
         env_kwargs: Mapping[str, Any] | None = None,
     ):
         self.name = name
@@ -73,6 +77,7 @@ class PPOEnvFactory:
         self.encoder_device = encoder_device
         self.num_workers = num_workers
         self.parallel = parallel
+        self.vector = vector
         self.env_kwargs = dict(env_kwargs or {})
 
     def with_kwargs(self, **env_kwargs: Any) -> PPOEnvFactory:
@@ -94,6 +99,8 @@ class PPOEnvFactory:
             image_size=self.image_size,
             num_workers=self.num_workers,
             parallel=self.parallel,
+            # getattr: factories pickled before the option existed
+            vector=getattr(self, "vector", True),
             **self.env_kwargs,
         )
         if self.encoder is not None:
