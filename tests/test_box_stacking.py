@@ -257,7 +257,9 @@ def test_torchrl_gymenv_and_make_env():
     assert td["next", "observation"].shape == (4, 3)
     assert (td["next", "observation"].sum(-1) == 4).all()
     env.close()
-    batched = make_env("BoxStacking", image_size=32, num_workers=2, parallel=False)
+    # vector=False: the SerialEnv form (the default SyncVectorGymEnv is checked against it in
+    # tests/test_batched_env_threads.py)
+    batched = make_env("BoxStacking", image_size=32, num_workers=2, parallel=False, vector=False)
     assert isinstance(batched, SerialEnv)
     check_env_specs(batched)
     batched.set_seed(0)
