@@ -51,6 +51,8 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_objectives_known_answers.py",
         "tests/test_encoder_screen.py",  # VAELoss free bits and weighted reconstruction
         "tests/test_lsr_contrastive.py",  # ContrastiveLoss(batch_negatives=)
+        "tests/test_mutation_killers_s9.py",  # session 9's known answers for the survivors
+        "tests/test_registry.py",  # objectives/registry.py (its import-time calls have no test)
     ],
     "eval": [
         "tests/test_eval_metrics.py",

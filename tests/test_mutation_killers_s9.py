@@ -1,0 +1,358 @@
+"""Known answers for the mutants session 9's mutation runs left alive (issue 17).
+
+Objectives: the session-8 options -- ``VAELoss(free_bits=, recon_weighting=, recon_weight=)``,
+``pixel_weights`` and ``ContrastiveLoss(batch_negatives=)`` -- against independent
+references (``torch.distributions`` for the KL, ``scipy.ndimage.sobel`` for the edge
+weights, hand-computed sums for the rest). Each test names the mutants it kills
+(``results/mutation.md``, "Session 9").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+from tensordict import TensorDict
+from torch import nn
+
+from trl_staterep.modules import build_decoder, build_encoder
+from trl_staterep.objectives.contrastive import ContrastiveLoss
+from trl_staterep.objectives.vae import VAELoss, pixel_weights
+from trl_staterep.training import make_loss
+
+_CFG = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
+
+
+class _ConstantDecoder(nn.Module):
+    """Decodes every code ``[N, d]`` to the same image ``value`` (a known output)."""
+
+    def __init__(self, value: float, shape=(3, 16, 16)):
+        super().__init__()
+        self.shape = shape
+        self.value = nn.Parameter(torch.tensor(float(value)))
+
+    def forward(self, z):
+        return self.value.expand(z.shape[0], *self.shape)
+
+
+def _posterior_loss(**kw) -> VAELoss:
+    """A VAELoss that reads its posterior from the batch (keys ``loc``/``scale``)."""
+    torch.manual_seed(0)
+    decoder = kw.pop("decoder", None) or build_decoder(_CFG)
+    loss = VAELoss(build_encoder(_CFG), decoder, **kw)
+    loss.set_keys(loc="loc", scale="scale" if kw.get("beta", 0.0) or kw.get("free_bits") else None)
+    return loss
+
+
+# --------------------------------------------------------------------------- free bits
+def test_free_bits_per_dim_kl_matches_torch_distributions_over_a_batch():
+    # Kills vae._kl_per_dim__mutmut_3 (scale**3), _6 (+ log var), _10 (loc**3): the
+    # earlier test used loc in {0, 1} and scale 1, where those powers and the log's sign
+    # change nothing. Two rows: forward__mutmut_54 (sum over every element, not per sample).
+    loc = torch.tensor([[2.0, 0.0, 0.5, -1.0], [0.0, 0.0, 0.0, 0.0]])
+    scale = torch.tensor([[0.5, 2.0, 1.0, 0.3], [1.0, 1.0, 1.0, 1.0]])
+    free_bits, beta = 0.2, 0.5
+    loss = _posterior_loss(beta=beta, free_bits=free_bits)
+    td = TensorDict({"pixels": torch.rand(2, 3, 16, 16), "loc": loc, "scale": scale}, [2])
+    out = loss(td)
+    per_dim = torch.distributions.kl_divergence(
+        torch.distributions.Normal(loc.double(), scale.double()),
+        torch.distributions.Normal(0.0, 1.0),
+    )
+    expect = beta * per_dim.clamp_min(free_bits).sum(-1).mean()
+    assert out["loss_kl"].item() == pytest.approx(float(expect), rel=1e-6)
+    # The diagnostic is the plain KL (no floor), averaged over the rows.
+    assert out["kl"].item() == pytest.approx(float(per_dim.sum(-1).mean()), rel=1e-6)
+
+
+def test_free_bits_with_two_batch_dims_is_the_flat_batch_loss():
+    # Kills vae.forward__mutmut_56 (sum(+1): over the second batch dim instead of the latent
+    # dims) and _weighted_nll__mutmut_29 (sum((-3, +2, -1)): a repeated dim with two batch dims).
+    g = torch.Generator().manual_seed(4)
+    pixels = torch.rand(2, 3, 3, 16, 16, generator=g)
+    loc = torch.randn(2, 3, 4, generator=g)
+    scale = 0.2 + torch.rand(2, 3, 4, generator=g)
+    kw = dict(
+        beta=0.3, free_bits=0.4, recon_weighting="edges", recon_weight=0.5, deterministic=True
+    )
+    nested = _posterior_loss(**kw)(
+        TensorDict({"pixels": pixels, "loc": loc, "scale": scale}, [2, 3])
+    )
+    flat = _posterior_loss(**kw)(
+        TensorDict(
+            {
+                "pixels": pixels.reshape(6, 3, 16, 16),
+                "loc": loc.reshape(6, 4),
+                "scale": scale.reshape(6, 4),
+            },
+            [6],
+        )
+    )
+    for key in ("loss_kl", "loss_weighted_reconstruction", "loss_reconstruction"):
+        assert torch.allclose(nested[key], flat[key], rtol=1e-5), key
+
+
+def test_free_bits_with_a_deterministic_encoder_leave_the_kl_at_zero():
+    # Kills vae.forward__mutmut_42 (`or` for `and`: the floor applied without a scale).
+    loss = _posterior_loss(beta=0.0, free_bits=0.5)
+    loss.set_keys(loc="loc", scale=None)
+    out = loss(TensorDict({"pixels": torch.rand(3, 3, 16, 16), "loc": torch.randn(3, 4)}, [3]))
+    assert out["loss_kl"].item() == 0.0
+
+
+@pytest.mark.parametrize("bad", [True, "0.5", None])
+def test_free_bits_and_recon_weight_must_be_numbers(bad):
+    # Kills VAELoss.__init____mutmut_10 (`and` for `or`: True accepted, a string reaching
+    # math.isfinite as a TypeError).
+    for name in ("free_bits", "recon_weight"):
+        with pytest.raises(ValueError, match=f"VAELoss: {name} must be a finite number >= 0"):
+            VAELoss(build_encoder(_CFG), build_decoder(_CFG), **{name: bad})
+
+
+# --------------------------------------------------------------------------- weighted term
+def _foreground_frames():
+    # Four frames, the first with a white 4 x 4 square the others lack: the foreground is
+    # that square of frame 0 (3 channels x 16 pixels), nothing else.
+    pixels = torch.zeros(4, 3, 16, 16)
+    pixels[0, :, 2:6, 2:6] = 1.0
+    return pixels
+
+
+def test_gaussian_weighted_reconstruction_known_answer():
+    # Kills vae._weighted_nll__mutmut_13-_19 (the Gaussian NLL branch had no test) and
+    # forward__mutmut_59 (`recon_weight > 1`: a weight of 1 dropped the term).
+    # Decoder output 0.5 everywhere, variance 0.25: each element's NLL term is
+    # 0.5 * 0.5**2 / 0.25 = 0.5 (x is 0 or 1). Foreground: 48 elements of frame 0 -> 24;
+    # mean over the 4 frames 6, weight 1.
+    loss = _posterior_loss(
+        beta=0.0,
+        likelihood="gaussian",
+        variance=0.25,
+        deterministic=True,
+        recon_weighting="foreground",
+        recon_weight=1.0,
+        decoder=_ConstantDecoder(0.5),
+    )
+    out = loss(TensorDict({"pixels": _foreground_frames(), "loc": torch.zeros(4, 4)}, [4]))
+    assert out["loss_weighted_reconstruction"].item() == pytest.approx(6.0, rel=1e-6)
+    # Bernoulli likelihood, the same frames: BCE of logit 0 is log 2 per element.
+    loss = _posterior_loss(
+        beta=0.0,
+        likelihood="bernoulli",
+        deterministic=True,
+        recon_weighting="foreground",
+        recon_weight=2.0,
+        decoder=_ConstantDecoder(0.0),
+    )
+    out = loss(TensorDict({"pixels": _foreground_frames(), "loc": torch.zeros(4, 4)}, [4]))
+    expect = 2.0 * 48 * np.log(2.0) / 4
+    assert out["loss_weighted_reconstruction"].item() == pytest.approx(expect, rel=1e-6)
+
+
+def test_recon_weight_defaults_to_zero_and_needs_a_weighting():
+    # Kills VAELoss.__init____mutmut_2 (default recon_weight 1) and _25 (`or True`: a
+    # weight without a weighting kept, and the "none" mask of ones added as a term).
+    enc, dec = build_encoder(_CFG), build_decoder(_CFG)
+    batch = TensorDict({"pixels": torch.rand(2, 3, 16, 16)}, [2])
+    only_kind = VAELoss(enc, dec, beta=0.5, recon_weighting="edges")
+    assert only_kind.recon_weight == 0.0
+    assert "loss_weighted_reconstruction" not in only_kind(batch).keys()
+    only_weight = VAELoss(enc, dec, beta=0.5, recon_weight=2.0)
+    assert only_weight.recon_weight == 0.0
+    assert "loss_weighted_reconstruction" not in only_weight(batch).keys()
+
+
+def test_weighted_reconstruction_on_vectors_names_the_shape():
+    # Kills vae._weighted_nll__mutmut_3, _4 (the message, and the shape in it).
+    loss = VAELoss(
+        nn.Linear(6, 4),
+        nn.Linear(4, 6),
+        beta=0.0,
+        likelihood="gaussian",
+        recon_weighting="foreground",
+        recon_weight=1.0,
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"recon_weighting='foreground' needs images \[\*batch, C, H, W\], got \[5, 6\]",
+    ):
+        loss(TensorDict({"pixels": torch.rand(5, 6)}, [5]))
+
+
+def test_make_loss_reads_the_frame_key():
+    # Kills vae._build_vae__mutmut_7 (set_keys(pixels=None): the frame key ignored).
+    loss = make_loss(
+        {"loss": "vae", "beta": 0.1}, build_encoder(_CFG), build_decoder(_CFG), frame_key="frames"
+    )
+    assert loss.tensor_keys.pixels == "frames"
+
+
+# --------------------------------------------------------------------------- pixel_weights
+def _sobel_reference(x: np.ndarray) -> np.ndarray:
+    """Edge weights of ``[N, C, H, W]`` images with scipy: replicate ("nearest") borders."""
+    out = np.empty_like(x)
+    for n in range(x.shape[0]):
+        mag = np.stack(
+            [
+                np.hypot(
+                    ndimage.sobel(x[n, c], axis=1, mode="nearest"),
+                    ndimage.sobel(x[n, c], axis=0, mode="nearest"),
+                )
+                for c in range(x.shape[1])
+            ]
+        ).max(0)
+        out[n] = mag / max(mag.max(), 1e-12)
+    return out
+
+
+def test_edge_weights_match_scipy_sobel_per_image():
+    # Kills pixel_weights__mutmut_57 (zero padding: edges at the border of a bright image),
+    # _81 (no transpose: gy = gx), _94 (max over the width, not the channels), _100, _102
+    # (one maximum for the whole batch), _105, _106 (a maximum per row / per column) and
+    # _109 (clamp_min(1.000000000001): a low-contrast image is not scaled up to a maximum of 1).
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3, 3, 9, 7, generator=g)
+    x[1] = 0.02 * x[1]  # low contrast: Sobel magnitudes far below 1
+    x[2, :, :, :] = 0.75
+    x[2, 1, :4, :] = 0.25  # one horizontal edge in one channel only, on a bright image
+    w = pixel_weights(x, "edges")
+    ref = _sobel_reference(x.double().numpy())
+    assert w.shape == x.shape and w.dtype == torch.float32
+    np.testing.assert_allclose(w.numpy(), ref, atol=1e-5)
+    assert float(w[1].amax()) == pytest.approx(1.0)
+    # The bright image's border is flat: no edge there, and none in the far half.
+    assert w[2, :, -1, :].eq(0).all() and w[2, :, 6:, :].eq(0).all()
+
+
+def test_edge_and_foreground_weights_of_float64_images_are_float64():
+    # Kills pixel_weights__mutmut_47 (the Sobel kernel left float32: conv2d refuses
+    # float64 images) and _25 (.to(None): the foreground mask left boolean).
+    x = torch.rand(2, 3, 6, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    edges = pixel_weights(x, "edges")
+    assert edges.dtype == torch.float64
+    np.testing.assert_allclose(edges.numpy(), _sobel_reference(x.numpy()), atol=1e-12)
+    assert pixel_weights(x, "foreground").dtype == torch.float64
+    assert pixel_weights(x.float(), "foreground").dtype == torch.float32
+
+
+def test_foreground_is_the_difference_from_a_grey_median_strictly_above_the_threshold():
+    # Kills pixel_weights__mutmut_30 (flat + background: with a non-zero background every
+    # pixel exceeds the threshold) and _34 (>=: a difference of exactly the threshold counts).
+    x = torch.full((3, 3, 4, 4), 0.5)
+    x[0, 0, 0, 0] = 0.75  # exactly 0.25 above the median: not foreground at threshold 0.25
+    x[0, 2, 1, 1] = 0.875  # 0.375 above, in one channel: foreground in every channel
+    w = pixel_weights(x, "foreground", threshold=0.25)
+    expect = torch.zeros(3, 3, 4, 4)
+    expect[0, :, 1, 1] = 1.0
+    assert torch.equal(w, expect)
+
+
+def test_pixel_weights_none_single_images_and_the_shape_message():
+    # Kills pixel_weights__mutmut_11 (ones_like(None)), _5, _6 (a single [C, H, W] image
+    # refused) and _7, _8 (the message, and the shape in it).
+    x = torch.rand(2, 3, 5, 5, generator=torch.Generator().manual_seed(2))
+    assert torch.equal(pixel_weights(x, "none"), torch.ones_like(x))
+    single = pixel_weights(x[0], "edges")
+    assert single.shape == (3, 5, 5)
+    assert torch.equal(single, pixel_weights(x[:1], "edges")[0])
+    assert torch.equal(pixel_weights(x[0], "foreground"), torch.zeros(3, 5, 5))
+    with pytest.raises(ValueError, match=r"expected images \[\*batch, C, H, W\], got \[8, 8\]"):
+        pixel_weights(torch.zeros(8, 8), "edges")
+
+
+# --------------------------------------------------------------------------- batch negatives
+def _pairs(z1, z2, action):
+    return TensorDict(
+        {
+            "image1": torch.tensor(z1, dtype=torch.float32),
+            "image2": torch.tensor(z2, dtype=torch.float32),
+            "action": torch.tensor(action),
+        },
+        [len(action)],
+    )
+
+
+def test_rolled_pairs_use_the_squared_euclidean_distance():
+    # Kills contrastive.forward__mutmut_111 (the rolled distance left at latent_distance's
+    # default, L1). Rolled: row 0 meets (0, 0) (squared distance 0, term 0.5), row 1 meets
+    # (0.3, 0.4): squared distance 0.25 -> max(0, 0.5 - 0.25) = 0.25 (its L1 distance 0.7
+    # would give 0). Similar terms: 1/2 * 0.25 and 0. Weight 1: (0.125 + 0.25, 0 + 0.125).
+    td = _pairs([[0.0, 0.0], [0.0, 0.0]], [[0.3, 0.4], [0.0, 0.0]], [0, 0])
+    out = ContrastiveLoss(nn.Identity(), batch_negatives=1.0)(td)
+    assert out["loss_contrastive"].item() == pytest.approx(0.25)
+    assert out["distance_batch_negative"].item() == pytest.approx(0.25)  # mean of 0 and 0.5
+
+
+def test_batch_negatives_need_two_rows_whatever_the_code_size():
+    # Kills contrastive.forward__mutmut_89 (shape[+2]: the code size read as the row
+    # count), _90 (shape[-3]: always 2) and _91 (>= 1: a single row meets itself).
+    one_row = _pairs([[0.0, 0.0]], [[0.0, 0.0]], [0])
+    base = ContrastiveLoss(nn.Identity())(one_row)
+    out = ContrastiveLoss(nn.Identity(), batch_negatives=1.0)(one_row)
+    assert "distance_batch_negative" not in out.keys()
+    assert torch.equal(out["loss_contrastive"], base["loss_contrastive"])
+    # Two rows of 1-D codes: the rolled term applies (row 0 meets 0.0: 0.5; row 1 meets
+    # 1.0: 0), added to the similar terms 0.5 and 0: (0.75 + 0) / 2.
+    two_rows = _pairs([[0.0], [0.0]], [[1.0], [0.0]], [0, 0])
+    out = ContrastiveLoss(nn.Identity(), batch_negatives=1.0)(two_rows)
+    assert out["loss_contrastive"].item() == pytest.approx(0.375)
+    assert "distance_batch_negative" in out.keys()
+
+
+def test_make_loss_contrastive_keeps_the_encoder_and_the_default_margin():
+    # Kills contrastive._build_contrastive__mutmut_3 (encoder None) and _10
+    # (options.pop("margin") without a default: a config without a margin raised KeyError).
+    enc = build_encoder({"family": "siamese", "latent_dim": 12, "image_size": 32})
+    loss = make_loss({"loss": "contrastive", "form": "hadsell"}, enc, None)
+    assert loss.encoder is enc and loss.margin == 1.0 and loss.normalize
+
+
+# --------------------------------------------------------------------------- loss builders
+def test_vae_a_builder_takes_a_number_or_the_auto_margin_of_its_distance():
+    # Kills action._build_vae_a's mutants (no test reached it: make_loss's tests use the
+    # other families): the margin's default and "auto", the distance the estimate is asked
+    # for (default "l1"), the messages, float(margin) and the options passed on.
+    from trl_staterep.objectives.action import ActionContrastiveLoss, _build_vae_a
+    from trl_staterep.objectives.registry import LossRequest
+
+    enc, dec = build_encoder(_CFG), build_decoder(_CFG)
+    asked = []
+
+    def estimate(distance):
+        asked.append(distance)
+        return {"l1": 0.25, "l2": 0.75}[distance]
+
+    def build(options, auto=estimate):
+        return _build_vae_a(LossRequest(enc, dec, dict(options), auto_margin=auto))
+
+    given = build({"margin": 2, "distance": "l2", "on": "sample", "gamma": 0.5})
+    assert isinstance(given, ActionContrastiveLoss) and given.encoder is enc
+    assert given.decoder is dec
+    assert (given.margin, given.distance, given.on) == (2.0, "l2", "sample")
+    assert isinstance(given.margin, float) and asked == []
+    assert build({}).margin == 0.25 and asked == ["l1"]
+    assert build({"margin": "auto", "distance": "l2"}).margin == 0.75 and asked == ["l1", "l2"]
+    with pytest.raises(
+        ValueError, match=r"^model\.margin must be a number or 'auto', got 'big'\.$"
+    ):
+        build({"margin": "big"})
+    for margin in (None, "auto"):
+        with pytest.raises(
+            ValueError,
+            match=r"^vae_a: margin='auto' needs make_loss's reference-encoder estimate\.$",
+        ):
+            build({"margin": margin} if margin else {}, auto=None)
+
+
+def test_linearised_builder_passes_the_encoder_decoder_and_options():
+    # Kills linearised._build_linearised's mutants (encoder/decoder/options dropped).
+    from trl_staterep.objectives.linearised import LinearisedVAELoss, _build_linearised
+    from trl_staterep.objectives.registry import LossRequest
+
+    enc, dec = build_encoder(_CFG), build_decoder(_CFG)
+    loss = _build_linearised(
+        LossRequest(enc, dec, {"method": "slerp", "include_endpoints": True, "beta": 0.5})
+    )
+    assert isinstance(loss, LinearisedVAELoss) and loss.encoder is enc and loss.decoder is dec
+    assert (loss.method, loss.include_endpoints, loss.beta) == ("slerp", True, 0.5)
