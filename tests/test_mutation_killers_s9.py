@@ -356,3 +356,16 @@ def test_linearised_builder_passes_the_encoder_decoder_and_options():
     )
     assert isinstance(loss, LinearisedVAELoss) and loss.encoder is enc and loss.decoder is dec
     assert (loss.method, loss.include_endpoints, loss.beta) == ("slerp", True, 0.5)
+
+
+def test_loss_family_names_must_be_non_empty_strings():
+    # Kills registry.register_loss_family__mutmut_2 (`and`: an empty name accepted) and _5
+    # (the message).
+    from trl_staterep.objectives.registry import loss_family_names, register_loss_family
+
+    for bad in ("", 3):
+        with pytest.raises(
+            ValueError, match=rf"^loss family name must be a non-empty string, got {bad!r}\.$"
+        ):
+            register_loss_family(bad, build=lambda req: None, options=(), data="frames")
+    assert "" not in loss_family_names()
