@@ -4,10 +4,14 @@ Objectives: the session-8 options -- ``VAELoss(free_bits=, recon_weighting=, rec
 ``pixel_weights`` and ``ContrastiveLoss(batch_negatives=)`` -- against independent
 references (``torch.distributions`` for the KL, ``scipy.ndimage.sobel`` for the edge
 weights, hand-computed sums for the rest). Each test names the mutants it kills
-(``results/mutation.md``, "Session 9").
+(``results/mutation.md``, "Session 9"). eval/roadmap.py: its full run's gaps (one-edge
+roadmaps, no executed plan, tensors that need grad, node states as a row, the default seed).
 """
 
 from __future__ import annotations
+
+import math
+import warnings
 
 import numpy as np
 import pytest
@@ -16,9 +20,13 @@ from scipy import ndimage
 from tensordict import TensorDict
 from torch import nn
 
+from tests.test_roadmap import _blobs
+from trl_staterep.envs.box_stacking import STATES
+from trl_staterep.eval import roadmap as roadmap_eval
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.objectives.contrastive import ContrastiveLoss
 from trl_staterep.objectives.vae import VAELoss, pixel_weights
+from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import make_loss
 
 _CFG = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
@@ -369,3 +377,81 @@ def test_loss_family_names_must_be_non_empty_strings():
         ):
             register_loss_family(bad, build=lambda req: None, options=(), data="frames")
     assert "" not in loss_family_names()
+
+
+# --------------------------------------------------------------------------- eval/roadmap.py
+_S0, _S1 = STATES.index((3, 1, 0)), STATES.index((2, 1, 1))  # one move apart
+
+
+def _two_blobs(pairs):
+    # Two clusters of 6 codes around (0, 0) and (5, 0); their node states s0 and s1.
+    lsr = LatentSpaceRoadmap.build(
+        _blobs([(0, 0), (5, 0)]), np.asarray(pairs, np.int64).reshape(-1, 2)
+    )
+    ns = np.empty(2, np.int64)
+    ns[int(lsr.nearest_nodes((0, 0))[0])] = _S0
+    ns[int(lsr.nearest_nodes((5, 0))[0])] = _S1
+    return lsr, ns
+
+
+def test_edge_correctness_of_a_single_edge_and_nan_without_edges_quietly():
+    # Kills edge_correctness__mutmut_21 (`== 1`: a one-edge roadmap read as edgeless) and
+    # _19 (shape[1]: the no-edge short cut never taken, NaN from a mean of nothing with a
+    # RuntimeWarning).
+    one, ns = _two_blobs([(0, 6)])
+    assert one.n_edges == 1 and roadmap_eval.edge_correctness(one, ns) == 1.0
+    assert roadmap_eval.edge_correctness(one, ns[::-1].copy()) == 1.0
+    none, ns = _two_blobs([])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert none.n_edges == 0 and math.isnan(roadmap_eval.edge_correctness(none, ns))
+
+
+def test_node_states_given_as_a_row_are_flattened():
+    # Kills _node_state__mutmut_3 (reshape(None): a [1, K] row kept, then refused as one state).
+    lsr, ns = _two_blobs([(0, 6)])
+    assert roadmap_eval.edge_correctness(lsr, ns.reshape(1, 2)) == 1.0
+
+
+def test_no_executed_plan_gives_zero_shares():
+    # Kills roadmap_path_scores__mutmut_152 (`or True`: 0 / 0 with no executed plan) and
+    # _156 (1.0 instead of 0.0 then). Two blobs without an edge, one pair between them.
+    lsr, ns = _two_blobs([])
+    seed = next(
+        s for s in range(100) if roadmap_eval.sample_start_goal_pairs(2, 1, s).tolist() == [[0, 1]]
+    )
+    hz = np.array([[0.0, 0.0], [5.0, 0.0]])
+    out = roadmap_eval.roadmap_path_scores(lsr, ns, hz, [STATES[_S0], STATES[_S1]], 1, seed)
+    assert out["no_path_pct"] == 100.0 and out["exec_any_pct"] == 0.0
+    assert out["no_legal_move_pct"] == 0.0 and out["plans_with_no_legal_move_pct"] == 0.0
+
+
+def test_path_scores_read_encodings_that_need_grad():
+    # Kills roadmap_path_scores__mutmut_15 (the torch branch skipped: np.asarray refuses a
+    # tensor that requires grad).
+    lsr, ns = _two_blobs([(0, 6)])
+    hz = np.array([[0.0, 0.0], [5.0, 0.0]])
+    states = [STATES[_S0], STATES[_S1]]
+    want = roadmap_eval.roadmap_path_scores(lsr, ns, hz, states, 8, 0, False)
+    got = roadmap_eval.roadmap_path_scores(
+        lsr, ns, torch.tensor(hz, requires_grad=True), states, 8, 0, False
+    )
+    assert got == want and want["paths_all_pct"] == 100.0
+
+
+def test_roadmap_metrics_default_seed_is_0(monkeypatch):
+    # Kills roadmap_metrics__mutmut_2 (default seed 1).
+    seen = []
+    real = roadmap_eval.roadmap_path_scores
+
+    def spy(*args, **kwargs):
+        seen.append(args[5] if len(args) > 5 else kwargs["seed"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(roadmap_eval, "roadmap_path_scores", spy)
+    lsr, ns = _two_blobs([(0, 6)])
+    states = np.repeat([_S0, _S1], 6)
+    states[lsr.labels == int(lsr.nearest_nodes((5, 0))[0])] = _S1
+    states[lsr.labels == int(lsr.nearest_nodes((0, 0))[0])] = _S0
+    roadmap_eval.roadmap_metrics(lsr, states, lsr.encodings, states, n_pairs=4, execute=False)
+    assert seen == [0]

@@ -61,6 +61,7 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_linearised_eval_known_answers.py",
         "tests/test_roadmap_known_answers.py",
         "tests/test_encoder_screen.py",  # eval/representation.py: grasp_targets, episode splits
+        "tests/test_mutation_killers_s9.py",  # eval/roadmap.py: session 9's known answers
     ],
     "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
     "planning": [
