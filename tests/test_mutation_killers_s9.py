@@ -455,3 +455,41 @@ def test_roadmap_metrics_default_seed_is_0(monkeypatch):
     states[lsr.labels == int(lsr.nearest_nodes((0, 0))[0])] = _S0
     roadmap_eval.roadmap_metrics(lsr, states, lsr.encodings, states, n_pairs=4, execute=False)
     assert seen == [0]
+
+
+def test_register_loss_family_stores_every_field():
+    # Kills registry.register_loss_family__mutmut_16 (name None), _21 and _27 (schema
+    # dropped) and _26 (needs_decoder dropped: the schema shifted into its place). The
+    # built-in families register at import, before a mutant is switched on, so only a
+    # family registered inside a test reaches these lines.
+    from trl_staterep.configs import ContrastiveModel
+    from trl_staterep.objectives.registry import (
+        loss_family,
+        register_loss_family,
+        unregister_loss_family,
+    )
+
+    def build(req):
+        return nn.Identity()
+
+    fam = register_loss_family(
+        "s9_probe",
+        build,
+        options=["a", "b"],
+        data="windows",
+        needs_decoder=False,
+        schema="trl_staterep.configs:ContrastiveModel",
+    )
+    try:
+        assert loss_family("s9_probe") is fam
+        assert (fam.name, fam.build, fam.options, fam.data, fam.needs_decoder) == (
+            "s9_probe",
+            build,
+            ("a", "b"),
+            "windows",
+            False,
+        )
+        assert fam.schema == "trl_staterep.configs:ContrastiveModel"
+        assert fam.schema_class() is ContrastiveModel
+    finally:
+        unregister_loss_family("s9_probe")
