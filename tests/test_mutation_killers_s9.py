@@ -493,3 +493,241 @@ def test_register_loss_family_stores_every_field():
         assert fam.schema_class() is ContrastiveModel
     finally:
         unregister_loss_family("s9_probe")
+
+
+# --------------------------------------------------------------------------- transforms
+def _vector_env(reward_dtype=torch.float32):
+    """A torchrl env with a 2-D vector ``obs``, a goal two levels down at ("outer", "inner",
+    "goal") and a reward of ``reward_dtype``. No renderer, no gymnasium."""
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class VectorEnv(EnvBase):
+        def __init__(self):
+            super().__init__(batch_size=[])
+            self.observation_spec = Composite(
+                obs=Unbounded(shape=(2,)),
+                outer=Composite(inner=Composite(goal=Unbounded(shape=(2,)))),
+            )
+            self.action_spec = Unbounded(shape=(2,))
+            self.reward_spec = Unbounded(shape=(1,), dtype=reward_dtype)
+
+        def _obs(self):
+            goal = TensorDict(goal=torch.ones(2), batch_size=[])
+            outer = TensorDict(inner=goal, batch_size=[])
+            return TensorDict(obs=self.x.clone(), outer=outer, batch_size=[])
+
+        def _reset(self, tensordict):
+            self.x = torch.zeros(2)
+            return self._obs()
+
+        def _step(self, tensordict):
+            self.x = self.x + tensordict["action"]
+            out = self._obs()
+            out.set("reward", torch.zeros(1, dtype=reward_dtype))
+            out.set("done", torch.zeros(1, dtype=torch.bool))
+            out.set("terminated", torch.zeros(1, dtype=torch.bool))
+            return out
+
+        def _set_seed(self, seed):
+            return seed
+
+    return VectorEnv()
+
+
+def _reward(**kw):
+    from trl_staterep.transforms.latent_reward import LatentDistanceReward
+
+    kw.setdefault("in_key", "obs")
+    kw.setdefault("goal_key", ("outer", "inner", "goal"))
+    return LatentDistanceReward(nn.Identity(), input_kind="vector", **kw)
+
+
+def test_latent_reward_constructor_messages():
+    # Kills latent_reward.__init____mutmut_13 (replace_reward message), _check_fixed_goal
+    # __mutmut_4 (both goals), _12, _13 (the goal's type), _23 (`and`: an int or a 0-d goal
+    # latent accepted) and _34 (" with latent_dim=None" when the dimension is unknown).
+    with pytest.raises(
+        TypeError, match=r"^LatentDistanceReward: replace_reward must be a bool, got 'yes'$"
+    ):
+        _reward(replace_reward="yes")
+    with pytest.raises(
+        ValueError, match=r"^LatentDistanceReward: give goal= or goal_latent=, not both$"
+    ):
+        _reward(goal=torch.zeros(2), goal_latent=torch.zeros(2))
+    with pytest.raises(
+        TypeError,
+        match=r"^LatentDistanceReward: goal_latent must be a torch\.Tensor or numpy array, got list$",
+    ):
+        _reward(goal_latent=[0.0, 1.0])
+    for bad, shown in (
+        (torch.tensor([1, 2]), "torch.int64 of shape [2]"),
+        (torch.tensor(1.0), "torch.float32 of shape []"),
+    ):
+        with pytest.raises(ValueError) as err:
+            _reward(goal_latent=bad)
+        assert err.value.args[0] == (
+            f"LatentDistanceReward: goal_latent must be a float tensor [*batch, latent_dim], got {shown}"
+        )
+
+
+def test_latent_reward_spec_hooks_need_a_parent():
+    # Kills latent_reward._parent_observation_spec__mutmut_3 (the message).
+    from torchrl.data import Composite
+
+    with pytest.raises(RuntimeError, match=r"^LatentDistanceReward: specs need a parent env$"):
+        _reward().transform_observation_spec(Composite())
+
+
+def test_latent_reward_goal_key_naming_a_nested_sub_spec_is_refused():
+    # Kills latent_reward._new_specs__mutmut_20, _21 (keys(None) / keys(False): only the top
+    # level searched, so a sub-spec two levels down passed as "no goal from the env").
+    from torchrl.envs import TransformedEnv
+
+    env = TransformedEnv(_vector_env(), _reward(goal_key=("outer", "inner")))
+    with pytest.raises(KeyError) as err:
+        env.observation_spec  # noqa: B018
+    assert err.value.args[0] == (
+        "LatentDistanceReward: goal_key ('outer', 'inner') names a sub-spec of the env's "
+        "observation spec, not an observation (leaf keys: [\"('outer', 'inner', 'goal')\", 'obs'])"
+    )
+
+
+def test_latent_reward_keeps_the_env_reward_dtype():
+    # Kills latent_reward._new_specs__mutmut_50, _53 (the reward spec's dtype dropped:
+    # float32 for a float64 reward).
+    from torchrl.envs import TransformedEnv, check_env_specs
+
+    env = TransformedEnv(_vector_env(torch.float64), _reward(replace_reward=False))
+    assert env.observation_spec["latent_reward"].dtype == torch.float64
+    assert env.observation_spec["latent_distance"].dtype == torch.float32
+    check_env_specs(env)
+
+
+def test_encoder_transform_out_keys_message_and_latent_dim_check():
+    # Kills encoder.EncoderTransform.__init____mutmut_20 (the out_keys message) and _57, _61
+    # (latent_dim not passed on: a wrong size no longer refused, the spec no longer from it).
+    from torchrl.data import Composite, Unbounded
+
+    from trl_staterep.transforms.encoder import EncoderTransform
+
+    with pytest.raises(
+        ValueError, match=r"^EncoderTransform: out_keys must be distinct, got \['z', 'z'\]$"
+    ):
+        EncoderTransform(
+            nn.Identity(), in_keys=["a", "b"], out_keys=["z", "z"], input_kind="vector"
+        )
+    t = EncoderTransform(nn.Identity(), in_keys=["obs"], input_kind="vector", latent_dim=3)
+    spec = t.transform_observation_spec(Composite(obs=Unbounded(shape=(2,))))
+    assert spec["latent"].shape == (3,)
+    with pytest.raises(
+        ValueError,
+        match=r"^EncoderTransform: the encoder returned latents of size 2, but latent_dim is 3$",
+    ):
+        t(TensorDict(obs=torch.zeros(1, 2), batch_size=[1]))
+
+
+def test_encoder_transform_spec_of_an_encoder_without_latent_dim_and_the_key_in_messages():
+    # Kills encoder.transform_observation_spec__mutmut_25 (latent_spec given no encoder: the
+    # dummy forward that finds the size has nothing to run) and _27 (the key left out of the
+    # shape message).
+    from torchrl.data import Composite, Unbounded
+
+    from trl_staterep.transforms.encoder import EncoderTransform
+
+    torch.manual_seed(0)
+    t = EncoderTransform(nn.Linear(2, 5), in_keys=["obs"], input_kind="vector")
+    spec = t.transform_observation_spec(Composite(obs=Unbounded(shape=(4, 2))))
+    assert spec["latent"].shape == (4, 5) and spec["latent"].dtype == torch.float32
+
+    class Vec2(nn.Module):
+        latent_dim = 2
+        input_spec = {"kind": "vector", "shape": [2]}
+
+        def forward(self, x):
+            return x
+
+    t = EncoderTransform(Vec2(), in_keys=["obs"])
+    with pytest.raises(ValueError) as err:
+        t.transform_observation_spec(Composite(obs=Unbounded(shape=(3,))))
+    assert err.value.args[0] == (
+        "EncoderTransform: the encoder expects vector input (D,) = (2,) (its input_spec), "
+        "but 'obs' has (D,) = (3,) (a torch.float32 tensor/spec of shape [3])"
+    )
+
+
+def test_encoder_transform_frozen_on_cpu_takes_the_inference_layout_for_device_cpu_too():
+    # Kills EncoderTransform.__init____mutmut_40 (`!=`: device="cpu" skipped the encoder's
+    # inference_memory_format).
+    from trl_staterep.transforms.encoder import EncoderTransform
+
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8})
+    fmt = enc.inference_memory_format
+    assert fmt == torch.channels_last  # the conv trunk's declared layout
+
+    def layout(t):
+        w = next(p for p in t.encoder.parameters() if p.ndim == 4)
+        return w.is_contiguous(memory_format=torch.channels_last) and not w.is_contiguous()
+
+    assert layout(EncoderTransform(enc)) and layout(EncoderTransform(enc, device="cpu"))
+
+
+def test_encoder_transform_missing_keys_skip_only_themselves():
+    # Kills encoder._encode_td__mutmut_29 (`break`: a missing first key stopped the others)
+    # and forward__mutmut_17 (strict under "next": a key found at the root but missing
+    # under "next" raised).
+    from trl_staterep.transforms.encoder import EncoderTransform
+
+    t = EncoderTransform(
+        nn.Identity(), in_keys=["a", "b"], out_keys=["za", "zb"], input_kind="vector"
+    )
+    t.set_missing_tolerance(True)
+    out = t(TensorDict(b=torch.ones(1, 2), batch_size=[1]))
+    assert "zb" in out.keys() and "za" not in out.keys()
+    t.set_missing_tolerance(False)
+    td = TensorDict(
+        a=torch.ones(1, 2),
+        b=torch.ones(1, 2),
+        next=TensorDict(a=torch.zeros(1, 2), batch_size=[1]),
+        batch_size=[1],
+    )
+    out = t(td)
+    assert torch.equal(out["zb"], torch.ones(1, 2)) and torch.equal(
+        out["next", "za"], torch.zeros(1, 2)
+    )
+
+
+def test_trainable_transform_in_a_worker_process_message(monkeypatch):
+    # Kills encoder.set_container__mutmut_5 (the message; the multi-process test that
+    # reaches it is left out of the mutation run, its workers invisible to mutmut).
+    from torchrl.envs import TransformedEnv
+
+    from trl_staterep.transforms import encoder as encoder_mod
+
+    monkeypatch.setattr(encoder_mod, "_in_worker_process", lambda: True)
+    with pytest.raises(
+        RuntimeError,
+        match=r"^EncoderTransform\(trainable=True\) is attached to an env in a worker process "
+        r"\(a ParallelEnv or multi-process collector worker\): it would encode with a copy",
+    ):
+        TransformedEnv(
+            _vector_env(),
+            encoder_mod.EncoderTransform(
+                nn.Identity(), in_keys=["obs"], input_kind="vector", trainable=True
+            ),
+        )
+
+
+def test_a_trainable_transform_encodes_with_the_encoder_it_holds_now():
+    # Kills encoder._EncoderCaller._bind__mutmut_1 (`is`: never rebinds) and _2 (rebinds to
+    # None): replacing transform.encoder (e.g. with a fine-tuned copy) reaches the encoding.
+    from trl_staterep.transforms.encoder import EncoderTransform
+
+    t = EncoderTransform(nn.Identity(), in_keys=["obs"], input_kind="vector", trainable=True)
+    td = TensorDict(obs=torch.tensor([[1.0, 2.0]]), batch_size=[1])
+    assert torch.equal(t(td.clone())["latent"], torch.tensor([[1.0, 2.0]]))
+    double = nn.Linear(2, 2, bias=False)
+    with torch.no_grad():
+        double.weight.copy_(2 * torch.eye(2))
+    t.encoder = double
+    assert torch.equal(t(td.clone())["latent"].detach(), torch.tensor([[2.0, 4.0]]))

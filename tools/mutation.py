@@ -63,7 +63,11 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_encoder_screen.py",  # eval/representation.py: grasp_targets, episode splits
         "tests/test_mutation_killers_s9.py",  # eval/roadmap.py: session 9's known answers
     ],
-    "transforms": ["tests/test_transforms.py", "tests/test_transforms_known_answers.py"],
+    "transforms": [
+        "tests/test_transforms.py",
+        "tests/test_transforms_known_answers.py",
+        "tests/test_mutation_killers_s9.py",  # session 9's known answers for the full run
+    ],
     "planning": [
         "tests/test_planning.py",
         "tests/test_objectives.py",
