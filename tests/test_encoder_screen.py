@@ -363,10 +363,11 @@ def test_linear_probe_groups_split_counts_and_seeding():
     # 95 %: all four would be needed, but one group is always kept for the test split
     out = linear_probe_r2(z, s, train_fraction=0.95, groups=groups)
     assert (out["n_train"], out["n_test"]) == (30, 10)
-    # a column of labels is the same labels
+    # a column of labels is the same labels (the same split: equal up to rounding -- the
+    # solve's float sums differed in the last bit between two identical calls, session 9)
     col = linear_probe_r2(z, s, train_fraction=0.5, groups=groups[:, None])
-    np.testing.assert_array_equal(
-        col["r2_per_dim"], linear_probe_r2(z, s, 0.5, groups=groups)["r2_per_dim"]
+    np.testing.assert_allclose(
+        col["r2_per_dim"], linear_probe_r2(z, s, 0.5, groups=groups)["r2_per_dim"], rtol=1e-12
     )
     # the split depends on `seed` only, not on torch's global RNG
     uneven = np.repeat(np.arange(8), np.arange(1, 9))[:36]
@@ -377,4 +378,4 @@ def test_linear_probe_groups_split_counts_and_seeding():
         results.append(linear_probe_r2(zz, ss, train_fraction=0.5, seed=7, groups=uneven))
     for r in results[1:]:
         assert r["n_train"] == results[0]["n_train"]
-        np.testing.assert_array_equal(r["r2_per_dim"], results[0]["r2_per_dim"])
+        np.testing.assert_allclose(r["r2_per_dim"], results[0]["r2_per_dim"], rtol=1e-12)
