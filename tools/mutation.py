@@ -21,7 +21,8 @@ and ``--only-file FILE`` (one name or pattern a line) run just those mutants, e.
 survivors of a full run once new tests are written; the score printed is theirs.
 ``--deselect TEST`` (repeatable, pytest's node-id syntax) drops a test from every mutant's
 run, e.g. multi-process tests whose workers mutmut cannot see anyway; a score measured so is
-a lower bound.
+a lower bound. The tests in ``DESELECTED`` below are always left out of their package's run
+(``--keep-deselected`` runs them too), so ``make mutation`` reproduces the recorded figures.
 
 The results of a run stay in ``build/mutation/<package>/mutants/``; ``mutmut show NAME`` or
 ``mutmut browse`` in that folder inspects them. Equivalent mutants and the tests that kill
@@ -73,6 +74,18 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_objectives.py",
         "tests/test_roadmap.py",  # planning/roadmap.py: LatentSpaceRoadmap
         "tests/test_roadmap_known_answers.py",
+    ],
+}
+
+
+# package -> tests always left out of its run: they start worker processes (45-55 s each), and
+# the workers' code is invisible to mutmut's coverage, so they only slow every mutant down.
+DESELECTED: dict[str, list[str]] = {
+    "transforms": [
+        "tests/test_transforms.py::test_transforms_inside_parallel_env",
+        "tests/test_transforms.py::test_multi_sync_collector_two_workers",
+        "tests/test_transforms.py::test_parallel_env_outside_with_both_transforms",
+        "tests/test_transforms.py::test_trainable_transform_in_a_worker_process_is_refused",
     ],
 }
 
@@ -249,11 +262,18 @@ def main(argv: list[str] | None = None) -> int:
         "--only", action="append", default=[], help="run this mutant (name or fnmatch pattern)"
     )
     parser.add_argument("--only-file", type=Path, help="run the mutants named in FILE (one a line)")
+    parser.add_argument(
+        "--keep-deselected",
+        action="store_true",
+        help="also run the tests DESELECTED leaves out (the multi-process transforms tests)",
+    )
     parser.add_argument("--build", type=Path, default=ROOT / "build" / "mutation")
     args = parser.parse_args(argv)
     if args.list:
         for name, tests in PACKAGES.items():
             print(f"{name}: {' '.join(tests)}")
+            if DESELECTED.get(name):
+                print(f"  left out: {' '.join(DESELECTED[name])}")
         return 0
     unknown = [p for p in args.packages if p not in PACKAGES]
     if unknown:
@@ -271,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
             args.show,
             args.sample,
             args.seed,
-            args.deselect,
+            [*args.deselect, *([] if args.keep_deselected else DESELECTED.get(package, []))],
             only or None,
         )
     return 0
