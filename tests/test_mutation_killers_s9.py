@@ -4,7 +4,7 @@ Objectives: the session-8 options -- ``VAELoss(free_bits=, recon_weighting=, rec
 ``pixel_weights`` and ``ContrastiveLoss(batch_negatives=)`` -- against independent
 references (``torch.distributions`` for the KL, ``scipy.ndimage.sobel`` for the edge
 weights, hand-computed sums for the rest). Each test names the mutants it kills
-(``results/mutation.md``, "Session 9"). eval/roadmap.py: its full run's gaps (one-edge
+(``results/mutation.md``, "Session 9"). eval/roadmap.py and eval/linearised.py's push_count: their full runs' gaps (one-edge
 roadmaps, no executed plan, tensors that need grad, node states as a row, the default seed).
 """
 
@@ -731,3 +731,29 @@ def test_a_trainable_transform_encodes_with_the_encoder_it_holds_now():
         double.weight.copy_(2 * torch.eye(2))
     t.encoder = double
     assert torch.equal(t(td.clone())["latent"].detach(), torch.tensor([[2.0, 4.0]]))
+
+
+# --------------------------------------------------------------------------- eval/linearised.py
+def test_push_count_edges_one_state_exact_tolerance_and_messages():
+    # Kills linearised.push_count__mutmut_18, _19 (a single state refused), _36 (`or True`:
+    # moved[0] of nothing), _47 (1 push for a single state), _34 (`>=`: a shift of exactly
+    # the tolerance counted), _14 (`and`: a [2, 3, 4] batch accepted), _17 (shape[1]: an
+    # empty trajectory accepted), _20, _21 (the message) and _3, _5, _6, _9, _10 (the
+    # tolerance's check: its name, its minimum 0, its owner).
+    from trl_staterep.eval.linearised import push_count
+
+    def path(block_x):
+        return np.array([[5.0, 5.0, x, 0.0] for x in block_x])
+
+    assert push_count(path([0.5])) == 0
+    assert push_count(path([0.0, 0.25, 0.25]), move_tolerance=0.25) == 0
+    assert push_count(path([0.0, 0.375, 0.375]), move_tolerance=0.25) == 1
+    for bad in (np.zeros((2, 3, 4)), np.zeros((0, 4))):
+        with pytest.raises(ValueError) as err:
+            push_count(bad)
+        assert err.value.args[0] == (
+            f"push_count: states must be [T >= 1, 8] or [T, 4], got {list(bad.shape)}"
+        )
+    with pytest.raises(ValueError) as err:
+        push_count(path([0.0, 1.0]), move_tolerance=-1)
+    assert err.value.args[0] == "push_count: move_tolerance must be a finite number >= 0.0, got -1"
