@@ -1,11 +1,13 @@
-"""Known answers for the mutants session 9's mutation runs left alive (issue 17).
+"""Known answers for the mutants session 9's full mutation runs left alive (issue 17).
 
 Objectives: the session-8 options -- ``VAELoss(free_bits=, recon_weighting=, recon_weight=)``,
 ``pixel_weights`` and ``ContrastiveLoss(batch_negatives=)`` -- against independent
 references (``torch.distributions`` for the KL, ``scipy.ndimage.sobel`` for the edge
-weights, hand-computed sums for the rest). Each test names the mutants it kills
-(``results/mutation.md``, "Session 9"). eval/roadmap.py and eval/linearised.py's push_count: their full runs' gaps (one-edge
-roadmaps, no executed plan, tensors that need grad, node states as a row, the default seed).
+weights, hand-computed sums for the rest), and the loss builders and registry no test
+reached. eval: roadmap.py (one-edge roadmaps, no executed plan, tensors that need grad, node
+states as a row, the default seed) and linearised.py's ``push_count``. transforms: messages,
+option wiring and key handling of ``LatentDistanceReward`` and ``EncoderTransform``. Each
+test names the mutants it kills (``results/mutation.md``, "Session 9").
 """
 
 from __future__ import annotations
