@@ -17,11 +17,21 @@ two cores, and hashes
 each run (and metric / weight group) that differs. One torch thread per run: the summation
 order of multi-threaded kernels is not fixed.
 
+The hashes hold for one CPU kind: oneDNN picks other convolution kernels on another
+instruction set (``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...), so the conv
+runs' last bits move with the machine (session 9: the recording commit itself gave other
+``ppo_cnn`` hashes on an AVX512 machine; the MLP and frozen runs stayed identical). A record
+therefore keeps, beside ``runs``, a ``runs_by_cpu`` table: ``--record FILE --cpu-variant``
+records the named runs for this CPU's capability only (run it at the record's commit, so the
+variant is what *that* code gives here), and ``--check`` compares each run with this CPU's
+variant where one exists, else with ``runs``.
+
 Examples::
 
     python benchmarks/bit_identity.py --record results/bit_identity.json
     python benchmarks/bit_identity.py --check results/bit_identity.json
     python benchmarks/bit_identity.py --check results/bit_identity.json --only ppo_finetune
+    python benchmarks/bit_identity.py --record results/bit_identity.json --cpu-variant --only ppo_cnn
 """
 
 from __future__ import annotations
@@ -208,6 +218,29 @@ def run_one(name: str, work: Path) -> dict[str, Any]:
     }
 
 
+def cpu_capability() -> str:
+    """The instruction set torch's CPU kernels use here (``AVX512``, ``AVX2``, ``DEFAULT``...)."""
+    import torch
+
+    return str(torch.backends.cpu.get_cpu_capability())
+
+
+def expected_run(record: dict, name: str, cpu: str) -> tuple[dict, str]:
+    """The recorded run to compare ``name`` with on a CPU of capability ``cpu``, and which.
+
+    Example:
+        >>> rec = {"runs": {"a": 1, "b": 2}, "runs_by_cpu": {"AVX512": {"a": 3}}}
+        >>> expected_run(rec, "a", "AVX512"), expected_run(rec, "b", "AVX512")
+        ((3, 'runs_by_cpu.AVX512'), (2, 'runs'))
+        >>> expected_run(rec, "a", "AVX2")
+        (1, 'runs')
+    """
+    variant = record.get("runs_by_cpu", {}).get(cpu, {})
+    if name in variant:
+        return variant[name], f"runs_by_cpu.{cpu}"
+    return record["runs"][name], "runs"
+
+
 def compare(want: dict, got: dict) -> list[str]:
     """Human-readable differences between a recorded run and a rerun (empty: identical)."""
     diffs = []
@@ -229,15 +262,23 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--check", type=Path, help="rerun and compare with this JSON file")
     parser.add_argument("--only", nargs="+", choices=RUNS, help="run only these (default: all)")
     parser.add_argument("--workdir", type=Path, help="keep the runs here (default: a temp dir)")
+    parser.add_argument(
+        "--cpu-variant", action="store_true",
+        help="with --record: store the runs under runs_by_cpu[this CPU's capability] of an "
+        "existing record instead of replacing its runs (module docstring)",
+    )
     args = parser.parse_args(argv)
+    if args.cpu_variant and (args.record is None or not args.record.is_file()):
+        parser.error("--cpu-variant goes with --record of an existing record file")
+    cpu = cpu_capability()
 
     names = args.only or RUNS
     recorded = None
     if args.check is not None:
         if not args.check.is_file():
             parser.error(f"--check: no file {str(args.check)!r}; make one with --record")
-        recorded = json.loads(args.check.read_text())["runs"]
-        missing = [n for n in names if n not in recorded]
+        recorded = json.loads(args.check.read_text())
+        missing = [n for n in names if n not in recorded["runs"]]
         if missing:
             parser.error(f"--check: {args.check} holds no record of {missing}")
     with tempfile.TemporaryDirectory(prefix="bit_identity_") as tmp:
@@ -251,23 +292,40 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:22s} losses {res['loss_hash']}  weights {res['weights_hash']}  "
                       f"({res['seconds']:.0f} s)", flush=True)
                 continue
-            diffs = compare(recorded[name], res)
+            want, which = expected_run(recorded, name, cpu)
+            diffs = compare(want, res)
             status = "identical" if not diffs else "DIFFERS: " + "; ".join(diffs)
+            status += f" [{which}]"
             print(f"{name:22s} {status}  ({res['seconds']:.0f} s)", flush=True)
             if diffs:
                 failed.append(name)
     if recorded is not None:
         if failed:
             print(f"bit_identity: {len(failed)} of {len(names)} runs differ: {', '.join(failed)}")
+            if cpu not in recorded.get("runs_by_cpu", {}):
+                print(f"bit_identity: the record has no variant for this CPU ({cpu}); if the "
+                      "record's own commit differs here too, the difference is the machine's "
+                      "kernels: record them at that commit with --record FILE --cpu-variant")
             return 1
         print(f"bit_identity: all {len(names)} runs bit-identical to {args.check}")
         return 0
     from trl_staterep.loggers import code_version
 
+    if args.cpu_variant:
+        payload = json.loads(args.record.read_text())
+        variants = payload.setdefault("runs_by_cpu", {})
+        variants[cpu] = {**variants.get(cpu, {}), **results}
+        meta = payload["meta"].setdefault("cpu_variants", {}).setdefault(cpu, {})
+        meta.setdefault("code_by_run", {}).update({n: code_version(ROOT) for n in results})
+        args.record.write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
+        print(f"bit_identity: recorded {len(results)} runs for CPU {cpu} in {args.record}")
+        return 0
     if args.only and args.record.is_file():  # refresh some runs, keep the others
-        old = json.loads(args.record.read_text())["runs"]
-        results = {**old, **results}
-    payload = {"meta": {"code": code_version(ROOT)}, "runs": results}
+        old = json.loads(args.record.read_text())
+        results = {**old["runs"], **results}
+    payload = {"meta": {"code": code_version(ROOT), "cpu": cpu}, "runs": results}
+    if args.only and args.record.is_file() and "runs_by_cpu" in old:
+        payload["runs_by_cpu"] = old["runs_by_cpu"]
     args.record.parent.mkdir(parents=True, exist_ok=True)
     args.record.write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
     print(f"bit_identity: recorded {len(results)} runs in {args.record}")
