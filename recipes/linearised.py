@@ -31,7 +31,12 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    a linearised VAE and a plain VAE shared by the views, and per view on held-out episodes
    (unseen object arrangements): progress correlation of each model and of pixel distance,
    the decoded lerp plan's error against the real frames, and plan strips.
-9. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
+9. **multitask** (Part 2, item 7; ``preset=multitask``) -- one linearised VAE trained on
+   PointMassPush, KukaGrasp (all views) and box-stacking move sequences
+   (``trl_staterep.data.box_sequences``) together, each batch holding windows of every task
+   (``trl_staterep.training.mixed.MixedData``), against each task's single-task linearised
+   model: per task and view, progress correlation, decoded-plan error and plan strips.
+10. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
    logged to wandb (offline by default) through ``RunLogger``.
 
 Examples::
@@ -40,6 +45,7 @@ Examples::
     python recipes/linearised.py preset=quick       # minutes, end to end (a smoke test)
     python recipes/linearised.py stages=[data,models,sweep] sweep.seeds=[0,1,2,3,4]
     python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
+    python recipes/linearised.py preset=multitask   # Part 2: one model across three tasks
 
 Resume: run the same command again. Finished stages are read from ``<run>/stages/*.json``,
 finished sweep and RL cells from their own JSON, half-trained encoders continue from their
@@ -86,7 +92,7 @@ from trl_staterep.training import FrameData, WindowData, encoder_config, make_lo
 from trl_staterep.transforms.image import to_float_chw
 
 STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "kuka",
-          "report")
+          "multitask", "report")
 REWARDS = ("latent_potential", "latent_distance", "sparse", "dense")
 REWARD_LABELS = {
     "latent_potential": "latent, potential-based",
@@ -152,6 +158,8 @@ def check_config(cfg: DictConfig) -> None:
         views = list(cfg.kuka.views)
         if not views or any(v not in VIEWS for v in views) or len(set(views)) != len(views):
             raise ValueError(f"kuka.views must be distinct names from {list(VIEWS)}, got {views}")
+    if "multitask" in cfg.stages:
+        check_multitask_config(cfg)
 
 
 class Study:
@@ -175,6 +183,7 @@ class Study:
         self._models: dict[str, tuple] = {}
         self._data: dict[str, TensorDict] | None = None
         self._kuka: dict[str, dict] | None = None
+        self._box: dict[str, dict] | None = None
         self.timings: dict[str, float] = {}
 
     # ------------------------------------------------------------------ data
@@ -241,9 +250,17 @@ class Study:
 
     def _train(self, spec: ModelSpec, folder: Path):
         cfg, tr = self.cfg, self.cfg.train
-        if spec.task == "kuka":
-            # Part 2: the shared (all views) KukaGrasp image models, sized by ``kuka.*``.
-            train, tr = kuka_training_trajectories(self), self.cfg.kuka
+        data = None
+        if spec.task.startswith("multitask"):
+            # Part 2, item 7: one linearised model on every task, each with its own windows.
+            if spec.loss != "linearised" or spec.input != "pixels":
+                raise ValueError(f"{spec.name}: the multitask models are linearised image models")
+            data, tr = multitask_training_data(self, spec), self.cfg.multitask
+            width, steps = int(tr.width), int(tr.steps)
+        elif spec.task in ("kuka", "box"):
+            # Part 2: one task's image models shared by its views (sized by ``kuka.*`` or
+            # ``multitask.box.*``).
+            train, tr = task_training_trajectories(self, spec.task), task_config(cfg, spec.task)
             batch, width, steps = int(tr.batch_size), int(tr.width), int(tr.steps)
         else:
             train = self.data()["train"]
@@ -253,7 +270,10 @@ class Study:
         key = spec.key
         torch.manual_seed(spec.seed)
         pixel_loss = pixel_loss_options(tr) if spec.input == "pixels" else {}
-        if spec.loss == "linearised":
+        if data is not None:
+            model = {"loss": "linearised", "method": spec.method, "deterministic": True,
+                     **pixel_loss}
+        elif spec.loss == "linearised":
             data = WindowData(
                 train,
                 frame_key=key,
@@ -336,7 +356,9 @@ class ModelSpec:
     latent: int
     method: str = "lerp"
     seed: int = 0
-    task: str = "pointmass"  # whose training data: "pointmass" or "kuka" (Part 2)
+    # Whose training data: "pointmass", "kuka", "box" (Part 2) or "multitask-b<windows per task>"
+    # (item 7: every task at once).
+    task: str = "pointmass"
 
     @property
     def key(self) -> str:
@@ -1262,6 +1284,286 @@ def kuka_progress_figure(curves: dict, views: list[str]):
     return fig
 
 
+# ============================================================================ Part 2: one model
+def task_config(cfg: DictConfig, task: str) -> DictConfig:
+    """The training block of a Part 2 task: ``kuka`` -> ``kuka.*``, ``box`` -> ``multitask.box.*``."""
+    if task == "kuka":
+        return cfg.kuka
+    if task == "box":
+        return cfg.multitask.box
+    raise ValueError(f"task must be 'kuka' or 'box' (PointMassPush trains from train.*), got {task!r}")
+
+
+def task_training_trajectories(study: Study, task: str) -> TensorDict:
+    return kuka_training_trajectories(study) if task == "kuka" else box_training_trajectories(study)
+
+
+def box_dataset_path(cfg: DictConfig, split: str) -> Path:
+    b = cfg.multitask.box
+    n = b.train_sequences if split == "train" else b.test_sequences
+    seed = b.train_seed if split == "train" else b.test_seed
+    return (Path(str(b.root)) / f"{split}_{cfg.data.image_size}px_{n}_seed{seed}_moves"
+            f"{b.min_moves}_{b.nuisance}_{'-'.join(b.views)}.pt")
+
+
+def box_data(study: Study) -> dict[str, dict]:
+    """Training and held-out box-stacking move sequences (``box_stacking_sequences``), cached.
+
+    The two splits draw start/goal pairs, paths and nuisance from different seeds: held-out
+    sequences share start/goal pairs with training ones (there are only 84) but never an image.
+    """
+    if study._box is None:
+        from trl_staterep.data.box_sequences import box_stacking_sequences
+
+        b, out = study.cfg.multitask.box, {}
+        if int(b.train_seed) == int(b.test_seed):
+            raise ValueError(f"multitask.box.test_seed={b.test_seed} equals train_seed; held-out "
+                             "sequences need their own seed")
+        for split in ("train", "test"):
+            path = box_dataset_path(study.cfg, split)
+            if path.is_file():
+                out[split] = torch.load(path, weights_only=False)
+                continue
+            t0 = time.perf_counter()
+            out[split] = box_stacking_sequences(
+                int(b.train_sequences if split == "train" else b.test_sequences),
+                image_size=int(study.cfg.data.image_size), views=list(b.views),
+                seed=int(b.train_seed if split == "train" else b.test_seed),
+                min_moves=int(b.min_moves), nuisance=str(b.nuisance))
+            out[split]["time_s"] = time.perf_counter() - t0
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+            torch.save(out[split], tmp)
+            os.replace(tmp, path)
+            print(f"[multitask] box {split}: {len(out[split]['states'])} sequences "
+                  f"({out[split]['time_s']:.0f} s)")
+        study._box = out
+    return study._box
+
+
+def box_training_trajectories(study: Study) -> TensorDict:
+    """Every training sequence from every view, one trajectory each (states: column heights)."""
+    train, views = box_data(study)["train"], study.cfg.multitask.box.views
+    frames = [f for v in views for f in train["frames"][v]]
+    states = [s.float() for _ in views for s in train["states"]]
+    return padded_trajectories(frames, states)
+
+
+MULTITASK_TASKS = ("pointmass", "kuka", "box")
+
+
+def multitask_batches(cfg: DictConfig) -> list[int]:
+    return [int(b) for b in cfg.multitask.batch_per_task]
+
+
+def single_task_model(cfg: DictConfig, task: str, seed: int) -> ModelSpec:
+    """The single-task linearised image model of ``task`` (PointMassPush: the core ``lin_pixels``)."""
+    if task == "pointmass":
+        return ModelSpec("pixels", "linearised", int(cfg.latent.pixels), "lerp", seed)
+    latent = cfg.kuka.latent if task == "kuka" else cfg.multitask.latent
+    return ModelSpec("pixels", "linearised", int(latent), "lerp", seed, task)
+
+
+def multitask_models(cfg: DictConfig, seed: int | None = None) -> dict[str, ModelSpec]:
+    """The shared models: one per ``multitask.batch_per_task`` entry (windows per task and step)."""
+    seed = int(cfg.seed if seed is None else seed)
+    return {f"shared-b{b}": ModelSpec("pixels", "linearised", int(cfg.multitask.latent), "lerp",
+                                      seed, f"multitask-b{b}") for b in multitask_batches(cfg)}
+
+
+def multitask_training_data(study: Study, spec: ModelSpec):
+    """One batch = ``b`` Algorithm 1 windows of every task.
+
+    Each task keeps its single-task model's ``endpoint_window`` (``train.*``, ``kuka.*``,
+    ``multitask.box.*``); all share ``multitask.num_intermediate`` (the windows are stacked).
+    """
+    from trl_staterep.training.mixed import MixedData
+
+    cfg, b = study.cfg, int(spec.task.split("-b", 1)[1])
+    sources = {
+        "pointmass": (study.data()["train"], cfg.train),
+        "kuka": (kuka_training_trajectories(study), cfg.kuka),
+        "box": (box_training_trajectories(study), cfg.multitask.box),
+    }
+    return MixedData({
+        task: WindowData(train, frame_key="pixels", batch_size=b,
+                         num_intermediate=int(cfg.multitask.num_intermediate),
+                         endpoint_window=int(tr.endpoint_window),
+                         seed=spec.seed * 1000 + k)  # each task its own stream of windows
+        for k, (task, (train, tr)) in enumerate(sources.items())})
+
+
+def multitask_test_sets(study: Study) -> dict[str, dict[str, list[torch.Tensor]]]:
+    """Held-out uint8 frames ``[T, H, W, 3]`` per task and view (PointMassPush: one view)."""
+    cfg = study.cfg
+    pm = [t["pixels"] for t in study.trajectories("test", int(cfg.progress_eval.trajectories))]
+    kuka, box = kuka_data(study)["test"], box_data(study)["test"]
+    return {"pointmass": {"top": pm},
+            "kuka": {v: list(kuka["frames"][v]) for v in cfg.kuka.views},
+            "box": {v: list(box["frames"][v]) for v in cfg.multitask.box.views}}
+
+
+def check_multitask_config(cfg: DictConfig) -> None:
+    m = cfg.multitask
+    if int(cfg.kuka.image_size) != int(cfg.data.image_size):
+        raise ValueError(f"multitask: kuka.image_size={cfg.kuka.image_size} must equal "
+                         f"data.image_size={cfg.data.image_size} (one image size for every task; "
+                         "preset=multitask sets kuka.image_size to ${data.image_size})")
+    batches = list(m.batch_per_task)
+    if not batches or any(not isinstance(b, int) or b < 1 for b in batches):
+        raise ValueError(f"multitask.batch_per_task must be a non-empty list of ints >= 1, got "
+                         f"{batches}")
+    if not list(m.seeds):
+        raise ValueError("multitask.seeds must not be empty")
+    from trl_staterep.envs.box_render import VIEWS as BOX_VIEWS
+
+    views = list(m.box.views)
+    if not views or any(v not in BOX_VIEWS for v in views) or len(set(views)) != len(views):
+        raise ValueError(f"multitask.box.views must be distinct names from {list(BOX_VIEWS)}, "
+                         f"got {views}")
+    if int(m.box.min_moves) < 2:
+        raise ValueError(f"multitask.box.min_moves must be >= 2 (a frame between start and goal "
+                         f"for the windows), got {m.box.min_moves}")
+
+
+@torch.no_grad()
+def stage_multitask(study: Study) -> dict:
+    """Part 2, item 7: one linearised model on PointMassPush, KukaGrasp and box stacking.
+
+    Per seed of ``multitask.seeds``: the shared models (one per ``multitask.batch_per_task``:
+    that many windows of every task per step) and each task's single-task linearised model;
+    per task and view on held-out trajectories: the progress correlation (Spearman with the
+    remaining steps, share of falling steps) of each model and of pixel distance, and the
+    per-pixel MSE of the decoded lerp plan between the first and last frame against the real
+    frames at the same step; plan strips and progress curves of the first seed's models.
+    """
+    cfg, m = study.cfg, study.cfg.multitask
+    check_multitask_config(cfg)
+    tests = multitask_test_sets(study)
+    seeds = [int(s) for s in m.seeds]
+    roles = ["single-task", *multitask_models(cfg, seeds[0])]
+    cells: dict[str, dict] = {}  # "<task>/<view>/<role>/seed<s>" -> metrics
+    curves, strips_models = {}, {}
+    for seed in seeds:
+        specs = {task: {"single-task": single_task_model(cfg, task, seed),
+                        **multitask_models(cfg, seed)} for task in MULTITASK_TASKS}
+        for task, views in tests.items():
+            for view, trajs in views.items():
+                xs = [as_input(t, "pixels") for t in trajs]
+                for role, spec in specs[task].items():
+                    enc, dec, _ = study.model(spec)
+                    zs = [encode(enc, x, "pixels") for x in xs]
+                    pc = progress_correlation(zs)
+                    errs = [float(((study_decode(dec, z[[0, -1]], len(x)) - x) ** 2)[1:-1].mean())
+                            for z, x in zip(zs, xs, strict=True)]
+                    cells[f"{task}/{view}/{role}/seed{seed}"] = {
+                        "spearman": pc["spearman"].tolist(), "spearman_mean": pc["spearman_mean"],
+                        "falling": pc["falling_fraction"].tolist(),
+                        "falling_mean": pc["falling_fraction_mean"], "plan_mse": _nanmean(errs),
+                        "model": spec.name}
+                    if seed == seeds[0]:
+                        curves[f"{task}/{view}/{role}"] = (distance_curves(zs[: int(m.curves)]), pc)
+                        strips_models[(task, role)] = (enc, dec)
+    table = []
+    for task, views in tests.items():
+        for view in [*views, "all views"] if len(views) > 1 else list(views):
+            row: dict[str, Any] = {"task": task, "view": view}
+            pooled = list(views) if view == "all views" else [view]
+            row["trajectories"] = sum(len(views[v]) for v in pooled)
+            xs = [as_input(t, "pixels").flatten(1) for v in pooled for t in views[v]]
+            pc = progress_correlation(xs)
+            row["pixel distance"] = {"spearman": pc["spearman_mean"],
+                                     "falling": pc["falling_fraction_mean"]}
+            for role in roles:
+                per_seed = {"spearman": [], "falling": [], "plan_mse": []}
+                for seed in seeds:
+                    cs = [cells[f"{task}/{v}/{role}/seed{seed}"] for v in pooled]
+                    per_seed["spearman"].append(_nanmean([x for c in cs for x in c["spearman"]]))
+                    per_seed["falling"].append(_nanmean([x for c in cs for x in c["falling"]]))
+                    n = [len(c["spearman"]) for c in cs]
+                    per_seed["plan_mse"].append(
+                        float(np.average([c["plan_mse"] for c in cs], weights=n)))
+                row[role] = {k: float(np.mean(v)) for k, v in per_seed.items()}
+                row[role].update({f"{k}_sd": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+                                  for k, v in per_seed.items()})
+                row[role]["per_seed"] = per_seed
+            table.append(row)
+            print(f"[multitask] {task} / {view}: " + ", ".join(
+                f"{r} {row[r]['spearman']:.3f}" for r in [*roles, "pixel distance"]))
+    strips = []
+    for task, views in tests.items():
+        for i in range(min(int(m.strips), min(len(v) for v in views.values()))):
+            rows = []
+            for view, trajs in views.items():
+                x = as_input(trajs[i], "pixels")
+                rows.append((f"{view}\nreal", x))
+                for role in roles:
+                    enc, dec = strips_models[(task, role)]
+                    rows.append((f"{view}\n{role}", study_decode(dec, encode(enc, x[[0, -1]],
+                                                                             "pixels"), len(x))))
+            strips.append(study.figure(f"multitask_plan_strip_{task}_{i}", multitask_strip_figure(
+                task, i, rows, int(cfg.plans.strip_frames))))
+    fig = multitask_progress_figure(curves, table, tests, roles)
+    data = {"box": {s: {"sequences": len(d["states"]),
+                        "frames_per_view": int(sum(len(x) for x in d["states"])),
+                        "length_mean": float(np.mean([len(x) for x in d["states"]]))}
+                    for s, d in box_data(study).items()}}
+    return {"table": table, "roles": roles, "seeds": seeds, "cells": cells, "data": data,
+            "models": {r: s.name for r, s in multitask_models(cfg, seeds[0]).items()}
+            | {f"single-task {t}": single_task_model(cfg, t, seeds[0]).name
+               for t in MULTITASK_TASKS},
+            "figure": study.figure("multitask_progress_curves", fig), "strips": strips}
+
+
+TASK_LABELS = {"pointmass": "PointMassPush", "kuka": "KukaGrasp", "box": "box stacking"}
+
+
+def multitask_strip_figure(task: str, index: int, rows: list[tuple[str, torch.Tensor]],
+                           max_frames: int):
+    import matplotlib.pyplot as plt
+
+    length = max(len(t) for _, t in rows)
+    pick = np.unique(np.linspace(0, length - 1, min(length, max_frames)).round().astype(int))
+    fig, axes = plt.subplots(len(rows), len(pick),
+                             figsize=(1.0 * len(pick) + 1.2, 1.0 * len(rows)), squeeze=False)
+    for r, (name, imgs) in enumerate(rows):
+        for c, t in enumerate(pick):
+            ax = axes[r, c]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.imshow(imgs[t].permute(1, 2, 0).clamp(0, 1).numpy())
+            if r == 0:
+                ax.set_title(f"t={t}", fontsize=6)
+            if c == 0:
+                ax.set_ylabel(name, fontsize=6, rotation=0, ha="right", va="center")
+    fig.suptitle(f"{TASK_LABELS[task]} held-out trajectory {index}: real frames and the decoded "
+                 "lerp between its first and last frame, per model", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def multitask_progress_figure(curves: dict, table: list[dict], tests: dict, roles: list[str]):
+    import matplotlib.pyplot as plt
+
+    panels = [(task, view) for task, views in tests.items() for view in views]
+    fig, axes = plt.subplots(len(panels), len(roles), squeeze=False,
+                             figsize=(3.4 * len(roles), 2.3 * len(panels)))
+    for r, (task, view) in enumerate(panels):
+        for c, role in enumerate(roles):
+            cs, pc = curves[f"{task}/{view}/{role}"]
+            ax = axes[r, c]
+            for d in cs:
+                ax.plot(np.arange(len(d)), d / max(d[0], 1e-12), lw=1)
+            ax.set_title(f"{TASK_LABELS[task]} {view}: {role}\nSpearman "
+                         f"{pc['spearman_mean']:.2f}, falling {pc['falling_fraction_mean']:.2f}",
+                         fontsize=7)
+            ax.set(xlabel="step", ylabel="distance / at start")
+    fig.suptitle("One model across tasks: latent distance to the goal frame along held-out "
+                 "trajectories (first seed)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
 # ============================================================================ 8. report
 def _fmt(x: Any, nd: int = 3) -> str:
     if x is None:
@@ -1355,7 +1657,37 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
                 f"{_fmt(row['lin_plan_mse'], 4)} | {_fmt(row['vae_plan_mse'], 4)} |")
         lines += ["", f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]),
                   ""]
+    if "multitask" in results:
+        lines += multitask_report_lines(results["multitask"])
     return "\n".join(lines) + "\n"
+
+
+def multitask_report_lines(r: dict) -> list[str]:
+    """Section 7's tables: Spearman, falling share and plan MSE per task and view, per model."""
+    roles = r["roles"]
+    lines = ["## 7. One model across tasks (held-out trajectories)", "",
+             f"Seeds {r['seeds']} (mean +- sd over seeds); models: "
+             + ", ".join(f"{k}: `{v}`" for k, v in r["models"].items()) + ". Box sequences: "
+             + "; ".join(f"{s} {d['sequences']} ({d['length_mean']:.2f} frames)"
+                         for s, d in r["data"]["box"].items()), ""]
+    for metric, label, nd in (("spearman", "Spearman with the remaining steps", 3),
+                              ("falling", "share of falling steps", 3),
+                              ("plan_mse", "decoded lerp plan, per-pixel MSE", 4)):
+        extra = metric != "plan_mse"
+        lines += [f"**{label}**", "",
+                  "| task | view | trajectories | " + " | ".join(roles)
+                  + (" | pixel distance |" if extra else " |"),
+                  "|---|---|---|" + "---|" * (len(roles) + extra)]
+        for row in r["table"]:
+            cells = [f"{_fmt(row[role][metric], nd)} +- {_fmt(row[role][metric + '_sd'], nd)}"
+                     for role in roles]
+            if extra:
+                cells.append(_fmt(row["pixel distance"][metric]))
+            lines.append(f"| {TASK_LABELS[row['task']]} | {row['view']} | {row['trajectories']} | "
+                         + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]), ""]
+    return lines
 
 
 # ============================================================================ main
@@ -1368,6 +1700,7 @@ STAGE_FUNCS = {
     "plans": stage_plans,
     "rl": stage_rl,
     "kuka": stage_kuka,
+    "multitask": stage_multitask,
 }
 
 

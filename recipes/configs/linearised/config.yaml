@@ -3,6 +3,7 @@
 #   python recipes/linearised.py preset=quick       # the whole study in a few minutes (smoke test)
 #   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
 #   python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
+#   python recipes/linearised.py preset=multitask   # Part 2: one model across the three tasks
 # A run lives in runs/linearised/<run_name>; the same command continues a killed run: finished
 # stages and cells are read back from their JSON files, encoders resume from their checkpoints.
 defaults:
@@ -15,7 +16,8 @@ device: cpu
 num_threads: 1               # torch intra-op threads: 1 avoids oversubscribing a busy 2-core machine (null: torch default)
 progress: false              # tqdm bars
 # Stages to run, in this order (a later stage trains or loads the models it needs). `kuka`
-# (Part 2) is not in the default list: `preset=kuka` runs it, or add it here.
+# and `multitask` (Part 2) are not in the default list: `preset=kuka` / `preset=multitask`
+# run them, or add them here.
 stages: [data, sweep, models, progress, interpolation, plans, rl, report]
 
 data:
@@ -123,6 +125,50 @@ kuka:
   content: null
   curves: 12                 # held-out episodes drawn per panel
   strips: 2                  # held-out episodes shown as strips
+
+# Part 2, item 7 (stage `multitask`, `preset=multitask`): one linearised VAE trained on
+# PointMassPush (data.*, windows as train.*), KukaGrasp (kuka.*, all its views) and box-stacking
+# move sequences (multitask.box.*) together, against each task's single-task linearised model.
+# One image size for all: data.image_size (preset=multitask sets kuka.image_size to it).
+multitask:
+  seeds: [0]                 # seeds of the shared and of the single-task models compared
+  # Shared models, one per entry: windows of *every* task per step (each task keeps its own
+  # num_intermediate / endpoint_window). 16: a step sees what a step of each single-task model
+  # sees (3x the compute); 5: about one single-task model's compute per step.
+  batch_per_task: [16, 5]
+  steps: 1500                # optimiser steps of a shared model (the single-task KukaGrasp and box models: 1500)
+  num_intermediate: 4        # frames per window of every task (drawn with replacement; each task keeps its endpoint_window)
+  latent: 64                 # latent size of the shared and the single-task box models
+  lr: 1.0e-3
+  width: 16
+  pixel_norm: batch
+  pixel_likelihood: null
+  content_weight: null
+  content: null
+  curves: 12                 # held-out trajectories drawn per panel
+  strips: 2                  # held-out trajectories per task shown as strips
+  # Box stacking: shortest legal move sequences between a start and a goal state (2-3 moves,
+  # 3-4 frames; trl_staterep.data.box_sequences), each filmed from `views`.
+  box:
+    views: [front, left, right]
+    train_sequences: 100
+    test_sequences: 30       # held-out: other seed, so unseen images (the 84 start/goal pairs recur)
+    train_seed: 0
+    test_seed: 1000000
+    min_moves: 2
+    nuisance: frame          # frame: fresh nuisance per image, as BoxStackingEnv renders; sequence: one scene per sequence
+    root: datasets/linearised_box
+    # The single-task box model (sized like the KukaGrasp one).
+    steps: 1500
+    batch_size: 16
+    num_intermediate: 4
+    endpoint_window: 1
+    lr: 1.0e-3
+    width: 16
+    pixel_norm: batch
+    pixel_likelihood: null
+    content_weight: null
+    content: null
 
 logger:
   backends: [csv, wandb]
