@@ -1323,7 +1323,8 @@ def box_data(study: Study) -> dict[str, dict]:
             path = box_dataset_path(study.cfg, split)
             if path.is_file():
                 out[split] = torch.load(path, weights_only=False)
-                continue
+                if "goal_frames" in out[split]:  # else written before goal images existed
+                    continue
             t0 = time.perf_counter()
             out[split] = box_stacking_sequences(
                 int(b.train_sequences if split == "train" else b.test_sequences),
@@ -1394,13 +1395,28 @@ def multitask_training_data(study: Study, spec: ModelSpec):
 
 
 def multitask_test_sets(study: Study) -> dict[str, dict[str, list[torch.Tensor]]]:
-    """Held-out uint8 frames ``[T, H, W, 3]`` per task and view (PointMassPush: one view)."""
+    """Held-out uint8 frames ``[T, H, W, 3]`` per task and view (PointMassPush: one view).
+
+    The goal of a trajectory is its last frame, as in sections 2 and 6; box stacking is also
+    measured against a separate goal image (:func:`multitask_goal_images`).
+    """
     cfg = study.cfg
     pm = [t["pixels"] for t in study.trajectories("test", int(cfg.progress_eval.trajectories))]
     kuka, box = kuka_data(study)["test"], box_data(study)["test"]
     return {"pointmass": {"top": pm},
             "kuka": {v: list(kuka["frames"][v]) for v in cfg.kuka.views},
             "box": {v: list(box["frames"][v]) for v in cfg.multitask.box.views}}
+
+
+def multitask_goal_images(study: Study) -> dict[str, list[torch.Tensor]]:
+    """Box stacking's held-out goal images per view: the goal state with fresh nuisance.
+
+    A 3-4 frame sequence measured against its own last frame has a distance of exactly 0 at
+    the end, which alone makes most of its Spearman correlation; a separate image of the goal
+    (another light, other colours, other box offsets) leaves no such free step.
+    """
+    test = box_data(study)["test"]
+    return {v: list(test["goal_frames"][v]) for v in study.cfg.multitask.box.views}
 
 
 def check_multitask_config(cfg: DictConfig) -> None:
@@ -1440,6 +1456,7 @@ def stage_multitask(study: Study) -> dict:
     cfg, m = study.cfg, study.cfg.multitask
     check_multitask_config(cfg)
     tests = multitask_test_sets(study)
+    goal_images = multitask_goal_images(study)
     seeds = [int(s) for s in m.seeds]
     roles = ["single-task", *multitask_models(cfg, seeds[0])]
     cells: dict[str, dict] = {}  # "<task>/<view>/<role>/seed<s>" -> metrics
@@ -1456,11 +1473,16 @@ def stage_multitask(study: Study) -> dict:
                     pc = progress_correlation(zs)
                     errs = [float(((study_decode(dec, z[[0, -1]], len(x)) - x) ** 2)[1:-1].mean())
                             for z, x in zip(zs, xs, strict=True)]
-                    cells[f"{task}/{view}/{role}/seed{seed}"] = {
+                    cell = cells[f"{task}/{view}/{role}/seed{seed}"] = {
                         "spearman": pc["spearman"].tolist(), "spearman_mean": pc["spearman_mean"],
                         "falling": pc["falling_fraction"].tolist(),
                         "falling_mean": pc["falling_fraction_mean"], "plan_mse": _nanmean(errs),
                         "model": spec.name}
+                    if task == "box":
+                        goals = encode(enc, torch.stack(goal_images[view]), "pixels")
+                        pg = progress_correlation(zs, goal=goals)
+                        cell["spearman_goal_image"] = pg["spearman"].tolist()
+                        cell["falling_goal_image"] = pg["falling_fraction"].tolist()
                     if seed == seeds[0]:
                         curves[f"{task}/{view}/{role}"] = (distance_curves(zs[: int(m.curves)]), pc)
                         strips_models[(task, role)] = (enc, dec)
@@ -1474,12 +1496,19 @@ def stage_multitask(study: Study) -> dict:
             pc = progress_correlation(xs)
             row["pixel distance"] = {"spearman": pc["spearman_mean"],
                                      "falling": pc["falling_fraction_mean"]}
+            goal_keys = ["spearman_goal_image", "falling_goal_image"] if task == "box" else []
+            if goal_keys:
+                goals = torch.stack([as_input(g, "pixels").flatten() for v in pooled
+                                     for g in goal_images[v]])
+                pg = progress_correlation(xs, goal=goals)
+                row["pixel distance"].update({"spearman_goal_image": pg["spearman_mean"],
+                                              "falling_goal_image": pg["falling_fraction_mean"]})
             for role in roles:
-                per_seed = {"spearman": [], "falling": [], "plan_mse": []}
+                per_seed = {k: [] for k in ("spearman", "falling", "plan_mse", *goal_keys)}
                 for seed in seeds:
                     cs = [cells[f"{task}/{v}/{role}/seed{seed}"] for v in pooled]
-                    per_seed["spearman"].append(_nanmean([x for c in cs for x in c["spearman"]]))
-                    per_seed["falling"].append(_nanmean([x for c in cs for x in c["falling"]]))
+                    for k in ("spearman", "falling", *goal_keys):
+                        per_seed[k].append(_nanmean([x for c in cs for x in c[k]]))
                     n = [len(c["spearman"]) for c in cs]
                     per_seed["plan_mse"].append(
                         float(np.average([c["plan_mse"] for c in cs], weights=n)))
@@ -1672,6 +1701,10 @@ def multitask_report_lines(r: dict) -> list[str]:
                          for s, d in r["data"]["box"].items()), ""]
     for metric, label, nd in (("spearman", "Spearman with the remaining steps", 3),
                               ("falling", "share of falling steps", 3),
+                              ("spearman_goal_image", "box stacking against a separate goal "
+                               "image: Spearman", 3),
+                              ("falling_goal_image", "box stacking against a separate goal "
+                               "image: share of falling steps", 3),
                               ("plan_mse", "decoded lerp plan, per-pixel MSE", 4)):
         extra = metric != "plan_mse"
         lines += [f"**{label}**", "",
@@ -1679,6 +1712,8 @@ def multitask_report_lines(r: dict) -> list[str]:
                   + (" | pixel distance |" if extra else " |"),
                   "|---|---|---|" + "---|" * (len(roles) + extra)]
         for row in r["table"]:
+            if metric not in row[roles[0]]:
+                continue
             cells = [f"{_fmt(row[role][metric], nd)} +- {_fmt(row[role][metric + '_sd'], nd)}"
                      for role in roles]
             if extra:

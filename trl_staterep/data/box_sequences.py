@@ -13,6 +13,9 @@ Nuisance (:class:`~trl_staterep.envs.box_render.Nuisance`): with ``nuisance="seq
 camera rig filming one episode would see it: the same wall, table and light, and a box
 position offset per grid *cell*, so the boxes a move does not touch stay where they were.
 ``nuisance="frame"`` draws fresh nuisance for every image (as ``BoxStackingEnv.render`` does).
+Each sequence also carries a separate image of its goal state per view, always with fresh
+nuisance (from a stream of its own), to measure progress against a goal image that is not the
+sequence's own last frame.
 
 Example:
     >>> seqs = box_stacking_sequences(2, image_size=16, views=("front", "left"), seed=0)
@@ -165,7 +168,9 @@ def box_stacking_sequences(
         position_noise: box offset half-width as a fraction of a cell (renderer's range).
 
     Returns:
-        ``{"frames": {view: [uint8 [T_i, H, W, 3]]}, "states": [int64 [T_i, 3]],
+        ``{"frames": {view: [uint8 [T_i, H, W, 3]]}, "goal_frames": {view: [uint8 [H, W, 3]]}
+        (a separate image of the goal state, always with fresh nuisance, as a goal image handed
+        to a planner would be), "states": [int64 [T_i, 3]],
         "moves": [int64 [T_i - 1, 2]] (from_col, to_col), "remaining": [int64 [T_i]] (moves left),
         "start": int64 [n, 3], "goal": int64 [n, 3], "views": [...], "seed": seed}``.
     """
@@ -184,9 +189,12 @@ def box_stacking_sequences(
         raise ValueError(f"{owner}: nuisance must be one of {NUISANCE_MODES}, got {nuisance!r}")
     pairs = start_goal_pairs(min_moves, max_moves)
     rng = np.random.default_rng(seed)
+    # Goal images from a stream of their own: adding them leaves the sequences' images as they were.
+    goal_rng = np.random.default_rng([seed, 1])
     renderer = BoxStackingRenderer(image_size, position_noise=position_noise)
     out: dict[str, Any] = {
         "frames": {v: [] for v in views},
+        "goal_frames": {v: [] for v in views},
         "states": [],
         "moves": [],
         "remaining": [],
@@ -209,6 +217,7 @@ def box_stacking_sequences(
                         nz = Nuisance(**{**scene.__dict__, "offsets": _offsets_for(s, cells)})
                         imgs[t] = renderer.render(s, v, nuisance=nz)
                 out["frames"][v].append(torch.from_numpy(imgs))
+                out["goal_frames"][v].append(torch.from_numpy(renderer.render(goal, v, goal_rng)))
             out["states"].append(torch.tensor(path, dtype=torch.int64))
             out["moves"].append(
                 torch.tensor(
