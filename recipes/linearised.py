@@ -1366,10 +1366,17 @@ def single_task_model(cfg: DictConfig, task: str, seed: int) -> ModelSpec:
 
 
 def multitask_models(cfg: DictConfig, seed: int | None = None) -> dict[str, ModelSpec]:
-    """The shared models: one per ``multitask.batch_per_task`` entry (windows per task and step)."""
+    """The shared models: one per ``multitask.batch_per_task`` entry (windows per task and step).
+
+    Trained on ``multitask.tasks`` (all three by default; a subset is named in the model's
+    name, e.g. ``multitask-b16-pointmass+kuka-...``, and is still measured on every task).
+    """
     seed = int(cfg.seed if seed is None else seed)
+    tasks = list(cfg.multitask.tasks)
+    suffix = "" if tasks == list(MULTITASK_TASKS) else "-" + "+".join(tasks)
     return {f"shared-b{b}": ModelSpec("pixels", "linearised", int(cfg.multitask.latent), "lerp",
-                                      seed, f"multitask-b{b}") for b in multitask_batches(cfg)}
+                                      seed, f"multitask-b{b}{suffix}")
+            for b in multitask_batches(cfg)}
 
 
 def multitask_training_data(study: Study, spec: ModelSpec):
@@ -1380,12 +1387,13 @@ def multitask_training_data(study: Study, spec: ModelSpec):
     """
     from trl_staterep.training.mixed import MixedData
 
-    cfg, b = study.cfg, int(spec.task.split("-b", 1)[1])
+    cfg, b = study.cfg, int(spec.task.split("-")[1][1:])
     sources = {
-        "pointmass": (study.data()["train"], cfg.train),
-        "kuka": (kuka_training_trajectories(study), cfg.kuka),
-        "box": (box_training_trajectories(study), cfg.multitask.box),
+        "pointmass": lambda: (study.data()["train"], cfg.train),
+        "kuka": lambda: (kuka_training_trajectories(study), cfg.kuka),
+        "box": lambda: (box_training_trajectories(study), cfg.multitask.box),
     }
+    sources = {task: sources[task]() for task in cfg.multitask.tasks}
     return MixedData({
         task: WindowData(train, frame_key="pixels", batch_size=b,
                          num_intermediate=int(cfg.multitask.num_intermediate),
@@ -1425,6 +1433,10 @@ def check_multitask_config(cfg: DictConfig) -> None:
         raise ValueError(f"multitask: kuka.image_size={cfg.kuka.image_size} must equal "
                          f"data.image_size={cfg.data.image_size} (one image size for every task; "
                          "preset=multitask sets kuka.image_size to ${data.image_size})")
+    tasks = list(m.tasks)
+    if not tasks or any(t not in MULTITASK_TASKS for t in tasks) or len(set(tasks)) != len(tasks):
+        raise ValueError(f"multitask.tasks must be distinct names from {list(MULTITASK_TASKS)}, "
+                         f"got {tasks}")
     batches = list(m.batch_per_task)
     if not batches or any(not isinstance(b, int) or b < 1 for b in batches):
         raise ValueError(f"multitask.batch_per_task must be a non-empty list of ints >= 1, got "

@@ -193,7 +193,10 @@ def test_multitask_preset_config_and_checks():
     assert rec.single_task_model(cfg, "pointmass", 1).name == "pixels-lin-lat64-lerp-seed1"
     assert rec.single_task_model(cfg, "kuka", 0).name == rec.kuka_models(cfg)["lin"].name
     assert rec.single_task_model(cfg, "box", 2).name == "box-pixels-lin-lat64-lerp-seed2"
+    pair = rec.multitask_models(_compose(["preset=multitask", "multitask.tasks=[pointmass,kuka]"]))
+    assert pair["shared-b5"].name == "multitask-b5-pointmass+kuka-pixels-lin-lat64-lerp-seed0"
     for override, match in (
+        ("multitask.tasks=[pointmass,cartpole]", "multitask.tasks"),
         ("kuka.image_size=16", "kuka.image_size"),
         ("multitask.batch_per_task=[]", "batch_per_task"),
         ("multitask.box.views=[front,top]", "multitask.box.views"),

@@ -132,6 +132,7 @@ kuka:
 # One image size for all: data.image_size (preset=multitask sets kuka.image_size to it).
 multitask:
   seeds: [0]                 # seeds of the shared and of the single-task models compared
+  tasks: [pointmass, kuka, box]  # what the shared models train on (a subset: an ablation; all three are measured)
   # Shared models, one per entry: windows of *every* task per step (each task keeps its own
   # num_intermediate / endpoint_window). 16: a step sees what a step of each single-task model
   # sees (3x the compute); 5: about one single-task model's compute per step.
