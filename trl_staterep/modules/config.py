@@ -29,7 +29,7 @@ NORMS = ("none", "batch")
 SCALE_MAPPINGS = ("exp", "softplus")
 OUTPUT_ACTIVATIONS = ("none", "relu", "tanh")
 DECODER_OUTPUTS = ("logits", "mean")
-POOLS = ("flatten", "avg")
+POOLS = ("flatten", "avg", "ceil")
 
 
 def __getattr__(name: str) -> Any:
@@ -66,8 +66,11 @@ class EncoderConfig:
         blocks_per_stage: resnet18: basic blocks per stage (2 = ResNet-18).
         activation: hidden activation.
         norm: ``"batch"`` or ``"none"`` (default: batch for resnet18, none otherwise).
-        pool: resnet18 only: ``"flatten"`` keeps the spatial map (write-up 001: ResNet-18
-            without avgpool/fc, 512x2x2 = 2048 features on 48x48) or ``"avg"`` pools it.
+        pool: resnet18: ``"flatten"`` keeps the spatial map (write-up 001: ResNet-18
+            without avgpool/fc, 512x2x2 = 2048 features on 48x48) or ``"avg"`` pools it;
+            siamese: ``"flatten"`` (the write-up's ``MaxPool(7x7)``, which drops the map's
+            last ``size mod 7`` rows and columns) or ``"ceil"`` (a last partial window: the
+            whole image is seen). Other families ignore it.
         scale_mapping: Gaussian head: ``"exp"`` (scale = exp(log_var / 2), the write-ups'
             log-variance head) or ``"softplus"`` (scale = softplus(raw) + 1e-4).
         output_activation: deterministic head only: ``"none"``, ``"relu"`` (write-up 002's

@@ -7,6 +7,12 @@ convolutions are stride 1 without padding and have ``width`` and ``2 * width`` c
 pooling sizes are the write-up's and every size from 32 up works: at 32 the 7x7 pool
 leaves a 1x1 map. The FC layer itself is the latent head
 (:class:`~trl_staterep.modules.gaussian.DeterministicHead` with ``activation="relu"``).
+
+Field of view: torch's ``MaxPool2d(7)`` drops the map's last ``size mod 7`` rows and columns.
+At 256 px that is 3 of 122 (the net sees image pixels 0-249); at 64 px it is 5 of 26, and the
+net never sees image rows and columns 54-63, which cut through BoxStacking's right column of
+boxes. ``pool="ceil"`` (``ceil_mode=True``) keeps a last, partial window instead, so the whole
+image is seen (a 4x4 map at 64 px); ``"flatten"`` (the default) is the layers as written.
 """
 
 from __future__ import annotations
@@ -33,11 +39,15 @@ class SiameseEncoder(nn.Module):
         width: channels of the first convolution (the second has ``2 * width``).
         activation: activation after each convolution (the write-up: relu).
         norm: ``"none"`` (the write-up) or ``"batch"``.
+        pool: ``"flatten"`` (``MaxPool2d(7)``, which drops the map's last ``size mod 7``
+            rows and columns) or ``"ceil"`` (``ceil_mode=True``: every pixel is seen).
 
     Example:
         >>> trunk = SiameseEncoder(image_size=256)
         >>> trunk.out_features  # 64 x 17 x 17
         18496
+        >>> SiameseEncoder(64).out_features, SiameseEncoder(64, pool="ceil").out_features
+        (576, 1024)
     """
 
     def __init__(
@@ -47,10 +57,13 @@ class SiameseEncoder(nn.Module):
         width: int = 32,
         activation: str = "relu",
         norm: str = "none",
+        pool: str = "flatten",
     ) -> None:
         super().__init__()
         if image_size < 32:
             raise ValueError(f"SiameseEncoder needs image_size >= 32, got {image_size}.")
+        if pool not in ("flatten", "ceil"):
+            raise ValueError(f"SiameseEncoder pool must be 'flatten' or 'ceil', got {pool!r}.")
         self.net = nn.Sequential(
             nn.MaxPool2d(2),
             nn.Conv2d(channels, width, 4),
@@ -59,7 +72,7 @@ class SiameseEncoder(nn.Module):
             nn.Conv2d(width, 2 * width, 4),
             make_norm2d(norm, 2 * width),
             make_activation(activation),
-            nn.MaxPool2d(7),
+            nn.MaxPool2d(7, ceil_mode=pool == "ceil"),
             nn.Flatten(),
         )
         self.out_features = int(
@@ -71,7 +84,9 @@ class SiameseEncoder(nn.Module):
 
 
 def _siamese_trunk(cfg: EncoderConfig) -> nn.Module:
-    return SiameseEncoder(cfg.image_size, cfg.channels, cfg.width, cfg.activation, cfg.norm)
+    return SiameseEncoder(
+        cfg.image_size, cfg.channels, cfg.width, cfg.activation, cfg.norm, cfg.pool
+    )
 
 
 def _two_convolutions(cfg: EncoderConfig) -> None:
