@@ -1,10 +1,33 @@
 # ruff: noqa  -- one-off study script (results/lsr_box_stacking.md): D_f frames with the 64 px Siamese field of view
 # PYTHONPATH=$PWD python tools/studies/lsr_siamese/field_of_view.py OUT.png   (data.root=/work/lsr_data)
-import sys, numpy as np, matplotlib; matplotlib.use("Agg"); import matplotlib.pyplot as plt
+import sys, numpy as np, matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 from trl_staterep.data.box_stacking import box_stacking_pairs
-td = box_stacking_pairs("/work/lsr_data/box_stacking_D_f_64px_2500_seed0", "D_f", 2500, image_size=64, seed=0, split="train", progress=False)
-im = td["image1"][:12].numpy(); st = td["state1"][:12].numpy()
+
+td = box_stacking_pairs(
+    "/work/lsr_data/box_stacking_D_f_64px_2500_seed0",
+    "D_f",
+    2500,
+    image_size=64,
+    seed=0,
+    split="train",
+    progress=False,
+)
+im = td["image1"][:12].numpy()
+st = td["state1"][:12].numpy()
 fig, axs = plt.subplots(2, 6, figsize=(12, 4.4))
 for a, x, s in zip(axs.flat, im, st):
-    a.imshow(x); a.axvline(53.5, c="r", lw=0.8); a.axhline(53.5, c="r", lw=0.8); a.set_title(str(s), fontsize=8); a.set_xticks([]); a.set_yticks([])
-fig.suptitle("D_f training images (64 px, heights left/middle/right); red: the Siamese net (pool=flatten) sees only pixels left of / above the lines (0-53)", fontsize=9); fig.tight_layout(); fig.savefig(sys.argv[1], dpi=80)
+    a.imshow(x)
+    a.axvline(53.5, c="r", lw=0.8)
+    a.axhline(53.5, c="r", lw=0.8)
+    a.set_title(str(s), fontsize=8)
+    a.set_xticks([])
+    a.set_yticks([])
+fig.suptitle(
+    "D_f training images (64 px, heights left/middle/right); red: the Siamese net (pool=flatten) sees only pixels left of / above the lines (0-53)",
+    fontsize=9,
+)
+fig.tight_layout()
+fig.savefig(sys.argv[1], dpi=80)
