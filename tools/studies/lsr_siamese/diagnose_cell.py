@@ -15,7 +15,8 @@ from trl_staterep.envs.box_stacking import STATES
 
 cell = sys.argv[1]
 variant = sys.argv[2] if len(sys.argv) > 2 else "D_f"
-root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")  # datasets folder (data.root)
+# datasets folder (the recipe's data.root)
+root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")
 train = box_stacking_pairs(
     f"{root}/box_stacking_{variant}_64px_2500_seed0",
     variant,
