@@ -537,3 +537,27 @@ def test_preset_quick_composes_each_dataset_size():
     cfg = _compose(["model=vae_a", "data=box_stacking"])
     assert cfg.train.schedule_unit == "epoch" and cfg.model.on == "mean"
     assert _compose([]).train.schedule_unit == "step"
+
+
+def test_train_step_total_is_the_sum_of_the_loss_terms_and_needs_one():
+    from tensordict import TensorDict
+
+    from trl_staterep.training import train_step
+
+    cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
+    torch.manual_seed(0)
+    loss = VAELoss(build_encoder(cfg), build_decoder(cfg))
+    loss.set_keys(pixels="x")
+    opt = torch.optim.Adam(loss.parameters(), 1e-3)
+    batch = TensorDict({"x": torch.randn(8, 4)}, [8])
+    out, total = train_step(loss, batch, opt, step=1)
+    terms = [out.get(k) for k in out.keys() if isinstance(k, str) and k.startswith("loss_")]
+    assert len(terms) >= 2
+    assert torch.equal(total.detach(), sum(terms).detach())  # the builtin sum's value, bit for bit
+
+    class NoTerms(torch.nn.Module):
+        def forward(self, td):
+            return TensorDict({"latent": torch.zeros(())}, [])
+
+    with pytest.raises(ValueError, match="no 'loss_\\*' entry"):
+        train_step(NoTerms(), batch, opt, step=1)

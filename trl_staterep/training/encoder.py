@@ -18,6 +18,7 @@ module names no loss); :func:`make_optimizer` builds an optimiser from a small m
 
 from __future__ import annotations
 
+import math
 import os
 import time
 import uuid
@@ -393,9 +394,19 @@ def train_step(
         0
     """
     out = loss_module(batch)
-    total = sum(out.get(k) for k in out.keys() if isinstance(k, str) and k.startswith("loss_"))
+    terms = [out.get(k) for k in out.keys() if isinstance(k, str) and k.startswith("loss_")]
+    if not terms:
+        raise ValueError(
+            f"{type(loss_module).__name__} returned no 'loss_*' entry (keys: {list(out.keys())}); "
+            "train_step optimises their sum."
+        )
+    # Left to right from the first term: the values of the builtin sum (0 + a == a), one add less.
+    total = terms[0]
+    for t in terms[1:]:
+        total = total + t
     # The sum is finite iff every term is: one check per step; the per-term message on failure.
-    if not bool(torch.isfinite(total)):
+    # ``item()`` + ``math.isfinite``: the same test as ``torch.isfinite`` without a kernel launch.
+    if not math.isfinite(total.item()):
         check_finite(out, step=step, checkpoint=last_checkpoint)
         raise FloatingPointError(f"Non-finite total loss at step {step}: {float(total)}.")
     optimizer.zero_grad(set_to_none=True)
@@ -734,13 +745,14 @@ def train_encoder(
                     stack_outputs = all(
                         out.get(k).ndim == 0 and out.get(k).dtype == total.dtype for k in keys[1:]
                     )
-                if stack_outputs:
-                    values = torch.stack([total, *(out.get(k) for k in keys[1:])]).detach()
-                else:
-                    values = torch.stack(
-                        [total.detach().float()]
-                        + [out.get(k).detach().float().mean() for k in keys[1:]]
-                    )
+                # No autograd node for the meter's copy (the values are the same detached).
+                with torch.no_grad():
+                    if stack_outputs:
+                        values = torch.stack([total, *(out.get(k) for k in keys[1:])])
+                    else:
+                        values = torch.stack(
+                            [total.float()] + [out.get(k).float().mean() for k in keys[1:]]
+                        )
                 meter.add(values, keys)
                 if first_loss is None:
                     first_loss = float(total.detach())
