@@ -27,6 +27,16 @@ def resolve_env_id(name: str) -> str:
     )
 
 
+def _constructor_kwargs(pixels: bool, image_size: int | None, env_kwargs: dict) -> dict:
+    """The gymnasium constructor's arguments, the same for both batched forms."""
+    kwargs = dict(env_kwargs)
+    if image_size is not None:
+        kwargs["image_size"] = image_size
+    if pixels:
+        kwargs.setdefault("render_mode", "rgb_array")
+    return kwargs
+
+
 def _gym_env_factory(
     env_id: str, pixels: bool, image_size: int | None, device: str | torch.device, env_kwargs: dict
 ) -> Callable[[], Any]:
@@ -36,11 +46,7 @@ def _gym_env_factory(
 
         import trl_staterep  # noqa: F401
 
-        kwargs = dict(env_kwargs)
-        if image_size is not None:
-            kwargs["image_size"] = image_size
-        if pixels:
-            kwargs.setdefault("render_mode", "rgb_array")
+        kwargs = _constructor_kwargs(pixels, image_size, env_kwargs)
         return GymEnv(env_id, from_pixels=pixels, pixels_only=False, device=device, **kwargs)
 
     return factory
@@ -57,11 +63,7 @@ def _vector_copy_factory(
 
         import trl_staterep  # noqa: F401
 
-        kwargs = dict(env_kwargs)
-        if image_size is not None:
-            kwargs["image_size"] = image_size
-        if pixels:
-            kwargs.setdefault("render_mode", "rgb_array")
+        kwargs = _constructor_kwargs(pixels, image_size, env_kwargs)
         env = gym.make(env_id, **kwargs)
 
         if isinstance(env.observation_space, gym.spaces.Box) and _is_from_pixels(env):
