@@ -34,7 +34,7 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
 9. **multitask** (Part 2, item 7; ``preset=multitask``) -- one linearised VAE trained on
    PointMassPush, KukaGrasp (all views) and box-stacking move sequences
    (``trl_staterep.data.box_sequences``) together, each batch holding windows of every task
-   (``trl_staterep.training.mixed.MixedData``), against each task's single-task linearised
+   (``trl_staterep.training.MixedData``), against each task's single-task linearised
    model: per task and view, progress correlation, decoded-plan error and plan strips.
 10. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
    logged to wandb (offline by default) through ``RunLogger``.
@@ -88,7 +88,14 @@ from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.objectives import LinearisedVAELoss
 from trl_staterep.planning.interpolation import decode_path, interpolate
-from trl_staterep.training import FrameData, WindowData, encoder_config, make_loss, train_encoder
+from trl_staterep.training import (
+    FrameData,
+    MixedData,
+    WindowData,
+    encoder_config,
+    make_loss,
+    train_encoder,
+)
 from trl_staterep.transforms.image import to_float_chw
 
 STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "kuka",
@@ -1385,7 +1392,6 @@ def multitask_training_data(study: Study, spec: ModelSpec):
     Each task keeps its single-task model's ``endpoint_window`` (``train.*``, ``kuka.*``,
     ``multitask.box.*``); all share ``multitask.num_intermediate`` (the windows are stacked).
     """
-    from trl_staterep.training.mixed import MixedData
 
     cfg, b = study.cfg, int(spec.task.split("-")[1][1:])
     sources = {

@@ -3,7 +3,8 @@
 - :func:`train_encoder` - the checkpointed, resumable training loop for any representation
   loss (``VAELoss``, ``LinearisedVAELoss``, ``ActionContrastiveLoss``, ``ContrastiveLoss``).
 - :func:`make_training_data` - builds (by :mod:`trl_staterep.data`'s collectors) or opens a
-  dataset and serves loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`).
+  dataset and serves loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`);
+  :class:`MixedData` serves several of them in each batch (multi-task training).
 - :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules.
 - :mod:`trl_staterep.training.visuals` - reconstruction, interpolation and latent PNGs.
 """
@@ -27,11 +28,13 @@ from trl_staterep.training.encoder import (
     train_encoder,
     train_step,
 )
+from trl_staterep.training.mixed import MixedData
 
 __all__ = [
     "DATASETS",
     "EncoderData",
     "FrameData",
+    "MixedData",
     "PairData",
     "TrainResult",
     "WindowData",
