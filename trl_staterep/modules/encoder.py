@@ -133,6 +133,8 @@ class StateEncoder(TensorDictModuleBase):
 
     def _encode_checked(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         # x is already in the trunk's form (float, validated): fold the batch, run, unfold.
+        if x.ndim == self._event_dims + 1:  # one batch dim: no reshape views (autograd nodes)
+            return self.head(self.trunk(x))
         flat, batch = flatten_batch(x, self._event_dims)
         loc, scale = self.head(self.trunk(flat))
         loc = loc.reshape(*batch, self.latent_dim)
@@ -412,8 +414,7 @@ class EncoderModule(TensorDictModuleBase):
         if self.scale_key is not None:
             if scale is None:
                 raise ValueError(
-                    f"{self.owner}: the encoder declares stochastic=True but encode() gave no "
-                    "scale"
+                    f"{self.owner}: the encoder declares stochastic=True but encode() gave no scale"
                 )
             tensordict.set(self.scale_key, scale)
         return tensordict

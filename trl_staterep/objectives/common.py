@@ -29,12 +29,16 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
+from torchrl.objectives import common as _torchrl_loss_common
 
 from trl_staterep.modules.encoder import encode_posterior
 from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
 from trl_staterep.validation import check_finite  # noqa: F401  (the one finiteness check, re-exported)
+
+#: TorchRL's target-network check, a forward pre-hook on every ``LossModule`` (None if absent).
+_TARGET_NET_PREHOOK = getattr(_torchrl_loss_common, "_updater_check_forward_prehook", None)
 
 LIKELIHOODS = ("bernoulli", "gaussian")
 CONTENTS = ("ssim", "features")
@@ -50,8 +54,6 @@ def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """
     var = scale**2
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
-
-
 
 
 def _key_name(key: NestedKey) -> str:
@@ -88,6 +90,12 @@ class RepresentationLoss(LossModule):
         self.reduction = reduction
         self.validate_inputs = bool(validate_inputs)
         self._global_step = 0
+        # TorchRL's forward pre-hook warns about target networks without an updater; these
+        # losses have none (``_has_update_associated`` stays empty), so it can never fire,
+        # and without it ``nn.Module.__call__`` takes its fast path (tens of us a step).
+        for handle, hook in list(self._forward_pre_hooks.items()):
+            if hook is _TARGET_NET_PREHOOK:
+                del self._forward_pre_hooks[handle]
 
     # ---------------------------------------------------------------- step / schedules
     @property
@@ -208,11 +216,14 @@ class RepresentationLoss(LossModule):
                 )
             if value_range is None and spec.get("value_range") is not None:
                 value_range = tuple(spec["value_range"])
-        if self.validate_inputs:
-            if not bool(torch.isfinite(x).all()):
+        if self.validate_inputs and x.numel():
+            # One fused pass: min and max propagate NaN, so both are finite iff every value
+            # is (the same test as ``isfinite(x).all()``), and they are the range check's too.
+            lo_t, hi_t = torch.aminmax(x)
+            lo, hi = lo_t.item(), hi_t.item()
+            if not (math.isfinite(lo) and math.isfinite(hi)):
                 raise ValueError(f"{type(self).__name__}: {name!r} contains NaN or inf values.")
-            if value_range is not None and x.numel():
-                lo, hi = float(x.min()), float(x.max())
+            if value_range is not None:
                 if lo < value_range[0] - 1e-6 or hi > value_range[1] + 1e-6:
                     hint = " (0-255 values? divide by 255)" if hi > 1.5 else ""
                     raise ValueError(
@@ -272,6 +283,8 @@ def encode(
 
 def decode(decoder: nn.Module, z: torch.Tensor) -> torch.Tensor:
     """Decodes ``[*batch, d]`` codes with any decoder that accepts ``[N, d]``."""
+    if z.ndim == 2:  # already [N, d]: no reshape views (autograd nodes) to add
+        return decoder(z)
     batch = z.shape[:-1]
     out = decoder(z.reshape(-1, z.shape[-1]))
     return out.reshape(*batch, *out.shape[1:])
@@ -355,12 +368,19 @@ class ReconstructionTerm(nn.Module):
         n_elem = math.prod(target.shape[target.ndim - event_ndim :])
         if self.likelihood == "bernoulli":
             nll = F.binary_cross_entropy_with_logits(output, target, reduction="none").sum(dims)
+            if self.content_weight > 0:
+                mean = torch.sigmoid(output)  # the content term needs its gradient
+                mse = ((mean - target) ** 2).detach().mean(dims)
+            else:
+                with torch.no_grad():  # a diagnostic: no autograd graph to record
+                    mse = ((torch.sigmoid(output) - target) ** 2).mean(dims)
         else:
-            nll = 0.5 * (
-                ((target - output) ** 2) / self.variance + math.log(2 * math.pi * self.variance)
-            ).sum(dims)
-        mean = self.data_mean(output)
-        out = {"nll": nll, "mse": ((mean - target) ** 2).detach().mean(dims)}
+            sq = (target - output) ** 2
+            nll = 0.5 * (sq / self.variance + math.log(2 * math.pi * self.variance)).sum(dims)
+            # The mean is ``output`` itself, and (t - o)^2 == (o - t)^2 bit for bit: reuse it.
+            mean = output
+            mse = sq.detach().mean(dims)
+        out = {"nll": nll, "mse": mse}
         content = torch.zeros_like(nll)
         if self.content_weight > 0:
             if event_ndim != 3:

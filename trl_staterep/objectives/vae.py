@@ -24,6 +24,12 @@ from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
 
 
+def _weighted(weight: float, term: torch.Tensor) -> torch.Tensor:
+    # ``1.0 * t`` is ``t`` bit for bit (values and gradient): skip the product and its
+    # autograd node for the common weight 1.
+    return term if weight == 1.0 else weight * term
+
+
 class _VAEBase(RepresentationLoss):
     """Encoder + decoder + reconstruction term + beta schedule, shared by the VAE losses."""
 
@@ -63,7 +69,7 @@ class _VAEBase(RepresentationLoss):
     @property
     def likelihood(self) -> str:
         """``"bernoulli"`` or ``"gaussian"``."""
-        return self.recon.likelihood
+        return self._modules["recon"].likelihood
 
     @property
     def beta(self) -> float:
@@ -96,19 +102,21 @@ class _VAEBase(RepresentationLoss):
         beta: float,
         posterior: tuple[torch.Tensor, torch.Tensor | None] | None = None,
     ) -> dict[str, torch.Tensor]:
-        loc, scale = encode(self.encoder, x, event_ndim) if posterior is None else posterior
+        # Submodules from ``_modules`` directly: LossModule.__getattr__ is slow (per step).
+        mods = self._modules
+        loc, scale = encode(mods["encoder"], x, event_ndim) if posterior is None else posterior
         z = self._latent(loc, scale)
-        output = decode(self.decoder, z)
-        terms = self.recon(output, x, event_ndim)
+        output = decode(mods["decoder"], z)
+        terms = mods["recon"](output, x, event_ndim)
         terms.update(loc=loc, scale=scale, z=z, kl=self._kl(loc, scale, beta), output=output)
         return terms
 
     def _vae_output(self, terms: dict[str, torch.Tensor], beta: float) -> dict[str, Any]:
         out: dict[str, Any] = {
             "loss_reconstruction": self._reduce(terms["nll"]),
-            "loss_kl": beta * self._reduce(terms["kl"]),
+            "loss_kl": _weighted(beta, self._reduce(terms["kl"])),
         }
-        if self.recon.content_weight > 0:
+        if self._modules["recon"].content_weight > 0:
             out["loss_content"] = self._reduce(terms["content"])
         out["kl"] = terms["kl"].detach().mean()
         out["beta"] = torch.tensor(beta, device=terms["kl"].device)
@@ -296,10 +304,11 @@ class VAELoss(_VAEBase):
         self.recon_weight = float(recon_weight) if recon_weighting != "none" else 0.0
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        spec = getattr(self.encoder, "input_spec", None)
+        encoder = self._modules["encoder"]
+        spec = getattr(encoder, "input_spec", None)
         x = self._read(tensordict, self.tensor_keys.pixels, spec, self._target_range())
         beta = self.beta
-        event_ndim = self._event_ndim(self.encoder, x)
+        event_ndim = self._event_ndim(encoder, x)
         posterior = self._read_posterior(tensordict, x.shape[: x.ndim - event_ndim])
         terms = self._vae_terms(x, event_ndim, beta, posterior)
         out = self._vae_output(terms, beta)
