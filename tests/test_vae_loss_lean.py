@@ -121,3 +121,34 @@ def test_torchrl_target_network_hook_is_dropped_and_nothing_warns():
     loss.register_forward_pre_hook(lambda mod, args: seen.append(1))
     loss(TensorDict({"pixels": torch.randn(4, 3)}, [4]))
     assert seen == [1]
+
+
+# ---------------------------------------------------------------- EncoderTransform's frozen encode
+@pytest.mark.parametrize("batch", [(1,), (4,), (2, 3)])
+def test_mean_only_posterior_equals_the_full_one(batch):
+    from trl_staterep.modules.encoder import EncoderModule
+
+    torch.manual_seed(0)
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 16})
+    view = EncoderModule(enc)
+    frames = torch.randint(0, 256, (*batch, 16, 16, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        loc, scale = view.posterior(frames)
+        mean, none = view.posterior(frames, with_scale=False)
+    assert scale is not None and none is None
+    assert torch.equal(loc, mean)
+    # the shape check is cached per input form, and a new form is checked again
+    with pytest.raises(ValueError, match=r"expects image input .* \(3, 16, 16\)"):
+        view.posterior(torch.zeros(2, 8, 8, 3, dtype=torch.uint8), with_scale=False)
+
+
+def test_encoder_transform_latent_unchanged_by_the_mean_only_path():
+    from trl_staterep.transforms.encoder import EncoderTransform
+
+    torch.manual_seed(0)
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 16}).eval()
+    t = EncoderTransform(enc)
+    frames = torch.randint(0, 256, (3, 16, 16, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        want = enc.encode(frames)[0]
+    assert torch.equal(t.encode(frames), want)

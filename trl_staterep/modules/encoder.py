@@ -142,6 +142,16 @@ class StateEncoder(TensorDictModuleBase):
             scale = scale.reshape(*batch, self.latent_dim)
         return loc, scale
 
+    def _loc_checked(self, x: torch.Tensor) -> torch.Tensor:
+        # The posterior mean alone (what a frozen encode keeps): a Gaussian head's scale
+        # branch is not run. The same values as ``_encode_checked(x)[0]``.
+        if not self.stochastic:
+            return self._encode_checked(x)[0]
+        if x.ndim == self._event_dims + 1:
+            return self.head.loc(self.trunk(x))
+        flat, batch = flatten_batch(x, self._event_dims)
+        return self.head.loc(self.trunk(flat)).reshape(*batch, self.latent_dim)
+
     def forward(self, x: torch.Tensor | TensorDictBase) -> torch.Tensor | TensorDictBase:
         """The deterministic latent ``[*batch, latent_dim]`` of a tensor (a Gaussian head's
         mean), or, given a TensorDict, that TensorDict with the latent keys written."""
@@ -302,6 +312,7 @@ class EncoderModule(TensorDictModuleBase):
         )
         self.in_keys = [in_key]
         self.out_keys = [out_key] if self.scale_key is None else [out_key, self.scale_key]
+        self._checked: tuple | None = None  # the last input form event_shape() passed
         if self.freeze_batchnorm:
             self._freeze_batchnorm()
 
@@ -358,7 +369,11 @@ class EncoderModule(TensorDictModuleBase):
             raise TypeError(
                 f"{self.owner}: {_key_str(key)} must be a torch.Tensor, got {type(value).__name__}"
             )
-        self.event_shape(value.shape, value.dtype, key)
+        # The event-shape check depends on nothing else, so it runs once per input form.
+        checked = (value.shape, value.dtype, key, self.kind, self.expected_shape)
+        if checked != self._checked:
+            self.event_shape(value.shape, value.dtype, key)
+            self._checked = checked
         device = _module_device(self.encoder)
         if device is not None and value.device != device:
             value = value.to(device, non_blocking=True)
@@ -376,12 +391,21 @@ class EncoderModule(TensorDictModuleBase):
 
     # ------------------------------------------------------------------ encoding
     def posterior(
-        self, value: Any, key: NestedKey | None = None
+        self, value: Any, key: NestedKey | None = None, *, with_scale: bool = True
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``(loc, scale | None)``, each float32 ``[*batch, latent_dim]`` on ``value``'s device."""
+        """``(loc, scale | None)``, each float32 ``[*batch, latent_dim]`` on ``value``'s device.
+
+        ``with_scale=False``: the mean alone, ``(loc, None)``; a :class:`StateEncoder`'s
+        Gaussian head then skips its scale branch (the same ``loc``, bit for bit).
+        """
         x = self.prepare(value, key)
         try:
-            loc, scale = encode_posterior(self.encoder, x, self.event_ndim)
+            if not with_scale and isinstance(self.encoder, StateEncoder):
+                loc, scale = self.encoder._loc_checked(x), None
+            else:
+                loc, scale = encode_posterior(self.encoder, x, self.event_ndim)
+                if not with_scale:
+                    scale = None
         except ValueError as err:
             if "[N, latent_dim]" not in str(err):
                 raise

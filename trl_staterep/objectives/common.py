@@ -111,8 +111,12 @@ class RepresentationLoss(LossModule):
 
     def step(self, n: int = 1) -> int:
         """Advances ``global_step`` by ``n`` (per batch or per epoch: the loop decides)."""
-        self.global_step = self._global_step + int(n)
-        return self._global_step
+        value = self._global_step + int(n)
+        if value < 0:
+            self.global_step = value  # the setter's error
+        # Straight into __dict__: nn.Module.__setattr__ costs a few us a step.
+        self.__dict__["_global_step"] = value
+        return value
 
     def get_extra_state(self) -> dict[str, Any]:
         return {"global_step": self._global_step}
@@ -359,6 +363,19 @@ class ReconstructionTerm(nn.Module):
             ``{"nll": [*batch], "content": [*batch] (0 when disabled), "mse": [*batch],
             "ssim": [*batch] (only for the ssim content term)}``.
         """
+        return self.terms(output, target, event_ndim)
+
+    def terms(
+        self,
+        output: torch.Tensor,
+        target: torch.Tensor,
+        event_ndim: int | None = None,
+        *,
+        zero_content: bool = True,
+    ) -> dict[str, torch.Tensor]:
+        """:meth:`forward` without the module call; ``zero_content=False`` leaves out the
+        all-zero ``"content"`` entry of a disabled content term (the losses' per-step path:
+        they read it only when ``content_weight > 0``)."""
         if output.shape != target.shape:
             raise ValueError(
                 f"decoder output shape {list(output.shape)} does not match the target's {list(target.shape)}."
@@ -381,20 +398,22 @@ class ReconstructionTerm(nn.Module):
             mean = output
             mse = sq.detach().mean(dims)
         out = {"nll": nll, "mse": mse}
-        content = torch.zeros_like(nll)
-        if self.content_weight > 0:
-            if event_ndim != 3:
-                raise ValueError(
-                    f"content term {self.content!r} needs images [*batch, C, H, W], got {list(target.shape)}."
-                )
-            if self.content == "ssim":
-                s = ssim(mean, target)
-                content = self.content_weight * n_elem * (1.0 - s)
-                out["ssim"] = s.detach()
-            else:
-                content = (
-                    self.content_weight * n_elem * feature_distance(self.feature_net, mean, target)
-                )
+        if self.content_weight <= 0:
+            if zero_content:
+                out["content"] = torch.zeros_like(nll)
+            return out
+        if event_ndim != 3:
+            raise ValueError(
+                f"content term {self.content!r} needs images [*batch, C, H, W], got {list(target.shape)}."
+            )
+        if self.content == "ssim":
+            s = ssim(mean, target)
+            content = self.content_weight * n_elem * (1.0 - s)
+            out["ssim"] = s.detach()
+        else:
+            content = (
+                self.content_weight * n_elem * feature_distance(self.feature_net, mean, target)
+            )
         out["content"] = content
         return out
 

@@ -107,7 +107,7 @@ class _VAEBase(RepresentationLoss):
         loc, scale = encode(mods["encoder"], x, event_ndim) if posterior is None else posterior
         z = self._latent(loc, scale)
         output = decode(mods["decoder"], z)
-        terms = mods["recon"](output, x, event_ndim)
+        terms = mods["recon"].terms(output, x, event_ndim, zero_content=False)
         terms.update(loc=loc, scale=scale, z=z, kl=self._kl(loc, scale, beta), output=output)
         return terms
 

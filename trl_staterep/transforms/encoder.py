@@ -63,7 +63,7 @@ class _EncoderCaller:
         """Encode ``value`` (any batch shape) with one encoder call; returns [*batch, D]."""
         view = self._bind(encoder)
         with contextlib.nullcontext() if grad else torch.no_grad():
-            return view.posterior(value, key)[0]
+            return view.posterior(value, key, with_scale=False)[0]
 
     def latent_spec(self, encoder: nn.Module, spec: TensorSpec, key: NestedKey) -> Unbounded:
         """The float32 ``[*batch, latent_dim]`` spec of the encoding of ``spec``."""
