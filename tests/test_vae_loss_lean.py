@@ -152,3 +152,17 @@ def test_encoder_transform_latent_unchanged_by_the_mean_only_path():
     with torch.no_grad():
         want = enc.encode(frames)[0]
     assert torch.equal(t.encode(frames), want)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (the one-sync path)")
+def test_the_device_path_of_the_fused_check_keeps_its_errors():
+    cfg = {"family": "conv", "latent_dim": 2, "image_size": 32}
+    loss = VAELoss(build_encoder(cfg), build_decoder(cfg)).cuda()
+    x = torch.rand(2, 3, 32, 32, device="cuda")
+    assert "loss_kl" in loss(TensorDict({"pixels": x}, [2], device="cuda")).keys()
+    x[0, 0, 0, 0] = 2.0
+    with pytest.raises(ValueError, match="divide by 255"):
+        loss(TensorDict({"pixels": x}, [2], device="cuda"))
+    x[0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="contains NaN or inf"):
+        loss(TensorDict({"pixels": x}, [2], device="cuda"))

@@ -224,7 +224,10 @@ class RepresentationLoss(LossModule):
             # One fused pass: min and max propagate NaN, so both are finite iff every value
             # is (the same test as ``isfinite(x).all()``), and they are the range check's too.
             lo_t, hi_t = torch.aminmax(x)
-            lo, hi = lo_t.item(), hi_t.item()
+            if x.device.type == "cpu":
+                lo, hi = lo_t.item(), hi_t.item()  # two reads, no kernel
+            else:  # one device sync, not two
+                lo, hi = torch.stack((lo_t, hi_t)).tolist()
             if not (math.isfinite(lo) and math.isfinite(hi)):
                 raise ValueError(f"{type(self).__name__}: {name!r} contains NaN or inf values.")
             if value_range is not None:
