@@ -29,12 +29,16 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
+from torchrl.objectives import common as _torchrl_loss_common
 
 from trl_staterep.modules.encoder import encode_posterior
 from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
 from trl_staterep.validation import check_finite  # noqa: F401  (the one finiteness check, re-exported)
+
+#: TorchRL's target-network check, a forward pre-hook on every ``LossModule`` (None if absent).
+_TARGET_NET_PREHOOK = getattr(_torchrl_loss_common, "_updater_check_forward_prehook", None)
 
 LIKELIHOODS = ("bernoulli", "gaussian")
 CONTENTS = ("ssim", "features")
@@ -50,8 +54,6 @@ def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """
     var = scale**2
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
-
-
 
 
 def _key_name(key: NestedKey) -> str:
@@ -88,6 +90,12 @@ class RepresentationLoss(LossModule):
         self.reduction = reduction
         self.validate_inputs = bool(validate_inputs)
         self._global_step = 0
+        # TorchRL's forward pre-hook warns about target networks without an updater; these
+        # losses have none (``_has_update_associated`` stays empty), so it can never fire,
+        # and without it ``nn.Module.__call__`` takes its fast path (tens of us a step).
+        for handle, hook in list(self._forward_pre_hooks.items()):
+            if hook is _TARGET_NET_PREHOOK:
+                del self._forward_pre_hooks[handle]
 
     # ---------------------------------------------------------------- step / schedules
     @property
@@ -103,8 +111,12 @@ class RepresentationLoss(LossModule):
 
     def step(self, n: int = 1) -> int:
         """Advances ``global_step`` by ``n`` (per batch or per epoch: the loop decides)."""
-        self.global_step = self._global_step + int(n)
-        return self._global_step
+        value = self._global_step + int(n)
+        if value < 0:
+            self.global_step = value  # the setter's error
+        # Straight into __dict__: nn.Module.__setattr__ costs a few us a step.
+        self.__dict__["_global_step"] = value
+        return value
 
     def get_extra_state(self) -> dict[str, Any]:
         return {"global_step": self._global_step}
@@ -208,11 +220,17 @@ class RepresentationLoss(LossModule):
                 )
             if value_range is None and spec.get("value_range") is not None:
                 value_range = tuple(spec["value_range"])
-        if self.validate_inputs:
-            if not bool(torch.isfinite(x).all()):
+        if self.validate_inputs and x.numel():
+            # One fused pass: min and max propagate NaN, so both are finite iff every value
+            # is (the same test as ``isfinite(x).all()``), and they are the range check's too.
+            lo_t, hi_t = torch.aminmax(x)
+            if x.device.type == "cpu":
+                lo, hi = lo_t.item(), hi_t.item()  # two reads, no kernel
+            else:  # one device sync, not two
+                lo, hi = torch.stack((lo_t, hi_t)).tolist()
+            if not (math.isfinite(lo) and math.isfinite(hi)):
                 raise ValueError(f"{type(self).__name__}: {name!r} contains NaN or inf values.")
-            if value_range is not None and x.numel():
-                lo, hi = float(x.min()), float(x.max())
+            if value_range is not None:
                 if lo < value_range[0] - 1e-6 or hi > value_range[1] + 1e-6:
                     hint = " (0-255 values? divide by 255)" if hi > 1.5 else ""
                     raise ValueError(
@@ -272,6 +290,8 @@ def encode(
 
 def decode(decoder: nn.Module, z: torch.Tensor) -> torch.Tensor:
     """Decodes ``[*batch, d]`` codes with any decoder that accepts ``[N, d]``."""
+    if z.ndim == 2:  # already [N, d]: no reshape views (autograd nodes) to add
+        return decoder(z)
     batch = z.shape[:-1]
     out = decoder(z.reshape(-1, z.shape[-1]))
     return out.reshape(*batch, *out.shape[1:])
@@ -346,6 +366,19 @@ class ReconstructionTerm(nn.Module):
             ``{"nll": [*batch], "content": [*batch] (0 when disabled), "mse": [*batch],
             "ssim": [*batch] (only for the ssim content term)}``.
         """
+        return self.terms(output, target, event_ndim)
+
+    def terms(
+        self,
+        output: torch.Tensor,
+        target: torch.Tensor,
+        event_ndim: int | None = None,
+        *,
+        zero_content: bool = True,
+    ) -> dict[str, torch.Tensor]:
+        """:meth:`forward` without the module call; ``zero_content=False`` leaves out the
+        all-zero ``"content"`` entry of a disabled content term (the losses' per-step path:
+        they read it only when ``content_weight > 0``)."""
         if output.shape != target.shape:
             raise ValueError(
                 f"decoder output shape {list(output.shape)} does not match the target's {list(target.shape)}."
@@ -355,26 +388,35 @@ class ReconstructionTerm(nn.Module):
         n_elem = math.prod(target.shape[target.ndim - event_ndim :])
         if self.likelihood == "bernoulli":
             nll = F.binary_cross_entropy_with_logits(output, target, reduction="none").sum(dims)
-        else:
-            nll = 0.5 * (
-                ((target - output) ** 2) / self.variance + math.log(2 * math.pi * self.variance)
-            ).sum(dims)
-        mean = self.data_mean(output)
-        out = {"nll": nll, "mse": ((mean - target) ** 2).detach().mean(dims)}
-        content = torch.zeros_like(nll)
-        if self.content_weight > 0:
-            if event_ndim != 3:
-                raise ValueError(
-                    f"content term {self.content!r} needs images [*batch, C, H, W], got {list(target.shape)}."
-                )
-            if self.content == "ssim":
-                s = ssim(mean, target)
-                content = self.content_weight * n_elem * (1.0 - s)
-                out["ssim"] = s.detach()
+            if self.content_weight > 0:
+                mean = torch.sigmoid(output)  # the content term needs its gradient
+                mse = ((mean - target) ** 2).detach().mean(dims)
             else:
-                content = (
-                    self.content_weight * n_elem * feature_distance(self.feature_net, mean, target)
-                )
+                with torch.no_grad():  # a diagnostic: no autograd graph to record
+                    mse = ((torch.sigmoid(output) - target) ** 2).mean(dims)
+        else:
+            sq = (target - output) ** 2
+            nll = 0.5 * (sq / self.variance + math.log(2 * math.pi * self.variance)).sum(dims)
+            # The mean is ``output`` itself, and (t - o)^2 == (o - t)^2 bit for bit: reuse it.
+            mean = output
+            mse = sq.detach().mean(dims)
+        out = {"nll": nll, "mse": mse}
+        if self.content_weight <= 0:
+            if zero_content:
+                out["content"] = torch.zeros_like(nll)
+            return out
+        if event_ndim != 3:
+            raise ValueError(
+                f"content term {self.content!r} needs images [*batch, C, H, W], got {list(target.shape)}."
+            )
+        if self.content == "ssim":
+            s = ssim(mean, target)
+            content = self.content_weight * n_elem * (1.0 - s)
+            out["ssim"] = s.detach()
+        else:
+            content = (
+                self.content_weight * n_elem * feature_distance(self.feature_net, mean, target)
+            )
         out["content"] = content
         return out
 
