@@ -4,7 +4,7 @@
 #   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
 #   python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
 #   python recipes/linearised.py preset=multitask   # Part 2: one model across the three tasks
-#   python recipes/linearised.py preset=pointmass64 # item 2 at 64 px, image models 3000 steps (progress >= 0.95)
+#   python recipes/linearised.py preset=pointmass64 # item 2 only: data, progress and report (64 px, 3000 image steps, the defaults)
 # A run lives in runs/linearised/<run_name>; the same command continues a killed run: finished
 # stages and cells are read back from their JSON files, encoders resume from their checkpoints.
 defaults:
@@ -22,7 +22,7 @@ progress: false              # tqdm bars
 stages: [data, sweep, models, progress, interpolation, plans, rl, report]
 
 data:
-  image_size: 32             # pixels of the frames (write-up 000: 48; 64 on a faster machine)
+  image_size: 64             # pixels of the frames (write-up 000: 48); at 32 the 1-2 px mass is hardly drawn (progress 0.856)
   train_trajectories: 300
   test_trajectories: 50
   train_seed: 0              # reset seed of the first training episode
@@ -34,7 +34,7 @@ data:
 # single frames (the same frames per step) for the plain VAEs.
 train:
   steps_state: 2000          # optimiser steps of a state model (write-up: 30k)
-  steps_pixels: 1000         # optimiser steps of an image model (batch-norm conv nets: Spearman 0.80 after 250, 0.86-0.89 after 750-1250; at 64 px 3000 steps, preset=pointmass64)
+  steps_pixels: 3000         # optimiser steps of an image model (64 px: progress Spearman 0.92 after 1000, 0.976 +- 0.009 after 3000 over 3 seeds)
   batch_size: 32             # windows per batch, state models (a plain VAE: batch_size * num_intermediate frames)
   pixel_batch_size: 16       # windows per batch, image models
   num_intermediate: 8

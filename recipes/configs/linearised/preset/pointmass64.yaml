@@ -1,10 +1,10 @@
 # @package _global_
-# Item 2 (progress) on 64x64 px PointMass frames, the setting that meets the >= 0.95 target:
-# the image models trained 3000 steps (the 32 px default: 1000), 3 seeds measured in
-# results/linearised.md ("64 px, 3000 image steps"). Data, then the progress stage (it trains
-# the four models it measures: state and image, linearised and plain VAE) and the report.
-# Fresh, about 15-20 min per seed on 2 busy cores (two 3000-step 64 px image models of 6-9 min
-# each, estimated from the measured 2000 resumed steps). Other stages at 64 px: add them.
+# Item 2 (progress) alone on 64x64 px PointMass frames with the image models trained 3000
+# steps: the setting that meets the >= 0.95 target (results/linearised.md, section 2). Since
+# session 10 these are the recipe's defaults (data.image_size=64, train.steps_pixels=3000); the
+# preset keeps them pinned and runs only data, the progress stage (it trains the four models it
+# measures: state and image, linearised and plain VAE) and the report: about 11 min per seed
+# on 2 cores (session 9, measured from scratch).
 run_name: pointmass64-seed${seed}
 stages: [data, progress, report]
 data:
