@@ -664,7 +664,11 @@ def stage_plans(study: Study) -> dict:
     def add(name: str, plan: np.ndarray, expert: torch.Tensor) -> None:
         err = plan_state_error(plan, expert)
         moves = contact_free_moves(plan, **kw)
-        rows.setdefault(name, []).append({**err, **moves})
+        # Is the mass drawn where the plan starts and ends, i.e. in the decoder's
+        # reconstructions of the real start and goal frames?
+        ends = float(np.isfinite(np.asarray(plan, dtype=float)[[0, -1], :2]).all(1).mean())
+        rows.setdefault(name, []).append({**err, **moves, "mass_valid_ends": ends,
+                                          "plan_steps": len(plan) - 1})
 
     strips = []
     for i, t in enumerate(trajs):
@@ -703,6 +707,16 @@ def stage_plans(study: Study) -> dict:
                 "mass_error": _nanmean([r["mass"] for r in rs]),
                 "block_error": _nanmean([r["block"] for r in rs]),
                 "valid_points": _nanmean([r["valid"] for r in rs]),
+                # Image plans: the share of decoded frames in which each object is found
+                # (its error is measured on those), and of decoded start/goal frames with the mass.
+                "mass_found": _nanmean([r["mass_valid"] for r in rs]),
+                "block_found": _nanmean([r["block_valid"] for r in rs]),
+                "mass_found_ends": _nanmean([r["mass_valid_ends"] for r in rs]),
+                "plans_with_mass": int(sum(np.isfinite(r["mass"]) for r in rs)),
+                "plans_with_block": int(sum(np.isfinite(r["block"]) for r in rs)),
+                # Steps whose contact could be checked (both objects found at both ends).
+                "contact_checked_fraction": sum(r["steps"] for r in rs)
+                / max(sum(r["plan_steps"] for r in rs), 1),
                 "block_moves": moves,
                 "moves_without_contact": invalid,
                 "without_contact_fraction": invalid / moves if moves else 0.0,
@@ -1667,12 +1681,19 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
         lines += ["", f"Figure: `{results['interpolation']['figure']}`", ""]
     if "plans" in results:
         lines += ["## 4. Plan quality (held-out start -> goal)", "",
-                  "| plan | mass error | block error | block moves | without contact | "
-                  "plans with an invalid move |", "|---|---|---|---|---|---|"]
+                  "| plan | mass error | block error | mass found | block found | block moves | "
+                  "without contact | plans with an invalid move | contact checked |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for r in results["plans"]["table"]:
             lines.append(f"| {r['plan']} | {_fmt(r['mass_error'])} | {_fmt(r['block_error'])} | "
+                         f"{_fmt(r.get('mass_found'))} | {_fmt(r.get('block_found'))} | "
                          f"{r['block_moves']} | {_fmt(r['without_contact_fraction'])} | "
-                         f"{_fmt(r['plans_with_invalid_move'])} |")
+                         f"{_fmt(r['plans_with_invalid_move'])} | "
+                         f"{_fmt(r.get('contact_checked_fraction'))} |")
+        lines += ["", "Errors of an object are measured on the plan points where it was found "
+                  "(image plans: located by colour in the decoded frames); block moves and "
+                  "contact need both objects at both ends of a step (`contact checked`: the "
+                  "share of steps where they were).", ""]
         lines += ["", "Strips: " + ", ".join(f"`{f}`" for f in results["plans"]["figures"]), ""]
     if "rl" in results:
         lines += ["## 5. PPO under four rewards (final deterministic policy)", "",

@@ -234,21 +234,28 @@ def plan_state_error(plan: Any, expert: Any) -> dict[str, float]:
     """Position error of a plan against the expert path at the same progress.
 
     Both paths are resampled to the plan's length at evenly spaced progress; the error of
-    a point is the Euclidean distance of the mass (and of the block) to the expert's.
+    a point is the Euclidean distance of the mass (and of the block) to the expert's. Each
+    object is scored on the plan points where it was found, so a decoder that draws the
+    block but not the mass still gets a block error.
 
     Args:
-        plan: ``[K, 8]`` states or ``[K, 4]`` positions (mass x, y, block x, y); NaN rows
-            (objects not found in an image) are left out.
+        plan: ``[K, 8]`` states or ``[K, 4]`` positions (mass x, y, block x, y); NaN
+            coordinates (an object not found in an image) leave that object's point out.
         expert: ``[T, 8]`` or ``[T, 4]``.
 
     Returns:
-        ``mass`` and ``block`` (mean errors), ``total`` (their mean), ``valid`` (the fraction
-        of plan points used).
+        ``mass`` and ``block`` (mean errors over the points where that object was found;
+        NaN if nowhere), ``total`` (their mean), ``valid`` (the fraction of plan points with
+        both objects), ``mass_valid`` and ``block_valid`` (the fraction with that object).
 
     Example:
         >>> expert = np.array([[0.0, 0, 0, 0], [2.0, 0, 0, 0]])
-        >>> plan_state_error(np.array([[0.0, 0, 0, 0], [1.0, 0, 0, 0], [2.0, 0, 0, 1.0]]), expert)
-        {'mass': 0.0, 'block': 0.3333333333333333, 'total': 0.16666666666666666, 'valid': 1.0}
+        >>> plan = np.array([[0.0, 0, 0, 0], [1.0, 0, 0, 0], [2.0, 0, 0, 1.0]])
+        >>> {k: round(v, 3) for k, v in plan_state_error(plan, expert).items()}
+        {'mass': 0.0, 'block': 0.333, 'total': 0.167, 'valid': 1.0, 'mass_valid': 1.0, 'block_valid': 1.0}
+        >>> plan[0, :2] = np.nan  # the mass not found in the first image
+        >>> {k: round(v, 3) for k, v in plan_state_error(plan, expert).items()}
+        {'mass': 0.0, 'block': 0.333, 'total': 0.167, 'valid': 0.667, 'mass_valid': 0.667, 'block_valid': 1.0}
     """
     p = plan.detach().cpu().numpy() if isinstance(plan, torch.Tensor) else np.asarray(plan, float)
     p = p.astype(np.float64)
@@ -260,12 +267,21 @@ def plan_state_error(plan: Any, expert: Any) -> dict[str, float]:
         )
     p = p[:, [0, 1, 4, 5]] if p.shape[-1] == 8 else p
     ref = resample_path(e, p.shape[0])
-    ok = ~np.isnan(p).any(1)
-    if not ok.any():
-        return {"mass": float("nan"), "block": float("nan"), "total": float("nan"), "valid": 0.0}
-    mass = float(np.linalg.norm(p[ok, :2] - ref[ok, :2], axis=1).mean())
-    block = float(np.linalg.norm(p[ok, 2:] - ref[ok, 2:], axis=1).mean())
-    return {"mass": mass, "block": block, "total": (mass + block) / 2, "valid": float(ok.mean())}
+    errors, found = [], []
+    for cols in (slice(0, 2), slice(2, 4)):
+        ok = ~np.isnan(p[:, cols]).any(1)
+        found.append(ok)
+        dist = np.linalg.norm(p[ok, cols] - ref[ok, cols], axis=1)
+        errors.append(float(dist.mean()) if ok.any() else float("nan"))
+    mass, block = errors
+    return {
+        "mass": mass,
+        "block": block,
+        "total": (mass + block) / 2,
+        "valid": float((found[0] & found[1]).mean()),
+        "mass_valid": float(found[0].mean()),
+        "block_valid": float(found[1].mean()),
+    }
 
 
 def contact_free_moves(
