@@ -101,7 +101,9 @@ def test_locate_objects_without_the_mass_gives_nan():
 def test_plan_state_error_known_answers():
     expert = np.zeros((5, 8))
     expert[:, 0] = np.linspace(0.0, 4.0, 5)  # the mass walks along x
-    assert plan_state_error(expert, expert) == {"mass": 0.0, "block": 0.0, "total": 0.0, "valid": 1.0}
+    assert plan_state_error(expert, expert) == {
+        "mass": 0.0, "block": 0.0, "total": 0.0, "valid": 1.0, "mass_valid": 1.0, "block_valid": 1.0
+    }
     plan = positions(expert).copy()
     plan[:, 3] += 1.0  # the block one unit off the expert's
     assert plan_state_error(plan, expert)["block"] == pytest.approx(1.0)
@@ -111,6 +113,15 @@ def test_plan_state_error_known_answers():
     plan[1] = np.nan  # objects not found in one decoded image
     res = plan_state_error(plan, expert)
     assert res["valid"] == pytest.approx(0.8) and res["block"] == pytest.approx(1.0)
+    # A decoder that draws the block but not the mass: the block is still scored.
+    no_mass = positions(expert).copy()
+    no_mass[:, 3] += 1.0
+    no_mass[:, :2] = np.nan
+    res = plan_state_error(no_mass, expert)
+    assert np.isnan(res["mass"]) and res["block"] == pytest.approx(1.0)
+    assert res["mass_valid"] == 0.0 and res["block_valid"] == 1.0 and res["valid"] == 0.0
+    no_mass[2, 2:] = np.nan  # and the block lost in one image
+    assert plan_state_error(no_mass, expert)["block_valid"] == pytest.approx(0.8)
     with pytest.raises(ValueError, match="plan_state_error"):
         plan_state_error(np.zeros((3, 5)), expert)
 

@@ -41,9 +41,17 @@ def test_configs_compose_and_bad_choices_are_refused():
     rec.check_config(cfg)
     assert list(cfg.sweep.latent_dims) == [2, 4, 5, 6, 8, 12, 16] and len(cfg.sweep.seeds) >= 3
     assert list(cfg.rl.rewards) == list(rec.REWARDS) and len(cfg.rl.seeds) >= 3
+    # The default run measures item 2 where its target is met: 64 px, image models 3000 steps.
+    assert cfg.data.image_size == 64 and cfg.train.steps_pixels == 3000
     quick = _compose(["preset=quick"])
     rec.check_config(quick)
     assert quick.data.train_trajectories < cfg.data.train_trajectories
+    # The quick preset keeps its own small sizes whatever the defaults are (<= 5 min).
+    assert quick.data.image_size == 16 and quick.train.steps_pixels <= 100
+    pm64 = _compose(["preset=pointmass64"])
+    rec.check_config(pm64)
+    assert pm64.data.image_size == 64 and pm64.train.steps_pixels == 3000
+    assert list(pm64.stages) == ["data", "progress", "report"]
     with pytest.raises(ValueError, match="stages"):
         rec.check_config(_compose(["stages=[data,fly]"]))
     with pytest.raises(ValueError, match="rl.rewards"):
@@ -157,11 +165,19 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
     assert all(-1.0 <= v["spearman_mean"] <= 1.0 for v in prog.values())
     plans = {r["plan"]: r for r in res["plans"]["table"]}
     assert plans["expert (true states)"]["mass_error"] == 0.0
+    # Each object is scored where it is found; on the real frames both always are.
+    located = plans["expert frames, objects located in the image"]
+    assert located["mass_found"] == 1.0 and located["block_found"] == 1.0
+    assert located["contact_checked_fraction"] == 1.0
+    image_rows = [r for name, r in plans.items() if "decoded images" in name]
+    assert len(image_rows) == 2
+    assert all(0.0 <= r["mass_found"] <= 1.0 and 0.0 <= r["block_found"] <= 1.0 for r in image_rows)
     assert plans["lerp in state space"]["without_contact_fraction"] > 0.3
     rl = {r["reward"]: r for r in res["rl"]["table"]}
     assert set(rl) == {"latent_potential", "latent_distance", "sparse", "dense"}
     assert rl["sparse"]["return_mean"] < 0
     report = (run_dir / "report.md").read_text()
+    assert "| mass found | block found |" in report
     for heading in ("Dimension sweep", "Progress", "lerp vs slerp", "Plan quality", "PPO"):
         assert heading in report
     media = {p.name for p in (run_dir / "media").glob("*.png")}
