@@ -8,3 +8,9 @@ run_name: multitask-${data.image_size}px-seed${seed}
 stages: [multitask, report]
 kuka:
   image_size: ${data.image_size}
+# Pinned to section 7's sizes (32 px; the single-task PointMassPush model 1000 image steps)
+# since session 10 made the PointMass defaults 64 px / 3000 steps; 64 px stays an override.
+data:
+  image_size: 32
+train:
+  steps_pixels: 1000
