@@ -102,7 +102,12 @@ def test_plan_state_error_known_answers():
     expert = np.zeros((5, 8))
     expert[:, 0] = np.linspace(0.0, 4.0, 5)  # the mass walks along x
     assert plan_state_error(expert, expert) == {
-        "mass": 0.0, "block": 0.0, "total": 0.0, "valid": 1.0, "mass_valid": 1.0, "block_valid": 1.0
+        "mass": 0.0,
+        "block": 0.0,
+        "total": 0.0,
+        "valid": 1.0,
+        "mass_valid": 1.0,
+        "block_valid": 1.0,
     }
     plan = positions(expert).copy()
     plan[:, 3] += 1.0  # the block one unit off the expert's
