@@ -222,3 +222,18 @@ def test_policy_architecture_rejects_an_unknown_pixel_policy():
 
     with pytest.raises(ValueError, match=r"encoder.pixel_policy must be one of \('cnn', 'mlp'\)"):
         policy_architecture(OmegaConf.structured(NoEncoder(pixel_policy="frozen")))
+
+
+@pytest.mark.parametrize("recipe", ["ppo_vae", "train_encoder", "lsr_box_stacking", "linearised"])
+def test_every_recipe_takes_the_same_logger_choices(recipe):
+    """`logger=csv` means the same in every recipe (linearised once had no logger group, so
+    `logger=csv` there died with an AttributeError deep in the run)."""
+    register_configs()  # the structured schemas ppo_vae and train_encoder extend
+    configs = ROOT / "recipes" / "configs" / recipe
+    choices = sorted(p.stem for p in (configs / "logger").glob("*.yaml"))
+    assert {"default", "csv"} <= set(choices)
+    with initialize_config_dir(str(configs), version_base=None):
+        assert list(compose("config", overrides=["logger=csv"]).logger.backends) == ["csv"]
+        assert "csv" in compose("config").logger.backends
+        if "none" in choices:
+            assert list(compose("config", overrides=["logger=none"]).logger.backends) == []

@@ -9,6 +9,7 @@
 # stages and cells are read back from their JSON files, encoders resume from their checkpoints.
 defaults:
   - _self_
+  - logger: default          # default (csv + wandb) | csv | none; or logger.backends=[...]
   - preset: null
 
 seed: 0                      # seed of the models that are not swept (progress, plans, RL reward)
@@ -171,12 +172,6 @@ multitask:
     pixel_likelihood: null
     content_weight: null
     content: null
-
-logger:
-  backends: [csv, wandb]
-  project: trl_staterep
-  mode: null                 # null: $WANDB_MODE, else offline
-  group: null
 
 hydra:
   run:

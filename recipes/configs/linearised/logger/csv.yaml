@@ -1,0 +1,4 @@
+backends: [csv]
+project: trl_staterep
+mode: null
+group: null
