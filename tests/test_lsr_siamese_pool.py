@@ -61,3 +61,21 @@ def test_ceil_pool_through_the_config_and_refusals():
         SiameseEncoder(64, pool="avg")
     with pytest.raises(ValueError, match="pool"):
         build_encoder({"family": "siamese", "latent_dim": 3, "image_size": 64, "pool": "max"})
+
+
+def test_study_heads_linear_and_normalised_codes():
+    """The session-10 study's Siamese heads: ``output_activation="none"`` (a linear FC, not the
+    write-up's FC(12, relu)) gives signed codes, ``normalize=True`` unit-norm ones (the follow-up
+    code's embedding, which the roadmap then clusters; the Hadsell loss's own normalisation
+    alone would leave the codes the roadmap sees unnormalised)."""
+    torch.manual_seed(0)
+    base = {"family": "siamese", "latent_dim": 6, "image_size": 64, "width": 2, "pool": "ceil"}
+    x = torch.rand(8, 3, 64, 64)
+    relu = build_encoder(base)
+    assert relu.config["output_activation"] == "relu" and (relu(x) >= 0).all()
+    linear = build_encoder({**base, "output_activation": "none"})
+    assert (linear(x) < 0).any()
+    unit = build_encoder({**base, "output_activation": "none", "normalize": True})
+    assert torch.allclose(unit(x).norm(dim=-1), torch.ones(8), atol=1e-5)
+    with pytest.raises(ValueError, match="output_activation"):
+        build_encoder({**base, "output_activation": "linear"})

@@ -13,8 +13,9 @@ import matplotlib.pyplot as plt
 
 d = np.load(sys.argv[1])
 z, ts = d["z"], d["ts"]
+root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")  # the recipe's data.root
 train = box_stacking_pairs(
-    "/work/main/datasets/box_stacking_D_f_64px_2500_seed0",
+    f"{root}/box_stacking_D_f_64px_2500_seed0",
     "D_f",
     2500,
     image_size=64,
