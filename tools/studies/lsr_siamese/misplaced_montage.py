@@ -13,7 +13,8 @@ import matplotlib.pyplot as plt
 
 d = np.load(sys.argv[1])
 z, ts = d["z"], d["ts"]
-root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")  # the recipe's data.root
+# the recipe's data.root
+root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")
 train = box_stacking_pairs(
     f"{root}/box_stacking_D_f_64px_2500_seed0",
     "D_f",
