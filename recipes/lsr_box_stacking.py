@@ -7,7 +7,9 @@ Stages, top to bottom, as the write-up's method section runs:
    ``data.root`` on first use and reused when complete.
 2. **Models** -- per dataset and seed: the write-up's beta-VAE, VAE-A and Siamese (12-D
    codes; beta 0 -> 1.5; VAE-A's gamma 0 for a warm-up, then 40 -> 100, with d_m measured on
-   the same dataset's beta-VAE; Siamese margin 0.5), and three baselines: raw pixels, PCA
+   the same dataset's beta-VAE; Siamese: the write-up's layers with ceil pooling, a linear
+   L2-normalised code and the follow-up code's Hadsell loss, margin 1, see
+   ``model/siamese.yaml``), and three baselines: raw pixels, PCA
    (scikit-learn) and a plain autoencoder. Trained ones go through the shared
    ``train_encoder`` loop (checkpointed, resumable).
 3. **Roadmap** -- the training observations' codes (both images of every pair) clustered with

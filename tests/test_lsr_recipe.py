@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from tests.helpers import load_script
 
@@ -147,7 +148,11 @@ def test_scaled_objective_lays_the_writeup_schedules_over_the_epochs():
     explicit = lsr.scaled_objective({"epochs": 4, "objective": {"gamma": {"delay": 3, "steps": 7}}})
     assert explicit["gamma"] == {"delay": 3, "steps": 7}
     sia = lsr.scaled_objective(_compose([]).model.siamese)
-    assert (sia["loss"], sia["form"], sia["margin"]) == ("contrastive", "writeup", 0.5)
+    # Since session 10: the follow-up code's form (normalised embedding, Hadsell, margin 1) on
+    # the write-up's layers with ceil pooling and a linear FC (results/lsr_box_stacking.md).
+    assert (sia["loss"], sia["form"], sia["margin"]) == ("contrastive", "hadsell", 1.0)
+    enc = sia["encoder"]
+    assert (enc["pool"], enc["output_activation"], enc["normalize"]) == ("ceil", "none", True)
 
 
 def test_selection_orders_models_and_adds_the_beta_vae_for_d_m(capsys):
@@ -177,6 +182,29 @@ def test_default_config_is_the_writeup_study():
     for m in ("ae", "vae", "vae_a", "siamese"):
         assert cfg.model[m].objective.encoder.latent_dim == 12
     assert cfg.model.pca.latent_dim == 12
+
+
+def test_siamese_default_and_the_writeup_net_build():
+    """The default Siamese gives unit-norm signed codes; the write-up's net and eq. 5 are one
+    override line away (the rows of sessions 6-9)."""
+    from trl_staterep.modules import build_encoder
+
+    x = torch.rand(4, 3, 64, 64)
+    enc = build_encoder({**_compose([]).model.siamese.objective.encoder, "image_size": 64})
+    z = enc(x)
+    assert z.shape == (4, 12) and torch.allclose(z.norm(dim=-1), torch.ones(4), atol=1e-5)
+    writeup = _compose(
+        [
+            "model.siamese.objective.encoder.pool=flatten",
+            "model.siamese.objective.encoder.output_activation=relu",
+            "model.siamese.objective.encoder.normalize=false",
+            "model.siamese.objective.form=writeup",
+            "model.siamese.objective.margin=0.5",
+        ]
+    ).model.siamese.objective
+    enc = build_encoder({**writeup.encoder, "image_size": 64})
+    assert enc.trunk.out_features == 64 * 3 * 3 and (enc(x) >= 0).all()
+    assert (writeup.form, writeup.margin) == ("writeup", 0.5)
 
 
 # ----------------------------------------------------------------------------- end to end
