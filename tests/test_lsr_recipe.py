@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from tests.helpers import load_script
 
@@ -205,6 +206,9 @@ def test_siamese_default_and_the_writeup_net_build():
     enc = build_encoder({**writeup.encoder, "image_size": 64})
     assert enc.trunk.out_features == 64 * 3 * 3 and (enc(x) >= 0).all()
     assert (writeup.form, writeup.margin) == ("writeup", 0.5)
+    # ... or one config choice: model/siamese_writeup.yaml holds exactly those settings.
+    chosen = _compose(["model@model.siamese=siamese_writeup"]).model.siamese.objective
+    assert OmegaConf.to_container(chosen) == OmegaConf.to_container(writeup)
 
 
 # ----------------------------------------------------------------------------- end to end

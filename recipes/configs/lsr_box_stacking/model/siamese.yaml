@@ -8,7 +8,7 @@
 #   normalize + hadsell, 1.0 the follow-up code's form: the embedding itself L2-normalised, Hadsell loss
 #                            with margin 1 (the write-up's eq. 5 with margin 0.5: form: writeup, margin: 0.5)
 # The write-up's net and loss exactly: encoder {pool: flatten, output_activation: relu, normalize: false},
-# form: writeup, margin: 0.5 (the rows of sessions 6-9).
+# form: writeup, margin: 0.5 (the rows of sessions 6-9): `model@model.siamese=siamese_writeup`.
 kind: encoder
 epochs: 20
 objective:
