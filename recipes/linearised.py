@@ -1433,6 +1433,97 @@ def multitask_goal_images(study: Study) -> dict[str, list[torch.Tensor]]:
     return {v: list(test["goal_frames"][v]) for v in study.cfg.multitask.box.views}
 
 
+BOX_PLAN_KEYS = ("recon_accuracy", "plan_start", "plan_goal", "plan_legal_steps", "plan_stay_steps",
+                 "plan_all_legal", "plan_valid", "plan_expert_match", "gplan_goal",
+                 "gplan_legal_steps", "gplan_all_legal", "gplan_valid")
+
+
+def box_readout(study: Study):
+    """The box-stacking state read-out of this image size and views, trained once and cached.
+
+    A CNN from an image to one of BoxStacking-v0's 12 states
+    (``trl_staterep.eval.box_readout``), trained on rendered frames with their true states
+    (``multitask.box.readout.*``) and measured on held-out rendered frames of another seed.
+    """
+    from trl_staterep.eval.box_readout import (
+        load_box_readout,
+        save_box_readout,
+        train_box_readout,
+    )
+
+    cfg, r = study.cfg, study.cfg.multitask.box.readout
+    px, views = int(cfg.data.image_size), list(cfg.multitask.box.views)
+    path = (study.run_dir / "models" / f"box-readout-{px}px-{'-'.join(views)}-seed{int(r.seed)}"
+            / "readout.pt")
+    if path.is_file():
+        return load_box_readout(path)
+    model, info = train_box_readout(
+        image_size=px, views=views, train_per_state=int(r.train_per_state),
+        test_per_state=int(r.test_per_state), steps=int(r.steps), batch_size=int(r.batch_size),
+        lr=float(r.lr), width=int(r.width), blur_sigmas=[float(x) for x in r.blur_sigmas],
+        seed=int(r.seed))
+    save_box_readout(path, model, info)
+    _write_json(path.with_name("readout.json"), info)
+    print(f"[multitask] box read-out: held-out accuracy {info['test_accuracy']:.4f} (blurred "
+          f"{info['test_accuracy_blur1']:.4f}; {info['wall_time_s']:.0f} s)")
+    return model, info
+
+
+def box_plan_cell(readout, plans: list[torch.Tensor], goal_plans: list[torch.Tensor] | None,
+                  recons: list[torch.Tensor] | None, test: dict) -> dict:
+    """Decoded box plans of one model and view, scored by the read-out state of every frame.
+
+    ``plans``: decoded lerp between each held-out sequence's first and last frame (as many
+    frames as the sequence); ``goal_plans``: the same towards the separate goal image;
+    ``recons``: the model's reconstructions of the sequence's real frames (the read-out's
+    accuracy on them says how far the plan scores can be trusted). Flat keys
+    :data:`BOX_PLAN_KEYS` (fractions) plus the read-out states of every plan.
+    """
+    from trl_staterep.eval.box_readout import box_plan_scores
+
+    def read(xs: list[torch.Tensor]) -> list[torch.Tensor]:
+        states = readout.predict(torch.cat(xs))
+        return list(torch.split(states, [len(x) for x in xs]))
+
+    expert = list(test["states"])
+    out: dict[str, Any] = {}
+    seqs = read(plans)
+    s = box_plan_scores(seqs, test["start"], test["goal"], expert=expert)
+    out.update(plan_start=s["start_recognised"], plan_goal=s["goal_recognised"],
+               plan_legal_steps=s["legal_step_share"], plan_stay_steps=s["stay_step_share"],
+               plan_all_legal=s["all_legal_plans"], plan_valid=s["valid_plans"],
+               plan_expert_match=s["expert_state_match"],
+               plan_states=[x.tolist() for x in seqs])
+    if goal_plans is not None:
+        g = box_plan_scores(read(goal_plans), test["start"], test["goal"], expert=expert)
+        out.update(gplan_goal=g["goal_recognised"], gplan_legal_steps=g["legal_step_share"],
+                   gplan_all_legal=g["all_legal_plans"], gplan_valid=g["valid_plans"])
+    if recons is not None:
+        rs = torch.cat(read(recons))
+        out["recon_accuracy"] = float((rs == torch.cat(expert)).all(-1).float().mean())
+    return out
+
+
+def box_plan_baselines(readout, test: dict, goal_images: dict[str, list[torch.Tensor]],
+                       views: list[str]) -> dict[str, dict[str, dict]]:
+    """Plans that need no model, per view: the real frames themselves (the read-out's own
+    accuracy on the held-out sequences) and the pixel cross-fade between the end images."""
+    out: dict[str, dict[str, dict]] = {"real frames": {}, "pixel cross-fade": {}}
+    for view in views:
+        xs = [as_input(f, "pixels") for f in test["frames"][view]]
+        gs = [as_input(g, "pixels") for g in goal_images[view]]
+
+        def fade(a: torch.Tensor, b: torch.Tensor, n: int) -> torch.Tensor:
+            w = torch.linspace(0, 1, n).view(-1, 1, 1, 1)
+            return (1 - w) * a + w * b
+
+        out["real frames"][view] = box_plan_cell(readout, xs, None, xs, test)
+        out["pixel cross-fade"][view] = box_plan_cell(
+            readout, [fade(x[0], x[-1], len(x)) for x in xs],
+            [fade(x[0], g, len(x)) for x, g in zip(xs, gs, strict=True)], None, test)
+    return out
+
+
 def check_multitask_config(cfg: DictConfig) -> None:
     m = cfg.multitask
     if int(cfg.kuka.image_size) != int(cfg.data.image_size):
@@ -1475,6 +1566,9 @@ def stage_multitask(study: Study) -> dict:
     check_multitask_config(cfg)
     tests = multitask_test_sets(study)
     goal_images = multitask_goal_images(study)
+    # Box plans are scored by the state each decoded frame shows (a read-out CNN).
+    readout, readout_info = box_readout(study)
+    box_test = box_data(study)["test"]
     seeds = [int(s) for s in m.seeds]
     roles = ["single-task", *multitask_models(cfg, seeds[0])]
     cells: dict[str, dict] = {}  # "<task>/<view>/<role>/seed<s>" -> metrics
@@ -1501,9 +1595,19 @@ def stage_multitask(study: Study) -> dict:
                         pg = progress_correlation(zs, goal=goals)
                         cell["spearman_goal_image"] = pg["spearman"].tolist()
                         cell["falling_goal_image"] = pg["falling_fraction"].tolist()
+                        rec = getattr(dec, "reconstruct", dec)
+                        cell.update(box_plan_cell(
+                            readout,
+                            [study_decode(dec, z[[0, -1]], len(x)) for z, x in zip(zs, xs,
+                                                                                   strict=True)],
+                            [study_decode(dec, torch.stack([z[0], g]), len(x))
+                             for z, g, x in zip(zs, goals, xs, strict=True)],
+                            [rec(z).clamp(0, 1) for z in zs], box_test))
                     if seed == seeds[0]:
                         curves[f"{task}/{view}/{role}"] = (distance_curves(zs[: int(m.curves)]), pc)
                         strips_models[(task, role)] = (enc, dec)
+    box_views = list(m.box.views)
+    baselines = box_plan_baselines(readout, box_test, goal_images, box_views)
     table = []
     for task, views in tests.items():
         for view in [*views, "all views"] if len(views) > 1 else list(views):
@@ -1521,12 +1625,19 @@ def stage_multitask(study: Study) -> dict:
                 pg = progress_correlation(xs, goal=goals)
                 row["pixel distance"].update({"spearman_goal_image": pg["spearman_mean"],
                                               "falling_goal_image": pg["falling_fraction_mean"]})
+            box_keys = list(BOX_PLAN_KEYS) if task == "box" else []
+            for name, per_view in (baselines.items() if task == "box" else []):
+                row[name] = {k: float(np.mean([per_view[v][k] for v in pooled]))
+                             for k in box_keys if k in per_view[pooled[0]]}
             for role in roles:
-                per_seed = {k: [] for k in ("spearman", "falling", "plan_mse", *goal_keys)}
+                per_seed = {k: [] for k in ("spearman", "falling", "plan_mse", *goal_keys,
+                                            *box_keys)}
                 for seed in seeds:
                     cs = [cells[f"{task}/{v}/{role}/seed{seed}"] for v in pooled]
                     for k in ("spearman", "falling", *goal_keys):
                         per_seed[k].append(_nanmean([x for c in cs for x in c[k]]))
+                    for k in box_keys:  # every view holds the same sequences: a plain mean
+                        per_seed[k].append(float(np.mean([c[k] for c in cs])))
                     n = [len(c["spearman"]) for c in cs]
                     per_seed["plan_mse"].append(
                         float(np.average([c["plan_mse"] for c in cs], weights=n)))
@@ -1540,22 +1651,29 @@ def stage_multitask(study: Study) -> dict:
     strips = []
     for task, views in tests.items():
         for i in range(min(int(m.strips), min(len(v) for v in views.values()))):
-            rows = []
+            rows, labels = [], []
             for view, trajs in views.items():
                 x = as_input(trajs[i], "pixels")
                 rows.append((f"{view}\nreal", x))
+                if task == "box":  # the true states, then each plan's read-out states
+                    labels.append(["".join(map(str, st)) for st in box_test["states"][i].tolist()])
                 for role in roles:
                     enc, dec = strips_models[(task, role)]
-                    rows.append((f"{view}\n{role}", study_decode(dec, encode(enc, x[[0, -1]],
-                                                                             "pixels"), len(x))))
+                    plan = study_decode(dec, encode(enc, x[[0, -1]], "pixels"), len(x))
+                    rows.append((f"{view}\n{role}", plan))
+                    if task == "box":
+                        labels.append(["".join(map(str, st)) for st in
+                                       readout.predict(plan).tolist()])
             strips.append(study.figure(f"multitask_plan_strip_{task}_{i}", multitask_strip_figure(
-                task, i, rows, int(cfg.plans.strip_frames))))
+                task, i, rows, int(cfg.plans.strip_frames), labels if task == "box" else None)))
     fig = multitask_progress_figure(curves, table, tests, roles)
     data = {"box": {s: {"sequences": len(d["states"]),
                         "frames_per_view": int(sum(len(x) for x in d["states"])),
                         "length_mean": float(np.mean([len(x) for x in d["states"]]))}
                     for s, d in box_data(study).items()}}
+    readout_info = {k: v for k, v in readout_info.items() if k != "loss_curve"}
     return {"table": table, "roles": roles, "seeds": seeds, "cells": cells, "data": data,
+            "box_readout": readout_info, "box_plan_baselines": baselines,
             "models": {r: s.name for r, s in multitask_models(cfg, seeds[0]).items()}
             | {f"single-task {t}": single_task_model(cfg, t, seeds[0]).name
                for t in MULTITASK_TASKS},
@@ -1566,7 +1684,9 @@ TASK_LABELS = {"pointmass": "PointMassPush", "kuka": "KukaGrasp", "box": "box st
 
 
 def multitask_strip_figure(task: str, index: int, rows: list[tuple[str, torch.Tensor]],
-                           max_frames: int):
+                           max_frames: int, labels: list[list[str]] | None = None):
+    """Rows of frames; ``labels`` (one list per row): a caption under every frame (box
+    stacking: the true states under the real frames, the read-out states under the plans)."""
     import matplotlib.pyplot as plt
 
     length = max(len(t) for _, t in rows)
@@ -1579,12 +1699,16 @@ def multitask_strip_figure(task: str, index: int, rows: list[tuple[str, torch.Te
             ax.set_xticks([])
             ax.set_yticks([])
             ax.imshow(imgs[t].permute(1, 2, 0).clamp(0, 1).numpy())
+            if labels is not None:
+                ax.set_xlabel(labels[r][t], fontsize=6, labelpad=1)
             if r == 0:
                 ax.set_title(f"t={t}", fontsize=6)
             if c == 0:
                 ax.set_ylabel(name, fontsize=6, rotation=0, ha="right", va="center")
     fig.suptitle(f"{TASK_LABELS[task]} held-out trajectory {index}: real frames and the decoded "
-                 "lerp between its first and last frame, per model", fontsize=8)
+                 "lerp between its first and last frame, per model"
+                 + ("\n(under each frame: true state / read-out state, column heights)"
+                    if labels is not None else ""), fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -1739,8 +1863,52 @@ def multitask_report_lines(r: dict) -> list[str]:
             lines.append(f"| {TASK_LABELS[row['task']]} | {row['view']} | {row['trajectories']} | "
                          + " | ".join(cells) + " |")
         lines.append("")
+    lines += box_plan_report_lines(r)
     lines += [f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]), ""]
     return lines
+
+
+BOX_PLAN_LABELS = {
+    "recon_accuracy": "read-out = true state on its reconstructions",
+    "plan_start": "start recognised", "plan_goal": "goal recognised",
+    "plan_legal_steps": "legal steps (stay or one move)", "plan_stay_steps": "steps that stay",
+    "plan_all_legal": "plans all legal", "plan_valid": "valid plans (start, goal, all legal)",
+    "plan_expert_match": "frames = expert's state",
+    "gplan_goal": "to goal image: goal recognised", "gplan_legal_steps": "to goal image: legal steps",
+    "gplan_all_legal": "to goal image: plans all legal",
+    "gplan_valid": "to goal image: valid plans"}
+
+
+def box_plan_report_lines(r: dict) -> list[str]:
+    """Box-stacking plans scored by the state read-out: one row per metric, one column per model."""
+    if "box_readout" not in r:  # a stage result written before the read-out existed
+        return []
+    info, roles = r["box_readout"], r["roles"]
+    rows = [row for row in r["table"] if row["task"] == "box"]
+    pooled = rows[-1]
+    base = [b for b in ("pixel cross-fade", "real frames") if b in pooled]
+    per_view = ", ".join(f"{v} {a:.4f}" for v, a in info["test_accuracy_per_view"].items())
+    lines = ["**Box-stacking plans scored by the state read-out** (all views pooled; mean +- sd "
+             "over seeds)", "",
+             f"Read-out: a CNN trained on {info['train_frames']} rendered frames with their true "
+             f"states, held-out accuracy {info['test_accuracy']:.4f} on {info['test_frames']} "
+             f"rendered frames of seed {info['test_seed']} ({per_view}; blurred with sigma 1: "
+             f"{info['test_accuracy_blur1']:.4f}).", "",
+             "| metric | " + " | ".join([*roles, *base]) + " |",
+             "|---|" + "---|" * (len(roles) + len(base))]
+    for k, label in BOX_PLAN_LABELS.items():
+        if k not in pooled[roles[0]]:
+            continue
+        cells = [f"{_fmt(pooled[role][k])} +- {_fmt(pooled[role][k + '_sd'])}" for role in roles]
+        cells += [_fmt(pooled[b].get(k)) for b in base]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "Valid plans per view:", "", "| view | " + " | ".join([*roles, *base]) + " |",
+              "|---|" + "---|" * (len(roles) + len(base))]
+    for row in rows:
+        cells = [f"{_fmt(row[role]['plan_valid'])} +- {_fmt(row[role]['plan_valid_sd'])}"
+                 for role in roles] + [_fmt(row[b].get("plan_valid")) for b in base]
+        lines.append(f"| {row['view']} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 # ============================================================================ main

@@ -241,6 +241,11 @@ def _tiny_multitask_cmd(tmp_path):
         "multitask.box.train_sequences=4",
         "multitask.box.test_sequences=3",
         "multitask.strips=1",
+        "multitask.box.readout.train_per_state=2",
+        "multitask.box.readout.test_per_state=1",
+        "multitask.box.readout.steps=3",
+        "multitask.box.readout.batch_size=8",
+        "multitask.box.readout.width=4",
         "logger.backends=[csv]",
     ]
 
@@ -272,8 +277,29 @@ def test_multitask_stage_end_to_end_and_resume(tmp_path):
             assert r[role]["plan_mse"] > 0
             if r["task"] == "box":
                 assert -1.0 <= r[role]["spearman_goal_image"] <= 1.0
+                # the decoded plans scored by the state read-out: fractions
+                for k in (
+                    "recon_accuracy",
+                    "plan_start",
+                    "plan_goal",
+                    "plan_legal_steps",
+                    "plan_valid",
+                    "plan_expert_match",
+                    "gplan_valid",
+                ):
+                    assert 0.0 <= r[role][k] <= 1.0, (k, r[role][k])
+                assert r[role]["plan_valid"] <= r[role]["plan_all_legal"]
             else:
                 assert "spearman_goal_image" not in r[role]
+                assert "plan_valid" not in r[role]
+    box_all = res["table"][-1]
+    assert set(box_all["real frames"]) >= {"recon_accuracy", "plan_valid"}
+    assert "gplan_valid" in box_all["pixel cross-fade"]
+    assert (
+        res["box_readout"]["test_frames"] == 12 * 3
+        and 0 <= res["box_readout"]["test_accuracy"] <= 1
+    )
+    assert any((run_dir / "models").glob("box-readout-16px-*/readout.pt"))
     assert [r["trajectories"] for r in res["table"]] == [3, 2, 2, 2, 6, 3, 3, 3, 9]
     media = {p.name for p in (run_dir / "media").glob("*.png")}
     assert {
@@ -290,6 +316,7 @@ def test_multitask_stage_end_to_end_and_resume(tmp_path):
         "multitask-b2-pixels-lin-lat8-lerp-seed0",
         "multitask-b1-pixels-lin-lat8-lerp-seed0",
     } <= models
-    assert "One model across tasks" in (run_dir / "report.md").read_text()
+    report = (run_dir / "report.md").read_text()
+    assert "One model across tasks" in report and "scored by the state read-out" in report
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0 and "[multitask] done before" in again.stdout

@@ -171,6 +171,18 @@ multitask:
     pixel_likelihood: null
     content_weight: null
     content: null
+    # State read-out (trl_staterep.eval.box_readout): a CNN from a box image to one of the 12
+    # states, trained on rendered frames with their true states (fresh nuisance, a share
+    # blurred), to score the decoded box plans by state. Cached in the run's models/ folder.
+    readout:
+      train_per_state: 300   # rendered frames per state and view (training)
+      test_per_state: 50     # held-out frames per state and view (another seed): its accuracy
+      steps: 1500
+      batch_size: 64
+      lr: 1.0e-3
+      width: 32
+      blur_sigmas: [0.0, 0.0, 0.5, 1.0, 1.5]  # Gaussian blur of a training batch, drawn per step
+      seed: 0
 
 logger:
   backends: [csv, wandb]
