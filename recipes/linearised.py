@@ -1434,8 +1434,9 @@ def multitask_goal_images(study: Study) -> dict[str, list[torch.Tensor]]:
 
 
 BOX_PLAN_KEYS = ("recon_accuracy", "plan_start", "plan_goal", "plan_legal_steps", "plan_stay_steps",
-                 "plan_all_legal", "plan_valid", "plan_expert_match", "gplan_goal",
-                 "gplan_legal_steps", "gplan_all_legal", "gplan_valid")
+                 "plan_move_legal", "plan_all_legal", "plan_valid", "plan_ends", "plan_valid_given_ends",
+                 "plan_expert_match", "gplan_goal", "gplan_legal_steps", "gplan_move_legal",
+                 "gplan_all_legal", "gplan_valid")
 
 
 def box_readout(study: Study):
@@ -1491,12 +1492,15 @@ def box_plan_cell(readout, plans: list[torch.Tensor], goal_plans: list[torch.Ten
     s = box_plan_scores(seqs, test["start"], test["goal"], expert=expert)
     out.update(plan_start=s["start_recognised"], plan_goal=s["goal_recognised"],
                plan_legal_steps=s["legal_step_share"], plan_stay_steps=s["stay_step_share"],
-               plan_all_legal=s["all_legal_plans"], plan_valid=s["valid_plans"],
+               plan_move_legal=s["move_legal_share"], plan_all_legal=s["all_legal_plans"],
+               plan_valid=s["valid_plans"], plan_ends=s["ends_recognised"],
+               plan_valid_given_ends=s["valid_given_ends"],
                plan_expert_match=s["expert_state_match"],
                plan_states=[x.tolist() for x in seqs])
     if goal_plans is not None:
         g = box_plan_scores(read(goal_plans), test["start"], test["goal"], expert=expert)
         out.update(gplan_goal=g["goal_recognised"], gplan_legal_steps=g["legal_step_share"],
+                   gplan_move_legal=g["move_legal_share"],
                    gplan_all_legal=g["all_legal_plans"], gplan_valid=g["valid_plans"])
     if recons is not None:
         rs = torch.cat(read(recons))
@@ -1627,7 +1631,7 @@ def stage_multitask(study: Study) -> dict:
                                               "falling_goal_image": pg["falling_fraction_mean"]})
             box_keys = list(BOX_PLAN_KEYS) if task == "box" else []
             for name, per_view in (baselines.items() if task == "box" else []):
-                row[name] = {k: float(np.mean([per_view[v][k] for v in pooled]))
+                row[name] = {k: _nanmean([per_view[v][k] for v in pooled])
                              for k in box_keys if k in per_view[pooled[0]]}
             for role in roles:
                 per_seed = {k: [] for k in ("spearman", "falling", "plan_mse", *goal_keys,
@@ -1637,7 +1641,7 @@ def stage_multitask(study: Study) -> dict:
                     for k in ("spearman", "falling", *goal_keys):
                         per_seed[k].append(_nanmean([x for c in cs for x in c[k]]))
                     for k in box_keys:  # every view holds the same sequences: a plain mean
-                        per_seed[k].append(float(np.mean([c[k] for c in cs])))
+                        per_seed[k].append(_nanmean([c[k] for c in cs if k in c]))
                     n = [len(c["spearman"]) for c in cs]
                     per_seed["plan_mse"].append(
                         float(np.average([c["plan_mse"] for c in cs], weights=n)))
@@ -1872,9 +1876,13 @@ BOX_PLAN_LABELS = {
     "recon_accuracy": "read-out = true state on its reconstructions",
     "plan_start": "start recognised", "plan_goal": "goal recognised",
     "plan_legal_steps": "legal steps (stay or one move)", "plan_stay_steps": "steps that stay",
+    "plan_move_legal": "steps that change the state: one legal move",
     "plan_all_legal": "plans all legal", "plan_valid": "valid plans (start, goal, all legal)",
+    "plan_ends": "plans with start and goal recognised",
+    "plan_valid_given_ends": "valid plans among those with start and goal recognised",
     "plan_expert_match": "frames = expert's state",
     "gplan_goal": "to goal image: goal recognised", "gplan_legal_steps": "to goal image: legal steps",
+    "gplan_move_legal": "to goal image: state changes that are one legal move",
     "gplan_all_legal": "to goal image: plans all legal",
     "gplan_valid": "to goal image: valid plans"}
 

@@ -6,6 +6,8 @@ frames that reads held-out rendered frames (another seed) correctly.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -57,6 +59,15 @@ def test_plan_scores_illegal_and_wrong_ends():
     # expert match per plan: 2/3 (t=1 differs), 1/3 (only t=0), 2/3 (t=2 differs)
     assert s["expert_state_match"] == pytest.approx((2 / 3 + 1 / 3 + 2 / 3) / 3)
     assert s["per_plan"]["kinds"][1] == ["illegal", "stay"]
+    assert s["move_legal_share"] == pytest.approx(3 / 4)  # changes: move, illegal, move, move
+    assert s["valid_given_ends"] == pytest.approx(1 / 2)  # ends right: plans 0 and 1
+    assert s["ends_recognised"] == pytest.approx(2 / 3)
+
+
+def test_plan_scores_stays_only():
+    s = box_plan_scores([[(3, 1, 0), (3, 1, 0)]], [(3, 1, 0)], [(2, 1, 1)])
+    assert s["all_legal_plans"] == 1.0 and s["valid_plans"] == 0.0  # legal, but goes nowhere
+    assert math.isnan(s["move_legal_share"]) and math.isnan(s["valid_given_ends"])
 
 
 def test_plan_scores_bad_input_names_the_argument():

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from math import nan
 from pathlib import Path
 from typing import Any
 
@@ -332,8 +333,11 @@ def box_plan_scores(
     state is the start), ``goal_recognised`` (the last is the goal), ``legal_step_share`` (steps,
     pooled over plans, that stay or make one legal move), ``stay_step_share``,
     ``all_legal_plans`` (every step legal), ``valid_plans`` (all legal, from the start to the
-    goal), with ``expert`` (the true state sequences, same lengths) ``expert_state_match`` (the
-    share of frames whose state equals the expert's at that step), and per-plan lists.
+    goal), ``move_legal_share`` (of the steps that change the state, the share that are one
+    legal move; NaN if none does), ``ends_recognised`` (start and goal both),
+    ``valid_given_ends`` (valid plans among those whose start and goal are recognised; NaN if
+    none is), with ``expert`` (the true state sequences, same lengths) ``expert_state_match``
+    (the share of frames whose state equals the expert's at that step), and per-plan lists.
     """
     owner = "box_plan_scores"
     starts = [
@@ -382,6 +386,8 @@ def box_plan_scores(
                 )
             per_plan["match"].append(float(np.mean([a == b for a, b in zip(seq, ex, strict=True)])))
     steps = [k for ks in per_plan["kinds"] for k in ks]
+    changes = [k for k in steps if k != "stay"]
+    ends = [a and b for a, b in zip(per_plan["start"], per_plan["goal"], strict=True)]
     out: dict[str, Any] = {
         "plans": len(plans),
         "steps": len(steps),
@@ -391,6 +397,14 @@ def box_plan_scores(
         "stay_step_share": float(np.mean([k == "stay" for k in steps])),
         "all_legal_plans": float(np.mean(per_plan["all_legal"])),
         "valid_plans": float(np.mean(per_plan["valid"])),
+        "ends_recognised": float(np.mean(ends)),
+        # A plan that stays in one state is "all legal"; these two leave the stays out.
+        "move_legal_share": float(np.mean([k == "move" for k in changes])) if changes else nan,
+        "valid_given_ends": (
+            float(np.mean([v for v, e in zip(per_plan["valid"], ends, strict=True) if e]))
+            if any(ends)
+            else nan
+        ),
         "per_plan": {k: v for k, v in per_plan.items() if v or k != "match"},
     }
     if expert is not None:
