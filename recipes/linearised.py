@@ -1434,9 +1434,9 @@ def multitask_goal_images(study: Study) -> dict[str, list[torch.Tensor]]:
 
 
 BOX_PLAN_KEYS = ("recon_accuracy", "plan_start", "plan_goal", "plan_legal_steps", "plan_stay_steps",
-                 "plan_move_legal", "plan_all_legal", "plan_valid", "plan_ends", "plan_valid_given_ends",
-                 "plan_expert_match", "gplan_goal", "gplan_legal_steps", "gplan_move_legal",
-                 "gplan_all_legal", "gplan_valid")
+                 "plan_move_legal", "plan_move_legal_chance", "plan_all_legal", "plan_valid",
+                 "plan_ends", "plan_valid_given_ends", "plan_expert_match", "gplan_goal",
+                 "gplan_legal_steps", "gplan_move_legal", "gplan_all_legal", "gplan_valid")
 
 
 def box_readout(study: Study):
@@ -1492,7 +1492,9 @@ def box_plan_cell(readout, plans: list[torch.Tensor], goal_plans: list[torch.Ten
     s = box_plan_scores(seqs, test["start"], test["goal"], expert=expert)
     out.update(plan_start=s["start_recognised"], plan_goal=s["goal_recognised"],
                plan_legal_steps=s["legal_step_share"], plan_stay_steps=s["stay_step_share"],
-               plan_move_legal=s["move_legal_share"], plan_all_legal=s["all_legal_plans"],
+               plan_move_legal=s["move_legal_share"],
+               plan_move_legal_chance=s["move_legal_share_marginal"],
+               plan_all_legal=s["all_legal_plans"],
                plan_valid=s["valid_plans"], plan_ends=s["ends_recognised"],
                plan_valid_given_ends=s["valid_given_ends"],
                plan_expert_match=s["expert_state_match"],
@@ -1877,6 +1879,7 @@ BOX_PLAN_LABELS = {
     "plan_start": "start recognised", "plan_goal": "goal recognised",
     "plan_legal_steps": "legal steps (stay or one move)", "plan_stay_steps": "steps that stay",
     "plan_move_legal": "steps that change the state: one legal move",
+    "plan_move_legal_chance": "the same between random frames of these plans (chance level)",
     "plan_all_legal": "plans all legal", "plan_valid": "valid plans (start, goal, all legal)",
     "plan_ends": "plans with start and goal recognised",
     "plan_valid_given_ends": "valid plans among those with start and goal recognised",

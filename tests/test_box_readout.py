@@ -17,6 +17,7 @@ from trl_staterep.eval.box_readout import (
     box_plan_scores,
     gaussian_blur,
     load_box_readout,
+    marginal_move_legal_share,
     readout_frames,
     save_box_readout,
     state_labels_of,
@@ -62,6 +63,19 @@ def test_plan_scores_illegal_and_wrong_ends():
     assert s["move_legal_share"] == pytest.approx(3 / 4)  # changes: move, illegal, move, move
     assert s["valid_given_ends"] == pytest.approx(1 / 2)  # ends right: plans 0 and 1
     assert s["ends_recognised"] == pytest.approx(2 / 3)
+
+
+def test_marginal_move_legal_share_known_answers():
+    assert marginal_move_legal_share([(3, 1, 0), (2, 1, 1)]) == 1.0
+    assert marginal_move_legal_share([(3, 1, 0), (1, 1, 2)]) == 0.0
+    # ordered pairs of different states: 310-211 (2, one move), 310-112 (4, two moves),
+    # 211-112 (4, one move: the top box of column 0 onto column 2)
+    three = [(3, 1, 0), (2, 1, 1), (1, 1, 2), (1, 1, 2)]
+    assert marginal_move_legal_share(three) == pytest.approx((2 + 4) / (2 + 4 + 4))
+    assert math.isnan(marginal_move_legal_share([(3, 1, 0), (3, 1, 0)]))
+    # the plan scores pool every plan's states
+    s = box_plan_scores([[(3, 1, 0), (2, 1, 1)]], [(3, 1, 0)], [(2, 1, 1)])
+    assert s["move_legal_share_marginal"] == 1.0
 
 
 def test_plan_scores_stays_only():

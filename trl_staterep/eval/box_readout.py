@@ -47,6 +47,7 @@ __all__ = [
     "BoxStateReadout",
     "box_plan_scores",
     "load_box_readout",
+    "marginal_move_legal_share",
     "readout_frames",
     "gaussian_blur",
     "save_box_readout",
@@ -321,6 +322,31 @@ def step_kinds(states: torch.Tensor | Sequence[Sequence[int]]) -> list[str]:
     return out
 
 
+def marginal_move_legal_share(states: Sequence[Sequence[int]] | torch.Tensor) -> float:
+    """Chance level of ``move_legal_share`` given how often each state occurs in ``states``.
+
+    Over all ordered pairs of entries of ``states`` that show *different* states, the share
+    one legal move apart: what steps between frames drawn at random from the same pool of
+    read-out states would score (NaN if every entry is the same state). Plans whose frames
+    all look alike (e.g. blurred flat configurations, which are neighbours of each other)
+    score high on legality without moving through the state graph; this says how high.
+
+    Example:
+        >>> marginal_move_legal_share([(3, 1, 0), (2, 1, 1)])
+        1.0
+        >>> marginal_move_legal_share([(3, 1, 0), (1, 1, 2), (1, 1, 2)])
+        0.0
+    """
+    from trl_staterep.data.box_sequences import move_distance
+
+    seq = states.tolist() if isinstance(states, torch.Tensor) else states
+    counts = np.bincount([state_index(s) for s in seq], minlength=NUM_STATES).astype(float)
+    adjacent = np.array([[move_distance(a, b) == 1 for b in STATES] for a in STATES], float)
+    different = 1.0 - np.eye(NUM_STATES)
+    pairs = counts @ different @ counts
+    return float(counts @ adjacent @ counts / pairs) if pairs > 0 else nan
+
+
 def box_plan_scores(
     plans: Sequence[torch.Tensor | Sequence[Sequence[int]]],
     starts: Sequence[Sequence[int]] | torch.Tensor,
@@ -334,7 +360,9 @@ def box_plan_scores(
     pooled over plans, that stay or make one legal move), ``stay_step_share``,
     ``all_legal_plans`` (every step legal), ``valid_plans`` (all legal, from the start to the
     goal), ``move_legal_share`` (of the steps that change the state, the share that are one
-    legal move; NaN if none does), ``ends_recognised`` (start and goal both),
+    legal move; NaN if none does), ``move_legal_share_marginal`` (its chance level given the
+    plans' pooled states, :func:`marginal_move_legal_share`), ``ends_recognised`` (start and goal
+    both),
     ``valid_given_ends`` (valid plans among those whose start and goal are recognised; NaN if
     none is), with ``expert`` (the true state sequences, same lengths) ``expert_state_match``
     (the share of frames whose state equals the expert's at that step), and per-plan lists.
@@ -398,6 +426,9 @@ def box_plan_scores(
         "all_legal_plans": float(np.mean(per_plan["all_legal"])),
         "valid_plans": float(np.mean(per_plan["valid"])),
         "ends_recognised": float(np.mean(ends)),
+        "move_legal_share_marginal": marginal_move_legal_share(
+            [s for p in plans for s in (p.tolist() if isinstance(p, torch.Tensor) else p)]
+        ),
         # A plan that stays in one state is "all legal"; these two leave the stays out.
         "move_legal_share": float(np.mean([k == "move" for k in changes])) if changes else nan,
         "valid_given_ends": (
