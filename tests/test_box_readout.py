@@ -20,7 +20,6 @@ from trl_staterep.eval.box_readout import (
     marginal_move_legal_share,
     readout_frames,
     save_box_readout,
-    state_labels_of,
     step_kinds,
     train_box_readout,
 )
@@ -134,10 +133,6 @@ def test_gaussian_blur_keeps_constants_and_mean():
     b = gaussian_blur(y, 1.0)
     assert b.sum() == pytest.approx(1.0, abs=1e-5) and b[0, 0, 4, 4] < 0.5
     assert torch.equal(gaussian_blur(y, 0.0), y)
-
-
-def test_state_labels_of():
-    assert state_labels_of(torch.tensor([[0, 1, 3], [3, 1, 0]])).tolist() == [0, 11]
 
 
 def test_train_box_readout_bad_arguments():

@@ -1,5 +1,13 @@
-"""Representation metrics on encodings with ground-truth states, and Latent Space Roadmap metrics."""
+"""Representation metrics on encodings with ground-truth states, Latent Space Roadmap metrics,
+and a state read-out that scores decoded box-stacking plans."""
 
+from trl_staterep.eval.box_readout import (
+    BoxStateReadout,
+    box_plan_scores,
+    load_box_readout,
+    save_box_readout,
+    train_box_readout,
+)
 from trl_staterep.eval.representation import (
     ground_truth_correlation,
     knn_mse,
@@ -21,13 +29,16 @@ from trl_staterep.eval.roadmap import (
 )
 
 __all__ = [
+    "BoxStateReadout",
     "PlanExecution",
+    "box_plan_scores",
     "cluster_homogeneity",
     "edge_correctness",
     "execute_plan",
     "ground_truth_correlation",
     "knn_mse",
     "linear_probe_r2",
+    "load_box_readout",
     "node_states",
     "plan_moves",
     "progress_correlation",
@@ -35,5 +46,7 @@ __all__ = [
     "roadmap_metrics",
     "roadmap_path_scores",
     "sample_start_goal_pairs",
+    "save_box_readout",
     "state_labels",
+    "train_box_readout",
 ]

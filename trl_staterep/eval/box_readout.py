@@ -51,7 +51,6 @@ __all__ = [
     "readout_frames",
     "gaussian_blur",
     "save_box_readout",
-    "state_labels_of",
     "step_kinds",
     "train_box_readout",
 ]
@@ -442,7 +441,3 @@ def box_plan_scores(
         out["expert_state_match"] = float(np.mean(per_plan["match"]))
     return out
 
-
-def state_labels_of(states: torch.Tensor) -> torch.Tensor:
-    """Class labels ``[N]`` of column-height states ``[N, 3]``."""
-    return torch.tensor([state_index(s) for s in states.tolist()], dtype=torch.int64)
