@@ -70,6 +70,9 @@ GRASP_PROBES = {
 }
 #: What a candidate may set, with the screen's defaults (``defaults:`` in the file overrides).
 CANDIDATE_DEFAULTS = {"epochs": 5, "batch_size": 64, "lr": 1e-3, "seed": 0}
+#: The optional ``stop:`` mapping of a candidate: ``epochs`` is then a ceiling, and training
+#: ends after the first epoch at which the loss has plateaued or the time budget is spent.
+STOP_KEYS = {"plateau", "patience", "budget_s"}
 
 
 def parse_named(items: list[str]) -> dict[str, Path]:
@@ -171,14 +174,71 @@ def load_candidates(path: Path) -> dict[str, dict]:
     out = {}
     for name, cand in spec["candidates"].items():
         cand = {**defaults, **(cand or {})}
-        unknown = set(cand) - {"encoder", "loss", *CANDIDATE_DEFAULTS}
+        unknown = set(cand) - {"encoder", "loss", "stop", *CANDIDATE_DEFAULTS}
         if unknown or not isinstance(cand.get("encoder"), dict):
             raise SystemExit(
                 f"{path}: candidate {name!r} needs an 'encoder' mapping and may set 'loss', "
-                f"{sorted(CANDIDATE_DEFAULTS)}; got unknown keys {sorted(unknown)}"
+                f"'stop', {sorted(CANDIDATE_DEFAULTS)}; got unknown keys {sorted(unknown)}"
             )
+        if "stop" in cand:
+            check_stop(cand["stop"], f"{path}: candidate {name!r}")
         out[str(name)] = cand
     return out
+
+
+def check_stop(stop: Any, where: str) -> None:
+    """Validate a candidate's ``stop:`` mapping (see :data:`STOP_KEYS`)."""
+    if not isinstance(stop, dict) or not stop or set(stop) - STOP_KEYS:
+        raise SystemExit(
+            f"{where}: 'stop' must be a mapping of {sorted(STOP_KEYS)} (plateau: a relative "
+            f"loss drop, patience: epochs, budget_s: seconds), got {stop!r}"
+        )
+    for key in STOP_KEYS & set(stop):
+        value = stop[key]
+        bad = isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0
+        if key == "patience" and not bad:
+            bad = not float(value).is_integer()
+        if bad:
+            kind = "a positive integer" if key == "patience" else "a positive number"
+            raise SystemExit(f"{where}: stop.{key} must be {kind}, got {value!r}")
+    if "patience" in stop and "plateau" not in stop:
+        raise SystemExit(f"{where}: stop.patience needs stop.plateau")
+
+
+def should_stop(log: list[dict], stop: dict) -> str | None:
+    """Why training stops after the last epoch of ``log`` (rows ``{"epoch", "loss",
+    "train_s"}``, ``train_s`` cumulative), or None to go on.
+
+    ``plateau``: the best loss of the last ``patience`` epochs (default 2) is less than
+    ``plateau`` (relative) below the best loss before them. ``budget_s``: the cumulative
+    training time has reached the budget.
+
+    Example:
+        >>> log = [{"epoch": e, "loss": l, "train_s": 10.0 * e}
+        ...        for e, l in enumerate([100.0, 90.0, 89.9, 89.8], 1)]
+        >>> should_stop(log, {"plateau": 0.01})
+        'plateau: best of the last 2 epochs 89.8 vs 90 before (0.22 % < 1 %)'
+        >>> should_stop(log[:3], {"plateau": 0.01}) is None  # 2 epochs back is the first
+        True
+        >>> should_stop(log, {"budget_s": 40})
+        'budget: 40 s of training >= 40 s'
+    """
+    if not log:
+        return None
+    if "budget_s" in stop and log[-1]["train_s"] >= float(stop["budget_s"]):
+        return f"budget: {log[-1]['train_s']:.0f} s of training >= {float(stop['budget_s']):g} s"
+    if "plateau" in stop:
+        patience = int(stop.get("patience", 2))
+        if len(log) > patience + 1:  # the first epoch's loss is no baseline (it starts high)
+            before = min(r["loss"] for r in log[:-patience])
+            recent = min(r["loss"] for r in log[-patience:])
+            drop = (before - recent) / abs(before)
+            if drop < float(stop["plateau"]):
+                return (
+                    f"plateau: best of the last {patience} epochs {recent:.4g} vs "
+                    f"{before:.4g} before ({100 * drop:.2f} % < {100 * float(stop['plateau']):g} %)"
+                )
+    return None
 
 
 #: Write-up 001's latent x beta grid (figure 8).
@@ -287,7 +347,32 @@ def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> 
     enc_cfg = encoder_config({**cand["encoder"], "stochastic": True}, data.input_fields())
     encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
     loss = make_loss({"loss": "vae", **(cand.get("loss") or {})}, encoder, decoder)
+    # The per-epoch log (kept over resumes: a resumed run drops the epochs it will redo).
+    log_path = run_dir / "epochs.jsonl"
+    log: list[dict] = []
+    if log_path.exists():
+        log = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    stop_spec = cand.get("stop") or {}
+    stopped: dict[str, Any] = {}
     t0 = time.perf_counter()
+    mark = [t0]
+
+    def on_epoch_end(info: dict) -> bool:
+        now = time.perf_counter()
+        del log[info["epoch"] - 1 :]  # a resume redoes epochs past its checkpoint
+        prev = log[-1]["train_s"] if log else 0.0
+        log.append(
+            {"epoch": info["epoch"], "loss": float(info["loss"]), "train_s": prev + now - mark[0]}
+        )
+        mark[0] = now
+        log_path.write_text("".join(json.dumps(r) + "\n" for r in log))
+        print(f"[{name}] epoch {info['epoch']} loss {info['loss']:.2f}", flush=True)
+        why = should_stop(log, stop_spec) if stop_spec else None
+        if why is not None:
+            stopped["reason"] = why
+            print(f"[{name}] stopping after epoch {info['epoch']}: {why}", flush=True)
+        return why is not None
+
     result = train_encoder(
         loss,
         data,
@@ -298,14 +383,17 @@ def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> 
         visuals=False,
         config={"candidate": cand, "frames": len(pixels)},
         progress=False,
+        on_epoch_end=on_epoch_end,
     )
-    seconds = time.perf_counter() - t0
+    seconds = log[-1]["train_s"] if log else time.perf_counter() - t0
     info = {
         "candidate": cand,
         "encoder_path": str(result.encoder_path),
         "train_time_s": seconds,
         "frames": len(pixels),
         **result.summary(),
+        "stopped": stopped.get("reason"),
+        "epoch_losses": [r["loss"] for r in log],
     }
     done.write_text(json.dumps(info, indent=2))
     return Path(result.encoder_path), seconds

@@ -246,8 +246,9 @@ def test_screen_trains_probes_and_reuses_a_candidate(screen, tmp_path, monkeypat
     )
     cands = tmp_path / "c.yaml"
     cands.write_text(
-        "defaults: {epochs: 1, batch_size: 16}\ncandidates:\n  tiny:\n"
+        "defaults: {epochs: 2, batch_size: 16}\ncandidates:\n  tiny:\n"
         "    encoder: {family: conv, latent_dim: 3, width: 8}\n"
+        "    stop: {plateau: 0.5, patience: 1, budget_s: 1.0e+9}\n"
         "    loss: {beta: 0.1, recon_weighting: edges, recon_weight: 1.0}\n"
     )
     argv = [
@@ -274,6 +275,10 @@ def test_screen_trains_probes_and_reuses_a_candidate(screen, tmp_path, monkeypat
         assert math.isfinite(row[key]), key
     assert (tmp_path / "fig" / "tiny_reconstruction.png").stat().st_size > 0
     first = json.loads((tmp_path / "runs" / "tiny" / "screen.json").read_text())
+    # The per-epoch log: 2 epochs, too few for the plateau test (the first is no baseline).
+    epochs = (tmp_path / "runs" / "tiny" / "epochs.jsonl").read_text().splitlines()
+    assert [json.loads(r)["epoch"] for r in epochs] == [1, 2]
+    assert len(first["epoch_losses"]) == 2 and first["stopped"] is None
     screen.main()  # reused: same encoder, same figures
     again = json.loads((tmp_path / "out.json").read_text())["encoders"]["tiny"]
     assert again["train_time_s"] == first["train_time_s"] and again["mse"] == row["mse"]
@@ -379,3 +384,48 @@ def test_linear_probe_groups_split_counts_and_seeding():
     for r in results[1:]:
         assert r["n_train"] == results[0]["n_train"]
         np.testing.assert_allclose(r["r2_per_dim"], results[0]["r2_per_dim"], rtol=1e-12)
+
+
+def test_should_stop_plateau_patience_and_budget(screen):
+    def log(losses, dt=10.0):
+        return [{"epoch": e, "loss": v, "train_s": dt * e} for e, v in enumerate(losses, 1)]
+
+    falling = log([100.0, 80.0, 70.0, 60.0])
+    assert screen.should_stop(falling, {"plateau": 0.01}) is None
+    flat = log([100.0, 80.0, 79.9, 79.95])
+    assert screen.should_stop(flat, {"plateau": 0.01}).startswith("plateau")
+    # A longer patience looks back past the flat stretch: 80 -> 79.9 is still < 1 %,
+    # but a 3-epoch window with the 80 in it compares against the first epoch only.
+    assert screen.should_stop(flat, {"plateau": 0.01, "patience": 3}) is None
+    # One noisy epoch does not stop it when the best of the window still improved.
+    noisy = log([100.0, 80.0, 70.0, 75.0])
+    assert screen.should_stop(noisy, {"plateau": 0.01, "patience": 2}) is None
+    assert screen.should_stop(falling, {"budget_s": 40}).startswith("budget")
+    assert screen.should_stop(falling, {"budget_s": 41}) is None
+    assert screen.should_stop([], {"budget_s": 1}) is None
+
+
+@pytest.mark.parametrize(
+    "stop, match",
+    [
+        ({"plateu": 0.01}, "'stop' must be a mapping"),
+        ([0.01], "'stop' must be a mapping"),
+        ({}, "'stop' must be a mapping"),
+        ({"plateau": -0.1}, "stop.plateau must be a positive number"),
+        ({"plateau": 0.01, "patience": 1.5}, "stop.patience must be a positive integer"),
+        ({"budget_s": True}, "stop.budget_s must be a positive number"),
+        ({"patience": 2}, "stop.patience needs stop.plateau"),
+    ],
+)
+def test_candidate_stop_errors_name_the_key(screen, tmp_path, stop, match):
+    import json
+
+    path = tmp_path / "c.yaml"
+    path.write_text(
+        "candidates:\n  c:\n    encoder: {latent_dim: 4}\n    stop: " + json.dumps(stop) + "\n"
+    )
+    with pytest.raises(SystemExit, match=match):
+        screen.load_candidates(path)
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("candidates:\n  c:\n    encoder: {latent_dim: 4}\n    stop: {plateau: 0.01}\n")
+    assert screen.load_candidates(ok)["c"]["stop"] == {"plateau": 0.01}
