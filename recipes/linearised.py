@@ -1080,7 +1080,8 @@ def pixel_loss_options(tr: DictConfig) -> dict:
     """The image-loss options a ``train`` or ``kuka`` config sets (none: the loss defaults)."""
     out = {}
     for key, option in (("pixel_likelihood", "likelihood"), ("content_weight", "content_weight"),
-                        ("content", "content")):
+                        ("content", "content"), ("recon_weighting", "recon_weighting"),
+                        ("recon_weight", "recon_weight")):
         value = tr.get(key)
         if value is not None:
             out[option] = value

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
@@ -12,7 +14,7 @@ from torch import nn
 from trl_staterep.objectives.common import decode, encode
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
-from trl_staterep.objectives.vae import VAE_OPTIONS, _VAEBase
+from trl_staterep.objectives.vae import RECON_WEIGHTINGS, VAE_OPTIONS, _VAEBase, pixel_weights
 from trl_staterep.planning.interpolation import METHODS, interpolate_at
 
 
@@ -54,10 +56,18 @@ class LinearisedVAELoss(_VAEBase):
         feature_net: feature network for ``content="features"``.
         reduction: ``"mean"`` or ``"sum"`` over frames.
         validate_inputs: check inputs for NaN and range.
+        recon_weighting: ``"none"`` (default), ``"foreground"`` or ``"edges"``, as in
+            :class:`~trl_staterep.objectives.VAELoss`: adds ``loss_weighted_reconstruction =
+            recon_weight * mean(sum(m * nll_elementwise))`` over the reconstructed frames, with
+            ``m`` from :func:`~trl_staterep.objectives.vae.pixel_weights` on the targets
+            (``"foreground"``: pixels that differ from the per-pixel median of all the batch's
+            target frames, i.e. what moves). Images only.
+        recon_weight: weight of that term (>= 0; ignored with ``recon_weighting="none"``).
 
     Returns (``forward``):
         ``loss_reconstruction`` (mean over all reconstructed frames), ``loss_kl``,
-        ``loss_content`` (if enabled), and diagnostics ``mse_intermediate``,
+        ``loss_content`` (if enabled), ``loss_weighted_reconstruction`` (with a
+        ``recon_weighting`` and ``recon_weight > 0``), and diagnostics ``mse_intermediate``,
         ``mse_endpoints`` (if included), ``kl``, ``beta``, ``latent_scale``.
 
     Example:
@@ -109,7 +119,23 @@ class LinearisedVAELoss(_VAEBase):
         feature_net: nn.Module | None = None,
         reduction: str = "mean",
         validate_inputs: bool = True,
+        recon_weighting: str = "none",
+        recon_weight: float = 0.0,
     ) -> None:
+        if (
+            isinstance(recon_weight, bool)
+            or not isinstance(recon_weight, (int, float))
+            or not math.isfinite(recon_weight)
+            or recon_weight < 0
+        ):
+            raise ValueError(
+                f"LinearisedVAELoss: recon_weight must be a finite number >= 0, got {recon_weight!r}."
+            )
+        if recon_weighting not in RECON_WEIGHTINGS:
+            raise ValueError(
+                f"LinearisedVAELoss: recon_weighting must be one of {list(RECON_WEIGHTINGS)}, got "
+                f"{recon_weighting!r}."
+            )
         super().__init__(
             encoder,
             decoder,
@@ -127,6 +153,8 @@ class LinearisedVAELoss(_VAEBase):
             raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}.")
         self.method = method
         self.include_endpoints = bool(include_endpoints)
+        self.recon_weighting = recon_weighting
+        self.recon_weight = float(recon_weight) if recon_weighting != "none" else 0.0
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -190,7 +218,8 @@ class LinearisedVAELoss(_VAEBase):
                 weights = torch.cat(
                     [weights, torch.ones(*batch, 2, dtype=weights.dtype, device=weights.device)], -1
                 )
-        terms = self.recon(decode(self.decoder, codes), targets, event_ndim)
+        output = decode(self.decoder, codes)
+        terms = self.recon(output, targets, event_ndim)
         kl = self._kl(loc, scale, beta)  # [2, *batch]
 
         out = {
@@ -199,6 +228,12 @@ class LinearisedVAELoss(_VAEBase):
         }
         if self.recon.content_weight > 0:
             out["loss_content"] = self._reduce(terms["content"], weights)
+        # Only added when on, so with the default the loss (and every same-seed run) is unchanged.
+        if self.recon_weight > 0:
+            weighted = self._weighted_nll(output, targets, event_ndim)
+            out["loss_weighted_reconstruction"] = self.recon_weight * self._reduce(
+                weighted, weights
+            )
         mse = terms["mse"]
         mse_n = mse[..., :n]
         if mask is not None:
@@ -213,6 +248,20 @@ class LinearisedVAELoss(_VAEBase):
             out["latent_scale"] = scale.detach().mean()
         return TensorDict(out, batch_size=[])
 
+    def _weighted_nll(self, output: torch.Tensor, x: torch.Tensor, event_ndim: int) -> torch.Tensor:
+        # VAELoss._weighted_nll's term, per reconstructed frame.
+        if event_ndim != 3:
+            raise ValueError(
+                f"LinearisedVAELoss: recon_weighting={self.recon_weighting!r} needs images "
+                f"[*batch, C, H, W], got {list(x.shape)}."
+            )
+        if self.likelihood == "bernoulli":
+            nll = F.binary_cross_entropy_with_logits(output, x, reduction="none")
+        else:
+            nll = 0.5 * (x - output) ** 2 / self.recon.variance
+        mask = pixel_weights(x, self.recon_weighting)
+        return (mask * nll).sum((-3, -2, -1))
+
 
 def _build_linearised(req: LossRequest) -> LinearisedVAELoss:
     return LinearisedVAELoss(req.encoder, req.decoder, **req.options)
@@ -221,7 +270,7 @@ def _build_linearised(req: LossRequest) -> LinearisedVAELoss:
 register_loss_family(
     "linearised",
     _build_linearised,
-    options=(*VAE_OPTIONS, "method", "include_endpoints"),
+    options=(*VAE_OPTIONS, "method", "include_endpoints", "recon_weighting", "recon_weight"),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",
 )

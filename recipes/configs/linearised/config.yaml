@@ -50,6 +50,10 @@ train:
   pixel_likelihood: null
   content_weight: null
   content: null
+  # Extra reconstruction term on the moving pixels (null: off, the losses' "none"/0):
+  # recon_weighting foreground|edges, recon_weight >= 0 (VAELoss / LinearisedVAELoss option).
+  recon_weighting: null
+  recon_weight: null
 
 # 1. Dimension sweep of the interpolation-reconstruction loss (state models, lerp).
 sweep:
