@@ -291,6 +291,8 @@ class Study:
             )
             model = {"loss": "linearised", "method": spec.method, "deterministic": True,
                      **pixel_loss}
+            if spec.input == "pixels" and tr.get("include_endpoints"):
+                model["include_endpoints"] = True  # also reconstruct the start and goal frames
         else:
             mask = train["mask"].bool()
             frames = TensorDict(

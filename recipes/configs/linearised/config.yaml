@@ -54,6 +54,7 @@ train:
   # recon_weighting foreground|edges, recon_weight >= 0 (VAELoss / LinearisedVAELoss option).
   recon_weighting: null
   recon_weight: null
+  include_endpoints: null    # true: the linearised image models also reconstruct each window's start and goal frames
 
 # 1. Dimension sweep of the interpolation-reconstruction loss (state models, lerp).
 sweep:
