@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
@@ -14,7 +13,7 @@ from torch import nn
 from trl_staterep.objectives.common import decode, encode
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
-from trl_staterep.objectives.vae import RECON_WEIGHTINGS, VAE_OPTIONS, _VAEBase, pixel_weights
+from trl_staterep.objectives.vae import RECON_WEIGHTINGS, VAE_OPTIONS, _VAEBase
 from trl_staterep.planning.interpolation import METHODS, interpolate_at
 
 
@@ -247,20 +246,6 @@ class LinearisedVAELoss(_VAEBase):
         if scale is not None:
             out["latent_scale"] = scale.detach().mean()
         return TensorDict(out, batch_size=[])
-
-    def _weighted_nll(self, output: torch.Tensor, x: torch.Tensor, event_ndim: int) -> torch.Tensor:
-        # VAELoss._weighted_nll's term, per reconstructed frame.
-        if event_ndim != 3:
-            raise ValueError(
-                f"LinearisedVAELoss: recon_weighting={self.recon_weighting!r} needs images "
-                f"[*batch, C, H, W], got {list(x.shape)}."
-            )
-        if self.likelihood == "bernoulli":
-            nll = F.binary_cross_entropy_with_logits(output, x, reduction="none")
-        else:
-            nll = 0.5 * (x - output) ** 2 / self.recon.variance
-        mask = pixel_weights(x, self.recon_weighting)
-        return (mask * nll).sum((-3, -2, -1))
 
 
 def _build_linearised(req: LossRequest) -> LinearisedVAELoss:

@@ -71,6 +71,21 @@ class _VAEBase(RepresentationLoss):
         """``"bernoulli"`` or ``"gaussian"``."""
         return self._modules["recon"].likelihood
 
+    def _weighted_nll(self, output: torch.Tensor, x: torch.Tensor, event_ndim: int) -> torch.Tensor:
+        # The extra reconstruction term of ``recon_weighting`` (VAELoss, LinearisedVAELoss):
+        # the element-wise NLL on the pixels ``pixel_weights`` marks, per image.
+        if event_ndim != 3:
+            raise ValueError(
+                f"{type(self).__name__}: recon_weighting={self.recon_weighting!r} needs images "
+                f"[*batch, C, H, W], got {list(x.shape)}."
+            )
+        if self.likelihood == "bernoulli":
+            nll = F.binary_cross_entropy_with_logits(output, x, reduction="none")
+        else:
+            nll = 0.5 * (x - output) ** 2 / self._modules["recon"].variance
+        mask = pixel_weights(x, self.recon_weighting)
+        return (mask * nll).sum((-3, -2, -1))
+
     @property
     def beta(self) -> float:
         """The KL weight at the current ``global_step``."""
@@ -321,19 +336,6 @@ class VAELoss(_VAEBase):
             weighted = self._weighted_nll(terms["output"], x, event_ndim)
             out["loss_weighted_reconstruction"] = self.recon_weight * self._reduce(weighted)
         return TensorDict(out, batch_size=[])
-
-    def _weighted_nll(self, output: torch.Tensor, x: torch.Tensor, event_ndim: int) -> torch.Tensor:
-        if event_ndim != 3:
-            raise ValueError(
-                f"VAELoss: recon_weighting={self.recon_weighting!r} needs images [*batch, C, H, "
-                f"W], got {list(x.shape)}."
-            )
-        if self.likelihood == "bernoulli":
-            nll = F.binary_cross_entropy_with_logits(output, x, reduction="none")
-        else:
-            nll = 0.5 * (x - output) ** 2 / self.recon.variance
-        mask = pixel_weights(x, self.recon_weighting)
-        return (mask * nll).sum((-3, -2, -1))
 
     def _read_posterior(
         self, tensordict: TensorDictBase, batch: torch.Size
