@@ -7,26 +7,8 @@ uses, and the same command resumes it.
 """
 
 import sys
-import time
 
-import torch
+from collect import collect_one
 
-from trl_staterep.data import collect_frames
-
-torch.set_num_threads(1)
-
-policy, n, seed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-kw = {"max_steps": 20, "remove_height_hack": True, "num_objects": 5}
-t = time.time()
-ds = collect_frames(
-    f"datasets/enc10/KukaGrasp_{policy}_48px_{n}_seed{seed}",
-    "KukaGrasp",
-    n,
-    policy=policy,
-    image_size=48,
-    seed=seed,
-    episode_steps=20,
-    env_kwargs=kw,
-    progress=False,
-)
-print(policy, n, seed, len(ds), round(time.time() - t, 1), "s", flush=True)
+if __name__ == "__main__":
+    collect_one(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), root="datasets/enc10")
