@@ -8,7 +8,7 @@ torch.set_num_threads(1)
 from pathlib import Path
 from threadpoolctl import threadpool_limits
 import lsr_box_stacking as R
-from trl_staterep.training import box_stacking_pairs
+from study_data import pairs
 from trl_staterep.modules.checkpoint import load_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.eval import roadmap_metrics
@@ -16,25 +16,8 @@ from trl_staterep.eval import roadmap_metrics
 run = Path(sys.argv[1])
 wanted = {int(e) for e in sys.argv[2].split(",")}
 variant = "D_f"
-root = "/work/main/datasets"
-train = box_stacking_pairs(
-    f"{root}/box_stacking_{variant}_64px_2500_seed0",
-    variant,
-    2500,
-    image_size=64,
-    seed=0,
-    split="train",
-    progress=False,
-)
-hold = box_stacking_pairs(
-    f"{root}/box_stacking_{variant}_64px_2500_seed0_holdout",
-    variant,
-    2500,
-    image_size=64,
-    seed=0,
-    split="holdout",
-    progress=False,
-)
+train = pairs(variant, "train")
+hold = pairs(variant, "holdout")
 ti, ts = R.observations(train)
 hi, hs = R.observations(hold)
 n = train.shape[0]

@@ -6,7 +6,7 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[3]
 torch.set_num_threads(1)
 from threadpoolctl import threadpool_limits
 import lsr_box_stacking as R
-from trl_staterep.training import box_stacking_pairs
+from study_data import pairs
 from trl_staterep.modules.checkpoint import load_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.eval import roadmap_metrics
@@ -15,26 +15,8 @@ from trl_staterep.envs.box_stacking import STATES
 
 cell = sys.argv[1]
 variant = sys.argv[2] if len(sys.argv) > 2 else "D_f"
-# datasets folder (the recipe's data.root)
-root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")
-train = box_stacking_pairs(
-    f"{root}/box_stacking_{variant}_64px_2500_seed0",
-    variant,
-    2500,
-    image_size=64,
-    seed=0,
-    split="train",
-    progress=False,
-)
-hold = box_stacking_pairs(
-    f"{root}/box_stacking_{variant}_64px_2500_seed0_holdout",
-    variant,
-    2500,
-    image_size=64,
-    seed=0,
-    split="holdout",
-    progress=False,
-)
+train = pairs(variant, "train")
+hold = pairs(variant, "holdout")
 enc = load_encoder(f"{cell}/train/encoder.pt")
 ti, ts = R.observations(train)
 hi, hs = R.observations(hold)

@@ -1,20 +1,12 @@
 # ruff: noqa  -- one-off study script (results/lsr_box_stacking.md): D_f frames with the 64 px Siamese field of view
-# PYTHONPATH=$PWD python tools/studies/lsr_siamese/field_of_view.py OUT.png   (data.root=/work/lsr_data)
+# LSR_DATA_ROOT=/work/lsr_data PYTHONPATH=$PWD python tools/studies/lsr_siamese/field_of_view.py OUT.png
 import sys, numpy as np, matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from trl_staterep.data.box_stacking import box_stacking_pairs
+from study_data import pairs
 
-td = box_stacking_pairs(
-    "/work/lsr_data/box_stacking_D_f_64px_2500_seed0",
-    "D_f",
-    2500,
-    image_size=64,
-    seed=0,
-    split="train",
-    progress=False,
-)
+td = pairs("D_f", "train")
 im = td["image1"][:12].numpy()
 st = td["state1"][:12].numpy()
 fig, axs = plt.subplots(2, 6, figsize=(12, 4.4))

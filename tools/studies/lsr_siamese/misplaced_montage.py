@@ -4,7 +4,7 @@ import sys, numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[3] / "recipes"))
 import lsr_box_stacking as R
-from trl_staterep.training import box_stacking_pairs
+from study_data import pairs
 from trl_staterep.envs.box_stacking import STATES
 import matplotlib
 
@@ -13,17 +13,7 @@ import matplotlib.pyplot as plt
 
 d = np.load(sys.argv[1])
 z, ts = d["z"], d["ts"]
-# the recipe's data.root
-root = __import__("os").environ.get("LSR_DATA_ROOT", "/work/main/datasets")
-train = box_stacking_pairs(
-    f"{root}/box_stacking_D_f_64px_2500_seed0",
-    "D_f",
-    2500,
-    image_size=64,
-    seed=0,
-    split="train",
-    progress=False,
-)
+train = pairs("D_f", "train")
 imgs, _ = R.observations(train)
 cent = np.stack([z[ts == s].mean(0) for s in range(12)])
 p = ((z[:, None] - cent[None]) ** 2).sum(-1).argmin(1)

@@ -6,21 +6,13 @@ sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[3]
 torch.set_num_threads(1)
 import lsr_box_stacking as R
 from threadpoolctl import threadpool_limits
-from trl_staterep.training import box_stacking_pairs
+from study_data import pairs
 from trl_staterep.modules.checkpoint import load_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.eval.roadmap import node_states
 from trl_staterep.envs.box_stacking import STATES
 
-train = box_stacking_pairs(
-    "/work/main/datasets/box_stacking_D_f_64px_2500_seed0",
-    "D_f",
-    2500,
-    image_size=64,
-    seed=0,
-    split="train",
-    progress=False,
-)
+train = pairs("D_f", "train")
 ti, ts = R.observations(train)
 n = 2500
 z = R.encode_images(load_encoder(sys.argv[1]), ti, "cpu")
