@@ -1,7 +1,7 @@
 """Box-stacking move sequences: expert-like BoxStacking-v0 trajectories for the linearised loss.
 
 A sequence is a start state, a goal state and a *shortest* legal move sequence between them
-(breadth-first search on the 12-state graph of :mod:`trl_staterep.envs.box_stacking`), rendered
+(shortest paths on the 12-state graph of :mod:`trl_staterep.envs.box_stacking`), rendered
 frame by frame from one or more of the renderer's views, so that a frame's progress is the
 number of moves that remain. The state graph's diameter is 3, so a sequence has 2-4 frames;
 ``min_moves=2`` (the default) keeps the 84 ordered start/goal pairs whose sequences have at
@@ -28,10 +28,10 @@ Example:
 from __future__ import annotations
 
 import itertools
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
+import networkx as nx
 import numpy as np
 import torch
 
@@ -44,6 +44,7 @@ from trl_staterep.envs.box_stacking import (
     apply_move,
     legal_moves,
     move_between,
+    state_graph,
     validate_state,
 )
 from trl_staterep.validation import check_int
@@ -63,19 +64,9 @@ def _neighbours(state: State) -> list[State]:
     return [apply_move(state, *m) for m in legal_moves(state)]
 
 
-def _distances_from(goal: State) -> dict[State, int]:
-    dist = {goal: 0}
-    queue = deque([goal])
-    while queue:
-        s = queue.popleft()
-        for t in _neighbours(s):  # every move can be undone, so the graph is undirected
-            if t not in dist:
-                dist[t] = dist[s] + 1
-                queue.append(t)
-    return dist
-
-
-_DIST = {g: _distances_from(g) for g in STATES}
+# Move counts between every two states on the env's state graph; every move can be undone,
+# so the graph is undirected and _DIST[goal][start] is also _DIST[start][goal].
+_DIST = dict(nx.all_pairs_shortest_path_length(state_graph()))
 
 
 def move_distance(start: Sequence[int], goal: Sequence[int]) -> int:
