@@ -131,26 +131,21 @@ class StateEncoder(TensorDictModuleBase):
         x = encoder_input(x, self.input_spec, key=key, dtype=_module_float_dtype(self))
         return self._encode_checked(x)
 
-    def _encode_checked(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _encode_checked(
+        self, x: torch.Tensor, with_scale: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         # x is already in the trunk's form (float, validated): fold the batch, run, unfold.
-        if x.ndim == self._event_dims + 1:  # one batch dim: no reshape views (autograd nodes)
-            return self.head(self.trunk(x))
-        flat, batch = flatten_batch(x, self._event_dims)
-        loc, scale = self.head(self.trunk(flat))
-        loc = loc.reshape(*batch, self.latent_dim)
-        if scale is not None:
-            scale = scale.reshape(*batch, self.latent_dim)
+        # with_scale=False: the mean alone (what a frozen encode keeps), so a Gaussian head's
+        # scale branch is not run; loc is the same either way.
+        one_batch_dim = x.ndim == self._event_dims + 1  # no reshape views (autograd nodes)
+        flat, batch = (x, None) if one_batch_dim else flatten_batch(x, self._event_dims)
+        h = self.trunk(flat)
+        loc, scale = self.head(h) if with_scale or not self.stochastic else (self.head.loc(h), None)
+        if batch is not None:
+            loc = loc.reshape(*batch, self.latent_dim)
+            if scale is not None:
+                scale = scale.reshape(*batch, self.latent_dim)
         return loc, scale
-
-    def _loc_checked(self, x: torch.Tensor) -> torch.Tensor:
-        # The posterior mean alone (what a frozen encode keeps): a Gaussian head's scale
-        # branch is not run. The same values as ``_encode_checked(x)[0]``.
-        if not self.stochastic:
-            return self._encode_checked(x)[0]
-        if x.ndim == self._event_dims + 1:
-            return self.head.loc(self.trunk(x))
-        flat, batch = flatten_batch(x, self._event_dims)
-        return self.head.loc(self.trunk(flat)).reshape(*batch, self.latent_dim)
 
     def forward(self, x: torch.Tensor | TensorDictBase) -> torch.Tensor | TensorDictBase:
         """The deterministic latent ``[*batch, latent_dim]`` of a tensor (a Gaussian head's
@@ -401,7 +396,7 @@ class EncoderModule(TensorDictModuleBase):
         x = self.prepare(value, key)
         try:
             if not with_scale and isinstance(self.encoder, StateEncoder):
-                loc, scale = self.encoder._loc_checked(x), None
+                loc, scale = self.encoder._encode_checked(x, with_scale=False)
             else:
                 loc, scale = encode_posterior(self.encoder, x, self.event_ndim)
                 if not with_scale:
