@@ -88,7 +88,10 @@ class SyntheticPixelEnv(gym.Env):
 
     def _obs(self):
         self._i = (self._i + 1) % len(self._bank)
-        img = self._bank[self._i]
+        # A copy: a view into the bank lets TorchRL's Collector write into the bank itself
+        # (with 1 env its partial-reset update overwrote row 1 of the bank in place, so later
+        # "observations" were other images); a gymnasium env hands out arrays it owns no more.
+        img = self._bank[self._i].copy()
         return {"pixels": img} if self.dict_obs else img
 
     def reset(self, *, seed=None, options=None):

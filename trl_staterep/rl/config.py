@@ -19,9 +19,10 @@ import torch
 
 from trl_staterep.validation import check_bool, check_choice, check_int, check_number
 
-__all__ = ["BACKENDS", "CRITIC_LOSSES", "PPOConfig", "resolve_device"]
+__all__ = ["BACKENDS", "COLLECTORS", "CRITIC_LOSSES", "PPOConfig", "resolve_device"]
 
 BACKENDS = ("direct", "process", "ray")
+COLLECTORS = ("lean", "torchrl")
 CRITIC_LOSSES = ("l2", "l1", "smooth_l1")
 # Old names of PPOConfig keys: read, with a DeprecationWarning, as the new ones.
 _RENAMED = {"separate_losses": "critic_detach"}
@@ -62,6 +63,11 @@ class PPOConfig:
         backend: ``"direct"`` (one process), ``"process"`` (``num_collectors`` processes) or
             ``"ray"`` (TorchRL's ``RayCollector``; needs ``ray``).
         sync: with several collectors, wait for all of them each batch.
+        collector: ``"lean"`` (default: :class:`~trl_staterep.rl.lean.LeanCollector`, the
+            same batches as TorchRL's ``Collector`` bit for bit, stepping raw tensors, 1.5-2x
+            faster to collect; where a stack is not supported, e.g. a shared-trunk policy or
+            ``backend="process"``, the ``Collector`` runs and the reason is logged) or
+            ``"torchrl"`` (always TorchRL's ``Collector``).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (a GPU when present).
         checkpoint_every: write a checkpoint every this many batches (0: only at the end).
         success_threshold: an episode counts as a success when its summed reward exceeds
@@ -102,6 +108,7 @@ class PPOConfig:
     num_collectors: int = 1
     backend: str = "direct"
     sync: bool = True
+    collector: str = "lean"
     device: str = "cpu"
     checkpoint_every: int = 10
     success_threshold: float | None = 0.5
@@ -130,6 +137,7 @@ class PPOConfig:
             )
         check_choice("loss_critic_type", self.loss_critic_type, CRITIC_LOSSES, owner=own)
         check_choice("backend", self.backend, BACKENDS, owner=own)
+        check_choice("collector", self.collector, COLLECTORS, owner=own)
         if self.backend == "direct" and self.num_collectors != 1:
             raise ValueError(
                 f"PPOConfig: backend='direct' collects in this process; num_collectors must be "

@@ -10,6 +10,7 @@ go is decided by the update object alone (:mod:`trl_staterep.rl.update`).
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -33,12 +34,15 @@ from trl_staterep.modules.checkpoint import (
 from trl_staterep.rl.advantage import StepValues, make_gae
 from trl_staterep.rl.collection import EpisodeStatsEnvFactory, episode_metrics, make_collector
 from trl_staterep.rl.config import PPOConfig, resolve_device
+from trl_staterep.rl.lean import make_lean_collector
 from trl_staterep.rl.update import PPOUpdate, add_metrics
 
 __all__ = ["CHECKPOINT_NAME", "PPOResult", "load_ppo_checkpoint", "train_ppo"]
 
 CHECKPOINT_FORMAT = "trl_staterep.ppo"
 CHECKPOINT_NAME = "ppo_last.pt"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -52,6 +56,8 @@ class PPOResult:
         checkpoint: path of the last checkpoint, or None.
         last_metrics: the metrics logged for the last batch.
         frames_per_second: frames / wall-clock seconds of this call (collect + update).
+        collector: what collected the frames: ``"lean"``, or ``"torchrl"`` and, when the lean
+            path was asked for but does not support the stack, ``": <reason>"``.
     """
 
     frames: int
@@ -60,6 +66,7 @@ class PPOResult:
     checkpoint: str | None
     last_metrics: dict[str, float] = field(default_factory=dict)
     frames_per_second: float = float("nan")
+    collector: str = ""
 
 
 def load_ppo_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
@@ -224,7 +231,18 @@ def train_ppo(
     # caller's count is restored after each batch (direct backend: the env closes itself
     # after the last one) and at the end.
     threads = torch.get_num_threads()
-    collector = make_collector(env_fn, actor, cfg, device, remaining)
+    collector, why_not_lean = None, None
+    if cfg.collector == "lean":
+        # The same batches as the Collector, bit for bit, without its per-step machinery
+        # (trl_staterep.rl.lean); stacks it does not mirror get the Collector.
+        collector, why_not_lean = make_lean_collector(env_fn, actor, cfg, device, remaining)
+        if collector is None:
+            log.info("train_ppo: collecting with TorchRL's Collector: %s", why_not_lean)
+    used = "lean" if collector is not None else "torchrl"
+    if why_not_lean is not None:
+        used += f": {why_not_lean}"
+    if collector is None:
+        collector = make_collector(env_fn, actor, cfg, device, remaining)
 
     def restart_episodes(rng: dict | None) -> None:
         collector.set_seed(cfg.seed + 1_000_003 * batches)  # no replay of earlier episodes
@@ -319,7 +337,9 @@ def train_ppo(
             torch.set_num_threads(threads)
     last_ckpt = save() or last_ckpt
     elapsed = time.perf_counter() - start
-    return PPOResult(frames, batches, updates, last_ckpt, metrics, new_frames / max(elapsed, 1e-9))
+    return PPOResult(
+        frames, batches, updates, last_ckpt, metrics, new_frames / max(elapsed, 1e-9), used
+    )
 
 
 def _resume(

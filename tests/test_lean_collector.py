@@ -1,0 +1,174 @@
+"""The lean collection path (trl_staterep.rl.lean) against TorchRL's Collector: same seed,
+same batches, losses, gradients and final weights, compared with torch.equal."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+from trl_staterep.envs import make_env
+from trl_staterep.modules import build_encoder
+from trl_staterep.rl.collection import EpisodeStatsEnvFactory, add_episode_stats
+from trl_staterep.rl.config import PPOConfig
+from trl_staterep.rl.envs import PPOEnvFactory
+from trl_staterep.rl.lean import LeanCollector, lean_support, make_lean_collector
+from trl_staterep.rl.loop import train_ppo
+from trl_staterep.rl.models import make_ppo_models
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_ppo_sb3  # noqa: E402  (the benchmark's synthetic env)
+
+
+class StateEnv:
+    """PointMassPush on its state vector (picklable env_fn)."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __call__(self):
+        return make_env("PointMassPush", pixels=False, num_workers=self.n, parallel=False)
+
+
+class SyntheticEnv:
+    def __init__(self, n: int, encoder: nn.Module):
+        self.n, self.encoder = n, encoder
+
+    def __call__(self):
+        return bench_ppo_sb3.TorchRLEnvFn("synthetic", self.encoder, self.n)()
+
+
+def _conv_encoder(size: int) -> nn.Module:
+    torch.manual_seed(3)
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": size, "width": 4})
+    return enc.eval().requires_grad_(False)
+
+
+def _stack(name: str):
+    """(env_fn, latent key) of the stacks the lean path must reproduce."""
+    if name.startswith("state"):
+        return StateEnv(int(name[-1])), "observation"
+    if name.startswith("pixels"):
+        enc = _conv_encoder(32)
+        return PPOEnvFactory(
+            "PointMassPush", image_size=32, encoder=enc, num_workers=int(name[-1])
+        ), "latent"
+    return SyntheticEnv(int(name[-1]), _conv_encoder(48)), "latent"
+
+
+class _Log:
+    def __init__(self):
+        self.rows = []
+
+    def log_scalars(self, metrics, step):
+        self.rows.append((step, {k: v for k, v in metrics.items() if not k.startswith("time/")}))
+
+
+def _train(env_fn, key, collector: str, tmp: Path, **cfg):
+    torch.manual_seed(11)
+    models = make_ppo_models(env_fn(), "frozen", latent_key=key)
+    batches, log = [], _Log()
+    config = {
+        "total_frames": 96,
+        "frames_per_batch": 32,
+        "minibatch_size": 16,
+        "epochs": 2,
+        "seed": 5,
+        "collector": collector,
+        "checkpoint_every": 2,
+        **cfg,
+    }
+    res = train_ppo(
+        env_fn,
+        models.actor,
+        models.critic,
+        config,
+        logger=log,
+        progress=False,
+        on_batch=lambda d: batches.append(d.clone()),
+        checkpoint_dir=tmp / collector,
+    )
+    return res, models, batches, log.rows
+
+
+def _assert_same_batches(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x.batch_size == y.batch_size and x.names == y.names
+        keys = set(x.keys(True, True))
+        assert keys == set(y.keys(True, True))
+        for k in keys:
+            u, v = x.get(k), y.get(k)
+            assert u.dtype == v.dtype and u.shape == v.shape, k
+            assert torch.equal(u, v), k
+
+
+@pytest.mark.parametrize("stack", ["state1", "state4", "pixels1", "synthetic1", "synthetic4"])
+def test_lean_path_is_bit_identical_to_the_collector(stack, tmp_path):
+    env_fn, key = _stack(stack)
+    ref, ref_models, ref_batches, ref_log = _train(env_fn, key, "torchrl", tmp_path)
+    got, models, batches, log = _train(env_fn, key, "lean", tmp_path)
+    assert ref.collector == "torchrl" and got.collector == "lean"
+    _assert_same_batches(ref_batches, batches)
+    assert ref_log == log  # every loss and metric of every batch
+    for m_ref, m in ((ref_models.actor, models.actor), (ref_models.critic, models.critic)):
+        for (n, p_ref), (_, p) in zip(m_ref.named_parameters(), m.named_parameters(), strict=True):
+            assert torch.equal(p_ref, p), n
+            assert torch.equal(p_ref.grad, p.grad), n  # the last update's gradients
+    assert (got.frames, got.batches, got.updates) == (ref.frames, ref.batches, ref.updates)
+
+
+def test_lean_path_with_batches_not_a_multiple_of_the_total(tmp_path):
+    env_fn, key = _stack("state4")
+    ref, _, ref_batches, ref_log = _train(env_fn, key, "torchrl", tmp_path, total_frames=80)
+    got, _, batches, log = _train(env_fn, key, "lean", tmp_path, total_frames=80)
+    assert got.collector == "lean" and got.frames == ref.frames == 96
+    _assert_same_batches(ref_batches, batches)
+    assert ref_log == log
+
+
+def test_unsupported_stacks_fall_back_to_the_collector_with_a_reason(tmp_path, caplog):
+    env_fn = PPOEnvFactory("PointMassPush", image_size=36)
+    m = make_ppo_models(env_fn(), "cnn")  # shared trunk: the actor is [trunk, head, dist]
+    cfg = {"total_frames": 32, "frames_per_batch": 32, "minibatch_size": 16, "epochs": 1}
+    with caplog.at_level("INFO", logger="trl_staterep.rl.loop"):
+        res = train_ppo(env_fn, m.actor, m.critic, cfg, progress=False)
+    assert res.collector.startswith("torchrl: the actor has 3 modules")
+    assert "collecting with TorchRL's Collector" in caplog.text
+    res = train_ppo(env_fn, m.actor, m.critic, {**cfg, "collector": "torchrl"}, progress=False)
+    assert res.collector == "torchrl"
+
+
+def test_lean_support_names_what_it_does_not_mirror():
+    from torchrl.envs import ObservationNorm, TransformedEnv
+
+    env = add_episode_stats(make_env("PointMassPush", pixels=False))
+    actor = make_ppo_models(env, "frozen", latent_key="observation").actor
+    cfg = PPOConfig(frames_per_batch=32, minibatch_size=16)
+    assert lean_support(env, actor, cfg, torch.device("cpu")) is None
+    assert "CPU only" in lean_support(env, actor, cfg, torch.device("meta"))
+    normed = TransformedEnv(
+        make_env("PointMassPush", pixels=False),
+        ObservationNorm(loc=0.0, scale=1.0, in_keys=["observation"]),
+    )
+    assert "ObservationNorm" in lean_support(add_episode_stats(normed), actor, cfg, "cpu")
+    assert "multiple of 3" in lean_support(
+        add_episode_stats(make_env("PointMassPush", pixels=False, num_workers=3, parallel=False)),
+        actor,
+        cfg,
+        "cpu",
+    )
+    col, why = make_lean_collector(
+        EpisodeStatsEnvFactory(StateEnv(1)), nn.Linear(2, 2), cfg, torch.device("cpu"), 32
+    )
+    assert col is None and "not a ProbabilisticActor" in why
+    with pytest.raises(ValueError, match="unsupported actor"):
+        LeanCollector(env, nn.Linear(2, 2), 32, 32)
+
+
+def test_collector_option_is_checked():
+    with pytest.raises(ValueError, match="collector must be one of"):
+        PPOConfig(collector="fast")
