@@ -172,3 +172,26 @@ def test_lean_support_names_what_it_does_not_mirror():
 def test_collector_option_is_checked():
     with pytest.raises(ValueError, match="collector must be one of"):
         PPOConfig(collector="fast")
+
+
+@pytest.mark.parametrize("low, high", [(-1.0, 1.0), (-2.0, 3.0)])
+@pytest.mark.parametrize("shape", [(3,), (500, 3)])
+def test_tanh_normal_sampler_is_the_distribution_op_for_op(low, high, shape):
+    from torchrl.modules.distributions import TanhNormal
+
+    from trl_staterep.rl.lean import _TanhNormalSampler
+
+    kwargs = {"low": torch.full((3,), low), "high": torch.full((3,), high), "tanh_loc": False}
+    sampler = _TanhNormalSampler.build(TanhNormal, kwargs)
+    assert sampler is not None and (sampler.affine is None) == (low == -1.0)
+    loc = torch.randn(shape) * 10  # many saturated tanh values
+    scale = torch.rand(shape) * 2 + 1e-4
+    state = torch.get_rng_state()
+    want = TanhNormal(loc, scale, **kwargs).rsample_and_log_prob(())
+    after = torch.get_rng_state()
+    torch.set_rng_state(state)
+    got = sampler(loc, scale)
+    assert torch.equal(torch.get_rng_state(), after)  # the same draws
+    assert torch.equal(want[0], got[0]) and torch.equal(want[1], got[1])
+    assert _TanhNormalSampler.build(TanhNormal, {**kwargs, "tanh_loc": True}) is None
+    assert _TanhNormalSampler.build(torch.distributions.Normal, {}) is None

@@ -31,6 +31,7 @@ gradients and final weights against the ``Collector`` path with ``torch.equal``.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -229,9 +230,10 @@ class LeanCollector:
         carrier = env.reset()
         self._traj_ids = self._new_traj_ids(self.n_env).view(self.batch_size)
         with torch.no_grad():
-            actor(carrier.copy())
+            probe = actor(carrier.copy())
         self._carrier = self._read_carrier(carrier)
         self._specs()
+        self._sampler = self._checked_sampler(probe.get(self._param_keys[0]))
 
     # ---------------------------------------------------------------- set-up
     def _specs(self) -> None:
@@ -246,6 +248,36 @@ class LeanCollector:
             if key not in self._carrier:
                 raise RuntimeError(f"LeanCollector: the reset has no {key!r}")
         del b
+
+    def _checked_sampler(self, like: torch.Tensor) -> _TanhNormalSampler | None:
+        """The op-for-op sampler if it gives the distribution's draws on a probe grid (values
+        from -30 to 30, scales from 1e-4 to 3, saturated tanh included), else None; the RNG
+        state is left as it was."""
+        dist = self._dist
+        sampler = _TanhNormalSampler.build(dist.distribution_class, dict(dist.distribution_kwargs))
+        if sampler is None or len(self._dist_keys) != 2 or like.ndim < 1:
+            return None
+        n = like.shape[-1]
+        loc = torch.linspace(-30.0, 30.0, 257 * n).view(257, n)
+        scale = torch.linspace(1e-4, 3.0, 257 * n).flip(0).view(257, n)
+        params = dict(zip(self._dist_keys, (loc, scale), strict=True))
+        state = torch.get_rng_state()
+        try:
+            want = dist.distribution_class(**params, **dist.distribution_kwargs)
+            want = want.rsample_and_log_prob(torch.Size(()))
+            torch.set_rng_state(state)
+            got = sampler(loc, scale)
+        except Exception:  # noqa: BLE001  (any failure: use the distribution itself)
+            return None
+        finally:
+            torch.set_rng_state(state)
+        same = all(torch.equal(a, b) for a, b in zip(want, got, strict=True))
+        if not same:
+            log.info(
+                "LeanCollector: the op-for-op TanhNormal sampler differs; using the "
+                "distribution itself"
+            )
+        return sampler if same else None
 
     def _new_traj_ids(self, n: int) -> torch.Tensor:
         out = torch.arange(self._next_traj, self._next_traj + n)
@@ -284,70 +316,71 @@ class LeanCollector:
                 self.env.close()  # as the Collector does after its last batch
             yield data
 
-    def _buffers(self) -> dict:
-        """Preallocated ``[*batch, T, ...]`` storage for one batch (root and next keys)."""
-        lead = (*self.batch_size, self.steps)
-        c = self._carrier
+    def _policy_step(self):
+        """``carrier -> (params, action, log_prob)``: the actor's network (its ``nn.Sequential``
+        leaves called in order when nothing hooks them) and its distribution's draw (the
+        op-for-op :class:`_TanhNormalSampler` when it applies, else the distribution itself)."""
+        net = _flat_forward(self._net.module)
+        sampler = self._sampler
+        dist_cls = self._dist.distribution_class
+        dist_kwargs = dict(self._dist.distribution_kwargs)
+        keys, in_key = self._dist_keys, self._in_key
 
-        def like(t: torch.Tensor, shape_tail=None) -> torch.Tensor:
-            tail = tuple(t.shape[len(self.batch_size) :]) if shape_tail is None else shape_tail
-            return torch.empty((*lead, *tail), dtype=t.dtype)
+        def step(carrier):
+            params = net(carrier[in_key])
+            if not isinstance(params, tuple):
+                params = (params,)
+            if sampler is not None:
+                try:
+                    return params, *sampler(*params)
+                except _NotMirrored:
+                    pass
+            dist = dist_cls(**dict(zip(keys, params, strict=True)), **dist_kwargs)
+            name = "rsample_and_log_prob" if dist.has_rsample else "sample_and_log_prob"
+            if callable(getattr(type(dist), name, None)):
+                return params, *getattr(dist, name)(torch.Size(()))
+            action = dist.rsample() if dist.has_rsample else dist.sample()
+            return params, action, dist.log_prob(action)
 
-        root = {k: like(v) for k, v in c.items()}
-        nxt = {k: like(v) for k, v in c.items()}
-        nxt["reward"] = torch.empty(
-            (*lead, *self._reward_shape[len(self.batch_size) :]),
-            dtype=self.env.full_reward_spec["reward"].dtype,
-        )
-        return {"root": root, "next": nxt, "traj": torch.empty(lead, dtype=torch.int64)}
+        return step
 
     @torch.no_grad()
     def rollout(self) -> TensorDictBase:
+        """One batch: ``steps`` env steps of every copy, as the ``Collector`` returns it."""
         from tensordict.nn import InteractionType, set_interaction_type
 
-        bufs = self._buffers()
-        root, nxt = bufs["root"], bufs["next"]
-        pol: dict[str, torch.Tensor] = {}
-        batched = bool(self.batch_size)
+        batch, steps = self.batch_size, self.steps
+        nb = len(batch)
+        lead = (slice(None),) if batch else ()
         base, gym_env = self.base, self.base._env
-        net, dist_mod = self._net.module, self._dist
-        dist_cls, dist_kwargs = dist_mod.distribution_class, dict(dist_mod.distribution_kwargs)
+        read_obs = _obs_reader(base)
+        policy = self._policy_step()
         encoders = [
             (t, list(zip(t.in_keys, t.out_keys, strict=True)), t.keep_input) for t in self._encoders
         ]
-        carrier = self._carrier
-        lead = (slice(None),) if batched else ()
+        carrier0 = carrier = self._carrier
+        keys = list(carrier)
+        nxt: dict[str, torch.Tensor] = {}
+        pol: dict[str, torch.Tensor] = {}
+        resets: list[tuple[int, dict[str, torch.Tensor], torch.Tensor]] = []
+        traj0 = self._traj_ids
+        done_shape, reward_shape = self._done_shape, self._reward_shape
+        no_trunc = torch.zeros(done_shape, dtype=torch.bool)
+
+        def store(buf: dict, key: str, t: int, value: torch.Tensor) -> None:
+            out = buf.get(key)
+            if out is None:
+                out = buf[key] = torch.empty((*batch, steps, *value.shape[nb:]), dtype=value.dtype)
+            out[(*lead, t)] = value
+
         with set_interaction_type(InteractionType.RANDOM):
-            for t in range(self.steps):
-                at = (*lead, t)
-                for k, v in carrier.items():
-                    root[k][at] = v
-                bufs["traj"][at] = self._traj_ids
-                # --- policy: the actor's network, then its distribution as TorchRL builds it
-                params = net(carrier[self._in_key])
-                if not isinstance(params, tuple):
-                    params = (params,)
-                dist = dist_cls(**dict(zip(self._dist_keys, params, strict=True)), **dist_kwargs)
-                name = "rsample_and_log_prob" if dist.has_rsample else "sample_and_log_prob"
-                if callable(getattr(type(dist), name, None)):
-                    action, log_prob = getattr(dist, name)(torch.Size(()))
-                else:
-                    action = dist.rsample() if dist.has_rsample else dist.sample()
-                    log_prob = dist.log_prob(action)
+            for t in range(steps):
+                # --- policy
+                params, action, log_prob = policy(carrier)
                 for k, v in zip(self._param_keys, params, strict=True):
-                    if k not in pol:
-                        pol[k] = torch.empty(
-                            (*self.batch_size, self.steps, *v.shape[len(self.batch_size) :]),
-                            dtype=v.dtype,
-                        )
-                    pol[k][at] = v
-                for k, v in ((self._action_key, action), (self._log_prob_key, log_prob)):
-                    if k not in pol:
-                        pol[k] = torch.empty(
-                            (*self.batch_size, self.steps, *v.shape[len(self.batch_size) :]),
-                            dtype=v.dtype,
-                        )
-                    pol[k][at] = v
+                    store(pol, k, t, v)
+                store(pol, self._action_key, t, action)
+                store(pol, self._log_prob_key, t, log_prob)
                 # --- env step: GymLikeEnv._step without its tensordict
                 obs, reward, terminated, truncated, done, _ = base._output_transform(
                     gym_env.step(base.read_action(action))
@@ -355,16 +388,14 @@ class LeanCollector:
                 terminated, truncated, done, _ = base.read_done(
                     terminated=terminated, truncated=truncated, done=done
                 )
-                reward = base.read_reward(reward).view(self._reward_shape)
-                new = base.read_obs(obs)
+                reward = base.read_reward(reward).view(reward_shape)
+                new = read_obs(obs)
                 if terminated is None:
                     terminated = done
-                new["done"] = _as_done(done, self._done_shape)
-                new["terminated"] = _as_done(terminated, self._done_shape)
+                new["done"] = _as_done(done, done_shape)
+                new["terminated"] = _as_done(terminated, done_shape)
                 new["truncated"] = (
-                    _as_done(truncated, self._done_shape)
-                    if truncated is not None
-                    else torch.zeros(self._done_shape, dtype=torch.bool)
+                    no_trunc if truncated is None else _as_done(truncated, done_shape)
                 )
                 for tr, pairs, keep in encoders:
                     for ik, ok in pairs:
@@ -376,22 +407,39 @@ class LeanCollector:
                                 del new[ik]
                 new["episode_reward"] = carrier["episode_reward"] + reward
                 new["step_count"] = carrier["step_count"] + 1
-                nxt["reward"][at] = reward
-                for k in carrier:
-                    nxt[k][at] = new[k]
-                # --- the next carrier: the step's "next", reset where an episode ended
-                ended = new["done"] | new["terminated"] | new["truncated"]
-                carrier = {k: new[k] for k in carrier}
-                if bool(ended.any()):
+                store(nxt, "reward", t, reward)
+                for k in keys:
+                    store(nxt, k, t, new[k])
+                # --- the next carrier: this step's "next", reset where an episode ended
+                carrier = {k: new[k] for k in keys}
+                ended = np.asarray(done) | np.asarray(terminated)
+                if truncated is not None:
+                    ended = ended | np.asarray(truncated)
+                if ended.any():
                     carrier = self._reset_ended(carrier)
-                    mask = ended.reshape(self._traj_ids.shape + (-1,)).any(-1)
+                    mask = torch.as_tensor(ended).reshape(*self._traj_ids.shape, -1).any(-1)
                     ids = self._traj_ids.clone()
                     ids[mask] = self._new_traj_ids(int(mask.sum()))
                     self._traj_ids = ids
+                    resets.append((t, carrier, ids))
         self._carrier = carrier
-        nested = {"next": nxt, **root, **pol, "collector": {"traj_ids": bufs["traj"]}}
-        shape = (*self.batch_size, self.steps)
-        data = TensorDict(nested, batch_size=shape)
+        # The root entries of step t are the carrier: step t-1's "next", or the reset's values
+        # after an episode ended there; trajectory ids change at those resets only.
+        root = {}
+        for k in keys:
+            r = root[k] = torch.empty_like(nxt[k])
+            r[(*lead, 0)] = carrier0[k]
+            if steps > 1:
+                r[(*lead, slice(1, None))] = nxt[k][(*lead, slice(None, -1))]
+        traj = torch.empty((*batch, steps), dtype=torch.int64)
+        traj[(*lead, slice(0, None))] = traj0.unsqueeze(-1) if batch else traj0
+        for t, reset_carrier, ids in resets:
+            if t + 1 < steps:
+                for k in keys:
+                    root[k][(*lead, t + 1)] = reset_carrier[k]
+                traj[(*lead, slice(t + 1, None))] = ids.unsqueeze(-1) if batch else ids
+        nested = {"next": nxt, **root, **pol, "collector": {"traj_ids": traj}}
+        data = TensorDict(nested, batch_size=(*batch, steps))
         data.refine_names(..., "time")
         return data
 
@@ -404,6 +452,152 @@ class LeanCollector:
 
 def _as_done(value: Any, shape: tuple[int, ...]) -> torch.Tensor:
     return torch.as_tensor(np.asarray(value, dtype=bool)).reshape(shape)
+
+
+def _no_global_hooks() -> bool:
+    from torch.nn.modules import module as m
+
+    return not any(
+        getattr(m, name, None)
+        for name in (
+            "_global_forward_hooks",
+            "_global_forward_pre_hooks",
+            "_global_backward_hooks",
+            "_global_backward_pre_hooks",
+            "_global_forward_hooks_always_called",
+        )
+    )
+
+
+def _flat_forward(module: torch.nn.Module) -> Callable[[Any], Any]:
+    """``module``'s call as its ``nn.Sequential`` leaves' ``forward`` methods in order.
+
+    The same computation as ``module(x)`` (``nn.Sequential.forward`` feeds each child the
+    previous output); it skips ``nn.Module.__call__``, so it is used only when no module of
+    the tree (and no global hook) hooks the calls. Otherwise ``module`` itself is returned.
+    """
+    leaves: list[torch.nn.Module] = []
+
+    def walk(m: torch.nn.Module) -> bool:
+        if m._forward_hooks or m._forward_pre_hooks or m._backward_hooks:
+            return False
+        if type(m) is torch.nn.Sequential:
+            return all(walk(c) for c in m)
+        if type(m).__call__ is not torch.nn.Module.__call__:
+            return False
+        leaves.append(m)
+        return True
+
+    if not (walk(module) and _no_global_hooks()):
+        return module
+    fns = [m.forward for m in leaves]
+
+    def forward(x):
+        for f in fns:
+            x = f(x)
+        return x
+
+    return forward
+
+
+def _obs_reader(base) -> Callable[[Any], dict[str, torch.Tensor]]:
+    """``base.read_obs`` for a dict of numpy arrays, with each key's spec looked up once.
+
+    ``spec.encode`` is ``torch.as_tensor(value, dtype=spec.dtype)`` (reshaped to the spec's
+    shape if it differs; arrays with non-positive strides copied first); anything else
+    (non-array values, renamed keys, spec checks switched on) goes to ``base.read_obs``.
+    """
+    from torchrl.data import tensor_specs
+
+    specs = {k: base.observation_spec[k] for k in base.observation_spec.keys()}
+    plan = {k: (s.dtype, tuple(s.shape)) for k, s in specs.items() if hasattr(s, "dtype")}
+    if getattr(tensor_specs, "_CHECK_SPEC_ENCODE", False) or len(plan) != len(specs):
+        return base.read_obs
+
+    def read(obs):
+        if not isinstance(obs, dict) or obs.keys() != plan.keys():
+            return base.read_obs(obs)
+        out = {}
+        for k, (dtype, shape) in plan.items():
+            v = obs[k]
+            if not isinstance(v, np.ndarray) or not all(st > 0 for st in v.strides):
+                out[k] = specs[k].encode(v, ignore_device=True)
+                continue
+            v = torch.as_tensor(v, dtype=dtype)
+            out[k] = v if tuple(v.shape) == shape else v.reshape(shape)
+        return out
+
+    return read
+
+
+class _TanhNormalSampler:
+    """``TanhNormal(loc, scale, **kwargs).rsample_and_log_prob()``, op for op, without building
+    the distribution (its ``__init__`` and ``SafeTanh``'s autograd ``Function`` are most of a
+    step's policy time).
+
+    The same ops on the same values in the same order: ``Normal.rsample`` (``loc + eps *
+    scale`` with ``eps = empty(shape).normal_()``), ``SafeTanhTransform`` (``tanh`` clamped at
+    ``1 - resolution``) and the optional affine map to ``[low, high]``, ``Normal.log_prob``
+    summed over the event dim, minus the summed ``log_abs_det_jacobian`` terms. Built only for
+    the forms it mirrors (:meth:`build` returns None for others), and
+    :class:`LeanCollector` checks it against the distribution before it uses it.
+    """
+
+    def __init__(self, affine: tuple[torch.Tensor, torch.Tensor] | None, lim: float):
+        self.affine, self.lim = affine, lim
+
+    @classmethod
+    def build(cls, dist_cls, kwargs: dict) -> _TanhNormalSampler | None:
+        from torchrl.modules.distributions import TanhNormal
+        from torchrl.modules.distributions.continuous import (
+            SafeTanhTransform,
+            _PatchedAffineTransform,
+            _PatchedComposeTransform,
+        )
+
+        if dist_cls is not TanhNormal or set(kwargs) - {"low", "high", "tanh_loc", "upscale"}:
+            return None
+        if kwargs.get("tanh_loc", False):
+            return None
+        probe = TanhNormal(torch.zeros(1), torch.ones(1), **kwargs)
+        t = probe._t
+        if type(t) is SafeTanhTransform and t._cache_size == 0:
+            affine = None
+        elif (
+            type(t) is _PatchedComposeTransform
+            and len(t.parts) == 2
+            and type(t.parts[0]) is SafeTanhTransform
+            and type(t.parts[1]) is _PatchedAffineTransform
+            and all(p._cache_size == 0 for p in t.parts)
+            and isinstance(t.parts[1].loc, torch.Tensor)
+            and isinstance(t.parts[1].scale, torch.Tensor)
+            and t.parts[1].event_dim == 0
+        ):
+            affine = (t.parts[1].loc, t.parts[1].scale)
+        else:
+            return None
+        return cls(affine, 1.0 - torch.finfo(torch.float32).resolution)
+
+    def __call__(self, loc: torch.Tensor, scale: torch.Tensor):
+        import torch.nn.functional as F
+
+        if loc.dtype != torch.float32 or loc.ndim < 1 or loc.shape != scale.shape:
+            raise _NotMirrored
+        eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+        pre = loc + eps * scale
+        y = pre.tanh().clamp(-self.lim, self.lim)
+        ldj = 2.0 * (math.log(2.0) - pre - F.softplus(-2.0 * pre))
+        if self.affine is not None:
+            a_loc, a_scale = self.affine
+            y = a_loc + a_scale * y
+            ldj = ldj + torch.abs(a_scale).log().expand(pre.shape)
+        var = scale**2
+        base = -((pre - loc) ** 2) / (2 * var) - scale.log() - math.log(math.sqrt(2 * math.pi))
+        return y, base.sum(-1) - ldj.sum(-1)
+
+
+class _NotMirrored(Exception):
+    """An input the sampler does not mirror (the distribution is used instead)."""
 
 
 def make_lean_collector(
