@@ -5,7 +5,9 @@ and PPO settings (n_steps 2048, minibatch 1024, 10 epochs, lr 1e-4, [64, 64] tan
 run one after the other in this process. Three loops:
 
 - ``ours``: ``train_ppo`` with an ``EncoderTransform`` on the env (the latent mean is
-  computed once per env step by TorchRL and stored in the batch);
+  computed once per env step and stored in the batch), collected by its default collector
+  (``trl_staterep.rl.lean.LeanCollector``: TorchRL's ``Collector``'s batches bit for bit);
+- ``ours-torchrl``: the same with ``collector="torchrl"`` (TorchRL's ``Collector``);
 - ``sb3-policy``: SB3 PPO with the frozen encoder as its features extractor (the issue's
   reference setup): the encoder re-runs on every minibatch of every epoch;
 - ``sb3-env``: SB3 PPO with the encoder in a gymnasium observation wrapper (write-up 001's
@@ -208,7 +210,8 @@ def frozen_encoder(seed: int = 0, size: int = IMAGE) -> nn.Module:
     return enc.eval().requires_grad_(False)
 
 
-def run_ours(env: str, frames: int, args, num_envs: int) -> float:
+def run_ours(env: str, frames: int, args, num_envs: int, collector: str | None = None) -> float:
+    """Frames/s of ``train_ppo`` (``collector``: ``PPOConfig.collector``, None: its default)."""
     from trl_staterep.rl.loop import train_ppo
     from trl_staterep.rl.models import make_ppo_models
 
@@ -224,8 +227,15 @@ def run_ours(env: str, frames: int, args, num_envs: int) -> float:
         "seed": 0,
         "success_threshold": None,
     }
+    if collector is not None:
+        cfg["collector"] = collector
     t0 = time.perf_counter()
-    train_ppo(env_fn, models.actor, models.critic, cfg, progress=False)
+    res = train_ppo(env_fn, models.actor, models.critic, cfg, progress=False)
+    print(f"  (train_ppo collected with: {res.collector})", file=sys.stderr, flush=True)
+    if collector is not None and not res.collector.startswith(collector):
+        raise RuntimeError(
+            f"bench_ppo_sb3: asked for collector {collector!r}, ran {res.collector!r}"
+        )
     return frames / (time.perf_counter() - t0)
 
 
@@ -371,8 +381,10 @@ def main() -> None:
         "--loops",
         nargs="+",
         default=["ours", "sb3-policy", "sb3-env"],
-        choices=["ours", "ours-base", "sb3-policy", "sb3-env"],
-        help="loops to run each round (ours-base needs --baseline-tree)",
+        choices=["ours", "ours-torchrl", "ours-base", "sb3-policy", "sb3-env"],
+        help="loops to run each round (ours: train_ppo's default collector, the lean one; "
+        "ours-torchrl: train_ppo with collector=torchrl, TorchRL's Collector; ours-base needs "
+        "--baseline-tree)",
     )
     parser.add_argument(
         "--baseline-tree",
@@ -395,6 +407,7 @@ def main() -> None:
                     if args.baseline_tree
                     else (lambda e=env, f=frames, k=n: run_ours(e, f, args, k))
                 ),
+                "ours-torchrl": lambda e=env, f=frames, k=n: run_ours(e, f, args, k, "torchrl"),
                 "ours-base": lambda e=env, f=frames, k=n: run_ours_in(
                     args.baseline_tree, e, f, args, k
                 ),
@@ -413,7 +426,8 @@ def main() -> None:
             for name, values in runs.items():
                 row[name] = max(values)
                 row[f"{name}_all"] = values
-            for ref in [r for r in ("ours-base", "sb3-policy", "sb3-env") if r in runs]:
+            refs = ("ours-torchrl", "ours-base", "sb3-policy", "sb3-env")
+            for ref in [r for r in refs if r in runs]:
                 name = ref.replace("-", "_")
                 row[f"ratio_vs_{name}"] = row["ours"] / row[ref]
                 # Per-round ratios pair loops that ran minutes apart under the same load.
@@ -423,7 +437,7 @@ def main() -> None:
             summary = ", ".join(
                 f"ours/{ref} {row[f'ratio_vs_{ref}']:.2f}x best-of, "
                 f"{row[f'ratio_vs_{ref}_median_round']:.2f}x median round"
-                for ref in ("ours_base", "sb3_policy", "sb3_env")
+                for ref in ("ours_torchrl", "ours_base", "sb3_policy", "sb3_env")
                 if f"ratio_vs_{ref}" in row
             )
             print(f"{tag:14s} {summary}", flush=True)
