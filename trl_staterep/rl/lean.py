@@ -350,53 +350,42 @@ class LeanCollector:
         from tensordict.nn import InteractionType, set_interaction_type
 
         batch, steps = self.batch_size, self.steps
-        nb = len(batch)
-        lead = (slice(None),) if batch else ()
         base, gym_env = self.base, self.base._env
-        read_obs = _obs_reader(base)
+        read_obs, read_action = _obs_reader(base), _action_reader(base)
+        read_reward, read_done = _reward_reader(base, self._reward_shape), _done_reader(base)
+        as_done = _done_converter(self._done_shape, batched=bool(batch))
         policy = self._policy_step()
         encoders = [
             (t, list(zip(t.in_keys, t.out_keys, strict=True)), t.keep_input) for t in self._encoders
         ]
         carrier0 = carrier = self._carrier
         keys = list(carrier)
-        nxt: dict[str, torch.Tensor] = {}
-        pol: dict[str, torch.Tensor] = {}
-        resets: list[tuple[int, dict[str, torch.Tensor], torch.Tensor]] = []
-        traj0 = self._traj_ids
-        done_shape, reward_shape = self._done_shape, self._reward_shape
-        no_trunc = torch.zeros(done_shape, dtype=torch.bool)
-
-        def store(buf: dict, key: str, t: int, value: torch.Tensor) -> None:
-            out = buf.get(key)
-            if out is None:
-                out = buf[key] = torch.empty((*batch, steps, *value.shape[nb:]), dtype=value.dtype)
-            out[(*lead, t)] = value
-
+        param_keys = self._param_keys
+        out_keys = [*param_keys, self._action_key, self._log_prob_key]
+        # Every step's values, stacked once at the end (each one a tensor of its own: the
+        # env's arrays are copied when read, the reset works on copies).
+        nxt: dict[str, list] = {k: [] for k in ("reward", *keys)}
+        pol: dict[str, list] = {k: [] for k in out_keys}
+        root_at: dict[int, dict[str, torch.Tensor]] = {0: carrier0}
+        traj = [self._traj_ids] * steps
+        no_trunc = torch.zeros(self._done_shape, dtype=torch.bool)
         with set_interaction_type(InteractionType.RANDOM):
             for t in range(steps):
                 # --- policy
                 params, action, log_prob = policy(carrier)
-                for k, v in zip(self._param_keys, params, strict=True):
-                    store(pol, k, t, v)
-                store(pol, self._action_key, t, action)
-                store(pol, self._log_prob_key, t, log_prob)
+                for k, v in zip(out_keys, (*params, action, log_prob), strict=True):
+                    pol[k].append(v)
                 # --- env step: GymLikeEnv._step without its tensordict
                 obs, reward, terminated, truncated, done, _ = base._output_transform(
-                    gym_env.step(base.read_action(action))
+                    gym_env.step(read_action(action))
                 )
-                terminated, truncated, done, _ = base.read_done(
-                    terminated=terminated, truncated=truncated, done=done
-                )
-                reward = base.read_reward(reward).view(reward_shape)
+                terminated, truncated, done = read_done(terminated, truncated, done)
                 new = read_obs(obs)
                 if terminated is None:
                     terminated = done
-                new["done"] = _as_done(done, done_shape)
-                new["terminated"] = _as_done(terminated, done_shape)
-                new["truncated"] = (
-                    no_trunc if truncated is None else _as_done(truncated, done_shape)
-                )
+                new["done"] = as_done(done)
+                new["terminated"] = as_done(terminated)
+                new["truncated"] = no_trunc if truncated is None else as_done(truncated)
                 for tr, pairs, keep in encoders:
                     for ik, ok in pairs:
                         new[ok] = tr.encode(new[ik], ik)
@@ -405,11 +394,12 @@ class LeanCollector:
                         for ik, _ in pairs:
                             if ik not in outs:
                                 del new[ik]
+                reward = read_reward(reward)
                 new["episode_reward"] = carrier["episode_reward"] + reward
                 new["step_count"] = carrier["step_count"] + 1
-                store(nxt, "reward", t, reward)
+                nxt["reward"].append(reward)
                 for k in keys:
-                    store(nxt, k, t, new[k])
+                    nxt[k].append(new[k])
                 # --- the next carrier: this step's "next", reset where an episode ended
                 carrier = {k: new[k] for k in keys}
                 ended = np.asarray(done) | np.asarray(terminated)
@@ -421,37 +411,104 @@ class LeanCollector:
                     ids = self._traj_ids.clone()
                     ids[mask] = self._new_traj_ids(int(mask.sum()))
                     self._traj_ids = ids
-                    resets.append((t, carrier, ids))
+                    traj[t + 1 :] = [ids] * (steps - t - 1)
+                    root_at[t + 1] = carrier
         self._carrier = carrier
         # The root entries of step t are the carrier: step t-1's "next", or the reset's values
-        # after an episode ended there; trajectory ids change at those resets only.
-        root = {}
+        # after an episode ended there.
+        dim = len(batch)
+        nested: dict[str, Any] = {}
         for k in keys:
-            r = root[k] = torch.empty_like(nxt[k])
-            r[(*lead, 0)] = carrier0[k]
-            if steps > 1:
-                r[(*lead, slice(1, None))] = nxt[k][(*lead, slice(None, -1))]
-        traj = torch.empty((*batch, steps), dtype=torch.int64)
-        traj[(*lead, slice(0, None))] = traj0.unsqueeze(-1) if batch else traj0
-        for t, reset_carrier, ids in resets:
-            if t + 1 < steps:
-                for k in keys:
-                    root[k][(*lead, t + 1)] = reset_carrier[k]
-                traj[(*lead, slice(t + 1, None))] = ids.unsqueeze(-1) if batch else ids
-        nested = {"next": nxt, **root, **pol, "collector": {"traj_ids": traj}}
+            values = [carrier0[k], *nxt[k][:-1]]
+            for t, at in root_at.items():
+                if t < steps:
+                    values[t] = at[k]
+            nested[k] = torch.stack(values, dim)
+        nested["next"] = {k: torch.stack(v, dim) for k, v in nxt.items()}
+        nested.update({k: torch.stack(v, dim) for k, v in pol.items()})
+        nested["collector"] = {"traj_ids": torch.stack(traj, dim)}
         data = TensorDict(nested, batch_size=(*batch, steps))
         data.refine_names(..., "time")
         return data
 
     def _reset_ended(self, carrier: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """TorchRL's ``maybe_reset`` of the ended copies (transforms included)."""
-        td = TensorDict(dict(carrier), batch_size=self.batch_size)
+        # A copy: TorchRL's reset may write into the tensors it gets, and these are stored.
+        td = TensorDict({k: v.clone() for k, v in carrier.items()}, batch_size=self.batch_size)
         out = self.env.maybe_reset(td)
         return {k: out.get(k) for k in carrier}
 
 
-def _as_done(value: Any, shape: tuple[int, ...]) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(value, dtype=bool)).reshape(shape)
+def _done_converter(shape: tuple[int, ...], batched: bool) -> Callable[[Any], torch.Tensor]:
+    """A done flag (bool or numpy bool array) as a bool tensor of ``shape``; with one env, one
+    of two constant tensors (only ever read: stacked into the batch, cloned for resets)."""
+    if not batched:
+        flags = {
+            False: torch.zeros(shape, dtype=torch.bool),
+            True: torch.ones(shape, dtype=torch.bool),
+        }
+
+        def one(value):
+            flag = flags.get(value) if isinstance(value, (bool, np.bool_)) else None
+            if flag is None:
+                return torch.tensor(np.asarray(value, dtype=bool)).reshape(shape)
+            return flag
+
+        return one
+    return lambda value: torch.tensor(np.asarray(value, dtype=bool)).reshape(shape)
+
+
+def _done_reader(base) -> Callable[[Any, Any, Any], tuple[Any, Any, Any]]:
+    """``base.read_done`` without its frame-skip flag (inlined for ``GymLikeEnv``'s own)."""
+    from torchrl.envs.gym_like import GymLikeEnv
+
+    if type(base).read_done is not GymLikeEnv.read_done:
+        return lambda te, tr, d: base.read_done(terminated=te, truncated=tr, done=d)[:3]
+
+    def read(terminated, truncated, done):
+        if truncated is not None and done is None:
+            done = truncated | terminated
+        elif truncated is None and done is None:
+            done = terminated
+        return terminated, truncated, done
+
+    return read
+
+
+def _action_reader(base) -> Callable[[torch.Tensor], Any]:
+    """``base.read_action``: the action spec's ``to_numpy(action, safe=False)``, which for a
+    plain spec is ``action.detach().cpu().numpy()`` (looked up once, not per step)."""
+    from torchrl.data import TensorSpec
+    from torchrl.data.tensor_specs import Bounded, Unbounded
+    from torchrl.envs.gym_like import GymLikeEnv
+    from torchrl.envs.libs.gym import GymWrapper
+
+    spec = base.full_action_spec[base.action_key]
+    if (
+        type(base).read_action is not GymWrapper.read_action
+        or GymLikeEnv.read_action.__qualname__ != "GymLikeEnv.read_action"
+        or not isinstance(spec, (Bounded, Unbounded))
+        or type(spec).to_numpy is not TensorSpec.to_numpy
+    ):
+        return base.read_action
+    return lambda action: action.detach().cpu().numpy()
+
+
+def _reward_reader(base, shape: tuple[int, ...]) -> Callable[[Any], torch.Tensor]:
+    """``base.read_reward`` (``reward_spec.encode``) viewed to the reward's ``shape``: a float or
+    float array as ``torch.tensor(value, dtype=spec.dtype)``; anything else goes to
+    ``read_reward``."""
+    spec = base.reward_spec
+    dtype = spec.dtype
+
+    def read(reward):
+        if isinstance(reward, (float, np.floating)) or (
+            isinstance(reward, np.ndarray) and reward.dtype.kind == "f"
+        ):
+            return torch.tensor(reward, dtype=dtype).reshape(shape)
+        return base.read_reward(reward).reshape(shape).clone()
+
+    return read
 
 
 def _no_global_hooks() -> bool:
@@ -476,12 +533,17 @@ def _flat_forward(module: torch.nn.Module) -> Callable[[Any], Any]:
     previous output); it skips ``nn.Module.__call__``, so it is used only when no module of
     the tree (and no global hook) hooks the calls. Otherwise ``module`` itself is returned.
     """
+    from torchrl.modules import MLP
+
     leaves: list[torch.nn.Module] = []
 
     def walk(m: torch.nn.Module) -> bool:
         if m._forward_hooks or m._forward_pre_hooks or m._backward_hooks:
             return False
-        if type(m) is torch.nn.Sequential:
+        if type(m) is torch.nn.Sequential or (
+            type(m) is MLP and type(m).forward is MLP.forward and not m._reshape_out
+        ):
+            # MLP: nn.Sequential's forward on its one input (several are concatenated first)
             return all(walk(c) for c in m)
         if type(m).__call__ is not torch.nn.Module.__call__:
             return False
@@ -512,18 +574,18 @@ def _obs_reader(base) -> Callable[[Any], dict[str, torch.Tensor]]:
     specs = {k: base.observation_spec[k] for k in base.observation_spec.keys()}
     plan = {k: (s.dtype, tuple(s.shape)) for k, s in specs.items() if hasattr(s, "dtype")}
     if getattr(tensor_specs, "_CHECK_SPEC_ENCODE", False) or len(plan) != len(specs):
-        return base.read_obs
+        return lambda obs: {k: v.clone() for k, v in base.read_obs(obs).items()}
 
     def read(obs):
         if not isinstance(obs, dict) or obs.keys() != plan.keys():
-            return base.read_obs(obs)
+            return {k: v.clone() for k, v in base.read_obs(obs).items()}
         out = {}
         for k, (dtype, shape) in plan.items():
             v = obs[k]
             if not isinstance(v, np.ndarray) or not all(st > 0 for st in v.strides):
-                out[k] = specs[k].encode(v, ignore_device=True)
+                out[k] = specs[k].encode(v, ignore_device=True).clone()
                 continue
-            v = torch.as_tensor(v, dtype=dtype)
+            v = torch.tensor(v, dtype=dtype)  # a copy (as_tensor would share the env's array)
             out[k] = v if tuple(v.shape) == shape else v.reshape(shape)
         return out
 
