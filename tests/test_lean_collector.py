@@ -195,3 +195,22 @@ def test_tanh_normal_sampler_is_the_distribution_op_for_op(low, high, shape):
     assert torch.equal(want[0], got[0]) and torch.equal(want[1], got[1])
     assert _TanhNormalSampler.build(TanhNormal, {**kwargs, "tanh_loc": True}) is None
     assert _TanhNormalSampler.build(torch.distributions.Normal, {}) is None
+
+
+@pytest.mark.slow
+def test_lean_path_is_bit_identical_on_kuka_grasp(tmp_path):
+    """KukaGrasp's image observation (not a dict) through the lean path."""
+    env_fn = PPOEnvFactory(
+        "KukaGrasp", image_size=32, encoder=_conv_encoder(32), env_kwargs={"max_steps": 8}
+    )
+    ref, ref_models, ref_batches, ref_log = _train(
+        env_fn, "latent", "torchrl", tmp_path, total_frames=32, frames_per_batch=16
+    )
+    got, models, batches, log = _train(
+        env_fn, "latent", "lean", tmp_path, total_frames=32, frames_per_batch=16
+    )
+    assert got.collector == "lean"
+    _assert_same_batches(ref_batches, batches)
+    assert ref_log == log
+    for p_ref, p in zip(ref_models.actor.parameters(), models.actor.parameters(), strict=True):
+        assert torch.equal(p_ref, p)
