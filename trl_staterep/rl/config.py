@@ -64,8 +64,9 @@ class PPOConfig:
             ``"ray"`` (TorchRL's ``RayCollector``; needs ``ray``).
         sync: with several collectors, wait for all of them each batch.
         collector: ``"lean"`` (default: :class:`~trl_staterep.rl.lean.LeanCollector`, the
-            same batches as TorchRL's ``Collector`` bit for bit, stepping raw tensors, 1.5-2x
-            faster to collect; where a stack is not supported, e.g. a shared-trunk policy or
+            same batches as TorchRL's ``Collector`` bit for bit, stepping raw tensors; the whole
+            PPO loop 2.3-2.9x faster on PointMassPush state, ``results/ppo_sb3_benchmark.md``
+            session 11); where a stack is not supported, e.g. a shared-trunk policy or
             ``backend="process"``, the ``Collector`` runs and the reason is logged) or
             ``"torchrl"`` (always TorchRL's ``Collector``).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (a GPU when present).

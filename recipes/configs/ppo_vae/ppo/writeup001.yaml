@@ -4,3 +4,6 @@
 # critic detach, collector, device, seed and success threshold come from encoder.critic_detach,
 # collector.*, device, seed and env.success_threshold. Only this recipe's choices are here.
 checkpoint_every: 5          # batches between PPO checkpoints
+# collector: lean (PPOConfig's default): trl_staterep.rl.lean.LeanCollector, TorchRL's
+# Collector's batches bit for bit, faster; stacks it does not mirror (cnn / finetune policies,
+# collector.backend=process|ray) fall back to the Collector. ppo.collector=torchrl forces it.
