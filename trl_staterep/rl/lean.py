@@ -676,6 +676,11 @@ def make_lean_collector(
     env = env_fn()
     reason = _env_support(env, cfg)
     if reason is not None:
-        env.close()
+        # A batched env that never started (SerialEnv, ParallelEnv) is already closed.
+        if not getattr(env, "is_closed", False):
+            threads = torch.get_num_threads()
+            env.close()
+            if torch.get_num_threads() != threads:  # TorchRL's batched envs raise it on close
+                torch.set_num_threads(threads)
         return None, reason
     return LeanCollector(env, actor, cfg.frames_per_batch, frames), None
