@@ -44,6 +44,7 @@ from trl_staterep.modules import (
 from trl_staterep.modules.checkpoint import remove_orphaned_tmp, rng_state, set_rng_state
 from trl_staterep.objectives import estimate_margin
 from trl_staterep.objectives.registry import LossRequest, loss_family
+from trl_staterep.training.flat import FlatOptimizer
 from trl_staterep.validation import check_finite
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "find_checkpoints",
     "make_loss",
     "make_optimizer",
+    "optimizer_name",
     "train_encoder",
     "train_step",
 ]
@@ -78,6 +80,11 @@ def make_optimizer(
 ) -> torch.optim.Optimizer:
     """An optimiser from ``{"name": "adam" | "adamw" | "sgd" | "rmsprop", "lr": ..., **kwargs}``.
 
+    Adam and AdamW on CPU run flat (:class:`~trl_staterep.training.flat.FlatOptimizer`: one
+    concatenated copy of the parameters, the same numbers bit for bit in fewer kernel
+    launches) unless the mapping says ``flat: false``, or asks for ``fused``, ``capturable``
+    or ``differentiable``; their multi-tensor kernels (``foreach``) are on unless asked off.
+
     Args:
         spec: a mapping as above (``None``: Adam, lr 1e-3, write-up 001's setting), or an
             optimiser, returned as it is.
@@ -85,8 +92,10 @@ def make_optimizer(
 
     Example:
         >>> opt = make_optimizer({"name": "adam", "lr": 3e-4}, nn.Linear(2, 2).parameters())
-        >>> type(opt).__name__, opt.param_groups[0]["lr"]
-        ('Adam', 0.0003)
+        >>> type(opt).__name__, opt.optimizer_class.__name__, opt.param_groups[0]["lr"]
+        ('FlatOptimizer', 'Adam', 0.0003)
+        >>> type(make_optimizer({"name": "adam", "flat": False}, nn.Linear(2, 2).parameters())).__name__
+        'Adam'
     """
     if isinstance(spec, torch.optim.Optimizer):
         return spec
@@ -97,6 +106,9 @@ def make_optimizer(
     lr = kwargs.pop("lr", 1e-3)
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
         raise ValueError(f"optimizer lr must be a number > 0, got {lr!r}.")
+    flat = kwargs.pop("flat", True)
+    if not isinstance(flat, bool):
+        raise ValueError(f"optimizer flat must be true or false, got {flat!r}.")
     if "betas" in kwargs:
         kwargs["betas"] = tuple(kwargs["betas"])
     params = [p for p in params if p.requires_grad]
@@ -105,9 +117,28 @@ def make_optimizer(
     if name in ("adam", "adamw"):
         # torch runs Adam's per-tensor loop on CPU unless asked; the multi-tensor kernels give
         # the same values bit for bit (benchmarks/bit_identity.py), in fewer Python-level ops
-        # (1.1x a whole step of the 8-D MLP VAE, benchmarks/bench_train_step.py).
-        kwargs.setdefault("foreach", True)
+        # (1.1x a whole step of the 8-D MLP VAE, benchmarks/bench_train_step.py). ``fused``
+        # excludes them (and gives other last bits: it is an explicit choice).
+        if not kwargs.get("fused"):
+            kwargs.setdefault("foreach", True)
+        if (
+            flat
+            and not any(kwargs.get(k) for k in ("fused", "capturable", "differentiable"))
+            and all(p.device.type == "cpu" and not p.is_sparse for p in params)
+            and len({p.dtype for p in params}) == 1
+        ):
+            return FlatOptimizer(params, _OPTIMIZERS[name], lr=float(lr), **kwargs)
     return _OPTIMIZERS[name](params, lr=float(lr), **kwargs)
+
+
+def optimizer_name(optimizer: torch.optim.Optimizer) -> str:
+    """The optimiser's class name as checkpoints record it (a flat one's wrapped class).
+
+    Example:
+        >>> optimizer_name(make_optimizer({"name": "adamw"}, nn.Linear(2, 2).parameters()))
+        'AdamW'
+    """
+    return getattr(optimizer, "optimizer_class", type(optimizer)).__name__
 
 
 def encoder_config(spec: Mapping[str, Any], input_fields: Mapping[str, int]) -> EncoderConfig:
@@ -298,19 +329,20 @@ class TrainResult:
 class _Meter:
     """Cumulative sums of the loss outputs (finite values only), read between marks.
 
-    A step only appends its (detached) vector of values; they are folded into the running
-    sums when a mean is read, so there is no device sync and almost no work per step.
-    Interval and epoch means are differences between the sums and a mark taken when the
-    interval or epoch began.
+    A step only appends its values (a vector, or a tuple of 0-d tensors of one dtype); they
+    are folded into the running sums when a mean is read, so there is no device sync and
+    almost no work per step: the tuples of all steps since the last fold are stacked in one
+    kernel then, not one per step. Interval and epoch means are differences between the sums
+    and a mark taken when the interval or epoch began.
     """
 
     def __init__(self) -> None:
         self.keys: list[str] | None = None
         self.sum: torch.Tensor | None = None
         self.count: torch.Tensor | None = None
-        self._pending: list[torch.Tensor] = []
+        self._pending: list[torch.Tensor | tuple[torch.Tensor, ...]] = []
 
-    def add(self, values: torch.Tensor, keys: list[str]) -> None:
+    def add(self, values: torch.Tensor | tuple[torch.Tensor, ...], keys: list[str]) -> None:
         if self.keys is None:
             self.keys = keys
         self._pending.append(values)
@@ -318,9 +350,14 @@ class _Meter:
     def _fold(self) -> None:
         if not self._pending:
             return
+        rows, self._pending = self._pending, []
+        with torch.no_grad():  # the values as they are; no graph for the meter's copy
+            if all(isinstance(r, tuple) for r in rows):
+                flat = torch.stack([t for r in rows for t in r]).view(len(rows), -1)
+            else:
+                flat = torch.stack([torch.stack(r) if isinstance(r, tuple) else r for r in rows])
         # float64 sums: float32 running sums drop small terms once the sum is large.
-        v = torch.stack(self._pending).double()
-        self._pending = []
+        v = flat.double()
         finite = torch.isfinite(v)
         s, c = v.masked_fill(~finite, 0.0).sum(0), finite.sum(0).to(v.dtype)
         if self.sum is None:
@@ -488,10 +525,10 @@ def _restore(
         problems.append(
             f"loss: checkpoint {extra.get('loss_class')!r}, requested {type(loss_module).__name__!r}"
         )
-    if extra.get("optimizer_class") != type(optimizer).__name__:
+    if extra.get("optimizer_class") != optimizer_name(optimizer):
         problems.append(
             f"optimizer: checkpoint {extra.get('optimizer_class')!r}, "
-            f"requested {type(optimizer).__name__!r}"
+            f"requested {optimizer_name(optimizer)!r}"
         )
     if extra.get("schedule_unit", schedule_unit) != schedule_unit:
         problems.append(
@@ -745,15 +782,15 @@ def train_encoder(
                     stack_outputs = all(
                         out.get(k).ndim == 0 and out.get(k).dtype == total.dtype for k in keys[1:]
                     )
-                # No autograd node for the meter's copy (the values are the same detached).
-                with torch.no_grad():
-                    if stack_outputs:
-                        values = torch.stack([total, *(out.get(k) for k in keys[1:])])
-                    else:
+                if stack_outputs:  # stacked with the other steps' when a mean is read
+                    meter.add((total, *(out.get(k) for k in keys[1:])), keys)
+                else:
+                    # No autograd node for the meter's copy (the values are the same detached).
+                    with torch.no_grad():
                         values = torch.stack(
                             [total.float()] + [out.get(k).float().mean() for k in keys[1:]]
                         )
-                meter.add(values, keys)
+                    meter.add(values, keys)
                 if first_loss is None:
                     first_loss = float(total.detach())
                 if step % log_every == 0:
@@ -870,7 +907,7 @@ def _save_checkpoint(
         "schedule_unit": schedule_unit,
         "loss_class": type(loss_module).__name__,
         "loss_state": _loss_state(loss_module),
-        "optimizer_class": type(opt).__name__,
+        "optimizer_class": optimizer_name(opt),
         "optimizer": opt.state_dict(),
         "rng": rng_state(),
         "history": history,
