@@ -127,14 +127,18 @@ class _VAEBase(RepresentationLoss):
         return terms
 
     def _vae_output(self, terms: dict[str, torch.Tensor], beta: float) -> dict[str, Any]:
+        kl = self._reduce(terms["kl"])
         out: dict[str, Any] = {
             "loss_reconstruction": self._reduce(terms["nll"]),
-            "loss_kl": _weighted(beta, self._reduce(terms["kl"])),
+            "loss_kl": _weighted(beta, kl),
         }
         if self._modules["recon"].content_weight > 0:
             out["loss_content"] = self._reduce(terms["content"])
-        out["kl"] = terms["kl"].detach().mean()
-        out["beta"] = torch.tensor(beta, device=terms["kl"].device)
+        # The diagnostic is the batch mean: with reduction "mean" that is the loss's own
+        # reduction (the same kernel on the same values), so no second mean is run.
+        out["kl"] = kl.detach() if self.reduction == "mean" else terms["kl"].detach().mean()
+        # scalar_tensor: the value and dtype of torch.tensor(beta), in half the time.
+        out["beta"] = torch.scalar_tensor(beta, device=terms["kl"].device)
         out["mse"] = terms["mse"].mean()
         if "ssim" in terms:
             out["ssim"] = terms["ssim"].mean()
