@@ -10,11 +10,12 @@ optimiser settings, run one after the other in one process, interleaved ``--repe
   ``zero_grad`` / ``backward`` / ``Adam.step`` with ``torch.optim.Adam(params, lr)`` as it
   comes (on CPU: torch's per-tensor loop);
 - ``bare_foreach``: the same with ``Adam(..., foreach=True)`` (the multi-tensor kernels: the
-  same numbers, what the framework's ``make_optimizer`` builds);
+  same numbers, what the framework's ``make_optimizer`` built before session 11);
 - ``train_step``: :func:`trl_staterep.training.train_step` on ``VAELoss`` (the loss's input
   checks, the NaN check, summing the ``loss_*`` terms), with the optimiser ``train_encoder``
-  builds by default (:func:`~trl_staterep.training.make_optimizer`, Adam; ``--bare-optimizer``:
-  the bare loop's ``torch.optim.Adam`` instead);
+  builds by default (:func:`~trl_staterep.training.make_optimizer`: Adam run flat by
+  :class:`~trl_staterep.training.flat.FlatOptimizer`, the same numbers again;
+  ``--bare-optimizer``: the bare loop's ``torch.optim.Adam`` instead);
 - ``train_encoder``: the whole loop of :func:`trl_staterep.training.train_encoder` (also the
   loss schedule step, running means of every term, csv logging every ``--log-every`` steps),
   timed from its first batch to its last, so the end-of-run checkpoint is not counted.
