@@ -1,10 +1,11 @@
 """An element-wise optimiser run on one flat copy of all parameters (fewer, larger kernels).
 
 On CPU, torch's multi-tensor ("foreach") Adam still runs each of its ~8 element-wise ops
-once per parameter tensor: a small model with 14 tensors pays ~110 kernel launches a step
-(about 0.3 ms of the 8-D MLP VAE's 1.6 ms step, ``benchmarks/bench_train_step.py``). Adam and
-AdamW update every element from that element's own gradient and state and the step's
-scalars alone, so running them on one concatenated vector gives the same numbers, bit for
+once per parameter tensor: the 8-D MLP VAE's 14 tensors cost ~110 kernel launches a step,
+and its update takes about 0.42 ms flat against 0.57 ms foreach and 0.66 ms per-tensor (CPU
+time, one thread, load 5; ``results/ppo_speed_session11_micro.md``). Adam and AdamW update
+every element from that element's own gradient and state and the step's scalars alone, so
+running them on one concatenated vector gives the same numbers, bit for
 bit (``tests/test_flat_optimizer.py``; ``benchmarks/bit_identity.py``), in ~8 launches.
 
 :class:`FlatOptimizer` keeps the model as it is: the parameters keep their own storage. Per
@@ -98,9 +99,12 @@ class FlatOptimizer(torch.optim.Optimizer):
             n = p.numel()
             self._views.append(self._master.detach()[offset : offset + n].view_as(p))
             offset += n
-        self._inner = optimizer_class([self._master], **kwargs)
+        # One tensor: torch's single-tensor path, with less Python around the same kernels
+        # than the multi-tensor one (the two give the same numbers, tests/test_foreach_adam.py).
+        # ``foreach`` stays in the groups as asked: the state_dict and a plain take-over use it.
+        self._inner = optimizer_class([self._master], **{**kwargs, "foreach": False})
         self._initialised = False
-        super().__init__(params, self._inner.defaults)
+        super().__init__(params, {**self._inner.defaults, "foreach": kwargs.get("foreach")})
         self._initialised = True
         self._stamp = self._stamps()
 
@@ -217,7 +221,7 @@ class FlatOptimizer(torch.optim.Optimizer):
                 else:
                     flat_state[0][k] = s0
         self._inner.load_state_dict(
-            {"state": flat_state, "param_groups": [{**hyper, "params": [0]}]}
+            {"state": flat_state, "param_groups": [{**hyper, "foreach": False, "params": [0]}]}
         )
         self.param_groups[0].update(hyper)
 
@@ -253,7 +257,7 @@ class FlatOptimizer(torch.optim.Optimizer):
             self._sync_master()
         inner_group = self._inner.param_groups[0]
         for k, v in self.param_groups[0].items():  # an lr scheduler edits these
-            if k != "params":
+            if k != "params" and k != "foreach":
                 inner_group[k] = v
         master = self._master
         master.grad = torch.cat([g.reshape(-1) for g in grads])
