@@ -12,7 +12,11 @@ encoder (``build_encoder(family="conv")``). Four numbers per env count:
   by seconds per frame of batched encoding (1.0 = encoding in the loop is as cheap as in
   one batch);
 - ``bare b=N``: frames/s of a bare ``encoder(x)`` call at batch N = the env count (what
-  encoding one batched step costs at the least, outside any pipeline).
+  encoding one batched step costs at the least, outside any pipeline);
+- ``cold b=N``: the same with 16 MB of other memory written between the calls, as a
+  collector's work between two steps does: the encoder's weights (3.8 MB for the 64 px conv
+  encoder) come back from memory at every call. The floor of encoding inside a loop that
+  does anything else between its steps.
 
 Several envs form ``--batched``: ``vector`` (default, what ``make_env`` builds:
 ``trl_staterep.envs.batched.SyncVectorGymEnv``), ``serial`` (``KeepThreadsSerialEnv``,
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import time
 
 import gymnasium as gym
@@ -123,6 +128,24 @@ def bare_encode(encoder: torch.nn.Module, pixels: torch.Tensor, batch: int) -> f
     return 200 * batch / elapsed
 
 
+def cold_encode(encoder: torch.nn.Module, pixels: torch.Tensor, batch: int) -> float:
+    """:func:`bare_encode` with 16 MB written between calls (untimed): caches start cold."""
+    x = pixels[:batch]
+    junk = torch.empty(4_000_000)
+    spent = 0.0
+    with torch.no_grad():
+        for _ in range(5):
+            encoder(to_float_chw(x))
+        start = time.perf_counter()
+        for i in range(200):
+            t = time.perf_counter()
+            junk.fill_(float(i))
+            spent += time.perf_counter() - t
+            encoder(to_float_chw(x))
+        elapsed = time.perf_counter() - start - spent
+    return 200 * batch / elapsed
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=2000)
@@ -164,6 +187,7 @@ def main() -> None:
             rnd = {"collect_fps": fps, "collect_encode_fps": run_collector(env, frames, fpb)[0]}
             rnd["batch_encode_fps"] = batch_encode(frozen, pixels, args.batch_size)
             rnd["bare_encode_fps"] = bare_encode(frozen, pixels, num_envs)
+            rnd["cold_encode_fps"] = cold_encode(frozen, pixels, num_envs)
             rnd["torch_threads_after"] = torch.get_num_threads()
             rounds.append(rnd)
             print(num_envs, {k: round(v, 1) for k, v in rnd.items()}, flush=True)
@@ -171,6 +195,12 @@ def main() -> None:
         enc_fps = max(r["collect_encode_fps"] for r in rounds)
         batch_fps = max(r["batch_encode_fps"] for r in rounds)
         bare_fps = max(r["bare_encode_fps"] for r in rounds)
+        cold_fps = max(r["cold_encode_fps"] for r in rounds)
+        for r in rounds:  # per round: the runs of a round are seconds apart, under one load
+            r["overhead_ratio"] = (1 / r["collect_encode_fps"] - 1 / r["collect_fps"]) * r[
+                "batch_encode_fps"
+            ]
+            r["cold_ratio"] = r["batch_encode_fps"] / r["cold_encode_fps"]
         extra = 1.0 / enc_fps - 1.0 / base_fps
         results.append(
             {
@@ -185,6 +215,11 @@ def main() -> None:
                 "throughput_ratio": enc_fps / base_fps,
                 "bare_encode_fps": bare_fps,
                 "bare_encode_ms_per_frame": 1e3 / bare_fps,
+                "cold_encode_ms_per_frame": 1e3 / cold_fps,
+                "overhead_ratio_median_round": statistics.median(
+                    r["overhead_ratio"] for r in rounds
+                ),
+                "cold_ratio_median_round": statistics.median(r["cold_ratio"] for r in rounds),
                 "torch_threads_after": torch.get_num_threads(),
                 "rounds": rounds,
             }
@@ -196,7 +231,8 @@ def main() -> None:
     header = (
         f"{'envs':>4} {'frames':>6} {'collect':>9} {'coll+enc':>9} {'batch enc':>10} "
         f"{'enc ms/f in':>11} {'enc ms/f batch':>14} {'overhead':>9} {'coll+enc/coll':>13} "
-        f"{'bare ms/f b=envs':>16} {'threads after':>13}"
+        f"{'bare ms/f b=envs':>16} {'cold ms/f':>9} {'median round':>12} {'cold/batch':>10} "
+        f"{'threads after':>13}"
     )
     print(header)
     for r in results:
@@ -205,7 +241,9 @@ def main() -> None:
             f"{r['collect_encode_fps']:>9.0f} {r['batch_encode_fps']:>10.0f} "
             f"{r['transform_ms_per_frame']:>11.3f} {r['batch_encode_ms_per_frame']:>14.3f} "
             f"{r['overhead_ratio']:>8.2f}x {r['throughput_ratio']:>13.2f} "
-            f"{r['bare_encode_ms_per_frame']:>16.3f} {r['torch_threads_after']:>13}"
+            f"{r['bare_encode_ms_per_frame']:>16.3f} {r['cold_encode_ms_per_frame']:>9.3f} "
+            f"{r['overhead_ratio_median_round']:>11.2f}x {r['cold_ratio_median_round']:>9.2f}x "
+            f"{r['torch_threads_after']:>13}"
         )
     if args.json:
         with open(args.json, "w") as f:
