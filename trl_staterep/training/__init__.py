@@ -5,7 +5,8 @@
 - :func:`make_training_data` - builds (by :mod:`trl_staterep.data`'s collectors) or opens a
   dataset and serves loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`);
   :class:`MixedData` serves several of them in each batch (multi-task training).
-- :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules.
+- :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules
+  (Adam/AdamW on CPU run flat: :class:`~trl_staterep.training.flat.FlatOptimizer`).
 - :mod:`trl_staterep.training.visuals` - reconstruction, interpolation and latent PNGs.
 """
 
@@ -28,11 +29,13 @@ from trl_staterep.training.encoder import (
     train_encoder,
     train_step,
 )
+from trl_staterep.training.flat import FlatOptimizer
 from trl_staterep.training.mixed import MixedData
 
 __all__ = [
     "DATASETS",
     "EncoderData",
+    "FlatOptimizer",
     "FrameData",
     "MixedData",
     "PairData",
