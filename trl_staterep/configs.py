@@ -579,7 +579,10 @@ class TrainConfig:
         epochs: passes over the data.
         steps: stop at this many optimiser steps instead (or as well).
         batch_size: samples per step.
-        optimizer: ``name`` and the optimiser's arguments (``lr``...).
+        optimizer: ``name`` and the optimiser's arguments (``lr``...); Adam and AdamW on
+            CPU also take ``flat`` (default true: one flat update for all parameters,
+            :class:`~trl_staterep.training.flat.FlatOptimizer`, the same numbers, faster;
+            false: torch's own optimiser over the parameter list).
         grad_clip: gradient-norm clip (``None``: none).
         schedule_unit: beta/gamma schedules advance per ``step`` or ``epoch`` (the model's).
         log_every: steps between scalar logs (interval means).
