@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from trl_staterep.training.encoder import make_optimizer, optimizer_name
+from trl_staterep.training.encoder import FLAT_MAX_NUMEL, make_optimizer, optimizer_name
 from trl_staterep.training.flat import FlatOptimizer
 
 
@@ -125,7 +125,11 @@ def test_make_optimizer_flat_by_default_with_clear_options():
     fused = make_optimizer({"name": "adam", "fused": True}, params)  # not with foreach
     assert type(fused) is torch.optim.Adam and fused.defaults["fused"] is True
     assert type(make_optimizer({"name": "sgd", "lr": 0.1}, params)) is torch.optim.SGD
-    with pytest.raises(ValueError, match="optimizer flat must be true or false"):
+    # by size: a large model keeps torch's own optimiser (flat temporaries cost more there)
+    big = [nn.Parameter(torch.zeros(FLAT_MAX_NUMEL + 1))]
+    assert type(make_optimizer({"name": "adam"}, big)) is torch.optim.Adam
+    assert isinstance(make_optimizer({"name": "adam", "flat": True}, big), FlatOptimizer)
+    with pytest.raises(ValueError, match="optimizer flat must be true, false or null"):
         make_optimizer({"name": "adam", "flat": "yes"}, params)
     with pytest.raises(ValueError, match="Adam or torch.optim.AdamW"):
         FlatOptimizer(params, torch.optim.SGD, lr=0.1)

@@ -580,9 +580,9 @@ class TrainConfig:
         steps: stop at this many optimiser steps instead (or as well).
         batch_size: samples per step.
         optimizer: ``name`` and the optimiser's arguments (``lr``...); Adam and AdamW on
-            CPU also take ``flat`` (default true: one flat update for all parameters,
-            :class:`~trl_staterep.training.flat.FlatOptimizer`, the same numbers, faster;
-            false: torch's own optimiser over the parameter list).
+            CPU also take ``flat`` (unset: by size, a flat update for all parameters,
+            :class:`~trl_staterep.training.flat.FlatOptimizer`, up to 262,144 values, where
+            it is faster with the same numbers; true: always; false: never).
         grad_clip: gradient-norm clip (``None``: none).
         schedule_unit: beta/gamma schedules advance per ``step`` or ``epoch`` (the model's).
         log_every: steps between scalar logs (interval means).

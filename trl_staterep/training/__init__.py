@@ -6,7 +6,7 @@
   dataset and serves loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`);
   :class:`MixedData` serves several of them in each batch (multi-task training).
 - :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules
-  (Adam/AdamW on CPU run flat: :class:`~trl_staterep.training.flat.FlatOptimizer`).
+  (Adam/AdamW of small models on CPU run flat: :class:`~trl_staterep.training.flat.FlatOptimizer`).
 - :mod:`trl_staterep.training.visuals` - reconstruction, interpolation and latent PNGs.
 """
 

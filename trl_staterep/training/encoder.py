@@ -49,6 +49,7 @@ from trl_staterep.validation import check_finite
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "FLAT_MAX_NUMEL",
     "TrainResult",
     "encoder_config",
     "find_checkpoints",
@@ -68,6 +69,12 @@ _OPTIMIZERS = {
     "rmsprop": torch.optim.RMSprop,
 }
 SCHEDULE_UNITS = ("step", "epoch")
+#: ``flat`` unset: Adam/AdamW run flat only up to this many parameter values (1 MB of float32).
+#: Measured on one CPU thread at load 5 (``results/ppo_speed_session11_micro.md``): the flat
+#: update is faster at 47,688 values (160 against 293 us), 160,840 (420 / 574) and 241,992
+#: (462 / 526), and 3.5x slower at 583,752 (4.2 / 1.2 ms) and for the 64 px conv VAE's
+#: 1,777,411 (10.5 / 3.5 ms): large flat temporaries cost more than the launches they save.
+FLAT_MAX_NUMEL = 262_144
 # Keys of a model config that describe the run, not the loss's keyword arguments.
 _NOT_LOSS_OPTIONS = ("loss", "name", "encoder", "margin_reference", "schedule_unit")
 
@@ -82,8 +89,10 @@ def make_optimizer(
 
     Adam and AdamW on CPU run flat (:class:`~trl_staterep.training.flat.FlatOptimizer`: one
     concatenated copy of the parameters, the same numbers bit for bit in fewer kernel
-    launches) unless the mapping says ``flat: false``, or asks for ``fused``, ``capturable``
-    or ``differentiable``; their multi-tensor kernels (``foreach``) are on unless asked off.
+    launches) when the model has at most :data:`FLAT_MAX_NUMEL` parameter values (small
+    models, where the launches are the cost), or always with ``flat: true``; never with
+    ``flat: false`` or ``fused``, ``capturable``, ``differentiable``. Their multi-tensor
+    kernels (``foreach``) are on unless asked off.
 
     Args:
         spec: a mapping as above (``None``: Adam, lr 1e-3, write-up 001's setting), or an
@@ -106,9 +115,9 @@ def make_optimizer(
     lr = kwargs.pop("lr", 1e-3)
     if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
         raise ValueError(f"optimizer lr must be a number > 0, got {lr!r}.")
-    flat = kwargs.pop("flat", True)
-    if not isinstance(flat, bool):
-        raise ValueError(f"optimizer flat must be true or false, got {flat!r}.")
+    flat = kwargs.pop("flat", None)
+    if flat is not None and not isinstance(flat, bool):
+        raise ValueError(f"optimizer flat must be true, false or null (by size), got {flat!r}.")
     if "betas" in kwargs:
         kwargs["betas"] = tuple(kwargs["betas"])
     params = [p for p in params if p.requires_grad]
@@ -121,6 +130,8 @@ def make_optimizer(
         # excludes them (and gives other last bits: it is an explicit choice).
         if not kwargs.get("fused"):
             kwargs.setdefault("foreach", True)
+        if flat is None:
+            flat = sum(p.numel() for p in params) <= FLAT_MAX_NUMEL
         if (
             flat
             and not any(kwargs.get(k) for k in ("fused", "capturable", "differentiable"))

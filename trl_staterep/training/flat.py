@@ -7,6 +7,9 @@ time, one thread, load 5; ``results/ppo_speed_session11_micro.md``). Adam and Ad
 every element from that element's own gradient and state and the step's scalars alone, so
 running them on one concatenated vector gives the same numbers, bit for
 bit (``tests/test_flat_optimizer.py``; ``benchmarks/bit_identity.py``), in ~8 launches.
+On a large model the flat temporaries cost more than the launches save (the 64 px conv VAE:
+10.5 against 3.5 ms), so ``make_optimizer`` uses it only up to
+:data:`~trl_staterep.training.encoder.FLAT_MAX_NUMEL` values unless asked.
 
 :class:`FlatOptimizer` keeps the model as it is: the parameters keep their own storage. Per
 step it concatenates the gradients into the flat master's gradient, runs the wrapped torch

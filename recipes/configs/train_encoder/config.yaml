@@ -15,7 +15,8 @@ defaults:
 # Every key's type and default is a dataclass in trl_staterep/configs.py (TrainEncoderConfig:
 # seed, run_name = ${model.name}-${data.name}-seed${seed}, resume, device = cpu, num_threads;
 # train = TrainConfig: epochs 20, steps, batch_size 64, optimizer {name: adam, lr: 1e-3}
-# (adam/adamw also take flat: true (default, one flat update, same numbers) or false),
+# (adam/adamw also take flat: unset = one flat update, same numbers, for models of at most
+# 262,144 values; true = always; false = never),
 # grad_clip, schedule_unit (the model's, else step), log_every 10, checkpoint_every 1,
 # keep_checkpoints 2, progress; eval.samples 512). Override any of them, e.g. train.epochs=5.
 
