@@ -100,13 +100,21 @@ from trl_staterep.transforms.image import to_float_chw
 
 STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "kuka",
           "multitask", "report")
-REWARDS = ("latent_potential", "latent_distance", "sparse", "dense")
+# Rewards of the RL stage (parse_reward): an env reward alone, the latent term alone (it
+# replaces the env reward), or "<env reward>+<latent form>" (the term added to it).
+BASE_REWARDS = ("sparse", "dense", "push")
+LATENT_REWARDS = ("latent_potential", "latent_distance")
+REWARDS = ("latent_potential", "latent_distance", "sparse", "dense",
+           "sparse+latent_potential", "sparse+latent_distance", "push")
 REWARD_LABELS = {
     "latent_potential": "latent, potential-based",
     "latent_distance": "latent, -distance",
     "sparse": "sparse",
     "dense": "true dense distance",
+    "push": "push shaping (ours)",
 }
+POLICY_INPUTS = ("state_goal", "relative")
+PUSH_TARGETS = ("block", "behind")
 # Write-up 000's reconstruction loss through the interpolation by latent size (read off its
 # figure, ../shared/reference/results.md); its units are not stated.
 WRITEUP_SWEEP = {2: 0.066, 4: 0.040, 5: 0.033, 6: 0.033, 8: 0.033, 12: 0.0285, 16: 0.0285}
@@ -146,9 +154,20 @@ def check_config(cfg: DictConfig) -> None:
     unknown = [s for s in cfg.stages if s not in STAGES]
     if unknown:
         raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")
-    bad = [r for r in cfg.rl.rewards if r not in REWARDS]
-    if bad:
-        raise ValueError(f"rl.rewards: unknown {bad}; choose from {list(REWARDS)}")
+    for r in cfg.rl.rewards:
+        try:
+            parse_reward(r)
+        except ValueError as err:
+            raise ValueError(f"rl.rewards: {err}") from None
+    if cfg.rl.get("policy_input", "state_goal") not in POLICY_INPUTS:
+        raise ValueError(f"rl.policy_input must be one of {list(POLICY_INPUTS)}, got "
+                         f"{cfg.rl.policy_input!r}")
+    if cfg.rl.get("push_target", "block") not in PUSH_TARGETS:
+        raise ValueError(f"rl.push_target must be one of {list(PUSH_TARGETS)}, got "
+                         f"{cfg.rl.push_target!r}")
+    n = cfg.rl.get("num_envs", 1)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"rl.num_envs must be an int >= 1, got {n!r}")
     for key in ("progress_eval.trajectories", "plans.trajectories"):
         n = OmegaConf.select(cfg, key)
         if not isinstance(n, int) or n < 1:
@@ -764,11 +783,49 @@ def plan_strip_figure(index: int, pixels: torch.Tensor, decoded: dict, frames: i
 
 
 # ============================================================================ 7. RL
-def goal_state_wrapper(env):
-    """A gymnasium wrapper adding ``goal_state`` (8-D): the state the goal image shows.
+def parse_reward(name: str) -> tuple[str | None, str | None]:
+    """``(env reward or None, latent form or None)`` of a reward name (:data:`REWARDS` forms).
 
-    Mass at the env's ``goal_mass_position`` (behind the goal, where ``goal_pixels`` draws
-    it), block on the goal, both at rest: the goal of a state encoder's latent reward.
+    ``"sparse"``, ``"dense"``, ``"push"``: an env reward alone; ``"latent_potential"``,
+    ``"latent_distance"``: the latent term alone (it replaces the env reward);
+    ``"<env reward>+<latent form>"``: the latent term added to the env reward.
+
+    Example:
+        >>> parse_reward("sparse+latent_potential")
+        ('sparse', 'latent_potential')
+        >>> parse_reward("latent_distance")
+        (None, 'latent_distance')
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"reward must be a string, got {name!r}")
+    parts = name.split("+")
+    base = parts[0] if parts[0] in BASE_REWARDS else None
+    latent = parts[-1] if parts[-1] in LATENT_REWARDS else None
+    ok = (len(parts) == 1 and (base or latent)) or (len(parts) == 2 and base and latent)
+    if not ok:
+        raise ValueError(
+            f"reward {name!r}: expected one of {list(BASE_REWARDS)} (env reward), "
+            f"{list(LATENT_REWARDS)} (latent term alone) or '<env reward>+<latent form>' "
+            f"(e.g. 'sparse+latent_potential')"
+        )
+    return base, latent
+
+
+def reward_label(name: str) -> str:
+    """Human-readable name of a reward for tables and figures."""
+    base, latent = parse_reward(name)
+    if base and latent:
+        return f"{REWARD_LABELS[base]} + {REWARD_LABELS[latent]}"
+    return REWARD_LABELS[name]
+
+
+def goal_state_wrapper(env):
+    """A gymnasium wrapper adding ``goal_state`` (8-D) and ``relative`` (4-D) observations.
+
+    ``goal_state``: the state the goal image shows -- mass at the env's
+    ``goal_mass_position`` (behind the goal, where ``goal_pixels`` draws it), block on the
+    goal, both at rest: the goal of a state encoder's latent reward. ``relative``: block
+    minus mass and goal minus block (xy each), for ``rl.policy_input=relative``.
     """
     import gymnasium as gym
 
@@ -776,68 +833,185 @@ def goal_state_wrapper(env):
         def __init__(self, env):
             super().__init__(env)
             space = env.observation_space["observation"]
+            rel = gym.spaces.Box(-np.inf, np.inf, (4,), np.float32)
             self.observation_space = gym.spaces.Dict(
-                {**env.observation_space.spaces, "goal_state": space}
+                {**env.observation_space.spaces, "goal_state": space, "relative": rel}
             )
 
         def observation(self, obs):
             gm = self.env.unwrapped.goal_mass_position
             g = obs["desired_goal"]
+            s = obs["observation"]
             goal = np.array([gm[0], gm[1], 0.0, 0.0, g[0], g[1], 0.0, 0.0], dtype=np.float32)
-            return {**obs, "goal_state": goal}
+            rel = np.array([s[4] - s[0], s[5] - s[1], g[0] - s[4], g[1] - s[5]], dtype=np.float32)
+            return {**obs, "goal_state": goal, "relative": rel}
 
     return GoalState(env)
 
 
-class RewardEnvFactory:
-    """PointMassPush for PPO under one of :data:`REWARDS`, with the state + goal as ``policy_obs``.
+def push_shaping_wrapper(env, approach_weight: float = 1.0, success_bonus: float = 1.0,
+                         target: str = "block"):
+    """Our pushing shaping (not write-up 000's): a known-solvable reference reward.
 
-    The env always renders ``pixels`` and ``goal_pixels`` and carries ``goal_state`` (the
-    evaluation measures latent progress and draws strips for every reward); the latent
-    rewards replace the env's (sparse) reward by
-    :class:`~trl_staterep.transforms.LatentDistanceReward`'s term, computed by ``encoder``
-    on ``pixels`` against ``goal_pixels`` (``reward_input="pixels"``) or on the 8-D
-    ``observation`` against ``goal_state`` (``reward_input="state"``).
+    Wraps an env built with ``reward_type="dense"`` (reward ``d_t - d_{t+1}``, the change of
+    the block-goal L1 distance) and adds ``approach_weight * (g_t - g_{t+1})``, the change of
+    a mass-to-target gap, plus ``success_bonus`` on the step that reaches the goal. Both
+    shaping terms are potential-based. ``target="block"``: the gap between the mass and the
+    block (centre distance minus the mass radius and the block half-extent, floored at 0),
+    the standard pushing shaping that rewards finding the block, which the env's dense
+    reward does not (it is 0 until the block moves). ``target="behind"``: the distance of the
+    mass to the push point behind the block on the goal-block line (touching the block on
+    the side away from the goal), the pose the scripted expert pushes from.
+    """
+    import gymnasium as gym
+
+    from trl_staterep.envs.point_mass import BLOCK_HALF_EXTENT, MASS_RADIUS
+
+    if target not in PUSH_TARGETS:
+        raise ValueError(f"rl.push_target must be one of {list(PUSH_TARGETS)}, got {target!r}")
+    contact = MASS_RADIUS + BLOCK_HALF_EXTENT
+
+    def gap(obs) -> float:
+        s, g = obs["observation"], obs["desired_goal"]
+        if target == "block":
+            return max(float(np.hypot(s[4] - s[0], s[5] - s[1])) - contact, 0.0)
+        u = np.array([g[0] - s[4], g[1] - s[5]], dtype=np.float64)
+        u /= max(float(np.linalg.norm(u)), 1e-6)
+        px, py = s[4] - contact * u[0], s[5] - contact * u[1]
+        return float(np.hypot(px - s[0], py - s[1]))
+
+    class PushShaping(gym.Wrapper):
+        def reset(self, **kwargs):
+            obs, info = self.env.reset(**kwargs)
+            self._gap = gap(obs)
+            return obs, info
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            g = gap(obs)
+            reward = float(reward) + approach_weight * (self._gap - g)
+            if info.get("is_success"):
+                reward += success_bonus
+            self._gap = g
+            return obs, reward, terminated, truncated, info
+
+    return PushShaping(env)
+
+
+class RewardEnvFactory:
+    """PointMassPush for PPO under one reward (:func:`parse_reward`), the state + goal as ``policy_obs``.
+
+    The env carries ``goal_state`` and ``relative`` (:func:`goal_state_wrapper`) and, with
+    ``pixels=True``, renders ``pixels`` and ``goal_pixels`` (the evaluation measures latent
+    progress and draws strips for every reward; the training env of a state-model reward
+    needs no frames). A latent form alone replaces the env's (sparse) reward by
+    :class:`~trl_staterep.transforms.LatentDistanceReward`'s term; ``"<env>+<latent>"``
+    adds it, times ``added_scale``, to the env reward (``replace_reward=False``). The latent
+    term is computed by ``encoder`` on ``pixels`` against ``goal_pixels``
+    (``reward_input="pixels"``) or on the 8-D ``observation`` against ``goal_state``
+    (``reward_input="state"``). ``num_envs > 1`` steps that many copies in one
+    :class:`~trl_staterep.envs.batched.SyncVectorGymEnv` (faster collection).
+
+    Args:
+        reward: a reward name (:func:`parse_reward`).
+        encoder: the reward model (used by the latent forms).
+        image_size: frame size.
+        max_steps: episode length (the episode also ends at success).
+        scale: factor on the latent term when it replaces the env reward.
+        reward_input: ``"pixels"`` or ``"state"``.
+        added_scale: factor on the latent term when it is added to an env reward.
+        policy_input: ``"state_goal"`` (10-D: state, goal) or ``"relative"`` (14-D: also
+            block - mass and goal - block).
+        push_approach: ``approach_weight`` of the ``push`` reward.
+        push_bonus: ``success_bonus`` of the ``push`` reward.
+        push_target: ``target`` of the ``push`` reward (:func:`push_shaping_wrapper`).
+        pixels: render ``pixels`` and ``goal_pixels``; needed by ``reward_input="pixels"``.
+        num_envs: env copies stepped together.
     """
 
     def __init__(self, reward: str, encoder: torch.nn.Module, image_size: int, max_steps: int,
-                 scale: float = 1.0, reward_input: str = "pixels") -> None:
-        if reward not in REWARDS:
-            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
+                 scale: float = 1.0, reward_input: str = "pixels", *, added_scale: float = 1.0,
+                 policy_input: str = "state_goal", push_approach: float = 1.0,
+                 push_bonus: float = 1.0, push_target: str = "block", pixels: bool = True,
+                 num_envs: int = 1) -> None:
+        self.base, self.latent = parse_reward(reward)
         if reward_input not in ("pixels", "state"):
             raise ValueError(f"reward_input must be 'pixels' or 'state', got {reward_input!r}")
+        if policy_input not in POLICY_INPUTS:
+            raise ValueError(
+                f"rl.policy_input must be one of {list(POLICY_INPUTS)}, got {policy_input!r}"
+            )
+        if reward_input == "pixels" and self.latent and not pixels:
+            raise ValueError("RewardEnvFactory: reward_input='pixels' needs pixels=True")
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"rl.num_envs must be an int >= 1, got {num_envs!r}")
+        if push_target not in PUSH_TARGETS:
+            raise ValueError(
+                f"rl.push_target must be one of {list(PUSH_TARGETS)}, got {push_target!r}"
+            )
+        self.push_target = push_target
         self.reward, self.encoder, self.reward_input = reward, encoder, reward_input
         self.image_size, self.max_steps, self.scale = int(image_size), int(max_steps), float(scale)
+        self.added_scale, self.policy_input = float(added_scale), policy_input
+        self.push_approach, self.push_bonus = float(push_approach), float(push_bonus)
+        self.pixels, self.num_envs = bool(pixels), int(num_envs)
 
-    def __call__(self):
+    def with_pixels(self, pixels: bool = True, num_envs: int = 1) -> RewardEnvFactory:
+        """The same env with or without frames (the evaluation env: one copy, frames)."""
+        import copy
+
+        other = copy.copy(self)
+        other.pixels, other.num_envs = bool(pixels), int(num_envs)
+        if self.reward_input == "pixels" and self.latent:
+            other.pixels = True
+        return other
+
+    def gym_env(self):
+        """One gymnasium copy (with ``goal_state``/``relative``, frames when ``pixels``)."""
         import gymnasium as gym
-        from torchrl.envs import CatTensors, Compose, GymWrapper, TransformedEnv
 
         from trl_staterep.envs import ENV_IDS
-        from trl_staterep.transforms import LatentDistanceReward
 
-        base = gym.make(
+        kwargs = dict(render_mode="rgb_array", image_size=self.image_size, goal_pixels=True)
+        env = gym.make(
             ENV_IDS["PointMassPush"],
-            render_mode="rgb_array",
-            image_size=self.image_size,
-            goal_pixels=True,
-            reward_type="dense" if self.reward == "dense" else "sparse",
+            **(kwargs if self.pixels else {}),
+            reward_type="sparse" if self.base in (None, "sparse") else "dense",
             terminate_on_success=True,
             max_episode_steps=self.max_steps,
         )
-        env = GymWrapper(goal_state_wrapper(base), from_pixels=True, pixels_only=False)
-        ts = [CatTensors(in_keys=["observation", "desired_goal"], out_key=POLICY_KEY,
-                         del_keys=False, sort=False)]
-        if self.reward.startswith("latent"):
+        if self.base == "push":
+            env = push_shaping_wrapper(env, self.push_approach, self.push_bonus, self.push_target)
+        env = goal_state_wrapper(env)
+        if self.pixels:
+            env = gym.wrappers.AddRenderObservation(env, render_only=False)
+        return env
+
+    def __call__(self):
+        from torchrl.envs import CatTensors, Compose, GymWrapper, TransformedEnv
+
+        import trl_staterep  # noqa: F401  (registers the gymnasium ids)
+        from trl_staterep.envs.batched import SyncVectorGymEnv
+        from trl_staterep.transforms import LatentDistanceReward
+
+        if self.num_envs > 1:
+            env = SyncVectorGymEnv([self.gym_env] * self.num_envs)
+        else:
+            env = GymWrapper(self.gym_env())
+        keys = ["observation", "desired_goal"]
+        if self.policy_input == "relative":
+            keys.append("relative")
+        ts = [CatTensors(in_keys=keys, out_key=POLICY_KEY, del_keys=False, sort=False)]
+        if self.latent:
             state = self.reward_input == "state"
             ts.append(
                 LatentDistanceReward(
                     self.encoder,
                     in_key="observation" if state else "pixels",
                     goal_key="goal_state" if state else "goal_pixels",
-                    mode="potential" if self.reward == "latent_potential" else "distance",
-                    scale=self.scale,
-                    replace_reward=True,
+                    mode="potential" if self.latent == "latent_potential" else "distance",
+                    scale=self.added_scale if self.base else self.scale,
+                    replace_reward=self.base is None,
                     input_kind="vector" if state else None,
                 )
             )
@@ -900,6 +1074,23 @@ def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int
     return {"summary": summary, "episodes": out, "frames": frames}
 
 
+def reward_env_factory(cfg: DictConfig, reward: str, encoder) -> RewardEnvFactory:
+    """The training env factory of one reward under the ``rl`` config."""
+    rc = cfg.rl
+    reward_input = str(rc.reward_model)
+    return RewardEnvFactory(
+        reward, encoder, int(cfg.data.image_size), int(rc.max_episode_steps),
+        float(rc.latent_scale), reward_input,
+        added_scale=float(rc.get("added_latent_scale", 1.0)),
+        policy_input=str(rc.get("policy_input", "state_goal")),
+        push_approach=float(rc.get("push_approach_weight", 1.0)),
+        push_bonus=float(rc.get("push_success_bonus", 1.0)),
+        push_target=str(rc.get("push_target", "block")),
+        pixels=reward_input == "pixels",
+        num_envs=int(rc.get("num_envs", 1)),
+    )
+
+
 def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> dict:
     """One PPO run (resumable); its result JSON makes it skippable."""
     from trl_staterep.rl.models import make_ppo_models
@@ -912,10 +1103,9 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     if done is not None:
         return done
     t0 = time.perf_counter()
-    factory = RewardEnvFactory(reward, encoder, int(cfg.data.image_size), int(rc.max_episode_steps),
-                               float(rc.latent_scale), reward_input)
+    factory = reward_env_factory(cfg, reward, encoder)
     torch.manual_seed(seed)
-    models = make_ppo_models(factory(), "frozen", latent_key=POLICY_KEY,
+    models = make_ppo_models(factory.with_pixels(False)(), "frozen", latent_key=POLICY_KEY,
                              hidden_sizes=list(rc.hidden_sizes))
     ppo = {**OmegaConf.to_container(rc.ppo, resolve=True), "seed": int(seed),
            "success_threshold": None, "device": str(cfg.device)}
@@ -926,7 +1116,8 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
             if line.strip():
                 p = json.loads(line)
                 curve[p["frames"]] = p
-    eval_env = factory()
+    # The curves' evaluation env needs no frames (a state reward model); the final one draws strips.
+    eval_env = factory.with_pixels(reward_input == "pixels")()
 
     def evaluate(frames: int) -> dict:
         res = run_episodes(eval_env, models.actor, encoder, int(rc.eval_episodes), 10_000 + seed,
@@ -948,6 +1139,8 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
                        eval_every=int(rc.eval_every), progress=bool(cfg.progress))
     logger.finish()
     keep = int(rc.strip_episodes) if seed == int(rc.seeds[0]) else 0
+    eval_env.close()
+    eval_env = factory.with_pixels(True)()
     final = run_episodes(eval_env, models.actor, encoder, int(rc.final_episodes), 20_000 + seed,
                          keep, reward_input)
     eval_env.close()
@@ -988,7 +1181,7 @@ def episode_strip_figure(reward, k, frames, goal, true_p, lat_p, success, n_fram
         ax.set_yticks([])
         ax.set_title("goal" if c == len(imgs) - 1 else f"t={pick[c]}", fontsize=7)
     fig.suptitle(
-        f"PPO, {REWARD_LABELS[reward]}, episode {k}: success {success}, true progress "
+        f"PPO, {reward_label(reward)}, episode {k}: success {success}, true progress "
         f"{true_p:.2f}, latent progress {lat_p:.2f}",
         fontsize=8,
     )
@@ -1045,7 +1238,7 @@ def rl_curves_figure(cells: dict, rewards: list[str]):
                  for c in rs]
             )
             m = np.nanmean(vals, 0)
-            ax.plot(frames, m, label=REWARD_LABELS[reward])
+            ax.plot(frames, m, label=reward_label(reward))
             if len(rs) > 1:
                 ax.fill_between(frames, np.nanmin(vals, 0), np.nanmax(vals, 0), alpha=0.15)
             ax.set(xlabel="env steps", title=label)
@@ -1060,13 +1253,13 @@ def rl_scatter_figure(cells: dict):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 4))
-    for reward in REWARDS:
+    for reward in dict.fromkeys(c["reward"] for c in cells.values()):
         rs = [c for c in cells.values() if c["reward"] == reward]
         if not rs:
             continue
         x = [v for c in rs for v in c["final_episodes"]["true_progress"]]
         y = [v for c in rs for v in c["final_episodes"]["latent_progress"]]
-        ax.scatter(x, y, s=10, alpha=0.6, label=REWARD_LABELS[reward])
+        ax.scatter(x, y, s=10, alpha=0.6, label=reward_label(reward))
     ax.axvline(0, color="k", lw=0.7)
     ax.axhline(0.25, color="k", lw=0.7, ls=":")
     ax.set(xlabel="true progress (block-goal distance reduction)",
@@ -1835,7 +2028,7 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
                   "episodes | own return |", "|---|---|---|---|---|---|---|"]
         for r in results["rl"]["table"]:
             lines.append(
-                f"| {REWARD_LABELS[r['reward']]} | {r['seeds']} | {_fmt(r['success_rate'], 2)} +- "
+                f"| {reward_label(r['reward'])} | {r['seeds']} | {_fmt(r['success_rate'], 2)} +- "
                 f"{_fmt(r['success_rate_sd'], 2)} | {_fmt(r['true_progress_mean'], 2)} | "
                 f"{_fmt(r['latent_progress_mean'], 2)} | {_fmt(r['exploited_fraction'], 2)} | "
                 f"{_fmt(r['return_mean'], 2)} |")

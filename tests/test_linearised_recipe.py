@@ -56,6 +56,13 @@ def test_configs_compose_and_bad_choices_are_refused():
         rec.check_config(_compose(["stages=[data,fly]"]))
     with pytest.raises(ValueError, match="rl.rewards"):
         rec.check_config(_compose(["rl.rewards=[sparse,shiny]"]))
+    for bad in ("sparse+shiny", "latent_potential+sparse", "sparse+dense"):
+        with pytest.raises(ValueError, match="rl.rewards: reward"):
+            rec.check_config(_compose([f"rl.rewards=[{bad}]"]))
+    with pytest.raises(ValueError, match="rl.policy_input"):
+        rec.check_config(_compose(["rl.policy_input=pixels"]))
+    with pytest.raises(ValueError, match="rl.num_envs"):
+        rec.check_config(_compose(["rl.num_envs=0"]))
     with pytest.raises(ValueError, match="plans.trajectories"):
         rec.check_config(_compose(["plans.trajectories=0"]))
 
@@ -74,6 +81,17 @@ class _MeanColour(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x.mean((-2, -1))
+
+
+def test_parse_reward_and_labels():
+    rec = _recipe()
+    assert rec.parse_reward("push") == ("push", None)
+    assert rec.parse_reward("sparse+latent_distance") == ("sparse", "latent_distance")
+    assert rec.reward_label("sparse+latent_potential") == "sparse + latent, potential-based"
+    for name in rec.REWARDS:
+        rec.reward_label(name)
+    with pytest.raises(ValueError, match="expected one of"):
+        rec.parse_reward("latent_potential+latent_distance")
 
 
 @pytest.mark.parametrize("reward", ["latent_potential", "latent_distance", "sparse", "dense"])
@@ -95,6 +113,38 @@ def test_reward_env_factory_rewards(reward):
         assert set(r.tolist()) <= {0.0, -1.0}
     with pytest.raises(ValueError, match="reward"):
         rec.RewardEnvFactory("shiny", _MeanColour(), 16, 6)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_added_latent_term_and_push_shaping(num_envs):
+    rec = _recipe()
+    kw = dict(image_size=16, max_steps=6, reward_input="state", pixels=False, num_envs=num_envs)
+    env = rec.RewardEnvFactory("sparse+latent_potential", nn.Identity(), added_scale=0.5,
+                               policy_input="relative", **kw)()
+    td = env.rollout(6, break_when_any_done=False)
+    assert td[rec.POLICY_KEY].shape[-1] == 14 and "pixels" not in td.keys()
+    obs, goal = td["observation"], td["desired_goal"]
+    torch.testing.assert_close(td["relative"][..., :2], obs[..., 4:6] - obs[..., :2])
+    torch.testing.assert_close(td["relative"][..., 2:], goal - obs[..., 4:6])
+    d = td["next", "latent_distance"].squeeze(-1)
+    d_prev = td["latent_distance"].squeeze(-1)
+    sparse = td["next", "reward"].squeeze(-1) - 0.5 * (d_prev - d)
+    assert set(sparse.round(decimals=4).flatten().tolist()) <= {0.0, -1.0}
+    torch.testing.assert_close(td["next", "latent_reward"].squeeze(-1), 0.5 * (d_prev - d))
+
+    push = rec.RewardEnvFactory("push", nn.Identity(), push_approach=2.0, push_bonus=0.0,
+                                **kw)()
+    td = push.rollout(6, break_when_any_done=False)
+
+    def gap(s):
+        return ((s[..., 4:6] - s[..., :2]).norm(dim=-1) - 0.55).clamp_min(0.0)
+
+    def dist(s):
+        return (s[..., 4:6] - td["desired_goal"]).abs().sum(-1)
+
+    s0, s1 = td["observation"], td["next", "observation"]
+    expect = (dist(s0) - dist(s1)) + 2.0 * (gap(s0) - gap(s1))
+    torch.testing.assert_close(td["next", "reward"].squeeze(-1), expect, atol=1e-4, rtol=0)
 
 
 def test_state_latent_reward_measures_the_distance_to_the_goal_state():

@@ -78,16 +78,32 @@ plans:
   move_tolerance: 0.02       # block displacement per step that counts as a move
   contact_margin: 0.1        # distance beyond contact still counted as contact
 
-# 5. PPO on PointMassPush under four rewards (policy input: state + goal, 10-D).
+# 5. PPO on PointMassPush under several rewards (policy input: state + goal).
 rl:
-  rewards: [latent_potential, latent_distance, sparse, dense]
+  # Reward names: an env reward alone (sparse | dense | push), the latent term alone
+  # (latent_potential | latent_distance: LatentDistanceReward replaces the env reward), or
+  # "<env reward>+<latent form>" (the latent term times added_latent_scale added to the env
+  # reward, replace_reward=False). dense: minus the change of the true block-goal L1
+  # distance (the env's; 0 until the block moves). push: OUR pushing shaping, not write-up
+  # 000's -- dense plus the change of the mass-block gap (push_approach_weight) plus
+  # push_success_bonus at success: a known-solvable reference.
+  rewards: [latent_potential, latent_distance, sparse, dense, sparse+latent_potential,
+            sparse+latent_distance, push]
   # Which linearised model computes the latent reward: `state` (the 8-D state against the goal
   # state) or `pixels` (the frame against the goal image, the write-up's setting). The image
   # models of this CPU budget do not yet draw the small mass and block (see results), so the
   # state model is the default.
   reward_model: state
   seeds: [0, 1, 2]
-  latent_scale: 1.0          # factor on the latent reward terms
+  latent_scale: 1.0          # factor on the latent term when it replaces the env reward
+  added_latent_scale: 1.0    # factor on the latent term when it is added to an env reward
+  push_approach_weight: 1.0  # push: weight of the mass-block approach term
+  push_success_bonus: 1.0    # push: reward on the step that reaches the goal
+  push_target: block         # push: approach the block (block) or the push point behind it on the goal line (behind)
+  # Policy and critic input: state_goal (10-D: state, goal) or relative (14-D: also
+  # block - mass and goal - block).
+  policy_input: state_goal
+  num_envs: 1                # env copies stepped together in training (SyncVectorGymEnv)
   max_episode_steps: 100
   eval_every: 2              # batches between evaluations (the curves)
   eval_episodes: 10
