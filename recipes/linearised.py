@@ -19,13 +19,15 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
 6. **plans** -- decoded interpolations between held-out start and goal frames beside the
    expert's frames; position error against the expert path and the share of block moves
    without contact, for state and image models and a raw state-space lerp.
-7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal as policy input
-   under four rewards: ``LatentDistanceReward`` potential-based, its negative-distance form,
-   the sparse reward and the true dense distance; success and return curves, latent against
-   true progress per episode (is the latent reward exploited?) and episode strips. The
-   latent reward comes from the linearised state model (``rl.reward_model=state``: the
-   8-D state against the goal state) or the image model (``pixels``: the frame against the
-   goal image).
+7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal (and, with
+   ``rl.policy_input=relative``, block - mass and goal - block) as policy input under the
+   rewards of ``rl.rewards``: ``LatentDistanceReward`` potential-based, its negative-distance
+   form, the sparse reward, the true dense distance, the latent term added to the sparse
+   reward (``sparse+latent_*``) and our pushing shaping (``push``, a known-solvable
+   reference); success and return curves, latent against true progress per episode (is the
+   latent reward exploited?) and episode strips. The latent reward comes from the
+   linearised state model (``rl.reward_model=state``: the 8-D state against the goal state)
+   or the image model (``pixels``: the frame against the goal image).
 8. **kuka** (Part 2, not in the default list; ``preset=kuka``) -- KukaGrasp scripted grasps
    rendered from the env's ``views`` (two fixed shoulder cameras and one on the gripper),
    a linearised VAE and a plain VAE shared by the views, and per view on held-out episodes
@@ -46,6 +48,7 @@ Examples::
     python recipes/linearised.py stages=[data,models,sweep] sweep.seeds=[0,1,2,3,4]
     python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
     python recipes/linearised.py preset=multitask   # Part 2: one model across three tasks
+    python recipes/linearised.py preset=rl          # item 5: PPO under 7 rewards, 150k frames
 
 Resume: run the same command again. Finished stages are read from ``<run>/stages/*.json``,
 finished sweep and RL cells from their own JSON, half-trained encoders continue from their

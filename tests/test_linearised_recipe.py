@@ -63,6 +63,11 @@ def test_configs_compose_and_bad_choices_are_refused():
         rec.check_config(_compose(["rl.policy_input=pixels"]))
     with pytest.raises(ValueError, match="rl.num_envs"):
         rec.check_config(_compose(["rl.num_envs=0"]))
+    with pytest.raises(ValueError, match="rl.push_target"):
+        rec.check_config(_compose(["rl.push_target=side"]))
+    rl = _compose(["preset=rl"])
+    rec.check_config(rl)
+    assert rl.rl.ppo.total_frames == 150000 and list(rl.rl.rewards) == list(rec.REWARDS)
     with pytest.raises(ValueError, match="plans.trajectories"):
         rec.check_config(_compose(["plans.trajectories=0"]))
 
@@ -132,19 +137,28 @@ def test_added_latent_term_and_push_shaping(num_envs):
     assert set(sparse.round(decimals=4).flatten().tolist()) <= {0.0, -1.0}
     torch.testing.assert_close(td["next", "latent_reward"].squeeze(-1), 0.5 * (d_prev - d))
 
-    push = rec.RewardEnvFactory("push", nn.Identity(), push_approach=2.0, push_bonus=0.0,
-                                **kw)()
-    td = push.rollout(6, break_when_any_done=False)
+    for target in ("block", "behind"):
+        push = rec.RewardEnvFactory("push", nn.Identity(), push_approach=2.0, push_bonus=0.0,
+                                    push_target=target, **kw)()
+        td = push.rollout(6, break_when_any_done=False)
+        goal = td["desired_goal"]
 
-    def gap(s):
-        return ((s[..., 4:6] - s[..., :2]).norm(dim=-1) - 0.55).clamp_min(0.0)
+        def gap(s, target=target, goal=goal):
+            block, mass = s[..., 4:6], s[..., :2]
+            if target == "block":
+                return ((block - mass).norm(dim=-1) - 0.55).clamp_min(0.0)
+            u = goal - block
+            u = u / u.norm(dim=-1, keepdim=True)
+            return (block - 0.55 * u - mass).norm(dim=-1)
 
-    def dist(s):
-        return (s[..., 4:6] - td["desired_goal"]).abs().sum(-1)
+        def dist(s, goal=goal):
+            return (s[..., 4:6] - goal).abs().sum(-1)
 
-    s0, s1 = td["observation"], td["next", "observation"]
-    expect = (dist(s0) - dist(s1)) + 2.0 * (gap(s0) - gap(s1))
-    torch.testing.assert_close(td["next", "reward"].squeeze(-1), expect, atol=1e-4, rtol=0)
+        s0, s1 = td["observation"], td["next", "observation"]
+        expect = (dist(s0) - dist(s1)) + 2.0 * (gap(s0) - gap(s1))
+        torch.testing.assert_close(td["next", "reward"].squeeze(-1), expect, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="rl.push_target"):
+        rec.RewardEnvFactory("push", nn.Identity(), 16, 6, push_target="side")
 
 
 def test_state_latent_reward_measures_the_distance_to_the_goal_state():

@@ -4,6 +4,7 @@
 #   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
 #   python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
 #   python recipes/linearised.py preset=multitask   # Part 2: one model across the three tasks
+#   python recipes/linearised.py preset=rl          # item 5 only: PPO under 7 rewards, 3 seeds, 150k frames each
 #   python recipes/linearised.py preset=pointmass64 # item 2 only: data, progress and report (64 px, 3000 image steps, the defaults)
 # A run lives in runs/linearised/<run_name>; the same command continues a killed run: finished
 # stages and cells are read back from their JSON files, encoders resume from their checkpoints.
@@ -99,19 +100,21 @@ rl:
   added_latent_scale: 1.0    # factor on the latent term when it is added to an env reward
   push_approach_weight: 1.0  # push: weight of the mass-block approach term
   push_success_bonus: 1.0    # push: reward on the step that reaches the goal
-  push_target: block         # push: approach the block (block) or the push point behind it on the goal line (behind)
-  # Policy and critic input: state_goal (10-D: state, goal) or relative (14-D: also
-  # block - mass and goal - block).
-  policy_input: state_goal
-  num_envs: 1                # env copies stepped together in training (SyncVectorGymEnv)
+  # push: approach the block (block) or the push point behind it on the goal line (behind:
+  # PPO learns to push within 150k frames with it, not with block; results/linearised.md 5)
+  push_target: behind
+  # Policy and critic input: state_goal (10-D: state, goal; sessions <= 10) or relative
+  # (14-D: also block - mass and goal - block).
+  policy_input: relative
+  num_envs: 16               # env copies stepped together in training (SyncVectorGymEnv; 8: ~2x the frames/s of 1)
   max_episode_steps: 100
-  eval_every: 2              # batches between evaluations (the curves)
+  eval_every: 5              # batches between evaluations (the curves)
   eval_episodes: 10
   final_episodes: 30
   strip_episodes: 2          # episodes per reward shown as strips (seed 0)
   strip_frames: 12
   ppo:
-    total_frames: 30000
+    total_frames: 50000      # per PPO run (7 rewards x 3 seeds: ~25 min, estimated); preset=rl: 150k, the section-5 study
     frames_per_batch: 2000
     minibatch_size: 500
     epochs: 10

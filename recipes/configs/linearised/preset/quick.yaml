@@ -32,6 +32,7 @@ plans:
   strip_frames: 6
 rl:
   seeds: [0]
+  num_envs: 2
   max_episode_steps: 20
   eval_every: 1
   eval_episodes: 2
