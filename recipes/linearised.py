@@ -2025,8 +2025,13 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
                   "share of steps where they were).", ""]
         lines += ["", "Strips: " + ", ".join(f"`{f}`" for f in results["plans"]["figures"]), ""]
     if "rl" in results:
-        lines += ["## 5. PPO under four rewards (final deterministic policy)", "",
-                  f"Latent reward model: `{results['rl']['reward_model']}`.", "",
+        rc = cfg.rl
+        lines += ["## 5. PPO under each reward (final deterministic policy)", "",
+                  f"Latent reward model: `{results['rl']['reward_model']}`. PPO: "
+                  f"{rc.ppo.total_frames} frames per run, {rc.get('num_envs', 1)} env copies, "
+                  f"policy input `{rc.get('policy_input', 'state_goal')}`, episodes of "
+                  f"{rc.max_episode_steps} steps; push target `{rc.get('push_target', 'block')}`.",
+                  "",
                   "| reward | seeds | success | true progress | latent progress | exploited "
                   "episodes | own return |", "|---|---|---|---|---|---|---|"]
         for r in results["rl"]["table"]:
