@@ -239,8 +239,8 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
     assert all(0.0 <= r["mass_found"] <= 1.0 and 0.0 <= r["block_found"] <= 1.0 for r in image_rows)
     assert plans["lerp in state space"]["without_contact_fraction"] > 0.3
     rl = {r["reward"]: r for r in res["rl"]["table"]}
-    assert set(rl) == {"latent_potential", "latent_distance", "sparse", "dense"}
-    assert rl["sparse"]["return_mean"] < 0
+    assert set(rl) == set(_recipe().REWARDS)
+    assert rl["sparse"]["return_mean"] < 0 and rl["sparse+latent_distance"]["return_mean"] < 0
     report = (run_dir / "report.md").read_text()
     assert "| mass found | block found |" in report
     for heading in ("Dimension sweep", "Progress", "lerp vs slerp", "Plan quality", "PPO"):
