@@ -2,7 +2,7 @@
 # Item 5 alone (results/linearised.md, section 5): PPO on PointMassPush under seven rewards,
 # 3 seeds, 150k frames per run, 16 env copies, the policy seeing the state, the goal and the
 # relative vectors. The latent reward model (the linearised state model of seed ${seed}) is
-# trained on first use (data stage: the expert trajectories). About 90 min on 2 busy cores.
+# trained on first use (data stage: the expert trajectories). The 21 runs: 63 min measured at load 4-6.
 run_name: rl-seed${seed}
 stages: [data, rl, report]
 rl:
