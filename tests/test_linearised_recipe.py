@@ -56,6 +56,18 @@ def test_configs_compose_and_bad_choices_are_refused():
         rec.check_config(_compose(["stages=[data,fly]"]))
     with pytest.raises(ValueError, match="rl.rewards"):
         rec.check_config(_compose(["rl.rewards=[sparse,shiny]"]))
+    for bad in ("sparse+shiny", "latent_potential+sparse", "sparse+dense"):
+        with pytest.raises(ValueError, match="rl.rewards: reward"):
+            rec.check_config(_compose([f"rl.rewards=[{bad}]"]))
+    with pytest.raises(ValueError, match="rl.policy_input"):
+        rec.check_config(_compose(["rl.policy_input=pixels"]))
+    with pytest.raises(ValueError, match="rl.num_envs"):
+        rec.check_config(_compose(["rl.num_envs=0"]))
+    with pytest.raises(ValueError, match="rl.push_target"):
+        rec.check_config(_compose(["rl.push_target=side"]))
+    rl = _compose(["preset=rl"])
+    rec.check_config(rl)
+    assert rl.rl.ppo.total_frames == 150000 and list(rl.rl.rewards) == list(rec.REWARDS)
     with pytest.raises(ValueError, match="plans.trajectories"):
         rec.check_config(_compose(["plans.trajectories=0"]))
 
@@ -74,6 +86,17 @@ class _MeanColour(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x.mean((-2, -1))
+
+
+def test_parse_reward_and_labels():
+    rec = _recipe()
+    assert rec.parse_reward("push") == ("push", None)
+    assert rec.parse_reward("sparse+latent_distance") == ("sparse", "latent_distance")
+    assert rec.reward_label("sparse+latent_potential") == "sparse + latent, potential-based"
+    for name in rec.REWARDS:
+        rec.reward_label(name)
+    with pytest.raises(ValueError, match="expected one of"):
+        rec.parse_reward("latent_potential+latent_distance")
 
 
 @pytest.mark.parametrize("reward", ["latent_potential", "latent_distance", "sparse", "dense"])
@@ -95,6 +118,47 @@ def test_reward_env_factory_rewards(reward):
         assert set(r.tolist()) <= {0.0, -1.0}
     with pytest.raises(ValueError, match="reward"):
         rec.RewardEnvFactory("shiny", _MeanColour(), 16, 6)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_added_latent_term_and_push_shaping(num_envs):
+    rec = _recipe()
+    kw = dict(image_size=16, max_steps=6, reward_input="state", pixels=False, num_envs=num_envs)
+    env = rec.RewardEnvFactory("sparse+latent_potential", nn.Identity(), added_scale=0.5,
+                               policy_input="relative", **kw)()
+    td = env.rollout(6, break_when_any_done=False)
+    assert td[rec.POLICY_KEY].shape[-1] == 14 and "pixels" not in td.keys()
+    obs, goal = td["observation"], td["desired_goal"]
+    torch.testing.assert_close(td["relative"][..., :2], obs[..., 4:6] - obs[..., :2])
+    torch.testing.assert_close(td["relative"][..., 2:], goal - obs[..., 4:6])
+    d = td["next", "latent_distance"].squeeze(-1)
+    d_prev = td["latent_distance"].squeeze(-1)
+    sparse = td["next", "reward"].squeeze(-1) - 0.5 * (d_prev - d)
+    assert set(sparse.round(decimals=4).flatten().tolist()) <= {0.0, -1.0}
+    torch.testing.assert_close(td["next", "latent_reward"].squeeze(-1), 0.5 * (d_prev - d))
+
+    for target in ("block", "behind"):
+        push = rec.RewardEnvFactory("push", nn.Identity(), push_approach=2.0, push_bonus=0.0,
+                                    push_target=target, **kw)()
+        td = push.rollout(6, break_when_any_done=False)
+        goal = td["desired_goal"]
+
+        def gap(s, target=target, goal=goal):
+            block, mass = s[..., 4:6], s[..., :2]
+            if target == "block":
+                return ((block - mass).norm(dim=-1) - 0.55).clamp_min(0.0)
+            u = goal - block
+            u = u / u.norm(dim=-1, keepdim=True)
+            return (block - 0.55 * u - mass).norm(dim=-1)
+
+        def dist(s, goal=goal):
+            return (s[..., 4:6] - goal).abs().sum(-1)
+
+        s0, s1 = td["observation"], td["next", "observation"]
+        expect = (dist(s0) - dist(s1)) + 2.0 * (gap(s0) - gap(s1))
+        torch.testing.assert_close(td["next", "reward"].squeeze(-1), expect, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="rl.push_target"):
+        rec.RewardEnvFactory("push", nn.Identity(), 16, 6, push_target="side")
 
 
 def test_state_latent_reward_measures_the_distance_to_the_goal_state():
@@ -175,8 +239,8 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
     assert all(0.0 <= r["mass_found"] <= 1.0 and 0.0 <= r["block_found"] <= 1.0 for r in image_rows)
     assert plans["lerp in state space"]["without_contact_fraction"] > 0.3
     rl = {r["reward"]: r for r in res["rl"]["table"]}
-    assert set(rl) == {"latent_potential", "latent_distance", "sparse", "dense"}
-    assert rl["sparse"]["return_mean"] < 0
+    assert set(rl) == set(_recipe().REWARDS)
+    assert rl["sparse"]["return_mean"] < 0 and rl["sparse+latent_distance"]["return_mean"] < 0
     report = (run_dir / "report.md").read_text()
     assert "| mass found | block found |" in report
     for heading in ("Dimension sweep", "Progress", "lerp vs slerp", "Plan quality", "PPO"):

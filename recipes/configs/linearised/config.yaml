@@ -4,6 +4,7 @@
 #   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
 #   python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
 #   python recipes/linearised.py preset=multitask   # Part 2: one model across the three tasks
+#   python recipes/linearised.py preset=rl          # item 5 only: PPO under 7 rewards, 3 seeds, 150k frames each
 #   python recipes/linearised.py preset=pointmass64 # item 2 only: data, progress and report (64 px, 3000 image steps, the defaults)
 # A run lives in runs/linearised/<run_name>; the same command continues a killed run: finished
 # stages and cells are read back from their JSON files, encoders resume from their checkpoints.
@@ -78,24 +79,42 @@ plans:
   move_tolerance: 0.02       # block displacement per step that counts as a move
   contact_margin: 0.1        # distance beyond contact still counted as contact
 
-# 5. PPO on PointMassPush under four rewards (policy input: state + goal, 10-D).
+# 5. PPO on PointMassPush under several rewards (policy input: state + goal).
 rl:
-  rewards: [latent_potential, latent_distance, sparse, dense]
+  # Reward names: an env reward alone (sparse | dense | push), the latent term alone
+  # (latent_potential | latent_distance: LatentDistanceReward replaces the env reward), or
+  # "<env reward>+<latent form>" (the latent term times added_latent_scale added to the env
+  # reward, replace_reward=False). dense: minus the change of the true block-goal L1
+  # distance (the env's; 0 until the block moves). push: OUR pushing shaping, not write-up
+  # 000's -- dense plus the change of the mass-block gap (push_approach_weight) plus
+  # push_success_bonus at success: a known-solvable reference.
+  rewards: [latent_potential, latent_distance, sparse, dense, sparse+latent_potential,
+            sparse+latent_distance, push]
   # Which linearised model computes the latent reward: `state` (the 8-D state against the goal
   # state) or `pixels` (the frame against the goal image, the write-up's setting). The image
   # models of this CPU budget do not yet draw the small mass and block (see results), so the
   # state model is the default.
   reward_model: state
   seeds: [0, 1, 2]
-  latent_scale: 1.0          # factor on the latent reward terms
+  latent_scale: 1.0          # factor on the latent term when it replaces the env reward
+  added_latent_scale: 1.0    # factor on the latent term when it is added to an env reward
+  push_approach_weight: 1.0  # push: weight of the mass-block approach term
+  push_success_bonus: 1.0    # push: reward on the step that reaches the goal
+  # push: approach the block (block) or the push point behind it on the goal line (behind:
+  # PPO learns to push within 150k frames with it, not with block; results/linearised.md 5)
+  push_target: behind
+  # Policy and critic input: state_goal (10-D: state, goal; sessions <= 10) or relative
+  # (14-D: also block - mass and goal - block).
+  policy_input: relative
+  num_envs: 16               # env copies stepped together in training (SyncVectorGymEnv; 8: ~2x the frames/s of 1)
   max_episode_steps: 100
-  eval_every: 2              # batches between evaluations (the curves)
+  eval_every: 5              # batches between evaluations (the curves)
   eval_episodes: 10
   final_episodes: 30
   strip_episodes: 2          # episodes per reward shown as strips (seed 0)
   strip_frames: 12
   ppo:
-    total_frames: 30000
+    total_frames: 50000      # per PPO run (7 rewards x 3 seeds: ~25 min, estimated); preset=rl: 150k, the section-5 study
     frames_per_batch: 2000
     minibatch_size: 500
     epochs: 10
