@@ -3,18 +3,102 @@
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.common import decode, encode
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
-from trl_staterep.objectives.vae import RECON_WEIGHTINGS, VAE_OPTIONS, _VAEBase
+from trl_staterep.objectives.vae import RECON_WEIGHTINGS, VAE_OPTIONS, _VAEBase, pixel_weights
 from trl_staterep.planning.interpolation import METHODS, interpolate_at
+
+
+def colour_key_weights(
+    x: torch.Tensor, colours: Sequence[Sequence[float]], tolerance: float = 100.0
+) -> torch.Tensor:
+    """A weight in [0, 1] per element of images ``x`` ``[*batch, 3, H, W]``: closeness to key colours.
+
+    ``max over colours of clip(1 - |rgb - colour| / tolerance, 0, 1)`` (RGB distance on the
+    0-255 scale), the same for the three channels of a pixel, no gradient. With an env's
+    known object colour (e.g. PointMassPush's gold ``MASS_COLOR``) it marks that object and
+    its anti-aliased rim in the *target* frames, so a loss can weight one small object
+    specifically rather than everything that moves (``pixel_weights(x, "foreground")``).
+
+    Args:
+        x: float images in [0, 1], channels third from last.
+        colours: RGB triples on the 0-255 scale (at least one).
+        tolerance: colour distance (0-255 scale) at which the weight reaches 0 (> 0).
+
+    Returns:
+        Weights of ``x``'s shape.
+
+    Example:
+        >>> x = torch.full((1, 3, 4, 4), 0.9)
+        >>> x[0, :, 1, 1] = torch.tensor([218.0, 165.0, 32.0]) / 255  # one gold pixel
+        >>> w = colour_key_weights(x, [(218, 165, 32)])
+        >>> float(w[0, 0, 1, 1]), float(w.sum() / 3)
+        (1.0, 1.0)
+    """
+    if x.ndim < 3 or x.shape[-3] != 3:
+        raise ValueError(
+            f"colour_key_weights: expected RGB images [*batch, 3, H, W], got {list(x.shape)}"
+        )
+    rgb = [tuple(float(v) for v in c) for c in colours]
+    if not rgb or any(len(c) != 3 or not all(0.0 <= v <= 255.0 for v in c) for c in rgb):
+        raise ValueError(
+            f"colour_key_weights: colours must be a non-empty list of RGB triples in [0, 255], "
+            f"got {colours!r}"
+        )
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"colour_key_weights: tolerance must be a number > 0, got {tolerance!r}")
+    x = x.detach() * 255.0
+    w = torch.zeros_like(x[..., :1, :, :])
+    for c in rgb:
+        ref = torch.tensor(c, dtype=x.dtype, device=x.device).view(3, 1, 1)
+        d = (x - ref).norm(dim=-3, keepdim=True)
+        w = torch.maximum(w, (1.0 - d / float(tolerance)).clamp_min(0.0))
+    return w.expand_as(x)
+
+
+def _elementwise_nll(output: torch.Tensor, x: torch.Tensor, likelihood: str, variance: float):
+    if likelihood == "bernoulli":
+        return F.binary_cross_entropy_with_logits(output, x, reduction="none")
+    return 0.5 * (x - output) ** 2 / variance
+
+
+def _check_key_options(owner: str, key_colours, key_tolerance, key_weight) -> tuple:
+    for name, value in (("key_weight", key_weight), ("key_tolerance", key_tolerance)):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value < 0
+            or (name == "key_tolerance" and value == 0)
+        ):
+            raise ValueError(
+                f"{owner}: {name} must be a finite number {'> 0' if name == 'key_tolerance' else '>= 0'}, "
+                f"got {value!r}."
+            )
+    colours = None
+    if key_colours is not None:
+        colours = [tuple(float(v) for v in c) for c in key_colours]
+        if not colours or any(len(c) != 3 or not all(0 <= v <= 255 for v in c) for c in colours):
+            raise ValueError(
+                f"{owner}: key_colours must be a non-empty list of RGB triples in [0, 255], got "
+                f"{key_colours!r}."
+            )
+    if key_weight > 0 and colours is None:
+        raise ValueError(f"{owner}: key_weight > 0 needs key_colours (RGB triples, 0-255).")
+    return colours, float(key_tolerance), float(key_weight) if colours is not None else 0.0
 
 
 class LinearisedVAELoss(_VAEBase):
@@ -62,11 +146,23 @@ class LinearisedVAELoss(_VAEBase):
             (``"foreground"``: pixels that differ from the per-pixel median of all the batch's
             target frames, i.e. what moves). Images only.
         recon_weight: weight of that term (>= 0; ignored with ``recon_weighting="none"``).
+        endpoint_weight: with ``include_endpoints``, how many intermediate frames each
+            reconstructed start / goal frame counts as in the averaged terms (default 1:
+            every reconstructed frame alike). > 1 pushes the encoder to carry what a real
+            frame shows, not only what the interpolation needs.
+        key_colours: RGB triples (0-255) of objects to weight specifically, e.g. the env's
+            known colour of a small object (PointMassPush's gold mass); None: off.
+        key_tolerance: colour distance at which the key weight falls to 0 (see
+            :func:`colour_key_weights`).
+        key_weight: adds ``loss_key_reconstruction = key_weight * mean(sum(k * nll))`` with
+            ``k = colour_key_weights(targets, key_colours, key_tolerance)`` over every
+            reconstructed frame (>= 0; needs ``key_colours``). Images only.
 
     Returns (``forward``):
         ``loss_reconstruction`` (mean over all reconstructed frames), ``loss_kl``,
         ``loss_content`` (if enabled), ``loss_weighted_reconstruction`` (with a
-        ``recon_weighting`` and ``recon_weight > 0``), and diagnostics ``mse_intermediate``,
+        ``recon_weighting`` and ``recon_weight > 0``), ``loss_key_reconstruction`` (with
+        ``key_weight > 0``), and diagnostics ``mse_intermediate``,
         ``mse_endpoints`` (if included), ``kl``, ``beta``, ``latent_scale``.
 
     Example:
@@ -120,7 +216,27 @@ class LinearisedVAELoss(_VAEBase):
         validate_inputs: bool = True,
         recon_weighting: str = "none",
         recon_weight: float = 0.0,
+        endpoint_weight: float = 1.0,
+        key_colours: Sequence[Sequence[float]] | None = None,
+        key_tolerance: float = 100.0,
+        key_weight: float = 0.0,
     ) -> None:
+        if (
+            isinstance(endpoint_weight, bool)
+            or not isinstance(endpoint_weight, (int, float))
+            or not math.isfinite(endpoint_weight)
+            or endpoint_weight <= 0
+        ):
+            raise ValueError(
+                f"LinearisedVAELoss: endpoint_weight must be a finite number > 0, got "
+                f"{endpoint_weight!r}."
+            )
+        if endpoint_weight != 1 and not include_endpoints:
+            raise ValueError(
+                "LinearisedVAELoss: endpoint_weight != 1 needs include_endpoints=True (it weights "
+                "the reconstructed start and goal frames)."
+            )
+        self_key = _check_key_options("LinearisedVAELoss", key_colours, key_tolerance, key_weight)
         if (
             isinstance(recon_weight, bool)
             or not isinstance(recon_weight, (int, float))
@@ -154,6 +270,8 @@ class LinearisedVAELoss(_VAEBase):
         self.include_endpoints = bool(include_endpoints)
         self.recon_weighting = recon_weighting
         self.recon_weight = float(recon_weight) if recon_weighting != "none" else 0.0
+        self.endpoint_weight = float(endpoint_weight)
+        self.key_colours, self.key_tolerance, self.key_weight = self_key
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -213,10 +331,13 @@ class LinearisedVAELoss(_VAEBase):
             targets = torch.cat(
                 [inter, start.unsqueeze(len(batch)), goal.unsqueeze(len(batch))], len(batch)
             )
-            if weights is not None:
-                weights = torch.cat(
-                    [weights, torch.ones(*batch, 2, dtype=weights.dtype, device=weights.device)], -1
+            if weights is not None or self.endpoint_weight != 1:
+                if weights is None:
+                    weights = torch.ones(*batch, n, dtype=inter.dtype, device=inter.device)
+                ends = torch.full(
+                    (*batch, 2), self.endpoint_weight, dtype=weights.dtype, device=weights.device
                 )
+                weights = torch.cat([weights, ends], -1)
         output = decode(self.decoder, codes)
         terms = self.recon(output, targets, event_ndim)
         kl = self._kl(loc, scale, beta)  # [2, *batch]
@@ -232,6 +353,19 @@ class LinearisedVAELoss(_VAEBase):
             weighted = self._weighted_nll(output, targets, event_ndim)
             out["loss_weighted_reconstruction"] = self.recon_weight * self._reduce(
                 weighted, weights
+            )
+        if self.key_weight > 0:
+            if event_ndim != 3:
+                raise ValueError(
+                    f"LinearisedVAELoss: key_colours need images [*batch, 3, H, W], got "
+                    f"{list(targets.shape)}."
+                )
+            k = colour_key_weights(targets, self.key_colours, self.key_tolerance)
+            nll = _elementwise_nll(
+                output, targets, self.likelihood, self._modules["recon"].variance
+            )
+            out["loss_key_reconstruction"] = self.key_weight * self._reduce(
+                (k * nll).sum((-3, -2, -1)), weights
             )
         mse = terms["mse"]
         mse_n = mse[..., :n]
@@ -255,7 +389,166 @@ def _build_linearised(req: LossRequest) -> LinearisedVAELoss:
 register_loss_family(
     "linearised",
     _build_linearised,
-    options=(*VAE_OPTIONS, "method", "include_endpoints", "recon_weighting", "recon_weight"),
+    options=(
+        *VAE_OPTIONS,
+        "method",
+        "include_endpoints",
+        "recon_weighting",
+        "recon_weight",
+        "endpoint_weight",
+        "key_colours",
+        "key_tolerance",
+        "key_weight",
+    ),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",
 )
+
+
+def fit_frame_decoder(
+    encoder: nn.Module,
+    decoder: nn.Module,
+    frames: torch.Tensor,
+    *,
+    steps: int,
+    batch_size: int = 128,
+    lr: float = 1e-3,
+    seed: int = 0,
+    recon_weighting: str = "none",
+    recon_weight: float = 0.0,
+    key_colours: Sequence[Sequence[float]] | None = None,
+    key_tolerance: float = 100.0,
+    key_weight: float = 0.0,
+    checkpoint: str | Path | None = None,
+    checkpoint_every: int = 250,
+    chunk: int = 512,
+) -> dict[str, float]:
+    """Fit a decoder to a frozen image encoder's codes of real frames (plain autoencoding).
+
+    The encoder is not changed (it runs in eval mode under ``no_grad``; its codes of
+    ``frames`` are computed once). The decoder, trained from its current weights, minimises
+    the Bernoulli NLL of each frame from its own code, plus the optional foreground term of
+    :class:`~trl_staterep.objectives.VAELoss` (``recon_weighting`` / ``recon_weight``) and the
+    colour-key term of :class:`LinearisedVAELoss` (``key_*``). With a linearised encoder this
+    gives a *frame decoder* for its latent: the interpolation term of Algorithm 1 trains the
+    joint decoder towards the average of the frames a lerp code stands for (a smear where
+    timings vary), this one only ever sees real frames' codes.
+
+    Args:
+        encoder: a frozen image encoder ``[N, 3, H, W] -> [N, d]`` (float in [0, 1]).
+        decoder: a decoder ``[N, d] -> [N, 3, H, W]`` of logits, trained in place.
+        frames: uint8 ``[M, H, W, 3]`` or float ``[M, 3, H, W]`` training frames.
+        steps: optimiser steps to reach (>= 1).
+        batch_size: frames per step.
+        lr: Adam's learning rate.
+        seed: seed of the batch draws.
+        recon_weighting: ``"none"``, ``"foreground"`` or ``"edges"`` (``pixel_weights``).
+        recon_weight: weight of that term (>= 0).
+        key_colours: RGB triples (0-255) for the colour-key term, or None.
+        key_tolerance: colour distance of the key weight's edge (0-255 scale).
+        key_weight: weight of the colour-key term (>= 0; needs ``key_colours``).
+        checkpoint: a file to save the decoder, the optimiser and the step to every
+            ``checkpoint_every`` steps and at the end; an existing one is resumed from.
+        checkpoint_every: steps between checkpoints.
+        chunk: frames per encoder call.
+
+    Returns:
+        ``steps``, ``loss`` (the last step's total) and its terms, ``wall_time_s`` (this call),
+        ``resumed_from`` (the step a checkpoint gave, else 0).
+
+    Example:
+        >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> cfg = {"family": "conv", "latent_dim": 4, "image_size": 16}
+        >>> enc, dec = build_encoder(cfg).eval(), build_decoder(cfg)
+        >>> frames = torch.randint(0, 256, (20, 16, 16, 3), dtype=torch.uint8)
+        >>> out = fit_frame_decoder(enc, dec, frames, steps=2, batch_size=4)
+        >>> out["steps"]
+        2
+    """
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"fit_frame_decoder: steps must be an int >= 1, got {steps!r}")
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"fit_frame_decoder: batch_size must be an int >= 1, got {batch_size!r}")
+    if recon_weighting not in RECON_WEIGHTINGS:
+        raise ValueError(
+            f"fit_frame_decoder: recon_weighting must be one of {list(RECON_WEIGHTINGS)}, got "
+            f"{recon_weighting!r}"
+        )
+    if not (
+        isinstance(recon_weight, (int, float)) and math.isfinite(recon_weight) and recon_weight >= 0
+    ):
+        raise ValueError(
+            f"fit_frame_decoder: recon_weight must be a number >= 0, got {recon_weight!r}"
+        )
+    colours, key_tolerance, key_weight = _check_key_options(
+        "fit_frame_decoder", key_colours, key_tolerance, key_weight
+    )
+    if frames.ndim != 4 or len(frames) == 0:
+        raise ValueError(
+            f"fit_frame_decoder: frames must be [M, H, W, 3] uint8 or [M, 3, H, W] float, got "
+            f"{list(frames.shape)}"
+        )
+    t0 = time.perf_counter()
+    was_training = encoder.training
+    encoder.eval()
+    with torch.no_grad():
+        codes = torch.cat(
+            [
+                encoder(to_float_chw(frames[i : i + chunk], key="frames"))
+                for i in range(0, len(frames), chunk)
+            ]
+        )
+    encoder.train(was_training)
+    opt = torch.optim.Adam(decoder.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(int(seed))
+    start = 0
+    path = Path(checkpoint) if checkpoint is not None else None
+    if path is not None and path.is_file():
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        decoder.load_state_dict(state["decoder"])
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["generator"])
+        start = int(state["step"])
+
+    def save(step: int) -> None:
+        if path is None:
+            return
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save(
+            {
+                "decoder": decoder.state_dict(),
+                "optimizer": opt.state_dict(),
+                "generator": gen.get_state(),
+                "step": step,
+            },
+            tmp,
+        )
+        tmp.replace(path)
+
+    decoder.train()
+    terms: dict[str, float] = {}
+    for step in range(start, steps):
+        idx = torch.randint(len(frames), (batch_size,), generator=gen)
+        x = to_float_chw(frames[idx], key="frames")
+        logits = decoder(codes[idx])
+        nll = F.binary_cross_entropy_with_logits(logits, x, reduction="none")
+        parts = {"loss_reconstruction": nll.sum((-3, -2, -1)).mean()}
+        if recon_weighting != "none" and recon_weight > 0:
+            m = pixel_weights(x, recon_weighting)
+            parts["loss_weighted_reconstruction"] = (
+                recon_weight * (m * nll).sum((-3, -2, -1)).mean()
+            )
+        if key_weight > 0:
+            k = colour_key_weights(x, colours, key_tolerance)
+            parts["loss_key_reconstruction"] = key_weight * (k * nll).sum((-3, -2, -1)).mean()
+        total = sum(parts.values())
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+        if (step + 1) % checkpoint_every == 0 or step + 1 == steps:
+            terms = {k: float(v.detach()) for k, v in parts.items()}
+            terms["loss"] = float(total.detach())
+            save(step + 1)
+    decoder.eval()
+    return {"steps": steps, **terms, "wall_time_s": time.perf_counter() - t0, "resumed_from": start}

@@ -1,0 +1,139 @@
+"""Issue 13 item 4 levers: LinearisedVAELoss endpoint_weight / key colours, fit_frame_decoder."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from trl_staterep.modules import build_decoder, build_encoder
+from trl_staterep.objectives import LinearisedVAELoss
+from trl_staterep.objectives.linearised import colour_key_weights, fit_frame_decoder
+from trl_staterep.training import make_loss
+
+CFG = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+GOLD = (218, 165, 32)
+
+
+def _nets():
+    torch.manual_seed(0)
+    return build_encoder(CFG), build_decoder(CFG)
+
+
+def _windows(b=3, n=4, size=16):
+    g = torch.Generator().manual_seed(1)
+    frames = torch.full((b, n + 2, 3, size, size), 0.9)
+    gold = torch.tensor(GOLD, dtype=torch.float32).view(3, 1, 1) / 255
+    for i in range(b):
+        for j in range(n + 2):
+            r, c = torch.randint(0, size - 3, (2,), generator=g).tolist()
+            frames[i, j, :, r : r + 2, c : c + 2] = gold  # a small gold "mass"
+    return TensorDict(
+        {
+            "start": frames[:, 0],
+            "goal": frames[:, -1],
+            "intermediate": frames[:, 1:-1],
+            "progress": torch.linspace(0.2, 0.8, n).expand(b, n),
+        },
+        [b],
+    )
+
+
+def test_colour_key_weights_marks_the_colour_only():
+    x = torch.full((2, 3, 8, 8), 0.9)
+    x[0, :, 2:4, 2:4] = torch.tensor(GOLD, dtype=torch.float32).view(3, 1, 1) / 255
+    w = colour_key_weights(x, [GOLD])
+    assert w.shape == x.shape
+    assert float(w[0, 0, 2:4, 2:4].min()) == pytest.approx(1.0)
+    assert float(w[1].sum()) == 0.0 and float(w[0].sum()) == pytest.approx(12.0)
+    with pytest.raises(ValueError, match="RGB triples"):
+        colour_key_weights(x, [(1, 2)])
+    with pytest.raises(ValueError, match="tolerance"):
+        colour_key_weights(x, [GOLD], tolerance=0)
+
+
+def test_defaults_leave_the_loss_unchanged():
+    td = _windows()
+    base = LinearisedVAELoss(*_nets(), deterministic=True, include_endpoints=True)(td)
+    same = LinearisedVAELoss(
+        *_nets(), deterministic=True, include_endpoints=True, endpoint_weight=1.0, key_weight=0.0
+    )(td)
+    assert set(base.keys()) == set(same.keys())
+    assert torch.equal(base["loss_reconstruction"], same["loss_reconstruction"])
+
+
+def test_endpoint_weight_reweights_the_endpoint_frames():
+    td = _windows()
+    out1 = LinearisedVAELoss(*_nets(), deterministic=True, include_endpoints=True)(td)
+    out4 = LinearisedVAELoss(
+        *_nets(), deterministic=True, include_endpoints=True, endpoint_weight=4.0
+    )(td)
+    inter = LinearisedVAELoss(*_nets(), deterministic=True)(td)["loss_reconstruction"]
+    # The same per-frame NLLs, averaged with weights 1 (intermediate) and 4 (endpoints).
+    n = 4
+    ends = ((n + 2) * out1["loss_reconstruction"] - n * inter) / 2
+    expected = (n * inter + 8 * ends) / (n + 8)
+    assert float(out4["loss_reconstruction"].detach()) == pytest.approx(
+        float(expected.detach()), rel=1e-5
+    )
+    with pytest.raises(ValueError, match="include_endpoints"):
+        LinearisedVAELoss(*_nets(), endpoint_weight=2.0)
+    with pytest.raises(ValueError, match="endpoint_weight"):
+        LinearisedVAELoss(*_nets(), include_endpoints=True, endpoint_weight=0.0)
+
+
+def test_key_term_is_added_and_trains():
+    td = _windows()
+    loss = LinearisedVAELoss(*_nets(), deterministic=True, key_colours=[GOLD], key_weight=5.0)
+    out = loss(td)
+    assert float(out["loss_key_reconstruction"]) > 0
+    out["loss_key_reconstruction"].backward()
+    assert any(p.grad is not None for p in loss.encoder.parameters())
+    with pytest.raises(ValueError, match="needs key_colours"):
+        LinearisedVAELoss(*_nets(), key_weight=1.0)
+    with pytest.raises(ValueError, match="key_weight"):
+        LinearisedVAELoss(*_nets(), key_colours=[GOLD], key_weight=-1.0)
+
+
+def test_make_loss_passes_the_options():
+    enc, dec = _nets()
+    loss = make_loss(
+        {
+            "loss": "linearised",
+            "include_endpoints": True,
+            "endpoint_weight": 3.0,
+            "key_colours": [list(GOLD)],
+            "key_weight": 2.0,
+        },
+        enc,
+        dec,
+        frame_key="pixels",
+    )
+    assert loss.endpoint_weight == 3.0 and loss.key_weight == 2.0
+
+
+def test_fit_frame_decoder_leaves_the_encoder_and_resumes(tmp_path):
+    enc, dec = _nets()
+    enc.eval()
+    frames = (torch.rand(24, 16, 16, 3) * 255).to(torch.uint8)
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    ck = tmp_path / "fd.pt"
+    out = fit_frame_decoder(
+        enc,
+        dec,
+        frames,
+        steps=3,
+        batch_size=4,
+        recon_weighting="foreground",
+        recon_weight=2.0,
+        key_colours=[GOLD],
+        key_weight=1.0,
+        checkpoint=ck,
+        checkpoint_every=2,
+    )
+    assert out["steps"] == 3 and out["resumed_from"] == 0 and ck.is_file()
+    assert all(torch.equal(before[k], v) for k, v in enc.state_dict().items())
+    again = fit_frame_decoder(enc, dec, frames, steps=5, batch_size=4, checkpoint=ck)
+    assert again["resumed_from"] == 3
+    with pytest.raises(ValueError, match="steps"):
+        fit_frame_decoder(enc, dec, frames, steps=0)
+    with pytest.raises(ValueError, match="frames"):
+        fit_frame_decoder(enc, dec, frames[0], steps=1)
