@@ -74,6 +74,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
 from trl_staterep.data import point_mass_trajectories
+from trl_staterep.envs.point_mass import BLOCK_COLOR, GOAL_COLOR, MASS_COLOR
 from trl_staterep.eval import progress_correlation
 from trl_staterep.eval.linearised import (
     contact_free_moves,
@@ -86,7 +87,9 @@ from trl_staterep.eval.linearised import (
 )
 from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
+from trl_staterep.modules.checkpoint import read_checkpoint
 from trl_staterep.objectives import LinearisedVAELoss
+from trl_staterep.objectives.linearised import fit_frame_decoder
 from trl_staterep.planning.interpolation import decode_path, interpolate
 from trl_staterep.training import (
     FrameData,
@@ -159,6 +162,21 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"rl.reward_model must be 'state' or 'pixels', got {cfg.rl.reward_model!r}")
     if not list(cfg.rl.seeds):
         raise ValueError("rl.seeds must not be empty")
+    tr = cfg.train
+    colours = tr.get("key_colours")
+    if colours is not None and (
+        not OmegaConf.is_list(colours) or not colours or any(str(c) not in KEY_COLOURS for c in colours)
+    ):
+        raise ValueError(
+            f"train.key_colours must be a non-empty list of {list(KEY_COLOURS)} (or null), got {colours!r}"
+        )
+    fd = tr.get("frame_decoder_steps")
+    if isinstance(fd, bool) or not isinstance(fd, int) or fd < 0:
+        raise ValueError(f"train.frame_decoder_steps must be an int >= 0 (0: off), got {fd!r}")
+    roles = ("lin_pixels", "vae_pixels", "lin_pixels_slerp")
+    bad_roles = [r for r in tr.get("frame_decoder_models") or [] if r not in roles]
+    if bad_roles:
+        raise ValueError(f"train.frame_decoder_models: unknown {bad_roles}; choose from {list(roles)}")
     if "kuka" in cfg.stages:
         from trl_staterep.envs.kuka import VIEWS
 
@@ -293,6 +311,8 @@ class Study:
                      **pixel_loss}
             if spec.input == "pixels" and tr.get("include_endpoints"):
                 model["include_endpoints"] = True  # also reconstruct the start and goal frames
+            if spec.input == "pixels" and spec.task == "pointmass":
+                model.update(item4_loss_options(tr))
         else:
             mask = train["mask"].bool()
             frames = TensorDict(
@@ -350,6 +370,43 @@ class Study:
         )
         info = {"spec": spec.__dict__, **result.summary()}
         return enc.cpu(), dec.cpu(), info
+
+    def frame_decoder(self, spec: ModelSpec) -> torch.nn.Module:
+        """``spec``'s frame decoder (item 4): fitted to its frozen encoder's codes of the
+        training frames (``fit_frame_decoder``), loaded when finished, resumed when killed."""
+        key = f"{spec.name}+framedec"
+        if key in self._models:
+            return self._models[key]
+        enc, _, _ = self.model(spec)
+        folder = self.run_dir / "models" / spec.name / "frame_decoder"
+        info_path, weights = folder / "frame_decoder.json", folder / "decoder.pt"
+        config = read_checkpoint(self.run_dir / "models" / spec.name / "encoder.pt")["decoder"]["config"]
+        tr = self.cfg.train
+        torch.manual_seed(spec.seed)
+        dec = build_decoder(config)
+        info = _read_json(info_path)
+        if info is not None and weights.is_file():
+            dec.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        else:
+            train = self.data()["train"]
+            frames = torch.as_tensor(train["pixels"][train["mask"].bool()])
+            opts = {k: v for k, v in pixel_loss_options(tr).items()
+                    if k in ("recon_weighting", "recon_weight")}
+            opts.update({k: v for k, v in item4_loss_options(tr).items() if k.startswith("key_")})
+            with torch.enable_grad():
+                info = fit_frame_decoder(
+                    enc, dec, frames, steps=int(tr.frame_decoder_steps),
+                    batch_size=int(tr.pixel_batch_size) * int(tr.num_intermediate),
+                    lr=float(tr.lr), seed=spec.seed, checkpoint=folder / "checkpoint.pt", **opts,
+                )
+            torch.save(dec.state_dict(), weights)
+            info = {"spec": spec.__dict__, "options": opts, **info}
+            _write_json(info_path, info)
+            print(f"[models] {key}: {info['steps']} steps, loss {info['loss']:.4g} "
+                  f"({info['wall_time_s']:.0f} s)")
+        dec.eval().requires_grad_(False)
+        self._models[key] = dec
+        return dec
 
     # ------------------------------------------------------------------ figures
     def figure(self, name: str, fig) -> str:
@@ -697,6 +754,12 @@ def stage_plans(study: Study) -> dict:
             imgs = decode_path(dec, z[0], z[1], length, spec.method)
             decoded[spec.name] = imgs
             add(f"{spec.name} (objects located in decoded images)", locate_objects(imgs), states)
+            if int(cfg.train.frame_decoder_steps) > 0 and role in cfg.train.frame_decoder_models:
+                # The same latent lerp, decoded by the decoder fitted to real frames' codes.
+                imgs = decode_path(study.frame_decoder(spec), z[0], z[1], length, spec.method)
+                decoded[f"{spec.name}+framedec"] = imgs
+                add(f"{spec.name}+framedec (objects located in decoded images)",
+                    locate_objects(imgs), states)
         if i < int(pc.strips):
             strips.append((i, pixels, decoded))
     table = []
@@ -1075,6 +1138,27 @@ def rl_scatter_figure(cells: dict):
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+KEY_COLOURS = {"mass": MASS_COLOR, "block": BLOCK_COLOR, "goal": GOAL_COLOR}
+
+
+def item4_loss_options(tr: DictConfig) -> dict:
+    """The linearised PointMass image model's item-4 options ``train.endpoint_weight`` and
+    ``train.key_*`` as ``LinearisedVAELoss`` arguments (key colours by object name)."""
+    out = {}
+    if tr.get("endpoint_weight") is not None:
+        out["endpoint_weight"] = float(tr.endpoint_weight)
+    if tr.get("key_colours") is not None:
+        out["key_colours"] = [KEY_COLOURS[str(c)] for c in tr.key_colours]
+    if tr.get("key_weight") is not None:
+        out["key_weight"] = float(tr.key_weight)
+    if tr.get("key_tolerance") is not None:
+        out["key_tolerance"] = float(tr.key_tolerance)
+    w = tr.get("interpolation_weight")
+    if w is not None:
+        out["interpolation_weight"] = OmegaConf.to_container(w) if OmegaConf.is_config(w) else float(w)
+    return out
 
 
 # ============================================================================ Part 2: KukaGrasp

@@ -137,3 +137,26 @@ def test_fit_frame_decoder_leaves_the_encoder_and_resumes(tmp_path):
         fit_frame_decoder(enc, dec, frames, steps=0)
     with pytest.raises(ValueError, match="frames"):
         fit_frame_decoder(enc, dec, frames[0], steps=1)
+
+
+def test_interpolation_weight_warm_up():
+    td = _windows()
+    with pytest.raises(ValueError, match="include_endpoints"):
+        LinearisedVAELoss(*_nets(), interpolation_weight=0.5)
+    ramp = {"kind": "linear", "start": 0.0, "end": 1.0, "steps": 10}
+    loss = LinearisedVAELoss(
+        *_nets(), deterministic=True, include_endpoints=True, interpolation_weight=ramp
+    )
+    ends_only = loss(td)
+    assert float(ends_only["interpolation_weight"]) == 0.0
+    # At weight 0 the averaged term is the endpoints' reconstruction alone.
+    n = 4
+    full = LinearisedVAELoss(*_nets(), deterministic=True, include_endpoints=True)(td)
+    inter = LinearisedVAELoss(*_nets(), deterministic=True)(td)["loss_reconstruction"]
+    ends = ((n + 2) * full["loss_reconstruction"] - n * inter) / 2
+    assert float(ends_only["loss_reconstruction"].detach()) == pytest.approx(
+        float(ends.detach()), rel=1e-5
+    )
+    for _ in range(10):
+        loss.step()
+    assert float(loss(td)["interpolation_weight"]) == 1.0

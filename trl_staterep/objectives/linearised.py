@@ -154,6 +154,12 @@ class LinearisedVAELoss(_VAEBase):
             known colour of a small object (PointMassPush's gold mass); None: off.
         key_tolerance: colour distance at which the key weight falls to 0 (see
             :func:`colour_key_weights`).
+        interpolation_weight: weight of each intermediate frame in the averaged terms, a
+            number or a schedule over ``global_step`` like ``beta`` (default 1: Algorithm 1).
+            With ``include_endpoints``, a warm-up such as ``{"kind": "linear", "start": 0.0,
+            "end": 1.0, "steps": 1500}`` trains an autoencoder of the start and goal frames
+            first and brings the interpolation term in gradually. Values other than 1 need
+            ``include_endpoints`` (at 0 nothing else would be reconstructed).
         key_weight: adds ``loss_key_reconstruction = key_weight * mean(sum(k * nll))`` with
             ``k = colour_key_weights(targets, key_colours, key_tolerance)`` over every
             reconstructed frame (>= 0; needs ``key_colours``). Images only.
@@ -220,6 +226,7 @@ class LinearisedVAELoss(_VAEBase):
         key_colours: Sequence[Sequence[float]] | None = None,
         key_tolerance: float = 100.0,
         key_weight: float = 0.0,
+        interpolation_weight: ScheduleLike = 1.0,
     ) -> None:
         if (
             isinstance(endpoint_weight, bool)
@@ -271,6 +278,20 @@ class LinearisedVAELoss(_VAEBase):
         self.recon_weighting = recon_weighting
         self.recon_weight = float(recon_weight) if recon_weighting != "none" else 0.0
         self.endpoint_weight = float(endpoint_weight)
+        # Only a non-default weight is evaluated per step, so the default path is unchanged.
+        self._interp_default = (
+            isinstance(interpolation_weight, (int, float))
+            and not isinstance(interpolation_weight, bool)
+            and float(interpolation_weight) == 1.0
+        )
+        self.interpolation_schedule = self._make_schedule(
+            interpolation_weight, "interpolation_weight"
+        )
+        if not self._interp_default and not self.include_endpoints:
+            raise ValueError(
+                "LinearisedVAELoss: interpolation_weight other than 1 needs include_endpoints=True "
+                "(the start and goal frames are then what else is reconstructed)."
+            )
         self.key_colours, self.key_tolerance, self.key_weight = self_key
 
     @property
@@ -331,9 +352,15 @@ class LinearisedVAELoss(_VAEBase):
             targets = torch.cat(
                 [inter, start.unsqueeze(len(batch)), goal.unsqueeze(len(batch))], len(batch)
             )
-            if weights is not None or self.endpoint_weight != 1:
+            w_int = (
+                1.0
+                if self._interp_default
+                else self._value(self.interpolation_schedule, "interpolation_weight")
+            )
+            if weights is not None or self.endpoint_weight != 1 or w_int != 1:
                 if weights is None:
                     weights = torch.ones(*batch, n, dtype=inter.dtype, device=inter.device)
+                weights = weights * w_int
                 ends = torch.full(
                     (*batch, 2), self.endpoint_weight, dtype=weights.dtype, device=weights.device
                 )
@@ -377,6 +404,10 @@ class LinearisedVAELoss(_VAEBase):
             out["mse_endpoints"] = mse[..., n:].mean()
         out["kl"] = kl.detach().mean()
         out["beta"] = torch.tensor(beta, device=kl.device)
+        if not self._interp_default:
+            out["interpolation_weight"] = torch.tensor(
+                self._value(self.interpolation_schedule, "interpolation_weight"), device=kl.device
+            )
         if scale is not None:
             out["latent_scale"] = scale.detach().mean()
         return TensorDict(out, batch_size=[])
@@ -399,6 +430,7 @@ register_loss_family(
         "key_colours",
         "key_tolerance",
         "key_weight",
+        "interpolation_weight",
     ),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",

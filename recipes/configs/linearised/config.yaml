@@ -55,6 +55,17 @@ train:
   recon_weighting: null
   recon_weight: null
   include_endpoints: null    # true: the linearised image models also reconstruct each window's start and goal frames
+  # Issue 13 item 4: a linearised image model that draws the small mass (null: the loss defaults, off).
+  endpoint_weight: null      # with include_endpoints: each start/goal frame counts as this many intermediate frames (LinearisedVAELoss endpoint_weight)
+  key_colours: null          # objects weighted by their known colour in the linearised image loss: a list of mass|block|goal
+  key_weight: null           # weight of that colour-key term (LinearisedVAELoss key_weight, >= 0)
+  key_tolerance: null        # colour distance (0-255) where the key weight falls to 0 (default 100)
+  interpolation_weight: null # weight of the intermediate frames, a number or a schedule (warm-up: {kind: linear, start: 0.0, end: 1.0, steps: 1500}); needs include_endpoints
+  # Frame decoder: a second decoder fitted (fit_frame_decoder) to a frozen image encoder's codes
+  # of the training frames, plain autoencoding with the recon_weighting and key terms above;
+  # the plans stage decodes the same latent lerp with it too (rows "...+framedec").
+  frame_decoder_steps: 0     # 0: off; > 0: optimiser steps of each frame decoder (128 frames a step)
+  frame_decoder_models: [lin_pixels, vae_pixels]   # which image models get one
 
 # 1. Dimension sweep of the interpolation-reconstruction loss (state models, lerp).
 sweep:
