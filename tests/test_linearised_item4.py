@@ -84,7 +84,7 @@ def test_key_term_is_added_and_trains():
     td = _windows()
     loss = LinearisedVAELoss(*_nets(), deterministic=True, key_colours=[GOLD], key_weight=5.0)
     out = loss(td)
-    assert float(out["loss_key_reconstruction"]) > 0
+    assert float(out["loss_key_reconstruction"].detach()) > 0
     out["loss_key_reconstruction"].backward()
     assert any(p.grad is not None for p in loss.encoder.parameters())
     with pytest.raises(ValueError, match="needs key_colours"):
@@ -160,3 +160,71 @@ def test_interpolation_weight_warm_up():
     for _ in range(10):
         loss.step()
     assert float(loss(td)["interpolation_weight"]) == 1.0
+
+
+# ------------------------------------------------------------------ the recipe's item-4 options
+def _recipe_and_compose():
+    from tests.test_linearised_recipe import _compose, _recipe
+
+    return _recipe(), _compose
+
+
+def test_recipe_item4_options_are_checked_and_passed():
+    rec, compose = _recipe_and_compose()
+    cfg = compose(
+        [
+            "train.key_colours=[mass]",
+            "train.key_weight=5",
+            "train.endpoint_weight=2",
+            "train.interpolation_weight={kind: linear, start: 0.0, end: 1.0, steps: 10}",
+        ]
+    )
+    rec.check_config(cfg)
+    opts = rec.item4_loss_options(cfg.train)
+    assert opts["key_colours"] == [(218, 165, 32)] and opts["endpoint_weight"] == 2.0
+    assert opts["interpolation_weight"]["kind"] == "linear"
+    assert rec.item4_loss_options(compose([]).train) == {}
+    with pytest.raises(ValueError, match="train.key_colours"):
+        rec.check_config(compose(["train.key_colours=[silver]"]))
+    with pytest.raises(ValueError, match="train.frame_decoder_steps"):
+        rec.check_config(compose(["train.frame_decoder_steps=-1"]))
+    with pytest.raises(ValueError, match="train.frame_decoder_models"):
+        rec.check_config(compose(["train.frame_decoder_models=[lin_state]"]))
+
+
+@pytest.mark.slow
+def test_quick_preset_with_the_item4_levers_scores_frame_decoder_plans(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tests.test_linearised_recipe import RECIPE
+
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "preset=quick",
+        f"data.root={tmp_path / 'datasets'}",
+        f"hydra.run.dir={run_dir}",
+        "stages=[data,plans]",
+        "logger=csv",
+        "train.include_endpoints=true",
+        "train.endpoint_weight=2",
+        "train.key_colours=[mass]",
+        "train.key_weight=2",
+        "train.recon_weighting=foreground",
+        "train.recon_weight=2",
+        "train.interpolation_weight={kind: linear, start: 0.0, end: 1.0, steps: 10}",
+        "train.frame_decoder_steps=3",
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    plans = json.loads((run_dir / "stages" / "plans.json").read_text())["result"]
+    names = [r["plan"] for r in plans["table"]]
+    assert any("pixels-lin" in n and "+framedec" in n for n in names)
+    assert any("pixels-vae" in n and "+framedec" in n for n in names)
+    info = json.loads(
+        next((run_dir / "models").glob("pixels-lin-*/frame_decoder/frame_decoder.json")).read_text()
+    )
+    assert info["steps"] == 3 and info["options"]["key_weight"] == 2.0
