@@ -18,7 +18,9 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    either) and the distribution of latent norms (the thin-shell argument).
 6. **plans** -- decoded interpolations between held-out start and goal frames beside the
    expert's frames; position error against the expert path and the share of block moves
-   without contact, for state and image models and a raw state-space lerp.
+   without contact, for state and image models and a raw state-space lerp. With
+   ``train.frame_decoder_steps > 0`` the image models' lerps are also decoded by a decoder
+   fitted to the frozen encoder's codes of real frames (rows ``...+framedec``; issue 13 item 4).
 7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal as policy input
    under four rewards: ``LatentDistanceReward`` potential-based, its negative-distance form,
    the sparse reward and the true dense distance; success and return curves, latent against
