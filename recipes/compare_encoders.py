@@ -86,16 +86,28 @@ def parse_named(items: list[str]) -> dict[str, Path]:
 
 
 @torch.no_grad()
-def encode_all(encoder, decoder, pixels: torch.Tensor, batch: int = 256):
-    """Latent means of uint8 HWC ``pixels`` and (with a decoder) the mean reconstruction MSE."""
-    latents, err = [], 0.0
-    for chunk in tqdm(pixels.split(batch), desc="encode", leave=False):
+def encode_all(
+    encoder, decoder, pixels: torch.Tensor, batch: int = 256, object_ids: torch.Tensor | None = None
+):
+    """Latent means of uint8 HWC ``pixels``, (with a decoder) the mean reconstruction MSE and,
+    with ``object_ids`` (uint8 ``[N, H, W]``, 0: no object), the MSE over the object pixels
+    only (else None): how well the decoder draws the objects, apart from tray and arm."""
+    latents, err, obj_err, obj_n = [], 0.0, 0.0, 0
+    ids = [None] * len(pixels.split(batch)) if object_ids is None else object_ids.split(batch)
+    chunks = tqdm(pixels.split(batch), desc="encode", leave=False)
+    for chunk, id_chunk in zip(chunks, ids, strict=True):
         x = to_float_chw(chunk)
         latents.append(encoder(x))
         if decoder is not None:
-            err += float(((reconstruct(encoder, decoder, x) - x) ** 2).mean()) * len(x)
+            sq = (reconstruct(encoder, decoder, x) - x) ** 2
+            err += float(sq.mean()) * len(x)
+            if id_chunk is not None:
+                m = (id_chunk != 0).unsqueeze(1).expand_as(sq)
+                obj_err += float(sq[m].sum())
+                obj_n += int(m.sum())
     mse = err / len(pixels) if decoder is not None else None
-    return torch.cat(latents).numpy(), mse
+    mse_objects = obj_err / obj_n if obj_n else None
+    return torch.cat(latents).numpy(), mse, mse_objects
 
 
 def split_episodes(td: TensorDict, holdout: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -125,7 +137,11 @@ def load_frames(paths: list[Path], holdout: float) -> tuple[TensorDict, TensorDi
         if data is None:
             raise SystemExit(f"{path}: no complete frame dataset there")
         td = data.data[: len(data)].to_tensordict()
-        own = [k for k in ("pixels", "state", "object_positions", "episode") if k in td.keys()]
+        own = [
+            k
+            for k in ("pixels", "state", "object_positions", "episode", "object_ids")
+            if k in td.keys()
+        ]
         keys = own if keys is None else [k for k in keys if k in own]
         if "episode" in td.keys():
             td["episode"] = td["episode"] + offset
@@ -324,8 +340,11 @@ def grid_heatmap(rows: dict[str, dict], path: Path, metrics: tuple[str, ...]) ->
     return path
 
 
-def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> tuple[Path, float]:
-    """Train (or reuse) one candidate VAE on uint8 HWC ``pixels``; ``(encoder.pt, seconds)``."""
+def train_candidate(
+    name: str, cand: dict, frames: TensorDict | torch.Tensor, runs: Path
+) -> tuple[Path, float]:
+    """Train (or reuse) one candidate VAE on ``frames`` (uint8 HWC ``pixels``, or a TensorDict
+    with them and the entry a ``loss.recon_mask_key`` reads); ``(encoder.pt, seconds)``."""
     from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
 
     run_dir = runs / name
@@ -336,14 +355,27 @@ def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> 
             print(f"[{name}] reusing {info['encoder_path']}")
             return Path(info["encoder_path"]), float(info["train_time_s"])
         raise SystemExit(f"{run_dir} was trained with another spec; delete it or rename {name!r}")
+    if isinstance(frames, torch.Tensor):
+        frames = TensorDict({"pixels": frames}, [len(frames)])
+    mask_key = (cand.get("loss") or {}).get("recon_mask_key")
+    if mask_key is not None and mask_key not in frames.keys():
+        raise SystemExit(
+            f"[{name}] loss.recon_mask_key {mask_key!r} is not in the frames (keys: "
+            f"{sorted(frames.keys())}); collect them with env_kwargs={{'object_mask': True}} "
+            "(tools/studies/ppo_vae_encoders/collect_s11.py)"
+        )
+    keep = ["pixels"] if mask_key is None else ["pixels", mask_key]
     torch.manual_seed(int(cand["seed"]))
     data = FrameData(
-        TensorDict({"pixels": pixels}, [len(pixels)]),
+        frames.select(*keep),
         key="pixels",
         batch_size=int(cand["batch_size"]),
         seed=int(cand["seed"]),
         state_key=None,
     )
+    # FrameData's batches hold its frame key only; the loss also reads the mask entry (a
+    # uint8 [B, H, W] that FrameData's image conversion leaves as it is).
+    data.keys = tuple(keep)
     enc_cfg = encoder_config({**cand["encoder"], "stochastic": True}, data.input_fields())
     encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
     loss = make_loss({"loss": "vae", **(cand.get("loss") or {})}, encoder, decoder)
@@ -381,7 +413,7 @@ def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> 
         optimizer={"name": "adam", "lr": float(cand["lr"])},
         resume=True,
         visuals=False,
-        config={"candidate": cand, "frames": len(pixels)},
+        config={"candidate": cand, "frames": len(frames)},
         progress=False,
         on_epoch_end=on_epoch_end,
     )
@@ -390,7 +422,7 @@ def train_candidate(name: str, cand: dict, pixels: torch.Tensor, runs: Path) -> 
         "candidate": cand,
         "encoder_path": str(result.encoder_path),
         "train_time_s": seconds,
-        "frames": len(pixels),
+        "frames": len(frames),
         **result.summary(),
         "stopped": stopped.get("reason"),
         "epoch_losses": [r["loss"] for r in log],
@@ -467,7 +499,7 @@ def main() -> None:
             cands = {k: v for k, v in cands.items() if k in args.only}
         for name, cand in cands.items():
             print(f"[{name}] training on {len(train_td)} frames: {cand}", flush=True)
-            encoders[name], times[name] = train_candidate(name, cand, train_td["pixels"], args.runs)
+            encoders[name], times[name] = train_candidate(name, cand, train_td, args.runs)
     if not encoders:
         raise SystemExit("nothing to compare: give --encoders and/or --train")
     if args.reference is not None and args.reference not in encoders:
@@ -475,6 +507,7 @@ def main() -> None:
 
     idx = torch.linspace(0, len(test_td) - 1, min(args.n, len(test_td))).long()
     pixels = test_td["pixels"][idx].clone()
+    object_ids = test_td["object_ids"][idx].clone() if "object_ids" in test_td.keys() else None
     truth = {
         k: test_td[k][idx].reshape(len(idx), -1).float().numpy()
         for k in ("state", "object_positions")
@@ -503,9 +536,11 @@ def main() -> None:
             dec = load_decoder(path).eval()
         except ValueError:
             dec = None
-        z, mse = encode_all(enc, dec, pixels)
+        z, mse, mse_objects = encode_all(enc, dec, pixels, object_ids=object_ids)
         latents[name] = z
         row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp, groups)}
+        if mse_objects is not None:
+            row["mse_objects"] = mse_objects
         if name in times:
             row["train_time_s"] = times[name]
         if args.figures is not None and dec is not None:
@@ -522,6 +557,7 @@ def main() -> None:
 
     cols = [
         "mse",
+        "mse_objects",
         "r2_state",
         "r2_objects",
         *GRASP_PROBES,

@@ -157,6 +157,70 @@ def test_weighted_term_value_matches_a_hand_computation():
     assert torch.allclose(out["loss_weighted_reconstruction"], expect, rtol=1e-5)
 
 
+def test_batch_pixel_weights_shapes_dtypes_and_errors():
+    from trl_staterep.objectives.vae import batch_pixel_weights
+
+    x = torch.zeros(2, 3, 4, 4)
+    ids = torch.zeros(2, 4, 4, dtype=torch.uint8)
+    ids[0, 0, 0] = 3
+    w = batch_pixel_weights(ids, x, "object_ids")
+    assert w.shape == x.shape and w.dtype == x.dtype and w.sum() == 3  # 3 channels, 1 pixel
+    soft = torch.full((2, 1, 4, 4), 0.5)
+    assert torch.equal(batch_pixel_weights(soft, x), torch.full_like(x, 0.5))
+    assert torch.equal(batch_pixel_weights(ids.bool().unsqueeze(1).expand(2, 3, 4, 4), x), w)
+    with pytest.raises(ValueError, match="'m' has shape \\[2, 5, 4\\], expected"):
+        batch_pixel_weights(torch.zeros(2, 5, 4), x, "m")
+    with pytest.raises(ValueError, match="'m' has shape \\[2, 4, 4, 1\\]"):
+        batch_pixel_weights(torch.zeros(2, 4, 4, 1), x, "m")  # HWC is not a layout it takes
+    with pytest.raises(ValueError, match="must lie in \\[0, 1\\]"):
+        batch_pixel_weights(torch.full((2, 4, 4), 2.0), x, "m")
+    with pytest.raises(TypeError, match="'m' must be a tensor"):
+        batch_pixel_weights(None, x, "m")
+
+
+def test_mask_term_sums_the_nll_on_the_batch_weights():
+    loss = _loss(recon_mask_key="object_ids", recon_mask_weight=3.0).eval()
+    loss.deterministic = True
+    pixels = torch.rand(2, 3, 16, 16, generator=torch.Generator().manual_seed(2))
+    ids = torch.zeros(2, 16, 16, dtype=torch.uint8)
+    ids[0, 4:8, 4:8], ids[1, 10:12, 2:9] = 1, 2
+    out = loss(TensorDict({"pixels": pixels, "object_ids": ids}, [2]))
+    logits = loss.decoder(loss.encoder(pixels))
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, pixels, reduction="none")
+    mask = (ids > 0).float().unsqueeze(1)
+    expect = 3.0 * (mask * bce).sum((1, 2, 3)).mean()
+    assert torch.allclose(out["loss_mask_reconstruction"], expect, rtol=1e-5)
+    # Everything else is the plain loss's (the term only adds), and it trains the decoder.
+    plain = _loss().eval()
+    plain.deterministic = True
+    ref = plain(TensorDict({"pixels": pixels}, [2]))
+    assert set(out.keys()) == set(ref.keys()) | {"loss_mask_reconstruction"}
+    for k in ref.keys():
+        assert torch.equal(out[k], ref[k]), k
+    out["loss_mask_reconstruction"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.decoder.parameters())
+    # With edges as well, both terms are there (arm and objects).
+    both = _loss(
+        recon_weighting="edges", recon_weight=1.0, recon_mask_key="object_ids", recon_mask_weight=1
+    )(TensorDict({"pixels": pixels, "object_ids": ids}, [2]))
+    assert {"loss_weighted_reconstruction", "loss_mask_reconstruction"} <= set(both.keys())
+
+
+def test_mask_term_errors_name_the_key():
+    loss = _loss(recon_mask_key="object_ids", recon_mask_weight=1.0)
+    with pytest.raises(KeyError, match="recon_mask_key 'object_ids' is not in the batch"):
+        loss(_batch())
+    bad = TensorDict({"pixels": _batch()["pixels"], "object_ids": torch.zeros(6, 8, 8)}, [6])
+    with pytest.raises(ValueError, match="'object_ids' has shape \\[6, 8, 8\\], expected"):
+        loss(bad)
+    with pytest.raises(ValueError, match="recon_mask_weight > 0 needs recon_mask_key"):
+        _loss(recon_mask_weight=1.0)
+    with pytest.raises(ValueError, match="recon_mask_key must be a batch key"):
+        _loss(recon_mask_key=3, recon_mask_weight=1.0)
+    with pytest.raises(ValueError, match="recon_mask_weight must be"):
+        _loss(recon_mask_key="object_ids", recon_mask_weight=-1.0)
+
+
 @pytest.mark.parametrize(
     ("kw", "match"),
     [
@@ -184,6 +248,12 @@ def test_make_loss_passes_the_new_options():
         build_decoder(cfg),
     )
     assert (loss.free_bits, loss.recon_weighting, loss.recon_weight) == (0.5, "edges", 1.0)
+    masked = make_loss(
+        {"loss": "vae", "recon_mask_key": "object_ids", "recon_mask_weight": 10.0},
+        build_encoder(cfg),
+        build_decoder(cfg),
+    )
+    assert (masked.recon_mask_key, masked.recon_mask_weight) == ("object_ids", 10.0)
 
 
 # --------------------------------------------------------------------------- the screen recipe
@@ -429,3 +499,45 @@ def test_candidate_stop_errors_name_the_key(screen, tmp_path, stop, match):
     ok = tmp_path / "ok.yaml"
     ok.write_text("candidates:\n  c:\n    encoder: {latent_dim: 4}\n    stop: {plateau: 0.01}\n")
     assert screen.load_candidates(ok)["c"]["stop"] == {"plateau": 0.01}
+
+
+@pytest.mark.slow
+def test_screen_trains_an_object_mask_candidate(screen, tmp_path, monkeypatch):
+    # End to end with KukaGrasp(object_mask=True) frames: the candidate's loss reads
+    # object_ids from the batches, and the probe rows add the object pixels' MSE.
+    import json
+    import sys
+
+    from trl_staterep.data import collect_frames
+
+    ds = collect_frames(
+        tmp_path / "f",
+        "KukaGrasp",
+        60,
+        image_size=32,
+        episode_steps=10,
+        env_kwargs={"num_objects": 2, "object_mask": True},
+        progress=False,
+    )
+    ids = ds.data["object_ids"][: len(ds)]
+    assert ids.shape == (60, 32, 32) and ids.dtype == torch.uint8 and (ids > 0).any()
+    cands = tmp_path / "c.yaml"
+    cands.write_text(
+        "defaults: {epochs: 1, batch_size: 16}\ncandidates:\n  m:\n"
+        "    encoder: {family: conv, latent_dim: 3, width: 8}\n"
+        "    loss: {beta: 0.1, recon_weighting: edges, recon_weight: 1.0,\n"
+        "           recon_mask_key: object_ids, recon_mask_weight: 10.0}\n"
+        "  nokey:\n    encoder: {family: conv, latent_dim: 3, width: 8}\n"
+        "    loss: {recon_mask_key: masks, recon_mask_weight: 1.0}\n"
+    )
+    argv = ["compare_encoders.py", "--frames", str(tmp_path / "f"), "--train", str(cands)]
+    argv += ["--holdout", "0.34", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "o")]
+    monkeypatch.setattr(sys, "argv", [*argv, "--only", "m"])
+    screen.main()
+    row = json.loads((tmp_path / "o").read_text())["encoders"]["m"]
+    assert math.isfinite(row["mse_objects"]) and math.isfinite(row["r2_ee_xy"])
+    summary = json.loads((tmp_path / "runs" / "m" / "screen.json").read_text())
+    assert len(summary["epoch_losses"]) == 1
+    monkeypatch.setattr(sys, "argv", [*argv, "--only", "nokey"])
+    with pytest.raises(SystemExit, match="recon_mask_key 'masks' is not in the frames"):
+        screen.main()

@@ -542,3 +542,57 @@ def test_views_images_and_what_they_see():
 def test_bad_views_name_the_option(views):
     with pytest.raises(ValueError, match="views"):
         KukaGraspEnv(**SMALL, views=views)
+
+
+# --------------------------------------------------------------------------- object_mask
+def test_object_mask_leaves_the_default_episode_unchanged():
+    # Same seeds with and without the option: observations, rewards, every info entry and
+    # the next episode's draws are bit-identical; only info["object_ids"] is added.
+    plain, masked = KukaGraspEnv(**SMALL), KukaGraspEnv(**SMALL, object_mask=True)
+    try:
+        for seed in (3, 4):
+            a, b = _scripted(plain, seed), _scripted(masked, seed)
+            assert len(a) == len(b) > 2
+            for (oa, ra, ia), (ob, rb, ib) in zip(a, b, strict=True):
+                assert np.array_equal(oa, ob) and ra == rb
+                assert "object_ids" not in ia and set(ib) == set(ia) | {"object_ids"}
+                for k in ia:
+                    assert np.array_equal(np.asarray(ia[k]), np.asarray(ib[k])), k
+        assert plain.observation_space == masked.observation_space
+    finally:
+        plain.close()
+        masked.close()
+
+
+def test_object_ids_mark_the_objects_pixels():
+    env = KukaGraspEnv(image_size=32, num_objects=3, object_mask=True)
+    bare = KukaGraspEnv(image_size=32, num_objects=3)
+    try:
+        obs, info = env.reset(seed=1)
+        ids = info["object_ids"]
+        assert ids.shape == (32, 32) and ids.dtype == np.uint8
+        assert set(np.unique(ids).tolist()) <= {0, 1, 2, 3} and (ids > 0).any()
+        assert np.array_equal(env.object_id_map(), ids)  # cached for the step, a copy each
+        # The marked pixels are the ones the objects change: with the objects moved out of
+        # the camera's view, the image differs where (and only where) ids > 0.
+        bare.reset(seed=1)
+        for uid in bare._object_uids:
+            p.resetBasePositionAndOrientation(
+                uid, [5, 5, -0.9], [0, 0, 0, 1], physicsClientId=bare.client
+            )
+        bare._layers._layer = None  # the still layer held the objects
+        bare._image = None
+        empty = bare.render() if bare.render_mode else bare._camera_image()
+        changed = (obs.astype(int) != empty.astype(int)).any(-1)
+        assert changed[ids > 0].mean() > 0.95 and not changed[ids == 0].any()
+        # The map follows the step: with the arm moved, it is rendered again.
+        obs, *_, info = env.step(np.array([0.0, 0.0, -1.0, 0.0]))
+        assert info["object_ids"].shape == (32, 32)
+    finally:
+        env.close()
+        bare.close()
+
+
+def test_object_mask_must_be_a_bool():
+    with pytest.raises(ValueError, match="object_mask"):
+        KukaGraspEnv(**SMALL, object_mask="yes")

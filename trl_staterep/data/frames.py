@@ -68,11 +68,14 @@ def _frame_row(env_name: str, env, obs: Any, info: Mapping[str, Any], image: np.
     state = np.concatenate(
         [np.asarray(info["ee_position"], np.float32), [np.float32(info["ee_angle"])]]
     )
-    return {
+    row = {
         "pixels": image,
         "state": state.astype(np.float32),
         "object_positions": np.asarray(info["object_positions"], np.float32),
     }
+    if "object_ids" in info:  # env_kwargs={"object_mask": True}: which object each pixel shows
+        row["object_ids"] = np.asarray(info["object_ids"], np.uint8)
+    return row
 
 
 def collect_frames(
@@ -94,7 +97,8 @@ def collect_frames(
     truncates, the expert succeeds, or after ``episode_steps`` actions. Rows: ``pixels``
     uint8 ``[H, W, 3]``, ``state`` float32 (PointMassPush: the 8-D observation; KukaGrasp:
     end-effector xyz and angle), ``object_positions`` (KukaGrasp), ``episode`` and ``step``
-    int64. Each episode is flushed as it ends, so a killed collection resumes from the last
+    int64; KukaGrasp with ``env_kwargs={"object_mask": True}`` adds ``object_ids``, uint8
+    ``[H, W]`` (0: no object, ``k``: the ``k``-th object; the env's ``info["object_ids"]``). Each episode is flushed as it ends, so a killed collection resumes from the last
     complete episode; asking for an existing dataset with other parameters is an error.
 
     Args:

@@ -84,6 +84,14 @@ renders any of them on demand. They are single full renders that leave the defau
 layers, the physics and the random draws as they were, so the observation stream of a seed
 is bit-identical with and without the option (``tests/test_kuka.py`` checks it).
 
+Object mask (``object_mask=True``, off by default; issue 15's object-weighted
+reconstruction): every step's ``info["object_ids"]`` is a uint8 HxW map of the observation
+image, 0 where no object is drawn and ``k`` where the ``k``-th object of
+``info["object_positions"]`` is (1-based), from pybullet's segmentation mask of a full render
+of the same scene (:meth:`object_id_map`). Like ``views`` it is an extra render that changes
+no physics and draws no random numbers, so the observation stream of a seed is bit-identical
+with and without it (``tests/test_kuka.py`` checks it).
+
 ``info`` carries ``grasp_success`` (bool), ``attempted_grasp``, ``step`` and privileged state:
 ``object_positions`` (n, 3), ``object_orientations`` (n, 4, xyzw), ``ee_position``,
 ``ee_orientation``, ``ee_target`` (commanded end-effector position) and ``ee_angle``.
@@ -276,6 +284,19 @@ def _damp_like_multibody(c: int, uids: list[int], initial: bool = False) -> None
         )
 
 
+def _segmentation(client: int, width: int, height: int, view, proj) -> np.ndarray:
+    # One TinyRenderer pass with the segmentation mask on (uid per pixel, -1 for none).
+    _, _, _, _, seg = p.getCameraImage(
+        width,
+        height,
+        viewMatrix=view,
+        projectionMatrix=proj,
+        renderer=p.ER_TINY_RENDERER,
+        physicsClientId=client,
+    )
+    return np.asarray(seg, dtype=np.int32).reshape(height, width)
+
+
 class _LayeredCamera:
     """TinyRenderer images of a scene whose parts are mostly still, composited by depth.
 
@@ -351,6 +372,15 @@ class _LayeredCamera:
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[:, :, :3]
         return rgb, np.asarray(depth, dtype=np.float32).reshape(self.height, self.width)
 
+    def segmentation(self, view, proj) -> np.ndarray:
+        """pybullet's int32 HxW segmentation mask (body uid, -1: none) of the whole scene."""
+        self._show(self._still, True)
+        try:
+            seg = _segmentation(self.client, self.width, self.height, view, proj)
+        finally:
+            self._show(self._still, False)
+        return seg
+
     def full_render(self, view, proj) -> np.ndarray:
         """The scene drawn in one pass (every part shown), for checking :meth:`render`."""
         self._show(self._still, True)
@@ -419,6 +449,10 @@ class KukaGraspEnv(gym.Env):
             observation's size. The default ``()`` renders nothing extra: the observation,
             the action and reward streams, ``info`` and the random draws are those of an
             env without the option (extra renders change no physics and draw no numbers).
+        object_mask: add ``info["object_ids"]``, a uint8 HxW map of the observation image
+            (0: no object; ``k``: the ``k``-th object of ``info["object_positions"]``,
+            1-based), see :meth:`object_id_map`. ``False`` (default) renders nothing extra;
+            the option changes neither the observation stream nor the random draws.
         physics_shortcuts: the speed-ups described in the module docstring; ``False`` runs
             the original's physics path (slow; for checking that statistics agree).
         **aliases: the original's camelCase names (``maxSteps=20`` ...).
@@ -461,6 +495,7 @@ class KukaGraspEnv(gym.Env):
         render_mode: str | None = None,
         obs_mode: str = "pixels",
         views: Any = (),
+        object_mask: bool = False,
         physics_shortcuts: bool = True,
         **aliases: Any,
     ) -> None:
@@ -489,6 +524,7 @@ class KukaGraspEnv(gym.Env):
                         "render_mode",
                         "obs_mode",
                         "views",
+                        "object_mask",
                         "physics_shortcuts",
                     }
                 )
@@ -516,9 +552,7 @@ class KukaGraspEnv(gym.Env):
             check_int, "num_objects", given["num_objects"], 1, MAX_NUM_OBJECTS
         )
         self._block_random = check(check_number, "block_random", given["block_random"], 0, 1)
-        self._camera_random = check(
-            check_number, "camera_random", given["camera_random"], 0, 1
-        )
+        self._camera_random = check(check_number, "camera_random", given["camera_random"], 0, 1)
         self._dv = check(check_number, "dv", dv, 0, 1)
         if self._dv == 0:
             raise ValueError(f"KukaGraspEnv: dv must be a number in (0, 1] metres, got {dv!r}")
@@ -529,6 +563,7 @@ class KukaGraspEnv(gym.Env):
         self._is_test = given["is_test"]
         self._is_enable_self_collision = given["is_enable_self_collision"]
         self._shortcuts = check(check_bool, "physics_shortcuts", physics_shortcuts)
+        self.object_mask: bool = check(check_bool, "object_mask", object_mask)
         given["renders"] = check(check_bool, "renders", given["renders"])
         if not isinstance(given["urdf_root"], str | os.PathLike):
             raise ValueError(
@@ -582,6 +617,7 @@ class KukaGraspEnv(gym.Env):
         self._awake_check: list[int] = []
         self._scene_top = math.inf
         self._image: np.ndarray | None = None
+        self._ids: np.ndarray | None = None  # this step's object_id_map (cached)
         self._env_step = 0
         self._attempted_grasp = False
         self._needs_reset = True
@@ -774,6 +810,36 @@ class KukaGraspEnv(gym.Env):
                 out[name] = self._full_image(*fixed[name])
         return out
 
+    def object_id_map(self) -> np.ndarray:
+        """Which object each pixel of the current observation image shows (uint8 HxW).
+
+        0 where no object is drawn (tray, table, arm, background), ``k`` where the ``k``-th
+        object of :meth:`object_positions` is (1-based). It is pybullet's segmentation mask
+        of one full render of the default camera, rendered at most once a step; the layers
+        of the observation's renderer and the physics are left as they were.
+
+        Example:
+            >>> env = KukaGraspEnv(image_size=32, num_objects=2)
+            >>> _ = env.reset(seed=0)
+            >>> ids = env.object_id_map()
+            >>> ids.shape, ids.dtype, sorted(set(ids.ravel().tolist()) - {0}) == [1, 2]
+            ((32, 32), dtype('uint8'), True)
+            >>> env.close()
+        """
+        if not self._object_uids:
+            raise RuntimeError("KukaGraspEnv: call reset() before object_id_map()")
+        if self._ids is None:
+            view, proj = self._view_matrix, self._proj_matrix
+            if self._layers is not None:
+                seg = self._layers.segmentation(view, proj)
+            else:
+                seg = _segmentation(self._client, self._width, self._height, view, proj)
+            ids = np.zeros(seg.shape, dtype=np.uint8)
+            for k, uid in enumerate(self._object_uids, 1):
+                ids[seg == uid] = k
+            self._ids = ids
+        return self._ids.copy()
+
     def _set_camera(self, dpitch: float, dyaw: float, dfov: float) -> None:
         self._view_matrix = p.computeViewMatrixFromYawPitchRoll(
             _CAM_LOOK, 1.0, 245 + dyaw, -56 + dpitch, 0, 2, physicsClientId=self._client
@@ -824,7 +890,7 @@ class KukaGraspEnv(gym.Env):
                 for _ in range(SETTLE_STEPS):
                     p.stepSimulation(physicsClientId=self._client)
         self._needs_reset = False
-        self._image = None
+        self._image = self._ids = None
         return self._observation(), self._info(False)
 
     def _reset_fast(self, files: list[str], poses: list) -> None:
@@ -1007,7 +1073,7 @@ class KukaGraspEnv(gym.Env):
             self._sleep_if_still(before)
         if arm.ee_position()[2] <= GRASP_HEIGHT:
             self._grasp()
-        self._image = None
+        self._image = self._ids = None
         reward, success = self._reward()
         terminated = self._attempted_grasp
         truncated = (not terminated) and self._env_step >= self._max_steps
@@ -1170,6 +1236,7 @@ class KukaGraspEnv(gym.Env):
             "ee_target": np.array(self._arm.ee_target, dtype=np.float64),
             "ee_angle": float(self._arm.ee_angle),
             **({"views": self.render_views()} if self.views else {}),
+            **({"object_ids": self.object_id_map()} if self.object_mask else {}),
         }
 
     def render(self) -> np.ndarray | None:

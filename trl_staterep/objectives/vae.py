@@ -201,6 +201,62 @@ def pixel_weights(x: torch.Tensor, kind: str, threshold: float = 0.1) -> torch.T
     return m.expand_as(flat).reshape(x.shape)
 
 
+def batch_pixel_weights(
+    weights: Any, x: torch.Tensor, key: Any = "weights", owner: str = "batch_pixel_weights"
+) -> torch.Tensor:
+    """Per-pixel weights read from the batch, checked and broadcast to images ``x``.
+
+    The weights of ``VAELoss(recon_mask_key=...)``: a mask or weight map that comes with each
+    frame (e.g. KukaGrasp's ``object_ids``, ``KukaGraspEnv(object_mask=True)``), where
+    :func:`pixel_weights` derives its weights from the pixels themselves.
+
+    Args:
+        weights: a tensor ``[*batch, H, W]``, ``[*batch, 1, H, W]`` or ``[*batch, C, H, W]``
+            for images ``x`` ``[*batch, C, H, W]``. Booleans and integers are a mask:
+            nonzero counts 1 (so an object-id map, 0 = background, is the objects' mask);
+            floats are used as they are and must lie in [0, 1].
+        x: the images the weights belong to.
+        key: the batch entry the weights came from (for the error messages).
+        owner: who asks (for the error messages).
+
+    Returns:
+        Float weights of ``x``'s shape and dtype (no gradient).
+
+    Example:
+        >>> x = torch.zeros(2, 3, 4, 4)
+        >>> ids = torch.zeros(2, 4, 4, dtype=torch.uint8)
+        >>> ids[0, 1, 1], ids[1, 2, 3] = 1, 4  # object 1 in frame 0, object 4 in frame 1
+        >>> w = batch_pixel_weights(ids, x, "object_ids")
+        >>> w.shape, float(w[0].sum()), float(w[1].sum())
+        (torch.Size([2, 3, 4, 4]), 3.0, 3.0)
+    """
+    form = f"[*batch, H, W] or [*batch, 1 or C, H, W] for images {list(x.shape)}"
+    if not isinstance(weights, torch.Tensor):
+        raise TypeError(f"{owner}: {key!r} must be a tensor {form}, got {type(weights).__name__}")
+    batch, (c, h, w) = x.shape[:-3], x.shape[-3:]
+    shape = tuple(weights.shape)
+    if shape == (*batch, h, w):
+        weights = weights.unsqueeze(-3)
+    elif shape not in ((*batch, 1, h, w), (*batch, c, h, w)):
+        raise ValueError(f"{owner}: {key!r} has shape {list(shape)}, expected {form}")
+    weights = weights.detach()
+    if weights.dtype == torch.bool or not weights.is_floating_point():
+        weights = (weights != 0).to(x.dtype)
+    else:
+        bad = ~torch.isfinite(weights) | (weights < 0) | (weights > 1)
+        if bool(bad.any()):
+            raise ValueError(f"{owner}: float weights {key!r} must lie in [0, 1]")
+        weights = weights.to(x.dtype)
+    return weights.expand_as(x)
+
+
+def _elementwise_nll(likelihood: str, variance: float, output, x) -> torch.Tensor:
+    # The reconstruction term's per-element NLL (as _VAEBase._weighted_nll computes it).
+    if likelihood == "bernoulli":
+        return F.binary_cross_entropy_with_logits(output, x, reduction="none")
+    return 0.5 * (x - output) ** 2 / variance
+
+
 class VAELoss(_VAEBase):
     """Autoencoder through beta-VAE: ``reconstruction + beta * KL (+ content)``.
 
@@ -247,11 +303,21 @@ class VAELoss(_VAEBase):
             divided by its per-image maximum. Small objects take a few dozen of the
             6912 outputs of a 48x48 image, so the plain NLL hardly notices them.
         recon_weight: weight of that term (>= 0; ignored with ``recon_weighting="none"``).
+        recon_mask_key: the batch entry of a per-pixel weight that comes with each frame
+            (None: off), e.g. ``"object_ids"`` of KukaGrasp frames collected with
+            ``object_mask=True``: adds ``loss_mask_reconstruction = recon_mask_weight *
+            sum(m * nll_elementwise)``, with ``m`` read by :func:`batch_pixel_weights`
+            (``[*batch, H, W]`` or ``[*batch, 1 or C, H, W]``; integers and booleans are a
+            mask, nonzero = 1; floats in [0, 1]). Independent of ``recon_weighting``, so the
+            two terms add (e.g. edges for the arm, the mask for the objects). The entry
+            missing from the batch, or of another shape, is an error naming the key.
+        recon_mask_weight: weight of that term (> 0 needs ``recon_mask_key``; 0: off).
 
     Returns (``forward``):
         TensorDict with ``loss_reconstruction``, ``loss_kl`` (beta-weighted, with the free
         bits floor if any), ``loss_content`` (if enabled), ``loss_weighted_reconstruction``
-        (with a ``recon_weighting``) and diagnostics ``kl`` (unweighted, no floor), ``beta``,
+        (with a ``recon_weighting``), ``loss_mask_reconstruction`` (with a
+        ``recon_mask_key``) and diagnostics ``kl`` (unweighted, no floor), ``beta``,
         ``mse``, ``latent_scale`` (stochastic encoders), ``ssim`` (ssim content).
 
     Example:
@@ -298,10 +364,16 @@ class VAELoss(_VAEBase):
         free_bits: float = 0.0,
         recon_weighting: str = "none",
         recon_weight: float = 0.0,
+        recon_mask_key: NestedKey | None = None,
+        recon_mask_weight: float = 0.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(encoder, decoder, **kwargs)
-        for name, value in (("free_bits", free_bits), ("recon_weight", recon_weight)):
+        for name, value in (
+            ("free_bits", free_bits),
+            ("recon_weight", recon_weight),
+            ("recon_mask_weight", recon_mask_weight),
+        ):
             if (
                 isinstance(value, bool)
                 or not isinstance(value, (int, float))
@@ -314,6 +386,24 @@ class VAELoss(_VAEBase):
                 f"VAELoss: recon_weighting must be one of {list(RECON_WEIGHTINGS)}, got "
                 f"{recon_weighting!r}."
             )
+        if recon_mask_key is not None and not (
+            isinstance(recon_mask_key, str)
+            or (
+                isinstance(recon_mask_key, tuple)
+                and all(isinstance(k, str) for k in recon_mask_key)
+            )
+        ):
+            raise ValueError(
+                f"VAELoss: recon_mask_key must be a batch key (a str or a tuple of str), got "
+                f"{recon_mask_key!r}."
+            )
+        if recon_mask_weight > 0 and recon_mask_key is None:
+            raise ValueError(
+                "VAELoss: recon_mask_weight > 0 needs recon_mask_key, the batch entry of the "
+                "per-pixel weights (e.g. 'object_ids')."
+            )
+        self.recon_mask_key = recon_mask_key
+        self.recon_mask_weight = float(recon_mask_weight) if recon_mask_key is not None else 0.0
         self.free_bits = float(free_bits)
         self.recon_weighting = recon_weighting
         self.recon_weight = float(recon_weight) if recon_weighting != "none" else 0.0
@@ -335,7 +425,31 @@ class VAELoss(_VAEBase):
         if self.recon_weight > 0:
             weighted = self._weighted_nll(terms["output"], x, event_ndim)
             out["loss_weighted_reconstruction"] = self.recon_weight * self._reduce(weighted)
+        if self.recon_mask_weight > 0:
+            out["loss_mask_reconstruction"] = self.recon_mask_weight * self._reduce(
+                self._mask_nll(tensordict, terms["output"], x, event_ndim)
+            )
         return TensorDict(out, batch_size=[])
+
+    def _mask_nll(self, tensordict, output, x, event_ndim: int) -> torch.Tensor:
+        # recon_mask_key's term per image: the element-wise NLL on the batch's weights.
+        key = self.recon_mask_key
+        if event_ndim != 3:
+            raise ValueError(
+                f"VAELoss: recon_mask_key={key!r} needs images [*batch, C, H, W], got "
+                f"{list(x.shape)}."
+            )
+        weights = tensordict.get(key, None)
+        if weights is None:
+            raise KeyError(
+                f"VAELoss: recon_mask_key {key!r} is not in the batch (keys: "
+                f"{sorted(map(str, tensordict.keys(True, True)))}); it must hold per-pixel "
+                "weights [*batch, H, W] for the frames, e.g. KukaGrasp's 'object_ids' "
+                "(KukaGraspEnv(object_mask=True))."
+            )
+        mask = batch_pixel_weights(weights.to(x.device), x, key, owner="VAELoss")
+        nll = _elementwise_nll(self.likelihood, self._modules["recon"].variance, output, x)
+        return (mask * nll).sum((-3, -2, -1))
 
     def _read_posterior(
         self, tensordict: TensorDictBase, batch: torch.Size
@@ -386,7 +500,13 @@ def _build_vae(req: LossRequest) -> VAELoss:
 
 
 #: ``vae``'s own options beside :data:`VAE_OPTIONS` (the other VAE-family losses lack them).
-VAE_LOSS_OPTIONS = ("free_bits", "recon_weighting", "recon_weight")
+VAE_LOSS_OPTIONS = (
+    "free_bits",
+    "recon_weighting",
+    "recon_weight",
+    "recon_mask_key",
+    "recon_mask_weight",
+)
 
 register_loss_family(
     "vae",

@@ -15,8 +15,13 @@ from trl_staterep.data import collect_frames
 ENV_KWARGS = {"max_steps": 20, "remove_height_hack": True, "num_objects": 5}
 
 
-def collect_one(policy: str, n: int, seed: int, root: str = "datasets/enc"):
-    """Collects (or resumes) up to ``n`` frames of ``policy`` into ``root``; prints the time."""
+def collect_one(
+    policy: str, n: int, seed: int, root: str = "datasets/enc", env_kwargs: dict | None = None
+):
+    """Collects (or resumes) up to ``n`` frames of ``policy`` into ``root``; prints the time.
+
+    ``env_kwargs`` adds to (or overrides) :data:`ENV_KWARGS`.
+    """
     torch.set_num_threads(1)
     t = time.time()
     ds = collect_frames(
@@ -27,7 +32,7 @@ def collect_one(policy: str, n: int, seed: int, root: str = "datasets/enc"):
         image_size=48,
         seed=seed,
         episode_steps=20,
-        env_kwargs=ENV_KWARGS,
+        env_kwargs={**ENV_KWARGS, **(env_kwargs or {})},
         progress=False,
     )
     print(policy, n, seed, len(ds), round(time.time() - t, 1), "s", flush=True)

@@ -1,0 +1,17 @@
+#!/bin/bash
+# Session 11: each candidate of results/ppo_vae_encoders_candidates_s11.yaml, one at a time
+# (nice, 1 thread; resumable: a finished one is reused, a killed one resumes from its last
+# epoch), each probed on the held-out episodes right after its training.
+# Usage: tools/studies/ppo_vae_encoders/queue_s11.sh [candidate ...]
+cd "$(dirname "$0")/../../.."
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD
+PY="nice -n 10 /work/main/.venv/bin/python"
+F="datasets/enc11/KukaGrasp_scripted_48px_3319_seed0 datasets/enc11/KukaGrasp_random_48px_18088_seed0"
+C=results/ppo_vae_encoders_candidates_s11.yaml
+ARGS="--frames $F --train $C --holdout 0.2 --runs runs/compare_encoders_s11 --figures results/ppo_vae_encoders/s11"
+[ $# -gt 0 ] || set -- s11_edges5_mask10 s11_mask30 s11_edges5 s11_edges5_mask30 s11_mask10 s11_edges5_mask30_dec64
+for c in "$@"; do
+  echo "== $c $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
+  $PY recipes/compare_encoders.py $ARGS --only $c --out runs/compare_encoders_s11/$c.json 2>&1 | grep -v "it/s\|encode:"
+  echo "== done $c $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
+done
