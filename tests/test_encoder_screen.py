@@ -176,6 +176,10 @@ def test_batch_pixel_weights_shapes_dtypes_and_errors():
         batch_pixel_weights(torch.full((2, 4, 4), 2.0), x, "m")
     with pytest.raises(TypeError, match="'m' must be a tensor"):
         batch_pixel_weights(None, x, "m")
+    # dilate: one pixel grows to its 3x3 (5x5) square, cut at the border.
+    grown = batch_pixel_weights(ids, x, "object_ids", dilate=1)
+    assert grown[0, 0].sum() == 4 and grown[0, :, :2, :2].eq(1).all()  # the corner pixel
+    assert batch_pixel_weights(ids, x, dilate=2)[0, 0].sum() == 9 and grown[1].sum() == 0
 
 
 def test_mask_term_sums_the_nll_on_the_batch_weights():
@@ -217,6 +221,8 @@ def test_mask_term_errors_name_the_key():
         _loss(recon_mask_weight=1.0)
     with pytest.raises(ValueError, match="recon_mask_key must be a batch key"):
         _loss(recon_mask_key=3, recon_mask_weight=1.0)
+    with pytest.raises(ValueError, match="recon_mask_dilate must be an int"):
+        _loss(recon_mask_key="object_ids", recon_mask_weight=1.0, recon_mask_dilate=1.5)
     with pytest.raises(ValueError, match="recon_mask_weight must be"):
         _loss(recon_mask_key="object_ids", recon_mask_weight=-1.0)
 

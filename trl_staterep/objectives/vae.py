@@ -202,7 +202,11 @@ def pixel_weights(x: torch.Tensor, kind: str, threshold: float = 0.1) -> torch.T
 
 
 def batch_pixel_weights(
-    weights: Any, x: torch.Tensor, key: Any = "weights", owner: str = "batch_pixel_weights"
+    weights: Any,
+    x: torch.Tensor,
+    key: Any = "weights",
+    owner: str = "batch_pixel_weights",
+    dilate: int = 0,
 ) -> torch.Tensor:
     """Per-pixel weights read from the batch, checked and broadcast to images ``x``.
 
@@ -218,6 +222,9 @@ def batch_pixel_weights(
         x: the images the weights belong to.
         key: the batch entry the weights came from (for the error messages).
         owner: who asks (for the error messages).
+        dilate: grow the weights by this many pixels (a ``2 dilate + 1`` square max
+            filter): a mask then also covers a ring of the background around each object,
+            so the term charges for the object's outline, not only for its inside.
 
     Returns:
         Float weights of ``x``'s shape and dtype (no gradient).
@@ -247,6 +254,11 @@ def batch_pixel_weights(
         if bool(bad.any()):
             raise ValueError(f"{owner}: float weights {key!r} must lie in [0, 1]")
         weights = weights.to(x.dtype)
+    if dilate:
+        k = int(dilate)
+        flat = weights.reshape(-1, *weights.shape[-3:])
+        flat = F.max_pool2d(flat, 2 * k + 1, stride=1, padding=k)
+        weights = flat.reshape(weights.shape)
     return weights.expand_as(x)
 
 
@@ -312,6 +324,8 @@ class VAELoss(_VAEBase):
             two terms add (e.g. edges for the arm, the mask for the objects). The entry
             missing from the batch, or of another shape, is an error naming the key.
         recon_mask_weight: weight of that term (> 0 needs ``recon_mask_key``; 0: off).
+        recon_mask_dilate: grow that mask by this many pixels (an int >= 0; 0: as read),
+            so it also covers the background ring around each object, its outline.
 
     Returns (``forward``):
         TensorDict with ``loss_reconstruction``, ``loss_kl`` (beta-weighted, with the free
@@ -366,6 +380,7 @@ class VAELoss(_VAEBase):
         recon_weight: float = 0.0,
         recon_mask_key: NestedKey | None = None,
         recon_mask_weight: float = 0.0,
+        recon_mask_dilate: int = 0,
         **kwargs: Any,
     ) -> None:
         super().__init__(encoder, decoder, **kwargs)
@@ -402,6 +417,16 @@ class VAELoss(_VAEBase):
                 "VAELoss: recon_mask_weight > 0 needs recon_mask_key, the batch entry of the "
                 "per-pixel weights (e.g. 'object_ids')."
             )
+        if (
+            isinstance(recon_mask_dilate, bool)
+            or not isinstance(recon_mask_dilate, int)
+            or recon_mask_dilate < 0
+        ):
+            raise ValueError(
+                f"VAELoss: recon_mask_dilate must be an int >= 0 (pixels), got "
+                f"{recon_mask_dilate!r}."
+            )
+        self.recon_mask_dilate = int(recon_mask_dilate)
         self.recon_mask_key = recon_mask_key
         self.recon_mask_weight = float(recon_mask_weight) if recon_mask_key is not None else 0.0
         self.free_bits = float(free_bits)
@@ -447,7 +472,9 @@ class VAELoss(_VAEBase):
                 "weights [*batch, H, W] for the frames, e.g. KukaGrasp's 'object_ids' "
                 "(KukaGraspEnv(object_mask=True))."
             )
-        mask = batch_pixel_weights(weights.to(x.device), x, key, owner="VAELoss")
+        mask = batch_pixel_weights(
+            weights.to(x.device), x, key, owner="VAELoss", dilate=self.recon_mask_dilate
+        )
         nll = _elementwise_nll(self.likelihood, self._modules["recon"].variance, output, x)
         return (mask * nll).sum((-3, -2, -1))
 
@@ -506,6 +533,7 @@ VAE_LOSS_OPTIONS = (
     "recon_weight",
     "recon_mask_key",
     "recon_mask_weight",
+    "recon_mask_dilate",
 )
 
 register_loss_family(

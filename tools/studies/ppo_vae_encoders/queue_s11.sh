@@ -9,7 +9,8 @@ PY="nice -n 10 /work/main/.venv/bin/python"
 F="datasets/enc11/KukaGrasp_scripted_48px_3319_seed0 datasets/enc11/KukaGrasp_random_48px_18088_seed0"
 C=results/ppo_vae_encoders_candidates_s11.yaml
 ARGS="--frames $F --train $C --holdout 0.2 --runs runs/compare_encoders_s11 --figures results/ppo_vae_encoders/s11"
-[ $# -gt 0 ] || set -- s11_edges5_mask10 s11_mask30 s11_edges5 s11_edges5_mask30 s11_mask10 s11_edges5_mask30_dec64
+[ $# -gt 0 ] || set -- s11_edges5_mask10 s11_mask30 s11_edges5 s11_edges5_mask10_dil2 s11_edges5_mask30 \
+  s11_edges5_mask30_dec64 s11_mask10
 for c in "$@"; do
   echo "== $c $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
   $PY recipes/compare_encoders.py $ARGS --only $c --out runs/compare_encoders_s11/$c.json 2>&1 | grep -v "it/s\|encode:"
