@@ -125,7 +125,7 @@ rl:
   strip_episodes: 2          # episodes per reward shown as strips (seed 0)
   strip_frames: 12
   ppo:
-    total_frames: 50000      # per PPO run (7 rewards x 3 seeds: ~25 min, estimated); preset=rl: 150k, the section-5 study
+    total_frames: 50000      # per PPO run (7 rewards x 3 seeds: 621 s measured); preset=rl: 150k, the section-5 study
     frames_per_batch: 2000
     minibatch_size: 500
     epochs: 10
