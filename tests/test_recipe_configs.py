@@ -237,3 +237,22 @@ def test_every_recipe_takes_the_same_logger_choices(recipe):
         assert "csv" in compose("config").logger.backends
         if "none" in choices:
             assert list(compose("config", overrides=["logger=none"]).logger.backends) == []
+
+
+def test_vae_loss_options_reach_the_loss_from_the_command_line():
+    from trl_staterep.modules import build_decoder, build_encoder
+    from trl_staterep.training import make_loss
+
+    cfg = _compose_te("model=vae", "model.free_bits=0.5", "model.recon_weighting=edges",
+                      "model.recon_weight=5")
+    model = OmegaConf.to_container(cfg.model, resolve=True)
+    enc = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
+    loss = make_loss(model, build_encoder(enc), build_decoder(enc), frame_key="state")
+    assert (loss.free_bits, loss.recon_weighting, loss.recon_weight) == (0.5, "edges", 5.0)
+    # The other VAE-family schemas inherit the fields unset: their losses never see them ...
+    lin = OmegaConf.to_container(_compose_te("model=linearised").model, resolve=True)
+    assert lin["free_bits"] is None
+    # ... and a value set there is refused by name.
+    lin["free_bits"] = 1.0
+    with pytest.raises(ValueError, match="free_bits"):
+        make_loss(lin, build_encoder(enc), build_decoder(enc), frame_key="state")

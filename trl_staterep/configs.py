@@ -476,6 +476,10 @@ class VAEModel:
         variance: the gaussian likelihood's fixed variance (states).
         content_weight: > 0 adds an SSIM / feature content term (images).
         content: that term.
+        free_bits, recon_weighting, recon_weight, recon_mask_key, recon_mask_weight,
+            recon_mask_dilate: ``VAELoss``'s free bits and extra reconstruction terms
+            (``loss: vae`` only; ``None``: the loss's default, off). A mask key must be a
+            key of the frame batches.
     """
 
     name: str = "vae"
@@ -487,6 +491,13 @@ class VAEModel:
     variance: float = 0.05
     content_weight: float = 0.0
     content: str = "ssim"
+    # VAELoss-only options; None keeps them out of the other families' losses.
+    free_bits: float | None = None
+    recon_weighting: str | None = None
+    recon_weight: float | None = None
+    recon_mask_key: str | None = None
+    recon_mask_weight: float | None = None
+    recon_mask_dilate: int | None = None
 
 
 @dataclass

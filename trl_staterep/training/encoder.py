@@ -222,7 +222,8 @@ def make_loss(
     kind = model.get("loss")
     family = loss_family(kind)
     kw = {k: _plain(v) for k, v in model.items() if k not in _NOT_LOSS_OPTIONS}
-    unknown = sorted(set(kw) - set(family.options))
+    # A None option is "the loss's default": schema fields of another family stay unset.
+    unknown = sorted(k for k, v in kw.items() if v is not None and k not in family.options)
     if unknown:
         raise ValueError(
             f"model options {unknown} do not apply to loss {kind!r}; accepted: {sorted(family.options)}."
