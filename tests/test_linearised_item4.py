@@ -2,8 +2,8 @@
 
 import pytest
 import torch
-from tensordict import TensorDict
 
+from tests.test_linearised_recon_weighting import _windows as moving_square_windows
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.objectives import LinearisedVAELoss
 from trl_staterep.objectives.linearised import colour_key_weights, fit_frame_decoder
@@ -19,22 +19,9 @@ def _nets():
 
 
 def _windows(b=3, n=4, size=16):
-    g = torch.Generator().manual_seed(1)
-    frames = torch.full((b, n + 2, 3, size, size), 0.9)
-    gold = torch.tensor(GOLD, dtype=torch.float32).view(3, 1, 1) / 255
-    for i in range(b):
-        for j in range(n + 2):
-            r, c = torch.randint(0, size - 3, (2,), generator=g).tolist()
-            frames[i, j, :, r : r + 2, c : c + 2] = gold  # a small gold "mass"
-    return TensorDict(
-        {
-            "start": frames[:, 0],
-            "goal": frames[:, -1],
-            "intermediate": frames[:, 1:-1],
-            "progress": torch.linspace(0.2, 0.8, n).expand(b, n),
-        },
-        [b],
-    )
+    """Windows with a small (2 px) gold "mass" moving over a light floor."""
+    gold = tuple(v / 255 for v in GOLD)
+    return moving_square_windows(b, n, size, background=0.9, colour=gold, side=2)
 
 
 def test_colour_key_weights_marks_the_colour_only():

@@ -16,13 +16,15 @@ def _nets():
     return build_encoder(CFG), build_decoder(CFG)
 
 
-def _windows(b=3, n=4, size=16):
+def _windows(b=3, n=4, size=16, *, background=0.3, colour=(0.9, 0.9, 0.9), side=3):
+    """Windows of frames with one small square (``colour``, ``side`` px) moving at random."""
     g = torch.Generator().manual_seed(1)
-    frames = torch.full((b, n + 2, 3, size, size), 0.3)
+    frames = torch.full((b, n + 2, 3, size, size), background)
+    square = torch.tensor(colour, dtype=torch.float32).view(3, 1, 1)
     for i in range(b):
         for j in range(n + 2):
             r, c = torch.randint(0, size - 3, (2,), generator=g).tolist()
-            frames[i, j, :, r : r + 3, c : c + 3] = 0.9  # a small moving square
+            frames[i, j, :, r : r + side, c : c + side] = square
     return TensorDict(
         {
             "start": frames[:, 0],
