@@ -1,5 +1,5 @@
 # recipes/linearised.py: write-up 000's study on PointMassPush (linearised latent spaces).
-#   python recipes/linearised.py                    # the default run (64 px; ~43 min: session 10s 46.5 min with its RL stage of 842 s now 621 s)
+#   python recipes/linearised.py                    # the default run (64 px; ~43 min: session 10's 46.5 min with its RL stage of 842 s now 621 s)
 #   python recipes/linearised.py preset=quick       # the whole study in a few minutes (smoke test)
 #   python recipes/linearised.py stages=[data,models,sweep,progress]   # a subset of the stages
 #   python recipes/linearised.py preset=kuka        # Part 2: KukaGrasp from three cameras
