@@ -47,8 +47,25 @@ def _conv_encoder(size: int) -> nn.Module:
     return enc.eval().requires_grad_(False)
 
 
+class CatEnv:
+    """PointMassPush with the state and the goal concatenated into one policy input, as the
+    linearised recipe's RL stage builds it (CatTensors, the inputs kept)."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __call__(self):
+        from torchrl.envs import CatTensors, TransformedEnv
+
+        keys = ["observation", "desired_goal"]
+        cat = CatTensors(in_keys=keys, out_key="policy_input", del_keys=False, sort=False)
+        return TransformedEnv(StateEnv(self.n)(), cat)
+
+
 def _stack(name: str):
     """(env_fn, latent key) of the stacks the lean path must reproduce."""
+    if name.startswith("cat"):
+        return CatEnv(int(name[-1])), "policy_input"
     if name.startswith("state"):
         return StateEnv(int(name[-1])), "observation"
     if name.startswith("pixels"):
@@ -106,7 +123,9 @@ def _assert_same_batches(a, b):
             assert torch.equal(u, v), k
 
 
-@pytest.mark.parametrize("stack", ["state1", "state4", "pixels1", "synthetic1", "synthetic4"])
+@pytest.mark.parametrize(
+    "stack", ["state1", "state4", "cat1", "cat4", "pixels1", "synthetic1", "synthetic4"]
+)
 def test_lean_path_is_bit_identical_to_the_collector(stack, tmp_path):
     env_fn, key = _stack(stack)
     ref, ref_models, ref_batches, ref_log = _train(env_fn, key, "torchrl", tmp_path)

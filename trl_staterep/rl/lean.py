@@ -9,8 +9,9 @@ the stacks our PPO runs use most, :class:`LeanCollector` does the same work on r
   :class:`~trl_staterep.envs.batched.SyncVectorGymEnv`), reading the step's result with the
   wrapper's own ``read_obs`` / ``read_reward`` / ``read_done``;
 - it mirrors the transforms of the stack: a frozen
-  :class:`~trl_staterep.transforms.encoder.EncoderTransform` (its own ``encode``), ``RewardSum``
-  (``episode_reward + reward``) and ``StepCounter`` (``step_count + 1``);
+  :class:`~trl_staterep.transforms.encoder.EncoderTransform` (its own ``encode``),
+  ``CatTensors`` (``torch.cat`` of its keys), ``RewardSum`` (``episode_reward + reward``) and
+  ``StepCounter`` (``step_count + 1``);
 - it runs the actor's network on the observation tensor and builds the actor's distribution
   (``TanhNormal``) from ``loc``/``scale`` exactly as ``ProbabilisticTensorDictModule`` does, so
   the same RNG draws give the same actions and log-probabilities;
@@ -110,7 +111,14 @@ def lean_support(env, actor, cfg, device: torch.device) -> str | None:
 
 def _env_support(env, cfg) -> str | None:
     import gymnasium as gym
-    from torchrl.envs import GymWrapper, RewardSum, StepCounter, Transform, TransformedEnv
+    from torchrl.envs import (
+        CatTensors,
+        GymWrapper,
+        RewardSum,
+        StepCounter,
+        Transform,
+        TransformedEnv,
+    )
 
     from trl_staterep.transforms.encoder import EncoderTransform
 
@@ -160,6 +168,12 @@ def _env_support(env, cfg) -> str | None:
                 return "a trainable EncoderTransform, or one after the episode statistics"
             if any(not isinstance(k, str) for k in (*t.in_keys, *t.out_keys)):
                 return "an EncoderTransform with nested keys"
+        elif kind is CatTensors:
+            if seen and seen[-1] not in (EncoderTransform, CatTensors):
+                return "a CatTensors after the episode statistics"
+            reason = _cat_support(t)
+            if reason:
+                return reason
         elif kind is RewardSum:
             if list(t.in_keys) != ["reward"] or list(t.out_keys) != ["episode_reward"]:
                 return f"RewardSum over {t.in_keys} -> {t.out_keys}"
@@ -167,12 +181,25 @@ def _env_support(env, cfg) -> str | None:
             if t.max_steps is not None or t.step_count_key != "step_count":
                 return "a StepCounter with max_steps or another key"
         else:
-            return f"the transform {kind.__name__} (lean mirrors EncoderTransform, RewardSum, StepCounter)"
-        if kind is not EncoderTransform and kind in seen:
+            return (
+                f"the transform {kind.__name__} (lean mirrors EncoderTransform, CatTensors, "
+                "RewardSum, StepCounter)"
+            )
+        if kind not in (EncoderTransform, CatTensors) and kind in seen:
             return f"two {kind.__name__} transforms"
         seen.append(kind)
     if seen[-2:] != [RewardSum, StepCounter]:
         return "the episode statistics must be the last transforms (RewardSum, StepCounter)"
+    return None
+
+
+def _cat_support(t) -> str | None:
+    """Why a ``CatTensors`` is not mirrored (None: ``torch.cat`` of its plain keys is it)."""
+    keys = [*t.in_keys, *t.out_keys]
+    if not t._initialized or any(not isinstance(k, str) for k in keys):
+        return f"a CatTensors over {t.in_keys} -> {t.out_keys} (nested or not yet known keys)"
+    if t._del_keys or t.unsqueeze_if_oor:
+        return "a CatTensors that deletes its inputs or unsqueezes them"
     return None
 
 
@@ -223,6 +250,12 @@ class LeanCollector:
         self.total_frames = int(total_frames)
         self._frames = 0
         self._encoders = [t for t in env.transform if hasattr(t, "encode")]
+        # CatTensors after the encoders (lean_support's order): (input keys, output key, dim).
+        from torchrl.envs import CatTensors
+
+        self._cats = [
+            (list(t.in_keys), t.out_keys[0], t.dim) for t in env.transform if type(t) is CatTensors
+        ]
         self._next_traj = 0
         # What the Collector does when it is built: reset the env into its carrier, take
         # trajectory ids 0..n-1, and run the policy once on a copy of the carrier (its probe
@@ -394,6 +427,8 @@ class LeanCollector:
                         for ik, _ in pairs:
                             if ik not in outs:
                                 del new[ik]
+                for cat_in, cat_out, cat_dim in self._cats:
+                    new[cat_out] = torch.cat([new[k] for k in cat_in], dim=cat_dim)
                 reward = read_reward(reward)
                 new["episode_reward"] = carrier["episode_reward"] + reward
                 new["step_count"] = carrier["step_count"] + 1
