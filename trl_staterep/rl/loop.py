@@ -4,7 +4,8 @@
 The loop follows TorchRL's ``sota-implementations/ppo`` recipes: a ``Collector`` gathers
 ``frames_per_batch`` frames, then for each of ``epochs`` epochs GAE is recomputed with the
 current critic, the batch goes into a ``TensorDictReplayBuffer(LazyTensorStorage,
-SamplerWithoutReplacement)`` and every minibatch takes one update step. Where the gradients
+SamplerWithoutReplacement)`` and every minibatch takes one update step (:class:`EpochMinibatches`
+draws the same minibatches by indexing the batch itself). Where the gradients
 go is decided by the update object alone (:mod:`trl_staterep.rl.update`).
 """
 
@@ -37,7 +38,7 @@ from trl_staterep.rl.config import PPOConfig, resolve_device
 from trl_staterep.rl.lean import make_lean_collector
 from trl_staterep.rl.update import PPOUpdate, add_metrics
 
-__all__ = ["CHECKPOINT_NAME", "PPOResult", "load_ppo_checkpoint", "train_ppo"]
+__all__ = ["CHECKPOINT_NAME", "EpochMinibatches", "PPOResult", "load_ppo_checkpoint", "train_ppo"]
 
 CHECKPOINT_FORMAT = "trl_staterep.ppo"
 CHECKPOINT_NAME = "ppo_last.pt"
@@ -179,8 +180,6 @@ def train_ppo(
         >>> res.frames
         64
     """
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
     from tqdm.auto import tqdm
 
     cfg = PPOConfig.from_dict(cfg)
@@ -254,13 +253,9 @@ def train_ppo(
         if rng is not None:
             set_rng_state(rng)
 
-    def new_buffer() -> TensorDictReplayBuffer:
+    def new_buffer() -> EpochMinibatches:
         # Made again at each restart: its sampler's state is not in the checkpoint either.
-        return TensorDictReplayBuffer(
-            storage=LazyTensorStorage(cfg.frames_per_batch, device=device),
-            sampler=SamplerWithoutReplacement(),
-            batch_size=cfg.minibatch_size,
-        )
+        return EpochMinibatches(cfg.frames_per_batch, cfg.minibatch_size, device)
 
     restart_episodes(at_checkpoint)
     keep = update.update_keys()
@@ -293,8 +288,7 @@ def train_ppo(
             for epoch in range(cfg.epochs):
                 with torch.no_grad():
                     data = gae_on_values(step_values(data)) if reuse else update.advantage(data)
-                buffer.extend(data.reshape(-1))
-                for k, batch in enumerate(buffer):
+                for k, batch in enumerate(buffer.epoch(data)):
                     update.anneal(1.0 - updates / total_updates)
                     where = {"frames": frames, "batch": batches + 1, "epoch": epoch + 1,
                              "minibatch": k + 1, "update": updates + 1, "checkpoint": last_ckpt}
@@ -340,6 +334,78 @@ def train_ppo(
     return PPOResult(
         frames, batches, updates, last_ckpt, metrics, new_frames / max(elapsed, 1e-9), used
     )
+
+
+class EpochMinibatches:
+    """One PPO epoch's minibatches: TorchRL's replay buffer's, drawn and cut the same way.
+
+    ``train_ppo`` used to copy each epoch's batch into a ``TensorDictReplayBuffer``
+    (``LazyTensorStorage(frames_per_batch)``, ``SamplerWithoutReplacement``) and iterate it.
+    With a batch that fills the storage exactly (the ``frames_per_batch`` frames every
+    collector returns) on the CPU, this indexes the batch itself with the sampler's
+    permutation and its RNG draws, so the minibatches hold the same rows in the same order
+    and the RNG sequence is the same: a permutation ``torch.randperm(n)`` is drawn when first
+    needed, the minibatches are its consecutive ``minibatch_size`` slices (the last one
+    shorter when ``minibatch_size`` does not divide ``n``), and the next epoch's permutation is
+    drawn as the last minibatch is taken, before its update step, as the sampler does when it
+    runs out. What it saves is the copy into the storage and the buffer's machinery each
+    minibatch (results/ppo_speed_session12.md). Any other batch (another size, another
+    device, where the storage would draw on that device's generator) goes through the
+    replay buffer itself, which then holds the sampler state from that batch on.
+
+    Args:
+        capacity: the storage size (``frames_per_batch``).
+        minibatch_size: rows per minibatch.
+        device: the storage device.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> mb = EpochMinibatches(4, 3, "cpu")
+        >>> _ = torch.manual_seed(0)
+        >>> td = TensorDict({"x": torch.arange(4)}, [4])
+        >>> [b["x"].tolist() for b in mb.epoch(td)]
+        [[0, 1, 3], [2]]
+    """
+
+    def __init__(self, capacity: int, minibatch_size: int, device: torch.device | str):
+        self.capacity, self.minibatch_size = int(capacity), int(minibatch_size)
+        self.device = torch.device(device)
+        self._perm: torch.Tensor | None = None
+        self._buffer = None
+
+    def _replay_buffer(self):
+        from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+
+        if self._buffer is None:
+            self._buffer = TensorDictReplayBuffer(
+                storage=LazyTensorStorage(self.capacity, device=self.device),
+                sampler=SamplerWithoutReplacement(),
+                batch_size=self.minibatch_size,
+            )
+        return self._buffer
+
+    def epoch(self, data: TensorDictBase):
+        """The minibatches of one epoch over ``data`` (any batch shape; rows are flattened)."""
+        flat = data.reshape(-1)
+        if (
+            self._buffer is not None
+            or flat.numel() != self.capacity
+            or self.device.type != "cpu"
+            or any(v.device.type != "cpu" for v in flat.values(True, True))
+        ):
+            buffer = self._replay_buffer()
+            buffer.extend(flat)
+            yield from buffer
+            return
+        n = self.capacity
+        if self._perm is None:
+            self._perm = torch.randperm(n)
+        chunks = self._perm.split(self.minibatch_size)
+        for i, idx in enumerate(chunks):
+            if i == len(chunks) - 1:
+                self._perm = torch.randperm(n)  # the sampler's next draw, as it runs out
+            yield flat[idx]
 
 
 def _resume(

@@ -35,6 +35,7 @@ __all__ = [
     "PPOUpdate",
     "RepresentationAuxLoss",
     "UpdateOutput",
+    "make_adam",
     "make_ppo_loss",
     "param_groups",
     "total_loss",
@@ -216,6 +217,13 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator
         loss_critic_type=cfg.loss_critic_type,
         normalize_advantage=cfg.normalize_advantage,
         clip_value=cfg.clip_value,
+        # The modules are called as they are, not through a functional copy of their
+        # parameters swapped in for every call (``to_module``): the same parameters and ops,
+        # so the same values and gradients bit for bit, and the same parameter order
+        # (tests/test_ppo_update_speed.py); ~3 % of the update phase on PointMassPush state
+        # (results/ppo_speed_session12.md). Nothing here uses the functional form (no
+        # target networks, no delayed actor, advantages always computed outside the loss).
+        functional=False,
     )
     return loss_module, make_gae(cfg, critic)
 
@@ -253,6 +261,45 @@ def param_groups(
     for g in groups:
         g["base_lr"] = g["lr"]
     return groups
+
+
+def make_adam(groups: list[dict[str, Any]], cfg: PPOConfig) -> torch.optim.Optimizer:
+    """Adam over :func:`param_groups`' groups: flat when that gives the same numbers cheaper.
+
+    One group of at most :data:`~trl_staterep.training.encoder.FLAT_MAX_NUMEL` CPU values of
+    one dtype (the MLP heads on a state or frozen latents) runs as a
+    :class:`~trl_staterep.training.flat.FlatOptimizer`: Adam on one concatenated copy of the
+    parameters, element-wise the same updates bit for bit, in ~8 kernel launches instead of
+    ~8 per parameter tensor. Anything else (two groups: a fine-tuned encoder; a large CNN,
+    where the flat temporaries cost more than the launches save) gets torch's Adam with its
+    multi-tensor kernels (on CPU torch would pick the per-tensor loop; the two give the same
+    values, ``benchmarks/bit_identity.py``). Both write the same ``state_dict`` format, so a
+    checkpoint of either loads into the other.
+
+    Example:
+        >>> net = torch.nn.Linear(3, 2)
+        >>> groups = [{"params": list(net.parameters()), "lr": 1e-3, "name": "policy", "base_lr": 1e-3}]
+        >>> opt = make_adam(groups, PPOConfig())
+        >>> type(opt).__name__, opt.param_groups[0]["name"]
+        ('FlatOptimizer', 'policy')
+    """
+    from trl_staterep.training.encoder import FLAT_MAX_NUMEL
+    from trl_staterep.training.flat import FlatOptimizer
+
+    kwargs = {"eps": cfg.adam_eps, "weight_decay": cfg.weight_decay, "foreach": True}
+    if len(groups) == 1:
+        params = groups[0]["params"]
+        if (
+            params
+            and sum(p.numel() for p in params) <= FLAT_MAX_NUMEL
+            and all(p.device.type == "cpu" and not p.is_sparse for p in params)
+            and len({p.dtype for p in params}) == 1
+        ):
+            extra = {k: v for k, v in groups[0].items() if k not in ("params", "lr")}
+            opt = FlatOptimizer(params, torch.optim.Adam, lr=groups[0]["lr"], **kwargs)
+            opt.param_groups[0].update(extra)  # name, base_lr (read by anneal, checkpoints)
+            return opt
+    return torch.optim.Adam(groups, **kwargs)
 
 
 def update_keys(
@@ -336,7 +383,7 @@ class PPOUpdate:
         trunk: the shared trunk (run once per minibatch), or None.
         loss: the ``ClipPPOLoss`` (on the heads when there is a trunk).
         advantage: TorchRL's GAE on the full critic.
-        optimizer: Adam over :func:`param_groups`.
+        optimizer: Adam over :func:`param_groups` (:func:`make_adam`: flat for one small group).
 
     Example:
         >>> from trl_staterep.envs import make_env
@@ -376,14 +423,7 @@ class PPOUpdate:
         self.loss, self.advantage = make_ppo_loss(actor, critic, cfg, operator=operator)
         self.aux_loss = aux_loss
         self.aux_weight = cfg.aux_loss_weight
-        self.optimizer = torch.optim.Adam(
-            param_groups(self.loss, aux_loss, encoder, cfg, self.trunk),
-            eps=cfg.adam_eps,
-            weight_decay=cfg.weight_decay,
-            # On CPU torch picks the per-tensor loop; the multi-tensor kernels give the same
-            # values bit for bit (benchmarks/bit_identity.py) in fewer Python-level ops.
-            foreach=True,
-        )
+        self.optimizer = make_adam(param_groups(self.loss, aux_loss, encoder, cfg, self.trunk), cfg)
 
     def step(self, batch: TensorDictBase, where: Mapping[str, Any] | None = None) -> UpdateOutput:
         """One gradient step on ``batch`` (a minibatch with advantages).

@@ -156,7 +156,10 @@ class FlatOptimizer(torch.optim.Optimizer):
     def _become_plain(self, state_dict: dict[str, Any] | None = None) -> torch.optim.Optimizer:
         if self._plain is None:
             sd = self.state_dict() if state_dict is None else state_dict
-            plain = self.optimizer_class(self._params, **{**self._kwargs, **self._hyper()})
+            # The optimiser's own arguments only: a group may carry the caller's keys too
+            # (train_ppo's ``name``, ``base_lr``), which ``load_state_dict`` restores.
+            hyper = {k: v for k, v in self._hyper().items() if k in self.defaults}
+            plain = self.optimizer_class(self._params, **{**self._kwargs, **hyper})
             plain.load_state_dict(sd)
             self._plain = plain
             # Schedulers and loops read ``param_groups``: the plain optimiser's from now on.
