@@ -62,8 +62,69 @@ class CatEnv:
         return TransformedEnv(StateEnv(self.n)(), cat)
 
 
+def _linearised_recipe():
+    import importlib.util
+
+    if "linearised_recipe" in sys.modules:
+        return sys.modules["linearised_recipe"]
+    path = Path(__file__).resolve().parents[1] / "recipes" / "linearised.py"
+    spec = importlib.util.spec_from_file_location("linearised_recipe", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["linearised_recipe"] = mod  # its dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class _StateEncoder(nn.Module):
+    """A frozen linear map of the 8-D state (the recipe's state-input latent reward)."""
+
+    latent_dim = 3
+    input_spec = {"kind": "vector"}
+
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(4)
+        self.net = nn.Linear(8, 3)
+        self.requires_grad_(False)
+
+    def forward(self, x):
+        return self.net(x)
+
+
+def _latent_env(name: str):
+    """The linearised recipe's RL-stage env with a latent reward (``RewardEnvFactory``):
+    ``latent<kind><n>``, kind ``p`` = sparse + latent potential on the state, ``d`` = the
+    negative latent distance alone (it replaces the env reward) on the state, ``x`` = push +
+    latent potential on 32 px frames with a conv encoder."""
+    rec = _linearised_recipe()
+    kind, n = name[len("latent")], int(name[-1])
+    if kind == "x":
+        return rec.RewardEnvFactory(
+            "push+latent_potential",
+            _conv_encoder(32),
+            32,
+            20,
+            reward_input="pixels",
+            added_scale=0.5,
+            num_envs=n,
+        )
+    reward = "sparse+latent_potential" if kind == "p" else "latent_distance"
+    return rec.RewardEnvFactory(
+        reward,
+        _StateEncoder(),
+        32,
+        20,
+        scale=2.0,
+        reward_input="state",
+        pixels=False,
+        num_envs=n,
+    )
+
+
 def _stack(name: str):
     """(env_fn, latent key) of the stacks the lean path must reproduce."""
+    if name.startswith("latent"):
+        return _latent_env(name), _linearised_recipe().POLICY_KEY
     if name.startswith("cat"):
         return CatEnv(int(name[-1])), "policy_input"
     if name.startswith("state"):
@@ -124,7 +185,21 @@ def _assert_same_batches(a, b):
 
 
 @pytest.mark.parametrize(
-    "stack", ["state1", "state4", "cat1", "cat4", "pixels1", "synthetic1", "synthetic4"]
+    "stack",
+    [
+        "state1",
+        "state4",
+        "cat1",
+        "cat4",
+        "pixels1",
+        "synthetic1",
+        "synthetic4",
+        "latentp1",
+        "latentp4",
+        "latentd4",
+        "latentx1",
+        "latentx4",
+    ],
 )
 def test_lean_path_is_bit_identical_to_the_collector(stack, tmp_path):
     env_fn, key = _stack(stack)

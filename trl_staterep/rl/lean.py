@@ -10,7 +10,8 @@ the stacks our PPO runs use most, :class:`LeanCollector` does the same work on r
   wrapper's own ``read_obs`` / ``read_reward`` / ``read_done``;
 - it mirrors the transforms of the stack: a frozen
   :class:`~trl_staterep.transforms.encoder.EncoderTransform` (its own ``encode``),
-  ``CatTensors`` (``torch.cat`` of its keys), ``RewardSum`` (``episode_reward + reward``) and
+  ``CatTensors`` (``torch.cat`` of its keys), a ``LatentDistanceReward`` whose goal the env
+  emits (its ``_step`` on tensors), ``RewardSum`` (``episode_reward + reward``) and
   ``StepCounter`` (``step_count + 1``);
 - it runs the actor's network on the observation tensor and builds the actor's distribution
   (``TanhNormal``) from ``loc``/``scale`` exactly as ``ProbabilisticTensorDictModule`` does, so
@@ -121,6 +122,7 @@ def _env_support(env, cfg) -> str | None:
     )
 
     from trl_staterep.transforms.encoder import EncoderTransform
+    from trl_staterep.transforms.latent_reward import LatentDistanceReward
 
     if not isinstance(env, TransformedEnv):
         return f"the env is a {type(env).__name__}, not a TransformedEnv with episode statistics"
@@ -174,6 +176,12 @@ def _env_support(env, cfg) -> str | None:
             reason = _cat_support(t)
             if reason:
                 return reason
+        elif kind is LatentDistanceReward:
+            if seen and seen[-1] not in (EncoderTransform, CatTensors):
+                return "a LatentDistanceReward after the episode statistics"
+            reason = _latent_reward_support(t, obs_keys)
+            if reason:
+                return reason
         elif kind is RewardSum:
             if list(t.in_keys) != ["reward"] or list(t.out_keys) != ["episode_reward"]:
                 return f"RewardSum over {t.in_keys} -> {t.out_keys}"
@@ -183,13 +191,36 @@ def _env_support(env, cfg) -> str | None:
         else:
             return (
                 f"the transform {kind.__name__} (lean mirrors EncoderTransform, CatTensors, "
-                "RewardSum, StepCounter)"
+                "LatentDistanceReward, RewardSum, StepCounter)"
             )
         if kind not in (EncoderTransform, CatTensors) and kind in seen:
             return f"two {kind.__name__} transforms"
         seen.append(kind)
     if seen[-2:] != [RewardSum, StepCounter]:
         return "the episode statistics must be the last transforms (RewardSum, StepCounter)"
+    return None
+
+
+def _latent_reward_support(t, obs_keys: list) -> str | None:
+    """Why a ``LatentDistanceReward`` is not mirrored (None: its ``_step`` on tensors is it).
+
+    Mirrored: plain keys, the ``"reward"`` key, and a goal the env itself emits with every
+    observation (``goal_key`` in the base env's observation spec) and no fixed ``goal`` /
+    ``goal_latent``; then every step's goal latent and distance come from the carrier, where
+    the transform's own ``_reset`` (run by TorchRL for every reset) put them.
+    """
+    keys = [t.in_key, t.goal_key, t.out_key, t.goal_latent_key, t.distance_key, t.reward_key]
+    if any(not isinstance(k, str) for k in keys):
+        return f"a LatentDistanceReward with nested keys {keys}"
+    if t.reward_key != "reward":
+        return f"a LatentDistanceReward on the reward key {t.reward_key!r}"
+    if t._fixed_goal is not None or t._fixed_latent is not None:
+        return "a LatentDistanceReward with a fixed goal (goal= / goal_latent=)"
+    if t.goal_key not in obs_keys:
+        return (
+            f"a LatentDistanceReward whose goal {t.goal_key!r} the env does not emit (a goal "
+            "given at reset)"
+        )
     return None
 
 
@@ -249,13 +280,19 @@ class LeanCollector:
         self.steps = self.frames_per_batch // self.n_env
         self.total_frames = int(total_frames)
         self._frames = 0
-        self._encoders = [t for t in env.transform if hasattr(t, "encode")]
+        from trl_staterep.transforms.encoder import EncoderTransform
+
+        self._encoders = [t for t in env.transform if type(t) is EncoderTransform]
         # CatTensors after the encoders (lean_support's order): (input keys, output key, dim).
         from torchrl.envs import CatTensors
 
         self._cats = [
             (list(t.in_keys), t.out_keys[0], t.dim) for t in env.transform if type(t) is CatTensors
         ]
+        from trl_staterep.transforms.latent_reward import LatentDistanceReward
+
+        # After the CatTensors, before the episode statistics (lean_support's order).
+        self._latent_rewards = [t for t in env.transform if type(t) is LatentDistanceReward]
         self._next_traj = 0
         # What the Collector does when it is built: reset the env into its carrier, take
         # trajectory ids 0..n-1, and run the policy once on a copy of the carrier (its probe
@@ -388,6 +425,7 @@ class LeanCollector:
         read_reward, read_done = _reward_reader(base, self._reward_shape), _done_reader(base)
         as_done = _done_converter(self._done_shape, batched=bool(batch))
         policy = self._policy_step()
+        env_step = _vector_stepper(gym_env) or gym_env.step
         encoders = [
             (t, list(zip(t.in_keys, t.out_keys, strict=True)), t.keep_input) for t in self._encoders
         ]
@@ -410,7 +448,7 @@ class LeanCollector:
                     pol[k].append(v)
                 # --- env step: GymLikeEnv._step without its tensordict
                 obs, reward, terminated, truncated, done, _ = base._output_transform(
-                    gym_env.step(read_action(action))
+                    env_step(read_action(action))
                 )
                 terminated, truncated, done = read_done(terminated, truncated, done)
                 new = read_obs(obs)
@@ -430,6 +468,8 @@ class LeanCollector:
                 for cat_in, cat_out, cat_dim in self._cats:
                     new[cat_out] = torch.cat([new[k] for k in cat_in], dim=cat_dim)
                 reward = read_reward(reward)
+                for lt in self._latent_rewards:
+                    reward = _latent_reward_step(lt, carrier, new, reward)
                 new["episode_reward"] = carrier["episode_reward"] + reward
                 new["step_count"] = carrier["step_count"] + 1
                 nxt["reward"].append(reward)
@@ -472,6 +512,73 @@ class LeanCollector:
         td = TensorDict({k: v.clone() for k, v in carrier.items()}, batch_size=self.batch_size)
         out = self.env.maybe_reset(td)
         return {k: out.get(k) for k in carrier}
+
+
+def _latent_reward_step(t, carrier: dict, new: dict, reward: torch.Tensor) -> torch.Tensor:
+    """``LatentDistanceReward._step`` on the step's tensors: writes its entries into ``new``
+    (this step's ``"next"`` values) and returns the reward the later transforms see.
+
+    The same calls on the same tensors as ``_step`` when the goal latent and the distance are
+    in the root (``carrier``), which the transform's ``_reset`` guarantees
+    (:func:`_latent_reward_support`): ``d_{t+1} = latent_distance(encode(o_{t+1}), z_goal)``,
+    the shaping term (``_shaping``) in the reward's shape and dtype (``_like``), added to the
+    reward or replacing it.
+    """
+    z_goal = carrier[t.goal_latent_key]
+    d_prev = carrier[t.distance_key]
+    d_next = t.latent_distance(t.encode(new[t.in_key], t.in_key), z_goal)
+    shaping = t._like(t._shaping(d_prev, d_next), reward)
+    new[t.out_key] = shaping
+    new[t.goal_latent_key] = z_goal
+    new[t.distance_key] = d_next
+    return shaping if t.replace_reward else reward + shaping
+
+
+def _vector_stepper(vec) -> Callable[[np.ndarray], tuple] | None:
+    """``vec.step`` of a gymnasium ``SyncVectorEnv`` (auto-reset disabled, dict of ``Box``
+    observations, ``Box`` actions) without its info merging, or None for any other env.
+
+    ``SyncVectorEnv.step`` steps every copy with its row of the action, keeps each copy's
+    observation, reward and flags, stacks the observations into its buffers (``concatenate``),
+    and merges the copies' info dicts (``_add_info``, a third of its own time on
+    PointMassPush) before it returns a deep copy of the stacked observations. The lean path
+    reads no info (``lean_support`` refuses info-dict readers) and copies every observation
+    into a tensor anyway, so this does the same steps and keeps the vector env's state
+    (``_env_obs``, ``_observations``, rewards, flags, ``_autoreset_envs``) as ``step`` leaves it,
+    then returns the stacked buffers themselves and an empty info dict: the same values, with
+    the merging and the deep copy left out.
+    """
+    import gymnasium as gym
+    from gymnasium.vector import SyncVectorEnv
+
+    if (
+        type(vec) is not SyncVectorEnv
+        or type(vec).step is not SyncVectorEnv.step
+        or vec.autoreset_mode != gym.vector.AutoresetMode.DISABLED
+        or not isinstance(vec.single_observation_space, gym.spaces.Dict)
+        or not all(
+            type(sp) is gym.spaces.Box for sp in vec.single_observation_space.spaces.values()
+        )
+        or type(vec.single_action_space) is not gym.spaces.Box
+        or not isinstance(vec._observations, dict)
+    ):
+        return None
+    envs = list(vec.envs)
+    keys = list(vec.single_observation_space.spaces)
+
+    def step(actions: np.ndarray):
+        env_obs, rewards = vec._env_obs, vec._rewards
+        terms, truncs = vec._terminations, vec._truncations
+        for i, env in enumerate(envs):
+            assert not vec._autoreset_envs[i], f"{vec._autoreset_envs=}"  # as gymnasium does
+            env_obs[i], rewards[i], terms[i], truncs[i], _ = env.step(actions[i])
+        stacked = vec._observations
+        for k in keys:
+            np.stack([o[k] for o in env_obs], axis=0, out=stacked[k])
+        vec._autoreset_envs = np.logical_or(terms, truncs)
+        return stacked, np.copy(rewards), np.copy(terms), np.copy(truncs), {}
+
+    return step
 
 
 def _done_converter(shape: tuple[int, ...], batched: bool) -> Callable[[Any], torch.Tensor]:

@@ -1,0 +1,159 @@
+"""The PPO update's speed levers give TorchRL's numbers bit for bit (torch.equal): ClipPPOLoss
+without its functional parameter copy, the flat Adam for one small parameter group, and the
+epoch minibatches drawn like the replay buffer's."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.objectives import ClipPPOLoss
+
+from trl_staterep.envs import make_env
+from trl_staterep.rl.collection import add_episode_stats
+from trl_staterep.rl.config import PPOConfig
+from trl_staterep.rl.loop import EpochMinibatches
+from trl_staterep.rl.models import make_ppo_models
+from trl_staterep.rl.update import PPOUpdate, make_adam, param_groups
+from trl_staterep.training.flat import FlatOptimizer
+
+
+def _batch(n: int = 64):
+    torch.manual_seed(0)
+    env = add_episode_stats(make_env("PointMassPush", pixels=False))
+    models = make_ppo_models(env, "frozen", latent_key="observation")
+    update = PPOUpdate(models.actor, models.critic, PPOConfig())
+    with torch.no_grad():
+        data = update.advantage(env.rollout(n, models.actor, break_when_any_done=False))
+    return models, data
+
+
+@pytest.mark.parametrize(("n", "mb"), [(12, 4), (10, 4), (8, 8)])
+def test_epoch_minibatches_are_the_replay_buffers(n, mb):
+    from tensordict import TensorDict
+
+    td = TensorDict({"x": torch.arange(n), "y": torch.randn(n, 3)}, [n])
+    ref = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(n), sampler=SamplerWithoutReplacement(), batch_size=mb
+    )
+    got = EpochMinibatches(n, mb, "cpu")
+
+    def run(epoch):
+        torch.manual_seed(7)
+        out = []
+        for _ in range(3):
+            for b in epoch(td):
+                out.append((b["x"].clone(), b["y"].clone(), torch.rand(2)))  # draws in between
+            out.append(torch.rand(1))  # e.g. the next batch's collection
+        return out, torch.get_rng_state()
+
+    def buffer_epoch(data):
+        ref.extend(data)
+        yield from ref
+
+    (a, sa), (b, sb) = run(buffer_epoch), run(got.epoch)
+    assert len(a) == len(b) and torch.equal(sa, sb)
+    for u, v in zip(a, b, strict=True):
+        u, v = (u, v) if isinstance(u, tuple) else ((u,), (v,))
+        assert all(torch.equal(x, y) for x, y in zip(u, v, strict=True))
+
+
+def test_epoch_minibatches_of_another_size_go_through_the_buffer():
+    from tensordict import TensorDict
+
+    mb = EpochMinibatches(8, 4, "cpu")
+    td = TensorDict({"x": torch.arange(6)}, [6])
+    rows = torch.cat([b["x"] for b in mb.epoch(td)])
+    assert mb._buffer is not None and sorted(rows.tolist()) == list(range(6))
+
+
+def test_loss_without_the_functional_copy_gives_the_same_values_and_gradients():
+    models, data = _batch()
+    cfg = PPOConfig(entropy_coeff=0.01)
+    kw = dict(
+        clip_epsilon=cfg.clip_epsilon,
+        entropy_bonus=True,
+        entropy_coeff=cfg.entropy_coeff,
+        critic_coeff=cfg.critic_coeff,
+        loss_critic_type=cfg.loss_critic_type,
+        normalize_advantage=cfg.normalize_advantage,
+    )
+    outs = []
+    for functional in (True, False):
+        m = copy.deepcopy(models)
+        loss = ClipPPOLoss(
+            actor_network=m.actor, critic_network=m.critic, functional=functional, **kw
+        )
+        groups = param_groups(loss, None, None, cfg)
+        torch.manual_seed(1)
+        td = loss(data.clone())
+        total = td["loss_objective"] + td["loss_critic"] + td["loss_entropy"]
+        total.backward()
+        outs.append((td, [p.grad.clone() for p in groups[0]["params"]], groups))
+    (a, ga, groups_a), (b, gb, groups_b) = outs
+    assert set(a.keys()) == set(b.keys())
+    for k in a.keys():
+        assert torch.equal(a[k], b[k]), k
+    assert len(ga) == len(gb) and all(torch.equal(x, y) for x, y in zip(ga, gb, strict=True))
+    # the same parameter order (checkpoints' optimiser state), here by shape
+    shapes = [[tuple(p.shape) for p in g["params"]] for g in (groups_a[0], groups_b[0])]
+    assert shapes[0] == shapes[1]
+    # and PPOUpdate builds it that way
+    assert PPOUpdate(models.actor, models.critic, cfg).loss.functional is False
+
+
+def test_flat_adam_steps_like_torch_adam_with_annealing_and_checkpoints():
+    models, data = _batch()
+    cfg = PPOConfig(anneal_lr=True)
+    runs = []
+    for flat in (True, False):
+        m = copy.deepcopy(models)
+        update = PPOUpdate(m.actor, m.critic, cfg)
+        assert isinstance(update.optimizer, FlatOptimizer) is True
+        if not flat:
+            groups = param_groups(update.loss, None, None, cfg)
+            update.optimizer = torch.optim.Adam(
+                groups, eps=cfg.adam_eps, weight_decay=cfg.weight_decay, foreach=True
+            )
+        torch.manual_seed(2)
+        norms = []
+        for i in range(4):
+            update.anneal(1.0 - i / 8)
+            norms.append(update.step(data[i * 16 : (i + 1) * 16]).grad_norm)
+        params = [p.detach().clone() for p in [*m.actor.parameters(), *m.critic.parameters()]]
+        runs.append((params, norms, update.optimizer.state_dict()))
+    (pa, na, sa), (pb, nb, sb) = runs
+    assert na == nb and all(torch.equal(x, y) for x, y in zip(pa, pb, strict=True))
+    assert sa["param_groups"] == sb["param_groups"]  # name, base_lr, the annealed lr
+    for i, state in sb["state"].items():
+        assert all(torch.equal(state[k], sa["state"][i][k]) for k in state)
+    # a torch Adam checkpoint loads into the flat one and back
+    m = copy.deepcopy(models)
+    flat = make_adam(param_groups(PPOUpdate(m.actor, m.critic, cfg).loss, None, None, cfg), cfg)
+    flat.load_state_dict(sb)
+    assert flat.state_dict()["param_groups"] == sb["param_groups"]
+
+
+def test_flat_adam_only_for_one_small_group():
+    big = torch.nn.Linear(1024, 512)
+    small = torch.nn.Linear(3, 2)
+    cfg = PPOConfig()
+
+    def groups(*mods):
+        return [
+            {"params": list(m.parameters()), "lr": 1e-3, "name": f"g{i}", "base_lr": 1e-3}
+            for i, m in enumerate(mods)
+        ]
+
+    assert type(make_adam(groups(small), cfg)) is FlatOptimizer
+    assert type(make_adam(groups(big), cfg)) is torch.optim.Adam
+    assert type(make_adam(groups(small, torch.nn.Linear(3, 2)), cfg)) is torch.optim.Adam
+    # a flat optimiser that falls back to the plain one keeps the group's own keys
+    opt = make_adam(groups(small), cfg)
+    small(torch.ones(1, 3))[0, 0].backward()
+    small.bias.grad = None  # a parameter without a gradient: the plain optimiser takes over
+    opt.step()
+    assert not opt.flat and opt.param_groups[0]["name"] == "g0"
