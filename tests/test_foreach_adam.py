@@ -46,6 +46,19 @@ def test_make_optimizer_uses_foreach_adam_with_the_same_numbers():
 
 
 def test_ppo_update_optimizer_is_foreach_adam():
+    # Session 12: one small group runs the flat Adam (tests/test_ppo_update_speed.py), whose
+    # state_dict and plain take-over keep foreach; a large model keeps torch's foreach Adam.
+    from trl_staterep.training.flat import FlatOptimizer
+
     m = make_ppo_models(_state_env(), "frozen", latent_key="observation")
     update = PPOUpdate(m.actor, m.critic, PPOConfig())
+    opt = update.optimizer
+    assert type(opt) is FlatOptimizer and opt.optimizer_class is torch.optim.Adam
+    assert opt.defaults["foreach"]
+    from trl_staterep.modules import build_encoder
+
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 36, "width": 8})
+    ft = make_ppo_models(make_env("PointMassPush", image_size=36), "finetune", encoder=enc)
+    update = PPOUpdate(ft.actor, ft.critic, PPOConfig(), operator=ft.operator, encoder=enc)
+    assert len(update.optimizer.param_groups) == 2  # policy + encoder: torch's Adam
     assert type(update.optimizer) is torch.optim.Adam and update.optimizer.defaults["foreach"]
