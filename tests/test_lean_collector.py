@@ -308,3 +308,22 @@ def test_lean_path_is_bit_identical_on_kuka_grasp(tmp_path):
     assert ref_log == log
     for p_ref, p in zip(ref_models.actor.parameters(), models.actor.parameters(), strict=True):
         assert torch.equal(p_ref, p)
+
+
+def test_lean_support_names_the_latent_rewards_it_does_not_mirror():
+    from torchrl.envs import TransformedEnv
+
+    from trl_staterep.transforms import LatentDistanceReward
+
+    def env_with(**kw):
+        t = LatentDistanceReward(
+            nn.Identity(), in_key="observation", input_kind="vector", latent_dim=8, **kw
+        )
+        return add_episode_stats(TransformedEnv(make_env("PointMassPush", pixels=False), t))
+
+    cfg = PPOConfig(frames_per_batch=32, minibatch_size=16)
+    fixed = env_with(goal_key="goal_obs", goal_latent=torch.zeros(8))
+    actor = make_ppo_models(fixed, "frozen", latent_key="observation").actor
+    assert "fixed goal" in lean_support(fixed, actor, cfg, torch.device("cpu"))
+    given = env_with(goal_key="goal_obs")  # a goal given at reset, not emitted by the env
+    assert "does not emit" in lean_support(given, actor, cfg, torch.device("cpu"))
