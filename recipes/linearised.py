@@ -94,7 +94,7 @@ from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.modules.checkpoint import read_checkpoint
 from trl_staterep.objectives import LinearisedVAELoss
-from trl_staterep.objectives.linearised import fit_frame_decoder
+from trl_staterep.objectives.linearised import fit_frame_decoder, warm_start_weights
 from trl_staterep.planning.interpolation import decode_path, interpolate
 from trl_staterep.training import (
     FrameData,
@@ -369,6 +369,9 @@ class Study:
             data.input_fields(),
         )
         enc, dec = build_encoder(enc_cfg), build_decoder(enc_cfg)
+        warm = None
+        if spec.input == "pixels" and spec.loss == "linearised" and spec.task == "pointmass":
+            warm = self._warm_start(spec, enc, dec)
         loss = make_loss(model, enc, dec, frame_key=key)
         # Models are also trained on first use inside evaluations that run under no_grad.
         with warnings.catch_warnings(), torch.enable_grad():
@@ -393,7 +396,30 @@ class Study:
             f"{result.final_loss:.4g} ({result.wall_time_s:.0f} s)"
         )
         info = {"spec": spec.__dict__, **result.summary()}
+        if warm is not None:
+            info["warm_start"] = warm
         return enc.cpu(), dec.cpu(), info
+
+    def _warm_start(self, spec: ModelSpec, enc, dec) -> dict | None:
+        """``train.warm_start`` (item 4): the linearised PointMass image model starts from a
+        trained autoencoder's weights (a resumed run then continues from its own checkpoint)."""
+        source = self.cfg.train.get("warm_start")
+        if source is None:
+            return None
+        if str(source) == "vae_pixels":
+            vae = ModelSpec("pixels", "vae", spec.latent, spec.method, spec.seed)
+            self.model(vae)  # this run's plain image VAE, trained first if it is not yet
+            path = self.run_dir / "models" / vae.name / "encoder.pt"
+        else:
+            path = Path(str(source))
+            if not path.is_file():
+                raise ValueError(
+                    f"train.warm_start={source!r}: expected null, 'vae_pixels' (this run's plain "
+                    "image VAE) or the path of an encoder.pt checkpoint with a decoder"
+                )
+        copied = warm_start_weights(enc, dec, load_encoder(path), load_decoder(path))
+        print(f"[models] {spec.name}: warm start from {path} ({copied})")
+        return {"from": str(path), **copied}
 
     def frame_decoder(self, spec: ModelSpec) -> torch.nn.Module:
         """``spec``'s frame decoder (item 4): fitted to its frozen encoder's codes of the
@@ -1342,8 +1368,9 @@ KEY_COLOURS = {"mass": MASS_COLOR, "block": BLOCK_COLOR, "goal": GOAL_COLOR}
 
 
 def item4_loss_options(tr: DictConfig) -> dict:
-    """The linearised PointMass image model's item-4 options ``train.endpoint_weight`` and
-    ``train.key_*`` as ``LinearisedVAELoss`` arguments (key colours by object name)."""
+    """The linearised PointMass image model's item-4 options ``train.endpoint_weight``,
+    ``train.key_*``, ``train.interpolation_weight`` and ``train.self_reconstruction_weight`` as
+    ``LinearisedVAELoss`` arguments (key colours by object name)."""
     out = {}
     if tr.get("endpoint_weight") is not None:
         out["endpoint_weight"] = float(tr.endpoint_weight)
@@ -1353,6 +1380,8 @@ def item4_loss_options(tr: DictConfig) -> dict:
         out["key_weight"] = float(tr.key_weight)
     if tr.get("key_tolerance") is not None:
         out["key_tolerance"] = float(tr.key_tolerance)
+    if tr.get("self_reconstruction_weight") is not None:
+        out["self_reconstruction_weight"] = float(tr.self_reconstruction_weight)
     w = tr.get("interpolation_weight")
     if w is not None:
         out["interpolation_weight"] = OmegaConf.to_container(w) if OmegaConf.is_config(w) else float(w)

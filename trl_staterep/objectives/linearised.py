@@ -163,12 +163,24 @@ class LinearisedVAELoss(_VAEBase):
         key_weight: adds ``loss_key_reconstruction = key_weight * mean(sum(k * nll))`` with
             ``k = colour_key_weights(targets, key_colours, key_tolerance)`` over every
             reconstructed frame (>= 0; needs ``key_colours``). Images only.
+        self_reconstruction_weight: > 0 adds an autoencoding term on every intermediate
+            frame: each ``s_n`` is encoded itself (its posterior sample, the mean with
+            ``deterministic=True``) and reconstructed from that code, ``loss_self_reconstruction
+            = w * mean(nll(dec(enc(s_n)), s_n))`` over the valid frames, plus (with a
+            ``recon_weighting``) ``loss_self_weighted_reconstruction = w * recon_weight *
+            mean(sum(m * nll))`` with the same pixel weights ``m``. Algorithm 1 decodes an
+            intermediate frame only from an interpolated code, so no frame is ever
+            reconstructed from its own code; this term asks the code of every frame to carry
+            what the frame shows (e.g. a small object's position). Default 0: off, the loss and
+            every same-seed run unchanged. No KL term is added for these codes.
 
     Returns (``forward``):
         ``loss_reconstruction`` (mean over all reconstructed frames), ``loss_kl``,
         ``loss_content`` (if enabled), ``loss_weighted_reconstruction`` (with a
         ``recon_weighting`` and ``recon_weight > 0``), ``loss_key_reconstruction`` (with
-        ``key_weight > 0``), and diagnostics ``mse_intermediate``,
+        ``key_weight > 0``), ``loss_self_reconstruction`` and
+        ``loss_self_weighted_reconstruction`` (with ``self_reconstruction_weight > 0``; the
+        second also needs a ``recon_weighting``), ``mse_self`` (then), and diagnostics ``mse_intermediate``,
         ``mse_endpoints`` (if included), ``kl``, ``beta``, ``latent_scale``.
 
     Example:
@@ -227,7 +239,18 @@ class LinearisedVAELoss(_VAEBase):
         key_tolerance: float = 100.0,
         key_weight: float = 0.0,
         interpolation_weight: ScheduleLike = 1.0,
+        self_reconstruction_weight: float = 0.0,
     ) -> None:
+        if (
+            isinstance(self_reconstruction_weight, bool)
+            or not isinstance(self_reconstruction_weight, (int, float))
+            or not math.isfinite(self_reconstruction_weight)
+            or self_reconstruction_weight < 0
+        ):
+            raise ValueError(
+                f"LinearisedVAELoss: self_reconstruction_weight must be a finite number >= 0, got "
+                f"{self_reconstruction_weight!r}."
+            )
         if (
             isinstance(endpoint_weight, bool)
             or not isinstance(endpoint_weight, (int, float))
@@ -293,6 +316,7 @@ class LinearisedVAELoss(_VAEBase):
                 "(the start and goal frames are then what else is reconstructed)."
             )
         self.key_colours, self.key_tolerance, self.key_weight = self_key
+        self.self_reconstruction_weight = float(self_reconstruction_weight)
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -394,6 +418,8 @@ class LinearisedVAELoss(_VAEBase):
             out["loss_key_reconstruction"] = self.key_weight * self._reduce(
                 (k * nll).sum((-3, -2, -1)), weights
             )
+        if self.self_reconstruction_weight > 0:
+            out.update(self._self_reconstruction(inter, event_ndim, mask))
         mse = terms["mse"]
         mse_n = mse[..., :n]
         if mask is not None:
@@ -411,6 +437,32 @@ class LinearisedVAELoss(_VAEBase):
         if scale is not None:
             out["latent_scale"] = scale.detach().mean()
         return TensorDict(out, batch_size=[])
+
+
+    def _self_reconstruction(
+        self, inter: torch.Tensor, event_ndim: int, mask: torch.Tensor | None
+    ) -> dict[str, torch.Tensor]:
+        # The autoencoding term of self_reconstruction_weight: every intermediate frame from
+        # its own code (only the valid frames are encoded, so padding never enters batch norm).
+        w = self.self_reconstruction_weight
+        frames = inter[mask] if mask is not None else inter.reshape(-1, *inter.shape[-event_ndim:])
+        if len(frames) == 0:
+            zero = inter.sum() * 0.0
+            out = {"loss_self_reconstruction": zero, "mse_self": zero.detach()}
+            if self.recon_weight > 0:
+                out["loss_self_weighted_reconstruction"] = zero
+            return out
+        loc, scale = encode(self.encoder, frames, event_ndim)
+        output = decode(self.decoder, self._latent(loc, scale))
+        terms = self.recon(output, frames, event_ndim)
+        out = {
+            "loss_self_reconstruction": w * self._reduce(terms["nll"]),
+            "mse_self": terms["mse"].detach().mean(),
+        }
+        if self.recon_weight > 0:
+            weighted = self._weighted_nll(output, frames, event_ndim)
+            out["loss_self_weighted_reconstruction"] = w * self.recon_weight * self._reduce(weighted)
+        return out
 
 
 def _build_linearised(req: LossRequest) -> LinearisedVAELoss:
@@ -431,10 +483,71 @@ register_loss_family(
         "key_tolerance",
         "key_weight",
         "interpolation_weight",
+        "self_reconstruction_weight",
     ),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",
 )
+
+
+def warm_start_weights(
+    encoder: nn.Module, decoder: nn.Module, source_encoder: nn.Module, source_decoder: nn.Module
+) -> dict[str, int]:
+    """Copy a trained autoencoder's weights into a same-architecture encoder and decoder.
+
+    Every tensor of ``encoder`` / ``decoder``'s ``state_dict`` (batch-norm statistics
+    included) is taken from the source module's tensor of the same name and shape. A
+    deterministic encoder's head ``head.fc`` takes a stochastic source's mean head
+    ``head.loc`` (its ``head.log_var`` is dropped), so a plain VAE (Gaussian head) can start
+    a linearised model (``deterministic=True``, a plain head) from its posterior means. Used
+    to warm-start a linearised image model from a plain VAE whose code carries a small object
+    (issue 13 item 4).
+
+    Args:
+        encoder: the encoder to initialise (changed in place).
+        decoder: the decoder to initialise (changed in place).
+        source_encoder: the trained encoder (e.g. ``load_encoder(path)``).
+        source_decoder: the trained decoder (e.g. ``load_decoder(path)``).
+
+    Returns:
+        ``{"encoder": tensors copied, "decoder": tensors copied}``.
+
+    Raises:
+        ValueError: a tensor of the target has no counterpart of the same shape in the source
+            (another architecture).
+
+    Example:
+        >>> from trl_staterep.modules import build_decoder, build_encoder
+        >>> cfg = {"family": "conv", "latent_dim": 4, "image_size": 16}
+        >>> vae = build_encoder({**cfg, "stochastic": True}), build_decoder(cfg)
+        >>> enc, dec = build_encoder({**cfg, "stochastic": False}), build_decoder(cfg)
+        >>> n = warm_start_weights(enc, dec, *vae)
+        >>> bool(torch.equal(enc.head.fc.weight, vae[0].head.loc.weight))
+        True
+    """
+
+    def copy(target: nn.Module, source: nn.Module, what: str) -> int:
+        src = source.state_dict()
+        new = {}
+        for name, value in target.state_dict().items():
+            cand = src.get(name)
+            if cand is None and name.startswith("head.fc."):
+                cand = src.get("head.loc." + name[len("head.fc.") :])
+            if cand is None or cand.shape != value.shape:
+                raise ValueError(
+                    f"warm_start_weights: the source {what} has no tensor {name!r} of shape "
+                    f"{list(value.shape)} (got {None if cand is None else list(cand.shape)}); "
+                    "the source must have the target's architecture (same family, width, depth, "
+                    "latent size and norm)."
+                )
+            new[name] = cand.detach().clone()
+        target.load_state_dict(new)
+        return len(new)
+
+    return {
+        "encoder": copy(encoder, source_encoder, "encoder"),
+        "decoder": copy(decoder, source_decoder, "decoder"),
+    }
 
 
 def fit_frame_decoder(
