@@ -21,6 +21,10 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    without contact, for state and image models and a raw state-space lerp. With
    ``train.frame_decoder_steps > 0`` the image models' lerps are also decoded by a decoder
    fitted to the frozen encoder's codes of real frames (rows ``...+framedec``; issue 13 item 4).
+   Two more item-4 levers act on the linearised image model itself:
+   ``train.self_reconstruction_weight`` (every window frame also reconstructed from its own
+   code) and ``train.warm_start=vae_pixels`` (its training starts from the plain image VAE's
+   weights, which is then trained first).
 7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal (and, with
    ``rl.policy_input=relative``, block - mass and goal - block) as policy input under the
    rewards of ``rl.rewards``: ``LatentDistanceReward`` potential-based, its negative-distance
@@ -197,6 +201,15 @@ def check_config(cfg: DictConfig) -> None:
     fd = tr.get("frame_decoder_steps")
     if isinstance(fd, bool) or not isinstance(fd, int) or fd < 0:
         raise ValueError(f"train.frame_decoder_steps must be an int >= 0 (0: off), got {fd!r}")
+    w = tr.get("self_reconstruction_weight")
+    if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0
+                          or not math.isfinite(w)):
+        raise ValueError(f"train.self_reconstruction_weight must be a number >= 0 (or null: off), "
+                         f"got {w!r}")
+    ws = tr.get("warm_start")
+    if ws is not None and not isinstance(ws, str):
+        raise ValueError(f"train.warm_start must be null, 'vae_pixels' or the path of an "
+                         f"encoder.pt, got {ws!r}")
     roles = ("lin_pixels", "vae_pixels", "lin_pixels_slerp")
     bad_roles = [r for r in tr.get("frame_decoder_models") or [] if r not in roles]
     if bad_roles:

@@ -215,3 +215,91 @@ def test_quick_preset_with_the_item4_levers_scores_frame_decoder_plans(tmp_path)
         next((run_dir / "models").glob("pixels-lin-*/frame_decoder/frame_decoder.json")).read_text()
     )
     assert info["steps"] == 3 and info["options"]["key_weight"] == 2.0
+
+
+def test_self_reconstruction_term_off_by_default_and_added_when_on():
+    td = _windows()
+    base = LinearisedVAELoss(*_nets(), deterministic=True)(td)
+    assert "loss_self_reconstruction" not in base.keys()
+    same = LinearisedVAELoss(*_nets(), deterministic=True, self_reconstruction_weight=0.0)(td)
+    assert set(base.keys()) == set(same.keys())
+    assert torch.equal(base["loss_reconstruction"], same["loss_reconstruction"])
+    loss = LinearisedVAELoss(
+        *_nets(),
+        deterministic=True,
+        recon_weighting="foreground",
+        recon_weight=3.0,
+        self_reconstruction_weight=2.0,
+    )
+    out = loss(td)
+    # The interpolation terms are unchanged; the self term is 2x the frames' own-code NLL.
+    ref = LinearisedVAELoss(
+        *_nets(), deterministic=True, recon_weighting="foreground", recon_weight=3.0
+    )(td)
+    assert torch.allclose(out["loss_reconstruction"], ref["loss_reconstruction"])
+    enc, dec = _nets()
+    x = td["intermediate"].reshape(-1, *td["intermediate"].shape[-3:])
+    nll = torch.nn.functional.binary_cross_entropy_with_logits(
+        dec(enc(x)), x, reduction="none"
+    ).sum((-3, -2, -1))
+    assert float(out["loss_self_reconstruction"].detach()) == pytest.approx(
+        2.0 * float(nll.mean()), rel=1e-4
+    )
+    assert float(out["loss_self_weighted_reconstruction"].detach()) > 0
+    (out["loss_self_reconstruction"] + out["loss_self_weighted_reconstruction"]).backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.encoder.parameters())
+    with pytest.raises(ValueError, match="self_reconstruction_weight"):
+        LinearisedVAELoss(*_nets(), self_reconstruction_weight=-1.0)
+    loss = make_loss(
+        {"loss": "linearised", "self_reconstruction_weight": 0.5}, *_nets(), frame_key="pixels"
+    )
+    assert loss.self_reconstruction_weight == 0.5
+
+
+def test_self_reconstruction_skips_padding_frames():
+    td = _windows()
+    mask = torch.ones(td["progress"].shape, dtype=torch.bool)
+    mask[0, 1:] = False
+    td["mask"] = mask
+    out = LinearisedVAELoss(*_nets(), deterministic=True, self_reconstruction_weight=1.0)(td)
+    # Only the valid frames are encoded (so batch norm never sees the padding frames).
+    enc, dec = _nets()
+    x = td["intermediate"][mask]
+    nll = torch.nn.functional.binary_cross_entropy_with_logits(
+        dec(enc(x)), x, reduction="none"
+    ).sum((-3, -2, -1))
+    assert float(out["loss_self_reconstruction"].detach()) == pytest.approx(
+        float(nll.mean()), rel=1e-4
+    )
+
+
+def test_warm_start_weights_copies_a_vae_into_a_deterministic_model():
+    from trl_staterep.objectives.linearised import warm_start_weights
+
+    torch.manual_seed(1)
+    src_enc = build_encoder({**CFG, "stochastic": True})
+    src_dec = build_decoder({**CFG, "stochastic": True})
+    enc, dec = build_encoder({**CFG, "stochastic": False}), build_decoder(CFG)
+    n = warm_start_weights(enc, dec, src_enc, src_dec)
+    assert n["encoder"] == len(enc.state_dict()) and n["decoder"] == len(dec.state_dict())
+    x = torch.rand(2, 3, 16, 16)
+    src_enc.eval(), enc.eval()
+    loc, _ = src_enc.encode(x) if hasattr(src_enc, "encode") else (src_enc(x), None)
+    assert torch.allclose(enc(x), loc)
+    z = torch.randn(2, 4)
+    src_dec.eval(), dec.eval()
+    assert torch.equal(dec(z), src_dec(z))
+    other = build_encoder({**CFG, "latent_dim": 5, "stochastic": False})
+    with pytest.raises(ValueError, match="architecture"):
+        warm_start_weights(other, dec, src_enc, src_dec)
+
+
+def test_recipe_self_reconstruction_and_warm_start_options():
+    rec, compose = _recipe_and_compose()
+    cfg = compose(["train.self_reconstruction_weight=1", "train.warm_start=vae_pixels"])
+    rec.check_config(cfg)
+    assert rec.item4_loss_options(cfg.train) == {"self_reconstruction_weight": 1.0}
+    with pytest.raises(ValueError, match="train.self_reconstruction_weight"):
+        rec.check_config(compose(["train.self_reconstruction_weight=-2"]))
+    with pytest.raises(ValueError, match="train.warm_start"):
+        rec.check_config(compose(["train.warm_start=3"]))

@@ -438,7 +438,6 @@ class LinearisedVAELoss(_VAEBase):
             out["latent_scale"] = scale.detach().mean()
         return TensorDict(out, batch_size=[])
 
-
     def _self_reconstruction(
         self, inter: torch.Tensor, event_ndim: int, mask: torch.Tensor | None
     ) -> dict[str, torch.Tensor]:
@@ -461,7 +460,9 @@ class LinearisedVAELoss(_VAEBase):
         }
         if self.recon_weight > 0:
             weighted = self._weighted_nll(output, frames, event_ndim)
-            out["loss_self_weighted_reconstruction"] = w * self.recon_weight * self._reduce(weighted)
+            out["loss_self_weighted_reconstruction"] = (
+                w * self.recon_weight * self._reduce(weighted)
+            )
         return out
 
 
