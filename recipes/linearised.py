@@ -206,6 +206,11 @@ def check_config(cfg: DictConfig) -> None:
                           or not math.isfinite(w)):
         raise ValueError(f"train.self_reconstruction_weight must be a number >= 0 (or null: off), "
                          f"got {w!r}")
+    itd = tr.get("interpolation_trains_decoder")
+    if itd is not None and not isinstance(itd, bool):
+        raise ValueError(f"train.interpolation_trains_decoder must be true, false or null, got {itd!r}")
+    if itd is False and not (w or 0) > 0:
+        raise ValueError("train.interpolation_trains_decoder=false needs train.self_reconstruction_weight > 0")
     ws = tr.get("warm_start")
     if ws is not None and not isinstance(ws, str):
         raise ValueError(f"train.warm_start must be null, 'vae_pixels' or the path of an "
@@ -1395,6 +1400,8 @@ def item4_loss_options(tr: DictConfig) -> dict:
         out["key_tolerance"] = float(tr.key_tolerance)
     if tr.get("self_reconstruction_weight") is not None:
         out["self_reconstruction_weight"] = float(tr.self_reconstruction_weight)
+    if tr.get("interpolation_trains_decoder") is not None:
+        out["interpolation_trains_decoder"] = bool(tr.interpolation_trains_decoder)
     w = tr.get("interpolation_weight")
     if w is not None:
         out["interpolation_weight"] = OmegaConf.to_container(w) if OmegaConf.is_config(w) else float(w)

@@ -173,6 +173,11 @@ class LinearisedVAELoss(_VAEBase):
             reconstructed from its own code; this term asks the code of every frame to carry
             what the frame shows (e.g. a small object's position). Default 0: off, the loss and
             every same-seed run unchanged. No KL term is added for these codes.
+        interpolation_trains_decoder: False: the interpolated (and endpoint) reconstructions
+            train the encoder only, the decoder's weights enter them detached, so the decoder
+            learns only from the self-reconstruction term (real frames' own codes) and has no
+            reason to draw the average of the frames a lerp code might stand for; needs
+            ``self_reconstruction_weight > 0``. Default True (Algorithm 1).
 
     Returns (``forward``):
         ``loss_reconstruction`` (mean over all reconstructed frames), ``loss_kl``,
@@ -240,7 +245,18 @@ class LinearisedVAELoss(_VAEBase):
         key_weight: float = 0.0,
         interpolation_weight: ScheduleLike = 1.0,
         self_reconstruction_weight: float = 0.0,
+        interpolation_trains_decoder: bool = True,
     ) -> None:
+        if not isinstance(interpolation_trains_decoder, bool):
+            raise ValueError(
+                f"LinearisedVAELoss: interpolation_trains_decoder must be a bool, got "
+                f"{interpolation_trains_decoder!r}."
+            )
+        if not interpolation_trains_decoder and not self_reconstruction_weight > 0:
+            raise ValueError(
+                "LinearisedVAELoss: interpolation_trains_decoder=False needs "
+                "self_reconstruction_weight > 0 (else nothing trains the decoder)."
+            )
         if (
             isinstance(self_reconstruction_weight, bool)
             or not isinstance(self_reconstruction_weight, (int, float))
@@ -317,6 +333,7 @@ class LinearisedVAELoss(_VAEBase):
             )
         self.key_colours, self.key_tolerance, self.key_weight = self_key
         self.self_reconstruction_weight = float(self_reconstruction_weight)
+        self.interpolation_trains_decoder = interpolation_trains_decoder
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -389,7 +406,18 @@ class LinearisedVAELoss(_VAEBase):
                     (*batch, 2), self.endpoint_weight, dtype=weights.dtype, device=weights.device
                 )
                 weights = torch.cat([weights, ends], -1)
-        output = decode(self.decoder, codes)
+        decoder = self.decoder
+        if not self.interpolation_trains_decoder:
+            # The interpolation terms reach the encoder only: the decoder's weights enter
+            # detached (batch norm still normalises with this batch), so the decoder learns
+            # from the self-reconstruction term, i.e. from real frames' own codes, alone.
+            params = {k: v.detach() for k, v in decoder.named_parameters()}
+            module = decoder
+
+            def decoder(z: torch.Tensor) -> torch.Tensor:
+                return torch.func.functional_call(module, params, (z,))
+
+        output = decode(decoder, codes)
         terms = self.recon(output, targets, event_ndim)
         kl = self._kl(loc, scale, beta)  # [2, *batch]
 
@@ -485,6 +513,7 @@ register_loss_family(
         "key_weight",
         "interpolation_weight",
         "self_reconstruction_weight",
+        "interpolation_trains_decoder",
     ),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",

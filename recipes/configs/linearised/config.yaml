@@ -63,6 +63,7 @@ train:
   key_tolerance: null        # colour distance (0-255) where the key weight falls to 0 (default 100)
   interpolation_weight: null # weight of the intermediate frames, a number or a schedule (warm-up: {kind: linear, start: 0.0, end: 1.0, steps: 1500}); needs include_endpoints
   self_reconstruction_weight: null  # > 0: also reconstruct every intermediate frame from its OWN code, with the same recon_weighting (LinearisedVAELoss self_reconstruction_weight; null: off)
+  interpolation_trains_decoder: null  # false: the interpolation term trains the encoder only (decoder weights detached there), the decoder learns from self_reconstruction alone; null: true (Algorithm 1)
   warm_start: null           # null | vae_pixels (this run's plain image VAE, trained first) | an encoder.pt path: the linearised image model starts from those weights
   # Frame decoder: a second decoder fitted (fit_frame_decoder) to a frozen image encoder's codes
   # of the training frames, plain autoencoding with the recon_weighting and key terms above;
