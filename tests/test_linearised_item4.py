@@ -296,10 +296,47 @@ def test_warm_start_weights_copies_a_vae_into_a_deterministic_model():
 
 def test_recipe_self_reconstruction_and_warm_start_options():
     rec, compose = _recipe_and_compose()
-    cfg = compose(["train.self_reconstruction_weight=1", "train.warm_start=vae_pixels"])
+    cfg = compose(
+        [
+            "train.self_reconstruction_weight=1",
+            "train.warm_start=vae_pixels",
+            "train.interpolation_trains_decoder=false",
+        ]
+    )
     rec.check_config(cfg)
-    assert rec.item4_loss_options(cfg.train) == {"self_reconstruction_weight": 1.0}
+    assert rec.item4_loss_options(cfg.train) == {
+        "self_reconstruction_weight": 1.0,
+        "interpolation_trains_decoder": False,
+    }
+    with pytest.raises(ValueError, match="train.interpolation_trains_decoder"):
+        rec.check_config(compose(["train.interpolation_trains_decoder=false"]))
     with pytest.raises(ValueError, match="train.self_reconstruction_weight"):
         rec.check_config(compose(["train.self_reconstruction_weight=-2"]))
     with pytest.raises(ValueError, match="train.warm_start"):
         rec.check_config(compose(["train.warm_start=3"]))
+
+
+def test_interpolation_can_leave_the_decoder_to_the_self_term():
+    td = _windows()
+    loss = LinearisedVAELoss(
+        *_nets(),
+        deterministic=True,
+        recon_weighting="foreground",
+        recon_weight=2.0,
+        self_reconstruction_weight=1.0,
+        interpolation_trains_decoder=False,
+    )
+    out = loss(td)
+    ref = LinearisedVAELoss(
+        *_nets(), deterministic=True, recon_weighting="foreground", recon_weight=2.0
+    )(td)
+    # The same values; only the gradient paths differ.
+    assert torch.allclose(out["loss_reconstruction"], ref["loss_reconstruction"])
+    (out["loss_reconstruction"] + out["loss_weighted_reconstruction"]).backward()
+    assert all(p.grad is None for p in loss.decoder.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.encoder.parameters())
+    out = loss(td)
+    out["loss_self_reconstruction"].backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.decoder.parameters())
+    with pytest.raises(ValueError, match="self_reconstruction_weight > 0"):
+        LinearisedVAELoss(*_nets(), interpolation_trains_decoder=False)
