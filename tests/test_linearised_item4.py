@@ -243,7 +243,7 @@ def test_self_reconstruction_term_off_by_default_and_added_when_on():
         dec(enc(x)), x, reduction="none"
     ).sum((-3, -2, -1))
     assert float(out["loss_self_reconstruction"].detach()) == pytest.approx(
-        2.0 * float(nll.mean()), rel=1e-4
+        2.0 * float(nll.mean().detach()), rel=1e-4
     )
     assert float(out["loss_self_weighted_reconstruction"].detach()) > 0
     (out["loss_self_reconstruction"] + out["loss_self_weighted_reconstruction"]).backward()
@@ -269,7 +269,7 @@ def test_self_reconstruction_skips_padding_frames():
         dec(enc(x)), x, reduction="none"
     ).sum((-3, -2, -1))
     assert float(out["loss_self_reconstruction"].detach()) == pytest.approx(
-        float(nll.mean()), rel=1e-4
+        float(nll.mean().detach()), rel=1e-4
     )
 
 
