@@ -1400,6 +1400,8 @@ def item4_loss_options(tr: DictConfig) -> dict:
         out["key_tolerance"] = float(tr.key_tolerance)
     if tr.get("self_reconstruction_weight") is not None:
         out["self_reconstruction_weight"] = float(tr.self_reconstruction_weight)
+    if tr.get("latent_interpolation_weight") is not None:
+        out["latent_interpolation_weight"] = float(tr.latent_interpolation_weight)
     if tr.get("interpolation_trains_decoder") is not None:
         out["interpolation_trains_decoder"] = bool(tr.interpolation_trains_decoder)
     w = tr.get("interpolation_weight")

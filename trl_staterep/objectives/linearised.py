@@ -178,6 +178,13 @@ class LinearisedVAELoss(_VAEBase):
             learns only from the self-reconstruction term (real frames' own codes) and has no
             reason to draw the average of the frames a lerp code might stand for; needs
             ``self_reconstruction_weight > 0``. Default True (Algorithm 1).
+        latent_interpolation_weight: > 0 adds ``loss_latent_interpolation = w * mean|z_n -
+            enc(s_n)|^2 / mean|enc(s) - mean enc(s)|^2``: the lerp code of each valid
+            intermediate frame against that frame's own code, over the codes' spread (so
+            shrinking the latent does not lower it). Linearity asked for in latent space rather
+            than through the decoder; with ``interpolation_weight=0`` (and
+            ``include_endpoints``) it replaces Algorithm 1's decoded term. Needs
+            ``self_reconstruction_weight > 0``. Default 0: off.
 
     Returns (``forward``):
         ``loss_reconstruction`` (mean over all reconstructed frames), ``loss_kl``,
@@ -246,7 +253,23 @@ class LinearisedVAELoss(_VAEBase):
         interpolation_weight: ScheduleLike = 1.0,
         self_reconstruction_weight: float = 0.0,
         interpolation_trains_decoder: bool = True,
+        latent_interpolation_weight: float = 0.0,
     ) -> None:
+        if (
+            isinstance(latent_interpolation_weight, bool)
+            or not isinstance(latent_interpolation_weight, (int, float))
+            or not math.isfinite(latent_interpolation_weight)
+            or latent_interpolation_weight < 0
+        ):
+            raise ValueError(
+                f"LinearisedVAELoss: latent_interpolation_weight must be a finite number >= 0, "
+                f"got {latent_interpolation_weight!r}."
+            )
+        if latent_interpolation_weight > 0 and not self_reconstruction_weight > 0:
+            raise ValueError(
+                "LinearisedVAELoss: latent_interpolation_weight > 0 needs "
+                "self_reconstruction_weight > 0 (it compares the lerp with the frames' own codes)."
+            )
         if not isinstance(interpolation_trains_decoder, bool):
             raise ValueError(
                 f"LinearisedVAELoss: interpolation_trains_decoder must be a bool, got "
@@ -334,6 +357,7 @@ class LinearisedVAELoss(_VAEBase):
         self.key_colours, self.key_tolerance, self.key_weight = self_key
         self.self_reconstruction_weight = float(self_reconstruction_weight)
         self.interpolation_trains_decoder = interpolation_trains_decoder
+        self.latent_interpolation_weight = float(latent_interpolation_weight)
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -447,7 +471,7 @@ class LinearisedVAELoss(_VAEBase):
                 (k * nll).sum((-3, -2, -1)), weights
             )
         if self.self_reconstruction_weight > 0:
-            out.update(self._self_reconstruction(inter, event_ndim, mask))
+            out.update(self._self_reconstruction(inter, event_ndim, mask, z_n))
         mse = terms["mse"]
         mse_n = mse[..., :n]
         if mask is not None:
@@ -467,7 +491,11 @@ class LinearisedVAELoss(_VAEBase):
         return TensorDict(out, batch_size=[])
 
     def _self_reconstruction(
-        self, inter: torch.Tensor, event_ndim: int, mask: torch.Tensor | None
+        self,
+        inter: torch.Tensor,
+        event_ndim: int,
+        mask: torch.Tensor | None,
+        z_lerp: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         # The autoencoding term of self_reconstruction_weight: every intermediate frame from
         # its own code (only the valid frames are encoded, so padding never enters batch norm).
@@ -478,6 +506,8 @@ class LinearisedVAELoss(_VAEBase):
             out = {"loss_self_reconstruction": zero, "mse_self": zero.detach()}
             if self.recon_weight > 0:
                 out["loss_self_weighted_reconstruction"] = zero
+            if self.latent_interpolation_weight > 0:
+                out["loss_latent_interpolation"] = zero
             return out
         loc, scale = encode(self.encoder, frames, event_ndim)
         output = decode(self.decoder, self._latent(loc, scale))
@@ -491,6 +521,13 @@ class LinearisedVAELoss(_VAEBase):
             out["loss_self_weighted_reconstruction"] = (
                 w * self.recon_weight * self._reduce(weighted)
             )
+        if self.latent_interpolation_weight > 0:
+            lerp = z_lerp[mask] if mask is not None else z_lerp.reshape(-1, z_lerp.shape[-1])
+            # Scale-free: the squared gap over the codes' own spread (not detached), so
+            # shrinking every code does not lower it.
+            spread = (loc - loc.mean(0)).pow(2).sum(-1).mean().clamp_min(1e-8)
+            gap = (lerp - loc).pow(2).sum(-1).mean()
+            out["loss_latent_interpolation"] = self.latent_interpolation_weight * gap / spread
         return out
 
 
@@ -514,6 +551,7 @@ register_loss_family(
         "interpolation_weight",
         "self_reconstruction_weight",
         "interpolation_trains_decoder",
+        "latent_interpolation_weight",
     ),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",

@@ -64,6 +64,7 @@ train:
   interpolation_weight: null # weight of the intermediate frames, a number or a schedule (warm-up: {kind: linear, start: 0.0, end: 1.0, steps: 1500}); needs include_endpoints
   self_reconstruction_weight: null  # > 0: also reconstruct every intermediate frame from its OWN code, with the same recon_weighting (LinearisedVAELoss self_reconstruction_weight; null: off)
   interpolation_trains_decoder: null  # false: the interpolation term trains the encoder only (decoder weights detached there), the decoder learns from self_reconstruction alone; null: true (Algorithm 1)
+  latent_interpolation_weight: null  # > 0: |lerp code - the frame's own code|^2 over the codes' spread, linearity in latent space (needs self_reconstruction_weight; null: off)
   warm_start: null           # null | vae_pixels (this run's plain image VAE, trained first) | an encoder.pt path: the linearised image model starts from those weights
   # Frame decoder: a second decoder fitted (fit_frame_decoder) to a frozen image encoder's codes
   # of the training frames, plain autoencoding with the recon_weighting and key terms above;
