@@ -340,3 +340,28 @@ def test_interpolation_can_leave_the_decoder_to_the_self_term():
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.decoder.parameters())
     with pytest.raises(ValueError, match="self_reconstruction_weight > 0"):
         LinearisedVAELoss(*_nets(), interpolation_trains_decoder=False)
+
+
+def test_latent_interpolation_term_is_scale_free():
+    td = _windows()
+    kw = dict(deterministic=True, self_reconstruction_weight=1.0, latent_interpolation_weight=3.0)
+    out = LinearisedVAELoss(*_nets(), **kw)(td)
+    assert float(out["loss_latent_interpolation"].detach()) > 0
+    enc, dec = _nets()
+
+    class Scaled(torch.nn.Module):  # the same encoder with every code x10
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, x):
+            return 10.0 * self.inner(x)
+
+    scaled = LinearisedVAELoss(Scaled(enc), dec, **kw)(td)
+    assert float(scaled["loss_latent_interpolation"].detach()) == pytest.approx(
+        float(out["loss_latent_interpolation"].detach()), rel=1e-4
+    )
+    with pytest.raises(ValueError, match="self_reconstruction_weight > 0"):
+        LinearisedVAELoss(*_nets(), latent_interpolation_weight=1.0)
+    with pytest.raises(ValueError, match="latent_interpolation_weight"):
+        LinearisedVAELoss(*_nets(), self_reconstruction_weight=1.0, latent_interpolation_weight=-1)
