@@ -425,7 +425,7 @@ class Study:
         if source is None:
             return None
         if str(source) == "vae_pixels":
-            vae = ModelSpec("pixels", "vae", spec.latent, spec.method, spec.seed)
+            vae = ModelSpec("pixels", "vae", spec.latent, "lerp", spec.seed)  # core vae_pixels
             self.model(vae)  # this run's plain image VAE, trained first if it is not yet
             path = self.run_dir / "models" / vae.name / "encoder.pt"
         else:

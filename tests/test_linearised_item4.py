@@ -365,3 +365,34 @@ def test_latent_interpolation_term_is_scale_free():
         LinearisedVAELoss(*_nets(), latent_interpolation_weight=1.0)
     with pytest.raises(ValueError, match="latent_interpolation_weight"):
         LinearisedVAELoss(*_nets(), self_reconstruction_weight=1.0, latent_interpolation_weight=-1)
+
+
+@pytest.mark.slow
+def test_quick_preset_with_self_reconstruction_and_warm_start(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tests.test_linearised_recipe import RECIPE
+
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "preset=quick",
+        f"data.root={tmp_path / 'datasets'}",
+        f"hydra.run.dir={run_dir}",
+        "stages=[data,plans]",
+        "logger=csv",
+        "train.recon_weighting=foreground",
+        "train.recon_weight=2",
+        "train.self_reconstruction_weight=1",
+        "train.warm_start=vae_pixels",
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    info = json.loads(next((run_dir / "models").glob("pixels-lin-*/model.json")).read_text())
+    assert info["warm_start"]["from"].endswith("encoder.pt")
+    assert "pixels-vae" in info["warm_start"]["from"]
+    ckpt = next((run_dir / "models").glob("pixels-lin-*/encoder.pt"))
+    assert ckpt.is_file()
