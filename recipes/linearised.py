@@ -21,6 +21,10 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    without contact, for state and image models and a raw state-space lerp. With
    ``train.frame_decoder_steps > 0`` the image models' lerps are also decoded by a decoder
    fitted to the frozen encoder's codes of real frames (rows ``...+framedec``; issue 13 item 4).
+   Two more item-4 levers act on the linearised image model itself:
+   ``train.self_reconstruction_weight`` (every window frame also reconstructed from its own
+   code) and ``train.warm_start=vae_pixels`` (its training starts from the plain image VAE's
+   weights, which is then trained first).
 7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal (and, with
    ``rl.policy_input=relative``, block - mass and goal - block) as policy input under the
    rewards of ``rl.rewards``: ``LatentDistanceReward`` potential-based, its negative-distance
@@ -94,7 +98,7 @@ from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.modules.checkpoint import read_checkpoint
 from trl_staterep.objectives import LinearisedVAELoss
-from trl_staterep.objectives.linearised import fit_frame_decoder
+from trl_staterep.objectives.linearised import fit_frame_decoder, warm_start_weights
 from trl_staterep.planning.interpolation import decode_path, interpolate
 from trl_staterep.training import (
     FrameData,
@@ -197,6 +201,20 @@ def check_config(cfg: DictConfig) -> None:
     fd = tr.get("frame_decoder_steps")
     if isinstance(fd, bool) or not isinstance(fd, int) or fd < 0:
         raise ValueError(f"train.frame_decoder_steps must be an int >= 0 (0: off), got {fd!r}")
+    w = tr.get("self_reconstruction_weight")
+    if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0
+                          or not math.isfinite(w)):
+        raise ValueError(f"train.self_reconstruction_weight must be a number >= 0 (or null: off), "
+                         f"got {w!r}")
+    itd = tr.get("interpolation_trains_decoder")
+    if itd is not None and not isinstance(itd, bool):
+        raise ValueError(f"train.interpolation_trains_decoder must be true, false or null, got {itd!r}")
+    if itd is False and not (w or 0) > 0:
+        raise ValueError("train.interpolation_trains_decoder=false needs train.self_reconstruction_weight > 0")
+    ws = tr.get("warm_start")
+    if ws is not None and not isinstance(ws, str):
+        raise ValueError(f"train.warm_start must be null, 'vae_pixels' or the path of an "
+                         f"encoder.pt, got {ws!r}")
     roles = ("lin_pixels", "vae_pixels", "lin_pixels_slerp")
     bad_roles = [r for r in tr.get("frame_decoder_models") or [] if r not in roles]
     if bad_roles:
@@ -369,6 +387,9 @@ class Study:
             data.input_fields(),
         )
         enc, dec = build_encoder(enc_cfg), build_decoder(enc_cfg)
+        warm = None
+        if spec.input == "pixels" and spec.loss == "linearised" and spec.task == "pointmass":
+            warm = self._warm_start(spec, enc, dec)
         loss = make_loss(model, enc, dec, frame_key=key)
         # Models are also trained on first use inside evaluations that run under no_grad.
         with warnings.catch_warnings(), torch.enable_grad():
@@ -393,7 +414,30 @@ class Study:
             f"{result.final_loss:.4g} ({result.wall_time_s:.0f} s)"
         )
         info = {"spec": spec.__dict__, **result.summary()}
+        if warm is not None:
+            info["warm_start"] = warm
         return enc.cpu(), dec.cpu(), info
+
+    def _warm_start(self, spec: ModelSpec, enc, dec) -> dict | None:
+        """``train.warm_start`` (item 4): the linearised PointMass image model starts from a
+        trained autoencoder's weights (a resumed run then continues from its own checkpoint)."""
+        source = self.cfg.train.get("warm_start")
+        if source is None:
+            return None
+        if str(source) == "vae_pixels":
+            vae = ModelSpec("pixels", "vae", spec.latent, "lerp", spec.seed)  # core vae_pixels
+            self.model(vae)  # this run's plain image VAE, trained first if it is not yet
+            path = self.run_dir / "models" / vae.name / "encoder.pt"
+        else:
+            path = Path(str(source))
+            if not path.is_file():
+                raise ValueError(
+                    f"train.warm_start={source!r}: expected null, 'vae_pixels' (this run's plain "
+                    "image VAE) or the path of an encoder.pt checkpoint with a decoder"
+                )
+        copied = warm_start_weights(enc, dec, load_encoder(path), load_decoder(path))
+        print(f"[models] {spec.name}: warm start from {path} ({copied})")
+        return {"from": str(path), **copied}
 
     def frame_decoder(self, spec: ModelSpec) -> torch.nn.Module:
         """``spec``'s frame decoder (item 4): fitted to its frozen encoder's codes of the
@@ -1342,8 +1386,9 @@ KEY_COLOURS = {"mass": MASS_COLOR, "block": BLOCK_COLOR, "goal": GOAL_COLOR}
 
 
 def item4_loss_options(tr: DictConfig) -> dict:
-    """The linearised PointMass image model's item-4 options ``train.endpoint_weight`` and
-    ``train.key_*`` as ``LinearisedVAELoss`` arguments (key colours by object name)."""
+    """The linearised PointMass image model's item-4 options ``train.endpoint_weight``,
+    ``train.key_*``, ``train.interpolation_weight`` and ``train.self_reconstruction_weight`` as
+    ``LinearisedVAELoss`` arguments (key colours by object name)."""
     out = {}
     if tr.get("endpoint_weight") is not None:
         out["endpoint_weight"] = float(tr.endpoint_weight)
@@ -1353,6 +1398,12 @@ def item4_loss_options(tr: DictConfig) -> dict:
         out["key_weight"] = float(tr.key_weight)
     if tr.get("key_tolerance") is not None:
         out["key_tolerance"] = float(tr.key_tolerance)
+    if tr.get("self_reconstruction_weight") is not None:
+        out["self_reconstruction_weight"] = float(tr.self_reconstruction_weight)
+    if tr.get("latent_interpolation_weight") is not None:
+        out["latent_interpolation_weight"] = float(tr.latent_interpolation_weight)
+    if tr.get("interpolation_trains_decoder") is not None:
+        out["interpolation_trains_decoder"] = bool(tr.interpolation_trains_decoder)
     w = tr.get("interpolation_weight")
     if w is not None:
         out["interpolation_weight"] = OmegaConf.to_container(w) if OmegaConf.is_config(w) else float(w)
