@@ -37,7 +37,10 @@ With ``--holdout`` the probes' own train/test split keeps whole episodes apart t
 of one episode share the object layout). ``--grid NAME`` makes write-up 001's latent x beta
 grid of candidate ``NAME``'s recipe the candidates (``--latents``, ``--betas``,
 ``--grid-epochs``; ``--only grid_lat10_beta0.1 ...`` trains cell by cell) and ``--heatmap``
-draws the probes' R^2 beside figure 8's rewards.
+draws the probes' R^2 beside figure 8's rewards. ``--nonlinear knn mlp`` adds, beside each
+linear grasp probe, a kNN / MLP probe on the same test episodes
+(:func:`~trl_staterep.eval.representation.nonlinear_probe_r2`; columns ``r2_*_knn``,
+``r2_*_mlp``): does a latent hold a target in a form the linear probe misses?
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from trl_staterep.eval import linear_probe_r2
-from trl_staterep.eval.representation import grasp_targets
+from trl_staterep.eval.representation import grasp_targets, nonlinear_probe_r2
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.rl.frames import open_complete_dataset
 from trl_staterep.training.visuals import reconstruct
@@ -161,23 +164,37 @@ def probe_rows(
     truth: dict[str, np.ndarray],
     grasp: dict | None,
     groups: np.ndarray | None = None,
+    probe: str = "linear",
 ) -> dict:
     """Every probe's test R^2 for the latents ``z`` of the probe frames (split by ``groups``,
-    the frames' episodes, when given: the probe then never sees a test frame's layout)."""
+    the frames' episodes, when given: the probe then never sees a test frame's layout).
+
+    ``probe``: ``"linear"`` (the closed-form ridge probe, the screen's yardstick) or a kind of
+    :func:`~trl_staterep.eval.representation.nonlinear_probe_r2` (``"knn"``, ``"mlp"``), whose
+    labels get a ``_knn`` / ``_mlp`` suffix. The nonlinear probes read the grasp targets only.
+    """
+
+    def fit(x: np.ndarray, y: np.ndarray, g: np.ndarray | None) -> dict:
+        if probe == "linear":
+            return linear_probe_r2(x, y, groups=g)
+        return nonlinear_probe_r2(x, y, kind=probe, groups=g)
+
+    sfx = "" if probe == "linear" else f"_{probe}"
     row: dict[str, Any] = {}
     for key, label in (("state", "r2_state"), ("object_positions", "r2_objects")):
-        if key in truth:
+        if key in truth and probe == "linear":
             # The median over dimensions: an object coordinate that hardly varies
             # among the test frames gives a large negative R^2 that swamps a mean.
-            r2 = linear_probe_r2(z, truth[key], groups=groups)["r2_per_dim"]
+            r2 = fit(z, truth[key], groups)["r2_per_dim"]
             row[label] = float(np.nanmedian(r2))
     if grasp is not None:
         for label, key in GRASP_PROBES.items():
             y = grasp[key].reshape(len(z), -1)
             ok = np.isfinite(y).all(1)  # frames whose objects all fell have no nearest one
             g = None if groups is None else groups[ok]
-            row[label] = float(linear_probe_r2(z[ok], y[ok], groups=g)["r2"])
-        row["under_rate"] = float(grasp["object_under_gripper"].mean())
+            row[label + sfx] = float(fit(z[ok], y[ok], g)["r2"])
+        if probe == "linear":
+            row["under_rate"] = float(grasp["object_under_gripper"].mean())
     return row
 
 
@@ -473,6 +490,13 @@ def main() -> None:
     ap.add_argument("--betas", nargs="+", type=float, default=list(GRID_BETAS))
     ap.add_argument("--grid-epochs", type=int, help="epochs per grid cell (default: the base's)")
     ap.add_argument("--heatmap", type=Path, help="--grid: the heat map PNG beside figure 8")
+    ap.add_argument(
+        "--nonlinear",
+        nargs="*",
+        default=[],
+        choices=["knn", "mlp"],
+        help="also probe the grasp targets with these nonlinear probes (columns r2_*_knn/_mlp)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     if not 0.0 <= args.holdout < 1.0:
@@ -539,6 +563,8 @@ def main() -> None:
         z, mse, mse_objects = encode_all(enc, dec, pixels, object_ids=object_ids)
         latents[name] = z
         row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp, groups)}
+        for kind in args.nonlinear:
+            row.update(probe_rows(z, truth, grasp, groups, probe=kind))
         if mse_objects is not None:
             row["mse_objects"] = mse_objects
         if name in times:
@@ -561,6 +587,7 @@ def main() -> None:
         "r2_state",
         "r2_objects",
         *GRASP_PROBES,
+        *(f"{c}_{k}" for k in args.nonlinear for c in GRASP_PROBES),
         "under_rate",
         "r2_from_reference",
         "shift",

@@ -547,3 +547,59 @@ def test_screen_trains_an_object_mask_candidate(screen, tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", [*argv, "--only", "nokey"])
     with pytest.raises(SystemExit, match="recon_mask_key 'masks' is not in the frames"):
         screen.main()
+
+
+# --- session 12: the nonlinear probes beside the linear one ---------------------------------
+def test_probe_split_is_linear_probes_split():
+    from trl_staterep.eval.representation import probe_split
+
+    rng = np.random.default_rng(1)
+    z, s = rng.normal(size=(60, 3)), rng.normal(size=(60, 2))
+    groups = np.repeat(np.arange(12), 5)
+    tr, te = probe_split(60, 0.8, seed=4, groups=groups)
+    assert len(tr) == linear_probe_r2(z, s, seed=4, groups=groups)["n_train"]
+    assert not set(groups[tr.numpy()]) & set(groups[te.numpy()])  # whole episodes
+    with pytest.raises(ValueError, match="my_probe: train_fraction"):
+        probe_split(60, 1.5, where="my_probe")
+
+
+@pytest.mark.parametrize("kind", ["knn", "mlp"])
+def test_nonlinear_probe_reads_what_a_linear_probe_misses(kind):
+    from trl_staterep.eval.representation import nonlinear_probe_r2
+
+    rng = np.random.default_rng(0)
+    z = rng.uniform(-1, 1, size=(600, 2))
+    s = np.c_[np.sin(3 * z[:, 0]) * np.cos(3 * z[:, 1]), np.abs(z[:, 0])]
+    groups = np.repeat(np.arange(60), 10)
+    out = nonlinear_probe_r2(z, s, kind=kind, groups=groups)
+    assert linear_probe_r2(z, s, groups=groups)["r2"] < 0.3 < 0.8 < out["r2"]
+    assert out["n_train"] == linear_probe_r2(z, s, groups=groups)["n_train"]
+    assert set(out["params"]) == {"n_neighbors"} if kind == "knn" else {"alpha"}
+    again = nonlinear_probe_r2(z, s, kind=kind, groups=groups)
+    assert again["r2"] == out["r2"]  # seeded
+
+
+def test_nonlinear_probe_bad_input_names_the_argument():
+    from trl_staterep.eval.representation import nonlinear_probe_r2
+
+    z = np.zeros((20, 2))
+    with pytest.raises(ValueError, match="kind must be one of"):
+        nonlinear_probe_r2(z, z, kind="svm")
+    with pytest.raises(ValueError, match="cv must be an int >= 2"):
+        nonlinear_probe_r2(z, z, cv=1)
+
+
+def test_probe_rows_nonlinear_suffixes_the_grasp_labels(screen):
+    rng = np.random.default_rng(0)
+    n = 120
+    state = np.c_[rng.uniform(0.4, 0.6, (n, 2)), rng.uniform(0.1, 0.4, (n, 1)), np.zeros((n, 1))]
+    objs = np.c_[rng.uniform(0.4, 0.6, (n, 2)), np.full((n, 1), -0.15)]
+    truth = {"state": state, "object_positions": objs}
+    grasp = screen.grasp_targets(state, objs)
+    z = np.c_[state[:, :3], objs[:, :2]]
+    groups = np.repeat(np.arange(24), 5)
+    row = screen.probe_rows(z, truth, grasp, groups, probe="knn")
+    assert set(row) == {f"{k}_knn" for k in screen.GRASP_PROBES}
+    assert row["r2_gripper_height_knn"] > 0.8
+    lin = screen.probe_rows(z, truth, grasp, groups)
+    assert {"r2_state", "r2_objects", "under_rate", *screen.GRASP_PROBES} == set(lin)

@@ -19,6 +19,8 @@ __all__ = [
     "ground_truth_correlation",
     "knn_mse",
     "linear_probe_r2",
+    "nonlinear_probe_r2",
+    "probe_split",
     "progress_correlation",
 ]
 
@@ -267,6 +269,52 @@ def knn_mse(latents: Any, states: Any, k: int = 5, chunk_size: int = 2048) -> fl
 
 
 # ----------------------------------------------------------------------------- linear probe
+def probe_split(
+    n: int,
+    train_fraction: float = 0.8,
+    seed: int = 0,
+    groups: Any | None = None,
+    where: str = "probe_split",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The probes' train/test split of ``n`` samples: ``(train rows, test rows)``.
+
+    Without ``groups`` a seeded random permutation is cut at ``train_fraction``; with
+    ``groups`` (e.g. episode ids) whole groups are drawn in a random order into the training
+    split until it holds ``train_fraction`` of the samples (at most all groups but one), so
+    one episode's frames are never on both sides. :func:`linear_probe_r2` and
+    :func:`nonlinear_probe_r2` share it, so their test frames are the same.
+
+    Example:
+        >>> tr, te = probe_split(10, 0.8, seed=0, groups=[0] * 5 + [1] * 5)
+        >>> len(tr), len(te)
+        (5, 5)
+    """
+    if not isinstance(train_fraction, (int, float)) or not 0.0 < train_fraction < 1.0:
+        raise ValueError(f"{where}: train_fraction must be in (0, 1), got {train_fraction!r}")
+    gen = torch.Generator().manual_seed(int(seed))
+    if groups is not None:
+        g = np.asarray(groups).reshape(-1)
+        if g.shape[0] != n:
+            raise ValueError(f"{where}: groups must have N = {n} labels, got {g.shape[0]}")
+        labels, inverse = np.unique(g, return_inverse=True)
+        order = torch.randperm(len(labels), generator=gen).numpy()
+        sizes = np.bincount(inverse)[order]
+        n_groups = int(np.searchsorted(np.cumsum(sizes), train_fraction * n) + 1)
+        n_groups = min(n_groups, len(labels) - 1)  # at least one group to test on
+        in_train = np.isin(inverse, order[:n_groups])
+        perm = torch.as_tensor(np.r_[np.flatnonzero(in_train), np.flatnonzero(~in_train)])
+        n_train = int(in_train.sum())
+    else:
+        perm = torch.randperm(n, generator=gen)
+        n_train = int(round(train_fraction * n))
+    if n_train < 2 or n - n_train < 2:
+        raise ValueError(
+            f"{where}: N = {n} with train_fraction = {train_fraction} leaves "
+            f"{n_train} train / {n - n_train} test samples; need at least 2 of each"
+        )
+    return perm[:n_train], perm[n_train:]
+
+
 def linear_probe_r2(
     latents: Any,
     states: Any,
@@ -305,35 +353,11 @@ def linear_probe_r2(
         1.0
     """
     z, s = _paired(latents, states)
-    if not isinstance(train_fraction, (int, float)) or not 0.0 < train_fraction < 1.0:
-        raise ValueError(
-            f"linear_probe_r2: train_fraction must be in (0, 1), got {train_fraction!r}"
-        )
     if not isinstance(ridge, (int, float)) or ridge < 0:
         raise ValueError(f"linear_probe_r2: ridge must be >= 0, got {ridge!r}")
+    tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="linear_probe_r2")
+    n_train = len(tr)
     n = z.shape[0]
-    gen = torch.Generator().manual_seed(int(seed))
-    if groups is not None:
-        g = np.asarray(groups).reshape(-1)
-        if g.shape[0] != n:
-            raise ValueError(f"linear_probe_r2: groups must have N = {n} labels, got {g.shape[0]}")
-        labels, inverse = np.unique(g, return_inverse=True)
-        order = torch.randperm(len(labels), generator=gen).numpy()
-        sizes = np.bincount(inverse)[order]
-        n_groups = int(np.searchsorted(np.cumsum(sizes), train_fraction * n) + 1)
-        n_groups = min(n_groups, len(labels) - 1)  # at least one group to test on
-        in_train = np.isin(inverse, order[:n_groups])
-        perm = torch.as_tensor(np.r_[np.flatnonzero(in_train), np.flatnonzero(~in_train)])
-        n_train = int(in_train.sum())
-    else:
-        perm = torch.randperm(n, generator=gen)
-        n_train = int(round(train_fraction * n))
-    if n_train < 2 or n - n_train < 2:
-        raise ValueError(
-            f"linear_probe_r2: N = {n} with train_fraction = {train_fraction} leaves "
-            f"{n_train} train / {n - n_train} test samples; need at least 2 of each"
-        )
-    tr, te = perm[:n_train], perm[n_train:]
     mu_z, mu_s = z[tr].mean(0), s[tr].mean(0)
     x, y = z[tr] - mu_z, s[tr] - mu_s
     gram = x.T @ x
@@ -347,6 +371,116 @@ def linear_probe_r2(
     r2[(ss_tot <= 1e-300).numpy()] = np.nan
     mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
     return {"r2": mean, "r2_per_dim": r2, "n_train": int(n_train), "n_test": int(n - n_train)}
+
+
+#: The hyper-parameters :func:`nonlinear_probe_r2` chooses among by grouped cross-validation.
+NONLINEAR_PROBE_GRIDS = {
+    "knn": {"n_neighbors": (5, 10, 20, 40)},
+    "mlp": {"alpha": (1e-3, 1e-1, 1.0)},
+}
+
+
+def nonlinear_probe_r2(
+    latents: Any,
+    states: Any,
+    kind: str = "knn",
+    train_fraction: float = 0.8,
+    seed: int = 0,
+    groups: Any | None = None,
+    cv: int = 3,
+    hidden: tuple[int, ...] = (128, 128),
+) -> dict[str, Any]:
+    """Test-set R^2 of a small nonlinear regression from latents to ground-truth states.
+
+    The counterpart of :func:`linear_probe_r2` with the same split (:func:`probe_split`): does
+    the latent hold the state in a form a linear read-out misses? Latents and states are
+    standardised on the training split; the hyper-parameter of :data:`NONLINEAR_PROBE_GRIDS`
+    is chosen by ``cv``-fold cross-validation on the training split (grouped folds when
+    ``groups`` is given), then the model is refit on the whole training split.
+
+    - ``kind="knn"``: distance-weighted k-nearest-neighbour regression, k in 5-40;
+    - ``kind="mlp"``: an MLP (``hidden`` ReLU layers, Adam, early stopping on 10 % of the
+      training split, ``seed`` fixed), L2 ``alpha`` in 1e-3-1.
+
+    Args:
+        latents: ``[N, D_latent]`` encodings.
+        states: ``[N, D_state]`` ground-truth states.
+        kind: ``"knn"`` or ``"mlp"``.
+        train_fraction: share of samples used for fitting, in ``(0, 1)``.
+        seed: seed of the split and of the MLP.
+        groups: ``[N]`` group labels (None: split the samples).
+        cv: folds of the hyper-parameter search (>= 2).
+        hidden: the MLP's hidden layer sizes.
+
+    Returns:
+        ``{"r2": float (mean over state dims), "r2_per_dim": ndarray[D_state], "n_train": int,
+        "n_test": int, "params": dict (the chosen hyper-parameter)}``; a state dim constant
+        on the test split gets NaN.
+
+    Example:
+        >>> import numpy as np
+        >>> rng = np.random.default_rng(0)
+        >>> z = rng.uniform(-1, 1, size=(400, 2))
+        >>> s = np.sin(3 * z[:, :1]) * np.cos(3 * z[:, 1:])  # not linear in z
+        >>> linear_probe_r2(z, s)["r2"] < 0.2 < 0.8 < nonlinear_probe_r2(z, s, "knn")["r2"]
+        True
+    """
+    from sklearn.model_selection import GridSearchCV, GroupKFold, KFold
+    from sklearn.neighbors import KNeighborsRegressor
+    from sklearn.neural_network import MLPRegressor
+
+    z, s = _paired(latents, states)
+    if kind not in NONLINEAR_PROBE_GRIDS:
+        raise ValueError(
+            f"nonlinear_probe_r2: kind must be one of {sorted(NONLINEAR_PROBE_GRIDS)}, got {kind!r}"
+        )
+    if isinstance(cv, bool) or not isinstance(cv, int) or cv < 2:
+        raise ValueError(f"nonlinear_probe_r2: cv must be an int >= 2, got {cv!r}")
+    tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="nonlinear_probe_r2")
+    z, s = z.numpy(), s.numpy()
+    mu_z, sd_z = z[tr].mean(0), z[tr].std(0)
+    mu_s, sd_s = s[tr].mean(0), s[tr].std(0)
+    x = (z - mu_z) / np.where(sd_z > 1e-12, sd_z, 1.0)
+    y = (s - mu_s) / np.where(sd_s > 1e-12, sd_s, 1.0)
+    if kind == "knn":
+        model = KNeighborsRegressor(weights="distance")
+    else:
+        model = MLPRegressor(
+            hidden_layer_sizes=tuple(int(h) for h in hidden),
+            early_stopping=True,
+            max_iter=500,
+            random_state=int(seed),
+        )
+    grid = dict(NONLINEAR_PROBE_GRIDS[kind])
+    if kind == "knn":  # k may not exceed a fold's training rows
+        grid["n_neighbors"] = [k for k in grid["n_neighbors"] if k <= len(tr) // 2] or [1]
+    g_tr = None if groups is None else np.asarray(groups).reshape(-1)[tr.numpy()]
+    n_folds = cv if g_tr is None else min(cv, len(np.unique(g_tr)))
+    if n_folds < 2:
+        raise ValueError("nonlinear_probe_r2: the training split holds fewer than 2 groups")
+    folds = (
+        GroupKFold(n_folds)
+        if g_tr is not None
+        else KFold(n_folds, shuffle=True, random_state=int(seed))
+    )
+    search = GridSearchCV(model, grid, cv=folds, scoring="r2")
+    y_fit = y[tr][:, 0] if y.shape[1] == 1 else y[tr]  # sklearn wants [N] for one target
+    search.fit(x[tr], y_fit, groups=g_tr)
+    pred = search.best_estimator_.predict(x[te]).reshape(len(te), -1)
+    pred = pred * np.where(sd_s > 1e-12, sd_s, 1.0) + mu_s
+    ss_res = ((s[te] - pred) ** 2).sum(0)
+    ss_tot = ((s[te] - s[te].mean(0)) ** 2).sum(0)
+    r2 = 1.0 - ss_res / np.maximum(ss_tot, 1e-300)
+    r2[ss_tot <= 1e-300] = np.nan
+    mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
+    params = {k: (v.item() if hasattr(v, "item") else v) for k, v in search.best_params_.items()}
+    return {
+        "r2": mean,
+        "r2_per_dim": r2,
+        "n_train": len(tr),
+        "n_test": len(te),
+        "params": params,
+    }
 
 
 # ----------------------------------------------------------------------------- grasp targets
