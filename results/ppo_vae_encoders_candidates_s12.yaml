@@ -20,6 +20,11 @@ candidates:
   s12_edges5_fb_anneal_long:   # free bits 0.25 nats/dim + KL annealed 0 -> 0.1 over the first
     encoder: {family: conv, latent_dim: 10, width: 32}   # ~4 epochs (1,000 steps), with the
     loss: {beta: {kind: linear, start: 0.0, end: 0.1, steps: 1000}, free_bits: 0.25,
-           recon_weighting: edges, recon_weight: 5.0}    # edges term and session 10's length
+           recon_weighting: edges, recon_weight: 5.0}    # edges term, up to session 10's length
     epochs: 100
-    stop: {plateau: 0.001, patience: 3, budget_s: 900}
+    stop: {plateau: 0.001, patience: 3, budget_s: 720}
+  s12_edges5_dec64_long:       # what the ceilings suggest: the supervised 10-D code of this
+    encoder: {family: conv, latent_dim: 10, width: 32, decoder_width: 64}   # encoder holds the
+    loss: {beta: 0.1, recon_weighting: edges, recon_weight: 5.0}   # arm (xy 0.98, height 0.93)
+    epochs: 100                # and the VAE's does not: a decoder of twice the width behind
+    stop: {plateau: 0.001, patience: 3, budget_s: 720}   # the same encoder

@@ -13,6 +13,6 @@ ARGS="--frames $F --train $C --holdout 0.2 --runs runs/compare_encoders_s12 --fi
 [ $# -gt 0 ] || set -- s12_edges5_long s12_resnet16_edges5 s12_edges5_fb_anneal_long
 for c in "$@"; do
   echo "== $c $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
-  $PY recipes/compare_encoders.py $ARGS --only $c --out runs/compare_encoders_s12/$c.json 2>&1 | grep -v "it/s\|encode:"
+  $PY recipes/compare_encoders.py $ARGS --only $c --out runs/compare_encoders_s12/$c.json 2>&1 | grep --line-buffered -v "it/s\|encode:"
   echo "== done $c $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
 done
