@@ -54,13 +54,20 @@ def main() -> None:
                 for _ in range(args.rounds):
                     times["contiguous"].append(_ms_per_call(contiguous, x, calls))
                     times["channels_last"].append(_ms_per_call(channels_last, x, calls))
-            row = {"family": family, "batch": batch, "max_abs_diff": diff,
-                   **{f"{k}_ms": min(v) for k, v in times.items()}}
+            row = {
+                "family": family,
+                "batch": batch,
+                "max_abs_diff": diff,
+                **{f"{k}_ms": min(v) for k, v in times.items()},
+            }
             row["ratio"] = row["contiguous_ms"] / row["channels_last_ms"]
             rows.append(row)
-            print(f"{family:9s} batch {batch:5d}  contiguous {row['contiguous_ms']:9.3f} ms  "
-                  f"channels-last {row['channels_last_ms']:9.3f} ms  ratio {row['ratio']:.2f}x  "
-                  f"(max |diff| {diff:.1e})", flush=True)
+            print(
+                f"{family:9s} batch {batch:5d}  contiguous {row['contiguous_ms']:9.3f} ms  "
+                f"channels-last {row['channels_last_ms']:9.3f} ms  ratio {row['ratio']:.2f}x  "
+                f"(max |diff| {diff:.1e})",
+                flush=True,
+            )
     if args.json:
         from trl_staterep.loggers import code_version
 

@@ -55,7 +55,9 @@ def main() -> None:
         dec = build_decoder({**enc_cfg, "family": "mlp", "width": 512, "depth": 1})
         m = make_ppo_models(env, "finetune", encoder=enc)
         aux = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1))
-        aux_shared = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys)
+        aux_shared = RepresentationAuxLoss(
+            VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys
+        )
     else:
         m = make_ppo_models(env, "cnn")
     cfg = PPOConfig(frames_per_batch=args.frames, minibatch_size=args.minibatch)
@@ -70,8 +72,17 @@ def main() -> None:
     ends = data["next", "done"].reshape(-1)
     data["next", "pixels"][ends] = torch.randint_like(data["next", "pixels"][ends], 0, 256)
     data.refine_names(..., "time")
-    params = [p for p in {id(p): p for p in [*m.actor.parameters(), *m.critic.parameters(),
-              *(aux.parameters() if aux else [])]}.values()]
+    params = [
+        p
+        for p in {
+            id(p): p
+            for p in [
+                *m.actor.parameters(),
+                *m.critic.parameters(),
+                *(aux.parameters() if aux else []),
+            ]
+        }.values()
+    ]
     optim = torch.optim.Adam(params, lr=1e-4)
 
     full_loss, gae = make_ppo_loss(m.actor, m.critic, cfg)
@@ -110,10 +121,14 @@ def main() -> None:
         for way in ways:
             best[way] = min(best[way], update(way))
         print(f"round {r + 1}: " + ", ".join(f"{w} {best[w]:.2f} s/epoch" for w in ways))
-    print(f"{args.arch}: update of one {args.frames}-step batch ({cfg.epochs} epochs), critic on "
-          f"{step_values.critic_rows} instead of {2 * args.frames} frames for GAE:")
+    print(
+        f"{args.arch}: update of one {args.frames}-step batch ({cfg.epochs} epochs), critic on "
+        f"{step_values.critic_rows} instead of {2 * args.frames} frames for GAE:"
+    )
     for way in ways:
-        print(f"  {way:14s} {best[way] * cfg.epochs:6.1f} s  speed-up {best['plain'] / best[way]:.2f}x")
+        print(
+            f"  {way:14s} {best[way] * cfg.epochs:6.1f} s  speed-up {best['plain'] / best[way]:.2f}x"
+        )
 
 
 if __name__ == "__main__":

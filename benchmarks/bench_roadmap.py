@@ -127,7 +127,9 @@ def naive(z, pairs, moves, zs, zg):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--n-pairs", type=int, default=2500, help="training pairs (2 encodings each)")
+    parser.add_argument(
+        "--n-pairs", type=int, default=2500, help="training pairs (2 encodings each)"
+    )
     parser.add_argument("--plans", type=int, default=1000)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--regimes", nargs="+", default=["structured", "fragmented"])

@@ -98,15 +98,30 @@ ENCODER_COMMON = [
     "model.encoder.width=8",
 ]
 ENCODER_RUNS = {
-    "encoder_ae": ["model=ae", "data=point_mass_frames", "data.size=64", "data.image_size=16",
-                   "data.episode_steps=16"],
+    "encoder_ae": [
+        "model=ae",
+        "data=point_mass_frames",
+        "data.size=64",
+        "data.image_size=16",
+        "data.episode_steps=16",
+    ],
     "encoder_vae": ["model=vae", "data=box_stacking", "data.size=32", "data.image_size=32"],
-    "encoder_linearised": ["model=linearised", "data=point_mass_trajectories", "data.size=4",
-                           "data.image_size=16", "data.steps_per_epoch=3"],
-    "encoder_vae_a": ["model=vae_a", "data=box_stacking", "data.size=32", "data.image_size=32",
-                      "model.margin=2.0", "model.gamma=10.0"],
-    "encoder_siamese": ["model=siamese", "data=box_stacking", "data.size=32",
-                        "data.image_size=32"],
+    "encoder_linearised": [
+        "model=linearised",
+        "data=point_mass_trajectories",
+        "data.size=4",
+        "data.image_size=16",
+        "data.steps_per_epoch=3",
+    ],
+    "encoder_vae_a": [
+        "model=vae_a",
+        "data=box_stacking",
+        "data.size=32",
+        "data.image_size=32",
+        "model.margin=2.0",
+        "model.gamma=10.0",
+    ],
+    "encoder_siamese": ["model=siamese", "data=box_stacking", "data.size=32", "data.image_size=32"],
 }
 RUNS = [*PPO_RUNS, *ENCODER_RUNS]
 
@@ -116,13 +131,20 @@ def command(name: str, work: Path) -> list[str]:
     run_dir = work / name
     if name in PPO_RUNS:
         return [
-            sys.executable, str(ROOT / "recipes" / "ppo_vae.py"), *PPO_COMMON, *PPO_RUNS[name],
-            f"frames.path={work / 'data' / name / 'frames'}", f"hydra.run.dir={run_dir}",
+            sys.executable,
+            str(ROOT / "recipes" / "ppo_vae.py"),
+            *PPO_COMMON,
+            *PPO_RUNS[name],
+            f"frames.path={work / 'data' / name / 'frames'}",
+            f"hydra.run.dir={run_dir}",
         ]
     data = next(o.split("=", 1)[1] for o in ENCODER_RUNS[name] if o.startswith("data="))
     return [
-        sys.executable, str(ROOT / "recipes" / "train_encoder.py"), *ENCODER_COMMON,
-        *ENCODER_RUNS[name], f"data.path={work / 'data' / name / data}",
+        sys.executable,
+        str(ROOT / "recipes" / "train_encoder.py"),
+        *ENCODER_COMMON,
+        *ENCODER_RUNS[name],
+        f"data.path={work / 'data' / name / data}",
         f"hydra.run.dir={run_dir}",
     ]
 
@@ -263,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="+", choices=RUNS, help="run only these (default: all)")
     parser.add_argument("--workdir", type=Path, help="keep the runs here (default: a temp dir)")
     parser.add_argument(
-        "--cpu-variant", action="store_true",
+        "--cpu-variant",
+        action="store_true",
         help="with --record: store the runs under runs_by_cpu[this CPU's capability] of an "
         "existing record instead of replacing its runs (module docstring)",
     )
@@ -289,8 +312,11 @@ def main(argv: list[str] | None = None) -> int:
             res = run_one(name, work)
             results[name] = res
             if recorded is None:
-                print(f"{name:22s} losses {res['loss_hash']}  weights {res['weights_hash']}  "
-                      f"({res['seconds']:.0f} s)", flush=True)
+                print(
+                    f"{name:22s} losses {res['loss_hash']}  weights {res['weights_hash']}  "
+                    f"({res['seconds']:.0f} s)",
+                    flush=True,
+                )
                 continue
             want, which = expected_run(recorded, name, cpu)
             diffs = compare(want, res)
@@ -303,9 +329,11 @@ def main(argv: list[str] | None = None) -> int:
         if failed:
             print(f"bit_identity: {len(failed)} of {len(names)} runs differ: {', '.join(failed)}")
             if cpu not in recorded.get("runs_by_cpu", {}):
-                print(f"bit_identity: the record has no variant for this CPU ({cpu}); if the "
-                      "record's own commit differs here too, the difference is the machine's "
-                      "kernels: record them at that commit with --record FILE --cpu-variant")
+                print(
+                    f"bit_identity: the record has no variant for this CPU ({cpu}); if the "
+                    "record's own commit differs here too, the difference is the machine's "
+                    "kernels: record them at that commit with --record FILE --cpu-variant"
+                )
             return 1
         print(f"bit_identity: all {len(names)} runs bit-identical to {args.check}")
         return 0

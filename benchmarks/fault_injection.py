@@ -75,12 +75,22 @@ PPO_COMMON = [
 ]
 PPO_RUNS = {
     "ppo_vae_frozen": [
-        "encoder=frozen", "frames.policy=random", "frames.size=2048", "ppo.total_frames=1536",
-        "vae.family=conv", "vae.width=8", "vae.latent_dim=4", "vae.epochs=4",
-        "vae.batch_size=128", "vae.log_every=1",
+        "encoder=frozen",
+        "frames.policy=random",
+        "frames.size=2048",
+        "ppo.total_frames=1536",
+        "vae.family=conv",
+        "vae.width=8",
+        "vae.latent_dim=4",
+        "vae.epochs=4",
+        "vae.batch_size=128",
+        "vae.log_every=1",
     ],
     "ppo_vae_ppo_frames": [
-        "encoder=frozen", "frames.policy=ppo", "frames.size=1536", "stop_after=frames",
+        "encoder=frozen",
+        "frames.policy=ppo",
+        "frames.size=1536",
+        "stop_after=frames",
     ],
 }
 ENCODER_COMMON = [
@@ -111,11 +121,21 @@ RUNS = [*PPO_RUNS, *ENCODER_RUNS]
 def command(name: str, work: Path, resume: bool = False) -> list[str]:
     """The recipe command line of run ``name`` in folder ``work`` (``resume=true`` appended)."""
     if name in PPO_RUNS:
-        cmd = [sys.executable, str(ROOT / "recipes" / "ppo_vae.py"), *PPO_COMMON, *PPO_RUNS[name],
-               f"frames.path={dataset_path(name, work)}"]
+        cmd = [
+            sys.executable,
+            str(ROOT / "recipes" / "ppo_vae.py"),
+            *PPO_COMMON,
+            *PPO_RUNS[name],
+            f"frames.path={dataset_path(name, work)}",
+        ]
     elif name in ENCODER_RUNS:
-        cmd = [sys.executable, str(ROOT / "recipes" / "train_encoder.py"), *ENCODER_COMMON,
-               *ENCODER_RUNS[name], f"data.path={dataset_path(name, work)}"]
+        cmd = [
+            sys.executable,
+            str(ROOT / "recipes" / "train_encoder.py"),
+            *ENCODER_COMMON,
+            *ENCODER_RUNS[name],
+            f"data.path={dataset_path(name, work)}",
+        ]
     else:
         raise ValueError(f"fault_injection: unknown run {name!r}; expected one of {RUNS}")
     return [*cmd, f"hydra.run.dir={work / 'run'}", *(["resume=true"] if resume else [])]
@@ -168,9 +188,16 @@ def _env() -> dict[str, str]:
     return env
 
 
-def launch(name: str, work: Path, resume: bool, log: Path, target: str | None = None,
-           delay: float | None = None, startup: float = 0.0,
-           poll: float = 0.05) -> dict[str, Any]:
+def launch(
+    name: str,
+    work: Path,
+    resume: bool,
+    log: Path,
+    target: str | None = None,
+    delay: float | None = None,
+    startup: float = 0.0,
+    poll: float = 0.05,
+) -> dict[str, Any]:
     """Run the command once; with ``target``, SIGKILL its process group ``delay`` s into that stage.
 
     A resumed command finds its stage's files from the start, before it has imported
@@ -184,8 +211,9 @@ def launch(name: str, work: Path, resume: bool, log: Path, target: str | None = 
     cmd = command(name, work, resume)
     t0 = time.perf_counter()
     with open(log, "w") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=work, env=_env(),
-                                start_new_session=True)  # its own group: kill it and children
+        proc = subprocess.Popen(
+            cmd, stdout=out, stderr=subprocess.STDOUT, cwd=work, env=_env(), start_new_session=True
+        )  # its own group: kill it and children
         marks: dict[str, float] = {}
         kill_at = None
         while proc.poll() is None:
@@ -201,13 +229,25 @@ def launch(name: str, work: Path, resume: bool, log: Path, target: str | None = 
                 landed, _ = stage_state(name, work)
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-                return {"exit": proc.returncode, "killed": True, "target": target,
-                        "delay": round(float(delay or 0.0), 2), "stage": landed or "startup",
-                        "seconds": round(now, 2), "marks": marks}
+                return {
+                    "exit": proc.returncode,
+                    "killed": True,
+                    "target": target,
+                    "delay": round(float(delay or 0.0), 2),
+                    "stage": landed or "startup",
+                    "seconds": round(now, 2),
+                    "marks": marks,
+                }
             time.sleep(poll)
     marks["end"] = time.perf_counter() - t0
-    return {"exit": proc.returncode, "killed": False, "target": target, "stage": None,
-            "seconds": round(marks["end"], 2), "marks": marks}
+    return {
+        "exit": proc.returncode,
+        "killed": False,
+        "target": target,
+        "stage": None,
+        "seconds": round(marks["end"], 2),
+        "marks": marks,
+    }
 
 
 def stage_durations(name: str, marks: Mapping[str, float]) -> dict[str, float]:
@@ -224,8 +264,10 @@ def kill_plan(name: str, kills: int, durations: Mapping[str, float], seed: int):
     """``[(target stage, delay s)]``: stage ``k mod stages``, delay uniform over its duration."""
     rng = random.Random(f"{seed}-{name}")
     names = stages(name)
-    return [(names[k % len(names)], rng.uniform(0.0, durations.get(names[k % len(names)], 1.0)))
-            for k in range(kills)]
+    return [
+        (names[k % len(names)], rng.uniform(0.0, durations.get(names[k % len(names)], 1.0)))
+        for k in range(kills)
+    ]
 
 
 def ppo_checkpoint_frames(name: str, work: Path) -> int | None:
@@ -291,11 +333,19 @@ def compare_rows(reference: Sequence[str], got: Sequence[str]) -> dict[str, Any]
     # by a resumed collector that starts new episodes): each copy beyond the first.
     duplicated = sum(max(g - max(ref[k], 1), 0) for k, g in cnt.items())
     foreign = sum(g for k, g in cnt.items() if not ref[k])
-    first = next((i for i, (a, b) in enumerate(zip(reference, got, strict=False)) if a != b),
-                 None if len(reference) == len(got) else min(len(reference), len(got)))
-    return {"rows_reference": len(reference), "rows": len(got), "lost": lost,
-            "duplicated": duplicated, "foreign": foreign, "same": first is None,
-            "first_difference": first}
+    first = next(
+        (i for i, (a, b) in enumerate(zip(reference, got, strict=False)) if a != b),
+        None if len(reference) == len(got) else min(len(reference), len(got)),
+    )
+    return {
+        "rows_reference": len(reference),
+        "rows": len(got),
+        "lost": lost,
+        "duplicated": duplicated,
+        "foreign": foreign,
+        "same": first is None,
+        "first_difference": first,
+    }
 
 
 def csv_steps(run_dir: Path) -> dict[str, list[int]]:
@@ -317,8 +367,12 @@ def compare_steps(reference: Mapping[str, list[int]], got: Mapping[str, list[int
     repeated = sum(len(v) - len(set(v)) for v in got.values())
     missing = sum(len(set(v) - set(got.get(k, []))) for k, v in reference.items())
     extra = sum(len(set(v) - set(reference.get(k, []))) for k, v in got.items())
-    return {"repeated": repeated, "missing": missing, "extra": extra,
-            "files_missing": sum(k not in got for k in reference)}
+    return {
+        "repeated": repeated,
+        "missing": missing,
+        "extra": extra,
+        "files_missing": sum(k not in got for k in reference),
+    }
 
 
 def result_hashes(work: Path) -> dict[str, Any]:
@@ -334,8 +388,12 @@ def result_hashes(work: Path) -> dict[str, Any]:
         for key in ("actor", "critic"):
             if state.get(key) is not None:
                 weights[f"frames_ppo:{key}"] = bit_identity.state_hashes(state[key])
-    return {"losses": losses, "loss_hash": bit_identity.digest(sorted(losses.values())),
-            "weights": weights, "weights_hash": bit_identity.digest(sorted(weights.values()))}
+    return {
+        "losses": losses,
+        "loss_hash": bit_identity.digest(sorted(losses.values())),
+        "weights": weights,
+        "weights_hash": bit_identity.digest(sorted(weights.values())),
+    }
 
 
 # ------------------------------------------------------------------------------ one run
@@ -349,8 +407,14 @@ def _target(name: str, work: Path, target: str) -> str:
     _, finished = stage_state(name, work)
     names = stages(name)
     start = names.index(target)
-    return next((names[(start + i) % len(names)] for i in range(len(names))
-                 if names[(start + i) % len(names)] not in finished), target)
+    return next(
+        (
+            names[(start + i) % len(names)]
+            for i in range(len(names))
+            if names[(start + i) % len(names)] not in finished
+        ),
+        target,
+    )
 
 
 def compare_round(name: str, ref_dir: Path, fault_dir: Path, kept: Sequence[Sequence[str]]):
@@ -360,13 +424,17 @@ def compare_round(name: str, ref_dir: Path, fault_dir: Path, kept: Sequence[Sequ
     # Rows a checkpoint counted at a kill that the finished dataset no longer holds there.
     rows["checkpointed_rows_changed"] = sum(
         sum(a != b for a, b in zip(prefix, final_rows, strict=False))
-        + max(len(prefix) - len(final_rows), 0) for prefix in kept
+        + max(len(prefix) - len(final_rows), 0)
+        for prefix in kept
     )
     rows["checkpointed_rows_checked"] = sum(len(p) for p in kept)
     got = result_hashes(fault_dir)
-    return {"frames": rows, "csv_steps": compare_steps(csv_steps(ref_dir / "run"),
-                                                       csv_steps(fault_dir / "run")),
-            "differences": bit_identity.compare(result_hashes(ref_dir), got), "hashes": got}
+    return {
+        "frames": rows,
+        "csv_steps": compare_steps(csv_steps(ref_dir / "run"), csv_steps(fault_dir / "run")),
+        "differences": bit_identity.compare(result_hashes(ref_dir), got),
+        "hashes": got,
+    }
 
 
 def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
@@ -399,16 +467,19 @@ def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
             if _target(name, fault_dir, target) != target:
                 target = _target(name, fault_dir, target)
                 delay = random.Random(f"{seed}-{name}-{attempt}").uniform(
-                    0.0, durations.get(target, 1.0))
+                    0.0, durations.get(target, 1.0)
+                )
             log = fault_dir / f"log_{len(launches)}.txt"
-            res = launch(name, fault_dir, bool(launches), log, target=target, delay=delay,
-                         startup=startup)
+            res = launch(
+                name, fault_dir, bool(launches), log, target=target, delay=delay, startup=startup
+            )
             attempt += 1
             launches.append({k: v for k, v in res.items() if k != "marks"})
             if not res["killed"]:
                 if res["exit"] != 0:
-                    raise _fail(name, f"launch {len(launches) - 1} exited {res['exit']} "
-                                "without a kill", log)
+                    raise _fail(
+                        name, f"launch {len(launches) - 1} exited {res['exit']} without a kill", log
+                    )
                 finished = True  # it finished before its kill: the round is complete
                 break
             delivered += 1
@@ -432,9 +503,16 @@ def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
     def total(group: str, key: str) -> int:
         return sum(r[group][key] for r in rounds)
 
-    frames = {k: total("frames", k) for k in ("lost", "duplicated", "foreign",
-                                              "checkpointed_rows_changed",
-                                              "checkpointed_rows_checked")}
+    frames = {
+        k: total("frames", k)
+        for k in (
+            "lost",
+            "duplicated",
+            "foreign",
+            "checkpointed_rows_changed",
+            "checkpointed_rows_checked",
+        )
+    }
     frames["rows_reference"] = rounds[0]["frames"]["rows_reference"]
     frames["same"] = all(r["frames"]["same"] for r in rounds)
     return {
@@ -448,9 +526,11 @@ def fault_run(name: str, kills: int, seed: int, work: Path) -> dict[str, Any]:
         "csv_steps": {k: total("csv_steps", k) for k in rounds[0]["csv_steps"]},
         "bit_identical": not any(r["differences"] for r in rounds),
         "differences": sorted({d for r in rounds for d in r["differences"]}),
-        "reference": {"seconds": ref["seconds"],
-                      "stage_seconds": {k: round(v, 2) for k, v in durations.items()},
-                      **result_hashes(ref_dir)},
+        "reference": {
+            "seconds": ref["seconds"],
+            "stage_seconds": {k: round(v, 2) for k, v in durations.items()},
+            **result_hashes(ref_dir),
+        },
         "round_results": rounds,
         "seconds": round(wall, 1),
     }
@@ -474,35 +554,54 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="fault_injection_") as tmp:
         work = args.workdir or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        print(f"{'run':20s} {'rounds':>6s} {'kills':>5s} {'resumes ok':>10s} {'lost':>5s} {'dup':>5s} "
-              f"{'foreign':>7s} {'ckpt rows chg':>13s} {'csv rep':>7s} {'bit-identical':>13s} "
-              f"{'wall s':>7s}  kill stages", flush=True)
+        print(
+            f"{'run':20s} {'rounds':>6s} {'kills':>5s} {'resumes ok':>10s} {'lost':>5s} {'dup':>5s} "
+            f"{'foreign':>7s} {'ckpt rows chg':>13s} {'csv rep':>7s} {'bit-identical':>13s} "
+            f"{'wall s':>7s}  kill stages",
+            flush=True,
+        )
         for name in names:
             res = fault_run(name, args.kills, args.seed, work)
             results[name] = res
             f = res["frames"]
-            print(f"{name:20s} {res['rounds']:6d} {res['kills']:5d} {res['resumes_completed']:4d} of {res['resumes']:<3d}"
-                  f" {f['lost']:5d} {f['duplicated']:5d} {f['foreign']:7d} "
-                  f"{f['checkpointed_rows_changed']:6d} of {f['checkpointed_rows_checked']:<5d}"
-                  f"{res['csv_steps']['repeated']:7d} "
-                  f"{'yes' if res['bit_identical'] else 'NO':>13s} {res['seconds']:7.0f}  "
-                  f"{', '.join(res['kill_stages'])}"
-                  + ("" if res["bit_identical"] else f"\n    {'; '.join(res['differences'])}"),
-                  flush=True)
+            print(
+                f"{name:20s} {res['rounds']:6d} {res['kills']:5d} {res['resumes_completed']:4d} of {res['resumes']:<3d}"
+                f" {f['lost']:5d} {f['duplicated']:5d} {f['foreign']:7d} "
+                f"{f['checkpointed_rows_changed']:6d} of {f['checkpointed_rows_checked']:<5d}"
+                f"{res['csv_steps']['repeated']:7d} "
+                f"{'yes' if res['bit_identical'] else 'NO':>13s} {res['seconds']:7.0f}  "
+                f"{', '.join(res['kill_stages'])}"
+                + ("" if res["bit_identical"] else f"\n    {'; '.join(res['differences'])}"),
+                flush=True,
+            )
     if args.out is not None:
-        payload = {"meta": {"code": code_version(ROOT), "kills": args.kills, "seed": args.seed,
-                            "argv": sys.argv[1:] if argv is None else list(argv)},
-                   "runs": results}
+        payload = {
+            "meta": {
+                "code": code_version(ROOT),
+                "kills": args.kills,
+                "seed": args.seed,
+                "argv": sys.argv[1:] if argv is None else list(argv),
+            },
+            "runs": results,
+        }
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
         print(f"fault_injection: wrote {args.out}")
-    bad = [n for n, r in results.items()
-           if r["frames"]["lost"] or r["frames"]["duplicated"] or r["frames"]["foreign"]
-           or r["frames"]["checkpointed_rows_changed"] or r["csv_steps"]["repeated"]
-           or not r["bit_identical"]]
+    bad = [
+        n
+        for n, r in results.items()
+        if r["frames"]["lost"]
+        or r["frames"]["duplicated"]
+        or r["frames"]["foreign"]
+        or r["frames"]["checkpointed_rows_changed"]
+        or r["csv_steps"]["repeated"]
+        or not r["bit_identical"]
+    ]
     if bad:
-        print(f"fault_injection: {len(bad)} of {len(results)} runs differ from their reference: "
-              f"{', '.join(bad)}")
+        print(
+            f"fault_injection: {len(bad)} of {len(results)} runs differ from their reference: "
+            f"{', '.join(bad)}"
+        )
     return 1 if bad else 0
 
 

@@ -110,14 +110,31 @@ from trl_staterep.training import (
 )
 from trl_staterep.transforms.image import to_float_chw
 
-STAGES = ("data", "sweep", "models", "progress", "interpolation", "plans", "rl", "kuka",
-          "multitask", "report")
+STAGES = (
+    "data",
+    "sweep",
+    "models",
+    "progress",
+    "interpolation",
+    "plans",
+    "rl",
+    "kuka",
+    "multitask",
+    "report",
+)
 # Rewards of the RL stage (parse_reward): an env reward alone, the latent term alone (it
 # replaces the env reward), or "<env reward>+<latent form>" (the term added to it).
 BASE_REWARDS = ("sparse", "dense", "push")
 LATENT_REWARDS = ("latent_potential", "latent_distance")
-REWARDS = ("latent_potential", "latent_distance", "sparse", "dense",
-           "sparse+latent_potential", "sparse+latent_distance", "push")
+REWARDS = (
+    "latent_potential",
+    "latent_distance",
+    "sparse",
+    "dense",
+    "sparse+latent_potential",
+    "sparse+latent_distance",
+    "push",
+)
 REWARD_LABELS = {
     "latent_potential": "latent, potential-based",
     "latent_distance": "latent, -distance",
@@ -172,11 +189,13 @@ def check_config(cfg: DictConfig) -> None:
         except ValueError as err:
             raise ValueError(f"rl.rewards: {err}") from None
     if cfg.rl.get("policy_input", "state_goal") not in POLICY_INPUTS:
-        raise ValueError(f"rl.policy_input must be one of {list(POLICY_INPUTS)}, got "
-                         f"{cfg.rl.policy_input!r}")
+        raise ValueError(
+            f"rl.policy_input must be one of {list(POLICY_INPUTS)}, got {cfg.rl.policy_input!r}"
+        )
     if cfg.rl.get("push_target", "block") not in PUSH_TARGETS:
-        raise ValueError(f"rl.push_target must be one of {list(PUSH_TARGETS)}, got "
-                         f"{cfg.rl.push_target!r}")
+        raise ValueError(
+            f"rl.push_target must be one of {list(PUSH_TARGETS)}, got {cfg.rl.push_target!r}"
+        )
     n = cfg.rl.get("num_envs", 1)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"rl.num_envs must be an int >= 1, got {n!r}")
@@ -187,13 +206,17 @@ def check_config(cfg: DictConfig) -> None:
     if not list(cfg.sweep.latent_dims) or not list(cfg.sweep.seeds):
         raise ValueError("sweep.latent_dims and sweep.seeds must not be empty")
     if cfg.rl.reward_model not in ("state", "pixels"):
-        raise ValueError(f"rl.reward_model must be 'state' or 'pixels', got {cfg.rl.reward_model!r}")
+        raise ValueError(
+            f"rl.reward_model must be 'state' or 'pixels', got {cfg.rl.reward_model!r}"
+        )
     if not list(cfg.rl.seeds):
         raise ValueError("rl.seeds must not be empty")
     tr = cfg.train
     colours = tr.get("key_colours")
     if colours is not None and (
-        not OmegaConf.is_list(colours) or not colours or any(str(c) not in KEY_COLOURS for c in colours)
+        not OmegaConf.is_list(colours)
+        or not colours
+        or any(str(c) not in KEY_COLOURS for c in colours)
     ):
         raise ValueError(
             f"train.key_colours must be a non-empty list of {list(KEY_COLOURS)} (or null), got {colours!r}"
@@ -202,23 +225,32 @@ def check_config(cfg: DictConfig) -> None:
     if isinstance(fd, bool) or not isinstance(fd, int) or fd < 0:
         raise ValueError(f"train.frame_decoder_steps must be an int >= 0 (0: off), got {fd!r}")
     w = tr.get("self_reconstruction_weight")
-    if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0
-                          or not math.isfinite(w)):
-        raise ValueError(f"train.self_reconstruction_weight must be a number >= 0 (or null: off), "
-                         f"got {w!r}")
+    if w is not None and (
+        isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0 or not math.isfinite(w)
+    ):
+        raise ValueError(
+            f"train.self_reconstruction_weight must be a number >= 0 (or null: off), got {w!r}"
+        )
     itd = tr.get("interpolation_trains_decoder")
     if itd is not None and not isinstance(itd, bool):
-        raise ValueError(f"train.interpolation_trains_decoder must be true, false or null, got {itd!r}")
+        raise ValueError(
+            f"train.interpolation_trains_decoder must be true, false or null, got {itd!r}"
+        )
     if itd is False and not (w or 0) > 0:
-        raise ValueError("train.interpolation_trains_decoder=false needs train.self_reconstruction_weight > 0")
+        raise ValueError(
+            "train.interpolation_trains_decoder=false needs train.self_reconstruction_weight > 0"
+        )
     ws = tr.get("warm_start")
     if ws is not None and not isinstance(ws, str):
-        raise ValueError(f"train.warm_start must be null, 'vae_pixels' or the path of an "
-                         f"encoder.pt, got {ws!r}")
+        raise ValueError(
+            f"train.warm_start must be null, 'vae_pixels' or the path of an encoder.pt, got {ws!r}"
+        )
     roles = ("lin_pixels", "vae_pixels", "lin_pixels_slerp")
     bad_roles = [r for r in tr.get("frame_decoder_models") or [] if r not in roles]
     if bad_roles:
-        raise ValueError(f"train.frame_decoder_models: unknown {bad_roles}; choose from {list(roles)}")
+        raise ValueError(
+            f"train.frame_decoder_models: unknown {bad_roles}; choose from {list(roles)}"
+        )
     if "kuka" in cfg.stages:
         from trl_staterep.envs.kuka import VIEWS
 
@@ -338,8 +370,12 @@ class Study:
         torch.manual_seed(spec.seed)
         pixel_loss = pixel_loss_options(tr) if spec.input == "pixels" else {}
         if data is not None:
-            model = {"loss": "linearised", "method": spec.method, "deterministic": True,
-                     **pixel_loss}
+            model = {
+                "loss": "linearised",
+                "method": spec.method,
+                "deterministic": True,
+                **pixel_loss,
+            }
         elif spec.loss == "linearised":
             data = WindowData(
                 train,
@@ -349,8 +385,12 @@ class Study:
                 endpoint_window=int(tr.endpoint_window),
                 seed=spec.seed,
             )
-            model = {"loss": "linearised", "method": spec.method, "deterministic": True,
-                     **pixel_loss}
+            model = {
+                "loss": "linearised",
+                "method": spec.method,
+                "deterministic": True,
+                **pixel_loss,
+            }
             if spec.input == "pixels" and tr.get("include_endpoints"):
                 model["include_endpoints"] = True  # also reconstruct the start and goal frames
             if spec.input == "pixels" and spec.task == "pointmass":
@@ -381,8 +421,11 @@ class Study:
                 "decoder_width": width,
                 # Batch norm in the conv nets: without it the image models stay at the mean
                 # frame for thousands of steps and never draw the small mass and block.
-                **({"norm": str(tr.pixel_norm)} if spec.input == "pixels" and tr.get("pixel_norm")
-                   else {}),
+                **(
+                    {"norm": str(tr.pixel_norm)}
+                    if spec.input == "pixels" and tr.get("pixel_norm")
+                    else {}
+                ),
             },
             data.input_fields(),
         )
@@ -448,7 +491,9 @@ class Study:
         enc, _, _ = self.model(spec)
         folder = self.run_dir / "models" / spec.name / "frame_decoder"
         info_path, weights = folder / "frame_decoder.json", folder / "decoder.pt"
-        config = read_checkpoint(self.run_dir / "models" / spec.name / "encoder.pt")["decoder"]["config"]
+        config = read_checkpoint(self.run_dir / "models" / spec.name / "encoder.pt")["decoder"][
+            "config"
+        ]
         tr = self.cfg.train
         torch.manual_seed(spec.seed)
         dec = build_decoder(config)
@@ -458,20 +503,31 @@ class Study:
         else:
             train = self.data()["train"]
             frames = torch.as_tensor(train["pixels"][train["mask"].bool()])
-            opts = {k: v for k, v in pixel_loss_options(tr).items()
-                    if k in ("recon_weighting", "recon_weight")}
+            opts = {
+                k: v
+                for k, v in pixel_loss_options(tr).items()
+                if k in ("recon_weighting", "recon_weight")
+            }
             opts.update({k: v for k, v in item4_loss_options(tr).items() if k.startswith("key_")})
             with torch.enable_grad():
                 info = fit_frame_decoder(
-                    enc, dec, frames, steps=int(tr.frame_decoder_steps),
+                    enc,
+                    dec,
+                    frames,
+                    steps=int(tr.frame_decoder_steps),
                     batch_size=int(tr.pixel_batch_size) * int(tr.num_intermediate),
-                    lr=float(tr.lr), seed=spec.seed, checkpoint=folder / "checkpoint.pt", **opts,
+                    lr=float(tr.lr),
+                    seed=spec.seed,
+                    checkpoint=folder / "checkpoint.pt",
+                    **opts,
                 )
             torch.save(dec.state_dict(), weights)
             info = {"spec": spec.__dict__, "options": opts, **info}
             _write_json(info_path, info)
-            print(f"[models] {key}: {info['steps']} steps, loss {info['loss']:.4g} "
-                  f"({info['wall_time_s']:.0f} s)")
+            print(
+                f"[models] {key}: {info['steps']} steps, loss {info['loss']:.4g} "
+                f"({info['wall_time_s']:.0f} s)"
+            )
         dec.eval().requires_grad_(False)
         self._models[key] = dec
         return dec
@@ -588,7 +644,11 @@ def stage_models(study: Study) -> dict:
     out = {}
     for role, spec in core_models(study.cfg).items():
         _, _, info = study.model(spec)
-        out[role] = {"name": spec.name, "steps": info.get("steps"), "final_loss": info.get("final_loss")}
+        out[role] = {
+            "name": spec.name,
+            "steps": info.get("steps"),
+            "final_loss": info.get("final_loss"),
+        }
     return out
 
 
@@ -634,22 +694,41 @@ def sweep_figure(table: list[dict], cells: dict):
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     dims = [r["latent"] for r in table]
-    ax[0].errorbar(dims, [r["mean"] for r in table], yerr=[r["std"] for r in table], fmt="o-",
-                   capsize=3, label="held-out trajectories (mean +- sd over seeds)")
-    ax[0].errorbar(dims, [r["train_mean"] for r in table], yerr=[r["train_std"] for r in table],
-                   fmt="s--", capsize=3, label="training trajectories")
+    ax[0].errorbar(
+        dims,
+        [r["mean"] for r in table],
+        yerr=[r["std"] for r in table],
+        fmt="o-",
+        capsize=3,
+        label="held-out trajectories (mean +- sd over seeds)",
+    )
+    ax[0].errorbar(
+        dims,
+        [r["train_mean"] for r in table],
+        yerr=[r["train_std"] for r in table],
+        fmt="s--",
+        capsize=3,
+        label="training trajectories",
+    )
     for c in cells.values():
         ax[0].plot(c["latent"], c["mse"], ".", color="gray", alpha=0.6)
     ax[0].axvline(4, color="k", ls=":", lw=1, label="intrinsic dim 4")
-    ax[0].set(xlabel="latent size", ylabel="interpolation MSE (8-D state)", yscale="log",
-              title="ours: PointMassPush states")
+    ax[0].set(
+        xlabel="latent size",
+        ylabel="interpolation MSE (8-D state)",
+        yscale="log",
+        title="ours: PointMassPush states",
+    )
     ax[0].legend(fontsize=8)
     wd = sorted(WRITEUP_SWEEP)
     ax[1].plot(wd, [WRITEUP_SWEEP[d] for d in wd], "s-", color="tab:orange")
     ax[1].axhline(0.035, color="k", ls="--", lw=1, label='"works" threshold ~0.035')
     ax[1].axvline(4, color="k", ls=":", lw=1)
-    ax[1].set(xlabel="latent size", ylabel="reconstruction loss (write-up units)",
-              title="write-up 000 (read off its figure)")
+    ax[1].set(
+        xlabel="latent size",
+        ylabel="reconstruction loss (write-up units)",
+        title="write-up 000 (read off its figure)",
+    )
     ax[1].legend(fontsize=8)
     fig.tight_layout()
     return fig
@@ -670,8 +749,9 @@ def stage_progress(study: Study) -> dict:
     results, curves = {}, {}
     # One straight push, or a detour round the block and a second push: the expert's two kinds
     # of trajectory, whose progress the latents measure very differently (see results).
-    single = np.array([push_count(t["states"], float(cfg.plans.move_tolerance)) <= 1
-                       for t in trajs])
+    single = np.array(
+        [push_count(t["states"], float(cfg.plans.move_tolerance)) <= 1 for t in trajs]
+    )
     for name, zs in series.items():
         pc = progress_correlation(zs)
         sp = pc["spearman"]
@@ -731,15 +811,25 @@ def progress_figure(curves: dict[str, list[np.ndarray]], results: dict):
 def stage_interpolation(study: Study) -> dict:
     cfg = study.cfg
     models = core_models(cfg)
-    windows = {"state": int(cfg.sweep.eval_windows), "pixels": min(128, int(cfg.sweep.eval_windows))}
+    windows = {
+        "state": int(cfg.sweep.eval_windows),
+        "pixels": min(128, int(cfg.sweep.eval_windows)),
+    }
     table = []
     for spec in models.values():
         if spec.loss != "linearised":
             continue
         for method in ("lerp", "slerp"):
             res = heldout_interpolation(study, spec, method, windows[spec.input])
-            table.append({"model": spec.name, "input": spec.input, "trained": spec.method,
-                          "decoded": method, **res})
+            table.append(
+                {
+                    "model": spec.name,
+                    "input": spec.input,
+                    "trained": spec.method,
+                    "decoded": method,
+                    **res,
+                }
+            )
             print(f"[interp] {spec.name} decoded with {method}: mse {res['mse']:.4f}")
     trajs = study.trajectories("test", int(cfg.progress_eval.trajectories))
     norms, samples = {}, {}
@@ -794,8 +884,9 @@ def stage_plans(study: Study) -> dict:
         # Is the mass drawn where the plan starts and ends, i.e. in the decoder's
         # reconstructions of the real start and goal frames?
         ends = float(np.isfinite(np.asarray(plan, dtype=float)[[0, -1], :2]).all(1).mean())
-        rows.setdefault(name, []).append({**err, **moves, "mass_valid_ends": ends,
-                                          "plan_steps": len(plan) - 1})
+        rows.setdefault(name, []).append(
+            {**err, **moves, "mass_valid_ends": ends, "plan_steps": len(plan) - 1}
+        )
 
     strips = []
     for i, t in enumerate(trajs):
@@ -826,8 +917,11 @@ def stage_plans(study: Study) -> dict:
                 # The same latent lerp, decoded by the decoder fitted to real frames' codes.
                 imgs = decode_path(study.frame_decoder(spec), z[0], z[1], length, spec.method)
                 decoded[f"{spec.name}+framedec"] = imgs
-                add(f"{spec.name}+framedec (objects located in decoded images)",
-                    locate_objects(imgs), states)
+                add(
+                    f"{spec.name}+framedec (objects located in decoded images)",
+                    locate_objects(imgs),
+                    states,
+                )
         if i < int(pc.strips):
             strips.append((i, pixels, decoded))
     table = []
@@ -875,8 +969,9 @@ def plan_strip_figure(index: int, pixels: torch.Tensor, decoded: dict, frames: i
     rows = [("expert frames", pixels[pick].numpy())]
     for name, imgs in decoded.items():
         rows.append((name, imgs[pick].clamp(0, 1).permute(0, 2, 3, 1).numpy()))
-    fig, axes = plt.subplots(len(rows), frames, figsize=(1.2 * frames, 1.35 * len(rows)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), frames, figsize=(1.2 * frames, 1.35 * len(rows)), squeeze=False
+    )
     for r, (name, imgs) in enumerate(rows):
         for c in range(frames):
             ax = axes[r, c]
@@ -884,12 +979,14 @@ def plan_strip_figure(index: int, pixels: torch.Tensor, decoded: dict, frames: i
             ax.set_xticks([])
             ax.set_yticks([])
             if c == 0:
-                ax.set_ylabel(name.replace("-seed", "\nseed"), fontsize=6, rotation=0, ha="right",
-                              va="center")
+                ax.set_ylabel(
+                    name.replace("-seed", "\nseed"), fontsize=6, rotation=0, ha="right", va="center"
+                )
             if r == 0:
                 ax.set_title(f"t={pick[c]}", fontsize=7)
-    fig.suptitle(f"held-out trajectory {index}: expert vs decoded interpolation start -> goal",
-                 fontsize=9)
+    fig.suptitle(
+        f"held-out trajectory {index}: expert vs decoded interpolation start -> goal", fontsize=9
+    )
     fig.tight_layout()
     return fig
 
@@ -961,8 +1058,9 @@ def goal_state_wrapper(env):
     return GoalState(env)
 
 
-def push_shaping_wrapper(env, approach_weight: float = 1.0, success_bonus: float = 1.0,
-                         target: str = "block"):
+def push_shaping_wrapper(
+    env, approach_weight: float = 1.0, success_bonus: float = 1.0, target: str = "block"
+):
     """Our pushing shaping (not write-up 000's): a known-solvable reference reward.
 
     Wraps an env built with ``reward_type="dense"`` (reward ``d_t - d_{t+1}``, the change of
@@ -1041,11 +1139,23 @@ class RewardEnvFactory:
         num_envs: env copies stepped together.
     """
 
-    def __init__(self, reward: str, encoder: torch.nn.Module, image_size: int, max_steps: int,
-                 scale: float = 1.0, reward_input: str = "pixels", *, added_scale: float = 1.0,
-                 policy_input: str = "state_goal", push_approach: float = 1.0,
-                 push_bonus: float = 1.0, push_target: str = "block", pixels: bool = True,
-                 num_envs: int = 1) -> None:
+    def __init__(
+        self,
+        reward: str,
+        encoder: torch.nn.Module,
+        image_size: int,
+        max_steps: int,
+        scale: float = 1.0,
+        reward_input: str = "pixels",
+        *,
+        added_scale: float = 1.0,
+        policy_input: str = "state_goal",
+        push_approach: float = 1.0,
+        push_bonus: float = 1.0,
+        push_target: str = "block",
+        pixels: bool = True,
+        num_envs: int = 1,
+    ) -> None:
         self.base, self.latent = parse_reward(reward)
         if reward_input not in ("pixels", "state"):
             raise ValueError(f"reward_input must be 'pixels' or 'state', got {reward_input!r}")
@@ -1131,8 +1241,15 @@ class RewardEnvFactory:
 
 
 @torch.no_grad()
-def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int = 0,
-                 reward_input: str = "pixels") -> dict:
+def run_episodes(
+    env,
+    actor,
+    encoder,
+    episodes: int,
+    seed: int,
+    keep_frames: int = 0,
+    reward_input: str = "pixels",
+) -> dict:
     """Deterministic episodes: success, own return, true and latent progress, frames.
 
     Latent progress is measured by ``encoder`` on ``reward_input`` (``"pixels"`` against
@@ -1141,8 +1258,10 @@ def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     env.set_seed(int(seed))
-    out = {k: [] for k in ("success", "return", "length", "true_progress", "latent_progress",
-                           "exploited")}
+    out = {
+        k: []
+        for k in ("success", "return", "length", "true_progress", "latent_progress", "exploited")
+    }
     frames = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for ep in range(episodes):
@@ -1153,11 +1272,19 @@ def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int
             dT = float(d_end[-1])
             success = bool((d_end < 0.5).any())
             if reward_input == "state":
-                z = encoder(torch.cat([td["observation"][:1], td["next", "observation"][-1:],
-                                       td["goal_state"][:1]]).float())
+                z = encoder(
+                    torch.cat(
+                        [
+                            td["observation"][:1],
+                            td["next", "observation"][-1:],
+                            td["goal_state"][:1],
+                        ]
+                    ).float()
+                )
             else:
-                imgs = torch.cat([td["pixels"][:1], td["next", "pixels"][-1:],
-                                  td["goal_pixels"][:1]])
+                imgs = torch.cat(
+                    [td["pixels"][:1], td["next", "pixels"][-1:], td["goal_pixels"][:1]]
+                )
                 z = encoder(to_float_chw(imgs, key="pixels"))
             l0, lT = float((z[0] - z[2]).norm()), float((z[1] - z[2]).norm())
             true_p = (d0 - dT) / max(d0, 1e-9)
@@ -1171,8 +1298,13 @@ def run_episodes(env, actor, encoder, episodes: int, seed: int, keep_frames: int
             out["exploited"].append(bool(lat_p >= 0.25 and true_p <= 0.0))
             if ep < keep_frames:
                 frames.append(
-                    (torch.cat([td["pixels"], td["next", "pixels"][-1:]]), td["goal_pixels"][0],
-                     true_p, lat_p, success)
+                    (
+                        torch.cat([td["pixels"], td["next", "pixels"][-1:]]),
+                        td["goal_pixels"][0],
+                        true_p,
+                        lat_p,
+                        success,
+                    )
                 )
     summary = {
         "episodes": episodes,
@@ -1191,8 +1323,12 @@ def reward_env_factory(cfg: DictConfig, reward: str, encoder) -> RewardEnvFactor
     rc = cfg.rl
     reward_input = str(rc.reward_model)
     return RewardEnvFactory(
-        reward, encoder, int(cfg.data.image_size), int(rc.max_episode_steps),
-        float(rc.latent_scale), reward_input,
+        reward,
+        encoder,
+        int(cfg.data.image_size),
+        int(rc.max_episode_steps),
+        float(rc.latent_scale),
+        reward_input,
         added_scale=float(rc.get("added_latent_scale", 1.0)),
         policy_input=str(rc.get("policy_input", "state_goal")),
         push_approach=float(rc.get("push_approach_weight", 1.0)),
@@ -1217,10 +1353,18 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     t0 = time.perf_counter()
     factory = reward_env_factory(cfg, reward, encoder)
     torch.manual_seed(seed)
-    models = make_ppo_models(factory.with_pixels(False)(), "frozen", latent_key=POLICY_KEY,
-                             hidden_sizes=list(rc.hidden_sizes))
-    ppo = {**OmegaConf.to_container(rc.ppo, resolve=True), "seed": int(seed),
-           "success_threshold": None, "device": str(cfg.device)}
+    models = make_ppo_models(
+        factory.with_pixels(False)(),
+        "frozen",
+        latent_key=POLICY_KEY,
+        hidden_sizes=list(rc.hidden_sizes),
+    )
+    ppo = {
+        **OmegaConf.to_container(rc.ppo, resolve=True),
+        "seed": int(seed),
+        "success_threshold": None,
+        "device": str(cfg.device),
+    }
     curve_path = cell_dir / "curve.jsonl"
     curve = {}
     if curve_path.is_file():
@@ -1232,8 +1376,14 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     eval_env = factory.with_pixels(reward_input == "pixels")()
 
     def evaluate(frames: int) -> dict:
-        res = run_episodes(eval_env, models.actor, encoder, int(rc.eval_episodes), 10_000 + seed,
-                           reward_input=reward_input)
+        res = run_episodes(
+            eval_env,
+            models.actor,
+            encoder,
+            int(rc.eval_episodes),
+            10_000 + seed,
+            reward_input=reward_input,
+        )
         point = {"frames": int(frames), **res["summary"]}
         curve[int(frames)] = point
         with curve_path.open("a") as f:
@@ -1243,22 +1393,37 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     cell_dir.mkdir(parents=True, exist_ok=True)
     # PPO scalars go to the cell's csv: one process holds one wandb run (the study's), which
     # gets the curves and strips as figures.
-    logger = RunLogger(cell_dir, f"{cfg.run_name}-{reward}-seed{seed}",
-                       backends=[b for b in cfg.logger.backends if b != "wandb"],
-                       config={"reward": reward, "seed": seed, "ppo": ppo})
-    result = train_ppo(factory, models.actor, models.critic, PPOConfig.from_dict(ppo), logger,
-                       checkpoint_dir=cell_dir / "ppo", resume=True, evaluate=evaluate,
-                       eval_every=int(rc.eval_every), progress=bool(cfg.progress))
+    logger = RunLogger(
+        cell_dir,
+        f"{cfg.run_name}-{reward}-seed{seed}",
+        backends=[b for b in cfg.logger.backends if b != "wandb"],
+        config={"reward": reward, "seed": seed, "ppo": ppo},
+    )
+    result = train_ppo(
+        factory,
+        models.actor,
+        models.critic,
+        PPOConfig.from_dict(ppo),
+        logger,
+        checkpoint_dir=cell_dir / "ppo",
+        resume=True,
+        evaluate=evaluate,
+        eval_every=int(rc.eval_every),
+        progress=bool(cfg.progress),
+    )
     logger.finish()
     keep = int(rc.strip_episodes) if seed == int(rc.seeds[0]) else 0
     eval_env.close()
     eval_env = factory.with_pixels(True)()
-    final = run_episodes(eval_env, models.actor, encoder, int(rc.final_episodes), 20_000 + seed,
-                         keep, reward_input)
+    final = run_episodes(
+        eval_env, models.actor, encoder, int(rc.final_episodes), 20_000 + seed, keep, reward_input
+    )
     eval_env.close()
     strips = [
-        study.figure(f"rl_episode_{reward}_seed{seed}_{k}",
-                     episode_strip_figure(reward, k, *f, int(rc.strip_frames)))
+        study.figure(
+            f"rl_episode_{reward}_seed{seed}_{k}",
+            episode_strip_figure(reward, k, *f, int(rc.strip_frames)),
+        )
         for k, f in enumerate(final["frames"])
     ]
     out = {
@@ -1314,8 +1479,13 @@ def stage_rl(study: Study) -> dict:
     for reward in cfg.rl.rewards:
         rs = [c for c in cells.values() if c["reward"] == reward]
         row = {"reward": reward, "seeds": len(rs)}
-        for k in ("success_rate", "return_mean", "true_progress_mean", "latent_progress_mean",
-                  "exploited_fraction"):
+        for k in (
+            "success_rate",
+            "return_mean",
+            "true_progress_mean",
+            "latent_progress_mean",
+            "exploited_fraction",
+        ):
             v = [c["final"][k] for c in rs]
             row[k] = float(np.mean(v))
             row[k + "_sd"] = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
@@ -1326,7 +1496,9 @@ def stage_rl(study: Study) -> dict:
     }
     return {
         "table": table,
-        "cells": {k: {kk: v for kk, v in c.items() if kk != "final_episodes"} for k, c in cells.items()},
+        "cells": {
+            k: {kk: v for kk, v in c.items() if kk != "final_episodes"} for k, c in cells.items()
+        },
         "figures": figs,
         "strips": [s for c in cells.values() for s in c["strips"]],
         "reward_model": spec.name,
@@ -1336,8 +1508,12 @@ def stage_rl(study: Study) -> dict:
 def rl_curves_figure(cells: dict, rewards: list[str]):
     import matplotlib.pyplot as plt
 
-    metrics = [("success_rate", "success rate"), ("true_progress_mean", "true progress"),
-               ("latent_progress_mean", "latent progress"), ("return_mean", "own return")]
+    metrics = [
+        ("success_rate", "success rate"),
+        ("true_progress_mean", "true progress"),
+        ("latent_progress_mean", "latent progress"),
+        ("return_mean", "own return"),
+    ]
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.0 * len(metrics), 3.2))
     for reward in rewards:
         rs = [c for c in cells.values() if c["reward"] == reward and c["curve"]]
@@ -1346,8 +1522,10 @@ def rl_curves_figure(cells: dict, rewards: list[str]):
         frames = sorted({p["frames"] for c in rs for p in c["curve"]})
         for ax, (key, label) in zip(axes, metrics, strict=True):
             vals = np.array(
-                [[next((p[key] for p in c["curve"] if p["frames"] == f), np.nan) for f in frames]
-                 for c in rs]
+                [
+                    [next((p[key] for p in c["curve"] if p["frames"] == f), np.nan) for f in frames]
+                    for c in rs
+                ]
             )
             m = np.nanmean(vals, 0)
             ax.plot(frames, m, label=reward_label(reward))
@@ -1355,8 +1533,9 @@ def rl_curves_figure(cells: dict, rewards: list[str]):
                 ax.fill_between(frames, np.nanmin(vals, 0), np.nanmax(vals, 0), alpha=0.15)
             ax.set(xlabel="env steps", title=label)
     axes[0].legend(fontsize=7)
-    fig.suptitle("PPO on PointMassPush: evaluation during training (mean, range over seeds)",
-                 fontsize=10)
+    fig.suptitle(
+        "PPO on PointMassPush: evaluation during training (mean, range over seeds)", fontsize=10
+    )
     fig.tight_layout()
     return fig
 
@@ -1374,9 +1553,11 @@ def rl_scatter_figure(cells: dict):
         ax.scatter(x, y, s=10, alpha=0.6, label=reward_label(reward))
     ax.axvline(0, color="k", lw=0.7)
     ax.axhline(0.25, color="k", lw=0.7, ls=":")
-    ax.set(xlabel="true progress (block-goal distance reduction)",
-           ylabel="latent progress (latent distance reduction)",
-           title="final policies, one point per episode\nupper left = latent reward exploited")
+    ax.set(
+        xlabel="true progress (block-goal distance reduction)",
+        ylabel="latent progress (latent distance reduction)",
+        title="final policies, one point per episode\nupper left = latent reward exploited",
+    )
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
@@ -1406,7 +1587,9 @@ def item4_loss_options(tr: DictConfig) -> dict:
         out["interpolation_trains_decoder"] = bool(tr.interpolation_trains_decoder)
     w = tr.get("interpolation_weight")
     if w is not None:
-        out["interpolation_weight"] = OmegaConf.to_container(w) if OmegaConf.is_config(w) else float(w)
+        out["interpolation_weight"] = (
+            OmegaConf.to_container(w) if OmegaConf.is_config(w) else float(w)
+        )
     return out
 
 
@@ -1414,9 +1597,13 @@ def item4_loss_options(tr: DictConfig) -> dict:
 def pixel_loss_options(tr: DictConfig) -> dict:
     """The image-loss options a ``train`` or ``kuka`` config sets (none: the loss defaults)."""
     out = {}
-    for key, option in (("pixel_likelihood", "likelihood"), ("content_weight", "content_weight"),
-                        ("content", "content"), ("recon_weighting", "recon_weighting"),
-                        ("recon_weight", "recon_weight")):
+    for key, option in (
+        ("pixel_likelihood", "likelihood"),
+        ("content_weight", "content_weight"),
+        ("content", "content"),
+        ("recon_weighting", "recon_weighting"),
+        ("recon_weight", "recon_weight"),
+    ):
         value = tr.get(key)
         if value is not None:
             out[option] = value
@@ -1428,8 +1615,9 @@ def kuka_dataset_path(cfg: DictConfig, split: str) -> Path:
     n = k.train_episodes if split == "train" else k.test_episodes
     seed = k.train_seed if split == "train" else k.test_seed
     views = "-".join(k.views)
-    return (Path(str(k.root)) / f"{split}_{k.image_size}px_{n}_seed{seed}_obj{k.num_objects}_"
-            f"{views}.pt")
+    return (
+        Path(str(k.root)) / f"{split}_{k.image_size}px_{n}_seed{seed}_obj{k.num_objects}_{views}.pt"
+    )
 
 
 def kuka_episodes(cfg: DictConfig, split: str) -> dict:
@@ -1446,11 +1634,19 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
         return torch.load(path, weights_only=False)
     n = int(k.train_episodes if split == "train" else k.test_episodes)
     seed = int(k.train_seed if split == "train" else k.test_seed)
-    env_kwargs = {"image_size": int(k.image_size), "num_objects": int(k.num_objects),
-                  "views": list(k.views)}
+    env_kwargs = {
+        "image_size": int(k.image_size),
+        "num_objects": int(k.num_objects),
+        "views": list(k.views),
+    }
     workers = max(1, int(k.workers))
-    out: dict[str, Any] = {"frames": {v: [] for v in k.views}, "ee_position": [],
-                           "object_positions": [], "seeds": [], "tried": 0}
+    out: dict[str, Any] = {
+        "frames": {v: [] for v in k.views},
+        "ee_position": [],
+        "object_positions": [],
+        "seeds": [],
+        "tried": 0,
+    }
     t0 = time.perf_counter()
     # Seeds are tried in rounds of ``workers``, each in its own process (pybullet is
     # single-threaded), and kept in seed order: the split is the same for any worker count.
@@ -1458,8 +1654,10 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
     with ctx.Pool(workers, initializer=_kuka_worker_init, initargs=(env_kwargs,)) as pool:
         while len(out["seeds"]) < n:
             if out["tried"] > 4 * n + 20:
-                raise RuntimeError(f"kuka: only {len(out['seeds'])} of {out['tried']} scripted "
-                                   f"grasps succeeded; lower kuka.num_objects")
+                raise RuntimeError(
+                    f"kuka: only {len(out['seeds'])} of {out['tried']} scripted "
+                    f"grasps succeeded; lower kuka.num_objects"
+                )
             seeds = range(seed + out["tried"], seed + out["tried"] + workers)
             for ep in pool.map(_kuka_worker_episode, seeds):
                 if len(out["seeds"]) == n:
@@ -1501,11 +1699,15 @@ def kuka_data(study: Study) -> dict[str, dict]:
     if study._kuka is None:
         data = {split: kuka_episodes(study.cfg, split) for split in ("train", "test")}
         overlap = set(data["train"]["seeds"]) & set(
-            range(int(study.cfg.kuka.test_seed),
-                  int(study.cfg.kuka.test_seed) + data["test"]["tried"]))
+            range(
+                int(study.cfg.kuka.test_seed), int(study.cfg.kuka.test_seed) + data["test"]["tried"]
+            )
+        )
         if overlap:
-            raise ValueError(f"kuka.test_seed={study.cfg.kuka.test_seed}: held-out episodes reuse "
-                             f"training reset seeds {sorted(overlap)[:5]}")
+            raise ValueError(
+                f"kuka.test_seed={study.cfg.kuka.test_seed}: held-out episodes reuse "
+                f"training reset seeds {sorted(overlap)[:5]}"
+            )
         study._kuka = data
     return study._kuka
 
@@ -1518,8 +1720,9 @@ def padded_trajectories(frames: list[torch.Tensor], states: list[torch.Tensor]) 
     mask = torch.zeros(n, t_max, dtype=torch.bool)
     for i, (f, s) in enumerate(zip(frames, states, strict=True)):
         pixels[i, : len(f)], obs[i, : len(s)], mask[i, : len(f)] = f, s, True
-    return TensorDict({"pixels": pixels, "observation": obs, "mask": mask,
-                       "length": mask.sum(-1)}, batch_size=[n])
+    return TensorDict(
+        {"pixels": pixels, "observation": obs, "mask": mask, "length": mask.sum(-1)}, batch_size=[n]
+    )
 
 
 def kuka_training_trajectories(study: Study) -> TensorDict:
@@ -1532,8 +1735,10 @@ def kuka_training_trajectories(study: Study) -> TensorDict:
 
 def kuka_models(cfg: DictConfig) -> dict[str, ModelSpec]:
     lat, seed = int(cfg.kuka.latent), int(cfg.seed)
-    return {"lin": ModelSpec("pixels", "linearised", lat, "lerp", seed, "kuka"),
-            "vae": ModelSpec("pixels", "vae", lat, "lerp", seed, "kuka")}
+    return {
+        "lin": ModelSpec("pixels", "linearised", lat, "lerp", seed, "kuka"),
+        "vae": ModelSpec("pixels", "vae", lat, "lerp", seed, "kuka"),
+    }
 
 
 @torch.no_grad()
@@ -1569,8 +1774,7 @@ def stage_kuka(study: Study) -> dict:
                 errs.append(float(((plan - t) ** 2)[1:-1].mean()) if len(t) > 2 else float("nan"))
             row[f"{role}_plan_mse"] = _nanmean(errs)
         table.append(row)
-        print(f"[kuka] {view}: " + ", ".join(
-            f"{n} {row[f'{n}_spearman']:.3f}" for n in series))
+        print(f"[kuka] {view}: " + ", ".join(f"{n} {row[f'{n}_spearman']:.3f}" for n in series))
     for i in range(min(int(k.strips), len(test["seeds"]))):
         rows = []
         for view in k.views:
@@ -1579,16 +1783,27 @@ def stage_kuka(study: Study) -> dict:
             for spec, enc, dec in models.values():
                 plan = study_decode(dec, enc(t[[0, -1]]), len(t))
                 rows.append((f"{view}\n{spec.loss} plan", plan))
-        strips.append(study.figure(f"kuka_plan_strip_{i}",
-                                   kuka_strip_figure(i, test["seeds"][i], rows)))
+        strips.append(
+            study.figure(f"kuka_plan_strip_{i}", kuka_strip_figure(i, test["seeds"][i], rows))
+        )
     fig = kuka_progress_figure(curves, list(k.views))
-    return {"table": table, "views": list(k.views),
-            "data": {s: {"episodes": len(d["seeds"]), "tried": d["tried"],
-                         "frames": int(sum(len(f) for f in d["ee_position"])),
-                         "length_mean": float(np.mean([len(f) for f in d["ee_position"]])),
-                         "seeds": [min(d["seeds"]), max(d["seeds"])]} for s, d in data.items()},
-            "models": {r: m[0].name for r, m in models.items()},
-            "figure": study.figure("kuka_progress_curves", fig), "strips": strips}
+    return {
+        "table": table,
+        "views": list(k.views),
+        "data": {
+            s: {
+                "episodes": len(d["seeds"]),
+                "tried": d["tried"],
+                "frames": int(sum(len(f) for f in d["ee_position"])),
+                "length_mean": float(np.mean([len(f) for f in d["ee_position"]])),
+                "seeds": [min(d["seeds"]), max(d["seeds"])],
+            }
+            for s, d in data.items()
+        },
+        "models": {r: m[0].name for r, m in models.items()},
+        "figure": study.figure("kuka_progress_curves", fig),
+        "strips": strips,
+    }
 
 
 def study_decode(dec: torch.nn.Module, z: torch.Tensor, length: int) -> torch.Tensor:
@@ -1600,8 +1815,9 @@ def kuka_strip_figure(index: int, seed: int, rows: list[tuple[str, torch.Tensor]
     import matplotlib.pyplot as plt
 
     frames = max(len(t) for _, t in rows)
-    fig, axes = plt.subplots(len(rows), frames, figsize=(1.0 * frames + 0.8, 1.0 * len(rows)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), frames, figsize=(1.0 * frames + 0.8, 1.0 * len(rows)), squeeze=False
+    )
     for r, (name, imgs) in enumerate(rows):
         for c in range(frames):
             ax = axes[r, c]
@@ -1613,8 +1829,11 @@ def kuka_strip_figure(index: int, seed: int, rows: list[tuple[str, torch.Tensor]
                 ax.axis("off")
             if c == 0:
                 ax.set_ylabel(name, fontsize=6, rotation=0, ha="right", va="center")
-    fig.suptitle(f"KukaGrasp held-out episode {index} (reset seed {seed}): real frames and the "
-                 "decoded lerp between its first and last frame", fontsize=8)
+    fig.suptitle(
+        f"KukaGrasp held-out episode {index} (reset seed {seed}): real frames and the "
+        "decoded lerp between its first and last frame",
+        fontsize=8,
+    )
     fig.tight_layout()
     return fig
 
@@ -1622,10 +1841,12 @@ def kuka_strip_figure(index: int, seed: int, rows: list[tuple[str, torch.Tensor]
 def kuka_progress_figure(curves: dict, views: list[str]):
     import matplotlib.pyplot as plt
 
-    names = sorted({key.split(": ", 1)[1] for key in curves}, key=["lin", "vae",
-                                                                    "pixel distance"].index)
-    fig, axes = plt.subplots(len(views), len(names), figsize=(3.6 * len(names), 2.7 * len(views)),
-                             squeeze=False)
+    names = sorted(
+        {key.split(": ", 1)[1] for key in curves}, key=["lin", "vae", "pixel distance"].index
+    )
+    fig, axes = plt.subplots(
+        len(views), len(names), figsize=(3.6 * len(names), 2.7 * len(views)), squeeze=False
+    )
     for r, view in enumerate(views):
         for c, name in enumerate(names):
             cs, pc = curves[f"{view}: {name}"]
@@ -1633,8 +1854,11 @@ def kuka_progress_figure(curves: dict, views: list[str]):
             for d in cs:
                 ax.plot(np.arange(len(d)), d / max(d[0], 1e-12), lw=1)
             label = {"lin": "linearised VAE", "vae": "plain VAE"}.get(name, name)
-            ax.set_title(f"{view}: {label}\nSpearman {pc['spearman_mean']:.2f}, falling "
-                         f"{pc['falling_fraction_mean']:.2f}", fontsize=8)
+            ax.set_title(
+                f"{view}: {label}\nSpearman {pc['spearman_mean']:.2f}, falling "
+                f"{pc['falling_fraction_mean']:.2f}",
+                fontsize=8,
+            )
             ax.set(xlabel="step", ylabel="distance / at start")
     fig.suptitle("KukaGrasp: distance to the goal frame along held-out scripted grasps", fontsize=9)
     fig.tight_layout()
@@ -1648,7 +1872,9 @@ def task_config(cfg: DictConfig, task: str) -> DictConfig:
         return cfg.kuka
     if task == "box":
         return cfg.multitask.box
-    raise ValueError(f"task must be 'kuka' or 'box' (PointMassPush trains from train.*), got {task!r}")
+    raise ValueError(
+        f"task must be 'kuka' or 'box' (PointMassPush trains from train.*), got {task!r}"
+    )
 
 
 def task_training_trajectories(study: Study, task: str) -> TensorDict:
@@ -1659,8 +1885,10 @@ def box_dataset_path(cfg: DictConfig, split: str) -> Path:
     b = cfg.multitask.box
     n = b.train_sequences if split == "train" else b.test_sequences
     seed = b.train_seed if split == "train" else b.test_seed
-    return (Path(str(b.root)) / f"{split}_{cfg.data.image_size}px_{n}_seed{seed}_moves"
-            f"{b.min_moves}_{b.nuisance}_{'-'.join(b.views)}.pt")
+    return (
+        Path(str(b.root)) / f"{split}_{cfg.data.image_size}px_{n}_seed{seed}_moves"
+        f"{b.min_moves}_{b.nuisance}_{'-'.join(b.views)}.pt"
+    )
 
 
 def box_data(study: Study) -> dict[str, dict]:
@@ -1674,8 +1902,10 @@ def box_data(study: Study) -> dict[str, dict]:
 
         b, out = study.cfg.multitask.box, {}
         if int(b.train_seed) == int(b.test_seed):
-            raise ValueError(f"multitask.box.test_seed={b.test_seed} equals train_seed; held-out "
-                             "sequences need their own seed")
+            raise ValueError(
+                f"multitask.box.test_seed={b.test_seed} equals train_seed; held-out "
+                "sequences need their own seed"
+            )
         for split in ("train", "test"):
             path = box_dataset_path(study.cfg, split)
             if path.is_file():
@@ -1685,16 +1915,21 @@ def box_data(study: Study) -> dict[str, dict]:
             t0 = time.perf_counter()
             out[split] = box_stacking_sequences(
                 int(b.train_sequences if split == "train" else b.test_sequences),
-                image_size=int(study.cfg.data.image_size), views=list(b.views),
+                image_size=int(study.cfg.data.image_size),
+                views=list(b.views),
                 seed=int(b.train_seed if split == "train" else b.test_seed),
-                min_moves=int(b.min_moves), nuisance=str(b.nuisance))
+                min_moves=int(b.min_moves),
+                nuisance=str(b.nuisance),
+            )
             out[split]["time_s"] = time.perf_counter() - t0
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
             torch.save(out[split], tmp)
             os.replace(tmp, path)
-            print(f"[multitask] box {split}: {len(out[split]['states'])} sequences "
-                  f"({out[split]['time_s']:.0f} s)")
+            print(
+                f"[multitask] box {split}: {len(out[split]['states'])} sequences "
+                f"({out[split]['time_s']:.0f} s)"
+            )
         study._box = out
     return study._box
 
@@ -1731,9 +1966,17 @@ def multitask_models(cfg: DictConfig, seed: int | None = None) -> dict[str, Mode
     seed = int(cfg.seed if seed is None else seed)
     tasks = list(cfg.multitask.tasks)
     suffix = "" if tasks == list(MULTITASK_TASKS) else "-" + "+".join(tasks)
-    return {f"shared-b{b}": ModelSpec("pixels", "linearised", int(cfg.multitask.latent), "lerp",
-                                      seed, f"multitask-b{b}{suffix}")
-            for b in multitask_batches(cfg)}
+    return {
+        f"shared-b{b}": ModelSpec(
+            "pixels",
+            "linearised",
+            int(cfg.multitask.latent),
+            "lerp",
+            seed,
+            f"multitask-b{b}{suffix}",
+        )
+        for b in multitask_batches(cfg)
+    }
 
 
 def multitask_training_data(study: Study, spec: ModelSpec):
@@ -1750,12 +1993,19 @@ def multitask_training_data(study: Study, spec: ModelSpec):
         "box": lambda: (box_training_trajectories(study), cfg.multitask.box),
     }
     sources = {task: sources[task]() for task in cfg.multitask.tasks}
-    return MixedData({
-        task: WindowData(train, frame_key="pixels", batch_size=b,
-                         num_intermediate=int(cfg.multitask.num_intermediate),
-                         endpoint_window=int(tr.endpoint_window),
-                         seed=spec.seed * 1000 + k)  # each task its own stream of windows
-        for k, (task, (train, tr)) in enumerate(sources.items())})
+    return MixedData(
+        {
+            task: WindowData(
+                train,
+                frame_key="pixels",
+                batch_size=b,
+                num_intermediate=int(cfg.multitask.num_intermediate),
+                endpoint_window=int(tr.endpoint_window),
+                seed=spec.seed * 1000 + k,
+            )  # each task its own stream of windows
+            for k, (task, (train, tr)) in enumerate(sources.items())
+        }
+    )
 
 
 def multitask_test_sets(study: Study) -> dict[str, dict[str, list[torch.Tensor]]]:
@@ -1767,9 +2017,11 @@ def multitask_test_sets(study: Study) -> dict[str, dict[str, list[torch.Tensor]]
     cfg = study.cfg
     pm = [t["pixels"] for t in study.trajectories("test", int(cfg.progress_eval.trajectories))]
     kuka, box = kuka_data(study)["test"], box_data(study)["test"]
-    return {"pointmass": {"top": pm},
-            "kuka": {v: list(kuka["frames"][v]) for v in cfg.kuka.views},
-            "box": {v: list(box["frames"][v]) for v in cfg.multitask.box.views}}
+    return {
+        "pointmass": {"top": pm},
+        "kuka": {v: list(kuka["frames"][v]) for v in cfg.kuka.views},
+        "box": {v: list(box["frames"][v]) for v in cfg.multitask.box.views},
+    }
 
 
 def multitask_goal_images(study: Study) -> dict[str, list[torch.Tensor]]:
@@ -1783,10 +2035,25 @@ def multitask_goal_images(study: Study) -> dict[str, list[torch.Tensor]]:
     return {v: list(test["goal_frames"][v]) for v in study.cfg.multitask.box.views}
 
 
-BOX_PLAN_KEYS = ("recon_accuracy", "plan_start", "plan_goal", "plan_legal_steps", "plan_stay_steps",
-                 "plan_move_legal", "plan_move_legal_chance", "plan_all_legal", "plan_valid",
-                 "plan_ends", "plan_valid_given_ends", "plan_expert_match", "gplan_goal",
-                 "gplan_legal_steps", "gplan_move_legal", "gplan_all_legal", "gplan_valid")
+BOX_PLAN_KEYS = (
+    "recon_accuracy",
+    "plan_start",
+    "plan_goal",
+    "plan_legal_steps",
+    "plan_stay_steps",
+    "plan_move_legal",
+    "plan_move_legal_chance",
+    "plan_all_legal",
+    "plan_valid",
+    "plan_ends",
+    "plan_valid_given_ends",
+    "plan_expert_match",
+    "gplan_goal",
+    "gplan_legal_steps",
+    "gplan_move_legal",
+    "gplan_all_legal",
+    "gplan_valid",
+)
 
 
 def box_readout(study: Study):
@@ -1804,24 +2071,42 @@ def box_readout(study: Study):
 
     cfg, r = study.cfg, study.cfg.multitask.box.readout
     px, views = int(cfg.data.image_size), list(cfg.multitask.box.views)
-    path = (study.run_dir / "models" / f"box-readout-{px}px-{'-'.join(views)}-seed{int(r.seed)}"
-            / "readout.pt")
+    path = (
+        study.run_dir
+        / "models"
+        / f"box-readout-{px}px-{'-'.join(views)}-seed{int(r.seed)}"
+        / "readout.pt"
+    )
     if path.is_file():
         return load_box_readout(path)
     model, info = train_box_readout(
-        image_size=px, views=views, train_per_state=int(r.train_per_state),
-        test_per_state=int(r.test_per_state), steps=int(r.steps), batch_size=int(r.batch_size),
-        lr=float(r.lr), width=int(r.width), blur_sigmas=[float(x) for x in r.blur_sigmas],
-        seed=int(r.seed))
+        image_size=px,
+        views=views,
+        train_per_state=int(r.train_per_state),
+        test_per_state=int(r.test_per_state),
+        steps=int(r.steps),
+        batch_size=int(r.batch_size),
+        lr=float(r.lr),
+        width=int(r.width),
+        blur_sigmas=[float(x) for x in r.blur_sigmas],
+        seed=int(r.seed),
+    )
     save_box_readout(path, model, info)
     _write_json(path.with_name("readout.json"), info)
-    print(f"[multitask] box read-out: held-out accuracy {info['test_accuracy']:.4f} (blurred "
-          f"{info['test_accuracy_blur1']:.4f}; {info['wall_time_s']:.0f} s)")
+    print(
+        f"[multitask] box read-out: held-out accuracy {info['test_accuracy']:.4f} (blurred "
+        f"{info['test_accuracy_blur1']:.4f}; {info['wall_time_s']:.0f} s)"
+    )
     return model, info
 
 
-def box_plan_cell(readout, plans: list[torch.Tensor], goal_plans: list[torch.Tensor] | None,
-                  recons: list[torch.Tensor] | None, test: dict) -> dict:
+def box_plan_cell(
+    readout,
+    plans: list[torch.Tensor],
+    goal_plans: list[torch.Tensor] | None,
+    recons: list[torch.Tensor] | None,
+    test: dict,
+) -> dict:
     """Decoded box plans of one model and view, scored by the read-out state of every frame.
 
     ``plans``: decoded lerp between each held-out sequence's first and last frame (as many
@@ -1840,28 +2125,38 @@ def box_plan_cell(readout, plans: list[torch.Tensor], goal_plans: list[torch.Ten
     out: dict[str, Any] = {}
     seqs = read(plans)
     s = box_plan_scores(seqs, test["start"], test["goal"], expert=expert)
-    out.update(plan_start=s["start_recognised"], plan_goal=s["goal_recognised"],
-               plan_legal_steps=s["legal_step_share"], plan_stay_steps=s["stay_step_share"],
-               plan_move_legal=s["move_legal_share"],
-               plan_move_legal_chance=s["move_legal_share_marginal"],
-               plan_all_legal=s["all_legal_plans"],
-               plan_valid=s["valid_plans"], plan_ends=s["ends_recognised"],
-               plan_valid_given_ends=s["valid_given_ends"],
-               plan_expert_match=s["expert_state_match"],
-               plan_states=[x.tolist() for x in seqs])
+    out.update(
+        plan_start=s["start_recognised"],
+        plan_goal=s["goal_recognised"],
+        plan_legal_steps=s["legal_step_share"],
+        plan_stay_steps=s["stay_step_share"],
+        plan_move_legal=s["move_legal_share"],
+        plan_move_legal_chance=s["move_legal_share_marginal"],
+        plan_all_legal=s["all_legal_plans"],
+        plan_valid=s["valid_plans"],
+        plan_ends=s["ends_recognised"],
+        plan_valid_given_ends=s["valid_given_ends"],
+        plan_expert_match=s["expert_state_match"],
+        plan_states=[x.tolist() for x in seqs],
+    )
     if goal_plans is not None:
         g = box_plan_scores(read(goal_plans), test["start"], test["goal"], expert=expert)
-        out.update(gplan_goal=g["goal_recognised"], gplan_legal_steps=g["legal_step_share"],
-                   gplan_move_legal=g["move_legal_share"],
-                   gplan_all_legal=g["all_legal_plans"], gplan_valid=g["valid_plans"])
+        out.update(
+            gplan_goal=g["goal_recognised"],
+            gplan_legal_steps=g["legal_step_share"],
+            gplan_move_legal=g["move_legal_share"],
+            gplan_all_legal=g["all_legal_plans"],
+            gplan_valid=g["valid_plans"],
+        )
     if recons is not None:
         rs = torch.cat(read(recons))
         out["recon_accuracy"] = float((rs == torch.cat(expert)).all(-1).float().mean())
     return out
 
 
-def box_plan_baselines(readout, test: dict, goal_images: dict[str, list[torch.Tensor]],
-                       views: list[str]) -> dict[str, dict[str, dict]]:
+def box_plan_baselines(
+    readout, test: dict, goal_images: dict[str, list[torch.Tensor]], views: list[str]
+) -> dict[str, dict[str, dict]]:
     """Plans that need no model, per view: the real frames themselves (the read-out's own
     accuracy on the held-out sequences) and the pixel cross-fade between the end images."""
     out: dict[str, dict[str, dict]] = {"real frames": {}, "pixel cross-fade": {}}
@@ -1875,36 +2170,47 @@ def box_plan_baselines(readout, test: dict, goal_images: dict[str, list[torch.Te
 
         out["real frames"][view] = box_plan_cell(readout, xs, None, xs, test)
         out["pixel cross-fade"][view] = box_plan_cell(
-            readout, [fade(x[0], x[-1], len(x)) for x in xs],
-            [fade(x[0], g, len(x)) for x, g in zip(xs, gs, strict=True)], None, test)
+            readout,
+            [fade(x[0], x[-1], len(x)) for x in xs],
+            [fade(x[0], g, len(x)) for x, g in zip(xs, gs, strict=True)],
+            None,
+            test,
+        )
     return out
 
 
 def check_multitask_config(cfg: DictConfig) -> None:
     m = cfg.multitask
     if int(cfg.kuka.image_size) != int(cfg.data.image_size):
-        raise ValueError(f"multitask: kuka.image_size={cfg.kuka.image_size} must equal "
-                         f"data.image_size={cfg.data.image_size} (one image size for every task; "
-                         "preset=multitask sets kuka.image_size to ${data.image_size})")
+        raise ValueError(
+            f"multitask: kuka.image_size={cfg.kuka.image_size} must equal "
+            f"data.image_size={cfg.data.image_size} (one image size for every task; "
+            "preset=multitask sets kuka.image_size to ${data.image_size})"
+        )
     tasks = list(m.tasks)
     if not tasks or any(t not in MULTITASK_TASKS for t in tasks) or len(set(tasks)) != len(tasks):
-        raise ValueError(f"multitask.tasks must be distinct names from {list(MULTITASK_TASKS)}, "
-                         f"got {tasks}")
+        raise ValueError(
+            f"multitask.tasks must be distinct names from {list(MULTITASK_TASKS)}, got {tasks}"
+        )
     batches = list(m.batch_per_task)
     if not batches or any(not isinstance(b, int) or b < 1 for b in batches):
-        raise ValueError(f"multitask.batch_per_task must be a non-empty list of ints >= 1, got "
-                         f"{batches}")
+        raise ValueError(
+            f"multitask.batch_per_task must be a non-empty list of ints >= 1, got {batches}"
+        )
     if not list(m.seeds):
         raise ValueError("multitask.seeds must not be empty")
     from trl_staterep.envs.box_render import VIEWS as BOX_VIEWS
 
     views = list(m.box.views)
     if not views or any(v not in BOX_VIEWS for v in views) or len(set(views)) != len(views):
-        raise ValueError(f"multitask.box.views must be distinct names from {list(BOX_VIEWS)}, "
-                         f"got {views}")
+        raise ValueError(
+            f"multitask.box.views must be distinct names from {list(BOX_VIEWS)}, got {views}"
+        )
     if int(m.box.min_moves) < 2:
-        raise ValueError(f"multitask.box.min_moves must be >= 2 (a frame between start and goal "
-                         f"for the windows), got {m.box.min_moves}")
+        raise ValueError(
+            f"multitask.box.min_moves must be >= 2 (a frame between start and goal "
+            f"for the windows), got {m.box.min_moves}"
+        )
 
 
 @torch.no_grad()
@@ -1930,8 +2236,10 @@ def stage_multitask(study: Study) -> dict:
     cells: dict[str, dict] = {}  # "<task>/<view>/<role>/seed<s>" -> metrics
     curves, strips_models = {}, {}
     for seed in seeds:
-        specs = {task: {"single-task": single_task_model(cfg, task, seed),
-                        **multitask_models(cfg, seed)} for task in MULTITASK_TASKS}
+        specs = {
+            task: {"single-task": single_task_model(cfg, task, seed), **multitask_models(cfg, seed)}
+            for task in MULTITASK_TASKS
+        }
         for task, views in tests.items():
             for view, trajs in views.items():
                 xs = [as_input(t, "pixels") for t in trajs]
@@ -1939,26 +2247,39 @@ def stage_multitask(study: Study) -> dict:
                     enc, dec, _ = study.model(spec)
                     zs = [encode(enc, x, "pixels") for x in xs]
                     pc = progress_correlation(zs)
-                    errs = [float(((study_decode(dec, z[[0, -1]], len(x)) - x) ** 2)[1:-1].mean())
-                            for z, x in zip(zs, xs, strict=True)]
+                    errs = [
+                        float(((study_decode(dec, z[[0, -1]], len(x)) - x) ** 2)[1:-1].mean())
+                        for z, x in zip(zs, xs, strict=True)
+                    ]
                     cell = cells[f"{task}/{view}/{role}/seed{seed}"] = {
-                        "spearman": pc["spearman"].tolist(), "spearman_mean": pc["spearman_mean"],
+                        "spearman": pc["spearman"].tolist(),
+                        "spearman_mean": pc["spearman_mean"],
                         "falling": pc["falling_fraction"].tolist(),
-                        "falling_mean": pc["falling_fraction_mean"], "plan_mse": _nanmean(errs),
-                        "model": spec.name}
+                        "falling_mean": pc["falling_fraction_mean"],
+                        "plan_mse": _nanmean(errs),
+                        "model": spec.name,
+                    }
                     if task == "box":
                         goals = encode(enc, torch.stack(goal_images[view]), "pixels")
                         pg = progress_correlation(zs, goal=goals)
                         cell["spearman_goal_image"] = pg["spearman"].tolist()
                         cell["falling_goal_image"] = pg["falling_fraction"].tolist()
                         rec = getattr(dec, "reconstruct", dec)
-                        cell.update(box_plan_cell(
-                            readout,
-                            [study_decode(dec, z[[0, -1]], len(x)) for z, x in zip(zs, xs,
-                                                                                   strict=True)],
-                            [study_decode(dec, torch.stack([z[0], g]), len(x))
-                             for z, g, x in zip(zs, goals, xs, strict=True)],
-                            [rec(z).clamp(0, 1) for z in zs], box_test))
+                        cell.update(
+                            box_plan_cell(
+                                readout,
+                                [
+                                    study_decode(dec, z[[0, -1]], len(x))
+                                    for z, x in zip(zs, xs, strict=True)
+                                ],
+                                [
+                                    study_decode(dec, torch.stack([z[0], g]), len(x))
+                                    for z, g, x in zip(zs, goals, xs, strict=True)
+                                ],
+                                [rec(z).clamp(0, 1) for z in zs],
+                                box_test,
+                            )
+                        )
                     if seed == seeds[0]:
                         curves[f"{task}/{view}/{role}"] = (distance_curves(zs[: int(m.curves)]), pc)
                         strips_models[(task, role)] = (enc, dec)
@@ -1972,22 +2293,33 @@ def stage_multitask(study: Study) -> dict:
             row["trajectories"] = sum(len(views[v]) for v in pooled)
             xs = [as_input(t, "pixels").flatten(1) for v in pooled for t in views[v]]
             pc = progress_correlation(xs)
-            row["pixel distance"] = {"spearman": pc["spearman_mean"],
-                                     "falling": pc["falling_fraction_mean"]}
+            row["pixel distance"] = {
+                "spearman": pc["spearman_mean"],
+                "falling": pc["falling_fraction_mean"],
+            }
             goal_keys = ["spearman_goal_image", "falling_goal_image"] if task == "box" else []
             if goal_keys:
-                goals = torch.stack([as_input(g, "pixels").flatten() for v in pooled
-                                     for g in goal_images[v]])
+                goals = torch.stack(
+                    [as_input(g, "pixels").flatten() for v in pooled for g in goal_images[v]]
+                )
                 pg = progress_correlation(xs, goal=goals)
-                row["pixel distance"].update({"spearman_goal_image": pg["spearman_mean"],
-                                              "falling_goal_image": pg["falling_fraction_mean"]})
+                row["pixel distance"].update(
+                    {
+                        "spearman_goal_image": pg["spearman_mean"],
+                        "falling_goal_image": pg["falling_fraction_mean"],
+                    }
+                )
             box_keys = list(BOX_PLAN_KEYS) if task == "box" else []
-            for name, per_view in (baselines.items() if task == "box" else []):
-                row[name] = {k: _nanmean([per_view[v][k] for v in pooled])
-                             for k in box_keys if k in per_view[pooled[0]]}
+            for name, per_view in baselines.items() if task == "box" else []:
+                row[name] = {
+                    k: _nanmean([per_view[v][k] for v in pooled])
+                    for k in box_keys
+                    if k in per_view[pooled[0]]
+                }
             for role in roles:
-                per_seed = {k: [] for k in ("spearman", "falling", "plan_mse", *goal_keys,
-                                            *box_keys)}
+                per_seed = {
+                    k: [] for k in ("spearman", "falling", "plan_mse", *goal_keys, *box_keys)
+                }
                 for seed in seeds:
                     cs = [cells[f"{task}/{v}/{role}/seed{seed}"] for v in pooled]
                     for k in ("spearman", "falling", *goal_keys):
@@ -1996,14 +2328,21 @@ def stage_multitask(study: Study) -> dict:
                         per_seed[k].append(_nanmean([c[k] for c in cs if k in c]))
                     n = [len(c["spearman"]) for c in cs]
                     per_seed["plan_mse"].append(
-                        float(np.average([c["plan_mse"] for c in cs], weights=n)))
+                        float(np.average([c["plan_mse"] for c in cs], weights=n))
+                    )
                 row[role] = {k: float(np.mean(v)) for k, v in per_seed.items()}
-                row[role].update({f"{k}_sd": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
-                                  for k, v in per_seed.items()})
+                row[role].update(
+                    {
+                        f"{k}_sd": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+                        for k, v in per_seed.items()
+                    }
+                )
                 row[role]["per_seed"] = per_seed
             table.append(row)
-            print(f"[multitask] {task} / {view}: " + ", ".join(
-                f"{r} {row[r]['spearman']:.3f}" for r in [*roles, "pixel distance"]))
+            print(
+                f"[multitask] {task} / {view}: "
+                + ", ".join(f"{r} {row[r]['spearman']:.3f}" for r in [*roles, "pixel distance"])
+            )
     strips = []
     for task, views in tests.items():
         for i in range(min(int(m.strips), min(len(v) for v in views.values()))):
@@ -2018,37 +2357,67 @@ def stage_multitask(study: Study) -> dict:
                     plan = study_decode(dec, encode(enc, x[[0, -1]], "pixels"), len(x))
                     rows.append((f"{view}\n{role}", plan))
                     if task == "box":
-                        labels.append(["".join(map(str, st)) for st in
-                                       readout.predict(plan).tolist()])
-            strips.append(study.figure(f"multitask_plan_strip_{task}_{i}", multitask_strip_figure(
-                task, i, rows, int(cfg.plans.strip_frames), labels if task == "box" else None)))
+                        labels.append(
+                            ["".join(map(str, st)) for st in readout.predict(plan).tolist()]
+                        )
+            strips.append(
+                study.figure(
+                    f"multitask_plan_strip_{task}_{i}",
+                    multitask_strip_figure(
+                        task,
+                        i,
+                        rows,
+                        int(cfg.plans.strip_frames),
+                        labels if task == "box" else None,
+                    ),
+                )
+            )
     fig = multitask_progress_figure(curves, table, tests, roles)
-    data = {"box": {s: {"sequences": len(d["states"]),
-                        "frames_per_view": int(sum(len(x) for x in d["states"])),
-                        "length_mean": float(np.mean([len(x) for x in d["states"]]))}
-                    for s, d in box_data(study).items()}}
+    data = {
+        "box": {
+            s: {
+                "sequences": len(d["states"]),
+                "frames_per_view": int(sum(len(x) for x in d["states"])),
+                "length_mean": float(np.mean([len(x) for x in d["states"]])),
+            }
+            for s, d in box_data(study).items()
+        }
+    }
     readout_info = {k: v for k, v in readout_info.items() if k != "loss_curve"}
-    return {"table": table, "roles": roles, "seeds": seeds, "cells": cells, "data": data,
-            "box_readout": readout_info, "box_plan_baselines": baselines,
-            "models": {r: s.name for r, s in multitask_models(cfg, seeds[0]).items()}
-            | {f"single-task {t}": single_task_model(cfg, t, seeds[0]).name
-               for t in MULTITASK_TASKS},
-            "figure": study.figure("multitask_progress_curves", fig), "strips": strips}
+    return {
+        "table": table,
+        "roles": roles,
+        "seeds": seeds,
+        "cells": cells,
+        "data": data,
+        "box_readout": readout_info,
+        "box_plan_baselines": baselines,
+        "models": {r: s.name for r, s in multitask_models(cfg, seeds[0]).items()}
+        | {f"single-task {t}": single_task_model(cfg, t, seeds[0]).name for t in MULTITASK_TASKS},
+        "figure": study.figure("multitask_progress_curves", fig),
+        "strips": strips,
+    }
 
 
 TASK_LABELS = {"pointmass": "PointMassPush", "kuka": "KukaGrasp", "box": "box stacking"}
 
 
-def multitask_strip_figure(task: str, index: int, rows: list[tuple[str, torch.Tensor]],
-                           max_frames: int, labels: list[list[str]] | None = None):
+def multitask_strip_figure(
+    task: str,
+    index: int,
+    rows: list[tuple[str, torch.Tensor]],
+    max_frames: int,
+    labels: list[list[str]] | None = None,
+):
     """Rows of frames; ``labels`` (one list per row): a caption under every frame (box
     stacking: the true states under the real frames, the read-out states under the plans)."""
     import matplotlib.pyplot as plt
 
     length = max(len(t) for _, t in rows)
     pick = np.unique(np.linspace(0, length - 1, min(length, max_frames)).round().astype(int))
-    fig, axes = plt.subplots(len(rows), len(pick),
-                             figsize=(1.0 * len(pick) + 1.2, 1.0 * len(rows)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), len(pick), figsize=(1.0 * len(pick) + 1.2, 1.0 * len(rows)), squeeze=False
+    )
     for r, (name, imgs) in enumerate(rows):
         for c, t in enumerate(pick):
             ax = axes[r, c]
@@ -2061,10 +2430,16 @@ def multitask_strip_figure(task: str, index: int, rows: list[tuple[str, torch.Te
                 ax.set_title(f"t={t}", fontsize=6)
             if c == 0:
                 ax.set_ylabel(name, fontsize=6, rotation=0, ha="right", va="center")
-    fig.suptitle(f"{TASK_LABELS[task]} held-out trajectory {index}: real frames and the decoded "
-                 "lerp between its first and last frame, per model"
-                 + ("\n(under each frame: true state / read-out state, column heights)"
-                    if labels is not None else ""), fontsize=8)
+    fig.suptitle(
+        f"{TASK_LABELS[task]} held-out trajectory {index}: real frames and the decoded "
+        "lerp between its first and last frame, per model"
+        + (
+            "\n(under each frame: true state / read-out state, column heights)"
+            if labels is not None
+            else ""
+        ),
+        fontsize=8,
+    )
     fig.tight_layout()
     return fig
 
@@ -2073,20 +2448,26 @@ def multitask_progress_figure(curves: dict, table: list[dict], tests: dict, role
     import matplotlib.pyplot as plt
 
     panels = [(task, view) for task, views in tests.items() for view in views]
-    fig, axes = plt.subplots(len(panels), len(roles), squeeze=False,
-                             figsize=(3.4 * len(roles), 2.3 * len(panels)))
+    fig, axes = plt.subplots(
+        len(panels), len(roles), squeeze=False, figsize=(3.4 * len(roles), 2.3 * len(panels))
+    )
     for r, (task, view) in enumerate(panels):
         for c, role in enumerate(roles):
             cs, pc = curves[f"{task}/{view}/{role}"]
             ax = axes[r, c]
             for d in cs:
                 ax.plot(np.arange(len(d)), d / max(d[0], 1e-12), lw=1)
-            ax.set_title(f"{TASK_LABELS[task]} {view}: {role}\nSpearman "
-                         f"{pc['spearman_mean']:.2f}, falling {pc['falling_fraction_mean']:.2f}",
-                         fontsize=7)
+            ax.set_title(
+                f"{TASK_LABELS[task]} {view}: {role}\nSpearman "
+                f"{pc['spearman_mean']:.2f}, falling {pc['falling_fraction_mean']:.2f}",
+                fontsize=7,
+            )
             ax.set(xlabel="step", ylabel="distance / at start")
-    fig.suptitle("One model across tasks: latent distance to the goal frame along held-out "
-                 "trajectories (first seed)", fontsize=9)
+    fig.suptitle(
+        "One model across tasks: latent distance to the goal frame along held-out "
+        "trajectories (first seed)",
+        fontsize=9,
+    )
     fig.tight_layout()
     return fig
 
@@ -2101,101 +2482,163 @@ def _fmt(x: Any, nd: int = 3) -> str:
 
 
 def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
-    lines = [f"# {cfg.run_name}: write-up 000 on PointMassPush", "",
-             f"Commit {meta['code'].get('commit')} (dirty: {meta['code'].get('dirty')}); "
-             f"started {meta['started']}; stage time {sum(meta['stage_times'].values()):.0f} s "
-             f"(stages: {', '.join(f'{k} {v:.0f} s' for k, v in meta['stage_times'].items())}).", ""]
+    lines = [
+        f"# {cfg.run_name}: write-up 000 on PointMassPush",
+        "",
+        f"Commit {meta['code'].get('commit')} (dirty: {meta['code'].get('dirty')}); "
+        f"started {meta['started']}; stage time {sum(meta['stage_times'].values()):.0f} s "
+        f"(stages: {', '.join(f'{k} {v:.0f} s' for k, v in meta['stage_times'].items())}).",
+        "",
+    ]
     if "data" in results:
-        lines += ["## Data", "", "| split | trajectories | frames | mean length | reset seeds |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            "## Data",
+            "",
+            "| split | trajectories | frames | mean length | reset seeds |",
+            "|---|---|---|---|---|",
+        ]
         for split, r in results["data"].items():
-            lines.append(f"| {split} | {r['trajectories']} | {r['frames']} | "
-                         f"{r['length_mean']:.1f} | {r['seeds'][0]}-{r['seeds'][1]} |")
+            lines.append(
+                f"| {split} | {r['trajectories']} | {r['frames']} | "
+                f"{r['length_mean']:.1f} | {r['seeds'][0]}-{r['seeds'][1]} |"
+            )
         lines.append("")
     if "sweep" in results:
-        lines += ["## 1. Dimension sweep (linearised VAE on the 8-D state, held-out windows)", "",
-                  "| latent | held-out MSE | sd | min | max | training MSE | sd | seeds | "
-                  "write-up loss |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "## 1. Dimension sweep (linearised VAE on the 8-D state, held-out windows)",
+            "",
+            "| latent | held-out MSE | sd | min | max | training MSE | sd | seeds | "
+            "write-up loss |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in results["sweep"]["table"]:
-            lines.append(f"| {r['latent']} | {_fmt(r['mean'], 4)} | {_fmt(r['std'], 4)} | "
-                         f"{_fmt(r['min'], 4)} | {_fmt(r['max'], 4)} | "
-                         f"{_fmt(r['train_mean'], 4)} | {_fmt(r['train_std'], 4)} | "
-                         f"{r['seeds']} | {_fmt(r['writeup'], 3)} |")
+            lines.append(
+                f"| {r['latent']} | {_fmt(r['mean'], 4)} | {_fmt(r['std'], 4)} | "
+                f"{_fmt(r['min'], 4)} | {_fmt(r['max'], 4)} | "
+                f"{_fmt(r['train_mean'], 4)} | {_fmt(r['train_std'], 4)} | "
+                f"{r['seeds']} | {_fmt(r['writeup'], 3)} |"
+            )
         lines += ["", f"Figure: `{results['sweep']['figure']}`", ""]
     if "progress" in results:
-        lines += ["## 2. Progress along held-out expert trajectories", "",
-                  "| distance | Spearman (mean) | median | min | one push | several pushes | "
-                  "falling steps |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "## 2. Progress along held-out expert trajectories",
+            "",
+            "| distance | Spearman (mean) | median | min | one push | several pushes | "
+            "falling steps |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for name, r in results["progress"]["models"].items():
-            lines.append(f"| {name} | {_fmt(r['spearman_mean'])} | "
-                         f"{_fmt(r.get('spearman_median'))} | {_fmt(r['spearman_min'])} | "
-                         f"{_fmt(r.get('spearman_single_push'))} | "
-                         f"{_fmt(r.get('spearman_several_pushes'))} | "
-                         f"{_fmt(r['falling_fraction_mean'])} |")
+            lines.append(
+                f"| {name} | {_fmt(r['spearman_mean'])} | "
+                f"{_fmt(r.get('spearman_median'))} | {_fmt(r['spearman_min'])} | "
+                f"{_fmt(r.get('spearman_single_push'))} | "
+                f"{_fmt(r.get('spearman_several_pushes'))} | "
+                f"{_fmt(r['falling_fraction_mean'])} |"
+            )
         lines += ["", f"Figure: `{results['progress']['figure']}`", ""]
     if "interpolation" in results:
-        lines += ["## 3. lerp vs slerp (held-out interpolation MSE) and latent norms", "",
-                  "| model | trained with | decoded with | MSE |", "|---|---|---|---|"]
+        lines += [
+            "## 3. lerp vs slerp (held-out interpolation MSE) and latent norms",
+            "",
+            "| model | trained with | decoded with | MSE |",
+            "|---|---|---|---|",
+        ]
         for r in results["interpolation"]["table"]:
-            lines.append(f"| {r['model']} | {r['trained']} | {r['decoded']} | {_fmt(r['mse'], 4)} |")
-        lines += ["", "| model | mean norm | relative spread | N(0,I) relative spread | skew | "
-                  "excess kurtosis |", "|---|---|---|---|---|---|"]
+            lines.append(
+                f"| {r['model']} | {r['trained']} | {r['decoded']} | {_fmt(r['mse'], 4)} |"
+            )
+        lines += [
+            "",
+            "| model | mean norm | relative spread | N(0,I) relative spread | skew | "
+            "excess kurtosis |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, s in results["interpolation"]["norms"].items():
-            lines.append(f"| {name} | {_fmt(s['mean'])} | {_fmt(s['relative_spread'])} | "
-                         f"{_fmt(s['gaussian_relative_spread'])} | {_fmt(s['skew'], 2)} | "
-                         f"{_fmt(s['excess_kurtosis'], 2)} |")
+            lines.append(
+                f"| {name} | {_fmt(s['mean'])} | {_fmt(s['relative_spread'])} | "
+                f"{_fmt(s['gaussian_relative_spread'])} | {_fmt(s['skew'], 2)} | "
+                f"{_fmt(s['excess_kurtosis'], 2)} |"
+            )
         lines += ["", f"Figure: `{results['interpolation']['figure']}`", ""]
     if "plans" in results:
-        lines += ["## 4. Plan quality (held-out start -> goal)", "",
-                  "| plan | mass error | block error | mass found | block found | block moves | "
-                  "without contact | plans with an invalid move | contact checked |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "## 4. Plan quality (held-out start -> goal)",
+            "",
+            "| plan | mass error | block error | mass found | block found | block moves | "
+            "without contact | plans with an invalid move | contact checked |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for r in results["plans"]["table"]:
-            lines.append(f"| {r['plan']} | {_fmt(r['mass_error'])} | {_fmt(r['block_error'])} | "
-                         f"{_fmt(r.get('mass_found'))} | {_fmt(r.get('block_found'))} | "
-                         f"{r['block_moves']} | {_fmt(r['without_contact_fraction'])} | "
-                         f"{_fmt(r['plans_with_invalid_move'])} | "
-                         f"{_fmt(r.get('contact_checked_fraction'))} |")
-        lines += ["", "Errors of an object are measured on the plan points where it was found "
-                  "(image plans: located by colour in the decoded frames); block moves and "
-                  "contact need both objects at both ends of a step (`contact checked`: the "
-                  "share of steps where they were).", ""]
+            lines.append(
+                f"| {r['plan']} | {_fmt(r['mass_error'])} | {_fmt(r['block_error'])} | "
+                f"{_fmt(r.get('mass_found'))} | {_fmt(r.get('block_found'))} | "
+                f"{r['block_moves']} | {_fmt(r['without_contact_fraction'])} | "
+                f"{_fmt(r['plans_with_invalid_move'])} | "
+                f"{_fmt(r.get('contact_checked_fraction'))} |"
+            )
+        lines += [
+            "",
+            "Errors of an object are measured on the plan points where it was found "
+            "(image plans: located by colour in the decoded frames); block moves and "
+            "contact need both objects at both ends of a step (`contact checked`: the "
+            "share of steps where they were).",
+            "",
+        ]
         lines += ["", "Strips: " + ", ".join(f"`{f}`" for f in results["plans"]["figures"]), ""]
     if "rl" in results:
         rc = cfg.rl
-        lines += ["## 5. PPO under each reward (final deterministic policy)", "",
-                  f"Latent reward model: `{results['rl']['reward_model']}`. PPO: "
-                  f"{rc.ppo.total_frames} frames per run, {rc.get('num_envs', 1)} env copies, "
-                  f"policy input `{rc.get('policy_input', 'state_goal')}`, episodes of "
-                  f"{rc.max_episode_steps} steps; push target `{rc.get('push_target', 'block')}`.",
-                  "",
-                  "| reward | seeds | success | true progress | latent progress | exploited "
-                  "episodes | own return |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "## 5. PPO under each reward (final deterministic policy)",
+            "",
+            f"Latent reward model: `{results['rl']['reward_model']}`. PPO: "
+            f"{rc.ppo.total_frames} frames per run, {rc.get('num_envs', 1)} env copies, "
+            f"policy input `{rc.get('policy_input', 'state_goal')}`, episodes of "
+            f"{rc.max_episode_steps} steps; push target `{rc.get('push_target', 'block')}`.",
+            "",
+            "| reward | seeds | success | true progress | latent progress | exploited "
+            "episodes | own return |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for r in results["rl"]["table"]:
             lines.append(
                 f"| {reward_label(r['reward'])} | {r['seeds']} | {_fmt(r['success_rate'], 2)} +- "
                 f"{_fmt(r['success_rate_sd'], 2)} | {_fmt(r['true_progress_mean'], 2)} | "
                 f"{_fmt(r['latent_progress_mean'], 2)} | {_fmt(r['exploited_fraction'], 2)} | "
-                f"{_fmt(r['return_mean'], 2)} |")
-        lines += ["", "Figures: " + ", ".join(f"`{f}`" for f in results["rl"]["figures"].values()),
-                  "Strips: " + ", ".join(f"`{f}`" for f in results["rl"]["strips"]), ""]
+                f"{_fmt(r['return_mean'], 2)} |"
+            )
+        lines += [
+            "",
+            "Figures: " + ", ".join(f"`{f}`" for f in results["rl"]["figures"].values()),
+            "Strips: " + ", ".join(f"`{f}`" for f in results["rl"]["strips"]),
+            "",
+        ]
     if "kuka" in results:
         r = results["kuka"]
-        lines += ["## 6. KukaGrasp from three cameras (held-out scripted grasps)", "",
-                  f"Models (shared by the views): {', '.join(r['models'].values())}. Data: "
-                  + "; ".join(f"{s} {d['episodes']} episodes ({d['tried']} tried), "
-                              f"{d['length_mean']:.1f} frames" for s, d in r["data"].items()),
-                  "", "| view | linearised Spearman | falling | plain VAE Spearman | falling | "
-                  "pixel distance Spearman | falling | linearised plan MSE | plain VAE plan MSE |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "## 6. KukaGrasp from three cameras (held-out scripted grasps)",
+            "",
+            f"Models (shared by the views): {', '.join(r['models'].values())}. Data: "
+            + "; ".join(
+                f"{s} {d['episodes']} episodes ({d['tried']} tried), {d['length_mean']:.1f} frames"
+                for s, d in r["data"].items()
+            ),
+            "",
+            "| view | linearised Spearman | falling | plain VAE Spearman | falling | "
+            "pixel distance Spearman | falling | linearised plan MSE | plain VAE plan MSE |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for row in r["table"]:
             lines.append(
                 f"| {row['view']} | {_fmt(row['lin_spearman'])} | {_fmt(row['lin_falling'])} | "
                 f"{_fmt(row['vae_spearman'])} | {_fmt(row['vae_falling'])} | "
                 f"{_fmt(row['pixel distance_spearman'])} | {_fmt(row['pixel distance_falling'])} | "
-                f"{_fmt(row['lin_plan_mse'], 4)} | {_fmt(row['vae_plan_mse'], 4)} |")
-        lines += ["", f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]),
-                  ""]
+                f"{_fmt(row['lin_plan_mse'], 4)} | {_fmt(row['vae_plan_mse'], 4)} |"
+            )
+        lines += [
+            "",
+            f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]),
+            "",
+        ]
     if "multitask" in results:
         lines += multitask_report_lines(results["multitask"])
     return "\n".join(lines) + "\n"
@@ -2204,32 +2647,52 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
 def multitask_report_lines(r: dict) -> list[str]:
     """Section 7's tables: Spearman, falling share and plan MSE per task and view, per model."""
     roles = r["roles"]
-    lines = ["## 7. One model across tasks (held-out trajectories)", "",
-             f"Seeds {r['seeds']} (mean +- sd over seeds); models: "
-             + ", ".join(f"{k}: `{v}`" for k, v in r["models"].items()) + ". Box sequences: "
-             + "; ".join(f"{s} {d['sequences']} ({d['length_mean']:.2f} frames)"
-                         for s, d in r["data"]["box"].items()), ""]
-    for metric, label, nd in (("spearman", "Spearman with the remaining steps", 3),
-                              ("falling", "share of falling steps", 3),
-                              ("spearman_goal_image", "box stacking against a separate goal "
-                               "image: Spearman", 3),
-                              ("falling_goal_image", "box stacking against a separate goal "
-                               "image: share of falling steps", 3),
-                              ("plan_mse", "decoded lerp plan, per-pixel MSE", 4)):
+    lines = [
+        "## 7. One model across tasks (held-out trajectories)",
+        "",
+        f"Seeds {r['seeds']} (mean +- sd over seeds); models: "
+        + ", ".join(f"{k}: `{v}`" for k, v in r["models"].items())
+        + ". Box sequences: "
+        + "; ".join(
+            f"{s} {d['sequences']} ({d['length_mean']:.2f} frames)"
+            for s, d in r["data"]["box"].items()
+        ),
+        "",
+    ]
+    for metric, label, nd in (
+        ("spearman", "Spearman with the remaining steps", 3),
+        ("falling", "share of falling steps", 3),
+        ("spearman_goal_image", "box stacking against a separate goal image: Spearman", 3),
+        (
+            "falling_goal_image",
+            "box stacking against a separate goal image: share of falling steps",
+            3,
+        ),
+        ("plan_mse", "decoded lerp plan, per-pixel MSE", 4),
+    ):
         extra = metric != "plan_mse"
-        lines += [f"**{label}**", "",
-                  "| task | view | trajectories | " + " | ".join(roles)
-                  + (" | pixel distance |" if extra else " |"),
-                  "|---|---|---|" + "---|" * (len(roles) + extra)]
+        lines += [
+            f"**{label}**",
+            "",
+            "| task | view | trajectories | "
+            + " | ".join(roles)
+            + (" | pixel distance |" if extra else " |"),
+            "|---|---|---|" + "---|" * (len(roles) + extra),
+        ]
         for row in r["table"]:
             if metric not in row[roles[0]]:
                 continue
-            cells = [f"{_fmt(row[role][metric], nd)} +- {_fmt(row[role][metric + '_sd'], nd)}"
-                     for role in roles]
+            cells = [
+                f"{_fmt(row[role][metric], nd)} +- {_fmt(row[role][metric + '_sd'], nd)}"
+                for role in roles
+            ]
             if extra:
                 cells.append(_fmt(row["pixel distance"][metric]))
-            lines.append(f"| {TASK_LABELS[row['task']]} | {row['view']} | {row['trajectories']} | "
-                         + " | ".join(cells) + " |")
+            lines.append(
+                f"| {TASK_LABELS[row['task']]} | {row['view']} | {row['trajectories']} | "
+                + " | ".join(cells)
+                + " |"
+            )
         lines.append("")
     lines += box_plan_report_lines(r)
     lines += [f"Figure: `{r['figure']}`; strips: " + ", ".join(f"`{f}`" for f in r["strips"]), ""]
@@ -2238,18 +2701,23 @@ def multitask_report_lines(r: dict) -> list[str]:
 
 BOX_PLAN_LABELS = {
     "recon_accuracy": "read-out = true state on its reconstructions",
-    "plan_start": "start recognised", "plan_goal": "goal recognised",
-    "plan_legal_steps": "legal steps (stay or one move)", "plan_stay_steps": "steps that stay",
+    "plan_start": "start recognised",
+    "plan_goal": "goal recognised",
+    "plan_legal_steps": "legal steps (stay or one move)",
+    "plan_stay_steps": "steps that stay",
     "plan_move_legal": "steps that change the state: one legal move",
     "plan_move_legal_chance": "the same between random frames of these plans (chance level)",
-    "plan_all_legal": "plans all legal", "plan_valid": "valid plans (start, goal, all legal)",
+    "plan_all_legal": "plans all legal",
+    "plan_valid": "valid plans (start, goal, all legal)",
     "plan_ends": "plans with start and goal recognised",
     "plan_valid_given_ends": "valid plans among those with start and goal recognised",
     "plan_expert_match": "frames = expert's state",
-    "gplan_goal": "to goal image: goal recognised", "gplan_legal_steps": "to goal image: legal steps",
+    "gplan_goal": "to goal image: goal recognised",
+    "gplan_legal_steps": "to goal image: legal steps",
     "gplan_move_legal": "to goal image: state changes that are one legal move",
     "gplan_all_legal": "to goal image: plans all legal",
-    "gplan_valid": "to goal image: valid plans"}
+    "gplan_valid": "to goal image: valid plans",
+}
 
 
 def box_plan_report_lines(r: dict) -> list[str]:
@@ -2261,25 +2729,36 @@ def box_plan_report_lines(r: dict) -> list[str]:
     pooled = rows[-1]
     base = [b for b in ("pixel cross-fade", "real frames") if b in pooled]
     per_view = ", ".join(f"{v} {a:.4f}" for v, a in info["test_accuracy_per_view"].items())
-    lines = ["**Box-stacking plans scored by the state read-out** (all views pooled; mean +- sd "
-             "over seeds)", "",
-             f"Read-out: a CNN trained on {info['train_frames']} rendered frames with their true "
-             f"states, held-out accuracy {info['test_accuracy']:.4f} on {info['test_frames']} "
-             f"rendered frames of seed {info['test_seed']} ({per_view}; blurred with sigma 1: "
-             f"{info['test_accuracy_blur1']:.4f}).", "",
-             "| metric | " + " | ".join([*roles, *base]) + " |",
-             "|---|" + "---|" * (len(roles) + len(base))]
+    lines = [
+        "**Box-stacking plans scored by the state read-out** (all views pooled; mean +- sd "
+        "over seeds)",
+        "",
+        f"Read-out: a CNN trained on {info['train_frames']} rendered frames with their true "
+        f"states, held-out accuracy {info['test_accuracy']:.4f} on {info['test_frames']} "
+        f"rendered frames of seed {info['test_seed']} ({per_view}; blurred with sigma 1: "
+        f"{info['test_accuracy_blur1']:.4f}).",
+        "",
+        "| metric | " + " | ".join([*roles, *base]) + " |",
+        "|---|" + "---|" * (len(roles) + len(base)),
+    ]
     for k, label in BOX_PLAN_LABELS.items():
         if k not in pooled[roles[0]]:
             continue
         cells = [f"{_fmt(pooled[role][k])} +- {_fmt(pooled[role][k + '_sd'])}" for role in roles]
         cells += [_fmt(pooled[b].get(k)) for b in base]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    lines += ["", "Valid plans per view:", "", "| view | " + " | ".join([*roles, *base]) + " |",
-              "|---|" + "---|" * (len(roles) + len(base))]
+    lines += [
+        "",
+        "Valid plans per view:",
+        "",
+        "| view | " + " | ".join([*roles, *base]) + " |",
+        "|---|" + "---|" * (len(roles) + len(base)),
+    ]
     for row in rows:
-        cells = [f"{_fmt(row[role]['plan_valid'])} +- {_fmt(row[role]['plan_valid_sd'])}"
-                 for role in roles] + [_fmt(row[b].get("plan_valid")) for b in base]
+        cells = [
+            f"{_fmt(row[role]['plan_valid'])} +- {_fmt(row[role]['plan_valid_sd'])}"
+            for role in roles
+        ] + [_fmt(row[b].get("plan_valid")) for b in base]
         lines.append(f"| {row['view']} | " + " | ".join(cells) + " |")
     return lines + [""]
 
@@ -2329,8 +2808,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         "stage_times": times,
         "time_s": time.perf_counter() - t0,
     }
-    summary = {"run_name": cfg.run_name, "run_dir": str(run_dir), **meta, "results": results,
-               "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    summary = {
+        "run_name": cfg.run_name,
+        "run_dir": str(run_dir),
+        **meta,
+        "results": results,
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
     if "report" in cfg.stages:
         study.logger.log_summary(summary)
         (run_dir / "report.md").write_text(report_markdown(cfg, results, meta))

@@ -80,11 +80,20 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
         return stage_frames_ppo(cfg, run_dir, resolved, path)
     env_kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     # PointMassPush's scripted policy is its expert pusher.
-    policy = "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
+    policy = (
+        "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
+    )
     steps = env_kwargs.get("max_steps") or env_kwargs.get("max_episode_steps") or 200
     return collect_frames(
-        path, cfg.env.name, fr.size, policy=policy, image_size=cfg.env.image_size, seed=fr.seed,
-        episode_steps=int(steps), env_kwargs=env_kwargs, progress=cfg.progress,
+        path,
+        cfg.env.name,
+        fr.size,
+        policy=policy,
+        image_size=cfg.env.image_size,
+        seed=fr.seed,
+        episode_steps=int(steps),
+        env_kwargs=env_kwargs,
+        progress=cfg.progress,
     )
 
 
@@ -101,10 +110,18 @@ def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path)
     factory = env_factory(cfg)
     models = make_ppo_models(factory(), "cnn", device=resolve_device(cfg.device))
     logger = make_logger(cfg, run_dir, f"{cfg.run_name}-frames", resolved)
-    ppo = ppo_config(cfg, total_frames=int(cfg.frames.size), critic_detach=False, aux_loss_weight=0.0)
+    ppo = ppo_config(
+        cfg, total_frames=int(cfg.frames.size), critic_detach=False, aux_loss_weight=0.0
+    )
     train_ppo(
-        factory, models.actor, models.critic, ppo, _Prefixed(logger, "frames_ppo"),
-        checkpoint_dir=run_dir / "frames_ppo", resume=cfg.resume, on_batch=sink,
+        factory,
+        models.actor,
+        models.critic,
+        ppo,
+        _Prefixed(logger, "frames_ppo"),
+        checkpoint_dir=run_dir / "frames_ppo",
+        resume=cfg.resume,
+        on_batch=sink,
         progress=cfg.progress,
     )
     logger.finish()
@@ -140,16 +157,34 @@ def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
     """Train the VAE on the frames (resumable); returns ``(encoder, decoder, info)``."""
     v = cfg.vae
     data = FrameData(frames, key="pixels", batch_size=v.batch_size, seed=cfg.seed, state_key=None)
-    spec = {k: v[k] for k in ("family", "latent_dim", "width", "depth", "norm", "decoder_family",
-                              "decoder_width", "decoder_depth")}
+    spec = {
+        k: v[k]
+        for k in (
+            "family",
+            "latent_dim",
+            "width",
+            "depth",
+            "norm",
+            "decoder_family",
+            "decoder_width",
+            "decoder_depth",
+        )
+    }
     enc_cfg = encoder_config({**spec, "stochastic": True}, data.input_fields())
     encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
     loss = make_loss({"loss": "vae", "beta": float(v.beta)}, encoder, decoder, frame_key="pixels")
     logger = make_logger(cfg, run_dir, f"{cfg.run_name}-encoder", resolved)
     result = train_encoder(
-        loss, data, run_dir=run_dir / "encoder", epochs=int(v.epochs),
-        optimizer={"name": "adam", "lr": float(v.lr)}, logger=logger, log_every=int(v.log_every),
-        resume=bool(cfg.resume), device=resolve_device(cfg.device), config=resolved,
+        loss,
+        data,
+        run_dir=run_dir / "encoder",
+        epochs=int(v.epochs),
+        optimizer={"name": "adam", "lr": float(v.lr)},
+        logger=logger,
+        log_every=int(v.log_every),
+        resume=bool(cfg.resume),
+        device=resolve_device(cfg.device),
+        config=resolved,
         progress=cfg.progress,
     )
     logger.finish()
@@ -174,8 +209,12 @@ def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger,
         encoder.train().requires_grad_(True)
         trunk = {"encoder": encoder.to(device), "freeze_batchnorm": cfg.encoder.freeze_batchnorm}
     models = make_ppo_models(
-        factory(), configs.policy_architecture(cfg.encoder), device=device, **trunk,
-        hidden_sizes=list(cfg.ppo.hidden_sizes), activation=cfg.ppo.activation,
+        factory(),
+        configs.policy_architecture(cfg.encoder),
+        device=device,
+        **trunk,
+        hidden_sizes=list(cfg.ppo.hidden_sizes),
+        activation=cfg.ppo.activation,
     )
     aux = None  # finetune: the VAE loss on the same minibatch's pixels
     if mode == "finetune" and cfg.encoder.aux_weight > 0:
@@ -191,10 +230,19 @@ def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger,
             return res.scalars("eval/during/")
 
     result = train_ppo(
-        factory, models.actor, models.critic, ppo, logger, aux, encoder=models.encoder,
+        factory,
+        models.actor,
+        models.critic,
+        ppo,
+        logger,
+        aux,
+        encoder=models.encoder,
         operator=models.operator,  # shared trunk (cnn, finetune): one forward per minibatch
-        checkpoint_dir=run_dir / "checkpoints", resume=bool(cfg.resume), evaluate=evaluate,
-        eval_every=every, progress=cfg.progress,
+        checkpoint_dir=run_dir / "checkpoints",
+        resume=bool(cfg.resume),
+        evaluate=evaluate,
+        eval_every=every,
+        progress=cfg.progress,
         extra_checkpoint={"mode": mode, "architecture": models.architecture},
     )
     return models, factory, result
@@ -210,9 +258,14 @@ def run_episodes(cfg, factory, policy, episodes: int, split="train", logger=None
     strips = logger is not None and cfg.eval.image_strips
     try:
         return evaluate_policy(
-            env, policy, num_episodes=episodes, seed=int(cfg.eval.seed),
-            success_threshold=cfg.env.success_threshold, logger=logger,
-            image_name=f"eval/episode_{split}" if strips else None, step=step,
+            env,
+            policy,
+            num_episodes=episodes,
+            seed=int(cfg.eval.seed),
+            success_threshold=cfg.env.success_threshold,
+            logger=logger,
+            image_name=f"eval/episode_{split}" if strips else None,
+            step=step,
             progress=cfg.progress,
         )
     finally:
@@ -226,7 +279,9 @@ def stage_evaluation(cfg: DictConfig, logger: RunLogger, models, factory, frames
         logger.forget("eval/", frames)
     out = {}
     for split in splits:
-        res = run_episodes(cfg, factory, models.actor, int(cfg.eval.episodes), split, logger, frames)
+        res = run_episodes(
+            cfg, factory, models.actor, int(cfg.eval.episodes), split, logger, frames
+        )
         logger.log_scalars(res.scalars(f"eval/{split}/"), step=frames)
         out[split] = {k: v for k, v in res.to_dict().items() if k not in ("rewards", "lengths")}
         report.print_evaluation(split, res)
@@ -271,9 +326,11 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)
     models, factory, result = stage_ppo(cfg, ppo, run_dir, logger, encoder, decoder)
     if mode == "finetune":
-        encoder_info.update(report.save_finetuned_encoder(
-            cfg, run_dir, logger, models, factory, decoder, result.frames
-        ))
+        encoder_info.update(
+            report.save_finetuned_encoder(
+                cfg, run_dir, logger, models, factory, decoder, result.frames
+            )
+        )
 
     # 4. Evaluation.
     evaluation = stage_evaluation(cfg, logger, models, factory, result.frames)

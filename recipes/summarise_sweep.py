@@ -199,7 +199,9 @@ def _group_label(config: dict) -> str:
     return f"{config['mode']} lat{config['latent_dim']} beta{float(config['beta']):g}"
 
 
-def learning_curves(runs: list[dict], path: Path, scalar: str = "train/success_rate") -> Path | None:
+def learning_curves(
+    runs: list[dict], path: Path, scalar: str = "train/success_rate"
+) -> Path | None:
     """Mean (over seeds) of a csv scalar against frames, one line per group, seeds shaded.
 
     Reads ``<run>/csv/<run_name>/scalars/<scalar>.csv`` (``frames,value`` rows, as

@@ -63,6 +63,9 @@ def test_runs_are_bit_identical_to_the_record():
     """Every PPO mode and encoder loss gives the recorded losses and weights (a few minutes)."""
     out = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bit_identity.py"), "--check", str(RECORD)],
-        capture_output=True, text=True, timeout=1800, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+        cwd=ROOT,
     )
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]

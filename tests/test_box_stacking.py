@@ -545,7 +545,10 @@ def test_python_dash_m(tmp_path):
         text=True,
         timeout=120,
         # This checkout's trl_staterep, not whichever one is installed.
-        env={**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")]))},
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join(filter(None, [ROOT, os.environ.get("PYTHONPATH")])),
+        },
     )
     assert proc.returncode == 0, proc.stderr
     assert load_box_stacking_dataset(out).batch_size == (3,)

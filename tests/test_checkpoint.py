@@ -72,6 +72,8 @@ def test_garbage_checkpoint_gives_our_message(tmp_path, content):
         path.write_bytes(path.read_bytes()[:200])
     else:
         path.write_bytes(content)
-    with pytest.raises(ValueError, match=r"enc\.pt is not a readable trl_staterep encoder checkpoint") as err:
+    with pytest.raises(
+        ValueError, match=r"enc\.pt is not a readable trl_staterep encoder checkpoint"
+    ) as err:
         read_checkpoint(path)
     assert "weights_only" not in str(err.value)

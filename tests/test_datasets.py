@@ -82,7 +82,9 @@ def test_overflow_and_bad_sizes_are_errors(tmp_path):
 def test_window_indices_follow_algorithm_1():
     lengths = torch.tensor([12, 40, 3, 25])
     g = torch.Generator().manual_seed(0)
-    idx = window_indices(lengths, batch_size=500, num_intermediate=7, endpoint_window=5, generator=g)
+    idx = window_indices(
+        lengths, batch_size=500, num_intermediate=7, endpoint_window=5, generator=g
+    )
     last = lengths[idx["trajectory"]] - 1
     assert (idx["start"] >= 0).all() and (idx["start"] <= 5).all()
     assert (idx["goal"] <= last).all() and (idx["goal"] >= last - 5).all()
@@ -208,7 +210,7 @@ def test_kill_during_the_first_write_resumes_as_empty(tmp_path, state):
     assert torch.equal(MemmapDataset.open(tmp_path).data["pixels"], rows["pixels"])
 
 
-@pytest.mark.parametrize("content", ["", "{\"len\": 3", "[]", "{\"len\": \"x\", \"max_size\": 4}"])
+@pytest.mark.parametrize("content", ["", '{"len": 3', "[]", '{"len": "x", "max_size": 4}'])
 def test_garbage_dataset_json_is_a_clear_error(tmp_path, content):
     MemmapDataset(tmp_path, max_size=4).extend(_rows(3))
     (tmp_path / "dataset.json").write_text(content)
@@ -339,7 +341,11 @@ def test_datasets_written_by_old_code_still_open(tmp_path):
     ds.extend(_rows(4))
     ds.metadata["complete"] = True
     # Exactly the bytes of the old writer (json.dumps(indent=2, sort_keys=True)).
-    old = {"len": 4, "max_size": 4, "metadata": {"complete": True, "kind": "frames", "policy": "ppo"}}
+    old = {
+        "len": 4,
+        "max_size": 4,
+        "metadata": {"complete": True, "kind": "frames", "policy": "ppo"},
+    }
     (path / "dataset.json").write_text(json.dumps(old, indent=2, sort_keys=True))
     assert len(open_complete_dataset(path)) == 4
     with pytest.raises(ValueError, match="other parameters"):
@@ -359,12 +365,15 @@ def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
     from trl_staterep.rl.ppo import load_ppo_checkpoint, train_ppo
 
     def env_fn():
-        return PPOEnvFactory(
-            "PointMassPush", image_size=16, env_kwargs={"max_episode_steps": 8}
-        )()
+        return PPOEnvFactory("PointMassPush", image_size=16, env_kwargs={"max_episode_steps": 8})()
 
-    cfg = {"total_frames": 128, "frames_per_batch": 32, "minibatch_size": 32, "epochs": 1,
-           "checkpoint_every": 2}
+    cfg = {
+        "total_frames": 128,
+        "frames_per_batch": 32,
+        "minibatch_size": 32,
+        "epochs": 1,
+        "checkpoint_every": 2,
+    }
     ckpt_dir = tmp_path / "frames_ppo"
     ckpt = ckpt_dir / "ppo_last.pt"
     frames = tmp_path / "frames"
@@ -380,8 +389,15 @@ def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
 
     m = make_ppo_models(env_fn(), "mlp")
     with pytest.raises(_Killed):
-        train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir,
-                  on_batch=killed_after_third_flush, progress=False)
+        train_ppo(
+            env_fn,
+            m.actor,
+            m.critic,
+            cfg,
+            checkpoint_dir=ckpt_dir,
+            on_batch=killed_after_third_flush,
+            progress=False,
+        )
     assert len(MemmapDataset.open(frames)) == 96 and load_ppo_checkpoint(ckpt)["frames"] == 64
 
     resumed = FrameSink(frames, max_frames=128, checkpoint=ckpt)
@@ -393,8 +409,16 @@ def test_ppo_frame_sink_resume_keeps_only_checkpointed_batches(tmp_path):
         again.append(batch["pixels"].reshape(-1, 16, 16, 3).clone())
 
     m = make_ppo_models(env_fn(), "mlp")
-    train_ppo(env_fn, m.actor, m.critic, cfg, checkpoint_dir=ckpt_dir, resume=True,
-              on_batch=record, progress=False)
+    train_ppo(
+        env_fn,
+        m.actor,
+        m.critic,
+        cfg,
+        checkpoint_dir=ckpt_dir,
+        resume=True,
+        on_batch=record,
+        progress=False,
+    )
     ds = resumed.finish()
     assert len(again) == 2 and len(ds) == 128 and ds.metadata["complete"]
     # Every stored frame comes from exactly one batch the final checkpoint counts.
@@ -411,7 +435,9 @@ def test_frame_sink_without_a_checkpoint_starts_afresh_and_refuses_a_short_datas
     sink = FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt")
     sink(batch)
     # No PPO checkpoint yet: the PPO run starts from frame 0, so must the frames.
-    assert len(FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt").dataset) == 0
+    assert (
+        len(FrameSink(tmp_path / "f", max_frames=20, checkpoint=tmp_path / "none.pt").dataset) == 0
+    )
 
     import trl_staterep.data.frames as frames_mod
 

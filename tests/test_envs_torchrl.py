@@ -294,9 +294,7 @@ def test_torch_stack_versions_are_bounded_to_tested_releases():
     from packaging.requirements import Requirement
 
     with open(ROOT / "pyproject.toml", "rb") as f:
-        deps = {
-            r.name: r for r in map(Requirement, tomllib.load(f)["project"]["dependencies"])
-        }
+        deps = {r.name: r for r in map(Requirement, tomllib.load(f)["project"]["dependencies"])}
     for name in ("torch", "torchrl", "tensordict"):
         spec = deps[name].specifier
         assert any(s.operator == "<" for s in spec), f"{name} has no upper bound: {spec}"

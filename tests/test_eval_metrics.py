@@ -254,7 +254,9 @@ def test_probe_ridge_is_relative_to_the_feature_scale():
     z = s @ rng.normal(size=(2, 4)) + 0.3 * rng.normal(size=(60, 4))
     big, small = linear_probe_r2(z, s, ridge=0.5), linear_probe_r2(1e-3 * z, s, ridge=0.5)
     np.testing.assert_allclose(small["r2_per_dim"], big["r2_per_dim"], rtol=1e-9)
-    np.testing.assert_allclose(small["r2_per_dim"], _sklearn_probe(1e-3 * z, s, ridge=0.5), rtol=1e-6)
+    np.testing.assert_allclose(
+        small["r2_per_dim"], _sklearn_probe(1e-3 * z, s, ridge=0.5), rtol=1e-6
+    )
 
 
 def test_probe_smallest_split_and_its_error_message():
@@ -285,17 +287,25 @@ def test_probe_constant_test_states_give_nan_without_warnings():
 def test_inputs_named_in_errors_and_their_limits():
     ok = np.random.default_rng(8).normal(size=(2, 3))  # 2 samples is the minimum
     assert ground_truth_correlation(ok, ok)["mean"] == pytest.approx(1.0)
-    with pytest.raises(ValueError, match=r"states: need at least 2 samples and 1 dimension, got \[1, 3\]"):
+    with pytest.raises(
+        ValueError, match=r"states: need at least 2 samples and 1 dimension, got \[1, 3\]"
+    ):
         ground_truth_correlation(ok, ok[:1])
-    with pytest.raises(ValueError, match=r"latents: need at least 2 samples and 1 dimension, got \[5, 0\]"):
+    with pytest.raises(
+        ValueError, match=r"latents: need at least 2 samples and 1 dimension, got \[5, 0\]"
+    ):
         ground_truth_correlation(np.zeros((5, 0)), np.zeros((5, 2)))
     with pytest.raises(ValueError, match="same number of samples, got 3 and 4"):
         knn_mse(np.zeros((3, 7)), np.zeros((4, 2)), k=1)
     with pytest.raises(ValueError, match="states: contains NaN"):
         knn_mse(ok, np.full((2, 3), np.nan), k=1)
-    with pytest.raises(TypeError, match="latents: expected a real numeric array, got dtype torch.bool"):
+    with pytest.raises(
+        TypeError, match="latents: expected a real numeric array, got dtype torch.bool"
+    ):
         knn_mse(np.ones((3, 2), bool), ok[:, :2].repeat(2, 0)[:3], k=1)
-    with pytest.raises(TypeError, match="latents: expected a real numeric array, got dtype torch.complex"):
+    with pytest.raises(
+        TypeError, match="latents: expected a real numeric array, got dtype torch.complex"
+    ):
         knn_mse(np.ones((3, 2), complex), np.ones((3, 2)), k=1)
     with pytest.raises(TypeError, match="latents: expected a numeric array or tensor"):
         knn_mse([["a", "b"], ["c", "d"]], np.ones((2, 2)), k=1)
@@ -308,7 +318,9 @@ def test_inputs_named_in_errors_and_their_limits():
 
 def test_knn_default_k_and_chunk_size_checks(states):
     assert knn_mse(states, states) == pytest.approx(brute_knn_mse(states, states, 5))
-    assert knn_mse(states, states, k=3, chunk_size=1) == pytest.approx(brute_knn_mse(states, states, 3))
+    assert knn_mse(states, states, k=3, chunk_size=1) == pytest.approx(
+        brute_knn_mse(states, states, 3)
+    )
     for bad in (0, "8", 2.0):
         with pytest.raises(ValueError, match="chunk_size must be a positive int"):
             knn_mse(states, states, chunk_size=bad)
@@ -385,12 +397,18 @@ def test_progress_all_nan_mean_without_warnings():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"latents": [np.zeros((3, 2)), np.zeros(3)]}, r"latents\[1\] must be \[T_i, D\], got \[3\]"),
+        (
+            {"latents": [np.zeros((3, 2)), np.zeros(3)]},
+            r"latents\[1\] must be \[T_i, D\], got \[3\]",
+        ),
         ({"latents": [np.zeros((3, 2)), np.zeros((3, 4))]}, "need the same D"),
         ({"latents": [np.zeros((3, 2))], "mask": np.ones(3, bool)}, "mask is only for padded"),
         ({"latents": [np.zeros((3, 2)), np.full((3, 2), np.nan)]}, r"latents\[1\]: contains NaN"),
         ({"latents": np.full((3, 2), np.nan)}, "^latents: contains NaN"),
-        ({"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 5), bool)}, r"= \[2, 4\], got \[2, 5\]"),
+        (
+            {"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 5), bool)},
+            r"= \[2, 4\], got \[2, 5\]",
+        ),
         ({"latents": np.zeros((2, 4, 3)), "mask": np.ones((2, 4))}, "mask must be bool"),
         ({"latents": np.zeros((2, 4, 3)), "goal": np.full(3, np.nan)}, "goal: contains NaN"),
         ({"latents": np.zeros((1, 1, 3))}, "trajectory 0 has 1 valid step"),

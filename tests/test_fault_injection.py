@@ -36,8 +36,13 @@ def test_identical_datasets_lose_and_duplicate_nothing():
     h = _harness()
     ref = h.row_hashes(_frames(10))
     assert h.compare_rows(ref, list(ref)) == {
-        "rows_reference": 10, "rows": 10, "lost": 0, "duplicated": 0, "foreign": 0,
-        "same": True, "first_difference": None,
+        "rows_reference": 10,
+        "rows": 10,
+        "lost": 0,
+        "duplicated": 0,
+        "foreign": 0,
+        "same": True,
+        "first_difference": None,
     }
 
 
@@ -101,7 +106,10 @@ def test_csv_steps_count_repeats_and_gaps_against_the_reference(tmp_path):
     steps = h.csv_steps(got)
     assert steps == {"x/scalars/train/loss_critic.csv": [256, 512, 512]}
     assert h.compare_steps(h.csv_steps(ref), steps) == {
-        "repeated": 1, "missing": 2, "extra": 0, "files_missing": 1,
+        "repeated": 1,
+        "missing": 2,
+        "extra": 0,
+        "files_missing": 1,
     }
 
 
@@ -129,8 +137,9 @@ def test_stage_state_reads_the_stage_off_the_files(tmp_path):
     from trl_staterep.data.datasets import MemmapDataset
 
     assert h.stage_state("ppo_vae_frozen", tmp_path) == (None, set())
-    ds = MemmapDataset(h.dataset_path("ppo_vae_frozen", tmp_path), max_size=4,
-                       metadata={"complete": False})
+    ds = MemmapDataset(
+        h.dataset_path("ppo_vae_frozen", tmp_path), max_size=4, metadata={"complete": False}
+    )
     assert h.stage_state("ppo_vae_frozen", tmp_path) == ("frames", set())
     ds.metadata["complete"] = True
     ds.extend(TensorDict({"pixels": torch.zeros(4, 2, 2, 3, dtype=torch.uint8)}, [4]))
@@ -155,22 +164,44 @@ def test_killed_and_resumed_train_encoder_matches_its_reference(tmp_path):
     """Two kills (data generation, training) and resumes give the reference's rows and hashes."""
     out_json = tmp_path / "fi.json"
     out = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "fault_injection.py"), "--kills", "2",
-         "--only", "encoder_vae", "--workdir", str(tmp_path / "work"), "--out", str(out_json)],
-        capture_output=True, text=True, timeout=900, cwd=ROOT,
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "fault_injection.py"),
+            "--kills",
+            "2",
+            "--only",
+            "encoder_vae",
+            "--workdir",
+            str(tmp_path / "work"),
+            "--out",
+            str(out_json),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=ROOT,
     )
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     run = json.loads(out_json.read_text())["runs"]["encoder_vae"]
     # A kill whose delay outlasts the stage's (faster) resumed rerun never fires: >= 1.
     assert run["kills"] >= 1 and run["resumes_completed"] == run["resumes"] == run["kills"]
-    assert (run["frames"]["lost"], run["frames"]["duplicated"], run["frames"]["foreign"]) == (0, 0, 0)
+    assert (run["frames"]["lost"], run["frames"]["duplicated"], run["frames"]["foreign"]) == (
+        0,
+        0,
+        0,
+    )
     assert run["frames"]["same"] and run["bit_identical"]
 
 
 # ------------------------------------------------------------------ resume bugs the harness found
 ENC16 = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
-PPO_TINY = {"total_frames": 96, "frames_per_batch": 32, "minibatch_size": 16, "epochs": 1,
-            "checkpoint_every": 5}
+PPO_TINY = {
+    "total_frames": 96,
+    "frames_per_batch": 32,
+    "minibatch_size": 16,
+    "epochs": 1,
+    "checkpoint_every": 5,
+}
 
 
 def _csv_steps(run: Path, name: str) -> list[int]:
@@ -186,8 +217,9 @@ def test_train_encoder_resumed_before_its_first_checkpoint_logs_each_step_once(t
     from trl_staterep.objectives import VAELoss
     from trl_staterep.training import FrameData, find_checkpoints, train_encoder
 
-    frames = collect_frames(tmp_path / "f", "PointMassPush", 32, image_size=16, episode_steps=8,
-                            progress=False)
+    frames = collect_frames(
+        tmp_path / "f", "PointMassPush", 32, image_size=16, episode_steps=8, progress=False
+    )
     batches = list(FrameData(frames, batch_size=8).batches(0))  # 4 steps per epoch
 
     def killed(epoch):
@@ -200,14 +232,30 @@ def test_train_encoder_resumed_before_its_first_checkpoint_logs_each_step_once(t
 
     run = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
-        train_encoder(loss(), killed, run_dir=run, epochs=1, log_every=1, visuals=False,
-                      progress=False, logger=RunLogger(run, "enc", backends=("csv",)))
+        train_encoder(
+            loss(),
+            killed,
+            run_dir=run,
+            epochs=1,
+            log_every=1,
+            visuals=False,
+            progress=False,
+            logger=RunLogger(run, "enc", backends=("csv",)),
+        )
     assert find_checkpoints(run / "checkpoints") == []
     assert _csv_steps(run, "loss.csv") == [1, 2, 3]
     with pytest.warns(UserWarning, match="starting from scratch"):
-        train_encoder(loss(), lambda epoch: batches, run_dir=run, epochs=1, log_every=1,
-                      visuals=False, progress=False, resume=True,
-                      logger=RunLogger(run, "enc", backends=("csv",)))
+        train_encoder(
+            loss(),
+            lambda epoch: batches,
+            run_dir=run,
+            epochs=1,
+            log_every=1,
+            visuals=False,
+            progress=False,
+            resume=True,
+            logger=RunLogger(run, "enc", backends=("csv",)),
+        )
     assert _csv_steps(run, "loss.csv") == [1, 2, 3, 4]
 
 
@@ -217,8 +265,9 @@ def _ppo_killed_then_resumed(tmp_path, wrap):
     from trl_staterep.rl.loop import train_ppo
     from trl_staterep.rl.models import make_ppo_models
 
-    env_fn = PPOEnvFactory("PointMassPush", image_size=32,
-                           env_kwargs={"reward_type": "dense", "max_episode_steps": 16})
+    env_fn = PPOEnvFactory(
+        "PointMassPush", image_size=32, env_kwargs={"reward_type": "dense", "max_episode_steps": 16}
+    )
     models = make_ppo_models(env_fn(), "mlp")
     calls = []
 
@@ -229,13 +278,27 @@ def _ppo_killed_then_resumed(tmp_path, wrap):
 
     run, ckpt = tmp_path / "run", tmp_path / "ckpt"
     with pytest.raises(KeyboardInterrupt):
-        train_ppo(env_fn, models.actor, models.critic, PPO_TINY,
-                  wrap(RunLogger(run, "ppo", backends=("csv",))), checkpoint_dir=ckpt,
-                  on_batch=kill_at_batch_3, progress=False)
+        train_ppo(
+            env_fn,
+            models.actor,
+            models.critic,
+            PPO_TINY,
+            wrap(RunLogger(run, "ppo", backends=("csv",))),
+            checkpoint_dir=ckpt,
+            on_batch=kill_at_batch_3,
+            progress=False,
+        )
     assert not (ckpt / "ppo_last.pt").exists()
-    train_ppo(env_fn, models.actor, models.critic, PPO_TINY,
-              wrap(RunLogger(run, "ppo", backends=("csv",))), checkpoint_dir=ckpt, resume=True,
-              progress=False)
+    train_ppo(
+        env_fn,
+        models.actor,
+        models.critic,
+        PPO_TINY,
+        wrap(RunLogger(run, "ppo", backends=("csv",))),
+        checkpoint_dir=ckpt,
+        resume=True,
+        progress=False,
+    )
     return run
 
 

@@ -136,7 +136,12 @@ def test_contact_free_moves_known_answers():
     # Pushing: the mass stays in contact behind the block and both move together.
     gap = CONTACT_DISTANCE - 0.05
     push = np.hstack([t - gap, 0 * t, t, 0 * t])
-    assert contact_free_moves(push) == {"moves": 10, "invalid": 0, "invalid_fraction": 0.0, "steps": 10}
+    assert contact_free_moves(push) == {
+        "moves": 10,
+        "invalid": 0,
+        "invalid_fraction": 0.0,
+        "steps": 10,
+    }
     # The block slides on its own while the mass stays far away: every move is invalid.
     ghost = np.hstack([0 * t - 2.0, 0 * t, t, 0 * t])
     assert contact_free_moves(ghost)["invalid_fraction"] == 1.0

@@ -124,8 +124,9 @@ def test_reward_env_factory_rewards(reward):
 def test_added_latent_term_and_push_shaping(num_envs):
     rec = _recipe()
     kw = dict(image_size=16, max_steps=6, reward_input="state", pixels=False, num_envs=num_envs)
-    env = rec.RewardEnvFactory("sparse+latent_potential", nn.Identity(), added_scale=0.5,
-                               policy_input="relative", **kw)()
+    env = rec.RewardEnvFactory(
+        "sparse+latent_potential", nn.Identity(), added_scale=0.5, policy_input="relative", **kw
+    )()
     td = env.rollout(6, break_when_any_done=False)
     assert td[rec.POLICY_KEY].shape[-1] == 14 and "pixels" not in td.keys()
     obs, goal = td["observation"], td["desired_goal"]
@@ -138,8 +139,9 @@ def test_added_latent_term_and_push_shaping(num_envs):
     torch.testing.assert_close(td["next", "latent_reward"].squeeze(-1), 0.5 * (d_prev - d))
 
     for target in ("block", "behind"):
-        push = rec.RewardEnvFactory("push", nn.Identity(), push_approach=2.0, push_bonus=0.0,
-                                    push_target=target, **kw)()
+        push = rec.RewardEnvFactory(
+            "push", nn.Identity(), push_approach=2.0, push_bonus=0.0, push_target=target, **kw
+        )()
         td = push.rollout(6, break_when_any_done=False)
         goal = td["desired_goal"]
 
@@ -163,8 +165,9 @@ def test_added_latent_term_and_push_shaping(num_envs):
 
 def test_state_latent_reward_measures_the_distance_to_the_goal_state():
     rec = _recipe()
-    env = rec.RewardEnvFactory("latent_distance", nn.Identity(), image_size=16, max_steps=4,
-                               reward_input="state")()
+    env = rec.RewardEnvFactory(
+        "latent_distance", nn.Identity(), image_size=16, max_steps=4, reward_input="state"
+    )()
     td = env.rollout(4, break_when_any_done=False)
     goal = td["goal_state"][0]
     # Block on the goal, both at rest: the goal state agrees with the goal the env reports.
@@ -187,8 +190,9 @@ def test_run_episodes_measures_true_and_latent_progress():
 
     rec = _recipe()
     env = rec.RewardEnvFactory("sparse", _MeanColour(), image_size=16, max_steps=5)()
-    res = rec.run_episodes(env, RandomPolicy(env.action_spec), _MeanColour(), 3, seed=0,
-                           keep_frames=1)
+    res = rec.run_episodes(
+        env, RandomPolicy(env.action_spec), _MeanColour(), 3, seed=0, keep_frames=1
+    )
     s = res["summary"]
     assert s["episodes"] == 3 and s["length_mean"] == 5.0 and s["success_rate"] == 0.0
     # Sparse reward: -1 per step without success.
@@ -209,8 +213,9 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
         f"hydra.run.dir={run_dir}",
     ]
     # A kill after the sweep: only the first stages ran.
-    first = subprocess.run([*cmd, "stages=[data,sweep]"], capture_output=True, text=True,
-                           timeout=600, cwd=tmp_path)
+    first = subprocess.run(
+        [*cmd, "stages=[data,sweep]"], capture_output=True, text=True, timeout=600, cwd=tmp_path
+    )
     assert first.returncode == 0, first.stderr[-3000:]
     sweep_json = run_dir / "stages" / "sweep.json"
     stamp = sweep_json.stat().st_mtime_ns
@@ -246,8 +251,15 @@ def test_quick_preset_end_to_end_and_resume(tmp_path):
     for heading in ("Dimension sweep", "Progress", "lerp vs slerp", "Plan quality", "PPO"):
         assert heading in report
     media = {p.name for p in (run_dir / "media").glob("*.png")}
-    for name in ("dimension_sweep", "progress_curves", "latent_norms", "plan_strip_0",
-                 "rl_curves", "rl_latent_vs_true", "rl_episode_sparse_seed0_0"):
+    for name in (
+        "dimension_sweep",
+        "progress_curves",
+        "latent_norms",
+        "plan_strip_0",
+        "rl_curves",
+        "rl_latent_vs_true",
+        "rl_episode_sparse_seed0_0",
+    ):
         assert f"linearised_{name}.png" in media
     assert list((run_dir / "wandb").glob("offline-run-*"))
     # Everything finished: a second run reads every stage back and trains nothing.
@@ -274,7 +286,10 @@ def test_kuka_preset_model_names_and_view_checks():
 
 def test_padded_trajectories_mark_a_prefix():
     rec = _recipe()
-    frames = [torch.full((3, 4, 4, 3), 7, dtype=torch.uint8), torch.ones(5, 4, 4, 3, dtype=torch.uint8)]
+    frames = [
+        torch.full((3, 4, 4, 3), 7, dtype=torch.uint8),
+        torch.ones(5, 4, 4, 3, dtype=torch.uint8),
+    ]
     states = [torch.zeros(3, 3), torch.ones(5, 3)]
     td = rec.padded_trajectories(frames, states)
     assert td["pixels"].shape == (2, 5, 4, 4, 3) and td["length"].tolist() == [3, 5]
@@ -282,8 +297,9 @@ def test_padded_trajectories_mark_a_prefix():
     assert td["pixels"][0, :3].eq(7).all() and td["pixels"][0, 3:].eq(0).all()
     from trl_staterep.training import WindowData
 
-    batch = next(WindowData(td, "pixels", batch_size=4, num_intermediate=1,
-                            endpoint_window=1).batches(0))
+    batch = next(
+        WindowData(td, "pixels", batch_size=4, num_intermediate=1, endpoint_window=1).batches(0)
+    )
     assert batch["intermediate"].shape == (4, 1, 3, 4, 4)
 
 
@@ -291,10 +307,20 @@ def test_padded_trajectories_mark_a_prefix():
 def test_kuka_stage_end_to_end(tmp_path):
     """preset=kuka at toy sizes: scripted grasps from three cameras, both models, per-view tables."""
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(RECIPE), "preset=kuka", f"kuka.root={tmp_path / 'data'}",
-           f"hydra.run.dir={run_dir}", "kuka.train_episodes=3", "kuka.test_episodes=2",
-           "kuka.steps=4", "kuka.image_size=16", "kuka.num_objects=1", "kuka.strips=1",
-           "logger.backends=[csv]"]
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "preset=kuka",
+        f"kuka.root={tmp_path / 'data'}",
+        f"hydra.run.dir={run_dir}",
+        "kuka.train_episodes=3",
+        "kuka.test_episodes=2",
+        "kuka.steps=4",
+        "kuka.image_size=16",
+        "kuka.num_objects=1",
+        "kuka.strips=1",
+        "logger.backends=[csv]",
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads((run_dir / "summary.json").read_text())["results"]["kuka"]

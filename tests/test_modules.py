@@ -228,7 +228,9 @@ def test_encoder_rejects_bad_input_with_clear_errors():
         enc(torch.zeros(2, 3, 32, 32, dtype=torch.uint8))
     with pytest.raises(ValueError, match="looks like HWC"):
         enc(torch.rand(2, 32, 32, 3))
-    with pytest.raises(ValueError, match=r"expected \(C, H, W\) = \(3, 32, 32\), got \(3, 48, 48\)"):
+    with pytest.raises(
+        ValueError, match=r"expected \(C, H, W\) = \(3, 32, 32\), got \(3, 48, 48\)"
+    ):
         enc(torch.rand(2, 3, 48, 48))
     with pytest.raises(ValueError, match=r"\[0, 1\].*uint8 images should stay uint8 HWC"):
         enc(torch.rand(2, 3, 32, 32) * 255)

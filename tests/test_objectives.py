@@ -178,8 +178,12 @@ def test_vae_loss_known_answer_against_torch_distributions():
     assert torch.allclose(out["latent_scale"], scale.mean())
     assert torch.allclose(out["mse"], (dec.seen[0] - x).pow(2).mean(-1).mean(), rtol=1e-5)
     assert out["beta"] == pytest.approx(0.3)
-    summed = VAELoss(enc, Recording(nn.Identity()), beta=0.3, likelihood="gaussian", reduction="sum")
-    assert torch.allclose(summed(TensorDict({"pixels": x}, [6]))["loss_kl"], 0.3 * kl.sum(), atol=1e-4)
+    summed = VAELoss(
+        enc, Recording(nn.Identity()), beta=0.3, likelihood="gaussian", reduction="sum"
+    )
+    assert torch.allclose(
+        summed(TensorDict({"pixels": x}, [6]))["loss_kl"], 0.3 * kl.sum(), atol=1e-4
+    )
 
 
 def test_autoencoder_mode_is_deterministic():

@@ -78,7 +78,9 @@ def test_make_schedule_messages_name_the_coefficient():
         make_schedule(True, "beta")
     with pytest.raises(ValueError, match="^gamma must be a number"):
         make_schedule("x", "gamma")
-    with pytest.raises(ValueError, match=r"^beta schedule 'kind' must be one of \['constant', 'cyclic', 'linear'\]"):
+    with pytest.raises(
+        ValueError, match=r"^beta schedule 'kind' must be one of \['constant', 'cyclic', 'linear'\]"
+    ):
         make_schedule({"kind": "exp"}, "beta")
     with pytest.raises(ValueError, match=r"^beta schedule \{'kind': 'linear', 'start': 0\}: "):
         make_schedule({"kind": "linear", "start": 0}, "beta")
@@ -107,7 +109,9 @@ def test_random_feature_net_architecture_and_he_init():
     torch.manual_seed(456)
     b = RandomFeatureNet(3, width=4, seed=5)
     assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
-    assert not torch.equal(a.stages[0].weight, RandomFeatureNet(3, width=4, seed=6).stages[0].weight)
+    assert not torch.equal(
+        a.stages[0].weight, RandomFeatureNet(3, width=4, seed=6).stages[0].weight
+    )
     assert not net.train().training  # always frozen
 
 
@@ -198,7 +202,9 @@ def test_linearised_image_inputs_are_checked_against_the_encoder_spec():
     with pytest.raises(ValueError, match=r"'goal' must have shape \[batch, \.\.\., 1, 2, 2\]"):
         loss(wrong)
     wrong = _unbatched(td, intermediate=torch.rand(2, 1, 1, 3, 2))
-    with pytest.raises(ValueError, match=r"'intermediate' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+    with pytest.raises(
+        ValueError, match=r"'intermediate' must have shape \[batch, \.\.\., 1, 2, 2\]"
+    ):
         loss(wrong)
 
 
@@ -216,7 +222,10 @@ def test_linearised_shape_errors_spell_out_the_expected_shapes():
         loss(_unbatched(td, intermediate=torch.randn(2, 5)))
     with pytest.raises(ValueError, match=r"'progress' must have shape \[2, 2\]"):
         loss(td.clone().set("progress", torch.rand(2, 3)))
-    with pytest.raises(ValueError, match=r"'mask' must be a bool tensor of shape \[2, 2\], got torch.float32 \[2, 2\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"'mask' must be a bool tensor of shape \[2, 2\], got torch.float32 \[2, 2\]",
+    ):
         loss(td.clone().set("mask", torch.ones(2, 2)))
     with pytest.raises(ValueError, match=r"got torch.bool \[2, 1\]"):
         loss(_unbatched(td, mask=torch.ones(2, 1, dtype=torch.bool)))
@@ -229,8 +238,13 @@ def test_linearised_slerp_codes_and_float64_mask():
     progress = torch.tensor([[0.5, 0.5]], dtype=torch.float64)
     inter = torch.full((1, 2, 2), math.sqrt(0.5), dtype=torch.float64)
     td = TensorDict(
-        {"start": start, "goal": goal, "intermediate": inter, "progress": progress,
-         "mask": torch.tensor([[True, False]])},
+        {
+            "start": start,
+            "goal": goal,
+            "intermediate": inter,
+            "progress": progress,
+            "mask": torch.tensor([[True, False]]),
+        },
         [1],
     )
     slerp = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", method="slerp")
@@ -249,7 +263,9 @@ def test_linearised_endpoint_mse_and_masked_endpoints():
     td["intermediate"] = td["intermediate"] + 1.0  # error 1 on the intermediate frames only
     td["mask"] = torch.tensor([[True, False], [True, True]])
     out = loss(td)
-    assert out["mse_intermediate"] == pytest.approx(1.0) and out["mse_endpoints"] == pytest.approx(0.0)
+    assert out["mse_intermediate"] == pytest.approx(1.0) and out["mse_endpoints"] == pytest.approx(
+        0.0
+    )
     # Reconstruction averages the 3 valid intermediates and the 4 always-valid endpoints.
     nll0 = -torch.distributions.Normal(0.0, math.sqrt(0.05)).log_prob(torch.tensor(0.0)) * 3
     nll1 = -torch.distributions.Normal(0.0, math.sqrt(0.05)).log_prob(torch.tensor(1.0)) * 3
@@ -270,6 +286,7 @@ def ssim_reference(x: torch.Tensor, y: torch.Tensor, size: int, sigma=1.5, data_
     for a, b in zip(x.double().numpy(), y.double().numpy(), strict=True):
         maps = []
         for ca, cb in zip(a, b, strict=True):
+
             def blur(t):
                 return correlate2d(t, win, mode="valid")
 
@@ -334,9 +351,14 @@ def test_contrastive_options_and_messages():
     for bad in (0, -1.0, True, "1"):
         with pytest.raises(ValueError, match=f"margin must be a number > 0, got {bad!r}"):
             ContrastiveLoss(nn.Identity(), margin=bad)
-    with pytest.raises(ValueError, match=r"'image1' \[2, 2\] and 'image2' \[2, 3\] differ in shape"):
-        ContrastiveLoss(nn.Identity())(TensorDict({"image1": x, "image2": torch.zeros(2, 3),
-                                                   "action": torch.tensor([0, 1])}, [2]))
+    with pytest.raises(
+        ValueError, match=r"'image1' \[2, 2\] and 'image2' \[2, 3\] differ in shape"
+    ):
+        ContrastiveLoss(nn.Identity())(
+            TensorDict(
+                {"image1": x, "image2": torch.zeros(2, 3), "action": torch.tensor([0, 1])}, [2]
+            )
+        )
 
 
 def test_contrastive_checks_images_against_the_encoder_spec():
@@ -348,7 +370,9 @@ def test_contrastive_checks_images_against_the_encoder_spec():
     assert loss(td)["loss_contrastive"] == 0
     for key in ("image1", "image2"):
         wrong = _unbatched(td, **{key: torch.rand(2, 1, 3, 3)})
-        with pytest.raises(ValueError, match=rf"'{key}' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+        with pytest.raises(
+            ValueError, match=rf"'{key}' must have shape \[batch, \.\.\., 1, 2, 2\]"
+        ):
             loss(wrong)
         outside = td.clone()
         outside[key] = outside[key] + 1.5  # the spec's value range is [0, 1]
@@ -366,7 +390,9 @@ def test_check_finite_messages():
     assert "No checkpoint was written" in str(info.value) and "step" not in str(info.value)
     with pytest.raises(FloatingPointError, match=r"loss_v=\[1\.0, inf\]"):
         check_finite({"loss_v": torch.tensor([1.0, math.inf])})
-    with pytest.raises(FloatingPointError, match=r"at step 4: .*loss_z=nan.* Last good checkpoint: c\.pt\."):
+    with pytest.raises(
+        FloatingPointError, match=r"at step 4: .*loss_z=nan.* Last good checkpoint: c\.pt\."
+    ):
         check_finite({"diag": nan, "loss_z": nan}, step=4, checkpoint="c.pt")
     # Tuple keys are joined with dots; entries after a non-loss one are still checked.
     with pytest.raises(FloatingPointError, match=r"loss_x\.y=nan"):
@@ -383,7 +409,9 @@ def test_set_keys_and_global_step_state():
     loss.set_keys(pixels=("obs", "x"))  # a nested key
     assert loss.tensor_keys.pixels == ("obs", "x")
     for bad in ((), ("a", 1), 3):
-        with pytest.raises(ValueError, match=r"set_keys\(pixels=\.\.\.\) needs a str or a tuple of str"):
+        with pytest.raises(
+            ValueError, match=r"set_keys\(pixels=\.\.\.\) needs a str or a tuple of str"
+        ):
             loss.set_keys(pixels=bad)
     assert loss.step() == 1 and loss.step(3) == 4
     state = loss.state_dict()
@@ -402,10 +430,13 @@ def test_action_contrastive_defaults_and_options_reach_the_loss():
 
     x, y = torch.zeros(2, 3), torch.tensor([[0.2, 0.0, 0.0], [1.0, 1.0, 0.0]])
     td = TensorDict({"image1": x, "image2": y, "action": torch.tensor([0, 1])}, [2])
-    defaults = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian")
+    defaults = ActionContrastiveLoss(
+        nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian"
+    )
     assert defaults.gamma == 1.0 and defaults.beta == 1.0
-    loss = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian",
-                                 beta=0.0)
+    loss = ActionContrastiveLoss(
+        nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian", beta=0.0
+    )
     out = loss(td)
     # pair 0: no action, L1 0.2; pair 1: action, relu(3 - 2) = 1 -> mean 0.6 (gamma 1).
     torch.testing.assert_close(out["loss_action"], torch.tensor(0.6))
@@ -414,37 +445,62 @@ def test_action_contrastive_defaults_and_options_reach_the_loss():
     # Identity decoder: reconstruction is exact, so the NLL is the default variance's constant.
     const = 0.5 * 3 * math.log(2 * math.pi * 0.05)
     torch.testing.assert_close(out["loss_reconstruction"], torch.tensor(const))
-    wide = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian",
-                                 beta=0.0, variance=0.5)(td)
-    torch.testing.assert_close(wide["loss_reconstruction"], torch.tensor(0.5 * 3 * math.log(math.pi)))
-    summed = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, beta=0.0,
-                                   likelihood="gaussian", reduction="sum")(td)
+    wide = ActionContrastiveLoss(
+        nn.Identity(), nn.Identity(), margin=3.0, likelihood="gaussian", beta=0.0, variance=0.5
+    )(td)
+    torch.testing.assert_close(
+        wide["loss_reconstruction"], torch.tensor(0.5 * 3 * math.log(math.pi))
+    )
+    summed = ActionContrastiveLoss(
+        nn.Identity(), nn.Identity(), margin=3.0, beta=0.0, likelihood="gaussian", reduction="sum"
+    )(td)
     torch.testing.assert_close(summed["loss_action"], torch.tensor(1.2))
     nan = td.clone()
     nan["image2"][0, 0] = math.nan
     with pytest.raises(ValueError, match="'image2'"):
-        ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, beta=0.0,
-                              likelihood="gaussian")(nan)
-    unchecked = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=3.0, beta=0.0,
-                                      likelihood="gaussian", validate_inputs=False)(nan)
+        ActionContrastiveLoss(
+            nn.Identity(), nn.Identity(), margin=3.0, beta=0.0, likelihood="gaussian"
+        )(nan)
+    unchecked = ActionContrastiveLoss(
+        nn.Identity(),
+        nn.Identity(),
+        margin=3.0,
+        beta=0.0,
+        likelihood="gaussian",
+        validate_inputs=False,
+    )(nan)
     assert unchecked["loss_reconstruction"].isnan()
     with pytest.raises(ValueError, match=r"^on must be one of \['mean', 'sample'\], got 'codes'"):
-        ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, on="codes",
-                              likelihood="gaussian")
+        ActionContrastiveLoss(
+            nn.Identity(), nn.Identity(), margin=1.0, on="codes", likelihood="gaussian"
+        )
     with pytest.raises(ValueError, match="^ActionContrastiveLoss: gamma must be a number"):
-        ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=1.0, gamma="big",
-                              likelihood="gaussian")
-    with pytest.raises(ValueError, match=r"'image1' \[2, 3\] and 'image2' \[2, 4\] differ in shape"):
-        loss(TensorDict({"image1": x, "image2": torch.zeros(2, 4),
-                         "action": torch.tensor([0, 1])}, [2]))
+        ActionContrastiveLoss(
+            nn.Identity(), nn.Identity(), margin=1.0, gamma="big", likelihood="gaussian"
+        )
+    with pytest.raises(
+        ValueError, match=r"'image1' \[2, 3\] and 'image2' \[2, 4\] differ in shape"
+    ):
+        loss(
+            TensorDict(
+                {"image1": x, "image2": torch.zeros(2, 4), "action": torch.tensor([0, 1])}, [2]
+            )
+        )
 
 
 def test_action_contrastive_checks_images_and_passes_content_options():
     from trl_staterep.objectives.action import ActionContrastiveLoss
 
     net = RandomFeatureNet(1, width=2)
-    loss = ActionContrastiveLoss(ImageIdentity(), Unflatten(), margin=1.0, beta=0.0,
-                                 content_weight=0.5, content="features", feature_net=net)
+    loss = ActionContrastiveLoss(
+        ImageIdentity(),
+        Unflatten(),
+        margin=1.0,
+        beta=0.0,
+        content_weight=0.5,
+        content="features",
+        feature_net=net,
+    )
     assert loss.recon.feature_net is net and loss.recon.content == "features"
     x1, x2 = torch.rand(2, 1, 2, 2), torch.rand(2, 1, 2, 2)
     td = TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([0, 1])}, [2])
@@ -455,7 +511,9 @@ def test_action_contrastive_checks_images_and_passes_content_options():
     torch.testing.assert_close(out["loss_content"], 0.5 * 4 * expected, rtol=1e-5, atol=1e-7)
     for key in ("image1", "image2"):
         wrong = _unbatched(td, **{key: torch.rand(2, 1, 3, 3)})
-        with pytest.raises(ValueError, match=rf"'{key}' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+        with pytest.raises(
+            ValueError, match=rf"'{key}' must have shape \[batch, \.\.\., 1, 2, 2\]"
+        ):
             loss(wrong)
         outside = td.clone()
         outside[key] = outside[key] - 1.0  # below the Bernoulli targets' range [0, 1]
@@ -496,13 +554,24 @@ def test_vae_reads_a_given_posterior_instead_of_encoding():
     assert out["mse"] == 0 and "latent_scale" not in out.keys()
     bad = VAELoss(enc, nn.Identity(), likelihood="gaussian")
     bad.set_keys(scale="sigma")
-    with pytest.raises(ValueError, match=r"set_keys\(scale=\.\.\.\) needs set_keys\(loc=\.\.\.\) too"):
+    with pytest.raises(
+        ValueError, match=r"set_keys\(scale=\.\.\.\) needs set_keys\(loc=\.\.\.\) too"
+    ):
         bad(TensorDict({"pixels": x, "sigma": sigma}, [3]))
-    with pytest.raises(KeyError, match=r"posterior scale key 'sigma' must hold a float tensor .*got NoneType"):
+    with pytest.raises(
+        KeyError, match=r"posterior scale key 'sigma' must hold a float tensor .*got NoneType"
+    ):
         loss(TensorDict({"pixels": x, "mu": mu}, [3]))
-    with pytest.raises(KeyError, match=r"posterior loc key 'mu' must hold a float tensor .*got torch.int64"):
-        loss(TensorDict({"pixels": x, "mu": torch.ones(3, 2, dtype=torch.long), "sigma": sigma}, [3]))
-    with pytest.raises(ValueError, match=r"posterior loc 'mu' has shape \(3, 1, 2\), expected \[3, latent_dim\] to match 'pixels'"):
+    with pytest.raises(
+        KeyError, match=r"posterior loc key 'mu' must hold a float tensor .*got torch.int64"
+    ):
+        loss(
+            TensorDict({"pixels": x, "mu": torch.ones(3, 2, dtype=torch.long), "sigma": sigma}, [3])
+        )
+    with pytest.raises(
+        ValueError,
+        match=r"posterior loc 'mu' has shape \(3, 1, 2\), expected \[3, latent_dim\] to match 'pixels'",
+    ):
         loss(TensorDict({"pixels": x, "mu": torch.randn(3, 1, 2), "sigma": sigma}, [3]))
 
 
@@ -549,28 +618,46 @@ def test_l2_distance_has_a_zero_gradient_at_zero_and_bad_names_are_listed():
     z = torch.zeros(2, 3, requires_grad=True)
     latent_distance(z, torch.zeros(2, 3), "l2").sum().backward()
     assert torch.equal(z.grad, torch.zeros(2, 3))
-    with pytest.raises(ValueError, match=r"^distance must be one of \['l1', 'l1_squared', 'l2', 'l2_squared'\], got 'cos'"):
+    with pytest.raises(
+        ValueError,
+        match=r"^distance must be one of \['l1', 'l1_squared', 'l2', 'l2_squared'\], got 'cos'",
+    ):
         latent_distance(z, z, "cos")
 
 
 def test_action_key_shapes_messages_and_single_pair_means():
     from trl_staterep.objectives.action import ActionContrastiveLoss
 
-    loss = ActionContrastiveLoss(nn.Identity(), nn.Identity(), margin=5.0, beta=0.0,
-                                 likelihood="gaussian")
+    loss = ActionContrastiveLoss(
+        nn.Identity(), nn.Identity(), margin=5.0, beta=0.0, likelihood="gaussian"
+    )
     x, y = torch.zeros(2, 2), torch.tensor([[1.0, 2.0], [3.0, 1.0]])
     # One action pair (L1 3) and one no-action pair (L1 4): each mean is over a single pair.
     out = loss(TensorDict({"image1": x, "image2": y, "action": torch.tensor([[1], [0]])}, [2]))
     torch.testing.assert_close(out["distance_action"], torch.tensor(3.0))
     torch.testing.assert_close(out["distance_no_action"], torch.tensor(4.0))
     torch.testing.assert_close(out["loss_action"], torch.tensor((2.0 + 4.0) / 2))
-    with pytest.raises(KeyError, match=r"^\"ActionContrastiveLoss: key 'action' \(1 = an action separates the pair\) not found"):
+    with pytest.raises(
+        KeyError,
+        match=r"^\"ActionContrastiveLoss: key 'action' \(1 = an action separates the pair\) not found",
+    ):
         loss(TensorDict({"image1": x, "image2": y}, [2]))
-    with pytest.raises(TypeError, match="ActionContrastiveLoss: 'action' must be a tensor, got NonTensorData"):
-        loss(TensorDict({"image1": x, "image2": y, "action": [1, 0]}, [2]).set_non_tensor("action", [1, 0]))
-    with pytest.raises(ValueError, match=r"^ActionContrastiveLoss: 'action' must have shape \[2\] \(or with a trailing 1\)"):
+    with pytest.raises(
+        TypeError, match="ActionContrastiveLoss: 'action' must be a tensor, got NonTensorData"
+    ):
+        loss(
+            TensorDict({"image1": x, "image2": y, "action": [1, 0]}, [2]).set_non_tensor(
+                "action", [1, 0]
+            )
+        )
+    with pytest.raises(
+        ValueError,
+        match=r"^ActionContrastiveLoss: 'action' must have shape \[2\] \(or with a trailing 1\)",
+    ):
         loss(_unbatched(TensorDict({"image1": x, "image2": y}, [2]), action=torch.ones(2, 2)))
-    with pytest.raises(ValueError, match=r"^ActionContrastiveLoss: 'action' must hold 0 \(no action\) or 1"):
+    with pytest.raises(
+        ValueError, match=r"^ActionContrastiveLoss: 'action' must hold 0 \(no action\) or 1"
+    ):
         loss(TensorDict({"image1": x, "image2": y, "action": torch.tensor([2, 0])}, [2]))
 
 
@@ -579,10 +666,16 @@ def test_ssim_window_fits_rectangular_images_and_a_single_image():
     x = torch.rand(2, 3, 6, 9, generator=gen, dtype=torch.float64)
     y = torch.rand(2, 3, 6, 9, generator=gen, dtype=torch.float64)
     torch.testing.assert_close(ssim(x, y), ssim_reference(x, y, 5), rtol=1e-9, atol=1e-12)
-    torch.testing.assert_close(ssim(x.mT, y.mT), ssim_reference(x.mT, y.mT, 5), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(
+        ssim(x.mT, y.mT), ssim_reference(x.mT, y.mT, 5), rtol=1e-9, atol=1e-12
+    )
     x, y = x[..., :6, :6].repeat(1, 1, 3, 3), y[..., :6, :6].repeat(1, 1, 3, 3)  # 18 x 18
-    torch.testing.assert_close(ssim(x, y, window_size=7), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12)
-    torch.testing.assert_close(ssim(x, y, window_size=8), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(
+        ssim(x, y, window_size=7), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12
+    )
+    torch.testing.assert_close(
+        ssim(x, y, window_size=8), ssim_reference(x, y, 7), rtol=1e-9, atol=1e-12
+    )
     single = ssim(x[0], y[0])
     assert single.shape == () and single == pytest.approx(float(ssim(x, y)[0]))
 
@@ -621,7 +714,8 @@ def test_read_messages_name_the_loss_the_key_and_the_expected_form():
         nested(TensorDict({"obs": {"state": torch.zeros(2, 3)}}, [2]))["mse"], torch.tensor(0.0)
     )
     with pytest.raises(
-        TypeError, match=r"^VAELoss: 'pixels' must be a tensor \(a float tensor\), got NonTensorData\.$"
+        TypeError,
+        match=r"^VAELoss: 'pixels' must be a tensor \(a float tensor\), got NonTensorData\.$",
     ):
         vec(TensorDict({"pixels": "abc"}, []))
     with pytest.raises(
@@ -636,11 +730,13 @@ def test_read_messages_name_the_loss_the_key_and_the_expected_form():
     ):
         img(TensorDict({"pixels": torch.zeros(2, 1, 2, 2, dtype=torch.long)}, [2]))
     with pytest.raises(
-        TypeError, match=r"^VAELoss: 'pixels' must be a tensor \(uint8 HWC .* in \[0, 1\]\), got NonTensorData\.$"
+        TypeError,
+        match=r"^VAELoss: 'pixels' must be a tensor \(uint8 HWC .* in \[0, 1\]\), got NonTensorData\.$",
     ):
         img(TensorDict({"pixels": "abc"}, []))
     with pytest.raises(
-        ValueError, match=r"^VAELoss: 'pixels' must have shape \[batch, \.\.\., 1, 2, 2\], got \[1, 2, 2\]\.$"
+        ValueError,
+        match=r"^VAELoss: 'pixels' must have shape \[batch, \.\.\., 1, 2, 2\], got \[1, 2, 2\]\.$",
     ):
         img(TensorDict({"pixels": torch.rand(1, 2, 2)}, []))  # the event alone: no batch dim
     with pytest.raises(ValueError, match=r"^VAELoss: 'pixels' contains NaN or inf values\.$"):
@@ -652,7 +748,8 @@ def test_read_messages_name_the_loss_the_key_and_the_expected_form():
     ):
         img(TensorDict({"pixels": torch.tensor([0.0, 2.0, 1.0, 0.5]).reshape(1, 1, 2, 2)}, [1]))
     with pytest.raises(
-        ValueError, match=r"^VAELoss: 'pixels' must lie in \[0\.0, 1\.0\], got values in \[-0\.5, 1\]\.$"
+        ValueError,
+        match=r"^VAELoss: 'pixels' must lie in \[0\.0, 1\.0\], got values in \[-0\.5, 1\]\.$",
     ):
         img(TensorDict({"pixels": torch.tensor([-0.5, 1.0, 1.0, 0.5]).reshape(1, 1, 2, 2)}, [1]))
 
@@ -673,7 +770,9 @@ def test_loss_argument_messages():
     from trl_staterep.objectives.common import likelihood_for
     from trl_staterep.objectives.vae import VAELoss
 
-    with pytest.raises(ValueError, match=r"^reduction must be one of \['mean', 'sum'\], got 'max'\.$"):
+    with pytest.raises(
+        ValueError, match=r"^reduction must be one of \['mean', 'sum'\], got 'max'\.$"
+    ):
         VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", reduction="max")
     with pytest.raises(TypeError, match=r"^encoder and decoder must be nn\.Modules\.$"):
         VAELoss(nn.Identity(), lambda z: z, likelihood="gaussian")
@@ -682,7 +781,8 @@ def test_loss_argument_messages():
     loss = VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=lambda step: -step)
     loss.global_step = 2
     with pytest.raises(
-        ValueError, match=r"^VAELoss: beta schedule gave -2\.0 at step 2; beta must be a finite number >= 0\.$"
+        ValueError,
+        match=r"^VAELoss: beta schedule gave -2\.0 at step 2; beta must be a finite number >= 0\.$",
     ):
         _ = loss.beta
     with pytest.raises(
@@ -692,7 +792,8 @@ def test_loss_argument_messages():
     ):
         likelihood_for(nn.Identity(), None)
     with pytest.raises(
-        ValueError, match=r"^likelihood must be one of \['bernoulli', 'gaussian'\] or None, got 'poisson'\.$"
+        ValueError,
+        match=r"^likelihood must be one of \['bernoulli', 'gaussian'\] or None, got 'poisson'\.$",
     ):
         likelihood_for(nn.Identity(), "poisson")
     with pytest.raises(
@@ -709,8 +810,16 @@ def test_loss_argument_messages():
         match=r"^VAELoss: posterior scale 'sigma' has shape \(3, 1, 2\), expected \[3, latent_dim\] "
         r"to match 'pixels'\.$",
     ):
-        vae(TensorDict({"pixels": torch.zeros(3, 2), "mu": torch.zeros(3, 2),
-                        "sigma": torch.ones(3, 1, 2)}, [3]))
+        vae(
+            TensorDict(
+                {
+                    "pixels": torch.zeros(3, 2),
+                    "mu": torch.zeros(3, 2),
+                    "sigma": torch.ones(3, 1, 2),
+                },
+                [3],
+            )
+        )
     with pytest.raises(
         KeyError,
         match=r"VAELoss: the posterior loc key 'mu' must hold a float tensor \[\*batch, latent_dim\] "
@@ -726,17 +835,24 @@ def test_reconstruction_term_checks_and_messages():
     assert ReconstructionTerm().likelihood == "bernoulli"  # the default
     assert ReconstructionTerm().variance == 0.05 and ReconstructionTerm().content_weight == 0.0
     with pytest.raises(
-        ValueError, match=r"^likelihood must be one of \['bernoulli', 'gaussian'\], got 'laplace'\.$"
+        ValueError,
+        match=r"^likelihood must be one of \['bernoulli', 'gaussian'\], got 'laplace'\.$",
     ):
         ReconstructionTerm("laplace")
-    with pytest.raises(ValueError, match=r"^content must be one of \['ssim', 'features'\], got 'lpips'\.$"):
+    with pytest.raises(
+        ValueError, match=r"^content must be one of \['ssim', 'features'\], got 'lpips'\.$"
+    ):
         ReconstructionTerm("gaussian", content="lpips")
     for bad in (True, "1", 0, -0.5, math.nan):
-        with pytest.raises(ValueError, match=rf"^variance must be a number > 0, got {re_escape(bad)}\.$"):
+        with pytest.raises(
+            ValueError, match=rf"^variance must be a number > 0, got {re_escape(bad)}\.$"
+        ):
             ReconstructionTerm("gaussian", variance=bad)
     assert ReconstructionTerm("gaussian", variance=2).variance == 2.0  # an int is a number
     for bad in (True, "1", -0.5):
-        with pytest.raises(ValueError, match=rf"^content_weight must be a number >= 0, got {re_escape(bad)}\.$"):
+        with pytest.raises(
+            ValueError, match=rf"^content_weight must be a number >= 0, got {re_escape(bad)}\.$"
+        ):
             ReconstructionTerm("gaussian", content_weight=bad)
     assert ReconstructionTerm("gaussian", content_weight=0).content_weight == 0.0
     assert ReconstructionTerm("gaussian", content_weight=2).content_weight == 2.0
@@ -771,10 +887,15 @@ def test_reconstruction_term_known_outputs_and_default_feature_net():
     term = ReconstructionTerm("bernoulli", content_weight=1.0, content="features", channels=2)
     assert isinstance(term.feature_net, RandomFeatureNet)
     assert term.feature_net.stages[0].in_channels == 2
-    torch.testing.assert_close(term.feature_net.stages[0].weight, RandomFeatureNet(2).stages[0].weight)
-    assert ReconstructionTerm("bernoulli", content_weight=1.0, content="features").feature_net.stages[
-        0
-    ].in_channels == 3
+    torch.testing.assert_close(
+        term.feature_net.stages[0].weight, RandomFeatureNet(2).stages[0].weight
+    )
+    assert (
+        ReconstructionTerm("bernoulli", content_weight=1.0, content="features")
+        .feature_net.stages[0]
+        .in_channels
+        == 3
+    )
 
 
 def test_random_feature_net_defaults_and_train_mode():
@@ -806,17 +927,32 @@ def test_vae_base_defaults_and_channel_wiring():
     feats = VAELoss(TwoChannel(), Unflatten(), content_weight=0.5, content="features")
     assert feats.recon.content_weight == 0.5 and feats.recon.content == "features"
     assert feats.recon.feature_net.stages[0].in_channels == 2  # the spec's channel count
-    states = VAELoss(VectorSpecIdentity(), nn.Identity(), likelihood="gaussian",
-                     content_weight=0.5, content="features")
+    states = VAELoss(
+        VectorSpecIdentity(),
+        nn.Identity(),
+        likelihood="gaussian",
+        content_weight=0.5,
+        content="features",
+    )
     assert states.recon.feature_net.stages[0].in_channels == 3  # not an image spec: the default
     net = RandomFeatureNet(2, width=2)
-    given = VAELoss(TwoChannel(), Unflatten(), content_weight=0.5, content="features", feature_net=net)
+    given = VAELoss(
+        TwoChannel(), Unflatten(), content_weight=0.5, content="features", feature_net=net
+    )
     assert given.recon.feature_net is net
-    det = VAELoss(FixedPosterior(torch.full((3,), 5.0)), nn.Identity(), likelihood="gaussian",
-                  deterministic=True, beta=0.0)
+    det = VAELoss(
+        FixedPosterior(torch.full((3,), 5.0)),
+        nn.Identity(),
+        likelihood="gaussian",
+        deterministic=True,
+        beta=0.0,
+    )
     assert det(TensorDict({"pixels": torch.zeros(4, 3)}, [4]))["mse"] == 0  # the mean is decoded
-    with pytest.raises(ValueError, match=r"^beta=0\.5 needs a stochastic encoder \(a Gaussian head\); "
-                       r"this encoder is deterministic: use beta=0 for a plain autoencoder\.$"):
+    with pytest.raises(
+        ValueError,
+        match=r"^beta=0\.5 needs a stochastic encoder \(a Gaussian head\); "
+        r"this encoder is deterministic: use beta=0 for a plain autoencoder\.$",
+    ):
         VAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", beta=0.5)(
             TensorDict({"pixels": torch.zeros(4, 3)}, [4])
         )
@@ -847,7 +983,9 @@ def test_bernoulli_range_is_enforced_even_when_the_spec_allows_more():
         with pytest.raises(ValueError, match=rf"^LinearisedVAELoss: '{key}' {msg}"):
             lin(window.clone().set(key, value))
     for bad in (-0.25, 1.25):
-        with pytest.raises(ValueError, match=r"^LinearisedVAELoss: 'progress' must lie in \[0\.0, 1\.0\]"):
+        with pytest.raises(
+            ValueError, match=r"^LinearisedVAELoss: 'progress' must lie in \[0\.0, 1\.0\]"
+        ):
             lin(window.clone().set("progress", torch.full((2, 1), bad)))
     # Gaussian losses take the spec's range: -0.5 is fine, -1.5 is not.
     gauss = VAELoss(SignedImageIdentity(), nn.Identity(), likelihood="gaussian", beta=0.0)
@@ -875,7 +1013,9 @@ def test_pair_losses_and_linearised_take_two_batch_dims_with_a_spec_encoder():
     progress = torch.full((2, 3, 1), 0.25)
     inter = (start + 0.25 * (goal - start))[:, :, None]
     lin = LinearisedVAELoss(ImageIdentity(), Unflatten())(
-        TensorDict({"start": start, "goal": goal, "intermediate": inter, "progress": progress}, [2, 3])
+        TensorDict(
+            {"start": start, "goal": goal, "intermediate": inter, "progress": progress}, [2, 3]
+        )
     )
     nll = F.binary_cross_entropy_with_logits(inter, inter, reduction="none").sum((3, 4, 5))
     torch.testing.assert_close(lin["loss_reconstruction"], nll.mean())
@@ -885,10 +1025,19 @@ def test_pair_losses_and_linearised_take_two_batch_dims_with_a_spec_encoder():
 def test_linearised_sum_with_a_mask_adds_only_the_valid_frames():
     start, goal = torch.zeros(1, 2), torch.zeros(1, 2)
     inter = torch.tensor([[[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]])
-    td = TensorDict({"start": start, "goal": goal, "intermediate": inter,
-                     "progress": torch.full((1, 3), 0.5), "mask": torch.tensor([[True, False, True]])}, [1])
-    loss = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian", variance=0.5,
-                             reduction="sum")
+    td = TensorDict(
+        {
+            "start": start,
+            "goal": goal,
+            "intermediate": inter,
+            "progress": torch.full((1, 3), 0.5),
+            "mask": torch.tensor([[True, False, True]]),
+        },
+        [1],
+    )
+    loss = LinearisedVAELoss(
+        nn.Identity(), nn.Identity(), likelihood="gaussian", variance=0.5, reduction="sum"
+    )
     normal = torch.distributions.Normal(0.0, math.sqrt(0.5))
     expected = -(normal.log_prob(torch.tensor(1.0)) + normal.log_prob(torch.tensor(3.0))) * 2
     torch.testing.assert_close(loss(td)["loss_reconstruction"], expected)
@@ -904,8 +1053,14 @@ def test_linearised_deterministic_and_content_options_reach_the_loss():
     assert LinearisedVAELoss(enc, nn.Identity(), likelihood="gaussian").deterministic is False
 
     net = RandomFeatureNet(1, width=2)
-    loss = LinearisedVAELoss(ImageIdentity(), Unflatten(), content_weight=0.5, content="features",
-                             feature_net=net, include_endpoints=True)
+    loss = LinearisedVAELoss(
+        ImageIdentity(),
+        Unflatten(),
+        content_weight=0.5,
+        content="features",
+        feature_net=net,
+        include_endpoints=True,
+    )
     assert loss.recon.feature_net is net and loss.recon.content == "features"
     assert loss.recon.content_weight == 0.5
     start, goal = torch.rand(2, 1, 2, 2), torch.rand(2, 1, 2, 2)
@@ -913,13 +1068,20 @@ def test_linearised_deterministic_and_content_options_reach_the_loss():
     win["intermediate"] = torch.rand(2, 2, 1, 2, 2)
     win["mask"] = torch.tensor([[True, False], [False, False]])
     out = loss(win)
-    codes = torch.cat([(start + 0.5 * (goal - start))[:, None].expand(2, 2, 1, 2, 2),
-                       start[:, None], goal[:, None]], 1)
+    codes = torch.cat(
+        [
+            (start + 0.5 * (goal - start))[:, None].expand(2, 2, 1, 2, 2),
+            start[:, None],
+            goal[:, None],
+        ],
+        1,
+    )
     targets = torch.cat([win["intermediate"], start[:, None], goal[:, None]], 1)
     dist = feature_distance(net, torch.sigmoid(codes), targets)  # [2, 4]
     w = torch.tensor([[1.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]])
-    torch.testing.assert_close(out["loss_content"], 0.5 * 4 * (dist * w).sum() / w.sum(),
-                               rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(
+        out["loss_content"], 0.5 * 4 * (dist * w).sum() / w.sum(), rtol=1e-5, atol=1e-7
+    )
 
 
 def test_pair_distance_diagnostics_are_nan_without_a_pair_of_that_kind():
@@ -940,7 +1102,9 @@ def test_action_of_shape_batch_by_one_is_squeezed_on_its_last_axis():
     flat = loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([0, 1])}, [2]))
     col = loss(TensorDict({"image1": x1, "image2": x2, "action": torch.tensor([[0], [1]])}, [2]))
     torch.testing.assert_close(col["loss_contrastive"], flat["loss_contrastive"])
-    torch.testing.assert_close(flat["loss_contrastive"], torch.tensor(0.5 * (0.5 * 1.0 + 0.5 * 2.0)))
+    torch.testing.assert_close(
+        flat["loss_contrastive"], torch.tensor(0.5 * (0.5 * 1.0 + 0.5 * 2.0))
+    )
     with pytest.raises(
         ValueError,
         match=r"^ContrastiveLoss: 'action' must have shape \[2\] \(or with a trailing 1\), got \[1, 2\]\.$",
@@ -959,9 +1123,17 @@ class NoSpecImage(nn.Module):
 def test_uint8_frames_are_converted_with_the_spec_shape_or_without_a_spec():
     from trl_staterep.objectives.vae import VAELoss
 
-    frames = torch.tensor([[0, 255], [51, 102]], dtype=torch.uint8).reshape(1, 2, 2, 1).expand(2, 2, 2, 1)
+    frames = (
+        torch.tensor([[0, 255], [51, 102]], dtype=torch.uint8)
+        .reshape(1, 2, 2, 1)
+        .expand(2, 2, 2, 1)
+    )
     as_float = frames.movedim(-1, -3).double() / 255
-    expected = F.binary_cross_entropy_with_logits(as_float, as_float, reduction="none").sum((1, 2, 3)).mean()
+    expected = (
+        F.binary_cross_entropy_with_logits(as_float, as_float, reduction="none")
+        .sum((1, 2, 3))
+        .mean()
+    )
     for enc in (ImageIdentity(), NoSpecImage()):
         out = VAELoss(enc, Unflatten(), beta=0.0)(TensorDict({"pixels": frames}, [2]))
         torch.testing.assert_close(out["loss_reconstruction"].double(), expected)
@@ -992,7 +1164,10 @@ def test_action_shape_messages_keep_the_given_shape_and_squeeze_only_a_trailing_
 
     loss = ContrastiveLoss(nn.Identity(), margin=2.0)
     x1, x2 = torch.zeros(2, 3), torch.ones(2, 3)
-    with pytest.raises(ValueError, match=r"'action' must have shape \[2\] \(or with a trailing 1\), got \[3, 1\]\.$"):
+    with pytest.raises(
+        ValueError,
+        match=r"'action' must have shape \[2\] \(or with a trailing 1\), got \[3, 1\]\.$",
+    ):
         loss(TensorDict({"image1": x1, "image2": x2, "action": torch.zeros(3, 1)}, []))
     # Two batch dims: [2, 3, 1] is squeezed on its last axis to [2, 3].
     y1, y2 = torch.zeros(2, 3, 1, 2, 2), torch.full((2, 3, 1, 2, 2), 0.5)
@@ -1008,10 +1183,29 @@ def test_linearised_mask_with_one_valid_frame_divides_by_exactly_one():
     inter = torch.tensor([[[0.3, 0.9], [0.1, 0.2]]], dtype=torch.float64)
     progress = torch.tensor([[0.5, 0.25]], dtype=torch.float64)
     loss = LinearisedVAELoss(nn.Identity(), nn.Identity(), likelihood="gaussian")
-    masked = loss(TensorDict({"start": start, "goal": goal, "intermediate": inter,
-                              "progress": progress, "mask": torch.tensor([[True, False]])}, [1]))
-    alone = loss(TensorDict({"start": start, "goal": goal, "intermediate": inter[:, :1],
-                             "progress": progress[:, :1]}, [1]))
+    masked = loss(
+        TensorDict(
+            {
+                "start": start,
+                "goal": goal,
+                "intermediate": inter,
+                "progress": progress,
+                "mask": torch.tensor([[True, False]]),
+            },
+            [1],
+        )
+    )
+    alone = loss(
+        TensorDict(
+            {
+                "start": start,
+                "goal": goal,
+                "intermediate": inter[:, :1],
+                "progress": progress[:, :1],
+            },
+            [1],
+        )
+    )
     assert masked["loss_reconstruction"].item() == alone["loss_reconstruction"].item()
 
 
@@ -1021,7 +1215,9 @@ def test_linearised_outputs_and_start_spec_check():
     out = loss(td)
     assert "loss_content" not in out.keys()  # content weight 0: no content term at all
     assert out["beta"] == 0.0 and out["beta"].shape == ()
-    with pytest.raises(ValueError, match=r"^LinearisedVAELoss: 'start' must have shape \[batch, \.\.\., 1, 2, 2\]"):
+    with pytest.raises(
+        ValueError, match=r"^LinearisedVAELoss: 'start' must have shape \[batch, \.\.\., 1, 2, 2\]"
+    ):
         loss(_unbatched(td, start=torch.rand(2, 1, 2, 3)))
 
 

@@ -65,7 +65,9 @@ def collected_batch(models, env, n: int = 32):
     """A rollout with GAE applied, as train_ppo's minibatches look."""
     with torch.no_grad():  # as collectors roll out
         td = add_episode_stats(env).rollout(n, models.actor, break_when_any_done=False)
-    loss, gae = make_ppo_loss(models.actor, models.critic, PPOConfig(frames_per_batch=n, minibatch_size=n))
+    loss, gae = make_ppo_loss(
+        models.actor, models.critic, PPOConfig(frames_per_batch=n, minibatch_size=n)
+    )
     with torch.no_grad():
         gae(td)
     return td, loss
@@ -145,8 +147,13 @@ def test_torchrl_convnet_and_mlp_keep_the_hand_written_layers_names_and_numbers(
     def old_cnn():  # the layers of NatureCNN before it used TorchRL's pieces
         net = nn.Module()
         net.convs = nn.Sequential(
-            nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(),
+            nn.Conv2d(3, 32, 8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, 4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
         )
         net.linear = nn.Sequential(nn.Linear(64 * 2 * 2, 512), nn.ReLU())
         return net
@@ -212,7 +219,12 @@ def test_old_architecture_spellings_warn_and_build_the_same_models(old, new):
 # ------------------------------------------------------------------------------- config
 def test_ppo_config_defaults_and_validation():
     cfg = PPOConfig()
-    assert (cfg.total_frames, cfg.frames_per_batch, cfg.minibatch_size, cfg.epochs) == (100_000, 2048, 1024, 10)
+    assert (cfg.total_frames, cfg.frames_per_batch, cfg.minibatch_size, cfg.epochs) == (
+        100_000,
+        2048,
+        1024,
+        10,
+    )
     assert (cfg.lr, cfg.gamma, cfg.gae_lambda, cfg.clip_epsilon) == (1e-4, 0.99, 0.95, 0.2)
     assert cfg.num_batches == 49 and cfg.updates_per_batch == 20
     with pytest.raises(ValueError, match="unknown key"):
@@ -231,8 +243,13 @@ def test_ppo_config_defaults_and_validation():
 def test_ray_backend_without_ray_is_a_clear_error():
     m = make_ppo_models(env_fn(), "mlp")
     with pytest.raises(ImportError, match="needs the ray package"):
-        train_ppo(env_fn, m.actor, m.critic, {**TINY, "backend": "ray", "num_collectors": 2},
-                  progress=False)
+        train_ppo(
+            env_fn,
+            m.actor,
+            m.critic,
+            {**TINY, "backend": "ray", "num_collectors": 2},
+            progress=False,
+        )
 
 
 # ------------------------------------------------------------------------------- training
@@ -253,8 +270,16 @@ def test_ppo_iterations_change_weights_and_log(tmp_path):
     assert changed(before_actor, m.actor) and changed(before_critic, m.critic)
     assert [step for step, _ in log.rows] == [32, 64]
     last = log.rows[-1][1]
-    for key in ("train/loss_objective", "train/loss_critic", "train/loss_entropy", "train/kl_approx",
-                "train/clip_fraction", "train/entropy", "time/frames_per_s", "train/lr"):
+    for key in (
+        "train/loss_objective",
+        "train/loss_critic",
+        "train/loss_entropy",
+        "train/kl_approx",
+        "train/clip_fraction",
+        "train/entropy",
+        "time/frames_per_s",
+        "train/lr",
+    ):
         assert key in last and math.isfinite(last[key]), key
     assert Path(res.checkpoint).is_file()
 
@@ -265,7 +290,9 @@ def _seeded_run(seed: int, **extra):
     m = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
     log = ListLogger()
     train_ppo(env_fn, m.actor, m.critic, {**TINY, "seed": seed, **extra}, log, progress=False)
-    losses = [(step, {k: v for k, v in row.items() if k.startswith("train/")}) for step, row in log.rows]
+    losses = [
+        (step, {k: v for k, v in row.items() if k.startswith("train/")}) for step, row in log.rows
+    ]
     return params(m.actor) + params(m.critic), losses
 
 
@@ -297,8 +324,16 @@ def test_killed_and_resumed_run_is_the_uninterrupted_run_bit_for_bit(tmp_path):
             if kill_at is not None and len(seen) == kill_at:
                 raise KeyboardInterrupt  # killed after batch kill_at - 1 was checkpointed
 
-        train_ppo(env_fn, m.actor, m.critic, cfg, progress=False, on_batch=on_batch,
-                  checkpoint_dir=folder, resume=resume)
+        train_ppo(
+            env_fn,
+            m.actor,
+            m.critic,
+            cfg,
+            progress=False,
+            on_batch=on_batch,
+            checkpoint_dir=folder,
+            resume=resume,
+        )
         return params(m.actor) + params(m.critic), seen
 
     whole, frames = run(tmp_path / "whole")
@@ -321,8 +356,14 @@ def test_same_seed_gives_bit_identical_runs_with_collector_processes():
 def test_lr_and_clip_annealing():
     m = make_ppo_models(env_fn(), "mlp")
     log = ListLogger()
-    train_ppo(env_fn, m.actor, m.critic, {**TINY, "anneal_lr": True, "anneal_clip_epsilon": True},
-              log, progress=False)
+    train_ppo(
+        env_fn,
+        m.actor,
+        m.critic,
+        {**TINY, "anneal_lr": True, "anneal_clip_epsilon": True},
+        log,
+        progress=False,
+    )
     first, last = log.rows[0][1], log.rows[-1][1]
     # 8 updates in all: after the last one alpha = 1 - 7/8.
     assert last["train/lr"] == pytest.approx(1e-4 / 8)
@@ -371,7 +412,9 @@ def test_finetune_gradients_reach_encoder_and_critic_detach_stops_critic():
         env = env_fn()
         m = make_ppo_models(env, "finetune", encoder=enc)
         td, _ = collected_batch(m, env)
-        loss, _ = make_ppo_loss(m.actor, m.critic, PPOConfig(critic_detach=detach), operator=m.operator)
+        loss, _ = make_ppo_loss(
+            m.actor, m.critic, PPOConfig(critic_detach=detach), operator=m.operator
+        )
         out = loss(m.operator.module[0](td))
         out["loss_critic"].backward(retain_graph=True)
         critic_grad = sum(float(p.grad.abs().sum()) for p in enc.parameters() if p.grad is not None)
@@ -412,9 +455,17 @@ def test_finetune_training_with_vae_aux_loss_updates_encoder_and_decoder():
     aux = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1))
     e0, d0 = params(enc), params(dec)
     log = ListLogger()
-    train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 1e-3, "encoder_lr": 1e-3,
-              "critic_detach": True}, log, aux, encoder=enc, operator=m.operator,
-              progress=False)
+    train_ppo(
+        env_fn,
+        m.actor,
+        m.critic,
+        {**TINY, "aux_loss_weight": 1e-3, "encoder_lr": 1e-3, "critic_detach": True},
+        log,
+        aux,
+        encoder=enc,
+        operator=m.operator,
+        progress=False,
+    )
     assert changed(e0, enc) and changed(d0, dec)
     assert "train/aux_loss_reconstruction" in log.rows[-1][1]
 
@@ -445,17 +496,29 @@ def test_shared_trunk_update_gives_the_full_networks_gradients(arch, detach):
     if arch == "finetune":
         assert m.posterior_keys == ("latent", "latent_scale")
         aux_full = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1))
-        aux_shared = RepresentationAuxLoss(VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys)
+        aux_shared = RepresentationAuxLoss(
+            VAELoss(enc, dec, beta=0.1), posterior_keys=m.posterior_keys
+        )
     modules = [m.actor, m.critic, dec]
 
     def total(loss_td, aux_td):
         t = loss_td["loss_objective"] + loss_td["loss_critic"] + loss_td["loss_entropy"]
-        return t if aux_td is None else t + 1e-3 * (aux_td["loss_reconstruction"] + aux_td["loss_kl"])
+        return (
+            t if aux_td is None else t + 1e-3 * (aux_td["loss_reconstruction"] + aux_td["loss_kl"])
+        )
 
     # The reference: TorchRL's own loss on the full networks (its separate_losses stops the
     # critic term at the parameters the critic shares with the actor).
-    full = ClipPPOLoss(m.actor, m.critic, clip_epsilon=0.2, entropy_coeff=0.0, critic_coeff=0.5,
-                       loss_critic_type="l2", normalize_advantage=True, separate_losses=detach)
+    full = ClipPPOLoss(
+        m.actor,
+        m.critic,
+        clip_epsilon=0.2,
+        entropy_coeff=0.0,
+        critic_coeff=0.5,
+        loss_critic_type="l2",
+        normalize_advantage=True,
+        separate_losses=detach,
+    )
     torch.manual_seed(1)
     batch = td.clone()
     total(full(batch), aux_full(batch) if aux_full else None).backward()
@@ -485,12 +548,23 @@ def test_shared_trunk_training_keeps_the_optimiser_order_and_trains_everything()
     full, _ = make_ppo_loss(m.actor, m.critic, cfg)
     heads, _ = make_ppo_loss(m.actor, m.critic, cfg, operator=m.operator)
     order = [[id(p) for p in g["params"]] for g in _param_groups(full, aux, enc, cfg)]
-    assert order == [[id(p) for p in g["params"]]
-                     for g in _param_groups(heads, aux, enc, cfg, m.operator.module[0])]
+    assert order == [
+        [id(p) for p in g["params"]]
+        for g in _param_groups(heads, aux, enc, cfg, m.operator.module[0])
+    ]
     e0, d0, a0 = params(enc), params(dec), params(m.actor)
     log = ListLogger()
-    train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 1e-3}, log, aux,
-              encoder=enc, operator=m.operator, progress=False)
+    train_ppo(
+        env_fn,
+        m.actor,
+        m.critic,
+        {**TINY, "aux_loss_weight": 1e-3},
+        log,
+        aux,
+        encoder=enc,
+        operator=m.operator,
+        progress=False,
+    )
     assert changed(e0, enc) and changed(d0, dec) and changed(a0, m.actor)
     assert math.isfinite(log.rows[-1][1]["train/aux_loss_reconstruction"])
     other = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
@@ -545,12 +619,17 @@ def test_gae_matches_the_per_step_recursion():
     td, _ = collected_batch(m, env, n=48)  # 16-step episodes: several dones in the batch
     assert td["next", "done"].sum() >= 2
     with torch.no_grad():
-        value, next_value = m.critic(td.clone())["state_value"], m.critic(td["next"].clone())["state_value"]
+        value, next_value = (
+            m.critic(td.clone())["state_value"],
+            m.critic(td["next"].clone())["state_value"],
+        )
     # The recursion in plain Python (not torchrl's): terminated drops the bootstrap, done the trace.
     reward, done, term = td["next", "reward"], td["next", "done"], td["next", "terminated"]
     adv, running = torch.zeros_like(value), 0.0
     for t in reversed(range(len(value))):
-        delta = float(reward[t]) + (0.0 if term[t] else 0.99 * float(next_value[t])) - float(value[t])
+        delta = (
+            float(reward[t]) + (0.0 if term[t] else 0.99 * float(next_value[t])) - float(value[t])
+        )
         running = delta + (0.0 if done[t] else 0.99 * 0.95 * running)
         adv[t] = running
     target = adv + value
@@ -606,8 +685,15 @@ def test_aux_loss_hook_is_applied_on_each_minibatch():
     m = make_ppo_models(env_fn(), "mlp")
     aux = CountingAux()
     log = ListLogger()
-    res = train_ppo(env_fn, m.actor, m.critic, {**TINY, "aux_loss_weight": 2.0, "encoder_lr": 0.05},
-                    log, aux, progress=False)
+    res = train_ppo(
+        env_fn,
+        m.actor,
+        m.critic,
+        {**TINY, "aux_loss_weight": 2.0, "encoder_lr": 0.05},
+        log,
+        aux,
+        progress=False,
+    )
     assert aux.calls == res.updates == aux.steps == 8
     assert 0.0 < float(aux.w.detach()) < 3.0  # trained towards 3 by its own loss
     last = log.rows[-1][1]
@@ -625,8 +711,17 @@ def test_nan_loss_raises_naming_step_and_checkpoint(tmp_path):
 
     cfg = {**TINY, "checkpoint_every": 1}
     with pytest.raises(FloatingPointError) as err:
-        train_ppo(env_fn, m.actor, m.critic, cfg, None, NaNAux(), checkpoint_dir=tmp_path,
-                  progress=False, on_batch=lambda d: None)
+        train_ppo(
+            env_fn,
+            m.actor,
+            m.critic,
+            cfg,
+            None,
+            NaNAux(),
+            checkpoint_dir=tmp_path,
+            progress=False,
+            on_batch=lambda d: None,
+        )
     msg = str(err.value)
     assert "step 64" in msg and "batch 2" in msg and "loss_aux" in msg
     assert str(tmp_path / "ppo_last.pt") in msg
@@ -644,11 +739,27 @@ def test_resume_continues_frame_count_and_weights(tmp_path):
     fresh = make_ppo_models(env_fn(), "mlp")
     log = ListLogger()
     # Zero epochs beyond the checkpoint: the resumed run only loads.
-    done = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
-                     resume=True, progress=False)
+    done = train_ppo(
+        env_fn,
+        fresh.actor,
+        fresh.critic,
+        TINY,
+        log,
+        checkpoint_dir=tmp_path,
+        resume=True,
+        progress=False,
+    )
     assert done.frames == 64 and not log.rows
-    more = train_ppo(env_fn, fresh.actor, fresh.critic, {**TINY, "total_frames": 128}, log,
-                     checkpoint_dir=tmp_path, resume=True, progress=False)
+    more = train_ppo(
+        env_fn,
+        fresh.actor,
+        fresh.critic,
+        {**TINY, "total_frames": 128},
+        log,
+        checkpoint_dir=tmp_path,
+        resume=True,
+        progress=False,
+    )
     assert (more.frames, more.batches, more.updates) == (128, 4, 16)
     assert [s for s, _ in log.rows] == [96, 128]
     assert load_ppo_checkpoint(tmp_path / "ppo_last.pt")["frames"] == 128
@@ -656,8 +767,15 @@ def test_resume_continues_frame_count_and_weights(tmp_path):
     # A checkpoint from other models is refused with a clear message.
     other = make_ppo_models(env_fn(), "cnn", cnn=SMALL_CNN)
     with pytest.raises(ValueError, match="does not fit this run's actor"):
-        train_ppo(env_fn, other.actor, other.critic, {**TINY, "total_frames": 192},
-                  checkpoint_dir=tmp_path, resume=True, progress=False)
+        train_ppo(
+            env_fn,
+            other.actor,
+            other.critic,
+            {**TINY, "total_frames": 192},
+            checkpoint_dir=tmp_path,
+            resume=True,
+            progress=False,
+        )
 
 
 def test_frame_sink_collects_ppo_frames(tmp_path):
@@ -716,14 +834,16 @@ def test_evaluate_gym_policy_reference_policies_on_kuka():
 
 def test_evaluate_policy_returns_ci_containing_mean(tmp_path):
     env = add_episode_stats(env_fn())
-    res = evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=6, seed=3,
-                          success_threshold=-0.05)
+    res = evaluate_policy(
+        env, RandomPolicy(env.action_spec), num_episodes=6, seed=3, success_threshold=-0.05
+    )
     assert res.num_episodes == 6 and len(res.rewards) == 6
     assert res.reward_ci[0] <= res.mean_reward <= res.reward_ci[1]
     assert res.success_ci[0] <= res.success_rate <= res.success_ci[1]
     assert 1 <= res.mean_length <= 16
-    again = evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=6, seed=3,
-                            success_threshold=None)
+    again = evaluate_policy(
+        env, RandomPolicy(env.action_spec), num_episodes=6, seed=3, success_threshold=None
+    )
     assert again.success_rate is None
     m = make_ppo_models(env, "mlp")
 
@@ -755,9 +875,16 @@ def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys
     torch.manual_seed(0)
     n = 40
     ds = MemmapDataset(tmp_path / "frames", max_size=n, metadata={"complete": True})
-    ds.extend(TensorDict({
-        "pixels": torch.randint(0, 256, (n, SIZE, SIZE, 3), dtype=torch.uint8),
-        "state": torch.randn(n, 4), "object_positions": torch.randn(n, 2, 3)}, [n]))
+    ds.extend(
+        TensorDict(
+            {
+                "pixels": torch.randint(0, 256, (n, SIZE, SIZE, 3), dtype=torch.uint8),
+                "state": torch.randn(n, 4),
+                "object_positions": torch.randn(n, 2, 3),
+            },
+            [n],
+        )
+    )
     cfg = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "width": 4}
     enc, dec = build_encoder(cfg), build_decoder(cfg)
     save_encoder(tmp_path / "a.pt", enc, decoder=dec)
@@ -767,9 +894,22 @@ def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys
     save_encoder(tmp_path / "b.pt", enc)  # no decoder: no mse
     module = load_script("recipes/compare_encoders.py", "compare_encoders")
     out = tmp_path / "cmp.json"
-    monkeypatch.setattr(sys, "argv", ["x", "--frames", str(tmp_path / "frames"), "--encoders",
-                        f"a={tmp_path / 'a.pt'}", f"b={tmp_path / 'b.pt'}", "--reference", "a",
-                        "--out", str(out)])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "x",
+            "--frames",
+            str(tmp_path / "frames"),
+            "--encoders",
+            f"a={tmp_path / 'a.pt'}",
+            f"b={tmp_path / 'b.pt'}",
+            "--reference",
+            "a",
+            "--out",
+            str(out),
+        ],
+    )
     module.main()
     rows = json.loads(out.read_text())["encoders"]
     assert rows["a"]["shift"] == 0.0 and rows["a"]["r2_from_reference"] == pytest.approx(1.0)
@@ -777,8 +917,19 @@ def test_compare_encoders_reports_drift_and_probes(tmp_path, monkeypatch, capsys
     assert 0.0 < rows["a"]["mse"] < 1.0 and rows["b"]["mse"] is None
     assert "r2_state" in rows["a"] and "r2_objects" in rows["b"]
     assert "| a |" in capsys.readouterr().out
-    monkeypatch.setattr(sys, "argv", ["x", "--frames", str(tmp_path / "frames"), "--encoders",
-                        f"a={tmp_path / 'a.pt'}", "--reference", "c"])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "x",
+            "--frames",
+            str(tmp_path / "frames"),
+            "--encoders",
+            f"a={tmp_path / 'a.pt'}",
+            "--reference",
+            "c",
+        ],
+    )
     with pytest.raises(SystemExit, match="not one of"):
         module.main()
 
@@ -794,10 +945,23 @@ def _compose(tmp_path, *overrides):
 
     register_configs()  # the schemas the recipe's yaml extends (the recipe registers them too)
     base = [
-        "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false",
-        "device=cpu", "ppo.total_frames=64", "ppo.frames_per_batch=32", "ppo.minibatch_size=16",
-        "ppo.epochs=1", "eval.episodes=2", f"frames.path={tmp_path}/frames", "frames.size=64",
-        "vae.family=conv", "vae.width=4", "vae.epochs=1", "vae.batch_size=32", "vae.latent_dim=4",
+        "env=point_mass",
+        f"env.image_size={SIZE}",
+        "logger=csv",
+        "progress=false",
+        "device=cpu",
+        "ppo.total_frames=64",
+        "ppo.frames_per_batch=32",
+        "ppo.minibatch_size=16",
+        "ppo.epochs=1",
+        "eval.episodes=2",
+        f"frames.path={tmp_path}/frames",
+        "frames.size=64",
+        "vae.family=conv",
+        "vae.width=4",
+        "vae.epochs=1",
+        "vae.batch_size=32",
+        "vae.latent_dim=4",
         "vae.log_every=1",
     ]
     with initialize_config_dir(str(ROOT / "recipes" / "configs" / "ppo_vae"), version_base=None):
@@ -822,14 +986,22 @@ def test_recipe_pixel_baseline_end_to_end(tmp_path):
 def test_recipe_bad_encoder_inputs(tmp_path):
     recipe = _recipe()
     with pytest.raises(FileNotFoundError, match="encoder.checkpoint"):
-        recipe.run(_compose(tmp_path, "encoder=frozen", "encoder.checkpoint=/nonexistent/enc.pt"),
-                   tmp_path / "a")
+        recipe.run(
+            _compose(tmp_path, "encoder=frozen", "encoder.checkpoint=/nonexistent/enc.pt"),
+            tmp_path / "a",
+        )
     path = save_encoder(tmp_path / "enc.pt", tiny_encoder(latent=3))
     with pytest.raises(ValueError, match="vae.latent_dim"):
-        recipe.run(_compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={path}"), tmp_path / "b")
+        recipe.run(
+            _compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={path}"), tmp_path / "b"
+        )
     with pytest.raises(ValueError, match="needs the decoder"):
-        recipe.run(_compose(tmp_path, "encoder=finetune", "vae.latent_dim=3",
-                            f"encoder.checkpoint={path}"), tmp_path / "c")
+        recipe.run(
+            _compose(
+                tmp_path, "encoder=finetune", "vae.latent_dim=3", f"encoder.checkpoint={path}"
+            ),
+            tmp_path / "c",
+        )
     with pytest.raises(ValueError, match="encoder.mode"):
         recipe.run(_compose(tmp_path, "encoder.mode=partial"), tmp_path / "d")
 
@@ -841,8 +1013,9 @@ def test_recipe_finetune_saves_the_tuned_encoder_and_its_reconstructions(tmp_pat
     torch.manual_seed(0)
     enc, dec = build_encoder(cfg_enc), build_decoder(cfg_enc)
     path = save_encoder(tmp_path / "pre.pt", enc, decoder=dec)
-    cfg = _compose(tmp_path, "encoder=finetune", f"encoder.checkpoint={path}",
-                   "eval.reconstruction_frames=5")
+    cfg = _compose(
+        tmp_path, "encoder=finetune", f"encoder.checkpoint={path}", "eval.reconstruction_frames=5"
+    )
     summary = _recipe().run(cfg, tmp_path / "run")
     tuned = summary["encoder"]["finetuned_path"]
     assert tuned == str(tmp_path / "run" / "encoder" / "encoder_finetuned.pt")
@@ -861,8 +1034,9 @@ def test_recipe_resumed_evaluation_logs_each_step_once(tmp_path):
     """A resume after PPO's last checkpoint repeats the evaluation: its rows are not doubled."""
     recipe = _recipe()
     recipe.run(_compose(tmp_path, "encoder=none", "env.image_size=36"), tmp_path / "run")
-    recipe.run(_compose(tmp_path, "encoder=none", "env.image_size=36", "resume=true"),
-               tmp_path / "run")
+    recipe.run(
+        _compose(tmp_path, "encoder=none", "env.image_size=36", "resume=true"), tmp_path / "run"
+    )
     evals = list((tmp_path / "run" / "csv").rglob("eval/train/*.csv"))
     assert evals and all(len(p.read_text().splitlines()) == 1 for p in evals)
     losses = [p for p in (tmp_path / "run" / "csv").rglob("*.csv") if p.name == "loss_critic.csv"]
@@ -872,8 +1046,14 @@ def test_recipe_resumed_evaluation_logs_each_step_once(tmp_path):
 def test_recipe_ppo_frames_stage_keeps_the_pixel_ppo_frames(tmp_path):
     """``frames.policy=ppo``: a pixel PPO run's frames become the dataset, and are reused."""
     recipe = _recipe()
-    cfg = _compose(tmp_path, "frames.policy=ppo", "frames.size=64", "stop_after=frames", "env.image_size=36",
-                   f"frames.path={tmp_path}/ppo_frames")
+    cfg = _compose(
+        tmp_path,
+        "frames.policy=ppo",
+        "frames.size=64",
+        "stop_after=frames",
+        "env.image_size=36",
+        f"frames.path={tmp_path}/ppo_frames",
+    )
     summary = recipe.run(cfg, tmp_path / "run")
     assert summary["frames"]["frames"] == 64 and summary["frames"]["complete"] is True
     assert (tmp_path / "run" / "frames_ppo" / "ppo_last.pt").exists()  # the PPO stage ran
@@ -898,8 +1078,9 @@ def test_recipe_stop_after_encoder_then_reuse_it(tmp_path):
     assert not (tmp_path / "vae" / "checkpoints" / "ppo_last.pt").exists()
     frames_only = recipe.run(_compose(tmp_path, "stop_after=frames"), tmp_path / "frames_only")
     assert "encoder" not in frames_only and frames_only["frames"]["frames"] == 64
-    reused = recipe.run(_compose(tmp_path, "encoder=finetune", f"encoder.checkpoint={enc_path}"),
-                        tmp_path / "ft")
+    reused = recipe.run(
+        _compose(tmp_path, "encoder=finetune", f"encoder.checkpoint={enc_path}"), tmp_path / "ft"
+    )
     assert reused["encoder"]["source"] == "checkpoint" and reused["ppo"]["frames"] == 64
     with pytest.raises(ValueError, match="stop_after"):
         recipe.run(_compose(tmp_path, "stop_after=ppo"), tmp_path / "bad")
@@ -930,15 +1111,33 @@ def test_recipe_multirun_sweep_then_summarise(tmp_path):
 
     sweep = tmp_path / "sweep"
     args = [
-        "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false", "device=cpu",
-        "ppo.total_frames=64", "ppo.frames_per_batch=32", "ppo.minibatch_size=16", "ppo.epochs=1",
-        "eval.episodes=2", f"frames.path={tmp_path}/frames", "frames.size=64", "vae.family=conv",
-        "vae.width=4", "vae.epochs=1", "vae.batch_size=32", "num_threads=1",
-        f"hydra.sweep.dir={sweep}", "vae.latent_dim=2,4", "vae.beta=0.1,1",
+        "env=point_mass",
+        f"env.image_size={SIZE}",
+        "logger=csv",
+        "progress=false",
+        "device=cpu",
+        "ppo.total_frames=64",
+        "ppo.frames_per_batch=32",
+        "ppo.minibatch_size=16",
+        "ppo.epochs=1",
+        "eval.episodes=2",
+        f"frames.path={tmp_path}/frames",
+        "frames.size=64",
+        "vae.family=conv",
+        "vae.width=4",
+        "vae.epochs=1",
+        "vae.batch_size=32",
+        "num_threads=1",
+        f"hydra.sweep.dir={sweep}",
+        "vae.latent_dim=2,4",
+        "vae.beta=0.1,1",
     ]
     out = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "ppo_vae.py"), "-m", *args],
-        capture_output=True, text=True, timeout=900, cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tmp_path,
     )
     assert out.returncode == 0, out.stderr[-3000:]
     runs = sorted(p.parent.name for p in sweep.rglob("summary.json"))
@@ -961,17 +1160,32 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
             wins = int(rate * 100)
             run = tmp_path / f"frozen-lat{latent}-beta{beta}-seed{seed}"
             run.mkdir()
-            ev = {"num_episodes": 100, "success_rate": rate, "success_ci": list(wilson_interval(wins, 100)),
-                  "mean_reward": rate, "reward_ci": [rate - 0.1, rate + 0.1], "mean_length": 12.0}
+            ev = {
+                "num_episodes": 100,
+                "success_rate": rate,
+                "success_ci": list(wilson_interval(wins, 100)),
+                "mean_reward": rate,
+                "reward_ci": [rate - 0.1, rate + 0.1],
+                "mean_length": 12.0,
+            }
             if latent == 2:  # training curves as RunLogger's csv writes them
                 csv = run / "csv" / run.name / "scalars" / "train"
                 csv.mkdir(parents=True)
                 (csv / "success_rate.csv").write_text(f"2048,0.0\n4096,{rate}\n")
-            (run / "summary.json").write_text(json.dumps({
-                "config": {"mode": "frozen", "latent_dim": latent, "beta": beta, "seed": seed,
-                           "pixel_policy": None},
-                "eval": {"train": ev, "test": {**ev, "success_rate": rate / 2}},
-            }))
+            (run / "summary.json").write_text(
+                json.dumps(
+                    {
+                        "config": {
+                            "mode": "frozen",
+                            "latent_dim": latent,
+                            "beta": beta,
+                            "seed": seed,
+                            "pixel_policy": None,
+                        },
+                        "eval": {"train": ev, "test": {**ev, "success_rate": rate / 2}},
+                    }
+                )
+            )
     result = mod.summarise(tmp_path)
     rows = {(r["latent_dim"], r["beta"]): r for r in result["rows"]}
     assert rows[(2, 0.1)]["mean"] == pytest.approx(0.5) and rows[(2, 0.1)]["n"] == 3
@@ -981,8 +1195,12 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
     assert rows[(10, 0.1)]["writeup_001"] == 0.54
     assert (tmp_path / "heatmap_frozen_train.png").is_file()
     assert str(tmp_path / "curves_train_success_rate.png") in result["heatmaps"]
-    assert mod.learning_curves(mod.load_runs(tmp_path / "frozen-lat10-beta0.1-seed0"),
-                               tmp_path / "none.png") is None  # no csv: no figure
+    assert (
+        mod.learning_curves(
+            mod.load_runs(tmp_path / "frozen-lat10-beta0.1-seed0"), tmp_path / "none.png"
+        )
+        is None
+    )  # no csv: no figure
     md = (tmp_path / "summary.md").read_text()
     assert "| frozen | 2 | 0.1 | 3 | 0.500 |" in md
     (tmp_path / "empty").mkdir()
@@ -1003,20 +1221,35 @@ def test_resume_reads_a_version_1_checkpoint(tmp_path):
         for p in m.actor.parameters():
             p.add_(0.5)
     old = {  # as train_ppo wrote it before the shared checkpoint module
-        "format": "trl_staterep.ppo", "version": 1,
+        "format": "trl_staterep.ppo",
+        "version": 1,
         "actor": {k: v.clone() for k, v in m.actor.state_dict().items()},
         "critic": {k: v.clone() for k, v in m.critic.state_dict().items()},
-        "aux": None, "optimizer": upd.optimizer.state_dict(), "frames": 32, "batches": 1,
-        "updates": 4, "logger_step": 32, "config": {**PPOConfig(**TINY).to_dict(), "separate_losses": False},
-        "rng": torch.get_rng_state(), "extra": None,
+        "aux": None,
+        "optimizer": upd.optimizer.state_dict(),
+        "frames": 32,
+        "batches": 1,
+        "updates": 4,
+        "logger_step": 32,
+        "config": {**PPOConfig(**TINY).to_dict(), "separate_losses": False},
+        "rng": torch.get_rng_state(),
+        "extra": None,
     }
     torch.save(old, tmp_path / "ppo_last.pt")
     state = load_ppo_checkpoint(tmp_path / "ppo_last.pt")
     assert (state["frames"], state["counters"]["updates"], state["version"]) == (32, 4, 1)
     fresh = make_ppo_models(env_fn(), "mlp")
     log = ListLogger()
-    res = train_ppo(env_fn, fresh.actor, fresh.critic, TINY, log, checkpoint_dir=tmp_path,
-                    resume=True, progress=False)
+    res = train_ppo(
+        env_fn,
+        fresh.actor,
+        fresh.critic,
+        TINY,
+        log,
+        checkpoint_dir=tmp_path,
+        resume=True,
+        progress=False,
+    )
     assert (res.frames, res.batches, res.updates) == (64, 2, 8) and [s for s, _ in log.rows] == [64]
     assert load_ppo_checkpoint(tmp_path / "ppo_last.pt")["version"] == 2
 
@@ -1036,13 +1269,20 @@ def test_training_checkpoint_restores_torch_numpy_and_python_rngs(tmp_path):
     opt = torch.optim.Adam(net.parameters())
     net(torch.ones(3)).sum().backward()
     opt.step()
-    path = save_training_checkpoint(tmp_path / "c.pt", "demo", modules={"net": net, "none": None},
-                                    optimizers={"adam": opt}, counters={"steps": 7})
+    path = save_training_checkpoint(
+        tmp_path / "c.pt",
+        "demo",
+        modules={"net": net, "none": None},
+        optimizers={"adam": opt},
+        counters={"steps": 7},
+    )
     want = (torch.rand(3), np.random.rand(3), random.random())
     other = nn.Linear(3, 2)
     other_opt = torch.optim.Adam(other.parameters())
     payload = load_training_checkpoint(path, "demo")
-    assert restore_training_state(payload, {"net": other, "none": None}, {"adam": other_opt}, path) == {"steps": 7}
+    assert restore_training_state(
+        payload, {"net": other, "none": None}, {"adam": other_opt}, path
+    ) == {"steps": 7}
     got = (torch.rand(3), np.random.rand(3), random.random())
     assert torch.equal(want[0], got[0]) and np.array_equal(want[1], got[1]) and want[2] == got[2]
     assert torch.equal(other.weight, net.weight)
@@ -1058,11 +1298,22 @@ def test_one_finiteness_check_for_both_loops():
     from trl_staterep.validation import check_finite
 
     assert objectives_check is check_finite
-    terms = TensorDict({"loss_critic": torch.tensor(1.0), "aux_loss_kl": torch.tensor(float("inf")),
-                        "kl_approx": torch.tensor(float("nan"))}, [])
+    terms = TensorDict(
+        {
+            "loss_critic": torch.tensor(1.0),
+            "aux_loss_kl": torch.tensor(float("inf")),
+            "kl_approx": torch.tensor(float("nan")),
+        },
+        [],
+    )
     check_finite(terms)  # only loss_* by default: diagnostics may be NaN
-    with pytest.raises(FloatingPointError, match=r"train_ppo: Non-finite loss at step 5 \(batch 2\): aux_loss_kl=inf"):
-        check_finite(terms, step=5, owner="train_ppo", where="batch 2", prefixes=("loss", "aux_loss"))
+    with pytest.raises(
+        FloatingPointError,
+        match=r"train_ppo: Non-finite loss at step 5 \(batch 2\): aux_loss_kl=inf",
+    ):
+        check_finite(
+            terms, step=5, owner="train_ppo", where="batch 2", prefixes=("loss", "aux_loss")
+        )
 
 
 def test_resume_after_a_kill_logs_each_step_once_and_removes_orphaned_tmp(tmp_path):
@@ -1082,14 +1333,30 @@ def test_resume_after_a_kill_logs_each_step_once_and_removes_orphaned_tmp(tmp_pa
 
     log = RunLogger(tmp_path / "run", "ppo", backends=("csv",))
     with pytest.raises(KeyboardInterrupt):
-        train_ppo(env_fn, m.actor, m.critic, cfg, log, checkpoint_dir=tmp_path / "ckpt",
-                  on_batch=kill_at_batch_4, progress=False)
+        train_ppo(
+            env_fn,
+            m.actor,
+            m.critic,
+            cfg,
+            log,
+            checkpoint_dir=tmp_path / "ckpt",
+            on_batch=kill_at_batch_4,
+            progress=False,
+        )
     assert load_ppo_checkpoint(tmp_path / "ckpt" / "ppo_last.pt")["frames"] == 64
     orphan = tmp_path / "ckpt" / ".ppo_last.pt.tmp-999999999-0a1b2c3d"  # a kill mid-write
     orphan.write_bytes(b"partial")
     log = RunLogger(tmp_path / "run", "ppo", backends=("csv",))
-    res = train_ppo(env_fn, m.actor, m.critic, cfg, log, checkpoint_dir=tmp_path / "ckpt",
-                    resume=True, progress=False)
+    res = train_ppo(
+        env_fn,
+        m.actor,
+        m.critic,
+        cfg,
+        log,
+        checkpoint_dir=tmp_path / "ckpt",
+        resume=True,
+        progress=False,
+    )
     assert res.frames == 128 and not orphan.exists()
     path = next((tmp_path / "run" / "csv").rglob("train/loss_critic.csv"))
     steps = [int(row[0]) for row in csv.reader(open(path))]

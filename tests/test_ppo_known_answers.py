@@ -178,7 +178,9 @@ def test_clip_value_clips_the_value_step_around_the_stored_value(models):
     got = _loss(models, batch, critic_coeff=0.5, clip_value=c)["loss_critic"]
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
     unclipped = _loss(models, batch, critic_coeff=0.5)["loss_critic"]
-    assert float(got.detach()) > float(unclipped.detach()) + 1e-3  # the clipped branch is larger here
+    assert (
+        float(got.detach()) > float(unclipped.detach()) + 1e-3
+    )  # the clipped branch is larger here
 
 
 def test_max_grad_norm_reaches_the_update():

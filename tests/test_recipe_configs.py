@@ -30,10 +30,23 @@ SIZE = 16
 
 def _tiny(tmp_path: Path) -> list[str]:
     return [
-        "env=point_mass", f"env.image_size={SIZE}", "logger=csv", "progress=false",
-        "device=cpu", "ppo.total_frames=32", "ppo.frames_per_batch=32", "ppo.minibatch_size=16",
-        "ppo.epochs=1", "eval.episodes=1", f"frames.path={tmp_path}/frames", "frames.size=64",
-        "vae.family=conv", "vae.width=4", "vae.epochs=1", "vae.batch_size=32", "vae.latent_dim=4",
+        "env=point_mass",
+        f"env.image_size={SIZE}",
+        "logger=csv",
+        "progress=false",
+        "device=cpu",
+        "ppo.total_frames=32",
+        "ppo.frames_per_batch=32",
+        "ppo.minibatch_size=16",
+        "ppo.epochs=1",
+        "eval.episodes=1",
+        f"frames.path={tmp_path}/frames",
+        "frames.size=64",
+        "vae.family=conv",
+        "vae.width=4",
+        "vae.epochs=1",
+        "vae.batch_size=32",
+        "vae.latent_dim=4",
     ]
 
 
@@ -53,8 +66,19 @@ def _recipe():
     [
         ("none", NoEncoder, {"mode", "pixel_policy", "scale_pixels", "critic_detach"}),
         ("frozen", FrozenEncoder, {"mode", "checkpoint", "keep_pixels"}),
-        ("finetune", FinetuneEncoder, {"mode", "checkpoint", "critic_detach", "aux_weight", "lr",
-                                       "freeze_batchnorm", "keep_pixels"}),
+        (
+            "finetune",
+            FinetuneEncoder,
+            {
+                "mode",
+                "checkpoint",
+                "critic_detach",
+                "aux_weight",
+                "lr",
+                "freeze_batchnorm",
+                "keep_pixels",
+            },
+        ),
     ],
 )
 def test_a_mode_yaml_holds_only_its_keys(mode, schema, keys):
@@ -71,20 +95,33 @@ def test_the_ppo_node_is_a_ppo_config_with_its_defaults():
     cfg = _compose()
     assert OmegaConf.get_type(cfg.ppo) is PPONode and issubclass(PPONode, PPOConfig)
     ppo, default = ppo_config(cfg), PPOConfig()
-    differs = {f.name for f in dataclasses.fields(PPOConfig)
-               if getattr(ppo, f.name) != getattr(default, f.name)}
+    differs = {
+        f.name
+        for f in dataclasses.fields(PPOConfig)
+        if getattr(ppo, f.name) != getattr(default, f.name)
+    }
     # Only the recipe's own choices differ from PPOConfig's defaults: the checkpoint interval
     # (writeup001.yaml) and the values owned by other nodes.
     assert differs == {"checkpoint_every", "aux_loss_weight", "device"}
     assert (ppo.checkpoint_every, ppo.aux_loss_weight, ppo.device) == (5, 0.0, "auto")
     assert cfg.ppo.hidden_sizes == [64, 64] and cfg.ppo.activation == "tanh"
     # The PPO settings of other nodes reach it under their own keys.
-    cfg = _compose("encoder=finetune", "encoder.critic_detach=true", "encoder.lr=3e-4",
-                   "collector=multiprocess", "seed=7", "env=point_mass")
+    cfg = _compose(
+        "encoder=finetune",
+        "encoder.critic_detach=true",
+        "encoder.lr=3e-4",
+        "collector=multiprocess",
+        "seed=7",
+        "env=point_mass",
+    )
     ppo = ppo_config(cfg)
     assert (ppo.critic_detach, ppo.aux_loss_weight, ppo.encoder_lr) == (True, 1e-3, 3e-4)
     assert (ppo.backend, ppo.num_collectors, ppo.seed, ppo.success_threshold) == (
-        "process", 2, 7, None)
+        "process",
+        2,
+        7,
+        None,
+    )
     assert ppo_config(_compose("encoder=none", "encoder.critic_detach=true")).critic_detach
 
 
@@ -147,8 +184,14 @@ def test_quick_preset_names_a_fresh_run_but_keeps_an_explicit_run_name():
 def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
     """Issue 12.1: ``preset=quick run_name=X resume=true`` resumes X; a missing run is an error."""
     recipe = _recipe()
-    base = [*_tiny(tmp_path), "preset=quick", "encoder=none", "encoder.pixel_policy=mlp",
-            "run_name=demo", "ppo.checkpoint_every=1"]
+    base = [
+        *_tiny(tmp_path),
+        "preset=quick",
+        "encoder=none",
+        "encoder.pixel_policy=mlp",
+        "run_name=demo",
+        "ppo.checkpoint_every=1",
+    ]
     run_dir = tmp_path / _compose(*base, hydra_node=True).hydra.run.dir
     assert run_dir.name == "demo"
     first = recipe.run(_compose(*base), run_dir)
@@ -163,8 +206,9 @@ def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()
-    with initialize_config_dir(str(ROOT / "recipes" / "configs" / "train_encoder"),
-                               version_base=None):
+    with initialize_config_dir(
+        str(ROOT / "recipes" / "configs" / "train_encoder"), version_base=None
+    ):
         return compose("config", overrides=list(overrides))
 
 
@@ -175,8 +219,11 @@ def _compose_te(*overrides: str):
         ("ae", "VAEModel", {"family": "auto", "latent_dim": 32, "stochastic": False}),
         ("linearised", "LinearisedModel", {"family": "auto", "latent_dim": 8, "stochastic": False}),
         ("vae_a", "VAEAModel", {"family": "auto", "latent_dim": 12, "stochastic": True}),
-        ("siamese", "ContrastiveModel", {"family": "siamese", "latent_dim": 12,
-                                         "stochastic": False}),
+        (
+            "siamese",
+            "ContrastiveModel",
+            {"family": "siamese", "latent_dim": 12, "stochastic": False},
+        ),
     ],
 )
 def test_train_encoder_model_yamls_extend_one_schema_per_loss(model, schema, encoder):
@@ -243,8 +290,9 @@ def test_vae_loss_options_reach_the_loss_from_the_command_line():
     from trl_staterep.modules import build_decoder, build_encoder
     from trl_staterep.training import make_loss
 
-    cfg = _compose_te("model=vae", "model.free_bits=0.5", "model.recon_weighting=edges",
-                      "model.recon_weight=5")
+    cfg = _compose_te(
+        "model=vae", "model.free_bits=0.5", "model.recon_weighting=edges", "model.recon_weight=5"
+    )
     model = OmegaConf.to_container(cfg.model, resolve=True)
     enc = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
     loss = make_loss(model, build_encoder(enc), build_decoder(enc), frame_key="state")

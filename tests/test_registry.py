@@ -121,7 +121,9 @@ def test_new_family_and_loss_train_one_step(tiny_families):
     loss = make_loss({"loss": "tiny_recon", "weight": 2.0}, enc, dec, frame_key="state")
     batch = TensorDict({"state": torch.randn(8, 6)}, [8])
     with torch.no_grad():  # the loss computed independently of the module
-        expected = 2.0 * (dec(enc.head(enc.trunk(batch["state"]))[0]) - batch["state"]).pow(2).mean()
+        expected = (
+            2.0 * (dec(enc.head(enc.trunk(batch["state"]))[0]) - batch["state"]).pow(2).mean()
+        )
     before = [p.detach().clone() for p in loss.parameters()]
     opt = torch.optim.SGD(loss.parameters(), lr=0.1)
     out, total = train_step(loss, batch, opt, step=1)
@@ -147,7 +149,9 @@ def test_unknown_names_list_the_registered_ones(tiny_families):
     enc = build_encoder(TINY)
     with pytest.raises(ValueError, match=r"model.loss must be one of \[.*'tiny_recon'.*\]"):
         make_loss({"loss": "gan"}, enc, build_decoder(TINY))
-    with pytest.raises(ValueError, match=r"do not apply to loss 'tiny_recon'; accepted: \['weight'\]"):
+    with pytest.raises(
+        ValueError, match=r"do not apply to loss 'tiny_recon'; accepted: \['weight'\]"
+    ):
         make_loss({"loss": "tiny_recon", "beta": 1.0}, enc, build_decoder(TINY))
     with pytest.raises(ValueError, match="loss 'tiny_recon' needs a decoder"):
         make_loss({"loss": "tiny_recon"}, enc)
@@ -157,7 +161,9 @@ def test_family_inputs_and_decoders_come_from_the_registry(tiny_families):
     with pytest.raises(ValueError, match="family='tiny' needs vector input"):
         EncoderConfig(family="tiny", latent_dim=3, image_size=32)
     # siamese has no decoder of its own: it is no valid decoder_family; tiny decodes vectors.
-    with pytest.raises(ValueError, match=r"decoder_family must be one of \[.*'tiny'.*\], got 'siamese'"):
+    with pytest.raises(
+        ValueError, match=r"decoder_family must be one of \[.*'tiny'.*\], got 'siamese'"
+    ):
         EncoderConfig(family="mlp", latent_dim=3, input_dim=6, decoder_family="siamese")
     with pytest.raises(ValueError, match=r"works with family=one of \['mlp', 'tiny'\] only"):
         EncoderConfig(family="conv", latent_dim=3, input_dim=6)
@@ -181,10 +187,17 @@ def test_registration_is_checked(tiny_families):
 def test_training_data_follows_the_loss_data_kind(tiny_families, tmp_path):
     register_loss_family("tiny_windows", build=lambda req: None, options=(), data="windows")
     try:
-        cfg = {"name": "point_mass_frames", "path": str(tmp_path / "f"), "size": 4, "image_size": 16}
+        cfg = {
+            "name": "point_mass_frames",
+            "path": str(tmp_path / "f"),
+            "size": 4,
+            "image_size": 16,
+        }
         with pytest.raises(ValueError, match="loss 'tiny_windows' needs trajectories"):
             make_training_data(cfg, loss="tiny_windows", batch_size=2, progress=False)
-        with pytest.raises(ValueError, match=r"loss must be one of \[.*'tiny_recon'.*\], got 'gan'"):
+        with pytest.raises(
+            ValueError, match=r"loss must be one of \[.*'tiny_recon'.*\], got 'gan'"
+        ):
             make_training_data(cfg, loss="gan", batch_size=2, progress=False)
     finally:
         unregister_loss_family("tiny_windows")
@@ -208,14 +221,22 @@ def test_builtin_families_defaults():
     img = {"latent_dim": 4, "image_size": 64}
     conv = EncoderConfig(family="conv", **img)
     assert (conv.width, conv.depth, conv.norm, conv.stochastic, conv.decoder_family) == (
-        32, 4, "none", True, "conv"
+        32,
+        4,
+        "none",
+        True,
+        "conv",
     )
     res = EncoderConfig(family="resnet18", decoder_family="conv", **img)
     assert (res.width, res.depth, res.norm) == (64, 4, "batch")
     assert (res.decoder_width, res.decoder_depth) == (32, 4)  # conv's defaults at 64 pixels
     sia = EncoderConfig(family="siamese", depth=5, **img)
     assert (sia.width, sia.depth, sia.stochastic, sia.output_activation, sia.decoder_family) == (
-        32, 2, False, "relu", "conv"
+        32,
+        2,
+        False,
+        "relu",
+        "conv",
     )
     mlp = EncoderConfig(family="mlp", latent_dim=4, input_dim=8)
     assert (mlp.width, mlp.depth, mlp.decoder_family, mlp.decoder_output) == (256, 2, "mlp", "mean")

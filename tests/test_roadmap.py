@@ -154,8 +154,14 @@ def test_merged_pair_of_states_gives_11_clusters_and_fewer_correct_paths():
     assert m["v_homogeneity"] < 1.0 and m["v_completeness"] == pytest.approx(1.0)
     # Edges: the 24 transitions with b renamed a; a-b becomes a loop (dropped), duplicates merge.
     merged = {
-        tuple(sorted((a if STATES.index(s) == b else STATES.index(s),
-                      a if STATES.index(t) == b else STATES.index(t))))
+        tuple(
+            sorted(
+                (
+                    a if STATES.index(s) == b else STATES.index(s),
+                    a if STATES.index(t) == b else STATES.index(t),
+                )
+            )
+        )
         for s, t in enumerate_transitions()
     }
     merged = {e for e in merged if e[0] != e[1]}
@@ -205,8 +211,15 @@ def test_plan_returns_all_shortest_paths_and_only_those():
     names = list(pts)
     z = _blobs(list(pts.values()))
     first = {k: 6 * i for i, k in enumerate(names)}
-    links = [("A", "B", (0, 1)), ("A", "C", (0, 2)), ("B", "D", (1, 0)), ("C", "D", (1, 2)),
-             ("A", "E", (2, 0)), ("E", "F", (2, 1)), ("F", "D", (1, 0))]
+    links = [
+        ("A", "B", (0, 1)),
+        ("A", "C", (0, 2)),
+        ("B", "D", (1, 0)),
+        ("C", "D", (1, 2)),
+        ("A", "E", (2, 0)),
+        ("E", "F", (2, 1)),
+        ("F", "D", (1, 0)),
+    ]
     pairs = [(first[u], first[v] + 1) for u, v, _ in links]
     lsr = LatentSpaceRoadmap.build(z, pairs, [m for *_, m in links])
     node = {k: int(lsr.nearest_nodes(p)[0]) for k, p in pts.items()}
@@ -326,7 +339,9 @@ def test_edge_correctness_counts_same_state_and_far_edges_as_wrong():
     ns = np.zeros(3, np.int64)
     left, mid, right = (int(lsr.nearest_nodes(p)[0]) for p in ((0, 0), (5, 0), (10, 0)))
     ns[left], ns[mid], ns[right] = (
-        STATES.index((3, 1, 0)), STATES.index((2, 1, 1)), STATES.index((2, 1, 1))
+        STATES.index((3, 1, 0)),
+        STATES.index((2, 1, 1)),
+        STATES.index((2, 1, 1)),
     )
     assert edge_correctness(lsr, ns) == 0.5  # left-mid one move; mid-right same state
     ns[right] = STATES.index((0, 1, 3))

@@ -45,7 +45,10 @@ from trl_staterep.training.visuals import (
 REPO = Path(__file__).resolve().parents[1]
 RECIPE = REPO / "recipes" / "train_encoder.py"
 # Subprocesses import this checkout's trl_staterep, not whichever one is installed.
-CHECKOUT_ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+CHECKOUT_ENV = {
+    **os.environ,
+    "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
+}
 CONFIG_DIR = REPO / "recipes" / "configs" / "train_encoder"
 ENC16 = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 8}
 
@@ -408,9 +411,9 @@ def test_make_loss_and_auto_margin(pairs, tmp_path):
     ref_enc = load_encoder(ref.encoder_path).eval()
     with torch.no_grad():
         dists = [
-            (ref_enc.encode(b["image1"])[0] - ref_enc.encode(b["image2"])[0]).abs().sum(-1)[
-                b["action"].reshape(-1) == 1
-            ]
+            (ref_enc.encode(b["image1"])[0] - ref_enc.encode(b["image2"])[0])
+            .abs()
+            .sum(-1)[b["action"].reshape(-1) == 1]
             for b in pd.pair_batches()
         ]
     expected = float(torch.cat(dists).mean())
@@ -479,7 +482,9 @@ def test_recipe_smoke_through_hydra_main(tmp_path):
         "data.episode_steps=10",
         "model.encoder.width=8",
     ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV)
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert (run_dir / ".hydra" / "config.yaml").exists()
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -505,7 +510,9 @@ def test_recipe_smoke_through_hydra_main(tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["steps"] == 6 and summary["resumed_from"].endswith("epoch_0001.pt")
     # Without resume=true an existing run is not overwritten.
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV)
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV
+    )
     assert out.returncode != 0 and "resume=True" in out.stderr
 
 

@@ -699,7 +699,9 @@ def test_frozen_conv_encoder_runs_channels_last_with_the_same_latents():
     # The layout survives pickling (collector workers get the transform this way) and is
     # invisible in the state_dict: a contiguous encoder loads it unchanged.
     clone = pickle.loads(pickle.dumps(t))
-    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(clone.encoder))
+    assert all(
+        p.is_contiguous(memory_format=torch.channels_last) for p in conv_weights(clone.encoder)
+    )
     fresh = copy.deepcopy(reference)
     fresh.load_state_dict(t.encoder.state_dict())
     assert all(p.is_contiguous() for p in conv_weights(fresh))

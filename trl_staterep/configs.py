@@ -541,7 +541,11 @@ class VAEAModel(VAEModel):
     margin_reference: str | None = None
     gamma: Any = field(
         default_factory=lambda: {
-            "kind": "linear", "start": 40.0, "end": 100.0, "steps": 50, "delay": 50,
+            "kind": "linear",
+            "start": 40.0,
+            "end": 100.0,
+            "steps": 50,
+            "delay": 50,
             "before": 0.0,
         }
     )

@@ -52,7 +52,9 @@ RUN_RECORD = "run.json"
 # What an earlier run of the recipe leaves in its folder (run.json is new; the rest lets runs
 # made before it resume too).
 _EARLIER_RUN = (RUN_RECORD, "summary.json", "checkpoints", "encoder", "frames_ppo", "csv")
-WRITEUP_001 = "Write-up 001 (single seed, 100 episodes): raw-RGB baseline 0.42, latent 10 / beta 0.1: 0.54."
+WRITEUP_001 = (
+    "Write-up 001 (single seed, 100 episodes): raw-RGB baseline 0.42, latent 10 / beta 0.1: 0.54."
+)
 
 
 def now() -> str:

@@ -54,13 +54,14 @@ def check_int(
     if value is None and allow_none:
         return None
     ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-    if not ok or (minimum is not None and value < minimum) or (
-        maximum is not None and value > maximum
+    if (
+        not ok
+        or (minimum is not None and value < minimum)
+        or (maximum is not None and value > maximum)
     ):
         none = " or None" if allow_none else ""
         raise ValueError(
-            f"{_prefix(owner, name)} must be an int{_bounds(minimum, maximum)}{none}, "
-            f"got {value!r}"
+            f"{_prefix(owner, name)} must be an int{_bounds(minimum, maximum)}{none}, got {value!r}"
         )
     return int(value)
 
@@ -87,8 +88,11 @@ def check_number(
     if value is None and allow_none:
         return None
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not ok or not math.isfinite(value) or (minimum is not None and value < minimum) or (
-        maximum is not None and value > maximum
+    if (
+        not ok
+        or not math.isfinite(value)
+        or (minimum is not None and value < minimum)
+        or (maximum is not None and value > maximum)
     ):
         none = " or None" if allow_none else ""
         raise ValueError(
@@ -180,7 +184,11 @@ def check_finite(
     at = f" at step {step}" if step is not None else ""
     if where:
         at += f" ({where})"
-    last = f" Last good checkpoint: {checkpoint}." if checkpoint else " No checkpoint was written after it."
+    last = (
+        f" Last good checkpoint: {checkpoint}."
+        if checkpoint
+        else " No checkpoint was written after it."
+    )
     raise FloatingPointError(
         f"{_prefix(owner, 'Non-finite')} loss{at}: {', '.join(bad)}. Training stopped before the "
         f"update, so no weights were changed.{last} Lower the learning rate or the loss weights, "

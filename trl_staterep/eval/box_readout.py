@@ -440,4 +440,3 @@ def box_plan_scores(
     if expert is not None:
         out["expert_state_match"] = float(np.mean(per_plan["match"]))
     return out
-

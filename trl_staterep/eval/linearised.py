@@ -203,7 +203,9 @@ def locate_objects(images: Any, tolerance: float = 60.0) -> np.ndarray:
     if single:
         x = x[None]
     if x.ndim != 4:
-        raise ValueError(f"locate_objects: images must be [N, H, W, 3] or [N, 3, H, W], got {x.shape}")
+        raise ValueError(
+            f"locate_objects: images must be [N, H, W, 3] or [N, 3, H, W], got {x.shape}"
+        )
     if x.dtype == np.uint8:
         rgb = x.astype(np.float64)
     else:

@@ -160,7 +160,9 @@ def cluster_homogeneity(clusters: Any, states: Any) -> float:
 
 
 def roadmap_cluster_metrics(
-    roadmap: LatentSpaceRoadmap, states: Any, silhouette_sample_size: int | None = None,
+    roadmap: LatentSpaceRoadmap,
+    states: Any,
+    silhouette_sample_size: int | None = None,
     seed: int = 0,
 ) -> dict[str, float]:
     """Cluster count and quality of a roadmap against the true states of its encodings.
@@ -369,7 +371,7 @@ def roadmap_path_scores(
     seed: int = 0,
     execute: bool = True,
 ) -> dict[str, float]:
-    """"% all" / "% any" path scores, and executed-plan success, over holdout pairs.
+    """ "% all" / "% any" path scores, and executed-plan success, over holdout pairs.
 
     Args:
         roadmap: a fitted roadmap.
@@ -492,8 +494,6 @@ def roadmap_metrics(
     out["n_edges"] = float(roadmap.n_edges)
     out["edge_correctness"] = edge_correctness(roadmap, ns)
     out.update(
-        roadmap_path_scores(
-            roadmap, ns, holdout_encodings, holdout_states, n_pairs, seed, execute
-        )
+        roadmap_path_scores(roadmap, ns, holdout_encodings, holdout_states, n_pairs, seed, execute)
     )
     return out

@@ -110,7 +110,9 @@ def _verify_weights(state: Mapping[str, Any], expected: str | None, path: Path, 
     bad = [
         k
         for k, t in state.items()
-        if isinstance(t, torch.Tensor) and t.is_floating_point() and not bool(torch.isfinite(t).all())
+        if isinstance(t, torch.Tensor)
+        and t.is_floating_point()
+        and not bool(torch.isfinite(t).all())
     ]
     if bad:
         raise ValueError(
@@ -486,7 +488,9 @@ def set_rng_state(state: Any) -> None:
         torch.set_rng_state(state)
         return
     if not isinstance(state, Mapping):
-        raise ValueError(f"set_rng_state: expected a mapping of RNG states, got {type(state).__name__}")
+        raise ValueError(
+            f"set_rng_state: expected a mapping of RNG states, got {type(state).__name__}"
+        )
     if "torch" in state:
         torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
@@ -556,8 +560,16 @@ def save_training_checkpoint(
 def _torch_load(path: Path, map_location, what: str) -> Any:
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, KeyError,
-            AttributeError, TypeError) as err:
+    except (
+        pickle.UnpicklingError,
+        RuntimeError,
+        EOFError,
+        OSError,
+        ValueError,
+        KeyError,
+        AttributeError,
+        TypeError,
+    ) as err:
         # torch's message suggests weights_only=False, i.e. running pickled code from the file.
         # so it is not quoted: no file of ours needs it.
         first = str(err).strip().splitlines()[0][:200] if str(err).strip() else ""

@@ -142,7 +142,9 @@ def register_loss_family(
     if not isinstance(name, str) or not name:
         raise ValueError(f"loss family name must be a non-empty string, got {name!r}.")
     if data not in DATA_KINDS:
-        raise ValueError(f"loss family {name!r}: data must be one of {list(DATA_KINDS)}, got {data!r}.")
+        raise ValueError(
+            f"loss family {name!r}: data must be one of {list(DATA_KINDS)}, got {data!r}."
+        )
     old = _LOSSES.get(name)
     if old is not None and (old.build.__module__, old.build.__qualname__) != (
         build.__module__,

@@ -320,9 +320,7 @@ class LatentSpaceRoadmap:
         self._hops_cache, self._hop_cache = {}, {}
         edge_ends = np.array(list(g.edges), np.int64).reshape(-1, 2)
         both = np.concatenate([edge_ends, edge_ends[:, ::-1]])
-        self._adjacency = csr_matrix(
-            (np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(k, k)
-        )
+        self._adjacency = csr_matrix((np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(k, k))
         self._adjacency.sort_indices()
         ptr, idx = self._adjacency.indptr, self._adjacency.indices.tolist()
         self._neighbours = [idx[ptr[u] : ptr[u + 1]] for u in range(k)]
@@ -434,7 +432,9 @@ class LatentSpaceRoadmap:
         key = (int(start), int(goal))
         if key not in self._path_cache:
             self._path_cache[key] = [
-                RoadmapPlan(p, tuple(self.hop_action(u, v) for u, v in zip(p[:-1], p[1:], strict=True)))
+                RoadmapPlan(
+                    p, tuple(self.hop_action(u, v) for u, v in zip(p[:-1], p[1:], strict=True))
+                )
                 for p in self._shortest_paths(*key)
             ]
         return list(self._path_cache[key])
@@ -651,9 +651,7 @@ class LatentSpaceRoadmap:
         noise = ~members
         if noise.any():
             ax.scatter(xy[noise, 0], xy[noise, 1], c="0.7", marker="x", s=8, label="noise")
-        ax.scatter(
-            xy[members, 0], xy[members, 1], c=colours[members], cmap="tab20", s=6, alpha=0.5
-        )
+        ax.scatter(xy[members, 0], xy[members, 1], c=colours[members], cmap="tab20", s=6, alpha=0.5)
         if g.number_of_edges():
             segs = [(node_xy[u], node_xy[v]) for u, v in g.edges]
             ax.add_collection(LineCollection(segs, colors="k", linewidths=0.6, alpha=0.6))
@@ -662,8 +660,9 @@ class LatentSpaceRoadmap:
         if plan is not None and len(plan.nodes):
             pts = node_xy[list(plan.nodes)]
             ax.plot(pts[:, 0], pts[:, 1], "r-o", lw=2, ms=5, zorder=4)
-        ax.set_title(title or f"Latent Space Roadmap: {k} nodes, {g.number_of_edges()} edges",
-                     fontsize=10)
+        ax.set_title(
+            title or f"Latent Space Roadmap: {k} nodes, {g.number_of_edges()} edges", fontsize=10
+        )
         ax.set_xlabel(f"{projection} 1")
         ax.set_ylabel(f"{projection} 2")
         fig.tight_layout()

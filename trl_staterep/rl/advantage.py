@@ -1,5 +1,4 @@
-"""Advantages: GAE from a ``PPOConfig`` and ``StepValues``, the critic pass GAE reads.
-"""
+"""Advantages: GAE from a ``PPOConfig`` and ``StepValues``, the critic pass GAE reads."""
 
 from __future__ import annotations
 

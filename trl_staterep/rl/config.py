@@ -117,16 +117,30 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         own = "PPOConfig"
-        for name in ("total_frames", "frames_per_batch", "minibatch_size", "epochs",
-                     "num_collectors"):
+        for name in (
+            "total_frames",
+            "frames_per_batch",
+            "minibatch_size",
+            "epochs",
+            "num_collectors",
+        ):
             check_int(name, getattr(self, name), 1, owner=own)
         check_int("checkpoint_every", self.checkpoint_every, 0, owner=own)
         check_int("seed", self.seed, owner=own)
-        for name, lo, hi in (("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0),
-                             ("clip_epsilon", 0.0, 10.0)):
+        for name, lo, hi in (
+            ("gamma", 0.0, 1.0),
+            ("gae_lambda", 0.0, 1.0),
+            ("clip_epsilon", 0.0, 10.0),
+        ):
             check_number(name, getattr(self, name), lo, hi, owner=own)
-        for name in ("lr", "adam_eps", "weight_decay", "entropy_coeff", "critic_coeff",
-                     "aux_loss_weight"):
+        for name in (
+            "lr",
+            "adam_eps",
+            "weight_decay",
+            "entropy_coeff",
+            "critic_coeff",
+            "aux_loss_weight",
+        ):
             check_number(name, getattr(self, name), 0.0, owner=own)
         for name in ("encoder_lr", "max_grad_norm", "clip_value"):
             check_number(name, getattr(self, name), 0.0, owner=own, allow_none=True)
@@ -144,8 +158,13 @@ class PPOConfig:
                 f"PPOConfig: backend='direct' collects in this process; num_collectors must be "
                 f"1 (got {self.num_collectors}); use backend='process' for several"
             )
-        for name in ("normalize_advantage", "anneal_lr", "anneal_clip_epsilon", "critic_detach",
-                     "sync"):
+        for name in (
+            "normalize_advantage",
+            "anneal_lr",
+            "anneal_clip_epsilon",
+            "critic_detach",
+            "sync",
+        ):
             check_bool(name, getattr(self, name), owner=own)
         if not isinstance(self.device, str):
             raise ValueError(f"PPOConfig.device must be a string, got {self.device!r}")
@@ -175,7 +194,8 @@ class PPOConfig:
                     f"({old}={value!r}, {new}={values[new]!r}); give only {new!r}"
                 )
             warnings.warn(
-                f"PPOConfig: key {old!r} is deprecated; use {new!r}", DeprecationWarning,
+                f"PPOConfig: key {old!r} is deprecated; use {new!r}",
+                DeprecationWarning,
                 stacklevel=2,
             )
             values[new] = value

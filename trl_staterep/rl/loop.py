@@ -211,9 +211,13 @@ def train_ppo(
         if ckpt_path is None:
             return None
         save_training_checkpoint(
-            ckpt_path, CHECKPOINT_FORMAT, modules=modules, optimizers={"ppo": update.optimizer},
+            ckpt_path,
+            CHECKPOINT_FORMAT,
+            modules=modules,
+            optimizers={"ppo": update.optimizer},
             counters={"frames": frames, "batches": batches, "updates": updates},
-            config=cfg.to_dict(), extra=extra_checkpoint,
+            config=cfg.to_dict(),
+            extra=extra_checkpoint,
         )
         return str(ckpt_path)
 
@@ -263,8 +267,14 @@ def train_ppo(
     # when the batch's layout allows it, else runs the critic itself.
     step_values, gae_on_values = StepValues(critic), make_gae(cfg, None)
     buffer = new_buffer()
-    bar = tqdm(total=cfg.total_frames, initial=frames, unit="frame", desc="PPO",
-               disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.total_frames,
+        initial=frames,
+        unit="frame",
+        desc="PPO",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     start = t_collect0 = time.perf_counter()
     new_frames = 0
     metrics: dict[str, float] = {}
@@ -290,8 +300,14 @@ def train_ppo(
                     data = gae_on_values(step_values(data)) if reuse else update.advantage(data)
                 for k, batch in enumerate(buffer.epoch(data)):
                     update.anneal(1.0 - updates / total_updates)
-                    where = {"frames": frames, "batch": batches + 1, "epoch": epoch + 1,
-                             "minibatch": k + 1, "update": updates + 1, "checkpoint": last_ckpt}
+                    where = {
+                        "frames": frames,
+                        "batch": batches + 1,
+                        "epoch": epoch + 1,
+                        "minibatch": k + 1,
+                        "update": updates + 1,
+                        "checkpoint": last_ckpt,
+                    }
                     add_metrics(sums, update.step(batch, where))
                     updates += 1
                     count += 1
@@ -299,15 +315,17 @@ def train_ppo(
             batches += 1
             t_update = time.perf_counter() - t_update0
             metrics.update({k: v / max(count, 1) for k, v in sums.items()})
-            metrics.update({
-                "train/lr": update.optimizer.param_groups[0]["lr"],
-                "train/clip_epsilon": float(update.loss.clip_epsilon),
-                "train/frames": float(frames),
-                "time/collect": t_collect,
-                "time/update": t_update,
-                "time/frames_per_s": n / max(t_collect + t_update, 1e-9),
-                "time/elapsed": time.perf_counter() - start,
-            })
+            metrics.update(
+                {
+                    "train/lr": update.optimizer.param_groups[0]["lr"],
+                    "train/clip_epsilon": float(update.loss.clip_epsilon),
+                    "train/frames": float(frames),
+                    "time/collect": t_collect,
+                    "time/update": t_update,
+                    "time/frames_per_s": n / max(t_collect + t_update, 1e-9),
+                    "time/elapsed": time.perf_counter() - start,
+                }
+            )
             last_batch = frames >= cfg.total_frames
             if evaluate is not None and eval_every and (batches % eval_every == 0 or last_batch):
                 metrics.update({k: float(v) for k, v in evaluate(frames).items()})
@@ -321,8 +339,10 @@ def train_ppo(
                     buffer = new_buffer()
             bar.update(n)
             shown = ("train/reward", "train/success_rate", "time/frames_per_s")
-            bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in metrics.items()
-                             if k in shown}, refresh=False)
+            bar.set_postfix(
+                {k.split("/")[-1]: f"{v:.3g}" for k, v in metrics.items() if k in shown},
+                refresh=False,
+            )
             t_collect0 = time.perf_counter()
     finally:
         bar.close()
@@ -409,7 +429,10 @@ class EpochMinibatches:
 
 
 def _resume(
-    path: Path | None, resume: bool, modules: Mapping[str, nn.Module | None], optimizer,
+    path: Path | None,
+    resume: bool,
+    modules: Mapping[str, nn.Module | None],
+    optimizer,
     device: torch.device,
 ) -> tuple[int, int, int]:
     """Load ``path`` into the modules and optimiser when resuming: ``(frames, batches, updates)``."""

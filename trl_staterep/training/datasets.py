@@ -639,9 +639,7 @@ def make_training_data(
 
     # box_stacking
     if needs == "windows":
-        raise ValueError(
-            f"model={loss} needs trajectories: use data=point_mass_trajectories."
-        )
+        raise ValueError(f"model={loss} needs trajectories: use data=point_mass_trajectories.")
     variant = _cfg_get(cfg, "variant", "D_f")
     td = box_stacking_pairs(
         path,

@@ -36,7 +36,9 @@ class _EncoderCaller:
         input_kind: str | None = None,
         latent_dim: int | None = None,
     ):
-        self.view = EncoderModule(encoder, input_kind=input_kind, latent_dim=latent_dim, owner=owner)
+        self.view = EncoderModule(
+            encoder, input_kind=input_kind, latent_dim=latent_dim, owner=owner
+        )
 
     @property
     def latent_dim(self) -> int | None:
@@ -189,8 +191,10 @@ class EncoderTransform(Transform):
         if not isinstance(encoder, nn.Module):
             _EncoderCaller(encoder, "EncoderTransform")  # raises the TypeError naming the form
         if not trainable:
-            if memory_format is None and _module_device(encoder) == torch.device("cpu") and (
-                device is None or torch.device(device) == torch.device("cpu")
+            if (
+                memory_format is None
+                and _module_device(encoder) == torch.device("cpu")
+                and (device is None or torch.device(device) == torch.device("cpu"))
             ):
                 memory_format = getattr(encoder, "inference_memory_format", None)
             # The frozen transform owns a copy: freezing, eval mode and the weight layout
