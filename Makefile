@@ -5,13 +5,17 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.trl_staterep-installed
 
-.PHONY: test demo mutation
+.PHONY: test lint demo mutation
 
 # Packages for `make mutation` (default: all four); e.g. `make mutation PACKAGES=eval`.
 PACKAGES ?=
 
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" --doctest-modules tests trl_staterep
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 demo: $(STAMP)
 	$(PY) recipes/ppo_vae.py preset=quick
