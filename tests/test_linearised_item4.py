@@ -182,18 +182,11 @@ def test_recipe_item4_options_are_checked_and_passed():
 @pytest.mark.slow
 def test_quick_preset_with_the_item4_levers_scores_frame_decoder_plans(tmp_path):
     import json
-    import subprocess
-    import sys
 
-    from tests.test_linearised_recipe import RECIPE
+    from tests.test_linearised_recipe import run_quick_preset
 
-    run_dir = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        str(RECIPE),
-        "preset=quick",
-        f"data.root={tmp_path / 'datasets'}",
-        f"hydra.run.dir={run_dir}",
+    run_dir = run_quick_preset(
+        tmp_path,
         "stages=[data,plans]",
         "logger=csv",
         "train.include_endpoints=true",
@@ -204,9 +197,7 @@ def test_quick_preset_with_the_item4_levers_scores_frame_decoder_plans(tmp_path)
         "train.recon_weight=2",
         "train.interpolation_weight={kind: linear, start: 0.0, end: 1.0, steps: 10}",
         "train.frame_decoder_steps=3",
-    ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr[-3000:]
+    )
     plans = json.loads((run_dir / "stages" / "plans.json").read_text())["result"]
     names = [r["plan"] for r in plans["table"]]
     assert any("pixels-lin" in n and "+framedec" in n for n in names)
@@ -370,27 +361,18 @@ def test_latent_interpolation_term_is_scale_free():
 @pytest.mark.slow
 def test_quick_preset_with_self_reconstruction_and_warm_start(tmp_path):
     import json
-    import subprocess
-    import sys
 
-    from tests.test_linearised_recipe import RECIPE
+    from tests.test_linearised_recipe import run_quick_preset
 
-    run_dir = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        str(RECIPE),
-        "preset=quick",
-        f"data.root={tmp_path / 'datasets'}",
-        f"hydra.run.dir={run_dir}",
+    run_dir = run_quick_preset(
+        tmp_path,
         "stages=[data,plans]",
         "logger=csv",
         "train.recon_weighting=foreground",
         "train.recon_weight=2",
         "train.self_reconstruction_weight=1",
         "train.warm_start=vae_pixels",
-    ]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr[-3000:]
+    )
     info = json.loads(next((run_dir / "models").glob("pixels-lin-*/model.json")).read_text())
     assert info["warm_start"]["from"].endswith("encoder.pt")
     assert "pixels-vae" in info["warm_start"]["from"]

@@ -201,6 +201,22 @@ def test_run_episodes_measures_true_and_latent_progress():
     assert frames.shape == (6, 16, 16, 3) and goal.shape == (16, 16, 3)
 
 
+def run_quick_preset(tmp_path, *overrides: str):
+    """Run the recipe's ``preset=quick`` in ``tmp_path/run`` with ``overrides``; return the run dir."""
+    run_dir = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "preset=quick",
+        f"data.root={tmp_path / 'datasets'}",
+        f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run_dir
+
+
 @pytest.mark.slow
 def test_quick_preset_end_to_end_and_resume(tmp_path):
     """The real entry point with preset=quick: every stage, figure and table; then a resume."""
