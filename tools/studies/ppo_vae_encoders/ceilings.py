@@ -29,6 +29,7 @@ data at this training length. The training is resumable (a checkpoint per epoch 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -53,6 +54,45 @@ TARGETS = (
     ("nearest_object_xy", 2),
     ("object_under_gripper", 1),
 )
+
+
+class _FirstEpisodes:
+    """A frame dataset seen through its first ``episodes`` episodes (rows are stored episode by
+    episode, so they are a prefix): what ``load_frames`` reads as ``data.data[: len(data)]``."""
+
+    def __init__(self, data, episodes: int, path):
+        self.data = data.data
+        episode = self.data["episode"][: len(data)].reshape(-1)
+        if int(episode.max()) + 1 < episodes:
+            raise SystemExit(
+                f"--episodes {episodes}: {path} holds only {int(episode.max()) + 1} episodes"
+            )
+        self._len = int((episode < episodes).sum())
+
+    def __len__(self) -> int:
+        return self._len
+
+
+@contextlib.contextmanager
+def first_episodes(episodes: int | None):
+    """While open, the screen's ``load_frames`` keeps only each dataset's first ``episodes``
+    episodes (None: all), before its per-dataset episode split."""
+    if episodes is None:
+        yield
+        return
+    if episodes < 2:
+        raise SystemExit(f"--episodes must be an integer >= 2 (got {episodes})")
+    orig = m.open_complete_dataset
+
+    def opener(path):
+        data = orig(path)
+        return None if data is None else _FirstEpisodes(data, episodes, path)
+
+    m.open_complete_dataset = opener
+    try:
+        yield
+    finally:
+        m.open_complete_dataset = orig
 
 
 def target_matrix(td) -> np.ndarray:
@@ -200,11 +240,24 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--runs", type=Path, default=Path("runs/ceilings_s12"))
     ap.add_argument("--nonlinear", nargs="*", default=["knn", "mlp"], choices=["knn", "mlp"])
+    ap.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="keep only the first N episodes of each --frames dataset (before the split)",
+    )
+    ap.add_argument(
+        "--extra-episodes",
+        type=int,
+        default=None,
+        help="keep only the first N episodes of each --extra dataset",
+    )
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
     torch.set_num_threads(1)
 
-    train_td, test_td = m.load_frames(args.frames, 0.2)
+    with first_episodes(args.episodes):
+        train_td, test_td = m.load_frames(args.frames, 0.2)
     idx = torch.linspace(0, len(test_td) - 1, min(4000, len(test_td))).long()
     probe_td = test_td[idx]
     n = len(idx)
@@ -215,7 +268,8 @@ def main() -> None:
     tr, te = (t.numpy() for t in probe_split(n, 0.8, 0, groups))
     extra_td = None
     if args.extra:
-        extra_td = m.load_frames(args.extra, 0.0)[1]
+        with first_episodes(args.extra_episodes):
+            extra_td = m.load_frames(args.extra, 0.0)[1]
         ye = target_matrix(extra_td)
         g_extra = extra_td["episode"].reshape(-1).numpy()
         y_extra, col = {}, 0
