@@ -20,3 +20,14 @@ run() {  # size frames extra
 }
 run 96 $D96/KukaGrasp_random_96px_10500_seed0 $D96/KukaGrasp_random_96px_2100_seed50000
 run 48 $D48/KukaGrasp_random_48px_18088_seed0 $D48/KukaGrasp_random_48px_3600_seed50000
+# the layouts half, at 48 px: all 862 episodes (1.7x the layouts) and the first 250 (0.5x);
+# the same split rule, so each has its own held-out last 20 % of episodes
+for E in 862 250; do
+  f=$OUT/ceil_48px_ep$E.json
+  [ -f "$f" ] && grep -q supervised "$f" && continue
+  echo "== 48 px, $E episodes $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
+  $PY tools/studies/ppo_vae_encoders/ceilings.py --frames $D48/KukaGrasp_random_48px_18088_seed0 \
+    --extra $D48/KukaGrasp_random_48px_3600_seed50000 --episodes $E --extra-episodes 100 \
+    --pca --nonlinear --supervised --epochs 20 --runs "/work/ceil15_data/runs_48px_ep$E" --out "$f"
+  echo "== done $(date -u +%T) load $(cut -d' ' -f1-3 /proc/loadavg)"
+done
