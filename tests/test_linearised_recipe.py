@@ -201,8 +201,8 @@ def test_run_episodes_measures_true_and_latent_progress():
     assert frames.shape == (6, 16, 16, 3) and goal.shape == (16, 16, 3)
 
 
-def run_quick_preset(tmp_path, *overrides: str):
-    """Run the recipe's ``preset=quick`` in ``tmp_path/run`` with ``overrides``; return the run dir."""
+def quick_preset_command(tmp_path, *overrides: str):
+    """The recipe's ``preset=quick`` command line in ``tmp_path/run``, and that run dir."""
     run_dir = tmp_path / "run"
     cmd = [
         sys.executable,
@@ -212,6 +212,12 @@ def run_quick_preset(tmp_path, *overrides: str):
         f"hydra.run.dir={run_dir}",
         *overrides,
     ]
+    return cmd, run_dir
+
+
+def run_quick_preset(tmp_path, *overrides: str):
+    """Run ``preset=quick`` with ``overrides`` (asserting it succeeds); return the run dir."""
+    cmd, run_dir = quick_preset_command(tmp_path, *overrides)
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     return run_dir
@@ -220,14 +226,7 @@ def run_quick_preset(tmp_path, *overrides: str):
 @pytest.mark.slow
 def test_quick_preset_end_to_end_and_resume(tmp_path):
     """The real entry point with preset=quick: every stage, figure and table; then a resume."""
-    run_dir = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        str(RECIPE),
-        "preset=quick",
-        f"data.root={tmp_path / 'datasets'}",
-        f"hydra.run.dir={run_dir}",
-    ]
+    cmd, run_dir = quick_preset_command(tmp_path)
     # A kill after the sweep: only the first stages ran.
     first = subprocess.run(
         [*cmd, "stages=[data,sweep]"], capture_output=True, text=True, timeout=600, cwd=tmp_path
