@@ -267,7 +267,8 @@ def run_ours_in(tree: str, env: str, frames: int, args, num_envs: int) -> float:
     return float(next(line for line in out.splitlines() if line.startswith("FPS ")).split()[1])
 
 
-def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
+def sb3_model(env: str, where: str, num_envs: int, n_steps: int, batch_size: int, epochs: int):
+    """SB3 PPO with write-up 001's settings; the encoder in the policy or in a wrapper."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -322,22 +323,26 @@ def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
 
     gym_env = DummyVecEnv([make] * num_envs)
     # SB3's n_steps is per env: the same 2048-frame batch whatever the env count.
-    model = PPO(
+    return PPO(
         "MlpPolicy",
         gym_env,
-        n_steps=args.n_steps // num_envs,
-        batch_size=args.batch_size,
-        n_epochs=args.epochs,
+        n_steps=n_steps // num_envs,
+        batch_size=batch_size,
+        n_epochs=epochs,
         learning_rate=1e-4,
         seed=0,
         device="cpu",
         verbose=0,
         policy_kwargs=kwargs,
     )
+
+
+def run_sb3(env: str, frames: int, args, where: str, num_envs: int) -> float:
+    model = sb3_model(env, where, num_envs, args.n_steps, args.batch_size, args.epochs)
     t0 = time.perf_counter()
     model.learn(total_timesteps=frames)
     fps = frames / (time.perf_counter() - t0)
-    gym_env.close()
+    model.get_env().close()
     return fps
 
 

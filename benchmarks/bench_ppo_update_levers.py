@@ -136,22 +136,8 @@ def main() -> None:
     sb3_train = None
     if args.sb3:
         import bench_ppo_sb3 as b
-        from stable_baselines3 import PPO
-        from stable_baselines3.common.vec_env import DummyVecEnv
-        from torch import nn
 
-        model = PPO(
-            "MlpPolicy",
-            DummyVecEnv([lambda: b.make_gym_env("pointmass")]),
-            n_steps=args.frames,
-            batch_size=1024,
-            n_epochs=10,
-            learning_rate=1e-4,
-            seed=0,
-            device="cpu",
-            verbose=0,
-            policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": nn.Tanh},
-        )
+        model = b.sb3_model("pointmass", "env", 1, args.frames, 1024, 10)
         model.learn(total_timesteps=args.frames)  # fills the rollout buffer (and trains once)
 
         def sb3_train() -> float:

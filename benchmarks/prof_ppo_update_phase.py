@@ -25,22 +25,8 @@ out = sys.argv[2]
 if which == "sb3":
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import bench_ppo_sb3 as b
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-    from torch import nn
 
-    model = PPO(
-        "MlpPolicy",
-        DummyVecEnv([lambda: b.make_gym_env("pointmass")]),
-        n_steps=2048,
-        batch_size=1024,
-        n_epochs=10,
-        learning_rate=1e-4,
-        seed=0,
-        device="cpu",
-        verbose=0,
-        policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": nn.Tanh},
-    )
+    model = b.sb3_model("pointmass", "env", 1, 2048, 1024, 10)
     model.learn(total_timesteps=2048)
     model.train()
     t0 = time.process_time()
