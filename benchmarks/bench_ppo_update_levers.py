@@ -13,7 +13,9 @@ same initial weights and seed, interleaved over ``--rounds`` rounds in one proce
 - ``+flat``: ``before`` with the flat Adam (``FlatOptimizer``);
 - ``+direct``: ``before`` with :class:`~trl_staterep.rl.loop.EpochMinibatches` (the batch
   indexed with the sampler's permutation);
-- ``after``: the library as it is (all three).
+- ``s12``: all three (the library at the end of session 12);
+- ``after``: the library as it is: ``s12`` plus the entropy term without a graph at
+  ``entropy_coeff=0`` (session 13; ``make_ppo_loss``).
 
 Every round asserts that each form's final weights and summed metrics equal ``before``'s
 (``torch.equal`` / ``==``) and that the RNG state after the phase is the same. With ``--sb3``
@@ -38,7 +40,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-FORMS = ("before", "+nofunc", "+flat", "+direct", "after")
+FORMS = ("before", "+nofunc", "+flat", "+direct", "s12", "after")
 
 
 def main() -> None:
@@ -92,6 +94,19 @@ def main() -> None:
                 clip_value=cfg.clip_value,
                 functional=True,
             )
+        if form == "s12":  # session 12's loss: ClipPPOLoss itself, not functional
+            update.loss = ClipPPOLoss(
+                actor_network=m.actor,
+                critic_network=m.critic,
+                clip_epsilon=cfg.clip_epsilon,
+                entropy_bonus=True,
+                entropy_coeff=cfg.entropy_coeff,
+                critic_coeff=cfg.critic_coeff,
+                loss_critic_type=cfg.loss_critic_type,
+                normalize_advantage=cfg.normalize_advantage,
+                clip_value=cfg.clip_value,
+                functional=False,
+            )
         groups = param_groups(update.loss, None, None, cfg)
         if form in ("before", "+nofunc", "+direct"):  # torch's foreach Adam of main
             update.optimizer = torch.optim.Adam(
@@ -99,7 +114,7 @@ def main() -> None:
             )
         else:
             update.optimizer = make_adam(groups, cfg)
-        if form in ("+direct", "after"):
+        if form in ("+direct", "s12", "after"):
             batches = EpochMinibatches(cfg.frames_per_batch, cfg.minibatch_size, "cpu")
             epoch = batches.epoch
         else:
@@ -177,6 +192,9 @@ def main() -> None:
             f: statistics.median([b / a for a, b in zip(times[f], times["before"], strict=True)])
             for f in FORMS[1:]
         },
+        "s12_over_after_median_round": statistics.median(
+            [b / a for a, b in zip(times["after"], times["s12"], strict=True)]
+        ),
         "ms_per_update_step": {k: 1e3 * v / cfg.updates_per_batch for k, v in med.items()},
         "frames": args.frames,
         "clock": args.clock,

@@ -105,6 +105,57 @@ def test_loss_without_the_functional_copy_gives_the_same_values_and_gradients():
     assert PPOUpdate(models.actor, models.critic, cfg).loss.functional is False
 
 
+@pytest.mark.parametrize("coeff", [0.0, 0.01])
+def test_entropy_without_a_graph_at_coefficient_zero_gives_the_same_numbers(coeff):
+    from trl_staterep.rl.update import make_ppo_loss
+
+    models, data = _batch()
+    cfg = PPOConfig(entropy_coeff=coeff)
+    outs = []
+    for ours in (True, False):
+        m = copy.deepcopy(models)
+        if ours:
+            loss = make_ppo_loss(m.actor, m.critic, cfg)[0]
+            assert isinstance(loss, ClipPPOLoss) and type(loss) is not ClipPPOLoss
+        else:
+            loss = ClipPPOLoss(
+                actor_network=m.actor,
+                critic_network=m.critic,
+                clip_epsilon=cfg.clip_epsilon,
+                entropy_bonus=True,
+                entropy_coeff=cfg.entropy_coeff,
+                critic_coeff=cfg.critic_coeff,
+                loss_critic_type=cfg.loss_critic_type,
+                normalize_advantage=cfg.normalize_advantage,
+                clip_value=cfg.clip_value,
+                functional=False,
+            )
+        torch.manual_seed(3)
+        td = loss(data.clone())
+        # the speed lever: at coefficient 0 the entropy term has no graph to go back through
+        assert td["loss_entropy"].requires_grad is (not ours or coeff != 0.0)
+        total = td["loss_objective"] + td["loss_critic"] + td["loss_entropy"]
+        total.backward()
+        params = [*m.actor.parameters(), *m.critic.parameters()]
+        outs.append((td, [p.grad.clone() for p in params], torch.get_rng_state()))
+    (a, ga, ra), (b, gb, rb) = outs
+    assert set(a.keys()) == set(b.keys())
+    for k in a.keys():
+        assert torch.equal(a[k], b[k]), k
+    assert len(ga) == len(gb) and all(torch.equal(x, y) for x, y in zip(ga, gb, strict=True))
+    assert torch.equal(ra, rb)  # the same Monte-Carlo draw, so the same RNG stream after
+
+
+def test_entropy_keeps_its_graph_for_a_learned_or_per_head_coefficient():
+    from trl_staterep.rl.update import make_ppo_loss
+
+    models, data = _batch()
+    loss = make_ppo_loss(models.actor, models.critic, PPOConfig(entropy_coeff=0.0))[0]
+    with torch.no_grad():
+        loss.entropy_coeff.fill_(0.05)  # a coefficient changed after construction
+    assert loss(data.clone())["loss_entropy"].requires_grad
+
+
 def test_flat_adam_steps_like_torch_adam_with_annealing_and_checkpoints():
     models, data = _batch()
     cfg = PPOConfig(anneal_lr=True)

@@ -165,6 +165,46 @@ def _heads(operator, critic_detach: bool):
     return actor_head, value_head
 
 
+_CLIP_PPO_LOSS: type | None = None
+
+
+def _clip_ppo_loss_class() -> type:
+    """``ClipPPOLoss`` whose entropy term runs without a graph when its coefficient is 0.
+
+    ``ClipPPOLoss`` draws a Monte-Carlo entropy sample for ``TanhNormal`` (no analytic
+    entropy) and, with ``entropy_coeff=0`` (write-up 001's setting), still back-propagates
+    ``-0 * entropy`` through it: the sample's and its log-prob's backward, for a gradient
+    of exact zeros. Here the entropy is computed under ``no_grad`` in that case: the same
+    draw (the same RNG use), the same logged ``entropy`` and ``loss_entropy`` values, and
+    gradients that are the same bit for bit (``x + 0 == x``; tests/test_ppo_update_speed.py,
+    ``benchmarks/bit_identity.py``). Any other coefficient, a per-head coefficient map, or a
+    coefficient that is a learned parameter runs ``ClipPPOLoss``'s own code.
+    """
+    global _CLIP_PPO_LOSS
+    if _CLIP_PPO_LOSS is None:
+        from torchrl.objectives import ClipPPOLoss
+
+        class ZeroEntropyGradClipPPOLoss(ClipPPOLoss):
+            """``ClipPPOLoss``; with ``entropy_coeff == 0`` its entropy needs no backward."""
+
+            def _get_entropy(self, dist, adv_shape):
+                coeff = getattr(self, "entropy_coeff", None)
+                if (
+                    torch.is_grad_enabled()
+                    and getattr(self, "_entropy_coeff_map", None) is None
+                    and isinstance(coeff, torch.Tensor)
+                    and not coeff.requires_grad
+                    and coeff.numel() == 1
+                    and float(coeff) == 0.0
+                ):
+                    with torch.no_grad():
+                        return super()._get_entropy(dist, adv_shape)
+                return super()._get_entropy(dist, adv_shape)
+
+        _CLIP_PPO_LOSS = ZeroEntropyGradClipPPOLoss
+    return _CLIP_PPO_LOSS
+
+
 def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator=None):
     """The ``ClipPPOLoss`` and the ``GAE`` module :func:`~trl_staterep.rl.loop.train_ppo` uses.
 
@@ -190,11 +230,10 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator
         >>> from trl_staterep.rl.models import make_ppo_models
         >>> m = make_ppo_models(make_env("PointMassPush", image_size=36), "cnn")
         >>> loss, gae = make_ppo_loss(m.actor, m.critic, PPOConfig())
-        >>> type(loss).__name__, loss.tensor_keys.sample_log_prob
-        ('ClipPPOLoss', 'action_log_prob')
+        >>> from torchrl.objectives import ClipPPOLoss
+        >>> isinstance(loss, ClipPPOLoss), loss.tensor_keys.sample_log_prob
+        (True, 'action_log_prob')
     """
-    from torchrl.objectives import ClipPPOLoss
-
     cfg = PPOConfig.from_dict(cfg)
     loss_actor, loss_critic = actor, critic
     if operator is not None:
@@ -207,7 +246,7 @@ def make_ppo_loss(actor, critic, cfg: PPOConfig | Mapping[str, Any], *, operator
                 "needs operator= (their ActorValueOperator, PPOModels.operator): the value "
                 "head is detached from the shared trunk's output"
             )
-    loss_module = ClipPPOLoss(
+    loss_module = _clip_ppo_loss_class()(
         actor_network=loss_actor,
         critic_network=loss_critic,
         clip_epsilon=cfg.clip_epsilon,
