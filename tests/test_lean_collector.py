@@ -182,6 +182,7 @@ def _assert_same_batches(a, b):
             u, v = x.get(k), y.get(k)
             assert u.dtype == v.dtype and u.shape == v.shape, k
             assert torch.equal(u, v), k
+            assert not v.is_inference(), k  # the lean steps run in inference mode; not its batch
 
 
 @pytest.mark.parametrize(
@@ -213,6 +214,33 @@ def test_lean_path_is_bit_identical_to_the_collector(stack, tmp_path):
             assert torch.equal(p_ref, p), n
             assert torch.equal(p_ref.grad, p.grad), n  # the last update's gradients
     assert (got.frames, got.batches, got.updates) == (ref.frames, ref.batches, ref.updates)
+
+
+@pytest.mark.parametrize("stack", ["state1", "latentp4"])
+def test_inference_mode_steps_give_the_no_grad_batches_and_ordinary_state(stack):
+    env_fn, key = _stack(stack)
+    batches, cols = {}, {}
+    for fast in (False, True):
+        env = add_episode_stats(env_fn())
+        torch.manual_seed(0)
+        actor = make_ppo_models(env, "frozen", latent_key=key).actor
+        col = LeanCollector(env, actor, frames_per_batch=64, total_frames=10**6)
+        col.inference_mode = fast
+        col.set_seed(0)
+        col.reset()
+        torch.manual_seed(1)
+        batches[fast] = [col.rollout() for _ in range(3)]  # episodes end inside the batches
+        cols[fast] = col
+    _assert_same_batches(batches[False], batches[True])
+    col = cols[True]
+    # what outlives a batch is ordinary: the next batch's root, the trajectory ids, and the
+    # env itself, which steps on outside inference mode and takes in-place writes
+    assert not any(v.is_inference() for v in col._carrier.values())
+    assert not col._traj_ids.is_inference()
+    td = col.env.rollout(3, break_when_any_done=False)
+    td.apply_(lambda x: x.zero_() if x.is_floating_point() else x)
+    for c in cols.values():
+        c.shutdown()
 
 
 def test_lean_path_with_batches_not_a_multiple_of_the_total(tmp_path):

@@ -32,6 +32,7 @@ gradients and final weights against the ``Collector`` path with ``torch.equal``.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 from collections.abc import Callable
@@ -249,6 +250,12 @@ class LeanCollector:
         frames_per_batch: frames per batch (all env copies together).
         total_frames: frames to collect in total.
 
+    Attributes:
+        inference_mode: run the env steps in ``torch.inference_mode()`` (default ``True``):
+            the same batches bit for bit, less per-op overhead than ``no_grad``; the resets
+            and the batch the collector returns stay ordinary tensors. Set it to ``False``
+            for a transform that must see ordinary tensors on every step.
+
     Example:
         >>> from trl_staterep.envs import make_env
         >>> from trl_staterep.rl.collection import add_episode_stats
@@ -261,6 +268,8 @@ class LeanCollector:
         [(16, 8), (16, 8)]
         >>> col.shutdown()
     """
+
+    inference_mode: bool = True
 
     def __init__(self, env, actor, frames_per_batch: int, total_frames: int):
         parts = _policy_parts(actor)
@@ -440,7 +449,13 @@ class LeanCollector:
         root_at: dict[int, dict[str, torch.Tensor]] = {0: carrier0}
         traj = [self._traj_ids] * steps
         no_trunc = torch.zeros(self._done_shape, dtype=torch.bool)
-        with set_interaction_type(InteractionType.RANDOM):
+        # The steps run in inference mode: the same ops on the same values (so the same
+        # numbers), with less per-op bookkeeping than no_grad (no version counters or autograd
+        # metadata; ~12 % of the policy step). Its tensors are only read after the loop, by
+        # torch.stack, which makes the batch's ordinary tensors. The resets run outside it, so
+        # the env's and the transforms' state never holds an inference tensor.
+        fast = torch.inference_mode() if self.inference_mode else contextlib.nullcontext()
+        with set_interaction_type(InteractionType.RANDOM), fast:
             for t in range(steps):
                 # --- policy
                 params, action, log_prob = policy(carrier)
@@ -481,14 +496,18 @@ class LeanCollector:
                 if truncated is not None:
                     ended = ended | np.asarray(truncated)
                 if ended.any():
-                    carrier = self._reset_ended(carrier)
+                    with torch.inference_mode(False) if self.inference_mode else fast:
+                        carrier = self._reset_ended(carrier)
                     mask = torch.as_tensor(ended).reshape(*self._traj_ids.shape, -1).any(-1)
                     ids = self._traj_ids.clone()
                     ids[mask] = self._new_traj_ids(int(mask.sum()))
                     self._traj_ids = ids
                     traj[t + 1 :] = [ids] * (steps - t - 1)
                     root_at[t + 1] = carrier
-        self._carrier = carrier
+        # What outlives the batch as ordinary tensors (a later in-place write outside
+        # inference mode would fail on an inference tensor).
+        self._carrier = {k: _ordinary(v) for k, v in carrier.items()}
+        self._traj_ids = _ordinary(self._traj_ids)
         # The root entries of step t are the carrier: step t-1's "next", or the reset's values
         # after an episode ended there.
         dim = len(batch)
@@ -512,6 +531,11 @@ class LeanCollector:
         td = TensorDict({k: v.clone() for k, v in carrier.items()}, batch_size=self.batch_size)
         out = self.env.maybe_reset(td)
         return {k: out.get(k) for k in carrier}
+
+
+def _ordinary(value: torch.Tensor) -> torch.Tensor:
+    """``value``, or a copy of it outside inference mode if it is an inference tensor."""
+    return value.clone() if value.is_inference() else value
 
 
 def _latent_reward_step(t, carrier: dict, new: dict, reward: torch.Tensor) -> torch.Tensor:
