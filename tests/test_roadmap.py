@@ -414,6 +414,10 @@ def test_bad_arguments_and_queries_are_named():
         LatentSpaceRoadmap.build(np.zeros((10, 2)), [(0, 1)], [3], inverse_action="swap")
     with pytest.raises(RuntimeError, match="call fit"):
         LatentSpaceRoadmap().plan([0.0], [0.0])
+    with pytest.raises(ValueError, match=r"fit needs at least min_samples = 5 encodings.*got 3"):
+        LatentSpaceRoadmap().fit(np.zeros((3, 2)), [(0, 1)])
+    with pytest.raises(ValueError, match=r"min_samples = 4 encodings"):
+        LatentSpaceRoadmap(min_cluster_size=2, min_samples=4).fit(np.zeros((3, 2)), [(0, 1)])
     z, lab, pairs, moves = _perfect()
     lsr = LatentSpaceRoadmap.build(z, pairs, moves)
     with pytest.raises(ValueError, match=r"codes must have shape \[M, 12\]"):

@@ -268,8 +268,9 @@ class LatentSpaceRoadmap:
             ``self``.
 
         Raises:
-            ValueError: on a wrong shape, NaN/inf encodings, pairs out of range, or actions
-                whose length differs from the pairs'.
+            ValueError: on a wrong shape, NaN/inf encodings, pairs out of range, actions
+                whose length differs from the pairs', or fewer encodings than HDBSCAN's
+                ``min_samples``.
         """
         from sklearn.cluster import HDBSCAN
 
@@ -280,6 +281,14 @@ class LatentSpaceRoadmap:
             raise ValueError(
                 f"{_OWNER}: inverse_action='swap' needs actions of shape [P, 2], got "
                 f"{list(a.shape)}"
+            )
+        need = self.min_samples if self.min_samples is not None else self.min_cluster_size
+        if z.shape[0] < need:
+            # HDBSCAN's own error names neither the roadmap nor the setting to change.
+            raise ValueError(
+                f"{_OWNER}: fit needs at least min_samples = {need} encodings "
+                f"(min_samples, or min_cluster_size when min_samples is None), got "
+                f"{z.shape[0]}; lower min_samples / min_cluster_size or pass more encodings"
             )
         hdb = HDBSCAN(
             min_cluster_size=self.min_cluster_size, min_samples=self.min_samples, copy=True
