@@ -4,7 +4,9 @@ Models (``model=``): ``ae`` (autoencoder), ``vae`` (VAE / beta-VAE, write-ups 00
 ``linearised`` (write-up 000's linearised latent space), ``vae_a`` (write-up 002's VAE with
 action loss) and ``siamese`` (write-up 002's contrastive encoder). Data (``data=``):
 ``point_mass_frames``, ``kuka_frames``, ``point_mass_trajectories``, ``box_stacking``; each is
-generated from our envs into ``datasets/`` the first time and reused afterwards.
+generated from our envs into ``datasets/`` the first time and reused afterwards. ``frames``
+reads frames you wrote yourself, from any env (a ``MemmapDataset`` or ``TensorDict.memmap_``
+folder at ``data.path``).
 
 Examples::
 
@@ -15,6 +17,7 @@ Examples::
         model.margin_reference=runs/train_encoder/vae-box_stacking-seed0
     python recipes/train_encoder.py model=siamese data=box_stacking data.variant=D_m
     python recipes/train_encoder.py model=ae data=kuka_frames preset=quick
+    python recipes/train_encoder.py model=vae data=frames data.path=/my/frames
     python recipes/train_encoder.py model=vae data=point_mass_frames resume=true   # continue
 
 Outputs (in ``runs/train_encoder/<run_name>``, the Hydra run folder, which also holds

@@ -568,3 +568,98 @@ def test_train_step_total_is_the_sum_of_the_loss_terms_and_needs_one():
 
     with pytest.raises(ValueError, match="no 'loss_\\*' entry"):
         train_step(NoTerms(), batch, opt, step=1)
+
+
+class _OutsideImageEnv:
+    """A gymnasium env the project has never seen: 20 px frames of a moving square, and its
+    2-D position as the state."""
+
+    @staticmethod
+    def make():
+        import gymnasium as gym
+        import numpy as np
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Dict(
+                {
+                    "pixels": gym.spaces.Box(0, 255, (20, 20, 3), np.uint8),
+                    "state": gym.spaces.Box(0, 15, (2,), np.float32),
+                }
+            )
+            action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+            def _obs(self):
+                img = np.zeros((20, 20, 3), np.uint8)
+                x, y = self.pos.astype(int)
+                img[y : y + 5, x : x + 5] = (255, 128, 0)
+                return {"pixels": img, "state": self.pos.astype(np.float32)}
+
+            def reset(self, seed=None, options=None):
+                super().reset(seed=seed)
+                self.pos = self.np_random.uniform(0, 15, 2)
+                return self._obs(), {}
+
+            def step(self, a):
+                self.pos = np.clip(self.pos + 2 * np.asarray(a), 0, 15)
+                return self._obs(), 0.0, False, False, {}
+
+        return Env()
+
+
+def test_recipe_trains_on_frames_the_user_wrote_from_any_env(tmp_path):
+    """data=frames: an outside env's rollout written with MemmapDataset, trained on as it is."""
+    from torchrl.envs import GymWrapper
+
+    from trl_staterep.data import MemmapDataset
+
+    env = GymWrapper(_OutsideImageEnv.make())
+    env.set_seed(0)
+    rollout = env.rollout(48, break_when_any_done=False)
+    ds = MemmapDataset(tmp_path / "mine", max_size=48, metadata={"env": "outside"})
+    ds.extend(rollout.select("pixels", "observation"))  # TorchRL names the env's "state" so
+    overrides = [
+        "model=vae",
+        "data=frames",
+        f"data.path={tmp_path / 'mine'}",
+        "data.size=40",
+        "data.state_key=observation",
+        "logger=csv",
+        "train.epochs=1",
+        "train.batch_size=16",
+        "train.progress=false",
+        "eval.samples=32",
+        "model.encoder.latent_dim=3",
+        "model.encoder.width=8",
+    ]
+    summary = _recipe().run(_compose(overrides), tmp_path / "run")
+    assert summary["model"] == "vae" and summary["steps"] == 3  # 40 rows, batches of 16
+    assert summary["encoder"]["image_size"] == 20  # read from the frames
+    enc = load_encoder(tmp_path / "run" / "encoder.pt")
+    assert enc.latent_dim == 3
+    # the state key gave the ground-truth metrics; the folder's metadata is in the summary
+    assert "eval/linear_probe_r2" in summary and summary["data"]["env"] == "outside"
+    assert summary["data"]["name"] == "frames" and summary["data"]["rows"] == 40
+
+
+def test_own_frames_bad_input_is_named(tmp_path):
+    from tensordict import TensorDict
+
+    from trl_staterep.data import MemmapDataset
+
+    base = {"name": "frames", "frame_key": "pixels"}
+    with pytest.raises(FileNotFoundError, match="data=frames: no dataset at"):
+        make_training_data({**base, "path": str(tmp_path / "none")}, loss="vae", batch_size=4)
+    ds = MemmapDataset(tmp_path / "f", max_size=8)
+    ds.extend(TensorDict({"obs": torch.zeros(8, 16, 16, 3, dtype=torch.uint8)}, [8]))
+    with pytest.raises(KeyError, match=r"frame_key 'pixels' is not in .*'obs'"):
+        make_training_data({**base, "path": str(tmp_path / "f")}, loss="vae", batch_size=4)
+    with pytest.raises(ValueError, match="feed model=vae/ae only"):
+        make_training_data(
+            {**base, "path": str(tmp_path / "f"), "frame_key": "obs"},
+            loss="linearised",
+            batch_size=4,
+        )
+    ds = MemmapDataset(tmp_path / "g", max_size=8)
+    ds.extend(TensorDict({"pixels": torch.zeros(8, 16, 16, dtype=torch.int64)}, [8]))
+    with pytest.raises(ValueError, match=r"must be uint8 images \[N, H, W, C\].*int64"):
+        make_training_data({**base, "path": str(tmp_path / "g")}, loss="vae", batch_size=4)

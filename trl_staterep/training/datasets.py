@@ -70,7 +70,7 @@ __all__ += list(_FROM_DATA)
 
 
 #: Dataset names understood by :func:`make_training_data`.
-DATASETS = ("point_mass_frames", "kuka_frames", "point_mass_trajectories", "box_stacking")
+DATASETS = ("point_mass_frames", "kuka_frames", "point_mass_trajectories", "box_stacking", "frames")
 # LOSSES (module __getattr__): the loss names make_training_data understands, i.e. every
 # registered loss family; each family's `data` says which batches it trains on.
 
@@ -535,6 +535,50 @@ def _cfg_get(cfg: Mapping[str, Any], key: str, default: Any = None) -> Any:
     return cfg[key] if key in cfg and cfg[key] is not None else default
 
 
+def _own_frames(
+    cfg: Mapping[str, Any], path: Path, needs: str, loss: str, batch_size: int, seed: int
+) -> FrameData:
+    """``data=frames``: a frame dataset the user wrote (from any env), read as it is."""
+    if needs != "frames":
+        raise ValueError(
+            f"data=frames holds single frames, which feed model=vae/ae only; loss {loss!r} "
+            f"needs {needs}."
+        )
+    if not path.exists():
+        raise FileNotFoundError(
+            f"data=frames: no dataset at {str(path)!r}. Write your frames there first, e.g. "
+            "MemmapDataset(path, max_size=N).extend(env.rollout(N)) (trl_staterep.data), or "
+            "any TensorDict.memmap_(path) with a uint8 [N, H, W, C] (or float [N, C, H, W]) "
+            "image entry."
+        )
+    ds = MemmapDataset.open(path)
+    rows = ds.data
+    size = _cfg_get(cfg, "size", None)
+    if size is not None:
+        size = check_int("data.size", size, 1)
+        rows = rows[: min(size, rows.shape[0])]
+    key = _cfg_get(cfg, "frame_key", "pixels")
+    if key not in rows.keys():
+        raise KeyError(
+            f"data=frames: data.frame_key {key!r} is not in {str(path)!r} (its keys: "
+            f"{sorted(rows.keys())})."
+        )
+    x = rows.get(key)
+    if not (
+        (x.dtype == torch.uint8 and x.ndim == 4) or (x.is_floating_point() and x.ndim in (2, 4))
+    ):
+        raise ValueError(
+            f"data=frames: {key!r} must be uint8 images [N, H, W, C], float images "
+            f"[N, C, H, W] in [0, 1], or float vectors [N, D]; got {x.dtype} of shape "
+            f"{list(x.shape)}."
+        )
+    state_key = _cfg_get(cfg, "state_key", "state")
+    info = {"name": "frames", "path": str(path), **dict(ds.metadata)}
+    return FrameData(
+        rows, key=key, batch_size=batch_size, seed=seed, state_key=state_key, info=info
+    )
+
+
 def make_training_data(
     cfg: Mapping[str, Any],
     *,
@@ -547,7 +591,9 @@ def make_training_data(
 
     Args:
         cfg: a data config (``recipes/configs/train_encoder/data/*.yaml``): ``name`` (one of
-            :data:`DATASETS`), ``path``, ``size`` (frames / trajectories / pairs),
+            :data:`DATASETS`; ``frames`` reads a dataset the user wrote at ``path``, with
+            ``frame_key``, optional ``state_key`` and ``size``, the first rows), ``path``,
+            ``size`` (frames / trajectories / pairs),
             ``image_size``, ``seed`` and the dataset's own fields (``policy``, ``variant``,
             ``frame_key``, ``num_intermediate``...).
         loss: a registered loss family (``"vae"``, ``"linearised"``, ``"vae_a"``,
@@ -580,6 +626,8 @@ def make_training_data(
     if "path" not in cfg or not cfg["path"]:
         raise ValueError(f"data.path is required (the folder of the {name} dataset).")
     path = Path(str(cfg["path"]))
+    if name == "frames":
+        return _own_frames(cfg, path, needs, loss, batch_size, seed)
     size = check_int("data.size", cfg.get("size"), 1)
     image_size = check_int("data.image_size", cfg.get("image_size"), 8)
     data_seed = check_int("data.seed", _cfg_get(cfg, "seed", 0), 0)
