@@ -322,6 +322,23 @@ def test_checkpoint_rejects_other_and_corrupt_files(tmp_path):
         load_encoder(tmp_path / "corrupt.pt")
     with pytest.raises(FileNotFoundError):
         load_encoder(tmp_path / "missing.pt")
+    with pytest.raises(FileNotFoundError, match="a folder without encoder.pt"):
+        load_encoder(tmp_path)
+
+
+@pytest.mark.parametrize("inside", ["encoder.pt", "encoder/encoder.pt"])
+def test_a_run_folder_loads_its_encoder(tmp_path, inside):
+    """train_encoder writes <run>/encoder.pt, ppo_vae <run>/encoder/encoder.pt."""
+    from trl_staterep.transforms import EncoderTransform
+
+    enc = build_encoder({"family": "mlp", "latent_dim": 3, "input_dim": 5})
+    (tmp_path / inside).parent.mkdir(parents=True, exist_ok=True)
+    save_encoder(tmp_path / inside, enc)
+    got = load_encoder(tmp_path)
+    x = torch.randn(4, 5)
+    assert torch.equal(got.eval()(x), enc.eval()(x))
+    t = EncoderTransform.from_checkpoint(tmp_path, in_keys=["observation"])
+    assert torch.equal(t.encode(x, "observation"), enc(x))
 
 
 def test_checkpoint_refuses_nan_weights_and_keeps_good_file(tmp_path):

@@ -292,13 +292,26 @@ def read_checkpoint(
 ) -> dict[str, Any]:
     """Loads and validates a checkpoint's raw payload (see the module docstring for its fields).
 
+    ``path`` may be a run folder holding ``encoder.pt`` (``recipes/train_encoder.py``) or
+    ``encoder/encoder.pt`` (``recipes/ppo_vae.py``).
+
     Raises:
-        FileNotFoundError: no such file.
+        FileNotFoundError: no such file (or a folder without either).
         ValueError: the file is unreadable or corrupt (weights that fail the checksum stored
             at save, or hold NaN/inf), not a trl_staterep encoder checkpoint, or lacks fields;
             the message names the file.
     """
     path = Path(path)
+    if path.is_dir():
+        # A run folder (recipes/train_encoder.py writes <run>/encoder.pt, ppo_vae.py
+        # <run>/encoder/encoder.pt): its final checkpoint.
+        inside = [p for p in (path / "encoder.pt", path / "encoder" / "encoder.pt") if p.is_file()]
+        if not inside:
+            raise FileNotFoundError(
+                f"No encoder checkpoint at {path}: a folder without encoder.pt or "
+                "encoder/encoder.pt; pass the checkpoint file."
+            )
+        path = inside[0]
     if not path.is_file():
         raise FileNotFoundError(f"No encoder checkpoint at {path}.")
     payload = _torch_load(path, map_location, "encoder checkpoint")

@@ -234,7 +234,8 @@ class EncoderTransform(Transform):
         the transform is attached (a mismatch raises a ``ValueError`` saying what differs).
 
         Args:
-            path: checkpoint file.
+            path: checkpoint file, or a run folder holding ``encoder.pt`` or
+                ``encoder/encoder.pt``.
             expected_config: forwarded to ``trl_staterep.modules.load_encoder``, which raises
                 if the file's config differs.
             map_location: where to load the weights.
