@@ -78,35 +78,28 @@ def main() -> None:
     data0.refine_names("time")
     cfg = PPOConfig(frames_per_batch=args.frames, minibatch_size=1024, epochs=10, lr=1e-4)
 
+    def plain_loss(m, functional: bool):
+        """TorchRL's own ClipPPOLoss with cfg's settings."""
+        return ClipPPOLoss(
+            actor_network=m.actor,
+            critic_network=m.critic,
+            clip_epsilon=cfg.clip_epsilon,
+            entropy_bonus=True,
+            entropy_coeff=cfg.entropy_coeff,
+            critic_coeff=cfg.critic_coeff,
+            loss_critic_type=cfg.loss_critic_type,
+            normalize_advantage=cfg.normalize_advantage,
+            clip_value=cfg.clip_value,
+            functional=functional,
+        )
+
     def build(form: str):
         m = copy.deepcopy(models0)
         update = PPOUpdate(m.actor, m.critic, cfg)
         if form in ("before", "+flat", "+direct"):  # the functional loss of main
-            update.loss = ClipPPOLoss(
-                actor_network=m.actor,
-                critic_network=m.critic,
-                clip_epsilon=cfg.clip_epsilon,
-                entropy_bonus=True,
-                entropy_coeff=cfg.entropy_coeff,
-                critic_coeff=cfg.critic_coeff,
-                loss_critic_type=cfg.loss_critic_type,
-                normalize_advantage=cfg.normalize_advantage,
-                clip_value=cfg.clip_value,
-                functional=True,
-            )
+            update.loss = plain_loss(m, functional=True)
         if form == "s12":  # session 12's loss: ClipPPOLoss itself, not functional
-            update.loss = ClipPPOLoss(
-                actor_network=m.actor,
-                critic_network=m.critic,
-                clip_epsilon=cfg.clip_epsilon,
-                entropy_bonus=True,
-                entropy_coeff=cfg.entropy_coeff,
-                critic_coeff=cfg.critic_coeff,
-                loss_critic_type=cfg.loss_critic_type,
-                normalize_advantage=cfg.normalize_advantage,
-                clip_value=cfg.clip_value,
-                functional=False,
-            )
+            update.loss = plain_loss(m, functional=False)
         groups = param_groups(update.loss, None, None, cfg)
         if form in ("before", "+nofunc", "+direct"):  # torch's foreach Adam of main
             update.optimizer = torch.optim.Adam(

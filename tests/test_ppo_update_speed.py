@@ -31,6 +31,23 @@ def _batch(n: int = 64):
     return models, data
 
 
+def _plain_loss(models, cfg: PPOConfig, functional: bool) -> ClipPPOLoss:
+    """TorchRL's own ``ClipPPOLoss`` with ``cfg``'s settings: the reference the library's
+    loss must match bit for bit."""
+    return ClipPPOLoss(
+        actor_network=models.actor,
+        critic_network=models.critic,
+        clip_epsilon=cfg.clip_epsilon,
+        entropy_bonus=True,
+        entropy_coeff=cfg.entropy_coeff,
+        critic_coeff=cfg.critic_coeff,
+        loss_critic_type=cfg.loss_critic_type,
+        normalize_advantage=cfg.normalize_advantage,
+        clip_value=cfg.clip_value,
+        functional=functional,
+    )
+
+
 @pytest.mark.parametrize(("n", "mb"), [(12, 4), (10, 4), (8, 8)])
 def test_epoch_minibatches_are_the_replay_buffers(n, mb):
     from tensordict import TensorDict
@@ -73,20 +90,10 @@ def test_epoch_minibatches_of_another_size_go_through_the_buffer():
 def test_loss_without_the_functional_copy_gives_the_same_values_and_gradients():
     models, data = _batch()
     cfg = PPOConfig(entropy_coeff=0.01)
-    kw = dict(
-        clip_epsilon=cfg.clip_epsilon,
-        entropy_bonus=True,
-        entropy_coeff=cfg.entropy_coeff,
-        critic_coeff=cfg.critic_coeff,
-        loss_critic_type=cfg.loss_critic_type,
-        normalize_advantage=cfg.normalize_advantage,
-    )
     outs = []
     for functional in (True, False):
         m = copy.deepcopy(models)
-        loss = ClipPPOLoss(
-            actor_network=m.actor, critic_network=m.critic, functional=functional, **kw
-        )
+        loss = _plain_loss(m, cfg, functional)
         groups = param_groups(loss, None, None, cfg)
         torch.manual_seed(1)
         td = loss(data.clone())
@@ -118,18 +125,7 @@ def test_entropy_without_a_graph_at_coefficient_zero_gives_the_same_numbers(coef
             loss = make_ppo_loss(m.actor, m.critic, cfg)[0]
             assert isinstance(loss, ClipPPOLoss) and type(loss) is not ClipPPOLoss
         else:
-            loss = ClipPPOLoss(
-                actor_network=m.actor,
-                critic_network=m.critic,
-                clip_epsilon=cfg.clip_epsilon,
-                entropy_bonus=True,
-                entropy_coeff=cfg.entropy_coeff,
-                critic_coeff=cfg.critic_coeff,
-                loss_critic_type=cfg.loss_critic_type,
-                normalize_advantage=cfg.normalize_advantage,
-                clip_value=cfg.clip_value,
-                functional=False,
-            )
+            loss = _plain_loss(m, cfg, functional=False)
         torch.manual_seed(3)
         td = loss(data.clone())
         # the speed lever: at coefficient 0 the entropy term has no graph to go back through
