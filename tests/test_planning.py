@@ -58,6 +58,10 @@ def test_interpolate_rejects_bad_arguments():
         interpolate(torch.zeros(3), torch.ones(3), num=3, method="cubic")
     with pytest.raises(ValueError, match="same shape"):
         interpolate(torch.zeros(3), torch.ones(4), num=3)
+    with pytest.raises(ValueError, match=r"z1 contains NaN or inf values \(shape \[4\]\)"):
+        interpolate(torch.zeros(4), torch.tensor([0.0, float("nan"), 0.0, 0.0]), 3)
+    with pytest.raises(ValueError, match="z0 contains NaN or inf"):
+        decode_path(lambda z: z, torch.full((2, 4), float("inf")), torch.zeros(2, 4), 3)
 
 
 def test_decode_path_returns_images_in_unit_range():

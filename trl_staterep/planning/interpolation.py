@@ -94,6 +94,9 @@ def interpolate(z0: torch.Tensor, z1: torch.Tensor, num: int, method: str = "ler
     Returns:
         ``[*batch, num, d]``; ``[..., 0, :] == z0`` and ``[..., -1, :] == z1``.
 
+    Raises:
+        ValueError: ``num`` < 2, ``z0`` and ``z1`` of different shapes, or a NaN/inf code.
+
     Example:
         >>> path = interpolate(torch.zeros(4), torch.ones(4), num=5)
         >>> path.shape, path[2]
@@ -105,6 +108,10 @@ def interpolate(z0: torch.Tensor, z1: torch.Tensor, num: int, method: str = "ler
         raise ValueError(
             f"z0 and z1 must have the same shape, got {list(z0.shape)} and {list(z1.shape)}."
         )
+    for name, z in (("z0", z0), ("z1", z1)):
+        if z.device.type != "meta" and not torch.isfinite(z).all():  # meta: no values
+            # A NaN code gives an all-NaN path, which decodes to NaN frames without a word.
+            raise ValueError(f"{name} contains NaN or inf values (shape {list(z.shape)}).")
     t = torch.linspace(0.0, 1.0, num, dtype=z0.dtype, device=z0.device)
     return interpolate_at(z0.unsqueeze(-2), z1.unsqueeze(-2), t.expand(*z0.shape[:-1], num), method)
 
