@@ -284,6 +284,16 @@ def test_fixed_goal_bad_input():
         LatentDistanceReward(enc, goal=[[0, 1]])
     with pytest.raises(ValueError, match="goal"):
         LatentDistanceReward(enc, goal=torch.zeros(16, 16, 5, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="goal_latent contains NaN or inf"):
+        LatentDistanceReward(enc, goal_latent=torch.tensor([0.0, float("nan"), 0.0, 0.0]))
+
+
+def test_a_nan_goal_latent_given_at_reset_is_named():
+    from tensordict import TensorDict
+
+    env, _ = _goal_env()
+    with pytest.raises(ValueError, match="goal latent at reset contains NaN or inf"):
+        env.reset(TensorDict(goal_latent=torch.full((4,), float("nan"))))
 
 
 def test_torch_stack_versions_are_bounded_to_tested_releases():

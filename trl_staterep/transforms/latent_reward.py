@@ -193,6 +193,8 @@ class LatentDistanceReward(Transform):
                         f"got {value.dtype} of shape {list(value.shape)}"
                     )
                 value = value.float()
+                if not torch.isfinite(value).all():
+                    raise ValueError("LatentDistanceReward: goal_latent contains NaN or inf values")
             out.append(value.detach().clone())
         return tuple(out)
 
@@ -316,6 +318,12 @@ class LatentDistanceReward(Transform):
     ) -> TensorDictBase:
         env_has_goal = self.goal_key in tensordict_reset.keys(True, True)
         goal, z_goal, given = self._reset_goal(tensordict, tensordict_reset)
+        if not torch.isfinite(z_goal).all():
+            # every reward of the episode would be NaN
+            raise ValueError(
+                f"LatentDistanceReward: the goal latent at reset contains NaN or inf values "
+                f"(from {_key_str(self.goal_latent_key)} or the goal's encoding)"
+            )
         z = self.encode(self._get(tensordict_reset, self.in_key, "observation"), self.in_key)
         z_goal = self._batched(z_goal.to(z.device), z.shape, "goal latent")
         d = self.latent_distance(z, z_goal)
