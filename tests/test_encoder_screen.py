@@ -603,3 +603,16 @@ def test_probe_rows_nonlinear_suffixes_the_grasp_labels(screen):
     assert row["r2_gripper_height_knn"] > 0.8
     lin = screen.probe_rows(z, truth, grasp, groups)
     assert {"r2_state", "r2_objects", "under_rate", *screen.GRASP_PROBES} == set(lin)
+
+
+def test_the_probes_are_public_in_trl_staterep_eval():
+    """Every public name of eval.representation is importable from trl_staterep.eval."""
+    import trl_staterep.eval as ev
+    from trl_staterep.eval import representation
+
+    missing = [n for n in representation.__all__ if n != "KUKA_TRAY_FLOOR" and n not in ev.__all__]
+    assert not missing and all(
+        getattr(ev, n) is getattr(representation, n)
+        for n in ev.__all__
+        if n in representation.__all__
+    )

@@ -9,9 +9,12 @@ from trl_staterep.eval.box_readout import (
     train_box_readout,
 )
 from trl_staterep.eval.representation import (
+    grasp_targets,
     ground_truth_correlation,
     knn_mse,
     linear_probe_r2,
+    nonlinear_probe_r2,
+    probe_split,
     progress_correlation,
 )
 from trl_staterep.eval.roadmap import (
@@ -35,12 +38,15 @@ __all__ = [
     "cluster_homogeneity",
     "edge_correctness",
     "execute_plan",
+    "grasp_targets",
     "ground_truth_correlation",
     "knn_mse",
     "linear_probe_r2",
     "load_box_readout",
     "node_states",
+    "nonlinear_probe_r2",
     "plan_moves",
+    "probe_split",
     "progress_correlation",
     "roadmap_cluster_metrics",
     "roadmap_metrics",
