@@ -24,7 +24,9 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    Two more item-4 levers act on the linearised image model itself:
    ``train.self_reconstruction_weight`` (every window frame also reconstructed from its own
    code) and ``train.warm_start=vae_pixels`` (its training starts from the plain image VAE's
-   weights, which is then trained first).
+   weights, which is then trained first); ``train.freeze_encoder_after`` (from that step on
+   only its decoder trains: a decoder-only tail, e.g. after ``train.interpolation_weight``
+   has faded the decoded-lerp term out).
 7. **rl** -- PPO (``train_ppo``) on PointMassPush with the state + goal (and, with
    ``rl.policy_input=relative``, block - mass and goal - block) as policy input under the
    rewards of ``rl.rewards``: ``LatentDistanceReward`` potential-based, its negative-distance
@@ -239,6 +241,12 @@ def check_config(cfg: DictConfig) -> None:
     if itd is False and not (w or 0) > 0:
         raise ValueError(
             "train.interpolation_trains_decoder=false needs train.self_reconstruction_weight > 0"
+        )
+    fe = tr.get("freeze_encoder_after")
+    if fe is not None and (isinstance(fe, bool) or not isinstance(fe, int) or fe < 0):
+        raise ValueError(
+            f"train.freeze_encoder_after must be an int >= 0 (an optimiser step) or null (off), "
+            f"got {fe!r}"
         )
     ws = tr.get("warm_start")
     if ws is not None and not isinstance(ws, str):
@@ -1585,6 +1593,8 @@ def item4_loss_options(tr: DictConfig) -> dict:
         out["latent_interpolation_weight"] = float(tr.latent_interpolation_weight)
     if tr.get("interpolation_trains_decoder") is not None:
         out["interpolation_trains_decoder"] = bool(tr.interpolation_trains_decoder)
+    if tr.get("freeze_encoder_after") is not None:
+        out["freeze_encoder_after"] = int(tr.freeze_encoder_after)
     w = tr.get("interpolation_weight")
     if w is not None:
         out["interpolation_weight"] = (

@@ -378,3 +378,34 @@ def test_quick_preset_with_self_reconstruction_and_warm_start(tmp_path):
     assert "pixels-vae" in info["warm_start"]["from"]
     ckpt = next((run_dir / "models").glob("pixels-lin-*/encoder.pt"))
     assert ckpt.is_file()
+
+
+def test_freeze_encoder_after_trains_the_decoder_only_from_that_step():
+    td = _windows()
+    kw = dict(deterministic=True, self_reconstruction_weight=1.0, freeze_encoder_after=2)
+    loss = LinearisedVAELoss(*_nets(), **kw)
+    ref = LinearisedVAELoss(*_nets(), deterministic=True, self_reconstruction_weight=1.0)
+    for step, frozen in ((0, False), (1, False), (2, True), (5, True)):
+        loss.global_step = step
+        loss.zero_grad(set_to_none=True)
+        out = loss(td)
+        # The values are unchanged; only the encoder's gradient path is cut.
+        assert torch.allclose(out["loss_reconstruction"], ref(td)["loss_reconstruction"])
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        enc_grads = [p.grad for p in loss.encoder.parameters()]
+        assert all(g is None for g in enc_grads) == frozen
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.decoder.parameters())
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="freeze_encoder_after"):
+            LinearisedVAELoss(*_nets(), freeze_encoder_after=bad)
+
+
+def test_recipe_freeze_encoder_after_option():
+    rec, compose = _recipe_and_compose()
+    cfg = compose(["train.self_reconstruction_weight=1", "train.freeze_encoder_after=1500"])
+    rec.check_config(cfg)
+    assert rec.item4_loss_options(cfg.train)["freeze_encoder_after"] == 1500
+    with pytest.raises(ValueError, match="train.freeze_encoder_after"):
+        rec.check_config(compose(["train.freeze_encoder_after=-3"]))
+    with pytest.raises(ValueError, match="train.freeze_encoder_after"):
+        rec.check_config(compose(["train.freeze_encoder_after=0.5"]))

@@ -185,6 +185,13 @@ class LinearisedVAELoss(_VAEBase):
             than through the decoder; with ``interpolation_weight=0`` (and
             ``include_endpoints``) it replaces Algorithm 1's decoded term. Needs
             ``self_reconstruction_weight > 0``. Default 0: off.
+        freeze_encoder_after: from this ``global_step`` on, every code the loss computes is
+            detached, so the encoder gets no gradient (an optimiser that skips parameters
+            without a gradient, such as Adam after ``zero_grad(set_to_none=True)``, leaves it
+            unchanged) and only the decoder trains: a decoder-only tail, e.g. after the
+            interpolation term has been faded out with ``interpolation_weight``, for a decoder
+            that learns to draw the frozen codes. Batch norm in the encoder still normalises
+            with the batch. Default None: off.
 
     Returns (``forward``):
         ``loss_reconstruction`` (mean over all reconstructed frames), ``loss_kl``,
@@ -254,7 +261,17 @@ class LinearisedVAELoss(_VAEBase):
         self_reconstruction_weight: float = 0.0,
         interpolation_trains_decoder: bool = True,
         latent_interpolation_weight: float = 0.0,
+        freeze_encoder_after: int | None = None,
     ) -> None:
+        if freeze_encoder_after is not None and (
+            isinstance(freeze_encoder_after, bool)
+            or not isinstance(freeze_encoder_after, int)
+            or freeze_encoder_after < 0
+        ):
+            raise ValueError(
+                f"LinearisedVAELoss: freeze_encoder_after must be an int >= 0 (a global_step) or "
+                f"None, got {freeze_encoder_after!r}."
+            )
         if (
             isinstance(latent_interpolation_weight, bool)
             or not isinstance(latent_interpolation_weight, (int, float))
@@ -358,6 +375,12 @@ class LinearisedVAELoss(_VAEBase):
         self.self_reconstruction_weight = float(self_reconstruction_weight)
         self.interpolation_trains_decoder = interpolation_trains_decoder
         self.latent_interpolation_weight = float(latent_interpolation_weight)
+        self.freeze_encoder_after = freeze_encoder_after
+
+    def _encoder_frozen(self) -> bool:
+        return self.freeze_encoder_after is not None and (
+            self._global_step >= self.freeze_encoder_after
+        )
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -408,6 +431,9 @@ class LinearisedVAELoss(_VAEBase):
         beta = self.beta
         # One encoder pass for both ends.
         loc, scale = encode(self.encoder, torch.stack([start, goal], 0), event_ndim)
+        if self._encoder_frozen():  # decoder-only tail: no gradient reaches the encoder
+            loc = loc.detach()
+            scale = None if scale is None else scale.detach()
         z = self._latent(loc, scale)
         z_i, z_g = z[0], z[1]
         z_n = interpolate_at(z_i.unsqueeze(-2), z_g.unsqueeze(-2), progress, self.method)
@@ -510,6 +536,9 @@ class LinearisedVAELoss(_VAEBase):
                 out["loss_latent_interpolation"] = zero
             return out
         loc, scale = encode(self.encoder, frames, event_ndim)
+        if self._encoder_frozen():
+            loc = loc.detach()
+            scale = None if scale is None else scale.detach()
         output = decode(self.decoder, self._latent(loc, scale))
         terms = self.recon(output, frames, event_ndim)
         out = {
@@ -552,6 +581,7 @@ register_loss_family(
         "self_reconstruction_weight",
         "interpolation_trains_decoder",
         "latent_interpolation_weight",
+        "freeze_encoder_after",
     ),
     data="windows",
     schema="trl_staterep.configs:LinearisedModel",

@@ -65,6 +65,7 @@ train:
   self_reconstruction_weight: null  # > 0: also reconstruct every intermediate frame from its OWN code, with the same recon_weighting (LinearisedVAELoss self_reconstruction_weight; null: off)
   interpolation_trains_decoder: null  # false: the interpolation term trains the encoder only (decoder weights detached there), the decoder learns from self_reconstruction alone; null: true (Algorithm 1)
   latent_interpolation_weight: null  # > 0: |lerp code - the frame's own code|^2 over the codes' spread, linearity in latent space (needs self_reconstruction_weight; null: off)
+  freeze_encoder_after: null # an optimiser step: from it on the linearised image model's encoder is frozen (codes detached), a decoder-only tail (LinearisedVAELoss freeze_encoder_after; null: off)
   warm_start: null           # null | vae_pixels (this run's plain image VAE, trained first) | an encoder.pt path: the linearised image model starts from those weights
   # Frame decoder: a second decoder fitted (fit_frame_decoder) to a frozen image encoder's codes
   # of the training frames, plain autoencoding with the recon_weighting and key terms above;
