@@ -409,3 +409,23 @@ def test_recipe_freeze_encoder_after_option():
         rec.check_config(compose(["train.freeze_encoder_after=-3"]))
     with pytest.raises(ValueError, match="train.freeze_encoder_after"):
         rec.check_config(compose(["train.freeze_encoder_after=0.5"]))
+
+
+def test_object_spread_tells_a_drawn_disc_from_two():
+    import numpy as np
+
+    from trl_staterep.envs.point_mass import render_state
+    from trl_staterep.eval.linearised import object_spread
+
+    a = render_state((1.0, -0.5), (-1.0, 1.0), 0.0, (2.0, 2.0), image_size=64)
+    b = render_state((-1.0, -0.5), (-1.0, 1.0), 0.0, (2.0, 2.0), image_size=64)
+    gold = np.linalg.norm(b.astype(float) - np.asarray(GOLD, float), axis=-1) < 30
+    two = a.copy()
+    two[gold] = b[gold]  # the mass drawn in two places, 2 apart
+    blank = np.full((64, 64, 3), 230, np.uint8)
+    s = object_spread(np.stack([a, two, blank]))
+    assert s["spread"][0, 0] < 0.2 and s["weight"][0, 0] > 8  # one rendered disc
+    assert s["spread"][1, 0] > 0.8  # two discs: not a drawn disc
+    assert s["weight"][2, 0] == 0 and np.isnan(s["spread"][2, 0])
+    with pytest.raises(ValueError, match="object_spread"):
+        object_spread(blank)

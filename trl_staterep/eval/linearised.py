@@ -8,6 +8,8 @@ Everything ``recipes/linearised.py`` measures beyond :func:`progress_correlation
   a thin shell has a small ``relative_spread``);
 - :func:`locate_objects`: the mass and block positions seen in PointMassPush images, found
   from their colours, so decoded image plans can be scored in state space;
+- :func:`object_spread`: how much of each object's colour an image shows and how compactly
+  (a drawn disc, or a smear / faint flecks), to score decoded plans only where they draw it;
 - :func:`plan_state_error` and :func:`contact_free_moves`: how far a plan's positions are
   from the expert path at the same progress, and how often the block moves while the mass
   does not touch it (a physically invalid plan);
@@ -41,6 +43,7 @@ __all__ = [
     "distance_curves",
     "locate_objects",
     "norm_statistics",
+    "object_spread",
     "plan_state_error",
     "positions",
     "push_count",
@@ -230,6 +233,68 @@ def locate_objects(images: Any, tolerance: float = 60.0) -> np.ndarray:
         out[ok, 2 * k] = cx[ok] / total[ok]
         out[ok, 2 * k + 1] = cy[ok] / total[ok]
     return out[0] if single else out
+
+
+def object_spread(images: Any, tolerance: float = 60.0) -> dict[str, np.ndarray]:
+    """How much of the mass's and the block's colour each image shows, and how compactly.
+
+    With the closeness weights of :func:`locate_objects` (1 at the exact colour, 0 at
+    ``tolerance``), per image and object: ``weight``, their sum (about the object's area in
+    pixels when it is drawn sharply), and ``spread``, their weighted RMS distance (world
+    units) from the object's centroid. A rendered disc of radius ``MASS_RADIUS`` has a
+    spread of about ``MASS_RADIUS / sqrt(2)`` (0.14); a smear or scattered flecks have a
+    larger one, and a faint fleck a small weight. So a decoded frame *draws* an object when
+    its weight is near a rendered one's and its spread is small, which
+    :func:`locate_objects` alone (any matching pixel) cannot tell.
+
+    Args:
+        images: as for :func:`locate_objects`.
+        tolerance: colour distance under which a pixel counts.
+
+    Returns:
+        ``weight`` and ``spread``, float ``[N, 2]`` (columns: mass, block; spread NaN where
+        the weight is 0).
+
+    Example:
+        >>> from trl_staterep.envs.point_mass import render_state
+        >>> img = render_state((1.0, -0.5), (-1.0, 1.0), 0.0, (2.0, 2.0), image_size=64)
+        >>> s = object_spread(img[None])
+        >>> bool(s["spread"][0, 0] < 0.2), bool(s["weight"][0, 0] > 5)
+        (True, True)
+    """
+    tolerance = check_number("tolerance", tolerance, 0.0, owner="object_spread")
+    x = images.detach().cpu().numpy() if isinstance(images, torch.Tensor) else np.asarray(images)
+    if x.ndim != 4:
+        raise ValueError(
+            f"object_spread: images must be [N, H, W, 3] or [N, 3, H, W], got {x.shape}"
+        )
+    if x.dtype == np.uint8:
+        rgb = x.astype(np.float64)
+    else:
+        if x.shape[1] != 3:
+            raise ValueError("object_spread: float images must be [N, 3, H, W] in [0, 1]")
+        rgb = np.moveaxis(x.astype(np.float64), 1, -1) * 255.0
+    if rgb.shape[-1] != 3 or rgb.shape[1] != rgb.shape[2]:
+        raise ValueError(f"object_spread: images must be square RGB, got {rgb.shape}")
+    size = rgb.shape[1]
+    px = 2.0 * ARENA_HALF_EXTENT / size
+    centres = (np.arange(size) + 0.5) * px
+    xs = (centres - ARENA_HALF_EXTENT)[None, None, :]  # column -> x
+    ys = (ARENA_HALF_EXTENT - centres)[None, :, None]  # row -> y
+    weight = np.zeros((rgb.shape[0], 2))
+    spread = np.full((rgb.shape[0], 2), np.nan)
+    for k, colour in enumerate((MASS_COLOR, BLOCK_COLOR)):
+        dist = np.linalg.norm(rgb - np.asarray(colour, dtype=np.float64), axis=-1)
+        w = np.clip(1.0 - dist / max(tolerance, 1e-9), 0.0, None)  # [N, H, W]
+        total = w.sum((1, 2))
+        ok = total > 0
+        safe = np.where(ok, total, 1.0)
+        cx = (w * xs).sum((1, 2)) / safe
+        cy = (w * ys).sum((1, 2)) / safe
+        var = (w * ((xs - cx[:, None, None]) ** 2 + (ys - cy[:, None, None]) ** 2)).sum((1, 2))
+        weight[:, k] = total
+        spread[ok, k] = np.sqrt(var[ok] / safe[ok])
+    return {"weight": weight, "spread": spread}
 
 
 def plan_state_error(plan: Any, expert: Any) -> dict[str, float]:
