@@ -12,7 +12,10 @@ default 0.08 (a weight of 1) with the default spread locate the mass to a median
 linearised a+b late-fade model's: 0.08), so the defaults accept a faint but compact dot and
 reject flecks and streaks. Positions in frames that do not draw an object are set to NaN, and the plan is then
 scored as the recipe scores it (``plan_state_error``, ``contact_free_moves`` with the recipe's
-default tolerances): a step is checked only when both frames draw both objects.
+default tolerances): a step is checked only when both frames draw both objects ("drawn").
+A block that cross-fades to its goal is split between two places, so it is not "drawn" in the
+frames where it jumps; "mass_drawn" therefore asks only the mass to be drawn and takes the
+block wherever its colour is found, as the recipe does.
 
 The plans are the recipe's: for each of the first ``--trajectories`` held-out trajectories,
 the model's codes of its first and last frame are interpolated (lerp) over as many points as
@@ -62,12 +65,13 @@ def drawn(images, min_weight: float, max_spread: float) -> np.ndarray:
 def score(plans: list[tuple[np.ndarray, np.ndarray, torch.Tensor]], kw: dict) -> dict:
     """Recipe-style table row from ``(located [K, 4], drawn [K, 2], expert states)`` per plan."""
     out = {}
-    for mode in ("any", "drawn"):
+    for mode in ("any", "drawn", "mass_drawn"):
         rows = []
         for loc, ok, states in plans:
             p = loc.copy()
-            if mode == "drawn":
+            if mode in ("drawn", "mass_drawn"):
                 p[~ok[:, 0], :2] = np.nan
+            if mode == "drawn":
                 p[~ok[:, 1], 2:] = np.nan
             err = plan_state_error(p, states)
             mv = contact_free_moves(p, **kw)
@@ -129,7 +133,7 @@ def main() -> None:
 
     def report(label: str, row: dict) -> None:
         results["rows"].append({"label": label, **row})
-        a, d = row["any"], row["drawn"]
+        a, d, m = row["any"], row["drawn"], row["mass_drawn"]
         print(
             f"{label}: any: mass err {a['mass_error']:.3f}, found {a['mass_found']:.3f}, "
             f"without contact {a['without_contact_fraction']:.3f} of {a['block_moves']} moves "
@@ -137,7 +141,9 @@ def main() -> None:
             f"mass drawn {d['mass_found']:.3f}, block drawn {d['block_found']:.3f}, both in "
             f"{d['frames_with_both']}/{d['frames']} frames, without contact "
             f"{d['without_contact_fraction']:.3f} of {d['block_moves']} moves "
-            f"({d['steps_checked']} steps, {d['plans_checked']} plans)",
+            f"({d['steps_checked']} steps, {d['plans_checked']} plans) | mass drawn: without "
+            f"contact {m['without_contact_fraction']:.3f} of {m['block_moves']} moves "
+            f"({m['steps_checked']} steps, {m['plans_checked']} plans)",
             flush=True,
         )
 
