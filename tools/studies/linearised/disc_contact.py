@@ -93,6 +93,13 @@ def score(plans: list[tuple[np.ndarray, np.ndarray, torch.Tensor]], kw: dict) ->
             "moves_without_contact": invalid,
             "without_contact_fraction": invalid / moves if moves else float("nan"),
         }
+    # Where in the plan the mass is drawn: the share of frames in each third of the plan.
+    thirds = [[], [], []]
+    for _, ok, _ in plans:
+        pos = np.linspace(0.0, 1.0, len(ok))
+        for k, (lo, hi) in enumerate(((0, 1 / 3), (1 / 3, 2 / 3), (2 / 3, 1.01))):
+            thirds[k] += list(ok[(pos >= lo) & (pos < hi), 0])
+    out["drawn"]["mass_drawn_by_third"] = [float(np.mean(t)) for t in thirds]
     return out
 
 
@@ -139,7 +146,8 @@ def main() -> None:
             f"without contact {a['without_contact_fraction']:.3f} of {a['block_moves']} moves "
             f"({a['steps_checked']}/{a['steps']} steps) | drawn: mass err {d['mass_error']:.3f}, "
             f"mass drawn {d['mass_found']:.3f}, block drawn {d['block_found']:.3f}, both in "
-            f"{d['frames_with_both']}/{d['frames']} frames, without contact "
+            f"{d['frames_with_both']}/{d['frames']} frames, by plan third "
+            f"{'/'.join(f'{x:.2f}' for x in d['mass_drawn_by_third'])}, without contact "
             f"{d['without_contact_fraction']:.3f} of {d['block_moves']} moves "
             f"({d['steps_checked']} steps, {d['plans_checked']} plans) | mass drawn: without "
             f"contact {m['without_contact_fraction']:.3f} of {m['block_moves']} moves "
