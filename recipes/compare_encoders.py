@@ -305,6 +305,31 @@ def grid_candidates(
     return out
 
 
+def grid_base(base: dict, epochs: int | None = None, budget_s: float | None = None) -> dict:
+    """The grid's recipe: ``base`` with its ``epochs`` and its ``stop.budget_s`` (training
+    seconds per cell) replaced where given; the other ``stop`` keys are kept.
+
+    Example:
+        >>> base = {"epochs": 100, "stop": {"plateau": 0.001, "budget_s": 1500}}
+        >>> grid_base(base, epochs=4, budget_s=200)
+        {'epochs': 4, 'stop': {'plateau': 0.001, 'budget_s': 200.0}}
+        >>> grid_base(base) == base
+        True
+    """
+    out = dict(base)
+    if epochs is not None:
+        if isinstance(epochs, bool) or int(epochs) != epochs or epochs < 1:
+            raise SystemExit(f"--grid-epochs must be a positive integer, got {epochs!r}")
+        out["epochs"] = int(epochs)
+    if budget_s is not None:
+        if isinstance(budget_s, bool) or not budget_s > 0:
+            raise SystemExit(
+                f"--grid-budget-s must be a positive number of seconds, got {budget_s!r}"
+            )
+        out["stop"] = {**(base.get("stop") or {}), "budget_s": float(budget_s)}
+    return out
+
+
 def writeup_figure8() -> dict[tuple[int, float], float]:
     """Write-up 001's figure-8 rewards, from ``recipes/summarise_sweep.py`` (one place)."""
     import importlib.util
@@ -489,6 +514,11 @@ def main() -> None:
     ap.add_argument("--latents", nargs="+", type=int, default=list(GRID_LATENTS))
     ap.add_argument("--betas", nargs="+", type=float, default=list(GRID_BETAS))
     ap.add_argument("--grid-epochs", type=int, help="epochs per grid cell (default: the base's)")
+    ap.add_argument(
+        "--grid-budget-s",
+        type=float,
+        help="training seconds per grid cell (replaces the base's stop.budget_s; default: the base's)",
+    )
     ap.add_argument("--heatmap", type=Path, help="--grid: the heat map PNG beside figure 8")
     ap.add_argument(
         "--nonlinear",
@@ -510,9 +540,7 @@ def main() -> None:
         if args.grid is not None:
             if args.grid not in cands:
                 raise SystemExit(f"--grid {args.grid!r} is not a candidate of {args.train}")
-            base = cands[args.grid]
-            if args.grid_epochs is not None:
-                base = {**base, "epochs": int(args.grid_epochs)}
+            base = grid_base(cands[args.grid], args.grid_epochs, args.grid_budget_s)
             grid = grid_candidates(base, args.latents, args.betas)
             # With --grid the grid's cells are the candidates (and --only picks among them).
             cands = {**grid, **{k: v for k, v in cands.items() if k in (args.only or [])}}

@@ -287,6 +287,17 @@ def test_grid_candidates_replace_latent_and_beta_only(screen):
     assert screen.writeup_figure8()[(10, 0.1)] == 0.54
 
 
+def test_grid_base_sets_epochs_and_a_per_cell_budget(screen):
+    base = {"epochs": 100, "stop": {"plateau": 0.001, "patience": 3, "budget_s": 1500}}
+    cell = screen.grid_base(base, epochs=3, budget_s=120)
+    assert cell == {"epochs": 3, "stop": {"plateau": 0.001, "patience": 3, "budget_s": 120.0}}
+    assert base["stop"]["budget_s"] == 1500  # not mutated
+    assert screen.grid_base({"epochs": 5}, budget_s=60)["stop"] == {"budget_s": 60.0}
+    for bad in ({"epochs": 0}, {"budget_s": -1.0}, {"budget_s": 0}):
+        with pytest.raises(SystemExit, match="--grid-"):
+            screen.grid_base(base, **bad)
+
+
 def test_split_episodes_holds_out_the_last_episodes(screen):
     td = TensorDict({"episode": torch.tensor([0, 0, 1, 1, 1, 2, 3, 3, 4, 4])}, [10])
     train, test = screen.split_episodes(td, 0.4)  # 2 of the 5 episodes
@@ -395,9 +406,12 @@ def test_screen_encoder_configs_compose_with_the_screen_checkpoint(group, mode):
         cfg = compose("config", overrides=[f"encoder={group}"])
     assert cfg.encoder.mode == mode and cfg.vae.latent_dim == 10
     name = Path(cfg.encoder.checkpoint).parent.name
-    cands = yaml.safe_load((root / "results" / "ppo_vae_encoders_candidates.yaml").read_text())
-    spec = cands["candidates"][name]
+    cands_file = root / "results" / "ppo_vae_encoders_candidates_s13.yaml"
+    spec = yaml.safe_load(cands_file.read_text())["candidates"][name]
     assert spec["encoder"]["latent_dim"] == 10 and spec["loss"]["beta"] == 0.1
+    # The queue script that rebuilds it writes to the same path.
+    queue = (root / "tools" / "studies" / "ppo_vae" / "runs_s13.sh").read_text()
+    assert f"ENC={cfg.encoder.checkpoint}" in queue
 
 
 # --- known answers for the session-8 mutation survivors of grasp_targets / linear_probe_r2 ---

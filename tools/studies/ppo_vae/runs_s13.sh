@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# Issue 15 step 3 (session 13): PPO on the best encoder of the encoder screen, one run at a time.
+# Usage: tools/studies/ppo_vae/runs_s13.sh A | frames | encoder | RUN_NAME...
+#   A        the queue: frames, encoder, then frozen-s0, frozen-s1, frozen-s2, finetune-s0
+#   frames   session 10's frames (collect_s10.py scripted 3319 0, random 18088 0; resumable)
+#   encoder  s13_edges5_long of results/ppo_vae_encoders_candidates_s13.yaml (conv 32, latent 10,
+#            beta 0.1, edges x5, until a plateau or 1,500 s) on those frames, linear probe only;
+#            its checkpoint is the one encoder=frozen_screen / finetune_screen read ($ENC)
+#   RUN_NAME frozen-sN, finetune-sN, finetune-cd-sN (encoder.critic_detach=true) or
+#            finetune-lr3e-5-sN (encoder.lr=3e-5): that mode with seed N
+# Every PPO run: write-up 001's PPO settings (ppo=writeup001: 100k frames, 2048 per batch,
+# 10 epochs, minibatch 1024, lr 1e-4), 100 deterministic evaluation episodes per object split,
+# one torch thread, resume=true. Rerunning is safe: a finished run is skipped (its summary is
+# in results/ppo_vae_runs/s13-<name>.json or its run folder), any other continues from its last
+# checkpoint. A finished run's summary.json is copied to results/ppo_vae_runs/s13-<name>.json
+# (commit it): run folders ($RUNS, git-ignored) do not outlive the machine.
+set -u
+cd "$(dirname "$0")/../../.."
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD
+PY=${PY:-"nice -n 10 /work/main/.venv/bin/python"}
+RUNS=${RUNS:-runs/ppo_vae_s13}
+D=datasets/enc10
+F="$D/KukaGrasp_scripted_48px_3319_seed0 $D/KukaGrasp_random_48px_18088_seed0"
+CANDS=results/ppo_vae_encoders_candidates_s13.yaml
+ENC=runs/compare_encoders_s13/s13_edges5_long/encoder.pt
+COMMON="num_threads=1 progress=false resume=true encoder.checkpoint=$ENC"
+mkdir -p "$RUNS/logs" results/ppo_vae_runs
+
+stamp() { echo "[$(date -u +%FT%TZ) load $(cut -d' ' -f1-3 /proc/loadavg)] $*"; }
+
+frames() {
+  for job in "scripted 3319 0" "random 18088 0"; do
+    # shellcheck disable=SC2086
+    PYTHONPATH=$PWD:$PWD/tools/studies/ppo_vae_encoders $PY \
+      tools/studies/ppo_vae_encoders/collect_s10.py $job || exit 1
+  done
+}
+
+encoder() {  # trains it once (a finished one is reused, a stopped one resumes)
+  [ -f "$ENC" ] && [ -f "$(dirname "$ENC")/screen.json" ] && { stamp "encoder done: $ENC"; return; }
+  stamp "start encoder"
+  # shellcheck disable=SC2086
+  $PY recipes/compare_encoders.py --frames $F --train $CANDS --only s13_edges5_long \
+    --holdout 0.2 --runs runs/compare_encoders_s13 \
+    --out runs/compare_encoders_s13/s13_edges5_long_linear.json \
+    >> "$RUNS/logs/encoder.log" 2>&1 || exit 1
+  stamp "end encoder"
+}
+
+args_of() {
+  case "$1" in
+    frozen-s[0-9]) echo "encoder=frozen_screen seed=${1#frozen-s}" ;;
+    finetune-s[0-9]) echo "encoder=finetune_screen seed=${1#finetune-s}" ;;
+    finetune-cd-s[0-9]) echo "encoder=finetune_screen encoder.critic_detach=true seed=${1#finetune-cd-s}" ;;
+    finetune-lr3e-5-s[0-9]) echo "encoder=finetune_screen encoder.lr=3e-5 seed=${1#finetune-lr3e-5-s}" ;;
+    *) echo "unknown run $1" >&2; return 1 ;;
+  esac
+}
+
+run() {  # one PPO run by name
+  local name=$1 args
+  args=$(args_of "$name") || exit 2
+  if [ -f "results/ppo_vae_runs/s13-$name.json" ] || [ -f "$RUNS/$name/summary.json" ]; then
+    stamp "skip $name (done)"; return
+  fi
+  [ -f "$ENC" ] || encoder
+  stamp "start $name: $args"
+  local t0; t0=$(date +%s)
+  # shellcheck disable=SC2086
+  $PY recipes/ppo_vae.py run_name="s13-$name" hydra.run.dir="$RUNS/$name" $COMMON $args \
+    >> "$RUNS/logs/$name.log" 2>&1
+  stamp "end $name rc=$? wall_s=$(( $(date +%s) - t0 ))"
+  [ -f "$RUNS/$name/summary.json" ] && cp "$RUNS/$name/summary.json" "results/ppo_vae_runs/s13-$name.json"
+}
+
+case "${1:-}" in
+  A) frames; encoder; for n in frozen-s0 frozen-s1 frozen-s2 finetune-s0; do run $n; done ;;
+  frames) frames ;;
+  encoder) encoder ;;
+  "") echo "usage: $0 A|frames|encoder|RUN_NAME..." >&2; exit 2 ;;
+  *) for n in "$@"; do run "$n"; done ;;
+esac
+stamp "queue done: $*"

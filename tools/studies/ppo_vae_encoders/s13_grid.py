@@ -1,0 +1,80 @@
+"""Session 13 (issue 15 step 2): merge the grid cells of ``grid_s13.sh`` into
+``results/ppo_vae_encoders_grid_s13.json``, draw the heat maps beside write-up 001's figure-8
+reward grid (linear probe and MLP probe) and print the markdown table of the results file.
+
+    python tools/studies/ppo_vae_encoders/s13_grid.py
+
+It reads the per-cell outputs (``runs/compare_encoders_s13_grid/<cell>.json`` and each cell's
+``screen.json``), so it re-probes nothing.
+"""
+
+import importlib.util
+import json
+from pathlib import Path
+
+RUNS = Path("runs/compare_encoders_s13_grid")
+OUT = Path("results/ppo_vae_encoders_grid_s13.json")
+PNG = Path("results/ppo_vae_encoders_grid_s13.png")
+PNG_MLP = Path("results/ppo_vae_encoders_grid_s13_mlp.png")
+PROBES = ("r2_ee_xy", "r2_gripper_height", "r2_nearest_object", "r2_under_gripper")
+
+
+def load_recipe():
+    spec = importlib.util.spec_from_file_location(
+        "compare_encoders_recipe", Path("recipes/compare_encoders.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def fmt(v) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
+def main() -> None:
+    screen = load_recipe()
+    rows: dict[str, dict] = {}
+    for path in sorted(RUNS.glob("grid_*.json")):
+        row = json.loads(path.read_text())["encoders"][path.stem]
+        info = json.loads((RUNS / path.stem / "screen.json").read_text())
+        row.update(
+            epochs=len(info.get("epoch_losses") or []),
+            stopped=info.get("stopped"),
+            kl=(info.get("final") or {}).get("kl"),
+            final_loss=info.get("final_loss"),
+            candidate=info.get("candidate"),
+        )
+        rows[path.stem] = row
+    if not rows:
+        raise SystemExit(f"no finished grid cell under {RUNS}")
+    OUT.write_text(json.dumps({"cells": rows}, indent=2))
+    screen.grid_heatmap(rows, PNG, ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object"))
+    screen.grid_heatmap(
+        rows, PNG_MLP, ("r2_gripper_height_mlp", "r2_ee_xy_mlp", "r2_nearest_object_mlp")
+    )
+    print(f"wrote {OUT}, {PNG}, {PNG_MLP} ({len(rows)} cells)")
+
+    ref = screen.writeup_figure8()
+    print(
+        "| latent | beta | ee xy (lin / MLP) | height (lin / MLP) | nearest obj (lin / MLP) | "
+        "under (lin / MLP) | MSE | KL | epochs, train s | write-up reward |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for lat in screen.GRID_LATENTS:
+        for beta in screen.GRID_BETAS:
+            r = rows.get(screen.grid_name(lat, beta))
+            if r is None:
+                continue
+            cells = [f"{fmt(r.get(p))} / {fmt(r.get(p + '_mlp'))}" for p in PROBES]
+            kl = "-" if r.get("kl") is None else f"{r['kl']:.1f}"
+            print(
+                f"| {lat} | {beta:g} | "
+                + " | ".join(cells)
+                + f" | {r['mse']:.4f} | {kl} | {r['epochs']}, {r['train_time_s']:.0f} |"
+                f" {fmt(ref.get((lat, beta)))} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
