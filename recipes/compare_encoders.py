@@ -490,6 +490,71 @@ def save_grid(encoder, decoder, pixels: torch.Tensor, path: Path, title: str) ->
     plt.close(fig)
 
 
+def probe_set(test_td: TensorDict, n: int, holdout: float) -> dict[str, Any]:
+    """The probe frames and their ground truth: ``n`` evenly spaced frames of ``test_td``.
+
+    Returns ``{"n", "pixels", "object_ids", "truth", "grasp", "groups", "grid_idx"}``:
+    ``truth`` the dataset's ``state`` / ``object_positions`` rows, ``grasp`` the
+    :func:`grasp_targets` (KukaGrasp rows, else None), ``groups`` the episodes (with
+    ``holdout > 0``: the probes' own split keeps whole episodes apart, as frames of one
+    episode share the object layout) and ``grid_idx`` the frames of the reconstruction grid.
+    """
+    idx = torch.linspace(0, len(test_td) - 1, min(n, len(test_td))).long()
+    keys = test_td.keys()
+    truth = {
+        k: test_td[k][idx].reshape(len(idx), -1).float().numpy()
+        for k in ("state", "object_positions")
+        if k in keys
+    }
+    groups = test_td["episode"][idx].numpy() if holdout > 0 and "episode" in keys else None
+    grasp = None
+    if "state" in truth and "object_positions" in truth and truth["state"].shape[1] == 4:
+        grasp = grasp_targets(truth["state"], truth["object_positions"])  # KukaGrasp rows
+        # The grid: the probe frames with the gripper lowest (near the objects) and a spread.
+        order = np.argsort(grasp["gripper_height"])
+        grid_idx = torch.as_tensor(np.r_[order[:5], order[:: max(1, len(order) // 5)][:5]])
+    else:
+        grid_idx = torch.linspace(0, len(idx) - 1, min(10, len(idx))).long()
+    return {
+        "n": int(len(idx)),
+        "pixels": test_td["pixels"][idx].clone(),
+        "object_ids": test_td["object_ids"][idx].clone() if "object_ids" in keys else None,
+        "truth": truth,
+        "grasp": grasp,
+        "groups": groups,
+        "grid_idx": grid_idx,
+    }
+
+
+def probe_encoder(
+    path: Path,
+    probes: dict[str, Any],
+    nonlinear: list[str] | tuple[str, ...] = (),
+    figures: Path | None = None,
+    name: str = "encoder",
+) -> tuple[np.ndarray, dict]:
+    """One encoder on a :func:`probe_set`: ``(latent means, row)``; the row holds ``mse``
+    (and ``mse_objects``), the linear probes, the ``nonlinear`` ones (``r2_*_knn`` /
+    ``r2_*_mlp``) and, with ``figures``, the reconstruction grid's path."""
+    enc = load_encoder(path)
+    try:
+        dec = load_decoder(path).eval()
+    except ValueError:
+        dec = None
+    z, mse, mse_objects = encode_all(enc, dec, probes["pixels"], object_ids=probes["object_ids"])
+    truth, grasp, groups = probes["truth"], probes["grasp"], probes["groups"]
+    row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp, groups)}
+    for kind in nonlinear:
+        row.update(probe_rows(z, truth, grasp, groups, probe=kind))
+    if mse_objects is not None:
+        row["mse_objects"] = mse_objects
+    if figures is not None and dec is not None:
+        png = figures / f"{name}_reconstruction.png"
+        save_grid(enc, dec, probes["pixels"][probes["grid_idx"]], png, name)
+        row["grid"] = str(png)
+    return z, row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", nargs="+", type=Path, required=True, help="frame dataset(s)")
@@ -557,51 +622,14 @@ def main() -> None:
     if args.reference is not None and args.reference not in encoders:
         raise SystemExit(f"--reference {args.reference!r} is not one of {sorted(encoders)}")
 
-    idx = torch.linspace(0, len(test_td) - 1, min(args.n, len(test_td))).long()
-    pixels = test_td["pixels"][idx].clone()
-    object_ids = test_td["object_ids"][idx].clone() if "object_ids" in test_td.keys() else None
-    truth = {
-        k: test_td[k][idx].reshape(len(idx), -1).float().numpy()
-        for k in ("state", "object_positions")
-        if k in test_td.keys()
-    }
-    # --holdout: the probe's own split is by episode too (frames of one object layout would
-    # otherwise sit on both sides of it); without it the probe splits frames, as before.
-    groups = (
-        test_td["episode"][idx].numpy()
-        if args.holdout > 0 and "episode" in test_td.keys()
-        else None
-    )
-    grasp = None
-    if "state" in truth and "object_positions" in truth and truth["state"].shape[1] == 4:
-        grasp = grasp_targets(truth["state"], truth["object_positions"])  # KukaGrasp rows
-        # The grid: the probe frames with the gripper lowest (near the objects) and a spread.
-        order = np.argsort(grasp["gripper_height"])
-        grid_idx = torch.as_tensor(np.r_[order[:5], order[:: max(1, len(order) // 5)][:5]])
-    else:
-        grid_idx = torch.linspace(0, len(idx) - 1, min(10, len(idx))).long()
-
+    probes = probe_set(test_td, args.n, args.holdout)
     latents, rows = {}, {}
     for name, path in encoders.items():
-        enc = load_encoder(path)
-        try:
-            dec = load_decoder(path).eval()
-        except ValueError:
-            dec = None
-        z, mse, mse_objects = encode_all(enc, dec, pixels, object_ids=object_ids)
-        latents[name] = z
-        row = {"path": str(path), "mse": mse, **probe_rows(z, truth, grasp, groups)}
-        for kind in args.nonlinear:
-            row.update(probe_rows(z, truth, grasp, groups, probe=kind))
-        if mse_objects is not None:
-            row["mse_objects"] = mse_objects
+        latents[name], rows[name] = probe_encoder(
+            path, probes, args.nonlinear, figures=args.figures, name=name
+        )
         if name in times:
-            row["train_time_s"] = times[name]
-        if args.figures is not None and dec is not None:
-            png = args.figures / f"{name}_reconstruction.png"
-            save_grid(enc, dec, pixels[grid_idx], png, name)
-            row["grid"] = str(png)
-        rows[name] = row
+            rows[name]["train_time_s"] = times[name]
     if args.reference is not None:
         ref = latents[args.reference]
         sd = ref.std(0).clip(1e-8)
@@ -623,7 +651,7 @@ def main() -> None:
     ]
     cols = [c for c in cols if any(c in r for r in rows.values())]
     frames = " + ".join(map(str, args.frames))
-    print(f"{len(idx)} probe frames of {frames} (train frames: {len(train_td)})")
+    print(f"{probes['n']} probe frames of {frames} (train frames: {len(train_td)})")
     print("| encoder | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols))
     for name, r in rows.items():
         cells = ["-" if r.get(c) is None else f"{r[c]:.4f}" for c in cols]
@@ -637,7 +665,7 @@ def main() -> None:
             "frames": [str(p) for p in args.frames]
             if len(args.frames) > 1
             else str(args.frames[0]),
-            "n": int(len(idx)),
+            "n": int(probes["n"]),
             "reference": args.reference,
             "holdout": args.holdout,
             "train_frames": int(len(train_td)),

@@ -4,7 +4,7 @@
 #   A        the queue: frames, encoder, then frozen-s0, frozen-s1, frozen-s2, finetune-s0
 #   frames   session 10's frames (collect_s10.py scripted 3319 0, random 18088 0; resumable)
 #   encoder  s13_edges5_long of results/ppo_vae_encoders_candidates_s13.yaml (conv 32, latent 10,
-#            beta 0.1, edges x5, until a plateau or 1,500 s) on those frames, linear probe only;
+#            beta 0.1, edges x5, 26 epochs = session 12's) on those frames, linear probe only;
 #            its checkpoint is the one encoder=frozen_screen / finetune_screen read ($ENC)
 #   RUN_NAME frozen-sN, finetune-sN, finetune-cd-sN (encoder.critic_detach=true) or
 #            finetune-lr3e-5-sN (encoder.lr=3e-5): that mode with seed N

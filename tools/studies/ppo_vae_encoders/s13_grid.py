@@ -1,18 +1,23 @@
-"""Session 13 (issue 15 step 2): merge the grid cells of ``grid_s13.sh`` into
+"""Session 13 (issue 15 step 2): merge the grid cells of ``grid_s13.py`` into
 ``results/ppo_vae_encoders_grid_s13.json``, draw the heat maps beside write-up 001's figure-8
-reward grid (linear probe and MLP probe) and print the markdown table of the results file.
+reward grid (linear probe and MLP probe) and print the markdown tables of the results file.
 
     python tools/studies/ppo_vae_encoders/s13_grid.py
 
-It reads the per-cell outputs (``runs/compare_encoders_s13_grid/<cell>.json`` and each cell's
-``screen.json``), so it re-probes nothing.
+It reads the per-cell outputs (``<runs>/<cell>.json`` and each cell's ``screen.json``), so it
+re-probes nothing. The heat maps show the 1-epoch grid (``runs/compare_encoders_s13_grid_e1``);
+the cells trained for 2 epochs (``runs/compare_encoders_s13_grid``, the first measurement of
+a cell's cost) are a second table.
 """
 
 import importlib.util
 import json
 from pathlib import Path
 
-RUNS = Path("runs/compare_encoders_s13_grid")
+RUNS = {
+    "e1": Path("runs/compare_encoders_s13_grid_e1"),
+    "e2": Path("runs/compare_encoders_s13_grid"),
+}
 OUT = Path("results/ppo_vae_encoders_grid_s13.json")
 PNG = Path("results/ppo_vae_encoders_grid_s13.png")
 PNG_MLP = Path("results/ppo_vae_encoders_grid_s13_mlp.png")
@@ -32,12 +37,11 @@ def fmt(v) -> str:
     return "-" if v is None else f"{v:.2f}"
 
 
-def main() -> None:
-    screen = load_recipe()
+def load_cells(runs: Path) -> dict[str, dict]:
     rows: dict[str, dict] = {}
-    for path in sorted(RUNS.glob("grid_*.json")):
+    for path in sorted(runs.glob("grid_*.json")):
         row = json.loads(path.read_text())["encoders"][path.stem]
-        info = json.loads((RUNS / path.stem / "screen.json").read_text())
+        info = json.loads((runs / path.stem / "screen.json").read_text())
         row.update(
             epochs=len(info.get("epoch_losses") or []),
             stopped=info.get("stopped"),
@@ -46,15 +50,10 @@ def main() -> None:
             candidate=info.get("candidate"),
         )
         rows[path.stem] = row
-    if not rows:
-        raise SystemExit(f"no finished grid cell under {RUNS}")
-    OUT.write_text(json.dumps({"cells": rows}, indent=2))
-    screen.grid_heatmap(rows, PNG, ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object"))
-    screen.grid_heatmap(
-        rows, PNG_MLP, ("r2_gripper_height_mlp", "r2_ee_xy_mlp", "r2_nearest_object_mlp")
-    )
-    print(f"wrote {OUT}, {PNG}, {PNG_MLP} ({len(rows)} cells)")
+    return rows
 
+
+def table(screen, rows: dict[str, dict]) -> None:
     ref = screen.writeup_figure8()
     print(
         "| latent | beta | ee xy (lin / MLP) | height (lin / MLP) | nearest obj (lin / MLP) | "
@@ -74,6 +73,25 @@ def main() -> None:
                 + f" | {r['mse']:.4f} | {kl} | {r['epochs']}, {r['train_time_s']:.0f} |"
                 f" {fmt(ref.get((lat, beta)))} |"
             )
+
+
+def main() -> None:
+    screen = load_recipe()
+    cells = {tag: load_cells(runs) for tag, runs in RUNS.items()}
+    rows = cells["e1"]
+    if not rows:
+        raise SystemExit(f"no finished grid cell under {RUNS['e1']}")
+    OUT.write_text(json.dumps({"cells_1_epoch": rows, "cells_2_epochs": cells["e2"]}, indent=2))
+    screen.grid_heatmap(rows, PNG, ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object"))
+    screen.grid_heatmap(
+        rows, PNG_MLP, ("r2_gripper_height_mlp", "r2_ee_xy_mlp", "r2_nearest_object_mlp")
+    )
+    print(f"wrote {OUT}, {PNG}, {PNG_MLP} ({len(rows)} cells)")
+
+    print("\n### 1 epoch a cell")
+    table(screen, rows)
+    print("\n### 2 epochs a cell")
+    table(screen, cells["e2"])
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 # Issue 15 step 3: frozen PPO on the best encoder of the encoder screen
 # (results/ppo_vae_encoders.md, session 13: `s13_edges5_long` = session 10/12's best recipe:
-# conv 32, latent 10, beta 0.1, edge-weighted reconstruction term x5, trained until a plateau
-# or 1,500 s on session 10's frames). The checkpoint is git-ignored: rebuild it first with
+# conv 32, latent 10, beta 0.1, edge-weighted reconstruction term x5, trained for 26 epochs
+# on session 10's frames). The checkpoint is git-ignored: rebuild it first with
 #   tools/studies/ppo_vae/runs_s13.sh frames    # collect_s10.py scripted 3319 0, random 18088 0
 #   tools/studies/ppo_vae/runs_s13.sh encoder   # = python recipes/compare_encoders.py \
 #     --frames datasets/enc10/KukaGrasp_scripted_48px_3319_seed0 \
