@@ -10,7 +10,7 @@
 #            finetune-lr3e-5-sN (encoder.lr=3e-5): that mode with seed N
 # Every PPO run: write-up 001's PPO settings (ppo=writeup001: 100k frames, 2048 per batch,
 # 10 epochs, minibatch 1024, lr 1e-4), 100 deterministic evaluation episodes per object split,
-# one torch thread, resume=true. Rerunning is safe: a finished run is skipped (its summary is
+# one torch thread, resume=true once the run exists. Rerunning is safe: a finished run is skipped (its summary is
 # in results/ppo_vae_runs/s13-<name>.json or its run folder), any other continues from its last
 # checkpoint. A finished run's summary.json is copied to results/ppo_vae_runs/s13-<name>.json
 # (commit it): run folders ($RUNS, git-ignored) do not outlive the machine.
@@ -23,7 +23,7 @@ D=datasets/enc10
 F="$D/KukaGrasp_scripted_48px_3319_seed0 $D/KukaGrasp_random_48px_18088_seed0"
 CANDS=results/ppo_vae_encoders_candidates_s13.yaml
 ENC=runs/compare_encoders_s13/s13_edges5_long/encoder.pt
-COMMON="num_threads=1 progress=false resume=true encoder.checkpoint=$ENC"
+COMMON="num_threads=1 progress=false encoder.checkpoint=$ENC"
 mkdir -p "$RUNS/logs" results/ppo_vae_runs
 
 stamp() { echo "[$(date -u +%FT%TZ) load $(cut -d' ' -f1-3 /proc/loadavg)] $*"; }
@@ -64,10 +64,13 @@ run() {  # one PPO run by name
     stamp "skip $name (done)"; return
   fi
   [ -f "$ENC" ] || encoder
-  stamp "start $name: $args"
-  local t0; t0=$(date +%s)
+  # resume=true needs a run to resume (its run.json): a first start passes resume=false.
+  local resume=false t0; t0=$(date +%s)
+  [ -f "$RUNS/$name/run.json" ] && resume=true
+  stamp "start $name (resume=$resume): $args"
   # shellcheck disable=SC2086
-  $PY recipes/ppo_vae.py run_name="s13-$name" hydra.run.dir="$RUNS/$name" $COMMON $args \
+  $PY recipes/ppo_vae.py run_name="s13-$name" hydra.run.dir="$RUNS/$name" resume=$resume \
+    $COMMON $args \
     >> "$RUNS/logs/$name.log" 2>&1
   stamp "end $name rc=$? wall_s=$(( $(date +%s) - t0 ))"
   [ -f "$RUNS/$name/summary.json" ] && cp "$RUNS/$name/summary.json" "results/ppo_vae_runs/s13-$name.json"
