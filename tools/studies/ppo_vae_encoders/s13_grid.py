@@ -46,6 +46,8 @@ def load_cells(runs: Path) -> dict[str, dict]:
             epochs=len(info.get("epoch_losses") or []),
             stopped=info.get("stopped"),
             kl=(info.get("final") or {}).get("kl"),
+            # the mean posterior std in the last epoch (1: the dimensions sit at the prior)
+            posterior_std=(info.get("final") or {}).get("latent_scale"),
             final_loss=info.get("final_loss"),
             candidate=info.get("candidate"),
         )
@@ -57,9 +59,9 @@ def table(screen, rows: dict[str, dict]) -> None:
     ref = screen.writeup_figure8()
     print(
         "| latent | beta | ee xy (lin / MLP) | height (lin / MLP) | nearest obj (lin / MLP) | "
-        "under (lin / MLP) | MSE | KL | epochs, train s | write-up reward |"
+        "under (lin / MLP) | MSE | KL | posterior std | epochs, train s | write-up reward |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for lat in screen.GRID_LATENTS:
         for beta in screen.GRID_BETAS:
             r = rows.get(screen.grid_name(lat, beta))
@@ -70,7 +72,8 @@ def table(screen, rows: dict[str, dict]) -> None:
             print(
                 f"| {lat} | {beta:g} | "
                 + " | ".join(cells)
-                + f" | {r['mse']:.4f} | {kl} | {r['epochs']}, {r['train_time_s']:.0f} |"
+                + f" | {r['mse']:.4f} | {kl} | {fmt(r.get('posterior_std'))}"
+                f" | {r['epochs']}, {r['train_time_s']:.0f} |"
                 f" {fmt(ref.get((lat, beta)))} |"
             )
 
