@@ -178,6 +178,25 @@ def resample_path(path: Any, num: int) -> np.ndarray:
     return np.stack([np.interp(dst, src, p[:, k]) for k in range(p.shape[1])], 1)
 
 
+def _rgb_on_arena(x: np.ndarray, owner: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Images ``[N, H, W, 3]`` uint8 or ``[N, 3, H, W]`` float in [0, 1] as float64 RGB
+    ``[N, H, W, 3]`` in 0-255, and each column's x and each row's y in world units."""
+    if x.ndim != 4:
+        raise ValueError(f"{owner}: images must be [N, H, W, 3] or [N, 3, H, W], got {x.shape}")
+    if x.dtype == np.uint8:
+        rgb = x.astype(np.float64)
+    else:
+        if x.shape[1] != 3:
+            raise ValueError(f"{owner}: float images must be [N, 3, H, W] in [0, 1]")
+        rgb = np.moveaxis(x.astype(np.float64), 1, -1) * 255.0
+    if rgb.shape[-1] != 3 or rgb.shape[1] != rgb.shape[2]:
+        raise ValueError(f"{owner}: images must be square RGB, got {rgb.shape}")
+    size = rgb.shape[1]
+    px = 2.0 * ARENA_HALF_EXTENT / size
+    centres = (np.arange(size) + 0.5) * px
+    return rgb, centres - ARENA_HALF_EXTENT, ARENA_HALF_EXTENT - centres  # column -> x, row -> y
+
+
 def locate_objects(images: Any, tolerance: float = 60.0) -> np.ndarray:
     """Mass and block centres ``[N, 4]`` (mass x, y, block x, y) read off PointMassPush images.
 
@@ -205,23 +224,7 @@ def locate_objects(images: Any, tolerance: float = 60.0) -> np.ndarray:
     single = x.ndim == 3
     if single:
         x = x[None]
-    if x.ndim != 4:
-        raise ValueError(
-            f"locate_objects: images must be [N, H, W, 3] or [N, 3, H, W], got {x.shape}"
-        )
-    if x.dtype == np.uint8:
-        rgb = x.astype(np.float64)
-    else:
-        if x.shape[1] != 3:
-            raise ValueError("locate_objects: float images must be [N, 3, H, W] in [0, 1]")
-        rgb = np.moveaxis(x.astype(np.float64), 1, -1) * 255.0
-    if rgb.shape[-1] != 3 or rgb.shape[1] != rgb.shape[2]:
-        raise ValueError(f"locate_objects: images must be square RGB, got {rgb.shape}")
-    size = rgb.shape[1]
-    px = 2.0 * ARENA_HALF_EXTENT / size
-    centres = (np.arange(size) + 0.5) * px
-    xs = centres - ARENA_HALF_EXTENT  # column -> x
-    ys = ARENA_HALF_EXTENT - centres  # row -> y
+    rgb, xs, ys = _rgb_on_arena(x, "locate_objects")
     out = np.full((rgb.shape[0], 4), np.nan)
     for k, colour in enumerate((MASS_COLOR, BLOCK_COLOR)):
         dist = np.linalg.norm(rgb - np.asarray(colour, dtype=np.float64), axis=-1)
@@ -264,23 +267,8 @@ def object_spread(images: Any, tolerance: float = 60.0) -> dict[str, np.ndarray]
     """
     tolerance = check_number("tolerance", tolerance, 0.0, owner="object_spread")
     x = images.detach().cpu().numpy() if isinstance(images, torch.Tensor) else np.asarray(images)
-    if x.ndim != 4:
-        raise ValueError(
-            f"object_spread: images must be [N, H, W, 3] or [N, 3, H, W], got {x.shape}"
-        )
-    if x.dtype == np.uint8:
-        rgb = x.astype(np.float64)
-    else:
-        if x.shape[1] != 3:
-            raise ValueError("object_spread: float images must be [N, 3, H, W] in [0, 1]")
-        rgb = np.moveaxis(x.astype(np.float64), 1, -1) * 255.0
-    if rgb.shape[-1] != 3 or rgb.shape[1] != rgb.shape[2]:
-        raise ValueError(f"object_spread: images must be square RGB, got {rgb.shape}")
-    size = rgb.shape[1]
-    px = 2.0 * ARENA_HALF_EXTENT / size
-    centres = (np.arange(size) + 0.5) * px
-    xs = (centres - ARENA_HALF_EXTENT)[None, None, :]  # column -> x
-    ys = (ARENA_HALF_EXTENT - centres)[None, :, None]  # row -> y
+    rgb, xs, ys = _rgb_on_arena(x, "object_spread")
+    xs, ys = xs[None, None, :], ys[None, :, None]
     weight = np.zeros((rgb.shape[0], 2))
     spread = np.full((rgb.shape[0], 2), np.nan)
     for k, colour in enumerate((MASS_COLOR, BLOCK_COLOR)):
