@@ -938,13 +938,9 @@ def _summarise_sweep():
     return load_script("recipes/summarise_sweep.py", "summarise_sweep")
 
 
-def _compose(tmp_path, *overrides):
-    from hydra import compose, initialize_config_dir
-
-    from trl_staterep.configs import register_configs
-
-    register_configs()  # the schemas the recipe's yaml extends (the recipe registers them too)
-    base = [
+def _tiny_run(tmp_path) -> list[str]:
+    """Overrides for a seconds-long ``ppo_vae.py`` run on PointMassPush pixels."""
+    return [
         "env=point_mass",
         f"env.image_size={SIZE}",
         "logger=csv",
@@ -961,9 +957,16 @@ def _compose(tmp_path, *overrides):
         "vae.width=4",
         "vae.epochs=1",
         "vae.batch_size=32",
-        "vae.latent_dim=4",
-        "vae.log_every=1",
     ]
+
+
+def _compose(tmp_path, *overrides):
+    from hydra import compose, initialize_config_dir
+
+    from trl_staterep.configs import register_configs
+
+    register_configs()  # the schemas the recipe's yaml extends (the recipe registers them too)
+    base = [*_tiny_run(tmp_path), "vae.latent_dim=4", "vae.log_every=1"]
     with initialize_config_dir(str(ROOT / "recipes" / "configs" / "ppo_vae"), version_base=None):
         return compose("config", overrides=[*base, *overrides])
 
@@ -1111,22 +1114,7 @@ def test_recipe_multirun_sweep_then_summarise(tmp_path):
 
     sweep = tmp_path / "sweep"
     args = [
-        "env=point_mass",
-        f"env.image_size={SIZE}",
-        "logger=csv",
-        "progress=false",
-        "device=cpu",
-        "ppo.total_frames=64",
-        "ppo.frames_per_batch=32",
-        "ppo.minibatch_size=16",
-        "ppo.epochs=1",
-        "eval.episodes=2",
-        f"frames.path={tmp_path}/frames",
-        "frames.size=64",
-        "vae.family=conv",
-        "vae.width=4",
-        "vae.epochs=1",
-        "vae.batch_size=32",
+        *_tiny_run(tmp_path),
         "num_threads=1",
         f"hydra.sweep.dir={sweep}",
         "vae.latent_dim=2,4",
