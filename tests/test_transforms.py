@@ -841,3 +841,30 @@ def test_ppo_env_factory_encodes_with_a_frozen_snapshot():
     assert all(p.requires_grad for p in enc.parameters()) and enc.training
     check(factory())
     check(pickle.loads(pickle.dumps(factory))())  # what a worker process gets
+
+
+def test_stacked_frames_reach_an_encoder_built_for_their_channels():
+    # probe14: build_encoder(channels=6) made an encoder that refused every input ("C in
+    # (1, 2, 3, 4)"), so CatFrames' stacked RGB frames could not be encoded or trained on.
+    from torchrl.envs import CatFrames
+
+    from trl_staterep.modules import build_decoder, build_encoder
+    from trl_staterep.objectives import VAELoss
+
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": SIZE, "channels": 6}
+    enc = build_encoder(cfg)
+    for stack in (CatFrames(2, dim=-1), Compose(ToTensorImage(), CatFrames(2, dim=-3))):
+        env = TransformedEnv(make_base_env(), Compose(stack, EncoderTransform(enc)))
+        check_env_specs(env)
+        td = env.rollout(3, break_when_any_done=False)
+        with torch.no_grad():
+            torch.testing.assert_close(td["next", "latent"], enc(td["next", "pixels"]))
+    frames = td["next", "pixels"]  # float CHW [3, 6, 16, 16]
+    hwc = (frames * 255).round().to(torch.uint8).movedim(-3, -1)
+    out = VAELoss(enc, build_decoder(cfg))(TensorDict(pixels=hwc, batch_size=[3]))
+    assert torch.isfinite(out["loss_reconstruction"])
+    # the layout hints still name the mistake, with the encoder's own channel count
+    with pytest.raises(ValueError, match=r"C = 6.*looks like CHW"):
+        enc(hwc.movedim(-1, -3).contiguous())
+    with pytest.raises(ValueError, match=r"C = 6.*looks like HWC"):
+        enc(frames.movedim(-3, -1))

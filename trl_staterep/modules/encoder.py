@@ -333,7 +333,8 @@ class EncoderModule(TensorDictModuleBase):
         encoder's ``input_spec``."""
         if self.kind == "image":
             try:
-                event = image_event_shape(shape, dtype, key=key)
+                channels = None if self.expected_shape is None else self.expected_shape[0]
+                event = image_event_shape(shape, dtype, key=key, channels=channels)
             except (TypeError, ValueError) as err:
                 raise type(err)(f"{self.owner}: {err}") from None
         else:
@@ -375,7 +376,8 @@ class EncoderModule(TensorDictModuleBase):
         try:
             return encoder_input(
                 value,
-                None,
+                # the shape was checked above; the spec also says how many channels to take
+                None if self.expected_shape is None else {"shape": self.expected_shape},
                 key=key,
                 kind=self.kind,
                 dtype=_module_float_dtype(self.encoder),

@@ -31,7 +31,11 @@ def _key_str(key: NestedKey) -> str:
 
 
 def image_event_shape(
-    shape: Sequence[int], dtype: torch.dtype, *, key: NestedKey = "pixels"
+    shape: Sequence[int],
+    dtype: torch.dtype,
+    *,
+    key: NestedKey = "pixels",
+    channels: int | None = None,
 ) -> tuple[int, int, int]:
     """Return the ``(C, H, W)`` event shape of an image tensor or spec of the given shape.
 
@@ -39,6 +43,10 @@ def image_event_shape(
         shape: full shape, batch dimensions included.
         dtype: ``torch.uint8`` (HWC layout) or a floating dtype (CHW layout).
         key: name used in error messages.
+        channels: the channel count the consumer expects (e.g. an encoder built with
+            ``channels=12`` for four stacked RGB frames), which may be any positive number;
+            ``None``: any of 1-4, the counts of single frames (grey, grey + alpha, RGB,
+            RGBA), which is what lets a CHW uint8 or HWC float image be told apart.
 
     Returns:
         ``(channels, height, width)``.
@@ -53,6 +61,8 @@ def image_event_shape(
         (3, 32, 32)
         >>> image_event_shape((5, 3, 32, 32), torch.float32)
         (3, 32, 32)
+        >>> image_event_shape((5, 32, 32, 12), torch.uint8, channels=12)  # 4 stacked frames
+        (12, 32, 32)
     """
     shape = tuple(int(s) for s in shape)
     if dtype == torch.uint8:
@@ -70,15 +80,16 @@ def image_event_shape(
         h, w, c = shape[-3:]
     else:
         c, h, w = shape[-3:]
-    if c not in _IMAGE_CHANNELS:
+    allowed = _IMAGE_CHANNELS if channels is None else (int(channels),)
+    if c not in allowed:
         hint = ""
-        if dtype == torch.uint8 and shape[-3] in _IMAGE_CHANNELS:
+        if dtype == torch.uint8 and shape[-3] in allowed:
             hint = " (it looks like CHW: uint8 images must be HWC)"
-        elif dtype != torch.uint8 and shape[-1] in _IMAGE_CHANNELS:
+        elif dtype != torch.uint8 and shape[-1] in allowed:
             hint = " (it looks like HWC: float images must be CHW; use ToTensorImage)"
+        want = f"C in {_IMAGE_CHANNELS}" if channels is None else f"C = {int(channels)}"
         raise ValueError(
-            f"image {_key_str(key)}: expected {expected} with C in {_IMAGE_CHANNELS}, "
-            f"got shape {list(shape)}{hint}"
+            f"image {_key_str(key)}: expected {expected} with {want}, got shape {list(shape)}{hint}"
         )
     return c, h, w
 
@@ -120,7 +131,8 @@ def to_float_chw(
     """
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"image {_key_str(key)}: expected a torch.Tensor, got {type(x).__name__}")
-    event = image_event_shape(x.shape, x.dtype, key=key)
+    channels = None if expected_shape is None else int(tuple(expected_shape)[0])
+    event = image_event_shape(x.shape, x.dtype, key=key, channels=channels)
     if expected_shape is not None and tuple(expected_shape) != event:
         raise ValueError(
             f"image {_key_str(key)}: expected (C, H, W) = {tuple(expected_shape)}, got {event} "
