@@ -647,3 +647,30 @@ def test_negative_loss_weights_are_refused():
 
     with pytest.raises(ValueError, match="beta must be a finite number >= 0.0, got -1"):
         make_loss({"loss": "vae", "beta": -1}, enc, dec)
+
+
+def test_float64_and_float16_inputs_meet_the_encoder_in_its_dtype():
+    # probe14: numpy's float64 images or states went into the float32 encoder as they were
+    # and torch raised "Input type (double) and bias type (float) should be the same".
+    torch.manual_seed(0)
+    img, vec = torch.rand(3, 3, 32, 32), torch.randn(3, 5)
+    cases = [
+        (VAELoss(build_encoder(IMG), build_decoder(IMG), beta=0.5), "pixels", img),
+        (VAELoss(build_encoder(VEC), build_decoder(VEC)), "pixels", vec),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"})), "image1", img),
+        (ActionContrastiveLoss(build_encoder(IMG), build_decoder(IMG), margin=1.0), "image1", img),
+    ]
+    for loss, key, x in cases:
+        td = TensorDict({key: x, "image2": img.flip(0), "action": torch.tensor([1, 0, 1])}, [3])
+        torch.manual_seed(1)
+        ref = loss(td.clone())
+        for dtype in (torch.float64, torch.float16):
+            other = td.clone()
+            other[key] = x.to(dtype)
+            torch.manual_seed(1)
+            out = loss(other)
+            name = next(k for k in ref.keys() if k.startswith("loss_"))
+            assert out[name].dtype == torch.float32, (type(loss).__name__, dtype)
+            # float64 -> float32 is exact for these values; float16 rounds them a little
+            tol = {} if dtype == torch.float64 else {"rtol": 1e-2, "atol": 1e-2}
+            torch.testing.assert_close(out[name], ref[name], **tol)

@@ -31,7 +31,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
 from torchrl.objectives import common as _torchrl_loss_common
 
-from trl_staterep.modules.encoder import encode_posterior
+from trl_staterep.modules.encoder import _module_float_dtype, encode_posterior
 from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
@@ -237,7 +237,10 @@ class RepresentationLoss(LossModule):
                         f"{type(self).__name__}: {name!r} must lie in [{value_range[0]}, {value_range[1]}], "
                         f"got values in [{lo:.4g}, {hi:.4g}]{hint}."
                     )
-        return x
+        # float64 data (numpy's default) or float16 meets the encoder in its own dtype.
+        encoder = self._modules.get("encoder")
+        dtype = torch.float32 if encoder is None else _module_float_dtype(encoder)
+        return x if x.dtype == dtype else x.to(dtype)
 
     def _read_action(
         self, td: TensorDictBase, key: NestedKey, batch_shape: torch.Size
