@@ -18,6 +18,7 @@ entries (to be summed by the caller) and detached diagnostics without the prefix
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -31,7 +32,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
 from torchrl.objectives import common as _torchrl_loss_common
 
-from trl_staterep.modules.encoder import _module_float_dtype, encode_posterior
+from trl_staterep.modules.encoder import encode_posterior
 from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
@@ -54,6 +55,15 @@ def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """
     var = scale**2
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
+
+
+def _weights_dtype(module: nn.Module | None) -> torch.dtype | None:
+    # The floating dtype of a module's first floating parameter or buffer (None: it has none).
+    if module is not None:
+        for t in itertools.chain(module.parameters(), module.buffers()):
+            if t.is_floating_point():
+                return t.dtype
+    return None
 
 
 def _key_name(key: NestedKey) -> str:
@@ -237,10 +247,10 @@ class RepresentationLoss(LossModule):
                         f"{type(self).__name__}: {name!r} must lie in [{value_range[0]}, {value_range[1]}], "
                         f"got values in [{lo:.4g}, {hi:.4g}]{hint}."
                     )
-        # float64 data (numpy's default) or float16 meets the encoder in its own dtype.
-        encoder = self._modules.get("encoder")
-        dtype = torch.float32 if encoder is None else _module_float_dtype(encoder)
-        return x if x.dtype == dtype else x.to(dtype)
+        # float64 data (numpy's default) or float16 meets the encoder in the dtype of its
+        # weights; a parameter-free encoder (nn.Identity) keeps the data's own precision.
+        dtype = _weights_dtype(self._modules.get("encoder"))
+        return x if dtype is None or x.dtype == dtype else x.to(dtype)
 
     def _read_action(
         self, td: TensorDictBase, key: NestedKey, batch_shape: torch.Size
