@@ -674,3 +674,26 @@ def test_float64_and_float16_inputs_meet_the_encoder_in_its_dtype():
             # float64 -> float32 is exact for these values; float16 rounds them a little
             tol = {} if dtype == torch.float64 else {"rtol": 1e-2, "atol": 1e-2}
             torch.testing.assert_close(out[name], ref[name], **tol)
+
+
+def test_an_empty_batch_is_an_error_not_a_nan_loss():
+    # probe14: a batch of 0 rows gave NaN loss terms without a word (the mean over nothing),
+    # which backward() would spread into every weight.
+    img = torch.rand(0, 3, 32, 32)
+    pairs = TensorDict({"image1": img, "image2": img, "action": torch.zeros(0)}, [0])
+    cases = [
+        (VAELoss(build_encoder(IMG), build_decoder(IMG)), TensorDict({"pixels": img}, [0])),
+        (
+            VAELoss(build_encoder(VEC), build_decoder(VEC)),
+            TensorDict({"pixels": img[:, 0, 0]}, [0]),
+        ),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"})), pairs),
+        (ActionContrastiveLoss(build_encoder(IMG), build_decoder(IMG), margin=1.0), pairs),
+        (
+            LinearisedVAELoss(build_encoder(IMG), build_decoder(IMG)),
+            _window(img, img, torch.zeros(0, 2)),
+        ),
+    ]
+    for loss, td in cases:
+        with pytest.raises(ValueError, match=r"empty batch \(shape \[0,"):
+            loss(td)

@@ -99,14 +99,16 @@ def test_images_out_of_range_keep_their_message_and_hint():
         loss(TensorDict({"pixels": x}, [2]))
 
 
-def test_validate_inputs_false_skips_the_check_and_an_empty_batch_passes():
+def test_validate_inputs_false_skips_the_check_and_an_empty_batch_is_its_own_error():
     x = torch.randn(4, 3)
     x[0, 0] = float("nan")
     out = _mlp_loss(validate_inputs=False)(TensorDict({"pixels": x}, [4]))
     assert torch.isnan(out["loss_reconstruction"])
-    # isfinite(empty).all() is True: an empty batch is not a NaN error
-    out = _mlp_loss()(TensorDict({"pixels": torch.randn(0, 3)}, [0]))
-    assert "loss_kl" in out.keys()
+    # an empty batch is not a NaN error (aminmax never sees it), but it has no loss either:
+    # its terms were NaN means, so it is refused by name (probe14)
+    for validate in (True, False):
+        with pytest.raises(ValueError, match="'pixels' holds an empty batch"):
+            _mlp_loss(validate_inputs=validate)(TensorDict({"pixels": torch.randn(0, 3)}, [0]))
 
 
 def test_torchrl_target_network_hook_is_dropped_and_nothing_warns():

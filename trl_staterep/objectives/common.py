@@ -209,6 +209,12 @@ class RepresentationLoss(LossModule):
             else "a float tensor"
         )
         x, name = self._get_tensor(td, key, f" ({expected})")
+        if x.ndim and x.shape[0] == 0:
+            # the batch mean of nothing: every loss term would be NaN, and the step with it
+            raise ValueError(
+                f"{type(self).__name__}: {name!r} holds an empty batch (shape "
+                f"{list(x.shape)}); a loss needs at least one sample."
+            )
         if x.dtype == torch.uint8 and is_image:
             # Env / collector frames: the package's one conversion (as EncoderTransform's).
             shape = None if spec is None else tuple(spec["shape"])
