@@ -69,6 +69,19 @@ def test_schema_mismatch_names_the_key(tmp_path, bad, match):
         ds.extend(bad)
 
 
+def test_extending_with_zero_rows_is_a_no_op(tmp_path):
+    # probe14: a first extend with 0 rows (a filtered collection that kept nothing) crashed
+    # in torch's expand ("Incompatible expanded shape"), and left no dataset to extend later.
+    ds = MemmapDataset(tmp_path, max_size=10)
+    ds.extend(_rows(0))
+    assert len(ds) == 0
+    ds.extend(_rows(3))
+    ds.extend(_rows(0))
+    assert len(MemmapDataset.open(tmp_path)) == 3
+    with pytest.raises(ValueError, match="missing"):  # the schema still holds for 0 rows
+        ds.extend(TensorDict({"pixels": torch.zeros(0, 8, 8, 3, dtype=torch.uint8)}, [0]))
+
+
 def test_overflow_and_bad_sizes_are_errors(tmp_path):
     ds = MemmapDataset(tmp_path / "a", max_size=3)
     with pytest.raises(ValueError, match="max_size"):

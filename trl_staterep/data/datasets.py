@@ -190,6 +190,8 @@ class MemmapDataset:
     def extend(self, rows: TensorDictBase) -> None:
         """Append rows (a TensorDict with one batch dimension) and flush the row count.
 
+        Zero rows are a no-op (checked against the schema once there is one).
+
         Raises:
             ValueError: if the rows do not match the dataset's keys, shapes or dtypes, or
                 if they would exceed ``max_size``.
@@ -201,6 +203,12 @@ class MemmapDataset:
                 f"{getattr(rows, 'batch_size', None)}"
             )
         n = rows.shape[0]
+        if n == 0:
+            # nothing to write (e.g. a filtered collection that kept no frame); an empty first
+            # extend fixes no schema: the first rows do
+            if self._data is not None:
+                self._check_schema(rows)
+            return
         if self._len + n > self.max_size:
             raise ValueError(
                 f"MemmapDataset.extend: {n} rows would exceed max_size={self.max_size} "
