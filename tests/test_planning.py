@@ -153,3 +153,26 @@ def test_slerp_falls_back_to_lerp_for_antipodal_and_parallel_float32_pairs():
         expected = lerp(z0.expand(4, 3), z1.expand(4, 3), t)
         assert torch.equal(slerp(z0.expand(4, 3), z1.expand(4, 3), t), expected)
     assert torch.equal(slerp(z0, -z0, 0.5), torch.zeros(1, 3))
+
+
+@pytest.mark.parametrize("method", ["lerp", "slerp"])
+def test_integer_and_numpy_codes_interpolate_as_floats(method):
+    # probe14: integer codes interpolated in integer arithmetic (the midpoint of 0 and 1 was
+    # 0, silently), and numpy codes (the roadmap's) raised "'str' object has no attribute
+    # 'type'".
+    import numpy as np
+
+    ref = interpolate(torch.zeros(2, 3), torch.ones(2, 3), num=3, method=method)
+    ints = interpolate(
+        torch.zeros(2, 3, dtype=torch.long), torch.ones(2, 3, dtype=torch.long), 3, method
+    )
+    assert ints.dtype == torch.float32 and torch.equal(ints, ref)
+    assert torch.allclose(ints[:, 1], torch.full((2, 3), 0.5))
+    half = interpolate_at(
+        torch.zeros(3, dtype=torch.int32), torch.ones(3, dtype=torch.int32), 0.5, method
+    )
+    assert torch.equal(half, interpolate_at(torch.zeros(3), torch.ones(3), 0.5, method))
+    arrays = interpolate(np.zeros((2, 3)), np.ones((2, 3)), 3, method)
+    assert arrays.dtype == torch.float64 and torch.allclose(arrays, ref.double())
+    with pytest.raises(TypeError, match=r"z0 must be a torch.Tensor or numpy array"):
+        interpolate([0.0, 0.0], torch.ones(2), 3, method)

@@ -8,7 +8,9 @@ and decoding each point; its training loss (``LinearisedVAELoss``) uses the same
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
+import numpy as np
 import torch
 
 METHODS = ("lerp", "slerp")
@@ -53,13 +55,34 @@ def _as_t(t: torch.Tensor | float, like: torch.Tensor) -> torch.Tensor:
     return t.unsqueeze(-1) if t.ndim > 0 else t
 
 
+def _codes(z: Any, name: str) -> torch.Tensor:
+    # Codes as a floating tensor: numpy arrays (the roadmap's codes) are taken as they are;
+    # integer codes would interpolate in integer arithmetic (t truncated to 0 or 1), so they
+    # become the default float dtype.
+    if isinstance(z, np.ndarray):
+        z = torch.from_numpy(np.ascontiguousarray(z))
+    if not isinstance(z, torch.Tensor):
+        raise TypeError(
+            f"{name} must be a torch.Tensor or numpy array of codes [*batch, d], "
+            f"got {type(z).__name__}."
+        )
+    if not z.is_floating_point():
+        if z.is_complex():
+            raise TypeError(f"{name} must hold real codes, got dtype {z.dtype}.")
+        z = z.to(torch.get_default_dtype())
+    if z.ndim < 1:
+        raise ValueError(f"{name} must have shape [*batch, d], got a scalar.")
+    return z
+
+
 def interpolate_at(
     z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float, method: str = "lerp"
 ) -> torch.Tensor:
     """Interpolates at given coefficients.
 
     Args:
-        z0: start codes ``[*batch, d]``.
+        z0: start codes ``[*batch, d]`` (a tensor or numpy array; integer codes are
+            interpolated as floats).
         z1: end codes ``[*batch, d]``.
         t: coefficients, a float or a tensor ``[*batch]`` (one per code) that broadcasts
             against ``z0.shape[:-1]``; 0 gives ``z0``, 1 gives ``z1``.
@@ -75,6 +98,7 @@ def interpolate_at(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}.")
+    z0, z1 = _codes(z0, "z0"), _codes(z1, "z1")
     if z0.shape[-1] != z1.shape[-1]:
         raise ValueError(
             f"z0 and z1 must have the same latent size, got {list(z0.shape)} and {list(z1.shape)}."
@@ -86,7 +110,8 @@ def interpolate(z0: torch.Tensor, z1: torch.Tensor, num: int, method: str = "ler
     """``num`` evenly spaced codes from ``z0`` to ``z1``, both ends included.
 
     Args:
-        z0: start code(s) ``[*batch, d]``.
+        z0: start code(s) ``[*batch, d]`` (a tensor or numpy array; integer codes are
+            interpolated as floats).
         z1: goal code(s) ``[*batch, d]`` (same shape).
         num: number of points (>= 2).
         method: ``"lerp"`` or ``"slerp"``.
@@ -104,6 +129,7 @@ def interpolate(z0: torch.Tensor, z1: torch.Tensor, num: int, method: str = "ler
     """
     if isinstance(num, bool) or not isinstance(num, int) or num < 2:
         raise ValueError(f"num must be an int >= 2 (the path includes both ends), got {num!r}.")
+    z0, z1 = _codes(z0, "z0"), _codes(z1, "z1")
     if z0.shape != z1.shape:
         raise ValueError(
             f"z0 and z1 must have the same shape, got {list(z0.shape)} and {list(z1.shape)}."
