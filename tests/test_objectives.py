@@ -274,6 +274,12 @@ def test_set_keys_validation():
     assert loss(TensorDict({"frames": torch.rand(2, 3, 32, 32)}, [2]))["loss_reconstruction"] > 0
     with pytest.raises(ValueError, match="not an accepted tensordict key"):
         loss.set_keys(image1="x")
+    # probe14: the names alone, not the reprs of the dataclass' Field objects
+    with pytest.raises(
+        ValueError,
+        match=r"VAELoss.set_keys: pixel is not .*Accepted keys are: pixels, loc, scale\.$",
+    ):
+        loss.set_keys(pixel="x")
     with pytest.raises(ValueError, match="NestedKey"):
         loss.set_keys(pixels=3)
     loss.set_keys(pixels=None)  # back to the default

@@ -159,7 +159,14 @@ class RepresentationLoss(LossModule):
 
     def set_keys(self, **kwargs) -> None:
         """Renames input keys; unknown names or non-key values raise ``ValueError``."""
+        accepted = list(type(self.tensor_keys).__dataclass_fields__)
         for name, value in kwargs.items():
+            if name not in accepted:
+                # TorchRL's own message lists the dataclass Field objects' reprs
+                raise ValueError(
+                    f"{type(self).__name__}.set_keys: {name} is not an accepted tensordict "
+                    f"key. Accepted keys are: {', '.join(accepted)}."
+                )
             if value is not None:
                 _check_key_value(name, value)
         super().set_keys(**kwargs)
