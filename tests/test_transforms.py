@@ -508,6 +508,9 @@ def test_reward_bad_arguments():
         LatentDistanceReward(ChannelMean(), distance="l3")
     with pytest.raises(ValueError, match="scale"):
         LatentDistanceReward(ChannelMean(), scale=float("nan"))
+    for inf in (float("inf"), -float("inf")):  # probe14: "finite" was only checked for NaN
+        with pytest.raises(ValueError, match="scale must be a finite number"):
+            LatentDistanceReward(ChannelMean(), scale=inf)
     with pytest.raises(ValueError, match="distinct"):
         LatentDistanceReward(ChannelMean(), goal_key="pixels")
 

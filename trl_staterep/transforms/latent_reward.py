@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Iterator
 
 import numpy as np
@@ -138,7 +139,11 @@ class LatentDistanceReward(Transform):
             raise ValueError(
                 f"LatentDistanceReward: distance must be one of {_DISTANCES}, got {distance!r}"
             )
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or scale != scale:
+        if (
+            isinstance(scale, bool)
+            or not isinstance(scale, (int, float))
+            or not math.isfinite(scale)  # inf made every reward inf or NaN (inf * 0)
+        ):
             raise ValueError(f"LatentDistanceReward: scale must be a finite number, got {scale!r}")
         if not isinstance(replace_reward, bool):
             raise TypeError(
