@@ -703,3 +703,74 @@ def test_an_empty_batch_is_an_error_not_a_nan_loss():
     for loss, td in cases:
         with pytest.raises(ValueError, match=r"empty batch \(shape \[0,"):
             loss(td)
+
+
+def _out_keys_cases():
+    img = torch.rand(4, 3, 32, 32)
+    frames = TensorDict({"pixels": img}, [4])
+    pairs = TensorDict(
+        {"image1": img, "image2": img.flip(0), "action": torch.tensor([1, 0, 1, 0])}, [4]
+    )
+    window = _window(img[:2], img[2:], torch.tensor([[0.25, 0.75]]).expand(2, 2))
+    vae, ae = build_encoder(IMG), build_encoder({**IMG, "stochastic": False})
+    lin = {"include_endpoints": True, "interpolation_weight": 0.5}
+    return [
+        (VAELoss(vae, build_decoder(IMG)), frames),
+        (VAELoss(ae, build_decoder(IMG), beta=0.0), frames),
+        (
+            VAELoss(nn.Linear(5, 5), nn.Identity(), likelihood="gaussian", beta=0.0),
+            TensorDict({"pixels": torch.randn(4, 5)}, [4]),
+        ),
+        (
+            VAELoss(FixedPosterior(torch.ones(2)), nn.Linear(2, 5), likelihood="gaussian"),
+            TensorDict({"pixels": torch.randn(4, 5)}, [4]),
+        ),
+        (VAELoss(vae, build_decoder(IMG), content_weight=0.1), frames),
+        (VAELoss(vae, build_decoder(IMG), content_weight=0.1, content="features"), frames),
+        (VAELoss(vae, build_decoder(IMG), recon_weighting="edges", recon_weight=1.0), frames),
+        (
+            VAELoss(vae, build_decoder(IMG), recon_mask_key="ids", recon_mask_weight=1.0),
+            frames.update({"ids": torch.ones(4, 32, 32, dtype=torch.uint8)}, inplace=False),
+        ),
+        (ActionContrastiveLoss(vae, build_decoder(IMG), margin=1.0), pairs),
+        (ActionContrastiveLoss(vae, build_decoder(IMG), margin=1.0, content_weight=0.1), pairs),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"})), pairs),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"}), batch_negatives=1.0), pairs),
+        (LinearisedVAELoss(vae, build_decoder(IMG)), window),
+        (LinearisedVAELoss(ae, build_decoder(IMG), **lin, content_weight=0.1), window),
+        (
+            LinearisedVAELoss(
+                vae,
+                build_decoder(IMG),
+                recon_weighting="edges",
+                recon_weight=1.0,
+                key_colours=[[255, 0, 0]],
+                key_weight=1.0,
+                self_reconstruction_weight=0.5,
+                latent_interpolation_weight=0.5,
+                **lin,
+            ),
+            window,
+        ),
+    ]
+
+
+def test_out_keys_list_what_forward_writes_and_select_out_keys_works():
+    # probe14: the losses had no out_keys (TorchRL's LossModule contract), so loss.out_keys
+    # and loss.select_out_keys("loss_kl") raised AttributeError.
+    for loss, td in _out_keys_cases():
+        name = type(loss).__name__
+        out = loss(td.clone())
+        assert loss.out_keys == list(dict.fromkeys(loss.out_keys)), name  # no duplicates
+        assert set(loss.out_keys) == set(out.keys()), (name, loss.out_keys, list(out.keys()))
+        losses = [k for k in loss.out_keys if k.startswith("loss_")]
+        assert loss.out_keys[: len(losses)] == losses, name  # the loss terms first
+        loss.select_out_keys(losses[0])
+        assert loss.out_keys == [losses[0]] and list(loss(td.clone()).keys()) == [losses[0]]
+        loss.reset_out_keys()
+        assert set(loss(td.clone()).keys()) == set(out.keys()) == set(loss.out_keys), name
+    vae = VAELoss(build_encoder(IMG), build_decoder(IMG))
+    vae.set_keys(loc="latent")  # a posterior read from the batch without a scale
+    assert "latent_scale" not in vae.out_keys
+    with pytest.raises(ValueError, match="non existent key"):
+        vae.select_out_keys("loss_action")

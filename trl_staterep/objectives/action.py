@@ -161,6 +161,11 @@ class ActionContrastiveLoss(_VAEBase):
         """The action-loss weight at the current ``global_step``."""
         return self._value(self.gamma_schedule, "gamma")
 
+    def _output_keys(self) -> list[str]:
+        losses, diagnostics = self._vae_output_keys(self._encoder_gives_scale())
+        pairs = ["action_loss", "distance_action", "distance_no_action", "gamma", "margin"]
+        return [*losses, "loss_action", *diagnostics, *pairs]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
         spec = getattr(self.encoder, "input_spec", None)

@@ -180,6 +180,49 @@ class RepresentationLoss(LossModule):
             if getattr(keys, f) is not None
         ]
 
+    # ---------------------------------------------------------------- outputs
+    def _output_keys(self) -> list[str]:
+        """The entries ``forward`` writes with this loss's settings: ``loss_*`` first."""
+        raise NotImplementedError
+
+    def _encoder_gives_scale(self) -> bool:
+        # A StateEncoder says whether it is Gaussian; a module with its own encode() is
+        # taken to return a scale, a plain tensor -> tensor module gives none.
+        encoder = self._modules.get("encoder")
+        return bool(getattr(encoder, "stochastic", hasattr(encoder, "encode")))
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        """The entries ``forward`` writes (TorchRL's ``LossModule`` contract).
+
+        The ``loss_*`` terms, then the diagnostics, as the loss's settings make them (its
+        "Returns"); ``select_out_keys(...)`` keeps some of them, ``reset_out_keys()`` all.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> from trl_staterep.modules import build_decoder, build_encoder
+            >>> from trl_staterep.objectives import VAELoss
+            >>> cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 3}
+            >>> loss = VAELoss(build_encoder(cfg), build_decoder(cfg))
+            >>> loss.out_keys
+            ['loss_reconstruction', 'loss_kl', 'kl', 'beta', 'mse', 'latent_scale']
+            >>> td = TensorDict({"pixels": torch.rand(4, 3)}, [4])
+            >>> sorted(loss.select_out_keys("loss_kl")(td).keys())
+            ['loss_kl']
+        """
+        selected = self.__dict__.get("_selected_out_keys")
+        return self._output_keys() if selected is None else list(selected)
+
+    @out_keys.setter
+    def out_keys(self, values: list[NestedKey] | None) -> None:
+        self.__dict__["_selected_out_keys"] = None if values is None else list(values)
+
+    def reset_out_keys(self) -> RepresentationLoss:
+        """Undoes ``select_out_keys``: every entry is written (and listed) again."""
+        super().reset_out_keys()
+        self.__dict__["_selected_out_keys"] = None
+        return self
+
     # ---------------------------------------------------------------- inputs
     def _get_tensor(
         self, td: TensorDictBase, key: NestedKey, expected: str, missing: str | None = None

@@ -114,6 +114,11 @@ class ContrastiveLoss(RepresentationLoss):
         self.margin = float(margin)
         self.normalize = (form == "hadsell") if normalize is None else bool(normalize)
 
+    def _output_keys(self) -> list[str]:
+        # distance_batch_negative: with batch_negatives > 0, on the batches it applies to
+        negatives = ["distance_batch_negative"] if self.batch_negatives > 0 else []
+        return ["loss_contrastive", "distance_action", "distance_no_action", *negatives, "margin"]
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
         spec = getattr(self.encoder, "input_spec", None)

@@ -387,6 +387,29 @@ class LinearisedVAELoss(_VAEBase):
         k = self.tensor_keys
         return [k.start, k.goal, k.intermediate, k.progress]
 
+    def _output_keys(self) -> list[str]:
+        losses = ["loss_reconstruction", "loss_kl"]
+        if self._modules["recon"].content_weight > 0:
+            losses.append("loss_content")
+        if self.recon_weight > 0:
+            losses.append("loss_weighted_reconstruction")
+        if self.key_weight > 0:
+            losses.append("loss_key_reconstruction")
+        diagnostics = ["mse_intermediate"] + (["mse_endpoints"] if self.include_endpoints else [])
+        if self.self_reconstruction_weight > 0:
+            losses.append("loss_self_reconstruction")
+            if self.recon_weight > 0:
+                losses.append("loss_self_weighted_reconstruction")
+            if self.latent_interpolation_weight > 0:
+                losses.append("loss_latent_interpolation")
+            diagnostics.insert(0, "mse_self")
+        diagnostics += ["kl", "beta"]
+        if not self._interp_default:
+            diagnostics.append("interpolation_weight")
+        if self._encoder_gives_scale():
+            diagnostics.append("latent_scale")
+        return losses + diagnostics
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
         spec = getattr(self.encoder, "input_spec", None)

@@ -126,6 +126,14 @@ class _VAEBase(RepresentationLoss):
         terms.update(loc=loc, scale=scale, z=z, kl=self._kl(loc, scale, beta), output=output)
         return terms
 
+    def _vae_output_keys(self, scale: bool) -> tuple[list[str], list[str]]:
+        # (loss terms, diagnostics) that _vae_output writes; ``scale``: a posterior scale
+        content = self._modules["recon"].content_weight > 0
+        losses = ["loss_reconstruction", "loss_kl"] + (["loss_content"] if content else [])
+        ssim = content and self._modules["recon"].content == "ssim"
+        diagnostics = ["kl", "beta", "mse"] + (["ssim"] if ssim else [])
+        return losses, diagnostics + (["latent_scale"] if scale else [])
+
     def _vae_output(self, terms: dict[str, torch.Tensor], beta: float) -> dict[str, Any]:
         kl = self._reduce(terms["kl"])
         out: dict[str, Any] = {
@@ -459,6 +467,16 @@ class VAELoss(_VAEBase):
                 self._mask_nll(tensordict, terms["output"], x, event_ndim)
             )
         return TensorDict(out, batch_size=[])
+
+    def _output_keys(self) -> list[str]:
+        keys = self.tensor_keys
+        scale = self._encoder_gives_scale() if keys.loc is None else keys.scale is not None
+        losses, diagnostics = self._vae_output_keys(scale)
+        if self.recon_weight > 0:
+            losses.append("loss_weighted_reconstruction")
+        if self.recon_mask_weight > 0:
+            losses.append("loss_mask_reconstruction")
+        return losses + diagnostics
 
     def _mask_nll(self, tensordict, output, x, event_ndim: int) -> torch.Tensor:
         # recon_mask_key's term per image: the element-wise NLL on the batch's weights.
