@@ -770,6 +770,8 @@ def test_out_keys_list_what_forward_writes_and_select_out_keys_works():
         loss.reset_out_keys()
         assert set(loss(td.clone()).keys()) == set(out.keys()) == set(loss.out_keys), name
     vae = VAELoss(build_encoder(IMG), build_decoder(IMG))
+    with pytest.raises(NotImplementedError, match="VAELoss is a representation loss.*no value"):
+        vae.make_value_estimator()  # TorchRL's default said "Unknown value type None"
     vae.set_keys(loc="latent")  # a posterior read from the batch without a scale
     assert "latent_scale" not in vae.out_keys
     with pytest.raises(ValueError, match="non existent key"):

@@ -157,6 +157,15 @@ class RepresentationLoss(LossModule):
         # No value estimator: nothing to forward.
         pass
 
+    def make_value_estimator(self, value_type: Any = None, **hyperparams: Any) -> None:
+        """Refused: a representation loss has no value function (TorchRL's default raised
+        ``NotImplementedError: Unknown value type None``)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} is a representation loss: it has no value function, so "
+            f"there is no value estimator to make; GAE / TD(lambda) belong to the RL loss "
+            f"(e.g. ClipPPOLoss.make_value_estimator)."
+        )
+
     def set_keys(self, **kwargs) -> None:
         """Renames input keys; unknown names or non-key values raise ``ValueError``."""
         accepted = list(type(self.tensor_keys).__dataclass_fields__)
