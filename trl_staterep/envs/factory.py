@@ -101,7 +101,9 @@ def make_env(
     """Build a TorchRL env for one of our gymnasium environments.
 
     Args:
-        name: ``"PointMassPush"``, ``"KukaGrasp"``, ``"BoxStacking"`` or a full registered id.
+        name: ``"PointMassPush"``, ``"KukaGrasp"``, ``"BoxStacking"`` or its full id
+            (``"trl_staterep/KukaGrasp-v0"``); any other env id is refused: build it with
+            ``torchrl.envs.GymEnv(id, from_pixels=True, pixels_only=False)``.
         pixels: add the rendered image under ``"pixels"`` (uint8, HWC) beside the state keys.
         image_size: side of the square image; ``None`` keeps the env's default.
         num_workers: number of env copies; more than one gives a batched env.
