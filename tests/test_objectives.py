@@ -680,6 +680,10 @@ def test_float64_and_float16_inputs_meet_the_encoder_in_its_dtype():
             # float64 -> float32 is exact for these values; float16 rounds them a little
             tol = {} if dtype == torch.float64 else {"rtol": 1e-2, "atol": 1e-2}
             torch.testing.assert_close(out[name], ref[name], **tol)
+    enc = build_encoder(IMG)
+    pairs = TensorDict({"image1": img, "image2": img.flip(0), "action": torch.ones(3)}, [3])
+    ref = estimate_margin(enc, pairs)
+    assert estimate_margin(enc, pairs.apply(lambda v: v.double())) == pytest.approx(ref)
 
 
 def test_an_empty_batch_is_an_error_not_a_nan_loss():

@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from trl_staterep.modules.inputs import to_float_chw
-from trl_staterep.objectives.common import RepresentationLoss, encode
+from trl_staterep.objectives.common import RepresentationLoss, _weights_dtype, encode
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
 from trl_staterep.objectives.vae import VAE_OPTIONS, _VAEBase
@@ -254,6 +254,7 @@ def estimate_margin(
         pairs = pairs.reshape(-1).split(batch_size)
     was_training = encoder.training
     encoder.eval()
+    dtype = _weights_dtype(encoder)
     total, count = 0.0, 0
     try:
         for td in pairs:
@@ -267,6 +268,8 @@ def estimate_margin(
                 to_float_chw(v, key=k) if v.dtype == torch.uint8 else v
                 for k, v in ((k1, td.get(k1)), (k2, td.get(k2)))
             )
+            if dtype is not None:  # float64 pairs meet the encoder in its dtype (as the losses)
+                x1, x2 = x1.to(dtype), x2.to(dtype)
             event_ndim = RepresentationLoss._event_ndim(encoder, x1)
             loc1, _ = encode(encoder, x1, event_ndim)
             loc2, _ = encode(encoder, x2, event_ndim)
