@@ -274,6 +274,12 @@ def test_set_keys_validation():
     assert loss(TensorDict({"frames": torch.rand(2, 3, 32, 32)}, [2]))["loss_reconstruction"] > 0
     with pytest.raises(ValueError, match="not an accepted tensordict key"):
         loss.set_keys(image1="x")
+    # probe14: the names alone, not the reprs of the dataclass' Field objects
+    with pytest.raises(
+        ValueError,
+        match=r"VAELoss.set_keys: pixel is not .*Accepted keys are: pixels, loc, scale\.$",
+    ):
+        loss.set_keys(pixel="x")
     with pytest.raises(ValueError, match="NestedKey"):
         loss.set_keys(pixels=3)
     loss.set_keys(pixels=None)  # back to the default
@@ -647,3 +653,130 @@ def test_negative_loss_weights_are_refused():
 
     with pytest.raises(ValueError, match="beta must be a finite number >= 0.0, got -1"):
         make_loss({"loss": "vae", "beta": -1}, enc, dec)
+
+
+def test_float64_and_float16_inputs_meet_the_encoder_in_its_dtype():
+    # probe14: numpy's float64 images or states went into the float32 encoder as they were
+    # and torch raised "Input type (double) and bias type (float) should be the same".
+    torch.manual_seed(0)
+    img, vec = torch.rand(3, 3, 32, 32), torch.randn(3, 5)
+    cases = [
+        (VAELoss(build_encoder(IMG), build_decoder(IMG), beta=0.5), "pixels", img),
+        (VAELoss(build_encoder(VEC), build_decoder(VEC)), "pixels", vec),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"})), "image1", img),
+        (ActionContrastiveLoss(build_encoder(IMG), build_decoder(IMG), margin=1.0), "image1", img),
+    ]
+    for loss, key, x in cases:
+        td = TensorDict({key: x, "image2": img.flip(0), "action": torch.tensor([1, 0, 1])}, [3])
+        torch.manual_seed(1)
+        ref = loss(td.clone())
+        for dtype in (torch.float64, torch.float16):
+            other = td.clone()
+            other[key] = x.to(dtype)
+            torch.manual_seed(1)
+            out = loss(other)
+            name = next(k for k in ref.keys() if k.startswith("loss_"))
+            assert out[name].dtype == torch.float32, (type(loss).__name__, dtype)
+            # float64 -> float32 is exact for these values; float16 rounds them a little
+            tol = {} if dtype == torch.float64 else {"rtol": 1e-2, "atol": 1e-2}
+            torch.testing.assert_close(out[name], ref[name], **tol)
+    enc = build_encoder(IMG)
+    pairs = TensorDict({"image1": img, "image2": img.flip(0), "action": torch.ones(3)}, [3])
+    ref = estimate_margin(enc, pairs)
+    assert estimate_margin(enc, pairs.apply(lambda v: v.double())) == pytest.approx(ref)
+
+
+def test_an_empty_batch_is_an_error_not_a_nan_loss():
+    # probe14: a batch of 0 rows gave NaN loss terms without a word (the mean over nothing),
+    # which backward() would spread into every weight.
+    img = torch.rand(0, 3, 32, 32)
+    pairs = TensorDict({"image1": img, "image2": img, "action": torch.zeros(0)}, [0])
+    cases = [
+        (VAELoss(build_encoder(IMG), build_decoder(IMG)), TensorDict({"pixels": img}, [0])),
+        (
+            VAELoss(build_encoder(VEC), build_decoder(VEC)),
+            TensorDict({"pixels": img[:, 0, 0]}, [0]),
+        ),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"})), pairs),
+        (ActionContrastiveLoss(build_encoder(IMG), build_decoder(IMG), margin=1.0), pairs),
+        (
+            LinearisedVAELoss(build_encoder(IMG), build_decoder(IMG)),
+            _window(img, img, torch.zeros(0, 2)),
+        ),
+    ]
+    for loss, td in cases:
+        with pytest.raises(ValueError, match=r"empty batch \(shape \[0,"):
+            loss(td)
+
+
+def _out_keys_cases():
+    img = torch.rand(4, 3, 32, 32)
+    frames = TensorDict({"pixels": img}, [4])
+    pairs = TensorDict(
+        {"image1": img, "image2": img.flip(0), "action": torch.tensor([1, 0, 1, 0])}, [4]
+    )
+    window = _window(img[:2], img[2:], torch.tensor([[0.25, 0.75]]).expand(2, 2))
+    vae, ae = build_encoder(IMG), build_encoder({**IMG, "stochastic": False})
+    lin = {"include_endpoints": True, "interpolation_weight": 0.5}
+    return [
+        (VAELoss(vae, build_decoder(IMG)), frames),
+        (VAELoss(ae, build_decoder(IMG), beta=0.0), frames),
+        (
+            VAELoss(nn.Linear(5, 5), nn.Identity(), likelihood="gaussian", beta=0.0),
+            TensorDict({"pixels": torch.randn(4, 5)}, [4]),
+        ),
+        (
+            VAELoss(FixedPosterior(torch.ones(2)), nn.Linear(2, 5), likelihood="gaussian"),
+            TensorDict({"pixels": torch.randn(4, 5)}, [4]),
+        ),
+        (VAELoss(vae, build_decoder(IMG), content_weight=0.1), frames),
+        (VAELoss(vae, build_decoder(IMG), content_weight=0.1, content="features"), frames),
+        (VAELoss(vae, build_decoder(IMG), recon_weighting="edges", recon_weight=1.0), frames),
+        (
+            VAELoss(vae, build_decoder(IMG), recon_mask_key="ids", recon_mask_weight=1.0),
+            frames.update({"ids": torch.ones(4, 32, 32, dtype=torch.uint8)}, inplace=False),
+        ),
+        (ActionContrastiveLoss(vae, build_decoder(IMG), margin=1.0), pairs),
+        (ActionContrastiveLoss(vae, build_decoder(IMG), margin=1.0, content_weight=0.1), pairs),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"})), pairs),
+        (ContrastiveLoss(build_encoder({**IMG, "family": "siamese"}), batch_negatives=1.0), pairs),
+        (LinearisedVAELoss(vae, build_decoder(IMG)), window),
+        (LinearisedVAELoss(ae, build_decoder(IMG), **lin, content_weight=0.1), window),
+        (
+            LinearisedVAELoss(
+                vae,
+                build_decoder(IMG),
+                recon_weighting="edges",
+                recon_weight=1.0,
+                key_colours=[[255, 0, 0]],
+                key_weight=1.0,
+                self_reconstruction_weight=0.5,
+                latent_interpolation_weight=0.5,
+                **lin,
+            ),
+            window,
+        ),
+    ]
+
+
+def test_out_keys_list_what_forward_writes_and_select_out_keys_works():
+    # probe14: the losses had no out_keys (TorchRL's LossModule contract), so loss.out_keys
+    # and loss.select_out_keys("loss_kl") raised AttributeError.
+    for loss, td in _out_keys_cases():
+        name = type(loss).__name__
+        out = loss(td.clone())
+        assert loss.out_keys == list(dict.fromkeys(loss.out_keys)), name  # no duplicates
+        assert set(loss.out_keys) == set(out.keys()), (name, loss.out_keys, list(out.keys()))
+        losses = [k for k in loss.out_keys if k.startswith("loss_")]
+        assert loss.out_keys[: len(losses)] == losses, name  # the loss terms first
+        loss.select_out_keys(losses[0])
+        assert loss.out_keys == [losses[0]] and list(loss(td.clone()).keys()) == [losses[0]]
+        loss.reset_out_keys()
+        assert set(loss(td.clone()).keys()) == set(out.keys()) == set(loss.out_keys), name
+    vae = VAELoss(build_encoder(IMG), build_decoder(IMG))
+    with pytest.raises(NotImplementedError, match="VAELoss is a representation loss.*no value"):
+        vae.make_value_estimator()  # TorchRL's default said "Unknown value type None"
+    vae.set_keys(loc="latent")  # a posterior read from the batch without a scale
+    assert "latent_scale" not in vae.out_keys
+    with pytest.raises(ValueError, match="non existent key"):
+        vae.select_out_keys("loss_action")

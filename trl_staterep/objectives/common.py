@@ -18,6 +18,7 @@ entries (to be summed by the caller) and detached diagnostics without the prefix
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -54,6 +55,15 @@ def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """
     var = scale**2
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
+
+
+def _weights_dtype(module: nn.Module | None) -> torch.dtype | None:
+    # The floating dtype of a module's first floating parameter or buffer (None: it has none).
+    if module is not None:
+        for t in itertools.chain(module.parameters(), module.buffers()):
+            if t.is_floating_point():
+                return t.dtype
+    return None
 
 
 def _key_name(key: NestedKey) -> str:
@@ -147,9 +157,25 @@ class RepresentationLoss(LossModule):
         # No value estimator: nothing to forward.
         pass
 
+    def make_value_estimator(self, value_type: Any = None, **hyperparams: Any) -> None:
+        """Refused: a representation loss has no value function (TorchRL's default raised
+        ``NotImplementedError: Unknown value type None``)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} is a representation loss: it has no value function, so "
+            f"there is no value estimator to make; GAE / TD(lambda) belong to the RL loss "
+            f"(e.g. ClipPPOLoss.make_value_estimator)."
+        )
+
     def set_keys(self, **kwargs) -> None:
         """Renames input keys; unknown names or non-key values raise ``ValueError``."""
+        accepted = list(type(self.tensor_keys).__dataclass_fields__)
         for name, value in kwargs.items():
+            if name not in accepted:
+                # TorchRL's own message lists the dataclass Field objects' reprs
+                raise ValueError(
+                    f"{type(self).__name__}.set_keys: {name} is not an accepted tensordict "
+                    f"key. Accepted keys are: {', '.join(accepted)}."
+                )
             if value is not None:
                 _check_key_value(name, value)
         super().set_keys(**kwargs)
@@ -162,6 +188,49 @@ class RepresentationLoss(LossModule):
             for f in type(keys).__dataclass_fields__
             if getattr(keys, f) is not None
         ]
+
+    # ---------------------------------------------------------------- outputs
+    def _output_keys(self) -> list[str]:
+        """The entries ``forward`` writes with this loss's settings: ``loss_*`` first."""
+        raise NotImplementedError
+
+    def _encoder_gives_scale(self) -> bool:
+        # A StateEncoder says whether it is Gaussian; a module with its own encode() is
+        # taken to return a scale, a plain tensor -> tensor module gives none.
+        encoder = self._modules.get("encoder")
+        return bool(getattr(encoder, "stochastic", hasattr(encoder, "encode")))
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        """The entries ``forward`` writes (TorchRL's ``LossModule`` contract).
+
+        The ``loss_*`` terms, then the diagnostics, as the loss's settings make them (its
+        "Returns"); ``select_out_keys(...)`` keeps some of them, ``reset_out_keys()`` all.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> from trl_staterep.modules import build_decoder, build_encoder
+            >>> from trl_staterep.objectives import VAELoss
+            >>> cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 3}
+            >>> loss = VAELoss(build_encoder(cfg), build_decoder(cfg))
+            >>> loss.out_keys
+            ['loss_reconstruction', 'loss_kl', 'kl', 'beta', 'mse', 'latent_scale']
+            >>> td = TensorDict({"pixels": torch.rand(4, 3)}, [4])
+            >>> sorted(loss.select_out_keys("loss_kl")(td).keys())
+            ['loss_kl']
+        """
+        selected = self.__dict__.get("_selected_out_keys")
+        return self._output_keys() if selected is None else list(selected)
+
+    @out_keys.setter
+    def out_keys(self, values: list[NestedKey] | None) -> None:
+        self.__dict__["_selected_out_keys"] = None if values is None else list(values)
+
+    def reset_out_keys(self) -> RepresentationLoss:
+        """Undoes ``select_out_keys``: every entry is written (and listed) again."""
+        super().reset_out_keys()
+        self.__dict__["_selected_out_keys"] = None
+        return self
 
     # ---------------------------------------------------------------- inputs
     def _get_tensor(
@@ -199,6 +268,12 @@ class RepresentationLoss(LossModule):
             else "a float tensor"
         )
         x, name = self._get_tensor(td, key, f" ({expected})")
+        if x.ndim and x.shape[0] == 0:
+            # the batch mean of nothing: every loss term would be NaN, and the step with it
+            raise ValueError(
+                f"{type(self).__name__}: {name!r} holds an empty batch (shape "
+                f"{list(x.shape)}); a loss needs at least one sample."
+            )
         if x.dtype == torch.uint8 and is_image:
             # Env / collector frames: the package's one conversion (as EncoderTransform's).
             shape = None if spec is None else tuple(spec["shape"])
@@ -237,7 +312,10 @@ class RepresentationLoss(LossModule):
                         f"{type(self).__name__}: {name!r} must lie in [{value_range[0]}, {value_range[1]}], "
                         f"got values in [{lo:.4g}, {hi:.4g}]{hint}."
                     )
-        return x
+        # float64 data (numpy's default) or float16 meets the encoder in the dtype of its
+        # weights; a parameter-free encoder (nn.Identity) keeps the data's own precision.
+        dtype = _weights_dtype(self._modules.get("encoder"))
+        return x if dtype is None or x.dtype == dtype else x.to(dtype)
 
     def _read_action(
         self, td: TensorDictBase, key: NestedKey, batch_shape: torch.Size
