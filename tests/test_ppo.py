@@ -1349,3 +1349,30 @@ def test_resume_after_a_kill_logs_each_step_once_and_removes_orphaned_tmp(tmp_pa
     path = next((tmp_path / "run" / "csv").rglob("train/loss_critic.csv"))
     steps = [int(row[0]) for row in csv.reader(open(path))]
     assert steps == [32, 64, 96, 128]
+
+
+def test_make_ppo_models_takes_stacked_frames():
+    # probe14: CatFrames' stacked RGB frames (6 channels) were refused by every pixel
+    # architecture ("C in (1, 2, 3, 4)"), whatever the user passed.
+    from torchrl.envs import CatFrames
+
+    from trl_staterep.envs import make_env
+
+    env = TransformedEnv(make_env("PointMassPush", image_size=36), CatFrames(2, dim=-1))
+    td = env.reset()
+    assert td["pixels"].shape[-1] == 6
+    for arch in ("cnn", "mlp"):
+        with pytest.raises(ValueError, match=r"C in \(1, 2, 3, 4\)"):
+            make_ppo_models(env, arch)
+        out = make_ppo_models(env, arch, channels=6).actor(td.clone())
+        assert out["action"].shape == (2,) and torch.isfinite(out["action_log_prob"])
+    # finetune reads the count from the encoder it is given
+    enc = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 36, "channels": 6})
+    m = make_ppo_models(env, "finetune", encoder=enc)
+    out = m.actor(td.clone())
+    assert out["latent"].shape == (4,)
+    with torch.no_grad():
+        torch.testing.assert_close(out["latent"], enc(td["pixels"]))
+    rgb = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 36})
+    with pytest.raises(ValueError, match=r"C = 3"):
+        make_ppo_models(env, "finetune", encoder=rgb)

@@ -86,20 +86,30 @@ class FlattenPixels(nn.Module):
     Args:
         scale: divide uint8 values by 255 (``False`` keeps 0-255, write-up 001's literal input).
         key: the tensordict key the images come from (for error messages).
+        in_shape: the ``(C, H, W)`` expected (``None``: any image of 1-4 channels); needed for
+            more channels, e.g. frames stacked by ``CatFrames``.
 
     Example:
         >>> FlattenPixels()(torch.full((2, 4, 4, 3), 255, dtype=torch.uint8)).max()
         tensor(1.)
     """
 
-    def __init__(self, scale: bool = True, key: NestedKey = "pixels"):
+    def __init__(
+        self,
+        scale: bool = True,
+        key: NestedKey = "pixels",
+        in_shape: tuple[int, int, int] | None = None,
+    ):
         super().__init__()
         self.scale = bool(scale)
         self.key = key
+        self.in_shape = None if in_shape is None else tuple(int(v) for v in in_shape)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # Range checks would cost a device sync per call; uint8 input cannot be out of range.
-        chw = to_float_chw(x, key=self.key, check_range=False, scale=self.scale)
+        chw = to_float_chw(
+            x, key=self.key, expected_shape=self.in_shape, check_range=False, scale=self.scale
+        )
         return chw.movedim(-3, -1).flatten(-3)
 
 
@@ -326,6 +336,7 @@ def make_ppo_models(
     freeze_batchnorm: bool = True,
     init_scale: float = 1.0,
     device: torch.device | str = "cpu",
+    channels: int | None = None,
 ) -> PPOModels:
     """Build the PPO actor and critic for one of :data:`ARCHITECTURES`.
 
@@ -350,6 +361,9 @@ def make_ppo_models(
             :class:`~trl_staterep.modules.EncoderModule`.
         init_scale: initial standard deviation of the pre-tanh Gaussian.
         device: where to build the modules.
+        channels: the images' channel count when it is not that of one frame (1-4), e.g.
+            ``6`` for two RGB frames stacked by ``CatFrames``; ``None``: one frame's, or for
+            ``finetune`` the count the encoder was built for (its ``input_spec``).
 
     Returns:
         A :class:`PPOModels`.
@@ -414,8 +428,9 @@ def make_ppo_models(
     if architecture in ("mlp", "frozen"):
         if architecture == "mlp":
             spec = _obs_spec(env, pixels_key, "architecture='mlp'")
-            c, h, w = image_event_shape(spec.shape, spec.dtype, key=pixels_key)
-            n_in, pre, in_key = c * h * w, FlattenPixels(scale_pixels), pixels_key
+            c, h, w = image_event_shape(spec.shape, spec.dtype, key=pixels_key, channels=channels)
+            pre = FlattenPixels(scale_pixels, key=pixels_key, in_shape=(c, h, w))
+            n_in, in_key = c * h * w, pixels_key
         else:
             spec = _obs_spec(env, latent_key, "architecture='frozen' (add an EncoderTransform)")
             if not spec.dtype.is_floating_point or len(spec.shape) < 1:
@@ -431,7 +446,11 @@ def make_ppo_models(
         )
     else:
         spec = _obs_spec(env, pixels_key, f"architecture={architecture!r}")
-        in_shape = image_event_shape(spec.shape, spec.dtype, key=pixels_key)
+        if channels is None and architecture == "finetune" and encoder is not None:
+            declared = getattr(encoder, "input_spec", {})
+            if declared.get("kind") == "image":  # the encoder says what it was built for
+                channels = int(declared["shape"][0])
+        in_shape = image_event_shape(spec.shape, spec.dtype, key=pixels_key, channels=channels)
         if architecture == "cnn":
             trunk = NatureCNN(in_shape, **dict(cnn or {}))
             _orthogonal_(trunk, math.sqrt(2))
