@@ -203,6 +203,20 @@ def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
         recipe.run(_compose(*base, "run_name=demo2", "resume=true"), tmp_path / "runs" / "demo2")
 
 
+@pytest.mark.parametrize("recipe", ["ppo_vae", "train_encoder", "lsr_box_stacking"])
+def test_sweep_points_get_their_own_folders(recipe):
+    """Two points of a ``-m`` sweep over a key that is not in run_name (ppo.lr, latent_dim,
+    ...) have the same run_name; their folders must still differ."""
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        cfg = compose("config", return_hydra_config=True)
+    subdirs = set()
+    for num in (0, 1):
+        cfg.hydra.job.num = num
+        subdirs.add(cfg.hydra.sweep.subdir)
+    assert len(subdirs) == 2, subdirs
+
+
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()

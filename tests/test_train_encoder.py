@@ -516,6 +516,36 @@ def test_recipe_smoke_through_hydra_main(tmp_path):
     assert out.returncode != 0 and "resume=True" in out.stderr
 
 
+def test_recipe_multirun_over_a_key_outside_run_name(tmp_path):
+    """``-m model.encoder.latent_dim=2,3``: both points share one run_name, yet each gets its own
+    folder, config and encoder (they shared one folder: the second overwrote the first's
+    .hydra/config.yaml, then stopped the sweep on the first's checkpoints)."""
+    sweep = tmp_path / "sweep"
+    tiny = [a for a in _tiny(tmp_path, "point_mass_frames", 16, 16) if "latent_dim" not in a]
+    cmd = [
+        sys.executable,
+        str(RECIPE),
+        "-m",
+        "model=ae",
+        f"hydra.sweep.dir={sweep}",
+        *tiny,
+        "data.episode_steps=8",
+        "model.encoder.width=4",
+        "logger=none",
+        "model.encoder.latent_dim=2,3",
+    ]
+    out = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted(p.parent for p in sweep.glob("*/summary.json"))
+    assert len(runs) == 2, sorted(p.name for p in sweep.iterdir())
+    for run, latent in zip(runs, (2, 3), strict=True):
+        assert json.loads((run / "summary.json").read_text())["encoder"]["latent_dim"] == latent
+        config = (run / ".hydra" / "config.yaml").read_text()
+        assert f"latent_dim: {latent}" in config, run
+
+
 FAMILIES = [
     ("ae", "kuka_frames", 24, 32, []),
     ("linearised", "point_mass_trajectories", 4, 16, ["data.steps_per_epoch=3"]),

@@ -32,6 +32,10 @@ hydra:
     dir: runs/ppo_vae/${run_name}
   sweep:
     dir: multirun/ppo_vae/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${run_name}
+    # The job number keeps sweep points apart when the swept key is not in run_name
+    # (e.g. -m ppo.lr=1e-4,3e-4 or encoder.critic_detach=true,false): without it they shared one
+    # folder, the second overwrote the first's .hydra/config.yaml and then stopped the sweep
+    # on the first's checkpoints.
+    subdir: ${run_name}-${hydra.job.num}
   job:
     chdir: false

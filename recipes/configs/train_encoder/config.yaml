@@ -25,6 +25,10 @@ hydra:
     dir: runs/train_encoder/${run_name}
   sweep:
     dir: multirun/train_encoder
-    subdir: ${run_name}
+    # The job number keeps sweep points apart when the swept key is not in run_name
+    # (e.g. -m model.encoder.latent_dim=4,8 or model.beta=0.1,1): without it they shared one
+    # folder, the second overwrote the first's .hydra/config.yaml and then stopped the sweep
+    # on the first's checkpoints.
+    subdir: ${run_name}-${hydra.job.num}
   job:
     chdir: false
