@@ -96,7 +96,7 @@ from trl_staterep.eval.linearised import (
     positions,
     push_count,
 )
-from trl_staterep.loggers import RunLogger, code_version
+from trl_staterep.loggers import RunLogger, check_backends, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.modules.checkpoint import read_checkpoint
 from trl_staterep.objectives import LinearisedVAELoss
@@ -185,6 +185,7 @@ def check_config(cfg: DictConfig) -> None:
     unknown = [s for s in cfg.stages if s not in STAGES]
     if unknown:
         raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")
+    check_backends(cfg.logger.backends)
     for r in cfg.rl.rewards:
         try:
             parse_reward(r)

@@ -62,7 +62,7 @@ from tqdm.auto import tqdm
 
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
-from trl_staterep.loggers import RunLogger, code_version, write_summary
+from trl_staterep.loggers import RunLogger, check_backends, code_version, write_summary
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
@@ -797,6 +797,7 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     models, datasets, seeds = selection(cfg)
+    check_backends(cfg.logger.backends)  # before the datasets are rendered
     cells_dir = Path(cfg.out_dir) / "cells"
     if cfg.get("report_only", False):
         return report_only(cfg, run_dir, models, datasets, seeds, cells_dir, t0)

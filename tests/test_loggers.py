@@ -1,5 +1,6 @@
 import csv
 import json
+import sys
 
 import matplotlib
 import numpy as np
@@ -31,8 +32,19 @@ def test_run_logger_rejects_nan_and_unknown_backends(tmp_path):
     log = RunLogger(tmp_path, "nan", backends=("csv",))
     with pytest.raises(FloatingPointError, match="train/loss.*step 7"):
         log.log_scalars({"train/loss": float("nan")}, step=7)
-    with pytest.raises(ValueError, match="unknown backends"):
+    with pytest.raises(ValueError, match="unknown backend 'mlflowz'"):
         RunLogger(tmp_path, "x", backends=("mlflowz",))
+
+
+def test_check_backends_names_the_key_and_the_missing_package(monkeypatch):
+    from trl_staterep.loggers import check_backends
+
+    assert check_backends([]) == [] and check_backends(("csv", "wandb")) == ["csv", "wandb"]
+    with pytest.raises(ValueError, match=r"logger.backends must be a list .* got 'csv'"):
+        check_backends("csv")  # linearised has no schema: a bare string is letters
+    monkeypatch.setitem(sys.modules, "tensorboard", None)
+    with pytest.raises(ModuleNotFoundError, match="pip install tensorboard"):
+        check_backends(["csv", "tensorboard"])
 
 
 def _rows(tmp_path, name="train/loss.csv"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -298,6 +299,46 @@ def test_every_recipe_takes_the_same_logger_choices(recipe):
         assert "csv" in compose("config").logger.backends
         if "none" in choices:
             assert list(compose("config", overrides=["logger=none"]).logger.backends) == []
+
+
+# The function each recipe's first stage (data, frames) starts with.
+FIRST_STAGE = {
+    "ppo_vae": "stage_frames",
+    "train_encoder": "make_training_data",
+    "lsr_box_stacking": "stage_data",
+    "linearised": "Study",
+}
+
+
+@pytest.mark.parametrize("recipe", sorted(FIRST_STAGE))
+@pytest.mark.parametrize(
+    ("backends", "error"),
+    [("[cvs]", "unknown backend 'cvs'"), ("[csv,tensorboard]", "needs the tensorboard package")],
+)
+def test_every_recipe_checks_its_logger_backends_before_any_stage(
+    recipe, backends, error, tmp_path, monkeypatch
+):
+    """A typo'd or uninstalled backend stops the run before its data stage, naming the key
+    (it used to surface when the first logger was built: after the frame collection, the
+    dataset generation, or, in lsr_box_stacking, the pair datasets)."""
+    monkeypatch.setitem(sys.modules, "tensorboard", None)  # not installed, here or anywhere
+    monkeypatch.chdir(tmp_path)
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        overrides = [f"logger.backends={backends}"]
+        if recipe in ("lsr_box_stacking", "linearised"):
+            overrides.append("preset=quick")
+        if recipe == "lsr_box_stacking":
+            overrides.append(f"out_dir={tmp_path / 'out'}")
+        cfg = compose("config", overrides=overrides)
+    module = load_script(f"recipes/{recipe}.py", f"{recipe}_backends")
+
+    def first_stage(*args, **kwargs):
+        raise RuntimeError("the data stage started")
+
+    monkeypatch.setattr(module, FIRST_STAGE[recipe], first_stage)
+    with pytest.raises((ValueError, ModuleNotFoundError), match=f"logger.backends: .*{error}"):
+        module.run(cfg, tmp_path / "run")
 
 
 def test_vae_loss_options_reach_the_loss_from_the_command_line():

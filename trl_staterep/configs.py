@@ -44,6 +44,7 @@ from typing import Any
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from trl_staterep.loggers import check_backends
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.models import ARCHITECTURES, canonical_architecture
 from trl_staterep.rl.ppo import PPOConfig
@@ -751,4 +752,5 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
             ppo_config(cfg, total_frames=fr.size, critic_detach=False, aux_loss_weight=0.0)
     for key in ("progress", "resume"):
         check_bool(key, cfg[key])
+    check_backends(cfg.logger.backends)
     return ppo_config(cfg)

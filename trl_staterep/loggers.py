@@ -9,6 +9,7 @@ or ``mode="online"``): our machines have no network.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import math
 import os
@@ -92,6 +93,58 @@ def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
     return path
 
 
+BACKENDS = ("csv", "wandb", "tensorboard")
+# The package each optional backend imports (csv needs nothing beyond torchrl).
+_BACKEND_PACKAGES = {"wandb": "wandb", "tensorboard": "tensorboard"}
+
+
+def check_backends(backends: Any, key: str = "logger.backends") -> list[str]:
+    """The scalar backends of a run, checked before it starts: known names, packages installed.
+
+    Recipes call it before their first stage, so a typo (``[cvs]``) or a backend whose package
+    is missing fails at once, naming ``key``, rather than after the data collection.
+
+    Args:
+        backends: a list of ``"csv"``, ``"wandb"``, ``"tensorboard"`` (may be empty).
+        key: the config key the list came from, named in the error.
+
+    Returns:
+        The backends as a list.
+
+    Raises:
+        ValueError: not a list, or an unknown name.
+        ModuleNotFoundError: a backend whose package is not installed.
+
+    Example:
+        >>> check_backends(["csv"])
+        ['csv']
+        >>> check_backends(["cvs"])
+        Traceback (most recent call last):
+        ...
+        ValueError: logger.backends: unknown backend 'cvs'; expected a list of csv, wandb, tensorboard, e.g. logger.backends=[csv,tensorboard] (logger=none: no scalar backend)
+    """
+    message = f"{key} must be a list of {', '.join(BACKENDS)}, e.g. {key}=[csv]; got {backends!r}"
+    if isinstance(backends, (str, bytes)):  # `logger.backends=csv`: letters, not names
+        raise ValueError(message)
+    try:
+        names = [str(b) for b in backends]
+    except TypeError:
+        raise ValueError(message) from None
+    for name in names:
+        if name not in BACKENDS:
+            raise ValueError(
+                f"{key}: unknown backend {name!r}; expected a list of {', '.join(BACKENDS)}, "
+                f"e.g. {key}=[csv,tensorboard] (logger=none: no scalar backend)"
+            )
+        package = _BACKEND_PACKAGES.get(name)
+        if package is not None and importlib.util.find_spec(package) is None:
+            raise ModuleNotFoundError(
+                f"{key}: the {name} backend needs the {package} package, which is not "
+                f"installed (pip install {package}); or leave it out, e.g. logger=csv"
+            )
+    return names
+
+
 class RunLogger:
     """Log scalars, images and a summary for one run to csv and wandb.
 
@@ -124,11 +177,7 @@ class RunLogger:
     ) -> None:
         from torchrl.record.loggers import CSVLogger
 
-        unknown = set(backends) - {"csv", "wandb", "tensorboard"}
-        if unknown:
-            raise ValueError(
-                f"RunLogger: unknown backends {sorted(unknown)}; expected csv, wandb, tensorboard"
-            )
+        backends = check_backends(backends, key="RunLogger: backends")
         self.run_dir = Path(run_dir)
         self.media_dir = self.run_dir / "media"
         self.media_dir.mkdir(parents=True, exist_ok=True)
