@@ -293,12 +293,11 @@ def test_every_recipe_takes_the_same_logger_choices(recipe):
     register_configs()  # the structured schemas ppo_vae and train_encoder extend
     configs = ROOT / "recipes" / "configs" / recipe
     choices = sorted(p.stem for p in (configs / "logger").glob("*.yaml"))
-    assert {"default", "csv"} <= set(choices)
+    assert {"default", "csv", "none"} <= set(choices)  # ppo_vae had no logger=none
     with initialize_config_dir(str(configs), version_base=None):
         assert list(compose("config", overrides=["logger=csv"]).logger.backends) == ["csv"]
         assert "csv" in compose("config").logger.backends
-        if "none" in choices:
-            assert list(compose("config", overrides=["logger=none"]).logger.backends) == []
+        assert list(compose("config", overrides=["logger=none"]).logger.backends) == []
 
 
 # The function each recipe's first stage (data, frames) starts with.

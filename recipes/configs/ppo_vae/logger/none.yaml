@@ -1,0 +1,2 @@
+# No scalar backend: PNGs, checkpoints and summary.json only.
+backends: []
