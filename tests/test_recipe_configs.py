@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -203,6 +204,20 @@ def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
         recipe.run(_compose(*base, "run_name=demo2", "resume=true"), tmp_path / "runs" / "demo2")
 
 
+@pytest.mark.parametrize("recipe", ["ppo_vae", "train_encoder", "lsr_box_stacking"])
+def test_sweep_points_get_their_own_folders(recipe):
+    """Two points of a ``-m`` sweep over a key that is not in run_name (ppo.lr, latent_dim,
+    ...) have the same run_name; their folders must still differ."""
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        cfg = compose("config", return_hydra_config=True)
+    subdirs = set()
+    for num in (0, 1):
+        cfg.hydra.job.num = num
+        subdirs.add(cfg.hydra.sweep.subdir)
+    assert len(subdirs) == 2, subdirs
+
+
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()
@@ -278,12 +293,51 @@ def test_every_recipe_takes_the_same_logger_choices(recipe):
     register_configs()  # the structured schemas ppo_vae and train_encoder extend
     configs = ROOT / "recipes" / "configs" / recipe
     choices = sorted(p.stem for p in (configs / "logger").glob("*.yaml"))
-    assert {"default", "csv"} <= set(choices)
+    assert {"default", "csv", "none"} <= set(choices)  # ppo_vae had no logger=none
     with initialize_config_dir(str(configs), version_base=None):
         assert list(compose("config", overrides=["logger=csv"]).logger.backends) == ["csv"]
         assert "csv" in compose("config").logger.backends
-        if "none" in choices:
-            assert list(compose("config", overrides=["logger=none"]).logger.backends) == []
+        assert list(compose("config", overrides=["logger=none"]).logger.backends) == []
+
+
+# The function each recipe's first stage (data, frames) starts with.
+FIRST_STAGE = {
+    "ppo_vae": "stage_frames",
+    "train_encoder": "make_training_data",
+    "lsr_box_stacking": "stage_data",
+    "linearised": "Study",
+}
+
+
+@pytest.mark.parametrize("recipe", sorted(FIRST_STAGE))
+@pytest.mark.parametrize(
+    ("backends", "error"),
+    [("[cvs]", "unknown backend 'cvs'"), ("[csv,tensorboard]", "needs the tensorboard package")],
+)
+def test_every_recipe_checks_its_logger_backends_before_any_stage(
+    recipe, backends, error, tmp_path, monkeypatch
+):
+    """A typo'd or uninstalled backend stops the run before its data stage, naming the key
+    (it used to surface when the first logger was built: after the frame collection, the
+    dataset generation, or, in lsr_box_stacking, the pair datasets)."""
+    monkeypatch.setitem(sys.modules, "tensorboard", None)  # not installed, here or anywhere
+    monkeypatch.chdir(tmp_path)
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        overrides = [f"logger.backends={backends}"]
+        if recipe in ("lsr_box_stacking", "linearised"):
+            overrides.append("preset=quick")
+        if recipe == "lsr_box_stacking":
+            overrides.append(f"out_dir={tmp_path / 'out'}")
+        cfg = compose("config", overrides=overrides)
+    module = load_script(f"recipes/{recipe}.py", f"{recipe}_backends")
+
+    def first_stage(*args, **kwargs):
+        raise RuntimeError("the data stage started")
+
+    monkeypatch.setattr(module, FIRST_STAGE[recipe], first_stage)
+    with pytest.raises((ValueError, ModuleNotFoundError), match=f"logger.backends: .*{error}"):
+        module.run(cfg, tmp_path / "run")
 
 
 def test_vae_loss_options_reach_the_loss_from_the_command_line():
