@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from heldout import split64
 
-from trl_staterep.data import point_mass_trajectories
 from trl_staterep.eval.linearised import locate_objects
 from trl_staterep.modules import load_decoder, load_encoder
 from trl_staterep.modules.inputs import to_float_chw
@@ -52,13 +52,7 @@ def main() -> None:
     labels = args.labels or [
         Path(p).parent.parent.name + "/" + Path(p).name for p in args.checkpoints
     ]
-    te = point_mass_trajectories(
-        Path(args.data) / "test_64px_50_seed1000000_max200",
-        50,
-        image_size=64,
-        seed=1000000,
-        max_steps=200,
-    )
+    te = split64(args.data, "test")
     lengths = te["length"].tolist()
     m = te["mask"].bool()
     xs = torch.as_tensor(te["pixels"][m])[::7][:320]

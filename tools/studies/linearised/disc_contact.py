@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from heldout import split64, trajectories
 
-from trl_staterep.data import point_mass_trajectories
 from trl_staterep.eval.linearised import (
     contact_free_moves,
     locate_objects,
@@ -121,21 +121,7 @@ def main() -> None:
     if len(labels) != len(args.runs):
         raise SystemExit(f"--labels: {len(labels)} given for {len(args.runs)} runs")
     kw = {"move_tolerance": args.move_tolerance, "contact_margin": args.contact_margin}
-    te = point_mass_trajectories(
-        Path(args.data) / "test_64px_50_seed1000000_max200",
-        50,
-        image_size=64,
-        seed=1000000,
-        max_steps=200,
-    )
-    lengths = te["length"].tolist()[: args.trajectories]
-    trajs = [
-        (
-            te["observation"][i, :n].float(),
-            torch.as_tensor(te["pixels"][i, :n]),
-        )
-        for i, n in enumerate(lengths)
-    ]
+    trajs = trajectories(split64(args.data, "test"), args.trajectories)
     results = {"settings": vars(args), "rows": []}
 
     def report(label: str, row: dict) -> None:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from heldout import split64
 
-from trl_staterep.data import point_mass_trajectories
 from trl_staterep.envs.point_mass import MASS_COLOR
 from trl_staterep.eval.linearised import contact_free_moves, locate_objects, plan_state_error
 from trl_staterep.modules import build_decoder
@@ -72,12 +72,8 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     root = Path(args.data)
-    tr = point_mass_trajectories(
-        root / "train_64px_300_seed0_max200", 300, image_size=64, seed=0, max_steps=200
-    )
-    te = point_mass_trajectories(
-        root / "test_64px_50_seed1000000_max200", 50, image_size=64, seed=1000000, max_steps=200
-    )
+    tr = split64(root, "train")
+    te = split64(root, "test")
     enc = load_encoder(args.encoder).eval().requires_grad_(False)
     joint = load_decoder(args.encoder).eval()
     torch.manual_seed(0)

@@ -16,8 +16,8 @@ import argparse
 from pathlib import Path
 
 import torch
+from heldout import split64
 
-from trl_staterep.data import point_mass_trajectories
 from trl_staterep.modules.checkpoint import load_encoder
 from trl_staterep.modules.inputs import to_float_chw
 
@@ -40,12 +40,8 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     root = Path(args.data)
-    tr = point_mass_trajectories(
-        root / "train_64px_300_seed0_max200", 300, image_size=64, seed=0, max_steps=200
-    )
-    te = point_mass_trajectories(
-        root / "test_64px_50_seed1000000_max200", 50, image_size=64, seed=1000000, max_steps=200
-    )
+    tr = split64(root, "train")
+    te = split64(root, "test")
     (xtr, s_tr), (xte, s_te) = frames_and_states(tr), frames_and_states(te)
     for path in args.encoders:
         enc = load_encoder(path).eval()

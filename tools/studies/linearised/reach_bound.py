@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from heldout import split64, trajectories
 
-from trl_staterep.data import point_mass_trajectories
 from trl_staterep.envs.point_mass import PointMassPushEnv
 from trl_staterep.eval.linearised import CONTACT_DISTANCE, locate_objects
 from trl_staterep.modules import load_decoder, load_encoder
@@ -67,17 +67,7 @@ def main() -> None:
     torch.set_num_threads(1)
     max_step = args.max_step or top_speed(args.probe_episodes)
     print(f"mass top speed: {max_step:.3f} per env step")
-    te = point_mass_trajectories(
-        Path(args.data) / "test_64px_50_seed1000000_max200",
-        50,
-        image_size=64,
-        seed=1000000,
-        max_steps=200,
-    )
-    trajs = [
-        (te["observation"][i, :n].float(), torch.as_tensor(te["pixels"][i, :n]))
-        for i, n in enumerate(te["length"].tolist())
-    ]
+    trajs = trajectories(split64(args.data, "test"))
 
     def report(label: str, blocks: list[np.ndarray]) -> None:
         counts = [early_moves(b, s[0], max_step) for b, (s, _) in zip(blocks, trajs, strict=True)]

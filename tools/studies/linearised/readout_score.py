@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from heldout import split64, trajectories
 
-from trl_staterep.data import point_mass_trajectories
 from trl_staterep.eval.linearised import (
     contact_free_moves,
     locate_objects,
@@ -42,18 +42,6 @@ from trl_staterep.eval.linearised import (
 from trl_staterep.modules import load_decoder, load_encoder
 from trl_staterep.planning.interpolation import interpolate
 from trl_staterep.transforms.image import to_float_chw
-
-
-def trajectories(root: Path, split: str) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """``(states [L, 8], uint8 pixels [L, 64, 64, 3])`` of every trajectory of a split."""
-    n, seed = (300, 0) if split == "train" else (50, 1000000)
-    td = point_mass_trajectories(
-        root / f"{split}_64px_{n}_seed{seed}_max200", n, image_size=64, seed=seed, max_steps=200
-    )
-    return [
-        (td["observation"][i, :k].float(), torch.as_tensor(td["pixels"][i, :k]))
-        for i, k in enumerate(td["length"].tolist())
-    ]
 
 
 @torch.no_grad()
@@ -117,8 +105,8 @@ def main() -> None:
     if len(labels) != len(args.runs):
         raise SystemExit(f"--labels: {len(labels)} given for {len(args.runs)} runs")
     kw = {"move_tolerance": 0.02, "contact_margin": 0.1}  # the recipe's plans defaults
-    train = trajectories(Path(args.data), "train")
-    test = trajectories(Path(args.data), "test")[: args.trajectories]
+    train = trajectories(split64(args.data, "train"))
+    test = trajectories(split64(args.data, "test"), args.trajectories)
     cut = int(0.8 * len(train))  # model selection on held-out training trajectories
     bank_px = torch.cat([p for _, p in train])
     bank_y = positions(torch.cat([s for s, _ in train]).numpy())
