@@ -4,6 +4,9 @@
     python tools/studies/ppo_vae/curves_s13.py [--runs runs/ppo_vae_s13] [--out PNG]
 
 A run still in progress is drawn up to its last logged batch and marked "(running)".
+Run folders do not outlive the machine, so a finished run's curve is also kept in git
+(``results/ppo_vae_runs/s13-<name>_success_rate.csv``, copied by ``runs_s13.sh``); a run whose
+folder is gone is drawn from that copy.
 """
 
 import argparse
@@ -16,7 +19,12 @@ def read_curve(run: Path, scalar: str = "train/success_rate") -> tuple[list[int]
     files = sorted(run.glob(f"csv/*/scalars/{scalar}.csv"))
     if not files:
         return [], []
-    rows = [r for r in csv.reader(files[-1].read_text().splitlines()) if r]
+    return read_csv(files[-1])
+
+
+def read_csv(path: Path) -> tuple[list[int], list[float]]:
+    """``(frames, values)`` of a csv logger's ``step,value`` file."""
+    rows = [r for r in csv.reader(path.read_text().splitlines()) if r]
     pts = {}
     for r in rows:
         try:
@@ -31,6 +39,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=Path("runs/ppo_vae_s13"))
     ap.add_argument("--out", type=Path, default=Path("results/ppo_vae_runs/s13_curves.png"))
+    ap.add_argument("--kept", type=Path, default=Path("results/ppo_vae_runs"))
     args = ap.parse_args()
     import matplotlib
 
@@ -38,15 +47,21 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    drawn = 0
-    for run in sorted(p for p in args.runs.iterdir() if p.is_dir()):
-        frames, values = read_curve(run)
-        if not frames:
-            continue
-        done = (run / "summary.json").exists()
-        label = run.name + ("" if done else f" (running, {frames[-1]:,} frames)")
+    curves = {}
+    if args.runs.is_dir():
+        for run in sorted(p for p in args.runs.iterdir() if p.is_dir()):
+            frames, values = read_curve(run)
+            if frames:
+                done = (run / "summary.json").exists()
+                curves[run.name] = (frames, values, done)
+    for kept in sorted(args.kept.glob("s13-*_success_rate.csv")):
+        name = kept.name[len("s13-") : -len("_success_rate.csv")]
+        if name not in curves:  # its run folder is gone (another machine)
+            curves[name] = (*read_csv(kept), True)
+    for name, (frames, values, done) in sorted(curves.items()):
+        label = name + ("" if done else f" (running, {frames[-1]:,} frames)")
         ax.plot(frames, values, marker=".", label=label)
-        drawn += 1
+    drawn = len(curves)
     if not drawn:
         raise SystemExit(f"no run with a train/success_rate csv under {args.runs}")
     ax.set_xlabel("frames")

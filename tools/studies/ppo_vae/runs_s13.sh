@@ -13,7 +13,8 @@
 # one torch thread, resume=true once the run exists. Rerunning is safe: a finished run is skipped (its summary is
 # in results/ppo_vae_runs/s13-<name>.json or its run folder), any other continues from its last
 # checkpoint. A finished run's summary.json is copied to results/ppo_vae_runs/s13-<name>.json
-# (commit it): run folders ($RUNS, git-ignored) do not outlive the machine.
+# with its training-success curve as results/ppo_vae_runs/s13-<name>_success_rate.csv (commit
+# both): run folders ($RUNS, git-ignored) do not outlive the machine.
 set -u
 cd "$(dirname "$0")/../../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD
@@ -73,7 +74,11 @@ run() {  # one PPO run by name
     $COMMON $args \
     >> "$RUNS/logs/$name.log" 2>&1
   stamp "end $name rc=$? wall_s=$(( $(date +%s) - t0 ))"
-  [ -f "$RUNS/$name/summary.json" ] && cp "$RUNS/$name/summary.json" "results/ppo_vae_runs/s13-$name.json"
+  if [ -f "$RUNS/$name/summary.json" ]; then
+    cp "$RUNS/$name/summary.json" "results/ppo_vae_runs/s13-$name.json"
+    # the curve too: curves_s13.py draws a run whose folder is gone from this copy
+    cp "$RUNS/$name"/csv/*/scalars/train/success_rate.csv "results/ppo_vae_runs/s13-${name}_success_rate.csv"
+  fi
 }
 
 case "${1:-}" in
