@@ -204,3 +204,36 @@ def test_flat_adam_only_for_one_small_group():
     small.bias.grad = None  # a parameter without a gradient: the plain optimiser takes over
     opt.step()
     assert not opt.flat and opt.param_groups[0]["name"] == "g0"
+
+
+def test_ppo_on_a_state_env_does_not_import_the_encoder_training_stack():
+    # train_ppo's Adam comes from training.flat. Importing it through the training package
+    # used to load the datasets, the losses and the planners (networkx, scipy): 0.6 s of a
+    # first train_ppo call. A fresh process, so that no other test has imported them.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys, torch\n"
+        "from trl_staterep.envs import make_env\n"
+        "from trl_staterep.rl.loop import train_ppo\n"
+        "from trl_staterep.rl.models import make_ppo_models\n"
+        "env_fn = lambda: make_env('PointMassPush', pixels=False)\n"
+        "m = make_ppo_models(env_fn(), 'frozen', latent_key='observation')\n"
+        "cfg = dict(total_frames=64, frames_per_batch=32, minibatch_size=16, epochs=1,\n"
+        "           seed=0, success_threshold=None)\n"
+        "res = train_ppo(env_fn, m.actor, m.critic, cfg, progress=False)\n"
+        "heavy = ('networkx', 'trl_staterep.objectives', 'trl_staterep.training.encoder',\n"
+        "         'trl_staterep.planning')\n"
+        "print(res.frames, sorted(k for k in heavy if k in sys.modules))\n"
+        "import trl_staterep.training as t\n"
+        "print(t.FlatOptimizer.__module__, t.train_step.__module__)\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root
+    ).stdout.split("\n")
+    assert out[0] == "64 []", out
+    # the package's names still load on first use
+    assert out[1] == "trl_staterep.training.flat trl_staterep.training.encoder"

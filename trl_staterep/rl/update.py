@@ -305,7 +305,7 @@ def param_groups(
 def make_adam(groups: list[dict[str, Any]], cfg: PPOConfig) -> torch.optim.Optimizer:
     """Adam over :func:`param_groups`' groups: flat when that gives the same numbers cheaper.
 
-    One group of at most :data:`~trl_staterep.training.encoder.FLAT_MAX_NUMEL` CPU values of
+    One group of at most :data:`~trl_staterep.training.flat.FLAT_MAX_NUMEL` CPU values of
     one dtype (the MLP heads on a state or frozen latents) runs as a
     :class:`~trl_staterep.training.flat.FlatOptimizer`: Adam on one concatenated copy of the
     parameters, element-wise the same updates bit for bit, in ~8 kernel launches instead of
@@ -322,8 +322,7 @@ def make_adam(groups: list[dict[str, Any]], cfg: PPOConfig) -> torch.optim.Optim
         >>> type(opt).__name__, opt.param_groups[0]["name"]
         ('FlatOptimizer', 'policy')
     """
-    from trl_staterep.training.encoder import FLAT_MAX_NUMEL
-    from trl_staterep.training.flat import FlatOptimizer
+    from trl_staterep.training.flat import FLAT_MAX_NUMEL, FlatOptimizer
 
     kwargs = {"eps": cfg.adam_eps, "weight_decay": cfg.weight_decay, "foreach": True}
     if len(groups) == 1:

@@ -11,26 +11,39 @@
 """
 
 from trl_staterep.lazy import lazy_exports
-from trl_staterep.training.datasets import (
-    DATASETS,
-    EncoderData,
-    FrameData,
-    PairData,
-    WindowData,
-    describe,
-    make_training_data,
-)
-from trl_staterep.training.encoder import (
-    TrainResult,
-    encoder_config,
-    find_checkpoints,
-    make_loss,
-    make_optimizer,
-    train_encoder,
-    train_step,
-)
-from trl_staterep.training.flat import FlatOptimizer
-from trl_staterep.training.mixed import MixedData
+
+# Every name loads on first use: ``trl_staterep.training.flat`` (the optimiser that
+# ``rl.update`` builds for PPO) must not pull in the datasets, the losses and the planners
+# (networkx, scipy) with this package, which cost a first ``train_ppo`` 0.6 s
+# (``results/ppo_speed_session16.md``).
+_LAZY = {
+    **dict.fromkeys(
+        [
+            "DATASETS",
+            "EncoderData",
+            "FrameData",
+            "PairData",
+            "WindowData",
+            "describe",
+            "make_training_data",
+        ],
+        "trl_staterep.training.datasets",
+    ),
+    **dict.fromkeys(
+        [
+            "TrainResult",
+            "encoder_config",
+            "find_checkpoints",
+            "make_loss",
+            "make_optimizer",
+            "train_encoder",
+            "train_step",
+        ],
+        "trl_staterep.training.encoder",
+    ),
+    "FlatOptimizer": "trl_staterep.training.flat",
+    "MixedData": "trl_staterep.training.mixed",
+}
 
 __all__ = [
     "DATASETS",
@@ -62,4 +75,4 @@ _FROM_DATA = {
 }
 
 
-__getattr__ = lazy_exports(__name__, _FROM_DATA)
+__getattr__ = lazy_exports(__name__, {**_LAZY, **_FROM_DATA})

@@ -44,8 +44,8 @@ from trl_staterep.modules import (
 from trl_staterep.modules.checkpoint import remove_orphaned_tmp, rng_state, set_rng_state
 from trl_staterep.objectives import estimate_margin
 from trl_staterep.objectives.registry import LossRequest, loss_family
-from trl_staterep.training.flat import FlatOptimizer
-from trl_staterep.validation import check_finite
+from trl_staterep.training.flat import FLAT_MAX_NUMEL, FlatOptimizer
+from trl_staterep.validation import check_device, check_finite
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -69,12 +69,6 @@ _OPTIMIZERS = {
     "rmsprop": torch.optim.RMSprop,
 }
 SCHEDULE_UNITS = ("step", "epoch")
-#: ``flat`` unset: Adam/AdamW run flat only up to this many parameter values (1 MB of float32).
-#: Measured on one CPU thread at load 5 (``results/ppo_speed_session11_micro.md``): the flat
-#: update is faster at 47,688 values (160 against 293 us), 160,840 (420 / 574) and 241,992
-#: (462 / 526), and 3.5x slower at 583,752 (4.2 / 1.2 ms) and for the 64 px conv VAE's
-#: 1,777,411 (10.5 / 3.5 ms): large flat temporaries cost more than the launches they save.
-FLAT_MAX_NUMEL = 262_144
 # Keys of a model config that describe the run, not the loss's keyword arguments.
 _NOT_LOSS_OPTIONS = ("loss", "name", "encoder", "margin_reference", "schedule_unit")
 
@@ -682,6 +676,7 @@ def train_encoder(
         raise ValueError(f"grad_clip must be > 0 or None, got {grad_clip!r}.")
 
     if device is not None:
+        device = check_device("device", device, owner="train_encoder")
         loss_module.to(device)
     opt = make_optimizer(optimizer, loss_module.parameters())
     batches_for, steps_per_epoch = _epoch_batches(data)

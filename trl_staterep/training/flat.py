@@ -9,7 +9,7 @@ running them on one concatenated vector gives the same numbers, bit for
 bit (``tests/test_flat_optimizer.py``; ``benchmarks/bit_identity.py``), in ~8 launches.
 On a large model the flat temporaries cost more than the launches save (the 64 px conv VAE:
 10.5 against 3.5 ms), so ``make_optimizer`` uses it only up to
-:data:`~trl_staterep.training.encoder.FLAT_MAX_NUMEL` values unless asked.
+:data:`FLAT_MAX_NUMEL` values unless asked.
 
 :class:`FlatOptimizer` keeps the model as it is: the parameters keep their own storage. Per
 step it concatenates the gradients into the flat master's gradient, runs the wrapped torch
@@ -33,7 +33,14 @@ from typing import Any
 import torch
 from torch import nn
 
-__all__ = ["FlatOptimizer"]
+#: ``flat`` unset: Adam/AdamW run flat only up to this many parameter values (1 MB of float32).
+#: Measured on one CPU thread at load 5 (``results/ppo_speed_session11_micro.md``): the flat
+#: update is faster at 47,688 values (160 against 293 us), 160,840 (420 / 574) and 241,992
+#: (462 / 526), and 3.5x slower at 583,752 (4.2 / 1.2 ms) and for the 64 px conv VAE's
+#: 1,777,411 (10.5 / 3.5 ms): large flat temporaries cost more than the launches they save.
+FLAT_MAX_NUMEL = 262_144
+
+__all__ = ["FLAT_MAX_NUMEL", "FlatOptimizer"]
 
 
 class FlatOptimizer(torch.optim.Optimizer):
