@@ -217,7 +217,7 @@ def run_ours(env: str, frames: int, args, num_envs: int, collector: str | None =
 
     env_fn = TorchRLEnvFn(env, frozen_encoder(size=image_size(env)), num_envs)
     key = "latent" if has_encoder(env) else "observation"
-    models = make_ppo_models(env_fn(), "latent", latent_key=key)
+    models = make_ppo_models(env_fn(), "frozen", latent_key=key)
     cfg = {
         "total_frames": frames,
         "frames_per_batch": args.n_steps,
