@@ -922,3 +922,39 @@ def test_relabelling_never_falls_back_to_a_goal_remembered_from_a_reset():
     )
     with pytest.raises(KeyError, match="no goal found"):
         t(td)  # a replay-buffer sample must carry its own goal
+
+
+def test_a_frame_size_mismatch_names_the_resize_that_fixes_it():
+    # A user's env renders 96 px, the encoder was trained on 64 px. The error says which
+    # torchvision-free Resize to put first, and doing what it says gives the latents of the
+    # resized frames.
+    from torchrl.envs import Compose, GymEnv, TransformedEnv
+
+    import trl_staterep  # noqa: F401
+    from trl_staterep.modules import build_encoder
+    from trl_staterep.transforms import Resize
+
+    torch.manual_seed(0)
+    enc = build_encoder({"family": "conv", "latent_dim": 3, "image_size": 64})
+
+    def env_fn():
+        return GymEnv(
+            "trl_staterep/PointMassPush-v0", from_pixels=True, pixels_only=False, image_size=96
+        )
+
+    with pytest.raises(ValueError, match=re.escape("trl_staterep.transforms.Resize(64, 64)")):
+        TransformedEnv(env_fn(), EncoderTransform(enc))
+    env = TransformedEnv(env_fn(), Compose(Resize(64, 64), EncoderTransform(enc, keep_input=True)))
+    env.set_seed(0)
+    td = env.rollout(3)
+    assert td["next", "latent"].shape == (3, 3)
+    assert td["pixels"].shape == (3, 64, 64, 3) and td["pixels"].dtype == torch.uint8
+    # frame by frame, as the env step encoded them (a batch of 3 may differ in the last bit)
+    frozen = EncoderTransform(enc)
+    direct = torch.cat([frozen.encode(td["next", "pixels"][i : i + 1]) for i in range(3)])
+    assert torch.equal(td["next", "latent"], direct)
+    # a channel mismatch is another mistake: no resize hint there
+    gray = build_encoder({"family": "conv", "latent_dim": 3, "image_size": 96, "channels": 1})
+    with pytest.raises(ValueError, match="with C = 1") as err:
+        TransformedEnv(env_fn(), EncoderTransform(gray))
+    assert "Resize" not in str(err.value)

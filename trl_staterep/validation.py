@@ -15,7 +15,14 @@ import numbers
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["check_bool", "check_choice", "check_finite", "check_int", "check_number"]
+__all__ = [
+    "check_bool",
+    "check_choice",
+    "check_device",
+    "check_finite",
+    "check_int",
+    "check_number",
+]
 
 
 def _prefix(owner: str | None, name: str) -> str:
@@ -130,6 +137,44 @@ def check_choice(name: str, value: Any, choices: Iterable[Any], *, owner: str | 
     if value not in choices:
         raise ValueError(f"{_prefix(owner, name)} must be one of {choices}, got {value!r}")
     return value
+
+
+def check_device(name: str, value: Any, *, owner: str | None = None):
+    """``value`` as a ``torch.device`` that this process can use; a ``ValueError`` if not.
+
+    Torch only fails on the first tensor moved there, with ``AssertionError: Torch not
+    compiled with CUDA enabled`` and no word of which setting asked for it.
+
+    Example:
+        >>> check_device("device", "cpu")
+        device(type='cpu')
+        >>> check_device("device", "gpu", owner="EncoderTransform")
+        Traceback (most recent call last):
+        ...
+        ValueError: EncoderTransform: device must be a torch device such as 'cpu' or 'cuda:0', got 'gpu'
+    """
+    import torch
+
+    where = _prefix(owner, name)
+    try:
+        device = torch.device(value)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"{where} must be a torch device such as 'cpu' or 'cuda:0', got {value!r}"
+        ) from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(
+                f"{where}={str(value)!r}, but this torch has no usable CUDA device "
+                f"(torch {torch.__version__}, torch.cuda.is_available() is False): use 'cpu'"
+            )
+        if device.index is not None and device.index >= count:
+            raise ValueError(
+                f"{where}={str(value)!r}, but this machine has {count} CUDA device(s): "
+                f"use an index below {count}"
+            )
+    return device
 
 
 def check_finite(

@@ -351,10 +351,20 @@ class EncoderModule(TensorDictModuleBase):
             event = (int(shape[-1]),)
         if self.expected_shape is not None and event != self.expected_shape:
             layout = "(C, H, W)" if self.kind == "image" else "(D,)"
+            hint = ""
+            if self.kind == "image" and event[0] == self.expected_shape[0]:
+                # Only the size differs: say how to fix it. TorchRL's own Resize needs
+                # torchvision, which a CPU torch install here often lacks.
+                h, w = self.expected_shape[1:]
+                hint = (
+                    f"; resize the frames before the encoder with "
+                    f"trl_staterep.transforms.Resize({w}, {h}) (torchvision-free), or use an "
+                    f"encoder built for {event[1]}x{event[2]} images"
+                )
             raise ValueError(
                 f"{self.owner}: the encoder expects {self.kind} input {layout} = "
                 f"{self.expected_shape} (its input_spec), but {_key_str(key)} has {layout} = "
-                f"{event} (a {dtype} tensor/spec of shape {list(shape)})"
+                f"{event} (a {dtype} tensor/spec of shape {list(shape)}){hint}"
             )
         return event
 

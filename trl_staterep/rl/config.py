@@ -226,4 +226,6 @@ def resolve_device(device: str | torch.device) -> torch.device:
     """
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    from trl_staterep.validation import check_device
+
+    return check_device("device", device)

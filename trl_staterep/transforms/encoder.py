@@ -17,6 +17,7 @@ from torchrl.envs.transforms import Transform
 
 from trl_staterep.modules.encoder import EncoderModule, _module_device
 from trl_staterep.modules.inputs import _key_str
+from trl_staterep.validation import check_device
 
 __all__ = ["EncoderTransform"]
 
@@ -190,6 +191,8 @@ class EncoderTransform(Transform):
             )
         if not isinstance(encoder, nn.Module):
             _EncoderCaller(encoder, "EncoderTransform")  # raises the TypeError naming the form
+        if device is not None:
+            device = check_device("device", device, owner="EncoderTransform")
         if not trainable:
             if (
                 memory_format is None
