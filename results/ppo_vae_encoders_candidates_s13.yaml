@@ -15,3 +15,16 @@ candidates:
     loss: {beta: 0.1, recon_weighting: edges, recon_weight: 5.0}
     epochs: 26
     stop: {plateau: 0.001, patience: 3}
+  # Step 3's two informative grid cells (session 16): the same recipe at beta 1 and 10, where
+  # figure 8 fails (0.11, 0.01) and the 1-epoch grid's probes do not. PPO on them:
+  # runs_s13.sh cell-b1-s0 / cell-b10-s0.
+  s13_edges5_long_beta1:
+    encoder: {family: conv, latent_dim: 10, width: 32}
+    loss: {beta: 1.0, recon_weighting: edges, recon_weight: 5.0}
+    epochs: 26
+    stop: {plateau: 0.001, patience: 3}
+  s13_edges5_long_beta10:
+    encoder: {family: conv, latent_dim: 10, width: 32}
+    loss: {beta: 10.0, recon_weighting: edges, recon_weight: 5.0}
+    epochs: 26
+    stop: {plateau: 0.001, patience: 3}
