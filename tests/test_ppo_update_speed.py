@@ -210,9 +210,7 @@ def test_ppo_on_a_state_env_does_not_import_the_encoder_training_stack():
     # train_ppo's Adam comes from training.flat. Importing it through the training package
     # used to load the datasets, the losses and the planners (networkx, scipy): 0.6 s of a
     # first train_ppo call. A fresh process, so that no other test has imported them.
-    import subprocess
-    import sys
-    from pathlib import Path
+    from tests.helpers import fresh_python
 
     code = (
         "import sys, torch\n"
@@ -230,10 +228,7 @@ def test_ppo_on_a_state_env_does_not_import_the_encoder_training_stack():
         "import trl_staterep.training as t\n"
         "print(t.FlatOptimizer.__module__, t.train_step.__module__)\n"
     )
-    root = Path(__file__).resolve().parents[1]
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root
-    ).stdout.split("\n")
+    out = fresh_python(code).split("\n")
     assert out[0] == "64 []", out
     # the package's names still load on first use
     assert out[1] == "trl_staterep.training.flat trl_staterep.training.encoder"

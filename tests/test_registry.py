@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch
@@ -20,6 +17,7 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 import trl_staterep  # noqa: F401  (registers the built-in families)
+from tests.helpers import fresh_python
 from trl_staterep.modules import (
     EncoderConfig,
     build_decoder,
@@ -254,12 +252,7 @@ def test_import_registers_every_family_in_a_fresh_process():
         "from trl_staterep.objectives.registry import loss_family_names\n"
         "print(sorted(encoder_family_names()), sorted(loss_family_names()))\n"
     )
-    # cwd: `-c` puts it first on sys.path, so the fresh process imports this checkout.
-    root = Path(__file__).resolve().parents[1]
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root
-    )
-    assert out.stdout.strip() == (
+    assert fresh_python(code).strip() == (
         "['conv', 'mlp', 'resnet18', 'siamese'] ['contrastive', 'linearised', 'vae', 'vae_a']"
     )
 
