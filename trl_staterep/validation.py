@@ -13,7 +13,10 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # torch is imported where a check needs it: this module loads without it
+    import torch
 
 __all__ = [
     "check_bool",
@@ -139,7 +142,7 @@ def check_choice(name: str, value: Any, choices: Iterable[Any], *, owner: str | 
     return value
 
 
-def check_device(name: str, value: Any, *, owner: str | None = None):
+def check_device(name: str, value: Any, *, owner: str | None = None) -> torch.device:
     """``value`` as a ``torch.device`` that this process can use; a ``ValueError`` if not.
 
     Torch only fails on the first tensor moved there, with ``AssertionError: Torch not

@@ -354,7 +354,7 @@ class EncoderModule(TensorDictModuleBase):
             hint = ""
             if self.kind == "image" and event[0] == self.expected_shape[0]:
                 # Only the size differs: say how to fix it. TorchRL's own Resize needs
-                # torchvision, which a CPU torch install here often lacks.
+                # torchvision, which is often missing beside a CPU-only torch.
                 h, w = self.expected_shape[1:]
                 hint = (
                     f"; resize the frames before the encoder with "
