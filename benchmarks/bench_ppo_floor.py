@@ -72,9 +72,9 @@ def run_floor(env: str, frames: int, num_envs: int) -> dict:
                 o, _ = e.reset()
             obs[i] = o
         if encoder is not None:
-            batch = np.stack([o["pixels"] if isinstance(o, dict) else o for o in obs])
+            # make_gym_env's pixel envs return the bare uint8 HWC frame
             with torch.inference_mode():
-                encoder(to_float_chw(torch.as_tensor(batch)))
+                encoder(to_float_chw(torch.as_tensor(np.stack(obs))))
     out = {"s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
     for e in envs:
         e.close()
