@@ -798,12 +798,15 @@ def build_conv_encoder():
 
 def test_trainable_transform_in_a_worker_process_is_refused():
     # Issue 12 item 15: in a worker the encoder is a copy the trainer's updates never reach.
+    # Session 17 audit: only TorchRL's env/collector workers are refused; a child process that
+    # runs its own trainer (a sweep job, a Pool task) may hold a trainable transform.
     import multiprocessing
 
     ctx = multiprocessing.get_context("fork")
     with ctx.Pool(1) as pool:
-        message = pool.apply(_attach_trainable_in_worker)
-    assert "worker process" in message and "replay buffer" in message
+        message = pool.apply(_attach_trainable_in_torchrl_worker)
+        assert "worker process" in message and "replay buffer" in message
+        assert pool.apply(_attach_trainable_in_worker) == "no error"
     # In the trainer's process, on top of a ParallelEnv, it is allowed (and stays in sync).
     enc = TinyConv()
     env = TransformedEnv(ParallelEnv(2, make_base_env), EncoderTransform(enc, trainable=True))
@@ -820,6 +823,24 @@ def _attach_trainable_in_worker() -> str:
     except RuntimeError as err:
         return str(err)
     return "no error"
+
+
+def _attach_trainable_in_torchrl_worker() -> str:
+    # The env is built inside a function that has the name and module of TorchRL's
+    # ParallelEnv worker loop, as in a real worker (tested for real in the slow test below).
+    scope = {"__name__": "torchrl.envs.batched_envs", "attach": _attach_trainable_in_worker}
+    exec("def _run_worker_pipe_shared_mem():\n    return attach()", scope)
+    return scope["_run_worker_pipe_shared_mem"]()
+
+
+@pytest.mark.slow
+def test_trainable_transform_inside_a_real_parallel_env_worker_is_refused(capfd):
+    env = ParallelEnv(2, functools.partial(make_trainable_encoded_env, TinyConv()))
+    with pytest.raises(Exception):  # noqa: B017 - the worker's error reaches us as a closed pipe
+        env.reset()
+    assert "EncoderTransform(trainable=True) is attached to an env in a worker" in (
+        capfd.readouterr().err
+    )
 
 
 def test_ppo_env_factory_encodes_with_a_frozen_snapshot():

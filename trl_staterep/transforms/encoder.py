@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import os
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -73,10 +74,28 @@ class _EncoderCaller:
         return self._bind(encoder).latent_spec(spec, key)
 
 
+# TorchRL's worker entry points: a ParallelEnv worker builds its env inside the first two, a
+# multi-process collector inside the last. Any other child process (a sweep launcher's job,
+# a multiprocessing.Pool task) runs its own trainer, where a trainable transform is right.
+_TORCHRL_WORKER_FUNCTIONS = frozenset(
+    {"_run_worker_pipe_shared_mem", "_run_worker_pipe_direct", "_main_async_collector_impl"}
+)
+
+
 def _in_worker_process() -> bool:
+    """Whether this call runs inside a TorchRL env or collector worker process."""
     import multiprocessing
 
-    return multiprocessing.parent_process() is not None
+    if multiprocessing.parent_process() is None:
+        return False
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name in _TORCHRL_WORKER_FUNCTIONS and str(
+            frame.f_globals.get("__name__", "")
+        ).startswith("torchrl."):
+            return True
+        frame = frame.f_back
+    return False
 
 
 class EncoderTransform(Transform):
