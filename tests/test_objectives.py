@@ -780,3 +780,26 @@ def test_out_keys_list_what_forward_writes_and_select_out_keys_works():
     assert "latent_scale" not in vae.out_keys
     with pytest.raises(ValueError, match="non existent key"):
         vae.select_out_keys("loss_action")
+
+
+def test_action_contrastive_sum_is_the_number_of_pairs_times_the_mean_for_every_term():
+    # Session 17 audit: with reduction="sum" the VAE terms were summed over both images of
+    # each pair (2B), the action term over the B pairs, so gamma was halved in effect.
+    torch.manual_seed(0)
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+    enc, dec = build_encoder(cfg), build_decoder(cfg)
+    td = TensorDict(
+        image1=torch.rand(2, 3, 3, 16, 16),
+        image2=torch.rand(2, 3, 3, 16, 16),
+        action=torch.tensor([[1, 0, 1], [0, 0, 1]]),
+        batch_size=[2, 3],
+    )
+    out = {
+        red: ActionContrastiveLoss(
+            enc, dec, margin=1.0, beta=0.5, reduction=red, deterministic=True
+        )(td)
+        for red in ("mean", "sum")
+    }
+    for key in ("loss_reconstruction", "loss_kl", "loss_action"):
+        torch.testing.assert_close(out["sum"][key], 6 * out["mean"][key], msg=key)
+    torch.testing.assert_close(out["sum"]["kl"], out["mean"]["kl"])

@@ -455,6 +455,9 @@ def test_action_contrastive_defaults_and_options_reach_the_loss():
         nn.Identity(), nn.Identity(), margin=3.0, beta=0.0, likelihood="gaussian", reduction="sum"
     )(td)
     torch.testing.assert_close(summed["loss_action"], torch.tensor(1.2))
+    # Session 17 audit: a sum over the 2 pairs of 1/2 (L_vae(x_i) + L_vae(x_j)) is 2 * const,
+    # not the sum over all 4 images (which doubled the VAE terms against gamma * L_action).
+    torch.testing.assert_close(summed["loss_reconstruction"], torch.tensor(2 * const))
     nan = td.clone()
     nan["image2"][0, 0] = math.nan
     with pytest.raises(ValueError, match="'image2'"):

@@ -184,6 +184,12 @@ class ActionContrastiveLoss(_VAEBase):
 
         # Both images in one pass; the mean over the 2B samples is 1/2 (L_vae(x_i) + L_vae(x_j)).
         terms = self._vae_terms(torch.stack([x1, x2], 0), event_ndim, beta)
+        if self.reduction == "sum":
+            # A sum over the 2B images would be 2 (L_vae(x_i) + L_vae(x_j)) per pair, twice
+            # the VAE weight against gamma * L_action; the pair's half-sum keeps the loss's form.
+            for name in ("nll", "kl", "content"):
+                if name in terms:
+                    terms[name] = 0.5 * (terms[name][0] + terms[name][1])
         codes = terms["loc"] if self.on == "mean" else terms["z"]
         d = latent_distance(codes[0], codes[1], self.distance)
         per_pair = a * torch.relu(self.margin - d) + (1 - a) * d
