@@ -413,42 +413,6 @@ def tsne_figure(
     return fig
 
 
-def empty_roadmap_metrics(n_pairs: int, execute: bool) -> dict[str, float]:
-    """The metrics of a roadmap without nodes (HDBSCAN called every code noise): no path at all.
-
-    Example:
-        >>> m = empty_roadmap_metrics(1000, True)
-        >>> m["n_clusters"], m["paths_all_pct"], m["no_path_pct"]
-        (0.0, 0.0, 100.0)
-    """
-    nan = float("nan")
-    out = {
-        "n_clusters": 0.0,
-        "noise_fraction": 1.0,
-        "homogeneity": nan,
-        "v_homogeneity": nan,
-        "v_completeness": nan,
-        "v_measure": nan,
-        "silhouette": nan,
-        "n_edges": 0.0,
-        "edge_correctness": nan,
-        "n_pairs": float(n_pairs),
-        "paths_all_pct": 0.0,
-        "paths_any_pct": 0.0,
-        "no_path_pct": 100.0,
-        "mean_paths": 0.0,
-    }
-    if execute:
-        out.update(
-            exec_first_pct=0.0,
-            exec_all_pct=0.0,
-            exec_any_pct=0.0,
-            no_legal_move_pct=nan,
-            plans_with_no_legal_move_pct=nan,
-        )
-    return out
-
-
 def evaluate_cell(
     cfg: DictConfig, encode, data: Mapping[str, Any], cell_dir: Path, title: str, seed: int
 ) -> dict[str, float]:
@@ -477,19 +441,17 @@ def evaluate_cell(
 
     t0 = time.perf_counter()
     ev = cfg.eval
-    if lsr.n_nodes:
-        metrics = roadmap_metrics(
-            lsr,
-            train_states,
-            z_hold,
-            hold_states,
-            n_pairs=int(ev.n_pairs),
-            seed=int(ev.seed),
-            execute=bool(ev.execute),
-            silhouette_sample_size=ev.silhouette_sample_size,
-        )
-    else:
-        metrics = empty_roadmap_metrics(int(ev.n_pairs), bool(ev.execute))
+    # A roadmap without nodes scores no path for every pair (roadmap_metrics says so).
+    metrics = roadmap_metrics(
+        lsr,
+        train_states,
+        z_hold,
+        hold_states,
+        n_pairs=int(ev.n_pairs),
+        seed=int(ev.seed),
+        execute=bool(ev.execute),
+        silhouette_sample_size=ev.silhouette_sample_size,
+    )
     t_metrics = time.perf_counter() - t0
 
     t0 = time.perf_counter()

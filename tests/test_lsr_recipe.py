@@ -300,12 +300,6 @@ def test_a_killed_cell_resumes_to_the_same_figures(tiny_run):
         assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, rel=1e-6), k
 
 
-def test_empty_roadmap_scores_no_path():
-    m = lsr.empty_roadmap_metrics(100, execute=True)
-    assert (m["n_clusters"], m["n_edges"], m["paths_any_pct"], m["no_path_pct"]) == (0, 0, 0, 100)
-    assert "exec_all_pct" not in lsr.empty_roadmap_metrics(100, execute=False)
-
-
 @pytest.mark.slow
 def test_quick_preset_end_to_end(tmp_path):
     """``preset=quick`` as a user runs it: all six models on all four datasets."""

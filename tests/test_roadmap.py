@@ -442,3 +442,23 @@ def test_all_noise_roadmap_has_no_nodes_and_refuses_to_plan():
     assert lsr.n_nodes == 0 and lsr.n_edges == 0
     with pytest.raises(ValueError, match="the roadmap has no nodes"):
         lsr.plan([0.0], [1.0])
+
+
+def test_a_roadmap_without_nodes_scores_no_path_for_every_pair():
+    # Session 17 audit: a collapsed encoder (every code equal) gives HDBSCAN only noise;
+    # roadmap_metrics raised from plan_many instead of scoring 0 % paths, 100 % no path.
+    lab = np.repeat(np.arange(12), 8)
+    z = np.zeros((96, 12))
+    lsr = LatentSpaceRoadmap.build(z, [(0, 9)])
+    assert lsr.n_nodes == 0
+    for execute in (False, True):
+        m = roadmap_metrics(lsr, lab, z, lab, n_pairs=10, execute=execute)
+        assert (m["n_clusters"], m["n_edges"], m["noise_fraction"]) == (0, 0, 1.0)
+        assert (m["paths_all_pct"], m["paths_any_pct"], m["no_path_pct"]) == (0, 0, 100)
+        assert m["mean_paths"] == 0.0 and np.isnan(m["edge_correctness"])
+        if execute:
+            assert m["exec_first_pct"] == m["exec_all_pct"] == m["exec_any_pct"] == 0.0
+            # no plan ran: no illegal hop was seen (the convention of a roadmap with nodes)
+            assert m["no_legal_move_pct"] == m["plans_with_no_legal_move_pct"] == 0.0
+        else:
+            assert "exec_all_pct" not in m

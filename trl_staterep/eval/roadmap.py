@@ -403,7 +403,8 @@ def roadmap_path_scores(
         )
     execute = check_bool("execute", execute)
     idx = sample_start_goal_pairs(lab.shape[0], n_pairs, seed)
-    plans = roadmap.plan_many(z[idx[:, 0]], z[idx[:, 1]])
+    # A roadmap without nodes (HDBSCAN called every code noise) connects no pair.
+    plans = roadmap.plan_many(z[idx[:, 0]], z[idx[:, 1]]) if roadmap.n_nodes else [[]] * len(idx)
 
     env = BoxStackingEnv() if execute else None
     n_all = n_any = n_none = n_paths = 0
