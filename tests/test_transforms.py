@@ -539,6 +539,20 @@ def test_reward_with_env_goal_image_matches_definition():
     torch.testing.assert_close(td["next", "reward"], raw["next", "reward"] + 3.0 * (d_t - d_next))
 
 
+def test_a_goal_given_to_reset_yields_to_the_envs_own_goal():
+    # Session 17 audit: the documented rule. The latent is a carried state entry, so a
+    # batched env hands the last episode's latent to every reset; the env's new goal wins.
+    enc = TinyConv()
+    env = TransformedEnv(make_base_env(), LatentDistanceReward(enc))
+    stale = torch.full((4,), 7.0)
+    for given in (TensorDict(goal_latent=stale), TensorDict(goal_pixels=uint8_images())):
+        td = env.reset(given)
+        torch.testing.assert_close(td["goal_latent"], manual(enc, td["goal_pixels"]))
+    # without an env goal, a given latent is the goal
+    own = TransformedEnv(make_base_env(goal_image=False), LatentDistanceReward(enc))
+    torch.testing.assert_close(own.reset(TensorDict(goal_latent=stale))["goal_latent"], stale)
+
+
 def test_goal_given_at_reset():
     enc = TinyConv()
     env = TransformedEnv(

@@ -52,9 +52,13 @@ class LatentDistanceReward(Transform):
     Where the goal comes from, checked in this order at every reset:
 
     1. ``goal_key`` (an observation) or ``goal_latent_key`` (a latent) in the tensordict
-       given to ``reset`` (``env.reset(TensorDict(goal_pixels=img))``). When the env does not
-       produce ``goal_key`` itself, the transform registers it in the state spec, so it
-       reaches ``reset`` and is carried from step to step;
+       given to ``reset`` (``env.reset(TensorDict(goal_pixels=img))``), on an env that does
+       not produce ``goal_key`` itself. The transform registers ``goal_key`` in the state
+       spec then, so it reaches ``reset`` and is carried from step to step. On an env that
+       does produce ``goal_key`` (4. below), the env's goal is the goal and a goal given to
+       ``reset`` is not used: TorchRL's ``reset`` passes on only state-spec entries, and
+       the latent it passes is the previous episode's (a carried state entry), which the
+       env's new goal must replace;
     2. when the env does not produce ``goal_key``: the goal last given at a reset (1.). It
        stays the goal of every later reset that gives none, so it survives the automatic
        resets of ``rollout``, ``Collector``, ``SerialEnv`` / ``ParallelEnv`` and
