@@ -707,6 +707,10 @@ def test_an_empty_batch_is_an_error_not_a_nan_loss():
     for loss, td in cases:
         with pytest.raises(ValueError, match=r"empty batch \(shape \[0,"):
             loss(td)
+    # Session 17 audit: an empty inner axis (2 envs x 0 steps) too, not only the first.
+    inner = TensorDict({"pixels": torch.zeros(2, 0, 32, 32, 3, dtype=torch.uint8)}, [2, 0])
+    with pytest.raises(ValueError, match=r"'pixels' holds an empty batch \(shape \[2, 0,"):
+        VAELoss(build_encoder(IMG), build_decoder(IMG))(inner)
 
 
 def _out_keys_cases():

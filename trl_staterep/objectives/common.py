@@ -268,8 +268,9 @@ class RepresentationLoss(LossModule):
             else "a float tensor"
         )
         x, name = self._get_tensor(td, key, f" ({expected})")
-        if x.ndim and x.shape[0] == 0:
-            # the batch mean of nothing: every loss term would be NaN, and the step with it
+        if x.ndim and x.numel() == 0:
+            # the batch mean of nothing: every loss term would be NaN, and the step with it.
+            # Any empty axis, not only the first: 2 envs x 0 steps is [2, 0, ...].
             raise ValueError(
                 f"{type(self).__name__}: {name!r} holds an empty batch (shape "
                 f"{list(x.shape)}); a loss needs at least one sample."
