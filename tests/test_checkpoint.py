@@ -77,3 +77,15 @@ def test_garbage_checkpoint_gives_our_message(tmp_path, content):
     ) as err:
         read_checkpoint(path)
     assert "weights_only" not in str(err.value)
+
+
+def test_expected_config_with_null_fields_resolves_them_as_build_encoder_does(tmp_path):
+    # Session 17 audit: a Hydra config's `null` (the family default) was compared literally,
+    # so the very dict an encoder was built from failed its own checkpoint's check.
+    cfg = {**CFG, "depth": None, "stochastic": None}
+    path = save_encoder(tmp_path / "e.pt", build_encoder(cfg))
+    assert load_encoder(path, expected_config=cfg).latent_dim == 4
+    # null is the default, so a checkpoint of a non-default depth still mismatches it
+    deep = save_encoder(tmp_path / "deep.pt", build_encoder({**CFG, "depth": 3}))
+    with pytest.raises(ValueError, match=r"depth: expected None, checkpoint has 3"):
+        load_encoder(deep, expected_config=cfg)

@@ -342,10 +342,12 @@ def _config_mismatch(
     found_cfg = EncoderConfig.from_dict(found)
     if isinstance(expected, EncoderConfig):
         return {k: (a, b) for k, (b, a) in found_cfg.diff(expected).items()}
-    # A partial mapping: compare only the fields it names, as given.
-    EncoderConfig.from_dict({**found_cfg.to_dict(), **dict(expected)})  # validates names/values
+    # A partial mapping: compare only the fields it names, each resolved as build_encoder
+    # would resolve it (None = the family's default, as a Hydra ``null`` gives).
+    given = dict(expected)
+    want = EncoderConfig.from_dict({**found_cfg.to_dict(), **given}).to_dict()  # validates
     have = found_cfg.to_dict()
-    return {k: (v, have[k]) for k, v in dict(expected).items() if have[k] != v}
+    return {k: (given[k], have[k]) for k in given if have[k] != want[k]}
 
 
 def _load_state(
