@@ -176,3 +176,16 @@ def test_integer_and_numpy_codes_interpolate_as_floats(method):
     assert arrays.dtype == torch.float64 and torch.allclose(arrays, ref.double())
     with pytest.raises(TypeError, match=r"z0 must be a torch.Tensor or numpy array"):
         interpolate([0.0, 0.0], torch.ones(2), 3, method)
+
+
+def test_decode_path_takes_float64_numpy_codes_as_a_roadmap_gives_them():
+    # Session 17 audit: LatentSpaceRoadmap.centers are float64; the decoder raised a raw
+    # "mat1 and mat2 must have the same dtype" from its first layer.
+    import numpy as np
+
+    dec = build_decoder({"family": "conv", "latent_dim": 8, "image_size": 32})
+    z0, z1 = np.zeros(8), np.linspace(-1.0, 1.0, 8)
+    got = decode_path(dec, z0, z1, num=3)
+    want = decode_path(dec, torch.zeros(8), torch.linspace(-1.0, 1.0, 8), num=3)
+    assert got.dtype == torch.float32 and got.shape == (3, 3, 32, 32)
+    torch.testing.assert_close(got, want)

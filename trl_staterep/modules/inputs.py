@@ -15,13 +15,15 @@ moving the channels first: the values ``ToTensorImage`` gives, bit for bit), and
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
 from tensordict.utils import NestedKey
+from torch import nn
 
-__all__ = ["encoder_input", "image_event_shape", "to_float_chw"]
+__all__ = ["encoder_input", "image_event_shape", "to_float_chw", "weights_dtype"]
 
 _IMAGE_CHANNELS = (1, 2, 3, 4)
 
@@ -215,3 +217,19 @@ def encoder_input(
     if check_range and x.numel() and torch.isnan(x).any():
         raise ValueError(f"vector {_key_str(key)}: contains NaN")
     return x.to(dtype)
+
+
+def weights_dtype(module: nn.Module | None) -> torch.dtype | None:
+    """The dtype of a module's first floating parameter or buffer (None: it has none).
+
+    Inputs are cast to it (a float64 numpy code into a float32 decoder).
+
+    Example:
+        >>> weights_dtype(nn.Linear(2, 2).double()), weights_dtype(nn.ReLU())
+        (torch.float64, None)
+    """
+    if module is not None:
+        for t in itertools.chain(module.parameters(), module.buffers()):
+            if t.is_floating_point():
+                return t.dtype
+    return None

@@ -18,7 +18,6 @@ entries (to be summed by the caller) and detached diagnostics without the prefix
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -34,6 +33,7 @@ from torchrl.objectives import common as _torchrl_loss_common
 
 from trl_staterep.modules.encoder import encode_posterior
 from trl_staterep.modules.inputs import to_float_chw
+from trl_staterep.modules.inputs import weights_dtype as _weights_dtype
 from trl_staterep.objectives.schedules import ScheduleLike, make_schedule
 from trl_staterep.objectives.ssim import RandomFeatureNet, feature_distance, ssim
 from trl_staterep.validation import check_finite  # noqa: F401  (the one finiteness check, re-exported)
@@ -55,15 +55,6 @@ def gaussian_kl(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """
     var = scale**2
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var)).sum(-1)
-
-
-def _weights_dtype(module: nn.Module | None) -> torch.dtype | None:
-    # The floating dtype of a module's first floating parameter or buffer (None: it has none).
-    if module is not None:
-        for t in itertools.chain(module.parameters(), module.buffers()):
-            if t.is_floating_point():
-                return t.dtype
-    return None
 
 
 def _key_name(key: NestedKey) -> str:

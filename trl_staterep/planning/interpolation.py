@@ -12,6 +12,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
+
+from trl_staterep.modules.inputs import weights_dtype
 
 METHODS = ("lerp", "slerp")
 # Below this sin(angle) slerp's sin(omega) denominator loses precision; the two
@@ -171,5 +174,9 @@ def decode_path(
     path = interpolate(z0, z1, num, method)
     fn = getattr(decoder, "reconstruct", decoder)
     flat = path.reshape(-1, path.shape[-1])
+    dtype = weights_dtype(decoder) if isinstance(decoder, nn.Module) else None
+    if dtype is not None:
+        # numpy codes (a roadmap's centres) are float64; a decoder's weights are float32
+        flat = flat.to(dtype)
     out = fn(flat)
     return out.reshape(*path.shape[:-1], *out.shape[1:])
