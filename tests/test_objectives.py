@@ -807,3 +807,35 @@ def test_action_contrastive_sum_is_the_number_of_pairs_times_the_mean_for_every_
     for key in ("loss_reconstruction", "loss_kl", "loss_action"):
         torch.testing.assert_close(out["sum"][key], 6 * out["mean"][key], msg=key)
     torch.testing.assert_close(out["sum"]["kl"], out["mean"]["kl"])
+
+
+def test_a_posterior_read_from_the_batch_is_checked_like_the_pixels():
+    # Session 17 audit: set_keys(loc=..., scale=...) entries skipped the input checks: a NaN
+    # posterior gave NaN losses silently, a wrong size failed inside the decoder.
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+    loss = VAELoss(build_encoder(cfg), build_decoder(cfg), beta=0.5)
+    loss.set_keys(loc="latent", scale="latent_scale")
+    x = torch.rand(3, 3, 16, 16)
+
+    def batch(loc, scale):
+        return TensorDict(pixels=x, latent=loc, latent_scale=scale, batch_size=[3])
+
+    ok = loss(batch(torch.zeros(3, 4), torch.ones(3, 4)))
+    assert torch.isfinite(ok["loss_kl"]) and torch.isfinite(ok["loss_reconstruction"])
+    nan = torch.zeros(3, 4)
+    nan[1, 2] = math.nan
+    with pytest.raises(
+        ValueError, match=r"posterior loc 'latent' holds 1 value\(s\) that are not finite"
+    ):
+        loss(batch(nan, torch.ones(3, 4)))
+    with pytest.raises(ValueError, match=r"posterior scale 'latent_scale' holds 9 value.*> 0"):
+        loss(batch(torch.zeros(3, 4), torch.ones(3, 4) * torch.tensor([1.0, 0.0, 0.0, -1.0])))
+    with pytest.raises(
+        ValueError, match=r"posterior loc 'latent' has shape \(3, 5\), expected \[3, 4\]"
+    ):
+        loss(batch(torch.zeros(3, 5), torch.ones(3, 5)))
+    with pytest.raises(ValueError, match=r"posterior scale 'latent_scale' has shape \(3, 2, 4\)"):
+        loss(batch(torch.zeros(3, 4), torch.ones(3, 2, 4)))
+    unchecked = VAELoss(build_encoder(cfg), build_decoder(cfg), beta=0.5, validate_inputs=False)
+    unchecked.set_keys(loc="latent", scale="latent_scale")
+    assert unchecked(batch(nan, torch.ones(3, 4)))["loss_kl"].isnan()

@@ -520,12 +520,30 @@ class VAELoss(_VAEBase):
                     f"[*batch, latent_dim] (got {type(v).__name__ if v is None else v.dtype}); "
                     "it is set with set_keys(loc=..., scale=...)."
                 )
-            if v.shape[:-1] != batch:
+            dim = getattr(self._modules["encoder"], "latent_dim", None)
+            dim = dim if isinstance(dim, int) else None
+            if v.shape[:-1] != batch or (dim is not None and v.shape[-1] != dim):
                 raise ValueError(
                     f"VAELoss: posterior {name} {key!r} has shape {tuple(v.shape)}, expected "
-                    f"[{', '.join(map(str, batch))}, latent_dim] to match {keys.pixels!r}."
+                    f"[{', '.join(map(str, batch))}, {dim or 'latent_dim'}] to match "
+                    f"{keys.pixels!r}" + (f" and the encoder's latent_dim {dim}." if dim else ".")
                 )
+            if self.validate_inputs:
+                # the inputs' own check, for entries that skip the encoder: a NaN posterior
+                # makes every loss term NaN, a scale <= 0 a NaN log-variance
+                bad = ~torch.isfinite(v) if name == "loc" else ~(torch.isfinite(v) & (v > 0))
+                if bool(bad.any()):
+                    want = "finite" if name == "loc" else "finite and > 0"
+                    raise ValueError(
+                        f"VAELoss: posterior {name} {key!r} holds {int(bad.sum())} value(s) "
+                        f"that are not {want} (validate_inputs=False skips this check)."
+                    )
             out.append(v)
+        if out[1] is not None and out[1].shape != out[0].shape:
+            raise ValueError(
+                f"VAELoss: posterior scale {keys.scale!r} has shape {tuple(out[1].shape)}, "
+                f"loc {keys.loc!r} {tuple(out[0].shape)}; they must match."
+            )
         return out[0], out[1]
 
 
