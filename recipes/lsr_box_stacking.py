@@ -435,6 +435,7 @@ def evaluate_cell(
         min_cluster_size=int(cfg.roadmap.min_cluster_size),
         min_samples=cfg.roadmap.min_samples,
         inverse_action="swap",
+        allow_single_cluster=bool(cfg.roadmap.get("allow_single_cluster", False)),
     )
     lsr.save(cell_dir / "roadmap.npz")
     t_roadmap = time.perf_counter() - t0

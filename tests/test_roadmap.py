@@ -462,3 +462,16 @@ def test_a_roadmap_without_nodes_scores_no_path_for_every_pair():
             assert m["no_legal_move_pct"] == m["plans_with_no_legal_move_pct"] == 0.0
         else:
             assert "exec_all_pct" not in m
+
+
+def test_allow_single_cluster_gives_one_state_a_node_and_survives_save(tmp_path):
+    # Session 17 audit: tight codes of one state were all noise (HDBSCAN's default) and the
+    # roadmap had no node; the option is HDBSCAN's own, off by default as in the write-up.
+    z = np.random.default_rng(0).normal(scale=0.01, size=(30, 4))
+    assert LatentSpaceRoadmap.build(z, [(0, 1)]).n_nodes == 0
+    one = LatentSpaceRoadmap.build(z, [(0, 1)], allow_single_cluster=True)
+    assert one.n_nodes == 1 and not one.noise_mask.all()
+    back = LatentSpaceRoadmap.load(one.save(tmp_path / "one.npz"))
+    assert back.allow_single_cluster is True and back.n_nodes == 1
+    with pytest.raises(ValueError, match="allow_single_cluster"):
+        LatentSpaceRoadmap(allow_single_cluster="yes")

@@ -43,7 +43,7 @@ import networkx as nx
 import numpy as np
 from scipy.sparse import csr_matrix
 
-from trl_staterep.validation import check_choice, check_int
+from trl_staterep.validation import check_bool, check_choice, check_int
 
 __all__ = ["INVERSE_ACTIONS", "LatentSpaceRoadmap", "RoadmapPlan"]
 
@@ -154,6 +154,9 @@ class LatentSpaceRoadmap:
         inverse_action: how to use an action seen from v to u when planning a hop from u to v:
             ``None`` (not at all) or ``"swap"`` (``(a, b)`` becomes ``(b, a)``; needs actions
             of shape ``[P, 2]``, as box stacking's ``(from_column, to_column)`` moves).
+        allow_single_cluster: HDBSCAN's option of the same name. Off (the write-up's
+            setting), encodings of a single state form no cluster at all, only noise; on,
+            they form one node.
 
     After :meth:`fit` (or :meth:`build`), the roadmap has ``encodings`` ``[N, d]``, ``labels``
     ``[N]`` (cluster per encoding, -1 for noise), ``centers`` ``[K, d]`` (node ``k`` is cluster
@@ -181,7 +184,11 @@ class LatentSpaceRoadmap:
         min_cluster_size: int = 5,
         min_samples: int | None = None,
         inverse_action: str | None = None,
+        allow_single_cluster: bool = False,
     ) -> None:
+        self.allow_single_cluster = check_bool(
+            "allow_single_cluster", allow_single_cluster, owner=_OWNER
+        )
         self.min_cluster_size = check_int("min_cluster_size", min_cluster_size, 2, owner=_OWNER)
         self.min_samples = check_int("min_samples", min_samples, 1, owner=_OWNER, allow_none=True)
         self.inverse_action = check_choice(
@@ -291,7 +298,10 @@ class LatentSpaceRoadmap:
                 f"{z.shape[0]}; lower min_samples / min_cluster_size or pass more encodings"
             )
         hdb = HDBSCAN(
-            min_cluster_size=self.min_cluster_size, min_samples=self.min_samples, copy=True
+            min_cluster_size=self.min_cluster_size,
+            min_samples=self.min_samples,
+            allow_single_cluster=self.allow_single_cluster,
+            copy=True,
         )
         labels = hdb.fit_predict(z).astype(np.int64)
         self._assemble(z, labels, p, a)
@@ -531,6 +541,7 @@ class LatentSpaceRoadmap:
             "min_cluster_size": self.min_cluster_size,
             "min_samples": self.min_samples,
             "inverse_action": self.inverse_action,
+            "allow_single_cluster": self.allow_single_cluster,
             "has_actions": self.actions is not None,
         }
         arrays = {
@@ -569,7 +580,13 @@ class LatentSpaceRoadmap:
                     f"{_OWNER}: {str(path)!r} is not a version-{_VERSION} roadmap file "
                     f"(format {meta.get('format')!r}, version {meta.get('version')!r})"
                 )
-            lsr = cls(meta["min_cluster_size"], meta["min_samples"], meta["inverse_action"])
+            lsr = cls(
+                meta["min_cluster_size"],
+                meta["min_samples"],
+                meta["inverse_action"],
+                # files of before the option have it off
+                bool(meta.get("allow_single_cluster", False)),
+            )
             actions = data["actions"] if meta["has_actions"] else None
             lsr._assemble(data["encodings"], data["labels"], data["pairs"], actions)
         return lsr

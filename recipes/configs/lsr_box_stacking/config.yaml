@@ -56,6 +56,7 @@ train:
 roadmap:
   min_cluster_size: 5       # HDBSCAN's only parameter in the write-up
   min_samples: null         # null: = min_cluster_size
+  allow_single_cluster: false  # HDBSCAN's; on, codes of one state form a node, not noise
 
 # Stage 4: metrics on the holdout set.
 eval:
