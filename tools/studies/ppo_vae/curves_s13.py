@@ -70,7 +70,11 @@ def main() -> None:
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title("issue 15 step 3: PPO on the s13_edges5_long latent (write-up 001 settings)")
+    ax.set_title(
+        "issue 15 step 3: PPO on the s13_edges5_long latent (write-up 001 settings)\n"
+        "cell-b1 / cell-b10: the same recipe at beta 1 / 10",
+        fontsize=10,
+    )
     fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=100)
