@@ -575,9 +575,17 @@ def test_save_writes_plain_arrays_and_load_checks_the_format(tmp_path):
             "min_cluster_size": 5,
             "min_samples": 3,
             "inverse_action": None,
+            "allow_single_cluster": False,
             "has_actions": True,
         }
         np.testing.assert_array_equal(data["actions"], [[0, 1]])
+        # a file written before allow_single_cluster existed loads with it off
+        old = {k: data[k] for k in data.files}
+        old["meta"] = np.array(
+            json.dumps({k: v for k, v in meta.items() if k != "allow_single_cluster"})
+        )
+    np.savez(tmp_path / "old.npz", **old)
+    assert LatentSpaceRoadmap.load(tmp_path / "old.npz").allow_single_cluster is False
     back = LatentSpaceRoadmap.load(out)
     assert back.min_samples == 3 and back.hop_action(int(lsr.labels[0]), int(lsr.labels[5])) == (
         0,
