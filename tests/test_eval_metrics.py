@@ -421,3 +421,18 @@ def test_progress_errors_name_the_input(kwargs, match):
         return
     with pytest.raises((ValueError, TypeError), match=match):
         progress_correlation(**kwargs)
+
+
+@pytest.mark.parametrize("const", [0.1, 0.2, 0.7, 3.3])
+def test_a_state_column_constant_up_to_rounding_has_no_r2(const):
+    # Session 17 audit: the test split's mean of equal floats such as 0.1 is off by rounding,
+    # so the absolute sum-of-squares test passed it as variance and it scored R^2 = 1.
+    from trl_staterep.eval.representation import linear_probe_r2, nonlinear_probe_r2
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(50, 3))
+    s = np.c_[2 * z[:, :1] + 0.1 * rng.normal(size=(50, 1)), np.full(50, const)]
+    lin = linear_probe_r2(z, s)
+    assert np.isnan(lin["r2_per_dim"][1]) and lin["r2"] == pytest.approx(lin["r2_per_dim"][0])
+    knn = nonlinear_probe_r2(z, s, "knn")
+    assert np.isnan(knn["r2_per_dim"][1]) and knn["r2"] == pytest.approx(knn["r2_per_dim"][0])

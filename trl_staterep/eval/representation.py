@@ -315,6 +315,16 @@ def probe_split(
     return perm[:n_train], perm[n_train:]
 
 
+def _flat_columns(values: np.ndarray) -> np.ndarray:
+    """Columns constant up to rounding (relative 1e-9), whose R^2 is undefined (NaN).
+
+    An absolute test on the sum of squares let the rounding of a mean of equal floats
+    (about 1e-33 for 0.1) pass as variance, and such a column scored R^2 = 1.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    return np.ptp(values, axis=0) <= 1e-9 * np.maximum(1.0, np.abs(values).max(axis=0))
+
+
 def linear_probe_r2(
     latents: Any,
     states: Any,
@@ -368,7 +378,7 @@ def linear_probe_r2(
     ss_res = (s[te] - pred).pow(2).sum(0)
     ss_tot = (s[te] - s[te].mean(0)).pow(2).sum(0)
     r2 = (1.0 - ss_res / ss_tot.clamp_min(1e-300)).numpy()
-    r2[(ss_tot <= 1e-300).numpy()] = np.nan
+    r2[_flat_columns(s[te].numpy())] = np.nan
     mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
     return {"r2": mean, "r2_per_dim": r2, "n_train": int(n_train), "n_test": int(n - n_train)}
 
@@ -471,7 +481,7 @@ def nonlinear_probe_r2(
     ss_res = ((s[te] - pred) ** 2).sum(0)
     ss_tot = ((s[te] - s[te].mean(0)) ** 2).sum(0)
     r2 = 1.0 - ss_res / np.maximum(ss_tot, 1e-300)
-    r2[ss_tot <= 1e-300] = np.nan
+    r2[_flat_columns(s[te])] = np.nan
     mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
     params = {k: (v.item() if hasattr(v, "item") else v) for k, v in search.best_params_.items()}
     return {
