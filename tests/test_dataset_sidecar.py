@@ -171,3 +171,29 @@ def test_write_sidecar_keeps_the_marker_out_of_metadata(tmp_path):
     assert s.complete is False and s.metadata == {"kind": "x"} and s.extra == {"len": 1}
     with pytest.raises(ValueError, match="format's own keys"):
         write_sidecar(tmp_path, complete=True, metadata={}, version=2)
+
+
+def test_a_second_identical_call_reopens_a_dataset_whose_params_hold_a_tuple(tmp_path):
+    # Session 17 audit: the sidecar's JSON turns a tuple into a list, and the list on disk
+    # never equalled the tuple asked for, so the same call twice was refused (collect_frames
+    # with env_kwargs={"views": ("gripper",)} on KukaGrasp, FrameSink's metadata).
+    from trl_staterep.data.store import check_params
+
+    check_params("d", {"views": ["gripper"], "n": 2}, {"views": ("gripper",)})
+    meta = {"views": ("front", "side")}
+    sink = FrameSink(tmp_path / "s", max_frames=4, metadata=meta)
+    sink(TensorDict({"pixels": torch.zeros(4, 8, 8, 3, dtype=torch.uint8)}, [4]))
+    sink.finish()
+    assert len(FrameSink(tmp_path / "s", max_frames=4, metadata=meta).dataset) == 4
+    with pytest.raises(ValueError, match="other parameters"):
+        FrameSink(tmp_path / "s", max_frames=4, metadata={"views": ("front",)})
+
+
+def test_frame_sink_refuses_a_dataset_of_another_capacity(tmp_path):
+    # Session 17 audit: max_frames was ignored when the folder held a dataset already.
+    sink = FrameSink(tmp_path / "s", max_frames=8)
+    sink(TensorDict({"pixels": torch.zeros(8, 8, 8, 3, dtype=torch.uint8)}, [8]))
+    sink.finish()
+    assert len(FrameSink(tmp_path / "s", max_frames=8).dataset) == 8
+    with pytest.raises(ValueError, match=r"holds up to 8 frames, asked for max_frames=100"):
+        FrameSink(tmp_path / "s", max_frames=100)

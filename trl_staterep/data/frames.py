@@ -290,6 +290,12 @@ class FrameSink:
         self.dataset = open_or_build(
             path, meta, build=build, load=MemmapDataset.open, resumable=True, owner="FrameSink"
         )
+        if self.dataset.max_size != max_frames:
+            raise ValueError(
+                f"FrameSink: the dataset at {str(path)!r} holds up to {self.dataset.max_size} "
+                f"frames, asked for max_frames={max_frames}. Point the path elsewhere or "
+                "delete it."
+            )
         self.key = key
         if checkpoint is not None and not self.dataset.metadata.get("complete"):
             self._keep_checkpointed(Path(checkpoint))

@@ -168,6 +168,13 @@ def load_memmap(path: str | os.PathLike) -> TensorDict:
     return TensorDict.load_memmap(path)
 
 
+def _as_json(value: Any) -> Any:
+    try:
+        return json.loads(json.dumps(value))
+    except (TypeError, ValueError):
+        return value  # not JSON (never stored so): compared as it is
+
+
 def check_params(path: str | os.PathLike, found: Mapping[str, Any], wanted: Mapping[str, Any]):
     """Raise if a dataset on disk was generated with other parameters than ``wanted``.
 
@@ -178,7 +185,8 @@ def check_params(path: str | os.PathLike, found: Mapping[str, Any], wanted: Mapp
         ...
         ValueError: The dataset at 'd' was generated with other parameters (seed: on disk 0, asked for 1). Point the path elsewhere (the default path names these parameters) or delete it.
     """
-    diff = {k: (found.get(k), v) for k, v in wanted.items() if found.get(k) != v}
+    # As the sidecar's JSON holds them: a tuple asked for is the list on disk.
+    diff = {k: (found.get(k), v) for k, v in wanted.items() if found.get(k) != _as_json(v)}
     if diff:
         fields = "; ".join(f"{k}: on disk {a!r}, asked for {b!r}" for k, (a, b) in diff.items())
         raise ValueError(
