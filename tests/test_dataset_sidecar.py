@@ -197,3 +197,20 @@ def test_frame_sink_refuses_a_dataset_of_another_capacity(tmp_path):
     assert len(FrameSink(tmp_path / "s", max_frames=8).dataset) == 8
     with pytest.raises(ValueError, match=r"holds up to 8 frames, asked for max_frames=100"):
         FrameSink(tmp_path / "s", max_frames=100)
+
+
+def test_a_root_data_folder_shows_its_metadata_and_refuses_writes(tmp_path):
+    # Session 17 audit: MemmapDataset on a pair/trajectory folder (data at the root) showed
+    # empty metadata, and flush()/truncate() rewrote its sidecar so no loader opened it again.
+    from trl_staterep.data import MemmapDataset
+
+    d = tmp_path / "pairs"
+    TensorDict({"x": torch.arange(6)}, [6]).memmap_(d)
+    write_sidecar(d, complete=True, metadata={"kind": "box_stacking_pairs", "seed": 0})
+    before = read_sidecar(d)
+    ds = MemmapDataset(d)
+    assert len(ds) == 6 and ds.metadata["kind"] == "box_stacking_pairs" and ds.metadata["complete"]
+    for write in (ds.flush, lambda: ds.truncate(4), lambda: ds.extend(ds.data[:1])):
+        with pytest.raises(DatasetError, match="read-only dataset folder"):
+            write()
+    assert read_sidecar(d) == before and len(MemmapDataset(d)) == 6

@@ -76,14 +76,22 @@ class MemmapDataset:
         self._data: TensorDictBase | None = None
         self._len = 0
         self.metadata: dict[str, Any] = dict(metadata or {})
+        self._read_only = False
         meta_file = self.path / _META
         sidecar = read_sidecar(self.path) if meta_file.exists() else None
         if sidecar is not None and "len" in sidecar.extra:
             self._open(meta_file, sidecar)
         elif (self.path / "meta.json").exists():
-            # A plain tensordict memmap folder: every row is valid, read-only use.
+            # A plain tensordict memmap folder (pair and trajectory datasets keep their data
+            # at the root): every row is valid, read-only use. Its sidecar's metadata (kind,
+            # generation parameters) is shown; writing would replace that sidecar with one
+            # that points at a data folder this layout does not have.
             self._data = load_memmap(self.path)
             self._len = self.max_size = self._data.shape[0]
+            self._read_only = True
+            if sidecar is not None:
+                marker = {"complete": True} if sidecar.complete else {}
+                self.metadata = {**sidecar.metadata, **marker, **self.metadata}
         else:
             if max_size is None or not isinstance(max_size, int) or max_size < 1:
                 raise ValueError(
@@ -155,8 +163,17 @@ class MemmapDataset:
             raise RuntimeError(f"MemmapDataset at {str(self.path)!r} is empty: extend it first")
         return self._data[: self._len]
 
+    def _check_writable(self, what: str) -> None:
+        if self._read_only:
+            raise DatasetError(
+                f"MemmapDataset: {what} on {str(self.path)!r}, a read-only dataset folder (its "
+                "data at the root, as pair and trajectory datasets keep it); rebuild it with "
+                "the function that wrote it"
+            )
+
     def flush(self) -> None:
         """Write the row count, :attr:`metadata` and the marker (atomically) to ``dataset.json``."""
+        self._check_writable("flush()")
         complete = self.metadata.get("complete", self._len == self.max_size)
         write_sidecar(
             self.path,
@@ -180,6 +197,7 @@ class MemmapDataset:
             >>> ds.data["x"].tolist()
             [0, 1, 2, 3]
         """
+        self._check_writable("truncate()")
         if type(n_rows) is not int or not 0 <= n_rows <= self._len:
             raise ValueError(
                 f"MemmapDataset.truncate: n_rows must be an int in [0, {self._len}], got {n_rows!r}"
@@ -196,6 +214,7 @@ class MemmapDataset:
             ValueError: if the rows do not match the dataset's keys, shapes or dtypes, or
                 if they would exceed ``max_size``.
         """
+        self._check_writable("extend()")
         if not isinstance(rows, TensorDictBase) or rows.batch_dims != 1:
             raise ValueError(
                 "MemmapDataset.extend: expected a TensorDict with exactly one batch "
