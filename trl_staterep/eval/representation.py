@@ -175,7 +175,7 @@ def progress_correlation(
         d = torch.linalg.vector_norm(zi - gi, dim=-1).numpy()
         remaining = np.arange(len(d) - 1, -1, -1, dtype=np.float64)
         # distances equal up to rounding carry no ranking information
-        flat = np.ptp(d) <= 1e-9 * max(1.0, float(np.abs(d).max()))
+        flat = bool(_flat_columns(d[:, None])[0])
         spearman[i] = float("nan") if flat else _spearman(d, remaining)
         falling[i] = float(np.mean(np.diff(d) < 0))
     return {
