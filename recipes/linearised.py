@@ -84,6 +84,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
+from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.data import point_mass_trajectories
 from trl_staterep.envs.point_mass import BLOCK_COLOR, GOAL_COLOR, MASS_COLOR
 from trl_staterep.eval import progress_correlation
@@ -112,6 +113,7 @@ from trl_staterep.training import (
 )
 from trl_staterep.transforms.image import to_float_chw
 
+CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "linearised"
 STAGES = (
     "data",
     "sweep",
@@ -181,7 +183,9 @@ def _nanmean(values: list[float]) -> float:
 
 
 def check_config(cfg: DictConfig) -> None:
-    """Refuse unknown stages and rewards, and sizes the stages cannot use, before anything runs."""
+    """Refuse unknown stages and rewards, values not of their defaults' kind (``seed=abc``) and
+    sizes the stages cannot use, before anything runs."""
+    check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner="linearised")
     unknown = [s for s in cfg.stages if s not in STAGES]
     if unknown:
         raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")

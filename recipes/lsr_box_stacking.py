@@ -60,6 +60,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
 from trl_staterep.loggers import RunLogger, check_backends, code_version, write_summary
@@ -73,8 +74,9 @@ from trl_staterep.training import (
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
-from trl_staterep.validation import check_choice
+from trl_staterep.validation import check_bool, check_choice, check_int
 
+CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "lsr_box_stacking"
 DATASETS = ("D_f", "D_l", "D_r", "D_m")
 MODEL_KINDS = ("pixels", "pca", "encoder")
 # Cells run in this order within a dataset and seed: vae_a's d_m is measured on the beta-VAE.
@@ -148,6 +150,51 @@ def as_list(value: Any, name: str, allowed: Sequence[str] | None = None) -> list
         if item not in out:
             out.append(item)
     return out
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Refuse values of the wrong kind or range before any dataset is rendered, naming the key.
+
+    Kinds come from the recipe's YAML defaults (:func:`~trl_staterep.configs.check_like_defaults`);
+    the roadmap settings are checked by :class:`~trl_staterep.planning.LatentSpaceRoadmap`
+    itself, and the sizes the stages read here.
+    """
+    check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner="lsr_box_stacking")
+    check_backends(cfg.logger.backends)
+    r = cfg.roadmap
+    try:
+        LatentSpaceRoadmap(
+            min_cluster_size=r.min_cluster_size,
+            min_samples=r.min_samples,
+            allow_single_cluster=r.get("allow_single_cluster", False),
+        )
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"lsr_box_stacking: roadmap.{str(err).split(': ', 1)[-1]}") from None
+    for key, minimum in (
+        ("data.size", 1),
+        ("data.holdout_size", 1),
+        ("data.image_size", 8),
+        ("data.seed", 0),
+        ("train.batch_size", 1),
+        ("train.log_every", 1),
+        ("eval.n_pairs", 1),
+        ("eval.seed", 0),
+        ("eval.tsne_points", 2),
+        ("eval.tsne_pca_dims", 1),
+        ("eval.tsne_iter", 250),
+    ):
+        check_int(key, OmegaConf.select(cfg, key), minimum, owner="lsr_box_stacking")
+    check_int(
+        "eval.silhouette_sample_size",
+        cfg.eval.silhouette_sample_size,
+        2,
+        owner="lsr_box_stacking",
+        allow_none=True,
+    )
+    for key in ("num_threads", "eval.threads", "train.keep_checkpoints"):
+        check_int(key, OmegaConf.select(cfg, key), 1, owner="lsr_box_stacking", allow_none=True)
+    for key in ("resume", "report_only", "progress", "eval.execute", "train.visuals"):
+        check_bool(key, OmegaConf.select(cfg, key), owner="lsr_box_stacking")
 
 
 def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:
@@ -757,10 +804,10 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    check_config(cfg)  # before the datasets are rendered
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     models, datasets, seeds = selection(cfg)
-    check_backends(cfg.logger.backends)  # before the datasets are rendered
     cells_dir = Path(cfg.out_dir) / "cells"
     if cfg.get("report_only", False):
         return report_only(cfg, run_dir, models, datasets, seeds, cells_dir, t0)

@@ -340,6 +340,71 @@ def test_every_recipe_checks_its_logger_backends_before_any_stage(
         module.run(cfg, tmp_path / "run")
 
 
+@pytest.mark.parametrize(
+    ("recipe", "override", "key"),
+    [
+        ("linearised", "seed=abc", "seed must be a number"),
+        ("linearised", "train.steps_state=abc", "train.steps_state must be a number"),
+        ("linearised", "sweep.latent_dims=[2,x]", r"sweep.latent_dims\[1\]"),
+        ("linearised", "num_threads=true", "num_threads must be a number"),
+        ("linearised", "progress=maybe", "progress must be a bool"),
+        ("lsr_box_stacking", "roadmap.min_cluster_size=abc", "roadmap.min_cluster_size"),
+        ("lsr_box_stacking", "roadmap.min_cluster_size=1", "roadmap.min_cluster_size"),
+        ("lsr_box_stacking", "roadmap.min_samples=0", "roadmap.min_samples"),
+        ("lsr_box_stacking", "resume=yes", "resume must be a bool"),
+        ("lsr_box_stacking", "eval.n_pairs=0", "eval.n_pairs"),
+        ("lsr_box_stacking", "eval.tsne_iter=100", "eval.tsne_iter"),
+        ("lsr_box_stacking", "data.size=1.5", "data.size"),
+        ("lsr_box_stacking", "model.vae.epochs=abc", "model.vae.epochs"),
+        ("lsr_box_stacking", "train.optimizer.lr=fast", "train.optimizer.lr"),
+    ],
+)
+def test_yaml_recipes_refuse_wrong_kinds_and_ranges_before_any_stage(
+    recipe, override, key, tmp_path, monkeypatch
+):
+    """The recipes without a structured schema check each value against their YAML defaults'
+    kind up front: `seed=abc` and `roadmap.min_cluster_size=abc` used to fail only after the
+    data and training stages, and `resume=yes` was read as true."""
+    monkeypatch.chdir(tmp_path)
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        overrides = ["preset=quick", "logger=csv", override]
+        if recipe == "lsr_box_stacking":
+            overrides.append(f"out_dir={tmp_path / 'out'}")
+        cfg = compose("config", overrides=overrides)
+    module = load_script(f"recipes/{recipe}.py", f"{recipe}_kinds")
+
+    def first_stage(*args, **kwargs):
+        raise RuntimeError("the data stage started")
+
+    monkeypatch.setattr(module, FIRST_STAGE[recipe], first_stage)
+    with pytest.raises(ValueError, match=key):
+        module.run(cfg, tmp_path / "run")
+
+
+@pytest.mark.parametrize("recipe", ["linearised", "lsr_box_stacking"])
+def test_every_shipped_choice_of_the_yaml_recipes_passes_their_checks(recipe):
+    """The kind check must not refuse what the recipes ship: every preset, logger and model
+    option (a schedule in place of a number, a single name for a list)."""
+    configs = ROOT / "recipes" / "configs" / recipe
+    module = load_script(f"recipes/{recipe}.py", f"{recipe}_shipped")
+    choices = [[]] + [
+        [f"{group}={p.stem}"]
+        for group in ("preset", "logger")
+        for p in sorted((configs / group).glob("*.yaml"))
+    ]
+    if recipe == "lsr_box_stacking":
+        choices += [
+            ["model@model.siamese=siamese_writeup"],
+            ["models=vae", "datasets=D_f", "seeds=1"],
+            ["model.vae.objective.beta=1.0"],
+        ]
+    else:
+        choices += [["train.interpolation_weight={kind: linear, start: 0.0, end: 1.0, steps: 5}"]]
+    with initialize_config_dir(str(configs), version_base=None):
+        for overrides in choices:
+            module.check_config(compose("config", overrides=overrides))
+
+
 def test_vae_loss_options_reach_the_loss_from_the_command_line():
     from trl_staterep.modules import build_decoder, build_encoder
     from trl_staterep.training import make_loss

@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -74,11 +75,13 @@ __all__ = [
     "TrainEncoderEval",
     "VAEAModel",
     "VAEModel",
+    "check_like_defaults",
     "check_ppo_vae_config",
     "make_env_factory",
     "policy_architecture",
     "ppo_config",
     "register_configs",
+    "yaml_defaults",
 ]
 
 # One vocabulary (rl/models.py:ARCHITECTURES): encoder=none runs a pixel policy, cnn or mlp;
@@ -754,3 +757,144 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         check_bool(key, cfg[key])
     check_backends(cfg.logger.backends)
     return ppo_config(cfg)
+
+
+# ----------------------------------------------------------------------------- yaml-typed recipes
+def _package_header(path: Path) -> str | None:
+    for line in path.read_text().splitlines()[:5]:
+        m = re.match(r"#\s*@package\s+(\S+)", line)
+        if m:
+            return m.group(1)
+    return None
+
+
+def yaml_defaults(config_dir: str | Path, config_name: str = "config") -> DictConfig:
+    """A recipe's defaults read from its YAML: ``<config_name>.yaml`` with each group option its
+    defaults list selects (``preset: null`` entries skipped), merged where Hydra would put them.
+
+    It is the typed reference of the recipes without a structured schema (``linearised``,
+    ``lsr_box_stacking``): :func:`check_like_defaults` compares a composed config with it.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> (d / "logger").mkdir()
+        >>> _ = (d / "config.yaml").write_text("defaults: [_self_, {logger: csv}]\\nseed: 0\\n")
+        >>> _ = (d / "logger" / "csv.yaml").write_text("backends: [csv]\\n")
+        >>> OmegaConf.to_container(yaml_defaults(d))
+        {'seed': 0, 'logger': {'backends': ['csv']}}
+    """
+    root = Path(config_dir)
+    primary = OmegaConf.load(root / f"{config_name}.yaml")
+    entries = list(primary.pop("defaults", None) or ["_self_"])
+    out = OmegaConf.create({})
+    for entry in entries:
+        if entry == "_self_":
+            out = OmegaConf.merge(out, primary)
+            continue
+        if not OmegaConf.is_dict(entry) or len(entry) != 1:
+            continue  # a bare config name: not a group option (none of ours)
+        ((key, option),) = entry.items()
+        if option is None or OmegaConf.is_list(option):
+            continue
+        group, _, package = str(key).split(" ")[-1].partition("@")  # "optional x", "x@a.b"
+        path = root / group / f"{option}.yaml"
+        if not path.is_file():
+            continue
+        node = OmegaConf.load(path)
+        node.pop("defaults", None)
+        header = _package_header(path)
+        if header == "_global_":
+            out = OmegaConf.merge(out, node)
+        else:
+            target = package or (header if header and header != "_group_" else group)
+            OmegaConf.update(out, target, node, merge=True)
+    return out
+
+
+def _kind_of(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if OmegaConf.is_list(value) or isinstance(value, (list, tuple)):
+        return "list"
+    return "mapping"
+
+
+# The kinds a key whose default is of the first kind may take. A number may become a mapping
+# (a schedule in place of a constant weight) and the reverse; null is always allowed (the
+# recipes' own checks say where it is not); a string default takes any scalar.
+_ALLOWED_KINDS = {
+    "bool": {"bool"},
+    "number": {"number", "mapping"},
+    "mapping": {"mapping", "number"},
+    "string": {"string", "number", "bool"},
+    "list": {"list", "number", "string"},  # a single value for a list of them (models=vae)
+}
+
+
+def check_like_defaults(
+    cfg: DictConfig, defaults: DictConfig, *, owner: str, skip: tuple[str, ...] = ()
+) -> None:
+    """Refuse a composed config whose values are not of their defaults' kind, naming the key.
+
+    For the recipes without a structured schema: ``seed=abc`` or ``resume=yes`` would
+    otherwise fail (or be read as ``True``) only after the data and training stages. Keys the
+    defaults do not have, interpolated defaults and null defaults are not checked; ``skip``
+    names subtrees to leave to other checks (dotted keys).
+
+    Example:
+        >>> defaults = OmegaConf.create({"seed": 0, "resume": False, "sweep": {"seeds": [0, 1]}})
+        >>> check_like_defaults(OmegaConf.create({"seed": 3, "resume": True}), defaults, owner="x")
+        >>> check_like_defaults(OmegaConf.create({"seed": "abc"}), defaults, owner="x")
+        Traceback (most recent call last):
+        ...
+        ValueError: x: seed must be a number like its default 0, got 'abc' (a string)
+        >>> check_like_defaults(OmegaConf.create({"sweep": {"seeds": [0, "a"]}}), defaults, owner="x")
+        Traceback (most recent call last):
+        ...
+        ValueError: x: sweep.seeds[1] must be a number like its default's items, got 'a' (a string)
+    """
+
+    def walk(node: Any, ref: DictConfig, prefix: str) -> None:
+        for key in ref:
+            path = f"{prefix}{key}"
+            if path in skip or key not in node or OmegaConf.is_interpolation(ref, key):
+                continue
+            default, value = ref[key], node[key]
+            want, got = _kind_of(default), _kind_of(value)
+            if want == "null" or got == "null":
+                continue
+            if got not in _ALLOWED_KINDS[want]:
+                article = "an" if got[0] in "aeiou" else "a"
+                raise ValueError(
+                    f"{owner}: {path} must be a {want} like its "
+                    f"default {_show(default)}, got {_show(value)} ({article} {got})"
+                )
+            if want == "mapping" and got == "mapping":
+                walk(value, default, f"{path}.")
+            elif want == "list" and got == "list":
+                kinds = {_kind_of(d) for d in OmegaConf.to_container(default, resolve=False)}
+                if len(kinds) == 1 and kinds <= {"number", "bool"}:
+                    (item_kind,) = kinds
+                    for i, item in enumerate(value):
+                        k = _kind_of(item)
+                        if k != item_kind:
+                            article = "an" if k[0] in "aeiou" else "a"
+                            raise ValueError(
+                                f"{owner}: {path}[{i}] must be a {item_kind} like its default's "
+                                f"items, got {_show(item)} ({article} {k})"
+                            )
+
+    walk(cfg, defaults, "")
+
+
+def _show(value: Any) -> str:
+    if OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value)
+    return repr(value)
