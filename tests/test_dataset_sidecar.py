@@ -214,3 +214,37 @@ def test_a_root_data_folder_shows_its_metadata_and_refuses_writes(tmp_path):
         with pytest.raises(DatasetError, match="read-only dataset folder"):
             write()
     assert read_sidecar(d) == before and len(MemmapDataset(d)) == 6
+
+
+def test_a_user_folder_with_a_data_subfolder_is_never_taken_for_a_half_made_dataset(tmp_path):
+    """A folder without a sidecar is ours to remove only if it holds nothing but memmap files
+    (a kill before the first sidecar write); a user's project folder with a data/ subfolder
+    used to be removed by box_stacking_pairs and MemmapDataset.extend."""
+    from trl_staterep.data import MemmapDataset
+
+    rows = TensorDict({"pixels": torch.zeros(2, 8, 8, 3, dtype=torch.uint8)}, [2])
+    for name in ("pairs", "frames"):
+        project = tmp_path / name
+        (project / "data").mkdir(parents=True)
+        (project / "data" / "results.csv").write_text("precious")
+        assert dataset_status(project)[0] == "missing"
+        with pytest.raises(ValueError, match="not empty and holds no dataset"):
+            if name == "pairs":
+                box_stacking_pairs(project, "D_f", 2, image_size=16, progress=False)
+            else:
+                MemmapDataset(project, max_size=2).extend(rows)
+        assert (project / "data" / "results.csv").read_text() == "precious"
+        assert sorted(p.name for p in project.iterdir()) == ["data"]  # nothing written there
+    # Our own remains still count as half-made: memmap files and their meta.json only.
+    killed = tmp_path / "killed"
+    ds = MemmapDataset(killed, max_size=2)
+    ds.extend(rows)
+    (killed / SIDECAR).unlink()
+    assert dataset_status(killed)[0] == "partial"
+    again = MemmapDataset(killed, max_size=2)
+    again.extend(rows)
+    assert len(again) == 2
+    # ...but not once a file of the user's lies beside them.
+    (killed / SIDECAR).unlink()
+    (killed / "notes.txt").write_text("mine")
+    assert dataset_status(killed)[0] == "missing"

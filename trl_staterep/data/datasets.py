@@ -20,6 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 from trl_staterep.data.store import (
     SIDECAR,
     DatasetError,
+    holds_only_memmap_remains,
     load_memmap,
     read_sidecar,
     write_sidecar,
@@ -97,6 +98,12 @@ class MemmapDataset:
                 raise ValueError(
                     f"MemmapDataset: creating a dataset at {str(self.path)!r} needs "
                     f"max_size, an int >= 1; got {max_size!r}"
+                )
+            if self.path.is_dir() and not holds_only_memmap_remains(self.path):
+                raise ValueError(
+                    f"MemmapDataset: {str(self.path)!r} is not empty and holds no dataset of "
+                    "ours (nothing is written or removed there); point the path elsewhere or "
+                    "empty the folder"
                 )
             self.max_size = max_size
             self.path.mkdir(parents=True, exist_ok=True)
@@ -236,6 +243,12 @@ class MemmapDataset:
         rows = rows.cpu()
         if self._data is None:
             if (self.path / _DATA).exists():
+                if not holds_only_memmap_remains(self.path):
+                    raise ValueError(
+                        f"MemmapDataset: {str(self.path)!r} holds files that are not a dataset "
+                        f"of ours (its '{_DATA}/' folder or others beside it); point the path "
+                        "elsewhere or empty the folder"
+                    )
                 shutil.rmtree(self.path / _DATA)  # the remains of a first write that was killed
             self._data = rows[:1].expand(self.max_size).memmap_like(prefix=self.path / _DATA)
         else:

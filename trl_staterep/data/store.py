@@ -328,9 +328,45 @@ def dataset_status(path: str | os.PathLike) -> tuple[str, dict[str, Any]]:
         return ("complete" if sidecar.complete else "partial"), sidecar.metadata
     if (p / _TD_META).exists():
         return "complete", {}  # a plain tensordict memmap folder (made elsewhere)
-    if p.is_dir() and (p / "data").exists():
+    if p.is_dir() and (p / "data").exists() and holds_only_memmap_remains(p):
         return "partial", {}  # a kill before the first sidecar write
     return "missing", {}
+
+
+# What a dataset folder of ours holds at its top level, whatever stage a kill stopped it in.
+_OUR_TOP_LEVEL = frozenset({"data", SIDECAR, *LEGACY_SIDECARS, LEGACY_INCOMPLETE})
+
+
+def holds_only_memmap_remains(path: str | os.PathLike) -> bool:
+    """Whether ``path`` holds nothing but a memmap written by us: a ``data/`` folder of
+    tensordict memmap files (``*.memmap``, ``meta.json``) and our sidecar names.
+
+    A folder without a sidecar is treated as a half-made dataset (and removed to be made
+    again) only when this holds; a user's folder that merely has a ``data/`` subfolder is not
+    ours to delete.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> (d / "data").mkdir()
+        >>> _ = (d / "data" / "pixels.memmap").write_bytes(b"")
+        >>> holds_only_memmap_remains(d)
+        True
+        >>> _ = (d / "data" / "results.csv").write_text("mine")
+        >>> holds_only_memmap_remains(d)
+        False
+    """
+    p = Path(path)
+    if not p.is_dir() or any(child.name not in _OUR_TOP_LEVEL for child in p.iterdir()):
+        return False
+    data = p / "data"
+    if not data.exists():
+        return True
+    if not data.is_dir():
+        return False
+    return all(
+        f.is_dir() or f.name == _TD_META or f.suffix == ".memmap" for f in data.rglob("*")
+    )
 
 
 def upgrade_sidecar(path: str | os.PathLike) -> bool:
