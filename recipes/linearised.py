@@ -203,6 +203,9 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(
             f"rl.push_target must be one of {list(PUSH_TARGETS)}, got {cfg.rl.push_target!r}"
         )
+    pg = cfg.rl.get("potential_gamma", 1.0)
+    if isinstance(pg, bool) or not isinstance(pg, (int, float)) or not 0.0 < pg <= 1.0:
+        raise ValueError(f"rl.potential_gamma must be a number in (0, 1], got {pg!r}")
     n = cfg.rl.get("num_envs", 1)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"rl.num_envs must be an int >= 1, got {n!r}")
@@ -1150,6 +1153,9 @@ class RewardEnvFactory:
         push_target: ``target`` of the ``push`` reward (:func:`push_shaping_wrapper`).
         pixels: render ``pixels`` and ``goal_pixels``; needed by ``reward_input="pixels"``.
         num_envs: env copies stepped together.
+        potential_gamma: ``gamma`` of the ``latent_potential`` shaping
+            (:class:`~trl_staterep.transforms.LatentDistanceReward`): 1 is ``d_t - d_{t+1}``;
+            PPO's discount makes it policy-invariant.
     """
 
     def __init__(
@@ -1168,6 +1174,7 @@ class RewardEnvFactory:
         push_target: str = "block",
         pixels: bool = True,
         num_envs: int = 1,
+        potential_gamma: float = 1.0,
     ) -> None:
         self.base, self.latent = parse_reward(reward)
         if reward_input not in ("pixels", "state"):
@@ -1190,6 +1197,7 @@ class RewardEnvFactory:
         self.added_scale, self.policy_input = float(added_scale), policy_input
         self.push_approach, self.push_bonus = float(push_approach), float(push_bonus)
         self.pixels, self.num_envs = bool(pixels), int(num_envs)
+        self.potential_gamma = float(potential_gamma)
 
     def with_pixels(self, pixels: bool = True, num_envs: int = 1) -> RewardEnvFactory:
         """The same env with or without frames (the evaluation env: one copy, frames)."""
@@ -1246,6 +1254,7 @@ class RewardEnvFactory:
                     goal_key="goal_state" if state else "goal_pixels",
                     mode="potential" if self.latent == "latent_potential" else "distance",
                     scale=self.added_scale if self.base else self.scale,
+                    gamma=self.potential_gamma,
                     replace_reward=self.base is None,
                     input_kind="vector" if state else None,
                 )
@@ -1349,6 +1358,7 @@ def reward_env_factory(cfg: DictConfig, reward: str, encoder) -> RewardEnvFactor
         push_target=str(rc.get("push_target", "block")),
         pixels=reward_input == "pixels",
         num_envs=int(rc.get("num_envs", 1)),
+        potential_gamma=float(rc.get("potential_gamma", 1.0)),
     )
 
 

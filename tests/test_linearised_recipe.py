@@ -120,6 +120,22 @@ def test_reward_env_factory_rewards(reward):
         rec.RewardEnvFactory("shiny", _MeanColour(), 16, 6)
 
 
+def test_rl_potential_gamma_reaches_the_shaping_and_is_checked():
+    """rl.potential_gamma (default 1: d_t - d_{t+1}, the recorded rows) is the
+    LatentDistanceReward's gamma: set it to PPO's discount for a policy-invariant shaping."""
+    rec = _recipe()
+    assert _compose([]).rl.potential_gamma == 1.0
+    cfg = _compose(["rl.potential_gamma=${rl.ppo.gamma}", "rl.reward_model=state", "rl.num_envs=2"])
+    rec.check_config(cfg)
+    env = rec.reward_env_factory(cfg, "latent_potential", nn.Identity())()
+    td = env.rollout(6, break_when_any_done=False)
+    d_t, d_next = td["latent_distance"], td["next", "latent_distance"]
+    assert td.shape == (2, 6) and not torch.allclose(d_next, torch.zeros_like(d_next))
+    torch.testing.assert_close(td["next", "reward"], d_t - 0.99 * d_next)
+    with pytest.raises(ValueError, match="rl.potential_gamma"):
+        rec.check_config(_compose(["rl.potential_gamma=1.5"]))
+
+
 @pytest.mark.parametrize("num_envs", [1, 3])
 def test_added_latent_term_and_push_shaping(num_envs):
     rec = _recipe()

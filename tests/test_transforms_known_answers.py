@@ -690,7 +690,7 @@ def test_wrongly_shaped_goals_and_observations_are_named():
 def test_reprs_name_the_class_and_settings():
     assert repr(_vec_reward(scale=2)) == (
         "LatentDistanceReward(in_key='obs', goal_key='goal', mode='potential', scale=2.0, "
-        "distance='l2', replace_reward=False, out_key='latent_reward')"
+        "gamma=1.0, distance='l2', replace_reward=False, out_key='latent_reward')"
     )
     assert repr(EncoderTransform(_VecEncoder(), in_keys=["obs"])) == (
         "EncoderTransform(in_keys=['obs'], out_keys=['latent'], latent_dim=2, trainable=False, "
@@ -958,3 +958,43 @@ def test_a_frame_size_mismatch_names_the_resize_that_fixes_it():
     with pytest.raises(ValueError, match="with C = 1") as err:
         TransformedEnv(env_fn(), EncoderTransform(gray))
     assert "Resize" not in str(err.value)
+
+
+@pytest.mark.parametrize("gamma", [0.5, 0.9, 1.0])
+def test_potential_shaping_at_the_agents_discount_changes_returns_by_the_endpoints_only(gamma):
+    """Ng et al.'s invariance: with gamma the agent's discount, the discounted return of the
+    shaping telescopes to scale * (d_0 - gamma^T d_T) on every trajectory, so it cannot
+    reorder trajectories that share their ends. Without gamma (the d_t - d_{t+1} form) it
+    does not telescope under a discount below 1: an audit found it reorder two trajectories."""
+    torch.manual_seed(0)
+    steps, scale = 6, 0.7
+    path = torch.randn(steps + 1, 3)
+    goal = torch.randn(3)
+    td = TensorDict(
+        obs=path[:-1],
+        goal=goal.expand(steps, 3),
+        next=TensorDict(obs=path[1:], reward=torch.zeros(steps, 1), batch_size=[steps]),
+        batch_size=[steps],
+    )
+    d = (path - goal).norm(dim=-1)
+    discount = gamma ** torch.arange(steps, dtype=torch.float32)
+    for t_gamma, telescopes in ((gamma, True), (1.0, gamma == 1.0)):
+        t = LatentDistanceReward(
+            nn.Identity(),
+            in_key="obs",
+            goal_key="goal",
+            input_kind="vector",
+            scale=scale,
+            gamma=t_gamma,
+        )
+        shaped = t(td.clone())["next", "reward"].squeeze(-1)
+        ret = (discount * shaped).sum()
+        endpoints = scale * (d[0] - gamma**steps * d[-1])
+        assert bool(torch.isclose(ret, endpoints, atol=1e-5)) == telescopes
+        torch.testing.assert_close(shaped, scale * (d[:-1] - t_gamma * d[1:]))
+
+
+@pytest.mark.parametrize("gamma", [0.0, -0.5, 1.5, float("nan"), True, "0.9"])
+def test_potential_gamma_outside_0_1_is_refused(gamma):
+    with pytest.raises(ValueError, match=r"^LatentDistanceReward: gamma must be a number in"):
+        LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", gamma=gamma)

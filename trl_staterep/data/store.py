@@ -364,9 +364,7 @@ def holds_only_memmap_remains(path: str | os.PathLike) -> bool:
         return True
     if not data.is_dir():
         return False
-    return all(
-        f.is_dir() or f.name == _TD_META or f.suffix == ".memmap" for f in data.rglob("*")
-    )
+    return all(f.is_dir() or f.name == _TD_META or f.suffix == ".memmap" for f in data.rglob("*"))
 
 
 def upgrade_sidecar(path: str | os.PathLike) -> bool:

@@ -5,7 +5,8 @@
   replay-buffer samples; it runs the encoder's one TensorDict view,
   :class:`~trl_staterep.modules.EncoderModule`.
 - :class:`LatentDistanceReward`: dense reward from the latent distance to a goal
-  observation, potential-based by default, added to the env reward.
+  observation, potential-based by default (``gamma=`` the agent's discount keeps the optimal
+  policy), added to the env reward.
 - :class:`Resize`: torchvision-free resize for uint8 HWC and float CHW images.
 """
 

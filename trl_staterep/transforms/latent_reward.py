@@ -42,8 +42,15 @@ class LatentDistanceReward(Transform):
 
     With ``d_t = dist(enc(o_t), enc(o_goal))``:
 
-    - ``mode="potential"`` (default): ``r_shaping = scale * (d_t - d_{t+1})``, potential-based
-      shaping, which leaves the optimal policy unchanged;
+    - ``mode="potential"`` (default): ``r_shaping = scale * (d_t - gamma * d_{t+1})``,
+      potential-based shaping ``F = gamma * Phi(s') - Phi(s)`` with ``Phi = -scale * d``
+      (Ng et al., 1999). It leaves the optimal policy unchanged for an agent that discounts
+      by the same ``gamma``: pass the agent's discount (e.g. PPO's ``gamma=0.99``). The
+      default ``gamma=1`` is the ``d_t - d_{t+1}`` form of TorchRL's ``VIPRewardTransform``,
+      invariant for undiscounted returns only; under a discount below 1 it favours some
+      trajectories over others (the potential is not discounted away). As in the theorem,
+      a terminal state keeps its potential, so invariance across episodes that end at
+      different times also needs ``d`` at terminal states to be alike (e.g. 0 at the goal);
     - ``mode="distance"``: ``r_shaping = -scale * d_{t+1}``.
 
     The shaping term is added to the env reward (or replaces it with ``replace_reward=True``)
@@ -88,6 +95,8 @@ class LatentDistanceReward(Transform):
         goal_key: goal observation, of the same form as ``in_key``.
         mode: ``"potential"`` or ``"distance"``.
         scale: multiplies the shaping term.
+        gamma: the discount of the potential form, in ``(0, 1]``: the agent's discount for a
+            policy-invariant shaping (not used by ``"distance"``).
         replace_reward: replace the env reward by the shaping term instead of adding it.
         distance: ``"l2"``, ``"l1"`` or ``"cosine"`` (``1 - cosine similarity``).
         out_key: key of the shaping term.
@@ -114,8 +123,12 @@ class LatentDistanceReward(Transform):
         ...                 next=TensorDict(obs=torch.tensor([[1.0, 0.0]]),
         ...                                 reward=torch.zeros(1, 1), batch_size=[1]),
         ...                 batch_size=[1])
-        >>> t(td)["next", "reward"]  # potential: d_t - d_{t+1} = 3 - 1
+        >>> t(td.clone())["next", "reward"]  # potential: d_t - d_{t+1} = 3 - 1
         tensor([[2.]])
+        >>> discounted = LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal",
+        ...                                   input_kind="vector", gamma=0.5)
+        >>> discounted(td.clone())["next", "reward"]  # d_t - gamma * d_{t+1} = 3 - 0.5
+        tensor([[2.5000]])
     """
 
     def __init__(
@@ -126,6 +139,7 @@ class LatentDistanceReward(Transform):
         *,
         mode: str = "potential",
         scale: float = 1.0,
+        gamma: float = 1.0,
         replace_reward: bool = False,
         distance: str = "l2",
         out_key: NestedKey = "latent_reward",
@@ -149,6 +163,14 @@ class LatentDistanceReward(Transform):
             or not math.isfinite(scale)  # inf made every reward inf or NaN (inf * 0)
         ):
             raise ValueError(f"LatentDistanceReward: scale must be a finite number, got {scale!r}")
+        if (
+            isinstance(gamma, bool)
+            or not isinstance(gamma, (int, float))
+            or not 0.0 < gamma <= 1.0  # also refuses NaN
+        ):
+            raise ValueError(
+                f"LatentDistanceReward: gamma must be a number in (0, 1], got {gamma!r}"
+            )
         if not isinstance(replace_reward, bool):
             raise TypeError(
                 f"LatentDistanceReward: replace_reward must be a bool, got {replace_reward!r}"
@@ -166,6 +188,7 @@ class LatentDistanceReward(Transform):
         self.encoder = encoder
         self.mode = mode
         self.scale = float(scale)
+        self.gamma = float(gamma)
         self.replace_reward = replace_reward
         self.distance = distance
         self._fixed_goal, self._fixed_latent = self._check_fixed_goal(goal, goal_latent)
@@ -229,7 +252,7 @@ class LatentDistanceReward(Transform):
 
     def _shaping(self, d_prev: torch.Tensor | None, d_next: torch.Tensor) -> torch.Tensor:
         if self.mode == "potential":
-            return self.scale * (d_prev - d_next)
+            return self.scale * (d_prev - self.gamma * d_next)
         return -self.scale * d_next
 
     def _get(self, td: TensorDictBase, key: NestedKey, what: str) -> torch.Tensor:
@@ -460,6 +483,7 @@ class LatentDistanceReward(Transform):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(in_key={self.in_key!r}, goal_key={self.goal_key!r}, "
-            f"mode={self.mode!r}, scale={self.scale}, distance={self.distance!r}, "
+            f"mode={self.mode!r}, scale={self.scale}, gamma={self.gamma}, "
+            f"distance={self.distance!r}, "
             f"replace_reward={self.replace_reward}, out_key={self.out_key!r})"
         )

@@ -114,6 +114,10 @@ rl:
   seeds: [0, 1, 2]
   latent_scale: 1.0          # factor on the latent term when it replaces the env reward
   added_latent_scale: 1.0    # factor on the latent term when it is added to an env reward
+  # Discount of latent_potential's shaping d_t - gamma * d_{t+1}: 1.0 is methods.md's (and
+  # VIPRewardTransform's) d_t - d_{t+1}, the form of the recorded rows; ${rl.ppo.gamma} is
+  # Ng et al.'s policy-invariant form for PPO's discount.
+  potential_gamma: 1.0
   push_approach_weight: 1.0  # push: weight of the mass-block approach term
   push_success_bonus: 1.0    # push: reward on the step that reaches the goal
   # push: approach the block (block) or the push point behind it on the goal line (behind:
