@@ -191,6 +191,9 @@ def check_config(cfg: DictConfig) -> None:
         owner="lsr_box_stacking",
         allow_none=True,
     )
+    for name, model in cfg.model.items():
+        if model.get("kind") == "encoder":
+            check_int(f"model.{name}.epochs", model.get("epochs"), 1, owner="lsr_box_stacking")
     for key in ("num_threads", "eval.threads", "train.keep_checkpoints"):
         check_int(key, OmegaConf.select(cfg, key), 1, owner="lsr_box_stacking", allow_none=True)
     for key in ("resume", "report_only", "progress", "eval.execute", "train.visuals"):
@@ -219,7 +222,11 @@ def scaled_objective(model_cfg: Mapping[str, Any]) -> dict[str, Any]:
 
     A linear ``beta`` with ``steps: null`` runs over all epochs; a ``gamma`` with ``delay`` /
     ``steps`` null waits ``round(warmup_fraction * epochs)`` epochs (write-up: 50 of 500),
-    then rises over the rest.
+    then rises over the rest. Epoch ``e`` (from 0) trains at schedule step ``e``, so a ramp
+    over ``E`` epochs has ``E - 1`` steps: the last epoch trains at the end value (1.5, 100),
+    as "scheduled 0 -> 1.5 over training" says. (Before session 18 the ramps had ``E`` and
+    ``E - delay`` steps, so the last epoch trained at ``(E - 1) / E`` of the way: beta 1.35,
+    gamma 93.3 at 10 epochs; the recorded cells of results/lsr_box_stacking.md were so trained.)
 
     Example:
         >>> obj = scaled_objective({"epochs": 20, "warmup_fraction": 0.1, "objective": {
@@ -227,22 +234,23 @@ def scaled_objective(model_cfg: Mapping[str, Any]) -> dict[str, Any]:
         ...     "gamma": {"kind": "linear", "start": 40.0, "end": 100.0, "steps": None,
         ...               "delay": None}}})
         >>> obj["beta"]["steps"], obj["gamma"]["delay"], obj["gamma"]["steps"]
-        (20, 2, 18)
+        (19, 2, 17)
     """
     if OmegaConf.is_config(model_cfg):
         model_cfg = OmegaConf.to_container(model_cfg, resolve=True)
     epochs = int(model_cfg["epochs"])
     obj = json.loads(json.dumps(model_cfg["objective"]))  # a plain deep copy
     beta = obj.get("beta")
+    last = epochs - 1  # the schedule step of the last epoch
     if isinstance(beta, dict) and beta.get("steps") is None:
-        beta["steps"] = epochs
+        beta["steps"] = last
     gamma = obj.get("gamma")
     if isinstance(gamma, dict):
         warm = int(round(float(model_cfg.get("warmup_fraction", 0.0)) * epochs))
         if gamma.get("delay") is None:
             gamma["delay"] = warm
         if gamma.get("steps") is None:
-            gamma["steps"] = max(epochs - int(gamma["delay"]), 1)
+            gamma["steps"] = max(last - int(gamma["delay"]), 0)  # 0: the end value at once
     return obj
 
 

@@ -140,10 +140,20 @@ def test_scaled_objective_lays_the_writeup_schedules_over_the_epochs():
     cfg = _compose([])
     obj = lsr.scaled_objective(cfg.model.vae_a)
     assert cfg.model.vae_a.epochs == 10
-    assert obj["beta"] == {"kind": "linear", "start": 0.0, "end": 1.5, "steps": 10}
+    assert obj["beta"] == {"kind": "linear", "start": 0.0, "end": 1.5, "steps": 9}
     # 10 % warm-up at gamma 0 (write-up: 50 of 500 epochs), then 40 -> 100 over the rest.
-    assert (obj["gamma"]["delay"], obj["gamma"]["steps"]) == (1, 9)
+    assert (obj["gamma"]["delay"], obj["gamma"]["steps"]) == (1, 8)
     assert (obj["gamma"]["start"], obj["gamma"]["end"], obj["gamma"]["before"]) == (40, 100, 0)
+    # Epoch e trains at schedule step e: the values each epoch trains at, first to last. The
+    # last epoch trains at the written end values (it trained at beta 1.35 and gamma 93.3
+    # before session 18: the ramps had one step too many).
+    from trl_staterep.objectives.schedules import make_schedule
+
+    beta, gamma = make_schedule(obj["beta"]), make_schedule(obj["gamma"])
+    np.testing.assert_allclose([beta(e) for e in range(10)], np.linspace(0.0, 1.5, 10))
+    np.testing.assert_allclose([gamma(e) for e in range(10)], [0.0, *np.linspace(40, 100, 9)])
+    one = lsr.scaled_objective({**OmegaConf.to_container(cfg.model.vae_a), "epochs": 1})
+    assert make_schedule(one["beta"])(0) == 1.5 and make_schedule(one["gamma"])(0) == 100
     assert obj["margin"] == "auto" and obj["distance"] == "l1" and obj["on"] == "mean"
     assert obj["encoder"]["latent_dim"] == 12
     explicit = lsr.scaled_objective({"epochs": 4, "objective": {"gamma": {"delay": 3, "steps": 7}}})
