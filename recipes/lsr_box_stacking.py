@@ -69,6 +69,7 @@ from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
     box_stacking_pairs,
     encoder_config,
+    fit_objective_to_training,
     make_loss,
     make_training_data,
     train_encoder,
@@ -240,18 +241,7 @@ def scaled_objective(model_cfg: Mapping[str, Any]) -> dict[str, Any]:
         model_cfg = OmegaConf.to_container(model_cfg, resolve=True)
     epochs = int(model_cfg["epochs"])
     obj = json.loads(json.dumps(model_cfg["objective"]))  # a plain deep copy
-    beta = obj.get("beta")
-    last = epochs - 1  # the schedule step of the last epoch
-    if isinstance(beta, dict) and beta.get("steps") is None:
-        beta["steps"] = last
-    gamma = obj.get("gamma")
-    if isinstance(gamma, dict):
-        warm = int(round(float(model_cfg.get("warmup_fraction", 0.0)) * epochs))
-        if gamma.get("delay") is None:
-            gamma["delay"] = warm
-        if gamma.get("steps") is None:
-            gamma["steps"] = max(last - int(gamma["delay"]), 0)  # 0: the end value at once
-    return obj
+    return fit_objective_to_training(obj, epochs, float(model_cfg.get("warmup_fraction", 0.0)))
 
 
 def cell_name(model: str, variant: str, seed: int) -> str:

@@ -43,9 +43,11 @@ from trl_staterep.training import (
     PairData,
     describe,
     encoder_config,
+    fit_objective_to_training,
     make_loss,
     make_training_data,
     train_encoder,
+    training_units,
 )
 from trl_staterep.training.visuals import epoch_figures, latent_scatter_figure, loss_curve_figure
 
@@ -89,7 +91,12 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     encoder = build_encoder(enc_cfg)
     decoder = None if cfg.model.loss == "contrastive" else build_decoder(enc_cfg)
 
-    # 3. Loss: VAELoss / LinearisedVAELoss / ActionContrastiveLoss / ContrastiveLoss.
+    # 3. Loss: VAELoss / LinearisedVAELoss / ActionContrastiveLoss / ContrastiveLoss. A linear
+    # beta / gamma with null steps or delay is laid over this training (VAE-A's gamma: 0 for a
+    # tenth of it, then 40 -> 100, write-up 002's 50 + 450 of 500 epochs at any length).
+    train = cfg.train
+    units = training_units(train.epochs, train.steps, len(data), train.schedule_unit)
+    resolved["model"] = fit_objective_to_training(resolved["model"], units)
     loss = make_loss(
         resolved["model"],
         encoder,
@@ -108,7 +115,6 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         config=resolved,
         group=cfg.logger.group,
     )
-    train = cfg.train
     result = train_encoder(
         loss,
         data,

@@ -1245,3 +1245,21 @@ def test_a_one_element_tuple_is_a_key_and_a_mapping_needs_a_kind():
         match=r"^beta schedule 'kind' must be one of \['constant', 'cyclic', 'linear'\], got None\.$",
     ):
         make_schedule({"start": 0.0, "end": 1.0}, "beta")
+
+
+def test_a_schedule_cut_short_warns_and_one_that_never_starts_is_refused():
+    import warnings
+
+    from trl_staterep.objectives.schedules import LinearSchedule, check_fits_training
+
+    with pytest.warns(
+        UserWarning, match=r"beta ramps 0.0 -> 1.5 until epoch 10.*reaches only 1.35"
+    ):
+        check_fits_training(LinearSchedule(0.0, 1.5, steps=10), "beta", 10, "epoch")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_fits_training(LinearSchedule(0.0, 1.5, steps=9), "beta", 10, "epoch")  # ends at 1.5
+        check_fits_training(LinearSchedule(0.0, 1.0, steps=2000), "beta", 2000)  # 0.9995: noise
+        check_fits_training(LinearSchedule(1.0, 1.0, steps=5, delay=50), "beta", 10)  # constant
+    with pytest.raises(ValueError, match="gamma waits 10 steps at 0.0 before its ramp"):
+        check_fits_training(LinearSchedule(40.0, 100.0, 5, delay=10, before=0.0), "gamma", 10)

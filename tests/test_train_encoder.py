@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -693,3 +694,27 @@ def test_own_frames_bad_input_is_named(tmp_path):
     ds.extend(TensorDict({"pixels": torch.zeros(8, 16, 16, dtype=torch.int64)}, [8]))
     with pytest.raises(ValueError, match=r"must be uint8 images \[N, H, W, C\].*int64"):
         make_training_data({**base, "path": str(tmp_path / "g")}, loss="vae", batch_size=4)
+
+
+def test_vae_a_default_gamma_is_laid_over_the_run_and_reaches_100_in_its_last_epoch(tmp_path):
+    """`train_encoder.py model=vae_a` used to keep write-up 002's 50-epoch warm-up at any
+    length: at its 20 default epochs the action loss never acted (gamma 0 throughout). Now
+    the warm-up is a tenth of the run and the ramp ends at 100 in the last epoch; an explicit
+    warm-up longer than the run is refused, naming gamma."""
+    base = [
+        "model=vae_a",
+        *_tiny(tmp_path, "box_stacking", 32, 32),
+        "model.margin=2.0",
+        "train.epochs=5",
+    ]
+    cfg = _compose(base)
+    assert cfg.model.gamma.delay is None and cfg.model.gamma.steps is None
+    summary = _recipe().run(cfg, tmp_path / "run")
+    assert summary["final"]["gamma"] == 100.0
+    extra = read_checkpoint(summary["checkpoint"])["extra"]
+    # delay round(0.1 * 5) = 0 -> 40 at epoch 0, then 55, 70, 85, 100
+    np.testing.assert_allclose([row["gamma"] for row in extra["history"]], [40, 55, 70, 85, 100])
+    assert extra["config"]["model"]["gamma"]["steps"] == 4  # the run's config holds the fit
+    long_wait = _compose([*base, "model.gamma.delay=50", "model.gamma.steps=50"])
+    with pytest.raises(ValueError, match="gamma waits 50 epochs at 0.0 before its ramp"):
+        _recipe().run(long_wait, tmp_path / "run2")

@@ -532,7 +532,11 @@ class VAEAModel(VAEModel):
         margin: d_m, a number or ``auto`` (the mean action-pair L1 distance under a reference
             beta-VAE, read from ``margin_reference``).
         margin_reference: an ``encoder.pt`` or a train_encoder run folder.
-        gamma: a number or a schedule (write-up 002: 0 for 50 epochs, then 40 -> 100).
+        gamma: a number or a schedule. Default: write-up 002's, 0 for the first tenth of the
+            training (its 50 of 500 epochs, ``warmup_fraction``), then 40 -> 100 over the rest,
+            ending at 100 in the last epoch: ``steps`` and ``delay`` null are laid over the
+            run's ``train.epochs`` (:func:`~trl_staterep.training.fit_objective_to_training`).
+        warmup_fraction: the share of the training a null ``delay`` waits.
         schedule_unit: ``epoch`` or ``step``: how beta and gamma advance.
         distance: ``l1`` (write-up: on the means) or ``l1_squared``.
         on: ``mean`` or ``sample``.
@@ -548,11 +552,12 @@ class VAEAModel(VAEModel):
             "kind": "linear",
             "start": 40.0,
             "end": 100.0,
-            "steps": 50,
-            "delay": 50,
+            "steps": None,
+            "delay": None,
             "before": 0.0,
         }
     )
+    warmup_fraction: float = 0.1
     schedule_unit: str = "epoch"
     distance: str = "l1"
     on: str = "mean"

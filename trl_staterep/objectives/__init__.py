@@ -33,6 +33,8 @@ from trl_staterep.objectives.schedules import (
     CyclicSchedule,
     LinearSchedule,
     Schedule,
+    check_fits_training,
+    fit_to_training,
     make_schedule,
 )
 from trl_staterep.objectives.ssim import RandomFeatureNet, ssim
@@ -58,6 +60,8 @@ __all__ = [
     "latent_distance",
     "loss_family",
     "loss_family_names",
+    "check_fits_training",
+    "fit_to_training",
     "make_schedule",
     "register_loss_family",
     "ssim",

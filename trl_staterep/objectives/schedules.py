@@ -243,3 +243,70 @@ def _make_schedule(spec: ScheduleLike, name: str) -> Schedule | Callable[[int], 
     if callable(spec):
         return spec
     raise ValueError(f"{name} must be a number, a schedule or a mapping with 'kind', got {spec!r}.")
+
+
+def fit_to_training(spec: Any, units: int, warmup_fraction: float = 0.0) -> Any:
+    """A linear schedule mapping with ``steps`` / ``delay`` left ``None``, laid over a
+    training of ``units`` schedule units (epochs or optimiser steps); anything else as given.
+
+    Unit ``u`` (from 0) trains at schedule step ``u``, so the ramp gets ``units - 1 - delay``
+    steps: the last unit trains at ``end`` (write-up 002: "beta scheduled 0 -> 1.5 over
+    training"). A ``delay`` of ``None`` is ``round(warmup_fraction * units)`` (write-up 002's
+    gamma: 50 warm-up epochs of 500, 0.1).
+
+    Example:
+        >>> gamma = {"kind": "linear", "start": 40.0, "end": 100.0, "steps": None,
+        ...          "delay": None, "before": 0.0}
+        >>> fitted = fit_to_training(gamma, 10, warmup_fraction=0.1)
+        >>> fitted["delay"], fitted["steps"], [make_schedule(fitted)(u) for u in (0, 1, 9)]
+        (1, 8, [0.0, 40.0, 100.0])
+        >>> fit_to_training(0.5, 10)
+        0.5
+    """
+    if not isinstance(spec, Mapping) or spec.get("kind") != "linear":
+        return spec
+    units = _count("units", units, 1)
+    out = dict(spec)
+    if "delay" in out and out["delay"] is None:
+        out["delay"] = int(round(_number("warmup_fraction", warmup_fraction) * units))
+    if out.get("steps") is None:
+        out["steps"] = max(units - 1 - int(out.get("delay") or 0), 0)  # 0: end at once
+    return out
+
+
+def check_fits_training(schedule: Any, name: str, units: int, unit: str = "step") -> None:
+    """Refuse a linear schedule that never leaves its warm-up within ``units`` training units.
+
+    ``python recipes/train_encoder.py model=vae_a`` with a 50-epoch gamma warm-up and 20
+    epochs trained a VAE-A whose action loss never acted; this names the schedule instead.
+    A ramp cut short by more than 1 % of its span (it ends after the last unit) is allowed,
+    with a warning.
+
+    Example:
+        >>> check_fits_training(LinearSchedule(40.0, 100.0, steps=50, delay=50, before=0.0),
+        ...                     "gamma", 20, "epoch")
+        Traceback (most recent call last):
+        ...
+        ValueError: gamma waits 50 epochs at 0.0 before its ramp, but training runs 20 epochs: it would stay 0.0 throughout. Shorten its delay, train longer, or leave its steps and delay null to lay it over the training.
+    """
+    if not isinstance(schedule, LinearSchedule) or units < 1:
+        return
+    if schedule.delay >= units and schedule.before != schedule.end:
+        raise ValueError(
+            f"{name} waits {schedule.delay} {unit}s at {schedule.before} before its ramp, but "
+            f"training runs {units} {unit}s: it would stay {schedule.before} throughout. "
+            "Shorten its delay, train longer, or leave its steps and delay null to lay it over "
+            "the training."
+        )
+    last = units - 1
+    short = abs(schedule.end - schedule(last))
+    # A ramp cut short by a rounding's worth (a 2000-step ramp over 2000 steps) says nothing.
+    if schedule.delay + schedule.steps > last and short > 0.01 * abs(schedule.end - schedule.start):
+        import warnings
+
+        warnings.warn(
+            f"{name} ramps {schedule.start} -> {schedule.end} until {unit} "
+            f"{schedule.delay + schedule.steps}, but training ends at {unit} {last}: it reaches "
+            f"only {schedule(last):.4g}.",
+            stacklevel=2,
+        )

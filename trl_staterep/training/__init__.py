@@ -34,10 +34,12 @@ _LAZY = {
             "TrainResult",
             "encoder_config",
             "find_checkpoints",
+            "fit_objective_to_training",
             "make_loss",
             "make_optimizer",
             "train_encoder",
             "train_step",
+            "training_units",
         ],
         "trl_staterep.training.encoder",
     ),
@@ -59,12 +61,14 @@ __all__ = [
     "describe",
     "encoder_config",
     "find_checkpoints",
+    "fit_objective_to_training",
     "make_loss",
     "make_optimizer",
     "make_training_data",
     "point_mass_trajectories",
     "train_encoder",
     "train_step",
+    "training_units",
 ]
 
 # Collectors moved to trl_staterep.data; kept importable from here (loaded on first use).

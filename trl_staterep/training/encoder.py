@@ -42,7 +42,7 @@ from trl_staterep.modules import (
     save_encoder,
 )
 from trl_staterep.modules.checkpoint import remove_orphaned_tmp, rng_state, set_rng_state
-from trl_staterep.objectives import estimate_margin
+from trl_staterep.objectives import check_fits_training, estimate_margin, fit_to_training
 from trl_staterep.objectives.registry import LossRequest, loss_family
 from trl_staterep.training.flat import FLAT_MAX_NUMEL, FlatOptimizer
 from trl_staterep.validation import check_device, check_finite
@@ -53,11 +53,13 @@ __all__ = [
     "TrainResult",
     "encoder_config",
     "find_checkpoints",
+    "fit_objective_to_training",
     "make_loss",
     "make_optimizer",
     "optimizer_name",
     "train_encoder",
     "train_step",
+    "training_units",
 ]
 
 CHECKPOINT_FORMAT = "trl_staterep.train_encoder"
@@ -70,7 +72,14 @@ _OPTIMIZERS = {
 }
 SCHEDULE_UNITS = ("step", "epoch")
 # Keys of a model config that describe the run, not the loss's keyword arguments.
-_NOT_LOSS_OPTIONS = ("loss", "name", "encoder", "margin_reference", "schedule_unit")
+_NOT_LOSS_OPTIONS = (
+    "loss",
+    "name",
+    "encoder",
+    "margin_reference",
+    "schedule_unit",
+    "warmup_fraction",
+)
 
 
 # ============================================================================ building
@@ -235,6 +244,63 @@ def make_loss(
         auto_margin=lambda distance: _auto_margin(model, encoder, margin_pairs, distance),
     )
     return family.build(request)
+
+
+def training_units(
+    epochs: int | None, steps: int | None, steps_per_epoch: int | None, unit: str = "step"
+) -> int | None:
+    """How many schedule units (``"epoch"`` or ``"step"``) a training of ``epochs`` epochs
+    and/or ``steps`` optimiser steps runs; ``None`` where that is not known up front.
+
+    Example:
+        >>> training_units(20, None, 50, "epoch"), training_units(20, 700, 50, "step")
+        (20, 700)
+    """
+    if unit == "epoch":
+        if epochs is None and steps is not None and steps_per_epoch:
+            return math.ceil(steps / steps_per_epoch)
+        if epochs is not None and steps is not None and steps_per_epoch:
+            return min(epochs, math.ceil(steps / steps_per_epoch))
+        return epochs
+    total = epochs * steps_per_epoch if (epochs is not None and steps_per_epoch) else None
+    if steps is not None:
+        total = steps if total is None else min(total, steps)
+    return total
+
+
+def fit_objective_to_training(
+    model: Mapping[str, Any], units: int | None, warmup_fraction: float | None = None
+) -> dict[str, Any]:
+    """``model`` with each linear schedule whose ``steps`` (or ``delay``) is ``None`` laid
+    over a training of ``units`` schedule units
+    (:func:`~trl_staterep.objectives.schedules.fit_to_training`): write-up 002's gamma, 0 for
+    a tenth of the training and then 40 -> 100, at any training length.
+
+    ``warmup_fraction`` (default: the model's own ``warmup_fraction`` key, else 0) sizes a
+    ``None`` delay.
+
+    Example:
+        >>> vae_a = {"loss": "vae_a", "warmup_fraction": 0.1, "gamma": {"kind": "linear",
+        ...          "start": 40.0, "end": 100.0, "steps": None, "delay": None, "before": 0.0}}
+        >>> g = fit_objective_to_training(vae_a, 20)["gamma"]
+        >>> g["delay"], g["steps"]
+        (2, 17)
+    """
+    out = dict(model)
+    frac = model.get("warmup_fraction", 0.0) if warmup_fraction is None else warmup_fraction
+    for key, value in model.items():
+        if not (isinstance(value, Mapping) and value.get("kind") == "linear"):
+            continue
+        if value.get("steps") is not None and value.get("delay", 0) is not None:
+            continue
+        if not units:
+            raise ValueError(
+                f"model.{key}: a linear schedule with steps or delay null is laid over the "
+                "training, whose length is not known here; give train.epochs (or train.steps), "
+                "or the schedule's steps and delay"
+            )
+        out[key] = fit_to_training(dict(value), units, float(frac or 0.0))
+    return out
 
 
 def _plain(value: Any) -> Any:
@@ -714,13 +780,15 @@ def train_encoder(
         if hasattr(logger, "resume_at"):
             logger.resume_at(0)  # a run killed before its first checkpoint logged rows already
 
-    total_steps = None
-    if steps_per_epoch:
-        total_steps = epochs * steps_per_epoch if epochs is not None else None
-        if steps is not None:
-            total_steps = steps if total_steps is None else min(total_steps, steps)
-    else:
-        total_steps = steps
+    total_steps = training_units(epochs, steps, steps_per_epoch, "step")
+
+    # A schedule that never leaves its warm-up in this training is refused (named) here,
+    # before any step: the loss would silently lack its term.
+    units = training_units(epochs, steps, steps_per_epoch, schedule_unit)
+    if units:
+        for attr, schedule in vars(loss_module).items():
+            if attr.endswith("_schedule"):
+                check_fits_training(schedule, attr[: -len("_schedule")], units, schedule_unit)
 
     def done() -> bool:
         return (epochs is not None and epoch >= epochs) or (steps is not None and step >= steps)
