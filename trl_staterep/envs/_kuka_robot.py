@@ -1,10 +1,21 @@
 """The Kuka iiwa arm with its two-finger gripper, as in pybullet's ``pybullet_envs/bullet/kuka.py``.
 
 Same model (``kuka_iiwa/kuka_with_gripper2.sdf``), base pose, start joint positions, motor
-forces, inverse-kinematics settings (null space, fixed downward orientation) and workspace
-clipping as the original ``Kuka`` class, with two changes that do not alter its behaviour:
-every call names its own pybullet client (so several arms can live in one process), and the
-tray is loaded by the environment rather than by the arm.
+forces, fixed downward orientation and workspace clipping as the original ``Kuka`` class,
+with two changes that do not alter its behaviour: every call names its own pybullet client
+(so several arms can live in one process), and the tray is loaded by the environment rather
+than by the arm.
+
+One change does alter it, slightly: the inverse kinematics. The original sets
+``useNullSpace = 21``, so its ``== 1`` null-space branch is never taken and it calls
+``calculateInverseKinematics(uid, 6, pos, orn, jointDamping=[1e-5] * 14)``. Ours
+(``ik="null_space"``, the default) passes the null-space limits, ranges and rest poses that
+the original spells out but does not use. The end effector then differs from the original's
+by up to ~6 mm over a scripted descent (an audit, session 18), and scripted success is the
+same (0.858 against 0.860, ``results/kuka_env_benchmark.md``, measured with this IK).
+``ik="original"`` makes the original's call: the arm then matches the original ``Kuka`` to
+the pybullet step. The default stays for the recorded results and datasets, which were made
+with it.
 
 Example:
     >>> import pybullet as p, pybullet_data
@@ -42,6 +53,9 @@ JOINT_POSITIONS = (
     -0.000200,
 )
 EE_START = (0.537, 0.0, 0.5)
+# The original's jd (kuka.py): the damping of the IK call it makes.
+JOINT_DAMPING = [0.00001] * 14
+IK_MODES = ("null_space", "original")
 X_LIMITS = (0.50, 0.65)
 Y_LIMITS = (-0.17, 0.22)
 
@@ -52,6 +66,8 @@ class KukaArm:
     Args:
         client: pybullet physics client id that owns the arm.
         urdf_root: folder holding ``kuka_iiwa/kuka_with_gripper2.sdf`` (pybullet_data).
+        ik: ``"null_space"`` (default) or ``"original"``, the call the original makes (see
+            the module docstring).
 
     Example:
         >>> import pybullet as p, pybullet_data
@@ -74,7 +90,10 @@ class KukaArm:
     joint_ranges = [5.8, 4, 5.8, 4, 5.8, 4, 6]
     rest_poses = [0, 0, 0, 0.5 * math.pi, 0, -math.pi * 0.5 * 0.66, 0]
 
-    def __init__(self, client: int, urdf_root: str) -> None:
+    def __init__(self, client: int, urdf_root: str, ik: str = "null_space") -> None:
+        if ik not in IK_MODES:
+            raise ValueError(f"KukaArm: ik must be one of {list(IK_MODES)}, got {ik!r}")
+        self.ik = ik
         self.client = client
         self.uid = p.loadSDF(
             os.path.join(urdf_root, "kuka_iiwa/kuka_with_gripper2.sdf"), physicsClientId=client
@@ -122,17 +141,22 @@ class KukaArm:
         t[1] = min(max(t[1] + dy, Y_LIMITS[0]), Y_LIMITS[1])
         t[2] = t[2] + dz
         self.ee_angle += da
-        poses = p.calculateInverseKinematics(
-            uid,
-            self.ee_index,
-            t,
-            self._down,
-            self.lower_limits,
-            self.upper_limits,
-            self.joint_ranges,
-            self.rest_poses,
-            physicsClientId=c,
-        )
+        if self.ik == "original":
+            poses = p.calculateInverseKinematics(
+                uid, self.ee_index, t, self._down, jointDamping=JOINT_DAMPING, physicsClientId=c
+            )
+        else:
+            poses = p.calculateInverseKinematics(
+                uid,
+                self.ee_index,
+                t,
+                self._down,
+                self.lower_limits,
+                self.upper_limits,
+                self.joint_ranges,
+                self.rest_poses,
+                physicsClientId=c,
+            )
         for i in range(self.ee_index + 1):
             p.setJointMotorControl2(
                 bodyUniqueId=uid,

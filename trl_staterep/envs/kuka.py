@@ -115,7 +115,7 @@ import pybullet_data
 from gymnasium import spaces
 
 from trl_staterep.envs._display import render_modes, require_display
-from trl_staterep.envs._kuka_robot import KukaArm
+from trl_staterep.envs._kuka_robot import IK_MODES, KukaArm
 from trl_staterep.validation import check_bool, check_choice, check_int, check_number
 
 __all__ = ["KukaGraspEnv", "object_files", "DEFAULT_URDF_ROOT", "MAX_NUM_OBJECTS", "VIEWS"]
@@ -455,6 +455,11 @@ class KukaGraspEnv(gym.Env):
             the option changes neither the observation stream nor the random draws.
         physics_shortcuts: the speed-ups described in the module docstring; ``False`` runs
             the original's physics path (slow; for checking that statistics agree).
+        ik: the arm's inverse kinematics: ``"null_space"`` (default, the recorded results'
+            form) or ``"original"``, the call the original ``Kuka`` class makes (its
+            ``useNullSpace = 21`` skips the null-space branch): see
+            :mod:`trl_staterep.envs._kuka_robot`. With ``physics_shortcuts=False`` it is the
+            original's arm to the step.
         **aliases: the original's camelCase names (``maxSteps=20`` ...).
 
     Flags (``is_test``, ``is_discrete``, ``renders`` ...) must be ``bool``s (``is_test="no"``
@@ -497,6 +502,7 @@ class KukaGraspEnv(gym.Env):
         views: Any = (),
         object_mask: bool = False,
         physics_shortcuts: bool = True,
+        ik: str = "null_space",
         **aliases: Any,
     ) -> None:
         given = dict(
@@ -526,6 +532,7 @@ class KukaGraspEnv(gym.Env):
                         "views",
                         "object_mask",
                         "physics_shortcuts",
+                        "ik",
                     }
                 )
                 # Python's own wording, which wrappers (TorchRL's GymEnv) look for.
@@ -541,6 +548,7 @@ class KukaGraspEnv(gym.Env):
 
         render_mode = check(check_choice, "render_mode", render_mode, _RENDER_MODES)
         obs_mode = check(check_choice, "obs_mode", obs_mode, ("pixels", "state"))
+        self._ik = check(check_choice, "ik", ik, IK_MODES)
         self.views: tuple[str, ...] = _check_views(views, "KukaGraspEnv: views")
         if image_size is not None:
             width = height = check(check_int, "image_size", image_size, 8, MAX_IMAGE_SIZE)
@@ -640,7 +648,7 @@ class KukaGraspEnv(gym.Env):
         if not self._shortcuts:
             p.resetSimulation(physicsClientId=c)
         static = self._build_static(c)
-        self._arm = KukaArm(c, root)
+        self._arm = KukaArm(c, root, ik=self._ik)
         self._tray = p.loadURDF(
             os.path.join(root, "tray/tray.urdf"),
             [0.64, 0.075, -0.19],
