@@ -178,6 +178,57 @@ def test_env_reset_sampling_and_truncation():
     assert info["state"] == (3, 1, 0) and info["goal_state"] == (2, 1, 1)
 
 
+def test_max_steps_above_50_is_the_episode_length_everywhere():
+    """The id used to register a 50-step TimeLimit, which cut max_steps=100 at 50 in gym.make
+    and make_env; the env truncates by its own max_steps (default 50) now."""
+    from trl_staterep.envs import make_env
+
+    illegal = ACTIONS.index((2, 0))  # column 2 is empty in (3, 1, 0): the state never changes
+    options = {"state": (3, 1, 0), "goal_state": (0, 1, 3)}
+    for max_steps, length in ((None, 50), (100, 100), (10, 10)):
+        kwargs = {} if max_steps is None else {"max_steps": max_steps}
+        env = gym.make("trl_staterep/BoxStacking-v0", **kwargs)
+        env.reset(seed=0, options=options)
+        steps = 1
+        while not env.step(illegal)[3]:
+            steps += 1
+        assert steps == length, (max_steps, steps)
+        env.close()
+    assert BoxStackingEnv().max_steps == 50 and BoxStackingEnv(max_steps=None).max_steps is None
+    torchrl_env = make_env("BoxStacking", max_steps=100)
+    td = torchrl_env.rollout(200, break_when_any_done=True)
+    assert td.shape[-1] <= 100 and (td.shape[-1] == 100 or td["next", "terminated"].any())
+    torchrl_env.close()
+
+
+def test_rendering_draws_no_task_numbers_and_a_seed_gives_the_same_frames():
+    """TorchRL's from_pixels renders every step: with the nuisance on the task's generator,
+    a pixel run and a state run of one seed got different starts and goals from the second
+    episode on."""
+
+    def episodes(render: bool, obs_mode: str = "state"):
+        env = BoxStackingEnv(render_mode="rgb_array", image_size=8, obs_mode=obs_mode)
+        tasks, frames = [], []
+        _, info = env.reset(seed=0)
+        for _ in range(5):
+            tasks.append((info["state"], info["goal_state"]))
+            for _ in range(3):
+                env.step(0)
+                if render:
+                    frames.append(env.render())
+            _, info = env.reset()  # no seed: the episode stream goes on
+        env.close()
+        return tasks, frames
+
+    plain, _ = episodes(False)
+    rendered, frames = episodes(True)
+    pixels, _ = episodes(False, obs_mode="pixels")
+    assert plain == rendered == pixels
+    _, again = episodes(True)
+    assert all(np.array_equal(a, b) for a, b in zip(frames, again, strict=True))
+    assert not all(np.array_equal(frames[0], f) for f in frames[1:])  # fresh nuisance
+
+
 @pytest.mark.parametrize("bad", [6, -1, 1.0, np.nan, "0", [0, 1], True, np.array([0.5])])
 def test_env_rejects_bad_actions(bad):
     env = BoxStackingEnv()

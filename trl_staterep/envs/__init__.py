@@ -18,7 +18,8 @@ ENV_IDS = {
 _ENTRY_POINTS = {
     "trl_staterep/PointMassPush-v0": ("trl_staterep.envs.point_mass:PointMassPushEnv", 200),
     "trl_staterep/KukaGrasp-v0": ("trl_staterep.envs.kuka:KukaGraspEnv", None),
-    "trl_staterep/BoxStacking-v0": ("trl_staterep.envs.box_stacking:BoxStackingEnv", 50),
+    # BoxStackingEnv truncates by its own max_steps (50): a TimeLimit here cut larger ones.
+    "trl_staterep/BoxStacking-v0": ("trl_staterep.envs.box_stacking:BoxStackingEnv", None),
 }
 
 

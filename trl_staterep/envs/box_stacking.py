@@ -246,6 +246,10 @@ def _validate_action(action: Any) -> int:
     return a
 
 
+# The second word of the nuisance generator's seed, (seed, this): apart from the task stream.
+_NUISANCE_STREAM = 0x6E75697361
+
+
 class BoxStackingEnv(gym.Env):
     """Box stacking on a vertical 3x3 grid, with PyBullet-rendered images.
 
@@ -273,8 +277,11 @@ class BoxStackingEnv(gym.Env):
             start) at each reset. Overridden by ``reset(options={"goal_state": ...})``.
         start_state: fixed start state; ``None`` samples one uniformly at each reset.
             Overridden by ``reset(options={"state": ...})``.
-        max_steps: truncate after this many steps (an int >= 1); ``None`` leaves it to the
-            ``TimeLimit`` registered with the id (50 steps).
+        max_steps: truncate after this many steps (an int >= 1; default 50, the episode
+            length of every earlier release); ``None``: never. The id registers no
+            ``TimeLimit`` (it used to register one of 50 steps, which silently cut any
+            ``max_steps`` above 50); ``gym.make(..., max_episode_steps=n)`` adds one that can
+            only shorten the episode.
         obs_mode: ``"state"`` or ``"pixels"`` (adds the image to the observation).
         shadows: render TinyRenderer shadows (a ``bool``; slower, and the shadow map shows
             artefacts on the large wall and table).
@@ -299,7 +306,7 @@ class BoxStackingEnv(gym.Env):
         view: str | int = "front",
         goal_state: Sequence[int] | None = None,
         start_state: Sequence[int] | None = None,
-        max_steps: int | None = None,
+        max_steps: int | None = 50,
         obs_mode: str = "state",
         shadows: bool = False,
     ) -> None:
@@ -318,6 +325,7 @@ class BoxStackingEnv(gym.Env):
             None if start_state is None else validate_state(start_state, "start_state")
         )
         self.max_steps = max_steps
+        self._nuisance_rng: np.random.Generator | None = None
         self.obs_mode = obs_mode
         self.shadows = shadows
         # "human" is listed only where a window can open (gymnasium's check_env makes the
@@ -379,6 +387,10 @@ class BoxStackingEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
+        if seed is not None:
+            # Its own stream, from the seed alone: no draw from np_random, so the tasks of
+            # a seed are those of an env that never renders.
+            self._nuisance_rng = np.random.default_rng([int(seed), _NUISANCE_STREAM])
         options = dict(options or {})
         unknown = set(options) - {"state", "goal_state"}
         if unknown:
@@ -434,14 +446,22 @@ class BoxStackingEnv(gym.Env):
         return self.render_state(self._state)
 
     def render_state(self, state: Sequence[int], view: str | int | None = None) -> np.ndarray:
-        """Render any state (e.g. a goal image) with nuisance drawn from ``self.np_random``.
+        """Render any state (e.g. a goal image) with fresh nuisance.
+
+        The nuisance (light, wall and table colours, box jitter) comes from a generator of its
+        own, seeded by ``reset(seed=...)`` apart from the task's: rendering, or not, leaves
+        the start and goal states of every later episode as they are (TorchRL's
+        ``from_pixels`` renders at every step; a state-only run of the same seed gets the
+        same tasks).
 
         Args:
             state: column heights to draw.
             view: camera view; ``None`` uses the env's view.
         """
         v = self.view if view is None else _validate_view(view)
-        return self.renderer.render(validate_state(state), v, self.np_random)
+        if self._nuisance_rng is None:  # never reset with a seed: entropy, as np_random
+            self._nuisance_rng = np.random.default_rng()
+        return self.renderer.render(validate_state(state), v, self._nuisance_rng)
 
     def render_goal(self, view: str | int | None = None) -> np.ndarray:
         """An image of the current episode's goal state (fresh nuisance)."""

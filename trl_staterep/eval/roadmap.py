@@ -325,9 +325,9 @@ def execute_plan(
         start_state: true column heights of the start observation.
         goal_state: true column heights of the goal observation.
         env: a BoxStacking env to reuse: the class, or ``gym.make("trl_staterep/BoxStacking-v0")``
-            (whose ``TimeLimit`` of 50 steps a plan never needs to reach to be judged, since
+            (whose 50-step truncation a plan never needs to reach to be judged, since
             the final state is read after every step); ``None`` makes a state-only
-            ``BoxStackingEnv`` (no rendering, no ``TimeLimit``).
+            ``BoxStackingEnv`` (no rendering, no step limit).
 
     Example:
         >>> plan = RoadmapPlan((4, 1, 9), ((0, 2), (0, 1)))
@@ -335,7 +335,7 @@ def execute_plan(
         PlanExecution(reached=True, final_state=(1, 2, 1), n_hops=2, n_unmapped=0, n_illegal=0)
     """
     own = env is None
-    env = BoxStackingEnv() if own else env
+    env = BoxStackingEnv(max_steps=None) if own else env
     try:
         # Read states from info, not env attributes: gym.make's wrappers do not forward them.
         _, info = env.reset(options={"state": start_state, "goal_state": goal_state})
@@ -406,7 +406,7 @@ def roadmap_path_scores(
     # A roadmap without nodes (HDBSCAN called every code noise) connects no pair.
     plans = roadmap.plan_many(z[idx[:, 0]], z[idx[:, 1]]) if roadmap.n_nodes else [[]] * len(idx)
 
-    env = BoxStackingEnv() if execute else None
+    env = BoxStackingEnv(max_steps=None) if execute else None
     n_all = n_any = n_none = n_paths = 0
     ex_first = ex_all = ex_any = hops = bad_hops = paths_bad = executed = 0
     try:
