@@ -108,7 +108,7 @@ def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path)
         checkpoint=run_dir / "frames_ppo" / "ppo_last.pt",
     )
     factory = env_factory(cfg)
-    models = make_ppo_models(factory(), "cnn", device=resolve_device(cfg.device))
+    models = make_ppo_models(factory.single()(), "cnn", device=resolve_device(cfg.device))
     logger = make_logger(cfg, run_dir, f"{cfg.run_name}-frames", resolved)
     ppo = ppo_config(
         cfg, total_frames=int(cfg.frames.size), critic_detach=False, aux_loss_weight=0.0
@@ -209,7 +209,7 @@ def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger,
         encoder.train().requires_grad_(True)
         trunk = {"encoder": encoder.to(device), "freeze_batchnorm": cfg.encoder.freeze_batchnorm}
     models = make_ppo_models(
-        factory(),
+        factory.single()(),
         configs.policy_architecture(cfg.encoder),
         device=device,
         **trunk,
@@ -254,7 +254,8 @@ def run_episodes(cfg, factory, policy, episodes: int, split="train", logger=None
     test_kwargs = (
         OmegaConf.to_container(cfg.env.test_kwargs, resolve=True) if split == "test" else {}
     )
-    env = factory.with_kwargs(**test_kwargs)() if test_kwargs else factory()
+    # One env, whatever collector.num_envs the training batched (evaluate_policy steps one).
+    env = factory.single().with_kwargs(**test_kwargs)()
     strips = logger is not None and cfg.eval.image_strips
     try:
         return evaluate_policy(

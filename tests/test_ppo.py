@@ -1376,3 +1376,42 @@ def test_make_ppo_models_takes_stacked_frames():
     rgb = build_encoder({"family": "conv", "latent_dim": 4, "image_size": 36})
     with pytest.raises(ValueError, match=r"C = 3"):
         make_ppo_models(env, "finetune", encoder=rgb)
+
+
+@pytest.mark.parametrize("clip_value", [0.2, None])
+def test_clip_value_is_anchored_on_the_rollout_values_in_every_epoch(monkeypatch, clip_value):
+    """SB3's clip_range_vf clips around the rollout's value. The advantages are computed
+    again each epoch, which wrote that epoch's critic values under state_value, the key
+    ClipPPOLoss clips around: the anchor drifted 0.6 by the second epoch (an audit)."""
+    import trl_staterep.rl.loop as loop
+    from trl_staterep.rl.envs import PPOEnvFactory
+    from trl_staterep.rl.models import make_ppo_models
+
+    factory = PPOEnvFactory(
+        "PointMassPush", image_size=16, env_kwargs={"max_episode_steps": 7, "reward_type": "dense"}
+    )
+    torch.manual_seed(0)
+    models = make_ppo_models(factory(), "mlp")
+    anchors = []
+    epoch = loop.EpochMinibatches.epoch
+
+    def spy(self, data):
+        anchors.append(data["state_value"].clone())
+        yield from epoch(self, data)
+
+    monkeypatch.setattr(loop.EpochMinibatches, "epoch", spy)
+    cfg = dict(
+        total_frames=64,
+        frames_per_batch=64,
+        minibatch_size=16,
+        epochs=3,
+        lr=3e-3,
+        clip_value=clip_value,
+        checkpoint_every=0,
+    )
+    loop.train_ppo(factory, models.actor, models.critic, cfg, progress=False)
+    drift = [float((a - anchors[0]).abs().max()) for a in anchors[1:]]
+    if clip_value is None:
+        assert min(drift) > 1e-3  # without clipping the values are this epoch's critic's
+    else:
+        assert drift == [0.0, 0.0]

@@ -85,6 +85,14 @@ def test_epoch_minibatches_of_another_size_go_through_the_buffer():
     td = TensorDict({"x": torch.arange(6)}, [6])
     rows = torch.cat([b["x"] for b in mb.epoch(td)])
     assert mb._buffer is not None and sorted(rows.tolist()) == list(range(6))
+    # Every row once in every epoch, at any size: a larger batch (TorchRL rounds a batch up to
+    # a multiple of the envs: 66 frames for 64 over 3 envs) used to wrap the 8-row storage
+    # round, and a smaller one to sit beside the previous epoch's copy.
+    for n in (6, 11, 11, 8, 3):
+        td = TensorDict({"x": torch.arange(n)}, [n])
+        for _ in range(2):
+            rows = torch.cat([b["x"] for b in mb.epoch(td)])
+            assert sorted(rows.tolist()) == list(range(n)), n
 
 
 def test_loss_without_the_functional_copy_gives_the_same_values_and_gradients():

@@ -423,3 +423,23 @@ def test_vae_loss_options_reach_the_loss_from_the_command_line():
     lin["free_bits"] = 1.0
     with pytest.raises(ValueError, match="free_bits"):
         make_loss(lin, build_encoder(enc), build_decoder(enc), frame_key="state")
+
+
+def test_a_run_with_several_envs_is_evaluated_on_one(tmp_path):
+    """collector.num_envs=2 used to crash at the evaluation stage, after all of PPO: the
+    evaluation env came from the training factory, batched, which evaluate_policy refuses.
+    During-training evaluation and the final one both step a single env now."""
+    cfg = _compose(
+        *_tiny(tmp_path),
+        "encoder=none",
+        "encoder.pixel_policy=mlp",
+        "collector.num_envs=2",
+        "ppo.total_frames=64",
+        "eval.episodes=2",
+        "eval.during_training_every=1",
+        "eval.during_training_episodes=1",
+    )
+    summary = _recipe().run(cfg, tmp_path / "run")
+    assert summary["ppo"]["frames"] == 64
+    assert summary["eval"]["train"]["num_episodes"] == 2
+    assert any((tmp_path / "run").rglob("eval/during"))  # the during-training evaluations ran

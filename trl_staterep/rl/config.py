@@ -52,7 +52,9 @@ class PPOConfig:
         critic_coeff: value loss weight (SB3 ``vf_coef``: 0.5).
         loss_critic_type: ``"l2"`` (MSE, SB3), ``"l1"`` or ``"smooth_l1"``.
         normalize_advantage: normalise advantages per minibatch (SB3: yes).
-        clip_value: clip the value prediction around the old one (SB3 ``clip_range_vf``).
+        clip_value: clip the value prediction around the rollout's (SB3 ``clip_range_vf``):
+            the value of the batch's first epoch, kept through its later epochs although
+            the advantages are computed again each epoch with the current critic.
         anneal_lr: decay the learning rates linearly to 0 over training.
         anneal_clip_epsilon: decay ``clip_epsilon`` linearly to 0 over training.
         critic_detach: the value head sees a detached latent, so the critic loss does not

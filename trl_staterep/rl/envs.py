@@ -87,6 +87,18 @@ class PPOEnvFactory:
         new.env_kwargs = {**self.env_kwargs, **env_kwargs}
         return new
 
+    def single(self) -> PPOEnvFactory:
+        """A copy that makes one unbatched env: evaluation (``evaluate_policy`` steps one env)
+        and spec probes, whatever ``num_workers`` the collector's envs have.
+
+        Example:
+            >>> PPOEnvFactory("PointMassPush", image_size=16, num_workers=2).single()().batch_size
+            torch.Size([])
+        """
+        new = self.with_kwargs()
+        new.num_workers, new.parallel = 1, False
+        return new
+
     def __call__(self):
         from torchrl.envs import TransformedEnv
 

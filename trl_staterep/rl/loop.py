@@ -295,9 +295,17 @@ def train_ppo(
             t_update0 = time.perf_counter()
             sums: dict[str, float] = {}
             count = 0
+            rollout_values = None
             for epoch in range(cfg.epochs):
                 with torch.no_grad():
                     data = gae_on_values(step_values(data)) if reuse else update.advantage(data)
+                if cfg.clip_value is not None:
+                    # GAE wrote this epoch's critic values under state_value, which
+                    # ClipPPOLoss clips around: keep the rollout's, as SB3's clip_range_vf.
+                    if rollout_values is None:
+                        rollout_values = data.get("state_value").clone()
+                    else:
+                        data.set("state_value", rollout_values)
                 for k, batch in enumerate(buffer.epoch(data)):
                     update.anneal(1.0 - updates / total_updates)
                     where = {
@@ -371,7 +379,9 @@ class EpochMinibatches:
     runs out. What it saves is the copy into the storage and the buffer's machinery each
     minibatch (results/ppo_speed_session12.md). Any other batch (another size, another
     device, where the storage would draw on that device's generator) goes through the
-    replay buffer itself, which then holds the sampler state from that batch on.
+    replay buffer itself, which then holds the sampler state from that batch on; its storage
+    holds exactly the batch's rows, so every row is in every epoch once (a batch TorchRL
+    rounded up to a multiple of the envs is trained on whole).
 
     Args:
         capacity: the storage size (``frames_per_batch``).
@@ -392,17 +402,22 @@ class EpochMinibatches:
         self.device = torch.device(device)
         self._perm: torch.Tensor | None = None
         self._buffer = None
+        self._buffer_rows = 0
 
-    def _replay_buffer(self):
+    def _replay_buffer(self, rows: int):
         from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
         from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 
-        if self._buffer is None:
+        # A storage of exactly the batch's rows: one of frames_per_batch wrapped a larger
+        # batch round and overwrote rows (TorchRL rounds a batch up to a multiple of the
+        # envs), and a smaller one kept the last epoch's copy beside this one's.
+        if self._buffer is None or self._buffer_rows != rows:
             self._buffer = TensorDictReplayBuffer(
-                storage=LazyTensorStorage(self.capacity, device=self.device),
+                storage=LazyTensorStorage(rows, device=self.device),
                 sampler=SamplerWithoutReplacement(),
                 batch_size=self.minibatch_size,
             )
+            self._buffer_rows = rows
         return self._buffer
 
     def epoch(self, data: TensorDictBase):
@@ -414,7 +429,7 @@ class EpochMinibatches:
             or self.device.type != "cpu"
             or any(v.device.type != "cpu" for v in flat.values(True, True))
         ):
-            buffer = self._replay_buffer()
+            buffer = self._replay_buffer(flat.numel())
             buffer.extend(flat)
             yield from buffer
             return
