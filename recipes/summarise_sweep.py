@@ -1,11 +1,14 @@
 """Summarise a ``recipes/ppo_vae.py`` Hydra multirun: write-up 001's figure-8 heat map + table.
 
-Reads every ``summary.json`` under ``SWEEP_DIR`` (one per run), groups the latent runs by
-``(latent_dim, beta)``, averages the evaluation success rate (KukaGrasp: the mean episode
-reward) over seeds and writes, into ``SWEEP_DIR`` (or ``--out``):
+Reads every ``summary.json`` under ``SWEEP_DIR`` (one per run), groups the runs by env,
+mode, ``(latent_dim, beta)`` and every other config key in which runs differ (their
+``.hydra/config.yaml``: ``-m ppo.lr=1e-4,3e-4`` gives two rows, not two seeds of one),
+averages the evaluation success rate (an env without a success signal: the mean episode
+reward, labelled so) over seeds and writes, into ``SWEEP_DIR`` (or ``--out``):
 
-- ``heatmap_<split>.png``: latent size (rows) x beta (columns), mean over seeds, annotated
-  with the mean and the number of seeds;
+- ``heatmap_<mode>_<split>.png`` (``heatmap_<env>_<mode>_<split>.png`` over several envs):
+  latent size (rows) x beta (columns), mean over seeds, annotated with the mean and the
+  number of seeds;
 - ``summary.md``: one row per (latent, beta) with the mean, a 95 % Student-t interval over
   seeds (a single seed gets its run's 95 % Wilson interval over episodes), the test-split
   mean and the write-up's single-seed figure; pixel-baseline runs (``encoder.mode=none``)
@@ -68,7 +71,10 @@ WRITEUP_001_BASELINE = 0.42
 
 
 def load_runs(sweep_dir: Path) -> list[dict[str, Any]]:
-    """Every run summary under ``sweep_dir`` (sorted by path)."""
+    """Every run summary under ``sweep_dir`` (sorted by path), each with its run's composed
+    config flattened (``.hydra/config.yaml``, unresolved) under ``"_settings"`` where kept."""
+    from omegaconf import OmegaConf
+
     runs = []
     for path in sorted(sweep_dir.rglob("summary.json")):
         try:
@@ -78,8 +84,50 @@ def load_runs(sweep_dir: Path) -> list[dict[str, Any]]:
         if "config" not in summary or "eval" not in summary:
             continue  # e.g. a train_encoder summary: not a ppo_vae run
         summary["_path"] = str(path.parent)
+        composed = path.parent / ".hydra" / "config.yaml"
+        summary["_settings"] = (
+            _flatten(OmegaConf.to_container(OmegaConf.load(composed), resolve=False))
+            if composed.is_file()
+            else {}
+        )
         runs.append(summary)
     return runs
+
+
+def unfinished_runs(sweep_dir: Path) -> list[str]:
+    """Run folders (a ``.hydra`` folder) under ``sweep_dir`` without a ``summary.json``."""
+    return sorted(
+        str(h.parent) for h in sweep_dir.rglob(".hydra") if not (h.parent / "summary.json").exists()
+    )
+
+
+def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: json.dumps(node, sort_keys=True) if isinstance(node, list) else node}
+
+
+# Keys that differ between the seeds of one setting, or name where a run lives: not a setting.
+_NOT_SETTINGS = ("seed", "run_name", "resume", "progress", "num_threads", "device", "logger.")
+# Keys the row already shows (the summary's compact config).
+_SHOWN = ("encoder.mode", "encoder.pixel_policy", "vae.latent_dim", "vae.beta", "env.name")
+
+
+def varying_settings(runs: list[dict]) -> list[str]:
+    """The composed-config keys whose values differ between runs: each is a setting of its own
+    (``-m ppo.lr=1e-4,3e-4`` gives two rows, not two "seeds" of one)."""
+    keys = sorted({k for s in runs for k in s.get("_settings", {})})
+    out = []
+    for k in keys:
+        if k in _SHOWN or any(k == n or k.startswith(n) for n in _NOT_SETTINGS):
+            continue
+        values = {json.dumps(s.get("_settings", {}).get(k), sort_keys=True) for s in runs}
+        if len(values) > 1:
+            out.append(k)
+    return out
 
 
 def run_value(
@@ -96,45 +144,84 @@ def run_value(
     return float(ev["mean_reward"]), tuple(ci) if ci and not any(map(_isnan, ci)) else None
 
 
+def run_metric(summary: dict, split: str, metric: str) -> str:
+    """The metric :func:`run_value` reads for this run: ``success_rate`` where the env has a
+    success signal, else ``mean_reward``."""
+    ev = summary["eval"].get(split) or {}
+    ok = metric == "success_rate" and ev.get("success_rate") is not None
+    return "success_rate" if ok else "mean_reward"
+
+
 def _isnan(x: Any) -> bool:
     return x is None or (isinstance(x, float) and math.isnan(x))
 
 
 def aggregate(runs: list[dict], split: str, metric: str) -> list[dict[str, Any]]:
-    """One row per (mode, pixel_policy, latent_dim, beta): mean over seeds and a 95 % CI."""
-    groups: dict[tuple, list[tuple[float, Any, int]]] = defaultdict(list)
+    """One row per setting: (env, mode, pixel_policy, latent_dim, beta) and every other
+    config key that differs between runs (:func:`varying_settings`); the mean over its seeds
+    and a 95 % CI.
+
+    Raises:
+        ValueError: two runs of one setting with the same seed (named): they are not seeds.
+    """
+    by_env: dict[Any, list[dict]] = defaultdict(list)
+    for s in runs:
+        by_env[s["config"].get("env")].append(s)
+    # an env's own keys (max_steps...) differ from another env's: compare within each env
+    varying_of = {env: varying_settings(env_runs) for env, env_runs in by_env.items()}
+    groups: dict[tuple, list[tuple[float, Any, int, str]]] = defaultdict(list)
     tests: dict[tuple, list[float]] = defaultdict(list)
+    kinds: dict[tuple, set[str]] = defaultdict(set)
     for s in runs:
         c = s["config"]
         latent = c["mode"] != "none"
+        setting = tuple((k, s.get("_settings", {}).get(k)) for k in varying_of[c.get("env")])
         key = (
+            c.get("env"),
             c["mode"],
             c.get("pixel_policy"),
             c["latent_dim"] if latent else None,
             float(c["beta"]) if latent else None,
+            setting,
         )
         v = run_value(s, split, metric)
         if v is not None:
-            groups[key].append((v[0], v[1], int(c["seed"])))
+            groups[key].append((v[0], v[1], int(c["seed"]), s["_path"]))
+            kinds[key].add(run_metric(s, split, metric))
         t = run_value(s, "test", metric) if split != "test" else None
         if t is not None:
             tests[key].append(t[0])
     rows = []
     for key, vals in groups.items():
-        mode, pixel_policy, latent, beta = key
-        xs = [v for v, _, _ in vals]
+        env, mode, pixel_policy, latent, beta, setting = key
+        seen: dict[int, str] = {}
+        for _, _, seed, path in vals:
+            if seed in seen:
+                raise ValueError(
+                    f"summarise_sweep: runs {seen[seed]!r} and {path!r} are one setting with "
+                    f"the same seed {seed}, so they are not seeds of it; they differ in no "
+                    "config key this summary can read (.hydra/config.yaml). Summarise them "
+                    "apart."
+                )
+            seen[seed] = path
+        xs = [v for v, _, _, _ in vals]
         if len(xs) > 1:
             ci = t_interval(xs)
         else:
             ci = vals[0][1] or (float("nan"), float("nan"))
-        ref = WRITEUP_001.get((latent, beta)) if latent is not None else WRITEUP_001_BASELINE
+        ref = None
+        if env in (None, "KukaGrasp") and kinds[key] == {"success_rate"} and not setting:
+            ref = WRITEUP_001.get((latent, beta)) if latent is not None else WRITEUP_001_BASELINE
         rows.append(
             {
+                "env": env,
+                "metric": "/".join(sorted(kinds[key])),
+                "setting": {k: v for k, v in setting},
                 "mode": mode,
                 "pixel_policy": pixel_policy,
                 "latent_dim": latent,
                 "beta": beta,
-                "seeds": sorted(seed for _, _, seed in vals),
+                "seeds": sorted(seed for _, _, seed, _ in vals),
                 "n": len(xs),
                 "mean": float(np.mean(xs)),
                 "ci": [float(ci[0]), float(ci[1])],
@@ -143,7 +230,14 @@ def aggregate(runs: list[dict], split: str, metric: str) -> list[dict[str, Any]]
             }
         )
     rows.sort(
-        key=lambda r: (r["latent_dim"] is not None, r["mode"], r["latent_dim"] or 0, r["beta"] or 0)
+        key=lambda r: (
+            str(r["env"]),
+            r["latent_dim"] is not None,
+            r["mode"],
+            r["latent_dim"] or 0,
+            r["beta"] or 0,
+            json.dumps(r["setting"], sort_keys=True, default=str),
+        )
     )
     return rows
 
@@ -240,26 +334,36 @@ def learning_curves(
     return path
 
 
-def markdown(rows: list[dict], split: str, metric: str, n_runs: int) -> str:
+def markdown(
+    rows: list[dict], split: str, metric: str, n_runs: int, unfinished: list[str] = ()
+) -> str:
     def fmt(x):
         return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.3f}"
 
     lines = [
         f"# PPO sweep summary ({n_runs} runs; {split} split, {metric}, mean over seeds)",
         "",
-        "95% CI: Student-t over seeds (one seed: that run's Wilson interval over episodes).",
+        "95% CI: Student-t over seeds (one seed: that run's Wilson interval over episodes). "
+        "metric: success_rate where the env has a success signal, else mean_reward. "
+        "setting: the config keys other rows differ in. write-up 001: KukaGrasp's figure 8.",
         "",
-        "| mode | latent | beta | seeds | mean | 95% CI | test mean | write-up 001 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | mode | latent | beta | setting | seeds | metric | mean | 95% CI | test mean "
+        "| write-up 001 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         mode = r["mode"] if r["pixel_policy"] is None else f"{r['mode']} ({r['pixel_policy']})"
         latent = "-" if r["latent_dim"] is None else str(r["latent_dim"])
         beta = "-" if r["beta"] is None else f"{r['beta']:g}"
+        setting = ", ".join(f"{k}={v}" for k, v in r["setting"].items()) or "-"
         lines.append(
-            f"| {mode} | {latent} | {beta} | {r['n']} | {fmt(r['mean'])} | "
-            f"{fmt(r['ci'][0])}-{fmt(r['ci'][1])} | {fmt(r['test_mean'])} | {fmt(r['writeup_001'])} |"
+            f"| {r['env'] or '-'} | {mode} | {latent} | {beta} | {setting} | {r['n']} | "
+            f"{r['metric']} | {fmt(r['mean'])} | {fmt(r['ci'][0])}-{fmt(r['ci'][1])} | "
+            f"{fmt(r['test_mean'])} | {fmt(r['writeup_001'])} |"
         )
+    if unfinished:
+        lines += ["", f"Not finished (no summary.json; not in the table): {len(unfinished)}"]
+        lines += [f"- {u}" for u in unfinished]
     return "\n".join(lines) + "\n"
 
 
@@ -291,31 +395,59 @@ def summarise(
     out = Path(out) if out is not None else sweep_dir
     out.mkdir(parents=True, exist_ok=True)
     rows = aggregate(runs, split, metric)
-    images = []
-    for mode in ("frozen", "finetune"):
-        img = heatmap(
-            rows,
-            out / f"heatmap_{mode}_{split}.png",
-            f"PPO {metric.replace('_', ' ')} ({split} objects), {mode} encoder, mean over seeds",
-            mode,
+    unfinished = unfinished_runs(sweep_dir)
+    if unfinished:
+        print(
+            f"summarise_sweep: {len(unfinished)} run folder(s) without summary.json left out: "
+            + ", ".join(unfinished),
+            file=sys.stderr,
         )
-        if img is not None:
-            images.append(str(img))
+    images = []
+    envs = sorted({str(r["env"]) for r in rows})
+    for env in envs:
+        # one heat map per env and mode, of the rows that differ in latent and beta only
+        plain = [r for r in rows if str(r["env"]) == env and not r["setting"]]
+        for mode in ("frozen", "finetune"):
+            name = (
+                f"heatmap_{mode}_{split}.png"
+                if len(envs) == 1
+                else f"heatmap_{env}_{mode}_{split}.png"
+            )
+            img = heatmap(
+                plain,
+                out / name,
+                f"{env}: PPO {metric.replace('_', ' ')} ({split}), {mode} encoder, mean over seeds",
+                mode,
+            )
+            if img is not None:
+                images.append(str(img))
     curves = learning_curves(runs, out / "curves_train_success_rate.png")
     if curves is not None:
         images.append(str(curves))
-    md = markdown(rows, split, metric, len(runs))
+    md = markdown(rows, split, metric, len(runs), unfinished)
     (out / "summary.md").write_text(md)
     result = {
         "sweep_dir": str(sweep_dir),
         "split": split,
         "metric": metric,
         "runs": len(runs),
+        "unfinished": unfinished,
         "rows": rows,
         "heatmaps": images,
     }
-    (out / "summary.json").write_text(json.dumps(result, indent=2))
+    # NaN (a single seed without an interval) as null: strict JSON parsers refuse NaN.
+    (out / "summary.json").write_text(json.dumps(_no_nan(result), indent=2))
     return result
+
+
+def _no_nan(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_no_nan(v) for v in x]
+    return x
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1190,7 +1190,7 @@ def test_summarise_sweep_heatmap_and_table(tmp_path):
         is None
     )  # no csv: no figure
     md = (tmp_path / "summary.md").read_text()
-    assert "| frozen | 2 | 0.1 | 3 | 0.500 |" in md
+    assert "| - | frozen | 2 | 0.1 | - | 3 | success_rate | 0.500 |" in md
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="no ppo_vae summary.json"):
         mod.summarise(tmp_path / "empty")
@@ -1415,3 +1415,61 @@ def test_clip_value_is_anchored_on_the_rollout_values_in_every_epoch(monkeypatch
         assert min(drift) > 1e-3  # without clipping the values are this epoch's critic's
     else:
         assert drift == [0.0, 0.0]
+
+
+def _fake_run(folder, env="KukaGrasp", seed=0, lr=1e-4, rate=0.5, episodes=100, summary=True):
+    """A ppo_vae run folder: summary.json and the composed config Hydra keeps."""
+    folder.mkdir(parents=True)
+    (folder / ".hydra").mkdir()
+    (folder / ".hydra" / "config.yaml").write_text(
+        f"seed: {seed}\nrun_name: r${{seed}}\nenv:\n  name: {env}\nppo:\n  lr: {lr}\n"
+        f"vae:\n  latent_dim: 10\n  beta: 0.1\n"
+    )
+    if not summary:
+        return
+    kuka = env == "KukaGrasp"
+    ev = {
+        "num_episodes": episodes,
+        "success_rate": rate if kuka else None,
+        "success_ci": [rate - 0.1, rate + 0.1] if kuka else None,
+        "mean_reward": rate,
+        "reward_ci": [float("nan"), float("nan")],
+        "mean_length": 10.0,
+    }
+    config = {"mode": "frozen", "latent_dim": 10, "beta": 0.1, "seed": seed, "env": env}
+    (folder / "summary.json").write_text(json.dumps({"config": config, "eval": {"train": ev}}))
+
+
+def test_summarise_sweep_keeps_settings_and_envs_apart_and_lists_unfinished_runs(tmp_path):
+    """An audit: -m ppo.lr=1e-4,3e-2 was averaged as two 'seeds' of one row (with a t
+    interval), a PointMassPush mean reward with a KukaGrasp success rate, and runs without a
+    summary were left out without a word."""
+    mod = _summarise_sweep()
+    sweep = tmp_path / "sweep"
+    _fake_run(sweep / "0", seed=0, lr=1e-4, rate=0.4)
+    _fake_run(sweep / "1", seed=0, lr=3e-2, rate=0.0)
+    _fake_run(sweep / "2", seed=1, lr=1e-4, rate=0.6)
+    _fake_run(sweep / "3", env="PointMassPush", seed=0, rate=-3.0)
+    _fake_run(sweep / "4", seed=2, lr=1e-4, summary=False)
+    result = mod.summarise(sweep)
+    rows = {(r["env"], json.dumps(r["setting"])): r for r in result["rows"]}
+    slow = rows[("KukaGrasp", json.dumps({"ppo.lr": 0.0001}))]
+    assert slow["seeds"] == [0, 1] and slow["mean"] == pytest.approx(0.5)
+    assert rows[("KukaGrasp", json.dumps({"ppo.lr": 0.03}))]["seeds"] == [0]
+    push = rows[("PointMassPush", "{}")]
+    assert push["metric"] == "mean_reward" and push["mean"] == -3.0 and push["writeup_001"] is None
+    assert slow["writeup_001"] is None  # a setting of its own is not figure 8's cell
+    assert result["unfinished"] == [str(sweep / "4")]
+    md = (sweep / "summary.md").read_text()
+    assert "ppo.lr=0.03" in md and "Not finished" in md and str(sweep / "4") in md
+    stored = json.loads((sweep / "summary.json").read_text())  # strict JSON: no NaN
+    assert stored["rows"] and "NaN" not in (sweep / "summary.json").read_text()
+    # one heat map per env, of the rows that differ in latent and beta only (KukaGrasp's
+    # rows differ in ppo.lr too: they are in the table)
+    assert "heatmap_PointMassPush_frozen_train.png" in {Path(p).name for p in result["heatmaps"]}
+    # The same setting and seed twice is not two seeds: refused, naming both runs.
+    twice = tmp_path / "twice"
+    _fake_run(twice / "a", seed=0)
+    _fake_run(twice / "b", seed=0)
+    with pytest.raises(ValueError, match="same seed 0"):
+        mod.summarise(twice)
