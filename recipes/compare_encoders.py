@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -78,12 +79,24 @@ CANDIDATE_DEFAULTS = {"epochs": 5, "batch_size": 64, "lr": 1e-3, "seed": 0}
 STOP_KEYS = {"plateau", "patience", "budget_s"}
 
 
+def _no_nan(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_no_nan(v) for v in x]
+    return x
+
+
 def parse_named(items: list[str]) -> dict[str, Path]:
     out = {}
     for item in items:
         name, sep, path = item.partition("=")
         if not sep or not name or not path:
             raise SystemExit(f"--encoders takes name=path pairs, got {item!r}")
+        if name in out:  # the second used to replace the first without a word
+            raise SystemExit(f"--encoders: the name {name!r} is given twice")
         out[name] = Path(path)
     return out
 
@@ -126,6 +139,12 @@ def split_episodes(td: TensorDict, holdout: float) -> tuple[torch.Tensor, torch.
     n_out = max(1, int(round(holdout * len(episodes))))
     if n_out >= len(episodes):
         raise SystemExit(f"--holdout {holdout} leaves no training episode of {len(episodes)}")
+    if n_out < 2:
+        # the probes split the held-out frames by episode again (train / test episodes)
+        raise SystemExit(
+            f"--holdout {holdout} holds out {n_out} of {len(episodes)} episodes; the probes "
+            "need at least 2 held-out episodes: raise --holdout or collect more episodes"
+        )
     cut = episodes[-n_out]
     return rows[episode < cut], rows[episode >= cut]
 
@@ -140,11 +159,25 @@ def load_frames(paths: list[Path], holdout: float) -> tuple[TensorDict, TensorDi
         if data is None:
             raise SystemExit(f"{path}: no complete frame dataset there")
         td = data.data[: len(data)].to_tensordict()
+        if "pixels" not in td.keys():
+            raise SystemExit(
+                f"{path}: no 'pixels' entry (uint8 [N, H, W, C] frames, as collect_frames "
+                f"writes them); the dataset holds {sorted(map(str, td.keys()))}"
+            )
         own = [
             k
             for k in ("pixels", "state", "object_positions", "episode", "object_ids")
             if k in td.keys()
         ]
+        missing = [k for k in ("state", "object_positions") if k not in own]
+        if missing:
+            print(f"[frames] {path}: no {missing}: those probe targets are left out", flush=True)
+        if keys is not None and set(keys) - set(own):
+            print(
+                f"[frames] {path} lacks {sorted(set(keys) - set(own))} that the datasets "
+                "before it have: pooled, those targets are left out for all",
+                flush=True,
+            )
         keys = own if keys is None else [k for k in keys if k in own]
         if "episode" in td.keys():
             td["episode"] = td["episode"] + offset
@@ -382,6 +415,17 @@ def grid_heatmap(rows: dict[str, dict], path: Path, metrics: tuple[str, ...]) ->
     return path
 
 
+def frames_fingerprint(pixels: torch.Tensor) -> str:
+    """A short hash of the frames' shape and of up to 256 evenly spaced frames."""
+    import hashlib
+
+    step = max(1, len(pixels) // 256)
+    sample = pixels[::step].contiguous()
+    digest = hashlib.sha256(str(tuple(pixels.shape)).encode())
+    digest.update(sample.numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
 def train_candidate(
     name: str, cand: dict, frames: TensorDict | torch.Tensor, runs: Path
 ) -> tuple[Path, float]:
@@ -391,14 +435,29 @@ def train_candidate(
 
     run_dir = runs / name
     done = run_dir / "screen.json"
-    if done.exists():
-        info = json.loads(done.read_text())
-        if info.get("candidate") == cand:
-            print(f"[{name}] reusing {info['encoder_path']}")
-            return Path(info["encoder_path"]), float(info["train_time_s"])
-        raise SystemExit(f"{run_dir} was trained with another spec; delete it or rename {name!r}")
     if isinstance(frames, torch.Tensor):
         frames = TensorDict({"pixels": frames}, [len(frames)])
+    fingerprint = frames_fingerprint(frames["pixels"])
+    if done.exists():
+        info = json.loads(done.read_text())
+        if info.get("candidate") != cand:
+            raise SystemExit(
+                f"{run_dir} was trained with another spec; delete it or rename {name!r}"
+            )
+        # A finished candidate is reused only on the frames it was trained on (older
+        # screen.json files record the count only).
+        same = (
+            info.get("frames") == len(frames)
+            and info.get("frames_fingerprint", fingerprint) == fingerprint
+        )
+        if not same:
+            raise SystemExit(
+                f"{run_dir} was trained on other frames ({info.get('frames')} frames, "
+                f"fingerprint {info.get('frames_fingerprint')}; these: {len(frames)}, "
+                f"{fingerprint}); delete it, or give another --runs folder"
+            )
+        print(f"[{name}] reusing {info['encoder_path']}")
+        return Path(info["encoder_path"]), float(info["train_time_s"])
     mask_key = (cand.get("loss") or {}).get("recon_mask_key")
     if mask_key is not None and mask_key not in frames.keys():
         raise SystemExit(
@@ -465,6 +524,7 @@ def train_candidate(
         "encoder_path": str(result.encoder_path),
         "train_time_s": seconds,
         "frames": len(frames),
+        "frames_fingerprint": fingerprint,
         **result.summary(),
         "stopped": stopped.get("reason"),
         "epoch_losses": [r["loss"] for r in log],
@@ -598,6 +658,11 @@ def main() -> None:
         raise SystemExit(f"--holdout must be in [0, 1), got {args.holdout}")
 
     encoders = parse_named(args.encoders)
+    if args.only and args.train is None:
+        raise SystemExit(
+            "--only picks among the candidates of --train; without --train, list only the "
+            "encoders to probe in --encoders"
+        )
     train_td, test_td = load_frames(args.frames, args.holdout)
     times: dict[str, float] = {}
     if args.train is not None:
@@ -657,8 +722,9 @@ def main() -> None:
         cells = ["-" if r.get(c) is None else f"{r[c]:.4f}" for c in cols]
         print(f"| {name} | " + " | ".join(cells) + " |")
     if args.heatmap is not None:
-        probes = ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object")
-        print(f"wrote {grid_heatmap(rows, args.heatmap, probes)}")
+        # (not named probes: that is the probe set, whose "n" --out writes below)
+        targets = ("r2_gripper_height", "r2_ee_xy", "r2_nearest_object")
+        print(f"wrote {grid_heatmap(rows, args.heatmap, targets)}")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         result = {
@@ -671,7 +737,8 @@ def main() -> None:
             "train_frames": int(len(train_td)),
             "encoders": rows,
         }
-        args.out.write_text(json.dumps(result, indent=2))
+        # NaN (a constant target's R^2) as null: strict JSON parsers refuse NaN.
+        args.out.write_text(json.dumps(_no_nan(result), indent=2))
         print(f"wrote {args.out}")
 
 

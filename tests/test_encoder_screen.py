@@ -630,3 +630,76 @@ def test_the_probes_are_public_in_trl_staterep_eval():
         for n in ev.__all__
         if n in representation.__all__
     )
+
+
+def test_screen_cli_refusals_and_heatmap_with_out(screen, tmp_path, monkeypatch):
+    """An audit of compare_encoders.py: --heatmap with --out crashed before the JSON, frames
+    without pixels gave a raw KeyError, a holdout of one episode failed deep in the probe, a
+    repeated --encoders name replaced the first, --only was ignored without --train, and a
+    finished candidate was reused on other frames."""
+    import json
+    import sys
+
+    from trl_staterep.data import collect_frames
+    from trl_staterep.modules import build_encoder, save_encoder
+
+    collect_frames(
+        tmp_path / "f", "PointMassPush", 40, image_size=16, episode_steps=5, progress=False
+    )
+    enc = build_encoder({"family": "conv", "latent_dim": 3, "image_size": 16, "width": 4})
+    save_encoder(tmp_path / "a.pt", enc)
+
+    def run(*args):
+        monkeypatch.setattr(sys, "argv", ["compare_encoders.py", "--frames", *args])
+        screen.main()
+
+    frames = str(tmp_path / "f")
+    a = f"a={tmp_path / 'a.pt'}"
+    run(
+        frames,
+        "--encoders",
+        a,
+        "--heatmap",
+        str(tmp_path / "h.png"),
+        "--out",
+        str(tmp_path / "o.json"),
+    )
+    out = json.loads((tmp_path / "o.json").read_text())
+    assert out["n"] > 0 and "a" in out["encoders"] and (tmp_path / "h.png").stat().st_size
+    with pytest.raises(SystemExit, match="the name 'a' is given twice"):
+        run(frames, "--encoders", a, a)
+    with pytest.raises(SystemExit, match="--only picks among the candidates of --train"):
+        run(frames, "--encoders", a, "--only", "a")
+    with pytest.raises(SystemExit, match=r"holds out 1 of \d+ episodes; the probes need at least 2"):
+        run(frames, "--encoders", a, "--holdout", "0.1")
+    nopix = tmp_path / "nopix"
+    data = screen.open_complete_dataset(tmp_path / "f").data
+    td = data[: len(data)].to_tensordict()
+    td.rename_key_("pixels", "image")
+    from trl_staterep.data import MemmapDataset
+
+    MemmapDataset(nopix, max_size=len(td), metadata={"complete": True}).extend(td)
+    with pytest.raises(SystemExit, match="no 'pixels' entry"):
+        run(str(nopix), "--encoders", a)
+    # A finished candidate trained on other frames is not reused.
+    runs = tmp_path / "runs"
+    (runs / "tiny").mkdir(parents=True)
+    cand = {
+        "epochs": 1,
+        "batch_size": 8,
+        "lr": 1e-3,
+        "seed": 0,
+        "encoder": {"family": "conv", "latent_dim": 3, "width": 4},
+    }
+    (runs / "tiny" / "screen.json").write_text(
+        json.dumps(
+            {
+                "candidate": cand,
+                "encoder_path": str(tmp_path / "a.pt"),
+                "train_time_s": 1.0,
+                "frames": 7,
+            }
+        )
+    )
+    with pytest.raises(SystemExit, match="was trained on other frames"):
+        screen.train_candidate("tiny", cand, td.rename_key_("image", "pixels"), runs)
