@@ -670,7 +670,9 @@ def test_screen_cli_refusals_and_heatmap_with_out(screen, tmp_path, monkeypatch)
         run(frames, "--encoders", a, a)
     with pytest.raises(SystemExit, match="--only picks among the candidates of --train"):
         run(frames, "--encoders", a, "--only", "a")
-    with pytest.raises(SystemExit, match=r"holds out 1 of \d+ episodes; the probes need at least 2"):
+    with pytest.raises(
+        SystemExit, match=r"holds out 1 of \d+ episodes; the probes need at least 2"
+    ):
         run(frames, "--encoders", a, "--holdout", "0.1")
     nopix = tmp_path / "nopix"
     data = screen.open_complete_dataset(tmp_path / "f").data
