@@ -53,6 +53,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
+    for flag, values in (("--seeds", args.seeds), ("--policies", args.policies)):
+        if len(set(values)) != len(values):  # the rows of a repeat appeared twice
+            ap.error(f"{flag} repeats a value: {values}")
+    if args.out.is_dir():  # found only after the first evaluation otherwise
+        ap.error(f"--out {str(args.out)!r} is a folder; give a JSON file path")
     cfg = OmegaConf.load(ENV_CONFIG)
     out: dict = {"env": OmegaConf.to_container(cfg), "episodes": args.episodes, "runs": []}
     for name in args.policies:

@@ -443,3 +443,17 @@ def test_a_run_with_several_envs_is_evaluated_on_one(tmp_path):
     assert summary["ppo"]["frames"] == 64
     assert summary["eval"]["train"]["num_episodes"] == 2
     assert any((tmp_path / "run").rglob("eval/during"))  # the during-training evaluations ran
+
+
+def test_eval_reference_policies_refuses_repeats_and_a_folder_before_any_episode(tmp_path):
+    """An audit: --seeds 0 1 0 gave seed 0's rows twice, and a folder as --out failed only
+    after the first evaluation."""
+    module = load_script("recipes/eval_reference_policies.py", "eval_reference_policies")
+    out = str(tmp_path / "o.json")
+    with pytest.raises(SystemExit):
+        module.main(["--seeds", "0", "1", "0", "--out", out])
+    with pytest.raises(SystemExit):
+        module.main(["--policies", "random", "random", "--out", out])
+    with pytest.raises(SystemExit):
+        module.main(["--out", str(tmp_path)])
+    assert not (tmp_path / "o.json").exists()
