@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -60,6 +59,7 @@ from tqdm.auto import tqdm
 
 from trl_staterep.eval import linear_probe_r2
 from trl_staterep.eval.representation import grasp_targets, nonlinear_probe_r2
+from trl_staterep.loggers import json_safe
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.rl.frames import open_complete_dataset
 from trl_staterep.training.visuals import reconstruct
@@ -77,16 +77,6 @@ CANDIDATE_DEFAULTS = {"epochs": 5, "batch_size": 64, "lr": 1e-3, "seed": 0}
 #: The optional ``stop:`` mapping of a candidate: ``epochs`` is then a ceiling, and training
 #: ends after the first epoch at which the loss has plateaued or the time budget is spent.
 STOP_KEYS = {"plateau", "patience", "budget_s"}
-
-
-def _no_nan(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _no_nan(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_no_nan(v) for v in x]
-    return x
 
 
 def parse_named(items: list[str]) -> dict[str, Path]:
@@ -738,7 +728,7 @@ def main() -> None:
             "encoders": rows,
         }
         # NaN (a constant target's R^2) as null: strict JSON parsers refuse NaN.
-        args.out.write_text(json.dumps(_no_nan(result), indent=2))
+        args.out.write_text(json.dumps(json_safe(result), indent=2))
         print(f"wrote {args.out}")
 
 

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from trl_staterep.loggers import json_safe
 from trl_staterep.rl.evaluation import t_interval
 
 # Write-up 001, figure 8 (single seed, 100 episodes; read off the figure, about +-0.01).
@@ -436,18 +437,8 @@ def summarise(
         "heatmaps": images,
     }
     # NaN (a single seed without an interval) as null: strict JSON parsers refuse NaN.
-    (out / "summary.json").write_text(json.dumps(_no_nan(result), indent=2))
+    (out / "summary.json").write_text(json.dumps(json_safe(result), indent=2))
     return result
-
-
-def _no_nan(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _no_nan(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_no_nan(v) for v in x]
-    return x
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -309,6 +309,17 @@ FIRST_STAGE = {
 }
 
 
+def _recipe_without_its_first_stage(recipe: str, monkeypatch):
+    """The recipe module, its first stage replaced by one that fails if reached."""
+    module = load_script(f"recipes/{recipe}.py", f"{recipe}_checked")
+
+    def first_stage(*args, **kwargs):
+        raise RuntimeError("the data stage started")
+
+    monkeypatch.setattr(module, FIRST_STAGE[recipe], first_stage)
+    return module
+
+
 @pytest.mark.parametrize("recipe", sorted(FIRST_STAGE))
 @pytest.mark.parametrize(
     ("backends", "error"),
@@ -330,12 +341,7 @@ def test_every_recipe_checks_its_logger_backends_before_any_stage(
         if recipe == "lsr_box_stacking":
             overrides.append(f"out_dir={tmp_path / 'out'}")
         cfg = compose("config", overrides=overrides)
-    module = load_script(f"recipes/{recipe}.py", f"{recipe}_backends")
-
-    def first_stage(*args, **kwargs):
-        raise RuntimeError("the data stage started")
-
-    monkeypatch.setattr(module, FIRST_STAGE[recipe], first_stage)
+    module = _recipe_without_its_first_stage(recipe, monkeypatch)
     with pytest.raises((ValueError, ModuleNotFoundError), match=f"logger.backends: .*{error}"):
         module.run(cfg, tmp_path / "run")
 
@@ -371,12 +377,7 @@ def test_yaml_recipes_refuse_wrong_kinds_and_ranges_before_any_stage(
         if recipe == "lsr_box_stacking":
             overrides.append(f"out_dir={tmp_path / 'out'}")
         cfg = compose("config", overrides=overrides)
-    module = load_script(f"recipes/{recipe}.py", f"{recipe}_kinds")
-
-    def first_stage(*args, **kwargs):
-        raise RuntimeError("the data stage started")
-
-    monkeypatch.setattr(module, FIRST_STAGE[recipe], first_stage)
+    module = _recipe_without_its_first_stage(recipe, monkeypatch)
     with pytest.raises(ValueError, match=key):
         module.run(cfg, tmp_path / "run")
 

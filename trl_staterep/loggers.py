@@ -85,6 +85,25 @@ def code_version(path: str | Path | None = None, packages: tuple[str, ...] = ())
     }
 
 
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, inf) as ``None``, for strict JSON.
+
+    ``json.dumps`` writes ``NaN``, which strict parsers (JavaScript, ``jq``) refuse; a constant
+    probe target's R^2 or a one-seed interval is such a value.
+
+    Example:
+        >>> json_safe({"r2": float("nan"), "ci": [0.1, float("inf")], "n": 3})
+        {'r2': None, 'ci': [0.1, None], 'n': 3}
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
 def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
     """Write ``summary`` as ``<run_dir>/summary.json`` (the file sweeps and run queues read)."""
     path = Path(run_dir) / "summary.json"
