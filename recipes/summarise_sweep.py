@@ -185,6 +185,11 @@ def aggregate(runs: list[dict], split: str, metric: str) -> list[dict[str, Any]]
             float(c["beta"]) if latent else None,
             setting,
         )
+        # the learning curves' line: one per row of the table
+        label = _group_label(c)
+        s["_label"] = " ".join(
+            str(x) for x in (c.get("env") or "", label, _slug(dict(setting))) if x
+        )
         v = run_value(s, split, metric)
         if v is not None:
             groups[key].append((v[0], v[1], int(c["seed"]), s["_path"]))
@@ -314,7 +319,7 @@ def learning_curves(
             continue
         data = np.loadtxt(files[0], delimiter=",", ndmin=2)
         if data.size:
-            curves[_group_label(s["config"])].append(data)
+            curves[s.get("_label") or _group_label(s["config"])].append(data)
     if not curves:
         return None
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
@@ -333,6 +338,12 @@ def learning_curves(
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def _slug(setting: dict) -> str:
+    """``ppo.lr=0.03,seed_x=1`` as a file-name part (letters, digits, ``.=-``; else ``_``)."""
+    text = ",".join(f"{k}={v}" for k, v in setting.items())
+    return "".join(c if c.isalnum() or c in ".=-," else "_" for c in text)
 
 
 def markdown(
@@ -404,22 +415,17 @@ def summarise(
             file=sys.stderr,
         )
     images = []
-    envs = sorted({str(r["env"]) for r in rows})
-    for env in envs:
-        # one heat map per env and mode, of the rows that differ in latent and beta only
-        plain = [r for r in rows if str(r["env"]) == env and not r["setting"]]
+    # one heat map per env, setting and mode: latent x beta of the rows that share the rest
+    panels: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        panels[(str(r["env"]), _slug(r["setting"]))].append(r)
+    for (env, setting), cells in sorted(panels.items()):
+        parts = [] if len(panels) == 1 else [env] if len({e for e, _ in panels}) > 1 else []
+        parts += [setting] if setting else []
         for mode in ("frozen", "finetune"):
-            name = (
-                f"heatmap_{mode}_{split}.png"
-                if len(envs) == 1
-                else f"heatmap_{env}_{mode}_{split}.png"
-            )
-            img = heatmap(
-                plain,
-                out / name,
-                f"{env}: PPO {metric.replace('_', ' ')} ({split}), {mode} encoder, mean over seeds",
-                mode,
-            )
+            name = "_".join(["heatmap", *parts, mode, split]) + ".png"
+            title = f"{env}{' ' + setting if setting else ''}: PPO {metric.replace('_', ' ')}"
+            img = heatmap(cells, out / name, f"{title} ({split}), {mode}, mean over seeds", mode)
             if img is not None:
                 images.append(str(img))
     curves = learning_curves(runs, out / "curves_train_success_rate.png")

@@ -1464,9 +1464,13 @@ def test_summarise_sweep_keeps_settings_and_envs_apart_and_lists_unfinished_runs
     assert "ppo.lr=0.03" in md and "Not finished" in md and str(sweep / "4") in md
     stored = json.loads((sweep / "summary.json").read_text())  # strict JSON: no NaN
     assert stored["rows"] and "NaN" not in (sweep / "summary.json").read_text()
-    # one heat map per env, of the rows that differ in latent and beta only (KukaGrasp's
-    # rows differ in ppo.lr too: they are in the table)
-    assert "heatmap_PointMassPush_frozen_train.png" in {Path(p).name for p in result["heatmaps"]}
+    # one heat map per env and setting (latent x beta of the rows that share the rest)
+    names = {Path(p).name for p in result["heatmaps"]}
+    assert {
+        "heatmap_PointMassPush_frozen_train.png",
+        "heatmap_KukaGrasp_ppo.lr=0.03_frozen_train.png",
+        "heatmap_KukaGrasp_ppo.lr=0.0001_frozen_train.png",
+    } <= names
     # The same setting and seed twice is not two seeds: refused, naming both runs.
     twice = tmp_path / "twice"
     _fake_run(twice / "a", seed=0)
