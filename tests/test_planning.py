@@ -189,3 +189,24 @@ def test_decode_path_takes_float64_numpy_codes_as_a_roadmap_gives_them():
     want = decode_path(dec, torch.zeros(8), torch.linspace(-1.0, 1.0, 8), num=3)
     assert got.dtype == torch.float32 and got.shape == (3, 3, 32, 32)
     torch.testing.assert_close(got, want)
+
+
+def test_integer_codes_interpolate_as_floats_and_half_precision_slerp_has_finite_gradients():
+    """An audit: lerp on int codes cast t to int (0.5 -> 0) and returned z0; slerp's clamp
+    rounded to 1 in float16, where acos's gradient is infinite (NaN gradients)."""
+    from trl_staterep.planning.interpolation import lerp, slerp
+
+    assert torch.equal(
+        lerp(torch.tensor([0, 0]), torch.tensor([2, 4]), 0.5), torch.tensor([1.0, 2.0])
+    )
+    assert torch.allclose(
+        slerp(torch.tensor([1, 0]), torch.tensor([0, 1]), 0.5),
+        torch.tensor([0.7071, 0.7071]),
+        atol=1e-4,
+    )
+    for dtype in (torch.float16, torch.bfloat16):
+        for z1 in ([1.0, 2.0], [-1.0, -2.0], [0.0, 0.0]):  # identical, antipodal, zero
+            z0 = torch.tensor([1.0, 2.0], dtype=dtype, requires_grad=True)
+            out = slerp(z0, torch.tensor(z1, dtype=dtype), 0.3)
+            out.sum().backward()
+            assert out.dtype == dtype and torch.isfinite(z0.grad).all(), (dtype, z1)

@@ -718,3 +718,39 @@ def test_vae_a_default_gamma_is_laid_over_the_run_and_reaches_100_in_its_last_ep
     long_wait = _compose([*base, "model.gamma.delay=50", "model.gamma.steps=50"])
     with pytest.raises(ValueError, match="gamma waits 50 epochs at 0.0 before its ramp"):
         _recipe().run(long_wait, tmp_path / "run2")
+
+
+@pytest.mark.parametrize("unit", ["step", "epoch"])
+def test_a_run_cut_by_steps_mid_epoch_resumes_into_that_epoch_exactly(frames, tmp_path, unit):
+    """An audit: steps=4 then resume to steps=14 skipped the rest of the cut epoch (its
+    checkpoint counted the epoch as done), so the weights differed from one steps=14 run."""
+    data = FrameData(frames, batch_size=8)  # 6 steps per epoch
+    beta = {"kind": "linear", "start": 0.0, "end": 1.0, "steps": 3}
+    kw = dict(visuals=False, progress=False, schedule_unit=unit)
+    torch.manual_seed(0)
+    straight = vae_loss(beta=beta)
+    ref = train_encoder(straight, data, run_dir=tmp_path / "a", steps=14, **kw)
+    torch.manual_seed(0)
+    first = vae_loss(beta=beta)
+    cut = train_encoder(first, data, run_dir=tmp_path / "b", steps=4, **kw)
+    assert read_checkpoint(cut.checkpoint)["extra"]["partial_epoch_batches"] == 4
+    again = train_encoder(first, data, run_dir=tmp_path / "b", steps=4, resume=True, **kw)
+    assert again.epochs == cut.epochs and len(again.history) == len(cut.history)
+    torch.manual_seed(5)  # the resume restores its RNG state
+    resumed = vae_loss(beta=beta)
+    out = train_encoder(resumed, data, run_dir=tmp_path / "b", steps=14, resume=True, **kw)
+    assert [(h["epoch"], h["step"]) for h in out.history] == [
+        (h["epoch"], h["step"]) for h in ref.history
+    ] == [(1, 6), (2, 12), (3, 14)]
+    for k, v in params(straight).items():
+        assert torch.equal(v, params(resumed)[k]), k
+    assert resumed.global_step == straight.global_step
+
+
+def test_checkpoints_sort_by_epoch_number_past_9999(tmp_path):
+    from trl_staterep.training import find_checkpoints
+
+    for epoch in (9998, 9999, 10000, 10001):
+        (tmp_path / f"epoch_{epoch:04d}.pt").write_bytes(b"")
+    names = [p.name for p in find_checkpoints(tmp_path)]
+    assert names == ["epoch_9998.pt", "epoch_9999.pt", "epoch_10000.pt", "epoch_10001.pt"]

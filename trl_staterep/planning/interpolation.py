@@ -24,8 +24,27 @@ METHODS = ("lerp", "slerp")
 _SLERP_EPS = 1e-3
 
 
+def _float_codes(z0: torch.Tensor, z1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    # Integer codes would cast t to their dtype (0.5 -> 0) and return z0: as interpolate
+    # does, they are interpolated as floats of the default dtype.
+    z0, z1 = torch.as_tensor(z0), torch.as_tensor(z1)
+    if not z0.is_floating_point():
+        z0 = z0.to(torch.get_default_dtype())
+    if not z1.is_floating_point():
+        z1 = z1.to(z0.dtype)
+    return z0, z1
+
+
 def lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
-    """Linear interpolation ``z0 + t (z1 - z0)``; ``t`` broadcasts against ``z0[..., :1]``."""
+    """Linear interpolation ``z0 + t (z1 - z0)``; ``t`` broadcasts against ``z0[..., :1]``.
+
+    Integer codes are interpolated as floats of the default dtype.
+
+    Example:
+        >>> lerp(torch.tensor([0, 0]), torch.tensor([2, 4]), 0.5)
+        tensor([1., 2.])
+    """
+    z0, z1 = _float_codes(z0, z1)
     return _lerp(z0, z1, _as_t(t, z0))
 
 
@@ -39,8 +58,13 @@ def slerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.
     ``sin((1-t) w) / sin(w) * z0 + sin(t w) / sin(w) * z1`` with ``w`` the angle between
     them: the norm is preserved when ``|z0| == |z1|``. Nearly parallel (and antipodal,
     where the great circle is undefined) pairs fall back to :func:`lerp`; gradients stay
-    finite in every case.
+    finite in every case. Half-precision codes are interpolated in float32 (the cosine's
+    clamp rounds to 1 in float16, where ``acos``'s gradient is infinite) and returned in
+    their dtype; integer codes as floats of the default dtype.
     """
+    z0, z1 = _float_codes(z0, z1)
+    if z0.dtype in (torch.float16, torch.bfloat16):
+        return slerp(z0.float(), z1.float(), torch.as_tensor(t, dtype=torch.float32)).to(z0.dtype)
     t = _as_t(t, z0)
     n0 = z0.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     n1 = z1.norm(dim=-1, keepdim=True).clamp_min(1e-12)

@@ -463,7 +463,11 @@ def find_checkpoints(ckpt_dir: str | os.PathLike) -> list[Path]:
     ckpt_dir = Path(ckpt_dir)
     if not ckpt_dir.is_dir():
         return []
-    return sorted(p for p in ckpt_dir.glob(_CKPT_GLOB) if p.is_file())
+    # By epoch number: as text, epoch_10001 sorted before epoch_9999 and was the one removed.
+    return sorted(
+        (p for p in ckpt_dir.glob(_CKPT_GLOB) if p.is_file()),
+        key=lambda p: (int(p.stem.split("_")[1]) if p.stem.split("_")[1].isdigit() else -1, p.name),
+    )
 
 
 def train_step(
@@ -761,6 +765,8 @@ def train_encoder(
     first_loss: float | None = None
     last_ckpt: Path | None = None
     saved_step = -1  # the step of the newest checkpoint
+    skip = 0  # batches of the current epoch trained before a resume
+    partial_batches = 0  # batches of the last epoch, where `steps` cut it short
     resumed_from: Path | None = None
     remove_orphaned_tmp(ckpt_dir)  # left by a run killed mid-write
     remove_orphaned_tmp(run_dir)
@@ -770,6 +776,16 @@ def train_encoder(
         if hasattr(logger, "resume_at"):
             logger.resume_at(step)  # rows logged after the checkpoint are logged again
         history = list(extra.get("history") or [])
+        skip = int(extra.get("partial_epoch_batches") or 0)
+        if skip and steps is not None and step >= steps:
+            skip = 0  # no step left to train: the checkpoint's state is the result
+        if skip:
+            # The checkpoint ended inside an epoch (a `steps` limit), counted as done: go
+            # back into it and train its remaining batches, as the uninterrupted run does.
+            epoch -= 1
+            history = history[:-1]
+            if schedule_unit == "epoch" and hasattr(loss_module, "global_step"):
+                loss_module.global_step = max(int(loss_module.global_step) - 1, 0)
         first_loss = extra.get("first_loss")
         last_ckpt = resumed_from = existing[-1]
         saved_step = step
@@ -820,6 +836,7 @@ def train_encoder(
             schedule_unit,
             keep_checkpoints,
             last_ckpt,
+            partial_batches,
         )
 
     bar = tqdm(
@@ -835,8 +852,12 @@ def train_encoder(
             epoch_start = time.perf_counter()
             epoch_steps = 0
             epoch_mark = meter.mark()
-            for batch in batches_for(epoch):
+            cut = False
+            for index, batch in enumerate(batches_for(epoch)):
+                if index < skip:
+                    continue  # trained before the resume (a partial epoch's first batches)
                 if steps is not None and step >= steps:
+                    cut = True
                     break
                 if device is not None:
                     batch = batch.to(device)
@@ -878,10 +899,12 @@ def train_encoder(
                         logger.log_scalars(metrics, step=step)
                     bar.set_postfix(loss=f"{means.get('loss', float('nan')):.4g}", epoch=epoch + 1)
                 bar.update(1)
+            done_before, skip = skip, 0
             if epoch_steps == 0:
                 if steps is not None and step >= steps:
                     break
                 raise ValueError(f"data yielded no batch in epoch {epoch + 1}.")
+            partial_batches = done_before + epoch_steps if cut else 0
             epoch += 1
             if schedule_unit == "epoch" and hasattr(loss_module, "step"):
                 loss_module.step()
@@ -972,9 +995,12 @@ def _save_checkpoint(
     schedule_unit: str,
     keep: int | None,
     last_good: Path | None,
+    partial_batches: int = 0,
 ) -> Path:
     path = ckpt_dir / f"epoch_{epoch:04d}.pt"
     extra = {
+        # > 0: epoch `epoch` was cut by `steps` after this many batches; a resume finishes it
+        "partial_epoch_batches": int(partial_batches),
         "format": CHECKPOINT_FORMAT,
         "epoch": epoch,
         "step": step,
