@@ -118,3 +118,36 @@ def test_make_loss_passes_the_options():
         {"loss": "linearised", "recon_weighting": "foreground", "recon_weight": 3.0}, *_nets()
     )
     assert loss.recon_weighting == "foreground" and loss.recon_weight == 3.0
+
+
+@pytest.mark.parametrize("include_endpoints", [False, True])
+def test_padding_frames_do_not_move_the_foreground_of_the_real_ones(include_endpoints):
+    """An audit: the foreground's per-pixel median was taken over every frame, padding
+    (mask False, "ignored") included, so the padding's content changed the loss."""
+    torch.manual_seed(0)
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16}
+    enc, dec = build_encoder({**cfg, "stochastic": False}).eval(), build_decoder(cfg).eval()
+    loss = LinearisedVAELoss(
+        enc,
+        dec,
+        recon_weighting="foreground",
+        recon_weight=1.0,
+        include_endpoints=include_endpoints,
+    )
+    inter = torch.full((1, 4, 3, 16, 16), 0.5)
+    inter[0, 0, :, 2:6, 2:6] = 1.0
+    base = {
+        "start": torch.full((1, 3, 16, 16), 0.5),
+        "goal": torch.full((1, 3, 16, 16), 0.5),
+        "progress": torch.tensor([[0.2, 0.4, 0.6, 0.8]]),
+        "mask": torch.tensor([[True, True, False, False]]),
+    }
+    values = []
+    for pad in (0.5, 1.0):
+        x = inter.clone()
+        x[0, 2:, :, 2:6, 2:6] = pad
+        with torch.no_grad():
+            values.append(
+                loss(TensorDict({**base, "intermediate": x}, [1]))["loss_weighted_reconstruction"]
+            )
+    assert torch.equal(values[0], values[1])

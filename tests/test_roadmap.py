@@ -475,3 +475,11 @@ def test_allow_single_cluster_gives_one_state_a_node_and_survives_save(tmp_path)
     assert back.allow_single_cluster is True and back.n_nodes == 1
     with pytest.raises(ValueError, match="allow_single_cluster"):
         LatentSpaceRoadmap(allow_single_cluster="yes")
+
+
+@pytest.mark.parametrize("flags", [[2, 0, 2], [0.5, 1, 0], [-1, 1, 1]])
+def test_action_flags_other_than_0_and_1_are_refused(flags):
+    """An audit: flags of 2, 0.5 or -1 built a roadmap without edges, without a word."""
+    z = np.random.default_rng(0).normal(size=(3, 2))
+    with pytest.raises(ValueError, match="action flags must be 0 or 1"):
+        LatentSpaceRoadmap.from_pair_encodings(z, z + 1, np.asarray(flags))

@@ -739,9 +739,11 @@ def test_a_run_cut_by_steps_mid_epoch_resumes_into_that_epoch_exactly(frames, tm
     torch.manual_seed(5)  # the resume restores its RNG state
     resumed = vae_loss(beta=beta)
     out = train_encoder(resumed, data, run_dir=tmp_path / "b", steps=14, resume=True, **kw)
-    assert [(h["epoch"], h["step"]) for h in out.history] == [
-        (h["epoch"], h["step"]) for h in ref.history
-    ] == [(1, 6), (2, 12), (3, 14)]
+    assert (
+        [(h["epoch"], h["step"]) for h in out.history]
+        == [(h["epoch"], h["step"]) for h in ref.history]
+        == [(1, 6), (2, 12), (3, 14)]
+    )
     for k, v in params(straight).items():
         assert torch.equal(v, params(resumed)[k]), k
     assert resumed.global_step == straight.global_step
@@ -754,3 +756,15 @@ def test_checkpoints_sort_by_epoch_number_past_9999(tmp_path):
         (tmp_path / f"epoch_{epoch:04d}.pt").write_bytes(b"")
     names = [p.name for p in find_checkpoints(tmp_path)]
     assert names == ["epoch_9998.pt", "epoch_9999.pt", "epoch_10000.pt", "epoch_10001.pt"]
+
+
+def test_an_infinite_lr_and_float_hwc_frames_are_refused_by_name():
+    from tensordict import TensorDict
+
+    from trl_staterep.training import make_optimizer
+
+    with pytest.raises(ValueError, match="lr must be a finite number > 0, got inf"):
+        make_optimizer({"name": "adam", "lr": float("inf")}, torch.nn.Linear(2, 2).parameters())
+    hwc = TensorDict({"pixels": torch.rand(8, 16, 16, 3)}, [8])
+    with pytest.raises(ValueError, match="look like HWC: float images must be CHW"):
+        FrameData(hwc, batch_size=4).input_fields()

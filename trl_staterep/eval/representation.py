@@ -210,6 +210,8 @@ def ground_truth_correlation(latents: Any, states: Any) -> dict[str, Any]:
         >>> s = np.random.default_rng(0).normal(size=(200, 2))
         >>> round(ground_truth_correlation(3 * s + 1, s)["mean"], 6)
         1.0
+        >>> round(ground_truth_correlation(3e-9 * s, 1e-9 * s)["mean"], 6)  # any scale
+        1.0
     """
     z, s = _paired(latents, states)
     zc = z - z.mean(0)
@@ -217,7 +219,9 @@ def ground_truth_correlation(latents: Any, states: Any) -> dict[str, Any]:
     zn = zc.norm(dim=0)
     sn = sc.norm(dim=0)
     tiny = 1e-12
-    corr = (zc.T @ sc) / (zn[:, None] * sn[None, :]).clamp_min(tiny)
+    # Each column by its own norm (0 for a flat one, set apart below): a clamp on the product
+    # of norms made data of scale 1e-8 read |r| 0.01 where it is 1.
+    corr = (zc / torch.where(zn > 0, zn, 1.0)).T @ (sc / torch.where(sn > 0, sn, 1.0))
     corr[zn <= tiny * max(1.0, float(zn.max())), :] = 0.0
     best, arg = corr.abs().max(0)
     per_dim = best.clamp(max=1.0).numpy().copy()

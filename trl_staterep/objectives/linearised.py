@@ -502,7 +502,13 @@ class LinearisedVAELoss(_VAEBase):
             out["loss_content"] = self._reduce(terms["content"], weights)
         # Only added when on, so with the default the loss (and every same-seed run) is unchanged.
         if self.recon_weight > 0:
-            weighted = self._weighted_nll(output, targets, event_ndim)
+            valid = None  # padding frames (mask False) stay out of the foreground's median
+            if mask is not None:
+                valid = mask
+                if self.include_endpoints:
+                    ends = torch.ones(*batch, 2, dtype=torch.bool, device=mask.device)
+                    valid = torch.cat([mask, ends], -1)
+            weighted = self._weighted_nll(output, targets, event_ndim, valid=valid)
             out["loss_weighted_reconstruction"] = self.recon_weight * self._reduce(
                 weighted, weights
             )

@@ -71,7 +71,13 @@ class _VAEBase(RepresentationLoss):
         """``"bernoulli"`` or ``"gaussian"``."""
         return self._modules["recon"].likelihood
 
-    def _weighted_nll(self, output: torch.Tensor, x: torch.Tensor, event_ndim: int) -> torch.Tensor:
+    def _weighted_nll(
+        self,
+        output: torch.Tensor,
+        x: torch.Tensor,
+        event_ndim: int,
+        valid: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         # The extra reconstruction term of ``recon_weighting`` (VAELoss, LinearisedVAELoss):
         # the element-wise NLL on the pixels ``pixel_weights`` marks, per image.
         if event_ndim != 3:
@@ -83,7 +89,7 @@ class _VAEBase(RepresentationLoss):
             nll = F.binary_cross_entropy_with_logits(output, x, reduction="none")
         else:
             nll = 0.5 * (x - output) ** 2 / self._modules["recon"].variance
-        mask = pixel_weights(x, self.recon_weighting)
+        mask = pixel_weights(x, self.recon_weighting, valid=valid)
         return (mask * nll).sum((-3, -2, -1))
 
     @property
@@ -168,7 +174,9 @@ def _kl_per_dim(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     return 0.5 * (loc**2 + var - 1.0 - torch.log(var))
 
 
-def pixel_weights(x: torch.Tensor, kind: str, threshold: float = 0.1) -> torch.Tensor:
+def pixel_weights(
+    x: torch.Tensor, kind: str, threshold: float = 0.1, valid: torch.Tensor | None = None
+) -> torch.Tensor:
     """A weight in [0, 1] per element of images ``x`` ``[*batch, C, H, W]`` (no gradient).
 
     Args:
@@ -178,6 +186,8 @@ def pixel_weights(x: torch.Tensor, kind: str, threshold: float = 0.1) -> torch.T
             0; ``"edges"``: Sobel gradient magnitude, max over channels, over its per-image
             maximum (0 for a flat image); ``"none"``: ones.
         threshold: the foreground's colour difference.
+        valid: bool ``[*batch]``: the images the foreground's median is taken over (padding
+            frames excluded, so they cannot move another frame's weights); ``None``: all.
 
     Returns:
         Weights of ``x``'s shape (the same for every channel of a pixel).
@@ -200,7 +210,16 @@ def pixel_weights(x: torch.Tensor, kind: str, threshold: float = 0.1) -> torch.T
         return torch.ones_like(x)
     flat = x.reshape(-1, *x.shape[-3:])
     if kind == "foreground":
-        background = flat.median(0).values
+        ref = flat
+        if valid is not None:
+            keep = valid.reshape(-1).to(torch.bool)
+            if keep.numel() != flat.shape[0]:
+                raise ValueError(
+                    f"pixel_weights: valid must have one flag per image ({flat.shape[0]}), got "
+                    f"{list(valid.shape)}"
+                )
+            ref = flat[keep] if bool(keep.any()) else flat
+        background = ref.median(0).values
         m = ((flat - background).abs().amax(-3, keepdim=True) > threshold).to(x.dtype)
     else:
         c = flat.shape[-3]

@@ -159,6 +159,11 @@ class EncoderData:
         """
         x = self.observation
         if x.ndim == 3:
+            if x.shape[-1] in (1, 3, 4) and x.shape[0] == x.shape[1] and x.shape[0] > 4:
+                raise ValueError(
+                    f"images of shape {list(x.shape)} look like HWC: float images must be CHW "
+                    "([C, H, W], e.g. x.permute(0, 3, 1, 2)); uint8 images may be HWC"
+                )
             if x.shape[-1] != x.shape[-2]:
                 raise ValueError(f"images must be square, got {list(x.shape)} (CHW).")
             return {"image_size": int(x.shape[-1]), "channels": int(x.shape[0])}

@@ -116,8 +116,8 @@ def make_optimizer(
     if name not in _OPTIMIZERS:
         raise ValueError(f"optimizer name must be one of {sorted(_OPTIMIZERS)}, got {name!r}.")
     lr = kwargs.pop("lr", 1e-3)
-    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not lr > 0:
-        raise ValueError(f"optimizer lr must be a number > 0, got {lr!r}.")
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not 0 < lr < math.inf:
+        raise ValueError(f"optimizer lr must be a finite number > 0, got {lr!r}.")
     flat = kwargs.pop("flat", None)
     if flat is not None and not isinstance(flat, bool):
         raise ValueError(f"optimizer flat must be true, false or null (by size), got {flat!r}.")
