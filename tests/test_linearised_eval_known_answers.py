@@ -377,3 +377,18 @@ def test_plan_state_error_block_error_against_a_moving_expert_block():
     # Errors 0 and |(2, 4)| = sqrt(20): mean sqrt(20) / 2.
     res = plan_state_error(plan, expert)
     assert res["block"] == pytest.approx(math.sqrt(20.0) / 2) and res["mass"] == 0.0
+
+
+def test_distance_curves_need_one_goal_per_trajectory():
+    """An audit: two trajectories and one goal raised a bare IndexError; an extra goal was
+    ignored."""
+    import numpy as np
+
+    from trl_staterep.eval.linearised import distance_curves
+
+    z = np.stack([np.arange(4.0), np.zeros(4)], 1)
+    assert distance_curves(z, goal=np.array([3.0, 0.0]))[0].tolist() == [3.0, 2.0, 1.0, 0.0]
+    with pytest.raises(ValueError, match="one entry per trajectory \\(2\\), got 1"):
+        distance_curves([z, z], goal=[np.zeros(2)])
+    with pytest.raises(ValueError, match="one entry per trajectory \\(1\\), got 2"):
+        distance_curves([z], goal=[np.zeros(2), np.zeros(2)])

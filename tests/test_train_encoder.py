@@ -768,3 +768,15 @@ def test_an_infinite_lr_and_float_hwc_frames_are_refused_by_name():
     hwc = TensorDict({"pixels": torch.rand(8, 16, 16, 3)}, [8])
     with pytest.raises(ValueError, match="look like HWC: float images must be CHW"):
         FrameData(hwc, batch_size=4).input_fields()
+
+
+def test_resume_refuses_other_optimiser_settings(frames, tmp_path):
+    """An audit: load_state_dict replaced a resumed run's requested lr by the checkpoint's,
+    without a word."""
+    data = FrameData(frames, batch_size=8)
+    kw = dict(run_dir=tmp_path / "r", visuals=False, progress=False)
+    train_encoder(vae_loss(), data, epochs=1, optimizer={"name": "adam", "lr": 1e-3}, **kw)
+    with pytest.raises(ValueError, match="param group 0 lr: checkpoint 0.001, requested 1e-05"):
+        train_encoder(
+            vae_loss(), data, epochs=2, optimizer={"name": "adam", "lr": 1e-5}, resume=True, **kw
+        )

@@ -83,6 +83,15 @@ def distance_curves(trajectories: Any, goal: Any | None = None) -> list[np.ndarr
     """
     if isinstance(trajectories, (np.ndarray, torch.Tensor)):
         trajectories = [trajectories]
+    if goal is not None:
+        single = isinstance(goal, (np.ndarray, torch.Tensor)) and len(trajectories) == 1
+        if single and np.asarray(goal).ndim == 1:
+            goal = [goal]  # one goal [D] for one trajectory
+        if len(goal) != len(trajectories):  # an IndexError, or an extra goal ignored
+            raise ValueError(
+                f"distance_curves: goal needs one entry per trajectory ({len(trajectories)}), "
+                f"got {len(goal)}"
+            )
     out = []
     for i, traj in enumerate(trajectories):
         t = _np(traj, f"trajectories[{i}]")

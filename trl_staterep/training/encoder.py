@@ -610,6 +610,16 @@ def _restore(
         problems.append(
             f"schedule_unit: checkpoint {extra.get('schedule_unit')!r}, requested {schedule_unit!r}"
         )
+    # load_state_dict replaces the optimiser's lr, betas, weight decay... with the checkpoint's:
+    # settings given for the resumed run would be dropped without a word.
+    stored_groups = (extra.get("optimizer") or {}).get("param_groups") or []
+    for i, (old, new) in enumerate(zip(stored_groups, optimizer.param_groups, strict=False)):
+        for key in ("lr", "betas", "eps", "weight_decay", "momentum", "alpha"):
+            if key in old and key in new and _plain(old[key]) != _plain(new[key]):
+                problems.append(
+                    f"optimizer param group {i} {key}: checkpoint {old[key]!r}, requested "
+                    f"{new[key]!r}"
+                )
     if problems:
         raise ValueError(
             f"resume: the checkpoint {path} does not match the requested model "
