@@ -257,11 +257,10 @@ def training_units(
         (20, 700)
     """
     if unit == "epoch":
-        if epochs is None and steps is not None and steps_per_epoch:
-            return math.ceil(steps / steps_per_epoch)
-        if epochs is not None and steps is not None and steps_per_epoch:
-            return min(epochs, math.ceil(steps / steps_per_epoch))
-        return epochs
+        if steps is None or not steps_per_epoch:
+            return epochs
+        by_steps = math.ceil(steps / steps_per_epoch)
+        return by_steps if epochs is None else min(epochs, by_steps)
     total = epochs * steps_per_epoch if (epochs is not None and steps_per_epoch) else None
     if steps is not None:
         total = steps if total is None else min(total, steps)
@@ -301,6 +300,11 @@ def fit_objective_to_training(
             )
         out[key] = fit_to_training(dict(value), units, float(frac or 0.0))
     return out
+
+
+def _hyper(value: Any) -> Any:
+    # betas come back from a checkpoint as a list or a tuple
+    return tuple(value) if isinstance(value, (list, tuple)) else value
 
 
 def _plain(value: Any) -> Any:
@@ -615,7 +619,7 @@ def _restore(
     stored_groups = (extra.get("optimizer") or {}).get("param_groups") or []
     for i, (old, new) in enumerate(zip(stored_groups, optimizer.param_groups, strict=False)):
         for key in ("lr", "betas", "eps", "weight_decay", "momentum", "alpha"):
-            if key in old and key in new and _plain(old[key]) != _plain(new[key]):
+            if key in old and key in new and _hyper(old[key]) != _hyper(new[key]):
                 problems.append(
                     f"optimizer param group {i} {key}: checkpoint {old[key]!r}, requested "
                     f"{new[key]!r}"
