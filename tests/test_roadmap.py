@@ -483,3 +483,16 @@ def test_action_flags_other_than_0_and_1_are_refused(flags):
     z = np.random.default_rng(0).normal(size=(3, 2))
     with pytest.raises(ValueError, match="action flags must be 0 or 1"):
         LatentSpaceRoadmap.from_pair_encodings(z, z + 1, np.asarray(flags))
+
+
+def test_draw_names_projection_and_refuses_a_plan_of_another_roadmap(tmp_path):
+    """An audit: draw(projection='umap') named `method`; a plan with nodes this roadmap lacks
+    gave a bare IndexError."""
+    rng = np.random.default_rng(0)
+    z = np.concatenate([rng.normal(0, 0.05, (20, 2)), rng.normal(3, 0.05, (20, 2))])
+    lsr = LatentSpaceRoadmap(min_cluster_size=5).fit(z, np.array([[0, 20]]))
+    assert lsr.n_nodes == 2
+    with pytest.raises(ValueError, match="draw: projection must be one of"):
+        lsr.draw(projection="umap")
+    with pytest.raises(ValueError, match="not nodes of this roadmap"):
+        lsr.draw(plan=RoadmapPlan((0, 7), (None,)))

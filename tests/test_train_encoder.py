@@ -780,3 +780,12 @@ def test_resume_refuses_other_optimiser_settings(frames, tmp_path):
         train_encoder(
             vae_loss(), data, epochs=2, optimizer={"name": "adam", "lr": 1e-5}, resume=True, **kw
         )
+
+
+def test_encoder_config_refuses_an_input_description_of_the_other_kind():
+    """An audit: image_size with vector data built an mlp, input_dim with images a conv,
+    the contradicting field dropped without a word."""
+    with pytest.raises(ValueError, match="model.encoder.image_size=32 contradicts the data"):
+        encoder_config({"latent_dim": 4, "image_size": 32}, {"input_dim": 8})
+    with pytest.raises(ValueError, match="model.encoder.input_dim=5 contradicts the data"):
+        encoder_config({"latent_dim": 4, "input_dim": 5}, {"image_size": 16, "channels": 3})

@@ -656,6 +656,13 @@ class LatentSpaceRoadmap:
         from matplotlib.figure import Figure
 
         g = self._require_fit()
+        check_choice("projection", projection, ("pca", "tsne"), owner=f"{_OWNER}.draw")
+        k_nodes = self.n_nodes
+        if plan is not None and any(not 0 <= int(n) < k_nodes for n in plan.nodes):
+            raise ValueError(
+                f"{_OWNER}.draw: the plan's nodes {list(plan.nodes)} are not nodes of this "
+                f"roadmap (0 to {k_nodes - 1}): a plan of another roadmap?"
+            )
         xy = self.project_2d(projection, seed)
         if point_labels is None:
             colours = self.labels

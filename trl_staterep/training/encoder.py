@@ -175,6 +175,13 @@ def encoder_config(spec: Mapping[str, Any], input_fields: Mapping[str, int]) -> 
                 f"model.encoder.{k}={cfg[k]!r} contradicts the data ({k}={input_fields[k]!r}); "
                 "leave it out: it is read from the data."
             )
+        if k in cfg and k not in input_fields:
+            # image_size for vector data (or input_dim for images) was dropped without a word
+            kind = "images" if "image_size" in input_fields else "vectors"
+            raise ValueError(
+                f"model.encoder.{k}={cfg[k]!r} contradicts the data: it holds {kind} "
+                f"({input_fields}); leave it out: it is read from the data."
+            )
         cfg.pop(k, None)
     if cfg.get("family", "auto") == "auto":
         cfg["family"] = "conv" if "image_size" in input_fields else "mlp"
