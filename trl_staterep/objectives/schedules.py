@@ -16,6 +16,7 @@ decides whether a step is a batch or an epoch) to a float. Three kinds:
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -302,8 +303,6 @@ def check_fits_training(schedule: Any, name: str, units: int, unit: str = "step"
     short = abs(schedule.end - schedule(last))
     # A ramp cut short by a rounding's worth (a 2000-step ramp over 2000 steps) says nothing.
     if schedule.delay + schedule.steps > last and short > 0.01 * abs(schedule.end - schedule.start):
-        import warnings
-
         warnings.warn(
             f"{name} ramps {schedule.start} -> {schedule.end} until {unit} "
             f"{schedule.delay + schedule.steps}, but training ends at {unit} {last}: it reaches "

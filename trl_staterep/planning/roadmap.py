@@ -251,8 +251,9 @@ class LatentSpaceRoadmap:
                 f"{_OWNER}: z1 and z2 must both be [N, d] and action [N], got "
                 f"{list(a.shape)}, {list(b.shape)} and {list(flags.shape)}"
             )
-        if not np.isin(flags, (0, 1)).all():  # 2, 0.5 or -1 made no edge, without a word
-            bad = flags[~np.isin(flags, (0, 1))][:5].tolist()
+        binary = np.isin(flags, (0, 1))
+        if not binary.all():  # 2, 0.5 or -1 made no edge, without a word
+            bad = flags[~binary][:5].tolist()
             raise ValueError(f"{_OWNER}: action flags must be 0 or 1, got values such as {bad}")
         rows = np.flatnonzero(flags == 1)
         n = a.shape[0]
