@@ -705,3 +705,18 @@ def test_screen_cli_refusals_and_heatmap_with_out(screen, tmp_path, monkeypatch)
     )
     with pytest.raises(SystemExit, match="was trained on other frames"):
         screen.train_candidate("tiny", cand, td.rename_key_("image", "pixels"), runs)
+
+
+def test_linear_probe_warns_when_it_has_no_more_samples_than_latent_dims():
+    """With n_train <= D the ridge probe interpolates noise: the R^2 is the split's luck."""
+    import warnings
+
+    from trl_staterep.eval.representation import linear_probe_r2
+
+    rng = np.random.default_rng(0)
+    z, s = rng.normal(size=(10, 16)), rng.normal(size=(10, 2))
+    with pytest.warns(UserWarning, match=r"8 training samples for a 16-D latent"):
+        linear_probe_r2(z, s)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        linear_probe_r2(rng.normal(size=(40, 3)), rng.normal(size=(40, 2)))

@@ -1263,3 +1263,26 @@ def test_a_schedule_cut_short_warns_and_one_that_never_starts_is_refused():
         check_fits_training(LinearSchedule(1.0, 1.0, steps=5, delay=50), "beta", 10)  # constant
     with pytest.raises(ValueError, match="gamma waits 10 steps at 0.0 before its ramp"):
         check_fits_training(LinearSchedule(40.0, 100.0, 5, delay=10, before=0.0), "gamma", 10)
+
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.int64])
+def test_linearised_progress_is_a_value_not_an_image(dtype):
+    """An integer ``progress`` is refused as the float fraction it must be, never read as a frame."""
+    from trl_staterep.modules import build_decoder, build_encoder
+
+    cfg = {"family": "mlp", "latent_dim": 3, "input_dim": 8}
+    loss = LinearisedVAELoss(build_encoder(cfg), build_decoder(cfg))
+    td = TensorDict(
+        {
+            "start": torch.rand(2, 8),
+            "goal": torch.rand(2, 8),
+            "intermediate": torch.rand(2, 5, 8),
+            "progress": torch.ones(2, 5, dtype=dtype),
+        },
+        [2],
+    )
+    with pytest.raises(
+        TypeError,
+        match=rf"^LinearisedVAELoss: 'progress' must be a float tensor in \[0\.0, 1\.0\], got dtype {dtype}\.$",
+    ):
+        loss(td)

@@ -210,3 +210,16 @@ def test_integer_codes_interpolate_as_floats_and_half_precision_slerp_has_finite
             out = slerp(z0, torch.tensor(z1, dtype=dtype), 0.3)
             out.sum().backward()
             assert out.dtype == dtype and torch.isfinite(z0.grad).all(), (dtype, z1)
+
+
+@pytest.mark.parametrize("bad", ["z0", "z1", "t"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_interpolate_at_refuses_nan_and_inf(bad, value):
+    """inf * 0 is NaN: an inf code or coefficient must be refused, not passed on as NaN codes."""
+    args = {"z0": torch.zeros(2, 3), "z1": torch.ones(2, 3), "t": torch.tensor([0.0, 0.5])}
+    args[bad] = args[bad].clone()
+    args[bad].view(-1)[0] = value
+    with pytest.raises(ValueError, match=rf"^interpolate_at: {bad} contains NaN or inf values\.$"):
+        interpolate_at(args["z0"], args["z1"], args["t"])
+    with pytest.raises(ValueError, match="t contains NaN"):
+        interpolate_at(torch.zeros(3), torch.ones(3), float("nan"))

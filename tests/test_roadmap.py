@@ -231,7 +231,9 @@ def test_plan_returns_all_shortest_paths_and_only_those():
     }
     assert all(len(p) == 2 for p in plans)
     # Same node for start and goal: one path of no hops.
-    assert lsr.plan((0.1, 0.1), (-0.1, 0.0)) == [RoadmapPlan((node["A"],), ())]
+    (same,) = lsr.plan((0.1, 0.1), (-0.1, 0.0))
+    assert same == RoadmapPlan((node["A"],), ())
+    assert len(same) == 0 and bool(same)  # found, with no hops: not the falsy "no path"
     # plan_many gives the same answers as plan.
     many = lsr.plan_many(np.array([pts["A"], pts["E"]]), np.array([pts["D"], pts["F"]]))
     assert many[0] == plans and many[1] == lsr.plan(pts["E"], pts["F"])
@@ -496,3 +498,12 @@ def test_draw_names_projection_and_refuses_a_plan_of_another_roadmap(tmp_path):
         lsr.draw(projection="umap")
     with pytest.raises(ValueError, match="not nodes of this roadmap"):
         lsr.draw(plan=RoadmapPlan((0, 7), (None,)))
+
+
+def test_load_names_a_file_that_is_not_a_roadmap(tmp_path):
+    np.save(tmp_path / "codes.npy", np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"holds one array of shape \[4, 2\], not a roadmap"):
+        LatentSpaceRoadmap.load(tmp_path / "codes.npy")
+    (tmp_path / "notes.txt").write_text("not numpy")
+    with pytest.raises(ValueError, match=r"notes\.txt' is not a roadmap file"):
+        LatentSpaceRoadmap.load(tmp_path / "notes.txt")

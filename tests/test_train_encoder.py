@@ -273,6 +273,56 @@ def test_resume_continues_a_killed_run_exactly(frames, tmp_path):
     assert again.steps == 12
 
 
+class _ListLogger:
+    """Keeps every scalar row; ``resume_at`` drops rows past the checkpoint, as RunLogger does."""
+
+    def __init__(self):
+        self.rows = []
+
+    def log_scalars(self, metrics, step):
+        self.rows.append((step, dict(metrics)))
+
+    def resume_at(self, step):
+        self.rows = [r for r in self.rows if r[0] <= step]
+
+    def means(self, key="encoder/loss"):
+        return [(step, m[key]) for step, m in self.rows if key in m]
+
+
+def test_resume_logs_the_intervals_of_the_uninterrupted_run(frames, tmp_path):
+    """The steps between the last log and the checkpoint count in the first interval after a
+    resume, and a cut epoch's earlier batches in its mean: the logged curve and the history
+    equal the uninterrupted run's."""
+    data = FrameData(frames, batch_size=8)  # 6 steps per epoch; logs every 4 steps
+
+    torch.manual_seed(0)
+    ref_log = _ListLogger()
+    ref = train_encoder(
+        vae_loss(),
+        data,
+        run_dir=tmp_path / "a",
+        epochs=3,
+        log_every=4,
+        logger=ref_log,
+        visuals=False,
+        progress=False,
+    )
+    assert [s for s, _ in ref_log.means()] == [4, 8, 12, 16]
+
+    torch.manual_seed(0)
+    log = _ListLogger()
+    kw = dict(run_dir=tmp_path / "b", log_every=4, logger=log, visuals=False, progress=False)
+    train_encoder(vae_loss(), data, steps=9, **kw)  # cut inside epoch 2, after the log at 8
+    res = train_encoder(vae_loss(), data, epochs=3, resume=True, **kw)
+    assert res.steps == ref.steps == 18
+    got, want = log.means(), ref_log.means()
+    assert [s for s, _ in got] == [s for s, _ in want]
+    assert all(g == pytest.approx(w, rel=1e-6) for (_, g), (_, w) in zip(got, want, strict=True))
+    assert [h["step"] for h in res.history] == [h["step"] for h in ref.history] == [6, 12, 18]
+    for h, r in zip(res.history, ref.history, strict=True):
+        assert h["loss"] == pytest.approx(r["loss"], rel=1e-6)
+
+
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(frames, tmp_path):
     data = FrameData(frames, batch_size=8)
     batches0 = list(data.batches(0))
@@ -789,3 +839,20 @@ def test_encoder_config_refuses_an_input_description_of_the_other_kind():
         encoder_config({"latent_dim": 4, "image_size": 32}, {"input_dim": 8})
     with pytest.raises(ValueError, match="model.encoder.input_dim=5 contradicts the data"):
         encoder_config({"latent_dim": 4, "input_dim": 5}, {"image_size": 16, "channels": 3})
+
+
+def test_bad_batch_error_names_its_epoch_and_step(tmp_path):
+    """A loss names the bad key; train_encoder adds which batch of which epoch raised it."""
+    from tensordict import TensorDict
+
+    cfg = {"family": "mlp", "latent_dim": 2, "input_dim": 4}
+    loss = VAELoss(build_encoder(cfg), build_decoder(cfg))
+    loss.set_keys(pixels="x")
+    torch.manual_seed(0)
+    batches = [TensorDict({"x": torch.rand(8, 4)}, [8]) for _ in range(3)]
+    batches[2]["x"][0, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"^VAELoss: 'x' contains NaN or inf values\.") as info:
+        train_encoder(loss, batches, epochs=2, progress=False, run_dir=tmp_path / "run")
+    assert info.value.__notes__ == [
+        "train_encoder: raised by batch 3 of epoch 1 (step 3); nothing of this step was applied."
+    ]

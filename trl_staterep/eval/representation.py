@@ -7,6 +7,7 @@ float64. Definitions follow ``shared/reference/methods.md`` and the S-RL toolbox
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -372,6 +373,15 @@ def linear_probe_r2(
     tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="linear_probe_r2")
     n_train = len(tr)
     n = z.shape[0]
+    if n_train <= z.shape[1]:
+        # D weights and an intercept fit any D + 1 points: the test R^2 then measures the
+        # split's luck, not the latent.
+        warnings.warn(
+            f"linear_probe_r2: {n_train} training samples for a {z.shape[1]}-D latent: the "
+            "probe can fit noise exactly and its R^2 is unreliable; give more samples than "
+            "latent dimensions.",
+            stacklevel=2,
+        )
     mu_z, mu_s = z[tr].mean(0), s[tr].mean(0)
     x, y = z[tr] - mu_z, s[tr] - mu_s
     gram = x.T @ x

@@ -251,12 +251,20 @@ class RepresentationLoss(LossModule):
         key: NestedKey,
         spec: Mapping[str, Any] | None,
         value_range: tuple[float, float] | None = None,
+        image: bool | None = None,
     ) -> torch.Tensor:
-        is_image = spec is None or spec.get("kind") == "image"
+        # ``image=False`` marks a value input (a progress fraction), which must never meet
+        # the uint8-frame conversion; by default a key without a spec may hold frames.
+        is_image = (spec is None or spec.get("kind") == "image") if image is None else image
         expected = (
             "uint8 HWC [*batch, H, W, C] or float CHW [*batch, C, H, W] in [0, 1]"
-            if (spec and spec.get("kind") == "image")
+            if (spec and spec.get("kind") == "image" and image is not False)
             else "a float tensor"
+            + (
+                ""
+                if image is not False or value_range is None
+                else f" in [{value_range[0]}, {value_range[1]}]"
+            )
         )
         x, name = self._get_tensor(td, key, f" ({expected})")
         if x.ndim and x.numel() == 0:

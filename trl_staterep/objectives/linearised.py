@@ -19,7 +19,7 @@ from trl_staterep.objectives.common import decode, encode
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
 from trl_staterep.objectives.vae import RECON_WEIGHTINGS, VAE_OPTIONS, _VAEBase, pixel_weights
-from trl_staterep.planning.interpolation import METHODS, interpolate_at
+from trl_staterep.planning.interpolation import METHODS, lerp, slerp
 
 
 def colour_key_weights(
@@ -418,7 +418,7 @@ class LinearisedVAELoss(_VAEBase):
         event_ndim = self._event_ndim(self.encoder, start)
         goal = self._read(tensordict, keys.goal, spec, rng)
         inter = self._read(tensordict, keys.intermediate, spec, rng)
-        progress = self._read(tensordict, keys.progress, None, (0.0, 1.0))
+        progress = self._read(tensordict, keys.progress, None, (0.0, 1.0), image=False)
         batch = start.shape[: start.ndim - event_ndim]
         obs = start.shape[start.ndim - event_ndim :]
         if goal.shape != start.shape:
@@ -459,7 +459,10 @@ class LinearisedVAELoss(_VAEBase):
             scale = None if scale is None else scale.detach()
         z = self._latent(loc, scale)
         z_i, z_g = z[0], z[1]
-        z_n = interpolate_at(z_i.unsqueeze(-2), z_g.unsqueeze(-2), progress, self.method)
+        # lerp / slerp themselves: the inputs were checked above (or validate_inputs=False
+        # asked for no check), and interpolate_at's finiteness test would sync every step.
+        interp = lerp if self.method == "lerp" else slerp
+        z_n = interp(z_i.unsqueeze(-2), z_g.unsqueeze(-2), progress)
         codes, targets = z_n, inter
         if self.include_endpoints:
             codes = torch.cat([z_n, z_i.unsqueeze(-2), z_g.unsqueeze(-2)], -2)

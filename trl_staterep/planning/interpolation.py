@@ -130,6 +130,12 @@ def interpolate_at(
         raise ValueError(
             f"z0 and z1 must have the same latent size, got {list(z0.shape)} and {list(z1.shape)}."
         )
+    for name, z in (("z0", z0), ("z1", z1), ("t", t)):
+        # a NaN or inf code or coefficient gives NaN codes (inf * 0), decoded without a word
+        if isinstance(z, torch.Tensor) and z.device.type == "meta":
+            continue
+        if not bool(torch.isfinite(torch.as_tensor(z)).all()):
+            raise ValueError(f"interpolate_at: {name} contains NaN or inf values.")
     return (lerp if method == "lerp" else slerp)(z0, z1, t)
 
 

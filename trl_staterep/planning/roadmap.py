@@ -77,6 +77,11 @@ class RoadmapPlan:
         """Number of hops."""
         return len(self.actions)
 
+    def __bool__(self) -> bool:
+        # A plan is found even with zero hops (start and goal at one node): ``if plan:``
+        # must not read it as the ``None`` of no path.
+        return True
+
 
 # ----------------------------------------------------------------------------- validation
 def _as_array(x: Any, name: str) -> np.ndarray:
@@ -574,7 +579,18 @@ class LatentSpaceRoadmap:
             >>> back.n_edges, back.hop_action(0, 1)
             (1, 3)
         """
-        with np.load(path, allow_pickle=False) as data:
+        try:
+            loaded = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as err:  # not numpy's, or pickled objects
+            raise ValueError(
+                f"{_OWNER}: {str(path)!r} is not a roadmap file (the .npz that save() writes): {err}"
+            ) from None
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise ValueError(
+                f"{_OWNER}: {str(path)!r} holds one array of shape {list(np.shape(loaded))}, not "
+                "a roadmap (the .npz that save() writes)"
+            )
+        with loaded as data:
             try:
                 meta = json.loads(str(data["meta"]))
             except KeyError:

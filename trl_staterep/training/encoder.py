@@ -452,6 +452,41 @@ class _Meter:
         self._fold()
         return None if self.sum is None else (self.sum, self.count)
 
+    def state(
+        self, marks: Mapping[str, tuple[torch.Tensor, torch.Tensor] | None]
+    ) -> dict[str, Any]:
+        """The sums and the given marks as plain lists, for a checkpoint."""
+        self._fold()
+        if self.sum is None:
+            return {}
+
+        def plain(m):
+            return None if m is None else [m[0].cpu().tolist(), m[1].cpu().tolist()]
+
+        return {
+            "keys": list(self.keys),
+            "sums": plain((self.sum, self.count)),
+            "marks": {name: plain(m) for name, m in marks.items()},
+        }
+
+    def load_state(self, state: Mapping[str, Any] | None) -> dict[str, Any]:
+        """Restores :meth:`state`'s sums; returns its marks as the pairs :meth:`mark` gives."""
+        if not state or not state.get("sums"):
+            return {}
+
+        def pair(m):
+            if m is None:
+                return None
+            return (
+                torch.tensor(m[0], dtype=torch.float64),
+                torch.tensor(m[1], dtype=torch.float64),
+            )
+
+        self.keys = list(state["keys"])
+        self.sum, self.count = pair(state["sums"])
+        self._pending = []
+        return {name: pair(m) for name, m in (state.get("marks") or {}).items()}
+
     def means_since(self, mark: tuple[torch.Tensor, torch.Tensor] | None) -> dict[str, float]:
         self._fold()
         if self.sum is None:
@@ -789,6 +824,7 @@ def train_encoder(
     skip = 0  # batches of the current epoch trained before a resume
     partial_batches = 0  # batches of the last epoch, where `steps` cut it short
     resumed_from: Path | None = None
+    meter_state = None  # a checkpoint's loss sums since its last log
     remove_orphaned_tmp(ckpt_dir)  # left by a run killed mid-write
     remove_orphaned_tmp(run_dir)
     if resume and existing:
@@ -808,6 +844,7 @@ def train_encoder(
             if schedule_unit == "epoch" and hasattr(loss_module, "global_step"):
                 loss_module.global_step = max(int(loss_module.global_step) - 1, 0)
         first_loss = extra.get("first_loss")
+        meter_state = extra.get("meter")
         last_ckpt = resumed_from = existing[-1]
         saved_step = step
     elif resume:
@@ -837,7 +874,9 @@ def train_encoder(
             eval_set = data.eval_set(256)
 
     meter = _Meter()
-    log_mark = None
+    marks = meter.load_state(meter_state)
+    log_mark, epoch_mark = marks.get("log"), None
+    resumed_epoch_mark = marks.get("epoch") if skip else None
     stack_outputs = True  # loss outputs are 0-d: one stack per step
     keys: list[str] | None = None
 
@@ -858,6 +897,7 @@ def train_encoder(
             keep_checkpoints,
             last_ckpt,
             partial_batches,
+            meter.state({"log": log_mark, "epoch": epoch_mark}),
         )
 
     bar = tqdm(
@@ -872,7 +912,9 @@ def train_encoder(
             loss_module.train()
             epoch_start = time.perf_counter()
             epoch_steps = 0
-            epoch_mark = meter.mark()
+            # A resume inside a cut epoch keeps that epoch's earlier batches in its mean.
+            epoch_mark = meter.mark() if resumed_epoch_mark is None else resumed_epoch_mark
+            resumed_epoch_mark = None
             cut = False
             for index, batch in enumerate(batches_for(epoch)):
                 if index < skip:
@@ -882,20 +924,32 @@ def train_encoder(
                     break
                 if device is not None:
                     batch = batch.to(device)
-                out, total = train_step(
-                    loss_module,
-                    batch,
-                    opt,
-                    step=step + 1,
-                    grad_clip=grad_clip,
-                    last_checkpoint=None if last_ckpt is None else str(last_ckpt),
-                )
+                try:
+                    out, total = train_step(
+                        loss_module,
+                        batch,
+                        opt,
+                        step=step + 1,
+                        grad_clip=grad_clip,
+                        last_checkpoint=None if last_ckpt is None else str(last_ckpt),
+                    )
+                except (ValueError, TypeError, KeyError) as err:
+                    # A loss names the bad key, not where in the data it came from: a note
+                    # (kept beside the message in the traceback) says which batch it was.
+                    err.add_note(
+                        f"train_encoder: raised by batch {index + 1} of epoch {epoch + 1} "
+                        f"(step {step + 1}); nothing of this step was applied."
+                    )
+                    raise
                 step += 1
                 epoch_steps += 1
                 if schedule_unit == "step" and hasattr(loss_module, "step"):
                     loss_module.step()
                 if keys is None:
                     keys = ["loss", *(k for k in out.keys() if isinstance(k, str))]
+                    if meter.keys is not None and meter.keys != keys:
+                        # the checkpoint's sums are of other outputs: this run's means alone
+                        meter, log_mark, epoch_mark = _Meter(), None, None
                     stack_outputs = all(
                         out.get(k).ndim == 0 and out.get(k).dtype == total.dtype for k in keys[1:]
                     )
@@ -1017,9 +1071,13 @@ def _save_checkpoint(
     keep: int | None,
     last_good: Path | None,
     partial_batches: int = 0,
+    meter: Mapping[str, Any] | None = None,
 ) -> Path:
     path = ckpt_dir / f"epoch_{epoch:04d}.pt"
     extra = {
+        # the loss sums of the steps since the last log (and the cut epoch's): a resume
+        # logs the same interval means as the uninterrupted run
+        "meter": dict(meter or {}),
         # > 0: epoch `epoch` was cut by `steps` after this many batches; a resume finishes it
         "partial_epoch_batches": int(partial_batches),
         "format": CHECKPOINT_FORMAT,
