@@ -46,7 +46,8 @@ Stages (``stages=[...]`` picks a subset; each later stage trains or loads what i
    (``trl_staterep.data.box_sequences``) together, each batch holding windows of every task
    (``trl_staterep.training.MixedData``), against each task's single-task linearised
    model: per task and view, progress correlation, decoded-plan error and plan strips.
-10. **report** -- ``summary.json``, ``report.md``; every figure a PNG in ``<run>/media`` and
+10. **report** -- ``summary.json``, ``report.md`` (of every stage the run folder holds:
+   ``stages=[report]`` re-renders a finished run's); every figure a PNG in ``<run>/media`` and
    logged to wandb (offline by default) through ``RunLogger``.
 
 Examples::
@@ -2811,12 +2812,27 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(run_dir)
+    report_only = [s for s in cfg.stages if s != "report"] == []
+    if report_only and not any((run_dir / "stages" / f"{n}.json").is_file() for n in STAGES):
+        raise ValueError(
+            f"linearised: stages=[report] re-renders a run's report, but {run_dir / 'stages'} "
+            "holds no stage results; run the stages first, or set hydra.run.dir to a run "
+            "folder that has them."
+        )
     study = Study(cfg, run_dir)
     results, times = {}, {}
     for name in STAGES:
-        if name == "report" or name not in cfg.stages:
+        if name == "report":
             continue
         path = study.stage_dir / f"{name}.json"
+        if name not in cfg.stages:
+            # The report is of the whole run folder: the stages an earlier call finished
+            # are in it too, so `stages=[report]` re-renders a finished run's report.
+            stored = _read_json(path) if "report" in cfg.stages else None
+            if stored is not None:
+                print(f"[{name}] from an earlier call: {path}")
+                results[name], times[name] = stored["result"], stored["time_s"]
+            continue
         stored = _read_json(path)
         if stored is not None:
             print(f"[{name}] done before: {path}")

@@ -217,6 +217,22 @@ def test_run_episodes_measures_true_and_latent_progress():
     assert frames.shape == (6, 16, 16, 3) and goal.shape == (16, 16, 3)
 
 
+def test_report_stage_alone_rerenders_the_stored_stages(tmp_path):
+    """stages=[report] writes the report of the stages a run folder holds; with none it says so."""
+    rec = _recipe()
+    cfg = _compose(["stages=[report]", "logger.backends=[csv]"])
+    with pytest.raises(ValueError, match=r"stages=\[report\] re-renders .* holds no stage results"):
+        rec.run(cfg, tmp_path / "empty")
+    assert not (tmp_path / "empty").exists()
+    run_dir = tmp_path / "run"
+    (run_dir / "stages").mkdir(parents=True)
+    data = {"train": {"trajectories": 3, "frames": 30, "length_mean": 10.0, "seeds": [0, 2]}}
+    (run_dir / "stages" / "data.json").write_text(json.dumps({"result": data, "time_s": 1.5}))
+    summary = rec.run(cfg, run_dir)
+    assert summary["results"] == {"data": data} and summary["stage_times"] == {"data": 1.5}
+    assert "| train | 3 | 30 | 10.0 | 0-2 |" in (run_dir / "report.md").read_text()
+
+
 def quick_preset_command(tmp_path, *overrides: str):
     """The recipe's ``preset=quick`` command line in ``tmp_path/run``, and that run dir."""
     run_dir = tmp_path / "run"
