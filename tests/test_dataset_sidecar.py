@@ -248,3 +248,28 @@ def test_a_user_folder_with_a_data_subfolder_is_never_taken_for_a_half_made_data
     (killed / SIDECAR).unlink()
     (killed / "notes.txt").write_text("mine")
     assert dataset_status(killed)[0] == "missing"
+
+
+def test_truncating_a_reopened_complete_dataset_makes_it_partial(tmp_path):
+    # Audit 19: opening put complete=True into metadata, flush() kept it and truncate() never
+    # cleared it, so a truncated dataset was served as complete (collect_frames(6) returned 3).
+    from trl_staterep.data import MemmapDataset
+
+    for name in ("writer", "reopened"):
+        ds = MemmapDataset(tmp_path / name, max_size=4)
+        ds.extend(TensorDict({"x": torch.arange(4)}, [4]))
+        assert dataset_status(tmp_path / name)[0] == "complete"
+        (ds if name == "writer" else MemmapDataset.open(tmp_path / name)).truncate(2)
+        assert dataset_status(tmp_path / name)[0] == "partial", name
+        assert "complete" not in MemmapDataset.open(tmp_path / name).metadata
+    full = MemmapDataset.open(tmp_path / "writer")
+    full.extend(TensorDict({"x": torch.arange(2)}, [2]))  # full again: complete again
+    assert dataset_status(tmp_path / "writer")[0] == "complete"
+    full.truncate(4)  # keeps every row: still complete
+    assert dataset_status(tmp_path / "writer")[0] == "complete"
+    # The collector resumes a truncated dataset instead of returning it short.
+    p = tmp_path / "frames"
+    collect_frames(p, "PointMassPush", 6, image_size=16, episode_steps=10, progress=False)
+    MemmapDataset.open(p).truncate(3)
+    again = collect_frames(p, "PointMassPush", 6, image_size=16, episode_steps=10, progress=False)
+    assert len(again) == 6 and dataset_status(p)[0] == "complete"

@@ -195,6 +195,10 @@ class MemmapDataset:
     def truncate(self, n_rows: int) -> None:
         """Keep the first ``n_rows`` rows (the later ones become free space) and flush.
 
+        Dropping rows drops the completeness marker too: the dataset is then complete only
+        when full again (a reopened complete dataset stayed marked complete, so a collector
+        served the truncated rows as the whole dataset).
+
         Example:
             >>> import tempfile, torch
             >>> from tensordict import TensorDict
@@ -209,6 +213,8 @@ class MemmapDataset:
             raise ValueError(
                 f"MemmapDataset.truncate: n_rows must be an int in [0, {self._len}], got {n_rows!r}"
             )
+        if n_rows < self._len:
+            self.metadata.pop("complete", None)
         self._len = n_rows
         self.flush()
 
