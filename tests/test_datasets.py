@@ -92,6 +92,20 @@ def test_overflow_and_bad_sizes_are_errors(tmp_path):
         MemmapDataset.open(tmp_path / "missing")
 
 
+def test_a_zero_size_entry_reopens(tmp_path):
+    # Audit 19: tensordict writes no file for an empty entry ([N, 0, 3]: an env with no
+    # objects), and opening demanded one, so the dataset could be written but never reopened.
+    ds = MemmapDataset(tmp_path, max_size=4)
+    ds.extend(TensorDict({"object_positions": torch.zeros(2, 0, 3), "x": torch.arange(2)}, [2]))
+    reopened = MemmapDataset.open(tmp_path)
+    assert len(reopened) == 2 and reopened.data["object_positions"].shape == (2, 0, 3)
+    assert reopened.data["x"].tolist() == [0, 1]
+    reopened.extend(
+        TensorDict({"object_positions": torch.zeros(1, 0, 3), "x": torch.arange(1)}, [1])
+    )
+    assert len(MemmapDataset.open(tmp_path)) == 3
+
+
 def test_window_indices_follow_algorithm_1():
     lengths = torch.tensor([12, 40, 3, 25])
     g = torch.Generator().manual_seed(0)

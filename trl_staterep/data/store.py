@@ -141,7 +141,8 @@ def load_memmap(path: str | os.PathLike) -> TensorDict:
     """``TensorDict.load_memmap(path)`` after checking that every file has the size it should.
 
     Never writes: a truncated, missing or oversized ``.memmap`` file, or a missing or
-    unreadable ``meta.json``, is a :class:`DatasetError` naming the file.
+    unreadable ``meta.json``, is a :class:`DatasetError` naming the file. An entry of zero
+    elements has no file (tensordict writes none), and needs none.
 
     Example:
         >>> import tempfile
@@ -157,6 +158,8 @@ def load_memmap(path: str | os.PathLike) -> TensorDict:
             "end); delete the folder to rebuild it"
         )
     for file, size in _expected_files(path):
+        if size == 0 and not file.exists():
+            continue  # tensordict writes no file for an empty entry (e.g. [N, 0, 3])
         if not file.is_file():
             raise DatasetError(f"dataset: {str(file)!r} is missing ({size} bytes expected)")
         found = file.stat().st_size
