@@ -3,6 +3,7 @@ import torch
 from tensordict import TensorDict
 
 from trl_staterep.data.datasets import MemmapDataset, TrajectoryWindowSampler, window_indices
+from trl_staterep.data.store import DatasetError
 
 
 def _rows(n, start=0):
@@ -104,6 +105,13 @@ def test_a_zero_size_entry_reopens(tmp_path):
         TensorDict({"object_positions": torch.zeros(1, 0, 3), "x": torch.arange(1)}, [1])
     )
     assert len(MemmapDataset.open(tmp_path)) == 3
+
+
+def test_a_memmap_folder_without_a_batch_dimension_is_a_clear_error(tmp_path):
+    # Audit 19: a batch size [] folder was a raw IndexError (shape[0] of no shape).
+    TensorDict({"x": torch.arange(3)}, []).memmap_(tmp_path / "scalar")
+    with pytest.raises(DatasetError, match=r"batch size \[\].*needs a batch dimension"):
+        MemmapDataset.open(tmp_path / "scalar")
 
 
 def test_window_indices_follow_algorithm_1():

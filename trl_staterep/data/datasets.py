@@ -88,6 +88,13 @@ class MemmapDataset:
             # generation parameters) is shown; writing would replace that sidecar with one
             # that points at a data folder this layout does not have.
             self._data = load_memmap(self.path)
+            if self._data.batch_dims == 0:
+                # rows are indexed along the first batch dimension; without one there are none
+                raise DatasetError(
+                    f"MemmapDataset: {str(self.path)!r} is a tensordict memmap folder with batch "
+                    "size [] (no rows); a dataset needs a batch dimension of rows, e.g. "
+                    "TensorDict(..., batch_size=[n]).memmap_(path)"
+                )
             self._len = self.max_size = self._data.shape[0]
             self._read_only = True
             if sidecar is not None:
