@@ -1,3 +1,6 @@
+import re
+
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -93,6 +96,19 @@ def test_overflow_and_bad_sizes_are_errors(tmp_path):
         MemmapDataset.open(tmp_path / "missing")
 
 
+def test_max_size_must_be_an_int_not_a_bool(tmp_path):
+    # Audit 19: max_size=True passed isinstance(x, int) and left a folder that could be neither
+    # extended nor reopened (its sidecar's max_size is not an int).
+    for i, bad in enumerate((True, False, 2.5, "3")):
+        with pytest.raises(ValueError, match=rf"needs max_size, an int >= 1; got {bad!r}"):
+            MemmapDataset(tmp_path / f"bad{i}", max_size=bad)
+        assert not (tmp_path / f"bad{i}").exists()  # nothing written
+    ds = MemmapDataset(tmp_path / "np", max_size=np.int64(3))  # a numpy int is an int
+    ds.extend(_rows(3))
+    reopened = MemmapDataset.open(tmp_path / "np")
+    assert type(reopened.max_size) is int and len(reopened) == 3
+
+
 def test_a_zero_size_entry_reopens(tmp_path):
     # Audit 19: tensordict writes no file for an empty entry ([N, 0, 3]: an env with no
     # objects), and opening demanded one, so the dataset could be written but never reopened.
@@ -112,6 +128,20 @@ def test_a_memmap_folder_without_a_batch_dimension_is_a_clear_error(tmp_path):
     TensorDict({"x": torch.arange(3)}, []).memmap_(tmp_path / "scalar")
     with pytest.raises(DatasetError, match=r"batch size \[\].*needs a batch dimension"):
         MemmapDataset.open(tmp_path / "scalar")
+
+
+@pytest.mark.parametrize("bad", [0, -1, True, 2.5, "4", None])
+def test_replay_buffer_refuses_a_bad_batch_size(tmp_path, bad):
+    # Audit 19: torchrl does not check it: 0 divided by zero at sample(), -1 silently sampled
+    # len - 1 rows, True one row, 2.5 a slice TypeError.
+    ds = MemmapDataset(tmp_path, max_size=8)
+    ds.extend(_rows(8))
+    with pytest.raises(
+        ValueError,
+        match=rf"^MemmapDataset.as_replay_buffer: batch_size must be an int >= 1, got {re.escape(repr(bad))}$",
+    ):
+        ds.as_replay_buffer(batch_size=bad)
+    assert ds.as_replay_buffer(batch_size=np.int64(3)).sample().batch_size == (3,)
 
 
 def test_window_indices_follow_algorithm_1():
@@ -140,6 +170,24 @@ def test_window_indices_rejects_too_short_trajectories():
         window_indices(torch.tensor([10, 2]), 4, 2)
 
 
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"batch_size": 2.0}, "batch_size must be an int >= 1, got 2.0"),
+        ({"batch_size": 0}, "batch_size must be an int >= 1, got 0"),
+        ({"num_intermediate": True}, "num_intermediate must be an int >= 1, got True"),
+        ({"endpoint_window": -1}, "endpoint_window must be an int >= 0, got -1"),
+    ],
+)
+def test_window_indices_errors_name_the_argument(kwargs, name):
+    # Audit 19: batch_size=2.0 was a raw torch TypeError from randint.
+    args = {"batch_size": 4, "num_intermediate": 2, **kwargs}
+    with pytest.raises(ValueError, match=rf"^window_indices: {name}$"):
+        window_indices(torch.tensor([10, 12]), **args)
+    ok = window_indices(torch.tensor([10, 12]), np.int64(3), np.int64(2))
+    assert ok["intermediate"].shape == (3, 2)
+
+
 def test_trajectory_window_sampler_gathers_the_indexed_frames():
     n, T = 3, 20
     obs = torch.arange(n * T, dtype=torch.float32).reshape(n, T, 1).expand(n, T, 8).clone()
@@ -166,6 +214,26 @@ def test_trajectory_window_sampler_validates_input():
     td["mask"] = bad_mask
     with pytest.raises(ValueError, match="prefix"):
         TrajectoryWindowSampler(td)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"num_intermediate": 0}, "num_intermediate must be an int >= 1, got 0"),
+        ({"num_intermediate": -3}, "num_intermediate must be an int >= 1, got -3"),
+        ({"num_intermediate": 2.5}, "num_intermediate must be an int >= 1, got 2.5"),
+        ({"endpoint_window": -1}, "endpoint_window must be an int >= 0, got -1"),
+    ],
+)
+def test_trajectory_window_sampler_checks_its_arguments_at_construction(kwargs, message):
+    # Audit 19: the early check ran with num_intermediate=1 hard-coded, so 0 was accepted and
+    # failed only at the first sample().
+    td = TensorDict(
+        {"observation": torch.randn(2, 10, 4), "mask": torch.ones(2, 10, dtype=torch.bool)},
+        [2, 10],
+    )
+    with pytest.raises(ValueError, match=rf"^TrajectoryWindowSampler: {message}$"):
+        TrajectoryWindowSampler(td, **kwargs)
 
 
 def test_window_sampler_reads_expert_dataset(tmp_path):

@@ -9,6 +9,7 @@ memory, and a killed collection resumes from the last flushed row.
 
 from __future__ import annotations
 
+import numbers
 import os
 import shutil
 from pathlib import Path
@@ -25,6 +26,7 @@ from trl_staterep.data.store import (
     read_sidecar,
     write_sidecar,
 )
+from trl_staterep.validation import check_int
 
 _META = SIDECAR
 _DATA = "data"
@@ -101,7 +103,13 @@ class MemmapDataset:
                 marker = {"complete": True} if sidecar.complete else {}
                 self.metadata = {**sidecar.metadata, **marker, **self.metadata}
         else:
-            if max_size is None or not isinstance(max_size, int) or max_size < 1:
+            # A bool is an int to Python: max_size=True made a 1-row folder that could be
+            # neither extended nor reopened (its sidecar's max_size is not an int).
+            if (
+                not isinstance(max_size, numbers.Integral)
+                or isinstance(max_size, bool)
+                or max_size < 1
+            ):
                 raise ValueError(
                     f"MemmapDataset: creating a dataset at {str(self.path)!r} needs "
                     f"max_size, an int >= 1; got {max_size!r}"
@@ -112,7 +120,7 @@ class MemmapDataset:
                     "ours (nothing is written or removed there); point the path elsewhere or "
                     "empty the folder"
                 )
-            self.max_size = max_size
+            self.max_size = int(max_size)  # a numpy int is not JSON
             self.path.mkdir(parents=True, exist_ok=True)
             self._flush()
 
@@ -310,6 +318,8 @@ class MemmapDataset:
         from torchrl.data import TensorDictReplayBuffer, TensorStorage
         from torchrl.data.replay_buffers import RandomSampler, SamplerWithoutReplacement
 
+        # torchrl does not check it: 0 divides by zero at sample(), -1 samples len - 1 rows
+        batch_size = check_int("batch_size", batch_size, 1, owner="MemmapDataset.as_replay_buffer")
         sampler = (
             SamplerWithoutReplacement(shuffle=shuffle) if without_replacement else RandomSampler()
         )
@@ -355,11 +365,9 @@ def window_indices(
             "window_indices: every trajectory needs >= 3 valid frames (start, one frame "
             f"between, goal); the shortest has {int(lengths.min())}"
         )
-    if batch_size < 1 or num_intermediate < 1 or endpoint_window < 0:
-        raise ValueError(
-            "window_indices: batch_size and num_intermediate must be >= 1 and endpoint_window "
-            f">= 0, got {batch_size}, {num_intermediate}, {endpoint_window}"
-        )
+    batch_size = check_int("batch_size", batch_size, 1, owner="window_indices")
+    num_intermediate = check_int("num_intermediate", num_intermediate, 1, owner="window_indices")
+    endpoint_window = check_int("endpoint_window", endpoint_window, 0, owner="window_indices")
     traj = torch.randint(len(lengths), (batch_size,), generator=generator)
     last = lengths[traj] - 1
     # Keep the endpoints at least two frames apart so a frame lies strictly between them.
@@ -438,13 +446,20 @@ class TrajectoryWindowSampler:
                 f"TrajectoryWindowSampler: {mask_key!r} must mark a prefix of valid frames "
                 "in every trajectory"
             )
+        owner = "TrajectoryWindowSampler"
         self.frames = frames
         self.frame_key = frame_key
-        self.num_intermediate = num_intermediate
-        self.endpoint_window = endpoint_window
+        self.num_intermediate = check_int("num_intermediate", num_intermediate, 1, owner=owner)
+        self.endpoint_window = check_int("endpoint_window", endpoint_window, 0, owner=owner)
         self.generator = torch.Generator().manual_seed(seed)
         # Fail now, not at the first sample, on too-short trajectories.
-        window_indices(self.lengths, 1, 1, endpoint_window, torch.Generator().manual_seed(0))
+        window_indices(
+            self.lengths,
+            1,
+            self.num_intermediate,
+            self.endpoint_window,
+            torch.Generator().manual_seed(0),
+        )
 
     def sample(self, batch_size: int) -> TensorDict:
         """Return a TensorDict ``[B]`` with ``start``, ``goal``, ``intermediate`` [B, N, ...],
