@@ -21,6 +21,7 @@ from trl_staterep.data.store import (
     DatasetError,
     read_sidecar,
     upgrade_sidecar,
+    write_json_atomic,
     write_sidecar,
 )
 from trl_staterep.data.upgrade import main
@@ -273,3 +274,18 @@ def test_truncating_a_reopened_complete_dataset_makes_it_partial(tmp_path):
     MemmapDataset.open(p).truncate(3)
     again = collect_frames(p, "PointMassPush", 6, image_size=16, episode_steps=10, progress=False)
     assert len(again) == 6 and dataset_status(p)[0] == "complete"
+
+
+def test_upgrade_cli_reports_a_path_without_sidecar_without_a_traceback(tmp_path, capsys):
+    # Audit 19: a path with no sidecar ended the command in a DatasetError traceback.
+    (tmp_path / "old").mkdir()
+    write_json_atomic(tmp_path / "old" / "trl_staterep_dataset.json", {"kind": "trajectories"})
+    (tmp_path / "empty").mkdir()
+    assert main([str(tmp_path / "empty"), str(tmp_path / "old")]) == 1
+    out = capsys.readouterr()
+    assert out.err.strip() == (
+        f"python -m trl_staterep.data.upgrade: error: {tmp_path / 'empty'}: upgrade_sidecar: "
+        f"{str(tmp_path / 'empty')!r} holds no dataset sidecar"
+    )
+    assert out.out.strip() == f"{tmp_path / 'old'}: upgraded"  # the other path is still done
+    assert read_sidecar(tmp_path / "old").legacy is None
