@@ -186,6 +186,44 @@ def test_edge_correctness_without_edges_and_node_state_checks():
     assert edge_correctness(lsr, col) == 1.0
 
 
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (-1, "node_state: state indices must be in [0, 12), got [-1]"),
+        (12, "node_state: state indices must be in [0, 12), got [12]"),
+        (
+            2.5,
+            "node_state must hold integer state indices in [0, 12) (see node_states), "
+            "got dtype float64",
+        ),
+        (
+            True,
+            "node_state must hold integer state indices in [0, 12) (see node_states), "
+            "got dtype bool",
+        ),
+    ],
+)
+def test_node_state_values_are_checked(bad, message):
+    # Audit 19: -1 indexed state 11 (a plausible, wrong score), 12 was a raw IndexError and
+    # 2.5 was truncated to 2, in edge_correctness and roadmap_path_scores alike.
+    lsr = _three_blobs()
+    hz, hstates = lsr.encodings, np.array([STATES[0]] * len(lsr.encodings))
+    good = np.array([0, 1, 2])
+    assert np.isfinite(edge_correctness(lsr, torch.tensor(good)))  # a tensor is taken too
+    ns = good.astype(type(bad)) if isinstance(bad, float) else good.copy()
+    if isinstance(bad, bool):
+        ns = np.array([True, False, True])
+    else:
+        ns[-1] = bad
+    for call in (
+        lambda: edge_correctness(lsr, ns),
+        lambda: roadmap_path_scores(lsr, ns, hz, hstates, n_pairs=3, execute=False),
+    ):
+        with pytest.raises(ValueError) as err:
+            call()
+        assert _msg(err) == message
+
+
 # ----------------------------------------------------------------------------- sampling
 def test_sample_start_goal_pairs_is_numpy_default_rng_integers():
     got = sample_start_goal_pairs(10, 3, seed=0)

@@ -227,12 +227,26 @@ def edge_correctness(roadmap: LatentSpaceRoadmap, node_state: Any) -> float:
 
 
 def _node_state(roadmap: LatentSpaceRoadmap, node_state: Any) -> np.ndarray:
-    ns = np.asarray(node_state).reshape(-1).astype(np.int64)
+    if hasattr(node_state, "detach"):
+        node_state = node_state.detach().cpu().numpy()
+    ns = np.asarray(node_state).reshape(-1)
     if ns.shape[0] != roadmap.n_nodes:
         raise ValueError(
             f"node_state must hold one state per node ({roadmap.n_nodes}), got {ns.shape[0]}"
         )
-    return ns
+    # Indexing would take -1 for state 11 (a plausible, wrong score), truncate 2.5 to 2 and
+    # fail on 12 with a bare IndexError.
+    if ns.size and (ns.dtype == np.bool_ or not np.issubdtype(ns.dtype, np.integer)):
+        raise ValueError(
+            f"node_state must hold integer state indices in [0, {_N_STATES}) (see "
+            f"node_states), got dtype {ns.dtype}"
+        )
+    bad = ns[(ns < 0) | (ns >= _N_STATES)]
+    if bad.size:
+        raise ValueError(
+            f"node_state: state indices must be in [0, {_N_STATES}), got {bad[:5].tolist()}"
+        )
+    return ns.astype(np.int64)
 
 
 def sample_start_goal_pairs(n_obs: int, n_pairs: int = 1000, seed: int = 0) -> np.ndarray:
