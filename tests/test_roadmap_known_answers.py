@@ -149,6 +149,31 @@ def test_silhouette_needs_two_clusters_and_fewer_clusters_than_points():
         assert math.isnan(m[k]), k
 
 
+def test_a_silhouette_sample_with_too_few_clusters_or_points_is_nan():
+    # Audit 19: any sample size up to the number of clusters could crash inside scikit-learn
+    # ("Number of labels is 2. Valid values are 2 to n_samples - 1"); the docstring's rule
+    # (NaN unless 2 <= clusters < points) now holds for the points scored.
+    from sklearn.metrics import silhouette_score
+
+    lsr = _three_blobs()
+    states = np.repeat([0, 1, 1], 6)
+    for size in (2, 3):  # a sample of 2 or 3 points holds one cluster each, or one per point
+        for seed in range(6):
+            got = roadmap_cluster_metrics(lsr, states, silhouette_sample_size=size, seed=seed)
+            rows = np.random.RandomState(seed).permutation(18)[:size]
+            k = len(np.unique(lsr.labels[rows]))
+            if 2 <= k < size:
+                want = silhouette_score(lsr.encodings[rows], lsr.labels[rows])
+                assert got["silhouette"] == pytest.approx(want)
+            else:
+                assert math.isnan(got["silhouette"]), (size, seed)
+    # The sample is scikit-learn's own for any size it accepts.
+    for size, seed in ((4, 0), (7, 2), (17, 1)):
+        got = roadmap_cluster_metrics(lsr, states, silhouette_sample_size=size, seed=seed)
+        want = silhouette_score(lsr.encodings, lsr.labels, sample_size=size, random_state=seed)
+        assert got["silhouette"] == pytest.approx(want)
+
+
 def _assembled(z: np.ndarray, labels: np.ndarray) -> LatentSpaceRoadmap:
     lsr = LatentSpaceRoadmap()
     lsr._assemble(z.astype(np.float64), labels.astype(np.int64), np.zeros((0, 2), np.int64), None)

@@ -171,15 +171,17 @@ def roadmap_cluster_metrics(
         roadmap: a fitted roadmap.
         states: true state of each encoding the roadmap was built from.
         silhouette_sample_size: score the silhouette on this many random clustered points
-            (scikit-learn's ``sample_size``); ``None`` uses them all.
+            (drawn as scikit-learn's ``sample_size`` draws them); ``None`` uses them all.
         seed: seed of that sample.
 
     Returns:
         ``n_clusters``, ``noise_fraction``, ``homogeneity`` (majority ratio), ``v_homogeneity``,
         ``v_completeness``, ``v_measure`` (scikit-learn, on clustered points) and
-        ``silhouette`` (Euclidean, on clustered points; NaN unless 2 <= clusters < points).
+        ``silhouette`` (Euclidean, on the clustered points scored: all, or the sample; NaN
+        unless 2 <= clusters < points among them).
     """
     from sklearn.metrics import homogeneity_completeness_v_measure, silhouette_score
+    from sklearn.utils import check_random_state
 
     lab = _labels_for(roadmap, states)
     clusters = roadmap.labels
@@ -194,16 +196,17 @@ def roadmap_cluster_metrics(
     else:
         h = c = v = float("nan")
     out.update(v_homogeneity=float(h), v_completeness=float(c), v_measure=float(v))
-    n_kept = int(keep.sum())
-    if 2 <= roadmap.n_nodes < n_kept:
-        size = None
-        if silhouette_sample_size is not None:
-            size = min(check_int("silhouette_sample_size", silhouette_sample_size, 2), n_kept)
-        out["silhouette"] = float(
-            silhouette_score(
-                roadmap.encodings[keep], clusters[keep], sample_size=size, random_state=seed
-            )
-        )
+    z, c = roadmap.encodings[keep], clusters[keep]
+    if silhouette_sample_size is not None:
+        size = check_int("silhouette_sample_size", silhouette_sample_size, 2)
+        if size < len(c):
+            # The sample scikit-learn's sample_size draws, drawn here so that a sample with
+            # one cluster, or a cluster per point, gives NaN as it does for all the points
+            # (scikit-learn raises on it: any size <= the number of clusters could).
+            rows = check_random_state(seed).permutation(len(c))[:size]
+            z, c = z[rows], c[rows]
+    if 2 <= len(np.unique(c)) < len(c):
+        out["silhouette"] = float(silhouette_score(z, c))
     else:
         out["silhouette"] = float("nan")
     return out
