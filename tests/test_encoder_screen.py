@@ -603,6 +603,37 @@ def test_nonlinear_probe_bad_input_names_the_argument():
         nonlinear_probe_r2(z, z, cv=1)
 
 
+@pytest.mark.parametrize("ridge", [float("nan"), float("inf"), -1.0, True, "0.1"])
+def test_linear_probe_refuses_a_ridge_that_is_not_a_finite_number_ge_0(ridge):
+    # Audit 19: NaN or inf ended in a PyTorch internal assert inside lstsq.
+    z = np.random.default_rng(0).normal(size=(40, 3))
+    with pytest.raises(ValueError) as err:
+        linear_probe_r2(z, z, ridge=ridge)
+    assert err.value.args[0] == (
+        f"linear_probe_r2: ridge must be a finite number >= 0.0, got {ridge!r}"
+    )
+
+
+def test_probe_arguments_take_numpy_scalars():
+    # Audit 19: numpy scalars (a count or penalty computed with numpy) were refused with
+    # messages that contradicted themselves ("ridge must be >= 0, got np.float32(0.1)").
+    from trl_staterep.eval.representation import knn_mse, nonlinear_probe_r2, probe_split
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(40, 3))
+    s = z @ rng.normal(size=(3, 2))
+    want = linear_probe_r2(z, s, ridge=float(np.float32(0.1)))
+    got = linear_probe_r2(z, s, ridge=np.float32(0.1))
+    np.testing.assert_array_equal(got["r2_per_dim"], want["r2_per_dim"])
+    assert knn_mse(z, s, k=np.int64(2), chunk_size=np.int32(7)) == knn_mse(z, s, k=2)
+    assert nonlinear_probe_r2(z, s, cv=np.int64(3))["r2"] == nonlinear_probe_r2(z, s, cv=3)["r2"]
+    tr, _ = probe_split(40, np.float32(0.75))
+    assert len(tr) == 30
+    with pytest.raises(ValueError) as err:
+        knn_mse(z, s, k=np.int64(40))
+    assert err.value.args[0] == "knn_mse: k must be an int in [1, 39], got np.int64(40)"
+
+
 def test_probe_rows_nonlinear_suffixes_the_grasp_labels(screen):
     rng = np.random.default_rng(0)
     n = 120

@@ -322,7 +322,7 @@ def test_knn_default_k_and_chunk_size_checks(states):
         brute_knn_mse(states, states, 3)
     )
     for bad in (0, "8", 2.0):
-        with pytest.raises(ValueError, match="chunk_size must be a positive int"):
+        with pytest.raises(ValueError, match="knn_mse: chunk_size must be an int >= 1"):
             knn_mse(states, states, chunk_size=bad)
 
 

@@ -69,6 +69,8 @@ def test_resample_path_errors_name_the_argument():
         with pytest.raises(ValueError) as err:
             resample_path(np.zeros((2, 1)), num)
         assert err.value.args[0] == f"resample_path: num must be an int >= 1, got {num!r}"
+    # a numpy count is an int (audit 19)
+    assert resample_path(np.array([[0.0], [2.0]]), np.int64(3)).ravel().tolist() == [0.0, 1.0, 2.0]
     with pytest.raises(ValueError, match=r"^path: contains NaN or inf$"):
         resample_path(np.array([[np.inf]]), 2)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -121,6 +122,11 @@ def test_interpolate_smallest_path_and_messages():
     for bad in (2.5, True, "3"):
         with pytest.raises(ValueError, match=f"num must be an int >= 2 .*got {bad!r}"):
             interpolate(torch.zeros(3), torch.ones(3), num=bad)
+    # Audit 19: a numpy count was refused with "num must be an int >= 2, got np.int64(3)".
+    assert torch.equal(
+        interpolate(torch.zeros(3), torch.ones(3), num=np.int64(3)),
+        interpolate(torch.zeros(3), torch.ones(3), num=3),
+    )
     with pytest.raises(ValueError, match=r"same latent size, got \[2, 3\] and \[2, 4\]"):
         interpolate_at(torch.zeros(2, 3), torch.ones(2, 4), 0.5)
     with pytest.raises(ValueError, match=r"same shape, got \[3\] and \[4\]"):

@@ -35,7 +35,7 @@ from trl_staterep.envs.point_mass import (
     MASS_COLOR,
     MASS_RADIUS,
 )
-from trl_staterep.validation import check_number
+from trl_staterep.validation import check_int, check_number
 
 __all__ = [
     "CONTACT_DISTANCE",
@@ -180,8 +180,7 @@ def resample_path(path: Any, num: int) -> np.ndarray:
     p = _np(path, "path")
     if p.ndim != 2 or p.shape[0] < 1:
         raise ValueError(f"resample_path: path must be [T >= 1, D], got {list(p.shape)}")
-    if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-        raise ValueError(f"resample_path: num must be an int >= 1, got {num!r}")
+    num = check_int("num", num, 1, owner="resample_path")
     src = np.linspace(0.0, 1.0, p.shape[0]) if p.shape[0] > 1 else np.zeros(1)
     dst = np.linspace(0.0, 1.0, num)
     return np.stack([np.interp(dst, src, p[:, k]) for k in range(p.shape[1])], 1)

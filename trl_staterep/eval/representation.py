@@ -7,12 +7,15 @@ float64. Definitions follow ``shared/reference/methods.md`` and the S-RL toolbox
 
 from __future__ import annotations
 
+import numbers
 import warnings
 from typing import Any
 
 import numpy as np
 import torch
 from scipy.stats import rankdata
+
+from trl_staterep.validation import check_int, check_number
 
 __all__ = [
     "KUKA_TRAY_FLOOR",
@@ -257,10 +260,8 @@ def knn_mse(latents: Any, states: Any, k: int = 5, chunk_size: int = 2048) -> fl
     """
     z, s = _paired(latents, states)
     n = z.shape[0]
-    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k < n:
-        raise ValueError(f"knn_mse: k must be an int with 1 <= k < N = {n}, got {k!r}")
-    if not isinstance(chunk_size, int) or chunk_size < 1:
-        raise ValueError(f"knn_mse: chunk_size must be a positive int, got {chunk_size!r}")
+    k = check_int("k", k, 1, n - 1, owner="knn_mse")  # k < N: a point is not its own neighbour
+    chunk_size = check_int("chunk_size", chunk_size, 1, owner="knn_mse")
     total = 0.0
     for start in range(0, n, chunk_size):
         stop = min(start + chunk_size, n)
@@ -294,7 +295,8 @@ def probe_split(
         >>> len(tr), len(te)
         (5, 5)
     """
-    if not isinstance(train_fraction, (int, float)) or not 0.0 < train_fraction < 1.0:
+    real = isinstance(train_fraction, numbers.Real) and not isinstance(train_fraction, bool)
+    if not real or not 0.0 < train_fraction < 1.0:
         raise ValueError(f"{where}: train_fraction must be in (0, 1), got {train_fraction!r}")
     gen = torch.Generator().manual_seed(int(seed))
     if groups is not None:
@@ -350,7 +352,8 @@ def linear_probe_r2(
         states: ``[N, D_state]`` ground-truth states.
         train_fraction: share of samples used for fitting, in ``(0, 1)``.
         seed: seed of the split.
-        ridge: L2 penalty (relative to the mean feature variance); 0 gives least squares.
+        ridge: L2 penalty (relative to the mean feature variance), a finite number >= 0;
+            0 gives least squares.
         groups: ``[N]`` group labels (None: split the samples). Groups are drawn in a
             random order into the training split until it holds ``train_fraction`` of the
             samples (at most all groups but one).
@@ -368,8 +371,8 @@ def linear_probe_r2(
         1.0
     """
     z, s = _paired(latents, states)
-    if not isinstance(ridge, (int, float)) or ridge < 0:
-        raise ValueError(f"linear_probe_r2: ridge must be >= 0, got {ridge!r}")
+    # NaN or inf ended in a PyTorch internal assert inside lstsq
+    ridge = check_number("ridge", ridge, 0.0, owner="linear_probe_r2")
     tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="linear_probe_r2")
     n_train = len(tr)
     n = z.shape[0]
@@ -458,8 +461,7 @@ def nonlinear_probe_r2(
         raise ValueError(
             f"nonlinear_probe_r2: kind must be one of {sorted(NONLINEAR_PROBE_GRIDS)}, got {kind!r}"
         )
-    if isinstance(cv, bool) or not isinstance(cv, int) or cv < 2:
-        raise ValueError(f"nonlinear_probe_r2: cv must be an int >= 2, got {cv!r}")
+    cv = check_int("cv", cv, 2, owner="nonlinear_probe_r2")
     tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="nonlinear_probe_r2")
     z, s = z.numpy(), s.numpy()
     mu_z, sd_z = z[tr].mean(0), z[tr].std(0)

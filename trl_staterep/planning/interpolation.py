@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from trl_staterep.modules.inputs import weights_dtype
+from trl_staterep.validation import check_int
 
 METHODS = ("lerp", "slerp")
 # Below this sin(angle) slerp's sin(omega) denominator loses precision; the two
@@ -160,8 +161,12 @@ def interpolate(z0: torch.Tensor, z1: torch.Tensor, num: int, method: str = "ler
         >>> path.shape, path[2]
         (torch.Size([5, 4]), tensor([0.5000, 0.5000, 0.5000, 0.5000]))
     """
-    if isinstance(num, bool) or not isinstance(num, int) or num < 2:
-        raise ValueError(f"num must be an int >= 2 (the path includes both ends), got {num!r}.")
+    try:
+        num = check_int("num", num, 2)  # numpy ints too (a count computed with numpy)
+    except ValueError:
+        raise ValueError(
+            f"num must be an int >= 2 (the path includes both ends), got {num!r}."
+        ) from None
     z0, z1 = _codes(z0, "z0"), _codes(z1, "z1")
     if z0.shape != z1.shape:
         raise ValueError(
