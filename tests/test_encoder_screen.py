@@ -634,6 +634,18 @@ def test_probe_arguments_take_numpy_scalars():
     assert err.value.args[0] == "knn_mse: k must be an int in [1, 39], got np.int64(40)"
 
 
+def test_probe_split_with_one_group_says_two_are_needed():
+    # Audit 19: one group left "0 train / 10 test samples", which hid the cause.
+    from trl_staterep.eval.representation import probe_split
+
+    with pytest.raises(ValueError) as err:
+        probe_split(10, groups=np.zeros(10), where="linear_probe_r2")
+    assert err.value.args[0] == (
+        "linear_probe_r2: groups must hold at least 2 distinct groups (one to train on, one "
+        "to test on), got 1"
+    )
+
+
 def test_probe_rows_nonlinear_suffixes_the_grasp_labels(screen):
     rng = np.random.default_rng(0)
     n = 120

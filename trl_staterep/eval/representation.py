@@ -304,6 +304,12 @@ def probe_split(
         if g.shape[0] != n:
             raise ValueError(f"{where}: groups must have N = {n} labels, got {g.shape[0]}")
         labels, inverse = np.unique(g, return_inverse=True)
+        if len(labels) < 2:
+            # one group cannot be on both sides; the sample-count message hid why
+            raise ValueError(
+                f"{where}: groups must hold at least 2 distinct groups (one to train on, one "
+                f"to test on), got {len(labels)}"
+            )
         order = torch.randperm(len(labels), generator=gen).numpy()
         sizes = np.bincount(inverse)[order]
         n_groups = int(np.searchsorted(np.cumsum(sizes), train_fraction * n) + 1)
