@@ -436,3 +436,35 @@ def test_a_state_column_constant_up_to_rounding_has_no_r2(const):
     assert np.isnan(lin["r2_per_dim"][1]) and lin["r2"] == pytest.approx(lin["r2_per_dim"][0])
     knn = nonlinear_probe_r2(z, s, "knn")
     assert np.isnan(knn["r2_per_dim"][1]) and knn["r2"] == pytest.approx(knn["r2_per_dim"][0])
+
+
+def test_r2_and_progress_do_not_depend_on_the_scale_of_the_data():
+    # Audit 19: _flat_columns floored the tolerance at 1e-9 absolute, so a varying state
+    # column of scale 1e-10 was "constant" (R^2 NaN), as were the distances of a trajectory
+    # of that scale (Spearman NaN); the ridge penalty's floor of 1e-12 outweighed latents of
+    # that scale (R^2 0.7 for an exact linear map). R^2 and rank correlations are scale-free.
+    from trl_staterep.eval.representation import _flat_columns, nonlinear_probe_r2
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(100, 3))
+    s = z @ rng.normal(size=(3, 2))
+    ref = linear_probe_r2(z, s)["r2_per_dim"]
+    np.testing.assert_allclose(ref, 1.0)
+    for scale in (1e-10, 1e-14, 1e-100):
+        np.testing.assert_allclose(linear_probe_r2(z, s * scale)["r2_per_dim"], ref)
+        np.testing.assert_allclose(linear_probe_r2(z * scale, s)["r2_per_dim"], ref)
+        line = np.linspace(0, 1, 10)[:, None] * np.ones((1, 3))
+        assert progress_correlation(line * scale)["spearman"][0] == pytest.approx(1.0)
+    knn = nonlinear_probe_r2(z, s)["r2_per_dim"]
+    np.testing.assert_allclose(nonlinear_probe_r2(z, s * 1e-14)["r2_per_dim"], knn)
+    np.testing.assert_allclose(nonlinear_probe_r2(z * 1e-14, s)["r2_per_dim"], knn)
+    # A truly constant column is still flat at any scale, zeros included; a varying one of
+    # any scale is not.
+    cols = np.c_[np.full(4, 1e-12), np.zeros(4), [1e-300, 2e-300, 1e-300, 3e-300], np.full(4, 0.1)]
+    assert _flat_columns(cols).tolist() == [True, True, False, True]
+    out = linear_probe_r2(z, np.c_[s[:, 0] * 1e-12, np.full(100, 1e-12)])
+    assert out["r2_per_dim"][0] == pytest.approx(1.0) and math.isnan(out["r2_per_dim"][1])
+    # A latent column constant up to rounding (0.1: its mean is off by rounding) is not
+    # fitted as a signal beside the others.
+    with_flat = linear_probe_r2(np.c_[np.full(100, 0.1), z], s)["r2_per_dim"]
+    np.testing.assert_allclose(with_flat, ref)

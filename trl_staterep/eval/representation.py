@@ -331,11 +331,21 @@ def probe_split(
 def _flat_columns(values: np.ndarray) -> np.ndarray:
     """Columns constant up to rounding (relative 1e-9), whose R^2 is undefined (NaN).
 
+    A column is flat when its spread (max - min) is at most 1e-9 of its own largest
+    magnitude; a column of equal values (spread exactly 0, zeros included) always is.
+
     An absolute test on the sum of squares let the rounding of a mean of equal floats
-    (about 1e-33 for 0.1) pass as variance, and such a column scored R^2 = 1.
+    (about 1e-33 for 0.1) pass as variance, and such a column scored R^2 = 1. The tolerance
+    is relative to the column alone, with no floor: a floor of 1 made every column of scale
+    below 1e-9 "constant" (states in km * 1e-10 scored NaN, though R^2 and rank
+    correlations do not depend on scale).
+
+    Example:
+        >>> _flat_columns(np.array([[0.1, 1e-10, 0.0], [0.1, 3e-10, 0.0]])).tolist()
+        [True, False, True]
     """
     values = np.asarray(values, dtype=np.float64)
-    return np.ptp(values, axis=0) <= 1e-9 * np.maximum(1.0, np.abs(values).max(axis=0))
+    return np.ptp(values, axis=0) <= 1e-9 * np.abs(values).max(axis=0)
 
 
 def linear_probe_r2(
@@ -392,12 +402,18 @@ def linear_probe_r2(
             stacklevel=2,
         )
     mu_z, mu_s = z[tr].mean(0), s[tr].mean(0)
-    x, y = z[tr] - mu_z, s[tr] - mu_s
+    # A latent column constant on the training split (up to rounding, relative to its own
+    # scale) carries nothing to fit: zeroed, so the rounding of its mean is not fitted as a
+    # signal. The penalty then follows the other columns' own scale: a floor of 1e-12 on it
+    # outweighed the Gram matrix of latents of scale 1e-10 (R^2 0.7 for an exact linear map).
+    varies = torch.as_tensor(~_flat_columns(z[tr].numpy()), dtype=z.dtype)
+    x, y = (z[tr] - mu_z) * varies, s[tr] - mu_s
     gram = x.T @ x
     scale = float(torch.diagonal(gram).mean()) if gram.numel() else 1.0
-    gram = gram + ridge * max(scale, 1e-12) * torch.eye(gram.shape[0], dtype=gram.dtype)
+    scale = scale if scale > 0 else 1.0  # every column constant: any scale gives w = 0
+    gram = gram + ridge * scale * torch.eye(gram.shape[0], dtype=gram.dtype)
     w = torch.linalg.lstsq(gram, x.T @ y).solution
-    pred = (z[te] - mu_z) @ w + mu_s
+    pred = ((z[te] - mu_z) * varies) @ w + mu_s
     ss_res = (s[te] - pred).pow(2).sum(0)
     ss_tot = (s[te] - s[te].mean(0)).pow(2).sum(0)
     r2 = (1.0 - ss_res / ss_tot.clamp_min(1e-300)).numpy()
@@ -472,8 +488,12 @@ def nonlinear_probe_r2(
     z, s = z.numpy(), s.numpy()
     mu_z, sd_z = z[tr].mean(0), z[tr].std(0)
     mu_s, sd_s = s[tr].mean(0), s[tr].std(0)
-    x = (z - mu_z) / np.where(sd_z > 1e-12, sd_z, 1.0)
-    y = (s - mu_s) / np.where(sd_s > 1e-12, sd_s, 1.0)
+    # Flat columns (relative to their own scale, as for R^2) keep unit scale; an absolute
+    # floor on the deviation left columns of scale 1e-14 unstandardised.
+    sd_z = np.where(_flat_columns(z[tr]), 1.0, sd_z)
+    sd_s = np.where(_flat_columns(s[tr]), 1.0, sd_s)
+    x = (z - mu_z) / sd_z
+    y = (s - mu_s) / sd_s
     if kind == "knn":
         model = KNeighborsRegressor(weights="distance")
     else:
@@ -499,7 +519,7 @@ def nonlinear_probe_r2(
     y_fit = y[tr][:, 0] if y.shape[1] == 1 else y[tr]  # sklearn wants [N] for one target
     search.fit(x[tr], y_fit, groups=g_tr)
     pred = search.best_estimator_.predict(x[te]).reshape(len(te), -1)
-    pred = pred * np.where(sd_s > 1e-12, sd_s, 1.0) + mu_s
+    pred = pred * sd_s + mu_s
     ss_res = ((s[te] - pred) ** 2).sum(0)
     ss_tot = ((s[te] - s[te].mean(0)) ** 2).sum(0)
     r2 = 1.0 - ss_res / np.maximum(ss_tot, 1e-300)
