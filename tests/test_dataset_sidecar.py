@@ -21,6 +21,7 @@ from trl_staterep.data.store import (
     DatasetError,
     read_sidecar,
     upgrade_sidecar,
+    write_json_atomic,
     write_sidecar,
 )
 from trl_staterep.data.upgrade import main
@@ -248,3 +249,43 @@ def test_a_user_folder_with_a_data_subfolder_is_never_taken_for_a_half_made_data
     (killed / SIDECAR).unlink()
     (killed / "notes.txt").write_text("mine")
     assert dataset_status(killed)[0] == "missing"
+
+
+def test_truncating_a_reopened_complete_dataset_makes_it_partial(tmp_path):
+    # Audit 19: opening put complete=True into metadata, flush() kept it and truncate() never
+    # cleared it, so a truncated dataset was served as complete (collect_frames(6) returned 3).
+    from trl_staterep.data import MemmapDataset
+
+    for name in ("writer", "reopened"):
+        ds = MemmapDataset(tmp_path / name, max_size=4)
+        ds.extend(TensorDict({"x": torch.arange(4)}, [4]))
+        assert dataset_status(tmp_path / name)[0] == "complete"
+        (ds if name == "writer" else MemmapDataset.open(tmp_path / name)).truncate(2)
+        assert dataset_status(tmp_path / name)[0] == "partial", name
+        assert "complete" not in MemmapDataset.open(tmp_path / name).metadata
+    full = MemmapDataset.open(tmp_path / "writer")
+    full.extend(TensorDict({"x": torch.arange(2)}, [2]))  # full again: complete again
+    assert dataset_status(tmp_path / "writer")[0] == "complete"
+    full.truncate(4)  # keeps every row: still complete
+    assert dataset_status(tmp_path / "writer")[0] == "complete"
+    # The collector resumes a truncated dataset instead of returning it short.
+    p = tmp_path / "frames"
+    collect_frames(p, "PointMassPush", 6, image_size=16, episode_steps=10, progress=False)
+    MemmapDataset.open(p).truncate(3)
+    again = collect_frames(p, "PointMassPush", 6, image_size=16, episode_steps=10, progress=False)
+    assert len(again) == 6 and dataset_status(p)[0] == "complete"
+
+
+def test_upgrade_cli_reports_a_path_without_sidecar_without_a_traceback(tmp_path, capsys):
+    # Audit 19: a path with no sidecar ended the command in a DatasetError traceback.
+    (tmp_path / "old").mkdir()
+    write_json_atomic(tmp_path / "old" / "trl_staterep_dataset.json", {"kind": "trajectories"})
+    (tmp_path / "empty").mkdir()
+    assert main([str(tmp_path / "empty"), str(tmp_path / "old")]) == 1
+    out = capsys.readouterr()
+    assert out.err.strip() == (
+        f"python -m trl_staterep.data.upgrade: error: {tmp_path / 'empty'}: upgrade_sidecar: "
+        f"{str(tmp_path / 'empty')!r} holds no dataset sidecar"
+    )
+    assert out.out.strip() == f"{tmp_path / 'old'}: upgraded"  # the other path is still done
+    assert read_sidecar(tmp_path / "old").legacy is None

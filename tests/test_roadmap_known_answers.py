@@ -149,6 +149,31 @@ def test_silhouette_needs_two_clusters_and_fewer_clusters_than_points():
         assert math.isnan(m[k]), k
 
 
+def test_a_silhouette_sample_with_too_few_clusters_or_points_is_nan():
+    # Audit 19: any sample size up to the number of clusters could crash inside scikit-learn
+    # ("Number of labels is 2. Valid values are 2 to n_samples - 1"); the docstring's rule
+    # (NaN unless 2 <= clusters < points) now holds for the points scored.
+    from sklearn.metrics import silhouette_score
+
+    lsr = _three_blobs()
+    states = np.repeat([0, 1, 1], 6)
+    for size in (2, 3):  # a sample of 2 or 3 points holds one cluster each, or one per point
+        for seed in range(6):
+            got = roadmap_cluster_metrics(lsr, states, silhouette_sample_size=size, seed=seed)
+            rows = np.random.RandomState(seed).permutation(18)[:size]
+            k = len(np.unique(lsr.labels[rows]))
+            if 2 <= k < size:
+                want = silhouette_score(lsr.encodings[rows], lsr.labels[rows])
+                assert got["silhouette"] == pytest.approx(want)
+            else:
+                assert math.isnan(got["silhouette"]), (size, seed)
+    # The sample is scikit-learn's own for any size it accepts.
+    for size, seed in ((4, 0), (7, 2), (17, 1)):
+        got = roadmap_cluster_metrics(lsr, states, silhouette_sample_size=size, seed=seed)
+        want = silhouette_score(lsr.encodings, lsr.labels, sample_size=size, random_state=seed)
+        assert got["silhouette"] == pytest.approx(want)
+
+
 def _assembled(z: np.ndarray, labels: np.ndarray) -> LatentSpaceRoadmap:
     lsr = LatentSpaceRoadmap()
     lsr._assemble(z.astype(np.float64), labels.astype(np.int64), np.zeros((0, 2), np.int64), None)
@@ -184,6 +209,44 @@ def test_edge_correctness_without_edges_and_node_state_checks():
     col = np.zeros((3, 1), np.int32)
     col[[left, mid, right]] = ns
     assert edge_correctness(lsr, col) == 1.0
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (-1, "node_state: state indices must be in [0, 12), got [-1]"),
+        (12, "node_state: state indices must be in [0, 12), got [12]"),
+        (
+            2.5,
+            "node_state must hold integer state indices in [0, 12) (see node_states), "
+            "got dtype float64",
+        ),
+        (
+            True,
+            "node_state must hold integer state indices in [0, 12) (see node_states), "
+            "got dtype bool",
+        ),
+    ],
+)
+def test_node_state_values_are_checked(bad, message):
+    # Audit 19: -1 indexed state 11 (a plausible, wrong score), 12 was a raw IndexError and
+    # 2.5 was truncated to 2, in edge_correctness and roadmap_path_scores alike.
+    lsr = _three_blobs()
+    hz, hstates = lsr.encodings, np.array([STATES[0]] * len(lsr.encodings))
+    good = np.array([0, 1, 2])
+    assert np.isfinite(edge_correctness(lsr, torch.tensor(good)))  # a tensor is taken too
+    ns = good.astype(type(bad)) if isinstance(bad, float) else good.copy()
+    if isinstance(bad, bool):
+        ns = np.array([True, False, True])
+    else:
+        ns[-1] = bad
+    for call in (
+        lambda: edge_correctness(lsr, ns),
+        lambda: roadmap_path_scores(lsr, ns, hz, hstates, n_pairs=3, execute=False),
+    ):
+        with pytest.raises(ValueError) as err:
+            call()
+        assert _msg(err) == message
 
 
 # ----------------------------------------------------------------------------- sampling

@@ -7,12 +7,15 @@ float64. Definitions follow ``shared/reference/methods.md`` and the S-RL toolbox
 
 from __future__ import annotations
 
+import numbers
 import warnings
 from typing import Any
 
 import numpy as np
 import torch
 from scipy.stats import rankdata
+
+from trl_staterep.validation import check_int, check_number
 
 __all__ = [
     "KUKA_TRAY_FLOOR",
@@ -257,10 +260,8 @@ def knn_mse(latents: Any, states: Any, k: int = 5, chunk_size: int = 2048) -> fl
     """
     z, s = _paired(latents, states)
     n = z.shape[0]
-    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k < n:
-        raise ValueError(f"knn_mse: k must be an int with 1 <= k < N = {n}, got {k!r}")
-    if not isinstance(chunk_size, int) or chunk_size < 1:
-        raise ValueError(f"knn_mse: chunk_size must be a positive int, got {chunk_size!r}")
+    k = check_int("k", k, 1, n - 1, owner="knn_mse")  # k < N: a point is not its own neighbour
+    chunk_size = check_int("chunk_size", chunk_size, 1, owner="knn_mse")
     total = 0.0
     for start in range(0, n, chunk_size):
         stop = min(start + chunk_size, n)
@@ -294,7 +295,8 @@ def probe_split(
         >>> len(tr), len(te)
         (5, 5)
     """
-    if not isinstance(train_fraction, (int, float)) or not 0.0 < train_fraction < 1.0:
+    real = isinstance(train_fraction, numbers.Real) and not isinstance(train_fraction, bool)
+    if not real or not 0.0 < train_fraction < 1.0:
         raise ValueError(f"{where}: train_fraction must be in (0, 1), got {train_fraction!r}")
     gen = torch.Generator().manual_seed(int(seed))
     if groups is not None:
@@ -302,6 +304,12 @@ def probe_split(
         if g.shape[0] != n:
             raise ValueError(f"{where}: groups must have N = {n} labels, got {g.shape[0]}")
         labels, inverse = np.unique(g, return_inverse=True)
+        if len(labels) < 2:
+            # one group cannot be on both sides; the sample-count message hid why
+            raise ValueError(
+                f"{where}: groups must hold at least 2 distinct groups (one to train on, one "
+                f"to test on), got {len(labels)}"
+            )
         order = torch.randperm(len(labels), generator=gen).numpy()
         sizes = np.bincount(inverse)[order]
         n_groups = int(np.searchsorted(np.cumsum(sizes), train_fraction * n) + 1)
@@ -323,11 +331,21 @@ def probe_split(
 def _flat_columns(values: np.ndarray) -> np.ndarray:
     """Columns constant up to rounding (relative 1e-9), whose R^2 is undefined (NaN).
 
+    A column is flat when its spread (max - min) is at most 1e-9 of its own largest
+    magnitude; a column of equal values (spread exactly 0, zeros included) always is.
+
     An absolute test on the sum of squares let the rounding of a mean of equal floats
-    (about 1e-33 for 0.1) pass as variance, and such a column scored R^2 = 1.
+    (about 1e-33 for 0.1) pass as variance, and such a column scored R^2 = 1. The tolerance
+    is relative to the column alone, with no floor: a floor of 1 made every column of scale
+    below 1e-9 "constant" (states in km * 1e-10 scored NaN, though R^2 and rank
+    correlations do not depend on scale).
+
+    Example:
+        >>> _flat_columns(np.array([[0.1, 1e-10, 0.0], [0.1, 3e-10, 0.0]])).tolist()
+        [True, False, True]
     """
     values = np.asarray(values, dtype=np.float64)
-    return np.ptp(values, axis=0) <= 1e-9 * np.maximum(1.0, np.abs(values).max(axis=0))
+    return np.ptp(values, axis=0) <= 1e-9 * np.abs(values).max(axis=0)
 
 
 def linear_probe_r2(
@@ -350,7 +368,8 @@ def linear_probe_r2(
         states: ``[N, D_state]`` ground-truth states.
         train_fraction: share of samples used for fitting, in ``(0, 1)``.
         seed: seed of the split.
-        ridge: L2 penalty (relative to the mean feature variance); 0 gives least squares.
+        ridge: L2 penalty (relative to the mean feature variance), a finite number >= 0;
+            0 gives least squares.
         groups: ``[N]`` group labels (None: split the samples). Groups are drawn in a
             random order into the training split until it holds ``train_fraction`` of the
             samples (at most all groups but one).
@@ -368,8 +387,8 @@ def linear_probe_r2(
         1.0
     """
     z, s = _paired(latents, states)
-    if not isinstance(ridge, (int, float)) or ridge < 0:
-        raise ValueError(f"linear_probe_r2: ridge must be >= 0, got {ridge!r}")
+    # NaN or inf ended in a PyTorch internal assert inside lstsq
+    ridge = check_number("ridge", ridge, 0.0, owner="linear_probe_r2")
     tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="linear_probe_r2")
     n_train = len(tr)
     n = z.shape[0]
@@ -383,12 +402,18 @@ def linear_probe_r2(
             stacklevel=2,
         )
     mu_z, mu_s = z[tr].mean(0), s[tr].mean(0)
-    x, y = z[tr] - mu_z, s[tr] - mu_s
+    # A latent column constant on the training split (up to rounding, relative to its own
+    # scale) carries nothing to fit: zeroed, so the rounding of its mean is not fitted as a
+    # signal. The penalty then follows the other columns' own scale: a floor of 1e-12 on it
+    # outweighed the Gram matrix of latents of scale 1e-10 (R^2 0.7 for an exact linear map).
+    varies = torch.as_tensor(~_flat_columns(z[tr].numpy()), dtype=z.dtype)
+    x, y = (z[tr] - mu_z) * varies, s[tr] - mu_s
     gram = x.T @ x
     scale = float(torch.diagonal(gram).mean()) if gram.numel() else 1.0
-    gram = gram + ridge * max(scale, 1e-12) * torch.eye(gram.shape[0], dtype=gram.dtype)
+    scale = scale if scale > 0 else 1.0  # every column constant: any scale gives w = 0
+    gram = gram + ridge * scale * torch.eye(gram.shape[0], dtype=gram.dtype)
     w = torch.linalg.lstsq(gram, x.T @ y).solution
-    pred = (z[te] - mu_z) @ w + mu_s
+    pred = ((z[te] - mu_z) * varies) @ w + mu_s
     ss_res = (s[te] - pred).pow(2).sum(0)
     ss_tot = (s[te] - s[te].mean(0)).pow(2).sum(0)
     r2 = (1.0 - ss_res / ss_tot.clamp_min(1e-300)).numpy()
@@ -458,14 +483,17 @@ def nonlinear_probe_r2(
         raise ValueError(
             f"nonlinear_probe_r2: kind must be one of {sorted(NONLINEAR_PROBE_GRIDS)}, got {kind!r}"
         )
-    if isinstance(cv, bool) or not isinstance(cv, int) or cv < 2:
-        raise ValueError(f"nonlinear_probe_r2: cv must be an int >= 2, got {cv!r}")
+    cv = check_int("cv", cv, 2, owner="nonlinear_probe_r2")
     tr, te = probe_split(z.shape[0], train_fraction, seed, groups, where="nonlinear_probe_r2")
     z, s = z.numpy(), s.numpy()
     mu_z, sd_z = z[tr].mean(0), z[tr].std(0)
     mu_s, sd_s = s[tr].mean(0), s[tr].std(0)
-    x = (z - mu_z) / np.where(sd_z > 1e-12, sd_z, 1.0)
-    y = (s - mu_s) / np.where(sd_s > 1e-12, sd_s, 1.0)
+    # Flat columns (relative to their own scale, as for R^2) keep unit scale; an absolute
+    # floor on the deviation left columns of scale 1e-14 unstandardised.
+    sd_z = np.where(_flat_columns(z[tr]), 1.0, sd_z)
+    sd_s = np.where(_flat_columns(s[tr]), 1.0, sd_s)
+    x = (z - mu_z) / sd_z
+    y = (s - mu_s) / sd_s
     if kind == "knn":
         model = KNeighborsRegressor(weights="distance")
     else:
@@ -491,7 +519,7 @@ def nonlinear_probe_r2(
     y_fit = y[tr][:, 0] if y.shape[1] == 1 else y[tr]  # sklearn wants [N] for one target
     search.fit(x[tr], y_fit, groups=g_tr)
     pred = search.best_estimator_.predict(x[te]).reshape(len(te), -1)
-    pred = pred * np.where(sd_s > 1e-12, sd_s, 1.0) + mu_s
+    pred = pred * sd_s + mu_s
     ss_res = ((s[te] - pred) ** 2).sum(0)
     ss_tot = ((s[te] - s[te].mean(0)) ** 2).sum(0)
     r2 = 1.0 - ss_res / np.maximum(ss_tot, 1e-300)
