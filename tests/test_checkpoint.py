@@ -89,3 +89,42 @@ def test_expected_config_with_null_fields_resolves_them_as_build_encoder_does(tm
     deep = save_encoder(tmp_path / "deep.pt", build_encoder({**CFG, "depth": 3}))
     with pytest.raises(ValueError, match=r"depth: expected None, checkpoint has 3"):
         load_encoder(deep, expected_config=cfg)
+
+
+def test_a_float64_encoder_and_decoder_come_back_float64(tmp_path):
+    # Audit 19a: load rebuilt the modules from their config in float32 and copied the
+    # float64 weights into them, without a word.
+    torch.manual_seed(0)
+    enc, dec = build_encoder(CFG).double().eval(), build_decoder(CFG).double().eval()
+    path = save_encoder(tmp_path / "e.pt", enc, decoder=dec)
+    payload = torch.load(path, weights_only=True)
+    assert payload["dtype"] == "float64" and payload["decoder"]["dtype"] == "float64"
+    back, back_dec = load_encoder(path), load_decoder(path)
+    assert {p.dtype for p in back.parameters()} == {torch.float64}
+    assert {p.dtype for p in back_dec.parameters()} == {torch.float64}
+    x = torch.rand(2, 3, 16, 16, dtype=torch.float64)
+    with torch.no_grad():
+        assert torch.equal(back(x), enc(x))
+    # a float32 encoder says so; a checkpoint written before the dtype was stored loads
+    # as float32, as it always did
+    f32 = save_encoder(tmp_path / "f.pt", build_encoder(CFG))
+    assert torch.load(f32, weights_only=True)["dtype"] == "float32"
+    del payload["dtype"]
+    torch.save(payload, tmp_path / "old.pt")
+    assert {p.dtype for p in load_encoder(tmp_path / "old.pt").parameters()} == {torch.float32}
+    payload["dtype"] = "int64"
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(ValueError) as err:
+        load_encoder(tmp_path / "bad.pt")
+    assert err.value.args[0] == (
+        f"{tmp_path / 'bad.pt'}: the stored encoder dtype 'int64' is not a floating torch "
+        f"dtype name (e.g. 'float32')."
+    )
+
+
+def test_an_encoder_mixing_float_dtypes_is_refused_before_writing(tmp_path):
+    enc = build_encoder(CFG)
+    next(enc.parameters()).data = next(enc.parameters()).data.double()
+    with pytest.raises(ValueError, match=r"^save_encoder: the encoder's floating weights mix "):
+        save_encoder(tmp_path / "mixed.pt", enc)
+    assert not (tmp_path / "mixed.pt").exists()

@@ -10,8 +10,13 @@ Encoder checkpoints: weights + config + input spec + step + git commit.
 The file is a ``torch.save`` dict loadable with ``weights_only=True`` (no pickled code):
 
 ``{"format": "trl_staterep.encoder", "version": 1, "config": {...}, "input_spec": {...},
-"state_dict": {...}, "step": int, "commit": str | None, "torch_version": str,
-"decoder": {"config": ..., "state_dict": ...} | None, "extra": {...} | None}``
+"state_dict": {...}, "dtype": str | None, "step": int, "commit": str | None,
+"torch_version": str, "decoder": {"config": ..., "state_dict": ..., "dtype": ...} | None,
+"extra": {...} | None}``
+
+``dtype`` is the floating dtype of the weights (``"float64"`` for an ``encoder.double()``),
+restored on load; checkpoints written before it was stored load as float32, the dtype
+``build_encoder`` gives.
 
 Writes go to a temporary file in the same directory, are fsynced, then renamed over the
 target (``os.replace`` is atomic on POSIX), so a kill mid-write never leaves half a
@@ -73,6 +78,44 @@ def _nonfinite(module: nn.Module) -> list[str]:
         and t.is_floating_point()
         and not bool(torch.isfinite(t).all())
     ]
+
+
+def _weights_dtype_name(module: nn.Module, what: str) -> str | None:
+    """The one floating dtype of a module's weights, as ``"float64"`` (None: it has none).
+
+    Loading rebuilds the module from its config (float32) and casts it to this dtype, so a
+    module mixing floating dtypes cannot be restored as it was: refused at save, before the
+    file is written, rather than loaded back in one dtype without a word.
+    """
+    dtypes = {
+        name: t.dtype
+        for name, t in module.state_dict().items()
+        if isinstance(t, torch.Tensor) and t.is_floating_point()
+    }
+    found = sorted({str(d).removeprefix("torch.") for d in dtypes.values()})
+    if len(found) > 1:
+        shown = ", ".join(
+            f"{name}: {str(d).removeprefix('torch.')}" for name, d in list(dtypes.items())[:5]
+        )
+        raise ValueError(
+            f"save_encoder: the {what}'s floating weights mix dtypes {found} ({shown} ...); "
+            f"a checkpoint restores one dtype: cast the {what} to one first (.float() or "
+            f".double())."
+        )
+    return found[0] if found else None
+
+
+def _stored_dtype(stored: Any, path: Path, what: str) -> torch.dtype | None:
+    """The floating dtype a checkpoint recorded for its ``what`` weights (None: not recorded)."""
+    if stored is None:
+        return None
+    dtype = getattr(torch, stored, None) if isinstance(stored, str) else None
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise ValueError(
+            f"{path}: the stored {what} dtype {stored!r} is not a floating torch dtype name "
+            f"(e.g. 'float32')."
+        )
+    return dtype
 
 
 def weights_checksum(state: Mapping[str, Any]) -> str:
@@ -197,6 +240,8 @@ def save_encoder(
         )
     if extra is not None:
         _check_plain(dict(extra), "extra")
+    dtype = _weights_dtype_name(encoder, "encoder")
+    dec_dtype = None if decoder is None else _weights_dtype_name(decoder, "decoder")
     state = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
     dec_state = (
         None if decoder is None else {k: v.detach().cpu() for k, v in decoder.state_dict().items()}
@@ -208,6 +253,7 @@ def save_encoder(
         "input_spec": dict(encoder.input_spec),
         "state_dict": state,
         "checksum": weights_checksum(state),
+        "dtype": dtype,
         "step": int(step),
         "commit": git_commit(),
         "torch_version": str(torch.__version__),
@@ -218,6 +264,7 @@ def save_encoder(
             "output_type": decoder.output_type,
             "state_dict": dec_state,
             "checksum": weights_checksum(dec_state),
+            "dtype": dec_dtype,
         },
         "extra": None if extra is None else dict(extra),
     }
@@ -388,8 +435,9 @@ def load_encoder(
         map_location: device for the weights.
 
     Returns:
-        The encoder in eval mode, with ``encoder.checkpoint_info = {"path", "step",
-        "commit", "extra"}``.
+        The encoder in eval mode, in the floating dtype it was saved in (float32 for
+        checkpoints that predate the stored dtype), with ``encoder.checkpoint_info =
+        {"path", "step", "commit", "extra"}``.
 
     Raises:
         FileNotFoundError: no such file.
@@ -426,7 +474,12 @@ def load_encoder(
         raise ValueError(
             f"{path}: stored input_spec {payload['input_spec']} does not match its config's {cfg.input_spec()}."
         )
+    dtype = _stored_dtype(payload.get("dtype"), path, "encoder")
     encoder = build_encoder(cfg)
+    if dtype is not None:
+        # build_encoder gives float32 weights, and load_state_dict copies into them: cast
+        # first, or a float64 encoder would come back float32 without a word.
+        encoder.to(dtype)
     _load_state(encoder, payload["state_dict"], path, "encoder")
     encoder.to(map_location)
     encoder.checkpoint_info = {
@@ -461,6 +514,9 @@ def load_decoder(path: str | os.PathLike, map_location: str | torch.device = "cp
         decoder = build_decoder(dec["config"])
     except (TypeError, ValueError, KeyError) as err:
         raise ValueError(f"{path}: stored decoder config is invalid: {err}") from err
+    dtype = _stored_dtype(dec.get("dtype"), path, "decoder")
+    if dtype is not None:
+        decoder.to(dtype)  # as for the encoder: restore the saved precision
     _load_state(decoder, dec["state_dict"], path, "decoder")
     return decoder.to(map_location).eval()
 
