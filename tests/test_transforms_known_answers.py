@@ -998,3 +998,68 @@ def test_potential_shaping_at_the_agents_discount_changes_returns_by_the_endpoin
 def test_potential_gamma_outside_0_1_is_refused(gamma):
     with pytest.raises(ValueError, match=r"^LatentDistanceReward: gamma must be a number in"):
         LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", gamma=gamma)
+
+
+# --------------------------------------------------------------------------- session 19a audit
+def _flat_reward_vector_env(reward_shape: tuple = ()):
+    """A batch-2 vector env without a goal; its reward spec is ``[2, *reward_shape]``."""
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class FlatRewardEnv(EnvBase):
+        def __init__(self):
+            super().__init__(batch_size=[2])
+            self.observation_spec = Composite(obs=Unbounded(shape=(2, 2)), shape=(2,))
+            self.action_spec = Unbounded(shape=(2, 2))
+            self.reward_spec = Unbounded(shape=(2, *reward_shape))
+
+        def _reset(self, tensordict):
+            self.x = torch.zeros(2, 2)
+            return TensorDict(obs=self.x.clone(), batch_size=[2])
+
+        def _step(self, tensordict):
+            self.x = self.x + tensordict["action"]
+            return TensorDict(
+                obs=self.x.clone(),
+                reward=torch.ones(2, *reward_shape),
+                done=torch.zeros(2, 1, dtype=torch.bool),
+                terminated=torch.zeros(2, 1, dtype=torch.bool),
+                batch_size=[2],
+            )
+
+        def _set_seed(self, seed):
+            return seed
+
+    return FlatRewardEnv()
+
+
+def _vector_reward_env(reward_shape: tuple = (), **kwargs):
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv(
+        _flat_reward_vector_env(reward_shape),
+        LatentDistanceReward(
+            nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", **kwargs
+        ),
+    )
+
+
+def test_the_reset_shaping_term_has_the_shape_of_a_reward_without_a_trailing_one():
+    # Audit 19a: reset wrote latent_reward as [*batch, 1] zeros (the distance's shape) while
+    # the steps and the spec use the reward's [*batch]: env.rollout failed to stack them.
+    from torchrl.envs import check_env_specs
+
+    env = _vector_reward_env((), goal_latent=torch.zeros(2))
+    spec = env.observation_spec["latent_reward"]
+    assert spec.shape == (2,)
+    reset = env.reset()
+    assert reset["latent_reward"].shape == (2,) and spec.is_in(reset["latent_reward"])
+    torch.testing.assert_close(reset["latent_reward"], torch.zeros(2))
+    td = env.rollout(3, break_when_any_done=False)
+    assert td["latent_reward"].shape == td["next", "latent_reward"].shape == (2, 3)
+    check_env_specs(env)
+    # the usual [*batch, 1] reward is unchanged
+    assert _vector_reward_env((1,), goal_latent=torch.zeros(2)).reset()["latent_reward"].shape == (
+        2,
+        1,
+    )

@@ -379,8 +379,21 @@ class LatentDistanceReward(Transform):
             self._given = (None if goal is None else goal.clone(), z_goal.detach().clone())
         tensordict_reset.set(self.goal_latent_key, z_goal)
         tensordict_reset.set(self.distance_key, d)
-        tensordict_reset.set(self.out_key, torch.zeros_like(d))
+        tensordict_reset.set(self.out_key, self._reset_shaping(d))
         return tensordict_reset
+
+    def _reset_shaping(self, d: torch.Tensor) -> torch.Tensor:
+        """The shaping term written at reset: zeros of the reward's spec shape and dtype.
+
+        ``out_key`` is declared like the env's reward (and ``_step`` writes it so), which need
+        not be ``[*batch, 1]`` as ``d`` is: zeros of ``d``'s shape broke the stacking of a
+        rollout on an env whose reward is ``[*batch]``.
+        """
+        parent = self.parent
+        if parent is None:  # a bare _reset call (no env, no spec): the distance's shape
+            return torch.zeros_like(d)
+        spec = parent.full_reward_spec[self.reward_key]
+        return torch.zeros(spec.shape, dtype=spec.dtype, device=d.device)
 
     def _reset_on_native_autoreset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
