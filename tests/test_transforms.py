@@ -548,8 +548,10 @@ def test_a_goal_given_to_reset_yields_to_the_envs_own_goal():
     for given in (TensorDict(goal_latent=stale), TensorDict(goal_pixels=uint8_images())):
         td = env.reset(given)
         torch.testing.assert_close(td["goal_latent"], manual(enc, td["goal_pixels"]))
-    # without an env goal, a given latent is the goal
-    own = TransformedEnv(make_base_env(goal_image=False), LatentDistanceReward(enc))
+    # without an env goal, a given latent is the goal (resets that give latents say so)
+    own = TransformedEnv(
+        make_base_env(goal_image=False), LatentDistanceReward(enc, reset_goal="latent")
+    )
     torch.testing.assert_close(own.reset(TensorDict(goal_latent=stale))["goal_latent"], stale)
 
 

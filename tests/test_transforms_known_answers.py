@@ -733,7 +733,7 @@ def _td(batch=(1,), **values):
 
 
 def test_a_goal_latent_given_at_reset_is_used_and_remembered():
-    t = _vec_reward(mode="distance")
+    t = _vec_reward(mode="distance", reset_goal="latent")
     out = t._reset(_td(goal_latent=[[1.0, 1.0]]), _td(obs=[[4.0, 5.0]]))
     torch.testing.assert_close(out["goal_latent"], torch.tensor([[1.0, 1.0]]))
     torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
@@ -1062,4 +1062,47 @@ def test_the_reset_shaping_term_has_the_shape_of_a_reward_without_a_trailing_one
     assert _vector_reward_env((1,), goal_latent=torch.zeros(2)).reset()["latent_reward"].shape == (
         2,
         1,
+    )
+
+
+def test_a_goal_latent_given_at_reset_matches_the_specs():
+    # Audit 19a: a latent given at reset left the declared goal observation unwritten
+    # (check_env_specs failed) and stayed float64 against a float32 spec.
+    from torchrl.envs import check_env_specs
+
+    with pytest.raises(ValueError, match=r"^LatentDistanceReward: reset_goal must be one of"):
+        _vector_reward_env(reset_goal="image")
+    by_observation = _vector_reward_env()
+    assert "goal" in by_observation.state_spec.keys()
+    with pytest.raises(ValueError) as err:
+        by_observation.reset(TensorDict(goal_latent=torch.zeros(2, 2), batch_size=[2]))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: reset was given a goal latent under 'goal_latent' but no goal "
+        "observation under 'goal', which this transform declares in the env's state spec "
+        "(reset_goal='observation'): give the goal observation, or build the transform with "
+        "reset_goal='latent' to give goals as latents"
+    )
+
+    env = _vector_reward_env(reset_goal="latent", mode="distance")
+    assert "goal" not in env.state_spec.keys() and "goal" not in env.observation_spec.keys()
+    z = torch.tensor([[3.0, 4.0], [0.0, 1.0]], dtype=torch.float64)
+    td = env.reset(TensorDict(goal_latent=z, batch_size=[2]))
+    assert "goal" not in td.keys()
+    for key in ("goal_latent", "latent_distance"):
+        assert td[key].dtype == torch.float32 and env.observation_spec[key].is_in(td[key])
+    torch.testing.assert_close(td["goal_latent"], z.float())
+    torch.testing.assert_close(td["latent_distance"], torch.tensor([[5.0], [1.0]]))
+    check_env_specs(env)  # its own resets give nothing: the remembered latent is the goal
+    # a goal observation reaching such a reset is encoded and used, but not written
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", reset_goal="latent"
+    )
+    out = t._reset(_td(goal=[[2.0, 2.0]]), _td(obs=[[2.0, 5.0]]))
+    assert "goal" not in out.keys()
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[3.0]]))
+    with pytest.raises(ValueError) as err:
+        env.reset(TensorDict(goal_latent=torch.zeros(2, 2, dtype=torch.long), batch_size=[2]))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: the goal latent given to reset under 'goal_latent' must be a "
+        "float tensor [*batch, latent_dim], got torch.int64"
     )

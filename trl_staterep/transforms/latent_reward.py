@@ -20,6 +20,7 @@ from trl_staterep.transforms.image import _key_str
 __all__ = ["LatentDistanceReward"]
 
 _MODES = ("potential", "distance")
+_RESET_GOALS = ("observation", "latent")
 _DISTANCES = ("l2", "l1", "cosine")
 
 
@@ -59,13 +60,20 @@ class LatentDistanceReward(Transform):
     Where the goal comes from, checked in this order at every reset:
 
     1. ``goal_key`` (an observation) or ``goal_latent_key`` (a latent) in the tensordict
-       given to ``reset`` (``env.reset(TensorDict(goal_pixels=img))``), on an env that does
-       not produce ``goal_key`` itself. The transform registers ``goal_key`` in the state
-       spec then, so it reaches ``reset`` and is carried from step to step. On an env that
-       does produce ``goal_key`` (4. below), the env's goal is the goal and a goal given to
-       ``reset`` is not used: TorchRL's ``reset`` passes on only state-spec entries, and
-       the latent it passes is the previous episode's (a carried state entry), which the
-       env's new goal must replace;
+       given to ``reset``, on an env that does not produce ``goal_key`` itself. Which of the
+       two the resets give is fixed at construction, so that the specs say what the data
+       holds: with ``reset_goal="observation"`` (default,
+       ``env.reset(TensorDict(goal_pixels=img))``) the transform registers ``goal_key`` in
+       the state spec, so it reaches ``reset`` and is carried from step to step, and a reset
+       given only a latent raises (the declared goal observation would be missing); with
+       ``reset_goal="latent"`` (``env.reset(TensorDict(goal_latent=z))``) ``goal_key`` is
+       neither declared nor written (so TorchRL does not pass a goal observation on to
+       ``reset``; one that reaches it is encoded and used). A latent given to reset is cast
+       to float32, the dtype of its spec. On an env that does produce ``goal_key`` (4.
+       below), the env's goal is the goal and a goal given to ``reset`` is not used:
+       TorchRL's ``reset`` passes on only state-spec entries, and the latent it passes is
+       the previous episode's (a carried state entry), which the env's new goal must
+       replace;
     2. when the env does not produce ``goal_key``: the goal last given at a reset (1.). It
        stays the goal of every later reset that gives none, so it survives the automatic
        resets of ``rollout``, ``Collector``, ``SerialEnv`` / ``ParallelEnv`` and
@@ -112,6 +120,10 @@ class LatentDistanceReward(Transform):
             env does not produce it.
         goal_latent: a fixed goal latent ``[latent_dim]`` (or ``[*batch, latent_dim]``)
             instead of ``goal``.
+        reset_goal: what resets give as the goal on an env that does not produce
+            ``goal_key``: ``"observation"`` (under ``goal_key``, declared in the state spec
+            and written to the data) or ``"latent"`` (under ``goal_latent_key``; ``goal_key``
+            is then neither declared nor written). See 1. above.
 
     Example:
         >>> import torch
@@ -150,6 +162,7 @@ class LatentDistanceReward(Transform):
         latent_dim: int | None = None,
         goal: torch.Tensor | np.ndarray | None = None,
         goal_latent: torch.Tensor | np.ndarray | None = None,
+        reset_goal: str = "observation",
     ):
         if mode not in _MODES:
             raise ValueError(f"LatentDistanceReward: mode must be one of {_MODES}, got {mode!r}")
@@ -171,6 +184,11 @@ class LatentDistanceReward(Transform):
             raise ValueError(
                 f"LatentDistanceReward: gamma must be a number in (0, 1], got {gamma!r}"
             )
+        if reset_goal not in _RESET_GOALS:
+            raise ValueError(
+                f"LatentDistanceReward: reset_goal must be one of {_RESET_GOALS}, "
+                f"got {reset_goal!r}"
+            )
         if not isinstance(replace_reward, bool):
             raise TypeError(
                 f"LatentDistanceReward: replace_reward must be a bool, got {replace_reward!r}"
@@ -191,6 +209,7 @@ class LatentDistanceReward(Transform):
         self.gamma = float(gamma)
         self.replace_reward = replace_reward
         self.distance = distance
+        self.reset_goal = reset_goal
         self._fixed_goal, self._fixed_latent = self._check_fixed_goal(goal, goal_latent)
         # (goal observation or None, goal latent) last given at a reset, for later resets
         self._given: tuple[torch.Tensor | None, torch.Tensor] | None = None
@@ -274,7 +293,8 @@ class LatentDistanceReward(Transform):
     def _no_goal(self) -> KeyError:
         return KeyError(
             f"LatentDistanceReward: no goal found: pass the goal observation to reset under "
-            f"{_key_str(self.goal_key)} (or its latent under {_key_str(self.goal_latent_key)}), "
+            f"{_key_str(self.goal_key)} (or, with reset_goal='latent', its latent under "
+            f"{_key_str(self.goal_latent_key)}), "
             f"give a fixed goal (LatentDistanceReward(..., goal=image) or goal_latent=z), "
             f"or use an env that outputs {_key_str(self.goal_key)}"
         )
@@ -306,7 +326,7 @@ class LatentDistanceReward(Transform):
         if env_goal is None:
             z_goal = tensordict.get(self.goal_latent_key, None)
             if z_goal is not None:
-                return None, z_goal, True
+                return None, self._given_latent(z_goal), True
             if self._given is not None:
                 return (*self._given, False)
         fixed = self._fixed_goal_latent()
@@ -315,6 +335,22 @@ class LatentDistanceReward(Transform):
         if env_goal is not None:
             return env_goal, self.encode(env_goal, self.goal_key), False
         raise self._no_goal()
+
+    def _given_latent(self, z_goal: torch.Tensor) -> torch.Tensor:
+        # The latent spec is float32 (as a fixed goal_latent= is cast): a float64 latent
+        # given to reset would otherwise be written, and carried, against its spec.
+        if not isinstance(z_goal, torch.Tensor) or not z_goal.dtype.is_floating_point:
+            shown = z_goal.dtype if isinstance(z_goal, torch.Tensor) else type(z_goal).__name__
+            raise ValueError(
+                f"LatentDistanceReward: the goal latent given to reset under "
+                f"{_key_str(self.goal_latent_key)} must be a float tensor "
+                f"[*batch, latent_dim], got {shown}"
+            )
+        return z_goal.float()
+
+    def _writes_goal_observation(self) -> bool:
+        """Whether ``goal_key`` is declared (and written) when the env does not produce it."""
+        return self._fixed_latent is None and self.reset_goal == "observation"
 
     def _batched(self, value: torch.Tensor, shape: torch.Size, what: str) -> torch.Tensor:
         try:
@@ -356,6 +392,15 @@ class LatentDistanceReward(Transform):
                 f"LatentDistanceReward: the goal latent at reset contains NaN or inf values "
                 f"(from {_key_str(self.goal_latent_key)} or the goal's encoding)"
             )
+        if goal is None and not env_has_goal and self._writes_goal_observation():
+            # goal_key is in the state spec: a reset that writes none breaks the specs
+            raise ValueError(
+                f"LatentDistanceReward: reset was given a goal latent under "
+                f"{_key_str(self.goal_latent_key)} but no goal observation under "
+                f"{_key_str(self.goal_key)}, which this transform declares in the env's state "
+                f"spec (reset_goal='observation'): give the goal observation, or build the "
+                f"transform with reset_goal='latent' to give goals as latents"
+            )
         z = self.encode(self._get(tensordict_reset, self.in_key, "observation"), self.in_key)
         z_goal = self._batched(z_goal.to(z.device), z.shape, "goal latent")
         d = self.latent_distance(z, z_goal)
@@ -370,7 +415,7 @@ class LatentDistanceReward(Transform):
                     z_goal = torch.where(mask, z_goal, old_goal.to(z_goal.device))
                 if old_d is not None:
                     d = torch.where(mask, d, old_d.to(d.device))
-        if goal is not None and not env_has_goal:
+        if goal is not None and not env_has_goal and self._writes_goal_observation():
             event = goal.shape[goal.ndim - self._caller.event_ndim :]
             goal = self._batched(goal, (*tensordict_reset.batch_size, *event), "goal")
             tensordict_reset.set(self.goal_key, goal)
@@ -487,8 +532,8 @@ class LatentDistanceReward(Transform):
             state_spec = Composite(shape=input_spec.shape, device=input_spec.device)
         state_spec[self.goal_latent_key] = specs[self.goal_latent_key]
         state_spec[self.distance_key] = specs[self.distance_key]
-        if self.goal_key not in parent_obs.keys(True, True) and self._fixed_latent is None:
-            # the goal is given at reset: declare it so reset receives it
+        if self.goal_key not in parent_obs.keys(True, True) and self._writes_goal_observation():
+            # the goal observation is given at reset: declare it so reset receives it
             state_spec[self.goal_key] = parent_obs[self.in_key].clone()
         input_spec["full_state_spec"] = state_spec
         return input_spec
