@@ -908,3 +908,32 @@ def test_stacked_frames_reach_an_encoder_built_for_their_channels():
         enc(hwc.movedim(-1, -3).contiguous())
     with pytest.raises(ValueError, match=r"C = 6.*looks like HWC"):
         enc(frames.movedim(-3, -1))
+
+
+def _big_frame_transitions(n: int = 6, size: int = 2 * SIZE) -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+
+    def frames():
+        return torch.randint(0, 256, (n, size, size, 3), dtype=torch.uint8, generator=g)
+
+    return TensorDict(
+        pixels=frames(), next=TensorDict(pixels=frames(), batch_size=[n]), batch_size=[n]
+    )
+
+
+def test_resize_then_encoder_on_replay_buffer_samples():
+    # Audit 19a: Resize left ("next", "pixels") at the stored size, which the encoder
+    # (encoding both) then refused.
+    enc = TinyConv()
+    data = _big_frame_transitions()
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(10),
+        batch_size=3,
+        transform=Compose(Resize(SIZE), EncoderTransform(enc)),
+    )
+    rb.extend(data)
+    sample = rb.sample()
+    for key in ("pixels", ("next", "pixels")):
+        assert sample[key].shape == (3, SIZE, SIZE, 3)
+    torch.testing.assert_close(sample["latent"], manual(enc, sample["pixels"]))
+    torch.testing.assert_close(sample["next", "latent"], manual(enc, sample["next", "pixels"]))

@@ -1106,3 +1106,53 @@ def test_a_goal_latent_given_at_reset_matches_the_specs():
         "LatentDistanceReward: the goal latent given to reset under 'goal_latent' must be a "
         "float tensor [*batch, latent_dim], got torch.int64"
     )
+
+
+def test_errors_on_next_entries_name_the_nested_key():
+    # Audit 19a: the next sub-tensordict was encoded under its root key, so a bad
+    # ("next", "pixels") was reported as 'pixels'.
+    from tests.test_transforms import ChannelMean
+    from trl_staterep.transforms.image import Resize
+
+    td = TensorDict(
+        pixels=torch.zeros(2, 8, 8, 3, dtype=torch.uint8),
+        next=TensorDict(pixels=torch.zeros(2, 8, 8, 3), batch_size=[2]),  # float HWC: bad
+        batch_size=[2],
+    )
+    for transform, owner in (
+        (EncoderTransform(ChannelMean()), "EncoderTransform: "),
+        (Resize(4), ""),
+    ):
+        with pytest.raises(
+            ValueError, match=rf"^{owner}image \('next', 'pixels'\): expected float"
+        ):
+            transform(td.clone())
+    nested = TensorDict(
+        next=TensorDict({"obs": {"px": torch.zeros(2, 8, 8, 3)}}, batch_size=[2]), batch_size=[2]
+    )
+    with pytest.raises(
+        ValueError, match=r"^EncoderTransform: image \('next', 'obs', 'px'\): expected float"
+    ):
+        EncoderTransform(ChannelMean(), in_keys=[("obs", "px")])(nested)
+
+
+def test_resize_on_a_transition_resizes_the_next_frames_too():
+    # Audit 19a: Resize.forward was its env-side _call, which resizes the root entries only,
+    # so Compose(Resize, EncoderTransform) failed on replay-buffer samples.
+    from trl_staterep.transforms.image import Resize
+
+    frames = torch.arange(2 * 8 * 8 * 3, dtype=torch.uint8).reshape(2, 8, 8, 3)
+    td = TensorDict(pixels=frames, next=TensorDict(pixels=frames, batch_size=[2]), batch_size=[2])
+    out = Resize(4, 2)(td.clone())
+    expected = Resize(4, 2)._resize(frames, "pixels")
+    assert expected.shape == (2, 2, 4, 3)
+    torch.testing.assert_close(out["pixels"], expected)
+    torch.testing.assert_close(out["next", "pixels"], expected)
+    only_next = TensorDict(next=TensorDict(pixels=frames, batch_size=[2]), batch_size=[2])
+    assert Resize(4)(only_next)["next", "pixels"].shape == (2, 4, 4, 3)
+    with pytest.raises(KeyError) as err:
+        Resize(4, in_keys=["a"])(td.clone())
+    assert err.value.args[0] == (
+        "Resize: key(s) 'a' not found in the tensordict, at the root or under 'next' "
+        "(keys: ['pixels', ('next', 'pixels')])"
+    )

@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
@@ -309,7 +309,11 @@ class EncoderTransform(Transform):
         """
         return self._caller.encode(self.encoder, value, key, grad=self.trainable)
 
-    def _encode_td(self, tensordict: TensorDictBase, strict: bool) -> list[NestedKey]:
+    def _encode_td(
+        self, tensordict: TensorDictBase, strict: bool, prefix: tuple[str, ...] = ()
+    ) -> list[NestedKey]:
+        # prefix: where ``tensordict`` sits in the caller's one (("next",) for the sub-td of
+        # a replay-buffer sample), so an error names the entry the user holds.
         found = []
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             value = tensordict.get(in_key, None)
@@ -320,7 +324,8 @@ class EncoderTransform(Transform):
                         f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
                     )
                 continue
-            tensordict.set(out_key, self.encode(value, in_key))
+            shown = unravel_key((*prefix, in_key)) if prefix else in_key
+            tensordict.set(out_key, self.encode(value, shown))
             found.append(in_key)
         if not self.keep_input:
             for in_key in found:
@@ -351,7 +356,7 @@ class EncoderTransform(Transform):
         found = set(self._encode_td(tensordict, strict=False))
         nxt = tensordict.get("next", None)
         if isinstance(nxt, TensorDictBase):
-            found.update(self._encode_td(nxt, strict=False))
+            found.update(self._encode_td(nxt, strict=False, prefix=("next",)))
         missing = [k for k in self.in_keys if k not in found]
         if missing and not self.missing_tolerance:
             raise KeyError(

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
@@ -30,6 +30,11 @@ class Resize(Transform):
     A drop-in for ``torchrl.envs.Resize``, which needs torchvision. Unlike it, this one keeps
     the input's layout and dtype: uint8 HWC images stay uint8 HWC (rounded and clamped), float
     CHW images stay float CHW. Any number of batch dimensions is accepted.
+
+    On a tensordict outside an env (``transform(td)``, a replay buffer's ``sample``) it
+    resizes the root images and the ``("next", ...)`` ones, as
+    :class:`~trl_staterep.transforms.EncoderTransform` encodes both, so
+    ``Compose(Resize(32), EncoderTransform(encoder))`` works there as on an env.
 
     Args:
         w: output width.
@@ -104,20 +109,55 @@ class Resize(Transform):
         out = flat.reshape(*batch, *flat.shape[-3:])
         return out.movedim(-3, -1) if is_uint8 else out
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+    def _resize_td(
+        self, tensordict: TensorDictBase, prefix: tuple[str, ...] = ()
+    ) -> list[NestedKey]:
+        """Resize the in_keys found in ``tensordict``; returns those found.
+
+        ``prefix`` is where ``tensordict`` sits in the caller's one (``("next",)`` for the
+        sub-tensordict of a transition), so an error names the entry the user holds.
+        """
+        found = []
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
-            value = next_tensordict.get(in_key, None)
+            value = tensordict.get(in_key, None)
             if value is None:
-                if self.missing_tolerance:
-                    continue
-                raise KeyError(
-                    f"Resize: key {_key_str(in_key)} not found in the tensordict "
-                    f"(keys: {list(next_tensordict.keys(True, True))})"
-                )
-            next_tensordict.set(out_key, self._resize(value, in_key))
+                continue
+            shown = unravel_key((*prefix, in_key)) if prefix else in_key
+            tensordict.set(out_key, self._resize(value, shown))
+            found.append(in_key)
+        return found
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        found = self._resize_td(next_tensordict)
+        missing = [k for k in self.in_keys if k not in found]
+        if missing and not self.missing_tolerance:
+            raise KeyError(
+                f"Resize: key {_key_str(missing[0])} not found in the tensordict "
+                f"(keys: {list(next_tensordict.keys(True, True))})"
+            )
         return next_tensordict
 
-    forward = _call
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Resize the root images and, when present, the ``("next", ...)`` ones.
+
+        A replay-buffer sample holds both ``o_t`` and ``o_{t+1}``: resizing only the root
+        would leave ``("next", "pixels")`` at the old size, so a following
+        ``EncoderTransform`` (which encodes both) would fail on it. Each in_key must be
+        found at the root or under ``"next"``.
+        """
+        nxt = tensordict.get("next", None)
+        if not isinstance(nxt, TensorDictBase):
+            return self._call(tensordict)
+        found = set(self._resize_td(tensordict))
+        found.update(self._resize_td(nxt, prefix=("next",)))
+        missing = [k for k in self.in_keys if k not in found]
+        if missing and not self.missing_tolerance:
+            raise KeyError(
+                f"Resize: key(s) {', '.join(_key_str(k) for k in missing)} not found in the "
+                f"tensordict, at the root or under 'next' "
+                f"(keys: {list(tensordict.keys(True, True))})"
+            )
+        return tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
