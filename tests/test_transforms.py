@@ -937,3 +937,27 @@ def test_resize_then_encoder_on_replay_buffer_samples():
         assert sample[key].shape == (3, SIZE, SIZE, 3)
     torch.testing.assert_close(sample["latent"], manual(enc, sample["pixels"]))
     torch.testing.assert_close(sample["next", "latent"], manual(enc, sample["next", "pixels"]))
+
+
+def test_write_time_replay_buffer_transforms_handle_the_next_entries():
+    # Audit 19a: rb.append_transform(t, invert=True) runs t._call at extend, which encoded
+    # the root only and kept ("next", "pixels") raw, without a word.
+    enc = TinyConv()
+    data = _big_frame_transitions(size=SIZE)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    rb.append_transform(EncoderTransform(enc, keep_input=False), invert=True)
+    rb.extend(data)
+    stored = rb.storage[: len(rb)]
+    assert {"latent", ("next", "latent")} <= set(stored.keys(True, True))
+    assert "pixels" not in stored.keys() and "pixels" not in stored["next"].keys()
+    torch.testing.assert_close(stored["latent"], manual(enc, data["pixels"]))
+    torch.testing.assert_close(stored["next", "latent"], manual(enc, data["next", "pixels"]))
+    assert "pixels" in data["next"].keys()  # the caller's data is left as it was
+    # a Compose resizing then encoding at write time: both steps see "next"
+    big = _big_frame_transitions()
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    rb.append_transform(Compose(Resize(SIZE), EncoderTransform(enc)), invert=True)
+    rb.extend(big)
+    stored = rb.storage[: len(rb)]
+    assert stored["next", "pixels"].shape == (6, SIZE, SIZE, 3)
+    torch.testing.assert_close(stored["next", "latent"], manual(enc, stored["next", "pixels"]))

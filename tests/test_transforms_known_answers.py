@@ -1156,3 +1156,5 @@ def test_resize_on_a_transition_resizes_the_next_frames_too():
         "Resize: key(s) 'a' not found in the tensordict, at the root or under 'next' "
         "(keys: ['pixels', ('next', 'pixels')])"
     )
+    # the write-time replay-buffer path (_InvertTransform._inv_call) reaches _call
+    torch.testing.assert_close(Resize(4, 2)._call(td.clone())["next", "pixels"], expected)

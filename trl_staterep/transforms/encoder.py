@@ -107,7 +107,14 @@ class EncoderTransform(Transform):
       each episode has a latent) and every ``step``, and registers a float32
       ``[*batch, latent_dim]`` ``Unbounded`` spec per output key;
     - called on a tensordict (``transform(td)``, or by a replay buffer on ``sample``) it
-      encodes the root entries and, when present, the ``("next", ...)`` entries.
+      encodes the root entries and, when present, the ``("next", ...)`` entries;
+    - as a write-time replay-buffer transform
+      (``rb.append_transform(EncoderTransform(...), invert=True)``, TorchRL's way to run a
+      transform's forward at ``extend`` instead of at ``sample``) it encodes the same
+      entries, root and ``"next"``, before they are stored (and with ``keep_input=False``
+      stores no frames). A replay-buffer transform appended without ``invert=True`` runs at
+      ``sample`` only: like any TorchRL transform without ``in_keys_inv``, its inverse
+      (run at ``extend``) leaves the data as it is.
 
     Encoding goes through the package's one TensorDict view of an encoder,
     :class:`~trl_staterep.modules.EncoderModule` (the latent is the deterministic output, a
@@ -334,6 +341,12 @@ class EncoderTransform(Transform):
         return found
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if isinstance(next_tensordict.get("next", None), TensorDictBase):
+            # Not an env's new observation (that never holds a "next" entry) but a
+            # transition: TorchRL's write-time replay-buffer path
+            # (rb.append_transform(t, invert=True)) reaches _call, and must encode what
+            # forward encodes at sample time, "next" included.
+            return self.forward(next_tensordict)
         self._encode_td(next_tensordict, strict=True)
         return next_tensordict
 

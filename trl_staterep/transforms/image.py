@@ -31,10 +31,10 @@ class Resize(Transform):
     the input's layout and dtype: uint8 HWC images stay uint8 HWC (rounded and clamped), float
     CHW images stay float CHW. Any number of batch dimensions is accepted.
 
-    On a tensordict outside an env (``transform(td)``, a replay buffer's ``sample``) it
-    resizes the root images and the ``("next", ...)`` ones, as
-    :class:`~trl_staterep.transforms.EncoderTransform` encodes both, so
-    ``Compose(Resize(32), EncoderTransform(encoder))`` works there as on an env.
+    On a tensordict outside an env (``transform(td)``, a replay buffer's ``sample``, or at
+    ``extend`` with ``rb.append_transform(t, invert=True)``) it resizes the root images and
+    the ``("next", ...)`` ones, as :class:`~trl_staterep.transforms.EncoderTransform` encodes
+    both, so ``Compose(Resize(32), EncoderTransform(encoder))`` works there as on an env.
 
     Args:
         w: output width.
@@ -128,6 +128,12 @@ class Resize(Transform):
         return found
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if isinstance(next_tensordict.get("next", None), TensorDictBase):
+            # A transition, not an env's new observation (which never holds a "next"
+            # entry): TorchRL's write-time replay-buffer path
+            # (rb.append_transform(t, invert=True)) reaches _call, and must resize what
+            # forward resizes at sample time.
+            return self.forward(next_tensordict)
         found = self._resize_td(next_tensordict)
         missing = [k for k in self.in_keys if k not in found]
         if missing and not self.missing_tolerance:
