@@ -1158,3 +1158,24 @@ def test_resize_on_a_transition_resizes_the_next_frames_too():
     )
     # the write-time replay-buffer path (_InvertTransform._inv_call) reaches _call
     torch.testing.assert_close(Resize(4, 2)._call(td.clone())["next", "pixels"], expected)
+
+
+def test_resize_docs_say_how_torchrl_resize_differs_for_non_square_sizes():
+    # Audit 19a: the docs called Resize(w, h) a drop-in for torchrl.envs.Resize(w, h), whose
+    # output has w rows (it hands [w, h] to torchvision's [height, width]); ours has h rows.
+    import inspect
+    from pathlib import Path
+
+    from torchrl.envs.transforms import Resize as TorchRLResize
+
+    from trl_staterep.transforms.image import Resize
+
+    assert "[self.w, self.h]" in inspect.getsource(TorchRLResize._apply_transform)
+    out = Resize(8, 4)(TensorDict(pixels=torch.zeros(1, 3, 6, 6), batch_size=[1]))["pixels"]
+    assert out.shape == (1, 3, 4, 8)  # h rows, w columns
+    doc = " ".join(Resize.__doc__.split())
+    assert "drop-in" not in doc
+    assert "to reproduce TorchRL's ``Resize(a, b)`` with ``a != b``, write ``Resize(b, a)``" in doc
+    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    assert "drop-in for TorchRL's `Resize`" not in readme
+    assert "its `Resize(a, b)` is `Resize(b, a)` here" in readme

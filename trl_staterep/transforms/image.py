@@ -27,9 +27,17 @@ __all__ = ["Resize", "image_event_shape", "to_float_chw"]
 class Resize(Transform):
     """Resize images with ``torch.nn.functional.interpolate`` (no torchvision needed).
 
-    A drop-in for ``torchrl.envs.Resize``, which needs torchvision. Unlike it, this one keeps
-    the input's layout and dtype: uint8 HWC images stay uint8 HWC (rounded and clamped), float
-    CHW images stay float CHW. Any number of batch dimensions is accepted.
+    Stands in for ``torchrl.envs.Resize``, which needs torchvision, with one difference in
+    the arguments for non-square sizes: here ``w`` is the output width and ``h`` the output
+    height, as both classes document, so ``Resize(w, h)`` gives ``h`` rows of ``w`` pixels.
+    TorchRL's ``Resize(w, h)`` passes ``[w, h]`` to torchvision's ``resize``, which reads it
+    as ``[height, width]``: its output has ``w`` rows and ``h`` columns. For a square size
+    (``Resize(64)``, ``Resize(64, 64)``) the two agree; to reproduce TorchRL's
+    ``Resize(a, b)`` with ``a != b``, write ``Resize(b, a)`` here.
+
+    Unlike TorchRL's, this one keeps the input's layout and dtype: uint8 HWC images stay uint8
+    HWC (rounded and clamped), float CHW images stay float CHW. Any number of batch dimensions
+    is accepted.
 
     On a tensordict outside an env (``transform(td)``, a replay buffer's ``sample``, or at
     ``extend`` with ``rb.append_transform(t, invert=True)``) it resizes the root images and
@@ -37,8 +45,8 @@ class Resize(Transform):
     both, so ``Compose(Resize(32), EncoderTransform(encoder))`` works there as on an env.
 
     Args:
-        w: output width.
-        h: output height; ``w`` when omitted.
+        w: output width (the number of columns).
+        h: output height (the number of rows); ``w`` when omitted.
         interpolation: ``"bilinear"``, ``"bicubic"``, ``"area"`` or ``"nearest"``.
         in_keys: image keys; ``["pixels"]`` by default.
         out_keys: output keys; the ``in_keys`` by default (in-place resize).
@@ -51,6 +59,8 @@ class Resize(Transform):
         >>> td = TensorDict(pixels=torch.zeros(4, 64, 64, 3, dtype=torch.uint8), batch_size=[4])
         >>> t(td)["pixels"].shape
         torch.Size([4, 16, 16, 3])
+        >>> Resize(16, 8)(td)["pixels"].shape  # width 16, height 8: 8 rows (HWC)
+        torch.Size([4, 8, 16, 3])
     """
 
     _MODES = ("bilinear", "bicubic", "area", "nearest")
