@@ -548,8 +548,10 @@ def test_a_goal_given_to_reset_yields_to_the_envs_own_goal():
     for given in (TensorDict(goal_latent=stale), TensorDict(goal_pixels=uint8_images())):
         td = env.reset(given)
         torch.testing.assert_close(td["goal_latent"], manual(enc, td["goal_pixels"]))
-    # without an env goal, a given latent is the goal
-    own = TransformedEnv(make_base_env(goal_image=False), LatentDistanceReward(enc))
+    # without an env goal, a given latent is the goal (resets that give latents say so)
+    own = TransformedEnv(
+        make_base_env(goal_image=False), LatentDistanceReward(enc, reset_goal="latent")
+    )
     torch.testing.assert_close(own.reset(TensorDict(goal_latent=stale))["goal_latent"], stale)
 
 
@@ -906,3 +908,56 @@ def test_stacked_frames_reach_an_encoder_built_for_their_channels():
         enc(hwc.movedim(-1, -3).contiguous())
     with pytest.raises(ValueError, match=r"C = 6.*looks like HWC"):
         enc(frames.movedim(-3, -1))
+
+
+def _big_frame_transitions(n: int = 6, size: int = 2 * SIZE) -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+
+    def frames():
+        return torch.randint(0, 256, (n, size, size, 3), dtype=torch.uint8, generator=g)
+
+    return TensorDict(
+        pixels=frames(), next=TensorDict(pixels=frames(), batch_size=[n]), batch_size=[n]
+    )
+
+
+def test_resize_then_encoder_on_replay_buffer_samples():
+    # Audit 19a: Resize left ("next", "pixels") at the stored size, which the encoder
+    # (encoding both) then refused.
+    enc = TinyConv()
+    data = _big_frame_transitions()
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(10),
+        batch_size=3,
+        transform=Compose(Resize(SIZE), EncoderTransform(enc)),
+    )
+    rb.extend(data)
+    sample = rb.sample()
+    for key in ("pixels", ("next", "pixels")):
+        assert sample[key].shape == (3, SIZE, SIZE, 3)
+    torch.testing.assert_close(sample["latent"], manual(enc, sample["pixels"]))
+    torch.testing.assert_close(sample["next", "latent"], manual(enc, sample["next", "pixels"]))
+
+
+def test_write_time_replay_buffer_transforms_handle_the_next_entries():
+    # Audit 19a: rb.append_transform(t, invert=True) runs t._call at extend, which encoded
+    # the root only and kept ("next", "pixels") raw, without a word.
+    enc = TinyConv()
+    data = _big_frame_transitions(size=SIZE)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    rb.append_transform(EncoderTransform(enc, keep_input=False), invert=True)
+    rb.extend(data)
+    stored = rb.storage[: len(rb)]
+    assert {"latent", ("next", "latent")} <= set(stored.keys(True, True))
+    assert "pixels" not in stored.keys() and "pixels" not in stored["next"].keys()
+    torch.testing.assert_close(stored["latent"], manual(enc, data["pixels"]))
+    torch.testing.assert_close(stored["next", "latent"], manual(enc, data["next", "pixels"]))
+    assert "pixels" in data["next"].keys()  # the caller's data is left as it was
+    # a Compose resizing then encoding at write time: both steps see "next"
+    big = _big_frame_transitions()
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    rb.append_transform(Compose(Resize(SIZE), EncoderTransform(enc)), invert=True)
+    rb.extend(big)
+    stored = rb.storage[: len(rb)]
+    assert stored["next", "pixels"].shape == (6, SIZE, SIZE, 3)
+    torch.testing.assert_close(stored["next", "latent"], manual(enc, stored["next", "pixels"]))

@@ -733,7 +733,7 @@ def _td(batch=(1,), **values):
 
 
 def test_a_goal_latent_given_at_reset_is_used_and_remembered():
-    t = _vec_reward(mode="distance")
+    t = _vec_reward(mode="distance", reset_goal="latent")
     out = t._reset(_td(goal_latent=[[1.0, 1.0]]), _td(obs=[[4.0, 5.0]]))
     torch.testing.assert_close(out["goal_latent"], torch.tensor([[1.0, 1.0]]))
     torch.testing.assert_close(out["latent_distance"], torch.tensor([[5.0]]))
@@ -998,3 +998,184 @@ def test_potential_shaping_at_the_agents_discount_changes_returns_by_the_endpoin
 def test_potential_gamma_outside_0_1_is_refused(gamma):
     with pytest.raises(ValueError, match=r"^LatentDistanceReward: gamma must be a number in"):
         LatentDistanceReward(nn.Identity(), in_key="obs", goal_key="goal", gamma=gamma)
+
+
+# --------------------------------------------------------------------------- session 19a audit
+def _flat_reward_vector_env(reward_shape: tuple = ()):
+    """A batch-2 vector env without a goal; its reward spec is ``[2, *reward_shape]``."""
+    from torchrl.data import Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class FlatRewardEnv(EnvBase):
+        def __init__(self):
+            super().__init__(batch_size=[2])
+            self.observation_spec = Composite(obs=Unbounded(shape=(2, 2)), shape=(2,))
+            self.action_spec = Unbounded(shape=(2, 2))
+            self.reward_spec = Unbounded(shape=(2, *reward_shape))
+
+        def _reset(self, tensordict):
+            self.x = torch.zeros(2, 2)
+            return TensorDict(obs=self.x.clone(), batch_size=[2])
+
+        def _step(self, tensordict):
+            self.x = self.x + tensordict["action"]
+            return TensorDict(
+                obs=self.x.clone(),
+                reward=torch.ones(2, *reward_shape),
+                done=torch.zeros(2, 1, dtype=torch.bool),
+                terminated=torch.zeros(2, 1, dtype=torch.bool),
+                batch_size=[2],
+            )
+
+        def _set_seed(self, seed):
+            return seed
+
+    return FlatRewardEnv()
+
+
+def _vector_reward_env(reward_shape: tuple = (), **kwargs):
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv(
+        _flat_reward_vector_env(reward_shape),
+        LatentDistanceReward(
+            nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", **kwargs
+        ),
+    )
+
+
+def test_the_reset_shaping_term_has_the_shape_of_a_reward_without_a_trailing_one():
+    # Audit 19a: reset wrote latent_reward as [*batch, 1] zeros (the distance's shape) while
+    # the steps and the spec use the reward's [*batch]: env.rollout failed to stack them.
+    from torchrl.envs import check_env_specs
+
+    env = _vector_reward_env((), goal_latent=torch.zeros(2))
+    spec = env.observation_spec["latent_reward"]
+    assert spec.shape == (2,)
+    reset = env.reset()
+    assert reset["latent_reward"].shape == (2,) and spec.is_in(reset["latent_reward"])
+    torch.testing.assert_close(reset["latent_reward"], torch.zeros(2))
+    td = env.rollout(3, break_when_any_done=False)
+    assert td["latent_reward"].shape == td["next", "latent_reward"].shape == (2, 3)
+    check_env_specs(env)
+    # the usual [*batch, 1] reward is unchanged
+    assert _vector_reward_env((1,), goal_latent=torch.zeros(2)).reset()["latent_reward"].shape == (
+        2,
+        1,
+    )
+
+
+def test_a_goal_latent_given_at_reset_matches_the_specs():
+    # Audit 19a: a latent given at reset left the declared goal observation unwritten
+    # (check_env_specs failed) and stayed float64 against a float32 spec.
+    from torchrl.envs import check_env_specs
+
+    with pytest.raises(ValueError, match=r"^LatentDistanceReward: reset_goal must be one of"):
+        _vector_reward_env(reset_goal="image")
+    by_observation = _vector_reward_env()
+    assert "goal" in by_observation.state_spec.keys()
+    with pytest.raises(ValueError) as err:
+        by_observation.reset(TensorDict(goal_latent=torch.zeros(2, 2), batch_size=[2]))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: reset was given a goal latent under 'goal_latent' but no goal "
+        "observation under 'goal', which this transform declares in the env's state spec "
+        "(reset_goal='observation'): give the goal observation, or build the transform with "
+        "reset_goal='latent' to give goals as latents"
+    )
+
+    env = _vector_reward_env(reset_goal="latent", mode="distance")
+    assert "goal" not in env.state_spec.keys() and "goal" not in env.observation_spec.keys()
+    z = torch.tensor([[3.0, 4.0], [0.0, 1.0]], dtype=torch.float64)
+    td = env.reset(TensorDict(goal_latent=z, batch_size=[2]))
+    assert "goal" not in td.keys()
+    for key in ("goal_latent", "latent_distance"):
+        assert td[key].dtype == torch.float32 and env.observation_spec[key].is_in(td[key])
+    torch.testing.assert_close(td["goal_latent"], z.float())
+    torch.testing.assert_close(td["latent_distance"], torch.tensor([[5.0], [1.0]]))
+    check_env_specs(env)  # its own resets give nothing: the remembered latent is the goal
+    # a goal observation reaching such a reset is encoded and used, but not written
+    t = LatentDistanceReward(
+        nn.Identity(), in_key="obs", goal_key="goal", input_kind="vector", reset_goal="latent"
+    )
+    out = t._reset(_td(goal=[[2.0, 2.0]]), _td(obs=[[2.0, 5.0]]))
+    assert "goal" not in out.keys()
+    torch.testing.assert_close(out["latent_distance"], torch.tensor([[3.0]]))
+    with pytest.raises(ValueError) as err:
+        env.reset(TensorDict(goal_latent=torch.zeros(2, 2, dtype=torch.long), batch_size=[2]))
+    assert err.value.args[0] == (
+        "LatentDistanceReward: the goal latent given to reset under 'goal_latent' must be a "
+        "float tensor [*batch, latent_dim], got torch.int64"
+    )
+
+
+def test_errors_on_next_entries_name_the_nested_key():
+    # Audit 19a: the next sub-tensordict was encoded under its root key, so a bad
+    # ("next", "pixels") was reported as 'pixels'.
+    from tests.test_transforms import ChannelMean
+    from trl_staterep.transforms.image import Resize
+
+    td = TensorDict(
+        pixels=torch.zeros(2, 8, 8, 3, dtype=torch.uint8),
+        next=TensorDict(pixels=torch.zeros(2, 8, 8, 3), batch_size=[2]),  # float HWC: bad
+        batch_size=[2],
+    )
+    for transform, owner in (
+        (EncoderTransform(ChannelMean()), "EncoderTransform: "),
+        (Resize(4), ""),
+    ):
+        with pytest.raises(
+            ValueError, match=rf"^{owner}image \('next', 'pixels'\): expected float"
+        ):
+            transform(td.clone())
+    nested = TensorDict(
+        next=TensorDict({"obs": {"px": torch.zeros(2, 8, 8, 3)}}, batch_size=[2]), batch_size=[2]
+    )
+    with pytest.raises(
+        ValueError, match=r"^EncoderTransform: image \('next', 'obs', 'px'\): expected float"
+    ):
+        EncoderTransform(ChannelMean(), in_keys=[("obs", "px")])(nested)
+
+
+def test_resize_on_a_transition_resizes_the_next_frames_too():
+    # Audit 19a: Resize.forward was its env-side _call, which resizes the root entries only,
+    # so Compose(Resize, EncoderTransform) failed on replay-buffer samples.
+    from trl_staterep.transforms.image import Resize
+
+    frames = torch.arange(2 * 8 * 8 * 3, dtype=torch.uint8).reshape(2, 8, 8, 3)
+    td = TensorDict(pixels=frames, next=TensorDict(pixels=frames, batch_size=[2]), batch_size=[2])
+    out = Resize(4, 2)(td.clone())
+    expected = Resize(4, 2)._resize(frames, "pixels")
+    assert expected.shape == (2, 2, 4, 3)
+    torch.testing.assert_close(out["pixels"], expected)
+    torch.testing.assert_close(out["next", "pixels"], expected)
+    only_next = TensorDict(next=TensorDict(pixels=frames, batch_size=[2]), batch_size=[2])
+    assert Resize(4)(only_next)["next", "pixels"].shape == (2, 4, 4, 3)
+    with pytest.raises(KeyError) as err:
+        Resize(4, in_keys=["a"])(td.clone())
+    assert err.value.args[0] == (
+        "Resize: key(s) 'a' not found in the tensordict, at the root or under 'next' "
+        "(keys: ['pixels', ('next', 'pixels')])"
+    )
+    # the write-time replay-buffer path (_InvertTransform._inv_call) reaches _call
+    torch.testing.assert_close(Resize(4, 2)._call(td.clone())["next", "pixels"], expected)
+
+
+def test_resize_docs_say_how_torchrl_resize_differs_for_non_square_sizes():
+    # Audit 19a: the docs called Resize(w, h) a drop-in for torchrl.envs.Resize(w, h), whose
+    # output has w rows (it hands [w, h] to torchvision's [height, width]); ours has h rows.
+    import inspect
+    from pathlib import Path
+
+    from torchrl.envs.transforms import Resize as TorchRLResize
+
+    from trl_staterep.transforms.image import Resize
+
+    assert "[self.w, self.h]" in inspect.getsource(TorchRLResize._apply_transform)
+    out = Resize(8, 4)(TensorDict(pixels=torch.zeros(1, 3, 6, 6), batch_size=[1]))["pixels"]
+    assert out.shape == (1, 3, 4, 8)  # h rows, w columns
+    doc = " ".join(Resize.__doc__.split())
+    assert "drop-in" not in doc
+    assert "to reproduce TorchRL's ``Resize(a, b)`` with ``a != b``, write ``Resize(b, a)``" in doc
+    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    assert "drop-in for TorchRL's `Resize`" not in readme
+    assert "its `Resize(a, b)` is `Resize(b, a)` here" in readme

@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
@@ -107,7 +107,14 @@ class EncoderTransform(Transform):
       each episode has a latent) and every ``step``, and registers a float32
       ``[*batch, latent_dim]`` ``Unbounded`` spec per output key;
     - called on a tensordict (``transform(td)``, or by a replay buffer on ``sample``) it
-      encodes the root entries and, when present, the ``("next", ...)`` entries.
+      encodes the root entries and, when present, the ``("next", ...)`` entries;
+    - as a write-time replay-buffer transform
+      (``rb.append_transform(EncoderTransform(...), invert=True)``, TorchRL's way to run a
+      transform's forward at ``extend`` instead of at ``sample``) it encodes the same
+      entries, root and ``"next"``, before they are stored (and with ``keep_input=False``
+      stores no frames). A replay-buffer transform appended without ``invert=True`` runs at
+      ``sample`` only: like any TorchRL transform without ``in_keys_inv``, its inverse
+      (run at ``extend``) leaves the data as it is.
 
     Encoding goes through the package's one TensorDict view of an encoder,
     :class:`~trl_staterep.modules.EncoderModule` (the latent is the deterministic output, a
@@ -309,7 +316,11 @@ class EncoderTransform(Transform):
         """
         return self._caller.encode(self.encoder, value, key, grad=self.trainable)
 
-    def _encode_td(self, tensordict: TensorDictBase, strict: bool) -> list[NestedKey]:
+    def _encode_td(
+        self, tensordict: TensorDictBase, strict: bool, prefix: tuple[str, ...] = ()
+    ) -> list[NestedKey]:
+        # prefix: where ``tensordict`` sits in the caller's one (("next",) for the sub-td of
+        # a replay-buffer sample), so an error names the entry the user holds.
         found = []
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             value = tensordict.get(in_key, None)
@@ -320,7 +331,8 @@ class EncoderTransform(Transform):
                         f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
                     )
                 continue
-            tensordict.set(out_key, self.encode(value, in_key))
+            shown = unravel_key((*prefix, in_key)) if prefix else in_key
+            tensordict.set(out_key, self.encode(value, shown))
             found.append(in_key)
         if not self.keep_input:
             for in_key in found:
@@ -329,6 +341,12 @@ class EncoderTransform(Transform):
         return found
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if isinstance(next_tensordict.get("next", None), TensorDictBase):
+            # Not an env's new observation (that never holds a "next" entry) but a
+            # transition: TorchRL's write-time replay-buffer path
+            # (rb.append_transform(t, invert=True)) reaches _call, and must encode what
+            # forward encodes at sample time, "next" included.
+            return self.forward(next_tensordict)
         self._encode_td(next_tensordict, strict=True)
         return next_tensordict
 
@@ -351,7 +369,7 @@ class EncoderTransform(Transform):
         found = set(self._encode_td(tensordict, strict=False))
         nxt = tensordict.get("next", None)
         if isinstance(nxt, TensorDictBase):
-            found.update(self._encode_td(nxt, strict=False))
+            found.update(self._encode_td(nxt, strict=False, prefix=("next",)))
         missing = [k for k in self.in_keys if k not in found]
         if missing and not self.missing_tolerance:
             raise KeyError(

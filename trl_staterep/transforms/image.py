@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
@@ -27,13 +27,26 @@ __all__ = ["Resize", "image_event_shape", "to_float_chw"]
 class Resize(Transform):
     """Resize images with ``torch.nn.functional.interpolate`` (no torchvision needed).
 
-    A drop-in for ``torchrl.envs.Resize``, which needs torchvision. Unlike it, this one keeps
-    the input's layout and dtype: uint8 HWC images stay uint8 HWC (rounded and clamped), float
-    CHW images stay float CHW. Any number of batch dimensions is accepted.
+    Stands in for ``torchrl.envs.Resize``, which needs torchvision, with one difference in
+    the arguments for non-square sizes: here ``w`` is the output width and ``h`` the output
+    height, as both classes document, so ``Resize(w, h)`` gives ``h`` rows of ``w`` pixels.
+    TorchRL's ``Resize(w, h)`` passes ``[w, h]`` to torchvision's ``resize``, which reads it
+    as ``[height, width]``: its output has ``w`` rows and ``h`` columns. For a square size
+    (``Resize(64)``, ``Resize(64, 64)``) the two agree; to reproduce TorchRL's
+    ``Resize(a, b)`` with ``a != b``, write ``Resize(b, a)`` here.
+
+    Unlike TorchRL's, this one keeps the input's layout and dtype: uint8 HWC images stay uint8
+    HWC (rounded and clamped), float CHW images stay float CHW. Any number of batch dimensions
+    is accepted.
+
+    On a tensordict outside an env (``transform(td)``, a replay buffer's ``sample``, or at
+    ``extend`` with ``rb.append_transform(t, invert=True)``) it resizes the root images and
+    the ``("next", ...)`` ones, as :class:`~trl_staterep.transforms.EncoderTransform` encodes
+    both, so ``Compose(Resize(32), EncoderTransform(encoder))`` works there as on an env.
 
     Args:
-        w: output width.
-        h: output height; ``w`` when omitted.
+        w: output width (the number of columns).
+        h: output height (the number of rows); ``w`` when omitted.
         interpolation: ``"bilinear"``, ``"bicubic"``, ``"area"`` or ``"nearest"``.
         in_keys: image keys; ``["pixels"]`` by default.
         out_keys: output keys; the ``in_keys`` by default (in-place resize).
@@ -46,6 +59,8 @@ class Resize(Transform):
         >>> td = TensorDict(pixels=torch.zeros(4, 64, 64, 3, dtype=torch.uint8), batch_size=[4])
         >>> t(td)["pixels"].shape
         torch.Size([4, 16, 16, 3])
+        >>> Resize(16, 8)(td)["pixels"].shape  # width 16, height 8: 8 rows (HWC)
+        torch.Size([4, 8, 16, 3])
     """
 
     _MODES = ("bilinear", "bicubic", "area", "nearest")
@@ -104,20 +119,61 @@ class Resize(Transform):
         out = flat.reshape(*batch, *flat.shape[-3:])
         return out.movedim(-3, -1) if is_uint8 else out
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+    def _resize_td(
+        self, tensordict: TensorDictBase, prefix: tuple[str, ...] = ()
+    ) -> list[NestedKey]:
+        """Resize the in_keys found in ``tensordict``; returns those found.
+
+        ``prefix`` is where ``tensordict`` sits in the caller's one (``("next",)`` for the
+        sub-tensordict of a transition), so an error names the entry the user holds.
+        """
+        found = []
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
-            value = next_tensordict.get(in_key, None)
+            value = tensordict.get(in_key, None)
             if value is None:
-                if self.missing_tolerance:
-                    continue
-                raise KeyError(
-                    f"Resize: key {_key_str(in_key)} not found in the tensordict "
-                    f"(keys: {list(next_tensordict.keys(True, True))})"
-                )
-            next_tensordict.set(out_key, self._resize(value, in_key))
+                continue
+            shown = unravel_key((*prefix, in_key)) if prefix else in_key
+            tensordict.set(out_key, self._resize(value, shown))
+            found.append(in_key)
+        return found
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if isinstance(next_tensordict.get("next", None), TensorDictBase):
+            # A transition, not an env's new observation (which never holds a "next"
+            # entry): TorchRL's write-time replay-buffer path
+            # (rb.append_transform(t, invert=True)) reaches _call, and must resize what
+            # forward resizes at sample time.
+            return self.forward(next_tensordict)
+        found = self._resize_td(next_tensordict)
+        missing = [k for k in self.in_keys if k not in found]
+        if missing and not self.missing_tolerance:
+            raise KeyError(
+                f"Resize: key {_key_str(missing[0])} not found in the tensordict "
+                f"(keys: {list(next_tensordict.keys(True, True))})"
+            )
         return next_tensordict
 
-    forward = _call
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Resize the root images and, when present, the ``("next", ...)`` ones.
+
+        A replay-buffer sample holds both ``o_t`` and ``o_{t+1}``: resizing only the root
+        would leave ``("next", "pixels")`` at the old size, so a following
+        ``EncoderTransform`` (which encodes both) would fail on it. Each in_key must be
+        found at the root or under ``"next"``.
+        """
+        nxt = tensordict.get("next", None)
+        if not isinstance(nxt, TensorDictBase):
+            return self._call(tensordict)
+        found = set(self._resize_td(tensordict))
+        found.update(self._resize_td(nxt, prefix=("next",)))
+        missing = [k for k in self.in_keys if k not in found]
+        if missing and not self.missing_tolerance:
+            raise KeyError(
+                f"Resize: key(s) {', '.join(_key_str(k) for k in missing)} not found in the "
+                f"tensordict, at the root or under 'next' "
+                f"(keys: {list(tensordict.keys(True, True))})"
+            )
+        return tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
