@@ -7,7 +7,8 @@ STAMP  := $(VENV)/.trl_staterep-installed
 
 .PHONY: test lint demo mutation
 
-# Packages for `make mutation` (default: all four); e.g. `make mutation PACKAGES=eval`.
+# Packages for `make mutation` (default: the four of tools/mutation.py's DEFAULT, in full);
+# e.g. `make mutation PACKAGES=eval`; rl and data are sampled: `PACKAGES="rl --sample 40"`.
 PACKAGES ?=
 
 test: $(STAMP)

@@ -7,12 +7,15 @@ copy of the checkout per package under ``build/mutation/<package>/`` with that t
 to the package and its tests, runs ``mutmut run`` there, and prints the score and the
 surviving mutants (their diffs with ``--show``). Not part of ``make test``: it is slow.
 
-Usage (from the repository root; ``make mutation`` runs all four packages)::
+Usage (from the repository root; ``make mutation`` runs the four packages of ``DEFAULT``, each
+in full; ``rl`` and ``data`` are mapped too but run only when named, usually with ``--sample``,
+since their covering tests train PPO and write datasets)::
 
     python tools/mutation.py objectives eval      # selected packages
     python tools/mutation.py planning --show      # also print each survivor's diff
     python tools/mutation.py --list               # the package -> tests map
     python tools/mutation.py transforms --sample 40 --seed 0   # a random sample of mutants
+    python tools/mutation.py rl data --sample 40 --seed 0      # the sampled packages
 
 ``--sample N`` runs N mutants drawn at random (``--seed``) instead of all: for a package
 whose covering tests are too slow for a full run; the score printed is the sample's.
@@ -75,7 +78,24 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_roadmap.py",  # planning/roadmap.py: LatentSpaceRoadmap
         "tests/test_roadmap_known_answers.py",
     ],
+    # rl/ (the PPO loop): the known answers first; test_ppo.py trains tiny PPO runs (35 s in
+    # all, its slow-marked end-to-end tests left out by "not slow"), test_lean_collector.py
+    # checks the lean collection path against TorchRL's collector (16 s).
+    "rl": [
+        "tests/test_ppo_known_answers.py",
+        "tests/test_ppo.py",
+        "tests/test_lean_collector.py",
+    ],
+    # data/: MemmapDataset, the window sampler, the sidecars, the box-stacking pairs (20 s).
+    "data": [
+        "tests/test_datasets.py",
+        "tests/test_dataset_sidecar.py",
+        "tests/test_box_stacking.py",
+    ],
 }
+
+# The packages `make mutation` (no package named) runs, each in full; the rest are sampled.
+DEFAULT: list[str] = ["objectives", "eval", "transforms", "planning"]
 
 
 # package -> tests always left out of its run: they start worker processes (45-55 s each), and
@@ -249,7 +269,9 @@ def _report_sample(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("packages", nargs="*", help=f"default: all of {sorted(PACKAGES)}")
+    parser.add_argument(
+        "packages", nargs="*", help=f"default: {DEFAULT} (also mapped: the rest of {sorted(PACKAGES)})"
+    )
     parser.add_argument("--jobs", type=int, default=1, help="parallel mutants (default 1)")
     parser.add_argument("--show", action="store_true", help="print each survivor's diff")
     parser.add_argument("--list", action="store_true", help="print the package -> tests map")
@@ -283,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
         only += [line.strip() for line in args.only_file.read_text().splitlines() if line.strip()]
     if only and args.sample is not None:
         parser.error("--only/--only-file and --sample exclude each other")
-    for package in args.packages or list(PACKAGES):
+    for package in args.packages or DEFAULT:
         run(
             package,
             args.build,
