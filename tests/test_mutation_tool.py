@@ -50,3 +50,16 @@ def test_list_prints_the_map_and_what_is_left_out(capsys):
     out = capsys.readouterr().out
     assert "objectives: tests/test_objectives.py" in out
     assert "  left out: tests/test_transforms.py::test_transforms_inside_parallel_env" in out
+
+
+def test_rl_and_data_are_mapped_but_sampled_not_in_the_default_run(tmp_path):
+    tool = _tool()
+    assert tool.DEFAULT == ["objectives", "eval", "transforms", "planning"]
+    assert {"rl", "data"} <= set(tool.PACKAGES) and not {"rl", "data"} & set(tool.DEFAULT)
+    work = tool.stage("rl", tmp_path, tool.DESELECTED["rl"])
+    mutmut = tomllib.loads((work / "pyproject.toml").read_text())["tool"]["mutmut"]
+    assert mutmut["only_mutate"] == ["trl_staterep/rl/*"] and "benchmarks" in mutmut["also_copy"]
+    # test_lean_collector.py imports the benchmark's synthetic env from benchmarks/
+    assert (work / "benchmarks" / "bench_ppo_sb3.py").is_file()
+    args = mutmut["pytest_add_cli_args"]
+    assert args[args.index("--deselect") + 1 :: 2] == tool.DESELECTED["rl"]

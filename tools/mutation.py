@@ -86,11 +86,15 @@ PACKAGES: dict[str, list[str]] = {
         "tests/test_ppo.py",
         "tests/test_lean_collector.py",
     ],
-    # data/: MemmapDataset, the window sampler, the sidecars, the box-stacking pairs (20 s).
+    # data/: MemmapDataset, the window sampler, the sidecars, the box-stacking pairs (20 s);
+    # the scripted expert and its trajectories (test_point_mass.py, 7 s) and the box move
+    # sequences (test_linearised_multitask.py, 17 s, most of it one recipe-preset test).
     "data": [
         "tests/test_datasets.py",
         "tests/test_dataset_sidecar.py",
         "tests/test_box_stacking.py",
+        "tests/test_point_mass.py",
+        "tests/test_linearised_multitask.py",
     ],
 }
 
@@ -98,14 +102,21 @@ PACKAGES: dict[str, list[str]] = {
 DEFAULT: list[str] = ["objectives", "eval", "transforms", "planning"]
 
 
-# package -> tests always left out of its run: they start worker processes (45-55 s each), and
-# the workers' code is invisible to mutmut's coverage, so they only slow every mutant down.
+# package -> tests always left out of its run. transforms: they start worker processes (45-55 s
+# each), and the workers' code is invisible to mutmut's coverage, so they only slow every
+# mutant down.
 DESELECTED: dict[str, list[str]] = {
     "transforms": [
         "tests/test_transforms.py::test_transforms_inside_parallel_env",
         "tests/test_transforms.py::test_multi_sync_collector_two_workers",
         "tests/test_transforms.py::test_parallel_env_outside_with_both_transforms",
         "tests/test_transforms.py::test_trainable_transform_in_a_worker_process_is_refused",
+    ],
+    # These two recipe runs assert the run summary's git commit, and the staged copy is no
+    # git checkout; the recipe code they reach is recipes/, not rl/.
+    "rl": [
+        "tests/test_ppo.py::test_recipe_pixel_baseline_end_to_end",
+        "tests/test_ppo.py::test_recipe_stop_after_encoder_then_reuse_it",
     ],
 }
 
@@ -128,6 +139,8 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     # Some covering tests load a recipe script (tests/helpers.load_script), so mutmut copies
     # recipes/ (and its configs) into its mutants folder too.
     shutil.copytree(ROOT / "recipes", work / "recipes", ignore=ignore)
+    # ... and benchmarks/, whose synthetic envs tests/test_lean_collector.py imports (rl).
+    shutil.copytree(ROOT / "benchmarks", work / "benchmarks", ignore=ignore)
     # ... and the encoder screen's candidates file, which its config test reads.
     candidates = Path("results") / "ppo_vae_encoders_candidates.yaml"
     (work / candidates).parent.mkdir(parents=True, exist_ok=True)
@@ -135,7 +148,7 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     config = {
         **base,
         "source_paths": ["trl_staterep"],
-        "also_copy": ["recipes", "results"],  # results/: only the candidates file (above)
+        "also_copy": ["recipes", "results", "benchmarks"],  # results/: the candidates file
         "only_mutate": [f"trl_staterep/{package}/*"],
         "pytest_add_cli_args_test_selection": PACKAGES[package],
     }
@@ -270,7 +283,9 @@ def _report_sample(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "packages", nargs="*", help=f"default: {DEFAULT} (also mapped: the rest of {sorted(PACKAGES)})"
+        "packages",
+        nargs="*",
+        help=f"default: {DEFAULT} (also mapped: the rest of {sorted(PACKAGES)})",
     )
     parser.add_argument("--jobs", type=int, default=1, help="parallel mutants (default 1)")
     parser.add_argument("--show", action="store_true", help="print each survivor's diff")
