@@ -483,6 +483,18 @@ def test_dataset_determinism_holdout_and_chunking():
     assert not torch.equal(a["image1"], c["image1"])
 
 
+def test_dataset_is_written_into_an_existing_empty_folder(tmp_path):
+    # An empty folder (made by hand, or a tmp dir) is not "data in the way": no overwrite
+    # needed, and the pairs are the in-memory dataset's.
+    out = tmp_path / "empty"
+    out.mkdir()
+    td = make_box_stacking_dataset(
+        "D_f", n_pairs=3, seed=2, image_size=16, path=out, progress=False
+    )
+    ref = make_box_stacking_dataset("D_f", n_pairs=3, seed=2, image_size=16, progress=False)
+    assert (td == ref).all() and (load_box_stacking_dataset(out) == ref).all()
+
+
 def test_dataset_memmap_roundtrip(tmp_path):
     out = tmp_path / "box_D_r"
     td = make_box_stacking_dataset(

@@ -591,3 +591,107 @@ def test_killed_expert_collection_does_not_load_as_trajectories(tmp_path, monkey
     expert.collect_expert_trajectories(1, image_size=8, path=tmp_path / "ok", progress=False)
     assert read_sidecar(tmp_path / "ok").complete is True
     assert expert.load_expert_trajectories(tmp_path / "ok")["length"].shape == (1,)
+
+
+# ------------------------------------------------- session 19: known answers for data/ mutants
+def test_collect_frames_episode_and_step_columns_and_a_one_row_last_episode(tmp_path):
+    # episode_steps=2: every episode is its reset frame plus two steps (3 rows), and 7 frames
+    # leave a last episode of one row. Frame t of episode k is the image of reset(seed=k)
+    # after t actions, rendered here independently for the first frame of each episode.
+    import gymnasium as gym
+
+    from trl_staterep.data import collect_frames
+
+    ds = collect_frames(
+        tmp_path / "f", "PointMassPush", 7, image_size=16, episode_steps=2, progress=False
+    )
+    assert len(ds) == 7 and ds.metadata["episodes"] == 3 and ds.metadata["complete"]
+    assert ds.data["episode"][:7].tolist() == [0, 0, 0, 1, 1, 1, 2]
+    assert ds.data["step"][:7].tolist() == [0, 1, 2, 0, 1, 2, 0]
+    env = gym.make("trl_staterep/PointMassPush-v0", render_mode="rgb_array", image_size=16)
+    try:
+        for row, seed in ((0, 0), (3, 1), (6, 2)):
+            obs, _ = env.reset(seed=seed)
+            assert np.array_equal(ds.data["pixels"][row].numpy(), env.render()), row
+            assert np.array_equal(ds.data["state"][row].numpy(), obs["observation"]), row
+    finally:
+        env.close()
+    one = collect_frames(tmp_path / "one", "PointMassPush", 1, image_size=16, progress=False)
+    assert len(one) == 1 and one.data["step"][:1].tolist() == [0]
+
+
+def test_collect_frames_refuses_a_policy_the_env_does_not_have(tmp_path):
+    from trl_staterep.data import collect_frames
+
+    with pytest.raises(ValueError, match=r"policy='scripted' exists for KukaGrasp only"):
+        collect_frames(tmp_path / "a", "PointMassPush", 4, policy="scripted", progress=False)
+    with pytest.raises(ValueError, match=r"policy='expert' exists for PointMassPush only"):
+        collect_frames(tmp_path / "b", "KukaGrasp", 4, policy="expert", progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_collect_frames_stores_kuka_object_ids_as_the_env_reports_them(tmp_path):
+    import gymnasium as gym
+
+    from trl_staterep.data import collect_frames
+
+    kw = {"num_objects": 2, "object_mask": True}
+    ds = collect_frames(
+        tmp_path / "k",
+        "KukaGrasp",
+        2,
+        image_size=16,
+        episode_steps=3,
+        env_kwargs=kw,
+        progress=False,
+    )
+    ids = ds.data["object_ids"][:2]
+    assert ids.shape == (2, 16, 16) and ids.dtype == torch.uint8
+    env = gym.make("trl_staterep/KukaGrasp-v0", render_mode="rgb_array", image_size=16, **kw)
+    try:
+        _, info = env.reset(seed=0)
+        assert np.array_equal(ids[0].numpy(), np.asarray(info["object_ids"], np.uint8))
+    finally:
+        env.close()
+
+
+def test_frame_sink_and_expert_collection_refuse_sizes_below_one(tmp_path):
+    from trl_staterep.data import FrameSink
+    from trl_staterep.data.expert import ScriptedPusher, collect_expert_trajectories
+
+    with pytest.raises(ValueError, match="max_frames must be an int >= 1, got 0"):
+        FrameSink(tmp_path / "s", max_frames=0)
+    with pytest.raises(ValueError, match="max_steps must be an int >= 1, got 0"):
+        collect_expert_trajectories(1, image_size=8, max_steps=0, progress=False)
+    with pytest.raises(ValueError, match="clearance must be a finite number >= 0, got -1"):
+        ScriptedPusher(clearance=-1)
+
+
+def test_trajectory_window_sampler_batch_and_default_seed():
+    # sample(B) is a TensorDict of batch [B]; the default seed is 0 (documented), so a
+    # sampler built without one draws the windows a seed=0 sampler draws.
+    n, T = 3, 12
+    td = TensorDict(
+        {"observation": torch.randn(n, T, 2), "mask": torch.ones(n, T, dtype=torch.bool)},
+        [n, T],
+    )
+    default = TrajectoryWindowSampler(td, num_intermediate=2).sample(6)
+    seeded = TrajectoryWindowSampler(td, num_intermediate=2, seed=0).sample(6)
+    assert default.batch_size == (6,) and default["frame_index"].batch_size == (6,)
+    for key in ("trajectory", "start", "goal", "intermediate"):
+        assert torch.equal(default["frame_index", key], seeded["frame_index", key]), key
+
+
+def test_trajectory_frames_has_the_mask_batch():
+    from trl_staterep.data.expert import trajectory_frames
+
+    td = TensorDict(
+        {
+            "pixels": torch.zeros(2, 5, 4, 4, 3, dtype=torch.uint8),
+            "mask": torch.ones(2, 5, dtype=torch.bool),
+            "desired_goal": torch.zeros(2, 2),  # per trajectory: not a frame entry
+        },
+        [2],
+    )
+    frames = trajectory_frames(td)
+    assert frames.batch_size == (2, 5) and set(frames.keys()) == {"pixels", "mask"}
