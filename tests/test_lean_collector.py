@@ -355,3 +355,24 @@ def test_lean_support_names_the_latent_rewards_it_does_not_mirror():
     assert "fixed goal" in lean_support(fixed, actor, cfg, torch.device("cpu"))
     given = env_with(goal_key="goal_obs")  # a goal given at reset, not emitted by the env
     assert "does not emit" in lean_support(given, actor, cfg, torch.device("cpu"))
+
+
+def test_lean_rollout_through_the_distribution_itself_gives_the_sampler_batches():
+    # Where the op-for-op sampler does not apply (another distribution, tanh_loc, an input
+    # it does not mirror) each step builds the actor's distribution with its kwargs; both
+    # paths draw the same actions from the same RNG state.
+    batches = {}
+    for use_sampler in (True, False):
+        env = add_episode_stats(StateEnv(1)())
+        torch.manual_seed(0)
+        actor = make_ppo_models(env, "frozen", latent_key="observation").actor
+        col = LeanCollector(env, actor, frames_per_batch=32, total_frames=10**6)
+        assert col._sampler is not None  # TanhNormal on PointMassPush's state: it applies
+        if not use_sampler:
+            col._sampler = None
+        col.set_seed(0)
+        col.reset()
+        torch.manual_seed(1)
+        batches[use_sampler] = [col.rollout() for _ in range(2)]
+        col.shutdown()
+    _assert_same_batches(batches[True], batches[False])

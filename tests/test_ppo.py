@@ -1477,3 +1477,10 @@ def test_summarise_sweep_keeps_settings_and_envs_apart_and_lists_unfinished_runs
     _fake_run(twice / "b", seed=0)
     with pytest.raises(ValueError, match="same seed 0"):
         mod.summarise(twice)
+
+
+def test_make_ppo_models_refuses_a_bad_init_scale_naming_it():
+    # Checked before the env is read: the message names the argument and the value.
+    for bad in (0, -1.0, "1"):
+        with pytest.raises(ValueError, match=r"init_scale must be a number > 0, got"):
+            make_ppo_models(None, "mlp", init_scale=bad)

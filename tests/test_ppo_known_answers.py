@@ -257,3 +257,72 @@ def test_gae_from_make_ppo_loss_matches_the_definition():
         gae(td)
     torch.testing.assert_close(td["advantage"], col(adv), rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(td["value_target"], col(target), rtol=1e-5, atol=1e-6)
+
+
+# ------------------------------------------------- session 19: known answers for rl/ mutants
+def test_auto_device_is_cuda_only_where_cuda_is_available():
+    from trl_staterep.rl.config import resolve_device
+
+    expected = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device("auto") == expected
+    assert resolve_device("cpu") == torch.device("cpu")
+
+
+@pytest.mark.parametrize(
+    "name", ["lr", "adam_eps", "weight_decay", "entropy_coeff", "critic_coeff", "aux_loss_weight"]
+)
+def test_ppo_config_refuses_a_negative_coefficient_naming_it(name):
+    with pytest.raises(ValueError, match=rf"{name} must be"):
+        PPOConfig(**{name: -0.5})
+    assert getattr(PPOConfig(**{name: 0.0}), name) == 0.0  # the bound itself is allowed
+
+
+def test_evaluate_runs_every_eval_every_batches_and_after_the_last():
+    # 4 batches of 16 frames, eval_every=3: after batch 3 (48 frames) and the last (64).
+    actor, critic = bandit_models()
+    cfg = {"total_frames": 64, "frames_per_batch": 16, "minibatch_size": 16, "epochs": 1}
+    calls = []
+
+    def evaluate(frames):
+        calls.append(frames)
+        return {"eval/calls": float(len(calls))}
+
+    res = train_ppo(
+        make_bandit, actor, critic, cfg, evaluate=evaluate, eval_every=3, progress=False
+    )
+    assert calls == [48, 64] and res.last_metrics["eval/calls"] == 2.0
+    # No evaluate: eval_every alone calls nothing.
+    res = train_ppo(make_bandit, *bandit_models(), cfg, eval_every=1, progress=False)
+    assert res.batches == 4 and not any(k.startswith("eval/") for k in res.last_metrics)
+
+
+def test_encoder_parameters_train_at_encoder_lr_in_their_own_group():
+    from trl_staterep.rl.update import PPOUpdate
+
+    actor, critic = bandit_models()
+    encoder = critic.module  # stands in for a fine-tuned encoder: its weights get encoder_lr
+    update = PPOUpdate(actor, critic, PPOConfig(lr=1e-3, encoder_lr=2e-5), encoder=encoder)
+    groups = {g["name"]: g for g in update.optimizer.param_groups}
+    assert sorted(groups) == ["encoder", "policy"]
+    assert groups["encoder"]["lr"] == groups["encoder"]["base_lr"] == 2e-5
+    assert groups["policy"]["lr"] == 1e-3
+    assert [id(p) for p in groups["encoder"]["params"]] == [id(p) for p in encoder.parameters()]
+    assert [id(p) for p in groups["policy"]["params"]] == [id(p) for p in actor.parameters()]
+    # Without encoder_lr the encoder group falls back to lr.
+    update = PPOUpdate(*bandit_models(), PPOConfig(lr=1e-3), encoder=bandit_models()[1].module)
+    assert [g["lr"] for g in update.optimizer.param_groups] == [1e-3]
+
+
+def test_zero_entropy_coeff_computes_the_entropy_without_a_graph(models, monkeypatch):
+    import trl_staterep.rl.update as update_module
+
+    # The loss class is built once per process and cached: build it afresh here.
+    monkeypatch.setattr(update_module, "_CLIP_PPO_LOSS", None)
+    batch = on_policy_batch(models[0])
+    logits = models[0].module[0].module(batch["observation"]).detach()
+    entropy = torch.distributions.Categorical(logits=logits).entropy().mean()
+    zero = _loss(models, batch, entropy_coeff=0.0)
+    assert float(zero["loss_entropy"]) == 0.0 and not zero["loss_entropy"].requires_grad
+    torch.testing.assert_close(zero["entropy"].mean(), entropy, rtol=1e-5, atol=1e-7)
+    some = _loss(models, batch, entropy_coeff=0.01)
+    assert some["loss_entropy"].requires_grad  # any other coefficient: ClipPPOLoss's own path
