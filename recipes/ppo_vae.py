@@ -52,6 +52,7 @@ from trl_staterep import configs, report
 from trl_staterep.configs import make_env_factory as env_factory
 from trl_staterep.configs import ppo_config
 from trl_staterep.data import FrameSink, collect_frames, open_complete_dataset
+from trl_staterep.data.store import dataset_status
 from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.objectives.vae import VAELoss
@@ -69,15 +70,21 @@ configs.register_configs("ppo_vae")  # the dataclass schemas recipes/configs/ppo
 
 # ============================================================================ 1. frames
 def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
-    """The frame dataset for the VAE: reused if complete, else collected (resumably)."""
+    """The frame dataset for the VAE: reused if complete, else collected (resumably).
+
+    A dataset at ``frames.path`` made with other parameters (env, policy, seed, image size,
+    size) is refused, as train_encoder refuses it: reused, it trained the VAE on another env's
+    frames and the summary reported this run's parameters."""
     fr = cfg.frames
     path = Path(str(fr.path))
-    ds = open_complete_dataset(path, min_frames=fr.size)
-    if ds is not None:
-        print(f"[frames] reusing {len(ds)} frames at {path}")
-        return ds
     if fr.policy == "ppo":
+        ds = open_complete_dataset(path, min_frames=fr.size, params=ppo_frames_params(cfg))
+        if ds is not None:
+            print(f"[frames] reusing {len(ds)} frames at {path}")
+            return ds
         return stage_frames_ppo(cfg, run_dir, resolved, path)
+    if dataset_status(path)[0] == "complete":  # collect_frames checks its parameters
+        print(f"[frames] reusing the frames at {path}")
     env_kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     # PointMassPush's scripted policy is its expert pusher.
     policy = (
@@ -97,6 +104,16 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
     )
 
 
+def ppo_frames_params(cfg: DictConfig) -> dict:
+    """The parameters a ``frames.policy=ppo`` dataset records (``FrameSink``'s metadata)."""
+    return {
+        "kind": "frames",
+        "policy": "ppo",
+        "env": cfg.env.name,
+        "image_size": cfg.env.image_size,
+    }
+
+
 def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path):
     """``frames.policy=ppo``: the frames a pixel-baseline PPO run trains on (write-up 001's
     dataset), kept batch by batch. Only frames of batches the PPO checkpoint counts are kept,
@@ -104,7 +121,7 @@ def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path)
     sink = FrameSink(
         path,
         cfg.frames.size,
-        metadata={"env": cfg.env.name, "image_size": cfg.env.image_size},
+        metadata={k: v for k, v in ppo_frames_params(cfg).items() if k not in ("kind", "policy")},
         checkpoint=run_dir / "frames_ppo" / "ppo_last.pt",
     )
     factory = env_factory(cfg)

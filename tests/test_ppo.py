@@ -1477,3 +1477,27 @@ def test_summarise_sweep_keeps_settings_and_envs_apart_and_lists_unfinished_runs
     _fake_run(twice / "b", seed=0)
     with pytest.raises(ValueError, match="same seed 0"):
         mod.summarise(twice)
+
+
+def test_recipe_frames_stage_refuses_a_dataset_made_with_other_parameters(tmp_path):
+    """Stage 1 reused any complete dataset at ``frames.path`` (another env, policy, seed,
+    image size, or fewer frames than asked): the VAE trained on frames the run never asked
+    for. It is refused as train_encoder refuses it, and the same parameters still reuse it."""
+    recipe = _recipe()
+    made = recipe.stage_frames(_compose(tmp_path), tmp_path / "run", {})
+    assert len(made) == 64
+    assert len(recipe.stage_frames(_compose(tmp_path), tmp_path / "run", {})) == 64  # reused
+    for override in ("frames.seed=7", "frames.size=5000", f"env.image_size={SIZE * 2}"):
+        with pytest.raises(ValueError, match="generated with other parameters"):
+            recipe.stage_frames(_compose(tmp_path, override), tmp_path / "run", {})
+    with pytest.raises(ValueError, match="generated with other parameters.*policy"):
+        recipe.stage_frames(_compose(tmp_path, "frames.policy=ppo"), tmp_path / "run", {})
+    # A complete PPO-frames dataset with fewer frames than frames.size asks for.
+    from trl_staterep.data import FrameSink
+
+    cfg = _compose(tmp_path, "frames.policy=ppo", f"frames.path={tmp_path}/ppo")
+    sink = FrameSink(tmp_path / "ppo", 8, metadata={"env": "PointMassPush", "image_size": SIZE})
+    sink(TensorDict({"pixels": torch.zeros(1, 8, SIZE, SIZE, 3, dtype=torch.uint8)}, [1, 8]))
+    sink.finish()
+    with pytest.raises(ValueError, match="holds 8 frames, fewer than the 64"):
+        recipe.stage_frames(cfg, tmp_path / "run", {})

@@ -27,7 +27,13 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 from trl_staterep.data.datasets import MemmapDataset
-from trl_staterep.data.store import SIDECAR, DatasetError, dataset_status, open_or_build
+from trl_staterep.data.store import (
+    SIDECAR,
+    DatasetError,
+    check_params,
+    dataset_status,
+    open_or_build,
+)
 from trl_staterep.validation import check_int
 
 __all__ = ["FrameSink", "collect_frames", "open_complete_dataset"]
@@ -209,23 +215,43 @@ def _collect(
         gym_env.close()
 
 
-def open_complete_dataset(path: str | os.PathLike, min_frames: int = 1) -> MemmapDataset | None:
+def open_complete_dataset(
+    path: str | os.PathLike,
+    min_frames: int = 1,
+    params: Mapping[str, Any] | None = None,
+) -> MemmapDataset | None:
     """The dataset at ``path`` if it exists and is complete (``metadata.complete`` or at least
     ``min_frames`` rows), else None (missing, or a collection to resume).
+
+    With ``params`` (the generation parameters a caller is about to collect with), a dataset
+    made with other ones, or a complete one with fewer than ``min_frames`` rows, is an error:
+    it belongs to another run and must not be reused as this one's.
+
+    Raises:
+        ValueError: with ``params``, the dataset was generated with other parameters, or holds
+            fewer than ``min_frames`` rows.
 
     Example:
         >>> import tempfile
         >>> open_complete_dataset(tempfile.mkdtemp()) is None
         True
     """
-    status, _ = dataset_status(path)
+    status, found = dataset_status(path)
     if status not in ("complete", "partial"):
         return None
+    if params is not None:
+        check_params(path, found, params)  # the message train_encoder's datasets give
     try:
         ds = MemmapDataset.open(path)
     except DatasetError as err:
         print(f"open_complete_dataset: {err}", file=sys.stderr)
         return None  # the collector rebuilds it
+    if params is not None and ds.metadata.get("complete") and len(ds) < min_frames:
+        raise ValueError(
+            f"The dataset at {str(path)!r} holds {len(ds)} frames, fewer than the {min_frames} "
+            "asked for. Point the path elsewhere (the default path names these parameters) or "
+            "delete it."
+        )
     if ds.metadata.get("complete") or len(ds) >= min_frames:
         return ds
     return None
