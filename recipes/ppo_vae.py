@@ -314,11 +314,12 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     provenance = {"code": code_version(), "started": report.now()}
     run_dir = Path(run_dir)
     ppo = configs.check_ppo_vae_config(cfg)  # every value, before any stage runs
-    report.open_run(run_dir, cfg.run_name, resume=cfg.resume)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    # First: a fresh run over an earlier one is refused before any record is rewritten.
+    report.open_run(run_dir, cfg.run_name, resume=cfg.resume, config=resolved)
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     torch.manual_seed(cfg.seed)
-    resolved = OmegaConf.to_container(cfg, resolve=True)
     mode = cfg.encoder.mode
 
     # 1-2. Frames and encoder (not for the pixel baseline; not when a checkpoint is given).

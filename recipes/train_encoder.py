@@ -37,7 +37,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from trl_staterep.configs import register_configs
-from trl_staterep.loggers import RunLogger, check_backends
+from trl_staterep.loggers import RunLogger, check_backends, refuse_run_over_run
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.training import (
     PairData,
@@ -74,6 +74,12 @@ def representation_metrics(latents: torch.Tensor, states: torch.Tensor | None) -
 def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     """The recipe on a composed config, writing into ``run_dir``; returns the summary."""
     run_dir = Path(run_dir)
+    if not cfg.resume:  # before anything is written over the earlier run's records
+        refuse_run_over_run(
+            run_dir,
+            ("checkpoints", "encoder.pt", "summary.json", "csv"),
+            "encoder.yaml (checkpoints/epoch_*.yaml while it trains)",
+        )
     check_backends(cfg.logger.backends)  # before the data is generated
     resolved = OmegaConf.to_container(cfg, resolve=True)
     if cfg.num_threads:

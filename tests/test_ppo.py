@@ -1501,3 +1501,32 @@ def test_recipe_frames_stage_refuses_a_dataset_made_with_other_parameters(tmp_pa
     sink.finish()
     with pytest.raises(ValueError, match="holds 8 frames, fewer than the 64"):
         recipe.stage_frames(cfg, tmp_path / "run", {})
+
+
+def test_recipe_refuses_a_fresh_run_over_a_run_before_its_record(tmp_path, monkeypatch):
+    """``report.open_run`` rewrote run.json before the PPO / VAE loop refused a run without
+    resume=true in a folder holding one; the refusal now comes first, and the earlier run's
+    run.json (with its resolved config) stays as it was."""
+    import json
+
+    recipe = _recipe()
+    run = tmp_path / "run"
+    run.mkdir()
+    recipe.report.open_run(run, "first", resume=False, config={"seed": 1})
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "ppo_last.pt").write_bytes(b"x")
+    before = (run / "run.json").read_text()
+    assert json.loads(before)["config"] == {"seed": 1}
+
+    def first_stage(*args, **kwargs):
+        raise AssertionError("the frames stage started")
+
+    monkeypatch.setattr(recipe, "stage_frames", first_stage)
+    with pytest.raises(FileExistsError, match=r"already holds a run \(checkpoints\).*run\.json"):
+        recipe.run(_compose(tmp_path), run)
+    assert (run / "run.json").read_text() == before
+    # run.json alone (a run stopped in its frame collection) does not block a fresh start.
+    (run / "checkpoints" / "ppo_last.pt").unlink()
+    with pytest.raises(AssertionError, match="frames stage"):
+        recipe.run(_compose(tmp_path), run)
+    assert json.loads((run / "run.json").read_text())["config"]["seed"] == 0

@@ -564,7 +564,7 @@ def test_recipe_smoke_through_hydra_main(tmp_path):
     out = subprocess.run(
         cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=CHECKOUT_ENV
     )
-    assert out.returncode != 0 and "resume=True" in out.stderr
+    assert out.returncode != 0 and "already holds a run" in out.stderr
 
 
 def test_recipe_multirun_over_a_key_outside_run_name(tmp_path):
@@ -856,3 +856,29 @@ def test_bad_batch_error_names_its_epoch_and_step(tmp_path):
     assert info.value.__notes__ == [
         "train_encoder: raised by batch 3 of epoch 1 (step 3); nothing of this step was applied."
     ]
+
+
+def test_recipe_refuses_a_fresh_run_over_a_run_before_writing_anything(tmp_path, monkeypatch):
+    """A second run without resume=true into a finished run's folder was refused only by the
+    training loop, after the data stage and a new logger had run over the folder; now it is
+    refused first, the earlier run's files untouched, and the message names what Hydra did
+    rewrite (.hydra/config.yaml) and where the run's own config is."""
+    recipe = _recipe()
+
+    def data_stage(*args, **kwargs):
+        raise AssertionError("the data stage started")
+
+    monkeypatch.setattr(recipe, "make_training_data", data_stage)
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "epoch_0001.yaml").write_text("beta: 1.0\n")
+    (run / "summary.json").write_text('{"steps": 3}')
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    cfg = _compose(["model=vae", *_tiny(tmp_path, "point_mass_frames", 16, 16)])
+    with pytest.raises(FileExistsError, match=r"already holds a run.*\.hydra/config\.yaml"):
+        recipe.run(cfg, run)
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+    # An empty folder (as Hydra creates it) is no earlier run.
+    monkeypatch.setattr(recipe, "make_training_data", data_stage)
+    with pytest.raises(AssertionError, match="data stage"):
+        recipe.run(cfg, tmp_path / "empty")

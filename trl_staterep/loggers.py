@@ -112,6 +112,50 @@ def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
     return path
 
 
+def refuse_run_over_run(run_dir: str | Path, markers: tuple[str, ...], config_kept: str) -> None:
+    """Refuse a fresh (``resume=false``) run into a folder that holds an earlier run.
+
+    Recipes call it first, before any record of theirs is written: the loops refuse such a run
+    too, but only at their stage, after run records, logs and (in ``ppo_vae``) the frames and
+    the VAE had been redone over the earlier run's. Hydra writes ``.hydra/config.yaml``,
+    ``hydra.yaml`` and ``overrides.yaml`` before a recipe starts, so those can't be kept; the
+    message says so and names where the earlier run's own config is.
+
+    Args:
+        run_dir: the run folder.
+        markers: file or folder names an earlier run leaves there (an empty folder counts
+            as absent).
+        config_kept: where, in the folder, the earlier run's own config is.
+
+    Raises:
+        FileExistsError: the folder holds one of ``markers``.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> refuse_run_over_run(d, ("summary.json",), "summary.json")
+        >>> _ = (d / "summary.json").write_text("{}")
+        >>> refuse_run_over_run(d, ("summary.json",), "summary.json")
+        Traceback (most recent call last):
+        ...
+        FileExistsError: ... already holds a run (summary.json); pass resume=true to continue it, ...
+    """
+    run_dir = Path(run_dir)
+    found = [
+        m
+        for m in markers
+        if (run_dir / m).is_file() or ((run_dir / m).is_dir() and any((run_dir / m).iterdir()))
+    ]
+    if found:
+        raise FileExistsError(
+            f"{run_dir} already holds a run ({', '.join(found)}); pass resume=true to continue "
+            "it, or give another run_name (or hydra.run.dir / hydra.sweep.dir). Nothing of that "
+            "run was changed, except .hydra/config.yaml, hydra.yaml and overrides.yaml, which "
+            "Hydra rewrote with this refused call's config before the recipe started; the "
+            f"run's own config is in {config_kept}."
+        )
+
+
 BACKENDS = ("csv", "wandb", "tensorboard")
 # The package each optional backend imports (csv needs nothing beyond torchrl).
 _BACKEND_PACKAGES = {"wandb": "wandb", "tensorboard": "tensorboard"}

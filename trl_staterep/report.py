@@ -30,7 +30,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_staterep.loggers import RunLogger, write_summary
+from trl_staterep.loggers import RunLogger, json_safe, refuse_run_over_run, write_summary
 from trl_staterep.modules import save_encoder
 from trl_staterep.training.visuals import reconstruct, reconstruction_figure
 from trl_staterep.transforms.image import to_float_chw
@@ -62,11 +62,23 @@ def now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def open_run(run_dir: str | Path, run_name: str, resume: bool) -> dict:
+def open_run(
+    run_dir: str | Path, run_name: str, resume: bool, config: Mapping[str, Any] | None = None
+) -> dict:
     """Record a run in ``run_dir/run.json``; with ``resume``, the folder must hold a run.
 
     A resume finds its run by its folder, ``runs/ppo_vae/<run_name>`` under every preset;
     Hydra creates that folder before the recipe starts, so its existence proves nothing.
+    Without ``resume``, a folder that holds an earlier run (checkpoints, encoder, logs or
+    summary) is refused before ``run.json`` is touched, so the earlier run's record, with its
+    resolved ``config``, stays as it was (only Hydra's ``.hydra/*.yaml`` are rewritten, by
+    Hydra, before the recipe starts).
+
+    Args:
+        run_dir: the run folder.
+        run_name: the run's name, for the messages.
+        resume: continue the run in the folder.
+        config: the resolved config, kept in the record (that of the latest start).
 
     Example:
         >>> import tempfile
@@ -87,10 +99,16 @@ def open_run(run_dir: str | Path, run_name: str, resume: bool) -> dict:
             "its runs quick-<mode>-<env>-<time>; pass run_name=<name> to resume one), or drop "
             "resume=true to start the run"
         )
+    if not resume:
+        # run.json alone (a run stopped during its frame collection) holds nothing to keep.
+        markers = tuple(m for m in _EARLIER_RUN if m != RUN_RECORD)
+        refuse_run_over_run(run_dir, markers, f"{RUN_RECORD}'s config")
     record = {"run_name": run_name, "started": now(), "resumes": 0}
     if resume and path.is_file():
         record = json.loads(path.read_text())
         record["resumes"] = record.get("resumes", 0) + 1
+    if config is not None:
+        record["config"] = json_safe(dict(config))
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
