@@ -218,6 +218,19 @@ def test_sweep_points_get_their_own_folders(recipe):
     assert len(subdirs) == 2, subdirs
 
 
+@pytest.mark.parametrize("recipe", ["ppo_vae", "train_encoder"])
+def test_sweep_folders_are_dated(recipe):
+    """train_encoder's sweep folder was ``multirun/train_encoder``, undated: a second ``-m``
+    sweep landed in the first one's run folders (and was refused after overwriting their
+    .hydra configs). Each sweep now has a folder of its own, as ppo_vae's."""
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        cfg = compose("config", return_hydra_config=True)
+    assert OmegaConf.to_container(cfg.hydra.sweep)["dir"] == (
+        f"multirun/{recipe}/${{now:%Y-%m-%d_%H-%M-%S}}"
+    )
+
+
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()

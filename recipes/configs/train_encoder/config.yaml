@@ -24,7 +24,8 @@ hydra:
   run:
     dir: runs/train_encoder/${run_name}
   sweep:
-    dir: multirun/train_encoder
+    # Dated, as ppo_vae's: undated, a second sweep landed in the first one's run folders.
+    dir: multirun/train_encoder/${now:%Y-%m-%d_%H-%M-%S}
     # The job number keeps sweep points apart when the swept key is not in run_name
     # (e.g. -m model.encoder.latent_dim=4,8 or model.beta=0.1,1): without it they shared one
     # folder, the second overwrote the first's .hydra/config.yaml and then stopped the sweep
