@@ -55,6 +55,7 @@ from trl_staterep.data import FrameSink, collect_frames, open_complete_dataset
 from trl_staterep.data.store import dataset_status
 from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
+from trl_staterep.modules.checkpoint import weights_checksum
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.report import PrefixedLogger as _Prefixed
 from trl_staterep.report import make_logger
@@ -167,7 +168,17 @@ def load_pretrained(cfg: DictConfig, need_decoder: bool):
                 f"decoder, but encoder.checkpoint={path!r} holds none; set encoder.aux_weight=0 "
                 "to fine-tune by PPO alone"
             ) from err
-    return encoder, decoder, {"source": "checkpoint", "path": path}
+    info = encoder.checkpoint_info
+    return encoder, decoder, {"source": "checkpoint", "path": path, **checkpoint_identity(info)}
+
+
+def checkpoint_identity(info: dict) -> dict:
+    """An encoder file's ``beta`` (its training's last, if it recorded one) and ``checksum``
+    (None when the file predates them): what the summary and the PPO checkpoint record."""
+    extra = info.get("extra") or {}
+    history = extra.get("history") or [{}]
+    beta = extra.get("beta", history[-1].get("beta"))
+    return {"beta": None if beta is None else float(beta), "checksum": info.get("checksum")}
 
 
 def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
@@ -210,9 +221,46 @@ def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
 
 
 # ============================================================================ 3. PPO
-def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger, encoder, decoder):
-    """The env and actor-critic of ``encoder.mode``, trained with PPO."""
+def check_resumed_encoder(checkpoint: Path, identity: dict) -> None:
+    """Refuse to resume PPO at ``checkpoint`` on another encoder file than it started on.
+
+    ``identity`` is ``{"encoder_path", "encoder_checksum"}`` of this run's
+    ``encoder.checkpoint``; a PPO checkpoint from before it was stored is not checked.
+    """
+    if not checkpoint.exists() or identity.get("encoder_checksum") is None:
+        return
+    from trl_staterep.rl.loop import load_ppo_checkpoint
+
+    stored = load_ppo_checkpoint(checkpoint).get("extra") or {}
+    was = stored.get("encoder_checksum")
+    if was is not None and was != identity["encoder_checksum"]:
+        raise ValueError(
+            f"resume=true: {str(checkpoint)!r} trained PPO on the encoder "
+            f"{stored.get('encoder_path')!r} (checksum {was[:12]}), but encoder.checkpoint="
+            f"{identity['encoder_path']!r} holds another (checksum "
+            f"{identity['encoder_checksum'][:12]}); resume with the first file, or start a new "
+            "run (another run_name) for the second"
+        )
+
+
+def stage_ppo(
+    cfg: DictConfig,
+    ppo: PPOConfig,
+    run_dir: Path,
+    logger: RunLogger,
+    encoder,
+    decoder,
+    identity: dict | None = None,
+):
+    """The env and actor-critic of ``encoder.mode``, trained with PPO.
+
+    ``identity`` (the ``encoder.checkpoint`` file's path and checksum) is stored in the PPO
+    checkpoint, and a resume on another file is refused.
+    """
     mode, device = cfg.encoder.mode, resolve_device(cfg.device)
+    identity = dict(identity or {})
+    if cfg.resume:
+        check_resumed_encoder(run_dir / "checkpoints" / "ppo_last.pt", identity)
     if encoder is not None and encoder.latent_dim != cfg.vae.latent_dim:
         raise ValueError(
             f"the encoder's latent size is {encoder.latent_dim} but vae.latent_dim is "
@@ -260,7 +308,7 @@ def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger,
         evaluate=evaluate,
         eval_every=every,
         progress=cfg.progress,
-        extra_checkpoint={"mode": mode, "architecture": models.architecture},
+        extra_checkpoint={"mode": mode, "architecture": models.architecture, **identity},
     )
     return models, factory, result
 
@@ -343,7 +391,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     # 3. PPO.
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)
-    models, factory, result = stage_ppo(cfg, ppo, run_dir, logger, encoder, decoder)
+    identity = {}
+    if encoder_info["source"] == "checkpoint":
+        identity = {
+            "encoder_path": encoder_info["path"],
+            "encoder_checksum": encoder_info["checksum"] or weights_checksum(encoder.state_dict()),
+        }
+    models, factory, result = stage_ppo(cfg, ppo, run_dir, logger, encoder, decoder, identity)
     if mode == "finetune":
         encoder_info.update(
             report.save_finetuned_encoder(

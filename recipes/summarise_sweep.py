@@ -182,7 +182,8 @@ def aggregate(runs: list[dict], split: str, metric: str) -> list[dict[str, Any]]
             c["mode"],
             c.get("pixel_policy"),
             c["latent_dim"] if latent else None,
-            float(c["beta"]) if latent else None,
+            # None: a run on an encoder checkpoint that records no beta
+            float(c["beta"]) if latent and c.get("beta") is not None else None,
             setting,
         )
         # the learning curves' line: one per row of the table
@@ -255,7 +256,11 @@ def heatmap(rows: list[dict], path: Path, title: str, mode: str = "frozen") -> P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cells = [r for r in rows if r["latent_dim"] is not None and r["mode"] == mode]
+    cells = [
+        r
+        for r in rows
+        if r["latent_dim"] is not None and r["beta"] is not None and r["mode"] == mode
+    ]
     if not cells:
         return None
     latents = sorted({r["latent_dim"] for r in cells})
@@ -296,7 +301,8 @@ def heatmap(rows: list[dict], path: Path, title: str, mode: str = "frozen") -> P
 def _group_label(config: dict) -> str:
     if config["mode"] == "none":
         return f"pixels ({config.get('pixel_policy')})"
-    return f"{config['mode']} lat{config['latent_dim']} beta{float(config['beta']):g}"
+    beta = "" if config.get("beta") is None else f" beta{float(config['beta']):g}"
+    return f"{config['mode']} lat{config['latent_dim']}{beta}"
 
 
 def learning_curves(

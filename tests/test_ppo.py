@@ -1530,3 +1530,45 @@ def test_recipe_refuses_a_fresh_run_over_a_run_before_its_record(tmp_path, monke
     with pytest.raises(AssertionError, match="frames stage"):
         recipe.run(_compose(tmp_path), run)
     assert json.loads((run / "run.json").read_text())["config"]["seed"] == 0
+
+
+def test_recipe_run_on_a_checkpoint_is_labelled_with_its_own_beta(tmp_path):
+    """A frozen run on ``encoder.checkpoint`` was named and reported with ``vae.beta``, which
+    trains no VAE there: run_name leaves beta out, and summary.json / report.md give the
+    checkpoint's own beta (its training's last), or none when the file records none."""
+    import json
+
+    torch.manual_seed(0)
+    path = save_encoder(tmp_path / "enc.pt", tiny_encoder(), extra={"history": [{"beta": 1.0}]})
+    assert "-beta10" in _compose(tmp_path, "vae.beta=10").run_name  # a VAE it trains
+    cfg = _compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={path}", "vae.beta=10")
+    assert "beta" not in cfg.run_name
+    summary = _recipe().run(cfg, tmp_path / "run")
+    assert summary["config"]["beta"] == 1.0 and summary["encoder"]["beta"] == 1.0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["config"]["beta"] == 1.0
+    report_md = (tmp_path / "run" / "report.md").read_text()
+    assert "beta 1 (encoder" in report_md and "beta 10" not in report_md
+    bare = save_encoder(tmp_path / "bare.pt", tiny_encoder())  # records no beta
+    cfg = _compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={bare}", "ppo.total_frames=32")
+    summary = _recipe().run(cfg, tmp_path / "bare")
+    assert summary["config"]["beta"] is None
+    assert "beta" not in (tmp_path / "bare" / "report.md").read_text().splitlines()[2]
+    rows = load_script("recipes/summarise_sweep.py", "summarise_sweep").summarise(tmp_path)
+    assert rows is not None  # a run without beta is summarised, not a crash
+
+
+def test_recipe_resume_on_another_encoder_checkpoint_is_refused(tmp_path):
+    """Resuming PPO with another ``encoder.checkpoint`` went on silently on the new encoder,
+    under the old policy; the PPO checkpoint now records the file's checksum, and a resume on
+    another file is refused naming both. The same file resumes."""
+    torch.manual_seed(0)
+    a = save_encoder(tmp_path / "a.pt", tiny_encoder())
+    b = save_encoder(tmp_path / "b.pt", tiny_encoder())
+    recipe, run = _recipe(), tmp_path / "run"
+    args = ("encoder=frozen", "ppo.total_frames=32")
+    recipe.run(_compose(tmp_path, *args, f"encoder.checkpoint={a}"), run)
+    more = (*args[:1], "resume=true", "ppo.total_frames=64")
+    with pytest.raises(ValueError, match=r"a\.pt.*checksum.*b\.pt.*checksum"):
+        recipe.run(_compose(tmp_path, *more, f"encoder.checkpoint={b}"), run)
+    resumed = recipe.run(_compose(tmp_path, *more, f"encoder.checkpoint={a}"), run)
+    assert resumed["ppo"]["frames"] == 64

@@ -437,7 +437,11 @@ class PPOVAEConfig:
     device: str = "auto"
     num_threads: int | None = None
     progress: bool = True
-    run_name: str = "${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed}"
+    # No beta for a run on encoder.checkpoint: vae.beta trains no VAE there (the label lied).
+    run_name: str = (
+        "${encoder.mode}-${env.name}-lat${vae.latent_dim}"
+        "${ppo_vae_beta_tag:${oc.select:encoder.checkpoint,null},${vae.beta}}-seed${seed}"
+    )
     stop_after: str | None = None
     env: EnvConfig = field(default_factory=EnvConfig)
     encoder: Any = MISSING
@@ -661,6 +665,17 @@ class TrainEncoderConfig:
     eval: TrainEncoderEval = field(default_factory=TrainEncoderEval)
 
 
+def beta_tag(checkpoint: str | None, beta: Any) -> str:
+    """``run_name``'s beta part (resolver ``ppo_vae_beta_tag``): ``-beta<vae.beta>``, or
+    nothing for a run on ``encoder.checkpoint``, whose VAE ``vae.beta`` never trained.
+
+    Example:
+        >>> beta_tag(None, 0.1), beta_tag("runs/x/encoder.pt", 0.1)
+        ('-beta0.1', '')
+    """
+    return "" if checkpoint else f"-beta{beta}"
+
+
 def register_configs(recipe: str | None = None) -> None:
     """Put the schemas of ``recipe`` (``ppo_vae``, ``train_encoder``; ``None``: both) in
     Hydra's ``ConfigStore`` (idempotent; the recipes call it, so ``--help`` lists only theirs).
@@ -680,6 +695,8 @@ def register_configs(recipe: str | None = None) -> None:
     check_choice("recipe", recipe, ("ppo_vae", "train_encoder", None), owner="register_configs")
     cs = ConfigStore.instance()
     if recipe in ("ppo_vae", None):
+        if not OmegaConf.has_resolver("ppo_vae_beta_tag"):
+            OmegaConf.register_new_resolver("ppo_vae_beta_tag", beta_tag)
         cs.store(name="ppo_vae_schema", node=PPOVAEConfig)
         for mode, schema in _ENCODER_SCHEMAS.items():
             cs.store(group="encoder", name=f"schema_{mode}", node=schema)

@@ -236,7 +236,11 @@ def ppo_vae_summary(
             "mode": mode,
             "env": cfg.env.name,
             "latent_dim": int(cfg.vae.latent_dim),
-            "beta": float(cfg.vae.beta),
+            # The VAE's beta: a checkpoint's own (None when the file does not say), not
+            # vae.beta, which trains no VAE when encoder.checkpoint is given.
+            "beta": encoder.get("beta")
+            if encoder.get("source") == "checkpoint"
+            else float(cfg.vae.beta),
             "seed": int(cfg.seed),
             "pixel_policy": cfg.encoder.pixel_policy if mode == "none" else None,
             "critic_detach": bool(cfg.encoder.critic_detach) if mode == "finetune" else None,
@@ -271,11 +275,14 @@ def write_report(cfg: DictConfig, run_dir: Path, logger: RunLogger, summary: dic
     else:
         OmegaConf.save(cfg, ckpt_dir / "config.yaml", resolve=True)
     vae = cfg.encoder.mode != "none"
+    beta = summary["config"]["beta"]
     lines = [
         f"# {cfg.run_name}",
         "",
         f"PPO on {cfg.env.name}, encoder mode `{cfg.encoder.mode}`"
-        + (f", latent {cfg.vae.latent_dim}, beta {cfg.vae.beta}" if vae else "")
+        + (f", latent {cfg.vae.latent_dim}" if vae else "")
+        + (f", beta {beta:g}" if vae and beta is not None else "")
+        + (f" (encoder {cfg.encoder.checkpoint})" if vae and cfg.encoder.checkpoint else "")
         + f", seed {cfg.seed}, {summary['ppo']['frames']} env steps.",
         "",
         "| split | episodes | success rate | 95% CI | mean reward | mean length |",

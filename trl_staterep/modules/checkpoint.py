@@ -437,7 +437,7 @@ def load_encoder(
     Returns:
         The encoder in eval mode, in the floating dtype it was saved in (float32 for
         checkpoints that predate the stored dtype), with ``encoder.checkpoint_info =
-        {"path", "step", "commit", "extra"}``.
+        {"path", "step", "commit", "extra", "checksum"}``.
 
     Raises:
         FileNotFoundError: no such file.
@@ -487,6 +487,7 @@ def load_encoder(
         "step": int(payload["step"]),
         "commit": payload.get("commit"),
         "extra": payload.get("extra"),
+        "checksum": payload.get("checksum"),  # None in files from before it was stored
     }
     return encoder.eval()
 

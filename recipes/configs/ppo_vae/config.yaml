@@ -23,7 +23,8 @@ defaults:
 # before any stage: seed, resume, device, num_threads, progress, run_name, stop_after, and the
 # nodes frames (stage 1: the VAE's frame dataset), vae (stage 2), ppo (stage 3, a PPOConfig),
 # eval (stage 4). Override any of them on the command line, e.g. vae.latent_dim=25.
-# run_name defaults to ${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed};
+# run_name defaults to ${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed}
+# (without -beta.. on encoder.checkpoint, whose VAE vae.beta never trained);
 # stop_after=frames|encoder ends the run after that stage (the encoder then serves other runs
 # through encoder.checkpoint=<run>/encoder/encoder.pt).
 
