@@ -185,19 +185,7 @@ def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
     """Train the VAE on the frames (resumable); returns ``(encoder, decoder, info)``."""
     v = cfg.vae
     data = FrameData(frames, key="pixels", batch_size=v.batch_size, seed=cfg.seed, state_key=None)
-    spec = {
-        k: v[k]
-        for k in (
-            "family",
-            "latent_dim",
-            "width",
-            "depth",
-            "norm",
-            "decoder_family",
-            "decoder_width",
-            "decoder_depth",
-        )
-    }
+    spec = {k: v[k] for k in configs.VAE_ENCODER_KEYS}
     enc_cfg = encoder_config({**spec, "stochastic": True}, data.input_fields())
     encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
     loss = make_loss({"loss": "vae", "beta": float(v.beta)}, encoder, decoder, frame_key="pixels")

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
@@ -471,3 +472,29 @@ def test_eval_reference_policies_refuses_repeats_and_a_folder_before_any_episode
     with pytest.raises(SystemExit):
         module.main(["--out", str(tmp_path)])
     assert not (tmp_path / "o.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("device=cuda", "device='cuda', but this torch has no usable CUDA"),
+        ("vae.family=resnet", r"vae.family must be one of \["),
+        ("vae.norm=btch", r"vae.norm must be one of \["),
+        ("vae.width=0", "vae.width must be an int >= 1"),
+    ],
+)
+def test_ppo_vae_checks_device_and_vae_encoder_before_the_frames(
+    override, message, tmp_path, monkeypatch
+):
+    """ppo_vae promised every value checked before stage 1, but device and the VAE encoder's
+    settings failed only after the frames were collected, naming ``EncoderConfig.family``
+    rather than the user's key. The encoder's own validation now runs in the config check."""
+    if override == "device=cuda" and torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    monkeypatch.chdir(tmp_path)
+    cfg = _compose(override, f"frames.path={tmp_path}/frames")
+    module = _recipe_without_its_first_stage("ppo_vae", monkeypatch)
+    with pytest.raises(ValueError, match=message) as err:
+        module.run(cfg, tmp_path / "run")
+    assert "EncoderConfig" not in str(err.value)
+    assert not (tmp_path / "frames").exists() and not (tmp_path / "run" / "run.json").exists()

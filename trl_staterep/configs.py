@@ -773,12 +773,44 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         for key in ("epochs", "batch_size", "log_every", "decoder_width", "decoder_depth"):
             check_int(f"vae.{key}", v[key], 1)
         check_number("vae.lr", v.lr, 0.0)
+        _check_vae_encoder(cfg)
         if fr.policy == "ppo":  # stage 1's own PPO run, on fr.size frames
             ppo_config(cfg, total_frames=fr.size, critic_detach=False, aux_loss_weight=0.0)
     for key in ("progress", "resume"):
         check_bool(key, cfg[key])
     check_backends(cfg.logger.backends)
+    from trl_staterep.rl.config import resolve_device  # rl imports this module
+
+    resolve_device(cfg.device)  # device=cuda without a GPU failed after the frames
     return ppo_config(cfg)
+
+
+# The vae node's keys stage 2 hands to the encoder's own EncoderConfig.
+VAE_ENCODER_KEYS = (
+    "family",
+    "latent_dim",
+    "width",
+    "depth",
+    "norm",
+    "decoder_family",
+    "decoder_width",
+    "decoder_depth",
+)
+
+
+def _check_vae_encoder(cfg: DictConfig) -> None:
+    """Stage 2's encoder settings, by the encoder's own validation (``encoder_config``), before
+    the frames are collected; its ``EncoderConfig.<field>`` is named as the user's ``vae.<key>``.
+    """
+    from trl_staterep.training.encoder import encoder_config  # training imports this module
+
+    spec = {k: cfg.vae[k] for k in VAE_ENCODER_KEYS}
+    try:
+        encoder_config(
+            {**spec, "stochastic": True}, {"image_size": int(cfg.env.image_size), "channels": 3}
+        )
+    except (TypeError, ValueError) as err:
+        raise ValueError(str(err).replace("EncoderConfig.", "vae.")) from err
 
 
 # ----------------------------------------------------------------------------- yaml-typed recipes
