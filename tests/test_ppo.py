@@ -1572,3 +1572,37 @@ def test_recipe_resume_on_another_encoder_checkpoint_is_refused(tmp_path):
         recipe.run(_compose(tmp_path, *more, f"encoder.checkpoint={b}"), run)
     resumed = recipe.run(_compose(tmp_path, *more, f"encoder.checkpoint={a}"), run)
     assert resumed["ppo"]["frames"] == 64
+
+
+def test_write_report_saves_the_resolved_config_beside_the_checkpoints(tmp_path):
+    """checkpoints/config.yaml was a copy of Hydra's unresolved .hydra/config.yaml: under
+    preset=quick its run_name kept ``${now:...}``, which names another run (or fails) when
+    read later. It is the run's resolved config."""
+    from omegaconf import OmegaConf
+
+    from trl_staterep import report
+
+    cfg = _compose(tmp_path, "preset=quick")
+    run_name = cfg.run_name  # resolved once, as the run sees it
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")  # as Hydra writes it: unresolved
+    assert "${now:" in (run / ".hydra" / "config.yaml").read_text()
+
+    class Logger:
+        wandb_dir = None
+
+        def log_summary(self, summary):
+            pass
+
+    summary = {
+        "config": {"beta": 0.1},
+        "eval": {},
+        "ppo": {"frames": 64, "frames_per_second": 10.0, "batches": 2},
+        "time_s": 1.0,
+    }
+    report.write_report(cfg, run, Logger(), summary)
+    saved = (run / "checkpoints" / "config.yaml").read_text()
+    assert "${" not in saved
+    assert OmegaConf.load(run / "checkpoints" / "config.yaml").run_name.startswith("quick-")
+    assert run_name.startswith("quick-")

@@ -19,7 +19,6 @@ package.
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Mapping
 from datetime import datetime, timezone
@@ -267,13 +266,11 @@ def ppo_vae_summary(
 def write_report(cfg: DictConfig, run_dir: Path, logger: RunLogger, summary: dict) -> Path:
     """summary.json (+ wandb summary), report.md, and the resolved config beside checkpoints."""
     logger.log_summary(summary)
-    hydra_cfg = run_dir / ".hydra" / "config.yaml"
     ckpt_dir = run_dir / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    if hydra_cfg.exists():
-        shutil.copyfile(hydra_cfg, ckpt_dir / "config.yaml")
-    else:
-        OmegaConf.save(cfg, ckpt_dir / "config.yaml", resolve=True)
+    # Resolved: a copy of Hydra's .hydra/config.yaml kept ${now:...} (preset=quick's
+    # run_name), which names another run, or fails, once read outside this run.
+    OmegaConf.save(cfg, ckpt_dir / "config.yaml", resolve=True)
     vae = cfg.encoder.mode != "none"
     beta = summary["config"]["beta"]
     lines = [
