@@ -93,3 +93,19 @@ def test_interval_means_are_float64_sums():
         meter.add(torch.tensor([1.0]), ["loss"])
     assert meter.means_since(mark) == {"loss": 1.0}
     assert meter.means_since(None) == {"loss": (2.0**24 + 3) / 4}
+
+
+def test_summary_json_holds_no_bare_nan(tmp_path):
+    """summary.json held bare NaN (a single episode's reward interval), which is not JSON:
+    strict readers refused the whole file. Non-finite numbers are written as null."""
+    import json
+
+    from trl_staterep.loggers import write_summary
+
+    path = write_summary(tmp_path, {"eval": {"reward_ci": [float("nan"), float("inf")], "n": 1}})
+
+    def strict(name):
+        raise ValueError(f"bare {name} in summary.json")
+
+    loaded = json.loads(path.read_text(), parse_constant=strict)
+    assert loaded == {"eval": {"reward_ci": [None, None], "n": 1}}

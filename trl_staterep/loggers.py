@@ -105,10 +105,21 @@ def json_safe(value: Any) -> Any:
 
 
 def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
-    """Write ``summary`` as ``<run_dir>/summary.json`` (the file sweeps and run queues read)."""
+    """Write ``summary`` as ``<run_dir>/summary.json`` (the file sweeps and run queues read).
+
+    Non-finite numbers (a NaN interval of a single episode) are written as ``null``: bare
+    ``NaN`` is not JSON, and strict readers (``JSON.parse``, jq) refuse the whole file.
+
+    Example:
+        >>> import tempfile
+        >>> p = write_summary(tempfile.mkdtemp(), {"ci": [float("nan"), 1.0]})
+        >>> p.read_text().split()
+        ['{', '"ci":', '[', 'null,', '1.0', ']', '}']
+    """
     path = Path(run_dir) / "summary.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(dict(summary), indent=2, sort_keys=True, default=str))
+    text = json.dumps(json_safe(dict(summary)), indent=2, sort_keys=True, default=str)
+    path.write_text(text)
     return path
 
 
