@@ -84,15 +84,14 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
             print(f"[frames] reusing {len(ds)} frames at {path}")
             return ds
         return stage_frames_ppo(cfg, run_dir, resolved, path)
-    if dataset_status(path)[0] == "complete":  # collect_frames checks its parameters
-        print(f"[frames] reusing the frames at {path}")
+    reused = dataset_status(path)[0] == "complete"  # collect_frames checks its parameters
     env_kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     # PointMassPush's scripted policy is its expert pusher.
     policy = (
         "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
     )
     steps = env_kwargs.get("max_steps") or env_kwargs.get("max_episode_steps") or 200
-    return collect_frames(
+    ds = collect_frames(
         path,
         cfg.env.name,
         fr.size,
@@ -103,6 +102,9 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
         env_kwargs=env_kwargs,
         progress=cfg.progress,
     )
+    if reused:
+        print(f"[frames] reusing {len(ds)} frames at {path}")
+    return ds
 
 
 def ppo_frames_params(cfg: DictConfig) -> dict:

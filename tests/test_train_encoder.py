@@ -882,3 +882,24 @@ def test_recipe_refuses_a_fresh_run_over_a_run_before_writing_anything(tmp_path,
     monkeypatch.setattr(recipe, "make_training_data", data_stage)
     with pytest.raises(AssertionError, match="data stage"):
         recipe.run(cfg, tmp_path / "empty")
+
+
+def test_recipe_refused_run_puts_back_the_hydra_files_it_rewrote(tmp_path, monkeypatch):
+    """Hydra rewrites .hydra/config.yaml before any recipe code runs, so a refused call left
+    the finished run's folder with the refused call's config. The run's start keeps a copy,
+    and the refusal puts it back."""
+    from trl_staterep.loggers import keep_hydra_files
+
+    recipe = _recipe()
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "config.yaml").write_text("beta: 1.0\n")
+    (run / ".hydra" / "overrides.yaml").write_text("- model.beta=1.0\n")
+    keep_hydra_files(run)  # as the first run's start does
+    (run / "encoder.pt").write_bytes(b"x")
+    (run / ".hydra" / "config.yaml").write_text("beta: 5\n")  # what Hydra did for call 2
+    cfg = _compose(["model=vae", *_tiny(tmp_path, "point_mass_frames", 16, 16)])
+    with pytest.raises(FileExistsError, match=r"were put back"):
+        recipe.run(cfg, run)
+    assert (run / ".hydra" / "config.yaml").read_text() == "beta: 1.0\n"
+    assert (run / ".hydra" / "overrides.yaml").read_text() == "- model.beta=1.0\n"

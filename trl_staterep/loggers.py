@@ -13,6 +13,7 @@ import importlib.util
 import json
 import math
 import os
+import shutil
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
@@ -123,14 +124,31 @@ def write_summary(run_dir: str | Path, summary: Mapping[str, Any]) -> Path:
     return path
 
 
+# Hydra's files of a run (hydra.output_subdir), and where a started run keeps a copy of them.
+HYDRA_FILES = (".hydra/config.yaml", ".hydra/hydra.yaml", ".hydra/overrides.yaml")
+HYDRA_KEPT = ".hydra/accepted"
+
+
+def keep_hydra_files(run_dir: str | Path) -> None:
+    """Copy the ``.hydra/*.yaml`` of a run that starts (or resumes) to ``.hydra/accepted/``,
+    so that a later, refused call into the folder can put them back
+    (:func:`refuse_run_over_run`)."""
+    run_dir = Path(run_dir)
+    for name in HYDRA_FILES:
+        if (run_dir / name).is_file():
+            (run_dir / HYDRA_KEPT).mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(run_dir / name, run_dir / HYDRA_KEPT / Path(name).name)
+
+
 def refuse_run_over_run(run_dir: str | Path, markers: tuple[str, ...], config_kept: str) -> None:
     """Refuse a fresh (``resume=false``) run into a folder that holds an earlier run.
 
     Recipes call it first, before any record of theirs is written: the loops refuse such a run
     too, but only at their stage, after run records, logs and (in ``ppo_vae``) the frames and
     the VAE had been redone over the earlier run's. Hydra writes ``.hydra/config.yaml``,
-    ``hydra.yaml`` and ``overrides.yaml`` before a recipe starts, so those can't be kept; the
-    message says so and names where the earlier run's own config is.
+    ``hydra.yaml`` and ``overrides.yaml`` before a recipe starts; they are put back from the
+    copy :func:`keep_hydra_files` made when the earlier run started (runs from before that
+    copy existed keep the refused call's, and the message says so).
 
     Args:
         run_dir: the run folder.
@@ -157,14 +175,24 @@ def refuse_run_over_run(run_dir: str | Path, markers: tuple[str, ...], config_ke
         for m in markers
         if (run_dir / m).is_file() or ((run_dir / m).is_dir() and any((run_dir / m).iterdir()))
     ]
-    if found:
-        raise FileExistsError(
-            f"{run_dir} already holds a run ({', '.join(found)}); pass resume=true to continue "
-            "it, or give another run_name (or hydra.run.dir / hydra.sweep.dir). Nothing of that "
-            "run was changed, except .hydra/config.yaml, hydra.yaml and overrides.yaml, which "
-            "Hydra rewrote with this refused call's config before the recipe started; the "
-            f"run's own config is in {config_kept}."
+    if not found:
+        return
+    kept = [n for n in HYDRA_FILES if (run_dir / HYDRA_KEPT / Path(n).name).is_file()]
+    for name in kept:
+        shutil.copyfile(run_dir / HYDRA_KEPT / Path(name).name, run_dir / name)
+    if kept:
+        hydra = "nothing of that run was changed (Hydra's .hydra/*.yaml were put back)"
+    else:
+        hydra = (
+            "nothing of that run was changed, except .hydra/config.yaml, hydra.yaml and "
+            "overrides.yaml, which Hydra rewrote with this refused call's config before the "
+            "recipe started"
         )
+    raise FileExistsError(
+        f"{run_dir} already holds a run ({', '.join(found)}); pass resume=true to continue "
+        "it, or give another run_name (or hydra.run.dir / hydra.sweep.dir). This call was "
+        f"refused: {hydra}; the run's own config is in {config_kept}."
+    )
 
 
 BACKENDS = ("csv", "wandb", "tensorboard")

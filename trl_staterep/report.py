@@ -29,7 +29,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_staterep.loggers import RunLogger, json_safe, refuse_run_over_run, write_summary
+from trl_staterep.loggers import (
+    RunLogger,
+    json_safe,
+    keep_hydra_files,
+    refuse_run_over_run,
+    write_summary,
+)
 from trl_staterep.modules import save_encoder
 from trl_staterep.training.visuals import reconstruct, reconstruction_figure
 from trl_staterep.transforms.image import to_float_chw
@@ -102,6 +108,7 @@ def open_run(
         # run.json alone (a run stopped during its frame collection) holds nothing to keep.
         markers = tuple(m for m in _EARLIER_RUN if m != RUN_RECORD)
         refuse_run_over_run(run_dir, markers, f"{RUN_RECORD}'s config")
+    keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
     record = {"run_name": run_name, "started": now(), "resumes": 0}
     if resume and path.is_file():
         record = json.loads(path.read_text())
