@@ -496,5 +496,5 @@ def test_ppo_vae_checks_device_and_vae_encoder_before_the_frames(
     module = _recipe_without_its_first_stage("ppo_vae", monkeypatch)
     with pytest.raises(ValueError, match=message) as err:
         module.run(cfg, tmp_path / "run")
-    assert "EncoderConfig" not in str(err.value)
+    assert "EncoderConfig" not in str(err.value) and err.value.__cause__ is None
     assert not (tmp_path / "frames").exists() and not (tmp_path / "run" / "run.json").exists()

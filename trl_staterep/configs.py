@@ -810,7 +810,8 @@ def _check_vae_encoder(cfg: DictConfig) -> None:
             {**spec, "stochastic": True}, {"image_size": int(cfg.env.image_size), "channels": 3}
         )
     except (TypeError, ValueError) as err:
-        raise ValueError(str(err).replace("EncoderConfig.", "vae.")) from err
+        # from None: the chained EncoderConfig.<field> message named a key the user has not.
+        raise ValueError(str(err).replace("EncoderConfig.", "vae.")) from None
 
 
 # ----------------------------------------------------------------------------- yaml-typed recipes
