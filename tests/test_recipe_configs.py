@@ -498,3 +498,35 @@ def test_ppo_vae_checks_device_and_vae_encoder_before_the_frames(
         module.run(cfg, tmp_path / "run")
     assert "EncoderConfig" not in str(err.value) and err.value.__cause__ is None
     assert not (tmp_path / "frames").exists() and not (tmp_path / "run" / "run.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["env.name=BoxStacking"], r"env.name must be one of \['PointMassPush', 'KukaGrasp'\]"),
+        (
+            ["encoder=none", "env.image_size=32"],
+            r"encoder.pixel_policy=cnn needs env.image_size >= 36.*encoder.pixel_policy=mlp",
+        ),
+        (["frames.policy=ppo", "env.image_size=32"], r"frames.policy=ppo .* >= 36, got 32"),
+    ],
+)
+def test_ppo_vae_names_its_keys_for_an_unsupported_env_or_too_small_cnn_image(
+    overrides, message, tmp_path, monkeypatch
+):
+    """env.name=BoxStacking passed the config check and failed in gym with a TypeError; a
+    pixel CNN on images under 36 px failed at the models, suggesting a ``cnn:`` key the
+    recipe does not have. Both are config-check errors in the recipe's own keys."""
+    monkeypatch.chdir(tmp_path)
+    cfg = _compose(*overrides, f"frames.path={tmp_path}/frames")
+    module = _recipe_without_its_first_stage("ppo_vae", monkeypatch)
+    with pytest.raises(ValueError, match=message):
+        module.run(cfg, tmp_path / "run")
+    assert configs_accept(_compose("encoder=none", "env.image_size=36"))
+
+
+def configs_accept(cfg) -> bool:
+    from trl_staterep.configs import check_ppo_vae_config
+
+    check_ppo_vae_config(cfg)
+    return True

@@ -736,7 +736,14 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         check_number("encoder.lr", enc.lr, 0.0, allow_none=True)
     check_int("seed", cfg.seed)
     check_int("num_threads", cfg.num_threads, 0, allow_none=True)  # 0, None: torch's default
+    if cfg.env.name not in PPO_VAE_ENVS:
+        # e.g. BoxStacking, registered but not an env this recipe steps: it failed in gym.
+        raise ValueError(
+            f"env.name must be one of {list(PPO_VAE_ENVS)} (env=point_mass or env=kuka), got "
+            f"{cfg.env.name!r}"
+        )
     check_int("env.image_size", cfg.env.image_size, 1)
+    _check_cnn_image_size(cfg, mode)
     check_number("env.success_threshold", cfg.env.success_threshold, allow_none=True)
     c = cfg.collector
     check_int("collector.num_envs", c.num_envs, 1)
@@ -783,6 +790,32 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
 
     resolve_device(cfg.device)  # device=cuda without a GPU failed after the frames
     return ppo_config(cfg)
+
+
+# The envs ppo_vae steps (recipes/configs/ppo_vae/env/*.yaml).
+PPO_VAE_ENVS = ("PointMassPush", "KukaGrasp")
+
+
+def _check_cnn_image_size(cfg: DictConfig, mode: str) -> None:
+    """The pixel CNN's smallest image, named in the user's keys (NatureCNN's own message
+    suggests a constructor argument the recipe does not have)."""
+    from trl_staterep.rl.models import cnn_min_image_size  # rl imports this module
+
+    need, size = cnn_min_image_size(), int(cfg.env.image_size)
+    if size >= need:
+        return
+    if mode == "none" and cfg.encoder.pixel_policy == "cnn":
+        raise ValueError(
+            f"encoder=none with encoder.pixel_policy=cnn needs env.image_size >= {need} (its "
+            f"CNN's 8/4/3 kernels), got {size}: set env.image_size>={need}, or "
+            "encoder.pixel_policy=mlp"
+        )
+    if mode != "none" and not cfg.encoder.get("checkpoint") and cfg.frames.policy == "ppo":
+        raise ValueError(
+            f"frames.policy=ppo collects the frames with a pixel CNN, which needs "
+            f"env.image_size >= {need}, got {size}: set env.image_size>={need}, or "
+            "frames.policy=random"
+        )
 
 
 # The vae node's keys stage 2 hands to the encoder's own EncoderConfig.

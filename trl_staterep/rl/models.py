@@ -113,6 +113,21 @@ class FlattenPixels(nn.Module):
         return chw.movedim(-3, -1).flatten(-3)
 
 
+def cnn_min_image_size(
+    kernels: Sequence[int] = (8, 4, 3), strides: Sequence[int] = (4, 2, 1)
+) -> int:
+    """The smallest square image :class:`NatureCNN` takes with these kernels and strides.
+
+    Example:
+        >>> cnn_min_image_size(), cnn_min_image_size([4, 3, 3], [2, 2, 1])
+        (36, 16)
+    """
+    size = 1
+    for k, s in zip(reversed(list(kernels)), reversed(list(strides)), strict=True):
+        size = (size - 1) * int(s) + int(k)  # the input a 1-pixel output (or more) needs
+    return size
+
+
 class NatureCNN(nn.Module):
     """The DQN/SB3 "NatureCNN": three convolutions, a flatten and a ReLU linear layer.
 
@@ -163,8 +178,9 @@ class NatureCNN(nn.Module):
             if size_h < 1 or size_w < 1:
                 raise ValueError(
                     f"NatureCNN: a {h}x{w} image is too small for kernels {list(kernels)} and "
-                    f"strides {list(strides)} (the default needs >= 36 pixels); pass smaller "
-                    "kernels/strides (cnn: {kernels: [4, 3, 3], strides: [2, 2, 1]})"
+                    f"strides {list(strides)} (it needs >= {cnn_min_image_size(kernels, strides)} "
+                    "pixels); pass smaller kernels/strides, e.g. make_ppo_models(..., "
+                    "cnn={'kernels': [4, 3, 3], 'strides': [2, 2, 1]})"
                 )
         self.convs = ConvNet(
             in_features=c,
