@@ -36,6 +36,13 @@ hydra.launcher.partition=<p> hydra.launcher.cpus_per_task=8 hydra.launcher.timeo
 A killed run resumes with the same command plus ``resume=true`` (under every preset; give
 ``run_name=`` to resume a ``preset=quick`` run): the frames continue from the last flushed
 episode, the VAE from its last epoch and PPO from ``runs/ppo_vae/<run_name>/checkpoints``.
+A ``-m`` sweep's folder is dated, so a killed sweep resumes with the same command plus
+``hydra.sweep.dir=multirun/ppo_vae/<date> resume=true`` (the folder of the killed sweep; every
+point of it must have started, since a point with no run to resume is an error).
+
+A run without ``resume=true`` into a folder that holds a run is refused before anything is
+written there; Hydra's ``.hydra/*.yaml``, which Hydra rewrites before the recipe starts, are
+put back from the copy the run kept in ``.hydra/accepted/``.
 """
 
 from __future__ import annotations

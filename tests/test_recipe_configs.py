@@ -530,3 +530,14 @@ def configs_accept(cfg) -> bool:
 
     check_ppo_vae_config(cfg)
     return True
+
+
+def test_resume_without_a_run_says_how_to_resume_a_sweep(tmp_path):
+    """A -m sweep's folder is dated, so "the same command plus resume=true" finds no run; the
+    error (and the docs) say to point hydra.sweep.dir at the killed sweep's folder."""
+    from trl_staterep import report
+
+    with pytest.raises(FileNotFoundError, match=r"hydra.sweep.dir=multirun/ppo_vae/<date>"):
+        report.open_run(tmp_path, "x", resume=True)
+    assert "hydra.sweep.dir=multirun/ppo_vae/<date> resume=true" in _recipe().__doc__
+    assert "hydra.sweep.dir=multirun/ppo_vae/<date> resume=true" in (ROOT / "README.md").read_text()

@@ -101,8 +101,9 @@ def open_run(
         raise FileNotFoundError(
             f"resume=true, but no run {run_name!r} to resume in {run_dir} (it holds no "
             f"{RUN_RECORD}, checkpoints or encoder): check run_name (the quick preset names "
-            "its runs quick-<mode>-<env>-<time>; pass run_name=<name> to resume one), or drop "
-            "resume=true to start the run"
+            "its runs quick-<mode>-<env>-<time>; pass run_name=<name> to resume one; a -m "
+            "sweep's folder is dated: resume it with hydra.sweep.dir=multirun/ppo_vae/<date> of "
+            "the killed sweep), or drop resume=true to start the run"
         )
     if not resume:
         # run.json alone (a run stopped during its frame collection) holds nothing to keep.
