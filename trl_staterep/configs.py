@@ -743,7 +743,6 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
             f"{cfg.env.name!r}"
         )
     check_int("env.image_size", cfg.env.image_size, 1)
-    _check_cnn_image_size(cfg, mode)
     check_number("env.success_threshold", cfg.env.success_threshold, allow_none=True)
     c = cfg.collector
     check_int("collector.num_envs", c.num_envs, 1)
@@ -783,6 +782,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         _check_vae_encoder(cfg)
         if fr.policy == "ppo":  # stage 1's own PPO run, on fr.size frames
             ppo_config(cfg, total_frames=fr.size, critic_detach=False, aux_loss_weight=0.0)
+    _check_cnn_image_size(cfg, mode)  # after stop_after, whose message says more
     for key in ("progress", "resume"):
         check_bool(key, cfg[key])
     check_backends(cfg.logger.backends)
