@@ -307,7 +307,8 @@ def test_a_killed_cell_resumes_to_the_same_figures(tiny_run):
     keys = [k for k in first["cells"]["vae_a-D_f-seed0"] if not k.startswith("time_")]
     for k in keys:
         a, b = first["cells"]["vae_a-D_f-seed0"][k], resumed["cells"]["vae_a-D_f-seed0"][k]
-        assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, rel=1e-6), k
+        # summary.json writes a non-finite number as null (bare NaN is not JSON)
+        assert (a is None and b is None) or a == pytest.approx(b, rel=1e-6), k
 
 
 @pytest.mark.slow
