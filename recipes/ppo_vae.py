@@ -36,6 +36,13 @@ hydra.launcher.partition=<p> hydra.launcher.cpus_per_task=8 hydra.launcher.timeo
 A killed run resumes with the same command plus ``resume=true`` (under every preset; give
 ``run_name=`` to resume a ``preset=quick`` run): the frames continue from the last flushed
 episode, the VAE from its last epoch and PPO from ``runs/ppo_vae/<run_name>/checkpoints``.
+A ``-m`` sweep's folder is dated, so a killed sweep resumes with the same command plus
+``hydra.sweep.dir=multirun/ppo_vae/<date> resume=true`` (the folder of the killed sweep; every
+point of it must have started, since a point with no run to resume is an error).
+
+A run without ``resume=true`` into a folder that holds a run is refused before anything is
+written there; Hydra's ``.hydra/*.yaml``, which Hydra rewrites before the recipe starts, are
+put back from the copy the run kept in ``.hydra/accepted/``.
 """
 
 from __future__ import annotations
@@ -52,8 +59,10 @@ from trl_staterep import configs, report
 from trl_staterep.configs import make_env_factory as env_factory
 from trl_staterep.configs import ppo_config
 from trl_staterep.data import FrameSink, collect_frames, open_complete_dataset
+from trl_staterep.data.store import dataset_status
 from trl_staterep.loggers import RunLogger, code_version
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
+from trl_staterep.modules.checkpoint import weights_checksum
 from trl_staterep.objectives.vae import VAELoss
 from trl_staterep.report import PrefixedLogger as _Prefixed
 from trl_staterep.report import make_logger
@@ -69,22 +78,27 @@ configs.register_configs("ppo_vae")  # the dataclass schemas recipes/configs/ppo
 
 # ============================================================================ 1. frames
 def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
-    """The frame dataset for the VAE: reused if complete, else collected (resumably)."""
+    """The frame dataset for the VAE: reused if complete, else collected (resumably).
+
+    A dataset at ``frames.path`` made with other parameters (env, policy, seed, image size,
+    size) is refused, as train_encoder refuses it: reused, it trained the VAE on another env's
+    frames and the summary reported this run's parameters."""
     fr = cfg.frames
     path = Path(str(fr.path))
-    ds = open_complete_dataset(path, min_frames=fr.size)
-    if ds is not None:
-        print(f"[frames] reusing {len(ds)} frames at {path}")
-        return ds
     if fr.policy == "ppo":
+        ds = open_complete_dataset(path, min_frames=fr.size, params=ppo_frames_params(cfg))
+        if ds is not None:
+            print(f"[frames] reusing {len(ds)} frames at {path}")
+            return ds
         return stage_frames_ppo(cfg, run_dir, resolved, path)
+    reused = dataset_status(path)[0] == "complete"  # collect_frames checks its parameters
     env_kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     # PointMassPush's scripted policy is its expert pusher.
     policy = (
         "expert" if (fr.policy == "scripted" and cfg.env.name == "PointMassPush") else fr.policy
     )
     steps = env_kwargs.get("max_steps") or env_kwargs.get("max_episode_steps") or 200
-    return collect_frames(
+    ds = collect_frames(
         path,
         cfg.env.name,
         fr.size,
@@ -95,6 +109,19 @@ def stage_frames(cfg: DictConfig, run_dir: Path, resolved: dict):
         env_kwargs=env_kwargs,
         progress=cfg.progress,
     )
+    if reused:
+        print(f"[frames] reusing {len(ds)} frames at {path}")
+    return ds
+
+
+def ppo_frames_params(cfg: DictConfig) -> dict:
+    """The parameters a ``frames.policy=ppo`` dataset records (``FrameSink``'s metadata)."""
+    return {
+        "kind": "frames",
+        "policy": "ppo",
+        "env": cfg.env.name,
+        "image_size": cfg.env.image_size,
+    }
 
 
 def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path):
@@ -104,7 +131,7 @@ def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path)
     sink = FrameSink(
         path,
         cfg.frames.size,
-        metadata={"env": cfg.env.name, "image_size": cfg.env.image_size},
+        metadata={k: v for k, v in ppo_frames_params(cfg).items() if k not in ("kind", "policy")},
         checkpoint=run_dir / "frames_ppo" / "ppo_last.pt",
     )
     factory = env_factory(cfg)
@@ -150,26 +177,24 @@ def load_pretrained(cfg: DictConfig, need_decoder: bool):
                 f"decoder, but encoder.checkpoint={path!r} holds none; set encoder.aux_weight=0 "
                 "to fine-tune by PPO alone"
             ) from err
-    return encoder, decoder, {"source": "checkpoint", "path": path}
+    info = encoder.checkpoint_info
+    return encoder, decoder, {"source": "checkpoint", "path": path, **checkpoint_identity(info)}
+
+
+def checkpoint_identity(info: dict) -> dict:
+    """An encoder file's ``beta`` (its training's last, if it recorded one) and ``checksum``
+    (None when the file predates them): what the summary and the PPO checkpoint record."""
+    extra = info.get("extra") or {}
+    history = extra.get("history") or [{}]
+    beta = extra.get("beta", history[-1].get("beta"))
+    return {"beta": None if beta is None else float(beta), "checksum": info.get("checksum")}
 
 
 def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
     """Train the VAE on the frames (resumable); returns ``(encoder, decoder, info)``."""
     v = cfg.vae
     data = FrameData(frames, key="pixels", batch_size=v.batch_size, seed=cfg.seed, state_key=None)
-    spec = {
-        k: v[k]
-        for k in (
-            "family",
-            "latent_dim",
-            "width",
-            "depth",
-            "norm",
-            "decoder_family",
-            "decoder_width",
-            "decoder_depth",
-        )
-    }
+    spec = {k: v[k] for k in configs.VAE_ENCODER_KEYS}
     enc_cfg = encoder_config({**spec, "stochastic": True}, data.input_fields())
     encoder, decoder = build_encoder(enc_cfg), build_decoder(enc_cfg)
     loss = make_loss({"loss": "vae", "beta": float(v.beta)}, encoder, decoder, frame_key="pixels")
@@ -193,9 +218,46 @@ def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
 
 
 # ============================================================================ 3. PPO
-def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger, encoder, decoder):
-    """The env and actor-critic of ``encoder.mode``, trained with PPO."""
+def check_resumed_encoder(checkpoint: Path, identity: dict) -> None:
+    """Refuse to resume PPO at ``checkpoint`` on another encoder file than it started on.
+
+    ``identity`` is ``{"encoder_path", "encoder_checksum"}`` of this run's
+    ``encoder.checkpoint``; a PPO checkpoint from before it was stored is not checked.
+    """
+    if not checkpoint.exists() or identity.get("encoder_checksum") is None:
+        return
+    from trl_staterep.rl.loop import load_ppo_checkpoint
+
+    stored = load_ppo_checkpoint(checkpoint).get("extra") or {}
+    was = stored.get("encoder_checksum")
+    if was is not None and was != identity["encoder_checksum"]:
+        raise ValueError(
+            f"resume=true: {str(checkpoint)!r} trained PPO on the encoder "
+            f"{stored.get('encoder_path')!r} (checksum {was[:12]}), but encoder.checkpoint="
+            f"{identity['encoder_path']!r} holds another (checksum "
+            f"{identity['encoder_checksum'][:12]}); resume with the first file, or start a new "
+            "run (another run_name) for the second"
+        )
+
+
+def stage_ppo(
+    cfg: DictConfig,
+    ppo: PPOConfig,
+    run_dir: Path,
+    logger: RunLogger,
+    encoder,
+    decoder,
+    identity: dict | None = None,
+):
+    """The env and actor-critic of ``encoder.mode``, trained with PPO.
+
+    ``identity`` (the ``encoder.checkpoint`` file's path and checksum) is stored in the PPO
+    checkpoint, and a resume on another file is refused.
+    """
     mode, device = cfg.encoder.mode, resolve_device(cfg.device)
+    identity = dict(identity or {})
+    if cfg.resume:
+        check_resumed_encoder(run_dir / "checkpoints" / "ppo_last.pt", identity)
     if encoder is not None and encoder.latent_dim != cfg.vae.latent_dim:
         raise ValueError(
             f"the encoder's latent size is {encoder.latent_dim} but vae.latent_dim is "
@@ -243,7 +305,7 @@ def stage_ppo(cfg: DictConfig, ppo: PPOConfig, run_dir: Path, logger: RunLogger,
         evaluate=evaluate,
         eval_every=every,
         progress=cfg.progress,
-        extra_checkpoint={"mode": mode, "architecture": models.architecture},
+        extra_checkpoint={"mode": mode, "architecture": models.architecture, **identity},
     )
     return models, factory, result
 
@@ -297,11 +359,12 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     provenance = {"code": code_version(), "started": report.now()}
     run_dir = Path(run_dir)
     ppo = configs.check_ppo_vae_config(cfg)  # every value, before any stage runs
-    report.open_run(run_dir, cfg.run_name, resume=cfg.resume)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    # First: a fresh run over an earlier one is refused before any record is rewritten.
+    report.open_run(run_dir, cfg.run_name, resume=cfg.resume, config=resolved)
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     torch.manual_seed(cfg.seed)
-    resolved = OmegaConf.to_container(cfg, resolve=True)
     mode = cfg.encoder.mode
 
     # 1-2. Frames and encoder (not for the pixel baseline; not when a checkpoint is given).
@@ -325,7 +388,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     # 3. PPO.
     logger = make_logger(cfg, run_dir, cfg.run_name, resolved)
-    models, factory, result = stage_ppo(cfg, ppo, run_dir, logger, encoder, decoder)
+    identity = {}
+    if encoder_info["source"] == "checkpoint":
+        identity = {
+            "encoder_path": encoder_info["path"],
+            "encoder_checksum": encoder_info["checksum"] or weights_checksum(encoder.state_dict()),
+        }
+    models, factory, result = stage_ppo(cfg, ppo, run_dir, logger, encoder, decoder, identity)
     if mode == "finetune":
         encoder_info.update(
             report.save_finetuned_encoder(

@@ -1484,3 +1484,132 @@ def test_make_ppo_models_refuses_a_bad_init_scale_naming_it():
     for bad in (0, -1.0, "1"):
         with pytest.raises(ValueError, match=r"init_scale must be a number > 0, got"):
             make_ppo_models(None, "mlp", init_scale=bad)
+
+
+def test_recipe_frames_stage_refuses_a_dataset_made_with_other_parameters(tmp_path):
+    """Stage 1 reused any complete dataset at ``frames.path`` (another env, policy, seed,
+    image size, or fewer frames than asked): the VAE trained on frames the run never asked
+    for. It is refused as train_encoder refuses it, and the same parameters still reuse it."""
+    recipe = _recipe()
+    made = recipe.stage_frames(_compose(tmp_path), tmp_path / "run", {})
+    assert len(made) == 64
+    assert len(recipe.stage_frames(_compose(tmp_path), tmp_path / "run", {})) == 64  # reused
+    for override in ("frames.seed=7", "frames.size=5000", f"env.image_size={SIZE * 2}"):
+        with pytest.raises(ValueError, match="generated with other parameters"):
+            recipe.stage_frames(_compose(tmp_path, override), tmp_path / "run", {})
+    with pytest.raises(ValueError, match="generated with other parameters.*policy"):
+        recipe.stage_frames(_compose(tmp_path, "frames.policy=ppo"), tmp_path / "run", {})
+    # A complete PPO-frames dataset with fewer frames than frames.size asks for.
+    from trl_staterep.data import FrameSink
+
+    cfg = _compose(tmp_path, "frames.policy=ppo", f"frames.path={tmp_path}/ppo")
+    sink = FrameSink(tmp_path / "ppo", 8, metadata={"env": "PointMassPush", "image_size": SIZE})
+    sink(TensorDict({"pixels": torch.zeros(1, 8, SIZE, SIZE, 3, dtype=torch.uint8)}, [1, 8]))
+    sink.finish()
+    with pytest.raises(ValueError, match="holds 8 frames, fewer than the 64"):
+        recipe.stage_frames(cfg, tmp_path / "run", {})
+
+
+def test_recipe_refuses_a_fresh_run_over_a_run_before_its_record(tmp_path, monkeypatch):
+    """``report.open_run`` rewrote run.json before the PPO / VAE loop refused a run without
+    resume=true in a folder holding one; the refusal now comes first, and the earlier run's
+    run.json (with its resolved config) stays as it was."""
+    import json
+
+    recipe = _recipe()
+    run = tmp_path / "run"
+    run.mkdir()
+    recipe.report.open_run(run, "first", resume=False, config={"seed": 1})
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "ppo_last.pt").write_bytes(b"x")
+    before = (run / "run.json").read_text()
+    assert json.loads(before)["config"] == {"seed": 1}
+
+    def first_stage(*args, **kwargs):
+        raise AssertionError("the frames stage started")
+
+    monkeypatch.setattr(recipe, "stage_frames", first_stage)
+    with pytest.raises(FileExistsError, match=r"already holds a run \(checkpoints\).*run\.json"):
+        recipe.run(_compose(tmp_path), run)
+    assert (run / "run.json").read_text() == before
+    # run.json alone (a run stopped in its frame collection) does not block a fresh start.
+    (run / "checkpoints" / "ppo_last.pt").unlink()
+    with pytest.raises(AssertionError, match="frames stage"):
+        recipe.run(_compose(tmp_path), run)
+    assert json.loads((run / "run.json").read_text())["config"]["seed"] == 0
+
+
+def test_recipe_run_on_a_checkpoint_is_labelled_with_its_own_beta(tmp_path):
+    """A frozen run on ``encoder.checkpoint`` was named and reported with ``vae.beta``, which
+    trains no VAE there: run_name leaves beta out, and summary.json / report.md give the
+    checkpoint's own beta (its training's last), or none when the file records none."""
+    import json
+
+    torch.manual_seed(0)
+    path = save_encoder(tmp_path / "enc.pt", tiny_encoder(), extra={"history": [{"beta": 1.0}]})
+    assert "-beta10" in _compose(tmp_path, "vae.beta=10").run_name  # a VAE it trains
+    cfg = _compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={path}", "vae.beta=10")
+    assert "beta" not in cfg.run_name
+    summary = _recipe().run(cfg, tmp_path / "run")
+    assert summary["config"]["beta"] == 1.0 and summary["encoder"]["beta"] == 1.0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["config"]["beta"] == 1.0
+    report_md = (tmp_path / "run" / "report.md").read_text()
+    assert "beta 1 (encoder" in report_md and "beta 10" not in report_md
+    bare = save_encoder(tmp_path / "bare.pt", tiny_encoder())  # records no beta
+    cfg = _compose(tmp_path, "encoder=frozen", f"encoder.checkpoint={bare}", "ppo.total_frames=32")
+    summary = _recipe().run(cfg, tmp_path / "bare")
+    assert summary["config"]["beta"] is None
+    assert "beta" not in (tmp_path / "bare" / "report.md").read_text().splitlines()[2]
+    rows = load_script("recipes/summarise_sweep.py", "summarise_sweep").summarise(tmp_path)
+    assert rows is not None  # a run without beta is summarised, not a crash
+
+
+def test_recipe_resume_on_another_encoder_checkpoint_is_refused(tmp_path):
+    """Resuming PPO with another ``encoder.checkpoint`` went on silently on the new encoder,
+    under the old policy; the PPO checkpoint now records the file's checksum, and a resume on
+    another file is refused naming both. The same file resumes."""
+    torch.manual_seed(0)
+    a = save_encoder(tmp_path / "a.pt", tiny_encoder())
+    b = save_encoder(tmp_path / "b.pt", tiny_encoder())
+    recipe, run = _recipe(), tmp_path / "run"
+    args = ("encoder=frozen", "ppo.total_frames=32")
+    recipe.run(_compose(tmp_path, *args, f"encoder.checkpoint={a}"), run)
+    more = (*args[:1], "resume=true", "ppo.total_frames=64")
+    with pytest.raises(ValueError, match=r"a\.pt.*checksum.*b\.pt.*checksum"):
+        recipe.run(_compose(tmp_path, *more, f"encoder.checkpoint={b}"), run)
+    resumed = recipe.run(_compose(tmp_path, *more, f"encoder.checkpoint={a}"), run)
+    assert resumed["ppo"]["frames"] == 64
+
+
+def test_write_report_saves_the_resolved_config_beside_the_checkpoints(tmp_path):
+    """checkpoints/config.yaml was a copy of Hydra's unresolved .hydra/config.yaml: under
+    preset=quick its run_name kept ``${now:...}``, which names another run (or fails) when
+    read later. It is the run's resolved config."""
+    from omegaconf import OmegaConf
+
+    from trl_staterep import report
+
+    cfg = _compose(tmp_path, "preset=quick")
+    run_name = cfg.run_name  # resolved once, as the run sees it
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")  # as Hydra writes it: unresolved
+    assert "${now:" in (run / ".hydra" / "config.yaml").read_text()
+
+    class Logger:
+        wandb_dir = None
+
+        def log_summary(self, summary):
+            pass
+
+    summary = {
+        "config": {"beta": 0.1},
+        "eval": {},
+        "ppo": {"frames": 64, "frames_per_second": 10.0, "batches": 2},
+        "time_s": 1.0,
+    }
+    report.write_report(cfg, run, Logger(), summary)
+    saved = (run / "checkpoints" / "config.yaml").read_text()
+    assert "${" not in saved
+    assert OmegaConf.load(run / "checkpoints" / "config.yaml").run_name.startswith("quick-")
+    assert run_name.startswith("quick-")

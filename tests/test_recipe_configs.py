@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
@@ -216,6 +217,19 @@ def test_sweep_points_get_their_own_folders(recipe):
         cfg.hydra.job.num = num
         subdirs.add(cfg.hydra.sweep.subdir)
     assert len(subdirs) == 2, subdirs
+
+
+@pytest.mark.parametrize("recipe", ["ppo_vae", "train_encoder"])
+def test_sweep_folders_are_dated(recipe):
+    """train_encoder's sweep folder was ``multirun/train_encoder``, undated: a second ``-m``
+    sweep landed in the first one's run folders (and was refused after overwriting their
+    .hydra configs). Each sweep now has a folder of its own, as ppo_vae's."""
+    register_configs()
+    with initialize_config_dir(str(ROOT / "recipes" / "configs" / recipe), version_base=None):
+        cfg = compose("config", return_hydra_config=True)
+    assert OmegaConf.to_container(cfg.hydra.sweep)["dir"] == (
+        f"multirun/{recipe}/${{now:%Y-%m-%d_%H-%M-%S}}"
+    )
 
 
 # ------------------------------------------------------------------------- train_encoder
@@ -458,3 +472,72 @@ def test_eval_reference_policies_refuses_repeats_and_a_folder_before_any_episode
     with pytest.raises(SystemExit):
         module.main(["--out", str(tmp_path)])
     assert not (tmp_path / "o.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("device=cuda", "device='cuda', but this torch has no usable CUDA"),
+        ("vae.family=resnet", r"vae.family must be one of \["),
+        ("vae.norm=btch", r"vae.norm must be one of \["),
+        ("vae.width=0", "vae.width must be an int >= 1"),
+    ],
+)
+def test_ppo_vae_checks_device_and_vae_encoder_before_the_frames(
+    override, message, tmp_path, monkeypatch
+):
+    """ppo_vae promised every value checked before stage 1, but device and the VAE encoder's
+    settings failed only after the frames were collected, naming ``EncoderConfig.family``
+    rather than the user's key. The encoder's own validation now runs in the config check."""
+    if override == "device=cuda" and torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    monkeypatch.chdir(tmp_path)
+    cfg = _compose(override, f"frames.path={tmp_path}/frames")
+    module = _recipe_without_its_first_stage("ppo_vae", monkeypatch)
+    with pytest.raises(ValueError, match=message) as err:
+        module.run(cfg, tmp_path / "run")
+    assert "EncoderConfig" not in str(err.value) and err.value.__cause__ is None
+    assert not (tmp_path / "frames").exists() and not (tmp_path / "run" / "run.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["env.name=BoxStacking"], r"env.name must be one of \['PointMassPush', 'KukaGrasp'\]"),
+        (
+            ["encoder=none", "env.image_size=32"],
+            r"encoder.pixel_policy=cnn needs env.image_size >= 36.*encoder.pixel_policy=mlp",
+        ),
+        (["frames.policy=ppo", "env.image_size=32"], r"frames.policy=ppo .* >= 36, got 32"),
+    ],
+)
+def test_ppo_vae_names_its_keys_for_an_unsupported_env_or_too_small_cnn_image(
+    overrides, message, tmp_path, monkeypatch
+):
+    """env.name=BoxStacking passed the config check and failed in gym with a TypeError; a
+    pixel CNN on images under 36 px failed at the models, suggesting a ``cnn:`` key the
+    recipe does not have. Both are config-check errors in the recipe's own keys."""
+    monkeypatch.chdir(tmp_path)
+    cfg = _compose(*overrides, f"frames.path={tmp_path}/frames")
+    module = _recipe_without_its_first_stage("ppo_vae", monkeypatch)
+    with pytest.raises(ValueError, match=message):
+        module.run(cfg, tmp_path / "run")
+    assert configs_accept(_compose("encoder=none", "env.image_size=36"))
+
+
+def configs_accept(cfg) -> bool:
+    from trl_staterep.configs import check_ppo_vae_config
+
+    check_ppo_vae_config(cfg)
+    return True
+
+
+def test_resume_without_a_run_says_how_to_resume_a_sweep(tmp_path):
+    """A -m sweep's folder is dated, so "the same command plus resume=true" finds no run; the
+    error (and the docs) say to point hydra.sweep.dir at the killed sweep's folder."""
+    from trl_staterep import report
+
+    with pytest.raises(FileNotFoundError, match=r"hydra.sweep.dir=multirun/ppo_vae/<date>"):
+        report.open_run(tmp_path, "x", resume=True)
+    assert "hydra.sweep.dir=multirun/ppo_vae/<date> resume=true" in _recipe().__doc__
+    assert "hydra.sweep.dir=multirun/ppo_vae/<date> resume=true" in (ROOT / "README.md").read_text()

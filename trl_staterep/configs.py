@@ -437,7 +437,11 @@ class PPOVAEConfig:
     device: str = "auto"
     num_threads: int | None = None
     progress: bool = True
-    run_name: str = "${encoder.mode}-${env.name}-lat${vae.latent_dim}-beta${vae.beta}-seed${seed}"
+    # No beta for a run on encoder.checkpoint: vae.beta trains no VAE there (the label lied).
+    run_name: str = (
+        "${encoder.mode}-${env.name}-lat${vae.latent_dim}"
+        "${ppo_vae_beta_tag:${oc.select:encoder.checkpoint,null},${vae.beta}}-seed${seed}"
+    )
     stop_after: str | None = None
     env: EnvConfig = field(default_factory=EnvConfig)
     encoder: Any = MISSING
@@ -661,6 +665,17 @@ class TrainEncoderConfig:
     eval: TrainEncoderEval = field(default_factory=TrainEncoderEval)
 
 
+def beta_tag(checkpoint: str | None, beta: Any) -> str:
+    """``run_name``'s beta part (resolver ``ppo_vae_beta_tag``): ``-beta<vae.beta>``, or
+    nothing for a run on ``encoder.checkpoint``, whose VAE ``vae.beta`` never trained.
+
+    Example:
+        >>> beta_tag(None, 0.1), beta_tag("runs/x/encoder.pt", 0.1)
+        ('-beta0.1', '')
+    """
+    return "" if checkpoint else f"-beta{beta}"
+
+
 def register_configs(recipe: str | None = None) -> None:
     """Put the schemas of ``recipe`` (``ppo_vae``, ``train_encoder``; ``None``: both) in
     Hydra's ``ConfigStore`` (idempotent; the recipes call it, so ``--help`` lists only theirs).
@@ -680,6 +695,8 @@ def register_configs(recipe: str | None = None) -> None:
     check_choice("recipe", recipe, ("ppo_vae", "train_encoder", None), owner="register_configs")
     cs = ConfigStore.instance()
     if recipe in ("ppo_vae", None):
+        if not OmegaConf.has_resolver("ppo_vae_beta_tag"):
+            OmegaConf.register_new_resolver("ppo_vae_beta_tag", beta_tag)
         cs.store(name="ppo_vae_schema", node=PPOVAEConfig)
         for mode, schema in _ENCODER_SCHEMAS.items():
             cs.store(group="encoder", name=f"schema_{mode}", node=schema)
@@ -719,6 +736,12 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         check_number("encoder.lr", enc.lr, 0.0, allow_none=True)
     check_int("seed", cfg.seed)
     check_int("num_threads", cfg.num_threads, 0, allow_none=True)  # 0, None: torch's default
+    if cfg.env.name not in PPO_VAE_ENVS:
+        # e.g. BoxStacking, registered but not an env this recipe steps: it failed in gym.
+        raise ValueError(
+            f"env.name must be one of {list(PPO_VAE_ENVS)} (env=point_mass or env=kuka), got "
+            f"{cfg.env.name!r}"
+        )
     check_int("env.image_size", cfg.env.image_size, 1)
     check_number("env.success_threshold", cfg.env.success_threshold, allow_none=True)
     c = cfg.collector
@@ -756,12 +779,72 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         for key in ("epochs", "batch_size", "log_every", "decoder_width", "decoder_depth"):
             check_int(f"vae.{key}", v[key], 1)
         check_number("vae.lr", v.lr, 0.0)
+        _check_vae_encoder(cfg)
         if fr.policy == "ppo":  # stage 1's own PPO run, on fr.size frames
             ppo_config(cfg, total_frames=fr.size, critic_detach=False, aux_loss_weight=0.0)
+    _check_cnn_image_size(cfg, mode)  # after stop_after, whose message says more
     for key in ("progress", "resume"):
         check_bool(key, cfg[key])
     check_backends(cfg.logger.backends)
+    from trl_staterep.rl.config import resolve_device  # rl imports this module
+
+    resolve_device(cfg.device)  # device=cuda without a GPU failed after the frames
     return ppo_config(cfg)
+
+
+# The envs ppo_vae steps (recipes/configs/ppo_vae/env/*.yaml).
+PPO_VAE_ENVS = ("PointMassPush", "KukaGrasp")
+
+
+def _check_cnn_image_size(cfg: DictConfig, mode: str) -> None:
+    """The pixel CNN's smallest image, named in the user's keys (NatureCNN's own message
+    suggests a constructor argument the recipe does not have)."""
+    from trl_staterep.rl.models import cnn_min_image_size  # rl imports this module
+
+    need, size = cnn_min_image_size(), int(cfg.env.image_size)
+    if size >= need:
+        return
+    if mode == "none" and cfg.encoder.pixel_policy == "cnn":
+        raise ValueError(
+            f"encoder=none with encoder.pixel_policy=cnn needs env.image_size >= {need} (its "
+            f"CNN's 8/4/3 kernels), got {size}: set env.image_size>={need}, or "
+            "encoder.pixel_policy=mlp"
+        )
+    if mode != "none" and not cfg.encoder.get("checkpoint") and cfg.frames.policy == "ppo":
+        raise ValueError(
+            f"frames.policy=ppo collects the frames with a pixel CNN, which needs "
+            f"env.image_size >= {need}, got {size}: set env.image_size>={need}, or "
+            "frames.policy=random"
+        )
+
+
+# The vae node's keys stage 2 hands to the encoder's own EncoderConfig.
+VAE_ENCODER_KEYS = (
+    "family",
+    "latent_dim",
+    "width",
+    "depth",
+    "norm",
+    "decoder_family",
+    "decoder_width",
+    "decoder_depth",
+)
+
+
+def _check_vae_encoder(cfg: DictConfig) -> None:
+    """Stage 2's encoder settings, by the encoder's own validation (``encoder_config``), before
+    the frames are collected; its ``EncoderConfig.<field>`` is named as the user's ``vae.<key>``.
+    """
+    from trl_staterep.training.encoder import encoder_config  # training imports this module
+
+    spec = {k: cfg.vae[k] for k in VAE_ENCODER_KEYS}
+    try:
+        encoder_config(
+            {**spec, "stochastic": True}, {"image_size": int(cfg.env.image_size), "channels": 3}
+        )
+    except (TypeError, ValueError) as err:
+        # from None: the chained EncoderConfig.<field> message named a key the user has not.
+        raise ValueError(str(err).replace("EncoderConfig.", "vae.")) from None
 
 
 # ----------------------------------------------------------------------------- yaml-typed recipes

@@ -19,7 +19,6 @@ package.
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from collections.abc import Mapping
 from datetime import datetime, timezone
@@ -30,7 +29,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from trl_staterep.loggers import RunLogger, write_summary
+from trl_staterep.loggers import (
+    RunLogger,
+    json_safe,
+    keep_hydra_files,
+    refuse_run_over_run,
+    write_summary,
+)
 from trl_staterep.modules import save_encoder
 from trl_staterep.training.visuals import reconstruct, reconstruction_figure
 from trl_staterep.transforms.image import to_float_chw
@@ -62,11 +67,23 @@ def now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def open_run(run_dir: str | Path, run_name: str, resume: bool) -> dict:
+def open_run(
+    run_dir: str | Path, run_name: str, resume: bool, config: Mapping[str, Any] | None = None
+) -> dict:
     """Record a run in ``run_dir/run.json``; with ``resume``, the folder must hold a run.
 
     A resume finds its run by its folder, ``runs/ppo_vae/<run_name>`` under every preset;
     Hydra creates that folder before the recipe starts, so its existence proves nothing.
+    Without ``resume``, a folder that holds an earlier run (checkpoints, encoder, logs or
+    summary) is refused before ``run.json`` is touched, so the earlier run's record, with its
+    resolved ``config``, stays as it was (only Hydra's ``.hydra/*.yaml`` are rewritten, by
+    Hydra, before the recipe starts).
+
+    Args:
+        run_dir: the run folder.
+        run_name: the run's name, for the messages.
+        resume: continue the run in the folder.
+        config: the resolved config, kept in the record (that of the latest start).
 
     Example:
         >>> import tempfile
@@ -84,13 +101,21 @@ def open_run(run_dir: str | Path, run_name: str, resume: bool) -> dict:
         raise FileNotFoundError(
             f"resume=true, but no run {run_name!r} to resume in {run_dir} (it holds no "
             f"{RUN_RECORD}, checkpoints or encoder): check run_name (the quick preset names "
-            "its runs quick-<mode>-<env>-<time>; pass run_name=<name> to resume one), or drop "
-            "resume=true to start the run"
+            "its runs quick-<mode>-<env>-<time>; pass run_name=<name> to resume one; a -m "
+            "sweep's folder is dated: resume it with hydra.sweep.dir=multirun/ppo_vae/<date> of "
+            "the killed sweep), or drop resume=true to start the run"
         )
+    if not resume:
+        # run.json alone (a run stopped during its frame collection) holds nothing to keep.
+        markers = tuple(m for m in _EARLIER_RUN if m != RUN_RECORD)
+        refuse_run_over_run(run_dir, markers, f"{RUN_RECORD}'s config")
+    keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
     record = {"run_name": run_name, "started": now(), "resumes": 0}
     if resume and path.is_file():
         record = json.loads(path.read_text())
         record["resumes"] = record.get("resumes", 0) + 1
+    if config is not None:
+        record["config"] = json_safe(dict(config))
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
@@ -218,7 +243,11 @@ def ppo_vae_summary(
             "mode": mode,
             "env": cfg.env.name,
             "latent_dim": int(cfg.vae.latent_dim),
-            "beta": float(cfg.vae.beta),
+            # The VAE's beta: a checkpoint's own (None when the file does not say), not
+            # vae.beta, which trains no VAE when encoder.checkpoint is given.
+            "beta": encoder.get("beta")
+            if encoder.get("source") == "checkpoint"
+            else float(cfg.vae.beta),
             "seed": int(cfg.seed),
             "pixel_policy": cfg.encoder.pixel_policy if mode == "none" else None,
             "critic_detach": bool(cfg.encoder.critic_detach) if mode == "finetune" else None,
@@ -245,19 +274,20 @@ def ppo_vae_summary(
 def write_report(cfg: DictConfig, run_dir: Path, logger: RunLogger, summary: dict) -> Path:
     """summary.json (+ wandb summary), report.md, and the resolved config beside checkpoints."""
     logger.log_summary(summary)
-    hydra_cfg = run_dir / ".hydra" / "config.yaml"
     ckpt_dir = run_dir / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    if hydra_cfg.exists():
-        shutil.copyfile(hydra_cfg, ckpt_dir / "config.yaml")
-    else:
-        OmegaConf.save(cfg, ckpt_dir / "config.yaml", resolve=True)
+    # Resolved: a copy of Hydra's .hydra/config.yaml kept ${now:...} (preset=quick's
+    # run_name), which names another run, or fails, once read outside this run.
+    OmegaConf.save(cfg, ckpt_dir / "config.yaml", resolve=True)
     vae = cfg.encoder.mode != "none"
+    beta = summary["config"]["beta"]
     lines = [
         f"# {cfg.run_name}",
         "",
         f"PPO on {cfg.env.name}, encoder mode `{cfg.encoder.mode}`"
-        + (f", latent {cfg.vae.latent_dim}, beta {cfg.vae.beta}" if vae else "")
+        + (f", latent {cfg.vae.latent_dim}" if vae else "")
+        + (f", beta {beta:g}" if vae and beta is not None else "")
+        + (f" (encoder {cfg.encoder.checkpoint})" if vae and cfg.encoder.checkpoint else "")
         + f", seed {cfg.seed}, {summary['ppo']['frames']} env steps.",
         "",
         "| split | episodes | success rate | 95% CI | mean reward | mean length |",
