@@ -1154,7 +1154,7 @@ def test_resize_on_a_transition_resizes_the_next_frames_too():
         Resize(4, in_keys=["a"])(td.clone())
     assert err.value.args[0] == (
         "Resize: key(s) 'a' not found in the tensordict, at the root or under 'next' "
-        "(keys: ['pixels', ('next', 'pixels')])"
+        "(keys: [\"('next', 'pixels')\", 'pixels'])"
     )
     # the write-time replay-buffer path (_InvertTransform._inv_call) reaches _call
     torch.testing.assert_close(Resize(4, 2)._call(td.clone())["next", "pixels"], expected)

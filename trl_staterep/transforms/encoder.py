@@ -18,6 +18,7 @@ from torchrl.envs.transforms import Transform
 
 from trl_staterep.modules.encoder import EncoderModule, _module_device
 from trl_staterep.modules.inputs import _key_str
+from trl_staterep.transforms.image import check_found_somewhere
 from trl_staterep.validation import check_device
 
 __all__ = ["EncoderTransform"]
@@ -370,13 +371,7 @@ class EncoderTransform(Transform):
         nxt = tensordict.get("next", None)
         if isinstance(nxt, TensorDictBase):
             found.update(self._encode_td(nxt, strict=False, prefix=("next",)))
-        missing = [k for k in self.in_keys if k not in found]
-        if missing and not self.missing_tolerance:
-            raise KeyError(
-                f"EncoderTransform: key(s) {', '.join(_key_str(k) for k in missing)} not found "
-                f"in the tensordict, at the root or under 'next' "
-                f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
-            )
+        check_found_somewhere(self, found, tensordict)
         return tensordict
 
     # ------------------------------------------------------------------ attaching

@@ -24,6 +24,20 @@ from trl_staterep.modules.inputs import _key_str, image_event_shape, to_float_ch
 __all__ = ["Resize", "image_event_shape", "to_float_chw"]
 
 
+def check_found_somewhere(
+    transform: Transform, found: set[NestedKey], tensordict: TensorDictBase
+) -> None:
+    """Refuse (naming them) the in_keys of ``transform`` found neither at the root nor under
+    ``"next"`` of a transition, unless the transform tolerates missing keys."""
+    missing = [k for k in transform.in_keys if k not in found]
+    if missing and not transform.missing_tolerance:
+        raise KeyError(
+            f"{type(transform).__name__}: key(s) {', '.join(_key_str(k) for k in missing)} not "
+            f"found in the tensordict, at the root or under 'next' "
+            f"(keys: {sorted(map(str, tensordict.keys(True, True)))})"
+        )
+
+
 class Resize(Transform):
     """Resize images with ``torch.nn.functional.interpolate`` (no torchvision needed).
 
@@ -166,13 +180,7 @@ class Resize(Transform):
             return self._call(tensordict)
         found = set(self._resize_td(tensordict))
         found.update(self._resize_td(nxt, prefix=("next",)))
-        missing = [k for k in self.in_keys if k not in found]
-        if missing and not self.missing_tolerance:
-            raise KeyError(
-                f"Resize: key(s) {', '.join(_key_str(k) for k in missing)} not found in the "
-                f"tensordict, at the root or under 'next' "
-                f"(keys: {list(tensordict.keys(True, True))})"
-            )
+        check_found_somewhere(self, found, tensordict)
         return tensordict
 
     def _reset(
