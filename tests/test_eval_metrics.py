@@ -366,6 +366,25 @@ def test_gtc_constant_state_dims_relative_to_scale_and_all_nan_without_warnings(
     assert math.isnan(out["mean"]) and np.isnan(out["per_dim"]).all()
 
 
+def test_gtc_does_not_depend_on_the_scale_of_the_data():
+    # Audit 20: an absolute floor of 1e-12 on a column's norm made varying latents or states
+    # of scale 1e-14 "constant" (the state's entry NaN, the latent's correlation 0). Flat is
+    # decided as for R^2 and Spearman (_flat_columns): relative to the column's own scale.
+    rng = np.random.default_rng(11)
+    s = rng.normal(size=(200, 2))
+    z = s @ np.array([[2.0, 0.3], [-0.5, 1.0]])
+    ref = ground_truth_correlation(z, s)
+    for scale in (1e-14, 1e-20):
+        for got in (ground_truth_correlation(z, s * scale), ground_truth_correlation(z * scale, s)):
+            np.testing.assert_allclose(got["per_dim"], ref["per_dim"], rtol=1e-12)
+            np.testing.assert_array_equal(got["argmax"], ref["argmax"])
+    # A column constant up to rounding is still flat at any scale: NaN as a state, 0 as a latent.
+    tiny = np.c_[s[:, 0] * 1e-14, np.full(200, 1e-14)]
+    out = ground_truth_correlation(tiny, tiny)
+    assert out["per_dim"][0] == pytest.approx(1.0) and math.isnan(out["per_dim"][1])
+    assert out["argmax"][0] == 0
+
+
 # --------------------------------------------------------------------------- progress edge cases
 def test_progress_two_steps_plateaus_and_single_trajectory_mask():
     two = progress_correlation(np.array([[2.0], [0.0]]), goal=np.zeros(1))  # the minimum length

@@ -199,7 +199,9 @@ def ground_truth_correlation(latents: Any, states: Any) -> dict[str, Any]:
     Only latent-vs-state correlations are considered (the S-RL toolbox's GTC also counted
     state-vs-state correlations, which inflates the score). A constant latent dimension
     correlates 0 with everything; a constant state dimension gets NaN and is left out of
-    the mean.
+    the mean. Constant means constant up to rounding relative to the column's own scale
+    (``_flat_columns``, as for the probes' R^2), so the result does not depend on the scale
+    of the data.
 
     Args:
         latents: ``[N, D_latent]`` encodings.
@@ -216,20 +218,23 @@ def ground_truth_correlation(latents: Any, states: Any) -> dict[str, Any]:
         1.0
         >>> round(ground_truth_correlation(3e-9 * s, 1e-9 * s)["mean"], 6)  # any scale
         1.0
+        >>> round(ground_truth_correlation(3e-14 * s, 1e-14 * s)["mean"], 6)
+        1.0
     """
     z, s = _paired(latents, states)
     zc = z - z.mean(0)
     sc = s - s.mean(0)
     zn = zc.norm(dim=0)
     sn = sc.norm(dim=0)
-    tiny = 1e-12
     # Each column by its own norm (0 for a flat one, set apart below): a clamp on the product
     # of norms made data of scale 1e-8 read |r| 0.01 where it is 1.
     corr = (zc / torch.where(zn > 0, zn, 1.0)).T @ (sc / torch.where(sn > 0, sn, 1.0))
-    corr[zn <= tiny * max(1.0, float(zn.max())), :] = 0.0
+    # Flat up to rounding relative to the column's own scale, as for R^2 and Spearman: an
+    # absolute floor of 1e-12 on the norm made varying columns of scale 1e-14 "constant".
+    corr[torch.as_tensor(_flat_columns(z.numpy())), :] = 0.0
     best, arg = corr.abs().max(0)
     per_dim = best.clamp(max=1.0).numpy().copy()
-    per_dim[(sn <= tiny * max(1.0, float(sn.max()))).numpy()] = np.nan
+    per_dim[_flat_columns(s.numpy())] = np.nan
     mean = float(np.nanmean(per_dim)) if np.isfinite(per_dim).any() else float("nan")
     return {"per_dim": per_dim, "mean": mean, "argmax": arg.numpy()}
 
