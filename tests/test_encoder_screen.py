@@ -62,6 +62,24 @@ def test_grasp_targets_bad_input(ee, objs, kwargs, match):
         grasp_targets(ee, objs, **kwargs)
 
 
+def test_grasp_targets_radius_takes_numpy_scalars_and_refuses_bools():
+    # Audit 20: radius=np.float32(0.05) was refused ("radius must be a number > 0, got
+    # np.float32(0.05)"); it goes through check_number, as the probes' arguments do.
+    ee = np.array([[0.50, 0.00, 0.30]])
+    objs = np.array([[[0.54, 0.00, -0.15]]])  # 4 cm from the gripper in xy
+    want = grasp_targets(ee, objs, radius=0.05)["object_under_gripper"].tolist()
+    for radius in (np.float32(0.05), np.float64(0.05), np.int64(1)):
+        got = grasp_targets(ee, objs, radius=radius)["object_under_gripper"].tolist()
+        assert got == want == [1.0], radius
+    outside = grasp_targets(ee, objs, radius=np.float32(0.03))["object_under_gripper"]
+    assert outside.tolist() == [0.0]
+    for bad in (True, np.float32(0.0), -0.1, float("nan"), float("inf"), "0.05"):
+        with pytest.raises(ValueError) as err:
+            grasp_targets(ee, objs, radius=bad)
+        message = f"grasp_targets: radius must be a finite number > 0, got {bad!r}"
+        assert err.value.args[0] == message
+
+
 def test_probe_recovers_relative_position_only_when_the_latent_holds_both():
     # A latent with gripper and object positions linearly mixed predicts the relative xy
     # (a difference); one with the gripper alone does not, while both predict the height.

@@ -580,7 +580,8 @@ def grasp_targets(
 
     Raises:
         ValueError: shapes that are not ``[N, >=3]`` and ``[N, n, 3]`` / ``[N, 3 n]`` with the
-            same ``N``, or a ``radius`` that is not > 0.
+            same ``N``, or a ``radius`` that is not a finite number > 0 (numpy scalars
+            are numbers; bools are not).
 
     Example:
         >>> import numpy as np
@@ -608,8 +609,13 @@ def grasp_targets(
             f"grasp_targets: ee_position has {ee.shape[0]} frames but object_positions "
             f"{obj.shape[0]}"
         )
-    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not radius > 0:
-        raise ValueError(f"grasp_targets: radius must be a number > 0, got {radius!r}")
+    try:  # numpy scalars are numbers (a radius computed with numpy); bools are refused
+        radius_ok = check_number("radius", radius, 0.0, owner="grasp_targets") > 0
+    except ValueError:
+        radius_ok = False
+    if not radius_ok:
+        raise ValueError(f"grasp_targets: radius must be a finite number > 0, got {radius!r}")
+    radius = float(radius)
     rel = obj[:, :, :2] - ee[:, None, :2]
     dist = np.linalg.norm(rel, axis=-1)
     dist = np.where(obj[:, :, 2] >= tray_floor, dist, np.inf)
