@@ -30,6 +30,7 @@ from trl_staterep.training import (
     FrameData,
     PairData,
     WindowData,
+    describe,
     encoder_config,
     find_checkpoints,
     make_loss,
@@ -744,6 +745,24 @@ def test_own_frames_bad_input_is_named(tmp_path):
     ds.extend(TensorDict({"pixels": torch.zeros(8, 16, 16, dtype=torch.int64)}, [8]))
     with pytest.raises(ValueError, match=r"must be uint8 images \[N, H, W, C\].*int64"):
         make_training_data({**base, "path": str(tmp_path / "g")}, loss="vae", batch_size=4)
+
+
+def test_own_frames_refuse_a_size_above_the_dataset_rows(tmp_path):
+    """data=frames with data.size above the dataset's rows trained on fewer rows, and only
+    summary.json's `rows` said so. It is refused, naming data.size and both counts, as
+    ppo_vae's frames stage refuses a dataset with fewer frames than frames.size."""
+    from tensordict import TensorDict
+
+    from trl_staterep.data import MemmapDataset
+
+    ds = MemmapDataset(tmp_path / "f", max_size=8)
+    ds.extend(TensorDict({"pixels": torch.zeros(8, 16, 16, 3, dtype=torch.uint8)}, [8]))
+    cfg = {"name": "frames", "path": str(tmp_path / "f"), "frame_key": "pixels"}
+    with pytest.raises(ValueError, match=r"data\.size=12 asks for the first 12 rows.*holds 8"):
+        make_training_data({**cfg, "size": 12}, loss="vae", batch_size=4)
+    for size, rows in ((8, 8), (5, 5), (None, 8)):  # at most the dataset's rows, or all
+        data = make_training_data({**cfg, "size": size}, loss="vae", batch_size=4)
+        assert describe(data)["rows"] == rows
 
 
 def test_vae_a_default_gamma_is_laid_over_the_run_and_reaches_100_in_its_last_epoch(tmp_path):

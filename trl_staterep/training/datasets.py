@@ -561,7 +561,16 @@ def _own_frames(
     size = _cfg_get(cfg, "size", None)
     if size is not None:
         size = check_int("data.size", size, 1)
-        rows = rows[: min(size, rows.shape[0])]
+        if size > rows.shape[0]:
+            # It trained on the rows there were, and only summary.json's `rows` said so; a
+            # dataset with fewer frames than asked is refused, as ppo_vae's frames stage does.
+            raise ValueError(
+                f"data=frames: data.size={size} asks for the first {size} rows, but the "
+                f"dataset at {str(path)!r} holds {rows.shape[0]}: set data.size<="
+                f"{rows.shape[0]}, or data.size=null for every row (preset=quick sets it to "
+                "data.quick_size)."
+            )
+        rows = rows[:size]
     key = _cfg_get(cfg, "frame_key", "pixels")
     if key not in rows.keys():
         raise KeyError(
@@ -597,7 +606,8 @@ def make_training_data(
     Args:
         cfg: a data config (``recipes/configs/train_encoder/data/*.yaml``): ``name`` (one of
             :data:`DATASETS`; ``frames`` reads a dataset the user wrote at ``path``, with
-            ``frame_key``, optional ``state_key`` and ``size``, the first rows), ``path``,
+            ``frame_key``, optional ``state_key`` and ``size``, the first rows, at most
+            the dataset's), ``path``,
             ``size`` (frames / trajectories / pairs),
             ``image_size``, ``seed`` and the dataset's own fields (``policy``, ``variant``,
             ``frame_key``, ``num_intermediate``...).
@@ -611,8 +621,9 @@ def make_training_data(
         An :class:`EncoderData`.
 
     Raises:
-        ValueError: an unknown dataset or loss, a loss the dataset cannot feed, or an existing
-            dataset generated with other parameters.
+        ValueError: an unknown dataset or loss, a loss the dataset cannot feed, an existing
+            dataset generated with other parameters, or (``frames``) a ``size`` above the
+            dataset's rows.
 
     Example:
         >>> import tempfile

@@ -7,5 +7,5 @@ name: frames
 path: null                   # the dataset folder (required: data.path=...)
 frame_key: pixels
 state_key: state             # ground truth for the final metrics, used if present
-size: null                   # the first `size` rows; null: every row
+size: null                   # the first `size` rows (at most the dataset's); null: every row
 quick_size: 2000
