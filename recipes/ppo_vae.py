@@ -157,15 +157,20 @@ def stage_frames_ppo(cfg: DictConfig, run_dir: Path, resolved: dict, path: Path)
 
 # ============================================================================ 2. encoder
 def load_pretrained(cfg: DictConfig, need_decoder: bool):
-    """The encoder (and decoder) at ``encoder.checkpoint``, checked against the config."""
+    """The encoder (and decoder) at ``encoder.checkpoint``, checked against the config and
+    against the env's frames (their channels too), before any stage runs."""
     path = str(cfg.encoder.checkpoint)
-    expected = {"latent_dim": int(cfg.vae.latent_dim), "image_size": int(cfg.env.image_size)}
+    size, channels = int(cfg.env.image_size), configs.PPO_VAE_FRAME_CHANNELS
+    expected = {"latent_dim": int(cfg.vae.latent_dim), "image_size": size, "channels": channels}
     try:
         encoder = load_encoder(path, expected_config=expected)
     except ValueError as err:
+        # An encoder of 1-channel images passed here and failed inside EncoderTransform,
+        # naming no key: the env's frames are named beside the checkpoint's (in err).
         raise ValueError(
-            f"encoder.checkpoint={path!r} does not match this run's config (vae.latent_dim="
-            f"{cfg.vae.latent_dim}, env.image_size={cfg.env.image_size}): {err}"
+            f"encoder.checkpoint={path!r} does not match this run: env.name={cfg.env.name} "
+            f"renders {channels}-channel (RGB) {size}x{size} frames (env.image_size={size}) "
+            f"and vae.latent_dim={cfg.vae.latent_dim}; {err}"
         ) from err
     decoder = None
     if need_decoder:

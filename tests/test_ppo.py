@@ -1539,6 +1539,26 @@ def test_recipe_refuses_a_fresh_run_over_a_run_before_its_record(tmp_path, monke
     assert json.loads((run / "run.json").read_text())["config"]["seed"] == 0
 
 
+def test_recipe_refuses_a_checkpoint_of_other_channels_before_any_stage(tmp_path):
+    """An encoder.checkpoint trained on 1-channel images passed the checkpoint check and
+    failed late, inside EncoderTransform, with a message that named no key. It is refused
+    where the checkpoint is loaded, naming encoder.checkpoint, its channels and the env's."""
+    one = build_encoder(
+        {"family": "conv", "latent_dim": 4, "image_size": SIZE, "channels": 1, "width": 4}
+    )
+    path = save_encoder(tmp_path / "gray.pt", one)
+    # finetune without the VAE term: it needs no decoder, so that check is not what refuses it
+    for mode, more in (("frozen", []), ("finetune", ["encoder.aux_weight=0"])):
+        cfg = _compose(tmp_path, f"encoder={mode}", f"encoder.checkpoint={path}", *more)
+        with pytest.raises(ValueError) as err:
+            _recipe().run(cfg, tmp_path / mode)
+        msg = str(err.value)
+        assert msg.startswith(f"encoder.checkpoint={str(path)!r} does not match this run")
+        assert "channels: expected 3, checkpoint has 1" in msg
+        assert f"renders 3-channel (RGB) {SIZE}x{SIZE} frames" in msg
+        assert not (tmp_path / mode / "checkpoints").exists()  # no PPO ran
+
+
 def test_recipe_run_on_a_checkpoint_is_labelled_with_its_own_beta(tmp_path):
     """A frozen run on ``encoder.checkpoint`` was named and reported with ``vae.beta``, which
     trains no VAE there: run_name leaves beta out, and summary.json / report.md give the

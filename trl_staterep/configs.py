@@ -794,6 +794,9 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
 
 # The envs ppo_vae steps (recipes/configs/ppo_vae/env/*.yaml).
 PPO_VAE_ENVS = ("PointMassPush", "KukaGrasp")
+# The channels of their frames (both render RGB at env.image_size): what the VAE stage and
+# an encoder.checkpoint must encode.
+PPO_VAE_FRAME_CHANNELS = 3
 
 
 def _check_cnn_image_size(cfg: DictConfig, mode: str) -> None:
@@ -840,7 +843,8 @@ def _check_vae_encoder(cfg: DictConfig) -> None:
     spec = {k: cfg.vae[k] for k in VAE_ENCODER_KEYS}
     try:
         encoder_config(
-            {**spec, "stochastic": True}, {"image_size": int(cfg.env.image_size), "channels": 3}
+            {**spec, "stochastic": True},
+            {"image_size": int(cfg.env.image_size), "channels": PPO_VAE_FRAME_CHANNELS},
         )
     except (TypeError, ValueError) as err:
         # from None: the chained EncoderConfig.<field> message named a key the user has not.
