@@ -789,6 +789,27 @@ def test_vae_a_default_gamma_is_laid_over_the_run_and_reaches_100_in_its_last_ep
         _recipe().run(long_wait, tmp_path / "run2")
 
 
+def test_a_ramp_cut_by_steps_inside_epoch_1_warns_with_the_steps_not_epoch_0(frames, tmp_path):
+    """Per-epoch beta over 3 epochs, and steps=4 of a 6-batch epoch: the warning said
+    "training ends at epoch 0", which reads as no training. It names the step count and the
+    incomplete epoch 1 (counted from 1, as the logs and history count epochs)."""
+    data = FrameData(frames, batch_size=8)  # 6 steps per epoch
+    beta = {"kind": "linear", "start": 0.0, "end": 1.0, "steps": 3}
+    kw = dict(visuals=False, progress=False, schedule_unit="epoch")
+    with pytest.warns(UserWarning) as record:
+        train_encoder(vae_loss(beta=beta), data, run_dir=tmp_path / "a", steps=4, **kw)
+    (msg,) = [str(w.message) for w in record if "ramps" in str(w.message)]
+    assert msg == (
+        "beta ramps 0.0 -> 1.0 until epoch 3, but training stops after 4 steps, 4 of the 6 "
+        "batches into epoch 1, which stays incomplete: it reaches only 0."
+    )
+    # Cut inside epoch 2, and whole epochs (a steps limit at an epoch's end): counted as run.
+    with pytest.warns(UserWarning, match=r"stops after 8 steps, 2 of the 6 batches into epoch 2"):
+        train_encoder(vae_loss(beta=beta), data, run_dir=tmp_path / "b", steps=8, **kw)
+    with pytest.warns(UserWarning, match=r"until epoch 3, but training runs 2 epochs: it reaches"):
+        train_encoder(vae_loss(beta=beta), data, run_dir=tmp_path / "c", steps=12, **kw)
+
+
 @pytest.mark.parametrize("unit", ["step", "epoch"])
 def test_a_run_cut_by_steps_mid_epoch_resumes_into_that_epoch_exactly(frames, tmp_path, unit):
     """An audit: steps=4 then resume to steps=14 skipped the rest of the cut epoch (its

@@ -275,13 +275,35 @@ def fit_to_training(spec: Any, units: int, warmup_fraction: float = 0.0) -> Any:
     return out
 
 
-def check_fits_training(schedule: Any, name: str, units: int, unit: str = "step") -> None:
+def check_fits_training(
+    schedule: Any,
+    name: str,
+    units: int,
+    unit: str = "step",
+    *,
+    steps: int | None = None,
+    steps_per_epoch: int | None = None,
+) -> None:
     """Refuse a linear schedule that never leaves its warm-up within ``units`` training units.
 
     ``python recipes/train_encoder.py model=vae_a`` with a 50-epoch gamma warm-up and 20
     epochs trained a VAE-A whose action loss never acted; this names the schedule instead.
     A ramp cut short by more than 1 % of its span (it ends after the last unit) is allowed,
     with a warning.
+
+    Args:
+        schedule: the schedule (only a :class:`LinearSchedule` is checked).
+        name: its name in the messages (``"beta"``, ``"gamma"``).
+        units: the schedule units the training runs (its last epoch counted when a ``steps``
+            limit cuts it).
+        unit: ``"step"`` or ``"epoch"``.
+        steps: the training's optimiser-step limit, if any.
+        steps_per_epoch: the batches of an epoch. With ``unit="epoch"`` and ``steps``, a
+            limit that stops training inside an epoch is named in the warning (that epoch
+            stays incomplete) rather than counted as a whole epoch.
+
+    Raises:
+        ValueError: the schedule waits at least ``units`` units before its ramp.
 
     Example:
         >>> check_fits_training(LinearSchedule(40.0, 100.0, steps=50, delay=50, before=0.0),
@@ -303,9 +325,19 @@ def check_fits_training(schedule: Any, name: str, units: int, unit: str = "step"
     short = abs(schedule.end - schedule(last))
     # A ramp cut short by a rounding's worth (a 2000-step ramp over 2000 steps) says nothing.
     if schedule.delay + schedule.steps > last and short > 0.01 * abs(schedule.end - schedule.start):
+        # In counts, not the schedule's 0-based index: "ends at epoch 0" read as no training
+        # for a run that a `steps` limit stopped inside its first epoch.
+        ends = f"runs {units} {unit}s"
+        if unit == "epoch" and steps is not None and steps_per_epoch:
+            into = steps - (units - 1) * steps_per_epoch  # batches of the last epoch trained
+            if 0 < into < steps_per_epoch:
+                ends = (
+                    f"stops after {steps} steps, {into} of the {steps_per_epoch} batches into "
+                    f"epoch {units}, which stays incomplete"
+                )
         warnings.warn(
             f"{name} ramps {schedule.start} -> {schedule.end} until {unit} "
-            f"{schedule.delay + schedule.steps}, but training ends at {unit} {last}: it reaches "
-            f"only {schedule(last):.4g}.",
+            f"{schedule.delay + schedule.steps}, but training {ends}: it reaches only "
+            f"{schedule(last):.4g}.",
             stacklevel=2,
         )

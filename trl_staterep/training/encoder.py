@@ -862,7 +862,14 @@ def train_encoder(
     if units:
         for attr, schedule in vars(loss_module).items():
             if attr.endswith("_schedule"):
-                check_fits_training(schedule, attr[: -len("_schedule")], units, schedule_unit)
+                check_fits_training(
+                    schedule,
+                    attr[: -len("_schedule")],
+                    units,
+                    schedule_unit,
+                    steps=steps,
+                    steps_per_epoch=steps_per_epoch,
+                )
 
     def done() -> bool:
         return (epochs is not None and epoch >= epochs) or (steps is not None and step >= steps)
