@@ -596,3 +596,27 @@ def test_object_ids_mark_the_objects_pixels():
 def test_object_mask_must_be_a_bool():
     with pytest.raises(ValueError, match="object_mask"):
         KukaGraspEnv(**SMALL, object_mask="yes")
+
+
+@pytest.mark.parametrize("how", ["copy", "deepcopy", "pickle"])
+def test_an_env_refuses_to_be_copied_and_stays_usable(how):
+    # Audit 20: a copy shared the original's pybullet client (stepping the copy moved the
+    # original's arm) and the copy's __del__ disconnected it.
+    import copy
+    import gc
+    import pickle
+
+    import gymnasium as gym
+
+    env = gym.make("trl_staterep/KukaGrasp-v0", image_size=32, num_objects=1).unwrapped
+    env.reset(seed=0)
+    op = {
+        "copy": copy.copy,
+        "deepcopy": copy.deepcopy,
+        "pickle": lambda e: pickle.loads(pickle.dumps(e)),
+    }[how]
+    with pytest.raises(TypeError, match="cannot be copied or pickled"):
+        op(env)
+    gc.collect()
+    env.step(env.action_space.sample())  # its client is still connected
+    env.close()

@@ -61,7 +61,8 @@ settling steps per object, full renders -- for A/B checks):
   and composites by depth. TinyRenderer, no shadows, no segmentation mask, so this equals
   a full render (measured: 0 differing pixels in 82 frames at 48x48, one pixel off by one
   colour level in 82 frames at 128x128). Frames are rendered only when needed.
-- Each instance owns its pybullet clients (several envs per process work) and all
+- Each instance owns its pybullet clients (several envs per process work), so an env
+  cannot be copied or pickled (a clear ``TypeError``: build another), and all
   randomness comes from ``reset(seed=...)`` (``self.np_random``), none from global state.
 - pybullet frees a removed body's collision meshes only in ``resetSimulation``, so a world
   that has loaded ``_MAX_WORLD_LOADS`` objects is reset and built again as the constructor
@@ -1272,6 +1273,17 @@ class KukaGraspEnv(gym.Env):
                 if p.isConnected(cid):
                     p.disconnect(physicsClientId=cid)
         super().close()
+
+    def __getstate__(self) -> dict:
+        # copy.copy, copy.deepcopy and pickle all come here. A copied int client id would
+        # drive this env's pybullet world, and the copy's close() would disconnect it.
+        raise TypeError(
+            "KukaGraspEnv cannot be copied or pickled: its world lives in the pybullet "
+            f"physics server of client {self._client}, which a copy would share (and close). "
+            "Make another env with the same arguments instead (gymnasium.make(...) or "
+            "trl_staterep.envs.make_env(...)); vector envs and TorchRL's ParallelEnv take a "
+            "factory that builds one per worker"
+        )
 
     def __del__(self) -> None:
         try:
