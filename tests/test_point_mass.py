@@ -539,3 +539,42 @@ def test_goal_pixels_reach_torchrl_and_latent_distance_reward():
     td = env.rollout(4, break_when_any_done=False)
     assert td["next", "goal_pixels"].shape == (4, 16, 16, 3)
     assert torch.isfinite(td["next", "latent_reward"]).all()
+
+
+def test_a_fixed_block_keeps_the_sampled_goal_and_mass_at_the_start_distance():
+    # Audit 20: with only block_pos fixed, the mass and goal were drawn with no check against
+    # it: ~1 seed in 5 raised "the mass ... would overlap the block" (blaming options the
+    # caller never gave) and others started solved.
+    from trl_staterep.envs.point_mass import MIN_START_DISTANCE
+
+    env = gym.make("trl_staterep/PointMassPush-v0").unwrapped
+    block = (0.5, 0.5)
+    for seed in range(60):
+        _, info = env.reset(seed=seed, options={"block_pos": block})
+        state = env.get_state()
+        assert state["block_pos"] == pytest.approx(block)
+        for key in ("mass_pos", "goal"):
+            xy = state[key]
+            assert abs(xy[0] - block[0]) + abs(xy[1] - block[1]) >= MIN_START_DISTANCE, (seed, key)
+        assert not info["is_success"], seed
+    # A fixed goal and mass are taken as given; only the sampled one keeps its distance.
+    env.reset(seed=3, options={"block_pos": block, "goal": (0.6, 0.5)})
+    state = env.get_state()
+    assert state["goal"] == pytest.approx((0.6, 0.5))
+    m = state["mass_pos"]
+    assert abs(m[0] - block[0]) + abs(m[1] - block[1]) >= MIN_START_DISTANCE
+
+
+def test_a_fixed_block_leaves_the_default_sampling_unchanged():
+    # The default reset draws the numbers it drew before the fixed-block rule (values of
+    # main at 80959e0).
+    env = gym.make("trl_staterep/PointMassPush-v0").unwrapped
+    known = {
+        0: ((0.3561003870357813, -0.5985545442139372), (1.2530809568010897, 1.6510223091108869)),
+        2: ((-0.6198084509517774, -0.5239230271232794), (0.400402103862616, 0.9142421072471785)),
+    }
+    for seed, (goal, block) in known.items():
+        env.reset(seed=seed)
+        state = env.get_state()
+        assert state["goal"] == pytest.approx(goal, abs=1e-12)
+        assert state["block_pos"] == pytest.approx(block, abs=1e-9)

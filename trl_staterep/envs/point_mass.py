@@ -353,7 +353,9 @@ class PointMassPushEnv(gym.Env):
             ``LatentDistanceReward`` read it from the env. Rendered once per reset.
 
     Reset ``options`` may fix the start: ``goal``, ``mass_pos``, ``block_pos`` (x, y pairs)
-    and ``block_angle`` (radians); the others are sampled as usual.
+    and ``block_angle`` (radians); the others are sampled as usual, and with a fixed
+    ``block_pos`` a sampled goal or mass keeps the usual L1 distance (``MIN_START_DISTANCE``)
+    from it. Fixed positions are taken as given (a mass on the block is refused).
 
     Example:
         >>> import gymnasium as gym
@@ -512,23 +514,38 @@ class PointMassPushEnv(gym.Env):
                 f"expected keys among {_RESET_OPTION_KEYS}"
             )
         rng = self.np_random
+        # A fixed block keeps the sampled goal and mass as far from it as the usual
+        # block sampling keeps the block from them; without that a sampled mass could lie
+        # on the fixed block (an error) or the goal under it (solved at reset).
+        fixed_block = None
+        if "block_pos" in opts:
+            fixed_block = _as_xy(opts["block_pos"], "block_pos", _INNER - BLOCK_HALF_EXTENT)
+
+        def far_from_block(xy: tuple[float, float]) -> bool:
+            if fixed_block is None:
+                return True
+            return abs(xy[0] - fixed_block[0]) + abs(xy[1] - fixed_block[1]) >= MIN_START_DISTANCE
+
+        def sample_start() -> tuple[float, float]:
+            while True:  # the L1 ball (area 2) never covers the start square (area 6.76)
+                xy = (
+                    _crop(rng.uniform(-START_LIMIT, START_LIMIT)),
+                    _crop(rng.uniform(-START_LIMIT, START_LIMIT)),
+                )
+                if far_from_block(xy):
+                    return xy
+
         # Sampling order of the original: goal, then mass, then block.
         if "goal" in opts:
             goal = _as_xy(opts["goal"], "goal", ARENA_HALF_EXTENT)
         else:
-            goal = (
-                _crop(rng.uniform(-START_LIMIT, START_LIMIT)),
-                _crop(rng.uniform(-START_LIMIT, START_LIMIT)),
-            )
+            goal = sample_start()
         if "mass_pos" in opts:
             mass_pos = _as_xy(opts["mass_pos"], "mass_pos", _INNER - MASS_RADIUS)
         else:
-            mass_pos = (
-                _crop(rng.uniform(-START_LIMIT, START_LIMIT)),
-                _crop(rng.uniform(-START_LIMIT, START_LIMIT)),
-            )
-        if "block_pos" in opts:
-            block_pos = _as_xy(opts["block_pos"], "block_pos", _INNER - BLOCK_HALF_EXTENT)
+            mass_pos = sample_start()
+        if fixed_block is not None:
+            block_pos = fixed_block
         else:
             while True:
                 bx, by = rng.uniform(-BLOCK_START_LIMIT, BLOCK_START_LIMIT, size=2)
