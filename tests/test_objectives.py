@@ -839,3 +839,50 @@ def test_a_posterior_read_from_the_batch_is_checked_like_the_pixels():
     unchecked = VAELoss(build_encoder(cfg), build_decoder(cfg), beta=0.5, validate_inputs=False)
     unchecked.set_keys(loc="latent", scale="latent_scale")
     assert unchecked(batch(nan, torch.ones(3, 4)))["loss_kl"].isnan()
+
+
+def test_losses_fold_every_batch_dim_for_an_encoder_without_input_spec():
+    # Audit 20: with a plain nn.Module encoder (no input_spec) the losses took the first dim
+    # for the only batch dim, so [T, B, ...] frames reached the encoder as [T, B*C*H*W]
+    # (VAELoss: a matmul shape error) or gave a misleading 'action' shape error
+    # (ContrastiveLoss). The tensordict's batch dims say where the event starts.
+    torch.manual_seed(0)
+    enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 4 * 4, 2))
+    dec = nn.Sequential(nn.Linear(2, 3 * 4 * 4), nn.Unflatten(-1, (3, 4, 4)))
+    x1, x2 = torch.rand(2, 3, 3, 4, 4), torch.rand(2, 3, 3, 4, 4)
+    frames = (x1 * 255).to(torch.uint8).movedim(-3, -1)  # env frames, uint8 HWC [T, B, H, W, C]
+    pairs = TensorDict(
+        image1=x1, image2=x2, action=torch.tensor([[1, 0, 1], [0, 1, 1]]), batch_size=[2, 3]
+    )
+    progress = torch.tensor([0.25, 0.75]).expand(2, 3, 2)
+    c = progress[..., None, None, None]
+    window = TensorDict(
+        start=x1,
+        goal=x2,
+        intermediate=x1.unsqueeze(2) + c * (x2 - x1).unsqueeze(2),
+        progress=progress,
+        batch_size=[2, 3],
+    )
+    ae = {"beta": 0.0, "likelihood": "bernoulli"}
+    cases = [
+        (VAELoss(enc, dec, **ae), TensorDict(pixels=x1, batch_size=[2, 3])),
+        (VAELoss(enc, dec, **ae), TensorDict(pixels=frames, batch_size=[2, 3])),
+        (ContrastiveLoss(enc), pairs),
+        (ActionContrastiveLoss(enc, dec, margin=1.0, **ae), pairs),
+        (LinearisedVAELoss(enc, dec, **ae), window),
+    ]
+    for loss, td in cases:
+        name = type(loss).__name__
+        nested = loss(td.clone())
+        flat = loss(td.clone().reshape(6))  # the same samples, one batch dim
+        assert set(nested.keys()) == set(flat.keys()), name
+        for key in flat.keys():  # every entry is a batch mean (or a setting)
+            torch.testing.assert_close(nested[key], flat[key], equal_nan=True, msg=name + key)
+    # vectors too: the event is what follows the tensordict's batch dims
+    vae = VAELoss(nn.Linear(5, 2), nn.Linear(2, 5), beta=0.0, likelihood="gaussian")
+    vec = TensorDict(pixels=torch.randn(2, 3, 5), batch_size=[2, 3])
+    torch.testing.assert_close(
+        vae(vec)["loss_reconstruction"], vae(vec.reshape(6))["loss_reconstruction"]
+    )
+    with pytest.raises(ValueError, match=r"'pixels' has shape \[2, 3\].*2 batch dim"):
+        vae(TensorDict(pixels=torch.randn(2, 3), batch_size=[2, 3]))

@@ -177,7 +177,7 @@ class ActionContrastiveLoss(_VAEBase):
                 f"ActionContrastiveLoss: {keys.image1!r} {list(x1.shape)} and {keys.image2!r} "
                 f"{list(x2.shape)} differ in shape."
             )
-        event_ndim = self._event_ndim(self.encoder, x1)
+        event_ndim = self._event_ndim(self.encoder, x1, tensordict.batch_dims, keys.image1)
         batch = x1.shape[: x1.ndim - event_ndim]
         a = self._read_action(tensordict, keys.action, batch)
         beta, gamma = self.beta, self.gamma
@@ -276,7 +276,7 @@ def estimate_margin(
             )
             if dtype is not None:  # float64 pairs meet the encoder in its dtype (as the losses)
                 x1, x2 = x1.to(dtype), x2.to(dtype)
-            event_ndim = RepresentationLoss._event_ndim(encoder, x1)
+            event_ndim = RepresentationLoss._event_ndim(encoder, x1, td.batch_dims, k1)
             loc1, _ = encode(encoder, x1, event_ndim)
             loc2, _ = encode(encoder, x2, event_ndim)
             a = td.get(ka).reshape(loc1.shape[:-1]).bool()

@@ -338,11 +338,30 @@ class RepresentationLoss(LossModule):
         return a
 
     @staticmethod
-    def _event_ndim(module: nn.Module, x: torch.Tensor, default_batch_ndim: int = 1) -> int:
+    def _event_ndim(
+        module: nn.Module, x: torch.Tensor, batch_ndim: int = 0, key: NestedKey | None = None
+    ) -> int:
+        """The number of trailing (per-sample) dims of ``x``.
+
+        The encoder's ``input_spec`` says it when there is one; for a plain ``nn.Module``
+        they are the dims after the tensordict's ``batch_ndim`` batch dims (one when the
+        tensordict has none), so ``[T, B, ...]`` batches are folded into one encoder call
+        (:func:`encode` -> :func:`~trl_staterep.modules.encode_posterior`, the fold
+        :class:`~trl_staterep.modules.EncoderModule` and ``EncoderTransform`` use) and
+        unfolded after it.
+        """
         spec = getattr(module, "input_spec", None)
         if spec is not None:
             return len(spec["shape"])
-        return x.ndim - default_batch_ndim
+        batch_ndim = max(int(batch_ndim), 1)
+        if x.ndim <= batch_ndim:
+            name = "the input" if key is None else repr(_key_name(key))
+            raise ValueError(
+                f"{name} has shape {list(x.shape)}, but the tensordict has {batch_ndim} batch "
+                f"dim(s): it must be [*batch, *event] with at least one event dim (the encoder "
+                f"has no input_spec to say how many)."
+            )
+        return x.ndim - batch_ndim
 
     def _reduce(
         self, per_sample: torch.Tensor, weights: torch.Tensor | None = None

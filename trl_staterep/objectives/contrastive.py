@@ -129,7 +129,7 @@ class ContrastiveLoss(RepresentationLoss):
                 f"ContrastiveLoss: {keys.image1!r} {list(x1.shape)} and {keys.image2!r} "
                 f"{list(x2.shape)} differ in shape."
             )
-        event_ndim = self._event_ndim(self.encoder, x1)
+        event_ndim = self._event_ndim(self.encoder, x1, tensordict.batch_dims, keys.image1)
         batch = x1.shape[: x1.ndim - event_ndim]
         a = self._read_action(tensordict, keys.action, batch)
         z, _ = encode(self.encoder, torch.stack([x1, x2], 0), event_ndim)

@@ -415,7 +415,7 @@ class LinearisedVAELoss(_VAEBase):
         spec = getattr(self.encoder, "input_spec", None)
         rng = self._target_range()
         start = self._read(tensordict, keys.start, spec, rng)
-        event_ndim = self._event_ndim(self.encoder, start)
+        event_ndim = self._event_ndim(self.encoder, start, tensordict.batch_dims, keys.start)
         goal = self._read(tensordict, keys.goal, spec, rng)
         inter = self._read(tensordict, keys.intermediate, spec, rng)
         progress = self._read(tensordict, keys.progress, None, (0.0, 1.0), image=False)

@@ -469,7 +469,7 @@ class VAELoss(_VAEBase):
         spec = getattr(encoder, "input_spec", None)
         x = self._read(tensordict, self.tensor_keys.pixels, spec, self._target_range())
         beta = self.beta
-        event_ndim = self._event_ndim(encoder, x)
+        event_ndim = self._event_ndim(encoder, x, tensordict.batch_dims, self.tensor_keys.pixels)
         posterior = self._read_posterior(tensordict, x.shape[: x.ndim - event_ndim])
         terms = self._vae_terms(x, event_ndim, beta, posterior)
         out = self._vae_output(terms, beta)
