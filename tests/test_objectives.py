@@ -886,3 +886,47 @@ def test_losses_fold_every_batch_dim_for_an_encoder_without_input_spec():
     )
     with pytest.raises(ValueError, match=r"'pixels' has shape \[2, 3\].*2 batch dim"):
         vae(TensorDict(pixels=torch.randn(2, 3), batch_size=[2, 3]))
+
+
+def test_estimate_margin_checks_its_pairs_as_the_losses_do():
+    # Audit 20: estimate_margin converted uint8 frames only; float frames skipped every
+    # check, so 0-255 floats gave a margin ~150x too large, NaN frames a NaN margin and
+    # HWC floats a PyTorch channel error from inside the trunk.
+    torch.manual_seed(0)
+    enc = build_encoder({**IMG, "image_size": 16})
+    x1, x2 = torch.rand(4, 3, 16, 16), torch.rand(4, 3, 16, 16)
+
+    def pairs(a, b):
+        return TensorDict(image1=a, image2=b, action=torch.ones(4), batch_size=[4])
+
+    ref = estimate_margin(enc, pairs(x1, x2))
+    assert math.isfinite(ref) and ref > 0
+    frames = [(x * 255).round().to(torch.uint8).movedim(-3, -1) for x in (x1, x2)]
+    assert estimate_margin(enc, pairs(*frames)) == pytest.approx(ref, rel=0.05)  # uint8 HWC
+    loss = ContrastiveLoss(enc)
+    nan = x1.clone()
+    nan[0, 0, 0, 0] = math.nan
+    bad = [
+        (pairs(x1 * 255, x2 * 255), r"'image1' must lie in \[0.0, 1.0\].*divide by 255"),
+        (pairs(x1, nan), r"'image2' contains NaN"),
+        (pairs(x1.movedim(-3, -1), x2.movedim(-3, -1)), r"'image1' must have shape \[batch"),
+    ]
+    for td, message in bad:
+        with pytest.raises(ValueError, match=message):
+            loss(td)  # the loss's own refusal ...
+        with pytest.raises(ValueError, match="estimate_margin: " + message):
+            estimate_margin(enc, td)  # ... is estimate_margin's
+    with pytest.raises(ValueError, match=r"'image1' \[4, 2\] and 'image2' \[4, 3\] differ"):
+        estimate_margin(nn.Identity(), pairs(torch.zeros(4, 2), torch.zeros(4, 3)))
+
+
+def test_estimate_margin_refuses_a_non_finite_margin():
+    class Overflow(nn.Module):
+        def forward(self, x):
+            return x.flatten(1) * torch.tensor([1.0, math.inf])  # finite inputs, inf codes
+
+    td = TensorDict(
+        image1=torch.zeros(2, 2), image2=torch.ones(2, 2), action=torch.ones(2), batch_size=[2]
+    )
+    with pytest.raises(ValueError, match="estimate_margin: the mean action-pair l1 distance is"):
+        estimate_margin(Overflow(), td)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -10,8 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from trl_staterep.modules.inputs import to_float_chw
-from trl_staterep.objectives.common import RepresentationLoss, _weights_dtype, encode
+from trl_staterep.objectives.common import RepresentationLoss, encode, read_input
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
 from trl_staterep.objectives.vae import VAE_OPTIONS, _VAEBase
@@ -240,7 +240,10 @@ def estimate_margin(
         The mean distance over action pairs (``a == 1``).
 
     Raises:
-        ValueError: no action pair was seen.
+        KeyError, TypeError, ValueError: a missing key, or frames the losses would refuse
+            (read as :class:`ContrastiveLoss` reads them: uint8 HWC or float CHW in
+            ``[0, 1]`` of the encoder's ``input_spec``, no NaN/inf), each naming the key.
+        ValueError: no action pair was seen, or the margin is not finite.
 
     Example:
         >>> from tensordict import TensorDict
@@ -260,7 +263,7 @@ def estimate_margin(
         pairs = pairs.reshape(-1).split(batch_size)
     was_training = encoder.training
     encoder.eval()
-    dtype = _weights_dtype(encoder)
+    spec = getattr(encoder, "input_spec", None)
     total, count = 0.0, 0
     try:
         for td in pairs:
@@ -269,13 +272,17 @@ def estimate_margin(
                     raise KeyError(
                         f"estimate_margin: key {k!r} not found in the pairs (keys: {list(td.keys())})."
                     )
-            # Env frames (uint8 HWC) as the losses take them: one conversion for both forms.
+            # The pairs are read as the losses read them (ContrastiveLoss's check): uint8 HWC
+            # frames converted, float frames checked for layout, shape, range and NaN, both
+            # in the encoder's dtype. Unchecked, 0-255 floats gave a margin 255x too large.
             x1, x2 = (
-                to_float_chw(v, key=k) if v.dtype == torch.uint8 else v
-                for k, v in ((k1, td.get(k1)), (k2, td.get(k2)))
+                read_input(td, k, spec, owner="estimate_margin", encoder=encoder) for k in (k1, k2)
             )
-            if dtype is not None:  # float64 pairs meet the encoder in its dtype (as the losses)
-                x1, x2 = x1.to(dtype), x2.to(dtype)
+            if x1.shape != x2.shape:
+                raise ValueError(
+                    f"estimate_margin: {k1!r} {list(x1.shape)} and {k2!r} {list(x2.shape)} "
+                    f"differ in shape."
+                )
             event_ndim = RepresentationLoss._event_ndim(encoder, x1, td.batch_dims, k1)
             loc1, _ = encode(encoder, x1, event_ndim)
             loc2, _ = encode(encoder, x2, event_ndim)
@@ -287,7 +294,13 @@ def estimate_margin(
         encoder.train(was_training)
     if count == 0:
         raise ValueError("estimate_margin: the pairs hold no action pair (action == 1).")
-    return total / count
+    margin = total / count
+    if not math.isfinite(margin):
+        raise ValueError(
+            f"estimate_margin: the mean action-pair {distance} distance is {margin} (the "
+            f"encoder gave non-finite codes); a margin must be a finite number >= 0."
+        )
+    return margin
 
 
 def _build_vae_a(req: LossRequest) -> ActionContrastiveLoss:

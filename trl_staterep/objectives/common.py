@@ -71,6 +71,109 @@ def _check_key_value(name: str, value: Any) -> None:
         )
 
 
+def get_input(
+    owner: str, td: TensorDictBase, key: NestedKey, expected: str, missing: str | None = None
+) -> tuple[torch.Tensor, str]:
+    """``td[key]`` and its printable name; a missing key or a non-tensor is an error
+    naming ``owner`` and the key (``missing``: what the KeyError says after it; default:
+    the keys there are and how to rename)."""
+    x = td.get(key, None)
+    name = _key_name(key)
+    if x is None:
+        if missing is None:
+            missing = (
+                f"not found in the input tensordict (keys: "
+                f"{[_key_name(k) for k in td.keys(True, True)]}); rename with set_keys()."
+            )
+        raise KeyError(f"{owner}: key {name!r} {missing}")
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{owner}: {name!r} must be a tensor{expected}, got {type(x).__name__}.")
+    return x, name
+
+
+def read_input(
+    td: TensorDictBase,
+    key: NestedKey,
+    spec: Mapping[str, Any] | None,
+    *,
+    owner: str,
+    encoder: nn.Module | None,
+    validate: bool = True,
+    value_range: tuple[float, float] | None = None,
+    image: bool | None = None,
+) -> torch.Tensor:
+    """``td[key]`` checked and converted as every loss reads its inputs (and
+    :func:`~trl_staterep.objectives.estimate_margin` its pairs).
+
+    uint8 frames go through the package's one conversion to float CHW; the result must be
+    a float tensor of ``spec``'s event shape (when given), free of NaN/inf and within the
+    value range (``value_range``, else ``spec``'s) when ``validate``; it comes back in the
+    dtype of ``encoder``'s weights. Errors start with ``owner`` and name the key and the
+    expected form.
+    """
+    # ``image=False`` marks a value input (a progress fraction), which must never meet
+    # the uint8-frame conversion; by default a key without a spec may hold frames.
+    is_image = (spec is None or spec.get("kind") == "image") if image is None else image
+    expected = (
+        "uint8 HWC [*batch, H, W, C] or float CHW [*batch, C, H, W] in [0, 1]"
+        if (spec and spec.get("kind") == "image" and image is not False)
+        else "a float tensor"
+        + (
+            ""
+            if image is not False or value_range is None
+            else f" in [{value_range[0]}, {value_range[1]}]"
+        )
+    )
+    x, name = get_input(owner, td, key, f" ({expected})")
+    if x.ndim and x.numel() == 0:
+        # the batch mean of nothing: every loss term would be NaN, and the step with it.
+        # Any empty axis, not only the first: 2 envs x 0 steps is [2, 0, ...].
+        raise ValueError(
+            f"{owner}: {name!r} holds an empty batch (shape "
+            f"{list(x.shape)}); a loss needs at least one sample."
+        )
+    if x.dtype == torch.uint8 and is_image:
+        # Env / collector frames: the package's one conversion (as EncoderTransform's).
+        shape = None if spec is None else tuple(spec["shape"])
+        try:
+            x = to_float_chw(x, key=key, expected_shape=shape, check_range=False)
+        except ValueError as err:
+            raise ValueError(f"{owner}: {err}") from None
+    if not x.is_floating_point():
+        raise TypeError(f"{owner}: {name!r} must be {expected}, got dtype {x.dtype}.")
+    if spec is not None:
+        shape = tuple(spec["shape"])
+        n = len(shape)
+        if x.ndim < n + 1 or tuple(x.shape[x.ndim - n :]) != shape:
+            raise ValueError(
+                f"{owner}: {name!r} must have shape [batch, ..., "
+                f"{', '.join(map(str, shape))}], got {list(x.shape)}."
+            )
+        if value_range is None and spec.get("value_range") is not None:
+            value_range = tuple(spec["value_range"])
+    if validate and x.numel():
+        # One fused pass: min and max propagate NaN, so both are finite iff every value
+        # is (the same test as ``isfinite(x).all()``), and they are the range check's too.
+        lo_t, hi_t = torch.aminmax(x)
+        if x.device.type == "cpu":
+            lo, hi = lo_t.item(), hi_t.item()  # two reads, no kernel
+        else:  # one device sync, not two
+            lo, hi = torch.stack((lo_t, hi_t)).tolist()
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"{owner}: {name!r} contains NaN or inf values.")
+        if value_range is not None:
+            if lo < value_range[0] - 1e-6 or hi > value_range[1] + 1e-6:
+                hint = " (0-255 values? divide by 255)" if hi > 1.5 else ""
+                raise ValueError(
+                    f"{owner}: {name!r} must lie in [{value_range[0]}, {value_range[1]}], "
+                    f"got values in [{lo:.4g}, {hi:.4g}]{hint}."
+                )
+    # float64 data (numpy's default) or float16 meets the encoder in the dtype of its
+    # weights; a parameter-free encoder (nn.Identity) keeps the data's own precision.
+    dtype = _weights_dtype(encoder)
+    return x if dtype is None or x.dtype == dtype else x.to(dtype)
+
+
 class RepresentationLoss(LossModule):
     """Base class of the representation losses (a TorchRL ``LossModule``).
 
@@ -227,23 +330,8 @@ class RepresentationLoss(LossModule):
     def _get_tensor(
         self, td: TensorDictBase, key: NestedKey, expected: str, missing: str | None = None
     ) -> tuple[torch.Tensor, str]:
-        """``td[key]`` and its printable name; a missing key or a non-tensor is an error
-        naming the key (``missing``: what the KeyError says after it; default: the keys
-        there are and how to rename)."""
-        x = td.get(key, None)
-        name = _key_name(key)
-        if x is None:
-            if missing is None:
-                missing = (
-                    f"not found in the input tensordict (keys: "
-                    f"{[_key_name(k) for k in td.keys(True, True)]}); rename with set_keys()."
-                )
-            raise KeyError(f"{type(self).__name__}: key {name!r} {missing}")
-        if not isinstance(x, torch.Tensor):
-            raise TypeError(
-                f"{type(self).__name__}: {name!r} must be a tensor{expected}, got {type(x).__name__}."
-            )
-        return x, name
+        """``td[key]`` and its printable name (:func:`get_input` in this loss's name)."""
+        return get_input(type(self).__name__, td, key, expected, missing)
 
     def _read(
         self,
@@ -253,69 +341,17 @@ class RepresentationLoss(LossModule):
         value_range: tuple[float, float] | None = None,
         image: bool | None = None,
     ) -> torch.Tensor:
-        # ``image=False`` marks a value input (a progress fraction), which must never meet
-        # the uint8-frame conversion; by default a key without a spec may hold frames.
-        is_image = (spec is None or spec.get("kind") == "image") if image is None else image
-        expected = (
-            "uint8 HWC [*batch, H, W, C] or float CHW [*batch, C, H, W] in [0, 1]"
-            if (spec and spec.get("kind") == "image" and image is not False)
-            else "a float tensor"
-            + (
-                ""
-                if image is not False or value_range is None
-                else f" in [{value_range[0]}, {value_range[1]}]"
-            )
+        """``td[key]`` checked and converted for this loss's encoder (:func:`read_input`)."""
+        return read_input(
+            td,
+            key,
+            spec,
+            owner=type(self).__name__,
+            encoder=self._modules.get("encoder"),
+            validate=self.validate_inputs,
+            value_range=value_range,
+            image=image,
         )
-        x, name = self._get_tensor(td, key, f" ({expected})")
-        if x.ndim and x.numel() == 0:
-            # the batch mean of nothing: every loss term would be NaN, and the step with it.
-            # Any empty axis, not only the first: 2 envs x 0 steps is [2, 0, ...].
-            raise ValueError(
-                f"{type(self).__name__}: {name!r} holds an empty batch (shape "
-                f"{list(x.shape)}); a loss needs at least one sample."
-            )
-        if x.dtype == torch.uint8 and is_image:
-            # Env / collector frames: the package's one conversion (as EncoderTransform's).
-            shape = None if spec is None else tuple(spec["shape"])
-            try:
-                x = to_float_chw(x, key=key, expected_shape=shape, check_range=False)
-            except ValueError as err:
-                raise ValueError(f"{type(self).__name__}: {err}") from None
-        if not x.is_floating_point():
-            raise TypeError(
-                f"{type(self).__name__}: {name!r} must be {expected}, got dtype {x.dtype}."
-            )
-        if spec is not None:
-            shape = tuple(spec["shape"])
-            n = len(shape)
-            if x.ndim < n + 1 or tuple(x.shape[x.ndim - n :]) != shape:
-                raise ValueError(
-                    f"{type(self).__name__}: {name!r} must have shape [batch, ..., "
-                    f"{', '.join(map(str, shape))}], got {list(x.shape)}."
-                )
-            if value_range is None and spec.get("value_range") is not None:
-                value_range = tuple(spec["value_range"])
-        if self.validate_inputs and x.numel():
-            # One fused pass: min and max propagate NaN, so both are finite iff every value
-            # is (the same test as ``isfinite(x).all()``), and they are the range check's too.
-            lo_t, hi_t = torch.aminmax(x)
-            if x.device.type == "cpu":
-                lo, hi = lo_t.item(), hi_t.item()  # two reads, no kernel
-            else:  # one device sync, not two
-                lo, hi = torch.stack((lo_t, hi_t)).tolist()
-            if not (math.isfinite(lo) and math.isfinite(hi)):
-                raise ValueError(f"{type(self).__name__}: {name!r} contains NaN or inf values.")
-            if value_range is not None:
-                if lo < value_range[0] - 1e-6 or hi > value_range[1] + 1e-6:
-                    hint = " (0-255 values? divide by 255)" if hi > 1.5 else ""
-                    raise ValueError(
-                        f"{type(self).__name__}: {name!r} must lie in [{value_range[0]}, {value_range[1]}], "
-                        f"got values in [{lo:.4g}, {hi:.4g}]{hint}."
-                    )
-        # float64 data (numpy's default) or float16 meets the encoder in the dtype of its
-        # weights; a parameter-free encoder (nn.Identity) keeps the data's own precision.
-        dtype = _weights_dtype(self._modules.get("encoder"))
-        return x if dtype is None or x.dtype == dtype else x.to(dtype)
 
     def _read_action(
         self, td: TensorDictBase, key: NestedKey, batch_shape: torch.Size
