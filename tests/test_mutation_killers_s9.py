@@ -50,8 +50,10 @@ def _posterior_loss(**kw) -> VAELoss:
     """A VAELoss that reads its posterior from the batch (keys ``loc``/``scale``)."""
     torch.manual_seed(0)
     decoder = kw.pop("decoder", None) or build_decoder(_CFG)
-    loss = VAELoss(build_encoder(_CFG), decoder, **kw)
-    loss.set_keys(loc="loc", scale="scale" if kw.get("beta", 0.0) or kw.get("free_bits") else None)
+    scale = "scale" if kw.get("beta", 0.0) or kw.get("free_bits") else None
+    stochastic = kw.pop("stochastic", scale is not None)  # a loc alone: a deterministic one
+    loss = VAELoss(build_encoder({**_CFG, "stochastic": stochastic}), decoder, **kw)
+    loss.set_keys(loc="loc", scale=scale)
     return loss
 
 
@@ -105,7 +107,7 @@ def test_free_bits_with_two_batch_dims_is_the_flat_batch_loss():
 
 def test_free_bits_with_a_deterministic_encoder_leave_the_kl_at_zero():
     # Kills vae.forward__mutmut_42 (`or` for `and`: the floor applied without a scale).
-    loss = _posterior_loss(beta=0.0, free_bits=0.5)
+    loss = _posterior_loss(beta=0.0, free_bits=0.5, stochastic=False)
     loss.set_keys(loc="loc", scale=None)
     out = loss(TensorDict({"pixels": torch.rand(3, 3, 16, 16), "loc": torch.randn(3, 4)}, [3]))
     assert out["loss_kl"].item() == 0.0

@@ -930,3 +930,57 @@ def test_estimate_margin_refuses_a_non_finite_margin():
     )
     with pytest.raises(ValueError, match="estimate_margin: the mean action-pair l1 distance is"):
         estimate_margin(Overflow(), td)
+
+
+def test_a_float64_vae_reads_the_shared_posterior_in_its_own_dtype():
+    # Audit 20: the encoder's TensorDict view writes float32 latents (its specs' dtype) and
+    # VAELoss passed them to a float64 decoder as they were: a PyTorch dtype error.
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+    torch.manual_seed(0)
+    enc, dec = build_encoder(cfg).double(), build_decoder(cfg).double()
+    direct = VAELoss(enc, dec, beta=0.1)
+    shared = VAELoss(enc, dec, beta=0.1)
+    shared.set_keys(loc="latent", scale="latent_scale")
+    td = TensorDict(pixels=torch.rand(3, 3, 16, 16), batch_size=[3])
+    torch.manual_seed(1)
+    ref = direct(td.clone())
+    viewed = enc.as_tensordict_module()(td.clone())  # the documented producer of the keys
+    assert viewed["latent"].dtype == torch.float32
+    torch.manual_seed(1)  # the same noise: the sample differs only by the float32 rounding
+    out = shared(viewed)
+    for key in ("loss_reconstruction", "loss_kl"):
+        assert out[key].dtype == torch.float64, key
+        torch.testing.assert_close(out[key], ref[key], rtol=1e-5, atol=1e-6)
+    # a float64 posterior (the encoder's own output) gives the direct path's loss exactly
+    loc, scale = enc.encode(td["pixels"])
+    torch.manual_seed(1)
+    exact = shared(td.clone().update({"latent": loc, "latent_scale": scale}))
+    for key in ("loss_reconstruction", "loss_kl"):
+        assert torch.equal(exact[key], ref[key]), key
+
+
+def test_a_stochastic_encoders_posterior_needs_its_scale_key():
+    # Audit 20: set_keys(loc=...) without scale= on a Gaussian encoder said "this encoder
+    # is deterministic" with beta > 0 (untrue) and with beta = 0 decoded the mean unsampled.
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+    enc = build_encoder(cfg)
+    td = enc(TensorDict(pixels=torch.rand(2, 3, 16, 16), batch_size=[2]))
+    for beta in (0.1, 0.0):
+        loss = VAELoss(enc, build_decoder(cfg), beta=beta)
+        loss.set_keys(loc="latent")
+        with pytest.raises(
+            ValueError, match=r"stochastic \(Gaussian\) encoder.*set_keys\(scale='latent_scale'\)"
+        ):
+            loss(td)
+        loss.set_keys(scale="latent_scale")
+        assert torch.isfinite(loss(td)["loss_kl"])
+    # a deterministic encoder's posterior is its loc alone, as before
+    det = build_encoder({**cfg, "stochastic": False})
+    ae = VAELoss(det, build_decoder(cfg), beta=0.0)
+    ae.set_keys(loc="latent")
+    out = ae(det(TensorDict(pixels=torch.rand(2, 3, 16, 16), batch_size=[2])))
+    assert out["loss_kl"] == 0 and "latent_scale" not in out.keys()
+    vae = VAELoss(det, build_decoder(cfg), beta=0.1)
+    vae.set_keys(loc="latent")
+    with pytest.raises(ValueError, match="this encoder is deterministic"):
+        vae(det(TensorDict(pixels=torch.rand(2, 3, 16, 16), batch_size=[2])))

@@ -586,7 +586,7 @@ def test_posterior_reuse_refuses_a_stale_or_missing_latent():
     with pytest.raises(ValueError, match="needs a loss that reads a precomputed posterior"):
         RepresentationAuxLoss(CountingAux(), posterior_keys=("latent", None))
     loss = VAELoss(enc, dec)
-    loss.set_keys(loc="z")
+    loss.set_keys(loc="z", scale="z_scale")
     x = torch.rand(3, 3, SIZE, SIZE)
     with pytest.raises(KeyError, match="posterior loc key 'z'"):
         loss(TensorDict({"pixels": x}, [3]))

@@ -12,9 +12,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from trl_staterep.modules.encoder import _suffix
 from trl_staterep.objectives.common import (
     ReconstructionTerm,
     RepresentationLoss,
+    _weights_dtype,
     decode,
     encode,
     gaussian_kl,
@@ -390,8 +392,9 @@ class VAELoss(_VAEBase):
                 (:class:`~trl_staterep.modules.EncoderModule`) writes it at ``"latent"``
                 and the scale at ``"latent_scale"``, so ``set_keys(loc="latent",
                 scale="latent_scale")`` reads them as they are.
-            scale: with ``loc``: the key of the posterior scale (None: a deterministic
-                encoder).
+            scale: with ``loc``: the key of the posterior scale; needed for a stochastic
+                encoder, None only for a deterministic one. The posterior meets the decoder
+                in its weights' dtype (the view writes float32).
         """
 
         pixels: NestedKey = "pixels"
@@ -527,6 +530,21 @@ class VAELoss(_VAEBase):
             if keys.scale is not None:
                 raise ValueError("VAELoss: set_keys(scale=...) needs set_keys(loc=...) too.")
             return None
+        mods = self._modules
+        if keys.scale is None and getattr(mods["encoder"], "stochastic", False):
+            # Without the scale a Gaussian encoder's posterior reads as deterministic: beta > 0
+            # failed saying the encoder was deterministic, beta = 0 decoded the mean unsampled.
+            scale = _suffix(keys.loc, "_scale")
+            raise ValueError(
+                f"VAELoss: set_keys(loc={keys.loc!r}) reads the posterior of a stochastic "
+                f"(Gaussian) encoder, but no scale key is set: add set_keys(scale={scale!r}) "
+                f"(where the encoder's TensorDict view writes it), so the decoder sees a sample "
+                f"and the KL has its scale; a deterministic posterior needs an encoder built "
+                f"with stochastic=False."
+            )
+        # The view writes float32 latents (its specs' dtype); they meet the decoder in the
+        # dtype of its weights, as _read gives the frames the encoder's.
+        dtype = _weights_dtype(mods["decoder"]) or _weights_dtype(mods["encoder"])
         out = []
         for name, key in (("loc", keys.loc), ("scale", keys.scale)):
             if key is None:
@@ -539,7 +557,7 @@ class VAELoss(_VAEBase):
                     f"[*batch, latent_dim] (got {type(v).__name__ if v is None else v.dtype}); "
                     "it is set with set_keys(loc=..., scale=...)."
                 )
-            dim = getattr(self._modules["encoder"], "latent_dim", None)
+            dim = getattr(mods["encoder"], "latent_dim", None)
             dim = dim if isinstance(dim, int) else None
             if v.shape[:-1] != batch or (dim is not None and v.shape[-1] != dim):
                 raise ValueError(
@@ -557,7 +575,7 @@ class VAELoss(_VAEBase):
                         f"VAELoss: posterior {name} {key!r} holds {int(bad.sum())} value(s) "
                         f"that are not {want} (validate_inputs=False skips this check)."
                     )
-            out.append(v)
+            out.append(v if dtype is None or v.dtype == dtype else v.to(dtype))
         if out[1] is not None and out[1].shape != out[0].shape:
             raise ValueError(
                 f"VAELoss: posterior scale {keys.scale!r} has shape {tuple(out[1].shape)}, "
