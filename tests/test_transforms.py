@@ -655,6 +655,32 @@ def test_resize_in_env_specs():
     assert env.rollout(2, break_when_any_done=False)["next", "goal_pixels"].shape == (2, 8, 8, 3)
 
 
+def test_resize_takes_stacked_frames_of_any_channel_count():
+    # Audit 20: Resize refused more than 4 channels (image_event_shape's single-frame
+    # counts), so CatFrames-stacked RGB frames (6 channels) could not be resized, which
+    # TorchRL's Resize does. The layout checks still refuse CHW uint8 and HWC float.
+    from torchrl.envs import CatFrames
+
+    hwc = Compose(CatFrames(2, dim=-1), Resize(8))
+    chw = Compose(ToTensorImage(), CatFrames(2, dim=-3), Resize(8))
+    for stack, shape in ((hwc, (8, 8, 6)), (chw, (6, 8, 8))):
+        env = TransformedEnv(make_base_env(), stack)
+        check_env_specs(env)
+        assert env.observation_spec["pixels"].shape == shape
+        assert env.rollout(2, break_when_any_done=False)["next", "pixels"].shape == (2, *shape)
+    frames = torch.full((2, 3, SIZE, SIZE, 6), 77, dtype=torch.uint8)
+    out = Resize(8)(TensorDict(pixels=frames, batch_size=[2, 3]))["pixels"]
+    assert out.shape == (2, 3, 8, 8, 6) and out.dtype == torch.uint8 and (out == 77).all()
+    floats = torch.full((2, 12, SIZE, SIZE), 0.25)  # four RGB frames, CHW
+    out_f = Resize(4, 6)(TensorDict(pixels=floats, batch_size=[2]))["pixels"]
+    assert out_f.shape == (2, 12, 6, 4)
+    torch.testing.assert_close(out_f, torch.full_like(out_f, 0.25))
+    with pytest.raises(ValueError, match=r"'pixels'.*stacked frames.*looks like CHW"):
+        Resize(8)(TensorDict(pixels=frames.movedim(-1, -3), batch_size=[2, 3]))
+    with pytest.raises(ValueError, match=r"'pixels'.*stacked frames.*looks like HWC"):
+        Resize(8)(TensorDict(pixels=floats.movedim(-3, -1), batch_size=[2]))
+
+
 def test_resize_bad_arguments():
     with pytest.raises(ValueError, match="interpolation"):
         Resize(8, interpolation="lanczos")

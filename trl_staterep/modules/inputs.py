@@ -38,6 +38,7 @@ def image_event_shape(
     *,
     key: NestedKey = "pixels",
     channels: int | None = None,
+    stacked: bool = False,
 ) -> tuple[int, int, int]:
     """Return the ``(C, H, W)`` event shape of an image tensor or spec of the given shape.
 
@@ -49,6 +50,12 @@ def image_event_shape(
             ``channels=12`` for four stacked RGB frames), which may be any positive number;
             ``None``: any of 1-4, the counts of single frames (grey, grey + alpha, RGB,
             RGBA), which is what lets a CHW uint8 or HWC float image be told apart.
+        stacked: with ``channels=None``, also accept more than 4 channels (frames stacked
+            along C, e.g. by ``CatFrames``: 6 for two RGB frames) as long as C is smaller
+            than both H and W: then only one reading of the shape has that property (the
+            other would put a side smaller than C in the channel slot), so a CHW uint8 or
+            HWC float image is still refused. For consumers that work on any channel
+            count (``Resize``).
 
     Returns:
         ``(channels, height, width)``.
@@ -65,6 +72,8 @@ def image_event_shape(
         (3, 32, 32)
         >>> image_event_shape((5, 32, 32, 12), torch.uint8, channels=12)  # 4 stacked frames
         (12, 32, 32)
+        >>> image_event_shape((5, 6, 32, 32), torch.float32, stacked=True)  # 2 RGB frames
+        (6, 32, 32)
     """
     shape = tuple(int(s) for s in shape)
     if dtype == torch.uint8:
@@ -83,13 +92,21 @@ def image_event_shape(
     else:
         c, h, w = shape[-3:]
     allowed = _IMAGE_CHANNELS if channels is None else (int(channels),)
-    if c not in allowed:
+    stacked = stacked and channels is None
+    if c not in allowed and not (stacked and 0 < c < min(h, w)):
+
+        def plausible(n: int, sides: Sequence[int]) -> bool:
+            # a channel count: one of ``allowed``, or a stack of frames smaller than each side
+            return n in allowed or (stacked and 0 < n < min(sides))
+
         hint = ""
-        if dtype == torch.uint8 and shape[-3] in allowed:
+        if dtype == torch.uint8 and plausible(shape[-3], shape[-2:]):
             hint = " (it looks like CHW: uint8 images must be HWC)"
-        elif dtype != torch.uint8 and shape[-1] in allowed:
+        elif dtype != torch.uint8 and plausible(shape[-1], shape[-3:-1]):
             hint = " (it looks like HWC: float images must be CHW; use ToTensorImage)"
-        want = f"C in {_IMAGE_CHANNELS}" if channels is None else f"C = {int(channels)}"
+        want = f"C = {int(channels)}" if channels is not None else f"C in {_IMAGE_CHANNELS}"
+        if stacked:
+            want += " or more channels (stacked frames) fewer than H and W"
         raise ValueError(
             f"image {_key_str(key)}: expected {expected} with {want}, got shape {list(shape)}{hint}"
         )

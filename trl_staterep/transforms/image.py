@@ -51,7 +51,9 @@ class Resize(Transform):
 
     Unlike TorchRL's, this one keeps the input's layout and dtype: uint8 HWC images stay uint8
     HWC (rounded and clamped), float CHW images stay float CHW. Any number of batch dimensions
-    is accepted.
+    is accepted, and any channel count: frames stacked along C (``CatFrames``: 6 channels
+    for two RGB frames) are resized like single ones, provided C is smaller than H and W
+    (which keeps a CHW uint8 or HWC float image recognisable, and refused).
 
     On a tensordict outside an env (``transform(td)``, a replay buffer's ``sample``, or at
     ``extend`` with ``rb.append_transform(t, invert=True)``) it resizes the root images and
@@ -112,7 +114,7 @@ class Resize(Transform):
         self.antialias = antialias
 
     def _resize(self, x: torch.Tensor, key: NestedKey) -> torch.Tensor:
-        image_event_shape(x.shape, x.dtype, key=key)
+        image_event_shape(x.shape, x.dtype, key=key, stacked=True)
         is_uint8 = x.dtype == torch.uint8
         if is_uint8:
             x = x.movedim(-1, -3)
@@ -189,7 +191,7 @@ class Resize(Transform):
         return self._call(tensordict_reset)
 
     def _resized_spec(self, spec: TensorSpec, key: NestedKey) -> TensorSpec:
-        image_event_shape(spec.shape, spec.dtype, key=key)
+        image_event_shape(spec.shape, spec.dtype, key=key, stacked=True)
         shape = list(spec.shape)
         if spec.dtype == torch.uint8:
             shape[-3:-1] = [self.h, self.w]
