@@ -548,10 +548,11 @@ def test_resize_errors_name_the_image_key():
 
     from trl_staterep.transforms.image import Resize
 
-    bad = torch.zeros(1, 6, 6, 5, dtype=torch.uint8)  # 5 channels
+    # 7 channels on a 6x6 image: not a frame stack (5 channels would be one, audit 20)
+    bad = torch.zeros(1, 6, 6, 7, dtype=torch.uint8)
     with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
         Resize(3, in_keys=["obs"])(TensorDict(obs=bad, batch_size=[1]))
-    spec = Composite(obs=Bounded(low=0, high=255, shape=(6, 6, 5), dtype=torch.uint8))
+    spec = Composite(obs=Bounded(low=0, high=255, shape=(6, 6, 7), dtype=torch.uint8))
     with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
         Resize(3, in_keys=["obs"]).transform_observation_spec(spec)
     with pytest.raises(ValueError, match=r"^image 'obs': expected uint8"):
