@@ -374,3 +374,30 @@ def test_finetune_trunk_freezes_batchnorm_from_the_start():
     assert enc.trunk.training  # the rest still trains
     m.operator.train()
     assert not any(b.training for b in enc.modules() if isinstance(b, nn.BatchNorm2d))
+
+
+def test_resnet18_at_32_px_names_the_batch_of_one_it_cannot_normalise():
+    # Audit 20: resnet18 at 32 px ends in a 1x1 map, so a batch of one in train mode failed
+    # with PyTorch's "Expected more than 1 value per channel", naming neither the size nor
+    # the way out.
+    from trl_staterep.modules.encoder import EncoderModule
+    from trl_staterep.objectives import VAELoss
+
+    cfg = {"family": "resnet18", "latent_dim": 4, "image_size": 32, "width": 4}
+    enc, dec = build_encoder(cfg), build_decoder(cfg)
+    message = r"ResNetEncoder: a batch of 1 image of 32x32 in train mode.*>= 2.*eval\(\).*>= 33"
+    with pytest.raises(ValueError, match=message):
+        enc(torch.rand(1, 3, 32, 32))
+    with pytest.raises(ValueError, match=message):
+        VAELoss(enc, dec)(TensorDict(pixels=torch.rand(1, 3, 32, 32), batch_size=[1]))
+    assert enc(torch.rand(2, 3, 32, 32)).shape == (2, 4)  # a batch of two normalises
+    view = EncoderModule(enc, freeze_batchnorm=True).train()  # the encoder stays in train mode
+    assert view(TensorDict(pixels=torch.rand(1, 3, 32, 32), batch_size=[1]))["latent"].shape == (
+        1,
+        4,
+    )
+    enc.eval()
+    assert enc(torch.rand(1, 3, 32, 32)).shape == (1, 4)
+    enc.train()
+    big = build_encoder({**cfg, "image_size": 33})  # a 2x2 last map: four values a channel
+    assert big(torch.rand(1, 3, 33, 33)).shape == (1, 4)

@@ -54,7 +54,11 @@ class EncoderConfig:
         stochastic: ``True`` for a Gaussian latent head (mean and scale), ``False`` for a
             deterministic code. ``None``: deterministic for siamese, Gaussian otherwise.
         image_size: side of the square input image (image input). Any size from 32 to 256
-            is supported by every image family; ``conv`` also accepts smaller images.
+            builds with every image family; ``conv`` also accepts smaller images. One
+            caveat: ``resnet18`` at 32 (depth 4) ends in a 1x1 map, where batch norm in
+            train mode cannot take a batch of one image (an error says so): train it on
+            batches of >= 2, run single frames in eval mode (or ``freeze_batchnorm``), or
+            use 33 and up (write-up 001: 48).
         channels: image channels.
         input_dim: length of the input vector (vector input, ``family="mlp"``).
         width: base width: channels of the first conv layer (conv: 32, resnet18: 64,

@@ -27,6 +27,26 @@ if TYPE_CHECKING:
     from trl_staterep.modules.config import EncoderConfig
 
 
+def _last_map_side(image_size: int, depth: int) -> int:
+    """The side of :class:`ResNetEncoder`'s last map: the stem's stride-2 conv and
+    max-pool, then a stride-2 stage per stage after the first."""
+    side = image_size
+    for _ in range(2 + max(depth - 1, 0)):
+        side = (side - 1) // 2 + 1
+    return side
+
+
+def _one_value_message(owner: str, image_size: int, bigger: int) -> str:
+    # PyTorch's own error ("Expected more than 1 value per channel") names neither.
+    return (
+        f"{owner}: a batch of 1 image of {image_size}x{image_size} in train mode: its "
+        f"last batch-norm layers see a 1x1 map, one value per channel, which batch norm "
+        f"cannot normalise in train mode. Use a batch of >= 2 images, eval() (or "
+        f"freeze_batchnorm=True: EncoderModule, make_ppo_models), or image_size >= {bigger} "
+        f"(write-up 001 uses 48)."
+    )
+
+
 class BasicBlock(nn.Module):
     """ResNet basic block: two 3x3 convolutions with a residual connection.
 
@@ -139,9 +159,22 @@ class ResNetEncoder(nn.Module):
             if pool == "flatten"
             else nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten())
         )
+        self.image_size = int(image_size)
+        self.depth = int(depth)
+        # Batch norm in train mode needs more than one value per channel: with a 1x1 last
+        # map (image_size 32 at depth 4) a batch of one image has a single one.
+        self._one_pixel_map = (
+            norm == "batch" and blocks_per_stage > 0 and _last_map_side(image_size, depth) == 1
+        )
         self.out_features = int(math.prod(output_shape(self, [channels, image_size, image_size])))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # the last block's batch norm, in train mode (freeze_batchnorm keeps it in eval)
+        if self._one_pixel_map and x.shape[0] == 1 and self.stages[-1][-1].bn2.training:
+            bigger = self.image_size + 1
+            while _last_map_side(bigger, self.depth) == 1:
+                bigger += 1
+            raise ValueError(_one_value_message("ResNetEncoder", self.image_size, bigger))
         h = self.stem(x)
         for stage in self.stages:
             h = stage(h)
