@@ -85,9 +85,10 @@ def test_expected_config_with_null_fields_resolves_them_as_build_encoder_does(tm
     cfg = {**CFG, "depth": None, "stochastic": None}
     path = save_encoder(tmp_path / "e.pt", build_encoder(cfg))
     assert load_encoder(path, expected_config=cfg).latent_dim == 4
-    # null is the default, so a checkpoint of a non-default depth still mismatches it
+    # null is the default, so a checkpoint of a non-default depth still mismatches it (and
+    # the message gives the default null resolves to, audit 20)
     deep = save_encoder(tmp_path / "deep.pt", build_encoder({**CFG, "depth": 3}))
-    with pytest.raises(ValueError, match=r"depth: expected None, checkpoint has 3"):
+    with pytest.raises(ValueError, match=r"depth: expected 2, checkpoint has 3"):
         load_encoder(deep, expected_config=cfg)
 
 
@@ -128,3 +129,15 @@ def test_an_encoder_mixing_float_dtypes_is_refused_before_writing(tmp_path):
     with pytest.raises(ValueError, match=r"^save_encoder: the encoder's floating weights mix "):
         save_encoder(tmp_path / "mixed.pt", enc)
     assert not (tmp_path / "mixed.pt").exists()
+
+
+def test_expected_config_none_reports_the_default_it_resolves_to(tmp_path):
+    # Audit 20: expected_config={"width": None} (the family default, as a Hydra null) was
+    # reported as "width: expected None", not as the default the checkpoint was compared to.
+    enc = build_encoder({"family": "conv", "latent_dim": 2, "image_size": 16, "width": 8})
+    path = save_encoder(tmp_path / "enc.pt", enc)
+    with pytest.raises(ValueError, match=r"width: expected 32, checkpoint has 8"):
+        load_encoder(path, expected_config={"width": None})
+    with pytest.raises(ValueError, match=r"width: expected 16, checkpoint has 8"):
+        load_encoder(path, expected_config={"width": 16})
+    assert load_encoder(path, expected_config={"width": 8, "depth": None}).latent_dim == 2

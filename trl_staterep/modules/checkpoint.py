@@ -394,7 +394,12 @@ def _config_mismatch(
     given = dict(expected)
     want = EncoderConfig.from_dict({**found_cfg.to_dict(), **given}).to_dict()  # validates
     have = found_cfg.to_dict()
-    return {k: (given[k], have[k]) for k in given if have[k] != want[k]}
+    # a None names the family default: report the value it resolves to, not None
+    return {
+        k: (given[k] if given[k] is not None else want[k], have[k])
+        for k in given
+        if have[k] != want[k]
+    }
 
 
 def _load_state(
