@@ -274,7 +274,7 @@ def estimate_margin(
                     )
             # The pairs are read as the losses read them (ContrastiveLoss's check): uint8 HWC
             # frames converted, float frames checked for layout, shape, range and NaN, both
-            # in the encoder's dtype. Unchecked, 0-255 floats gave a margin 255x too large.
+            # in the encoder's dtype. Unchecked, 0-255 floats gave a margin ~150x too large.
             x1, x2 = (
                 read_input(td, k, spec, owner="estimate_margin", encoder=encoder) for k in (k1, k2)
             )
