@@ -839,3 +839,148 @@ def test_a_posterior_read_from_the_batch_is_checked_like_the_pixels():
     unchecked = VAELoss(build_encoder(cfg), build_decoder(cfg), beta=0.5, validate_inputs=False)
     unchecked.set_keys(loc="latent", scale="latent_scale")
     assert unchecked(batch(nan, torch.ones(3, 4)))["loss_kl"].isnan()
+
+
+def test_losses_fold_every_batch_dim_for_an_encoder_without_input_spec():
+    # Audit 20: with a plain nn.Module encoder (no input_spec) the losses took the first dim
+    # for the only batch dim, so [T, B, ...] frames reached the encoder as [T, B*C*H*W]
+    # (VAELoss: a matmul shape error) or gave a misleading 'action' shape error
+    # (ContrastiveLoss). The tensordict's batch dims say where the event starts.
+    torch.manual_seed(0)
+    enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 4 * 4, 2))
+    dec = nn.Sequential(nn.Linear(2, 3 * 4 * 4), nn.Unflatten(-1, (3, 4, 4)))
+    x1, x2 = torch.rand(2, 3, 3, 4, 4), torch.rand(2, 3, 3, 4, 4)
+    frames = (x1 * 255).to(torch.uint8).movedim(-3, -1)  # env frames, uint8 HWC [T, B, H, W, C]
+    pairs = TensorDict(
+        image1=x1, image2=x2, action=torch.tensor([[1, 0, 1], [0, 1, 1]]), batch_size=[2, 3]
+    )
+    progress = torch.tensor([0.25, 0.75]).expand(2, 3, 2)
+    c = progress[..., None, None, None]
+    window = TensorDict(
+        start=x1,
+        goal=x2,
+        intermediate=x1.unsqueeze(2) + c * (x2 - x1).unsqueeze(2),
+        progress=progress,
+        batch_size=[2, 3],
+    )
+    ae = {"beta": 0.0, "likelihood": "bernoulli"}
+    cases = [
+        (VAELoss(enc, dec, **ae), TensorDict(pixels=x1, batch_size=[2, 3])),
+        (VAELoss(enc, dec, **ae), TensorDict(pixels=frames, batch_size=[2, 3])),
+        (ContrastiveLoss(enc), pairs),
+        (ActionContrastiveLoss(enc, dec, margin=1.0, **ae), pairs),
+        (LinearisedVAELoss(enc, dec, **ae), window),
+    ]
+    for loss, td in cases:
+        name = type(loss).__name__
+        nested = loss(td.clone())
+        flat = loss(td.clone().reshape(6))  # the same samples, one batch dim
+        assert set(nested.keys()) == set(flat.keys()), name
+        for key in flat.keys():  # every entry is a batch mean (or a setting)
+            torch.testing.assert_close(nested[key], flat[key], equal_nan=True, msg=name + key)
+    # vectors too: the event is what follows the tensordict's batch dims
+    vae = VAELoss(nn.Linear(5, 2), nn.Linear(2, 5), beta=0.0, likelihood="gaussian")
+    vec = TensorDict(pixels=torch.randn(2, 3, 5), batch_size=[2, 3])
+    torch.testing.assert_close(
+        vae(vec)["loss_reconstruction"], vae(vec.reshape(6))["loss_reconstruction"]
+    )
+    with pytest.raises(ValueError, match=r"'pixels' has shape \[2, 3\].*2 batch dim"):
+        vae(TensorDict(pixels=torch.randn(2, 3), batch_size=[2, 3]))
+
+
+def test_estimate_margin_checks_its_pairs_as_the_losses_do():
+    # Audit 20: estimate_margin converted uint8 frames only; float frames skipped every
+    # check, so 0-255 floats gave a margin ~150x too large, NaN frames a NaN margin and
+    # HWC floats a PyTorch channel error from inside the trunk.
+    torch.manual_seed(0)
+    enc = build_encoder({**IMG, "image_size": 16})
+    x1, x2 = torch.rand(4, 3, 16, 16), torch.rand(4, 3, 16, 16)
+
+    def pairs(a, b):
+        return TensorDict(image1=a, image2=b, action=torch.ones(4), batch_size=[4])
+
+    ref = estimate_margin(enc, pairs(x1, x2))
+    assert math.isfinite(ref) and ref > 0
+    frames = [(x * 255).round().to(torch.uint8).movedim(-3, -1) for x in (x1, x2)]
+    assert estimate_margin(enc, pairs(*frames)) == pytest.approx(ref, rel=0.05)  # uint8 HWC
+    loss = ContrastiveLoss(enc)
+    nan = x1.clone()
+    nan[0, 0, 0, 0] = math.nan
+    bad = [
+        (pairs(x1 * 255, x2 * 255), r"'image1' must lie in \[0.0, 1.0\].*divide by 255"),
+        (pairs(x1, nan), r"'image2' contains NaN"),
+        (pairs(x1.movedim(-3, -1), x2.movedim(-3, -1)), r"'image1' must have shape \[batch"),
+    ]
+    for td, message in bad:
+        with pytest.raises(ValueError, match=message):
+            loss(td)  # the loss's own refusal ...
+        with pytest.raises(ValueError, match="estimate_margin: " + message):
+            estimate_margin(enc, td)  # ... is estimate_margin's
+    with pytest.raises(ValueError, match=r"'image1' \[4, 2\] and 'image2' \[4, 3\] differ"):
+        estimate_margin(nn.Identity(), pairs(torch.zeros(4, 2), torch.zeros(4, 3)))
+
+
+def test_estimate_margin_refuses_a_non_finite_margin():
+    class Overflow(nn.Module):
+        def forward(self, x):
+            return x.flatten(1) * torch.tensor([1.0, math.inf])  # finite inputs, inf codes
+
+    td = TensorDict(
+        image1=torch.zeros(2, 2), image2=torch.ones(2, 2), action=torch.ones(2), batch_size=[2]
+    )
+    with pytest.raises(ValueError, match="estimate_margin: the mean action-pair l1 distance is"):
+        estimate_margin(Overflow(), td)
+
+
+def test_a_float64_vae_reads_the_shared_posterior_in_its_own_dtype():
+    # Audit 20: the encoder's TensorDict view writes float32 latents (its specs' dtype) and
+    # VAELoss passed them to a float64 decoder as they were: a PyTorch dtype error.
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+    torch.manual_seed(0)
+    enc, dec = build_encoder(cfg).double(), build_decoder(cfg).double()
+    direct = VAELoss(enc, dec, beta=0.1)
+    shared = VAELoss(enc, dec, beta=0.1)
+    shared.set_keys(loc="latent", scale="latent_scale")
+    td = TensorDict(pixels=torch.rand(3, 3, 16, 16), batch_size=[3])
+    torch.manual_seed(1)
+    ref = direct(td.clone())
+    viewed = enc.as_tensordict_module()(td.clone())  # the documented producer of the keys
+    assert viewed["latent"].dtype == torch.float32
+    torch.manual_seed(1)  # the same noise: the sample differs only by the float32 rounding
+    out = shared(viewed)
+    for key in ("loss_reconstruction", "loss_kl"):
+        assert out[key].dtype == torch.float64, key
+        torch.testing.assert_close(out[key], ref[key], rtol=1e-5, atol=1e-6)
+    # a float64 posterior (the encoder's own output) gives the direct path's loss exactly
+    loc, scale = enc.encode(td["pixels"])
+    torch.manual_seed(1)
+    exact = shared(td.clone().update({"latent": loc, "latent_scale": scale}))
+    for key in ("loss_reconstruction", "loss_kl"):
+        assert torch.equal(exact[key], ref[key]), key
+
+
+def test_a_stochastic_encoders_posterior_needs_its_scale_key():
+    # Audit 20: set_keys(loc=...) without scale= on a Gaussian encoder said "this encoder
+    # is deterministic" with beta > 0 (untrue) and with beta = 0 decoded the mean unsampled.
+    cfg = {"family": "conv", "latent_dim": 4, "image_size": 16, "width": 4}
+    enc = build_encoder(cfg)
+    td = enc(TensorDict(pixels=torch.rand(2, 3, 16, 16), batch_size=[2]))
+    for beta in (0.1, 0.0):
+        loss = VAELoss(enc, build_decoder(cfg), beta=beta)
+        loss.set_keys(loc="latent")
+        with pytest.raises(
+            ValueError, match=r"stochastic \(Gaussian\) encoder.*set_keys\(scale='latent_scale'\)"
+        ):
+            loss(td)
+        loss.set_keys(scale="latent_scale")
+        assert torch.isfinite(loss(td)["loss_kl"])
+    # a deterministic encoder's posterior is its loc alone, as before
+    det = build_encoder({**cfg, "stochastic": False})
+    ae = VAELoss(det, build_decoder(cfg), beta=0.0)
+    ae.set_keys(loc="latent")
+    out = ae(det(TensorDict(pixels=torch.rand(2, 3, 16, 16), batch_size=[2])))
+    assert out["loss_kl"] == 0 and "latent_scale" not in out.keys()
+    vae = VAELoss(det, build_decoder(cfg), beta=0.1)
+    vae.set_keys(loc="latent")
+    with pytest.raises(ValueError, match="this encoder is deterministic"):
+        vae(det(TensorDict(pixels=torch.rand(2, 3, 16, 16), batch_size=[2])))
