@@ -326,3 +326,332 @@ def test_zero_entropy_coeff_computes_the_entropy_without_a_graph(models, monkeyp
     torch.testing.assert_close(zero["entropy"].mean(), entropy, rtol=1e-5, atol=1e-7)
     some = _loss(models, batch, entropy_coeff=0.01)
     assert some["loss_entropy"].requires_grad  # any other coefficient: ClipPPOLoss's own path
+
+
+# ------------------------------------------------------------ GAE without a critic (session 20)
+def _step_value_batch(value, next_value, reward, done, terminated, shape):
+    """A batch of ``shape`` (time last) holding the values GAE reads when it has no critic."""
+
+    def col(xs, dtype=torch.float32):
+        return torch.as_tensor(xs, dtype=dtype).reshape(*shape, 1)
+
+    return TensorDict(
+        {
+            "state_value": col(value),
+            "next": {
+                "state_value": col(next_value),
+                "reward": col(reward),
+                "done": col(done, torch.bool),
+                "terminated": col(terminated, torch.bool),
+            },
+        },
+        shape,
+        names=[None] * (len(shape) - 1) + ["time"],
+    )
+
+
+def test_gae_on_step_values_matches_the_definition_and_writes_raw_advantages():
+    """make_gae(cfg, None), the GAE train_ppo runs on StepValues' values: the hand-checked
+    recursion (terminated drops the bootstrap, truncated keeps it, both cut the trace), gamma
+    and lambda from the config, advantages not standardised (average_gae=False), vectorised."""
+    from trl_staterep.rl.advantage import make_gae
+
+    value = [0.5, -0.2, 1.0, 0.3, 0.0, 2.0, 1.5]
+    next_value = [-0.2, 1.0, 9.0, 0.0, 2.0, 4.0, 3.0]  # 9.0 follows a terminal: ignored
+    reward = [1.0, 0.0, 2.0, -1.0, 0.5, 1.0, 0.0]
+    done = [False, False, True, False, False, True, False]  # terminated at 2, truncated at 5
+    terminated = [False, False, True, False, False, False, False]
+    adv, target = gae_reference(0.9, 0.8, value, next_value, reward, done, terminated)
+    # By hand: the truncated step bootstraps (1 + 0.9 * 4 - 2), the last step of the batch
+    # too (0 + 0.9 * 3 - 1.5), the terminal one does not (2 - 1).
+    assert adv[5] == pytest.approx(2.6) and adv[6] == pytest.approx(1.2)
+    assert adv[2] == pytest.approx(1.0)
+    assert adv[1] == pytest.approx(0.0 + 0.9 * 1.0 + 0.2 + 0.9 * 0.8 * 1.0)
+    td = _step_value_batch(value, next_value, reward, done, terminated, (7,))
+    gae = make_gae(PPOConfig(gamma=0.9, gae_lambda=0.8), None)
+    assert gae.vectorized  # the per-step loop is 30x slower (same values)
+    with torch.no_grad():
+        gae(td)
+    torch.testing.assert_close(td["advantage"], torch.tensor(adv).unsqueeze(-1))
+    torch.testing.assert_close(td["value_target"], torch.tensor(target).unsqueeze(-1))
+
+
+def test_gae_on_step_values_matches_torchrls_functional_gae_on_random_env_by_time_batches():
+    from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+    from trl_staterep.rl.advantage import make_gae
+
+    gen = torch.Generator().manual_seed(0)
+    shape = (3, 9)  # [env, time]
+    value, next_value, reward = (torch.randn(*shape, generator=gen) for _ in range(3))
+    done = torch.rand(*shape, generator=gen) < 0.3
+    terminated = done & (torch.rand(*shape, generator=gen) < 0.5)  # the rest truncated
+    assert terminated.any() and (done & ~terminated).any()
+    td = _step_value_batch(value, next_value, reward, done, terminated, shape)
+    with torch.no_grad():
+        make_gae(PPOConfig(gamma=0.97, gae_lambda=0.9), None)(td)
+    want_adv, want_target = generalized_advantage_estimate(
+        0.97,
+        0.9,
+        td["state_value"],
+        td["next", "state_value"],
+        td["next", "reward"],
+        td["next", "done"],
+        td["next", "terminated"],
+        time_dim=-2,
+    )
+    torch.testing.assert_close(td["advantage"], want_adv, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(td["value_target"], want_target, rtol=1e-5, atol=1e-5)
+    for e in range(3):  # and each env's row is the plain-Python recursion
+        adv, _ = gae_reference(
+            0.97,
+            0.9,
+            value[e].tolist(),
+            next_value[e].tolist(),
+            reward[e].tolist(),
+            done[e].tolist(),
+            terminated[e].tolist(),
+        )
+        torch.testing.assert_close(td["advantage"][e, :, 0], torch.tensor(adv))
+
+
+def test_gae_with_a_critic_recomputes_stale_state_values():
+    """Each epoch runs GAE again with the updated critic: values left in the batch by the
+    previous epoch must not be reused (skip_existing=False)."""
+    from trl_staterep.rl.advantage import make_gae
+
+    critic = ValueOperator(_scale_net(2.0), in_keys=["observation"])
+    obs = torch.tensor([[1.0], [2.0], [3.0]])
+    td = TensorDict(
+        {
+            "observation": obs,
+            "state_value": torch.full((3, 1), 100.0),  # stale
+            "next": {
+                "observation": obs + 1,
+                "state_value": torch.full((3, 1), 100.0),
+                "reward": torch.zeros(3, 1),
+                "done": torch.tensor([[False], [False], [True]]),
+                "terminated": torch.tensor([[False], [False], [True]]),
+            },
+        },
+        [3],
+    )
+    with torch.no_grad():
+        make_gae(PPOConfig(gamma=0.5, gae_lambda=1.0), critic)(td)
+    torch.testing.assert_close(td["state_value"], 2 * obs)
+    torch.testing.assert_close(td["next", "state_value"], 2 * (obs + 1))
+    # delta = 0.5 * V(s') - V(s) = 0, -1, -6 (terminal: no bootstrap); with lambda 1 the
+    # advantages are -6, -1 + 0.5 * -6 = -4, 0 + 0.5 * -4 = -2.
+    torch.testing.assert_close(td["advantage"], torch.tensor([[-2.0], [-4.0], [-6.0]]))
+
+
+def _scale_net(w: float) -> nn.Linear:
+    net = nn.Linear(1, 1)
+    with torch.no_grad():
+        net.weight.fill_(w)
+        net.bias.zero_()
+    return net
+
+
+# ----------------------------------------------------------------- StepValues (session 20)
+class _RowCounter(nn.Module):
+    """V(s) = s . (1, 2) + 0.5, counting the rows it is run on."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows = 0
+
+    def forward(self, obs):
+        self.rows += obs.shape[:-1].numel()
+        return (obs * torch.tensor([1.0, 2.0])).sum(-1, keepdim=True) + 0.5
+
+
+def _counting_critic():
+    net = _RowCounter()
+    return TensorDictModule(net, ["obs"], ["state_value"]), net
+
+
+def _trajectory_batch(shape, done_at, gen_seed=0):
+    """Root ``obs`` and ``("next", obs)`` of time-ordered trajectories: the next frame is the
+    following root frame except after a done step (a reset) and at the batch's last step."""
+    gen = torch.Generator().manual_seed(gen_seed)
+    obs = torch.randn(*shape, 2, generator=gen)
+    nxt = torch.cat([obs[..., 1:, :], torch.randn(*shape[:-1], 1, 2, generator=gen)], -2)
+    done = torch.zeros(*shape, 1, dtype=torch.bool)
+    for idx in done_at:
+        done[idx] = True
+        nxt[idx] = torch.randn(2, generator=gen)  # the episode's last frame, not the reset
+    names = [None] * (len(shape) - 1) + ["time"]
+    return TensorDict({"obs": obs, "next": {"obs": nxt, "done": done}}, shape, names=names)
+
+
+def _values_by_critic(td):
+    v = (td["obs"] * torch.tensor([1.0, 2.0])).sum(-1, keepdim=True) + 0.5
+    nv = (td["next", "obs"] * torch.tensor([1.0, 2.0])).sum(-1, keepdim=True) + 0.5
+    return v, nv
+
+
+@pytest.mark.parametrize(
+    ("shape", "done_at", "rows"),
+    [
+        ((6,), [(2,)], 6 + 2),  # an episode end and the batch's last step
+        ((5,), [(1,), (4,)], 5 + 2),  # the last step done: counted once
+        ((2,), [], 2 + 1),  # the shortest batch that can reuse frames
+        ((1, 4), [(0, 1)], 4 + 2),  # [env, time] with one env
+        ((2, 4), [(0, 1), (1, 2)], 8 + 2 + 2),  # each env's row shifted on its own
+    ],
+)
+def test_step_values_run_the_critic_once_per_distinct_frame_with_its_values(shape, done_at, rows):
+    from trl_staterep.rl.advantage import StepValues
+
+    critic, net = _counting_critic()
+    td = _trajectory_batch(shape, done_at)
+    sv = StepValues(critic)
+    assert sv.critic_rows == 0
+    assert sv.plan(td) is True and sv.critic_rows == rows
+    net.rows = 0
+    out = sv(td)
+    assert out is td and net.rows == rows  # the reuse really happened
+    v, nv = _values_by_critic(td)
+    torch.testing.assert_close(td["state_value"], v)
+    torch.testing.assert_close(td["next", "state_value"], nv)
+
+
+def test_step_values_fall_back_to_two_critic_passes_where_frames_cannot_be_reused():
+    from trl_staterep.rl.advantage import StepValues
+
+    critic, net = _counting_critic()
+    td = _trajectory_batch((6,), [(2,)])
+
+    def plans(batch):
+        return StepValues(critic).plan(batch)
+
+    assert plans(td)
+    assert not plans(td.clone().rename(None))  # unnamed: no time dimension known
+    assert not plans(td.clone().rename("env"))  # named, but not time
+    two = torch.stack([td, td], -1)  # [time, env]: time not the last dimension
+    assert not plans(two.refine_names("time", "env"))
+    assert not plans(_trajectory_batch((1,), []))  # one step: nothing to shift
+    assert not plans(td.exclude(("next", "done")))  # no done flag: the ends are unknown
+    assert not plans(td.exclude("obs"))  # the critic's input missing at the root ...
+    assert not plans(td.exclude(("next", "obs")))  # ... or under "next"
+    for t in (0, 3):  # a next frame that is not the following root frame, the episode going on
+        bad = td.clone()
+        bad["next", "obs"][t] += 1.0
+        assert not plans(bad), t
+    reset = td.clone()
+    reset["next", "obs"][2] += 1.0  # after the done step any frame may follow
+    assert plans(reset)
+
+    # Without a plan, or planned on a batch of another shape: the critic on both, 2 x rows.
+    for planned, batch in ((False, td.clone()), (True, _trajectory_batch((2, 3), []))):
+        sv = StepValues(critic)
+        if planned:
+            assert sv.plan(td)  # a plan for a [6] batch, then a [2, 3] one
+        net.rows = 0
+        sv(batch)
+        assert net.rows == 2 * batch.numel()
+        v, nv = _values_by_critic(batch)
+        torch.testing.assert_close(batch["state_value"], v)
+        torch.testing.assert_close(batch["next", "state_value"], nv)
+    # A failed plan drops the previous one.
+    sv = StepValues(critic)
+    assert sv.plan(td) and not sv.plan(td.clone().rename(None))
+    net.rows = 0
+    sv(td.clone())
+    assert net.rows == 12
+
+
+# ------------------------------------------------------------ EpochMinibatches (session 20)
+def _epochs(mb, data, epochs, cap):
+    """Run ``epochs`` epochs, drawing from torch's RNG after each minibatch (as an update step
+    does); at most ``cap`` minibatches an epoch, so a sampler that never runs out fails."""
+    import itertools
+
+    out = []
+    for _ in range(epochs):
+        batches = []
+        for b in itertools.islice(mb.epoch(data), cap):
+            batches.append((b["x"].clone(), b["sub", "y"].clone(), torch.rand(1)))
+        out.append(batches)
+    return out
+
+
+def test_epoch_minibatches_known_order_sizes_and_the_next_permutation_drawn_at_the_last():
+    """A frames_per_batch batch on the CPU: minibatches are consecutive slices of
+    torch.randperm(n) (the last one shorter, none dropped), each row exactly once per epoch;
+    the next epoch's permutation is drawn as the last minibatch is taken, before the update
+    step that uses it; a [env, time] batch is flattened; the buffer is not used."""
+    from trl_staterep.rl.loop import EpochMinibatches
+
+    x = torch.arange(10).reshape(2, 5)
+    data = TensorDict({"x": x, "sub": {"y": -x}}, [2, 5])
+    mb = EpochMinibatches(10, 4, "cpu")
+    torch.manual_seed(3)
+    got = _epochs(mb, data, 2, 5)
+    assert mb._buffer is None  # the fast path: no copy into a replay buffer
+
+    torch.manual_seed(3)  # the expected RNG sequence
+    p1 = torch.randperm(10)
+    r = [torch.rand(1), torch.rand(1)]
+    p2 = torch.randperm(10)  # drawn when the last minibatch is taken
+    r += [torch.rand(1) for _ in range(3)]
+    torch.randperm(10)
+    r += [torch.rand(1)]
+    want = [list(p1.split(4)), list(p2.split(4))]
+    assert [[len(b[0]) for b in e] for e in got] == [[4, 4, 2], [4, 4, 2]]
+    flat = [b for e in got for b in e]
+    for (bx, by, br), idx, rr in zip(flat, [*want[0], *want[1]], r, strict=True):
+        assert torch.equal(bx, idx) and torch.equal(by, -idx) and torch.equal(br, rr)
+    for e in got:
+        assert sorted(torch.cat([b[0] for b in e]).tolist()) == list(range(10))
+
+
+@pytest.mark.parametrize("sizes", [(6, 6, 11, 11, 3), (8, 12)])
+def test_epoch_minibatches_of_another_size_are_torchrls_replay_buffers(sizes):
+    """A batch of another size than the capacity goes through a replay buffer of exactly its
+    rows, kept while the size stays (so its sampler's state carries over, RNG draws and
+    all), made again when it changes: the same minibatches as TorchRL's buffer."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+
+    from trl_staterep.rl.loop import EpochMinibatches
+
+    def batch(n):
+        return TensorDict({"x": torch.arange(n), "sub": {"y": -torch.arange(n)}}, [n])
+
+    mb = EpochMinibatches(8, 4, "cpu")
+    torch.manual_seed(5)
+    got = [_epochs(mb, batch(n), 2, n + 1) for n in sizes]
+    torch.manual_seed(5)
+    want, ref, ref_rows = [], None, None
+    for n in sizes:
+        if n != ref_rows:
+            ref = TensorDictReplayBuffer(
+                storage=LazyTensorStorage(n), sampler=SamplerWithoutReplacement(), batch_size=4
+            )
+            ref_rows = n
+
+        class Ref:
+            def epoch(self, data, ref=ref):
+                ref.extend(data)
+                yield from ref
+
+        want.append(_epochs(Ref(), batch(n), 2, n + 1))
+    for n, g, w in zip(sizes, got, want, strict=True):
+        for ge, we in zip(g, w, strict=True):
+            assert sorted(torch.cat([b[0] for b in ge]).tolist()) == list(range(n)), n
+            assert [len(b[0]) for b in ge] == [len(b[0]) for b in we]
+            for gb, wb in zip(ge, we, strict=True):
+                assert all(torch.equal(a, b) for a, b in zip(gb, wb, strict=True)), n
+
+
+def test_epoch_minibatches_on_another_device_sit_in_a_storage_on_that_device():
+    """device= is the storage's: a CPU batch of frames_per_batch rows for a non-CPU device
+    goes through the buffer and comes back on that device ('meta' stands in for a GPU)."""
+    from trl_staterep.rl.loop import EpochMinibatches
+
+    mb = EpochMinibatches(6, 4, "meta")
+    out = list(mb.epoch(TensorDict({"x": torch.arange(6)}, [6])))
+    assert [b["x"].device.type for b in out] == ["meta", "meta"]
+    assert [b.shape[0] for b in out] == [4, 2]
