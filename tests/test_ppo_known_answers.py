@@ -376,6 +376,16 @@ def test_gae_on_step_values_matches_the_definition_and_writes_raw_advantages():
     torch.testing.assert_close(td["value_target"], torch.tensor(target).unsqueeze(-1))
 
 
+def test_gae_sits_on_the_configs_device_not_torchs_default_one():
+    """make_gae puts gamma and lambda on cfg.device; GAE's own default is torch's default
+    device ('meta' here stands in for a CUDA default that a CPU run must not pick up)."""
+    from trl_staterep.rl.advantage import make_gae
+
+    with torch.device("meta"):
+        gae = make_gae(PPOConfig(device="cpu"), None)
+    assert gae.gamma.device.type == "cpu" and gae.lmbda.device.type == "cpu"
+
+
 def test_gae_on_step_values_matches_torchrls_functional_gae_on_random_env_by_time_batches():
     from torchrl.objectives.value.functional import generalized_advantage_estimate
 
