@@ -183,6 +183,111 @@ def _nanmean(values: list[float]) -> float:
     return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
 
 
+# ============================================================================ settings
+# What a stored stage, model or cell was made with: the config keys its numbers depend on.
+# A run folder holds one study: a rerun there with other values of these is refused (another
+# run_name, or a fresh hydra.run.dir, for the new settings), the same values reuse what is
+# stored (resume). Keys that change no number (where to log, threads, which stages, the
+# dataset folders) are in none of them.
+_NEUTRAL = ("data.root", "kuka.root", "kuka.workers", "multitask.box.root")
+_STATE_TRAIN = tuple(
+    f"train.{k}"
+    for k in (
+        "steps_state",
+        "batch_size",
+        "num_intermediate",
+        "endpoint_window",
+        "lr",
+        "state_width",
+        "vae_beta",
+    )
+)
+_FRAME_DECODER = ("train.frame_decoder_steps", "train.frame_decoder_models")
+_TEST_DATA = ("data.test_trajectories", "data.test_seed")  # not in a model's training data
+_CORE = ("data", "train", "latent", "slerp_pixels", "seed")
+STAGE_SETTINGS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    # stage: (keys it depends on, keys under them it does not)
+    "data": (("data",), ()),
+    "sweep": (("data", *_STATE_TRAIN, "sweep"), ()),
+    "models": (_CORE, _FRAME_DECODER),
+    "progress": ((*_CORE, "progress_eval", "plans.move_tolerance"), _FRAME_DECODER),
+    "interpolation": ((*_CORE, "sweep.eval_windows", "progress_eval.trajectories"), _FRAME_DECODER),
+    "plans": ((*_CORE, "plans"), ()),
+    "rl": ((*_CORE, "rl"), _FRAME_DECODER),
+    "kuka": (("kuka", "seed", "plans.strip_frames"), ()),
+    "multitask": (
+        (*_CORE, "kuka", "multitask", "progress_eval", "plans"),
+        _FRAME_DECODER,
+    ),
+}
+
+
+class SettingsMismatch(ValueError):
+    """A stored stage, model or cell of the run folder was made with other settings."""
+
+
+def select_settings(
+    cfg: DictConfig, keys: tuple[str, ...] | list[str], exclude: tuple[str, ...] = ()
+) -> dict:
+    """``{dotted key: resolved value}`` of ``keys`` (whole sections flattened to their leaves),
+    without ``exclude`` and the keys that change no result (:data:`_NEUTRAL`)."""
+    out: dict[str, Any] = {}
+
+    def add(key: str, value: Any) -> None:
+        if key in _NEUTRAL or key in exclude:
+            return
+        if isinstance(value, dict) and value:
+            for k, v in value.items():
+                add(f"{key}.{k}", v)
+        else:
+            out[key] = value
+
+    for key in keys:
+        node = OmegaConf.select(cfg, key)
+        add(key, OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node)
+    return out
+
+
+def stage_settings(cfg: DictConfig, name: str) -> dict:
+    """The settings stage ``name``'s stored result depends on (:data:`STAGE_SETTINGS`)."""
+    keys, exclude = STAGE_SETTINGS[name]
+    return select_settings(cfg, keys, exclude)
+
+
+def settings_diff(stored: dict, requested: dict) -> list[str]:
+    """``"key: stored X, requested Y"`` for every key whose value differs (or is only in one)."""
+    missing = object()
+    out = []
+    for k in sorted(set(stored) | set(requested)):
+        a, b = stored.get(k, missing), requested.get(k, missing)
+        if a != b:
+            show = lambda v: "(not recorded)" if v is missing else repr(v)  # noqa: E731
+            out.append(f"{k}: stored {show(a)}, requested {show(b)}")
+    return out
+
+
+def check_stored_settings(what: str, path: Path, stored: dict | None, requested: dict) -> None:
+    """Refuse reusing ``what`` (stored at ``path``) made with other settings than ``requested``.
+
+    ``stored`` is ``None`` for a file written before settings were recorded: reused as it is,
+    with a warning (its settings cannot be checked).
+    """
+    if stored is None:
+        warnings.warn(
+            f"linearised: {what} in {path} records no settings (written by an older version); "
+            "reused without checking that it was made with this config",
+            stacklevel=2,
+        )
+        return
+    diff = settings_diff(stored, requested)
+    if diff:
+        raise SettingsMismatch(
+            f"linearised: {what} in {path} was made with other settings ({'; '.join(diff)}). "
+            "A run folder holds one study: use another run_name (or a fresh hydra.run.dir) "
+            "for these settings, or delete what was made with the old ones."
+        )
+
+
 def check_config(cfg: DictConfig) -> None:
     """Refuse unknown stages and rewards, values not of their defaults' kind (``seed=abc``) and
     sizes the stages cannot use, before anything runs."""
@@ -354,10 +459,13 @@ class Study:
         folder = self.run_dir / "models" / spec.name
         info_path = folder / "model.json"
         info = _read_json(info_path)
+        settings = model_settings(self.cfg, spec)
         if info is not None and (folder / "encoder.pt").is_file():
+            check_stored_settings(f"model {spec.name}", info_path, info.get("settings"), settings)
             enc, dec = load_encoder(folder / "encoder.pt"), load_decoder(folder / "encoder.pt")
         else:
             enc, dec, info = self._train(spec, folder)
+            info["settings"] = settings
             _write_json(info_path, info)
         enc.eval().requires_grad_(False)
         dec.eval().requires_grad_(False)
@@ -515,7 +623,12 @@ class Study:
         torch.manual_seed(spec.seed)
         dec = build_decoder(config)
         info = _read_json(info_path)
+        settings = {
+            **model_settings(self.cfg, spec),
+            **select_settings(self.cfg, _FRAME_DECODER[:1]),
+        }
         if info is not None and weights.is_file():
+            check_stored_settings(f"frame decoder {key}", info_path, info.get("settings"), settings)
             dec.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         else:
             train = self.data()["train"]
@@ -539,7 +652,7 @@ class Study:
                     **opts,
                 )
             torch.save(dec.state_dict(), weights)
-            info = {"spec": spec.__dict__, "options": opts, **info}
+            info = {"spec": spec.__dict__, "options": opts, **info, "settings": settings}
             _write_json(info_path, info)
             print(
                 f"[models] {key}: {info['steps']} steps, loss {info['loss']:.4g} "
@@ -576,6 +689,30 @@ class ModelSpec:
         loss = "lin" if self.loss == "linearised" else "vae"
         prefix = "" if self.task == "pointmass" else f"{self.task}-"
         return f"{prefix}{self.input}-{loss}-lat{self.latent}-{self.method}-seed{self.seed}"
+
+
+def model_settings(cfg: DictConfig, spec: ModelSpec) -> dict:
+    """The settings ``spec``'s trained encoder depends on (``Study._train``): its task's data
+    and training keys; a stored model is reused only when they match."""
+    if spec.task.startswith("multitask"):
+        keys: tuple[str, ...] = ("data", "train", "kuka", "multitask")
+        exclude = ("multitask.box.readout", "multitask.seeds", "multitask.curves")
+    elif spec.task == "kuka":
+        keys, exclude = ("kuka",), ("kuka.curves", "kuka.strips", "kuka.test_episodes")
+    elif spec.task == "box":
+        keys, exclude = ("data.image_size", "multitask.box"), ("multitask.box.readout",)
+    elif spec.input == "state":
+        keys, exclude = ("data", *_STATE_TRAIN), _TEST_DATA
+    else:
+        keys = ("data", "train")
+        exclude = (
+            *_TEST_DATA,
+            *_FRAME_DECODER,
+            "train.steps_state",
+            "train.batch_size",
+            "train.state_width",
+        )
+    return {"spec": spec.name, **select_settings(cfg, keys, exclude)}
 
 
 def core_models(cfg: DictConfig) -> dict[str, ModelSpec]:
@@ -674,17 +811,41 @@ def stage_sweep(study: Study) -> dict:
     cfg = study.cfg
     cells_path = study.stage_dir / "sweep_cells.json"
     cells = _read_json(cells_path) or {}
+    # A cell's number: its model's (checked when it is loaded) on these windows.
+    cell_settings = stage_settings(cfg, "sweep")
+    for k in ("sweep.latent_dims", "sweep.seeds"):
+        cell_settings.pop(k)
     for d in cfg.sweep.latent_dims:
         for seed in cfg.sweep.seeds:
             spec = ModelSpec("state", "linearised", int(d), "lerp", int(seed))
             if spec.name in cells:
+                check_stored_settings(
+                    f"sweep cell {spec.name}",
+                    cells_path,
+                    cells[spec.name].get("settings"),
+                    cell_settings,
+                )
                 continue
             res = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows))
             train = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows), "train")
-            res.update({"latent": int(d), "seed": int(seed), "train_mse": train["mse"]})
+            res.update(
+                {
+                    "latent": int(d),
+                    "seed": int(seed),
+                    "train_mse": train["mse"],
+                    "settings": cell_settings,
+                }
+            )
             cells[spec.name] = res
             _write_json(cells_path, cells)
             print(f"[sweep] latent {d} seed {seed}: held-out mse {res['mse']:.4f}")
+    # Only this config's grid: sweep_cells.json may hold cells of other latents or seeds.
+    grid = {
+        ModelSpec("state", "linearised", int(d), "lerp", int(seed)).name
+        for d in cfg.sweep.latent_dims
+        for seed in cfg.sweep.seeds
+    }
+    cells = {name: c for name, c in cells.items() if name in grid}
     table = []
     for d in cfg.sweep.latent_dims:
         vals = [c["mse"] for c in cells.values() if c["latent"] == int(d)]
@@ -1372,7 +1533,12 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     reward_input = str(rc.reward_model)
     cell_dir = study.run_dir / "rl" / model_name / f"{reward}-seed{seed}"
     done = _read_json(cell_dir / "result.json")
+    # Its model (named by the folder) is checked when it is loaded; the rest is rl.*.
+    settings = select_settings(cfg, ("rl", "data.image_size"), ("rl.seeds", "rl.rewards"))
     if done is not None:
+        check_stored_settings(
+            f"RL cell {reward}-seed{seed}", cell_dir / "result.json", done.get("settings"), settings
+        )
         return done
     t0 = time.perf_counter()
     factory = reward_env_factory(cfg, reward, encoder)
@@ -1460,6 +1626,7 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
         "strips": strips,
         "frames_per_second": result.frames_per_second,
         "time_s": time.perf_counter() - t0,
+        "settings": settings,
     }
     _write_json(cell_dir / "result.json", out)
     print(
@@ -2612,14 +2779,25 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
         ]
         lines += ["", "Strips: " + ", ".join(f"`{f}`" for f in results["plans"]["figures"]), ""]
     if "rl" in results:
-        rc = cfg.rl
+        # The settings the stored result was made with, not this call's config (a stage
+        # result written before settings were recorded: the config's, and it says so).
+        made = (meta.get("stage_settings") or {}).get("rl")
+        if made is None:
+            made = select_settings(cfg, ("rl",))
+            note = " (from this call's config: the stored result records no settings)"
+        else:
+            note = ""
+
+        def rc(key: str, default: Any = None) -> Any:
+            return made.get(f"rl.{key}", default)
+
         lines += [
             "## 5. PPO under each reward (final deterministic policy)",
             "",
-            f"Latent reward model: `{results['rl']['reward_model']}`. PPO: "
-            f"{rc.ppo.total_frames} frames per run, {rc.get('num_envs', 1)} env copies, "
-            f"policy input `{rc.get('policy_input', 'state_goal')}`, episodes of "
-            f"{rc.max_episode_steps} steps; push target `{rc.get('push_target', 'block')}`.",
+            f"Latent reward model: `{results['rl']['reward_model']}`. PPO{note}: "
+            f"{rc('ppo.total_frames')} frames per run, {rc('num_envs', 1)} env copies, "
+            f"policy input `{rc('policy_input', 'state_goal')}`, episodes of "
+            f"{rc('max_episode_steps')} steps; push target `{rc('push_target', 'block')}`.",
             "",
             "| reward | seeds | success | true progress | latent progress | exploited "
             "episodes | own return |",
@@ -2819,8 +2997,17 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             "holds no stage results; run the stages first, or set hydra.run.dir to a run "
             "folder that has them."
         )
+    # A stage stored with other settings is refused before any stage runs (and before the
+    # logger opens): what the run folder holds would no longer be what the config says.
+    for name in cfg.stages:
+        path = run_dir / "stages" / f"{name}.json"
+        stored = _read_json(path) if name != "report" else None
+        if stored is not None:
+            check_stored_settings(
+                f"stage {name}", path, stored.get("settings"), stage_settings(cfg, name)
+            )
     study = Study(cfg, run_dir)
-    results, times = {}, {}
+    results, times, settings = {}, {}, {}
     for name in STAGES:
         if name == "report":
             continue
@@ -2832,21 +3019,25 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             if stored is not None:
                 print(f"[{name}] from an earlier call: {path}")
                 results[name], times[name] = stored["result"], stored["time_s"]
+                settings[name] = stored.get("settings")
             continue
         stored = _read_json(path)
-        if stored is not None:
+        if stored is not None:  # its settings were checked above
             print(f"[{name}] done before: {path}")
             results[name], times[name] = stored["result"], stored["time_s"]
+            settings[name] = stored.get("settings")
             continue
         ts = time.perf_counter()
         res = STAGE_FUNCS[name](study)
         times[name] = time.perf_counter() - ts
-        _write_json(path, {"result": res, "time_s": times[name]})
+        settings[name] = stage_settings(cfg, name)
+        _write_json(path, {"result": res, "time_s": times[name], "settings": settings[name]})
         results[name] = res
     meta = {
         "code": code,
         "started": started,
         "stage_times": times,
+        "stage_settings": settings,
         "time_s": time.perf_counter() - t0,
     }
     summary = {

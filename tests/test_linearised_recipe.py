@@ -383,3 +383,67 @@ def test_kuka_stage_end_to_end(tmp_path):
     assert "KukaGrasp from three cameras" in (run_dir / "report.md").read_text()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0 and "[kuka] done before" in again.stdout
+
+
+def _tiny(tmp_path, *overrides: str):
+    """The smallest run of the data and sweep stages (``preset=quick``, one 2-step model)."""
+    return _compose(
+        [
+            "preset=quick",
+            "logger=none",
+            f"data.root={tmp_path / 'datasets'}",
+            "stages=[data,sweep,report]",
+            "sweep.latent_dims=[2]",
+            "sweep.seeds=[0]",
+            "train.steps_state=2",
+            *overrides,
+        ]
+    )
+
+
+def test_rerun_with_other_settings_is_refused_and_the_same_settings_reuse(tmp_path, capsys):
+    """A run folder holds one study: stages, models and cells record their settings; a rerun
+    with other values is refused before any stage runs, naming them; the same values reuse."""
+    rec = _recipe()
+    run_dir = tmp_path / "run"
+    first = rec.run(_tiny(tmp_path), run_dir)
+    stored = json.loads((run_dir / "stages" / "sweep.json").read_text())
+    assert stored["settings"]["train.steps_state"] == 2
+    assert "data.root" not in stored["settings"]  # where the data lives changes no number
+    model = json.loads(
+        (run_dir / "models" / "state-lin-lat2-lerp-seed0" / "model.json").read_text()
+    )
+    assert model["settings"]["train.steps_state"] == 2
+    stamp = (run_dir / "stages" / "sweep.json").stat().st_mtime_ns
+    capsys.readouterr()
+    with pytest.raises(rec.SettingsMismatch, match=r"train\.steps_state: stored 2, requested 3"):
+        rec.run(_tiny(tmp_path, "train.steps_state=3"), run_dir)
+    with pytest.raises(ValueError, match=r"stage data .*data\.train_trajectories: stored 24"):
+        rec.run(_tiny(tmp_path, "data.train_trajectories=25"), run_dir)
+    assert "[data]" not in capsys.readouterr().out  # refused before any stage
+    assert (run_dir / "stages" / "sweep.json").stat().st_mtime_ns == stamp
+    # A stage not run yet: its model, stored with other settings, is refused at the stage.
+    (run_dir / "stages" / "sweep.json").unlink()
+    with pytest.raises(rec.SettingsMismatch, match=r"sweep cell .*sweep\.eval_windows: stored 32"):
+        rec.run(_tiny(tmp_path, "sweep.eval_windows=16"), run_dir)
+    (run_dir / "stages" / "sweep_cells.json").unlink()
+    with pytest.raises(rec.SettingsMismatch, match=r"model state-lin-lat2.*train\.lr: stored"):
+        rec.run(_tiny(tmp_path, "train.lr=0.002"), run_dir)
+    # The same settings: everything is reused (a resume), with the same numbers.
+    again = rec.run(_tiny(tmp_path), run_dir)
+    assert "[data] done before" in capsys.readouterr().out
+    assert again["results"]["sweep"]["table"] == first["results"]["sweep"]["table"]
+
+
+def test_report_states_the_rl_settings_the_stored_result_was_made_with():
+    """The PPO line of report.md is the stored stage's, not this call's config."""
+    rec = _recipe()
+    cfg = _compose(["rl.ppo.total_frames=123"])
+    results = {"rl": {"reward_model": "m", "table": [], "figures": {}, "strips": []}}
+    meta = {"code": {}, "started": "-", "stage_times": {"rl": 1.0}}
+    made = rec.select_settings(_compose(["rl.ppo.total_frames=800", "rl.num_envs=3"]), ("rl",))
+    report = rec.report_markdown(cfg, results, {**meta, "stage_settings": {"rl": made}})
+    assert "800 frames per run, 3 env copies" in report and "123" not in report
+    # A result from before settings were stored: the config's, said to be so.
+    old = rec.report_markdown(cfg, results, meta)
+    assert "from this call's config" in old and "123 frames per run" in old
