@@ -70,6 +70,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import re
 import time
 import uuid
 import warnings
@@ -110,6 +111,7 @@ from trl_staterep.training import (
     WindowData,
     encoder_config,
     make_loss,
+    make_optimizer,
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
@@ -373,6 +375,7 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(
             f"train.frame_decoder_models: unknown {bad_roles}; choose from {list(roles)}"
         )
+    check_stage_objects(cfg)
     if "kuka" in cfg.stages:
         from trl_staterep.envs.kuka import VIEWS
 
@@ -381,6 +384,93 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(f"kuka.views must be distinct names from {list(VIEWS)}, got {views}")
     if "multitask" in cfg.stages:
         check_multitask_config(cfg)
+
+
+def _refuse_as(keys: dict[str, str], build) -> None:
+    """Call ``build`` (a stage's own config object or check) and re-raise its ``ValueError``
+    naming the config keys: those of ``keys`` (``{field the message may name: config key}``)
+    whose fields the message names, else all of them."""
+    try:
+        build()
+    except ValueError as err:
+        msg = str(err)
+        named = [k for f, k in keys.items() if re.search(rf"\b{re.escape(f)}\b", msg)]
+        where = ", ".join(dict.fromkeys(named or keys.values()))
+        raise ValueError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+
+
+def check_stage_objects(cfg: DictConfig) -> None:
+    """Build the config objects the stages build (PPOConfig, the encoders' EncoderConfig, the
+    optimiser) from ``cfg``, so a size or rate they refuse is refused before anything runs,
+    with its config key; their own checks decide, none are repeated here."""
+    from trl_staterep.rl.ppo import PPOConfig
+    from trl_staterep.validation import check_int
+
+    if "rl" in cfg.stages:
+        ppo = OmegaConf.to_container(cfg.rl.ppo, resolve=True)
+        run = {**ppo, "seed": 0, "success_threshold": None, "device": str(cfg.device)}
+        _refuse_as({k: f"rl.ppo.{k}" for k in ppo}, lambda: PPOConfig.from_dict(run))
+    # Encoders: (latent key, width key, norm key, image-size key; None: an 8-D state MLP)
+    nets = [
+        ("latent.state", "train.state_width", None, None),
+        ("latent.pixels", "train.pixel_width", "train.pixel_norm", "data.image_size"),
+    ]
+    lrs, steps = ["train.lr"], ["train.steps_state", "train.steps_pixels", "sweep.eval_windows"]
+    if "kuka" in cfg.stages:
+        nets.append(("kuka.latent", "kuka.width", "kuka.pixel_norm", "kuka.image_size"))
+        lrs.append("kuka.lr")
+        steps.append("kuka.steps")
+    if "multitask" in cfg.stages:
+        nets += [
+            ("multitask.latent", "multitask.width", "multitask.pixel_norm", "data.image_size"),
+            (
+                "multitask.latent",
+                "multitask.box.width",
+                "multitask.box.pixel_norm",
+                "data.image_size",
+            ),
+        ]
+        lrs += ["multitask.lr", "multitask.box.lr"]
+        steps += ["multitask.steps", "multitask.box.steps"]
+    for key in steps:
+        _refuse_as({key: key}, lambda key=key: check_int(key, OmegaConf.select(cfg, key), 1))
+    for key in lrs:
+        lr = OmegaConf.select(cfg, key)
+        param = [torch.nn.Parameter(torch.zeros(1))]
+        _refuse_as(
+            {"lr": key},
+            lambda lr=lr, param=param: make_optimizer({"name": "adam", "lr": float(lr)}, param),
+        )
+    latents = [(k, OmegaConf.select(cfg, k)) for k in ("latent.state",)] + [
+        ("sweep.latent_dims", d) for d in cfg.sweep.latent_dims
+    ]
+    for latent_key, width_key, norm_key, image_key in nets:
+        width = OmegaConf.select(cfg, width_key)
+        norm = OmegaConf.select(cfg, norm_key) if norm_key else None
+        fields = (
+            {"image_size": OmegaConf.select(cfg, image_key), "channels": 3}
+            if image_key
+            else {"input_dim": 8}
+        )
+        keys = {"latent_dim": latent_key, "width": width_key, "decoder_width": width_key}
+        if norm_key:
+            keys["norm"] = norm_key
+        if image_key:
+            keys["image_size"] = image_key
+        todo = latents if image_key is None else [(latent_key, OmegaConf.select(cfg, latent_key))]
+        for lk, latent in todo:
+            spec = {
+                "family": "auto",
+                "latent_dim": latent,
+                "stochastic": False,
+                "width": width,
+                "decoder_width": width,
+                **({"norm": str(norm)} if norm else {}),
+            }
+            _refuse_as(
+                {**keys, "latent_dim": lk},
+                lambda spec=spec, fields=fields: encoder_config(spec, fields),
+            )
 
 
 class Study:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import subprocess
 import sys
 import time
@@ -447,3 +448,24 @@ def test_report_states_the_rl_settings_the_stored_result_was_made_with():
     # A result from before settings were stored: the config's, said to be so.
     old = rec.report_markdown(cfg, results, meta)
     assert "from this call's config" in old and "123 frames per run" in old
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("rl.ppo.total_frames=0", "rl.ppo.total_frames"),
+        ("latent.state=0", "latent.state"),
+        ("train.lr=-1", "train.lr"),
+        ("train.steps_state=-5", "train.steps_state"),
+        ("sweep.latent_dims=[0]", "sweep.latent_dims"),
+        ("rl.ppo.minibatch_size=500", "rl.ppo.minibatch_size"),
+    ],
+)
+def test_sizes_the_stages_refuse_are_refused_before_the_data_stage(tmp_path, override, key):
+    """check_config builds the stages' own PPOConfig, EncoderConfig and optimiser: what they
+    refuse is refused before anything runs, with the config key named."""
+    rec = _recipe()
+    cfg = _compose(["preset=quick", "logger=none", f"data.root={tmp_path / 'datasets'}", override])
+    with pytest.raises(ValueError, match=re.escape(key)):
+        rec.run(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "datasets").exists()
