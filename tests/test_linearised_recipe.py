@@ -434,6 +434,13 @@ def test_rerun_with_other_settings_is_refused_and_the_same_settings_reuse(tmp_pa
     again = rec.run(_tiny(tmp_path), run_dir)
     assert "[data] done before" in capsys.readouterr().out
     assert again["results"]["sweep"]["table"] == first["results"]["sweep"]["table"]
+    # A stage file from before settings were recorded: reused, with a warning.
+    data_json = run_dir / "stages" / "data.json"
+    data_json.write_text(
+        json.dumps({k: v for k, v in json.loads(data_json.read_text()).items() if k != "settings"})
+    )
+    with pytest.warns(UserWarning, match=r"stage data .* records no settings"):
+        rec.run(_tiny(tmp_path), run_dir)
 
 
 def test_report_states_the_rl_settings_the_stored_result_was_made_with():
