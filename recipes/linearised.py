@@ -70,6 +70,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import re
 import time
 import uuid
 import warnings
@@ -110,6 +111,7 @@ from trl_staterep.training import (
     WindowData,
     encoder_config,
     make_loss,
+    make_optimizer,
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
@@ -181,6 +183,111 @@ def _read_json(path: Path) -> Any:
 def _nanmean(values: list[float]) -> float:
     v = np.asarray(values, dtype=float)
     return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+
+
+# ============================================================================ settings
+# What a stored stage, model or cell was made with: the config keys its numbers depend on.
+# A run folder holds one study: a rerun there with other values of these is refused (another
+# run_name, or a fresh hydra.run.dir, for the new settings), the same values reuse what is
+# stored (resume). Keys that change no number (where to log, threads, which stages, the
+# dataset folders) are in none of them.
+_NEUTRAL = ("data.root", "kuka.root", "kuka.workers", "multitask.box.root")
+_STATE_TRAIN = tuple(
+    f"train.{k}"
+    for k in (
+        "steps_state",
+        "batch_size",
+        "num_intermediate",
+        "endpoint_window",
+        "lr",
+        "state_width",
+        "vae_beta",
+    )
+)
+_FRAME_DECODER = ("train.frame_decoder_steps", "train.frame_decoder_models")
+_TEST_DATA = ("data.test_trajectories", "data.test_seed")  # not in a model's training data
+_CORE = ("data", "train", "latent", "slerp_pixels", "seed")
+STAGE_SETTINGS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    # stage: (keys it depends on, keys under them it does not)
+    "data": (("data",), ()),
+    "sweep": (("data", *_STATE_TRAIN, "sweep"), ()),
+    "models": (_CORE, _FRAME_DECODER),
+    "progress": ((*_CORE, "progress_eval", "plans.move_tolerance"), _FRAME_DECODER),
+    "interpolation": ((*_CORE, "sweep.eval_windows", "progress_eval.trajectories"), _FRAME_DECODER),
+    "plans": ((*_CORE, "plans"), ()),
+    "rl": ((*_CORE, "rl"), _FRAME_DECODER),
+    "kuka": (("kuka", "seed", "plans.strip_frames"), ()),
+    "multitask": (
+        (*_CORE, "kuka", "multitask", "progress_eval", "plans"),
+        _FRAME_DECODER,
+    ),
+}
+
+
+class SettingsMismatch(ValueError):
+    """A stored stage, model or cell of the run folder was made with other settings."""
+
+
+def select_settings(
+    cfg: DictConfig, keys: tuple[str, ...] | list[str], exclude: tuple[str, ...] = ()
+) -> dict:
+    """``{dotted key: resolved value}`` of ``keys`` (whole sections flattened to their leaves),
+    without ``exclude`` and the keys that change no result (:data:`_NEUTRAL`)."""
+    out: dict[str, Any] = {}
+
+    def add(key: str, value: Any) -> None:
+        if key in _NEUTRAL or key in exclude:
+            return
+        if isinstance(value, dict) and value:
+            for k, v in value.items():
+                add(f"{key}.{k}", v)
+        else:
+            out[key] = value
+
+    for key in keys:
+        node = OmegaConf.select(cfg, key)
+        add(key, OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node)
+    return out
+
+
+def stage_settings(cfg: DictConfig, name: str) -> dict:
+    """The settings stage ``name``'s stored result depends on (:data:`STAGE_SETTINGS`)."""
+    keys, exclude = STAGE_SETTINGS[name]
+    return select_settings(cfg, keys, exclude)
+
+
+def settings_diff(stored: dict, requested: dict) -> list[str]:
+    """``"key: stored X, requested Y"`` for every key whose value differs (or is only in one)."""
+    missing = object()
+    out = []
+    for k in sorted(set(stored) | set(requested)):
+        a, b = stored.get(k, missing), requested.get(k, missing)
+        if a != b:
+            show = lambda v: "(not recorded)" if v is missing else repr(v)  # noqa: E731
+            out.append(f"{k}: stored {show(a)}, requested {show(b)}")
+    return out
+
+
+def check_stored_settings(what: str, path: Path, stored: dict | None, requested: dict) -> None:
+    """Refuse reusing ``what`` (stored at ``path``) made with other settings than ``requested``.
+
+    ``stored`` is ``None`` for a file written before settings were recorded: reused as it is,
+    with a warning (its settings cannot be checked).
+    """
+    if stored is None:
+        warnings.warn(
+            f"linearised: {what} in {path} records no settings (written by an older version); "
+            "reused without checking that it was made with this config",
+            stacklevel=2,
+        )
+        return
+    diff = settings_diff(stored, requested)
+    if diff:
+        raise SettingsMismatch(
+            f"linearised: {what} in {path} was made with other settings ({'; '.join(diff)}). "
+            "A run folder holds one study: use another run_name (or a fresh hydra.run.dir) "
+            "for these settings, or delete what was made with the old ones."
+        )
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -268,6 +375,7 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(
             f"train.frame_decoder_models: unknown {bad_roles}; choose from {list(roles)}"
         )
+    check_stage_objects(cfg)
     if "kuka" in cfg.stages:
         from trl_staterep.envs.kuka import VIEWS
 
@@ -276,6 +384,93 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(f"kuka.views must be distinct names from {list(VIEWS)}, got {views}")
     if "multitask" in cfg.stages:
         check_multitask_config(cfg)
+
+
+def _refuse_as(keys: dict[str, str], build) -> None:
+    """Call ``build`` (a stage's own config object or check) and re-raise its ``ValueError``
+    naming the config keys: those of ``keys`` (``{field the message may name: config key}``)
+    whose fields the message names, else all of them."""
+    try:
+        build()
+    except ValueError as err:
+        msg = str(err)
+        named = [k for f, k in keys.items() if re.search(rf"\b{re.escape(f)}\b", msg)]
+        where = ", ".join(dict.fromkeys(named or keys.values()))
+        raise ValueError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+
+
+def check_stage_objects(cfg: DictConfig) -> None:
+    """Build the config objects the stages build (PPOConfig, the encoders' EncoderConfig, the
+    optimiser) from ``cfg``, so a size or rate they refuse is refused before anything runs,
+    with its config key; their own checks decide, none are repeated here."""
+    from trl_staterep.rl.ppo import PPOConfig
+    from trl_staterep.validation import check_int
+
+    if "rl" in cfg.stages:
+        ppo = OmegaConf.to_container(cfg.rl.ppo, resolve=True)
+        run = {**ppo, "seed": 0, "success_threshold": None, "device": str(cfg.device)}
+        _refuse_as({k: f"rl.ppo.{k}" for k in ppo}, lambda: PPOConfig.from_dict(run))
+    # Encoders: (latent key, width key, norm key, image-size key; None: an 8-D state MLP)
+    nets = [
+        ("latent.state", "train.state_width", None, None),
+        ("latent.pixels", "train.pixel_width", "train.pixel_norm", "data.image_size"),
+    ]
+    lrs, steps = ["train.lr"], ["train.steps_state", "train.steps_pixels", "sweep.eval_windows"]
+    if "kuka" in cfg.stages:
+        nets.append(("kuka.latent", "kuka.width", "kuka.pixel_norm", "kuka.image_size"))
+        lrs.append("kuka.lr")
+        steps.append("kuka.steps")
+    if "multitask" in cfg.stages:
+        nets += [
+            ("multitask.latent", "multitask.width", "multitask.pixel_norm", "data.image_size"),
+            (
+                "multitask.latent",
+                "multitask.box.width",
+                "multitask.box.pixel_norm",
+                "data.image_size",
+            ),
+        ]
+        lrs += ["multitask.lr", "multitask.box.lr"]
+        steps += ["multitask.steps", "multitask.box.steps"]
+    for key in steps:
+        _refuse_as({key: key}, lambda key=key: check_int(key, OmegaConf.select(cfg, key), 1))
+    for key in lrs:
+        lr = OmegaConf.select(cfg, key)
+        param = [torch.nn.Parameter(torch.zeros(1))]
+        _refuse_as(
+            {"lr": key},
+            lambda lr=lr, param=param: make_optimizer({"name": "adam", "lr": float(lr)}, param),
+        )
+    latents = [(k, OmegaConf.select(cfg, k)) for k in ("latent.state",)] + [
+        ("sweep.latent_dims", d) for d in cfg.sweep.latent_dims
+    ]
+    for latent_key, width_key, norm_key, image_key in nets:
+        width = OmegaConf.select(cfg, width_key)
+        norm = OmegaConf.select(cfg, norm_key) if norm_key else None
+        fields = (
+            {"image_size": OmegaConf.select(cfg, image_key), "channels": 3}
+            if image_key
+            else {"input_dim": 8}
+        )
+        keys = {"latent_dim": latent_key, "width": width_key, "decoder_width": width_key}
+        if norm_key:
+            keys["norm"] = norm_key
+        if image_key:
+            keys["image_size"] = image_key
+        todo = latents if image_key is None else [(latent_key, OmegaConf.select(cfg, latent_key))]
+        for lk, latent in todo:
+            spec = {
+                "family": "auto",
+                "latent_dim": latent,
+                "stochastic": False,
+                "width": width,
+                "decoder_width": width,
+                **({"norm": str(norm)} if norm else {}),
+            }
+            _refuse_as(
+                {**keys, "latent_dim": lk},
+                lambda spec=spec, fields=fields: encoder_config(spec, fields),
+            )
 
 
 class Study:
@@ -354,10 +549,13 @@ class Study:
         folder = self.run_dir / "models" / spec.name
         info_path = folder / "model.json"
         info = _read_json(info_path)
+        settings = model_settings(self.cfg, spec)
         if info is not None and (folder / "encoder.pt").is_file():
+            check_stored_settings(f"model {spec.name}", info_path, info.get("settings"), settings)
             enc, dec = load_encoder(folder / "encoder.pt"), load_decoder(folder / "encoder.pt")
         else:
             enc, dec, info = self._train(spec, folder)
+            info["settings"] = settings
             _write_json(info_path, info)
         enc.eval().requires_grad_(False)
         dec.eval().requires_grad_(False)
@@ -515,7 +713,12 @@ class Study:
         torch.manual_seed(spec.seed)
         dec = build_decoder(config)
         info = _read_json(info_path)
+        settings = {
+            **model_settings(self.cfg, spec),
+            **select_settings(self.cfg, _FRAME_DECODER[:1]),
+        }
         if info is not None and weights.is_file():
+            check_stored_settings(f"frame decoder {key}", info_path, info.get("settings"), settings)
             dec.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
         else:
             train = self.data()["train"]
@@ -539,7 +742,7 @@ class Study:
                     **opts,
                 )
             torch.save(dec.state_dict(), weights)
-            info = {"spec": spec.__dict__, "options": opts, **info}
+            info = {"spec": spec.__dict__, "options": opts, **info, "settings": settings}
             _write_json(info_path, info)
             print(
                 f"[models] {key}: {info['steps']} steps, loss {info['loss']:.4g} "
@@ -576,6 +779,30 @@ class ModelSpec:
         loss = "lin" if self.loss == "linearised" else "vae"
         prefix = "" if self.task == "pointmass" else f"{self.task}-"
         return f"{prefix}{self.input}-{loss}-lat{self.latent}-{self.method}-seed{self.seed}"
+
+
+def model_settings(cfg: DictConfig, spec: ModelSpec) -> dict:
+    """The settings ``spec``'s trained encoder depends on (``Study._train``): its task's data
+    and training keys; a stored model is reused only when they match."""
+    if spec.task.startswith("multitask"):
+        keys: tuple[str, ...] = ("data", "train", "kuka", "multitask")
+        exclude = ("multitask.box.readout", "multitask.seeds", "multitask.curves")
+    elif spec.task == "kuka":
+        keys, exclude = ("kuka",), ("kuka.curves", "kuka.strips", "kuka.test_episodes")
+    elif spec.task == "box":
+        keys, exclude = ("data.image_size", "multitask.box"), ("multitask.box.readout",)
+    elif spec.input == "state":
+        keys, exclude = ("data", *_STATE_TRAIN), _TEST_DATA
+    else:
+        keys = ("data", "train")
+        exclude = (
+            *_TEST_DATA,
+            *_FRAME_DECODER,
+            "train.steps_state",
+            "train.batch_size",
+            "train.state_width",
+        )
+    return {"spec": spec.name, **select_settings(cfg, keys, exclude)}
 
 
 def core_models(cfg: DictConfig) -> dict[str, ModelSpec]:
@@ -674,17 +901,41 @@ def stage_sweep(study: Study) -> dict:
     cfg = study.cfg
     cells_path = study.stage_dir / "sweep_cells.json"
     cells = _read_json(cells_path) or {}
+    # A cell's number: its model's (checked when it is loaded) on these windows.
+    cell_settings = stage_settings(cfg, "sweep")
+    for k in ("sweep.latent_dims", "sweep.seeds"):
+        cell_settings.pop(k)
     for d in cfg.sweep.latent_dims:
         for seed in cfg.sweep.seeds:
             spec = ModelSpec("state", "linearised", int(d), "lerp", int(seed))
             if spec.name in cells:
+                check_stored_settings(
+                    f"sweep cell {spec.name}",
+                    cells_path,
+                    cells[spec.name].get("settings"),
+                    cell_settings,
+                )
                 continue
             res = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows))
             train = heldout_interpolation(study, spec, "lerp", int(cfg.sweep.eval_windows), "train")
-            res.update({"latent": int(d), "seed": int(seed), "train_mse": train["mse"]})
+            res.update(
+                {
+                    "latent": int(d),
+                    "seed": int(seed),
+                    "train_mse": train["mse"],
+                    "settings": cell_settings,
+                }
+            )
             cells[spec.name] = res
             _write_json(cells_path, cells)
             print(f"[sweep] latent {d} seed {seed}: held-out mse {res['mse']:.4f}")
+    # Only this config's grid: sweep_cells.json may hold cells of other latents or seeds.
+    grid = {
+        ModelSpec("state", "linearised", int(d), "lerp", int(seed)).name
+        for d in cfg.sweep.latent_dims
+        for seed in cfg.sweep.seeds
+    }
+    cells = {name: c for name, c in cells.items() if name in grid}
     table = []
     for d in cfg.sweep.latent_dims:
         vals = [c["mse"] for c in cells.values() if c["latent"] == int(d)]
@@ -1372,7 +1623,12 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
     reward_input = str(rc.reward_model)
     cell_dir = study.run_dir / "rl" / model_name / f"{reward}-seed{seed}"
     done = _read_json(cell_dir / "result.json")
+    # Its model (named by the folder) is checked when it is loaded; the rest is rl.*.
+    settings = select_settings(cfg, ("rl", "data.image_size"), ("rl.seeds", "rl.rewards"))
     if done is not None:
+        check_stored_settings(
+            f"RL cell {reward}-seed{seed}", cell_dir / "result.json", done.get("settings"), settings
+        )
         return done
     t0 = time.perf_counter()
     factory = reward_env_factory(cfg, reward, encoder)
@@ -1460,6 +1716,7 @@ def rl_cell(study: Study, reward: str, seed: int, encoder, model_name: str) -> d
         "strips": strips,
         "frames_per_second": result.frames_per_second,
         "time_s": time.perf_counter() - t0,
+        "settings": settings,
     }
     _write_json(cell_dir / "result.json", out)
     print(
@@ -2612,14 +2869,25 @@ def report_markdown(cfg: DictConfig, results: dict, meta: dict) -> str:
         ]
         lines += ["", "Strips: " + ", ".join(f"`{f}`" for f in results["plans"]["figures"]), ""]
     if "rl" in results:
-        rc = cfg.rl
+        # The settings the stored result was made with, not this call's config (a stage
+        # result written before settings were recorded: the config's, and it says so).
+        made = (meta.get("stage_settings") or {}).get("rl")
+        if made is None:
+            made = select_settings(cfg, ("rl",))
+            note = " (from this call's config: the stored result records no settings)"
+        else:
+            note = ""
+
+        def rc(key: str, default: Any = None) -> Any:
+            return made.get(f"rl.{key}", default)
+
         lines += [
             "## 5. PPO under each reward (final deterministic policy)",
             "",
-            f"Latent reward model: `{results['rl']['reward_model']}`. PPO: "
-            f"{rc.ppo.total_frames} frames per run, {rc.get('num_envs', 1)} env copies, "
-            f"policy input `{rc.get('policy_input', 'state_goal')}`, episodes of "
-            f"{rc.max_episode_steps} steps; push target `{rc.get('push_target', 'block')}`.",
+            f"Latent reward model: `{results['rl']['reward_model']}`. PPO{note}: "
+            f"{rc('ppo.total_frames')} frames per run, {rc('num_envs', 1)} env copies, "
+            f"policy input `{rc('policy_input', 'state_goal')}`, episodes of "
+            f"{rc('max_episode_steps')} steps; push target `{rc('push_target', 'block')}`.",
             "",
             "| reward | seeds | success | true progress | latent progress | exploited "
             "episodes | own return |",
@@ -2819,8 +3087,17 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             "holds no stage results; run the stages first, or set hydra.run.dir to a run "
             "folder that has them."
         )
+    # A stage stored with other settings is refused before any stage runs (and before the
+    # logger opens): what the run folder holds would no longer be what the config says.
+    for name in cfg.stages:
+        path = run_dir / "stages" / f"{name}.json"
+        stored = _read_json(path) if name != "report" else None
+        if stored is not None:
+            check_stored_settings(
+                f"stage {name}", path, stored.get("settings"), stage_settings(cfg, name)
+            )
     study = Study(cfg, run_dir)
-    results, times = {}, {}
+    results, times, settings = {}, {}, {}
     for name in STAGES:
         if name == "report":
             continue
@@ -2832,21 +3109,25 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             if stored is not None:
                 print(f"[{name}] from an earlier call: {path}")
                 results[name], times[name] = stored["result"], stored["time_s"]
+                settings[name] = stored.get("settings")
             continue
         stored = _read_json(path)
-        if stored is not None:
+        if stored is not None:  # its settings were checked above
             print(f"[{name}] done before: {path}")
             results[name], times[name] = stored["result"], stored["time_s"]
+            settings[name] = stored.get("settings")
             continue
         ts = time.perf_counter()
         res = STAGE_FUNCS[name](study)
         times[name] = time.perf_counter() - ts
-        _write_json(path, {"result": res, "time_s": times[name]})
+        settings[name] = stage_settings(cfg, name)
+        _write_json(path, {"result": res, "time_s": times[name], "settings": settings[name]})
         results[name] = res
     meta = {
         "code": code,
         "started": started,
         "stage_times": times,
+        "stage_settings": settings,
         "time_s": time.perf_counter() - t0,
     }
     summary = {
