@@ -99,7 +99,13 @@ from trl_staterep.eval.linearised import (
     positions,
     push_count,
 )
-from trl_staterep.loggers import RunLogger, check_backends, code_version
+from trl_staterep.loggers import (
+    RunLogger,
+    check_backends,
+    code_version,
+    keep_hydra_files,
+    restore_hydra_files,
+)
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.modules.checkpoint import read_checkpoint
 from trl_staterep.objectives import LinearisedVAELoss
@@ -3089,13 +3095,25 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
         )
     # A stage stored with other settings is refused before any stage runs (and before the
     # logger opens): what the run folder holds would no longer be what the config says.
-    for name in cfg.stages:
-        path = run_dir / "stages" / f"{name}.json"
-        stored = _read_json(path) if name != "report" else None
-        if stored is not None:
-            check_stored_settings(
-                f"stage {name}", path, stored.get("settings"), stage_settings(cfg, name)
+    try:
+        for name in cfg.stages:
+            path = run_dir / "stages" / f"{name}.json"
+            stored = _read_json(path) if name != "report" else None
+            if stored is not None:
+                check_stored_settings(
+                    f"stage {name}", path, stored.get("settings"), stage_settings(cfg, name)
+                )
+    except SettingsMismatch as err:
+        # Hydra rewrote .hydra/*.yaml with the refused config before this call started.
+        if restore_hydra_files(run_dir):
+            err.add_note("Nothing of the run was changed: its .hydra/*.yaml were put back.")
+        else:
+            err.add_note(
+                "Nothing of the run was changed except .hydra/*.yaml, which Hydra rewrote with "
+                "this refused config; the stored settings are in stages/*.json."
             )
+        raise
+    keep_hydra_files(run_dir)
     study = Study(cfg, run_dir)
     results, times, settings = {}, {}, {}
     for name in STAGES:

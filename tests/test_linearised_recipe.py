@@ -407,6 +407,9 @@ def test_rerun_with_other_settings_is_refused_and_the_same_settings_reuse(tmp_pa
     with other values is refused before any stage runs, naming them; the same values reuse."""
     rec = _recipe()
     run_dir = tmp_path / "run"
+    hydra_cfg = run_dir / ".hydra" / "config.yaml"  # as Hydra writes it before run()
+    hydra_cfg.parent.mkdir(parents=True)
+    hydra_cfg.write_text("train:\n  steps_state: 2\n")
     first = rec.run(_tiny(tmp_path), run_dir)
     stored = json.loads((run_dir / "stages" / "sweep.json").read_text())
     assert stored["settings"]["train.steps_state"] == 2
@@ -417,8 +420,10 @@ def test_rerun_with_other_settings_is_refused_and_the_same_settings_reuse(tmp_pa
     assert model["settings"]["train.steps_state"] == 2
     stamp = (run_dir / "stages" / "sweep.json").stat().st_mtime_ns
     capsys.readouterr()
+    hydra_cfg.write_text("train:\n  steps_state: 3\n")  # Hydra's rewrite for the refused call
     with pytest.raises(rec.SettingsMismatch, match=r"train\.steps_state: stored 2, requested 3"):
         rec.run(_tiny(tmp_path, "train.steps_state=3"), run_dir)
+    assert hydra_cfg.read_text() == "train:\n  steps_state: 2\n"  # put back
     with pytest.raises(ValueError, match=r"stage data .*data\.train_trajectories: stored 24"):
         rec.run(_tiny(tmp_path, "data.train_trajectories=25"), run_dir)
     assert "[data]" not in capsys.readouterr().out  # refused before any stage

@@ -140,6 +140,16 @@ def keep_hydra_files(run_dir: str | Path) -> None:
             shutil.copyfile(run_dir / name, run_dir / HYDRA_KEPT / Path(name).name)
 
 
+def restore_hydra_files(run_dir: str | Path) -> bool:
+    """Put back the ``.hydra/*.yaml`` that :func:`keep_hydra_files` kept for the folder's
+    accepted run (a refused call had Hydra rewrite them); ``False`` where none were kept."""
+    run_dir = Path(run_dir)
+    kept = [n for n in HYDRA_FILES if (run_dir / HYDRA_KEPT / Path(n).name).is_file()]
+    for name in kept:
+        shutil.copyfile(run_dir / HYDRA_KEPT / Path(name).name, run_dir / name)
+    return bool(kept)
+
+
 def refuse_run_over_run(run_dir: str | Path, markers: tuple[str, ...], config_kept: str) -> None:
     """Refuse a fresh (``resume=false``) run into a folder that holds an earlier run.
 
@@ -177,10 +187,7 @@ def refuse_run_over_run(run_dir: str | Path, markers: tuple[str, ...], config_ke
     ]
     if not found:
         return
-    kept = [n for n in HYDRA_FILES if (run_dir / HYDRA_KEPT / Path(n).name).is_file()]
-    for name in kept:
-        shutil.copyfile(run_dir / HYDRA_KEPT / Path(name).name, run_dir / name)
-    if kept:
+    if restore_hydra_files(run_dir):
         hydra = "nothing of that run was changed (Hydra's .hydra/*.yaml were put back)"
     else:
         hydra = (
