@@ -275,6 +275,44 @@ def test_probe_train_fraction_outside_the_open_interval(fraction):
         linear_probe_r2(z, z, train_fraction=fraction)
 
 
+def test_a_state_constant_on_the_test_split_up_to_jitter_has_no_r2():
+    # Audit 20 (item 4): a one-episode test split holds object positions constant but for
+    # physics jitter (std 1e-6..1e-8 on values about 0.5, far above float rounding), and
+    # R^2 = 1 - SS_res / SS_tot came out around -1e11 for it, written as a result.
+    from trl_staterep.eval.representation import (
+        NEGLIGIBLE_TEST_SPREAD,
+        _undefined_r2,
+        nonlinear_probe_r2,
+    )
+
+    rng = np.random.default_rng(0)
+    n_ep, per = 10, 20
+    groups = np.repeat(np.arange(n_ep), per)
+    z = rng.normal(size=(n_ep * per, 3))
+    exact = z @ np.array([1.0, -2.0, 0.5])  # a state the latent gives exactly
+    pos = np.repeat(rng.uniform(0.3, 0.7, n_ep), per)  # constant within an episode
+    jitter = pos + 1e-6 * rng.normal(size=pos.shape)
+    s = np.c_[exact, jitter, 1e-14 * exact, np.full(pos.shape, 0.5)]
+    # train_fraction 0.9 of 10 episodes: the test split is one episode
+    out = linear_probe_r2(z, s, train_fraction=0.9, groups=groups)
+    assert out["n_test"] == per
+    r2 = out["r2_per_dim"]
+    assert r2[0] == pytest.approx(1.0) and r2[2] == pytest.approx(1.0)  # scale 1e-14: finite
+    assert np.isnan(r2[1]) and np.isnan(r2[3])
+    assert out["r2"] == pytest.approx(1.0)  # the mean leaves the NaN dims out
+    knn = nonlinear_probe_r2(z, s, "knn", train_fraction=0.9, groups=groups)["r2_per_dim"]
+    assert np.isnan(knn[1]) and np.isnan(knn[3]) and np.isfinite(knn[[0, 2]]).all()
+    # the bound is relative to the training range, at any scale and offset
+    train = np.array([[0.0], [1.0]])
+    for scale, offset in ((1.0, 0.0), (1e-14, 0.0), (1.0, 1e6)):
+        below = offset + scale * np.array([[0.0], [NEGLIGIBLE_TEST_SPREAD / 2]])
+        above = offset + scale * np.array([[0.0], [4 * NEGLIGIBLE_TEST_SPREAD]])
+        assert _undefined_r2(below, offset + scale * train).tolist() == [True]
+        assert _undefined_r2(above, offset + scale * train).tolist() == [False]
+    # a column varying on the test split only (flat in training) keeps its R^2
+    assert _undefined_r2(np.array([[0.0], [1.0]]), np.array([[2.0], [2.0]])).tolist() == [False]
+
+
 def test_probe_constant_test_states_give_nan_without_warnings():
     z = np.random.default_rng(7).normal(size=(20, 3))
     with warnings.catch_warnings():

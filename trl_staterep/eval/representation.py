@@ -353,6 +353,38 @@ def _flat_columns(values: np.ndarray) -> np.ndarray:
     return np.ptp(values, axis=0) <= 1e-9 * np.abs(values).max(axis=0)
 
 
+#: A state column whose range on the test split is at most this share of its range on the
+#: training split gets R^2 = NaN (see :func:`_undefined_r2`).
+NEGLIGIBLE_TEST_SPREAD = 1e-3
+
+
+def _undefined_r2(test: np.ndarray, train: np.ndarray) -> np.ndarray:
+    """State columns whose test-split R^2 is undefined: constant on the test split.
+
+    A column is constant when it is flat on the test split up to rounding
+    (:func:`_flat_columns`), or when its test range (max - min) is at most
+    :data:`NEGLIGIBLE_TEST_SPREAD` of its range on the training split. The second test
+    caught object positions of a one-episode test split: constant but for physics jitter
+    (std 1e-6 to 1e-8 on values about 0.5, 1e-5 of the training range, far above float
+    rounding), where ``SS_tot`` was the jitter and R^2 came out around -1e11. Such an R^2
+    measures the probe's error against the noise of a constant, not the latent: a probe off
+    by 1% of the training range scores about -100 even at the 1e-3 bound. Relative to the
+    training range, the test is unchanged by shifting or scaling the column (a state of
+    scale 1e-14 that varies on both splits keeps its finite R^2), which a tolerance on the
+    column's own magnitude is not (a large offset would hide, or fake, the jitter).
+
+    Example:
+        >>> train = np.array([[0.0, 0.0], [1.0, 1e-14]])
+        >>> test = np.array([[0.5, 0.0], [0.5 + 1e-6, 2e-14]])
+        >>> _undefined_r2(test, train).tolist()
+        [True, False]
+    """
+    test = np.asarray(test, dtype=np.float64)
+    train = np.asarray(train, dtype=np.float64)
+    negligible = np.ptp(test, axis=0) <= NEGLIGIBLE_TEST_SPREAD * np.ptp(train, axis=0)
+    return _flat_columns(test) | negligible
+
+
 def linear_probe_r2(
     latents: Any,
     states: Any,
@@ -381,7 +413,9 @@ def linear_probe_r2(
 
     Returns:
         ``{"r2": float (mean over state dims), "r2_per_dim": ndarray[D_state],
-        "n_train": int, "n_test": int}``; a state dim constant on the test split gets NaN.
+        "n_train": int, "n_test": int}``; a state dim constant on the test split (up to
+        rounding, or with a range at most :data:`NEGLIGIBLE_TEST_SPREAD` of its training
+        range) gets NaN, and the mean ``r2`` leaves it out.
 
     Example:
         >>> import numpy as np
@@ -422,7 +456,7 @@ def linear_probe_r2(
     ss_res = (s[te] - pred).pow(2).sum(0)
     ss_tot = (s[te] - s[te].mean(0)).pow(2).sum(0)
     r2 = (1.0 - ss_res / ss_tot.clamp_min(1e-300)).numpy()
-    r2[_flat_columns(s[te].numpy())] = np.nan
+    r2[_undefined_r2(s[te].numpy(), s[tr].numpy())] = np.nan
     mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
     return {"r2": mean, "r2_per_dim": r2, "n_train": int(n_train), "n_test": int(n - n_train)}
 
@@ -469,7 +503,7 @@ def nonlinear_probe_r2(
     Returns:
         ``{"r2": float (mean over state dims), "r2_per_dim": ndarray[D_state], "n_train": int,
         "n_test": int, "params": dict (the chosen hyper-parameter)}``; a state dim constant
-        on the test split gets NaN.
+        on the test split gets NaN, as in :func:`linear_probe_r2`.
 
     Example:
         >>> import numpy as np
@@ -528,7 +562,7 @@ def nonlinear_probe_r2(
     ss_res = ((s[te] - pred) ** 2).sum(0)
     ss_tot = ((s[te] - s[te].mean(0)) ** 2).sum(0)
     r2 = 1.0 - ss_res / np.maximum(ss_tot, 1e-300)
-    r2[_flat_columns(s[te])] = np.nan
+    r2[_undefined_r2(s[te], s[tr])] = np.nan
     mean = float(np.nanmean(r2)) if np.isfinite(r2).any() else float("nan")
     params = {k: (v.item() if hasattr(v, "item") else v) for k, v in search.best_params_.items()}
     return {
