@@ -71,6 +71,7 @@ from trl_staterep.training import (
     encoder_config,
     fit_objective_to_training,
     make_loss,
+    make_optimizer,
     make_training_data,
     train_encoder,
 )
@@ -195,10 +196,49 @@ def check_config(cfg: DictConfig) -> None:
     for name, model in cfg.model.items():
         if model.get("kind") == "encoder":
             check_int(f"model.{name}.epochs", model.get("epochs"), 1, owner="lsr_box_stacking")
+            check_encoder(name, model, int(cfg.data.image_size))
+    check_optimizer(cfg.train.optimizer)
     for key in ("num_threads", "eval.threads", "train.keep_checkpoints"):
         check_int(key, OmegaConf.select(cfg, key), 1, owner="lsr_box_stacking", allow_none=True)
     for key in ("resume", "report_only", "progress", "eval.execute", "train.visuals"):
         check_bool(key, OmegaConf.select(cfg, key), owner="lsr_box_stacking")
+
+
+def _keyed(err: Exception, key: str, prefix: str) -> ValueError:
+    """``err`` re-raised naming the config ``key``: its ``prefix`` (e.g. ``"optimizer "``),
+    where it starts with one, becomes ``key.``; otherwise ``key: `` leads the message."""
+    msg = str(err)
+    msg = f"{key}.{msg[len(prefix) :]}" if msg.startswith(prefix) else f"{key}: {msg}"
+    return ValueError(f"lsr_box_stacking: {msg}")
+
+
+def check_optimizer(spec: Any) -> None:
+    """``train.optimizer`` checked by building it, as training will, on a dummy parameter.
+
+    Audit 20: ``lr=-1`` or ``name=foo`` passed the kind checks and failed after every dataset
+    was rendered and the baseline cells computed, naming no key.
+    """
+    spec = OmegaConf.to_container(spec, resolve=True) if isinstance(spec, DictConfig) else spec
+    try:
+        make_optimizer(spec, [torch.nn.Parameter(torch.zeros(1))])
+    except (TypeError, ValueError) as err:
+        raise _keyed(err, "train.optimizer", "optimizer ") from None
+
+
+def check_encoder(name: str, model: DictConfig, image_size: int) -> None:
+    """``model.<name>.objective.encoder`` checked by building its
+    :class:`~trl_staterep.modules.EncoderConfig` as :func:`train_cell` does (box-stacking
+    frames are RGB of ``data.image_size``), so ``latent_dim=0`` is refused before rendering."""
+    key = f"model.{name}.objective.encoder"
+    spec = OmegaConf.select(model, "objective.encoder")
+    spec = OmegaConf.to_container(spec, resolve=True) if isinstance(spec, DictConfig) else spec
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"lsr_box_stacking: {key} must be a mapping, got {spec!r}")
+    try:
+        encoder_config(spec, {"image_size": image_size, "channels": 3})
+    except (TypeError, ValueError) as err:
+        msg = str(err).replace("model.encoder.", "EncoderConfig.", 1)
+        raise _keyed(ValueError(msg), key, "EncoderConfig.") from None
 
 
 def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:

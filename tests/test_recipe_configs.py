@@ -377,6 +377,21 @@ def test_every_recipe_checks_its_logger_backends_before_any_stage(
         ("lsr_box_stacking", "data.size=1.5", "data.size"),
         ("lsr_box_stacking", "model.vae.epochs=abc", "model.vae.epochs"),
         ("lsr_box_stacking", "train.optimizer.lr=fast", "train.optimizer.lr"),
+        # audit 20: values of the right kind but out of range passed, and failed after the
+        # datasets were rendered, naming no key; now the objects the stages build say so
+        ("lsr_box_stacking", "train.optimizer.lr=-1", r"train\.optimizer\.lr must be a finite"),
+        ("lsr_box_stacking", "train.optimizer.name=foo", r"train\.optimizer\.name must be one"),
+        ("lsr_box_stacking", "+train.optimizer.betas=[2,0]", r"train\.optimizer: .*beta"),
+        (
+            "lsr_box_stacking",
+            "model.vae.objective.encoder.latent_dim=0",
+            r"model\.vae\.objective\.encoder\.latent_dim must be an int >= 1, got 0",
+        ),
+        (
+            "lsr_box_stacking",
+            "model.siamese.objective.encoder.family=foo",
+            r"model\.siamese\.objective\.encoder\.family must be one of",
+        ),
     ],
 )
 def test_yaml_recipes_refuse_wrong_kinds_and_ranges_before_any_stage(
