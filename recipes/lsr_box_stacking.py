@@ -31,6 +31,10 @@ over seeds share cells, and a final run over all seeds only writes the table. A 
 continues with the same command plus ``resume=true`` (half-trained cells resume from their
 newest epoch checkpoint).
 
+A ``-m`` sweep runs each job in ``<out_dir>/sweep/<date>/<job number>`` (its ``report.md``,
+``summary.json`` and logs; dated, so a second sweep does not overwrite the first's), and all
+jobs share the cells in ``<out_dir>/cells``.
+
 Examples::
 
     python recipes/lsr_box_stacking.py                       # 6 models x 4 datasets x 3 seeds

@@ -232,6 +232,18 @@ def test_sweep_folders_are_dated(recipe):
     )
 
 
+def test_lsr_sweep_folders_are_dated():
+    """Audit 20: lsr_box_stacking's sweep folder was ``${out_dir}/sweep``: a second ``-m``
+    sweep wrote its jobs' reports over the first's in ``sweep/<job.num>``."""
+    with initialize_config_dir(
+        str(ROOT / "recipes" / "configs" / "lsr_box_stacking"), version_base=None
+    ):
+        cfg = compose("config", return_hydra_config=True)
+    sweep = OmegaConf.to_container(cfg.hydra.sweep)
+    assert sweep["dir"] == "${out_dir}/sweep/${now:%Y-%m-%d_%H-%M-%S}"
+    assert sweep["subdir"] == "${hydra.job.num}"
+
+
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()

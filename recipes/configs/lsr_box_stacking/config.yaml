@@ -4,6 +4,7 @@
 #   python recipes/lsr_box_stacking.py preset=quick                     # <= 5 min end to end
 #   python recipes/lsr_box_stacking.py 'models=[vae,vae_a,siamese]' 'datasets=[D_f]' 'seeds=[0]'
 #   python recipes/lsr_box_stacking.py -m seeds=0,1,2                   # one job per seed, shared cells
+#     (each job's report in runs/lsr_box_stacking/<run_name>/sweep/<date>/<job number>)
 #   python recipes/lsr_box_stacking.py resume=true                      # after a kill
 #   python recipes/lsr_box_stacking.py report_only=true logger=none     # table of the cells done so far
 # One cell = (model, dataset, seed), kept in runs/lsr_box_stacking/<run_name>/cells/<cell>:
@@ -73,7 +74,9 @@ hydra:
   run:
     dir: ${out_dir}
   sweep:
-    dir: ${out_dir}/sweep
+    # Dated, as train_encoder's and ppo_vae's: undated, a second -m sweep wrote its jobs'
+    # reports over the first's in sweep/<job.num>. The cells stay shared in ${out_dir}/cells.
+    dir: ${out_dir}/sweep/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
     chdir: false
