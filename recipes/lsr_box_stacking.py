@@ -31,6 +31,11 @@ over seeds share cells, and a final run over all seeds only writes the table. A 
 continues with the same command plus ``resume=true`` (half-trained cells resume from their
 newest epoch checkpoint).
 
+A run's own records (``report.md``, ``summary.json``, the scalars and PNGs of its logger)
+cover the cells of its selection; a later run into the same folder, ``report_only`` included,
+replaces them whole (the cells are what is kept and reused), after refusing any finished cell
+made with other settings.
+
 A ``-m`` sweep runs each job in ``<out_dir>/sweep/<date>/<job number>`` (its ``report.md``,
 ``summary.json`` and logs; dated, so a second sweep does not overwrite the first's), and all
 jobs share the cells in ``<out_dir>/cells``.
@@ -51,6 +56,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from datetime import datetime, timezone
@@ -67,7 +73,7 @@ from tqdm.auto import tqdm
 from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
-from trl_staterep.loggers import RunLogger, check_backends, code_version, write_summary
+from trl_staterep.loggers import RunLogger, _safe, check_backends, code_version, write_summary
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
@@ -611,6 +617,13 @@ def finished_cells(
     return cells, missing, stale
 
 
+def _stale_cell(name: str, cells_dir: Path, diff: Sequence[str]) -> ValueError:
+    return ValueError(
+        f"cell {name} in {cells_dir} was made with other settings ({'; '.join(diff)}). "
+        "Use another run_name for these settings, or delete that cell folder."
+    )
+
+
 def run_cell(
     cfg: DictConfig, model: str, variant: str, seed: int, data: Mapping[str, Any], cells_dir: Path
 ) -> dict[str, Any]:
@@ -623,10 +636,7 @@ def run_cell(
         cell = json.loads(done.read_text())
         diff = _spec_diff(cell["spec"], spec)
         if diff:
-            raise ValueError(
-                f"cell {name} in {cells_dir} was made with other settings ({'; '.join(diff)}). "
-                "Use another run_name for these settings, or delete that cell folder."
-            )
+            raise _stale_cell(name, cells_dir, diff)
         cell["status"] = "reused"
         return cell
     cell_dir.mkdir(parents=True, exist_ok=True)
@@ -821,6 +831,32 @@ def stage_report(
     return path
 
 
+def start_run_records(run_dir: Path, run_name: str) -> None:
+    """Clear the records an earlier run left in ``run_dir``, before this run writes its own.
+
+    A run (or ``report_only``) logs every cell of its selection from step 0, reused cells
+    included, and writes ``summary.json`` and ``report.md``: the folder's records are one
+    table of the cells, rebuilt whole by every run. So the earlier run's go first: both
+    summaries, the scalars in ``csv/`` and ``tb/`` of the run and of its ``-report``, the PNGs
+    in ``media/``, and the wandb run ids (a new wandb run: the old one dropped steps that went
+    back). Audit 20: a rerun appended its rows to the earlier run's at the same steps
+    (``seed.csv`` held ``0,0.0`` and ``0,1.0``), a plain rerun doubled every CSV, and the
+    CSVs no longer matched ``summary.json``; a killed rerun now leaves no summary, as a killed
+    first run does. A rerun is not refused, as ``train_encoder``'s is
+    (``refuse_run_over_run``): what lasts here, the cells under ``<out_dir>/cells``, is
+    reused after a settings check (stale cells are refused before this is called).
+    """
+    for exp_name in (f"lsr_box_stacking-{run_name}", f"lsr_box_stacking-{run_name}-report"):
+        for folder in ("csv", "tb"):
+            if (run_dir / folder / exp_name).is_dir():
+                shutil.rmtree(run_dir / folder / exp_name)
+        (run_dir / "wandb" / f"{_safe(exp_name)}.id").unlink(missing_ok=True)  # RunLogger's
+    if (run_dir / "media").is_dir():
+        shutil.rmtree(run_dir / "media")
+    for name in ("summary.json", "report.md"):
+        (run_dir / name).unlink(missing_ok=True)
+
+
 def _log_cell(logger: RunLogger, cell: Mapping[str, Any], cells_dir: Path, step: int) -> None:
     # One wandb step per cell (wandb drops steps that go back), its scalars and PNGs together.
     spec = cell["spec"]
@@ -853,6 +889,11 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     cells_dir = Path(cfg.out_dir) / "cells"
     if cfg.get("report_only", False):
         return report_only(cfg, run_dir, models, datasets, seeds, cells_dir, t0)
+    # A finished cell made with other settings is refused before anything is rendered or
+    # cleared (run_cell refuses it too, but only when its turn came).
+    for name, diff in finished_cells(cfg, models, datasets, seeds, cells_dir)[2].items():
+        raise _stale_cell(name, cells_dir, diff)
+    start_run_records(run_dir, str(cfg.run_name))
 
     data = stage_data(cfg, datasets)  # 1. data
 
@@ -905,6 +946,7 @@ def report_only(
         raise FileNotFoundError(
             f"report_only=true: no finished cell (metrics.json) of this selection in {cells_dir}."
         )
+    start_run_records(run_dir, str(cfg.run_name))
     logger = RunLogger(
         run_dir,
         f"lsr_box_stacking-{cfg.run_name}-report",

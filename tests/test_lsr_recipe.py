@@ -254,13 +254,58 @@ def test_tiny_run_writes_every_stage(tiny_run):
     assert (root / "datasets" / "box_stacking_D_f_32px_30_seed0_holdout").is_dir()
 
 
+def _csv_rows(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    """The run folder's logged scalars: ``{"<exp>:<key>": [(step, value), ...]}``."""
+    out = {}
+    for path in sorted((run_dir / "csv").glob("*/scalars/**/*.csv")):
+        exp = path.relative_to(run_dir / "csv").parts[0]
+        key = path.relative_to(run_dir / "csv" / exp / "scalars").with_suffix("").as_posix()
+        rows = [ln.split(",") for ln in path.read_text().splitlines() if ln.strip()]
+        out[f"{exp}:{key}"] = [(int(a), float(b)) for a, b in rows]
+    return out
+
+
+def _assert_csv_matches_summary(run_dir: Path) -> None:
+    """One row per cell of summary.json (one step each), and no other rows."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    rows = {k: v for k, v in _csv_rows(run_dir).items() if v}
+    names = list(summary["cells"])
+    (seed_key,) = [k for k in rows if k.endswith(":lsr/seed")]
+    assert sorted(step for step, _ in rows[seed_key]) == list(range(len(names)))
+    steps = []
+    for name, metrics in summary["cells"].items():
+        model, dataset, seed = name.split("-")
+        key = seed_key.replace("lsr/seed", f"lsr/{model}/{dataset}/n_clusters")
+        ((step, value),) = rows[key]
+        assert value == pytest.approx(metrics["n_clusters"])
+        assert (step, float(seed.removeprefix("seed"))) in rows[seed_key]
+        steps.append(step)
+    assert sorted(steps) == list(range(len(names)))
+    prefixes = tuple(f":lsr/{n.split('-')[0]}/{n.split('-')[1]}/" for n in names)
+    assert all(k == seed_key or any(p in k for p in prefixes) for k in rows)
+
+
 def test_finished_cells_are_reused_and_other_settings_refused(tiny_run):
     root, first = tiny_run
+    _assert_csv_matches_summary(root / "run")
     again = lsr.run(_tiny(root / "run", root / "datasets"), root / "run")
     assert again["ran"] == [] and len(again["reused"]) == 4
     assert again["cells"] == first["cells"]
+    # Audit 20: the rerun appended its scalars to the first run's at the same steps (a plain
+    # rerun doubled every CSV); the folder's records are now the last run's, CSVs included.
+    _assert_csv_matches_summary(root / "run")
+    records = {p: p.read_bytes() for p in (root / "run").glob("*/**/*") if p.is_file()}
+    records = {p: b for p, b in records.items() if "cells" not in p.parts}
     with pytest.raises(ValueError, match=r"eval\.n_pairs: cell 30, requested 31.*run_name"):
         lsr.run(_tiny(root / "run", root / "datasets", "eval.n_pairs=31"), root / "run")
+    # refused before anything was cleared or written
+    assert {p: p.read_bytes() for p in records} == records
+    assert (root / "run" / "summary.json").is_file()
+    # a run of fewer cells into the folder: its CSVs hold those cells only
+    fewer = lsr.run(_tiny(root / "run", root / "datasets", "models=[pca]"), root / "run")
+    assert list(fewer["cells"]) == ["pca-D_f-seed0"] and fewer["ran"] == []
+    _assert_csv_matches_summary(root / "run")
+    assert not any(k.endswith("lsr/vae/D_f/n_clusters") for k in _csv_rows(root / "run"))
 
 
 def test_report_only_tabulates_finished_cells_and_names_the_rest(tiny_run):
