@@ -38,7 +38,11 @@ made with other settings.
 
 A ``-m`` sweep runs each job in ``<out_dir>/sweep/<date>/<job number>`` (its ``report.md``,
 ``summary.json`` and logs; dated, so a second sweep does not overwrite the first's), and all
-jobs share the cells in ``<out_dir>/cells``.
+jobs share the cells in ``<out_dir>/cells``. That suits a sweep over ``seeds``; a sweep over
+any other setting would put its points' cells in one folder, and every point after the first
+is refused ("made with other settings"). Name each point's run after the swept value, so
+each has its own ``out_dir``: ``-m model.pixels.pool=4,8 'run_name=pool${model.pixels.pool}'``
+(cells in ``runs/lsr_box_stacking/pool4`` and ``pool8``).
 
 Examples::
 
@@ -47,6 +51,7 @@ Examples::
     python recipes/lsr_box_stacking.py 'models=[vae,vae_a,siamese]' 'datasets=[D_f,D_m]' seeds=0
     python recipes/lsr_box_stacking.py -m seeds=0,1,2        # one job per seed, then:
     python recipes/lsr_box_stacking.py 'seeds=[0,1,2]'       # reuses the cells, writes the table
+    python recipes/lsr_box_stacking.py -m model.pixels.pool=4,8 'run_name=pool${model.pixels.pool}'
     python recipes/lsr_box_stacking.py resume=true           # after a kill
     python recipes/lsr_box_stacking.py report_only=true      # the table of the cells done so far
 """
@@ -620,7 +625,8 @@ def finished_cells(
 def _stale_cell(name: str, cells_dir: Path, diff: Sequence[str]) -> ValueError:
     return ValueError(
         f"cell {name} in {cells_dir} was made with other settings ({'; '.join(diff)}). "
-        "Use another run_name for these settings, or delete that cell folder."
+        "Use another run_name for these settings (in a -m sweep over a setting, one per point: "
+        "e.g. 'run_name=pool${model.pixels.pool}'), or delete that cell folder."
     )
 
 

@@ -244,6 +244,22 @@ def test_lsr_sweep_folders_are_dated():
     assert sweep["subdir"] == "${hydra.job.num}"
 
 
+def test_lsr_sweep_over_a_setting_names_a_run_per_point():
+    """Audit 20: ``-m model.pixels.pool=4,8`` put both points' cells in one cells/ folder and
+    refused the second ("made with other settings"); the documented way gives each point a
+    run_name, hence an out_dir of its own."""
+    with initialize_config_dir(
+        str(ROOT / "recipes" / "configs" / "lsr_box_stacking"), version_base=None
+    ):
+        outs = {
+            compose(
+                "config", overrides=[f"model.pixels.pool={p}", "run_name=pool${model.pixels.pool}"]
+            ).out_dir
+            for p in (4, 8)
+        }
+    assert outs == {"runs/lsr_box_stacking/pool4", "runs/lsr_box_stacking/pool8"}
+
+
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()

@@ -5,6 +5,8 @@
 #   python recipes/lsr_box_stacking.py 'models=[vae,vae_a,siamese]' 'datasets=[D_f]' 'seeds=[0]'
 #   python recipes/lsr_box_stacking.py -m seeds=0,1,2                   # one job per seed, shared cells
 #     (each job's report in runs/lsr_box_stacking/<run_name>/sweep/<date>/<job number>)
+#   python recipes/lsr_box_stacking.py -m model.pixels.pool=4,8 'run_name=pool${model.pixels.pool}'
+#     (a sweep over any setting but seeds: a run_name per point, else the points share cells/)
 #   python recipes/lsr_box_stacking.py resume=true                      # after a kill
 #   python recipes/lsr_box_stacking.py report_only=true logger=none     # table of the cells done so far
 # One cell = (model, dataset, seed), kept in runs/lsr_box_stacking/<run_name>/cells/<cell>:
