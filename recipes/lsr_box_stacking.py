@@ -42,7 +42,8 @@ jobs share the cells in ``<out_dir>/cells``. That suits a sweep over ``seeds``; 
 any other setting would put its points' cells in one folder, and every point after the first
 is refused ("made with other settings"). Name each point's run after the swept value, so
 each has its own ``out_dir``: ``-m model.pixels.pool=4,8 'run_name=pool${model.pixels.pool}'``
-(cells in ``runs/lsr_box_stacking/pool4`` and ``pool8``).
+(cells in ``runs/lsr_box_stacking/pool4`` and ``pool8``; with an explicit ``out_dir``, put
+the value there: ``'out_dir=/data/lsr/pool${model.pixels.pool}'``).
 
 Examples::
 
@@ -626,7 +627,8 @@ def _stale_cell(name: str, cells_dir: Path, diff: Sequence[str]) -> ValueError:
     return ValueError(
         f"cell {name} in {cells_dir} was made with other settings ({'; '.join(diff)}). "
         "Use another run_name for these settings (in a -m sweep over a setting, one per point: "
-        "e.g. 'run_name=pool${model.pixels.pool}'), or delete that cell folder."
+        "e.g. 'run_name=pool${model.pixels.pool}', or the value in out_dir if out_dir is "
+        "given), or delete that cell folder."
     )
 
 
