@@ -232,6 +232,34 @@ def test_sweep_folders_are_dated(recipe):
     )
 
 
+def test_lsr_sweep_folders_are_dated():
+    """Audit 20: lsr_box_stacking's sweep folder was ``${out_dir}/sweep``: a second ``-m``
+    sweep wrote its jobs' reports over the first's in ``sweep/<job.num>``."""
+    with initialize_config_dir(
+        str(ROOT / "recipes" / "configs" / "lsr_box_stacking"), version_base=None
+    ):
+        cfg = compose("config", return_hydra_config=True)
+    sweep = OmegaConf.to_container(cfg.hydra.sweep)
+    assert sweep["dir"] == "${out_dir}/sweep/${now:%Y-%m-%d_%H-%M-%S}"
+    assert sweep["subdir"] == "${hydra.job.num}"
+
+
+def test_lsr_sweep_over_a_setting_names_a_run_per_point():
+    """Audit 20: ``-m model.pixels.pool=4,8`` put both points' cells in one cells/ folder and
+    refused the second ("made with other settings"); the documented way gives each point a
+    run_name, hence an out_dir of its own."""
+    with initialize_config_dir(
+        str(ROOT / "recipes" / "configs" / "lsr_box_stacking"), version_base=None
+    ):
+        outs = {
+            compose(
+                "config", overrides=[f"model.pixels.pool={p}", "run_name=pool${model.pixels.pool}"]
+            ).out_dir
+            for p in (4, 8)
+        }
+    assert outs == {"runs/lsr_box_stacking/pool4", "runs/lsr_box_stacking/pool8"}
+
+
 # ------------------------------------------------------------------------- train_encoder
 def _compose_te(*overrides: str):
     register_configs()
@@ -377,6 +405,21 @@ def test_every_recipe_checks_its_logger_backends_before_any_stage(
         ("lsr_box_stacking", "data.size=1.5", "data.size"),
         ("lsr_box_stacking", "model.vae.epochs=abc", "model.vae.epochs"),
         ("lsr_box_stacking", "train.optimizer.lr=fast", "train.optimizer.lr"),
+        # audit 20: values of the right kind but out of range passed, and failed after the
+        # datasets were rendered, naming no key; now the objects the stages build say so
+        ("lsr_box_stacking", "train.optimizer.lr=-1", r"train\.optimizer\.lr must be a finite"),
+        ("lsr_box_stacking", "train.optimizer.name=foo", r"train\.optimizer\.name must be one"),
+        ("lsr_box_stacking", "+train.optimizer.betas=[2,0]", r"train\.optimizer: .*beta"),
+        (
+            "lsr_box_stacking",
+            "model.vae.objective.encoder.latent_dim=0",
+            r"model\.vae\.objective\.encoder\.latent_dim must be an int >= 1, got 0",
+        ),
+        (
+            "lsr_box_stacking",
+            "model.siamese.objective.encoder.family=foo",
+            r"model\.siamese\.objective\.encoder\.family must be one of",
+        ),
     ],
 )
 def test_yaml_recipes_refuse_wrong_kinds_and_ranges_before_any_stage(
