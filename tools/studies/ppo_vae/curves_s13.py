@@ -58,9 +58,20 @@ def main() -> None:
         name = kept.name[len("s13-") : -len("_success_rate.csv")]
         if name not in curves:  # its run folder is gone (another machine)
             curves[name] = (*read_csv(kept), True)
-    for name, (frames, values, done) in sorted(curves.items()):
+    # tab20 with a line style per group of runs: the default 10-colour cycle gave two runs
+    # the same colour once there were more than 10.
+    colours = plt.get_cmap("tab20").colors
+    for i, (name, (frames, values, done)) in enumerate(sorted(curves.items())):
         label = name + ("" if done else f" (running, {frames[-1]:,} frames)")
-        ax.plot(frames, values, marker=".", label=label)
+        style = "--" if name.startswith("cell-") else ":" if name.startswith("frozen") else "-"
+        ax.plot(
+            frames,
+            values,
+            marker=".",
+            ls=style,
+            color=colours[(2 * i) % 20 + (2 * i) // 20 % 2],
+            label=label,
+        )
     drawn = len(curves)
     if not drawn:
         raise SystemExit(f"no run with a train/success_rate csv under {args.runs}")
