@@ -79,7 +79,7 @@ from tqdm.auto import tqdm
 from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
-from trl_staterep.loggers import RunLogger, _safe, check_backends, code_version, write_summary
+from trl_staterep.loggers import RunLogger, check_backends, code_version, write_summary
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
@@ -855,10 +855,7 @@ def start_run_records(run_dir: Path, run_name: str) -> None:
     reused after a settings check (stale cells are refused before this is called).
     """
     for exp_name in (f"lsr_box_stacking-{run_name}", f"lsr_box_stacking-{run_name}-report"):
-        for folder in ("csv", "tb"):
-            if (run_dir / folder / exp_name).is_dir():
-                shutil.rmtree(run_dir / folder / exp_name)
-        (run_dir / "wandb" / f"{_safe(exp_name)}.id").unlink(missing_ok=True)  # RunLogger's
+        RunLogger.clear_logs(run_dir, exp_name)
     if (run_dir / "media").is_dir():
         shutil.rmtree(run_dir / "media")
     for name in ("summary.json", "report.md"):

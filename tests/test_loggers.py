@@ -109,3 +109,23 @@ def test_summary_json_holds_no_bare_nan(tmp_path):
 
     loaded = json.loads(path.read_text(), parse_constant=strict)
     assert loaded == {"eval": {"reward_ci": [None, None], "n": 1}}
+
+
+def test_clear_logs_removes_one_runs_scalars_and_wandb_id_and_keeps_the_rest(tmp_path):
+    for name in ("a run", "other"):
+        log = RunLogger(tmp_path, name, backends=("csv",))
+        log.log_scalars({"x": 1.0}, step=0)
+        log.finish()
+    (tmp_path / "wandb").mkdir()
+    (tmp_path / "wandb" / "a_run.id").write_text("abcd1234\n")  # RunLogger's id file
+    (tmp_path / "wandb" / "other.id").write_text("efgh5678\n")
+    RunLogger.clear_logs(tmp_path, "a run")
+    assert not (tmp_path / "csv" / "a run").exists()
+    assert not (tmp_path / "wandb" / "a_run.id").exists()
+    assert (tmp_path / "csv" / "other").is_dir() and (tmp_path / "wandb" / "other.id").is_file()
+    log = RunLogger(tmp_path, "a run", backends=("csv",))  # starts afresh: one row
+    log.log_scalars({"x": 2.0}, step=0)
+    log.finish()
+    rows = list(csv.reader(open(next((tmp_path / "csv" / "a run").rglob("x.csv")))))
+    assert [float(r[1]) for r in rows] == [2.0]
+    RunLogger.clear_logs(tmp_path / "nothing here", "a run")  # nothing logged: no error

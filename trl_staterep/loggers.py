@@ -274,6 +274,20 @@ class RunLogger:
         >>> log.finish()
     """
 
+    @staticmethod
+    def clear_logs(run_dir: str | os.PathLike, exp_name: str) -> None:
+        """Remove what a ``RunLogger(run_dir, exp_name)`` logged: its csv and tensorboard
+        scalars and its wandb run id (a later logger of that name opens a new wandb run).
+
+        For a recipe whose rerun rebuilds a run's records whole; ``media/`` is the run's,
+        shared by its loggers, and stays.
+        """
+        run_dir = Path(run_dir)
+        for folder in ("csv", "tb"):
+            if (run_dir / folder / exp_name).is_dir():
+                shutil.rmtree(run_dir / folder / exp_name)
+        (run_dir / "wandb" / f"{_safe(exp_name)}.id").unlink(missing_ok=True)
+
     def __init__(
         self,
         run_dir: str | os.PathLike,
