@@ -274,11 +274,19 @@ def settings_diff(stored: dict, requested: dict) -> list[str]:
     return out
 
 
-def check_stored_settings(what: str, path: Path, stored: dict | None, requested: dict) -> None:
+_RUN_FOLDER_HINT = (
+    "A run folder holds one study: use another run_name (or a fresh hydra.run.dir) "
+    "for these settings, or delete what was made with the old ones."
+)
+
+
+def check_stored_settings(
+    what: str, path: Path, stored: dict | None, requested: dict, hint: str = _RUN_FOLDER_HINT
+) -> None:
     """Refuse reusing ``what`` (stored at ``path``) made with other settings than ``requested``.
 
     ``stored`` is ``None`` for a file written before settings were recorded: reused as it is,
-    with a warning (its settings cannot be checked).
+    with a warning (its settings cannot be checked). ``hint`` says what to do instead.
     """
     if stored is None:
         warnings.warn(
@@ -291,8 +299,7 @@ def check_stored_settings(what: str, path: Path, stored: dict | None, requested:
     if diff:
         raise SettingsMismatch(
             f"linearised: {what} in {path} was made with other settings ({'; '.join(diff)}). "
-            "A run folder holds one study: use another run_name (or a fresh hydra.run.dir) "
-            "for these settings, or delete what was made with the old ones."
+            + hint
         )
 
 
@@ -1899,6 +1906,12 @@ def pixel_loss_options(tr: DictConfig) -> dict:
     return out
 
 
+_DATASET_HINT = (
+    "Its file name says these settings, so it was renamed or copied there: delete it to have it "
+    "generated again."
+)
+
+
 def kuka_dataset_path(cfg: DictConfig, split: str) -> Path:
     k = cfg.kuka
     n = k.train_episodes if split == "train" else k.test_episodes
@@ -1919,8 +1932,6 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
     """
     k = cfg.kuka
     path = kuka_dataset_path(cfg, split)
-    if path.is_file():
-        return torch.load(path, weights_only=False)
     n = int(k.train_episodes if split == "train" else k.test_episodes)
     seed = int(k.train_seed if split == "train" else k.test_seed)
     env_kwargs = {
@@ -1928,6 +1939,15 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
         "num_objects": int(k.num_objects),
         "views": list(k.views),
     }
+    # The file name spells these out; the payload records them too, so a file renamed or
+    # copied under another name is refused rather than trained on.
+    settings = {**env_kwargs, "episodes": n, "seed": seed}
+    if path.is_file():
+        out = torch.load(path, weights_only=False)
+        check_stored_settings(
+            f"kuka {split} dataset", path, out.get("settings"), settings, _DATASET_HINT
+        )
+        return out
     workers = max(1, int(k.workers))
     out: dict[str, Any] = {
         "frames": {v: [] for v in k.views},
@@ -1935,6 +1955,7 @@ def kuka_episodes(cfg: DictConfig, split: str) -> dict:
         "object_positions": [],
         "seeds": [],
         "tried": 0,
+        "settings": settings,
     }
     t0 = time.perf_counter()
     # Seeds are tried in rounds of ``workers``, each in its own process (pybullet is
@@ -2197,20 +2218,30 @@ def box_data(study: Study) -> dict[str, dict]:
             )
         for split in ("train", "test"):
             path = box_dataset_path(study.cfg, split)
+            kwargs = {
+                "image_size": int(study.cfg.data.image_size),
+                "views": list(b.views),
+                "seed": int(b.train_seed if split == "train" else b.test_seed),
+                "min_moves": int(b.min_moves),
+                "nuisance": str(b.nuisance),
+            }
+            n = int(b.train_sequences if split == "train" else b.test_sequences)
+            settings = {**kwargs, "sequences": n}
             if path.is_file():
                 out[split] = torch.load(path, weights_only=False)
                 if "goal_frames" in out[split]:  # else written before goal images existed
+                    check_stored_settings(
+                        f"box {split} dataset",
+                        path,
+                        out[split].get("settings"),
+                        settings,
+                        _DATASET_HINT,
+                    )
                     continue
             t0 = time.perf_counter()
-            out[split] = box_stacking_sequences(
-                int(b.train_sequences if split == "train" else b.test_sequences),
-                image_size=int(study.cfg.data.image_size),
-                views=list(b.views),
-                seed=int(b.train_seed if split == "train" else b.test_seed),
-                min_moves=int(b.min_moves),
-                nuisance=str(b.nuisance),
-            )
+            out[split] = box_stacking_sequences(n, **kwargs)
             out[split]["time_s"] = time.perf_counter() - t0
+            out[split]["settings"] = settings
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
             torch.save(out[split], tmp)
@@ -2366,8 +2397,13 @@ def box_readout(study: Study):
         / f"box-readout-{px}px-{'-'.join(views)}-seed{int(r.seed)}"
         / "readout.pt"
     )
+    settings = select_settings(
+        cfg, ("data.image_size", "multitask.box.views", "multitask.box.readout")
+    )
     if path.is_file():
-        return load_box_readout(path)
+        model, info = load_box_readout(path)
+        check_stored_settings("box read-out", path, info.get("settings"), settings)
+        return model, info
     model, info = train_box_readout(
         image_size=px,
         views=views,
@@ -2380,6 +2416,7 @@ def box_readout(study: Study):
         blur_sigmas=[float(x) for x in r.blur_sigmas],
         seed=int(r.seed),
     )
+    info["settings"] = settings
     save_box_readout(path, model, info)
     _write_json(path.with_name("readout.json"), info)
     print(
@@ -2672,7 +2709,7 @@ def stage_multitask(study: Study) -> dict:
             for s, d in box_data(study).items()
         }
     }
-    readout_info = {k: v for k, v in readout_info.items() if k != "loss_curve"}
+    readout_info = {k: v for k, v in readout_info.items() if k not in ("loss_curve", "settings")}
     return {
         "table": table,
         "roles": roles,

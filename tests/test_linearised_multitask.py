@@ -6,6 +6,7 @@ import itertools
 import json
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -320,3 +321,67 @@ def test_multitask_stage_end_to_end_and_resume(tmp_path):
     assert "One model across tasks" in report and "scored by the state read-out" in report
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0 and "[multitask] done before" in again.stdout
+
+
+# ----------------------------------------------------------------------------- stored data reuse
+def _cached_study(tmp_path, overrides=()):
+    cfg = _compose(
+        [
+            "preset=multitask",
+            f"kuka.root={tmp_path / 'kuka'}",
+            f"multitask.box.root={tmp_path / 'box'}",
+            "data.image_size=16",
+            *overrides,
+        ]
+    )
+    return types.SimpleNamespace(cfg=cfg, run_dir=tmp_path / "run", _box=None, _kuka=None)
+
+
+def test_stored_kuka_and_box_datasets_made_with_other_settings_are_refused(tmp_path):
+    """A dataset file whose recorded settings disagree with the config (renamed, copied, or
+    written under another name) is refused, naming the key; one with none is reused, warned."""
+    rec = _recipe()
+    study = _cached_study(tmp_path)
+    path = rec.kuka_dataset_path(study.cfg, "train")
+    path.parent.mkdir(parents=True)
+    stored = {"image_size": 16, "num_objects": 99, "views": list(study.cfg.kuka.views)}
+    torch.save({"settings": {**stored, "episodes": 1, "seed": 0}, "seeds": []}, path)
+    with pytest.raises(rec.SettingsMismatch, match=r"kuka train dataset.*num_objects: stored 99"):
+        rec.kuka_episodes(study.cfg, "train")
+    torch.save({"seeds": [7]}, path)
+    with pytest.warns(UserWarning, match="records no settings"):
+        assert rec.kuka_episodes(study.cfg, "train")["seeds"] == [7]
+
+    for split in ("train", "test"):
+        box = rec.box_dataset_path(study.cfg, split)
+        box.parent.mkdir(parents=True, exist_ok=True)
+        b = study.cfg.multitask.box
+        stored = {"image_size": 16, "views": list(b.views), "seed": int(b.train_seed)}
+        stored |= {"min_moves": int(b.min_moves), "nuisance": str(b.nuisance), "sequences": 3}
+        torch.save({"goal_frames": {}, "settings": stored}, box)
+    with pytest.raises(rec.SettingsMismatch, match=r"box train dataset.*sequences: stored 3"):
+        rec.box_data(study)
+
+
+def test_stored_box_readout_made_with_other_settings_is_refused(tmp_path):
+    """The read-out cached in models/ is keyed by image size, views and seed only: another
+    ``multitask.box.readout.steps`` in the same run folder must not reuse it silently."""
+    from trl_staterep.eval.box_readout import BoxStateReadout, save_box_readout
+
+    rec = _recipe()
+    study = _cached_study(tmp_path)
+    r = study.cfg.multitask.box.readout
+    path = (
+        study.run_dir
+        / "models"
+        / f"box-readout-16px-{'-'.join(study.cfg.multitask.box.views)}-seed{int(r.seed)}"
+        / "readout.pt"
+    )
+    keys = ("data.image_size", "multitask.box.views", "multitask.box.readout")
+    settings = rec.select_settings(study.cfg, keys)
+    save_box_readout(path, BoxStateReadout(16, 4), {"test_accuracy": 0.5, "settings": settings})
+    model, info = rec.box_readout(study)  # the same settings: reused
+    assert info["test_accuracy"] == 0.5 and isinstance(model, BoxStateReadout)
+    other = _cached_study(tmp_path, [f"multitask.box.readout.steps={int(r.steps) + 1}"])
+    with pytest.raises(rec.SettingsMismatch, match=r"box read-out.*readout\.steps: stored"):
+        rec.box_readout(other)

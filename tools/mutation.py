@@ -80,11 +80,13 @@ PACKAGES: dict[str, list[str]] = {
     ],
     # rl/ (the PPO loop): the known answers first; test_ppo.py trains tiny PPO runs (35 s in
     # all, its slow-marked end-to-end tests left out by "not slow"), test_lean_collector.py
-    # checks the lean collection path against TorchRL's collector (16 s).
+    # checks the lean collection path against TorchRL's collector (16 s), and
+    # test_ppo_update_speed.py checks update.py's flat replay buffer against TorchRL's (15 s).
     "rl": [
         "tests/test_ppo_known_answers.py",
         "tests/test_ppo.py",
         "tests/test_lean_collector.py",
+        "tests/test_ppo_update_speed.py",
     ],
     # data/: MemmapDataset, the window sampler, the sidecars, the box-stacking pairs (20 s);
     # the scripted expert and its trajectories (test_point_mass.py, 7 s) and the box move
