@@ -70,7 +70,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import re
 import time
 import uuid
 import warnings
@@ -115,12 +114,13 @@ from trl_staterep.training import (
     FrameData,
     MixedData,
     WindowData,
+    check_optimizer,
     encoder_config,
     make_loss,
-    make_optimizer,
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
+from trl_staterep.validation import as_config_error
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "linearised"
 STAGES = (
@@ -406,10 +406,7 @@ def _refuse_as(keys: dict[str, str], build) -> None:
     try:
         build()
     except ValueError as err:
-        msg = str(err)
-        named = [k for f, k in keys.items() if re.search(rf"\b{re.escape(f)}\b", msg)]
-        where = ", ".join(dict.fromkeys(named or keys.values()))
-        raise ValueError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+        raise as_config_error(err, keys) from None
 
 
 def check_stage_objects(cfg: DictConfig) -> None:
@@ -448,12 +445,7 @@ def check_stage_objects(cfg: DictConfig) -> None:
     for key in steps:
         _refuse_as({key: key}, lambda key=key: check_int(key, OmegaConf.select(cfg, key), 1))
     for key in lrs:
-        lr = OmegaConf.select(cfg, key)
-        param = [torch.nn.Parameter(torch.zeros(1))]
-        _refuse_as(
-            {"lr": key},
-            lambda lr=lr, param=param: make_optimizer({"name": "adam", "lr": float(lr)}, param),
-        )
+        check_optimizer({"name": "adam", "lr": float(OmegaConf.select(cfg, key))}, {"lr": key})
     latents = [(k, OmegaConf.select(cfg, k)) for k in ("latent.state",)] + [
         ("sweep.latent_dims", d) for d in cfg.sweep.latent_dims
     ]

@@ -59,6 +59,7 @@ Examples::
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -80,21 +81,22 @@ from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
 from trl_staterep.loggers import RunLogger, check_backends, code_version, write_summary
-from trl_staterep.modules import build_decoder, build_encoder
+from trl_staterep.modules import EncoderConfig, build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
     box_stacking_pairs,
+    check_optimizer,
     encoder_config,
     fit_objective_to_training,
     make_loss,
-    make_optimizer,
     make_training_data,
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
-from trl_staterep.validation import check_bool, check_choice, check_int
+from trl_staterep.validation import as_config_error, check_bool, check_choice, check_int
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "lsr_box_stacking"
+_OWNER = "lsr_box_stacking"  # leads the messages of what the config checks refuse
 DATASETS = ("D_f", "D_l", "D_r", "D_m")
 MODEL_KINDS = ("pixels", "pca", "encoder")
 # Cells run in this order within a dataset and seed: vae_a's d_m is measured on the beta-VAE.
@@ -162,7 +164,7 @@ def as_list(value: Any, name: str, allowed: Sequence[str] | None = None) -> list
     out: list = []
     for item in items:
         if allowed is not None:
-            check_choice(name, item, tuple(allowed), owner="lsr_box_stacking")
+            check_choice(name, item, tuple(allowed), owner=_OWNER)
         elif isinstance(item, bool) or not isinstance(item, int) or item < 0:
             raise ValueError(f"{name} must hold ints >= 0, got {item!r}")
         if item not in out:
@@ -177,7 +179,7 @@ def check_config(cfg: DictConfig) -> None:
     the roadmap settings are checked by :class:`~trl_staterep.planning.LatentSpaceRoadmap`
     itself, and the sizes the stages read here.
     """
-    check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner="lsr_box_stacking")
+    check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner=_OWNER)
     check_backends(cfg.logger.backends)
     r = cfg.roadmap
     try:
@@ -187,7 +189,9 @@ def check_config(cfg: DictConfig) -> None:
             allow_single_cluster=r.get("allow_single_cluster", False),
         )
     except (TypeError, ValueError) as err:
-        raise ValueError(f"lsr_box_stacking: roadmap.{str(err).split(': ', 1)[-1]}") from None
+        fields = ("min_cluster_size", "min_samples", "allow_single_cluster")
+        keys = {f: f"roadmap.{f}" for f in fields}
+        raise as_config_error(err, keys, node="roadmap", owner=_OWNER) from None
     for key, minimum in (
         ("data.size", 1),
         ("data.holdout_size", 1),
@@ -201,44 +205,25 @@ def check_config(cfg: DictConfig) -> None:
         ("eval.tsne_pca_dims", 1),
         ("eval.tsne_iter", 250),
     ):
-        check_int(key, OmegaConf.select(cfg, key), minimum, owner="lsr_box_stacking")
+        check_int(key, OmegaConf.select(cfg, key), minimum, owner=_OWNER)
     check_int(
         "eval.silhouette_sample_size",
         cfg.eval.silhouette_sample_size,
         2,
-        owner="lsr_box_stacking",
+        owner=_OWNER,
         allow_none=True,
     )
     for name, model in cfg.model.items():
         if model.get("kind") == "encoder":
-            check_int(f"model.{name}.epochs", model.get("epochs"), 1, owner="lsr_box_stacking")
+            check_int(f"model.{name}.epochs", model.get("epochs"), 1, owner=_OWNER)
             check_encoder(name, model, int(cfg.data.image_size))
-    check_optimizer(cfg.train.optimizer)
+    check_optimizer(
+        OmegaConf.to_container(cfg.train.optimizer, resolve=True), "train.optimizer", owner=_OWNER
+    )
     for key in ("num_threads", "eval.threads", "train.keep_checkpoints"):
-        check_int(key, OmegaConf.select(cfg, key), 1, owner="lsr_box_stacking", allow_none=True)
+        check_int(key, OmegaConf.select(cfg, key), 1, owner=_OWNER, allow_none=True)
     for key in ("resume", "report_only", "progress", "eval.execute", "train.visuals"):
-        check_bool(key, OmegaConf.select(cfg, key), owner="lsr_box_stacking")
-
-
-def _keyed(err: Exception, key: str, prefix: str) -> ValueError:
-    """``err`` re-raised naming the config ``key``: its ``prefix`` (e.g. ``"optimizer "``),
-    where it starts with one, becomes ``key.``; otherwise ``key: `` leads the message."""
-    msg = str(err)
-    msg = f"{key}.{msg[len(prefix) :]}" if msg.startswith(prefix) else f"{key}: {msg}"
-    return ValueError(f"lsr_box_stacking: {msg}")
-
-
-def check_optimizer(spec: Any) -> None:
-    """``train.optimizer`` checked by building it, as training will, on a dummy parameter.
-
-    Audit 20: ``lr=-1`` or ``name=foo`` passed the kind checks and failed after every dataset
-    was rendered and the baseline cells computed, naming no key.
-    """
-    spec = OmegaConf.to_container(spec, resolve=True) if isinstance(spec, DictConfig) else spec
-    try:
-        make_optimizer(spec, [torch.nn.Parameter(torch.zeros(1))])
-    except (TypeError, ValueError) as err:
-        raise _keyed(err, "train.optimizer", "optimizer ") from None
+        check_bool(key, OmegaConf.select(cfg, key), owner=_OWNER)
 
 
 def check_encoder(name: str, model: DictConfig, image_size: int) -> None:
@@ -253,8 +238,12 @@ def check_encoder(name: str, model: DictConfig, image_size: int) -> None:
     try:
         encoder_config(spec, {"image_size": image_size, "channels": 3})
     except (TypeError, ValueError) as err:
+        # encoder_config names its fields as train_encoder's ``model.encoder.*``; here they
+        # live under this model's node.
         msg = str(err).replace("model.encoder.", "EncoderConfig.", 1)
-        raise _keyed(ValueError(msg), key, "EncoderConfig.") from None
+        fields = dict.fromkeys([*(f.name for f in dataclasses.fields(EncoderConfig)), *spec])
+        keys = {f: f"{key}.{f}" for f in fields}
+        raise as_config_error(ValueError(msg), keys, node=key, owner=_OWNER) from None
 
 
 def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:

@@ -41,6 +41,7 @@ from trl_staterep.loggers import RunLogger, check_backends, keep_hydra_files, re
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.training import (
     PairData,
+    check_optimizer,
     describe,
     encoder_config,
     fit_objective_to_training,
@@ -83,6 +84,7 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
     check_backends(cfg.logger.backends)  # before the data is generated
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    check_optimizer(resolved["train"]["optimizer"], "train.optimizer", owner="train_encoder")
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
     torch.manual_seed(cfg.seed)

@@ -154,6 +154,7 @@ def test_types_are_checked_by_hydra_and_run_names_keep_their_form():
         ("vae.beta=-1", "vae.beta"),
         ("vae.epochs=0", "vae.epochs"),
         ("vae.latent_dim=0", "vae.latent_dim"),
+        ("vae.lr=0", "vae.lr must be a finite number > 0"),  # passed, failed after stage 1
         ("encoder.aux_weight=-1", "encoder.aux_weight"),
         ("stop_after=ppo", "stop_after"),
     ],
@@ -385,6 +386,30 @@ def test_every_recipe_checks_its_logger_backends_before_any_stage(
         cfg = compose("config", overrides=overrides)
     module = _recipe_without_its_first_stage(recipe, monkeypatch)
     with pytest.raises((ValueError, ModuleNotFoundError), match=f"logger.backends: .*{error}"):
+        module.run(cfg, tmp_path / "run")
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ("train.optimizer.lr=-1", r"^train_encoder: train\.optimizer\.lr must be a finite"),
+        ("train.optimizer.name=foo", r"^train_encoder: train\.optimizer\.name must be one of"),
+        ("+train.optimizer.momentumm=0.9", r"^train_encoder: train\.optimizer\.momentumm: "),
+    ],
+)
+def test_train_encoder_refuses_its_optimizer_before_the_data(
+    override, match, tmp_path, monkeypatch
+):
+    """An optimiser the training would refuse failed after the dataset was generated, naming
+    ``optimizer lr``, not the config key."""
+    monkeypatch.chdir(tmp_path)
+    register_configs()
+    with initialize_config_dir(
+        str(ROOT / "recipes" / "configs" / "train_encoder"), version_base=None
+    ):
+        cfg = compose("config", overrides=["logger.backends=[csv]", override])
+    module = _recipe_without_its_first_stage("train_encoder", monkeypatch)
+    with pytest.raises(ValueError, match=match):
         module.run(cfg, tmp_path / "run")
 
 

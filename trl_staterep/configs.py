@@ -778,7 +778,10 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
         check_int("frames.seed", fr.seed)
         for key in ("epochs", "batch_size", "log_every", "decoder_width", "decoder_depth"):
             check_int(f"vae.{key}", v[key], 1)
-        check_number("vae.lr", v.lr, 0.0)
+        # What the encoder's optimiser refuses (lr=0 too), before stage 1 collects frames.
+        from trl_staterep.training.encoder import check_optimizer
+
+        check_optimizer({"name": "adam", "lr": v.lr}, {"lr": "vae.lr"})
         _check_vae_encoder(cfg)
         if fr.policy == "ppo":  # stage 1's own PPO run, on fr.size frames
             ppo_config(cfg, total_frames=fr.size, critic_detach=False, aux_loss_weight=0.0)

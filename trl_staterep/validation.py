@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +20,7 @@ if TYPE_CHECKING:  # torch is imported where a check needs it: this module loads
     import torch
 
 __all__ = [
+    "as_config_error",
     "check_bool",
     "check_choice",
     "check_device",
@@ -26,6 +28,56 @@ __all__ = [
     "check_int",
     "check_number",
 ]
+
+
+def as_config_error(
+    err: Exception,
+    keys: Mapping[str, str],
+    *,
+    node: str | None = None,
+    owner: str | None = None,
+) -> ValueError:
+    """``err`` (raised by an object a config builds) as a ``ValueError`` naming config keys.
+
+    A recipe builds its stages' objects (an optimiser, an ``EncoderConfig``) from config
+    nodes before anything runs, and their own checks decide; their messages name the object's
+    fields, which a user cannot find in the YAML. ``keys`` maps those field names to config
+    keys. A message that starts with a field (``"lr must ..."``, ``"optimizer lr must ..."``,
+    ``"EncoderConfig.latent_dim must ..."``, ``"Roadmap: size must ..."``) gets the key in its
+    place; any other message is
+    led by the key of the one field it names, else by ``node`` (without one: the keys of the
+    fields it names, else every key).
+
+    Args:
+        err: the builder's error.
+        keys: ``{field the message may name: config key}``.
+        node: the config node the fields live under, named when the message names no field.
+        owner: leads the message (a recipe's name), unless it already does.
+
+    Example:
+        >>> err = ValueError("optimizer lr must be a finite number > 0, got -1.")
+        >>> str(as_config_error(err, {"lr": "train.optimizer.lr"}, owner="lsr"))
+        'lsr: train.optimizer.lr must be a finite number > 0, got -1.'
+        >>> str(as_config_error(ValueError("Invalid beta"), {"lr": "t.lr"}, node="t"))
+        't: Invalid beta'
+    """
+    msg = str(err)
+    if owner and msg.startswith(f"{owner}: "):
+        msg = msg[len(owner) + 2 :]
+    for field, key in keys.items():
+        lead = re.match(rf"(?:\w+(?:[ .]|: ))?{re.escape(field)}\b", msg)
+        if lead:
+            msg = key + msg[lead.end() :]
+            break
+    else:
+        named = list(
+            dict.fromkeys(k for f, k in keys.items() if re.search(rf"\b{re.escape(f)}\b", msg))
+        )
+        if node and len(named) != 1:  # none, or a list of the accepted fields: the node
+            named = [node]
+        where = ", ".join(named or dict.fromkeys(keys.values()))
+        msg = msg if not where or msg.startswith(where) else f"{where}: {msg}"
+    return ValueError(f"{owner}: {msg}" if owner else msg)
 
 
 def _prefix(owner: str | None, name: str) -> str:

@@ -5,7 +5,8 @@
 - :func:`make_training_data` - builds (by :mod:`trl_staterep.data`'s collectors) or opens a
   dataset and serves loss-ready batches (:class:`FrameData`, :class:`WindowData`, :class:`PairData`);
   :class:`MixedData` serves several of them in each batch (multi-task training).
-- :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules
+- :func:`make_loss`, :func:`encoder_config`, :func:`make_optimizer` - from configs to modules;
+  :func:`check_optimizer` refuses a spec before anything runs, naming its config keys
   (Adam/AdamW of small models on CPU run flat: :class:`~trl_staterep.training.flat.FlatOptimizer`).
 - :mod:`trl_staterep.training.visuals` - reconstruction, interpolation and latent PNGs.
 """
@@ -32,6 +33,7 @@ _LAZY = {
     **dict.fromkeys(
         [
             "TrainResult",
+            "check_optimizer",
             "encoder_config",
             "find_checkpoints",
             "fit_objective_to_training",
@@ -57,6 +59,7 @@ __all__ = [
     "TrainResult",
     "WindowData",
     "box_stacking_pairs",
+    "check_optimizer",
     "collect_frames",
     "describe",
     "encoder_config",

@@ -51,6 +51,7 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "FLAT_MAX_NUMEL",
     "TrainResult",
+    "check_optimizer",
     "encoder_config",
     "find_checkpoints",
     "fit_objective_to_training",
@@ -143,6 +144,43 @@ def make_optimizer(
         ):
             return FlatOptimizer(params, _OPTIMIZERS[name], lr=float(lr), **kwargs)
     return _OPTIMIZERS[name](params, lr=float(lr), **kwargs)
+
+
+def check_optimizer(
+    spec: Mapping[str, Any] | None,
+    key: str | Mapping[str, str] = "optimizer",
+    *,
+    owner: str | None = None,
+) -> None:
+    """Refuse an optimiser spec that :func:`make_optimizer` would refuse, naming config keys.
+
+    It builds the optimiser, as training will, on one dummy parameter, so a recipe refuses
+    ``lr=-1``, an unknown ``name`` or a keyword the optimiser does not take before any data is
+    made; :func:`make_optimizer`'s own checks decide, none are repeated here.
+
+    Args:
+        spec: the optimiser spec, as :func:`make_optimizer` takes it.
+        key: the config node holding the spec (its fields are ``<key>.<field>``), or a
+            ``{field: config key}`` mapping where the fields live elsewhere.
+        owner: leads the message (a recipe's name).
+
+    Example:
+        >>> check_optimizer({"name": "adam", "lr": -1.0}, "train.optimizer", owner="lsr")
+        Traceback (most recent call last):
+        ...
+        ValueError: lsr: train.optimizer.lr must be a finite number > 0, got -1.0.
+    """
+    from trl_staterep.validation import as_config_error
+
+    spec = dict(spec or {})
+    if isinstance(key, str):
+        keys, node = {f: f"{key}.{f}" for f in ("name", "lr", *spec)}, key
+    else:
+        keys, node = dict(key), None
+    try:
+        make_optimizer(spec, [nn.Parameter(torch.zeros(1))])
+    except (TypeError, ValueError) as err:
+        raise as_config_error(err, keys, node=node, owner=owner) from None
 
 
 def optimizer_name(optimizer: torch.optim.Optimizer) -> str:
