@@ -242,6 +242,42 @@ def load_candidates(path: Path) -> dict[str, dict]:
     return out
 
 
+def check_candidates(cands: dict[str, dict], frames: torch.Tensor, where: str) -> None:
+    """Refuse, before the first candidate trains, what :func:`train_candidate` would refuse
+    only when it reaches that candidate (perhaps hours into a grid): sizes, the optimiser's
+    ``lr``, the encoder config against these ``frames``, the loss options."""
+    from trl_staterep.training import (
+        FrameData,
+        check_optimizer,
+        encoder_config,
+        make_loss,
+    )
+    from trl_staterep.validation import check_int
+
+    probe = FrameData(
+        TensorDict({"pixels": frames[:2]}, [min(2, len(frames))]),
+        key="pixels",
+        batch_size=1,
+        seed=0,
+        state_key=None,
+    )
+    fields = probe.input_fields()
+    for name, cand in cands.items():
+        try:
+            check_int("epochs", cand["epochs"], 1)
+            check_int("batch_size", cand["batch_size"], 1)
+            check_int("seed", cand["seed"])
+            check_optimizer({"name": "adam", "lr": cand["lr"]}, {"lr": "lr"})
+            encoder_config({**cand["encoder"], "stochastic": True}, fields)
+            # The loss options on a tiny encoder of these frames: they do not depend on its size.
+            tiny = {"family": "conv", "latent_dim": 2, "width": 2, "stochastic": True}
+            tiny = encoder_config(tiny, fields)
+            loss = {"loss": "vae", **(cand.get("loss") or {})}
+            make_loss(loss, build_encoder(tiny), build_decoder(tiny))
+        except (TypeError, ValueError) as err:
+            raise SystemExit(f"{where}: candidate {name!r}: {err}") from None
+
+
 def check_stop(stop: Any, where: str) -> None:
     """Validate a candidate's ``stop:`` mapping (see :data:`STOP_KEYS`)."""
     if not isinstance(stop, dict) or not stop or set(stop) - STOP_KEYS:
@@ -669,6 +705,10 @@ def main() -> None:
             if missing:
                 raise SystemExit(f"--only {missing}: not in {args.train} ({sorted(cands)})")
             cands = {k: v for k, v in cands.items() if k in args.only}
+        check_candidates(cands, train_td["pixels"], str(args.train))
+        known = set(encoders) | set(cands)
+        if args.reference is not None and args.reference not in known:
+            raise SystemExit(f"--reference {args.reference!r} is not one of {sorted(known)}")
         for name, cand in cands.items():
             print(f"[{name}] training on {len(train_td)} frames: {cand}", flush=True)
             encoders[name], times[name] = train_candidate(name, cand, train_td, args.runs)

@@ -781,3 +781,50 @@ def test_linear_probe_warns_when_it_has_no_more_samples_than_latent_dims():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         linear_probe_r2(rng.normal(size=(40, 3)), rng.normal(size=(40, 2)))
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ("lr: -1.0", r"candidate 'second': lr must be a finite number > 0"),
+        ("epochs: 0", r"candidate 'second': epochs must be an int >= 1"),
+        ("encoder: {family: conv, latent_dim: 0}", r"candidate 'second': .*latent_dim"),
+        ("loss: {betta: 0.1}", r"candidate 'second': .*betta"),
+    ],
+)
+def test_screen_refuses_a_bad_candidate_before_any_trains(
+    screen, tmp_path, monkeypatch, bad, match
+):
+    """A grid's later candidate with a bad lr, size, encoder or loss option failed only when
+    training reached it, after every earlier candidate had trained."""
+    import sys
+
+    from trl_staterep.data import collect_frames
+
+    collect_frames(
+        tmp_path / "f", "PointMassPush", 24, image_size=16, episode_steps=4, progress=False
+    )
+    second = "    encoder: {family: conv, latent_dim: 3, width: 4}\n"
+    key = bad.split(":")[0]
+    second = f"    {bad}\n" if key == "encoder" else second + f"    {bad}\n"
+    cands = tmp_path / "c.yaml"
+    cands.write_text(
+        "defaults: {epochs: 1, batch_size: 8}\ncandidates:\n"
+        "  first:\n    encoder: {family: conv, latent_dim: 3, width: 4}\n"
+        f"  second:\n{second}"
+    )
+    argv = ["compare_encoders.py", "--frames", str(tmp_path / "f"), "--train", str(cands)]
+    argv += ["--holdout", "0.5", "--runs", str(tmp_path / "runs")]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit, match=match):
+        screen.main()
+    assert not (tmp_path / "runs" / "first").exists()  # nothing trained
+    # A --reference that names no encoder nor candidate: refused before training, too.
+    cands.write_text(
+        "defaults: {epochs: 1, batch_size: 8}\ncandidates:\n"
+        "  first:\n    encoder: {family: conv, latent_dim: 3, width: 4}\n"
+    )
+    monkeypatch.setattr(sys, "argv", [*argv, "--reference", "frist"])
+    with pytest.raises(SystemExit, match=r"--reference 'frist' is not one of \['first'\]"):
+        screen.main()
+    assert not (tmp_path / "runs" / "first").exists()
