@@ -376,6 +376,38 @@ def test_finetune_trunk_freezes_batchnorm_from_the_start():
     assert not any(b.training for b in enc.modules() if isinstance(b, nn.BatchNorm2d))
 
 
+def test_finetune_freezes_batchnorm_of_a_plain_encoder_without_latent_dim():
+    # Audit 21 D7: a plain encoder gives no latent_dim, so the specs found it with a dummy
+    # forward in eval mode, and the restore (encoder.train(True)) put the frozen batch norm
+    # back in train mode: rollouts and PPO updates moved its statistics.
+    from trl_staterep.envs import make_env
+    from trl_staterep.rl.models import make_ppo_models
+
+    torch.manual_seed(0)
+    enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 16 * 16, 5), nn.BatchNorm1d(5)).train()
+    env = make_env("PointMassPush", image_size=16)
+    m = make_ppo_models(env, "finetune", encoder=enc, hidden_sizes=[8])
+    assert enc.training and enc[1].training and not enc[2].training
+    stats = enc[2].running_mean.clone()
+    m.actor(env.reset().expand(2).clone())
+    assert torch.equal(enc[2].running_mean, stats)
+
+
+def test_eval_mode_restores_each_submodule_flag():
+    from trl_staterep.modules.common import eval_mode, output_shape
+
+    net = nn.Sequential(nn.Linear(2, 3), nn.Dropout(0.5), nn.BatchNorm1d(3)).train()
+    net[2].eval()
+    with eval_mode(net):
+        assert not any(m.training for m in net.modules())
+    assert [m.training for m in net.modules()] == [True, True, True, False]
+    assert output_shape(net, (2,)) == (3,)
+    assert [m.training for m in net.modules()] == [True, True, True, False]
+    with pytest.raises(RuntimeError), eval_mode(net):
+        raise RuntimeError  # restored on an error too
+    assert [m.training for m in net.modules()] == [True, True, True, False]
+
+
 def test_resnet18_at_32_px_names_the_batch_of_one_it_cannot_normalise():
     # Audit 20: resnet18 at 32 px ends in a 1x1 map, so a batch of one in train mode failed
     # with PyTorch's "Expected more than 1 value per channel", naming neither the size nor

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 
 import torch
 from torch import nn
@@ -39,18 +41,42 @@ def make_norm2d(kind: str, channels: int) -> nn.Module:
     raise ValueError(f"norm must be 'batch' or 'none', got {kind!r}.")
 
 
+@contextlib.contextmanager
+def eval_mode(*modules: nn.Module) -> Iterator[None]:
+    """Runs the block with ``modules`` in eval mode, then gives every submodule back its own
+    ``training`` flag.
+
+    ``module.train(was_training)`` would not: it sets one flag on the whole tree, so a part
+    that was in eval mode inside a module in train mode (batch norm frozen by
+    ``freeze_batchnorm``) came back in train mode and its running statistics moved again.
+
+    Example:
+        >>> net = nn.Sequential(nn.Linear(2, 2), nn.BatchNorm1d(2)).train()
+        >>> _ = net[1].eval()  # frozen batch norm
+        >>> with eval_mode(net):
+        ...     net.training
+        False
+        >>> net.training, net[1].training
+        (True, False)
+    """
+    saved = [(m, m.training) for module in modules for m in module.modules()]
+    for module in modules:
+        module.eval()
+    try:
+        yield
+    finally:
+        for m, flag in saved:
+            m.training = flag
+
+
 @torch.no_grad()
 def output_shape(module: nn.Module, input_shape: list[int] | tuple[int, ...]) -> tuple[int, ...]:
     """Shape of ``module``'s output for one sample of ``input_shape`` (a dry run on zeros).
 
     The module is run in eval mode so that batch-norm statistics are not touched.
     """
-    was_training = module.training
-    module.eval()
-    try:
+    with eval_mode(module):
         out = module(torch.zeros(1, *input_shape))
-    finally:
-        module.train(was_training)
     return tuple(out.shape[1:])
 
 

@@ -25,7 +25,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data import TensorSpec, Unbounded
 
-from trl_staterep.modules.common import flatten_batch
+from trl_staterep.modules.common import eval_mode, flatten_batch
 from trl_staterep.modules.gaussian import GaussianHead
 from trl_staterep.modules.inputs import _key_str, encoder_input, image_event_shape
 
@@ -456,14 +456,10 @@ class EncoderModule(TensorDictModuleBase):
         if self.latent_dim is None:
             batch_ndim = len(spec.shape) - self.event_ndim
             dummy = spec.zero()[(0,) * batch_ndim]
-            was_training = self.encoder.training
-            # eval so the dummy input never updates batch-norm statistics
-            self.encoder.eval()
-            try:
-                with torch.no_grad():
-                    loc, _ = self.posterior(dummy, key)
-            finally:
-                self.encoder.train(was_training)
+            # eval so the dummy input never updates batch-norm statistics; each submodule
+            # gets its own mode back (a frozen batch norm stays frozen)
+            with eval_mode(self.encoder), torch.no_grad():
+                loc, _ = self.posterior(dummy, key)
             self.latent_dim = int(loc.shape[-1])
         return self.latent_dim
 
