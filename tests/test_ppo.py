@@ -863,6 +863,23 @@ def test_evaluate_policy_returns_ci_containing_mean(tmp_path):
     assert image_strip(torch.zeros(3, 4, 4, 3, dtype=torch.uint8)).shape == (4, 12, 3)
 
 
+def test_evaluate_policy_gives_each_submodule_its_own_mode_back():
+    # Audit 21 D7: evaluate_policy restored with policy.train(was_training), which put a
+    # batch norm that a trainer had frozen (eval inside a policy in train mode) back in
+    # train mode.
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+
+    env = env_fn()
+    probe = nn.Sequential(nn.Unflatten(0, (1, 2)), nn.BatchNorm1d(2))
+    policy = TensorDictSequential(
+        make_ppo_models(env, "mlp").actor,
+        TensorDictModule(probe, in_keys=["action"], out_keys=["probe"]),
+    ).train()
+    probe[1].eval()
+    evaluate_policy(env, policy, num_episodes=1, seed=0, success_threshold=None)
+    assert policy.training and probe[0].training and not probe[1].training
+
+
 # ------------------------------------------------------------------------------- recipe
 def _recipe():
     return load_script("recipes/ppo_vae.py", "ppo_vae_recipe")

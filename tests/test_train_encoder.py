@@ -490,6 +490,22 @@ def test_figures():
         reconstruction_figure(x, x[:2])
 
 
+def test_reconstruct_gives_each_submodule_its_own_mode_back():
+    # Audit 21 D7: reconstruct restored with encoder.train(True), which put a batch norm
+    # frozen inside a training encoder (freeze_batchnorm) back in train mode.
+    from torch import nn
+
+    from trl_staterep.training.visuals import reconstruct
+
+    enc = nn.Sequential(nn.Flatten(), nn.Linear(3 * 4 * 4, 2), nn.BatchNorm1d(2)).train()
+    dec = nn.Sequential(nn.Linear(2, 3 * 4 * 4), nn.Dropout(0.5)).eval()
+    enc[2].eval()
+    dec[0].train()
+    assert reconstruct(enc, dec, torch.rand(2, 3, 4, 4)).shape == (2, 3 * 4 * 4)
+    assert [m.training for m in enc.modules()] == [True, True, True, False]
+    assert [m.training for m in dec.modules()] == [False, True, False]
+
+
 # ----------------------------------------------------------------------------- the recipe
 
 

@@ -41,6 +41,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from trl_staterep.envs.box_stacking import STATES, state_index, validate_state
+from trl_staterep.modules.common import eval_mode
 from trl_staterep.validation import check_int, check_number
 
 __all__ = [
@@ -112,12 +113,8 @@ class BoxStateReadout(nn.Module):
     @torch.no_grad()
     def predict_proba(self, images: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
         """Class probabilities ``[N, 12]`` (in eval mode; the module's mode is restored)."""
-        was_training = self.training
-        self.eval()
-        try:
+        with eval_mode(self):
             out = [F.softmax(self(images[i : i + chunk]), -1) for i in range(0, len(images), chunk)]
-        finally:
-            self.train(was_training)
         return torch.cat(out) if out else torch.zeros(0, NUM_STATES)
 
     def predict(self, images: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from trl_staterep.modules.common import eval_mode
 from trl_staterep.objectives.common import RepresentationLoss, encode, read_input
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
@@ -261,11 +262,9 @@ def estimate_margin(
         if pairs.batch_dims == 0:
             raise ValueError("estimate_margin: pairs must have a batch dimension.")
         pairs = pairs.reshape(-1).split(batch_size)
-    was_training = encoder.training
-    encoder.eval()
     spec = getattr(encoder, "input_spec", None)
     total, count = 0.0, 0
-    try:
+    with eval_mode(encoder):
         for td in pairs:
             for k in (k1, k2, ka):
                 if td.get(k, None) is None:
@@ -290,8 +289,6 @@ def estimate_margin(
             d = latent_distance(loc1, loc2, distance)
             total += float(d[a].sum())
             count += int(a.sum())
-    finally:
-        encoder.train(was_training)
     if count == 0:
         raise ValueError("estimate_margin: the pairs hold no action pair (action == 1).")
     margin = total / count

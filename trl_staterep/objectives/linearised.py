@@ -14,6 +14,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from trl_staterep.modules.common import eval_mode
 from trl_staterep.modules.inputs import to_float_chw
 from trl_staterep.objectives.common import decode, encode
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
@@ -764,16 +765,13 @@ def fit_frame_decoder(
             f"{list(frames.shape)}"
         )
     t0 = time.perf_counter()
-    was_training = encoder.training
-    encoder.eval()
-    with torch.no_grad():
+    with eval_mode(encoder), torch.no_grad():
         codes = torch.cat(
             [
                 encoder(to_float_chw(frames[i : i + chunk], key="frames"))
                 for i in range(0, len(frames), chunk)
             ]
         )
-    encoder.train(was_training)
     opt = torch.optim.Adam(decoder.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(int(seed))
     start = 0

@@ -13,6 +13,7 @@ seeds it is too narrow -- prefer the t-interval there).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -21,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from trl_staterep.modules.common import eval_mode
 
 __all__ = [
     "EvalResult",
@@ -258,34 +261,27 @@ def evaluate_policy(
         )
     if seed is not None:
         env.set_seed(int(seed))
-    was_training = getattr(policy, "training", False)
-    if hasattr(policy, "eval"):
-        policy.eval()
     rewards: list[float] = []
     lengths: list[int] = []
     strip = None
-    try:
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            for ep in tqdm(range(num_episodes), desc="eval", disable=not progress, leave=False):
-                td = env.rollout(
-                    max_steps, policy, break_when_any_done=True, auto_cast_to_device=True
+    # eval mode for the episodes; each submodule gets its own mode back afterwards
+    mode = eval_mode(policy) if isinstance(policy, torch.nn.Module) else contextlib.nullcontext()
+    with mode, torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for ep in tqdm(range(num_episodes), desc="eval", disable=not progress, leave=False):
+            td = env.rollout(max_steps, policy, break_when_any_done=True, auto_cast_to_device=True)
+            done = td.get(("next", "done")).reshape(-1)
+            if not bool(done[-1]):
+                raise ValueError(
+                    f"evaluate_policy: episode {ep} did not end within max_steps={max_steps}; "
+                    "raise max_steps or give the env a time limit"
                 )
-                done = td.get(("next", "done")).reshape(-1)
-                if not bool(done[-1]):
-                    raise ValueError(
-                        f"evaluate_policy: episode {ep} did not end within max_steps={max_steps}; "
-                        "raise max_steps or give the env a time limit"
-                    )
-                rewards.append(float(td.get(("next", "reward")).sum()))
-                lengths.append(int(done.numel()))
-                if ep == 0 and logger is not None and image_name is not None:
-                    frames = td.get(pixels_key, None)
-                    if frames is not None and frames.dtype == torch.uint8:
-                        last = td.get(("next", pixels_key))[-1:]
-                        strip = image_strip(torch.cat([frames, last]), max_frames=21)
-    finally:
-        if hasattr(policy, "train"):
-            policy.train(was_training)
+            rewards.append(float(td.get(("next", "reward")).sum()))
+            lengths.append(int(done.numel()))
+            if ep == 0 and logger is not None and image_name is not None:
+                frames = td.get(pixels_key, None)
+                if frames is not None and frames.dtype == torch.uint8:
+                    last = td.get(("next", pixels_key))[-1:]
+                    strip = image_strip(torch.cat([frames, last]), max_frames=21)
     if strip is not None:
         logger.log_image(image_name, strip, step=step)
     return summarise_episodes(rewards, lengths, success_threshold, confidence)

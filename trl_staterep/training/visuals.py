@@ -24,6 +24,7 @@ import torch
 from matplotlib.figure import Figure
 from torch import nn
 
+from trl_staterep.modules.common import eval_mode
 from trl_staterep.planning import decode_path
 
 __all__ = [
@@ -256,16 +257,10 @@ def reconstruct(encoder: nn.Module, decoder: nn.Module, x: torch.Tensor) -> torc
         >>> reconstruct(build_encoder(cfg), build_decoder(cfg), torch.rand(2, 3, 16, 16)).shape
         torch.Size([2, 3, 16, 16])
     """
-    modes = (encoder.training, decoder.training)
-    encoder.eval()
-    decoder.eval()
-    try:
+    with eval_mode(encoder, decoder):
         z = encoder(x)
         fn = getattr(decoder, "reconstruct", decoder)
         return fn(z)
-    finally:
-        encoder.train(modes[0])
-        decoder.train(modes[1])
 
 
 def _device(module: nn.Module) -> torch.device:
@@ -301,9 +296,7 @@ def epoch_figures(
     decoder = getattr(loss_module, "decoder", None)
     dev = _device(encoder)
     figs: dict[str, Figure] = {}
-    was = encoder.training
-    encoder.eval()
-    try:
+    with eval_mode(encoder):
         if decoder is not None:
             frames = preview["frames"].to(dev)
             figs["encoder/reconstruction"] = reconstruction_figure(
@@ -315,12 +308,8 @@ def epoch_figures(
                 num = len(truth) if truth is not None else num_interpolation
                 z = encoder(torch.stack([path["start"], path["goal"]]).to(dev))
                 method = getattr(loss_module, "method", "lerp")
-                dec_was = decoder.training
-                decoder.eval()
-                try:
+                with eval_mode(decoder):
                     decoded = decode_path(decoder, z[0], z[1], num=num, method=method)
-                finally:
-                    decoder.train(dec_was)
                 figs["encoder/interpolation"] = interpolation_figure(
                     decoded.cpu(), None if truth is None else truth.cpu(), f"{method} start -> goal"
                 )
@@ -333,6 +322,4 @@ def epoch_figures(
                 values=None if states is None else states[:, 0],
                 label_name=eval_set.get("label_name") or ("state[0]" if states is not None else ""),
             )
-    finally:
-        encoder.train(was)
     return figs
