@@ -636,6 +636,21 @@ def test_reward_encoder_mode_and_flags_untouched():
     assert int(enc.net[1].num_batches_tracked) == 0
 
 
+def test_reward_in_env_leaves_each_encoder_submodule_mode_as_it_was():
+    # Audit 21 D8: (a) TransformedEnv calls transform.eval(), which reached the caller's
+    # (shared) encoder; (b) encode() restored with encoder.train(), which unfroze a batch
+    # norm that a trainer had put in eval mode inside the training encoder.
+    enc = TinyConv(batch_norm=True).train()
+    env = TransformedEnv(make_base_env(), LatentDistanceReward(enc))
+    assert all(m.training for m in enc.modules())
+    enc.net[1].eval()  # frozen batch norm (freeze_batchnorm)
+    env.rollout(2, break_when_any_done=False)
+    assert [m.training for m in enc.modules()] == [True, True, True, False, True, True, True]
+    assert int(enc.net[1].num_batches_tracked) == 0
+    env.train()
+    assert not enc.net[1].training
+
+
 # --------------------------------------------------------------------------- Resize
 def test_resize_keeps_layout_dtype_and_constant_images():
     t = Resize(8)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -14,6 +12,7 @@ from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from trl_staterep.modules.common import eval_mode
 from trl_staterep.transforms.encoder import _EncoderCaller
 from trl_staterep.transforms.image import _key_str
 
@@ -22,20 +21,6 @@ __all__ = ["LatentDistanceReward"]
 _MODES = ("potential", "distance")
 _RESET_GOALS = ("observation", "latent")
 _DISTANCES = ("l2", "l1", "cosine")
-
-
-@contextlib.contextmanager
-def _eval_mode(module: nn.Module) -> Iterator[None]:
-    # The reward must not depend on (or update) batch-norm/dropout state, and the encoder may
-    # be shared with a trainer that owns its mode: switch to eval only for our own calls.
-    was_training = module.training
-    if was_training:
-        module.eval()
-    try:
-        yield
-    finally:
-        if was_training:
-            module.train()
 
 
 class LatentDistanceReward(Transform):
@@ -87,7 +72,9 @@ class LatentDistanceReward(Transform):
     distance (``distance_key``) are registered in the observation and state specs, so batched
     envs hold one goal per env, and a partial reset (``"_reset"`` mask) only updates the envs
     that are reset. The encoder runs frozen: under ``no_grad`` and temporarily in eval mode
-    (its own mode and ``requires_grad`` flags are left as they were).
+    (its own mode and ``requires_grad`` flags are left as they were, down to each submodule's
+    mode, e.g. a frozen batch norm). The encoder is shared, not copied, so ``train()`` /
+    ``eval()`` on the transform (or on its env or replay buffer) do not reach it.
 
     Called on a tensordict outside an env (``transform(td)``, e.g. to relabel replay-buffer
     samples), it reads the goal (latent or image) at the root, ``in_key`` at the root (for
@@ -254,10 +241,23 @@ class LatentDistanceReward(Transform):
         """Latent size (``None`` until known from the encoder or from the specs)."""
         return self._caller.latent_dim
 
+    def train(self, mode: bool = True) -> LatentDistanceReward:
+        """Set the transform's mode only: the encoder keeps the mode its owner gave it.
+
+        ``TransformedEnv`` and replay buffers call ``transform.eval()``, which would
+        otherwise reach the (shared, not copied) encoder and switch a trainer's
+        batch-norm/dropout off. Encoding runs in eval mode anyway (see :meth:`encode`).
+        """
+        self.training = mode
+        return self
+
     # ------------------------------------------------------------------ maths
     def encode(self, value: torch.Tensor, key: NestedKey) -> torch.Tensor:
         """Encode a tensor of any batch shape (frozen, eval mode) to ``[*batch, latent_dim]``."""
-        with _eval_mode(self.encoder):
+        # The reward must not depend on (or update) batch-norm/dropout state, and the encoder
+        # may be shared with a trainer that owns its mode: eval only for our own calls, then
+        # every submodule gets its own mode back (a frozen batch norm stays frozen).
+        with eval_mode(self.encoder):
             return self._caller.encode(self.encoder, value, key, grad=False)
 
     def latent_distance(self, z: torch.Tensor, z_goal: torch.Tensor) -> torch.Tensor:
