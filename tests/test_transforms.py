@@ -190,6 +190,41 @@ def test_bad_images_raise_naming_the_key(pixels, match):
     assert "'cam'" in str(info.value)
 
 
+class GreyDotEnv(TinyDotEnv):
+    """TinyDotEnv with grey-scale pixels that have no channel dim: uint8 [H, W]."""
+
+    def __init__(self):
+        super().__init__(goal_image=False)
+        self.observation_space["pixels"] = gym.spaces.Box(0, 255, (SIZE, SIZE), np.uint8)
+
+    def _obs(self) -> dict:
+        obs = super()._obs()
+        obs["pixels"] = obs["pixels"][..., 0]
+        return obs
+
+
+def test_frames_without_a_channel_dim_are_named_so_not_chw():
+    # Audit 21 D5: the check read the env's batch dim (2) of [2, H, W] as the channel dim
+    # and said "it looks like CHW".
+    from torchrl.envs import UnsqueezeTransform
+
+    for env_fn, shape in (
+        (lambda: GymWrapper(GreyDotEnv()), [SIZE, SIZE]),
+        (lambda: SerialEnv(2, lambda: GymWrapper(GreyDotEnv())), [2, SIZE, SIZE]),
+    ):
+        with pytest.raises(ValueError, match="missing channel dimension") as info:
+            TransformedEnv(env_fn(), EncoderTransform(ChannelMean()))
+        message = str(info.value)
+        assert f"shape {shape}" in message and "UnsqueezeTransform(-1" in message
+        assert "CHW" not in message
+        fixed = TransformedEnv(
+            env_fn(),
+            Compose(UnsqueezeTransform(-1, in_keys=["pixels"]), EncoderTransform(ChannelMean())),
+        )
+        assert fixed.observation_spec["latent"].shape == (*shape[:-2], 1)
+        assert fixed.rollout(2)["latent"].shape == (2, *shape[:-2], 1)
+
+
 def test_bad_arguments_and_missing_key():
     t = EncoderTransform(TinyConv())
     with pytest.raises(KeyError, match="'pixels'"):

@@ -328,13 +328,18 @@ class EncoderModule(TensorDictModuleBase):
     def event_ndim(self) -> int:
         return 3 if self.kind == "image" else 1
 
-    def event_shape(self, shape: Sequence[int], dtype: torch.dtype, key: NestedKey) -> tuple:
+    def event_shape(
+        self, shape: Sequence[int], dtype: torch.dtype, key: NestedKey, batch_dims: int = 0
+    ) -> tuple:
         """The event shape ((C, H, W) or (D,)) of an input or spec, checked against the
-        encoder's ``input_spec``."""
+        encoder's ``input_spec``; ``batch_dims`` leading dims of ``shape`` are known to be
+        batch dims (an env's ``batch_size``), which makes the errors more precise."""
         if self.kind == "image":
             try:
                 channels = None if self.expected_shape is None else self.expected_shape[0]
-                event = image_event_shape(shape, dtype, key=key, channels=channels)
+                event = image_event_shape(
+                    shape, dtype, key=key, channels=channels, batch_dims=batch_dims
+                )
             except (TypeError, ValueError) as err:
                 raise type(err)(f"{self.owner}: {err}") from None
         else:
@@ -463,9 +468,10 @@ class EncoderModule(TensorDictModuleBase):
             self.latent_dim = int(loc.shape[-1])
         return self.latent_dim
 
-    def latent_spec(self, spec: TensorSpec, key: NestedKey) -> Unbounded:
-        """The float32 ``[*batch, latent_dim]`` spec of the encoding of ``spec``."""
-        self.event_shape(spec.shape, spec.dtype, key)
+    def latent_spec(self, spec: TensorSpec, key: NestedKey, batch_dims: int = 0) -> Unbounded:
+        """The float32 ``[*batch, latent_dim]`` spec of the encoding of ``spec`` (whose first
+        ``batch_dims`` dims are known to be batch dims, see :meth:`event_shape`)."""
+        self.event_shape(spec.shape, spec.dtype, key, batch_dims)
         batch = spec.shape[: len(spec.shape) - self.event_ndim]
         dim = self.infer_latent_dim(spec, key)
         return Unbounded(shape=(*batch, dim), dtype=torch.float32, device=spec.device)

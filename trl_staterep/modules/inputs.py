@@ -39,6 +39,7 @@ def image_event_shape(
     key: NestedKey = "pixels",
     channels: int | None = None,
     stacked: bool = False,
+    batch_dims: int = 0,
 ) -> tuple[int, int, int]:
     """Return the ``(C, H, W)`` event shape of an image tensor or spec of the given shape.
 
@@ -56,6 +57,9 @@ def image_event_shape(
             other would put a side smaller than C in the channel slot), so a CHW uint8 or
             HWC float image is still refused. For consumers that work on any channel
             count (``Resize``).
+        batch_dims: how many leading dims of ``shape`` are known to be batch dims (an
+            env's ``batch_size``, for its spec), so that an error does not read one of them
+            as the channel dim: two dims after them are an image with no channel dim.
 
     Returns:
         ``(channels, height, width)``.
@@ -85,7 +89,17 @@ def image_event_shape(
             f"image {_key_str(key)}: expected uint8 [*batch, H, W, C] or "
             f"float [*batch, C, H, W] in [0, 1], got dtype {dtype}"
         )
-    if len(shape) < 3:
+    batch_dims = max(0, min(int(batch_dims), len(shape)))
+    if len(shape) - batch_dims == 2:
+        # [*batch, H, W]: a grey-scale frame without its channel dim
+        dim = -1 if dtype == torch.uint8 else -3
+        batch = f" (batch dims {list(shape[:batch_dims])})" if batch_dims else ""
+        raise ValueError(
+            f"image {_key_str(key)}: expected {expected}, got shape {list(shape)}{batch}: "
+            f"missing channel dimension; add one, e.g. with torchrl's "
+            f"UnsqueezeTransform({dim}, in_keys=[{_key_str(key)}])"
+        )
+    if len(shape) - batch_dims < 3:
         raise ValueError(f"image {_key_str(key)}: expected {expected}, got shape {list(shape)}")
     if dtype == torch.uint8:
         h, w, c = shape[-3:]

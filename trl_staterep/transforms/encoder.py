@@ -60,9 +60,11 @@ class _EncoderCaller:
             self.view.encoder = encoder
         return self.view
 
-    def event_shape(self, shape: Sequence[int], dtype: torch.dtype, key: NestedKey) -> tuple:
+    def event_shape(
+        self, shape: Sequence[int], dtype: torch.dtype, key: NestedKey, batch_dims: int = 0
+    ) -> tuple:
         """The input's event shape in the encoder's layout ((C, H, W) or (D,)), validated."""
-        return self.view.event_shape(shape, dtype, key)
+        return self.view.event_shape(shape, dtype, key, batch_dims)
 
     def encode(self, encoder: nn.Module, value: Any, key: NestedKey, *, grad: bool) -> torch.Tensor:
         """Encode ``value`` (any batch shape) with one encoder call; returns [*batch, D]."""
@@ -70,9 +72,11 @@ class _EncoderCaller:
         with contextlib.nullcontext() if grad else torch.no_grad():
             return view.posterior(value, key, with_scale=False)[0]
 
-    def latent_spec(self, encoder: nn.Module, spec: TensorSpec, key: NestedKey) -> Unbounded:
+    def latent_spec(
+        self, encoder: nn.Module, spec: TensorSpec, key: NestedKey, batch_dims: int = 0
+    ) -> Unbounded:
         """The float32 ``[*batch, latent_dim]`` spec of the encoding of ``spec``."""
-        return self._bind(encoder).latent_spec(spec, key)
+        return self._bind(encoder).latent_spec(spec, key, batch_dims)
 
 
 # TorchRL's worker entry points: a ParallelEnv worker builds its env inside the first two, a
@@ -399,8 +403,10 @@ class EncoderTransform(Transform):
                     f"EncoderTransform: key {_key_str(in_key)} is not in the env's observation "
                     f"spec (keys: {sorted(map(str, keys))})"
                 )
+        # the env's batch dims lead every spec: they are never the image's channel dim
+        batch_dims = len(observation_spec.shape)
         for in_key in self.in_keys:
-            self._caller.latent_spec(self.encoder, observation_spec[in_key], in_key)
+            self._caller.latent_spec(self.encoder, observation_spec[in_key], in_key, batch_dims)
 
     # ------------------------------------------------------------------ specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -411,9 +417,10 @@ class EncoderTransform(Transform):
                     f"EncoderTransform: key {_key_str(in_key)} is not in the env's observation "
                     f"spec (keys: {sorted(map(str, keys))})"
                 )
+        batch_dims = len(observation_spec.shape)  # the env's batch dims
         for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
             observation_spec[out_key] = self._caller.latent_spec(
-                self.encoder, observation_spec[in_key], in_key
+                self.encoder, observation_spec[in_key], in_key, batch_dims
             )
         if not self.keep_input:
             for in_key in self.in_keys:

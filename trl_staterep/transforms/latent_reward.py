@@ -502,7 +502,8 @@ class LatentDistanceReward(Transform):
                 f"(leaf keys: {sorted(map(str, keys))})"
             )
         in_spec = observation_spec[self.in_key]
-        latent = self._caller.latent_spec(self.encoder, in_spec, self.in_key)
+        batch_dims = len(observation_spec.shape)  # the env's batch dims
+        latent = self._caller.latent_spec(self.encoder, in_spec, self.in_key, batch_dims)
         batch = latent.shape[:-1]
         reward_spec = self.parent.full_reward_spec[self.reward_key]
         specs = {
@@ -516,7 +517,7 @@ class LatentDistanceReward(Transform):
         }
         if self.goal_key in keys:
             goal_spec = observation_spec[self.goal_key]
-            self._caller.event_shape(goal_spec.shape, goal_spec.dtype, self.goal_key)
+            self._caller.event_shape(goal_spec.shape, goal_spec.dtype, self.goal_key, batch_dims)
         return specs
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
