@@ -252,6 +252,14 @@ def test_ray_backend_without_ray_is_a_clear_error():
         )
 
 
+def test_train_ppo_refuses_an_env_instance_and_says_to_pass_a_callable():
+    """An instance used to be called as the factory: TorchRL's NotImplementedError."""
+    env = env_fn()
+    m = make_ppo_models(env, "mlp")
+    with pytest.raises(TypeError, match=r"callable.*lambda: env"):
+        train_ppo(env, m.actor, m.critic, TINY, progress=False)
+
+
 # ------------------------------------------------------------------------------- training
 class ListLogger:
     def __init__(self):

@@ -128,7 +128,8 @@ def train_ppo(
     Args:
         env_fn: picklable callable returning a TorchRL env whose observations the actor reads
             (e.g. with an ``EncoderTransform`` for frozen latents). ``episode_reward`` and
-            ``step_count`` are added when missing.
+            ``step_count`` are added when missing. Not an env instance (TypeError): pass
+            ``lambda: env``.
         actor: a ``ProbabilisticActor`` writing ``action`` and ``action_log_prob``.
         critic: a value module writing ``state_value``.
         cfg: a :class:`~trl_staterep.rl.config.PPOConfig` or a mapping of its fields.
@@ -167,6 +168,7 @@ def train_ppo(
         FloatingPointError: a NaN/inf loss; the message names the step (frames collected),
             the batch/epoch/update and the last good checkpoint. No update is applied.
         ValueError: a bad config, or a checkpoint that does not fit the models.
+        TypeError: ``env_fn`` is an env instance (or not callable) instead of a factory.
         FileExistsError: a checkpoint exists in ``checkpoint_dir`` and ``resume`` is False.
         ImportError: ``backend="ray"`` without ray installed.
 
@@ -182,6 +184,7 @@ def train_ppo(
     """
     from tqdm.auto import tqdm
 
+    _check_env_fn(env_fn)
     cfg = PPOConfig.from_dict(cfg)
     device = resolve_device(cfg.device)
     actor, critic = actor.to(device), critic.to(device)
@@ -441,6 +444,23 @@ class EpochMinibatches:
             if i == len(chunks) - 1:
                 self._perm = torch.randperm(n)  # the sampler's next draw, as it runs out
             yield flat[idx]
+
+
+def _check_env_fn(env_fn: Any) -> None:
+    """Refuse an env instance (or anything not callable) where a factory is needed.
+
+    An instance would otherwise be called as the factory, which runs the env's ``forward``
+    and fails with TorchRL's ``NotImplementedError`` from deep inside the collector.
+    """
+    from torchrl.envs import EnvBase
+
+    inner = env_fn.env_fn if isinstance(env_fn, EpisodeStatsEnvFactory) else env_fn
+    if isinstance(inner, EnvBase) or not callable(inner):
+        raise TypeError(
+            "train_ppo: env_fn must be a callable that returns a new env (the collectors "
+            f"build their own envs from it), got a {type(inner).__name__} instance; pass "
+            "e.g. `lambda: env` (or functools.partial of the env's class)"
+        )
 
 
 def _resume(
