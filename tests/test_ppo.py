@@ -353,6 +353,33 @@ def test_killed_and_resumed_run_is_the_uninterrupted_run_bit_for_bit(tmp_path):
     assert _same_weights(whole, resumed)
 
 
+def test_checkpoint_every_cuts_episodes_only_when_a_checkpoint_is_written(tmp_path):
+    """Without a checkpoint_dir, checkpoint_every used to restart every episode anyway."""
+
+    def long_episodes():  # 16-step episodes, two batches of 8 frames each
+        kw = {**ENV_KW, "terminate_on_success": False}
+        return PPOEnvFactory("PointMassPush", image_size=SIZE, env_kwargs=kw)()
+
+    cfg = {"total_frames": 32, "frames_per_batch": 8, "minibatch_size": 8, "epochs": 1}
+
+    def longest_episode(folder):
+        m = make_ppo_models(long_episodes(), "mlp", hidden_sizes=[8])
+        steps = []
+        train_ppo(
+            long_episodes,
+            m.actor,
+            m.critic,
+            {**cfg, "checkpoint_every": 1},
+            checkpoint_dir=folder,
+            progress=False,
+            on_batch=lambda d: steps.append(int(d["next", "step_count"].max())),
+        )
+        return max(steps)
+
+    assert longest_episode(None) == 16  # the episodes run to their time limit
+    assert longest_episode(tmp_path) == 8  # each written checkpoint restarts them
+
+
 @pytest.mark.slow
 def test_same_seed_gives_bit_identical_runs_with_collector_processes():
     extra = {"backend": "process", "num_collectors": 2}

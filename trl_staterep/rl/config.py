@@ -72,7 +72,12 @@ class PPOConfig:
             ``backend="process"``, the ``Collector`` runs and the reason is logged) or
             ``"torchrl"`` (always TorchRL's ``Collector``).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (a GPU when present).
-        checkpoint_every: write a checkpoint every this many batches (0: only at the end).
+        checkpoint_every: write a checkpoint every this many batches (0: only at the end)
+            when ``train_ppo`` has a ``checkpoint_dir``. Each one written before the last
+            batch (direct backend) restarts the running episodes, so a resume from it is
+            bit-identical; an episode longer than the steps each env takes in
+            ``checkpoint_every`` batches then never ends. Without a ``checkpoint_dir`` nothing is written
+            and no episode is cut.
         success_threshold: an episode counts as a success when its summed reward exceeds
             this (KukaGrasp: reward 1 on a grasp, so 0.5 makes the success rate the mean
             episode reward); ``None`` logs no success rate.

@@ -143,7 +143,11 @@ def train_ppo(
             ``nn.Module``'s own parameters are trained too (at ``cfg.encoder_lr``).
         encoder: the fine-tuned encoder (its parameters use ``cfg.encoder_lr``).
         checkpoint_dir: folder for ``ppo_last.pt`` (written atomically every
-            ``cfg.checkpoint_every`` batches and at the end); None writes none.
+            ``cfg.checkpoint_every`` batches and at the end); None writes none. With the
+            direct backend a checkpoint written before the last batch cuts the running
+            episodes: they restart, seeded by the batch count, so that a run resumed from it
+            is the uninterrupted run bit for bit (a checkpoint holds no env state). Without
+            a ``checkpoint_dir`` no episode is cut.
         resume: continue from ``checkpoint_dir/ppo_last.pt`` when it exists (weights,
             optimiser, frame/update counters, RNG), collecting only the remaining frames.
         on_batch: called with every collected batch before the updates (e.g. to append the
@@ -344,10 +348,14 @@ def train_ppo(
                 metrics = {k: v for k, v in metrics.items() if math.isfinite(v)}
                 logger.log_scalars(metrics, step=frames)
             if cfg.checkpoint_every and batches % cfg.checkpoint_every == 0:
-                last_ckpt = save()
-                if cfg.backend == "direct" and frames < cfg.total_frames:
-                    restart_episodes(rng_state())
-                    buffer = new_buffer()
+                saved = save()
+                # Only a written checkpoint cuts the episodes (so a resume from it is the
+                # uninterrupted run); without a checkpoint_dir they run on.
+                if saved is not None:
+                    last_ckpt = saved
+                    if cfg.backend == "direct" and frames < cfg.total_frames:
+                        restart_episodes(rng_state())
+                        buffer = new_buffer()
             bar.update(n)
             shown = ("train/reward", "train/success_rate", "time/frames_per_s")
             bar.set_postfix(
