@@ -406,6 +406,31 @@ def test_lr_and_clip_annealing():
     assert first["train/lr"] == pytest.approx(1e-4 * 5 / 8)
 
 
+def test_annealing_counts_the_updates_of_batches_rounded_up_to_the_envs():
+    """3 envs: TorchRL makes each 10-frame batch 12 frames (5 + 5 + 2 rows), 9 updates in
+    all where the config's 3 * 2 = 6 drove the lr and clip range below 0 after update 7."""
+
+    def three_envs():
+        return PPOEnvFactory("PointMassPush", image_size=SIZE, env_kwargs=ENV_KW, num_workers=3)()
+
+    m = make_ppo_models(three_envs(), "mlp", hidden_sizes=[8])
+    log = ListLogger()
+    cfg = {"total_frames": 30, "frames_per_batch": 10, "minibatch_size": 5, "epochs": 1}
+    res = train_ppo(
+        three_envs,
+        m.actor,
+        m.critic,
+        {**cfg, "anneal_lr": True, "anneal_clip_epsilon": True},
+        log,
+        progress=False,
+    )
+    assert (res.frames, res.batches, res.updates) == (36, 3, 9)
+    assert [step for step, _ in log.rows] == [12, 24, 36]
+    last = log.rows[-1][1]  # after the last update: alpha = 1 - 8/9
+    assert last["train/lr"] == pytest.approx(1e-4 / 9)
+    assert last["train/clip_epsilon"] == pytest.approx(0.2 / 9, rel=1e-5)
+
+
 def _check_batches_come_from_current_weights(backend: str):
     """Every batch's stored log-probs are the learner's current policy: weights were synced."""
     m = make_ppo_models(env_fn(), "mlp")

@@ -55,8 +55,11 @@ class PPOConfig:
         clip_value: clip the value prediction around the rollout's (SB3 ``clip_range_vf``):
             the value of the batch's first epoch, kept through its later epochs although
             the advantages are computed again each epoch with the current critic.
-        anneal_lr: decay the learning rates linearly to 0 over training.
-        anneal_clip_epsilon: decay ``clip_epsilon`` linearly to 0 over training.
+        anneal_lr: decay the learning rates linearly to 0 over training: over the updates
+            the run really does, counted from the frames a batch really holds (TorchRL
+            rounds ``frames_per_batch`` up to a multiple of a batched env's size).
+        anneal_clip_epsilon: decay ``clip_epsilon`` linearly to 0 over training (as
+            ``anneal_lr``).
         critic_detach: the value head sees a detached latent, so the critic loss does not
             train a trunk shared with the policy (:class:`~trl_staterep.rl.update.PPOUpdate`).
             The old key ``separate_losses`` is read as this one (deprecated).
@@ -217,10 +220,14 @@ class PPOConfig:
 
     @property
     def num_batches(self) -> int:
+        """Batches of exactly ``frames_per_batch`` frames (a batched env whose size does not
+        divide it gets larger batches from TorchRL, so there may be fewer)."""
         return math.ceil(self.total_frames / self.frames_per_batch)
 
     @property
     def updates_per_batch(self) -> int:
+        """Minibatch updates of a batch of exactly ``frames_per_batch`` frames (a larger,
+        rounded-up batch may have more)."""
         return self.epochs * math.ceil(self.frames_per_batch / self.minibatch_size)
 
 

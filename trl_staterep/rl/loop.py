@@ -209,7 +209,8 @@ def train_ppo(
         # first one) are logged again.
         logger.resume_at(frames)
     last_ckpt = str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
-    total_updates = cfg.num_batches * cfg.updates_per_batch
+    # Set at the first batch, from the frames a batch really holds (_planned_updates).
+    total_updates: int | None = None
     remaining = cfg.total_frames - frames
     if remaining <= 0:
         return PPOResult(frames, batches, updates, last_ckpt)
@@ -291,6 +292,16 @@ def train_ppo(
             if cfg.backend == "direct" and torch.get_num_threads() != threads:
                 torch.set_num_threads(threads)
             n = data.numel()
+            if total_updates is None:
+                total_updates, batches_left = _planned_updates(cfg, remaining, updates, n)
+                bar.total = frames + batches_left * n
+                if n != cfg.frames_per_batch:
+                    log.info(
+                        "train_ppo: each batch holds %d frames, not frames_per_batch=%d (TorchRL "
+                        "rounds it up to a multiple of the envs)",
+                        n,
+                        cfg.frames_per_batch,
+                    )
             frames += n
             new_frames += n
             if on_batch is not None:
@@ -314,7 +325,7 @@ def train_ppo(
                     else:
                         data.set("state_value", rollout_values)
                 for k, batch in enumerate(buffer.epoch(data)):
-                    update.anneal(1.0 - updates / total_updates)
+                    update.anneal(max(0.0, 1.0 - updates / total_updates))
                     where = {
                         "frames": frames,
                         "batch": batches + 1,
@@ -452,6 +463,29 @@ class EpochMinibatches:
             if i == len(chunks) - 1:
                 self._perm = torch.randperm(n)  # the sampler's next draw, as it runs out
             yield flat[idx]
+
+
+def _planned_updates(
+    cfg: PPOConfig, remaining: int, updates_done: int, batch_frames: int
+) -> tuple[int, int]:
+    """``(updates of the whole run, batches still to collect)``, what annealing counts down.
+
+    ``batch_frames`` is what a collected batch really holds: TorchRL's collectors round
+    ``frames_per_batch`` up to a multiple of the env batch (3 envs: 10 -> 12 frames), and
+    collect whole batches until ``remaining`` frames are reached, so a run can do more
+    minibatch updates than ``PPOConfig.num_batches * updates_per_batch``. Counted from
+    ``updates_done``, a resumed run anneals as the run it continues.
+
+    Example:
+        >>> cfg = PPOConfig(total_frames=30, frames_per_batch=10, minibatch_size=5, epochs=1)
+        >>> _planned_updates(cfg, 30, 0, 12)  # 3 batches of 12 frames: 5 + 5 + 2 rows
+        (9, 3)
+        >>> cfg.num_batches * cfg.updates_per_batch  # batches of exactly 10 frames
+        6
+    """
+    batches_left = math.ceil(remaining / batch_frames)
+    per_batch = cfg.epochs * math.ceil(batch_frames / cfg.minibatch_size)
+    return updates_done + batches_left * per_batch, batches_left
 
 
 def _check_env_fn(env_fn: Any) -> None:
