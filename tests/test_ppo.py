@@ -13,7 +13,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
@@ -789,6 +789,36 @@ def test_nan_loss_raises_naming_step_and_checkpoint(tmp_path):
     assert state["frames"] == 32
 
 
+class NaNRewardAt(Transform):
+    """The env's reward is NaN at one step of each episode (``step_count`` == ``at``)."""
+
+    def __init__(self, at: int):
+        super().__init__()
+        self.at = at
+
+    def _step(self, tensordict, next_tensordict):
+        bad = next_tensordict["step_count"] == self.at
+        next_tensordict["reward"] = torch.where(bad, float("nan"), next_tensordict["reward"])
+        return next_tensordict
+
+
+def nan_reward_env():
+    env = add_episode_stats(env_fn())  # StepCounter first: the transform reads step_count
+    env.append_transform(NaNRewardAt(2))
+    return env
+
+
+def test_nan_reward_in_a_batch_is_named_instead_of_the_learning_rate():
+    """A NaN reward used to surface as the loss's 'Non-finite loss ... Lower the lr'."""
+    m = make_ppo_models(env_fn(), "mlp", hidden_sizes=[8])
+    with pytest.raises(FloatingPointError) as err:
+        train_ppo(nan_reward_env, m.actor, m.critic, TINY, progress=False)
+    msg = str(err.value)
+    assert "reward ('next', 'reward') is not finite in batch 1" in msg and "step 32" in msg
+    assert "learning rate" not in msg
+    assert "Non-finite loss" in str(err.value.__cause__)  # the loss check that found it
+
+
 def test_resume_continues_frame_count_and_weights(tmp_path):
     m = make_ppo_models(env_fn(), "mlp")
     first = train_ppo(env_fn, m.actor, m.critic, TINY, checkpoint_dir=tmp_path, progress=False)
@@ -921,6 +951,14 @@ def test_evaluate_policy_returns_ci_containing_mean(tmp_path):
     with pytest.raises(ValueError, match="num_episodes"):
         evaluate_policy(env, m.actor, num_episodes=0)
     assert image_strip(torch.zeros(3, 4, 4, 3, dtype=torch.uint8)).shape == (4, 12, 3)
+
+
+@pytest.mark.parametrize("episodes", [1, 3])
+def test_evaluate_policy_refuses_a_nan_reward_naming_key_episode_and_step(episodes):
+    """It used to give mean_reward nan (1 episode) or t_interval's error (3 episodes)."""
+    env = nan_reward_env()
+    with pytest.raises(ValueError, match=r"\('next', 'reward'\).* episode 0, step 1 "):
+        evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=episodes)
 
 
 # ------------------------------------------------------------------------------- recipe

@@ -237,8 +237,9 @@ def evaluate_policy(
         An :class:`EvalResult`.
 
     Raises:
-        ValueError: batched env, bad ``num_episodes``, or an episode that does not end
-            within ``max_steps``.
+        ValueError: batched env, bad ``num_episodes``, an episode that does not end
+            within ``max_steps``, or a NaN/inf reward (the message names the key
+            ``("next", "reward")``, the episode and the step, both counted from 0).
 
     Example:
         >>> from torchrl.envs.utils import RandomPolicy
@@ -276,7 +277,9 @@ def evaluate_policy(
                         f"evaluate_policy: episode {ep} did not end within max_steps={max_steps}; "
                         "raise max_steps or give the env a time limit"
                     )
-                rewards.append(float(td.get(("next", "reward")).sum()))
+                reward = td.get(("next", "reward"))
+                _check_rewards_finite(reward.reshape(done.numel(), -1), ep)
+                rewards.append(float(reward.sum()))
                 lengths.append(int(done.numel()))
                 if ep == 0 and logger is not None and image_name is not None:
                     frames = td.get(pixels_key, None)
@@ -289,6 +292,23 @@ def evaluate_policy(
     if strip is not None:
         logger.log_image(image_name, strip, step=step)
     return summarise_episodes(rewards, lengths, success_threshold, confidence)
+
+
+def _check_rewards_finite(rewards: torch.Tensor, episode: int) -> None:
+    """Refuse an episode's ``[T, ...]`` rewards holding NaN/inf, naming the episode and step.
+
+    A non-finite reward would make the episode's return NaN: counted as a failure, and a
+    mean whose interval ``t_interval`` refuses without saying where the NaN came from.
+    """
+    ok = torch.isfinite(rewards).all(-1)
+    if bool(ok.all()):
+        return
+    t = int((~ok).nonzero()[0, 0])
+    raise ValueError(
+        f"evaluate_policy: the env's reward ('next', 'reward') is not finite in episode "
+        f"{episode}, step {t} (both counted from 0): {rewards[t].tolist()} "
+        f"({int((~ok).sum())} of the episode's {ok.numel()} steps)"
+    )
 
 
 def summarise_episodes(
@@ -370,6 +390,11 @@ def evaluate_gym_policy(
         total, steps, done = 0.0, 0, False
         while not done:
             obs, reward, terminated, truncated, info = env.step(policy(obs, info))
+            if not math.isfinite(float(reward)):
+                raise ValueError(
+                    f"evaluate_gym_policy: the env's reward is {float(reward)} in episode {ep}, "
+                    f"step {steps} (both counted from 0)"
+                )
             total += float(reward)
             steps += 1
             done = terminated or truncated

@@ -170,7 +170,9 @@ def train_ppo(
 
     Raises:
         FloatingPointError: a NaN/inf loss; the message names the step (frames collected),
-            the batch/epoch/update and the last good checkpoint. No update is applied.
+            the batch/epoch/update and the last good checkpoint, or, when the collected
+            batch's reward ``("next", "reward")`` is NaN/inf, that reward. No update is
+            applied.
         ValueError: a bad config, or a checkpoint that does not fit the models.
         TypeError: ``env_fn`` is an env instance (or not callable) instead of a factory.
         FileExistsError: a checkpoint exists in ``checkpoint_dir`` and ``resume`` is False.
@@ -334,7 +336,12 @@ def train_ppo(
                         "update": updates + 1,
                         "checkpoint": last_ckpt,
                     }
-                    add_metrics(sums, update.step(batch, where))
+                    try:
+                        out = update.step(batch, where)
+                    except FloatingPointError as err:
+                        _blame_reward(data, where, err)  # the cause, when it is the env's
+                        raise
+                    add_metrics(sums, out)
                     updates += 1
                     count += 1
             collector.update_policy_weights_()
@@ -486,6 +493,32 @@ def _planned_updates(
     batches_left = math.ceil(remaining / batch_frames)
     per_batch = cfg.epochs * math.ceil(batch_frames / cfg.minibatch_size)
     return updates_done + batches_left * per_batch, batches_left
+
+
+def _blame_reward(data: TensorDictBase, where: Mapping[str, Any], err: Exception) -> None:
+    """Raise a ``FloatingPointError`` naming the reward if ``data``'s is not finite.
+
+    Called only once a loss was found non-finite (no per-step cost): a NaN/inf reward from
+    the env makes the advantages, and so the loss, NaN, and the loss's message (lower the
+    learning rate) would point at the wrong cause.
+    """
+    key = ("next", "reward")
+    reward = data.get(key, None)
+    if reward is None:
+        return
+    bad = ~torch.isfinite(reward)
+    if not bool(bad.any()):
+        return
+    first = reward[bad].flatten()[0].item()
+    ckpt = where.get("checkpoint")
+    last = f" Last good checkpoint: {ckpt}." if ckpt else " No checkpoint was written after it."
+    raise FloatingPointError(
+        f"train_ppo: the env's reward {key} is not finite in batch {where.get('batch')} "
+        f"(step {where.get('frames')}: frames collected): {int(bad.sum())} of "
+        f"{reward.numel()} values, e.g. {first}; it made the PPO loss non-finite. Training "
+        f"stopped before the update, so no weights were changed.{last} Check the env's "
+        "reward."
+    ) from err
 
 
 def _check_env_fn(env_fn: Any) -> None:
