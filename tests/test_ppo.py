@@ -136,6 +136,35 @@ def test_models_bad_input():
     assert NatureCNN((3, 36, 36))(torch.rand(2, 3, 36, 36)).shape == (2, 512)
 
 
+class SpecsOnly:
+    """What make_ppo_models reads of an env: its specs (a 2-D action in [-1, 1])."""
+
+    def __init__(self, **observations):
+        from torchrl.data import Bounded, Composite
+
+        self.action_spec = Bounded(-1.0, 1.0, shape=(2,))
+        self.observation_spec = Composite(observations)
+
+
+@pytest.mark.parametrize("arch", ["cnn", "mlp", "finetune"])
+def test_pixel_models_refuse_float_images_declared_outside_0_1(arch):
+    """Float frames declared Bounded(0, 255) used to go into the network raw."""
+    from torchrl.data import Bounded, Unbounded
+
+    kwargs = {"cnn": {"cnn": SMALL_CNN}, "finetune": {"encoder": tiny_encoder()}}.get(arch, {})
+    chw = (3, SIZE, SIZE)
+    for low, high in ((0.0, 255.0), (-1.0, 1.0)):
+        env = SpecsOnly(pixels=Bounded(low, high, shape=chw))
+        with pytest.raises(ValueError, match=r"'pixels' must lie in \[0, 1\].*ToTensorImage"):
+            make_ppo_models(env, arch, **kwargs)
+    for ok in (
+        Bounded(0.0, 1.0, shape=chw),  # what ToTensorImage declares
+        Unbounded(shape=chw),  # no bounds declared: nothing to check
+        Bounded(0, 255, shape=(SIZE, SIZE, 3), dtype=torch.uint8),
+    ):
+        make_ppo_models(SpecsOnly(pixels=ok), arch, **kwargs)
+
+
 def test_torchrl_convnet_and_mlp_keep_the_hand_written_layers_names_and_numbers():
     """Issue 11.7: NatureCNN and the heads are TorchRL's ConvNet / MLP; checkpoints of the
     hand-written layers they replaced load strictly and give the same outputs, and one seed

@@ -283,6 +283,27 @@ def _obs_spec(env, key: NestedKey, what: str):
     return spec[key]
 
 
+def _check_pixel_bounds(spec, key: NestedKey) -> None:
+    """Refuse a float image spec whose declared bounds reach outside ``[0, 1]``.
+
+    The pixel policies feed float images to the network as they are (``FlattenPixels`` and
+    the trunk skip the per-call range check), so frames declared ``Bounded(0, 255)`` would
+    go in raw and saturate the actions. uint8 specs (0-255, converted inside the model) and
+    unbounded float specs (nothing declared to check) are accepted.
+    """
+    from torchrl.data import Bounded
+
+    if not spec.dtype.is_floating_point or not isinstance(spec, Bounded):
+        return
+    low, high = spec.space.low, spec.space.high
+    if bool((low < 0).any()) or bool((high > 1).any()):
+        raise ValueError(
+            f"make_ppo_models: float images {key!r} must lie in [0, 1], but the env's spec "
+            f"declares values in [{float(low.min()):.4g}, {float(high.max()):.4g}]; convert "
+            "0-255 frames with torchrl's ToTensorImage (or keep them uint8 HWC)"
+        )
+
+
 @dataclass
 class PPOModels:
     """What :func:`make_ppo_models` returns.
@@ -358,8 +379,11 @@ def make_ppo_models(
 
     Args:
         env: a TorchRL env (used only for its specs): continuous Box action; ``pixels_key``
-            (uint8 HWC) for ``cnn``/``mlp``/``finetune``, ``latent_key`` (float
-            ``[d]``) for ``frozen``.
+            (uint8 HWC, or float CHW in [0, 1] as ``ToTensorImage`` gives) for
+            ``cnn``/``mlp``/``finetune``, ``latent_key`` (float ``[d]``) for ``frozen``.
+            A float image spec whose declared bounds leave [0, 1] (e.g. ``Bounded(0, 255)``)
+            is refused; an unbounded float spec declares nothing to check and is accepted
+            (its values must still lie in [0, 1]).
         architecture: ``"cnn"``, ``"mlp"``, ``"frozen"`` or ``"finetune"`` (older
             spellings: ``"mlp_pixels"``, ``"latent"``, with a ``DeprecationWarning``).
         encoder: the encoder to fine-tune (``"finetune"`` only); any module mapping float
@@ -386,7 +410,8 @@ def make_ppo_models(
 
     Raises:
         ValueError / KeyError / TypeError: unknown architecture or activation, a missing
-            observation key, a non-Box action, an encoder missing for ``finetune``.
+            observation key, a non-Box action, an encoder missing for ``finetune``, a float
+            image spec bounded outside [0, 1].
 
     Example:
         >>> from trl_staterep.envs import make_env
@@ -444,6 +469,7 @@ def make_ppo_models(
     if architecture in ("mlp", "frozen"):
         if architecture == "mlp":
             spec = _obs_spec(env, pixels_key, "architecture='mlp'")
+            _check_pixel_bounds(spec, pixels_key)
             c, h, w = image_event_shape(spec.shape, spec.dtype, key=pixels_key, channels=channels)
             pre = FlattenPixels(scale_pixels, key=pixels_key, in_shape=(c, h, w))
             n_in, in_key = c * h * w, pixels_key
@@ -462,6 +488,7 @@ def make_ppo_models(
         )
     else:
         spec = _obs_spec(env, pixels_key, f"architecture={architecture!r}")
+        _check_pixel_bounds(spec, pixels_key)
         if channels is None and architecture == "finetune" and encoder is not None:
             declared = getattr(encoder, "input_spec", {})
             if declared.get("kind") == "image":  # the encoder says what it was built for
