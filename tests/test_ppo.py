@@ -165,6 +165,16 @@ def test_pixel_models_refuse_float_images_declared_outside_0_1(arch):
         make_ppo_models(SpecsOnly(pixels=ok), arch, **kwargs)
 
 
+def test_frozen_models_refuse_a_latent_of_more_than_one_dimension():
+    """A [4, 3] latent used to give [4, 2] actions for a [2] action spec."""
+    from torchrl.data import Unbounded
+
+    with pytest.raises(ValueError, match=r"'latent' must be a vector \[d\].*\(4, 3\)"):
+        make_ppo_models(SpecsOnly(latent=Unbounded((4, 3))), "frozen", hidden_sizes=[8])
+    m = make_ppo_models(SpecsOnly(latent=Unbounded((12,))), "frozen", hidden_sizes=[8])
+    assert m.actor(TensorDict(latent=torch.zeros(12)))["action"].shape == (2,)
+
+
 def test_torchrl_convnet_and_mlp_keep_the_hand_written_layers_names_and_numbers():
     """Issue 11.7: NatureCNN and the heads are TorchRL's ConvNet / MLP; checkpoints of the
     hand-written layers they replaced load strictly and give the same outputs, and one seed

@@ -380,7 +380,8 @@ def make_ppo_models(
     Args:
         env: a TorchRL env (used only for its specs): continuous Box action; ``pixels_key``
             (uint8 HWC, or float CHW in [0, 1] as ``ToTensorImage`` gives) for
-            ``cnn``/``mlp``/``finetune``, ``latent_key`` (float ``[d]``) for ``frozen``.
+            ``cnn``/``mlp``/``finetune``, ``latent_key`` (float ``[d]``: exactly one dimension besides the env's
+            batch) for ``frozen``.
             A float image spec whose declared bounds leave [0, 1] (e.g. ``Bounded(0, 255)``)
             is refused; an unbounded float spec declares nothing to check and is accepted
             (its values must still lie in [0, 1]).
@@ -475,10 +476,18 @@ def make_ppo_models(
             n_in, in_key = c * h * w, pixels_key
         else:
             spec = _obs_spec(env, latent_key, "architecture='frozen' (add an EncoderTransform)")
-            if not spec.dtype.is_floating_point or len(spec.shape) < 1:
+            if not spec.dtype.is_floating_point:
                 raise TypeError(
                     f"make_ppo_models: latent key {latent_key!r} must be a float vector, got "
                     f"{spec.dtype} of shape {tuple(spec.shape)}"
+                )
+            if len(spec.shape) != 1:
+                # The heads map the last dimension only: a [4, 3] latent gave [4, 2] actions
+                # for a [2] action spec, failing deep inside the env's step.
+                raise ValueError(
+                    f"make_ppo_models: latent key {latent_key!r} must be a vector [d] (one "
+                    f"dimension besides the env's batch), got shape {tuple(spec.shape)}; "
+                    "flatten it first (e.g. torchrl's FlattenObservation)"
                 )
             n_in, pre, in_key = int(spec.shape[-1]), nn.Identity(), latent_key
         # SB3's MlpPolicy: a parameter-free feature extractor, separate pi and vf MLPs.
