@@ -13,7 +13,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torch import nn
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
@@ -136,6 +136,45 @@ def test_models_bad_input():
     assert NatureCNN((3, 36, 36))(torch.rand(2, 3, 36, 36)).shape == (2, 512)
 
 
+class SpecsOnly:
+    """What make_ppo_models reads of an env: its specs (a 2-D action in [-1, 1])."""
+
+    def __init__(self, **observations):
+        from torchrl.data import Bounded, Composite
+
+        self.action_spec = Bounded(-1.0, 1.0, shape=(2,))
+        self.observation_spec = Composite(observations)
+
+
+@pytest.mark.parametrize("arch", ["cnn", "mlp", "finetune"])
+def test_pixel_models_refuse_float_images_declared_outside_0_1(arch):
+    """Float frames declared Bounded(0, 255) used to go into the network raw."""
+    from torchrl.data import Bounded, Unbounded
+
+    kwargs = {"cnn": {"cnn": SMALL_CNN}, "finetune": {"encoder": tiny_encoder()}}.get(arch, {})
+    chw = (3, SIZE, SIZE)
+    for low, high in ((0.0, 255.0), (-1.0, 1.0)):
+        env = SpecsOnly(pixels=Bounded(low, high, shape=chw))
+        with pytest.raises(ValueError, match=r"'pixels' must lie in \[0, 1\].*ToTensorImage"):
+            make_ppo_models(env, arch, **kwargs)
+    for ok in (
+        Bounded(0.0, 1.0, shape=chw),  # what ToTensorImage declares
+        Unbounded(shape=chw),  # no bounds declared: nothing to check
+        Bounded(0, 255, shape=(SIZE, SIZE, 3), dtype=torch.uint8),
+    ):
+        make_ppo_models(SpecsOnly(pixels=ok), arch, **kwargs)
+
+
+def test_frozen_models_refuse_a_latent_of_more_than_one_dimension():
+    """A [4, 3] latent used to give [4, 2] actions for a [2] action spec."""
+    from torchrl.data import Unbounded
+
+    with pytest.raises(ValueError, match=r"'latent' must be a vector \[d\].*\(4, 3\)"):
+        make_ppo_models(SpecsOnly(latent=Unbounded((4, 3))), "frozen", hidden_sizes=[8])
+    m = make_ppo_models(SpecsOnly(latent=Unbounded((12,))), "frozen", hidden_sizes=[8])
+    assert m.actor(TensorDict(latent=torch.zeros(12)))["action"].shape == (2,)
+
+
 def test_torchrl_convnet_and_mlp_keep_the_hand_written_layers_names_and_numbers():
     """Issue 11.7: NatureCNN and the heads are TorchRL's ConvNet / MLP; checkpoints of the
     hand-written layers they replaced load strictly and give the same outputs, and one seed
@@ -252,6 +291,14 @@ def test_ray_backend_without_ray_is_a_clear_error():
         )
 
 
+def test_train_ppo_refuses_an_env_instance_and_says_to_pass_a_callable():
+    """An instance used to be called as the factory: TorchRL's NotImplementedError."""
+    env = env_fn()
+    m = make_ppo_models(env, "mlp")
+    with pytest.raises(TypeError, match=r"callable.*lambda: env"):
+        train_ppo(env, m.actor, m.critic, TINY, progress=False)
+
+
 # ------------------------------------------------------------------------------- training
 class ListLogger:
     def __init__(self):
@@ -345,6 +392,33 @@ def test_killed_and_resumed_run_is_the_uninterrupted_run_bit_for_bit(tmp_path):
     assert _same_weights(whole, resumed)
 
 
+def test_checkpoint_every_cuts_episodes_only_when_a_checkpoint_is_written(tmp_path):
+    """Without a checkpoint_dir, checkpoint_every used to restart every episode anyway."""
+
+    def long_episodes():  # 16-step episodes, two batches of 8 frames each
+        kw = {**ENV_KW, "terminate_on_success": False}
+        return PPOEnvFactory("PointMassPush", image_size=SIZE, env_kwargs=kw)()
+
+    cfg = {"total_frames": 32, "frames_per_batch": 8, "minibatch_size": 8, "epochs": 1}
+
+    def longest_episode(folder):
+        m = make_ppo_models(long_episodes(), "mlp", hidden_sizes=[8])
+        steps = []
+        train_ppo(
+            long_episodes,
+            m.actor,
+            m.critic,
+            {**cfg, "checkpoint_every": 1},
+            checkpoint_dir=folder,
+            progress=False,
+            on_batch=lambda d: steps.append(int(d["next", "step_count"].max())),
+        )
+        return max(steps)
+
+    assert longest_episode(None) == 16  # the episodes run to their time limit
+    assert longest_episode(tmp_path) == 8  # each written checkpoint restarts them
+
+
 @pytest.mark.slow
 def test_same_seed_gives_bit_identical_runs_with_collector_processes():
     extra = {"backend": "process", "num_collectors": 2}
@@ -369,6 +443,31 @@ def test_lr_and_clip_annealing():
     assert last["train/lr"] == pytest.approx(1e-4 / 8)
     assert last["train/clip_epsilon"] == pytest.approx(0.2 / 8, rel=1e-5)
     assert first["train/lr"] == pytest.approx(1e-4 * 5 / 8)
+
+
+def test_annealing_counts_the_updates_of_batches_rounded_up_to_the_envs():
+    """3 envs: TorchRL makes each 10-frame batch 12 frames (5 + 5 + 2 rows), 9 updates in
+    all where the config's 3 * 2 = 6 drove the lr and clip range below 0 after update 7."""
+
+    def three_envs():
+        return PPOEnvFactory("PointMassPush", image_size=SIZE, env_kwargs=ENV_KW, num_workers=3)()
+
+    m = make_ppo_models(three_envs(), "mlp", hidden_sizes=[8])
+    log = ListLogger()
+    cfg = {"total_frames": 30, "frames_per_batch": 10, "minibatch_size": 5, "epochs": 1}
+    res = train_ppo(
+        three_envs,
+        m.actor,
+        m.critic,
+        {**cfg, "anneal_lr": True, "anneal_clip_epsilon": True},
+        log,
+        progress=False,
+    )
+    assert (res.frames, res.batches, res.updates) == (36, 3, 9)
+    assert [step for step, _ in log.rows] == [12, 24, 36]
+    last = log.rows[-1][1]  # after the last update: alpha = 1 - 8/9
+    assert last["train/lr"] == pytest.approx(1e-4 / 9)
+    assert last["train/clip_epsilon"] == pytest.approx(0.2 / 9, rel=1e-5)
 
 
 def _check_batches_come_from_current_weights(backend: str):
@@ -729,6 +828,36 @@ def test_nan_loss_raises_naming_step_and_checkpoint(tmp_path):
     assert state["frames"] == 32
 
 
+class NaNRewardAt(Transform):
+    """The env's reward is NaN at one step of each episode (``step_count`` == ``at``)."""
+
+    def __init__(self, at: int):
+        super().__init__()
+        self.at = at
+
+    def _step(self, tensordict, next_tensordict):
+        bad = next_tensordict["step_count"] == self.at
+        next_tensordict["reward"] = torch.where(bad, float("nan"), next_tensordict["reward"])
+        return next_tensordict
+
+
+def nan_reward_env():
+    env = add_episode_stats(env_fn())  # StepCounter first: the transform reads step_count
+    env.append_transform(NaNRewardAt(2))
+    return env
+
+
+def test_nan_reward_in_a_batch_is_named_instead_of_the_learning_rate():
+    """A NaN reward used to surface as the loss's 'Non-finite loss ... Lower the lr'."""
+    m = make_ppo_models(env_fn(), "mlp", hidden_sizes=[8])
+    with pytest.raises(FloatingPointError) as err:
+        train_ppo(nan_reward_env, m.actor, m.critic, TINY, progress=False)
+    msg = str(err.value)
+    assert "reward ('next', 'reward') is not finite in batch 1" in msg and "step 32" in msg
+    assert "learning rate" not in msg
+    assert "Non-finite loss" in str(err.value.__cause__)  # the loss check that found it
+
+
 def test_resume_continues_frame_count_and_weights(tmp_path):
     m = make_ppo_models(env_fn(), "mlp")
     first = train_ppo(env_fn, m.actor, m.critic, TINY, checkpoint_dir=tmp_path, progress=False)
@@ -878,6 +1007,14 @@ def test_evaluate_policy_gives_each_submodule_its_own_mode_back():
     probe[1].eval()
     evaluate_policy(env, policy, num_episodes=1, seed=0, success_threshold=None)
     assert policy.training and probe[0].training and not probe[1].training
+
+
+@pytest.mark.parametrize("episodes", [1, 3])
+def test_evaluate_policy_refuses_a_nan_reward_naming_key_episode_and_step(episodes):
+    """It used to give mean_reward nan (1 episode) or t_interval's error (3 episodes)."""
+    env = nan_reward_env()
+    with pytest.raises(ValueError, match=r"\('next', 'reward'\).* episode 0, step 1 "):
+        evaluate_policy(env, RandomPolicy(env.action_spec), num_episodes=episodes)
 
 
 # ------------------------------------------------------------------------------- recipe

@@ -55,8 +55,11 @@ class PPOConfig:
         clip_value: clip the value prediction around the rollout's (SB3 ``clip_range_vf``):
             the value of the batch's first epoch, kept through its later epochs although
             the advantages are computed again each epoch with the current critic.
-        anneal_lr: decay the learning rates linearly to 0 over training.
-        anneal_clip_epsilon: decay ``clip_epsilon`` linearly to 0 over training.
+        anneal_lr: decay the learning rates linearly to 0 over training: over the updates
+            the run really does, counted from the frames a batch really holds (TorchRL
+            rounds ``frames_per_batch`` up to a multiple of a batched env's size).
+        anneal_clip_epsilon: decay ``clip_epsilon`` linearly to 0 over training (as
+            ``anneal_lr``).
         critic_detach: the value head sees a detached latent, so the critic loss does not
             train a trunk shared with the policy (:class:`~trl_staterep.rl.update.PPOUpdate`).
             The old key ``separate_losses`` is read as this one (deprecated).
@@ -72,7 +75,12 @@ class PPOConfig:
             ``backend="process"``, the ``Collector`` runs and the reason is logged) or
             ``"torchrl"`` (always TorchRL's ``Collector``).
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (a GPU when present).
-        checkpoint_every: write a checkpoint every this many batches (0: only at the end).
+        checkpoint_every: write a checkpoint every this many batches (0: only at the end)
+            when ``train_ppo`` has a ``checkpoint_dir``. Each one written before the last
+            batch (direct backend) restarts the running episodes, so a resume from it is
+            bit-identical; an episode longer than the steps each env takes in
+            ``checkpoint_every`` batches then never ends. Without a ``checkpoint_dir`` nothing is written
+            and no episode is cut.
         success_threshold: an episode counts as a success when its summed reward exceeds
             this (KukaGrasp: reward 1 on a grasp, so 0.5 makes the success rate the mean
             episode reward); ``None`` logs no success rate.
@@ -212,10 +220,14 @@ class PPOConfig:
 
     @property
     def num_batches(self) -> int:
+        """Batches of exactly ``frames_per_batch`` frames (a batched env whose size does not
+        divide it gets larger batches from TorchRL, so there may be fewer)."""
         return math.ceil(self.total_frames / self.frames_per_batch)
 
     @property
     def updates_per_batch(self) -> int:
+        """Minibatch updates of a batch of exactly ``frames_per_batch`` frames (a larger,
+        rounded-up batch may have more)."""
         return self.epochs * math.ceil(self.frames_per_batch / self.minibatch_size)
 
 

@@ -128,7 +128,8 @@ def train_ppo(
     Args:
         env_fn: picklable callable returning a TorchRL env whose observations the actor reads
             (e.g. with an ``EncoderTransform`` for frozen latents). ``episode_reward`` and
-            ``step_count`` are added when missing.
+            ``step_count`` are added when missing. Not an env instance (TypeError): pass
+            ``lambda: env``.
         actor: a ``ProbabilisticActor`` writing ``action`` and ``action_log_prob``.
         critic: a value module writing ``state_value``.
         cfg: a :class:`~trl_staterep.rl.config.PPOConfig` or a mapping of its fields.
@@ -142,7 +143,11 @@ def train_ppo(
             ``nn.Module``'s own parameters are trained too (at ``cfg.encoder_lr``).
         encoder: the fine-tuned encoder (its parameters use ``cfg.encoder_lr``).
         checkpoint_dir: folder for ``ppo_last.pt`` (written atomically every
-            ``cfg.checkpoint_every`` batches and at the end); None writes none.
+            ``cfg.checkpoint_every`` batches and at the end); None writes none. With the
+            direct backend a checkpoint written before the last batch cuts the running
+            episodes: they restart, seeded by the batch count, so that a run resumed from it
+            is the uninterrupted run bit for bit (a checkpoint holds no env state). Without
+            a ``checkpoint_dir`` no episode is cut.
         resume: continue from ``checkpoint_dir/ppo_last.pt`` when it exists (weights,
             optimiser, frame/update counters, RNG), collecting only the remaining frames.
         on_batch: called with every collected batch before the updates (e.g. to append the
@@ -165,8 +170,11 @@ def train_ppo(
 
     Raises:
         FloatingPointError: a NaN/inf loss; the message names the step (frames collected),
-            the batch/epoch/update and the last good checkpoint. No update is applied.
+            the batch/epoch/update and the last good checkpoint, or, when the collected
+            batch's reward ``("next", "reward")`` is NaN/inf, that reward. No update is
+            applied.
         ValueError: a bad config, or a checkpoint that does not fit the models.
+        TypeError: ``env_fn`` is an env instance (or not callable) instead of a factory.
         FileExistsError: a checkpoint exists in ``checkpoint_dir`` and ``resume`` is False.
         ImportError: ``backend="ray"`` without ray installed.
 
@@ -182,6 +190,7 @@ def train_ppo(
     """
     from tqdm.auto import tqdm
 
+    _check_env_fn(env_fn)
     cfg = PPOConfig.from_dict(cfg)
     device = resolve_device(cfg.device)
     actor, critic = actor.to(device), critic.to(device)
@@ -202,7 +211,8 @@ def train_ppo(
         # first one) are logged again.
         logger.resume_at(frames)
     last_ckpt = str(ckpt_path) if (ckpt_path is not None and ckpt_path.exists()) else None
-    total_updates = cfg.num_batches * cfg.updates_per_batch
+    # Set at the first batch, from the frames a batch really holds (_planned_updates).
+    total_updates: int | None = None
     remaining = cfg.total_frames - frames
     if remaining <= 0:
         return PPOResult(frames, batches, updates, last_ckpt)
@@ -284,6 +294,16 @@ def train_ppo(
             if cfg.backend == "direct" and torch.get_num_threads() != threads:
                 torch.set_num_threads(threads)
             n = data.numel()
+            if total_updates is None:
+                total_updates, batches_left = _planned_updates(cfg, remaining, updates, n)
+                bar.total = frames + batches_left * n
+                if n != cfg.frames_per_batch:
+                    log.info(
+                        "train_ppo: each batch holds %d frames, not frames_per_batch=%d (TorchRL "
+                        "rounds it up to a multiple of the envs)",
+                        n,
+                        cfg.frames_per_batch,
+                    )
             frames += n
             new_frames += n
             if on_batch is not None:
@@ -307,7 +327,7 @@ def train_ppo(
                     else:
                         data.set("state_value", rollout_values)
                 for k, batch in enumerate(buffer.epoch(data)):
-                    update.anneal(1.0 - updates / total_updates)
+                    update.anneal(max(0.0, 1.0 - updates / total_updates))
                     where = {
                         "frames": frames,
                         "batch": batches + 1,
@@ -316,7 +336,12 @@ def train_ppo(
                         "update": updates + 1,
                         "checkpoint": last_ckpt,
                     }
-                    add_metrics(sums, update.step(batch, where))
+                    try:
+                        out = update.step(batch, where)
+                    except FloatingPointError as err:
+                        _blame_reward(data, where, err)  # the cause, when it is the env's
+                        raise
+                    add_metrics(sums, out)
                     updates += 1
                     count += 1
             collector.update_policy_weights_()
@@ -341,10 +366,14 @@ def train_ppo(
                 metrics = {k: v for k, v in metrics.items() if math.isfinite(v)}
                 logger.log_scalars(metrics, step=frames)
             if cfg.checkpoint_every and batches % cfg.checkpoint_every == 0:
-                last_ckpt = save()
-                if cfg.backend == "direct" and frames < cfg.total_frames:
-                    restart_episodes(rng_state())
-                    buffer = new_buffer()
+                saved = save()
+                # Only a written checkpoint cuts the episodes (so a resume from it is the
+                # uninterrupted run); without a checkpoint_dir they run on.
+                if saved is not None:
+                    last_ckpt = saved
+                    if cfg.backend == "direct" and frames < cfg.total_frames:
+                        restart_episodes(rng_state())
+                        buffer = new_buffer()
             bar.update(n)
             shown = ("train/reward", "train/success_rate", "time/frames_per_s")
             bar.set_postfix(
@@ -441,6 +470,72 @@ class EpochMinibatches:
             if i == len(chunks) - 1:
                 self._perm = torch.randperm(n)  # the sampler's next draw, as it runs out
             yield flat[idx]
+
+
+def _planned_updates(
+    cfg: PPOConfig, remaining: int, updates_done: int, batch_frames: int
+) -> tuple[int, int]:
+    """``(updates of the whole run, batches still to collect)``, what annealing counts down.
+
+    ``batch_frames`` is what a collected batch really holds: TorchRL's collectors round
+    ``frames_per_batch`` up to a multiple of the env batch (3 envs: 10 -> 12 frames), and
+    collect whole batches until ``remaining`` frames are reached, so a run can do more
+    minibatch updates than ``PPOConfig.num_batches * updates_per_batch``. Counted from
+    ``updates_done``, a resumed run anneals as the run it continues.
+
+    Example:
+        >>> cfg = PPOConfig(total_frames=30, frames_per_batch=10, minibatch_size=5, epochs=1)
+        >>> _planned_updates(cfg, 30, 0, 12)  # 3 batches of 12 frames: 5 + 5 + 2 rows
+        (9, 3)
+        >>> cfg.num_batches * cfg.updates_per_batch  # batches of exactly 10 frames
+        6
+    """
+    batches_left = math.ceil(remaining / batch_frames)
+    per_batch = cfg.epochs * math.ceil(batch_frames / cfg.minibatch_size)
+    return updates_done + batches_left * per_batch, batches_left
+
+
+def _blame_reward(data: TensorDictBase, where: Mapping[str, Any], err: Exception) -> None:
+    """Raise a ``FloatingPointError`` naming the reward if ``data``'s is not finite.
+
+    Called only once a loss was found non-finite (no per-step cost): a NaN/inf reward from
+    the env makes the advantages, and so the loss, NaN, and the loss's message (lower the
+    learning rate) would point at the wrong cause.
+    """
+    key = ("next", "reward")
+    reward = data.get(key, None)
+    if reward is None:
+        return
+    bad = ~torch.isfinite(reward)
+    if not bool(bad.any()):
+        return
+    first = reward[bad].flatten()[0].item()
+    ckpt = where.get("checkpoint")
+    last = f" Last good checkpoint: {ckpt}." if ckpt else " No checkpoint was written after it."
+    raise FloatingPointError(
+        f"train_ppo: the env's reward {key} is not finite in batch {where.get('batch')} "
+        f"(step {where.get('frames')}: frames collected): {int(bad.sum())} of "
+        f"{reward.numel()} values, e.g. {first}; it made the PPO loss non-finite. Training "
+        f"stopped before the update, so no weights were changed.{last} Check the env's "
+        "reward."
+    ) from err
+
+
+def _check_env_fn(env_fn: Any) -> None:
+    """Refuse an env instance (or anything not callable) where a factory is needed.
+
+    An instance would otherwise be called as the factory, which runs the env's ``forward``
+    and fails with TorchRL's ``NotImplementedError`` from deep inside the collector.
+    """
+    from torchrl.envs import EnvBase
+
+    inner = env_fn.env_fn if isinstance(env_fn, EpisodeStatsEnvFactory) else env_fn
+    if isinstance(inner, EnvBase) or not callable(inner):
+        raise TypeError(
+            "train_ppo: env_fn must be a callable that returns a new env (the collectors "
+            f"build their own envs from it), got a {type(inner).__name__} instance; pass "
+            "e.g. `lambda: env` (or functools.partial of the env's class)"
+        )
 
 
 def _resume(
