@@ -100,7 +100,7 @@ from trl_staterep.eval.linearised import (
 )
 from trl_staterep.loggers import (
     RunLogger,
-    check_backends,
+    check_logger,
     code_version,
     keep_hydra_files,
     restore_hydra_files,
@@ -310,7 +310,7 @@ def check_config(cfg: DictConfig) -> None:
     unknown = [s for s in cfg.stages if s not in STAGES]
     if unknown:
         raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")
-    check_backends(cfg.logger.backends)
+    check_logger(cfg.logger)  # backends and mode
     for r in cfg.rl.rewards:
         try:
             parse_reward(r)

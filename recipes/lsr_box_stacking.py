@@ -80,7 +80,7 @@ from tqdm.auto import tqdm
 from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
-from trl_staterep.loggers import RunLogger, check_backends, code_version, write_summary
+from trl_staterep.loggers import RunLogger, check_logger, code_version, write_summary
 from trl_staterep.modules import EncoderConfig, build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
@@ -180,7 +180,7 @@ def check_config(cfg: DictConfig) -> None:
     itself, and the sizes the stages read here.
     """
     check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner=_OWNER)
-    check_backends(cfg.logger.backends)
+    check_logger(cfg.logger)  # backends and mode
     r = cfg.roadmap
     try:
         LatentSpaceRoadmap(

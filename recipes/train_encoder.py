@@ -37,7 +37,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from trl_staterep.configs import register_configs
-from trl_staterep.loggers import RunLogger, check_backends, keep_hydra_files, refuse_run_over_run
+from trl_staterep.loggers import RunLogger, check_logger, keep_hydra_files, refuse_run_over_run
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.training import (
     PairData,
@@ -82,7 +82,7 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             "encoder.yaml (checkpoints/epoch_*.yaml while it trains)",
         )
     keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
-    check_backends(cfg.logger.backends)  # before the data is generated
+    check_logger(cfg.logger)  # backends and mode, before the data is generated
     resolved = OmegaConf.to_container(cfg, resolve=True)
     check_optimizer(resolved["train"]["optimizer"], "train.optimizer", owner="train_encoder")
     if cfg.num_threads:

@@ -129,3 +129,70 @@ def test_clear_logs_removes_one_runs_scalars_and_wandb_id_and_keeps_the_rest(tmp
     rows = list(csv.reader(open(next((tmp_path / "csv" / "a run").rglob("x.csv")))))
     assert [float(r[1]) for r in rows] == [2.0]
     RunLogger.clear_logs(tmp_path / "nothing here", "a run")  # nothing logged: no error
+
+
+def test_logger_mode_is_checked_naming_the_key(monkeypatch):
+    """An audit: logger.mode=ofline failed 18 frames deep inside wandb (a pydantic error naming
+    no config key), after the data was generated."""
+    from trl_staterep.loggers import check_logger, check_logger_mode
+
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    for mode in (None, "online", "offline", "disabled", "shared", "dryrun", "run"):
+        assert check_logger_mode(mode) == mode
+    with pytest.raises(ValueError, match=r"^logger\.mode: unknown wandb mode 'ofline'"):
+        check_logger({"backends": ["csv", "wandb"], "mode": "ofline"})
+    with pytest.raises(ValueError, match=r"logger\.backends: unknown backend 'cvs'"):
+        check_logger({"backends": ["cvs"], "mode": None})
+    monkeypatch.setenv("WANDB_MODE", "ofline")
+    with pytest.raises(ValueError, match=r"logger\.mode is null.*WANDB_MODE='ofline'"):
+        check_logger({"backends": ["wandb"], "mode": None})
+
+
+def test_recipes_check_the_logger_mode_before_their_first_stage():
+    """Every recipe that checked logger.backends up front checks logger.mode there too."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for path in [*(root / "recipes").glob("*.py"), root / "trl_staterep" / "configs.py"]:
+        text = path.read_text()
+        assert "check_backends(cfg.logger" not in text, path.name
+    for name in ("train_encoder", "lsr_box_stacking", "linearised"):
+        assert "check_logger(cfg.logger)" in (root / "recipes" / f"{name}.py").read_text(), name
+
+
+def test_run_logger_leaves_no_half_made_run_when_a_backend_fails(tmp_path, monkeypatch):
+    """An audit: RunLogger made csv/ before wandb failed, and the half-made csv/ then marked
+    the folder as holding a run, refusing the corrected command."""
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    with pytest.raises(ValueError, match="RunLogger: mode: unknown wandb mode 'ofline'"):
+        RunLogger(tmp_path / "a", "m", backends=("csv", "wandb"), mode="ofline")
+    assert not (tmp_path / "a" / "csv").exists()
+
+    def broken(self, *args, **kwargs):
+        (self.run_dir / "wandb").mkdir(parents=True, exist_ok=True)
+        raise RuntimeError("wandb failed")
+
+    monkeypatch.setattr(RunLogger, "_wandb", broken)
+    run = tmp_path / "b"
+    (run / "media").mkdir(parents=True)
+    (run / "media" / "kept.png").write_bytes(b"x")
+    with pytest.raises(RuntimeError, match="wandb failed"):
+        RunLogger(run, "m", backends=("csv", "wandb"))
+    assert sorted(p.name for p in run.iterdir()) == ["media"]
+    assert (run / "media" / "kept.png").exists()
+    # A backend failing after wandb started: what this constructor made is removed too.
+    import torchrl.record.loggers as torchrl_loggers
+
+    def made(self, *args, **kwargs):
+        (self.run_dir / "wandb").mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "wandb" / "m.id").write_text("abc\n")
+        return object()
+
+    def csv_broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(RunLogger, "_wandb", made)
+    monkeypatch.setattr(torchrl_loggers, "CSVLogger", csv_broken)
+    with pytest.raises(OSError, match="disk full"):
+        RunLogger(tmp_path / "c", "m", backends=("csv", "wandb"))
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == []

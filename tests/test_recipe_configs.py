@@ -206,6 +206,12 @@ def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
         recipe.run(_compose(*base, "run_name=demo2", "resume=true"), tmp_path / "runs" / "demo2")
 
 
+def test_check_ppo_vae_config_refuses_a_logger_mode_typo():
+    """An audit: logger.mode=ofline failed inside wandb after the frames were collected."""
+    with pytest.raises(ValueError, match=r"logger\.mode: unknown wandb mode 'ofline'"):
+        check_ppo_vae_config(_compose("encoder=none", "logger.mode=ofline"))
+
+
 @pytest.mark.parametrize("recipe", ["ppo_vae", "train_encoder", "lsr_box_stacking"])
 def test_sweep_points_get_their_own_folders(recipe):
     """Two points of a ``-m`` sweep over a key that is not in run_name (ppo.lr, latent_dim,

@@ -924,6 +924,22 @@ def test_recipe_refuses_a_fresh_run_over_a_run_before_writing_anything(tmp_path,
         recipe.run(cfg, tmp_path / "empty")
 
 
+def test_recipe_refuses_a_logger_mode_typo_before_the_data_stage(tmp_path, monkeypatch):
+    """An audit: logger.mode=ofline failed inside wandb after the data was generated, and
+    the csv/ it had made blocked the corrected command."""
+    recipe = _recipe()
+
+    def data_stage(*args, **kwargs):
+        raise AssertionError("the data stage started")
+
+    monkeypatch.setattr(recipe, "make_training_data", data_stage)
+    cfg = _compose(["model=vae", *_tiny(tmp_path, "point_mass_frames", 16, 16)])
+    cfg.logger.mode = "ofline"
+    with pytest.raises(ValueError, match=r"^logger\.mode: unknown wandb mode 'ofline'"):
+        recipe.run(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "csv").exists()
+
+
 def test_recipe_refused_run_puts_back_the_hydra_files_it_rewrote(tmp_path, monkeypatch):
     """Hydra rewrites .hydra/config.yaml before any recipe code runs, so a refused call left
     the finished run's folder with the refused call's config. The run's start keeps a copy,

@@ -45,7 +45,7 @@ from typing import Any
 
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from trl_staterep.loggers import check_backends
+from trl_staterep.loggers import check_logger
 from trl_staterep.rl.envs import PPOEnvFactory
 from trl_staterep.rl.models import ARCHITECTURES, canonical_architecture
 from trl_staterep.rl.ppo import PPOConfig
@@ -788,7 +788,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
     _check_cnn_image_size(cfg, mode)  # after stop_after, whose message says more
     for key in ("progress", "resume"):
         check_bool(key, cfg[key])
-    check_backends(cfg.logger.backends)
+    check_logger(cfg.logger)  # backends and mode
     from trl_staterep.rl.config import resolve_device  # rl imports this module
 
     resolve_device(cfg.device)  # device=cuda without a GPU failed after the frames

@@ -254,6 +254,51 @@ def check_backends(backends: Any, key: str = "logger.backends") -> list[str]:
     return names
 
 
+# The modes wandb 0.32's Settings accept (wandb.sdk.wandb_settings.Settings.mode); None takes
+# $WANDB_MODE, else offline.
+WANDB_MODES = ("online", "offline", "disabled", "shared", "dryrun", "run")
+
+
+def check_logger_mode(mode: Any, key: str = "logger.mode") -> str | None:
+    """A wandb mode, checked before a run starts (``None``: ``$WANDB_MODE``, else offline).
+
+    A typo (``logger.mode=ofline``) otherwise failed deep inside wandb, naming no config key,
+    after the data was generated and with the run's ``csv/`` already made.
+
+    Raises:
+        ValueError: not one of :data:`WANDB_MODES` (nor None), or ``$WANDB_MODE`` is not one
+            when ``mode`` is None.
+
+    Example:
+        >>> check_logger_mode("offline"), check_logger_mode(None) in (None, *WANDB_MODES)
+        ('offline', True)
+        >>> check_logger_mode("ofline")
+        Traceback (most recent call last):
+        ...
+        ValueError: logger.mode: unknown wandb mode 'ofline'; expected null ($WANDB_MODE, else offline) or one of online, offline, disabled, shared, dryrun, run
+    """
+    expected = f"null ($WANDB_MODE, else offline) or one of {', '.join(WANDB_MODES)}"
+    if mode is None:
+        env = os.environ.get("WANDB_MODE")
+        if env and env not in WANDB_MODES:
+            raise ValueError(
+                f"{key} is null, so wandb takes $WANDB_MODE, but WANDB_MODE={env!r} is not a "
+                f"wandb mode; expected one of {', '.join(WANDB_MODES)}"
+            )
+        return None
+    if not isinstance(mode, str) or mode not in WANDB_MODES:
+        raise ValueError(f"{key}: unknown wandb mode {mode!r}; expected {expected}")
+    return mode
+
+
+def check_logger(logger: Any, key: str = "logger") -> list[str]:
+    """The ``logger`` node of a recipe, checked before its first stage: ``backends``
+    (:func:`check_backends`) and ``mode`` (:func:`check_logger_mode`). Returns the backends."""
+    names = check_backends(logger["backends"], key=f"{key}.backends")
+    check_logger_mode(logger.get("mode"), key=f"{key}.mode")
+    return names
+
+
 class RunLogger:
     """Log scalars, images and a summary for one run to csv and wandb.
 
@@ -301,20 +346,43 @@ class RunLogger:
         from torchrl.record.loggers import CSVLogger
 
         backends = check_backends(backends, key="RunLogger: backends")
+        if "wandb" in backends:
+            check_logger_mode(mode, key="RunLogger: mode")
         self.run_dir = Path(run_dir)
         self.media_dir = self.run_dir / "media"
-        self.media_dir.mkdir(parents=True, exist_ok=True)
-        self.loggers: dict[str, Any] = {}
-        if "csv" in backends:
-            self.loggers["csv"] = CSVLogger(exp_name, log_dir=str(self.run_dir / "csv"))
-        if "tensorboard" in backends:
-            from torchrl.record.loggers import TensorboardLogger
-
-            self.loggers["tensorboard"] = TensorboardLogger(
-                exp_name, log_dir=str(self.run_dir / "tb")
+        # What this constructor creates, removed again when a backend fails: a half-made
+        # csv/ folder otherwise marked the folder as holding a run, and the corrected command
+        # was refused.
+        made = [
+            p
+            for p in (
+                self.media_dir,
+                *(self.run_dir / d for d in ("csv", "tb", "wandb")),
+                self.run_dir / "wandb" / f"{_safe(exp_name)}.id",
             )
-        if "wandb" in backends:
-            self.loggers["wandb"] = self._wandb(exp_name, project, mode, config, group)
+            if not p.exists()
+        ]
+        self.loggers: dict[str, Any] = {}
+        try:
+            self.media_dir.mkdir(parents=True, exist_ok=True)
+            # wandb first: the backend most likely to fail (its settings, its service).
+            if "wandb" in backends:
+                self.loggers["wandb"] = self._wandb(exp_name, project, mode, config, group)
+            if "csv" in backends:
+                self.loggers["csv"] = CSVLogger(exp_name, log_dir=str(self.run_dir / "csv"))
+            if "tensorboard" in backends:
+                from torchrl.record.loggers import TensorboardLogger
+
+                self.loggers["tensorboard"] = TensorboardLogger(
+                    exp_name, log_dir=str(self.run_dir / "tb")
+                )
+        except BaseException:
+            for path in reversed(made):
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+            raise
         if config is not None:
             for name, logger in self.loggers.items():
                 if name != "wandb":
