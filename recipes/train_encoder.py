@@ -37,7 +37,13 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from trl_staterep.configs import register_configs
-from trl_staterep.loggers import RunLogger, check_logger, keep_hydra_files, refuse_run_over_run
+from trl_staterep.loggers import (
+    RunLogger,
+    check_logger,
+    keep_hydra_files,
+    refuse_run_over_run,
+    restore_hydra_files,
+)
 from trl_staterep.modules import build_decoder, build_encoder
 from trl_staterep.training import (
     PairData,
@@ -50,6 +56,7 @@ from trl_staterep.training import (
     train_encoder,
     training_units,
 )
+from trl_staterep.training.encoder import check_resume_run
 from trl_staterep.training.visuals import epoch_figures, latent_scatter_figure, loss_curve_figure
 
 register_configs("train_encoder")  # the dataclass schemas recipes/configs/train_encoder extends
@@ -81,7 +88,8 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             ("checkpoints", "encoder.pt", "summary.json", "csv"),
             "encoder.yaml (checkpoints/epoch_*.yaml while it trains)",
         )
-    keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
+    if not cfg.resume:
+        keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
     check_logger(cfg.logger)  # backends and mode, before the data is generated
     resolved = OmegaConf.to_container(cfg, resolve=True)
     check_optimizer(resolved["train"]["optimizer"], "train.optimizer", owner="train_encoder")
@@ -115,6 +123,16 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     )
 
     # 4. Train: progress bar, csv + wandb scalars, pictures and a checkpoint each epoch.
+    if cfg.resume:
+        # Before the logger writes into the run: a resume under another loss weight, data or
+        # batch size (a -m sweep resumed with its values in another order...) is refused,
+        # naming the keys; Hydra's rewritten .hydra/*.yaml are put back.
+        try:
+            check_resume_run(run_dir, resolved)
+        except ValueError:
+            restore_hydra_files(run_dir)
+            raise
+        keep_hydra_files(run_dir)
     logger = RunLogger(
         run_dir,
         cfg.run_name,

@@ -872,6 +872,90 @@ def test_resume_refuses_other_optimiser_settings(frames, tmp_path):
         )
 
 
+def test_resume_refuses_another_run_config_naming_each_key(frames, tmp_path):
+    """An audit: resume=true with a changed model.beta, data.size or train.batch_size was
+    accepted (only the architecture, loss, optimiser and schedule unit were compared); the
+    run's csv then averaged two betas and its records showed only the new values."""
+    data = FrameData(frames, batch_size=8)
+    kw = dict(run_dir=tmp_path / "r", visuals=False, progress=False)
+    run = {
+        "seed": 0,
+        "model": {"beta": 1.0},
+        "data": {"size": 48},
+        "train": {"epochs": 1, "batch_size": 8, "log_every": 10},
+        "logger": {"backends": ["csv"]},
+        "resume": False,
+    }
+    train_encoder(vae_loss(), data, epochs=1, config=run, **kw)
+    other = {
+        **run,
+        "model": {"beta": 0.25},
+        "data": {"size": 96},
+        "train": {**run["train"], "epochs": 2, "batch_size": 16},
+        "resume": True,
+    }
+    with pytest.raises(ValueError, match="does not match the requested run") as info:
+        train_encoder(vae_loss(), data, epochs=2, config=other, resume=True, **kw)
+    message = str(info.value)
+    for key in (
+        "data.size: stored 48, requested 96",
+        "model.beta: stored 1.0, requested 0.25",
+        "train.batch_size: stored 8, requested 16",
+    ):
+        assert key in message
+    assert "train.epochs" not in message and "resume:" in message and "epoch_0001.yaml" in message
+    assert [p.name for p in find_checkpoints(tmp_path / "r" / "checkpoints")] == ["epoch_0001.pt"]
+    # Extending the run (train.epochs), other logging and resume itself may change.
+    longer = {**run, "train": {**run["train"], "epochs": 2, "log_every": 5}, "logger": {}}
+    res = train_encoder(
+        vae_loss(), data, epochs=2, config={**longer, "resume": True}, resume=True, **kw
+    )
+    assert res.epochs == 2 and res.resumed_from.name == "epoch_0001.pt"
+
+
+def test_resume_of_a_checkpoint_without_a_run_config_warns(frames, tmp_path):
+    """A checkpoint that records no run config (an older one) still resumes, with a warning."""
+    data = FrameData(frames, batch_size=8)
+    kw = dict(run_dir=tmp_path / "r", visuals=False, progress=False)
+    train_encoder(vae_loss(), data, epochs=1, **kw)
+    with pytest.warns(UserWarning, match="records no run config"):
+        res = train_encoder(vae_loss(), data, epochs=2, config={"a": 1}, resume=True, **kw)
+    assert res.epochs == 2
+
+
+def test_resume_config_differences_flattens_and_skips_neutral_keys():
+    from trl_staterep.training.encoder import resume_config_differences
+
+    stored = {"model": {"beta": 1.0, "betas": [0.9, 0.99]}, "logger": {"mode": "offline"}}
+    requested = {"model": {"beta": 1.0, "betas": (0.9, 0.99), "new": 1}, "logger": {"mode": None}}
+    assert resume_config_differences(stored, requested, ["logger"]) == [
+        ("model.new", "<absent>", 1)
+    ]
+
+
+def test_recipe_resume_under_another_beta_is_refused_before_the_logger(tmp_path):
+    """An audit: a -m sweep resumed with its values in another order continued each job on
+    the other point's model; the recipe now refuses it before its logger writes, and puts
+    back the .hydra files Hydra rewrote."""
+    recipe = _recipe()
+    run = tmp_path / "run"
+    base = ["model=vae", *_tiny(tmp_path, "point_mass_frames", 16, 16), "model.encoder.width=4"]
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "config.yaml").write_text("model:\n  beta: 0.1\n")
+    recipe.run(_compose([*base, "model.beta=0.1"]), run)
+    (run / ".hydra" / "config.yaml").write_text("model:\n  beta: 1.0\n")  # Hydra, for call 2
+    csv_before = {p: p.read_bytes() for p in (run / "csv").rglob("*") if p.is_file()}
+    again = _compose([*base, "model.beta=1.0", "train.epochs=2", "resume=true"])
+    with pytest.raises(ValueError, match=r"model\.beta: stored 0\.1, requested 1\.0"):
+        recipe.run(again, run)
+    assert (run / ".hydra" / "config.yaml").read_text() == "model:\n  beta: 0.1\n"
+    assert {p: p.read_bytes() for p in (run / "csv").rglob("*") if p.is_file()} == csv_before
+    assert [p.name for p in find_checkpoints(run / "checkpoints")] == ["epoch_0001.pt"]
+    # The same point extended to more epochs resumes.
+    more = recipe.run(_compose([*base, "model.beta=0.1", "train.epochs=2", "resume=true"]), run)
+    assert more["epochs"] == 2 and more["resumed_from"].endswith("epoch_0001.pt")
+
+
 def test_encoder_config_refuses_an_input_description_of_the_other_kind():
     """An audit: image_size with vector data built an mlp, input_dim with images a conv,
     the contradicting field dropped without a word."""

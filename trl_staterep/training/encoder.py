@@ -9,7 +9,10 @@ pictures (reconstructions, interpolation, or latent codes) and a checkpoint
 ``run_dir/checkpoints/epoch_XXXX.pt`` holding encoder, decoder, optimiser state, loss state
 (schedule step), the torch/numpy/Python RNG states (:func:`~trl_staterep.modules.checkpoint.rng_state`), epoch/step counters and the resolved config, written atomically
 (``save_encoder``), with the same config as YAML beside it. ``resume=True`` continues from
-the newest checkpoint exactly where the uninterrupted run would have been.
+the newest checkpoint exactly where the uninterrupted run would have been; a resume whose
+resolved config differs from the checkpoint's in a key that changes the numbers (anything
+but :data:`RESUME_NEUTRAL_KEYS`: run length, logging, device) is refused, naming each key
+(:func:`check_resume_config`, which the recipes' own resume checks use too).
 
 :func:`make_loss` and :func:`encoder_config` turn the recipe's ``model`` config into a
 loss module (the loss family's builder, from :mod:`trl_staterep.objectives.registry`: this
@@ -50,14 +53,18 @@ from trl_staterep.validation import check_device, check_finite
 __all__ = [
     "CHECKPOINT_FORMAT",
     "FLAT_MAX_NUMEL",
+    "RESUME_NEUTRAL_KEYS",
     "TrainResult",
     "check_optimizer",
+    "check_resume_config",
+    "check_resume_run",
     "encoder_config",
     "find_checkpoints",
     "fit_objective_to_training",
     "make_loss",
     "make_optimizer",
     "optimizer_name",
+    "resume_config_differences",
     "train_encoder",
     "train_step",
     "training_units",
@@ -399,6 +406,164 @@ def _newest(run_dir: Path) -> Path:
     return found[-1]
 
 
+# ============================================================================ resume
+
+# Keys of a run config (train_encoder's; a key names itself and everything under it) that may
+# change when a run is resumed: how long it trains (a resume may extend train.epochs /
+# train.steps), how it reports (progress, logs, checkpoints kept, the final evaluation) and
+# where it runs. Every other key (model.*, data.*, train.batch_size, train.grad_clip,
+# train.optimizer, train.schedule_unit, seed...) changes the numbers a step computes, so a
+# resume under another value would continue one run's model under another run's settings.
+RESUME_NEUTRAL_KEYS = (
+    "resume",
+    "run_name",
+    "device",
+    "num_threads",
+    "progress",
+    "logger",
+    "eval",
+    "train.epochs",
+    "train.steps",
+    "train.progress",
+    "train.log_every",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+)
+
+_ABSENT = "<absent>"
+
+
+def _leaf(value: Any) -> Any:
+    # a list read back from YAML / JSON equals the tuple it was saved from
+    if isinstance(value, (list, tuple)):
+        return tuple(_leaf(v) for v in value)
+    if isinstance(value, Mapping):
+        return {k: _leaf(v) for k, v in value.items()}
+    return value
+
+
+def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, Mapping) and (value or not prefix):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: _leaf(value)}
+
+
+def _is_neutral(key: str, neutral: Iterable[str]) -> bool:
+    return any(key == n or key.startswith(f"{n}.") for n in neutral)
+
+
+def resume_config_differences(
+    stored: Mapping[str, Any], requested: Mapping[str, Any], neutral: Iterable[str] = ()
+) -> list[tuple[str, Any, Any]]:
+    """The dotted keys whose values differ between a run's stored config and a resume's.
+
+    Both configs are plain nested mappings (resolved); a key only one of them holds counts as
+    a difference (its value on the other side is ``"<absent>"``). Keys in ``neutral``, and
+    everything under them, are not compared.
+
+    Returns:
+        ``(key, stored value, requested value)`` for each differing key, sorted by key.
+
+    Example:
+        >>> resume_config_differences(
+        ...     {"model": {"beta": 1.0}, "train": {"epochs": 2}},
+        ...     {"model": {"beta": 0.25}, "train": {"epochs": 4}},
+        ...     neutral=["train.epochs"],
+        ... )
+        [('model.beta', 1.0, 0.25)]
+    """
+    neutral = tuple(neutral)
+    a, b = _flatten(_plain(dict(stored))), _flatten(_plain(dict(requested)))
+    out = []
+    for key in sorted(set(a) | set(b)):
+        if _is_neutral(key, neutral):
+            continue
+        have, want = a.get(key, _ABSENT), b.get(key, _ABSENT)
+        if have != want:
+            out.append((key, have, want))
+    return out
+
+
+def check_resume_config(
+    stored: Mapping[str, Any] | None,
+    requested: Mapping[str, Any] | None,
+    *,
+    neutral: Iterable[str] = RESUME_NEUTRAL_KEYS,
+    source: str,
+    hint: str = "",
+) -> list[str]:
+    """Refuse to resume a run whose stored config differs from the requested one.
+
+    The one place where a resume compares configs (``train_encoder``'s checkpoints, the
+    recipes' run records): a value that changes the numbers (a loss weight, the data, the
+    batch size...) would otherwise be taken midway and the run's records would show only the
+    new one.
+
+    Args:
+        stored: the config the run was trained with (``None``: an older record that kept none;
+            the resume goes on, with a warning).
+        requested: the resumed call's resolved config (``None``: nothing to compare).
+        neutral: keys that may change on a resume (see :data:`RESUME_NEUTRAL_KEYS`).
+        source: what holds ``stored``, named in the messages.
+        hint: appended to the error message.
+
+    Returns:
+        The differences as ``"key: stored X, requested Y"`` (empty: none).
+
+    Raises:
+        ValueError: ``... does not match the requested run (key: stored X, requested Y; ...)``.
+    """
+    if requested is None:
+        return []
+    if stored is None:
+        warnings.warn(
+            f"resume: {source} records no run config (an older run), so the requested config "
+            "could not be compared with the one it was trained with.",
+            stacklevel=2,
+        )
+        return []
+    problems = [
+        f"{key}: stored {have!r}, requested {want!r}"
+        for key, have, want in resume_config_differences(stored, requested, neutral)
+    ]
+    if problems:
+        raise ValueError(
+            f"resume: {source} does not match the requested run ({'; '.join(problems)}). "
+            "These settings change what the run computes, so the resumed part would train "
+            f"under other ones than the part before it. {hint}".rstrip()
+        )
+    return problems
+
+
+def check_resume_run(
+    run_dir: str | os.PathLike,
+    config: Mapping[str, Any] | None,
+    neutral: Iterable[str] = RESUME_NEUTRAL_KEYS,
+) -> Path | None:
+    """:func:`check_resume_config` of the newest checkpoint in ``run_dir/checkpoints``
+    against ``config``, for a recipe to call before it writes anything into the run folder
+    (``train_encoder`` checks the same when it restores the checkpoint). Returns the
+    checkpoint compared, or None when the folder holds none."""
+    found = find_checkpoints(Path(run_dir) / "checkpoints")
+    if not found:
+        return None
+    extra = read_checkpoint(found[-1]).get("extra") or {}
+    check_resume_config(
+        extra.get("config"),
+        config,
+        neutral=neutral,
+        source=f"the checkpoint {found[-1]}",
+        hint=(
+            f"Resume with the run's own config (saved in {found[-1].with_suffix('.yaml')}) or "
+            "use another run folder."
+        ),
+    )
+    return found[-1]
+
+
 # ============================================================================ the loop
 
 
@@ -659,6 +824,8 @@ def _restore(
     decoder: StateDecoder | None,
     optimizer: torch.optim.Optimizer,
     schedule_unit: str,
+    run_config: Mapping[str, Any] | None = None,
+    neutral: Iterable[str] = RESUME_NEUTRAL_KEYS,
 ) -> dict[str, Any]:
     payload = read_checkpoint(path)
     extra = payload.get("extra") or {}
@@ -669,6 +836,11 @@ def _restore(
         )
     yaml = path.with_suffix(".yaml")
     hint = f"Resume with the run's own config (saved in {yaml}) or use another run folder."
+    # The run config first: a loss weight, the data or the batch size changed on a resume were
+    # taken midway, and the run's records then showed only the new values.
+    check_resume_config(
+        extra.get("config"), run_config, neutral=neutral, source=f"the checkpoint {path}", hint=hint
+    )
     problems = []
     for k, (have, want) in _config_diff(payload["config"], encoder.config).items():
         problems.append(f"encoder.{k}: checkpoint {have!r}, requested {want!r}")
@@ -745,6 +917,7 @@ def train_encoder(
     config: Mapping[str, Any] | None = None,
     on_epoch_end: Callable[[dict[str, Any]], bool | None] | None = None,
     progress: bool = True,
+    resume_neutral_keys: Iterable[str] = RESUME_NEUTRAL_KEYS,
 ) -> TrainResult:
     """Trains the encoder (and decoder) of a representation loss, with checkpoints and resume.
 
@@ -781,6 +954,10 @@ def train_encoder(
         on_epoch_end: called after each epoch's checkpoint with ``{"epoch", "step", "loss",
             "checkpoint", "loss_module"}``; returning True stops training there.
         progress: show a tqdm progress bar.
+        resume_neutral_keys: the keys of ``config`` that may differ from the checkpoint's on a
+            resume (:data:`RESUME_NEUTRAL_KEYS`: train_encoder's run length, logging, device);
+            any other difference is refused (:func:`check_resume_config`). A checkpoint that
+            stored no config resumes with a warning.
 
     Returns:
         A :class:`TrainResult`.
@@ -866,7 +1043,16 @@ def train_encoder(
     remove_orphaned_tmp(ckpt_dir)  # left by a run killed mid-write
     remove_orphaned_tmp(run_dir)
     if resume and existing:
-        extra = _restore(existing[-1], loss_module, encoder, decoder, opt, schedule_unit)
+        extra = _restore(
+            existing[-1],
+            loss_module,
+            encoder,
+            decoder,
+            opt,
+            schedule_unit,
+            run_config,
+            resume_neutral_keys,
+        )
         epoch, step = int(extra["epoch"]), int(extra["step"])
         if hasattr(logger, "resume_at"):
             logger.resume_at(step)  # rows logged after the checkpoint are logged again
