@@ -39,6 +39,11 @@ episode, the VAE from its last epoch and PPO from ``runs/ppo_vae/<run_name>/chec
 A ``-m`` sweep's folder is dated, so a killed sweep resumes with the same command plus
 ``hydra.sweep.dir=multirun/ppo_vae/<date> resume=true`` (the folder of the killed sweep; every
 point of it must have started, since a point with no run to resume is an error).
+A resume under settings that change what the run computes (``ppo.lr``, ``ppo.clip_epsilon``,
+``vae.beta``, the env...) is refused before anything is written, naming each key: the PPO
+checkpoint's optimiser state would drop a new lr, and a new clip was taken midway.
+``RESUME_NEUTRAL_KEYS`` lists what may change (logging, final evaluation, device, and
+``ppo.total_frames``, to extend a run, unless a schedule is annealed over it).
 
 A run without ``resume=true`` into a folder that holds a run is refused before anything is
 written there; Hydra's ``.hydra/*.yaml``, which Hydra rewrites before the recipe starts, are
@@ -60,7 +65,7 @@ from trl_staterep.configs import make_env_factory as env_factory
 from trl_staterep.configs import ppo_config
 from trl_staterep.data import FrameSink, collect_frames, open_complete_dataset
 from trl_staterep.data.store import dataset_status
-from trl_staterep.loggers import RunLogger, code_version
+from trl_staterep.loggers import RunLogger, code_version, restore_hydra_files
 from trl_staterep.modules import build_decoder, build_encoder, load_decoder, load_encoder
 from trl_staterep.modules.checkpoint import weights_checksum
 from trl_staterep.objectives.vae import VAELoss
@@ -72,6 +77,7 @@ from trl_staterep.rl.loop import train_ppo
 from trl_staterep.rl.models import make_ppo_models
 from trl_staterep.rl.update import RepresentationAuxLoss
 from trl_staterep.training import FrameData, encoder_config, make_loss, train_encoder
+from trl_staterep.training.encoder import check_resume_config
 
 configs.register_configs("ppo_vae")  # the dataclass schemas recipes/configs/ppo_vae extends
 
@@ -216,6 +222,7 @@ def stage_encoder(cfg: DictConfig, run_dir: Path, frames, resolved: dict):
         device=resolve_device(cfg.device),
         config=resolved,
         progress=cfg.progress,
+        resume_neutral_keys=resume_neutral_keys(cfg),
     )
     logger.finish()
     info = {"source": "trained", "path": str(result.encoder_path), **result.summary()}
@@ -357,6 +364,88 @@ def stage_evaluation(cfg: DictConfig, logger: RunLogger, models, factory, frames
 
 
 # ============================================================================ the run
+# The keys of ppo_vae's config that may change when a run is resumed (a key names itself and
+# everything under it; check_resume_config refuses a change of any other key, naming it).
+# They decide how the run reports and where it runs, not what a training step computes:
+# ``stop_after`` (a run stopped after its frames or encoder continues to PPO), logging, the
+# final evaluation (eval.episodes, eval.seed, eval.test_split, eval.image_strips,
+# eval.reconstruction_frames: read after PPO has finished; eval.during_training_* are
+# compared, since they run the policy amid the training), the checkpoint interval, the log
+# interval of the VAE, and the path of a given encoder.checkpoint (its contents are compared
+# by their checksum, check_resumed_encoder). ppo.total_frames may grow, to extend a run,
+# unless ppo.anneal_lr or ppo.anneal_clip_epsilon lay a schedule over it (then the frames
+# already trained were under another schedule, and it is compared too).
+RESUME_NEUTRAL_KEYS = (
+    "resume",
+    "run_name",
+    "device",
+    "ppo.device",
+    "collector.encoder_device",
+    "num_threads",
+    "progress",
+    "stop_after",
+    "logger",
+    "eval.episodes",
+    "eval.seed",
+    "eval.test_split",
+    "eval.image_strips",
+    "eval.reconstruction_frames",
+    "ppo.checkpoint_every",
+    "vae.log_every",
+    "encoder.checkpoint",
+)
+
+
+def resume_neutral_keys(cfg: DictConfig) -> tuple[str, ...]:
+    """:data:`RESUME_NEUTRAL_KEYS`, with ``ppo.total_frames`` where no schedule is laid over it."""
+    annealed = bool(cfg.ppo.get("anneal_lr")) or bool(cfg.ppo.get("anneal_clip_epsilon"))
+    return RESUME_NEUTRAL_KEYS + (() if annealed else ("ppo.total_frames",))
+
+
+def stored_run_config(run_dir: Path) -> tuple[dict | None, Path | None]:
+    """The config a run in ``run_dir`` was started (and last resumed) with: ``run.json``'s,
+    written at every start before any stage, else ``checkpoints/config.yaml``, written when
+    a run finishes (``(None, None)``: neither holds one)."""
+    record = run_dir / report.RUN_RECORD
+    if record.is_file():
+        import json
+
+        config = json.loads(record.read_text()).get("config")
+        if config is not None:
+            return config, record
+    saved = run_dir / "checkpoints" / "config.yaml"
+    if saved.is_file():
+        return OmegaConf.to_container(OmegaConf.load(saved), resolve=False), saved
+    return None, None
+
+
+def check_resumed_config(cfg: DictConfig, run_dir: Path, resolved: dict) -> None:
+    """Refuse ``resume=true`` under settings that change the numbers, before anything is
+    written: the optimiser state loaded from the PPO checkpoint dropped a changed
+    ``ppo.lr`` without a word, a changed ``ppo.clip_epsilon`` was taken midway, and
+    ``run.json`` / ``checkpoints/config.yaml`` then recorded only the new values. Hydra's
+    rewritten ``.hydra/*.yaml`` are put back."""
+    stored, source = stored_run_config(run_dir)
+    if stored is None:
+        if (run_dir / "checkpoints").is_dir() or (run_dir / "encoder").is_dir():
+            check_resume_config(None, resolved, source=f"the run in {run_dir}")  # warns
+        return
+    try:
+        check_resume_config(
+            stored,
+            resolved,
+            neutral=resume_neutral_keys(cfg),
+            source=f"the run's config ({source})",
+            hint=(
+                "Resume with the run's own settings (those keys as stored), or start a new run "
+                "(another run_name) for the new ones."
+            ),
+        )
+    except ValueError:
+        restore_hydra_files(run_dir)
+        raise
+
+
 def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     """The whole recipe on a composed config, writing into ``run_dir``; returns the summary."""
     t0 = time.perf_counter()
@@ -365,6 +454,8 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     ppo = configs.check_ppo_vae_config(cfg)  # every value, before any stage runs
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    if cfg.resume:  # before any record is rewritten
+        check_resumed_config(cfg, run_dir, resolved)
     # First: a fresh run over an earlier one is refused before any record is rewritten.
     report.open_run(run_dir, cfg.run_name, resume=cfg.resume, config=resolved)
     if cfg.num_threads:

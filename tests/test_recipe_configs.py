@@ -206,6 +206,37 @@ def test_resume_under_preset_quick_continues_the_named_run(tmp_path):
         recipe.run(_compose(*base, "run_name=demo2", "resume=true"), tmp_path / "runs" / "demo2")
 
 
+def test_resume_under_other_ppo_settings_is_refused_before_anything_is_written(tmp_path):
+    """An audit: resume=true with ppo.lr=1e-3 kept the checkpoint's optimiser lr (1e-4) while
+    .hydra/config.yaml, run.json and checkpoints/config.yaml said 1e-3, and a changed
+    ppo.clip_epsilon was taken midway. Both are refused now, naming the keys, before any
+    record is rewritten; ppo.total_frames may grow (extending the run) unless a schedule is
+    laid over it."""
+    recipe = _recipe()
+    base = [*_tiny(tmp_path), "encoder=none", "encoder.pixel_policy=mlp", "run_name=r"]
+    run_dir = tmp_path / "run"
+    recipe.run(_compose(*base), run_dir)
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    lr = _compose(*base).ppo.lr
+    changed = _compose(
+        *base, "resume=true", "ppo.total_frames=64", f"ppo.lr={lr * 10}", "ppo.clip_epsilon=0.1"
+    )
+    with pytest.raises(ValueError, match="does not match the requested run") as info:
+        recipe.run(changed, run_dir)
+    message = str(info.value)
+    assert "ppo.clip_epsilon: stored 0.2, requested 0.1" in message
+    assert f"ppo.lr: stored {lr!r}, requested {lr * 10!r}" in message
+    assert "total_frames" not in message and "run.json" in message
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    annealed = _compose(*base, "resume=true", "ppo.anneal_lr=true")
+    assert "ppo.total_frames" in recipe.resume_neutral_keys(_compose(*base))
+    assert "ppo.total_frames" not in recipe.resume_neutral_keys(annealed)
+    more = recipe.run(
+        _compose(*base, "resume=true", "ppo.total_frames=64", "eval.episodes=2"), run_dir
+    )
+    assert more["ppo"]["frames"] == 64
+
+
 def test_check_ppo_vae_config_refuses_a_logger_mode_typo():
     """An audit: logger.mode=ofline failed inside wandb after the frames were collected."""
     with pytest.raises(ValueError, match=r"logger\.mode: unknown wandb mode 'ofline'"):
