@@ -494,7 +494,7 @@ def check_resume_config(
     neutral: Iterable[str] = RESUME_NEUTRAL_KEYS,
     source: str,
     hint: str = "",
-) -> list[str]:
+) -> None:
     """Refuse to resume a run whose stored config differs from the requested one.
 
     The one place where a resume compares configs (``train_encoder``'s checkpoints, the
@@ -510,21 +510,18 @@ def check_resume_config(
         source: what holds ``stored``, named in the messages.
         hint: appended to the error message.
 
-    Returns:
-        The differences as ``"key: stored X, requested Y"`` (empty: none).
-
     Raises:
         ValueError: ``... does not match the requested run (key: stored X, requested Y; ...)``.
     """
     if requested is None:
-        return []
+        return
     if stored is None:
         warnings.warn(
             f"resume: {source} records no run config (an older run), so the requested config "
             "could not be compared with the one it was trained with.",
             stacklevel=2,
         )
-        return []
+        return
     problems = [
         f"{key}: stored {have!r}, requested {want!r}"
         for key, have, want in resume_config_differences(stored, requested, neutral)
@@ -535,7 +532,6 @@ def check_resume_config(
             "These settings change what the run computes, so the resumed part would train "
             f"under other ones than the part before it. {hint}".rstrip()
         )
-    return problems
 
 
 def check_resume_run(
