@@ -949,6 +949,23 @@ def test_resume_config_differences_flattens_and_skips_neutral_keys():
     ]
 
 
+def test_resume_config_keys_on_one_side_only_warn_and_values_still_refuse():
+    """A key only one config holds is schema drift between package versions (the run cannot
+    say what it trained with): warned, so an upgrade does not strand a run; a value that
+    both hold and that differs is still refused."""
+    from trl_staterep.training import check_resume_config
+
+    stored = {"model": {"beta": 1.0, "gone": 2}}
+    with pytest.warns(UserWarning, match=r"model\.gone, model\.new: written by another"):
+        check_resume_config(stored, {"model": {"beta": 1.0, "new": 1}}, source="ckpt")
+    with pytest.raises(ValueError, match=r"model\.beta: stored 1\.0, requested 0\.5") as err:
+        with pytest.warns(UserWarning, match="model.new"):
+            check_resume_config(
+                stored | {}, {"model": {"beta": 0.5, "gone": 2, "new": 1}}, source="ckpt"
+            )
+    assert "model.new" not in str(err.value)
+
+
 def test_recipe_resume_under_another_beta_is_refused_before_the_logger(tmp_path):
     """An audit: a -m sweep resumed with its values in another order continued each job on
     the other point's model; the recipe now refuses it before its logger writes, and puts

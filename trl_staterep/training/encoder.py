@@ -522,9 +522,21 @@ def check_resume_config(
             stacklevel=2,
         )
         return
+    diffs = resume_config_differences(stored, requested, neutral)
+    # A key on one side only is most often a config key that another version of the package
+    # added or removed (the run cannot say what value it trained with): warned, not refused,
+    # so an upgrade does not strand a half-trained run. A value on both sides must match.
+    drift = [key for key, have, want in diffs if _ABSENT in (have, want)]
+    if drift:
+        warnings.warn(
+            f"resume: {source} and the requested run do not hold the same config keys "
+            f"({', '.join(drift)}: written by another version?); resumed without comparing them.",
+            stacklevel=2,
+        )
     problems = [
         f"{key}: stored {have!r}, requested {want!r}"
-        for key, have, want in resume_config_differences(stored, requested, neutral)
+        for key, have, want in diffs
+        if _ABSENT not in (have, want)
     ]
     if problems:
         raise ValueError(
