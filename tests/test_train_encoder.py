@@ -966,6 +966,27 @@ def test_resume_config_keys_on_one_side_only_warn_and_values_still_refuse():
     assert "model.new" not in str(err.value)
 
 
+def test_resume_config_compares_path_keys_by_the_place_they_name(tmp_path, monkeypatch):
+    """An audit: a run started with data.path=data was refused on resume with the absolute
+    path of the same folder, or from another directory with a path that reaches it."""
+    from trl_staterep.training import check_resume_config
+
+    (tmp_path / "te" / "data").mkdir(parents=True)
+    (tmp_path / "other").mkdir()
+    stored = {"data": {"path": "data"}}
+    monkeypatch.chdir(tmp_path / "te")
+    check_resume_config(stored, {"data": {"path": str(tmp_path / "te" / "data")}}, source="c")
+    check_resume_config(stored, {"data": {"path": "./data/"}}, source="c")
+    with pytest.raises(ValueError, match=r"data\.path: stored 'data', requested '.*other'"):
+        check_resume_config(stored, {"data": {"path": str(tmp_path / "other")}}, source="c")
+    monkeypatch.chdir(tmp_path)  # 'data' is not there: relative to the first call's folder
+    with pytest.warns(UserWarning, match=r"data\.path .*relative to the first call"):
+        check_resume_config(stored, {"data": {"path": "te/data"}}, source="c")
+    # not a path key: spelled otherwise, still another value
+    with pytest.raises(ValueError, match=r"model\.name"):
+        check_resume_config({"model": {"name": "data"}}, {"model": {"name": "./data"}}, source="c")
+
+
 def test_recipe_resume_under_another_beta_is_refused_before_the_logger(tmp_path):
     """An audit: a -m sweep resumed with its values in another order continued each job on
     the other point's model; the recipe now refuses it before its logger writes, and puts

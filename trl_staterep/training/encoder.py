@@ -451,6 +451,25 @@ def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: _leaf(value)}
 
 
+def _is_path_key(key: str) -> bool:
+    last = key.rsplit(".", 1)[-1]
+    return last in ("path", "root", "dir") or last.endswith(("_path", "_root", "_dir"))
+
+
+def _same_place(stored: Any, requested: Any) -> bool | None:
+    """Whether two spellings of a path key name one place: True, False, or None where it
+    cannot be told (a relative stored path that does not exist from here: it was relative to
+    the first call's working directory, which the record does not keep)."""
+    if not (isinstance(stored, str) and isinstance(requested, str)):
+        return False
+    a, b = Path(stored).expanduser(), Path(requested).expanduser()
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    if a.resolve() == b.resolve():
+        return True
+    return None if (not a.is_absolute() and not a.exists() and b.exists()) else False
+
+
 def _is_neutral(key: str, neutral: Iterable[str]) -> bool:
     return any(key == n or key.startswith(f"{n}.") for n in neutral)
 
@@ -523,6 +542,22 @@ def check_resume_config(
         )
         return
     diffs = resume_config_differences(stored, requested, neutral)
+    # A path spelled another way (relative / absolute, from another working directory) that
+    # names the same folder is the same setting; one that cannot be told apart is warned.
+    unknown = []
+    for key, have, want in list(diffs):
+        if _is_path_key(key) and _ABSENT not in (have, want):
+            same = _same_place(have, want)
+            if same is not False:
+                diffs.remove((key, have, want))
+            if same is None:
+                unknown.append(f"{key} (stored {have!r}, requested {want!r})")
+    if unknown:
+        warnings.warn(
+            f"resume: {source} records {', '.join(unknown)} relative to the first call's "
+            "working directory; taken to be the same place.",
+            stacklevel=2,
+        )
     # A key on one side only is most often a config key that another version of the package
     # added or removed (the run cannot say what value it trained with): warned, not refused,
     # so an upgrade does not strand a half-trained run. A value on both sides must match.
