@@ -225,6 +225,28 @@ def test_frames_without_a_channel_dim_are_named_so_not_chw():
         assert fixed.rollout(2)["latent"].shape == (2, *shape[:-2], 1)
 
 
+def test_batched_frames_without_a_channel_dim_called_directly_are_named_so_not_chw():
+    # Session 21's open item: called on a tensordict (a replay-buffer sample), [B, H, W]
+    # grey frames read as CHW; the tensordict's batch_size says B is a batch dim.
+    t = EncoderTransform(ChannelMean())
+    grey = torch.zeros(4, SIZE, SIZE, dtype=torch.uint8)
+    for td, key in (
+        (TensorDict(pixels=grey, batch_size=[4]), "'pixels'"),
+        (
+            TensorDict(next=TensorDict(pixels=grey, batch_size=[4]), batch_size=[4]),
+            "('next', 'pixels')",
+        ),
+    ):
+        with pytest.raises(ValueError, match="missing channel dimension") as info:
+            t(td)
+        assert key in str(info.value) and "CHW" not in str(info.value)
+    # a CHW uint8 batch is still called CHW, and a good batch still encodes
+    with pytest.raises(ValueError, match="looks like CHW"):
+        t(TensorDict(pixels=torch.zeros(4, 3, SIZE, SIZE, dtype=torch.uint8), batch_size=[4]))
+    out = t(TensorDict(pixels=grey.unsqueeze(-1), batch_size=[4]))
+    assert out["latent"].shape == (4, 1)
+
+
 def test_bad_arguments_and_missing_key():
     t = EncoderTransform(TinyConv())
     with pytest.raises(KeyError, match="'pixels'"):

@@ -337,7 +337,15 @@ class EncoderTransform(Transform):
                     )
                 continue
             shown = unravel_key((*prefix, in_key)) if prefix else in_key
-            tensordict.set(out_key, self.encode(value, shown))
+            try:
+                encoded = self.encode(value, shown)
+            except ValueError:
+                # The per-value check cannot tell a batch dim from a channel dim; the
+                # tensordict's batch_size can ([B, H, W] grey frames are not "CHW").
+                if tensordict.batch_dims and isinstance(value, torch.Tensor):
+                    self._caller.event_shape(value.shape, value.dtype, shown, tensordict.batch_dims)
+                raise
+            tensordict.set(out_key, encoded)
             found.append(in_key)
         if not self.keep_input:
             for in_key in found:
