@@ -86,6 +86,20 @@ def test_extending_with_zero_rows_is_a_no_op(tmp_path):
         ds.extend(TensorDict({"pixels": torch.zeros(0, 8, 8, 3, dtype=torch.uint8)}, [0]))
 
 
+def test_a_batched_rollout_is_refused_with_the_reshape_that_takes_it(tmp_path):
+    # Audit 22: the README said "from any TorchRL env"; a batched env's [B, T] rollout was
+    # refused without saying how to put it in.
+    ds = MemmapDataset(tmp_path, max_size=10)
+    grid = _rows(6).reshape(2, 3)
+    with pytest.raises(ValueError, match=r"batch size torch.Size\(\[2, 3\]\).*reshape\(-1\)"):
+        ds.extend(grid)
+    ds.extend(grid.reshape(-1))
+    assert len(ds) == 6
+    with pytest.raises(ValueError, match=r"exactly one batch dimension, got dict") as info:
+        ds.extend({"pixels": torch.zeros(2, 8, 8, 3)})
+    assert "reshape" not in str(info.value)
+
+
 def test_overflow_and_bad_sizes_are_errors(tmp_path):
     ds = MemmapDataset(tmp_path / "a", max_size=3)
     with pytest.raises(ValueError, match="max_size"):

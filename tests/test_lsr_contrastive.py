@@ -56,6 +56,24 @@ def test_rolled_pairs_add_the_dissimilar_term_known_answer():
     assert had(td)["loss_contrastive"].item() == pytest.approx(0.5)
 
 
+def test_a_collector_shaped_batch_gets_the_term_its_flat_form_gets():
+    # Audit 22: on a [T, B] batch the rolled term was dropped without a word (and the
+    # distance_batch_negative entry that out_keys lists was missing).
+    torch.manual_seed(0)
+    z1, z2 = torch.rand(2, 3, 4), torch.rand(2, 3, 4)
+    td = TensorDict({"image1": z1, "image2": z2, "action": torch.zeros(2, 3)}, [2, 3])
+    loss = ContrastiveLoss(nn.Identity(), batch_negatives=1.0)
+    grid, flat = loss(td), loss(td.reshape(-1))
+    assert sorted(grid.keys()) == sorted(loss.out_keys)
+    for key in ("loss_contrastive", "distance_batch_negative"):
+        assert torch.allclose(grid[key], flat[key])
+    assert grid["loss_contrastive"] > ContrastiveLoss(nn.Identity())(td)["loss_contrastive"]
+    # one pair: nothing to roll against; the entry is there, NaN like an absent pair type
+    one = loss(td[0, :1])
+    assert sorted(one.keys()) == sorted(loss.out_keys)
+    assert torch.isnan(one["distance_batch_negative"])
+
+
 def test_only_the_option_pushes_codes_of_different_rows_apart():
     # Two no-action pairs whose images share their codes: eq. 5 is at its minimum (zero
     # gradient); the rolled term meets row 0 with row 1's code, 0.1 away, and pushes them apart.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -918,6 +919,55 @@ def test_estimate_margin_checks_its_pairs_as_the_losses_do():
             estimate_margin(enc, td)  # ... is estimate_margin's
     with pytest.raises(ValueError, match=r"'image1' \[4, 2\] and 'image2' \[4, 3\] differ"):
         estimate_margin(nn.Identity(), pairs(torch.zeros(4, 2), torch.zeros(4, 3)))
+
+
+def test_estimate_margin_reads_the_action_flag_as_the_loss_does():
+    # Audit 22: the flag was cast with .bool(), so env action ids (0..3) or fractions counted
+    # as action pairs and gave a wrong margin that the loss it calibrates then refused.
+    x = torch.zeros(4, 2)
+    far = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0], [3.0, 0.0]])
+    for flag in (torch.tensor([0, 1, 2, 3]), torch.full((4,), 0.3)):
+        td = TensorDict(image1=x, image2=far, action=flag, batch_size=[4])
+        with pytest.raises(ValueError, match="estimate_margin: 'action' must hold 0") as info:
+            estimate_margin(nn.Identity(), td)
+        with pytest.raises(ValueError, match=re.escape(str(info.value).split(": ", 1)[1])):
+            ContrastiveLoss(nn.Identity())(td)  # the pair losses' refusal, word for word
+    # flags [B, 1] are read as [B]: rows 1 and 3 are action pairs, l1 distances 1 and 3
+    td = TensorDict(image1=x, image2=far, action=torch.tensor([[0], [1], [0], [1]]), batch_size=[4])
+    assert estimate_margin(nn.Identity(), td) == pytest.approx(2.0)
+
+
+def test_in_keys_name_every_entry_forward_reads():
+    # Audit 22: VAELoss(recon_mask_key=...) read a key its in_keys left out (a batch cut to
+    # in_keys failed), and LinearisedVAELoss left out its optional mask (cut to in_keys, the
+    # padding frames silently counted).
+    enc, dec = build_encoder(IMG), build_decoder(IMG)
+    vae = VAELoss(enc, dec, recon_mask_key="object_ids", recon_mask_weight=1.0)
+    assert vae.in_keys == ["pixels", "object_ids"]
+    assert VAELoss(enc, dec, recon_mask_key="object_ids").in_keys == ["pixels"]  # weight 0
+    batch = TensorDict(
+        pixels=torch.rand(2, 3, 32, 32),
+        object_ids=torch.ones(2, 32, 32, dtype=torch.uint8),
+        other=torch.zeros(2),
+        batch_size=[2],
+    )
+    assert "loss_mask_reconstruction" in vae(batch.select(*vae.in_keys)).keys()
+    lin = LinearisedVAELoss(enc, dec, deterministic=True)
+    assert lin.in_keys[-1] == "mask"
+    torch.manual_seed(0)
+    w = TensorDict(
+        start=torch.rand(2, 3, 32, 32),
+        goal=torch.rand(2, 3, 32, 32),
+        intermediate=torch.rand(2, 3, 3, 32, 32),
+        progress=torch.rand(2, 3),
+        mask=torch.tensor([[True, False, False]] * 2),
+        batch_size=[2],
+    )
+    full, cut = lin(w), lin(w.select(*lin.in_keys))
+    assert torch.equal(full["loss_reconstruction"], cut["loss_reconstruction"])
+    assert not torch.equal(
+        full["loss_reconstruction"], lin(w.exclude("mask"))["loss_reconstruction"]
+    )
 
 
 def test_estimate_margin_refuses_a_non_finite_margin():

@@ -244,10 +244,17 @@ class MemmapDataset:
         """
         self._check_writable("extend()")
         if not isinstance(rows, TensorDictBase) or rows.batch_dims != 1:
+            # a batched env's rollout is [B, T]: flattening it is the caller's choice (it
+            # decides the row order), so it is named rather than done here
+            hint = (
+                "; a batched env's rollout [B, T] goes in as rows.reshape(-1)"
+                if isinstance(rows, TensorDictBase) and rows.batch_dims > 1
+                else ""
+            )
             raise ValueError(
                 "MemmapDataset.extend: expected a TensorDict with exactly one batch "
                 f"dimension, got {type(rows).__name__} with batch size "
-                f"{getattr(rows, 'batch_size', None)}"
+                f"{getattr(rows, 'batch_size', None)}{hint}"
             )
         n = rows.shape[0]
         if n == 0:

@@ -12,7 +12,12 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from trl_staterep.modules.common import eval_mode
-from trl_staterep.objectives.common import RepresentationLoss, encode, read_input
+from trl_staterep.objectives.common import (
+    RepresentationLoss,
+    action_flags,
+    encode,
+    read_input,
+)
 from trl_staterep.objectives.registry import LossRequest, register_loss_family
 from trl_staterep.objectives.schedules import ScheduleLike
 from trl_staterep.objectives.vae import VAE_OPTIONS, _VAEBase
@@ -285,7 +290,8 @@ def estimate_margin(
             event_ndim = RepresentationLoss._event_ndim(encoder, x1, td.batch_dims, k1)
             loc1, _ = encode(encoder, x1, event_ndim)
             loc2, _ = encode(encoder, x2, event_ndim)
-            a = td.get(ka).reshape(loc1.shape[:-1]).bool()
+            # the loss's own reading of the flag: action ids or fractions are refused
+            a = action_flags(td.get(ka), ka, loc1.shape[:-1], owner="estimate_margin").bool()
             d = latent_distance(loc1, loc2, distance)
             total += float(d[a].sum())
             count += int(a.sum())

@@ -19,7 +19,7 @@ entries (to be summed by the caller) and detached diagnostics without the prefix
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
@@ -172,6 +172,38 @@ def read_input(
     # weights; a parameter-free encoder (nn.Identity) keeps the data's own precision.
     dtype = _weights_dtype(encoder)
     return x if dtype is None or x.dtype == dtype else x.to(dtype)
+
+
+def action_flags(
+    a: torch.Tensor,
+    name: NestedKey,
+    batch_shape: Sequence[int],
+    *,
+    owner: str,
+    validate: bool = True,
+) -> torch.Tensor:
+    """A pair batch's action flags as float ``batch_shape``: 1 = an action separates the pair.
+
+    The one reading of the flag, for the pair losses and :func:`estimate_margin`: a trailing
+    dim of 1 is dropped, and (``validate``) anything but 0 / 1 is refused, naming ``name``: a
+    TorchRL ``"action"`` entry that holds the env's action ids is not a flag.
+
+    Example:
+        >>> action_flags(torch.tensor([[1], [0]]), "action", (2,), owner="demo")
+        tensor([1., 0.])
+    """
+    batch_shape = tuple(batch_shape)
+    if a.shape != batch_shape and a.shape == (*batch_shape, 1):
+        a = a.squeeze(-1)
+    if a.shape != batch_shape:
+        raise ValueError(
+            f"{owner}: {name!r} must have shape {list(batch_shape)} (or with a trailing 1), "
+            f"got {list(a.shape)}."
+        )
+    a = a.float()
+    if validate and not bool(((a == 0) | (a == 1)).all()):
+        raise ValueError(f"{owner}: {name!r} must hold 0 (no action) or 1 (action) only.")
+    return a
 
 
 class RepresentationLoss(LossModule):
@@ -359,19 +391,9 @@ class RepresentationLoss(LossModule):
         a, name = self._get_tensor(
             td, key, "", missing="(1 = an action separates the pair) not found."
         )
-        if a.shape != batch_shape and a.shape == (*batch_shape, 1):
-            a = a.squeeze(-1)
-        if a.shape != batch_shape:
-            raise ValueError(
-                f"{type(self).__name__}: {name!r} must have shape {list(batch_shape)} (or with a trailing 1), "
-                f"got {list(a.shape)}."
-            )
-        a = a.float()
-        if self.validate_inputs and not bool(((a == 0) | (a == 1)).all()):
-            raise ValueError(
-                f"{type(self).__name__}: {name!r} must hold 0 (no action) or 1 (action) only."
-            )
-        return a
+        return action_flags(
+            a, name, batch_shape, owner=type(self).__name__, validate=self.validate_inputs
+        )
 
     @staticmethod
     def _event_ndim(

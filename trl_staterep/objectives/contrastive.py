@@ -48,14 +48,16 @@ class ContrastiveLoss(RepresentationLoss):
         normalize: L2-normalise the codes first; ``None`` gives False (writeup) or True
             (hadsell).
         batch_negatives: weight ``w >= 0`` of the rolled-batch dissimilar term (0: eq. 5
-            alone, the write-up). Applied to batches with one batch dimension of >= 2 rows.
+            alone, the write-up). The rows of any batch shape are rolled as one flat batch
+            (``[T, B]`` gives what ``[T * B]`` gives); a single pair gets no such term.
         reduction: ``"mean"`` or ``"sum"`` over pairs.
         validate_inputs: check inputs for NaN and range.
 
     Returns (``forward``):
         ``loss_contrastive`` and diagnostics ``distance_action`` / ``distance_no_action``
         (mean Euclidean distance per pair type, NaN if absent) and ``margin``; with
-        ``batch_negatives > 0`` also ``distance_batch_negative`` (mean over rolled pairs).
+        ``batch_negatives > 0`` also ``distance_batch_negative`` (mean over rolled pairs, NaN
+        for a single pair).
 
     Example:
         >>> from tensordict import TensorDict
@@ -138,11 +140,18 @@ class ContrastiveLoss(RepresentationLoss):
         sq = latent_distance(z[0], z[1], "l2_squared")
         per_pair = 0.5 * (a * self._dissimilar(z[0], z[1], sq) + (1 - a) * sq)
         extra = {}
-        if self.batch_negatives > 0 and z.shape[-2] > 1 and len(batch) == 1:
-            other = torch.roll(z[1], 1, dims=0)
-            rolled = latent_distance(z[0], other, "l2_squared")
-            per_pair = per_pair + self.batch_negatives * 0.5 * self._dissimilar(z[0], other, rolled)
-            extra["distance_batch_negative"] = rolled.detach().sqrt().mean()
+        if self.batch_negatives > 0:
+            # over all rows, whatever the batch shape: a collector's [T, B] batch gets the
+            # term that its flattened [T * B] form gets
+            za, zb = z[0].reshape(-1, z.shape[-1]), z[1].reshape(-1, z.shape[-1])
+            if za.shape[0] > 1:
+                other = torch.roll(zb, 1, dims=0)
+                rolled = latent_distance(za, other, "l2_squared")
+                term = self._dissimilar(za, other, rolled).reshape(per_pair.shape)
+                per_pair = per_pair + self.batch_negatives * 0.5 * term
+                extra["distance_batch_negative"] = rolled.detach().sqrt().mean()
+            else:  # one pair: no other row to push away from
+                extra["distance_batch_negative"] = torch.tensor(float("nan"), device=sq.device)
         out = {"loss_contrastive": self._reduce(per_pair)}
         out.update(_pair_distances(sq.detach().sqrt(), a))
         out.update(extra)

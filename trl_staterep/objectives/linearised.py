@@ -385,8 +385,10 @@ class LinearisedVAELoss(_VAEBase):
 
     @property
     def in_keys(self) -> list[NestedKey]:
+        # mask is optional but read when present: a batch cut to in_keys must keep it, or the
+        # padding frames would count in the loss
         k = self.tensor_keys
-        return [k.start, k.goal, k.intermediate, k.progress]
+        return [k.start, k.goal, k.intermediate, k.progress, k.mask]
 
     def _output_keys(self) -> list[str]:
         losses = ["loss_reconstruction", "loss_kl"]

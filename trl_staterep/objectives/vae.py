@@ -500,6 +500,14 @@ class VAELoss(_VAEBase):
             losses.append("loss_mask_reconstruction")
         return losses + diagnostics
 
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        # recon_mask_key is a constructor argument, not an accepted key, but forward reads it
+        keys = super().in_keys
+        if self.recon_mask_weight > 0 and self.recon_mask_key not in keys:
+            keys.append(self.recon_mask_key)
+        return keys
+
     def _mask_nll(self, tensordict, output, x, event_ndim: int) -> torch.Tensor:
         # recon_mask_key's term per image: the element-wise NLL on the batch's weights.
         key = self.recon_mask_key
