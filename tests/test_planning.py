@@ -17,10 +17,14 @@ def test_interpolate_hits_both_endpoints(method):
     z0, z1 = torch.randn(3, 2, 6), torch.randn(3, 2, 6)
     path = interpolate(z0, z1, num=7, method=method)
     assert path.shape == (3, 2, 7, 6)
-    assert torch.allclose(path[..., 0, :], z0, atol=1e-5)
-    assert torch.allclose(path[..., -1, :], z1, atol=1e-5)
-    assert torch.allclose(interpolate_at(z0, z1, 0.0, method), z0, atol=1e-5)
-    assert torch.allclose(interpolate_at(z0, z1, 1.0, method), z1, atol=1e-5)
+    # exactly, as the docstrings say (audit 22: they missed by a rounding, slerp at both
+    # ends, lerp at the goal), in every floating dtype
+    for dtype in (torch.float16, torch.float32, torch.float64):
+        a, b = z0.to(dtype), z1.to(dtype)
+        path = interpolate(a, b, num=7, method=method)
+        assert torch.equal(path[..., 0, :], a) and torch.equal(path[..., -1, :], b)
+        assert torch.equal(interpolate_at(a, b, 0.0, method), a)
+        assert torch.equal(interpolate_at(a, b, 1.0, method), b)
 
 
 def test_lerp_is_evenly_spaced():
@@ -113,7 +117,9 @@ def test_float64_paths_stay_float64_exactly():
     assert torch.equal(out, z0 + torch.tensor(0.1, dtype=torch.float64) * (z1 - z0))
     path = interpolate(z0, z1, num=4)
     t = torch.linspace(0.0, 1.0, 4, dtype=torch.float64)[:, None]
-    assert torch.equal(path, z0 + t * (z1 - z0))
+    # torch.lerp's form (exact at both ends), computed in float64 throughout
+    assert torch.equal(path, torch.lerp(*torch.broadcast_tensors(z0, z1, t)))
+    assert not torch.equal(path.float().double(), path)  # no float32 step on the way
 
 
 def test_interpolate_smallest_path_and_messages():

@@ -507,3 +507,18 @@ def test_load_names_a_file_that_is_not_a_roadmap(tmp_path):
     (tmp_path / "notes.txt").write_text("not numpy")
     with pytest.raises(ValueError, match=r"notes\.txt' is not a roadmap file"):
         LatentSpaceRoadmap.load(tmp_path / "notes.txt")
+
+
+def test_nearest_nodes_is_exact_for_codes_far_from_the_origin():
+    # Audit 22: ||c||^2 - 2 z.c lost the gaps between nodes to rounding when the codes sit
+    # far from the origin next to their spacing (3e3 away, 1e-5 apart: every query went to
+    # the wrong node and the plan ran backwards).
+    rng = np.random.default_rng(0)
+    for offset, gap in ((0.0, 1.0), (1e8, 1.0), (1e4, 1e-4), (3e3, 1e-5)):
+        means = np.array([[offset, 0.0], [offset + gap, 0.0], [offset + 2 * gap, 0.0]])
+        z = np.repeat(means, 8, axis=0) + 0.01 * gap * rng.normal(size=(24, 2))
+        lsr = LatentSpaceRoadmap.build(z, [(0, 8), (9, 16)])
+        assert lsr.n_nodes == 3
+        q = lsr.centers + 0.05 * gap
+        brute = np.argmin(((q[:, None] - lsr.centers[None]) ** 2).sum(-1), 1)
+        assert lsr.nearest_nodes(q).tolist() == brute.tolist() == [0, 1, 2]

@@ -50,7 +50,10 @@ def lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.T
 
 
 def _lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    return z0 + t * (z1 - z0)
+    # torch.lerp, not z0 + t (z1 - z0): it switches form at t = 0.5, so t = 1 gives z1
+    # exactly (the paths' promised ends), not z1 to within a rounding
+    z0, z1, t = torch.broadcast_tensors(z0, z1, t)
+    return torch.lerp(z0, z1, t)
 
 
 def slerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
@@ -75,6 +78,8 @@ def slerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.
     degenerate = (sin < _SLERP_EPS) | (n0 <= 1e-12) | (n1 <= 1e-12)
     safe_sin = torch.where(degenerate, torch.ones_like(sin), sin)
     spherical = (torch.sin((1 - t) * omega) * z0 + torch.sin(t * omega) * z1) / safe_sin
+    # the sines round: the ends are set, so t = 0 and t = 1 give z0 and z1 exactly
+    spherical = torch.where(t == 0, z0, torch.where(t == 1, z1, spherical))
     return torch.where(degenerate, _lerp(z0, z1, t), spherical)
 
 

@@ -205,6 +205,8 @@ class LatentSpaceRoadmap:
         self.pairs: np.ndarray | None = None
         self.actions: np.ndarray | None = None
         self.graph: nx.Graph | None = None
+        self._center_mean: np.ndarray | None = None
+        self._centred: np.ndarray | None = None
         self._center_sq: np.ndarray | None = None
         self._path_cache: dict[tuple[int, int], list[RoadmapPlan]] = {}
         self._hops_cache: dict[int, np.ndarray] = {}
@@ -326,7 +328,11 @@ class LatentSpaceRoadmap:
         sums = np.zeros((k, z.shape[1]))
         np.add.at(sums, labels[members], z[members])
         self.centers = sums / np.maximum(sizes, 1)[:, None]
-        self._center_sq = (self.centers**2).sum(1)
+        # codes are compared to centres taken about their mean: ||c||^2 - 2 z.c far from the
+        # origin loses the gaps between nodes to rounding (latents at 1e4 spaced 1e-4 apart)
+        self._center_mean = self.centers.mean(0) if len(self.centers) else None
+        self._centred = self.centers - (0.0 if self._center_mean is None else self._center_mean)
+        self._center_sq = (self._centred**2).sum(1)
         self._path_cache = {}
 
         g = nx.Graph()
@@ -431,11 +437,12 @@ class LatentSpaceRoadmap:
         if not np.isfinite(arr).all():
             raise ValueError(f"{_OWNER}: codes contain NaN or inf")
         out = np.empty(arr.shape[0], np.int64)
-        # ||z - c||^2 = ||z||^2 - 2 z.c + ||c||^2; ||z||^2 does not change the argmin. Chunks
-        # bound the [M, K] matrix.
+        # ||z - c||^2 = ||z||^2 - 2 z.c + ||c||^2; ||z||^2 does not change the argmin. Both
+        # are taken about the centres' mean (see fit). Chunks bound the [M, K] matrix.
+        arr = arr - self._center_mean
         for s in range(0, arr.shape[0], 4096):
             block = arr[s : s + 4096]
-            out[s : s + 4096] = np.argmin(self._center_sq[None] - 2.0 * block @ self.centers.T, 1)
+            out[s : s + 4096] = np.argmin(self._center_sq[None] - 2.0 * block @ self._centred.T, 1)
         return out
 
     def paths_between(self, start: int, goal: int) -> list[RoadmapPlan]:
