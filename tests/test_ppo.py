@@ -941,6 +941,33 @@ def test_summarise_episodes_known_answer_and_bad_input():
         summarise_episodes([1.0], [3, 4])
 
 
+def test_both_evaluators_score_the_same_episodes_for_one_seed():
+    # Audit 22: TorchRL's GymWrapper.set_seed resets (and drops that start), so
+    # evaluate_policy's episodes were one reset behind evaluate_gym_policy's, and the
+    # reference rows scored other start states than the PPO runs (CartPole: 1 per step).
+    import gymnasium as gym
+    from tensordict.nn import TensorDictModule
+    from torchrl.envs import GymWrapper
+
+    class Lean(nn.Module):  # push toward the pole's lean: episode lengths vary with the start
+        def forward(self, obs):
+            return nn.functional.one_hot((obs[..., 2] > 0).long(), 2)
+
+    torch_policy = TensorDictModule(Lean(), in_keys=["observation"], out_keys=["action"])
+    torch_env = GymWrapper(gym.make("CartPole-v1"))
+    gym_env = gym.make("CartPole-v1")
+    try:
+        ours = evaluate_policy(torch_env, torch_policy, 6, seed=3, success_threshold=None)
+        ref = evaluate_gym_policy(
+            gym_env, lambda obs, info: int(obs[2] > 0), 6, seed=3, success_threshold=None
+        )
+    finally:
+        torch_env.close()
+        gym_env.close()
+    assert ours.rewards == ref.rewards and len(set(ref.rewards)) > 1
+    assert ours.lengths == ref.lengths == [int(r) for r in ref.rewards]
+
+
 def test_evaluate_gym_policy_reference_policies_on_kuka():
     """The scripted grasp reads privileged poses from ``info``; reruns are reproducible."""
     import gymnasium as gym

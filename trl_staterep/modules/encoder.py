@@ -464,7 +464,18 @@ class EncoderModule(TensorDictModuleBase):
             # eval so the dummy input never updates batch-norm statistics; each submodule
             # gets its own mode back (a frozen batch norm stays frozen)
             with eval_mode(self.encoder), torch.no_grad():
-                loc, _ = self.posterior(dummy, key)
+                try:
+                    loc, _ = self.posterior(dummy, key)
+                except RuntimeError as err:
+                    # an encoder without an input_spec meets the env's frames here first;
+                    # torch's own message names neither the key nor the frames
+                    fed = self.prepare(dummy, key)
+                    raise ValueError(
+                        f"{self.owner}: the encoder failed on {_key_str(key)} (a "
+                        f"{spec.dtype} spec of shape {list(spec.shape)}, fed to the encoder "
+                        f"as {fed.dtype} [N, {', '.join(map(str, fed.shape))}]): {err}. Is it "
+                        "built for inputs of this size and layout?"
+                    ) from err
             self.latent_dim = int(loc.shape[-1])
         return self.latent_dim
 

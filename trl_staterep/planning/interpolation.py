@@ -50,10 +50,10 @@ def lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.T
 
 
 def _lerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    # torch.lerp, not z0 + t (z1 - z0): it switches form at t = 0.5, so t = 1 gives z1
-    # exactly (the paths' promised ends), not z1 to within a rounding
-    z0, z1, t = torch.broadcast_tensors(z0, z1, t)
-    return torch.lerp(z0, z1, t)
+    # z0 + t (z1 - z0) misses z1 at t = 1 by a rounding: the end is set, so the paths end
+    # exactly where they promise. Not torch.lerp, which rounds every t >= 0.5 otherwise and
+    # would move the recorded linearised runs' last bits (benchmarks/bit_identity.py).
+    return torch.where(t == 1, z1, z0 + t * (z1 - z0))
 
 
 def slerp(z0: torch.Tensor, z1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:

@@ -363,7 +363,9 @@ def evaluate_gym_policy(
     Reference policies -- uniform random actions, KukaGrasp's scripted grasp, which needs the
     privileged object poses in ``info`` -- are plain callables ``policy(obs, info) ->
     action`` on the gymnasium env; a ``reset()`` method, if any, is called before each
-    episode. As in :func:`evaluate_policy`, the env is seeded once, before the first episode.
+    episode. The env is seeded once, as TorchRL seeds a gymnasium env (``GymWrapper.set_seed``
+    calls ``reset(seed=seed)`` and drops its start), so on the same env and seed the episodes
+    start from the states :func:`evaluate_policy`'s start from.
 
     Example:
         >>> import gymnasium as gym
@@ -379,8 +381,13 @@ def evaluate_gym_policy(
     _check_num_episodes("evaluate_gym_policy", num_episodes)
     rewards: list[float] = []
     lengths: list[int] = []
+    if seed is not None:
+        # what evaluate_policy's env.set_seed does to a GymWrapper: seeding there resets, and
+        # the rollout's own reset starts the first episode (audit 22: seeded here on the
+        # first episode's reset, the two scored start states shifted by one)
+        env.reset(seed=int(seed))
     for ep in tqdm(range(num_episodes), desc="eval", disable=not progress, leave=False):
-        obs, info = env.reset(seed=None if (seed is None or ep) else int(seed))
+        obs, info = env.reset()
         if hasattr(policy, "reset"):
             policy.reset()
         total, steps, done = 0.0, 0, False

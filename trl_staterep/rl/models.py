@@ -481,6 +481,14 @@ def make_ppo_models(
                     f"make_ppo_models: latent key {latent_key!r} must be a float vector, got "
                     f"{spec.dtype} of shape {tuple(spec.shape)}"
                 )
+            if spec.dtype != torch.get_default_dtype():
+                # the heads are built in the default dtype: a float64 gym observation met
+                # them only at the first rollout, as torch's "mat1 and mat2" dtype error
+                raise TypeError(
+                    f"make_ppo_models: latent key {latent_key!r} is {spec.dtype} but the heads "
+                    f"are {torch.get_default_dtype()}; convert it first (torchrl's "
+                    f"DoubleToFloat(in_keys=[{latent_key!r}]) for float64)"
+                )
             if len(spec.shape) != 1:
                 # The heads map the last dimension only: a [4, 3] latent gave [4, 2] actions
                 # for a [2] action spec, failing deep inside the env's step.
