@@ -309,8 +309,15 @@ def test_encoder_parameters_train_at_encoder_lr_in_their_own_group():
     assert [id(p) for p in groups["encoder"]["params"]] == [id(p) for p in encoder.parameters()]
     assert [id(p) for p in groups["policy"]["params"]] == [id(p) for p in actor.parameters()]
     # Without encoder_lr the encoder group falls back to lr.
-    update = PPOUpdate(*bandit_models(), PPOConfig(lr=1e-3), encoder=bandit_models()[1].module)
-    assert [g["lr"] for g in update.optimizer.param_groups] == [1e-3]
+    actor, critic = bandit_models()
+    update = PPOUpdate(actor, critic, PPOConfig(lr=1e-3), encoder=critic.module)
+    assert [g["lr"] for g in update.optimizer.param_groups] == [1e-3, 1e-3]
+    # Audit 22: an encoder that no network uses (a trainable EncoderTransform on the env,
+    # whose latents reach the batch detached) was dropped from the optimiser without a word.
+    with pytest.raises(ValueError, match="encoder= is a module whose parameters none of"):
+        PPOUpdate(*bandit_models(), PPOConfig(lr=1e-3), encoder=bandit_models()[1].module)
+    frozen = bandit_models()[1].module.requires_grad_(False)  # nothing to train: no refusal
+    assert len(PPOUpdate(*bandit_models(), PPOConfig(), encoder=frozen).optimizer.param_groups) == 1
 
 
 def test_zero_entropy_coeff_computes_the_entropy_without_a_graph(models, monkeypatch):

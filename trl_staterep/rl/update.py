@@ -293,6 +293,16 @@ def param_groups(
             if p.requires_grad and id(p) not in seen:
                 seen.add(id(p))
                 rep.append(p)
+    trainable = {id(p) for p in encoder.parameters() if p.requires_grad} if encoder else set()
+    if trainable and not trainable & seen:
+        # e.g. a trainable EncoderTransform on the env: its latents reach the batch detached,
+        # so the encoder would run for the whole training and never change
+        raise ValueError(
+            "train_ppo: encoder= is a module whose parameters none of the actor, the critic, "
+            "the shared operator or the auxiliary loss uses, so no update would reach it. To "
+            "fine-tune it, build the networks on it (make_ppo_models(env, 'finetune', "
+            "encoder=...) and pass its operator); for frozen latents, leave encoder=None."
+        )
     groups = [{"params": policy, "lr": cfg.lr, "name": "policy"}]
     if rep:
         lr = cfg.encoder_lr if cfg.encoder_lr is not None else cfg.lr
