@@ -763,6 +763,34 @@ def test_own_frames_bad_input_is_named(tmp_path):
         make_training_data({**base, "path": str(tmp_path / "g")}, loss="vae", batch_size=4)
 
 
+def test_own_float_frames_with_nan_or_0_255_values_are_refused_before_training(tmp_path):
+    """Audit 22: a NaN in row 600 of 640 float frames stopped the run 33 steps into epoch 0,
+    naming neither the dataset nor the row; 0-255 floats failed at the first step."""
+    from tensordict import TensorDict
+
+    from trl_staterep.data import MemmapDataset
+
+    good = torch.rand(10, 3, 8, 8)
+    nan, big, vec = good.clone(), good.clone(), torch.randn(10, 4)
+    nan[7, 1, 2, 3] = float("nan")
+    big[4] *= 255
+    vec[9, 0] = float("inf")
+    for name, frames, match in (
+        ("nan", nan, r"'pixels' in .*nan' holds NaN or inf values, first in row 7; float images"),
+        ("big", big, r"values outside \[0, 1\] \(0-255 floats\? .*first in row 4"),
+        ("vec", vec, r"NaN or inf values, first in row 9; float vectors \[N, D\] must be finite"),
+    ):
+        MemmapDataset(tmp_path / name, max_size=10).extend(
+            TensorDict(pixels=frames, batch_size=[10])
+        )
+        cfg = {"name": "frames", "path": str(tmp_path / name), "frame_key": "pixels"}
+        with pytest.raises(ValueError, match=match):
+            make_training_data(cfg, loss="vae", batch_size=4)
+        # the rows before the bad one are what data.size can keep
+        bad_row = int(match.split("row ")[1][0])
+        make_training_data({**cfg, "size": bad_row}, loss="vae", batch_size=2)
+
+
 def test_own_frames_refuse_a_size_above_the_dataset_rows(tmp_path):
     """data=frames with data.size above the dataset's rows trained on fewer rows, and only
     summary.json's `rows` said so. It is refused, naming data.size and both counts, as
@@ -920,6 +948,10 @@ def test_resume_refuses_another_run_config_naming_each_key(frames, tmp_path):
     ):
         assert key in message
     assert "train.epochs" not in message and "resume:" in message and "epoch_0001.yaml" in message
+    # Audit 22: a folder holding the .pt alone was pointed at a .yaml that is not there.
+    (tmp_path / "r" / "checkpoints" / "epoch_0001.yaml").unlink()
+    with pytest.raises(ValueError, match=r"epoch_0001\.pt under extra\['config'\]"):
+        train_encoder(vae_loss(), data, epochs=2, config=other, resume=True, **kw)
     assert [p.name for p in find_checkpoints(tmp_path / "r" / "checkpoints")] == ["epoch_0001.pt"]
     # Extending the run (train.epochs), other logging and resume itself may change.
     longer = {**run, "train": {**run["train"], "epochs": 2, "log_every": 5}, "logger": {}}

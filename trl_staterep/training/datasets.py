@@ -586,11 +586,41 @@ def _own_frames(
             f"[N, C, H, W] in [0, 1], or float vectors [N, D]; got {x.dtype} of shape "
             f"{list(x.shape)}."
         )
+    if x.is_floating_point():
+        _check_float_rows(x, key, path, images=x.ndim == 4)
     state_key = _cfg_get(cfg, "state_key", "state")
     info = {"name": "frames", "path": str(path), **dict(ds.metadata)}
     return FrameData(
         rows, key=key, batch_size=batch_size, seed=seed, state_key=state_key, info=info
     )
+
+
+def _check_float_rows(
+    x: torch.Tensor, key: str, path: Any, *, images: bool, chunk: int = 4096
+) -> None:
+    """Refuse NaN / inf (and, for images, values outside [0, 1]) in float rows, naming the row.
+
+    One pass before training: the loss checks each batch too, but a bad row met there stops
+    a run partway through an epoch, and names neither the dataset nor the row.
+    """
+    for start in range(0, x.shape[0], chunk):
+        block = x[start : start + chunk]
+        bad = ~torch.isfinite(block).flatten(1).all(1)
+        what = "NaN or inf values"
+        if images and not bad.any():
+            flat = block.flatten(1)
+            bad = (flat < 0).any(1) | (flat > 1).any(1)
+            what = "values outside [0, 1] (0-255 floats? divide by 255, or store uint8 HWC)"
+        if bad.any():
+            row = start + int(bad.nonzero()[0, 0])
+            raise ValueError(
+                f"data=frames: {key!r} in {str(path)!r} holds {what}, first in row {row}; "
+                + (
+                    "float images must be [N, C, H, W] in [0, 1]."
+                    if images
+                    else "float vectors [N, D] must be finite."
+                )
+            )
 
 
 def make_training_data(

@@ -581,6 +581,16 @@ def check_resume_config(
         )
 
 
+def _own_config_hint(checkpoint: Path) -> str:
+    # the .yaml beside a checkpoint is a copy for people; a copied or pruned folder may hold
+    # the .pt alone, whose extra["config"] is what was compared
+    yaml = checkpoint.with_suffix(".yaml")
+    where = (
+        f"saved in {yaml}" if yaml.is_file() else f"stored in {checkpoint} under extra['config']"
+    )
+    return f"Resume with the run's own config ({where}) or use another run folder."
+
+
 def check_resume_run(
     run_dir: str | os.PathLike,
     config: Mapping[str, Any] | None,
@@ -599,10 +609,7 @@ def check_resume_run(
         config,
         neutral=neutral,
         source=f"the checkpoint {found[-1]}",
-        hint=(
-            f"Resume with the run's own config (saved in {found[-1].with_suffix('.yaml')}) or "
-            "use another run folder."
-        ),
+        hint=_own_config_hint(found[-1]),
     )
     return found[-1]
 
@@ -877,8 +884,7 @@ def _restore(
             f"resume: {path} is an encoder checkpoint but not a train_encoder one (no optimiser "
             "state); start a new run (its encoder can initialise it) instead of resuming."
         )
-    yaml = path.with_suffix(".yaml")
-    hint = f"Resume with the run's own config (saved in {yaml}) or use another run folder."
+    hint = _own_config_hint(path)
     # The run config first: a loss weight, the data or the batch size changed on a resume were
     # taken midway, and the run's records then showed only the new values.
     check_resume_config(
