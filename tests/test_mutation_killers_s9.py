@@ -302,7 +302,8 @@ def test_batch_negatives_need_two_rows_whatever_the_code_size():
     one_row = _pairs([[0.0, 0.0]], [[0.0, 0.0]], [0])
     base = ContrastiveLoss(nn.Identity())(one_row)
     out = ContrastiveLoss(nn.Identity(), batch_negatives=1.0)(one_row)
-    assert "distance_batch_negative" not in out.keys()
+    # one pair: no rolled term; its entry (out_keys lists it) is NaN, like an absent pair type
+    assert torch.isnan(out["distance_batch_negative"])
     assert torch.equal(out["loss_contrastive"], base["loss_contrastive"])
     # Two rows of 1-D codes: the rolled term applies (row 0 meets 0.0: 0.5; row 1 meets
     # 1.0: 0), added to the similar terms 0.5 and 0: (0.75 + 0) / 2.
