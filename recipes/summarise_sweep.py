@@ -26,6 +26,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import sys
@@ -346,6 +347,15 @@ def learning_curves(
     return path
 
 
+def _file_name(stem: str, suffix: str, limit: int = 120) -> str:
+    """``stem + suffix``, its stem cut to ``limit`` characters with a hash of the whole when
+    longer: a swept checkpoint path made names past the 255 bytes a file system takes."""
+    if len(stem) > limit:
+        digest = hashlib.sha1(stem.encode()).hexdigest()[:10]
+        stem = f"{stem[: limit - 11]}-{digest}"
+    return stem + suffix
+
+
 def _slug(setting: dict) -> str:
     """``ppo.lr=0.03,seed_x=1`` as a file-name part (letters, digits, ``.=-``; else ``_``)."""
     text = ",".join(f"{k}={v}" for k, v in setting.items())
@@ -429,7 +439,7 @@ def summarise(
         parts = [] if len(panels) == 1 else [env] if len({e for e, _ in panels}) > 1 else []
         parts += [setting] if setting else []
         for mode in ("frozen", "finetune"):
-            name = "_".join(["heatmap", *parts, mode, split]) + ".png"
+            name = _file_name("_".join(["heatmap", *parts, mode, split]), ".png")
             title = f"{env}{' ' + setting if setting else ''}: PPO {metric.replace('_', ' ')}"
             img = heatmap(cells, out / name, f"{title} ({split}), {mode}, mean over seeds", mode)
             if img is not None:

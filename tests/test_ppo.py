@@ -1598,13 +1598,15 @@ def test_clip_value_is_anchored_on_the_rollout_values_in_every_epoch(monkeypatch
         assert drift == [0.0, 0.0]
 
 
-def _fake_run(folder, env="KukaGrasp", seed=0, lr=1e-4, rate=0.5, episodes=100, summary=True):
+def _fake_run(
+    folder, env="KukaGrasp", seed=0, lr=1e-4, rate=0.5, episodes=100, summary=True, extra=""
+):
     """A ppo_vae run folder: summary.json and the composed config Hydra keeps."""
     folder.mkdir(parents=True)
     (folder / ".hydra").mkdir()
     (folder / ".hydra" / "config.yaml").write_text(
         f"seed: {seed}\nrun_name: r${{seed}}\nenv:\n  name: {env}\nppo:\n  lr: {lr}\n"
-        f"vae:\n  latent_dim: 10\n  beta: 0.1\n"
+        f"vae:\n  latent_dim: 10\n  beta: 0.1\n{extra}"
     )
     if not summary:
         return
@@ -1619,6 +1621,20 @@ def _fake_run(folder, env="KukaGrasp", seed=0, lr=1e-4, rate=0.5, episodes=100, 
     }
     config = {"mode": "frozen", "latent_dim": 10, "beta": 0.1, "seed": seed, "env": env}
     (folder / "summary.json").write_text(json.dumps({"config": config, "eval": {"train": ev}}))
+
+
+def test_summarise_sweep_names_heat_maps_of_long_settings_within_file_system_limits(tmp_path):
+    # Audit 22: a sweep over two 223-character checkpoint paths made a heat-map name past
+    # 255 bytes: OSError, and no table at all.
+    mod = _summarise_sweep()
+    long = "/tmp/" + "frozen_encoder_screen_candidates_session13_edges5_long_" * 4
+    for i in (0, 1):
+        _fake_run(tmp_path / str(i), extra=f"encoder:\n  checkpoint: {long}{i}/encoder.pt\n")
+    result = mod.summarise(tmp_path)
+    assert len(result["rows"]) == 2 and (tmp_path / "summary.md").is_file()
+    names = [Path(p).name for p in result["heatmaps"] if "heatmap" in p]
+    assert len(names) == 2 and len(set(names)) == 2  # the hash keeps the two apart
+    assert all(len(n) <= 130 and Path(tmp_path / n).is_file() for n in names)
 
 
 def test_summarise_sweep_keeps_settings_and_envs_apart_and_lists_unfinished_runs(tmp_path):

@@ -134,6 +134,14 @@ def test_types_are_checked_by_hydra_and_run_names_keep_their_form():
         _compose("encoder=none", "encoder.scale_pixels=maybe")
     # vae.beta=1 stays 1 in the run name (runs made before structured configs resume by name).
     assert _compose("vae.beta=1").run_name == "frozen-KukaGrasp-lat10-beta1-seed0"
+    # On a checkpoint a frozen run's vae.beta trains nothing (no tag); a fine-tuned one's
+    # auxiliary VAE loss runs at vae.beta, so a beta sweep gets one name per beta (audit 22).
+    on = "encoder.checkpoint=runs/x/encoder.pt"
+    assert _compose(on, "vae.beta=10").run_name == "frozen-KukaGrasp-lat10-seed0"
+    assert (
+        _compose("encoder=finetune", on, "vae.beta=10").run_name
+        == "finetune-KukaGrasp-lat10-beta10-seed0"
+    )
 
 
 # ------------------------------------------------------------- every value checked up front
@@ -157,6 +165,12 @@ def test_types_are_checked_by_hydra_and_run_names_keep_their_form():
         ("vae.lr=0", "vae.lr must be a finite number > 0"),  # passed, failed after stage 1
         ("encoder.aux_weight=-1", "encoder.aux_weight"),
         ("stop_after=ppo", "stop_after"),
+        # audit 22: these failed after the run folder was written (gymnasium's seed check,
+        # TorchRL's log1p(-eps) clip bound as a "non-finite loss" that blamed the lr)
+        ("seed=-1", "seed must be an int >= 0"),
+        ("frames.seed=-1", "frames.seed"),
+        ("ppo.clip_epsilon=1.5", "ppo.clip_epsilon"),
+        ("ppo.clip_epsilon=1.0", r"clip_epsilon must be a finite number in \[0.0, 1.0\)"),
     ],
 )
 def test_bad_values_are_refused_before_any_stage(tmp_path, override, key):
@@ -646,3 +660,34 @@ def test_resume_without_a_run_says_how_to_resume_a_sweep(tmp_path):
         report.open_run(tmp_path, "x", resume=True)
     assert "hydra.sweep.dir=multirun/ppo_vae/<date> resume=true" in _recipe().__doc__
     assert "hydra.sweep.dir=multirun/ppo_vae/<date> resume=true" in (ROOT / "README.md").read_text()
+
+
+def test_the_summary_records_the_beta_and_critic_detach_the_run_trained_with():
+    # Audit 22: a fine-tuned checkpoint's summary said the checkpoint's beta while the
+    # auxiliary VAE loss ran at vae.beta (a vae.beta sweep was one setting twice), and the
+    # CNN baseline's critic_detach was recorded as None although it took effect.
+    from types import SimpleNamespace
+
+    from trl_staterep.report import ppo_vae_summary
+
+    ppo = SimpleNamespace(
+        frames=0, batches=0, updates=0, checkpoint=None, frames_per_second=0.0, last_metrics={}
+    )
+
+    def config(*overrides, encoder):
+        cfg = _compose(*overrides)
+        out = ppo_vae_summary(cfg, Path("r"), {}, encoder, ppo, {}, 0.0, {}, None)
+        return out["config"]
+
+    ckpt = {"source": "checkpoint", "beta": 1.0}
+    on = "encoder.checkpoint=runs/x/encoder.pt"
+    assert config("encoder=finetune", on, "vae.beta=10", encoder=ckpt)["beta"] == 10.0
+    assert config("encoder=frozen", on, "vae.beta=10", encoder=ckpt)["beta"] == 1.0
+    trained = {"source": "trained"}
+    assert config("vae.beta=0.5", encoder=trained)["beta"] == 0.5
+    cnn = config("encoder=none", "encoder.critic_detach=true", encoder=trained)
+    assert cnn["critic_detach"] is True and cnn["pixel_policy"] == "cnn"
+    assert (
+        config("encoder=none", "encoder.pixel_policy=mlp", encoder=trained)["critic_detach"] is None
+    )
+    assert config("encoder=frozen", encoder=trained)["critic_detach"] is None

@@ -437,10 +437,12 @@ class PPOVAEConfig:
     device: str = "auto"
     num_threads: int | None = None
     progress: bool = True
-    # No beta for a run on encoder.checkpoint: vae.beta trains no VAE there (the label lied).
+    # No beta for a frozen run on encoder.checkpoint: vae.beta trains nothing there (the label
+    # lied); a fine-tuned one keeps it, its auxiliary VAE loss runs at vae.beta.
     run_name: str = (
         "${encoder.mode}-${env.name}-lat${vae.latent_dim}"
-        "${ppo_vae_beta_tag:${oc.select:encoder.checkpoint,null},${vae.beta}}-seed${seed}"
+        "${ppo_vae_beta_tag:${oc.select:encoder.checkpoint,null},${vae.beta},${encoder.mode}}"
+        "-seed${seed}"
     )
     stop_after: str | None = None
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -665,15 +667,18 @@ class TrainEncoderConfig:
     eval: TrainEncoderEval = field(default_factory=TrainEncoderEval)
 
 
-def beta_tag(checkpoint: str | None, beta: Any) -> str:
+def beta_tag(checkpoint: str | None, beta: Any, mode: str | None = None) -> str:
     """``run_name``'s beta part (resolver ``ppo_vae_beta_tag``): ``-beta<vae.beta>``, or
-    nothing for a run on ``encoder.checkpoint``, whose VAE ``vae.beta`` never trained.
+    nothing for a frozen run on ``encoder.checkpoint``, where ``vae.beta`` trains nothing.
+    A fine-tuned checkpoint keeps the tag: its auxiliary VAE loss runs at ``vae.beta``.
 
     Example:
-        >>> beta_tag(None, 0.1), beta_tag("runs/x/encoder.pt", 0.1)
+        >>> beta_tag(None, 0.1), beta_tag("runs/x/encoder.pt", 0.1, "frozen")
         ('-beta0.1', '')
+        >>> beta_tag("runs/x/encoder.pt", 10, "finetune")
+        '-beta10'
     """
-    return "" if checkpoint else f"-beta{beta}"
+    return "" if checkpoint and mode != "finetune" else f"-beta{beta}"
 
 
 def register_configs(recipe: str | None = None) -> None:
@@ -734,7 +739,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
     if mode == "finetune":
         check_number("encoder.aux_weight", enc.aux_weight, 0.0)
         check_number("encoder.lr", enc.lr, 0.0, allow_none=True)
-    check_int("seed", cfg.seed)
+    check_int("seed", cfg.seed, 0)  # gymnasium refuses negative seeds, inside the env
     check_int("num_threads", cfg.num_threads, 0, allow_none=True)  # 0, None: torch's default
     if cfg.env.name not in PPO_VAE_ENVS:
         # e.g. BoxStacking, registered but not an env this recipe steps: it failed in gym.
@@ -775,7 +780,7 @@ def check_ppo_vae_config(cfg: DictConfig) -> PPOConfig:
                 "frames.policy=expert exists for PointMassPush; KukaGrasp has 'scripted'"
             )
         check_int("frames.size", fr.size, 1)
-        check_int("frames.seed", fr.seed)
+        check_int("frames.seed", fr.seed, 0)
         for key in ("epochs", "batch_size", "log_every", "decoder_width", "decoder_depth"):
             check_int(f"vae.{key}", v[key], 1)
         # What the encoder's optimiser refuses (lr=0 too), before stage 1 collects frames.

@@ -210,6 +210,8 @@ def save_finetuned_encoder(
     if decoder is not None:
         env = factory()
         try:
+            # seeded as the evaluation is: the same run gives the same frames, and the same mse
+            env.set_seed(int(cfg.eval.seed))
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(int(cfg.eval.reconstruction_frames), models.actor)
         finally:
@@ -243,14 +245,19 @@ def ppo_vae_summary(
             "mode": mode,
             "env": cfg.env.name,
             "latent_dim": int(cfg.vae.latent_dim),
-            # The VAE's beta: a checkpoint's own (None when the file does not say), not
-            # vae.beta, which trains no VAE when encoder.checkpoint is given.
+            # The beta of the VAE loss that trained the encoder in this run: vae.beta, also
+            # for a fine-tuned checkpoint (the auxiliary VAE loss runs at vae.beta; the
+            # checkpoint's own is encoder.beta). A frozen checkpoint trains no VAE here: its
+            # own beta (None when the file does not say).
             "beta": encoder.get("beta")
-            if encoder.get("source") == "checkpoint"
+            if encoder.get("source") == "checkpoint" and mode != "finetune"
             else float(cfg.vae.beta),
             "seed": int(cfg.seed),
             "pixel_policy": cfg.encoder.pixel_policy if mode == "none" else None,
-            "critic_detach": bool(cfg.encoder.critic_detach) if mode == "finetune" else None,
+            # finetune's option, and the CNN baseline's (its trunk is shared too)
+            "critic_detach": bool(cfg.encoder.critic_detach)
+            if mode == "finetune" or (mode == "none" and cfg.encoder.pixel_policy == "cnn")
+            else None,
         },
         "frames": frames,
         "encoder": encoder,

@@ -136,13 +136,20 @@ class PPOConfig:
         ):
             check_int(name, getattr(self, name), 1, owner=own)
         check_int("checkpoint_every", self.checkpoint_every, 0, owner=own)
-        check_int("seed", self.seed, owner=own)
+        check_int("seed", self.seed, 0, owner=own)  # gymnasium refuses negative seeds
         for name, lo, hi in (
             ("gamma", 0.0, 1.0),
             ("gae_lambda", 0.0, 1.0),
-            ("clip_epsilon", 0.0, 10.0),
+            ("clip_epsilon", 0.0, 1.0),
         ):
             check_number(name, getattr(self, name), lo, hi, owner=own)
+        if self.clip_epsilon >= 1.0:
+            # TorchRL clips the log-ratio at log1p(-eps): -inf at 1, NaN above, and the first
+            # update then failed as a "non-finite loss" that blamed the learning rate
+            raise ValueError(
+                f"{own}.clip_epsilon must be a finite number in [0.0, 1.0), got "
+                f"{self.clip_epsilon!r} (the ratio is clipped to [1 - eps, 1 + eps])"
+            )
         for name in (
             "lr",
             "adam_eps",
