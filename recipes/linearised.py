@@ -85,7 +85,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from trl_staterep.configs import check_like_defaults, yaml_defaults
+from trl_staterep.configs import as_list, check_like_defaults, yaml_defaults
 from trl_staterep.data import point_mass_trajectories
 from trl_staterep.envs.point_mass import BLOCK_COLOR, GOAL_COLOR, MASS_COLOR
 from trl_staterep.eval import progress_correlation
@@ -120,7 +120,7 @@ from trl_staterep.training import (
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
-from trl_staterep.validation import as_config_error
+from trl_staterep.validation import as_config_error, check_int
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "linearised"
 STAGES = (
@@ -303,10 +303,98 @@ def check_stored_settings(
         )
 
 
+# The list settings, each read through ``as_list`` (a single value is a one-element list, as
+# check_like_defaults lets it be): {key: as_list options}. Repeats are kept (the checks below
+# refuse those they must), so only the single-value form changes what a setting means.
+_LIST_SETTINGS: dict[str, dict] = {
+    "stages": {"allowed": STAGES},
+    "rl.rewards": {"kind": str},
+    "rl.seeds": {},
+    "rl.hidden_sizes": {"minimum": 1},
+    "sweep.latent_dims": {"minimum": 1},
+    "sweep.seeds": {},
+    "train.frame_decoder_models": {"kind": str, "empty_ok": True},
+    "train.key_colours": {"kind": str},  # or null
+    "kuka.views": {"kind": str},
+    "multitask.seeds": {},
+    "multitask.tasks": {"kind": str},
+    "multitask.batch_per_task": {"minimum": 1},
+    "multitask.box.views": {"kind": str},
+    "multitask.box.readout.blur_sigmas": {"kind": float},
+}
+
+
+# The int counts and seeds of the config: {key: the least value a stage can use}. Shown
+# counts (curves, strips, strip episodes) may be 0 (none drawn); sizes the stages' own config
+# objects check (widths, latents, steps, PPO's) are left to check_stage_objects.
+_COUNT_SETTINGS: dict[str, int] = {
+    "seed": 0,
+    "data.train_trajectories": 1,
+    "data.test_trajectories": 1,
+    "data.train_seed": 0,
+    "data.test_seed": 0,
+    "data.max_steps": 1,
+    "train.batch_size": 1,
+    "train.pixel_batch_size": 1,
+    "train.num_intermediate": 1,
+    "train.endpoint_window": 1,
+    "sweep.eval_windows": 1,
+    "progress_eval.trajectories": 1,
+    "progress_eval.curves": 0,
+    "plans.trajectories": 1,
+    "plans.strips": 0,
+    "plans.strip_frames": 2,
+    "rl.max_episode_steps": 1,
+    "rl.eval_every": 1,
+    "rl.eval_episodes": 1,
+    "rl.final_episodes": 1,
+    "rl.strip_episodes": 0,
+    "rl.strip_frames": 1,
+    "kuka.num_objects": 1,
+    "kuka.train_episodes": 1,
+    "kuka.test_episodes": 1,
+    "kuka.train_seed": 0,
+    "kuka.test_seed": 0,
+    "kuka.workers": 1,
+    "kuka.batch_size": 1,
+    "kuka.num_intermediate": 1,
+    "kuka.endpoint_window": 1,
+    "kuka.curves": 0,
+    "kuka.strips": 0,
+    "multitask.num_intermediate": 1,
+    "multitask.curves": 0,
+    "multitask.strips": 0,
+    "multitask.box.train_sequences": 1,
+    "multitask.box.test_sequences": 1,
+    "multitask.box.train_seed": 0,
+    "multitask.box.test_seed": 0,
+    "multitask.box.batch_size": 1,
+    "multitask.box.num_intermediate": 1,
+    "multitask.box.endpoint_window": 1,
+    "multitask.box.readout.train_per_state": 1,
+    "multitask.box.readout.test_per_state": 1,
+    "multitask.box.readout.batch_size": 1,
+    "multitask.box.readout.seed": 0,
+}
+
+
+def read_lists(cfg: DictConfig) -> None:
+    """Set every list setting of ``cfg`` (``_LIST_SETTINGS``) to its ``as_list`` value in place,
+    so ``rl.seeds=0`` is ``[0]`` and ``stages=data`` ``[data]`` wherever the stages read them."""
+    for key, opts in _LIST_SETTINGS.items():
+        value = OmegaConf.select(cfg, key)
+        if value is None and key == "train.key_colours":
+            continue
+        items = as_list(value, key, owner="linearised", unique=False, **opts)
+        OmegaConf.update(cfg, key, items, merge=False)
+
+
 def check_config(cfg: DictConfig) -> None:
     """Refuse unknown stages and rewards, values not of their defaults' kind (``seed=abc``) and
-    sizes the stages cannot use, before anything runs."""
+    sizes the stages cannot use, before anything runs; a list setting given one value is read
+    as a list of it (``read_lists``)."""
     check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner="linearised")
+    read_lists(cfg)
     unknown = [s for s in cfg.stages if s not in STAGES]
     if unknown:
         raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")
@@ -330,10 +418,10 @@ def check_config(cfg: DictConfig) -> None:
     n = cfg.rl.get("num_envs", 1)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"rl.num_envs must be an int >= 1, got {n!r}")
-    for key in ("progress_eval.trajectories", "plans.trajectories"):
-        n = OmegaConf.select(cfg, key)
-        if not isinstance(n, int) or n < 1:
-            raise ValueError(f"{key} must be an int >= 1, got {n!r}")
+    # Counts and seeds: a negative count would be a Python slice (``zs[:-2]``), a negative
+    # seed is refused by gymnasium only inside a stage.
+    for key, lowest in _COUNT_SETTINGS.items():
+        _refuse_as({key: key}, lambda k=key, lo=lowest: check_int(k, OmegaConf.select(cfg, k), lo))
     if not list(cfg.sweep.latent_dims) or not list(cfg.sweep.seeds):
         raise ValueError("sweep.latent_dims and sweep.seeds must not be empty")
     if cfg.rl.reward_model not in ("state", "pixels"):
@@ -414,7 +502,6 @@ def check_stage_objects(cfg: DictConfig) -> None:
     optimiser) from ``cfg``, so a size or rate they refuse is refused before anything runs,
     with its config key; their own checks decide, none are repeated here."""
     from trl_staterep.rl.ppo import PPOConfig
-    from trl_staterep.validation import check_int
 
     if "rl" in cfg.stages:
         ppo = OmegaConf.to_container(cfg.rl.ppo, resolve=True)

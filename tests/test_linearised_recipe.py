@@ -481,3 +481,54 @@ def test_sizes_the_stages_refuse_are_refused_before_the_data_stage(tmp_path, ove
     with pytest.raises(ValueError, match=re.escape(key)):
         rec.run(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists() and not (tmp_path / "datasets").exists()
+
+
+@pytest.mark.parametrize(
+    "override, key, value",
+    [
+        ("rl.seeds=0", "rl.seeds", [0]),
+        ("sweep.seeds=0", "sweep.seeds", [0]),
+        ("sweep.latent_dims=5", "sweep.latent_dims", [5]),
+        ("stages=data", "stages", ["data"]),
+        ("rl.rewards=sparse", "rl.rewards", ["sparse"]),
+        ("multitask.seeds=1", "multitask.seeds", [1]),
+        ("kuka.views=gripper", "kuka.views", ["gripper"]),
+        ("train.frame_decoder_models=vae_pixels", "train.frame_decoder_models", ["vae_pixels"]),
+    ],
+)
+def test_a_list_setting_given_one_value_is_a_one_element_list(override, key, value):
+    """check_like_defaults lets a single value stand for a list: check_config reads it as one
+    (not letter by letter, not a crash on iterating an int), and so do the stages after it."""
+    from omegaconf import OmegaConf
+
+    rec = _recipe()
+    cfg = _compose([override])
+    rec.check_config(cfg)
+    assert list(OmegaConf.select(cfg, key)) == value
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("plans.strips=-1", "plans.strips"),
+        ("progress_eval.curves=-2", "progress_eval.curves"),
+        ("plans.strip_frames=-1", "plans.strip_frames"),
+        ("rl.strip_episodes=-1", "rl.strip_episodes"),
+        ("train.pixel_batch_size=0", "train.pixel_batch_size"),
+        ("sweep.eval_windows=-3", "sweep.eval_windows"),
+        ("kuka.curves=-1", "kuka.curves"),
+        ("seed=-1", "seed"),
+        ("data.test_seed=-5", "data.test_seed"),
+        ("rl.seeds=[0,-1]", "rl.seeds"),
+        ("sweep.seeds=-1", "sweep.seeds"),
+    ],
+)
+def test_negative_counts_and_seeds_are_refused_naming_the_key(tmp_path, override, key):
+    """A negative count would be a Python slice (``zs[:-2]``) and a negative seed is refused by
+    gymnasium only inside a stage: check_config refuses them before anything runs."""
+    rec = _recipe()
+    cfg = _compose(["preset=quick", "logger=none", f"data.root={tmp_path / 'datasets'}", override])
+    with pytest.raises(ValueError, match=re.escape(key)):
+        rec.run(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "datasets").exists()
+

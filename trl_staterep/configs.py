@@ -68,6 +68,7 @@ __all__ = [
     "PPONode",
     "PPOVAEConfig",
     "VAEConfig",
+    "as_list",
     "ContrastiveModel",
     "LinearisedModel",
     "TrainConfig",
@@ -992,6 +993,62 @@ def check_like_defaults(
                             )
 
     walk(cfg, defaults, "")
+
+
+def as_list(
+    value: Any,
+    name: str,
+    allowed: Any = None,
+    *,
+    owner: str | None = None,
+    kind: type = int,
+    minimum: float = 0,
+    unique: bool = True,
+    empty_ok: bool = False,
+) -> list:
+    """A config entry that may be one value or a list of them, as a list (order kept).
+
+    The counterpart of :func:`check_like_defaults`, which lets a single value stand for a list
+    (``models=vae``): read such an entry through this, so ``seeds=0`` is ``[0]`` and
+    ``stages=data`` is ``["data"]``, not the letters of ``"data"``. Items are from ``allowed``
+    where it is given, else of ``kind``: ``int`` (ints >= ``minimum``), ``float`` (numbers
+    >= ``minimum``) or ``str``. ``unique`` drops repeats; ``empty_ok`` lets ``[]`` stand.
+
+    Example:
+        >>> as_list("D_f", "datasets", ("D_f", "D_s")), as_list([0, 2, 0], "seeds")
+        (['D_f'], [0, 2])
+        >>> as_list(0, "rl.seeds", owner="x", unique=False)
+        [0]
+        >>> as_list(-1, "rl.seeds", owner="x")
+        Traceback (most recent call last):
+        ...
+        ValueError: x: rl.seeds must hold ints >= 0, got -1
+    """
+    lead = f"{owner}: {name}" if owner else name
+    if isinstance(value, (str, int, float)) and not isinstance(value, bool):
+        items = [value]
+    elif OmegaConf.is_list(value) or isinstance(value, (list, tuple)):
+        items = list(value)
+    else:
+        raise ValueError(f"{lead} must be a value or a list of values, got {_show(value)}")
+    if not items and not empty_ok:
+        raise ValueError(f"{lead} must not be empty")
+    out: list = []
+    for item in items:
+        if allowed is not None:
+            check_choice(name, item, tuple(allowed), owner=owner)
+        elif kind is str:
+            if not isinstance(item, str):
+                raise ValueError(f"{lead} must hold strings, got {item!r}")
+        elif kind is float:
+            if isinstance(item, bool) or not isinstance(item, (int, float)) or not item >= minimum:
+                raise ValueError(f"{lead} must hold numbers >= {minimum}, got {item!r}")
+            item = float(item)
+        elif isinstance(item, bool) or not isinstance(item, int) or item < minimum:
+            raise ValueError(f"{lead} must hold ints >= {minimum}, got {item!r}")
+        if not unique or item not in out:
+            out.append(item)
+    return out
 
 
 def _show(value: Any) -> str:
