@@ -532,3 +532,23 @@ def test_negative_counts_and_seeds_are_refused_naming_the_key(tmp_path, override
         rec.run(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists() and not (tmp_path / "datasets").exists()
 
+
+def test_report_rerun_checks_every_stored_stage_it_reports(tmp_path):
+    """stages=[report] reports every stage the folder holds: a setting of one of them asked
+    for other than stored is refused (naming it, .hydra put back), not saved as accepted."""
+    rec = _recipe()
+    run_dir = tmp_path / "run"
+    hydra_cfg = run_dir / ".hydra" / "config.yaml"
+    hydra_cfg.parent.mkdir(parents=True)
+    hydra_cfg.write_text("train:\n  steps_state: 2\n")
+    rec.run(_tiny(tmp_path), run_dir)
+    accepted = run_dir / ".hydra" / "accepted" / "config.yaml"
+    assert accepted.read_text() == "train:\n  steps_state: 2\n"
+    hydra_cfg.write_text("train:\n  steps_state: 999\n")  # Hydra's rewrite for the call
+    with pytest.raises(rec.SettingsMismatch, match=r"stage sweep .*train\.steps_state: stored 2"):
+        rec.run(_tiny(tmp_path, "stages=[report]", "train.steps_state=999"), run_dir)
+    assert hydra_cfg.read_text() == "train:\n  steps_state: 2\n"
+    assert accepted.read_text() == "train:\n  steps_state: 2\n"
+    # The same settings: the report is re-rendered.
+    summary = rec.run(_tiny(tmp_path, "stages=[report]"), run_dir)
+    assert set(summary["results"]) == {"data", "sweep"}
