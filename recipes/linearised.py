@@ -756,7 +756,15 @@ class Study:
                 resume=True,
                 visuals=False,
                 device=cfg.device,
-                config={"spec": spec.__dict__, "model": model, "encoder": enc_cfg.to_dict()},
+                # What a resume from a checkpoint compares: all the model depends on (the
+                # model.json settings: batch size, windows, data...) but its step count,
+                # which a resume may extend.
+                config={
+                    "spec": spec.__dict__,
+                    "model": model,
+                    "encoder": enc_cfg.to_dict(),
+                    "settings": resume_settings(cfg, spec),
+                },
                 progress=bool(cfg.progress),
             )
         print(
@@ -895,6 +903,22 @@ def model_settings(cfg: DictConfig, spec: ModelSpec) -> dict:
             "train.state_width",
         )
     return {"spec": spec.name, **select_settings(cfg, keys, exclude)}
+
+
+# The step counts of model_settings: a half-trained model may resume under a longer run.
+_STEP_KEYS = (
+    "train.steps_state",
+    "train.steps_pixels",
+    "kuka.steps",
+    "multitask.steps",
+    "multitask.box.steps",
+)
+
+
+def resume_settings(cfg: DictConfig, spec: ModelSpec) -> dict:
+    """``model_settings`` less the step counts: what ``train_encoder`` compares when ``spec``'s
+    encoder resumes from a checkpoint (a changed batch size, window or data key is refused)."""
+    return {k: v for k, v in model_settings(cfg, spec).items() if k not in _STEP_KEYS}
 
 
 def core_models(cfg: DictConfig) -> dict[str, ModelSpec]:

@@ -552,3 +552,31 @@ def test_report_rerun_checks_every_stored_stage_it_reports(tmp_path):
     # The same settings: the report is re-rendered.
     summary = rec.run(_tiny(tmp_path, "stages=[report]"), run_dir)
     assert set(summary["results"]) == {"data", "sweep"}
+
+
+def test_a_half_trained_model_resumes_only_under_its_own_training_settings(tmp_path):
+    """A kill mid-training leaves a checkpoint and no model.json: the rerun resumes it only with
+    the settings it was trained with (batch size, windows, data...), refusing another value by
+    name; a longer run (more steps) may still resume it."""
+    rec = _recipe()
+    run_dir = tmp_path / "run"
+    rec.run(_tiny(tmp_path), run_dir)
+    folder = run_dir / "models" / "state-lin-lat2-lerp-seed0"
+    assert list((folder / "checkpoints").glob("epoch_*.pt"))
+
+    def kill():  # as a kill during training leaves the folder: no model, no stage result
+        for p in (folder / "model.json", *(run_dir / "stages").glob("sweep*.json")):
+            p.unlink(missing_ok=True)
+
+    kill()
+    for override, key in [
+        ("train.batch_size=16", "train.batch_size"),  # quick: 8
+        ("train.num_intermediate=3", "train.num_intermediate"),
+        ("train.endpoint_window=2", "train.endpoint_window"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(key)):
+            rec.run(_tiny(tmp_path, override), run_dir)
+        assert not (folder / "model.json").exists()
+    rec.run(_tiny(tmp_path, "train.steps_state=3"), run_dir)
+    info = json.loads((folder / "model.json").read_text())
+    assert info["resumed_from"] and info["settings"]["train.steps_state"] == 3
