@@ -481,3 +481,102 @@ def test_sizes_the_stages_refuse_are_refused_before_the_data_stage(tmp_path, ove
     with pytest.raises(ValueError, match=re.escape(key)):
         rec.run(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists() and not (tmp_path / "datasets").exists()
+
+
+@pytest.mark.parametrize(
+    "override, key, value",
+    [
+        ("rl.seeds=0", "rl.seeds", [0]),
+        ("sweep.seeds=0", "sweep.seeds", [0]),
+        ("sweep.latent_dims=5", "sweep.latent_dims", [5]),
+        ("stages=data", "stages", ["data"]),
+        ("rl.rewards=sparse", "rl.rewards", ["sparse"]),
+        ("multitask.seeds=1", "multitask.seeds", [1]),
+        ("kuka.views=gripper", "kuka.views", ["gripper"]),
+        ("train.frame_decoder_models=vae_pixels", "train.frame_decoder_models", ["vae_pixels"]),
+    ],
+)
+def test_a_list_setting_given_one_value_is_a_one_element_list(override, key, value):
+    """check_like_defaults lets a single value stand for a list: check_config reads it as one
+    (not letter by letter, not a crash on iterating an int), and so do the stages after it."""
+    from omegaconf import OmegaConf
+
+    rec = _recipe()
+    cfg = _compose([override])
+    rec.check_config(cfg)
+    assert list(OmegaConf.select(cfg, key)) == value
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("plans.strips=-1", "plans.strips"),
+        ("progress_eval.curves=-2", "progress_eval.curves"),
+        ("plans.strip_frames=-1", "plans.strip_frames"),
+        ("rl.strip_episodes=-1", "rl.strip_episodes"),
+        ("train.pixel_batch_size=0", "train.pixel_batch_size"),
+        ("sweep.eval_windows=-3", "sweep.eval_windows"),
+        ("kuka.curves=-1", "kuka.curves"),
+        ("seed=-1", "seed"),
+        ("data.test_seed=-5", "data.test_seed"),
+        ("rl.seeds=[0,-1]", "rl.seeds"),
+        ("sweep.seeds=-1", "sweep.seeds"),
+    ],
+)
+def test_negative_counts_and_seeds_are_refused_naming_the_key(tmp_path, override, key):
+    """A negative count would be a Python slice (``zs[:-2]``) and a negative seed is refused by
+    gymnasium only inside a stage: check_config refuses them before anything runs."""
+    rec = _recipe()
+    cfg = _compose(["preset=quick", "logger=none", f"data.root={tmp_path / 'datasets'}", override])
+    with pytest.raises(ValueError, match=re.escape(key)):
+        rec.run(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "datasets").exists()
+
+
+def test_report_rerun_checks_every_stored_stage_it_reports(tmp_path):
+    """stages=[report] reports every stage the folder holds: a setting of one of them asked
+    for other than stored is refused (naming it, .hydra put back), not saved as accepted."""
+    rec = _recipe()
+    run_dir = tmp_path / "run"
+    hydra_cfg = run_dir / ".hydra" / "config.yaml"
+    hydra_cfg.parent.mkdir(parents=True)
+    hydra_cfg.write_text("train:\n  steps_state: 2\n")
+    rec.run(_tiny(tmp_path), run_dir)
+    accepted = run_dir / ".hydra" / "accepted" / "config.yaml"
+    assert accepted.read_text() == "train:\n  steps_state: 2\n"
+    hydra_cfg.write_text("train:\n  steps_state: 999\n")  # Hydra's rewrite for the call
+    with pytest.raises(rec.SettingsMismatch, match=r"stage sweep .*train\.steps_state: stored 2"):
+        rec.run(_tiny(tmp_path, "stages=[report]", "train.steps_state=999"), run_dir)
+    assert hydra_cfg.read_text() == "train:\n  steps_state: 2\n"
+    assert accepted.read_text() == "train:\n  steps_state: 2\n"
+    # The same settings: the report is re-rendered.
+    summary = rec.run(_tiny(tmp_path, "stages=[report]"), run_dir)
+    assert set(summary["results"]) == {"data", "sweep"}
+
+
+def test_a_half_trained_model_resumes_only_under_its_own_training_settings(tmp_path):
+    """A kill mid-training leaves a checkpoint and no model.json: the rerun resumes it only with
+    the settings it was trained with (batch size, windows, data...), refusing another value by
+    name; a longer run (more steps) may still resume it."""
+    rec = _recipe()
+    run_dir = tmp_path / "run"
+    rec.run(_tiny(tmp_path), run_dir)
+    folder = run_dir / "models" / "state-lin-lat2-lerp-seed0"
+    assert list((folder / "checkpoints").glob("epoch_*.pt"))
+
+    def kill():  # as a kill during training leaves the folder: no model, no stage result
+        for p in (folder / "model.json", *(run_dir / "stages").glob("sweep*.json")):
+            p.unlink(missing_ok=True)
+
+    kill()
+    for override, key in [
+        ("train.batch_size=16", "train.batch_size"),  # quick: 8
+        ("train.num_intermediate=3", "train.num_intermediate"),
+        ("train.endpoint_window=2", "train.endpoint_window"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(key)):
+            rec.run(_tiny(tmp_path, override), run_dir)
+        assert not (folder / "model.json").exists()
+    rec.run(_tiny(tmp_path, "train.steps_state=3"), run_dir)
+    info = json.loads((folder / "model.json").read_text())
+    assert info["resumed_from"] and info["settings"]["train.steps_state"] == 3
