@@ -217,6 +217,7 @@ def check_config(cfg: DictConfig) -> None:
         if model.get("kind") == "encoder":
             check_int(f"model.{name}.epochs", model.get("epochs"), 1, owner=_OWNER)
             check_encoder(name, model, int(cfg.data.image_size))
+            check_objective(name, model, int(cfg.data.image_size))
     check_optimizer(
         OmegaConf.to_container(cfg.train.optimizer, resolve=True), "train.optimizer", owner=_OWNER
     )
@@ -244,6 +245,29 @@ def check_encoder(name: str, model: DictConfig, image_size: int) -> None:
         fields = dict.fromkeys([*(f.name for f in dataclasses.fields(EncoderConfig)), *spec])
         keys = {f: f"{key}.{f}" for f in fields}
         raise as_config_error(ValueError(msg), keys, node=key, owner=_OWNER) from None
+
+
+def check_objective(name: str, model: DictConfig, image_size: int) -> None:
+    """``model.<name>.objective``'s loss options checked by building its loss as
+    :func:`train_cell` does (schedules laid over the epochs, :func:`make_loss` around an
+    encoder of the model's own config), so ``margin=-1`` is refused before rendering, naming
+    ``model.<name>.objective.margin``; before, it was refused when the cell's turn came, after
+    the datasets were rendered and the earlier cells trained. VAE-A's ``margin: auto`` is
+    measured on the beta-VAE cell then: here it stands in as a number."""
+    node = f"model.{name}.objective"
+    objective = OmegaConf.to_container(model.objective, resolve=True)
+    keys = {k: f"{node}.{k}" for k in objective if k != "encoder"}
+    try:
+        objective = scaled_objective(model)
+        if objective.get("loss") == "vae_a" and objective.get("margin") in (None, "auto"):
+            objective = {**objective, "margin": 1.0}
+        enc_cfg = encoder_config(objective["encoder"], {"image_size": image_size, "channels": 3})
+        with torch.random.fork_rng(devices=[]):  # the cells' seeded inits stay as they were
+            encoder = build_encoder(enc_cfg)
+            decoder = None if objective.get("loss") == "contrastive" else build_decoder(enc_cfg)
+            make_loss(objective, encoder, decoder)
+    except (TypeError, ValueError) as err:
+        raise as_config_error(err, keys, node=node, owner=_OWNER) from None
 
 
 def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:

@@ -356,6 +356,33 @@ def test_a_killed_cell_resumes_to_the_same_figures(tiny_run):
         assert (a is None and b is None) or a == pytest.approx(b, rel=1e-6), k
 
 
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ("model.siamese.objective.margin=-1", r"model\.siamese\.objective\.margin must be a num"),
+        ("model.vae_a.objective.margin=autoo", r"model\.vae_a\.objective\.margin must be a num"),
+        ("model.vae.objective.beta=-1", r"model\.vae\.objective\.beta must be a finite"),
+        ("model.vae_a.objective.distance=l3", r"model\.vae_a\.objective\.distance must be one"),
+        ("model.siamese.objective.form=x", r"model\.siamese\.objective\.form must be one of"),
+    ],
+)
+def test_a_bad_loss_option_is_refused_before_any_dataset_or_cell(
+    override, match, tmp_path, monkeypatch
+):
+    """Audit 22: a loss option the loss refuses (``margin=-1``) passed the config check and
+    was refused by make_loss when its cell's turn came, after the datasets were rendered and
+    the earlier cells trained, naming ``margin``, not the key."""
+
+    def stage_data(*args, **kwargs):
+        raise RuntimeError("the data stage started")
+
+    monkeypatch.setattr(lsr, "stage_data", stage_data)
+    cfg = _tiny(tmp_path / "run", tmp_path / "datasets", override)
+    with pytest.raises(ValueError, match=rf"^lsr_box_stacking: {match}"):
+        lsr.run(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "cells").exists() and not (tmp_path / "datasets").exists()
+
+
 @pytest.mark.slow
 def test_quick_preset_end_to_end(tmp_path):
     """``preset=quick`` as a user runs it: all six models on all four datasets."""
