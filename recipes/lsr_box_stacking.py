@@ -80,7 +80,14 @@ from tqdm.auto import tqdm
 from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
-from trl_staterep.loggers import RunLogger, check_logger, code_version, write_summary
+from trl_staterep.loggers import (
+    RunLogger,
+    check_logger,
+    code_version,
+    keep_hydra_files,
+    restore_hydra_files,
+    write_summary,
+)
 from trl_staterep.modules import EncoderConfig, build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
@@ -900,17 +907,38 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    check_config(cfg)  # before the datasets are rendered
+    try:
+        check_config(cfg)  # before the datasets are rendered
+        models, datasets, seeds = selection(cfg)
+        cells_dir = Path(cfg.out_dir) / "cells"
+        if cfg.get("report_only", False):
+            cells, missing, stale = finished_cells(cfg, models, datasets, seeds, cells_dir)
+            if not cells:
+                raise FileNotFoundError(
+                    f"report_only=true: no finished cell (metrics.json) of this selection in "
+                    f"{cells_dir}."
+                )
+        else:
+            # A finished cell made with other settings is refused before anything is rendered
+            # or cleared (run_cell refuses it too, but only when its turn came).
+            for name, diff in finished_cells(cfg, models, datasets, seeds, cells_dir)[2].items():
+                raise _stale_cell(name, cells_dir, diff)
+    except Exception as err:
+        # Hydra rewrote .hydra/*.yaml with this refused config before the call started, while
+        # the folder's summary.json, report.md and cells stay the accepted run's (audit 22).
+        if restore_hydra_files(run_dir):
+            err.add_note("Nothing of the run was changed: its .hydra/*.yaml were put back.")
+        elif (run_dir / ".hydra").is_dir() and (run_dir / "summary.json").is_file():
+            err.add_note(
+                "Nothing of the run was changed except .hydra/*.yaml, which Hydra rewrote with "
+                "this refused config (the folder's accepted run kept no copy of them)."
+            )
+        raise
+    keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
-    models, datasets, seeds = selection(cfg)
-    cells_dir = Path(cfg.out_dir) / "cells"
     if cfg.get("report_only", False):
-        return report_only(cfg, run_dir, models, datasets, seeds, cells_dir, t0)
-    # A finished cell made with other settings is refused before anything is rendered or
-    # cleared (run_cell refuses it too, but only when its turn came).
-    for name, diff in finished_cells(cfg, models, datasets, seeds, cells_dir)[2].items():
-        raise _stale_cell(name, cells_dir, diff)
+        return report_only(cfg, run_dir, cells, missing, stale, t0)
     start_run_records(run_dir, str(cfg.run_name))
 
     data = stage_data(cfg, datasets)  # 1. data
@@ -952,18 +980,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
 def report_only(
     cfg: DictConfig,
     run_dir: Path,
-    models: Sequence[str],
-    datasets: Sequence[str],
-    seeds: Sequence[int],
-    cells_dir: Path,
+    cells: list[dict],
+    missing: Sequence[str],
+    stale: Mapping[str, Sequence[str]],
     t0: float,
 ) -> dict:
-    """Stage 5 alone over the cells finished so far: nothing rendered, trained or checked."""
-    cells, missing, stale = finished_cells(cfg, models, datasets, seeds, cells_dir)
-    if not cells:
-        raise FileNotFoundError(
-            f"report_only=true: no finished cell (metrics.json) of this selection in {cells_dir}."
-        )
+    """Stage 5 alone over the cells finished so far (:func:`finished_cells`, at least one):
+    nothing rendered, trained or checked."""
     start_run_records(run_dir, str(cfg.run_name))
     logger = RunLogger(
         run_dir,

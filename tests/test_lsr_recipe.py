@@ -383,6 +383,34 @@ def test_a_bad_loss_option_is_refused_before_any_dataset_or_cell(
     assert not (tmp_path / "run" / "cells").exists() and not (tmp_path / "datasets").exists()
 
 
+def test_a_refused_rerun_puts_back_the_hydra_files(tiny_run):
+    """Audit 22: a rerun refused for a cell made with other settings left .hydra/config.yaml
+    and overrides.yaml rewritten (by Hydra, before the recipe starts) with the refused values,
+    beside the accepted run's summary.json, report.md and cells."""
+    root, _ = tiny_run
+    run_dir = root / "hydra_rerun"  # out_dir stays root / "run": its cells are reused
+    hydra = run_dir / ".hydra"
+    hydra.mkdir(parents=True)
+    names = ("config.yaml", "hydra.yaml", "overrides.yaml")
+    for name in names:
+        (hydra / name).write_text(f"accepted {name}\n")
+    lsr.run(_tiny(root / "run", root / "datasets"), run_dir)  # accepted: all cells reused
+    before = {n: (hydra / n).read_bytes() for n in names}
+    summary = (run_dir / "summary.json").read_bytes()
+    for name in names:  # what Hydra writes for the refused call below
+        (hydra / name).write_text(f"refused {name}\n")
+    with pytest.raises(ValueError, match="made with other settings") as refused:
+        lsr.run(_tiny(root / "run", root / "datasets", "eval.n_pairs=31"), run_dir)
+    assert {n: (hydra / n).read_bytes() for n in names} == before
+    assert ".hydra/*.yaml were put back" in "".join(getattr(refused.value, "__notes__", []))
+    assert (run_dir / "summary.json").read_bytes() == summary
+    # a bad value refused by the config check puts them back too
+    (hydra / "config.yaml").write_text("refused\n")
+    with pytest.raises(ValueError, match="model.siamese.objective.margin"):
+        lsr.run(_tiny(root / "run", root / "datasets", "model.siamese.objective.margin=0"), run_dir)
+    assert (hydra / "config.yaml").read_bytes() == before["config.yaml"]
+
+
 @pytest.mark.slow
 def test_quick_preset_end_to_end(tmp_path):
     """``preset=quick`` as a user runs it: all six models on all four datasets."""
