@@ -789,6 +789,33 @@ def format_table(rows: Sequence[Mapping[str, Any]], columns=TABLE_COLUMNS, write
     return "\n".join(lines)
 
 
+def _cell_values(cells: Sequence[Mapping[str, Any]], key: str) -> list[Any]:
+    """The distinct values of ``key`` (``data.size``) in the cells' recorded specs, in order."""
+    out: list[Any] = []
+    for cell in cells:
+        value: Any = cell.get("spec", {})
+        for part in key.split("."):
+            value = value.get(part) if isinstance(value, Mapping) else None
+        if value is not None and value not in out:
+            out.append(value)
+    return out
+
+
+def _cells_setting(cells: Sequence[Mapping[str, Any]], key: str, default: Any) -> str:
+    """``key``'s value in the cells' specs, for the report: ``"200"``, ``"150 or 200 (the
+    tabulated cells differ)"``, or ``default`` where no cell records it.
+
+    Example:
+        >>> cells = [{"spec": {"eval": {"n_pairs": n}}} for n in (200, 200, 150)]
+        >>> _cells_setting(cells, "eval.n_pairs", 1), _cells_setting(cells[:2], "eval.n_pairs", 1)
+        ('200 or 150 (the tabulated cells differ)', '200')
+    """
+    values = _cell_values(cells, key) or [default]
+    if len(values) == 1:
+        return str(values[0])
+    return f"{' or '.join(map(str, values))} (the tabulated cells differ)"
+
+
 def stage_report(
     cfg: DictConfig,
     run_dir: Path,
@@ -822,14 +849,25 @@ def stage_report(
     }
     logger.log_summary({k: v for k, v in summary.items() if k != "cells"})
     write_summary(run_dir, summary)
-    d = cfg.data
+
+    # The settings the tabulated cells were made with (report_only tabulates cells of other
+    # settings than cfg's: audit 22's header said 150 pairs over cells of 200).
+    def made(key: str) -> str:
+        return _cells_setting(cells, key, OmegaConf.select(cfg, key))
+
+    execute = {bool(v) for v in _cell_values(cells, "eval.execute")}
+    executed = {
+        frozenset({True}): "every path also executed in BoxStacking",
+        frozenset({False}): "paths not executed in BoxStacking (eval.execute=false)",
+    }.get(frozenset(execute), "paths executed in BoxStacking in some cells only")
     lines = [
         f"# Latent Space Roadmap on box stacking: {cfg.run_name}",
         "",
-        f"Datasets: {d.size} training and {d.holdout_size} holdout pairs per dataset, "
-        f"{d.image_size} px, data seed {d.seed}. Roadmap: HDBSCAN min cluster size "
-        f"{cfg.roadmap.min_cluster_size}. Path scores over {cfg.eval.n_pairs} holdout "
-        f"(start, goal) pairs (seed {cfg.eval.seed}); every path also executed in BoxStacking.",
+        f"Datasets: {made('data.size')} training and {made('data.holdout_size')} holdout pairs "
+        f"per dataset, {made('data.image_size')} px, data seed {made('data.seed')}. Roadmap: "
+        f"HDBSCAN min cluster size {made('roadmap.min_cluster_size')}. Path scores over "
+        f"{made('eval.n_pairs')} holdout (start, goal) pairs (seed {made('eval.seed')}); "
+        f"{executed}. (The settings the tabulated cells were made with.)",
         "Mean ± sample standard deviation over the seeds listed; the write-up's row below ours.",
         "exec all / any %: pairs whose every / some planned path, run in the env from the start "
         "state, ends in the goal state exactly; no legal move %: executed hops that map to no "

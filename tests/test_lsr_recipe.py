@@ -411,6 +411,31 @@ def test_a_refused_rerun_puts_back_the_hydra_files(tiny_run):
     assert (hydra / "config.yaml").read_bytes() == before["config.yaml"]
 
 
+def test_report_only_header_states_the_tabulated_cells_settings(tiny_run):
+    """Audit 22: report_only with eval.n_pairs=150 over cells made with 200 wrote "Path scores
+    over 150 holdout pairs" above a table of 200-pair cells."""
+    root, _ = tiny_run
+    cfg = _tiny(
+        root / "run",
+        root / "datasets",
+        "report_only=true",
+        "eval.n_pairs=31",
+        "data.holdout_size=35",
+        "roadmap.min_cluster_size=6",
+        "logger=none",
+    )
+    summary = lsr.run(cfg, root / "report_settings")
+    assert all("eval.n_pairs: cell 30, requested 31" in diff for diff in summary["stale"].values())
+    header = (root / "report_settings" / "report.md").read_text().splitlines()[2]
+    assert "Path scores over 30 holdout (start, goal) pairs" in header
+    assert "40 training and 30 holdout pairs" in header and "min cluster size 5." in header
+    assert "31" not in header and "35" not in header and "size 6" not in header
+    # cells that differ among themselves are said to
+    cells = [{"spec": {"eval": {"n_pairs": n}}} for n in (200, 150, 200)]
+    assert lsr._cells_setting(cells, "eval.n_pairs", 1) == "200 or 150 (the tabulated cells differ)"
+    assert lsr._cells_setting([{"spec": {}}], "eval.n_pairs", 7) == "7"
+
+
 @pytest.mark.slow
 def test_quick_preset_end_to_end(tmp_path):
     """``preset=quick`` as a user runs it: all six models on all four datasets."""
