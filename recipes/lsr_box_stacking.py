@@ -80,7 +80,14 @@ from tqdm.auto import tqdm
 from trl_staterep.configs import check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
-from trl_staterep.loggers import RunLogger, check_logger, code_version, write_summary
+from trl_staterep.loggers import (
+    RunLogger,
+    check_logger,
+    code_version,
+    keep_hydra_files,
+    restore_hydra_files,
+    write_summary,
+)
 from trl_staterep.modules import EncoderConfig, build_decoder, build_encoder
 from trl_staterep.planning import LatentSpaceRoadmap
 from trl_staterep.training import (
@@ -217,6 +224,7 @@ def check_config(cfg: DictConfig) -> None:
         if model.get("kind") == "encoder":
             check_int(f"model.{name}.epochs", model.get("epochs"), 1, owner=_OWNER)
             check_encoder(name, model, int(cfg.data.image_size))
+            check_objective(name, model, int(cfg.data.image_size))
     check_optimizer(
         OmegaConf.to_container(cfg.train.optimizer, resolve=True), "train.optimizer", owner=_OWNER
     )
@@ -244,6 +252,29 @@ def check_encoder(name: str, model: DictConfig, image_size: int) -> None:
         fields = dict.fromkeys([*(f.name for f in dataclasses.fields(EncoderConfig)), *spec])
         keys = {f: f"{key}.{f}" for f in fields}
         raise as_config_error(ValueError(msg), keys, node=key, owner=_OWNER) from None
+
+
+def check_objective(name: str, model: DictConfig, image_size: int) -> None:
+    """``model.<name>.objective``'s loss options checked by building its loss as
+    :func:`train_cell` does (schedules laid over the epochs, :func:`make_loss` around an
+    encoder of the model's own config), so ``margin=-1`` is refused before rendering, naming
+    ``model.<name>.objective.margin``; before, it was refused when the cell's turn came, after
+    the datasets were rendered and the earlier cells trained. VAE-A's ``margin: auto`` is
+    measured on the beta-VAE cell then: here it stands in as a number."""
+    node = f"model.{name}.objective"
+    objective = OmegaConf.to_container(model.objective, resolve=True)
+    keys = {k: f"{node}.{k}" for k in objective if k != "encoder"}
+    try:
+        objective = scaled_objective(model)
+        if objective.get("loss") == "vae_a" and objective.get("margin") in (None, "auto"):
+            objective = {**objective, "margin": 1.0}
+        enc_cfg = encoder_config(objective["encoder"], {"image_size": image_size, "channels": 3})
+        with torch.random.fork_rng(devices=[]):  # the cells' seeded inits stay as they were
+            encoder = build_encoder(enc_cfg)
+            decoder = None if objective.get("loss") == "contrastive" else build_decoder(enc_cfg)
+            make_loss(objective, encoder, decoder)
+    except (TypeError, ValueError) as err:
+        raise as_config_error(err, keys, node=node, owner=_OWNER) from None
 
 
 def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:
@@ -758,6 +789,33 @@ def format_table(rows: Sequence[Mapping[str, Any]], columns=TABLE_COLUMNS, write
     return "\n".join(lines)
 
 
+def _cell_values(cells: Sequence[Mapping[str, Any]], key: str) -> list[Any]:
+    """The distinct values of ``key`` (``data.size``) in the cells' recorded specs, in order."""
+    out: list[Any] = []
+    for cell in cells:
+        value: Any = cell.get("spec", {})
+        for part in key.split("."):
+            value = value.get(part) if isinstance(value, Mapping) else None
+        if value is not None and value not in out:
+            out.append(value)
+    return out
+
+
+def _cells_setting(cells: Sequence[Mapping[str, Any]], key: str, default: Any) -> str:
+    """``key``'s value in the cells' specs, for the report: ``"200"``, ``"150 or 200 (the
+    tabulated cells differ)"``, or ``default`` where no cell records it.
+
+    Example:
+        >>> cells = [{"spec": {"eval": {"n_pairs": n}}} for n in (200, 200, 150)]
+        >>> _cells_setting(cells, "eval.n_pairs", 1), _cells_setting(cells[:2], "eval.n_pairs", 1)
+        ('200 or 150 (the tabulated cells differ)', '200')
+    """
+    values = _cell_values(cells, key) or [default]
+    if len(values) == 1:
+        return str(values[0])
+    return f"{' or '.join(map(str, values))} (the tabulated cells differ)"
+
+
 def stage_report(
     cfg: DictConfig,
     run_dir: Path,
@@ -791,14 +849,25 @@ def stage_report(
     }
     logger.log_summary({k: v for k, v in summary.items() if k != "cells"})
     write_summary(run_dir, summary)
-    d = cfg.data
+
+    # The settings the tabulated cells were made with (report_only tabulates cells of other
+    # settings than cfg's: audit 22's header said 150 pairs over cells of 200).
+    def made(key: str) -> str:
+        return _cells_setting(cells, key, OmegaConf.select(cfg, key))
+
+    execute = {bool(v) for v in _cell_values(cells, "eval.execute")}
+    executed = {
+        frozenset({True}): "every path also executed in BoxStacking",
+        frozenset({False}): "paths not executed in BoxStacking (eval.execute=false)",
+    }.get(frozenset(execute), "paths executed in BoxStacking in some cells only")
     lines = [
         f"# Latent Space Roadmap on box stacking: {cfg.run_name}",
         "",
-        f"Datasets: {d.size} training and {d.holdout_size} holdout pairs per dataset, "
-        f"{d.image_size} px, data seed {d.seed}. Roadmap: HDBSCAN min cluster size "
-        f"{cfg.roadmap.min_cluster_size}. Path scores over {cfg.eval.n_pairs} holdout "
-        f"(start, goal) pairs (seed {cfg.eval.seed}); every path also executed in BoxStacking.",
+        f"Datasets: {made('data.size')} training and {made('data.holdout_size')} holdout pairs "
+        f"per dataset, {made('data.image_size')} px, data seed {made('data.seed')}. Roadmap: "
+        f"HDBSCAN min cluster size {made('roadmap.min_cluster_size')}. Path scores over "
+        f"{made('eval.n_pairs')} holdout (start, goal) pairs (seed {made('eval.seed')}); "
+        f"{executed}. (The settings the tabulated cells were made with.)",
         "Mean ± sample standard deviation over the seeds listed; the write-up's row below ours.",
         "exec all / any %: pairs whose every / some planned path, run in the env from the start "
         "state, ends in the goal state exactly; no legal move %: executed hops that map to no "
@@ -876,17 +945,38 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    check_config(cfg)  # before the datasets are rendered
+    try:
+        check_config(cfg)  # before the datasets are rendered
+        models, datasets, seeds = selection(cfg)
+        cells_dir = Path(cfg.out_dir) / "cells"
+        if cfg.get("report_only", False):
+            cells, missing, stale = finished_cells(cfg, models, datasets, seeds, cells_dir)
+            if not cells:
+                raise FileNotFoundError(
+                    f"report_only=true: no finished cell (metrics.json) of this selection in "
+                    f"{cells_dir}."
+                )
+        else:
+            # A finished cell made with other settings is refused before anything is rendered
+            # or cleared (run_cell refuses it too, but only when its turn came).
+            for name, diff in finished_cells(cfg, models, datasets, seeds, cells_dir)[2].items():
+                raise _stale_cell(name, cells_dir, diff)
+    except Exception as err:
+        # Hydra rewrote .hydra/*.yaml with this refused config before the call started, while
+        # the folder's summary.json, report.md and cells stay the accepted run's (audit 22).
+        if restore_hydra_files(run_dir):
+            err.add_note("Nothing of the run was changed: its .hydra/*.yaml were put back.")
+        elif (run_dir / ".hydra").is_dir() and (run_dir / "summary.json").is_file():
+            err.add_note(
+                "Nothing of the run was changed except .hydra/*.yaml, which Hydra rewrote with "
+                "this refused config (the folder's accepted run kept no copy of them)."
+            )
+        raise
+    keep_hydra_files(run_dir)  # what a later refused call into the folder puts back
     if cfg.num_threads:
         torch.set_num_threads(int(cfg.num_threads))
-    models, datasets, seeds = selection(cfg)
-    cells_dir = Path(cfg.out_dir) / "cells"
     if cfg.get("report_only", False):
-        return report_only(cfg, run_dir, models, datasets, seeds, cells_dir, t0)
-    # A finished cell made with other settings is refused before anything is rendered or
-    # cleared (run_cell refuses it too, but only when its turn came).
-    for name, diff in finished_cells(cfg, models, datasets, seeds, cells_dir)[2].items():
-        raise _stale_cell(name, cells_dir, diff)
+        return report_only(cfg, run_dir, cells, missing, stale, t0)
     start_run_records(run_dir, str(cfg.run_name))
 
     data = stage_data(cfg, datasets)  # 1. data
@@ -928,18 +1018,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
 def report_only(
     cfg: DictConfig,
     run_dir: Path,
-    models: Sequence[str],
-    datasets: Sequence[str],
-    seeds: Sequence[int],
-    cells_dir: Path,
+    cells: list[dict],
+    missing: Sequence[str],
+    stale: Mapping[str, Sequence[str]],
     t0: float,
 ) -> dict:
-    """Stage 5 alone over the cells finished so far: nothing rendered, trained or checked."""
-    cells, missing, stale = finished_cells(cfg, models, datasets, seeds, cells_dir)
-    if not cells:
-        raise FileNotFoundError(
-            f"report_only=true: no finished cell (metrics.json) of this selection in {cells_dir}."
-        )
+    """Stage 5 alone over the cells finished so far (:func:`finished_cells`, at least one):
+    nothing rendered, trained or checked."""
     start_run_records(run_dir, str(cfg.run_name))
     logger = RunLogger(
         run_dir,

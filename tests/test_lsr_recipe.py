@@ -356,6 +356,86 @@ def test_a_killed_cell_resumes_to_the_same_figures(tiny_run):
         assert (a is None and b is None) or a == pytest.approx(b, rel=1e-6), k
 
 
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ("model.siamese.objective.margin=-1", r"model\.siamese\.objective\.margin must be a num"),
+        ("model.vae_a.objective.margin=autoo", r"model\.vae_a\.objective\.margin must be a num"),
+        ("model.vae.objective.beta=-1", r"model\.vae\.objective\.beta must be a finite"),
+        ("model.vae_a.objective.distance=l3", r"model\.vae_a\.objective\.distance must be one"),
+        ("model.siamese.objective.form=x", r"model\.siamese\.objective\.form must be one of"),
+    ],
+)
+def test_a_bad_loss_option_is_refused_before_any_dataset_or_cell(
+    override, match, tmp_path, monkeypatch
+):
+    """Audit 22: a loss option the loss refuses (``margin=-1``) passed the config check and
+    was refused by make_loss when its cell's turn came, after the datasets were rendered and
+    the earlier cells trained, naming ``margin``, not the key."""
+
+    def stage_data(*args, **kwargs):
+        raise RuntimeError("the data stage started")
+
+    monkeypatch.setattr(lsr, "stage_data", stage_data)
+    cfg = _tiny(tmp_path / "run", tmp_path / "datasets", override)
+    with pytest.raises(ValueError, match=rf"^lsr_box_stacking: {match}"):
+        lsr.run(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "cells").exists() and not (tmp_path / "datasets").exists()
+
+
+def test_a_refused_rerun_puts_back_the_hydra_files(tiny_run):
+    """Audit 22: a rerun refused for a cell made with other settings left .hydra/config.yaml
+    and overrides.yaml rewritten (by Hydra, before the recipe starts) with the refused values,
+    beside the accepted run's summary.json, report.md and cells."""
+    root, _ = tiny_run
+    run_dir = root / "hydra_rerun"  # out_dir stays root / "run": its cells are reused
+    hydra = run_dir / ".hydra"
+    hydra.mkdir(parents=True)
+    names = ("config.yaml", "hydra.yaml", "overrides.yaml")
+    for name in names:
+        (hydra / name).write_text(f"accepted {name}\n")
+    lsr.run(_tiny(root / "run", root / "datasets"), run_dir)  # accepted: all cells reused
+    before = {n: (hydra / n).read_bytes() for n in names}
+    summary = (run_dir / "summary.json").read_bytes()
+    for name in names:  # what Hydra writes for the refused call below
+        (hydra / name).write_text(f"refused {name}\n")
+    with pytest.raises(ValueError, match="made with other settings") as refused:
+        lsr.run(_tiny(root / "run", root / "datasets", "eval.n_pairs=31"), run_dir)
+    assert {n: (hydra / n).read_bytes() for n in names} == before
+    assert ".hydra/*.yaml were put back" in "".join(getattr(refused.value, "__notes__", []))
+    assert (run_dir / "summary.json").read_bytes() == summary
+    # a bad value refused by the config check puts them back too
+    (hydra / "config.yaml").write_text("refused\n")
+    with pytest.raises(ValueError, match="model.siamese.objective.margin"):
+        lsr.run(_tiny(root / "run", root / "datasets", "model.siamese.objective.margin=0"), run_dir)
+    assert (hydra / "config.yaml").read_bytes() == before["config.yaml"]
+
+
+def test_report_only_header_states_the_tabulated_cells_settings(tiny_run):
+    """Audit 22: report_only with eval.n_pairs=150 over cells made with 200 wrote "Path scores
+    over 150 holdout pairs" above a table of 200-pair cells."""
+    root, _ = tiny_run
+    cfg = _tiny(
+        root / "run",
+        root / "datasets",
+        "report_only=true",
+        "eval.n_pairs=31",
+        "data.holdout_size=35",
+        "roadmap.min_cluster_size=6",
+        "logger=none",
+    )
+    summary = lsr.run(cfg, root / "report_settings")
+    assert all("eval.n_pairs: cell 30, requested 31" in diff for diff in summary["stale"].values())
+    header = (root / "report_settings" / "report.md").read_text().splitlines()[2]
+    assert "Path scores over 30 holdout (start, goal) pairs" in header
+    assert "40 training and 30 holdout pairs" in header and "min cluster size 5." in header
+    assert "31" not in header and "35" not in header and "size 6" not in header
+    # cells that differ among themselves are said to
+    cells = [{"spec": {"eval": {"n_pairs": n}}} for n in (200, 150, 200)]
+    assert lsr._cells_setting(cells, "eval.n_pairs", 1) == "200 or 150 (the tabulated cells differ)"
+    assert lsr._cells_setting([{"spec": {}}], "eval.n_pairs", 7) == "7"
+
+
 @pytest.mark.slow
 def test_quick_preset_end_to_end(tmp_path):
     """``preset=quick`` as a user runs it: all six models on all four datasets."""
