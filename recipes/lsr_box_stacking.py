@@ -77,7 +77,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from trl_staterep.configs import check_like_defaults, yaml_defaults
+from trl_staterep.configs import as_list, check_like_defaults, yaml_defaults
 from trl_staterep.envs.box_stacking import STATES
 from trl_staterep.eval import roadmap_metrics, state_labels
 from trl_staterep.loggers import (
@@ -100,7 +100,7 @@ from trl_staterep.training import (
     train_encoder,
 )
 from trl_staterep.transforms.image import to_float_chw
-from trl_staterep.validation import as_config_error, check_bool, check_choice, check_int
+from trl_staterep.validation import as_config_error, check_bool, check_int
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs" / "lsr_box_stacking"
 _OWNER = "lsr_box_stacking"  # leads the messages of what the config checks refuse
@@ -153,32 +153,6 @@ EXTRA_COLUMNS: tuple[tuple[str, str, int], ...] = (
 
 
 # ============================================================================ config
-def as_list(value: Any, name: str, allowed: Sequence[str] | None = None) -> list:
-    """A config entry that may be one value or a list of them, as a list (order kept, no repeats).
-
-    Example:
-        >>> as_list("D_f", "datasets", DATASETS), as_list([0, 2, 0], "seeds")
-        (['D_f'], [0, 2])
-    """
-    if isinstance(value, (str, int)) and not isinstance(value, bool):
-        items = [value]
-    elif OmegaConf.is_list(value) or isinstance(value, (list, tuple)):
-        items = list(value)
-    else:
-        raise ValueError(f"{name} must be a value or a list of values, got {value!r}")
-    if not items:
-        raise ValueError(f"{name} must not be empty")
-    out: list = []
-    for item in items:
-        if allowed is not None:
-            check_choice(name, item, tuple(allowed), owner=_OWNER)
-        elif isinstance(item, bool) or not isinstance(item, int) or item < 0:
-            raise ValueError(f"{name} must hold ints >= 0, got {item!r}")
-        if item not in out:
-            out.append(item)
-    return out
-
-
 def check_config(cfg: DictConfig) -> None:
     """Refuse values of the wrong kind or range before any dataset is rendered, naming the key.
 
@@ -280,7 +254,7 @@ def check_objective(name: str, model: DictConfig, image_size: int) -> None:
 def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:
     """The models (in run order), datasets and seeds a config selects, checked."""
     known = list(cfg.model.keys())
-    models = as_list(cfg.models, "models", known)
+    models = as_list(cfg.models, "models", known, owner=_OWNER)
     for name in models:
         kind = cfg.model[name].get("kind")
         if kind not in MODEL_KINDS:
@@ -291,7 +265,11 @@ def selection(cfg: DictConfig) -> tuple[list[str], list[str], list[int]]:
         print("[config] vae_a with margin=auto measures d_m on the beta-VAE: adding model vae")
     rank = {m: i for i, m in enumerate(MODEL_ORDER)}
     models.sort(key=lambda m: rank.get(m, len(rank)))
-    return models, as_list(cfg.datasets, "datasets", DATASETS), as_list(cfg.seeds, "seeds")
+    return (
+        models,
+        as_list(cfg.datasets, "datasets", DATASETS, owner=_OWNER),
+        as_list(cfg.seeds, "seeds", owner=_OWNER),
+    )
 
 
 def scaled_objective(model_cfg: Mapping[str, Any]) -> dict[str, Any]:
