@@ -3234,13 +3234,13 @@ def run(cfg: DictConfig, run_dir: str | Path) -> dict:
             "folder that has them."
         )
     # A stage stored with other settings is refused before any stage runs (and before the
-    # logger opens): what the run folder holds would no longer be what the config says. The
-    # report is of every stage the folder holds, so with it every stored stage is checked,
-    # not only those of cfg.stages (else `stages=[report] train.steps_state=999` would be
-    # kept as the accepted config of a run whose models trained 60 steps).
-    checked = STAGES if "report" in cfg.stages else cfg.stages
+    # logger opens): what the run folder holds would no longer be what the config says.
+    # Every stored stage is checked, not only those of cfg.stages: the config is kept as the
+    # folder's accepted one, and the report is of every stage the folder holds (else
+    # `stages=[report] train.steps_state=999`, or `stages=[data]` with it, would be kept as
+    # the accepted config of a run whose models trained 60 steps).
     try:
-        for name in checked:
+        for name in STAGES:
             path = run_dir / "stages" / f"{name}.json"
             stored = _read_json(path) if name != "report" else None
             if stored is not None:

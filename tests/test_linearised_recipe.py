@@ -549,6 +549,12 @@ def test_report_rerun_checks_every_stored_stage_it_reports(tmp_path):
         rec.run(_tiny(tmp_path, "stages=[report]", "train.steps_state=999"), run_dir)
     assert hydra_cfg.read_text() == "train:\n  steps_state: 2\n"
     assert accepted.read_text() == "train:\n  steps_state: 2\n"
+    # A partial rerun is kept as the folder's accepted config too: a stored stage it does
+    # not run is checked all the same.
+    hydra_cfg.write_text("train:\n  steps_state: 999\n")
+    with pytest.raises(rec.SettingsMismatch, match=r"stage sweep .*train\.steps_state: stored 2"):
+        rec.run(_tiny(tmp_path, "stages=[data]", "train.steps_state=999"), run_dir)
+    assert accepted.read_text() == hydra_cfg.read_text() == "train:\n  steps_state: 2\n"
     # The same settings: the report is re-rendered.
     summary = rec.run(_tiny(tmp_path, "stages=[report]"), run_dir)
     assert set(summary["results"]) == {"data", "sweep"}
