@@ -330,8 +330,9 @@ class LatentSpaceRoadmap:
         self.centers = sums / np.maximum(sizes, 1)[:, None]
         # codes are compared to centres taken about their mean: ||c||^2 - 2 z.c far from the
         # origin loses the gaps between nodes to rounding (latents at 1e4 spaced 1e-4 apart)
-        self._center_mean = self.centers.mean(0) if len(self.centers) else None
-        self._centred = self.centers - (0.0 if self._center_mean is None else self._center_mean)
+        # (any shift gives the same argmin; the mean keeps the numbers small. No nodes: zeros)
+        self._center_mean = self.centers.sum(0) / max(len(self.centers), 1)
+        self._centred = self.centers - self._center_mean
         self._center_sq = (self._centred**2).sum(1)
         self._path_cache = {}
 
