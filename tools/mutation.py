@@ -143,14 +143,17 @@ def stage(package: str, build: Path, deselect: list[str] | None = None) -> Path:
     shutil.copytree(ROOT / "recipes", work / "recipes", ignore=ignore)
     # ... and benchmarks/, whose synthetic envs tests/test_lean_collector.py imports (rl).
     shutil.copytree(ROOT / "benchmarks", work / "benchmarks", ignore=ignore)
-    # ... and the encoder screen's candidates file, which its config test reads.
-    candidates = Path("results") / "ppo_vae_encoders_candidates.yaml"
-    (work / candidates).parent.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(ROOT / candidates, work / candidates)
+    # ... and tools/ (the screen's config test reads the study queue tools/studies/...)
+    shutil.copytree(ROOT / "tools", work / "tools", ignore=ignore)
+    # ... and the encoder screen's candidates files, which its config tests read (the
+    # session-13 one too: with it missing, every objectives mutant was "not checked").
+    (work / "results").mkdir(parents=True, exist_ok=True)
+    for candidates in sorted((ROOT / "results").glob("ppo_vae_encoders_candidates*.yaml")):
+        shutil.copy2(candidates, work / "results" / candidates.name)
     config = {
         **base,
         "source_paths": ["trl_staterep"],
-        "also_copy": ["recipes", "results", "benchmarks"],  # results/: the candidates file
+        "also_copy": ["recipes", "results", "benchmarks", "tools"],  # results/: candidates
         "only_mutate": [f"trl_staterep/{package}/*"],
         "pytest_add_cli_args_test_selection": PACKAGES[package],
     }
