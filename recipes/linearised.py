@@ -394,10 +394,7 @@ def check_config(cfg: DictConfig) -> None:
     sizes the stages cannot use, before anything runs; a list setting given one value is read
     as a list of it (``read_lists``)."""
     check_like_defaults(cfg, yaml_defaults(CONFIG_DIR), owner="linearised")
-    read_lists(cfg)
-    unknown = [s for s in cfg.stages if s not in STAGES]
-    if unknown:
-        raise ValueError(f"stages: unknown {unknown}; choose from {list(STAGES)}")
+    read_lists(cfg)  # unknown stages and empty lists are refused there
     check_logger(cfg.logger)  # backends and mode
     for r in cfg.rl.rewards:
         try:
@@ -421,9 +418,7 @@ def check_config(cfg: DictConfig) -> None:
     # Counts and seeds: a negative count would be a Python slice (``zs[:-2]``), a negative
     # seed is refused by gymnasium only inside a stage.
     for key, lowest in _COUNT_SETTINGS.items():
-        _refuse_as({key: key}, lambda k=key, lo=lowest: check_int(k, OmegaConf.select(cfg, k), lo))
-    if not list(cfg.sweep.latent_dims) or not list(cfg.sweep.seeds):
-        raise ValueError("sweep.latent_dims and sweep.seeds must not be empty")
+        check_int(key, OmegaConf.select(cfg, key), lowest)
     if cfg.rl.reward_model not in ("state", "pixels"):
         raise ValueError(
             f"rl.reward_model must be 'state' or 'pixels', got {cfg.rl.reward_model!r}"
